@@ -1,0 +1,240 @@
+//! Checkpoint directories: `model.safetensors` + the resolved `config.toml` + `summary.json`,
+//! written atomically and read back with errors that name the file and what does not fit.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor};
+use candle_nn::VarMap;
+use serde::{Deserialize, Serialize};
+
+use crate::agent::model::QNetwork;
+use crate::agent::policy::Policy;
+use crate::config::{Algo, Config};
+use crate::error::{Error, Result};
+use crate::seeding::{stream, Stream};
+
+/// The weights file in a checkpoint directory.
+pub const MODEL_FILE: &str = "model.safetensors";
+/// The resolved config in a checkpoint directory.
+pub const CONFIG_FILE: &str = "config.toml";
+/// The training summary in a checkpoint directory.
+pub const SUMMARY_FILE: &str = "summary.json";
+
+/// Mean, spread and extremes of a set of episode returns.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+pub struct ReturnStats {
+    pub episodes: usize,
+    pub mean: f64,
+    /// Sample standard deviation (n − 1); 0 for one episode.
+    pub std: f64,
+    pub min: f64,
+    pub max: f64,
+}
+
+impl ReturnStats {
+    /// Statistics of `returns`.
+    pub fn of(returns: &[f64]) -> Self {
+        let n = returns.len();
+        if n == 0 {
+            return Self::default();
+        }
+        let mean = returns.iter().sum::<f64>() / n as f64;
+        let var = if n > 1 {
+            returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / (n - 1) as f64
+        } else {
+            0.0
+        };
+        Self {
+            episodes: n,
+            mean,
+            std: var.sqrt(),
+            min: returns.iter().copied().fold(f64::INFINITY, f64::min),
+            max: returns.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        }
+    }
+
+    /// Half-width of the 95 % confidence interval of the mean (Student t).
+    pub fn ci95(&self) -> f64 {
+        if self.episodes < 2 {
+            return f64::NAN;
+        }
+        t95(self.episodes - 1) * self.std / (self.episodes as f64).sqrt()
+    }
+}
+
+/// Two-sided 97.5 % quantile of Student's t with `df` degrees of freedom.
+fn t95(df: usize) -> f64 {
+    const TABLE: [f64; 30] = [
+        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
+        2.052, 2.048, 2.045, 2.042,
+    ];
+    match df {
+        0 => f64::NAN,
+        1..=30 => TABLE[df - 1],
+        31..=60 => 2.000 + (2.042 - 2.000) * (60 - df) as f64 / 30.0,
+        61..=120 => 1.980 + (2.000 - 1.980) * (120 - df) as f64 / 60.0,
+        _ => 1.960,
+    }
+}
+
+/// What a training run reports, saved as `summary.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    pub algo: Algo,
+    /// `ipiv`'s crate version that trained it.
+    pub crate_version: String,
+    pub env_steps: u64,
+    pub episodes: u64,
+    pub updates: u64,
+    pub wall_time_s: f64,
+    pub updates_per_s: f64,
+    /// Environment step of the periodic evaluation whose weights were saved.
+    pub saved_step: u64,
+    /// The periodic evaluation of the saved weights.
+    pub saved_eval: ReturnStats,
+    /// Whether Ctrl-C stopped the run early.
+    pub interrupted: bool,
+}
+
+/// A loaded checkpoint: its config, network and (if present) summary.
+#[derive(Clone)]
+pub struct Checkpoint {
+    pub config: Config,
+    pub net: QNetwork,
+    pub vars: VarMap,
+    pub summary: Option<Summary>,
+    /// Where it came from (a directory, or `<embedded:NAME>`).
+    pub source: PathBuf,
+}
+
+impl std::fmt::Debug for Checkpoint {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Checkpoint")
+            .field("config", &self.config)
+            .field("summary", &self.summary)
+            .field("source", &self.source)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Checkpoint {
+    /// The network wrapped for acting.
+    pub fn policy(&self) -> Policy {
+        Policy::new(self.net.clone())
+    }
+
+    /// Loads `dir`: config first (validated), then weights that must match it exactly.
+    pub fn load(dir: &Path) -> Result<Self> {
+        if !dir.is_dir() {
+            return Err(Error::checkpoint(dir, "no such checkpoint directory"));
+        }
+        let config_path = dir.join(CONFIG_FILE);
+        if !config_path.is_file() {
+            return Err(Error::checkpoint(&config_path, "missing (every checkpoint has one)"));
+        }
+        let config = Config::load(&config_path)?;
+        let model_path = dir.join(MODEL_FILE);
+        let bytes = std::fs::read(&model_path).map_err(|e| Error::checkpoint(&model_path, e.to_string()))?;
+        let summary_path = dir.join(SUMMARY_FILE);
+        let summary = if summary_path.is_file() {
+            let text = std::fs::read_to_string(&summary_path).map_err(|e| Error::io(&summary_path, e))?;
+            Some(serde_json::from_str(&text).map_err(|e| Error::checkpoint(&summary_path, e.to_string()))?)
+        } else {
+            None
+        };
+        Self::from_parts(config, &bytes, summary, &model_path, dir)
+    }
+
+    /// Builds a checkpoint from in-memory parts (the binary's embedded agents).
+    pub fn from_bytes(name: &str, config_toml: &str, model: &[u8], summary_json: &str) -> Result<Self> {
+        let label = PathBuf::from(format!("<embedded:{name}>"));
+        let config = Config::from_toml(config_toml).map_err(|e| Error::checkpoint(label.join(CONFIG_FILE), e.to_string()))?;
+        let summary = serde_json::from_str(summary_json).ok();
+        Self::from_parts(config, model, summary, &label.join(MODEL_FILE), &label)
+    }
+
+    fn from_parts(
+        config: Config,
+        model: &[u8],
+        summary: Option<Summary>,
+        model_path: &Path,
+        source: &Path,
+    ) -> Result<Self> {
+        let tensors = candle_core::safetensors::load_buffer(model, &Device::Cpu).map_err(|e| {
+            Error::checkpoint(model_path, format!("not a readable safetensors file ({e}); is it truncated?"))
+        })?;
+        let vars = VarMap::new();
+        // The architecture comes from the config; the initial values are overwritten below.
+        let net = QNetwork::new(&config, &vars, &mut stream(0, Stream::Init))?;
+        set_vars(&vars, &tensors, model_path, &config)?;
+        Ok(Self {
+            config,
+            net,
+            vars,
+            summary,
+            source: source.to_path_buf(),
+        })
+    }
+
+    /// Writes a checkpoint directory (each file via a temporary file and a rename).
+    pub fn save(dir: &Path, config: &Config, vars: &VarMap, summary: &Summary) -> Result<()> {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        let model_path = dir.join(MODEL_FILE);
+        let tmp = dir.join(format!("{MODEL_FILE}.tmp"));
+        vars.save(&tmp).map_err(|e| Error::checkpoint(&tmp, e.to_string()))?;
+        std::fs::rename(&tmp, &model_path).map_err(|e| Error::io(&model_path, e))?;
+        write_atomic(&dir.join(CONFIG_FILE), &config.to_toml())?;
+        let json = serde_json::to_string_pretty(summary).map_err(|e| Error::checkpoint(dir, e.to_string()))?;
+        write_atomic(&dir.join(SUMMARY_FILE), &(json + "\n"))
+    }
+}
+
+/// Writes `text` to `path` through a temporary file and a rename.
+pub fn write_atomic(path: &Path, text: &str) -> Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, text).map_err(|e| Error::io(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+}
+
+/// Copies `tensors` into `vars`, requiring the same names and shapes.
+fn set_vars(vars: &VarMap, tensors: &HashMap<String, Tensor>, path: &Path, config: &Config) -> Result<()> {
+    let data = vars.data().lock().unwrap_or_else(|p| p.into_inner());
+    let hint = format!(
+        "the weights do not fit config.toml (algo = {}, net.hidden = {:?})",
+        config.algo, config.net.hidden
+    );
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    for name in names {
+        let var = &data[name];
+        let t = tensors
+            .get(name)
+            .ok_or_else(|| Error::checkpoint(path, format!("tensor {name:?} missing: {hint}")))?;
+        if t.dims() != var.dims() {
+            return Err(Error::checkpoint(
+                path,
+                format!("tensor {name:?} has shape {:?}, expected {:?}: {hint}", t.dims(), var.dims()),
+            ));
+        }
+        var.set(&t.to_dtype(var.dtype())?)?;
+    }
+    if let Some(extra) = tensors.keys().find(|k| !data.contains_key(*k)) {
+        return Err(Error::checkpoint(path, format!("unexpected tensor {extra:?}: {hint}")));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn return_stats_and_ci() {
+        let s = ReturnStats::of(&[1.0, 2.0, 3.0]);
+        assert_eq!((s.mean, s.std, s.min, s.max), (2.0, 1.0, 1.0, 3.0));
+        assert!((s.ci95() - 4.303 / 3f64.sqrt()).abs() < 1e-9);
+        assert!(ReturnStats::of(&[5.0]).ci95().is_nan());
+    }
+}

@@ -1,0 +1,383 @@
+//! The one typed, validated configuration tree (serde + TOML), saved with every checkpoint.
+//!
+//! Every hyperparameter is a field with a documented default. Where the thesis's Table 5.1 gives a
+//! value (α, β, λ, γ) it is the default; where the thesis's value does not train within this
+//! machine's budget (its learning rate 1e-4 and 1 M-step ε schedule), the default is one that
+//! trains reliably here, and the field's doc says so.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// Which agent to train.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Algo {
+    /// Double DQN with a plain Q head (the baseline and IPIV's backup network).
+    #[default]
+    Vanilla,
+    /// IPIV-DQN: Double DQN whose head gives U, L and v per action.
+    Ipiv,
+    /// Double DQN with the SA-DQN PGD robustness regulariser.
+    SaDqn,
+}
+
+impl Algo {
+    /// The name used on the command line and in files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Vanilla => "vanilla",
+            Self::Ipiv => "ipiv",
+            Self::SaDqn => "sa-dqn",
+        }
+    }
+}
+
+impl std::fmt::Display for Algo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Algo {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "vanilla" => Ok(Self::Vanilla),
+            "ipiv" => Ok(Self::Ipiv),
+            "sa-dqn" => Ok(Self::SaDqn),
+            other => Err(Error::invalid(
+                "algo",
+                format!("unknown algorithm {other:?} (expected vanilla, ipiv or sa-dqn)"),
+            )),
+        }
+    }
+}
+
+/// The temporal-difference loss of the vanilla and SA-DQN agents.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TdLoss {
+    /// Squared error, thesis Eq. 4.6.
+    Mse,
+    /// Huber (smooth L1, δ = 1), as SA-DQN and Stable-Baselines3 use.
+    Huber,
+}
+
+/// The whole configuration of one training run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Which agent to train.
+    pub algo: Algo,
+    /// Master seed: every random stream (reset, exploration, sampling, weights, PGD) derives from it.
+    pub seed: u64,
+    pub net: NetConfig,
+    pub train: TrainConfig,
+    pub ipiv: IpivConfig,
+    pub sa_dqn: SaDqnConfig,
+}
+
+/// The MLP backbone shared by all agents.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NetConfig {
+    /// Hidden layer widths (ReLU). The authors use 4×64 + 32 with BatchNorm; two wider layers
+    /// without BatchNorm train faster and more reliably here.
+    pub hidden: Vec<usize>,
+}
+
+/// The Double-DQN training loop.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Environment steps to train for (at most; see `stop_return`).
+    pub total_steps: u64,
+    /// Environment steps of random play before the first gradient update.
+    pub learning_starts: u64,
+    /// Replay buffer capacity (transitions).
+    pub buffer_size: usize,
+    /// Minibatch size per gradient update.
+    pub batch_size: usize,
+    /// Adam learning rate. The thesis uses 1e-4, which needs ~1 M steps; 1e-3 trains in 50 k.
+    pub lr: f64,
+    /// Discount factor γ (thesis Table 5.1).
+    pub gamma: f64,
+    /// Do `gradient_steps` updates every `train_freq` environment steps.
+    pub train_freq: u64,
+    /// Gradient updates per training round.
+    pub gradient_steps: u64,
+    /// Copy the online network into the target network every this many environment steps.
+    pub target_update_interval: u64,
+    /// ε-greedy exploration: start value.
+    pub eps_start: f64,
+    /// ε-greedy exploration: final value.
+    pub eps_end: f64,
+    /// Fraction of `total_steps` over which ε decays linearly.
+    pub eps_fraction: f64,
+    /// Clip the global gradient norm to this value (the authors clip at 1.0).
+    pub grad_clip_norm: f64,
+    /// Loss of the vanilla and SA-DQN agents.
+    pub td_loss: TdLoss,
+    /// Run a noiseless evaluation every this many environment steps.
+    pub eval_interval: u64,
+    /// Episodes per periodic evaluation.
+    pub eval_episodes: u32,
+    /// Stop early once a periodic evaluation's mean return reaches this (0 disables).
+    pub stop_return: f64,
+    /// Save the weights of the best periodic evaluation, not the last ones.
+    pub keep_best: bool,
+}
+
+/// The IPIV-DQN prediction-interval head and loss (thesis Eq. 4.4–4.8, PIVEN).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IpivConfig {
+    /// Initial bias of every upper bound U (authors' code: 80).
+    pub u0: f64,
+    /// Initial bias of every lower bound L (authors' code: 30).
+    pub l0: f64,
+    /// Target miscoverage: the PIs aim for PICP ≥ 1 − α (thesis: 0.15).
+    pub alpha: f64,
+    /// Weight of the PI loss against the Q (MSE) loss (thesis: 0.9).
+    pub beta: f64,
+    /// Weight λ of the coverage penalty (thesis: 15).
+    pub lambda: f64,
+    /// Softening factor s of the soft coverage (PIVEN: 160).
+    pub soften: f64,
+}
+
+/// The SA-DQN PGD regulariser (chenhongge/SA_DQN).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SaDqnConfig {
+    /// Weight κ of the regulariser (SA-DQN uses 0.005–0.02).
+    pub kappa: f64,
+    /// Radius ε of the ℓ∞ perturbation box, in raw state units, once fully ramped.
+    pub epsilon: f64,
+    /// PGD steps per attack (SA-DQN: 5).
+    pub pgd_steps: u32,
+    /// Hinge c: margins below −c are not pushed further.
+    pub margin_c: f64,
+    /// Environment step at which ε starts ramping up from 0.
+    pub eps_ramp_start: u64,
+    /// Environment steps over which ε ramps to its final value.
+    pub eps_ramp_steps: u64,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            algo: Algo::Vanilla,
+            seed: 0,
+            net: NetConfig::default(),
+            train: TrainConfig::default(),
+            ipiv: IpivConfig::default(),
+            sa_dqn: SaDqnConfig::default(),
+        }
+    }
+}
+
+impl Default for NetConfig {
+    fn default() -> Self {
+        Self {
+            hidden: vec![128, 128],
+        }
+    }
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            total_steps: 60_000,
+            learning_starts: 1_000,
+            buffer_size: 50_000,
+            batch_size: 64,
+            lr: 1e-3,
+            gamma: 0.99,
+            train_freq: 4,
+            gradient_steps: 2,
+            target_update_interval: 500,
+            eps_start: 1.0,
+            eps_end: 0.02,
+            eps_fraction: 0.2,
+            grad_clip_norm: 10.0,
+            td_loss: TdLoss::Huber,
+            eval_interval: 2_500,
+            eval_episodes: 10,
+            stop_return: 500.0,
+            keep_best: true,
+        }
+    }
+}
+
+impl Default for IpivConfig {
+    fn default() -> Self {
+        Self {
+            u0: 80.0,
+            l0: 30.0,
+            alpha: 0.15,
+            beta: 0.9,
+            lambda: 15.0,
+            soften: 160.0,
+        }
+    }
+}
+
+impl Default for SaDqnConfig {
+    fn default() -> Self {
+        Self {
+            kappa: 0.01,
+            epsilon: 0.05,
+            pgd_steps: 5,
+            margin_c: 1.0,
+            eps_ramp_start: 5_000,
+            eps_ramp_steps: 20_000,
+        }
+    }
+}
+
+fn check(ok: bool, field: &str, value: impl std::fmt::Display, rule: &str) -> Result<()> {
+    if ok {
+        Ok(())
+    } else {
+        Err(Error::invalid(field, format!("{value} ({rule})")))
+    }
+}
+
+impl Config {
+    /// The defaults for `algo`.
+    pub fn for_algo(algo: Algo) -> Self {
+        Self {
+            algo,
+            ..Self::default()
+        }
+    }
+
+    /// Reads and validates a TOML config; unknown keys and bad values are errors naming them.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        Self::from_toml(&text).map_err(|e| match e {
+            Error::Config { message, .. } => Error::Config {
+                path: path.to_path_buf(),
+                message,
+            },
+            other => Error::Config {
+                path: path.to_path_buf(),
+                message: other.to_string(),
+            },
+        })
+    }
+
+    /// Parses and validates TOML text.
+    pub fn from_toml(text: &str) -> Result<Self> {
+        let cfg: Self = toml::from_str(text).map_err(|e| Error::Config {
+            path: "<text>".into(),
+            message: e.to_string(),
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The config as TOML text.
+    pub fn to_toml(&self) -> String {
+        // Serialising a tree of plain fields cannot fail.
+        toml::to_string_pretty(self).unwrap_or_else(|e| format!("# unserialisable config: {e}"))
+    }
+
+    /// Checks every field's domain; the error names the first offending field.
+    pub fn validate(&self) -> Result<()> {
+        let t = &self.train;
+        check(!self.net.hidden.is_empty(), "net.hidden", "[]", "need at least one hidden layer")?;
+        for (i, &w) in self.net.hidden.iter().enumerate() {
+            check(w > 0, &format!("net.hidden[{i}]"), w, "widths must be ≥ 1")?;
+        }
+        check(t.batch_size > 0, "train.batch_size", t.batch_size, "must be ≥ 1")?;
+        check(
+            t.buffer_size >= t.batch_size,
+            "train.buffer_size",
+            t.buffer_size,
+            "must be ≥ train.batch_size",
+        )?;
+        check(t.lr > 0.0 && t.lr.is_finite(), "train.lr", t.lr, "must be > 0")?;
+        check((0.0..1.0).contains(&t.gamma), "train.gamma", t.gamma, "must be in [0, 1)")?;
+        check(t.train_freq > 0, "train.train_freq", t.train_freq, "must be ≥ 1")?;
+        check(
+            t.target_update_interval > 0,
+            "train.target_update_interval",
+            t.target_update_interval,
+            "must be ≥ 1",
+        )?;
+        for (name, v) in [("train.eps_start", t.eps_start), ("train.eps_end", t.eps_end)] {
+            check((0.0..=1.0).contains(&v), name, v, "must be in [0, 1]")?;
+        }
+        check(
+            t.eps_fraction > 0.0 && t.eps_fraction <= 1.0,
+            "train.eps_fraction",
+            t.eps_fraction,
+            "must be in (0, 1]",
+        )?;
+        check(
+            t.grad_clip_norm > 0.0,
+            "train.grad_clip_norm",
+            t.grad_clip_norm,
+            "must be > 0",
+        )?;
+        check(t.eval_interval > 0, "train.eval_interval", t.eval_interval, "must be ≥ 1")?;
+        check(t.eval_episodes > 0, "train.eval_episodes", t.eval_episodes, "must be ≥ 1")?;
+        let p = &self.ipiv;
+        check(
+            p.alpha > 0.0 && p.alpha < 1.0,
+            "ipiv.alpha",
+            p.alpha,
+            "must be in (0, 1)",
+        )?;
+        check((0.0..=1.0).contains(&p.beta), "ipiv.beta", p.beta, "must be in [0, 1]")?;
+        check(p.lambda >= 0.0, "ipiv.lambda", p.lambda, "must be ≥ 0")?;
+        check(p.soften > 0.0, "ipiv.soften", p.soften, "must be > 0")?;
+        check(p.u0 > p.l0, "ipiv.u0", p.u0, "must be greater than ipiv.l0")?;
+        let s = &self.sa_dqn;
+        check(s.kappa >= 0.0, "sa_dqn.kappa", s.kappa, "must be ≥ 0")?;
+        check(s.epsilon >= 0.0, "sa_dqn.epsilon", s.epsilon, "must be ≥ 0")?;
+        check(s.margin_c >= 0.0, "sa_dqn.margin_c", s.margin_c, "must be ≥ 0")?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_validate_and_round_trip_through_toml() {
+        for algo in [Algo::Vanilla, Algo::Ipiv, Algo::SaDqn] {
+            let cfg = Config::for_algo(algo);
+            cfg.validate().unwrap();
+            assert_eq!(Config::from_toml(&cfg.to_toml()).unwrap(), cfg);
+        }
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let e = Config::from_toml("[train]\nlearning_rate = 0.1\n").unwrap_err();
+        assert!(e.to_string().contains("learning_rate"), "{e}");
+    }
+
+    #[test]
+    fn alpha_outside_the_open_unit_interval_is_named() {
+        for bad in ["0.0", "1.0", "-0.5", "1.5"] {
+            let e = Config::from_toml(&format!("[ipiv]\nalpha = {bad}\n")).unwrap_err();
+            assert!(e.to_string().contains("ipiv.alpha"), "{e}");
+        }
+    }
+
+    #[test]
+    fn a_partial_file_keeps_the_other_defaults() {
+        let cfg = Config::from_toml("algo = \"ipiv\"\nseed = 7\n").unwrap();
+        assert_eq!(cfg.algo, Algo::Ipiv);
+        assert_eq!(cfg.seed, 7);
+        assert_eq!(cfg.train, TrainConfig::default());
+    }
+}

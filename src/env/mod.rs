@@ -1,0 +1,5 @@
+//! The CartPole-v1 environment: Gymnasium-exact physics and the episode bookkeeping around it.
+
+mod cartpole;
+
+pub use cartpole::{CartPole, Physics, Step, OBS_DIM, N_ACTIONS};

@@ -1,0 +1,55 @@
+//! The library's typed errors: each names the file, field or value that is wrong.
+
+use std::path::PathBuf;
+
+/// Everything the offline core can fail with.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A parameter or config field has a value outside its domain.
+    #[error("invalid {field}: {message}")]
+    Invalid { field: String, message: String },
+    /// A config file could not be read or parsed.
+    #[error("config {}: {message}", path.display())]
+    Config { path: PathBuf, message: String },
+    /// A checkpoint directory is missing a file, or its contents do not fit the model.
+    #[error("checkpoint {}: {message}", path.display())]
+    Checkpoint { path: PathBuf, message: String },
+    /// Reading or writing a file failed.
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    /// A tensor operation failed (a bug, or a shape that validation should have caught).
+    #[error("tensor operation failed: {0}")]
+    Candle(#[from] candle_core::Error),
+}
+
+impl Error {
+    /// An [`Error::Invalid`] for `field`.
+    pub fn invalid(field: impl Into<String>, message: impl Into<String>) -> Self {
+        Self::Invalid {
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+
+    /// An [`Error::Checkpoint`] for the file or directory `path`.
+    pub fn checkpoint(path: impl Into<PathBuf>, message: impl Into<String>) -> Self {
+        Self::Checkpoint {
+            path: path.into(),
+            message: message.into(),
+        }
+    }
+
+    /// An [`Error::Io`] that names `path`.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Self::Io {
+            path: path.into(),
+            source,
+        }
+    }
+}
+
+/// The library's result type.
+pub type Result<T, E = Error> = std::result::Result<T, E>;

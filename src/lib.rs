@@ -1,0 +1,24 @@
+//! ipiv: IPIV-DQN — a Double DQN with prediction intervals — for noisy-sensor control.
+//!
+//! Crate map (dependencies point inward):
+//! - [`env`]: Gymnasium-exact CartPole-v1; [`noise`]: seeded observation noise;
+//!   [`seeding`]: independent random streams from one master seed.
+//! - [`agent`]: the candle networks, losses, replay buffer, learner, acting and checkpoints.
+//! - [`config`]: the one validated config tree saved with every model.
+//! - [`train`], [`eval`]: the training loop and evaluation rollouts; [`bench`]: speed figures.
+//! - [`shipped`]: the trained agents embedded in the binary.
+//! - [`cli`]: the `ipiv` command line (the only module that uses clap and indicatif).
+
+pub mod agent;
+pub mod bench;
+pub mod cli;
+pub mod config;
+pub mod env;
+pub mod error;
+pub mod eval;
+pub mod noise;
+pub mod seeding;
+pub mod shipped;
+pub mod train;
+
+pub use error::{Error, Result};

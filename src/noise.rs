@@ -1,0 +1,164 @@
+//! Seeded observation-noise models: the thesis's uniform noise (Eq. 5.1) and Gaussian noise,
+//! with a noise-free warm-up at the start of every episode.
+
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// The thesis's warm-up: the first 50 observations of an episode are noise-free.
+pub const DEFAULT_WARMUP: u32 = 50;
+
+/// Which distribution perturbs each state dimension.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum NoiseKind {
+    /// s' ~ U(s − σ, s + σ), independently per dimension and step (thesis Eq. 5.1).
+    #[default]
+    Uniform,
+    /// s' ~ N(s, σ²), independently per dimension and step.
+    Gaussian,
+}
+
+impl std::str::FromStr for NoiseKind {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "uniform" => Ok(Self::Uniform),
+            "gaussian" => Ok(Self::Gaussian),
+            other => Err(Error::invalid(
+                "noise",
+                format!("unknown noise model {other:?} (expected uniform or gaussian)"),
+            )),
+        }
+    }
+}
+
+/// A validated noise model: kind, scale σ (raw state units) and warm-up length.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NoiseModel {
+    pub kind: NoiseKind,
+    pub sigma: f64,
+    /// Observations with step index `t < warmup` are noise-free; `t = warmup` is the first noisy
+    /// one. The step index of an observation is the number of environment steps taken in the
+    /// episode before it (the reset observation has t = 0), so with the default of 50 the agent's
+    /// first 50 decisions see the true state.
+    pub warmup: u32,
+}
+
+impl NoiseModel {
+    /// Checks σ (finite, ≥ 0) and builds the model.
+    pub fn new(kind: NoiseKind, sigma: f64, warmup: u32) -> Result<Self> {
+        if !sigma.is_finite() || sigma < 0.0 {
+            return Err(Error::invalid(
+                "sigma",
+                format!("{sigma} (the noise scale must be a finite number ≥ 0)"),
+            ));
+        }
+        Ok(Self {
+            kind,
+            sigma,
+            warmup,
+        })
+    }
+
+    /// The identity model (σ = 0).
+    pub fn none() -> Self {
+        Self {
+            kind: NoiseKind::Uniform,
+            sigma: 0.0,
+            warmup: DEFAULT_WARMUP,
+        }
+    }
+
+    /// Whether the observation with step index `t` is perturbed.
+    pub fn is_noisy_step(&self, t: u32) -> bool {
+        self.sigma > 0.0 && t >= self.warmup
+    }
+
+    /// Perturbs the true `state` observed at step index `t`, drawing from `rng` only when the
+    /// step is noisy (so σ = 0 and the warm-up consume no randomness and change nothing).
+    pub fn apply(&self, t: u32, state: [f64; 4], rng: &mut ChaCha8Rng) -> [f64; 4] {
+        if !self.is_noisy_step(t) {
+            return state;
+        }
+        match self.kind {
+            NoiseKind::Uniform => state.map(|s| s + rng.random_range(-self.sigma..=self.sigma)),
+            NoiseKind::Gaussian => {
+                // σ > 0 and finite was checked at construction.
+                let normal = Normal::new(0.0, self.sigma).unwrap_or_else(|_| unreachable!());
+                state.map(|s| s + normal.sample(rng))
+            }
+        }
+    }
+
+    /// Perturbs `state` and casts it to the f32 observation the agent sees.
+    pub fn observe(&self, t: u32, state: [f64; 4], rng: &mut ChaCha8Rng) -> [f32; 4] {
+        self.apply(t, state, rng).map(|v| v as f32)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn sigma_zero_is_the_identity_and_draws_nothing() {
+        let m = NoiseModel::none();
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let before = rng.clone();
+        let s = [0.1, -0.2, 0.03, 1.5];
+        for t in 0..200 {
+            assert_eq!(m.apply(t, s, &mut rng), s);
+        }
+        assert_eq!(rng, before);
+    }
+
+    #[test]
+    fn warmup_steps_are_clean_and_the_first_noisy_index_is_warmup() {
+        let m = NoiseModel::new(NoiseKind::Uniform, 0.3, 50).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let s = [0.0; 4];
+        for t in 0..50 {
+            assert_eq!(m.apply(t, s, &mut rng), s, "t = {t}");
+        }
+        assert_ne!(m.apply(50, s, &mut rng), s);
+    }
+
+    #[test]
+    fn uniform_noise_stays_in_the_box_and_covers_it() {
+        let m = NoiseModel::new(NoiseKind::Uniform, 0.5, 0).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let (mut lo, mut hi) = (f64::MAX, f64::MIN);
+        for _ in 0..5000 {
+            for d in m.apply(0, [1.0; 4], &mut rng) {
+                assert!((0.5..=1.5).contains(&d));
+                lo = lo.min(d);
+                hi = hi.max(d);
+            }
+        }
+        assert!(lo < 0.51 && hi > 1.49, "{lo} {hi}");
+    }
+
+    #[test]
+    fn gaussian_noise_has_the_requested_spread() {
+        let m = NoiseModel::new(NoiseKind::Gaussian, 0.2, 0).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let xs: Vec<f64> = (0..20000).map(|_| m.apply(0, [0.0; 4], &mut rng)[0]).collect();
+        let mean = xs.iter().sum::<f64>() / xs.len() as f64;
+        let sd = (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / xs.len() as f64).sqrt();
+        assert!(mean.abs() < 0.01 && (sd - 0.2).abs() < 0.01, "{mean} {sd}");
+    }
+
+    #[test]
+    fn negative_or_nan_sigma_is_rejected_by_name() {
+        for bad in [-0.1, f64::NAN, f64::INFINITY] {
+            let e = NoiseModel::new(NoiseKind::Uniform, bad, 50).unwrap_err();
+            assert!(e.to_string().contains("sigma"), "{e}");
+        }
+    }
+}
