@@ -56,7 +56,11 @@ pub struct BenchReport {
 
 /// Runs every measurement.
 pub fn run(size: BenchSize) -> Result<BenchReport> {
-    let env_steps_per_s = median((0..size.repeats).map(|_| env_rate(size.env_steps)).collect());
+    let env_steps_per_s = median(
+        (0..size.repeats)
+            .map(|_| env_rate(size.env_steps))
+            .collect(),
+    );
     let mut updates_per_s = Vec::new();
     let mut act_latency_us = Vec::new();
     for algo in [Algo::Vanilla, Algo::Ipiv, Algo::SaDqn] {
@@ -129,7 +133,7 @@ fn update_rate(cfg: &Config, updates: u64) -> Result<f64> {
     let start = Instant::now();
     for _ in 0..updates {
         buf.sample_into(cfg.train.batch_size, &mut rng, &mut batch);
-        learner.update(&batch, 1_000_000)?;
+        learner.update(&batch, 1_000_000, false)?;
     }
     Ok(updates as f64 / start.elapsed().as_secs_f64())
 }

@@ -183,30 +183,32 @@ impl Default for Config {
 impl Default for NetConfig {
     fn default() -> Self {
         Self {
-            hidden: vec![128, 128],
+            hidden: vec![256, 256],
         }
     }
 }
 
 impl Default for TrainConfig {
     fn default() -> Self {
+        // rl-baselines3-zoo's CartPole-v1 DQN settings (hyperparams/dqn.yml), which train to 500
+        // in 50 k steps, with the evaluation cadence and early stop of this project.
         Self {
-            total_steps: 60_000,
+            total_steps: 50_000,
             learning_starts: 1_000,
-            buffer_size: 50_000,
+            buffer_size: 100_000,
             batch_size: 64,
-            lr: 1e-3,
+            lr: 2.3e-3,
             gamma: 0.99,
-            train_freq: 4,
-            gradient_steps: 2,
-            target_update_interval: 500,
+            train_freq: 256,
+            gradient_steps: 128,
+            target_update_interval: 10,
             eps_start: 1.0,
-            eps_end: 0.02,
-            eps_fraction: 0.2,
+            eps_end: 0.04,
+            eps_fraction: 0.16,
             grad_clip_norm: 10.0,
             td_loss: TdLoss::Huber,
-            eval_interval: 2_500,
-            eval_episodes: 10,
+            eval_interval: 1_000,
+            eval_episodes: 20,
             stop_return: 500.0,
             keep_best: true,
         }
@@ -290,27 +292,55 @@ impl Config {
     /// Checks every field's domain; the error names the first offending field.
     pub fn validate(&self) -> Result<()> {
         let t = &self.train;
-        check(!self.net.hidden.is_empty(), "net.hidden", "[]", "need at least one hidden layer")?;
+        check(
+            !self.net.hidden.is_empty(),
+            "net.hidden",
+            "[]",
+            "need at least one hidden layer",
+        )?;
         for (i, &w) in self.net.hidden.iter().enumerate() {
             check(w > 0, &format!("net.hidden[{i}]"), w, "widths must be ≥ 1")?;
         }
-        check(t.batch_size > 0, "train.batch_size", t.batch_size, "must be ≥ 1")?;
+        check(
+            t.batch_size > 0,
+            "train.batch_size",
+            t.batch_size,
+            "must be ≥ 1",
+        )?;
         check(
             t.buffer_size >= t.batch_size,
             "train.buffer_size",
             t.buffer_size,
             "must be ≥ train.batch_size",
         )?;
-        check(t.lr > 0.0 && t.lr.is_finite(), "train.lr", t.lr, "must be > 0")?;
-        check((0.0..1.0).contains(&t.gamma), "train.gamma", t.gamma, "must be in [0, 1)")?;
-        check(t.train_freq > 0, "train.train_freq", t.train_freq, "must be ≥ 1")?;
+        check(
+            t.lr > 0.0 && t.lr.is_finite(),
+            "train.lr",
+            t.lr,
+            "must be > 0",
+        )?;
+        check(
+            (0.0..1.0).contains(&t.gamma),
+            "train.gamma",
+            t.gamma,
+            "must be in [0, 1)",
+        )?;
+        check(
+            t.train_freq > 0,
+            "train.train_freq",
+            t.train_freq,
+            "must be ≥ 1",
+        )?;
         check(
             t.target_update_interval > 0,
             "train.target_update_interval",
             t.target_update_interval,
             "must be ≥ 1",
         )?;
-        for (name, v) in [("train.eps_start", t.eps_start), ("train.eps_end", t.eps_end)] {
+        for (name, v) in [
+            ("train.eps_start", t.eps_start),
+            ("train.eps_end", t.eps_end),
+        ] {
             check((0.0..=1.0).contains(&v), name, v, "must be in [0, 1]")?;
         }
         check(
@@ -325,8 +355,18 @@ impl Config {
             t.grad_clip_norm,
             "must be > 0",
         )?;
-        check(t.eval_interval > 0, "train.eval_interval", t.eval_interval, "must be ≥ 1")?;
-        check(t.eval_episodes > 0, "train.eval_episodes", t.eval_episodes, "must be ≥ 1")?;
+        check(
+            t.eval_interval > 0,
+            "train.eval_interval",
+            t.eval_interval,
+            "must be ≥ 1",
+        )?;
+        check(
+            t.eval_episodes > 0,
+            "train.eval_episodes",
+            t.eval_episodes,
+            "must be ≥ 1",
+        )?;
         let p = &self.ipiv;
         check(
             p.alpha > 0.0 && p.alpha < 1.0,
@@ -334,14 +374,24 @@ impl Config {
             p.alpha,
             "must be in (0, 1)",
         )?;
-        check((0.0..=1.0).contains(&p.beta), "ipiv.beta", p.beta, "must be in [0, 1]")?;
+        check(
+            (0.0..=1.0).contains(&p.beta),
+            "ipiv.beta",
+            p.beta,
+            "must be in [0, 1]",
+        )?;
         check(p.lambda >= 0.0, "ipiv.lambda", p.lambda, "must be ≥ 0")?;
         check(p.soften > 0.0, "ipiv.soften", p.soften, "must be > 0")?;
         check(p.u0 > p.l0, "ipiv.u0", p.u0, "must be greater than ipiv.l0")?;
         let s = &self.sa_dqn;
         check(s.kappa >= 0.0, "sa_dqn.kappa", s.kappa, "must be ≥ 0")?;
         check(s.epsilon >= 0.0, "sa_dqn.epsilon", s.epsilon, "must be ≥ 0")?;
-        check(s.margin_c >= 0.0, "sa_dqn.margin_c", s.margin_c, "must be ≥ 0")?;
+        check(
+            s.margin_c >= 0.0,
+            "sa_dqn.margin_c",
+            s.margin_c,
+            "must be ≥ 0",
+        )?;
         Ok(())
     }
 }

@@ -43,7 +43,11 @@ pub fn run_episode(policy: &Policy, noise: &NoiseModel, seed: u64) -> Result<Epi
 }
 
 /// The returns of `policy` over `seeds`, one episode each.
-pub fn returns(policy: &Policy, noise: &NoiseModel, seeds: impl IntoIterator<Item = u64>) -> Result<Vec<f64>> {
+pub fn returns(
+    policy: &Policy,
+    noise: &NoiseModel,
+    seeds: impl IntoIterator<Item = u64>,
+) -> Result<Vec<f64>> {
     seeds
         .into_iter()
         .map(|s| run_episode(policy, noise, s).map(|o| o.ret))

@@ -148,7 +148,9 @@ mod tests {
     fn gaussian_noise_has_the_requested_spread() {
         let m = NoiseModel::new(NoiseKind::Gaussian, 0.2, 0).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(4);
-        let xs: Vec<f64> = (0..20000).map(|_| m.apply(0, [0.0; 4], &mut rng)[0]).collect();
+        let xs: Vec<f64> = (0..20000)
+            .map(|_| m.apply(0, [0.0; 4], &mut rng)[0])
+            .collect();
         let mean = xs.iter().sum::<f64>() / xs.len() as f64;
         let sd = (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / xs.len() as f64).sqrt();
         assert!(mean.abs() < 0.01 && (sd - 0.2).abs() < 0.01, "{mean} {sd}");

@@ -6,5 +6,8 @@ use crate::error::{Error, Result};
 
 /// The shipped agent for `algo`.
 pub fn load(algo: Algo) -> Result<Checkpoint> {
-    Err(Error::invalid("model", format!("no shipped {algo} agent yet")))
+    Err(Error::invalid(
+        "model",
+        format!("no shipped {algo} agent yet"),
+    ))
 }

@@ -43,11 +43,18 @@ pub struct Progress {
 }
 
 /// Trains `cfg` and writes the checkpoint to `out_dir`; stops early (saving) when `stop` is set.
-pub fn train(cfg: &Config, out_dir: &Path, stop: &AtomicBool, on_progress: &mut dyn FnMut(&Progress)) -> Result<Summary> {
+pub fn train(
+    cfg: &Config,
+    out_dir: &Path,
+    stop: &AtomicBool,
+    on_progress: &mut dyn FnMut(&Progress),
+) -> Result<Summary> {
     cfg.validate()?;
     std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
     let metrics_path = out_dir.join(METRICS_FILE);
-    let mut metrics = std::io::BufWriter::new(std::fs::File::create(&metrics_path).map_err(|e| Error::io(&metrics_path, e))?);
+    let mut metrics = std::io::BufWriter::new(
+        std::fs::File::create(&metrics_path).map_err(|e| Error::io(&metrics_path, e))?,
+    );
     let mut log = |v: serde_json::Value| -> Result<()> {
         writeln!(metrics, "{v}").map_err(|e| Error::io(&metrics_path, e))
     };
@@ -96,7 +103,9 @@ pub fn train(cfg: &Config, out_dir: &Path, stop: &AtomicBool, on_progress: &mut 
         if s.terminated || s.truncated {
             episodes += 1;
             last_return = ep_return;
-            log(json!({"kind": "episode", "step": step, "episode": episodes, "return": ep_return, "eps": eps}))?;
+            log(
+                json!({"kind": "episode", "step": step, "episode": episodes, "return": ep_return, "eps": eps}),
+            )?;
             ep_return = 0.0;
             obs = env.reset(&mut reset_rng);
         }
@@ -104,11 +113,14 @@ pub fn train(cfg: &Config, out_dir: &Path, stop: &AtomicBool, on_progress: &mut 
         if step >= t.learning_starts && step % t.train_freq == 0 {
             for _ in 0..t.gradient_steps {
                 buffer.sample_into(t.batch_size, &mut sample_rng, &mut batch);
-                let st = learner.update(&batch, step)?;
                 updates += 1;
-                if updates % 1000 == 0 {
-                    log(json!({"kind": "update", "step": step, "loss": st.loss, "q_mean": st.q_mean,
-                        "picp": st.picp, "mpiw": st.mpiw, "sa_margin": st.sa_margin}))?;
+                let log_now = updates % 1000 == 0;
+                let st = learner.update(&batch, step, log_now)?;
+                if log_now {
+                    log(
+                        json!({"kind": "update", "step": step, "loss": st.loss, "q_mean": st.q_mean,
+                        "picp": st.picp, "mpiw": st.mpiw, "sa_margin": st.sa_margin}),
+                    )?;
                 }
             }
         }
@@ -120,8 +132,10 @@ pub fn train(cfg: &Config, out_dir: &Path, stop: &AtomicBool, on_progress: &mut 
             let k = step / t.eval_interval;
             let seeds = eval_seeds(k)..eval_seeds(k) + u64::from(t.eval_episodes);
             let stats = ReturnStats::of(&eval::returns(&policy, &noiseless, seeds)?);
-            log(json!({"kind": "eval", "step": step, "mean_return": stats.mean, "std_return": stats.std,
-                "min_return": stats.min, "wall_s": started.elapsed().as_secs_f64()}))?;
+            log(
+                json!({"kind": "eval", "step": step, "mean_return": stats.mean, "std_return": stats.std,
+                "min_return": stats.min, "wall_s": started.elapsed().as_secs_f64()}),
+            )?;
             if best.as_ref().is_none_or(|b| stats.mean > b.0) {
                 best = Some((stats.mean, step, stats, snapshot(learner.online_vars())?));
             }
@@ -148,7 +162,10 @@ pub fn train(cfg: &Config, out_dir: &Path, stop: &AtomicBool, on_progress: &mut 
         _ => {
             let policy = Policy::new(learner.online().clone());
             let seeds = eval_seeds(0)..eval_seeds(0) + u64::from(t.eval_episodes);
-            (step, ReturnStats::of(&eval::returns(&policy, &noiseless, seeds)?))
+            (
+                step,
+                ReturnStats::of(&eval::returns(&policy, &noiseless, seeds)?),
+            )
         }
     };
     let wall = started.elapsed().as_secs_f64();
@@ -180,7 +197,9 @@ pub fn epsilon(cfg: &Config, step: u64) -> f64 {
 
 fn snapshot(vars: &candle_nn::VarMap) -> Result<Vec<(String, Tensor)>> {
     let data = vars.data().lock().unwrap_or_else(|p| p.into_inner());
-    data.iter().map(|(n, v)| Ok((n.clone(), v.as_tensor().copy()?))).collect()
+    data.iter()
+        .map(|(n, v)| Ok((n.clone(), v.as_tensor().copy()?)))
+        .collect()
 }
 
 fn restore(vars: &candle_nn::VarMap, tensors: &[(String, Tensor)]) -> Result<()> {

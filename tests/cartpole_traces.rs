@@ -16,12 +16,16 @@ fn traces() -> Value {
 
 fn bits64(v: &Value) -> [u64; 4] {
     let b = v["bits"].as_array().expect("bits");
-    std::array::from_fn(|i| u64::from_str_radix(b[i].as_str().unwrap().trim_start_matches("0x"), 16).unwrap())
+    std::array::from_fn(|i| {
+        u64::from_str_radix(b[i].as_str().unwrap().trim_start_matches("0x"), 16).unwrap()
+    })
 }
 
 fn bits32(v: &Value) -> [u32; 4] {
     let b = v["bits"].as_array().expect("bits");
-    std::array::from_fn(|i| u32::from_str_radix(b[i].as_str().unwrap().trim_start_matches("0x"), 16).unwrap())
+    std::array::from_fn(|i| {
+        u32::from_str_radix(b[i].as_str().unwrap().trim_start_matches("0x"), 16).unwrap()
+    })
 }
 
 #[test]
@@ -35,24 +39,52 @@ fn every_episode_trace_matches_bit_for_bit() {
         let init = bits64(&ep["initial_state_f64"]).map(f64::from_bits);
         let mut env = CartPole::new();
         let obs0 = env.reset_to(init);
-        assert_eq!(obs0.map(f32::to_bits), bits32(&ep["initial_obs_f32"]), "{label}: initial obs");
+        assert_eq!(
+            obs0.map(f32::to_bits),
+            bits32(&ep["initial_obs_f32"]),
+            "{label}: initial obs"
+        );
         let steps = ep["steps"].as_array().unwrap();
         let mut ret = 0.0;
         for (i, s) in steps.iter().enumerate() {
             let out = env.step(s["action"].as_u64().unwrap() as usize);
             let ctx = format!("{label}, t = {}", s["t"]);
-            assert_eq!(env.state().map(f64::to_bits), bits64(&s["next_state_f64"]), "{ctx}: state");
-            assert_eq!(out.obs.map(f32::to_bits), bits32(&s["obs_f32"]), "{ctx}: obs");
-            assert_eq!(f64::from(out.reward), s["reward"].as_f64().unwrap(), "{ctx}: reward");
-            assert_eq!(out.terminated, s["terminated"].as_bool().unwrap(), "{ctx}: terminated");
-            assert_eq!(out.truncated, s["truncated"].as_bool().unwrap(), "{ctx}: truncated");
+            assert_eq!(
+                env.state().map(f64::to_bits),
+                bits64(&s["next_state_f64"]),
+                "{ctx}: state"
+            );
+            assert_eq!(
+                out.obs.map(f32::to_bits),
+                bits32(&s["obs_f32"]),
+                "{ctx}: obs"
+            );
+            assert_eq!(
+                f64::from(out.reward),
+                s["reward"].as_f64().unwrap(),
+                "{ctx}: reward"
+            );
+            assert_eq!(
+                out.terminated,
+                s["terminated"].as_bool().unwrap(),
+                "{ctx}: terminated"
+            );
+            assert_eq!(
+                out.truncated,
+                s["truncated"].as_bool().unwrap(),
+                "{ctx}: truncated"
+            );
             let last = i + 1 == steps.len();
             assert_eq!(out.terminated || out.truncated, last, "{ctx}: episode end");
             ret += f64::from(out.reward);
             checked += 1;
         }
         assert_eq!(ret, ep["return"].as_f64().unwrap(), "{label}: return");
-        assert_eq!(steps.len() as u64, ep["length"].as_u64().unwrap(), "{label}: length");
+        assert_eq!(
+            steps.len() as u64,
+            ep["length"].as_u64().unwrap(),
+            "{label}: length"
+        );
     }
     assert_eq!(checked, 2796, "the fixture holds 2796 episode steps");
 }
@@ -68,14 +100,29 @@ fn raw_dynamics_match_bit_for_bit_past_termination() {
         assert_eq!(steps.len(), 300, "{label}");
         for s in steps {
             let step = s["t"].as_u64().unwrap();
-            state = Physics::step(state, Physics::force(s["action"].as_u64().unwrap() as usize));
-            assert_eq!(state.map(f64::to_bits), bits64(&s["next_state_f64"]), "{label}, t = {step}");
-            assert_eq!(Physics::is_terminal(state), s["terminated"].as_bool().unwrap(), "{label}, t = {step}");
+            state = Physics::step(
+                state,
+                Physics::force(s["action"].as_u64().unwrap() as usize),
+            );
+            assert_eq!(
+                state.map(f64::to_bits),
+                bits64(&s["next_state_f64"]),
+                "{label}, t = {step}"
+            );
+            assert_eq!(
+                Physics::is_terminal(state),
+                s["terminated"].as_bool().unwrap(),
+                "{label}, t = {step}"
+            );
             if first_terminal.is_none() && Physics::is_terminal(state) {
                 first_terminal = Some(step);
             }
         }
-        assert_eq!(first_terminal, run["first_terminated_t"].as_u64(), "{label}");
+        assert_eq!(
+            first_terminal,
+            run["first_terminated_t"].as_u64(),
+            "{label}"
+        );
     }
 }
 

@@ -132,15 +132,23 @@ impl Checkpoint {
         }
         let config_path = dir.join(CONFIG_FILE);
         if !config_path.is_file() {
-            return Err(Error::checkpoint(&config_path, "missing (every checkpoint has one)"));
+            return Err(Error::checkpoint(
+                &config_path,
+                "missing (every checkpoint has one)",
+            ));
         }
         let config = Config::load(&config_path)?;
         let model_path = dir.join(MODEL_FILE);
-        let bytes = std::fs::read(&model_path).map_err(|e| Error::checkpoint(&model_path, e.to_string()))?;
+        let bytes = std::fs::read(&model_path)
+            .map_err(|e| Error::checkpoint(&model_path, e.to_string()))?;
         let summary_path = dir.join(SUMMARY_FILE);
         let summary = if summary_path.is_file() {
-            let text = std::fs::read_to_string(&summary_path).map_err(|e| Error::io(&summary_path, e))?;
-            Some(serde_json::from_str(&text).map_err(|e| Error::checkpoint(&summary_path, e.to_string()))?)
+            let text =
+                std::fs::read_to_string(&summary_path).map_err(|e| Error::io(&summary_path, e))?;
+            Some(
+                serde_json::from_str(&text)
+                    .map_err(|e| Error::checkpoint(&summary_path, e.to_string()))?,
+            )
         } else {
             None
         };
@@ -148,9 +156,15 @@ impl Checkpoint {
     }
 
     /// Builds a checkpoint from in-memory parts (the binary's embedded agents).
-    pub fn from_bytes(name: &str, config_toml: &str, model: &[u8], summary_json: &str) -> Result<Self> {
+    pub fn from_bytes(
+        name: &str,
+        config_toml: &str,
+        model: &[u8],
+        summary_json: &str,
+    ) -> Result<Self> {
         let label = PathBuf::from(format!("<embedded:{name}>"));
-        let config = Config::from_toml(config_toml).map_err(|e| Error::checkpoint(label.join(CONFIG_FILE), e.to_string()))?;
+        let config = Config::from_toml(config_toml)
+            .map_err(|e| Error::checkpoint(label.join(CONFIG_FILE), e.to_string()))?;
         let summary = serde_json::from_str(summary_json).ok();
         Self::from_parts(config, model, summary, &label.join(MODEL_FILE), &label)
     }
@@ -163,7 +177,10 @@ impl Checkpoint {
         source: &Path,
     ) -> Result<Self> {
         let tensors = candle_core::safetensors::load_buffer(model, &Device::Cpu).map_err(|e| {
-            Error::checkpoint(model_path, format!("not a readable safetensors file ({e}); is it truncated?"))
+            Error::checkpoint(
+                model_path,
+                format!("not a readable safetensors file ({e}); is it truncated?"),
+            )
         })?;
         let vars = VarMap::new();
         // The architecture comes from the config; the initial values are overwritten below.
@@ -183,10 +200,12 @@ impl Checkpoint {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
         let model_path = dir.join(MODEL_FILE);
         let tmp = dir.join(format!("{MODEL_FILE}.tmp"));
-        vars.save(&tmp).map_err(|e| Error::checkpoint(&tmp, e.to_string()))?;
+        vars.save(&tmp)
+            .map_err(|e| Error::checkpoint(&tmp, e.to_string()))?;
         std::fs::rename(&tmp, &model_path).map_err(|e| Error::io(&model_path, e))?;
         write_atomic(&dir.join(CONFIG_FILE), &config.to_toml())?;
-        let json = serde_json::to_string_pretty(summary).map_err(|e| Error::checkpoint(dir, e.to_string()))?;
+        let json = serde_json::to_string_pretty(summary)
+            .map_err(|e| Error::checkpoint(dir, e.to_string()))?;
         write_atomic(&dir.join(SUMMARY_FILE), &(json + "\n"))
     }
 }
@@ -199,7 +218,12 @@ pub fn write_atomic(path: &Path, text: &str) -> Result<()> {
 }
 
 /// Copies `tensors` into `vars`, requiring the same names and shapes.
-fn set_vars(vars: &VarMap, tensors: &HashMap<String, Tensor>, path: &Path, config: &Config) -> Result<()> {
+fn set_vars(
+    vars: &VarMap,
+    tensors: &HashMap<String, Tensor>,
+    path: &Path,
+    config: &Config,
+) -> Result<()> {
     let data = vars.data().lock().unwrap_or_else(|p| p.into_inner());
     let hint = format!(
         "the weights do not fit config.toml (algo = {}, net.hidden = {:?})",
@@ -215,13 +239,20 @@ fn set_vars(vars: &VarMap, tensors: &HashMap<String, Tensor>, path: &Path, confi
         if t.dims() != var.dims() {
             return Err(Error::checkpoint(
                 path,
-                format!("tensor {name:?} has shape {:?}, expected {:?}: {hint}", t.dims(), var.dims()),
+                format!(
+                    "tensor {name:?} has shape {:?}, expected {:?}: {hint}",
+                    t.dims(),
+                    var.dims()
+                ),
             ));
         }
         var.set(&t.to_dtype(var.dtype())?)?;
     }
     if let Some(extra) = tensors.keys().find(|k| !data.contains_key(*k)) {
-        return Err(Error::checkpoint(path, format!("unexpected tensor {extra:?}: {hint}")));
+        return Err(Error::checkpoint(
+            path,
+            format!("unexpected tensor {extra:?}: {hint}"),
+        ));
     }
     Ok(())
 }

@@ -82,8 +82,14 @@ impl Learner {
         copy_vars(&self.online_vars, &self.target_vars)
     }
 
-    /// One gradient step on `batch`; `env_step` drives SA-DQN's ε ramp.
-    pub fn update(&mut self, batch: &Batch, env_step: u64) -> Result<UpdateStats> {
+    /// One gradient step on `batch`; `env_step` drives SA-DQN's ε ramp. The statistics cost a
+    /// few extra tensor reads, so they are only filled in when `want_stats` is set.
+    pub fn update(
+        &mut self,
+        batch: &Batch,
+        env_step: u64,
+        want_stats: bool,
+    ) -> Result<UpdateStats> {
         let b = batch.len();
         let obs = obs_tensor(&batch.obs)?;
         let next_obs = obs_tensor(&batch.next_obs)?;
@@ -104,10 +110,18 @@ impl Learner {
                 // Targets of the actions not taken equal the detached prediction (authors' code).
                 let y_full = ((heads.q.detach() * (1.0 - &mask)?)?
                     + y.unsqueeze(1)?.broadcast_mul(&mask)?)?;
-                let (loss, st) =
-                    ipiv_loss(&iv.upper, &iv.lower, &heads.q, &y_full, &mask, &self.cfg.ipiv)?;
-                stats.picp = mean(&st.picp_soft);
-                stats.mpiw = mean(&st.mpiw_capt);
+                let (loss, st) = ipiv_loss(
+                    &iv.upper,
+                    &iv.lower,
+                    &heads.q,
+                    &y_full,
+                    &mask,
+                    &self.cfg.ipiv,
+                )?;
+                if want_stats {
+                    stats.picp = mean(&st.picp_soft()?);
+                    stats.mpiw = mean(&st.mpiw_capt()?);
+                }
                 loss
             }
             _ => {
@@ -118,23 +132,38 @@ impl Learner {
                 };
                 if self.cfg.algo == Algo::SaDqn {
                     let (reg, margin) = self.sa_regulariser(&obs, &heads.q, env_step)?;
-                    stats.sa_margin = margin;
+                    if want_stats {
+                        stats.sa_margin = margin.to_scalar()?;
+                    }
                     (td + reg)?
                 } else {
                     td
                 }
             }
         };
-        stats.q_mean = gather_actions(&heads.q, &actions)?.mean_all()?.to_scalar()?;
-        stats.loss = loss.to_scalar()?;
+        if want_stats {
+            stats.q_mean = gather_actions(&heads.q, &actions)?
+                .mean_all()?
+                .to_scalar()?;
+            stats.loss = loss.to_scalar()?;
+        }
         let mut grads = loss.backward()?;
-        clip_grad_norm(&self.online_vars.all_vars(), &mut grads, self.cfg.train.grad_clip_norm)?;
+        clip_grad_norm(
+            &self.online_vars.all_vars(),
+            &mut grads,
+            self.cfg.train.grad_clip_norm,
+        )?;
         self.opt.step(&grads)?;
         Ok(stats)
     }
 
     /// SA-DQN: κ·mean_b max(margin_b(ŝ_b), −c) with ŝ from PGD; returns (term, mean margin).
-    fn sa_regulariser(&mut self, obs: &Tensor, q_clean: &Tensor, step: u64) -> Result<(Tensor, f32)> {
+    fn sa_regulariser(
+        &mut self,
+        obs: &Tensor,
+        q_clean: &Tensor,
+        step: u64,
+    ) -> Result<(Tensor, Tensor)> {
         let sa = self.cfg.sa_dqn.clone();
         let ramp = if step < sa.eps_ramp_start {
             0.0
@@ -145,15 +174,15 @@ impl Learner {
         };
         let eps = sa.epsilon * ramp;
         if eps <= 0.0 || sa.kappa <= 0.0 {
-            return Ok((Tensor::zeros((), candle_core::DType::F32, &Device::Cpu)?, 0.0));
+            let zero = Tensor::zeros((), candle_core::DType::F32, &Device::Cpu)?;
+            return Ok((zero.clone(), zero));
         }
         let labels: Vec<u32> = q_clean.argmax(D::Minus1)?.to_vec1()?;
         let onehot = one_hot(&labels, labels.len())?;
         let adv = self.pgd(obs, &onehot, eps)?;
         let margin = margin(&self.online.q_values(&adv)?, &onehot)?;
         let hinged = margin.clamp(-sa.margin_c as f32, f32::MAX)?;
-        let mean_margin = margin.mean_all()?.to_scalar()?;
-        Ok(((hinged.mean_all()? * sa.kappa)?, mean_margin))
+        Ok(((hinged.mean_all()? * sa.kappa)?, margin.mean_all()?))
     }
 
     /// PGD maximising the margin in the ε-box around `obs` (random start, K sign steps of ε/K).
@@ -170,8 +199,12 @@ impl Learner {
             let xv = Var::from_tensor(&x)?;
             let m = margin(&self.online.q_values(xv.as_tensor())?, onehot)?.sum_all()?;
             let grads = m.backward()?;
-            let Some(g) = grads.get(xv.as_tensor()) else { break };
-            x = (x + (g.sign()? * (eps / k as f64))?)?.maximum(&lo)?.minimum(&hi)?;
+            let Some(g) = grads.get(xv.as_tensor()) else {
+                break;
+            };
+            x = (x + (g.sign()? * (eps / k as f64))?)?
+                .maximum(&lo)?
+                .minimum(&hi)?;
         }
         Ok(x.detach())
     }
@@ -194,7 +227,11 @@ fn one_hot(actions: &[u32], b: usize) -> Result<Tensor> {
 }
 
 /// Scales `grads` so that their global L2 norm is at most `max_norm`.
-fn clip_grad_norm(vars: &[Var], grads: &mut candle_core::backprop::GradStore, max_norm: f64) -> Result<()> {
+fn clip_grad_norm(
+    vars: &[Var],
+    grads: &mut candle_core::backprop::GradStore,
+    max_norm: f64,
+) -> Result<()> {
     let mut sq = 0f32;
     for v in vars {
         if let Some(g) = grads.get(v.as_tensor()) {
@@ -253,7 +290,7 @@ mod tests {
             let mut l = Learner::new(&cfg).unwrap();
             let x = obs_tensor(&[0.01, 0.0, -0.01, 0.0]).unwrap();
             let before = l.online().q_values(&x).unwrap().to_vec2::<f32>().unwrap();
-            let s = l.update(&batch(), 100_000).unwrap();
+            let s = l.update(&batch(), 100_000, true).unwrap();
             assert!(s.loss.is_finite(), "{algo}: {s:?}");
             if algo == Algo::SaDqn {
                 assert!(s.sa_margin < 0.0, "the clean label should still win: {s:?}");
@@ -269,7 +306,7 @@ mod tests {
         let mut l = Learner::new(&cfg).unwrap();
         let x = obs_tensor(&[0.01, 0.0, -0.01, 0.0]).unwrap();
         let t0 = l.target.q_values(&x).unwrap().to_vec2::<f32>().unwrap();
-        l.update(&batch(), 0).unwrap();
+        l.update(&batch(), 0, false).unwrap();
         assert_eq!(t0, l.target.q_values(&x).unwrap().to_vec2::<f32>().unwrap());
         l.sync_target().unwrap();
         assert_eq!(

@@ -18,13 +18,33 @@ use candle_core::{Tensor, D};
 use crate::config::IpivConfig;
 use crate::error::Result;
 
-/// Statistics of one IPIV loss evaluation, per action (for logging and tests).
-#[derive(Debug, Clone, PartialEq)]
+/// Per-action intermediate values of one IPIV loss evaluation, each `[A]` (read lazily: the
+/// training loop only reads them when it logs).
+#[derive(Debug, Clone)]
 pub struct IpivLossStats {
-    pub picp_soft: Vec<f32>,
-    pub picp_hard: Vec<f32>,
-    pub mpiw_capt: Vec<f32>,
-    pub pi_loss: Vec<f32>,
+    picp_soft: Tensor,
+    k_hard: Tensor,
+    mpiw_capt: Tensor,
+    pi_loss: Tensor,
+}
+
+impl IpivLossStats {
+    /// Soft coverage per action.
+    pub fn picp_soft(&self) -> Result<Vec<f32>> {
+        Ok(self.picp_soft.to_vec1()?)
+    }
+    /// Hard coverage per action.
+    pub fn picp_hard(&self) -> Result<Vec<f32>> {
+        Ok(self.k_hard.mean(0)?.to_vec1()?)
+    }
+    /// Mean captured width per action.
+    pub fn mpiw_capt(&self) -> Result<Vec<f32>> {
+        Ok(self.mpiw_capt.to_vec1()?)
+    }
+    /// PI loss per action.
+    pub fn pi_loss(&self) -> Result<Vec<f32>> {
+        Ok(self.pi_loss.to_vec1()?)
+    }
 }
 
 /// The IPIV loss of `upper`, `lower`, `q` (all `[B, A]`) against targets `y` `[B, A]` with the
@@ -52,10 +72,10 @@ pub fn ipiv_loss(
     let mse_term = ((y - q)?.sqr()? * mask)?.sum_all()? * (1.0 - p.beta);
     let loss = ((pi_term + mse_term?)? / ((a * b) as f64))?;
     let stats = IpivLossStats {
-        picp_soft: picp.to_vec1()?,
-        picp_hard: k_hard.mean(0)?.to_vec1()?,
-        mpiw_capt: mpiw.to_vec1()?,
-        pi_loss: pi.to_vec1()?,
+        picp_soft: picp,
+        k_hard,
+        mpiw_capt: mpiw,
+        pi_loss: pi,
     };
     Ok((loss, stats))
 }
@@ -79,7 +99,9 @@ pub fn huber(pred: &Tensor, target: &Tensor) -> Result<Tensor> {
 
 /// Picks `values[b, actions[b]]` from `[B, A]` values with a `[B]` u32 action tensor: `[B]`.
 pub fn gather_actions(values: &Tensor, actions: &Tensor) -> Result<Tensor> {
-    Ok(values.gather(&actions.unsqueeze(D::Minus1)?, D::Minus1)?.squeeze(D::Minus1)?)
+    Ok(values
+        .gather(&actions.unsqueeze(D::Minus1)?, D::Minus1)?
+        .squeeze(D::Minus1)?)
 }
 
 #[cfg(test)]
@@ -116,7 +138,7 @@ mod tests {
         let q = t(&[10.0, 10.0], 1, 2);
         let mask = t(&[1.0, 0.0], 1, 2);
         let (loss, st) = ipiv_loss(&u, &l, &q, &q, &mask, &p).unwrap();
-        assert_eq!(st.picp_hard, vec![1.0, 1.0]);
+        assert_eq!(st.picp_hard().unwrap(), vec![1.0, 1.0]);
         // one taken row: β·MPIW / (A·B) = 0.9·2/2 (MPIW slightly under 2 because of the +0.001)
         let want = 0.9 * 2.0 / 1.001 / 2.0;
         assert!((loss.to_scalar::<f32>().unwrap() - want as f32).abs() < 1e-5);

@@ -83,14 +83,22 @@ impl QNetwork {
         let mut fan_in = OBS_DIM;
         for (i, &width) in cfg.net.hidden.iter().enumerate() {
             let bound = 1.0 / (fan_in as f64).sqrt();
-            specs.push(VarSpec::uniform(format!("l{i}.weight"), vec![width, fan_in], bound));
+            specs.push(VarSpec::uniform(
+                format!("l{i}.weight"),
+                vec![width, fan_in],
+                bound,
+            ));
             specs.push(VarSpec::uniform(format!("l{i}.bias"), vec![width], bound));
             fan_in = width;
         }
         let bound = 1.0 / (fan_in as f64).sqrt();
         match kind {
             HeadKind::Q => {
-                specs.push(VarSpec::uniform("head.weight".into(), vec![N_ACTIONS, fan_in], bound));
+                specs.push(VarSpec::uniform(
+                    "head.weight".into(),
+                    vec![N_ACTIONS, fan_in],
+                    bound,
+                ));
                 specs.push(VarSpec::uniform("head.bias".into(), vec![N_ACTIONS], bound));
             }
             HeadKind::Interval => {
@@ -120,7 +128,13 @@ impl QNetwork {
                 Init::Uniform(b) => (0..n).map(|_| rng.random_range(-b..=*b) as f32).collect(),
                 Init::Around(centre, b) => centre
                     .iter()
-                    .map(|c| (c + if *b > 0.0 { rng.random_range(-b..=*b) } else { 0.0 }) as f32)
+                    .map(|c| {
+                        (c + if *b > 0.0 {
+                            rng.random_range(-b..=*b)
+                        } else {
+                            0.0
+                        }) as f32
+                    })
                     .collect(),
             };
             let t = Tensor::from_vec(values, spec.shape.as_slice(), &Device::Cpu)?;
@@ -239,9 +253,24 @@ mod tests {
     #[test]
     fn same_seed_gives_the_same_weights() {
         let x = obs_tensor(&[0.01, -0.02, 0.03, 0.04]).unwrap();
-        let a = net(Algo::Vanilla, 1).0.q_values(&x).unwrap().to_vec2::<f32>().unwrap();
-        let b = net(Algo::Vanilla, 1).0.q_values(&x).unwrap().to_vec2::<f32>().unwrap();
-        let c = net(Algo::Vanilla, 2).0.q_values(&x).unwrap().to_vec2::<f32>().unwrap();
+        let a = net(Algo::Vanilla, 1)
+            .0
+            .q_values(&x)
+            .unwrap()
+            .to_vec2::<f32>()
+            .unwrap();
+        let b = net(Algo::Vanilla, 1)
+            .0
+            .q_values(&x)
+            .unwrap()
+            .to_vec2::<f32>()
+            .unwrap();
+        let c = net(Algo::Vanilla, 2)
+            .0
+            .q_values(&x)
+            .unwrap()
+            .to_vec2::<f32>()
+            .unwrap();
         assert_eq!(a, b);
         assert_ne!(a, c);
     }

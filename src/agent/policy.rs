@@ -127,6 +127,11 @@ mod tests {
         let d = policy(Algo::Ipiv).act(&[0.0; 4]).unwrap();
         let (lo, hi) = d.eval.interval.unwrap();
         assert!(lo.iter().zip(hi).all(|(l, u)| *l < u));
-        assert!(policy(Algo::Vanilla).act(&[0.0; 4]).unwrap().eval.interval.is_none());
+        assert!(policy(Algo::Vanilla)
+            .act(&[0.0; 4])
+            .unwrap()
+            .eval
+            .interval
+            .is_none());
     }
 }

@@ -103,8 +103,10 @@ impl ReplayBuffer {
         }
         for _ in 0..n {
             let i = rng.random_range(0..self.len);
-            out.obs.extend_from_slice(&self.obs[i * OBS_DIM..(i + 1) * OBS_DIM]);
-            out.next_obs.extend_from_slice(&self.next_obs[i * OBS_DIM..(i + 1) * OBS_DIM]);
+            out.obs
+                .extend_from_slice(&self.obs[i * OBS_DIM..(i + 1) * OBS_DIM]);
+            out.next_obs
+                .extend_from_slice(&self.next_obs[i * OBS_DIM..(i + 1) * OBS_DIM]);
             out.actions.push(self.actions[i]);
             out.rewards.push(self.rewards[i]);
             out.terminals.push(self.terminals[i]);

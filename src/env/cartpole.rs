@@ -168,6 +168,11 @@ mod tests {
     fn thresholds_are_strict() {
         assert!(!Physics::is_terminal([X_THRESHOLD, 0.0, 0.0, 0.0]));
         assert!(Physics::is_terminal([X_THRESHOLD + 1e-12, 0.0, 0.0, 0.0]));
-        assert!(!Physics::is_terminal([0.0, 0.0, -THETA_THRESHOLD_RADIANS, 0.0]));
+        assert!(!Physics::is_terminal([
+            0.0,
+            0.0,
+            -THETA_THRESHOLD_RADIANS,
+            0.0
+        ]));
     }
 }

@@ -2,4 +2,4 @@
 
 mod cartpole;
 
-pub use cartpole::{CartPole, Physics, Step, OBS_DIM, N_ACTIONS};
+pub use cartpole::{CartPole, Physics, Step, N_ACTIONS, OBS_DIM};
