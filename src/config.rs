@@ -66,6 +66,17 @@ pub enum TdLoss {
     Huber,
 }
 
+/// Which rows of the batch enter each action's PICP and MPIW in the IPIV loss.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PiRows {
+    /// All B rows, the non-taken ones with their own prediction as target (the authors' code;
+    /// reproduces `ipiv_loss_reference.json`). Drifts: see `agent::loss`.
+    All,
+    /// Only the rows whose action is a (the thesis's "only for the selected action").
+    Taken,
+}
+
 /// The whole configuration of one training run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -84,8 +95,8 @@ pub struct Config {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct NetConfig {
-    /// Hidden layer widths (ReLU). The authors use 4×64 + 32 with BatchNorm; two wider layers
-    /// without BatchNorm train faster and more reliably here.
+    /// Hidden layer widths (ReLU). The authors use 4×64 + 32 with BatchNorm, rl-zoo 256×256;
+    /// 128×128 without BatchNorm trains as reliably here at 3× rl-zoo's update rate.
     pub hidden: Vec<usize>,
 }
 
@@ -101,7 +112,8 @@ pub struct TrainConfig {
     pub buffer_size: usize,
     /// Minibatch size per gradient update.
     pub batch_size: usize,
-    /// Adam learning rate. The thesis uses 1e-4, which needs ~1 M steps; 1e-3 trains in 50 k.
+    /// Adam learning rate. The thesis's 1e-4 (with its 1 M-step ε schedule) does not train within
+    /// this machine's budget; rl-zoo's 2.3e-3 does.
     pub lr: f64,
     /// Discount factor γ (thesis Table 5.1).
     pub gamma: f64,
@@ -109,7 +121,8 @@ pub struct TrainConfig {
     pub train_freq: u64,
     /// Gradient updates per training round.
     pub gradient_steps: u64,
-    /// Copy the online network into the target network every this many environment steps.
+    /// Copy the online network into the target network every this many environment steps
+    /// (rl-zoo: 10; the authors copy every 200 episodes).
     pub target_update_interval: u64,
     /// ε-greedy exploration: start value.
     pub eps_start: f64,
@@ -145,8 +158,12 @@ pub struct IpivConfig {
     pub beta: f64,
     /// Weight λ of the coverage penalty (thesis: 15).
     pub lambda: f64,
-    /// Softening factor s of the soft coverage (PIVEN: 160).
+    /// Softening factor s of the soft coverage, in 1/(Q units). PIVEN's 160 is for targets
+    /// normalised to unit scale; on raw Q-values (up to 100) σ(160·d) is a step for |d| > 0.03,
+    /// the coverage term has no gradient and every run here diverged; 1.0 trains.
     pub soften: f64,
+    /// Rows entering PICP_a and MPIW_a (and N in λ·√N).
+    pub pi_rows: PiRows,
 }
 
 /// The SA-DQN PGD regulariser (chenhongge/SA_DQN).
@@ -183,7 +200,7 @@ impl Default for Config {
 impl Default for NetConfig {
     fn default() -> Self {
         Self {
-            hidden: vec![256, 256],
+            hidden: vec![128, 128],
         }
     }
 }
@@ -223,7 +240,8 @@ impl Default for IpivConfig {
             alpha: 0.15,
             beta: 0.9,
             lambda: 15.0,
-            soften: 160.0,
+            soften: 1.0,
+            pi_rows: PiRows::Taken,
         }
     }
 }

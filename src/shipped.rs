@@ -2,12 +2,53 @@
 
 use crate::agent::Checkpoint;
 use crate::config::Algo;
-use crate::error::{Error, Result};
+use crate::error::Result;
 
-/// The shipped agent for `algo`.
+macro_rules! embedded {
+    ($dir:literal) => {
+        (
+            include_str!(concat!("../models/", $dir, "/config.toml")),
+            include_bytes!(concat!("../models/", $dir, "/model.safetensors")).as_slice(),
+            include_str!(concat!("../models/", $dir, "/summary.json")),
+        )
+    };
+}
+
+/// The shipped agent for `algo` (trained with `ipiv train --config models/<algo>/config.toml`).
 pub fn load(algo: Algo) -> Result<Checkpoint> {
-    Err(Error::invalid(
-        "model",
-        format!("no shipped {algo} agent yet"),
-    ))
+    let (config, model, summary) = match algo {
+        Algo::Vanilla => embedded!("vanilla"),
+        Algo::Ipiv => embedded!("ipiv"),
+        Algo::SaDqn => embedded!("sa-dqn"),
+    };
+    Checkpoint::from_bytes(algo.name(), config, model, summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_shipped_agent_loads_with_its_own_algo() {
+        for algo in [Algo::Vanilla, Algo::Ipiv, Algo::SaDqn] {
+            let c = load(algo).unwrap();
+            assert_eq!(c.config.algo, algo);
+            assert!(c.summary.is_some(), "{algo}: summary.json unreadable");
+        }
+    }
+
+    #[test]
+    fn shipped_agents_meet_their_noiseless_targets_on_held_out_seeds() {
+        // Seeds 0..20 are never used during training (its evaluations start at 1 000 000).
+        let noise = crate::noise::NoiseModel::none();
+        for (algo, target) in [
+            (Algo::Vanilla, 495.0),
+            (Algo::Ipiv, 475.0),
+            (Algo::SaDqn, 475.0),
+        ] {
+            let r = crate::eval::returns(&load(algo).unwrap().policy(), &noise, 0..20).unwrap();
+            let mean = r.iter().sum::<f64>() / r.len() as f64;
+            assert!(mean >= target, "{algo}: mean {mean} < {target}");
+        }
+    }
 }

@@ -73,7 +73,7 @@ pub fn train(
     let mut obs = env.reset(&mut reset_rng);
     let (mut episodes, mut ep_return, mut last_return) = (0u64, 0.0, 0.0);
     let mut updates = 0u64;
-    let mut best: Option<(f64, u64, ReturnStats, Vec<(String, Tensor)>)> = None;
+    let mut best: Option<Best> = None;
     let mut interrupted = false;
     let mut step = 0u64;
     let noiseless = NoiseModel::none();
@@ -136,8 +136,12 @@ pub fn train(
                 json!({"kind": "eval", "step": step, "mean_return": stats.mean, "std_return": stats.std,
                 "min_return": stats.min, "wall_s": started.elapsed().as_secs_f64()}),
             )?;
-            if best.as_ref().is_none_or(|b| stats.mean > b.0) {
-                best = Some((stats.mean, step, stats, snapshot(learner.online_vars())?));
+            if best.as_ref().is_none_or(|b| stats.mean > b.stats.mean) {
+                best = Some(Best {
+                    step,
+                    stats,
+                    weights: snapshot(learner.online_vars())?,
+                });
             }
             if t.stop_return > 0.0 && stats.mean >= t.stop_return {
                 break;
@@ -149,15 +153,15 @@ pub fn train(
                 total: t.total_steps,
                 episodes,
                 last_return,
-                best_eval: best.as_ref().map_or(f64::NAN, |b| b.0),
+                best_eval: best.as_ref().map_or(f64::NAN, |b| b.stats.mean),
             });
         }
     }
 
     let (saved_step, saved_eval) = match (&best, t.keep_best) {
-        (Some((_, s, stats, tensors)), true) => {
-            restore(learner.online_vars(), tensors)?;
-            (*s, *stats)
+        (Some(b), true) => {
+            restore(learner.online_vars(), &b.weights)?;
+            (b.step, b.stats)
         }
         _ => {
             let policy = Policy::new(learner.online().clone());
@@ -181,10 +185,16 @@ pub fn train(
         saved_eval,
         interrupted,
     };
-    drop(log);
     metrics.flush().map_err(|e| Error::io(&metrics_path, e))?;
     Checkpoint::save(out_dir, cfg, learner.online_vars(), &summary)?;
     Ok(summary)
+}
+
+/// The best periodic evaluation so far and the weights that gave it.
+struct Best {
+    step: u64,
+    stats: ReturnStats,
+    weights: Vec<(String, Tensor)>,
 }
 
 /// Linear ε decay from `eps_start` to `eps_end` over `eps_fraction · total_steps`.

@@ -125,8 +125,8 @@ fn a_truncated_or_mismatched_checkpoint_is_named() {
         .assert()
         .failure()
         .stderr(
-            predicate::str::contains("head.weight")
-                .and(predicate::str::contains("shape"))
+            predicate::str::contains("\"head.bias\" has shape [2], expected [6]")
+                .and(predicate::str::contains("config.toml"))
                 .and(not_a_panic()),
         );
 
@@ -195,7 +195,7 @@ fn unknown_algorithm_is_named() {
 fn an_interrupted_run_saves_what_it_trained() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("int");
-    let mut child = std::process::Command::new(assert_cmd::cargo::cargo_bin("ipiv"))
+    let child = std::process::Command::new(assert_cmd::cargo::cargo_bin("ipiv"))
         .args([
             "train",
             "--algo",

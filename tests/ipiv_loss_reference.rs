@@ -4,7 +4,7 @@
 
 use candle_core::{Device, Tensor};
 use ipiv::agent::loss::ipiv_loss;
-use ipiv::config::IpivConfig;
+use ipiv::config::{IpivConfig, PiRows};
 use serde_json::Value;
 
 fn matrix(v: &Value) -> Vec<Vec<f64>> {
@@ -53,6 +53,7 @@ fn loss_matches_every_reference_case_in_both_mask_forms() {
             beta: h["beta"].as_f64().unwrap(),
             lambda: h["lambda"].as_f64().unwrap(),
             soften: h["soften"].as_f64().unwrap(),
+            pi_rows: PiRows::All, // the authors' form, which the fixture encodes
             ..IpivConfig::default()
         };
         let col = |off: usize| -> Tensor {

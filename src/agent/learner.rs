@@ -6,7 +6,7 @@ use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
 use rand::Rng;
 
 use crate::agent::loss::{gather_actions, huber, ipiv_loss, mse};
-use crate::agent::model::{copy_vars, obs_tensor, QNetwork};
+use crate::agent::model::{copy_vars, obs_tensor, sorted_vars, QNetwork};
 use crate::agent::replay::Batch;
 use crate::config::{Algo, Config, TdLoss};
 use crate::env::N_ACTIONS;
@@ -36,6 +36,8 @@ pub struct Learner {
     target: QNetwork,
     target_vars: VarMap,
     opt: AdamW,
+    /// The online variables in name order (see [`sorted_vars`]).
+    params: Vec<Var>,
     attack_rng: rand_chacha::ChaCha8Rng,
 }
 
@@ -48,8 +50,9 @@ impl Learner {
         let target_vars = VarMap::new();
         let target = QNetwork::new(cfg, &target_vars, &mut init)?;
         copy_vars(&online_vars, &target_vars)?;
+        let params = sorted_vars(&online_vars);
         let opt = AdamW::new(
-            online_vars.all_vars(),
+            params.clone(),
             ParamsAdamW {
                 lr: cfg.train.lr,
                 weight_decay: 0.0,
@@ -63,6 +66,7 @@ impl Learner {
             target,
             target_vars,
             opt,
+            params,
             attack_rng: stream(cfg.seed, Stream::Attack),
         })
     }
@@ -148,11 +152,7 @@ impl Learner {
             stats.loss = loss.to_scalar()?;
         }
         let mut grads = loss.backward()?;
-        clip_grad_norm(
-            &self.online_vars.all_vars(),
-            &mut grads,
-            self.cfg.train.grad_clip_norm,
-        )?;
+        clip_grad_norm(&self.params, &mut grads, self.cfg.train.grad_clip_norm)?;
         self.opt.step(&grads)?;
         Ok(stats)
     }
@@ -323,7 +323,7 @@ mod tests {
             .sum_all()
             .unwrap();
         let mut g = loss.backward().unwrap();
-        clip_grad_norm(&[v.clone()], &mut g, 1.0).unwrap();
+        clip_grad_norm(std::slice::from_ref(&v), &mut g, 1.0).unwrap();
         let gv = g.get(v.as_tensor()).unwrap().to_vec1::<f32>().unwrap();
         assert!((gv[0] - 0.6).abs() < 1e-6 && (gv[1] - 0.8).abs() < 1e-6);
     }

@@ -235,6 +235,16 @@ pub fn copy_vars(from: &VarMap, to: &VarMap) -> Result<()> {
     Ok(())
 }
 
+/// The variables of `vars` in name order. A VarMap is a HashMap, so `all_vars()` comes in a
+/// different order in every process, and anything summed across variables (the gradient norm)
+/// would differ in its last bits from run to run.
+pub fn sorted_vars(vars: &VarMap) -> Vec<Var> {
+    let data = vars.data().lock().unwrap_or_else(|p| p.into_inner());
+    let mut named: Vec<(&String, &Var)> = data.iter().collect();
+    named.sort_by(|a, b| a.0.cmp(b.0));
+    named.into_iter().map(|(_, v)| v.clone()).collect()
+}
+
 /// The dtype every network uses.
 pub const DTYPE: DType = DType::F32;
 

@@ -62,10 +62,8 @@ impl Physics {
     /// Gymnasium's termination test (strict inequalities).
     pub fn is_terminal(state: [f64; 4]) -> bool {
         let [x, _, theta, _] = state;
-        x < -X_THRESHOLD
-            || x > X_THRESHOLD
-            || theta < -THETA_THRESHOLD_RADIANS
-            || theta > THETA_THRESHOLD_RADIANS
+        !(-X_THRESHOLD..=X_THRESHOLD).contains(&x)
+            || !(-THETA_THRESHOLD_RADIANS..=THETA_THRESHOLD_RADIANS).contains(&theta)
     }
 }
 
