@@ -1,4 +1,4 @@
-//! The `ipiv` command line (clap derive): train, eval and bench.
+//! The `ipiv` command line (clap derive): train, eval, calibrate and bench.
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -8,10 +8,14 @@ use anyhow::{bail, Context};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::agent::{Checkpoint, ReturnStats};
+use crate::agent::calibration::{calibrate, DEFAULT_CALIBRATION_EPISODES};
+use crate::agent::checkpoint::CALIBRATION_FILE;
+use crate::agent::selection::{Mode, SelectionConfig};
+use crate::agent::Checkpoint;
 use crate::config::{Algo, Config};
-use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
-use crate::{bench, eval, shipped, train};
+use crate::noise::{NoiseKind, DEFAULT_WARMUP};
+use crate::protocol::{self, Method, Models, ProtocolConfig};
+use crate::{bench, shipped, train};
 
 /// IPIV-DQN: a Double DQN whose prediction intervals say when to distrust the sensors.
 #[derive(Debug, Parser)]
@@ -25,8 +29,11 @@ pub struct Cli {
 pub enum Command {
     /// Train an agent and write a checkpoint directory.
     Train(TrainArgs),
-    /// Evaluate agents (the shipped ones by default) on CartPole-v1 under observation noise.
+    /// The thesis's protocol: methods × σ × seeds; prints Tables 5.2 and 5.3 (shipped agents
+    /// by default).
     Eval(EvalArgs),
+    /// Calibrate an IPIV checkpoint's acceptable interval size (AIS) on noiseless rollouts.
+    Calibrate(CalibrateArgs),
     /// Measure environment steps/s, updates/s and policy latency.
     Bench(BenchArgs),
 }
@@ -52,19 +59,21 @@ pub struct TrainArgs {
 
 #[derive(Debug, clap::Args)]
 pub struct EvalArgs {
-    /// Checkpoint directories to evaluate (repeatable); default: the shipped agents.
-    #[arg(long = "model")]
-    pub models: Vec<PathBuf>,
-    /// Shipped agents to evaluate when no --model is given.
-    #[arg(long, value_delimiter = ',', default_value = "vanilla,ipiv,sa-dqn")]
-    pub algos: Vec<Algo>,
+    /// Methods, comma-separated: vanilla, sa-dqn, ipiv-none, ipiv-rolling, ipiv-backup,
+    /// ipiv-rolling+backup.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "vanilla,sa-dqn,ipiv-none,ipiv-rolling,ipiv-backup,ipiv-rolling+backup"
+    )]
+    pub methods: Vec<Method>,
     /// Noise scales σ (raw state units), comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "0")]
+    #[arg(long, value_delimiter = ',', default_value = "0,0.1,0.2,0.3,0.4,0.5")]
     pub sigma: Vec<f64>,
-    /// Episodes (seeds) per agent and σ.
-    #[arg(long, default_value_t = 20)]
+    /// Episodes (seeds) per method and σ.
+    #[arg(long, default_value_t = 10)]
     pub seeds: u64,
-    /// First seed; episode k uses seed `seed_base + k`.
+    /// First seed; episode k uses seed `seed_base + k` for its start state and its noise.
     #[arg(long, default_value_t = 0)]
     pub seed_base: u64,
     /// Noise model: uniform (the thesis's) or gaussian.
@@ -73,6 +82,40 @@ pub struct EvalArgs {
     /// Noise-free observations at the start of each episode.
     #[arg(long, default_value_t = DEFAULT_WARMUP)]
     pub warmup: u32,
+    /// Vanilla checkpoint (also IPIV's backup network); default: the shipped one.
+    #[arg(long)]
+    pub vanilla: Option<PathBuf>,
+    /// SA-DQN checkpoint; default: the shipped one.
+    #[arg(long)]
+    pub sa_dqn: Option<PathBuf>,
+    /// IPIV checkpoint; default: the shipped one.
+    #[arg(long)]
+    pub ipiv: Option<PathBuf>,
+    /// Acceptable interval size (raw Q units); default: the IPIV checkpoint's calibrated AIS.
+    #[arg(long)]
+    pub ais: Option<f64>,
+    /// K: backup acts once the current step and the previous K are flagged.
+    #[arg(long, default_value_t = 3)]
+    pub backup_after: u32,
+    /// W: previous steps averaged by the rolling average.
+    #[arg(long, default_value_t = 1)]
+    pub window: usize,
+    /// w: weight of the rolling average against the current Q.
+    #[arg(long, default_value_t = 0.5)]
+    pub blend: f64,
+    /// Also write every episode as CSV here.
+    #[arg(long)]
+    pub csv: Option<PathBuf>,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct CalibrateArgs {
+    /// IPIV checkpoint directory; calibration.json is written into it.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Noiseless episodes to roll out.
+    #[arg(long, default_value_t = DEFAULT_CALIBRATION_EPISODES)]
+    pub episodes: u64,
 }
 
 #[derive(Debug, clap::Args)]
@@ -96,6 +139,7 @@ pub fn run() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Train(a) => train_cmd(a),
         Command::Eval(a) => eval_cmd(a),
+        Command::Calibrate(a) => calibrate_cmd(a),
         Command::Bench(a) => bench_cmd(a),
     }
 }
@@ -151,58 +195,140 @@ fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Loads `path` (or the shipped agent) and checks that it is an `algo` agent.
+fn load_agent(path: &Option<PathBuf>, algo: Algo) -> anyhow::Result<Checkpoint> {
+    let ckpt = match path {
+        Some(p) => Checkpoint::load(p)?,
+        None => shipped::load(algo)?,
+    };
+    if ckpt.config.algo != algo {
+        bail!(
+            "checkpoint {}: is a {} agent, but --{} needs a {} agent",
+            ckpt.source.display(),
+            ckpt.config.algo,
+            algo,
+            algo
+        );
+    }
+    Ok(ckpt)
+}
+
 fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
-    if a.sigma.is_empty() {
-        bail!("--sigma: give at least one noise scale");
-    }
-    if a.seeds == 0 {
-        bail!("--seeds: need at least one seed");
-    }
-    let noises = a
-        .sigma
-        .iter()
-        .map(|&s| NoiseModel::new(a.noise, s, a.warmup).context("--sigma"))
-        .collect::<anyhow::Result<Vec<_>>>()?;
-    let agents: Vec<(String, Checkpoint)> = if a.models.is_empty() {
-        a.algos
-            .iter()
-            .map(|&algo| Ok((format!("{algo} (shipped)"), shipped::load(algo)?)))
-            .collect::<anyhow::Result<_>>()?
-    } else {
-        a.models
-            .iter()
-            .map(|p| Ok((p.display().to_string(), Checkpoint::load(p)?)))
-            .collect::<anyhow::Result<_>>()?
+    let uses = |f: fn(&Method) -> bool| a.methods.iter().any(f);
+    let vanilla_needed = uses(|m| {
+        matches!(
+            m,
+            Method::Vanilla | Method::Ipiv(Mode::Backup | Mode::RollingBackup)
+        )
+    });
+    let vanilla = vanilla_needed
+        .then(|| load_agent(&a.vanilla, Algo::Vanilla))
+        .transpose()?;
+    let sa_dqn = uses(|m| *m == Method::SaDqn)
+        .then(|| load_agent(&a.sa_dqn, Algo::SaDqn))
+        .transpose()?;
+    let ipiv = uses(|m| matches!(m, Method::Ipiv(_)))
+        .then(|| load_agent(&a.ipiv, Algo::Ipiv))
+        .transpose()?;
+    let ais = match (a.ais, &ipiv) {
+        (Some(x), _) => x,
+        (None, Some(c)) => c.ais()?,
+        (None, None) => f64::NAN, // unused: no IPIV method
+    };
+    let cfg = ProtocolConfig {
+        methods: a.methods.clone(),
+        sigmas: a.sigma.clone(),
+        seeds: a.seeds,
+        seed_base: a.seed_base,
+        noise: a.noise,
+        warmup: a.warmup,
+        selection: SelectionConfig {
+            mode: Mode::None,
+            ais,
+            backup_after: a.backup_after,
+            window: a.window,
+            blend: a.blend,
+        },
+    };
+    cfg.validate()?;
+    let models = Models {
+        vanilla: vanilla.as_ref().map(Checkpoint::policy),
+        sa_dqn: sa_dqn.as_ref().map(Checkpoint::policy),
+        ipiv: ipiv.as_ref().map(Checkpoint::policy),
+    };
+    let total = (cfg.methods.len() * cfg.sigmas.len()) as u64 * cfg.seeds;
+    let bar = ProgressBar::new(total);
+    let started = std::time::Instant::now();
+    let records = protocol::run(&cfg, &models, &mut || bar.inc(1))?;
+    bar.finish_and_clear();
+    let names = |c: &Option<Checkpoint>| {
+        c.as_ref()
+            .map_or("–".into(), |c| c.source.display().to_string())
     };
     println!(
-        "CartPole-v1, {} noise after {} clean steps, seeds {}..{}\n",
+        "CartPole-v1, {} noise after {} clean steps, seeds {}..{} per σ; vanilla {}, sa-dqn {}, ipiv {}; AIS {:.2}, K {}, W {}, w {}; {} episodes in {:.1} s\n",
         match a.noise {
             NoiseKind::Uniform => "uniform",
             NoiseKind::Gaussian => "gaussian",
         },
         a.warmup,
         a.seed_base,
-        a.seed_base + a.seeds - 1
+        a.seed_base + a.seeds - 1,
+        names(&vanilla),
+        names(&sa_dqn),
+        names(&ipiv),
+        ais,
+        a.backup_after,
+        a.window,
+        a.blend,
+        records.len(),
+        started.elapsed().as_secs_f64()
     );
-    println!("| agent | σ | mean ± std | 95 % CI | min | max | episodes |");
-    println!("|---|---|---|---|---|---|---|");
-    for (name, ckpt) in &agents {
-        let policy = ckpt.policy();
-        for noise in &noises {
-            let r = eval::returns(&policy, noise, a.seed_base..a.seed_base + a.seeds)?;
-            let s = ReturnStats::of(&r);
-            println!(
-                "| {name} | {:.2} | {:.1} ± {:.1} | ± {:.1} | {:.0} | {:.0} | {} |",
-                noise.sigma,
-                s.mean,
-                s.std,
-                s.ci95(),
-                s.min,
-                s.max,
-                s.episodes
-            );
-        }
+    println!(
+        "Episode return, mean ± std (Table 5.2)\n\n{}",
+        protocol::returns_table(&cfg, &records)
+    );
+    println!(
+        "95 % confidence interval of the mean\n\n{}",
+        protocol::ci_table(&cfg, &records)
+    );
+    if cfg.methods.iter().any(|m| matches!(m, Method::Ipiv(_))) {
+        println!(
+            "Noise detection (Table 5.3)\n\n{}",
+            protocol::detection_table(&cfg, &records)
+        );
     }
+    if let Some(path) = &a.csv {
+        std::fs::write(path, protocol::csv(&records))
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!("episodes: {}", path.display());
+    }
+    Ok(())
+}
+
+fn calibrate_cmd(a: CalibrateArgs) -> anyhow::Result<()> {
+    let ckpt = Checkpoint::load(&a.model)?;
+    if ckpt.config.algo != Algo::Ipiv {
+        bail!(
+            "checkpoint {}: is a {} agent; only IPIV agents have intervals to calibrate",
+            a.model.display(),
+            ckpt.config.algo
+        );
+    }
+    let cal = calibrate(&ckpt.policy(), a.episodes)?;
+    Checkpoint::save_calibration(&a.model, &cal)?;
+    println!(
+        "AIS {:.3} (thesis: 40) from {} noiseless episodes, {} steps; width p50 {:.3}, p90 {:.3}, p95 {:.3}, p99 {:.3}, max {:.3}\nwrote {}",
+        cal.ais,
+        cal.episodes,
+        cal.steps,
+        cal.p50,
+        cal.p90,
+        cal.p95,
+        cal.p99,
+        cal.max,
+        a.model.join(CALIBRATION_FILE).display()
+    );
     Ok(())
 }
 

@@ -1,12 +1,62 @@
-//! Evaluation rollouts: a policy acting on (optionally noisy) CartPole episodes, one episode per
-//! seed, each seed giving its own reset and noise streams so that every method sees the same
-//! start state and the same noise sequence for the same seed.
+//! Evaluation rollouts: an actor (a greedy network, or the IPIV controller) on (optionally
+//! noisy) CartPole episodes, one episode per seed, each seed giving its own reset and noise
+//! streams so that every method sees the same start state and the same noise sequence.
 
-use crate::agent::Policy;
-use crate::env::CartPole;
+use crate::agent::selection::Used;
+use crate::agent::{PiController, Policy};
+use crate::env::{CartPole, OBS_DIM};
 use crate::error::Result;
 use crate::noise::NoiseModel;
 use crate::seeding::{stream, Stream};
+
+/// What an actor did in one step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Act {
+    pub action: usize,
+    /// The step was flagged by the intervals (always false for actors without intervals).
+    pub flagged: bool,
+    /// Which mechanism chose the action (None for plain networks).
+    pub used: Option<Used>,
+    pub invalid_input: bool,
+}
+
+/// Anything that maps observations to actions over an episode.
+pub trait Actor {
+    /// Starts a new episode.
+    fn reset(&mut self);
+    /// Acts on one observation.
+    fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<Act>;
+}
+
+impl Actor for Policy {
+    fn reset(&mut self) {}
+
+    fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<Act> {
+        let d = Policy::act(self, obs)?;
+        Ok(Act {
+            action: d.action,
+            flagged: false,
+            used: None,
+            invalid_input: d.invalid_input,
+        })
+    }
+}
+
+impl Actor for PiController {
+    fn reset(&mut self) {
+        PiController::reset(self);
+    }
+
+    fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<Act> {
+        let (d, invalid_input) = self.decide(obs)?;
+        Ok(Act {
+            action: d.action,
+            flagged: d.flagged,
+            used: Some(d.used),
+            invalid_input,
+        })
+    }
+}
 
 /// What one evaluation episode produced.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -14,26 +64,44 @@ pub struct EpisodeOutcome {
     /// The undiscounted return (= steps survived, at most 500).
     pub ret: f64,
     pub steps: u32,
+    /// Steps the intervals flagged.
+    pub flagged_steps: u32,
+    /// Step index of the first flagged step, if any.
+    pub first_flag: Option<u32>,
+    /// Steps whose action came from the rolling average or the backup network.
+    pub alternative_steps: u32,
     /// Steps at which the observation had a non-finite component.
     pub invalid_inputs: u32,
 }
 
-/// Runs one episode of `policy` under `noise`; the seed fixes the start state and the noise.
-pub fn run_episode(policy: &Policy, noise: &NoiseModel, seed: u64) -> Result<EpisodeOutcome> {
+/// Runs one episode of `actor` under `noise`; the seed fixes the start state and the noise.
+pub fn run_episode(actor: &mut dyn Actor, noise: &NoiseModel, seed: u64) -> Result<EpisodeOutcome> {
     let mut reset_rng = stream(seed, Stream::Reset);
     let mut noise_rng = stream(seed, Stream::Noise);
     let mut env = CartPole::new();
     env.reset(&mut reset_rng);
+    actor.reset();
     let mut out = EpisodeOutcome {
         ret: 0.0,
         steps: 0,
+        flagged_steps: 0,
+        first_flag: None,
+        alternative_steps: 0,
         invalid_inputs: 0,
     };
     loop {
-        let obs = noise.observe(env.steps(), env.state(), &mut noise_rng);
-        let d = policy.act(&obs)?;
-        out.invalid_inputs += u32::from(d.invalid_input);
-        let step = env.step(d.action);
+        let t = env.steps();
+        let obs = noise.observe(t, env.state(), &mut noise_rng);
+        let a = actor.act(&obs)?;
+        out.invalid_inputs += u32::from(a.invalid_input);
+        if a.flagged {
+            out.flagged_steps += 1;
+            out.first_flag.get_or_insert(t);
+        }
+        if matches!(a.used, Some(Used::Rolling | Used::Backup)) {
+            out.alternative_steps += 1;
+        }
+        let step = env.step(a.action);
         out.ret += f64::from(step.reward);
         out.steps += 1;
         if step.terminated || step.truncated {
@@ -42,15 +110,16 @@ pub fn run_episode(policy: &Policy, noise: &NoiseModel, seed: u64) -> Result<Epi
     }
 }
 
-/// The returns of `policy` over `seeds`, one episode each.
+/// The returns of a greedy `policy` over `seeds`, one episode each.
 pub fn returns(
     policy: &Policy,
     noise: &NoiseModel,
     seeds: impl IntoIterator<Item = u64>,
 ) -> Result<Vec<f64>> {
+    let mut actor = policy.clone();
     seeds
         .into_iter()
-        .map(|s| run_episode(policy, noise, s).map(|o| o.ret))
+        .map(|s| run_episode(&mut actor, noise, s).map(|o| o.ret))
         .collect()
 }
 

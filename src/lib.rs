@@ -17,6 +17,7 @@ pub mod env;
 pub mod error;
 pub mod eval;
 pub mod noise;
+pub mod protocol;
 pub mod seeding;
 pub mod shipped;
 pub mod train;

@@ -21,7 +21,14 @@ pub fn load(algo: Algo) -> Result<Checkpoint> {
         Algo::Ipiv => embedded!("ipiv"),
         Algo::SaDqn => embedded!("sa-dqn"),
     };
-    Checkpoint::from_bytes(algo.name(), config, model, summary)
+    let mut ckpt = Checkpoint::from_bytes(algo.name(), config, model, summary)?;
+    if algo == Algo::Ipiv {
+        let text = include_str!("../models/ipiv/calibration.json");
+        ckpt.calibration = Some(serde_json::from_str(text).map_err(|e| {
+            crate::error::Error::checkpoint("<embedded:ipiv>/calibration.json", e.to_string())
+        })?);
+    }
+    Ok(ckpt)
 }
 
 #[cfg(test)]
@@ -34,6 +41,7 @@ mod tests {
             let c = load(algo).unwrap();
             assert_eq!(c.config.algo, algo);
             assert!(c.summary.is_some(), "{algo}: summary.json unreadable");
+            assert_eq!(c.calibration.is_some(), algo == Algo::Ipiv, "{algo}");
         }
     }
 

@@ -1,5 +1,6 @@
 //! The training loop, readable top to bottom like CleanRL's dqn.py: ε-greedy acting, replay,
-//! Double-DQN updates, hard target copies, periodic noiseless evaluation, and a checkpoint.
+//! Double-DQN updates, hard target copies, periodic noiseless evaluation, and a checkpoint
+//! (for IPIV agents with its AIS calibration).
 //!
 //! Metrics go to `metrics.jsonl` in the run directory, one JSON object per line:
 //! - `{"kind":"episode", step, episode, return, eps}` at the end of every training episode;
@@ -17,6 +18,7 @@ use candle_core::Tensor;
 use rand::Rng;
 use serde_json::json;
 
+use crate::agent::calibration::{calibrate, DEFAULT_CALIBRATION_EPISODES};
 use crate::agent::checkpoint::{Checkpoint, ReturnStats, Summary};
 use crate::agent::{Batch, Learner, Policy, ReplayBuffer, Transition};
 use crate::config::Config;
@@ -187,6 +189,11 @@ pub fn train(
     };
     metrics.flush().map_err(|e| Error::io(&metrics_path, e))?;
     Checkpoint::save(out_dir, cfg, learner.online_vars(), &summary)?;
+    if cfg.algo == crate::config::Algo::Ipiv {
+        let policy = Policy::new(learner.online().clone());
+        let cal = calibrate(&policy, DEFAULT_CALIBRATION_EPISODES)?;
+        Checkpoint::save_calibration(out_dir, &cal)?;
+    }
     Ok(summary)
 }
 

@@ -55,12 +55,29 @@ fn every_algo_trains_to_a_checkpoint_that_eval_loads() {
                 .unwrap();
         assert_eq!(summary["algo"], algo);
         assert_eq!(summary["crate_version"], env!("CARGO_PKG_VERSION"));
+        let method = if algo == "ipiv" {
+            "ipiv-none,ipiv-rolling"
+        } else {
+            algo
+        };
         ipiv()
-            .args(["eval", "--seeds", "2", "--sigma", "0,0.2", "--model"])
+            .args([
+                "eval",
+                "--seeds",
+                "2",
+                "--sigma",
+                "0,0.2",
+                "--methods",
+                method,
+            ])
+            .arg(format!("--{algo}"))
             .arg(&dir)
             .assert()
             .success()
-            .stdout(predicate::str::contains("| 0.20 |"));
+            .stdout(
+                predicate::str::contains("σ=0.2")
+                    .and(predicate::str::contains(dir.to_str().unwrap())),
+            );
     }
 }
 
@@ -85,7 +102,13 @@ fn same_seed_and_config_give_the_same_weights() {
 #[test]
 fn a_missing_checkpoint_is_named() {
     ipiv()
-        .args(["eval", "--model", "/nonexistent/ckpt"])
+        .args([
+            "eval",
+            "--methods",
+            "vanilla",
+            "--vanilla",
+            "/nonexistent/ckpt",
+        ])
         .assert()
         .failure()
         .stderr(predicate::str::contains("/nonexistent/ckpt").and(not_a_panic()));
@@ -101,7 +124,7 @@ fn a_truncated_or_mismatched_checkpoint_is_named() {
     let bytes = std::fs::read(&model).unwrap();
     std::fs::write(&model, &bytes[..bytes.len() / 2]).unwrap();
     ipiv()
-        .args(["eval", "--model"])
+        .args(["eval", "--methods", "vanilla", "--vanilla"])
         .arg(&dir)
         .assert()
         .failure()
@@ -120,7 +143,7 @@ fn a_truncated_or_mismatched_checkpoint_is_named() {
     )
     .unwrap();
     ipiv()
-        .args(["eval", "--model"])
+        .args(["eval", "--methods", "vanilla", "--vanilla"])
         .arg(&dir)
         .assert()
         .failure()
@@ -132,7 +155,7 @@ fn a_truncated_or_mismatched_checkpoint_is_named() {
 
     std::fs::remove_file(dir.join("config.toml")).unwrap();
     ipiv()
-        .args(["eval", "--model"])
+        .args(["eval", "--methods", "vanilla", "--vanilla"])
         .arg(&dir)
         .assert()
         .failure()
@@ -172,7 +195,7 @@ fn alpha_outside_the_unit_interval_is_named() {
 #[test]
 fn negative_sigma_is_named() {
     ipiv()
-        .args(["eval", "--sigma=-0.1", "--seeds", "1"])
+        .args(["eval", "--sigma=0.1,-0.1", "--seeds", "1"])
         .assert()
         .failure()
         .stderr(
@@ -232,8 +255,106 @@ fn an_interrupted_run_saves_what_it_trained() {
     assert_eq!(summary["interrupted"], true);
     assert!(summary["env_steps"].as_u64().unwrap() > 0);
     ipiv()
-        .args(["eval", "--seeds", "1", "--model"])
+        .args(["eval", "--seeds", "1", "--methods", "vanilla", "--vanilla"])
         .arg(&dir)
         .assert()
         .success();
+}
+
+#[test]
+fn the_protocol_is_deterministic_and_fills_every_cell() {
+    let run = || {
+        let out = ipiv()
+            .args(["eval", "--seeds", "3"])
+            .assert()
+            .success()
+            .get_output()
+            .stdout
+            .clone();
+        let text = String::from_utf8(out).unwrap();
+        // drop the timing in the header line
+        text.lines().skip(1).collect::<Vec<_>>().join("\n")
+    };
+    let a = run();
+    assert_eq!(a, run());
+    for method in [
+        "vanilla",
+        "sa-dqn",
+        "ipiv-none",
+        "ipiv-rolling",
+        "ipiv-backup",
+        "ipiv-rolling+backup",
+    ] {
+        let row = a
+            .lines()
+            .find(|l| l.starts_with(&format!("| {method} |")))
+            .unwrap_or_else(|| panic!("no row {method}"));
+        assert_eq!(row.matches(" ± ").count(), 6, "{row}");
+    }
+    assert!(a.contains("Noise detection (Table 5.3)"));
+}
+
+#[test]
+fn protocol_bad_input_is_named() {
+    for (args, needle) in [
+        (vec!["--methods", "vanilla,ppo"], "ppo"),
+        (vec!["--sigma", ""], "sigma"),
+        (vec!["--seeds", "0"], "seeds"),
+        (vec!["--methods", "ipiv-none", "--ais=-3"], "ais"),
+    ] {
+        ipiv()
+            .arg("eval")
+            .args(&args)
+            .assert()
+            .failure()
+            .stderr(predicate::str::contains(needle).and(not_a_panic()));
+    }
+}
+
+#[test]
+fn an_ipiv_checkpoint_without_an_ais_says_how_to_get_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("i");
+    tiny_train("ipiv", &dir);
+    std::fs::remove_file(dir.join("calibration.json")).unwrap();
+    ipiv()
+        .args(["eval", "--methods", "ipiv-none", "--seeds", "1", "--ipiv"])
+        .arg(&dir)
+        .assert()
+        .failure()
+        .stderr(
+            predicate::str::contains("calibration.json")
+                .and(predicate::str::contains("ipiv calibrate")),
+        );
+    // --ais overrides, and calibrate restores it
+    ipiv()
+        .args([
+            "eval",
+            "--methods",
+            "ipiv-none",
+            "--seeds",
+            "1",
+            "--ais",
+            "7",
+            "--ipiv",
+        ])
+        .arg(&dir)
+        .assert()
+        .success();
+    ipiv()
+        .args(["calibrate", "--model"])
+        .arg(&dir)
+        .assert()
+        .success()
+        .stdout(predicate::str::contains("AIS"));
+    assert!(dir.join("calibration.json").is_file());
+    // a vanilla checkpoint where an IPIV one is expected is named
+    let v = tmp.path().join("v");
+    tiny_train("vanilla", &v);
+    ipiv()
+        .args(["eval", "--methods", "ipiv-none", "--ipiv"])
+        .arg(&v)
+        .assert()
+        .failure()
+        .stderr(predicate::str::contains("is a vanilla agent"));
 }

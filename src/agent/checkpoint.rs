@@ -8,6 +8,7 @@ use candle_core::{Device, Tensor};
 use candle_nn::VarMap;
 use serde::{Deserialize, Serialize};
 
+use crate::agent::calibration::Calibration;
 use crate::agent::model::QNetwork;
 use crate::agent::policy::Policy;
 use crate::config::{Algo, Config};
@@ -20,6 +21,8 @@ pub const MODEL_FILE: &str = "model.safetensors";
 pub const CONFIG_FILE: &str = "config.toml";
 /// The training summary in a checkpoint directory.
 pub const SUMMARY_FILE: &str = "summary.json";
+/// The AIS calibration of an IPIV checkpoint.
+pub const CALIBRATION_FILE: &str = "calibration.json";
 
 /// Mean, spread and extremes of a set of episode returns.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
@@ -105,6 +108,8 @@ pub struct Checkpoint {
     pub net: QNetwork,
     pub vars: VarMap,
     pub summary: Option<Summary>,
+    /// The AIS calibration (IPIV checkpoints, once calibrated).
+    pub calibration: Option<Calibration>,
     /// Where it came from (a directory, or `<embedded:NAME>`).
     pub source: PathBuf,
 }
@@ -114,6 +119,7 @@ impl std::fmt::Debug for Checkpoint {
         f.debug_struct("Checkpoint")
             .field("config", &self.config)
             .field("summary", &self.summary)
+            .field("calibration", &self.calibration)
             .field("source", &self.source)
             .finish_non_exhaustive()
     }
@@ -152,7 +158,37 @@ impl Checkpoint {
         } else {
             None
         };
-        Self::from_parts(config, &bytes, summary, &model_path, dir)
+        let calibration_path = dir.join(CALIBRATION_FILE);
+        let calibration = if calibration_path.is_file() {
+            let text = std::fs::read_to_string(&calibration_path)
+                .map_err(|e| Error::io(&calibration_path, e))?;
+            Some(
+                serde_json::from_str(&text)
+                    .map_err(|e| Error::checkpoint(&calibration_path, e.to_string()))?,
+            )
+        } else {
+            None
+        };
+        let mut ckpt = Self::from_parts(config, &bytes, summary, &model_path, dir)?;
+        ckpt.calibration = calibration;
+        Ok(ckpt)
+    }
+
+    /// The calibrated AIS, or an error saying how to get one.
+    pub fn ais(&self) -> Result<f64> {
+        self.calibration.as_ref().map(|c| c.ais).ok_or_else(|| {
+            Error::checkpoint(
+                self.source.join(CALIBRATION_FILE),
+                "missing: this checkpoint has no AIS; run `ipiv calibrate --model DIR` or pass --ais",
+            )
+        })
+    }
+
+    /// Writes `calibration.json` into the checkpoint directory `dir`.
+    pub fn save_calibration(dir: &Path, calibration: &Calibration) -> Result<()> {
+        let json = serde_json::to_string_pretty(calibration)
+            .map_err(|e| Error::checkpoint(dir, e.to_string()))?;
+        write_atomic(&dir.join(CALIBRATION_FILE), &(json + "\n"))
     }
 
     /// Builds a checkpoint from in-memory parts (the binary's embedded agents).
@@ -191,6 +227,7 @@ impl Checkpoint {
             net,
             vars,
             summary,
+            calibration: None,
             source: source.to_path_buf(),
         })
     }

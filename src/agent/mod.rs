@@ -1,15 +1,20 @@
 //! The agents: Q-networks in candle, their losses, the replay buffer, the Double-DQN learner,
 //! acting, and checkpoints. Free of ROS, MCAP and CLI crates.
 
+pub mod calibration;
 pub mod checkpoint;
 pub mod learner;
 pub mod loss;
 pub mod model;
+pub mod pi_controller;
 pub mod policy;
 pub mod replay;
+pub mod selection;
 
+pub use calibration::Calibration;
 pub use checkpoint::{Checkpoint, ReturnStats, Summary};
 pub use learner::{Learner, UpdateStats};
 pub use model::{HeadKind, QNetwork};
+pub use pi_controller::PiController;
 pub use policy::{Decision, Evaluation, Policy};
 pub use replay::{Batch, ReplayBuffer, Transition};

@@ -1,0 +1,410 @@
+//! PI-triggered action selection (thesis §4.3): pure, stateful state machines behind one trait.
+//!
+//! A step is *flagged* when any action's interval is wider than the acceptable interval size:
+//! `any_a (U_a − L_a) > AIS`. The modes differ in what they do on flagged steps:
+//! - `none`: argmax Q (Eq. 4.9), flags are only reported;
+//! - `backup`: once the current step and the previous K are flagged (the authors' EpsLimit,
+//!   K = 3), act with the separate vanilla network; one unflagged step resets the count;
+//! - `rolling`: Q_i ← w·mean(midpoints of the last W steps' PIs) + (1 − w)·Q_i (Eq. 4.10 with
+//!   W = 1, w = 0.5; the authors' code uses W = 30);
+//! - `rolling+backup`: rolling while flagged, backup once the count passes K.
+
+use std::collections::VecDeque;
+
+use serde::{Deserialize, Serialize};
+
+use crate::agent::policy::{argmax, Evaluation};
+use crate::env::N_ACTIONS;
+use crate::error::{Error, Result};
+
+/// Which selection rule to apply on flagged steps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Mode {
+    #[serde(rename = "none")]
+    None,
+    #[serde(rename = "backup")]
+    Backup,
+    #[serde(rename = "rolling")]
+    Rolling,
+    #[serde(rename = "rolling+backup")]
+    RollingBackup,
+}
+
+impl Mode {
+    /// Every mode, in the thesis's table order.
+    pub const ALL: [Mode; 4] = [Mode::None, Mode::Rolling, Mode::Backup, Mode::RollingBackup];
+
+    /// The name used on the command line, in files and in diagnostics.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::None => "none",
+            Self::Backup => "backup",
+            Self::Rolling => "rolling",
+            Self::RollingBackup => "rolling+backup",
+        }
+    }
+
+    /// Whether the mode needs the vanilla backup network.
+    pub fn needs_backup(self) -> bool {
+        matches!(self, Self::Backup | Self::RollingBackup)
+    }
+}
+
+impl std::fmt::Display for Mode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Mode {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        Self::ALL.into_iter().find(|m| m.name() == s).ok_or_else(|| {
+            Error::invalid(
+                "mode",
+                format!("unknown selection mode {s:?} (expected none, rolling, backup or rolling+backup)"),
+            )
+        })
+    }
+}
+
+/// Which mechanism chose the action of one step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Used {
+    /// argmax of the IPIV network's Q.
+    Ipiv,
+    /// argmax of the rolling-average blend.
+    Rolling,
+    /// argmax of the vanilla backup network's Q.
+    Backup,
+}
+
+impl Used {
+    /// The name published in diagnostics.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Ipiv => "ipiv",
+            Self::Rolling => "rolling",
+            Self::Backup => "backup",
+        }
+    }
+}
+
+/// The parameters of a selector.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SelectionConfig {
+    pub mode: Mode,
+    /// Acceptable interval size, raw Q units.
+    pub ais: f64,
+    /// K: backup fires when the current step and the previous K are flagged (Table 5.1: 3).
+    pub backup_after: u32,
+    /// W: previous steps whose PI midpoints the rolling average uses (Eq. 4.10: 1).
+    pub window: usize,
+    /// w: weight of the rolling average against the current Q (Eq. 4.10: 0.5).
+    pub blend: f64,
+}
+
+impl SelectionConfig {
+    /// The thesis's parameters for `mode` at `ais`.
+    pub fn thesis(mode: Mode, ais: f64) -> Self {
+        Self {
+            mode,
+            ais,
+            backup_after: 3,
+            window: 1,
+            blend: 0.5,
+        }
+    }
+
+    /// Checks every field, naming the first bad one.
+    pub fn validate(&self) -> Result<()> {
+        if !(self.ais.is_finite() && self.ais > 0.0) {
+            return Err(Error::invalid(
+                "ais",
+                format!("{} (must be a finite number > 0)", self.ais),
+            ));
+        }
+        if self.window == 0 {
+            return Err(Error::invalid(
+                "window",
+                "0 (the rolling average needs ≥ 1 previous step)",
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.blend) {
+            return Err(Error::invalid(
+                "blend",
+                format!("{} (must be in [0, 1])", self.blend),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Everything one decision exposes (what `/ipiv/diagnostics` publishes).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Decision {
+    pub action: usize,
+    /// The IPIV network's Q, L, U and U − L per action.
+    pub q: [f32; N_ACTIONS],
+    pub lower: [f32; N_ACTIONS],
+    pub upper: [f32; N_ACTIONS],
+    pub width: [f32; N_ACTIONS],
+    pub ais: f64,
+    pub flagged: bool,
+    /// Consecutive flagged steps up to and including this one.
+    pub consecutive: u32,
+    pub mode: Mode,
+    pub used: Used,
+}
+
+/// A PI-triggered action selector.
+pub trait ActionSelector {
+    /// Chooses the action for one step from the IPIV network's evaluation; `backup_q` is called
+    /// only when the backup network is needed.
+    fn select(
+        &mut self,
+        eval: &Evaluation,
+        backup_q: &mut dyn FnMut() -> Result<[f32; N_ACTIONS]>,
+    ) -> Result<Decision>;
+
+    /// Forgets the episode's history.
+    fn reset(&mut self);
+}
+
+/// The one selector implementation; `mode` picks the rule.
+#[derive(Debug, Clone)]
+pub struct Selector {
+    cfg: SelectionConfig,
+    consecutive: u32,
+    /// PI midpoints of previous steps, newest last (at most `window`).
+    history: VecDeque<[f32; N_ACTIONS]>,
+}
+
+impl Selector {
+    /// A validated selector.
+    pub fn new(cfg: SelectionConfig) -> Result<Self> {
+        cfg.validate()?;
+        Ok(Self {
+            cfg,
+            consecutive: 0,
+            history: VecDeque::with_capacity(cfg.window),
+        })
+    }
+
+    fn rolling_q(&self, q: &[f32; N_ACTIONS]) -> [f32; N_ACTIONS] {
+        if self.history.is_empty() {
+            return *q;
+        }
+        let n = self.history.len() as f32;
+        let w = self.cfg.blend as f32;
+        std::array::from_fn(|i| {
+            let avg = self.history.iter().map(|m| m[i]).sum::<f32>() / n;
+            w * avg + (1.0 - w) * q[i]
+        })
+    }
+}
+
+impl ActionSelector for Selector {
+    fn select(
+        &mut self,
+        eval: &Evaluation,
+        backup_q: &mut dyn FnMut() -> Result<[f32; N_ACTIONS]>,
+    ) -> Result<Decision> {
+        let (lower, upper) = eval.interval.ok_or_else(|| {
+            Error::invalid(
+                "model",
+                "PI-triggered selection needs an IPIV network (it has no interval head)",
+            )
+        })?;
+        let width: [f32; N_ACTIONS] = std::array::from_fn(|i| upper[i] - lower[i]);
+        let flagged = width.iter().any(|&w| f64::from(w) > self.cfg.ais);
+        self.consecutive = if flagged { self.consecutive + 1 } else { 0 };
+        let backup_due = self.consecutive > self.cfg.backup_after;
+        let mode = self.cfg.mode;
+        let (action, used) = match (flagged, mode) {
+            (false, _) | (true, Mode::None) => (argmax(&eval.q), Used::Ipiv),
+            (true, Mode::Backup | Mode::RollingBackup) if backup_due => {
+                (argmax(&backup_q()?), Used::Backup)
+            }
+            (true, Mode::Backup) => (argmax(&eval.q), Used::Ipiv),
+            (true, Mode::Rolling | Mode::RollingBackup) => {
+                (argmax(&self.rolling_q(&eval.q)), Used::Rolling)
+            }
+        };
+        if self.history.len() == self.cfg.window {
+            self.history.pop_front();
+        }
+        self.history
+            .push_back(std::array::from_fn(|i| 0.5 * (upper[i] + lower[i])));
+        Ok(Decision {
+            action,
+            q: eval.q,
+            lower,
+            upper,
+            width,
+            ais: self.cfg.ais,
+            flagged,
+            consecutive: self.consecutive,
+            mode,
+            used,
+        })
+    }
+
+    fn reset(&mut self) {
+        self.consecutive = 0;
+        self.history.clear();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An evaluation with Q, and intervals of the given widths centred on `mid`.
+    fn ev(q: [f32; 2], mid: [f32; 2], width: f32) -> Evaluation {
+        Evaluation {
+            q,
+            interval: Some((mid.map(|m| m - width / 2.0), mid.map(|m| m + width / 2.0))),
+        }
+    }
+
+    fn run(mode: Mode, steps: &[Evaluation]) -> Vec<Decision> {
+        let mut s = Selector::new(SelectionConfig::thesis(mode, 10.0)).unwrap();
+        steps
+            .iter()
+            .map(|e| s.select(e, &mut || Ok([0.0, 1.0])).unwrap()) // backup always says 1
+            .collect()
+    }
+
+    #[test]
+    fn none_only_reports_flags() {
+        let d = run(Mode::None, &[ev([1.0, 0.0], [1.0, 0.0], 20.0); 6]);
+        assert!(d
+            .iter()
+            .all(|d| d.flagged && d.action == 0 && d.used == Used::Ipiv));
+        assert_eq!(
+            d.iter().map(|d| d.consecutive).collect::<Vec<_>>(),
+            vec![1, 2, 3, 4, 5, 6]
+        );
+    }
+
+    #[test]
+    fn backup_fires_after_k_plus_one_flagged_steps_and_one_clean_step_resets() {
+        let wide = ev([1.0, 0.0], [1.0, 0.0], 20.0);
+        let narrow = ev([1.0, 0.0], [1.0, 0.0], 5.0);
+        let d = run(Mode::Backup, &[wide, wide, wide, wide, wide, narrow, wide]);
+        let used: Vec<Used> = d.iter().map(|d| d.used).collect();
+        use Used::*;
+        assert_eq!(used, vec![Ipiv, Ipiv, Ipiv, Backup, Backup, Ipiv, Ipiv]);
+        assert_eq!(d[3].action, 1);
+        assert_eq!(d[5].consecutive, 0);
+        assert_eq!(d[6].consecutive, 1);
+    }
+
+    #[test]
+    fn the_flag_is_strictly_wider_than_the_ais_on_any_action() {
+        let mut s = Selector::new(SelectionConfig::thesis(Mode::None, 10.0)).unwrap();
+        let at = Evaluation {
+            q: [0.0; 2],
+            interval: Some(([0.0, 0.0], [10.0, 3.0])),
+        };
+        let over = Evaluation {
+            q: [0.0; 2],
+            interval: Some(([0.0, 0.0], [1.0, 10.5])),
+        };
+        assert!(!s.select(&at, &mut || unreachable!()).unwrap().flagged);
+        assert!(s.select(&over, &mut || unreachable!()).unwrap().flagged);
+    }
+
+    #[test]
+    fn rolling_blends_the_previous_midpoints_as_eq_4_10() {
+        // step 1 unflagged, midpoints (10, 0); step 2 flagged with Q = (0, 4):
+        // Eq. 4.10 gives 0.5·(10, 0) + 0.5·(0, 4) = (5, 2) → action 0 (raw Q says 1)
+        let d = run(
+            Mode::Rolling,
+            &[
+                ev([10.0, 0.0], [10.0, 0.0], 5.0),
+                ev([0.0, 4.0], [0.0, 4.0], 20.0),
+            ],
+        );
+        assert_eq!((d[1].used, d[1].action), (Used::Rolling, 0));
+        // and the backup network is never consulted in rolling mode
+        let mut s = Selector::new(SelectionConfig::thesis(Mode::Rolling, 10.0)).unwrap();
+        for _ in 0..10 {
+            s.select(&ev([0.0, 1.0], [0.0, 1.0], 50.0), &mut || unreachable!())
+                .unwrap();
+        }
+    }
+
+    #[test]
+    fn rolling_window_averages_w_previous_steps() {
+        let mut cfg = SelectionConfig::thesis(Mode::Rolling, 10.0);
+        cfg.window = 2;
+        cfg.blend = 1.0;
+        let mut s = Selector::new(cfg).unwrap();
+        for mid in [[0.0, 0.0], [4.0, 0.0], [0.0, 2.0]] {
+            s.select(&ev(mid, mid, 1.0), &mut || unreachable!())
+                .unwrap();
+        }
+        // window holds (4, 0) and (0, 2): mean (2, 1) → action 0 although Q says 1
+        let d = s
+            .select(&ev([0.0, 9.0], [0.0, 9.0], 30.0), &mut || unreachable!())
+            .unwrap();
+        assert_eq!((d.used, d.action), (Used::Rolling, 0));
+    }
+
+    #[test]
+    fn rolling_backup_rolls_first_then_backs_up() {
+        let wide = ev([1.0, 0.0], [1.0, 0.0], 20.0);
+        let used: Vec<Used> = run(Mode::RollingBackup, &[wide; 5])
+            .iter()
+            .map(|d| d.used)
+            .collect();
+        use Used::*;
+        assert_eq!(used, vec![Rolling, Rolling, Rolling, Backup, Backup]);
+    }
+
+    #[test]
+    fn reset_forgets_count_and_history() {
+        let mut s = Selector::new(SelectionConfig::thesis(Mode::Backup, 10.0)).unwrap();
+        for _ in 0..3 {
+            s.select(&ev([1.0, 0.0], [1.0, 0.0], 20.0), &mut || Ok([0.0, 1.0]))
+                .unwrap();
+        }
+        s.reset();
+        let d = s
+            .select(&ev([1.0, 0.0], [1.0, 0.0], 20.0), &mut || Ok([0.0, 1.0]))
+            .unwrap();
+        assert_eq!((d.consecutive, d.used), (1, Used::Ipiv));
+    }
+
+    #[test]
+    fn bad_parameters_and_names_are_rejected_by_name() {
+        let mut c = SelectionConfig::thesis(Mode::None, 0.0);
+        assert!(Selector::new(c).unwrap_err().to_string().contains("ais"));
+        c.ais = 40.0;
+        c.window = 0;
+        assert!(Selector::new(c).unwrap_err().to_string().contains("window"));
+        assert!("rolling-avg"
+            .parse::<Mode>()
+            .unwrap_err()
+            .to_string()
+            .contains("rolling-avg"));
+        assert_eq!(
+            "rolling+backup".parse::<Mode>().unwrap(),
+            Mode::RollingBackup
+        );
+    }
+
+    #[test]
+    fn a_network_without_intervals_is_an_error_not_a_panic() {
+        let mut s = Selector::new(SelectionConfig::thesis(Mode::None, 10.0)).unwrap();
+        let e = Evaluation {
+            q: [0.0; 2],
+            interval: None,
+        };
+        assert!(s.select(&e, &mut || unreachable!()).is_err());
+    }
+}

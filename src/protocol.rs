@@ -1,0 +1,399 @@
+//! The thesis's evaluation protocol (§5): every method × every σ × every seed, one episode per
+//! cell and seed, all methods seeing the same start state and noise for the same seed; and the
+//! tables it reports (Table 5.2: returns; Table 5.3: noise detection).
+
+use std::fmt::Write as _;
+
+use crate::agent::selection::{Mode, SelectionConfig};
+use crate::agent::{PiController, Policy, ReturnStats};
+use crate::error::{Error, Result};
+use crate::eval::{run_episode, EpisodeOutcome};
+use crate::noise::{NoiseKind, NoiseModel};
+
+/// An evaluated method: a plain network or IPIV-DQN with one selection mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Method {
+    Vanilla,
+    SaDqn,
+    Ipiv(Mode),
+}
+
+impl Method {
+    /// The thesis's six methods, in Table 5.2's order.
+    pub const ALL: [Method; 6] = [
+        Method::Vanilla,
+        Method::SaDqn,
+        Method::Ipiv(Mode::None),
+        Method::Ipiv(Mode::Rolling),
+        Method::Ipiv(Mode::Backup),
+        Method::Ipiv(Mode::RollingBackup),
+    ];
+
+    /// The name used on the command line and in files.
+    pub fn name(self) -> String {
+        match self {
+            Self::Vanilla => "vanilla".into(),
+            Self::SaDqn => "sa-dqn".into(),
+            Self::Ipiv(m) => format!("ipiv-{m}"),
+        }
+    }
+}
+
+impl std::str::FromStr for Method {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        Self::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| {
+                let known: Vec<String> = Self::ALL.iter().map(|m| m.name()).collect();
+                Error::invalid(
+                    "method",
+                    format!(
+                        "unknown method {s:?} (expected one of {})",
+                        known.join(", ")
+                    ),
+                )
+            })
+    }
+}
+
+/// The protocol's parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProtocolConfig {
+    pub methods: Vec<Method>,
+    pub sigmas: Vec<f64>,
+    /// Seeds per σ; episode k uses seed `seed_base + k`.
+    pub seeds: u64,
+    pub seed_base: u64,
+    pub noise: NoiseKind,
+    pub warmup: u32,
+    /// Selection parameters; `mode` is set per method.
+    pub selection: SelectionConfig,
+}
+
+impl ProtocolConfig {
+    /// Checks the lists and values, naming what is wrong.
+    pub fn validate(&self) -> Result<()> {
+        if self.methods.is_empty() {
+            return Err(Error::invalid(
+                "methods",
+                "empty list (name at least one method)",
+            ));
+        }
+        if self.sigmas.is_empty() {
+            return Err(Error::invalid(
+                "sigma",
+                "empty list (give at least one noise scale)",
+            ));
+        }
+        for &s in &self.sigmas {
+            NoiseModel::new(self.noise, s, self.warmup)?;
+        }
+        if self.seeds == 0 {
+            return Err(Error::invalid("seeds", "0 (need at least one seed per σ)"));
+        }
+        if self.methods.iter().any(|m| matches!(m, Method::Ipiv(_))) {
+            self.selection.validate()?;
+        }
+        Ok(())
+    }
+}
+
+/// The networks the methods need (each only if a method uses it).
+#[derive(Debug, Clone, Default)]
+pub struct Models {
+    pub vanilla: Option<Policy>,
+    pub sa_dqn: Option<Policy>,
+    pub ipiv: Option<Policy>,
+}
+
+/// One episode of one method at one σ.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Record {
+    pub method: Method,
+    pub sigma: f64,
+    pub seed: u64,
+    pub outcome: EpisodeOutcome,
+}
+
+fn need<'a>(p: &'a Option<Policy>, what: &str, method: Method) -> Result<&'a Policy> {
+    p.as_ref().ok_or_else(|| {
+        Error::invalid(
+            what,
+            format!("method {} needs a {what} model", method.name()),
+        )
+    })
+}
+
+/// Runs the protocol; `on_episode` is called after every episode (for a progress bar).
+pub fn run(
+    cfg: &ProtocolConfig,
+    models: &Models,
+    on_episode: &mut dyn FnMut(),
+) -> Result<Vec<Record>> {
+    cfg.validate()?;
+    let mut records = Vec::new();
+    for &method in &cfg.methods {
+        let mut actor: Box<dyn crate::eval::Actor> = match method {
+            Method::Vanilla => Box::new(need(&models.vanilla, "vanilla", method)?.clone()),
+            Method::SaDqn => Box::new(need(&models.sa_dqn, "sa-dqn", method)?.clone()),
+            Method::Ipiv(mode) => {
+                let ipiv = need(&models.ipiv, "ipiv", method)?.clone();
+                let backup = if mode.needs_backup() {
+                    Some(need(&models.vanilla, "vanilla", method)?.clone())
+                } else {
+                    None
+                };
+                Box::new(PiController::new(
+                    ipiv,
+                    backup,
+                    SelectionConfig {
+                        mode,
+                        ..cfg.selection
+                    },
+                )?)
+            }
+        };
+        for &sigma in &cfg.sigmas {
+            let noise = NoiseModel::new(cfg.noise, sigma, cfg.warmup)?;
+            for seed in cfg.seed_base..cfg.seed_base + cfg.seeds {
+                let outcome = run_episode(actor.as_mut(), &noise, seed)?;
+                records.push(Record {
+                    method,
+                    sigma,
+                    seed,
+                    outcome,
+                });
+                on_episode();
+            }
+        }
+    }
+    Ok(records)
+}
+
+/// Detection statistics of one cell (thesis Table 5.3).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Detection {
+    /// Share of episodes with at least one flagged step.
+    pub episodes_flagged: f64,
+    /// Mean step index of the first flag, over the episodes that have one.
+    pub first_flag: Option<f64>,
+    /// Share of all steps that were flagged.
+    pub flagged_steps: f64,
+    /// Share of all steps acted by the rolling average or the backup network.
+    pub alternative_steps: f64,
+}
+
+fn cell(records: &[Record], method: Method, sigma: f64) -> impl Iterator<Item = &EpisodeOutcome> {
+    records
+        .iter()
+        .filter(move |r| r.method == method && r.sigma == sigma)
+        .map(|r| &r.outcome)
+}
+
+/// Return statistics of one cell.
+pub fn returns(records: &[Record], method: Method, sigma: f64) -> ReturnStats {
+    ReturnStats::of(
+        &cell(records, method, sigma)
+            .map(|o| o.ret)
+            .collect::<Vec<_>>(),
+    )
+}
+
+/// Detection statistics of one cell.
+pub fn detection(records: &[Record], method: Method, sigma: f64) -> Detection {
+    let eps: Vec<&EpisodeOutcome> = cell(records, method, sigma).collect();
+    let n = eps.len().max(1) as f64;
+    let steps = eps.iter().map(|o| f64::from(o.steps)).sum::<f64>().max(1.0);
+    let firsts: Vec<f64> = eps
+        .iter()
+        .filter_map(|o| o.first_flag.map(f64::from))
+        .collect();
+    Detection {
+        episodes_flagged: firsts.len() as f64 / n,
+        first_flag: (!firsts.is_empty()).then(|| firsts.iter().sum::<f64>() / firsts.len() as f64),
+        flagged_steps: eps.iter().map(|o| f64::from(o.flagged_steps)).sum::<f64>() / steps,
+        alternative_steps: eps
+            .iter()
+            .map(|o| f64::from(o.alternative_steps))
+            .sum::<f64>()
+            / steps,
+    }
+}
+
+fn header(cfg: &ProtocolConfig, first: &str) -> String {
+    let mut s = format!("| {first} |");
+    for sigma in &cfg.sigmas {
+        let _ = write!(s, " σ={sigma} |");
+    }
+    s += "\n|---|";
+    s += &"---|".repeat(cfg.sigmas.len());
+    s + "\n"
+}
+
+/// Table 5.2: mean ± std of the return per method and σ.
+pub fn returns_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
+    let mut s = header(cfg, "method");
+    for &m in &cfg.methods {
+        let _ = write!(s, "| {} |", m.name());
+        for &sigma in &cfg.sigmas {
+            let r = returns(records, m, sigma);
+            let _ = write!(s, " {:.2} ± {:.2} |", r.mean, r.std);
+        }
+        s += "\n";
+    }
+    s
+}
+
+/// The 95 % confidence interval of each cell's mean (Student t over the seeds).
+pub fn ci_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
+    let mut s = header(cfg, "method (95 % CI of the mean)");
+    for &m in &cfg.methods {
+        let _ = write!(s, "| {} |", m.name());
+        for &sigma in &cfg.sigmas {
+            let r = returns(records, m, sigma);
+            let h = r.ci95();
+            let _ = write!(s, " [{:.1}, {:.1}] |", r.mean - h, r.mean + h);
+        }
+        s += "\n";
+    }
+    s
+}
+
+/// Table 5.3 for every IPIV method: episodes with a flag, mean step of the first flag, flagged
+/// steps, steps acted by rolling/backup.
+pub fn detection_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
+    let mut s = String::from(
+        "| method | σ | episodes flagged | steps until first flag | flagged steps | rolling/backup steps |\n|---|---|---|---|---|---|\n",
+    );
+    for &m in cfg.methods.iter().filter(|m| matches!(m, Method::Ipiv(_))) {
+        for &sigma in &cfg.sigmas {
+            let d = detection(records, m, sigma);
+            let first = d.first_flag.map_or("–".to_string(), |f| format!("{f:.1}"));
+            let _ = writeln!(
+                s,
+                "| {} | {sigma} | {:.0} % | {first} | {:.1} % | {:.1} % |",
+                m.name(),
+                100.0 * d.episodes_flagged,
+                100.0 * d.flagged_steps,
+                100.0 * d.alternative_steps
+            );
+        }
+    }
+    s
+}
+
+/// Every episode as CSV.
+pub fn csv(records: &[Record]) -> String {
+    let mut s = String::from("method,sigma,seed,return,steps,flagged_steps,first_flag,alternative_steps,invalid_inputs\n");
+    for r in records {
+        let o = &r.outcome;
+        let first = o.first_flag.map_or(String::new(), |f| f.to_string());
+        let _ = writeln!(
+            s,
+            "{},{},{},{},{},{},{},{},{}",
+            r.method.name(),
+            r.sigma,
+            r.seed,
+            o.ret,
+            o.steps,
+            o.flagged_steps,
+            first,
+            o.alternative_steps,
+            o.invalid_inputs
+        );
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn method_names_round_trip_and_unknown_ones_are_named() {
+        for m in Method::ALL {
+            assert_eq!(m.name().parse::<Method>().unwrap(), m);
+        }
+        let e = "ipiv-magic".parse::<Method>().unwrap_err().to_string();
+        assert!(
+            e.contains("ipiv-magic") && e.contains("ipiv-rolling+backup"),
+            "{e}"
+        );
+    }
+
+    fn cfg() -> ProtocolConfig {
+        ProtocolConfig {
+            methods: vec![Method::Vanilla],
+            sigmas: vec![0.0],
+            seeds: 1,
+            seed_base: 0,
+            noise: NoiseKind::Uniform,
+            warmup: 50,
+            selection: SelectionConfig::thesis(Mode::None, 40.0),
+        }
+    }
+
+    #[test]
+    fn empty_lists_zero_seeds_and_negative_sigma_are_named() {
+        let mut c = cfg();
+        c.sigmas.clear();
+        assert!(c.validate().unwrap_err().to_string().contains("sigma"));
+        let mut c = cfg();
+        c.sigmas = vec![0.1, -0.2];
+        assert!(c.validate().unwrap_err().to_string().contains("-0.2"));
+        let mut c = cfg();
+        c.seeds = 0;
+        assert!(c.validate().unwrap_err().to_string().contains("seeds"));
+        let mut c = cfg();
+        c.methods.clear();
+        assert!(c.validate().unwrap_err().to_string().contains("methods"));
+    }
+
+    #[test]
+    fn a_method_without_its_model_is_an_error() {
+        let e = run(&cfg(), &Models::default(), &mut || {})
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("vanilla"), "{e}");
+    }
+
+    #[test]
+    fn detection_statistics_count_what_the_episodes_report() {
+        let o = |steps, flagged, first: Option<u32>, alt| EpisodeOutcome {
+            ret: f64::from(steps),
+            steps,
+            flagged_steps: flagged,
+            first_flag: first,
+            alternative_steps: alt,
+            invalid_inputs: 0,
+        };
+        let m = Method::Ipiv(Mode::Backup);
+        let records = vec![
+            Record {
+                method: m,
+                sigma: 0.1,
+                seed: 0,
+                outcome: o(100, 10, Some(60), 5),
+            },
+            Record {
+                method: m,
+                sigma: 0.1,
+                seed: 1,
+                outcome: o(300, 30, Some(80), 15),
+            },
+            Record {
+                method: m,
+                sigma: 0.1,
+                seed: 2,
+                outcome: o(100, 0, None, 0),
+            },
+        ];
+        let d = detection(&records, m, 0.1);
+        assert!((d.episodes_flagged - 2.0 / 3.0).abs() < 1e-12);
+        assert_eq!(d.first_flag, Some(70.0));
+        assert!((d.flagged_steps - 40.0 / 500.0).abs() < 1e-12);
+        assert!((d.alternative_steps - 20.0 / 500.0).abs() < 1e-12);
+    }
+}
