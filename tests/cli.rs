@@ -32,8 +32,22 @@ fn tiny_train(algo: &str, dir: &Path) {
         .stdout(predicate::str::contains("checkpoint:"));
 }
 
-fn not_a_panic() -> impl Predicate<str> {
-    predicate::str::contains("panicked").not()
+/// Runs `ipiv ARGS` and expects a failure whose stderr names every needle, without a panic.
+fn fails_naming(args: &[&str], needles: &[&str]) {
+    let stderr = String::from_utf8(
+        ipiv()
+            .args(args)
+            .assert()
+            .failure()
+            .get_output()
+            .stderr
+            .clone(),
+    )
+    .unwrap();
+    assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
+    for n in needles {
+        assert!(stderr.contains(n), "{args:?}: {n:?} not in {stderr}");
+    }
 }
 
 #[test]
@@ -100,39 +114,20 @@ fn same_seed_and_config_give_the_same_weights() {
 }
 
 #[test]
-fn a_missing_checkpoint_is_named() {
-    ipiv()
-        .args([
-            "eval",
-            "--methods",
-            "vanilla",
-            "--vanilla",
-            "/nonexistent/ckpt",
-        ])
-        .assert()
-        .failure()
-        .stderr(predicate::str::contains("/nonexistent/ckpt").and(not_a_panic()));
-}
+fn a_missing_truncated_or_mismatched_checkpoint_is_named() {
+    let eval_vanilla = |dir: &str, needles: &[&str]| {
+        fails_naming(&["eval", "--methods", "vanilla", "--vanilla", dir], needles)
+    };
+    eval_vanilla("/nonexistent/ckpt", &["/nonexistent/ckpt"]);
 
-#[test]
-fn a_truncated_or_mismatched_checkpoint_is_named() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("v");
     tiny_train("vanilla", &dir);
-
+    let d = dir.to_str().unwrap();
     let model = dir.join("model.safetensors");
     let bytes = std::fs::read(&model).unwrap();
     std::fs::write(&model, &bytes[..bytes.len() / 2]).unwrap();
-    ipiv()
-        .args(["eval", "--methods", "vanilla", "--vanilla"])
-        .arg(&dir)
-        .assert()
-        .failure()
-        .stderr(
-            predicate::str::contains("model.safetensors")
-                .and(predicate::str::contains("truncated"))
-                .and(not_a_panic()),
-        );
+    eval_vanilla(d, &["model.safetensors", "truncated"]);
 
     // restore the weights but claim another architecture
     std::fs::write(&model, &bytes).unwrap();
@@ -142,76 +137,43 @@ fn a_truncated_or_mismatched_checkpoint_is_named() {
         cfg.replace("algo = \"vanilla\"", "algo = \"ipiv\""),
     )
     .unwrap();
-    ipiv()
-        .args(["eval", "--methods", "vanilla", "--vanilla"])
-        .arg(&dir)
-        .assert()
-        .failure()
-        .stderr(
-            predicate::str::contains("\"head.bias\" has shape [2], expected [6]")
-                .and(predicate::str::contains("config.toml"))
-                .and(not_a_panic()),
-        );
+    eval_vanilla(
+        d,
+        &["\"head.bias\" has shape [2], expected [6]", "config.toml"],
+    );
 
     std::fs::remove_file(dir.join("config.toml")).unwrap();
-    ipiv()
-        .args(["eval", "--methods", "vanilla", "--vanilla"])
-        .arg(&dir)
-        .assert()
-        .failure()
-        .stderr(predicate::str::contains("config.toml").and(predicate::str::contains("missing")));
+    eval_vanilla(d, &["config.toml", "missing"]);
 }
 
 #[test]
-fn an_unknown_config_key_is_named_with_its_file() {
+fn config_errors_name_the_file_the_field_and_the_value() {
     let tmp = tempfile::tempdir().unwrap();
-    let cfg = tmp.path().join("bad.toml");
-    std::fs::write(&cfg, "algo = \"ipiv\"\n[train]\nlearning_rate = 0.01\n").unwrap();
-    ipiv()
-        .args(["train", "--config"])
-        .arg(&cfg)
-        .assert()
-        .failure()
-        .stderr(
-            predicate::str::contains("bad.toml")
-                .and(predicate::str::contains("learning_rate"))
-                .and(not_a_panic()),
-        );
+    for (name, text, needles) in [
+        (
+            "bad.toml",
+            "algo = \"ipiv\"\n[train]\nlearning_rate = 0.01\n",
+            vec!["bad.toml", "learning_rate"],
+        ),
+        (
+            "alpha.toml",
+            "algo = \"ipiv\"\n[ipiv]\nalpha = 1.5\n",
+            vec!["alpha.toml", "ipiv.alpha", "1.5"],
+        ),
+    ] {
+        let cfg = tmp.path().join(name);
+        std::fs::write(&cfg, text).unwrap();
+        fails_naming(&["train", "--config", cfg.to_str().unwrap()], &needles);
+    }
 }
 
 #[test]
-fn alpha_outside_the_unit_interval_is_named() {
-    let tmp = tempfile::tempdir().unwrap();
-    let cfg = tmp.path().join("alpha.toml");
-    std::fs::write(&cfg, "algo = \"ipiv\"\n[ipiv]\nalpha = 1.5\n").unwrap();
-    ipiv()
-        .args(["train", "--config"])
-        .arg(&cfg)
-        .assert()
-        .failure()
-        .stderr(predicate::str::contains("ipiv.alpha").and(predicate::str::contains("1.5")));
-}
-
-#[test]
-fn negative_sigma_is_named() {
-    ipiv()
-        .args(["eval", "--sigma=0.1,-0.1", "--seeds", "1"])
-        .assert()
-        .failure()
-        .stderr(
-            predicate::str::contains("sigma")
-                .and(predicate::str::contains("-0.1"))
-                .and(not_a_panic()),
-        );
-}
-
-#[test]
-fn unknown_algorithm_is_named() {
-    ipiv()
-        .args(["train", "--algo", "ppo"])
-        .assert()
-        .failure()
-        .stderr(predicate::str::contains("ppo"));
+fn bad_command_line_values_are_named() {
+    fails_naming(
+        &["eval", "--sigma=0.1,-0.1", "--seeds", "1"],
+        &["sigma", "-0.1"],
+    );
+    fails_naming(&["train", "--algo", "ppo"], &["ppo"]);
 }
 
 #[test]
@@ -302,12 +264,7 @@ fn protocol_bad_input_is_named() {
         (vec!["--seeds", "0"], "seeds"),
         (vec!["--methods", "ipiv-none", "--ais=-3"], "ais"),
     ] {
-        ipiv()
-            .arg("eval")
-            .args(&args)
-            .assert()
-            .failure()
-            .stderr(predicate::str::contains(needle).and(not_a_panic()));
+        fails_naming(&[vec!["eval"], args].concat(), &[needle]);
     }
 }
 
@@ -317,15 +274,19 @@ fn an_ipiv_checkpoint_without_an_ais_says_how_to_get_one() {
     let dir = tmp.path().join("i");
     tiny_train("ipiv", &dir);
     std::fs::remove_file(dir.join("calibration.json")).unwrap();
-    ipiv()
-        .args(["eval", "--methods", "ipiv-none", "--seeds", "1", "--ipiv"])
-        .arg(&dir)
-        .assert()
-        .failure()
-        .stderr(
-            predicate::str::contains("calibration.json")
-                .and(predicate::str::contains("ipiv calibrate")),
-        );
+    let d = dir.to_str().unwrap();
+    fails_naming(
+        &[
+            "eval",
+            "--methods",
+            "ipiv-none",
+            "--seeds",
+            "1",
+            "--ipiv",
+            d,
+        ],
+        &["calibration.json", "ipiv calibrate"],
+    );
     // --ais overrides, and calibrate restores it
     ipiv()
         .args([
@@ -351,10 +312,14 @@ fn an_ipiv_checkpoint_without_an_ais_says_how_to_get_one() {
     // a vanilla checkpoint where an IPIV one is expected is named
     let v = tmp.path().join("v");
     tiny_train("vanilla", &v);
-    ipiv()
-        .args(["eval", "--methods", "ipiv-none", "--ipiv"])
-        .arg(&v)
-        .assert()
-        .failure()
-        .stderr(predicate::str::contains("is a vanilla agent"));
+    fails_naming(
+        &[
+            "eval",
+            "--methods",
+            "ipiv-none",
+            "--ipiv",
+            v.to_str().unwrap(),
+        ],
+        &["is a vanilla agent"],
+    );
 }
