@@ -15,7 +15,7 @@ use crate::agent::Checkpoint;
 use crate::config::{Algo, Config};
 use crate::noise::{NoiseKind, DEFAULT_WARMUP};
 use crate::protocol::{self, Method, Models, ProtocolConfig};
-use crate::{bench, shipped, train};
+use crate::{bench, report, shipped, train};
 
 /// IPIV-DQN: a Double DQN whose prediction intervals say when to distrust the sensors.
 #[derive(Debug, Parser)]
@@ -34,6 +34,9 @@ pub enum Command {
     Eval(EvalArgs),
     /// Calibrate an IPIV checkpoint's acceptable interval size (AIS) on noiseless rollouts.
     Calibrate(CalibrateArgs),
+    /// Regenerate docs/RESULTS.md: the protocol on the shipped agents beside the thesis's
+    /// tables, plus vanilla vs IPIV over several training seeds (trained, or reused, here).
+    Report(ReportArgs),
     /// Measure environment steps/s, updates/s and policy latency.
     Bench(BenchArgs),
 }
@@ -119,6 +122,25 @@ pub struct CalibrateArgs {
 }
 
 #[derive(Debug, clap::Args)]
+pub struct ReportArgs {
+    /// Where to write the report.
+    #[arg(long, default_value = "docs/RESULTS.md")]
+    pub out: PathBuf,
+    /// Episodes (seeds) per method and σ.
+    #[arg(long, default_value_t = 10)]
+    pub seeds: u64,
+    /// Training seeds for the robustness section (0 skips it).
+    #[arg(long, default_value_t = 3)]
+    pub train_seeds: u64,
+    /// IPIV selection mode for the robustness section.
+    #[arg(long, default_value = "none")]
+    pub seed_mode: Mode,
+    /// Where the robustness runs are trained (reused when already there).
+    #[arg(long, default_value = "runs/report")]
+    pub runs: PathBuf,
+}
+
+#[derive(Debug, clap::Args)]
 pub struct BenchArgs {
     /// A few seconds instead of the full measurement.
     #[arg(long)]
@@ -140,6 +162,7 @@ pub fn run() -> anyhow::Result<()> {
         Command::Train(a) => train_cmd(a),
         Command::Eval(a) => eval_cmd(a),
         Command::Calibrate(a) => calibrate_cmd(a),
+        Command::Report(a) => report_cmd(a),
         Command::Bench(a) => bench_cmd(a),
     }
 }
@@ -329,6 +352,96 @@ fn calibrate_cmd(a: CalibrateArgs) -> anyhow::Result<()> {
         cal.max,
         a.model.join(CALIBRATION_FILE).display()
     );
+    Ok(())
+}
+
+/// The protocol with the thesis's σ list and selection parameters.
+fn thesis_protocol(methods: Vec<Method>, seeds: u64, ais: f64) -> ProtocolConfig {
+    ProtocolConfig {
+        methods,
+        sigmas: vec![0.0, 0.1, 0.2, 0.3, 0.4, 0.5],
+        seeds,
+        seed_base: 0,
+        noise: NoiseKind::Uniform,
+        warmup: DEFAULT_WARMUP,
+        selection: SelectionConfig::thesis(Mode::None, ais),
+    }
+}
+
+/// Trains `algo` at `seed` with the defaults into `dir`, unless a checkpoint is already there.
+fn trained(algo: Algo, seed: u64, dir: &std::path::Path) -> anyhow::Result<Checkpoint> {
+    if !dir.join(crate::agent::checkpoint::SUMMARY_FILE).is_file() {
+        eprintln!("training {algo} seed {seed} into {}", dir.display());
+        let cfg = Config {
+            seed,
+            ..Config::for_algo(algo)
+        };
+        train::train(&cfg, dir, &AtomicBool::new(false), &mut |_| {})?;
+    }
+    Ok(Checkpoint::load(dir)?)
+}
+
+fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
+    let (vanilla, sa_dqn, ipiv) = (
+        shipped::load(Algo::Vanilla)?,
+        shipped::load(Algo::SaDqn)?,
+        shipped::load(Algo::Ipiv)?,
+    );
+    let cfg = thesis_protocol(Method::ALL.to_vec(), a.seeds, ipiv.ais()?);
+    let models = Models {
+        vanilla: Some(vanilla.policy()),
+        sa_dqn: Some(sa_dqn.policy()),
+        ipiv: Some(ipiv.policy()),
+    };
+    let records = protocol::run(&cfg, &models, &mut || {})?;
+    let mut seed_rows = Vec::new();
+    for seed in 0..a.train_seeds {
+        let v = trained(
+            Algo::Vanilla,
+            seed,
+            &a.runs.join(format!("vanilla-seed{seed}")),
+        )?;
+        let i = trained(Algo::Ipiv, seed, &a.runs.join(format!("ipiv-seed{seed}")))?;
+        let method = Method::Ipiv(a.seed_mode);
+        let c = thesis_protocol(vec![Method::Vanilla, method], a.seeds, i.ais()?);
+        let m = Models {
+            vanilla: Some(v.policy()),
+            sa_dqn: None,
+            ipiv: Some(i.policy()),
+        };
+        let r = protocol::run(&c, &m, &mut || {})?;
+        seed_rows.push(report::SeedRow {
+            train_seed: seed,
+            vanilla: c
+                .sigmas
+                .iter()
+                .map(|&s| protocol::returns(&r, Method::Vanilla, s))
+                .collect(),
+            ipiv: c
+                .sigmas
+                .iter()
+                .map(|&s| protocol::returns(&r, method, s))
+                .collect(),
+        });
+    }
+    let command = format!(
+        "ipiv report --seeds {} --train-seeds {} --seed-mode {}",
+        a.seeds, a.train_seeds, a.seed_mode
+    );
+    let text = report::markdown(&report::ReportInput {
+        command: &command,
+        cfg: &cfg,
+        records: &records,
+        calibration: ipiv.calibration.as_ref(),
+        seed_rows: &seed_rows,
+        seed_mode: a.seed_mode,
+    });
+    if let Some(parent) = a.out.parent() {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("creating {}", parent.display()))?;
+    }
+    std::fs::write(&a.out, text).with_context(|| format!("writing {}", a.out.display()))?;
+    println!("wrote {}", a.out.display());
     Ok(())
 }
 

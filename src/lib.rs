@@ -18,6 +18,7 @@ pub mod error;
 pub mod eval;
 pub mod noise;
 pub mod protocol;
+pub mod report;
 pub mod seeding;
 pub mod shipped;
 pub mod train;

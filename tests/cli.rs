@@ -323,3 +323,26 @@ fn an_ipiv_checkpoint_without_an_ais_says_how_to_get_one() {
         &["is a vanilla agent"],
     );
 }
+
+#[test]
+fn the_report_renders_every_section() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("RESULTS.md");
+    ipiv()
+        .args(["report", "--seeds", "2", "--train-seeds", "0", "--out"])
+        .arg(&out)
+        .assert()
+        .success();
+    let text = std::fs::read_to_string(&out).unwrap();
+    for section in [
+        "## Table 5.2",
+        "The thesis's:",
+        "95 % confidence",
+        "## Against vanilla",
+        "## Table 5.3",
+        "AIS calibration",
+    ] {
+        assert!(text.contains(section), "{section} missing");
+    }
+    assert!(text.contains("| ipiv-rolling+backup | 288.98 ± 76.59 | 270.18 ± 90.41"));
+}

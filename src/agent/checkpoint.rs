@@ -64,6 +64,24 @@ impl ReturnStats {
         }
         t95(self.episodes - 1) * self.std / (self.episodes as f64).sqrt()
     }
+
+    /// The difference of means `self − other` and the half-width of its 95 % confidence interval
+    /// (Welch's t, unequal variances).
+    pub fn diff_ci95(&self, other: &Self) -> (f64, f64) {
+        let d = self.mean - other.mean;
+        let (v1, v2) = (
+            self.std.powi(2) / self.episodes as f64,
+            other.std.powi(2) / other.episodes as f64,
+        );
+        let se = (v1 + v2).sqrt();
+        if se == 0.0 {
+            return (d, 0.0);
+        }
+        let df = (v1 + v2).powi(2)
+            / (v1.powi(2) / (self.episodes as f64 - 1.0)
+                + v2.powi(2) / (other.episodes as f64 - 1.0));
+        (d, t95(df.floor().max(1.0) as usize) * se)
+    }
 }
 
 /// Two-sided 97.5 % quantile of Student's t with `df` degrees of freedom.
@@ -304,5 +322,9 @@ mod tests {
         assert_eq!((s.mean, s.std, s.min, s.max), (2.0, 1.0, 1.0, 3.0));
         assert!((s.ci95() - 4.303 / 3f64.sqrt()).abs() < 1e-9);
         assert!(ReturnStats::of(&[5.0]).ci95().is_nan());
+        // equal spreads and sizes: df = 2(n − 1) = 4, se = sqrt(2/3)
+        let (d, h) = ReturnStats::of(&[4.0, 5.0, 6.0]).diff_ci95(&s);
+        assert_eq!(d, 3.0);
+        assert!((h - 2.776 * (2.0f64 / 3.0).sqrt()).abs() < 1e-9);
     }
 }
