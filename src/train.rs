@@ -64,6 +64,9 @@ pub fn train(
     let t = &cfg.train;
     let started = Instant::now();
     let mut learner = Learner::new(cfg)?;
+    // The network's tensors share storage with the optimised variables, so this policy always
+    // acts with the current weights.
+    let policy = Policy::new(learner.online().clone());
     let mut buffer = ReplayBuffer::new(t.buffer_size);
     let mut batch = Batch::default();
     let mut reset_rng = stream(cfg.seed, Stream::Reset);
@@ -89,7 +92,7 @@ pub fn train(
         let action = if explore_rng.random::<f64>() < eps {
             explore_rng.random_range(0..N_ACTIONS)
         } else {
-            Policy::new(learner.online().clone()).act(&obs)?.action
+            policy.act(&obs)?.action
         };
         let s = env.step(action);
         buffer.push(&Transition {
@@ -130,7 +133,6 @@ pub fn train(
             learner.sync_target()?;
         }
         if step % t.eval_interval == 0 && step >= t.learning_starts {
-            let policy = Policy::new(learner.online().clone());
             let k = step / t.eval_interval;
             let seeds = eval_seeds(k)..eval_seeds(k) + u64::from(t.eval_episodes);
             let stats = ReturnStats::of(&eval::returns(&policy, &noiseless, seeds)?);
@@ -166,7 +168,6 @@ pub fn train(
             (b.step, b.stats)
         }
         _ => {
-            let policy = Policy::new(learner.online().clone());
             let seeds = eval_seeds(0)..eval_seeds(0) + u64::from(t.eval_episodes);
             (
                 step,
@@ -190,7 +191,6 @@ pub fn train(
     metrics.flush().map_err(|e| Error::io(&metrics_path, e))?;
     Checkpoint::save(out_dir, cfg, learner.online_vars(), &summary)?;
     if cfg.algo == crate::config::Algo::Ipiv {
-        let policy = Policy::new(learner.online().clone());
         let cal = calibrate(&policy, DEFAULT_CALIBRATION_EPISODES)?;
         Checkpoint::save_calibration(out_dir, &cal)?;
     }

@@ -70,8 +70,8 @@ struct VarSpec {
 
 enum Init {
     Uniform(f64),
-    /// Small uniform weights around explicit per-unit values (the PI head's [U0, L0] bias).
-    Around(Vec<f64>, f64),
+    /// Explicit values (the PI head's [U0…, L0…, 0…] bias); draws nothing.
+    Fixed(Vec<f64>),
 }
 
 impl QNetwork {
@@ -116,7 +116,7 @@ impl QNetwork {
                 specs.push(VarSpec {
                     name: "head.bias".into(),
                     shape: vec![3 * a],
-                    init: Init::Around(bias, 0.0),
+                    init: Init::Fixed(bias),
                 });
             }
         }
@@ -126,16 +126,7 @@ impl QNetwork {
             let n: usize = spec.shape.iter().product();
             let values: Vec<f32> = match &spec.init {
                 Init::Uniform(b) => (0..n).map(|_| rng.random_range(-b..=*b) as f32).collect(),
-                Init::Around(centre, b) => centre
-                    .iter()
-                    .map(|c| {
-                        (c + if *b > 0.0 {
-                            rng.random_range(-b..=*b)
-                        } else {
-                            0.0
-                        }) as f32
-                    })
-                    .collect(),
+                Init::Fixed(values) => values.iter().map(|&v| v as f32).collect(),
             };
             let t = Tensor::from_vec(values, spec.shape.as_slice(), &Device::Cpu)?;
             data.insert(spec.name.clone(), Var::from_tensor(&t)?);
