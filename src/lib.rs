@@ -19,6 +19,7 @@ pub mod eval;
 pub mod noise;
 pub mod protocol;
 pub mod report;
+pub mod ros;
 pub mod seeding;
 pub mod shipped;
 pub mod train;

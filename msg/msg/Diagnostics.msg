@@ -1,0 +1,21 @@
+# What IPIV-DQN saw and decided at one step (published on /ipiv/diagnostics).
+std_msgs/Header header
+uint32 episode
+uint32 step
+# Per action: Q = v*U + (1-v)*L, the lower bound L, the upper bound U, and U - L.
+float64[] q
+float64[] lower
+float64[] upper
+float64[] width
+# Acceptable interval size (raw Q units); a step is flagged when any width exceeds it.
+float64 ais
+bool flagged
+# Consecutive flagged steps up to and including this one.
+uint32 consecutive
+# Selection mode: none, rolling, backup or rolling+backup.
+string mode
+# What chose the action: ipiv, rolling or backup.
+string used
+# The observation had non-finite components (read as 0 before acting).
+bool invalid_input
+uint8 action

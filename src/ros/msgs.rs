@@ -1,0 +1,256 @@
+//! Wire types mirroring `msg/msg/*.msg` field for field (serde structs for CDR, fields in .msg
+//! order, no enums or options), their identity, and checked conversions at the boundary.
+//! `tests/msg_drift.rs` fails when a struct and its .msg file disagree.
+
+use serde::{Deserialize, Serialize};
+
+use crate::agent::selection::Decision;
+use crate::env::{Physics, N_ACTIONS};
+use crate::error::{Error, Result};
+
+/// A ROS message type: its package, name and the .msg text (the single source of truth).
+pub trait RosMessage {
+    /// `pkg/msg/Name`, as rosbag2 and `ros2 topic` spell it.
+    const TYPE_NAME: &'static str;
+    /// The .msg definition.
+    const MSG_TEXT: &'static str;
+}
+
+/// builtin_interfaces/Time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct Time {
+    pub sec: i32,
+    pub nanosec: u32,
+}
+
+impl RosMessage for Time {
+    const TYPE_NAME: &'static str = "builtin_interfaces/msg/Time";
+    const MSG_TEXT: &'static str = "int32 sec\nuint32 nanosec\n";
+}
+
+/// std_msgs/Header.
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct Header {
+    pub stamp: Time,
+    pub frame_id: String,
+}
+
+impl RosMessage for Header {
+    const TYPE_NAME: &'static str = "std_msgs/msg/Header";
+    const MSG_TEXT: &'static str = "builtin_interfaces/Time stamp\nstring frame_id\n";
+}
+
+/// ipiv_msgs/CartPoleState.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct CartPoleState {
+    pub header: Header,
+    pub episode: u32,
+    pub step: u32,
+    pub x: f64,
+    pub x_dot: f64,
+    pub theta: f64,
+    pub theta_dot: f64,
+    pub terminated: bool,
+    pub truncated: bool,
+}
+
+impl RosMessage for CartPoleState {
+    const TYPE_NAME: &'static str = "ipiv_msgs/msg/CartPoleState";
+    const MSG_TEXT: &'static str = include_str!("../../msg/msg/CartPoleState.msg");
+}
+
+/// ipiv_msgs/Command.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Command {
+    pub header: Header,
+    pub episode: u32,
+    pub step: u32,
+    pub action: u8,
+    pub force: f64,
+}
+
+impl RosMessage for Command {
+    const TYPE_NAME: &'static str = "ipiv_msgs/msg/Command";
+    const MSG_TEXT: &'static str = include_str!("../../msg/msg/Command.msg");
+}
+
+/// ipiv_msgs/Diagnostics.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Diagnostics {
+    pub header: Header,
+    pub episode: u32,
+    pub step: u32,
+    pub q: Vec<f64>,
+    pub lower: Vec<f64>,
+    pub upper: Vec<f64>,
+    pub width: Vec<f64>,
+    pub ais: f64,
+    pub flagged: bool,
+    pub consecutive: u32,
+    pub mode: String,
+    pub used: String,
+    pub invalid_input: bool,
+    pub action: u8,
+}
+
+impl RosMessage for Diagnostics {
+    const TYPE_NAME: &'static str = "ipiv_msgs/msg/Diagnostics";
+    const MSG_TEXT: &'static str = include_str!("../../msg/msg/Diagnostics.msg");
+}
+
+impl CartPoleState {
+    /// The four state values, checked: a NaN or infinite component is an error naming it.
+    pub fn state(&self) -> Result<[f64; 4]> {
+        let values = [self.x, self.x_dot, self.theta, self.theta_dot];
+        let names = ["x", "x_dot", "theta", "theta_dot"];
+        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+            return Err(Error::invalid(
+                format!("CartPoleState.{}", names[i]),
+                format!(
+                    "{} at episode {} step {} (must be finite)",
+                    values[i], self.episode, self.step
+                ),
+            ));
+        }
+        Ok(values)
+    }
+}
+
+impl Command {
+    /// The command for `action` answering `(episode, step)`.
+    pub fn new(header: Header, episode: u32, step: u32, action: usize) -> Self {
+        Self {
+            header,
+            episode,
+            step,
+            action: action as u8,
+            force: Physics::force(action),
+        }
+    }
+
+    /// The action, checked: it must be 0 or 1 and its force must be the action's ±10 N.
+    pub fn checked_action(&self) -> Result<usize> {
+        let a = usize::from(self.action);
+        if a >= N_ACTIONS {
+            return Err(Error::invalid(
+                "Command.action",
+                format!(
+                    "{} at episode {} step {} (expected 0 or 1)",
+                    self.action, self.episode, self.step
+                ),
+            ));
+        }
+        if self.force != Physics::force(a) {
+            return Err(Error::invalid(
+                "Command.force",
+                format!(
+                    "{} at episode {} step {} (action {a} applies {} N)",
+                    self.force,
+                    self.episode,
+                    self.step,
+                    Physics::force(a)
+                ),
+            ));
+        }
+        Ok(a)
+    }
+}
+
+impl Diagnostics {
+    /// The wire form of one selection decision.
+    pub fn from_decision(
+        header: Header,
+        episode: u32,
+        step: u32,
+        d: &Decision,
+        invalid_input: bool,
+    ) -> Self {
+        let wide = |v: &[f32; N_ACTIONS]| v.iter().map(|&x| f64::from(x)).collect();
+        Self {
+            header,
+            episode,
+            step,
+            q: wide(&d.q),
+            lower: wide(&d.lower),
+            upper: wide(&d.upper),
+            width: wide(&d.width),
+            ais: d.ais,
+            flagged: d.flagged,
+            consecutive: d.consecutive,
+            mode: d.mode.name().to_string(),
+            used: d.used.name().to_string(),
+            invalid_input,
+            action: d.action as u8,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::agent::selection::{Mode, Used};
+
+    #[test]
+    fn a_non_finite_state_is_named() {
+        let s = CartPoleState {
+            theta: f64::NAN,
+            step: 7,
+            ..CartPoleState::default()
+        };
+        let e = s.state().unwrap_err().to_string();
+        assert!(
+            e.contains("CartPoleState.theta") && e.contains("step 7"),
+            "{e}"
+        );
+        assert_eq!(CartPoleState::default().state().unwrap(), [0.0; 4]);
+    }
+
+    #[test]
+    fn commands_check_their_action_and_force() {
+        let ok = Command::new(Header::default(), 0, 3, 1);
+        assert_eq!((ok.checked_action().unwrap(), ok.force), (1, 10.0));
+        let bad_action = Command {
+            action: 2,
+            ..ok.clone()
+        };
+        assert!(bad_action
+            .checked_action()
+            .unwrap_err()
+            .to_string()
+            .contains("Command.action"));
+        for force in [f64::NAN, 5.0, -10.0] {
+            let bad = Command {
+                force,
+                ..ok.clone()
+            };
+            assert!(bad
+                .checked_action()
+                .unwrap_err()
+                .to_string()
+                .contains("Command.force"));
+        }
+    }
+
+    #[test]
+    fn diagnostics_carry_every_decision_field() {
+        let d = Decision {
+            action: 1,
+            q: [1.0, 2.0],
+            lower: [0.5, 1.5],
+            upper: [1.5, 3.5],
+            width: [1.0, 2.0],
+            ais: 1.5,
+            flagged: true,
+            consecutive: 4,
+            mode: Mode::RollingBackup,
+            used: Used::Backup,
+        };
+        let w = Diagnostics::from_decision(Header::default(), 2, 9, &d, false);
+        assert_eq!((w.episode, w.step, w.action, w.consecutive), (2, 9, 1, 4));
+        assert_eq!((w.q, w.width), (vec![1.0, 2.0], vec![1.0, 2.0]));
+        assert_eq!(
+            (w.mode.as_str(), w.used.as_str(), w.flagged),
+            ("rolling+backup", "backup", true)
+        );
+    }
+}
