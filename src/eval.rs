@@ -4,10 +4,10 @@
 
 use crate::agent::selection::Used;
 use crate::agent::{PiController, Policy};
-use crate::env::{CartPole, OBS_DIM};
+use crate::env::OBS_DIM;
 use crate::error::Result;
 use crate::noise::NoiseModel;
-use crate::seeding::{stream, Stream};
+use crate::sim::{NoiseCore, SimCore};
 
 /// What an actor did in one step.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -75,11 +75,11 @@ pub struct EpisodeOutcome {
 }
 
 /// Runs one episode of `actor` under `noise`; the seed fixes the start state and the noise.
+/// It drives the same cores as the simulator and noise-injector nodes ([`SimCore`],
+/// [`NoiseCore`]), so the ROS graph in lockstep reproduces these returns.
 pub fn run_episode(actor: &mut dyn Actor, noise: &NoiseModel, seed: u64) -> Result<EpisodeOutcome> {
-    let mut reset_rng = stream(seed, Stream::Reset);
-    let mut noise_rng = stream(seed, Stream::Noise);
-    let mut env = CartPole::new();
-    env.reset(&mut reset_rng);
+    let mut sim = SimCore::new(seed);
+    let mut noise = NoiseCore::new(*noise, seed);
     actor.reset();
     let mut out = EpisodeOutcome {
         ret: 0.0,
@@ -90,18 +90,17 @@ pub fn run_episode(actor: &mut dyn Actor, noise: &NoiseModel, seed: u64) -> Resu
         invalid_inputs: 0,
     };
     loop {
-        let t = env.steps();
-        let obs = noise.observe(t, env.state(), &mut noise_rng);
-        let a = actor.act(&obs)?;
+        let seen = noise.perturb(&sim.current());
+        let a = actor.act(&seen.state.map(|v| v as f32))?;
         out.invalid_inputs += u32::from(a.invalid_input);
         if a.flagged {
             out.flagged_steps += 1;
-            out.first_flag.get_or_insert(t);
+            out.first_flag.get_or_insert(seen.step);
         }
         if matches!(a.used, Some(Used::Rolling | Used::Backup)) {
             out.alternative_steps += 1;
         }
-        let step = env.step(a.action);
+        let step = sim.apply(seen.episode, seen.step, a.action)?;
         out.ret += f64::from(step.reward);
         out.steps += 1;
         if step.terminated || step.truncated {
@@ -128,6 +127,7 @@ mod tests {
     use super::*;
     use crate::agent::QNetwork;
     use crate::config::{Algo, Config};
+    use crate::seeding::{stream, Stream};
     use candle_nn::VarMap;
 
     #[test]

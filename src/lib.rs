@@ -22,6 +22,7 @@ pub mod report;
 pub mod ros;
 pub mod seeding;
 pub mod shipped;
+pub mod sim;
 pub mod train;
 
 pub use error::{Error, Result};

@@ -36,17 +36,17 @@ impl std::str::FromStr for NoiseKind {
     }
 }
 
-/// A validated noise model: kind, scale σ (raw state units) and warm-up length.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// A validated noise model: kind, scale σ (raw state units) and warm-up length. The fields are
+/// private so that every model went through [`NoiseModel::new`].
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct NoiseModel {
-    pub kind: NoiseKind,
-    pub sigma: f64,
+    kind: NoiseKind,
+    sigma: f64,
     /// Observations with step index `t < warmup` are noise-free; `t = warmup` is the first noisy
     /// one. The step index of an observation is the number of environment steps taken in the
     /// episode before it (the reset observation has t = 0), so with the default of 50 the agent's
     /// first 50 decisions see the true state.
-    pub warmup: u32,
+    warmup: u32,
 }
 
 impl NoiseModel {
@@ -74,6 +74,21 @@ impl NoiseModel {
         }
     }
 
+    /// The distribution.
+    pub fn kind(&self) -> NoiseKind {
+        self.kind
+    }
+
+    /// The scale σ.
+    pub fn sigma(&self) -> f64 {
+        self.sigma
+    }
+
+    /// Noise-free observations at the start of an episode.
+    pub fn warmup(&self) -> u32 {
+        self.warmup
+    }
+
     /// Whether the observation with step index `t` is perturbed.
     pub fn is_noisy_step(&self, t: u32) -> bool {
         self.sigma > 0.0 && t >= self.warmup
@@ -87,17 +102,11 @@ impl NoiseModel {
         }
         match self.kind {
             NoiseKind::Uniform => state.map(|s| s + rng.random_range(-self.sigma..=self.sigma)),
-            NoiseKind::Gaussian => {
-                // σ > 0 and finite was checked at construction.
-                let normal = Normal::new(0.0, self.sigma).unwrap_or_else(|_| unreachable!());
-                state.map(|s| s + normal.sample(rng))
-            }
+            NoiseKind::Gaussian => match Normal::new(0.0, self.sigma) {
+                Ok(normal) => state.map(|s| s + normal.sample(rng)),
+                Err(_) => state, // unreachable: σ > 0 and finite was checked in `new`
+            },
         }
-    }
-
-    /// Perturbs `state` and casts it to the f32 observation the agent sees.
-    pub fn observe(&self, t: u32, state: [f64; 4], rng: &mut ChaCha8Rng) -> [f32; 4] {
-        self.apply(t, state, rng).map(|v| v as f32)
     }
 }
 

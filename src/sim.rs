@@ -1,0 +1,189 @@
+//! The pure cores behind the simulator and noise-injector nodes: a seeded sequence of CartPole
+//! episodes stepped by commands that must answer the current step (lockstep), and per-episode
+//! seeded observation noise. The offline evaluation runs on exactly these cores, so the ROS graph
+//! built on them reproduces its returns.
+
+use rand_chacha::ChaCha8Rng;
+
+use crate::env::{CartPole, Step};
+use crate::error::{Error, Result};
+use crate::noise::NoiseModel;
+use crate::seeding::{stream, Stream};
+
+/// The state the simulator publishes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimState {
+    pub episode: u32,
+    /// Environment steps taken in the episode before this state.
+    pub step: u32,
+    pub state: [f64; 4],
+    pub terminated: bool,
+    pub truncated: bool,
+}
+
+/// Episodes `0, 1, …` of CartPole; episode k starts from the reset stream of seed `seed_base + k`.
+#[derive(Debug, Clone)]
+pub struct SimCore {
+    seed_base: u64,
+    episode: u32,
+    env: CartPole,
+    last: Option<Step>,
+}
+
+impl SimCore {
+    /// Starts episode 0.
+    pub fn new(seed_base: u64) -> Self {
+        let mut sim = Self {
+            seed_base,
+            episode: 0,
+            env: CartPole::new(),
+            last: None,
+        };
+        sim.start(0);
+        sim
+    }
+
+    fn start(&mut self, episode: u32) {
+        self.episode = episode;
+        self.env.reset(&mut stream(
+            self.seed_base + u64::from(episode),
+            Stream::Reset,
+        ));
+        self.last = None;
+    }
+
+    /// The current state.
+    pub fn current(&self) -> SimState {
+        SimState {
+            episode: self.episode,
+            step: self.env.steps(),
+            state: self.env.state(),
+            terminated: self.last.is_some_and(|s| s.terminated),
+            truncated: self.last.is_some_and(|s| s.truncated),
+        }
+    }
+
+    /// Applies `action` if the command answers the current `(episode, step)`; a stale or
+    /// future command is an error that changes nothing.
+    pub fn apply(&mut self, episode: u32, step: u32, action: usize) -> Result<Step> {
+        let now = self.current();
+        if (episode, step) != (now.episode, now.step) || now.terminated || now.truncated {
+            return Err(Error::invalid(
+                "command",
+                format!(
+                    "answers episode {episode} step {step}, but the simulator is at episode {} step {}{}",
+                    now.episode,
+                    now.step,
+                    if now.terminated || now.truncated { " (ended)" } else { "" }
+                ),
+            ));
+        }
+        let s = self.env.step(action);
+        self.last = Some(s);
+        Ok(s)
+    }
+
+    /// Starts the next episode (after the current one ended, or to abandon it).
+    pub fn next_episode(&mut self) {
+        self.start(self.episode + 1);
+    }
+}
+
+/// Per-episode seeded noise: episode k draws from the noise stream of seed `seed_base + k`.
+#[derive(Debug, Clone)]
+pub struct NoiseCore {
+    model: NoiseModel,
+    seed_base: u64,
+    episode: Option<u32>,
+    rng: ChaCha8Rng,
+}
+
+impl NoiseCore {
+    /// A noise injector for `model`.
+    pub fn new(model: NoiseModel, seed_base: u64) -> Self {
+        Self {
+            model,
+            seed_base,
+            episode: None,
+            rng: stream(seed_base, Stream::Noise),
+        }
+    }
+
+    /// Replaces the model (σ or kind changed at run time); the episode's stream continues.
+    pub fn set_model(&mut self, model: NoiseModel) {
+        self.model = model;
+    }
+
+    /// The perturbed copy of `s` (a new episode restarts the stream).
+    pub fn perturb(&mut self, s: &SimState) -> SimState {
+        if self.episode != Some(s.episode) {
+            self.episode = Some(s.episode);
+            self.rng = stream(self.seed_base + u64::from(s.episode), Stream::Noise);
+        }
+        SimState {
+            state: self.model.apply(s.step, s.state, &mut self.rng),
+            ..*s
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stale_and_future_commands_change_nothing() {
+        let mut sim = SimCore::new(0);
+        let s0 = sim.current();
+        assert!(sim.apply(0, 1, 1).is_err());
+        assert!(sim.apply(1, 0, 1).is_err());
+        assert_eq!(sim.current(), s0);
+        sim.apply(0, 0, 1).unwrap();
+        let e = sim.apply(0, 0, 1).unwrap_err().to_string();
+        assert!(e.contains("episode 0 step 1"), "{e}");
+    }
+
+    #[test]
+    fn an_ended_episode_takes_no_more_commands_until_the_next_starts() {
+        let mut sim = SimCore::new(3);
+        let mut step = 0;
+        while !sim.apply(0, step, 1).unwrap().terminated {
+            step += 1;
+        }
+        assert!(sim.current().terminated);
+        assert!(sim.apply(0, step + 1, 1).is_err());
+        sim.next_episode();
+        let s = sim.current();
+        assert_eq!((s.episode, s.step, s.terminated), (1, 0, false));
+    }
+
+    #[test]
+    fn episodes_start_from_their_own_seed() {
+        let mut a = SimCore::new(10);
+        a.next_episode();
+        assert_eq!(a.current().state, SimCore::new(11).current().state);
+    }
+
+    #[test]
+    fn noise_restarts_per_episode_and_is_reproducible() {
+        let model = NoiseModel::new(crate::noise::NoiseKind::Uniform, 0.3, 0).unwrap();
+        let s = SimState {
+            episode: 2,
+            step: 5,
+            state: [0.0; 4],
+            terminated: false,
+            truncated: false,
+        };
+        let mut n = NoiseCore::new(model, 7);
+        let first = n.perturb(&s);
+        assert_ne!(first.state, s.state);
+        assert_ne!(n.perturb(&s).state, first.state); // the stream moves on within an episode
+        assert_eq!(NoiseCore::new(model, 7).perturb(&s), first);
+        assert_eq!(
+            NoiseCore::new(model, 5)
+                .perturb(&SimState { episode: 4, ..s })
+                .state,
+            first.state
+        );
+    }
+}
