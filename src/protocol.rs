@@ -222,7 +222,8 @@ pub fn detection(records: &[Record], method: Method, sigma: f64) -> Detection {
     }
 }
 
-fn header(cfg: &ProtocolConfig, first: &str) -> String {
+/// A Markdown table header: `first`, then one column per σ.
+pub fn header(cfg: &ProtocolConfig, first: &str) -> String {
     let mut s = format!("| {first} |");
     for sigma in &cfg.sigmas {
         let _ = write!(s, " σ={sigma} |");

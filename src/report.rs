@@ -184,16 +184,8 @@ fn thesis_table(cfg: &ProtocolConfig) -> String {
     s
 }
 
-fn header(cfg: &ProtocolConfig, first: &str) -> String {
-    let mut s = format!("| {first} |");
-    for sigma in &cfg.sigmas {
-        let _ = write!(s, " σ={sigma} |");
-    }
-    s + "\n|---|" + &"---|".repeat(cfg.sigmas.len()) + "\n"
-}
-
 fn diff_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
-    let mut s = header(cfg, "method − vanilla");
+    let mut s = protocol::header(cfg, "method − vanilla");
     for &m in cfg.methods.iter().filter(|m| **m != Method::Vanilla) {
         let _ = write!(s, "| {} |", m.name());
         for &sigma in &cfg.sigmas {
@@ -213,7 +205,7 @@ fn diff_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
 }
 
 fn seed_table(cfg: &ProtocolConfig, rows: &[SeedRow]) -> String {
-    let mut s = header(cfg, "training seed: vanilla / ipiv");
+    let mut s = protocol::header(cfg, "training seed: vanilla / ipiv");
     for row in rows {
         let _ = write!(s, "| {} |", row.train_seed);
         for (v, i) in row.vanilla.iter().zip(&row.ipiv) {
