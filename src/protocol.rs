@@ -233,33 +233,44 @@ pub fn header(cfg: &ProtocolConfig, first: &str) -> String {
     s + "\n"
 }
 
-/// Table 5.2: mean ± std of the return per method and σ.
-pub fn returns_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
-    let mut s = header(cfg, "method");
-    for &m in &cfg.methods {
+/// A table with one row per method in `methods` and one column per σ, `cell` filling each.
+pub fn method_table<'a>(
+    cfg: &ProtocolConfig,
+    first: &str,
+    methods: impl IntoIterator<Item = &'a Method>,
+    cell: impl Fn(Method, f64) -> String,
+) -> String {
+    let mut s = header(cfg, first);
+    for &m in methods {
         let _ = write!(s, "| {} |", m.name());
         for &sigma in &cfg.sigmas {
-            let r = returns(records, m, sigma);
-            let _ = write!(s, " {:.2} ± {:.2} |", r.mean, r.std);
+            let _ = write!(s, " {} |", cell(m, sigma));
         }
         s += "\n";
     }
     s
 }
 
+/// Table 5.2: mean ± std of the return per method and σ.
+pub fn returns_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
+    method_table(cfg, "method", &cfg.methods, |m, sigma| {
+        let r = returns(records, m, sigma);
+        format!("{:.2} ± {:.2}", r.mean, r.std)
+    })
+}
+
 /// The 95 % confidence interval of each cell's mean (Student t over the seeds).
 pub fn ci_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
-    let mut s = header(cfg, "method (95 % CI of the mean)");
-    for &m in &cfg.methods {
-        let _ = write!(s, "| {} |", m.name());
-        for &sigma in &cfg.sigmas {
+    method_table(
+        cfg,
+        "method (95 % CI of the mean)",
+        &cfg.methods,
+        |m, sigma| {
             let r = returns(records, m, sigma);
             let h = r.ci95();
-            let _ = write!(s, " [{:.1}, {:.1}] |", r.mean - h, r.mean + h);
-        }
-        s += "\n";
-    }
-    s
+            format!("[{:.1}, {:.1}]", r.mean - h, r.mean + h)
+        },
+    )
 }
 
 /// Table 5.3 for every IPIV method: episodes with a flag, mean step of the first flag, flagged

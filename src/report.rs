@@ -185,23 +185,18 @@ fn thesis_table(cfg: &ProtocolConfig) -> String {
 }
 
 fn diff_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
-    let mut s = protocol::header(cfg, "method − vanilla");
-    for &m in cfg.methods.iter().filter(|m| **m != Method::Vanilla) {
-        let _ = write!(s, "| {} |", m.name());
-        for &sigma in &cfg.sigmas {
-            let ours = protocol::returns(records, m, sigma);
-            let base = protocol::returns(records, Method::Vanilla, sigma);
-            let (d, h) = ours.diff_ci95(&base);
-            let tag = if (d - h..=d + h).contains(&0.0) {
-                " *noise*"
-            } else {
-                ""
-            };
-            let _ = write!(s, " {d:+.1} ± {h:.1}{tag} |");
-        }
-        s += "\n";
-    }
-    s
+    let others = cfg.methods.iter().filter(|m| **m != Method::Vanilla);
+    protocol::method_table(cfg, "method − vanilla", others, |m, sigma| {
+        let ours = protocol::returns(records, m, sigma);
+        let base = protocol::returns(records, Method::Vanilla, sigma);
+        let (d, h) = ours.diff_ci95(&base);
+        let tag = if (d - h..=d + h).contains(&0.0) {
+            " *noise*"
+        } else {
+            ""
+        };
+        format!("{d:+.1} ± {h:.1}{tag}")
+    })
 }
 
 fn seed_table(cfg: &ProtocolConfig, rows: &[SeedRow]) -> String {
