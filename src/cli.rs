@@ -39,6 +39,15 @@ pub enum Command {
     Report(ReportArgs),
     /// Measure environment steps/s, updates/s and policy latency.
     Bench(BenchArgs),
+    /// The node set over DDS: simulator, noise injector and IPIV policy as three processes,
+    /// for a few episodes; prints each episode's return and detection statistics.
+    Run(crate::ros::commands::RunArgs),
+    /// The simulator node (publishes /cartpole/state, applies /cartpole/command).
+    Sim(crate::ros::commands::SimArgs),
+    /// The noise-injector node (/cartpole/state → /cartpole/observation).
+    Noise(crate::ros::commands::NoiseArgs),
+    /// The IPIV-DQN policy node (/cartpole/observation → /cartpole/command, /ipiv/diagnostics).
+    Policy(crate::ros::commands::PolicyArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -154,7 +163,7 @@ pub struct BenchArgs {
 pub fn run() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn,rustdds=error".into()),
         )
         .with_writer(std::io::stderr)
         .init();
@@ -164,6 +173,10 @@ pub fn run() -> anyhow::Result<()> {
         Command::Calibrate(a) => calibrate_cmd(a),
         Command::Report(a) => report_cmd(a),
         Command::Bench(a) => bench_cmd(a),
+        Command::Run(a) => crate::ros::commands::run(a),
+        Command::Sim(a) => crate::ros::commands::sim(a),
+        Command::Noise(a) => crate::ros::commands::noise(a),
+        Command::Policy(a) => crate::ros::commands::policy(a),
     }
 }
 
@@ -290,10 +303,7 @@ fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     };
     println!(
         "CartPole-v1, {} noise after {} clean steps, seeds {}..{} per σ; vanilla {}, sa-dqn {}, ipiv {}; AIS {:.2}, K {}, W {}, w {}; {} episodes in {:.1} s\n",
-        match a.noise {
-            NoiseKind::Uniform => "uniform",
-            NoiseKind::Gaussian => "gaussian",
-        },
+        a.noise.name(),
         a.warmup,
         a.seed_base,
         a.seed_base + a.seeds - 1,

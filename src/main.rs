@@ -8,6 +8,11 @@ fn main() -> ExitCode {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         std::env::set_var("RAYON_NUM_THREADS", "1");
     }
+    // ros2-client warns at every node start when ROS_DISTRO is unset (no ROS installation is
+    // needed here); say which distribution the wire format follows instead.
+    if std::env::var_os("ROS_DISTRO").is_none() {
+        std::env::set_var("ROS_DISTRO", "jazzy");
+    }
     match ipiv::cli::run() {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

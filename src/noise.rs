@@ -22,6 +22,22 @@ pub enum NoiseKind {
     Gaussian,
 }
 
+impl NoiseKind {
+    /// The name used on the command line and in ROS parameters.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Uniform => "uniform",
+            Self::Gaussian => "gaussian",
+        }
+    }
+}
+
+impl std::fmt::Display for NoiseKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 impl std::str::FromStr for NoiseKind {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {

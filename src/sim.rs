@@ -33,13 +33,18 @@ pub struct SimCore {
 impl SimCore {
     /// Starts episode 0.
     pub fn new(seed_base: u64) -> Self {
+        Self::starting_at(seed_base, 0)
+    }
+
+    /// Starts at `episode` (as if episodes `0..episode` had been run).
+    pub fn starting_at(seed_base: u64, episode: u32) -> Self {
         let mut sim = Self {
             seed_base,
-            episode: 0,
+            episode,
             env: CartPole::new(),
             last: None,
         };
-        sim.start(0);
+        sim.start(episode);
         sim
     }
 
@@ -114,11 +119,22 @@ impl NoiseCore {
         self.model = model;
     }
 
-    /// The perturbed copy of `s` (a new episode restarts the stream).
+    /// The model in use.
+    pub fn model(&self) -> NoiseModel {
+        self.model
+    }
+
+    /// The perturbed copy of `s` (a new episode restarts the stream). Meant to see every step
+    /// of an episode in order; joining an episode at step t > 0 (a restarted noise injector)
+    /// first draws what steps `0..t` would have drawn, so the noise equals an uninterrupted
+    /// run's as long as the model did not change during the episode.
     pub fn perturb(&mut self, s: &SimState) -> SimState {
         if self.episode != Some(s.episode) {
             self.episode = Some(s.episode);
             self.rng = stream(self.seed_base + u64::from(s.episode), Stream::Noise);
+            for t in 0..s.step {
+                self.model.apply(t, [0.0; 4], &mut self.rng);
+            }
         }
         SimState {
             state: self.model.apply(s.step, s.state, &mut self.rng),
@@ -162,6 +178,27 @@ mod tests {
         let mut a = SimCore::new(10);
         a.next_episode();
         assert_eq!(a.current().state, SimCore::new(11).current().state);
+    }
+
+    #[test]
+    fn a_noise_injector_joining_mid_episode_draws_what_an_uninterrupted_one_would() {
+        let model = NoiseModel::new(crate::noise::NoiseKind::Gaussian, 0.2, 3).unwrap();
+        let at = |step| SimState {
+            episode: 1,
+            step,
+            state: [0.5; 4],
+            terminated: false,
+            truncated: false,
+        };
+        let mut full = NoiseCore::new(model, 9);
+        let seen: Vec<SimState> = (0..10).map(|t| full.perturb(&at(t))).collect();
+        let mut late = NoiseCore::new(model, 9);
+        assert_eq!(late.perturb(&at(6)), seen[6]);
+        assert_eq!(late.perturb(&at(7)), seen[7]);
+        let mut sim = SimCore::starting_at(9, 1);
+        assert_eq!(sim.current().state, SimCore::new(10).current().state);
+        sim.next_episode();
+        assert_eq!(sim.current().episode, 2);
     }
 
     #[test]

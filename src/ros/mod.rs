@@ -1,4 +1,14 @@
-//! ROS 2 adapters. Today: the wire types that mirror `msg/` (the nodes, topics and DDS context
-//! are not built yet). Nothing in the offline core imports this module.
+//! ROS 2 adapters over the offline core: the wire types that mirror `msg/`, the topics, the
+//! DDS context, the three nodes, the monitor and the launcher. Nothing in the offline core
+//! imports this module.
 
+pub mod commands;
+pub mod context;
+pub mod launch;
+pub mod monitor;
 pub mod msgs;
+pub mod noise_node;
+pub mod policy_node;
+pub mod runtime;
+pub mod sim_node;
+pub mod topics;

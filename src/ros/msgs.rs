@@ -99,6 +99,33 @@ impl RosMessage for Diagnostics {
 }
 
 impl CartPoleState {
+    /// The wire form of a simulator (or noise-injector) state.
+    pub fn from_sim(header: Header, s: &crate::sim::SimState) -> Self {
+        let [x, x_dot, theta, theta_dot] = s.state;
+        Self {
+            header,
+            episode: s.episode,
+            step: s.step,
+            x,
+            x_dot,
+            theta,
+            theta_dot,
+            terminated: s.terminated,
+            truncated: s.truncated,
+        }
+    }
+
+    /// The core form, checked (see [`Self::state`]).
+    pub fn to_sim(&self) -> Result<crate::sim::SimState> {
+        Ok(crate::sim::SimState {
+            episode: self.episode,
+            step: self.step,
+            state: self.state()?,
+            terminated: self.terminated,
+            truncated: self.truncated,
+        })
+    }
+
     /// The four state values, checked: a NaN or infinite component is an error naming it.
     pub fn state(&self) -> Result<[f64; 4]> {
         let values = [self.x, self.x_dot, self.theta, self.theta_dot];

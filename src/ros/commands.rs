@@ -1,0 +1,415 @@
+//! The ROS subcommands — `ipiv sim`, `ipiv noise`, `ipiv policy` and `ipiv run` — their
+//! arguments and what each prints; the nodes themselves live in the `*_node` modules.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{bail, Context as _};
+
+use crate::agent::selection::{Mode, SelectionConfig};
+use crate::agent::Checkpoint;
+use crate::config::Algo;
+use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
+use crate::protocol::{self, Method, ProtocolConfig, Record};
+use crate::ros::context::DdsOptions;
+use crate::ros::launch::{self, LaunchConfig};
+use crate::ros::noise_node::{self, NoiseConfig};
+use crate::ros::policy_node::{self, PolicyConfig};
+use crate::ros::sim_node::{self, Clock, SimConfig};
+use crate::shipped;
+
+/// How the DDS context is chosen (besides ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE).
+#[derive(Debug, Clone, clap::Args)]
+pub struct DdsArgs {
+    /// Discovery and traffic on 127.0.0.1 only (as ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST).
+    #[arg(long)]
+    pub localhost_only: bool,
+}
+
+impl DdsArgs {
+    fn options(&self) -> anyhow::Result<DdsOptions> {
+        Ok(DdsOptions::from_env(self.localhost_only)?)
+    }
+}
+
+/// Which clock the simulator runs on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ClockArg {
+    /// Step as soon as the command for the current step arrives (deterministic).
+    Lockstep,
+    /// One step every --period-ms; a late command is a deadline miss and the last one is held.
+    RealTime,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct SimArgs {
+    #[command(flatten)]
+    pub dds: DdsArgs,
+    /// Episode k starts from the reset stream of seed SEED_BASE + k.
+    #[arg(long, default_value_t = 0)]
+    pub seed_base: u64,
+    /// First episode index (to resume a run).
+    #[arg(long, default_value_t = 0)]
+    pub start_episode: u32,
+    /// Stop after this many episodes (default: run until stopped).
+    #[arg(long)]
+    pub episodes: Option<u32>,
+    #[arg(long, value_enum, default_value = "lockstep")]
+    pub clock: ClockArg,
+    /// Real-time step period τ.
+    #[arg(long, default_value_t = 20)]
+    pub period_ms: u64,
+    /// Lockstep: re-send the current state this often while no command answers it.
+    #[arg(long, default_value_t = 250)]
+    pub resend_ms: u64,
+    /// Matched /cartpole/state readers to wait for before the first step.
+    #[arg(long, default_value_t = 1)]
+    pub readers: usize,
+    /// Write the run's summary (returns, steps/s, latency, misses) here as JSON.
+    #[arg(long)]
+    pub summary: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct NoiseArgs {
+    #[command(flatten)]
+    pub dds: DdsArgs,
+    /// Noise scale σ (raw state units); ROS parameter `sigma`.
+    #[arg(long, default_value_t = 0.0)]
+    pub sigma: f64,
+    /// uniform (the thesis's) or gaussian; ROS parameter `model`.
+    #[arg(long, default_value = "uniform")]
+    pub noise: NoiseKind,
+    /// Noise-free observations at the start of each episode; ROS parameter `warmup`.
+    #[arg(long, default_value_t = DEFAULT_WARMUP)]
+    pub warmup: u32,
+    /// Episode k draws its noise from seed SEED_BASE + k.
+    #[arg(long, default_value_t = 0)]
+    pub seed_base: u64,
+    /// Matched /cartpole/observation readers to wait for before the first sample.
+    #[arg(long, default_value_t = 1)]
+    pub readers: usize,
+}
+
+/// The policy's model and selection arguments (shared by `ipiv policy` and `ipiv run`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct PolicyModelArgs {
+    /// IPIV checkpoint; default: the shipped one.
+    #[arg(long)]
+    pub ipiv: Option<PathBuf>,
+    /// Vanilla checkpoint for the backup modes; default: the shipped one.
+    #[arg(long)]
+    pub vanilla: Option<PathBuf>,
+    /// Selection mode: none, rolling, backup or rolling+backup; ROS parameter `mode`.
+    #[arg(long, default_value = "none")]
+    pub mode: Mode,
+    /// Acceptable interval size; default: the checkpoint's calibrated AIS; ROS parameter `ais`.
+    #[arg(long)]
+    pub ais: Option<f64>,
+    /// K: backup acts once the current step and the previous K are flagged.
+    #[arg(long, default_value_t = 3)]
+    pub backup_after: u32,
+    /// W: previous steps averaged by the rolling average.
+    #[arg(long, default_value_t = 1)]
+    pub window: usize,
+    /// w: weight of the rolling average against the current Q.
+    #[arg(long, default_value_t = 0.5)]
+    pub blend: f64,
+}
+
+impl PolicyModelArgs {
+    /// The arguments again, as `ipiv policy` takes them.
+    fn to_args(&self) -> Vec<String> {
+        let mut v = vec!["--mode".to_string(), self.mode.name().to_string()];
+        for (flag, p) in [("--ipiv", &self.ipiv), ("--vanilla", &self.vanilla)] {
+            if let Some(p) = p {
+                v.extend([flag.to_string(), p.display().to_string()]);
+            }
+        }
+        if let Some(a) = self.ais {
+            v.extend(["--ais".into(), a.to_string()]);
+        }
+        v.extend([
+            "--backup-after".into(),
+            self.backup_after.to_string(),
+            "--window".into(),
+            self.window.to_string(),
+            "--blend".into(),
+            self.blend.to_string(),
+        ]);
+        v
+    }
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct PolicyArgs {
+    #[command(flatten)]
+    pub dds: DdsArgs,
+    #[command(flatten)]
+    pub model: PolicyModelArgs,
+    /// Matched /cartpole/command readers to wait for before the first decision.
+    #[arg(long, default_value_t = 1)]
+    pub command_readers: usize,
+    /// Matched /ipiv/diagnostics readers to wait for before the first decision.
+    #[arg(long, default_value_t = 0)]
+    pub diagnostics_readers: usize,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunArgs {
+    #[command(flatten)]
+    pub dds: DdsArgs,
+    /// Episodes to run.
+    #[arg(long, default_value_t = 5)]
+    pub episodes: u32,
+    /// Noise scale σ.
+    #[arg(long, default_value_t = 0.1)]
+    pub sigma: f64,
+    #[arg(long, default_value = "uniform")]
+    pub noise: NoiseKind,
+    #[arg(long, default_value_t = DEFAULT_WARMUP)]
+    pub warmup: u32,
+    /// Episode k uses seed SEED_BASE + k for its start state and its noise (as `ipiv eval`).
+    #[arg(long, default_value_t = 0)]
+    pub seed_base: u64,
+    #[command(flatten)]
+    pub model: PolicyModelArgs,
+    #[arg(long, value_enum, default_value = "lockstep")]
+    pub clock: ClockArg,
+    /// Real-time step period τ.
+    #[arg(long, default_value_t = 20)]
+    pub period_ms: u64,
+    /// Readers beyond the node set (e.g. an rclpy subscriber) every node waits for.
+    #[arg(long, default_value_t = 0)]
+    pub extra_readers: usize,
+    /// Stop everything after this many seconds.
+    #[arg(long, default_value_t = 600)]
+    pub timeout_s: u64,
+    /// Also write the episodes (and the simulator's summary) as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+fn load(path: &Option<PathBuf>, algo: Algo) -> anyhow::Result<Checkpoint> {
+    let c = match path {
+        Some(p) => Checkpoint::load(p)?,
+        None => shipped::load(algo)?,
+    };
+    if c.config.algo != algo {
+        bail!(
+            "checkpoint {}: is a {} agent, but a {algo} agent is needed",
+            c.source.display(),
+            c.config.algo
+        );
+    }
+    Ok(c)
+}
+
+pub fn sim(a: SimArgs) -> anyhow::Result<()> {
+    if a.period_ms == 0 || a.resend_ms == 0 {
+        bail!("--period-ms and --resend-ms must be > 0");
+    }
+    let cfg = SimConfig {
+        dds: a.dds.options()?,
+        seed_base: a.seed_base,
+        start_episode: a.start_episode,
+        episodes: a.episodes,
+        clock: match a.clock {
+            ClockArg::Lockstep => Clock::Lockstep {
+                resend: Duration::from_millis(a.resend_ms),
+            },
+            ClockArg::RealTime => Clock::RealTime {
+                period: Duration::from_millis(a.period_ms),
+            },
+        },
+        readers: a.readers,
+        summary: a.summary,
+    };
+    let s = sim_node::run(&cfg)?;
+    eprintln!(
+        "sim: {} episodes, {} steps in {:.2} s ({:.0} steps/s); latency p50 {:.0} µs p99 {:.0} µs; {} deadline misses, {} stale and {} rejected commands",
+        s.episodes.len(),
+        s.steps,
+        s.wall_s,
+        s.steps_per_s,
+        s.latency_us_p50,
+        s.latency_us_p99,
+        s.deadline_misses,
+        s.commands_stale,
+        s.commands_rejected
+    );
+    Ok(())
+}
+
+pub fn noise(a: NoiseArgs) -> anyhow::Result<()> {
+    if !(0.0..=noise_node::MAX_SIGMA).contains(&a.sigma) {
+        bail!(
+            "--sigma {} is out of range [0, {}]",
+            a.sigma,
+            noise_node::MAX_SIGMA
+        );
+    }
+    noise_node::run(&NoiseConfig {
+        dds: a.dds.options()?,
+        model: NoiseModel::new(a.noise, a.sigma, a.warmup)?,
+        seed_base: a.seed_base,
+        readers: a.readers,
+    })?;
+    Ok(())
+}
+
+pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
+    let ipiv = load(&a.model.ipiv, Algo::Ipiv)?;
+    let vanilla = load(&a.model.vanilla, Algo::Vanilla)
+        .with_context(|| "loading the backup network")?;
+    let ais = match a.model.ais {
+        Some(x) => x,
+        None => ipiv.ais()?,
+    };
+    policy_node::run(&PolicyConfig {
+        dds: a.dds.options()?,
+        ipiv: ipiv.policy(),
+        backup: Some(vanilla.policy()),
+        selection: SelectionConfig {
+            mode: a.model.mode,
+            ais,
+            backup_after: a.model.backup_after,
+            window: a.model.window,
+            blend: a.model.blend,
+        },
+        command_readers: a.command_readers,
+        diagnostics_readers: a.diagnostics_readers,
+    })?;
+    Ok(())
+}
+
+pub fn run(a: RunArgs) -> anyhow::Result<()> {
+    // Check what the children would refuse before starting any of them.
+    NoiseModel::new(a.noise, a.sigma, a.warmup)?;
+    let ipiv = load(&a.model.ipiv, Algo::Ipiv)?;
+    let ais = match a.model.ais {
+        Some(x) => x,
+        None => ipiv.ais()?,
+    };
+    let selection = SelectionConfig {
+        mode: a.model.mode,
+        ais,
+        backup_after: a.model.backup_after,
+        window: a.model.window,
+        blend: a.model.blend,
+    };
+    selection.validate()?;
+    let summary_path = a.json.as_ref().map(|p| p.with_extension("sim.json"));
+    let clock = match a.clock {
+        ClockArg::Lockstep => "lockstep",
+        ClockArg::RealTime => "real-time",
+    };
+    let cfg = LaunchConfig {
+        dds: a.dds.options()?,
+        episodes: a.episodes,
+        sim_args: vec![
+            "--seed-base".into(),
+            a.seed_base.to_string(),
+            "--clock".into(),
+            clock.into(),
+            "--period-ms".into(),
+            a.period_ms.to_string(),
+        ],
+        noise_args: vec![
+            "--sigma".into(),
+            a.sigma.to_string(),
+            "--noise".into(),
+            a.noise.to_string(),
+            "--warmup".into(),
+            a.warmup.to_string(),
+            "--seed-base".into(),
+            a.seed_base.to_string(),
+        ],
+        policy_args: a.model.to_args(),
+        extra_readers: a.extra_readers,
+        timeout: Duration::from_secs(a.timeout_s),
+        sim_summary: summary_path.clone(),
+    };
+    println!(
+        "node set: sim ({clock}), noise ({} σ={} after {} clean steps), policy (IPIV, mode {}, AIS {:.2}); {} episodes from seed {}",
+        a.noise, a.sigma, a.warmup, a.model.mode, ais, a.episodes, a.seed_base
+    );
+    let report = launch::run(&cfg, &mut |episode, o| {
+        let first = o
+            .first_flag
+            .map_or("never".to_string(), |t| format!("step {t}"));
+        println!(
+            "episode {episode} (seed {}): return {:.0}, flagged {} of {} steps ({:.1} %), first flag {first}, rolling/backup {} steps",
+            a.seed_base + u64::from(episode),
+            o.ret,
+            o.flagged_steps,
+            o.steps,
+            100.0 * f64::from(o.flagged_steps) / f64::from(o.steps.max(1)),
+            o.alternative_steps
+        );
+    })?;
+    let method = Method::Ipiv(a.model.mode);
+    let records: Vec<Record> = report
+        .episodes
+        .iter()
+        .map(|&(k, outcome)| Record {
+            method,
+            sigma: a.sigma,
+            seed: a.seed_base + u64::from(k),
+            outcome,
+        })
+        .collect();
+    let pcfg = ProtocolConfig {
+        methods: vec![method],
+        sigmas: vec![a.sigma],
+        seeds: u64::from(a.episodes),
+        seed_base: a.seed_base,
+        noise: a.noise,
+        warmup: a.warmup,
+        selection,
+    };
+    let steps: u64 = report.episodes.iter().map(|(_, o)| u64::from(o.steps)).sum();
+    println!(
+        "\n{} episodes, {steps} steps in {:.2} s over DDS ({:.0} steps/s)\n\n{}\n{}",
+        report.episodes.len(),
+        report.wall_s,
+        steps as f64 / report.wall_s.max(1e-9),
+        protocol::returns_table(&pcfg, &records),
+        protocol::detection_table(&pcfg, &records)
+    );
+    if let Some(path) = &a.json {
+        let sim_summary: serde_json::Value = summary_path
+            .as_ref()
+            .and_then(|p| std::fs::read_to_string(p).ok())
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .unwrap_or(serde_json::Value::Null);
+        let episodes: Vec<serde_json::Value> = report
+            .episodes
+            .iter()
+            .map(|(k, o)| {
+                serde_json::json!({
+                    "episode": k,
+                    "seed": a.seed_base + u64::from(*k),
+                    "return": o.ret,
+                    "steps": o.steps,
+                    "flagged_steps": o.flagged_steps,
+                    "first_flag": o.first_flag,
+                    "alternative_steps": o.alternative_steps,
+                    "invalid_inputs": o.invalid_inputs,
+                })
+            })
+            .collect();
+        let doc = serde_json::json!({
+            "sigma": a.sigma,
+            "mode": a.model.mode.name(),
+            "episodes": episodes,
+            "states_received": report.states_received,
+            "diagnostics_received": report.diagnostics_received,
+            "wall_s": report.wall_s,
+            "sim": sim_summary,
+        });
+        std::fs::write(path, serde_json::to_string_pretty(&doc)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}

@@ -1,0 +1,147 @@
+//! The DDS context a node joins, chosen as ROS 2 does: `ROS_DOMAIN_ID` (0–232, default 0),
+//! `ROS_AUTOMATIC_DISCOVERY_RANGE` (`LOCALHOST` keeps discovery and traffic on 127.0.0.1;
+//! `SUBNET`, `SYSTEM_DEFAULT` or unset use every interface; `OFF` is refused, since this node
+//! set has no static peers to fall back on), the deprecated `ROS_LOCALHOST_ONLY=1`, and the
+//! `--localhost-only` flag, which wins over the environment.
+
+use std::net::{IpAddr, Ipv4Addr};
+
+use ros2_client::dds::rustdds::DomainParticipantBuilder;
+use ros2_client::{Context, Node, NodeName, NodeOptions};
+
+use crate::error::{Error, Result};
+
+/// The highest domain id ROS 2 accepts on Linux (ports must stay below 65 535).
+pub const MAX_DOMAIN_ID: u16 = 232;
+
+/// Which DDS domain to join and over which interfaces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DdsOptions {
+    pub domain_id: u16,
+    /// Discovery and traffic on loopback only.
+    pub localhost_only: bool,
+}
+
+impl DdsOptions {
+    /// Reads the ROS 2 environment; `localhost_flag` (from `--localhost-only`) forces loopback.
+    pub fn from_env(localhost_flag: bool) -> Result<Self> {
+        let var = |k: &str| std::env::var(k).ok().filter(|v| !v.trim().is_empty());
+        Self::from_vars(
+            var("ROS_DOMAIN_ID").as_deref(),
+            var("ROS_AUTOMATIC_DISCOVERY_RANGE").as_deref(),
+            var("ROS_LOCALHOST_ONLY").as_deref(),
+            localhost_flag,
+        )
+    }
+
+    /// The same, from the variables' values (unset = None).
+    pub fn from_vars(
+        domain_id: Option<&str>,
+        discovery_range: Option<&str>,
+        localhost_only: Option<&str>,
+        localhost_flag: bool,
+    ) -> Result<Self> {
+        let domain_id = match domain_id {
+            None => 0,
+            Some(v) => match v.trim().parse::<u16>() {
+                Ok(d) if d <= MAX_DOMAIN_ID => d,
+                _ => {
+                    return Err(Error::invalid(
+                        "ROS_DOMAIN_ID",
+                        format!("{v:?} (must be an integer from 0 to {MAX_DOMAIN_ID})"),
+                    ))
+                }
+            },
+        };
+        let by_range = match discovery_range.map(str::trim) {
+            None | Some("SUBNET") | Some("SYSTEM_DEFAULT") => false,
+            Some("LOCALHOST") => true,
+            Some("OFF") => {
+                return Err(Error::invalid(
+                    "ROS_AUTOMATIC_DISCOVERY_RANGE",
+                    "OFF (these nodes need discovery; use LOCALHOST to stay on this machine)",
+                ))
+            }
+            Some(other) => {
+                return Err(Error::invalid(
+                    "ROS_AUTOMATIC_DISCOVERY_RANGE",
+                    format!("{other:?} (expected SUBNET, LOCALHOST, OFF or SYSTEM_DEFAULT)"),
+                ))
+            }
+        };
+        let legacy = localhost_only.map(str::trim) == Some("1");
+        Ok(Self {
+            domain_id,
+            localhost_only: localhost_flag || by_range || legacy,
+        })
+    }
+
+    /// Opens a DDS participant and the ROS context over it.
+    pub fn context(&self) -> Result<Context> {
+        let mut builder = DomainParticipantBuilder::new(self.domain_id);
+        if self.localhost_only {
+            builder = builder.with_only_networks([IpAddr::V4(Ipv4Addr::LOCALHOST)]);
+        }
+        let participant = builder
+            .build()
+            .map_err(|e| Error::invalid("DDS participant", format!("{e:?}")))?;
+        Context::from_domain_participant(participant)
+            .map_err(|e| Error::invalid("ROS context", format!("{e:?}")))
+    }
+}
+
+/// A node named `name` in namespace `/ipiv`, with ROS parameter services.
+pub fn node(ctx: &Context, name: &str, options: NodeOptions) -> Result<Node> {
+    let node_name =
+        NodeName::new("/ipiv", name).map_err(|e| Error::invalid("node name", format!("{e:?}")))?;
+    ctx.new_node(node_name, options.enable_rosout(true))
+        .map_err(|e| Error::invalid(format!("node {name}"), format!("{e}")))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_domain_0_on_every_interface() {
+        let o = DdsOptions::from_vars(None, None, None, false).unwrap();
+        assert_eq!((o.domain_id, o.localhost_only), (0, false));
+    }
+
+    #[test]
+    fn the_environment_is_read_as_ros_2_reads_it() {
+        let o = DdsOptions::from_vars(Some("42"), Some("LOCALHOST"), None, false).unwrap();
+        assert_eq!((o.domain_id, o.localhost_only), (42, true));
+        assert!(
+            DdsOptions::from_vars(None, Some("SUBNET"), None, false)
+                .map(|o| !o.localhost_only)
+                .unwrap()
+        );
+        assert!(
+            DdsOptions::from_vars(None, None, Some("1"), false)
+                .unwrap()
+                .localhost_only
+        );
+        assert!(
+            DdsOptions::from_vars(None, Some("SUBNET"), None, true)
+                .unwrap()
+                .localhost_only
+        );
+    }
+
+    #[test]
+    fn bad_values_are_named() {
+        for bad in ["233", "-1", "x"] {
+            let e = DdsOptions::from_vars(Some(bad), None, None, false)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("ROS_DOMAIN_ID"), "{e}");
+        }
+        for bad in ["OFF", "lan"] {
+            let e = DdsOptions::from_vars(None, Some(bad), None, false)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("ROS_AUTOMATIC_DISCOVERY_RANGE"), "{e}");
+        }
+    }
+}

@@ -1,0 +1,229 @@
+//! `ipiv run`: the three nodes as three processes (`ipiv sim`, `ipiv noise`, `ipiv policy`)
+//! plus a monitor node in this process that prints each episode's return and detection
+//! statistics. Separate processes, as a ROS user runs them: a node that crashes or is killed
+//! takes nothing else down, and each can be restarted alone. Ctrl-C stops all of them.
+
+use std::path::PathBuf;
+use std::pin::pin;
+use std::process::{Child, Command as Process, Stdio};
+use std::time::{Duration, Instant};
+
+use futures::StreamExt;
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
+
+use crate::error::{Error, Result};
+use crate::eval::EpisodeOutcome;
+use crate::ros::context::{node, DdsOptions};
+use crate::ros::monitor::Monitor;
+use crate::ros::msgs::{CartPoleState, Diagnostics};
+use crate::ros::runtime;
+use crate::ros::topics;
+
+/// One `ipiv run`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LaunchConfig {
+    pub dds: DdsOptions,
+    pub episodes: u32,
+    /// Arguments for each child: `ipiv sim …`, `ipiv noise …`, `ipiv policy …`.
+    pub sim_args: Vec<String>,
+    pub noise_args: Vec<String>,
+    pub policy_args: Vec<String>,
+    /// Readers beyond the node set (a recorder, an rclpy test) each node waits for.
+    pub extra_readers: usize,
+    /// Give up (and stop the nodes) after this long.
+    pub timeout: Duration,
+    /// Where the simulator writes its summary.
+    pub sim_summary: Option<PathBuf>,
+}
+
+/// What the monitor saw.
+#[derive(Debug, Clone)]
+pub struct LaunchReport {
+    /// Episode index and outcome, in order.
+    pub episodes: Vec<(u32, EpisodeOutcome)>,
+    pub wall_s: f64,
+    pub states_received: u64,
+    pub diagnostics_received: u64,
+}
+
+struct Nodes(Vec<(&'static str, Child)>);
+
+impl Nodes {
+    fn spawn(name: &'static str, args: &[String], list: &mut Nodes) -> Result<()> {
+        let exe = std::env::current_exe().map_err(|e| Error::invalid("ipiv executable", e.to_string()))?;
+        let child = Process::new(exe)
+            .arg(name)
+            .args(args)
+            .stdin(Stdio::null())
+            .spawn()
+            .map_err(|e| Error::invalid(format!("starting the {name} node"), e.to_string()))?;
+        list.0.push((name, child));
+        Ok(())
+    }
+
+    /// The first node that exited, with its status.
+    fn exited(&mut self) -> Option<(&'static str, std::process::ExitStatus)> {
+        self.0
+            .iter_mut()
+            .find_map(|(n, c)| c.try_wait().ok().flatten().map(|s| (*n, s)))
+    }
+
+    /// SIGINT to every node still running, then SIGKILL after a grace period.
+    fn stop(&mut self) {
+        for (_, c) in &mut self.0 {
+            if c.try_wait().ok().flatten().is_none() {
+                let _ = kill(Pid::from_raw(c.id() as i32), Signal::SIGINT);
+            }
+        }
+        let deadline = Instant::now() + Duration::from_secs(3);
+        for (name, c) in &mut self.0 {
+            while c.try_wait().ok().flatten().is_none() && Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            if c.try_wait().ok().flatten().is_none() {
+                tracing::warn!("{name} node did not stop on SIGINT; killing it");
+                let _ = c.kill();
+                let _ = c.wait();
+            }
+        }
+    }
+}
+
+impl Drop for Nodes {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+/// Starts the node set, prints each episode as it ends (through `on_episode`), and stops
+/// everything after `episodes` episodes, on Ctrl-C, on timeout, or when a node dies.
+pub fn run(cfg: &LaunchConfig, on_episode: &mut dyn FnMut(u32, &EpisodeOutcome)) -> Result<LaunchReport> {
+    if cfg.episodes == 0 {
+        return Err(Error::invalid("episodes", "0 (run at least one episode)"));
+    }
+    let stop_rx = runtime::stop_signal()?;
+    let ctx = cfg.dds.context()?;
+    let mut node = node(&ctx, "monitor", ros2_client::NodeOptions::new())?;
+    let state_sub = runtime::subscription::<CartPoleState>(&mut node, topics::STATE)?;
+    let diag_sub = runtime::subscription::<Diagnostics>(&mut node, topics::DIAGNOSTICS)?;
+    // Also a reader of the other two topics, as the nodes count it (their samples are kept by
+    // no one here; the recorder reads every topic).
+    let _obs_sub = runtime::subscription::<CartPoleState>(&mut node, topics::OBSERVATION)?;
+    let _command_sub = runtime::subscription::<crate::ros::msgs::Command>(&mut node, topics::COMMAND)?;
+    runtime::spawn_spinner(&mut node)?;
+
+    let mut nodes = Nodes(Vec::new());
+    let readers = (2 + cfg.extra_readers).to_string();
+    let diag_readers = (1 + cfg.extra_readers).to_string();
+    let mut sim_args = cfg.sim_args.clone();
+    sim_args.extend(["--readers".into(), readers.clone(), "--episodes".into(), cfg.episodes.to_string()]);
+    if let Some(p) = &cfg.sim_summary {
+        sim_args.extend(["--summary".into(), p.display().to_string()]);
+    }
+    let mut noise_args = cfg.noise_args.clone();
+    noise_args.extend(["--readers".into(), readers.clone()]);
+    let mut policy_args = cfg.policy_args.clone();
+    policy_args.extend([
+        "--command-readers".into(),
+        readers,
+        "--diagnostics-readers".into(),
+        diag_readers,
+    ]);
+    for (name, args) in [("policy", &policy_args), ("noise", &noise_args), ("sim", &sim_args)] {
+        let mut extended = args.clone();
+        if cfg.dds.localhost_only {
+            extended.push("--localhost-only".into());
+        }
+        Nodes::spawn(name, &extended, &mut nodes)?;
+    }
+
+    enum Event {
+        State(Box<ros2_client::ReadResult<(CartPoleState, ros2_client::MessageInfo)>>),
+        Diag(Box<ros2_client::ReadResult<(Diagnostics, ros2_client::MessageInfo)>>),
+        Tick,
+        Stop,
+    }
+    let started = Instant::now();
+    let mut monitor = Monitor::default();
+    let mut events = pin!(futures::stream::select(
+        futures::stream::select(
+            state_sub.async_stream().map(|r| Event::State(Box::new(r))),
+            diag_sub.async_stream().map(|r| Event::Diag(Box::new(r))),
+        ),
+        futures::stream::select(
+            runtime::ticker(Duration::from_millis(100)).map(|_| Event::Tick),
+            stop_rx.map(|_| Event::Stop),
+        ),
+    ));
+    let mut sim_done_at: Option<Instant> = None;
+    let outcome: Result<()> = futures::executor::block_on(async {
+        while let Some(ev) = events.next().await {
+            match ev {
+                Event::Stop => return Err(Error::invalid("run", "interrupted (Ctrl-C)")),
+                Event::State(r) => match *r {
+                    Ok((s, _)) => {
+                        if let Some(o) = monitor.on_state(&s) {
+                            on_episode(s.episode, &o);
+                            if monitor.finished.len() >= cfg.episodes as usize {
+                                return Ok(());
+                            }
+                        }
+                    }
+                    Err(e) => tracing::warn!("{}: undecodable sample: {e:?}", topics::STATE.name),
+                },
+                Event::Diag(r) => match *r {
+                    Ok((d, _)) => monitor.on_diagnostics(&d),
+                    Err(e) => {
+                        tracing::warn!("{}: undecodable sample: {e:?}", topics::DIAGNOSTICS.name)
+                    }
+                },
+                Event::Tick => {
+                    if started.elapsed() > cfg.timeout {
+                        return Err(Error::invalid(
+                            "run",
+                            format!(
+                                "timed out after {:.0} s with {} of {} episodes",
+                                cfg.timeout.as_secs_f64(),
+                                monitor.finished.len(),
+                                cfg.episodes
+                            ),
+                        ));
+                    }
+                    match nodes.exited() {
+                        Some(("sim", s)) if s.success() => {
+                            // Its last states may still be in flight: allow a moment.
+                            let at = *sim_done_at.get_or_insert_with(Instant::now);
+                            if at.elapsed() > Duration::from_secs(2) {
+                                return Err(Error::invalid(
+                                    "run",
+                                    format!(
+                                        "the simulator finished, but the monitor saw only {} of {} episodes",
+                                        monitor.finished.len(),
+                                        cfg.episodes
+                                    ),
+                                ));
+                            }
+                        }
+                        Some((name, s)) => {
+                            return Err(Error::invalid(
+                                "run",
+                                format!("the {name} node exited early ({s})"),
+                            ))
+                        }
+                        None => {}
+                    }
+                }
+            }
+        }
+        Ok(())
+    });
+    nodes.stop();
+    outcome?;
+    Ok(LaunchReport {
+        episodes: monitor.finished.iter().map(|(&k, &o)| (k, o)).collect(),
+        wall_s: started.elapsed().as_secs_f64(),
+        states_received: monitor.states_received,
+        diagnostics_received: monitor.diagnostics_received,
+    })
+}

@@ -1,0 +1,213 @@
+//! The noise-injector node: subscribes to the true state (`/cartpole/state`) and publishes the
+//! perturbed copy on `/cartpole/observation` (noise per episode from its seed, after the
+//! warm-up; see [`NoiseCore`]).
+//!
+//! ROS parameters, settable at run time (`ros2 param set /ipiv/noise sigma 0.2`): `sigma`
+//! (double, 0 ≤ σ ≤ [`MAX_SIGMA`]), `model` (`uniform` or `gaussian`), `warmup` (integer ≥ 0).
+//! An out-of-range value, a wrong type or an unknown name is logged and rejected (the
+//! setter gets the reason); a change applies from the next state on.
+//!
+//! A state with a non-finite component is logged and dropped. A re-sent state (same episode
+//! and step as the last one) gets the same perturbed copy again, without drawing new noise.
+
+use std::pin::pin;
+use std::sync::{Arc, Mutex};
+
+use futures::StreamExt;
+use ros2_client::{NodeOptions, ParameterValue};
+
+use crate::error::Result;
+use crate::noise::{NoiseKind, NoiseModel};
+use crate::ros::context::{node, DdsOptions};
+use crate::ros::msgs::CartPoleState;
+use crate::ros::runtime;
+use crate::ros::topics;
+use crate::sim::{NoiseCore, SimState};
+
+/// The largest σ the parameter accepts (raw state units; the pole falls long before).
+pub const MAX_SIGMA: f64 = 10.0;
+
+/// The noise injector's parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NoiseConfig {
+    pub dds: DdsOptions,
+    pub model: NoiseModel,
+    /// Episode k draws from the noise stream of seed `seed_base + k`.
+    pub seed_base: u64,
+    /// Matched `/cartpole/observation` readers to wait for before the first sample.
+    pub readers: usize,
+}
+
+/// Applies one parameter change to `model`, or says why it is refused.
+pub fn set_parameter(
+    model: &NoiseModel,
+    name: &str,
+    value: &ParameterValue,
+) -> std::result::Result<NoiseModel, String> {
+    let rebuild = |kind: NoiseKind, sigma: f64, warmup: u32| {
+        NoiseModel::new(kind, sigma, warmup).map_err(|e| e.to_string())
+    };
+    match (name, value) {
+        ("sigma", ParameterValue::Double(s)) => {
+            if !(0.0..=MAX_SIGMA).contains(s) {
+                return Err(format!("sigma = {s} is out of range [0, {MAX_SIGMA}]"));
+            }
+            rebuild(model.kind(), *s, model.warmup())
+        }
+        ("sigma", ParameterValue::Integer(s)) => set_parameter(
+            model,
+            name,
+            &ParameterValue::Double(*s as f64), // `ros2 param set … sigma 0` sends an integer
+        ),
+        ("model", ParameterValue::String(k)) => {
+            let kind = k.parse::<NoiseKind>().map_err(|e| e.to_string())?;
+            rebuild(kind, model.sigma(), model.warmup())
+        }
+        ("warmup", ParameterValue::Integer(w)) => {
+            let w = u32::try_from(*w).map_err(|_| format!("warmup = {w} must be ≥ 0"))?;
+            rebuild(model.kind(), model.sigma(), w)
+        }
+        ("sigma" | "model" | "warmup", other) => Err(format!(
+            "parameter {name} cannot take {other:?} (sigma: double, model: string, warmup: integer)"
+        )),
+        _ => Err(format!(
+            "unknown parameter {name:?} (this node has sigma, model and warmup)"
+        )),
+    }
+}
+
+/// Runs the noise injector until a stop is requested.
+pub fn run(cfg: &NoiseConfig) -> Result<()> {
+    let mut stop_rx = runtime::stop_signal()?;
+    let ctx = cfg.dds.context()?;
+    let shared = Arc::new(Mutex::new(cfg.model));
+    let validate = shared.clone();
+    let apply = shared.clone();
+    let kind_name = cfg.model.kind().name();
+    let options = NodeOptions::new()
+        .declare_parameter("sigma", ParameterValue::Double(cfg.model.sigma()))
+        .declare_parameter("model", ParameterValue::String(kind_name.into()))
+        .declare_parameter(
+            "warmup",
+            ParameterValue::Integer(i64::from(cfg.model.warmup())),
+        )
+        // Undeclared names reach the validator, which logs and refuses them.
+        .allow_undeclared_parameters(true)
+        .parameter_validator(Box::new(move |name, value| {
+            let current = *validate.lock().map_err(|_| "poisoned".to_string())?;
+            set_parameter(&current, name, value).map(|_| ()).inspect_err(|why| {
+                tracing::warn!("rejected parameter change: {why}");
+            })
+        }))
+        .parameter_set_action(Box::new(move |name, value| {
+            let mut m = apply.lock().map_err(|_| "poisoned".to_string())?;
+            *m = set_parameter(&m, name, value)?;
+            tracing::info!(
+                "noise now {:?} sigma {} warmup {}",
+                m.kind(),
+                m.sigma(),
+                m.warmup()
+            );
+            Ok(())
+        }));
+    let mut node = node(&ctx, "noise", options)?;
+    let obs_pub = runtime::publisher::<CartPoleState>(&mut node, topics::OBSERVATION)?;
+    let state_sub = runtime::subscription::<CartPoleState>(&mut node, topics::STATE)?;
+    runtime::spawn_spinner(&mut node)?;
+    if !runtime::wait_for_readers(
+        &node,
+        &obs_pub,
+        topics::OBSERVATION.name,
+        cfg.readers,
+        &mut stop_rx,
+    ) {
+        return Ok(());
+    }
+
+    let mut core = NoiseCore::new(cfg.model, cfg.seed_base);
+    let mut last: Option<SimState> = None; // the last perturbed state, for re-sent inputs
+    enum Event {
+        State(Box<ros2_client::ReadResult<(CartPoleState, ros2_client::MessageInfo)>>),
+        Stop,
+    }
+    let states = state_sub.async_stream().map(|r| Event::State(Box::new(r)));
+    let mut events = pin!(futures::stream::select(
+        states,
+        stop_rx.map(|_| Event::Stop)
+    ));
+    futures::executor::block_on(async {
+        while let Some(ev) = events.next().await {
+            let msg = match ev {
+                Event::Stop => break,
+                Event::State(r) => match *r {
+                    Ok((m, _)) => m,
+                    Err(e) => {
+                        tracing::warn!("{}: undecodable sample: {e:?}", topics::STATE.name);
+                        continue;
+                    }
+                },
+            };
+            let s = match msg.to_sim() {
+                Ok(s) => s,
+                Err(e) => {
+                    tracing::warn!("dropped state: {e}");
+                    continue;
+                }
+            };
+            let seen = match last {
+                Some(l) if (l.episode, l.step) == (s.episode, s.step) => l,
+                _ => {
+                    if let Ok(m) = shared.lock() {
+                        if *m != core.model() {
+                            core.set_model(*m);
+                        }
+                    }
+                    core.perturb(&s)
+                }
+            };
+            last = Some(seen);
+            if let Err(e) = obs_pub.publish(CartPoleState::from_sim(msg.header.clone(), &seen)) {
+                tracing::error!("publishing {}: {e:?}", topics::OBSERVATION.name);
+            }
+        }
+    });
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parameters_are_checked_and_named() {
+        let m = NoiseModel::new(NoiseKind::Uniform, 0.1, 50).unwrap();
+        let s = set_parameter(&m, "sigma", &ParameterValue::Double(0.3)).unwrap();
+        assert_eq!((s.sigma(), s.warmup()), (0.3, 50));
+        assert_eq!(
+            set_parameter(&m, "sigma", &ParameterValue::Integer(0))
+                .unwrap()
+                .sigma(),
+            0.0
+        );
+        let g = set_parameter(&m, "model", &ParameterValue::String("gaussian".into())).unwrap();
+        assert_eq!(g.kind(), NoiseKind::Gaussian);
+        assert_eq!(
+            set_parameter(&m, "warmup", &ParameterValue::Integer(0))
+                .unwrap()
+                .warmup(),
+            0
+        );
+        for (name, v, says) in [
+            ("sigma", ParameterValue::Double(-0.1), "out of range"),
+            ("sigma", ParameterValue::Double(f64::NAN), "out of range"),
+            ("sigma", ParameterValue::Double(11.0), "out of range"),
+            ("sigma", ParameterValue::String("x".into()), "cannot take"),
+            ("model", ParameterValue::String("pink".into()), "pink"),
+            ("warmup", ParameterValue::Integer(-1), "warmup"),
+            ("gain", ParameterValue::Double(1.0), "unknown parameter \"gain\""),
+        ] {
+            let e = set_parameter(&m, name, &v).unwrap_err();
+            assert!(e.contains(says), "{name}: {e}");
+        }
+    }
+}

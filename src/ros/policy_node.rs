@@ -1,0 +1,239 @@
+//! The policy node: IPIV-DQN with a PI-triggered selection mode. Subscribes to the perturbed
+//! state (`/cartpole/observation`), publishes the command (`/cartpole/command`) and what it saw
+//! and decided (`/ipiv/diagnostics`) for every step — the same [`PiController`] the offline
+//! evaluation runs.
+//!
+//! ROS parameters, settable at run time: `mode` (`none`, `rolling`, `backup`,
+//! `rolling+backup`; a backup mode needs the vanilla network) and `ais` (double > 0). A bad
+//! value or unknown name is logged and refused; a change applies from the next step and
+//! restarts the selector's history.
+//!
+//! An observation with a non-finite component is logged; the policy acts on it with those
+//! components read as 0 (as offline) and says so in the diagnostics (`invalid_input`), so the
+//! loop never stalls. A re-sent observation (same episode and step) gets the same command
+//! again without a new decision; an ended episode's last observation gets none. A restarted
+//! policy node starts with an empty selector history.
+
+use std::pin::pin;
+use std::sync::{Arc, Mutex};
+
+use futures::StreamExt;
+use ros2_client::{NodeOptions, ParameterValue};
+
+use crate::agent::selection::{Mode, SelectionConfig};
+use crate::agent::{PiController, Policy};
+use crate::error::Result;
+use crate::ros::context::{node, DdsOptions};
+use crate::ros::msgs::{CartPoleState, Command, Diagnostics};
+use crate::ros::runtime;
+use crate::ros::topics;
+
+/// The policy node's parameters.
+#[derive(Debug, Clone)]
+pub struct PolicyConfig {
+    pub dds: DdsOptions,
+    pub ipiv: Policy,
+    /// The vanilla network the backup modes act with.
+    pub backup: Option<Policy>,
+    pub selection: SelectionConfig,
+    /// Matched readers to wait for on `/cartpole/command` and on `/ipiv/diagnostics` before
+    /// the first decision.
+    pub command_readers: usize,
+    pub diagnostics_readers: usize,
+}
+
+/// Applies one parameter change to `sel`, or says why it is refused.
+pub fn set_parameter(
+    sel: &SelectionConfig,
+    has_backup: bool,
+    name: &str,
+    value: &ParameterValue,
+) -> std::result::Result<SelectionConfig, String> {
+    let next = match (name, value) {
+        ("mode", ParameterValue::String(m)) => {
+            let mode = m.parse::<Mode>().map_err(|e| e.to_string())?;
+            if mode.needs_backup() && !has_backup {
+                return Err(format!(
+                    "mode {mode} needs the vanilla backup network, which this node was not given"
+                ));
+            }
+            SelectionConfig { mode, ..*sel }
+        }
+        ("ais", ParameterValue::Double(a)) => SelectionConfig { ais: *a, ..*sel },
+        ("ais", ParameterValue::Integer(a)) => SelectionConfig {
+            ais: *a as f64,
+            ..*sel
+        },
+        ("mode" | "ais", other) => {
+            return Err(format!(
+                "parameter {name} cannot take {other:?} (mode: string, ais: double)"
+            ))
+        }
+        _ => {
+            return Err(format!(
+                "unknown parameter {name:?} (this node has mode and ais)"
+            ))
+        }
+    };
+    next.validate().map_err(|e| e.to_string())?;
+    Ok(next)
+}
+
+/// Runs the policy node until a stop is requested.
+pub fn run(cfg: &PolicyConfig) -> Result<()> {
+    let mut stop_rx = runtime::stop_signal()?;
+    let mut controller = PiController::new(cfg.ipiv.clone(), cfg.backup.clone(), cfg.selection)?;
+    let ctx = cfg.dds.context()?;
+    let has_backup = cfg.backup.is_some();
+    let shared = Arc::new(Mutex::new(cfg.selection));
+    let (validate, apply) = (shared.clone(), shared.clone());
+    let options = NodeOptions::new()
+        .declare_parameter(
+            "mode",
+            ParameterValue::String(cfg.selection.mode.name().into()),
+        )
+        .declare_parameter("ais", ParameterValue::Double(cfg.selection.ais))
+        .allow_undeclared_parameters(true)
+        .parameter_validator(Box::new(move |name, value| {
+            let current = *validate.lock().map_err(|_| "poisoned".to_string())?;
+            set_parameter(&current, has_backup, name, value)
+                .map(|_| ())
+                .inspect_err(|why| tracing::warn!("rejected parameter change: {why}"))
+        }))
+        .parameter_set_action(Box::new(move |name, value| {
+            let mut s = apply.lock().map_err(|_| "poisoned".to_string())?;
+            *s = set_parameter(&s, has_backup, name, value)?;
+            tracing::info!("selection now mode {} ais {}", s.mode, s.ais);
+            Ok(())
+        }));
+    let mut node = node(&ctx, "policy", options)?;
+    let command_pub = runtime::publisher::<Command>(&mut node, topics::COMMAND)?;
+    let diag_pub = runtime::publisher::<Diagnostics>(&mut node, topics::DIAGNOSTICS)?;
+    let obs_sub = runtime::subscription::<CartPoleState>(&mut node, topics::OBSERVATION)?;
+    runtime::spawn_spinner(&mut node)?;
+    if !runtime::wait_for_readers(
+        &node,
+        &command_pub,
+        topics::COMMAND.name,
+        cfg.command_readers,
+        &mut stop_rx,
+    ) || !runtime::wait_for_readers(
+        &node,
+        &diag_pub,
+        topics::DIAGNOSTICS.name,
+        cfg.diagnostics_readers,
+        &mut stop_rx,
+    ) {
+        return Ok(());
+    }
+
+    let mut selection = cfg.selection;
+    let mut episode: Option<u32> = None;
+    let mut last_command: Option<Command> = None;
+    enum Event {
+        Obs(Box<ros2_client::ReadResult<(CartPoleState, ros2_client::MessageInfo)>>),
+        Stop,
+    }
+    let observations = obs_sub.async_stream().map(|r| Event::Obs(Box::new(r)));
+    let mut events = pin!(futures::stream::select(
+        observations,
+        stop_rx.map(|_| Event::Stop)
+    ));
+    futures::executor::block_on(async {
+        while let Some(ev) = events.next().await {
+            let obs = match ev {
+                Event::Stop => break,
+                Event::Obs(r) => match *r {
+                    Ok((m, _)) => m,
+                    Err(e) => {
+                        tracing::warn!(
+                            "{}: undecodable sample: {e:?}",
+                            topics::OBSERVATION.name
+                        );
+                        continue;
+                    }
+                },
+            };
+            if obs.terminated || obs.truncated {
+                continue;
+            }
+            if let Some(c) = &last_command {
+                if (c.episode, c.step) == (obs.episode, obs.step) {
+                    if let Err(e) = command_pub.publish(c.clone()) {
+                        tracing::error!("publishing {}: {e:?}", topics::COMMAND.name);
+                    }
+                    continue;
+                }
+            }
+            let wanted = shared.lock().map(|s| *s).unwrap_or(selection);
+            if wanted != selection {
+                match PiController::new(cfg.ipiv.clone(), cfg.backup.clone(), wanted) {
+                    Ok(c) => {
+                        controller = c;
+                        selection = wanted;
+                    }
+                    Err(e) => tracing::error!("keeping the old selection: {e}"),
+                }
+            }
+            if episode != Some(obs.episode) || obs.step == 0 {
+                controller.reset();
+                episode = Some(obs.episode);
+            }
+            if let Err(e) = obs.state() {
+                tracing::warn!("acting on a bad observation, non-finite parts read as 0: {e}");
+            }
+            let input = [obs.x, obs.x_dot, obs.theta, obs.theta_dot].map(|v| v as f32);
+            let (decision, invalid) = match controller.decide(&input) {
+                Ok(d) => d,
+                Err(e) => {
+                    tracing::error!(
+                        "no decision for episode {} step {}: {e}",
+                        obs.episode,
+                        obs.step
+                    );
+                    continue;
+                }
+            };
+            let header = runtime::header(&node, "cartpole");
+            let cmd = Command::new(header.clone(), obs.episode, obs.step, decision.action);
+            if let Err(e) = command_pub.publish(cmd.clone()) {
+                tracing::error!("publishing {}: {e:?}", topics::COMMAND.name);
+            }
+            let diag = Diagnostics::from_decision(header, obs.episode, obs.step, &decision, invalid);
+            if let Err(e) = diag_pub.publish(diag) {
+                tracing::error!("publishing {}: {e:?}", topics::DIAGNOSTICS.name);
+            }
+            last_command = Some(cmd);
+        }
+    });
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parameters_are_checked_and_named() {
+        let s = SelectionConfig::thesis(Mode::None, 5.0);
+        let r = set_parameter(&s, true, "mode", &ParameterValue::String("rolling".into()));
+        assert_eq!(r.unwrap().mode, Mode::Rolling);
+        assert_eq!(
+            set_parameter(&s, false, "ais", &ParameterValue::Double(2.5))
+                .unwrap()
+                .ais,
+            2.5
+        );
+        for (backup, name, v, says) in [
+            (false, "mode", ParameterValue::String("backup".into()), "needs the vanilla"),
+            (true, "mode", ParameterValue::String("argmax".into()), "argmax"),
+            (true, "ais", ParameterValue::Double(-1.0), "ais"),
+            (true, "ais", ParameterValue::Double(f64::INFINITY), "ais"),
+            (true, "mode", ParameterValue::Integer(1), "cannot take"),
+            (true, "sigma", ParameterValue::Double(0.1), "unknown parameter"),
+        ] {
+            let e = set_parameter(&s, backup, name, &v).unwrap_err();
+            assert!(e.contains(says), "{name}: {e}");
+        }
+    }
+}

@@ -1,0 +1,178 @@
+//! What every node process shares: the spinner thread, Ctrl-C/SIGTERM as an event, periodic
+//! ticks, header stamps, and waiting for matched readers before the first sample.
+
+use std::pin::pin;
+use std::time::{Duration, Instant};
+
+use futures::channel::mpsc::{unbounded, UnboundedReceiver, UnboundedSender};
+use futures::StreamExt;
+use ros2_client::{MessageTypeName, Name, Node, Publisher, ROSTime, Subscription};
+
+use crate::error::{Error, Result};
+use crate::ros::msgs::{Header, Time};
+use crate::ros::topics::{self, Topic};
+
+fn dds_topic(node: &mut Node, t: Topic) -> Result<ros2_client::dds::rustdds::Topic> {
+    let (ns, base) = t.namespace_and_base();
+    let name = Name::new(ns, base).map_err(|e| Error::invalid(t.name, format!("{e:?}")))?;
+    node.create_topic(
+        &name,
+        MessageTypeName::new(t.package(), t.type_short()),
+        &topics::qos(),
+    )
+    .map_err(|e| Error::invalid(t.name, format!("creating the topic: {e:?}")))
+}
+
+/// A publisher on `t` with the node set's QoS.
+pub fn publisher<M: serde::Serialize>(node: &mut Node, t: Topic) -> Result<Publisher<M>> {
+    let topic = dds_topic(node, t)?;
+    node.create_publisher(&topic, None)
+        .map_err(|e| Error::invalid(t.name, format!("creating a publisher: {e:?}")))
+}
+
+/// A subscription to `t` with the node set's QoS.
+pub fn subscription<M: 'static>(node: &mut Node, t: Topic) -> Result<Subscription<M>> {
+    let topic = dds_topic(node, t)?;
+    node.create_subscription(&topic, None)
+        .map_err(|e| Error::invalid(t.name, format!("creating a subscription: {e:?}")))
+}
+
+/// Runs the node's background tasks (discovery, parameters, graph) on their own thread until
+/// the node is dropped.
+pub fn spawn_spinner(node: &mut Node) -> Result<()> {
+    let spinner = node
+        .spinner()
+        .map_err(|e| Error::invalid("node spinner", format!("{e:?}")))?;
+    std::thread::Builder::new()
+        .name("ros-spinner".into())
+        .spawn(move || {
+            if let Err(e) = futures::executor::block_on(spinner.spin()) {
+                tracing::error!("spinner stopped: {e:?}");
+            }
+        })
+        .map_err(|e| Error::invalid("spinner thread", e.to_string()))?;
+    Ok(())
+}
+
+/// Ctrl-C or SIGTERM as a stream that yields once per signal (installs the process's one
+/// signal handler).
+pub fn stop_signal() -> Result<UnboundedReceiver<()>> {
+    let (tx, rx) = unbounded();
+    ctrlc::set_handler(move || {
+        let _ = tx.unbounded_send(());
+    })
+    .map_err(|e| Error::invalid("signal handler", e.to_string()))?;
+    Ok(rx)
+}
+
+/// A stream of instants `start + k·period` (k = 1, 2, …), from a thread that sleeps until each
+/// deadline, so ticks do not drift; the thread ends when the receiver is dropped.
+pub fn ticker(period: Duration) -> UnboundedReceiver<Instant> {
+    let (tx, rx): (UnboundedSender<Instant>, _) = unbounded();
+    let start = Instant::now();
+    let _ = std::thread::Builder::new()
+        .name("ticker".into())
+        .spawn(move || {
+            let mut k: u32 = 1;
+            loop {
+                let due = start + period * k;
+                if let Some(d) = due.checked_duration_since(Instant::now()) {
+                    std::thread::sleep(d);
+                }
+                if tx.unbounded_send(due).is_err() {
+                    return;
+                }
+                k = k.saturating_add(1);
+            }
+        });
+    rx
+}
+
+/// A header stamped with the node's clock.
+pub fn header(node: &Node, frame_id: &str) -> Header {
+    Header {
+        stamp: stamp(node.time_now()),
+        frame_id: frame_id.to_string(),
+    }
+}
+
+/// builtin_interfaces/Time of a ROS time.
+pub fn stamp(t: ROSTime) -> Time {
+    let ns = t.to_nanos();
+    Time {
+        sec: ns.div_euclid(1_000_000_000) as i32,
+        nanosec: ns.rem_euclid(1_000_000_000) as u32,
+    }
+}
+
+/// Blocks until `publisher` has at least `n` matched subscriptions (so no sample is lost to
+/// discovery), logging every few seconds while it waits; false if a stop came first.
+pub fn wait_for_readers<M: serde::Serialize>(
+    node: &Node,
+    publisher: &Publisher<M>,
+    topic: &str,
+    n: usize,
+    stop: &mut UnboundedReceiver<()>,
+) -> bool {
+    use futures::FutureExt;
+    if n == 0 {
+        return true;
+    }
+    let started = Instant::now();
+    // The first match, without polling (ros2-client logs an error when a writer that has
+    // never matched is counted) ...
+    let first = futures::executor::block_on(async {
+        let mut log = ticker(Duration::from_secs(5));
+        let mut matched = pin!(publisher.wait_for_subscription(node).fuse());
+        loop {
+            futures::select! {
+                _ = matched => return true,
+                _ = stop.next() => return false,
+                _ = log.next() => tracing::warn!("{topic}: waiting for {n} matched reader(s), have 0"),
+            }
+        }
+    });
+    if !first {
+        return false;
+    }
+    // ... then the rest, by count.
+    let mut next_log = Instant::now() + Duration::from_secs(5);
+    loop {
+        let have = publisher.get_subscription_count(node);
+        if have >= n {
+            tracing::info!(
+                "{topic}: {have} reader(s) matched after {:.2} s",
+                started.elapsed().as_secs_f64()
+            );
+            return true;
+        }
+        if let Ok(()) = stop.try_recv() {
+            return false;
+        }
+        if Instant::now() >= next_log {
+            tracing::warn!("{topic}: waiting for {n} matched reader(s), have {have}");
+            next_log += Duration::from_secs(5);
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stamps_split_nanoseconds() {
+        let t = stamp(ROSTime::from_nanos(3_000_000_007));
+        assert_eq!((t.sec, t.nanosec), (3, 7));
+    }
+
+    #[test]
+    fn ticks_do_not_drift() {
+        let rx = ticker(Duration::from_millis(2));
+        let ticks: Vec<Instant> = futures::executor::block_on_stream(rx).take(5).collect();
+        for w in ticks.windows(2) {
+            assert_eq!(w[1] - w[0], Duration::from_millis(2));
+        }
+    }
+}

@@ -1,0 +1,243 @@
+//! The simulator node: publishes the true CartPole state on `/cartpole/state`, applies the
+//! commands from `/cartpole/command`, and starts the next seeded episode when one ends.
+//!
+//! Two clocks:
+//! - **lockstep**: the state of step t+1 is published as soon as the command answering step t
+//!   arrives; while none arrives, the current state is re-sent every `resend` (so a restarted
+//!   noise injector or policy picks the episode up where it stood — the simulator holds);
+//! - **real-time**: one step every `period`; the command answering the current step is applied
+//!   at the tick, and when none came in time the last command is held (action 0 before any)
+//!   and a deadline miss is counted.
+//!
+//! A command with a bad action or force is logged and rejected; one for another step (stale,
+//! or a duplicate answer to a re-sent state) changes nothing. A restarted simulator starts
+//! again at `start_episode`.
+
+use std::path::PathBuf;
+use std::pin::pin;
+use std::time::{Duration, Instant};
+
+use futures::StreamExt;
+use serde::Serialize;
+
+use crate::error::{Error, Result};
+use crate::ros::context::{node, DdsOptions};
+use crate::ros::msgs::{CartPoleState, Command};
+use crate::ros::runtime;
+use crate::ros::topics;
+use crate::sim::SimCore;
+
+/// How the simulator advances.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Clock {
+    Lockstep { resend: Duration },
+    RealTime { period: Duration },
+}
+
+/// The simulator's parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimConfig {
+    pub dds: DdsOptions,
+    /// Episode k starts from the reset stream of seed `seed_base + k`.
+    pub seed_base: u64,
+    pub start_episode: u32,
+    /// Stop after this many episodes (None: run until stopped).
+    pub episodes: Option<u32>,
+    pub clock: Clock,
+    /// Matched `/cartpole/state` readers to wait for before the first step.
+    pub readers: usize,
+    /// Write the run's [`SimSummary`] here as JSON when the node stops.
+    pub summary: Option<PathBuf>,
+}
+
+/// What the simulator saw, written when it stops.
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
+pub struct SimSummary {
+    /// Episode index and return of every finished episode.
+    pub episodes: Vec<(u32, f64)>,
+    pub steps: u64,
+    pub states_published: u64,
+    pub wall_s: f64,
+    pub steps_per_s: f64,
+    /// Commands with a bad action or force.
+    pub commands_rejected: u64,
+    /// Commands for another step than the current one.
+    pub commands_stale: u64,
+    /// Lockstep: states re-sent while waiting. Real-time: steps that held the last command.
+    pub resends: u64,
+    pub deadline_misses: u64,
+    /// State published → its command received, microseconds (median, 99th percentile, max).
+    pub latency_us_p50: f64,
+    pub latency_us_p99: f64,
+    pub latency_us_max: f64,
+}
+
+/// Runs the simulator node until its episodes are done or a stop is requested.
+pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
+    if cfg.episodes == Some(0) {
+        return Err(Error::invalid("episodes", "0 (run at least one episode)"));
+    }
+    let mut stop_rx = runtime::stop_signal()?;
+    let ctx = cfg.dds.context()?;
+    let mut node = node(&ctx, "sim", ros2_client::NodeOptions::new())?;
+    let state_pub = runtime::publisher::<CartPoleState>(&mut node, topics::STATE)?;
+    let command_sub = runtime::subscription::<Command>(&mut node, topics::COMMAND)?;
+    runtime::spawn_spinner(&mut node)?;
+
+    let mut sim = SimCore::starting_at(cfg.seed_base, cfg.start_episode);
+    let mut summary = SimSummary::default();
+    if !runtime::wait_for_readers(
+        &node,
+        &state_pub,
+        topics::STATE.name,
+        cfg.readers,
+        &mut stop_rx,
+    ) {
+        return Ok(summary);
+    }
+
+    let publish = |sim: &SimCore, summary: &mut SimSummary| -> Instant {
+        let msg = CartPoleState::from_sim(runtime::header(&node, "cartpole"), &sim.current());
+        if let Err(e) = state_pub.publish(msg) {
+            tracing::error!("publishing {}: {e:?}", topics::STATE.name);
+        }
+        summary.states_published += 1;
+        Instant::now()
+    };
+
+    enum Event {
+        Command(Box<ros2_client::ReadResult<(Command, ros2_client::MessageInfo)>>),
+        Tick,
+        Stop,
+    }
+    let period = match cfg.clock {
+        Clock::Lockstep { resend } => resend,
+        Clock::RealTime { period } => period,
+    };
+    let started = Instant::now();
+    let mut published_at = publish(&sim, &mut summary);
+    let commands = command_sub
+        .async_stream()
+        .map(|r| Event::Command(Box::new(r)));
+    let ticks = runtime::ticker(period).map(|_| Event::Tick);
+    let stops = stop_rx.map(|_| Event::Stop);
+    let mut events = pin!(futures::stream::select(
+        commands,
+        futures::stream::select(ticks, stops)
+    ));
+
+    let mut latencies: Vec<f64> = Vec::new();
+    let mut pending: Option<usize> = None; // real-time: the answer to the current step
+    let mut held = 0usize; // real-time: the last applied action
+    let mut steps_at_last_tick = 0u64;
+    let mut finished = 0u32;
+    futures::executor::block_on(async {
+        while let Some(ev) = events.next().await {
+            let action = match ev {
+                Event::Stop => break,
+                Event::Command(r) => {
+                    let cmd = match *r {
+                        Ok((cmd, _)) => cmd,
+                        Err(e) => {
+                            tracing::warn!("{}: undecodable sample: {e:?}", topics::COMMAND.name);
+                            summary.commands_rejected += 1;
+                            continue;
+                        }
+                    };
+                    let a = match cmd.checked_action() {
+                        Ok(a) => a,
+                        Err(e) => {
+                            tracing::warn!("rejected command: {e}");
+                            summary.commands_rejected += 1;
+                            continue;
+                        }
+                    };
+                    let now = sim.current();
+                    if (cmd.episode, cmd.step) != (now.episode, now.step)
+                        || now.terminated
+                        || now.truncated
+                        || pending.is_some()
+                    {
+                        tracing::debug!(
+                            "stale command for episode {} step {} (at episode {} step {})",
+                            cmd.episode,
+                            cmd.step,
+                            now.episode,
+                            now.step
+                        );
+                        summary.commands_stale += 1;
+                        continue;
+                    }
+                    latencies.push(published_at.elapsed().as_secs_f64() * 1e6);
+                    match cfg.clock {
+                        Clock::Lockstep { .. } => a,
+                        Clock::RealTime { .. } => {
+                            pending = Some(a);
+                            continue;
+                        }
+                    }
+                }
+                Event::Tick => match cfg.clock {
+                    Clock::Lockstep { .. } => {
+                        if summary.steps == steps_at_last_tick {
+                            summary.resends += 1;
+                            published_at = publish(&sim, &mut summary);
+                        }
+                        steps_at_last_tick = summary.steps;
+                        continue;
+                    }
+                    Clock::RealTime { .. } => match pending.take() {
+                        Some(a) => a,
+                        None => {
+                            summary.deadline_misses += 1;
+                            summary.resends += 1;
+                            held
+                        }
+                    },
+                },
+            };
+            held = action;
+            let now = sim.current();
+            let step = match sim.apply(now.episode, now.step, action) {
+                Ok(s) => s,
+                Err(e) => {
+                    tracing::error!("simulator refused its own step: {e}");
+                    continue;
+                }
+            };
+            summary.steps += 1;
+            published_at = publish(&sim, &mut summary);
+            if step.terminated || step.truncated {
+                let done = sim.current();
+                summary.episodes.push((done.episode, f64::from(done.step)));
+                tracing::info!("episode {} return {}", done.episode, done.step);
+                finished += 1;
+                if cfg.episodes == Some(finished) {
+                    break;
+                }
+                sim.next_episode();
+                published_at = publish(&sim, &mut summary);
+            }
+        }
+    });
+    summary.wall_s = started.elapsed().as_secs_f64();
+    summary.steps_per_s = summary.steps as f64 / summary.wall_s.max(1e-9);
+    latencies.sort_by(f64::total_cmp);
+    let pct = |p: f64| -> f64 {
+        if latencies.is_empty() {
+            return 0.0;
+        }
+        latencies[((latencies.len() - 1) as f64 * p).round() as usize]
+    };
+    summary.latency_us_p50 = pct(0.5);
+    summary.latency_us_p99 = pct(0.99);
+    summary.latency_us_max = pct(1.0);
+    // Give reliable delivery of the last states time before the participant goes away.
+    std::thread::sleep(Duration::from_millis(300));
+    if let Some(path) = &cfg.summary {
+        let text = serde_json::to_string_pretty(&summary)
+            .map_err(|e| Error::invalid("summary", e.to_string()))?;
+        crate::agent::checkpoint::write_atomic(path, &text)?;
+    }
+    Ok(summary)
+}

@@ -1,0 +1,97 @@
+//! Every topic of the node set in one place: its ROS name, its message type and its QoS.
+//!
+//! Names follow ROS conventions (lower-case, `/`-separated, a namespace per subsystem); types
+//! are the `ipiv_msgs` package's (`msg/`). All topics are Reliable, Volatile, KeepLast(1000):
+//! reliable so that lockstep never loses a step, a deep history because RustDDS drops bursts
+//! under KeepAll (REFERENCE.md §4), volatile because the nodes wait for matched readers before
+//! their first sample instead of latching.
+
+use std::time::Duration;
+
+use ros2_client::qos::{Durability, History, WhenFull};
+use ros2_client::QosProfile;
+
+use crate::ros::msgs::{CartPoleState, Command, Diagnostics, RosMessage};
+
+/// One topic: its name and message type.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Topic {
+    /// The absolute ROS name, e.g. `/ipiv/diagnostics`.
+    pub name: &'static str,
+    /// `pkg/msg/Type`.
+    pub type_name: &'static str,
+}
+
+impl Topic {
+    const fn of<M: RosMessage>(name: &'static str) -> Self {
+        Self {
+            name,
+            type_name: M::TYPE_NAME,
+        }
+    }
+
+    /// The package of the message type (`ipiv_msgs`).
+    pub fn package(&self) -> &'static str {
+        self.type_name.split('/').next().unwrap_or_default()
+    }
+
+    /// The bare type name (`Diagnostics`).
+    pub fn type_short(&self) -> &'static str {
+        self.type_name.rsplit('/').next().unwrap_or_default()
+    }
+
+    /// The name without its leading `/` (what `ros2_client::Name` wants as base name), and
+    /// its namespace.
+    pub fn namespace_and_base(&self) -> (&'static str, &'static str) {
+        match self.name.rfind('/') {
+            Some(0) | None => ("/", self.name.trim_start_matches('/')),
+            Some(i) => (&self.name[..i], &self.name[i + 1..]),
+        }
+    }
+}
+
+/// The true CartPole state, published by the simulator.
+pub const STATE: Topic = Topic::of::<CartPoleState>("/cartpole/state");
+/// The perturbed state, published by the noise injector; what the policy sees.
+pub const OBSERVATION: Topic = Topic::of::<CartPoleState>("/cartpole/observation");
+/// The policy's command, applied by the simulator.
+pub const COMMAND: Topic = Topic::of::<Command>("/cartpole/command");
+/// What IPIV-DQN saw and decided, every step.
+pub const DIAGNOSTICS: Topic = Topic::of::<Diagnostics>("/ipiv/diagnostics");
+
+/// Every topic, in pipeline order.
+pub const ALL: [Topic; 4] = [STATE, OBSERVATION, COMMAND, DIAGNOSTICS];
+
+/// History depth of every topic.
+pub const DEPTH: usize = 1000;
+
+/// The QoS of every topic (publisher and subscription alike).
+pub fn qos() -> QosProfile {
+    QosProfile::publisher_default()
+        .reliability_reliable(WhenFull::Wait(Duration::from_millis(100)))
+        .durability(Durability::Volatile)
+        .history(History::KeepLast { depth: DEPTH })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_split_into_namespace_and_base() {
+        assert_eq!(DIAGNOSTICS.name, "/ipiv/diagnostics");
+        assert_eq!(DIAGNOSTICS.namespace_and_base(), ("/ipiv", "diagnostics"));
+        assert_eq!(STATE.namespace_and_base(), ("/cartpole", "state"));
+        assert_eq!(
+            (DIAGNOSTICS.package(), DIAGNOSTICS.type_short()),
+            ("ipiv_msgs", "Diagnostics")
+        );
+    }
+
+    #[test]
+    fn topic_names_are_unique() {
+        for (i, a) in ALL.iter().enumerate() {
+            assert!(ALL[i + 1..].iter().all(|b| b.name != a.name));
+        }
+    }
+}
