@@ -188,6 +188,26 @@ pub struct RunArgs {
     /// Also write the episodes (and the simulator's summary) as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Run on the host's network, visible to ROS 2 tools on this machine and LAN. By default
+    /// the node set runs in a private loopback-only network namespace of its own.
+    #[arg(long)]
+    pub host_network: bool,
+}
+
+/// launch_scripts/netns, embedded: runs a command in a private loopback-only network namespace.
+const NETNS_SCRIPT: &str = include_str!("../../launch_scripts/netns");
+
+/// Re-runs this `ipiv run` inside a private network namespace; returns its exit status.
+fn rerun_isolated() -> anyhow::Result<std::process::ExitStatus> {
+    let exe = std::env::current_exe().context("finding the ipiv executable")?;
+    std::process::Command::new("bash")
+        .arg("-c")
+        .arg(NETNS_SCRIPT)
+        .arg("netns")
+        .arg(exe)
+        .args(std::env::args_os().skip(1))
+        .status()
+        .context("starting bash to enter a private network namespace")
 }
 
 fn load(path: &Option<PathBuf>, algo: Algo) -> anyhow::Result<Checkpoint> {
@@ -260,8 +280,8 @@ pub fn noise(a: NoiseArgs) -> anyhow::Result<()> {
 
 pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
     let ipiv = load(&a.model.ipiv, Algo::Ipiv)?;
-    let vanilla = load(&a.model.vanilla, Algo::Vanilla)
-        .with_context(|| "loading the backup network")?;
+    let vanilla =
+        load(&a.model.vanilla, Algo::Vanilla).with_context(|| "loading the backup network")?;
     let ais = match a.model.ais {
         Some(x) => x,
         None => ipiv.ais()?,
@@ -284,6 +304,17 @@ pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
 }
 
 pub fn run(a: RunArgs) -> anyhow::Result<()> {
+    if !a.host_network && std::env::var("IPIV_IN_NETNS").as_deref() != Ok("1") {
+        let status = rerun_isolated()?;
+        if !status.success() {
+            bail!(
+                "the node set in its private network namespace failed ({status}); if `unshare` \
+                 (util-linux) or `ip` (iproute2) is missing or user namespaces are disabled, \
+                 run with --host-network"
+            );
+        }
+        return Ok(());
+    }
     // Check what the children would refuse before starting any of them.
     NoiseModel::new(a.noise, a.sigma, a.warmup)?;
     let ipiv = load(&a.model.ipiv, Algo::Ipiv)?;
@@ -299,7 +330,10 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         blend: a.model.blend,
     };
     selection.validate()?;
-    let summary_path = a.json.as_ref().map(|p| p.with_extension("sim.json"));
+    let summary_path = Some(match &a.json {
+        Some(p) => p.with_extension("sim.json"),
+        None => std::env::temp_dir().join(format!("ipiv-run-{}.sim.json", std::process::id())),
+    });
     let clock = match a.clock {
         ClockArg::Lockstep => "lockstep",
         ClockArg::RealTime => "real-time",
@@ -368,7 +402,11 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         warmup: a.warmup,
         selection,
     };
-    let steps: u64 = report.episodes.iter().map(|(_, o)| u64::from(o.steps)).sum();
+    let steps: u64 = report
+        .episodes
+        .iter()
+        .map(|(_, o)| u64::from(o.steps))
+        .sum();
     println!(
         "\n{} episodes, {steps} steps in {:.2} s over DDS ({:.0} steps/s)\n\n{}\n{}",
         report.episodes.len(),
@@ -377,12 +415,35 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         protocol::returns_table(&pcfg, &records),
         protocol::detection_table(&pcfg, &records)
     );
+    let sim_summary: serde_json::Value = summary_path
+        .as_ref()
+        .and_then(|p| std::fs::read_to_string(p).ok())
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or(serde_json::Value::Null);
+    if a.json.is_none() {
+        if let Some(p) = &summary_path {
+            let _ = std::fs::remove_file(p);
+        }
+    }
+    if let Some(s) = sim_summary.as_object() {
+        let f = |k: &str| {
+            s.get(k)
+                .and_then(serde_json::Value::as_f64)
+                .unwrap_or(f64::NAN)
+        };
+        println!(
+            "simulator ({clock}): {:.0} steps/s; state → command latency p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs; {} deadline misses; {} stale and {} rejected commands; {} re-sent states",
+            f("steps_per_s"),
+            f("latency_us_p50"),
+            f("latency_us_p99"),
+            f("latency_us_max"),
+            f("deadline_misses"),
+            f("commands_stale"),
+            f("commands_rejected"),
+            f("resends"),
+        );
+    }
     if let Some(path) = &a.json {
-        let sim_summary: serde_json::Value = summary_path
-            .as_ref()
-            .and_then(|p| std::fs::read_to_string(p).ok())
-            .and_then(|t| serde_json::from_str(&t).ok())
-            .unwrap_or(serde_json::Value::Null);
         let episodes: Vec<serde_json::Value> = report
             .episodes
             .iter()

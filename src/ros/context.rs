@@ -112,11 +112,9 @@ mod tests {
     fn the_environment_is_read_as_ros_2_reads_it() {
         let o = DdsOptions::from_vars(Some("42"), Some("LOCALHOST"), None, false).unwrap();
         assert_eq!((o.domain_id, o.localhost_only), (42, true));
-        assert!(
-            DdsOptions::from_vars(None, Some("SUBNET"), None, false)
-                .map(|o| !o.localhost_only)
-                .unwrap()
-        );
+        assert!(DdsOptions::from_vars(None, Some("SUBNET"), None, false)
+            .map(|o| !o.localhost_only)
+            .unwrap());
         assert!(
             DdsOptions::from_vars(None, None, Some("1"), false)
                 .unwrap()

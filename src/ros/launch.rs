@@ -51,7 +51,8 @@ struct Nodes(Vec<(&'static str, Child)>);
 
 impl Nodes {
     fn spawn(name: &'static str, args: &[String], list: &mut Nodes) -> Result<()> {
-        let exe = std::env::current_exe().map_err(|e| Error::invalid("ipiv executable", e.to_string()))?;
+        let exe = std::env::current_exe()
+            .map_err(|e| Error::invalid("ipiv executable", e.to_string()))?;
         let child = Process::new(exe)
             .arg(name)
             .args(args)
@@ -98,26 +99,35 @@ impl Drop for Nodes {
 
 /// Starts the node set, prints each episode as it ends (through `on_episode`), and stops
 /// everything after `episodes` episodes, on Ctrl-C, on timeout, or when a node dies.
-pub fn run(cfg: &LaunchConfig, on_episode: &mut dyn FnMut(u32, &EpisodeOutcome)) -> Result<LaunchReport> {
+pub fn run(
+    cfg: &LaunchConfig,
+    on_episode: &mut dyn FnMut(u32, &EpisodeOutcome),
+) -> Result<LaunchReport> {
     if cfg.episodes == 0 {
         return Err(Error::invalid("episodes", "0 (run at least one episode)"));
     }
     let stop_rx = runtime::stop_signal()?;
     let ctx = cfg.dds.context()?;
     let mut node = node(&ctx, "monitor", ros2_client::NodeOptions::new())?;
-    let state_sub = runtime::subscription::<CartPoleState>(&mut node, topics::STATE)?;
-    let diag_sub = runtime::subscription::<Diagnostics>(&mut node, topics::DIAGNOSTICS)?;
+    let state_sub = runtime::subscription::<CartPoleState>(&ctx, &mut node, topics::STATE)?;
+    let diag_sub = runtime::subscription::<Diagnostics>(&ctx, &mut node, topics::DIAGNOSTICS)?;
     // Also a reader of the other two topics, as the nodes count it (their samples are kept by
     // no one here; the recorder reads every topic).
-    let _obs_sub = runtime::subscription::<CartPoleState>(&mut node, topics::OBSERVATION)?;
-    let _command_sub = runtime::subscription::<crate::ros::msgs::Command>(&mut node, topics::COMMAND)?;
+    let _obs_sub = runtime::subscription::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;
+    let _command_sub =
+        runtime::subscription::<crate::ros::msgs::Command>(&ctx, &mut node, topics::COMMAND)?;
     runtime::spawn_spinner(&mut node)?;
 
     let mut nodes = Nodes(Vec::new());
     let readers = (2 + cfg.extra_readers).to_string();
     let diag_readers = (1 + cfg.extra_readers).to_string();
     let mut sim_args = cfg.sim_args.clone();
-    sim_args.extend(["--readers".into(), readers.clone(), "--episodes".into(), cfg.episodes.to_string()]);
+    sim_args.extend([
+        "--readers".into(),
+        readers.clone(),
+        "--episodes".into(),
+        cfg.episodes.to_string(),
+    ]);
     if let Some(p) = &cfg.sim_summary {
         sim_args.extend(["--summary".into(), p.display().to_string()]);
     }
@@ -130,7 +140,11 @@ pub fn run(cfg: &LaunchConfig, on_episode: &mut dyn FnMut(u32, &EpisodeOutcome))
         "--diagnostics-readers".into(),
         diag_readers,
     ]);
-    for (name, args) in [("policy", &policy_args), ("noise", &noise_args), ("sim", &sim_args)] {
+    for (name, args) in [
+        ("policy", &policy_args),
+        ("noise", &noise_args),
+        ("sim", &sim_args),
+    ] {
         let mut extended = args.clone();
         if cfg.dds.localhost_only {
             extended.push("--localhost-only".into());
@@ -163,8 +177,8 @@ pub fn run(cfg: &LaunchConfig, on_episode: &mut dyn FnMut(u32, &EpisodeOutcome))
                 Event::Stop => return Err(Error::invalid("run", "interrupted (Ctrl-C)")),
                 Event::State(r) => match *r {
                     Ok((s, _)) => {
-                        if let Some(o) = monitor.on_state(&s) {
-                            on_episode(s.episode, &o);
+                        if let Some((e, o)) = monitor.on_state(&s) {
+                            on_episode(e, &o);
                             if monitor.finished.len() >= cfg.episodes as usize {
                                 return Ok(());
                             }
@@ -173,7 +187,14 @@ pub fn run(cfg: &LaunchConfig, on_episode: &mut dyn FnMut(u32, &EpisodeOutcome))
                     Err(e) => tracing::warn!("{}: undecodable sample: {e:?}", topics::STATE.name),
                 },
                 Event::Diag(r) => match *r {
-                    Ok((d, _)) => monitor.on_diagnostics(&d),
+                    Ok((d, _)) => {
+                        if let Some((e, o)) = monitor.on_diagnostics_completing(&d) {
+                            on_episode(e, &o);
+                            if monitor.finished.len() >= cfg.episodes as usize {
+                                return Ok(());
+                            }
+                        }
+                    }
                     Err(e) => {
                         tracing::warn!("{}: undecodable sample: {e:?}", topics::DIAGNOSTICS.name)
                     }
@@ -195,6 +216,15 @@ pub fn run(cfg: &LaunchConfig, on_episode: &mut dyn FnMut(u32, &EpisodeOutcome))
                             // Its last states may still be in flight: allow a moment.
                             let at = *sim_done_at.get_or_insert_with(Instant::now);
                             if at.elapsed() > Duration::from_secs(2) {
+                                for (e, o, missing) in monitor.finish_incomplete() {
+                                    tracing::warn!(
+                                        "episode {e}: {missing} step(s) without diagnostics"
+                                    );
+                                    on_episode(e, &o);
+                                }
+                                if monitor.finished.len() >= cfg.episodes as usize {
+                                    return Ok(());
+                                }
                                 return Err(Error::invalid(
                                     "run",
                                     format!(

@@ -1,6 +1,10 @@
 //! The monitor node inside `ipiv run`: listens to the true state and the diagnostics and turns
 //! them into per-episode outcomes (return, flags, first flag, alternative actions) — the same
 //! [`EpisodeOutcome`] the offline evaluation produces, so the two can be compared exactly.
+//!
+//! The two topics come from different writers, so DDS does not order them against each other:
+//! the terminal state can arrive before the diagnostics of the episode's last step. An episode
+//! is therefore complete once its terminal state and one diagnostics message per step are in.
 
 use std::collections::BTreeMap;
 
@@ -15,6 +19,8 @@ pub struct Monitor {
     pub finished: BTreeMap<u32, EpisodeOutcome>,
     /// Diagnostics seen per episode: step → (flagged, used an alternative, invalid input).
     steps: BTreeMap<u32, BTreeMap<u32, (bool, bool, bool)>>,
+    /// Episodes whose terminal state came in, with their length, waiting for diagnostics.
+    ended: BTreeMap<u32, u32>,
     pub states_received: u64,
     pub diagnostics_received: u64,
     /// Diagnostics whose per-action arrays do not have one entry per action.
@@ -22,23 +28,49 @@ pub struct Monitor {
 }
 
 impl Monitor {
-    /// Takes one true state; returns the episode's outcome when it just ended.
-    pub fn on_state(&mut self, s: &CartPoleState) -> Option<EpisodeOutcome> {
+    /// Takes one true state; returns the episode's outcome when it just became complete.
+    pub fn on_state(&mut self, s: &CartPoleState) -> Option<(u32, EpisodeOutcome)> {
         self.states_received += 1;
         if !(s.terminated || s.truncated) || self.finished.contains_key(&s.episode) {
             return None;
         }
-        let steps = self.steps.remove(&s.episode).unwrap_or_default();
+        self.ended.insert(s.episode, s.step);
+        self.complete(s.episode, false)
+    }
+
+    /// Finishes `episode` if it ended and (unless `anyway`) all its diagnostics are in.
+    fn complete(&mut self, episode: u32, anyway: bool) -> Option<(u32, EpisodeOutcome)> {
+        let &len = self.ended.get(&episode)?;
+        let have = self.steps.get(&episode).map_or(0, |m| m.len());
+        if have < len as usize && !anyway {
+            return None;
+        }
+        self.ended.remove(&episode);
+        let steps = self.steps.remove(&episode).unwrap_or_default();
         let out = EpisodeOutcome {
-            ret: f64::from(s.step),
-            steps: s.step,
+            ret: f64::from(len),
+            steps: len,
             flagged_steps: steps.values().filter(|v| v.0).count() as u32,
             first_flag: steps.iter().find(|(_, v)| v.0).map(|(&t, _)| t),
             alternative_steps: steps.values().filter(|v| v.1).count() as u32,
             invalid_inputs: steps.values().filter(|v| v.2).count() as u32,
         };
-        self.finished.insert(s.episode, out);
-        Some(out)
+        self.finished.insert(episode, out);
+        Some((episode, out))
+    }
+
+    /// Finishes every ended episode with the diagnostics that came (some never will, e.g.
+    /// from a policy node that was killed); returns them with how many steps lacked them.
+    pub fn finish_incomplete(&mut self) -> Vec<(u32, EpisodeOutcome, u32)> {
+        let pending: Vec<(u32, u32)> = self.ended.iter().map(|(&e, &n)| (e, n)).collect();
+        pending
+            .into_iter()
+            .filter_map(|(e, n)| {
+                let have = self.steps.get(&e).map_or(0, |m| m.len()) as u32;
+                self.complete(e, true)
+                    .map(|(e, o)| (e, o, n.saturating_sub(have)))
+            })
+            .collect()
     }
 
     /// Takes one diagnostics message.
@@ -63,6 +95,15 @@ impl Monitor {
             .or_default()
             .insert(d.step, (d.flagged, alternative, d.invalid_input));
     }
+
+    /// Takes one diagnostics message; returns its episode's outcome when that completed it.
+    pub fn on_diagnostics_completing(&mut self, d: &Diagnostics) -> Option<(u32, EpisodeOutcome)> {
+        self.on_diagnostics(d);
+        if self.finished.contains_key(&d.episode) {
+            return None;
+        }
+        self.complete(d.episode, false)
+    }
 }
 
 #[cfg(test)]
@@ -86,7 +127,12 @@ mod tests {
     #[test]
     fn outcomes_count_each_step_once() {
         let mut m = Monitor::default();
-        for (t, f, u) in [(0, false, "ipiv"), (1, true, "ipiv"), (1, true, "ipiv"), (2, true, "backup")] {
+        for (t, f, u) in [
+            (0, false, "ipiv"),
+            (1, true, "ipiv"),
+            (1, true, "ipiv"),
+            (2, true, "backup"),
+        ] {
             m.on_diagnostics(&diag(t, f, u));
         }
         m.on_diagnostics(&Diagnostics {
@@ -95,15 +141,24 @@ mod tests {
         });
         assert_eq!(m.malformed_diagnostics, 1);
         let end = CartPoleState {
-            step: 3,
+            step: 4,
             terminated: true,
             ..CartPoleState::default()
         };
-        let o = m.on_state(&end).unwrap();
+        // The terminal state can overtake the last step's diagnostics.
+        assert!(m.on_state(&end).is_none());
+        let (_, o) = m
+            .on_diagnostics_completing(&diag(3, false, "ipiv"))
+            .unwrap();
         assert_eq!(
             (o.ret, o.flagged_steps, o.first_flag, o.alternative_steps),
-            (3.0, 2, Some(1), 1)
+            (4.0, 2, Some(1), 1)
         );
         assert!(m.on_state(&end).is_none());
+        let mut lost = Monitor::default();
+        lost.on_diagnostics(&diag(0, true, "ipiv"));
+        assert!(lost.on_state(&end).is_none());
+        let done = lost.finish_incomplete();
+        assert_eq!((done[0].1.flagged_steps, done[0].2), (1, 3));
     }
 }

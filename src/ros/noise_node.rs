@@ -95,9 +95,11 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
         .allow_undeclared_parameters(true)
         .parameter_validator(Box::new(move |name, value| {
             let current = *validate.lock().map_err(|_| "poisoned".to_string())?;
-            set_parameter(&current, name, value).map(|_| ()).inspect_err(|why| {
-                tracing::warn!("rejected parameter change: {why}");
-            })
+            set_parameter(&current, name, value)
+                .map(|_| ())
+                .inspect_err(|why| {
+                    tracing::warn!("rejected parameter change: {why}");
+                })
         }))
         .parameter_set_action(Box::new(move |name, value| {
             let mut m = apply.lock().map_err(|_| "poisoned".to_string())?;
@@ -111,8 +113,8 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
             Ok(())
         }));
     let mut node = node(&ctx, "noise", options)?;
-    let obs_pub = runtime::publisher::<CartPoleState>(&mut node, topics::OBSERVATION)?;
-    let state_sub = runtime::subscription::<CartPoleState>(&mut node, topics::STATE)?;
+    let obs_pub = runtime::publisher::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;
+    let state_sub = runtime::subscription::<CartPoleState>(&ctx, &mut node, topics::STATE)?;
     runtime::spawn_spinner(&mut node)?;
     if !runtime::wait_for_readers(
         &node,
@@ -204,7 +206,11 @@ mod tests {
             ("sigma", ParameterValue::String("x".into()), "cannot take"),
             ("model", ParameterValue::String("pink".into()), "pink"),
             ("warmup", ParameterValue::Integer(-1), "warmup"),
-            ("gain", ParameterValue::Double(1.0), "unknown parameter \"gain\""),
+            (
+                "gain",
+                ParameterValue::Double(1.0),
+                "unknown parameter \"gain\"",
+            ),
         ] {
             let e = set_parameter(&m, name, &v).unwrap_err();
             assert!(e.contains(says), "{name}: {e}");

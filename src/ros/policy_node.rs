@@ -107,9 +107,9 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
             Ok(())
         }));
     let mut node = node(&ctx, "policy", options)?;
-    let command_pub = runtime::publisher::<Command>(&mut node, topics::COMMAND)?;
-    let diag_pub = runtime::publisher::<Diagnostics>(&mut node, topics::DIAGNOSTICS)?;
-    let obs_sub = runtime::subscription::<CartPoleState>(&mut node, topics::OBSERVATION)?;
+    let command_pub = runtime::publisher::<Command>(&ctx, &mut node, topics::COMMAND)?;
+    let diag_pub = runtime::publisher::<Diagnostics>(&ctx, &mut node, topics::DIAGNOSTICS)?;
+    let obs_sub = runtime::subscription::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;
     runtime::spawn_spinner(&mut node)?;
     if !runtime::wait_for_readers(
         &node,
@@ -146,10 +146,7 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
                 Event::Obs(r) => match *r {
                     Ok((m, _)) => m,
                     Err(e) => {
-                        tracing::warn!(
-                            "{}: undecodable sample: {e:?}",
-                            topics::OBSERVATION.name
-                        );
+                        tracing::warn!("{}: undecodable sample: {e:?}", topics::OBSERVATION.name);
                         continue;
                     }
                 },
@@ -199,7 +196,8 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
             if let Err(e) = command_pub.publish(cmd.clone()) {
                 tracing::error!("publishing {}: {e:?}", topics::COMMAND.name);
             }
-            let diag = Diagnostics::from_decision(header, obs.episode, obs.step, &decision, invalid);
+            let diag =
+                Diagnostics::from_decision(header, obs.episode, obs.step, &decision, invalid);
             if let Err(e) = diag_pub.publish(diag) {
                 tracing::error!("publishing {}: {e:?}", topics::DIAGNOSTICS.name);
             }
@@ -225,12 +223,27 @@ mod tests {
             2.5
         );
         for (backup, name, v, says) in [
-            (false, "mode", ParameterValue::String("backup".into()), "needs the vanilla"),
-            (true, "mode", ParameterValue::String("argmax".into()), "argmax"),
+            (
+                false,
+                "mode",
+                ParameterValue::String("backup".into()),
+                "needs the vanilla",
+            ),
+            (
+                true,
+                "mode",
+                ParameterValue::String("argmax".into()),
+                "argmax",
+            ),
             (true, "ais", ParameterValue::Double(-1.0), "ais"),
             (true, "ais", ParameterValue::Double(f64::INFINITY), "ais"),
             (true, "mode", ParameterValue::Integer(1), "cannot take"),
-            (true, "sigma", ParameterValue::Double(0.1), "unknown parameter"),
+            (
+                true,
+                "sigma",
+                ParameterValue::Double(0.1),
+                "unknown parameter",
+            ),
         ] {
             let e = set_parameter(&s, backup, name, &v).unwrap_err();
             assert!(e.contains(says), "{name}: {e}");

@@ -6,33 +6,61 @@ use std::time::{Duration, Instant};
 
 use futures::channel::mpsc::{unbounded, UnboundedReceiver, UnboundedSender};
 use futures::StreamExt;
-use ros2_client::{MessageTypeName, Name, Node, Publisher, ROSTime, Subscription};
+use ros2_client::{
+    Context, MessageTypeName, Name, Node, NodeName, Publisher, ROSTime, Subscription,
+};
 
 use crate::error::{Error, Result};
 use crate::ros::msgs::{Header, Time};
 use crate::ros::topics::{self, Topic};
 
-fn dds_topic(node: &mut Node, t: Topic) -> Result<ros2_client::dds::rustdds::Topic> {
+/// The DDS topic for `t`: the node set's QoS plus a reliable send window of [`topics::WINDOW`]
+/// samples (ros2-client's QoS profile has no resource limits, so the topic carries them and
+/// the writers inherit them).
+fn dds_topic(ctx: &Context, t: Topic) -> Result<ros2_client::dds::rustdds::Topic> {
+    use ros2_client::dds::rustdds::{policy, QosPolicies, QosPolicyBuilder, TopicKind};
     let (ns, base) = t.namespace_and_base();
     let name = Name::new(ns, base).map_err(|e| Error::invalid(t.name, format!("{e:?}")))?;
-    node.create_topic(
-        &name,
-        MessageTypeName::new(t.package(), t.type_short()),
-        &topics::qos(),
-    )
-    .map_err(|e| Error::invalid(t.name, format!("creating the topic: {e:?}")))
+    let anchor =
+        NodeName::new("/", "ipiv").map_err(|e| Error::invalid(t.name, format!("{e:?}")))?;
+    let window = i32::try_from(topics::WINDOW).unwrap_or(i32::MAX);
+    let qos = QosPolicies::from(&topics::qos()).modify_by(
+        &QosPolicyBuilder::new()
+            .resource_limits(policy::ResourceLimits {
+                max_samples: window,
+                max_instances: 1,
+                max_samples_per_instance: window,
+            })
+            .build(),
+    );
+    ctx.domain_participant()
+        .create_topic(
+            name.to_dds_name("rt", &anchor, ""),
+            MessageTypeName::new(t.package(), t.type_short()).dds_msg_type(),
+            &qos,
+            TopicKind::NoKey,
+        )
+        .map_err(|e| Error::invalid(t.name, format!("creating the topic: {e:?}")))
 }
 
 /// A publisher on `t` with the node set's QoS.
-pub fn publisher<M: serde::Serialize>(node: &mut Node, t: Topic) -> Result<Publisher<M>> {
-    let topic = dds_topic(node, t)?;
+pub fn publisher<M: serde::Serialize>(
+    ctx: &Context,
+    node: &mut Node,
+    t: Topic,
+) -> Result<Publisher<M>> {
+    let topic = dds_topic(ctx, t)?;
     node.create_publisher(&topic, None)
         .map_err(|e| Error::invalid(t.name, format!("creating a publisher: {e:?}")))
 }
 
 /// A subscription to `t` with the node set's QoS.
-pub fn subscription<M: 'static>(node: &mut Node, t: Topic) -> Result<Subscription<M>> {
-    let topic = dds_topic(node, t)?;
+pub fn subscription<M: 'static>(
+    ctx: &Context,
+    node: &mut Node,
+    t: Topic,
+) -> Result<Subscription<M>> {
+    let topic = dds_topic(ctx, t)?;
     node.create_subscription(&topic, None)
         .map_err(|e| Error::invalid(t.name, format!("creating a subscription: {e:?}")))
 }

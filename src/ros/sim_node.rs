@@ -80,8 +80,8 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
     let mut stop_rx = runtime::stop_signal()?;
     let ctx = cfg.dds.context()?;
     let mut node = node(&ctx, "sim", ros2_client::NodeOptions::new())?;
-    let state_pub = runtime::publisher::<CartPoleState>(&mut node, topics::STATE)?;
-    let command_sub = runtime::subscription::<Command>(&mut node, topics::COMMAND)?;
+    let state_pub = runtime::publisher::<CartPoleState>(&ctx, &mut node, topics::STATE)?;
+    let command_sub = runtime::subscription::<Command>(&ctx, &mut node, topics::COMMAND)?;
     runtime::spawn_spinner(&mut node)?;
 
     let mut sim = SimCore::starting_at(cfg.seed_base, cfg.start_episode);

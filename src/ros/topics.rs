@@ -1,10 +1,17 @@
 //! Every topic of the node set in one place: its ROS name, its message type and its QoS.
 //!
 //! Names follow ROS conventions (lower-case, `/`-separated, a namespace per subsystem); types
-//! are the `ipiv_msgs` package's (`msg/`). All topics are Reliable, Volatile, KeepLast(1000):
-//! reliable so that lockstep never loses a step, a deep history because RustDDS drops bursts
-//! under KeepAll (REFERENCE.md §4), volatile because the nodes wait for matched readers before
-//! their first sample instead of latching.
+//! are the `ipiv_msgs` package's (`msg/`). All topics are Reliable, Volatile, KeepLast(DEPTH):
+//! reliable so that lockstep never loses a step; volatile because the nodes wait for matched
+//! readers before their first sample instead of latching; KeepLast because RustDDS drops bursts
+//! under KeepAll (REFERENCE.md §4).
+//!
+//! The reliable send window ([`WINDOW`], a resource limit) is large on purpose: RustDDS blocks
+//! a reliable writer once that many samples are unacknowledged by any matched reader, and a
+//! reader whose process was killed (SIGKILL, no goodbye) stays matched until its participant's
+//! lease runs out (50 s for RustDDS peers). With RustDDS's default window (8192) a killed
+//! node would stall the lockstep graph after about two seconds until its lease expired. The
+//! window only holds samples while they are unacknowledged, i.e. while a peer is dead.
 
 use std::time::Duration;
 
@@ -64,6 +71,9 @@ pub const ALL: [Topic; 4] = [STATE, OBSERVATION, COMMAND, DIAGNOSTICS];
 
 /// History depth of every topic.
 pub const DEPTH: usize = 1000;
+
+/// Unacknowledged samples a reliable writer may hold: a 50 s lease at 5 000 steps/s.
+pub const WINDOW: usize = 262_144;
 
 /// The QoS of every topic (publisher and subscription alike).
 pub fn qos() -> QosProfile {

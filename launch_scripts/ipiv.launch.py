@@ -1,0 +1,42 @@
+"""launch_scripts/ipiv.launch.py: the ipiv node set for users with ROS 2 installed.
+
+    ros2 launch launch_scripts/ipiv.launch.py sigma:=0.2 mode:=rolling clock:=lockstep
+
+The nodes are the `ipiv` binary's subcommands (pure Rust, not an ament package), so they are
+started as processes; they join the ROS graph as /ipiv/sim, /ipiv/noise and /ipiv/policy and
+honour ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE. `ipiv` must be on PATH (or pass
+ipiv:=/path/to/ipiv). Ctrl-C stops all three.
+"""
+
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, ExecuteProcess
+from launch.substitutions import LaunchConfiguration
+
+
+def generate_launch_description():
+    args = {
+        "ipiv": ("ipiv", "the ipiv binary"),
+        "sigma": ("0.1", "noise scale (raw state units)"),
+        "noise": ("uniform", "uniform or gaussian"),
+        "mode": ("none", "selection mode: none, rolling, backup, rolling+backup"),
+        "clock": ("lockstep", "lockstep or real-time"),
+        "period_ms": ("20", "real-time step period"),
+    }
+    declared = [DeclareLaunchArgument(k, default_value=v, description=d) for k, (v, d) in args.items()]
+    c = {k: LaunchConfiguration(k) for k in args}
+    return LaunchDescription(
+        declared
+        + [
+            ExecuteProcess(cmd=[c["ipiv"], "policy", "--mode", c["mode"]], name="ipiv_policy", output="screen"),
+            ExecuteProcess(
+                cmd=[c["ipiv"], "noise", "--sigma", c["sigma"], "--noise", c["noise"]],
+                name="ipiv_noise",
+                output="screen",
+            ),
+            ExecuteProcess(
+                cmd=[c["ipiv"], "sim", "--clock", c["clock"], "--period-ms", c["period_ms"]],
+                name="ipiv_sim",
+                output="screen",
+            ),
+        ]
+    )

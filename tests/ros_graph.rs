@@ -1,0 +1,430 @@
+//! The node set over DDS, as separate processes: the lockstep graph reproduces the offline
+//! evaluation exactly, a killed node is restarted without losing the run, and bad input on
+//! the wire is logged and rejected while every node keeps running.
+//!
+//! Every test runs inside a private loopback-only network namespace (`tests/netns`, re-executing
+//! itself there when needed) and on its own ROS_DOMAIN_ID, so tests never see each other or
+//! the host network.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use futures::channel::mpsc::unbounded;
+use ipiv::ros::context::DdsOptions;
+use ipiv::ros::msgs::{CartPoleState, Command as Cmd, Diagnostics, Header};
+use ipiv::ros::{runtime, topics};
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
+
+fn ipiv() -> PathBuf {
+    assert_cmd::cargo::cargo_bin("ipiv")
+}
+
+/// True inside a private network namespace; otherwise re-runs `test` in one (and returns
+/// false, so the caller returns: the re-run's result is asserted here).
+fn in_netns(test: &str) -> bool {
+    if std::env::var("IPIV_IN_NETNS").as_deref() == Ok("1") {
+        return true;
+    }
+    let status = Command::new(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/netns"))
+        .arg(std::env::current_exe().unwrap())
+        .args(["--exact", test, "--nocapture"])
+        .status()
+        .unwrap();
+    assert!(
+        status.success(),
+        "{test} failed inside its network namespace"
+    );
+    false
+}
+
+/// A node process that is killed when the test ends, pass or fail.
+struct Node(Child);
+
+impl std::ops::Deref for Node {
+    type Target = Child;
+    fn deref(&self) -> &Child {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for Node {
+    fn deref_mut(&mut self) -> &mut Child {
+        &mut self.0
+    }
+}
+
+impl Drop for Node {
+    fn drop(&mut self) {
+        if self.0.try_wait().ok().flatten().is_none() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
+fn node(domain: u16, args: &[&str], stderr: Option<&Path>) -> Node {
+    let mut c = Command::new(ipiv());
+    c.args(args)
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .env("RUST_LOG", "warn,rustdds=error")
+        .stdin(Stdio::null());
+    if let Some(p) = stderr {
+        c.stderr(std::fs::File::create(p).unwrap());
+    }
+    Node(c.spawn().unwrap())
+}
+
+fn wait_exit(c: &mut Child, within: Duration) -> std::process::ExitStatus {
+    let deadline = Instant::now() + within;
+    loop {
+        if let Some(s) = c.try_wait().unwrap() {
+            return s;
+        }
+        if Instant::now() > deadline {
+            let _ = c.kill();
+            panic!("process did not exit within {within:?}");
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+fn interrupt(c: &mut Child) -> std::process::ExitStatus {
+    kill(Pid::from_raw(c.id() as i32), Signal::SIGINT).unwrap();
+    wait_exit(c, Duration::from_secs(10))
+}
+
+/// The offline evaluation's per-seed (return, flagged steps).
+fn offline(method: &str, sigma: f64, seeds: u32, dir: &Path) -> BTreeMap<u64, (f64, u32)> {
+    let csv = dir.join(format!("{method}-{sigma}.csv"));
+    let out = Command::new(ipiv())
+        .args(["eval", "--methods", method, "--seeds", &seeds.to_string()])
+        .args(["--sigma", &sigma.to_string(), "--csv"])
+        .arg(&csv)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    std::fs::read_to_string(&csv)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (
+                f[2].parse().unwrap(),
+                (f[3].parse().unwrap(), f[5].parse().unwrap()),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn the_lockstep_graph_reproduces_the_offline_evaluation() {
+    if !in_netns("the_lockstep_graph_reproduces_the_offline_evaluation") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    for (sigma, mode) in [(0.1, "none"), (0.3, "rolling+backup")] {
+        let json = dir.path().join("run.json");
+        let out = Command::new(ipiv())
+            .env("ROS_DOMAIN_ID", "11")
+            .args([
+                "run",
+                "--episodes",
+                "6",
+                "--mode",
+                mode,
+                "--timeout-s",
+                "120",
+            ])
+            .args(["--sigma", &sigma.to_string(), "--json"])
+            .arg(&json)
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success(),
+            "{stdout}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(stdout.contains("episode 5 (seed 5): return"), "{stdout}");
+        let doc: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        let graph: BTreeMap<u64, (f64, u32)> = doc["episodes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|e| {
+                (
+                    e["seed"].as_u64().unwrap(),
+                    (
+                        e["return"].as_f64().unwrap(),
+                        e["flagged_steps"].as_u64().unwrap() as u32,
+                    ),
+                )
+            })
+            .collect();
+        let want = offline(&format!("ipiv-{mode}"), sigma, 6, dir.path());
+        assert_eq!(graph, want, "σ={sigma} mode {mode}");
+        // Nothing lost: one diagnostics message per decided step, every state seen once.
+        let steps: u64 = want.values().map(|v| v.0 as u64).sum();
+        assert_eq!(doc["diagnostics_received"].as_u64().unwrap(), steps);
+        assert_eq!(doc["sim"]["steps"].as_u64().unwrap(), steps);
+        assert_eq!(
+            doc["states_received"].as_u64().unwrap(),
+            doc["sim"]["states_published"].as_u64().unwrap()
+        );
+    }
+}
+
+#[test]
+fn a_killed_node_restarts_and_the_run_resumes_exactly() {
+    if !in_netns("a_killed_node_restarts_and_the_run_resumes_exactly") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = 12;
+    let summary = dir.path().join("sim.json");
+    let policy_args = ["policy", "--mode", "none"];
+    let noise_args = ["noise", "--sigma", "0.1"];
+    let mut policy = node(d, &policy_args, None);
+    let mut noise = node(d, &noise_args, None);
+    let summary_arg = summary.display().to_string();
+    let mut sim = node(
+        d,
+        &[
+            "sim",
+            "--episodes",
+            "60",
+            "--resend-ms",
+            "100",
+            "--summary",
+            &summary_arg,
+        ],
+        None,
+    );
+    std::thread::sleep(Duration::from_millis(700));
+    policy.kill().unwrap(); // SIGKILL mid-run: no goodbye to the graph
+    policy.wait().unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(
+        sim.try_wait().unwrap().is_none(),
+        "the simulator must hold, not exit"
+    );
+    let mut policy = node(d, &policy_args, None);
+    std::thread::sleep(Duration::from_millis(500));
+    noise.kill().unwrap();
+    noise.wait().unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    let mut noise = node(d, &noise_args, None);
+    // Well within the 50 s lease a killed reader keeps: the dead peers' unacknowledged samples
+    // (more than RustDDS's default send window of 8192 over 60 episodes) must not stall it.
+    assert!(wait_exit(&mut sim, Duration::from_secs(40)).success());
+    assert!(interrupt(&mut policy).success());
+    assert!(interrupt(&mut noise).success());
+
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    let graph: Vec<f64> = s["episodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e[1].as_f64().unwrap())
+        .collect();
+    let want: Vec<f64> = offline("ipiv-none", 0.1, 60, dir.path())
+        .values()
+        .map(|v| v.0)
+        .collect();
+    assert_eq!(graph, want);
+    // Both outages happened mid-run: the simulator re-sent its state while it held.
+    assert!(s["resends"].as_u64().unwrap() >= 2, "{s}");
+}
+
+/// Waits for the next message on `sub` that `keep` accepts.
+fn next<M: 'static + serde::de::DeserializeOwned>(
+    sub: &ros2_client::Subscription<M>,
+    keep: impl Fn(&M) -> bool,
+) -> M {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while Instant::now() < deadline {
+        if let Ok(Some((m, _))) = sub.take() {
+            if keep(&m) {
+                return m;
+            }
+        } else {
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    }
+    panic!("no message within 20 s");
+}
+
+#[test]
+fn bad_input_on_the_wire_is_rejected_and_every_node_keeps_running() {
+    if !in_netns("bad_input_on_the_wire_is_rejected_and_every_node_keeps_running") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = 13;
+    let dds = DdsOptions {
+        domain_id: d,
+        localhost_only: true,
+    };
+    let ctx = dds.context().unwrap();
+    let mut me = ipiv::ros::context::node(&ctx, "tester", ros2_client::NodeOptions::new()).unwrap();
+    let command_pub = runtime::publisher::<Cmd>(&ctx, &mut me, topics::COMMAND).unwrap();
+    let state_pub = runtime::publisher::<CartPoleState>(&ctx, &mut me, topics::STATE).unwrap();
+    let obs_pub = runtime::publisher::<CartPoleState>(&ctx, &mut me, topics::OBSERVATION).unwrap();
+    let state_sub = runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::STATE).unwrap();
+    let obs_sub =
+        runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::OBSERVATION).unwrap();
+    let command_sub = runtime::subscription::<Cmd>(&ctx, &mut me, topics::COMMAND).unwrap();
+    let diag_sub =
+        runtime::subscription::<Diagnostics>(&ctx, &mut me, topics::DIAGNOSTICS).unwrap();
+    runtime::spawn_spinner(&mut me).unwrap();
+    let (_tx, mut never) = unbounded::<()>();
+
+    // The simulator: bad commands are rejected, stale ones ignored, good ones step it.
+    let (sim_log, summary) = (dir.path().join("sim.log"), dir.path().join("sim.json"));
+    let summary_arg = summary.display().to_string();
+    let mut sim = node(
+        d,
+        &["sim", "--episodes", "1", "--summary", &summary_arg],
+        Some(&sim_log),
+    );
+    let s0 = next(&state_sub, |s: &CartPoleState| s.step == 0);
+    // Two readers: this test's own subscription to the topic and the node's.
+    assert!(runtime::wait_for_readers(
+        &me,
+        &command_pub,
+        topics::COMMAND.name,
+        2,
+        &mut never
+    ));
+    let good = Cmd::new(Header::default(), 0, 0, 1);
+    for bad in [
+        Cmd {
+            action: 2,
+            ..good.clone()
+        },
+        Cmd {
+            force: f64::NAN,
+            ..good.clone()
+        },
+        Cmd {
+            step: 5,
+            ..good.clone()
+        },
+    ] {
+        command_pub.publish(bad).unwrap();
+    }
+    let mut s = s0;
+    let mut driven = 0;
+    while !(s.terminated || s.truncated) {
+        let a = usize::from(s.theta + 0.5 * s.theta_dot > 0.0);
+        command_pub
+            .publish(Cmd::new(Header::default(), s.episode, s.step, a))
+            .unwrap();
+        driven += 1;
+        let want = s.step + 1;
+        s = next(&state_sub, move |m: &CartPoleState| m.step == want);
+    }
+    assert!(wait_exit(&mut sim, Duration::from_secs(20)).success());
+    let sum: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    assert_eq!(sum["commands_rejected"], 2, "{sum}");
+    assert!(sum["commands_stale"].as_u64().unwrap() >= 1, "{sum}");
+    assert_eq!(sum["episodes"][0][1].as_f64().unwrap(), f64::from(driven));
+    let log = std::fs::read_to_string(&sim_log).unwrap();
+    for needle in ["Command.action", "Command.force"] {
+        assert!(log.contains(needle), "{needle} not in {log}");
+    }
+    assert!(!log.contains("panicked"), "{log}");
+
+    // The noise injector drops a non-finite state and goes on.
+    let noise_log = dir.path().join("noise.log");
+    let mut noise = node(
+        d,
+        &["noise", "--sigma", "0.1", "--readers", "2"],
+        Some(&noise_log),
+    );
+    // Readers: this test's own observation subscription and the policy below.
+    let policy_log = dir.path().join("policy.log");
+    let mut policy = node(
+        d,
+        &[
+            "policy",
+            "--command-readers",
+            "1",
+            "--diagnostics-readers",
+            "1",
+        ],
+        Some(&policy_log),
+    );
+    // Two readers: this test's own subscription to the topic and the node's.
+    assert!(runtime::wait_for_readers(
+        &me,
+        &state_pub,
+        topics::STATE.name,
+        2,
+        &mut never
+    ));
+    let state = |step: u32, theta: f64| CartPoleState {
+        episode: 7,
+        step,
+        theta,
+        ..CartPoleState::default()
+    };
+    state_pub.publish(state(0, f64::NAN)).unwrap();
+    state_pub.publish(state(0, 0.01)).unwrap();
+    let o = next(&obs_sub, |_: &CartPoleState| true);
+    assert_eq!((o.episode, o.step, o.theta), (7, 0, 0.01));
+    state_pub
+        .publish(CartPoleState {
+            x: f64::INFINITY,
+            ..state(1, 0.0)
+        })
+        .unwrap();
+    state_pub.publish(state(1, 0.02)).unwrap();
+    let o = next(&obs_sub, |_: &CartPoleState| true);
+    assert_eq!((o.step, o.theta), (1, 0.02));
+
+    // The policy acts on a bad observation with the bad parts read as 0 and says so.
+    // Two readers: this test's own subscription to the topic and the node's.
+    assert!(runtime::wait_for_readers(
+        &me,
+        &obs_pub,
+        topics::OBSERVATION.name,
+        2,
+        &mut never
+    ));
+    obs_pub
+        .publish(CartPoleState {
+            episode: 9,
+            step: 3,
+            x_dot: f64::NAN,
+            ..CartPoleState::default()
+        })
+        .unwrap();
+    let c = next(&command_sub, |c: &Cmd| c.episode == 9);
+    assert_eq!((c.step, c.checked_action().is_ok()), (3, true));
+    let diag = next(&diag_sub, |m: &Diagnostics| m.episode == 9);
+    assert!(diag.invalid_input && diag.width.len() == 2, "{diag:?}");
+
+    assert!(interrupt(&mut noise).success());
+    assert!(interrupt(&mut policy).success());
+    let noise_text = std::fs::read_to_string(&noise_log).unwrap();
+    for needle in ["CartPoleState.theta", "CartPoleState.x:"] {
+        assert!(noise_text.contains(needle), "{needle} not in {noise_text}");
+    }
+    let policy_text = std::fs::read_to_string(&policy_log).unwrap();
+    assert!(policy_text.contains("CartPoleState.x_dot"), "{policy_text}");
+    for t in [&noise_text, &policy_text] {
+        assert!(!t.contains("panicked"), "{t}");
+    }
+}
