@@ -48,6 +48,13 @@ pub enum Command {
     Noise(crate::ros::commands::NoiseArgs),
     /// The IPIV-DQN policy node (/cartpole/observation → /cartpole/command, /ipiv/diagnostics).
     Policy(crate::ros::commands::PolicyArgs),
+    /// Record every topic of the node set into a rosbag2-compatible MCAP bag.
+    Record(crate::ros::commands::RecordArgs),
+    /// Inspect bags.
+    #[command(subcommand)]
+    Bag(crate::bag::commands::BagCommand),
+    /// Evaluate from a bag: returns, detection and width statistics; --redecide re-runs a policy.
+    Replay(crate::bag::commands::ReplayArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -178,6 +185,9 @@ pub fn run() -> anyhow::Result<()> {
         Command::Sim(a) => crate::ros::commands::sim(a),
         Command::Noise(a) => crate::ros::commands::noise(a),
         Command::Policy(a) => crate::ros::commands::policy(a),
+        Command::Record(a) => crate::ros::commands::record(a),
+        Command::Bag(c) => crate::bag::commands::bag(c),
+        Command::Replay(a) => crate::bag::commands::replay(a),
     }
 }
 

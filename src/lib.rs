@@ -7,9 +7,14 @@
 //! - [`config`]: the one validated config tree saved with every model.
 //! - [`train`], [`eval`]: the training loop and evaluation rollouts; [`bench`]: speed figures.
 //! - [`shipped`]: the trained agents embedded in the binary.
-//! - [`cli`]: the `ipiv` command line (the only module that uses clap and indicatif).
+//! - [`protocol`], [`report`]: the thesis's evaluation protocol, its tables and docs/RESULTS.md.
+//! - [`sim`]: the simulator and noise-injector cores the nodes and the evaluation share.
+//! - Adapters, which the core never imports: [`ros`] (the ROS 2 node set over DDS), [`bag`]
+//!   (rosbag2-compatible MCAP bags and replay); [`cli`]: the `ipiv` command line (with the
+//!   adapters' `commands` modules, the only code that uses clap and indicatif).
 
 pub mod agent;
+pub mod bag;
 pub mod bench;
 pub mod cli;
 pub mod config;

@@ -7,94 +7,17 @@
 //! the host network.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::Path;
+use std::process::Command;
 use std::time::{Duration, Instant};
 
+mod common;
+
+use common::{in_netns, interrupt, ipiv, node, wait_exit};
 use futures::channel::mpsc::unbounded;
 use ipiv::ros::context::DdsOptions;
 use ipiv::ros::msgs::{CartPoleState, Command as Cmd, Diagnostics, Header};
 use ipiv::ros::{runtime, topics};
-use nix::sys::signal::{kill, Signal};
-use nix::unistd::Pid;
-
-fn ipiv() -> PathBuf {
-    assert_cmd::cargo::cargo_bin("ipiv")
-}
-
-/// True inside a private network namespace; otherwise re-runs `test` in one (and returns
-/// false, so the caller returns: the re-run's result is asserted here).
-fn in_netns(test: &str) -> bool {
-    if std::env::var("IPIV_IN_NETNS").as_deref() == Ok("1") {
-        return true;
-    }
-    let status = Command::new(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/netns"))
-        .arg(std::env::current_exe().unwrap())
-        .args(["--exact", test, "--nocapture"])
-        .status()
-        .unwrap();
-    assert!(
-        status.success(),
-        "{test} failed inside its network namespace"
-    );
-    false
-}
-
-/// A node process that is killed when the test ends, pass or fail.
-struct Node(Child);
-
-impl std::ops::Deref for Node {
-    type Target = Child;
-    fn deref(&self) -> &Child {
-        &self.0
-    }
-}
-
-impl std::ops::DerefMut for Node {
-    fn deref_mut(&mut self) -> &mut Child {
-        &mut self.0
-    }
-}
-
-impl Drop for Node {
-    fn drop(&mut self) {
-        if self.0.try_wait().ok().flatten().is_none() {
-            let _ = self.0.kill();
-            let _ = self.0.wait();
-        }
-    }
-}
-
-fn node(domain: u16, args: &[&str], stderr: Option<&Path>) -> Node {
-    let mut c = Command::new(ipiv());
-    c.args(args)
-        .env("ROS_DOMAIN_ID", domain.to_string())
-        .env("RUST_LOG", "warn,rustdds=error")
-        .stdin(Stdio::null());
-    if let Some(p) = stderr {
-        c.stderr(std::fs::File::create(p).unwrap());
-    }
-    Node(c.spawn().unwrap())
-}
-
-fn wait_exit(c: &mut Child, within: Duration) -> std::process::ExitStatus {
-    let deadline = Instant::now() + within;
-    loop {
-        if let Some(s) = c.try_wait().unwrap() {
-            return s;
-        }
-        if Instant::now() > deadline {
-            let _ = c.kill();
-            panic!("process did not exit within {within:?}");
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-}
-
-fn interrupt(c: &mut Child) -> std::process::ExitStatus {
-    kill(Pid::from_raw(c.id() as i32), Signal::SIGINT).unwrap();
-    wait_exit(c, Duration::from_secs(10))
-}
 
 /// The offline evaluation's per-seed (return, flagged steps).
 fn offline(method: &str, sigma: f64, seeds: u32, dir: &Path) -> BTreeMap<u64, (f64, u32)> {
@@ -374,7 +297,12 @@ fn bad_input_on_the_wire_is_rejected_and_every_node_keeps_running() {
         2,
         &mut never
     ));
+    let now = || Header {
+        stamp: runtime::stamp(ros2_client::ROSTime::from_nanos(runtime::now_ns())),
+        frame_id: String::new(),
+    };
     let state = |step: u32, theta: f64| CartPoleState {
+        header: now(),
         episode: 7,
         step,
         theta,
@@ -405,6 +333,7 @@ fn bad_input_on_the_wire_is_rejected_and_every_node_keeps_running() {
     ));
     obs_pub
         .publish(CartPoleState {
+            header: now(),
             episode: 9,
             step: 3,
             x_dot: f64::NAN,

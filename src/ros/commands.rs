@@ -156,6 +156,21 @@ pub struct PolicyArgs {
 }
 
 #[derive(Debug, Clone, clap::Args)]
+pub struct RecordArgs {
+    #[command(flatten)]
+    pub dds: DdsArgs,
+    /// The bag directory to create (default: bags/<date-time>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Compress chunks with zstd.
+    #[arg(long)]
+    pub zstd: bool,
+    /// Stop after this many seconds (default: until Ctrl-C / SIGTERM).
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+}
+
+#[derive(Debug, Clone, clap::Args)]
 pub struct RunArgs {
     #[command(flatten)]
     pub dds: DdsArgs,
@@ -188,6 +203,12 @@ pub struct RunArgs {
     /// Also write the episodes (and the simulator's summary) as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Bag directory to record every topic into (default: bags/<date-time>).
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// Do not record a bag.
+    #[arg(long, conflicts_with = "record")]
+    pub no_record: bool,
     /// Run on the host's network, visible to ROS 2 tools on this machine and LAN. By default
     /// the node set runs in a private loopback-only network namespace of its own.
     #[arg(long)]
@@ -223,6 +244,58 @@ fn load(path: &Option<PathBuf>, algo: Algo) -> anyhow::Result<Checkpoint> {
         );
     }
     Ok(c)
+}
+
+/// `bags/<UTC date-time>`, the default bag directory.
+pub fn default_bag_dir() -> PathBuf {
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let (days, rem) = (now / 86_400, now % 86_400);
+    // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
+    let z = days as i64 + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    PathBuf::from(format!(
+        "bags/ipiv_{y:04}_{m:02}_{d:02}-{:02}_{:02}_{:02}",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    ))
+}
+
+pub fn record(a: RecordArgs) -> anyhow::Result<()> {
+    if let Some(d) = a.duration_s {
+        if !(d.is_finite() && d > 0.0) {
+            bail!("--duration-s {d} must be a number of seconds > 0");
+        }
+    }
+    let out = a.out.unwrap_or_else(default_bag_dir);
+    let summary = crate::ros::recorder::run(&crate::ros::recorder::RecordConfig {
+        dds: a.dds.options()?,
+        out,
+        zstd: a.zstd,
+        duration: a.duration_s.map(Duration::from_secs_f64),
+    })?;
+    let n: u64 = summary.topics.iter().map(|t| t.count).sum();
+    eprintln!(
+        "recorded {n} messages ({}) into {}",
+        summary
+            .topics
+            .iter()
+            .map(|t| format!("{} {}", t.name, t.count))
+            .collect::<Vec<_>>()
+            .join(", "),
+        summary.dir.display()
+    );
+    Ok(())
 }
 
 pub fn sim(a: SimArgs) -> anyhow::Result<()> {
@@ -361,6 +434,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         ],
         policy_args: a.model.to_args(),
         extra_readers: a.extra_readers,
+        record: (!a.no_record).then(|| a.record.clone().unwrap_or_else(default_bag_dir)),
         timeout: Duration::from_secs(a.timeout_s),
         sim_summary: summary_path.clone(),
     };
@@ -443,6 +517,14 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
             f("resends"),
         );
     }
+    if let Some(b) = &report.bag {
+        println!(
+            "bag: {} (`ipiv bag info {}`, `ipiv replay {}`)",
+            b.display(),
+            b.display(),
+            b.display()
+        );
+    }
     if let Some(path) = &a.json {
         let episodes: Vec<serde_json::Value> = report
             .episodes
@@ -467,6 +549,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
             "states_received": report.states_received,
             "diagnostics_received": report.diagnostics_received,
             "wall_s": report.wall_s,
+            "bag": report.bag,
             "sim": sim_summary,
         });
         std::fs::write(path, serde_json::to_string_pretty(&doc)?)

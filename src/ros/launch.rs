@@ -29,8 +29,10 @@ pub struct LaunchConfig {
     pub sim_args: Vec<String>,
     pub noise_args: Vec<String>,
     pub policy_args: Vec<String>,
-    /// Readers beyond the node set (a recorder, an rclpy test) each node waits for.
+    /// Readers beyond the node set and the recorder (an rclpy test) each node waits for.
     pub extra_readers: usize,
+    /// Record every topic into this new bag directory.
+    pub record: Option<PathBuf>,
     /// Give up (and stop the nodes) after this long.
     pub timeout: Duration,
     /// Where the simulator writes its summary.
@@ -45,6 +47,8 @@ pub struct LaunchReport {
     pub wall_s: f64,
     pub states_received: u64,
     pub diagnostics_received: u64,
+    /// The bag recorded, if any.
+    pub bag: Option<PathBuf>,
 }
 
 struct Nodes(Vec<(&'static str, Child)>);
@@ -109,18 +113,27 @@ pub fn run(
     let stop_rx = runtime::stop_signal()?;
     let ctx = cfg.dds.context()?;
     let mut node = node(&ctx, "monitor", ros2_client::NodeOptions::new())?;
-    let state_sub = runtime::subscription::<CartPoleState>(&ctx, &mut node, topics::STATE)?;
-    let diag_sub = runtime::subscription::<Diagnostics>(&ctx, &mut node, topics::DIAGNOSTICS)?;
+    let state_sub = runtime::observer::<CartPoleState>(&ctx, &mut node, topics::STATE)?;
+    let diag_sub = runtime::observer::<Diagnostics>(&ctx, &mut node, topics::DIAGNOSTICS)?;
     // Also a reader of the other two topics, as the nodes count it (their samples are kept by
     // no one here; the recorder reads every topic).
-    let _obs_sub = runtime::subscription::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;
+    let _obs_sub = runtime::observer::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;
     let _command_sub =
-        runtime::subscription::<crate::ros::msgs::Command>(&ctx, &mut node, topics::COMMAND)?;
+        runtime::observer::<crate::ros::msgs::Command>(&ctx, &mut node, topics::COMMAND)?;
     runtime::spawn_spinner(&mut node)?;
 
+    let mut recorder = Nodes(Vec::new());
+    let extra = cfg.extra_readers + usize::from(cfg.record.is_some());
+    if let Some(dir) = &cfg.record {
+        let mut args = vec!["--out".to_string(), dir.display().to_string()];
+        if cfg.dds.localhost_only {
+            args.push("--localhost-only".into());
+        }
+        Nodes::spawn("record", &args, &mut recorder)?;
+    }
     let mut nodes = Nodes(Vec::new());
-    let readers = (2 + cfg.extra_readers).to_string();
-    let diag_readers = (1 + cfg.extra_readers).to_string();
+    let readers = (2 + extra).to_string();
+    let diag_readers = (1 + extra).to_string();
     let mut sim_args = cfg.sim_args.clone();
     sim_args.extend([
         "--readers".into(),
@@ -249,11 +262,22 @@ pub fn run(
         Ok(())
     });
     nodes.stop();
+    // The recorder last, once every publisher is gone, so it has every message.
+    std::thread::sleep(Duration::from_millis(300));
+    recorder.stop();
+    if let Some((_, c)) = recorder.0.first_mut() {
+        if let Ok(status) = c.wait() {
+            if !status.success() && outcome.is_ok() {
+                return Err(Error::invalid("recorder", format!("exited with {status}")));
+            }
+        }
+    }
     outcome?;
     Ok(LaunchReport {
         episodes: monitor.finished.iter().map(|(&k, &o)| (k, o)).collect(),
         wall_s: started.elapsed().as_secs_f64(),
         states_received: monitor.states_received,
         diagnostics_received: monitor.diagnostics_received,
+        bag: cfg.record.clone(),
     })
 }

@@ -1,5 +1,5 @@
 //! ROS 2 adapters over the offline core: the wire types that mirror `msg/`, the topics, the
-//! DDS context, the three nodes, the monitor and the launcher. Nothing in the offline core
+//! DDS context, the three nodes, the recorder, the monitor and the launcher. Nothing in the offline core
 //! imports this module.
 
 pub mod commands;
@@ -9,6 +9,7 @@ pub mod monitor;
 pub mod msgs;
 pub mod noise_node;
 pub mod policy_node;
+pub mod recorder;
 pub mod runtime;
 pub mod sim_node;
 pub mod topics;

@@ -78,6 +78,7 @@ pub fn set_parameter(
 
 /// Runs the noise injector until a stop is requested.
 pub fn run(cfg: &NoiseConfig) -> Result<()> {
+    let started_ns = runtime::now_ns();
     let mut stop_rx = runtime::stop_signal()?;
     let ctx = cfg.dds.context()?;
     let shared = Arc::new(Mutex::new(cfg.model));
@@ -149,6 +150,9 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
                     }
                 },
             };
+            if runtime::is_stale(&msg.header, started_ns) {
+                continue; // published before this node started: already handled by its predecessor
+            }
             let s = match msg.to_sim() {
                 Ok(s) => s,
                 Err(e) => {

@@ -81,6 +81,7 @@ pub fn set_parameter(
 
 /// Runs the policy node until a stop is requested.
 pub fn run(cfg: &PolicyConfig) -> Result<()> {
+    let started_ns = runtime::now_ns();
     let mut stop_rx = runtime::stop_signal()?;
     let mut controller = PiController::new(cfg.ipiv.clone(), cfg.backup.clone(), cfg.selection)?;
     let ctx = cfg.dds.context()?;
@@ -151,8 +152,8 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
                     }
                 },
             };
-            if obs.terminated || obs.truncated {
-                continue;
+            if obs.terminated || obs.truncated || runtime::is_stale(&obs.header, started_ns) {
+                continue; // ended, or published before this node started
             }
             if let Some(c) = &last_command {
                 if (c.episode, c.step) == (obs.episode, obs.step) {

@@ -54,12 +54,20 @@ pub fn publisher<M: serde::Serialize>(
         .map_err(|e| Error::invalid(t.name, format!("creating a publisher: {e:?}")))
 }
 
-/// A subscription to `t` with the node set's QoS.
+/// A node's subscription to `t` (volatile: no old samples for a restarted node).
 pub fn subscription<M: 'static>(
     ctx: &Context,
     node: &mut Node,
     t: Topic,
 ) -> Result<Subscription<M>> {
+    let topic = dds_topic(ctx, t)?;
+    node.create_subscription(&topic, Some(topics::node_reader_qos()))
+        .map_err(|e| Error::invalid(t.name, format!("creating a subscription: {e:?}")))
+}
+
+/// An observer's subscription to `t` (transient-local: it also gets what discovery made it
+/// miss — the monitor and the recorder).
+pub fn observer<M: 'static>(ctx: &Context, node: &mut Node, t: Topic) -> Result<Subscription<M>> {
     let topic = dds_topic(ctx, t)?;
     node.create_subscription(&topic, None)
         .map_err(|e| Error::invalid(t.name, format!("creating a subscription: {e:?}")))
@@ -122,6 +130,24 @@ pub fn header(node: &Node, frame_id: &str) -> Header {
         stamp: stamp(node.time_now()),
         frame_id: frame_id.to_string(),
     }
+}
+
+/// The wall clock, nanoseconds since the epoch (what headers are stamped with).
+pub fn now_ns() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| i64::try_from(d.as_nanos()).unwrap_or(i64::MAX))
+}
+
+/// Nanoseconds since the epoch of a header's stamp.
+pub fn stamp_ns(h: &Header) -> i64 {
+    i64::from(h.stamp.sec) * 1_000_000_000 + i64::from(h.stamp.nanosec)
+}
+
+/// True for a sample stamped before `since_ns`: history a transient-local writer hands to a
+/// restarted node, which must not act on it again.
+pub fn is_stale(h: &Header, since_ns: i64) -> bool {
+    stamp_ns(h) < since_ns
 }
 
 /// builtin_interfaces/Time of a ROS time.

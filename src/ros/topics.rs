@@ -1,10 +1,15 @@
 //! Every topic of the node set in one place: its ROS name, its message type and its QoS.
 //!
 //! Names follow ROS conventions (lower-case, `/`-separated, a namespace per subsystem); types
-//! are the `ipiv_msgs` package's (`msg/`). All topics are Reliable, Volatile, KeepLast(DEPTH):
-//! reliable so that lockstep never loses a step; volatile because the nodes wait for matched
-//! readers before their first sample instead of latching; KeepLast because RustDDS drops bursts
-//! under KeepAll (REFERENCE.md §4).
+//! are the `ipiv_msgs` package's (`msg/`). Every writer is Reliable, TransientLocal,
+//! KeepLast(DEPTH): reliable so that lockstep never loses a step; KeepLast because RustDDS
+//! drops bursts under KeepAll (REFERENCE.md §4); transient-local so that an observer — the
+//! monitor, the recorder, your `ros2 topic echo --qos-durability transient_local` — gets the
+//! samples a reader can miss while discovery completes on its side (the writer counts it as
+//! matched a little earlier than the reader knows the writer). The nodes' own readers are
+//! volatile ([`Durability::Volatile`] in [`node_reader_qos`]): a restarted node must not act on
+//! old samples; it gets the current one from the simulator's re-send. Before their first
+//! sample, nodes also wait until their outputs have the matched readers they expect.
 //!
 //! The reliable send window ([`WINDOW`], a resource limit) is large on purpose: RustDDS blocks
 //! a reliable writer once that many samples are unacknowledged by any matched reader, and a
@@ -75,12 +80,17 @@ pub const DEPTH: usize = 1000;
 /// Unacknowledged samples a reliable writer may hold: a 50 s lease at 5 000 steps/s.
 pub const WINDOW: usize = 262_144;
 
-/// The QoS of every topic (publisher and subscription alike).
+/// The QoS every writer offers (and observers request).
 pub fn qos() -> QosProfile {
     QosProfile::publisher_default()
         .reliability_reliable(WhenFull::Wait(Duration::from_millis(100)))
-        .durability(Durability::Volatile)
+        .durability(Durability::TransientLocal)
         .history(History::KeepLast { depth: DEPTH })
+}
+
+/// The QoS of a node's own inputs: as [`qos`], but volatile.
+pub fn node_reader_qos() -> QosProfile {
+    qos().durability(Durability::Volatile)
 }
 
 #[cfg(test)]

@@ -1,0 +1,341 @@
+//! The bag subcommands — `ipiv bag info` and `ipiv replay` — their arguments and output.
+
+use std::collections::BTreeSet;
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+use anyhow::{bail, Context as _};
+
+use crate::agent::selection::{Mode, SelectionConfig};
+use crate::agent::{Checkpoint, PiController};
+use crate::bag::reader::{self, Bag, Value};
+use crate::bag::replay;
+use crate::config::Algo;
+use crate::shipped;
+
+#[derive(Debug, Clone, clap::Subcommand)]
+pub enum BagCommand {
+    /// Topics, types, message counts, duration and episodes of a bag (like `ros2 bag info`).
+    Info {
+        /// A bag directory (with metadata.yaml) or an .mcap file.
+        path: PathBuf,
+    },
+    /// Bag-writer throughput: messages/s to disk (the node set's four topics in turn, the
+    /// encoding included), median of 5 runs, in a temporary directory.
+    Bench {
+        #[arg(long, default_value_t = 200_000)]
+        messages: u64,
+        #[arg(long)]
+        zstd: bool,
+    },
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct ReplayArgs {
+    /// A bag directory (with metadata.yaml) or an .mcap file.
+    pub path: PathBuf,
+    /// Read what a truncated file holds instead of failing on it.
+    #[arg(long)]
+    pub allow_truncated: bool,
+    /// Also write the episodes as CSV here.
+    #[arg(long)]
+    pub csv: Option<PathBuf>,
+    /// Also write everything as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Run a policy again on the recorded observations and report where it acts differently.
+    #[arg(long)]
+    pub redecide: bool,
+    /// IPIV checkpoint for --redecide (default: the shipped one).
+    #[arg(long)]
+    pub ipiv: Option<PathBuf>,
+    /// Vanilla checkpoint for the backup modes (default: the shipped one).
+    #[arg(long)]
+    pub vanilla: Option<PathBuf>,
+    /// Selection mode for --redecide (default: the one the diagnostics recorded).
+    #[arg(long)]
+    pub mode: Option<Mode>,
+    /// AIS for --redecide (default: the one the diagnostics recorded).
+    #[arg(long)]
+    pub ais: Option<f64>,
+}
+
+fn open(path: &std::path::Path, allow_truncated: bool) -> anyhow::Result<Bag> {
+    let bag = reader::open(path)?;
+    if let Some(why) = &bag.truncated {
+        if !allow_truncated {
+            bail!(
+                "{}: truncated — {why} ({} complete messages before it; --allow-truncated reads them)",
+                bag.file.display(),
+                bag.records.len()
+            );
+        }
+        eprintln!("warning: {}: truncated — {why}", bag.file.display());
+    }
+    Ok(bag)
+}
+
+pub fn bag(c: BagCommand) -> anyhow::Result<()> {
+    match c {
+        BagCommand::Info { path } => info(path),
+        BagCommand::Bench { messages, zstd } => bench(messages, zstd),
+    }
+}
+
+fn bench(messages: u64, zstd: bool) -> anyhow::Result<()> {
+    use crate::bag::{cdr, writer::BagWriter};
+    use crate::ros::msgs::{CartPoleState, Command, Diagnostics, Header};
+    use crate::ros::topics;
+    let dir = std::env::temp_dir().join(format!("ipiv-bag-bench-{}", std::process::id()));
+    let mut rates = Vec::new();
+    for run in 0..5 {
+        let out = dir.join(format!("run{run}"));
+        let started = std::time::Instant::now();
+        let mut w = BagWriter::create(&out, zstd)?;
+        for t in topics::ALL {
+            w.add_topic(t.name, t.type_name)?;
+        }
+        let header = Header {
+            frame_id: "cartpole".into(),
+            ..Header::default()
+        };
+        for i in 0..messages {
+            let (ep, step) = ((i / 2000) as u32, (i % 2000 / 4) as u32);
+            let (topic, bytes) = match i % 4 {
+                0 | 1 => (
+                    if i % 4 == 0 {
+                        topics::STATE.name
+                    } else {
+                        topics::OBSERVATION.name
+                    },
+                    cdr::encode(&CartPoleState {
+                        header: header.clone(),
+                        episode: ep,
+                        step,
+                        x: i as f64 * 1e-6,
+                        ..CartPoleState::default()
+                    })?,
+                ),
+                2 => (
+                    topics::COMMAND.name,
+                    cdr::encode(&Command::new(header.clone(), ep, step, 1))?,
+                ),
+                _ => (
+                    topics::DIAGNOSTICS.name,
+                    cdr::encode(&Diagnostics {
+                        header: header.clone(),
+                        episode: ep,
+                        step,
+                        q: vec![90.0, 91.0],
+                        lower: vec![88.0, 89.0],
+                        upper: vec![93.0, 94.0],
+                        width: vec![5.0, 5.0],
+                        mode: "none".into(),
+                        used: "ipiv".into(),
+                        ..Diagnostics::default()
+                    })?,
+                ),
+            };
+            w.write(
+                topic,
+                1_000_000_000 + i * 1000,
+                1_000_000_000 + i * 1000,
+                &bytes,
+            )?;
+        }
+        let summary = w.finish()?;
+        let secs = started.elapsed().as_secs_f64();
+        rates.push(messages as f64 / secs);
+        let size = std::fs::metadata(&summary.file)
+            .map(|m| m.len())
+            .unwrap_or(0);
+        eprintln!(
+            "run {run}: {:.0} messages/s, {size} bytes",
+            messages as f64 / secs
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    rates.sort_by(f64::total_cmp);
+    println!(
+        "bag writer{}: median {:.0} messages/s over 5 runs of {messages} messages (min {:.0}, max {:.0})",
+        if zstd { " (zstd)" } else { "" },
+        rates[2],
+        rates[0],
+        rates[4]
+    );
+    Ok(())
+}
+
+fn info(path: PathBuf) -> anyhow::Result<()> {
+    let bag = reader::open(&path)?;
+    let (start, end) = bag.span().unwrap_or((0, 0));
+    let mut episodes = BTreeSet::new();
+    let mut undecodable = 0u64;
+    for r in &bag.records {
+        match r.decode() {
+            Ok(Value::State(s)) => {
+                episodes.insert(s.episode);
+            }
+            Ok(_) => {}
+            Err(_) => undecodable += 1,
+        }
+    }
+    let mut s = String::new();
+    let _ = writeln!(s, "Files:             {}", bag.file.display());
+    let _ = writeln!(
+        s,
+        "Bag size:          {} B",
+        std::fs::metadata(&bag.file).map(|m| m.len()).unwrap_or(0)
+    );
+    let _ = writeln!(s, "Storage id:        mcap (profile {:?})", bag.profile);
+    let _ = writeln!(s, "Duration:          {:.3} s", (end - start) as f64 / 1e9);
+    let _ = writeln!(s, "Start:             {start} ns");
+    let _ = writeln!(s, "End:               {end} ns");
+    let _ = writeln!(s, "Messages:          {}", bag.records.len());
+    let _ = writeln!(
+        s,
+        "Episodes:          {}{}",
+        episodes.len(),
+        match (episodes.first(), episodes.last()) {
+            (Some(a), Some(b)) => format!(" ({a}–{b})"),
+            _ => String::new(),
+        }
+    );
+    let _ = write!(s, "Topic information: ");
+    for (i, (name, t)) in bag.topics.iter().enumerate() {
+        if i > 0 {
+            s += "                   ";
+        }
+        let _ = writeln!(
+            s,
+            "Topic: {name} | Type: {} | Count: {} | Serialization Format: cdr",
+            t.type_name, t.count
+        );
+    }
+    if bag.topics.is_empty() {
+        s += "(none)\n";
+    }
+    print!("{s}");
+    if undecodable > 0 {
+        println!("Undecodable:       {undecodable} messages");
+    }
+    if let Some(why) = &bag.truncated {
+        println!("Truncated:         {why}");
+    }
+    Ok(())
+}
+
+fn load(path: &Option<PathBuf>, algo: Algo) -> anyhow::Result<Checkpoint> {
+    Ok(match path {
+        Some(p) => Checkpoint::load(p)?,
+        None => shipped::load(algo)?,
+    })
+}
+
+pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
+    let bag = open(&a.path, a.allow_truncated)?;
+    let m = replay::metrics(&bag)?;
+    println!(
+        "{}: {} episodes, {} decisions (mode {})\n",
+        bag.file.display(),
+        m.episodes.len(),
+        m.widths.decisions,
+        m.mode.as_deref().unwrap_or("–")
+    );
+    let mut table = String::from(
+        "| episode | return | steps | flagged steps | first flag | rolling/backup steps | invalid inputs |\n|---|---|---|---|---|---|---|\n",
+    );
+    let mut csv = String::from(
+        "episode,return,steps,flagged_steps,first_flag,alternative_steps,invalid_inputs\n",
+    );
+    for (k, o) in &m.episodes {
+        let first = o.first_flag.map_or(String::new(), |f| f.to_string());
+        let _ = writeln!(
+            table,
+            "| {k} | {} | {} | {} | {} | {} | {} |",
+            o.ret,
+            o.steps,
+            o.flagged_steps,
+            if first.is_empty() { "–" } else { &first },
+            o.alternative_steps,
+            o.invalid_inputs
+        );
+        let _ = writeln!(
+            csv,
+            "{k},{},{},{},{first},{},{}",
+            o.ret, o.steps, o.flagged_steps, o.alternative_steps, o.invalid_inputs
+        );
+    }
+    let rets: Vec<f64> = m.episodes.iter().map(|(_, o)| o.ret).collect();
+    let stats = crate::agent::ReturnStats::of(&rets);
+    let steps: u64 = m.episodes.iter().map(|(_, o)| u64::from(o.steps)).sum();
+    let flagged: u64 = m
+        .episodes
+        .iter()
+        .map(|(_, o)| u64::from(o.flagged_steps))
+        .sum();
+    let with_flag = m
+        .episodes
+        .iter()
+        .filter(|(_, o)| o.first_flag.is_some())
+        .count();
+    println!("{table}");
+    println!(
+        "return {:.2} ± {:.2} (95 % CI ± {:.2}); episodes flagged {:.0} %; flagged steps {:.1} %\ninterval width over {} decisions: mean {:.3}, p50 {:.3}, p99 {:.3}, max {:.3} (AIS {:.3})",
+        stats.mean,
+        stats.std,
+        stats.ci95(),
+        100.0 * with_flag as f64 / m.episodes.len().max(1) as f64,
+        100.0 * flagged as f64 / steps.max(1) as f64,
+        m.widths.decisions,
+        m.widths.mean,
+        m.widths.p50,
+        m.widths.p99,
+        m.widths.max,
+        m.widths.ais
+    );
+    let mut diffs_json = serde_json::Value::Null;
+    if a.redecide {
+        let ipiv = load(&a.ipiv, Algo::Ipiv)?;
+        let vanilla = load(&a.vanilla, Algo::Vanilla)?;
+        let recorded_mode = m.mode.as_deref().map(str::parse::<Mode>).transpose()?;
+        let mode = a.mode.or(recorded_mode).unwrap_or(Mode::None);
+        let ais = match a.ais {
+            Some(x) => x,
+            None if m.widths.ais.is_finite() => m.widths.ais,
+            None => ipiv.ais()?,
+        };
+        let mut controller = PiController::new(
+            ipiv.policy(),
+            Some(vanilla.policy()),
+            SelectionConfig::thesis(mode, ais),
+        )?;
+        let (decided, diffs) = replay::redecide(&bag, &mut controller)?;
+        println!(
+            "\nre-decided {decided} steps with {} (mode {mode}, AIS {ais:.3}): {} differ from the recorded commands",
+            ipiv.source.display(),
+            diffs.len()
+        );
+        for d in diffs.iter().take(10) {
+            println!(
+                "  episode {} step {}: recorded {}, now {}",
+                d.episode, d.step, d.recorded, d.redecided
+            );
+        }
+        diffs_json = serde_json::json!({ "decided": decided, "differences": diffs });
+    }
+    if let Some(p) = &a.csv {
+        std::fs::write(p, &csv).with_context(|| format!("writing {}", p.display()))?;
+    }
+    if let Some(p) = &a.json {
+        let episodes: Vec<serde_json::Value> = m
+            .episodes
+            .iter()
+            .map(|(k, o)| serde_json::json!({"episode": k, "return": o.ret, "steps": o.steps, "flagged_steps": o.flagged_steps, "first_flag": o.first_flag, "alternative_steps": o.alternative_steps, "invalid_inputs": o.invalid_inputs}))
+            .collect();
+        let doc = serde_json::json!({"episodes": episodes, "widths": m.widths, "mode": m.mode, "redecide": diffs_json});
+        std::fs::write(p, serde_json::to_string_pretty(&doc)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
+}

@@ -1,0 +1,225 @@
+//! Reading a bag: a rosbag2 directory (which must have its metadata.yaml) or one `.mcap` file.
+//! Reading is linear, so a file cut short — a recorder killed with SIGKILL — yields every
+//! message up to its last complete chunk, and says where it stopped. Channels must carry one
+//! of the node set's `ros2msg` schemas and `cdr` messages; anything else is an error naming
+//! the file and topic.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use crate::bag::{cdr, schema};
+use crate::error::{Error, Result};
+use crate::ros::msgs::{CartPoleState, Command, Diagnostics, RosMessage};
+
+/// The MCAP magic bytes.
+const MAGIC: &[u8] = b"\x89MCAP0\r\n";
+
+/// One recorded message, still encoded.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Record {
+    pub topic: String,
+    pub type_name: String,
+    pub sequence: u32,
+    pub log_time: u64,
+    pub publish_time: u64,
+    pub data: Vec<u8>,
+}
+
+/// A decoded message of one of the node set's types.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Value {
+    State(CartPoleState),
+    Command(Command),
+    Diagnostics(Diagnostics),
+}
+
+impl Record {
+    /// Decodes the payload by its type; an error names the topic, sequence number and time.
+    pub fn decode(&self) -> Result<Value> {
+        let named = |e: Error| {
+            Error::invalid(
+                format!("message {} on {}", self.sequence, self.topic),
+                format!(
+                    "(log time {} ns) does not decode as {}: {e}",
+                    self.log_time, self.type_name
+                ),
+            )
+        };
+        Ok(match self.type_name.as_str() {
+            CartPoleState::TYPE_NAME => Value::State(cdr::decode(&self.data).map_err(named)?),
+            Command::TYPE_NAME => Value::Command(cdr::decode(&self.data).map_err(named)?),
+            Diagnostics::TYPE_NAME => Value::Diagnostics(cdr::decode(&self.data).map_err(named)?),
+            other => return Err(named(Error::invalid("type", other.to_string()))),
+        })
+    }
+}
+
+/// One topic of a bag.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TopicInfo {
+    pub type_name: String,
+    pub count: u64,
+    pub offered_qos: Option<String>,
+}
+
+/// A bag read into memory.
+#[derive(Debug, Clone)]
+pub struct Bag {
+    /// The .mcap file read.
+    pub file: PathBuf,
+    pub profile: String,
+    pub topics: BTreeMap<String, TopicInfo>,
+    /// Messages in file order.
+    pub records: Vec<Record>,
+    /// Why reading stopped before the end of a well-formed file, if it did.
+    pub truncated: Option<String>,
+}
+
+impl Bag {
+    /// Time of the first and last message (log time, ns).
+    pub fn span(&self) -> Option<(u64, u64)> {
+        let mut it = self.records.iter().map(|r| r.log_time);
+        let first = it.next()?;
+        Some(it.fold((first, first), |(a, b), t| (a.min(t), b.max(t))))
+    }
+}
+
+/// Opens a bag directory (with metadata.yaml) or an .mcap file.
+pub fn open(path: &Path) -> Result<Bag> {
+    let file = if path.is_dir() {
+        if !path.join("metadata.yaml").is_file() {
+            return Err(Error::invalid(
+                path.display().to_string(),
+                "is a directory without metadata.yaml (not a finished rosbag2 bag; read its .mcap \
+                 file directly, or run `ros2 bag reindex` on it)",
+            ));
+        }
+        let mut mcaps: Vec<PathBuf> = std::fs::read_dir(path)
+            .map_err(|e| Error::io(path, e))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+            .collect();
+        mcaps.sort();
+        match mcaps.as_slice() {
+            [one] => one.clone(),
+            [] => {
+                return Err(Error::invalid(
+                    path.display().to_string(),
+                    "has metadata.yaml but no .mcap file",
+                ))
+            }
+            _ => {
+                return Err(Error::invalid(
+                    path.display().to_string(),
+                    "has several .mcap files (split bags are not supported)",
+                ))
+            }
+        }
+    } else {
+        path.to_path_buf()
+    };
+    let bytes = std::fs::read(&file).map_err(|e| Error::io(&file, e))?;
+    parse(&file, &bytes)
+}
+
+/// Reads an MCAP file's bytes.
+pub fn parse(file: &Path, bytes: &[u8]) -> Result<Bag> {
+    let at = |what: String| Error::invalid(file.display().to_string(), what);
+    if !bytes.starts_with(MAGIC) {
+        return Err(at(format!(
+            "is not an MCAP file (the first {} bytes are not the MCAP magic)",
+            MAGIC.len()
+        )));
+    }
+    let profile = read_profile(bytes).unwrap_or_default();
+    let known = schema::known();
+    let stream = mcap::MessageStream::new_with_options(
+        bytes,
+        enumset::enum_set!(mcap::read::Options::IgnoreEndMagic),
+    )
+    .map_err(|e| at(format!("unreadable at the start: {e}")))?;
+    let mut bag = Bag {
+        file: file.to_path_buf(),
+        profile,
+        topics: BTreeMap::new(),
+        records: Vec::new(),
+        truncated: None,
+    };
+    for m in stream {
+        let m = match m {
+            Ok(m) => m,
+            Err(e) => {
+                bag.truncated = Some(format!(
+                    "reading stopped in the {} bytes after the last complete message ({} of {} bytes): {e}",
+                    bytes.len(),
+                    bag.records.len(),
+                    bytes.len()
+                ));
+                break;
+            }
+        };
+        let ch = &m.channel;
+        if !bag.topics.contains_key(&ch.topic) {
+            let Some(s) = ch.schema.as_ref() else {
+                return Err(at(format!("topic {}: channel has no schema", ch.topic)));
+            };
+            if s.encoding != schema::ENCODING {
+                return Err(at(format!(
+                    "topic {}: schema encoding {:?} (expected ros2msg)",
+                    ch.topic, s.encoding
+                )));
+            }
+            if !known.iter().any(|(n, _)| *n == s.name) {
+                return Err(at(format!(
+                    "topic {}: unknown schema {:?} (this bag reader knows {})",
+                    ch.topic,
+                    s.name,
+                    known.iter().map(|k| k.0).collect::<Vec<_>>().join(", ")
+                )));
+            }
+            if ch.message_encoding != "cdr" {
+                return Err(at(format!(
+                    "topic {}: message encoding {:?} (expected cdr)",
+                    ch.topic, ch.message_encoding
+                )));
+            }
+            bag.topics.insert(
+                ch.topic.clone(),
+                TopicInfo {
+                    type_name: s.name.clone(),
+                    count: 0,
+                    offered_qos: ch.metadata.get("offered_qos_profiles").cloned(),
+                },
+            );
+        }
+        let info = bag.topics.get_mut(&ch.topic).expect("inserted above");
+        info.count += 1;
+        bag.records.push(Record {
+            topic: ch.topic.clone(),
+            type_name: info.type_name.clone(),
+            sequence: m.sequence,
+            log_time: m.log_time,
+            publish_time: m.publish_time,
+            data: m.data.into_owned(),
+        });
+    }
+    // A message-free truncation still has to say so: a complete file ends with the magic.
+    if bag.truncated.is_none() && !bytes.ends_with(MAGIC) {
+        bag.truncated = Some(format!(
+            "the file ({} bytes) does not end with the MCAP magic: the recording was not finished",
+            bytes.len()
+        ));
+    }
+    Ok(bag)
+}
+
+/// The header's profile (`ros2` for rosbag2 bags).
+fn read_profile(bytes: &[u8]) -> Option<String> {
+    // Header record right after the magic: opcode 0x01, u64 length, then string profile.
+    let rest = bytes.get(MAGIC.len()..)?;
+    if *rest.first()? != 0x01 {
+        return None;
+    }
+    let len = u32::from_le_bytes(rest.get(9..13)?.try_into().ok()?) as usize;
+    String::from_utf8(rest.get(13..13 + len)?.to_vec()).ok()
+}

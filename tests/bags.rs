@@ -1,0 +1,423 @@
+//! MCAP bags end to end: a recorded lockstep run replays to the returns `ipiv run` printed with
+//! zero re-decided differences, every message decodes the same in two independent Python
+//! readers (rosbags, mcap-ros2-support), a recorder killed with SIGKILL leaves a readable
+//! prefix, and malformed bags are clear errors — never panics — also under random damage.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::Command;
+use std::time::Duration;
+
+use common::{in_netns, interrupt, ipiv, node, wait_exit};
+use ipiv::bag::reader::{self, Value};
+use proptest::prelude::*;
+
+const FIXTURE: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/bags/fixtures/lockstep-sigma0.3"
+);
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+fn value_json(v: &Value) -> serde_json::Value {
+    match v {
+        Value::State(m) => serde_json::to_value(m),
+        Value::Command(m) => serde_json::to_value(m),
+        Value::Diagnostics(m) => serde_json::to_value(m),
+    }
+    .unwrap()
+}
+
+fn fails_naming(args: &[&str], needles: &[&str]) {
+    let out = Command::new(ipiv()).args(args).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{args:?} should fail");
+    assert!(!err.contains("panicked"), "{err}");
+    for n in needles {
+        assert!(err.contains(n), "{args:?}: {n:?} not in {err}");
+    }
+}
+
+#[test]
+fn a_recorded_run_replays_exactly_and_reads_the_same_in_python() {
+    if !in_netns("a_recorded_run_replays_exactly_and_reads_the_same_in_python") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let (bag, run_json) = (dir.path().join("run"), dir.path().join("run.json"));
+    let out = Command::new(ipiv())
+        .env("ROS_DOMAIN_ID", "21")
+        .args([
+            "run",
+            "--episodes",
+            "4",
+            "--sigma",
+            "0.2",
+            "--mode",
+            "rolling+backup",
+        ])
+        .arg("--record")
+        .arg(&bag)
+        .arg("--json")
+        .arg(&run_json)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run = json(&run_json);
+
+    // Replay from the bag alone: the same returns and flags, and nothing differs on re-decide.
+    let replay_json = dir.path().join("replay.json");
+    let out = Command::new(ipiv())
+        .arg("replay")
+        .arg(&bag)
+        .args(["--redecide", "--json"])
+        .arg(&replay_json)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let replay = json(&replay_json);
+    let pick = |v: &serde_json::Value| -> Vec<(u64, f64, u64)> {
+        v["episodes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|e| {
+                (
+                    e["episode"].as_u64().unwrap(),
+                    e["return"].as_f64().unwrap(),
+                    e["flagged_steps"].as_u64().unwrap(),
+                )
+            })
+            .collect()
+    };
+    assert_eq!(pick(&replay), pick(&run));
+    assert_eq!(
+        replay["redecide"]["differences"].as_array().unwrap().len(),
+        0
+    );
+    let steps = run["sim"]["steps"].as_u64().unwrap();
+    assert_eq!(replay["redecide"]["decided"].as_u64().unwrap(), steps);
+
+    // No message lost: counts in the bag equal counts published.
+    let b = reader::open(&bag).unwrap();
+    assert!(b.truncated.is_none());
+    assert_eq!(b.profile, "ros2");
+    let count = |t: &str| b.topics[t].count;
+    let states = run["sim"]["states_published"].as_u64().unwrap();
+    assert_eq!(count("/cartpole/state"), states);
+    assert_eq!(count("/cartpole/observation"), states);
+    assert_eq!(count("/cartpole/command"), steps);
+    assert_eq!(count("/ipiv/diagnostics"), steps);
+
+    // Two independent readers decode every message to what ours gives.
+    let ours: Vec<(String, u64, serde_json::Value)> = b
+        .records
+        .iter()
+        .map(|r| {
+            (
+                r.topic.clone(),
+                r.log_time,
+                value_json(&r.decode().unwrap()),
+            )
+        })
+        .collect();
+    let python = std::env::var("IPIV_PYTHON").expect(
+        "IPIV_PYTHON is unset: run the tests with tests/run, which sets up the Python readers",
+    );
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/read_bag.py");
+    for (reader_kind, target) in [("rosbags", bag.clone()), ("mcap", b.file.clone())] {
+        let out = Command::new(&python)
+            .args([script, reader_kind])
+            .arg(&target)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{reader_kind}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let mut theirs: Vec<(String, u64, serde_json::Value)> = String::from_utf8(out.stdout)
+            .unwrap()
+            .lines()
+            .map(|l| {
+                let v: serde_json::Value = serde_json::from_str(l).unwrap();
+                (
+                    v["topic"].as_str().unwrap().to_string(),
+                    v["log_time"].as_u64().unwrap(),
+                    v["msg"].clone(),
+                )
+            })
+            .collect();
+        let mut mine = ours.clone();
+        let key = |x: &(String, u64, serde_json::Value)| (x.1, x.0.clone(), x.2.to_string());
+        theirs.sort_by_key(key);
+        mine.sort_by_key(key);
+        assert_eq!(theirs.len(), mine.len(), "{reader_kind}: message count");
+        for (t, m) in theirs.iter().zip(&mine) {
+            assert_eq!(t, m, "{reader_kind}");
+        }
+    }
+}
+
+#[test]
+fn a_recorder_killed_with_sigkill_leaves_a_readable_prefix() {
+    if !in_netns("a_recorder_killed_with_sigkill_leaves_a_readable_prefix") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = 22;
+    let bag = dir.path().join("killed");
+    let bag_arg = bag.display().to_string();
+    let mut rec = node(d, &["record", "--out", &bag_arg], None);
+    let mut policy = node(d, &["policy", "--command-readers", "2"], None);
+    let mut noise = node(d, &["noise", "--sigma", "0", "--readers", "2"], None);
+    let mut sim = node(d, &["sim", "--readers", "2"], None);
+    std::thread::sleep(Duration::from_secs(4));
+    rec.kill().unwrap(); // SIGKILL: no chance to finish the file
+    rec.wait().unwrap();
+    for c in [&mut sim, &mut noise, &mut policy] {
+        assert!(interrupt(c).success());
+    }
+
+    let e = reader::open(&bag).unwrap_err().to_string();
+    assert!(e.contains("without metadata.yaml"), "{e}");
+    let file = bag.join("killed_0.mcap");
+    let b = reader::open(&file).unwrap();
+    assert!(b.truncated.is_some(), "an unfinished file must say so");
+    // At least the flushed seconds are there, every message decodes, and the states form an
+    // unbroken prefix of the run.
+    let states: Vec<(u32, u32)> = b
+        .records
+        .iter()
+        .filter(|r| r.topic == "/cartpole/state")
+        .map(|r| match r.decode().unwrap() {
+            Value::State(s) => (s.episode, s.step),
+            other => panic!("{other:?}"),
+        })
+        .collect();
+    assert!(
+        states.len() > 1000,
+        "only {} states recovered",
+        states.len()
+    );
+    for w in states.windows(2) {
+        let ok = w[1] == (w[0].0, w[0].1 + 1) || w[1] == (w[0].0 + 1, 0) || w[1] == w[0];
+        assert!(ok, "gap between {:?} and {:?}", w[0], w[1]);
+    }
+    // Our own replay reads it when told to accept a truncated file.
+    let out = Command::new(ipiv())
+        .arg("replay")
+        .arg(&file)
+        .arg("--allow-truncated")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let _ = wait_exit(&mut sim, Duration::from_secs(1));
+}
+
+#[test]
+fn the_fixture_replays_to_the_offline_evaluation() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("eval.csv");
+    let out = Command::new(ipiv())
+        .args([
+            "eval",
+            "--methods",
+            "ipiv-none",
+            "--sigma",
+            "0.3",
+            "--seeds",
+            "3",
+            "--csv",
+        ])
+        .arg(&csv)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let offline: Vec<(f64, u64)> = std::fs::read_to_string(&csv)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[3].parse().unwrap(), f[5].parse().unwrap())
+        })
+        .collect();
+    let rj = dir.path().join("replay.json");
+    let out = Command::new(ipiv())
+        .args(["replay", FIXTURE, "--redecide", "--json"])
+        .arg(&rj)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r = json(&rj);
+    let replayed: Vec<(f64, u64)> = r["episodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| {
+            (
+                e["return"].as_f64().unwrap(),
+                e["flagged_steps"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(replayed, offline);
+    assert_eq!(r["redecide"]["differences"].as_array().unwrap().len(), 0);
+    // Another mode on the same observations does act differently somewhere.
+    let out = Command::new(ipiv())
+        .args([
+            "replay",
+            FIXTURE,
+            "--redecide",
+            "--mode",
+            "rolling",
+            "--json",
+        ])
+        .arg(&rj)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    assert!(!json(&rj)["redecide"]["differences"]
+        .as_array()
+        .unwrap()
+        .is_empty());
+
+    let info = Command::new(ipiv())
+        .args(["bag", "info", FIXTURE])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&info.stdout);
+    assert!(text.contains("Episodes:          3 (0–2)"), "{text}");
+    assert!(
+        text.contains("Topic: /ipiv/diagnostics | Type: ipiv_msgs/msg/Diagnostics"),
+        "{text}"
+    );
+}
+
+fn fixture_file() -> std::path::PathBuf {
+    let b = reader::open(Path::new(FIXTURE)).unwrap();
+    b.file
+}
+
+/// An MCAP file with one channel of schema `schema` carrying `payload`.
+fn one_message_mcap(path: &Path, schema: &str, payload: &[u8]) {
+    let mut w = mcap::WriteOptions::new()
+        .profile("ros2")
+        .create(std::io::BufWriter::new(
+            std::fs::File::create(path).unwrap(),
+        ))
+        .unwrap();
+    let s = w.add_schema(schema, "ros2msg", b"uint8 x\n").unwrap();
+    let c = w
+        .add_channel(s, "/cartpole/command", "cdr", &BTreeMap::new())
+        .unwrap();
+    let h = mcap::records::MessageHeader {
+        channel_id: c,
+        sequence: 1,
+        log_time: 5,
+        publish_time: 5,
+    };
+    w.write_to_known_channel(&h, payload).unwrap();
+    w.finish().unwrap();
+}
+
+#[test]
+fn malformed_bags_are_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| dir.path().join(n).display().to_string();
+    let bytes = std::fs::read(fixture_file()).unwrap();
+
+    std::fs::write(p("cut.mcap"), &bytes[..bytes.len() / 2]).unwrap();
+    fails_naming(&["replay", &p("cut.mcap")], &["cut.mcap", "truncated"]);
+    let out = Command::new(ipiv())
+        .args(["replay", &p("cut.mcap"), "--allow-truncated"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    std::fs::write(p("text.mcap"), "this is not a bag\n").unwrap();
+    fails_naming(
+        &["replay", &p("text.mcap")],
+        &["text.mcap", "not an MCAP file"],
+    );
+    fails_naming(&["bag", "info", &p("text.mcap")], &["not an MCAP file"]);
+
+    std::fs::create_dir(p("nometa")).unwrap();
+    std::fs::write(dir.path().join("nometa/nometa_0.mcap"), &bytes).unwrap();
+    fails_naming(
+        &["replay", &p("nometa")],
+        &["nometa", "without metadata.yaml"],
+    );
+
+    one_message_mcap(
+        &dir.path().join("schema.mcap"),
+        "foo_msgs/msg/Bar",
+        &[0, 1, 0, 0, 1],
+    );
+    fails_naming(
+        &["replay", &p("schema.mcap")],
+        &[
+            "schema.mcap",
+            "/cartpole/command",
+            "unknown schema \"foo_msgs/msg/Bar\"",
+        ],
+    );
+
+    one_message_mcap(
+        &dir.path().join("garbage.mcap"),
+        "ipiv_msgs/msg/Command",
+        &[0, 1, 0, 0, 7],
+    );
+    fails_naming(
+        &["replay", &p("garbage.mcap")],
+        &[
+            "message 1 on /cartpole/command",
+            "does not decode as ipiv_msgs/msg/Command",
+        ],
+    );
+    fails_naming(&["replay", &p("missing")], &["missing"]);
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 200, ..ProptestConfig::default() })]
+
+    /// A damaged file — cut anywhere, or with any byte changed — is read or refused, never a
+    /// panic; whatever it yields decodes or fails by name.
+    #[test]
+    fn the_reader_survives_any_damage(cut in 0.0f64..1.0, flip in 0.0f64..1.0, byte: u8) {
+        let mut bytes = std::fs::read(fixture_file()).unwrap();
+        let i = ((bytes.len() - 1) as f64 * flip) as usize;
+        bytes[i] = byte;
+        bytes.truncate(((bytes.len() as f64) * cut) as usize);
+        if let Ok(bag) = reader::parse(Path::new("damaged.mcap"), &bytes) {
+            for r in &bag.records {
+                let _ = r.decode();
+            }
+        }
+    }
+}

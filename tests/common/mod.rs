@@ -1,0 +1,89 @@
+//! Helpers shared by the integration tests that start nodes: the binary, a private network
+//! namespace per test run, node processes that die with the test, and waiting on them.
+#![allow(dead_code)] // each test file uses a different subset
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
+
+/// The ipiv binary under test.
+pub fn ipiv() -> PathBuf {
+    assert_cmd::cargo::cargo_bin("ipiv")
+}
+
+/// True inside a private network namespace; otherwise re-runs `test` in one (and returns
+/// false, so the caller returns: the re-run's result is asserted here).
+pub fn in_netns(test: &str) -> bool {
+    if std::env::var("IPIV_IN_NETNS").as_deref() == Ok("1") {
+        return true;
+    }
+    let status = Command::new(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/netns"))
+        .arg(std::env::current_exe().unwrap())
+        .args(["--exact", test, "--nocapture"])
+        .status()
+        .unwrap();
+    assert!(
+        status.success(),
+        "{test} failed inside its network namespace"
+    );
+    false
+}
+
+/// A node process that is killed when the test ends, pass or fail.
+pub struct Node(Child);
+
+impl std::ops::Deref for Node {
+    type Target = Child;
+    fn deref(&self) -> &Child {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for Node {
+    fn deref_mut(&mut self) -> &mut Child {
+        &mut self.0
+    }
+}
+
+impl Drop for Node {
+    fn drop(&mut self) {
+        if self.0.try_wait().ok().flatten().is_none() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
+pub fn node(domain: u16, args: &[&str], stderr: Option<&Path>) -> Node {
+    let mut c = Command::new(ipiv());
+    c.args(args)
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .env("RUST_LOG", "warn,rustdds=error")
+        .stdin(Stdio::null());
+    if let Some(p) = stderr {
+        c.stderr(std::fs::File::create(p).unwrap());
+    }
+    Node(c.spawn().unwrap())
+}
+
+pub fn wait_exit(c: &mut Child, within: Duration) -> std::process::ExitStatus {
+    let deadline = Instant::now() + within;
+    loop {
+        if let Some(s) = c.try_wait().unwrap() {
+            return s;
+        }
+        if Instant::now() > deadline {
+            let _ = c.kill();
+            panic!("process did not exit within {within:?}");
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+pub fn interrupt(c: &mut Child) -> std::process::ExitStatus {
+    kill(Pid::from_raw(c.id() as i32), Signal::SIGINT).unwrap();
+    wait_exit(c, Duration::from_secs(10))
+}
