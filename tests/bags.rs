@@ -421,3 +421,70 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn play_republishes_every_message_in_order() {
+    use ipiv::ros::context::DdsOptions;
+    use ipiv::ros::msgs::{CartPoleState, Command as Cmd, Diagnostics};
+    use ipiv::ros::{runtime, topics};
+    if !in_netns("play_republishes_every_message_in_order") {
+        return;
+    }
+    let dds = DdsOptions {
+        domain_id: 23,
+        localhost_only: true,
+    };
+    let ctx = dds.context().unwrap();
+    let mut me =
+        ipiv::ros::context::node(&ctx, "listener", ros2_client::NodeOptions::new()).unwrap();
+    let states = runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::STATE).unwrap();
+    let _o = runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::OBSERVATION).unwrap();
+    let commands = runtime::subscription::<Cmd>(&ctx, &mut me, topics::COMMAND).unwrap();
+    let diags = runtime::subscription::<Diagnostics>(&ctx, &mut me, topics::DIAGNOSTICS).unwrap();
+    runtime::spawn_spinner(&mut me).unwrap();
+    let mut player = node(
+        23,
+        &["bag", "play", FIXTURE, "--rate", "20", "--readers", "1"],
+        None,
+    );
+    let bag = reader::open(Path::new(FIXTURE)).unwrap();
+    let want: Vec<CartPoleState> = bag
+        .records
+        .iter()
+        .filter(|r| r.topic == "/cartpole/state")
+        .map(|r| match r.decode().unwrap() {
+            Value::State(s) => s,
+            other => panic!("{other:?}"),
+        })
+        .collect();
+    let (mut got, mut n_cmd, mut n_diag) = (Vec::new(), 0u64, 0u64);
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    while got.len() < want.len() && std::time::Instant::now() < deadline {
+        let mut idle = true;
+        while let Ok(Some((s, _))) = states.take() {
+            got.push(s);
+            idle = false;
+        }
+        while let Ok(Some(_)) = commands.take() {
+            n_cmd += 1;
+            idle = false;
+        }
+        while let Ok(Some(_)) = diags.take() {
+            n_diag += 1;
+            idle = false;
+        }
+        if idle {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+    assert!(wait_exit(&mut player, Duration::from_secs(30)).success());
+    while let Ok(Some(_)) = diags.take() {
+        n_diag += 1;
+    }
+    while let Ok(Some(_)) = commands.take() {
+        n_cmd += 1;
+    }
+    assert_eq!(got, want);
+    assert_eq!(n_cmd, bag.topics["/cartpole/command"].count);
+    assert_eq!(n_diag, bag.topics["/ipiv/diagnostics"].count);
+}

@@ -346,3 +346,55 @@ fn the_report_renders_every_section() {
     }
     assert!(text.contains("| ipiv-rolling+backup | 288.98 ± 76.59 | 270.18 ± 90.41"));
 }
+
+#[test]
+fn run_isolates_itself_in_a_private_network_namespace() {
+    // Started as a user would (not inside tests/netns), `ipiv run` enters a namespace of its own.
+    let out = ipiv()
+        .env_remove("IPIV_IN_NETNS")
+        .env("ROS_DOMAIN_ID", "31")
+        .args(["run", "--episodes", "1", "--sigma", "0.3", "--no-record"])
+        .timeout(std::time::Duration::from_secs(120))
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // The same return as `ipiv eval --sigma 0.3 --seeds 1 --methods ipiv-none`.
+    assert!(
+        stdout.contains("episode 0 (seed 0): return 80,"),
+        "{stdout}"
+    );
+}
+
+#[test]
+fn the_ros_commands_refuse_bad_arguments_by_name() {
+    fails_naming(&["run", "--episodes", "0", "--no-record"], &["episodes"]);
+    fails_naming(&["run", "--sigma=-1", "--no-record"], &["sigma"]);
+    fails_naming(&["noise", "--sigma", "11"], &["--sigma 11", "out of range"]);
+    fails_naming(&["sim", "--period-ms", "0"], &["--period-ms"]);
+    fails_naming(&["record", "--duration-s=-2"], &["--duration-s"]);
+    let out = ipiv()
+        .env("ROS_DOMAIN_ID", "999")
+        .args(["sim", "--episodes", "1"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("ROS_DOMAIN_ID"),
+        "{err}"
+    );
+    let out = ipiv()
+        .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "lan")
+        .args(["noise"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("ROS_AUTOMATIC_DISCOVERY_RANGE"),
+        "{err}"
+    );
+}

@@ -20,6 +20,23 @@ pub enum BagCommand {
         /// A bag directory (with metadata.yaml) or an .mcap file.
         path: PathBuf,
     },
+    /// Republish a bag's messages on their topics at the recorded timing (like `ros2 bag play`).
+    Play {
+        /// A bag directory (with metadata.yaml) or an .mcap file.
+        path: PathBuf,
+        /// Speed factor on the recorded timing.
+        #[arg(long, default_value_t = 1.0)]
+        rate: f64,
+        /// As fast as possible, ignoring the recorded timing.
+        #[arg(long)]
+        fast: bool,
+        /// Matched readers to wait for on each topic before the first message.
+        #[arg(long, default_value_t = 0)]
+        readers: usize,
+        /// Discovery and traffic on 127.0.0.1 only.
+        #[arg(long)]
+        localhost_only: bool,
+    },
     /// Bag-writer throughput: messages/s to disk (the node set's four topics in turn, the
     /// encoding included), median of 5 runs, in a temporary directory.
     Bench {
@@ -79,6 +96,25 @@ pub fn bag(c: BagCommand) -> anyhow::Result<()> {
     match c {
         BagCommand::Info { path } => info(path),
         BagCommand::Bench { messages, zstd } => bench(messages, zstd),
+        BagCommand::Play {
+            path,
+            rate,
+            fast,
+            readers,
+            localhost_only,
+        } => {
+            let bag = open(&path, false)?;
+            let n = crate::ros::player::play(
+                &bag,
+                &crate::ros::player::PlayConfig {
+                    dds: crate::ros::context::DdsOptions::from_env(localhost_only)?,
+                    rate: (!fast).then_some(rate),
+                    readers,
+                },
+            )?;
+            eprintln!("played {n} messages from {}", bag.file.display());
+            Ok(())
+        }
     }
 }
 

@@ -8,6 +8,7 @@ pub mod launch;
 pub mod monitor;
 pub mod msgs;
 pub mod noise_node;
+pub mod player;
 pub mod policy_node;
 pub mod recorder;
 pub mod runtime;
