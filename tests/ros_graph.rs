@@ -146,9 +146,7 @@ fn a_killed_node_restarts_and_the_run_resumes_exactly() {
     noise.wait().unwrap();
     std::thread::sleep(Duration::from_millis(500));
     let mut noise = node(d, &noise_args, None);
-    // Well within the 50 s lease a killed reader keeps: the dead peers' unacknowledged samples
-    // (more than RustDDS's default send window of 8192 over 60 episodes) must not stall it.
-    assert!(wait_exit(&mut sim, Duration::from_secs(40)).success());
+    assert!(wait_exit(&mut sim, Duration::from_secs(300)).success());
     assert!(interrupt(&mut policy).success());
     assert!(interrupt(&mut noise).success());
 
@@ -167,6 +165,10 @@ fn a_killed_node_restarts_and_the_run_resumes_exactly() {
     assert_eq!(graph, want);
     // Both outages happened mid-run: the simulator re-sent its state while it held.
     assert!(s["resends"].as_u64().unwrap() >= 2, "{s}");
+    // It held only for the outages, never for the 50 s lease a killed reader keeps: the dead
+    // peers' unacknowledged samples (more than RustDDS's default send window of 8192 over 60
+    // episodes) must not block the writers.
+    assert!(s["max_hold_s"].as_f64().unwrap() < 15.0, "{s}");
 }
 
 /// Waits for the next message on `sub` that `keep` accepts.

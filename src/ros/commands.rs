@@ -68,6 +68,9 @@ pub struct SimArgs {
     /// Write the run's summary (returns, steps/s, latency, misses) here as JSON.
     #[arg(long)]
     pub summary: Option<PathBuf>,
+    /// Do not print the summary line at the end (`ipiv run` prints its own).
+    #[arg(long, hide = true)]
+    pub quiet: bool,
 }
 
 #[derive(Debug, Clone, clap::Args)]
@@ -319,6 +322,9 @@ pub fn sim(a: SimArgs) -> anyhow::Result<()> {
         summary: a.summary,
     };
     let s = sim_node::run(&cfg)?;
+    if a.quiet {
+        return Ok(());
+    }
     eprintln!(
         "sim: {} episodes, {} steps in {:.2} s ({:.0} steps/s); latency p50 {:.0} µs p99 {:.0} µs; {} deadline misses, {} stale and {} rejected commands",
         s.episodes.len(),
@@ -421,6 +427,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
             clock.into(),
             "--period-ms".into(),
             a.period_ms.to_string(),
+            "--quiet".into(),
         ],
         noise_args: vec![
             "--sigma".into(),
@@ -506,12 +513,13 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
                 .unwrap_or(f64::NAN)
         };
         println!(
-            "simulator ({clock}): {:.0} steps/s; state → command latency p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs; {} deadline misses; {} stale and {} rejected commands; {} re-sent states",
+            "simulator ({clock}): {:.0} steps/s; state → command latency p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs; {} deadline misses (latest late command {:.1} ms); {} stale and {} rejected commands; {} re-sent states",
             f("steps_per_s"),
             f("latency_us_p50"),
             f("latency_us_p99"),
             f("latency_us_max"),
             f("deadline_misses"),
+            f("late_us_max") / 1e3,
             f("commands_stale"),
             f("commands_rejected"),
             f("resends"),

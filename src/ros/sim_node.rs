@@ -70,6 +70,10 @@ pub struct SimSummary {
     pub latency_us_p50: f64,
     pub latency_us_p99: f64,
     pub latency_us_max: f64,
+    /// Real-time: how late the latest-arriving missed command was (0: none arrived late).
+    pub late_us_max: f64,
+    /// The longest the simulator went without a step (a stalled or restarting graph), seconds.
+    pub max_hold_s: f64,
 }
 
 /// Runs the simulator node until its episodes are done or a stop is requested.
@@ -127,7 +131,9 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
     ));
 
     let mut latencies: Vec<f64> = Vec::new();
+    let mut last_step_at = Instant::now();
     let mut pending: Option<usize> = None; // real-time: the answer to the current step
+    let mut missed: Option<(u32, u32, Instant)> = None; // real-time: the last step that missed
     let mut held = 0usize; // real-time: the last applied action
     let mut steps_at_last_tick = 0u64;
     let mut finished = 0u32;
@@ -166,6 +172,18 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
                             now.step
                         );
                         summary.commands_stale += 1;
+                        if let Some((ep, st, at)) = missed {
+                            if (cmd.episode, cmd.step) == (ep, st) {
+                                let late = at.elapsed().as_secs_f64() * 1e6;
+                                tracing::warn!(
+                                    "command for episode {ep} step {st} came {:.1} ms after its state, past the {:.0} ms deadline",
+                                    late / 1e3,
+                                    period.as_secs_f64() * 1e3
+                                );
+                                summary.late_us_max = summary.late_us_max.max(late);
+                                missed = None;
+                            }
+                        }
                         continue;
                     }
                     latencies.push(published_at.elapsed().as_secs_f64() * 1e6);
@@ -191,6 +209,8 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
                         None => {
                             summary.deadline_misses += 1;
                             summary.resends += 1;
+                            let now = sim.current();
+                            missed = Some((now.episode, now.step, published_at));
                             held
                         }
                     },
@@ -206,6 +226,8 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
                 }
             };
             summary.steps += 1;
+            summary.max_hold_s = summary.max_hold_s.max(last_step_at.elapsed().as_secs_f64());
+            last_step_at = Instant::now();
             published_at = publish(&sim, &mut summary);
             if step.terminated || step.truncated {
                 let done = sim.current();
