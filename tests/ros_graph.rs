@@ -65,6 +65,7 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
                 mode,
                 "--timeout-s",
                 "120",
+                "--no-record",
             ])
             .args(["--sigma", &sigma.to_string(), "--json"])
             .arg(&json)
