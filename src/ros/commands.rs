@@ -513,13 +513,14 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
                 .unwrap_or(f64::NAN)
         };
         println!(
-            "simulator ({clock}): {:.0} steps/s; state → command latency p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs; {} deadline misses (latest late command {:.1} ms); {} stale and {} rejected commands; {} re-sent states",
+            "simulator ({clock}): {:.0} steps/s; state → command latency p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs; {} deadline misses (latest late command {:.1} ms), {} simulator overruns; {} stale and {} rejected commands; {} re-sent states",
             f("steps_per_s"),
             f("latency_us_p50"),
             f("latency_us_p99"),
             f("latency_us_max"),
             f("deadline_misses"),
             f("late_us_max") / 1e3,
+            f("overruns"),
             f("commands_stale"),
             f("commands_rejected"),
             f("resends"),

@@ -7,7 +7,9 @@
 //!   noise injector or policy picks the episode up where it stood — the simulator holds);
 //! - **real-time**: one step every `period`; the command answering the current step is applied
 //!   at the tick, and when none came in time the last command is held (action 0 before any)
-//!   and a deadline miss is counted.
+//!   and a deadline miss is counted. A tick that comes less than half a period after the state
+//!   went out (the simulator's own loop ran late and the clock is catching up) is skipped and
+//!   counted as an overrun instead.
 //!
 //! A command with a bad action or force is logged and rejected; one for another step (stale,
 //! or a duplicate answer to a re-sent state) changes nothing. A restarted simulator starts
@@ -66,6 +68,9 @@ pub struct SimSummary {
     /// Lockstep: states re-sent while waiting. Real-time: steps that held the last command.
     pub resends: u64,
     pub deadline_misses: u64,
+    /// Real-time: ticks skipped because the simulator itself ran late (its state had gone out
+    /// less than half a period before the tick).
+    pub overruns: u64,
     /// State published → its command received, microseconds (median, 99th percentile, max).
     pub latency_us_p50: f64,
     pub latency_us_p99: f64,
@@ -206,6 +211,13 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
                     }
                     Clock::RealTime { .. } => match pending.take() {
                         Some(a) => a,
+                        // A tick that was queued while this loop stalled fires right after the
+                        // state went out: the command still has its period, so this is the
+                        // simulator's overrun, not the policy's miss. Step at the next tick.
+                        None if published_at.elapsed() < period / 2 => {
+                            summary.overruns += 1;
+                            continue;
+                        }
                         None => {
                             summary.deadline_misses += 1;
                             summary.resends += 1;
