@@ -261,6 +261,20 @@ pub fn run(
         }
         Ok(())
     });
+    if outcome.is_ok() {
+        // The simulator ends by itself after its last episode; the noise injector and the
+        // policy may still be sending that episode's last samples. Give them a moment.
+        let deadline = Instant::now() + Duration::from_secs(3);
+        while Instant::now() < deadline
+            && nodes
+                .0
+                .iter_mut()
+                .any(|(n, c)| *n == "sim" && c.try_wait().ok().flatten().is_none())
+        {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
     nodes.stop();
     // The recorder last, once every publisher is gone, so it has every message.
     std::thread::sleep(Duration::from_millis(300));

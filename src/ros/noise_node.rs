@@ -177,6 +177,8 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
             }
         }
     });
+    // Let reliable delivery of the last samples finish before the participant goes away.
+    std::thread::sleep(std::time::Duration::from_millis(100));
     Ok(())
 }
 

@@ -205,6 +205,8 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
             last_command = Some(cmd);
         }
     });
+    // Let reliable delivery of the last samples finish before the participant goes away.
+    std::thread::sleep(std::time::Duration::from_millis(100));
     Ok(())
 }
 
