@@ -243,7 +243,7 @@ fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
 }
 
 /// Loads `path` (or the shipped agent) and checks that it is an `algo` agent.
-fn load_agent(path: &Option<PathBuf>, algo: Algo) -> anyhow::Result<Checkpoint> {
+pub fn load_agent(path: &Option<PathBuf>, algo: Algo) -> anyhow::Result<Checkpoint> {
     let ckpt = match path {
         Some(p) => Checkpoint::load(p)?,
         None => shipped::load(algo)?,

@@ -7,11 +7,11 @@ use std::path::PathBuf;
 use anyhow::{bail, Context as _};
 
 use crate::agent::selection::{Mode, SelectionConfig};
-use crate::agent::{Checkpoint, PiController};
+use crate::agent::PiController;
 use crate::bag::reader::{self, Bag, Value};
 use crate::bag::replay;
+use crate::cli::load_agent;
 use crate::config::Algo;
-use crate::shipped;
 
 #[derive(Debug, Clone, clap::Subcommand)]
 pub enum BagCommand {
@@ -261,13 +261,6 @@ fn info(path: PathBuf) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn load(path: &Option<PathBuf>, algo: Algo) -> anyhow::Result<Checkpoint> {
-    Ok(match path {
-        Some(p) => Checkpoint::load(p)?,
-        None => shipped::load(algo)?,
-    })
-}
-
 pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
     let bag = open(&a.path, a.allow_truncated)?;
     let m = replay::metrics(&bag)?;
@@ -332,8 +325,8 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
     );
     let mut diffs_json = serde_json::Value::Null;
     if a.redecide {
-        let ipiv = load(&a.ipiv, Algo::Ipiv)?;
-        let vanilla = load(&a.vanilla, Algo::Vanilla)?;
+        let ipiv = load_agent(&a.ipiv, Algo::Ipiv)?;
+        let vanilla = load_agent(&a.vanilla, Algo::Vanilla)?;
         let recorded_mode = m.mode.as_deref().map(str::parse::<Mode>).transpose()?;
         let mode = a.mode.or(recorded_mode).unwrap_or(Mode::None);
         let ais = match a.ais {

@@ -7,7 +7,7 @@ use std::time::Duration;
 use anyhow::{bail, Context as _};
 
 use crate::agent::selection::{Mode, SelectionConfig};
-use crate::agent::Checkpoint;
+use crate::cli::load_agent;
 use crate::config::Algo;
 use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
 use crate::protocol::{self, Method, ProtocolConfig, Record};
@@ -16,7 +16,6 @@ use crate::ros::launch::{self, LaunchConfig};
 use crate::ros::noise_node::{self, NoiseConfig};
 use crate::ros::policy_node::{self, PolicyConfig};
 use crate::ros::sim_node::{self, Clock, SimConfig};
-use crate::shipped;
 
 /// How the DDS context is chosen (besides ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE).
 #[derive(Debug, Clone, clap::Args)]
@@ -121,6 +120,17 @@ pub struct PolicyModelArgs {
 }
 
 impl PolicyModelArgs {
+    /// The selection parameters, with `ais` (the flag's, else the checkpoint's).
+    fn selection(&self, ais: f64) -> SelectionConfig {
+        SelectionConfig {
+            mode: self.mode,
+            ais,
+            backup_after: self.backup_after,
+            window: self.window,
+            blend: self.blend,
+        }
+    }
+
     /// The arguments again, as `ipiv policy` takes them.
     fn to_args(&self) -> Vec<String> {
         let mut v = vec!["--mode".to_string(), self.mode.name().to_string()];
@@ -234,21 +244,6 @@ fn rerun_isolated() -> anyhow::Result<std::process::ExitStatus> {
         .context("starting bash to enter a private network namespace")
 }
 
-fn load(path: &Option<PathBuf>, algo: Algo) -> anyhow::Result<Checkpoint> {
-    let c = match path {
-        Some(p) => Checkpoint::load(p)?,
-        None => shipped::load(algo)?,
-    };
-    if c.config.algo != algo {
-        bail!(
-            "checkpoint {}: is a {} agent, but a {algo} agent is needed",
-            c.source.display(),
-            c.config.algo
-        );
-    }
-    Ok(c)
-}
-
 /// `bags/<UTC date-time>`, the default bag directory.
 pub fn default_bag_dir() -> PathBuf {
     let now = std::time::SystemTime::now()
@@ -358,9 +353,9 @@ pub fn noise(a: NoiseArgs) -> anyhow::Result<()> {
 }
 
 pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
-    let ipiv = load(&a.model.ipiv, Algo::Ipiv)?;
-    let vanilla =
-        load(&a.model.vanilla, Algo::Vanilla).with_context(|| "loading the backup network")?;
+    let ipiv = load_agent(&a.model.ipiv, Algo::Ipiv)?;
+    let vanilla = load_agent(&a.model.vanilla, Algo::Vanilla)
+        .with_context(|| "loading the backup network")?;
     let ais = match a.model.ais {
         Some(x) => x,
         None => ipiv.ais()?,
@@ -369,13 +364,7 @@ pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
         dds: a.dds.options()?,
         ipiv: ipiv.policy(),
         backup: Some(vanilla.policy()),
-        selection: SelectionConfig {
-            mode: a.model.mode,
-            ais,
-            backup_after: a.model.backup_after,
-            window: a.model.window,
-            blend: a.model.blend,
-        },
+        selection: a.model.selection(ais),
         command_readers: a.command_readers,
         diagnostics_readers: a.diagnostics_readers,
     })?;
@@ -396,18 +385,12 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
     }
     // Check what the children would refuse before starting any of them.
     NoiseModel::new(a.noise, a.sigma, a.warmup)?;
-    let ipiv = load(&a.model.ipiv, Algo::Ipiv)?;
+    let ipiv = load_agent(&a.model.ipiv, Algo::Ipiv)?;
     let ais = match a.model.ais {
         Some(x) => x,
         None => ipiv.ais()?,
     };
-    let selection = SelectionConfig {
-        mode: a.model.mode,
-        ais,
-        backup_after: a.model.backup_after,
-        window: a.model.window,
-        blend: a.model.blend,
-    };
+    let selection = a.model.selection(ais);
     selection.validate()?;
     let summary_path = Some(match &a.json {
         Some(p) => p.with_extension("sim.json"),
