@@ -110,6 +110,16 @@ pub struct EvalArgs {
     /// IPIV checkpoint; default: the shipped one.
     #[arg(long)]
     pub ipiv: Option<PathBuf>,
+    #[command(flatten)]
+    pub selection: SelectionArgs,
+    /// Also write every episode as CSV here.
+    #[arg(long)]
+    pub csv: Option<PathBuf>,
+}
+
+/// The PI-triggered selection's parameters (shared by `eval`, `run` and `policy`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct SelectionArgs {
     /// Acceptable interval size (raw Q units); default: the IPIV checkpoint's calibrated AIS.
     #[arg(long)]
     pub ais: Option<f64>,
@@ -122,9 +132,19 @@ pub struct EvalArgs {
     /// w: weight of the rolling average against the current Q.
     #[arg(long, default_value_t = 0.5)]
     pub blend: f64,
-    /// Also write every episode as CSV here.
-    #[arg(long)]
-    pub csv: Option<PathBuf>,
+}
+
+impl SelectionArgs {
+    /// The selection for `mode` at `ais`.
+    pub fn config(&self, mode: Mode, ais: f64) -> SelectionConfig {
+        SelectionConfig {
+            mode,
+            ais,
+            backup_after: self.backup_after,
+            window: self.window,
+            blend: self.blend,
+        }
+    }
 }
 
 #[derive(Debug, clap::Args)]
@@ -277,7 +297,7 @@ fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     let ipiv = uses(|m| matches!(m, Method::Ipiv(_)))
         .then(|| load_agent(&a.ipiv, Algo::Ipiv))
         .transpose()?;
-    let ais = match (a.ais, &ipiv) {
+    let ais = match (a.selection.ais, &ipiv) {
         (Some(x), _) => x,
         (None, Some(c)) => c.ais()?,
         (None, None) => f64::NAN, // unused: no IPIV method
@@ -289,13 +309,7 @@ fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
         seed_base: a.seed_base,
         noise: a.noise,
         warmup: a.warmup,
-        selection: SelectionConfig {
-            mode: Mode::None,
-            ais,
-            backup_after: a.backup_after,
-            window: a.window,
-            blend: a.blend,
-        },
+        selection: a.selection.config(Mode::None, ais),
     };
     cfg.validate()?;
     let models = Models {
@@ -322,9 +336,9 @@ fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
         names(&sa_dqn),
         names(&ipiv),
         ais,
-        a.backup_after,
-        a.window,
-        a.blend,
+        a.selection.backup_after,
+        a.selection.window,
+        a.selection.blend,
         records.len(),
         started.elapsed().as_secs_f64()
     );

@@ -105,30 +105,15 @@ pub struct PolicyModelArgs {
     /// Selection mode: none, rolling, backup or rolling+backup; ROS parameter `mode`.
     #[arg(long, default_value = "none")]
     pub mode: Mode,
-    /// Acceptable interval size; default: the checkpoint's calibrated AIS; ROS parameter `ais`.
-    #[arg(long)]
-    pub ais: Option<f64>,
-    /// K: backup acts once the current step and the previous K are flagged.
-    #[arg(long, default_value_t = 3)]
-    pub backup_after: u32,
-    /// W: previous steps averaged by the rolling average.
-    #[arg(long, default_value_t = 1)]
-    pub window: usize,
-    /// w: weight of the rolling average against the current Q.
-    #[arg(long, default_value_t = 0.5)]
-    pub blend: f64,
+    /// AIS (ROS parameter `ais`), K, W and w.
+    #[command(flatten)]
+    pub selection: crate::cli::SelectionArgs,
 }
 
 impl PolicyModelArgs {
     /// The selection parameters, with `ais` (the flag's, else the checkpoint's).
-    fn selection(&self, ais: f64) -> SelectionConfig {
-        SelectionConfig {
-            mode: self.mode,
-            ais,
-            backup_after: self.backup_after,
-            window: self.window,
-            blend: self.blend,
-        }
+    fn selection_config(&self, ais: f64) -> SelectionConfig {
+        self.selection.config(self.mode, ais)
     }
 
     /// The arguments again, as `ipiv policy` takes them.
@@ -139,16 +124,16 @@ impl PolicyModelArgs {
                 v.extend([flag.to_string(), p.display().to_string()]);
             }
         }
-        if let Some(a) = self.ais {
+        if let Some(a) = self.selection.ais {
             v.extend(["--ais".into(), a.to_string()]);
         }
         v.extend([
             "--backup-after".into(),
-            self.backup_after.to_string(),
+            self.selection.backup_after.to_string(),
             "--window".into(),
-            self.window.to_string(),
+            self.selection.window.to_string(),
             "--blend".into(),
-            self.blend.to_string(),
+            self.selection.blend.to_string(),
         ]);
         v
     }
@@ -356,7 +341,7 @@ pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
     let ipiv = load_agent(&a.model.ipiv, Algo::Ipiv)?;
     let vanilla = load_agent(&a.model.vanilla, Algo::Vanilla)
         .with_context(|| "loading the backup network")?;
-    let ais = match a.model.ais {
+    let ais = match a.model.selection.ais {
         Some(x) => x,
         None => ipiv.ais()?,
     };
@@ -364,7 +349,7 @@ pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
         dds: a.dds.options()?,
         ipiv: ipiv.policy(),
         backup: Some(vanilla.policy()),
-        selection: a.model.selection(ais),
+        selection: a.model.selection_config(ais),
         command_readers: a.command_readers,
         diagnostics_readers: a.diagnostics_readers,
     })?;
@@ -386,11 +371,11 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
     // Check what the children would refuse before starting any of them.
     NoiseModel::new(a.noise, a.sigma, a.warmup)?;
     let ipiv = load_agent(&a.model.ipiv, Algo::Ipiv)?;
-    let ais = match a.model.ais {
+    let ais = match a.model.selection.ais {
         Some(x) => x,
         None => ipiv.ais()?,
     };
-    let selection = a.model.selection(ais);
+    let selection = a.model.selection_config(ais);
     selection.validate()?;
     let summary_path = Some(match &a.json {
         Some(p) => p.with_extension("sim.json"),
