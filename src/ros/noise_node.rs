@@ -129,27 +129,13 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
 
     let mut core = NoiseCore::new(cfg.model, cfg.seed_base);
     let mut last: Option<SimState> = None; // the last perturbed state, for re-sent inputs
-    enum Event {
-        State(Box<ros2_client::ReadResult<(CartPoleState, ros2_client::MessageInfo)>>),
-        Stop,
-    }
-    let states = state_sub.async_stream().map(|r| Event::State(Box::new(r)));
-    let mut events = pin!(futures::stream::select(
-        states,
-        stop_rx.map(|_| Event::Stop)
+    let mut states = pin!(runtime::samples_until_stopped(
+        &state_sub,
+        topics::STATE.name,
+        stop_rx
     ));
     futures::executor::block_on(async {
-        while let Some(ev) = events.next().await {
-            let msg = match ev {
-                Event::Stop => break,
-                Event::State(r) => match *r {
-                    Ok((m, _)) => m,
-                    Err(e) => {
-                        tracing::warn!("{}: undecodable sample: {e:?}", topics::STATE.name);
-                        continue;
-                    }
-                },
-            };
+        while let Some(msg) = states.next().await {
             if runtime::is_stale(&msg.header, started_ns) {
                 continue; // published before this node started: already handled by its predecessor
             }

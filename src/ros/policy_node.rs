@@ -131,27 +131,13 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
     let mut selection = cfg.selection;
     let mut episode: Option<u32> = None;
     let mut last_command: Option<Command> = None;
-    enum Event {
-        Obs(Box<ros2_client::ReadResult<(CartPoleState, ros2_client::MessageInfo)>>),
-        Stop,
-    }
-    let observations = obs_sub.async_stream().map(|r| Event::Obs(Box::new(r)));
-    let mut events = pin!(futures::stream::select(
-        observations,
-        stop_rx.map(|_| Event::Stop)
+    let mut observations = pin!(runtime::samples_until_stopped(
+        &obs_sub,
+        topics::OBSERVATION.name,
+        stop_rx
     ));
     futures::executor::block_on(async {
-        while let Some(ev) = events.next().await {
-            let obs = match ev {
-                Event::Stop => break,
-                Event::Obs(r) => match *r {
-                    Ok((m, _)) => m,
-                    Err(e) => {
-                        tracing::warn!("{}: undecodable sample: {e:?}", topics::OBSERVATION.name);
-                        continue;
-                    }
-                },
-            };
+        while let Some(obs) = observations.next().await {
             if obs.terminated || obs.truncated || runtime::is_stale(&obs.header, started_ns) {
                 continue; // ended, or published before this node started
             }

@@ -101,6 +101,27 @@ pub fn stop_signal() -> Result<UnboundedReceiver<()>> {
     Ok(rx)
 }
 
+/// The samples of `sub` until a stop arrives on `stop`; an undecodable sample is logged (naming
+/// `topic`) and skipped. The input loop of a node with one input.
+pub fn samples_until_stopped<'a, M: serde::de::DeserializeOwned + 'static>(
+    sub: &'a Subscription<M>,
+    topic: &'static str,
+    stop: UnboundedReceiver<()>,
+) -> impl futures::Stream<Item = M> + 'a {
+    futures::stream::select(sub.async_stream().map(Some), stop.map(|_| None))
+        .take_while(|s| futures::future::ready(s.is_some()))
+        .filter_map(move |s| {
+            futures::future::ready(match s {
+                Some(Ok((m, _))) => Some(m),
+                Some(Err(e)) => {
+                    tracing::warn!("{topic}: undecodable sample: {e:?}");
+                    None
+                }
+                None => None,
+            })
+        })
+}
+
 /// A stream of instants `start + k·period` (k = 1, 2, …), from a thread that sleeps until each
 /// deadline, so ticks do not drift; the thread ends when the receiver is dropped.
 pub fn ticker(period: Duration) -> UnboundedReceiver<Instant> {
