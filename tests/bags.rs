@@ -10,7 +10,7 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
-use common::{in_netns, interrupt, ipiv, node, wait_exit};
+use common::{in_netns, interrupt, ipiv, node, offline, wait_exit};
 use ipiv::bag::reader::{self, Value};
 use proptest::prelude::*;
 
@@ -234,30 +234,9 @@ fn a_recorder_killed_with_sigkill_leaves_a_readable_prefix() {
 #[test]
 fn the_fixture_replays_to_the_offline_evaluation() {
     let dir = tempfile::tempdir().unwrap();
-    let csv = dir.path().join("eval.csv");
-    let out = Command::new(ipiv())
-        .args([
-            "eval",
-            "--methods",
-            "ipiv-none",
-            "--sigma",
-            "0.3",
-            "--seeds",
-            "3",
-            "--csv",
-        ])
-        .arg(&csv)
-        .output()
-        .unwrap();
-    assert!(out.status.success());
-    let offline: Vec<(f64, u64)> = std::fs::read_to_string(&csv)
-        .unwrap()
-        .lines()
-        .skip(1)
-        .map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            (f[3].parse().unwrap(), f[5].parse().unwrap())
-        })
+    let offline: Vec<(f64, u64)> = offline("ipiv-none", 0.3, 3, dir.path())
+        .into_values()
+        .map(|(r, f)| (r, u64::from(f)))
         .collect();
     let rj = dir.path().join("replay.json");
     let out = Command::new(ipiv())
@@ -478,11 +457,20 @@ fn play_republishes_every_message_in_order() {
         }
     }
     assert!(wait_exit(&mut player, Duration::from_secs(30)).success());
-    while let Ok(Some(_)) = diags.take() {
-        n_diag += 1;
-    }
-    while let Ok(Some(_)) = commands.take() {
-        n_cmd += 1;
+    // What was sent before the player exited may still be arriving.
+    let (want_cmd, want_diag) = (
+        bag.topics["/cartpole/command"].count,
+        bag.topics["/ipiv/diagnostics"].count,
+    );
+    let deadline = std::time::Instant::now() + Duration::from_secs(5);
+    while (n_cmd, n_diag) != (want_cmd, want_diag) && std::time::Instant::now() < deadline {
+        while let Ok(Some(_)) = diags.take() {
+            n_diag += 1;
+        }
+        while let Ok(Some(_)) = commands.take() {
+            n_cmd += 1;
+        }
+        std::thread::sleep(Duration::from_millis(5));
     }
     assert_eq!(got, want);
     assert_eq!(n_cmd, bag.topics["/cartpole/command"].count);

@@ -7,45 +7,16 @@
 //! the host network.
 
 use std::collections::BTreeMap;
-use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
 mod common;
 
-use common::{in_netns, interrupt, ipiv, node, wait_exit};
+use common::{in_netns, interrupt, ipiv, node, offline, wait_exit};
 use futures::channel::mpsc::unbounded;
 use ipiv::ros::context::DdsOptions;
 use ipiv::ros::msgs::{CartPoleState, Command as Cmd, Diagnostics, Header};
 use ipiv::ros::{runtime, topics};
-
-/// The offline evaluation's per-seed (return, flagged steps).
-fn offline(method: &str, sigma: f64, seeds: u32, dir: &Path) -> BTreeMap<u64, (f64, u32)> {
-    let csv = dir.join(format!("{method}-{sigma}.csv"));
-    let out = Command::new(ipiv())
-        .args(["eval", "--methods", method, "--seeds", &seeds.to_string()])
-        .args(["--sigma", &sigma.to_string(), "--csv"])
-        .arg(&csv)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    std::fs::read_to_string(&csv)
-        .unwrap()
-        .lines()
-        .skip(1)
-        .map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            (
-                f[2].parse().unwrap(),
-                (f[3].parse().unwrap(), f[5].parse().unwrap()),
-            )
-        })
-        .collect()
-}
 
 #[test]
 fn the_lockstep_graph_reproduces_the_offline_evaluation() {

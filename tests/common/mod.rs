@@ -2,6 +2,7 @@
 //! namespace per test run, node processes that die with the test, and waiting on them.
 #![allow(dead_code)] // each test file uses a different subset
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -86,4 +87,32 @@ pub fn wait_exit(c: &mut Child, within: Duration) -> std::process::ExitStatus {
 pub fn interrupt(c: &mut Child) -> std::process::ExitStatus {
     kill(Pid::from_raw(c.id() as i32), Signal::SIGINT).unwrap();
     wait_exit(c, Duration::from_secs(10))
+}
+
+/// The offline evaluation's per-seed (return, flagged steps).
+pub fn offline(method: &str, sigma: f64, seeds: u32, dir: &Path) -> BTreeMap<u64, (f64, u32)> {
+    let csv = dir.join(format!("{method}-{sigma}.csv"));
+    let out = Command::new(ipiv())
+        .args(["eval", "--methods", method, "--seeds", &seeds.to_string()])
+        .args(["--sigma", &sigma.to_string(), "--csv"])
+        .arg(&csv)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    std::fs::read_to_string(&csv)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (
+                f[2].parse().unwrap(),
+                (f[3].parse().unwrap(), f[5].parse().unwrap()),
+            )
+        })
+        .collect()
 }
