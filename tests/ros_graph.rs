@@ -224,6 +224,10 @@ fn bad_input_on_the_wire_is_rejected_and_every_node_keeps_running() {
     let mut driven = 0;
     while !(s.terminated || s.truncated) {
         let a = usize::from(s.theta + 0.5 * s.theta_dot > 0.0);
+        if s.step == 1 {
+            // A late duplicate answer to step 0: stale, ignored.
+            command_pub.publish(good.clone()).unwrap();
+        }
         command_pub
             .publish(Cmd::new(Header::default(), s.episode, s.step, a))
             .unwrap();
@@ -234,11 +238,11 @@ fn bad_input_on_the_wire_is_rejected_and_every_node_keeps_running() {
     assert!(wait_exit(&mut sim, Duration::from_secs(20)).success());
     let sum: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
-    assert_eq!(sum["commands_rejected"], 2, "{sum}");
+    assert_eq!(sum["commands_rejected"], 3, "{sum}");
     assert!(sum["commands_stale"].as_u64().unwrap() >= 1, "{sum}");
     assert_eq!(sum["episodes"][0][1].as_f64().unwrap(), f64::from(driven));
     let log = std::fs::read_to_string(&sim_log).unwrap();
-    for needle in ["Command.action", "Command.force"] {
+    for needle in ["Command.action", "Command.force", "Command.step 5"] {
         assert!(log.contains(needle), "{needle} not in {log}");
     }
     assert!(!log.contains("panicked"), "{log}");

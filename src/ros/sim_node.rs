@@ -11,8 +11,9 @@
 //!   went out (the simulator's own loop ran late and the clock is catching up) is skipped and
 //!   counted as an overrun instead.
 //!
-//! A command with a bad action or force is logged and rejected; one for another step (stale,
-//! or a duplicate answer to a re-sent state) changes nothing. A restarted simulator starts
+//! A command with a bad action or force, or for a step no state has reached yet, is logged and
+//! rejected; one for an earlier step (stale, or a duplicate answer to a re-sent state) changes
+//! nothing. A restarted simulator starts
 //! again at `start_episode`.
 
 use std::path::PathBuf;
@@ -61,9 +62,9 @@ pub struct SimSummary {
     pub states_published: u64,
     pub wall_s: f64,
     pub steps_per_s: f64,
-    /// Commands with a bad action or force.
+    /// Commands with a bad action or force, or for a step not yet reached.
     pub commands_rejected: u64,
-    /// Commands for another step than the current one.
+    /// Commands for an earlier step than the current one (or while between steps).
     pub commands_stale: u64,
     /// Lockstep: states re-sent while waiting. Real-time: steps that held the last command.
     pub resends: u64,
@@ -164,6 +165,17 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
                         }
                     };
                     let now = sim.current();
+                    if (cmd.episode, cmd.step) > (now.episode, now.step) {
+                        tracing::warn!(
+                            "rejected command: Command.step {} of episode {} answers no state yet published (at episode {} step {})",
+                            cmd.step,
+                            cmd.episode,
+                            now.episode,
+                            now.step
+                        );
+                        summary.commands_rejected += 1;
+                        continue;
+                    }
                     if (cmd.episode, cmd.step) != (now.episode, now.step)
                         || now.terminated
                         || now.truncated

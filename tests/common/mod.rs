@@ -49,6 +49,12 @@ impl std::ops::DerefMut for Node {
     }
 }
 
+impl From<Child> for Node {
+    fn from(c: Child) -> Self {
+        Node(c)
+    }
+}
+
 impl Drop for Node {
     fn drop(&mut self) {
         if self.0.try_wait().ok().flatten().is_none() {

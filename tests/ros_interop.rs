@@ -1,0 +1,376 @@
+//! Interop with real ROS 2 tooling: rclpy (ROS 2 Jazzy on Fast DDS) and Cyclone DDS, from PyPI
+//! wheels (tests/ros-env, which tests/run calls), against our nodes — every message they
+//! receive equals what our bag recorded, rclpy closes the loop with our simulator, sets the noise
+//! injector's σ through its parameter services and sees our nodes in the ROS graph, and
+//! malformed commands from it are rejected while the simulator keeps running.
+//!
+//! Each test runs inside a private loopback-only network namespace on its own ROS_DOMAIN_ID.
+//! The peer itself is tests/ros_peer.py.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+mod common;
+
+use common::{in_netns, interrupt, ipiv, node, wait_exit, Node};
+use ipiv::bag::reader::{self, Value};
+use ipiv::sim::SimCore;
+use serde_json::Value as Json;
+
+/// Starts `tests/ros_peer.py MODE OUT ARGS…` with rclpy's environment (target/rosenv/env.sh).
+fn peer(domain: u16, mode: &str, out: &Path, args: &[&str], log: &Path) -> Node {
+    let env = std::env::var("IPIV_ROS_ENV").expect(
+        "IPIV_ROS_ENV is unset: run the tests with tests/run, which sets up rclpy (tests/ros-env)",
+    );
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/ros_peer.py");
+    let child = Command::new("bash")
+        .arg("-c")
+        .arg(r#"source "$1" && shift && exec python "$@""#)
+        .arg("peer")
+        .arg(env)
+        .arg(script)
+        .arg(mode)
+        .arg(out)
+        .args(args)
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .stdin(Stdio::null())
+        .stderr(std::fs::File::create(log).unwrap())
+        .spawn()
+        .unwrap();
+    Node::from(child)
+}
+
+/// Waits for a peer to finish; its stderr is in the failure message.
+fn finish(p: &mut Node, log: &Path) {
+    let status = wait_exit(p, Duration::from_secs(120));
+    assert!(
+        status.success(),
+        "peer failed: {}",
+        std::fs::read_to_string(log).unwrap_or_default()
+    );
+}
+
+fn lines(path: &Path) -> Vec<Json> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+/// The messages of each topic, in the order received.
+fn by_topic(ls: &[Json]) -> BTreeMap<String, Vec<Json>> {
+    let mut m: BTreeMap<String, Vec<Json>> = BTreeMap::new();
+    for l in ls {
+        if let Some(t) = l["topic"].as_str() {
+            m.entry(t.to_string()).or_default().push(l["msg"].clone());
+        }
+    }
+    m
+}
+
+fn last(ls: &[Json]) -> &Json {
+    ls.last().expect("the peer wrote nothing")
+}
+
+#[test]
+fn rclpy_and_cyclone_receive_every_message_our_bag_recorded() {
+    if !in_netns("rclpy_and_cyclone_receive_every_message_our_bag_recorded") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = 51;
+    let (echo_out, echo_log) = (dir.path().join("echo.jsonl"), dir.path().join("echo.log"));
+    let (cyc_out, cyc_log) = (dir.path().join("cyc.jsonl"), dir.path().join("cyc.log"));
+    let mut echo = peer(d, "echo", &echo_out, &[], &echo_log);
+    let mut cyclone = peer(d, "cyclone", &cyc_out, &[], &cyc_log);
+    let (bag, json) = (dir.path().join("bag"), dir.path().join("run.json"));
+    // The peers are started first but match late (Fast DDS discovery takes a second or so):
+    // every node waits for them, two readers per topic beyond the node set.
+    let out = Command::new(ipiv())
+        .env("ROS_DOMAIN_ID", d.to_string())
+        .args(["run", "--episodes", "2", "--sigma", "0.2"])
+        .args(["--mode", "rolling+backup", "--extra-readers", "2"])
+        .args(["--timeout-s", "90", "--record"])
+        .arg(&bag)
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    finish(&mut echo, &echo_log);
+    finish(&mut cyclone, &cyc_log);
+
+    let b = reader::open(&bag).unwrap();
+    let mut ours: BTreeMap<String, Vec<Json>> = BTreeMap::new();
+    for r in &b.records {
+        let v = match r.decode().unwrap() {
+            Value::State(m) => serde_json::to_value(m),
+            Value::Command(m) => serde_json::to_value(m),
+            Value::Diagnostics(m) => serde_json::to_value(m),
+        }
+        .unwrap();
+        ours.entry(r.topic.clone()).or_default().push(v);
+    }
+    let run: Json = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let steps = run["sim"]["steps"].as_u64().unwrap() as usize;
+    assert_eq!(ours["/ipiv/diagnostics"].len(), steps);
+    for (who, out) in [("rclpy", &echo_out), ("cyclone", &cyc_out)] {
+        let ls = lines(out);
+        assert_eq!(last(&ls)["stopped"], "idle", "{who}");
+        let theirs = by_topic(&ls);
+        assert_eq!(
+            theirs.keys().collect::<Vec<_>>(),
+            ours.keys().collect::<Vec<_>>(),
+            "{who}"
+        );
+        for (topic, msgs) in &ours {
+            let keys = |v: &[Json]| -> Vec<(u64, u64)> {
+                v.iter()
+                    .map(|m| (m["episode"].as_u64().unwrap(), m["step"].as_u64().unwrap()))
+                    .collect()
+            };
+            assert_eq!(
+                keys(&theirs[topic]),
+                keys(msgs),
+                "{who} {topic}: (episode, step)s"
+            );
+            for (i, (a, b)) in theirs[topic].iter().zip(msgs).enumerate() {
+                assert_eq!(a, b, "{who} {topic} message {i}: every field as recorded");
+            }
+        }
+        // Nothing published before the peer matched was lost: it saw the very first step.
+        let first = &theirs["/ipiv/diagnostics"][0];
+        assert_eq!((&first["episode"], &first["step"]), (&0.into(), &0.into()));
+    }
+}
+
+#[test]
+fn rclpy_closes_the_loop_with_our_simulator_and_its_malformed_commands_are_rejected() {
+    if !in_netns("rclpy_closes_the_loop_with_our_simulator_and_its_malformed_commands_are_rejected")
+    {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = 52;
+    let (out, log) = (dir.path().join("drive.jsonl"), dir.path().join("drive.log"));
+    let mut driver = peer(d, "drive", &out, &["2", "3"], &log);
+    let (sim_log, summary) = (dir.path().join("sim.log"), dir.path().join("sim.json"));
+    let summary_arg = summary.display().to_string();
+    let mut sim = node(
+        d,
+        &["sim", "--episodes", "2", "--summary", &summary_arg],
+        Some(&sim_log),
+    );
+    assert!(wait_exit(&mut sim, Duration::from_secs(90)).success());
+    finish(&mut driver, &log);
+
+    let ls = lines(&out);
+    assert_eq!(last(&ls)["stopped"], "done");
+    assert_eq!(last(&ls)["bad_sent_at"], serde_json::json!([3]));
+    // The states rclpy received are CartPole-v1 driven by rclpy's actions, exactly.
+    let mut core = SimCore::new(0);
+    let mut seen = BTreeMap::new();
+    for l in &ls {
+        if l["topic"] == "/cartpole/state" {
+            let m = &l["msg"];
+            let key = (m["episode"].as_u64().unwrap(), m["step"].as_u64().unwrap());
+            // A re-sent state must be the same state.
+            assert_eq!(seen.entry(key).or_insert_with(|| m.clone()), m);
+        }
+    }
+    let mut actions = 0u64;
+    let mut returns = Vec::new();
+    for l in &ls {
+        let Some(a) = l.get("action") else { continue };
+        let (ep, st) = (a["episode"].as_u64().unwrap(), a["step"].as_u64().unwrap());
+        let now = core.current();
+        assert_eq!((u64::from(now.episode), u64::from(now.step)), (ep, st));
+        let m = &seen[&(ep, st)];
+        let got = ["x", "x_dot", "theta", "theta_dot"].map(|f| m[f].as_f64().unwrap());
+        assert_eq!(got, now.state, "state at episode {ep} step {st}");
+        core.apply(ep as u32, st as u32, a["action"].as_u64().unwrap() as usize)
+            .unwrap();
+        actions += 1;
+        let after = core.current();
+        if after.terminated || after.truncated {
+            let m = &seen[&(ep, st + 1)];
+            assert_eq!(m["terminated"], after.terminated);
+            assert_eq!(m["truncated"], after.truncated);
+            returns.push(serde_json::json!([ep, actions as f64]));
+            actions = 0;
+            core.next_episode();
+        }
+    }
+    let sum: Json = serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    assert_eq!(sum["episodes"], Json::from(returns));
+    // Action 2, a NaN force and a step no state has reached: each rejected with a log line.
+    assert_eq!(sum["commands_rejected"], 3, "{sum}");
+    let log = std::fs::read_to_string(&sim_log).unwrap();
+    for needle in ["Command.action", "Command.force", "Command.step 10"] {
+        assert!(log.contains(needle), "{needle} not in {log}");
+    }
+    assert!(!log.contains("panicked"), "{log}");
+}
+
+#[test]
+fn rclpy_sets_the_noise_sigma_at_run_time_and_the_observations_follow() {
+    if !in_netns("rclpy_sets_the_noise_sigma_at_run_time_and_the_observations_follow") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = 53;
+    let (out, log) = (
+        dir.path().join("params.jsonl"),
+        dir.path().join("params.log"),
+    );
+    let mut client = peer(d, "params", &out, &[], &log);
+    let noise_log = dir.path().join("noise.log");
+    let mut noise = node(
+        d,
+        &["noise", "--sigma", "0", "--warmup", "0", "--readers", "2"],
+        Some(&noise_log),
+    );
+    let mut policy = node(d, &["policy"], None);
+    // Paced (a step every 2 ms) so that the Python peer keeps up; runs until stopped.
+    let mut sim = node(
+        d,
+        &[
+            "sim",
+            "--clock",
+            "real-time",
+            "--period-ms",
+            "2",
+            "--readers",
+            "2",
+        ],
+        None,
+    );
+    finish(&mut client, &log);
+    assert!(interrupt(&mut sim).success());
+    assert!(interrupt(&mut noise).success());
+    assert!(interrupt(&mut policy).success());
+
+    let ls = lines(&out);
+    let end = last(&ls);
+    let set = end["set"].as_array().unwrap();
+    let reasons: Vec<(bool, &str)> = set
+        .iter()
+        .map(|r| (r["ok"].as_bool().unwrap(), r["reason"].as_str().unwrap()))
+        .collect();
+    assert!(!reasons[0].0 && reasons[0].1.contains("sigma = -1 is out of range"));
+    assert!(!reasons[1].0 && reasons[1].1.contains("sigma = NaN is out of range"));
+    assert!(!reasons[2].0 && reasons[2].1.contains("sigma cannot take String"));
+    assert!(reasons[3].0, "{reasons:?}");
+    // get_parameters reads back what was set (type 3 = double, 4 = string, 2 = integer).
+    assert_eq!(
+        end["get"],
+        serde_json::json!([
+            {"type": 3, "double": 0.3, "string": "", "integer": 0},
+            {"type": 4, "double": 0.0, "string": "uniform", "integer": 0},
+            {"type": 2, "double": 0.0, "string": "", "integer": 0},
+        ])
+    );
+    let noise_text = std::fs::read_to_string(&noise_log).unwrap();
+    assert!(noise_text.contains("rejected parameter change: sigma = -1"));
+
+    // Observation − state, step by step: exactly zero until the change took effect, then
+    // perturbed at every step and never by more than σ = 0.3.
+    let topics = by_topic(&ls);
+    let key = |m: &Json| (m["episode"].as_u64().unwrap(), m["step"].as_u64().unwrap());
+    let states: BTreeMap<_, _> = topics["/cartpole/state"]
+        .iter()
+        .map(|m| (key(m), m))
+        .collect();
+    let fields = ["x", "x_dot", "theta", "theta_dot"];
+    let deltas: Vec<f64> = topics["/cartpole/observation"]
+        .iter()
+        .map(|o| {
+            let s = states[&key(o)];
+            fields
+                .iter()
+                .map(|f| (o[f].as_f64().unwrap() - s[f].as_f64().unwrap()).abs())
+                .fold(0.0, f64::max)
+        })
+        .collect();
+    let switch = deltas
+        .iter()
+        .position(|&d| d > 0.0)
+        .expect("σ never took effect");
+    assert!(
+        switch >= 200,
+        "perturbed before σ was set: observation {switch}"
+    );
+    assert!(
+        deltas.len() - switch >= 200,
+        "too few observations after the change"
+    );
+    assert!(deltas[switch..].iter().all(|&d| d > 0.0 && d <= 0.3));
+}
+
+#[test]
+fn rclpy_sees_our_nodes_and_their_topics_in_the_ros_graph() {
+    if !in_netns("rclpy_sees_our_nodes_and_their_topics_in_the_ros_graph") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = 54;
+    let mut noise = node(d, &["noise"], None);
+    let mut policy = node(d, &["policy"], None);
+    // The simulator waits for a second state reader that never comes: the graph stays up.
+    let mut sim = node(d, &["sim", "--readers", "2"], None);
+    let (out, log) = (dir.path().join("graph.jsonl"), dir.path().join("graph.log"));
+    let mut g = peer(d, "graph", &out, &[], &log);
+    finish(&mut g, &log);
+    for n in [&mut sim, &mut noise, &mut policy] {
+        assert!(interrupt(n).success());
+    }
+    let graph = &lines(&out)[0];
+    let nodes: Vec<&str> = graph["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|n| n.as_str().unwrap())
+        .collect();
+    for n in ["/ipiv/sim", "/ipiv/noise", "/ipiv/policy"] {
+        assert!(nodes.contains(&n), "{n} not in {nodes:?}");
+    }
+    for (topic, ty, publisher, subscriber) in [
+        (
+            "/cartpole/state",
+            "CartPoleState",
+            "/ipiv/sim",
+            "/ipiv/noise",
+        ),
+        (
+            "/cartpole/observation",
+            "CartPoleState",
+            "/ipiv/noise",
+            "/ipiv/policy",
+        ),
+        ("/cartpole/command", "Command", "/ipiv/policy", "/ipiv/sim"),
+        ("/ipiv/diagnostics", "Diagnostics", "/ipiv/policy", ""),
+    ] {
+        let ty = format!("ipiv_msgs/msg/{ty}");
+        assert_eq!(graph["topics"][topic], serde_json::json!([ty]), "{topic}");
+        let e = &graph["endpoints"][topic];
+        assert_eq!(
+            e["publishers"],
+            serde_json::json!([[publisher, ty, "RELIABLE"]]),
+            "{topic}"
+        );
+        let subs: Vec<&Json> = e["subscribers"].as_array().unwrap().iter().collect();
+        if subscriber.is_empty() {
+            assert!(subs.is_empty(), "{topic}: {subs:?}");
+        } else {
+            assert_eq!(subs, [&serde_json::json!([subscriber, ty])], "{topic}");
+        }
+    }
+}

@@ -1,0 +1,341 @@
+"""tests/ros_peer.py: a real ROS 2 Jazzy peer (rclpy on Fast DDS, or Cyclone DDS) for the interop
+tests in tests/ros_interop.rs; run with target/rosenv/env.sh sourced (tests/ros-env).
+
+  ros_peer.py echo OUT          rclpy: subscribe to our four topics, write every message
+  ros_peer.py cyclone OUT       Cyclone DDS (no ROS layer): the same, with IDL types of our own
+  ros_peer.py drive OUT N BAD   rclpy: close the loop with our simulator for N episodes, sending
+                                malformed commands at step BAD of episode 0 first
+  ros_peer.py params OUT        rclpy: watch state and observation, set the noise injector's
+                                sigma through its parameter services, record what changed
+  ros_peer.py graph OUT         rclpy: wait for our three nodes, write the graph as rclpy sees it
+
+OUT gets one JSON document per line; messages as {"topic": ..., "msg": {field: value}} with the
+.msg field names, so the Rust side compares them with what it decoded itself. Every mode stops
+after IDLE seconds without a message once it has seen one, or at its deadline.
+"""
+import json
+import sys
+import time
+
+IDLE = 3.0
+DEADLINE = 90.0
+TOPICS = {
+    "/cartpole/state": "CartPoleState",
+    "/cartpole/observation": "CartPoleState",
+    "/cartpole/command": "Command",
+    "/ipiv/diagnostics": "Diagnostics",
+}
+
+
+def to_dict(msg):
+    """A ROS message as plain JSON values, field by field."""
+    if hasattr(msg, "get_fields_and_field_types"):
+        return {f: to_dict(getattr(msg, f)) for f in msg.get_fields_and_field_types()}
+    if isinstance(msg, (list, tuple)) or type(msg).__name__ in ("array", "ndarray"):
+        return [to_dict(v) for v in msg]
+    return msg
+
+
+def rclpy_qos():
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(
+        depth=1000,
+        reliability=ReliabilityPolicy.RELIABLE,
+        history=HistoryPolicy.KEEP_LAST,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+
+
+def spin_until(node, done):
+    """Spins until done() or the idle/overall deadline; returns why it stopped."""
+    import rclpy
+
+    start = time.time()
+    while time.time() - start < DEADLINE:
+        rclpy.spin_once(node, timeout_sec=0.05)
+        if done():
+            return "done"
+        last = getattr(node, "last_message_at", None)
+        if last is not None and time.time() - last > IDLE:
+            return "idle"
+    return "deadline"
+
+
+def echo(out):
+    import rclpy
+    from rclpy.node import Node
+    import ipiv_msgs.msg as m
+
+    rclpy.init()
+    node = Node("rclpy_echo")
+    node.last_message_at = None
+    lines = []
+
+    def on(topic):
+        def cb(msg):
+            node.last_message_at = time.time()
+            lines.append({"topic": topic, "msg": to_dict(msg)})
+
+        return cb
+
+    for topic, ty in TOPICS.items():
+        node.create_subscription(getattr(m, ty), topic, on(topic), rclpy_qos())
+    why = spin_until(node, lambda: False)
+    write(out, lines + [{"stopped": why}])
+    node.destroy_node()
+    rclpy.shutdown()
+
+
+def cyclone(out):
+    """The same subscription on Cyclone DDS: DDS type names and topic names as rmw maps them."""
+    import os
+    from dataclasses import asdict, dataclass
+
+    from cyclonedds.core import Qos, Policy
+    from cyclonedds.domain import DomainParticipant
+    from cyclonedds.idl import IdlStruct
+    from cyclonedds.idl.types import float64, int32, sequence, uint8, uint32
+    from cyclonedds.sub import DataReader
+    from cyclonedds.topic import Topic
+
+    @dataclass
+    class Time_(IdlStruct, typename="builtin_interfaces::msg::dds_::Time_"):
+        sec: int32
+        nanosec: uint32
+
+    @dataclass
+    class Header_(IdlStruct, typename="std_msgs::msg::dds_::Header_"):
+        stamp: Time_
+        frame_id: str
+
+    @dataclass
+    class CartPoleState_(IdlStruct, typename="ipiv_msgs::msg::dds_::CartPoleState_"):
+        header: Header_
+        episode: uint32
+        step: uint32
+        x: float64
+        x_dot: float64
+        theta: float64
+        theta_dot: float64
+        terminated: bool
+        truncated: bool
+
+    @dataclass
+    class Command_(IdlStruct, typename="ipiv_msgs::msg::dds_::Command_"):
+        header: Header_
+        episode: uint32
+        step: uint32
+        action: uint8
+        force: float64
+
+    @dataclass
+    class Diagnostics_(IdlStruct, typename="ipiv_msgs::msg::dds_::Diagnostics_"):
+        header: Header_
+        episode: uint32
+        step: uint32
+        q: sequence[float64]
+        lower: sequence[float64]
+        upper: sequence[float64]
+        width: sequence[float64]
+        ais: float64
+        flagged: bool
+        consecutive: uint32
+        mode: str
+        used: str
+        invalid_input: bool
+        action: uint8
+
+    types = {"CartPoleState": CartPoleState_, "Command": Command_, "Diagnostics": Diagnostics_}
+    dp = DomainParticipant(int(os.environ.get("ROS_DOMAIN_ID", "0")))
+    qos = Qos(Policy.Reliability.Reliable(max_blocking_time=1_000_000_000), Policy.History.KeepLast(1000))
+    readers = {
+        name: (DataReader(dp, Topic(dp, "rt" + name, types[ty]), qos=qos), types[ty])
+        for name, ty in TOPICS.items()
+    }
+    lines, start, last = [], time.time(), None
+    why = "deadline"
+    while time.time() - start < DEADLINE:
+        got = False
+        for name, (r, ty) in readers.items():
+            for s in r.take(N=1000):
+                got = True
+                # Cyclone also hands out "invalid samples" (no data: a writer went away).
+                if isinstance(s, ty):
+                    lines.append({"topic": name, "msg": asdict(s)})
+        if got:
+            last = time.time()
+        elif last is not None and time.time() - last > IDLE:
+            why = "idle"
+            break
+        else:
+            time.sleep(0.01)
+    write(out, lines + [{"stopped": why}])
+
+
+def drive(out, episodes, bad_at):
+    """Answers each state with a simple rule (push towards the pole's fall) until N episodes end."""
+    import rclpy
+    from rclpy.node import Node
+    from ipiv_msgs.msg import CartPoleState, Command
+
+    rclpy.init()
+    node = Node("rclpy_driver")
+    node.last_message_at = None
+    pub = node.create_publisher(Command, "/cartpole/command", rclpy_qos())
+    lines, answered, ended, sent_bad = [], {}, set(), []
+
+    def send(s, action, force, step):
+        c = Command()
+        c.header = s.header
+        c.episode, c.step, c.action, c.force = s.episode, step, action, force
+        pub.publish(c)
+
+    def on_state(s):
+        node.last_message_at = time.time()
+        key = (s.episode, s.step)
+        lines.append({"topic": "/cartpole/state", "msg": to_dict(s)})
+        if s.terminated or s.truncated:
+            ended.add(s.episode)
+            return
+        if key not in answered:
+            answered[key] = 1 if s.theta + 0.5 * s.theta_dot > 0 else 0
+            lines.append({"action": {"episode": s.episode, "step": s.step, "action": answered[key]}})
+        if key == (0, bad_at) and not sent_bad:
+            # Malformed answers first: an action that does not exist, a NaN force, a step that
+            # no state has reached. The simulator must reject each and still take the good one.
+            send(s, 2, 10.0, s.step)
+            send(s, 1, float("nan"), s.step)
+            send(s, 1, 10.0, s.step + 7)
+            sent_bad.append(s.step)
+        a = answered[key]
+        send(s, a, 10.0 if a == 1 else -10.0, s.step)
+
+    node.create_subscription(CartPoleState, "/cartpole/state", on_state, rclpy_qos())
+    why = spin_until(node, lambda: len(ended) >= episodes)
+    # Stay matched a moment so the last commands are acknowledged before this node leaves.
+    t = time.time()
+    while time.time() - t < 0.5:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    write(out, lines + [{"stopped": why, "bad_sent_at": sent_bad}])
+    node.destroy_node()
+    rclpy.shutdown()
+
+
+def call(node, client, request):
+    import rclpy
+
+    if not client.wait_for_service(timeout_sec=15.0):
+        raise SystemExit(f"service {client.srv_name} not available")
+    fut = client.call_async(request)
+    rclpy.spin_until_future_complete(node, fut, timeout_sec=15.0)
+    if fut.result() is None:
+        raise SystemExit(f"service {client.srv_name} did not answer")
+    return fut.result()
+
+
+def params(out):
+    """Sets sigma on /ipiv/noise once 200 observations went by unperturbed (σ = 0 at start)."""
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rcl_interfaces.srv import GetParameters, SetParameters
+    from ipiv_msgs.msg import CartPoleState
+
+    rclpy.init()
+    node = Node("rclpy_param_client")
+    node.last_message_at = None
+    set_cli = node.create_client(SetParameters, "/ipiv/noise/set_parameters")
+    get_cli = node.create_client(GetParameters, "/ipiv/noise/get_parameters")
+    phase = {"n": 0}
+    lines = []
+
+    def on(topic):
+        def cb(s):
+            node.last_message_at = time.time()
+            lines.append({"topic": topic, "phase": phase["n"], "msg": to_dict(s)})
+
+        return cb
+
+    node.create_subscription(CartPoleState, "/cartpole/state", on("/cartpole/state"), rclpy_qos())
+    node.create_subscription(
+        CartPoleState, "/cartpole/observation", on("/cartpole/observation"), rclpy_qos()
+    )
+    obs = lambda: sum(1 for l in lines if l["topic"] == "/cartpole/observation")
+    spin_until(node, lambda: obs() >= 200)
+    results = []
+    for name, value in [("sigma", -1.0), ("sigma", float("nan")), ("sigma", "big"), ("sigma", 0.3)]:
+        req = SetParameters.Request()
+        req.parameters = [Parameter(name, value=value).to_parameter_msg()]
+        r = call(node, set_cli, req).results[0]
+        results.append({"name": name, "value": repr(value), "ok": r.successful, "reason": r.reason})
+    phase["n"] = 1  # everything from here on was received after σ = 0.3 was accepted
+    req = GetParameters.Request()
+    req.names = ["sigma", "model", "warmup"]
+    got = call(node, get_cli, req).values
+    got = [{"type": v.type, "double": v.double_value, "string": v.string_value,
+            "integer": v.integer_value} for v in got]
+    base = obs()
+    why = spin_until(node, lambda: obs() >= base + 500)
+    write(out, lines + [{"set": results, "get": got, "stopped": why}])
+    node.destroy_node()
+    rclpy.shutdown()
+
+
+def graph(out):
+    import rclpy
+    from rclpy.node import Node
+
+    rclpy.init()
+    node = Node("rclpy_graph")
+    want = {"/ipiv/sim", "/ipiv/noise", "/ipiv/policy"}
+
+    def names():
+        return {ns.rstrip("/") + "/" + n for n, ns in node.get_node_names_and_namespaces()}
+
+    start = time.time()
+    while time.time() - start < 30 and not want <= names():
+        rclpy.spin_once(node, timeout_sec=0.1)
+    # The topic list settles a little after the node list.
+    t = time.time()
+    while time.time() - t < 1.0:
+        rclpy.spin_once(node, timeout_sec=0.1)
+    topics = {t: ty for t, ty in node.get_topic_names_and_types()}
+    endpoints = {}
+    for t in TOPICS:
+        endpoints[t] = {
+            "publishers": sorted(
+                (i.node_namespace.rstrip("/") + "/" + i.node_name, i.topic_type,
+                 i.qos_profile.reliability.name)
+                for i in node.get_publishers_info_by_topic(t)
+            ),
+            "subscribers": sorted(
+                (i.node_namespace.rstrip("/") + "/" + i.node_name, i.topic_type)
+                for i in node.get_subscriptions_info_by_topic(t)
+            ),
+        }
+    write(out, [{"nodes": sorted(names()), "topics": topics, "endpoints": endpoints}])
+    node.destroy_node()
+    rclpy.shutdown()
+
+
+def write(out, lines):
+    with open(out, "w") as f:
+        for l in lines:
+            f.write(json.dumps(l, allow_nan=True) + "\n")
+
+
+if __name__ == "__main__":
+    mode, out = sys.argv[1], sys.argv[2]
+    if mode == "echo":
+        echo(out)
+    elif mode == "cyclone":
+        cyclone(out)
+    elif mode == "drive":
+        drive(out, int(sys.argv[3]), int(sys.argv[4]))
+    elif mode == "params":
+        params(out)
+    elif mode == "graph":
+        graph(out)
+    else:
+        raise SystemExit(f"ros_peer.py: unknown mode {mode!r}")
