@@ -13,7 +13,7 @@ use crate::agent::checkpoint::CALIBRATION_FILE;
 use crate::agent::selection::{Mode, SelectionConfig};
 use crate::agent::Checkpoint;
 use crate::config::{Algo, Config};
-use crate::noise::{NoiseKind, DEFAULT_WARMUP};
+use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
 use crate::protocol::{self, Method, Models, ProtocolConfig};
 use crate::{bench, report, shipped, train};
 
@@ -78,8 +78,9 @@ pub struct TrainArgs {
 
 #[derive(Debug, clap::Args)]
 pub struct EvalArgs {
-    /// Methods, comma-separated: vanilla, sa-dqn, ipiv-none, ipiv-rolling, ipiv-backup,
-    /// ipiv-rolling+backup.
+    /// Methods, comma-separated: the thesis's vanilla, sa-dqn, ipiv-none, ipiv-rolling,
+    /// ipiv-backup, ipiv-rolling+backup; ours ipiv-estimate, ipiv-filtered, ipiv-hybrid; the
+    /// reference controllers lqr, lqr+kf, lqr+ekf (filters are told the noise model).
     #[arg(
         long,
         value_delimiter = ',',
@@ -112,6 +113,9 @@ pub struct EvalArgs {
     pub ipiv: Option<PathBuf>,
     #[command(flatten)]
     pub selection: SelectionArgs,
+    /// Process model of the filter of ipiv-estimate and ipiv-filtered: nonlinear or linear.
+    #[arg(long, default_value = "nonlinear")]
+    pub kf_model: crate::control::Model,
     /// Also write every episode as CSV here.
     #[arg(long)]
     pub csv: Option<PathBuf>,
@@ -144,6 +148,37 @@ impl SelectionArgs {
             window: self.window,
             blend: self.blend,
         }
+    }
+}
+
+/// The noise model a Kalman filter assumes (shared by `policy` and `replay --redecide`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct EstimatorArgs {
+    /// Run a Kalman-filter state estimate assuming observation noise of this σ (needed by the
+    /// modes estimate and filtered; with it, diagnostics carry the estimate in every mode).
+    #[arg(long)]
+    pub kf_sigma: Option<f64>,
+    /// The noise kind the filter assumes.
+    #[arg(long, default_value = "uniform")]
+    pub kf_noise: NoiseKind,
+    /// The filter's process model: nonlinear (an EKF on CartPole's own step) or linear.
+    #[arg(long, default_value = "nonlinear")]
+    pub kf_model: crate::control::Model,
+    /// Noise-free observations at the start of each episode the filter assumes.
+    #[arg(long, default_value_t = DEFAULT_WARMUP)]
+    pub kf_warmup: u32,
+}
+
+impl EstimatorArgs {
+    /// The filter, if --kf-sigma was given (σ checked as the noise injector checks it).
+    pub fn filter(&self) -> anyhow::Result<Option<crate::control::KalmanFilter>> {
+        self.kf_sigma
+            .map(|s| {
+                NoiseModel::new(self.kf_noise, s, self.kf_warmup)
+                    .map(|n| crate::control::KalmanFilter::new(self.kf_model, n))
+                    .with_context(|| format!("--kf-sigma {s}"))
+            })
+            .transpose()
     }
 }
 
@@ -282,12 +317,7 @@ pub fn load_agent(path: &Option<PathBuf>, algo: Algo) -> anyhow::Result<Checkpoi
 
 fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     let uses = |f: fn(&Method) -> bool| a.methods.iter().any(f);
-    let vanilla_needed = uses(|m| {
-        matches!(
-            m,
-            Method::Vanilla | Method::Ipiv(Mode::Backup | Mode::RollingBackup)
-        )
-    });
+    let vanilla_needed = uses(|m| m.needs_vanilla());
     let vanilla = vanilla_needed
         .then(|| load_agent(&a.vanilla, Algo::Vanilla))
         .transpose()?;
@@ -310,6 +340,7 @@ fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
         noise: a.noise,
         warmup: a.warmup,
         selection: a.selection.config(Mode::None, ais),
+        filter: a.kf_model,
     };
     cfg.validate()?;
     let models = Models {
@@ -400,6 +431,7 @@ fn thesis_protocol(methods: Vec<Method>, seeds: u64, ais: f64) -> ProtocolConfig
         noise: NoiseKind::Uniform,
         warmup: DEFAULT_WARMUP,
         selection: SelectionConfig::thesis(Mode::None, ais),
+        filter: crate::control::Model::default(),
     }
 }
 

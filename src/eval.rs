@@ -1,9 +1,10 @@
-//! Evaluation rollouts: an actor (a greedy network, or the IPIV controller) on (optionally
+//! Evaluation rollouts: an actor (a greedy network, the IPIV controller, or a reference LQR) on (optionally
 //! noisy) CartPole episodes, one episode per seed, each seed giving its own reset and noise
 //! streams so that every method sees the same start state and the same noise sequence.
 
 use crate::agent::selection::Used;
 use crate::agent::{PiController, Policy};
+use crate::control::ReferenceController;
 use crate::env::OBS_DIM;
 use crate::error::Result;
 use crate::noise::NoiseModel;
@@ -15,7 +16,10 @@ pub struct Act {
     pub action: usize,
     /// The step was flagged by the intervals (always false for actors without intervals).
     pub flagged: bool,
-    /// Which mechanism chose the action (None for plain networks).
+    /// The action came from the mode's alternative (rolling, backup, estimate; see
+    /// [`crate::agent::selection::is_alternative`]).
+    pub alternative: bool,
+    /// Which mechanism chose the action (None for plain networks and the reference controllers).
     pub used: Option<Used>,
     pub invalid_input: bool,
 }
@@ -24,18 +28,19 @@ pub struct Act {
 pub trait Actor {
     /// Starts a new episode.
     fn reset(&mut self);
-    /// Acts on one observation.
-    fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<Act>;
+    /// Acts on the observation of step `step` of the episode.
+    fn act(&mut self, step: u32, obs: &[f32; OBS_DIM]) -> Result<Act>;
 }
 
 impl Actor for Policy {
     fn reset(&mut self) {}
 
-    fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<Act> {
+    fn act(&mut self, _step: u32, obs: &[f32; OBS_DIM]) -> Result<Act> {
         let d = Policy::act(self, obs)?;
         Ok(Act {
             action: d.action,
             flagged: false,
+            alternative: false,
             used: None,
             invalid_input: d.invalid_input,
         })
@@ -47,13 +52,31 @@ impl Actor for PiController {
         PiController::reset(self);
     }
 
-    fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<Act> {
-        let (d, invalid_input) = self.decide(obs)?;
+    fn act(&mut self, step: u32, obs: &[f32; OBS_DIM]) -> Result<Act> {
+        let (d, invalid_input) = self.decide(step, obs)?;
         Ok(Act {
             action: d.action,
             flagged: d.flagged,
+            alternative: d.alternative(),
             used: Some(d.used),
             invalid_input,
+        })
+    }
+}
+
+impl Actor for ReferenceController {
+    fn reset(&mut self) {
+        ReferenceController::reset(self);
+    }
+
+    fn act(&mut self, step: u32, obs: &[f32; OBS_DIM]) -> Result<Act> {
+        let (action, _) = ReferenceController::act(self, step, obs);
+        Ok(Act {
+            action,
+            flagged: false,
+            alternative: false,
+            used: None,
+            invalid_input: obs.iter().any(|v| !v.is_finite()),
         })
     }
 }
@@ -68,7 +91,8 @@ pub struct EpisodeOutcome {
     pub flagged_steps: u32,
     /// Step index of the first flagged step, if any.
     pub first_flag: Option<u32>,
-    /// Steps whose action came from the rolling average or the backup network.
+    /// Steps whose action came from the mode's alternative (rolling average, backup network,
+    /// state estimate; IPIV-DQN in the hybrid).
     pub alternative_steps: u32,
     /// Steps at which the observation had a non-finite component.
     pub invalid_inputs: u32,
@@ -91,15 +115,13 @@ pub fn run_episode(actor: &mut dyn Actor, noise: &NoiseModel, seed: u64) -> Resu
     };
     loop {
         let seen = noise.perturb(&sim.current());
-        let a = actor.act(&seen.state.map(|v| v as f32))?;
+        let a = actor.act(seen.step, &seen.state.map(|v| v as f32))?;
         out.invalid_inputs += u32::from(a.invalid_input);
         if a.flagged {
             out.flagged_steps += 1;
             out.first_flag.get_or_insert(seen.step);
         }
-        if matches!(a.used, Some(Used::Rolling | Used::Backup)) {
-            out.alternative_steps += 1;
-        }
+        out.alternative_steps += u32::from(a.alternative);
         let step = sim.apply(seen.episode, seen.step, a.action)?;
         out.ret += f64::from(step.reward);
         out.steps += 1;

@@ -5,6 +5,7 @@
 //!   [`seeding`]: independent random streams from one master seed.
 //! - [`agent`]: the candle networks, losses, replay buffer, learner, acting and checkpoints.
 //! - [`config`]: the one validated config tree saved with every model.
+//! - [`control`]: model-based control — LQR and a Kalman filter on CartPole's known dynamics.
 //! - [`train`], [`eval`]: the training loop and evaluation rollouts; [`bench`]: speed figures.
 //! - [`shipped`]: the trained agents embedded in the binary.
 //! - [`protocol`], [`report`]: the thesis's evaluation protocol, its tables and docs/RESULTS.md.
@@ -18,6 +19,7 @@ pub mod bag;
 pub mod bench;
 pub mod cli;
 pub mod config;
+pub mod control;
 pub mod env;
 pub mod error;
 pub mod eval;

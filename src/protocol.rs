@@ -6,16 +6,21 @@ use std::fmt::Write as _;
 
 use crate::agent::selection::{Mode, SelectionConfig};
 use crate::agent::{PiController, Policy, ReturnStats};
+use crate::control::{KalmanFilter, Model as FilterModel, ReferenceController};
 use crate::error::{Error, Result};
 use crate::eval::{run_episode, EpisodeOutcome};
 use crate::noise::{NoiseKind, NoiseModel};
 
-/// An evaluated method: a plain network or IPIV-DQN with one selection mode.
+/// An evaluated method: a plain network, IPIV-DQN with one selection mode, or a reference
+/// controller (LQR on the observation, or on the Kalman filter's estimate).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Method {
     Vanilla,
     SaDqn,
     Ipiv(Mode),
+    Lqr,
+    LqrKf,
+    LqrEkf,
 }
 
 impl Method {
@@ -29,12 +34,49 @@ impl Method {
         Method::Ipiv(Mode::RollingBackup),
     ];
 
+    /// Every method: the thesis's six, our IPIV modes, the reference controllers.
+    pub const EVERY: [Method; 12] = [
+        Method::Vanilla,
+        Method::SaDqn,
+        Method::Ipiv(Mode::None),
+        Method::Ipiv(Mode::Rolling),
+        Method::Ipiv(Mode::Backup),
+        Method::Ipiv(Mode::RollingBackup),
+        Method::Ipiv(Mode::Estimate),
+        Method::Ipiv(Mode::Filtered),
+        Method::Ipiv(Mode::Hybrid),
+        Method::Lqr,
+        Method::LqrKf,
+        Method::LqrEkf,
+    ];
+
     /// The name used on the command line and in files.
     pub fn name(self) -> String {
         match self {
             Self::Vanilla => "vanilla".into(),
             Self::SaDqn => "sa-dqn".into(),
             Self::Ipiv(m) => format!("ipiv-{m}"),
+            Self::Lqr => "lqr".into(),
+            Self::LqrKf => "lqr+kf".into(),
+            Self::LqrEkf => "lqr+ekf".into(),
+        }
+    }
+
+    /// Whether the method needs the vanilla network.
+    pub fn needs_vanilla(self) -> bool {
+        match self {
+            Self::Vanilla => true,
+            Self::Ipiv(m) => m.needs_backup(),
+            _ => false,
+        }
+    }
+
+    /// Whether the method runs a Kalman filter (told the cell's noise model).
+    pub fn needs_filter(self) -> bool {
+        match self {
+            Self::LqrKf | Self::LqrEkf => true,
+            Self::Ipiv(m) => m.needs_estimate(),
+            _ => false,
         }
     }
 }
@@ -42,11 +84,11 @@ impl Method {
 impl std::str::FromStr for Method {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
-        Self::ALL
+        Self::EVERY
             .into_iter()
             .find(|m| m.name() == s)
             .ok_or_else(|| {
-                let known: Vec<String> = Self::ALL.iter().map(|m| m.name()).collect();
+                let known: Vec<String> = Self::EVERY.iter().map(|m| m.name()).collect();
                 Error::invalid(
                     "method",
                     format!(
@@ -70,6 +112,9 @@ pub struct ProtocolConfig {
     pub warmup: u32,
     /// Selection parameters; `mode` is set per method.
     pub selection: SelectionConfig,
+    /// The process model of the IPIV estimate modes' filter (`lqr+kf` is linear, `lqr+ekf`
+    /// nonlinear, whatever this says).
+    pub filter: FilterModel,
 }
 
 impl ProtocolConfig {
@@ -135,28 +180,41 @@ pub fn run(
     cfg.validate()?;
     let mut records = Vec::new();
     for &method in &cfg.methods {
-        let mut actor: Box<dyn crate::eval::Actor> = match method {
-            Method::Vanilla => Box::new(need(&models.vanilla, "vanilla", method)?.clone()),
-            Method::SaDqn => Box::new(need(&models.sa_dqn, "sa-dqn", method)?.clone()),
-            Method::Ipiv(mode) => {
-                let ipiv = need(&models.ipiv, "ipiv", method)?.clone();
-                let backup = if mode.needs_backup() {
-                    Some(need(&models.vanilla, "vanilla", method)?.clone())
-                } else {
-                    None
-                };
-                Box::new(PiController::new(
-                    ipiv,
-                    backup,
-                    SelectionConfig {
-                        mode,
-                        ..cfg.selection
-                    },
-                )?)
-            }
-        };
         for &sigma in &cfg.sigmas {
             let noise = NoiseModel::new(cfg.noise, sigma, cfg.warmup)?;
+            // A filter is told the cell's noise model (kind, σ, warm-up).
+            let model = match method {
+                Method::LqrKf => FilterModel::Linear,
+                Method::LqrEkf => FilterModel::Nonlinear,
+                _ => cfg.filter,
+            };
+            let filter = method
+                .needs_filter()
+                .then(|| KalmanFilter::new(model, noise));
+            let mut actor: Box<dyn crate::eval::Actor> = match method {
+                Method::Vanilla => Box::new(need(&models.vanilla, "vanilla", method)?.clone()),
+                Method::SaDqn => Box::new(need(&models.sa_dqn, "sa-dqn", method)?.clone()),
+                Method::Ipiv(mode) => {
+                    let ipiv = need(&models.ipiv, "ipiv", method)?.clone();
+                    let backup = if mode.needs_backup() {
+                        Some(need(&models.vanilla, "vanilla", method)?.clone())
+                    } else {
+                        None
+                    };
+                    Box::new(PiController::new(
+                        ipiv,
+                        backup,
+                        SelectionConfig {
+                            mode,
+                            ..cfg.selection
+                        },
+                        filter,
+                    )?)
+                }
+                Method::Lqr | Method::LqrKf | Method::LqrEkf => {
+                    Box::new(ReferenceController::new(filter))
+                }
+            };
             for seed in cfg.seed_base..cfg.seed_base + cfg.seeds {
                 let outcome = run_episode(actor.as_mut(), &noise, seed)?;
                 records.push(Record {
@@ -344,6 +402,7 @@ mod tests {
             noise: NoiseKind::Uniform,
             warmup: 50,
             selection: SelectionConfig::thesis(Mode::None, 40.0),
+            filter: crate::control::Model::default(),
         }
     }
 

@@ -398,3 +398,50 @@ fn the_ros_commands_refuse_bad_arguments_by_name() {
         "{err}"
     );
 }
+
+#[test]
+fn the_reference_controllers_reach_the_ceiling_and_the_estimate_modes_run() {
+    let out = ipiv()
+        .args(["eval", "--seeds", "5", "--sigma", "0,0.5"])
+        .args([
+            "--methods",
+            "lqr,lqr+kf,lqr+ekf,ipiv-estimate,ipiv-filtered,ipiv-hybrid",
+        ])
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let text = String::from_utf8(out).unwrap();
+    let row = |m: &str| {
+        text.lines()
+            .find(|l| l.starts_with(&format!("| {m} |")))
+            .unwrap_or_else(|| panic!("no row {m} in {text}"))
+            .to_string()
+    };
+    // The filtered LQR balances every episode at σ = 0.5; on the raw observation it does not.
+    assert_eq!(row("lqr+kf").matches("500.00 ± 0.00").count(), 2, "{text}");
+    assert_eq!(row("lqr+ekf").matches("500.00 ± 0.00").count(), 2, "{text}");
+    assert_eq!(row("lqr").matches("500.00 ± 0.00").count(), 1, "{text}");
+    for m in ["ipiv-estimate", "ipiv-filtered", "ipiv-hybrid"] {
+        assert_eq!(row(m).matches(" ± ").count(), 2, "{m}");
+    }
+}
+
+#[test]
+fn an_estimate_mode_without_a_filter_is_refused_by_name() {
+    fails_naming(&["policy", "--mode", "estimate"], &["estimator", "Kalman"]);
+    fails_naming(
+        &["policy", "--mode", "filtered", "--kf-sigma=-1"],
+        &["--kf-sigma -1"],
+    );
+    let fixture = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/bags/fixtures/lockstep-sigma0.3"
+    );
+    fails_naming(
+        &["replay", fixture, "--redecide", "--mode", "filtered"],
+        &["mode filtered", "estimate"],
+    );
+    fails_naming(&["eval", "--kf-model", "quadratic"], &["quadratic"]);
+}

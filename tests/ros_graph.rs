@@ -24,7 +24,7 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
-    for (sigma, mode) in [(0.1, "none"), (0.3, "rolling+backup")] {
+    for (sigma, mode) in [(0.1, "none"), (0.3, "rolling+backup"), (0.3, "filtered")] {
         let json = dir.path().join("run.json");
         let out = Command::new(ipiv())
             .env("ROS_DOMAIN_ID", "11")

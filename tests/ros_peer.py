@@ -143,6 +143,8 @@ def cyclone(out):
         consecutive: uint32
         mode: str
         used: str
+        estimate: sequence[float64]
+        estimator_reset: bool
         invalid_input: bool
         action: uint8
 

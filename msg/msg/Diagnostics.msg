@@ -14,8 +14,13 @@ bool flagged
 uint32 consecutive
 # Selection mode: none, rolling, backup or rolling+backup.
 string mode
-# What chose the action: ipiv, rolling or backup.
+# What chose the action: ipiv, rolling, backup, vanilla (the hybrid's unflagged steps) or
+# estimate (the IPIV network on the state estimate).
 string used
+# The policy's Kalman-filter estimate of [x, x_dot, theta, theta_dot]; empty without a filter.
+float64[] estimate
+# The filter restarted from this observation (episode start, or its estimate had diverged).
+bool estimator_reset
 # The observation had non-finite components (read as 0 before acting).
 bool invalid_input
 uint8 action

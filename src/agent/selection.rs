@@ -8,6 +8,15 @@
 //! - `rolling`: Q_i ← w·mean(midpoints of the last W steps' PIs) + (1 − w)·Q_i (Eq. 4.10 with
 //!   W = 1, w = 0.5; the authors' code uses W = 30);
 //! - `rolling+backup`: rolling while flagged, backup once the count passes K.
+//!
+//! Beyond the thesis, with a state estimate (a Kalman filter on the known dynamics, run by the
+//! [`crate::agent::PiController`]):
+//! - `estimate`: PI-triggered estimation — act on the observation while unflagged, on the
+//!   estimate (the IPIV network's argmax there) while flagged;
+//! - `filtered`: always act on the estimate — the ablation that says how much of `estimate`'s
+//!   gain comes from the intervals rather than from filtering;
+//! - `hybrid`: the thesis's suggestion — the vanilla network while unflagged, IPIV-DQN while
+//!   flagged.
 
 use std::collections::VecDeque;
 
@@ -28,11 +37,27 @@ pub enum Mode {
     Rolling,
     #[serde(rename = "rolling+backup")]
     RollingBackup,
+    #[serde(rename = "estimate")]
+    Estimate,
+    #[serde(rename = "filtered")]
+    Filtered,
+    #[serde(rename = "hybrid")]
+    Hybrid,
 }
 
 impl Mode {
-    /// Every mode, in the thesis's table order.
-    pub const ALL: [Mode; 4] = [Mode::None, Mode::Rolling, Mode::Backup, Mode::RollingBackup];
+    /// The thesis's modes, in its table order.
+    pub const THESIS: [Mode; 4] = [Mode::None, Mode::Rolling, Mode::Backup, Mode::RollingBackup];
+    /// Every mode: the thesis's, then ours.
+    pub const ALL: [Mode; 7] = [
+        Mode::None,
+        Mode::Rolling,
+        Mode::Backup,
+        Mode::RollingBackup,
+        Mode::Estimate,
+        Mode::Filtered,
+        Mode::Hybrid,
+    ];
 
     /// The name used on the command line, in files and in diagnostics.
     pub fn name(self) -> &'static str {
@@ -41,12 +66,20 @@ impl Mode {
             Self::Backup => "backup",
             Self::Rolling => "rolling",
             Self::RollingBackup => "rolling+backup",
+            Self::Estimate => "estimate",
+            Self::Filtered => "filtered",
+            Self::Hybrid => "hybrid",
         }
     }
 
-    /// Whether the mode needs the vanilla backup network.
+    /// Whether the mode needs the vanilla network (as backup, or as the hybrid's default).
     pub fn needs_backup(self) -> bool {
-        matches!(self, Self::Backup | Self::RollingBackup)
+        matches!(self, Self::Backup | Self::RollingBackup | Self::Hybrid)
+    }
+
+    /// Whether the mode acts on a state estimate (needs a Kalman filter).
+    pub fn needs_estimate(self) -> bool {
+        matches!(self, Self::Estimate | Self::Filtered)
     }
 }
 
@@ -59,12 +92,18 @@ impl std::fmt::Display for Mode {
 impl std::str::FromStr for Mode {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
-        Self::ALL.into_iter().find(|m| m.name() == s).ok_or_else(|| {
-            Error::invalid(
-                "mode",
-                format!("unknown selection mode {s:?} (expected none, rolling, backup or rolling+backup)"),
-            )
-        })
+        Self::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| {
+                Error::invalid(
+                    "mode",
+                    format!(
+                        "unknown selection mode {s:?} (expected one of {})",
+                        Mode::ALL.map(Mode::name).join(", ")
+                    ),
+                )
+            })
     }
 }
 
@@ -78,6 +117,10 @@ pub enum Used {
     Rolling,
     /// argmax of the vanilla backup network's Q.
     Backup,
+    /// argmax of the vanilla network's Q (the hybrid's unflagged steps).
+    Vanilla,
+    /// argmax of the IPIV network's Q on the state estimate.
+    Estimate,
 }
 
 impl Used {
@@ -87,8 +130,17 @@ impl Used {
             Self::Ipiv => "ipiv",
             Self::Rolling => "rolling",
             Self::Backup => "backup",
+            Self::Vanilla => "vanilla",
+            Self::Estimate => "estimate",
         }
     }
+}
+
+/// Whether a step acted by `used` in `mode` took the alternative to the mode's normal choice
+/// (Table 5.3's "rolling/backup steps"): the rolling average, the backup, the estimate, or —
+/// in the hybrid — IPIV-DQN. By name, as the diagnostics carry them.
+pub fn is_alternative(mode: &str, used: &str) -> bool {
+    matches!(used, "rolling" | "backup" | "estimate") || (mode == "hybrid" && used == "ipiv")
 }
 
 /// The parameters of a selector.
@@ -157,16 +209,36 @@ pub struct Decision {
     pub consecutive: u32,
     pub mode: Mode,
     pub used: Used,
+    /// The state estimate of this step, when the controller runs a filter.
+    pub estimate: Option<[f64; 4]>,
+    /// The filter restarted from this observation (episode start, or it had diverged).
+    pub estimator_reset: bool,
+}
+
+impl Decision {
+    /// See [`is_alternative`].
+    pub fn alternative(&self) -> bool {
+        is_alternative(self.mode.name(), self.used.name())
+    }
+}
+
+/// What a selector may ask for besides the IPIV network's evaluation of the observation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Alternative {
+    /// The vanilla network's Q on the observation.
+    Vanilla,
+    /// The IPIV network's Q on the state estimate.
+    Estimate,
 }
 
 /// A PI-triggered action selector.
 pub trait ActionSelector {
-    /// Chooses the action for one step from the IPIV network's evaluation; `backup_q` is called
-    /// only when the backup network is needed.
+    /// Chooses the action for one step from the IPIV network's evaluation; `other` is called
+    /// only when the mode needs another Q (the vanilla network's, or the one on the estimate).
     fn select(
         &mut self,
         eval: &Evaluation,
-        backup_q: &mut dyn FnMut() -> Result<[f32; N_ACTIONS]>,
+        other: &mut dyn FnMut(Alternative) -> Result<[f32; N_ACTIONS]>,
     ) -> Result<Decision>;
 
     /// Forgets the episode's history.
@@ -210,7 +282,7 @@ impl ActionSelector for Selector {
     fn select(
         &mut self,
         eval: &Evaluation,
-        backup_q: &mut dyn FnMut() -> Result<[f32; N_ACTIONS]>,
+        other: &mut dyn FnMut(Alternative) -> Result<[f32; N_ACTIONS]>,
     ) -> Result<Decision> {
         let (lower, upper) = eval.interval.ok_or_else(|| {
             Error::invalid(
@@ -224,9 +296,13 @@ impl ActionSelector for Selector {
         let backup_due = self.consecutive > self.cfg.backup_after;
         let mode = self.cfg.mode;
         let (action, used) = match (flagged, mode) {
-            (false, _) | (true, Mode::None) => (argmax(&eval.q), Used::Ipiv),
+            (_, Mode::Filtered) | (true, Mode::Estimate) => {
+                (argmax(&other(Alternative::Estimate)?), Used::Estimate)
+            }
+            (false, Mode::Hybrid) => (argmax(&other(Alternative::Vanilla)?), Used::Vanilla),
+            (false, _) | (true, Mode::None | Mode::Hybrid) => (argmax(&eval.q), Used::Ipiv),
             (true, Mode::Backup | Mode::RollingBackup) if backup_due => {
-                (argmax(&backup_q()?), Used::Backup)
+                (argmax(&other(Alternative::Vanilla)?), Used::Backup)
             }
             (true, Mode::Backup) => (argmax(&eval.q), Used::Ipiv),
             (true, Mode::Rolling | Mode::RollingBackup) => {
@@ -249,6 +325,8 @@ impl ActionSelector for Selector {
             consecutive: self.consecutive,
             mode,
             used,
+            estimate: None,
+            estimator_reset: false,
         })
     }
 
@@ -274,7 +352,7 @@ mod tests {
         let mut s = Selector::new(SelectionConfig::thesis(mode, 10.0)).unwrap();
         steps
             .iter()
-            .map(|e| s.select(e, &mut || Ok([0.0, 1.0])).unwrap()) // backup always says 1
+            .map(|e| s.select(e, &mut |_| Ok([0.0, 1.0])).unwrap()) // backup always says 1
             .collect()
     }
 
@@ -314,8 +392,8 @@ mod tests {
             q: [0.0; 2],
             interval: Some(([0.0, 0.0], [1.0, 10.5])),
         };
-        assert!(!s.select(&at, &mut || unreachable!()).unwrap().flagged);
-        assert!(s.select(&over, &mut || unreachable!()).unwrap().flagged);
+        assert!(!s.select(&at, &mut |_| unreachable!()).unwrap().flagged);
+        assert!(s.select(&over, &mut |_| unreachable!()).unwrap().flagged);
     }
 
     #[test]
@@ -333,7 +411,7 @@ mod tests {
         // and the backup network is never consulted in rolling mode
         let mut s = Selector::new(SelectionConfig::thesis(Mode::Rolling, 10.0)).unwrap();
         for _ in 0..10 {
-            s.select(&ev([0.0, 1.0], [0.0, 1.0], 50.0), &mut || unreachable!())
+            s.select(&ev([0.0, 1.0], [0.0, 1.0], 50.0), &mut |_| unreachable!())
                 .unwrap();
         }
     }
@@ -345,12 +423,12 @@ mod tests {
         cfg.blend = 1.0;
         let mut s = Selector::new(cfg).unwrap();
         for mid in [[0.0, 0.0], [4.0, 0.0], [0.0, 2.0]] {
-            s.select(&ev(mid, mid, 1.0), &mut || unreachable!())
+            s.select(&ev(mid, mid, 1.0), &mut |_| unreachable!())
                 .unwrap();
         }
         // window holds (4, 0) and (0, 2): mean (2, 1) → action 0 although Q says 1
         let d = s
-            .select(&ev([0.0, 9.0], [0.0, 9.0], 30.0), &mut || unreachable!())
+            .select(&ev([0.0, 9.0], [0.0, 9.0], 30.0), &mut |_| unreachable!())
             .unwrap();
         assert_eq!((d.used, d.action), (Used::Rolling, 0));
     }
@@ -367,15 +445,79 @@ mod tests {
     }
 
     #[test]
+    fn estimate_acts_on_the_estimate_exactly_while_flagged_and_filtered_always() {
+        let (wide, narrow) = (
+            ev([1.0, 0.0], [1.0, 0.0], 20.0),
+            ev([1.0, 0.0], [1.0, 0.0], 5.0),
+        );
+        let steps = [narrow, wide, wide, narrow];
+        for (mode, want) in [
+            (
+                Mode::Estimate,
+                [Used::Ipiv, Used::Estimate, Used::Estimate, Used::Ipiv],
+            ),
+            (Mode::Filtered, [Used::Estimate; 4]),
+        ] {
+            let mut s = Selector::new(SelectionConfig::thesis(mode, 10.0)).unwrap();
+            let d: Vec<Decision> = steps
+                .iter()
+                .map(|e| {
+                    s.select(e, &mut |alt| {
+                        assert_eq!(alt, Alternative::Estimate, "{mode}");
+                        Ok([0.0, 1.0]) // the estimate says 1, the observation 0
+                    })
+                    .unwrap()
+                })
+                .collect();
+            assert_eq!(d.iter().map(|d| d.used).collect::<Vec<_>>(), want, "{mode}");
+            for d in &d {
+                assert_eq!(d.action, usize::from(d.used == Used::Estimate));
+                assert_eq!(d.alternative(), d.used == Used::Estimate);
+            }
+        }
+    }
+
+    #[test]
+    fn hybrid_acts_with_vanilla_while_unflagged_and_ipiv_while_flagged() {
+        let (wide, narrow) = (
+            ev([1.0, 0.0], [1.0, 0.0], 20.0),
+            ev([1.0, 0.0], [1.0, 0.0], 5.0),
+        );
+        let mut s = Selector::new(SelectionConfig::thesis(Mode::Hybrid, 10.0)).unwrap();
+        let d: Vec<Decision> = [narrow, wide, narrow]
+            .iter()
+            .map(|e| {
+                s.select(e, &mut |alt| {
+                    assert_eq!(alt, Alternative::Vanilla);
+                    Ok([0.0, 1.0])
+                })
+                .unwrap()
+            })
+            .collect();
+        let got: Vec<(Used, usize, bool)> = d
+            .iter()
+            .map(|d| (d.used, d.action, d.alternative()))
+            .collect();
+        assert_eq!(
+            got,
+            [
+                (Used::Vanilla, 1, false),
+                (Used::Ipiv, 0, true),
+                (Used::Vanilla, 1, false)
+            ]
+        );
+    }
+
+    #[test]
     fn reset_forgets_count_and_history() {
         let mut s = Selector::new(SelectionConfig::thesis(Mode::Backup, 10.0)).unwrap();
         for _ in 0..3 {
-            s.select(&ev([1.0, 0.0], [1.0, 0.0], 20.0), &mut || Ok([0.0, 1.0]))
+            s.select(&ev([1.0, 0.0], [1.0, 0.0], 20.0), &mut |_| Ok([0.0, 1.0]))
                 .unwrap();
         }
         s.reset();
         let d = s
-            .select(&ev([1.0, 0.0], [1.0, 0.0], 20.0), &mut || Ok([0.0, 1.0]))
+            .select(&ev([1.0, 0.0], [1.0, 0.0], 20.0), &mut |_| Ok([0.0, 1.0]))
             .unwrap();
         assert_eq!((d.consecutive, d.used), (1, Used::Ipiv));
     }
@@ -405,6 +547,6 @@ mod tests {
             q: [0.0; 2],
             interval: None,
         };
-        assert!(s.select(&e, &mut || unreachable!()).is_err());
+        assert!(s.select(&e, &mut |_| unreachable!()).is_err());
     }
 }

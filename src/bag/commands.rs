@@ -75,6 +75,9 @@ pub struct ReplayArgs {
     /// AIS for --redecide (default: the one the diagnostics recorded).
     #[arg(long)]
     pub ais: Option<f64>,
+    /// The state estimator for --redecide (the modes estimate and filtered need one).
+    #[command(flatten)]
+    pub estimator: crate::cli::EstimatorArgs,
 }
 
 fn open(path: &std::path::Path, allow_truncated: bool) -> anyhow::Result<Bag> {
@@ -338,6 +341,7 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
             ipiv.policy(),
             Some(vanilla.policy()),
             SelectionConfig::thesis(mode, ais),
+            a.estimator.filter()?,
         )?;
         let (decided, diffs) = replay::redecide(&bag, &mut controller)?;
         println!(

@@ -128,7 +128,7 @@ pub fn redecide(bag: &Bag, controller: &mut PiController) -> Result<(u64, Vec<Di
             episode = Some(o.episode);
         }
         let input = [o.x, o.x_dot, o.theta, o.theta_dot].map(|v| v as f32);
-        let (d, _) = controller.decide(&input)?;
+        let (d, _) = controller.decide(o.step, &input)?;
         decided += 1;
         if let Some(&r) = recorded.get(&(o.episode, o.step)) {
             if usize::from(r) != d.action {

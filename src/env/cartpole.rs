@@ -59,6 +59,26 @@ impl Physics {
         ]
     }
 
+    /// The dynamics linearised at the upright equilibrium (state 0, force 0) and discretised as
+    /// Gymnasium integrates them (explicit Euler, τ = 0.02): `s' ≈ A s + B F`, exactly the
+    /// Jacobian of [`Physics::step`] there.
+    pub fn linearised_upright() -> ([[f64; 4]; 4], [f64; 4]) {
+        // At θ = 0: temp = F/M, θ̈ = (gθ − F/M)/d with d = l(4/3 − m_p/M), ẍ = F/M − (m_p l/M) θ̈.
+        let d = LENGTH * (4.0 / 3.0 - MASS_POLE / TOTAL_MASS);
+        let theta_acc_theta = GRAVITY / d;
+        let theta_acc_force = -1.0 / (TOTAL_MASS * d);
+        let x_acc_theta = -POLE_MASS_LENGTH * theta_acc_theta / TOTAL_MASS;
+        let x_acc_force = 1.0 / TOTAL_MASS - POLE_MASS_LENGTH * theta_acc_force / TOTAL_MASS;
+        let a = [
+            [1.0, TAU, 0.0, 0.0],
+            [0.0, 1.0, TAU * x_acc_theta, 0.0],
+            [0.0, 0.0, 1.0, TAU],
+            [0.0, 0.0, TAU * theta_acc_theta, 1.0],
+        ];
+        let b = [0.0, TAU * x_acc_force, 0.0, TAU * theta_acc_force];
+        (a, b)
+    }
+
     /// Gymnasium's termination test (strict inequalities).
     pub fn is_terminal(state: [f64; 4]) -> bool {
         let [x, _, theta, _] = state;
@@ -172,5 +192,31 @@ mod tests {
             -THETA_THRESHOLD_RADIANS,
             0.0
         ]));
+    }
+
+    #[test]
+    fn the_linearisation_is_the_jacobian_of_the_step_at_upright() {
+        let (a, b) = Physics::linearised_upright();
+        let h = 1e-6;
+        for j in 0..4 {
+            let mut plus = [0.0; 4];
+            let mut minus = [0.0; 4];
+            plus[j] = h;
+            minus[j] = -h;
+            let (fp, fm) = (Physics::step(plus, 0.0), Physics::step(minus, 0.0));
+            for i in 0..4 {
+                let fd = (fp[i] - fm[i]) / (2.0 * h);
+                assert!(
+                    (fd - a[i][j]).abs() < 1e-6,
+                    "A[{i}][{j}] {} vs {fd}",
+                    a[i][j]
+                );
+            }
+        }
+        let (fp, fm) = (Physics::step([0.0; 4], h), Physics::step([0.0; 4], -h));
+        for i in 0..4 {
+            let fd = (fp[i] - fm[i]) / (2.0 * h);
+            assert!((fd - b[i]).abs() < 1e-6, "B[{i}] {} vs {fd}", b[i]);
+        }
     }
 }

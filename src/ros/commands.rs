@@ -145,6 +145,8 @@ pub struct PolicyArgs {
     pub dds: DdsArgs,
     #[command(flatten)]
     pub model: PolicyModelArgs,
+    #[command(flatten)]
+    pub estimator: crate::cli::EstimatorArgs,
     /// Matched /cartpole/command readers to wait for before the first decision.
     #[arg(long, default_value_t = 1)]
     pub command_readers: usize,
@@ -350,6 +352,7 @@ pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
         ipiv: ipiv.policy(),
         backup: Some(vanilla.policy()),
         selection: a.model.selection_config(ais),
+        filter: a.estimator.filter()?,
         command_readers: a.command_readers,
         diagnostics_readers: a.diagnostics_readers,
     })?;
@@ -407,7 +410,20 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
             "--seed-base".into(),
             a.seed_base.to_string(),
         ],
-        policy_args: a.model.to_args(),
+        // The policy's filter is told the noise the injector adds (kind, σ, warm-up).
+        policy_args: a
+            .model
+            .to_args()
+            .into_iter()
+            .chain([
+                "--kf-sigma".into(),
+                a.sigma.to_string(),
+                "--kf-noise".into(),
+                a.noise.to_string(),
+                "--kf-warmup".into(),
+                a.warmup.to_string(),
+            ])
+            .collect(),
         extra_readers: a.extra_readers,
         record: (!a.no_record).then(|| a.record.clone().unwrap_or_else(default_bag_dir)),
         timeout: Duration::from_secs(a.timeout_s),
@@ -450,6 +466,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         noise: a.noise,
         warmup: a.warmup,
         selection,
+        filter: crate::control::Model::default(),
     };
     let steps: u64 = report
         .episodes

@@ -8,7 +8,6 @@
 
 use std::collections::BTreeMap;
 
-use crate::agent::selection::Used;
 use crate::eval::EpisodeOutcome;
 use crate::ros::msgs::{CartPoleState, Diagnostics};
 
@@ -89,7 +88,7 @@ impl Monitor {
             );
             return;
         }
-        let alternative = d.used == Used::Rolling.name() || d.used == Used::Backup.name();
+        let alternative = crate::agent::selection::is_alternative(&d.mode, &d.used);
         self.steps
             .entry(d.episode)
             .or_default()

@@ -89,6 +89,8 @@ pub struct Diagnostics {
     pub consecutive: u32,
     pub mode: String,
     pub used: String,
+    pub estimate: Vec<f64>,
+    pub estimator_reset: bool,
     pub invalid_input: bool,
     pub action: u8,
 }
@@ -206,6 +208,8 @@ impl Diagnostics {
             consecutive: d.consecutive,
             mode: d.mode.name().to_string(),
             used: d.used.name().to_string(),
+            estimate: d.estimate.map(|e| e.to_vec()).unwrap_or_default(),
+            estimator_reset: d.estimator_reset,
             invalid_input,
             action: d.action as u8,
         }
@@ -271,8 +275,21 @@ mod tests {
             consecutive: 4,
             mode: Mode::RollingBackup,
             used: Used::Backup,
+            estimate: Some([0.1, 0.2, 0.3, 0.4]),
+            estimator_reset: true,
         };
         let w = Diagnostics::from_decision(Header::default(), 2, 9, &d, false);
+        assert_eq!(w.estimate, vec![0.1, 0.2, 0.3, 0.4]);
+        assert!(w.estimator_reset);
+        let none = Decision {
+            estimate: None,
+            ..d
+        };
+        assert!(
+            Diagnostics::from_decision(Header::default(), 2, 9, &none, false)
+                .estimate
+                .is_empty()
+        );
         assert_eq!((w.episode, w.step, w.action, w.consecutive), (2, 9, 1, 4));
         assert_eq!((w.q, w.width), (vec![1.0, 2.0], vec![1.0, 2.0]));
         assert_eq!(

@@ -22,6 +22,7 @@ use ros2_client::{NodeOptions, ParameterValue};
 
 use crate::agent::selection::{Mode, SelectionConfig};
 use crate::agent::{PiController, Policy};
+use crate::control::KalmanFilter;
 use crate::error::Result;
 use crate::ros::context::{node, DdsOptions};
 use crate::ros::msgs::{CartPoleState, Command, Diagnostics};
@@ -36,6 +37,9 @@ pub struct PolicyConfig {
     /// The vanilla network the backup modes act with.
     pub backup: Option<Policy>,
     pub selection: SelectionConfig,
+    /// The state estimator (with the noise model it assumes) the estimate modes act on; with
+    /// one, every diagnostics message carries the estimate.
+    pub filter: Option<KalmanFilter>,
     /// Matched readers to wait for on `/cartpole/command` and on `/ipiv/diagnostics` before
     /// the first decision.
     pub command_readers: usize,
@@ -46,6 +50,7 @@ pub struct PolicyConfig {
 pub fn set_parameter(
     sel: &SelectionConfig,
     has_backup: bool,
+    has_filter: bool,
     name: &str,
     value: &ParameterValue,
 ) -> std::result::Result<SelectionConfig, String> {
@@ -55,6 +60,11 @@ pub fn set_parameter(
             if mode.needs_backup() && !has_backup {
                 return Err(format!(
                     "mode {mode} needs the vanilla backup network, which this node was not given"
+                ));
+            }
+            if mode.needs_estimate() && !has_filter {
+                return Err(format!(
+                    "mode {mode} acts on a state estimate, but this node runs no Kalman filter (start it with --kf-sigma)"
                 ));
             }
             SelectionConfig { mode, ..*sel }
@@ -83,9 +93,12 @@ pub fn set_parameter(
 pub fn run(cfg: &PolicyConfig) -> Result<()> {
     let started_ns = runtime::now_ns();
     let mut stop_rx = runtime::stop_signal()?;
-    let mut controller = PiController::new(cfg.ipiv.clone(), cfg.backup.clone(), cfg.selection)?;
+    let controller_for = |s: SelectionConfig| {
+        PiController::new(cfg.ipiv.clone(), cfg.backup.clone(), s, cfg.filter.clone())
+    };
+    let mut controller = controller_for(cfg.selection)?;
     let ctx = cfg.dds.context()?;
-    let has_backup = cfg.backup.is_some();
+    let (has_backup, has_filter) = (cfg.backup.is_some(), cfg.filter.is_some());
     let shared = Arc::new(Mutex::new(cfg.selection));
     let (validate, apply) = (shared.clone(), shared.clone());
     let options = NodeOptions::new()
@@ -97,13 +110,13 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
         .allow_undeclared_parameters(true)
         .parameter_validator(Box::new(move |name, value| {
             let current = *validate.lock().map_err(|_| "poisoned".to_string())?;
-            set_parameter(&current, has_backup, name, value)
+            set_parameter(&current, has_backup, has_filter, name, value)
                 .map(|_| ())
                 .inspect_err(|why| tracing::warn!("rejected parameter change: {why}"))
         }))
         .parameter_set_action(Box::new(move |name, value| {
             let mut s = apply.lock().map_err(|_| "poisoned".to_string())?;
-            *s = set_parameter(&s, has_backup, name, value)?;
+            *s = set_parameter(&s, has_backup, has_filter, name, value)?;
             tracing::info!("selection now mode {} ais {}", s.mode, s.ais);
             Ok(())
         }));
@@ -151,7 +164,7 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
             }
             let wanted = shared.lock().map(|s| *s).unwrap_or(selection);
             if wanted != selection {
-                match PiController::new(cfg.ipiv.clone(), cfg.backup.clone(), wanted) {
+                match controller_for(wanted) {
                     Ok(c) => {
                         controller = c;
                         selection = wanted;
@@ -167,7 +180,7 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
                 tracing::warn!("acting on a bad observation, non-finite parts read as 0: {e}");
             }
             let input = [obs.x, obs.x_dot, obs.theta, obs.theta_dot].map(|v| v as f32);
-            let (decision, invalid) = match controller.decide(&input) {
+            let (decision, invalid) = match controller.decide(obs.step, &input) {
                 Ok(d) => d,
                 Err(e) => {
                     tracing::error!(
@@ -203,10 +216,24 @@ mod tests {
     #[test]
     fn parameters_are_checked_and_named() {
         let s = SelectionConfig::thesis(Mode::None, 5.0);
-        let r = set_parameter(&s, true, "mode", &ParameterValue::String("rolling".into()));
+        let r = set_parameter(
+            &s,
+            true,
+            false,
+            "mode",
+            &ParameterValue::String("rolling".into()),
+        );
         assert_eq!(r.unwrap().mode, Mode::Rolling);
+        let r = set_parameter(
+            &s,
+            false,
+            true,
+            "mode",
+            &ParameterValue::String("estimate".into()),
+        );
+        assert_eq!(r.unwrap().mode, Mode::Estimate);
         assert_eq!(
-            set_parameter(&s, false, "ais", &ParameterValue::Double(2.5))
+            set_parameter(&s, false, false, "ais", &ParameterValue::Double(2.5))
                 .unwrap()
                 .ais,
             2.5
@@ -233,8 +260,14 @@ mod tests {
                 ParameterValue::Double(0.1),
                 "unknown parameter",
             ),
+            (
+                true,
+                "mode",
+                ParameterValue::String("estimate".into()),
+                "runs no Kalman filter",
+            ),
         ] {
-            let e = set_parameter(&s, backup, name, &v).unwrap_err();
+            let e = set_parameter(&s, backup, false, name, &v).unwrap_err();
             assert!(e.contains(says), "{name}: {e}");
         }
     }

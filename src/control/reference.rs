@@ -1,0 +1,43 @@
+//! The reference controllers of the evaluation: `lqr` (the LQR on the raw observation) and
+//! `lqr+kf` (the LQR on the Kalman filter's estimate) — the model-based ceiling.
+
+use crate::control::{KalmanFilter, Lqr};
+use crate::env::{Physics, OBS_DIM};
+
+/// LQR, optionally on a filtered state.
+#[derive(Debug, Clone)]
+pub struct ReferenceController {
+    lqr: Lqr,
+    filter: Option<KalmanFilter>,
+}
+
+impl ReferenceController {
+    /// The shipped LQR gain, on the estimate of `filter` if given, else on the observation.
+    pub fn new(filter: Option<KalmanFilter>) -> Self {
+        Self {
+            lqr: Lqr::shipped(),
+            filter,
+        }
+    }
+
+    /// Starts a new episode.
+    pub fn reset(&mut self) {
+        if let Some(f) = self.filter.as_mut() {
+            f.reset();
+        }
+    }
+
+    /// The action for the observation of step `step` (non-finite components read as 0 without
+    /// a filter; predicted with one), and the state it acted on.
+    pub fn act(&mut self, step: u32, obs: &[f32; OBS_DIM]) -> (usize, [f64; 4]) {
+        let state = match self.filter.as_mut() {
+            Some(f) => f.observe(step, obs).state,
+            None => obs.map(|v| if v.is_finite() { f64::from(v) } else { 0.0 }),
+        };
+        let action = self.lqr.action(&state);
+        if let Some(f) = self.filter.as_mut() {
+            f.applied(Physics::force(action));
+        }
+        (action, state)
+    }
+}
