@@ -11,7 +11,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use crate::agent::calibration::{calibrate, DEFAULT_CALIBRATION_EPISODES};
 use crate::agent::checkpoint::CALIBRATION_FILE;
 use crate::agent::selection::{Mode, SelectionConfig};
-use crate::agent::Checkpoint;
+use crate::agent::{Checkpoint, PiController};
 use crate::config::{Algo, Config};
 use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
 use crate::protocol::{self, Method, Models, ProtocolConfig};
@@ -59,7 +59,7 @@ pub enum Command {
 
 #[derive(Debug, clap::Args)]
 pub struct TrainArgs {
-    /// Agent to train: vanilla, ipiv or sa-dqn (ignored when --config names one).
+    /// Agent to train: vanilla, ipiv or sa-dqn (ignored when --config names one with `algo`).
     #[arg(long, default_value = "ipiv")]
     pub algo: Algo,
     /// A TOML config (for instance a checkpoint's config.toml) to train from.
@@ -170,15 +170,22 @@ pub struct EstimatorArgs {
 }
 
 impl EstimatorArgs {
-    /// The filter, if --kf-sigma was given (σ checked as the noise injector checks it).
-    pub fn filter(&self) -> anyhow::Result<Option<crate::control::KalmanFilter>> {
+    /// The noise model the filter assumes, if --kf-sigma was given (σ checked as the noise
+    /// injector checks it).
+    pub fn noise(&self) -> anyhow::Result<Option<NoiseModel>> {
         self.kf_sigma
             .map(|s| {
                 NoiseModel::new(self.kf_noise, s, self.kf_warmup)
-                    .map(|n| crate::control::KalmanFilter::new(self.kf_model, n))
                     .with_context(|| format!("--kf-sigma {s}"))
             })
             .transpose()
+    }
+
+    /// The filter, if --kf-sigma was given.
+    pub fn filter(&self) -> anyhow::Result<Option<crate::control::KalmanFilter>> {
+        Ok(self
+            .noise()?
+            .map(|n| crate::control::KalmanFilter::new(self.kf_model, n)))
     }
 }
 
@@ -209,6 +216,10 @@ pub struct ReportArgs {
     /// Where the robustness runs are trained (reused when already there).
     #[arg(long, default_value = "runs/report")]
     pub runs: PathBuf,
+    /// Seeds per method and σ of the section beyond the thesis (model-based ceiling, estimate
+    /// modes, σ up to 1.0; 0 skips it).
+    #[arg(long, default_value_t = 100)]
+    pub beyond_seeds: u64,
 }
 
 #[derive(Debug, clap::Args)]
@@ -226,7 +237,7 @@ pub fn run() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "warn,rustdds=error".into()),
+                .unwrap_or_else(|_| "warn,rustdds=error,usvg=error".into()),
         )
         .with_writer(std::io::stderr)
         .init();
@@ -248,7 +259,20 @@ pub fn run() -> anyhow::Result<()> {
 
 fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
     let mut cfg = match &a.config {
-        Some(p) => Config::load(p)?,
+        Some(p) => {
+            let mut c = Config::load(p)?;
+            // A config without an `algo` key (say, one that only sets train.obs_noise_max)
+            // trains the --algo agent.
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            let names_algo = text
+                .parse::<toml::Table>()
+                .is_ok_and(|t| t.contains_key("algo"));
+            if !names_algo {
+                c.algo = a.algo;
+            }
+            c
+        }
         None => Config::for_algo(a.algo),
     };
     if let Some(s) = a.seed {
@@ -435,16 +459,48 @@ fn thesis_protocol(methods: Vec<Method>, seeds: u64, ais: f64) -> ProtocolConfig
     }
 }
 
-/// Trains `algo` at `seed` with the defaults into `dir`, unless a checkpoint is already there.
-fn trained(algo: Algo, seed: u64, dir: &std::path::Path) -> anyhow::Result<Checkpoint> {
-    if !dir.join(crate::agent::checkpoint::SUMMARY_FILE).is_file() {
-        eprintln!("training {algo} seed {seed} into {}", dir.display());
-        let cfg = Config {
-            seed,
-            ..Config::for_algo(algo)
-        };
-        train::train(&cfg, dir, &AtomicBool::new(false), &mut |_| {})?;
+/// Noise-aware training's departures from the defaults.
+#[derive(Debug, Clone, Copy)]
+struct NoisyTraining {
+    obs_noise_max: f64,
+    total_steps: u64,
+}
+
+/// The report's noise-aware training (models/ipiv-noisy was trained so): σ ~ U(0, 0.5) per
+/// episode, and 100 k steps, since its periodic evaluation (at σ = 0.25) seldom stops it early.
+const NOISY: NoisyTraining = NoisyTraining {
+    obs_noise_max: 0.5,
+    total_steps: 100_000,
+};
+
+/// Trains `algo` at `seed` with the defaults (or noise-aware) into `dir`, unless a checkpoint
+/// is already there.
+fn trained(
+    algo: Algo,
+    seed: u64,
+    noise: Option<NoisyTraining>,
+    dir: &std::path::Path,
+) -> anyhow::Result<Checkpoint> {
+    let mut cfg = Config {
+        seed,
+        ..Config::for_algo(algo)
+    };
+    if let Some(n) = noise {
+        cfg.train.obs_noise_max = n.obs_noise_max;
+        cfg.train.total_steps = n.total_steps;
     }
+    if dir.join(crate::agent::checkpoint::SUMMARY_FILE).is_file() {
+        let ckpt = Checkpoint::load(dir)?;
+        if ckpt.config == cfg {
+            return Ok(ckpt);
+        }
+        eprintln!(
+            "{}: trained with another config; training it again",
+            dir.display()
+        );
+    }
+    eprintln!("training {algo} seed {seed} into {}", dir.display());
+    train::train(&cfg, dir, &AtomicBool::new(false), &mut |_| {})?;
     Ok(Checkpoint::load(dir)?)
 }
 
@@ -466,9 +522,15 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
         let v = trained(
             Algo::Vanilla,
             seed,
+            None,
             &a.runs.join(format!("vanilla-seed{seed}")),
         )?;
-        let i = trained(Algo::Ipiv, seed, &a.runs.join(format!("ipiv-seed{seed}")))?;
+        let i = trained(
+            Algo::Ipiv,
+            seed,
+            None,
+            &a.runs.join(format!("ipiv-seed{seed}")),
+        )?;
         let method = Method::Ipiv(a.seed_mode);
         let c = thesis_protocol(vec![Method::Vanilla, method], a.seeds, i.ais()?);
         let m = Models {
@@ -491,10 +553,117 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
                 .collect(),
         });
     }
+    // Beyond the thesis: the ceiling and the estimate modes, σ up to 1.0.
+    let sigmas = vec![0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.75, 1.0];
+    let beyond_methods = vec![
+        Method::Vanilla,
+        Method::Ipiv(Mode::None),
+        Method::Ipiv(Mode::Estimate),
+        Method::Ipiv(Mode::Filtered),
+        Method::Ipiv(Mode::Hybrid),
+        Method::Lqr,
+        Method::LqrKf,
+        Method::LqrEkf,
+    ];
+    let beyond_cfg = ProtocolConfig {
+        sigmas: sigmas.clone(),
+        ..thesis_protocol(beyond_methods, a.beyond_seeds, ipiv.ais()?)
+    };
+    let beyond_records = if a.beyond_seeds > 0 {
+        protocol::run(&beyond_cfg, &models, &mut || {})?
+    } else {
+        Vec::new()
+    };
+    // Noise-aware training (with the robustness runs): seed 0, σ ~ U(0, 0.5) per episode.
+    let noisy = if a.beyond_seeds > 0 && a.train_seeds > 0 {
+        let v = trained(
+            Algo::Vanilla,
+            0,
+            Some(NOISY),
+            &a.runs.join("vanilla-noisy-seed0"),
+        )?;
+        let i = trained(Algo::Ipiv, 0, Some(NOISY), &a.runs.join("ipiv-noisy-seed0"))?;
+        let c = ProtocolConfig {
+            sigmas: sigmas.clone(),
+            ..thesis_protocol(
+                vec![
+                    Method::Vanilla,
+                    Method::Ipiv(Mode::None),
+                    Method::Ipiv(Mode::Rolling),
+                    Method::Ipiv(Mode::Estimate),
+                    Method::Ipiv(Mode::Filtered),
+                ],
+                a.beyond_seeds,
+                i.ais()?,
+            )
+        };
+        let m = Models {
+            vanilla: Some(v.policy()),
+            sa_dqn: None,
+            ipiv: Some(i.policy()),
+        };
+        let r = protocol::run(&c, &m, &mut || {})?;
+        Some((c, r, i))
+    } else {
+        None
+    };
     let command = format!(
-        "ipiv report --seeds {} --train-seeds {} --seed-mode {}",
-        a.seeds, a.train_seeds, a.seed_mode
+        "ipiv report --seeds {} --train-seeds {} --seed-mode {} --beyond-seeds {}",
+        a.seeds, a.train_seeds, a.seed_mode, a.beyond_seeds
     );
+    let beyond = (a.beyond_seeds > 0).then(|| report::Beyond {
+        cfg: &beyond_cfg,
+        records: &beyond_records,
+        noise_trained: noisy
+            .as_ref()
+            .map(|(c, r, _)| (c, r.as_slice(), NOISY.obs_noise_max)),
+    });
+    // Fig. 5.3/5.4: the widest interval over one episode (seed 0), noiseless and at σ = 0.3.
+    let trace =
+        |agent: &Checkpoint, label: &str| -> anyhow::Result<(String, Vec<report::Trace>, f64)> {
+            let ais = agent.ais()?;
+            let mut traces = Vec::new();
+            for sigma in [0.0, 0.3] {
+                let mut c = PiController::new(
+                    agent.policy(),
+                    None,
+                    SelectionConfig::thesis(Mode::None, ais),
+                    None,
+                )?;
+                let noise = NoiseModel::new(NoiseKind::Uniform, sigma, DEFAULT_WARMUP)?;
+                traces.push(report::Trace {
+                    label: format!("σ = {sigma}"),
+                    decisions: crate::eval::trace_episode(&mut c, &noise, 0)?,
+                });
+            }
+            Ok((
+                format!(
+                    "Fig. 5.{} — interval width and AIS over one episode, {label}",
+                    3
+                ),
+                traces,
+                ais,
+            ))
+        };
+    let mut widths = vec![trace(&ipiv, "shipped IPIV agent")?];
+    if let Some((_, _, i)) = &noisy {
+        let (mut title, t, ais) = trace(i, "noise-trained IPIV agent")?;
+        title = title.replacen("5.3", "5.4", 1);
+        widths.push((title, t, ais));
+    }
+    let fig_dir = a
+        .out
+        .parent()
+        .unwrap_or(std::path::Path::new("."))
+        .join("figures");
+    let figures = report::draw_figures(
+        &fig_dir,
+        "figures",
+        &cfg,
+        &records,
+        beyond.as_ref(),
+        &widths,
+    )?;
     let text = report::markdown(&report::ReportInput {
         command: &command,
         cfg: &cfg,
@@ -502,6 +671,8 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
         calibration: ipiv.calibration.as_ref(),
         seed_rows: &seed_rows,
         seed_mode: a.seed_mode,
+        beyond,
+        figures: &figures,
     });
     if let Some(parent) = a.out.parent() {
         std::fs::create_dir_all(parent)

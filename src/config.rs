@@ -142,6 +142,11 @@ pub struct TrainConfig {
     pub stop_return: f64,
     /// Save the weights of the best periodic evaluation, not the last ones.
     pub keep_best: bool,
+    /// Noise-aware training: when > 0, each episode draws σ ~ U(0, obs_noise_max) and the agent
+    /// acts on and learns from observations with uniform noise of that σ after the usual
+    /// warm-up (a baseline beyond the thesis, which trains noiseless); periodic evaluations
+    /// then run at σ = obs_noise_max / 2. 0 trains noiseless.
+    pub obs_noise_max: f64,
 }
 
 /// The IPIV-DQN prediction-interval head and loss (thesis Eq. 4.4–4.8, PIVEN).
@@ -228,6 +233,7 @@ impl Default for TrainConfig {
             eval_episodes: 20,
             stop_return: 500.0,
             keep_best: true,
+            obs_noise_max: 0.0,
         }
     }
 }
@@ -319,6 +325,12 @@ impl Config {
         for (i, &w) in self.net.hidden.iter().enumerate() {
             check(w > 0, &format!("net.hidden[{i}]"), w, "widths must be ≥ 1")?;
         }
+        check(
+            (0.0..=10.0).contains(&t.obs_noise_max),
+            "train.obs_noise_max",
+            t.obs_noise_max,
+            "must be in [0, 10]",
+        )?;
         check(
             t.batch_size > 0,
             "train.batch_size",

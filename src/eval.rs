@@ -131,6 +131,28 @@ pub fn run_episode(actor: &mut dyn Actor, noise: &NoiseModel, seed: u64) -> Resu
     }
 }
 
+/// One episode of the IPIV controller under `noise`, every decision kept (for the report's
+/// interval-width figures).
+pub fn trace_episode(
+    controller: &mut PiController,
+    noise: &NoiseModel,
+    seed: u64,
+) -> Result<Vec<crate::agent::selection::Decision>> {
+    let mut sim = SimCore::new(seed);
+    let mut noise = NoiseCore::new(*noise, seed);
+    controller.reset();
+    let mut out = Vec::new();
+    loop {
+        let seen = noise.perturb(&sim.current());
+        let (d, _) = controller.decide(seen.step, &seen.state.map(|v| v as f32))?;
+        out.push(d);
+        let step = sim.apply(seen.episode, seen.step, d.action)?;
+        if step.terminated || step.truncated {
+            return Ok(out);
+        }
+    }
+}
+
 /// The returns of a greedy `policy` over `seeds`, one episode each.
 pub fn returns(
     policy: &Policy,

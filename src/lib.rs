@@ -8,7 +8,8 @@
 //! - [`control`]: model-based control — LQR and a Kalman filter on CartPole's known dynamics.
 //! - [`train`], [`eval`]: the training loop and evaluation rollouts; [`bench`]: speed figures.
 //! - [`shipped`]: the trained agents embedded in the binary.
-//! - [`protocol`], [`report`]: the thesis's evaluation protocol, its tables and docs/RESULTS.md.
+//! - [`protocol`], [`report`]: the thesis's evaluation protocol, its tables and docs/RESULTS.md;
+//!   [`plot`]: its figures (PNG).
 //! - [`sim`]: the simulator and noise-injector cores the nodes and the evaluation share.
 //! - Adapters, which the core never imports: [`ros`] (the ROS 2 node set over DDS), [`bag`]
 //!   (rosbag2-compatible MCAP bags and replay); [`cli`]: the `ipiv` command line (with the
@@ -24,6 +25,7 @@ pub mod env;
 pub mod error;
 pub mod eval;
 pub mod noise;
+pub mod plot;
 pub mod protocol;
 pub mod report;
 pub mod ros;

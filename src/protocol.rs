@@ -335,7 +335,7 @@ pub fn ci_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
 /// steps, steps acted by rolling/backup.
 pub fn detection_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
     let mut s = String::from(
-        "| method | σ | episodes flagged | steps until first flag | flagged steps | rolling/backup steps |\n|---|---|---|---|---|---|\n",
+        "| method | σ | episodes flagged | steps until first flag | flagged steps | alternative steps (rolling, backup, estimate) |\n|---|---|---|---|---|---|\n",
     );
     for &m in cfg.methods.iter().filter(|m| matches!(m, Method::Ipiv(_))) {
         for &sigma in &cfg.sigmas {

@@ -97,6 +97,16 @@ pub struct SeedRow {
     pub ipiv: Vec<ReturnStats>,
 }
 
+/// The section beyond the thesis: the model-based ceiling and the estimate modes on a longer
+/// σ list, and optionally the same protocol on agents trained with observation noise.
+#[derive(Clone, Copy)]
+pub struct Beyond<'a> {
+    pub cfg: &'a ProtocolConfig,
+    pub records: &'a [Record],
+    /// (protocol, records, train.obs_noise_max) of the noise-trained agents.
+    pub noise_trained: Option<(&'a ProtocolConfig, &'a [Record], f64)>,
+}
+
 /// Everything the report needs.
 pub struct ReportInput<'a> {
     pub command: &'a str,
@@ -105,6 +115,152 @@ pub struct ReportInput<'a> {
     pub calibration: Option<&'a Calibration>,
     pub seed_rows: &'a [SeedRow],
     pub seed_mode: Mode,
+    pub beyond: Option<Beyond<'a>>,
+    /// Figures drawn next to the report: (path relative to it, caption).
+    pub figures: &'a [(String, String)],
+}
+
+/// One episode's decisions, labelled, for the interval-width figures.
+pub struct Trace {
+    pub label: String,
+    pub decisions: Vec<crate::agent::selection::Decision>,
+}
+
+/// Draws the report's figures into `dir` (named `prefix/…` in the report): Fig. 5.1 (return
+/// per method and σ), Fig. 5.2 (percent versus vanilla), one interval-width figure per entry of
+/// `widths` (title, traces, AIS; Fig. 5.3/5.4), and the return-versus-σ curves beyond the thesis.
+pub fn draw_figures(
+    dir: &std::path::Path,
+    prefix: &str,
+    cfg: &ProtocolConfig,
+    records: &[Record],
+    beyond: Option<&Beyond>,
+    widths: &[(String, Vec<Trace>, f64)],
+) -> crate::error::Result<Vec<(String, String)>> {
+    use crate::plot;
+    std::fs::create_dir_all(dir).map_err(|e| crate::error::Error::io(dir, e))?;
+    let mut figs = Vec::new();
+    let groups: Vec<String> = cfg.sigmas.iter().map(|s| format!("σ = {s}")).collect();
+    let mean = |recs: &[Record], m: Method, s: f64| protocol::returns(recs, m, s).mean;
+    let series: Vec<(String, Vec<f64>)> = cfg
+        .methods
+        .iter()
+        .map(|&m| {
+            (
+                m.name(),
+                cfg.sigmas.iter().map(|&s| mean(records, m, s)).collect(),
+            )
+        })
+        .collect();
+    let name = "fig5_1_returns.png";
+    plot::grouped_bars(
+        &dir.join(name),
+        "Fig. 5.1 — episode return per method and σ (mean over seeds)",
+        "return",
+        &groups,
+        &series,
+    )?;
+    figs.push((
+        format!("{prefix}/{name}"),
+        "Fig. 5.1 — mean return per method and σ".into(),
+    ));
+    if cfg.methods.contains(&Method::Vanilla) {
+        let pct: Vec<(String, Vec<f64>)> = cfg
+            .methods
+            .iter()
+            .filter(|m| **m != Method::Vanilla)
+            .map(|&m| {
+                let v = cfg
+                    .sigmas
+                    .iter()
+                    .map(|&s| {
+                        let base = mean(records, Method::Vanilla, s);
+                        100.0 * (mean(records, m, s) - base) / base.max(1.0)
+                    })
+                    .collect();
+                (m.name(), v)
+            })
+            .collect();
+        let name = "fig5_2_vs_vanilla.png";
+        plot::grouped_bars(
+            &dir.join(name),
+            "Fig. 5.2 — return relative to vanilla DQN (%)",
+            "% versus vanilla",
+            &groups,
+            &pct,
+        )?;
+        figs.push((
+            format!("{prefix}/{name}"),
+            "Fig. 5.2 — percent versus vanilla".into(),
+        ));
+    }
+    for (k, (title, traces, ais)) in widths.iter().enumerate() {
+        let series: Vec<(String, Vec<(f64, f64)>)> = traces
+            .iter()
+            .map(|t| {
+                let pts = t
+                    .decisions
+                    .iter()
+                    .enumerate()
+                    .map(|(i, d)| {
+                        (
+                            i as f64,
+                            d.width.iter().fold(0.0f32, |a, &w| a.max(w)) as f64,
+                        )
+                    })
+                    .collect();
+                (t.label.clone(), pts)
+            })
+            .collect();
+        let name = format!("fig5_{}_width.png", 3 + k);
+        plot::lines(
+            &dir.join(&name),
+            title,
+            ("step", "widest interval U − L"),
+            &series,
+            &[(format!("AIS {ais:.2}"), *ais)],
+        )?;
+        figs.push((format!("{prefix}/{name}"), title.clone()));
+    }
+    if let Some(b) = beyond {
+        let mut series: Vec<(String, Vec<(f64, f64)>)> = b
+            .cfg
+            .methods
+            .iter()
+            .map(|&m| {
+                let pts = b
+                    .cfg
+                    .sigmas
+                    .iter()
+                    .map(|&s| (s, mean(b.records, m, s)))
+                    .collect();
+                (m.name(), pts)
+            })
+            .collect();
+        if let Some((ncfg, nrec, _)) = b.noise_trained {
+            for &m in ncfg
+                .methods
+                .iter()
+                .filter(|m| **m == Method::Ipiv(Mode::Filtered))
+            {
+                let pts = ncfg.sigmas.iter().map(|&s| (s, mean(nrec, m, s))).collect();
+                series.push((format!("{} (noise-trained)", m.name()), pts));
+            }
+        }
+        let name = "beyond_returns.png";
+        plot::lines(
+            &dir.join(name),
+            "Beyond the thesis — mean return versus σ",
+            ("σ", "return"),
+            &series,
+            &[],
+        )?;
+        figs.push((
+            format!("{prefix}/{name}"),
+            "Beyond the thesis — mean return versus σ".into(),
+        ));
+    }
+    Ok(figs)
 }
 
 /// Renders `docs/RESULTS.md`.
@@ -163,6 +319,100 @@ pub fn markdown(r: &ReportInput) -> String {
             r.seed_mode
         );
         s += &seed_table(cfg, r.seed_rows);
+    }
+    if let Some(b) = &r.beyond {
+        s += &beyond(b);
+    }
+    if !r.figures.is_empty() {
+        s += "\n## Figures\n\n";
+        for (path, caption) in r.figures {
+            let _ = writeln!(s, "![{caption}]({path})\n");
+        }
+    }
+    s
+}
+
+/// Mean return below which a method counts as broken at a σ (90 % of the 500 ceiling).
+const BROKEN_BELOW: f64 = 450.0;
+
+fn beyond(b: &Beyond) -> String {
+    let cfg = b.cfg;
+    let mut s = String::new();
+    let _ = write!(
+        s,
+        "\n## Beyond the thesis: a model-based ceiling and PI-triggered estimation\n\n\
+         {} seeds per σ (seeds {}–{}), σ up to {}. `lqr`: an LQR gain (state cost diag(1, 1, 10, 1), \
+         force cost 0.1) on CartPole linearised at upright and discretised with τ = 0.02; the action \
+         is the sign of its force. `lqr+kf`: the same LQR on a Kalman filter over the same linear \
+         model; `lqr+ekf`: on an extended Kalman filter whose prediction is CartPole's own step. \
+         Both filters know the physics, the force they applied, and the noise model — its kind, σ \
+         (uniform: variance σ²/3) and the warm-up; nothing is learned. `ipiv-estimate` \
+         (PI-triggered estimation): the IPIV agent acts on the observation while its intervals do \
+         not flag the step, on the EKF's estimate while they do. `ipiv-filtered`: always on the \
+         estimate — the ablation that separates the intervals' contribution from the filter's. \
+         `ipiv-hybrid` (the thesis's suggestion): the vanilla network while unflagged, IPIV-DQN \
+         while flagged. A method counts as broken at a σ where its mean return is below {BROKEN_BELOW:.0}.\n\n",
+        cfg.seeds,
+        cfg.seed_base,
+        cfg.seed_base + cfg.seeds - 1,
+        cfg.sigmas.last().copied().unwrap_or(0.0)
+    );
+    s += &protocol::returns_table(cfg, b.records);
+    s += "\n95 % confidence interval of each mean:\n\n";
+    s += &protocol::ci_table(cfg, b.records);
+    s += "\nWhere each method breaks (first σ with a mean return below ";
+    let _ = write!(
+        s,
+        "{BROKEN_BELOW:.0}):\n\n| method | breaks at σ |\n|---|---|\n"
+    );
+    for &m in &cfg.methods {
+        let at = cfg
+            .sigmas
+            .iter()
+            .find(|&&sigma| protocol::returns(b.records, m, sigma).mean < BROKEN_BELOW)
+            .map_or(
+                format!(
+                    "not within σ ≤ {}",
+                    cfg.sigmas.last().copied().unwrap_or(0.0)
+                ),
+                |sg| sg.to_string(),
+            );
+        let _ = writeln!(s, "| {} | {at} |", m.name());
+    }
+    let gated: Vec<Method> = cfg
+        .methods
+        .iter()
+        .copied()
+        .filter(|m| matches!(m, Method::Ipiv(Mode::Estimate | Mode::Hybrid | Mode::None)))
+        .collect();
+    if !gated.is_empty() {
+        s += "\nHow often the intervals switched input (the last column: steps acted on the estimate \
+              in `ipiv-estimate`, by IPIV-DQN in `ipiv-hybrid`):\n\n";
+        let sub = ProtocolConfig {
+            methods: gated,
+            ..cfg.clone()
+        };
+        s += &protocol::detection_table(&sub, b.records);
+    }
+    if let Some((ncfg, nrec, max)) = b.noise_trained {
+        let _ = write!(
+            s,
+            "\n### Noise-aware training\n\nVanilla and IPIV trained (seed 0, 100 k steps, otherwise the \
+             defaults) with observation noise: each training episode draws σ ~ U(0, {max}) \
+             (`train.obs_noise_max = {max}`); evaluated as above with their own networks (the IPIV \
+             agent is the one shipped as `models/ipiv-noisy`):\n\n"
+        );
+        let mut t = protocol::header(ncfg, "method (noise-trained)");
+        for &m in &ncfg.methods {
+            let _ = write!(t, "| {} |", m.name());
+            for &sigma in &ncfg.sigmas {
+                let r = protocol::returns(nrec, m, sigma);
+                let _ = write!(t, " {:.1} ± {:.1} |", r.mean, r.ci95());
+            }
+            t += "\n";
+        }
+        s += &t;
+        s += "\n(mean ± half-width of its 95 % confidence interval)\n";
     }
     s
 }

@@ -22,6 +22,8 @@ pub enum Stream {
     Attack = 6,
     /// Start states of the periodic evaluations during training.
     EvalReset = 7,
+    /// Noise-aware training: each episode's σ and its observation noise.
+    TrainNoise = 8,
 }
 
 /// The generator for `purpose` under `seed`.

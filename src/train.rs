@@ -25,7 +25,7 @@ use crate::config::Config;
 use crate::env::{CartPole, N_ACTIONS};
 use crate::error::{Error, Result};
 use crate::eval;
-use crate::noise::NoiseModel;
+use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
 use crate::seeding::{stream, Stream};
 
 /// The metrics file in a run directory.
@@ -74,14 +74,34 @@ pub fn train(
     let mut sample_rng = stream(cfg.seed, Stream::Sample);
     let eval_seeds = |k: u64| TRAIN_EVAL_SEED_BASE + k * u64::from(t.eval_episodes);
 
+    // Noise-aware training (train.obs_noise_max > 0): each episode draws its σ, and the agent
+    // sees the state through that episode's noise. With 0 nothing is drawn and `obs` is the
+    // environment's own observation, so noiseless training is unchanged.
+    let mut noise_rng = stream(cfg.seed, Stream::TrainNoise);
+    let draw_noise = |rng: &mut rand_chacha::ChaCha8Rng| -> Result<NoiseModel> {
+        if t.obs_noise_max > 0.0 {
+            let sigma = rng.random_range(0.0..=t.obs_noise_max);
+            NoiseModel::new(NoiseKind::Uniform, sigma, DEFAULT_WARMUP)
+        } else {
+            Ok(NoiseModel::none())
+        }
+    };
+    let mut episode_noise = draw_noise(&mut noise_rng)?;
     let mut env = CartPole::new();
-    let mut obs = env.reset(&mut reset_rng);
+    env.reset(&mut reset_rng);
+    let mut obs = episode_noise
+        .apply(0, env.state(), &mut noise_rng)
+        .map(|v| v as f32);
     let (mut episodes, mut ep_return, mut last_return) = (0u64, 0.0, 0.0);
     let mut updates = 0u64;
     let mut best: Option<Best> = None;
     let mut interrupted = false;
     let mut step = 0u64;
-    let noiseless = NoiseModel::none();
+    let eval_noise = if t.obs_noise_max > 0.0 {
+        NoiseModel::new(NoiseKind::Uniform, t.obs_noise_max / 2.0, DEFAULT_WARMUP)?
+    } else {
+        NoiseModel::none()
+    };
 
     while step < t.total_steps {
         if stop.load(Ordering::Relaxed) {
@@ -95,14 +115,17 @@ pub fn train(
             policy.act(&obs)?.action
         };
         let s = env.step(action);
+        let next_obs = episode_noise
+            .apply(env.steps(), env.state(), &mut noise_rng)
+            .map(|v| v as f32);
         buffer.push(&Transition {
             obs,
             action: action as u32,
             reward: s.reward,
-            next_obs: s.obs,
+            next_obs,
             terminal: s.terminated,
         });
-        obs = s.obs;
+        obs = next_obs;
         ep_return += f64::from(s.reward);
         step += 1;
         if s.terminated || s.truncated {
@@ -112,7 +135,11 @@ pub fn train(
                 json!({"kind": "episode", "step": step, "episode": episodes, "return": ep_return, "eps": eps}),
             )?;
             ep_return = 0.0;
-            obs = env.reset(&mut reset_rng);
+            episode_noise = draw_noise(&mut noise_rng)?;
+            env.reset(&mut reset_rng);
+            obs = episode_noise
+                .apply(0, env.state(), &mut noise_rng)
+                .map(|v| v as f32);
         }
 
         if step >= t.learning_starts && step % t.train_freq == 0 {
@@ -135,7 +162,7 @@ pub fn train(
         if step % t.eval_interval == 0 && step >= t.learning_starts {
             let k = step / t.eval_interval;
             let seeds = eval_seeds(k)..eval_seeds(k) + u64::from(t.eval_episodes);
-            let stats = ReturnStats::of(&eval::returns(&policy, &noiseless, seeds)?);
+            let stats = ReturnStats::of(&eval::returns(&policy, &eval_noise, seeds)?);
             log(
                 json!({"kind": "eval", "step": step, "mean_return": stats.mean, "std_return": stats.std,
                 "min_return": stats.min, "wall_s": started.elapsed().as_secs_f64()}),
@@ -171,7 +198,7 @@ pub fn train(
             let seeds = eval_seeds(0)..eval_seeds(0) + u64::from(t.eval_episodes);
             (
                 step,
-                ReturnStats::of(&eval::returns(&policy, &noiseless, seeds)?),
+                ReturnStats::of(&eval::returns(&policy, &eval_noise, seeds)?),
             )
         }
     };

@@ -329,7 +329,16 @@ fn the_report_renders_every_section() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("RESULTS.md");
     ipiv()
-        .args(["report", "--seeds", "2", "--train-seeds", "0", "--out"])
+        .args([
+            "report",
+            "--seeds",
+            "2",
+            "--train-seeds",
+            "0",
+            "--beyond-seeds",
+            "2",
+        ])
+        .arg("--out")
         .arg(&out)
         .assert()
         .success();
@@ -341,6 +350,9 @@ fn the_report_renders_every_section() {
         "## Against vanilla",
         "## Table 5.3",
         "AIS calibration",
+        "## Beyond the thesis",
+        "| lqr+kf |",
+        "breaks at σ",
     ] {
         assert!(text.contains(section), "{section} missing");
     }

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 mod common;
 
-use common::{in_netns, interrupt, ipiv, node, offline, wait_exit};
+use common::{in_netns, interrupt, ipiv, node, offline, offline_with, wait_exit};
 use futures::channel::mpsc::unbounded;
 use ipiv::ros::context::DdsOptions;
 use ipiv::ros::msgs::{CartPoleState, Command as Cmd, Diagnostics, Header};
@@ -24,7 +24,14 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
-    for (sigma, mode) in [(0.1, "none"), (0.3, "rolling+backup"), (0.3, "filtered")] {
+    let noisy = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv-noisy");
+    for (sigma, mode, model) in [
+        (0.1, "none", &[][..]),
+        (0.3, "rolling+backup", &[][..]),
+        // PI-triggered estimation on the noise-trained agent: the policy's filter is told the
+        // injector's noise by `ipiv run`, offline by the protocol.
+        (0.5, "estimate", &["--ipiv", noisy][..]),
+    ] {
         let json = dir.path().join("run.json");
         let out = Command::new(ipiv())
             .env("ROS_DOMAIN_ID", "11")
@@ -38,6 +45,7 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
                 "120",
                 "--no-record",
             ])
+            .args(model)
             .args(["--sigma", &sigma.to_string(), "--json"])
             .arg(&json)
             .output()
@@ -65,7 +73,7 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
                 )
             })
             .collect();
-        let want = offline(&format!("ipiv-{mode}"), sigma, 6, dir.path());
+        let want = offline_with(&format!("ipiv-{mode}"), sigma, 6, dir.path(), model);
         assert_eq!(graph, want, "σ={sigma} mode {mode}");
         // Nothing lost: one diagnostics message per decided step, every state seen once.
         let steps: u64 = want.values().map(|v| v.0 as u64).sum();
@@ -76,6 +84,40 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
             doc["sim"]["states_published"].as_u64().unwrap()
         );
     }
+    // The reference controller as the policy node's controller: the same returns as offline.
+    let json = dir.path().join("lqr.json");
+    let out = Command::new(ipiv())
+        .env("ROS_DOMAIN_ID", "11")
+        .args(["run", "--episodes", "4", "--sigma", "0.75"])
+        .args([
+            "--controller",
+            "lqr+kf",
+            "--timeout-s",
+            "120",
+            "--no-record",
+        ])
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let graph: BTreeMap<u64, f64> = doc["episodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| (e["seed"].as_u64().unwrap(), e["return"].as_f64().unwrap()))
+        .collect();
+    let want: BTreeMap<u64, f64> = offline("lqr+kf", 0.75, 4, dir.path())
+        .into_iter()
+        .map(|(k, v)| (k, v.0))
+        .collect();
+    assert_eq!(graph, want, "lqr+kf σ=0.75");
 }
 
 #[test]

@@ -121,6 +121,9 @@ pub enum Used {
     Vanilla,
     /// argmax of the IPIV network's Q on the state estimate.
     Estimate,
+    /// A reference LQR controller (the policy node's `--controller lqr…`); the intervals are
+    /// still evaluated and reported.
+    Lqr,
 }
 
 impl Used {
@@ -132,12 +135,13 @@ impl Used {
             Self::Backup => "backup",
             Self::Vanilla => "vanilla",
             Self::Estimate => "estimate",
+            Self::Lqr => "lqr",
         }
     }
 }
 
 /// Whether a step acted by `used` in `mode` took the alternative to the mode's normal choice
-/// (Table 5.3's "rolling/backup steps"): the rolling average, the backup, the estimate, or —
+/// (Table 5.3's "alternative steps", the thesis's "steps using backup/rolling"): the rolling average, the backup, the estimate, or —
 /// in the hybrid — IPIV-DQN. By name, as the diagnostics carry them.
 pub fn is_alternative(mode: &str, used: &str) -> bool {
     matches!(used, "rolling" | "backup" | "estimate") || (mode == "hybrid" && used == "ipiv")

@@ -275,7 +275,7 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         m.mode.as_deref().unwrap_or("–")
     );
     let mut table = String::from(
-        "| episode | return | steps | flagged steps | first flag | rolling/backup steps | invalid inputs |\n|---|---|---|---|---|---|---|\n",
+        "| episode | return | steps | flagged steps | first flag | alternative steps | invalid inputs |\n|---|---|---|---|---|---|---|\n",
     );
     let mut csv = String::from(
         "episode,return,steps,flagged_steps,first_flag,alternative_steps,invalid_inputs\n",

@@ -20,6 +20,11 @@ impl ReferenceController {
         }
     }
 
+    /// Whether it acts on a filtered state.
+    pub fn has_filter(&self) -> bool {
+        self.filter.is_some()
+    }
+
     /// Starts a new episode.
     pub fn reset(&mut self) {
         if let Some(f) = self.filter.as_mut() {

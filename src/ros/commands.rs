@@ -9,6 +9,7 @@ use anyhow::{bail, Context as _};
 use crate::agent::selection::{Mode, SelectionConfig};
 use crate::cli::load_agent;
 use crate::config::Algo;
+use crate::control::{KalmanFilter, Model as FilterModel, ReferenceController};
 use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
 use crate::protocol::{self, Method, ProtocolConfig, Record};
 use crate::ros::context::DdsOptions;
@@ -93,6 +94,42 @@ pub struct NoiseArgs {
     pub readers: usize,
 }
 
+/// What acts in the policy node.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ControllerArg {
+    /// IPIV-DQN with the selection mode.
+    Ipiv,
+    /// The reference LQR on the observation.
+    Lqr,
+    /// The LQR on a (linear) Kalman filter's estimate; needs --kf-sigma.
+    #[value(name = "lqr+kf")]
+    LqrKf,
+    /// The LQR on an extended Kalman filter's estimate; needs --kf-sigma.
+    #[value(name = "lqr+ekf")]
+    LqrEkf,
+}
+
+impl ControllerArg {
+    fn name(self) -> &'static str {
+        match self {
+            Self::Ipiv => "ipiv",
+            Self::Lqr => "lqr",
+            Self::LqrKf => "lqr+kf",
+            Self::LqrEkf => "lqr+ekf",
+        }
+    }
+
+    /// The evaluation method it is, with IPIV's `mode`.
+    fn method(self, mode: Mode) -> Method {
+        match self {
+            Self::Ipiv => Method::Ipiv(mode),
+            Self::Lqr => Method::Lqr,
+            Self::LqrKf => Method::LqrKf,
+            Self::LqrEkf => Method::LqrEkf,
+        }
+    }
+}
+
 /// The policy's model and selection arguments (shared by `ipiv policy` and `ipiv run`).
 #[derive(Debug, Clone, clap::Args)]
 pub struct PolicyModelArgs {
@@ -108,6 +145,10 @@ pub struct PolicyModelArgs {
     /// AIS (ROS parameter `ais`), K, W and w.
     #[command(flatten)]
     pub selection: crate::cli::SelectionArgs,
+    /// What acts: IPIV-DQN, or a reference LQR (the IPIV network still evaluates every step
+    /// and the diagnostics report its intervals, with used = lqr).
+    #[arg(long, value_enum, default_value = "ipiv")]
+    pub controller: ControllerArg,
 }
 
 impl PolicyModelArgs {
@@ -118,7 +159,12 @@ impl PolicyModelArgs {
 
     /// The arguments again, as `ipiv policy` takes them.
     fn to_args(&self) -> Vec<String> {
-        let mut v = vec!["--mode".to_string(), self.mode.name().to_string()];
+        let mut v = vec![
+            "--mode".to_string(),
+            self.mode.name().to_string(),
+            "--controller".to_string(),
+            self.controller.name().to_string(),
+        ];
         for (flag, p) in [("--ipiv", &self.ipiv), ("--vanilla", &self.vanilla)] {
             if let Some(p) = p {
                 v.extend([flag.to_string(), p.display().to_string()]);
@@ -353,6 +399,24 @@ pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
         backup: Some(vanilla.policy()),
         selection: a.model.selection_config(ais),
         filter: a.estimator.filter()?,
+        reference: match a.model.controller {
+            ControllerArg::Ipiv => None,
+            ControllerArg::Lqr => Some(ReferenceController::new(None)),
+            c @ (ControllerArg::LqrKf | ControllerArg::LqrEkf) => {
+                let model = if c == ControllerArg::LqrKf {
+                    FilterModel::Linear
+                } else {
+                    FilterModel::Nonlinear
+                };
+                let noise = a
+                    .estimator
+                    .noise()?
+                    .with_context(|| format!("--controller {} needs --kf-sigma", c.name()))?;
+                Some(ReferenceController::new(Some(KalmanFilter::new(
+                    model, noise,
+                ))))
+            }
+        },
         command_readers: a.command_readers,
         diagnostics_readers: a.diagnostics_readers,
     })?;
@@ -430,8 +494,8 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         sim_summary: summary_path.clone(),
     };
     println!(
-        "node set: sim ({clock}), noise ({} σ={} after {} clean steps), policy (IPIV, mode {}, AIS {:.2}); {} episodes from seed {}",
-        a.noise, a.sigma, a.warmup, a.model.mode, ais, a.episodes, a.seed_base
+        "node set: sim ({clock}), noise ({} σ={} after {} clean steps), policy ({}, IPIV mode {}, AIS {:.2}); {} episodes from seed {}",
+        a.noise, a.sigma, a.warmup, a.model.controller.name(), a.model.mode, ais, a.episodes, a.seed_base
     );
     let report = launch::run(&cfg, &mut |episode, o| {
         let first = o
@@ -447,7 +511,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
             o.alternative_steps
         );
     })?;
-    let method = Method::Ipiv(a.model.mode);
+    let method = a.model.controller.method(a.model.mode);
     let records: Vec<Record> = report
         .episodes
         .iter()

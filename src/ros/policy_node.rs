@@ -20,9 +20,10 @@ use std::sync::{Arc, Mutex};
 use futures::StreamExt;
 use ros2_client::{NodeOptions, ParameterValue};
 
+use crate::agent::selection::Used;
 use crate::agent::selection::{Mode, SelectionConfig};
 use crate::agent::{PiController, Policy};
-use crate::control::KalmanFilter;
+use crate::control::{KalmanFilter, ReferenceController};
 use crate::error::Result;
 use crate::ros::context::{node, DdsOptions};
 use crate::ros::msgs::{CartPoleState, Command, Diagnostics};
@@ -40,6 +41,9 @@ pub struct PolicyConfig {
     /// The state estimator (with the noise model it assumes) the estimate modes act on; with
     /// one, every diagnostics message carries the estimate.
     pub filter: Option<KalmanFilter>,
+    /// A reference controller that acts instead of the IPIV selection (`--controller lqr…`);
+    /// the IPIV network still evaluates every step for the diagnostics.
+    pub reference: Option<ReferenceController>,
     /// Matched readers to wait for on `/cartpole/command` and on `/ipiv/diagnostics` before
     /// the first decision.
     pub command_readers: usize,
@@ -97,6 +101,7 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
         PiController::new(cfg.ipiv.clone(), cfg.backup.clone(), s, cfg.filter.clone())
     };
     let mut controller = controller_for(cfg.selection)?;
+    let mut reference = cfg.reference.clone();
     let ctx = cfg.dds.context()?;
     let (has_backup, has_filter) = (cfg.backup.is_some(), cfg.filter.is_some());
     let shared = Arc::new(Mutex::new(cfg.selection));
@@ -174,13 +179,16 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
             }
             if episode != Some(obs.episode) || obs.step == 0 {
                 controller.reset();
+                if let Some(r) = reference.as_mut() {
+                    r.reset();
+                }
                 episode = Some(obs.episode);
             }
             if let Err(e) = obs.state() {
                 tracing::warn!("acting on a bad observation, non-finite parts read as 0: {e}");
             }
             let input = [obs.x, obs.x_dot, obs.theta, obs.theta_dot].map(|v| v as f32);
-            let (decision, invalid) = match controller.decide(obs.step, &input) {
+            let (mut decision, invalid) = match controller.decide(obs.step, &input) {
                 Ok(d) => d,
                 Err(e) => {
                     tracing::error!(
@@ -191,6 +199,14 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
                     continue;
                 }
             };
+            if let Some(r) = reference.as_mut() {
+                let (action, state) = r.act(obs.step, &input);
+                decision.action = action;
+                decision.used = Used::Lqr;
+                if r.has_filter() {
+                    decision.estimate = Some(state);
+                }
+            }
             let header = runtime::header(&node, "cartpole");
             let cmd = Command::new(header.clone(), obs.episode, obs.step, decision.action);
             if let Err(e) = command_pub.publish(cmd.clone()) {

@@ -97,9 +97,21 @@ pub fn interrupt(c: &mut Child) -> std::process::ExitStatus {
 
 /// The offline evaluation's per-seed (return, flagged steps).
 pub fn offline(method: &str, sigma: f64, seeds: u32, dir: &Path) -> BTreeMap<u64, (f64, u32)> {
+    offline_with(method, sigma, seeds, dir, &[])
+}
+
+/// [`offline`] with more `ipiv eval` arguments (another checkpoint, say).
+pub fn offline_with(
+    method: &str,
+    sigma: f64,
+    seeds: u32,
+    dir: &Path,
+    extra: &[&str],
+) -> BTreeMap<u64, (f64, u32)> {
     let csv = dir.join(format!("{method}-{sigma}.csv"));
     let out = Command::new(ipiv())
         .args(["eval", "--methods", method, "--seeds", &seeds.to_string()])
+        .args(extra)
         .args(["--sigma", &sigma.to_string(), "--csv"])
         .arg(&csv)
         .output()
