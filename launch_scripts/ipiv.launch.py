@@ -27,7 +27,15 @@ def generate_launch_description():
     return LaunchDescription(
         declared
         + [
-            ExecuteProcess(cmd=[c["ipiv"], "policy", "--mode", c["mode"]], name="ipiv_policy", output="screen"),
+            # The policy's state estimator (modes estimate, filtered) is told the injected noise.
+            ExecuteProcess(
+                cmd=[
+                    c["ipiv"], "policy", "--mode", c["mode"],
+                    "--kf-sigma", c["sigma"], "--kf-noise", c["noise"],
+                ],
+                name="ipiv_policy",
+                output="screen",
+            ),
             ExecuteProcess(
                 cmd=[c["ipiv"], "noise", "--sigma", c["sigma"], "--noise", c["noise"]],
                 name="ipiv_noise",

@@ -25,7 +25,8 @@ done
 pids=()
 stop() { kill -INT "${pids[@]}" 2>/dev/null || true; wait; }
 trap stop INT TERM
-"$bin" policy --mode "$mode" & pids+=($!)
+# The policy's state estimator (modes estimate, filtered) is told the injected noise.
+"$bin" policy --mode "$mode" --kf-sigma "$sigma" & pids+=($!)
 "$bin" noise --sigma "$sigma" & pids+=($!)
 "$bin" sim --clock "$clock" "${episodes[@]}" & pids+=($!)
 # The simulator ends the run (after --episodes); then stop the other two.
