@@ -590,6 +590,8 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
                     Method::Vanilla,
                     Method::Ipiv(Mode::None),
                     Method::Ipiv(Mode::Rolling),
+                    Method::Ipiv(Mode::Backup),
+                    Method::Ipiv(Mode::RollingBackup),
                     Method::Ipiv(Mode::Estimate),
                     Method::Ipiv(Mode::Filtered),
                 ],

@@ -412,7 +412,39 @@ fn beyond(b: &Beyond) -> String {
             t += "\n";
         }
         s += &t;
-        s += "\n(mean ± half-width of its 95 % confidence interval)\n";
+        s += "\n(mean ± half-width of its 95 % confidence interval; the backup modes back up to the \
+              noise-trained vanilla)\n";
+    }
+    // What the intervals add: flag-gated estimation against always filtering.
+    let (est, filt) = (Method::Ipiv(Mode::Estimate), Method::Ipiv(Mode::Filtered));
+    let mut agents: Vec<(&str, &ProtocolConfig, &[Record])> = vec![("shipped", cfg, b.records)];
+    if let Some((ncfg, nrec, _)) = b.noise_trained {
+        agents.push(("noise-trained", ncfg, nrec));
+    }
+    if agents
+        .iter()
+        .all(|(_, c, _)| c.methods.contains(&est) && c.methods.contains(&filt))
+    {
+        s += "\n### What the intervals add\n\n`ipiv-estimate` − `ipiv-filtered`: the return of switching to \
+              the estimate only on flagged steps, minus always acting on it (Welch 95 % CI; *noise* \
+              marks an interval containing 0). Positive cells would credit the intervals; zero or \
+              negative ones mean the gain is the filter's.\n\n";
+        let mut t = protocol::header(cfg, "agent");
+        for (name, c, recs) in &agents {
+            let _ = write!(t, "| {name} |");
+            for &sigma in &c.sigmas {
+                let (d, h) = protocol::returns(recs, est, sigma)
+                    .diff_ci95(&protocol::returns(recs, filt, sigma));
+                let tag = if (d - h..=d + h).contains(&0.0) {
+                    " *noise*"
+                } else {
+                    ""
+                };
+                let _ = write!(t, " {d:+.1} ± {h:.1}{tag} |");
+            }
+            t += "\n";
+        }
+        s += &t;
     }
     s
 }
