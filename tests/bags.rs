@@ -10,7 +10,7 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
-use common::{in_netns, interrupt, ipiv, node, offline, wait_exit};
+use common::{in_netns, interrupt, ipiv, node, offline, run_node_set, wait_exit};
 use ipiv::bag::reader::{self, Value};
 use proptest::prelude::*;
 
@@ -48,30 +48,22 @@ fn a_recorded_run_replays_exactly_and_reads_the_same_in_python() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
-    let (bag, run_json) = (dir.path().join("run"), dir.path().join("run.json"));
-    let out = Command::new(ipiv())
-        .env("ROS_DOMAIN_ID", "21")
-        .args([
-            "run",
+    let bag = dir.path().join("run");
+    let bag_arg = bag.display().to_string();
+    let (_, run) = run_node_set(
+        21,
+        &[
             "--episodes",
             "4",
             "--sigma",
             "0.2",
             "--mode",
             "rolling+backup",
-        ])
-        .arg("--record")
-        .arg(&bag)
-        .arg("--json")
-        .arg(&run_json)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+            "--record",
+            &bag_arg,
+        ],
+        dir.path(),
     );
-    let run = json(&run_json);
 
     // Replay from the bag alone: the same returns and flags, and nothing differs on re-decide.
     let replay_json = dir.path().join("replay.json");

@@ -7,12 +7,13 @@
 //! the host network.
 
 use std::collections::BTreeMap;
-use std::process::Command;
 use std::time::{Duration, Instant};
 
 mod common;
 
-use common::{in_netns, interrupt, ipiv, node, offline, offline_with, wait_exit};
+use common::{
+    in_netns, interrupt, node, offline, offline_with, returns_by_seed, run_node_set, wait_exit,
+};
 use futures::channel::mpsc::unbounded;
 use ipiv::ros::context::DdsOptions;
 use ipiv::ros::msgs::{CartPoleState, Command as Cmd, Diagnostics, Header};
@@ -32,33 +33,15 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
         // injector's noise by `ipiv run`, offline by the protocol.
         (0.5, "estimate", &["--ipiv", noisy][..]),
     ] {
-        let json = dir.path().join("run.json");
-        let out = Command::new(ipiv())
-            .env("ROS_DOMAIN_ID", "11")
-            .args([
-                "run",
-                "--episodes",
-                "6",
-                "--mode",
-                mode,
-                "--timeout-s",
-                "120",
-                "--no-record",
-            ])
-            .args(model)
-            .args(["--sigma", &sigma.to_string(), "--json"])
-            .arg(&json)
-            .output()
-            .unwrap();
-        let stdout = String::from_utf8_lossy(&out.stdout);
-        assert!(
-            out.status.success(),
-            "{stdout}\n{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        let sigma_arg = sigma.to_string();
+        let args = [
+            &["--episodes", "6", "--mode", mode, "--timeout-s", "120"][..],
+            &["--sigma", &sigma_arg][..],
+            model,
+        ]
+        .concat();
+        let (stdout, doc) = run_node_set(11, &args, dir.path());
         assert!(stdout.contains("episode 5 (seed 5): return"), "{stdout}");
-        let doc: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
         let graph: BTreeMap<u64, (f64, u32)> = doc["episodes"]
             .as_array()
             .unwrap()
@@ -85,34 +68,19 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
         );
     }
     // The reference controller as the policy node's controller: the same returns as offline.
-    let json = dir.path().join("lqr.json");
-    let out = Command::new(ipiv())
-        .env("ROS_DOMAIN_ID", "11")
-        .args(["run", "--episodes", "4", "--sigma", "0.75"])
-        .args([
+    let (_, doc) = run_node_set(
+        11,
+        &[
+            "--episodes",
+            "4",
+            "--sigma",
+            "0.75",
             "--controller",
             "lqr+kf",
-            "--timeout-s",
-            "120",
-            "--no-record",
-        ])
-        .arg("--json")
-        .arg(&json)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+        ],
+        dir.path(),
     );
-    let doc: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    let graph: BTreeMap<u64, f64> = doc["episodes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|e| (e["seed"].as_u64().unwrap(), e["return"].as_f64().unwrap()))
-        .collect();
+    let graph = returns_by_seed(&doc);
     let want: BTreeMap<u64, f64> = offline("lqr+kf", 0.75, 4, dir.path())
         .into_iter()
         .map(|(k, v)| (k, v.0))

@@ -14,7 +14,7 @@ use std::time::Duration;
 
 mod common;
 
-use common::{in_netns, interrupt, ipiv, node, wait_exit, Node};
+use common::{in_netns, interrupt, node, run_node_set, wait_exit, Node};
 use ipiv::bag::reader::{self, Value};
 use ipiv::sim::SimCore;
 use serde_json::Value as Json;
@@ -86,24 +86,27 @@ fn rclpy_and_cyclone_receive_every_message_our_bag_recorded() {
     let (cyc_out, cyc_log) = (dir.path().join("cyc.jsonl"), dir.path().join("cyc.log"));
     let mut echo = peer(d, "echo", &echo_out, &[], &echo_log);
     let mut cyclone = peer(d, "cyclone", &cyc_out, &[], &cyc_log);
-    let (bag, json) = (dir.path().join("bag"), dir.path().join("run.json"));
+    let bag = dir.path().join("bag");
+    let bag_arg = bag.display().to_string();
     // The peers are started first but match late (Fast DDS discovery takes a second or so):
     // every node waits for them, two readers per topic beyond the node set.
-    let out = Command::new(ipiv())
-        .env("ROS_DOMAIN_ID", d.to_string())
-        .args(["run", "--episodes", "2", "--sigma", "0.2"])
-        .args(["--mode", "rolling+backup", "--extra-readers", "2"])
-        .args(["--timeout-s", "90", "--record"])
-        .arg(&bag)
-        .arg("--json")
-        .arg(&json)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
+    let (_, run) = run_node_set(
+        d,
+        &[
+            "--episodes",
+            "2",
+            "--sigma",
+            "0.2",
+            "--mode",
+            "rolling+backup",
+            "--extra-readers",
+            "2",
+            "--timeout-s",
+            "90",
+            "--record",
+            &bag_arg,
+        ],
+        dir.path(),
     );
     finish(&mut echo, &echo_log);
     finish(&mut cyclone, &cyc_log);
@@ -119,7 +122,6 @@ fn rclpy_and_cyclone_receive_every_message_our_bag_recorded() {
         .unwrap();
         ours.entry(r.topic.clone()).or_default().push(v);
     }
-    let run: Json = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let steps = run["sim"]["steps"].as_u64().unwrap() as usize;
     assert_eq!(ours["/ipiv/diagnostics"].len(), steps);
     for (who, out) in [("rclpy", &echo_out), ("cyclone", &cyc_out)] {

@@ -54,6 +54,23 @@ fn write_png(svg: &str, path: &Path) -> Result<()> {
     pixmap.save_png(path).map_err(|e| drawing(path, e))
 }
 
+/// Draws the legend box (upper right) and finishes the canvas.
+fn legend_and_present<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    root: &DrawingArea<DB, plotters::coord::Shift>,
+    path: &Path,
+) -> Result<()> {
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 14))
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+        .map_err(|e| drawing(path, e))?;
+    root.present().map_err(|e| drawing(path, e))
+}
+
 /// Grouped bars: one group per entry of `groups` (x), one bar per series within each group.
 pub fn grouped_bars(
     path: &Path,
@@ -114,15 +131,7 @@ pub fn grouped_bars(
                 .label(name.as_str())
                 .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], c.filled()));
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 14))
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()
-            .map_err(|e| drawing(path, e))?;
-        root.present().map_err(|e| drawing(path, e))?;
+        legend_and_present(&mut chart, &root, path)?;
     }
     write_png(&svg, path)
 }
@@ -182,15 +191,7 @@ pub fn lines(
                 .label(name.as_str())
                 .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], c.stroke_width(2)));
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 14))
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()
-            .map_err(|e| drawing(path, e))?;
-        root.present().map_err(|e| drawing(path, e))?;
+        legend_and_present(&mut chart, &root, path)?;
     }
     write_png(&svg, path)
 }

@@ -95,6 +95,38 @@ pub fn interrupt(c: &mut Child) -> std::process::ExitStatus {
     wait_exit(c, Duration::from_secs(10))
 }
 
+/// Runs `ipiv run ARGS --json DIR/run.json` on `domain` (no bag unless ARGS has --record);
+/// asserts it succeeded; returns its stdout and the JSON document.
+pub fn run_node_set(domain: u16, args: &[&str], dir: &Path) -> (String, serde_json::Value) {
+    let json = dir.join("run.json");
+    let mut c = Command::new(ipiv());
+    c.env("ROS_DOMAIN_ID", domain.to_string())
+        .arg("run")
+        .args(args);
+    if !args.contains(&"--record") {
+        c.arg("--no-record");
+    }
+    let out = c.arg("--json").arg(&json).output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "ipiv run {args:?}: {stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let doc = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    (stdout, doc)
+}
+
+/// A run document's per-seed returns.
+pub fn returns_by_seed(doc: &serde_json::Value) -> BTreeMap<u64, f64> {
+    doc["episodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| (e["seed"].as_u64().unwrap(), e["return"].as_f64().unwrap()))
+        .collect()
+}
+
 /// The offline evaluation's per-seed (return, flagged steps).
 pub fn offline(method: &str, sigma: f64, seeds: u32, dir: &Path) -> BTreeMap<u64, (f64, u32)> {
     offline_with(method, sigma, seeds, dir, &[])
