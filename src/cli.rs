@@ -541,12 +541,12 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
         let r = protocol::run(&c, &m, &mut || {})?;
         seed_rows.push(report::SeedRow {
             train_seed: seed,
-            vanilla: c
+            first: c
                 .sigmas
                 .iter()
                 .map(|&s| protocol::returns(&r, Method::Vanilla, s))
                 .collect(),
-            ipiv: c
+            second: c
                 .sigmas
                 .iter()
                 .map(|&s| protocol::returns(&r, method, s))
@@ -609,6 +609,36 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
     } else {
         None
     };
+    // The noise-trained IPIV agent over the training seeds: rolling and filtered.
+    let mut noisy_seed_rows = Vec::new();
+    if a.beyond_seeds > 0 {
+        for seed in 0..a.train_seeds {
+            let dir = a.runs.join(format!("ipiv-noisy-seed{seed}"));
+            let i = trained(Algo::Ipiv, seed, Some(NOISY), &dir)?;
+            let (rolling, filtered) = (Method::Ipiv(Mode::Rolling), Method::Ipiv(Mode::Filtered));
+            let c = ProtocolConfig {
+                sigmas: sigmas.clone(),
+                ..thesis_protocol(vec![rolling, filtered], a.beyond_seeds, i.ais()?)
+            };
+            let m = Models {
+                vanilla: None,
+                sa_dqn: None,
+                ipiv: Some(i.policy()),
+            };
+            let r = protocol::run(&c, &m, &mut || {})?;
+            let per = |method| {
+                c.sigmas
+                    .iter()
+                    .map(|&s| protocol::returns(&r, method, s))
+                    .collect()
+            };
+            noisy_seed_rows.push(report::SeedRow {
+                train_seed: seed,
+                first: per(rolling),
+                second: per(filtered),
+            });
+        }
+    }
     let command = format!(
         "ipiv report --seeds {} --train-seeds {} --seed-mode {} --beyond-seeds {}",
         a.seeds, a.train_seeds, a.seed_mode, a.beyond_seeds
@@ -619,6 +649,7 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
         noise_trained: noisy
             .as_ref()
             .map(|(c, r, _)| (c, r.as_slice(), NOISY.obs_noise_max)),
+        noisy_seed_rows: &noisy_seed_rows,
     });
     // Fig. 5.3/5.4: the widest interval over one episode (seed 0), noiseless and at σ = 0.3.
     let trace =

@@ -88,13 +88,13 @@ pub const THESIS_TABLE_5_3: [(f64, f64, f64, f64); 5] = [
     (0.5, 100.0, 7.7, 31.0),
 ];
 
-/// One training seed's evaluation for the robustness section: (seed, vanilla, best IPIV mode)
-/// return statistics per σ.
+/// One training seed's evaluation for a robustness table: two methods' return statistics per
+/// σ (vanilla and IPIV; or two modes of the noise-trained IPIV agent).
 #[derive(Debug, Clone)]
 pub struct SeedRow {
     pub train_seed: u64,
-    pub vanilla: Vec<ReturnStats>,
-    pub ipiv: Vec<ReturnStats>,
+    pub first: Vec<ReturnStats>,
+    pub second: Vec<ReturnStats>,
 }
 
 /// The section beyond the thesis: the model-based ceiling and the estimate modes on a longer
@@ -105,6 +105,8 @@ pub struct Beyond<'a> {
     pub records: &'a [Record],
     /// (protocol, records, train.obs_noise_max) of the noise-trained agents.
     pub noise_trained: Option<(&'a ProtocolConfig, &'a [Record], f64)>,
+    /// The noise-trained IPIV agent at each training seed: rolling / filtered.
+    pub noisy_seed_rows: &'a [SeedRow],
 }
 
 /// Everything the report needs.
@@ -318,7 +320,7 @@ pub fn markdown(r: &ReportInput) -> String {
              vanilla) on the seeds above; mean return per σ.\n\n",
             r.seed_mode
         );
-        s += &seed_table(cfg, r.seed_rows);
+        s += &seed_table(cfg, r.seed_rows, "training seed: vanilla / ipiv");
     }
     if let Some(b) = &r.beyond {
         s += &beyond(b);
@@ -415,6 +417,11 @@ fn beyond(b: &Beyond) -> String {
         s += "\n(mean ± half-width of its 95 % confidence interval; the backup modes back up to the \
               noise-trained vanilla)\n";
     }
+    if !b.noisy_seed_rows.is_empty() {
+        s += "\nThe noise-trained IPIV agent at each training seed (the same training config; mean return \
+              per σ, `ipiv-rolling` / `ipiv-filtered`):\n\n";
+        s += &seed_table(cfg, b.noisy_seed_rows, "training seed: rolling / filtered");
+    }
     // What the intervals add: flag-gated estimation against always filtering.
     let (est, filt) = (Method::Ipiv(Mode::Estimate), Method::Ipiv(Mode::Filtered));
     let mut agents: Vec<(&str, &ProtocolConfig, &[Record])> = vec![("shipped", cfg, b.records)];
@@ -481,19 +488,19 @@ fn diff_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
     })
 }
 
-fn seed_table(cfg: &ProtocolConfig, rows: &[SeedRow]) -> String {
-    let mut s = protocol::header(cfg, "training seed: vanilla / ipiv");
+fn seed_table(cfg: &ProtocolConfig, rows: &[SeedRow], label: &str) -> String {
+    let mut s = protocol::header(cfg, label);
     for row in rows {
         let _ = write!(s, "| {} |", row.train_seed);
-        for (v, i) in row.vanilla.iter().zip(&row.ipiv) {
+        for (v, i) in row.first.iter().zip(&row.second) {
             let _ = write!(s, " {:.1} / {:.1} |", v.mean, i.mean);
         }
         s += "\n";
     }
     s += "| mean ± std over seeds |";
     for k in 0..cfg.sigmas.len() {
-        let v = ReturnStats::of(&rows.iter().map(|r| r.vanilla[k].mean).collect::<Vec<_>>());
-        let i = ReturnStats::of(&rows.iter().map(|r| r.ipiv[k].mean).collect::<Vec<_>>());
+        let v = ReturnStats::of(&rows.iter().map(|r| r.first[k].mean).collect::<Vec<_>>());
+        let i = ReturnStats::of(&rows.iter().map(|r| r.second[k].mean).collect::<Vec<_>>());
         let _ = write!(
             s,
             " {:.1} ± {:.1} / {:.1} ± {:.1} |",
