@@ -221,6 +221,7 @@ pub fn draw_figures(
             ("step", "widest interval U − L"),
             &series,
             &[(format!("AIS {ais:.2}"), *ais)],
+            plot::Legend::UpperRight,
         )?;
         figs.push((format!("{prefix}/{name}"), title.clone()));
     }
@@ -256,6 +257,7 @@ pub fn draw_figures(
             ("σ", "return"),
             &series,
             &[],
+            plot::Legend::LowerLeft,
         )?;
         figs.push((
             format!("{prefix}/{name}"),

@@ -54,10 +54,18 @@ fn write_png(svg: &str, path: &Path) -> Result<()> {
     pixmap.save_png(path).map_err(|e| drawing(path, e))
 }
 
-/// Draws the legend box (upper right) and finishes the canvas.
+/// Where a figure's legend box goes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Legend {
+    UpperRight,
+    LowerLeft,
+}
+
+/// Draws the legend box and finishes the canvas.
 fn legend_and_present<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
     chart: &mut ChartContext<'a, DB, CT>,
     root: &DrawingArea<DB, plotters::coord::Shift>,
+    legend: Legend,
     path: &Path,
 ) -> Result<()> {
     chart
@@ -65,7 +73,10 @@ fn legend_and_present<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
         .label_font(("sans-serif", 14))
-        .position(SeriesLabelPosition::UpperRight)
+        .position(match legend {
+            Legend::UpperRight => SeriesLabelPosition::UpperRight,
+            Legend::LowerLeft => SeriesLabelPosition::LowerLeft,
+        })
         .draw()
         .map_err(|e| drawing(path, e))?;
     root.present().map_err(|e| drawing(path, e))
@@ -131,7 +142,7 @@ pub fn grouped_bars(
                 .label(name.as_str())
                 .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], c.filled()));
         }
-        legend_and_present(&mut chart, &root, path)?;
+        legend_and_present(&mut chart, &root, Legend::UpperRight, path)?;
     }
     write_png(&svg, path)
 }
@@ -143,6 +154,7 @@ pub fn lines(
     (x_label, y_label): (&str, &str),
     series: &[(String, Vec<(f64, f64)>)],
     references: &[(String, f64)],
+    legend: Legend,
 ) -> Result<()> {
     let pts = || series.iter().flat_map(|(_, v)| v.iter().copied());
     let (x0, x1) = pts().fold((f64::MAX, f64::MIN), |(a, b), (x, _)| (a.min(x), b.max(x)));
@@ -191,7 +203,7 @@ pub fn lines(
                 .label(name.as_str())
                 .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], c.stroke_width(2)));
         }
-        legend_and_present(&mut chart, &root, path)?;
+        legend_and_present(&mut chart, &root, legend, path)?;
     }
     write_png(&svg, path)
 }
@@ -222,6 +234,7 @@ mod tests {
             ("step", "U − L"),
             &[("w".into(), vec![(0.0, 1.0), (1.0, 3.0), (2.0, 2.0)])],
             &[("AIS".into(), 2.5)],
+            Legend::LowerLeft,
         )
         .unwrap();
         for p in [&bars, &line] {
@@ -233,7 +246,7 @@ mod tests {
             let inked = img.pixels().iter().filter(|px| px.red() < 200).count();
             assert!(inked > 5_000, "{}: {inked} inked pixels", p.display());
         }
-        let e = lines(&line, "t", ("x", "y"), &[], &[])
+        let e = lines(&line, "t", ("x", "y"), &[], &[], Legend::UpperRight)
             .unwrap_err()
             .to_string();
         assert!(e.contains("no data"), "{e}");
