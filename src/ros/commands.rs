@@ -502,7 +502,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
             .first_flag
             .map_or("never".to_string(), |t| format!("step {t}"));
         println!(
-            "episode {episode} (seed {}): return {:.0}, flagged {} of {} steps ({:.1} %), first flag {first}, rolling/backup {} steps",
+            "episode {episode} (seed {}): return {:.0}, flagged {} of {} steps ({:.1} %), first flag {first}, alternative (rolling/backup/estimate) {} steps",
             a.seed_base + u64::from(episode),
             o.ret,
             o.flagged_steps,
