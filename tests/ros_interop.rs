@@ -240,7 +240,7 @@ fn rclpy_sets_the_noise_sigma_at_run_time_and_the_observations_follow() {
         &["noise", "--sigma", "0", "--warmup", "0", "--readers", "2"],
         Some(&noise_log),
     );
-    let mut policy = node(d, &["policy"], None);
+    let mut policy = node(d, &["policy", "--kf-sigma", "0", "--kf-warmup", "0"], None);
     // Paced (a step every 2 ms) so that the Python peer keeps up; runs until stopped.
     let mut sim = node(
         d,
@@ -280,6 +280,15 @@ fn rclpy_sets_the_noise_sigma_at_run_time_and_the_observations_follow() {
             {"type": 2, "double": 0.0, "string": "", "integer": 0},
         ])
     );
+    // The policy's filter σ, set the same way: −1 refused, 0.3 taken and read back.
+    let policy_set = end["policy_set"].as_array().unwrap();
+    assert_eq!(policy_set[0]["ok"], false);
+    assert!(policy_set[0]["reason"]
+        .as_str()
+        .unwrap()
+        .contains("kf_sigma = -1 is out of range"));
+    assert_eq!(policy_set[1]["ok"], true, "{policy_set:?}");
+    assert_eq!(end["policy_get"], serde_json::json!([0.3]));
     let noise_text = std::fs::read_to_string(&noise_log).unwrap();
     assert!(noise_text.contains("rejected parameter change: sigma = -1"));
 

@@ -249,6 +249,8 @@ def params(out):
     node.last_message_at = None
     set_cli = node.create_client(SetParameters, "/ipiv/noise/set_parameters")
     get_cli = node.create_client(GetParameters, "/ipiv/noise/get_parameters")
+    policy_set = node.create_client(SetParameters, "/ipiv/policy/set_parameters")
+    policy_get = node.create_client(GetParameters, "/ipiv/policy/get_parameters")
     phase = {"n": 0}
     lines = []
 
@@ -277,9 +279,20 @@ def params(out):
     got = call(node, get_cli, req).values
     got = [{"type": v.type, "double": v.double_value, "string": v.string_value,
             "integer": v.integer_value} for v in got]
+    # The policy's filter is told the new σ the same way.
+    policy_results = []
+    for value in [-1.0, 0.3]:
+        req = SetParameters.Request()
+        req.parameters = [Parameter("kf_sigma", value=value).to_parameter_msg()]
+        r = call(node, policy_set, req).results[0]
+        policy_results.append({"value": value, "ok": r.successful, "reason": r.reason})
+    req = GetParameters.Request()
+    req.names = ["kf_sigma"]
+    policy_got = [v.double_value for v in call(node, policy_get, req).values]
     base = obs()
     why = spin_until(node, lambda: obs() >= base + 500)
-    write(out, lines + [{"set": results, "get": got, "stopped": why}])
+    write(out, lines + [{"set": results, "get": got, "policy_set": policy_results,
+                         "policy_get": policy_got, "stopped": why}])
     node.destroy_node()
     rclpy.shutdown()
 

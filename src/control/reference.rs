@@ -25,6 +25,11 @@ impl ReferenceController {
         self.filter.is_some()
     }
 
+    /// Its filter, if it has one.
+    pub fn filter(&self) -> Option<&KalmanFilter> {
+        self.filter.as_ref()
+    }
+
     /// Starts a new episode.
     pub fn reset(&mut self) {
         if let Some(f) = self.filter.as_mut() {

@@ -25,6 +25,7 @@ use crate::agent::selection::{Mode, SelectionConfig};
 use crate::agent::{PiController, Policy};
 use crate::control::{KalmanFilter, ReferenceController};
 use crate::error::Result;
+use crate::noise::NoiseModel;
 use crate::ros::context::{node, DdsOptions};
 use crate::ros::msgs::{CartPoleState, Command, Diagnostics};
 use crate::ros::runtime;
@@ -50,15 +51,23 @@ pub struct PolicyConfig {
     pub diagnostics_readers: usize,
 }
 
-/// Applies one parameter change to `sel`, or says why it is refused.
+/// What the policy's ROS parameters set: the selection, and the σ its filter assumes (None: the
+/// node runs no filter).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Settings {
+    pub selection: SelectionConfig,
+    pub kf_sigma: Option<f64>,
+}
+
+/// Applies one parameter change to `cur`, or says why it is refused.
 pub fn set_parameter(
-    sel: &SelectionConfig,
+    cur: &Settings,
     has_backup: bool,
-    has_filter: bool,
     name: &str,
     value: &ParameterValue,
-) -> std::result::Result<SelectionConfig, String> {
-    let next = match (name, value) {
+) -> std::result::Result<Settings, String> {
+    let sel = &cur.selection;
+    let selection = match (name, value) {
         ("mode", ParameterValue::String(m)) => {
             let mode = m.parse::<Mode>().map_err(|e| e.to_string())?;
             if mode.needs_backup() && !has_backup {
@@ -66,7 +75,7 @@ pub fn set_parameter(
                     "mode {mode} needs the vanilla backup network, which this node was not given"
                 ));
             }
-            if mode.needs_estimate() && !has_filter {
+            if mode.needs_estimate() && cur.kf_sigma.is_none() {
                 return Err(format!(
                     "mode {mode} acts on a state estimate, but this node runs no Kalman filter (start it with --kf-sigma)"
                 ));
@@ -78,51 +87,106 @@ pub fn set_parameter(
             ais: *a as f64,
             ..*sel
         },
-        ("mode" | "ais", other) => {
+        ("kf_sigma", ParameterValue::Double(_) | ParameterValue::Integer(_)) => {
+            let s = match value {
+                ParameterValue::Double(d) => *d,
+                ParameterValue::Integer(i) => *i as f64,
+                _ => f64::NAN,
+            };
+            if cur.kf_sigma.is_none() {
+                return Err(
+                    "kf_sigma: this node runs no Kalman filter (start it with --kf-sigma)".into(),
+                );
+            }
+            if !(0.0..=crate::ros::noise_node::MAX_SIGMA).contains(&s) {
+                return Err(format!(
+                    "kf_sigma = {s} is out of range [0, {}]",
+                    crate::ros::noise_node::MAX_SIGMA
+                ));
+            }
+            return Ok(Settings {
+                kf_sigma: Some(s),
+                ..*cur
+            });
+        }
+        ("mode" | "ais" | "kf_sigma", other) => {
             return Err(format!(
-                "parameter {name} cannot take {other:?} (mode: string, ais: double)"
-            ))
+            "parameter {name} cannot take {other:?} (mode: string, ais: double, kf_sigma: double)"
+        ))
         }
         _ => {
             return Err(format!(
-                "unknown parameter {name:?} (this node has mode and ais)"
+                "unknown parameter {name:?} (this node has mode, ais and kf_sigma)"
             ))
         }
     };
-    next.validate().map_err(|e| e.to_string())?;
-    Ok(next)
+    selection.validate().map_err(|e| e.to_string())?;
+    Ok(Settings { selection, ..*cur })
+}
+
+/// `filter` assuming observation noise of σ = `sigma` instead (same kind, warm-up and model).
+fn retuned(filter: &KalmanFilter, sigma: f64) -> Result<KalmanFilter> {
+    let n = filter.noise();
+    Ok(KalmanFilter::new(
+        filter.model(),
+        NoiseModel::new(n.kind(), sigma, n.warmup())?,
+    ))
 }
 
 /// Runs the policy node until a stop is requested.
 pub fn run(cfg: &PolicyConfig) -> Result<()> {
     let started_ns = runtime::now_ns();
     let mut stop_rx = runtime::stop_signal()?;
-    let controller_for = |s: SelectionConfig| {
-        PiController::new(cfg.ipiv.clone(), cfg.backup.clone(), s, cfg.filter.clone())
+    // The controller for some settings: the selection, and the filters (the IPIV controller's
+    // and the reference controller's) retuned to the σ they assume.
+    let controller_for = |s: Settings| -> Result<(PiController, Option<ReferenceController>)> {
+        let sigma = s.kf_sigma.unwrap_or(0.0);
+        let filter = cfg.filter.as_ref().map(|f| retuned(f, sigma)).transpose()?;
+        let reference = match &cfg.reference {
+            Some(r) => Some(match r.filter() {
+                Some(f) => ReferenceController::new(Some(retuned(f, sigma)?)),
+                None => r.clone(),
+            }),
+            None => None,
+        };
+        let pi = PiController::new(cfg.ipiv.clone(), cfg.backup.clone(), s.selection, filter)?;
+        Ok((pi, reference))
     };
-    let mut controller = controller_for(cfg.selection)?;
-    let mut reference = cfg.reference.clone();
+    let initial = Settings {
+        selection: cfg.selection,
+        kf_sigma: cfg.filter.as_ref().map(|f| f.noise().sigma()),
+    };
+    let (mut controller, mut reference) = controller_for(initial)?;
     let ctx = cfg.dds.context()?;
-    let (has_backup, has_filter) = (cfg.backup.is_some(), cfg.filter.is_some());
-    let shared = Arc::new(Mutex::new(cfg.selection));
+    let has_backup = cfg.backup.is_some();
+    let shared = Arc::new(Mutex::new(initial));
     let (validate, apply) = (shared.clone(), shared.clone());
-    let options = NodeOptions::new()
+    let mut options = NodeOptions::new()
         .declare_parameter(
             "mode",
             ParameterValue::String(cfg.selection.mode.name().into()),
         )
-        .declare_parameter("ais", ParameterValue::Double(cfg.selection.ais))
+        .declare_parameter("ais", ParameterValue::Double(cfg.selection.ais));
+    if let Some(s) = initial.kf_sigma {
+        options = options.declare_parameter("kf_sigma", ParameterValue::Double(s));
+    }
+    let options = options
         .allow_undeclared_parameters(true)
         .parameter_validator(Box::new(move |name, value| {
             let current = *validate.lock().map_err(|_| "poisoned".to_string())?;
-            set_parameter(&current, has_backup, has_filter, name, value)
+            set_parameter(&current, has_backup, name, value)
                 .map(|_| ())
                 .inspect_err(|why| tracing::warn!("rejected parameter change: {why}"))
         }))
         .parameter_set_action(Box::new(move |name, value| {
             let mut s = apply.lock().map_err(|_| "poisoned".to_string())?;
-            *s = set_parameter(&s, has_backup, has_filter, name, value)?;
-            tracing::info!("selection now mode {} ais {}", s.mode, s.ais);
+            *s = set_parameter(&s, has_backup, name, value)?;
+            tracing::info!(
+                "selection now mode {} ais {}, filter σ {:?}",
+                s.selection.mode,
+                s.selection.ais,
+                s.kf_sigma
+            );
             Ok(())
         }));
     let mut node = node(&ctx, "policy", options)?;
@@ -146,7 +210,7 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
         return Ok(());
     }
 
-    let mut selection = cfg.selection;
+    let mut settings = initial;
     let mut episode: Option<u32> = None;
     let mut last_command: Option<Command> = None;
     let mut observations = pin!(runtime::samples_until_stopped(
@@ -167,14 +231,14 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
                     continue;
                 }
             }
-            let wanted = shared.lock().map(|s| *s).unwrap_or(selection);
-            if wanted != selection {
+            let wanted = shared.lock().map(|s| *s).unwrap_or(settings);
+            if wanted != settings {
                 match controller_for(wanted) {
-                    Ok(c) => {
-                        controller = c;
-                        selection = wanted;
+                    Ok((c, r)) => {
+                        (controller, reference) = (c, r);
+                        settings = wanted;
                     }
-                    Err(e) => tracing::error!("keeping the old selection: {e}"),
+                    Err(e) => tracing::error!("keeping the old settings: {e}"),
                 }
             }
             if episode != Some(obs.episode) || obs.step == 0 {
@@ -231,59 +295,111 @@ mod tests {
 
     #[test]
     fn parameters_are_checked_and_named() {
-        let s = SelectionConfig::thesis(Mode::None, 5.0);
-        let r = set_parameter(
-            &s,
+        let plain = Settings {
+            selection: SelectionConfig::thesis(Mode::None, 5.0),
+            kf_sigma: None,
+        };
+        let filtered = Settings {
+            kf_sigma: Some(0.2),
+            ..plain
+        };
+        let set = |s: &Settings, backup: bool, name: &str, v: ParameterValue| {
+            set_parameter(s, backup, name, &v)
+        };
+        let r = set(
+            &plain,
             true,
+            "mode",
+            ParameterValue::String("rolling".into()),
+        );
+        assert_eq!(r.unwrap().selection.mode, Mode::Rolling);
+        let r = set(
+            &filtered,
             false,
             "mode",
-            &ParameterValue::String("rolling".into()),
+            ParameterValue::String("estimate".into()),
         );
-        assert_eq!(r.unwrap().mode, Mode::Rolling);
-        let r = set_parameter(
-            &s,
-            false,
-            true,
-            "mode",
-            &ParameterValue::String("estimate".into()),
-        );
-        assert_eq!(r.unwrap().mode, Mode::Estimate);
-        assert_eq!(
-            set_parameter(&s, false, false, "ais", &ParameterValue::Double(2.5))
-                .unwrap()
-                .ais,
-            2.5
-        );
-        for (backup, name, v, says) in [
+        assert_eq!(r.unwrap().selection.mode, Mode::Estimate);
+        let r = set(&plain, false, "ais", ParameterValue::Double(2.5));
+        assert_eq!(r.unwrap().selection.ais, 2.5);
+        let r = set(&filtered, false, "kf_sigma", ParameterValue::Double(0.4));
+        assert_eq!(r.unwrap().kf_sigma, Some(0.4));
+        let r = set(&filtered, false, "kf_sigma", ParameterValue::Integer(1));
+        assert_eq!(r.unwrap().kf_sigma, Some(1.0));
+        for (s, backup, name, v, says) in [
             (
+                plain,
                 false,
                 "mode",
                 ParameterValue::String("backup".into()),
                 "needs the vanilla",
             ),
             (
+                plain,
                 true,
                 "mode",
                 ParameterValue::String("argmax".into()),
                 "argmax",
             ),
-            (true, "ais", ParameterValue::Double(-1.0), "ais"),
-            (true, "ais", ParameterValue::Double(f64::INFINITY), "ais"),
-            (true, "mode", ParameterValue::Integer(1), "cannot take"),
+            (plain, true, "ais", ParameterValue::Double(-1.0), "ais"),
             (
+                plain,
+                true,
+                "ais",
+                ParameterValue::Double(f64::INFINITY),
+                "ais",
+            ),
+            (
+                plain,
+                true,
+                "mode",
+                ParameterValue::Integer(1),
+                "cannot take",
+            ),
+            (
+                plain,
                 true,
                 "sigma",
                 ParameterValue::Double(0.1),
                 "unknown parameter",
             ),
             (
+                plain,
                 true,
                 "mode",
                 ParameterValue::String("estimate".into()),
                 "runs no Kalman filter",
             ),
+            (
+                plain,
+                true,
+                "kf_sigma",
+                ParameterValue::Double(0.1),
+                "runs no Kalman filter",
+            ),
+            (
+                filtered,
+                true,
+                "kf_sigma",
+                ParameterValue::Double(-0.1),
+                "out of range",
+            ),
+            (
+                filtered,
+                true,
+                "kf_sigma",
+                ParameterValue::Double(f64::NAN),
+                "out of range",
+            ),
+            (
+                filtered,
+                true,
+                "kf_sigma",
+                ParameterValue::String("x".into()),
+                "cannot take",
+            ),
         ] {
-            let e = set_parameter(&s, backup, false, name, &v).unwrap_err();
+            let e = set(&s, backup, name, v).unwrap_err();
             assert!(e.contains(says), "{name}: {e}");
         }
     }
