@@ -1,10 +1,25 @@
-//! rosbag2's `metadata.yaml` (version 9, as Jazzy writes it) and the `offered_qos_profiles`
-//! text that both it and each MCAP channel carry — the two must be equal, or `rosbags` returns
-//! no messages for the topic (REFERENCE.md §5).
+//! rosbag2's bag metadata (version 9, as Jazzy writes it): the `metadata.yaml` of a bag
+//! directory, the same document in the MCAP `rosbag2` metadata record, and the
+//! `offered_qos_profiles` text each MCAP channel carries.
+//!
+//! rosbag2 Jazzy (rosbag2_storage yaml.hpp, `convert<TopicMetadata>::decode`) reads a v9
+//! topic's `offered_qos_profiles` as a YAML *sequence* of QoS maps and refuses a string; v4–8
+//! stored the same list as a YAML string. The MCAP channel metadata stays a string (mcap_storage
+//! decodes it with `to_rclcpp_qos_vector`), and must describe the same QoS, or `rosbags`
+//! returns no messages for the topic (REFERENCE.md §5).
 
 use std::fmt::Write as _;
 
 use crate::ros::topics;
+
+/// The metadata version written (Jazzy's; Humble reads ≤ 8 and is not a target).
+pub const VERSION: u32 = 9;
+
+/// Name of the MCAP metadata record that carries the bag metadata (mcap_storage.cpp).
+pub const MCAP_RECORD: &str = "rosbag2";
+
+/// Key of the serialized metadata inside that record.
+pub const MCAP_RECORD_KEY: &str = "serialized_metadata";
 
 /// One recorded topic.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -14,7 +29,9 @@ pub struct TopicEntry {
     pub count: u64,
 }
 
-/// The offered QoS of every topic of the node set, as rosbag2 serialises a QoS list (YAML).
+/// The offered QoS of every topic of the node set as a YAML block sequence with v9 policy
+/// names (`keep_last`, `reliable`, …) — the channel metadata's string, and, indented, the
+/// `offered_qos_profiles` list of metadata.yaml.
 pub fn offered_qos_profiles() -> String {
     let inf = "    sec: 2147483647\n    nsec: 4294967295\n";
     format!(
@@ -23,34 +40,43 @@ pub fn offered_qos_profiles() -> String {
     )
 }
 
-/// A YAML double-quoted scalar (JSON escaping is valid YAML).
-fn quoted(s: &str) -> String {
-    serde_json::Value::String(s.to_string()).to_string()
+/// `text` with every line indented by `n` spaces.
+fn indented(text: &str, n: usize) -> String {
+    let pad = " ".repeat(n);
+    text.lines().map(|l| format!("{pad}{l}\n")).collect()
 }
 
-/// The metadata.yaml text of a one-file bag.
-pub fn render(file: &str, start_ns: u64, end_ns: u64, topics: &[TopicEntry]) -> String {
+/// The bag metadata of a one-file bag as rosbag2 encodes a `BagMetadata` (top-level keys, no
+/// wrapper): the `serialized_metadata` of the MCAP `rosbag2` record.
+pub fn bag_metadata(file: &str, start_ns: u64, end_ns: u64, topics: &[TopicEntry]) -> String {
     let total: u64 = topics.iter().map(|t| t.count).sum();
     let duration = end_ns.saturating_sub(start_ns);
-    let qos = quoted(&offered_qos_profiles());
-    let mut s =
-        String::from("rosbag2_bagfile_information:\n  version: 9\n  storage_identifier: mcap\n");
+    let qos = indented(&offered_qos_profiles(), 8);
+    let mut s = format!("version: {VERSION}\nstorage_identifier: mcap\n");
     let _ = write!(
         s,
-        "  duration:\n    nanoseconds: {duration}\n  starting_time:\n    nanoseconds_since_epoch: {start_ns}\n  message_count: {total}\n  topics_with_message_count:\n"
+        "duration:\n  nanoseconds: {duration}\nstarting_time:\n  nanoseconds_since_epoch: {start_ns}\nmessage_count: {total}\ntopics_with_message_count:\n"
     );
     for t in topics {
         let _ = write!(
             s,
-            "    - topic_metadata:\n        name: {}\n        type: {}\n        serialization_format: cdr\n        offered_qos_profiles: {qos}\n        type_description_hash: \"\"\n      message_count: {}\n",
+            "  - topic_metadata:\n      name: {}\n      type: {}\n      serialization_format: cdr\n      offered_qos_profiles:\n{qos}      type_description_hash: \"\"\n    message_count: {}\n",
             t.name, t.type_name, t.count
         );
     }
     let _ = write!(
         s,
-        "  compression_format: \"\"\n  compression_mode: \"\"\n  relative_file_paths:\n    - {file}\n  files:\n    - path: {file}\n      starting_time:\n        nanoseconds_since_epoch: {start_ns}\n      duration:\n        nanoseconds: {duration}\n      message_count: {total}\n  custom_data: ~\n  ros_distro: jazzy\n"
+        "compression_format: \"\"\ncompression_mode: \"\"\nrelative_file_paths:\n  - {file}\nfiles:\n  - path: {file}\n    starting_time:\n      nanoseconds_since_epoch: {start_ns}\n    duration:\n      nanoseconds: {duration}\n    message_count: {total}\ncustom_data: ~\nros_distro: jazzy\n"
     );
     s
+}
+
+/// The metadata.yaml text of a one-file bag.
+pub fn render(file: &str, start_ns: u64, end_ns: u64, topics: &[TopicEntry]) -> String {
+    format!(
+        "rosbag2_bagfile_information:\n{}",
+        indented(&bag_metadata(file, start_ns, end_ns, topics), 2)
+    )
 }
 
 #[cfg(test)]
@@ -58,17 +84,20 @@ mod tests {
     use super::*;
 
     #[test]
-    fn metadata_lists_every_topic_with_the_channel_qos() {
+    fn metadata_lists_every_topic_with_the_channel_qos_as_a_sequence() {
         let t = [TopicEntry {
             name: "/ipiv/diagnostics".into(),
             type_name: "ipiv_msgs/msg/Diagnostics".into(),
             count: 7,
         }];
         let m = render("b_0.mcap", 10, 25, &t);
-        assert!(m.contains("  message_count: 7\n"));
+        assert!(m.contains("\n  message_count: 7\n"));
         assert!(m.contains("nanoseconds_since_epoch: 10"));
         assert!(m.contains("nanoseconds: 15"));
-        assert!(m.contains(&quoted(&offered_qos_profiles())));
-        assert!(m.contains("    - b_0.mcap\n"));
+        assert!(m.contains("\n    - b_0.mcap\n"));
+        // v9: a block sequence under the key, not a quoted string
+        assert!(m.contains("        offered_qos_profiles:\n          - history: keep_last\n"));
+        assert!(m.contains(&indented(&offered_qos_profiles(), 10)));
+        assert!(!m.contains("offered_qos_profiles: \""));
     }
 }

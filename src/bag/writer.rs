@@ -1,8 +1,8 @@
 //! The bag writer: a rosbag2 bag directory `<dir>/metadata.yaml` + `<dir>/<name>_0.mcap`
 //! (profile `ros2`, `ros2msg` schemas, `cdr` channels with their offered QoS, chunked with
 //! message indexes and statistics). It ends a chunk and flushes it to the file at least every
-//! [`FLUSH_EVERY`], so a killed recorder loses at most that much; `finish` writes the summary
-//! and metadata.yaml.
+//! [`FLUSH_EVERY`], so a killed recorder loses at most that much; `finish` writes the bag
+//! metadata (the MCAP `rosbag2` record, as Jazzy does), the summary, and metadata.yaml.
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
@@ -147,9 +147,8 @@ impl BagWriter {
         self.mcap.flush().map_err(|e| mcap_err(&self.file, e))
     }
 
-    /// Writes the summary and metadata.yaml.
+    /// Writes the bag metadata record, the summary and metadata.yaml.
     pub fn finish(mut self) -> Result<BagSummary> {
-        self.mcap.finish().map_err(|e| mcap_err(&self.file, e))?;
         let topics: Vec<TopicEntry> = self
             .order
             .iter()
@@ -169,6 +168,17 @@ impl BagWriter {
             .and_then(|n| n.to_str())
             .unwrap_or_default()
             .to_string();
+        let record = mcap::records::Metadata {
+            name: metadata::MCAP_RECORD.to_string(),
+            metadata: BTreeMap::from([(
+                metadata::MCAP_RECORD_KEY.to_string(),
+                metadata::bag_metadata(&file_name, start_ns, end_ns, &topics),
+            )]),
+        };
+        self.mcap
+            .write_metadata(&record)
+            .map_err(|e| mcap_err(&self.file, e))?;
+        self.mcap.finish().map_err(|e| mcap_err(&self.file, e))?;
         let yaml = metadata::render(&file_name, start_ns, end_ns, &topics);
         crate::agent::checkpoint::write_atomic(&self.dir.join("metadata.yaml"), &yaml)?;
         Ok(BagSummary {
