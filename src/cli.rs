@@ -8,8 +8,11 @@ use anyhow::{bail, Context};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::agent::calibration::{calibrate, DEFAULT_CALIBRATION_EPISODES};
+use crate::agent::calibration::{
+    calibrate, AisRule, DEFAULT_BUDGET, DEFAULT_CALIBRATION_EPISODES, DETECTION_SIGMAS,
+};
 use crate::agent::checkpoint::CALIBRATION_FILE;
+use crate::agent::detector::Statistic;
 use crate::agent::selection::{Mode, SelectionConfig};
 use crate::agent::{Checkpoint, PiController};
 use crate::config::{Algo, Config};
@@ -121,12 +124,31 @@ pub struct EvalArgs {
     pub csv: Option<PathBuf>,
 }
 
+/// The detector's rule and threshold (shared by `eval`, `run`, `policy` and `replay`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct DetectorArgs {
+    /// The detector rule from the checkpoint's calibration.json: motion (the widths' step-to-step
+    /// motion at the calibrated false-alarm budget), quantile (the widest interval at that
+    /// budget) or mean (the thesis's AIS: mean width, tested against the widest interval);
+    /// default: the calibration's own.
+    #[arg(long)]
+    pub ais_rule: Option<AisRule>,
+    /// Acceptable interval size (raw Q units): the threshold of the rule's statistic (without
+    /// --ais-rule: of the widest interval, as in the thesis); default: the calibrated one.
+    #[arg(long)]
+    pub ais: Option<f64>,
+    /// Hysteresis: keep a step flagged while the detector fired within the last N steps
+    /// (0: the thesis's per-step flag; 500 latches it for the episode); default 0, 50 in
+    /// `ipiv run`.
+    #[arg(long)]
+    pub hold: Option<u32>,
+}
+
 /// The PI-triggered selection's parameters (shared by `eval`, `run` and `policy`).
 #[derive(Debug, Clone, clap::Args)]
 pub struct SelectionArgs {
-    /// Acceptable interval size (raw Q units); default: the IPIV checkpoint's calibrated AIS.
-    #[arg(long)]
-    pub ais: Option<f64>,
+    #[command(flatten)]
+    pub detector: DetectorArgs,
     /// K: backup acts once the current step and the previous K are flagged.
     #[arg(long, default_value_t = 3)]
     pub backup_after: u32,
@@ -138,12 +160,46 @@ pub struct SelectionArgs {
     pub blend: f64,
 }
 
+impl DetectorArgs {
+    /// The detector: (statistic, threshold) of --ais-rule (or the calibration's default), with
+    /// --ais replacing the threshold; --ais alone bounds the widest interval.
+    pub fn detector(&self, ckpt: Option<&Checkpoint>) -> anyhow::Result<(Statistic, f64)> {
+        match (self.ais, self.ais_rule) {
+            (Some(ais), None) => Ok((Statistic::Widest, ais)),
+            (Some(ais), Some(rule)) => Ok((rule.statistic(), ais)),
+            (None, rule) => {
+                let ckpt = ckpt.context("no IPIV checkpoint to take the AIS from; pass --ais")?;
+                let s = ckpt.setting(rule)?;
+                Ok((s.statistic, s.ais))
+            }
+        }
+    }
+}
+
 impl SelectionArgs {
-    /// The selection for `mode` at `ais`.
+    /// The selection for `mode` with the detector of [`DetectorArgs::detector`].
+    pub fn resolve(
+        &self,
+        mode: Mode,
+        ckpt: Option<&Checkpoint>,
+    ) -> anyhow::Result<SelectionConfig> {
+        let (statistic, ais) = self.detector.detector(ckpt)?;
+        let cfg = SelectionConfig {
+            statistic,
+            hold: self.detector.hold.unwrap_or(0),
+            ..self.config(mode, ais)
+        };
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The selection for `mode` at single-step threshold `ais`.
     pub fn config(&self, mode: Mode, ais: f64) -> SelectionConfig {
         SelectionConfig {
             mode,
             ais,
+            statistic: Statistic::Widest,
+            hold: 0,
             backup_after: self.backup_after,
             window: self.window,
             blend: self.blend,
@@ -194,9 +250,16 @@ pub struct CalibrateArgs {
     /// IPIV checkpoint directory; calibration.json is written into it.
     #[arg(long)]
     pub model: PathBuf,
-    /// Noiseless episodes to roll out.
+    /// Noiseless episodes to roll out (and half as many noisy ones per σ, for the recorded
+    /// detection delays).
     #[arg(long, default_value_t = DEFAULT_CALIBRATION_EPISODES)]
     pub episodes: u64,
+    /// False-alarm budget: the share of clean steps allowed to flag, in (0, 1).
+    #[arg(long, default_value_t = DEFAULT_BUDGET)]
+    pub budget: f64,
+    /// The rule the checkpoint uses by default: motion, quantile or mean.
+    #[arg(long, default_value = "motion")]
+    pub rule: AisRule,
 }
 
 #[derive(Debug, clap::Args)]
@@ -339,6 +402,15 @@ pub fn load_agent(path: &Option<PathBuf>, algo: Algo) -> anyhow::Result<Checkpoi
     Ok(ckpt)
 }
 
+/// The IPIV agent of the policy node and the node set: `path`, or by default the shipped
+/// noise-aware agent, whose intervals see noise (the thesis-protocol agent's do not).
+pub fn load_policy_agent(path: &Option<PathBuf>) -> anyhow::Result<Checkpoint> {
+    match path {
+        Some(_) => load_agent(path, Algo::Ipiv),
+        None => Ok(shipped::noise_aware()?),
+    }
+}
+
 fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     let uses = |f: fn(&Method) -> bool| a.methods.iter().any(f);
     let vanilla_needed = uses(|m| m.needs_vanilla());
@@ -351,11 +423,11 @@ fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     let ipiv = uses(|m| matches!(m, Method::Ipiv(_)))
         .then(|| load_agent(&a.ipiv, Algo::Ipiv))
         .transpose()?;
-    let ais = match (a.selection.ais, &ipiv) {
-        (Some(x), _) => x,
-        (None, Some(c)) => c.ais()?,
-        (None, None) => f64::NAN, // unused: no IPIV method
+    let selection = match &ipiv {
+        Some(c) => a.selection.resolve(Mode::None, Some(c))?,
+        None => a.selection.config(Mode::None, f64::NAN), // unused: no IPIV method
     };
+    let ais = selection.ais;
     let cfg = ProtocolConfig {
         methods: a.methods.clone(),
         sigmas: a.sigma.clone(),
@@ -363,8 +435,13 @@ fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
         seed_base: a.seed_base,
         noise: a.noise,
         warmup: a.warmup,
-        selection: a.selection.config(Mode::None, ais),
+        selection,
         filter: a.kf_model,
+        nis_threshold: ipiv
+            .as_ref()
+            .and_then(|c| c.calibration.as_ref())
+            .and_then(|c| c.budgeted.as_ref())
+            .map(|b| b.nis_threshold),
     };
     cfg.validate()?;
     let models = Models {
@@ -382,7 +459,7 @@ fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
             .map_or("–".into(), |c| c.source.display().to_string())
     };
     println!(
-        "CartPole-v1, {} noise after {} clean steps, seeds {}..{} per σ; vanilla {}, sa-dqn {}, ipiv {}; AIS {:.2}, K {}, W {}, w {}; {} episodes in {:.1} s\n",
+        "CartPole-v1, {} noise after {} clean steps, seeds {}..{} per σ; vanilla {}, sa-dqn {}, ipiv {}; AIS {:.2}{}, K {}, W {}, w {}; {} episodes in {:.1} s\n",
         a.noise.name(),
         a.warmup,
         a.seed_base,
@@ -391,6 +468,7 @@ fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
         names(&sa_dqn),
         names(&ipiv),
         ais,
+        format!(" on the {} statistic", selection.statistic),
         a.selection.backup_after,
         a.selection.window,
         a.selection.blend,
@@ -410,6 +488,11 @@ fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
             "Noise detection (Table 5.3)\n\n{}",
             protocol::detection_table(&cfg, &records)
         );
+        println!(
+            "Noise detection as a detector (noise onset at step {}; NIS reference: a Kalman filter assuming clean sensors, at the calibration's budget)\n\n{}",
+            a.warmup,
+            protocol::detector_table(&cfg, &records)
+        );
     }
     if let Some(path) = &a.csv {
         std::fs::write(path, protocol::csv(&records))
@@ -428,18 +511,37 @@ fn calibrate_cmd(a: CalibrateArgs) -> anyhow::Result<()> {
             ckpt.config.algo
         );
     }
-    let cal = calibrate(&ckpt.policy(), a.episodes)?;
+    let cal = calibrate(&ckpt.policy(), a.episodes, a.budget, a.rule)?;
     Checkpoint::save_calibration(&a.model, &cal)?;
+    let b = cal
+        .budgeted
+        .as_ref()
+        .context("calibration without a budget")?;
+    let rate = |r: f64| format!("{:.2} %", 100.0 * r);
     println!(
-        "AIS {:.3} (thesis: 40) from {} noiseless episodes, {} steps; width p50 {:.3}, p90 {:.3}, p95 {:.3}, p99 {:.3}, max {:.3}\nwrote {}",
-        cal.ais,
-        cal.episodes,
-        cal.steps,
-        cal.p50,
-        cal.p90,
-        cal.p95,
-        cal.p99,
-        cal.max,
+        "{} noiseless episodes, {} steps (seeds from {}); widest interval p50 {:.3}, p90 {:.3}, p95 {:.3}, p99 {:.3}, max {:.3}",
+        cal.episodes, cal.steps, cal.seed_base, cal.p50, cal.p90, cal.p95, cal.p99, cal.max,
+    );
+    println!(
+        "mean rule (thesis): AIS {:.3} on the widest interval",
+        cal.mean_width
+    );
+    for (name, s) in [("quantile", &b.quantile), ("motion", &b.motion)] {
+        println!(
+            "{name} rule: AIS {:.3} on the {} statistic, clean steps flagged {}; median delay after onset at σ {:?}: {:?} steps",
+            s.ais,
+            s.statistic,
+            rate(s.false_alarm_rate),
+            DETECTION_SIGMAS,
+            s.median_delay
+        );
+    }
+    println!(
+        "NIS reference: threshold {:.4e}, clean steps flagged {}\nbudget {}, default rule {}\nwrote {}",
+        b.nis_threshold,
+        rate(b.nis_false_alarm_rate),
+        rate(b.budget),
+        b.default_rule,
         a.model.join(CALIBRATION_FILE).display()
     );
     Ok(())
@@ -456,6 +558,7 @@ fn thesis_protocol(methods: Vec<Method>, seeds: u64, ais: f64) -> ProtocolConfig
         warmup: DEFAULT_WARMUP,
         selection: SelectionConfig::thesis(Mode::None, ais),
         filter: crate::control::Model::default(),
+        nis_threshold: None,
     }
 }
 
@@ -510,7 +613,7 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
         shipped::load(Algo::SaDqn)?,
         shipped::load(Algo::Ipiv)?,
     );
-    let cfg = thesis_protocol(Method::ALL.to_vec(), a.seeds, ipiv.ais()?);
+    let cfg = thesis_protocol(Method::ALL.to_vec(), a.seeds, ipiv.thesis_ais()?);
     let models = Models {
         vanilla: Some(vanilla.policy()),
         sa_dqn: Some(sa_dqn.policy()),
@@ -532,7 +635,7 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
             &a.runs.join(format!("ipiv-seed{seed}")),
         )?;
         let method = Method::Ipiv(a.seed_mode);
-        let c = thesis_protocol(vec![Method::Vanilla, method], a.seeds, i.ais()?);
+        let c = thesis_protocol(vec![Method::Vanilla, method], a.seeds, i.thesis_ais()?);
         let m = Models {
             vanilla: Some(v.policy()),
             sa_dqn: None,
@@ -567,7 +670,7 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
     ];
     let beyond_cfg = ProtocolConfig {
         sigmas: sigmas.clone(),
-        ..thesis_protocol(beyond_methods, a.beyond_seeds, ipiv.ais()?)
+        ..thesis_protocol(beyond_methods, a.beyond_seeds, ipiv.thesis_ais()?)
     };
     let beyond_records = if a.beyond_seeds > 0 {
         protocol::run(&beyond_cfg, &models, &mut || {})?
@@ -596,7 +699,7 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
                     Method::Ipiv(Mode::Filtered),
                 ],
                 a.beyond_seeds,
-                i.ais()?,
+                i.thesis_ais()?,
             )
         };
         let m = Models {
@@ -618,7 +721,7 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
             let (rolling, filtered) = (Method::Ipiv(Mode::Rolling), Method::Ipiv(Mode::Filtered));
             let c = ProtocolConfig {
                 sigmas: sigmas.clone(),
-                ..thesis_protocol(vec![rolling, filtered], a.beyond_seeds, i.ais()?)
+                ..thesis_protocol(vec![rolling, filtered], a.beyond_seeds, i.thesis_ais()?)
             };
             let m = Models {
                 vanilla: None,
@@ -654,7 +757,7 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
     // Fig. 5.3/5.4: the widest interval over one episode (seed 0), noiseless and at σ = 0.3.
     let trace =
         |agent: &Checkpoint, label: &str| -> anyhow::Result<(String, Vec<report::Trace>, f64)> {
-            let ais = agent.ais()?;
+            let ais = agent.thesis_ais()?;
             let mut traces = Vec::new();
             for sigma in [0.0, 0.3] {
                 let mut c = PiController::new(

@@ -4,7 +4,7 @@
 
 use crate::agent::selection::Used;
 use crate::agent::{PiController, Policy};
-use crate::control::ReferenceController;
+use crate::control::{NisMonitor, ReferenceController};
 use crate::env::OBS_DIM;
 use crate::error::Result;
 use crate::noise::NoiseModel;
@@ -81,6 +81,54 @@ impl Actor for ReferenceController {
     }
 }
 
+/// A detector's flags in one episode, split at the noise onset (the first noisy observation).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FlagCounts {
+    /// Steps before the onset (all of them without noise) and how many of those flagged:
+    /// false alarms.
+    pub clean_steps: u32,
+    pub clean_flagged: u32,
+    /// Steps from the onset on, and how many of those flagged.
+    pub noisy_steps: u32,
+    pub noisy_flagged: u32,
+    /// Steps from the onset to the first flag at or after it (0: flagged on the first noisy
+    /// step); None without noise, without a flag after the onset, or if it ended before.
+    pub delay: Option<u32>,
+}
+
+impl FlagCounts {
+    /// Counts step `t`'s flag against `onset` (None: no noise in the episode).
+    pub fn count(&mut self, t: u32, flagged: bool, onset: Option<u32>) {
+        match onset {
+            Some(o) if t >= o => {
+                self.noisy_steps += 1;
+                self.noisy_flagged += u32::from(flagged);
+                if flagged && self.delay.is_none() {
+                    self.delay = Some(t - o);
+                }
+            }
+            _ => {
+                self.clean_steps += 1;
+                self.clean_flagged += u32::from(flagged);
+            }
+        }
+    }
+
+    /// The counts of a sequence of (step, flagged).
+    pub fn of(flags: impl IntoIterator<Item = (u32, bool)>, onset: Option<u32>) -> Self {
+        let mut c = Self::default();
+        for (t, f) in flags {
+            c.count(t, f, onset);
+        }
+        c
+    }
+}
+
+/// The step of the first noisy observation under `noise`, if it has noise.
+pub fn onset(noise: &NoiseModel) -> Option<u32> {
+    (noise.sigma() > 0.0).then(|| noise.warmup())
+}
+
 /// What one evaluation episode produced.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EpisodeOutcome {
@@ -96,14 +144,31 @@ pub struct EpisodeOutcome {
     pub alternative_steps: u32,
     /// Steps at which the observation had a non-finite component.
     pub invalid_inputs: u32,
+    /// The intervals' flags against the noise onset.
+    pub flags: FlagCounts,
+    /// The model-based reference detector's flags on the same observations, when run.
+    pub nis: Option<FlagCounts>,
 }
 
 /// Runs one episode of `actor` under `noise`; the seed fixes the start state and the noise.
 /// It drives the same cores as the simulator and noise-injector nodes ([`SimCore`],
 /// [`NoiseCore`]), so the ROS graph in lockstep reproduces these returns.
 pub fn run_episode(actor: &mut dyn Actor, noise: &NoiseModel, seed: u64) -> Result<EpisodeOutcome> {
+    run_episode_with(actor, noise, seed, None)
+}
+
+/// [`run_episode`], with the model-based reference detector (a [`NisMonitor`] flagging when
+/// the NIS exceeds the threshold) watching the same observations and actions.
+pub fn run_episode_with(
+    actor: &mut dyn Actor,
+    noise: &NoiseModel,
+    seed: u64,
+    nis_threshold: Option<f64>,
+) -> Result<EpisodeOutcome> {
+    let onset = onset(noise);
     let mut sim = SimCore::new(seed);
     let mut noise = NoiseCore::new(*noise, seed);
+    let mut nis = nis_threshold.map(|t| (NisMonitor::new(), t, FlagCounts::default()));
     actor.reset();
     let mut out = EpisodeOutcome {
         ret: 0.0,
@@ -112,10 +177,20 @@ pub fn run_episode(actor: &mut dyn Actor, noise: &NoiseModel, seed: u64) -> Resu
         first_flag: None,
         alternative_steps: 0,
         invalid_inputs: 0,
+        flags: FlagCounts::default(),
+        nis: None,
     };
     loop {
         let seen = noise.perturb(&sim.current());
-        let a = actor.act(seen.step, &seen.state.map(|v| v as f32))?;
+        let obs = seen.state.map(|v| v as f32);
+        let a = actor.act(seen.step, &obs)?;
+        out.flags.count(seen.step, a.flagged, onset);
+        if let Some((m, threshold, counts)) = nis.as_mut() {
+            let flagged = m.observe(&obs).is_some_and(|v| v > *threshold);
+            counts.count(seen.step, flagged, onset);
+            m.applied(crate::env::Physics::force(a.action));
+            out.nis = Some(*counts);
+        }
         out.invalid_inputs += u32::from(a.invalid_input);
         if a.flagged {
             out.flagged_steps += 1;

@@ -8,7 +8,7 @@ use crate::agent::selection::{Mode, SelectionConfig};
 use crate::agent::{PiController, Policy, ReturnStats};
 use crate::control::{KalmanFilter, Model as FilterModel, ReferenceController};
 use crate::error::{Error, Result};
-use crate::eval::{run_episode, EpisodeOutcome};
+use crate::eval::{run_episode_with, EpisodeOutcome, FlagCounts};
 use crate::noise::{NoiseKind, NoiseModel};
 
 /// An evaluated method: a plain network, IPIV-DQN with one selection mode, or a reference
@@ -115,6 +115,9 @@ pub struct ProtocolConfig {
     /// The process model of the IPIV estimate modes' filter (`lqr+kf` is linear, `lqr+ekf`
     /// nonlinear, whatever this says).
     pub filter: FilterModel,
+    /// Run the model-based reference detector (NIS above this threshold) beside every IPIV
+    /// method, on the same observations.
+    pub nis_threshold: Option<f64>,
 }
 
 impl ProtocolConfig {
@@ -215,8 +218,11 @@ pub fn run(
                     Box::new(ReferenceController::new(filter))
                 }
             };
+            let nis = cfg
+                .nis_threshold
+                .filter(|_| matches!(method, Method::Ipiv(_)));
             for seed in cfg.seed_base..cfg.seed_base + cfg.seeds {
-                let outcome = run_episode(actor.as_mut(), &noise, seed)?;
+                let outcome = run_episode_with(actor.as_mut(), &noise, seed, nis)?;
                 records.push(Record {
                     method,
                     sigma,
@@ -237,6 +243,8 @@ pub struct Detection {
     pub episodes_flagged: f64,
     /// Mean step index of the first flag, over the episodes that have one.
     pub first_flag: Option<f64>,
+    /// Its standard deviation over those episodes.
+    pub first_flag_std: Option<f64>,
     /// Share of all steps that were flagged.
     pub flagged_steps: f64,
     /// Share of all steps acted by the rolling average or the backup network.
@@ -268,9 +276,11 @@ pub fn detection(records: &[Record], method: Method, sigma: f64) -> Detection {
         .iter()
         .filter_map(|o| o.first_flag.map(f64::from))
         .collect();
+    let (first_mean, first_std) = mean_std(&firsts);
     Detection {
         episodes_flagged: firsts.len() as f64 / n,
-        first_flag: (!firsts.is_empty()).then(|| firsts.iter().sum::<f64>() / firsts.len() as f64),
+        first_flag: first_mean,
+        first_flag_std: first_std,
         flagged_steps: eps.iter().map(|o| f64::from(o.flagged_steps)).sum::<f64>() / steps,
         alternative_steps: eps
             .iter()
@@ -278,6 +288,153 @@ pub fn detection(records: &[Record], method: Method, sigma: f64) -> Detection {
             .sum::<f64>()
             / steps,
     }
+}
+
+/// Mean and sample standard deviation (None for an empty list; std 0 for one value).
+fn mean_std(v: &[f64]) -> (Option<f64>, Option<f64>) {
+    if v.is_empty() {
+        return (None, None);
+    }
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    let var = if v.len() > 1 {
+        v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)
+    } else {
+        0.0
+    };
+    (Some(mean), Some(var.sqrt()))
+}
+
+/// A detector's statistics over the episodes of one cell, measured as a detector.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DetectorStats {
+    /// Share of clean steps (σ = 0 episodes, warm-up steps) flagged, and how many there were.
+    pub false_alarm_rate: f64,
+    pub clean_steps: u64,
+    /// Share of the episodes that reached the noise onset with a flag at or after it, and how
+    /// many reached it.
+    pub detected: f64,
+    pub noisy_episodes: u64,
+    /// Steps from the onset to the first flag at or after it: mean, std, median (detected
+    /// episodes only).
+    pub delay_mean: Option<f64>,
+    pub delay_std: Option<f64>,
+    pub delay_median: Option<f64>,
+    /// Share of noisy steps flagged.
+    pub noisy_flagged: f64,
+}
+
+impl DetectorStats {
+    /// The statistics of a cell's per-episode counts.
+    pub fn of<'a>(counts: impl IntoIterator<Item = &'a FlagCounts>) -> Self {
+        let (mut clean, mut clean_flagged, mut noisy, mut noisy_flagged) = (0u64, 0u64, 0u64, 0u64);
+        let (mut reached, mut delays) = (0u64, Vec::new());
+        for c in counts {
+            clean += u64::from(c.clean_steps);
+            clean_flagged += u64::from(c.clean_flagged);
+            noisy += u64::from(c.noisy_steps);
+            noisy_flagged += u64::from(c.noisy_flagged);
+            if c.noisy_steps > 0 {
+                reached += 1;
+                delays.extend(c.delay.map(f64::from));
+            }
+        }
+        let (delay_mean, delay_std) = mean_std(&delays);
+        delays.sort_by(f64::total_cmp);
+        let delay_median = (!delays.is_empty()).then(|| {
+            let n = delays.len();
+            if n % 2 == 1 {
+                delays[n / 2]
+            } else {
+                0.5 * (delays[n / 2 - 1] + delays[n / 2])
+            }
+        });
+        let share = |a: u64, b: u64| {
+            if b == 0 {
+                f64::NAN
+            } else {
+                a as f64 / b as f64
+            }
+        };
+        Self {
+            false_alarm_rate: share(clean_flagged, clean),
+            clean_steps: clean,
+            detected: share(delays.len() as u64, reached),
+            noisy_episodes: reached,
+            delay_mean,
+            delay_std,
+            delay_median,
+            noisy_flagged: share(noisy_flagged, noisy),
+        }
+    }
+
+    /// The table row's cells after the first two.
+    fn cells(&self) -> String {
+        let pct = |x: f64| {
+            if x.is_nan() {
+                "–".to_string()
+            } else {
+                format!("{:.1} %", 100.0 * x)
+            }
+        };
+        let delay = match (self.delay_mean, self.delay_std) {
+            (Some(m), Some(s)) => format!("{m:.1} ± {s:.1}"),
+            _ => "–".into(),
+        };
+        let median = self.delay_median.map_or("–".into(), |m| format!("{m:.1}"));
+        format!(
+            "{} ({} steps) | {} of {} | {delay} | {median} | {} |",
+            pct(self.false_alarm_rate),
+            self.clean_steps,
+            pct(self.detected),
+            self.noisy_episodes,
+            pct(self.noisy_flagged)
+        )
+    }
+}
+
+/// The IPIV detector's statistics of one cell.
+pub fn detector_stats(records: &[Record], method: Method, sigma: f64) -> DetectorStats {
+    DetectorStats::of(cell(records, method, sigma).map(|o| &o.flags))
+}
+
+/// The reference detector's statistics on the same episodes, if it ran.
+pub fn nis_stats(records: &[Record], method: Method, sigma: f64) -> Option<DetectorStats> {
+    let counts: Vec<&FlagCounts> = cell(records, method, sigma)
+        .filter_map(|o| o.nis.as_ref())
+        .collect();
+    (!counts.is_empty()).then(|| DetectorStats::of(counts))
+}
+
+/// Detection measured as detection, per IPIV method and σ: false alarms on clean steps,
+/// episodes detected, delay after the onset; with the NIS reference on the same episodes.
+pub fn detector_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
+    let mut s = String::from(
+        "| detector | σ | false alarms (clean steps) | episodes detected | delay after onset (mean ± std) | median delay | noisy steps flagged |\n|---|---|---|---|---|---|---|\n",
+    );
+    for &m in cfg.methods.iter().filter(|m| matches!(m, Method::Ipiv(_))) {
+        for &sigma in &cfg.sigmas {
+            let _ = writeln!(
+                s,
+                "| {} | {sigma} | {}",
+                m.name(),
+                detector_stats(records, m, sigma).cells()
+            );
+        }
+    }
+    if let Some(&m) = cfg.methods.iter().find(|m| matches!(m, Method::Ipiv(_))) {
+        for &sigma in &cfg.sigmas {
+            if let Some(n) = nis_stats(records, m, sigma) {
+                let _ = writeln!(
+                    s,
+                    "| NIS reference (on {}) | {sigma} | {}",
+                    m.name(),
+                    n.cells()
+                );
+            }
+        }
+    }
+    s
 }
 
 /// A Markdown table header: `first`, then one column per σ.
@@ -340,7 +497,10 @@ pub fn detection_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
     for &m in cfg.methods.iter().filter(|m| matches!(m, Method::Ipiv(_))) {
         for &sigma in &cfg.sigmas {
             let d = detection(records, m, sigma);
-            let first = d.first_flag.map_or("–".to_string(), |f| format!("{f:.1}"));
+            let first = match (d.first_flag, d.first_flag_std) {
+                (Some(f), Some(sd)) => format!("{f:.1} ± {sd:.1}"),
+                _ => "–".to_string(),
+            };
             let _ = writeln!(
                 s,
                 "| {} | {sigma} | {:.0} % | {first} | {:.1} % | {:.1} % |",
@@ -403,6 +563,7 @@ mod tests {
             warmup: 50,
             selection: SelectionConfig::thesis(Mode::None, 40.0),
             filter: crate::control::Model::default(),
+            nis_threshold: None,
         }
     }
 
@@ -431,6 +592,41 @@ mod tests {
     }
 
     #[test]
+    fn detector_statistics_split_false_alarms_from_detections() {
+        use crate::eval::FlagCounts;
+        // onset 2: steps 0, 1 clean; flags at 1 (false alarm), 3 and 4
+        let a = FlagCounts::of((0..6).map(|t| (t, [1, 3, 4].contains(&t))), Some(2));
+        assert_eq!(
+            (
+                a.clean_steps,
+                a.clean_flagged,
+                a.noisy_steps,
+                a.noisy_flagged,
+                a.delay
+            ),
+            (2, 1, 4, 2, Some(1))
+        );
+        // never flagged after the onset; ended before it; no noise at all
+        let b = FlagCounts::of((0..6).map(|t| (t, false)), Some(2));
+        let c = FlagCounts::of((0..2).map(|t| (t, true)), Some(2));
+        let d = FlagCounts::of((0..4).map(|t| (t, t == 3)), None);
+        assert_eq!(
+            (c.noisy_steps, c.delay, d.clean_flagged, d.delay),
+            (0, None, 1, None)
+        );
+        let s = DetectorStats::of([&a, &b, &c, &d]);
+        assert_eq!(s.clean_steps, 2 + 2 + 2 + 4);
+        assert!((s.false_alarm_rate - 4.0 / 10.0).abs() < 1e-12);
+        assert_eq!(
+            s.noisy_episodes, 2,
+            "c never reached the onset, d has no noise"
+        );
+        assert!((s.detected - 0.5).abs() < 1e-12);
+        assert_eq!((s.delay_mean, s.delay_median), (Some(1.0), Some(1.0)));
+        assert!((s.noisy_flagged - 2.0 / 8.0).abs() < 1e-12);
+    }
+
+    #[test]
     fn detection_statistics_count_what_the_episodes_report() {
         let o = |steps, flagged, first: Option<u32>, alt| EpisodeOutcome {
             ret: f64::from(steps),
@@ -439,6 +635,8 @@ mod tests {
             first_flag: first,
             alternative_steps: alt,
             invalid_inputs: 0,
+            flags: Default::default(),
+            nis: None,
         };
         let m = Method::Ipiv(Mode::Backup);
         let records = vec![

@@ -292,9 +292,10 @@ pub fn markdown(r: &ReportInput) -> String {
         let _ = writeln!(
             s,
             "AIS calibration (thesis §4.3, mean width over all actions on {} noiseless episodes, {} steps): \
-             **{:.3}** (the thesis hard-codes 40, in its own Q scale); width p50 {:.3}, p90 {:.3}, p95 {:.3}, \
-             p99 {:.3}, max {:.3}.\n",
-            c.episodes, c.steps, c.ais, c.p50, c.p90, c.p95, c.p99, c.max
+             **{:.3}** (the thesis hard-codes 40, in its own Q scale); widest interval per step p50 {:.3}, p90 {:.3}, p95 {:.3}, \
+             p99 {:.3}, max {:.3}. These reproduction tables use this mean rule; the calibrated detector is in \
+             \"Flags that mean noise\" below.\n",
+            c.episodes, c.steps, c.mean_width, c.p50, c.p90, c.p95, c.p99, c.max
         );
     }
     s += "## Table 5.2 — episode return, mean ± std\n\nOurs:\n\n";

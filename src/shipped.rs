@@ -14,7 +14,19 @@ macro_rules! embedded {
     };
 }
 
-/// The shipped agent for `algo` (trained with `ipiv train --config models/<algo>/config.toml`).
+/// The shipped noise-aware IPIV agent (`models/ipiv-noisy`, trained with σ ~ U(0, 0.5) per
+/// episode): the default of the policy node and `ipiv run`, because its intervals see noise.
+pub fn noise_aware() -> Result<Checkpoint> {
+    let (config, model, summary) = embedded!("ipiv-noisy");
+    let mut ckpt = Checkpoint::from_bytes("ipiv-noisy", config, model, summary)?;
+    let text = include_str!("../models/ipiv-noisy/calibration.json");
+    ckpt.calibration = Some(serde_json::from_str(text).map_err(|e| {
+        crate::error::Error::checkpoint("<embedded:ipiv-noisy>/calibration.json", e.to_string())
+    })?);
+    Ok(ckpt)
+}
+
+/// The shipped agent for `algo` (the thesis protocol's) (trained with `ipiv train --config models/<algo>/config.toml`).
 pub fn load(algo: Algo) -> Result<Checkpoint> {
     let (config, model, summary) = match algo {
         Algo::Vanilla => embedded!("vanilla"),
@@ -43,6 +55,10 @@ mod tests {
             assert!(c.summary.is_some(), "{algo}: summary.json unreadable");
             assert_eq!(c.calibration.is_some(), algo == Algo::Ipiv, "{algo}");
         }
+        let n = noise_aware().unwrap();
+        assert_eq!(n.config.algo, Algo::Ipiv);
+        assert!(n.config.train.obs_noise_max > 0.0);
+        assert!(n.calibration.unwrap().budgeted.is_some());
     }
 
     #[test]
@@ -58,5 +74,45 @@ mod tests {
             let mean = r.iter().sum::<f64>() / r.len() as f64;
             assert!(mean >= target, "{algo}: mean {mean} < {target}");
         }
+    }
+
+    /// The default agent's calibrated detector on noiseless seeds it was never calibrated,
+    /// trained or tuned on: its false alarms stay within a binomial upper bound of the budget
+    /// (four standard deviations of a binomial count over these steps). False alarms come in
+    /// clusters (a hard stretch of one episode), so the rate of a seed set varies more than a
+    /// binomial's; below, the test only asks for a quarter of the budget, so a detector that
+    /// has gone dead fails too.
+    #[test]
+    fn the_default_detector_keeps_its_false_alarm_budget_on_fresh_seeds() {
+        use crate::agent::selection::{Mode, SelectionConfig};
+        let ckpt = noise_aware().unwrap();
+        let setting = ckpt.setting(None).unwrap();
+        let budget = ckpt
+            .calibration
+            .as_ref()
+            .unwrap()
+            .budgeted
+            .as_ref()
+            .unwrap()
+            .budget;
+        let cfg = SelectionConfig {
+            statistic: setting.statistic,
+            ..SelectionConfig::thesis(Mode::None, setting.ais)
+        };
+        let mut c = crate::agent::PiController::new(ckpt.policy(), None, cfg, None).unwrap();
+        let noise = crate::noise::NoiseModel::none();
+        let (mut steps, mut flagged) = (0u64, 0u64);
+        for seed in 10_000..10_060 {
+            let o = crate::eval::run_episode(&mut c, &noise, seed).unwrap();
+            steps += u64::from(o.steps);
+            flagged += u64::from(o.flagged_steps);
+        }
+        let n = steps as f64;
+        let bound = 4.0 * (n * budget * (1.0 - budget)).sqrt();
+        let expected = n * budget;
+        assert!(
+            flagged as f64 <= expected + bound && flagged as f64 >= expected / 4.0,
+            "{flagged} of {steps} clean steps flagged; budget {budget} expects {expected:.0} ± {bound:.0}"
+        );
     }
 }

@@ -127,12 +127,13 @@ impl NoiseCore {
     /// The perturbed copy of `s` (a new episode restarts the stream). Meant to see every step
     /// of an episode in order; joining an episode at step t > 0 (a restarted noise injector)
     /// first draws what steps `0..t` would have drawn, so the noise equals an uninterrupted
-    /// run's as long as the model did not change during the episode.
+    /// run's as long as the model did not change during the episode. The catch-up is bounded
+    /// by the episode length (the wire boundary refuses larger steps).
     pub fn perturb(&mut self, s: &SimState) -> SimState {
         if self.episode != Some(s.episode) {
             self.episode = Some(s.episode);
             self.rng = stream(self.seed_base + u64::from(s.episode), Stream::Noise);
-            for t in 0..s.step {
+            for t in 0..s.step.min(crate::env::MAX_EPISODE_STEPS) {
                 self.model.apply(t, [0.0; 4], &mut self.rng);
             }
         }

@@ -18,7 +18,7 @@ use candle_core::Tensor;
 use rand::Rng;
 use serde_json::json;
 
-use crate::agent::calibration::{calibrate, DEFAULT_CALIBRATION_EPISODES};
+use crate::agent::calibration::{calibrate, AisRule, DEFAULT_BUDGET, DEFAULT_CALIBRATION_EPISODES};
 use crate::agent::checkpoint::{Checkpoint, ReturnStats, Summary};
 use crate::agent::{Batch, Learner, Policy, ReplayBuffer, Transition};
 use crate::config::Config;
@@ -218,7 +218,12 @@ pub fn train(
     metrics.flush().map_err(|e| Error::io(&metrics_path, e))?;
     Checkpoint::save(out_dir, cfg, learner.online_vars(), &summary)?;
     if cfg.algo == crate::config::Algo::Ipiv {
-        let cal = calibrate(&policy, DEFAULT_CALIBRATION_EPISODES)?;
+        let cal = calibrate(
+            &policy,
+            DEFAULT_CALIBRATION_EPISODES,
+            DEFAULT_BUDGET,
+            AisRule::Motion,
+        )?;
         Checkpoint::save_calibration(out_dir, &cal)?;
     }
     Ok(summary)

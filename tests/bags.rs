@@ -10,7 +10,7 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
-use common::{in_netns, interrupt, ipiv, node, offline, run_node_set, wait_exit};
+use common::{in_netns, interrupt, ipiv, node, offline_with, run_node_set, wait_exit};
 use ipiv::bag::reader::{self, Value};
 use proptest::prelude::*;
 
@@ -65,12 +65,13 @@ fn a_recorded_run_replays_exactly_and_reads_the_same_in_python() {
         dir.path(),
     );
 
-    // Replay from the bag alone: the same returns and flags, and nothing differs on re-decide.
+    // Replay from the bag alone: the same returns and flags, and nothing differs on re-decide
+    // (the bag records the detector's statistic and AIS, not the hold: `ipiv run`'s is 50).
     let replay_json = dir.path().join("replay.json");
     let out = Command::new(ipiv())
         .arg("replay")
         .arg(&bag)
-        .args(["--redecide", "--json"])
+        .args(["--redecide", "--hold", "50", "--json"])
         .arg(&replay_json)
         .output()
         .unwrap();
@@ -125,10 +126,11 @@ fn a_recorded_run_replays_exactly_and_reads_the_same_in_python() {
             )
         })
         .collect();
-    let python = std::env::var("IPIV_PYTHON").expect(
-        "IPIV_PYTHON is unset: run the tests with tests/run, which sets up the Python readers",
-    );
+    let python = python();
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/read_bag.py");
+    // The strictest consumer: rosbag2's own decode rules for its metadata version.
+    let (ok, why) = rosbag2_check(&bag);
+    assert!(ok, "{why}");
     for (reader_kind, target) in [("rosbags", bag.clone()), ("mcap", b.file.clone())] {
         let out = Command::new(&python)
             .args([script, reader_kind])
@@ -161,6 +163,83 @@ fn a_recorded_run_replays_exactly_and_reads_the_same_in_python() {
             assert_eq!(t, m, "{reader_kind}");
         }
     }
+}
+
+fn python() -> String {
+    std::env::var("IPIV_PYTHON").expect(
+        "IPIV_PYTHON is unset: run the tests with tests/run, which sets up the Python readers",
+    )
+}
+
+/// tests/check_rosbag2_metadata.py on a bag directory: (accepted, what it said).
+fn rosbag2_check(bag: &Path) -> (bool, String) {
+    let script = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/check_rosbag2_metadata.py"
+    );
+    let out = Command::new(python())
+        .arg(script)
+        .arg(bag)
+        .output()
+        .unwrap();
+    let said =
+        String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
+    (out.status.success(), said)
+}
+
+#[test]
+fn the_fixture_meets_rosbag2s_metadata_rules_and_the_check_can_refuse() {
+    let (ok, why) = rosbag2_check(Path::new(FIXTURE));
+    assert!(ok, "{why}");
+    assert!(why.contains("metadata v9"), "{why}");
+
+    // The same bag with what we used to write — v9 but the QoS as a YAML string — and with a
+    // topic count that does not add up must both be refused, naming the field.
+    let dir = tempfile::tempdir().unwrap();
+    let copy = |name: &str, edit: &dyn Fn(String) -> String| {
+        let bag = dir.path().join(name);
+        std::fs::create_dir(&bag).unwrap();
+        for e in std::fs::read_dir(FIXTURE).unwrap() {
+            let e = e.unwrap();
+            std::fs::copy(e.path(), bag.join(e.file_name())).unwrap();
+        }
+        let meta = bag.join("metadata.yaml");
+        let text = std::fs::read_to_string(&meta).unwrap();
+        std::fs::write(&meta, edit(text)).unwrap();
+        bag
+    };
+    let as_string = copy("as-string", &|text| {
+        let qos = ipiv::bag::metadata::offered_qos_profiles();
+        let lines: Vec<&str> = text.lines().collect();
+        let mut out = String::new();
+        let mut i = 0;
+        while i < lines.len() {
+            if lines[i].trim() == "offered_qos_profiles:" {
+                let indent = lines[i].len() - lines[i].trim_start().len();
+                out += &format!(
+                    "{}offered_qos_profiles: {}\n",
+                    " ".repeat(indent),
+                    serde_json::Value::String(qos.clone())
+                );
+                i += 1;
+                while i < lines.len() && lines[i].len() - lines[i].trim_start().len() > indent {
+                    i += 1;
+                }
+            } else {
+                out += lines[i];
+                out += "\n";
+                i += 1;
+            }
+        }
+        out
+    });
+    let (ok, why) = rosbag2_check(&as_string);
+    assert!(!ok && why.contains("must be a YAML sequence"), "{why}");
+    let miscounted = copy("miscounted", &|text| {
+        text.replacen("\n  message_count: ", "\n  message_count: 1", 1)
+    });
+    let (ok, why) = rosbag2_check(&miscounted);
+    assert!(!ok && why.contains("message_count"), "{why}");
 }
 
 #[test]
@@ -226,7 +305,10 @@ fn a_recorder_killed_with_sigkill_leaves_a_readable_prefix() {
 #[test]
 fn the_fixture_replays_to_the_offline_evaluation() {
     let dir = tempfile::tempdir().unwrap();
-    let offline: Vec<(f64, u64)> = offline("ipiv-none", 0.3, 3, dir.path())
+    // Recorded by the main job's defaults with --mode none: the noise-aware agent, its
+    // calibrated motion detector, flags held 50 steps.
+    let extra = ["--ipiv", "models/ipiv-noisy", "--hold", "50"];
+    let offline: Vec<(f64, u64)> = offline_with("ipiv-none", 0.3, 3, dir.path(), &extra)
         .into_values()
         .map(|(r, f)| (r, u64::from(f)))
         .collect();

@@ -4,6 +4,8 @@
 
 use std::path::Path;
 
+mod common;
+
 use assert_cmd::Command;
 use predicates::prelude::*;
 
@@ -375,10 +377,21 @@ fn run_isolates_itself_in_a_private_network_namespace() {
         "{stdout}\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    // The same return as `ipiv eval --sigma 0.3 --seeds 1 --methods ipiv-none`.
+    // The same return as the offline evaluation of the main job's defaults (the noise-aware
+    // agent, mode estimate, flags held 50 steps).
+    let dir = tempfile::tempdir().unwrap();
+    let noisy = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv-noisy");
+    let want = common::offline_with(
+        "ipiv-estimate",
+        0.3,
+        1,
+        dir.path(),
+        &["--ipiv", noisy, "--hold", "50"],
+    )[&0]
+        .0;
     assert!(
-        stdout.contains("episode 0 (seed 0): return 80,"),
-        "{stdout}"
+        stdout.contains(&format!("episode 0 (seed 0): return {want:.0},")),
+        "offline {want}: {stdout}"
     );
 }
 

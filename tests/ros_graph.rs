@@ -26,12 +26,19 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
     }
     let dir = tempfile::tempdir().unwrap();
     let noisy = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv-noisy");
+    let thesis = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv");
     for (sigma, mode, model) in [
-        (0.1, "none", &[][..]),
-        (0.3, "rolling+backup", &[][..]),
-        // PI-triggered estimation on the noise-trained agent: the policy's filter is told the
-        // injector's noise by `ipiv run`, offline by the protocol.
-        (0.5, "estimate", &["--ipiv", noisy][..]),
+        // The thesis-protocol agent (its calibration's default: the mean rule), per-step flags.
+        (0.1, "none", &["--ipiv", thesis, "--hold", "0"][..]),
+        (
+            0.3,
+            "rolling+backup",
+            &["--ipiv", thesis, "--hold", "0"][..],
+        ),
+        // PI-triggered estimation on the noise-trained agent with its motion detector and held
+        // flags: the policy's filter is told the injector's noise by `ipiv run`, offline by the
+        // protocol.
+        (0.5, "estimate", &["--ipiv", noisy, "--hold", "50"][..]),
     ] {
         let sigma_arg = sigma.to_string();
         let args = [
@@ -88,6 +95,48 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
     assert_eq!(graph, want, "lqr+kf σ=0.75");
 }
 
+/// The main job as a new user starts it (`cargo run -- run`: σ = 0.1 after 50 clean steps, the
+/// default agent and mode): no flag before the noise starts, every episode's noise detected,
+/// the same episodes as offline.
+#[test]
+fn the_main_jobs_default_run_flags_only_after_the_noise_starts() {
+    if !in_netns("the_main_jobs_default_run_flags_only_after_the_noise_starts") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let (stdout, doc) = run_node_set(16, &[], dir.path());
+    let episodes = doc["episodes"].as_array().unwrap();
+    assert_eq!(episodes.len(), 5, "{stdout}");
+    assert_eq!(doc["mode"], "estimate");
+    for e in episodes {
+        assert_eq!(e["false_alarms"], 0, "a flag before the noise: {e}");
+        assert_eq!(e["clean_steps"], 50, "{e}");
+        assert!(
+            e["detection_delay"].as_u64().is_some(),
+            "noise not detected: {e}"
+        );
+    }
+    assert!(
+        stdout.contains("false alarms 0 of 50 clean steps, noise detected"),
+        "{stdout}"
+    );
+    let noisy = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv-noisy");
+    let want = offline_with(
+        "ipiv-estimate",
+        0.1,
+        5,
+        dir.path(),
+        &["--ipiv", noisy, "--hold", "50"],
+    );
+    let graph: BTreeMap<u64, f64> = returns_by_seed(&doc);
+    assert_eq!(
+        graph,
+        want.iter()
+            .map(|(&k, v)| (k, v.0))
+            .collect::<BTreeMap<_, _>>()
+    );
+}
+
 #[test]
 fn a_killed_node_restarts_and_the_run_resumes_exactly() {
     if !in_netns("a_killed_node_restarts_and_the_run_resumes_exactly") {
@@ -96,7 +145,8 @@ fn a_killed_node_restarts_and_the_run_resumes_exactly() {
     let dir = tempfile::tempdir().unwrap();
     let d = 12;
     let summary = dir.path().join("sim.json");
-    let policy_args = ["policy", "--mode", "none"];
+    let thesis = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv");
+    let policy_args = ["policy", "--mode", "none", "--ipiv", thesis];
     let noise_args = ["noise", "--sigma", "0.1"];
     let mut policy = node(d, &policy_args, None);
     let mut noise = node(d, &noise_args, None);
@@ -309,6 +359,28 @@ fn bad_input_on_the_wire_is_rejected_and_every_node_keeps_running() {
     state_pub.publish(state(1, 0.02)).unwrap();
     let o = next(&obs_sub, |_: &CartPoleState| true);
     assert_eq!((o.step, o.theta), (1, 0.02));
+    // A step no episode reaches, on a new episode: refused at once, and the next valid state
+    // is answered within 100 ms (it used to make the node draw noise up to that step).
+    state_pub
+        .publish(CartPoleState {
+            episode: 8,
+            ..state(u32::MAX, 0.0)
+        })
+        .unwrap();
+    let sent = Instant::now();
+    state_pub
+        .publish(CartPoleState {
+            episode: 8,
+            ..state(0, 0.03)
+        })
+        .unwrap();
+    let o = next(&obs_sub, |_: &CartPoleState| true);
+    assert_eq!((o.episode, o.step, o.theta), (8, 0, 0.03));
+    assert!(
+        sent.elapsed() < Duration::from_millis(100),
+        "answered after {:?}",
+        sent.elapsed()
+    );
 
     // The policy acts on a bad observation with the bad parts read as 0 and says so.
     // Two readers: this test's own subscription to the topic and the node's.
@@ -336,7 +408,11 @@ fn bad_input_on_the_wire_is_rejected_and_every_node_keeps_running() {
     assert!(interrupt(&mut noise).success());
     assert!(interrupt(&mut policy).success());
     let noise_text = std::fs::read_to_string(&noise_log).unwrap();
-    for needle in ["CartPoleState.theta", "CartPoleState.x:"] {
+    for needle in [
+        "CartPoleState.theta",
+        "CartPoleState.x:",
+        "CartPoleState.step: 4294967295",
+    ] {
         assert!(noise_text.contains(needle), "{needle} not in {noise_text}");
     }
     let policy_text = std::fs::read_to_string(&policy_log).unwrap();

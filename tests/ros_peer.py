@@ -139,6 +139,8 @@ def cyclone(out):
         upper: sequence[float64]
         width: sequence[float64]
         ais: float64
+        detector: str
+        statistic: float64
         flagged: bool
         consecutive: uint32
         mode: str

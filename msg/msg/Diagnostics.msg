@@ -7,8 +7,14 @@ float64[] q
 float64[] lower
 float64[] upper
 float64[] width
-# Acceptable interval size (raw Q units); a step is flagged when any width exceeds it.
+# Acceptable interval size (raw Q units): a step is flagged when the detector's statistic
+# exceeds it.
 float64 ais
+# The detector's statistic: widest (the widest interval, max of width; the thesis's test) or
+# motion (how far the widths moved since the previous step, sum of |width - previous width|).
+string detector
+# This step's value of that statistic.
+float64 statistic
 bool flagged
 # Consecutive flagged steps up to and including this one.
 uint32 consecutive

@@ -8,7 +8,7 @@ use candle_core::{Device, Tensor};
 use candle_nn::VarMap;
 use serde::{Deserialize, Serialize};
 
-use crate::agent::calibration::Calibration;
+use crate::agent::calibration::{AisRule, Calibration, RuleSetting};
 use crate::agent::model::QNetwork;
 use crate::agent::policy::Policy;
 use crate::config::{Algo, Config};
@@ -192,14 +192,24 @@ impl Checkpoint {
         Ok(ckpt)
     }
 
-    /// The calibrated AIS, or an error saying how to get one.
-    pub fn ais(&self) -> Result<f64> {
-        self.calibration.as_ref().map(|c| c.ais).ok_or_else(|| {
+    /// The calibration, or an error saying how to get one.
+    pub fn calibration(&self) -> Result<&Calibration> {
+        self.calibration.as_ref().ok_or_else(|| {
             Error::checkpoint(
                 self.source.join(CALIBRATION_FILE),
                 "missing: this checkpoint has no AIS; run `ipiv calibrate --model DIR` or pass --ais",
             )
         })
+    }
+
+    /// The detector setting of `rule` (default: the calibration's own).
+    pub fn setting(&self, rule: Option<AisRule>) -> Result<RuleSetting> {
+        self.calibration()?.setting(rule)
+    }
+
+    /// The thesis's AIS (the mean-width rule), for the reproduction tables.
+    pub fn thesis_ais(&self) -> Result<f64> {
+        Ok(self.calibration()?.mean_width)
     }
 
     /// Writes `calibration.json` into the checkpoint directory `dir`.

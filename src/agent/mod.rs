@@ -3,6 +3,7 @@
 
 pub mod calibration;
 pub mod checkpoint;
+pub mod detector;
 pub mod learner;
 pub mod loss;
 pub mod model;

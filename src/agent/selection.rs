@@ -1,7 +1,9 @@
 //! PI-triggered action selection (thesis §4.3): pure, stateful state machines behind one trait.
 //!
-//! A step is *flagged* when any action's interval is wider than the acceptable interval size:
-//! `any_a (U_a − L_a) > AIS`. The modes differ in what they do on flagged steps:
+//! A step is *flagged* by the [`Detector`] when its statistic exceeds the acceptable interval
+//! size: the widest interval, `max_a (U_a − L_a) > AIS` (the thesis's test), or the widths'
+//! motion since the previous step (calibrated to a false-alarm budget). The modes differ in
+//! what they do on flagged steps:
 //! - `none`: argmax Q (Eq. 4.9), flags are only reported;
 //! - `backup`: once the current step and the previous K are flagged (the authors' EpsLimit,
 //!   K = 3), act with the separate vanilla network; one unflagged step resets the count;
@@ -22,6 +24,7 @@ use std::collections::VecDeque;
 
 use serde::{Deserialize, Serialize};
 
+use crate::agent::detector::{Detector, Statistic};
 use crate::agent::policy::{argmax, Evaluation};
 use crate::env::N_ACTIONS;
 use crate::error::{Error, Result};
@@ -152,8 +155,15 @@ pub fn is_alternative(mode: &str, used: &str) -> bool {
 #[serde(deny_unknown_fields)]
 pub struct SelectionConfig {
     pub mode: Mode,
-    /// Acceptable interval size, raw Q units.
+    /// Acceptable interval size, raw Q units: the threshold of `statistic`.
     pub ais: f64,
+    /// What the AIS bounds: the widest interval (the thesis) or the widths' motion.
+    #[serde(default)]
+    pub statistic: Statistic,
+    /// Hysteresis: a step stays flagged while the detector fired within the last `hold` steps
+    /// (0: only the steps it fires on, the thesis's rule; 500: latched for the episode).
+    #[serde(default)]
+    pub hold: u32,
     /// K: backup fires when the current step and the previous K are flagged (Table 5.1: 3).
     pub backup_after: u32,
     /// W: previous steps whose PI midpoints the rolling average uses (Eq. 4.10: 1).
@@ -168,6 +178,8 @@ impl SelectionConfig {
         Self {
             mode,
             ais,
+            statistic: Statistic::Widest,
+            hold: 0,
             backup_after: 3,
             window: 1,
             blend: 0.5,
@@ -208,6 +220,9 @@ pub struct Decision {
     pub upper: [f32; N_ACTIONS],
     pub width: [f32; N_ACTIONS],
     pub ais: f64,
+    /// The statistic the detector tests against the AIS, and its value this step.
+    pub detector: Statistic,
+    pub statistic: f64,
     pub flagged: bool,
     /// Consecutive flagged steps up to and including this one.
     pub consecutive: u32,
@@ -253,6 +268,9 @@ pub trait ActionSelector {
 #[derive(Debug, Clone)]
 pub struct Selector {
     cfg: SelectionConfig,
+    detector: Detector,
+    /// Steps since the detector last fired (None: not yet this episode).
+    since_fired: Option<u32>,
     consecutive: u32,
     /// PI midpoints of previous steps, newest last (at most `window`).
     history: VecDeque<[f32; N_ACTIONS]>,
@@ -264,6 +282,8 @@ impl Selector {
         cfg.validate()?;
         Ok(Self {
             cfg,
+            detector: Detector::new(cfg.statistic, cfg.ais),
+            since_fired: None,
             consecutive: 0,
             history: VecDeque::with_capacity(cfg.window),
         })
@@ -295,7 +315,13 @@ impl ActionSelector for Selector {
             )
         })?;
         let width: [f32; N_ACTIONS] = std::array::from_fn(|i| upper[i] - lower[i]);
-        let flagged = width.iter().any(|&w| f64::from(w) > self.cfg.ais);
+        let (statistic, fired) = self.detector.update(&width);
+        self.since_fired = if fired {
+            Some(0)
+        } else {
+            self.since_fired.map(|n| n.saturating_add(1))
+        };
+        let flagged = self.since_fired.is_some_and(|n| n <= self.cfg.hold);
         self.consecutive = if flagged { self.consecutive + 1 } else { 0 };
         let backup_due = self.consecutive > self.cfg.backup_after;
         let mode = self.cfg.mode;
@@ -325,6 +351,8 @@ impl ActionSelector for Selector {
             upper,
             width,
             ais: self.cfg.ais,
+            detector: self.cfg.statistic,
+            statistic,
             flagged,
             consecutive: self.consecutive,
             mode,
@@ -335,6 +363,8 @@ impl ActionSelector for Selector {
     }
 
     fn reset(&mut self) {
+        self.detector.reset();
+        self.since_fired = None;
         self.consecutive = 0;
         self.history.clear();
     }
@@ -510,6 +540,24 @@ mod tests {
                 (Used::Vanilla, 1, false)
             ]
         );
+    }
+
+    #[test]
+    fn hold_keeps_a_flag_for_that_many_steps_after_the_detector_fired() {
+        let (wide, narrow) = (
+            ev([1.0, 0.0], [1.0, 0.0], 20.0),
+            ev([1.0, 0.0], [1.0, 0.0], 5.0),
+        );
+        let mut cfg = SelectionConfig::thesis(Mode::None, 10.0);
+        cfg.hold = 2;
+        let mut s = Selector::new(cfg).unwrap();
+        let flags: Vec<bool> = [narrow, wide, narrow, narrow, narrow, wide, narrow]
+            .iter()
+            .map(|e| s.select(e, &mut |_| unreachable!()).unwrap().flagged)
+            .collect();
+        assert_eq!(flags, [false, true, true, true, false, true, true]);
+        s.reset();
+        assert!(!s.select(&narrow, &mut |_| unreachable!()).unwrap().flagged);
     }
 
     #[test]

@@ -63,7 +63,7 @@ pub struct ReplayArgs {
     /// Run a policy again on the recorded observations and report where it acts differently.
     #[arg(long)]
     pub redecide: bool,
-    /// IPIV checkpoint for --redecide (default: the shipped one).
+    /// IPIV checkpoint for --redecide (default: the shipped noise-aware one, as `ipiv run`).
     #[arg(long)]
     pub ipiv: Option<PathBuf>,
     /// Vanilla checkpoint for the backup modes (default: the shipped one).
@@ -72,9 +72,10 @@ pub struct ReplayArgs {
     /// Selection mode for --redecide (default: the one the diagnostics recorded).
     #[arg(long)]
     pub mode: Option<Mode>,
-    /// AIS for --redecide (default: the one the diagnostics recorded).
-    #[arg(long)]
-    pub ais: Option<f64>,
+    /// The detector rule and AIS for --redecide (see `ipiv eval --help`); default: what the
+    /// diagnostics recorded (statistic and AIS), else the checkpoint's calibrated detector.
+    #[command(flatten)]
+    pub detector: crate::cli::DetectorArgs,
     /// The state estimator for --redecide (the modes estimate and filtered need one).
     #[command(flatten)]
     pub estimator: crate::cli::EstimatorArgs,
@@ -328,24 +329,29 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
     );
     let mut diffs_json = serde_json::Value::Null;
     if a.redecide {
-        let ipiv = load_agent(&a.ipiv, Algo::Ipiv)?;
+        let ipiv = crate::cli::load_policy_agent(&a.ipiv)?;
         let vanilla = load_agent(&a.vanilla, Algo::Vanilla)?;
         let recorded_mode = m.mode.as_deref().map(str::parse::<Mode>).transpose()?;
         let mode = a.mode.or(recorded_mode).unwrap_or(Mode::None);
-        let ais = match a.ais {
-            Some(x) => x,
-            None if m.widths.ais.is_finite() => m.widths.ais,
-            None => ipiv.ais()?,
+        let (statistic, ais) = match (&m.detector, a.detector.ais, a.detector.ais_rule) {
+            (Some(recorded), None, None) if m.widths.ais.is_finite() => {
+                (recorded.parse()?, m.widths.ais)
+            }
+            _ => a.detector.detector(Some(&ipiv))?,
         };
         let mut controller = PiController::new(
             ipiv.policy(),
             Some(vanilla.policy()),
-            SelectionConfig::thesis(mode, ais),
+            SelectionConfig {
+                statistic,
+                hold: a.detector.hold.unwrap_or(0),
+                ..SelectionConfig::thesis(mode, ais)
+            },
             a.estimator.filter()?,
         )?;
         let (decided, diffs) = replay::redecide(&bag, &mut controller)?;
         println!(
-            "\nre-decided {decided} steps with {} (mode {mode}, AIS {ais:.3}): {} differ from the recorded commands",
+            "\nre-decided {decided} steps with {} (mode {mode}, AIS {ais:.3} on the {statistic} statistic): {} differ from the recorded commands",
             ipiv.source.display(),
             diffs.len()
         );

@@ -32,6 +32,8 @@ pub struct Metrics {
     pub widths: WidthStats,
     /// The selection mode the diagnostics name (the last recorded).
     pub mode: Option<String>,
+    /// The detector statistic the diagnostics name (the last recorded).
+    pub detector: Option<String>,
 }
 
 /// Every message of `bag`, decoded; the first that does not decode is the error.
@@ -47,7 +49,7 @@ pub fn metrics(bag: &Bag) -> Result<Metrics> {
     let mut monitor = Monitor::default();
     let mut widths = Vec::new();
     let mut seen = HashSet::new();
-    let (mut ais, mut mode) = (f64::NAN, None);
+    let (mut ais, mut mode, mut detector) = (f64::NAN, None, None);
     for (topic, v) in decoded(bag)? {
         match v {
             Value::State(s) if topic == topics::STATE.name => {
@@ -58,6 +60,9 @@ pub fn metrics(bag: &Bag) -> Result<Metrics> {
                     widths.extend(d.width.iter().copied());
                 }
                 ais = d.ais;
+                if !d.detector.is_empty() {
+                    detector = Some(d.detector.clone());
+                }
                 mode = Some(d.mode.clone());
                 monitor.on_diagnostics_completing(&d);
             }
@@ -84,6 +89,7 @@ pub fn metrics(bag: &Bag) -> Result<Metrics> {
         episodes: monitor.finished.into_iter().collect(),
         widths: stats,
         mode,
+        detector,
     })
 }
 

@@ -5,8 +5,10 @@
 
 pub mod kalman;
 pub mod lqr;
+pub mod nis;
 pub mod reference;
 
 pub use kalman::{Estimate, KalmanFilter, Model};
 pub use lqr::Lqr;
+pub use nis::NisMonitor;
 pub use reference::ReferenceController;

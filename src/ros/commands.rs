@@ -6,8 +6,8 @@ use std::time::Duration;
 
 use anyhow::{bail, Context as _};
 
-use crate::agent::selection::{Mode, SelectionConfig};
-use crate::cli::load_agent;
+use crate::agent::selection::Mode;
+use crate::cli::{load_agent, load_policy_agent};
 use crate::config::Algo;
 use crate::control::{KalmanFilter, Model as FilterModel, ReferenceController};
 use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
@@ -139,9 +139,11 @@ pub struct PolicyModelArgs {
     /// Vanilla checkpoint for the backup modes; default: the shipped one.
     #[arg(long)]
     pub vanilla: Option<PathBuf>,
-    /// Selection mode: none, rolling, backup or rolling+backup; ROS parameter `mode`.
-    #[arg(long, default_value = "none")]
-    pub mode: Mode,
+    /// Selection mode (ROS parameter `mode`): none, rolling, backup, rolling+backup, estimate,
+    /// filtered or hybrid; default: none for `ipiv policy`, estimate for `ipiv run` (which
+    /// tells the policy's filter the noise it injects).
+    #[arg(long)]
+    pub mode: Option<Mode>,
     /// AIS (ROS parameter `ais`), K, W and w.
     #[command(flatten)]
     pub selection: crate::cli::SelectionArgs,
@@ -152,16 +154,16 @@ pub struct PolicyModelArgs {
 }
 
 impl PolicyModelArgs {
-    /// The selection parameters, with `ais` (the flag's, else the checkpoint's).
-    fn selection_config(&self, ais: f64) -> SelectionConfig {
-        self.selection.config(self.mode, ais)
+    /// The selection mode (none unless given).
+    fn mode(&self) -> Mode {
+        self.mode.unwrap_or(Mode::None)
     }
 
     /// The arguments again, as `ipiv policy` takes them.
     fn to_args(&self) -> Vec<String> {
         let mut v = vec![
             "--mode".to_string(),
-            self.mode.name().to_string(),
+            self.mode().name().to_string(),
             "--controller".to_string(),
             self.controller.name().to_string(),
         ];
@@ -170,8 +172,14 @@ impl PolicyModelArgs {
                 v.extend([flag.to_string(), p.display().to_string()]);
             }
         }
-        if let Some(a) = self.selection.ais {
+        if let Some(r) = self.selection.detector.ais_rule {
+            v.extend(["--ais-rule".into(), r.name().to_string()]);
+        }
+        if let Some(a) = self.selection.detector.ais {
             v.extend(["--ais".into(), a.to_string()]);
+        }
+        if let Some(h) = self.selection.detector.hold {
+            v.extend(["--hold".into(), h.to_string()]);
         }
         v.extend([
             "--backup-after".into(),
@@ -386,18 +394,14 @@ pub fn noise(a: NoiseArgs) -> anyhow::Result<()> {
 }
 
 pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
-    let ipiv = load_agent(&a.model.ipiv, Algo::Ipiv)?;
+    let ipiv = load_policy_agent(&a.model.ipiv)?;
     let vanilla = load_agent(&a.model.vanilla, Algo::Vanilla)
         .with_context(|| "loading the backup network")?;
-    let ais = match a.model.selection.ais {
-        Some(x) => x,
-        None => ipiv.ais()?,
-    };
     policy_node::run(&PolicyConfig {
         dds: a.dds.options()?,
         ipiv: ipiv.policy(),
         backup: Some(vanilla.policy()),
-        selection: a.model.selection_config(ais),
+        selection: a.model.selection.resolve(a.model.mode(), Some(&ipiv))?,
         filter: a.estimator.filter()?,
         reference: match a.model.controller {
             ControllerArg::Ipiv => None,
@@ -423,7 +427,17 @@ pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-pub fn run(a: RunArgs) -> anyhow::Result<()> {
+/// The main job's detector hysteresis: a flag holds this many steps after the detector fired.
+pub const RUN_DEFAULT_HOLD: u32 = 50;
+
+pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
+    // The main job's defaults: PI-triggered estimation, flags held for a second.
+    a.model.mode.get_or_insert(Mode::Estimate);
+    a.model
+        .selection
+        .detector
+        .hold
+        .get_or_insert(RUN_DEFAULT_HOLD);
     if !a.host_network && std::env::var("IPIV_IN_NETNS").as_deref() != Ok("1") {
         let status = rerun_isolated()?;
         if !status.success() {
@@ -437,13 +451,9 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
     }
     // Check what the children would refuse before starting any of them.
     NoiseModel::new(a.noise, a.sigma, a.warmup)?;
-    let ipiv = load_agent(&a.model.ipiv, Algo::Ipiv)?;
-    let ais = match a.model.selection.ais {
-        Some(x) => x,
-        None => ipiv.ais()?,
-    };
-    let selection = a.model.selection_config(ais);
-    selection.validate()?;
+    let ipiv = load_policy_agent(&a.model.ipiv)?;
+    let selection = a.model.selection.resolve(a.model.mode(), Some(&ipiv))?;
+    let ais = selection.ais;
     let summary_path = Some(match &a.json {
         Some(p) => p.with_extension("sim.json"),
         None => std::env::temp_dir().join(format!("ipiv-run-{}.sim.json", std::process::id())),
@@ -492,26 +502,36 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         record: (!a.no_record).then(|| a.record.clone().unwrap_or_else(default_bag_dir)),
         timeout: Duration::from_secs(a.timeout_s),
         sim_summary: summary_path.clone(),
+        onset: crate::eval::onset(&NoiseModel::new(a.noise, a.sigma, a.warmup)?),
     };
     println!(
         "node set: sim ({clock}), noise ({} σ={} after {} clean steps), policy ({}, IPIV mode {}, AIS {:.2}); {} episodes from seed {}",
-        a.noise, a.sigma, a.warmup, a.model.controller.name(), a.model.mode, ais, a.episodes, a.seed_base
+        a.noise, a.sigma, a.warmup, a.model.controller.name(), a.model.mode(), ais, a.episodes, a.seed_base
     );
     let report = launch::run(&cfg, &mut |episode, o| {
         let first = o
             .first_flag
             .map_or("never".to_string(), |t| format!("step {t}"));
+        let f = &o.flags;
+        let detected = match (cfg.onset, f.delay) {
+            (None, _) => String::new(),
+            (Some(_), Some(d)) => format!(", noise detected {d} steps after onset"),
+            (Some(_), None) if f.noisy_steps == 0 => ", ended before the noise".to_string(),
+            (Some(_), None) => ", noise not detected".to_string(),
+        };
         println!(
-            "episode {episode} (seed {}): return {:.0}, flagged {} of {} steps ({:.1} %), first flag {first}, alternative (rolling/backup/estimate) {} steps",
+            "episode {episode} (seed {}): return {:.0}, flagged {} of {} steps ({:.1} %), false alarms {} of {} clean steps{detected}, first flag {first}, alternative (rolling/backup/estimate) {} steps",
             a.seed_base + u64::from(episode),
             o.ret,
             o.flagged_steps,
             o.steps,
             100.0 * f64::from(o.flagged_steps) / f64::from(o.steps.max(1)),
+            f.clean_flagged,
+            f.clean_steps,
             o.alternative_steps
         );
     })?;
-    let method = a.model.controller.method(a.model.mode);
+    let method = a.model.controller.method(a.model.mode());
     let records: Vec<Record> = report
         .episodes
         .iter()
@@ -531,6 +551,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         warmup: a.warmup,
         selection,
         filter: crate::control::Model::default(),
+        nis_threshold: None,
     };
     let steps: u64 = report
         .episodes
@@ -597,12 +618,17 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
                     "first_flag": o.first_flag,
                     "alternative_steps": o.alternative_steps,
                     "invalid_inputs": o.invalid_inputs,
+                    "clean_steps": o.flags.clean_steps,
+                    "false_alarms": o.flags.clean_flagged,
+                    "noisy_steps": o.flags.noisy_steps,
+                    "noisy_flagged": o.flags.noisy_flagged,
+                    "detection_delay": o.flags.delay,
                 })
             })
             .collect();
         let doc = serde_json::json!({
             "sigma": a.sigma,
-            "mode": a.model.mode.name(),
+            "mode": a.model.mode().name(),
             "episodes": episodes,
             "states_received": report.states_received,
             "diagnostics_received": report.diagnostics_received,

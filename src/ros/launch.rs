@@ -37,6 +37,9 @@ pub struct LaunchConfig {
     pub timeout: Duration,
     /// Where the simulator writes its summary.
     pub sim_summary: Option<PathBuf>,
+    /// The step of the first noisy observation the noise node injects (None: no noise), so
+    /// the monitor can tell false alarms from detections.
+    pub onset: Option<u32>,
 }
 
 /// What the monitor saw.
@@ -173,6 +176,7 @@ pub fn run(
     }
     let started = Instant::now();
     let mut monitor = Monitor::default();
+    monitor.onset = cfg.onset;
     let mut events = pin!(futures::stream::select(
         futures::stream::select(
             state_sub.async_stream().map(|r| Event::State(Box::new(r))),

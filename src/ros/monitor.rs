@@ -24,6 +24,10 @@ pub struct Monitor {
     pub diagnostics_received: u64,
     /// Diagnostics whose per-action arrays do not have one entry per action.
     pub malformed_diagnostics: u64,
+    /// The step of the first noisy observation of every episode, when the noise is known
+    /// (`ipiv run` knows what it injects): flags are then split into false alarms and
+    /// detections.
+    pub onset: Option<u32>,
 }
 
 impl Monitor {
@@ -53,6 +57,8 @@ impl Monitor {
             first_flag: steps.iter().find(|(_, v)| v.0).map(|(&t, _)| t),
             alternative_steps: steps.values().filter(|v| v.1).count() as u32,
             invalid_inputs: steps.values().filter(|v| v.2).count() as u32,
+            flags: crate::eval::FlagCounts::of(steps.iter().map(|(&t, v)| (t, v.0)), self.onset),
+            nis: None,
         };
         self.finished.insert(episode, out);
         Some((episode, out))

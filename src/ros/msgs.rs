@@ -85,6 +85,8 @@ pub struct Diagnostics {
     pub upper: Vec<f64>,
     pub width: Vec<f64>,
     pub ais: f64,
+    pub detector: String,
+    pub statistic: f64,
     pub flagged: bool,
     pub consecutive: u32,
     pub mode: String,
@@ -119,6 +121,19 @@ impl CartPoleState {
 
     /// The core form, checked (see [`Self::state`]).
     pub fn to_sim(&self) -> Result<crate::sim::SimState> {
+        // CartPole-v1 truncates at step 500: a larger step is no state of any episode (and
+        // would make a joining noise injector replay billions of draws).
+        if self.step > crate::env::MAX_EPISODE_STEPS {
+            return Err(Error::invalid(
+                "CartPoleState.step",
+                format!(
+                    "{} at episode {} (CartPole-v1 episodes end by step {})",
+                    self.step,
+                    self.episode,
+                    crate::env::MAX_EPISODE_STEPS
+                ),
+            ));
+        }
         Ok(crate::sim::SimState {
             episode: self.episode,
             step: self.step,
@@ -204,6 +219,8 @@ impl Diagnostics {
             upper: wide(&d.upper),
             width: wide(&d.width),
             ais: d.ais,
+            detector: d.detector.name().to_string(),
+            statistic: d.statistic,
             flagged: d.flagged,
             consecutive: d.consecutive,
             mode: d.mode.name().to_string(),
@@ -234,6 +251,18 @@ mod tests {
             "{e}"
         );
         assert_eq!(CartPoleState::default().state().unwrap(), [0.0; 4]);
+    }
+
+    #[test]
+    fn a_step_past_the_episode_limit_is_named() {
+        let at = |step| CartPoleState {
+            step,
+            ..CartPoleState::default()
+        };
+        assert!(at(500).to_sim().is_ok());
+        let e = at(501).to_sim().unwrap_err().to_string();
+        assert!(e.contains("CartPoleState.step") && e.contains("501"), "{e}");
+        assert!(at(u32::MAX).to_sim().is_err());
     }
 
     #[test]
@@ -271,6 +300,8 @@ mod tests {
             upper: [1.5, 3.5],
             width: [1.0, 2.0],
             ais: 1.5,
+            detector: crate::agent::detector::Statistic::Widest,
+            statistic: 2.0,
             flagged: true,
             consecutive: 4,
             mode: Mode::RollingBackup,
