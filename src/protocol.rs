@@ -141,6 +141,17 @@ impl ProtocolConfig {
         if self.seeds == 0 {
             return Err(Error::invalid("seeds", "0 (need at least one seed per σ)"));
         }
+        if self.seed_base.checked_add(self.seeds).is_none() {
+            return Err(Error::invalid(
+                "seed_base",
+                format!(
+                    "{} with {} seeds passes {} (choose a smaller --seed-base)",
+                    self.seed_base,
+                    self.seeds,
+                    u64::MAX
+                ),
+            ));
+        }
         if self.methods.iter().any(|m| matches!(m, Method::Ipiv(_))) {
             self.selection.validate()?;
         }

@@ -21,7 +21,8 @@ pub struct SimState {
     pub truncated: bool,
 }
 
-/// Episodes `0, 1, …` of CartPole; episode k starts from the reset stream of seed `seed_base + k`.
+/// Episodes `0, 1, …` of CartPole; episode k starts from the reset stream of seed `seed_base + k`
+/// (wrapping past `u64::MAX`).
 #[derive(Debug, Clone)]
 pub struct SimCore {
     seed_base: u64,
@@ -51,7 +52,7 @@ impl SimCore {
     fn start(&mut self, episode: u32) {
         self.episode = episode;
         self.env.reset(&mut stream(
-            self.seed_base + u64::from(episode),
+            self.seed_base.wrapping_add(u64::from(episode)),
             Stream::Reset,
         ));
         self.last = None;
@@ -88,9 +89,10 @@ impl SimCore {
         Ok(s)
     }
 
-    /// Starts the next episode (after the current one ended, or to abandon it).
+    /// Starts the next episode (after the current one ended, or to abandon it); the index
+    /// stays at `u32::MAX` once there (the commands refuse to start that close to it).
     pub fn next_episode(&mut self) {
-        self.start(self.episode + 1);
+        self.start(self.episode.saturating_add(1));
     }
 }
 
@@ -132,7 +134,10 @@ impl NoiseCore {
     pub fn perturb(&mut self, s: &SimState) -> SimState {
         if self.episode != Some(s.episode) {
             self.episode = Some(s.episode);
-            self.rng = stream(self.seed_base + u64::from(s.episode), Stream::Noise);
+            self.rng = stream(
+                self.seed_base.wrapping_add(u64::from(s.episode)),
+                Stream::Noise,
+            );
             for t in 0..s.step.min(crate::env::MAX_EPISODE_STEPS) {
                 self.model.apply(t, [0.0; 4], &mut self.rng);
             }

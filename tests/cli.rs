@@ -470,3 +470,132 @@ fn an_estimate_mode_without_a_filter_is_refused_by_name() {
     );
     fails_naming(&["eval", "--kf-model", "quadratic"], &["quadratic"]);
 }
+
+/// Absurd numbers a user can type, for every numeric argument that reaches a computation:
+/// each gives a clear error or a normal run — never a panic (exit 101) or a hang. The offline
+/// commands are property-tested over arbitrary values; the commands that open DDS sockets run
+/// a fixed list of extremes inside the test's private network namespace.
+mod numeric_arguments {
+    use super::*;
+    use proptest::prelude::*;
+
+    const BIG: &str = "18446744073709551615"; // u64::MAX
+    const BIG32: &str = "4294967295"; // u32::MAX
+    const FIXTURE: &str = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/bags/fixtures/lockstep-sigma0.3"
+    );
+
+    /// Runs `ipiv args…` in a scratch directory; Err(what went wrong) on a panic or a hang.
+    fn check(args: &[String], domain: &str) -> Result<(), String> {
+        let dir = tempfile::tempdir().unwrap();
+        let mut cmd = ipiv();
+        cmd.current_dir(dir.path())
+            .env("ROS_DOMAIN_ID", domain)
+            .args(args)
+            .timeout(std::time::Duration::from_secs(60));
+        if args[0] == "run" {
+            cmd.arg("--no-record");
+        }
+        let out = cmd.output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        match out.status.code() {
+            None => Err(format!("{args:?} did not finish ({:?}): {err}", out.status)),
+            Some(101) => Err(format!("{args:?} exited 101: {err}")),
+            Some(_) if err.contains("panicked") => Err(format!("{args:?} panicked: {err}")),
+            Some(_) => Ok(()),
+        }
+    }
+
+    /// An f64 as a user might type it: anything, including the extremes.
+    fn float() -> impl Strategy<Value = String> {
+        prop_oneof![
+            any::<f64>().prop_map(|v| v.to_string()),
+            prop::sample::select(vec!["NaN", "inf", "-inf", "1e300", "1e-300", "-0", "0"])
+                .prop_map(str::to_string),
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+        #[test]
+        fn offline_numeric_arguments_never_panic(
+            seed_base in any::<u64>(),
+            warmup in any::<u32>(),
+            window in any::<u64>(),
+            backup_after in any::<u32>(),
+            hold in any::<u32>(),
+            ais in float(),
+            blend in float(),
+            sigma in float(),
+            budget in float(),
+        ) {
+            let eval = |flag: &str, v: String| -> Vec<String> {
+                ["eval", "--methods", "lqr,ipiv-none", "--seeds", "1", "--sigma", "0", flag]
+                    .iter()
+                    .map(|s| s.to_string())
+                    .chain([v])
+                    .collect()
+            };
+            for args in [
+                eval("--seed-base", seed_base.to_string()),
+                eval("--warmup", warmup.to_string()),
+                eval("--window", window.to_string()),
+                eval("--backup-after", backup_after.to_string()),
+                eval("--hold", hold.to_string()),
+                eval("--ais", ais),
+                eval("--blend", blend),
+                ["eval", "--methods", "lqr", "--seeds", "1", "--sigma"]
+                    .iter()
+                    .map(|s| s.to_string())
+                    .chain([sigma])
+                    .collect(),
+            ] {
+                prop_assert!(check(&args, "0").is_ok(), "{}", check(&args, "0").unwrap_err());
+            }
+            // calibrate refuses before it writes (the fixture is no checkpoint either way)
+            let cal: Vec<String> = ["calibrate", "--model", FIXTURE, "--budget"]
+                .iter()
+                .map(|s| s.to_string())
+                .chain([budget])
+                .collect();
+            prop_assert!(check(&cal, "0").is_ok(), "{}", check(&cal, "0").unwrap_err());
+        }
+    }
+
+    /// The commands that open DDS sockets, each with the extremes that used to panic or might.
+    #[test]
+    fn dds_commands_take_absurd_numbers_without_panicking() {
+        if !common::in_netns(
+            "numeric_arguments::dds_commands_take_absurd_numbers_without_panicking",
+        ) {
+            return;
+        }
+        let absurd = ["1e300", "-1e300", "1e-300", "-0", "NaN", "inf", "-inf", "0"];
+        let cases: Vec<(Vec<&str>, Vec<&str>)> = vec![
+            (vec!["record", "--duration-s"], absurd.to_vec()),
+            (
+                vec!["bag", "play", FIXTURE, "--readers", "0", "--rate"],
+                vec!["1e-300", "0", "-1", "NaN", "inf", "1e300", "1e-4"],
+            ),
+            (
+                vec!["sim", "--episodes", "2", "--start-episode"],
+                vec![BIG32, "4294967294"],
+            ),
+            (vec!["sim", "--period-ms"], vec!["0"]),
+            (vec!["run", "--episodes", "1", "--seed-base"], vec![BIG]),
+            (vec!["run", "--episodes", "1", "--sigma"], absurd.to_vec()),
+            // values the policy refuses (a valid σ starts a node that waits for its peers)
+            (
+                vec!["policy", "--mode", "estimate", "--kf-sigma"],
+                vec!["-1", "NaN", "inf", "-inf", "-1e300"],
+            ),
+        ];
+        for (pre, values) in cases {
+            for v in values {
+                let args: Vec<String> = pre.iter().chain([&v]).map(|s| s.to_string()).collect();
+                check(&args, "58").unwrap();
+            }
+        }
+    }
+}

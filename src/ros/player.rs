@@ -21,11 +21,19 @@ pub struct PlayConfig {
     pub readers: usize,
 }
 
+/// The slowest and fastest playback rates: a thousandth of the recorded speed (a minute of
+/// recording in 17 hours) to a thousand times it.
+pub const MIN_RATE: f64 = 1e-3;
+pub const MAX_RATE: f64 = 1e3;
+
 /// Plays `bag`; returns the number of messages published.
 pub fn play(bag: &Bag, cfg: &PlayConfig) -> Result<u64> {
     if let Some(r) = cfg.rate {
-        if !(r.is_finite() && r > 0.0) {
-            return Err(Error::invalid("rate", format!("{r} (must be > 0)")));
+        if !(MIN_RATE..=MAX_RATE).contains(&r) {
+            return Err(Error::invalid(
+                "rate",
+                format!("{r:?} (must be in [{MIN_RATE}, {MAX_RATE}]; --fast plays without timing)"),
+            ));
         }
     }
     let mut order: Vec<usize> = (0..bag.records.len()).collect();
