@@ -528,12 +528,16 @@ fn calibrate_cmd(a: CalibrateArgs) -> anyhow::Result<()> {
     );
     for (name, s) in [("quantile", &b.quantile), ("motion", &b.motion)] {
         println!(
-            "{name} rule: AIS {:.3} on the {} statistic, clean steps flagged {}; median delay after onset at σ {:?}: {:?} steps",
+            "{name} rule: AIS {:.3} on the {} statistic, clean steps flagged {}; median delay after onset at σ {:?}: {} steps",
             s.ais,
             s.statistic,
             rate(s.false_alarm_rate),
             DETECTION_SIGMAS,
             s.median_delay
+                .iter()
+                .map(|d| d.map_or("–".to_string(), |d| format!("{d:.1}")))
+                .collect::<Vec<_>>()
+                .join(" / ")
         );
     }
     println!(
@@ -792,7 +796,7 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
         .parent()
         .unwrap_or(std::path::Path::new("."))
         .join("figures");
-    let figures = report::draw_figures(
+    let mut figures = report::draw_figures(
         &fig_dir,
         "figures",
         &cfg,
@@ -800,6 +804,21 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
         beyond.as_ref(),
         &widths,
     )?;
+    // The calibrated detector on the default agent (shipped: no training needed).
+    let flags = (a.beyond_seeds > 0)
+        .then(|| {
+            crate::flags_report::run(
+                &shipped::noise_aware()?,
+                &vanilla.policy(),
+                a.beyond_seeds,
+                &fig_dir,
+                "figures",
+            )
+        })
+        .transpose()?;
+    if let Some(f) = &flags {
+        figures.extend(f.figures.iter().cloned());
+    }
     let text = report::markdown(&report::ReportInput {
         command: &command,
         cfg: &cfg,
@@ -808,6 +827,7 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
         seed_rows: &seed_rows,
         seed_mode: a.seed_mode,
         beyond,
+        flags: flags.as_ref().map(|f| f.markdown.as_str()),
         figures: &figures,
     });
     if let Some(parent) = a.out.parent() {

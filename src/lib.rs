@@ -9,7 +9,7 @@
 //! - [`train`], [`eval`]: the training loop and evaluation rollouts; [`bench`]: speed figures.
 //! - [`shipped`]: the trained agents embedded in the binary.
 //! - [`protocol`], [`report`]: the thesis's evaluation protocol, its tables and docs/RESULTS.md;
-//!   [`plot`]: its figures (PNG).
+//!   [`flags_report`]: its section on the calibrated detector; [`plot`]: its figures (PNG).
 //! - [`sim`]: the simulator and noise-injector cores the nodes and the evaluation share.
 //! - Adapters, which the core never imports: [`ros`] (the ROS 2 node set over DDS), [`bag`]
 //!   (rosbag2-compatible MCAP bags and replay); [`cli`]: the `ipiv` command line (with the
@@ -24,6 +24,7 @@ pub mod control;
 pub mod env;
 pub mod error;
 pub mod eval;
+pub mod flags_report;
 pub mod noise;
 pub mod plot;
 pub mod protocol;

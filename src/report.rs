@@ -118,6 +118,8 @@ pub struct ReportInput<'a> {
     pub seed_rows: &'a [SeedRow],
     pub seed_mode: Mode,
     pub beyond: Option<Beyond<'a>>,
+    /// The section on the calibrated detector ([`crate::flags_report`]), Markdown.
+    pub flags: Option<&'a str>,
     /// Figures drawn next to the report: (path relative to it, caption).
     pub figures: &'a [(String, String)],
 }
@@ -291,11 +293,13 @@ pub fn markdown(r: &ReportInput) -> String {
     if let Some(c) = r.calibration {
         let _ = writeln!(
             s,
-            "AIS calibration (thesis §4.3, mean width over all actions on {} noiseless episodes, {} steps): \
-             **{:.3}** (the thesis hard-codes 40, in its own Q scale); widest interval per step p50 {:.3}, p90 {:.3}, p95 {:.3}, \
-             p99 {:.3}, max {:.3}. These reproduction tables use this mean rule; the calibrated detector is in \
-             \"Flags that mean noise\" below.\n",
-            c.episodes, c.steps, c.mean_width, c.p50, c.p90, c.p95, c.p99, c.max
+            "AIS calibration (thesis §4.3, mean width over all actions on the first {} of {} noiseless \
+             calibration episodes): **{:.3}** (the thesis hard-codes 40, in its own Q scale); widest interval per \
+             step over all {} episodes ({} steps) p50 {:.3}, p90 {:.3}, p95 {:.3}, p99 {:.3}, max {:.3}. These \
+             reproduction tables use this mean rule; the calibrated detector is in \"Flags that mean noise\" \
+             below.\n",
+            crate::agent::calibration::THESIS_CALIBRATION_EPISODES.min(c.episodes as usize),
+            c.episodes, c.mean_width, c.episodes, c.steps, c.p50, c.p90, c.p95, c.p99, c.max
         );
     }
     s += "## Table 5.2 — episode return, mean ± std\n\nOurs:\n\n";
@@ -324,6 +328,9 @@ pub fn markdown(r: &ReportInput) -> String {
             r.seed_mode
         );
         s += &seed_table(cfg, r.seed_rows, "training seed: vanilla / ipiv");
+    }
+    if let Some(f) = r.flags {
+        s += f;
     }
     if let Some(b) = &r.beyond {
         s += &beyond(b);

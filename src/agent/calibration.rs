@@ -1,7 +1,7 @@
 //! Calibration of the noise detector on rollouts of the trained IPIV agent, saved as
 //! `calibration.json`. Three rules, each a [`Detector`] setting:
 //! - `mean` (thesis §4.3): AIS = the mean interval width over all actions on noiseless
-//!   rollouts, tested against the *widest* interval — kept for the reproduction tables; it
+//!   rollouts (the first 20), tested against the *widest* interval — kept for the reproduction tables; it
 //!   flags far more than half of the clean steps of a well-trained agent;
 //! - `quantile`: the widest-interval threshold at which at most `budget` of the clean steps
 //!   flag;
@@ -35,6 +35,10 @@ pub const DETECTION_SEED_BASE: u64 = 2_500_000;
 /// Clean episodes a calibration rolls out unless told otherwise (training calibrates with
 /// this many).
 pub const DEFAULT_CALIBRATION_EPISODES: u64 = 100;
+
+/// Clean episodes the thesis's mean rule averages over (the first of the calibration's; what
+/// this project's reproduction tables were calibrated with).
+pub const THESIS_CALIBRATION_EPISODES: usize = 20;
 
 /// The default false-alarm budget: the share of clean steps allowed to flag.
 pub const DEFAULT_BUDGET: f64 = 0.01;
@@ -135,7 +139,8 @@ pub struct Budgeted {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Calibration {
-    /// The thesis's AIS: mean U − L over every action of every clean step (raw Q units).
+    /// The thesis's AIS: mean U − L over every action of every clean step of the first
+    /// [`THESIS_CALIBRATION_EPISODES`] episodes (raw Q units).
     #[serde(alias = "ais")]
     pub mean_width: f64,
     pub episodes: u64,
@@ -327,6 +332,7 @@ pub fn calibrate(
         .collect::<Result<_>>()?;
     let all: Vec<f64> = clean
         .iter()
+        .take(THESIS_CALIBRATION_EPISODES)
         .flat_map(|r| r.widths.iter().flat_map(|w| w.map(f64::from)))
         .collect();
     let mean_width = all.iter().sum::<f64>() / all.len() as f64;

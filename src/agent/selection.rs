@@ -150,6 +150,10 @@ pub fn is_alternative(mode: &str, used: &str) -> bool {
     matches!(used, "rolling" | "backup" | "estimate") || (mode == "hybrid" && used == "ipiv")
 }
 
+/// The hold of the main job (`ipiv run`): a flag stays on 50 steps (one second) after the
+/// detector last fired, so PI-triggered actions do not flicker with the per-step evidence.
+pub const MAIN_JOB_HOLD: u32 = 50;
+
 /// The parameters of a selector.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -192,6 +196,16 @@ impl SelectionConfig {
             return Err(Error::invalid(
                 "ais",
                 format!("{} (must be a finite number > 0)", self.ais),
+            ));
+        }
+        if self.window > crate::env::MAX_EPISODE_STEPS as usize {
+            return Err(Error::invalid(
+                "window",
+                format!(
+                    "{} (an episode has at most {} previous steps to average)",
+                    self.window,
+                    crate::env::MAX_EPISODE_STEPS
+                ),
             ));
         }
         if self.window == 0 {

@@ -311,17 +311,22 @@ pub fn default_bag_dir() -> PathBuf {
 }
 
 pub fn record(a: RecordArgs) -> anyhow::Result<()> {
-    if let Some(d) = a.duration_s {
-        if !(d.is_finite() && d > 0.0) {
-            bail!("--duration-s {d} must be a number of seconds > 0");
-        }
-    }
+    let duration = a
+        .duration_s
+        .map(|d| {
+            if !(d.is_finite() && d > 0.0) {
+                bail!("--duration-s {d:?} must be a number of seconds > 0");
+            }
+            Duration::try_from_secs_f64(d)
+                .with_context(|| format!("--duration-s {d:?} is longer than a duration can be"))
+        })
+        .transpose()?;
     let out = a.out.unwrap_or_else(default_bag_dir);
     let summary = crate::ros::recorder::run(&crate::ros::recorder::RecordConfig {
         dds: a.dds.options()?,
         out,
         zstd: a.zstd,
-        duration: a.duration_s.map(Duration::from_secs_f64),
+        duration,
     })?;
     let n: u64 = summary.topics.iter().map(|t| t.count).sum();
     eprintln!(
@@ -340,6 +345,20 @@ pub fn record(a: RecordArgs) -> anyhow::Result<()> {
 pub fn sim(a: SimArgs) -> anyhow::Result<()> {
     if a.period_ms == 0 || a.resend_ms == 0 {
         bail!("--period-ms and --resend-ms must be > 0");
+    }
+    if a.start_episode
+        .checked_add(a.episodes.unwrap_or(1))
+        .is_none()
+    {
+        bail!(
+            "--start-episode {} {}: the episode index would pass {} (the wire's uint32)",
+            a.start_episode,
+            a.episodes
+                .map_or("and running until stopped".to_string(), |n| format!(
+                    "with --episodes {n}"
+                )),
+            u32::MAX
+        );
     }
     let cfg = SimConfig {
         dds: a.dds.options()?,
@@ -427,9 +446,6 @@ pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The main job's detector hysteresis: a flag holds this many steps after the detector fired.
-pub const RUN_DEFAULT_HOLD: u32 = 50;
-
 pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
     // The main job's defaults: PI-triggered estimation, flags held for a second.
     a.model.mode.get_or_insert(Mode::Estimate);
@@ -437,7 +453,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         .selection
         .detector
         .hold
-        .get_or_insert(RUN_DEFAULT_HOLD);
+        .get_or_insert(crate::agent::selection::MAIN_JOB_HOLD);
     if !a.host_network && std::env::var("IPIV_IN_NETNS").as_deref() != Ok("1") {
         let status = rerun_isolated()?;
         if !status.success() {
@@ -451,6 +467,14 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
     }
     // Check what the children would refuse before starting any of them.
     NoiseModel::new(a.noise, a.sigma, a.warmup)?;
+    if a.seed_base.checked_add(u64::from(a.episodes)).is_none() {
+        bail!(
+            "--seed-base {} with --episodes {}: the seeds would pass {}",
+            a.seed_base,
+            a.episodes,
+            u64::MAX
+        );
+    }
     let ipiv = load_policy_agent(&a.model.ipiv)?;
     let selection = a.model.selection.resolve(a.model.mode(), Some(&ipiv))?;
     let ais = selection.ais;

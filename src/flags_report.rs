@@ -1,0 +1,334 @@
+//! The report's section on flags that mean noise: the default (noise-aware) agent's calibrated
+//! detector measured as a detector — false alarms on clean steps, episodes detected, delay after
+//! the onset — beside the thesis's Table 5.3 and the model-based NIS reference on the same
+//! episodes; the returns of the PI-triggered modes on it; what the intervals add, paired by
+//! seed; and a figure of detection delay against false-alarm rate over thresholds.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use crate::agent::detector::{Detector, Statistic};
+use crate::agent::selection::{Mode, SelectionConfig};
+use crate::agent::{Checkpoint, PiController, Policy, ReturnStats};
+use crate::error::{Error, Result};
+use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
+use crate::protocol::{self, Method, Models, ProtocolConfig, Record};
+
+/// The σ list of the section (the thesis's).
+const SIGMAS: [f64; 6] = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5];
+
+/// The hold of the main job's `estimate` (`ipiv run`'s default).
+const HOLD: u32 = crate::agent::selection::MAIN_JOB_HOLD;
+
+/// Clean-step quantiles the figure's thresholds sit at.
+const SWEEP: [f64; 8] = [0.9, 0.95, 0.97, 0.98, 0.99, 0.995, 0.998, 0.999];
+
+/// What the section produced: its Markdown and its figures (path relative to the report,
+/// caption).
+pub struct FlagsSection {
+    pub markdown: String,
+    pub figures: Vec<(String, String)>,
+}
+
+/// The paired difference of two methods' returns over the same seeds: (mean, 95 % CI
+/// half-width). Every method sees the same start states and noise for a seed.
+fn paired(a: &[Record], ma: Method, b: &[Record], mb: Method, sigma: f64) -> (f64, f64) {
+    let by_seed = |r: &[Record], m: Method| -> std::collections::BTreeMap<u64, f64> {
+        r.iter()
+            .filter(|x| x.method == m && x.sigma == sigma)
+            .map(|x| (x.seed, x.outcome.ret))
+            .collect()
+    };
+    let (x, y) = (by_seed(a, ma), by_seed(b, mb));
+    let diffs: Vec<f64> = x
+        .iter()
+        .filter_map(|(s, v)| y.get(s).map(|w| v - w))
+        .collect();
+    let st = ReturnStats::of(&diffs);
+    (st.mean, st.ci95())
+}
+
+fn cell((d, h): (f64, f64)) -> String {
+    let tag = if (d - h..=d + h).contains(&0.0) {
+        " *noise*"
+    } else {
+        ""
+    };
+    format!("{d:+.1} ± {h:.1}{tag}")
+}
+
+/// Per-step detector statistics of `episodes` greedy episodes (mode none: the actions do not
+/// depend on the flags) under uniform noise σ.
+fn statistics(policy: &Policy, sigma: f64, seeds: u64) -> Result<Vec<Vec<(f64, f64)>>> {
+    let noise = NoiseModel::new(NoiseKind::Uniform, sigma, DEFAULT_WARMUP)?;
+    let mut c = PiController::new(
+        policy.clone(),
+        None,
+        SelectionConfig::thesis(Mode::None, f64::MAX),
+        None,
+    )?;
+    (0..seeds)
+        .map(|seed| {
+            let mut motion = Detector::new(Statistic::Motion, f64::MAX);
+            let mut widest = Detector::new(Statistic::Widest, f64::MAX);
+            Ok(crate::eval::trace_episode(&mut c, &noise, seed)?
+                .iter()
+                .map(|d| (widest.statistic(&d.width), motion.statistic(&d.width)))
+                .collect())
+        })
+        .collect()
+}
+
+/// (false-alarm rate, median delay at each noisy σ) of thresholds at the clean quantiles
+/// [`SWEEP`] of one statistic (`pick` chooses it from a step's pair).
+fn sweep(
+    clean: &[Vec<(f64, f64)>],
+    noisy: &[Vec<Vec<(f64, f64)>>],
+    pick: fn(&(f64, f64)) -> f64,
+) -> Vec<(f64, Vec<f64>)> {
+    let mut values: Vec<f64> = clean.iter().flatten().map(pick).collect();
+    values.sort_by(f64::total_cmp);
+    let onset = DEFAULT_WARMUP as usize;
+    SWEEP
+        .iter()
+        .map(|&q| {
+            let t = values[((values.len() - 1) as f64 * q).round() as usize];
+            let fa = values.iter().filter(|&&v| v > t).count() as f64 / values.len() as f64;
+            let medians = noisy
+                .iter()
+                .map(|eps| {
+                    let mut d: Vec<f64> = eps
+                        .iter()
+                        .filter(|e| e.len() > onset)
+                        .map(|e| {
+                            e[onset..]
+                                .iter()
+                                .position(|s| pick(s) > t)
+                                .unwrap_or(e.len() - onset) as f64
+                        })
+                        .collect();
+                    d.sort_by(f64::total_cmp);
+                    d.get(d.len() / 2).copied().unwrap_or(f64::NAN)
+                })
+                .collect();
+            (fa, medians)
+        })
+        .collect()
+}
+
+/// Runs the section on `agent` (with `vanilla` as the backup network) over `seeds` fresh seeds
+/// per σ; figures go to `dir`, named `prefix/…`.
+pub fn run(
+    agent: &Checkpoint,
+    vanilla: &Policy,
+    seeds: u64,
+    dir: &Path,
+    prefix: &str,
+) -> Result<FlagsSection> {
+    let cal = agent.calibration()?;
+    let b = cal.budgeted.as_ref().ok_or_else(|| {
+        Error::invalid("calibration", "the default agent has no false-alarm budget")
+    })?;
+    let setting = cal.setting(None)?;
+    let base = ProtocolConfig {
+        methods: vec![],
+        sigmas: SIGMAS.to_vec(),
+        seeds,
+        seed_base: 0,
+        noise: NoiseKind::Uniform,
+        warmup: DEFAULT_WARMUP,
+        selection: SelectionConfig {
+            statistic: setting.statistic,
+            ..SelectionConfig::thesis(Mode::None, setting.ais)
+        },
+        filter: crate::control::Model::default(),
+        nis_threshold: Some(b.nis_threshold),
+    };
+    let models = Models {
+        vanilla: Some(vanilla.clone()),
+        sa_dqn: None,
+        ipiv: Some(agent.policy()),
+    };
+    let modes = [
+        Method::Ipiv(Mode::None),
+        Method::Ipiv(Mode::Rolling),
+        Method::Ipiv(Mode::Backup),
+        Method::Ipiv(Mode::RollingBackup),
+        Method::Ipiv(Mode::Estimate),
+        Method::Ipiv(Mode::Filtered),
+    ];
+    let cfg = ProtocolConfig {
+        methods: modes.to_vec(),
+        ..base.clone()
+    };
+    let records = protocol::run(&cfg, &models, &mut || {})?;
+    // The main job's estimate: flags held HOLD steps.
+    let held_cfg = ProtocolConfig {
+        methods: vec![Method::Ipiv(Mode::Estimate), Method::Ipiv(Mode::Rolling)],
+        selection: SelectionConfig {
+            hold: HOLD,
+            ..cfg.selection
+        },
+        ..base.clone()
+    };
+    let held = protocol::run(&held_cfg, &models, &mut || {})?;
+    // Always rolling: every step flagged (any width exceeds a zero-width AIS).
+    let always_cfg = ProtocolConfig {
+        methods: vec![Method::Ipiv(Mode::Rolling)],
+        selection: SelectionConfig::thesis(Mode::None, f64::MIN_POSITIVE),
+        nis_threshold: None,
+        ..base.clone()
+    };
+    let always = protocol::run(&always_cfg, &models, &mut || {})?;
+    // The thesis's rule on the same agent: how many clean steps it flags.
+    let mean_cfg = ProtocolConfig {
+        methods: vec![Method::Ipiv(Mode::None)],
+        sigmas: vec![0.0],
+        selection: SelectionConfig::thesis(Mode::None, cal.mean_width),
+        nis_threshold: None,
+        ..base.clone()
+    };
+    let mean_rule = protocol::detector_stats(
+        &protocol::run(&mean_cfg, &models, &mut || {})?,
+        Method::Ipiv(Mode::None),
+        0.0,
+    );
+
+    let pct = |x: f64| format!("{:.1} %", 100.0 * x);
+    let mut s = String::from("\n## Flags that mean noise: the calibrated detector\n\n");
+    let _ = write!(
+        s,
+        "The default agent of the node set (`models/ipiv-noisy`, noise-aware training) with its \
+         calibrated detector: rule `{}` — the {} statistic above **{:.3}**, the threshold at which \
+         {} of the calibration's clean steps flag (budget {}; {} noiseless calibration episodes, \
+         seeds from {}). The thesis's rule on the same agent (AIS = mean width {:.3}, tested \
+         against the widest interval) flags {} of clean steps on the seeds below. Seeds 0–{} per \
+         σ, disjoint from training, calibration and the rollouts that chose the statistic. \
+         Reproduction tables above keep the thesis's rule on the thesis-protocol agent.\n\n",
+        b.default_rule,
+        setting.statistic,
+        setting.ais,
+        pct(setting.false_alarm_rate),
+        pct(b.budget),
+        cal.episodes,
+        cal.seed_base,
+        cal.mean_width,
+        pct(mean_rule.false_alarm_rate),
+        seeds - 1
+    );
+    s += "### Detection, measured as detection\n\nFalse alarms: flagged clean steps (σ = 0 \
+          episodes and warm-up steps). Detected: episodes that reached the onset and were \
+          flagged at or after it. Delay: steps from the onset (step 50) to the first flag at or \
+          after it. The NIS reference is a Kalman filter on the known physics that assumes clean \
+          sensors, its normalized innovation squared thresholded at the same budget, run on the \
+          same observations.\n\n";
+    s += &protocol::detector_table(&cfg, &records);
+    s += "\nAs the thesis's Table 5.3 (steps from the episode's start, ± std over the episodes; \
+          the thesis's in parentheses):\n\n| method | σ | episodes flagged | steps until first \
+          flag | alternative steps |\n|---|---|---|---|---|\n";
+    for &m in &cfg.methods {
+        for &sigma in cfg.sigmas.iter().filter(|&&x| x > 0.0) {
+            let d = protocol::detection(&records, m, sigma);
+            let thesis = crate::report::THESIS_TABLE_5_3
+                .iter()
+                .find(|t| t.0 == sigma)
+                .map_or(String::new(), |t| {
+                    format!(" ({:.0} % / {} / {:.0} %)", t.1, t.2, t.3)
+                });
+            let first = match (d.first_flag, d.first_flag_std) {
+                (Some(f), Some(sd)) => format!("{f:.1} ± {sd:.1}"),
+                _ => "–".into(),
+            };
+            let _ = writeln!(
+                s,
+                "| {} | {sigma} | {:.0} % | {first} | {:.1} %{thesis} |",
+                m.name(),
+                100.0 * d.episodes_flagged,
+                100.0 * d.alternative_steps
+            );
+        }
+    }
+    s += "\n### Returns with the calibrated detector\n\nMean ± std over the seeds; \
+          `estimate (hold 50)` is the main job's default (flags held 50 steps after the detector \
+          last fired).\n\n";
+    s += &protocol::returns_table(&cfg, &records);
+    let _ = write!(s, "| ipiv-estimate (hold {HOLD}) |");
+    for &sigma in &SIGMAS {
+        let r = protocol::returns(&held, Method::Ipiv(Mode::Estimate), sigma);
+        let _ = write!(s, " {:.2} ± {:.2} |", r.mean, r.std);
+    }
+    s += "\n\n95 % confidence interval of each mean:\n\n";
+    s += &protocol::ci_table(&cfg, &records);
+    s += "\n### What the intervals add (paired by seed)\n\nDifferences of returns on the same \
+          seeds (same start states, same noise), mean with its 95 % CI (Student t over the \
+          seeds); *noise* marks an interval containing 0. Positive cells credit the intervals.\n\n";
+    s += &protocol::header(&cfg, "difference");
+    let (est, filt, roll) = (
+        Method::Ipiv(Mode::Estimate),
+        Method::Ipiv(Mode::Filtered),
+        Method::Ipiv(Mode::Rolling),
+    );
+    let rows: [(&str, &[Record], Method, &[Record], Method); 4] = [
+        ("estimate − filtered", &records, est, &records, filt),
+        ("estimate (hold 50) − filtered", &held, est, &records, filt),
+        ("rolling − always rolling", &records, roll, &always, roll),
+        (
+            "rolling (hold 50) − always rolling",
+            &held,
+            roll,
+            &always,
+            roll,
+        ),
+    ];
+    for (name, ra, ma, rb, mb) in rows {
+        let _ = write!(s, "| {name} |");
+        for &sigma in &SIGMAS {
+            let _ = write!(s, " {} |", cell(paired(ra, ma, rb, mb, sigma)));
+        }
+        s += "\n";
+    }
+
+    // Delay against false alarms over thresholds, both statistics.
+    let policy = agent.policy();
+    let clean = statistics(&policy, 0.0, seeds)?;
+    let noisy_sigmas = [0.1, 0.2];
+    let noisy: Vec<Vec<Vec<(f64, f64)>>> = noisy_sigmas
+        .iter()
+        .map(|&x| statistics(&policy, x, seeds))
+        .collect::<Result<_>>()?;
+    let mut series = Vec::new();
+    for (name, pick) in [
+        (
+            "widths' motion",
+            (|p: &(f64, f64)| p.1) as fn(&(f64, f64)) -> f64,
+        ),
+        ("widest interval", |p: &(f64, f64)| p.0),
+    ] {
+        let pts = sweep(&clean, &noisy, pick);
+        for (k, sigma) in noisy_sigmas.iter().enumerate() {
+            series.push((
+                format!("{name}, σ = {sigma}"),
+                pts.iter().map(|(fa, m)| (100.0 * fa, m[k])).collect(),
+            ));
+        }
+    }
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let name = "detection_delay_vs_false_alarms.png";
+    crate::plot::lines(
+        &dir.join(name),
+        "Median detection delay versus false-alarm rate (thresholds at clean quantiles)",
+        (
+            "clean steps flagged (%)",
+            "median delay after onset (steps)",
+        ),
+        &series,
+        &[],
+        crate::plot::Legend::UpperRight,
+    )?;
+    let caption = "Median detection delay against the false-alarm rate, over thresholds, for the \
+                   widths' motion and the widest interval (default agent, seeds 0–99)";
+    Ok(FlagsSection {
+        markdown: s,
+        figures: vec![(format!("{prefix}/{name}"), caption.to_string())],
+    })
+}
