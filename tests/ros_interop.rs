@@ -385,3 +385,42 @@ fn rclpy_sees_our_nodes_and_their_topics_in_the_ros_graph() {
         }
     }
 }
+
+/// What a ROS user sends from the command line reaches a command: `ros2 topic pub` leaves the
+/// header stamp at 0 (our nodes used to drop it silently as "older than their start"), and a
+/// state with a step no episode reaches is refused with a log line while the next valid state
+/// is answered within 100 ms (it used to hang the noise injector).
+#[test]
+fn states_as_the_ros2_cli_sends_them_are_answered_and_a_huge_step_is_refused() {
+    if !in_netns("states_as_the_ros2_cli_sends_them_are_answered_and_a_huge_step_is_refused") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = 55;
+    let noise_log = dir.path().join("noise.log");
+    let mut noise = node(d, &["noise", "--sigma", "0"], Some(&noise_log));
+    let mut policy = node(d, &["policy"], None);
+    let (out, log) = (dir.path().join("pub.jsonl"), dir.path().join("pub.log"));
+    let mut p = peer(d, "cli-pub", &out, &[], &log);
+    finish(&mut p, &log);
+    for n in [&mut noise, &mut policy] {
+        assert!(interrupt(n).success());
+    }
+    let doc = &lines(&out)[0];
+    let results = doc["results"].as_array().unwrap();
+    let after = |case: &str| {
+        results
+            .iter()
+            .find(|r| r["case"] == case)
+            .and_then(|r| r["answered_after_s"].as_f64())
+    };
+    assert!(
+        after("zero stamp").is_some(),
+        "no command for a zero-stamp state: {doc}"
+    );
+    let huge = after("after a huge step").expect("no command after the huge step");
+    assert!(huge < 0.1, "answered after {huge} s");
+    let text = std::fs::read_to_string(&noise_log).unwrap();
+    assert!(text.contains("CartPoleState.step: 4294967295"), "{text}");
+    assert!(!text.contains("panicked"), "{text}");
+}

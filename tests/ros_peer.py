@@ -8,6 +8,9 @@ tests in tests/ros_interop.rs; run with target/rosenv/env.sh sourced (tests/ros-
   ros_peer.py params OUT        rclpy: watch state and observation, set the noise injector's
                                 sigma through its parameter services, record what changed
   ros_peer.py graph OUT         rclpy: wait for our three nodes, write the graph as rclpy sees it
+  ros_peer.py cli-pub OUT       rclpy: publish states as `ros2 topic pub` does (zero header stamp),
+                                then a step no episode reaches and a valid state after it; record
+                                the commands that come back and how long each took
 
 OUT gets one JSON document per line; messages as {"topic": ..., "msg": {field: value}} with the
 .msg field names, so the Rust side compares them with what it decoded itself. Every mode stops
@@ -336,6 +339,55 @@ def graph(out):
     rclpy.shutdown()
 
 
+def cli_pub(out):
+    import rclpy
+    from rclpy.node import Node
+    from ipiv_msgs.msg import CartPoleState, Command
+
+    rclpy.init()
+    node = Node("rclpy_cli_pub")
+    commands = []
+    node.create_subscription(
+        Command, "/cartpole/command", lambda c: commands.append((time.time(), to_dict(c))),
+        rclpy_qos(),
+    )
+    # QoS of `ros2 topic pub`: reliable, volatile
+    pub = node.create_publisher(CartPoleState, "/cartpole/state", rclpy_qos())
+    start = time.time()
+    while time.time() - start < 30 and (
+        pub.get_subscription_count() < 1 or node.count_publishers("/cartpole/command") < 1
+    ):
+        rclpy.spin_once(node, timeout_sec=0.05)
+    time.sleep(1.0)  # let discovery settle both ways, as the CLI's own wait does
+
+    def send(episode, step, theta):
+        m = CartPoleState()  # header.stamp stays 0, as `ros2 topic pub` leaves it
+        m.episode, m.step, m.theta = episode, step, theta
+        pub.publish(m)
+        return time.time()
+
+    def answered(episode, step, timeout=5.0):
+        t0 = time.time()
+        while time.time() - t0 < timeout:
+            rclpy.spin_once(node, timeout_sec=0.005)
+            for t, c in commands:
+                if (c["episode"], c["step"]) == (episode, step):
+                    return t
+        return None
+
+    results = []
+    sent = send(0, 0, 0.01)
+    got = answered(0, 0)
+    results.append({"case": "zero stamp", "answered_after_s": None if got is None else got - sent})
+    send(1, 4294967295, 0.0)
+    sent = send(1, 0, 0.02)
+    got = answered(1, 0)
+    results.append({"case": "after a huge step", "answered_after_s": None if got is None else got - sent})
+    write(out, [{"results": results, "commands": [c for _, c in commands]}])
+    node.destroy_node()
+    rclpy.shutdown()
+
+
 def write(out, lines):
     with open(out, "w") as f:
         for l in lines:
@@ -354,5 +406,7 @@ if __name__ == "__main__":
         params(out)
     elif mode == "graph":
         graph(out)
+    elif mode == "cli-pub":
+        cli_pub(out)
     else:
         raise SystemExit(f"ros_peer.py: unknown mode {mode!r}")

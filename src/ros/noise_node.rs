@@ -78,7 +78,6 @@ pub fn set_parameter(
 
 /// Runs the noise injector until a stop is requested.
 pub fn run(cfg: &NoiseConfig) -> Result<()> {
-    let started_ns = runtime::now_ns();
     let mut stop_rx = runtime::stop_signal()?;
     let ctx = cfg.dds.context()?;
     let shared = Arc::new(Mutex::new(cfg.model));
@@ -128,6 +127,7 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
     }
 
     let mut core = NoiseCore::new(cfg.model, cfg.seed_base);
+    let mut order = runtime::InputOrder::default();
     let mut last: Option<SimState> = None; // the last perturbed state, for re-sent inputs
     let mut states = pin!(runtime::samples_until_stopped(
         &state_sub,
@@ -136,9 +136,6 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
     ));
     futures::executor::block_on(async {
         while let Some(msg) = states.next().await {
-            if runtime::is_stale(&msg.header, started_ns) {
-                continue; // published before this node started: already handled by its predecessor
-            }
             let s = match msg.to_sim() {
                 Ok(s) => s,
                 Err(e) => {
@@ -146,8 +143,19 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
                     continue;
                 }
             };
-            let seen = match last {
-                Some(l) if (l.episode, l.step) == (s.episode, s.step) => l,
+            let seen = match (order.classify(s.episode, s.step), last) {
+                (runtime::Order::Stale, _) => {
+                    if order.stale == 1 {
+                        tracing::warn!(
+                            "dropped state for episode {} step {}: older than episode {:?} already perturbed (logged once; `ipiv noise` counts them)",
+                            s.episode,
+                            s.step,
+                            order.newest()
+                        );
+                    }
+                    continue;
+                }
+                (runtime::Order::Repeat, Some(l)) => l,
                 _ => {
                     if let Ok(m) = shared.lock() {
                         if *m != core.model() {
@@ -163,6 +171,9 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
             }
         }
     });
+    if order.stale > 0 {
+        tracing::info!("dropped {} stale state(s) in all", order.stale);
+    }
     // Let reliable delivery of the last samples finish before the participant goes away.
     std::thread::sleep(std::time::Duration::from_millis(100));
     Ok(())

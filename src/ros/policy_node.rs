@@ -135,7 +135,6 @@ fn retuned(filter: &KalmanFilter, sigma: f64) -> Result<KalmanFilter> {
 
 /// Runs the policy node until a stop is requested.
 pub fn run(cfg: &PolicyConfig) -> Result<()> {
-    let started_ns = runtime::now_ns();
     let mut stop_rx = runtime::stop_signal()?;
     // The controller for some settings: the selection, and the filters (the IPIV controller's
     // and the reference controller's) retuned to the σ they assume.
@@ -213,6 +212,7 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
     let mut settings = initial;
     let mut episode: Option<u32> = None;
     let mut last_command: Option<Command> = None;
+    let mut order = runtime::InputOrder::default();
     let mut observations = pin!(runtime::samples_until_stopped(
         &obs_sub,
         topics::OBSERVATION.name,
@@ -220,16 +220,30 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
     ));
     futures::executor::block_on(async {
         while let Some(obs) = observations.next().await {
-            if obs.terminated || obs.truncated || runtime::is_stale(&obs.header, started_ns) {
-                continue; // ended, or published before this node started
+            if obs.terminated || obs.truncated {
+                continue; // the episode ended: nothing to decide
             }
-            if let Some(c) = &last_command {
-                if (c.episode, c.step) == (obs.episode, obs.step) {
-                    if let Err(e) = command_pub.publish(c.clone()) {
-                        tracing::error!("publishing {}: {e:?}", topics::COMMAND.name);
+            match order.classify(obs.episode, obs.step) {
+                runtime::Order::Stale => {
+                    if order.stale == 1 {
+                        tracing::warn!(
+                            "dropped observation for episode {} step {}: older than episode {:?} already decided (logged once)",
+                            obs.episode,
+                            obs.step,
+                            order.newest()
+                        );
                     }
                     continue;
                 }
+                runtime::Order::Repeat => {
+                    if let Some(c) = &last_command {
+                        if let Err(e) = command_pub.publish(c.clone()) {
+                            tracing::error!("publishing {}: {e:?}", topics::COMMAND.name);
+                        }
+                        continue;
+                    }
+                }
+                runtime::Order::New => {}
             }
             let wanted = shared.lock().map(|s| *s).unwrap_or(settings);
             if wanted != settings {
@@ -284,6 +298,9 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
             last_command = Some(cmd);
         }
     });
+    if order.stale > 0 {
+        tracing::info!("dropped {} stale observation(s) in all", order.stale);
+    }
     // Let reliable delivery of the last samples finish before the participant goes away.
     std::thread::sleep(std::time::Duration::from_millis(100));
     Ok(())

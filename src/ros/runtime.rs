@@ -165,10 +165,48 @@ pub fn stamp_ns(h: &Header) -> i64 {
     i64::from(h.stamp.sec) * 1_000_000_000 + i64::from(h.stamp.nanosec)
 }
 
-/// True for a sample stamped before `since_ns`: history a transient-local writer hands to a
-/// restarted node, which must not act on it again.
-pub fn is_stale(h: &Header, since_ns: i64) -> bool {
-    stamp_ns(h) < since_ns
+/// How a node's input relates to what it has acted on, by (episode, step) — never by the
+/// header stamp, which another process's clock (or the `ros2 topic pub` CLI's zero stamp) sets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Order {
+    /// Newer than everything acted on (or an episode's first step): act on it.
+    New,
+    /// The same (episode, step) again (a re-send while the simulator holds): answer it again.
+    Repeat,
+    /// Older than the newest acted on: drop it.
+    Stale,
+}
+
+/// The ordering of a node's inputs. Step 0 always starts afresh, so a simulator restarted from
+/// episode 0 is followed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct InputOrder {
+    newest: Option<(u32, u32)>,
+    /// Inputs dropped as stale so far.
+    pub stale: u64,
+}
+
+impl InputOrder {
+    /// Classifies the input for (`episode`, `step`) and records it.
+    pub fn classify(&mut self, episode: u32, step: u32) -> Order {
+        let key = (episode, step);
+        match self.newest {
+            Some(n) if n == key => Order::Repeat,
+            Some(n) if key < n && step != 0 => {
+                self.stale += 1;
+                Order::Stale
+            }
+            _ => {
+                self.newest = Some(key);
+                Order::New
+            }
+        }
+    }
+
+    /// The newest (episode, step) acted on.
+    pub fn newest(&self) -> Option<(u32, u32)> {
+        self.newest
+    }
 }
 
 /// builtin_interfaces/Time of a ROS time.
@@ -235,6 +273,28 @@ pub fn wait_for_readers<M: serde::Serialize>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn inputs_are_ordered_by_episode_and_step_and_step_zero_starts_afresh() {
+        let mut o = InputOrder::default();
+        use Order::*;
+        let got: Vec<Order> = [
+            (0, 0),
+            (0, 1),
+            (0, 1),
+            (0, 0),
+            (0, 2),
+            (1, 0),
+            (0, 3),
+            (0, 0),
+        ]
+        .iter()
+        .map(|&(e, s)| o.classify(e, s))
+        .collect();
+        // (0, 0) after (0, 1): a restarted simulator, followed; (0, 3) after episode 1: stale
+        assert_eq!(got, [New, New, Repeat, New, New, New, Stale, New]);
+        assert_eq!((o.stale, o.newest()), (1, Some((0, 0))));
+    }
 
     #[test]
     fn stamps_split_nanoseconds() {
