@@ -15,10 +15,12 @@ pub enum Error {
     #[error("checkpoint {}: {message}", path.display())]
     Checkpoint { path: PathBuf, message: String },
     /// Reading or writing a file failed.
-    #[error("{}: {source}", path.display())]
+    /// (The OS error is part of the message, not a `source`, so an error chain does not print
+    /// it twice.)
+    #[error("{}: {cause}", path.display())]
     Io {
         path: PathBuf,
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// A tensor operation failed (a bug, or a shape that validation should have caught).
     #[error("tensor operation failed: {0}")]
@@ -46,7 +48,7 @@ impl Error {
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Self::Io {
             path: path.into(),
-            source,
+            cause: source,
         }
     }
 }

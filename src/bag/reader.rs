@@ -150,8 +150,7 @@ pub fn parse(file: &Path, bytes: &[u8]) -> Result<Bag> {
             Ok(m) => m,
             Err(e) => {
                 bag.truncated = Some(format!(
-                    "reading stopped in the {} bytes after the last complete message ({} of {} bytes): {e}",
-                    bytes.len(),
+                    "reading stopped after {} complete messages of the {}-byte file: {e}",
                     bag.records.len(),
                     bytes.len()
                 ));

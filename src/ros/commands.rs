@@ -273,16 +273,28 @@ pub struct RunArgs {
 const NETNS_SCRIPT: &str = include_str!("../../launch_scripts/netns");
 
 /// Re-runs this `ipiv run` inside a private network namespace; returns its exit status.
-fn rerun_isolated() -> anyhow::Result<std::process::ExitStatus> {
+/// Names the file the isolated `ipiv run` writes to once it is inside its namespace.
+const NETNS_MARKER_ENV: &str = "IPIV_NETNS_MARKER";
+
+/// Runs this command again inside a private network namespace; (its exit status, whether it
+/// got inside — false when the namespace could not be made).
+fn rerun_isolated() -> anyhow::Result<(std::process::ExitStatus, bool)> {
     let exe = std::env::current_exe().context("finding the ipiv executable")?;
-    std::process::Command::new("bash")
+    let marker = tempfile::Builder::new()
+        .prefix("ipiv-netns-")
+        .tempfile()
+        .context("creating a temporary file")?;
+    let status = std::process::Command::new("bash")
         .arg("-c")
         .arg(NETNS_SCRIPT)
         .arg("netns")
         .arg(exe)
         .args(std::env::args_os().skip(1))
+        .env(NETNS_MARKER_ENV, marker.path())
         .status()
-        .context("starting bash to enter a private network namespace")
+        .context("starting bash to enter a private network namespace")?;
+    let inside = std::fs::metadata(marker.path()).is_ok_and(|m| m.len() > 0);
+    Ok((status, inside))
 }
 
 /// `bags/<UTC date-time>`, the default bag directory.
@@ -455,15 +467,22 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         .hold
         .get_or_insert(crate::agent::selection::MAIN_JOB_HOLD);
     if !a.host_network && std::env::var("IPIV_IN_NETNS").as_deref() != Ok("1") {
-        let status = rerun_isolated()?;
+        let (status, inside) = rerun_isolated()?;
         if !status.success() {
+            if inside {
+                bail!("the node set failed in its private network namespace ({status}; see above)");
+            }
             bail!(
-                "the node set in its private network namespace failed ({status}); if `unshare` \
-                 (util-linux) or `ip` (iproute2) is missing or user namespaces are disabled, \
-                 run with --host-network"
+                "could not enter a private network namespace ({status}): `unshare` (util-linux) \
+                 or `ip` (iproute2) is missing, or user namespaces are disabled; run with \
+                 --host-network to join the host's network instead"
             );
         }
         return Ok(());
+    }
+    if let Some(marker) = std::env::var_os(NETNS_MARKER_ENV) {
+        // Tell the launcher outside that the namespace worked.
+        let _ = std::fs::write(marker, "inside\n");
     }
     // Check what the children would refuse before starting any of them.
     NoiseModel::new(a.noise, a.sigma, a.warmup)?;
@@ -478,9 +497,21 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
     let ipiv = load_policy_agent(&a.model.ipiv)?;
     let selection = a.model.selection.resolve(a.model.mode(), Some(&ipiv))?;
     let ais = selection.ais;
+    // The simulator's summary: next to --json, else in a private temporary file (removed when
+    // the run ends).
+    let mut summary_file = None;
     let summary_path = Some(match &a.json {
         Some(p) => p.with_extension("sim.json"),
-        None => std::env::temp_dir().join(format!("ipiv-run-{}.sim.json", std::process::id())),
+        None => summary_file
+            .insert(
+                tempfile::Builder::new()
+                    .prefix("ipiv-run-")
+                    .suffix(".sim.json")
+                    .tempfile()
+                    .context("creating a temporary file for the simulator's summary")?,
+            )
+            .path()
+            .to_path_buf(),
     });
     let clock = match a.clock {
         ClockArg::Lockstep => "lockstep",
@@ -595,11 +626,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         .and_then(|p| std::fs::read_to_string(p).ok())
         .and_then(|t| serde_json::from_str(&t).ok())
         .unwrap_or(serde_json::Value::Null);
-    if a.json.is_none() {
-        if let Some(p) = &summary_path {
-            let _ = std::fs::remove_file(p);
-        }
-    }
+    drop(summary_file); // removes the temporary summary
     if let Some(s) = sim_summary.as_object() {
         let f = |k: &str| {
             s.get(k)
