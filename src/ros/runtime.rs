@@ -17,13 +17,13 @@ use crate::ros::topics::{self, Topic};
 /// The DDS topic for `t`: the node set's QoS plus a reliable send window of [`topics::WINDOW`]
 /// samples (ros2-client's QoS profile has no resource limits, so the topic carries them and
 /// the writers inherit them).
-fn dds_topic(ctx: &Context, t: Topic) -> Result<ros2_client::dds::rustdds::Topic> {
+fn dds_topic(ctx: &Context, t: Topic, limit: usize) -> Result<ros2_client::dds::rustdds::Topic> {
     use ros2_client::dds::rustdds::{policy, QosPolicies, QosPolicyBuilder, TopicKind};
     let (ns, base) = t.namespace_and_base();
     let name = Name::new(ns, base).map_err(|e| Error::invalid(t.name, format!("{e:?}")))?;
     let anchor =
         NodeName::new("/", "ipiv").map_err(|e| Error::invalid(t.name, format!("{e:?}")))?;
-    let window = i32::try_from(topics::WINDOW).unwrap_or(i32::MAX);
+    let window = i32::try_from(limit).unwrap_or(i32::MAX);
     let qos = QosPolicies::from(&topics::qos()).modify_by(
         &QosPolicyBuilder::new()
             .resource_limits(policy::ResourceLimits {
@@ -49,7 +49,7 @@ pub fn publisher<M: serde::Serialize>(
     node: &mut Node,
     t: Topic,
 ) -> Result<Publisher<M>> {
-    let topic = dds_topic(ctx, t)?;
+    let topic = dds_topic(ctx, t, topics::WINDOW)?;
     node.create_publisher(&topic, None)
         .map_err(|e| Error::invalid(t.name, format!("creating a publisher: {e:?}")))
 }
@@ -60,7 +60,7 @@ pub fn subscription<M: 'static>(
     node: &mut Node,
     t: Topic,
 ) -> Result<Subscription<M>> {
-    let topic = dds_topic(ctx, t)?;
+    let topic = dds_topic(ctx, t, topics::READER_LIMIT)?;
     node.create_subscription(&topic, Some(topics::node_reader_qos()))
         .map_err(|e| Error::invalid(t.name, format!("creating a subscription: {e:?}")))
 }
@@ -68,7 +68,7 @@ pub fn subscription<M: 'static>(
 /// An observer's subscription to `t` (transient-local: it also gets what discovery made it
 /// miss — the monitor and the recorder).
 pub fn observer<M: 'static>(ctx: &Context, node: &mut Node, t: Topic) -> Result<Subscription<M>> {
-    let topic = dds_topic(ctx, t)?;
+    let topic = dds_topic(ctx, t, topics::READER_LIMIT)?;
     node.create_subscription(&topic, None)
         .map_err(|e| Error::invalid(t.name, format!("creating a subscription: {e:?}")))
 }

@@ -17,6 +17,11 @@
 //! lease runs out (50 s for RustDDS peers). With RustDDS's default window (8192) a killed
 //! node would stall the lockstep graph after about two seconds until its lease expired. The
 //! window only holds samples while they are unacknowledged, i.e. while a peer is dead.
+//!
+//! Readers' caches are bounded separately, by [`READER_LIMIT`]: RustDDS 0.15 keeps a reader's
+//! received samples up to its resource limit although they were taken (its issue #325), so with
+//! the window as their limit every node grew by ~1 MB/s up to 130–155 MB (460 MB in the
+//! launcher); with a few histories' worth they stay flat (`tests/bench-memory`).
 
 use std::time::Duration;
 
@@ -79,6 +84,9 @@ pub const DEPTH: usize = 1000;
 
 /// Unacknowledged samples a reliable writer may hold: a 50 s lease at 5 000 steps/s.
 pub const WINDOW: usize = 262_144;
+
+/// Samples a reader's cache may hold: its history depth, with room for a burst.
+pub const READER_LIMIT: usize = 4 * DEPTH;
 
 /// The QoS every writer offers (and observers request).
 pub fn qos() -> QosProfile {
