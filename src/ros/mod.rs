@@ -4,6 +4,8 @@
 
 pub mod commands;
 pub mod context;
+pub mod floor;
+pub mod latency;
 pub mod launch;
 pub mod monitor;
 pub mod msgs;

@@ -80,6 +80,17 @@ pub struct SimSummary {
     pub late_us_max: f64,
     /// The longest the simulator went without a step (a stalled or restarting graph), seconds.
     pub max_hold_s: f64,
+    /// Real-time: the platform's floor, a bare timer beside the simulator at its period
+    /// ([`crate::ros::floor`]): ticks, how many woke more than 10 ms late, the 99th percentile
+    /// and maximum lateness (µs).
+    pub floor_ticks: u64,
+    pub floor_stalls: u64,
+    pub floor_late_us_p99: f64,
+    pub floor_late_us_max: f64,
+    /// Real-time: deadline misses that overlap a stall of the bare timer (the platform's), and
+    /// the rest (attributable to the node set).
+    pub misses_platform: u64,
+    pub misses_node_set: u64,
 }
 
 /// Runs the simulator node until its episodes are done or a stop is requested.
@@ -125,6 +136,9 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
         Clock::RealTime { period } => period,
     };
     let started = Instant::now();
+    let probe = matches!(cfg.clock, Clock::RealTime { .. })
+        .then(|| crate::ros::floor::Probe::start(period));
+    let mut misses: Vec<(Instant, Instant)> = Vec::new();
     let mut published_at = publish(&sim, &mut summary);
     let commands = command_sub
         .async_stream()
@@ -136,7 +150,7 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
         futures::stream::select(ticks, stops)
     ));
 
-    let mut latencies: Vec<f64> = Vec::new();
+    let mut latencies = crate::ros::latency::Histogram::default();
     let mut last_step_at = Instant::now();
     let mut pending: Option<usize> = None; // real-time: the answer to the current step
     let mut missed: Option<(u32, u32, Instant)> = None; // real-time: the last step that missed
@@ -203,7 +217,7 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
                         }
                         continue;
                     }
-                    latencies.push(published_at.elapsed().as_secs_f64() * 1e6);
+                    latencies.record(published_at.elapsed().as_secs_f64() * 1e6);
                     match cfg.clock {
                         Clock::Lockstep { .. } => a,
                         Clock::RealTime { .. } => {
@@ -232,6 +246,7 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
                         }
                         None => {
                             summary.deadline_misses += 1;
+                            misses.push((published_at, Instant::now()));
                             summary.resends += 1;
                             let now = sim.current();
                             missed = Some((now.episode, now.step, published_at));
@@ -267,17 +282,19 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
         }
     });
     summary.wall_s = started.elapsed().as_secs_f64();
+    if let Some(p) = probe {
+        let floor = p.finish();
+        summary.floor_ticks = floor.ticks;
+        summary.floor_stalls = floor.stalls.len() as u64;
+        summary.floor_late_us_p99 = floor.late_quantile_us(0.99);
+        summary.floor_late_us_max = floor.late_quantile_us(1.0);
+        summary.misses_platform = floor.platform_misses(&misses) as u64;
+        summary.misses_node_set = summary.deadline_misses - summary.misses_platform;
+    }
     summary.steps_per_s = summary.steps as f64 / summary.wall_s.max(1e-9);
-    latencies.sort_by(f64::total_cmp);
-    let pct = |p: f64| -> f64 {
-        if latencies.is_empty() {
-            return 0.0;
-        }
-        latencies[((latencies.len() - 1) as f64 * p).round() as usize]
-    };
-    summary.latency_us_p50 = pct(0.5);
-    summary.latency_us_p99 = pct(0.99);
-    summary.latency_us_max = pct(1.0);
+    summary.latency_us_p50 = latencies.quantile_us(0.5);
+    summary.latency_us_p99 = latencies.quantile_us(0.99);
+    summary.latency_us_max = latencies.quantile_us(1.0);
     // Give reliable delivery of the last states time before the participant goes away.
     std::thread::sleep(Duration::from_millis(300));
     if let Some(path) = &cfg.summary {
