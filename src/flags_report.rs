@@ -249,15 +249,22 @@ pub fn run(
         }
     }
     s += "\n### Returns with the calibrated detector\n\nMean ± std over the seeds; \
-          `estimate (hold 50)` is the main job's default (flags held 50 steps after the detector \
-          last fired).\n\n";
+          `estimate (hold …)` is the main job's default (flags held that many steps after the \
+          detector last fired).\n\n";
     s += &protocol::returns_table(&cfg, &records);
+    let held_fa = protocol::detector_stats(&held, Method::Ipiv(Mode::Estimate), 0.0);
     let _ = write!(s, "| ipiv-estimate (hold {HOLD}) |");
     for &sigma in &SIGMAS {
         let r = protocol::returns(&held, Method::Ipiv(Mode::Estimate), sigma);
         let _ = write!(s, " {:.2} ± {:.2} |", r.mean, r.std);
     }
-    s += "\n\n95 % confidence interval of each mean:\n\n";
+    let _ = write!(
+        s,
+        "\n\nHeld {HOLD} steps, a false alarm flags the steps after it too: {} of clean steps \
+         are flagged with the hold (σ = 0), {} without.\n\n95 % confidence interval of each mean:\n\n",
+        pct(held_fa.false_alarm_rate),
+        pct(protocol::detector_stats(&records, Method::Ipiv(Mode::Estimate), 0.0).false_alarm_rate)
+    );
     s += &protocol::ci_table(&cfg, &records);
     s += "\n### What the intervals add (paired by seed)\n\nDifferences of returns on the same \
           seeds (same start states, same noise), mean with its 95 % CI (Student t over the \
@@ -268,17 +275,13 @@ pub fn run(
         Method::Ipiv(Mode::Filtered),
         Method::Ipiv(Mode::Rolling),
     );
+    let held_est = format!("estimate (hold {HOLD}) − filtered");
+    let held_roll = format!("rolling (hold {HOLD}) − always rolling");
     let rows: [(&str, &[Record], Method, &[Record], Method); 4] = [
         ("estimate − filtered", &records, est, &records, filt),
-        ("estimate (hold 50) − filtered", &held, est, &records, filt),
+        (&held_est, &held, est, &records, filt),
         ("rolling − always rolling", &records, roll, &always, roll),
-        (
-            "rolling (hold 50) − always rolling",
-            &held,
-            roll,
-            &always,
-            roll,
-        ),
+        (&held_roll, &held, roll, &always, roll),
     ];
     for (name, ra, ma, rb, mb) in rows {
         let _ = write!(s, "| {name} |");

@@ -66,12 +66,12 @@ fn a_recorded_run_replays_exactly_and_reads_the_same_in_python() {
     );
 
     // Replay from the bag alone: the same returns and flags, and nothing differs on re-decide
-    // (the bag records the detector's statistic and AIS, not the hold: `ipiv run`'s is 50).
+    // (the bag records the detector, K, W, w and the hold `ipiv run` used: 50 steps).
     let replay_json = dir.path().join("replay.json");
     let out = Command::new(ipiv())
         .arg("replay")
         .arg(&bag)
-        .args(["--redecide", "--hold", "50", "--json"])
+        .args(["--redecide", "--json"])
         .arg(&replay_json)
         .output()
         .unwrap();
@@ -306,8 +306,8 @@ fn a_recorder_killed_with_sigkill_leaves_a_readable_prefix() {
 fn the_fixture_replays_to_the_offline_evaluation() {
     let dir = tempfile::tempdir().unwrap();
     // Recorded by the main job's defaults with --mode none: the noise-aware agent, its
-    // calibrated motion detector, flags held 50 steps.
-    let extra = ["--ipiv", "models/ipiv-noisy", "--hold", "50"];
+    // calibrated motion detector, flags held 10 steps.
+    let extra = ["--ipiv", "models/ipiv-noisy", "--hold", "10"];
     let offline: Vec<(f64, u64)> = offline_with("ipiv-none", 0.3, 3, dir.path(), &extra)
         .into_values()
         .map(|(r, f)| (r, u64::from(f)))

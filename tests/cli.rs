@@ -378,7 +378,7 @@ fn run_isolates_itself_in_a_private_network_namespace() {
         String::from_utf8_lossy(&out.stderr)
     );
     // The same return as the offline evaluation of the main job's defaults (the noise-aware
-    // agent, mode estimate, flags held 50 steps).
+    // agent, mode estimate, flags held 10 steps).
     let dir = tempfile::tempdir().unwrap();
     let noisy = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv-noisy");
     let want = common::offline_with(
@@ -386,7 +386,7 @@ fn run_isolates_itself_in_a_private_network_namespace() {
         0.3,
         1,
         dir.path(),
-        &["--ipiv", noisy, "--hold", "50"],
+        &["--ipiv", noisy, "--hold", "10"],
     )[&0]
         .0;
     assert!(

@@ -38,7 +38,7 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
         // PI-triggered estimation on the noise-trained agent with its motion detector and held
         // flags: the policy's filter is told the injector's noise by `ipiv run`, offline by the
         // protocol.
-        (0.5, "estimate", &["--ipiv", noisy, "--hold", "50"][..]),
+        (0.5, "estimate", &["--ipiv", noisy, "--hold", "10"][..]),
     ] {
         let sigma_arg = sigma.to_string();
         let args = [
@@ -126,7 +126,7 @@ fn the_main_jobs_default_run_flags_only_after_the_noise_starts() {
         0.1,
         5,
         dir.path(),
-        &["--ipiv", noisy, "--hold", "50"],
+        &["--ipiv", noisy, "--hold", "10"],
     );
     let graph: BTreeMap<u64, f64> = returns_by_seed(&doc);
     assert_eq!(

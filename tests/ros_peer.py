@@ -147,6 +147,11 @@ def cyclone(out):
         flagged: bool
         consecutive: uint32
         mode: str
+        backup_after: uint32
+        window: uint32
+        blend: float64
+        hold: uint32
+        controller: str
         used: str
         estimate: sequence[float64]
         estimator_reset: bool

@@ -18,8 +18,17 @@ float64 statistic
 bool flagged
 # Consecutive flagged steps up to and including this one.
 uint32 consecutive
-# Selection mode: none, rolling, backup or rolling+backup.
+# Selection mode: none, rolling, backup, rolling+backup, estimate, filtered or hybrid.
 string mode
+# The selection's parameters: backup acts once this step and the previous backup_after are
+# flagged (K); the rolling average blends the PI midpoints of the last `window` steps (W) with
+# weight `blend` (w); a flag holds `hold` steps after the detector last fired.
+uint32 backup_after
+uint32 window
+float64 blend
+uint32 hold
+# What acts: ipiv (the selection above), or a reference controller: lqr, lqr+kf or lqr+ekf.
+string controller
 # What chose the action: ipiv, rolling, backup, vanilla (the hybrid's unflagged steps) or
 # estimate (the IPIV network on the state estimate).
 string used

@@ -150,9 +150,10 @@ pub fn is_alternative(mode: &str, used: &str) -> bool {
     matches!(used, "rolling" | "backup" | "estimate") || (mode == "hybrid" && used == "ipiv")
 }
 
-/// The hold of the main job (`ipiv run`): a flag stays on 50 steps (one second) after the
-/// detector last fired, so PI-triggered actions do not flicker with the per-step evidence.
-pub const MAIN_JOB_HOLD: u32 = 50;
+/// The hold of the main job (`ipiv run`): a flag stays on 10 steps (0.2 s) after the detector
+/// last fired, so PI-triggered actions do not flicker with the per-step evidence (chosen among
+/// 3, 5, 10, 20 and 50 on seeds 5000–5099, which no reported figure uses).
+pub const MAIN_JOB_HOLD: u32 = 10;
 
 /// The parameters of a selector.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -331,6 +331,14 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
     if a.redecide {
         let ipiv = crate::cli::load_policy_agent(&a.ipiv)?;
         let vanilla = load_agent(&a.vanilla, Algo::Vanilla)?;
+        if let Some(c) = m.last.as_ref().map(|d| d.controller.as_str()) {
+            if !c.is_empty() && c != "ipiv" {
+                bail!(
+                    "{}: recorded with --controller {c}; --redecide re-runs the IPIV selection only",
+                    bag.file.display()
+                );
+            }
+        }
         let recorded_mode = m.mode.as_deref().map(str::parse::<Mode>).transpose()?;
         let mode = a.mode.or(recorded_mode).unwrap_or(Mode::None);
         let (statistic, ais) = match (&m.detector, a.detector.ais, a.detector.ais_rule) {
@@ -342,10 +350,23 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         let mut controller = PiController::new(
             ipiv.policy(),
             Some(vanilla.policy()),
-            SelectionConfig {
-                statistic,
-                hold: a.detector.hold.unwrap_or(0),
-                ..SelectionConfig::thesis(mode, ais)
+            {
+                // K, W, w and the hold as recorded (unless --hold is given).
+                let mut sel = SelectionConfig {
+                    statistic,
+                    ..SelectionConfig::thesis(mode, ais)
+                };
+                if let Some(d) = &m.last {
+                    sel.backup_after = d.backup_after;
+                    sel.window = d.window as usize;
+                    sel.blend = d.blend;
+                    sel.hold = d.hold;
+                }
+                if let Some(h) = a.detector.hold {
+                    sel.hold = h;
+                }
+                sel.validate()?;
+                sel
             },
             a.estimator.filter()?,
         )?;

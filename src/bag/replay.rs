@@ -34,6 +34,8 @@ pub struct Metrics {
     pub mode: Option<String>,
     /// The detector statistic the diagnostics name (the last recorded).
     pub detector: Option<String>,
+    /// The last recorded diagnostics message (the selection's parameters and controller).
+    pub last: Option<crate::ros::msgs::Diagnostics>,
 }
 
 /// Every message of `bag`, decoded; the first that does not decode is the error.
@@ -49,7 +51,7 @@ pub fn metrics(bag: &Bag) -> Result<Metrics> {
     let mut monitor = Monitor::default();
     let mut widths = Vec::new();
     let mut seen = HashSet::new();
-    let (mut ais, mut mode, mut detector) = (f64::NAN, None, None);
+    let (mut ais, mut mode, mut detector, mut last) = (f64::NAN, None, None, None);
     for (topic, v) in decoded(bag)? {
         match v {
             Value::State(s) if topic == topics::STATE.name => {
@@ -63,6 +65,7 @@ pub fn metrics(bag: &Bag) -> Result<Metrics> {
                 if !d.detector.is_empty() {
                     detector = Some(d.detector.clone());
                 }
+                last = Some(d.clone());
                 mode = Some(d.mode.clone());
                 monitor.on_diagnostics_completing(&d);
             }
@@ -90,6 +93,7 @@ pub fn metrics(bag: &Bag) -> Result<Metrics> {
         widths: stats,
         mode,
         detector,
+        last,
     })
 }
 

@@ -452,6 +452,7 @@ pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
                 ))))
             }
         },
+        controller: a.model.controller.name().to_string(),
         command_readers: a.command_readers,
         diagnostics_readers: a.diagnostics_readers,
     })?;
@@ -646,6 +647,18 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
             f("commands_rejected"),
             f("resends"),
         );
+        if clock == "real-time" {
+            println!(
+                "platform floor: a bare {:.0} ms timer beside the simulator woke > 10 ms late {} times in {} ticks (p99 {:.0} µs, max {:.1} ms); deadline misses: {} coincide with such a stall, {} attributable to the node set",
+                a.period_ms,
+                f("floor_stalls"),
+                f("floor_ticks"),
+                f("floor_late_us_p99"),
+                f("floor_late_us_max") / 1e3,
+                f("misses_platform"),
+                f("misses_node_set"),
+            );
+        }
     }
     if let Some(b) = &report.bag {
         println!(

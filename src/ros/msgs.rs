@@ -90,6 +90,11 @@ pub struct Diagnostics {
     pub flagged: bool,
     pub consecutive: u32,
     pub mode: String,
+    pub backup_after: u32,
+    pub window: u32,
+    pub blend: f64,
+    pub hold: u32,
+    pub controller: String,
     pub used: String,
     pub estimate: Vec<f64>,
     pub estimator_reset: bool,
@@ -208,6 +213,8 @@ impl Diagnostics {
         step: u32,
         d: &Decision,
         invalid_input: bool,
+        selection: &crate::agent::selection::SelectionConfig,
+        controller: &str,
     ) -> Self {
         let wide = |v: &[f32; N_ACTIONS]| v.iter().map(|&x| f64::from(x)).collect();
         Self {
@@ -224,6 +231,11 @@ impl Diagnostics {
             flagged: d.flagged,
             consecutive: d.consecutive,
             mode: d.mode.name().to_string(),
+            backup_after: selection.backup_after,
+            window: u32::try_from(selection.window).unwrap_or(u32::MAX),
+            blend: selection.blend,
+            hold: selection.hold,
+            controller: controller.to_string(),
             used: d.used.name().to_string(),
             estimate: d.estimate.map(|e| e.to_vec()).unwrap_or_default(),
             estimator_reset: d.estimator_reset,
@@ -309,7 +321,11 @@ mod tests {
             estimate: Some([0.1, 0.2, 0.3, 0.4]),
             estimator_reset: true,
         };
-        let w = Diagnostics::from_decision(Header::default(), 2, 9, &d, false);
+        let mut sel = crate::agent::selection::SelectionConfig::thesis(Mode::RollingBackup, 1.5);
+        sel.hold = 7;
+        let w = Diagnostics::from_decision(Header::default(), 2, 9, &d, false, &sel, "ipiv");
+        assert_eq!((w.backup_after, w.window, w.blend, w.hold), (3, 1, 0.5, 7));
+        assert_eq!(w.controller, "ipiv");
         assert_eq!(w.estimate, vec![0.1, 0.2, 0.3, 0.4]);
         assert!(w.estimator_reset);
         let none = Decision {
@@ -317,7 +333,7 @@ mod tests {
             ..d
         };
         assert!(
-            Diagnostics::from_decision(Header::default(), 2, 9, &none, false)
+            Diagnostics::from_decision(Header::default(), 2, 9, &none, false, &sel, "ipiv")
                 .estimate
                 .is_empty()
         );

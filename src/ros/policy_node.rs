@@ -45,6 +45,8 @@ pub struct PolicyConfig {
     /// A reference controller that acts instead of the IPIV selection (`--controller lqr…`);
     /// the IPIV network still evaluates every step for the diagnostics.
     pub reference: Option<ReferenceController>,
+    /// What acts, by name, for the diagnostics: ipiv, lqr, lqr+kf or lqr+ekf.
+    pub controller: String,
     /// Matched readers to wait for on `/cartpole/command` and on `/ipiv/diagnostics` before
     /// the first decision.
     pub command_readers: usize,
@@ -290,8 +292,15 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
             if let Err(e) = command_pub.publish(cmd.clone()) {
                 tracing::error!("publishing {}: {e:?}", topics::COMMAND.name);
             }
-            let diag =
-                Diagnostics::from_decision(header, obs.episode, obs.step, &decision, invalid);
+            let diag = Diagnostics::from_decision(
+                header,
+                obs.episode,
+                obs.step,
+                &decision,
+                invalid,
+                &settings.selection,
+                &cfg.controller,
+            );
             if let Err(e) = diag_pub.publish(diag) {
                 tracing::error!("publishing {}: {e:?}", topics::DIAGNOSTICS.name);
             }
