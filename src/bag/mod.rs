@@ -1,9 +1,10 @@
 //! rosbag2-compatible MCAP bags: CDR payloads, `ros2msg` schemas from `msg/`, the bag writer
-//! (directory with `metadata.yaml` + `<name>_0.mcap`), a reader that survives truncation, and
-//! replay evaluation. Nothing in the offline core imports this module.
+//! (directory with `metadata.yaml` + `<name>_0.mcap`), a reader that survives truncation and
+//! reads earlier message layouts, and replay evaluation. Nothing in the offline core imports this module.
 
 pub mod cdr;
 pub mod commands;
+pub mod legacy;
 pub mod metadata;
 pub mod reader;
 pub mod replay;

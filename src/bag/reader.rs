@@ -48,9 +48,81 @@ impl Record {
         Ok(match self.type_name.as_str() {
             CartPoleState::TYPE_NAME => Value::State(cdr::decode(&self.data).map_err(named)?),
             Command::TYPE_NAME => Value::Command(cdr::decode(&self.data).map_err(named)?),
-            Diagnostics::TYPE_NAME => Value::Diagnostics(cdr::decode(&self.data).map_err(named)?),
+            Diagnostics::TYPE_NAME => Value::Diagnostics(
+                cdr::decode(&self.data)
+                    .or_else(|e| {
+                        // a bag from an earlier ipiv_msgs (see crate::bag::legacy)
+                        cdr::decode::<crate::bag::legacy::DiagnosticsV1>(&self.data)
+                            .map(Into::into)
+                            .map_err(|_| e)
+                    })
+                    .map_err(named)?,
+            ),
             other => return Err(named(Error::invalid("type", other.to_string()))),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bag::legacy::DiagnosticsV1;
+
+    fn record(data: Vec<u8>) -> Record {
+        Record {
+            topic: "/ipiv/diagnostics".into(),
+            type_name: Diagnostics::TYPE_NAME.into(),
+            sequence: 1,
+            log_time: 0,
+            publish_time: 0,
+            data,
+        }
+    }
+
+    #[test]
+    fn diagnostics_of_the_earlier_layout_still_decode_with_that_versions_settings() {
+        let old = DiagnosticsV1 {
+            header: Default::default(),
+            episode: 2,
+            step: 9,
+            q: vec![1.0, 2.0],
+            lower: vec![0.0, 1.0],
+            upper: vec![3.0, 5.5],
+            width: vec![3.0, 4.5],
+            ais: 4.0,
+            flagged: true,
+            consecutive: 1,
+            mode: "rolling".into(),
+            used: "rolling".into(),
+            estimate: vec![],
+            estimator_reset: false,
+            invalid_input: false,
+            action: 1,
+        };
+        let Value::Diagnostics(d) = record(cdr::encode(&old).unwrap()).decode().unwrap() else {
+            panic!("not diagnostics")
+        };
+        assert_eq!((d.episode, d.step, d.action, d.flagged), (2, 9, 1, true));
+        assert_eq!((d.detector.as_str(), d.statistic), ("widest", 4.5));
+        assert_eq!((d.backup_after, d.window, d.blend, d.hold), (3, 1, 0.5, 0));
+        assert_eq!(d.controller, "ipiv");
+        // today's layout decodes as itself, and garbage is still an error naming the message
+        let new = Diagnostics {
+            hold: 7,
+            ..d.clone()
+        };
+        let Value::Diagnostics(back) = record(cdr::encode(&new).unwrap()).decode().unwrap() else {
+            panic!("not diagnostics")
+        };
+        assert_eq!(back, new);
+        let e = record(vec![0, 1, 0, 0, 9])
+            .decode()
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("/ipiv/diagnostics") && e.contains("does not decode"),
+            "{e}"
+        );
     }
 }
 

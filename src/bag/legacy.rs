@@ -1,0 +1,61 @@
+//! Messages as earlier versions of `ipiv_msgs` laid them out, so bags recorded by them still
+//! read: `Diagnostics` before the detector statistic and the selection's parameters were added.
+//! A payload that does not decode as today's type is tried as these, and the missing fields are
+//! filled with what that version used (the widest-interval test, K = 3, W = 1, w = 0.5, no hold).
+
+use serde::Deserialize;
+
+use crate::ros::msgs::{Diagnostics, Header};
+
+/// `ipiv_msgs/msg/Diagnostics` up to the flags-that-mean-noise change.
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
+pub struct DiagnosticsV1 {
+    pub header: Header,
+    pub episode: u32,
+    pub step: u32,
+    pub q: Vec<f64>,
+    pub lower: Vec<f64>,
+    pub upper: Vec<f64>,
+    pub width: Vec<f64>,
+    pub ais: f64,
+    pub flagged: bool,
+    pub consecutive: u32,
+    pub mode: String,
+    pub used: String,
+    pub estimate: Vec<f64>,
+    pub estimator_reset: bool,
+    pub invalid_input: bool,
+    pub action: u8,
+}
+
+impl From<DiagnosticsV1> for Diagnostics {
+    fn from(d: DiagnosticsV1) -> Self {
+        let widest = d.width.iter().copied().fold(f64::MIN, f64::max);
+        let controller = if d.used == "lqr" { "lqr" } else { "ipiv" };
+        Self {
+            header: d.header,
+            episode: d.episode,
+            step: d.step,
+            q: d.q,
+            lower: d.lower,
+            upper: d.upper,
+            width: d.width,
+            ais: d.ais,
+            detector: "widest".into(),
+            statistic: widest,
+            flagged: d.flagged,
+            consecutive: d.consecutive,
+            mode: d.mode,
+            backup_after: 3,
+            window: 1,
+            blend: 0.5,
+            hold: 0,
+            controller: controller.into(),
+            used: d.used,
+            estimate: d.estimate,
+            estimator_reset: d.estimator_reset,
+            invalid_input: d.invalid_input,
+            action: d.action,
+        }
+    }
+}
