@@ -235,10 +235,7 @@ pub fn run(
                 .map_or(String::new(), |t| {
                     format!(" ({:.0} % / {} / {:.0} %)", t.1, t.2, t.3)
                 });
-            let first = match (d.first_flag, d.first_flag_std) {
-                (Some(f), Some(sd)) => format!("{f:.1} ± {sd:.1}"),
-                _ => "–".into(),
-            };
+            let first = d.first_flag_cell();
             let _ = writeln!(
                 s,
                 "| {} | {sigma} | {:.0} % | {first} | {:.1} %{thesis} |",

@@ -262,6 +262,16 @@ pub struct Detection {
     pub alternative_steps: f64,
 }
 
+impl Detection {
+    /// The table cell of the first flag: mean ± std, or – without one.
+    pub fn first_flag_cell(&self) -> String {
+        match (self.first_flag, self.first_flag_std) {
+            (Some(f), Some(sd)) => format!("{f:.1} ± {sd:.1}"),
+            _ => "–".to_string(),
+        }
+    }
+}
+
 fn cell(records: &[Record], method: Method, sigma: f64) -> impl Iterator<Item = &EpisodeOutcome> {
     records
         .iter()
@@ -508,10 +518,7 @@ pub fn detection_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
     for &m in cfg.methods.iter().filter(|m| matches!(m, Method::Ipiv(_))) {
         for &sigma in &cfg.sigmas {
             let d = detection(records, m, sigma);
-            let first = match (d.first_flag, d.first_flag_std) {
-                (Some(f), Some(sd)) => format!("{f:.1} ± {sd:.1}"),
-                _ => "–".to_string(),
-            };
+            let first = d.first_flag_cell();
             let _ = writeln!(
                 s,
                 "| {} | {sigma} | {:.0} % | {first} | {:.1} % | {:.1} % |",
