@@ -459,7 +459,7 @@ fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
             .map_or("–".into(), |c| c.source.display().to_string())
     };
     println!(
-        "CartPole-v1, {} noise after {} clean steps, seeds {}..{} per σ; vanilla {}, sa-dqn {}, ipiv {}; AIS {:.2}{}, K {}, W {}, w {}; {} episodes in {:.1} s\n",
+        "CartPole-v1, {} noise after {} clean steps, seeds {}..{} per σ; vanilla {}, sa-dqn {}, ipiv {}; AIS {:.2} on the {} statistic, K {}, W {}, w {}; {} episodes in {:.1} s\n",
         a.noise.name(),
         a.warmup,
         a.seed_base,
@@ -468,7 +468,7 @@ fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
         names(&sa_dqn),
         names(&ipiv),
         ais,
-        format!(" on the {} statistic", selection.statistic),
+        selection.statistic,
         a.selection.backup_after,
         a.selection.window,
         a.selection.blend,

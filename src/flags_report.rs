@@ -23,6 +23,10 @@ const HOLD: u32 = crate::agent::selection::MAIN_JOB_HOLD;
 /// Clean-step quantiles the figure's thresholds sit at.
 const SWEEP: [f64; 8] = [0.9, 0.95, 0.97, 0.98, 0.99, 0.995, 0.998, 0.999];
 
+/// A paired difference: (label, records and method of the first, records and method of the
+/// second).
+type PairedRow<'a> = (&'a str, &'a [Record], Method, &'a [Record], Method);
+
 /// What the section produced: its Markdown and its figures (path relative to the report,
 /// caption).
 pub struct FlagsSection {
@@ -164,7 +168,12 @@ pub fn run(
     let records = protocol::run(&cfg, &models, &mut || {})?;
     // The main job's estimate: flags held HOLD steps.
     let held_cfg = ProtocolConfig {
-        methods: vec![Method::Ipiv(Mode::Estimate), Method::Ipiv(Mode::Rolling)],
+        methods: vec![
+            Method::Ipiv(Mode::Estimate),
+            Method::Ipiv(Mode::Rolling),
+            Method::Ipiv(Mode::ModelBackup),
+            Method::LqrKf,
+        ],
         selection: SelectionConfig {
             hold: HOLD,
             ..cfg.selection
@@ -250,15 +259,32 @@ pub fn run(
           detector last fired).\n\n";
     s += &protocol::returns_table(&cfg, &records);
     let held_fa = protocol::detector_stats(&held, Method::Ipiv(Mode::Estimate), 0.0);
-    let _ = write!(s, "| ipiv-estimate (hold {HOLD}) |");
-    for &sigma in &SIGMAS {
-        let r = protocol::returns(&held, Method::Ipiv(Mode::Estimate), sigma);
-        let _ = write!(s, " {:.2} ± {:.2} |", r.mean, r.std);
+    for (i, m) in [
+        Method::Ipiv(Mode::Estimate),
+        Method::Ipiv(Mode::ModelBackup),
+        Method::LqrKf,
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let label = if m == Method::LqrKf {
+            m.name()
+        } else {
+            format!("{} (hold {HOLD})", m.name())
+        };
+        let _ = write!(s, "{}| {label} |", if i == 0 { "" } else { "\n" });
+        for &sigma in &SIGMAS {
+            let r = protocol::returns(&held, m, sigma);
+            let _ = write!(s, " {:.2} ± {:.2} |", r.mean, r.std);
+        }
     }
     let _ = write!(
         s,
-        "\n\nHeld {HOLD} steps, a false alarm flags the steps after it too: {} of clean steps \
-         are flagged with the hold (σ = 0), {} without.\n\n95 % confidence interval of each mean:\n\n",
+        "\n\n`model-backup` hands flagged steps to the model-based controller (the LQR on the \
+         Kalman estimate, `lqr+kf` — told the physics and the noise): its returns are that \
+         controller's, the intervals only decide when it takes over. Held {HOLD} steps, a false \
+         alarm flags the steps after it too: {} of clean steps are flagged with the hold \
+         (σ = 0), {} without.\n\n95 % confidence interval of each mean:\n\n",
         pct(held_fa.false_alarm_rate),
         pct(protocol::detector_stats(&records, Method::Ipiv(Mode::Estimate), 0.0).false_alarm_rate)
     );
@@ -274,11 +300,14 @@ pub fn run(
     );
     let held_est = format!("estimate (hold {HOLD}) − filtered");
     let held_roll = format!("rolling (hold {HOLD}) − always rolling");
-    let rows: [(&str, &[Record], Method, &[Record], Method); 4] = [
+    let held_model = format!("model-backup (hold {HOLD}) − lqr+kf");
+    let model = Method::Ipiv(Mode::ModelBackup);
+    let rows: [PairedRow; 5] = [
         ("estimate − filtered", &records, est, &records, filt),
         (&held_est, &held, est, &records, filt),
         ("rolling − always rolling", &records, roll, &always, roll),
         (&held_roll, &held, roll, &always, roll),
+        (&held_model, &held, model, &held, Method::LqrKf),
     ];
     for (name, ra, ma, rb, mb) in rows {
         let _ = write!(s, "| {name} |");

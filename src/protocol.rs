@@ -35,7 +35,7 @@ impl Method {
     ];
 
     /// Every method: the thesis's six, our IPIV modes, the reference controllers.
-    pub const EVERY: [Method; 12] = [
+    pub const EVERY: [Method; 13] = [
         Method::Vanilla,
         Method::SaDqn,
         Method::Ipiv(Mode::None),
@@ -45,6 +45,7 @@ impl Method {
         Method::Ipiv(Mode::Estimate),
         Method::Ipiv(Mode::Filtered),
         Method::Ipiv(Mode::Hybrid),
+        Method::Ipiv(Mode::ModelBackup),
         Method::Lqr,
         Method::LqrKf,
         Method::LqrEkf,

@@ -39,6 +39,8 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
         // flags: the policy's filter is told the injector's noise by `ipiv run`, offline by the
         // protocol.
         (0.5, "estimate", &["--ipiv", noisy, "--hold", "10"][..]),
+        // ... and the model-based controller taking over flagged steps.
+        (0.4, "model-backup", &["--ipiv", noisy, "--hold", "10"][..]),
     ] {
         let sigma_arg = sigma.to_string();
         let args = [

@@ -1,10 +1,11 @@
 //! The IPIV policy as a controller: the IPIV network, the optional vanilla network (backup, or
-//! the hybrid's default), an optional Kalman-filter state estimate and a PI-triggered selector
+//! the hybrid's default), an optional Kalman-filter state estimate, the LQR of `model-backup`,
+//! and a PI-triggered selector
 //! — what the evaluation protocol and the policy node both call.
 
 use crate::agent::selection::{ActionSelector, Alternative, Decision, SelectionConfig, Selector};
 use crate::agent::Policy;
-use crate::control::KalmanFilter;
+use crate::control::{KalmanFilter, Lqr};
 use crate::env::{Physics, OBS_DIM};
 use crate::error::{Error, Result};
 
@@ -14,6 +15,8 @@ pub struct PiController {
     ipiv: Policy,
     backup: Option<Policy>,
     filter: Option<KalmanFilter>,
+    /// The model-based controller of `model-backup`.
+    lqr: Lqr,
     selector: Selector,
 }
 
@@ -52,6 +55,7 @@ impl PiController {
             ipiv,
             backup,
             filter,
+            lqr: Lqr::shipped(),
             selector: Selector::new(cfg)?,
         })
     }
@@ -61,7 +65,7 @@ impl PiController {
     pub fn decide(&mut self, step: u32, obs: &[f32; OBS_DIM]) -> Result<(Decision, bool)> {
         let estimate = self.filter.as_mut().map(|f| f.observe(step, obs));
         let d = self.ipiv.act(obs)?;
-        let (ipiv, backup) = (&self.ipiv, &self.backup);
+        let (ipiv, backup, lqr) = (&self.ipiv, &self.backup, &self.lqr);
         let mut decision = self.selector.select(&d.eval, &mut |alt| match alt {
             Alternative::Vanilla => match backup {
                 Some(b) => Ok(b.act(obs)?.eval.q),
@@ -69,6 +73,13 @@ impl PiController {
             },
             Alternative::Estimate => match &estimate {
                 Some(e) => Ok(ipiv.act(&e.state.map(|v| v as f32))?.eval.q),
+                None => Err(Error::invalid("estimator", "missing")),
+            },
+            Alternative::Model => match &estimate {
+                Some(e) => {
+                    let a = lqr.action(&e.state);
+                    Ok(std::array::from_fn(|i| f32::from(u8::from(i == a))))
+                }
                 None => Err(Error::invalid("estimator", "missing")),
             },
         })?;

@@ -18,7 +18,9 @@
 //! - `filtered`: always act on the estimate — the ablation that says how much of `estimate`'s
 //!   gain comes from the intervals rather than from filtering;
 //! - `hybrid`: the thesis's suggestion — the vanilla network while unflagged, IPIV-DQN while
-//!   flagged.
+//!   flagged;
+//! - `model-backup`: IPIV-DQN while unflagged, the model-based controller (the LQR on the
+//!   filter's estimate) while flagged — a safety controller the intervals hand over to.
 
 use std::collections::VecDeque;
 
@@ -46,13 +48,15 @@ pub enum Mode {
     Filtered,
     #[serde(rename = "hybrid")]
     Hybrid,
+    #[serde(rename = "model-backup")]
+    ModelBackup,
 }
 
 impl Mode {
     /// The thesis's modes, in its table order.
     pub const THESIS: [Mode; 4] = [Mode::None, Mode::Rolling, Mode::Backup, Mode::RollingBackup];
     /// Every mode: the thesis's, then ours.
-    pub const ALL: [Mode; 7] = [
+    pub const ALL: [Mode; 8] = [
         Mode::None,
         Mode::Rolling,
         Mode::Backup,
@@ -60,6 +64,7 @@ impl Mode {
         Mode::Estimate,
         Mode::Filtered,
         Mode::Hybrid,
+        Mode::ModelBackup,
     ];
 
     /// The name used on the command line, in files and in diagnostics.
@@ -72,6 +77,7 @@ impl Mode {
             Self::Estimate => "estimate",
             Self::Filtered => "filtered",
             Self::Hybrid => "hybrid",
+            Self::ModelBackup => "model-backup",
         }
     }
 
@@ -82,7 +88,7 @@ impl Mode {
 
     /// Whether the mode acts on a state estimate (needs a Kalman filter).
     pub fn needs_estimate(self) -> bool {
-        matches!(self, Self::Estimate | Self::Filtered)
+        matches!(self, Self::Estimate | Self::Filtered | Self::ModelBackup)
     }
 }
 
@@ -147,7 +153,9 @@ impl Used {
 /// (Table 5.3's "alternative steps", the thesis's "steps using backup/rolling"): the rolling average, the backup, the estimate, or —
 /// in the hybrid — IPIV-DQN. By name, as the diagnostics carry them.
 pub fn is_alternative(mode: &str, used: &str) -> bool {
-    matches!(used, "rolling" | "backup" | "estimate") || (mode == "hybrid" && used == "ipiv")
+    matches!(used, "rolling" | "backup" | "estimate")
+        || (mode == "hybrid" && used == "ipiv")
+        || (mode == "model-backup" && used == "lqr")
 }
 
 /// The hold of the main job (`ipiv run`): a flag stays on 10 steps (0.2 s) after the detector
@@ -263,6 +271,9 @@ pub enum Alternative {
     Vanilla,
     /// The IPIV network's Q on the state estimate.
     Estimate,
+    /// The model-based controller's choice on the state estimate, as a Q with 1 for its
+    /// action and 0 for the others.
+    Model,
 }
 
 /// A PI-triggered action selector.
@@ -345,6 +356,7 @@ impl ActionSelector for Selector {
                 (argmax(&other(Alternative::Estimate)?), Used::Estimate)
             }
             (false, Mode::Hybrid) => (argmax(&other(Alternative::Vanilla)?), Used::Vanilla),
+            (true, Mode::ModelBackup) => (argmax(&other(Alternative::Model)?), Used::Lqr),
             (false, _) | (true, Mode::None | Mode::Hybrid) => (argmax(&eval.q), Used::Ipiv),
             (true, Mode::Backup | Mode::RollingBackup) if backup_due => {
                 (argmax(&other(Alternative::Vanilla)?), Used::Backup)
@@ -573,6 +585,35 @@ mod tests {
         assert_eq!(flags, [false, true, true, true, false, true, true]);
         s.reset();
         assert!(!s.select(&narrow, &mut |_| unreachable!()).unwrap().flagged);
+    }
+
+    #[test]
+    fn model_backup_hands_flagged_steps_to_the_model_based_controller() {
+        let (wide, narrow) = (
+            ev([1.0, 0.0], [1.0, 0.0], 20.0),
+            ev([1.0, 0.0], [1.0, 0.0], 5.0),
+        );
+        let mut s = Selector::new(SelectionConfig::thesis(Mode::ModelBackup, 10.0)).unwrap();
+        let got: Vec<(Used, usize, bool)> = [narrow, wide, narrow]
+            .iter()
+            .map(|e| {
+                let d = s
+                    .select(e, &mut |alt| {
+                        assert_eq!(alt, Alternative::Model);
+                        Ok([0.0, 1.0]) // the LQR says 1
+                    })
+                    .unwrap();
+                (d.used, d.action, d.alternative())
+            })
+            .collect();
+        assert_eq!(
+            got,
+            [
+                (Used::Ipiv, 0, false),
+                (Used::Lqr, 1, true),
+                (Used::Ipiv, 0, false)
+            ]
+        );
     }
 
     #[test]

@@ -26,6 +26,8 @@ pub struct Record {
 }
 
 /// A decoded message of one of the node set's types.
+// Diagnostics is the large variant; values are short-lived, one per message being read.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum Value {
     State(CartPoleState),
