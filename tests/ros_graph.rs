@@ -139,6 +139,81 @@ fn the_main_jobs_default_run_flags_only_after_the_noise_starts() {
     );
 }
 
+/// `ipiv run --respawn`: the launcher restarts a policy node killed mid-run, and the run ends
+/// with exactly the offline returns.
+#[test]
+fn ipiv_run_respawns_a_killed_node_and_the_run_resumes_exactly() {
+    if !in_netns("ipiv_run_respawns_a_killed_node_and_the_run_resumes_exactly") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("run.json");
+    let err_path = dir.path().join("run.err");
+    let run = std::process::Command::new(common::ipiv())
+        .env("ROS_DOMAIN_ID", "17")
+        .args([
+            "run",
+            "--episodes",
+            "30",
+            "--sigma",
+            "0.1",
+            "--mode",
+            "none",
+        ])
+        .args(["--respawn", "2", "--no-record", "--json"])
+        .arg(&json)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::fs::File::create(&err_path).unwrap())
+        .spawn()
+        .unwrap();
+    // The run's own policy child (only this test's: its parent is our run).
+    let child_named = |parent: u32, name: &str| -> Option<i32> {
+        std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
+            let pid: i32 = e.file_name().to_str()?.parse().ok()?;
+            let stat = std::fs::read_to_string(e.path().join("stat")).ok()?;
+            let ppid: u32 = stat
+                .rsplit(')')
+                .next()?
+                .split_whitespace()
+                .nth(1)?
+                .parse()
+                .ok()?;
+            let cmd = std::fs::read_to_string(e.path().join("cmdline")).ok()?;
+            (ppid == parent && cmd.split('\0').nth(1) == Some(name)).then_some(pid)
+        })
+    };
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let policy = loop {
+        if let Some(p) = child_named(run.id(), "policy") {
+            break p;
+        }
+        assert!(Instant::now() < deadline, "no policy node started");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    std::thread::sleep(Duration::from_millis(1500)); // mid-run
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(policy),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .unwrap();
+    let status = wait_exit(&mut common::Node::from(run), Duration::from_secs(240));
+    let err = std::fs::read_to_string(&err_path).unwrap();
+    assert!(status.success(), "{err}");
+    assert!(
+        err.contains("the policy node exited") && err.contains("restarting it (1 of 2)"),
+        "{err}"
+    );
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let noisy = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv-noisy");
+    let want: BTreeMap<u64, f64> =
+        offline_with("ipiv-none", 0.1, 30, dir.path(), &["--ipiv", noisy])
+            .into_iter()
+            .map(|(k, v)| (k, v.0))
+            .collect();
+    assert_eq!(returns_by_seed(&doc), want);
+}
+
 #[test]
 fn a_killed_node_restarts_and_the_run_resumes_exactly() {
     if !in_netns("a_killed_node_restarts_and_the_run_resumes_exactly") {

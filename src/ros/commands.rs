@@ -267,6 +267,10 @@ pub struct RunArgs {
     /// the node set runs in a private loopback-only network namespace of its own.
     #[arg(long)]
     pub host_network: bool,
+    /// Restart a noise or policy node that dies, up to N times each (ROS 2 launch's
+    /// `respawn`); the simulator holds its episode meanwhile and the run resumes exactly.
+    #[arg(long, default_value_t = 0)]
+    pub respawn: u32,
 }
 
 /// launch_scripts/netns, embedded: runs a command in a private loopback-only network namespace.
@@ -559,6 +563,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         timeout: Duration::from_secs(a.timeout_s),
         sim_summary: summary_path.clone(),
         onset: crate::eval::onset(&NoiseModel::new(a.noise, a.sigma, a.warmup)?),
+        respawn: a.respawn,
     };
     println!(
         "node set: sim ({clock}), noise ({} σ={} after {} clean steps), policy ({}, IPIV mode {}, AIS {:.2}); {} episodes from seed {}",

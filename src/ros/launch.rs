@@ -40,6 +40,9 @@ pub struct LaunchConfig {
     /// The step of the first noisy observation the noise node injects (None: no noise), so
     /// the monitor can tell false alarms from detections.
     pub onset: Option<u32>,
+    /// Restart a noise or policy node that died, up to this many times each (as ROS 2 launch's
+    /// `respawn`); the simulator holds meanwhile. 0: a dead node ends the run.
+    pub respawn: u32,
 }
 
 /// What the monitor saw.
@@ -54,19 +57,32 @@ pub struct LaunchReport {
     pub bag: Option<PathBuf>,
 }
 
-struct Nodes(Vec<(&'static str, Child)>);
+/// The node processes: (node name, its arguments, the process).
+struct Nodes(Vec<(&'static str, Vec<String>, Child)>);
 
 impl Nodes {
-    fn spawn(name: &'static str, args: &[String], list: &mut Nodes) -> Result<()> {
+    fn start(name: &'static str, args: &[String]) -> Result<Child> {
         let exe = std::env::current_exe()
             .map_err(|e| Error::invalid("ipiv executable", e.to_string()))?;
-        let child = Process::new(exe)
+        Process::new(exe)
             .arg(name)
             .args(args)
             .stdin(Stdio::null())
             .spawn()
-            .map_err(|e| Error::invalid(format!("starting the {name} node"), e.to_string()))?;
-        list.0.push((name, child));
+            .map_err(|e| Error::invalid(format!("starting the {name} node"), e.to_string()))
+    }
+
+    fn spawn(name: &'static str, args: &[String], list: &mut Nodes) -> Result<()> {
+        let child = Self::start(name, args)?;
+        list.0.push((name, args.to_vec(), child));
+        Ok(())
+    }
+
+    /// Starts node `name` again with its arguments (its old process has exited).
+    fn respawn(&mut self, name: &str) -> Result<()> {
+        if let Some((n, args, child)) = self.0.iter_mut().find(|(n, _, _)| *n == name) {
+            *child = Self::start(n, args)?;
+        }
         Ok(())
     }
 
@@ -74,18 +90,18 @@ impl Nodes {
     fn exited(&mut self) -> Option<(&'static str, std::process::ExitStatus)> {
         self.0
             .iter_mut()
-            .find_map(|(n, c)| c.try_wait().ok().flatten().map(|s| (*n, s)))
+            .find_map(|(n, _, c)| c.try_wait().ok().flatten().map(|s| (*n, s)))
     }
 
     /// SIGINT to every node still running, then SIGKILL after a grace period.
     fn stop(&mut self) {
-        for (_, c) in &mut self.0 {
+        for (_, _, c) in &mut self.0 {
             if c.try_wait().ok().flatten().is_none() {
                 let _ = kill(Pid::from_raw(c.id() as i32), Signal::SIGINT);
             }
         }
         let deadline = Instant::now() + Duration::from_secs(3);
-        for (name, c) in &mut self.0 {
+        for (name, _, c) in &mut self.0 {
             while c.try_wait().ok().flatten().is_none() && Instant::now() < deadline {
                 std::thread::sleep(Duration::from_millis(10));
             }
@@ -188,6 +204,7 @@ pub fn run(
         ),
     ));
     let mut sim_done_at: Option<Instant> = None;
+    let mut restarts: std::collections::BTreeMap<&'static str, u32> = Default::default();
     let outcome: Result<()> = futures::executor::block_on(async {
         while let Some(ev) = events.next().await {
             match ev {
@@ -252,11 +269,39 @@ pub fn run(
                                 ));
                             }
                         }
+                        Some((name, s))
+                            if name != "sim"
+                                && restarts.get(name).copied().unwrap_or(0) < cfg.respawn =>
+                        {
+                            let k = restarts.entry(name).or_insert(0);
+                            *k += 1;
+                            tracing::warn!(
+                                "the {name} node exited ({s}); restarting it ({} of {})",
+                                k,
+                                cfg.respawn
+                            );
+                            eprintln!(
+                                "the {name} node exited ({s}); restarting it ({k} of {})",
+                                cfg.respawn
+                            );
+                            nodes.respawn(name)?;
+                        }
                         Some((name, s)) => {
+                            let why = if name == "sim" {
+                                "the simulator is not respawned: its episodes would start over"
+                                    .to_string()
+                            } else if cfg.respawn > 0 {
+                                format!(
+                                    "restarted {} times already (--respawn {})",
+                                    cfg.respawn, cfg.respawn
+                                )
+                            } else {
+                                "--respawn N restarts a dead noise or policy node".to_string()
+                            };
                             return Err(Error::invalid(
                                 "run",
-                                format!("the {name} node exited early ({s})"),
-                            ))
+                                format!("the {name} node exited early ({s}); {why}"),
+                            ));
                         }
                         None => {}
                     }
@@ -273,7 +318,7 @@ pub fn run(
             && nodes
                 .0
                 .iter_mut()
-                .any(|(n, c)| *n == "sim" && c.try_wait().ok().flatten().is_none())
+                .any(|(n, _, c)| *n == "sim" && c.try_wait().ok().flatten().is_none())
         {
             std::thread::sleep(Duration::from_millis(10));
         }
@@ -283,7 +328,7 @@ pub fn run(
     // The recorder last, once every publisher is gone, so it has every message.
     std::thread::sleep(Duration::from_millis(300));
     recorder.stop();
-    if let Some((_, c)) = recorder.0.first_mut() {
+    if let Some((_, _, c)) = recorder.0.first_mut() {
         if let Ok(status) = c.wait() {
             if !status.success() && outcome.is_ok() {
                 return Err(Error::invalid("recorder", format!("exited with {status}")));
