@@ -21,14 +21,21 @@ pub fn in_netns(test: &str) -> bool {
     if std::env::var("IPIV_IN_NETNS").as_deref() == Ok("1") {
         return true;
     }
-    let status = Command::new(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/netns"))
+    let out = Command::new(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/netns"))
         .arg(std::env::current_exe().unwrap())
         .args(["--exact", test, "--nocapture"])
-        .status()
+        .output()
         .unwrap();
+    let text =
+        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
     assert!(
-        status.success(),
-        "{test} failed inside its network namespace"
+        out.status.success(),
+        "{test} failed inside its network namespace:\n{text}"
+    );
+    // A test name that drifted from its function's would run nothing there, and pass.
+    assert!(
+        text.contains("test result: ok. 1 passed"),
+        "{test} did not run inside its network namespace (no such test?):\n{text}"
     );
     false
 }
