@@ -138,7 +138,7 @@ pub struct DetectorArgs {
     #[arg(long)]
     pub ais: Option<f64>,
     /// Hysteresis: keep a step flagged while the detector fired within the last N steps
-    /// (0: the thesis's per-step flag; 500 latches it for the episode); default 0, 50 in
+    /// (0: the thesis's per-step flag; 500 latches it for the episode); default 0, 10 in
     /// `ipiv run`.
     #[arg(long)]
     pub hold: Option<u32>,

@@ -16,6 +16,8 @@ pub struct Act {
     pub action: usize,
     /// The step was flagged by the intervals (always false for actors without intervals).
     pub flagged: bool,
+    /// The detector itself fired this step (a flag can also be held from an earlier firing).
+    pub fired: bool,
     /// The action came from the mode's alternative (rolling, backup, estimate; see
     /// [`crate::agent::selection::is_alternative`]).
     pub alternative: bool,
@@ -40,6 +42,7 @@ impl Actor for Policy {
         Ok(Act {
             action: d.action,
             flagged: false,
+            fired: false,
             alternative: false,
             used: None,
             invalid_input: d.invalid_input,
@@ -57,6 +60,7 @@ impl Actor for PiController {
         Ok(Act {
             action: d.action,
             flagged: d.flagged,
+            fired: d.fired,
             alternative: d.alternative(),
             used: Some(d.used),
             invalid_input,
@@ -74,6 +78,7 @@ impl Actor for ReferenceController {
         Ok(Act {
             action,
             flagged: false,
+            fired: false,
             alternative: false,
             used: None,
             invalid_input: obs.iter().any(|v| !v.is_finite()),
@@ -91,19 +96,27 @@ pub struct FlagCounts {
     /// Steps from the onset on, and how many of those flagged.
     pub noisy_steps: u32,
     pub noisy_flagged: u32,
-    /// Steps from the onset to the first flag at or after it (0: flagged on the first noisy
-    /// step); None without noise, without a flag after the onset, or if it ended before.
+    /// Steps from the onset to the detector's first firing at or after it (0: on the first
+    /// noisy step) — firing, not a flag held over from a false alarm before the onset; None
+    /// without noise, without a firing after the onset, or if it ended before.
     pub delay: Option<u32>,
 }
 
 impl FlagCounts {
-    /// Counts step `t`'s flag against `onset` (None: no noise in the episode).
+    /// Counts step `t`'s flag against `onset` (None: no noise in the episode), where the flag
+    /// is the detector's own firing (no hold).
     pub fn count(&mut self, t: u32, flagged: bool, onset: Option<u32>) {
+        self.count_held(t, flagged, flagged, onset);
+    }
+
+    /// Counts step `t`: `flagged` as published (held), `fired` whether the detector itself
+    /// fired this step.
+    pub fn count_held(&mut self, t: u32, flagged: bool, fired: bool, onset: Option<u32>) {
         match onset {
             Some(o) if t >= o => {
                 self.noisy_steps += 1;
                 self.noisy_flagged += u32::from(flagged);
-                if flagged && self.delay.is_none() {
+                if fired && self.delay.is_none() {
                     self.delay = Some(t - o);
                 }
             }
@@ -114,11 +127,11 @@ impl FlagCounts {
         }
     }
 
-    /// The counts of a sequence of (step, flagged).
-    pub fn of(flags: impl IntoIterator<Item = (u32, bool)>, onset: Option<u32>) -> Self {
+    /// The counts of a sequence of (step, flagged, fired).
+    pub fn of(flags: impl IntoIterator<Item = (u32, bool, bool)>, onset: Option<u32>) -> Self {
         let mut c = Self::default();
-        for (t, f) in flags {
-            c.count(t, f, onset);
+        for (t, f, fired) in flags {
+            c.count_held(t, f, fired, onset);
         }
         c
     }
@@ -184,7 +197,7 @@ pub fn run_episode_with(
         let seen = noise.perturb(&sim.current());
         let obs = seen.state.map(|v| v as f32);
         let a = actor.act(seen.step, &obs)?;
-        out.flags.count(seen.step, a.flagged, onset);
+        out.flags.count_held(seen.step, a.flagged, a.fired, onset);
         if let Some((m, threshold, counts)) = nis.as_mut() {
             let flagged = m.observe(&obs).is_some_and(|v| v > *threshold);
             counts.count(seen.step, flagged, onset);

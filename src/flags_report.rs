@@ -354,10 +354,14 @@ pub fn run(
         &[],
         crate::plot::Legend::UpperRight,
     )?;
-    let caption = "Median detection delay against the false-alarm rate, over thresholds, for the \
-                   widths' motion and the widest interval (default agent, seeds 0–99)";
+    let caption = format!(
+        "Median detection delay against the false-alarm rate, over thresholds, for the widths' \
+         motion and the widest interval (default agent, seeds 0–{}; an episode never flagged \
+         counts as its noisy length)",
+        seeds - 1
+    );
     Ok(FlagsSection {
         markdown: s,
-        figures: vec![(format!("{prefix}/{name}"), caption.to_string())],
+        figures: vec![(format!("{prefix}/{name}"), caption)],
     })
 }

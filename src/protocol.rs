@@ -614,7 +614,10 @@ mod tests {
     fn detector_statistics_split_false_alarms_from_detections() {
         use crate::eval::FlagCounts;
         // onset 2: steps 0, 1 clean; flags at 1 (false alarm), 3 and 4
-        let a = FlagCounts::of((0..6).map(|t| (t, [1, 3, 4].contains(&t))), Some(2));
+        let a = FlagCounts::of(
+            (0..6).map(|t| (t, [1, 3, 4].contains(&t), [1, 3, 4].contains(&t))),
+            Some(2),
+        );
         assert_eq!(
             (
                 a.clean_steps,
@@ -626,9 +629,9 @@ mod tests {
             (2, 1, 4, 2, Some(1))
         );
         // never flagged after the onset; ended before it; no noise at all
-        let b = FlagCounts::of((0..6).map(|t| (t, false)), Some(2));
-        let c = FlagCounts::of((0..2).map(|t| (t, true)), Some(2));
-        let d = FlagCounts::of((0..4).map(|t| (t, t == 3)), None);
+        let b = FlagCounts::of((0..6).map(|t| (t, false, false)), Some(2));
+        let c = FlagCounts::of((0..2).map(|t| (t, true, true)), Some(2));
+        let d = FlagCounts::of((0..4).map(|t| (t, t == 3, t == 3)), None);
         assert_eq!(
             (c.noisy_steps, c.delay, d.clean_flagged, d.delay),
             (0, None, 1, None)
@@ -643,6 +646,13 @@ mod tests {
         assert!((s.detected - 0.5).abs() < 1e-12);
         assert_eq!((s.delay_mean, s.delay_median), (Some(1.0), Some(1.0)));
         assert!((s.noisy_flagged - 2.0 / 8.0).abs() < 1e-12);
+        // a flag held over the onset from a false alarm is no detection: the delay counts from
+        // the first firing after it
+        let held = FlagCounts::of(
+            (0..6).map(|t| (t, (1..=3).contains(&t), [1, 4].contains(&t))),
+            Some(2),
+        );
+        assert_eq!((held.noisy_flagged, held.delay), (2, Some(2)));
     }
 
     #[test]

@@ -132,7 +132,9 @@ impl NoiseCore {
     /// run's as long as the model did not change during the episode. The catch-up is bounded
     /// by the episode length (the wire boundary refuses larger steps).
     pub fn perturb(&mut self, s: &SimState) -> SimState {
-        if self.episode != Some(s.episode) {
+        // A new episode, or its first step again (a simulator restarted at the same episode):
+        // the episode's own stream from its start.
+        if self.episode != Some(s.episode) || s.step == 0 {
             self.episode = Some(s.episode);
             self.rng = stream(
                 self.seed_base.wrapping_add(u64::from(s.episode)),

@@ -66,7 +66,7 @@ fn a_recorded_run_replays_exactly_and_reads_the_same_in_python() {
     );
 
     // Replay from the bag alone: the same returns and flags, and nothing differs on re-decide
-    // (the bag records the detector, K, W, w and the hold `ipiv run` used: 50 steps).
+    // (the bag records the detector, K, W, w and the hold `ipiv run` used: 10 steps).
     let replay_json = dir.path().join("replay.json");
     let out = Command::new(ipiv())
         .arg("replay")

@@ -4,8 +4,8 @@ throws). The rules mirror ros2/rosbag2 (jazzy) rosbag2_storage: yaml.hpp
 `convert<BagMetadata|TopicInformation|TopicMetadata|FileInformation>::decode` and qos.cpp
 `convert<rclcpp::QoS>::decode`, including which fields each metadata version requires; and
 rosbag2_storage_mcap's `read_metadata`: the MCAP `rosbag2` record's `serialized_metadata` is
-decoded by the same rules, and each channel's `offered_qos_profiles` string with the record's
-version (8 without a record).
+decoded by the same rules (a Jazzy bag must have the record), and each channel's
+`offered_qos_profiles` string must decode as a QoS list.
 
     check_rosbag2_metadata.py BAG_DIR     # exit 0 and "ok …", or exit 1 naming the first fault
 """

@@ -471,8 +471,9 @@ fn an_estimate_mode_without_a_filter_is_refused_by_name() {
     fails_naming(&["eval", "--kf-model", "quadratic"], &["quadratic"]);
 }
 
-/// Absurd numbers a user can type, for every numeric argument that reaches a computation:
-/// each gives a clear error or a normal run — never a panic (exit 101) or a hang. The offline
+/// Absurd numbers a user can type, for the numeric arguments that reach a computation (not the
+/// counts of work — `--seeds`, `--episodes` — whose huge values just run long): each gives a
+/// clear error or a normal run — never a panic (exit 101) or a hang. The offline
 /// commands are property-tested over arbitrary values; the commands that open DDS sockets run
 /// a fixed list of extremes inside the test's private network namespace.
 mod numeric_arguments {

@@ -100,7 +100,7 @@ impl Detector {
     /// statistic never flags.
     pub fn update(&mut self, width: &[f32; N_ACTIONS]) -> (f64, bool) {
         let s = self.statistic(width);
-        (s, s > self.ais)
+        (s, s.is_finite() && s > self.ais)
     }
 
     /// Forgets the episode.
@@ -118,7 +118,14 @@ mod tests {
         let mut d = Detector::new(Statistic::Widest, 5.0);
         assert_eq!(d.update(&[1.0, 5.0]), (5.0, false));
         assert_eq!(d.update(&[5.5, 1.0]), (5.5, true));
-        assert!(!d.update(&[f32::NAN, f32::NAN]).1);
+        assert!(
+            !d.update(&[f32::NAN, 1.0]).1,
+            "NaN is ignored by the widest"
+        );
+        assert!(
+            !d.update(&[f32::INFINITY, 1.0]).1,
+            "an infinite width never flags"
+        );
     }
 
     #[test]

@@ -246,6 +246,8 @@ pub struct Decision {
     /// The statistic the detector tests against the AIS, and its value this step.
     pub detector: Statistic,
     pub statistic: f64,
+    /// The detector fired this step; `flagged` also covers the steps a firing is held.
+    pub fired: bool,
     pub flagged: bool,
     /// Consecutive flagged steps up to and including this one.
     pub consecutive: u32,
@@ -380,6 +382,7 @@ impl ActionSelector for Selector {
             ais: self.cfg.ais,
             detector: self.cfg.statistic,
             statistic,
+            fired,
             flagged,
             consecutive: self.consecutive,
             mode,

@@ -31,6 +31,7 @@ pub struct DiagnosticsV1 {
 impl From<DiagnosticsV1> for Diagnostics {
     fn from(d: DiagnosticsV1) -> Self {
         let widest = d.width.iter().copied().fold(f64::MIN, f64::max);
+        // that version recorded which reference controller acted only as used = lqr
         let controller = if d.used == "lqr" { "lqr" } else { "ipiv" };
         Self {
             header: d.header,

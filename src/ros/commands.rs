@@ -140,7 +140,7 @@ pub struct PolicyModelArgs {
     #[arg(long)]
     pub vanilla: Option<PathBuf>,
     /// Selection mode (ROS parameter `mode`): none, rolling, backup, rolling+backup, estimate,
-    /// filtered or hybrid; default: none for `ipiv policy`, estimate for `ipiv run` (which
+    /// filtered, hybrid or model-backup; default: none for `ipiv policy`, estimate for `ipiv run` (which
     /// tells the policy's filter the noise it injects).
     #[arg(long)]
     pub mode: Option<Mode>,
@@ -268,7 +268,8 @@ pub struct RunArgs {
     #[arg(long)]
     pub host_network: bool,
     /// Restart a noise or policy node that dies, up to N times each (ROS 2 launch's
-    /// `respawn`); the simulator holds its episode meanwhile and the run resumes exactly.
+    /// `respawn`); the simulator holds its episode meanwhile. A restarted policy starts its
+    /// selector and filter afresh mid-episode, so only stateless modes (none) resume exactly.
     #[arg(long, default_value_t = 0)]
     pub respawn: u32,
 }
@@ -464,7 +465,7 @@ pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
 }
 
 pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
-    // The main job's defaults: PI-triggered estimation, flags held for a second.
+    // The main job's defaults: PI-triggered estimation, flags held 10 steps.
     a.model.mode.get_or_insert(Mode::Estimate);
     a.model
         .selection
@@ -582,7 +583,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         };
         println!(
             "episode {episode} (seed {}): return {:.0}, flagged {} of {} steps ({:.1} %), false alarms {} of {} clean steps{detected}, first flag {first}, alternative (rolling/backup/estimate) {} steps",
-            a.seed_base + u64::from(episode),
+            a.seed_base.wrapping_add(u64::from(episode)),
             o.ret,
             o.flagged_steps,
             o.steps,
@@ -599,7 +600,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         .map(|&(k, outcome)| Record {
             method,
             sigma: a.sigma,
-            seed: a.seed_base + u64::from(k),
+            seed: a.seed_base.wrapping_add(u64::from(k)),
             outcome,
         })
         .collect();
@@ -680,7 +681,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
             .map(|(k, o)| {
                 serde_json::json!({
                     "episode": k,
-                    "seed": a.seed_base + u64::from(*k),
+                    "seed": a.seed_base.wrapping_add(u64::from(*k)),
                     "return": o.ret,
                     "steps": o.steps,
                     "flagged_steps": o.flagged_steps,

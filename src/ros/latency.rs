@@ -87,7 +87,8 @@ mod tests {
         assert_eq!(h.quantile_us(1.0), 999.0 * 7.3);
         h.record(5e6); // beyond the bins: counted, and the maximum
         assert_eq!((h.len(), h.quantile_us(1.0)), (1001, 5e6));
-        h.record(f64::NAN);
+        h.record(f64::NAN); // counted as 0 µs
+        assert_eq!((h.len(), h.quantile_us(0.0)), (1002, 0.0));
         assert!(Histogram::default().is_empty() && Histogram::default().quantile_us(0.5) == 0.0);
     }
 }

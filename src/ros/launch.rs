@@ -40,8 +40,9 @@ pub struct LaunchConfig {
     /// The step of the first noisy observation the noise node injects (None: no noise), so
     /// the monitor can tell false alarms from detections.
     pub onset: Option<u32>,
-    /// Restart a noise or policy node that died, up to this many times each (as ROS 2 launch's
-    /// `respawn`); the simulator holds meanwhile. 0: a dead node ends the run.
+    /// Restart a noise or policy node that died (exited unsuccessfully), up to this many times
+    /// each (as ROS 2 launch's `respawn`); the simulator holds meanwhile. 0: a dead node ends
+    /// the run.
     pub respawn: u32,
 }
 
@@ -271,6 +272,7 @@ pub fn run(
                         }
                         Some((name, s))
                             if name != "sim"
+                                && !s.success()
                                 && restarts.get(name).copied().unwrap_or(0) < cfg.respawn =>
                         {
                             let k = restarts.entry(name).or_insert(0);

@@ -16,8 +16,9 @@ use crate::ros::msgs::{CartPoleState, Diagnostics};
 pub struct Monitor {
     /// Finished episodes, by index.
     pub finished: BTreeMap<u32, EpisodeOutcome>,
-    /// Diagnostics seen per episode: step → (flagged, used an alternative, invalid input).
-    steps: BTreeMap<u32, BTreeMap<u32, (bool, bool, bool)>>,
+    /// Diagnostics seen per episode: step → (flagged, used an alternative, invalid input,
+    /// the detector fired: its statistic above the AIS).
+    steps: BTreeMap<u32, BTreeMap<u32, (bool, bool, bool, bool)>>,
     /// Episodes whose terminal state came in, with their length, waiting for diagnostics.
     ended: BTreeMap<u32, u32>,
     pub states_received: u64,
@@ -57,7 +58,10 @@ impl Monitor {
             first_flag: steps.iter().find(|(_, v)| v.0).map(|(&t, _)| t),
             alternative_steps: steps.values().filter(|v| v.1).count() as u32,
             invalid_inputs: steps.values().filter(|v| v.2).count() as u32,
-            flags: crate::eval::FlagCounts::of(steps.iter().map(|(&t, v)| (t, v.0)), self.onset),
+            flags: crate::eval::FlagCounts::of(
+                steps.iter().map(|(&t, v)| (t, v.0, v.3)),
+                self.onset,
+            ),
             nis: None,
         };
         self.finished.insert(episode, out);
@@ -95,10 +99,15 @@ impl Monitor {
             return;
         }
         let alternative = crate::agent::selection::is_alternative(&d.mode, &d.used);
-        self.steps
-            .entry(d.episode)
-            .or_default()
-            .insert(d.step, (d.flagged, alternative, d.invalid_input));
+        self.steps.entry(d.episode).or_default().insert(
+            d.step,
+            (
+                d.flagged,
+                alternative,
+                d.invalid_input,
+                d.statistic.is_finite() && d.statistic > d.ais,
+            ),
+        );
     }
 
     /// Takes one diagnostics message; returns its episode's outcome when that completed it.

@@ -314,6 +314,7 @@ mod tests {
             ais: 1.5,
             detector: crate::agent::detector::Statistic::Widest,
             statistic: 2.0,
+            fired: true,
             flagged: true,
             consecutive: 4,
             mode: Mode::RollingBackup,

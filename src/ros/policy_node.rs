@@ -225,6 +225,15 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
             if obs.terminated || obs.truncated {
                 continue; // the episode ended: nothing to decide
             }
+            if obs.step > crate::env::MAX_EPISODE_STEPS {
+                tracing::warn!(
+                    "dropped observation: CartPoleState.step: {} at episode {} (CartPole-v1 episodes end by step {})",
+                    obs.step,
+                    obs.episode,
+                    crate::env::MAX_EPISODE_STEPS
+                );
+                continue;
+            }
             match order.classify(obs.episode, obs.step) {
                 runtime::Order::Stale => {
                     if order.stale == 1 {
@@ -238,7 +247,12 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
                     continue;
                 }
                 runtime::Order::Repeat => {
-                    if let Some(c) = &last_command {
+                    // The same observation again: the same answer (decided anew if deciding
+                    // it failed the first time).
+                    if let Some(c) = last_command
+                        .as_ref()
+                        .filter(|c| (c.episode, c.step) == (obs.episode, obs.step))
+                    {
                         if let Err(e) = command_pub.publish(c.clone()) {
                             tracing::error!("publishing {}: {e:?}", topics::COMMAND.name);
                         }
