@@ -11,14 +11,23 @@ use std::collections::BTreeMap;
 use crate::eval::EpisodeOutcome;
 use crate::ros::msgs::{CartPoleState, Diagnostics};
 
+/// What one step's diagnostics said.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Seen {
+    flagged: bool,
+    alternative: bool,
+    invalid_input: bool,
+    /// The detector fired (its statistic above the AIS), not only a held flag.
+    fired: bool,
+}
+
 /// Per-episode outcomes assembled from messages; re-sent duplicates are ignored.
 #[derive(Debug, Clone, Default)]
 pub struct Monitor {
     /// Finished episodes, by index.
     pub finished: BTreeMap<u32, EpisodeOutcome>,
-    /// Diagnostics seen per episode: step → (flagged, used an alternative, invalid input,
-    /// the detector fired: its statistic above the AIS).
-    steps: BTreeMap<u32, BTreeMap<u32, (bool, bool, bool, bool)>>,
+    /// Diagnostics seen per episode: step → what they said.
+    steps: BTreeMap<u32, BTreeMap<u32, Seen>>,
     /// Episodes whose terminal state came in, with their length, waiting for diagnostics.
     ended: BTreeMap<u32, u32>,
     pub states_received: u64,
@@ -54,12 +63,12 @@ impl Monitor {
         let out = EpisodeOutcome {
             ret: f64::from(len),
             steps: len,
-            flagged_steps: steps.values().filter(|v| v.0).count() as u32,
-            first_flag: steps.iter().find(|(_, v)| v.0).map(|(&t, _)| t),
-            alternative_steps: steps.values().filter(|v| v.1).count() as u32,
-            invalid_inputs: steps.values().filter(|v| v.2).count() as u32,
+            flagged_steps: steps.values().filter(|v| v.flagged).count() as u32,
+            first_flag: steps.iter().find(|(_, v)| v.flagged).map(|(&t, _)| t),
+            alternative_steps: steps.values().filter(|v| v.alternative).count() as u32,
+            invalid_inputs: steps.values().filter(|v| v.invalid_input).count() as u32,
             flags: crate::eval::FlagCounts::of(
-                steps.iter().map(|(&t, v)| (t, v.0, v.3)),
+                steps.iter().map(|(&t, v)| (t, v.flagged, v.fired)),
                 self.onset,
             ),
             nis: None,
@@ -101,12 +110,12 @@ impl Monitor {
         let alternative = crate::agent::selection::is_alternative(&d.mode, &d.used);
         self.steps.entry(d.episode).or_default().insert(
             d.step,
-            (
-                d.flagged,
+            Seen {
+                flagged: d.flagged,
                 alternative,
-                d.invalid_input,
-                d.statistic.is_finite() && d.statistic > d.ais,
-            ),
+                invalid_input: d.invalid_input,
+                fired: d.statistic.is_finite() && d.statistic > d.ais,
+            },
         );
     }
 
