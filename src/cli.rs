@@ -693,15 +693,9 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
         let c = ProtocolConfig {
             sigmas: sigmas.clone(),
             ..thesis_protocol(
-                vec![
-                    Method::Vanilla,
-                    Method::Ipiv(Mode::None),
-                    Method::Ipiv(Mode::Rolling),
-                    Method::Ipiv(Mode::Backup),
-                    Method::Ipiv(Mode::RollingBackup),
-                    Method::Ipiv(Mode::Estimate),
-                    Method::Ipiv(Mode::Filtered),
-                ],
+                std::iter::once(Method::Vanilla)
+                    .chain(Method::IPIV_MODES)
+                    .collect(),
                 a.beyond_seeds,
                 i.thesis_ais()?,
             )

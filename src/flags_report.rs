@@ -153,16 +153,8 @@ pub fn run(
         sa_dqn: None,
         ipiv: Some(agent.policy()),
     };
-    let modes = [
-        Method::Ipiv(Mode::None),
-        Method::Ipiv(Mode::Rolling),
-        Method::Ipiv(Mode::Backup),
-        Method::Ipiv(Mode::RollingBackup),
-        Method::Ipiv(Mode::Estimate),
-        Method::Ipiv(Mode::Filtered),
-    ];
     let cfg = ProtocolConfig {
-        methods: modes.to_vec(),
+        methods: Method::IPIV_MODES.to_vec(),
         ..base.clone()
     };
     let records = protocol::run(&cfg, &models, &mut || {})?;

@@ -34,6 +34,17 @@ impl Method {
         Method::Ipiv(Mode::RollingBackup),
     ];
 
+    /// The thesis's four IPIV modes and the two that act on the estimate, as the report's
+    /// noise-aware sections compare them.
+    pub const IPIV_MODES: [Method; 6] = [
+        Method::Ipiv(Mode::None),
+        Method::Ipiv(Mode::Rolling),
+        Method::Ipiv(Mode::Backup),
+        Method::Ipiv(Mode::RollingBackup),
+        Method::Ipiv(Mode::Estimate),
+        Method::Ipiv(Mode::Filtered),
+    ];
+
     /// Every method: the thesis's six, our IPIV modes, the reference controllers.
     pub const EVERY: [Method; 13] = [
         Method::Vanilla,
