@@ -27,6 +27,27 @@ pub enum Error {
     Candle(#[from] candle_core::Error),
 }
 
+/// The item of `all` whose `name` is `s`, or an error naming `field`, the unknown `s` (a `what`)
+/// and the choices — the one lookup behind every name table's `FromStr`.
+pub fn by_name<T: Copy>(
+    all: &[T],
+    name: fn(T) -> &'static str,
+    s: &str,
+    field: &str,
+    what: &str,
+) -> Result<T> {
+    all.iter().copied().find(|&x| name(x) == s).ok_or_else(|| {
+        let known: Vec<&str> = all.iter().map(|&x| name(x)).collect();
+        Error::invalid(
+            field,
+            format!(
+                "unknown {what} {s:?} (expected one of {})",
+                known.join(", ")
+            ),
+        )
+    })
+}
+
 impl Error {
     /// An [`Error::Invalid`] for `field`.
     pub fn invalid(field: impl Into<String>, message: impl Into<String>) -> Self {

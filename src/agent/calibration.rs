@@ -83,18 +83,7 @@ impl AisRule {
 impl std::str::FromStr for AisRule {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
-        Self::ALL
-            .into_iter()
-            .find(|r| r.name() == s)
-            .ok_or_else(|| {
-                Error::invalid(
-                    "ais rule",
-                    format!(
-                        "unknown rule {s:?} (expected one of {})",
-                        Self::ALL.map(Self::name).join(", ")
-                    ),
-                )
-            })
+        crate::error::by_name(&Self::ALL, Self::name, s, "ais rule", "rule")
     }
 }
 

@@ -45,15 +45,7 @@ impl std::fmt::Display for Statistic {
 impl std::str::FromStr for Statistic {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
-        Self::ALL
-            .into_iter()
-            .find(|r| r.name() == s)
-            .ok_or_else(|| {
-                Error::invalid(
-                    "statistic",
-                    format!("unknown detector statistic {s:?} (expected widest or motion)"),
-                )
-            })
+        crate::error::by_name(&Self::ALL, Self::name, s, "statistic", "detector statistic")
     }
 }
 

@@ -101,18 +101,7 @@ impl std::fmt::Display for Mode {
 impl std::str::FromStr for Mode {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
-        Self::ALL
-            .into_iter()
-            .find(|m| m.name() == s)
-            .ok_or_else(|| {
-                Error::invalid(
-                    "mode",
-                    format!(
-                        "unknown selection mode {s:?} (expected one of {})",
-                        Mode::ALL.map(Mode::name).join(", ")
-                    ),
-                )
-            })
+        crate::error::by_name(&Self::ALL, Self::name, s, "mode", "selection mode")
     }
 }
 
