@@ -448,6 +448,7 @@ fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
         vanilla: vanilla.as_ref().map(Checkpoint::policy),
         sa_dqn: sa_dqn.as_ref().map(Checkpoint::policy),
         ipiv: ipiv.as_ref().map(Checkpoint::policy),
+        ipiv_estimate: ipiv.as_ref().and_then(Checkpoint::estimate_policy),
     };
     let total = (cfg.methods.len() * cfg.sigmas.len()) as u64 * cfg.seeds;
     let bar = ProgressBar::new(total);
@@ -622,6 +623,7 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
         vanilla: Some(vanilla.policy()),
         sa_dqn: Some(sa_dqn.policy()),
         ipiv: Some(ipiv.policy()),
+        ipiv_estimate: ipiv.estimate_policy(),
     };
     let records = protocol::run(&cfg, &models, &mut || {})?;
     let mut seed_rows = Vec::new();
@@ -644,6 +646,7 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
             vanilla: Some(v.policy()),
             sa_dqn: None,
             ipiv: Some(i.policy()),
+            ipiv_estimate: i.estimate_policy(),
         };
         let r = protocol::run(&c, &m, &mut || {})?;
         seed_rows.push(report::SeedRow {
@@ -704,6 +707,7 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
             vanilla: Some(v.policy()),
             sa_dqn: None,
             ipiv: Some(i.policy()),
+            ipiv_estimate: i.estimate_policy(),
         };
         let r = protocol::run(&c, &m, &mut || {})?;
         Some((c, r, i))
@@ -725,6 +729,7 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
                 vanilla: None,
                 sa_dqn: None,
                 ipiv: Some(i.policy()),
+                ipiv_estimate: i.estimate_policy(),
             };
             let r = protocol::run(&c, &m, &mut || {})?;
             let per = |method| {

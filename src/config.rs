@@ -147,6 +147,10 @@ pub struct TrainConfig {
     /// warm-up (a baseline beyond the thesis, which trains noiseless); periodic evaluations
     /// then run at σ = obs_noise_max / 2. 0 trains noiseless.
     pub obs_noise_max: f64,
+    /// With noise-aware training: the agent acts on and learns from the estimate of a Kalman
+    /// filter (the EKF, told the episode's noise) instead of the raw noisy observation — the
+    /// inputs the `estimate` and `filtered` modes feed it. Periodic evaluations act so too.
+    pub obs_filter: bool,
 }
 
 /// The IPIV-DQN prediction-interval head and loss (thesis Eq. 4.4–4.8, PIVEN).
@@ -234,6 +238,7 @@ impl Default for TrainConfig {
             stop_return: 500.0,
             keep_best: true,
             obs_noise_max: 0.0,
+            obs_filter: false,
         }
     }
 }

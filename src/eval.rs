@@ -68,6 +68,33 @@ impl Actor for PiController {
     }
 }
 
+/// A network acting on a Kalman filter's estimate of the state (the filter told the noise).
+#[derive(Debug, Clone)]
+pub struct FilteredPolicy {
+    pub policy: Policy,
+    pub filter: crate::control::KalmanFilter,
+}
+
+impl Actor for FilteredPolicy {
+    fn reset(&mut self) {
+        self.filter.reset();
+    }
+
+    fn act(&mut self, step: u32, obs: &[f32; OBS_DIM]) -> Result<Act> {
+        let e = self.filter.observe(step, obs);
+        let d = self.policy.act(&e.state.map(|v| v as f32))?;
+        self.filter.applied(crate::env::Physics::force(d.action));
+        Ok(Act {
+            action: d.action,
+            flagged: false,
+            fired: false,
+            alternative: false,
+            used: None,
+            invalid_input: obs.iter().any(|v| !v.is_finite()),
+        })
+    }
+}
+
 impl Actor for ReferenceController {
     fn reset(&mut self) {
         ReferenceController::reset(self);
@@ -239,6 +266,18 @@ pub fn trace_episode(
             return Ok(out);
         }
     }
+}
+
+/// The returns of any `actor` over `seeds`, one episode each.
+pub fn actor_returns(
+    actor: &mut dyn Actor,
+    noise: &NoiseModel,
+    seeds: impl IntoIterator<Item = u64>,
+) -> Result<Vec<f64>> {
+    seeds
+        .into_iter()
+        .map(|s| run_episode(actor, noise, s).map(|o| o.ret))
+        .collect()
 }
 
 /// The returns of a greedy `policy` over `seeds`, one episode each.

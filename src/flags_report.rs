@@ -152,6 +152,7 @@ pub fn run(
         vanilla: Some(vanilla.clone()),
         sa_dqn: None,
         ipiv: Some(agent.policy()),
+        ipiv_estimate: agent.estimate_policy(),
     };
     let cfg = ProtocolConfig {
         methods: Method::IPIV_MODES.to_vec(),
@@ -173,6 +174,19 @@ pub fn run(
         ..base.clone()
     };
     let held = protocol::run(&held_cfg, &models, &mut || {})?;
+    // The same, with the IPIV network itself acting on the estimate (no companion).
+    let alone_cfg = ProtocolConfig {
+        methods: vec![Method::Ipiv(Mode::Estimate)],
+        ..held_cfg.clone()
+    };
+    let alone = protocol::run(
+        &alone_cfg,
+        &Models {
+            ipiv_estimate: None,
+            ..models.clone()
+        },
+        &mut || {},
+    )?;
     // Always rolling: every step flagged (any width exceeds a zero-width AIS).
     let always_cfg = ProtocolConfig {
         methods: vec![Method::Ipiv(Mode::Rolling)],
@@ -248,7 +262,10 @@ pub fn run(
     }
     s += "\n### Returns with the calibrated detector\n\nMean ± std over the seeds; \
           `estimate (hold …)` is the main job's default (flags held that many steps after the \
-          detector last fired).\n\n";
+          detector last fired). `estimate` and `filtered` act on the filter's estimate with the \
+          agent's companion network (`models/ipiv-noisy/estimate`, trained on such estimates: \
+          `train.obs_filter`); the IPIV network acts on the raw observation and its intervals \
+          flag.\n\n";
     s += &protocol::returns_table(&cfg, &records);
     let held_fa = protocol::detector_stats(&held, Method::Ipiv(Mode::Estimate), 0.0);
     for (i, m) in [
@@ -293,13 +310,15 @@ pub fn run(
     let held_est = format!("estimate (hold {HOLD}) − filtered");
     let held_roll = format!("rolling (hold {HOLD}) − always rolling");
     let held_model = format!("model-backup (hold {HOLD}) − lqr+kf");
+    let companion = format!("estimate (hold {HOLD}): companion − the IPIV network on the estimate");
     let model = Method::Ipiv(Mode::ModelBackup);
-    let rows: [PairedRow; 5] = [
+    let rows: [PairedRow; 6] = [
         ("estimate − filtered", &records, est, &records, filt),
         (&held_est, &held, est, &records, filt),
         ("rolling − always rolling", &records, roll, &always, roll),
         (&held_roll, &held, roll, &always, roll),
         (&held_model, &held, model, &held, Method::LqrKf),
+        (&companion, &held, est, &alone, est),
     ];
     for (name, ra, ma, rb, mb) in rows {
         let _ = write!(s, "| {name} |");

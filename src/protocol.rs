@@ -177,6 +177,8 @@ pub struct Models {
     pub vanilla: Option<Policy>,
     pub sa_dqn: Option<Policy>,
     pub ipiv: Option<Policy>,
+    /// The IPIV checkpoint's companion network for the estimate, if it has one.
+    pub ipiv_estimate: Option<Policy>,
 }
 
 /// One episode of one method at one σ.
@@ -227,15 +229,18 @@ pub fn run(
                     } else {
                         None
                     };
-                    Box::new(PiController::new(
-                        ipiv,
-                        backup,
-                        SelectionConfig {
-                            mode,
-                            ..cfg.selection
-                        },
-                        filter,
-                    )?)
+                    Box::new(
+                        PiController::new(
+                            ipiv,
+                            backup,
+                            SelectionConfig {
+                                mode,
+                                ..cfg.selection
+                            },
+                            filter,
+                        )?
+                        .with_estimate_net(models.ipiv_estimate.clone()),
+                    )
                 }
                 Method::Lqr | Method::LqrKf | Method::LqrEkf => {
                     Box::new(ReferenceController::new(filter))

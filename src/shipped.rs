@@ -16,9 +16,14 @@ macro_rules! embedded {
 
 /// The shipped noise-aware IPIV agent (`models/ipiv-noisy`, trained with σ ~ U(0, 0.5) per
 /// episode): the default of the policy node and `ipiv run`, because its intervals see noise.
+/// Its companion `models/ipiv-noisy/estimate` (trained on the filter's estimates,
+/// `train.obs_filter`) acts on the estimate while the intervals flag.
 pub fn noise_aware() -> Result<Checkpoint> {
     let (config, model, summary) = embedded!("ipiv-noisy");
     let mut ckpt = Checkpoint::from_bytes("ipiv-noisy", config, model, summary)?;
+    let (config, model, summary) = embedded!("ipiv-noisy/estimate");
+    ckpt.estimate =
+        Some(Checkpoint::from_bytes("ipiv-noisy/estimate", config, model, summary)?.net);
     let text = include_str!("../models/ipiv-noisy/calibration.json");
     ckpt.calibration = Some(serde_json::from_str(text).map_err(|e| {
         crate::error::Error::checkpoint("<embedded:ipiv-noisy>/calibration.json", e.to_string())
@@ -58,7 +63,55 @@ mod tests {
         let n = noise_aware().unwrap();
         assert_eq!(n.config.algo, Algo::Ipiv);
         assert!(n.config.train.obs_noise_max > 0.0);
+        assert!(n.estimate.is_some(), "the companion for the estimate");
         assert!(n.calibration.unwrap().budgeted.is_some());
+        let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv-noisy");
+        let on_disk = Checkpoint::load(std::path::Path::new(dir)).unwrap();
+        assert!(on_disk.estimate.is_some(), "{dir}/estimate is read too");
+    }
+
+    /// The main job's mode (`estimate`, flags held as in `ipiv run`) on the default agent at the
+    /// σ the targets name, on seeds no selection, tuning or training saw; and the same agent
+    /// without its companion (the IPIV network acting on the estimate itself) for contrast, so
+    /// the test fails if the companion is not the one acting.
+    #[test]
+    fn the_default_agent_balances_on_the_estimate_with_its_companion() {
+        use crate::agent::selection::{Mode, SelectionConfig, MAIN_JOB_HOLD};
+        use crate::control::{KalmanFilter, Model};
+        use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
+        let ckpt = noise_aware().unwrap();
+        let setting = ckpt.setting(None).unwrap();
+        let cfg = SelectionConfig {
+            statistic: setting.statistic,
+            hold: MAIN_JOB_HOLD,
+            ..SelectionConfig::thesis(Mode::Estimate, setting.ais)
+        };
+        let mean = |sigma: f64, companion: bool| -> f64 {
+            let noise = NoiseModel::new(NoiseKind::Uniform, sigma, DEFAULT_WARMUP).unwrap();
+            let filter = KalmanFilter::new(Model::Nonlinear, noise);
+            let mut c = crate::agent::PiController::new(ckpt.policy(), None, cfg, Some(filter))
+                .unwrap()
+                .with_estimate_net(if companion {
+                    ckpt.estimate_policy()
+                } else {
+                    None
+                });
+            let seeds = 30_000..30_030;
+            let n = seeds.end - seeds.start;
+            seeds
+                .map(|s| crate::eval::run_episode(&mut c, &noise, s).unwrap().ret)
+                .sum::<f64>()
+                / n as f64
+        };
+        for (sigma, target) in [(0.0, 495.0), (0.3, 495.0), (0.5, 470.0)] {
+            let m = mean(sigma, true);
+            assert!(m >= target, "σ = {sigma}: mean {m} < {target}");
+        }
+        let alone = mean(0.5, false);
+        assert!(
+            alone < mean(0.5, true) - 10.0,
+            "without the companion σ = 0.5 gives {alone}: the companion makes no difference"
+        );
     }
 
     #[test]

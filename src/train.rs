@@ -22,6 +22,7 @@ use crate::agent::calibration::{calibrate, AisRule, DEFAULT_BUDGET, DEFAULT_CALI
 use crate::agent::checkpoint::{Checkpoint, ReturnStats, Summary};
 use crate::agent::{Batch, Learner, Policy, ReplayBuffer, Transition};
 use crate::config::Config;
+use crate::control::{KalmanFilter, Model as FilterModel};
 use crate::env::{CartPole, N_ACTIONS};
 use crate::error::{Error, Result};
 use crate::eval;
@@ -73,6 +74,18 @@ pub fn train(
     let mut explore_rng = stream(cfg.seed, Stream::Explore);
     let mut sample_rng = stream(cfg.seed, Stream::Sample);
     let eval_seeds = |k: u64| TRAIN_EVAL_SEED_BASE + k * u64::from(t.eval_episodes);
+    // The periodic evaluation acts as training does: on the filter's estimate with obs_filter.
+    let eval_returns = |noise: &NoiseModel, seeds: std::ops::Range<u64>| -> Result<Vec<f64>> {
+        if t.obs_filter {
+            let mut actor = eval::FilteredPolicy {
+                policy: policy.clone(),
+                filter: KalmanFilter::new(FilterModel::Nonlinear, *noise),
+            };
+            eval::actor_returns(&mut actor, noise, seeds)
+        } else {
+            eval::returns(&policy, noise, seeds)
+        }
+    };
 
     // Noise-aware training (train.obs_noise_max > 0): each episode draws its σ, and the agent
     // sees the state through that episode's noise. With 0 nothing is drawn and `obs` is the
@@ -86,12 +99,27 @@ pub fn train(
             Ok(NoiseModel::none())
         }
     };
+    // With train.obs_filter the agent sees the episode's filter estimate of that observation.
+    let filter_for = |noise: NoiseModel| {
+        t.obs_filter
+            .then(|| KalmanFilter::new(FilterModel::Nonlinear, noise))
+    };
+    let seen = |filter: &mut Option<KalmanFilter>, step: u32, raw: [f64; 4]| -> [f32; 4] {
+        let raw = raw.map(|v| v as f32);
+        match filter {
+            Some(f) => f.observe(step, &raw).state.map(|v| v as f32),
+            None => raw,
+        }
+    };
     let mut episode_noise = draw_noise(&mut noise_rng)?;
+    let mut filter = filter_for(episode_noise);
     let mut env = CartPole::new();
     env.reset(&mut reset_rng);
-    let mut obs = episode_noise
-        .apply(0, env.state(), &mut noise_rng)
-        .map(|v| v as f32);
+    let mut obs = seen(
+        &mut filter,
+        0,
+        episode_noise.apply(0, env.state(), &mut noise_rng),
+    );
     let (mut episodes, mut ep_return, mut last_return) = (0u64, 0.0, 0.0);
     let mut updates = 0u64;
     let mut best: Option<Best> = None;
@@ -114,10 +142,15 @@ pub fn train(
         } else {
             policy.act(&obs)?.action
         };
+        if let Some(f) = filter.as_mut() {
+            f.applied(crate::env::Physics::force(action));
+        }
         let s = env.step(action);
-        let next_obs = episode_noise
-            .apply(env.steps(), env.state(), &mut noise_rng)
-            .map(|v| v as f32);
+        let next_obs = seen(
+            &mut filter,
+            env.steps(),
+            episode_noise.apply(env.steps(), env.state(), &mut noise_rng),
+        );
         buffer.push(&Transition {
             obs,
             action: action as u32,
@@ -136,10 +169,13 @@ pub fn train(
             )?;
             ep_return = 0.0;
             episode_noise = draw_noise(&mut noise_rng)?;
+            filter = filter_for(episode_noise);
             env.reset(&mut reset_rng);
-            obs = episode_noise
-                .apply(0, env.state(), &mut noise_rng)
-                .map(|v| v as f32);
+            obs = seen(
+                &mut filter,
+                0,
+                episode_noise.apply(0, env.state(), &mut noise_rng),
+            );
         }
 
         if step >= t.learning_starts && step % t.train_freq == 0 {
@@ -162,7 +198,7 @@ pub fn train(
         if step % t.eval_interval == 0 && step >= t.learning_starts {
             let k = step / t.eval_interval;
             let seeds = eval_seeds(k)..eval_seeds(k) + u64::from(t.eval_episodes);
-            let stats = ReturnStats::of(&eval::returns(&policy, &eval_noise, seeds)?);
+            let stats = ReturnStats::of(&eval_returns(&eval_noise, seeds)?);
             log(
                 json!({"kind": "eval", "step": step, "mean_return": stats.mean, "std_return": stats.std,
                 "min_return": stats.min, "wall_s": started.elapsed().as_secs_f64()}),
@@ -196,10 +232,7 @@ pub fn train(
         }
         _ => {
             let seeds = eval_seeds(0)..eval_seeds(0) + u64::from(t.eval_episodes);
-            (
-                step,
-                ReturnStats::of(&eval::returns(&policy, &eval_noise, seeds)?),
-            )
+            (step, ReturnStats::of(&eval_returns(&eval_noise, seeds)?))
         }
     };
     let wall = started.elapsed().as_secs_f64();

@@ -128,6 +128,18 @@ fn a_missing_truncated_or_mismatched_checkpoint_is_named() {
     let d = dir.to_str().unwrap();
     let model = dir.join("model.safetensors");
     let bytes = std::fs::read(&model).unwrap();
+
+    // a broken companion for the estimate (`estimate/`) is named by its path
+    let companion = dir.join("estimate");
+    std::fs::create_dir(&companion).unwrap();
+    std::fs::write(companion.join("config.toml"), "algo = \"vanilla\"\n").unwrap();
+    std::fs::write(
+        companion.join("model.safetensors"),
+        &bytes[..bytes.len() / 2],
+    )
+    .unwrap();
+    eval_vanilla(d, &["estimate/model.safetensors", "truncated"]);
+    std::fs::remove_dir_all(&companion).unwrap();
     std::fs::write(&model, &bytes[..bytes.len() / 2]).unwrap();
     eval_vanilla(d, &["model.safetensors", "truncated"]);
 

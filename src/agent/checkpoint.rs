@@ -23,6 +23,9 @@ pub const CONFIG_FILE: &str = "config.toml";
 pub const SUMMARY_FILE: &str = "summary.json";
 /// The AIS calibration of an IPIV checkpoint.
 pub const CALIBRATION_FILE: &str = "calibration.json";
+/// A checkpoint's companion network for acting on state estimates (a checkpoint directory of
+/// its own inside the IPIV checkpoint's).
+pub const ESTIMATE_DIR: &str = "estimate";
 
 /// Mean, spread and extremes of a set of episode returns.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
@@ -130,6 +133,10 @@ pub struct Checkpoint {
     pub calibration: Option<Calibration>,
     /// Where it came from (a directory, or `<embedded:NAME>`).
     pub source: PathBuf,
+    /// The companion network that acts on the filter's estimate while the intervals flag (the
+    /// modes `estimate` and `filtered`), read from `estimate/` when the directory has one;
+    /// without it the network itself acts on the estimate.
+    pub estimate: Option<QNetwork>,
 }
 
 impl std::fmt::Debug for Checkpoint {
@@ -139,6 +146,7 @@ impl std::fmt::Debug for Checkpoint {
             .field("summary", &self.summary)
             .field("calibration", &self.calibration)
             .field("source", &self.source)
+            .field("estimate", &self.estimate.is_some())
             .finish_non_exhaustive()
     }
 }
@@ -147,6 +155,11 @@ impl Checkpoint {
     /// The network wrapped for acting.
     pub fn policy(&self) -> Policy {
         Policy::new(self.net.clone())
+    }
+
+    /// The companion network for the estimate, wrapped for acting (see [`Self::estimate`]).
+    pub fn estimate_policy(&self) -> Option<Policy> {
+        self.estimate.clone().map(Policy::new)
     }
 
     /// Loads `dir`: config first (validated), then weights that must match it exactly.
@@ -189,6 +202,10 @@ impl Checkpoint {
         };
         let mut ckpt = Self::from_parts(config, &bytes, summary, &model_path, dir)?;
         ckpt.calibration = calibration;
+        let companion = dir.join(ESTIMATE_DIR);
+        if companion.is_dir() {
+            ckpt.estimate = Some(Self::load(&companion)?.net);
+        }
         Ok(ckpt)
     }
 
@@ -257,6 +274,7 @@ impl Checkpoint {
             summary,
             calibration: None,
             source: source.to_path_buf(),
+            estimate: None,
         })
     }
 

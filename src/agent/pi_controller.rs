@@ -1,6 +1,6 @@
 //! The IPIV policy as a controller: the IPIV network, the optional vanilla network (backup, or
-//! the hybrid's default), an optional Kalman-filter state estimate, the LQR of `model-backup`,
-//! and a PI-triggered selector
+//! the hybrid's default), an optional Kalman-filter state estimate and the network that acts
+//! on it, the LQR of `model-backup`, and a PI-triggered selector
 //! — what the evaluation protocol and the policy node both call.
 
 use crate::agent::selection::{ActionSelector, Alternative, Decision, SelectionConfig, Selector};
@@ -15,6 +15,8 @@ pub struct PiController {
     ipiv: Policy,
     backup: Option<Policy>,
     filter: Option<KalmanFilter>,
+    /// The network that acts on the estimate (None: the IPIV network itself).
+    estimate_net: Option<Policy>,
     /// The model-based controller of `model-backup`.
     lqr: Lqr,
     selector: Selector,
@@ -55,9 +57,17 @@ impl PiController {
             ipiv,
             backup,
             filter,
+            estimate_net: None,
             lqr: Lqr::shipped(),
             selector: Selector::new(cfg)?,
         })
+    }
+
+    /// Acts on the estimate with `net` instead of the IPIV network (a checkpoint's companion,
+    /// [`crate::agent::Checkpoint::estimate`]); None keeps the IPIV network.
+    pub fn with_estimate_net(mut self, net: Option<Policy>) -> Self {
+        self.estimate_net = net;
+        self
     }
 
     /// Decides step `step` of the episode on observation `obs`; the flag says whether `obs`
@@ -66,13 +76,14 @@ impl PiController {
         let estimate = self.filter.as_mut().map(|f| f.observe(step, obs));
         let d = self.ipiv.act(obs)?;
         let (ipiv, backup, lqr) = (&self.ipiv, &self.backup, &self.lqr);
+        let on_estimate = self.estimate_net.as_ref().unwrap_or(ipiv);
         let mut decision = self.selector.select(&d.eval, &mut |alt| match alt {
             Alternative::Vanilla => match backup {
                 Some(b) => Ok(b.act(obs)?.eval.q),
                 None => Err(Error::invalid("backup model", "missing")),
             },
             Alternative::Estimate => match &estimate {
-                Some(e) => Ok(ipiv.act(&e.state.map(|v| v as f32))?.eval.q),
+                Some(e) => Ok(on_estimate.act(&e.state.map(|v| v as f32))?.eval.q),
                 None => Err(Error::invalid("estimator", "missing")),
             },
             Alternative::Model => match &estimate {
@@ -102,5 +113,53 @@ impl PiController {
     /// The filter, if the controller runs one.
     pub fn filter(&self) -> Option<&KalmanFilter> {
         self.filter.as_ref()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::agent::selection::{Mode, Used};
+    use crate::agent::QNetwork;
+    use crate::config::{Algo, Config};
+    use crate::noise::{NoiseKind, NoiseModel};
+    use crate::seeding::{stream, Stream};
+
+    fn net(algo: Algo, seed: u64) -> Policy {
+        let cfg = Config::for_algo(algo);
+        let vars = candle_nn::VarMap::new();
+        Policy::new(QNetwork::new(&cfg, &vars, &mut stream(seed, Stream::Init)).unwrap())
+    }
+
+    #[test]
+    fn the_companion_acts_on_the_estimate_and_the_ipiv_network_on_the_observation() {
+        let (ipiv, companion) = (net(Algo::Ipiv, 1), net(Algo::Vanilla, 2));
+        let noise = NoiseModel::new(NoiseKind::Uniform, 0.3, 0).unwrap();
+        let mut obs_rng = stream(7, Stream::Noise);
+        let filter = || Some(KalmanFilter::new(crate::control::Model::Nonlinear, noise));
+        let cfg = |mode| SelectionConfig::thesis(mode, f64::MAX);
+        // `filtered` always acts on the estimate; `none` never does.
+        let mut filtered = PiController::new(ipiv.clone(), None, cfg(Mode::Filtered), filter())
+            .unwrap()
+            .with_estimate_net(Some(companion.clone()));
+        let mut plain = PiController::new(ipiv.clone(), None, cfg(Mode::None), filter())
+            .unwrap()
+            .with_estimate_net(Some(companion.clone()));
+        let mut differ = 0;
+        for step in 0..200u32 {
+            let obs: [f32; 4] =
+                std::array::from_fn(|_| rand::Rng::random_range(&mut obs_rng, -0.2f32..0.2));
+            let (d, _) = filtered.decide(step, &obs).unwrap();
+            let e = d.estimate.unwrap().map(|v| v as f32);
+            assert_eq!(d.used, Used::Estimate);
+            assert_eq!(d.action, companion.act(&e).unwrap().action, "step {step}");
+            differ += usize::from(ipiv.act(&e).unwrap().action != d.action);
+            let (p, _) = plain.decide(step, &obs).unwrap();
+            assert_eq!(p.action, ipiv.act(&obs).unwrap().action, "step {step}");
+        }
+        assert!(
+            differ > 0,
+            "the two networks never disagreed: the test shows nothing"
+        );
     }
 }

@@ -369,7 +369,8 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
                 sel
             },
             a.estimator.filter()?,
-        )?;
+        )?
+        .with_estimate_net(ipiv.estimate_policy());
         let (decided, diffs) = replay::redecide(&bag, &mut controller)?;
         println!(
             "\nre-decided {decided} steps with {} (mode {mode}, AIS {ais:.3} on the {statistic} statistic): {} differ from the recorded commands",

@@ -437,6 +437,7 @@ pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
         dds: a.dds.options()?,
         ipiv: ipiv.policy(),
         backup: Some(vanilla.policy()),
+        estimate: ipiv.estimate_policy(),
         selection: a.model.selection.resolve(a.model.mode(), Some(&ipiv))?,
         filter: a.estimator.filter()?,
         reference: match a.model.controller {

@@ -38,6 +38,8 @@ pub struct PolicyConfig {
     pub ipiv: Policy,
     /// The vanilla network the backup modes act with.
     pub backup: Option<Policy>,
+    /// The network that acts on the estimate (the checkpoint's companion; None: `ipiv`).
+    pub estimate: Option<Policy>,
     pub selection: SelectionConfig,
     /// The state estimator (with the noise model it assumes) the estimate modes act on; with
     /// one, every diagnostics message carries the estimate.
@@ -150,7 +152,8 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
             }),
             None => None,
         };
-        let pi = PiController::new(cfg.ipiv.clone(), cfg.backup.clone(), s.selection, filter)?;
+        let pi = PiController::new(cfg.ipiv.clone(), cfg.backup.clone(), s.selection, filter)?
+            .with_estimate_net(cfg.estimate.clone());
         Ok((pi, reference))
     };
     let initial = Settings {
