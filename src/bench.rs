@@ -11,6 +11,7 @@ use crate::config::{Algo, Config};
 use crate::env::{CartPole, N_ACTIONS};
 use crate::error::Result;
 use crate::seeding::{stream, Stream};
+use crate::stats::quantile;
 
 /// How long each measurement runs.
 #[derive(Debug, Clone, Copy)]
@@ -150,11 +151,9 @@ fn act_latency(cfg: &Config, calls: usize) -> Result<(f64, f64)> {
         times.push(t.elapsed().as_secs_f64() * 1e6);
     }
     times.sort_by(f64::total_cmp);
-    let pct = |p: f64| times[((times.len() - 1) as f64 * p).round() as usize];
-    Ok((pct(0.5), pct(0.99)))
+    Ok((quantile(&times, 0.5), quantile(&times, 0.99)))
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+fn median(v: Vec<f64>) -> f64 {
+    crate::stats::median(&v).unwrap_or(f64::NAN)
 }

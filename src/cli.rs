@@ -481,7 +481,8 @@ fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
         protocol::returns_table(&cfg, &records)
     );
     println!(
-        "95 % confidence interval of the mean\n\n{}",
+        "{}\n\n{}",
+        protocol::CI_NOTE,
         protocol::ci_table(&cfg, &records)
     );
     if cfg.methods.iter().any(|m| matches!(m, Method::Ipiv(_))) {
@@ -626,6 +627,19 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
         ipiv_estimate: ipiv.estimate_policy(),
     };
     let records = protocol::run(&cfg, &models, &mut || {})?;
+    // The rolling modes with the thesis's PastAvgWindow = 30.
+    let window30_cfg = ProtocolConfig {
+        methods: vec![
+            Method::Ipiv(Mode::Rolling),
+            Method::Ipiv(Mode::RollingBackup),
+        ],
+        selection: SelectionConfig {
+            window: 30,
+            ..cfg.selection
+        },
+        ..cfg.clone()
+    };
+    let window30 = protocol::run(&window30_cfg, &models, &mut || {})?;
     let mut seed_rows = Vec::new();
     for seed in 0..a.train_seeds {
         let v = trained(
@@ -654,12 +668,12 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
             first: c
                 .sigmas
                 .iter()
-                .map(|&s| protocol::returns(&r, Method::Vanilla, s))
+                .map(|&s| protocol::episode_returns(&r, Method::Vanilla, s))
                 .collect(),
             second: c
                 .sigmas
                 .iter()
-                .map(|&s| protocol::returns(&r, method, s))
+                .map(|&s| protocol::episode_returns(&r, method, s))
                 .collect(),
         });
     }
@@ -735,7 +749,7 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
             let per = |method| {
                 c.sigmas
                     .iter()
-                    .map(|&s| protocol::returns(&r, method, s))
+                    .map(|&s| protocol::episode_returns(&r, method, s))
                     .collect()
             };
             noisy_seed_rows.push(report::SeedRow {
@@ -825,6 +839,7 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
         calibration: ipiv.calibration.as_ref(),
         seed_rows: &seed_rows,
         seed_mode: a.seed_mode,
+        window30: Some((&window30_cfg, &window30)),
         beyond,
         flags: flags.as_ref().map(|f| f.markdown.as_str()),
         figures: &figures,

@@ -9,7 +9,7 @@ use std::path::Path;
 
 use crate::agent::detector::{Detector, Statistic};
 use crate::agent::selection::{Mode, SelectionConfig};
-use crate::agent::{Checkpoint, PiController, Policy, ReturnStats};
+use crate::agent::{Checkpoint, PiController, Policy};
 use crate::error::{Error, Result};
 use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
 use crate::protocol::{self, Method, Models, ProtocolConfig, Record};
@@ -36,31 +36,6 @@ pub struct FlagsSection {
 
 /// The paired difference of two methods' returns over the same seeds: (mean, 95 % CI
 /// half-width). Every method sees the same start states and noise for a seed.
-fn paired(a: &[Record], ma: Method, b: &[Record], mb: Method, sigma: f64) -> (f64, f64) {
-    let by_seed = |r: &[Record], m: Method| -> std::collections::BTreeMap<u64, f64> {
-        r.iter()
-            .filter(|x| x.method == m && x.sigma == sigma)
-            .map(|x| (x.seed, x.outcome.ret))
-            .collect()
-    };
-    let (x, y) = (by_seed(a, ma), by_seed(b, mb));
-    let diffs: Vec<f64> = x
-        .iter()
-        .filter_map(|(s, v)| y.get(s).map(|w| v - w))
-        .collect();
-    let st = ReturnStats::of(&diffs);
-    (st.mean, st.ci95())
-}
-
-fn cell((d, h): (f64, f64)) -> String {
-    let tag = if (d - h..=d + h).contains(&0.0) {
-        " *noise*"
-    } else {
-        ""
-    };
-    format!("{d:+.1} ± {h:.1}{tag}")
-}
-
 /// Per-step detector statistics of `episodes` greedy episodes (mode none: the actions do not
 /// depend on the flags) under uniform noise σ.
 fn statistics(policy: &Policy, sigma: f64, seeds: u64) -> Result<Vec<Vec<(f64, f64)>>> {
@@ -96,12 +71,12 @@ fn sweep(
     SWEEP
         .iter()
         .map(|&q| {
-            let t = values[((values.len() - 1) as f64 * q).round() as usize];
+            let t = crate::stats::quantile(&values, q);
             let fa = values.iter().filter(|&&v| v > t).count() as f64 / values.len() as f64;
             let medians = noisy
                 .iter()
                 .map(|eps| {
-                    let mut d: Vec<f64> = eps
+                    let d: Vec<f64> = eps
                         .iter()
                         .filter(|e| e.len() > onset)
                         .map(|e| {
@@ -111,8 +86,7 @@ fn sweep(
                                 .unwrap_or(e.len() - onset) as f64
                         })
                         .collect();
-                    d.sort_by(f64::total_cmp);
-                    d.get(d.len() / 2).copied().unwrap_or(f64::NAN)
+                    crate::stats::median(&d).unwrap_or(f64::NAN)
                 })
                 .collect();
             (fa, medians)
@@ -293,9 +267,10 @@ pub fn run(
          Kalman estimate, `lqr+kf` — told the physics and the noise): its returns are that \
          controller's, the intervals only decide when it takes over. Held {HOLD} steps, a false \
          alarm flags the steps after it too: {} of clean steps are flagged with the hold \
-         (σ = 0), {} without.\n\n95 % confidence interval of each mean:\n\n",
+         (σ = 0), {} without.\n\n{}\n\n",
         pct(held_fa.false_alarm_rate),
-        pct(protocol::detector_stats(&records, Method::Ipiv(Mode::Estimate), 0.0).false_alarm_rate)
+        pct(protocol::detector_stats(&records, Method::Ipiv(Mode::Estimate), 0.0).false_alarm_rate),
+        protocol::CI_NOTE
     );
     s += &protocol::ci_table(&cfg, &records);
     s += "\n### What the intervals add (paired by seed)\n\nDifferences of returns on the same \
@@ -323,7 +298,11 @@ pub fn run(
     for (name, ra, ma, rb, mb) in rows {
         let _ = write!(s, "| {name} |");
         for &sigma in &SIGMAS {
-            let _ = write!(s, " {} |", cell(paired(ra, ma, rb, mb, sigma)));
+            let _ = write!(
+                s,
+                " {} |",
+                protocol::paired_cell(protocol::paired(ra, ma, rb, mb, sigma))
+            );
         }
         s += "\n";
     }

@@ -33,6 +33,7 @@ pub mod ros;
 pub mod seeding;
 pub mod shipped;
 pub mod sim;
+pub mod stats;
 pub mod train;
 
 pub use error::{Error, Result};

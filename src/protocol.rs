@@ -5,11 +5,14 @@
 use std::fmt::Write as _;
 
 use crate::agent::selection::{Mode, SelectionConfig};
+use std::collections::BTreeMap;
+
 use crate::agent::{PiController, Policy, ReturnStats};
 use crate::control::{KalmanFilter, Model as FilterModel, ReferenceController};
 use crate::error::{Error, Result};
 use crate::eval::{run_episode_with, EpisodeOutcome, FlagCounts};
 use crate::noise::{NoiseKind, NoiseModel};
+use crate::stats::{self, Paired};
 
 /// An evaluated method: a plain network, IPIV-DQN with one selection mode, or a reference
 /// controller (LQR on the observation, or on the Kalman filter's estimate).
@@ -305,6 +308,31 @@ pub fn returns(records: &[Record], method: Method, sigma: f64) -> ReturnStats {
     )
 }
 
+/// One cell's episode returns, in seed order.
+pub fn episode_returns(records: &[Record], method: Method, sigma: f64) -> Vec<f64> {
+    by_seed(records, method, sigma).into_values().collect()
+}
+
+/// One cell's returns by seed.
+pub fn by_seed(records: &[Record], method: Method, sigma: f64) -> BTreeMap<u64, f64> {
+    records
+        .iter()
+        .filter(|r| r.method == method && r.sigma == sigma)
+        .map(|r| (r.seed, r.outcome.ret))
+        .collect()
+}
+
+/// Method `ma` in `a` minus method `mb` in `b` at `sigma`, paired by seed.
+pub fn paired(a: &[Record], ma: Method, b: &[Record], mb: Method, sigma: f64) -> Paired {
+    stats::paired(&by_seed(a, ma, sigma), &by_seed(b, mb, sigma))
+}
+
+/// A paired difference as a table cell: `+d ± h`, tagged *noise* when the interval holds 0.
+pub fn paired_cell(p: Paired) -> String {
+    let tag = if p.within_noise() { " *noise*" } else { "" };
+    format!("{:+.1} ± {:.1}{tag}", p.mean, p.half_width)
+}
+
 /// Detection statistics of one cell.
 pub fn detection(records: &[Record], method: Method, sigma: f64) -> Detection {
     let eps: Vec<&EpisodeOutcome> = cell(records, method, sigma).collect();
@@ -378,15 +406,7 @@ impl DetectorStats {
             }
         }
         let (delay_mean, delay_std) = mean_std(&delays);
-        delays.sort_by(f64::total_cmp);
-        let delay_median = (!delays.is_empty()).then(|| {
-            let n = delays.len();
-            if n % 2 == 1 {
-                delays[n / 2]
-            } else {
-                0.5 * (delays[n / 2 - 1] + delays[n / 2])
-            }
-        });
+        let delay_median = stats::median(&delays);
         let share = |a: u64, b: u64| {
             if b == 0 {
                 f64::NAN
@@ -513,15 +533,26 @@ pub fn returns_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
 }
 
 /// The 95 % confidence interval of each cell's mean (Student t over the seeds).
+/// The seed of every bootstrap interval of the tables (fixed: the report is reproducible).
+pub const CI_SEED: u64 = 95;
+
+/// What the interval tables show, for the text around them.
+pub const CI_NOTE: &str = "95 % percentile-bootstrap interval of the mean over the episodes \
+    (4000 resamples); it stays within the returns (never above 500). An interval of zero width \
+    means every episode of the cell gave the same return: these seeds agree, which is not a \
+    certainty about the mean.";
+
 pub fn ci_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
     method_table(
         cfg,
         "method (95 % CI of the mean)",
         &cfg.methods,
         |m, sigma| {
-            let r = returns(records, m, sigma);
-            let h = r.ci95();
-            format!("[{:.1}, {:.1}]", r.mean - h, r.mean + h)
+            let v: Vec<f64> = cell(records, m, sigma).map(|o| o.ret).collect();
+            match stats::bootstrap_ci95(&v, CI_SEED) {
+                Some((lo, hi)) => format!("[{lo:.1}, {hi:.1}]"),
+                None => "–".into(),
+            }
         },
     )
 }

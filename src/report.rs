@@ -7,6 +7,7 @@ use std::fmt::Write as _;
 use crate::agent::selection::Mode;
 use crate::agent::{Calibration, ReturnStats};
 use crate::protocol::{self, Method, ProtocolConfig, Record};
+use crate::stats;
 
 /// Thesis Table 5.2 (mean, std) for σ = 0, 0.1, …, 0.5.
 pub const THESIS_TABLE_5_2: [(Method, [(f64, f64); 6]); 6] = [
@@ -88,13 +89,13 @@ pub const THESIS_TABLE_5_3: [(f64, f64, f64, f64); 5] = [
     (0.5, 100.0, 7.7, 31.0),
 ];
 
-/// One training seed's evaluation for a robustness table: two methods' return statistics per
-/// σ (vanilla and IPIV; or two modes of the noise-trained IPIV agent).
+/// One training seed's evaluation for a robustness table: two methods' episode returns per σ
+/// (vanilla and IPIV; or two modes of the noise-trained IPIV agent).
 #[derive(Debug, Clone)]
 pub struct SeedRow {
     pub train_seed: u64,
-    pub first: Vec<ReturnStats>,
-    pub second: Vec<ReturnStats>,
+    pub first: Vec<Vec<f64>>,
+    pub second: Vec<Vec<f64>>,
 }
 
 /// The section beyond the thesis: the model-based ceiling and the estimate modes on a longer
@@ -117,6 +118,8 @@ pub struct ReportInput<'a> {
     pub calibration: Option<&'a Calibration>,
     pub seed_rows: &'a [SeedRow],
     pub seed_mode: Mode,
+    /// The rolling modes re-run with the thesis's PastAvgWindow (W = 30): config and records.
+    pub window30: Option<(&'a ProtocolConfig, &'a [Record])>,
     pub beyond: Option<Beyond<'a>>,
     /// The section on the calibrated detector ([`crate::flags_report`]), Markdown.
     pub flags: Option<&'a str>,
@@ -306,11 +309,32 @@ pub fn markdown(r: &ReportInput) -> String {
     s += &protocol::returns_table(cfg, r.records);
     s += "\nThe thesis's:\n\n";
     s += &thesis_table(cfg);
-    s += "\n95 % confidence interval of each mean (Student t over the seeds):\n\n";
+    let _ = write!(s, "\n{}\n\n", protocol::CI_NOTE);
     s += &protocol::ci_table(cfg, r.records);
-    s += "\n## Against vanilla\n\nDifference of means to our vanilla DQN with its 95 % confidence interval \
-          (Welch); *noise* marks a difference whose interval contains 0.\n\n";
+    s += "\n## Against vanilla\n\nDifference to our vanilla DQN, paired by seed (both see the same start \
+          states and noise): the mean per-seed difference with its 95 % confidence interval \
+          (Student t over the seeds); *noise* marks a difference whose interval contains 0.\n\n";
     s += &diff_table(cfg, r.records);
+    s += "\n## The protocol as run, where it departs from the thesis's text\n\n\
+          - **Rolling window.** Table 5.1 sets PastAvgWindow = 30; the tables above use W = 1, \
+          Eq. 4.10 (the previous step's interval midpoint blended half and half with the current \
+          Q). The rows below re-run the rolling modes with W = 30 (the mean of the last 30 stored \
+          outputs, as the authors' code; blend 0.5), same seeds.\n\
+          - **EpsLimit.** Backup acts once the current step and the previous K = 3 are flagged, \
+          i.e. on the 4th consecutive flag — what the authors' code does; Table 5.1 describes \
+          EpsLimit = 3 as the number of consecutive flagged steps.\n\
+          - **Flag rates.** \"Flagged steps\" and \"alternative steps\" in Table 5.3 are pooled \
+          over every step of a cell (a long episode weighs more); \"episodes flagged\" and \
+          \"steps until first flag\" are per episode, like the thesis's trajectory columns.\n";
+    if let Some((c, recs)) = r.window30 {
+        s += "\nThe rolling modes with W = 30 (mean ± std; then the paired difference to W = 1 on \
+              the same seeds):\n\n";
+        s += &protocol::returns_table(c, recs);
+        s += "\n";
+        s += &protocol::method_table(c, "W = 30 − W = 1", &c.methods, |m, sigma| {
+            protocol::paired_cell(protocol::paired(recs, m, r.records, m, sigma))
+        });
+    }
     s += "\n## Table 5.3 — noise detection\n\nOurs (steps are counted from the episode's start; the \
           warm-up ends at step ";
     let _ = write!(s, "{}):\n\n", cfg.warmup);
@@ -370,7 +394,7 @@ fn beyond(b: &Beyond) -> String {
         cfg.sigmas.last().copied().unwrap_or(0.0)
     );
     s += &protocol::returns_table(cfg, b.records);
-    s += "\n95 % confidence interval of each mean:\n\n";
+    let _ = write!(s, "\n{}\n\n", protocol::CI_NOTE);
     s += &protocol::ci_table(cfg, b.records);
     s += "\nWhere each method breaks (first σ with a mean return below ";
     let _ = write!(
@@ -443,21 +467,16 @@ fn beyond(b: &Beyond) -> String {
         .all(|(_, c, _)| c.methods.contains(&est) && c.methods.contains(&filt))
     {
         s += "\n### What the intervals add\n\n`ipiv-estimate` − `ipiv-filtered`: the return of switching to \
-              the estimate only on flagged steps, minus always acting on it (Welch 95 % CI; *noise* \
+              the estimate only on flagged steps, minus always acting on it, paired by seed (95 % CI, \
+              Student t over the seeds; *noise* \
               marks an interval containing 0). Positive cells would credit the intervals; zero or \
               negative ones mean the gain is the filter's.\n\n";
         let mut t = protocol::header(cfg, "agent");
         for (name, c, recs) in &agents {
             let _ = write!(t, "| {name} |");
             for &sigma in &c.sigmas {
-                let (d, h) = protocol::returns(recs, est, sigma)
-                    .diff_ci95(&protocol::returns(recs, filt, sigma));
-                let tag = if (d - h..=d + h).contains(&0.0) {
-                    " *noise*"
-                } else {
-                    ""
-                };
-                let _ = write!(t, " {d:+.1} ± {h:.1}{tag} |");
+                let p = protocol::paired(recs, est, recs, filt, sigma);
+                let _ = write!(t, " {} |", protocol::paired_cell(p));
             }
             t += "\n";
         }
@@ -486,36 +505,48 @@ fn thesis_table(cfg: &ProtocolConfig) -> String {
 fn diff_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
     let others = cfg.methods.iter().filter(|m| **m != Method::Vanilla);
     protocol::method_table(cfg, "method − vanilla", others, |m, sigma| {
-        let ours = protocol::returns(records, m, sigma);
-        let base = protocol::returns(records, Method::Vanilla, sigma);
-        let (d, h) = ours.diff_ci95(&base);
-        let tag = if (d - h..=d + h).contains(&0.0) {
-            " *noise*"
-        } else {
-            ""
-        };
-        format!("{d:+.1} ± {h:.1}{tag}")
+        protocol::paired_cell(protocol::paired(
+            records,
+            m,
+            records,
+            Method::Vanilla,
+            sigma,
+        ))
     })
 }
 
 fn seed_table(cfg: &ProtocolConfig, rows: &[SeedRow], label: &str) -> String {
+    let mean = |v: &[f64]| ReturnStats::of(v).mean;
     let mut s = protocol::header(cfg, label);
     for row in rows {
         let _ = write!(s, "| {} |", row.train_seed);
         for (v, i) in row.first.iter().zip(&row.second) {
-            let _ = write!(s, " {:.1} / {:.1} |", v.mean, i.mean);
+            let _ = write!(s, " {:.1} / {:.1} |", mean(v), mean(i));
         }
         s += "\n";
     }
     s += "| mean ± std over seeds |";
     for k in 0..cfg.sigmas.len() {
-        let v = ReturnStats::of(&rows.iter().map(|r| r.first[k].mean).collect::<Vec<_>>());
-        let i = ReturnStats::of(&rows.iter().map(|r| r.second[k].mean).collect::<Vec<_>>());
+        let v = ReturnStats::of(&rows.iter().map(|r| mean(&r.first[k])).collect::<Vec<_>>());
+        let i = ReturnStats::of(&rows.iter().map(|r| mean(&r.second[k])).collect::<Vec<_>>());
         let _ = write!(
             s,
             " {:.1} ± {:.1} / {:.1} ± {:.1} |",
             v.mean, v.std, i.mean, i.std
         );
     }
-    s + "\n"
+    s += "\n| IQM [95 % CI] over seeds × episodes |";
+    for k in 0..cfg.sigmas.len() {
+        let cell = |pick: fn(&SeedRow) -> &Vec<Vec<f64>>| {
+            let runs: Vec<Vec<f64>> = rows.iter().map(|r| pick(r)[k].clone()).collect();
+            match stats::iqm_over_runs(&runs, protocol::CI_SEED) {
+                Some((m, (lo, hi))) => format!("{m:.1} [{lo:.1}, {hi:.1}]"),
+                None => "–".into(),
+            }
+        };
+        let _ = write!(s, " {} / {} |", cell(|r| &r.first), cell(|r| &r.second));
+    }
+    s + "\n\nIQM: the interquartile mean of every episode of every training seed (rliable's \
+         aggregate), its interval from a bootstrap over the training seeds (each resample draws \
+         seeds with replacement); with few training seeds the interval is coarse.\n"
 }

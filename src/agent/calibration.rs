@@ -223,19 +223,7 @@ fn threshold_for(sorted: &[f64], budget: f64) -> f64 {
     sorted[sorted.len() - 1 - allowed.min(sorted.len() - 1)]
 }
 
-fn quantile(sorted: &[f64], p: f64) -> f64 {
-    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
-}
-
-fn median(mut v: Vec<f64>) -> Option<f64> {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    match n {
-        0 => None,
-        _ if n % 2 == 1 => Some(v[n / 2]),
-        _ => Some(0.5 * (v[n / 2 - 1] + v[n / 2])),
-    }
-}
+use crate::stats::{median, quantile};
 
 /// The setting of `statistic` at `budget` over the clean rollouts, with its delays on the
 /// noisy ones (one list per σ).
@@ -264,7 +252,7 @@ fn setting_for(
         .iter()
         .map(|eps| {
             median(
-                eps.iter()
+                &eps.iter()
                     .filter(|r| r.widths.len() > onset)
                     .map(|r| {
                         let f = flagged(r);
@@ -273,7 +261,7 @@ fn setting_for(
                             .position(|&x| x)
                             .unwrap_or(f.len() - onset) as f64
                     })
-                    .collect(),
+                    .collect::<Vec<_>>(),
             )
         })
         .collect();

@@ -27,81 +27,7 @@ pub const CALIBRATION_FILE: &str = "calibration.json";
 /// its own inside the IPIV checkpoint's).
 pub const ESTIMATE_DIR: &str = "estimate";
 
-/// Mean, spread and extremes of a set of episode returns.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
-pub struct ReturnStats {
-    pub episodes: usize,
-    pub mean: f64,
-    /// Sample standard deviation (n − 1); 0 for one episode.
-    pub std: f64,
-    pub min: f64,
-    pub max: f64,
-}
-
-impl ReturnStats {
-    /// Statistics of `returns`.
-    pub fn of(returns: &[f64]) -> Self {
-        let n = returns.len();
-        if n == 0 {
-            return Self::default();
-        }
-        let mean = returns.iter().sum::<f64>() / n as f64;
-        let var = if n > 1 {
-            returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / (n - 1) as f64
-        } else {
-            0.0
-        };
-        Self {
-            episodes: n,
-            mean,
-            std: var.sqrt(),
-            min: returns.iter().copied().fold(f64::INFINITY, f64::min),
-            max: returns.iter().copied().fold(f64::NEG_INFINITY, f64::max),
-        }
-    }
-
-    /// Half-width of the 95 % confidence interval of the mean (Student t).
-    pub fn ci95(&self) -> f64 {
-        if self.episodes < 2 {
-            return f64::NAN;
-        }
-        t95(self.episodes - 1) * self.std / (self.episodes as f64).sqrt()
-    }
-
-    /// The difference of means `self − other` and the half-width of its 95 % confidence interval
-    /// (Welch's t, unequal variances).
-    pub fn diff_ci95(&self, other: &Self) -> (f64, f64) {
-        let d = self.mean - other.mean;
-        let (v1, v2) = (
-            self.std.powi(2) / self.episodes as f64,
-            other.std.powi(2) / other.episodes as f64,
-        );
-        let se = (v1 + v2).sqrt();
-        if se == 0.0 {
-            return (d, 0.0);
-        }
-        let df = (v1 + v2).powi(2)
-            / (v1.powi(2) / (self.episodes as f64 - 1.0)
-                + v2.powi(2) / (other.episodes as f64 - 1.0));
-        (d, t95(df.floor().max(1.0) as usize) * se)
-    }
-}
-
-/// Two-sided 97.5 % quantile of Student's t with `df` degrees of freedom.
-fn t95(df: usize) -> f64 {
-    const TABLE: [f64; 30] = [
-        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
-        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
-        2.052, 2.048, 2.045, 2.042,
-    ];
-    match df {
-        0 => f64::NAN,
-        1..=30 => TABLE[df - 1],
-        31..=60 => 2.000 + (2.042 - 2.000) * (60 - df) as f64 / 30.0,
-        61..=120 => 1.980 + (2.000 - 1.980) * (120 - df) as f64 / 60.0,
-        _ => 1.960,
-    }
-}
+pub use crate::stats::ReturnStats;
 
 /// What a training run reports, saved as `summary.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -338,21 +264,4 @@ fn set_vars(
         ));
     }
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn return_stats_and_ci() {
-        let s = ReturnStats::of(&[1.0, 2.0, 3.0]);
-        assert_eq!((s.mean, s.std, s.min, s.max), (2.0, 1.0, 1.0, 3.0));
-        assert!((s.ci95() - 4.303 / 3f64.sqrt()).abs() < 1e-9);
-        assert!(ReturnStats::of(&[5.0]).ci95().is_nan());
-        // equal spreads and sizes: df = 2(n − 1) = 4, se = sqrt(2/3)
-        let (d, h) = ReturnStats::of(&[4.0, 5.0, 6.0]).diff_ci95(&s);
-        assert_eq!(d, 3.0);
-        assert!((h - 2.776 * (2.0f64 / 3.0).sqrt()).abs() < 1e-9);
-    }
 }

@@ -86,6 +86,18 @@ impl Learner {
         copy_vars(&self.online_vars, &self.target_vars)
     }
 
+    /// The Double-DQN target of every transition: r + γ·(1 − terminal)·Q_target(s′, a*) with
+    /// a* = argmax_a Q_online(s′, a) — the online net picks, the target net values. Detached.
+    pub fn td_target(&self, batch: &Batch) -> Result<Tensor> {
+        let b = batch.len();
+        let next_obs = obs_tensor(&batch.next_obs)?;
+        let rewards = Tensor::from_slice(&batch.rewards, b, &Device::Cpu)?;
+        let not_done = (1.0 - Tensor::from_slice(&batch.terminals, b, &Device::Cpu)?)?;
+        let best_next = self.online.q_values(&next_obs)?.argmax(D::Minus1)?;
+        let q_next = gather_actions(&self.target.q_values(&next_obs)?, &best_next)?;
+        Ok((rewards + (not_done * q_next)?.affine(self.cfg.train.gamma, 0.0)?)?.detach())
+    }
+
     /// One gradient step on `batch`; `env_step` drives SA-DQN's ε ramp. The statistics cost a
     /// few extra tensor reads, so they are only filled in when `want_stats` is set.
     pub fn update(
@@ -96,15 +108,8 @@ impl Learner {
     ) -> Result<UpdateStats> {
         let b = batch.len();
         let obs = obs_tensor(&batch.obs)?;
-        let next_obs = obs_tensor(&batch.next_obs)?;
         let actions = Tensor::from_slice(&batch.actions, b, &Device::Cpu)?;
-        let rewards = Tensor::from_slice(&batch.rewards, b, &Device::Cpu)?;
-        let not_done = (1.0 - Tensor::from_slice(&batch.terminals, b, &Device::Cpu)?)?;
-
-        // Double DQN: the online net picks a*, the target net values it.
-        let best_next = self.online.q_values(&next_obs)?.argmax(D::Minus1)?;
-        let q_next = gather_actions(&self.target.q_values(&next_obs)?, &best_next)?;
-        let y = (rewards + (not_done * q_next)?.affine(self.cfg.train.gamma, 0.0)?)?.detach();
+        let y = self.td_target(batch)?;
 
         let mut stats = UpdateStats::default();
         let heads = self.online.forward(&obs)?;
@@ -298,6 +303,53 @@ mod tests {
             let after = l.online().q_values(&x).unwrap().to_vec2::<f32>().unwrap();
             assert_ne!(before, after, "{algo}");
         }
+    }
+
+    /// The target computed by hand, row by row in plain f32, from each network's Q-values:
+    /// a learner whose networks disagree on the next action (the online one trained a few
+    /// steps, the target not synced) so that swapping them, or taking max_a Q_target (plain
+    /// DQN), gives other numbers.
+    #[test]
+    fn the_double_dqn_target_has_the_online_net_pick_and_the_target_net_value() {
+        let mut cfg = Config::for_algo(Algo::Vanilla);
+        cfg.train.lr = 0.05;
+        let mut l = Learner::new(&cfg).unwrap();
+        let b = batch();
+        for _ in 0..5 {
+            l.update(&b, 0, false).unwrap();
+        }
+        let next = obs_tensor(&b.next_obs).unwrap();
+        let q_online = l
+            .online()
+            .q_values(&next)
+            .unwrap()
+            .to_vec2::<f32>()
+            .unwrap();
+        let q_target = l.target.q_values(&next).unwrap().to_vec2::<f32>().unwrap();
+        let argmax = |row: &[f32]| crate::agent::policy::argmax(row);
+        let gamma = cfg.train.gamma as f32;
+        let got = l.td_target(&b).unwrap().to_vec1::<f32>().unwrap();
+        let mut discriminating = 0;
+        for k in 0..b.len() {
+            let value = q_target[k][argmax(&q_online[k])];
+            let want = b.rewards[k] + gamma * (1.0 - b.terminals[k]) * value;
+            assert!(
+                (got[k] - want).abs() < 1e-4,
+                "row {k}: {} vs {want}",
+                got[k]
+            );
+            let swapped = q_online[k][argmax(&q_target[k])];
+            let plain = q_target[k][argmax(&q_target[k])];
+            if b.terminals[k] == 0.0
+                && ((swapped - value).abs() > 1e-3 || (plain - value).abs() > 1e-3)
+            {
+                discriminating += 1;
+            }
+        }
+        assert!(
+            discriminating > 0,
+            "no row tells Double DQN from its variants: the test shows nothing"
+        );
     }
 
     #[test]

@@ -336,6 +336,38 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
 mod tests {
     use super::*;
 
+    /// `ros2 param set /ipiv/policy kf_sigma S` rebuilds the filter through `retuned`: the new
+    /// σ, the same kind, warm-up and process model — and the estimate follows the new σ (a
+    /// filter told σ = 0 returns the observation; one told 0.3 smooths it).
+    #[test]
+    fn a_retuned_filter_assumes_the_new_sigma_and_keeps_the_rest() {
+        use crate::control::Model;
+        use crate::noise::NoiseKind;
+        let f = KalmanFilter::new(
+            Model::Linear,
+            NoiseModel::new(NoiseKind::Gaussian, 0.05, 7).unwrap(),
+        );
+        let r = retuned(&f, 0.3).unwrap();
+        let n = r.noise();
+        assert_eq!(
+            (n.kind(), n.warmup(), r.model()),
+            (NoiseKind::Gaussian, 7, Model::Linear)
+        );
+        assert_eq!(n.sigma(), 0.3);
+        assert!(retuned(&f, -1.0).is_err(), "a negative σ is refused");
+        let estimate = |mut k: KalmanFilter| {
+            k.observe(10, &[0.0; 4]);
+            k.applied(0.0);
+            k.observe(11, &[0.2, 0.0, 0.0, 0.0]).state[0]
+        };
+        let (told_zero, told_03) = (estimate(retuned(&f, 0.0).unwrap()), estimate(r));
+        assert!((told_zero - f64::from(0.2f32)).abs() < 1e-9, "{told_zero}");
+        assert!(
+            told_03 < 0.15,
+            "σ = 0.3 should distrust the jump: {told_03}"
+        );
+    }
+
     #[test]
     fn parameters_are_checked_and_named() {
         let plain = Settings {
