@@ -371,6 +371,63 @@ fn the_report_renders_every_section() {
         assert!(text.contains(section), "{section} missing");
     }
     assert!(text.contains("| ipiv-rolling+backup | 288.98 ± 76.59 | 270.18 ± 90.41"));
+
+    // The report's own numbers, recomputed here from `ipiv eval`'s per-episode CSV of the same
+    // protocol (seeds 0 and 1): Table 5.2's mean ± sample std, and "Against vanilla" as the mean
+    // per-seed difference ± t(1)·s/√2 (12.7062, from a printed table).
+    let csv = tmp.path().join("eval.csv");
+    ipiv()
+        .args(["eval", "--seeds", "2", "--csv"])
+        .arg(&csv)
+        .assert()
+        .success();
+    let mut cells: std::collections::BTreeMap<(String, String), Vec<f64>> = Default::default();
+    for line in std::fs::read_to_string(&csv).unwrap().lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        cells
+            .entry((f[0].to_string(), f[1].to_string()))
+            .or_default()
+            .push(f[3].parse().unwrap());
+    }
+    let sigmas = ["0", "0.1", "0.2", "0.3", "0.4", "0.5"];
+    for method in [
+        "vanilla",
+        "sa-dqn",
+        "ipiv-none",
+        "ipiv-rolling",
+        "ipiv-backup",
+    ] {
+        let mut row = format!("| {method} |");
+        let mut diff_row = format!("| {method} |");
+        for sigma in sigmas {
+            let r = &cells[&(method.to_string(), sigma.to_string())];
+            let mean = (r[0] + r[1]) / 2.0;
+            let std = ((r[0] - mean).powi(2) + (r[1] - mean).powi(2)).sqrt();
+            row += &format!(" {mean:.2} ± {std:.2} |");
+            let v = &cells[&("vanilla".to_string(), sigma.to_string())];
+            let d = [r[0] - v[0], r[1] - v[1]];
+            let dm = (d[0] + d[1]) / 2.0;
+            let half = 12.7062 * ((d[0] - dm).powi(2) + (d[1] - dm).powi(2)).sqrt() / 2f64.sqrt();
+            let noise = if dm - half <= 0.0 && dm + half >= 0.0 {
+                " *noise*"
+            } else {
+                ""
+            };
+            diff_row += &format!(" {dm:+.1} ± {half:.1}{noise} |");
+        }
+        assert!(text.contains(&row), "Table 5.2 lacks {row}");
+        if method != "vanilla" {
+            assert!(text.contains(&diff_row), "Against vanilla lacks {diff_row}");
+        }
+    }
+    // No confidence interval of a mean return reaches above 500.
+    for cell in text.split('[').skip(1).filter_map(|c| c.split_once(']')) {
+        if let Some((_, hi)) = cell.0.split_once(", ") {
+            if let Ok(hi) = hi.parse::<f64>() {
+                assert!(hi <= 500.0, "an interval above 500: [{}]", cell.0);
+            }
+        }
+    }
 }
 
 #[test]

@@ -424,3 +424,130 @@ fn states_as_the_ros2_cli_sends_them_are_answered_and_a_huge_step_is_refused() {
     assert!(text.contains("CartPoleState.step: 4294967295"), "{text}");
     assert!(!text.contains("panicked"), "{text}");
 }
+
+/// The example messages of `ros_peer.py serialize`, the same values field by field.
+fn golden_messages() -> Vec<(&'static str, Vec<u8>)> {
+    use ipiv::bag::cdr::encode;
+    use ipiv::ros::msgs::{CartPoleState, Command, Diagnostics, Header, Time};
+    let header = |sec, nanosec, frame: &str| Header {
+        stamp: Time { sec, nanosec },
+        frame_id: frame.into(),
+    };
+    let state = CartPoleState {
+        header: header(7, 8, "world"),
+        episode: 2,
+        step: 499,
+        x: 0.5,
+        x_dot: -1.25,
+        theta: 0.03125,
+        theta_dot: -2.0,
+        terminated: false,
+        truncated: true,
+    };
+    let command = Command {
+        header: header(1, 999_999_999, ""),
+        episode: u32::MAX,
+        step: 0,
+        action: 1,
+        force: 10.0,
+    };
+    let diagnostics = Diagnostics {
+        header: header(3, 4, "policy"),
+        episode: 1,
+        step: 2,
+        q: vec![1.5, -2.5],
+        lower: vec![0.25, 0.5],
+        upper: vec![3.0, 4.0],
+        width: vec![2.75, 3.5],
+        ais: 1.66,
+        detector: "motion".into(),
+        statistic: 0.75,
+        flagged: true,
+        consecutive: 3,
+        mode: "estimate".into(),
+        backup_after: 3,
+        window: 30,
+        blend: 0.5,
+        hold: 10,
+        controller: "ipiv".into(),
+        used: "estimate".into(),
+        estimate: vec![0.1, -0.2, 0.003, 4.0],
+        estimator_reset: false,
+        invalid_input: true,
+        action: 1,
+    };
+    let empty = Diagnostics {
+        header: header(0, 0, ""),
+        ..Diagnostics::default()
+    };
+    vec![
+        ("CartPoleState", encode(&state).unwrap()),
+        ("Command", encode(&command).unwrap()),
+        ("Diagnostics", encode(&diagnostics).unwrap()),
+        ("Diagnostics", encode(&empty).unwrap()),
+    ]
+}
+
+/// Every one of our message types, including a Diagnostics with strings, sequences and the
+/// empty case, against rclpy's own (C) typesupport, an independent serialiser: its bytes
+/// decode with our decoder to our message, and ours decode with rclpy to its message. (Bytes
+/// are not compared one for one: CDR leaves padding unspecified, and rclpy's holds whatever
+/// was in memory, as do the 16 bytes it writes past an all-empty Diagnostics.) No DDS, so no
+/// namespace.
+#[test]
+fn every_message_type_reads_both_ways_with_rclpy_s_serialiser() {
+    use ipiv::bag::cdr::decode;
+    use ipiv::ros::msgs::{CartPoleState, Command, Diagnostics};
+    let dir = tempfile::tempdir().unwrap();
+    let (out, log) = (dir.path().join("cdr.jsonl"), dir.path().join("peer.log"));
+    let ours = golden_messages();
+    let ours_file = dir.path().join("ours.hex");
+    let hex = |b: &[u8]| b.iter().map(|x| format!("{x:02x}")).collect::<String>();
+    std::fs::write(
+        &ours_file,
+        ours.iter().map(|(_, b)| hex(b) + "\n").collect::<String>(),
+    )
+    .unwrap();
+    let mut p = peer(0, "serialize", &out, &[ours_file.to_str().unwrap()], &log);
+    finish(&mut p, &log);
+    let theirs: Vec<Json> = std::fs::read_to_string(&out)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(theirs.len(), ours.len());
+    for (k, ((name, bytes), t)) in ours.iter().zip(&theirs).enumerate() {
+        assert_eq!(t["type"], *name, "message {k}");
+        assert_eq!(
+            t["reads_ours"],
+            true,
+            "rclpy does not read our {name} ({k}) as its own: {}",
+            std::fs::read_to_string(&log).unwrap_or_default()
+        );
+        let h = t["cdr"].as_str().unwrap();
+        let their: Vec<u8> = (0..h.len() / 2)
+            .map(|i| u8::from_str_radix(&h[2 * i..2 * i + 2], 16).unwrap())
+            .collect();
+        // rclpy may write bytes past the message (16 after the all-empty Diagnostics), never
+        // fewer than the message needs.
+        assert!(
+            their.len() >= bytes.len(),
+            "{name} ({k}): rclpy's {h} is shorter than ours {}",
+            hex(bytes)
+        );
+        assert_eq!(
+            &their[..4],
+            &bytes[..4],
+            "{name} ({k}): encapsulation header"
+        );
+        let same = match *name {
+            "CartPoleState" => decode::<CartPoleState>(&their).unwrap() == decode(bytes).unwrap(),
+            "Command" => decode::<Command>(&their).unwrap() == decode(bytes).unwrap(),
+            _ => decode::<Diagnostics>(&their).unwrap() == decode(bytes).unwrap(),
+        };
+        assert!(
+            same,
+            "{name} ({k}): rclpy's bytes decode to another message"
+        );
+    }
+}

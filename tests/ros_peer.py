@@ -11,6 +11,9 @@ tests in tests/ros_interop.rs; run with target/rosenv/env.sh sourced (tests/ros-
   ros_peer.py cli-pub OUT       rclpy: publish states as `ros2 topic pub` does (zero header stamp),
                                 then a step no episode reaches and a valid state after it; record
                                 the commands that come back and how long each took
+  ros_peer.py serialize OUT OURS  rclpy's own CDR typesupport (no DDS): one example message of
+                                each of our types, as {"type": ..., "cdr": hex, "reads_ours":
+                                whether rclpy decodes the hex line of OURS to the same message}
 
 OUT gets one JSON document per line; messages as {"topic": ..., "msg": {field: value}} with the
 .msg field names, so the Rust side compares them with what it decoded itself. Every mode stops
@@ -393,6 +396,42 @@ def cli_pub(out):
     rclpy.shutdown()
 
 
+def serialize(out, ours_path):
+    # The same values as tests/ros_interop.rs's golden_messages(), field by field.
+    from rclpy.serialization import deserialize_message, serialize_message
+    import ipiv_msgs.msg as m
+
+    def header(msg, sec, nanosec, frame):
+        msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id = sec, nanosec, frame
+        return msg
+
+    s = header(m.CartPoleState(), 7, 8, "world")
+    s.episode, s.step = 2, 499
+    s.x, s.x_dot, s.theta, s.theta_dot = 0.5, -1.25, 0.03125, -2.0
+    s.terminated, s.truncated = False, True
+    c = header(m.Command(), 1, 999999999, "")
+    c.episode, c.step, c.action, c.force = 4294967295, 0, 1, 10.0
+    d = header(m.Diagnostics(), 3, 4, "policy")
+    d.episode, d.step = 1, 2
+    d.q, d.lower, d.upper, d.width = [1.5, -2.5], [0.25, 0.5], [3.0, 4.0], [2.75, 3.5]
+    d.ais, d.detector, d.statistic, d.flagged, d.consecutive = 1.66, "motion", 0.75, True, 3
+    d.mode, d.backup_after, d.window, d.blend, d.hold = "estimate", 3, 30, 0.5, 10
+    d.controller, d.used, d.estimate = "ipiv", "estimate", [0.1, -0.2, 0.003, 4.0]
+    d.estimator_reset, d.invalid_input, d.action = False, True, 1
+    e = header(m.Diagnostics(), 0, 0, "")
+    e.detector = e.mode = e.controller = e.used = ""
+    ours = [bytes.fromhex(l.strip()) for l in open(ours_path) if l.strip()]
+    lines = []
+    for k, x in enumerate((s, c, d, e)):
+        try:
+            reads = k < len(ours) and deserialize_message(ours[k], type(x)) == x
+        except Exception as err:  # a payload rclpy cannot decode at all
+            print(f"message {k}: {err}", file=sys.stderr)
+            reads = False
+        lines.append({"type": type(x).__name__, "cdr": serialize_message(x).hex(), "reads_ours": reads})
+    write(out, lines)
+
+
 def write(out, lines):
     with open(out, "w") as f:
         for l in lines:
@@ -413,5 +452,7 @@ if __name__ == "__main__":
         graph(out)
     elif mode == "cli-pub":
         cli_pub(out)
+    elif mode == "serialize":
+        serialize(out, sys.argv[3])
     else:
         raise SystemExit(f"ros_peer.py: unknown mode {mode!r}")

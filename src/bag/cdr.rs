@@ -36,15 +36,11 @@ pub fn decode<M: DeserializeOwned>(bytes: &[u8]) -> Result<M> {
             format!("encapsulation header {head:02x?} (expected 00 01 00 00, little-endian CDR)"),
         ));
     }
-    let (m, used) = cdr_encoding::from_bytes::<M, LittleEndian>(body)
+    // Bytes after the message are ignored, as a CDR reader does: rclpy's own typesupport
+    // (Fast-CDR) writes 16 beyond a Diagnostics whose sequences are all empty
+    // (tests/ros_interop.rs, every_message_type_reads_both_ways_with_rclpy_s_serialiser).
+    let (m, _used) = cdr_encoding::from_bytes::<M, LittleEndian>(body)
         .map_err(|e| Error::invalid("CDR", format!("cannot decode: {e}")))?;
-    // Trailing bytes beyond 3 of padding mean the payload is not this type.
-    if body.len() > used + 3 {
-        return Err(Error::invalid(
-            "CDR",
-            format!("{} trailing bytes after the message", body.len() - used),
-        ));
-    }
     Ok(m)
 }
 

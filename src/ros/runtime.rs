@@ -130,19 +130,34 @@ pub fn ticker(period: Duration) -> UnboundedReceiver<Instant> {
     let _ = std::thread::Builder::new()
         .name("ticker".into())
         .spawn(move || {
-            let mut k: u32 = 1;
-            loop {
-                let due = start + period * k;
-                if let Some(d) = due.checked_duration_since(Instant::now()) {
-                    std::thread::sleep(d);
-                }
-                if tx.unbounded_send(due).is_err() {
-                    return;
-                }
-                k = k.saturating_add(1);
-            }
+            tick_loop(start, period, Instant::now, std::thread::sleep, |due| {
+                tx.unbounded_send(due).is_ok()
+            })
         });
     rx
+}
+
+/// The ticker's loop over a clock (`now`, `sleep`): sleeps until `start + k·period`, hands
+/// that instant to `send`, and goes on while `send` accepts. Each deadline comes from `start`,
+/// not from the last wake-up, so a late wake-up delays one tick and never the ones after it.
+fn tick_loop(
+    start: Instant,
+    period: Duration,
+    mut now: impl FnMut() -> Instant,
+    mut sleep: impl FnMut(Duration),
+    mut send: impl FnMut(Instant) -> bool,
+) {
+    let mut k: u32 = 1;
+    loop {
+        let due = start + period * k;
+        if let Some(d) = due.checked_duration_since(now()) {
+            sleep(d);
+        }
+        if !send(due) {
+            return;
+        }
+        k = k.saturating_add(1);
+    }
 }
 
 /// A header stamped with the node's clock.
@@ -337,12 +352,47 @@ mod tests {
         assert_eq!((t.sec, t.nanosec), (3, 7));
     }
 
+    /// On a clock whose every sleep oversleeps by 0.7 ms (and one by a whole 45 ms stall), the
+    /// wake-ups stay on the grid start + k·20 ms: the ticks the stall overran follow at once and
+    /// the next one is on time again. A
+    /// ticker that sleeps one period after each wake-up drifts 0.7 ms per tick here and fails.
     #[test]
     fn ticks_do_not_drift() {
+        use std::cell::Cell;
+        let start = Instant::now();
+        let period = Duration::from_millis(20);
+        let clock = Cell::new(start);
+        let mut wakes = Vec::new();
+        let mut sleeps = 0;
+        tick_loop(
+            start,
+            period,
+            || clock.get(),
+            |d| {
+                sleeps += 1;
+                let late = if sleeps == 10 { 45_000 } else { 700 };
+                clock.set(clock.get() + d + Duration::from_micros(late));
+            },
+            |due| {
+                wakes.push((due, clock.get()));
+                wakes.len() < 200
+            },
+        );
+        assert_eq!(wakes.len(), 200);
+        for (k, (due, woke)) in wakes.iter().enumerate() {
+            assert_eq!(*due, start + period * (k as u32 + 1), "tick {k}");
+            assert!(*woke >= *due, "tick {k} came early");
+            let late = *woke - *due;
+            // The stall (at tick 9) makes ticks 9–11 late; they are sent at once, then the
+            // grid holds again.
+            if !(9..=11).contains(&k) {
+                assert!(late <= Duration::from_micros(700), "tick {k} {late:?} late");
+            }
+        }
+        // And the real thread: never early.
         let rx = ticker(Duration::from_millis(2));
-        let ticks: Vec<Instant> = futures::executor::block_on_stream(rx).take(5).collect();
-        for w in ticks.windows(2) {
-            assert_eq!(w[1] - w[0], Duration::from_millis(2));
+        for due in futures::executor::block_on_stream(rx).take(5) {
+            assert!(Instant::now() >= due);
         }
     }
 }
