@@ -490,10 +490,14 @@ fn play_republishes_every_message_in_order() {
     let ctx = dds.context().unwrap();
     let mut me =
         ipiv::ros::context::node(&ctx, "listener", ros2_client::NodeOptions::new()).unwrap();
-    let states = runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::STATE).unwrap();
-    let _o = runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::OBSERVATION).unwrap();
-    let commands = runtime::subscription::<Cmd>(&ctx, &mut me, topics::COMMAND).unwrap();
-    let diags = runtime::subscription::<Diagnostics>(&ctx, &mut me, topics::DIAGNOSTICS).unwrap();
+    // Observers (transient-local), as `ros2 topic echo --qos-durability transient_local` would
+    // be: the player counts a reader as matched a little before the reader knows the player's
+    // writer, and a volatile reader loses what was sent in between (seen: 337 of 1310
+    // commands on a loaded machine).
+    let states = runtime::observer::<CartPoleState>(&ctx, &mut me, topics::STATE).unwrap();
+    let _o = runtime::observer::<CartPoleState>(&ctx, &mut me, topics::OBSERVATION).unwrap();
+    let commands = runtime::observer::<Cmd>(&ctx, &mut me, topics::COMMAND).unwrap();
+    let diags = runtime::observer::<Diagnostics>(&ctx, &mut me, topics::DIAGNOSTICS).unwrap();
     runtime::spawn_spinner(&mut me).unwrap();
     let mut player = node(
         23,
