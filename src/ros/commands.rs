@@ -41,10 +41,34 @@ pub enum ClockArg {
     RealTime,
 }
 
+/// How a node process is scheduled.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SchedArgs {
+    /// Run this node under SCHED_FIFO at this priority (1–99; 0: the normal scheduler) — what
+    /// `ipiv run --clock real-time` passes its nodes. Without root or CAP_SYS_NICE it is
+    /// refused with a warning and the node runs under the normal scheduler.
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..=99))]
+    pub rt_priority: u8,
+}
+
+impl SchedArgs {
+    /// Applies the priority to the calling thread (so to the threads the node starts after
+    /// it); a refusal is a warning, not an error.
+    pub fn apply(&self) {
+        if self.rt_priority > 0 {
+            if let Err(e) = crate::ros::priority::set_fifo(self.rt_priority) {
+                eprintln!("warning: {e}");
+            }
+        }
+    }
+}
+
 #[derive(Debug, Clone, clap::Args)]
 pub struct SimArgs {
     #[command(flatten)]
     pub dds: DdsArgs,
+    #[command(flatten)]
+    pub sched: SchedArgs,
     /// Episode k starts from the reset stream of seed SEED_BASE + k.
     #[arg(long, default_value_t = 0)]
     pub seed_base: u64,
@@ -77,6 +101,8 @@ pub struct SimArgs {
 pub struct NoiseArgs {
     #[command(flatten)]
     pub dds: DdsArgs,
+    #[command(flatten)]
+    pub sched: SchedArgs,
     /// Noise scale σ (raw state units); ROS parameter `sigma`.
     #[arg(long, default_value_t = 0.0)]
     pub sigma: f64,
@@ -198,6 +224,8 @@ pub struct PolicyArgs {
     #[command(flatten)]
     pub dds: DdsArgs,
     #[command(flatten)]
+    pub sched: SchedArgs,
+    #[command(flatten)]
     pub model: PolicyModelArgs,
     #[command(flatten)]
     pub estimator: crate::cli::EstimatorArgs,
@@ -248,6 +276,13 @@ pub struct RunArgs {
     /// Real-time step period τ.
     #[arg(long, default_value_t = 20)]
     pub period_ms: u64,
+    /// With --clock real-time: run the node set under SCHED_FIFO at this priority (1–99; 0
+    /// keeps the normal scheduler). Needs root or CAP_SYS_NICE; refused, the run goes on
+    /// under the normal scheduler with a warning. Lockstep always runs normally (it keeps
+    /// the CPUs busy, which SCHED_FIFO would let starve the machine).
+    #[arg(long, default_value_t = crate::ros::priority::DEFAULT_RT_PRIORITY,
+          value_parser = clap::value_parser!(u8).range(0..=99))]
+    pub rt_priority: u8,
     /// Readers beyond the node set (e.g. an rclpy subscriber) every node waits for.
     #[arg(long, default_value_t = 0)]
     pub extra_readers: usize,
@@ -360,6 +395,7 @@ pub fn record(a: RecordArgs) -> anyhow::Result<()> {
 }
 
 pub fn sim(a: SimArgs) -> anyhow::Result<()> {
+    a.sched.apply();
     if a.period_ms == 0 || a.resend_ms == 0 {
         bail!("--period-ms and --resend-ms must be > 0");
     }
@@ -413,6 +449,7 @@ pub fn sim(a: SimArgs) -> anyhow::Result<()> {
 }
 
 pub fn noise(a: NoiseArgs) -> anyhow::Result<()> {
+    a.sched.apply();
     if !(0.0..=noise_node::MAX_SIGMA).contains(&a.sigma) {
         bail!(
             "--sigma {} is out of range [0, {}]",
@@ -430,6 +467,7 @@ pub fn noise(a: NoiseArgs) -> anyhow::Result<()> {
 }
 
 pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
+    a.sched.apply();
     let ipiv = load_policy_agent(&a.model.ipiv)?;
     let vanilla = load_agent(&a.model.vanilla, Algo::Vanilla)
         .with_context(|| "loading the backup network")?;
@@ -524,6 +562,26 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         ClockArg::Lockstep => "lockstep",
         ClockArg::RealTime => "real-time",
     };
+    // Real time: the three nodes run SCHED_FIFO (the launcher, monitor and recorder do not, so
+    // they never delay a node). Whether it is granted is tried on a thread of our own first.
+    let rt_priority = match (a.clock, a.rt_priority) {
+        (ClockArg::RealTime, p) if p > 0 => Some(p),
+        _ => None,
+    };
+    let scheduler = match rt_priority {
+        Some(p) => match std::thread::spawn(move || crate::ros::priority::set_fifo(p)).join() {
+            Ok(Ok(())) => format!("SCHED_FIFO priority {p} for the sim, noise and policy nodes"),
+            Ok(Err(e)) => {
+                eprintln!("warning: {e}");
+                "the normal scheduler (SCHED_FIFO refused)".to_string()
+            }
+            Err(_) => "the normal scheduler".to_string(),
+        },
+        None => "the normal scheduler".to_string(),
+    };
+    let sched_args: Vec<String> = rt_priority
+        .map(|p| vec!["--rt-priority".to_string(), p.to_string()])
+        .unwrap_or_default();
     let cfg = LaunchConfig {
         dds: a.dds.options()?,
         episodes: a.episodes,
@@ -535,7 +593,10 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
             "--period-ms".into(),
             a.period_ms.to_string(),
             "--quiet".into(),
-        ],
+        ]
+        .into_iter()
+        .chain(sched_args.clone())
+        .collect(),
         noise_args: vec![
             "--sigma".into(),
             a.sigma.to_string(),
@@ -545,7 +606,10 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
             a.warmup.to_string(),
             "--seed-base".into(),
             a.seed_base.to_string(),
-        ],
+        ]
+        .into_iter()
+        .chain(sched_args.clone())
+        .collect(),
         // The policy's filter is told the noise the injector adds (kind, σ, warm-up).
         policy_args: a
             .model
@@ -559,6 +623,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
                 "--kf-warmup".into(),
                 a.warmup.to_string(),
             ])
+            .chain(sched_args)
             .collect(),
         extra_readers: a.extra_readers,
         record: (!a.no_record).then(|| a.record.clone().unwrap_or_else(default_bag_dir)),
@@ -655,6 +720,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
             f("resends"),
         );
         if clock == "real-time" {
+            println!("scheduler: {scheduler}");
             println!(
                 "platform floor: a bare {:.0} ms timer beside the simulator woke > 10 ms late {} times in {} ticks (p99 {:.0} µs, max {:.1} ms); deadline misses: {} coincide with such a stall, {} attributable to the node set",
                 a.period_ms,

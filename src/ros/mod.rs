@@ -12,6 +12,7 @@ pub mod msgs;
 pub mod noise_node;
 pub mod player;
 pub mod policy_node;
+pub mod priority;
 pub mod recorder;
 pub mod runtime;
 pub mod sim_node;
