@@ -482,7 +482,7 @@ fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     );
     println!(
         "{}\n\n{}",
-        protocol::CI_NOTE,
+        protocol::ci_note(),
         protocol::ci_table(&cfg, &records)
     );
     if cfg.methods.iter().any(|m| matches!(m, Method::Ipiv(_))) {

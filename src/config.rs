@@ -147,9 +147,10 @@ pub struct TrainConfig {
     /// warm-up (a baseline beyond the thesis, which trains noiseless); periodic evaluations
     /// then run at σ = obs_noise_max / 2. 0 trains noiseless.
     pub obs_noise_max: f64,
-    /// With noise-aware training: the agent acts on and learns from the estimate of a Kalman
-    /// filter (the EKF, told the episode's noise) instead of the raw noisy observation — the
-    /// inputs the `estimate` and `filtered` modes feed it. Periodic evaluations act so too.
+    /// The agent acts on and learns from the estimate of a Kalman filter (the EKF, told the
+    /// episode's noise) instead of the raw observation — the inputs the `estimate` and
+    /// `filtered` modes feed it. Periodic evaluations act so too. Meant with obs_noise_max > 0;
+    /// with 0 the filter is told the observations are exact and passes them through.
     pub obs_filter: bool,
 }
 

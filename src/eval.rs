@@ -26,6 +26,21 @@ pub struct Act {
     pub invalid_input: bool,
 }
 
+impl Act {
+    /// An action from an actor without intervals (a network alone, a filtered network, a
+    /// reference controller): never flagged, never an alternative.
+    pub fn plain(action: usize, invalid_input: bool) -> Self {
+        Self {
+            action,
+            flagged: false,
+            fired: false,
+            alternative: false,
+            used: None,
+            invalid_input,
+        }
+    }
+}
+
 /// Anything that maps observations to actions over an episode.
 pub trait Actor {
     /// Starts a new episode.
@@ -39,14 +54,7 @@ impl Actor for Policy {
 
     fn act(&mut self, _step: u32, obs: &[f32; OBS_DIM]) -> Result<Act> {
         let d = Policy::act(self, obs)?;
-        Ok(Act {
-            action: d.action,
-            flagged: false,
-            fired: false,
-            alternative: false,
-            used: None,
-            invalid_input: d.invalid_input,
-        })
+        Ok(Act::plain(d.action, d.invalid_input))
     }
 }
 
@@ -84,14 +92,7 @@ impl Actor for FilteredPolicy {
         let e = self.filter.observe(step, obs);
         let d = self.policy.act(&e.state.map(|v| v as f32))?;
         self.filter.applied(crate::env::Physics::force(d.action));
-        Ok(Act {
-            action: d.action,
-            flagged: false,
-            fired: false,
-            alternative: false,
-            used: None,
-            invalid_input: obs.iter().any(|v| !v.is_finite()),
-        })
+        Ok(Act::plain(d.action, obs.iter().any(|v| !v.is_finite())))
     }
 }
 
@@ -102,14 +103,7 @@ impl Actor for ReferenceController {
 
     fn act(&mut self, step: u32, obs: &[f32; OBS_DIM]) -> Result<Act> {
         let (action, _) = ReferenceController::act(self, step, obs);
-        Ok(Act {
-            action,
-            flagged: false,
-            fired: false,
-            alternative: false,
-            used: None,
-            invalid_input: obs.iter().any(|v| !v.is_finite()),
-        })
+        Ok(Act::plain(action, obs.iter().any(|v| !v.is_finite())))
     }
 }
 

@@ -34,8 +34,6 @@ pub struct FlagsSection {
     pub figures: Vec<(String, String)>,
 }
 
-/// The paired difference of two methods' returns over the same seeds: (mean, 95 % CI
-/// half-width). Every method sees the same start states and noise for a seed.
 /// Per-step detector statistics of `episodes` greedy episodes (mode none: the actions do not
 /// depend on the flags) under uniform noise σ.
 fn statistics(policy: &Policy, sigma: f64, seeds: u64) -> Result<Vec<Vec<(f64, f64)>>> {
@@ -270,7 +268,7 @@ pub fn run(
          (σ = 0), {} without.\n\n{}\n\n",
         pct(held_fa.false_alarm_rate),
         pct(protocol::detector_stats(&records, Method::Ipiv(Mode::Estimate), 0.0).false_alarm_rate),
-        protocol::CI_NOTE
+        protocol::ci_note()
     );
     s += &protocol::ci_table(&cfg, &records);
     s += "\n### What the intervals add (paired by seed)\n\nDifferences of returns on the same \

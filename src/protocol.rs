@@ -532,16 +532,21 @@ pub fn returns_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
     })
 }
 
-/// The 95 % confidence interval of each cell's mean (Student t over the seeds).
 /// The seed of every bootstrap interval of the tables (fixed: the report is reproducible).
 pub const CI_SEED: u64 = 95;
 
 /// What the interval tables show, for the text around them.
-pub const CI_NOTE: &str = "95 % percentile-bootstrap interval of the mean over the episodes \
-    (4000 resamples); it stays within the returns (never above 500). An interval of zero width \
-    means every episode of the cell gave the same return: these seeds agree, which is not a \
-    certainty about the mean.";
+pub fn ci_note() -> String {
+    format!(
+        "95 % percentile-bootstrap interval of the mean over the episodes ({} resamples); it \
+         stays within the returns (never above 500). An interval of zero width means every \
+         episode of the cell gave the same return: these seeds agree, which is not a certainty \
+         about the mean.",
+        stats::BOOTSTRAP_RESAMPLES
+    )
+}
 
+/// The 95 % percentile-bootstrap interval of each cell's mean ([`ci_note`]).
 pub fn ci_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
     method_table(
         cfg,

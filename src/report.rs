@@ -309,7 +309,7 @@ pub fn markdown(r: &ReportInput) -> String {
     s += &protocol::returns_table(cfg, r.records);
     s += "\nThe thesis's:\n\n";
     s += &thesis_table(cfg);
-    let _ = write!(s, "\n{}\n\n", protocol::CI_NOTE);
+    let _ = write!(s, "\n{}\n\n", protocol::ci_note());
     s += &protocol::ci_table(cfg, r.records);
     s += "\n## Against vanilla\n\nDifference to our vanilla DQN, paired by seed (both see the same start \
           states and noise): the mean per-seed difference with its 95 % confidence interval \
@@ -394,7 +394,7 @@ fn beyond(b: &Beyond) -> String {
         cfg.sigmas.last().copied().unwrap_or(0.0)
     );
     s += &protocol::returns_table(cfg, b.records);
-    let _ = write!(s, "\n{}\n\n", protocol::CI_NOTE);
+    let _ = write!(s, "\n{}\n\n", protocol::ci_note());
     s += &protocol::ci_table(cfg, b.records);
     s += "\nWhere each method breaks (first σ with a mean return below ";
     let _ = write!(
@@ -547,6 +547,6 @@ fn seed_table(cfg: &ProtocolConfig, rows: &[SeedRow], label: &str) -> String {
         let _ = write!(s, " {} / {} |", cell(|r| &r.first), cell(|r| &r.second));
     }
     s + "\n\nIQM: the interquartile mean of every episode of every training seed (rliable's \
-         aggregate), its interval from a bootstrap over the training seeds (each resample draws \
+         aggregate, scipy's 25 % trimmed mean), its interval from a bootstrap over the training seeds (each resample draws \
          seeds with replacement); with few training seeds the interval is coarse.\n"
 }

@@ -1,6 +1,6 @@
 //! Statistics of episode returns, in one place: summaries, Student-t intervals (statrs),
 //! differences paired by seed, percentile-bootstrap intervals (which stay within the returns'
-//! range, so never above 500), quantiles and the interquartile mean — what the report,
+//! range, so never above 500), quantiles and rliable's interquartile mean — what the report,
 //! `ipiv eval`, training and calibration use.
 
 use std::collections::BTreeMap;
@@ -136,26 +136,17 @@ pub fn bootstrap_ci95(values: &[f64], seed: u64) -> Option<(f64, f64)> {
     Some((quantile(&means, 0.025), quantile(&means, 0.975)))
 }
 
-/// The interquartile mean: the mean of the middle half of the values (25 % trimmed from each
-/// end, fractional at the cut as in rliable); NaN when empty.
+/// The interquartile mean as rliable computes it (`scipy.stats.trim_mean(x, 0.25)`): the
+/// mean of the sorted values left after dropping ⌊n/4⌋ from each end; NaN when empty.
 pub fn iqm(values: &[f64]) -> f64 {
     let mut v = values.to_vec();
     v.sort_by(f64::total_cmp);
-    let n = v.len() as f64;
-    if v.is_empty() {
+    let cut = v.len() / 4;
+    let kept = &v[cut..v.len() - cut];
+    if kept.is_empty() {
         return f64::NAN;
     }
-    // Weight each sorted value by its overlap with [n/4, 3n/4].
-    let (lo, hi) = (n / 4.0, 3.0 * n / 4.0);
-    let (mut sum, mut weight) = (0.0, 0.0);
-    for (i, x) in v.iter().enumerate() {
-        let w = ((i + 1) as f64).min(hi) - (i as f64).max(lo);
-        if w > 0.0 {
-            sum += w * x;
-            weight += w;
-        }
-    }
-    sum / weight
+    kept.iter().sum::<f64>() / kept.len() as f64
 }
 
 /// The IQM over every episode of every run (training seed), with the 95 % interval of a
@@ -251,13 +242,14 @@ mod tests {
         assert_eq!(bootstrap_ci95(&[], 1), None);
     }
 
+    /// Values from scipy: trim_mean([0, 1, 2, 100], 0.25) = 1.5, trim_mean([0, 0, 30, 100,
+    /// 100], 0.25) = 43.33… (one whole value off each end; a fractional trim gives 42).
     #[test]
     fn the_interquartile_mean_trims_a_quarter_from_each_end() {
         assert_eq!(iqm(&[0.0, 1.0, 2.0, 100.0]), 1.5);
-        // n = 5: [1.25, 3.75] covers 0.75 of the 2nd, the 3rd and 0.75 of the 4th value
-        let v = [10.0, 20.0, 30.0, 40.0, 1000.0];
-        let want = (0.75 * 20.0 + 30.0 + 0.75 * 40.0) / 2.5;
-        assert!((iqm(&v) - want).abs() < 1e-12);
+        assert!((iqm(&[100.0, 0.0, 30.0, 100.0, 0.0]) - 130.0 / 3.0).abs() < 1e-12);
+        assert_eq!(iqm(&[7.0]), 7.0);
+        assert!(iqm(&[]).is_nan());
         let (point, (lo, hi)) =
             iqm_over_runs(&[vec![1.0, 2.0], vec![3.0, 4.0], vec![5.0]], 3).unwrap();
         assert!(lo <= point && point <= hi);

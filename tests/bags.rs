@@ -491,9 +491,10 @@ fn play_republishes_every_message_in_order() {
     let mut me =
         ipiv::ros::context::node(&ctx, "listener", ros2_client::NodeOptions::new()).unwrap();
     // Observers (transient-local), as `ros2 topic echo --qos-durability transient_local` would
-    // be: the player counts a reader as matched a little before the reader knows the player's
-    // writer, and a volatile reader loses what was sent in between (seen: 337 of 1310
-    // commands on a loaded machine).
+    // be. The player counts a reader as matched a little before the reader knows the player's
+    // writer; volatile readers lost what was sent in between (seen: 337 of 1310 commands on a
+    // loaded machine; 391 with observers, whose history only holds the last 1000), hence the
+    // player's settle time after matching (player::DISCOVERY_SETTLE).
     let states = runtime::observer::<CartPoleState>(&ctx, &mut me, topics::STATE).unwrap();
     let _o = runtime::observer::<CartPoleState>(&ctx, &mut me, topics::OBSERVATION).unwrap();
     let commands = runtime::observer::<Cmd>(&ctx, &mut me, topics::COMMAND).unwrap();

@@ -129,17 +129,45 @@ fn a_missing_truncated_or_mismatched_checkpoint_is_named() {
     let model = dir.join("model.safetensors");
     let bytes = std::fs::read(&model).unwrap();
 
-    // a broken companion for the estimate (`estimate/`) is named by its path
-    let companion = dir.join("estimate");
-    std::fs::create_dir(&companion).unwrap();
-    std::fs::write(companion.join("config.toml"), "algo = \"vanilla\"\n").unwrap();
-    std::fs::write(
-        companion.join("model.safetensors"),
-        &bytes[..bytes.len() / 2],
-    )
-    .unwrap();
-    eval_vanilla(d, &["estimate/model.safetensors", "truncated"]);
-    std::fs::remove_dir_all(&companion).unwrap();
+    // a broken companion for the estimate (`estimate/`) is named by its path in an IPIV
+    // checkpoint; other checkpoints have no companion and ignore the directory
+    let ipiv_dir = tmp.path().join("i");
+    tiny_train("ipiv", &ipiv_dir);
+    for parent in [&ipiv_dir, &dir] {
+        let companion = parent.join("estimate");
+        std::fs::create_dir(&companion).unwrap();
+        std::fs::write(companion.join("config.toml"), "algo = \"vanilla\"\n").unwrap();
+        std::fs::write(
+            companion.join("model.safetensors"),
+            &bytes[..bytes.len() / 2],
+        )
+        .unwrap();
+    }
+    fails_naming(
+        &[
+            "eval",
+            "--methods",
+            "ipiv-none",
+            "--seeds",
+            "1",
+            "--ipiv",
+            ipiv_dir.to_str().unwrap(),
+        ],
+        &["estimate/model.safetensors", "truncated"],
+    );
+    ipiv()
+        .args([
+            "eval",
+            "--methods",
+            "vanilla",
+            "--seeds",
+            "1",
+            "--vanilla",
+            d,
+        ])
+        .assert()
+        .success();
+    std::fs::remove_dir_all(dir.join("estimate")).unwrap();
     std::fs::write(&model, &bytes[..bytes.len() / 2]).unwrap();
     eval_vanilla(d, &["model.safetensors", "truncated"]);
 
@@ -374,7 +402,8 @@ fn the_report_renders_every_section() {
 
     // The report's own numbers, recomputed here from `ipiv eval`'s per-episode CSV of the same
     // protocol (seeds 0 and 1): Table 5.2's mean ± sample std, and "Against vanilla" as the mean
-    // per-seed difference ± t(1)·s/√2 (12.7062, from a printed table).
+    // per-seed difference ± t(1)·s/√2 (t(1) = 12.706204736, the exact 97.5 % quantile,
+    // tan(0.475π)). Each row is looked up in its own section.
     let csv = tmp.path().join("eval.csv");
     ipiv()
         .args(["eval", "--seeds", "2", "--csv"])
@@ -390,6 +419,12 @@ fn the_report_renders_every_section() {
             .push(f[3].parse().unwrap());
     }
     let sigmas = ["0", "0.1", "0.2", "0.3", "0.4", "0.5"];
+    // The report's text from the heading `from` to the next `to` after it.
+    let section = |from: &str, to: &str| -> &str {
+        let start = text.find(from).unwrap_or_else(|| panic!("{from} missing"));
+        let body = &text[start + from.len()..];
+        &body[..body.find(to).unwrap_or(body.len())]
+    };
     for method in [
         "vanilla",
         "sa-dqn",
@@ -407,7 +442,8 @@ fn the_report_renders_every_section() {
             let v = &cells[&("vanilla".to_string(), sigma.to_string())];
             let d = [r[0] - v[0], r[1] - v[1]];
             let dm = (d[0] + d[1]) / 2.0;
-            let half = 12.7062 * ((d[0] - dm).powi(2) + (d[1] - dm).powi(2)).sqrt() / 2f64.sqrt();
+            let half =
+                12.706204736 * ((d[0] - dm).powi(2) + (d[1] - dm).powi(2)).sqrt() / 2f64.sqrt();
             let noise = if dm - half <= 0.0 && dm + half >= 0.0 {
                 " *noise*"
             } else {
@@ -415,9 +451,15 @@ fn the_report_renders_every_section() {
             };
             diff_row += &format!(" {dm:+.1} ± {half:.1}{noise} |");
         }
-        assert!(text.contains(&row), "Table 5.2 lacks {row}");
+        assert!(
+            section("## Table 5.2", "The thesis's:").contains(&row),
+            "Table 5.2 lacks {row}"
+        );
         if method != "vanilla" {
-            assert!(text.contains(&diff_row), "Against vanilla lacks {diff_row}");
+            assert!(
+                section("## Against vanilla", "\n## ").contains(&diff_row),
+                "Against vanilla lacks {diff_row}"
+            );
         }
     }
     // No confidence interval of a mean return reaches above 500.

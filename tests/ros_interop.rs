@@ -496,7 +496,7 @@ fn golden_messages() -> Vec<(&'static str, Vec<u8>)> {
 /// namespace.
 #[test]
 fn every_message_type_reads_both_ways_with_rclpy_s_serialiser() {
-    use ipiv::bag::cdr::decode;
+    use ipiv::bag::cdr::{decode, encode};
     use ipiv::ros::msgs::{CartPoleState, Command, Diagnostics};
     let dir = tempfile::tempdir().unwrap();
     let (out, log) = (dir.path().join("cdr.jsonl"), dir.path().join("peer.log"));
@@ -540,13 +540,17 @@ fn every_message_type_reads_both_ways_with_rclpy_s_serialiser() {
             &bytes[..4],
             "{name} ({k}): encapsulation header"
         );
-        let same = match *name {
-            "CartPoleState" => decode::<CartPoleState>(&their).unwrap() == decode(bytes).unwrap(),
-            "Command" => decode::<Command>(&their).unwrap() == decode(bytes).unwrap(),
-            _ => decode::<Diagnostics>(&their).unwrap() == decode(bytes).unwrap(),
-        };
-        assert!(
-            same,
+        // Decoded and encoded again, rclpy's bytes give ours exactly (ours came straight from
+        // the full struct, so a field our decoder dropped or misread would show).
+        let again = match *name {
+            "CartPoleState" => encode(&decode::<CartPoleState>(&their).unwrap()),
+            "Command" => encode(&decode::<Command>(&their).unwrap()),
+            _ => encode(&decode::<Diagnostics>(&their).unwrap()),
+        }
+        .unwrap();
+        assert_eq!(
+            hex(&again),
+            hex(bytes),
             "{name} ({k}): rclpy's bytes decode to another message"
         );
     }

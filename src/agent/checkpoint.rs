@@ -60,8 +60,8 @@ pub struct Checkpoint {
     /// Where it came from (a directory, or `<embedded:NAME>`).
     pub source: PathBuf,
     /// The companion network that acts on the filter's estimate while the intervals flag (the
-    /// modes `estimate` and `filtered`), read from `estimate/` when the directory has one;
-    /// without it the network itself acts on the estimate.
+    /// modes `estimate` and `filtered`), read from `estimate/` when an IPIV checkpoint's
+    /// directory has one; without it the network itself acts on the estimate.
     pub estimate: Option<QNetwork>,
 }
 
@@ -129,7 +129,7 @@ impl Checkpoint {
         let mut ckpt = Self::from_parts(config, &bytes, summary, &model_path, dir)?;
         ckpt.calibration = calibration;
         let companion = dir.join(ESTIMATE_DIR);
-        if companion.is_dir() {
+        if ckpt.config.algo == Algo::Ipiv && companion.is_dir() {
             ckpt.estimate = Some(Self::load(&companion)?.net);
         }
         Ok(ckpt)

@@ -14,7 +14,8 @@
 //! Beyond the thesis, with a state estimate (a Kalman filter on the known dynamics, run by the
 //! [`crate::agent::PiController`]):
 //! - `estimate`: PI-triggered estimation — act on the observation while unflagged, on the
-//!   estimate (the IPIV network's argmax there) while flagged;
+//!   estimate while flagged (the argmax of the checkpoint's companion network there, or of the
+//!   IPIV network without one);
 //! - `filtered`: always act on the estimate — the ablation that says how much of `estimate`'s
 //!   gain comes from the intervals rather than from filtering;
 //! - `hybrid`: the thesis's suggestion — the vanilla network while unflagged, IPIV-DQN while

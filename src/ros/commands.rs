@@ -568,18 +568,23 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         (ClockArg::RealTime, p) if p > 0 => Some(p),
         _ => None,
     };
-    let scheduler = match rt_priority {
-        Some(p) => match std::thread::spawn(move || crate::ros::priority::set_fifo(p)).join() {
-            Ok(Ok(())) => format!("SCHED_FIFO priority {p} for the sim, noise and policy nodes"),
+    let granted = rt_priority.filter(|&p| {
+        match std::thread::spawn(move || crate::ros::priority::set_fifo(p)).join() {
+            Ok(Ok(())) => true,
             Ok(Err(e)) => {
                 eprintln!("warning: {e}");
-                "the normal scheduler (SCHED_FIFO refused)".to_string()
+                false
             }
-            Err(_) => "the normal scheduler".to_string(),
-        },
-        None => "the normal scheduler".to_string(),
+            Err(_) => false,
+        }
+    });
+    let scheduler = match (rt_priority, granted) {
+        (_, Some(p)) => format!("SCHED_FIFO priority {p} for the sim, noise and policy nodes"),
+        (Some(_), None) => "the normal scheduler (SCHED_FIFO refused)".to_string(),
+        (None, None) => "the normal scheduler".to_string(),
     };
-    let sched_args: Vec<String> = rt_priority
+    // Only a granted priority is passed on (a refused one would warn three times more).
+    let sched_args: Vec<String> = granted
         .map(|p| vec!["--rt-priority".to_string(), p.to_string()])
         .unwrap_or_default();
     let cfg = LaunchConfig {
