@@ -29,14 +29,42 @@ pub struct TopicEntry {
     pub count: u64,
 }
 
-/// The offered QoS of every topic of the node set as a YAML block sequence with v9 policy
-/// names (`keep_last`, `reliable`, …) — the channel metadata's string, and, indented, the
-/// `offered_qos_profiles` list of metadata.yaml.
+/// The offered QoS of every topic of the node set ([`topics::qos`]) as a YAML block sequence
+/// with v9 policy names (`keep_last`, `reliable`, …) — the channel metadata's string, and,
+/// indented, the `offered_qos_profiles` list of metadata.yaml.
 pub fn offered_qos_profiles() -> String {
-    let inf = "    sec: 2147483647\n    nsec: 4294967295\n";
+    qos_yaml(&topics::qos())
+}
+
+/// One QoS profile as rosbag2 Jazzy writes it (rosbag2_storage qos.cpp: the policy names of
+/// rclcpp's `qos_policy_name_from_kind`, infinite durations as 2147483647 s 4294967295 ns).
+fn qos_yaml(q: &ros2_client::QosProfile) -> String {
+    use ros2_client::qos::{Durability, History, Liveliness, Reliability};
+    let time = |d: Option<std::time::Duration>| match d {
+        None => "    sec: 2147483647\n    nsec: 4294967295\n".to_string(),
+        Some(d) => format!("    sec: {}\n    nsec: {}\n", d.as_secs(), d.subsec_nanos()),
+    };
+    let (history, depth) = match q.history {
+        History::KeepLast { depth } => ("keep_last", depth),
+        History::KeepAll => ("keep_all", 0),
+    };
+    let reliability = match q.reliability {
+        Reliability::BestEffort => "best_effort",
+        Reliability::Reliable { .. } => "reliable",
+    };
+    let durability = match q.durability {
+        Durability::Volatile => "volatile",
+        Durability::TransientLocal => "transient_local",
+    };
+    let liveliness = match q.liveliness {
+        Liveliness::Automatic => "automatic",
+        Liveliness::ManualByTopic => "manual_by_topic",
+    };
     format!(
-        "- history: keep_last\n  depth: {}\n  reliability: reliable\n  durability: transient_local\n  deadline:\n{inf}  lifespan:\n{inf}  liveliness: automatic\n  liveliness_lease_duration:\n{inf}  avoid_ros_namespace_conventions: false",
-        topics::DEPTH
+        "- history: {history}\n  depth: {depth}\n  reliability: {reliability}\n  durability: {durability}\n  deadline:\n{}  lifespan:\n{}  liveliness: {liveliness}\n  liveliness_lease_duration:\n{}  avoid_ros_namespace_conventions: false",
+        time(q.deadline),
+        time(q.lifespan),
+        time(q.liveliness_lease)
     )
 }
 
@@ -97,6 +125,14 @@ mod tests {
         assert!(m.contains("\n    - b_0.mcap\n"));
         // v9: a block sequence under the key, not a quoted string
         assert!(m.contains("        offered_qos_profiles:\n          - history: keep_last\n"));
+        // The text follows the writers' QoS, not a copy of it.
+        let volatile = qos_yaml(&topics::qos().durability(ros2_client::qos::Durability::Volatile));
+        assert!(volatile.contains("durability: volatile") && !volatile.contains("transient"));
+        let finite = qos_yaml(&topics::qos().deadline(Some(std::time::Duration::new(2, 5))));
+        assert!(
+            finite.contains("deadline:\n    sec: 2\n    nsec: 5\n"),
+            "{finite}"
+        );
         assert!(m.contains(&indented(&offered_qos_profiles(), 10)));
         assert!(!m.contains("offered_qos_profiles: \""));
     }

@@ -12,12 +12,12 @@ use ros2_client::{
 
 use crate::error::{Error, Result};
 use crate::ros::msgs::{Header, Time};
-use crate::ros::topics::{self, Topic};
+use crate::ros::topics::{self, AnyTopic, Topic};
 
 /// The DDS topic for `t`: the node set's QoS plus a reliable send window of [`topics::WINDOW`]
 /// samples (ros2-client's QoS profile has no resource limits, so the topic carries them and
 /// the writers inherit them).
-fn dds_topic(ctx: &Context, t: Topic, limit: usize) -> Result<ros2_client::dds::rustdds::Topic> {
+fn dds_topic(ctx: &Context, t: AnyTopic, limit: usize) -> Result<ros2_client::dds::rustdds::Topic> {
     use ros2_client::dds::rustdds::{policy, QosPolicies, QosPolicyBuilder, TopicKind};
     let (ns, base) = t.namespace_and_base();
     let name = Name::new(ns, base).map_err(|e| Error::invalid(t.name, format!("{e:?}")))?;
@@ -47,9 +47,9 @@ fn dds_topic(ctx: &Context, t: Topic, limit: usize) -> Result<ros2_client::dds::
 pub fn publisher<M: serde::Serialize>(
     ctx: &Context,
     node: &mut Node,
-    t: Topic,
+    t: Topic<M>,
 ) -> Result<Publisher<M>> {
-    let topic = dds_topic(ctx, t, topics::WINDOW)?;
+    let topic = dds_topic(ctx, t.any, topics::WINDOW)?;
     node.create_publisher(&topic, None)
         .map_err(|e| Error::invalid(t.name, format!("creating a publisher: {e:?}")))
 }
@@ -58,17 +58,21 @@ pub fn publisher<M: serde::Serialize>(
 pub fn subscription<M: 'static>(
     ctx: &Context,
     node: &mut Node,
-    t: Topic,
+    t: Topic<M>,
 ) -> Result<Subscription<M>> {
-    let topic = dds_topic(ctx, t, topics::READER_LIMIT)?;
+    let topic = dds_topic(ctx, t.any, topics::READER_LIMIT)?;
     node.create_subscription(&topic, Some(topics::node_reader_qos()))
         .map_err(|e| Error::invalid(t.name, format!("creating a subscription: {e:?}")))
 }
 
 /// An observer's subscription to `t` (transient-local: it also gets what discovery made it
 /// miss — the monitor and the recorder).
-pub fn observer<M: 'static>(ctx: &Context, node: &mut Node, t: Topic) -> Result<Subscription<M>> {
-    let topic = dds_topic(ctx, t, topics::READER_LIMIT)?;
+pub fn observer<M: 'static>(
+    ctx: &Context,
+    node: &mut Node,
+    t: Topic<M>,
+) -> Result<Subscription<M>> {
+    let topic = dds_topic(ctx, t.any, topics::READER_LIMIT)?;
     node.create_subscription(&topic, None)
         .map_err(|e| Error::invalid(t.name, format!("creating a subscription: {e:?}")))
 }

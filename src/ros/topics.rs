@@ -30,23 +30,16 @@ use ros2_client::QosProfile;
 
 use crate::ros::msgs::{CartPoleState, Command, Diagnostics, RosMessage};
 
-/// One topic: its name and message type.
+/// A topic of any message type: its name and type name (lists of topics, the recorder).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Topic {
+pub struct AnyTopic {
     /// The absolute ROS name, e.g. `/ipiv/diagnostics`.
     pub name: &'static str,
     /// `pkg/msg/Type`.
     pub type_name: &'static str,
 }
 
-impl Topic {
-    const fn of<M: RosMessage>(name: &'static str) -> Self {
-        Self {
-            name,
-            type_name: M::TYPE_NAME,
-        }
-    }
-
+impl AnyTopic {
     /// The package of the message type (`ipiv_msgs`).
     pub fn package(&self) -> &'static str {
         self.type_name.split('/').next().unwrap_or_default()
@@ -67,17 +60,65 @@ impl Topic {
     }
 }
 
+/// One topic, typed by its message: publishers and subscriptions take a `Topic<M>` of their
+/// own `M`, so a reader of the wrong type does not compile:
+///
+/// ```compile_fail
+/// fn wrong(ctx: &ros2_client::Context, node: &mut ros2_client::Node) {
+///     use ipiv::ros::{msgs::Command, runtime, topics};
+///     let _ = runtime::subscription::<Command>(ctx, node, topics::STATE);
+/// }
+/// ```
+pub struct Topic<M> {
+    /// Its name and type name; a `Topic<M>` derefs to it (`STATE.name`).
+    pub any: AnyTopic,
+    message: std::marker::PhantomData<fn() -> M>,
+}
+
+impl<M> Clone for Topic<M> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+
+impl<M> Copy for Topic<M> {}
+
+impl<M> std::fmt::Debug for Topic<M> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        self.any.fmt(f)
+    }
+}
+
+impl<M> std::ops::Deref for Topic<M> {
+    type Target = AnyTopic;
+    fn deref(&self) -> &AnyTopic {
+        &self.any
+    }
+}
+
+impl<M: RosMessage> Topic<M> {
+    const fn of(name: &'static str) -> Self {
+        Self {
+            any: AnyTopic {
+                name,
+                type_name: M::TYPE_NAME,
+            },
+            message: std::marker::PhantomData,
+        }
+    }
+}
+
 /// The true CartPole state, published by the simulator.
-pub const STATE: Topic = Topic::of::<CartPoleState>("/cartpole/state");
+pub const STATE: Topic<CartPoleState> = Topic::of("/cartpole/state");
 /// The perturbed state, published by the noise injector; what the policy sees.
-pub const OBSERVATION: Topic = Topic::of::<CartPoleState>("/cartpole/observation");
+pub const OBSERVATION: Topic<CartPoleState> = Topic::of("/cartpole/observation");
 /// The policy's command, applied by the simulator.
-pub const COMMAND: Topic = Topic::of::<Command>("/cartpole/command");
+pub const COMMAND: Topic<Command> = Topic::of("/cartpole/command");
 /// What IPIV-DQN saw and decided, every step.
-pub const DIAGNOSTICS: Topic = Topic::of::<Diagnostics>("/ipiv/diagnostics");
+pub const DIAGNOSTICS: Topic<Diagnostics> = Topic::of("/ipiv/diagnostics");
 
 /// Every topic, in pipeline order.
-pub const ALL: [Topic; 4] = [STATE, OBSERVATION, COMMAND, DIAGNOSTICS];
+pub const ALL: [AnyTopic; 4] = [STATE.any, OBSERVATION.any, COMMAND.any, DIAGNOSTICS.any];
 
 /// History depth of every topic.
 pub const DEPTH: usize = 1000;
