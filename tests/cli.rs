@@ -35,6 +35,22 @@ fn tiny_train(algo: &str, dir: &Path) {
 }
 
 /// Runs `ipiv ARGS` and expects a failure whose stderr names every needle, without a panic.
+/// `ipiv eval --methods ipiv-none --seeds 1 --ipiv DIR` fails, naming every needle.
+fn eval_ipiv_fails_naming(dir: &str, needles: &[&str]) {
+    fails_naming(
+        &[
+            "eval",
+            "--methods",
+            "ipiv-none",
+            "--seeds",
+            "1",
+            "--ipiv",
+            dir,
+        ],
+        needles,
+    );
+}
+
 fn fails_naming(args: &[&str], needles: &[&str]) {
     let stderr = String::from_utf8(
         ipiv()
@@ -143,16 +159,8 @@ fn a_missing_truncated_or_mismatched_checkpoint_is_named() {
         )
         .unwrap();
     }
-    fails_naming(
-        &[
-            "eval",
-            "--methods",
-            "ipiv-none",
-            "--seeds",
-            "1",
-            "--ipiv",
-            ipiv_dir.to_str().unwrap(),
-        ],
+    eval_ipiv_fails_naming(
+        ipiv_dir.to_str().unwrap(),
         &["estimate/model.safetensors", "truncated"],
     );
     ipiv()
@@ -317,18 +325,7 @@ fn an_ipiv_checkpoint_without_an_ais_says_how_to_get_one() {
     tiny_train("ipiv", &dir);
     std::fs::remove_file(dir.join("calibration.json")).unwrap();
     let d = dir.to_str().unwrap();
-    fails_naming(
-        &[
-            "eval",
-            "--methods",
-            "ipiv-none",
-            "--seeds",
-            "1",
-            "--ipiv",
-            d,
-        ],
-        &["calibration.json", "ipiv calibrate"],
-    );
+    eval_ipiv_fails_naming(d, &["calibration.json", "ipiv calibrate"]);
     // --ais overrides, and calibrate restores it
     ipiv()
         .args([

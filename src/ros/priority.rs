@@ -36,18 +36,18 @@ pub fn set_fifo(priority: u8) -> Result<()> {
     }
 }
 
-/// The calling thread's scheduling policy and priority.
-pub fn current() -> (i32, i32) {
-    let mut param = libc::sched_param { sched_priority: 0 };
-    // SAFETY: both calls only read or fill the caller's own thread's settings.
-    let policy = unsafe { libc::sched_getscheduler(0) };
-    unsafe { libc::sched_getparam(0, &mut param) };
-    (policy, param.sched_priority)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The calling thread's scheduling policy and priority.
+    pub fn current() -> (i32, i32) {
+        let mut param = libc::sched_param { sched_priority: 0 };
+        // SAFETY: both calls only read or fill the caller's own thread's settings.
+        let policy = unsafe { libc::sched_getscheduler(0) };
+        unsafe { libc::sched_getparam(0, &mut param) };
+        (policy, param.sched_priority)
+    }
 
     #[test]
     fn a_priority_outside_fifo_s_range_is_refused_by_name() {
