@@ -491,10 +491,7 @@ fn play_republishes_every_message_in_order() {
     let mut me =
         ipiv::ros::context::node(&ctx, "listener", ros2_client::NodeOptions::new()).unwrap();
     // Observers (transient-local), as `ros2 topic echo --qos-durability transient_local` would
-    // be. The player counts a reader as matched a little before the reader knows the player's
-    // writer; volatile readers lost what was sent in between (seen: 337 of 1310 commands on a
-    // loaded machine; 391 with observers, whose history only holds the last 1000), hence the
-    // player's settle time after matching (player::DISCOVERY_SETTLE).
+    // be: they also get what was sent before they knew the player's writers.
     let states = runtime::observer::<CartPoleState>(&ctx, &mut me, topics::STATE).unwrap();
     let _o = runtime::observer::<CartPoleState>(&ctx, &mut me, topics::OBSERVATION).unwrap();
     let commands = runtime::observer::<Cmd>(&ctx, &mut me, topics::COMMAND).unwrap();
@@ -517,7 +514,16 @@ fn play_republishes_every_message_in_order() {
         .collect();
     let (mut got, mut n_cmd, mut n_diag) = (Vec::new(), 0u64, 0u64);
     let deadline = std::time::Instant::now() + Duration::from_secs(30);
-    while got.len() < want.len() && std::time::Instant::now() < deadline {
+    let (want_cmd, want_diag) = (
+        bag.topics["/cartpole/command"].count,
+        bag.topics["/ipiv/diagnostics"].count,
+    );
+    // Every topic is drained until all of it came: a reader keeps only its last DEPTH untaken
+    // samples, so one left alone while another finishes loses its oldest (seen: 1024 of 1310
+    // commands once all states were in and the loop had stopped taking).
+    while (got.len(), n_cmd, n_diag) != (want.len(), want_cmd, want_diag)
+        && std::time::Instant::now() < deadline
+    {
         let mut idle = true;
         while let Ok(Some((s, _))) = states.take() {
             got.push(s);
@@ -536,21 +542,6 @@ fn play_republishes_every_message_in_order() {
         }
     }
     assert!(wait_exit(&mut player, Duration::from_secs(30)).success());
-    // What was sent before the player exited may still be arriving.
-    let (want_cmd, want_diag) = (
-        bag.topics["/cartpole/command"].count,
-        bag.topics["/ipiv/diagnostics"].count,
-    );
-    let deadline = std::time::Instant::now() + Duration::from_secs(5);
-    while (n_cmd, n_diag) != (want_cmd, want_diag) && std::time::Instant::now() < deadline {
-        while let Ok(Some(_)) = diags.take() {
-            n_diag += 1;
-        }
-        while let Ok(Some(_)) = commands.take() {
-            n_cmd += 1;
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
     assert_eq!(got, want);
     assert_eq!(n_cmd, bag.topics["/cartpole/command"].count);
     assert_eq!(n_diag, bag.topics["/ipiv/diagnostics"].count);

@@ -17,8 +17,7 @@ pub struct PlayConfig {
     pub dds: DdsOptions,
     /// Speed factor on the recorded timing; None: as fast as possible.
     pub rate: Option<f64>,
-    /// Matched readers to wait for on each topic before the first message (then
-    /// [`DISCOVERY_SETTLE`] more).
+    /// Matched readers to wait for on each topic before the first message.
     pub readers: usize,
 }
 
@@ -26,9 +25,6 @@ pub struct PlayConfig {
 /// recording in 17 hours) to a thousand times it.
 pub const MIN_RATE: f64 = 1e-3;
 pub const MAX_RATE: f64 = 1e3;
-
-/// How long the player waits, once its writers see their readers, before the first message.
-pub const DISCOVERY_SETTLE: Duration = Duration::from_millis(500);
 
 /// Plays `bag`; returns the number of messages published.
 pub fn play(bag: &Bag, cfg: &PlayConfig) -> Result<u64> {
@@ -79,12 +75,6 @@ pub fn play(bag: &Bag, cfg: &PlayConfig) -> Result<u64> {
         if !waited {
             return Ok(0);
         }
-    }
-    // A writer counts a reader as matched a little before the reader knows the writer; what
-    // is sent in between a volatile reader never gets (a transient-local one gets the last
-    // DEPTH). Give discovery that moment on the readers' side too.
-    if cfg.readers > 0 {
-        std::thread::sleep(DISCOVERY_SETTLE);
     }
     let first = bag
         .records
