@@ -105,6 +105,20 @@ pub struct EvalArgs {
     /// Noise-free observations at the start of each episode.
     #[arg(long, default_value_t = DEFAULT_WARMUP)]
     pub warmup: u32,
+    /// A sensor fault besides the noise, from the end of the warm-up: none, bursts, bias,
+    /// stuck, dropout or spikes, as KIND[:KEY=VALUE,…] (e.g. bursts:on=50,off=150; see the
+    /// README's fault table).
+    #[arg(long, default_value = "none")]
+    pub fault: crate::fault::Fault,
+    /// The plant's physics, as NAME=VALUE,… over Gymnasium's constants (gravity, masscart,
+    /// masspole, length, force_mag; e.g. length=0.65): model mismatch, which the filters do not
+    /// know.
+    #[arg(long, default_value = "", value_parser = parse_physics)]
+    pub physics: crate::env::Params,
+    /// Scenario table instead of the σ table: every scenario of `ipiv report`'s "Noise nobody
+    /// announces" (bursts, bias, stuck, dropout, spikes, ±30 % pole length) with the methods.
+    #[arg(long)]
+    pub scenarios: bool,
     /// Vanilla checkpoint (also IPIV's backup network); default: the shipped one.
     #[arg(long)]
     pub vanilla: Option<PathBuf>,
@@ -207,41 +221,41 @@ impl SelectionArgs {
     }
 }
 
-/// The noise model a Kalman filter assumes (shared by `policy` and `replay --redecide`).
+/// What the policy's Kalman filter is told about the noise (shared by `policy` and `replay
+/// --redecide`).
 #[derive(Debug, Clone, clap::Args)]
 pub struct EstimatorArgs {
-    /// Run a Kalman-filter state estimate assuming observation noise of this σ (needed by the
-    /// modes estimate and filtered; with it, diagnostics carry the estimate in every mode).
-    #[arg(long)]
-    pub kf_sigma: Option<f64>,
-    /// The noise kind the filter assumes.
+    /// The state estimate's noise: auto (told nothing: it estimates the noise from its own
+    /// innovations and follows changes) or a σ it is told (with --kf-noise and --kf-warmup).
+    /// The modes estimate, filtered and model-backup act on the estimate; every diagnostics
+    /// message carries it and the noise the filter assumed.
+    #[arg(long, default_value = "auto")]
+    pub kf_sigma: crate::control::KfSigma,
+    /// The noise kind the filter assumes when told σ.
     #[arg(long, default_value = "uniform")]
     pub kf_noise: NoiseKind,
     /// The filter's process model: nonlinear (an EKF on CartPole's own step) or linear.
     #[arg(long, default_value = "nonlinear")]
     pub kf_model: crate::control::Model,
-    /// Noise-free observations at the start of each episode the filter assumes.
+    /// Noise-free observations at the start of each episode the filter assumes when told σ.
     #[arg(long, default_value_t = DEFAULT_WARMUP)]
     pub kf_warmup: u32,
 }
 
 impl EstimatorArgs {
-    /// The noise model the filter assumes, if --kf-sigma was given (σ checked as the noise
-    /// injector checks it).
-    pub fn noise(&self) -> anyhow::Result<Option<NoiseModel>> {
+    /// The filter with process model `model` (σ checked as the noise injector checks it).
+    pub fn filter_with(
+        &self,
+        model: crate::control::Model,
+    ) -> anyhow::Result<crate::control::KalmanFilter> {
         self.kf_sigma
-            .map(|s| {
-                NoiseModel::new(self.kf_noise, s, self.kf_warmup)
-                    .with_context(|| format!("--kf-sigma {s}"))
-            })
-            .transpose()
+            .filter(model, self.kf_noise, self.kf_warmup)
+            .with_context(|| format!("--kf-sigma {}", self.kf_sigma))
     }
 
-    /// The filter, if --kf-sigma was given.
-    pub fn filter(&self) -> anyhow::Result<Option<crate::control::KalmanFilter>> {
-        Ok(self
-            .noise()?
-            .map(|n| crate::control::KalmanFilter::new(self.kf_model, n)))
+    /// The filter with the --kf-model process model.
+    pub fn filter(&self) -> anyhow::Result<crate::control::KalmanFilter> {
+        self.filter_with(self.kf_model)
     }
 }
 
@@ -384,6 +398,70 @@ fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// `ipiv eval --scenarios`: the scenario table on the default agent (the main job's setting:
+/// flags held 10 steps unless --hold says otherwise).
+fn scenarios_cmd(mut a: EvalArgs) -> anyhow::Result<()> {
+    let vanilla = load_agent(&a.vanilla, Algo::Vanilla)?;
+    let ipiv = load_policy_agent(&a.ipiv)?;
+    a.selection
+        .detector
+        .hold
+        .get_or_insert(crate::agent::selection::MAIN_JOB_HOLD);
+    let selection = a.selection.resolve(Mode::None, Some(&ipiv))?;
+    let models = Models {
+        vanilla: Some(vanilla.policy()),
+        sa_dqn: None,
+        ipiv: Some(ipiv.policy()),
+        ipiv_estimate: ipiv.estimate_policy(),
+    };
+    if a.seeds == 0 || a.seed_base.checked_add(a.seeds).is_none() {
+        bail!("--seeds {} from --seed-base {}: need at least one seed, and the seeds must not pass {}", a.seeds, a.seed_base, u64::MAX);
+    }
+    let methods = crate::scenarios::METHODS;
+    let bar =
+        ProgressBar::new((crate::scenarios::SCENARIOS.len() * methods.len()) as u64 * a.seeds);
+    let started = std::time::Instant::now();
+    let results = crate::scenarios::run(
+        &methods,
+        &models,
+        selection,
+        a.seeds,
+        a.seed_base,
+        &mut || bar.inc(1),
+    )?;
+    bar.finish_and_clear();
+    println!(
+        "Noise nobody announces: ipiv {} (hold {}), in {:.1} s. {}\n\n{}\n{}\n{}",
+        ipiv.source.display(),
+        selection.hold,
+        started.elapsed().as_secs_f64(),
+        crate::scenarios::note(a.seeds, a.seed_base),
+        crate::scenarios::returns_table(&results, &methods),
+        crate::scenarios::paired_table(&results),
+        crate::scenarios::detection_table(&results)
+    );
+    if let Some(p) = &a.csv {
+        // one CSV with the scenario as its first column
+        let mut out = String::new();
+        for (k, (sc, records)) in results.iter().enumerate() {
+            for (i, line) in protocol::csv(records).lines().enumerate() {
+                match (i, k) {
+                    (0, 0) => out.push_str(&format!("scenario,{line}\n")),
+                    (0, _) => {}
+                    _ => out.push_str(&format!("\"{}\",{line}\n", sc.name)),
+                }
+            }
+        }
+        std::fs::write(p, out).with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
+}
+
+/// `--physics`: Gymnasium's constants changed by NAME=VALUE,….
+pub fn parse_physics(s: &str) -> Result<crate::env::Params, String> {
+    crate::env::Params::parse(s).map_err(|e| e.to_string())
+}
+
 /// Loads `path` (or the shipped agent) and checks that it is an `algo` agent.
 pub fn load_agent(path: &Option<PathBuf>, algo: Algo) -> anyhow::Result<Checkpoint> {
     let ckpt = match path {
@@ -412,6 +490,9 @@ pub fn load_policy_agent(path: &Option<PathBuf>) -> anyhow::Result<Checkpoint> {
 }
 
 fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
+    if a.scenarios {
+        return scenarios_cmd(a);
+    }
     let uses = |f: fn(&Method) -> bool| a.methods.iter().any(f);
     let vanilla_needed = uses(|m| m.needs_vanilla());
     let vanilla = vanilla_needed
@@ -420,7 +501,7 @@ fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     let sa_dqn = uses(|m| *m == Method::SaDqn)
         .then(|| load_agent(&a.sa_dqn, Algo::SaDqn))
         .transpose()?;
-    let ipiv = uses(|m| matches!(m, Method::Ipiv(_)))
+    let ipiv = uses(|m| m.ipiv_mode().is_some())
         .then(|| load_agent(&a.ipiv, Algo::Ipiv))
         .transpose()?;
     let selection = match &ipiv {
@@ -437,6 +518,8 @@ fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
         warmup: a.warmup,
         selection,
         filter: a.kf_model,
+        fault: a.fault,
+        physics: a.physics,
         nis_threshold: ipiv
             .as_ref()
             .and_then(|c| c.calibration.as_ref())
@@ -485,7 +568,7 @@ fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
         protocol::ci_note(),
         protocol::ci_table(&cfg, &records)
     );
-    if cfg.methods.iter().any(|m| matches!(m, Method::Ipiv(_))) {
+    if cfg.methods.iter().any(|m| m.ipiv_mode().is_some()) {
         println!(
             "Noise detection (Table 5.3)\n\n{}",
             protocol::detection_table(&cfg, &records)
@@ -564,6 +647,8 @@ fn thesis_protocol(methods: Vec<Method>, seeds: u64, ais: f64) -> ProtocolConfig
         warmup: DEFAULT_WARMUP,
         selection: SelectionConfig::thesis(Mode::None, ais),
         filter: crate::control::Model::default(),
+        fault: crate::fault::Fault::none(),
+        physics: crate::env::Params::GYMNASIUM,
         nis_threshold: None,
     }
 }

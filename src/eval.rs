@@ -5,8 +5,10 @@
 use crate::agent::selection::Used;
 use crate::agent::{PiController, Policy};
 use crate::control::{NisMonitor, ReferenceController};
+use crate::env::Params;
 use crate::env::OBS_DIM;
 use crate::error::Result;
+use crate::fault::Fault;
 use crate::noise::NoiseModel;
 use crate::sim::{NoiseCore, SimCore};
 
@@ -133,17 +135,30 @@ impl FlagCounts {
     /// Counts step `t`: `flagged` as published (held), `fired` whether the detector itself
     /// fired this step.
     pub fn count_held(&mut self, t: u32, flagged: bool, fired: bool, onset: Option<u32>) {
-        match onset {
-            Some(o) if t >= o => {
-                self.noisy_steps += 1;
-                self.noisy_flagged += u32::from(flagged);
-                if fired && self.delay.is_none() {
-                    self.delay = Some(t - o);
-                }
-            }
-            _ => {
-                self.clean_steps += 1;
-                self.clean_flagged += u32::from(flagged);
+        let since = onset.filter(|&o| t >= o).map(|o| t - o);
+        self.count_step(flagged, fired, since.is_some(), since);
+    }
+
+    /// Counts one step against the ground truth: `corrupted` whether its observation differed
+    /// from the truth (noise or a fault: a clean step's flag is a false alarm, also between
+    /// bursts), `since_onset` the steps since the episode's first corrupted observation.
+    pub fn count_step(
+        &mut self,
+        flagged: bool,
+        fired: bool,
+        corrupted: bool,
+        since_onset: Option<u32>,
+    ) {
+        if corrupted {
+            self.noisy_steps += 1;
+            self.noisy_flagged += u32::from(flagged);
+        } else {
+            self.clean_steps += 1;
+            self.clean_flagged += u32::from(flagged);
+        }
+        if let Some(d) = since_onset {
+            if fired && self.delay.is_none() {
+                self.delay = Some(d);
             }
         }
     }
@@ -161,6 +176,25 @@ impl FlagCounts {
 /// The step of the first noisy observation under `noise`, if it has noise.
 pub fn onset(noise: &NoiseModel) -> Option<u32> {
     (noise.sigma() > 0.0).then(|| noise.warmup())
+}
+
+/// What an episode runs under: the observation noise, a sensor fault and the plant's physics
+/// (which the controllers' filters do not know: they keep the nominal model).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Conditions {
+    pub noise: NoiseModel,
+    pub fault: Fault,
+    pub physics: Params,
+}
+
+impl From<NoiseModel> for Conditions {
+    fn from(noise: NoiseModel) -> Self {
+        Self {
+            noise,
+            fault: Fault::none(),
+            physics: Params::GYMNASIUM,
+        }
+    }
 }
 
 /// What one evaluation episode produced.
@@ -199,9 +233,20 @@ pub fn run_episode_with(
     seed: u64,
     nis_threshold: Option<f64>,
 ) -> Result<EpisodeOutcome> {
-    let onset = onset(noise);
-    let mut sim = SimCore::new(seed);
-    let mut noise = NoiseCore::new(*noise, seed);
+    run_episode_in(actor, &Conditions::from(*noise), seed, nis_threshold)
+}
+
+/// [`run_episode_with`] under a fault and other physics; flags are counted against each step's
+/// ground truth (was the observation corrupted), the delay from the first corrupted one.
+pub fn run_episode_in(
+    actor: &mut dyn Actor,
+    conditions: &Conditions,
+    seed: u64,
+    nis_threshold: Option<f64>,
+) -> Result<EpisodeOutcome> {
+    let mut onset: Option<u32> = None;
+    let mut sim = SimCore::with_physics(seed, 0, conditions.physics);
+    let mut noise = NoiseCore::with_fault(conditions.noise, conditions.fault, seed);
     let mut nis = nis_threshold.map(|t| (NisMonitor::new(), t, FlagCounts::default()));
     actor.reset();
     let mut out = EpisodeOutcome {
@@ -215,13 +260,17 @@ pub fn run_episode_with(
         nis: None,
     };
     loop {
-        let seen = noise.perturb(&sim.current());
+        let (seen, corrupted) = noise.perturb_marked(&sim.current());
+        if corrupted && onset.is_none() {
+            onset = Some(seen.step);
+        }
+        let since = onset.map(|o| seen.step - o);
         let obs = seen.state.map(|v| v as f32);
         let a = actor.act(seen.step, &obs)?;
-        out.flags.count_held(seen.step, a.flagged, a.fired, onset);
+        out.flags.count_step(a.flagged, a.fired, corrupted, since);
         if let Some((m, threshold, counts)) = nis.as_mut() {
             let flagged = m.observe(&obs).is_some_and(|v| v > *threshold);
-            counts.count(seen.step, flagged, onset);
+            counts.count_step(flagged, flagged, corrupted, since);
             m.applied(crate::env::Physics::force(a.action));
             out.nis = Some(*counts);
         }

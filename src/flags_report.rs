@@ -118,6 +118,8 @@ pub fn run(
             ..SelectionConfig::thesis(Mode::None, setting.ais)
         },
         filter: crate::control::Model::default(),
+        fault: crate::fault::Fault::none(),
+        physics: crate::env::Params::GYMNASIUM,
         nis_threshold: Some(b.nis_threshold),
     };
     let models = Models {

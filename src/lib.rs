@@ -1,7 +1,8 @@
 //! ipiv: IPIV-DQN — a Double DQN with prediction intervals — for noisy-sensor control.
 //!
 //! Crate map (dependencies point inward):
-//! - [`env`]: Gymnasium-exact CartPole-v1; [`noise`]: seeded observation noise;
+//! - [`env`]: Gymnasium-exact CartPole-v1; [`noise`]: seeded observation noise; [`fault`]:
+//!   sensor faults beyond it;
 //!   [`seeding`]: independent random streams from one master seed.
 //! - [`agent`]: the candle networks, losses, replay buffer, learner, acting and checkpoints.
 //! - [`config`]: the one validated config tree saved with every model.
@@ -9,7 +10,8 @@
 //! - [`train`], [`eval`]: the training loop and evaluation rollouts; [`bench`]: speed figures.
 //! - [`shipped`]: the trained agents embedded in the binary.
 //! - [`protocol`], [`report`]: the thesis's evaluation protocol, its tables and docs/RESULTS.md;
-//!   [`flags_report`]: its section on the calibrated detector; [`plot`]: its figures (PNG).
+//!   [`flags_report`]: its section on the calibrated detector; [`scenarios`]: noise nobody
+//!   announces (faults, model mismatch); [`plot`]: its figures (PNG).
 //! - [`sim`]: the simulator and noise-injector cores the nodes and the evaluation share.
 //! - Adapters, which the core never imports: [`ros`] (the ROS 2 node set over DDS), [`bag`]
 //!   (rosbag2-compatible MCAP bags and replay); [`cli`]: the `ipiv` command line (with the
@@ -24,12 +26,14 @@ pub mod control;
 pub mod env;
 pub mod error;
 pub mod eval;
+pub mod fault;
 pub mod flags_report;
 pub mod noise;
 pub mod plot;
 pub mod protocol;
 pub mod report;
 pub mod ros;
+pub mod scenarios;
 pub mod seeding;
 pub mod shipped;
 pub mod sim;

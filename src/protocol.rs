@@ -10,7 +10,7 @@ use std::collections::BTreeMap;
 use crate::agent::{PiController, Policy, ReturnStats};
 use crate::control::{KalmanFilter, Model as FilterModel, ReferenceController};
 use crate::error::{Error, Result};
-use crate::eval::{run_episode_with, EpisodeOutcome, FlagCounts};
+use crate::eval::{run_episode_in, Conditions, EpisodeOutcome, FlagCounts};
 use crate::noise::{NoiseKind, NoiseModel};
 use crate::stats::{self, Paired};
 
@@ -21,9 +21,14 @@ pub enum Method {
     Vanilla,
     SaDqn,
     Ipiv(Mode),
+    /// An IPIV mode whose filter is told nothing about the noise (it estimates it online:
+    /// [`KalmanFilter::adaptive`]).
+    IpivAuto(Mode),
     Lqr,
     LqrKf,
     LqrEkf,
+    /// The LQR on an extended Kalman filter told nothing about the noise.
+    LqrEkfAuto,
 }
 
 impl Method {
@@ -48,8 +53,9 @@ impl Method {
         Method::Ipiv(Mode::Filtered),
     ];
 
-    /// Every method: the thesis's six, our IPIV modes, the reference controllers.
-    pub const EVERY: [Method; 13] = [
+    /// Every method: the thesis's six, our IPIV modes, the reference controllers, and those
+    /// told nothing about the noise.
+    pub const EVERY: [Method; 17] = [
         Method::Vanilla,
         Method::SaDqn,
         Method::Ipiv(Mode::None),
@@ -63,6 +69,10 @@ impl Method {
         Method::Lqr,
         Method::LqrKf,
         Method::LqrEkf,
+        Method::IpivAuto(Mode::Estimate),
+        Method::IpivAuto(Mode::Filtered),
+        Method::IpivAuto(Mode::ModelBackup),
+        Method::LqrEkfAuto,
     ];
 
     /// The name used on the command line and in files.
@@ -71,17 +81,32 @@ impl Method {
             Self::Vanilla => "vanilla".into(),
             Self::SaDqn => "sa-dqn".into(),
             Self::Ipiv(m) => format!("ipiv-{m}"),
+            Self::IpivAuto(m) => format!("ipiv-{m}-auto"),
             Self::Lqr => "lqr".into(),
             Self::LqrKf => "lqr+kf".into(),
             Self::LqrEkf => "lqr+ekf".into(),
+            Self::LqrEkfAuto => "lqr+ekf-auto".into(),
         }
+    }
+
+    /// The selection mode of an IPIV method (told σ or not), None for the others.
+    pub fn ipiv_mode(self) -> Option<Mode> {
+        match self {
+            Self::Ipiv(m) | Self::IpivAuto(m) => Some(m),
+            _ => None,
+        }
+    }
+
+    /// Whether its filter estimates the noise itself (told nothing).
+    pub fn adaptive(self) -> bool {
+        matches!(self, Self::IpivAuto(_) | Self::LqrEkfAuto)
     }
 
     /// Whether the method needs the vanilla network.
     pub fn needs_vanilla(self) -> bool {
         match self {
             Self::Vanilla => true,
-            Self::Ipiv(m) => m.needs_backup(),
+            Self::Ipiv(m) | Self::IpivAuto(m) => m.needs_backup(),
             _ => false,
         }
     }
@@ -89,8 +114,8 @@ impl Method {
     /// Whether the method runs a Kalman filter (told the cell's noise model).
     pub fn needs_filter(self) -> bool {
         match self {
-            Self::LqrKf | Self::LqrEkf => true,
-            Self::Ipiv(m) => m.needs_estimate(),
+            Self::LqrKf | Self::LqrEkf | Self::LqrEkfAuto => true,
+            Self::Ipiv(m) | Self::IpivAuto(m) => m.needs_estimate(),
             _ => false,
         }
     }
@@ -130,6 +155,11 @@ pub struct ProtocolConfig {
     /// The process model of the IPIV estimate modes' filter (`lqr+kf` is linear, `lqr+ekf`
     /// nonlinear, whatever this says).
     pub filter: FilterModel,
+    /// A sensor fault besides the noise (`none`: the thesis's setting).
+    pub fault: crate::fault::Fault,
+    /// The plant's physics (Gymnasium's unless model mismatch is studied; the filters keep the
+    /// nominal model).
+    pub physics: crate::env::Params,
     /// Run the model-based reference detector (NIS above this threshold) beside every IPIV
     /// method, on the same observations.
     pub nis_threshold: Option<f64>,
@@ -167,7 +197,7 @@ impl ProtocolConfig {
                 ),
             ));
         }
-        if self.methods.iter().any(|m| matches!(m, Method::Ipiv(_))) {
+        if self.methods.iter().any(|m| m.ipiv_mode().is_some()) {
             self.selection.validate()?;
         }
         Ok(())
@@ -216,16 +246,20 @@ pub fn run(
             // A filter is told the cell's noise model (kind, σ, warm-up).
             let model = match method {
                 Method::LqrKf => FilterModel::Linear,
-                Method::LqrEkf => FilterModel::Nonlinear,
+                Method::LqrEkf | Method::LqrEkfAuto => FilterModel::Nonlinear,
                 _ => cfg.filter,
             };
-            let filter = method
-                .needs_filter()
-                .then(|| KalmanFilter::new(model, noise));
+            let filter = method.needs_filter().then(|| {
+                if method.adaptive() {
+                    KalmanFilter::adaptive(model)
+                } else {
+                    KalmanFilter::new(model, noise)
+                }
+            });
             let mut actor: Box<dyn crate::eval::Actor> = match method {
                 Method::Vanilla => Box::new(need(&models.vanilla, "vanilla", method)?.clone()),
                 Method::SaDqn => Box::new(need(&models.sa_dqn, "sa-dqn", method)?.clone()),
-                Method::Ipiv(mode) => {
+                Method::Ipiv(mode) | Method::IpivAuto(mode) => {
                     let ipiv = need(&models.ipiv, "ipiv", method)?.clone();
                     let backup = if mode.needs_backup() {
                         Some(need(&models.vanilla, "vanilla", method)?.clone())
@@ -245,15 +279,18 @@ pub fn run(
                         .with_estimate_net(models.ipiv_estimate.clone()),
                     )
                 }
-                Method::Lqr | Method::LqrKf | Method::LqrEkf => {
+                Method::Lqr | Method::LqrKf | Method::LqrEkf | Method::LqrEkfAuto => {
                     Box::new(ReferenceController::new(filter))
                 }
             };
-            let nis = cfg
-                .nis_threshold
-                .filter(|_| matches!(method, Method::Ipiv(_)));
+            let nis = cfg.nis_threshold.filter(|_| method.ipiv_mode().is_some());
             for seed in cfg.seed_base..cfg.seed_base + cfg.seeds {
-                let outcome = run_episode_with(actor.as_mut(), &noise, seed, nis)?;
+                let conditions = Conditions {
+                    noise,
+                    fault: cfg.fault,
+                    physics: cfg.physics,
+                };
+                let outcome = run_episode_in(actor.as_mut(), &conditions, seed, nis)?;
                 records.push(Record {
                     method,
                     sigma,
@@ -470,7 +507,7 @@ pub fn detector_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
     let mut s = String::from(
         "| detector | σ | false alarms (clean steps) | episodes detected | delay after onset (mean ± std) | median delay | noisy steps flagged |\n|---|---|---|---|---|---|---|\n",
     );
-    for &m in cfg.methods.iter().filter(|m| matches!(m, Method::Ipiv(_))) {
+    for &m in cfg.methods.iter().filter(|m| m.ipiv_mode().is_some()) {
         for &sigma in &cfg.sigmas {
             let _ = writeln!(
                 s,
@@ -480,7 +517,7 @@ pub fn detector_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
             );
         }
     }
-    if let Some(&m) = cfg.methods.iter().find(|m| matches!(m, Method::Ipiv(_))) {
+    if let Some(&m) = cfg.methods.iter().find(|m| m.ipiv_mode().is_some()) {
         for &sigma in &cfg.sigmas {
             if let Some(n) = nis_stats(records, m, sigma) {
                 let _ = writeln!(
@@ -568,7 +605,7 @@ pub fn detection_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
     let mut s = String::from(
         "| method | σ | episodes flagged | steps until first flag | flagged steps | alternative steps (rolling, backup, estimate) |\n|---|---|---|---|---|---|\n",
     );
-    for &m in cfg.methods.iter().filter(|m| matches!(m, Method::Ipiv(_))) {
+    for &m in cfg.methods.iter().filter(|m| m.ipiv_mode().is_some()) {
         for &sigma in &cfg.sigmas {
             let d = detection(records, m, sigma);
             let first = d.first_flag_cell();
@@ -634,6 +671,8 @@ mod tests {
             warmup: 50,
             selection: SelectionConfig::thesis(Mode::None, 40.0),
             filter: crate::control::Model::default(),
+            fault: crate::fault::Fault::none(),
+            physics: crate::env::Params::GYMNASIUM,
             nis_threshold: None,
         }
     }

@@ -24,6 +24,8 @@ pub enum Stream {
     EvalReset = 7,
     /// Noise-aware training: each episode's σ and its observation noise.
     TrainNoise = 8,
+    /// Sensor faults (bursts, bias, stuck, dropout, spikes: [`crate::fault`]).
+    Fault = 9,
 }
 
 /// The generator for `purpose` under `seed`.

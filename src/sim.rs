@@ -5,8 +5,9 @@
 
 use rand_chacha::ChaCha8Rng;
 
-use crate::env::{CartPole, Step};
+use crate::env::{CartPole, Params, Step};
 use crate::error::{Error, Result};
+use crate::fault::{Fault, FaultState};
 use crate::noise::NoiseModel;
 use crate::seeding::{stream, Stream};
 
@@ -22,7 +23,8 @@ pub struct SimState {
 }
 
 /// Episodes `0, 1, …` of CartPole; episode k starts from the reset stream of seed `seed_base + k`
-/// (wrapping past `u64::MAX`).
+/// (wrapping past `u64::MAX`). The plant's physics are Gymnasium's unless set otherwise
+/// ([`SimCore::with_physics`]: model mismatch).
 #[derive(Debug, Clone)]
 pub struct SimCore {
     seed_base: u64,
@@ -39,10 +41,15 @@ impl SimCore {
 
     /// Starts at `episode` (as if episodes `0..episode` had been run).
     pub fn starting_at(seed_base: u64, episode: u32) -> Self {
+        Self::with_physics(seed_base, episode, Params::GYMNASIUM)
+    }
+
+    /// Starts at `episode` with the plant's physics `params` (the same start states).
+    pub fn with_physics(seed_base: u64, episode: u32, params: Params) -> Self {
         let mut sim = Self {
             seed_base,
             episode,
-            env: CartPole::new(),
+            env: CartPole::with_params(params),
             last: None,
         };
         sim.start(episode);
@@ -96,23 +103,35 @@ impl SimCore {
     }
 }
 
-/// Per-episode seeded noise: episode k draws from the noise stream of seed `seed_base + k`.
+/// Per-episode seeded noise and faults: episode k draws its white noise from the noise stream
+/// of seed `seed_base + k` and its fault from that seed's fault stream.
 #[derive(Debug, Clone)]
 pub struct NoiseCore {
     model: NoiseModel,
+    fault: Fault,
     seed_base: u64,
     episode: Option<u32>,
     rng: ChaCha8Rng,
+    fault_rng: ChaCha8Rng,
+    fault_state: FaultState,
 }
 
 impl NoiseCore {
-    /// A noise injector for `model`.
+    /// A noise injector for `model` (white noise only).
     pub fn new(model: NoiseModel, seed_base: u64) -> Self {
+        Self::with_fault(model, Fault::none(), seed_base)
+    }
+
+    /// A noise injector for `model` and `fault`.
+    pub fn with_fault(model: NoiseModel, fault: Fault, seed_base: u64) -> Self {
         Self {
             model,
+            fault,
             seed_base,
             episode: None,
             rng: stream(seed_base, Stream::Noise),
+            fault_rng: stream(seed_base, Stream::Fault),
+            fault_state: FaultState::new(),
         }
     }
 
@@ -121,39 +140,70 @@ impl NoiseCore {
         self.model = model;
     }
 
+    /// Replaces the fault (changed at run time); the episode's fault stream continues.
+    pub fn set_fault(&mut self, fault: Fault) {
+        self.fault = fault;
+    }
+
     /// The model in use.
     pub fn model(&self) -> NoiseModel {
         self.model
     }
 
-    /// The perturbed copy of `s` (a new episode restarts the stream). Meant to see every step
+    /// The fault in use.
+    pub fn fault(&self) -> Fault {
+        self.fault
+    }
+
+    /// The perturbed copy of `s` (a new episode restarts the streams). Meant to see every step
     /// of an episode in order; joining an episode at step t > 0 (a restarted noise injector)
     /// first draws what steps `0..t` would have drawn, so the noise equals an uninterrupted
-    /// run's as long as the model did not change during the episode. The catch-up is bounded
-    /// by the episode length (the wire boundary refuses larger steps).
+    /// run's as long as the model did not change during the episode (a stuck sensor's frozen
+    /// value is the one exception: the catch-up does not know the states it missed). The
+    /// catch-up is bounded by the episode length (the wire boundary refuses larger steps).
     pub fn perturb(&mut self, s: &SimState) -> SimState {
+        self.perturb_marked(s).0
+    }
+
+    /// [`NoiseCore::perturb`], and whether the observation differs from the truth by noise or
+    /// a fault (the ground truth a detector is scored against).
+    pub fn perturb_marked(&mut self, s: &SimState) -> (SimState, bool) {
         // A new episode, or its first step again (a simulator restarted at the same episode):
-        // the episode's own stream from its start.
+        // the episode's own streams from its start.
         if self.episode != Some(s.episode) || s.step == 0 {
             self.episode = Some(s.episode);
-            self.rng = stream(
-                self.seed_base.wrapping_add(u64::from(s.episode)),
-                Stream::Noise,
-            );
+            let seed = self.seed_base.wrapping_add(u64::from(s.episode));
+            self.rng = stream(seed, Stream::Noise);
+            self.fault_rng = stream(seed, Stream::Fault);
+            self.fault_state = FaultState::new();
             for t in 0..s.step.min(crate::env::MAX_EPISODE_STEPS) {
-                self.model.apply(t, [0.0; 4], &mut self.rng);
+                self.draw(t, [0.0; 4]);
             }
         }
-        SimState {
-            state: self.model.apply(s.step, s.state, &mut self.rng),
-            ..*s
-        }
+        let (state, corrupted) = self.draw(s.step, s.state);
+        (SimState { state, ..*s }, corrupted)
+    }
+
+    /// Step `t`'s observation of `truth` and whether it is corrupted. The white noise is
+    /// drawn whatever the fault does, so its stream does not depend on the fault.
+    fn draw(&mut self, t: u32, truth: [f64; 4]) -> ([f64; 4], bool) {
+        let noisy = self.model.apply(t, truth, &mut self.rng);
+        let onset = self.model.warmup();
+        self.fault_state
+            .begin_step(&self.fault, t, onset, &mut self.fault_rng);
+        let noise_on = self.model.is_noisy_step(t) && self.fault_state.noise_on(&self.fault);
+        let seen = if noise_on { noisy } else { truth };
+        let (out, changed) = self
+            .fault_state
+            .apply(&self.fault, seen, &mut self.fault_rng);
+        (out, changed || noise_on)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::seeding::{stream, Stream};
 
     #[test]
     fn stale_and_future_commands_change_nothing() {
@@ -207,6 +257,68 @@ mod tests {
         assert_eq!(sim.current().state, SimCore::new(10).current().state);
         sim.next_episode();
         assert_eq!(sim.current().episode, 2);
+    }
+
+    #[test]
+    fn faults_leave_the_white_noise_stream_alone_and_mark_what_they_corrupt() {
+        use crate::fault::Fault;
+        let model = NoiseModel::new(crate::noise::NoiseKind::Uniform, 0.3, 5).unwrap();
+        let at = |step| SimState {
+            episode: 0,
+            step,
+            state: [0.25, -0.5, 0.01, 0.125],
+            terminated: false,
+            truncated: false,
+        };
+        // no fault: bit for bit the model's own draws, corrupted exactly from the warm-up on
+        let mut plain = NoiseCore::new(model, 4);
+        let mut rng = stream(4, Stream::Noise);
+        for t in 0..60 {
+            let (seen, corrupted) = plain.perturb_marked(&at(t));
+            assert_eq!(seen.state, model.apply(t, at(t).state, &mut rng), "t = {t}");
+            assert_eq!(corrupted, t >= 5);
+        }
+        // bursts: the same noise where a burst is on, the truth elsewhere, marked so
+        let mut bursts =
+            NoiseCore::with_fault(model, Fault::parse("bursts:on=5,off=5").unwrap(), 4);
+        let mut rng = stream(4, Stream::Noise);
+        let (mut on, mut off) = (0, 0);
+        for t in 0..400 {
+            let noisy = model.apply(t, at(t).state, &mut rng);
+            let (seen, corrupted) = bursts.perturb_marked(&at(t));
+            if corrupted {
+                assert_eq!(seen.state, noisy, "t = {t}");
+                on += 1;
+            } else {
+                assert_eq!(seen.state, at(t).state, "t = {t}");
+                off += usize::from(t >= 5);
+            }
+        }
+        assert!(
+            on > 100 && off > 100,
+            "{on} noisy, {off} clean after the warm-up"
+        );
+        // a fault at σ = 0 still corrupts from the warm-up on
+        let clean = NoiseModel::new(crate::noise::NoiseKind::Uniform, 0.0, 5).unwrap();
+        let mut bias =
+            NoiseCore::with_fault(clean, Fault::parse("bias:offset=0.5,dims=x").unwrap(), 4);
+        let (seen, corrupted) = bias.perturb_marked(&at(7));
+        assert!(corrupted && seen.state[0] == 0.75 && seen.state[1..] == at(7).state[1..]);
+        assert!(!bias.perturb_marked(&at(0)).1);
+    }
+
+    #[test]
+    fn a_plant_with_other_physics_starts_alike_and_moves_otherwise() {
+        let long = Params::parse("length=0.65").unwrap();
+        let (mut a, mut b) = (SimCore::new(3), SimCore::with_physics(3, 0, long));
+        assert_eq!(a.current().state, b.current().state);
+        let (sa, sb) = (a.apply(0, 0, 1).unwrap(), b.apply(0, 0, 1).unwrap());
+        assert_ne!(sa.obs, sb.obs);
+        assert_eq!(sa.obs, {
+            let mut e = CartPole::new();
+            e.reset_to(SimCore::new(3).current().state);
+            e.step(1).obs
+        });
     }
 
     #[test]

@@ -475,6 +475,8 @@ fn golden_messages() -> Vec<(&'static str, Vec<u8>)> {
         estimator_reset: false,
         invalid_input: true,
         action: 1,
+        noise_std: vec![0.5, 0.25, 0.125, 1e-6],
+        skipped: 2,
     };
     let empty = Diagnostics {
         header: header(0, 0, ""),

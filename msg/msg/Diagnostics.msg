@@ -39,3 +39,10 @@ bool estimator_reset
 # The observation had non-finite components (read as 0 before acting).
 bool invalid_input
 uint8 action
+# The observation noise's standard deviation per dimension [x, x_dot, theta, theta_dot] the
+# filter assumed this step: told (--kf-sigma S: that noise model's) or estimated online from
+# its innovations (--kf-sigma auto); empty without a filter.
+float64[] noise_std
+# Observation components the filter did not measure this step: non-finite, or (auto) frozen
+# or beyond its outlier gate. A step with any is flagged, whatever the intervals say.
+uint8 skipped

@@ -75,6 +75,14 @@ impl PiController {
     pub fn decide(&mut self, step: u32, obs: &[f32; OBS_DIM]) -> Result<(Decision, bool)> {
         let estimate = self.filter.as_mut().map(|f| f.observe(step, obs));
         let d = self.ipiv.act(obs)?;
+        // A missing reading is flagged whatever the intervals say, and so, in the modes that
+        // act on the estimate, is one the estimator would not use (frozen, an outlier): a
+        // faulty sensor. (The other modes do not depend on a filter, which they may run for
+        // the diagnostics alone.)
+        let acts_on_estimate = self.selector.mode().needs_estimate();
+        if d.invalid_input || (acts_on_estimate && estimate.is_some_and(|e| e.skipped > 0)) {
+            self.selector.force_flag();
+        }
         let (ipiv, backup, lqr) = (&self.ipiv, &self.backup, &self.lqr);
         let on_estimate = self.estimate_net.as_ref().unwrap_or(ipiv);
         let mut decision = self.selector.select(&d.eval, &mut |alt| match alt {
@@ -98,6 +106,8 @@ impl PiController {
             f.applied(Physics::force(decision.action));
             decision.estimate = Some(e.state);
             decision.estimator_reset = e.reset;
+            decision.skipped = e.skipped;
+            decision.noise_std = Some(f.noise_std(step));
         }
         Ok((decision, d.invalid_input))
     }

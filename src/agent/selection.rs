@@ -247,6 +247,12 @@ pub struct Decision {
     pub estimate: Option<[f64; 4]>,
     /// The filter restarted from this observation (episode start, or it had diverged).
     pub estimator_reset: bool,
+    /// Observation components the filter did not measure (non-finite, frozen, outliers): such
+    /// a step is flagged whatever the intervals say.
+    pub skipped: u8,
+    /// The measurement noise's standard deviation per dimension the filter assumed: told, or
+    /// estimated online.
+    pub noise_std: Option<[f64; 4]>,
 }
 
 impl Decision {
@@ -292,6 +298,8 @@ pub struct Selector {
     consecutive: u32,
     /// PI midpoints of previous steps, newest last (at most `window`).
     history: VecDeque<[f32; N_ACTIONS]>,
+    /// The next step fires whatever the intervals say (its input was found faulty).
+    forced: bool,
 }
 
 impl Selector {
@@ -304,7 +312,19 @@ impl Selector {
             since_fired: None,
             consecutive: 0,
             history: VecDeque::with_capacity(cfg.window),
+            forced: false,
         })
+    }
+
+    /// The selection mode.
+    pub fn mode(&self) -> Mode {
+        self.cfg.mode
+    }
+
+    /// Makes the next step fire (and the flag hold from there): its observation is known to
+    /// be faulty — a component missing, frozen or an outlier, as the state estimator found.
+    pub fn force_flag(&mut self) {
+        self.forced = true;
     }
 
     fn rolling_q(&self, q: &[f32; N_ACTIONS]) -> [f32; N_ACTIONS] {
@@ -334,6 +354,7 @@ impl ActionSelector for Selector {
         })?;
         let width: [f32; N_ACTIONS] = std::array::from_fn(|i| upper[i] - lower[i]);
         let (statistic, fired) = self.detector.update(&width);
+        let fired = fired || std::mem::take(&mut self.forced);
         self.since_fired = if fired {
             Some(0)
         } else {
@@ -379,11 +400,14 @@ impl ActionSelector for Selector {
             used,
             estimate: None,
             estimator_reset: false,
+            skipped: 0,
+            noise_std: None,
         })
     }
 
     fn reset(&mut self) {
         self.detector.reset();
+        self.forced = false;
         self.since_fired = None;
         self.consecutive = 0;
         self.history.clear();

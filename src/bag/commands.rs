@@ -368,7 +368,7 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
                 sel.validate()?;
                 sel
             },
-            a.estimator.filter()?,
+            Some(a.estimator.filter()?),
         )?
         .with_estimate_net(ipiv.estimate_policy());
         let (decided, diffs) = replay::redecide(&bag, &mut controller)?;

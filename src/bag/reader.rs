@@ -54,8 +54,12 @@ impl Record {
                 cdr::decode(&self.data)
                     .or_else(|e| {
                         // a bag from an earlier ipiv_msgs (see crate::bag::legacy)
-                        cdr::decode::<crate::bag::legacy::DiagnosticsV1>(&self.data)
+                        cdr::decode::<crate::bag::legacy::DiagnosticsV2>(&self.data)
                             .map(Into::into)
+                            .or_else(|_| {
+                                cdr::decode::<crate::bag::legacy::DiagnosticsV1>(&self.data)
+                                    .map(Into::into)
+                            })
                             .map_err(|_| e)
                     })
                     .map_err(named)?,
@@ -108,9 +112,45 @@ mod tests {
         assert_eq!((d.detector.as_str(), d.statistic), ("widest", 4.5));
         assert_eq!((d.backup_after, d.window, d.blend, d.hold), (3, 1, 0.5, 0));
         assert_eq!(d.controller, "ipiv");
+        // the layout before the filter's noise estimate: today's without its two last fields
+        let v2 = crate::bag::legacy::DiagnosticsV2 {
+            header: Default::default(),
+            episode: 3,
+            step: 4,
+            q: vec![1.0, 2.0],
+            lower: vec![0.0, 1.0],
+            upper: vec![3.0, 5.5],
+            width: vec![3.0, 4.5],
+            ais: 1.5,
+            detector: "motion".into(),
+            statistic: 0.25,
+            flagged: true,
+            consecutive: 2,
+            mode: "estimate".into(),
+            backup_after: 3,
+            window: 1,
+            blend: 0.5,
+            hold: 10,
+            controller: "ipiv".into(),
+            used: "estimate".into(),
+            estimate: vec![0.1, 0.2, 0.3, 0.4],
+            estimator_reset: false,
+            invalid_input: false,
+            action: 0,
+        };
+        let Value::Diagnostics(d2) = record(cdr::encode(&v2).unwrap()).decode().unwrap() else {
+            panic!("not diagnostics")
+        };
+        assert_eq!((d2.step, d2.hold, d2.statistic), (4, 10, 0.25));
+        assert_eq!(
+            (d2.estimate.len(), d2.noise_std.len(), d2.skipped),
+            (4, 0, 0)
+        );
         // today's layout decodes as itself, and garbage is still an error naming the message
         let new = Diagnostics {
             hold: 7,
+            noise_std: vec![0.1; 4],
+            skipped: 1,
             ..d.clone()
         };
         let Value::Diagnostics(back) = record(cdr::encode(&new).unwrap()).decode().unwrap() else {

@@ -7,11 +7,24 @@
 //!   ([`Physics::step`]), the covariance propagates through its Jacobian at the estimate.
 //!
 //! What it assumes to know: the cart-pole's physics (Gymnasium's constants), the force applied
-//! after every observation (its own commands), and the observation noise model — its kind
-//! (uniform U(−σ, σ): variance σ²/3; Gaussian: σ²), σ and the warm-up, during which the
-//! observation is exact. Process noise covers the linearisation error only. A non-finite
-//! observation component is not measured that step (the prediction stands in for it); an
-//! estimate that turns non-finite is reset to the observation and the reset reported.
+//! after every observation (its own commands), and either
+//! - the observation noise model ([`KalmanFilter::new`]) — its kind (uniform U(−σ, σ):
+//!   variance σ²/3; Gaussian: σ²), σ and the warm-up, during which the observation is exact;
+//! - or nothing about the noise ([`KalmanFilter::adaptive`]): it estimates each dimension's
+//!   measurement variance from its own innovations over the last [`ADAPTIVE_WINDOW`] steps
+//!   (covariance matching on the white part of the innovations: R̂ = ½ mean (ν_t − ν_{t−1})²
+//!   − mean P⁻, at least the f32 rounding), inflates its prior when the innovations are
+//!   correlated in time (a fading memory for a plant unlike its model), skips a
+//!   component whose innovation is beyond [`GATE`] standard deviations (an outlier; learnt
+//!   from only when the next one is beyond it too, i.e. the noise changed) and a component
+//!   bit-identical to its previous value (a frozen sensor: a moving cart-pole never repeats a
+//!   reading), so it follows a σ changed at run time within the window.
+//!
+//! Process noise covers the linearisation error only. A non-finite observation component is not
+//! measured that step (the prediction stands in for it); an estimate that turns non-finite is
+//! reset to the observation and the reset reported.
+
+use std::collections::VecDeque;
 
 use nalgebra::{Matrix4, Vector4};
 
@@ -26,6 +39,137 @@ const LINEAR_PROCESS_VARIANCE: [f64; 4] = [1e-10, 1e-8, 1e-10, 1e-8];
 const NONLINEAR_PROCESS_VARIANCE: [f64; 4] = [1e-14, 1e-12, 1e-14, 1e-12];
 /// Measurement variance of an exact observation (the f32 rounding of the state).
 const EXACT_VARIANCE: f64 = 1e-12;
+/// Steps of innovations the adaptive filter estimates its measurement variance from.
+pub const ADAPTIVE_WINDOW: usize = 30;
+/// The lag-1 autocorrelation of its innovations above which the adaptive filter takes them
+/// for a wrong model and inflates its prior (chosen among 9 variants on seeds 9000–9099).
+pub const FADING_CORRELATION: f64 = 0.7;
+/// The largest factor the adaptive filter inflates a prior variance by.
+const MAX_FADING: f64 = 1e6;
+/// The adaptive filter's outlier gate, in standard deviations of the innovation.
+pub const GATE: f64 = 5.0;
+
+/// The adaptive filter's noise estimate: per dimension, the last [`ADAPTIVE_WINDOW`]
+/// innovations and prior variances.
+#[derive(Debug, Clone, Default)]
+struct Adaptive {
+    nu: [VecDeque<f64>; 4],
+    prior: [VecDeque<f64>; 4],
+    /// The previous observation, to see a frozen component.
+    last_z: Option<[f32; 4]>,
+    /// Whether each component's previous innovation was beyond the gate.
+    gated: [bool; 4],
+    /// Components skipped as outliers or frozen, over the filter's life.
+    rejected: u64,
+}
+
+impl Adaptive {
+    /// The measurement variance of dimension `i`: the white part of its innovations — half
+    /// the mean squared difference of consecutive ones, which a prediction error that changes
+    /// smoothly (a wrong model) hardly enters — less the prior variance.
+    fn variance(&self, i: usize) -> f64 {
+        let nu = &self.nu[i];
+        if nu.len() < 2 {
+            return EXACT_VARIANCE;
+        }
+        let n = (nu.len() - 1) as f64;
+        let d2: f64 = nu
+            .iter()
+            .zip(nu.iter().skip(1))
+            .map(|(a, b)| (b - a).powi(2))
+            .sum::<f64>()
+            / n;
+        let prior: f64 = self.prior[i].iter().sum::<f64>() / self.prior[i].len() as f64;
+        (d2 / 2.0 - prior).max(EXACT_VARIANCE)
+    }
+
+    /// How much the prior variance of dimension `i` must grow to explain its innovations
+    /// beyond the measurement variance (≥ 1: a fading-memory factor). Only when the
+    /// innovations are correlated from step to step beyond [`FADING_CORRELATION`] — a wrong
+    /// model, whose prediction errors change smoothly; white noise that has just grown is the
+    /// measurement variance's to learn, not the model's.
+    fn fading(&self, i: usize) -> f64 {
+        let nu = &self.nu[i];
+        let n = nu.len();
+        if n < 2 {
+            return 1.0;
+        }
+        let c0: f64 = nu.iter().map(|v| v * v).sum::<f64>() / n as f64;
+        let c1: f64 = nu
+            .iter()
+            .zip(nu.iter().skip(1))
+            .map(|(a, b)| a * b)
+            .sum::<f64>()
+            / (n - 1) as f64;
+        let prior: f64 = self.prior[i].iter().sum::<f64>() / n as f64;
+        let r = self.variance(i);
+        if c1 <= FADING_CORRELATION * c0 || c0 <= r + prior {
+            return 1.0;
+        }
+        ((c0 - r) / prior.max(EXACT_VARIANCE)).clamp(1.0, MAX_FADING)
+    }
+
+    fn record(&mut self, i: usize, nu: f64, prior: f64) {
+        if self.nu[i].len() == ADAPTIVE_WINDOW {
+            self.nu[i].pop_front();
+            self.prior[i].pop_front();
+        }
+        self.prior[i].push_back(prior);
+        self.nu[i].push_back(nu);
+        self.prior[i].push_back(prior);
+    }
+}
+
+/// What a filter is told about the observation noise: nothing (it estimates it online), or σ.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum KfSigma {
+    /// Told nothing: [`KalmanFilter::adaptive`].
+    #[default]
+    Auto,
+    /// Told σ (with the noise kind and warm-up given beside it).
+    Told(f64),
+}
+
+impl std::fmt::Display for KfSigma {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Auto => f.write_str("auto"),
+            Self::Told(s) => write!(f, "{s}"),
+        }
+    }
+}
+
+impl std::str::FromStr for KfSigma {
+    type Err = crate::error::Error;
+    fn from_str(s: &str) -> crate::error::Result<Self> {
+        if s == "auto" {
+            return Ok(Self::Auto);
+        }
+        match s.parse::<f64>() {
+            Ok(v) if v.is_finite() && v >= 0.0 => Ok(Self::Told(v)),
+            _ => Err(crate::error::Error::invalid(
+                "kf-sigma",
+                format!("{s:?} (expected auto, or a finite noise scale σ ≥ 0)"),
+            )),
+        }
+    }
+}
+
+impl KfSigma {
+    /// The filter with process model `model` this says, assuming noise of `kind` after
+    /// `warmup` clean steps when told σ.
+    pub fn filter(
+        self,
+        model: Model,
+        kind: NoiseKind,
+        warmup: u32,
+    ) -> crate::error::Result<KalmanFilter> {
+        Ok(match self {
+            Self::Auto => KalmanFilter::adaptive(model),
+            Self::Told(s) => KalmanFilter::new(model, NoiseModel::new(kind, s, warmup)?),
+        })
+    }
+}
 
 /// The process model of a filter.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -70,6 +214,9 @@ pub struct Estimate {
     /// The filter was (re)started from this observation: the episode's first step, or the
     /// estimate had turned non-finite.
     pub reset: bool,
+    /// Observation components it did not measure: non-finite, or (adaptive filter) frozen or
+    /// beyond the outlier gate.
+    pub skipped: u8,
 }
 
 /// The filter; one per controller, [`KalmanFilter::reset`] at every episode start.
@@ -86,6 +233,8 @@ pub struct KalmanFilter {
     force: f64,
     /// Resets after a non-finite estimate, over the filter's life.
     pub divergences: u64,
+    /// Told nothing about the noise: the online estimate of it (None: told `noise`).
+    adaptive: Option<Adaptive>,
 }
 
 impl KalmanFilter {
@@ -104,12 +253,38 @@ impl KalmanFilter {
             x: None,
             force: 0.0,
             divergences: 0,
+            adaptive: None,
         }
     }
 
-    /// The noise model it assumes.
+    /// A filter with process model `model` told nothing about the noise: it estimates the
+    /// measurement variance online (see the module's description).
+    pub fn adaptive(model: Model) -> Self {
+        Self {
+            adaptive: Some(Adaptive::default()),
+            ..Self::new(model, NoiseModel::none())
+        }
+    }
+
+    /// Whether it estimates the noise itself.
+    pub fn is_adaptive(&self) -> bool {
+        self.adaptive.is_some()
+    }
+
+    /// The noise model it was told (σ = 0 for an adaptive filter, which is told nothing).
     pub fn noise(&self) -> NoiseModel {
         self.noise
+    }
+
+    /// The measurement noise's standard deviation per dimension that it assumes for the
+    /// observation of step `t`: told, or estimated from the innovations so far.
+    pub fn noise_std(&self, t: u32) -> [f64; 4] {
+        std::array::from_fn(|i| self.variance(t, i).sqrt())
+    }
+
+    /// Observation components skipped by the adaptive filter as outliers or frozen.
+    pub fn rejected(&self) -> u64 {
+        self.adaptive.as_ref().map_or(0, |a| a.rejected)
     }
 
     /// Its process model.
@@ -137,10 +312,17 @@ impl KalmanFilter {
         }
     }
 
-    /// Forgets the episode.
+    /// Forgets the episode (an adaptive filter also its noise estimate, so that an episode
+    /// does not depend on the one before).
     pub fn reset(&mut self) {
         self.x = None;
         self.force = 0.0;
+        if let Some(a) = self.adaptive.as_mut() {
+            *a = Adaptive {
+                rejected: a.rejected,
+                ..Adaptive::default()
+            };
+        }
     }
 
     /// Records the force applied after the latest observation (±10 N).
@@ -148,8 +330,11 @@ impl KalmanFilter {
         self.force = force;
     }
 
-    /// The measurement variance of the observation at step `t`.
-    fn variance(&self, t: u32) -> f64 {
+    /// The measurement variance of component `i` of the observation at step `t`.
+    fn variance(&self, t: u32, i: usize) -> f64 {
+        if let Some(a) = &self.adaptive {
+            return a.variance(i);
+        }
         if !self.noise.is_noisy_step(t) {
             return EXACT_VARIANCE;
         }
@@ -163,14 +348,23 @@ impl KalmanFilter {
 
     /// Takes the observation of step `t` (after the force recorded by [`Self::applied`]) and
     /// returns the estimate of the true state.
-    pub fn observe(&mut self, t: u32, z: &[f32; 4]) -> Estimate {
-        let z = Vector4::from(z.map(f64::from));
-        let r = self.variance(t);
+    pub fn observe(&mut self, t: u32, z32: &[f32; 4]) -> Estimate {
+        let z = Vector4::from(z32.map(f64::from));
+        let r: [f64; 4] = std::array::from_fn(|i| self.variance(t, i));
         let start = |z: Vector4<f64>| {
             let z = z.map(|v| if v.is_finite() { v } else { 0.0 });
-            (z, Matrix4::from_diagonal_element(r))
+            (z, Matrix4::from_diagonal(&Vector4::from(r)))
         };
-        let exact = !self.noise.is_noisy_step(t) && z.iter().all(|v| v.is_finite());
+        let frozen: [bool; 4] = match self.adaptive.as_mut() {
+            Some(a) => {
+                let last = a.last_z.replace(*z32);
+                std::array::from_fn(|i| last.is_some_and(|l| l[i].to_bits() == z32[i].to_bits()))
+            }
+            None => [false; 4],
+        };
+        let exact = self.adaptive.is_none()
+            && !self.noise.is_noisy_step(t)
+            && z.iter().all(|v| v.is_finite());
         let (x, p) = match self.x {
             Some(xp) if !exact => xp,
             // The episode's first observation, or an exact one (warm-up, σ = 0): the estimate
@@ -181,18 +375,48 @@ impl KalmanFilter {
                 return Estimate {
                     state: x.into(),
                     reset: previous.is_none(),
+                    skipped: z.iter().filter(|v| !v.is_finite()).count() as u8,
                 };
             }
         };
         // Predict with the force applied, then update on the finite components only.
-        let (mut x, f) = self.predict(&x, self.force);
+        let (x_prior, f) = self.predict(&x, self.force);
+        let mut x = x_prior;
         let mut p = f * p * f.transpose() + self.q;
+        let p_prior = p; // what the model alone says: the fading factor is learnt against it
+        if let Some(a) = &self.adaptive {
+            let d = Vector4::from_fn(|i, _| a.fading(i).sqrt());
+            p = Matrix4::from_diagonal(&d) * p * Matrix4::from_diagonal(&d);
+        }
+        let mut skipped = 0u8;
         for i in 0..4 {
             if !z[i].is_finite() {
+                skipped += 1;
                 continue;
             }
+            if let Some(a) = self.adaptive.as_mut() {
+                let nu = z[i] - x_prior[i];
+                let s = p[(i, i)] + r[i];
+                if frozen[i] {
+                    a.rejected += 1;
+                    skipped += 1;
+                    continue;
+                }
+                let outlier = nu * nu > GATE * GATE * s;
+                // One innovation beyond the gate is an outlier, skipped and not learnt from;
+                // a second in a row is the noise having changed, which the estimate learns.
+                if !outlier || a.gated[i] {
+                    a.record(i, nu, p_prior[(i, i)]);
+                }
+                a.gated[i] = outlier;
+                if outlier {
+                    a.rejected += 1;
+                    skipped += 1;
+                    continue;
+                }
+            }
             // Sequential scalar updates (H = e_iᵀ, diagonal R) — the same as one joint update.
-            let s = p[(i, i)] + r;
+            let s = p[(i, i)] + r[i];
             let k = p.column(i) / s;
             let dx = k * (z[i] - x[i]);
             let dp = k * p.row(i);
@@ -204,6 +428,7 @@ impl KalmanFilter {
             return Estimate {
                 state: x.into(),
                 reset: false,
+                skipped,
             };
         }
         self.divergences += 1;
@@ -212,6 +437,7 @@ impl KalmanFilter {
         Estimate {
             state: x.into(),
             reset: true,
+            skipped,
         }
     }
 }
@@ -255,6 +481,93 @@ mod tests {
             let (_, ekf) = errors(Model::Nonlinear, noise, 3);
             assert!(ekf < linear, "{kind:?}: linear {linear} nonlinear {ekf}");
         }
+    }
+
+    /// Steps the adaptive filter takes to follow σ stepped 0 → 0.4 → 0 (at steps 50 and 250)
+    /// under an LQR acting on it: until its θ noise estimate is within a factor 2 of the truth
+    /// (0.4/√3 for uniform noise), and until it is below a tenth of that again; and whether
+    /// the pole stayed up.
+    fn adaptation(seed: u64) -> (u32, u32, bool) {
+        let mut kf = KalmanFilter::adaptive(Model::Nonlinear);
+        let noisy = NoiseModel::new(NoiseKind::Uniform, 0.4, 0).unwrap();
+        let mut rng = stream(seed, Stream::Noise);
+        let lqr = Lqr::shipped();
+        let mut s = [0.02, 0.01, -0.03, 0.02];
+        let truth = 0.4 / 3f64.sqrt();
+        let (mut rise, mut fall) = (None, None);
+        let mut up = true;
+        for t in 0..450u32 {
+            let on = (50..250).contains(&t);
+            let z = if on { noisy.apply(t, s, &mut rng) } else { s }.map(|v| v as f32);
+            let e = kf.observe(t, &z);
+            let std = kf.noise_std(t)[2];
+            if on && rise.is_none() && (truth / 2.0..=truth * 2.0).contains(&std) {
+                rise = Some(t - 50);
+            }
+            if t >= 250 && fall.is_none() && std < truth / 10.0 {
+                fall = Some(t - 250);
+            }
+            let f = Physics::force(lqr.action(&e.state));
+            kf.applied(f);
+            s = Physics::step(s, f);
+            up &= !Physics::is_terminal(s);
+        }
+        (rise.unwrap_or(u32::MAX), fall.unwrap_or(u32::MAX), up)
+    }
+
+    #[test]
+    fn told_nothing_it_follows_a_sigma_stepped_up_and_down_within_the_window() {
+        let (mut rises, mut falls, mut fell) = (Vec::new(), Vec::new(), 0);
+        for seed in 0..20 {
+            let (rise, fall, up) = adaptation(seed);
+            fell += usize::from(!up);
+            rises.push(rise);
+            falls.push(fall);
+        }
+        rises.sort_unstable();
+        falls.sort_unstable();
+        let window = ADAPTIVE_WINDOW as u32;
+        assert!(fell <= 1, "the pole fell in {fell} of 20 episodes");
+        assert!(
+            rises[19] <= window && falls[19] <= window + 1,
+            "rise {rises:?} fall {falls:?}"
+        );
+        println!(
+            "steps to follow σ 0 → 0.4: median {}, max {}; 0.4 → 0: median {}, max {}",
+            rises[10], rises[19], falls[10], falls[19]
+        );
+    }
+
+    #[test]
+    fn told_nothing_it_skips_frozen_and_outlying_components_and_flags_them() {
+        let mut kf = KalmanFilter::adaptive(Model::Nonlinear);
+        let lqr = Lqr::shipped();
+        let mut s = [0.02, 0.01, -0.03, 0.02];
+        let mut frozen = None;
+        for t in 0..120u32 {
+            let mut z = s.map(|v| v as f32);
+            if (60..80).contains(&t) {
+                z[2] = *frozen.get_or_insert(z[2]); // θ stuck from step 60
+            }
+            if t == 100 {
+                z[0] += 1.0; // a spike on x
+            }
+            let e = kf.observe(t, &z);
+            let expect = u8::from((61..80).contains(&t) || t == 100);
+            assert_eq!(e.skipped, expect, "t = {t}");
+            if t == 79 {
+                assert!(
+                    (e.state[2] - s[2]).abs() < 1e-3,
+                    "θ predicted through the freeze: {} vs {}",
+                    e.state[2],
+                    s[2]
+                );
+            }
+            let f = Physics::force(lqr.action(&e.state));
+            kf.applied(f);
+            s = Physics::step(s, f);
+        }
+        assert_eq!(kf.rejected(), 20);
     }
 
     #[test]

@@ -8,7 +8,7 @@ pub mod lqr;
 pub mod nis;
 pub mod reference;
 
-pub use kalman::{Estimate, KalmanFilter, Model};
+pub use kalman::{Estimate, KalmanFilter, KfSigma, Model};
 pub use lqr::Lqr;
 pub use nis::NisMonitor;
 pub use reference::ReferenceController;

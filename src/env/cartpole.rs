@@ -20,6 +20,8 @@ const TOTAL_MASS: f64 = MASS_POLE + MASS_CART;
 const LENGTH: f64 = 0.5;
 const POLE_MASS_LENGTH: f64 = MASS_POLE * LENGTH;
 const FORCE_MAG: f64 = 10.0;
+/// The range each physical parameter accepts (a tenth to ten times Gymnasium's value).
+const PARAM_RANGE: (f64, f64) = (0.1, 10.0);
 /// Seconds between state updates.
 pub const TAU: f64 = 0.02;
 const THETA_THRESHOLD_RADIANS: f64 = 12.0 * 2.0 * std::f64::consts::PI / 360.0;
@@ -28,35 +30,150 @@ const X_THRESHOLD: f64 = 2.4;
 pub const MAX_EPISODE_STEPS: u32 = 500;
 const RESET_BOUND: f64 = 0.05;
 
-/// The pure dynamics: one Euler step of the cart-pole ODE.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct Physics;
+/// The physical parameters of a cart-pole, under Gymnasium's names. [`Params::GYMNASIUM`] is
+/// CartPole-v1's; another set makes a plant that differs from the model the controllers'
+/// filters assume (model mismatch: they keep [`Physics`], the nominal model).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Params {
+    pub gravity: f64,
+    pub masscart: f64,
+    pub masspole: f64,
+    /// Half the pole's length.
+    pub length: f64,
+    pub force_mag: f64,
+}
 
-impl Physics {
+impl Default for Params {
+    fn default() -> Self {
+        Self::GYMNASIUM
+    }
+}
+
+impl Params {
+    /// CartPole-v1's constants.
+    pub const GYMNASIUM: Params = Params {
+        gravity: GRAVITY,
+        masscart: MASS_CART,
+        masspole: MASS_POLE,
+        length: LENGTH,
+        force_mag: FORCE_MAG,
+    };
+
+    /// The names [`Params::set`] and [`Params::parse`] accept.
+    pub const NAMES: [&'static str; 5] = ["gravity", "masscart", "masspole", "length", "force_mag"];
+
+    /// Sets one parameter by name; it must lie within a tenth to ten times Gymnasium's value.
+    pub fn set(&mut self, name: &str, value: f64) -> crate::error::Result<()> {
+        let (field, nominal) = match name {
+            "gravity" => (&mut self.gravity, GRAVITY),
+            "masscart" => (&mut self.masscart, MASS_CART),
+            "masspole" => (&mut self.masspole, MASS_POLE),
+            "length" => (&mut self.length, LENGTH),
+            "force_mag" => (&mut self.force_mag, FORCE_MAG),
+            other => {
+                return Err(crate::error::Error::invalid(
+                    "physics",
+                    format!(
+                        "unknown parameter {other:?} (expected one of {})",
+                        Self::NAMES.join(", ")
+                    ),
+                ))
+            }
+        };
+        let (lo, hi) = (PARAM_RANGE.0 * nominal, PARAM_RANGE.1 * nominal);
+        if !(lo..=hi).contains(&value) {
+            return Err(crate::error::Error::invalid(
+                "physics",
+                format!("{name} = {value} is outside [{lo}, {hi}] (a tenth to ten times CartPole-v1's {nominal})"),
+            ));
+        }
+        *field = value;
+        Ok(())
+    }
+
+    /// Gymnasium's constants changed by `NAME=VALUE[,NAME=VALUE…]` (e.g. `length=0.65`); the
+    /// empty string is Gymnasium's.
+    pub fn parse(spec: &str) -> crate::error::Result<Self> {
+        let mut p = Self::GYMNASIUM;
+        for item in spec.split(',').map(str::trim).filter(|i| !i.is_empty()) {
+            let (name, value) = item.split_once('=').ok_or_else(|| {
+                crate::error::Error::invalid(
+                    "physics",
+                    format!("{item:?} is not NAME=VALUE (e.g. length=0.65)"),
+                )
+            })?;
+            let v: f64 = value.trim().parse().map_err(|_| {
+                crate::error::Error::invalid(
+                    "physics",
+                    format!("{name} = {value:?} is not a number"),
+                )
+            })?;
+            p.set(name.trim(), v)?;
+        }
+        Ok(p)
+    }
+
+    /// The parameters that differ from Gymnasium's, as `NAME=VALUE,…` (empty: none).
+    pub fn spec(&self) -> String {
+        let g = Self::GYMNASIUM;
+        [
+            ("gravity", self.gravity, g.gravity),
+            ("masscart", self.masscart, g.masscart),
+            ("masspole", self.masspole, g.masspole),
+            ("length", self.length, g.length),
+            ("force_mag", self.force_mag, g.force_mag),
+        ]
+        .iter()
+        .filter(|(_, v, n)| v != n)
+        .map(|(k, v, _)| format!("{k}={v}"))
+        .collect::<Vec<_>>()
+        .join(",")
+    }
+
     /// The horizontal force (N) that `action` applies; any non-zero action pushes right.
-    pub fn force(action: usize) -> f64 {
+    pub fn force(&self, action: usize) -> f64 {
         if action == 1 {
-            FORCE_MAG
+            self.force_mag
         } else {
-            -FORCE_MAG
+            -self.force_mag
         }
     }
 
-    /// Integrates `state` one step under `force`, in Gymnasium's exact operation order.
-    pub fn step(state: [f64; 4], force: f64) -> [f64; 4] {
+    /// Integrates `state` one step under `force`, in Gymnasium's exact operation order (its
+    /// `total_mass` and `polemass_length` are computed as it computes them at construction).
+    pub fn step(&self, state: [f64; 4], force: f64) -> [f64; 4] {
+        let total_mass = self.masspole + self.masscart;
+        let polemass_length = self.masspole * self.length;
         let [x, x_dot, theta, theta_dot] = state;
         let costheta = theta.cos();
         let sintheta = theta.sin();
-        let temp = (force + (POLE_MASS_LENGTH * (theta_dot * theta_dot)) * sintheta) / TOTAL_MASS;
-        let thetaacc = (GRAVITY * sintheta - costheta * temp)
-            / (LENGTH * (4.0 / 3.0 - (MASS_POLE * (costheta * costheta)) / TOTAL_MASS));
-        let xacc = temp - (POLE_MASS_LENGTH * thetaacc) * costheta / TOTAL_MASS;
+        let temp = (force + (polemass_length * (theta_dot * theta_dot)) * sintheta) / total_mass;
+        let thetaacc = (self.gravity * sintheta - costheta * temp)
+            / (self.length * (4.0 / 3.0 - (self.masspole * (costheta * costheta)) / total_mass));
+        let xacc = temp - (polemass_length * thetaacc) * costheta / total_mass;
         [
             x + TAU * x_dot,
             x_dot + TAU * xacc,
             theta + TAU * theta_dot,
             theta_dot + TAU * thetaacc,
         ]
+    }
+}
+
+/// The nominal dynamics (CartPole-v1's [`Params::GYMNASIUM`]): one Euler step of the cart-pole
+/// ODE — what the controllers and their filters assume.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Physics;
+
+impl Physics {
+    /// The horizontal force (N) that `action` applies; any non-zero action pushes right.
+    pub fn force(action: usize) -> f64 {
+        Params::GYMNASIUM.force(action)
+    }
+
+    /// Integrates `state` one step under `force`, in Gymnasium's exact operation order.
+    pub fn step(state: [f64; 4], force: f64) -> [f64; 4] {
+        Params::GYMNASIUM.step(state, force)
     }
 
     /// The dynamics linearised at the upright equilibrium (state 0, force 0) and discretised as
@@ -107,6 +224,7 @@ pub struct CartPole {
     state: [f64; 4],
     steps: u32,
     max_steps: u32,
+    params: Params,
 }
 
 impl Default for CartPole {
@@ -118,11 +236,22 @@ impl Default for CartPole {
 impl CartPole {
     /// A CartPole at the upright origin; call [`CartPole::reset`] before stepping.
     pub fn new() -> Self {
+        Self::with_params(Params::GYMNASIUM)
+    }
+
+    /// A cart-pole with other physical parameters (the same start states, limits and rewards).
+    pub fn with_params(params: Params) -> Self {
         Self {
             state: [0.0; 4],
             steps: 0,
             max_steps: MAX_EPISODE_STEPS,
+            params,
         }
+    }
+
+    /// Its physical parameters.
+    pub fn params(&self) -> Params {
+        self.params
     }
 
     /// Starts an episode from U(−0.05, 0.05)^4 drawn from `rng`; returns the observation.
@@ -140,7 +269,7 @@ impl CartPole {
 
     /// Applies `action` for one τ and reports the outcome.
     pub fn step(&mut self, action: usize) -> Step {
-        self.state = Physics::step(self.state, Physics::force(action));
+        self.state = self.params.step(self.state, self.params.force(action));
         self.steps += 1;
         let terminated = Physics::is_terminal(self.state);
         Step {
@@ -180,6 +309,27 @@ mod tests {
     fn push_right_accelerates_the_cart_right_and_the_pole_left() {
         let s = Physics::step([0.0; 4], Physics::force(1));
         assert!(s[1] > 0.0 && s[3] < 0.0, "{s:?}");
+    }
+
+    #[test]
+    fn other_physics_are_set_by_name_and_checked() {
+        let p = Params::parse("length=0.65, force_mag=12").unwrap();
+        assert_eq!((p.length, p.force_mag, p.masspole), (0.65, 12.0, MASS_POLE));
+        assert_eq!(p.spec(), "length=0.65,force_mag=12");
+        assert_eq!(Params::parse("").unwrap(), Params::GYMNASIUM);
+        // a longer pole falls more slowly
+        let tilt = [0.0, 0.0, 0.1, 0.0];
+        assert!(p.step(tilt, 0.0)[3] < Physics::step(tilt, 0.0)[3]);
+        for (bad, says) in [
+            ("length", "NAME=VALUE"),
+            ("length=x", "not a number"),
+            ("length=-0.5", "outside"),
+            ("length=NaN", "outside"),
+            ("mass=1", "unknown parameter \"mass\""),
+        ] {
+            let e = Params::parse(bad).unwrap_err().to_string();
+            assert!(e.contains(says) && e.contains("physics"), "{bad}: {e}");
+        }
     }
 
     #[test]

@@ -2,4 +2,4 @@
 
 mod cartpole;
 
-pub use cartpole::{CartPole, Physics, Step, MAX_EPISODE_STEPS, N_ACTIONS, OBS_DIM};
+pub use cartpole::{CartPole, Params, Physics, Step, MAX_EPISODE_STEPS, N_ACTIONS, OBS_DIM};

@@ -9,7 +9,7 @@ use anyhow::{bail, Context as _};
 use crate::agent::selection::Mode;
 use crate::cli::{load_agent, load_policy_agent};
 use crate::config::Algo;
-use crate::control::{KalmanFilter, Model as FilterModel, ReferenceController};
+use crate::control::{Model as FilterModel, ReferenceController};
 use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
 use crate::protocol::{self, Method, ProtocolConfig, Record};
 use crate::ros::context::DdsOptions;
@@ -80,6 +80,11 @@ pub struct SimArgs {
     pub episodes: Option<u32>,
     #[arg(long, value_enum, default_value = "lockstep")]
     pub clock: ClockArg,
+    /// The plant's physics as NAME=VALUE,… over Gymnasium's constants (gravity, masscart,
+    /// masspole, length, force_mag; e.g. length=0.65): model mismatch, which the policy's
+    /// filter does not know.
+    #[arg(long, default_value = "", value_parser = crate::cli::parse_physics)]
+    pub physics: crate::env::Params,
     /// Real-time step period τ.
     #[arg(long, default_value_t = 20)]
     pub period_ms: u64,
@@ -112,6 +117,10 @@ pub struct NoiseArgs {
     /// Noise-free observations at the start of each episode; ROS parameter `warmup`.
     #[arg(long, default_value_t = DEFAULT_WARMUP)]
     pub warmup: u32,
+    /// A sensor fault besides the noise (none, bursts, bias, stuck, dropout, spikes as
+    /// KIND[:KEY=VALUE,…]; the README's fault table); ROS parameter `fault`.
+    #[arg(long, default_value = "none")]
+    pub fault: crate::fault::Fault,
     /// Episode k draws its noise from seed SEED_BASE + k.
     #[arg(long, default_value_t = 0)]
     pub seed_base: u64,
@@ -127,10 +136,10 @@ pub enum ControllerArg {
     Ipiv,
     /// The reference LQR on the observation.
     Lqr,
-    /// The LQR on a (linear) Kalman filter's estimate; needs --kf-sigma.
+    /// The LQR on a (linear) Kalman filter's estimate (told --kf-sigma).
     #[value(name = "lqr+kf")]
     LqrKf,
-    /// The LQR on an extended Kalman filter's estimate; needs --kf-sigma.
+    /// The LQR on an extended Kalman filter's estimate (told --kf-sigma).
     #[value(name = "lqr+ekf")]
     LqrEkf,
 }
@@ -145,13 +154,17 @@ impl ControllerArg {
         }
     }
 
-    /// The evaluation method it is, with IPIV's `mode`.
-    fn method(self, mode: Mode) -> Method {
-        match self {
-            Self::Ipiv => Method::Ipiv(mode),
-            Self::Lqr => Method::Lqr,
-            Self::LqrKf => Method::LqrKf,
-            Self::LqrEkf => Method::LqrEkf,
+    /// The evaluation method it is, with IPIV's `mode` and a filter told nothing (`auto`) or
+    /// the noise. (The LQR on a linear filter told nothing has no method of its own.)
+    fn method(self, mode: Mode, auto: bool) -> Method {
+        match (self, auto) {
+            (Self::Ipiv, false) => Method::Ipiv(mode),
+            (Self::Ipiv, true) if mode.needs_estimate() => Method::IpivAuto(mode),
+            (Self::Ipiv, true) => Method::Ipiv(mode),
+            (Self::Lqr, _) => Method::Lqr,
+            (Self::LqrKf, _) => Method::LqrKf,
+            (Self::LqrEkf, false) => Method::LqrEkf,
+            (Self::LqrEkf, true) => Method::LqrEkfAuto,
         }
     }
 }
@@ -266,6 +279,18 @@ pub struct RunArgs {
     pub noise: NoiseKind,
     #[arg(long, default_value_t = DEFAULT_WARMUP)]
     pub warmup: u32,
+    /// A sensor fault the noise injector adds (KIND[:KEY=VALUE,…]; the README's fault table).
+    #[arg(long, default_value = "none")]
+    pub fault: crate::fault::Fault,
+    /// The simulator's physics as NAME=VALUE,… over Gymnasium's (e.g. length=0.65): model
+    /// mismatch, which the policy is not told.
+    #[arg(long, default_value = "", value_parser = crate::cli::parse_physics)]
+    pub physics: crate::env::Params,
+    /// What the policy's state estimator is told about the noise: auto (nothing: it estimates
+    /// the noise itself and follows changes made at run time), told (the injected noise's kind,
+    /// σ and warm-up, as `ipiv eval`'s told-σ methods), or a σ.
+    #[arg(long, default_value = "auto")]
+    pub kf_sigma: String,
     /// Episode k uses seed SEED_BASE + k for its start state and its noise (as `ipiv eval`).
     #[arg(long, default_value_t = 0)]
     pub seed_base: u64,
@@ -426,6 +451,7 @@ pub fn sim(a: SimArgs) -> anyhow::Result<()> {
                 period: Duration::from_millis(a.period_ms),
             },
         },
+        physics: a.physics,
         readers: a.readers,
         summary: a.summary,
     };
@@ -460,6 +486,7 @@ pub fn noise(a: NoiseArgs) -> anyhow::Result<()> {
     noise_node::run(&NoiseConfig {
         dds: a.dds.options()?,
         model: NoiseModel::new(a.noise, a.sigma, a.warmup)?,
+        fault: a.fault,
         seed_base: a.seed_base,
         readers: a.readers,
     })?;
@@ -477,24 +504,16 @@ pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
         backup: Some(vanilla.policy()),
         estimate: ipiv.estimate_policy(),
         selection: a.model.selection.resolve(a.model.mode(), Some(&ipiv))?,
-        filter: a.estimator.filter()?,
+        filter: Some(a.estimator.filter()?),
         reference: match a.model.controller {
             ControllerArg::Ipiv => None,
             ControllerArg::Lqr => Some(ReferenceController::new(None)),
-            c @ (ControllerArg::LqrKf | ControllerArg::LqrEkf) => {
-                let model = if c == ControllerArg::LqrKf {
-                    FilterModel::Linear
-                } else {
-                    FilterModel::Nonlinear
-                };
-                let noise = a
-                    .estimator
-                    .noise()?
-                    .with_context(|| format!("--controller {} needs --kf-sigma", c.name()))?;
-                Some(ReferenceController::new(Some(KalmanFilter::new(
-                    model, noise,
-                ))))
-            }
+            ControllerArg::LqrKf => Some(ReferenceController::new(Some(
+                a.estimator.filter_with(FilterModel::Linear)?,
+            ))),
+            ControllerArg::LqrEkf => Some(ReferenceController::new(Some(
+                a.estimator.filter_with(FilterModel::Nonlinear)?,
+            ))),
         },
         controller: a.model.controller.name().to_string(),
         command_readers: a.command_readers,
@@ -531,6 +550,12 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
     }
     // Check what the children would refuse before starting any of them.
     NoiseModel::new(a.noise, a.sigma, a.warmup)?;
+    let kf_sigma = match a.kf_sigma.as_str() {
+        "told" => crate::control::KfSigma::Told(a.sigma),
+        other => other
+            .parse::<crate::control::KfSigma>()
+            .map_err(|e| anyhow::anyhow!("--kf-sigma: {e} (or told)"))?,
+    };
     if a.seed_base.checked_add(u64::from(a.episodes)).is_none() {
         bail!(
             "--seed-base {} with --episodes {}: the seeds would pass {}",
@@ -597,6 +622,8 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
             clock.into(),
             "--period-ms".into(),
             a.period_ms.to_string(),
+            "--physics".into(),
+            a.physics.spec(),
             "--quiet".into(),
         ]
         .into_iter()
@@ -611,18 +638,20 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
             a.warmup.to_string(),
             "--seed-base".into(),
             a.seed_base.to_string(),
+            "--fault".into(),
+            a.fault.spec(),
         ]
         .into_iter()
         .chain(sched_args.clone())
         .collect(),
-        // The policy's filter is told the noise the injector adds (kind, σ, warm-up).
+        // The policy's filter is told nothing (auto), or the noise the injector adds.
         policy_args: a
             .model
             .to_args()
             .into_iter()
             .chain([
                 "--kf-sigma".into(),
-                a.sigma.to_string(),
+                kf_sigma.to_string(),
                 "--kf-noise".into(),
                 a.noise.to_string(),
                 "--kf-warmup".into(),
@@ -634,12 +663,21 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         record: (!a.no_record).then(|| a.record.clone().unwrap_or_else(default_bag_dir)),
         timeout: Duration::from_secs(a.timeout_s),
         sim_summary: summary_path.clone(),
-        onset: crate::eval::onset(&NoiseModel::new(a.noise, a.sigma, a.warmup)?),
+        onset: crate::eval::onset(&NoiseModel::new(a.noise, a.sigma, a.warmup)?).or((a
+            .fault
+            .kind()
+            != crate::fault::FaultKind::None)
+            .then_some(a.warmup)),
         respawn: a.respawn,
     };
     println!(
-        "node set: sim ({clock}), noise ({} σ={} after {} clean steps), policy ({}, IPIV mode {}, AIS {:.2}); {} episodes from seed {}",
-        a.noise, a.sigma, a.warmup, a.model.controller.name(), a.model.mode(), ais, a.episodes, a.seed_base
+        "node set: sim ({clock}{}), noise ({} σ={} after {} clean steps{}), policy ({}, IPIV mode {}, AIS {:.2}, filter told {}); {} episodes from seed {}",
+        if a.physics == crate::env::Params::GYMNASIUM { String::new() } else { format!(", physics {}", a.physics.spec()) },
+        a.noise, a.sigma, a.warmup,
+        if a.fault.kind() == crate::fault::FaultKind::None { String::new() } else { format!(", fault {}", a.fault) },
+        a.model.controller.name(), a.model.mode(), ais,
+        match kf_sigma { crate::control::KfSigma::Auto => "nothing (auto)".to_string(), k => format!("σ = {k}") },
+        a.episodes, a.seed_base
     );
     let report = launch::run(&cfg, &mut |episode, o| {
         let first = o
@@ -664,7 +702,10 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
             o.alternative_steps
         );
     })?;
-    let method = a.model.controller.method(a.model.mode());
+    let method = a
+        .model
+        .controller
+        .method(a.model.mode(), kf_sigma == crate::control::KfSigma::Auto);
     let records: Vec<Record> = report
         .episodes
         .iter()
@@ -684,6 +725,8 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         warmup: a.warmup,
         selection,
         filter: crate::control::Model::default(),
+        fault: crate::fault::Fault::none(),
+        physics: crate::env::Params::GYMNASIUM,
         nis_threshold: None,
     };
     let steps: u64 = report

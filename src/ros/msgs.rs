@@ -100,6 +100,8 @@ pub struct Diagnostics {
     pub estimator_reset: bool,
     pub invalid_input: bool,
     pub action: u8,
+    pub noise_std: Vec<f64>,
+    pub skipped: u8,
 }
 
 impl RosMessage for Diagnostics {
@@ -241,6 +243,8 @@ impl Diagnostics {
             estimator_reset: d.estimator_reset,
             invalid_input,
             action: d.action as u8,
+            noise_std: d.noise_std.map(|e| e.to_vec()).unwrap_or_default(),
+            skipped: d.skipped,
         }
     }
 }
@@ -321,6 +325,8 @@ mod tests {
             used: Used::Backup,
             estimate: Some([0.1, 0.2, 0.3, 0.4]),
             estimator_reset: true,
+            skipped: 2,
+            noise_std: Some([0.01, 0.02, 0.03, 0.04]),
         };
         let mut sel = crate::agent::selection::SelectionConfig::thesis(Mode::RollingBackup, 1.5);
         sel.hold = 7;
@@ -328,6 +334,8 @@ mod tests {
         assert_eq!((w.backup_after, w.window, w.blend, w.hold), (3, 1, 0.5, 7));
         assert_eq!(w.controller, "ipiv");
         assert_eq!(w.estimate, vec![0.1, 0.2, 0.3, 0.4]);
+        assert_eq!(w.noise_std, vec![0.01, 0.02, 0.03, 0.04]);
+        assert_eq!(w.skipped, 2);
         assert!(w.estimator_reset);
         let none = Decision {
             estimate: None,

@@ -3,7 +3,8 @@
 //! warm-up; see [`NoiseCore`]).
 //!
 //! ROS parameters, settable at run time (`ros2 param set /ipiv/noise sigma 0.2`): `sigma`
-//! (double, 0 ≤ σ ≤ [`MAX_SIGMA`]), `model` (`uniform` or `gaussian`), `warmup` (integer ≥ 0).
+//! (double, 0 ≤ σ ≤ [`MAX_SIGMA`]), `model` (`uniform` or `gaussian`), `warmup` (integer ≥ 0),
+//! `fault` (a sensor fault, `KIND[:KEY=VALUE,…]` as `--fault`: [`crate::fault`]).
 //! An out-of-range value, a wrong type or an unknown name is logged and rejected (the
 //! setter gets the reason); a change applies from the next state on.
 //!
@@ -17,6 +18,7 @@ use futures::StreamExt;
 use ros2_client::{NodeOptions, ParameterValue};
 
 use crate::error::Result;
+use crate::fault::Fault;
 use crate::noise::{NoiseKind, NoiseModel};
 use crate::ros::context::{node, DdsOptions};
 use crate::ros::msgs::CartPoleState;
@@ -32,14 +34,43 @@ pub const MAX_SIGMA: f64 = 10.0;
 pub struct NoiseConfig {
     pub dds: DdsOptions,
     pub model: NoiseModel,
+    pub fault: Fault,
     /// Episode k draws from the noise stream of seed `seed_base + k`.
     pub seed_base: u64,
     /// Matched `/cartpole/observation` readers to wait for before the first sample.
     pub readers: usize,
 }
 
-/// Applies one parameter change to `model`, or says why it is refused.
+/// What the noise injector's ROS parameters set.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Injection {
+    pub model: NoiseModel,
+    pub fault: Fault,
+}
+
+/// Applies one parameter change, or says why it is refused.
 pub fn set_parameter(
+    cur: &Injection,
+    name: &str,
+    value: &ParameterValue,
+) -> std::result::Result<Injection, String> {
+    match (name, value) {
+        ("fault", ParameterValue::String(spec)) => {
+            let fault = spec.parse::<Fault>().map_err(|e| e.to_string())?;
+            Ok(Injection { fault, ..*cur })
+        }
+        ("fault", other) => Err(format!(
+            "parameter fault cannot take {other:?} (a string KIND[:KEY=VALUE,…], e.g. bursts:on=50,off=150)"
+        )),
+        _ => Ok(Injection {
+            model: set_noise(&cur.model, name, value)?,
+            ..*cur
+        }),
+    }
+}
+
+/// Applies one change of the white noise's parameters, or says why it is refused.
+fn set_noise(
     model: &NoiseModel,
     name: &str,
     value: &ParameterValue,
@@ -54,7 +85,7 @@ pub fn set_parameter(
             }
             rebuild(model.kind(), *s, model.warmup())
         }
-        ("sigma", ParameterValue::Integer(s)) => set_parameter(
+        ("sigma", ParameterValue::Integer(s)) => set_noise(
             model,
             name,
             &ParameterValue::Double(*s as f64), // `ros2 param set … sigma 0` sends an integer
@@ -71,7 +102,7 @@ pub fn set_parameter(
             "parameter {name} cannot take {other:?} (sigma: double, model: string, warmup: integer)"
         )),
         _ => Err(format!(
-            "unknown parameter {name:?} (this node has sigma, model and warmup)"
+            "unknown parameter {name:?} (this node has sigma, model, warmup and fault)"
         )),
     }
 }
@@ -80,7 +111,10 @@ pub fn set_parameter(
 pub fn run(cfg: &NoiseConfig) -> Result<()> {
     let mut stop_rx = runtime::stop_signal()?;
     let ctx = cfg.dds.context()?;
-    let shared = Arc::new(Mutex::new(cfg.model));
+    let shared = Arc::new(Mutex::new(Injection {
+        model: cfg.model,
+        fault: cfg.fault,
+    }));
     let validate = shared.clone();
     let apply = shared.clone();
     let kind_name = cfg.model.kind().name();
@@ -91,6 +125,7 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
             "warmup",
             ParameterValue::Integer(i64::from(cfg.model.warmup())),
         )
+        .declare_parameter("fault", ParameterValue::String(cfg.fault.spec()))
         // Undeclared names reach the validator, which logs and refuses them.
         .allow_undeclared_parameters(true)
         .parameter_validator(Box::new(move |name, value| {
@@ -105,10 +140,11 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
             let mut m = apply.lock().map_err(|_| "poisoned".to_string())?;
             *m = set_parameter(&m, name, value)?;
             tracing::info!(
-                "noise now {:?} sigma {} warmup {}",
-                m.kind(),
-                m.sigma(),
-                m.warmup()
+                "noise now {} sigma {} warmup {}, fault {}",
+                m.model.kind(),
+                m.model.sigma(),
+                m.model.warmup(),
+                m.fault
             );
             Ok(())
         }));
@@ -126,7 +162,7 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
         return Ok(());
     }
 
-    let mut core = NoiseCore::new(cfg.model, cfg.seed_base);
+    let mut core = NoiseCore::with_fault(cfg.model, cfg.fault, cfg.seed_base);
     let mut order = runtime::InputOrder::default();
     let mut last: Option<SimState> = None; // the last perturbed state, for re-sent inputs
     let mut states = pin!(runtime::samples_until_stopped(
@@ -158,8 +194,11 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
                 (runtime::Order::Repeat, Some(l)) => l,
                 _ => {
                     if let Ok(m) = shared.lock() {
-                        if *m != core.model() {
-                            core.set_model(*m);
+                        if m.model != core.model() {
+                            core.set_model(m.model);
+                        }
+                        if m.fault != core.fault() {
+                            core.set_fault(m.fault);
                         }
                     }
                     core.perturb(&s)
@@ -185,22 +224,32 @@ mod tests {
 
     #[test]
     fn parameters_are_checked_and_named() {
-        let m = NoiseModel::new(NoiseKind::Uniform, 0.1, 50).unwrap();
+        let m = Injection {
+            model: NoiseModel::new(NoiseKind::Uniform, 0.1, 50).unwrap(),
+            fault: Fault::none(),
+        };
         let s = set_parameter(&m, "sigma", &ParameterValue::Double(0.3)).unwrap();
-        assert_eq!((s.sigma(), s.warmup()), (0.3, 50));
+        assert_eq!((s.model.sigma(), s.model.warmup()), (0.3, 50));
         assert_eq!(
             set_parameter(&m, "sigma", &ParameterValue::Integer(0))
                 .unwrap()
+                .model
                 .sigma(),
             0.0
         );
         let g = set_parameter(&m, "model", &ParameterValue::String("gaussian".into())).unwrap();
-        assert_eq!(g.kind(), NoiseKind::Gaussian);
+        assert_eq!(g.model.kind(), NoiseKind::Gaussian);
         assert_eq!(
             set_parameter(&m, "warmup", &ParameterValue::Integer(0))
                 .unwrap()
+                .model
                 .warmup(),
             0
+        );
+        let f = set_parameter(&m, "fault", &ParameterValue::String("stuck:on=5".into())).unwrap();
+        assert_eq!(
+            (f.fault.spec(), f.model),
+            ("stuck:on=5,off=100".into(), m.model)
         );
         for (name, v, says) in [
             ("sigma", ParameterValue::Double(-0.1), "out of range"),
@@ -209,6 +258,27 @@ mod tests {
             ("sigma", ParameterValue::String("x".into()), "cannot take"),
             ("model", ParameterValue::String("pink".into()), "pink"),
             ("warmup", ParameterValue::Integer(-1), "warmup"),
+            (
+                "fault",
+                ParameterValue::String("pink".into()),
+                "unknown fault model",
+            ),
+            (
+                "fault",
+                ParameterValue::String("bursts:on=-1".into()),
+                "at least 1 step",
+            ),
+            (
+                "fault",
+                ParameterValue::String("dropout:p=2".into()),
+                "outside [0, 1]",
+            ),
+            (
+                "fault",
+                ParameterValue::String("spikes:amp=2".into()),
+                "unknown parameter \"amp\"",
+            ),
+            ("fault", ParameterValue::Double(1.0), "cannot take"),
             (
                 "gain",
                 ParameterValue::Double(1.0),

@@ -23,9 +23,8 @@ use ros2_client::{NodeOptions, ParameterValue};
 use crate::agent::selection::Used;
 use crate::agent::selection::{Mode, SelectionConfig};
 use crate::agent::{PiController, Policy};
-use crate::control::{KalmanFilter, ReferenceController};
+use crate::control::{KalmanFilter, KfSigma, ReferenceController};
 use crate::error::Result;
-use crate::noise::NoiseModel;
 use crate::ros::context::{node, DdsOptions};
 use crate::ros::msgs::{CartPoleState, Command, Diagnostics};
 use crate::ros::runtime;
@@ -55,12 +54,12 @@ pub struct PolicyConfig {
     pub diagnostics_readers: usize,
 }
 
-/// What the policy's ROS parameters set: the selection, and the σ its filter assumes (None: the
-/// node runs no filter).
+/// What the policy's ROS parameters set: the selection, and what its filter is told about the
+/// noise (None: the node runs no filter).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Settings {
     pub selection: SelectionConfig,
-    pub kf_sigma: Option<f64>,
+    pub kf_sigma: Option<KfSigma>,
 }
 
 /// Applies one parameter change to `cur`, or says why it is refused.
@@ -91,31 +90,38 @@ pub fn set_parameter(
             ais: *a as f64,
             ..*sel
         },
-        ("kf_sigma", ParameterValue::Double(_) | ParameterValue::Integer(_)) => {
-            let s = match value {
-                ParameterValue::Double(d) => *d,
-                ParameterValue::Integer(i) => *i as f64,
-                _ => f64::NAN,
+        ("kf_sigma", ParameterValue::Double(_) | ParameterValue::Integer(_) | ParameterValue::String(_)) => {
+            let told = match value {
+                ParameterValue::Double(d) => KfSigma::Told(*d),
+                ParameterValue::Integer(i) => KfSigma::Told(*i as f64),
+                ParameterValue::String(a) if a == "auto" => KfSigma::Auto,
+                other => {
+                    return Err(format!(
+                        "kf_sigma cannot take {other:?} (auto, or a double σ ≥ 0)"
+                    ))
+                }
             };
             if cur.kf_sigma.is_none() {
                 return Err(
                     "kf_sigma: this node runs no Kalman filter (start it with --kf-sigma)".into(),
                 );
             }
-            if !(0.0..=crate::ros::noise_node::MAX_SIGMA).contains(&s) {
-                return Err(format!(
-                    "kf_sigma = {s} is out of range [0, {}]",
-                    crate::ros::noise_node::MAX_SIGMA
-                ));
+            if let KfSigma::Told(s) = told {
+                if !(0.0..=crate::ros::noise_node::MAX_SIGMA).contains(&s) {
+                    return Err(format!(
+                        "kf_sigma = {s} is out of range [0, {}]",
+                        crate::ros::noise_node::MAX_SIGMA
+                    ));
+                }
             }
             return Ok(Settings {
-                kf_sigma: Some(s),
+                kf_sigma: Some(told),
                 ..*cur
             });
         }
         ("mode" | "ais" | "kf_sigma", other) => {
             return Err(format!(
-            "parameter {name} cannot take {other:?} (mode: string, ais: double, kf_sigma: double)"
+            "parameter {name} cannot take {other:?} (mode: string, ais: double, kf_sigma: auto or a double)"
         ))
         }
         _ => {
@@ -128,13 +134,19 @@ pub fn set_parameter(
     Ok(Settings { selection, ..*cur })
 }
 
-/// `filter` assuming observation noise of σ = `sigma` instead (same kind, warm-up and model).
-fn retuned(filter: &KalmanFilter, sigma: f64) -> Result<KalmanFilter> {
+/// `filter` told `sigma` instead (same process model; a told σ keeps the kind and warm-up).
+fn retuned(filter: &KalmanFilter, sigma: KfSigma) -> Result<KalmanFilter> {
     let n = filter.noise();
-    Ok(KalmanFilter::new(
-        filter.model(),
-        NoiseModel::new(n.kind(), sigma, n.warmup())?,
-    ))
+    sigma.filter(filter.model(), n.kind(), n.warmup())
+}
+
+/// What `filter` is told about the noise.
+fn told(filter: &KalmanFilter) -> KfSigma {
+    if filter.is_adaptive() {
+        KfSigma::Auto
+    } else {
+        KfSigma::Told(filter.noise().sigma())
+    }
 }
 
 /// Runs the policy node until a stop is requested.
@@ -143,7 +155,7 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
     // The controller for some settings: the selection, and the filters (the IPIV controller's
     // and the reference controller's) retuned to the σ they assume.
     let controller_for = |s: Settings| -> Result<(PiController, Option<ReferenceController>)> {
-        let sigma = s.kf_sigma.unwrap_or(0.0);
+        let sigma = s.kf_sigma.unwrap_or(KfSigma::Told(0.0));
         let filter = cfg.filter.as_ref().map(|f| retuned(f, sigma)).transpose()?;
         let reference = match &cfg.reference {
             Some(r) => Some(match r.filter() {
@@ -158,7 +170,7 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
     };
     let initial = Settings {
         selection: cfg.selection,
-        kf_sigma: cfg.filter.as_ref().map(|f| f.noise().sigma()),
+        kf_sigma: cfg.filter.as_ref().map(told),
     };
     let (mut controller, mut reference) = controller_for(initial)?;
     let ctx = cfg.dds.context()?;
@@ -171,8 +183,14 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
             ParameterValue::String(cfg.selection.mode.name().into()),
         )
         .declare_parameter("ais", ParameterValue::Double(cfg.selection.ais));
-    if let Some(s) = initial.kf_sigma {
-        options = options.declare_parameter("kf_sigma", ParameterValue::Double(s));
+    match initial.kf_sigma {
+        Some(KfSigma::Told(s)) => {
+            options = options.declare_parameter("kf_sigma", ParameterValue::Double(s));
+        }
+        Some(KfSigma::Auto) => {
+            options = options.declare_parameter("kf_sigma", ParameterValue::String("auto".into()));
+        }
+        None => {}
     }
     let options = options
         .allow_undeclared_parameters(true)
@@ -186,10 +204,10 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
             let mut s = apply.lock().map_err(|_| "poisoned".to_string())?;
             *s = set_parameter(&s, has_backup, name, value)?;
             tracing::info!(
-                "selection now mode {} ais {}, filter σ {:?}",
+                "selection now mode {} ais {}, filter σ {}",
                 s.selection.mode,
                 s.selection.ais,
-                s.kf_sigma
+                s.kf_sigma.map_or("none".into(), |k| k.to_string())
             );
             Ok(())
         }));
@@ -343,24 +361,35 @@ mod tests {
     fn a_retuned_filter_assumes_the_new_sigma_and_keeps_the_rest() {
         use crate::control::Model;
         use crate::noise::NoiseKind;
+        use crate::noise::NoiseModel;
         let f = KalmanFilter::new(
             Model::Linear,
             NoiseModel::new(NoiseKind::Gaussian, 0.05, 7).unwrap(),
         );
-        let r = retuned(&f, 0.3).unwrap();
+        let r = retuned(&f, KfSigma::Told(0.3)).unwrap();
         let n = r.noise();
         assert_eq!(
             (n.kind(), n.warmup(), r.model()),
             (NoiseKind::Gaussian, 7, Model::Linear)
         );
         assert_eq!(n.sigma(), 0.3);
-        assert!(retuned(&f, -1.0).is_err(), "a negative σ is refused");
+        assert!(
+            retuned(&f, KfSigma::Told(-1.0)).is_err(),
+            "a negative σ is refused"
+        );
+        let auto = retuned(&f, KfSigma::Auto).unwrap();
+        assert!(auto.is_adaptive() && auto.model() == Model::Linear);
+        assert_eq!(told(&auto), KfSigma::Auto);
+        assert_eq!(told(&r), KfSigma::Told(0.3));
         let estimate = |mut k: KalmanFilter| {
             k.observe(10, &[0.0; 4]);
             k.applied(0.0);
             k.observe(11, &[0.2, 0.0, 0.0, 0.0]).state[0]
         };
-        let (told_zero, told_03) = (estimate(retuned(&f, 0.0).unwrap()), estimate(r));
+        let (told_zero, told_03) = (
+            estimate(retuned(&f, KfSigma::Told(0.0)).unwrap()),
+            estimate(r),
+        );
         assert!((told_zero - f64::from(0.2f32)).abs() < 1e-9, "{told_zero}");
         assert!(
             told_03 < 0.15,
@@ -375,7 +404,7 @@ mod tests {
             kf_sigma: None,
         };
         let filtered = Settings {
-            kf_sigma: Some(0.2),
+            kf_sigma: Some(KfSigma::Told(0.2)),
             ..plain
         };
         let set = |s: &Settings, backup: bool, name: &str, v: ParameterValue| {
@@ -398,9 +427,16 @@ mod tests {
         let r = set(&plain, false, "ais", ParameterValue::Double(2.5));
         assert_eq!(r.unwrap().selection.ais, 2.5);
         let r = set(&filtered, false, "kf_sigma", ParameterValue::Double(0.4));
-        assert_eq!(r.unwrap().kf_sigma, Some(0.4));
+        assert_eq!(r.unwrap().kf_sigma, Some(KfSigma::Told(0.4)));
         let r = set(&filtered, false, "kf_sigma", ParameterValue::Integer(1));
-        assert_eq!(r.unwrap().kf_sigma, Some(1.0));
+        assert_eq!(r.unwrap().kf_sigma, Some(KfSigma::Told(1.0)));
+        let r = set(
+            &filtered,
+            false,
+            "kf_sigma",
+            ParameterValue::String("auto".into()),
+        );
+        assert_eq!(r.unwrap().kf_sigma, Some(KfSigma::Auto));
         for (s, backup, name, v, says) in [
             (
                 plain,
@@ -471,6 +507,13 @@ mod tests {
                 true,
                 "kf_sigma",
                 ParameterValue::String("x".into()),
+                "cannot take",
+            ),
+            (
+                filtered,
+                true,
+                "kf_sigma",
+                ParameterValue::Boolean(true),
                 "cannot take",
             ),
         ] {

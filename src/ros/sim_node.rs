@@ -47,6 +47,8 @@ pub struct SimConfig {
     /// Stop after this many episodes (None: run until stopped).
     pub episodes: Option<u32>,
     pub clock: Clock,
+    /// The plant's physics (Gymnasium's unless a run studies model mismatch).
+    pub physics: crate::env::Params,
     /// Matched `/cartpole/state` readers to wait for before the first step.
     pub readers: usize,
     /// Write the run's [`SimSummary`] here as JSON when the node stops.
@@ -105,7 +107,7 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
     let command_sub = runtime::subscription::<Command>(&ctx, &mut node, topics::COMMAND)?;
     runtime::spawn_spinner(&mut node)?;
 
-    let mut sim = SimCore::starting_at(cfg.seed_base, cfg.start_episode);
+    let mut sim = SimCore::with_physics(cfg.seed_base, cfg.start_episode, cfg.physics);
     let mut summary = SimSummary::default();
     if !runtime::wait_for_readers(
         &node,

@@ -1,0 +1,481 @@
+//! Sensor faults beyond white noise, seeded per episode: noise bursts, a bias step, a stuck
+//! sensor, dropout and spikes, each on chosen state dimensions, from the noise onset (the end
+//! of the warm-up) on. One table documents them: [`FaultKind::TABLE`].
+//!
+//! A fault is written `KIND[:KEY=VALUE[,KEY=VALUE…]]` (the command line's `--fault`, the noise
+//! node's `fault` parameter), e.g. `bursts:on=50,off=150` or `stuck:dims=theta+theta_dot`.
+//! `on`/`off` are the mean lengths (steps, geometric) of the periods in which the fault is
+//! active and inactive, the first active period starting at the onset; without them a fault
+//! stays active from the onset on. Its draws come from a stream of their own, so a fault never
+//! shifts the white noise: the thesis's uniform noise with `none` is unchanged bit for bit.
+
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::error::{Error, Result};
+
+/// What a fault does while active.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FaultKind {
+    /// White noise only (the thesis's setting).
+    None,
+    /// The white noise is on only during bursts.
+    Bursts,
+    /// A constant offset added to the observation.
+    Bias,
+    /// The observation frozen at its value before the fault began.
+    Stuck,
+    /// The observation lost (NaN) with probability `p` per step.
+    Dropout,
+    /// A rare large outlier: ±`size` added with probability `p` per step and dimension.
+    Spikes,
+}
+
+impl FaultKind {
+    /// Every kind.
+    pub const ALL: [FaultKind; 6] = [
+        Self::None,
+        Self::Bursts,
+        Self::Bias,
+        Self::Stuck,
+        Self::Dropout,
+        Self::Spikes,
+    ];
+
+    /// The one table of the fault models: name, what it does, its keys with their defaults.
+    pub const TABLE: [(&'static str, &'static str, &'static str); 6] = [
+        (
+            "none",
+            "white noise (`--noise`, σ) on every dimension from the onset (thesis Eq. 5.1)",
+            "–",
+        ),
+        (
+            "bursts",
+            "the white noise only while a burst is active",
+            "on=50, off=100, dims",
+        ),
+        (
+            "bias",
+            "+offset on the chosen dimensions while active (a step at the onset)",
+            "offset=0.1, on, off, dims",
+        ),
+        (
+            "stuck",
+            "the chosen dimensions frozen at their last value before each active period",
+            "on=20, off=100, dims",
+        ),
+        (
+            "dropout",
+            "the chosen dimensions NaN with probability p per step while active",
+            "p=0.1, on, off, dims",
+        ),
+        (
+            "spikes",
+            "±size added with probability p per step and chosen dimension while active",
+            "p=0.02, size=1, on, off, dims",
+        ),
+    ];
+
+    /// The name used on the command line and in ROS parameters.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::None => "none",
+            Self::Bursts => "bursts",
+            Self::Bias => "bias",
+            Self::Stuck => "stuck",
+            Self::Dropout => "dropout",
+            Self::Spikes => "spikes",
+        }
+    }
+
+    /// The keys this kind takes besides `on`, `off` and `dims`.
+    fn keys(self) -> &'static [&'static str] {
+        match self {
+            Self::None | Self::Bursts | Self::Stuck => &[],
+            Self::Bias => &["offset"],
+            Self::Dropout => &["p"],
+            Self::Spikes => &["p", "size"],
+        }
+    }
+}
+
+/// The state dimensions, as `dims=` names them.
+pub const DIM_NAMES: [&str; 4] = ["x", "x_dot", "theta", "theta_dot"];
+
+/// A validated fault model (the fields are private so that every one went through
+/// [`Fault::parse`] or [`Fault::none`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fault {
+    kind: FaultKind,
+    dims: [bool; 4],
+    /// Mean active / inactive period lengths in steps; None: always active from the onset.
+    schedule: Option<(f64, f64)>,
+    offset: f64,
+    p: f64,
+    size: f64,
+}
+
+impl Default for Fault {
+    fn default() -> Self {
+        Self::none()
+    }
+}
+
+impl std::fmt::Display for Fault {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.spec())
+    }
+}
+
+impl std::str::FromStr for Fault {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        Self::parse(s)
+    }
+}
+
+impl Fault {
+    /// No fault: the white noise alone.
+    pub fn none() -> Self {
+        Self {
+            kind: FaultKind::None,
+            dims: [true; 4],
+            schedule: None,
+            offset: 0.1,
+            p: 0.1,
+            size: 1.0,
+        }
+    }
+
+    /// The kind.
+    pub fn kind(&self) -> FaultKind {
+        self.kind
+    }
+
+    /// Parses `KIND[:KEY=VALUE,…]`, refusing an unknown kind or key, a key the kind does not
+    /// take, a duration below one step, a probability outside [0, 1] and non-finite numbers,
+    /// each by name.
+    pub fn parse(spec: &str) -> Result<Self> {
+        let bad = |m: String| Error::invalid("fault", m);
+        let (name, rest) = spec.trim().split_once(':').unwrap_or((spec.trim(), ""));
+        let kind = crate::error::by_name(
+            &FaultKind::ALL,
+            FaultKind::name,
+            name,
+            "fault",
+            "fault model",
+        )?;
+        let mut f = Self {
+            kind,
+            schedule: match kind {
+                FaultKind::Bursts => Some((50.0, 100.0)),
+                FaultKind::Stuck => Some((20.0, 100.0)),
+                _ => None,
+            },
+            p: if kind == FaultKind::Spikes { 0.02 } else { 0.1 },
+            ..Self::none()
+        };
+        let (mut on, mut off) = (None, None);
+        for item in rest.split(',').map(str::trim).filter(|i| !i.is_empty()) {
+            let (key, value) = item
+                .split_once('=')
+                .ok_or_else(|| bad(format!("{item:?} is not KEY=VALUE (in {spec:?})")))?;
+            let (key, value) = (key.trim(), value.trim());
+            if kind == FaultKind::None {
+                return Err(bad(format!("fault none takes no parameters (got {key:?})")));
+            }
+            if key == "dims" {
+                let mut dims = [false; 4];
+                for d in value.split('+') {
+                    let i = DIM_NAMES
+                        .iter()
+                        .position(|n| *n == d.trim())
+                        .ok_or_else(|| {
+                            bad(format!(
+                                "unknown dimension {d:?} in dims (expected {} joined by +)",
+                                DIM_NAMES.join(", ")
+                            ))
+                        })?;
+                    dims[i] = true;
+                }
+                f.dims = dims;
+                continue;
+            }
+            let known = ["on", "off"].contains(&key) || kind.keys().contains(&key);
+            if !known {
+                let mut keys = vec!["on", "off", "dims"];
+                keys.extend(kind.keys());
+                return Err(bad(format!(
+                    "unknown parameter {key:?} for {} (it takes {})",
+                    kind.name(),
+                    keys.join(", ")
+                )));
+            }
+            let v: f64 = value
+                .parse()
+                .ok()
+                .filter(|v: &f64| v.is_finite())
+                .ok_or_else(|| bad(format!("{key} = {value:?} is not a finite number")))?;
+            match key {
+                "on" | "off" if v < 1.0 => {
+                    return Err(bad(format!(
+                        "{key} = {v}: a mean duration is at least 1 step"
+                    )))
+                }
+                "on" => on = Some(v),
+                "off" => off = Some(v),
+                "p" if !(0.0..=1.0).contains(&v) => {
+                    return Err(bad(format!("p = {v} is a probability, outside [0, 1]")))
+                }
+                "p" => f.p = v,
+                "size" if v < 0.0 => return Err(bad(format!("size = {v} must be ≥ 0"))),
+                "size" => f.size = v,
+                _ => f.offset = v, // "offset", any sign
+            }
+        }
+        f.schedule = match (on, off, f.schedule) {
+            (None, None, s) => s,
+            (on, off, s) => {
+                let (don, doff) = s.unwrap_or((50.0, 100.0));
+                Some((on.unwrap_or(don), off.unwrap_or(doff)))
+            }
+        };
+        Ok(f)
+    }
+
+    /// The canonical spec (every value spelled out), which [`Fault::parse`] reads back.
+    pub fn spec(&self) -> String {
+        let mut parts = Vec::new();
+        if self.kind == FaultKind::None {
+            return "none".into();
+        }
+        if let Some((on, off)) = self.schedule {
+            parts.push(format!("on={on},off={off}"));
+        }
+        match self.kind {
+            FaultKind::Bias => parts.push(format!("offset={}", self.offset)),
+            FaultKind::Dropout => parts.push(format!("p={}", self.p)),
+            FaultKind::Spikes => parts.push(format!("p={},size={}", self.p, self.size)),
+            _ => {}
+        }
+        if self.dims != [true; 4] {
+            let names: Vec<&str> = (0..4)
+                .filter(|&i| self.dims[i])
+                .map(|i| DIM_NAMES[i])
+                .collect();
+            parts.push(format!("dims={}", names.join("+")));
+        }
+        if parts.is_empty() {
+            self.kind.name().into()
+        } else {
+            format!("{}:{}", self.kind.name(), parts.join(","))
+        }
+    }
+}
+
+/// One episode of a fault: whether it is active and what a stuck sensor holds.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FaultState {
+    active: bool,
+    was_active: bool,
+    frozen: Option<[f64; 4]>,
+    /// The last observation produced (what a stuck sensor freezes at).
+    last: Option<[f64; 4]>,
+}
+
+impl FaultState {
+    /// The state at an episode's start.
+    pub fn new() -> Self {
+        Self {
+            active: false,
+            was_active: false,
+            frozen: None,
+            last: None,
+        }
+    }
+
+    /// Starts step `t`: draws from `rng` whether the fault is active (the first active period
+    /// begins at `onset`, the first step the fault may act on). Call before [`Self::apply`].
+    pub fn begin_step(&mut self, fault: &Fault, t: u32, onset: u32, rng: &mut ChaCha8Rng) {
+        self.was_active = self.active;
+        self.active = fault.kind != FaultKind::None
+            && t >= onset
+            && match fault.schedule {
+                None => true,
+                Some(_) if t == onset => true,
+                Some((on, off)) => {
+                    let mean = if self.active { on } else { off };
+                    self.active != rng.random_bool((1.0 / mean).clamp(0.0, 1.0))
+                }
+            };
+    }
+
+    /// Applies `fault` to `obs` (step `t`'s observation, white noise already added where
+    /// [`Self::noise_on`] said so), drawing from `rng`. Returns the observation and whether
+    /// the fault changed it.
+    pub fn apply(
+        &mut self,
+        fault: &Fault,
+        obs: [f64; 4],
+        rng: &mut ChaCha8Rng,
+    ) -> ([f64; 4], bool) {
+        let mut out = obs;
+        let dims = (0..4).filter(|&i| fault.dims[i]);
+        if self.active {
+            match fault.kind {
+                FaultKind::Bias => dims.for_each(|i| out[i] += fault.offset),
+                FaultKind::Stuck => {
+                    if !self.was_active || self.frozen.is_none() {
+                        self.frozen = Some(self.last.unwrap_or(obs));
+                    }
+                    if let Some(z) = self.frozen {
+                        dims.for_each(|i| out[i] = z[i]);
+                    }
+                }
+                FaultKind::Dropout => {
+                    if rng.random_bool(fault.p) {
+                        dims.for_each(|i| out[i] = f64::NAN);
+                    }
+                }
+                FaultKind::Spikes => {
+                    for i in dims {
+                        if rng.random_bool(fault.p) {
+                            out[i] += if rng.random_bool(0.5) {
+                                fault.size
+                            } else {
+                                -fault.size
+                            };
+                        }
+                    }
+                }
+                FaultKind::None | FaultKind::Bursts => {}
+            }
+        } else {
+            self.frozen = None;
+        }
+        if !(self.active && fault.kind == FaultKind::Stuck) {
+            self.last = Some(out);
+        }
+        let changed = out
+            .iter()
+            .zip(&obs)
+            .any(|(a, b)| a.to_bits() != b.to_bits());
+        (out, changed)
+    }
+
+    /// Whether the white noise applies at this step: always, except outside a burst.
+    pub fn noise_on(&self, fault: &Fault) -> bool {
+        fault.kind != FaultKind::Bursts || self.active
+    }
+}
+
+impl Default for FaultState {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::seeding::{stream, Stream};
+
+    fn run(fault: &str, steps: u32) -> Vec<([f64; 4], bool, bool)> {
+        let f = Fault::parse(fault).unwrap();
+        let mut st = FaultState::new();
+        let mut rng = stream(3, Stream::Fault);
+        (0..steps)
+            .map(|t| {
+                let truth = [f64::from(t); 4];
+                st.begin_step(&f, t, 10, &mut rng);
+                let (o, changed) = st.apply(&f, truth, &mut rng);
+                (o, changed, st.active)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn specs_read_back_and_bad_ones_are_refused_by_name() {
+        for s in [
+            "none",
+            "bursts:on=50,off=100",
+            "bias:offset=-0.2,dims=theta",
+            "stuck:on=20,off=100,dims=x+theta_dot",
+            "dropout:p=0.3",
+            "spikes:p=0.05,size=2",
+            "dropout:on=5,off=10,p=1",
+        ] {
+            let f = Fault::parse(s).unwrap();
+            assert_eq!(Fault::parse(&f.spec()).unwrap(), f, "{s} → {}", f.spec());
+        }
+        assert_eq!(
+            Fault::parse("bursts").unwrap().spec(),
+            "bursts:on=50,off=100"
+        );
+        for (bad, says) in [
+            ("pink", "unknown fault model \"pink\""),
+            ("bursts:on=-5", "at least 1 step"),
+            ("bursts:off=0", "at least 1 step"),
+            ("dropout:p=1.5", "outside [0, 1]"),
+            ("spikes:p=-0.1", "outside [0, 1]"),
+            ("spikes:size=NaN", "not a finite number"),
+            ("bias:gain=2", "unknown parameter \"gain\" for bias"),
+            ("stuck:p=0.1", "unknown parameter \"p\" for stuck"),
+            ("bias:dims=y", "unknown dimension \"y\""),
+            ("bias:offset", "not KEY=VALUE"),
+            ("none:on=3", "takes no parameters"),
+        ] {
+            let e = Fault::parse(bad).unwrap_err().to_string();
+            assert!(e.contains("fault") && e.contains(says), "{bad}: {e}");
+        }
+    }
+
+    #[test]
+    fn nothing_changes_before_the_onset_and_bias_is_a_step_there() {
+        let r = run("bias:offset=0.5,dims=theta", 30);
+        assert!(r[..10].iter().all(|(o, c, _)| !c && o[2] == o[0]));
+        for (t, (o, c, _)) in r.iter().enumerate().skip(10) {
+            assert!(*c && o[2] == t as f64 + 0.5 && o[0] == t as f64, "{t}");
+        }
+    }
+
+    #[test]
+    fn a_stuck_sensor_holds_its_last_value_and_recovers() {
+        let r = run("stuck:on=5,off=5", 400);
+        assert_eq!(r[10].0, [9.0; 4], "frozen at the value before the onset");
+        let mut frozen_runs = 0;
+        for t in 11..400 {
+            let (o, _, active) = r[t];
+            if active {
+                assert_eq!(o, r[t - 1].0, "t = {t}: a stuck value does not move");
+            } else {
+                assert_eq!(o, [t as f64; 4], "t = {t}: recovered");
+            }
+            frozen_runs += usize::from(active && !r[t - 1].2);
+        }
+        assert!(
+            frozen_runs > 10,
+            "the sensor froze again and again: {frozen_runs}"
+        );
+    }
+
+    #[test]
+    fn burst_and_dropout_rates_follow_their_parameters() {
+        let r = run("bursts:on=20,off=60", 100_000);
+        let active = r.iter().filter(|x| x.2).count() as f64 / r.len() as f64;
+        assert!((active - 0.25).abs() < 0.03, "active share {active}");
+        let d = run("dropout:p=0.2,dims=x_dot", 50_000);
+        let lost = d.iter().filter(|x| x.0[1].is_nan()).count() as f64 / 50_000.0;
+        assert!((lost - 0.2).abs() < 0.01, "lost {lost}");
+        assert!(d.iter().all(|x| x.0[0].is_finite() && x.0[2].is_finite()));
+        let s = run("spikes:p=0.01,size=3", 50_000);
+        let spikes = s.iter().filter(|x| x.1).count() as f64 / 50_000.0;
+        // at least one of four dimensions spikes: 1 − 0.99⁴
+        assert!((spikes - 0.0394).abs() < 0.004, "{spikes}");
+        assert!(s.iter().enumerate().all(|(t, x)| x
+            .0
+            .iter()
+            .all(|v| [0.0, 3.0, -3.0].contains(&(v - t as f64)))));
+    }
+}
