@@ -917,6 +917,38 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
     if let Some(f) = &flags {
         figures.extend(f.figures.iter().cloned());
     }
+    // Noise nobody announces: told nothing, faults and model mismatch, on the default agent.
+    let scenarios = (a.beyond_seeds > 0)
+        .then(|| -> anyhow::Result<String> {
+            let agent = shipped::noise_aware()?;
+            let sel = crate::scenarios::main_job_selection(&agent)?;
+            let models = Models {
+                vanilla: Some(vanilla.policy()),
+                sa_dqn: None,
+                ipiv: Some(agent.policy()),
+                ipiv_estimate: agent.estimate_policy(),
+            };
+            let sweep_cfg = crate::scenarios::sweep_config(sel, a.beyond_seeds, 0);
+            let sweep = protocol::run(&sweep_cfg, &models, &mut || {})?;
+            let results = crate::scenarios::run(
+                &crate::scenarios::METHODS,
+                &models,
+                sel,
+                a.beyond_seeds,
+                0,
+                &mut || {},
+            )?;
+            let step =
+                crate::scenarios::sigma_step(&models, sel, Mode::Estimate, 0..a.beyond_seeds)?;
+            Ok(crate::scenarios::markdown(
+                (&sweep_cfg, &sweep),
+                &results,
+                &step,
+                a.beyond_seeds,
+                0,
+            ))
+        })
+        .transpose()?;
     let text = report::markdown(&report::ReportInput {
         command: &command,
         cfg: &cfg,
@@ -927,6 +959,7 @@ fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
         window30: Some((&window30_cfg, &window30)),
         beyond,
         flags: flags.as_ref().map(|f| f.markdown.as_str()),
+        scenarios: scenarios.as_deref(),
         figures: &figures,
     });
     if let Some(parent) = a.out.parent() {

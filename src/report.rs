@@ -123,6 +123,8 @@ pub struct ReportInput<'a> {
     pub beyond: Option<Beyond<'a>>,
     /// The section on the calibrated detector ([`crate::flags_report`]), Markdown.
     pub flags: Option<&'a str>,
+    /// The section on noise nobody announces ([`crate::scenarios`]), Markdown.
+    pub scenarios: Option<&'a str>,
     /// Figures drawn next to the report: (path relative to it, caption).
     pub figures: &'a [(String, String)],
 }
@@ -355,6 +357,9 @@ pub fn markdown(r: &ReportInput) -> String {
     }
     if let Some(f) = r.flags {
         s += f;
+    }
+    if let Some(sc) = r.scenarios {
+        s += sc;
     }
     if let Some(b) = &r.beyond {
         s += &beyond(b);

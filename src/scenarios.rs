@@ -96,6 +96,17 @@ pub const PI_TRIGGERED: Method = Method::IpivAuto(Mode::Estimate);
 pub const ALWAYS_RAW: Method = Method::Ipiv(Mode::None);
 pub const ALWAYS_FILTERED: Method = Method::IpivAuto(Mode::Filtered);
 
+/// The main job's selection on `agent`: its calibrated default rule and threshold, flags held
+/// [`crate::agent::selection::MAIN_JOB_HOLD`] steps, the thesis's K, W and w.
+pub fn main_job_selection(agent: &crate::agent::Checkpoint) -> Result<SelectionConfig> {
+    let setting = agent.setting(None)?;
+    Ok(SelectionConfig {
+        statistic: setting.statistic,
+        hold: crate::agent::selection::MAIN_JOB_HOLD,
+        ..SelectionConfig::thesis(Mode::None, setting.ais)
+    })
+}
+
 /// The records of every scenario, in [`SCENARIOS`]' order.
 pub fn run(
     methods: &[Method],
@@ -224,4 +235,211 @@ pub fn note(seeds: u64, seed_base: u64) -> String {
          step — between bursts too — is a false alarm.",
         seed_base + seeds - 1
     )
+}
+
+/// What the policy told nothing did when σ was stepped 0 → [`STEP_SIGMA`] at step
+/// [`STEP_UP`] and back to 0 at [`STEP_DOWN`] of an episode (what `ros2 param set /ipiv/noise
+/// sigma …` does at run time).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SigmaStep {
+    /// Per episode: steps until the filter's θ noise estimate was within a factor 2 of the
+    /// truth after the rise, and below a tenth of it after the fall (None: not within the
+    /// episode), and the return.
+    pub rises: Vec<Option<u32>>,
+    pub falls: Vec<Option<u32>>,
+    pub returns: Vec<f64>,
+}
+
+/// The stepped σ and the steps it changes at.
+pub const STEP_SIGMA: f64 = 0.4;
+pub const STEP_UP: u32 = 150;
+pub const STEP_DOWN: u32 = 330;
+
+/// Runs `method` (an IPIV mode told nothing) on `seeds` with σ stepped as [`SigmaStep`] says.
+pub fn sigma_step(
+    models: &Models,
+    selection: SelectionConfig,
+    mode: Mode,
+    seeds: impl IntoIterator<Item = u64>,
+) -> Result<SigmaStep> {
+    use crate::noise::NoiseModel;
+    use crate::sim::{NoiseCore, SimCore};
+    let need = |p: &Option<crate::agent::Policy>, what: &str| {
+        p.clone()
+            .ok_or_else(|| crate::error::Error::invalid(what, "the σ-step run needs it"))
+    };
+    let mut controller = crate::agent::PiController::new(
+        need(&models.ipiv, "ipiv model")?,
+        models.vanilla.clone(),
+        SelectionConfig { mode, ..selection },
+        Some(crate::control::KalmanFilter::adaptive(
+            crate::control::Model::Nonlinear,
+        )),
+    )?
+    .with_estimate_net(models.ipiv_estimate.clone());
+    let clean = NoiseModel::new(NoiseKind::Uniform, 0.0, 0)?;
+    let noisy = NoiseModel::new(NoiseKind::Uniform, STEP_SIGMA, 0)?;
+    let truth = STEP_SIGMA / 3f64.sqrt();
+    let mut out = SigmaStep {
+        rises: vec![],
+        falls: vec![],
+        returns: vec![],
+    };
+    for seed in seeds {
+        let mut sim = SimCore::new(seed);
+        let mut noise = NoiseCore::new(clean, seed);
+        controller.reset();
+        let (mut rise, mut fall, mut ret) = (None, None, 0.0);
+        loop {
+            let t = sim.current().step;
+            noise.set_model(if (STEP_UP..STEP_DOWN).contains(&t) {
+                noisy
+            } else {
+                clean
+            });
+            let seen = noise.perturb(&sim.current());
+            let (d, _) = controller.decide(t, &seen.state.map(|v| v as f32))?;
+            let std = d.noise_std.map_or(0.0, |s| s[2]);
+            if (STEP_UP..STEP_DOWN).contains(&t)
+                && rise.is_none()
+                && (truth / 2.0..=2.0 * truth).contains(&std)
+            {
+                rise = Some(t - STEP_UP);
+            }
+            if t >= STEP_DOWN && fall.is_none() && std < truth / 10.0 {
+                fall = Some(t - STEP_DOWN);
+            }
+            let step = sim.apply(seen.episode, t, d.action)?;
+            ret += f64::from(step.reward);
+            if step.terminated || step.truncated {
+                break;
+            }
+        }
+        out.rises.push(rise);
+        out.falls.push(fall);
+        out.returns.push(ret);
+    }
+    Ok(out)
+}
+
+/// The σ-step result in words and numbers.
+pub fn sigma_step_text(s: &SigmaStep, mode: Mode) -> String {
+    let summary = |v: &[Option<u32>]| {
+        let got: Vec<f64> = v.iter().flatten().map(|&x| f64::from(x)).collect();
+        let max = got.iter().copied().fold(f64::NAN, f64::max);
+        format!(
+            "median {}, max {} steps ({} of {} episodes reached it)",
+            stats::median(&got).map_or("–".into(), |m| format!("{m:.0}")),
+            if max.is_nan() {
+                "–".into()
+            } else {
+                format!("{max:.0}")
+            },
+            got.len(),
+            v.len()
+        )
+    };
+    let st = ReturnStats::of(&s.returns);
+    format!(
+        "σ stepped 0 → {STEP_SIGMA} at step {STEP_UP} and back to 0 at step {STEP_DOWN} (uniform), \
+         `ipiv-{mode}-auto` told nothing: its filter's θ noise estimate came within a factor 2 of \
+         the truth {}; back below a tenth of it {}; return {:.1} ± {:.1} over {} episodes (the \
+         over-DDS version, σ set by an rclpy parameter client, is a test of the test command).\n",
+        summary(&s.rises),
+        summary(&s.falls),
+        st.mean,
+        st.std,
+        s.returns.len()
+    )
+}
+
+/// The told-nothing σ sweep: each filter told σ beside the same filter told nothing.
+pub const SWEEP_METHODS: [Method; 6] = [
+    Method::LqrEkf,
+    Method::LqrEkfAuto,
+    Method::Ipiv(Mode::Filtered),
+    Method::IpivAuto(Mode::Filtered),
+    Method::Ipiv(Mode::Estimate),
+    Method::IpivAuto(Mode::Estimate),
+];
+
+/// The sweep's protocol: the thesis's σ grid and warm-up, uniform noise.
+pub fn sweep_config(selection: SelectionConfig, seeds: u64, seed_base: u64) -> ProtocolConfig {
+    ProtocolConfig {
+        methods: SWEEP_METHODS.to_vec(),
+        sigmas: vec![0.0, 0.1, 0.2, 0.3, 0.4, 0.5],
+        seeds,
+        seed_base,
+        noise: NoiseKind::Uniform,
+        warmup: DEFAULT_WARMUP,
+        selection,
+        filter: crate::control::Model::Nonlinear,
+        fault: Fault::none(),
+        physics: Params::GYMNASIUM,
+        nis_threshold: None,
+    }
+}
+
+/// The report's section "Noise nobody announces".
+pub fn markdown(
+    sweep: (&ProtocolConfig, &[Record]),
+    results: &[(Scenario, Vec<Record>)],
+    step: &SigmaStep,
+    seeds: u64,
+    seed_base: u64,
+) -> String {
+    let (cfg, records) = sweep;
+    let mut s = String::from(
+        "\n## Noise nobody announces\n\nThe filters above are told the noise (kind, σ, warm-up). \
+         Here they are also run told nothing (`-auto`, `--kf-sigma auto`, the policy's default): \
+         the filter estimates each dimension's measurement variance from the white part of its \
+         innovations over 30 steps, skips an outlying or frozen reading (and the modes that act \
+         on the estimate flag it), and inflates its prior when its innovations correlate in \
+         time (a plant unlike its model). Its constants were chosen among 9 variants on seeds \
+         9000–9099; the tables below use other seeds.\n\n### Told nothing, σ = 0 … 0.5\n\n",
+    );
+    s += &protocol::returns_table(cfg, records);
+    s += "\n";
+    s += &protocol::ci_table(cfg, records);
+    let _ = write!(s, "\n| paired by seed |");
+    for &sg in &cfg.sigmas {
+        let _ = write!(s, " σ={sg} |");
+    }
+    s.push_str("\n|---|");
+    s.push_str(&"---|".repeat(cfg.sigmas.len()));
+    s.push('\n');
+    for (a, b) in [
+        (
+            Method::IpivAuto(Mode::Estimate),
+            Method::Ipiv(Mode::Estimate),
+        ),
+        (Method::LqrEkfAuto, Method::LqrEkf),
+    ] {
+        let _ = write!(s, "| {} − {} |", a.name(), b.name());
+        for &sg in &cfg.sigmas {
+            let p = protocol::paired(records, a, records, b, sg);
+            let told = protocol::returns(records, b, sg).mean;
+            let auto = protocol::returns(records, a, sg).mean;
+            let _ = write!(
+                s,
+                " {} ({:.1} % of told) |",
+                protocol::paired_cell(p),
+                100.0 * auto / told.max(1e-9)
+            );
+        }
+        s.push('\n');
+    }
+    s += "\n";
+    s += &sigma_step_text(step, Mode::Estimate);
+    s += "\n### Scenarios\n\n";
+    s += &note(seeds, seed_base);
+    s += "\n\n";
+    s += &returns_table(results, &METHODS);
+    s +=
+        "\nThe PI-triggered mode told nothing against acting on the raw observation always and on \
+          the estimate always (told nothing too), and against itself told σ:\n\n";
+    s += &paired_table(results);
+    s += "\n";
+    s += &detection_table(results);
+    s
 }

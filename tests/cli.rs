@@ -561,22 +561,57 @@ fn the_reference_controllers_reach_the_ceiling_and_the_estimate_modes_run() {
     }
 }
 
+/// A filter setting that is not auto or a σ ≥ 0 is refused by name; told nothing (the default)
+/// the estimate modes run, offline and in `replay --redecide`.
 #[test]
-fn an_estimate_mode_without_a_filter_is_refused_by_name() {
-    fails_naming(&["policy", "--mode", "estimate"], &["estimator", "Kalman"]);
+fn a_bad_estimator_setting_is_refused_by_name() {
+    fails_naming(
+        &["policy", "--mode", "estimate", "--kf-sigma", "banana"],
+        &["kf-sigma", "banana", "auto"],
+    );
     fails_naming(
         &["policy", "--mode", "filtered", "--kf-sigma=-1"],
-        &["--kf-sigma -1"],
+        &["kf-sigma", "-1"],
     );
+    fails_naming(
+        &["run", "--kf-sigma", "often"],
+        &["--kf-sigma", "often", "told"],
+    );
+    fails_naming(&["eval", "--kf-model", "quadratic"], &["quadratic"]);
+    fails_naming(&["eval", "--fault", "pink"], &["fault", "pink", "bursts"]);
+    fails_naming(
+        &["eval", "--fault", "bursts:on=-5"],
+        &["fault", "on = -5", "at least 1 step"],
+    );
+    fails_naming(
+        &["eval", "--fault", "dropout:p=1.5"],
+        &["fault", "p = 1.5", "[0, 1]"],
+    );
+    fails_naming(
+        &["eval", "--physics", "length=-1"],
+        &["physics", "length = -1"],
+    );
+    fails_naming(
+        &["eval", "--physics", "mass=2"],
+        &["physics", "unknown parameter \"mass\""],
+    );
+    fails_naming(
+        &["noise", "--fault", "stuck:p=0.1"],
+        &["fault", "unknown parameter \"p\" for stuck"],
+    );
+    fails_naming(&["sim", "--physics", "length"], &["physics", "NAME=VALUE"]);
     let fixture = concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/bags/fixtures/lockstep-sigma0.3"
     );
-    fails_naming(
-        &["replay", fixture, "--redecide", "--mode", "filtered"],
-        &["mode filtered", "estimate"],
-    );
-    fails_naming(&["eval", "--kf-model", "quadratic"], &["quadratic"]);
+    let out = ipiv()
+        .args(["replay", fixture, "--redecide", "--mode", "filtered"])
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    assert!(String::from_utf8_lossy(&out).contains("mode filtered"));
 }
 
 /// Absurd numbers a user can type, for the numeric arguments that reach a computation (not the

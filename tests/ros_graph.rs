@@ -36,9 +36,14 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
             &["--ipiv", thesis, "--hold", "0"][..],
         ),
         // PI-triggered estimation on the noise-trained agent with its motion detector and held
-        // flags: the policy's filter is told the injector's noise by `ipiv run`, offline by the
-        // protocol.
+        // flags, the policy's filter told nothing (the default; offline `ipiv-estimate-auto`)
+        // or told the injector's noise by `ipiv run` (offline by the protocol) ...
         (0.5, "estimate", &["--ipiv", noisy, "--hold", "10"][..]),
+        (
+            0.3,
+            "estimate",
+            &["--ipiv", noisy, "--hold", "10", "--kf-sigma", "told"][..],
+        ),
         // ... and the model-based controller taking over flagged steps.
         (0.4, "model-backup", &["--ipiv", noisy, "--hold", "10"][..]),
     ] {
@@ -65,7 +70,18 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
                 )
             })
             .collect();
-        let want = offline_with(&format!("ipiv-{mode}"), sigma, 6, dir.path(), model);
+        // The offline method: told nothing unless `--kf-sigma told` (eval takes no --kf-sigma).
+        let told = model.contains(&"told");
+        let method = match (mode, told) {
+            ("estimate" | "model-backup", false) => format!("ipiv-{mode}-auto"),
+            _ => format!("ipiv-{mode}"),
+        };
+        let eval_args: Vec<&str> = model
+            .iter()
+            .copied()
+            .filter(|a| !["--kf-sigma", "told"].contains(a))
+            .collect();
+        let want = offline_with(&method, sigma, 6, dir.path(), &eval_args);
         assert_eq!(graph, want, "σ={sigma} mode {mode}");
         // Nothing lost: one diagnostics message per decided step, every state seen once.
         let steps: u64 = want.values().map(|v| v.0 as u64).sum();
@@ -86,6 +102,8 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
             "0.75",
             "--controller",
             "lqr+kf",
+            "--kf-sigma",
+            "told",
         ],
         dir.path(),
     );
@@ -95,6 +113,38 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
         .map(|(k, v)| (k, v.0))
         .collect();
     assert_eq!(graph, want, "lqr+kf σ=0.75");
+    // ... and the LQR on an EKF told nothing, with a fault and a longer pole than its model.
+    let (_, doc) = run_node_set(
+        11,
+        &[
+            "--episodes",
+            "4",
+            "--sigma",
+            "0.2",
+            "--controller",
+            "lqr+ekf",
+            "--fault",
+            "spikes:p=0.05,size=1",
+            "--physics",
+            "length=0.6",
+        ],
+        dir.path(),
+    );
+    let want: BTreeMap<u64, f64> = offline_with(
+        "lqr+ekf-auto",
+        0.2,
+        4,
+        dir.path(),
+        &["--fault", "spikes:p=0.05,size=1", "--physics", "length=0.6"],
+    )
+    .into_iter()
+    .map(|(k, v)| (k, v.0))
+    .collect();
+    assert_eq!(
+        returns_by_seed(&doc),
+        want,
+        "lqr+ekf-auto with a fault and a longer pole"
+    );
 }
 
 /// The main job as a new user starts it (`cargo run -- run`: σ = 0.1 after 50 clean steps, the
@@ -124,7 +174,7 @@ fn the_main_jobs_default_run_flags_only_after_the_noise_starts() {
     );
     let noisy = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv-noisy");
     let want = offline_with(
-        "ipiv-estimate",
+        "ipiv-estimate-auto",
         0.1,
         5,
         dir.path(),

@@ -222,6 +222,111 @@ fn rclpy_closes_the_loop_with_our_simulator_and_its_malformed_commands_are_rejec
     assert!(!log.contains("panicked"), "{log}");
 }
 
+/// The policy told nothing about the noise (`--kf-sigma auto`, its default) while an rclpy
+/// parameter client steps the injector's σ 0 → 0.4 → 0 in the middle of an episode: its
+/// estimate of the noise (`Diagnostics.noise_std`) follows each change within the adaptive
+/// window (30 steps; offline, the median is 9 steps up and 28 down), and the episode still
+/// scores ≥ 450.
+#[test]
+fn told_nothing_the_policy_follows_sigma_stepped_by_rclpy_mid_episode() {
+    if !in_netns("told_nothing_the_policy_follows_sigma_stepped_by_rclpy_mid_episode") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = 58;
+    let (out, log) = (dir.path().join("step.jsonl"), dir.path().join("step.log"));
+    let mut client = peer(d, "sigma-step", &out, &["150", "330"], &log);
+    let mut noise = node(d, &["noise", "--sigma", "0", "--readers", "2"], None);
+    let mut policy = node(
+        d,
+        &[
+            "policy",
+            "--mode",
+            "estimate",
+            "--hold",
+            "10",
+            "--diagnostics-readers",
+            "1",
+        ],
+        None,
+    );
+    // Real time, so that a parameter set by a Python client lands mid-episode: 10 ms a step.
+    let mut sim = node(
+        d,
+        &[
+            "sim",
+            "--clock",
+            "real-time",
+            "--period-ms",
+            "10",
+            "--episodes",
+            "1",
+            "--readers",
+            "2",
+        ],
+        None,
+    );
+    finish(&mut client, &log);
+    assert!(wait_exit(&mut sim, Duration::from_secs(30)).success());
+    assert!(interrupt(&mut noise).success());
+    assert!(interrupt(&mut policy).success());
+
+    let ls = lines(&out);
+    let end = last(&ls);
+    assert_eq!(end["stopped"], "done", "{end}");
+    let sets = end["sets"].as_array().unwrap();
+    assert!(sets.iter().all(|s| s["ok"] == true), "{sets:?}");
+    let topics = by_topic(&ls);
+    let step = |m: &Json| m["step"].as_u64().unwrap();
+    let truth: BTreeMap<u64, f64> = topics["/cartpole/state"]
+        .iter()
+        .map(|m| (step(m), m["theta"].as_f64().unwrap()))
+        .collect();
+    // Where the noise really was on: the observations that differ from the state.
+    let noisy: Vec<u64> = topics["/cartpole/observation"]
+        .iter()
+        .filter(|m| {
+            truth
+                .get(&step(m))
+                .is_some_and(|t| *t != m["theta"].as_f64().unwrap())
+        })
+        .map(step)
+        .collect();
+    let (on, off) = (noisy[0], noisy[noisy.len() - 1] + 1);
+    assert!(
+        on >= 150 && off > on + 100,
+        "noise on at {on}, off at {off}"
+    );
+    let diag: BTreeMap<u64, f64> = topics["/ipiv/diagnostics"]
+        .iter()
+        .map(|m| (step(m), m["noise_std"][2].as_f64().unwrap()))
+        .collect();
+    let uniform_std = 0.4 / 3f64.sqrt();
+    let rise = diag
+        .range(on..off)
+        .find(|(_, s)| (uniform_std / 2.0..=uniform_std * 2.0).contains(*s))
+        .map(|(t, _)| t - on);
+    let fall = diag
+        .range(off..)
+        .find(|(_, s)| **s < uniform_std / 10.0)
+        .map(|(t, _)| t - off);
+    assert!(
+        diag.range(..on).all(|(_, s)| *s < 1e-3),
+        "a noise estimate before any noise"
+    );
+    assert!(
+        rise.is_some_and(|r| r <= 30),
+        "σ 0 → 0.4 followed after {rise:?} steps"
+    );
+    assert!(
+        fall.is_some_and(|f| f <= 31),
+        "σ 0.4 → 0 followed after {fall:?} steps"
+    );
+    let ret = truth.len() as f64 - 1.0; // states 0..=T for an episode of T steps
+    assert!(ret >= 450.0, "the episode scored {ret}");
+    println!("noise on at step {on}, off at {off}; followed within {rise:?} / {fall:?} steps; return {ret}");
+}
+
 #[test]
 fn rclpy_sets_the_noise_sigma_at_run_time_and_the_observations_follow() {
     if !in_netns("rclpy_sets_the_noise_sigma_at_run_time_and_the_observations_follow") {

@@ -7,6 +7,9 @@ tests in tests/ros_interop.rs; run with target/rosenv/env.sh sourced (tests/ros-
                                 malformed commands at step BAD of episode 0 first
   ros_peer.py params OUT        rclpy: watch state and observation, set the noise injector's
                                 sigma through its parameter services, record what changed
+  ros_peer.py sigma-step OUT A B  rclpy: watch state, observation and diagnostics; set the noise
+                                injector's sigma to 0.4 when episode 0 reaches step A and back to
+                                0 at step B (`ros2 param set /ipiv/noise sigma …`), until it ends
   ros_peer.py graph OUT         rclpy: wait for our three nodes, write the graph as rclpy sees it
   ros_peer.py cli-pub OUT       rclpy: publish states as `ros2 topic pub` does (zero header stamp),
                                 then a step no episode reaches and a valid state after it; record
@@ -312,6 +315,48 @@ def params(out):
     rclpy.shutdown()
 
 
+def sigma_step(out, up_at, down_at):
+    """Steps /ipiv/noise's sigma 0 → 0.4 → 0 during episode 0 and records what every node said."""
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rcl_interfaces.srv import SetParameters
+    from ipiv_msgs.msg import CartPoleState, Diagnostics
+
+    rclpy.init()
+    node = Node("rclpy_sigma_step")
+    node.last_message_at = None
+    set_cli = node.create_client(SetParameters, "/ipiv/noise/set_parameters")
+    lines, state = [], {"step": -1, "ended": False}
+
+    def on(topic):
+        def cb(s):
+            node.last_message_at = time.time()
+            lines.append({"topic": topic, "msg": to_dict(s)})
+            if topic == "/cartpole/state" and s.episode == 0:
+                state["step"] = s.step
+                state["ended"] |= s.terminated or s.truncated
+
+        return cb
+
+    node.create_subscription(CartPoleState, "/cartpole/state", on("/cartpole/state"), rclpy_qos())
+    node.create_subscription(
+        CartPoleState, "/cartpole/observation", on("/cartpole/observation"), rclpy_qos()
+    )
+    node.create_subscription(Diagnostics, "/ipiv/diagnostics", on("/ipiv/diagnostics"), rclpy_qos())
+    sets = []
+    for sigma, at in [(0.4, up_at), (0.0, down_at)]:
+        spin_until(node, lambda: state["step"] >= at or state["ended"])
+        req = SetParameters.Request()
+        req.parameters = [Parameter("sigma", value=sigma).to_parameter_msg()]
+        r = call(node, set_cli, req).results[0]
+        sets.append({"sigma": sigma, "seen_step": state["step"], "ok": r.successful, "reason": r.reason})
+    why = spin_until(node, lambda: state["ended"])
+    write(out, lines + [{"sets": sets, "stopped": why}])
+    node.destroy_node()
+    rclpy.shutdown()
+
+
 def graph(out):
     import rclpy
     from rclpy.node import Node
@@ -451,6 +496,8 @@ if __name__ == "__main__":
         drive(out, int(sys.argv[3]), int(sys.argv[4]))
     elif mode == "params":
         params(out)
+    elif mode == "sigma-step":
+        sigma_step(out, int(sys.argv[3]), int(sys.argv[4]))
     elif mode == "graph":
         graph(out)
     elif mode == "cli-pub":

@@ -162,7 +162,7 @@ impl ControllerArg {
             (Self::Ipiv, true) if mode.needs_estimate() => Method::IpivAuto(mode),
             (Self::Ipiv, true) => Method::Ipiv(mode),
             (Self::Lqr, _) => Method::Lqr,
-            (Self::LqrKf, _) => Method::LqrKf,
+            (Self::LqrKf, _) => Method::LqrKf, // `ipiv run` refuses it told nothing
             (Self::LqrEkf, false) => Method::LqrEkf,
             (Self::LqrEkf, true) => Method::LqrEkfAuto,
         }
@@ -556,6 +556,9 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
             .parse::<crate::control::KfSigma>()
             .map_err(|e| anyhow::anyhow!("--kf-sigma: {e} (or told)"))?,
     };
+    if a.model.controller == ControllerArg::LqrKf && kf_sigma == crate::control::KfSigma::Auto {
+        bail!("--controller lqr+kf is the linear filter told σ (the model-based ceiling): give --kf-sigma told or a σ, or use lqr+ekf, which also runs told nothing");
+    }
     if a.seed_base.checked_add(u64::from(a.episodes)).is_none() {
         bail!(
             "--seed-base {} with --episodes {}: the seeds would pass {}",
