@@ -106,8 +106,8 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = DEFAULT_WARMUP)]
     pub warmup: u32,
     /// A sensor fault besides the noise, from the end of the warm-up: none, bursts, bias,
-    /// stuck, dropout or spikes, as KIND[:KEY=VALUE,…] (e.g. bursts:on=50,off=150; see the
-    /// README's fault table).
+    /// stuck, dropout or spikes, as KIND[:KEY=VALUE,…] (e.g. bursts:on=50,off=150; the fault
+    /// table in docs/RESULTS.md).
     #[arg(long, default_value = "none")]
     pub fault: crate::fault::Fault,
     /// The plant's physics, as NAME=VALUE,… over Gymnasium's constants (gravity, masscart,

@@ -227,7 +227,7 @@ pub fn note(seeds: u64, seed_base: u64) -> String {
     format!(
         "{seeds} episodes per scenario and method, seeds {seed_base}–{}, paired by seed (the same \
          start, noise and fault for every method); uniform white noise after the thesis's 50 clean \
-         steps, faults from then on (`--fault`, the README's fault table), the pole's half-length \
+         steps, faults from then on (`--fault`, the table above), the pole's half-length \
          0.35 or 0.65 m in the plant while every filter keeps Gymnasium's 0.5 (`--physics`). \
          *-auto* methods are told nothing about the noise (`--kf-sigma auto`: the filter \
          estimates it from its innovations); the others' filters are told σ (and nothing about \
@@ -431,7 +431,13 @@ pub fn markdown(
     }
     s += "\n";
     s += &sigma_step_text(step, Mode::Estimate);
-    s += "\n### Scenarios\n\n";
+    s += "\n### Scenarios\n\nThe fault models (`--fault KIND[:KEY=VALUE,…]`, the noise node's `fault` \
+          parameter; `on`/`off` are mean period lengths in steps, `dims` a `+`-joined subset of \
+          x, x_dot, theta, theta_dot, all by default):\n\n| fault | what it does while active | keys (defaults) |\n|---|---|---|\n";
+    for (name, what, keys) in crate::fault::FaultKind::TABLE {
+        let _ = writeln!(s, "| `{name}` | {what} | {keys} |");
+    }
+    s += "\n";
     s += &note(seeds, seed_base);
     s += "\n\n";
     s += &returns_table(results, &METHODS);

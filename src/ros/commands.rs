@@ -118,7 +118,7 @@ pub struct NoiseArgs {
     #[arg(long, default_value_t = DEFAULT_WARMUP)]
     pub warmup: u32,
     /// A sensor fault besides the noise (none, bursts, bias, stuck, dropout, spikes as
-    /// KIND[:KEY=VALUE,…]; the README's fault table); ROS parameter `fault`.
+    /// KIND[:KEY=VALUE,…]; the fault table in docs/RESULTS.md); ROS parameter `fault`.
     #[arg(long, default_value = "none")]
     pub fault: crate::fault::Fault,
     /// Episode k draws its noise from seed SEED_BASE + k.
@@ -279,7 +279,7 @@ pub struct RunArgs {
     pub noise: NoiseKind,
     #[arg(long, default_value_t = DEFAULT_WARMUP)]
     pub warmup: u32,
-    /// A sensor fault the noise injector adds (KIND[:KEY=VALUE,…]; the README's fault table).
+    /// A sensor fault the noise injector adds (KIND[:KEY=VALUE,…]; the fault table in docs/RESULTS.md).
     #[arg(long, default_value = "none")]
     pub fault: crate::fault::Fault,
     /// The simulator's physics as NAME=VALUE,… over Gymnasium's (e.g. length=0.65): model
