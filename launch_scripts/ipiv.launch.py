@@ -18,7 +18,10 @@ def generate_launch_description():
         "ipiv": ("ipiv", "the ipiv binary"),
         "sigma": ("0.1", "noise scale (raw state units)"),
         "noise": ("uniform", "uniform or gaussian"),
-        "mode": ("none", "selection mode: none, rolling, backup, rolling+backup"),
+        "mode": ("none", "selection mode: none, rolling, backup, rolling+backup, estimate, filtered, ..."),
+        "kf_sigma": ("auto", "what the policy's filter is told: auto (nothing) or a sigma"),
+        "fault": ("none", "sensor fault KIND[:KEY=VALUE,...], e.g. bursts:on=50,off=150"),
+        "physics": ("", "the plant's physics NAME=VALUE,..., e.g. length=0.65"),
         "clock": ("lockstep", "lockstep or real-time"),
         "period_ms": ("20", "real-time step period"),
     }
@@ -27,22 +30,24 @@ def generate_launch_description():
     return LaunchDescription(
         declared
         + [
-            # The policy's state estimator (modes estimate, filtered) is told the injected noise.
+            # The policy's state estimator (modes estimate, filtered) is told nothing by default.
             ExecuteProcess(
                 cmd=[
                     c["ipiv"], "policy", "--mode", c["mode"],
-                    "--kf-sigma", c["sigma"], "--kf-noise", c["noise"],
+                    "--kf-sigma", c["kf_sigma"], "--kf-noise", c["noise"],
                 ],
                 name="ipiv_policy",
                 output="screen",
             ),
             ExecuteProcess(
-                cmd=[c["ipiv"], "noise", "--sigma", c["sigma"], "--noise", c["noise"]],
+                cmd=[c["ipiv"], "noise", "--sigma", c["sigma"], "--noise", c["noise"],
+                     "--fault", c["fault"]],
                 name="ipiv_noise",
                 output="screen",
             ),
             ExecuteProcess(
-                cmd=[c["ipiv"], "sim", "--clock", c["clock"], "--period-ms", c["period_ms"]],
+                cmd=[c["ipiv"], "sim", "--clock", c["clock"], "--period-ms", c["period_ms"],
+                     "--physics", c["physics"]],
                 name="ipiv_sim",
                 output="screen",
             ),

@@ -153,6 +153,12 @@ impl Fault {
         self.kind
     }
 
+    /// Whether the white noise reaches dimension `i` at a step where it is on: always,
+    /// except that bursts perturb only their chosen dimensions.
+    pub fn noise_reaches(&self, i: usize) -> bool {
+        self.kind != FaultKind::Bursts || self.dims[i]
+    }
+
     /// Parses `KIND[:KEY=VALUE,…]`, refusing an unknown kind or key, a key the kind does not
     /// take, a duration below one step, a probability outside [0, 1] and non-finite numbers,
     /// each by name.

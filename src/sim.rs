@@ -192,7 +192,13 @@ impl NoiseCore {
         self.fault_state
             .begin_step(&self.fault, t, onset, &mut self.fault_rng);
         let noise_on = self.model.is_noisy_step(t) && self.fault_state.noise_on(&self.fault);
-        let seen = if noise_on { noisy } else { truth };
+        let seen: [f64; 4] = std::array::from_fn(|i| {
+            if noise_on && self.fault.noise_reaches(i) {
+                noisy[i]
+            } else {
+                truth[i]
+            }
+        });
         let (out, changed) = self
             .fault_state
             .apply(&self.fault, seen, &mut self.fault_rng);
