@@ -2,7 +2,7 @@
 # launch_scripts/ipiv_nodes.sh: start the simulator, noise injector and IPIV policy as three
 # processes with one set of arguments; Ctrl-C (or SIGTERM) stops all three.
 #   launch_scripts/ipiv_nodes.sh [--sigma S] [--mode M] [--episodes N] [--clock lockstep|real-time]
-#                                [--kf-sigma auto|S] [--fault SPEC]
+#                                [--kf-sigma auto|S] [--fault SPEC] [--physics NAME=V,...]
 # IPIV names the binary (default: target/debug/ipiv, else `ipiv` on PATH). ROS_DOMAIN_ID and
 # ROS_AUTOMATIC_DISCOVERY_RANGE are honoured as in ROS 2. Without --episodes the simulator
 # runs until stopped. `ipiv run` does the same and also prints each episode's statistics.
@@ -12,7 +12,7 @@ bin="${IPIV:-}"
 if [ -z "$bin" ]; then
   if [ -x "$here/target/debug/ipiv" ]; then bin="$here/target/debug/ipiv"; else bin=ipiv; fi
 fi
-sigma=0.1 mode=none clock=lockstep episodes=() kf_sigma=auto fault=none
+sigma=0.1 mode=none clock=lockstep episodes=() kf_sigma=auto fault=none physics=
 while [ "$#" -gt 0 ]; do
   case "$1" in
     --sigma) sigma="$2"; shift 2 ;;
@@ -21,6 +21,7 @@ while [ "$#" -gt 0 ]; do
     --episodes) episodes=(--episodes "$2"); shift 2 ;;
     --kf-sigma) kf_sigma="$2"; shift 2 ;;
     --fault) fault="$2"; shift 2 ;;
+    --physics) physics="$2"; shift 2 ;;
     -h|--help) sed -n '2,9p' "$0"; exit 0 ;;
     *) echo "unknown argument: $1 (see --help)" >&2; exit 2 ;;
   esac
@@ -31,7 +32,7 @@ trap stop INT TERM
 # The policy's state estimator (modes estimate, filtered) is told nothing unless --kf-sigma S.
 "$bin" policy --mode "$mode" --kf-sigma "$kf_sigma" & pids+=($!)
 "$bin" noise --sigma "$sigma" --fault "$fault" & pids+=($!)
-"$bin" sim --clock "$clock" "${episodes[@]}" & pids+=($!)
+"$bin" sim --clock "$clock" --physics "$physics" "${episodes[@]}" & pids+=($!)
 # The simulator ends the run (after --episodes); then stop the other two.
 wait "${pids[2]}" || true
 stop

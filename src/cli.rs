@@ -116,7 +116,9 @@ pub struct EvalArgs {
     #[arg(long, default_value = "", value_parser = parse_physics)]
     pub physics: crate::env::Params,
     /// Scenario table instead of the σ table: every scenario of `ipiv report`'s "Noise nobody
-    /// announces" (bursts, bias, stuck, dropout, spikes, ±30 % pole length) with the methods.
+    /// announces" (bursts, bias, stuck, dropout, spikes, ±30 % pole length) with its own
+    /// methods, σ, faults and physics (only --seeds, --seed-base, the checkpoints, the detector
+    /// flags and --csv apply; the default IPIV agent is the noise-aware one, hold 10).
     #[arg(long)]
     pub scenarios: bool,
     /// Vanilla checkpoint (also IPIV's backup network); default: the shipped one.

@@ -157,7 +157,8 @@ impl FlagCounts {
             self.clean_flagged += u32::from(flagged);
         }
         if let Some(d) = since_onset {
-            if fired && self.delay.is_none() {
+            // detection is a firing on a corrupted step (not a false alarm between bursts)
+            if fired && corrupted && self.delay.is_none() {
                 self.delay = Some(d);
             }
         }

@@ -100,6 +100,9 @@ impl FaultKind {
     }
 }
 
+/// The largest spike size and bias offset (raw state units, as the noise's σ).
+pub const MAX_SIZE: f64 = 10.0;
+
 /// The state dimensions, as `dims=` names them.
 pub const DIM_NAMES: [&str; 4] = ["x", "x_dot", "theta", "theta_dot"];
 
@@ -235,9 +238,16 @@ impl Fault {
                     return Err(bad(format!("p = {v} is a probability, outside [0, 1]")))
                 }
                 "p" => f.p = v,
-                "size" if v < 0.0 => return Err(bad(format!("size = {v} must be ≥ 0"))),
+                "size" if !(0.0..=MAX_SIZE).contains(&v) => {
+                    return Err(bad(format!("size = {v} is outside [0, {MAX_SIZE}]")))
+                }
                 "size" => f.size = v,
-                _ => f.offset = v, // "offset", any sign
+                _ if v.abs() > MAX_SIZE => {
+                    return Err(bad(format!(
+                        "offset = {v} is outside [−{MAX_SIZE}, {MAX_SIZE}]"
+                    )))
+                }
+                _ => f.offset = v, // "offset", either sign
             }
         }
         f.schedule = match (on, off, f.schedule) {
@@ -426,6 +436,8 @@ mod tests {
             ("dropout:p=1.5", "outside [0, 1]"),
             ("spikes:p=-0.1", "outside [0, 1]"),
             ("spikes:size=NaN", "not a finite number"),
+            ("spikes:size=1e300", "outside [0, 10]"),
+            ("bias:offset=-11", "outside [−10, 10]"),
             ("bias:gain=2", "unknown parameter \"gain\" for bias"),
             ("stuck:p=0.1", "unknown parameter \"p\" for stuck"),
             ("bias:dims=y", "unknown dimension \"y\""),
@@ -440,7 +452,10 @@ mod tests {
     #[test]
     fn nothing_changes_before_the_onset_and_bias_is_a_step_there() {
         let r = run("bias:offset=0.5,dims=theta", 30);
-        assert!(r[..10].iter().all(|(o, c, _)| !c && o[2] == o[0]));
+        assert!(r[..10]
+            .iter()
+            .enumerate()
+            .all(|(t, (o, c, _))| !c && *o == [t as f64; 4]));
         for (t, (o, c, _)) in r.iter().enumerate().skip(10) {
             assert!(*c && o[2] == t as f64 + 0.5 && o[0] == t as f64, "{t}");
         }

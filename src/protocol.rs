@@ -111,7 +111,8 @@ impl Method {
         }
     }
 
-    /// Whether the method runs a Kalman filter (told the cell's noise model).
+    /// Whether the method runs a Kalman filter (told the cell's noise model, or, for the
+    /// `-auto` methods, nothing).
     pub fn needs_filter(self) -> bool {
         match self {
             Self::LqrKf | Self::LqrEkf | Self::LqrEkfAuto => true,

@@ -76,9 +76,11 @@ pub const SCENARIOS: [Scenario; 8] = [
     },
 ];
 
-/// The table's rows: the model-based ceiling told σ, always-filtered (told σ and told nothing),
-/// the PI-triggered modes (told σ and told nothing), always-raw, vanilla.
-pub const METHODS: [Method; 9] = [
+/// The table's rows: the model-based ceilings told σ (and the EKF told nothing), always-filtered
+/// (told σ and told nothing), the PI-triggered modes (told σ and told nothing), always-raw,
+/// vanilla.
+pub const METHODS: [Method; 10] = [
+    Method::LqrKf,
     Method::LqrEkf,
     Method::LqrEkfAuto,
     Method::Ipiv(Mode::Filtered),
@@ -302,11 +304,11 @@ pub fn sigma_step(
             let std = d.noise_std.map_or(0.0, |s| s[2]);
             if (STEP_UP..STEP_DOWN).contains(&t)
                 && rise.is_none()
-                && (truth / 2.0..=2.0 * truth).contains(&std)
+                && crate::control::kalman::noise_followed(std, truth)
             {
                 rise = Some(t - STEP_UP);
             }
-            if t >= STEP_DOWN && fall.is_none() && std < truth / 10.0 {
+            if t >= STEP_DOWN && fall.is_none() && crate::control::kalman::noise_gone(std, truth) {
                 fall = Some(t - STEP_DOWN);
             }
             let step = sim.apply(seen.episode, t, d.action)?;
@@ -395,7 +397,7 @@ pub fn markdown(
          the filter estimates each dimension's measurement variance from the white part of its \
          innovations over 30 steps, skips an outlying or frozen reading (and the modes that act \
          on the estimate flag it), and inflates its prior when its innovations correlate in \
-         time (a plant unlike its model). Its constants were chosen among 9 variants on seeds \
+         time (a plant unlike its model). Its constants were chosen among 12 configurations on seeds \
          9000–9099; the tables below use other seeds.\n\n### Told nothing, σ = 0 … 0.5\n\n",
     );
     s += &protocol::returns_table(cfg, records);

@@ -225,8 +225,8 @@ fn rclpy_closes_the_loop_with_our_simulator_and_its_malformed_commands_are_rejec
 /// The policy told nothing about the noise (`--kf-sigma auto`, its default) while an rclpy
 /// parameter client steps the injector's σ 0 → 0.4 → 0 in the middle of an episode: its
 /// estimate of the noise (`Diagnostics.noise_std`) follows each change within the adaptive
-/// window (30 steps; offline, the median is 9 steps up and 28 down), and the episode still
-/// scores ≥ 450.
+/// window (30 steps; offline, the median is 10 steps up and 28 down), and the episode still
+/// scores ≥ 450 — after mistyped `fault` parameters were refused with their reasons.
 #[test]
 fn told_nothing_the_policy_follows_sigma_stepped_by_rclpy_mid_episode() {
     if !in_netns("told_nothing_the_policy_follows_sigma_stepped_by_rclpy_mid_episode") {
@@ -276,6 +276,21 @@ fn told_nothing_the_policy_follows_sigma_stepped_by_rclpy_mid_episode() {
     assert_eq!(end["stopped"], "done", "{end}");
     let sets = end["sets"].as_array().unwrap();
     assert!(sets.iter().all(|s| s["ok"] == true), "{sets:?}");
+    // Mistyped faults, set while the episode ran: each refused with its reason.
+    let refused = end["refused"].as_array().unwrap();
+    let reasons: Vec<&str> = refused
+        .iter()
+        .map(|r| r["reason"].as_str().unwrap())
+        .collect();
+    assert!(refused.iter().all(|r| r["ok"] == false), "{refused:?}");
+    for (reason, says) in reasons.iter().zip([
+        "unknown fault model \"pink\"",
+        "p = 2 is a probability, outside [0, 1]",
+        "on = -5: a mean duration is at least 1 step",
+        "unknown parameter \"gain\" for stuck",
+    ]) {
+        assert!(reason.contains(says), "{reason:?} should say {says:?}");
+    }
     let topics = by_topic(&ls);
     let step = |m: &Json| m["step"].as_u64().unwrap();
     let truth: BTreeMap<u64, f64> = topics["/cartpole/state"]
@@ -292,6 +307,10 @@ fn told_nothing_the_policy_follows_sigma_stepped_by_rclpy_mid_episode() {
         })
         .map(step)
         .collect();
+    assert!(
+        !noisy.is_empty(),
+        "no observation was perturbed: σ = 0.4 never took effect"
+    );
     let (on, off) = (noisy[0], noisy[noisy.len() - 1] + 1);
     assert!(
         on >= 150 && off > on + 100,
@@ -304,11 +323,11 @@ fn told_nothing_the_policy_follows_sigma_stepped_by_rclpy_mid_episode() {
     let uniform_std = 0.4 / 3f64.sqrt();
     let rise = diag
         .range(on..off)
-        .find(|(_, s)| (uniform_std / 2.0..=uniform_std * 2.0).contains(*s))
+        .find(|(_, s)| ipiv::control::kalman::noise_followed(**s, uniform_std))
         .map(|(t, _)| t - on);
     let fall = diag
         .range(off..)
-        .find(|(_, s)| **s < uniform_std / 10.0)
+        .find(|(_, s)| ipiv::control::kalman::noise_gone(**s, uniform_std))
         .map(|(t, _)| t - off);
     assert!(
         diag.range(..on).all(|(_, s)| *s < 1e-3),
@@ -322,7 +341,15 @@ fn told_nothing_the_policy_follows_sigma_stepped_by_rclpy_mid_episode() {
         fall.is_some_and(|f| f <= 31),
         "σ 0.4 → 0 followed after {fall:?} steps"
     );
-    let ret = truth.len() as f64 - 1.0; // states 0..=T for an episode of T steps
+    // States 0..=T for an episode of T steps, every one received (reliable, KeepLast(1000)).
+    let ret = truth.len() as f64 - 1.0;
+    assert_eq!(
+        truth.keys().next_back().copied(),
+        Some(ret as u64),
+        "states were lost"
+    );
+    let final_state = topics["/cartpole/state"].last().unwrap();
+    assert!(final_state["terminated"] == true || final_state["truncated"] == true);
     assert!(ret >= 450.0, "the episode scored {ret}");
     println!("noise on at step {on}, off at {off}; followed within {rise:?} / {fall:?} steps; return {ret}");
 }

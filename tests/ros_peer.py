@@ -344,6 +344,14 @@ def sigma_step(out, up_at, down_at):
         CartPoleState, "/cartpole/observation", on("/cartpole/observation"), rclpy_qos()
     )
     node.create_subscription(Diagnostics, "/ipiv/diagnostics", on("/ipiv/diagnostics"), rclpy_qos())
+    # Faults a user may mistype, refused with a reason while the episode goes on.
+    refused = []
+    spin_until(node, lambda: state["step"] >= 20 or state["ended"])
+    for spec in ["pink", "dropout:p=2", "bursts:on=-5", "stuck:gain=1"]:
+        req = SetParameters.Request()
+        req.parameters = [Parameter("fault", value=spec).to_parameter_msg()]
+        r = call(node, set_cli, req).results[0]
+        refused.append({"fault": spec, "ok": r.successful, "reason": r.reason})
     sets = []
     for sigma, at in [(0.4, up_at), (0.0, down_at)]:
         spin_until(node, lambda: state["step"] >= at or state["ended"])
@@ -352,7 +360,7 @@ def sigma_step(out, up_at, down_at):
         r = call(node, set_cli, req).results[0]
         sets.append({"sigma": sigma, "seen_step": state["step"], "ok": r.successful, "reason": r.reason})
     why = spin_until(node, lambda: state["ended"])
-    write(out, lines + [{"sets": sets, "stopped": why}])
+    write(out, lines + [{"sets": sets, "refused": refused, "stopped": why}])
     node.destroy_node()
     rclpy.shutdown()
 

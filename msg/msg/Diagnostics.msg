@@ -40,9 +40,11 @@ bool estimator_reset
 bool invalid_input
 uint8 action
 # The observation noise's standard deviation per dimension [x, x_dot, theta, theta_dot] the
-# filter assumed this step: told (--kf-sigma S: that noise model's) or estimated online from
-# its innovations (--kf-sigma auto); empty without a filter.
+# filter assumes after this step's observation: told (--kf-sigma S: that noise model's) or
+# estimated online from its innovations, this one's included (--kf-sigma auto); empty
+# without a filter.
 float64[] noise_std
 # Observation components the filter did not measure this step: non-finite, or (auto) frozen
-# or beyond its outlier gate. A step with any is flagged, whatever the intervals say.
+# or beyond its outlier gate. A non-finite one flags the step in every mode, the others in
+# the modes that act on the estimate (estimate, filtered, model-backup).
 uint8 skipped

@@ -247,8 +247,9 @@ pub struct Decision {
     pub estimate: Option<[f64; 4]>,
     /// The filter restarted from this observation (episode start, or it had diverged).
     pub estimator_reset: bool,
-    /// Observation components the filter did not measure (non-finite, frozen, outliers): such
-    /// a step is flagged whatever the intervals say.
+    /// Observation components the filter did not measure (non-finite, frozen, outliers): a
+    /// non-finite one flags the step in every mode, the others in the modes that act on the
+    /// estimate.
     pub skipped: u8,
     /// The measurement noise's standard deviation per dimension the filter assumed: told, or
     /// estimated online.

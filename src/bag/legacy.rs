@@ -90,7 +90,7 @@ pub struct DiagnosticsV1 {
     pub action: u8,
 }
 
-impl From<DiagnosticsV1> for Diagnostics {
+impl From<DiagnosticsV1> for DiagnosticsV2 {
     fn from(d: DiagnosticsV1) -> Self {
         let widest = d.width.iter().copied().fold(f64::MIN, f64::max);
         // that version recorded which reference controller acted only as used = lqr
@@ -119,8 +119,12 @@ impl From<DiagnosticsV1> for Diagnostics {
             estimator_reset: d.estimator_reset,
             invalid_input: d.invalid_input,
             action: d.action,
-            noise_std: Vec::new(),
-            skipped: 0,
         }
+    }
+}
+
+impl From<DiagnosticsV1> for Diagnostics {
+    fn from(d: DiagnosticsV1) -> Self {
+        DiagnosticsV2::from(d).into()
     }
 }

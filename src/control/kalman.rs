@@ -42,7 +42,7 @@ const EXACT_VARIANCE: f64 = 1e-12;
 /// Steps of innovations the adaptive filter estimates its measurement variance from.
 pub const ADAPTIVE_WINDOW: usize = 30;
 /// The lag-1 autocorrelation of its innovations above which the adaptive filter takes them
-/// for a wrong model and inflates its prior (chosen among 9 variants on seeds 9000–9099).
+/// for a wrong model and inflates its prior (chosen on seeds 9000–9099 among 12 configurations tried).
 pub const FADING_CORRELATION: f64 = 0.7;
 /// The largest factor the adaptive filter inflates a prior variance by.
 const MAX_FADING: f64 = 1e6;
@@ -79,8 +79,7 @@ impl Adaptive {
             .map(|(a, b)| (b - a).powi(2))
             .sum::<f64>()
             / n;
-        let prior: f64 = self.prior[i].iter().sum::<f64>() / self.prior[i].len() as f64;
-        (d2 / 2.0 - prior).max(EXACT_VARIANCE)
+        (d2 / 2.0 - self.prior_mean(i)).max(EXACT_VARIANCE)
     }
 
     /// How much the prior variance of dimension `i` must grow to explain its innovations
@@ -101,7 +100,7 @@ impl Adaptive {
             .map(|(a, b)| a * b)
             .sum::<f64>()
             / (n - 1) as f64;
-        let prior: f64 = self.prior[i].iter().sum::<f64>() / n as f64;
+        let prior = self.prior_mean(i);
         let r = self.variance(i);
         if c1 <= FADING_CORRELATION * c0 || c0 <= r + prior {
             return 1.0;
@@ -110,14 +109,34 @@ impl Adaptive {
     }
 
     fn record(&mut self, i: usize, nu: f64, prior: f64) {
+        if !(nu.is_finite() && prior.is_finite()) {
+            return; // an absurd reading teaches nothing
+        }
         if self.nu[i].len() == ADAPTIVE_WINDOW {
             self.nu[i].pop_front();
             self.prior[i].pop_front();
         }
-        self.prior[i].push_back(prior);
         self.nu[i].push_back(nu);
         self.prior[i].push_back(prior);
     }
+
+    /// The mean prior variance of dimension `i` over the window.
+    fn prior_mean(&self, i: usize) -> f64 {
+        let p = &self.prior[i];
+        p.iter().sum::<f64>() / p.len().max(1) as f64
+    }
+}
+
+/// Whether a noise estimate `std` has followed a rise to `truth` (within a factor 2) — the
+/// criterion the adaptation figures use.
+pub fn noise_followed(std: f64, truth: f64) -> bool {
+    (truth / 2.0..=truth * 2.0).contains(&std)
+}
+
+/// Whether a noise estimate `std` has followed the noise of scale `truth` going away (below a
+/// tenth of it).
+pub fn noise_gone(std: f64, truth: f64) -> bool {
+    std < truth / 10.0
 }
 
 /// What a filter is told about the observation noise: nothing (it estimates it online), or σ.
@@ -165,7 +184,11 @@ impl KfSigma {
         warmup: u32,
     ) -> crate::error::Result<KalmanFilter> {
         Ok(match self {
-            Self::Auto => KalmanFilter::adaptive(model),
+            // told nothing, it keeps the kind and warm-up a later told σ would assume
+            Self::Auto => KalmanFilter {
+                adaptive: Some(Adaptive::default()),
+                ..KalmanFilter::new(model, NoiseModel::new(kind, 0.0, warmup)?)
+            },
             Self::Told(s) => KalmanFilter::new(model, NoiseModel::new(kind, s, warmup)?),
         })
     }
@@ -271,13 +294,15 @@ impl KalmanFilter {
         self.adaptive.is_some()
     }
 
-    /// The noise model it was told (σ = 0 for an adaptive filter, which is told nothing).
+    /// The noise model it was told (σ = 0 for an adaptive filter, which is told nothing; its
+    /// kind and warm-up are what a σ told later would assume).
     pub fn noise(&self) -> NoiseModel {
         self.noise
     }
 
     /// The measurement noise's standard deviation per dimension that it assumes for the
-    /// observation of step `t`: told, or estimated from the innovations so far.
+    /// observation of step `t`: told, or estimated from the innovations so far (after an
+    /// observation: including that observation's).
     pub fn noise_std(&self, t: u32) -> [f64; 4] {
         std::array::from_fn(|i| self.variance(t, i).sqrt())
     }
@@ -432,6 +457,13 @@ impl KalmanFilter {
             };
         }
         self.divergences += 1;
+        if let Some(a) = self.adaptive.as_mut() {
+            // what it learnt led here: start learning afresh too
+            *a = Adaptive {
+                rejected: a.rejected,
+                ..Adaptive::default()
+            };
+        }
         let (x, p) = start(z);
         self.x = Some((x, p));
         Estimate {
@@ -501,10 +533,10 @@ mod tests {
             let z = if on { noisy.apply(t, s, &mut rng) } else { s }.map(|v| v as f32);
             let e = kf.observe(t, &z);
             let std = kf.noise_std(t)[2];
-            if on && rise.is_none() && (truth / 2.0..=truth * 2.0).contains(&std) {
+            if on && rise.is_none() && noise_followed(std, truth) {
                 rise = Some(t - 50);
             }
-            if t >= 250 && fall.is_none() && std < truth / 10.0 {
+            if t >= 250 && fall.is_none() && noise_gone(std, truth) {
                 fall = Some(t - 250);
             }
             let f = Physics::force(lqr.action(&e.state));
@@ -568,6 +600,16 @@ mod tests {
             s = Physics::step(s, f);
         }
         assert_eq!(kf.rejected(), 20);
+        let a = kf.adaptive.as_ref().unwrap();
+        for i in 0..4 {
+            assert_eq!(a.nu[i].len(), a.prior[i].len(), "dimension {i}");
+            assert!(
+                a.nu[i].len() <= ADAPTIVE_WINDOW,
+                "dimension {i}: {}",
+                a.nu[i].len()
+            );
+        }
+        assert_eq!(a.nu[0].len(), ADAPTIVE_WINDOW, "120 steps fill the window");
     }
 
     #[test]

@@ -136,10 +136,11 @@ pub enum ControllerArg {
     Ipiv,
     /// The reference LQR on the observation.
     Lqr,
-    /// The LQR on a (linear) Kalman filter's estimate (told --kf-sigma).
+    /// The LQR on a (linear) Kalman filter's estimate (what --kf-sigma says: told σ, or
+    /// nothing).
     #[value(name = "lqr+kf")]
     LqrKf,
-    /// The LQR on an extended Kalman filter's estimate (told --kf-sigma).
+    /// The LQR on an extended Kalman filter's estimate (what --kf-sigma says).
     #[value(name = "lqr+ekf")]
     LqrEkf,
 }
@@ -530,6 +531,16 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         .detector
         .hold
         .get_or_insert(crate::agent::selection::MAIN_JOB_HOLD);
+    // What the policy is told, checked before anything starts (or enters a namespace).
+    let kf_sigma = match a.kf_sigma.as_str() {
+        "told" => crate::control::KfSigma::Told(a.sigma),
+        other => other
+            .parse::<crate::control::KfSigma>()
+            .map_err(|e| anyhow::anyhow!("--kf-sigma: {e} (or told)"))?,
+    };
+    if a.model.controller == ControllerArg::LqrKf && kf_sigma == crate::control::KfSigma::Auto {
+        bail!("--controller lqr+kf is the linear filter told σ (the model-based ceiling): give --kf-sigma told or a σ, or use lqr+ekf, which also runs told nothing");
+    }
     if !a.host_network && std::env::var("IPIV_IN_NETNS").as_deref() != Ok("1") {
         let (status, inside) = rerun_isolated()?;
         if !status.success() {
@@ -550,15 +561,6 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
     }
     // Check what the children would refuse before starting any of them.
     NoiseModel::new(a.noise, a.sigma, a.warmup)?;
-    let kf_sigma = match a.kf_sigma.as_str() {
-        "told" => crate::control::KfSigma::Told(a.sigma),
-        other => other
-            .parse::<crate::control::KfSigma>()
-            .map_err(|e| anyhow::anyhow!("--kf-sigma: {e} (or told)"))?,
-    };
-    if a.model.controller == ControllerArg::LqrKf && kf_sigma == crate::control::KfSigma::Auto {
-        bail!("--controller lqr+kf is the linear filter told σ (the model-based ceiling): give --kf-sigma told or a σ, or use lqr+ekf, which also runs told nothing");
-    }
     if a.seed_base.checked_add(u64::from(a.episodes)).is_none() {
         bail!(
             "--seed-base {} with --episodes {}: the seeds would pass {}",
@@ -705,6 +707,20 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
             o.alternative_steps
         );
     })?;
+    // The offline method this run is: told nothing, or told the injected σ (any other σ has
+    // no offline counterpart; it is labelled as told, and said so).
+    let told_other = matches!(kf_sigma, crate::control::KfSigma::Told(s) if s != a.sigma);
+    if told_other {
+        println!(
+            "note: the policy's filter is told σ = {kf_sigma} while the injector adds σ = {}; the tables label it as the told-σ method, whose offline counterpart is told the injected σ",
+            a.sigma
+        );
+    }
+    if a.fault.kind() != crate::fault::FaultKind::None {
+        println!(
+            "note: with --fault, detection here counts every step from the warm-up on as corrupted; `ipiv eval --fault` scores each step against its own ground truth"
+        );
+    }
     let method = a
         .model
         .controller
@@ -728,8 +744,8 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         warmup: a.warmup,
         selection,
         filter: crate::control::Model::default(),
-        fault: crate::fault::Fault::none(),
-        physics: crate::env::Params::GYMNASIUM,
+        fault: a.fault,
+        physics: a.physics,
         nis_threshold: None,
     };
     let steps: u64 = report

@@ -55,7 +55,8 @@ pub struct PolicyConfig {
 }
 
 /// What the policy's ROS parameters set: the selection, and what its filter is told about the
-/// noise (None: the node runs no filter).
+/// noise (None: the node runs no filter — only a [`PolicyConfig`] built without one; the
+/// command line always gives it one).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Settings {
     pub selection: SelectionConfig,
