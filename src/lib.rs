@@ -12,7 +12,8 @@
 //! - [`protocol`], [`report`]: the thesis's evaluation protocol, its tables and docs/RESULTS.md;
 //!   [`flags_report`]: its section on the calibrated detector; [`scenarios`]: noise nobody
 //!   announces (faults, model mismatch); [`plot`]: its figures (PNG).
-//! - [`sim`]: the simulator and noise-injector cores the nodes and the evaluation share.
+//! - [`sim`]: the simulator and noise-injector cores the nodes and the evaluation share;
+//!   [`order`]: how their inputs are ordered.
 //! - Adapters, which the core never imports: [`ros`] (the ROS 2 node set over DDS), [`bag`]
 //!   (rosbag2-compatible MCAP bags and replay); [`cli`]: the `ipiv` command line (with the
 //!   adapters' `commands` modules, the only code that uses clap and indicatif).
@@ -29,6 +30,7 @@ pub mod eval;
 pub mod fault;
 pub mod flags_report;
 pub mod noise;
+pub mod order;
 pub mod plot;
 pub mod protocol;
 pub mod report;

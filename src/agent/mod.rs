@@ -1,5 +1,5 @@
 //! The agents: Q-networks in candle, their losses, the replay buffer, the Double-DQN learner,
-//! acting, and checkpoints. Free of ROS, MCAP and CLI crates.
+//! acting, checkpoints, and the policy's per-step logic the node and replay share. Free of ROS, MCAP and CLI crates.
 
 pub mod calibration;
 pub mod checkpoint;
@@ -9,6 +9,7 @@ pub mod loss;
 pub mod model;
 pub mod pi_controller;
 pub mod policy;
+pub mod policy_core;
 pub mod replay;
 pub mod selection;
 
@@ -18,4 +19,5 @@ pub use learner::{Learner, UpdateStats};
 pub use model::{HeadKind, QNetwork};
 pub use pi_controller::PiController;
 pub use policy::{Decision, Evaluation, Policy};
+pub use policy_core::{Outcome, PolicyCore};
 pub use replay::{Batch, ReplayBuffer, Transition};

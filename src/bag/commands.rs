@@ -347,7 +347,7 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
             }
             _ => a.detector.detector(Some(&ipiv))?,
         };
-        let mut controller = PiController::new(
+        let controller = PiController::new(
             ipiv.policy(),
             Some(vanilla.policy()),
             {
@@ -371,7 +371,7 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
             Some(a.estimator.filter()?),
         )?
         .with_estimate_net(ipiv.estimate_policy());
-        let (decided, diffs) = replay::redecide(&bag, &mut controller)?;
+        let (decided, diffs) = replay::redecide(&bag, controller)?;
         println!(
             "\nre-decided {decided} steps with {} (mode {mode}, AIS {ais:.3} on the {statistic} statistic): {} differ from the recorded commands",
             ipiv.source.display(),

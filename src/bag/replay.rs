@@ -5,7 +5,7 @@
 
 use std::collections::{BTreeMap, HashSet};
 
-use crate::agent::PiController;
+use crate::agent::{Outcome, PiController, PolicyCore};
 use crate::bag::reader::{Bag, Value};
 use crate::error::{Error, Result};
 use crate::eval::EpisodeOutcome;
@@ -106,10 +106,11 @@ pub struct Difference {
     pub redecided: u8,
 }
 
-/// Runs `controller` on every recorded observation (once per episode and step, in order) and
+/// Runs `controller` on every recorded observation as the policy node would (through the same
+/// [`PolicyCore`]: a re-sent observation is not decided twice, a stale one not at all) and
 /// compares its actions with the recorded commands; returns the number of steps decided and
 /// the differences.
-pub fn redecide(bag: &Bag, controller: &mut PiController) -> Result<(u64, Vec<Difference>)> {
+pub fn redecide(bag: &Bag, controller: PiController) -> Result<(u64, Vec<Difference>)> {
     let values = decoded(bag)?;
     let mut recorded: BTreeMap<(u32, u32), u8> = BTreeMap::new();
     for (topic, v) in &values {
@@ -123,22 +124,19 @@ pub fn redecide(bag: &Bag, controller: &mut PiController) -> Result<(u64, Vec<Di
             format!("has no {} messages to compare with", topics::COMMAND.name),
         ));
     }
-    let (mut decided, mut diffs, mut seen) = (0u64, Vec::new(), HashSet::new());
-    let mut episode = None;
+    let (mut decided, mut diffs) = (0u64, Vec::new());
+    let mut core = PolicyCore::new(controller, None);
     for (topic, v) in &values {
         let Value::State(o) = v else { continue };
-        if *topic != topics::OBSERVATION.name || o.terminated || o.truncated {
+        if *topic != topics::OBSERVATION.name {
             continue;
         }
-        if !seen.insert((o.episode, o.step)) {
-            continue; // a re-sent observation
-        }
-        if episode != Some(o.episode) || o.step == 0 {
-            controller.reset();
-            episode = Some(o.episode);
-        }
         let input = [o.x, o.x_dot, o.theta, o.theta_dot].map(|v| v as f32);
-        let (d, _) = controller.decide(o.step, &input)?;
+        let Outcome::Decided { decision: d, .. } =
+            core.observe(o.episode, o.step, o.terminated || o.truncated, &input)?
+        else {
+            continue; // a re-send, a stale or ended observation: nothing new decided
+        };
         decided += 1;
         if let Some(&r) = recorded.get(&(o.episode, o.step)) {
             if usize::from(r) != d.action {

@@ -163,7 +163,7 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
     }
 
     let mut core = NoiseCore::with_fault(cfg.model, cfg.fault, cfg.seed_base);
-    let mut order = runtime::InputOrder::default();
+    let mut order = crate::order::InputOrder::default();
     let mut last: Option<SimState> = None; // the last perturbed state, for re-sent inputs
     let mut states = pin!(runtime::samples_until_stopped(
         &state_sub,
@@ -180,7 +180,7 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
                 }
             };
             let seen = match (order.classify(s.episode, s.step), last) {
-                (runtime::Order::Stale, _) => {
+                (crate::order::Order::Stale, _) => {
                     if order.stale == 1 {
                         tracing::warn!(
                             "dropped state for episode {} step {}: older than episode {:?} already perturbed (logged once; `ipiv noise` counts them)",
@@ -191,7 +191,7 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
                     }
                     continue;
                 }
-                (runtime::Order::Repeat, Some(l)) => l,
+                (crate::order::Order::Repeat, Some(l)) => l,
                 _ => {
                     if let Ok(m) = shared.lock() {
                         if m.model != core.model() {

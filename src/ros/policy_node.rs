@@ -20,9 +20,8 @@ use std::sync::{Arc, Mutex};
 use futures::StreamExt;
 use ros2_client::{NodeOptions, ParameterValue};
 
-use crate::agent::selection::Used;
 use crate::agent::selection::{Mode, SelectionConfig};
-use crate::agent::{PiController, Policy};
+use crate::agent::{Outcome, PiController, Policy, PolicyCore};
 use crate::control::{KalmanFilter, KfSigma, ReferenceController};
 use crate::error::Result;
 use crate::ros::context::{node, DdsOptions};
@@ -173,7 +172,7 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
         selection: cfg.selection,
         kf_sigma: cfg.filter.as_ref().map(told),
     };
-    let (mut controller, mut reference) = controller_for(initial)?;
+    let (controller, reference) = controller_for(initial)?;
     let ctx = cfg.dds.context()?;
     let has_backup = cfg.backup.is_some();
     let shared = Arc::new(Mutex::new(initial));
@@ -234,9 +233,8 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
     }
 
     let mut settings = initial;
-    let mut episode: Option<u32> = None;
+    let mut core = PolicyCore::new(controller, reference);
     let mut last_command: Option<Command> = None;
-    let mut order = runtime::InputOrder::default();
     let mut observations = pin!(runtime::samples_until_stopped(
         &obs_sub,
         topics::OBSERVATION.name,
@@ -244,68 +242,66 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
     ));
     futures::executor::block_on(async {
         while let Some(obs) = observations.next().await {
-            if obs.terminated || obs.truncated {
-                continue; // the episode ended: nothing to decide
-            }
-            if obs.step > crate::env::MAX_EPISODE_STEPS {
-                tracing::warn!(
-                    "dropped observation: CartPoleState.step: {} at episode {} (CartPole-v1 episodes end by step {})",
-                    obs.step,
-                    obs.episode,
-                    crate::env::MAX_EPISODE_STEPS
-                );
-                continue;
-            }
-            match order.classify(obs.episode, obs.step) {
-                runtime::Order::Stale => {
-                    if order.stale == 1 {
-                        tracing::warn!(
-                            "dropped observation for episode {} step {}: older than episode {:?} already decided (logged once)",
-                            obs.episode,
-                            obs.step,
-                            order.newest()
-                        );
-                    }
-                    continue;
-                }
-                runtime::Order::Repeat => {
-                    // The same observation again: the same answer (decided anew if deciding
-                    // it failed the first time).
-                    if let Some(c) = last_command
-                        .as_ref()
-                        .filter(|c| (c.episode, c.step) == (obs.episode, obs.step))
-                    {
-                        if let Err(e) = command_pub.publish(c.clone()) {
-                            tracing::error!("publishing {}: {e:?}", topics::COMMAND.name);
-                        }
-                        continue;
-                    }
-                }
-                runtime::Order::New => {}
-            }
             let wanted = shared.lock().map(|s| *s).unwrap_or(settings);
             if wanted != settings {
                 match controller_for(wanted) {
                     Ok((c, r)) => {
-                        (controller, reference) = (c, r);
+                        core.replace(c, r);
                         settings = wanted;
                     }
                     Err(e) => tracing::error!("keeping the old settings: {e}"),
                 }
             }
-            if episode != Some(obs.episode) || obs.step == 0 {
-                controller.reset();
-                if let Some(r) = reference.as_mut() {
-                    r.reset();
-                }
-                episode = Some(obs.episode);
-            }
             if let Err(e) = obs.state() {
                 tracing::warn!("acting on a bad observation, non-finite parts read as 0: {e}");
             }
             let input = [obs.x, obs.x_dot, obs.theta, obs.theta_dot].map(|v| v as f32);
-            let (mut decision, invalid) = match controller.decide(obs.step, &input) {
-                Ok(d) => d,
+            let ended = obs.terminated || obs.truncated;
+            let (decision, invalid) = match core.observe(obs.episode, obs.step, ended, &input) {
+                Ok(Outcome::Decided {
+                    decision,
+                    invalid_input,
+                }) => (decision, invalid_input),
+                Ok(Outcome::Repeat { decision, .. }) => {
+                    // The same observation again: the same command (as first sent).
+                    let cmd = match last_command
+                        .as_ref()
+                        .filter(|c| (c.episode, c.step) == (obs.episode, obs.step))
+                    {
+                        Some(c) => c.clone(),
+                        None => Command::new(
+                            runtime::header(&node, "cartpole"),
+                            obs.episode,
+                            obs.step,
+                            decision.action,
+                        ),
+                    };
+                    if let Err(e) = command_pub.publish(cmd) {
+                        tracing::error!("publishing {}: {e:?}", topics::COMMAND.name);
+                    }
+                    continue;
+                }
+                Ok(Outcome::Ended) => continue, // the episode ended: nothing to decide
+                Ok(Outcome::Stale) => {
+                    if core.stale() == 1 {
+                        tracing::warn!(
+                            "dropped observation for episode {} step {}: older than episode {:?} already decided (logged once)",
+                            obs.episode,
+                            obs.step,
+                            core.newest()
+                        );
+                    }
+                    continue;
+                }
+                Ok(Outcome::OutOfRange) => {
+                    tracing::warn!(
+                        "dropped observation: CartPoleState.step: {} at episode {} (CartPole-v1 episodes end by step {})",
+                        obs.step,
+                        obs.episode,
+                        crate::env::MAX_EPISODE_STEPS
+                    );
+                    continue;
+                }
                 Err(e) => {
                     tracing::error!(
                         "no decision for episode {} step {}: {e}",
@@ -315,14 +311,6 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
                     continue;
                 }
             };
-            if let Some(r) = reference.as_mut() {
-                let (action, state) = r.act(obs.step, &input);
-                decision.action = action;
-                decision.used = Used::Lqr;
-                if r.has_filter() {
-                    decision.estimate = Some(state);
-                }
-            }
             let header = runtime::header(&node, "cartpole");
             let cmd = Command::new(header.clone(), obs.episode, obs.step, decision.action);
             if let Err(e) = command_pub.publish(cmd.clone()) {
@@ -343,8 +331,8 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
             last_command = Some(cmd);
         }
     });
-    if order.stale > 0 {
-        tracing::info!("dropped {} stale observation(s) in all", order.stale);
+    if core.stale() > 0 {
+        tracing::info!("dropped {} stale observation(s) in all", core.stale());
     }
     // Let reliable delivery of the last samples finish before the participant goes away.
     std::thread::sleep(std::time::Duration::from_millis(100));
