@@ -11,6 +11,19 @@ use crate::fault::{Fault, FaultState};
 use crate::noise::NoiseModel;
 use crate::seeding::{stream, Stream};
 
+/// What a command's (episode, step) means to the simulator.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    /// It answers the current step: apply it.
+    Apply,
+    /// It answers a step no state has reached: a bad command.
+    Future,
+    /// It answers an earlier step (a duplicate answer to a re-sent state): ignore it.
+    Stale,
+    /// It answers the current step, but the episode has ended: ignore it.
+    Ended,
+}
+
 /// The state the simulator publishes.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SimState {
@@ -76,18 +89,35 @@ impl SimCore {
         }
     }
 
+    /// How a command for (`episode`, `step`) relates to the current step — the one check of
+    /// a command's timing, for [`SimCore::apply`] and the simulator node.
+    pub fn classify(&self, episode: u32, step: u32) -> Verdict {
+        let now = self.current();
+        let key = (episode, step);
+        if key > (now.episode, now.step) {
+            Verdict::Future
+        } else if key < (now.episode, now.step) {
+            Verdict::Stale
+        } else if now.terminated || now.truncated {
+            Verdict::Ended
+        } else {
+            Verdict::Apply
+        }
+    }
+
     /// Applies `action` if the command answers the current `(episode, step)`; a stale or
     /// future command is an error that changes nothing.
     pub fn apply(&mut self, episode: u32, step: u32, action: usize) -> Result<Step> {
-        let now = self.current();
-        if (episode, step) != (now.episode, now.step) || now.terminated || now.truncated {
+        let verdict = self.classify(episode, step);
+        if verdict != Verdict::Apply {
+            let now = self.current();
             return Err(Error::invalid(
                 "command",
                 format!(
                     "answers episode {episode} step {step}, but the simulator is at episode {} step {}{}",
                     now.episode,
                     now.step,
-                    if now.terminated || now.truncated { " (ended)" } else { "" }
+                    if verdict == Verdict::Ended { " (ended)" } else { "" }
                 ),
             ));
         }
@@ -214,11 +244,15 @@ mod tests {
     #[test]
     fn stale_and_future_commands_change_nothing() {
         let mut sim = SimCore::new(0);
+        assert_eq!(sim.classify(0, 0), Verdict::Apply);
+        assert_eq!(sim.classify(0, 1), Verdict::Future);
+        assert_eq!(sim.classify(1, 0), Verdict::Future);
         let s0 = sim.current();
         assert!(sim.apply(0, 1, 1).is_err());
         assert!(sim.apply(1, 0, 1).is_err());
         assert_eq!(sim.current(), s0);
         sim.apply(0, 0, 1).unwrap();
+        assert_eq!(sim.classify(0, 0), Verdict::Stale);
         let e = sim.apply(0, 0, 1).unwrap_err().to_string();
         assert!(e.contains("episode 0 step 1"), "{e}");
     }
@@ -231,6 +265,7 @@ mod tests {
             step += 1;
         }
         assert!(sim.current().terminated);
+        assert_eq!(sim.classify(0, step + 1), Verdict::Ended);
         assert!(sim.apply(0, step + 1, 1).is_err());
         sim.next_episode();
         let s = sim.current();

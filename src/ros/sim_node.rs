@@ -28,7 +28,7 @@ use crate::ros::context::{node, DdsOptions};
 use crate::ros::msgs::{CartPoleState, Command};
 use crate::ros::runtime;
 use crate::ros::topics;
-use crate::sim::SimCore;
+use crate::sim::{SimCore, Verdict};
 
 /// How the simulator advances.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -181,7 +181,8 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
                         }
                     };
                     let now = sim.current();
-                    if (cmd.episode, cmd.step) > (now.episode, now.step) {
+                    let verdict = sim.classify(cmd.episode, cmd.step);
+                    if verdict == Verdict::Future {
                         tracing::warn!(
                             "rejected command: Command.step {} of episode {} answers no state yet published (at episode {} step {})",
                             cmd.step,
@@ -192,11 +193,8 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
                         summary.commands_rejected += 1;
                         continue;
                     }
-                    if (cmd.episode, cmd.step) != (now.episode, now.step)
-                        || now.terminated
-                        || now.truncated
-                        || pending.is_some()
-                    {
+                    // stale, for an ended episode, or a second answer to this tick's state
+                    if verdict != Verdict::Apply || pending.is_some() {
                         tracing::debug!(
                             "stale command for episode {} step {} (at episode {} step {})",
                             cmd.episode,
