@@ -355,20 +355,16 @@ pub fn sigma_step_text(s: &SigmaStep, mode: Mode) -> String {
     )
 }
 
-/// The told-nothing σ sweep: each filter told σ beside the same filter told nothing.
-pub const SWEEP_METHODS: [Method; 6] = [
-    Method::LqrEkf,
-    Method::LqrEkfAuto,
-    Method::Ipiv(Mode::Filtered),
-    Method::IpivAuto(Mode::Filtered),
-    Method::Ipiv(Mode::Estimate),
-    Method::IpivAuto(Mode::Estimate),
-];
+/// The told-nothing σ sweep: each filter told σ beside the same filter told nothing (the
+/// scenario table's rows from lqr+ekf to ipiv-estimate-auto).
+pub fn sweep_methods() -> &'static [Method] {
+    &METHODS[1..7]
+}
 
 /// The sweep's protocol: the thesis's σ grid and warm-up, uniform noise.
 pub fn sweep_config(selection: SelectionConfig, seeds: u64, seed_base: u64) -> ProtocolConfig {
     ProtocolConfig {
-        methods: SWEEP_METHODS.to_vec(),
+        methods: sweep_methods().to_vec(),
         sigmas: vec![0.0, 0.1, 0.2, 0.3, 0.4, 0.5],
         seeds,
         seed_base,
