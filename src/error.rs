@@ -22,6 +22,22 @@ pub enum Error {
         path: PathBuf,
         cause: std::io::Error,
     },
+    /// The DDS layer (RustDDS, ros2-client) refused a participant, node, topic, publisher or
+    /// subscription.
+    #[error("DDS {what}: {message}")]
+    Dds { what: String, message: String },
+    /// A bag (directory or .mcap file) is malformed, or cannot be written.
+    #[error("bag {}: {message}", path.display())]
+    Bag { path: PathBuf, message: String },
+    /// A run was stopped by Ctrl-C or SIGTERM before it finished.
+    #[error("interrupted (Ctrl-C or SIGTERM)")]
+    Interrupted,
+    /// A run did not finish within its time limit.
+    #[error("timed out: {0}")]
+    Timeout(String),
+    /// A process or thread of the node set could not start, or ended wrongly.
+    #[error("{what}: {message}")]
+    Process { what: String, message: String },
     /// A tensor operation failed (a bug, or a shape that validation should have caught).
     #[error("tensor operation failed: {0}")]
     Candle(#[from] candle_core::Error),
@@ -65,6 +81,30 @@ impl Error {
         }
     }
 
+    /// An [`Error::Dds`] for `what`.
+    pub fn dds(what: impl Into<String>, message: impl Into<String>) -> Self {
+        Self::Dds {
+            what: what.into(),
+            message: message.into(),
+        }
+    }
+
+    /// An [`Error::Bag`] for the file or directory `path`.
+    pub fn bag(path: impl Into<PathBuf>, message: impl Into<String>) -> Self {
+        Self::Bag {
+            path: path.into(),
+            message: message.into(),
+        }
+    }
+
+    /// An [`Error::Process`] for `what`.
+    pub fn process(what: impl Into<String>, message: impl Into<String>) -> Self {
+        Self::Process {
+            what: what.into(),
+            message: message.into(),
+        }
+    }
+
     /// An [`Error::Io`] that names `path`.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Self::Io {
@@ -76,3 +116,34 @@ impl Error {
 
 /// The library's result type.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Each kind names what failed, so a user sees a DDS, bag or run problem for what it is
+    /// (not "invalid run: interrupted").
+    #[test]
+    fn typed_errors_say_what_kind_of_failure_they_are() {
+        assert_eq!(
+            Error::dds("/cartpole/state", "creating a publisher: NoDomain").to_string(),
+            "DDS /cartpole/state: creating a publisher: NoDomain"
+        );
+        assert_eq!(
+            Error::bag("bags/x", "has metadata.yaml but no .mcap file").to_string(),
+            "bag bags/x: has metadata.yaml but no .mcap file"
+        );
+        assert_eq!(
+            Error::Interrupted.to_string(),
+            "interrupted (Ctrl-C or SIGTERM)"
+        );
+        assert_eq!(
+            Error::Timeout("after 600 s with 3 of 5 episodes".into()).to_string(),
+            "timed out: after 600 s with 3 of 5 episodes"
+        );
+        assert_eq!(
+            Error::process("recorder", "exited with 1").to_string(),
+            "recorder: exited with 1"
+        );
+    }
+}

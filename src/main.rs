@@ -17,7 +17,11 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::FAILURE
+            // a run stopped by Ctrl-C exits as an interrupted shell command does (128 + SIGINT)
+            match e.downcast_ref::<ipiv::Error>() {
+                Some(ipiv::Error::Interrupted) => ExitCode::from(130),
+                _ => ExitCode::FAILURE,
+            }
         }
     }
 }

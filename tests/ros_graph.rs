@@ -548,3 +548,34 @@ fn bad_input_on_the_wire_is_rejected_and_every_node_keeps_running() {
         assert!(!t.contains("panicked"), "{t}");
     }
 }
+
+/// Ctrl-C on `ipiv run` stops the node set and says so: exit status 130 (as an interrupted shell
+/// command), the typed "interrupted" error, no panic.
+#[test]
+fn an_interrupted_run_exits_130_and_says_interrupted() {
+    if !in_netns("an_interrupted_run_exits_130_and_says_interrupted") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("run.log");
+    let mut run = node(
+        19,
+        &[
+            "run",
+            "--episodes",
+            "100000",
+            "--no-record",
+            "--clock",
+            "real-time",
+        ],
+        Some(&log),
+    );
+    std::thread::sleep(Duration::from_secs(4));
+    let status = interrupt(&mut run);
+    let err = std::fs::read_to_string(&log).unwrap();
+    assert_eq!(status.code(), Some(130), "{err}");
+    assert!(
+        err.contains("interrupted (Ctrl-C or SIGTERM)") && !err.contains("panicked"),
+        "{err}"
+    );
+}

@@ -202,8 +202,8 @@ impl Bag {
 pub fn open(path: &Path) -> Result<Bag> {
     let file = if path.is_dir() {
         if !path.join("metadata.yaml").is_file() {
-            return Err(Error::invalid(
-                path.display().to_string(),
+            return Err(Error::bag(
+                path,
                 "is a directory without metadata.yaml (not a finished rosbag2 bag; read its .mcap \
                  file directly, or run `ros2 bag reindex` on it)",
             ));
@@ -216,15 +216,10 @@ pub fn open(path: &Path) -> Result<Bag> {
         mcaps.sort();
         match mcaps.as_slice() {
             [one] => one.clone(),
-            [] => {
-                return Err(Error::invalid(
-                    path.display().to_string(),
-                    "has metadata.yaml but no .mcap file",
-                ))
-            }
+            [] => return Err(Error::bag(path, "has metadata.yaml but no .mcap file")),
             _ => {
-                return Err(Error::invalid(
-                    path.display().to_string(),
+                return Err(Error::bag(
+                    path,
                     "has several .mcap files (split bags are not supported)",
                 ))
             }
@@ -238,7 +233,7 @@ pub fn open(path: &Path) -> Result<Bag> {
 
 /// Reads an MCAP file's bytes.
 pub fn parse(file: &Path, bytes: &[u8]) -> Result<Bag> {
-    let at = |what: String| Error::invalid(file.display().to_string(), what);
+    let at = |what: String| Error::bag(file, what);
     if !bytes.starts_with(MAGIC) {
         return Err(at(format!(
             "is not an MCAP file (the first {} bytes are not the MCAP magic)",

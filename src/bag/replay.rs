@@ -119,8 +119,8 @@ pub fn redecide(bag: &Bag, controller: PiController) -> Result<(u64, Vec<Differe
         }
     }
     if recorded.is_empty() {
-        return Err(Error::invalid(
-            bag.file.display().to_string(),
+        return Err(Error::bag(
+            &bag.file,
             format!("has no {} messages to compare with", topics::COMMAND.name),
         ));
     }

@@ -41,22 +41,22 @@ pub struct BagWriter {
 }
 
 fn mcap_err(path: &Path, e: mcap::McapError) -> Error {
-    Error::invalid(path.display().to_string(), format!("MCAP: {e}"))
+    Error::bag(path, format!("MCAP: {e}"))
 }
 
 impl BagWriter {
     /// Creates the bag directory `dir` (it must not exist yet); `zstd` compresses chunks.
     pub fn create(dir: &Path, zstd: bool) -> Result<Self> {
         if dir.exists() {
-            return Err(Error::invalid(
-                dir.display().to_string(),
+            return Err(Error::bag(
+                dir,
                 "already exists (a bag directory must be new)",
             ));
         }
         let name = dir
             .file_name()
             .and_then(|n| n.to_str())
-            .ok_or_else(|| Error::invalid(dir.display().to_string(), "has no usable name"))?
+            .ok_or_else(|| Error::bag(dir, "has no usable name"))?
             .to_string();
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
         let file = dir.join(format!("{name}_0.mcap"));

@@ -544,6 +544,9 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
     if !a.host_network && std::env::var("IPIV_IN_NETNS").as_deref() != Ok("1") {
         let (status, inside) = rerun_isolated()?;
         if !status.success() {
+            if inside && status.code() == Some(130) {
+                return Err(crate::error::Error::Interrupted.into()); // (the run inside said so too)
+            }
             if inside {
                 bail!("the node set failed in its private network namespace ({status}; see above)");
             }

@@ -84,18 +84,18 @@ impl DdsOptions {
         }
         let participant = builder
             .build()
-            .map_err(|e| Error::invalid("DDS participant", format!("{e:?}")))?;
+            .map_err(|e| Error::dds("participant", format!("{e:?}")))?;
         Context::from_domain_participant(participant)
-            .map_err(|e| Error::invalid("ROS context", format!("{e:?}")))
+            .map_err(|e| Error::dds("ROS context", format!("{e:?}")))
     }
 }
 
 /// A node named `name` in namespace `/ipiv`, with ROS parameter services.
 pub fn node(ctx: &Context, name: &str, options: NodeOptions) -> Result<Node> {
     let node_name =
-        NodeName::new("/ipiv", name).map_err(|e| Error::invalid("node name", format!("{e:?}")))?;
+        NodeName::new("/ipiv", name).map_err(|e| Error::dds("node name", format!("{e:?}")))?;
     ctx.new_node(node_name, options.enable_rosout(true))
-        .map_err(|e| Error::invalid(format!("node {name}"), format!("{e}")))
+        .map_err(|e| Error::dds(format!("node {name}"), format!("{e}")))
 }
 
 #[cfg(test)]

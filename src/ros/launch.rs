@@ -64,13 +64,13 @@ struct Nodes(Vec<(&'static str, Vec<String>, Child)>);
 impl Nodes {
     fn start(name: &'static str, args: &[String]) -> Result<Child> {
         let exe = std::env::current_exe()
-            .map_err(|e| Error::invalid("ipiv executable", e.to_string()))?;
+            .map_err(|e| Error::process("ipiv executable", e.to_string()))?;
         Process::new(exe)
             .arg(name)
             .args(args)
             .stdin(Stdio::null())
             .spawn()
-            .map_err(|e| Error::invalid(format!("starting the {name} node"), e.to_string()))
+            .map_err(|e| Error::process(format!("starting the {name} node"), e.to_string()))
     }
 
     fn spawn(name: &'static str, args: &[String], list: &mut Nodes) -> Result<()> {
@@ -209,7 +209,7 @@ pub fn run(
     let outcome: Result<()> = futures::executor::block_on(async {
         while let Some(ev) = events.next().await {
             match ev {
-                Event::Stop => return Err(Error::invalid("run", "interrupted (Ctrl-C)")),
+                Event::Stop => return Err(Error::Interrupted),
                 Event::State(r) => match *r {
                     Ok((s, _)) => {
                         if let Some((e, o)) = monitor.on_state(&s) {
@@ -236,15 +236,12 @@ pub fn run(
                 },
                 Event::Tick => {
                     if started.elapsed() > cfg.timeout {
-                        return Err(Error::invalid(
-                            "run",
-                            format!(
-                                "timed out after {:.0} s with {} of {} episodes",
-                                cfg.timeout.as_secs_f64(),
-                                monitor.finished.len(),
-                                cfg.episodes
-                            ),
-                        ));
+                        return Err(Error::Timeout(format!(
+                            "after {:.0} s with {} of {} episodes",
+                            cfg.timeout.as_secs_f64(),
+                            monitor.finished.len(),
+                            cfg.episodes
+                        )));
                     }
                     match nodes.exited() {
                         Some(("sim", s)) if s.success() => {
@@ -260,7 +257,7 @@ pub fn run(
                                 if monitor.finished.len() >= cfg.episodes as usize {
                                     return Ok(());
                                 }
-                                return Err(Error::invalid(
+                                return Err(Error::process(
                                     "run",
                                     format!(
                                         "the simulator finished, but the monitor saw only {} of {} episodes",
@@ -300,7 +297,7 @@ pub fn run(
                             } else {
                                 "--respawn N restarts a dead noise or policy node".to_string()
                             };
-                            return Err(Error::invalid(
+                            return Err(Error::process(
                                 "run",
                                 format!("the {name} node exited early ({s}); {why}"),
                             ));
@@ -333,7 +330,7 @@ pub fn run(
     if let Some((_, _, c)) = recorder.0.first_mut() {
         if let Ok(status) = c.wait() {
             if !status.success() && outcome.is_ok() {
-                return Err(Error::invalid("recorder", format!("exited with {status}")));
+                return Err(Error::process("recorder", format!("exited with {status}")));
             }
         }
     }

@@ -20,9 +20,8 @@ use crate::ros::topics::{self, AnyTopic, Topic};
 fn dds_topic(ctx: &Context, t: AnyTopic, limit: usize) -> Result<ros2_client::dds::rustdds::Topic> {
     use ros2_client::dds::rustdds::{policy, QosPolicies, QosPolicyBuilder, TopicKind};
     let (ns, base) = t.namespace_and_base();
-    let name = Name::new(ns, base).map_err(|e| Error::invalid(t.name, format!("{e:?}")))?;
-    let anchor =
-        NodeName::new("/", "ipiv").map_err(|e| Error::invalid(t.name, format!("{e:?}")))?;
+    let name = Name::new(ns, base).map_err(|e| Error::dds(t.name, format!("{e:?}")))?;
+    let anchor = NodeName::new("/", "ipiv").map_err(|e| Error::dds(t.name, format!("{e:?}")))?;
     let window = i32::try_from(limit).unwrap_or(i32::MAX);
     let qos = QosPolicies::from(&topics::qos()).modify_by(
         &QosPolicyBuilder::new()
@@ -40,7 +39,7 @@ fn dds_topic(ctx: &Context, t: AnyTopic, limit: usize) -> Result<ros2_client::dd
             &qos,
             TopicKind::NoKey,
         )
-        .map_err(|e| Error::invalid(t.name, format!("creating the topic: {e:?}")))
+        .map_err(|e| Error::dds(t.name, format!("creating the topic: {e:?}")))
 }
 
 /// A publisher on `t` with the node set's QoS.
@@ -51,7 +50,7 @@ pub fn publisher<M: serde::Serialize>(
 ) -> Result<Publisher<M>> {
     let topic = dds_topic(ctx, t.any, topics::WINDOW)?;
     node.create_publisher(&topic, None)
-        .map_err(|e| Error::invalid(t.name, format!("creating a publisher: {e:?}")))
+        .map_err(|e| Error::dds(t.name, format!("creating a publisher: {e:?}")))
 }
 
 /// A node's subscription to `t` (volatile: no old samples for a restarted node).
@@ -62,7 +61,7 @@ pub fn subscription<M: 'static>(
 ) -> Result<Subscription<M>> {
     let topic = dds_topic(ctx, t.any, topics::READER_LIMIT)?;
     node.create_subscription(&topic, Some(topics::node_reader_qos()))
-        .map_err(|e| Error::invalid(t.name, format!("creating a subscription: {e:?}")))
+        .map_err(|e| Error::dds(t.name, format!("creating a subscription: {e:?}")))
 }
 
 /// An observer's subscription to `t` (transient-local: it also gets what discovery made it
@@ -74,7 +73,7 @@ pub fn observer<M: 'static>(
 ) -> Result<Subscription<M>> {
     let topic = dds_topic(ctx, t.any, topics::READER_LIMIT)?;
     node.create_subscription(&topic, None)
-        .map_err(|e| Error::invalid(t.name, format!("creating a subscription: {e:?}")))
+        .map_err(|e| Error::dds(t.name, format!("creating a subscription: {e:?}")))
 }
 
 /// Runs the node's background tasks (discovery, parameters, graph) on their own thread until
@@ -82,7 +81,7 @@ pub fn observer<M: 'static>(
 pub fn spawn_spinner(node: &mut Node) -> Result<()> {
     let spinner = node
         .spinner()
-        .map_err(|e| Error::invalid("node spinner", format!("{e:?}")))?;
+        .map_err(|e| Error::dds("node spinner", format!("{e:?}")))?;
     std::thread::Builder::new()
         .name("ros-spinner".into())
         .spawn(move || {
@@ -90,7 +89,7 @@ pub fn spawn_spinner(node: &mut Node) -> Result<()> {
                 tracing::error!("spinner stopped: {e:?}");
             }
         })
-        .map_err(|e| Error::invalid("spinner thread", e.to_string()))?;
+        .map_err(|e| Error::process("spinner thread", e.to_string()))?;
     Ok(())
 }
 
@@ -101,7 +100,7 @@ pub fn stop_signal() -> Result<UnboundedReceiver<()>> {
     ctrlc::set_handler(move || {
         let _ = tx.unbounded_send(());
     })
-    .map_err(|e| Error::invalid("signal handler", e.to_string()))?;
+    .map_err(|e| Error::process("signal handler", e.to_string()))?;
     Ok(rx)
 }
 
