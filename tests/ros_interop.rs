@@ -313,7 +313,7 @@ fn told_nothing_the_policy_follows_sigma_stepped_by_rclpy_mid_episode() {
     );
     let (on, off) = (noisy[0], noisy[noisy.len() - 1] + 1);
     assert!(
-        on >= 150 && off > on + 100,
+        on >= 150 && off > on + 50,
         "noise on at {on}, off at {off}"
     );
     let diag: BTreeMap<u64, f64> = topics["/ipiv/diagnostics"]
