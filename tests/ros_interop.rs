@@ -312,10 +312,7 @@ fn told_nothing_the_policy_follows_sigma_stepped_by_rclpy_mid_episode() {
         "no observation was perturbed: σ = 0.4 never took effect"
     );
     let (on, off) = (noisy[0], noisy[noisy.len() - 1] + 1);
-    assert!(
-        on >= 150 && off > on + 50,
-        "noise on at {on}, off at {off}"
-    );
+    assert!(on >= 150 && off > on + 50, "noise on at {on}, off at {off}");
     let diag: BTreeMap<u64, f64> = topics["/ipiv/diagnostics"]
         .iter()
         .map(|m| (step(m), m["noise_std"][2].as_f64().unwrap()))

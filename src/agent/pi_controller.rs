@@ -79,8 +79,12 @@ impl PiController {
         // act on the estimate, is one the estimator would not use (frozen, an outlier): a
         // faulty sensor. (The other modes do not depend on a filter, which they may run for
         // the diagnostics alone.)
-        let acts_on_estimate = self.selector.mode().needs_estimate();
-        if d.invalid_input || (acts_on_estimate && estimate.is_some_and(|e| e.skipped > 0)) {
+        let skipped = estimate.map_or(0, |e| e.skipped);
+        if crate::agent::selection::forces_flag(
+            Some(self.selector.mode()),
+            d.invalid_input,
+            skipped,
+        ) {
             self.selector.force_flag();
         }
         let (ipiv, backup, lqr) = (&self.ipiv, &self.backup, &self.lqr);

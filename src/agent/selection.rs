@@ -223,6 +223,13 @@ impl SelectionConfig {
     }
 }
 
+/// Whether a reading flags its step whatever the intervals say: a missing (non-finite)
+/// component in every mode, and a component the estimator skipped (frozen, an outlier) in the
+/// modes that act on the estimate (`mode` None: unknown, as in a bag of another version).
+pub fn forces_flag(mode: Option<Mode>, invalid_input: bool, skipped: u8) -> bool {
+    invalid_input || (skipped > 0 && mode.is_some_and(Mode::needs_estimate))
+}
+
 /// Everything one decision exposes (what `/ipiv/diagnostics` publishes).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Decision {

@@ -57,6 +57,10 @@ pub fn metrics(bag: &Bag) -> Result<Metrics> {
             Value::State(s) if topic == topics::STATE.name => {
                 monitor.on_state(&s);
             }
+            Value::State(o) if topic == topics::OBSERVATION.name => {
+                monitor.track_observations = true;
+                monitor.on_observation(&o);
+            }
             Value::Diagnostics(d) if topic == topics::DIAGNOSTICS.name => {
                 if seen.insert((d.episode, d.step)) {
                     widths.extend(d.width.iter().copied());

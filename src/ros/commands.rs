@@ -719,11 +719,6 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
             a.sigma
         );
     }
-    if a.fault.kind() != crate::fault::FaultKind::None {
-        println!(
-            "note: with --fault, detection here counts every step from the warm-up on as corrupted; `ipiv eval --fault` scores each step against its own ground truth"
-        );
-    }
     let method = a
         .model
         .controller

@@ -135,6 +135,7 @@ pub fn run(
     let mut node = node(&ctx, "monitor", ros2_client::NodeOptions::new())?;
     let state_sub = runtime::observer::<CartPoleState>(&ctx, &mut node, topics::STATE)?;
     let diag_sub = runtime::observer::<Diagnostics>(&ctx, &mut node, topics::DIAGNOSTICS)?;
+    let obs_sub = runtime::observer::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;
     // Also a reader of the other two topics, as the nodes count it (their samples are kept by
     // no one here; the recorder reads every topic).
     let _obs_sub = runtime::observer::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;
@@ -187,6 +188,7 @@ pub fn run(
 
     enum Event {
         State(Box<ros2_client::ReadResult<(CartPoleState, ros2_client::MessageInfo)>>),
+        Obs(Box<ros2_client::ReadResult<(CartPoleState, ros2_client::MessageInfo)>>),
         Diag(Box<ros2_client::ReadResult<(Diagnostics, ros2_client::MessageInfo)>>),
         Tick,
         Stop,
@@ -194,9 +196,13 @@ pub fn run(
     let started = Instant::now();
     let mut monitor = Monitor::default();
     monitor.onset = cfg.onset;
+    monitor.track_observations = true;
     let mut events = pin!(futures::stream::select(
         futures::stream::select(
-            state_sub.async_stream().map(|r| Event::State(Box::new(r))),
+            futures::stream::select(
+                state_sub.async_stream().map(|r| Event::State(Box::new(r))),
+                obs_sub.async_stream().map(|r| Event::Obs(Box::new(r))),
+            ),
             diag_sub.async_stream().map(|r| Event::Diag(Box::new(r))),
         ),
         futures::stream::select(
@@ -220,6 +226,19 @@ pub fn run(
                         }
                     }
                     Err(e) => tracing::warn!("{}: undecodable sample: {e:?}", topics::STATE.name),
+                },
+                Event::Obs(r) => match *r {
+                    Ok((o, _)) => {
+                        if let Some((e, out)) = monitor.on_observation(&o) {
+                            on_episode(e, &out);
+                            if monitor.finished.len() >= cfg.episodes as usize {
+                                return Ok(());
+                            }
+                        }
+                    }
+                    Err(e) => {
+                        tracing::warn!("{}: undecodable sample: {e:?}", topics::OBSERVATION.name)
+                    }
                 },
                 Event::Diag(r) => match *r {
                     Ok((d, _)) => {

@@ -1,6 +1,9 @@
-//! The monitor node inside `ipiv run`: listens to the true state and the diagnostics and turns
-//! them into per-episode outcomes (return, flags, first flag, alternative actions) — the same
-//! [`EpisodeOutcome`] the offline evaluation produces, so the two can be compared exactly.
+//! The monitor node inside `ipiv run`: listens to the true state, the observation and the
+//! diagnostics and turns them into per-episode outcomes (return, flags, first flag, alternative
+//! actions) — the same [`EpisodeOutcome`] the offline evaluation produces, so the two can be
+//! compared exactly. A step's flag is scored against its own ground truth when both its state
+//! and its observation came in (corrupted: the observation differs from the state, by noise
+//! or a fault), else against the known noise onset.
 //!
 //! The two topics come from different writers, so DDS does not order them against each other:
 //! the terminal state can arrive before the diagnostics of the episode's last step. An episode
@@ -17,7 +20,8 @@ struct Seen {
     flagged: bool,
     alternative: bool,
     invalid_input: bool,
-    /// The detector fired (its statistic above the AIS), not only a held flag.
+    /// The detector fired (its statistic above the AIS, or a reading the policy found faulty:
+    /// [`crate::agent::selection::forces_flag`]), not only a held flag.
     fired: bool,
 }
 
@@ -30,6 +34,12 @@ pub struct Monitor {
     steps: BTreeMap<u32, BTreeMap<u32, Seen>>,
     /// Episodes whose terminal state came in, with their length, waiting for diagnostics.
     ended: BTreeMap<u32, u32>,
+    /// Per episode and step: the true state and the observation, while the episode runs.
+    truth: BTreeMap<u32, BTreeMap<u32, [f64; 4]>>,
+    observed: BTreeMap<u32, BTreeMap<u32, [f64; 4]>>,
+    /// Wait for every step's observation too before an episode is complete (set when the
+    /// monitor is fed observations).
+    pub track_observations: bool,
     pub states_received: u64,
     pub diagnostics_received: u64,
     /// Diagnostics whose per-action arrays do not have one entry per action.
@@ -44,22 +54,61 @@ impl Monitor {
     /// Takes one true state; returns the episode's outcome when it just became complete.
     pub fn on_state(&mut self, s: &CartPoleState) -> Option<(u32, EpisodeOutcome)> {
         self.states_received += 1;
-        if !(s.terminated || s.truncated) || self.finished.contains_key(&s.episode) {
+        if self.finished.contains_key(&s.episode) {
+            return None;
+        }
+        self.truth
+            .entry(s.episode)
+            .or_default()
+            .insert(s.step, [s.x, s.x_dot, s.theta, s.theta_dot]);
+        if !(s.terminated || s.truncated) {
             return None;
         }
         self.ended.insert(s.episode, s.step);
         self.complete(s.episode, false)
     }
 
-    /// Finishes `episode` if it ended and (unless `anyway`) all its diagnostics are in.
+    /// Takes one observation (what the policy saw); returns its episode's outcome when that
+    /// completed it.
+    pub fn on_observation(&mut self, o: &CartPoleState) -> Option<(u32, EpisodeOutcome)> {
+        if self.finished.contains_key(&o.episode) || o.terminated || o.truncated {
+            return None;
+        }
+        self.observed
+            .entry(o.episode)
+            .or_default()
+            .insert(o.step, [o.x, o.x_dot, o.theta, o.theta_dot]);
+        self.complete(o.episode, false)
+    }
+
+    /// Finishes `episode` if it ended and (unless `anyway`) all its diagnostics (and, when
+    /// tracked, observations) are in.
     fn complete(&mut self, episode: u32, anyway: bool) -> Option<(u32, EpisodeOutcome)> {
         let &len = self.ended.get(&episode)?;
         let have = self.steps.get(&episode).map_or(0, |m| m.len());
-        if have < len as usize && !anyway {
+        let observed = self.observed.get(&episode).map_or(0, |m| m.len());
+        let waiting = have < len as usize || (self.track_observations && observed < len as usize);
+        if waiting && !anyway {
             return None;
         }
         self.ended.remove(&episode);
         let steps = self.steps.remove(&episode).unwrap_or_default();
+        let truth = self.truth.remove(&episode).unwrap_or_default();
+        let observed = self.observed.remove(&episode).unwrap_or_default();
+        // Each step against its ground truth where both sides came in, else the known onset.
+        let corrupted = |t: u32| match (truth.get(&t), observed.get(&t)) {
+            (Some(s), Some(o)) => s.iter().zip(o).any(|(a, b)| a.to_bits() != b.to_bits()),
+            _ => self.onset.is_some_and(|on| t >= on),
+        };
+        let mut flags = crate::eval::FlagCounts::default();
+        let mut first: Option<u32> = None;
+        for (&t, v) in &steps {
+            let c = corrupted(t);
+            if c && first.is_none() {
+                first = Some(t);
+            }
+            flags.count_step(v.flagged, v.fired, c, first.map(|f| t - f));
+        }
         let out = EpisodeOutcome {
             ret: f64::from(len),
             steps: len,
@@ -67,10 +116,7 @@ impl Monitor {
             first_flag: steps.iter().find(|(_, v)| v.flagged).map(|(&t, _)| t),
             alternative_steps: steps.values().filter(|v| v.alternative).count() as u32,
             invalid_inputs: steps.values().filter(|v| v.invalid_input).count() as u32,
-            flags: crate::eval::FlagCounts::of(
-                steps.iter().map(|(&t, v)| (t, v.flagged, v.fired)),
-                self.onset,
-            ),
+            flags,
             nis: None,
         };
         self.finished.insert(episode, out);
@@ -114,7 +160,12 @@ impl Monitor {
                 flagged: d.flagged,
                 alternative,
                 invalid_input: d.invalid_input,
-                fired: d.statistic.is_finite() && d.statistic > d.ais,
+                fired: (d.statistic.is_finite() && d.statistic > d.ais)
+                    || crate::agent::selection::forces_flag(
+                        d.mode.parse().ok(),
+                        d.invalid_input,
+                        d.skipped,
+                    ),
             },
         );
     }
@@ -183,5 +234,50 @@ mod tests {
         assert!(lost.on_state(&end).is_none());
         let done = lost.finish_incomplete();
         assert_eq!((done[0].1.flagged_steps, done[0].2), (1, 3));
+    }
+
+    /// Observations that differ from the state are the ground truth: a flag on a step whose
+    /// observation was exact is a false alarm (also after the onset, as between bursts), the
+    /// delay runs from the first corrupted step, and the episode waits for its observations.
+    #[test]
+    fn flags_are_scored_against_each_steps_observation() {
+        let mut m = Monitor {
+            track_observations: true,
+            onset: Some(0), // overridden wherever state and observation both came in
+            ..Monitor::default()
+        };
+        let state = |step, v: f64, end| CartPoleState {
+            step,
+            x: v,
+            terminated: end,
+            ..CartPoleState::default()
+        };
+        // steps 0–5; the observation differs at steps 2, 3 and 5 only
+        for t in 0..6u32 {
+            let v = f64::from(t);
+            m.on_state(&state(t, v, false));
+            let seen = if [2, 3, 5].contains(&t) { v + 0.5 } else { v };
+            m.on_observation(&state(t, seen, false));
+            let fired = [1, 3].contains(&t);
+            m.on_diagnostics(&Diagnostics {
+                statistic: if fired { 2.0 } else { 0.0 },
+                ais: 1.0,
+                ..diag(t, fired, "ipiv")
+            });
+        }
+        let mut m2 = m.clone();
+        let (_, o) = m.on_state(&state(6, 6.0, true)).unwrap();
+        let f = o.flags;
+        assert_eq!((f.clean_steps, f.clean_flagged), (3, 1), "{f:?}");
+        assert_eq!((f.noisy_steps, f.noisy_flagged), (3, 1), "{f:?}");
+        assert_eq!(
+            f.delay,
+            Some(1),
+            "first corrupted step 2, first firing on one at 3"
+        );
+        // without step 5's observation the episode is not complete until it comes
+        m2.observed.get_mut(&0).unwrap().remove(&5);
+        assert!(m2.on_state(&state(6, 6.0, true)).is_none());
+        assert!(m2.on_observation(&state(5, 5.5, false)).is_some());
     }
 }
