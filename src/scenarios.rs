@@ -124,15 +124,9 @@ pub fn run(
             let cfg = ProtocolConfig {
                 methods: methods.to_vec(),
                 sigmas: vec![sc.sigma],
-                seeds,
-                seed_base,
-                noise: NoiseKind::Uniform,
-                warmup: DEFAULT_WARMUP,
-                selection,
-                filter: crate::control::Model::Nonlinear,
                 fault: Fault::parse(sc.fault)?,
                 physics: Params::parse(sc.physics)?,
-                nis_threshold: None,
+                ..base_config(selection, seeds, seed_base)
             };
             Ok((*sc, protocol::run(&cfg, models, on_episode)?))
         })
@@ -366,6 +360,16 @@ pub fn sweep_config(selection: SelectionConfig, seeds: u64, seed_base: u64) -> P
     ProtocolConfig {
         methods: sweep_methods().to_vec(),
         sigmas: vec![0.0, 0.1, 0.2, 0.3, 0.4, 0.5],
+        ..base_config(selection, seeds, seed_base)
+    }
+}
+
+/// What every run of this module shares: uniform noise after the thesis's warm-up, the EKF,
+/// no fault, Gymnasium's physics (the callers set methods, σ and the scenario).
+fn base_config(selection: SelectionConfig, seeds: u64, seed_base: u64) -> ProtocolConfig {
+    ProtocolConfig {
+        methods: Vec::new(),
+        sigmas: Vec::new(),
         seeds,
         seed_base,
         noise: NoiseKind::Uniform,

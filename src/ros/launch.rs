@@ -214,43 +214,28 @@ pub fn run(
     let mut restarts: std::collections::BTreeMap<&'static str, u32> = Default::default();
     let outcome: Result<()> = futures::executor::block_on(async {
         while let Some(ev) = events.next().await {
-            match ev {
+            // A message that completed an episode, or nothing.
+            let completed = match ev {
                 Event::Stop => return Err(Error::Interrupted),
                 Event::State(r) => match *r {
-                    Ok((s, _)) => {
-                        if let Some((e, o)) = monitor.on_state(&s) {
-                            on_episode(e, &o);
-                            if monitor.finished.len() >= cfg.episodes as usize {
-                                return Ok(());
-                            }
-                        }
+                    Ok((s, _)) => monitor.on_state(&s),
+                    Err(e) => {
+                        tracing::warn!("{}: undecodable sample: {e:?}", topics::STATE.name);
+                        None
                     }
-                    Err(e) => tracing::warn!("{}: undecodable sample: {e:?}", topics::STATE.name),
                 },
                 Event::Obs(r) => match *r {
-                    Ok((o, _)) => {
-                        if let Some((e, out)) = monitor.on_observation(&o) {
-                            on_episode(e, &out);
-                            if monitor.finished.len() >= cfg.episodes as usize {
-                                return Ok(());
-                            }
-                        }
-                    }
+                    Ok((o, _)) => monitor.on_observation(&o),
                     Err(e) => {
-                        tracing::warn!("{}: undecodable sample: {e:?}", topics::OBSERVATION.name)
+                        tracing::warn!("{}: undecodable sample: {e:?}", topics::OBSERVATION.name);
+                        None
                     }
                 },
                 Event::Diag(r) => match *r {
-                    Ok((d, _)) => {
-                        if let Some((e, o)) = monitor.on_diagnostics_completing(&d) {
-                            on_episode(e, &o);
-                            if monitor.finished.len() >= cfg.episodes as usize {
-                                return Ok(());
-                            }
-                        }
-                    }
+                    Ok((d, _)) => monitor.on_diagnostics_completing(&d),
                     Err(e) => {
-                        tracing::warn!("{}: undecodable sample: {e:?}", topics::DIAGNOSTICS.name)
+                        tracing::warn!("{}: undecodable sample: {e:?}", topics::DIAGNOSTICS.name);
+                        None
                     }
                 },
                 Event::Tick => {
@@ -323,6 +308,13 @@ pub fn run(
                         }
                         None => {}
                     }
+                    None
+                }
+            };
+            if let Some((e, o)) = completed {
+                on_episode(e, &o);
+                if monitor.finished.len() >= cfg.episodes as usize {
+                    return Ok(());
                 }
             }
         }
