@@ -86,8 +86,9 @@ impl Adaptive {
     /// beyond the measurement variance (≥ 1: a fading-memory factor). Only when the
     /// innovations are correlated from step to step beyond [`FADING_CORRELATION`] — a wrong
     /// model, whose prediction errors change smoothly; white noise that has just grown is the
-    /// measurement variance's to learn, not the model's.
-    fn fading(&self, i: usize) -> f64 {
+    /// measurement variance's to learn, not the model's. `r`: dimension `i`'s measurement
+    /// variance, [`Self::variance`].
+    fn fading(&self, i: usize, r: f64) -> f64 {
         let nu = &self.nu[i];
         let n = nu.len();
         if n < 2 {
@@ -101,11 +102,18 @@ impl Adaptive {
             .sum::<f64>()
             / (n - 1) as f64;
         let prior = self.prior_mean(i);
-        let r = self.variance(i);
         if c1 <= FADING_CORRELATION * c0 || c0 <= r + prior {
             return 1.0;
         }
         ((c0 - r) / prior.max(EXACT_VARIANCE)).clamp(1.0, MAX_FADING)
+    }
+
+    /// Forgets what it learnt (the count of rejected readings stays).
+    fn restart(&mut self) {
+        *self = Self {
+            rejected: self.rejected,
+            ..Self::default()
+        };
     }
 
     fn record(&mut self, i: usize, nu: f64, prior: f64) {
@@ -185,10 +193,9 @@ impl KfSigma {
     ) -> crate::error::Result<KalmanFilter> {
         Ok(match self {
             // told nothing, it keeps the kind and warm-up a later told σ would assume
-            Self::Auto => KalmanFilter {
-                adaptive: Some(Adaptive::default()),
-                ..KalmanFilter::new(model, NoiseModel::new(kind, 0.0, warmup)?)
-            },
+            Self::Auto => {
+                KalmanFilter::adaptive_keeping(model, NoiseModel::new(kind, 0.0, warmup)?)
+            }
             Self::Told(s) => KalmanFilter::new(model, NoiseModel::new(kind, s, warmup)?),
         })
     }
@@ -283,9 +290,14 @@ impl KalmanFilter {
     /// A filter with process model `model` told nothing about the noise: it estimates the
     /// measurement variance online (see the module's description).
     pub fn adaptive(model: Model) -> Self {
+        Self::adaptive_keeping(model, NoiseModel::none())
+    }
+
+    /// [`Self::adaptive`], keeping `noise`'s kind and warm-up for a σ told later.
+    fn adaptive_keeping(model: Model, noise: NoiseModel) -> Self {
         Self {
             adaptive: Some(Adaptive::default()),
-            ..Self::new(model, NoiseModel::none())
+            ..Self::new(model, noise)
         }
     }
 
@@ -343,10 +355,7 @@ impl KalmanFilter {
         self.x = None;
         self.force = 0.0;
         if let Some(a) = self.adaptive.as_mut() {
-            *a = Adaptive {
-                rejected: a.rejected,
-                ..Adaptive::default()
-            };
+            a.restart();
         }
     }
 
@@ -410,7 +419,7 @@ impl KalmanFilter {
         let mut p = f * p * f.transpose() + self.q;
         let p_prior = p; // what the model alone says: the fading factor is learnt against it
         if let Some(a) = &self.adaptive {
-            let d = Vector4::from_fn(|i, _| a.fading(i).sqrt());
+            let d = Vector4::from_fn(|i, _| a.fading(i, r[i]).sqrt());
             p = Matrix4::from_diagonal(&d) * p * Matrix4::from_diagonal(&d);
         }
         let mut skipped = 0u8;
@@ -458,11 +467,7 @@ impl KalmanFilter {
         }
         self.divergences += 1;
         if let Some(a) = self.adaptive.as_mut() {
-            // what it learnt led here: start learning afresh too
-            *a = Adaptive {
-                rejected: a.rejected,
-                ..Adaptive::default()
-            };
+            a.restart(); // what it learnt led here: start learning afresh too
         }
         let (x, p) = start(z);
         self.x = Some((x, p));
