@@ -10,25 +10,29 @@
 //! - [`train`], [`eval`]: the training loop and evaluation rollouts; [`bench`]: speed figures.
 //! - [`shipped`]: the trained agents embedded in the binary.
 //! - [`protocol`], [`report`]: the thesis's evaluation protocol, its tables and docs/RESULTS.md;
-//!   [`flags_report`]: its section on the calibrated detector; [`scenarios`]: noise nobody
+//!   its section on the calibrated detector, and how it is generated; [`scenarios`]: noise nobody
 //!   announces (faults, model mismatch); [`plot`]: its figures (PNG).
 //! - [`sim`]: the simulator and noise-injector cores the nodes and the evaluation share;
 //!   [`order`]: how their inputs are ordered.
-//! - Adapters, which the core never imports: [`ros`] (the ROS 2 node set over DDS), [`bag`]
-//!   (rosbag2-compatible MCAP bags and replay); [`cli`]: the `ipiv` command line (with the
-//!   adapters' `commands` modules, the only code that uses clap and indicatif).
+//! - Adapters, which the core never imports: [`wire`] (the message types and topics),
+//!   [`monitor`] (episode outcomes from those messages), [`bag`] (rosbag2-compatible MCAP bags
+//!   and replay), [`ros`] (the ROS 2 node set over DDS); [`commands`]: what each subcommand
+//!   does; [`cli`]: the `ipiv` command line (`cli` and `commands` are the only code that uses
+//!   clap and indicatif). Dependencies point down this list's order: cli → commands → ros →
+//!   bag → monitor → wire → the core.
 
 pub mod agent;
 pub mod bag;
 pub mod bench;
 pub mod cli;
+pub mod commands;
 pub mod config;
 pub mod control;
 pub mod env;
 pub mod error;
 pub mod eval;
 pub mod fault;
-pub mod flags_report;
+pub mod monitor;
 pub mod noise;
 pub mod order;
 pub mod plot;
@@ -41,5 +45,6 @@ pub mod shipped;
 pub mod sim;
 pub mod stats;
 pub mod train;
+pub mod wire;
 
 pub use error::{Error, Result};

@@ -478,8 +478,9 @@ proptest! {
 #[test]
 fn play_republishes_every_message_in_order() {
     use ipiv::ros::context::DdsOptions;
-    use ipiv::ros::msgs::{CartPoleState, Command as Cmd, Diagnostics};
-    use ipiv::ros::{runtime, topics};
+    use ipiv::ros::runtime;
+    use ipiv::wire::msgs::{CartPoleState, Command as Cmd, Diagnostics};
+    use ipiv::wire::topics;
     if !in_netns("play_republishes_every_message_in_order") {
         return;
     }

@@ -1,8 +1,8 @@
 //! The .msg files in `msg/msg/` are the single source of truth for the wire types: every Rust
-//! mirror in `ipiv::ros::msgs` must have the same fields, in the same order, with the matching
+//! mirror in `ipiv::wire::msgs` must have the same fields, in the same order, with the matching
 //! CDR types. serde-reflection traces what the struct really serialises.
 
-use ipiv::ros::msgs::{CartPoleState, Command, Diagnostics, Header, RosMessage, Time};
+use ipiv::wire::msgs::{CartPoleState, Command, Diagnostics, Header, RosMessage, Time};
 use serde_reflection::{ContainerFormat, Format, Tracer, TracerConfig};
 
 /// The fields of a .msg text: (name, type), comments and blank lines dropped.

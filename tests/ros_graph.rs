@@ -16,8 +16,9 @@ use common::{
 };
 use futures::channel::mpsc::unbounded;
 use ipiv::ros::context::DdsOptions;
-use ipiv::ros::msgs::{CartPoleState, Command as Cmd, Diagnostics, Header};
-use ipiv::ros::{runtime, topics};
+use ipiv::ros::runtime;
+use ipiv::wire::msgs::{CartPoleState, Command as Cmd, Diagnostics, Header};
+use ipiv::wire::topics;
 
 #[test]
 fn the_lockstep_graph_reproduces_the_offline_evaluation() {

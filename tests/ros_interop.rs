@@ -557,7 +557,7 @@ fn states_as_the_ros2_cli_sends_them_are_answered_and_a_huge_step_is_refused() {
 /// The example messages of `ros_peer.py serialize`, the same values field by field.
 fn golden_messages() -> Vec<(&'static str, Vec<u8>)> {
     use ipiv::bag::cdr::encode;
-    use ipiv::ros::msgs::{CartPoleState, Command, Diagnostics, Header, Time};
+    use ipiv::wire::msgs::{CartPoleState, Command, Diagnostics, Header, Time};
     let header = |sec, nanosec, frame: &str| Header {
         stamp: Time { sec, nanosec },
         frame_id: frame.into(),
@@ -628,7 +628,7 @@ fn golden_messages() -> Vec<(&'static str, Vec<u8>)> {
 #[test]
 fn every_message_type_reads_both_ways_with_rclpy_s_serialiser() {
     use ipiv::bag::cdr::{decode, encode};
-    use ipiv::ros::msgs::{CartPoleState, Command, Diagnostics};
+    use ipiv::wire::msgs::{CartPoleState, Command, Diagnostics};
     let dir = tempfile::tempdir().unwrap();
     let (out, log) = (dir.path().join("cdr.jsonl"), dir.path().join("peer.log"));
     let ours = golden_messages();

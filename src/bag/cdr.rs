@@ -47,7 +47,7 @@ pub fn decode<M: DeserializeOwned>(bytes: &[u8]) -> Result<M> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ros::msgs::{CartPoleState, Command, Header, Time};
+    use crate::wire::msgs::{CartPoleState, Command, Header, Time};
 
     #[test]
     fn a_state_has_the_golden_bytes() {

@@ -6,7 +6,7 @@
 
 use serde::Deserialize;
 
-use crate::ros::msgs::{Diagnostics, Header};
+use crate::wire::msgs::{Diagnostics, Header};
 
 /// `ipiv_msgs/msg/Diagnostics` up to the noise-nobody-announces change: today's layout without
 /// its two last fields.

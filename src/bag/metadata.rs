@@ -10,7 +10,7 @@
 
 use std::fmt::Write as _;
 
-use crate::ros::topics;
+use crate::wire::topics;
 
 /// The metadata version written (Jazzy's; Humble reads ≤ 8 and is not a target).
 pub const VERSION: u32 = 9;

@@ -3,7 +3,6 @@
 //! reads earlier message layouts, and replay evaluation. Nothing in the offline core imports this module.
 
 pub mod cdr;
-pub mod commands;
 pub mod legacy;
 pub mod metadata;
 pub mod reader;

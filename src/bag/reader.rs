@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 
 use crate::bag::{cdr, schema};
 use crate::error::{Error, Result};
-use crate::ros::msgs::{CartPoleState, Command, Diagnostics, RosMessage};
+use crate::wire::msgs::{CartPoleState, Command, Diagnostics, RosMessage};
 
 /// The MCAP magic bytes.
 const MAGIC: &[u8] = b"\x89MCAP0\r\n";

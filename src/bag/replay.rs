@@ -9,8 +9,8 @@ use crate::agent::{Outcome, PiController, PolicyCore};
 use crate::bag::reader::{Bag, Value};
 use crate::error::{Error, Result};
 use crate::eval::EpisodeOutcome;
-use crate::ros::monitor::Monitor;
-use crate::ros::topics;
+use crate::monitor::Monitor;
+use crate::wire::topics;
 
 /// Interval widths over every recorded decision and action.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
@@ -35,7 +35,7 @@ pub struct Metrics {
     /// The detector statistic the diagnostics name (the last recorded).
     pub detector: Option<String>,
     /// The last recorded diagnostics message (the selection's parameters and controller).
-    pub last: Option<crate::ros::msgs::Diagnostics>,
+    pub last: Option<crate::wire::msgs::Diagnostics>,
 }
 
 /// Every message of `bag`, decoded; the first that does not decode is the error.

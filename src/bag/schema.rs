@@ -1,7 +1,7 @@
 //! `ros2msg` schemas as rosbag2 writes them: the type's .msg text, then every dependency once,
 //! depth first, each after a line of 80 `=` and `MSG: pkg/Type` (REFERENCE.md §5).
 
-use crate::ros::msgs::{CartPoleState, Command, Diagnostics, Header, RosMessage, Time};
+use crate::wire::msgs::{CartPoleState, Command, Diagnostics, Header, RosMessage, Time};
 
 /// The schema encoding rosbag2 uses for .msg definitions.
 pub const ENCODING: &str = "ros2msg";

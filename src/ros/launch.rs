@@ -14,11 +14,11 @@ use nix::unistd::Pid;
 
 use crate::error::{Error, Result};
 use crate::eval::EpisodeOutcome;
+use crate::monitor::Monitor;
 use crate::ros::context::{node, DdsOptions};
-use crate::ros::monitor::Monitor;
-use crate::ros::msgs::{CartPoleState, Diagnostics};
 use crate::ros::runtime;
-use crate::ros::topics;
+use crate::wire::msgs::{CartPoleState, Diagnostics};
+use crate::wire::topics;
 
 /// One `ipiv run`.
 #[derive(Debug, Clone, PartialEq)]
@@ -140,7 +140,7 @@ pub fn run(
     // no one here; the recorder reads every topic).
     let _obs_sub = runtime::observer::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;
     let _command_sub =
-        runtime::observer::<crate::ros::msgs::Command>(&ctx, &mut node, topics::COMMAND)?;
+        runtime::observer::<crate::wire::msgs::Command>(&ctx, &mut node, topics::COMMAND)?;
     runtime::spawn_spinner(&mut node)?;
 
     let mut recorder = Nodes(Vec::new());

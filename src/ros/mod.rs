@@ -1,14 +1,11 @@
-//! ROS 2 adapters over the offline core: the wire types that mirror `msg/`, the topics, the
-//! DDS context, the three nodes, the recorder, the monitor and the launcher. Nothing in the offline core
-//! imports this module.
+//! ROS 2 adapters over the offline core: the DDS context, the three nodes, the recorder, the
+//! player and the launcher (the wire types and topics they speak are in [`crate::wire`]).
+//! Nothing in the offline core imports this module.
 
-pub mod commands;
 pub mod context;
 pub mod floor;
 pub mod latency;
 pub mod launch;
-pub mod monitor;
-pub mod msgs;
 pub mod noise_node;
 pub mod player;
 pub mod policy_node;
@@ -16,4 +13,3 @@ pub mod priority;
 pub mod recorder;
 pub mod runtime;
 pub mod sim_node;
-pub mod topics;

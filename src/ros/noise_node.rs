@@ -21,10 +21,10 @@ use crate::error::Result;
 use crate::fault::Fault;
 use crate::noise::{NoiseKind, NoiseModel};
 use crate::ros::context::{node, DdsOptions};
-use crate::ros::msgs::CartPoleState;
 use crate::ros::runtime;
-use crate::ros::topics;
 use crate::sim::{NoiseCore, SimState};
+use crate::wire::msgs::CartPoleState;
+use crate::wire::topics;
 
 /// The largest σ the parameter accepts (raw state units; the pole falls long before).
 pub const MAX_SIGMA: f64 = 10.0;

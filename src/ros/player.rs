@@ -7,9 +7,9 @@ use std::time::{Duration, Instant};
 use crate::bag::reader::{Bag, Value};
 use crate::error::{Error, Result};
 use crate::ros::context::{node, DdsOptions};
-use crate::ros::msgs::{CartPoleState, Command, Diagnostics};
 use crate::ros::runtime;
-use crate::ros::topics;
+use crate::wire::msgs::{CartPoleState, Command, Diagnostics};
+use crate::wire::topics;
 
 /// The player's parameters.
 #[derive(Debug, Clone, PartialEq)]

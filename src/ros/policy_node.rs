@@ -25,9 +25,9 @@ use crate::agent::{Outcome, PiController, Policy, PolicyCore};
 use crate::control::{KalmanFilter, KfSigma, ReferenceController};
 use crate::error::Result;
 use crate::ros::context::{node, DdsOptions};
-use crate::ros::msgs::{CartPoleState, Command, Diagnostics};
 use crate::ros::runtime;
-use crate::ros::topics;
+use crate::wire::msgs::{CartPoleState, Command, Diagnostics};
+use crate::wire::topics;
 
 /// The policy node's parameters.
 #[derive(Debug, Clone)]

@@ -14,9 +14,9 @@ use crate::bag::cdr;
 use crate::bag::writer::{BagSummary, BagWriter, FLUSH_EVERY};
 use crate::error::Result;
 use crate::ros::context::{node, DdsOptions};
-use crate::ros::msgs::{CartPoleState, Command, Diagnostics, Header};
 use crate::ros::runtime;
-use crate::ros::topics;
+use crate::wire::msgs::{CartPoleState, Command, Diagnostics, Header};
+use crate::wire::topics;
 
 /// The recorder's parameters.
 #[derive(Debug, Clone, PartialEq)]

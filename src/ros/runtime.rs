@@ -11,8 +11,8 @@ use ros2_client::{
 };
 
 use crate::error::{Error, Result};
-use crate::ros::msgs::{Header, Time};
-use crate::ros::topics::{self, AnyTopic, Topic};
+use crate::wire::msgs::{Header, Time};
+use crate::wire::topics::{self, AnyTopic, Topic};
 
 /// The DDS topic for `t`: the node set's QoS plus a reliable send window of [`topics::WINDOW`]
 /// samples (ros2-client's QoS profile has no resource limits, so the topic carries them and

@@ -25,10 +25,10 @@ use serde::Serialize;
 
 use crate::error::{Error, Result};
 use crate::ros::context::{node, DdsOptions};
-use crate::ros::msgs::{CartPoleState, Command};
 use crate::ros::runtime;
-use crate::ros::topics;
 use crate::sim::{SimCore, Verdict};
+use crate::wire::msgs::{CartPoleState, Command};
+use crate::wire::topics;
 
 /// How the simulator advances.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -28,7 +28,7 @@ use std::time::Duration;
 use ros2_client::qos::{Durability, History, WhenFull};
 use ros2_client::QosProfile;
 
-use crate::ros::msgs::{CartPoleState, Command, Diagnostics, RosMessage};
+use crate::wire::msgs::{CartPoleState, Command, Diagnostics, RosMessage};
 
 /// A topic of any message type: its name and type name (lists of topics, the recorder).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -65,7 +65,8 @@ impl AnyTopic {
 ///
 /// ```compile_fail
 /// fn wrong(ctx: &ros2_client::Context, node: &mut ros2_client::Node) {
-///     use ipiv::ros::{msgs::Command, runtime, topics};
+///     use ipiv::ros::runtime;
+///     use ipiv::wire::{msgs::Command, topics};
 ///     let _ = runtime::subscription::<Command>(ctx, node, topics::STATE);
 /// }
 /// ```

@@ -10,7 +10,7 @@ use crate::agent::selection::{Mode, SelectionConfig};
 use crate::agent::PiController;
 use crate::bag::reader::{self, Bag, Value};
 use crate::bag::replay;
-use crate::cli::load_agent;
+use crate::commands::args::load_agent;
 use crate::config::Algo;
 
 #[derive(Debug, Clone, clap::Subcommand)]
@@ -75,10 +75,10 @@ pub struct ReplayArgs {
     /// The detector rule and AIS for --redecide (see `ipiv eval --help`); default: what the
     /// diagnostics recorded (statistic and AIS), else the checkpoint's calibrated detector.
     #[command(flatten)]
-    pub detector: crate::cli::DetectorArgs,
+    pub detector: crate::commands::args::DetectorArgs,
     /// The state estimator for --redecide (the modes estimate and filtered need one).
     #[command(flatten)]
-    pub estimator: crate::cli::EstimatorArgs,
+    pub estimator: crate::commands::args::EstimatorArgs,
 }
 
 fn open(path: &std::path::Path, allow_truncated: bool) -> anyhow::Result<Bag> {
@@ -124,8 +124,8 @@ pub fn bag(c: BagCommand) -> anyhow::Result<()> {
 
 fn bench(messages: u64, zstd: bool) -> anyhow::Result<()> {
     use crate::bag::{cdr, writer::BagWriter};
-    use crate::ros::msgs::{CartPoleState, Command, Diagnostics, Header};
-    use crate::ros::topics;
+    use crate::wire::msgs::{CartPoleState, Command, Diagnostics, Header};
+    use crate::wire::topics;
     let dir = std::env::temp_dir().join(format!("ipiv-bag-bench-{}", std::process::id()));
     let mut rates = Vec::new();
     for run in 0..5 {
@@ -329,7 +329,7 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
     );
     let mut diffs_json = serde_json::Value::Null;
     if a.redecide {
-        let ipiv = crate::cli::load_policy_agent(&a.ipiv)?;
+        let ipiv = crate::commands::args::load_policy_agent(&a.ipiv)?;
         let vanilla = load_agent(&a.vanilla, Algo::Vanilla)?;
         if let Some(c) = m.last.as_ref().map(|d| d.controller.as_str()) {
             if !c.is_empty() && c != "ipiv" {

@@ -12,7 +12,7 @@
 use std::collections::BTreeMap;
 
 use crate::eval::EpisodeOutcome;
-use crate::ros::msgs::{CartPoleState, Diagnostics};
+use crate::wire::msgs::{CartPoleState, Diagnostics};
 
 /// What one step's diagnostics said.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

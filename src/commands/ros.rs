@@ -7,7 +7,7 @@ use std::time::Duration;
 use anyhow::{bail, Context as _};
 
 use crate::agent::selection::Mode;
-use crate::cli::{load_agent, load_policy_agent};
+use crate::commands::args::{load_agent, load_policy_agent};
 use crate::config::Algo;
 use crate::control::{Model as FilterModel, ReferenceController};
 use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
@@ -83,7 +83,7 @@ pub struct SimArgs {
     /// The plant's physics as NAME=VALUE,… over Gymnasium's constants (gravity, masscart,
     /// masspole, length, force_mag; e.g. length=0.65): model mismatch, which the policy's
     /// filter does not know.
-    #[arg(long, default_value = "", value_parser = crate::cli::parse_physics)]
+    #[arg(long, default_value = "", value_parser = crate::commands::args::parse_physics)]
     pub physics: crate::env::Params,
     /// Real-time step period τ.
     #[arg(long, default_value_t = 20)]
@@ -186,7 +186,7 @@ pub struct PolicyModelArgs {
     pub mode: Option<Mode>,
     /// AIS (ROS parameter `ais`), K, W and w.
     #[command(flatten)]
-    pub selection: crate::cli::SelectionArgs,
+    pub selection: crate::commands::args::SelectionArgs,
     /// What acts: IPIV-DQN, or a reference LQR (the IPIV network still evaluates every step
     /// and the diagnostics report its intervals, with used = lqr).
     #[arg(long, value_enum, default_value = "ipiv")]
@@ -242,7 +242,7 @@ pub struct PolicyArgs {
     #[command(flatten)]
     pub model: PolicyModelArgs,
     #[command(flatten)]
-    pub estimator: crate::cli::EstimatorArgs,
+    pub estimator: crate::commands::args::EstimatorArgs,
     /// Matched /cartpole/command readers to wait for before the first decision.
     #[arg(long, default_value_t = 1)]
     pub command_readers: usize,
@@ -285,7 +285,7 @@ pub struct RunArgs {
     pub fault: crate::fault::Fault,
     /// The simulator's physics as NAME=VALUE,… over Gymnasium's (e.g. length=0.65): model
     /// mismatch, which the policy is not told.
-    #[arg(long, default_value = "", value_parser = crate::cli::parse_physics)]
+    #[arg(long, default_value = "", value_parser = crate::commands::args::parse_physics)]
     pub physics: crate::env::Params,
     /// What the policy's state estimator is told about the noise: auto (nothing: it estimates
     /// the noise itself and follows changes made at run time), told (the injected noise's kind,

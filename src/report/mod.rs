@@ -9,6 +9,9 @@ use crate::agent::{Calibration, ReturnStats};
 use crate::protocol::{self, Method, ProtocolConfig, Record};
 use crate::stats;
 
+pub mod flags;
+pub mod generate;
+
 /// Thesis Table 5.2 (mean, std) for σ = 0, 0.1, …, 0.5.
 pub const THESIS_TABLE_5_2: [(Method, [(f64, f64); 6]); 6] = [
     (
@@ -121,7 +124,7 @@ pub struct ReportInput<'a> {
     /// The rolling modes re-run with the thesis's PastAvgWindow (W = 30): config and records.
     pub window30: Option<(&'a ProtocolConfig, &'a [Record])>,
     pub beyond: Option<Beyond<'a>>,
-    /// The section on the calibrated detector ([`crate::flags_report`]), Markdown.
+    /// The section on the calibrated detector ([`crate::report::flags`]), Markdown.
     pub flags: Option<&'a str>,
     /// The section on noise nobody announces ([`crate::scenarios`]), Markdown.
     pub scenarios: Option<&'a str>,

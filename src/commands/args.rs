@@ -1,0 +1,167 @@
+//! The arguments several commands share — the detector, the PI-triggered selection, what the
+//! policy's filter is told, the plant's physics — and the agents they load.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context};
+
+use crate::agent::calibration::AisRule;
+use crate::agent::detector::Statistic;
+use crate::agent::selection::{Mode, SelectionConfig};
+use crate::agent::Checkpoint;
+use crate::config::Algo;
+use crate::noise::{NoiseKind, DEFAULT_WARMUP};
+use crate::shipped;
+
+/// The detector's rule and threshold (shared by `eval`, `run`, `policy` and `replay`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct DetectorArgs {
+    /// The detector rule from the checkpoint's calibration.json: motion (the widths' step-to-step
+    /// motion at the calibrated false-alarm budget), quantile (the widest interval at that
+    /// budget) or mean (the thesis's AIS: mean width, tested against the widest interval);
+    /// default: the calibration's own.
+    #[arg(long)]
+    pub ais_rule: Option<AisRule>,
+    /// Acceptable interval size (raw Q units): the threshold of the rule's statistic (without
+    /// --ais-rule: of the widest interval, as in the thesis); default: the calibrated one.
+    #[arg(long)]
+    pub ais: Option<f64>,
+    /// Hysteresis: keep a step flagged while the detector fired within the last N steps
+    /// (0: the thesis's per-step flag; 500 latches it for the episode); default 0, 10 in
+    /// `ipiv run`.
+    #[arg(long)]
+    pub hold: Option<u32>,
+}
+
+/// The PI-triggered selection's parameters (shared by `eval`, `run` and `policy`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct SelectionArgs {
+    #[command(flatten)]
+    pub detector: DetectorArgs,
+    /// K: backup acts once the current step and the previous K are flagged.
+    #[arg(long, default_value_t = 3)]
+    pub backup_after: u32,
+    /// W: previous steps averaged by the rolling average.
+    #[arg(long, default_value_t = 1)]
+    pub window: usize,
+    /// w: weight of the rolling average against the current Q.
+    #[arg(long, default_value_t = 0.5)]
+    pub blend: f64,
+}
+
+impl DetectorArgs {
+    /// The detector: (statistic, threshold) of --ais-rule (or the calibration's default), with
+    /// --ais replacing the threshold; --ais alone bounds the widest interval.
+    pub fn detector(&self, ckpt: Option<&Checkpoint>) -> anyhow::Result<(Statistic, f64)> {
+        match (self.ais, self.ais_rule) {
+            (Some(ais), None) => Ok((Statistic::Widest, ais)),
+            (Some(ais), Some(rule)) => Ok((rule.statistic(), ais)),
+            (None, rule) => {
+                let ckpt = ckpt.context("no IPIV checkpoint to take the AIS from; pass --ais")?;
+                let s = ckpt.setting(rule)?;
+                Ok((s.statistic, s.ais))
+            }
+        }
+    }
+}
+
+impl SelectionArgs {
+    /// The selection for `mode` with the detector of [`DetectorArgs::detector`].
+    pub fn resolve(
+        &self,
+        mode: Mode,
+        ckpt: Option<&Checkpoint>,
+    ) -> anyhow::Result<SelectionConfig> {
+        let (statistic, ais) = self.detector.detector(ckpt)?;
+        let cfg = SelectionConfig {
+            statistic,
+            hold: self.detector.hold.unwrap_or(0),
+            ..self.config(mode, ais)
+        };
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The selection for `mode` at single-step threshold `ais`.
+    pub fn config(&self, mode: Mode, ais: f64) -> SelectionConfig {
+        SelectionConfig {
+            mode,
+            ais,
+            statistic: Statistic::Widest,
+            hold: 0,
+            backup_after: self.backup_after,
+            window: self.window,
+            blend: self.blend,
+        }
+    }
+}
+
+/// What the policy's Kalman filter is told about the noise (shared by `policy` and `replay
+/// --redecide`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct EstimatorArgs {
+    /// The state estimate's noise: auto (told nothing: it estimates the noise from its own
+    /// innovations and follows changes) or a σ it is told (with --kf-noise and --kf-warmup).
+    /// The modes estimate, filtered and model-backup act on the estimate; every diagnostics
+    /// message carries it and the noise the filter assumed.
+    #[arg(long, default_value = "auto")]
+    pub kf_sigma: crate::control::KfSigma,
+    /// The noise kind the filter assumes when told σ.
+    #[arg(long, default_value = "uniform")]
+    pub kf_noise: NoiseKind,
+    /// The filter's process model: nonlinear (an EKF on CartPole's own step) or linear.
+    #[arg(long, default_value = "nonlinear")]
+    pub kf_model: crate::control::Model,
+    /// Noise-free observations at the start of each episode the filter assumes when told σ.
+    #[arg(long, default_value_t = DEFAULT_WARMUP)]
+    pub kf_warmup: u32,
+}
+
+impl EstimatorArgs {
+    /// The filter with process model `model` (σ checked as the noise injector checks it).
+    pub fn filter_with(
+        &self,
+        model: crate::control::Model,
+    ) -> anyhow::Result<crate::control::KalmanFilter> {
+        self.kf_sigma
+            .filter(model, self.kf_noise, self.kf_warmup)
+            .with_context(|| format!("--kf-sigma {}", self.kf_sigma))
+    }
+
+    /// The filter with the --kf-model process model.
+    pub fn filter(&self) -> anyhow::Result<crate::control::KalmanFilter> {
+        self.filter_with(self.kf_model)
+    }
+}
+
+/// `--physics`: Gymnasium's constants changed by NAME=VALUE,….
+pub fn parse_physics(s: &str) -> Result<crate::env::Params, String> {
+    crate::env::Params::parse(s).map_err(|e| e.to_string())
+}
+
+/// Loads `path` (or the shipped agent) and checks that it is an `algo` agent.
+pub fn load_agent(path: &Option<PathBuf>, algo: Algo) -> anyhow::Result<Checkpoint> {
+    let ckpt = match path {
+        Some(p) => Checkpoint::load(p)?,
+        None => shipped::load(algo)?,
+    };
+    if ckpt.config.algo != algo {
+        bail!(
+            "checkpoint {}: is a {} agent, but --{} needs a {} agent",
+            ckpt.source.display(),
+            ckpt.config.algo,
+            algo,
+            algo
+        );
+    }
+    Ok(ckpt)
+}
+
+/// The IPIV agent of the policy node and the node set: `path`, or by default the shipped
+/// noise-aware agent, whose intervals see noise (the thesis-protocol agent's do not).
+pub fn load_policy_agent(path: &Option<PathBuf>) -> anyhow::Result<Checkpoint> {
+    match path {
+        Some(_) => load_agent(path, Algo::Ipiv),
+        None => Ok(shipped::noise_aware()?),
+    }
+}

@@ -1,0 +1,8 @@
+//! What each `ipiv` subcommand does, below the clap front end ([`crate::cli`]): the offline
+//! commands, the node set's, the bags', and the arguments they share. The only code besides
+//! `cli` that uses clap and indicatif.
+
+pub mod args;
+pub mod bag;
+pub mod offline;
+pub mod ros;

@@ -1,0 +1,449 @@
+//! The offline commands — `ipiv train`, `eval` (and `eval --scenarios`), `calibrate`, `report`
+//! and `bench` — their arguments and what each prints.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use anyhow::{bail, Context};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::agent::calibration::{
+    self as calibration, AisRule, DEFAULT_BUDGET, DEFAULT_CALIBRATION_EPISODES, DETECTION_SIGMAS,
+};
+use crate::agent::checkpoint::CALIBRATION_FILE;
+use crate::agent::selection::Mode;
+use crate::agent::Checkpoint;
+use crate::commands::args::{load_agent, load_policy_agent, parse_physics, SelectionArgs};
+use crate::config::{Algo, Config};
+use crate::noise::{NoiseKind, DEFAULT_WARMUP};
+use crate::protocol::{self, Method, Models, ProtocolConfig};
+use crate::{bench, report, train};
+
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    /// Agent to train: vanilla, ipiv or sa-dqn (ignored when --config names one with `algo`).
+    #[arg(long, default_value = "ipiv")]
+    pub algo: Algo,
+    /// A TOML config (for instance a checkpoint's config.toml) to train from.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Override the config's master seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Override train.total_steps.
+    #[arg(long)]
+    pub total_steps: Option<u64>,
+    /// Checkpoint directory (default: runs/<algo>-seed<seed>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    /// Methods, comma-separated: the thesis's vanilla, sa-dqn, ipiv-none, ipiv-rolling,
+    /// ipiv-backup, ipiv-rolling+backup; ours ipiv-estimate, ipiv-filtered, ipiv-hybrid; the
+    /// reference controllers lqr, lqr+kf, lqr+ekf (filters are told the noise model).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "vanilla,sa-dqn,ipiv-none,ipiv-rolling,ipiv-backup,ipiv-rolling+backup"
+    )]
+    pub methods: Vec<Method>,
+    /// Noise scales σ (raw state units), comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "0,0.1,0.2,0.3,0.4,0.5")]
+    pub sigma: Vec<f64>,
+    /// Episodes (seeds) per method and σ.
+    #[arg(long, default_value_t = 10)]
+    pub seeds: u64,
+    /// First seed; episode k uses seed `seed_base + k` for its start state and its noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed_base: u64,
+    /// Noise model: uniform (the thesis's) or gaussian.
+    #[arg(long, default_value = "uniform")]
+    pub noise: NoiseKind,
+    /// Noise-free observations at the start of each episode.
+    #[arg(long, default_value_t = DEFAULT_WARMUP)]
+    pub warmup: u32,
+    /// A sensor fault besides the noise, from the end of the warm-up: none, bursts, bias,
+    /// stuck, dropout or spikes, as KIND[:KEY=VALUE,…] (e.g. bursts:on=50,off=150; the fault
+    /// table in docs/RESULTS.md).
+    #[arg(long, default_value = "none")]
+    pub fault: crate::fault::Fault,
+    /// The plant's physics, as NAME=VALUE,… over Gymnasium's constants (gravity, masscart,
+    /// masspole, length, force_mag; e.g. length=0.65): model mismatch, which the filters do not
+    /// know.
+    #[arg(long, default_value = "", value_parser = parse_physics)]
+    pub physics: crate::env::Params,
+    /// Scenario table instead of the σ table: every scenario of `ipiv report`'s "Noise nobody
+    /// announces" (bursts, bias, stuck, dropout, spikes, ±30 % pole length) with its own
+    /// methods, σ, faults and physics (only --seeds, --seed-base, the checkpoints, the detector
+    /// flags and --csv apply; the default IPIV agent is the noise-aware one, hold 10).
+    #[arg(long)]
+    pub scenarios: bool,
+    /// Vanilla checkpoint (also IPIV's backup network); default: the shipped one.
+    #[arg(long)]
+    pub vanilla: Option<PathBuf>,
+    /// SA-DQN checkpoint; default: the shipped one.
+    #[arg(long)]
+    pub sa_dqn: Option<PathBuf>,
+    /// IPIV checkpoint; default: the shipped one.
+    #[arg(long)]
+    pub ipiv: Option<PathBuf>,
+    #[command(flatten)]
+    pub selection: SelectionArgs,
+    /// Process model of the filter of ipiv-estimate and ipiv-filtered: nonlinear or linear.
+    #[arg(long, default_value = "nonlinear")]
+    pub kf_model: crate::control::Model,
+    /// Also write every episode as CSV here.
+    #[arg(long)]
+    pub csv: Option<PathBuf>,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct CalibrateArgs {
+    /// IPIV checkpoint directory; calibration.json is written into it.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Noiseless episodes to roll out (and half as many noisy ones per σ, for the recorded
+    /// detection delays).
+    #[arg(long, default_value_t = DEFAULT_CALIBRATION_EPISODES)]
+    pub episodes: u64,
+    /// False-alarm budget: the share of clean steps allowed to flag, in (0, 1).
+    #[arg(long, default_value_t = DEFAULT_BUDGET)]
+    pub budget: f64,
+    /// The rule the checkpoint uses by default: motion, quantile or mean.
+    #[arg(long, default_value = "motion")]
+    pub rule: AisRule,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ReportArgs {
+    /// Where to write the report.
+    #[arg(long, default_value = "docs/RESULTS.md")]
+    pub out: PathBuf,
+    /// Episodes (seeds) per method and σ.
+    #[arg(long, default_value_t = 10)]
+    pub seeds: u64,
+    /// Training seeds for the robustness section (0 skips it).
+    #[arg(long, default_value_t = 3)]
+    pub train_seeds: u64,
+    /// IPIV selection mode for the robustness section.
+    #[arg(long, default_value = "none")]
+    pub seed_mode: Mode,
+    /// Where the robustness runs are trained (reused when already there).
+    #[arg(long, default_value = "runs/report")]
+    pub runs: PathBuf,
+    /// Seeds per method and σ of the section beyond the thesis (model-based ceiling, estimate
+    /// modes, σ up to 1.0; 0 skips it).
+    #[arg(long, default_value_t = 100)]
+    pub beyond_seeds: u64,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct BenchArgs {
+    /// A few seconds instead of the full measurement.
+    #[arg(long)]
+    pub quick: bool,
+    /// Print JSON instead of Markdown.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn train(a: TrainArgs) -> anyhow::Result<()> {
+    let mut cfg = match &a.config {
+        Some(p) => {
+            let mut c = Config::load(p)?;
+            // A config without an `algo` key (say, one that only sets train.obs_noise_max)
+            // trains the --algo agent.
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            let names_algo = text
+                .parse::<toml::Table>()
+                .is_ok_and(|t| t.contains_key("algo"));
+            if !names_algo {
+                c.algo = a.algo;
+            }
+            c
+        }
+        None => Config::for_algo(a.algo),
+    };
+    if let Some(s) = a.seed {
+        cfg.seed = s;
+    }
+    if let Some(n) = a.total_steps {
+        cfg.train.total_steps = n;
+    }
+    cfg.validate()?;
+    let out = a
+        .out
+        .unwrap_or_else(|| PathBuf::from(format!("runs/{}-seed{}", cfg.algo, cfg.seed)));
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
+        .context("installing the Ctrl-C handler")?;
+    let bar = ProgressBar::new(cfg.train.total_steps);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} steps {msg} [{elapsed} < {eta}]")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let summary = train::train(&cfg, &out, &stop, &mut |p| {
+        bar.set_position(p.step);
+        bar.set_message(format!(
+            "ep {} last {:.0} best eval {:.1}",
+            p.episodes, p.last_return, p.best_eval
+        ));
+    })
+    .with_context(|| format!("training {} into {}", cfg.algo, out.display()))?;
+    bar.finish_and_clear();
+    println!(
+        "{} seed {}: saved step {} eval {:.1} ± {:.1} ({} episodes); {} steps, {} updates, {:.1} s, {:.0} updates/s{}",
+        cfg.algo,
+        cfg.seed,
+        summary.saved_step,
+        summary.saved_eval.mean,
+        summary.saved_eval.std,
+        summary.saved_eval.episodes,
+        summary.env_steps,
+        summary.updates,
+        summary.wall_time_s,
+        summary.updates_per_s,
+        if summary.interrupted { " (interrupted)" } else { "" }
+    );
+    println!("checkpoint: {}", out.display());
+    Ok(())
+}
+
+/// `ipiv eval --scenarios`: the scenario table on the default agent (the main job's setting:
+/// flags held 10 steps unless --hold says otherwise).
+fn scenarios(mut a: EvalArgs) -> anyhow::Result<()> {
+    let vanilla = load_agent(&a.vanilla, Algo::Vanilla)?;
+    let ipiv = load_policy_agent(&a.ipiv)?;
+    a.selection
+        .detector
+        .hold
+        .get_or_insert(crate::agent::selection::MAIN_JOB_HOLD);
+    let selection = a.selection.resolve(Mode::None, Some(&ipiv))?;
+    let models = Models {
+        vanilla: Some(vanilla.policy()),
+        sa_dqn: None,
+        ipiv: Some(ipiv.policy()),
+        ipiv_estimate: ipiv.estimate_policy(),
+    };
+    if a.seeds == 0 || a.seed_base.checked_add(a.seeds).is_none() {
+        bail!("--seeds {} from --seed-base {}: need at least one seed, and the seeds must not pass {}", a.seeds, a.seed_base, u64::MAX);
+    }
+    let methods = crate::scenarios::METHODS;
+    let bar =
+        ProgressBar::new((crate::scenarios::SCENARIOS.len() * methods.len()) as u64 * a.seeds);
+    let started = std::time::Instant::now();
+    let results = crate::scenarios::run(
+        &methods,
+        &models,
+        selection,
+        a.seeds,
+        a.seed_base,
+        &mut || bar.inc(1),
+    )?;
+    bar.finish_and_clear();
+    println!(
+        "Noise nobody announces: ipiv {} (hold {}), in {:.1} s. {}\n\n{}\n{}\n{}",
+        ipiv.source.display(),
+        selection.hold,
+        started.elapsed().as_secs_f64(),
+        crate::scenarios::note(a.seeds, a.seed_base),
+        crate::scenarios::returns_table(&results, &methods),
+        crate::scenarios::paired_table(&results),
+        crate::scenarios::detection_table(&results)
+    );
+    if let Some(p) = &a.csv {
+        // one CSV with the scenario as its first column
+        let mut out = String::new();
+        for (k, (sc, records)) in results.iter().enumerate() {
+            for (i, line) in protocol::csv(records).lines().enumerate() {
+                match (i, k) {
+                    (0, 0) => out.push_str(&format!("scenario,{line}\n")),
+                    (0, _) => {}
+                    _ => out.push_str(&format!("\"{}\",{line}\n", sc.name)),
+                }
+            }
+        }
+        std::fs::write(p, out).with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
+}
+
+pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
+    if a.scenarios {
+        return scenarios(a);
+    }
+    let uses = |f: fn(&Method) -> bool| a.methods.iter().any(f);
+    let vanilla_needed = uses(|m| m.needs_vanilla());
+    let vanilla = vanilla_needed
+        .then(|| load_agent(&a.vanilla, Algo::Vanilla))
+        .transpose()?;
+    let sa_dqn = uses(|m| *m == Method::SaDqn)
+        .then(|| load_agent(&a.sa_dqn, Algo::SaDqn))
+        .transpose()?;
+    let ipiv = uses(|m| m.ipiv_mode().is_some())
+        .then(|| load_agent(&a.ipiv, Algo::Ipiv))
+        .transpose()?;
+    let selection = match &ipiv {
+        Some(c) => a.selection.resolve(Mode::None, Some(c))?,
+        None => a.selection.config(Mode::None, f64::NAN), // unused: no IPIV method
+    };
+    let ais = selection.ais;
+    let cfg = ProtocolConfig {
+        methods: a.methods.clone(),
+        sigmas: a.sigma.clone(),
+        seeds: a.seeds,
+        seed_base: a.seed_base,
+        noise: a.noise,
+        warmup: a.warmup,
+        selection,
+        filter: a.kf_model,
+        fault: a.fault,
+        physics: a.physics,
+        nis_threshold: ipiv
+            .as_ref()
+            .and_then(|c| c.calibration.as_ref())
+            .and_then(|c| c.budgeted.as_ref())
+            .map(|b| b.nis_threshold),
+    };
+    cfg.validate()?;
+    let models = Models {
+        vanilla: vanilla.as_ref().map(Checkpoint::policy),
+        sa_dqn: sa_dqn.as_ref().map(Checkpoint::policy),
+        ipiv: ipiv.as_ref().map(Checkpoint::policy),
+        ipiv_estimate: ipiv.as_ref().and_then(Checkpoint::estimate_policy),
+    };
+    let total = (cfg.methods.len() * cfg.sigmas.len()) as u64 * cfg.seeds;
+    let bar = ProgressBar::new(total);
+    let started = std::time::Instant::now();
+    let records = protocol::run(&cfg, &models, &mut || bar.inc(1))?;
+    bar.finish_and_clear();
+    let names = |c: &Option<Checkpoint>| {
+        c.as_ref()
+            .map_or("–".into(), |c| c.source.display().to_string())
+    };
+    println!(
+        "CartPole-v1, {} noise after {} clean steps, seeds {}..{} per σ; vanilla {}, sa-dqn {}, ipiv {}; AIS {:.2} on the {} statistic, K {}, W {}, w {}; {} episodes in {:.1} s\n",
+        a.noise.name(),
+        a.warmup,
+        a.seed_base,
+        a.seed_base + a.seeds - 1,
+        names(&vanilla),
+        names(&sa_dqn),
+        names(&ipiv),
+        ais,
+        selection.statistic,
+        a.selection.backup_after,
+        a.selection.window,
+        a.selection.blend,
+        records.len(),
+        started.elapsed().as_secs_f64()
+    );
+    println!(
+        "Episode return, mean ± std (Table 5.2)\n\n{}",
+        protocol::returns_table(&cfg, &records)
+    );
+    println!(
+        "{}\n\n{}",
+        protocol::ci_note(),
+        protocol::ci_table(&cfg, &records)
+    );
+    if cfg.methods.iter().any(|m| m.ipiv_mode().is_some()) {
+        println!(
+            "Noise detection (Table 5.3)\n\n{}",
+            protocol::detection_table(&cfg, &records)
+        );
+        println!(
+            "Noise detection as a detector (noise onset at step {}; NIS reference: a Kalman filter assuming clean sensors, at the calibration's budget)\n\n{}",
+            a.warmup,
+            protocol::detector_table(&cfg, &records)
+        );
+    }
+    if let Some(path) = &a.csv {
+        std::fs::write(path, protocol::csv(&records))
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!("episodes: {}", path.display());
+    }
+    Ok(())
+}
+
+pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
+    let ckpt = Checkpoint::load(&a.model)?;
+    if ckpt.config.algo != Algo::Ipiv {
+        bail!(
+            "checkpoint {}: is a {} agent; only IPIV agents have intervals to calibrate",
+            a.model.display(),
+            ckpt.config.algo
+        );
+    }
+    let cal = calibration::calibrate(&ckpt.policy(), a.episodes, a.budget, a.rule)?;
+    Checkpoint::save_calibration(&a.model, &cal)?;
+    let b = cal
+        .budgeted
+        .as_ref()
+        .context("calibration without a budget")?;
+    let rate = |r: f64| format!("{:.2} %", 100.0 * r);
+    println!(
+        "{} noiseless episodes, {} steps (seeds from {}); widest interval p50 {:.3}, p90 {:.3}, p95 {:.3}, p99 {:.3}, max {:.3}",
+        cal.episodes, cal.steps, cal.seed_base, cal.p50, cal.p90, cal.p95, cal.p99, cal.max,
+    );
+    println!(
+        "mean rule (thesis): AIS {:.3} on the widest interval",
+        cal.mean_width
+    );
+    for (name, s) in [("quantile", &b.quantile), ("motion", &b.motion)] {
+        println!(
+            "{name} rule: AIS {:.3} on the {} statistic, clean steps flagged {}; median delay after onset at σ {:?}: {} steps",
+            s.ais,
+            s.statistic,
+            rate(s.false_alarm_rate),
+            DETECTION_SIGMAS,
+            s.median_delay
+                .iter()
+                .map(|d| d.map_or("–".to_string(), |d| format!("{d:.1}")))
+                .collect::<Vec<_>>()
+                .join(" / ")
+        );
+    }
+    println!(
+        "NIS reference: threshold {:.4e}, clean steps flagged {}\nbudget {}, default rule {}\nwrote {}",
+        b.nis_threshold,
+        rate(b.nis_false_alarm_rate),
+        rate(b.budget),
+        b.default_rule,
+        a.model.join(CALIBRATION_FILE).display()
+    );
+    Ok(())
+}
+
+pub fn report(a: ReportArgs) -> anyhow::Result<()> {
+    report::generate::generate(&report::generate::Plan {
+        out: a.out.clone(),
+        seeds: a.seeds,
+        train_seeds: a.train_seeds,
+        seed_mode: a.seed_mode,
+        runs: a.runs,
+        beyond_seeds: a.beyond_seeds,
+    })?;
+    println!("wrote {}", a.out.display());
+    Ok(())
+}
+
+pub fn bench(a: BenchArgs) -> anyhow::Result<()> {
+    let size = if a.quick {
+        bench::BenchSize::quick()
+    } else {
+        bench::BenchSize::full()
+    };
+    let report = bench::run(size)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", report.to_markdown());
+    }
+    Ok(())
+}

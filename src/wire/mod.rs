@@ -1,0 +1,5 @@
+//! What the node set says on the wire, shared by the DDS adapters ([`crate::ros`]) and the bags
+//! ([`crate::bag`]): the message types that mirror `msg/`, and every topic's name, type and QoS.
+
+pub mod msgs;
+pub mod topics;
