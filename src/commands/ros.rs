@@ -16,7 +16,8 @@ use crate::ros::context::DdsOptions;
 use crate::ros::launch::{self, LaunchConfig};
 use crate::ros::noise_node::{self, NoiseConfig};
 use crate::ros::policy_node::{self, PolicyConfig};
-use crate::ros::sim_node::{self, Clock, SimConfig};
+use crate::ros::sim_clock::Clock;
+use crate::ros::sim_node::{self, SimConfig};
 
 /// How the DDS context is chosen (besides ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE).
 #[derive(Debug, Clone, clap::Args)]
@@ -477,11 +478,11 @@ pub fn sim(a: SimArgs) -> anyhow::Result<()> {
 
 pub fn noise(a: NoiseArgs) -> anyhow::Result<()> {
     a.sched.apply();
-    if !(0.0..=noise_node::MAX_SIGMA).contains(&a.sigma) {
+    if !(0.0..=crate::ros::noise_parameters::MAX_SIGMA).contains(&a.sigma) {
         bail!(
             "--sigma {} is out of range [0, {}]",
             a.sigma,
-            noise_node::MAX_SIGMA
+            crate::ros::noise_parameters::MAX_SIGMA
         );
     }
     noise_node::run(&NoiseConfig {

@@ -21,21 +21,14 @@ use std::pin::pin;
 use std::time::{Duration, Instant};
 
 use futures::StreamExt;
-use serde::Serialize;
 
 use crate::error::{Error, Result};
 use crate::ros::context::{node, DdsOptions};
 use crate::ros::runtime;
-use crate::sim::{SimCore, Verdict};
+use crate::ros::sim_clock::{Clock, Flow, SimClock, SimSummary};
+use crate::sim::SimCore;
 use crate::wire::msgs::{CartPoleState, Command};
 use crate::wire::topics;
-
-/// How the simulator advances.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Clock {
-    Lockstep { resend: Duration },
-    RealTime { period: Duration },
-}
 
 /// The simulator's parameters.
 #[derive(Debug, Clone, PartialEq)]
@@ -55,46 +48,6 @@ pub struct SimConfig {
     pub summary: Option<PathBuf>,
 }
 
-/// What the simulator saw, written when it stops.
-#[derive(Debug, Clone, Default, Serialize, PartialEq)]
-pub struct SimSummary {
-    /// Episode index and return of every finished episode.
-    pub episodes: Vec<(u32, f64)>,
-    pub steps: u64,
-    pub states_published: u64,
-    pub wall_s: f64,
-    pub steps_per_s: f64,
-    /// Commands with a bad action or force, or for a step not yet reached.
-    pub commands_rejected: u64,
-    /// Commands for an earlier step than the current one (or while between steps).
-    pub commands_stale: u64,
-    /// Lockstep: states re-sent while waiting. Real-time: steps that held the last command.
-    pub resends: u64,
-    pub deadline_misses: u64,
-    /// Real-time: ticks skipped because the simulator itself ran late (its state had gone out
-    /// less than half a period before the tick).
-    pub overruns: u64,
-    /// State published → its command received, microseconds (median, 99th percentile, max).
-    pub latency_us_p50: f64,
-    pub latency_us_p99: f64,
-    pub latency_us_max: f64,
-    /// Real-time: how late the latest-arriving missed command was (0: none arrived late).
-    pub late_us_max: f64,
-    /// The longest the simulator went without a step (a stalled or restarting graph), seconds.
-    pub max_hold_s: f64,
-    /// Real-time: the platform's floor, a bare timer beside the simulator at its period
-    /// ([`crate::ros::floor`]): ticks, how many woke more than 10 ms late, the 99th percentile
-    /// and maximum lateness (µs).
-    pub floor_ticks: u64,
-    pub floor_stalls: u64,
-    pub floor_late_us_p99: f64,
-    pub floor_late_us_max: f64,
-    /// Real-time: deadline misses that overlap a stall of the bare timer (the platform's), and
-    /// the rest (attributable to the node set).
-    pub misses_platform: u64,
-    pub misses_node_set: u64,
-}
-
 /// Runs the simulator node until its episodes are done or a stop is requested.
 pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
     if cfg.episodes == Some(0) {
@@ -107,8 +60,8 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
     let command_sub = runtime::subscription::<Command>(&ctx, &mut node, topics::COMMAND)?;
     runtime::spawn_spinner(&mut node)?;
 
-    let mut sim = SimCore::with_physics(cfg.seed_base, cfg.start_episode, cfg.physics);
-    let mut summary = SimSummary::default();
+    let sim = SimCore::with_physics(cfg.seed_base, cfg.start_episode, cfg.physics);
+    let mut clock = SimClock::new(sim, cfg.clock, cfg.episodes);
     if !runtime::wait_for_readers(
         &node,
         &state_pub,
@@ -116,16 +69,13 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
         cfg.readers,
         &mut stop_rx,
     ) {
-        return Ok(summary);
+        return Ok(clock.summary);
     }
-
-    let publish = |sim: &SimCore, summary: &mut SimSummary| -> Instant {
+    let mut out = |sim: &SimCore| {
         let msg = CartPoleState::from_sim(runtime::header(&node, "cartpole"), &sim.current());
         if let Err(e) = state_pub.publish(msg) {
             tracing::error!("publishing {}: {e:?}", topics::STATE.name);
         }
-        summary.states_published += 1;
-        Instant::now()
     };
 
     enum Event {
@@ -133,15 +83,11 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
         Tick,
         Stop,
     }
-    let period = match cfg.clock {
-        Clock::Lockstep { resend } => resend,
-        Clock::RealTime { period } => period,
-    };
+    let period = clock.period();
     let started = Instant::now();
     let probe = matches!(cfg.clock, Clock::RealTime { .. })
         .then(|| crate::ros::floor::Probe::start(period));
-    let mut misses: Vec<(Instant, Instant)> = Vec::new();
-    let mut published_at = publish(&sim, &mut summary);
+    clock.publish(&mut out);
     let commands = command_sub
         .async_stream()
         .map(|r| Event::Command(Box::new(r)));
@@ -151,137 +97,27 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
         commands,
         futures::stream::select(ticks, stops)
     ));
-
-    let mut latencies = crate::ros::latency::Histogram::default();
-    let mut last_step_at = Instant::now();
-    let mut pending: Option<usize> = None; // real-time: the answer to the current step
-    let mut missed: Option<(u32, u32, Instant)> = None; // real-time: the last step that missed
-    let mut held = 0usize; // real-time: the last applied action
-    let mut steps_at_last_tick = 0u64;
-    let mut finished = 0u32;
     futures::executor::block_on(async {
         while let Some(ev) = events.next().await {
-            let action = match ev {
+            let flow = match ev {
                 Event::Stop => break,
-                Event::Command(r) => {
-                    let cmd = match *r {
-                        Ok((cmd, _)) => cmd,
-                        Err(e) => {
-                            tracing::warn!("{}: undecodable sample: {e:?}", topics::COMMAND.name);
-                            summary.commands_rejected += 1;
-                            continue;
-                        }
-                    };
-                    let a = match cmd.checked_action() {
-                        Ok(a) => a,
-                        Err(e) => {
-                            tracing::warn!("rejected command: {e}");
-                            summary.commands_rejected += 1;
-                            continue;
-                        }
-                    };
-                    let now = sim.current();
-                    let verdict = sim.classify(cmd.episode, cmd.step);
-                    if verdict == Verdict::Future {
-                        tracing::warn!(
-                            "rejected command: Command.step {} of episode {} answers no state yet published (at episode {} step {})",
-                            cmd.step,
-                            cmd.episode,
-                            now.episode,
-                            now.step
-                        );
-                        summary.commands_rejected += 1;
-                        continue;
+                Event::Command(r) => match *r {
+                    Ok((cmd, _)) => clock.on_command(&cmd, &mut out),
+                    Err(e) => {
+                        tracing::warn!("{}: undecodable sample: {e:?}", topics::COMMAND.name);
+                        clock.undecodable();
+                        Flow::Continue
                     }
-                    // stale, for an ended episode, or a second answer to this tick's state
-                    if verdict != Verdict::Apply || pending.is_some() {
-                        tracing::debug!(
-                            "stale command for episode {} step {} (at episode {} step {})",
-                            cmd.episode,
-                            cmd.step,
-                            now.episode,
-                            now.step
-                        );
-                        summary.commands_stale += 1;
-                        if let Some((ep, st, at)) = missed {
-                            if (cmd.episode, cmd.step) == (ep, st) {
-                                let late = at.elapsed().as_secs_f64() * 1e6;
-                                tracing::warn!(
-                                    "command for episode {ep} step {st} came {:.1} ms after its state, past the {:.0} ms deadline",
-                                    late / 1e3,
-                                    period.as_secs_f64() * 1e3
-                                );
-                                summary.late_us_max = summary.late_us_max.max(late);
-                                missed = None;
-                            }
-                        }
-                        continue;
-                    }
-                    latencies.record(published_at.elapsed().as_secs_f64() * 1e6);
-                    match cfg.clock {
-                        Clock::Lockstep { .. } => a,
-                        Clock::RealTime { .. } => {
-                            pending = Some(a);
-                            continue;
-                        }
-                    }
-                }
-                Event::Tick => match cfg.clock {
-                    Clock::Lockstep { .. } => {
-                        if summary.steps == steps_at_last_tick {
-                            summary.resends += 1;
-                            published_at = publish(&sim, &mut summary);
-                        }
-                        steps_at_last_tick = summary.steps;
-                        continue;
-                    }
-                    Clock::RealTime { .. } => match pending.take() {
-                        Some(a) => a,
-                        // A tick that was queued while this loop stalled fires right after the
-                        // state went out: the command still has its period, so this is the
-                        // simulator's overrun, not the policy's miss. Step at the next tick.
-                        None if published_at.elapsed() < period / 2 => {
-                            summary.overruns += 1;
-                            continue;
-                        }
-                        None => {
-                            summary.deadline_misses += 1;
-                            misses.push((published_at, Instant::now()));
-                            summary.resends += 1;
-                            let now = sim.current();
-                            missed = Some((now.episode, now.step, published_at));
-                            held
-                        }
-                    },
                 },
+                Event::Tick => clock.on_tick(&mut out),
             };
-            held = action;
-            let now = sim.current();
-            let step = match sim.apply(now.episode, now.step, action) {
-                Ok(s) => s,
-                Err(e) => {
-                    tracing::error!("simulator refused its own step: {e}");
-                    continue;
-                }
-            };
-            summary.steps += 1;
-            summary.max_hold_s = summary.max_hold_s.max(last_step_at.elapsed().as_secs_f64());
-            last_step_at = Instant::now();
-            published_at = publish(&sim, &mut summary);
-            if step.terminated || step.truncated {
-                let done = sim.current();
-                summary.episodes.push((done.episode, f64::from(done.step)));
-                tracing::info!("episode {} return {}", done.episode, done.step);
-                finished += 1;
-                if cfg.episodes == Some(finished) {
-                    break;
-                }
-                sim.next_episode();
-                published_at = publish(&sim, &mut summary);
+            if flow == Flow::Done {
+                break;
             }
         }
     });
-    summary.wall_s = started.elapsed().as_secs_f64();
+    let misses = std::mem::take(&mut clock.misses);
+    let mut summary = clock.finish(started.elapsed().as_secs_f64());
     if let Some(p) = probe {
         let floor = p.finish();
         summary.floor_ticks = floor.ticks;
@@ -291,10 +127,6 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
         summary.misses_platform = floor.platform_misses(&misses) as u64;
         summary.misses_node_set = summary.deadline_misses - summary.misses_platform;
     }
-    summary.steps_per_s = summary.steps as f64 / summary.wall_s.max(1e-9);
-    summary.latency_us_p50 = latencies.quantile_us(0.5);
-    summary.latency_us_p99 = latencies.quantile_us(0.99);
-    summary.latency_us_max = latencies.quantile_us(1.0);
     // Give reliable delivery of the last states time before the participant goes away.
     std::thread::sleep(Duration::from_millis(300));
     if let Some(path) = &cfg.summary {

@@ -1,0 +1,383 @@
+//! The simulator node's clock, without DDS: what each command and each tick does to the
+//! episode and to the counts of [`SimSummary`] — lockstep (the answer steps the plant; a tick
+//! with no step re-sends the state) or real-time (the answer waits for the tick; a tick without
+//! one holds the last command and counts a deadline miss, or an overrun when the simulator's
+//! own loop ran late). The node ([`crate::ros::sim_node`]) only wires it to the topics.
+
+use std::time::{Duration, Instant};
+
+use serde::{Deserialize, Serialize};
+
+use crate::ros::latency::Histogram;
+use crate::sim::{SimCore, Verdict};
+use crate::wire::msgs::Command;
+
+/// How the simulator advances.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Clock {
+    Lockstep { resend: Duration },
+    RealTime { period: Duration },
+}
+
+/// What the simulator saw, written when it stops.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct SimSummary {
+    /// Episode index and return of every finished episode.
+    pub episodes: Vec<(u32, f64)>,
+    pub steps: u64,
+    pub states_published: u64,
+    pub wall_s: f64,
+    pub steps_per_s: f64,
+    /// Commands with a bad action or force, or for a step not yet reached.
+    pub commands_rejected: u64,
+    /// Commands for an earlier step than the current one (or while between steps).
+    pub commands_stale: u64,
+    /// Lockstep: states re-sent while waiting. Real-time: steps that held the last command.
+    pub resends: u64,
+    pub deadline_misses: u64,
+    /// Real-time: ticks skipped because the simulator itself ran late (its state had gone out
+    /// less than half a period before the tick).
+    pub overruns: u64,
+    /// State published → its command received, microseconds (median, 99th percentile, max).
+    pub latency_us_p50: f64,
+    pub latency_us_p99: f64,
+    pub latency_us_max: f64,
+    /// Real-time: how late the latest-arriving missed command was (0: none arrived late).
+    pub late_us_max: f64,
+    /// The longest the simulator went without a step (a stalled or restarting graph), seconds.
+    pub max_hold_s: f64,
+    /// Real-time: the platform's floor, a bare timer beside the simulator at its period
+    /// ([`crate::ros::floor`]): ticks, how many woke more than 10 ms late, the 99th percentile
+    /// and maximum lateness (µs).
+    pub floor_ticks: u64,
+    pub floor_stalls: u64,
+    pub floor_late_us_p99: f64,
+    pub floor_late_us_max: f64,
+    /// Real-time: deadline misses that overlap a stall of the bare timer (the platform's), and
+    /// the rest (attributable to the node set).
+    pub misses_platform: u64,
+    pub misses_node_set: u64,
+}
+
+/// Whether the node goes on after an event.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Flow {
+    Continue,
+    /// The episodes asked for are done.
+    Done,
+}
+
+/// The simulator's state between events: the plant, the clock's bookkeeping and the counts.
+pub struct SimClock {
+    pub sim: SimCore,
+    clock: Clock,
+    /// Stop after this many episodes (None: never).
+    episodes: Option<u32>,
+    pub summary: SimSummary,
+    latencies: Histogram,
+    /// When the current state went out.
+    published_at: Instant,
+    last_step_at: Instant,
+    /// Real-time: the answer to the current step, applied at the next tick.
+    pending: Option<usize>,
+    /// Real-time: the last step that missed its deadline, and when its state went out.
+    missed: Option<(u32, u32, Instant)>,
+    /// Real-time: every miss, (state out, tick), for the platform floor.
+    pub misses: Vec<(Instant, Instant)>,
+    /// The last applied action (held on a miss).
+    held: usize,
+    steps_at_last_tick: u64,
+    finished: u32,
+}
+
+impl SimClock {
+    /// `sim` on `clock`, for `episodes` episodes; the node publishes the first state with
+    /// [`SimClock::publish`] before the first event.
+    pub fn new(sim: SimCore, clock: Clock, episodes: Option<u32>) -> Self {
+        let now = Instant::now();
+        Self {
+            sim,
+            clock,
+            episodes,
+            summary: SimSummary::default(),
+            latencies: Histogram::default(),
+            published_at: now,
+            last_step_at: now,
+            pending: None,
+            missed: None,
+            misses: Vec::new(),
+            held: 0,
+            steps_at_last_tick: 0,
+            finished: 0,
+        }
+    }
+
+    /// The clock's period: the re-send interval in lockstep, the step period in real time.
+    pub fn period(&self) -> Duration {
+        match self.clock {
+            Clock::Lockstep { resend } => resend,
+            Clock::RealTime { period } => period,
+        }
+    }
+
+    /// Sends the current state through `out` and notes when.
+    pub fn publish(&mut self, out: &mut dyn FnMut(&SimCore)) {
+        out(&self.sim);
+        self.summary.states_published += 1;
+        self.published_at = Instant::now();
+    }
+
+    /// A sample on the command topic that could not be decoded.
+    pub fn undecodable(&mut self) {
+        self.summary.commands_rejected += 1;
+    }
+
+    /// One command: rejected (bad action, or a step not yet reached), stale (an earlier step,
+    /// an ended episode, a second answer), or the answer — which steps the plant now
+    /// (lockstep) or at the next tick (real time).
+    pub fn on_command(&mut self, cmd: &Command, out: &mut dyn FnMut(&SimCore)) -> Flow {
+        let a = match cmd.checked_action() {
+            Ok(a) => a,
+            Err(e) => {
+                tracing::warn!("rejected command: {e}");
+                self.summary.commands_rejected += 1;
+                return Flow::Continue;
+            }
+        };
+        let now = self.sim.current();
+        let verdict = self.sim.classify(cmd.episode, cmd.step);
+        if verdict == Verdict::Future {
+            tracing::warn!(
+                "rejected command: Command.step {} of episode {} answers no state yet published (at episode {} step {})",
+                cmd.step,
+                cmd.episode,
+                now.episode,
+                now.step
+            );
+            self.summary.commands_rejected += 1;
+            return Flow::Continue;
+        }
+        if verdict != Verdict::Apply || self.pending.is_some() {
+            tracing::debug!(
+                "stale command for episode {} step {} (at episode {} step {})",
+                cmd.episode,
+                cmd.step,
+                now.episode,
+                now.step
+            );
+            self.summary.commands_stale += 1;
+            if let Some((ep, st, at)) = self.missed {
+                if (cmd.episode, cmd.step) == (ep, st) {
+                    let late = at.elapsed().as_secs_f64() * 1e6;
+                    tracing::warn!(
+                        "command for episode {ep} step {st} came {:.1} ms after its state, past the {:.0} ms deadline",
+                        late / 1e3,
+                        self.period().as_secs_f64() * 1e3
+                    );
+                    self.summary.late_us_max = self.summary.late_us_max.max(late);
+                    self.missed = None;
+                }
+            }
+            return Flow::Continue;
+        }
+        self.latencies
+            .record(self.published_at.elapsed().as_secs_f64() * 1e6);
+        match self.clock {
+            Clock::Lockstep { .. } => self.step(a, out),
+            Clock::RealTime { .. } => {
+                self.pending = Some(a);
+                Flow::Continue
+            }
+        }
+    }
+
+    /// One tick of the clock's period.
+    pub fn on_tick(&mut self, out: &mut dyn FnMut(&SimCore)) -> Flow {
+        match self.clock {
+            Clock::Lockstep { .. } => {
+                if self.summary.steps == self.steps_at_last_tick {
+                    self.summary.resends += 1;
+                    self.publish(out);
+                }
+                self.steps_at_last_tick = self.summary.steps;
+                Flow::Continue
+            }
+            Clock::RealTime { period } => match self.pending.take() {
+                Some(a) => self.step(a, out),
+                // A tick that was queued while the loop stalled fires right after the state
+                // went out: the command still has its period, so this is the simulator's
+                // overrun, not the policy's miss. Step at the next tick.
+                None if self.published_at.elapsed() < period / 2 => {
+                    self.summary.overruns += 1;
+                    Flow::Continue
+                }
+                None => {
+                    self.summary.deadline_misses += 1;
+                    self.misses.push((self.published_at, Instant::now()));
+                    self.summary.resends += 1;
+                    let now = self.sim.current();
+                    self.missed = Some((now.episode, now.step, self.published_at));
+                    self.step(self.held, out)
+                }
+            },
+        }
+    }
+
+    /// Steps the plant with `action` and publishes the new state (and, when the episode ended,
+    /// the next episode's first).
+    fn step(&mut self, action: usize, out: &mut dyn FnMut(&SimCore)) -> Flow {
+        self.held = action;
+        let now = self.sim.current();
+        let step = match self.sim.apply(now.episode, now.step, action) {
+            Ok(s) => s,
+            Err(e) => {
+                tracing::error!("simulator refused its own step: {e}");
+                return Flow::Continue;
+            }
+        };
+        self.summary.steps += 1;
+        self.summary.max_hold_s = self
+            .summary
+            .max_hold_s
+            .max(self.last_step_at.elapsed().as_secs_f64());
+        self.last_step_at = Instant::now();
+        self.publish(out);
+        if step.terminated || step.truncated {
+            let done = self.sim.current();
+            self.summary
+                .episodes
+                .push((done.episode, f64::from(done.step)));
+            tracing::info!("episode {} return {}", done.episode, done.step);
+            self.finished += 1;
+            if self.episodes == Some(self.finished) {
+                return Flow::Done;
+            }
+            self.sim.next_episode();
+            self.publish(out);
+        }
+        Flow::Continue
+    }
+
+    /// The summary, with the rates and latency quantiles over `wall_s` seconds.
+    pub fn finish(mut self, wall_s: f64) -> SimSummary {
+        let s = &mut self.summary;
+        s.wall_s = wall_s;
+        s.steps_per_s = s.steps as f64 / wall_s.max(1e-9);
+        s.latency_us_p50 = self.latencies.quantile_us(0.5);
+        s.latency_us_p99 = self.latencies.quantile_us(0.99);
+        s.latency_us_max = self.latencies.quantile_us(1.0);
+        self.summary
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::wire::msgs::Header;
+
+    fn command(episode: u32, step: u32, action: usize) -> Command {
+        Command::new(Header::default(), episode, step, action)
+    }
+
+    /// A state's sink, as the node's publisher.
+    type Out<'a> = dyn FnMut(&SimCore) + 'a;
+
+    /// (episode, step) of every state sent through `out`.
+    fn run(
+        clock: Clock,
+        episodes: Option<u32>,
+        events: &mut dyn FnMut(&mut SimClock, &mut Out),
+    ) -> (SimClock, Vec<(u32, u32)>) {
+        let mut sent = Vec::new();
+        let mut c = SimClock::new(SimCore::new(0), clock, episodes);
+        let mut out = |s: &SimCore| {
+            let now = s.current();
+            sent.push((now.episode, now.step));
+        };
+        c.publish(&mut out);
+        events(&mut c, &mut out);
+        (c, sent)
+    }
+
+    #[test]
+    fn lockstep_steps_on_the_answer_and_resends_while_none_comes() {
+        let lockstep = Clock::Lockstep {
+            resend: Duration::from_secs(1),
+        };
+        let (c, sent) = run(lockstep, None, &mut |c, out| {
+            assert_eq!(c.on_command(&command(0, 0, 1), out), Flow::Continue);
+            c.on_command(&command(0, 0, 1), out); // a duplicate answer: stale
+            c.on_command(&command(0, 5, 1), out); // no state yet: rejected
+            c.on_command(&command(0, 1, 7), out); // a bad action: rejected
+            c.on_tick(out); // a step since the last tick: no re-send
+            c.on_tick(out); // none since: re-send
+        });
+        assert_eq!(sent, vec![(0, 0), (0, 1), (0, 1)]);
+        let s = &c.summary;
+        assert_eq!(
+            (s.steps, s.commands_stale, s.commands_rejected, s.resends),
+            (1, 1, 2, 1)
+        );
+    }
+
+    #[test]
+    fn real_time_applies_the_answer_at_the_tick_and_holds_the_last_on_a_miss() {
+        // A period so short that every tick finds the state older than half of it.
+        let real_time = Clock::RealTime {
+            period: Duration::from_nanos(1),
+        };
+        let (c, sent) = run(real_time, None, &mut |c, out| {
+            c.on_command(&command(0, 0, 1), out);
+            c.on_command(&command(0, 0, 0), out); // a second answer to this tick's state
+            std::thread::sleep(Duration::from_millis(1));
+            c.on_tick(out); // steps with 1
+            std::thread::sleep(Duration::from_millis(1));
+            c.on_tick(out); // no answer: a miss, action 1 held
+            c.on_command(&command(0, 1, 0), out); // the missed step's late answer: stale
+        });
+        assert_eq!(sent, vec![(0, 0), (0, 1), (0, 2)]);
+        let s = &c.summary;
+        assert_eq!(
+            (s.steps, s.deadline_misses, s.commands_stale, s.resends),
+            (2, 1, 2, 1)
+        );
+        assert!(s.late_us_max > 0.0, "the late answer is measured");
+        assert_eq!(c.misses.len(), 1);
+        // The miss held action 1: the plant is where two pushes right take it.
+        let mut twice_right = SimCore::new(0);
+        twice_right.apply(0, 0, 1).unwrap();
+        twice_right.apply(0, 1, 1).unwrap();
+        assert_eq!(c.sim.current(), twice_right.current());
+    }
+
+    #[test]
+    fn a_tick_right_after_the_state_went_out_is_an_overrun_not_a_miss() {
+        let real_time = Clock::RealTime {
+            period: Duration::from_secs(3600),
+        };
+        let (c, sent) = run(real_time, None, &mut |c, out| {
+            c.on_tick(out);
+        });
+        assert_eq!(sent, vec![(0, 0)]);
+        assert_eq!((c.summary.overruns, c.summary.deadline_misses), (1, 0));
+    }
+
+    #[test]
+    fn the_episodes_asked_for_end_the_run() {
+        let lockstep = Clock::Lockstep {
+            resend: Duration::from_secs(1),
+        };
+        let (c, _) = run(lockstep, Some(1), &mut |c, out| {
+            // Always push right: the pole falls within a few dozen steps.
+            for step in 0..500 {
+                if c.on_command(&command(0, step, 1), out) == Flow::Done {
+                    return;
+                }
+            }
+            panic!("the episode never ended");
+        });
+        let s = c.finish(1.0);
+        assert_eq!(s.episodes.len(), 1);
+        assert_eq!(s.episodes[0].1, s.steps as f64);
+    }
+}
