@@ -3,7 +3,7 @@
 
 use clap::{Parser, Subcommand};
 
-use crate::commands::{bag, offline, ros};
+use crate::commands::{bag, node_args, offline, ros};
 
 /// IPIV-DQN: a Double DQN whose prediction intervals say when to distrust the sensors.
 #[derive(Debug, Parser)]
@@ -31,13 +31,13 @@ pub enum Command {
     /// for a few episodes; prints each episode's return and detection statistics.
     Run(ros::RunArgs),
     /// The simulator node (publishes /cartpole/state, applies /cartpole/command).
-    Sim(ros::SimArgs),
+    Sim(node_args::SimArgs),
     /// The noise-injector node (/cartpole/state → /cartpole/observation).
-    Noise(ros::NoiseArgs),
+    Noise(node_args::NoiseArgs),
     /// The IPIV-DQN policy node (/cartpole/observation → /cartpole/command, /ipiv/diagnostics).
-    Policy(ros::PolicyArgs),
+    Policy(node_args::PolicyArgs),
     /// Record every topic of the node set into a rosbag2-compatible MCAP bag.
-    Record(ros::RecordArgs),
+    Record(node_args::RecordArgs),
     /// Inspect bags.
     #[command(subcommand)]
     Bag(bag::BagCommand),

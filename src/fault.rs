@@ -108,7 +108,8 @@ pub const DIM_NAMES: [&str; 4] = ["x", "x_dot", "theta", "theta_dot"];
 
 /// A validated fault model (the fields are private so that every one went through
 /// [`Fault::parse`] or [`Fault::none`]).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(into = "String", try_from = "String")]
 pub struct Fault {
     kind: FaultKind,
     dims: [bool; 4],
@@ -135,6 +136,20 @@ impl std::str::FromStr for Fault {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
         Self::parse(s)
+    }
+}
+
+/// As text: its spec (`bursts:on=50,off=150`), parsed and checked again when read.
+impl From<Fault> for String {
+    fn from(f: Fault) -> String {
+        f.spec()
+    }
+}
+
+impl TryFrom<String> for Fault {
+    type Error = Error;
+    fn try_from(s: String) -> Result<Self> {
+        Self::parse(&s)
     }
 }
 

@@ -14,7 +14,7 @@ use crate::noise::{NoiseKind, DEFAULT_WARMUP};
 use crate::shipped;
 
 /// The detector's rule and threshold (shared by `eval`, `run`, `policy` and `replay`).
-#[derive(Debug, Clone, clap::Args)]
+#[derive(Debug, Clone, clap::Args, serde::Serialize, serde::Deserialize)]
 pub struct DetectorArgs {
     /// The detector rule from the checkpoint's calibration.json: motion (the widths' step-to-step
     /// motion at the calibrated false-alarm budget), quantile (the widest interval at that
@@ -34,7 +34,7 @@ pub struct DetectorArgs {
 }
 
 /// The PI-triggered selection's parameters (shared by `eval`, `run` and `policy`).
-#[derive(Debug, Clone, clap::Args)]
+#[derive(Debug, Clone, clap::Args, serde::Serialize, serde::Deserialize)]
 pub struct SelectionArgs {
     #[command(flatten)]
     pub detector: DetectorArgs,
@@ -98,7 +98,7 @@ impl SelectionArgs {
 
 /// What the policy's Kalman filter is told about the noise (shared by `policy` and `replay
 /// --redecide`).
-#[derive(Debug, Clone, clap::Args)]
+#[derive(Debug, Clone, clap::Args, serde::Serialize, serde::Deserialize)]
 pub struct EstimatorArgs {
     /// The state estimate's noise: auto (told nothing: it estimates the noise from its own
     /// innovations and follows changes) or a σ it is told (with --kf-noise and --kf-warmup).

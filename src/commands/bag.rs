@@ -11,6 +11,7 @@ use crate::agent::PiController;
 use crate::bag::reader::{self, Bag, Value};
 use crate::bag::replay;
 use crate::commands::args::load_agent;
+use crate::commands::reports::{self, EpisodeReport, Redecided, ReplayReport};
 use crate::config::Algo;
 
 #[derive(Debug, Clone, clap::Subcommand)]
@@ -327,7 +328,7 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         m.widths.max,
         m.widths.ais
     );
-    let mut diffs_json = serde_json::Value::Null;
+    let mut redecided = None;
     if a.redecide {
         let ipiv = crate::commands::args::load_policy_agent(&a.ipiv)?;
         let vanilla = load_agent(&a.vanilla, Algo::Vanilla)?;
@@ -383,20 +384,28 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
                 d.episode, d.step, d.recorded, d.redecided
             );
         }
-        diffs_json = serde_json::json!({ "decided": decided, "differences": diffs });
+        redecided = Some(Redecided {
+            decided,
+            differences: diffs,
+        });
     }
     if let Some(p) = &a.csv {
         std::fs::write(p, &csv).with_context(|| format!("writing {}", p.display()))?;
     }
     if let Some(p) = &a.json {
-        let episodes: Vec<serde_json::Value> = m
-            .episodes
-            .iter()
-            .map(|(k, o)| serde_json::json!({"episode": k, "return": o.ret, "steps": o.steps, "flagged_steps": o.flagged_steps, "first_flag": o.first_flag, "alternative_steps": o.alternative_steps, "invalid_inputs": o.invalid_inputs}))
-            .collect();
-        let doc = serde_json::json!({"episodes": episodes, "widths": m.widths, "mode": m.mode, "redecide": diffs_json});
-        std::fs::write(p, serde_json::to_string_pretty(&doc)?)
-            .with_context(|| format!("writing {}", p.display()))?;
+        reports::write(
+            p,
+            &ReplayReport {
+                episodes: m
+                    .episodes
+                    .iter()
+                    .map(|(k, o)| EpisodeReport::replayed(*k, o))
+                    .collect(),
+                widths: m.widths,
+                mode: m.mode.clone(),
+                redecide: redecided,
+            },
+        )?;
     }
     Ok(())
 }

@@ -4,5 +4,7 @@
 
 pub mod args;
 pub mod bag;
+pub mod node_args;
 pub mod offline;
+pub mod reports;
 pub mod ros;

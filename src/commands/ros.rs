@@ -7,265 +7,23 @@ use std::time::Duration;
 use anyhow::{bail, Context as _};
 
 use crate::agent::selection::Mode;
+use crate::commands::args::EstimatorArgs;
 use crate::commands::args::{load_agent, load_policy_agent};
+use crate::commands::node_args::{
+    ClockArg, ControllerArg, DdsArgs, NodeSet, NoiseArgs, PolicyArgs, PolicyModelArgs, RecordArgs,
+    SchedArgs, SimArgs, DEFAULT_RESEND_MS,
+};
+use crate::commands::reports::{self, EpisodeReport, RunReport};
 use crate::config::Algo;
 use crate::control::{Model as FilterModel, ReferenceController};
 use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
-use crate::protocol::{self, Method, ProtocolConfig, Record};
-use crate::ros::context::DdsOptions;
+use crate::protocol::{self, ProtocolConfig, Record};
 use crate::ros::launch::{self, LaunchConfig};
 use crate::ros::noise_node::{self, NoiseConfig};
 use crate::ros::policy_node::{self, PolicyConfig};
 use crate::ros::sim_clock::Clock;
+use crate::ros::sim_clock::SimSummary;
 use crate::ros::sim_node::{self, SimConfig};
-
-/// How the DDS context is chosen (besides ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE).
-#[derive(Debug, Clone, clap::Args)]
-pub struct DdsArgs {
-    /// Discovery and traffic on 127.0.0.1 only (as ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST).
-    #[arg(long)]
-    pub localhost_only: bool,
-}
-
-impl DdsArgs {
-    fn options(&self) -> anyhow::Result<DdsOptions> {
-        Ok(DdsOptions::from_env(self.localhost_only)?)
-    }
-}
-
-/// Which clock the simulator runs on.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum ClockArg {
-    /// Step as soon as the command for the current step arrives (deterministic).
-    Lockstep,
-    /// One step every --period-ms; a late command is a deadline miss and the last one is held.
-    RealTime,
-}
-
-/// How a node process is scheduled.
-#[derive(Debug, Clone, clap::Args)]
-pub struct SchedArgs {
-    /// Run this node under SCHED_FIFO at this priority (1–99; 0: the normal scheduler) — what
-    /// `ipiv run --clock real-time` passes its nodes. Without root or CAP_SYS_NICE it is
-    /// refused with a warning and the node runs under the normal scheduler.
-    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..=99))]
-    pub rt_priority: u8,
-}
-
-impl SchedArgs {
-    /// Applies the priority to the calling thread (so to the threads the node starts after
-    /// it); a refusal is a warning, not an error.
-    pub fn apply(&self) {
-        if self.rt_priority > 0 {
-            if let Err(e) = crate::ros::priority::set_fifo(self.rt_priority) {
-                eprintln!("warning: {e}");
-            }
-        }
-    }
-}
-
-#[derive(Debug, Clone, clap::Args)]
-pub struct SimArgs {
-    #[command(flatten)]
-    pub dds: DdsArgs,
-    #[command(flatten)]
-    pub sched: SchedArgs,
-    /// Episode k starts from the reset stream of seed SEED_BASE + k.
-    #[arg(long, default_value_t = 0)]
-    pub seed_base: u64,
-    /// First episode index (to resume a run).
-    #[arg(long, default_value_t = 0)]
-    pub start_episode: u32,
-    /// Stop after this many episodes (default: run until stopped).
-    #[arg(long)]
-    pub episodes: Option<u32>,
-    #[arg(long, value_enum, default_value = "lockstep")]
-    pub clock: ClockArg,
-    /// The plant's physics as NAME=VALUE,… over Gymnasium's constants (gravity, masscart,
-    /// masspole, length, force_mag; e.g. length=0.65): model mismatch, which the policy's
-    /// filter does not know.
-    #[arg(long, default_value = "", value_parser = crate::commands::args::parse_physics)]
-    pub physics: crate::env::Params,
-    /// Real-time step period τ.
-    #[arg(long, default_value_t = 20)]
-    pub period_ms: u64,
-    /// Lockstep: re-send the current state this often while no command answers it.
-    #[arg(long, default_value_t = 250)]
-    pub resend_ms: u64,
-    /// Matched /cartpole/state readers to wait for before the first step.
-    #[arg(long, default_value_t = 1)]
-    pub readers: usize,
-    /// Write the run's summary (returns, steps/s, latency, misses) here as JSON.
-    #[arg(long)]
-    pub summary: Option<PathBuf>,
-    /// Do not print the summary line at the end (`ipiv run` prints its own).
-    #[arg(long, hide = true)]
-    pub quiet: bool,
-}
-
-#[derive(Debug, Clone, clap::Args)]
-pub struct NoiseArgs {
-    #[command(flatten)]
-    pub dds: DdsArgs,
-    #[command(flatten)]
-    pub sched: SchedArgs,
-    /// Noise scale σ (raw state units); ROS parameter `sigma`.
-    #[arg(long, default_value_t = 0.0)]
-    pub sigma: f64,
-    /// uniform (the thesis's) or gaussian; ROS parameter `model`.
-    #[arg(long, default_value = "uniform")]
-    pub noise: NoiseKind,
-    /// Noise-free observations at the start of each episode; ROS parameter `warmup`.
-    #[arg(long, default_value_t = DEFAULT_WARMUP)]
-    pub warmup: u32,
-    /// A sensor fault besides the noise (none, bursts, bias, stuck, dropout, spikes as
-    /// KIND[:KEY=VALUE,…]; the fault table in docs/RESULTS.md); ROS parameter `fault`.
-    #[arg(long, default_value = "none")]
-    pub fault: crate::fault::Fault,
-    /// Episode k draws its noise from seed SEED_BASE + k.
-    #[arg(long, default_value_t = 0)]
-    pub seed_base: u64,
-    /// Matched /cartpole/observation readers to wait for before the first sample.
-    #[arg(long, default_value_t = 1)]
-    pub readers: usize,
-}
-
-/// What acts in the policy node.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum ControllerArg {
-    /// IPIV-DQN with the selection mode.
-    Ipiv,
-    /// The reference LQR on the observation.
-    Lqr,
-    /// The LQR on a (linear) Kalman filter's estimate (what --kf-sigma says: told σ, or
-    /// nothing).
-    #[value(name = "lqr+kf")]
-    LqrKf,
-    /// The LQR on an extended Kalman filter's estimate (what --kf-sigma says).
-    #[value(name = "lqr+ekf")]
-    LqrEkf,
-}
-
-impl ControllerArg {
-    fn name(self) -> &'static str {
-        match self {
-            Self::Ipiv => "ipiv",
-            Self::Lqr => "lqr",
-            Self::LqrKf => "lqr+kf",
-            Self::LqrEkf => "lqr+ekf",
-        }
-    }
-
-    /// The evaluation method it is, with IPIV's `mode` and a filter told nothing (`auto`) or
-    /// the noise. (The LQR on a linear filter told nothing has no method of its own.)
-    fn method(self, mode: Mode, auto: bool) -> Method {
-        match (self, auto) {
-            (Self::Ipiv, false) => Method::Ipiv(mode),
-            (Self::Ipiv, true) if mode.needs_estimate() => Method::IpivAuto(mode),
-            (Self::Ipiv, true) => Method::Ipiv(mode),
-            (Self::Lqr, _) => Method::Lqr,
-            (Self::LqrKf, _) => Method::LqrKf, // `ipiv run` refuses it told nothing
-            (Self::LqrEkf, false) => Method::LqrEkf,
-            (Self::LqrEkf, true) => Method::LqrEkfAuto,
-        }
-    }
-}
-
-/// The policy's model and selection arguments (shared by `ipiv policy` and `ipiv run`).
-#[derive(Debug, Clone, clap::Args)]
-pub struct PolicyModelArgs {
-    /// IPIV checkpoint; default: the shipped one.
-    #[arg(long)]
-    pub ipiv: Option<PathBuf>,
-    /// Vanilla checkpoint for the backup modes; default: the shipped one.
-    #[arg(long)]
-    pub vanilla: Option<PathBuf>,
-    /// Selection mode (ROS parameter `mode`): none, rolling, backup, rolling+backup, estimate,
-    /// filtered, hybrid or model-backup; default: none for `ipiv policy`, estimate for `ipiv run` (which
-    /// tells the policy's filter the noise it injects).
-    #[arg(long)]
-    pub mode: Option<Mode>,
-    /// AIS (ROS parameter `ais`), K, W and w.
-    #[command(flatten)]
-    pub selection: crate::commands::args::SelectionArgs,
-    /// What acts: IPIV-DQN, or a reference LQR (the IPIV network still evaluates every step
-    /// and the diagnostics report its intervals, with used = lqr).
-    #[arg(long, value_enum, default_value = "ipiv")]
-    pub controller: ControllerArg,
-}
-
-impl PolicyModelArgs {
-    /// The selection mode (none unless given).
-    fn mode(&self) -> Mode {
-        self.mode.unwrap_or(Mode::None)
-    }
-
-    /// The arguments again, as `ipiv policy` takes them.
-    fn to_args(&self) -> Vec<String> {
-        let mut v = vec![
-            "--mode".to_string(),
-            self.mode().name().to_string(),
-            "--controller".to_string(),
-            self.controller.name().to_string(),
-        ];
-        for (flag, p) in [("--ipiv", &self.ipiv), ("--vanilla", &self.vanilla)] {
-            if let Some(p) = p {
-                v.extend([flag.to_string(), p.display().to_string()]);
-            }
-        }
-        if let Some(r) = self.selection.detector.ais_rule {
-            v.extend(["--ais-rule".into(), r.name().to_string()]);
-        }
-        if let Some(a) = self.selection.detector.ais {
-            v.extend(["--ais".into(), a.to_string()]);
-        }
-        if let Some(h) = self.selection.detector.hold {
-            v.extend(["--hold".into(), h.to_string()]);
-        }
-        v.extend([
-            "--backup-after".into(),
-            self.selection.backup_after.to_string(),
-            "--window".into(),
-            self.selection.window.to_string(),
-            "--blend".into(),
-            self.selection.blend.to_string(),
-        ]);
-        v
-    }
-}
-
-#[derive(Debug, Clone, clap::Args)]
-pub struct PolicyArgs {
-    #[command(flatten)]
-    pub dds: DdsArgs,
-    #[command(flatten)]
-    pub sched: SchedArgs,
-    #[command(flatten)]
-    pub model: PolicyModelArgs,
-    #[command(flatten)]
-    pub estimator: crate::commands::args::EstimatorArgs,
-    /// Matched /cartpole/command readers to wait for before the first decision.
-    #[arg(long, default_value_t = 1)]
-    pub command_readers: usize,
-    /// Matched /ipiv/diagnostics readers to wait for before the first decision.
-    #[arg(long, default_value_t = 0)]
-    pub diagnostics_readers: usize,
-}
-
-#[derive(Debug, Clone, clap::Args)]
-pub struct RecordArgs {
-    #[command(flatten)]
-    pub dds: DdsArgs,
-    /// The bag directory to create (default: bags/<date-time>).
-    #[arg(long)]
-    pub out: Option<PathBuf>,
-    /// Compress chunks with zstd.
-    #[arg(long)]
-    pub zstd: bool,
-    /// Stop after this many seconds (default: until Ctrl-C / SIGTERM).
-    #[arg(long)]
-    pub duration_s: Option<f64>,
-}
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunArgs {
@@ -390,6 +148,12 @@ pub fn default_bag_dir() -> PathBuf {
 }
 
 pub fn record(a: RecordArgs) -> anyhow::Result<()> {
+    let a = match &a.node_set {
+        Some(p) => NodeSet::load(p)?
+            .record
+            .context("the node set's config has no recorder")?,
+        None => a,
+    };
     let duration = a
         .duration_s
         .map(|d| {
@@ -422,6 +186,10 @@ pub fn record(a: RecordArgs) -> anyhow::Result<()> {
 }
 
 pub fn sim(a: SimArgs) -> anyhow::Result<()> {
+    let a = match &a.node_set {
+        Some(p) => NodeSet::load(p)?.sim,
+        None => a,
+    };
     a.sched.apply();
     if a.period_ms == 0 || a.resend_ms == 0 {
         bail!("--period-ms and --resend-ms must be > 0");
@@ -477,6 +245,10 @@ pub fn sim(a: SimArgs) -> anyhow::Result<()> {
 }
 
 pub fn noise(a: NoiseArgs) -> anyhow::Result<()> {
+    let a = match &a.node_set {
+        Some(p) => NodeSet::load(p)?.noise,
+        None => a,
+    };
     a.sched.apply();
     if !(0.0..=crate::ros::noise_parameters::MAX_SIGMA).contains(&a.sigma) {
         bail!(
@@ -496,6 +268,10 @@ pub fn noise(a: NoiseArgs) -> anyhow::Result<()> {
 }
 
 pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
+    let a = match &a.node_set {
+        Some(p) => NodeSet::load(p)?.policy,
+        None => a,
+    };
     a.sched.apply();
     let ipiv = load_policy_agent(&a.model.ipiv)?;
     let vanilla = load_agent(&a.model.vanilla, Algo::Vanilla)
@@ -618,60 +394,75 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         (None, None) => "the normal scheduler".to_string(),
     };
     // Only a granted priority is passed on (a refused one would warn three times more).
-    let sched_args: Vec<String> = granted
-        .map(|p| vec!["--rt-priority".to_string(), p.to_string()])
-        .unwrap_or_default();
+    let sched = SchedArgs {
+        rt_priority: granted.unwrap_or(0),
+    };
+    // Every node waits for the node set's readers of its outputs: the monitor, the nodes
+    // downstream, the recorder and any extra readers.
+    let extra = a.extra_readers + usize::from(!a.no_record);
+    let record = (!a.no_record).then(|| a.record.clone().unwrap_or_else(default_bag_dir));
+    let node_set = NodeSet {
+        sim: SimArgs {
+            dds: a.dds.clone(),
+            sched: sched.clone(),
+            seed_base: a.seed_base,
+            start_episode: 0,
+            episodes: Some(a.episodes),
+            clock: a.clock,
+            physics: a.physics,
+            period_ms: a.period_ms,
+            resend_ms: DEFAULT_RESEND_MS,
+            readers: 2 + extra,
+            summary: summary_path.clone(),
+            quiet: true,
+            node_set: None,
+        },
+        noise: NoiseArgs {
+            dds: a.dds.clone(),
+            sched: sched.clone(),
+            sigma: a.sigma,
+            noise: a.noise,
+            warmup: a.warmup,
+            fault: a.fault,
+            seed_base: a.seed_base,
+            readers: 2 + extra,
+            node_set: None,
+        },
+        policy: PolicyArgs {
+            dds: a.dds.clone(),
+            sched,
+            model: a.model.clone(),
+            // The policy's filter is told nothing (auto), or the noise the injector adds.
+            estimator: EstimatorArgs {
+                kf_sigma,
+                kf_noise: a.noise,
+                kf_model: crate::control::Model::default(),
+                kf_warmup: a.warmup,
+            },
+            command_readers: 2 + extra,
+            diagnostics_readers: 1 + extra,
+            node_set: None,
+        },
+        record: record.as_ref().map(|dir| RecordArgs {
+            dds: a.dds.clone(),
+            out: Some(dir.clone()),
+            zstd: false,
+            duration_s: None,
+            node_set: None,
+        }),
+    };
+    let node_set_file = tempfile::Builder::new()
+        .prefix("ipiv-node-set-")
+        .suffix(".json")
+        .tempfile()
+        .context("creating a temporary file for the node set's config")?;
+    node_set.write(node_set_file.path())?;
     let cfg = LaunchConfig {
         dds: a.dds.options()?,
         episodes: a.episodes,
-        sim_args: vec![
-            "--seed-base".into(),
-            a.seed_base.to_string(),
-            "--clock".into(),
-            clock.into(),
-            "--period-ms".into(),
-            a.period_ms.to_string(),
-            "--physics".into(),
-            a.physics.spec(),
-            "--quiet".into(),
-        ]
-        .into_iter()
-        .chain(sched_args.clone())
-        .collect(),
-        noise_args: vec![
-            "--sigma".into(),
-            a.sigma.to_string(),
-            "--noise".into(),
-            a.noise.to_string(),
-            "--warmup".into(),
-            a.warmup.to_string(),
-            "--seed-base".into(),
-            a.seed_base.to_string(),
-            "--fault".into(),
-            a.fault.spec(),
-        ]
-        .into_iter()
-        .chain(sched_args.clone())
-        .collect(),
-        // The policy's filter is told nothing (auto), or the noise the injector adds.
-        policy_args: a
-            .model
-            .to_args()
-            .into_iter()
-            .chain([
-                "--kf-sigma".into(),
-                kf_sigma.to_string(),
-                "--kf-noise".into(),
-                a.noise.to_string(),
-                "--kf-warmup".into(),
-                a.warmup.to_string(),
-            ])
-            .chain(sched_args)
-            .collect(),
-        extra_readers: a.extra_readers,
-        record: (!a.no_record).then(|| a.record.clone().unwrap_or_else(default_bag_dir)),
+        node_set: node_set_file.path().to_path_buf(),
+        record,
         timeout: Duration::from_secs(a.timeout_s),
-        sim_summary: summary_path.clone(),
         onset: crate::eval::onset(&NoiseModel::new(a.noise, a.sigma, a.warmup)?).or((a
             .fault
             .kind()
@@ -760,42 +551,39 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         protocol::returns_table(&pcfg, &records),
         protocol::detection_table(&pcfg, &records)
     );
-    let sim_summary: serde_json::Value = summary_path
+    // The simulator's summary, typed (none when it was stopped before it wrote one).
+    let sim: Option<SimSummary> = summary_path
         .as_ref()
         .and_then(|p| std::fs::read_to_string(p).ok())
-        .and_then(|t| serde_json::from_str(&t).ok())
-        .unwrap_or(serde_json::Value::Null);
+        .map(|t| serde_json::from_str(&t))
+        .transpose()
+        .context("the simulator's summary")?;
     drop(summary_file); // removes the temporary summary
-    if let Some(s) = sim_summary.as_object() {
-        let f = |k: &str| {
-            s.get(k)
-                .and_then(serde_json::Value::as_f64)
-                .unwrap_or(f64::NAN)
-        };
+    if let Some(s) = &sim {
         println!(
             "simulator ({clock}): {:.0} steps/s; state → command latency p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs; {} deadline misses (latest late command {:.1} ms), {} simulator overruns; {} stale and {} rejected commands; {} re-sent states",
-            f("steps_per_s"),
-            f("latency_us_p50"),
-            f("latency_us_p99"),
-            f("latency_us_max"),
-            f("deadline_misses"),
-            f("late_us_max") / 1e3,
-            f("overruns"),
-            f("commands_stale"),
-            f("commands_rejected"),
-            f("resends"),
+            s.steps_per_s,
+            s.latency_us_p50,
+            s.latency_us_p99,
+            s.latency_us_max,
+            s.deadline_misses,
+            s.late_us_max / 1e3,
+            s.overruns,
+            s.commands_stale,
+            s.commands_rejected,
+            s.resends,
         );
-        if clock == "real-time" {
+        if a.clock == ClockArg::RealTime {
             println!("scheduler: {scheduler}");
             println!(
                 "platform floor: a bare {:.0} ms timer beside the simulator woke > 10 ms late {} times in {} ticks (p99 {:.0} µs, max {:.1} ms); deadline misses: {} coincide with such a stall, {} attributable to the node set",
                 a.period_ms,
-                f("floor_stalls"),
-                f("floor_ticks"),
-                f("floor_late_us_p99"),
-                f("floor_late_us_max") / 1e3,
-                f("misses_platform"),
-                f("misses_node_set"),
+                s.floor_stalls,
+                s.floor_ticks,
+                s.floor_late_us_p99,
+                s.floor_late_us_max / 1e3,
+                s.misses_platform,
+                s.misses_node_set,
             );
         }
     }
@@ -808,39 +596,25 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         );
     }
     if let Some(path) = &a.json {
-        let episodes: Vec<serde_json::Value> = report
-            .episodes
-            .iter()
-            .map(|(k, o)| {
-                serde_json::json!({
-                    "episode": k,
-                    "seed": a.seed_base.wrapping_add(u64::from(*k)),
-                    "return": o.ret,
-                    "steps": o.steps,
-                    "flagged_steps": o.flagged_steps,
-                    "first_flag": o.first_flag,
-                    "alternative_steps": o.alternative_steps,
-                    "invalid_inputs": o.invalid_inputs,
-                    "clean_steps": o.flags.clean_steps,
-                    "false_alarms": o.flags.clean_flagged,
-                    "noisy_steps": o.flags.noisy_steps,
-                    "noisy_flagged": o.flags.noisy_flagged,
-                    "detection_delay": o.flags.delay,
-                })
-            })
-            .collect();
-        let doc = serde_json::json!({
-            "sigma": a.sigma,
-            "mode": a.model.mode().name(),
-            "episodes": episodes,
-            "states_received": report.states_received,
-            "diagnostics_received": report.diagnostics_received,
-            "wall_s": report.wall_s,
-            "bag": report.bag,
-            "sim": sim_summary,
-        });
-        std::fs::write(path, serde_json::to_string_pretty(&doc)?)
-            .with_context(|| format!("writing {}", path.display()))?;
+        reports::write(
+            path,
+            &RunReport {
+                sigma: a.sigma,
+                mode: a.model.mode().name().to_string(),
+                episodes: report
+                    .episodes
+                    .iter()
+                    .map(|(k, o)| {
+                        EpisodeReport::run(*k, a.seed_base.wrapping_add(u64::from(*k)), o)
+                    })
+                    .collect(),
+                states_received: report.states_received,
+                diagnostics_received: report.diagnostics_received,
+                wall_s: report.wall_s,
+                bag: report.bag.clone(),
+                sim,
+            },
+        )?;
     }
     Ok(())
 }

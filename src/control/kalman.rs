@@ -148,7 +148,8 @@ pub fn noise_gone(std: f64, truth: f64) -> bool {
 }
 
 /// What a filter is told about the observation noise: nothing (it estimates it online), or σ.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(into = "String", try_from = "String")]
 pub enum KfSigma {
     /// Told nothing: [`KalmanFilter::adaptive`].
     #[default]
@@ -179,6 +180,19 @@ impl std::str::FromStr for KfSigma {
                 format!("{s:?} (expected auto, or a finite noise scale σ ≥ 0)"),
             )),
         }
+    }
+}
+
+impl From<KfSigma> for String {
+    fn from(k: KfSigma) -> String {
+        k.to_string()
+    }
+}
+
+impl TryFrom<String> for KfSigma {
+    type Error = crate::error::Error;
+    fn try_from(s: String) -> crate::error::Result<Self> {
+        s.parse()
     }
 }
 

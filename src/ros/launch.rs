@@ -25,18 +25,13 @@ use crate::wire::topics;
 pub struct LaunchConfig {
     pub dds: DdsOptions,
     pub episodes: u32,
-    /// Arguments for each child: `ipiv sim …`, `ipiv noise …`, `ipiv policy …`.
-    pub sim_args: Vec<String>,
-    pub noise_args: Vec<String>,
-    pub policy_args: Vec<String>,
-    /// Readers beyond the node set and the recorder (an rclpy test) each node waits for.
-    pub extra_readers: usize,
-    /// Record every topic into this new bag directory.
+    /// The node set's config every child reads its section of (`ipiv sim --node-set FILE`
+    /// …): what each node runs with, how many readers it waits for, and the recorder's.
+    pub node_set: PathBuf,
+    /// The bag directory the recorder (started when there is one) creates.
     pub record: Option<PathBuf>,
     /// Give up (and stop the nodes) after this long.
     pub timeout: Duration,
-    /// Where the simulator writes its summary.
-    pub sim_summary: Option<PathBuf>,
     /// The step of the first noisy observation the noise node injects (None: no noise), so
     /// the monitor can tell false alarms from detections.
     pub onset: Option<u32>,
@@ -143,47 +138,15 @@ pub fn run(
         runtime::observer::<crate::wire::msgs::Command>(&ctx, &mut node, topics::COMMAND)?;
     runtime::spawn_spinner(&mut node)?;
 
+    // Each child reads its own section of the node set's config.
+    let args = ["--node-set".to_string(), cfg.node_set.display().to_string()];
     let mut recorder = Nodes(Vec::new());
-    let extra = cfg.extra_readers + usize::from(cfg.record.is_some());
-    if let Some(dir) = &cfg.record {
-        let mut args = vec!["--out".to_string(), dir.display().to_string()];
-        if cfg.dds.localhost_only {
-            args.push("--localhost-only".into());
-        }
+    if cfg.record.is_some() {
         Nodes::spawn("record", &args, &mut recorder)?;
     }
     let mut nodes = Nodes(Vec::new());
-    let readers = (2 + extra).to_string();
-    let diag_readers = (1 + extra).to_string();
-    let mut sim_args = cfg.sim_args.clone();
-    sim_args.extend([
-        "--readers".into(),
-        readers.clone(),
-        "--episodes".into(),
-        cfg.episodes.to_string(),
-    ]);
-    if let Some(p) = &cfg.sim_summary {
-        sim_args.extend(["--summary".into(), p.display().to_string()]);
-    }
-    let mut noise_args = cfg.noise_args.clone();
-    noise_args.extend(["--readers".into(), readers.clone()]);
-    let mut policy_args = cfg.policy_args.clone();
-    policy_args.extend([
-        "--command-readers".into(),
-        readers,
-        "--diagnostics-readers".into(),
-        diag_readers,
-    ]);
-    for (name, args) in [
-        ("policy", &policy_args),
-        ("noise", &noise_args),
-        ("sim", &sim_args),
-    ] {
-        let mut extended = args.clone();
-        if cfg.dds.localhost_only {
-            extended.push("--localhost-only".into());
-        }
-        Nodes::spawn(name, &extended, &mut nodes)?;
+    for name in ["policy", "noise", "sim"] {
+        Nodes::spawn(name, &args, &mut nodes)?;
     }
 
     enum Event {

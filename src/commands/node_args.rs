@@ -1,0 +1,403 @@
+//! The node commands' arguments — `ipiv sim`, `noise`, `policy` and `record` — and the node
+//! set's one typed config made of them ([`NodeSet`]): `ipiv run` writes it, and each child it
+//! starts (`ipiv sim --node-set FILE` …) reads its own section, so no argument list is rebuilt
+//! by hand.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context as _;
+use serde::{Deserialize, Serialize};
+
+use crate::agent::selection::Mode;
+use crate::noise::{NoiseKind, DEFAULT_WARMUP};
+use crate::protocol::Method;
+use crate::ros::context::DdsOptions;
+
+/// The simulator's lockstep re-send interval unless told otherwise (ms).
+pub const DEFAULT_RESEND_MS: u64 = 250;
+
+/// How the DDS context is chosen (besides ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE).
+#[derive(Debug, Clone, clap::Args, Serialize, Deserialize)]
+pub struct DdsArgs {
+    /// Discovery and traffic on 127.0.0.1 only (as ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST).
+    #[arg(long)]
+    pub localhost_only: bool,
+}
+
+impl DdsArgs {
+    pub fn options(&self) -> anyhow::Result<DdsOptions> {
+        Ok(DdsOptions::from_env(self.localhost_only)?)
+    }
+}
+
+/// Which clock the simulator runs on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ClockArg {
+    /// Step as soon as the command for the current step arrives (deterministic).
+    Lockstep,
+    /// One step every --period-ms; a late command is a deadline miss and the last one is held.
+    RealTime,
+}
+
+/// How a node process is scheduled.
+#[derive(Debug, Clone, clap::Args, Serialize, Deserialize)]
+pub struct SchedArgs {
+    /// Run this node under SCHED_FIFO at this priority (1–99; 0: the normal scheduler) — what
+    /// `ipiv run --clock real-time` passes its nodes. Without root or CAP_SYS_NICE it is
+    /// refused with a warning and the node runs under the normal scheduler.
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..=99))]
+    pub rt_priority: u8,
+}
+
+impl SchedArgs {
+    /// Applies the priority to the calling thread (so to the threads the node starts after
+    /// it); a refusal is a warning, not an error.
+    pub fn apply(&self) {
+        if self.rt_priority > 0 {
+            if let Err(e) = crate::ros::priority::set_fifo(self.rt_priority) {
+                eprintln!("warning: {e}");
+            }
+        }
+    }
+}
+
+#[derive(Debug, Clone, clap::Args, Serialize, Deserialize)]
+pub struct SimArgs {
+    #[command(flatten)]
+    pub dds: DdsArgs,
+    #[command(flatten)]
+    pub sched: SchedArgs,
+    /// Episode k starts from the reset stream of seed SEED_BASE + k.
+    #[arg(long, default_value_t = 0)]
+    pub seed_base: u64,
+    /// First episode index (to resume a run).
+    #[arg(long, default_value_t = 0)]
+    pub start_episode: u32,
+    /// Stop after this many episodes (default: run until stopped).
+    #[arg(long)]
+    pub episodes: Option<u32>,
+    #[arg(long, value_enum, default_value = "lockstep")]
+    pub clock: ClockArg,
+    /// The plant's physics as NAME=VALUE,… over Gymnasium's constants (gravity, masscart,
+    /// masspole, length, force_mag; e.g. length=0.65): model mismatch, which the policy's
+    /// filter does not know.
+    #[arg(long, default_value = "", value_parser = crate::commands::args::parse_physics)]
+    pub physics: crate::env::Params,
+    /// Real-time step period τ.
+    #[arg(long, default_value_t = 20)]
+    pub period_ms: u64,
+    /// Lockstep: re-send the current state this often while no command answers it.
+    #[arg(long, default_value_t = DEFAULT_RESEND_MS)]
+    pub resend_ms: u64,
+    /// Matched /cartpole/state readers to wait for before the first step.
+    #[arg(long, default_value_t = 1)]
+    pub readers: usize,
+    /// Write the run's summary (returns, steps/s, latency, misses) here as JSON.
+    #[arg(long)]
+    pub summary: Option<PathBuf>,
+    /// Do not print the summary line at the end (`ipiv run` prints its own).
+    #[arg(long, hide = true)]
+    pub quiet: bool,
+    /// Every other argument from the node set's config (its section for this node), as `ipiv
+    /// run` starts its children.
+    #[arg(long, hide = true)]
+    #[serde(skip)]
+    pub node_set: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, clap::Args, Serialize, Deserialize)]
+pub struct NoiseArgs {
+    #[command(flatten)]
+    pub dds: DdsArgs,
+    #[command(flatten)]
+    pub sched: SchedArgs,
+    /// Noise scale σ (raw state units); ROS parameter `sigma`.
+    #[arg(long, default_value_t = 0.0)]
+    pub sigma: f64,
+    /// uniform (the thesis's) or gaussian; ROS parameter `model`.
+    #[arg(long, default_value = "uniform")]
+    pub noise: NoiseKind,
+    /// Noise-free observations at the start of each episode; ROS parameter `warmup`.
+    #[arg(long, default_value_t = DEFAULT_WARMUP)]
+    pub warmup: u32,
+    /// A sensor fault besides the noise (none, bursts, bias, stuck, dropout, spikes as
+    /// KIND[:KEY=VALUE,…]; the fault table in docs/RESULTS.md); ROS parameter `fault`.
+    #[arg(long, default_value = "none")]
+    pub fault: crate::fault::Fault,
+    /// Episode k draws its noise from seed SEED_BASE + k.
+    #[arg(long, default_value_t = 0)]
+    pub seed_base: u64,
+    /// Matched /cartpole/observation readers to wait for before the first sample.
+    #[arg(long, default_value_t = 1)]
+    pub readers: usize,
+    /// Every other argument from the node set's config (its section for this node), as `ipiv
+    /// run` starts its children.
+    #[arg(long, hide = true)]
+    #[serde(skip)]
+    pub node_set: Option<PathBuf>,
+}
+
+/// What acts in the policy node.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ControllerArg {
+    /// IPIV-DQN with the selection mode.
+    Ipiv,
+    /// The reference LQR on the observation.
+    Lqr,
+    /// The LQR on a (linear) Kalman filter's estimate (what --kf-sigma says: told σ, or
+    /// nothing).
+    #[value(name = "lqr+kf")]
+    #[serde(rename = "lqr+kf")]
+    LqrKf,
+    /// The LQR on an extended Kalman filter's estimate (what --kf-sigma says).
+    #[value(name = "lqr+ekf")]
+    #[serde(rename = "lqr+ekf")]
+    LqrEkf,
+}
+
+impl ControllerArg {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Ipiv => "ipiv",
+            Self::Lqr => "lqr",
+            Self::LqrKf => "lqr+kf",
+            Self::LqrEkf => "lqr+ekf",
+        }
+    }
+
+    /// The evaluation method it is, with IPIV's `mode` and a filter told nothing (`auto`) or
+    /// the noise. (The LQR on a linear filter told nothing has no method of its own.)
+    pub fn method(self, mode: Mode, auto: bool) -> Method {
+        match (self, auto) {
+            (Self::Ipiv, false) => Method::Ipiv(mode),
+            (Self::Ipiv, true) if mode.needs_estimate() => Method::IpivAuto(mode),
+            (Self::Ipiv, true) => Method::Ipiv(mode),
+            (Self::Lqr, _) => Method::Lqr,
+            (Self::LqrKf, _) => Method::LqrKf, // `ipiv run` refuses it told nothing
+            (Self::LqrEkf, false) => Method::LqrEkf,
+            (Self::LqrEkf, true) => Method::LqrEkfAuto,
+        }
+    }
+}
+
+/// The policy's model and selection arguments (shared by `ipiv policy` and `ipiv run`).
+#[derive(Debug, Clone, clap::Args, Serialize, Deserialize)]
+pub struct PolicyModelArgs {
+    /// IPIV checkpoint; default: the shipped one.
+    #[arg(long)]
+    pub ipiv: Option<PathBuf>,
+    /// Vanilla checkpoint for the backup modes; default: the shipped one.
+    #[arg(long)]
+    pub vanilla: Option<PathBuf>,
+    /// Selection mode (ROS parameter `mode`): none, rolling, backup, rolling+backup, estimate,
+    /// filtered, hybrid or model-backup; default: none for `ipiv policy`, estimate for `ipiv run` (which
+    /// tells the policy's filter the noise it injects).
+    #[arg(long)]
+    pub mode: Option<Mode>,
+    /// AIS (ROS parameter `ais`), K, W and w.
+    #[command(flatten)]
+    pub selection: crate::commands::args::SelectionArgs,
+    /// What acts: IPIV-DQN, or a reference LQR (the IPIV network still evaluates every step
+    /// and the diagnostics report its intervals, with used = lqr).
+    #[arg(long, value_enum, default_value = "ipiv")]
+    pub controller: ControllerArg,
+}
+
+impl PolicyModelArgs {
+    /// The selection mode (none unless given).
+    pub fn mode(&self) -> Mode {
+        self.mode.unwrap_or(Mode::None)
+    }
+}
+
+#[derive(Debug, Clone, clap::Args, Serialize, Deserialize)]
+pub struct PolicyArgs {
+    #[command(flatten)]
+    pub dds: DdsArgs,
+    #[command(flatten)]
+    pub sched: SchedArgs,
+    #[command(flatten)]
+    pub model: PolicyModelArgs,
+    #[command(flatten)]
+    pub estimator: crate::commands::args::EstimatorArgs,
+    /// Matched /cartpole/command readers to wait for before the first decision.
+    #[arg(long, default_value_t = 1)]
+    pub command_readers: usize,
+    /// Matched /ipiv/diagnostics readers to wait for before the first decision.
+    #[arg(long, default_value_t = 0)]
+    pub diagnostics_readers: usize,
+    /// Every other argument from the node set's config (its section for this node), as `ipiv
+    /// run` starts its children.
+    #[arg(long, hide = true)]
+    #[serde(skip)]
+    pub node_set: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, clap::Args, Serialize, Deserialize)]
+pub struct RecordArgs {
+    #[command(flatten)]
+    pub dds: DdsArgs,
+    /// The bag directory to create (default: bags/<date-time>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Compress chunks with zstd.
+    #[arg(long)]
+    pub zstd: bool,
+    /// Stop after this many seconds (default: until Ctrl-C / SIGTERM).
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+    /// Every other argument from the node set's config (its section for this node), as `ipiv
+    /// run` starts its children.
+    #[arg(long, hide = true)]
+    #[serde(skip)]
+    pub node_set: Option<PathBuf>,
+}
+
+/// The node set's config: every child's arguments, and the recorder's when there is one.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct NodeSet {
+    pub sim: SimArgs,
+    pub noise: NoiseArgs,
+    pub policy: PolicyArgs,
+    pub record: Option<RecordArgs>,
+}
+
+impl NodeSet {
+    /// Writes the config as JSON to `path`.
+    pub fn write(&self, path: &Path) -> anyhow::Result<()> {
+        let text = serde_json::to_string_pretty(self)?;
+        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+    }
+
+    /// Reads the config `ipiv run` wrote.
+    pub fn load(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading the node set's config {}", path.display()))?;
+        serde_json::from_str(&text)
+            .with_context(|| format!("the node set's config {}", path.display()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    /// The children read exactly what the launcher meant: each section, parsed from a command
+    /// line with every setting away from its default, survives the file unchanged.
+    #[test]
+    fn a_node_set_reads_back_what_was_written() {
+        let parse = |args: &[&str]| crate::cli::Cli::try_parse_from(args).unwrap().command;
+        use crate::cli::Command;
+        let Command::Sim(sim) = parse(&[
+            "ipiv",
+            "sim",
+            "--seed-base",
+            "7",
+            "--start-episode",
+            "3",
+            "--episodes",
+            "2",
+            "--clock",
+            "real-time",
+            "--physics",
+            "length=0.65",
+            "--period-ms",
+            "30",
+            "--resend-ms",
+            "100",
+            "--readers",
+            "4",
+            "--summary",
+            "/tmp/s.json",
+            "--quiet",
+            "--rt-priority",
+            "5",
+            "--localhost-only",
+        ]) else {
+            unreachable!()
+        };
+        let Command::Noise(noise) = parse(&[
+            "ipiv",
+            "noise",
+            "--sigma",
+            "0.3",
+            "--noise",
+            "gaussian",
+            "--warmup",
+            "20",
+            "--fault",
+            "bursts:on=50,off=150,dims=theta",
+            "--seed-base",
+            "9",
+            "--readers",
+            "3",
+        ]) else {
+            unreachable!()
+        };
+        let Command::Policy(policy) = parse(&[
+            "ipiv",
+            "policy",
+            "--mode",
+            "rolling+backup",
+            "--controller",
+            "lqr+ekf",
+            "--ais-rule",
+            "quantile",
+            "--ais",
+            "2.5",
+            "--hold",
+            "4",
+            "--backup-after",
+            "2",
+            "--window",
+            "30",
+            "--blend",
+            "0.25",
+            "--kf-sigma",
+            "0.2",
+            "--kf-noise",
+            "gaussian",
+            "--kf-model",
+            "linear",
+            "--kf-warmup",
+            "10",
+            "--command-readers",
+            "3",
+            "--diagnostics-readers",
+            "2",
+            "--ipiv",
+            "models/ipiv",
+        ]) else {
+            unreachable!()
+        };
+        let Command::Record(record) = parse(&[
+            "ipiv",
+            "record",
+            "--out",
+            "/tmp/bag",
+            "--zstd",
+            "--duration-s",
+            "2.5",
+        ]) else {
+            unreachable!()
+        };
+        let set = NodeSet {
+            sim,
+            noise,
+            policy,
+            record: Some(record),
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("node-set.json");
+        set.write(&path).unwrap();
+        let back = NodeSet::load(&path).unwrap();
+        assert_eq!(format!("{back:?}"), format!("{set:?}"));
+        // A damaged file is refused by name, not half read.
+        std::fs::write(&path, r#"{"sim": {"seed_base": -1}}"#).unwrap();
+        let e = format!("{:#}", NodeSet::load(&path).unwrap_err());
+        assert!(e.contains("node set's config"), "{e}");
+    }
+}
