@@ -33,6 +33,7 @@ pub mod error;
 pub mod eval;
 pub mod fault;
 pub mod monitor;
+pub mod names;
 pub mod noise;
 pub mod order;
 pub mod plot;

@@ -32,55 +32,28 @@ use crate::agent::policy::{argmax, Evaluation};
 use crate::env::N_ACTIONS;
 use crate::error::{Error, Result};
 
-/// Which selection rule to apply on flagged steps.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+/// Which selection rule to apply on flagged steps (the thesis's four, then ours).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, strum::IntoStaticStr, strum::VariantArray)]
+#[strum(serialize_all = "kebab-case")]
 pub enum Mode {
-    #[serde(rename = "none")]
     None,
-    #[serde(rename = "backup")]
-    Backup,
-    #[serde(rename = "rolling")]
     Rolling,
-    #[serde(rename = "rolling+backup")]
+    Backup,
+    #[strum(serialize = "rolling+backup")]
     RollingBackup,
-    #[serde(rename = "estimate")]
     Estimate,
-    #[serde(rename = "filtered")]
     Filtered,
-    #[serde(rename = "hybrid")]
     Hybrid,
-    #[serde(rename = "model-backup")]
     ModelBackup,
 }
+
+crate::names::named_enum!(Mode, "mode", "selection mode");
 
 impl Mode {
     /// The thesis's modes, in its table order.
     pub const THESIS: [Mode; 4] = [Mode::None, Mode::Rolling, Mode::Backup, Mode::RollingBackup];
     /// Every mode: the thesis's, then ours.
-    pub const ALL: [Mode; 8] = [
-        Mode::None,
-        Mode::Rolling,
-        Mode::Backup,
-        Mode::RollingBackup,
-        Mode::Estimate,
-        Mode::Filtered,
-        Mode::Hybrid,
-        Mode::ModelBackup,
-    ];
-
-    /// The name used on the command line, in files and in diagnostics.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::None => "none",
-            Self::Backup => "backup",
-            Self::Rolling => "rolling",
-            Self::RollingBackup => "rolling+backup",
-            Self::Estimate => "estimate",
-            Self::Filtered => "filtered",
-            Self::Hybrid => "hybrid",
-            Self::ModelBackup => "model-backup",
-        }
-    }
+    pub const ALL: &'static [Mode] = <Mode as strum::VariantArray>::VARIANTS;
 
     /// Whether the mode needs the vanilla network (as backup, or as the hybrid's default).
     pub fn needs_backup(self) -> bool {
@@ -93,22 +66,9 @@ impl Mode {
     }
 }
 
-impl std::fmt::Display for Mode {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl std::str::FromStr for Mode {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        crate::error::by_name(&Self::ALL, Self::name, s, "mode", "selection mode")
-    }
-}
-
 /// Which mechanism chose the action of one step.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, strum::IntoStaticStr, strum::VariantArray)]
+#[strum(serialize_all = "kebab-case")]
 pub enum Used {
     /// argmax of the IPIV network's Q.
     Ipiv,
@@ -125,19 +85,7 @@ pub enum Used {
     Lqr,
 }
 
-impl Used {
-    /// The name published in diagnostics.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Ipiv => "ipiv",
-            Self::Rolling => "rolling",
-            Self::Backup => "backup",
-            Self::Vanilla => "vanilla",
-            Self::Estimate => "estimate",
-            Self::Lqr => "lqr",
-        }
-    }
-}
+crate::names::named_enum!(Used, "used", "action source");
 
 /// Whether a step acted by `used` in `mode` took the alternative to the mode's normal choice
 /// (Table 5.3's "alternative steps", the thesis's "steps using backup/rolling"): the rolling average, the backup, the estimate, or —

@@ -134,6 +134,33 @@ impl EstimatorArgs {
     }
 }
 
+/// The noise injected besides σ: its kind, the clean warm-up and a sensor fault (shared by
+/// `eval`, `noise` and `run`).
+#[derive(Debug, Clone, clap::Args, serde::Serialize, serde::Deserialize)]
+pub struct InjectionArgs {
+    /// Noise model: uniform (the thesis's) or gaussian (the noise node's ROS parameter `model`).
+    #[arg(long, default_value = "uniform")]
+    pub noise: NoiseKind,
+    /// Noise-free observations at the start of each episode (ROS parameter `warmup`).
+    #[arg(long, default_value_t = DEFAULT_WARMUP)]
+    pub warmup: u32,
+    /// A sensor fault besides the noise, from the end of the warm-up: none, bursts, bias,
+    /// stuck, dropout or spikes, as KIND[:KEY=VALUE,…] (e.g. bursts:on=50,off=150; the fault
+    /// table in docs/RESULTS.md; ROS parameter `fault`).
+    #[arg(long, default_value = "none")]
+    pub fault: crate::fault::Fault,
+}
+
+/// The plant's physics (shared by `eval`, `sim` and `run`).
+#[derive(Debug, Clone, clap::Args, serde::Serialize, serde::Deserialize)]
+pub struct PhysicsArgs {
+    /// The plant's physics, as NAME=VALUE,… over Gymnasium's constants (gravity, masscart,
+    /// masspole, length, force_mag; e.g. length=0.65): model mismatch, which the filters and
+    /// the policy are not told.
+    #[arg(long, default_value = "", value_parser = parse_physics)]
+    pub physics: crate::env::Params,
+}
+
 /// `--physics`: Gymnasium's constants changed by NAME=VALUE,….
 pub fn parse_physics(s: &str) -> Result<crate::env::Params, String> {
     crate::env::Params::parse(s).map_err(|e| e.to_string())

@@ -9,12 +9,37 @@ use anyhow::Context as _;
 use serde::{Deserialize, Serialize};
 
 use crate::agent::selection::Mode;
-use crate::noise::{NoiseKind, DEFAULT_WARMUP};
+use crate::commands::args::{InjectionArgs, PhysicsArgs};
 use crate::protocol::Method;
 use crate::ros::context::DdsOptions;
 
 /// The simulator's lockstep re-send interval unless told otherwise (ms).
 pub const DEFAULT_RESEND_MS: u64 = 250;
+
+/// Serde for a clap `ValueEnum` through its command-line names (the one table: clap's).
+macro_rules! value_enum_serde {
+    ($t:ty) => {
+        impl Serialize for $t {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                s.serialize_str(&value_name(self))
+            }
+        }
+
+        impl<'de> Deserialize<'de> for $t {
+            fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+                let s = String::deserialize(d)?;
+                <$t as clap::ValueEnum>::from_str(&s, false).map_err(serde::de::Error::custom)
+            }
+        }
+    };
+}
+
+/// A clap `ValueEnum`'s name on the command line.
+pub fn value_name(v: &impl clap::ValueEnum) -> String {
+    v.to_possible_value()
+        .map(|p| p.get_name().to_string())
+        .unwrap_or_default()
+}
 
 /// How the DDS context is chosen (besides ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE).
 #[derive(Debug, Clone, clap::Args, Serialize, Deserialize)]
@@ -31,8 +56,7 @@ impl DdsArgs {
 }
 
 /// Which clock the simulator runs on.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum ClockArg {
     /// Step as soon as the command for the current step arrives (deterministic).
     Lockstep,
@@ -79,11 +103,8 @@ pub struct SimArgs {
     pub episodes: Option<u32>,
     #[arg(long, value_enum, default_value = "lockstep")]
     pub clock: ClockArg,
-    /// The plant's physics as NAME=VALUE,… over Gymnasium's constants (gravity, masscart,
-    /// masspole, length, force_mag; e.g. length=0.65): model mismatch, which the policy's
-    /// filter does not know.
-    #[arg(long, default_value = "", value_parser = crate::commands::args::parse_physics)]
-    pub physics: crate::env::Params,
+    #[command(flatten)]
+    pub plant: PhysicsArgs,
     /// Real-time step period τ.
     #[arg(long, default_value_t = 20)]
     pub period_ms: u64,
@@ -115,16 +136,8 @@ pub struct NoiseArgs {
     /// Noise scale σ (raw state units); ROS parameter `sigma`.
     #[arg(long, default_value_t = 0.0)]
     pub sigma: f64,
-    /// uniform (the thesis's) or gaussian; ROS parameter `model`.
-    #[arg(long, default_value = "uniform")]
-    pub noise: NoiseKind,
-    /// Noise-free observations at the start of each episode; ROS parameter `warmup`.
-    #[arg(long, default_value_t = DEFAULT_WARMUP)]
-    pub warmup: u32,
-    /// A sensor fault besides the noise (none, bursts, bias, stuck, dropout, spikes as
-    /// KIND[:KEY=VALUE,…]; the fault table in docs/RESULTS.md); ROS parameter `fault`.
-    #[arg(long, default_value = "none")]
-    pub fault: crate::fault::Fault,
+    #[command(flatten)]
+    pub injection: InjectionArgs,
     /// Episode k draws its noise from seed SEED_BASE + k.
     #[arg(long, default_value_t = 0)]
     pub seed_base: u64,
@@ -139,8 +152,7 @@ pub struct NoiseArgs {
 }
 
 /// What acts in the policy node.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum ControllerArg {
     /// IPIV-DQN with the selection mode.
     Ipiv,
@@ -149,24 +161,16 @@ pub enum ControllerArg {
     /// The LQR on a (linear) Kalman filter's estimate (what --kf-sigma says: told σ, or
     /// nothing).
     #[value(name = "lqr+kf")]
-    #[serde(rename = "lqr+kf")]
     LqrKf,
     /// The LQR on an extended Kalman filter's estimate (what --kf-sigma says).
     #[value(name = "lqr+ekf")]
-    #[serde(rename = "lqr+ekf")]
     LqrEkf,
 }
 
-impl ControllerArg {
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Ipiv => "ipiv",
-            Self::Lqr => "lqr",
-            Self::LqrKf => "lqr+kf",
-            Self::LqrEkf => "lqr+ekf",
-        }
-    }
+value_enum_serde!(ClockArg);
+value_enum_serde!(ControllerArg);
 
+impl ControllerArg {
     /// The evaluation method it is, with IPIV's `mode` and a filter told nothing (`auto`) or
     /// the noise. (The LQR on a linear filter told nothing has no method of its own.)
     pub fn method(self, mode: Mode, auto: bool) -> Method {

@@ -14,9 +14,10 @@ use crate::agent::calibration::{
 use crate::agent::checkpoint::CALIBRATION_FILE;
 use crate::agent::selection::Mode;
 use crate::agent::Checkpoint;
-use crate::commands::args::{load_agent, load_policy_agent, parse_physics, SelectionArgs};
+use crate::commands::args::{
+    load_agent, load_policy_agent, InjectionArgs, PhysicsArgs, SelectionArgs,
+};
 use crate::config::{Algo, Config};
-use crate::noise::{NoiseKind, DEFAULT_WARMUP};
 use crate::protocol::{self, Method, Models, ProtocolConfig};
 use crate::{bench, report, train};
 
@@ -59,22 +60,10 @@ pub struct EvalArgs {
     /// First seed; episode k uses seed `seed_base + k` for its start state and its noise.
     #[arg(long, default_value_t = 0)]
     pub seed_base: u64,
-    /// Noise model: uniform (the thesis's) or gaussian.
-    #[arg(long, default_value = "uniform")]
-    pub noise: NoiseKind,
-    /// Noise-free observations at the start of each episode.
-    #[arg(long, default_value_t = DEFAULT_WARMUP)]
-    pub warmup: u32,
-    /// A sensor fault besides the noise, from the end of the warm-up: none, bursts, bias,
-    /// stuck, dropout or spikes, as KIND[:KEY=VALUE,…] (e.g. bursts:on=50,off=150; the fault
-    /// table in docs/RESULTS.md).
-    #[arg(long, default_value = "none")]
-    pub fault: crate::fault::Fault,
-    /// The plant's physics, as NAME=VALUE,… over Gymnasium's constants (gravity, masscart,
-    /// masspole, length, force_mag; e.g. length=0.65): model mismatch, which the filters do not
-    /// know.
-    #[arg(long, default_value = "", value_parser = parse_physics)]
-    pub physics: crate::env::Params,
+    #[command(flatten)]
+    pub injection: InjectionArgs,
+    #[command(flatten)]
+    pub plant: PhysicsArgs,
     /// Scenario table instead of the σ table: every scenario of `ipiv report`'s "Noise nobody
     /// announces" (bursts, bias, stuck, dropout, spikes, ±30 % pole length) with its own
     /// methods, σ, faults and physics (only --seeds, --seed-base, the checkpoints, the detector
@@ -298,12 +287,12 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         sigmas: a.sigma.clone(),
         seeds: a.seeds,
         seed_base: a.seed_base,
-        noise: a.noise,
-        warmup: a.warmup,
+        noise: a.injection.noise,
+        warmup: a.injection.warmup,
         selection,
         filter: a.kf_model,
-        fault: a.fault,
-        physics: a.physics,
+        fault: a.injection.fault,
+        physics: a.plant.physics,
         nis_threshold: ipiv
             .as_ref()
             .and_then(|c| c.calibration.as_ref())
@@ -328,8 +317,8 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     };
     println!(
         "CartPole-v1, {} noise after {} clean steps, seeds {}..{} per σ; vanilla {}, sa-dqn {}, ipiv {}; AIS {:.2} on the {} statistic, K {}, W {}, w {}; {} episodes in {:.1} s\n",
-        a.noise.name(),
-        a.warmup,
+        a.injection.noise.name(),
+        a.injection.warmup,
         a.seed_base,
         a.seed_base + a.seeds - 1,
         names(&vanilla),
@@ -359,7 +348,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         );
         println!(
             "Noise detection as a detector (noise onset at step {}; NIS reference: a Kalman filter assuming clean sensors, at the calibration's budget)\n\n{}",
-            a.warmup,
+            a.injection.warmup,
             protocol::detector_table(&cfg, &records)
         );
     }

@@ -7,16 +7,16 @@ use std::time::Duration;
 use anyhow::{bail, Context as _};
 
 use crate::agent::selection::Mode;
-use crate::commands::args::EstimatorArgs;
 use crate::commands::args::{load_agent, load_policy_agent};
+use crate::commands::args::{EstimatorArgs, InjectionArgs, PhysicsArgs};
 use crate::commands::node_args::{
-    ClockArg, ControllerArg, DdsArgs, NodeSet, NoiseArgs, PolicyArgs, PolicyModelArgs, RecordArgs,
-    SchedArgs, SimArgs, DEFAULT_RESEND_MS,
+    value_name, ClockArg, ControllerArg, DdsArgs, NodeSet, NoiseArgs, PolicyArgs, PolicyModelArgs,
+    RecordArgs, SchedArgs, SimArgs, DEFAULT_RESEND_MS,
 };
 use crate::commands::reports::{self, EpisodeReport, RunReport};
 use crate::config::Algo;
 use crate::control::{Model as FilterModel, ReferenceController};
-use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
+use crate::noise::NoiseModel;
 use crate::protocol::{self, ProtocolConfig, Record};
 use crate::ros::launch::{self, LaunchConfig};
 use crate::ros::noise_node::{self, NoiseConfig};
@@ -35,17 +35,10 @@ pub struct RunArgs {
     /// Noise scale σ.
     #[arg(long, default_value_t = 0.1)]
     pub sigma: f64,
-    #[arg(long, default_value = "uniform")]
-    pub noise: NoiseKind,
-    #[arg(long, default_value_t = DEFAULT_WARMUP)]
-    pub warmup: u32,
-    /// A sensor fault the noise injector adds (KIND[:KEY=VALUE,…]; the fault table in docs/RESULTS.md).
-    #[arg(long, default_value = "none")]
-    pub fault: crate::fault::Fault,
-    /// The simulator's physics as NAME=VALUE,… over Gymnasium's (e.g. length=0.65): model
-    /// mismatch, which the policy is not told.
-    #[arg(long, default_value = "", value_parser = crate::commands::args::parse_physics)]
-    pub physics: crate::env::Params,
+    #[command(flatten)]
+    pub injection: InjectionArgs,
+    #[command(flatten)]
+    pub plant: PhysicsArgs,
     /// What the policy's state estimator is told about the noise: auto (nothing: it estimates
     /// the noise itself and follows changes made at run time), told (the injected noise's kind,
     /// σ and warm-up, as `ipiv eval`'s told-σ methods), or a σ.
@@ -221,7 +214,7 @@ pub fn sim(a: SimArgs) -> anyhow::Result<()> {
                 period: Duration::from_millis(a.period_ms),
             },
         },
-        physics: a.physics,
+        physics: a.plant.physics,
         readers: a.readers,
         summary: a.summary,
     };
@@ -259,8 +252,8 @@ pub fn noise(a: NoiseArgs) -> anyhow::Result<()> {
     }
     noise_node::run(&NoiseConfig {
         dds: a.dds.options()?,
-        model: NoiseModel::new(a.noise, a.sigma, a.warmup)?,
-        fault: a.fault,
+        model: NoiseModel::new(a.injection.noise, a.sigma, a.injection.warmup)?,
+        fault: a.injection.fault,
         seed_base: a.seed_base,
         readers: a.readers,
     })?;
@@ -293,7 +286,7 @@ pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
                 a.estimator.filter_with(FilterModel::Nonlinear)?,
             ))),
         },
-        controller: a.model.controller.name().to_string(),
+        controller: value_name(&a.model.controller),
         command_readers: a.command_readers,
         diagnostics_readers: a.diagnostics_readers,
     })?;
@@ -340,7 +333,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         let _ = std::fs::write(marker, "inside\n");
     }
     // Check what the children would refuse before starting any of them.
-    NoiseModel::new(a.noise, a.sigma, a.warmup)?;
+    NoiseModel::new(a.injection.noise, a.sigma, a.injection.warmup)?;
     if a.seed_base.checked_add(u64::from(a.episodes)).is_none() {
         bail!(
             "--seed-base {} with --episodes {}: the seeds would pass {}",
@@ -368,10 +361,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
             .path()
             .to_path_buf(),
     });
-    let clock = match a.clock {
-        ClockArg::Lockstep => "lockstep",
-        ClockArg::RealTime => "real-time",
-    };
+    let clock = value_name(&a.clock);
     // Real time: the three nodes run SCHED_FIFO (the launcher, monitor and recorder do not, so
     // they never delay a node). Whether it is granted is tried on a thread of our own first.
     let rt_priority = match (a.clock, a.rt_priority) {
@@ -409,7 +399,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
             start_episode: 0,
             episodes: Some(a.episodes),
             clock: a.clock,
-            physics: a.physics,
+            plant: a.plant.clone(),
             period_ms: a.period_ms,
             resend_ms: DEFAULT_RESEND_MS,
             readers: 2 + extra,
@@ -421,9 +411,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
             dds: a.dds.clone(),
             sched: sched.clone(),
             sigma: a.sigma,
-            noise: a.noise,
-            warmup: a.warmup,
-            fault: a.fault,
+            injection: a.injection.clone(),
             seed_base: a.seed_base,
             readers: 2 + extra,
             node_set: None,
@@ -435,9 +423,9 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
             // The policy's filter is told nothing (auto), or the noise the injector adds.
             estimator: EstimatorArgs {
                 kf_sigma,
-                kf_noise: a.noise,
+                kf_noise: a.injection.noise,
                 kf_model: crate::control::Model::default(),
-                kf_warmup: a.warmup,
+                kf_warmup: a.injection.warmup,
             },
             command_readers: 2 + extra,
             diagnostics_readers: 1 + extra,
@@ -463,19 +451,21 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         node_set: node_set_file.path().to_path_buf(),
         record,
         timeout: Duration::from_secs(a.timeout_s),
-        onset: crate::eval::onset(&NoiseModel::new(a.noise, a.sigma, a.warmup)?).or((a
-            .fault
-            .kind()
-            != crate::fault::FaultKind::None)
-            .then_some(a.warmup)),
+        onset: crate::eval::onset(&NoiseModel::new(
+            a.injection.noise,
+            a.sigma,
+            a.injection.warmup,
+        )?)
+        .or((a.injection.fault.kind() != crate::fault::FaultKind::None)
+            .then_some(a.injection.warmup)),
         respawn: a.respawn,
     };
     println!(
         "node set: sim ({clock}{}), noise ({} σ={} after {} clean steps{}), policy ({}, IPIV mode {}, AIS {:.2}, filter told {}); {} episodes from seed {}",
-        if a.physics == crate::env::Params::GYMNASIUM { String::new() } else { format!(", physics {}", a.physics.spec()) },
-        a.noise, a.sigma, a.warmup,
-        if a.fault.kind() == crate::fault::FaultKind::None { String::new() } else { format!(", fault {}", a.fault) },
-        a.model.controller.name(), a.model.mode(), ais,
+        if a.plant.physics == crate::env::Params::GYMNASIUM { String::new() } else { format!(", physics {}", a.plant.physics.spec()) },
+        a.injection.noise, a.sigma, a.injection.warmup,
+        if a.injection.fault.kind() == crate::fault::FaultKind::None { String::new() } else { format!(", fault {}", a.injection.fault) },
+        value_name(&a.model.controller), a.model.mode(), ais,
         match kf_sigma { crate::control::KfSigma::Auto => "nothing (auto)".to_string(), k => format!("σ = {k}") },
         a.episodes, a.seed_base
     );
@@ -530,12 +520,12 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         sigmas: vec![a.sigma],
         seeds: u64::from(a.episodes),
         seed_base: a.seed_base,
-        noise: a.noise,
-        warmup: a.warmup,
+        noise: a.injection.noise,
+        warmup: a.injection.warmup,
         selection,
         filter: crate::control::Model::default(),
-        fault: a.fault,
-        physics: a.physics,
+        fault: a.injection.fault,
+        physics: a.plant.physics,
         nis_threshold: None,
     };
     let steps: u64 = report
