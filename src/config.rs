@@ -12,8 +12,8 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Error, Result};
 
 /// Which agent to train.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "kebab-case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, strum::IntoStaticStr, strum::VariantArray)]
+#[strum(serialize_all = "kebab-case")]
 pub enum Algo {
     /// Double DQN with a plain Q head (the baseline and IPIV's backup network).
     #[default]
@@ -24,37 +24,7 @@ pub enum Algo {
     SaDqn,
 }
 
-impl Algo {
-    /// The name used on the command line and in files.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Vanilla => "vanilla",
-            Self::Ipiv => "ipiv",
-            Self::SaDqn => "sa-dqn",
-        }
-    }
-}
-
-impl std::fmt::Display for Algo {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl std::str::FromStr for Algo {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "vanilla" => Ok(Self::Vanilla),
-            "ipiv" => Ok(Self::Ipiv),
-            "sa-dqn" => Ok(Self::SaDqn),
-            other => Err(Error::invalid(
-                "algo",
-                format!("unknown algorithm {other:?} (expected vanilla, ipiv or sa-dqn)"),
-            )),
-        }
-    }
-}
+crate::names::named_enum!(Algo, "algo", "algorithm");
 
 /// The temporal-difference loss of the vanilla and SA-DQN agents.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -15,8 +15,8 @@ use rand_chacha::ChaCha8Rng;
 use crate::error::{Error, Result};
 
 /// What a fault does while active.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "kebab-case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, strum::IntoStaticStr, strum::VariantArray)]
+#[strum(serialize_all = "kebab-case")]
 pub enum FaultKind {
     /// White noise only (the thesis's setting).
     None,
@@ -32,62 +32,42 @@ pub enum FaultKind {
     Spikes,
 }
 
-impl FaultKind {
-    /// Every kind.
-    pub const ALL: [FaultKind; 6] = [
-        Self::None,
-        Self::Bursts,
-        Self::Bias,
-        Self::Stuck,
-        Self::Dropout,
-        Self::Spikes,
-    ];
+crate::names::named_enum!(FaultKind, "fault", "fault model");
 
-    /// The one table of the fault models: name, what it does, its keys with their defaults.
-    pub const TABLE: [(&'static str, &'static str, &'static str); 6] = [
+impl FaultKind {
+    /// The one table of the fault models: the kind, what it does, its keys with their defaults.
+    pub const TABLE: [(FaultKind, &'static str, &'static str); 6] = [
         (
-            "none",
+            Self::None,
             "white noise (`--noise`, σ) on every dimension from the onset (thesis Eq. 5.1)",
             "–",
         ),
         (
-            "bursts",
+            Self::Bursts,
             "the white noise only while a burst is active",
             "on=50, off=100, dims",
         ),
         (
-            "bias",
+            Self::Bias,
             "+offset on the chosen dimensions while active (a step at the onset)",
             "offset=0.1, on, off, dims",
         ),
         (
-            "stuck",
+            Self::Stuck,
             "the chosen dimensions frozen at their last value before each active period",
             "on=20, off=100, dims",
         ),
         (
-            "dropout",
+            Self::Dropout,
             "the chosen dimensions NaN with probability p per step while active",
             "p=0.1, on, off, dims",
         ),
         (
-            "spikes",
+            Self::Spikes,
             "±size added with probability p per step and chosen dimension while active",
             "p=0.02, size=1, on, off, dims",
         ),
     ];
-
-    /// The name used on the command line and in ROS parameters.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::None => "none",
-            Self::Bursts => "bursts",
-            Self::Bias => "bias",
-            Self::Stuck => "stuck",
-            Self::Dropout => "dropout",
-            Self::Spikes => "spikes",
-        }
-    }
 
     /// The keys this kind takes besides `on`, `off` and `dims`.
     fn keys(self) -> &'static [&'static str] {
@@ -183,13 +163,7 @@ impl Fault {
     pub fn parse(spec: &str) -> Result<Self> {
         let bad = |m: String| Error::invalid("fault", m);
         let (name, rest) = spec.trim().split_once(':').unwrap_or((spec.trim(), ""));
-        let kind = crate::error::by_name(
-            &FaultKind::ALL,
-            FaultKind::name,
-            name,
-            "fault",
-            "fault model",
-        )?;
+        let kind = name.parse::<FaultKind>()?;
         let mut f = Self {
             kind,
             schedule: match kind {

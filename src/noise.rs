@@ -4,7 +4,6 @@
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
-use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 
@@ -12,8 +11,8 @@ use crate::error::{Error, Result};
 pub const DEFAULT_WARMUP: u32 = 50;
 
 /// Which distribution perturbs each state dimension.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "kebab-case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, strum::IntoStaticStr, strum::VariantArray)]
+#[strum(serialize_all = "kebab-case")]
 pub enum NoiseKind {
     /// s' ~ U(s − σ, s + σ), independently per dimension and step (thesis Eq. 5.1).
     #[default]
@@ -22,35 +21,7 @@ pub enum NoiseKind {
     Gaussian,
 }
 
-impl NoiseKind {
-    /// The name used on the command line and in ROS parameters.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Uniform => "uniform",
-            Self::Gaussian => "gaussian",
-        }
-    }
-}
-
-impl std::fmt::Display for NoiseKind {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl std::str::FromStr for NoiseKind {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "uniform" => Ok(Self::Uniform),
-            "gaussian" => Ok(Self::Gaussian),
-            other => Err(Error::invalid(
-                "noise",
-                format!("unknown noise model {other:?} (expected uniform or gaussian)"),
-            )),
-        }
-    }
-}
+crate::names::named_enum!(NoiseKind, "noise", "noise model");
 
 /// A validated noise model: kind, scale σ (raw state units) and warm-up length. The fields are
 /// private so that every model went through [`NoiseModel::new`].

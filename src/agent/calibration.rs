@@ -47,8 +47,8 @@ pub const DEFAULT_BUDGET: f64 = 0.01;
 pub const DETECTION_SIGMAS: [f64; 3] = [0.1, 0.2, 0.3];
 
 /// Which rule sets the detector.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, strum::IntoStaticStr, strum::VariantArray)]
+#[strum(serialize_all = "kebab-case")]
 pub enum AisRule {
     /// The thesis's: AIS = mean width over all actions, single-step test.
     Mean,
@@ -58,17 +58,7 @@ pub enum AisRule {
     Motion,
 }
 
-impl AisRule {
-    pub const ALL: [AisRule; 3] = [AisRule::Mean, AisRule::Quantile, AisRule::Motion];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Mean => "mean",
-            Self::Quantile => "quantile",
-            Self::Motion => "motion",
-        }
-    }
-}
+crate::names::named_enum!(AisRule, "ais rule", "rule");
 
 impl AisRule {
     /// The statistic the rule bounds.
@@ -77,19 +67,6 @@ impl AisRule {
             Self::Mean | Self::Quantile => Statistic::Widest,
             Self::Motion => Statistic::Motion,
         }
-    }
-}
-
-impl std::str::FromStr for AisRule {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        crate::error::by_name(&Self::ALL, Self::name, s, "ais rule", "rule")
-    }
-}
-
-impl std::fmt::Display for AisRule {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
     }
 }
 

@@ -8,14 +8,12 @@
 //! Calibration ([`crate::agent::calibration`]) runs this very type over noiseless rollouts, so
 //! the statistic calibrated is the statistic flagged.
 
-use serde::{Deserialize, Serialize};
-
 use crate::env::N_ACTIONS;
-use crate::error::{Error, Result};
+use crate::error::Result;
 
 /// Which statistic of the intervals a detector tests.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, strum::IntoStaticStr, strum::VariantArray)]
+#[strum(serialize_all = "kebab-case")]
 pub enum Statistic {
     /// max_a (U_a − L_a).
     #[default]
@@ -24,30 +22,7 @@ pub enum Statistic {
     Motion,
 }
 
-impl Statistic {
-    pub const ALL: [Statistic; 2] = [Statistic::Widest, Statistic::Motion];
-
-    /// The name in files, on the command line and in diagnostics.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Widest => "widest",
-            Self::Motion => "motion",
-        }
-    }
-}
-
-impl std::fmt::Display for Statistic {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl std::str::FromStr for Statistic {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        crate::error::by_name(&Self::ALL, Self::name, s, "statistic", "detector statistic")
-    }
-}
+crate::names::named_enum!(Statistic, "statistic", "detector statistic");
 
 /// The step's widest interval (raw Q units).
 pub fn widest(width: &[f32; N_ACTIONS]) -> f64 {
@@ -132,7 +107,7 @@ mod tests {
 
     #[test]
     fn names_round_trip_and_unknown_ones_are_named() {
-        for s in Statistic::ALL {
+        for &s in <Statistic as strum::VariantArray>::VARIANTS {
             assert_eq!(s.name().parse::<Statistic>().unwrap(), s);
         }
         assert!("cusum"

@@ -216,8 +216,8 @@ impl KfSigma {
 }
 
 /// The process model of a filter.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "kebab-case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, strum::IntoStaticStr, strum::VariantArray)]
+#[strum(serialize_all = "kebab-case")]
 pub enum Model {
     /// Linearised at upright (the classic KF).
     Linear,
@@ -226,29 +226,7 @@ pub enum Model {
     Nonlinear,
 }
 
-impl Model {
-    /// The name used on the command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Linear => "linear",
-            Self::Nonlinear => "nonlinear",
-        }
-    }
-}
-
-impl std::str::FromStr for Model {
-    type Err = crate::error::Error;
-    fn from_str(s: &str) -> crate::error::Result<Self> {
-        match s {
-            "linear" => Ok(Self::Linear),
-            "nonlinear" => Ok(Self::Nonlinear),
-            _ => Err(crate::error::Error::invalid(
-                "filter model",
-                format!("unknown filter model {s:?} (expected linear or nonlinear)"),
-            )),
-        }
-    }
-}
+crate::names::named_enum!(Model, "filter model", "filter model");
 
 /// One step's estimate.
 #[derive(Debug, Clone, Copy, PartialEq)]
