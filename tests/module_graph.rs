@@ -41,9 +41,9 @@ fn code(text: &str) -> String {
 fn resolve(path: &str, known: &BTreeSet<String>) -> Option<String> {
     let segs: Vec<&str> = path.split("::").filter(|s| !s.is_empty()).collect();
     (1..=segs.len())
+        .rev()
         .map(|i| segs[..i].join("::"))
-        .filter(|m| known.contains(m))
-        .last()
+        .find(|m| known.contains(m))
 }
 
 /// Edges between modules cut to `depth` segments (1: top-level modules; 99: files).
