@@ -2,7 +2,8 @@
 //! wheels (tests/ros-env, which tests/run calls), against our nodes — every message they
 //! receive equals what our bag recorded, rclpy closes the loop with our simulator, sets the noise
 //! injector's σ through its parameter services and sees our nodes in the ROS graph, and
-//! malformed commands from it are rejected while the simulator keeps running.
+//! malformed commands from it are rejected while the simulator keeps running, and it reads each
+//! node's /diagnostics.
 //!
 //! Each test runs inside a private loopback-only network namespace on its own ROS_DOMAIN_ID.
 //! The peer itself is tests/ros_peer.py.
@@ -555,6 +556,148 @@ fn states_as_the_ros2_cli_sends_them_are_answered_and_a_huge_step_is_refused() {
 }
 
 /// The example messages of `ros_peer.py serialize`, the same values field by field.
+#[test]
+fn rclpy_reads_each_nodes_diagnostics_at_1_hz_warn_while_flagged_error_on_nan() {
+    if !in_netns("rclpy_reads_each_nodes_diagnostics_at_1_hz_warn_while_flagged_error_on_nan") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = 59;
+    let (out, log) = (dir.path().join("diag.jsonl"), dir.path().join("diag.log"));
+    let mut client = peer(d, "diagnostics", &out, &[], &log);
+    // Noise σ = 0.3 after the warm-up (flagged: WARN), with dropout bursts (NaN: ERROR).
+    let mut noise = node(
+        d,
+        &[
+            "noise",
+            "--sigma",
+            "0.3",
+            "--fault",
+            "dropout:p=1,on=5,off=150",
+        ],
+        None,
+    );
+    let mut policy = node(d, &["policy", "--mode", "estimate", "--hold", "10"], None);
+    // Real time at 10 ms a step: two episodes take about ten seconds.
+    let mut sim = node(
+        d,
+        &[
+            "sim",
+            "--clock",
+            "real-time",
+            "--period-ms",
+            "10",
+            "--episodes",
+            "2",
+        ],
+        None,
+    );
+    assert!(wait_exit(&mut sim, Duration::from_secs(60)).success());
+    assert!(interrupt(&mut noise).success());
+    assert!(interrupt(&mut policy).success());
+    finish(&mut client, &log);
+
+    let ls = lines(&out);
+    assert_eq!(last(&ls)["stopped"], "idle", "{}", last(&ls));
+    let mut by_name: BTreeMap<&str, Vec<&Json>> = BTreeMap::new();
+    for l in &ls[..ls.len() - 1] {
+        by_name
+            .entry(l["name"].as_str().unwrap())
+            .or_default()
+            .push(l);
+    }
+    let names: Vec<&str> = by_name.keys().copied().collect();
+    assert_eq!(
+        names,
+        [
+            "noise: observation noise injector",
+            "policy: IPIV-DQN",
+            "sim: CartPole simulator"
+        ]
+    );
+    for (name, statuses) in &by_name {
+        // About one a second, each naming the hardware, with a level OK, WARN or ERROR.
+        assert!(statuses.len() >= 5, "{name}: {} statuses", statuses.len());
+        let mut gaps: Vec<f64> = statuses
+            .windows(2)
+            .map(|w| w[1]["t"].as_f64().unwrap() - w[0]["t"].as_f64().unwrap())
+            .collect();
+        gaps.sort_by(f64::total_cmp);
+        let median = gaps[gaps.len() / 2];
+        assert!(
+            (0.8..=1.25).contains(&median),
+            "{name}: median interval {median} s"
+        );
+        for s in statuses {
+            assert_eq!(s["hardware_id"], "cartpole");
+            assert!(s["level"].as_u64().unwrap() <= 2, "{s}");
+            assert!(!s["message"].as_str().unwrap().is_empty(), "{s}");
+        }
+    }
+    let levels = |name: &str| -> Vec<(u64, String)> {
+        by_name[name]
+            .iter()
+            .map(|s| {
+                (
+                    s["level"].as_u64().unwrap(),
+                    s["message"].as_str().unwrap().to_string(),
+                )
+            })
+            .collect()
+    };
+    let policy = levels("policy: IPIV-DQN");
+    assert!(
+        policy
+            .iter()
+            .any(|(l, m)| *l == 2 && m.contains("non-finite observations")),
+        "no ERROR for the dropout's NaN: {policy:?}"
+    );
+    assert!(
+        policy
+            .iter()
+            .any(|(l, m)| *l == 1 && m.contains("sensor flagged")),
+        "no WARN while the noise was flagged: {policy:?}"
+    );
+    let p = by_name["policy: IPIV-DQN"].last().unwrap();
+    for key in [
+        "mode",
+        "ais",
+        "decisions",
+        "flagged fraction",
+        "invalid inputs",
+        "estimator resets",
+    ] {
+        assert!(
+            p["values"].get(key).is_some(),
+            "policy status without {key}: {p}"
+        );
+    }
+    assert_eq!(p["values"]["mode"], "estimate");
+    let noise_status = by_name["noise: observation noise injector"].last().unwrap();
+    assert_eq!(noise_status["values"]["sigma"], "0.3");
+    assert_eq!(noise_status["values"]["fault"], "dropout:on=5,off=150,p=1");
+    // While it stepped, the simulator said so, at its 100 steps a second.
+    let stepping: Vec<f64> = by_name["sim: CartPole simulator"]
+        .iter()
+        .filter(|s| s["message"] == "stepping")
+        .map(|s| {
+            s["values"]["steps per second"]
+                .as_str()
+                .unwrap()
+                .parse()
+                .unwrap()
+        })
+        .collect();
+    assert!(stepping.len() >= 5, "{stepping:?}");
+    let mut sorted = stepping.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    assert!(
+        (80.0..=120.0).contains(&median),
+        "steps per second {stepping:?}"
+    );
+}
+
 fn golden_messages() -> Vec<(&'static str, Vec<u8>)> {
     use ipiv::bag::cdr::encode;
     use ipiv::wire::msgs::{CartPoleState, Command, Diagnostics, Header, Time};

@@ -14,6 +14,8 @@ tests in tests/ros_interop.rs; run with target/rosenv/env.sh sourced (tests/ros-
   ros_peer.py cli-pub OUT       rclpy: publish states as `ros2 topic pub` does (zero header stamp),
                                 then a step no episode reaches and a valid state after it; record
                                 the commands that come back and how long each took
+  ros_peer.py diagnostics OUT  rclpy with diagnostic_msgs: every DiagnosticStatus on /diagnostics,
+                                with the time it came in, until the nodes stop
   ros_peer.py serialize OUT OURS  rclpy's own CDR typesupport (no DDS): one example message of
                                 each of our types, as {"type": ..., "cdr": hex, "reads_ours":
                                 whether rclpy decodes the hex line of OURS to the same message}
@@ -488,6 +490,39 @@ def serialize(out, ours_path):
     write(out, lines)
 
 
+def diagnostics(out):
+    import rclpy
+    from rclpy.node import Node
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    rclpy.init()
+    node = Node("rclpy_diagnostics")
+    node.last_message_at = None
+    lines = []
+
+    def cb(msg):
+        now = time.time()
+        node.last_message_at = now
+        for s in msg.status:
+            lines.append(
+                {
+                    "t": now,
+                    "stamp": msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9,
+                    "level": int.from_bytes(s.level, "little") if isinstance(s.level, bytes) else int(s.level),
+                    "name": s.name,
+                    "message": s.message,
+                    "hardware_id": s.hardware_id,
+                    "values": {kv.key: kv.value for kv in s.values},
+                }
+            )
+
+    node.create_subscription(DiagnosticArray, "/diagnostics", cb, 10)
+    why = spin_until(node, lambda: False)
+    write(out, lines + [{"stopped": why}])
+    node.destroy_node()
+    rclpy.shutdown()
+
+
 def write(out, lines):
     with open(out, "w") as f:
         for l in lines:
@@ -510,6 +545,8 @@ if __name__ == "__main__":
         graph(out)
     elif mode == "cli-pub":
         cli_pub(out)
+    elif mode == "diagnostics":
+        diagnostics(out)
     elif mode == "serialize":
         serialize(out, sys.argv[3])
     else:

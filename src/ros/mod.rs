@@ -4,6 +4,7 @@
 
 pub mod context;
 pub mod floor;
+pub mod health;
 pub mod latency;
 pub mod launch;
 pub mod noise_node;

@@ -21,6 +21,7 @@ use crate::error::Result;
 use crate::fault::Fault;
 use crate::noise::NoiseModel;
 use crate::ros::context::{node, DdsOptions};
+use crate::ros::health::{self, NoiseHealth};
 use crate::ros::noise_parameters::{self as parameters, Injection};
 use crate::ros::runtime;
 use crate::sim::{NoiseCore, SimState};
@@ -51,6 +52,18 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
     let mut node = node(&ctx, "noise", options)?;
     let obs_pub = runtime::publisher::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;
     let state_sub = runtime::subscription::<CartPoleState>(&ctx, &mut node, topics::STATE)?;
+    let health: health::Shared<NoiseHealth> = Arc::new(Mutex::new(NoiseHealth {
+        model: Some(cfg.model),
+        fault: cfg.fault,
+        ..Default::default()
+    }));
+    let _reporter = health::start(
+        &ctx,
+        &mut node,
+        "noise: observation noise injector",
+        health.clone(),
+        health::noise_report(),
+    )?;
     runtime::spawn_spinner(&mut node)?;
     if !runtime::wait_for_readers(
         &node,
@@ -72,10 +85,17 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
     ));
     futures::executor::block_on(async {
         while let Some(msg) = states.next().await {
+            let count = |f: &dyn Fn(&mut NoiseHealth)| {
+                if let Ok(mut h) = health.lock() {
+                    f(&mut h);
+                }
+            };
+            count(&|h| h.states += 1);
             let s = match msg.to_sim() {
                 Ok(s) => s,
                 Err(e) => {
                     tracing::warn!("dropped state: {e}");
+                    count(&|h| h.dropped_non_finite += 1);
                     continue;
                 }
             };
@@ -89,6 +109,7 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
                             order.newest()
                         );
                     }
+                    count(&|h| h.dropped_stale += 1);
                     continue;
                 }
                 (crate::order::Order::Repeat, Some(l)) => l,
@@ -105,6 +126,12 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
                 }
             };
             last = Some(seen);
+            let (model, fault) = (core.model(), core.fault());
+            count(&|h| {
+                h.observations += 1;
+                h.model = Some(model);
+                h.fault = fault;
+            });
             if let Err(e) = obs_pub.publish(CartPoleState::from_sim(msg.header.clone(), &seen)) {
                 tracing::error!("publishing {}: {e:?}", topics::OBSERVATION.name);
             }

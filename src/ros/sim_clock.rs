@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
 
+use crate::ros::health::SimHealth;
 use crate::ros::latency::Histogram;
 use crate::sim::{SimCore, Verdict};
 use crate::wire::msgs::Command;
@@ -256,6 +257,26 @@ impl SimClock {
             self.publish(out);
         }
         Flow::Continue
+    }
+
+    /// The counters `/diagnostics` reports ([`crate::ros::health`]), the latency quantile
+    /// recomputed only when `with_latency` (it scans a histogram).
+    pub fn health(&self, h: &mut SimHealth, with_latency: bool) {
+        let s = &self.summary;
+        h.clock = match self.clock {
+            Clock::Lockstep { .. } => "lockstep",
+            Clock::RealTime { .. } => "real-time",
+        };
+        h.steps = s.steps;
+        h.episodes = s.episodes.len() as u64;
+        h.deadline_misses = s.deadline_misses;
+        h.overruns = s.overruns;
+        h.commands_rejected = s.commands_rejected;
+        h.commands_stale = s.commands_stale;
+        h.resends = s.resends;
+        if with_latency {
+            h.latency_us_p99 = self.latencies.quantile_us(0.99);
+        }
     }
 
     /// The summary, with the rates and latency quantiles over `wall_s` seconds.

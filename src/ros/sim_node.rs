@@ -24,6 +24,7 @@ use futures::StreamExt;
 
 use crate::error::{Error, Result};
 use crate::ros::context::{node, DdsOptions};
+use crate::ros::health::{self, SimHealth};
 use crate::ros::runtime;
 use crate::ros::sim_clock::{Clock, Flow, SimClock, SimSummary};
 use crate::sim::SimCore;
@@ -58,10 +59,21 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
     let mut node = node(&ctx, "sim", ros2_client::NodeOptions::new())?;
     let state_pub = runtime::publisher::<CartPoleState>(&ctx, &mut node, topics::STATE)?;
     let command_sub = runtime::subscription::<Command>(&ctx, &mut node, topics::COMMAND)?;
+    let health: health::Shared<SimHealth> = Default::default();
+    let _reporter = health::start(
+        &ctx,
+        &mut node,
+        "sim: CartPole simulator",
+        health.clone(),
+        health::sim_report(),
+    )?;
     runtime::spawn_spinner(&mut node)?;
 
     let sim = SimCore::with_physics(cfg.seed_base, cfg.start_episode, cfg.physics);
     let mut clock = SimClock::new(sim, cfg.clock, cfg.episodes);
+    if let Ok(mut h) = health.lock() {
+        clock.health(&mut h, false);
+    }
     if !runtime::wait_for_readers(
         &node,
         &state_pub,
@@ -97,6 +109,7 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
         commands,
         futures::stream::select(ticks, stops)
     ));
+    let mut latency_at = Instant::now();
     futures::executor::block_on(async {
         while let Some(ev) = events.next().await {
             let flow = match ev {
@@ -111,6 +124,13 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
                 },
                 Event::Tick => clock.on_tick(&mut out),
             };
+            if let Ok(mut h) = health.lock() {
+                let with_latency = latency_at.elapsed() > health::PERIOD / 2;
+                clock.health(&mut h, with_latency);
+                if with_latency {
+                    latency_at = Instant::now();
+                }
+            }
             if flow == Flow::Done {
                 break;
             }

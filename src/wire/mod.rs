@@ -1,5 +1,6 @@
 //! What the node set says on the wire, shared by the DDS adapters ([`crate::ros`]) and the bags
 //! ([`crate::bag`]): the message types that mirror `msg/`, and every topic's name, type and QoS.
 
+pub mod diagnostic_msgs;
 pub mod msgs;
 pub mod topics;

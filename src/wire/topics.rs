@@ -28,6 +28,7 @@ use std::time::Duration;
 use ros2_client::qos::{Durability, History, WhenFull};
 use ros2_client::QosProfile;
 
+use crate::wire::diagnostic_msgs::DiagnosticArray;
 use crate::wire::msgs::{CartPoleState, Command, Diagnostics, RosMessage};
 
 /// A topic of any message type: its name and type name (lists of topics, the recorder).
@@ -117,6 +118,11 @@ pub const OBSERVATION: Topic<CartPoleState> = Topic::of("/cartpole/observation")
 pub const COMMAND: Topic<Command> = Topic::of("/cartpole/command");
 /// What IPIV-DQN saw and decided, every step.
 pub const DIAGNOSTICS: Topic<Diagnostics> = Topic::of("/ipiv/diagnostics");
+
+/// Each node's health at 1 Hz, in diagnostic_updater's conventions ([`crate::ros::health`]):
+/// what robot-monitoring tools (diagnostic_aggregator, rqt_robot_monitor, Foxglove) read. Not
+/// one of the node set's data topics ([`ALL`]): bags do not record it.
+pub const ROS_DIAGNOSTICS: Topic<DiagnosticArray> = Topic::of("/diagnostics");
 
 /// Every topic, in pipeline order.
 pub const ALL: [AnyTopic; 4] = [STATE.any, OBSERVATION.any, COMMAND.any, DIAGNOSTICS.any];

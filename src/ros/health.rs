@@ -1,0 +1,400 @@
+//! Each node's `/diagnostics`: one `DiagnosticStatus` a second in diagnostic_updater's
+//! conventions (name `<node>: <task>`, a level with a message, key-values), built from counters
+//! the node's loop keeps in a [`Shared`] and published by a thread of its own, so a node
+//! waiting for input still reports (a silent node is what monitors call stale).
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use ros2_client::{Context, Node};
+
+use crate::error::Result;
+use crate::ros::runtime;
+use crate::wire::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue, ERROR, OK, WARN};
+use crate::wire::msgs::Header;
+use crate::wire::topics;
+
+/// How often each node reports.
+pub const PERIOD: Duration = Duration::from_secs(1);
+
+/// The hardware every status names.
+pub const HARDWARE_ID: &str = "cartpole";
+
+/// Counters a node's loop updates and its reporter reads.
+pub type Shared<T> = Arc<Mutex<T>>;
+
+/// A status's level, message and key-values, before it is named.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct Report {
+    pub level: u8,
+    pub message: String,
+    pub values: Vec<KeyValue>,
+}
+
+impl Report {
+    /// A report at `level` saying `message`.
+    pub fn new(level: u8, message: impl Into<String>) -> Self {
+        Self {
+            level,
+            message: message.into(),
+            values: Vec::new(),
+        }
+    }
+
+    /// Adds the key-value `key: value`.
+    pub fn kv(mut self, key: &str, value: impl std::fmt::Display) -> Self {
+        self.values.push(KeyValue {
+            key: key.to_string(),
+            value: value.to_string(),
+        });
+        self
+    }
+}
+
+/// The reporter thread; it stops when this is dropped.
+pub struct Reporter {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Drop for Reporter {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Starts publishing `name`'s status on `/diagnostics` every [`PERIOD`]: `report` gets the
+/// counters and the time since the last report (for per-second rates).
+pub fn start<T: Send + 'static>(
+    ctx: &Context,
+    node: &mut Node,
+    name: &str,
+    counters: Shared<T>,
+    mut report: impl FnMut(&T, Duration) -> Report + Send + 'static,
+) -> Result<Reporter> {
+    let publisher = runtime::publisher::<DiagnosticArray>(ctx, node, topics::ROS_DIAGNOSTICS)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    let name = name.to_string();
+    let thread = std::thread::Builder::new()
+        .name("diagnostics".into())
+        .spawn(move || {
+            let mut last = Instant::now();
+            let mut next = last + PERIOD;
+            while !flag.load(Ordering::Relaxed) {
+                let now = Instant::now();
+                if now < next {
+                    std::thread::sleep((next - now).min(Duration::from_millis(50)));
+                    continue;
+                }
+                next += PERIOD;
+                let r = match counters.lock() {
+                    Ok(c) => report(&c, now - last),
+                    Err(_) => Report::new(ERROR, "node state lost"),
+                };
+                last = now;
+                let msg = DiagnosticArray {
+                    header: Header {
+                        stamp: runtime::stamp(ros2_client::ROSTime::from_nanos(runtime::now_ns())),
+                        frame_id: String::new(),
+                    },
+                    status: vec![DiagnosticStatus {
+                        level: r.level,
+                        name: name.clone(),
+                        message: r.message,
+                        hardware_id: HARDWARE_ID.to_string(),
+                        values: r.values,
+                    }],
+                };
+                if let Err(e) = publisher.publish(msg) {
+                    tracing::debug!("publishing {}: {e:?}", topics::ROS_DIAGNOSTICS.name);
+                }
+            }
+        })
+        .map_err(|e| crate::error::Error::process("the diagnostics thread", e.to_string()))?;
+    Ok(Reporter {
+        stop,
+        thread: Some(thread),
+    })
+}
+
+/// A per-second rate of a counter that went from `before` to `now` over `dt`.
+pub fn rate(before: u64, now: u64, dt: Duration) -> f64 {
+    now.saturating_sub(before) as f64 / dt.as_secs_f64().max(1e-9)
+}
+
+/// The simulator's counters.
+#[derive(Debug, Clone, Default)]
+pub struct SimHealth {
+    pub clock: &'static str,
+    pub steps: u64,
+    pub episodes: u64,
+    pub deadline_misses: u64,
+    pub overruns: u64,
+    pub commands_rejected: u64,
+    pub commands_stale: u64,
+    pub resends: u64,
+    pub latency_us_p99: f64,
+}
+
+/// The simulator's status: WARN on deadline misses or rejected commands in the last period, or
+/// when it stands still (waiting for a command); OK while it steps.
+pub fn sim_report() -> impl FnMut(&SimHealth, Duration) -> Report {
+    let mut prev = SimHealth::default();
+    move |h, dt| {
+        let (misses, rejected) = (
+            h.deadline_misses - prev.deadline_misses.min(h.deadline_misses),
+            h.commands_rejected - prev.commands_rejected.min(h.commands_rejected),
+        );
+        let (level, message) = if h.steps == 0 {
+            (OK, "waiting for the first command".to_string())
+        } else if misses > 0 {
+            (
+                WARN,
+                format!(
+                    "{misses} deadline misses in the last {:.0} s",
+                    dt.as_secs_f64()
+                ),
+            )
+        } else if rejected > 0 {
+            (
+                WARN,
+                format!(
+                    "{rejected} commands rejected in the last {:.0} s",
+                    dt.as_secs_f64()
+                ),
+            )
+        } else if h.steps == prev.steps {
+            (
+                WARN,
+                "no step in the last period: waiting for a command".to_string(),
+            )
+        } else {
+            (OK, "stepping".to_string())
+        };
+        let r = Report::new(level, message)
+            .kv("clock", h.clock)
+            .kv(
+                "steps per second",
+                format!("{:.1}", rate(prev.steps, h.steps, dt)),
+            )
+            .kv("steps", h.steps)
+            .kv("episodes finished", h.episodes)
+            .kv(
+                "state to command latency p99 (us)",
+                format!("{:.0}", h.latency_us_p99),
+            )
+            .kv("deadline misses", h.deadline_misses)
+            .kv("simulator overruns", h.overruns)
+            .kv("commands rejected", h.commands_rejected)
+            .kv("commands stale", h.commands_stale)
+            .kv("states re-sent", h.resends);
+        prev = h.clone();
+        r
+    }
+}
+
+/// The noise injector's counters.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NoiseHealth {
+    pub states: u64,
+    pub observations: u64,
+    pub dropped_stale: u64,
+    pub dropped_non_finite: u64,
+    pub model: Option<crate::noise::NoiseModel>,
+    pub fault: crate::fault::Fault,
+}
+
+/// The noise injector's status: WARN when it dropped input in the last period.
+pub fn noise_report() -> impl FnMut(&NoiseHealth, Duration) -> Report {
+    let mut prev = NoiseHealth::default();
+    move |h, dt| {
+        let dropped = (h.dropped_stale + h.dropped_non_finite)
+            .saturating_sub(prev.dropped_stale + prev.dropped_non_finite);
+        let (level, message) = if dropped > 0 {
+            (
+                WARN,
+                format!(
+                    "{dropped} states dropped in the last {:.0} s",
+                    dt.as_secs_f64()
+                ),
+            )
+        } else if h.states == 0 {
+            (OK, "waiting for states".to_string())
+        } else {
+            (OK, "perturbing".to_string())
+        };
+        let mut r = Report::new(level, message);
+        if let Some(m) = h.model {
+            r = r
+                .kv("noise", m.kind())
+                .kv("sigma", m.sigma())
+                .kv("warmup", m.warmup());
+        }
+        let r = r
+            .kv("fault", h.fault)
+            .kv(
+                "observations per second",
+                format!("{:.1}", rate(prev.observations, h.observations, dt)),
+            )
+            .kv("states in", h.states)
+            .kv("observations out", h.observations)
+            .kv("dropped stale", h.dropped_stale)
+            .kv("dropped non-finite", h.dropped_non_finite);
+        prev = *h;
+        r
+    }
+}
+
+/// The policy's counters.
+#[derive(Debug, Clone, Default)]
+pub struct PolicyHealth {
+    pub controller: String,
+    pub mode: Option<crate::agent::selection::Mode>,
+    pub ais: f64,
+    pub decisions: u64,
+    pub flagged: u64,
+    /// The latest decision was flagged.
+    pub flagged_now: bool,
+    pub invalid_inputs: u64,
+    pub dropped_stale: u64,
+    pub dropped_out_of_range: u64,
+    pub estimator_resets: u64,
+    /// The noise the filter assumes per dimension (told or estimated).
+    pub noise_std: Option<[f64; 4]>,
+}
+
+/// The policy's status: ERROR when a non-finite observation came in during the last period,
+/// WARN while the sensor is flagged (the interval past the AIS: noise suspected), else OK.
+pub fn policy_report() -> impl FnMut(&PolicyHealth, Duration) -> Report {
+    let mut prev = PolicyHealth::default();
+    move |h, dt| {
+        let period = (
+            h.decisions.saturating_sub(prev.decisions),
+            h.flagged.saturating_sub(prev.flagged),
+            h.invalid_inputs.saturating_sub(prev.invalid_inputs),
+        );
+        let mode = h.mode.map_or("–".to_string(), |m| m.to_string());
+        let (level, message) = if period.2 > 0 {
+            (
+                ERROR,
+                format!(
+                    "{} non-finite observations in the last {:.0} s",
+                    period.2,
+                    dt.as_secs_f64()
+                ),
+            )
+        } else if h.flagged_now {
+            (
+                WARN,
+                format!("sensor flagged: an interval past the AIS (mode {mode})"),
+            )
+        } else if h.decisions == 0 {
+            (OK, "waiting for observations".to_string())
+        } else {
+            (OK, format!("acting (mode {mode})"))
+        };
+        let share = |n: u64, of: u64| {
+            if of == 0 {
+                "–".to_string()
+            } else {
+                format!("{:.3}", n as f64 / of as f64)
+            }
+        };
+        let mut r = Report::new(level, message)
+            .kv("controller", &h.controller)
+            .kv("mode", &mode)
+            .kv("ais", h.ais)
+            .kv(
+                "decisions per second",
+                format!("{:.1}", rate(prev.decisions, h.decisions, dt)),
+            )
+            .kv("decisions", h.decisions)
+            .kv("flagged fraction (last period)", share(period.1, period.0))
+            .kv("flagged fraction", share(h.flagged, h.decisions))
+            .kv("invalid inputs", h.invalid_inputs)
+            .kv("dropped stale", h.dropped_stale)
+            .kv("dropped out of range", h.dropped_out_of_range)
+            .kv("estimator resets", h.estimator_resets);
+        if let Some(s) = h.noise_std {
+            r = r.kv(
+                "filter noise std (x, x_dot, theta, theta_dot)",
+                s.map(|v| format!("{v:.4}")).join(", "),
+            );
+        }
+        prev = h.clone();
+        r
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn value<'a>(r: &'a Report, key: &str) -> &'a str {
+        &r.values.iter().find(|kv| kv.key == key).unwrap().value
+    }
+
+    #[test]
+    fn the_policy_is_error_on_non_finite_input_and_warn_while_flagged() {
+        let mut report = policy_report();
+        let dt = Duration::from_secs(1);
+        let mut h = PolicyHealth::default();
+        assert_eq!(report(&h, dt).level, OK);
+        h.decisions = 50;
+        let r = report(&h, dt);
+        assert_eq!((r.level, value(&r, "decisions per second")), (OK, "50.0"));
+        h.decisions = 100;
+        h.flagged = 20;
+        h.flagged_now = true;
+        let r = report(&h, dt);
+        assert_eq!(r.level, WARN, "{r:?}");
+        assert_eq!(value(&r, "flagged fraction (last period)"), "0.400");
+        h.decisions = 150;
+        h.invalid_inputs = 1;
+        let r = report(&h, dt);
+        assert_eq!(r.level, ERROR, "{r:?}");
+        assert!(r.message.contains("1 non-finite"), "{}", r.message);
+        // The next period without a non-finite input is not an error any more.
+        h.decisions = 200;
+        h.flagged_now = false;
+        assert_eq!(report(&h, dt).level, OK);
+    }
+
+    #[test]
+    fn the_simulator_warns_on_misses_and_when_it_stands_still() {
+        let mut report = sim_report();
+        let dt = Duration::from_secs(1);
+        let mut h = SimHealth::default();
+        assert_eq!(report(&h, dt).level, OK);
+        h.steps = 50;
+        assert_eq!(report(&h, dt).level, OK);
+        h.steps = 99;
+        h.deadline_misses = 1;
+        let r = report(&h, dt);
+        assert_eq!(r.level, WARN);
+        assert!(r.message.contains("1 deadline misses"), "{}", r.message);
+        let r = report(&h, dt); // nothing moved
+        assert_eq!(r.level, WARN);
+        assert!(r.message.contains("no step"), "{}", r.message);
+    }
+
+    #[test]
+    fn the_noise_injector_warns_when_it_dropped_input() {
+        let mut report = noise_report();
+        let dt = Duration::from_secs(1);
+        let mut h = NoiseHealth {
+            states: 10,
+            observations: 10,
+            ..Default::default()
+        };
+        assert_eq!(report(&h, dt).level, OK);
+        h.dropped_non_finite = 2;
+        assert_eq!(report(&h, dt).level, WARN);
+        assert_eq!(report(&h, dt).level, OK);
+    }
+}
