@@ -422,6 +422,93 @@ fn rclpy_sets_the_noise_sigma_at_run_time_and_the_observations_follow() {
     let noise_text = std::fs::read_to_string(&noise_log).unwrap();
     assert!(noise_text.contains("rejected parameter change: sigma = -1"));
 
+    // `ros2 param describe`: every parameter has its description, type, read-only flag and
+    // range; a name the node does not have is "unknown parameter".
+    let described = &end["described"];
+    let noise_d = described["noise"].as_array().unwrap();
+    assert_eq!(noise_d[0]["name"], "sigma");
+    assert_eq!(noise_d[0]["type"], 3);
+    assert_eq!(noise_d[0]["float_range"], serde_json::json!([[0.0, 10.0]]));
+    assert!(noise_d[0]["description"]
+        .as_str()
+        .unwrap()
+        .contains("Noise scale"));
+    assert_eq!(
+        noise_d[2]["integer_range"],
+        serde_json::json!([[0, 4294967295u64]])
+    );
+    assert!(noise_d[3]["constraints"]
+        .as_str()
+        .unwrap()
+        .contains("bursts"));
+    assert_eq!(noise_d[4]["description"], "unknown parameter");
+    for d in noise_d
+        .iter()
+        .take(4)
+        .chain(described["policy"].as_array().unwrap())
+    {
+        let text = d["description"].as_str().unwrap();
+        assert!(!text.is_empty() && !text.contains("not implemented"), "{d}");
+    }
+    let policy_d = described["policy"].as_array().unwrap();
+    assert_eq!(
+        policy_d[2]["read_only"], true,
+        "controller: {}",
+        policy_d[2]
+    );
+    assert_eq!(
+        policy_d[3]["dynamic_typing"], true,
+        "kf_sigma: {}",
+        policy_d[3]
+    );
+    assert!(policy_d[0]["constraints"]
+        .as_str()
+        .unwrap()
+        .contains("rolling+backup"));
+    let sim_d = described["sim"].as_array().unwrap();
+    assert!(sim_d.iter().all(|d| d["read_only"] == true), "{sim_d:?}");
+    // Refused by the descriptor, with the reason; the nodes kept running (the observations
+    // below went on).
+    let refused: Vec<(&str, bool)> = end["refused"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| (r["reason"].as_str().unwrap(), r["ok"].as_bool().unwrap()))
+        .collect();
+    assert!(refused.iter().all(|(_, ok)| !ok), "{refused:?}");
+    assert!(
+        refused[0].0.contains("controller is read-only"),
+        "{refused:?}"
+    );
+    assert!(refused[1].0.contains("clock is read-only"), "{refused:?}");
+    assert!(
+        refused[2]
+            .0
+            .contains("warmup = -1 is out of range [0, 4294967295]"),
+        "{refused:?}"
+    );
+    assert!(
+        refused[3].0.contains("sigma = 11 is out of range [0, 10]"),
+        "{refused:?}"
+    );
+    assert_eq!(
+        end["listed"],
+        serde_json::json!(["fault", "model", "sigma", "warmup"])
+    );
+    // /parameter_events: each accepted change, once, from the node that took it.
+    let events = end["events"].as_array().unwrap();
+    let changed = |node: &str, name: &str| -> Vec<f64> {
+        events
+            .iter()
+            .filter(|e| e["node"] == node)
+            .flat_map(|e| e["changed"].as_array().unwrap().iter())
+            .filter(|c| c["name"] == name)
+            .map(|c| c["double"].as_f64().unwrap())
+            .collect()
+    };
+    assert_eq!(changed("/ipiv/noise", "sigma"), [0.3], "{events:?}");
+    assert_eq!(changed("/ipiv/policy", "kf_sigma"), [0.3], "{events:?}");
+
     // Observation − state, step by step: exactly zero until the change took effect, then
     // perturbed at every step and never by more than σ = 0.3.
     let topics = by_topic(&ls);

@@ -261,12 +261,25 @@ def params(out):
     import rclpy
     from rclpy.node import Node
     from rclpy.parameter import Parameter
-    from rcl_interfaces.srv import GetParameters, SetParameters
+    from rcl_interfaces.msg import ParameterEvent
+    from rcl_interfaces.srv import DescribeParameters, GetParameters, ListParameters, SetParameters
     from ipiv_msgs.msg import CartPoleState
 
     rclpy.init()
     node = Node("rclpy_param_client")
     node.last_message_at = None
+    events = []
+
+    def on_event(e):
+        if e.node.startswith("/ipiv/"):
+            events.append({
+                "node": e.node,
+                "new": [p.name for p in e.new_parameters],
+                "changed": [{"name": p.name, "type": p.value.type, "double": p.value.double_value,
+                             "string": p.value.string_value} for p in e.changed_parameters],
+            })
+
+    node.create_subscription(ParameterEvent, "/parameter_events", on_event, 100)
     set_cli = node.create_client(SetParameters, "/ipiv/noise/set_parameters")
     get_cli = node.create_client(GetParameters, "/ipiv/noise/get_parameters")
     policy_set = node.create_client(SetParameters, "/ipiv/policy/set_parameters")
@@ -309,10 +322,37 @@ def params(out):
     req = GetParameters.Request()
     req.names = ["kf_sigma"]
     policy_got = [v.double_value for v in call(node, policy_get, req).values]
+    # Descriptors (`ros2 param describe`), read-only and out-of-range sets, the list.
+    described = {}
+    for n, names in [("noise", ["sigma", "model", "warmup", "fault", "gain"]),
+                     ("policy", ["mode", "ais", "controller", "kf_sigma"]),
+                     ("sim", ["clock", "period_ms", "physics"])]:
+        req = DescribeParameters.Request()
+        req.names = names
+        cli = node.create_client(DescribeParameters, f"/ipiv/{n}/describe_parameters")
+        described[n] = [{
+            "name": d.name, "type": d.type, "description": d.description,
+            "constraints": d.additional_constraints, "read_only": d.read_only,
+            "dynamic_typing": d.dynamic_typing,
+            "float_range": [[r.from_value, r.to_value] for r in d.floating_point_range],
+            "integer_range": [[r.from_value, r.to_value] for r in d.integer_range],
+        } for d in call(node, cli, req).descriptors]
+    refused = []
+    for n, name, value in [("policy", "controller", "lqr"), ("sim", "clock", "real-time"),
+                           ("noise", "warmup", -1), ("noise", "sigma", 11.0)]:
+        req = SetParameters.Request()
+        req.parameters = [Parameter(name, value=value).to_parameter_msg()]
+        cli = node.create_client(SetParameters, f"/ipiv/{n}/set_parameters")
+        r = call(node, cli, req).results[0]
+        refused.append({"node": n, "name": name, "ok": r.successful, "reason": r.reason})
+    req = ListParameters.Request()
+    listed = sorted(call(node, node.create_client(ListParameters, "/ipiv/noise/list_parameters"),
+                         req).result.names)
     base = obs()
     why = spin_until(node, lambda: obs() >= base + 500)
     write(out, lines + [{"set": results, "get": got, "policy_set": policy_results,
-                         "policy_get": policy_got, "stopped": why}])
+                         "policy_get": policy_got, "described": described, "refused": refused,
+                         "listed": listed, "events": events, "stopped": why}])
     node.destroy_node()
     rclpy.shutdown()
 

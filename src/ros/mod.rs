@@ -9,6 +9,7 @@ pub mod latency;
 pub mod launch;
 pub mod noise_node;
 pub mod noise_parameters;
+pub mod parameter_services;
 pub mod player;
 pub mod policy_node;
 pub mod policy_parameters;

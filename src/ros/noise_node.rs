@@ -48,8 +48,12 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
         model: cfg.model,
         fault: cfg.fault,
     }));
-    let options = parameters::declare(NodeOptions::new(), &shared);
-    let mut node = node(&ctx, "noise", options)?;
+    let mut node = node(
+        &ctx,
+        "noise",
+        NodeOptions::new().start_parameter_services(false),
+    )?;
+    let _parameters = parameters::serve(&mut node, &shared)?;
     let obs_pub = runtime::publisher::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;
     let state_sub = runtime::subscription::<CartPoleState>(&ctx, &mut node, topics::STATE)?;
     let health: health::Shared<NoiseHealth> = Arc::new(Mutex::new(NoiseHealth {

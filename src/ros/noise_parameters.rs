@@ -4,7 +4,10 @@
 
 use std::sync::{Arc, Mutex};
 
-use ros2_client::{NodeOptions, ParameterValue};
+use ros2_client::{Node, ParameterValue};
+
+use crate::error::Result;
+use crate::ros::parameter_services::{self, ParameterServices, Range, Spec};
 
 use crate::fault::Fault;
 use crate::noise::{NoiseKind, NoiseModel};
@@ -78,36 +81,53 @@ fn set_noise(
     }
 }
 
-/// `options` with the parameters declared at `shared`'s values, every change checked by
-/// [`set_parameter`] and applied to `shared` (the node picks it up at its next state).
-pub fn declare(options: NodeOptions, shared: &Arc<Mutex<Injection>>) -> NodeOptions {
+/// The injector's parameters, with their descriptors, served on `node`: every change checked
+/// by its descriptor and [`set_parameter`] and applied to `shared` (the node picks it up at its
+/// next state).
+pub fn serve(node: &mut Node, shared: &Arc<Mutex<Injection>>) -> Result<ParameterServices> {
     let initial = shared
         .lock()
         .map(|s| *s)
         .unwrap_or_else(|p| *p.into_inner());
-    let (validate, apply) = (shared.clone(), shared.clone());
-    options
-        .declare_parameter("sigma", ParameterValue::Double(initial.model.sigma()))
-        .declare_parameter(
+    let specs = vec![
+        Spec::new(
+            "sigma",
+            ParameterValue::Double(initial.model.sigma()),
+            "Noise scale σ (raw state units) of the white noise after the warm-up",
+        )
+        .range(Range::Float {
+            from: 0.0,
+            to: MAX_SIGMA,
+        }),
+        Spec::new(
             "model",
             ParameterValue::String(initial.model.kind().name().into()),
+            "The white noise's distribution: s' ~ U(s − σ, s + σ) or N(s, σ²) per dimension",
         )
-        .declare_parameter(
+        .constraints("uniform or gaussian"),
+        Spec::new(
             "warmup",
             ParameterValue::Integer(i64::from(initial.model.warmup())),
+            "Noise-free observations at the start of each episode",
         )
-        .declare_parameter("fault", ParameterValue::String(initial.fault.spec()))
-        // Undeclared names reach the validator, which logs and refuses them.
-        .allow_undeclared_parameters(true)
-        .parameter_validator(Box::new(move |name, value| {
-            let current = *validate.lock().map_err(|_| "poisoned".to_string())?;
-            set_parameter(&current, name, value)
-                .map(|_| ())
-                .inspect_err(|why| {
-                    tracing::warn!("rejected parameter change: {why}");
-                })
-        }))
-        .parameter_set_action(Box::new(move |name, value| {
+        .range(Range::Integer {
+            from: 0,
+            to: i64::from(u32::MAX),
+        }),
+        Spec::new(
+            "fault",
+            ParameterValue::String(initial.fault.spec()),
+            "A sensor fault besides the white noise, from the end of the warm-up",
+        )
+        .constraints(
+            "KIND[:KEY=VALUE,…] with KIND none, bursts, bias, stuck, dropout or spikes (the fault table in docs/RESULTS.md)",
+        ),
+    ];
+    let apply = shared.clone();
+    parameter_services::serve(
+        node,
+        specs,
+        Box::new(move |name, value| {
             let mut m = apply.lock().map_err(|_| "poisoned".to_string())?;
             *m = set_parameter(&m, name, value)?;
             tracing::info!(
@@ -118,7 +138,8 @@ pub fn declare(options: NodeOptions, shared: &Arc<Mutex<Injection>>) -> NodeOpti
                 m.fault
             );
             Ok(())
-        }))
+        }),
+    )
 }
 
 #[cfg(test)]

@@ -80,8 +80,12 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
     let (controller, reference) = controller_for(initial)?;
     let ctx = cfg.dds.context()?;
     let shared = Arc::new(Mutex::new(initial));
-    let options = parameters::declare(NodeOptions::new(), &shared, cfg.backup.is_some());
-    let mut node = node(&ctx, "policy", options)?;
+    let mut node = node(
+        &ctx,
+        "policy",
+        NodeOptions::new().start_parameter_services(false),
+    )?;
+    let _parameters = parameters::serve(&mut node, &shared, cfg.backup.is_some(), &cfg.controller)?;
     let command_pub = runtime::publisher::<Command>(&ctx, &mut node, topics::COMMAND)?;
     let diag_pub = runtime::publisher::<Diagnostics>(&ctx, &mut node, topics::DIAGNOSTICS)?;
     let obs_sub = runtime::subscription::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;

@@ -4,7 +4,9 @@
 
 use std::sync::{Arc, Mutex};
 
-use ros2_client::{NodeOptions, ParameterValue};
+use ros2_client::{Node, ParameterValue};
+
+use crate::ros::parameter_services::{self, ParameterServices, Spec};
 
 use crate::agent::selection::{Mode, SelectionConfig};
 use crate::control::{KalmanFilter, KfSigma};
@@ -106,42 +108,66 @@ pub fn told(filter: &KalmanFilter) -> KfSigma {
     }
 }
 
-/// `options` with the parameters declared at `shared`'s values, every change checked by
-/// [`set_parameter`] and applied to `shared` (the node picks it up at its next step).
-pub fn declare(
-    options: NodeOptions,
+/// The policy's parameters, with their descriptors, served on `node`: every change checked by
+/// its descriptor and [`set_parameter`] and applied to `shared` (the node picks it up at its
+/// next step); `controller` is read-only.
+pub fn serve(
+    node: &mut Node,
     shared: &Arc<Mutex<Settings>>,
     has_backup: bool,
-) -> NodeOptions {
+    controller: &str,
+) -> Result<ParameterServices> {
     let initial = shared
         .lock()
         .map(|s| *s)
         .unwrap_or_else(|p| *p.into_inner());
-    let (validate, apply) = (shared.clone(), shared.clone());
-    let mut options = options
-        .declare_parameter(
+    let modes: Vec<&str> = Mode::ALL.iter().map(|m| m.name()).collect();
+    let mut specs = vec![
+        Spec::new(
             "mode",
             ParameterValue::String(initial.selection.mode.name().into()),
+            "The PI-triggered selection mode: what acts on a flagged step",
         )
-        .declare_parameter("ais", ParameterValue::Double(initial.selection.ais));
-    match initial.kf_sigma {
-        Some(KfSigma::Told(s)) => {
-            options = options.declare_parameter("kf_sigma", ParameterValue::Double(s));
-        }
-        Some(KfSigma::Auto) => {
-            options = options.declare_parameter("kf_sigma", ParameterValue::String("auto".into()));
-        }
-        None => {}
+        .constraints(format!(
+            "one of {} (a backup mode needs the vanilla network, an estimate mode a Kalman filter)",
+            modes.join(", ")
+        )),
+        Spec::new(
+            "ais",
+            ParameterValue::Double(initial.selection.ais),
+            "Acceptable interval size: the detector flags a step whose statistic exceeds it",
+        )
+        .constraints("finite and > 0 (raw Q units)"),
+        Spec::new(
+            "controller",
+            ParameterValue::String(controller.into()),
+            "What acts: IPIV-DQN, or a reference LQR (the intervals are still reported)",
+        )
+        .read_only(),
+    ];
+    if let Some(k) = initial.kf_sigma {
+        let value = match k {
+            KfSigma::Told(s) => ParameterValue::Double(s),
+            KfSigma::Auto => ParameterValue::String("auto".into()),
+        };
+        specs.push(
+            Spec::new(
+                "kf_sigma",
+                value,
+                "The noise the policy's Kalman filter assumes: estimated from its innovations, or told",
+            )
+            .dynamic()
+            .constraints(format!(
+                "auto, or a double σ in [0, {}]",
+                crate::ros::noise_parameters::MAX_SIGMA
+            )),
+        );
     }
-    options
-        .allow_undeclared_parameters(true)
-        .parameter_validator(Box::new(move |name, value| {
-            let current = *validate.lock().map_err(|_| "poisoned".to_string())?;
-            set_parameter(&current, has_backup, name, value)
-                .map(|_| ())
-                .inspect_err(|why| tracing::warn!("rejected parameter change: {why}"))
-        }))
-        .parameter_set_action(Box::new(move |name, value| {
+    let apply = shared.clone();
+    parameter_services::serve(
+        node,
+        specs,
+        Box::new(move |name, value| {
             let mut s = apply.lock().map_err(|_| "poisoned".to_string())?;
             *s = set_parameter(&s, has_backup, name, value)?;
             tracing::info!(
@@ -151,7 +177,8 @@ pub fn declare(
                 s.kf_sigma.map_or("none".into(), |k| k.to_string())
             );
             Ok(())
-        }))
+        }),
+    )
 }
 
 #[cfg(test)]

@@ -1,0 +1,580 @@
+//! The ROS parameter services every node offers (rcl_interfaces' six: list, get, get types,
+//! set, set atomically, describe) in place of ros2-client's, whose descriptors are placeholders:
+//! each parameter has a description, a read-only flag and, where numeric, a range, all returned
+//! by `describe_parameters` and enforced on every set (then the node's own check); every change
+//! is published on `/parameter_events`, as is every declaration when the node starts.
+
+use std::collections::BTreeMap;
+use std::pin::pin;
+use std::sync::{Arc, Mutex};
+
+use futures::StreamExt;
+use ros2_client::parameters::raw;
+use ros2_client::rcl_interfaces as rcl;
+use ros2_client::service::Server;
+use ros2_client::{Name, Node, ParameterValue, ServiceMapping, ServiceTypeName};
+
+use crate::error::{Error, Result};
+
+/// A numeric parameter's range (inclusive).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Range {
+    None,
+    Float { from: f64, to: f64 },
+    Integer { from: i64, to: i64 },
+}
+
+/// One declared parameter.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Spec {
+    pub name: &'static str,
+    pub value: ParameterValue,
+    pub description: &'static str,
+    /// What the range cannot say (allowed names, a format).
+    pub constraints: String,
+    pub read_only: bool,
+    pub range: Range,
+    /// It may change type (`kf_sigma`: `auto` or a σ).
+    pub dynamic_typing: bool,
+}
+
+impl Spec {
+    /// A parameter that can be set, of `value`'s type, without range.
+    pub fn new(name: &'static str, value: ParameterValue, description: &'static str) -> Self {
+        Self {
+            name,
+            value,
+            description,
+            constraints: String::new(),
+            read_only: false,
+            range: Range::None,
+            dynamic_typing: false,
+        }
+    }
+
+    pub fn range(self, range: Range) -> Self {
+        Self { range, ..self }
+    }
+
+    pub fn constraints(self, constraints: impl Into<String>) -> Self {
+        Self {
+            constraints: constraints.into(),
+            ..self
+        }
+    }
+
+    pub fn read_only(self) -> Self {
+        Self {
+            read_only: true,
+            ..self
+        }
+    }
+
+    pub fn dynamic(self) -> Self {
+        Self {
+            dynamic_typing: true,
+            ..self
+        }
+    }
+
+    /// Its descriptor as `describe_parameters` returns it.
+    pub fn descriptor(&self) -> raw::ParameterDescriptor {
+        let (floating_point_range, integer_range) = match self.range {
+            Range::None => (vec![], vec![]),
+            Range::Float { from, to } => (
+                vec![raw::FloatingPointRange {
+                    from_value: from,
+                    to_value: to,
+                    step: 0.0,
+                }],
+                vec![],
+            ),
+            Range::Integer { from, to } => (
+                vec![],
+                vec![raw::IntegerRange {
+                    from_value: from,
+                    to_value: to,
+                    step: 1,
+                }],
+            ),
+        };
+        raw::ParameterDescriptor {
+            name: self.name.to_string(),
+            r#type: if self.dynamic_typing {
+                raw::ParameterType::NOT_SET
+            } else {
+                ParameterValue::to_parameter_type_raw(&self.value)
+            },
+            description: self.description.to_string(),
+            additional_constraints: self.constraints.clone(),
+            read_only: self.read_only,
+            dynamic_typing: self.dynamic_typing,
+            floating_point_range,
+            integer_range,
+        }
+    }
+
+    /// `value` as this parameter stores it (an integer given for a double is the double), or
+    /// why the descriptor refuses it: read-only, the wrong type, or outside the range.
+    pub fn admit(&self, value: &ParameterValue) -> std::result::Result<ParameterValue, String> {
+        if self.read_only {
+            return Err(format!(
+                "parameter {} is read-only (set it on the command line)",
+                self.name
+            ));
+        }
+        let value = match (&self.value, value) {
+            (ParameterValue::Double(_), ParameterValue::Integer(i)) => {
+                ParameterValue::Double(*i as f64)
+            }
+            (_, v) => v.clone(),
+        };
+        let same_type = std::mem::discriminant(&value) == std::mem::discriminant(&self.value);
+        if !same_type && !self.dynamic_typing {
+            return Err(format!(
+                "parameter {} cannot take {value:?} (it is {:?})",
+                self.name,
+                ParameterValue::to_parameter_type(&self.value)
+            ));
+        }
+        match (self.range, &value) {
+            (Range::Float { from, to }, ParameterValue::Double(v)) if !(from..=to).contains(v) => {
+                Err(format!(
+                    "{} = {v} is out of range [{from}, {to}]",
+                    self.name
+                ))
+            }
+            (Range::Integer { from, to }, ParameterValue::Integer(v))
+                if !(from..=to).contains(v) =>
+            {
+                Err(format!(
+                    "{} = {v} is out of range [{from}, {to}]",
+                    self.name
+                ))
+            }
+            _ => Ok(value),
+        }
+    }
+}
+
+/// The node's own check and application of a change (after the descriptor admitted it).
+pub type Setter = Box<dyn FnMut(&str, &ParameterValue) -> std::result::Result<(), String> + Send>;
+
+/// The parameters of a node and what setting one does.
+struct Store {
+    specs: BTreeMap<&'static str, Spec>,
+    values: BTreeMap<&'static str, ParameterValue>,
+    set: Setter,
+}
+
+impl Store {
+    /// One change: the descriptor's check, then the node's; stored when both take it.
+    fn set(
+        &mut self,
+        name: &str,
+        value: &ParameterValue,
+    ) -> std::result::Result<raw::Parameter, String> {
+        let Some(spec) = self.specs.get(name) else {
+            // the node's check names what it has
+            (self.set)(name, value)?;
+            return Err(format!("unknown parameter {name:?}"));
+        };
+        let value = spec.admit(value)?;
+        (self.set)(name, &value)?;
+        self.values.insert(spec.name, value.clone());
+        Ok(raw::Parameter {
+            name: spec.name.to_string(),
+            value: value.into(),
+        })
+    }
+
+    fn get(&self, name: &str) -> ParameterValue {
+        self.values
+            .get(name)
+            .cloned()
+            .unwrap_or(ParameterValue::NotSet)
+    }
+}
+
+type S<Q, R> = Server<Q, R>;
+
+/// The six services and the event writer; the thread serving them stops with the node.
+pub struct ParameterServices {
+    _thread: std::thread::JoinHandle<()>,
+}
+
+/// Offers `specs` on `node` (which must have been made with ros2-client's own parameter
+/// services off) and publishes their declaration on `/parameter_events`.
+pub fn serve(node: &mut Node, specs: Vec<Spec>, set: Setter) -> Result<ParameterServices> {
+    let fq = node.fully_qualified_name();
+    let qos = ros2_client::QosProfile::publisher_default()
+        .history(ros2_client::qos::History::KeepLast { depth: 1 });
+    let server = |base: &str, _: &str| -> Result<Name> {
+        Name::new(&fq, base).map_err(|e| Error::dds(format!("{fq}/{base}"), format!("{e:?}")))
+    };
+    let ty = |t: &str| ServiceTypeName::new("rcl_interfaces", t);
+    let dds =
+        |e: ros2_client::CreateError| Error::dds(format!("{fq} parameter services"), e.to_string());
+    let m = ServiceMapping::Enhanced;
+    let get: S<rcl::GetParametersRequest, rcl::GetParametersResponse> = node
+        .create_server(
+            m,
+            &server("get_parameters", "")?,
+            &ty("GetParameters"),
+            qos.clone(),
+            qos.clone(),
+        )
+        .map_err(dds)?;
+    let types: S<rcl::GetParameterTypesRequest, rcl::GetParameterTypesResponse> = node
+        .create_server(
+            m,
+            &server("get_parameter_types", "")?,
+            &ty("GetParameterTypes"),
+            qos.clone(),
+            qos.clone(),
+        )
+        .map_err(dds)?;
+    let setp: S<rcl::SetParametersRequest, rcl::SetParametersResponse> = node
+        .create_server(
+            m,
+            &server("set_parameters", "")?,
+            &ty("SetParameters"),
+            qos.clone(),
+            qos.clone(),
+        )
+        .map_err(dds)?;
+    let atomic: S<rcl::SetParametersRequest, rcl::SetParametersAtomicallyResponse> = node
+        .create_server(
+            m,
+            &server("set_parameters_atomically", "")?,
+            &ty("SetParametersAtomically"),
+            qos.clone(),
+            qos.clone(),
+        )
+        .map_err(dds)?;
+    let list: S<rcl::ListParametersRequest, rcl::ListParametersResponse> = node
+        .create_server(
+            m,
+            &server("list_parameters", "")?,
+            &ty("ListParameters"),
+            qos.clone(),
+            qos.clone(),
+        )
+        .map_err(dds)?;
+    let describe: S<rcl::DescribeParametersRequest, rcl::DescribeParametersResponse> = node
+        .create_server(
+            m,
+            &server("describe_parameters", "")?,
+            &ty("DescribeParameters"),
+            qos.clone(),
+            qos,
+        )
+        .map_err(dds)?;
+    let events_topic = node
+        .create_topic(
+            &Name::new("/", "parameter_events")
+                .map_err(|e| Error::dds("/parameter_events", format!("{e:?}")))?,
+            ros2_client::MessageTypeName::new("rcl_interfaces", "ParameterEvent"),
+            &ros2_client::QosProfile::publisher_default(),
+        )
+        .map_err(|e| Error::dds("/parameter_events", e.to_string()))?;
+    let events = node
+        .create_publisher::<raw::ParameterEvent>(&events_topic, None)
+        .map_err(|e| Error::dds("/parameter_events", e.to_string()))?;
+    let store = Arc::new(Mutex::new(Store {
+        values: specs.iter().map(|s| (s.name, s.value.clone())).collect(),
+        specs: specs.into_iter().map(|s| (s.name, s)).collect(),
+        set,
+    }));
+    let event = move |new: Vec<raw::Parameter>, changed: Vec<raw::Parameter>| {
+        if new.is_empty() && changed.is_empty() {
+            return;
+        }
+        let ns = crate::ros::runtime::now_ns();
+        let msg = raw::ParameterEvent {
+            stamp: ros2_client::ROSTime::from_nanos(ns).into(),
+            node: fq.clone(),
+            new_parameters: new,
+            changed_parameters: changed,
+            deleted_parameters: vec![],
+        };
+        if let Err(e) = events.publish(msg) {
+            tracing::debug!("publishing /parameter_events: {e:?}");
+        }
+    };
+    let declared: Vec<raw::Parameter> = store
+        .lock()
+        .map(|s| {
+            s.values
+                .iter()
+                .map(|(n, v)| raw::Parameter {
+                    name: n.to_string(),
+                    value: v.clone().into(),
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    event(declared, vec![]);
+    let thread = std::thread::Builder::new()
+        .name("parameters".into())
+        .spawn(move || {
+            futures::executor::block_on(answer(
+                store, get, types, setp, atomic, list, describe, event,
+            ))
+        })
+        .map_err(|e| Error::process("the parameter services thread", e.to_string()))?;
+    Ok(ParameterServices { _thread: thread })
+}
+
+enum Request {
+    Get(ros2_client::RmwRequestId, rcl::GetParametersRequest),
+    Types(ros2_client::RmwRequestId, rcl::GetParameterTypesRequest),
+    Set(ros2_client::RmwRequestId, rcl::SetParametersRequest),
+    Atomic(ros2_client::RmwRequestId, rcl::SetParametersRequest),
+    List(ros2_client::RmwRequestId, rcl::ListParametersRequest),
+    Describe(ros2_client::RmwRequestId, rcl::DescribeParametersRequest),
+}
+
+#[allow(clippy::too_many_arguments)]
+async fn answer(
+    store: Arc<Mutex<Store>>,
+    get: S<rcl::GetParametersRequest, rcl::GetParametersResponse>,
+    types: S<rcl::GetParameterTypesRequest, rcl::GetParameterTypesResponse>,
+    setp: S<rcl::SetParametersRequest, rcl::SetParametersResponse>,
+    atomic: S<rcl::SetParametersRequest, rcl::SetParametersAtomicallyResponse>,
+    list: S<rcl::ListParametersRequest, rcl::ListParametersResponse>,
+    describe: S<rcl::DescribeParametersRequest, rcl::DescribeParametersResponse>,
+    event: impl Fn(Vec<raw::Parameter>, Vec<raw::Parameter>),
+) {
+    let requests = futures::stream::select_all([
+        get.receive_request_stream()
+            .filter_map(|r| async { r.ok().map(|(i, q)| Request::Get(i, q)) })
+            .boxed(),
+        types
+            .receive_request_stream()
+            .filter_map(|r| async { r.ok().map(|(i, q)| Request::Types(i, q)) })
+            .boxed(),
+        setp.receive_request_stream()
+            .filter_map(|r| async { r.ok().map(|(i, q)| Request::Set(i, q)) })
+            .boxed(),
+        atomic
+            .receive_request_stream()
+            .filter_map(|r| async { r.ok().map(|(i, q)| Request::Atomic(i, q)) })
+            .boxed(),
+        list.receive_request_stream()
+            .filter_map(|r| async { r.ok().map(|(i, q)| Request::List(i, q)) })
+            .boxed(),
+        describe
+            .receive_request_stream()
+            .filter_map(|r| async { r.ok().map(|(i, q)| Request::Describe(i, q)) })
+            .boxed(),
+    ]);
+    let mut requests = pin!(requests);
+    while let Some(req) = requests.next().await {
+        let Ok(mut s) = store.lock() else { return };
+        let sent = match req {
+            Request::Get(id, q) => get.send_response(
+                id,
+                rcl::GetParametersResponse {
+                    values: q.names.iter().map(|n| s.get(n).into()).collect(),
+                },
+            ),
+            Request::Types(id, q) => types.send_response(
+                id,
+                rcl::GetParameterTypesResponse {
+                    values: q
+                        .names
+                        .iter()
+                        .map(|n| ParameterValue::to_parameter_type_raw(&s.get(n)))
+                        .collect(),
+                },
+            ),
+            Request::Set(id, q) => {
+                let mut changed = Vec::new();
+                let results = q
+                    .parameter
+                    .into_iter()
+                    .map(|p| {
+                        let p = ros2_client::parameters::Parameter::from(p);
+                        match s.set(&p.name, &p.value) {
+                            Ok(c) => {
+                                changed.push(c);
+                                ok()
+                            }
+                            Err(why) => refused(why),
+                        }
+                    })
+                    .collect();
+                event(vec![], changed);
+                setp.send_response(id, rcl::SetParametersResponse { results })
+            }
+            Request::Atomic(id, q) => {
+                // All or nothing: every change is checked against the descriptors first.
+                let params: Vec<_> = q
+                    .parameter
+                    .into_iter()
+                    .map(ros2_client::parameters::Parameter::from)
+                    .collect();
+                let admitted: std::result::Result<Vec<_>, String> = params
+                    .iter()
+                    .map(|p| match s.specs.get(p.name.as_str()) {
+                        Some(spec) => spec.admit(&p.value).map(|_| ()),
+                        None => Err(format!("unknown parameter {:?}", p.name)),
+                    })
+                    .collect();
+                let result = match admitted {
+                    Err(why) => refused(why),
+                    Ok(_) => {
+                        let mut changed = Vec::new();
+                        let mut failed = None;
+                        for p in &params {
+                            match s.set(&p.name, &p.value) {
+                                Ok(c) => changed.push(c),
+                                Err(why) => {
+                                    failed = Some(why);
+                                    break;
+                                }
+                            }
+                        }
+                        event(vec![], changed);
+                        failed.map_or_else(ok, refused)
+                    }
+                };
+                atomic.send_response(id, rcl::SetParametersAtomicallyResponse { result })
+            }
+            Request::List(id, q) => {
+                let names: Vec<String> = s
+                    .specs
+                    .keys()
+                    .filter(|n| {
+                        q.prefixes.is_empty()
+                            || q.prefixes
+                                .iter()
+                                .any(|p| *n == p || n.starts_with(&format!("{p}.")))
+                    })
+                    .map(|n| n.to_string())
+                    .collect();
+                list.send_response(
+                    id,
+                    rcl::ListParametersResponse {
+                        result: rcl::ListParametersResult {
+                            names,
+                            prefixes: vec![],
+                        },
+                    },
+                )
+            }
+            Request::Describe(id, q) => describe.send_response(
+                id,
+                rcl::DescribeParametersResponse {
+                    values: q
+                        .names
+                        .iter()
+                        .map(|n| match s.specs.get(n.as_str()) {
+                            Some(spec) => spec.descriptor(),
+                            None => unknown(n),
+                        })
+                        .collect(),
+                },
+            ),
+        };
+        drop(s);
+        if let Err(e) = sent {
+            tracing::debug!("answering a parameter request: {e:?}");
+        }
+    }
+}
+
+fn ok() -> raw::SetParametersResult {
+    raw::SetParametersResult {
+        successful: true,
+        reason: String::new(),
+    }
+}
+
+fn refused(why: String) -> raw::SetParametersResult {
+    tracing::warn!("rejected parameter change: {why}");
+    raw::SetParametersResult {
+        successful: false,
+        reason: why,
+    }
+}
+
+/// What `describe_parameters` says of a name the node does not have.
+fn unknown(name: &str) -> raw::ParameterDescriptor {
+    raw::ParameterDescriptor {
+        name: name.to_string(),
+        r#type: raw::ParameterType::NOT_SET,
+        description: "unknown parameter".into(),
+        additional_constraints: String::new(),
+        read_only: true,
+        dynamic_typing: false,
+        floating_point_range: vec![],
+        integer_range: vec![],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_descriptor_refuses_read_only_wrong_types_and_values_outside_its_range() {
+        let sigma =
+            Spec::new("sigma", ParameterValue::Double(0.0), "noise scale").range(Range::Float {
+                from: 0.0,
+                to: 10.0,
+            });
+        assert_eq!(
+            sigma.admit(&ParameterValue::Integer(2)),
+            Ok(ParameterValue::Double(2.0))
+        );
+        assert_eq!(
+            sigma.admit(&ParameterValue::Double(0.3)),
+            Ok(ParameterValue::Double(0.3))
+        );
+        for (v, says) in [
+            (
+                ParameterValue::Double(-1.0),
+                "sigma = -1 is out of range [0, 10]",
+            ),
+            (
+                ParameterValue::Double(f64::NAN),
+                "sigma = NaN is out of range",
+            ),
+            (ParameterValue::Double(11.0), "out of range"),
+            (ParameterValue::String("x".into()), "cannot take String"),
+        ] {
+            let e = sigma.admit(&v).unwrap_err();
+            assert!(e.contains(says), "{v:?}: {e}");
+        }
+        let warmup = Spec::new("warmup", ParameterValue::Integer(50), "clean steps")
+            .range(Range::Integer { from: 0, to: 500 });
+        assert!(warmup
+            .admit(&ParameterValue::Integer(-1))
+            .unwrap_err()
+            .contains("out of range [0, 500]"));
+        let clock = Spec::new(
+            "clock",
+            ParameterValue::String("lockstep".into()),
+            "the clock",
+        )
+        .read_only();
+        assert!(clock
+            .admit(&ParameterValue::String("real-time".into()))
+            .unwrap_err()
+            .contains("read-only"));
+        let kf = Spec::new("kf_sigma", ParameterValue::String("auto".into()), "σ").dynamic();
+        assert_eq!(
+            kf.admit(&ParameterValue::Double(0.2)),
+            Ok(ParameterValue::Double(0.2))
+        );
+        let d = sigma.descriptor();
+        assert_eq!(
+            (d.r#type, d.floating_point_range.len(), d.read_only),
+            (3, 1, false)
+        );
+        assert_eq!(d.floating_point_range[0].to_value, 10.0);
+        assert_eq!(kf.descriptor().r#type, raw::ParameterType::NOT_SET);
+    }
+}
