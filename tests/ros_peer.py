@@ -47,14 +47,16 @@ def to_dict(msg):
     return msg
 
 
-def rclpy_qos():
+def rclpy_qos(history=False):
+    """Reliable, KeepLast(1000); transient-local with `history` (also the samples written while
+    discovery completed on this side), else volatile."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     return QoSProfile(
         depth=1000,
         reliability=ReliabilityPolicy.RELIABLE,
         history=HistoryPolicy.KEEP_LAST,
-        durability=DurabilityPolicy.VOLATILE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if history else DurabilityPolicy.VOLATILE,
     )
 
 
@@ -91,7 +93,7 @@ def echo(out):
         return cb
 
     for topic, ty in TOPICS.items():
-        node.create_subscription(getattr(m, ty), topic, on(topic), rclpy_qos())
+        node.create_subscription(getattr(m, ty), topic, on(topic), rclpy_qos(history=True))
     why = spin_until(node, lambda: False)
     write(out, lines + [{"stopped": why}])
     node.destroy_node()
@@ -170,7 +172,13 @@ def cyclone(out):
 
     types = {"CartPoleState": CartPoleState_, "Command": Command_, "Diagnostics": Diagnostics_}
     dp = DomainParticipant(int(os.environ.get("ROS_DOMAIN_ID", "0")))
-    qos = Qos(Policy.Reliability.Reliable(max_blocking_time=1_000_000_000), Policy.History.KeepLast(1000))
+    # Transient-local, as our writers: a sample written while discovery completes on this side
+    # (our writer already counts this reader as matched) still arrives.
+    qos = Qos(
+        Policy.Reliability.Reliable(max_blocking_time=1_000_000_000),
+        Policy.History.KeepLast(1000),
+        Policy.Durability.TransientLocal,
+    )
     readers = {
         name: (DataReader(dp, Topic(dp, "rt" + name, types[ty]), qos=qos), types[ty])
         for name, ty in TOPICS.items()
