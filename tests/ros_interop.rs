@@ -785,6 +785,112 @@ fn rclpy_reads_each_nodes_diagnostics_at_1_hz_warn_while_flagged_error_on_nan() 
     );
 }
 
+#[test]
+fn rclpy_walks_a_managed_node_through_every_lifecycle_transition() {
+    if !in_netns("rclpy_walks_a_managed_node_through_every_lifecycle_transition") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = 60;
+    let (out, log) = (dir.path().join("lc.jsonl"), dir.path().join("lc.log"));
+    let mut client = peer(d, "lifecycle", &out, &[], &log);
+    // Only the noise injector is managed; readers: the policy and the peer.
+    let mut noise = node(
+        d,
+        &["noise", "--sigma", "0.1", "--managed", "--readers", "2"],
+        None,
+    );
+    let mut policy = node(d, &["policy"], None);
+    let mut sim = node(
+        d,
+        &["sim", "--clock", "real-time", "--period-ms", "10"],
+        None,
+    );
+    finish(&mut client, &log);
+    // Shut down through its lifecycle, the noise injector exited by itself, cleanly.
+    assert!(
+        wait_exit(&mut noise, Duration::from_secs(10)).success(),
+        "the noise node did not stop on shutdown"
+    );
+    assert!(interrupt(&mut sim).success());
+    assert!(interrupt(&mut policy).success());
+
+    let doc = &lines(&out)[0];
+    assert_eq!(doc["graph"], 25);
+    assert_eq!(
+        doc["states"],
+        serde_json::json!([
+            "activating",
+            "active",
+            "cleaningup",
+            "configuring",
+            "deactivating",
+            "errorprocessing",
+            "finalized",
+            "inactive",
+            "shuttingdown",
+            "unconfigured"
+        ])
+    );
+    let steps = doc["steps"].as_array().unwrap();
+    let row = |i: usize| {
+        let s = &steps[i];
+        (
+            s["what"].as_str().unwrap(),
+            s["ok"].as_bool(),
+            s["state"].as_str().unwrap_or(""),
+            s["published"].as_u64().unwrap_or(0),
+        )
+    };
+    // Unconfigured: nothing published; configure or shut down are the choices.
+    assert_eq!(row(0), ("start", None, "unconfigured", 0));
+    assert_eq!(
+        steps[0]["available"],
+        serde_json::json!(["configure", "shutdown"])
+    );
+    // Activating from unconfigured is refused; the node stays where it was.
+    assert_eq!(row(1), ("activate", Some(false), "unconfigured", 0));
+    assert_eq!(row(2), ("configure", Some(true), "inactive", 0));
+    let (what, ok, state, published) = row(3);
+    assert_eq!((what, ok, state), ("activate", Some(true), "active"));
+    assert!(
+        published > 50,
+        "active for 1.5 s at 100 Hz: {published} observations"
+    );
+    assert_eq!(row(4), ("deactivate", Some(true), "inactive", 0));
+    assert_eq!(row(5), ("cleanup", Some(true), "unconfigured", 0));
+    assert_eq!(steps[6]["ok"], true);
+    // Every transition taken is announced: into its transition state, then out of it.
+    let events: Vec<(String, String, String)> = doc["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| {
+            (
+                e["label"].as_str().unwrap().to_string(),
+                e["start"].as_str().unwrap().to_string(),
+                e["goal"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect();
+    let want: Vec<(String, String, String)> = [
+        ("configure", "unconfigured", "configuring"),
+        ("transition_success", "configuring", "inactive"),
+        ("activate", "inactive", "activating"),
+        ("transition_success", "activating", "active"),
+        ("deactivate", "active", "deactivating"),
+        ("transition_success", "deactivating", "inactive"),
+        ("cleanup", "inactive", "cleaningup"),
+        ("transition_success", "cleaningup", "unconfigured"),
+        ("shutdown", "unconfigured", "shuttingdown"),
+        ("transition_success", "shuttingdown", "finalized"),
+    ]
+    .iter()
+    .map(|(a, b, c)| (a.to_string(), b.to_string(), c.to_string()))
+    .collect();
+    assert_eq!(events, want);
+}
+
 fn golden_messages() -> Vec<(&'static str, Vec<u8>)> {
     use ipiv::bag::cdr::encode;
     use ipiv::wire::msgs::{CartPoleState, Command, Diagnostics, Header, Time};

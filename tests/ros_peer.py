@@ -16,6 +16,9 @@ tests in tests/ros_interop.rs; run with target/rosenv/env.sh sourced (tests/ros-
                                 the commands that come back and how long each took
   ros_peer.py diagnostics OUT  rclpy with diagnostic_msgs: every DiagnosticStatus on /diagnostics,
                                 with the time it came in, until the nodes stop
+  ros_peer.py lifecycle OUT     rclpy with lifecycle_msgs: walk /ipiv/noise (started --managed)
+                                through every transition, one refused; count the observations it
+                                publishes in each state; record its transition events
   ros_peer.py serialize OUT OURS  rclpy's own CDR typesupport (no DDS): one example message of
                                 each of our types, as {"type": ..., "cdr": hex, "reads_ours":
                                 whether rclpy decodes the hex line of OURS to the same message}
@@ -571,6 +574,69 @@ def diagnostics(out):
     rclpy.shutdown()
 
 
+def lifecycle(out):
+    import rclpy
+    from rclpy.node import Node
+    from lifecycle_msgs.msg import Transition, TransitionEvent
+    from lifecycle_msgs.srv import ChangeState, GetAvailableStates, GetAvailableTransitions, GetState
+    from ipiv_msgs.msg import CartPoleState
+
+    rclpy.init()
+    node = Node("rclpy_lifecycle_client")
+    base = "/ipiv/noise"
+    events, obs = [], {"n": 0}
+    node.create_subscription(
+        TransitionEvent, base + "/transition_event",
+        lambda e: events.append({"id": e.transition.id, "label": e.transition.label,
+                                 "start": e.start_state.label, "goal": e.goal_state.label}), 10)
+    node.create_subscription(CartPoleState, "/cartpole/observation",
+                             lambda m: obs.__setitem__("n", obs["n"] + 1), rclpy_qos())
+    change = node.create_client(ChangeState, base + "/change_state")
+    get = node.create_client(GetState, base + "/get_state")
+    avail = node.create_client(GetAvailableTransitions, base + "/get_available_transitions")
+    graph = node.create_client(GetAvailableTransitions, base + "/get_transition_graph")
+    states = node.create_client(GetAvailableStates, base + "/get_available_states")
+
+    def spin_for(seconds):
+        end = time.time() + seconds
+        while time.time() < end:
+            rclpy.spin_once(node, timeout_sec=0.05)
+
+    def published_over(seconds):
+        spin_for(0.5)  # let samples in flight land
+        before = obs["n"]
+        spin_for(seconds)
+        return obs["n"] - before
+
+    def state():
+        return call(node, get, GetState.Request()).current_state.label
+
+    def transition(tid=0, label=""):
+        req = ChangeState.Request()
+        req.transition = Transition(id=tid, label=label)
+        return call(node, change, req).success
+
+    steps = []
+    steps.append({"what": "start", "state": state(), "published": published_over(1.5),
+                  "available": [t.transition.label for t in call(node, avail, GetAvailableTransitions.Request()).available_transitions]})
+    doc = {
+        "states": sorted(s.label for s in call(node, states, GetAvailableStates.Request()).available_states),
+        "graph": len(call(node, graph, GetAvailableTransitions.Request()).available_transitions),
+    }
+    for what, tid, label in [("activate", Transition.TRANSITION_ACTIVATE, ""), ("configure", Transition.TRANSITION_CONFIGURE, ""),
+                             ("activate", 0, "activate"), ("deactivate", Transition.TRANSITION_DEACTIVATE, ""),
+                             ("cleanup", Transition.TRANSITION_CLEANUP, "")]:
+        ok = transition(tid, label)
+        steps.append({"what": what, "ok": ok, "state": state(), "published": published_over(1.5)})
+    ok = transition(0, "shutdown")
+    spin_for(1.0)
+    steps.append({"what": "shutdown", "ok": ok})
+    doc.update({"steps": steps, "events": events})
+    write(out, [doc])
+    node.destroy_node()
+    rclpy.shutdown()
+
+
 def write(out, lines):
     with open(out, "w") as f:
         for l in lines:
@@ -595,6 +661,8 @@ if __name__ == "__main__":
         cli_pub(out)
     elif mode == "diagnostics":
         diagnostics(out)
+    elif mode == "lifecycle":
+        lifecycle(out)
     elif mode == "serialize":
         serialize(out, sys.argv[3])
     else:

@@ -64,6 +64,17 @@ pub enum ClockArg {
     RealTime,
 }
 
+/// Whether a node is managed (REP-2006 lifecycle).
+#[derive(Debug, Clone, Default, clap::Args, Serialize, Deserialize)]
+pub struct LifecycleArgs {
+    /// Start unconfigured, as a managed lifecycle node: publish nothing until configured and
+    /// activated through `~/change_state` (`ros2 lifecycle set /ipiv/sim configure`, then
+    /// `activate`; `ipiv run` does it for its children). Without it the node starts active,
+    /// and still offers the lifecycle services.
+    #[arg(long)]
+    pub managed: bool,
+}
+
 /// How a node process is scheduled.
 #[derive(Debug, Clone, clap::Args, Serialize, Deserialize)]
 pub struct SchedArgs {
@@ -92,6 +103,8 @@ pub struct SimArgs {
     pub dds: DdsArgs,
     #[command(flatten)]
     pub sched: SchedArgs,
+    #[command(flatten)]
+    pub lifecycle: LifecycleArgs,
     /// Episode k starts from the reset stream of seed SEED_BASE + k.
     #[arg(long, default_value_t = 0)]
     pub seed_base: u64,
@@ -133,6 +146,8 @@ pub struct NoiseArgs {
     pub dds: DdsArgs,
     #[command(flatten)]
     pub sched: SchedArgs,
+    #[command(flatten)]
+    pub lifecycle: LifecycleArgs,
     /// Noise scale σ (raw state units); ROS parameter `sigma`.
     #[arg(long, default_value_t = 0.0)]
     pub sigma: f64,
@@ -222,6 +237,8 @@ pub struct PolicyArgs {
     pub dds: DdsArgs,
     #[command(flatten)]
     pub sched: SchedArgs,
+    #[command(flatten)]
+    pub lifecycle: LifecycleArgs,
     #[command(flatten)]
     pub model: PolicyModelArgs,
     #[command(flatten)]

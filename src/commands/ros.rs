@@ -10,8 +10,8 @@ use crate::agent::selection::Mode;
 use crate::commands::args::{load_agent, load_policy_agent};
 use crate::commands::args::{EstimatorArgs, InjectionArgs, PhysicsArgs};
 use crate::commands::node_args::{
-    value_name, ClockArg, ControllerArg, DdsArgs, NodeSet, NoiseArgs, PolicyArgs, PolicyModelArgs,
-    RecordArgs, SchedArgs, SimArgs, DEFAULT_RESEND_MS,
+    value_name, ClockArg, ControllerArg, DdsArgs, LifecycleArgs, NodeSet, NoiseArgs, PolicyArgs,
+    PolicyModelArgs, RecordArgs, SchedArgs, SimArgs, DEFAULT_RESEND_MS,
 };
 use crate::commands::reports::{self, EpisodeReport, RunReport};
 use crate::config::Algo;
@@ -202,6 +202,7 @@ pub fn sim(a: SimArgs) -> anyhow::Result<()> {
         );
     }
     let cfg = SimConfig {
+        managed: a.lifecycle.managed,
         dds: a.dds.options()?,
         seed_base: a.seed_base,
         start_episode: a.start_episode,
@@ -251,6 +252,7 @@ pub fn noise(a: NoiseArgs) -> anyhow::Result<()> {
         );
     }
     noise_node::run(&NoiseConfig {
+        managed: a.lifecycle.managed,
         dds: a.dds.options()?,
         model: NoiseModel::new(a.injection.noise, a.sigma, a.injection.warmup)?,
         fault: a.injection.fault,
@@ -270,6 +272,7 @@ pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
     let vanilla = load_agent(&a.model.vanilla, Algo::Vanilla)
         .with_context(|| "loading the backup network")?;
     policy_node::run(&PolicyConfig {
+        managed: a.lifecycle.managed,
         dds: a.dds.options()?,
         ipiv: ipiv.policy(),
         backup: Some(vanilla.policy()),
@@ -395,6 +398,8 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         sim: SimArgs {
             dds: a.dds.clone(),
             sched: sched.clone(),
+            // Started unconfigured; the launcher configures and activates each.
+            lifecycle: LifecycleArgs { managed: true },
             seed_base: a.seed_base,
             start_episode: 0,
             episodes: Some(a.episodes),
@@ -410,6 +415,8 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         noise: NoiseArgs {
             dds: a.dds.clone(),
             sched: sched.clone(),
+            // Started unconfigured; the launcher configures and activates each.
+            lifecycle: LifecycleArgs { managed: true },
             sigma: a.sigma,
             injection: a.injection.clone(),
             seed_base: a.seed_base,
@@ -419,6 +426,8 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         policy: PolicyArgs {
             dds: a.dds.clone(),
             sched,
+            // Started unconfigured; the launcher configures and activates each.
+            lifecycle: LifecycleArgs { managed: true },
             model: a.model.clone(),
             // The policy's filter is told nothing (auto), or the noise the injector adds.
             estimator: EstimatorArgs {

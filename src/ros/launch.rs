@@ -16,6 +16,7 @@ use crate::error::{Error, Result};
 use crate::eval::EpisodeOutcome;
 use crate::monitor::Monitor;
 use crate::ros::context::{node, DdsOptions};
+use crate::ros::lifecycle;
 use crate::ros::runtime;
 use crate::wire::msgs::{CartPoleState, Diagnostics};
 use crate::wire::topics;
@@ -136,7 +137,25 @@ pub fn run(
     let _obs_sub = runtime::observer::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;
     let _command_sub =
         runtime::observer::<crate::wire::msgs::Command>(&ctx, &mut node, topics::COMMAND)?;
+    // The children start unconfigured (managed); each is configured and activated as soon as
+    // its lifecycle services answer: downstream first, so the simulator starts last.
+    let mut lifecycle_clients = std::collections::BTreeMap::new();
+    for name in ["policy", "noise", "sim"] {
+        lifecycle_clients.insert(name, lifecycle::change_state_client(&mut node, name)?);
+    }
     runtime::spawn_spinner(&mut node)?;
+    let (activate_tx, activate_rx) = futures::channel::mpsc::unbounded::<&'static str>();
+    for name in ["policy", "noise", "sim"] {
+        let _ = activate_tx.unbounded_send(name);
+    }
+    let (node_ref, clients_ref) = (&node, &lifecycle_clients);
+    let activations = activate_rx.then(move |name| async move {
+        let r = match clients_ref.get(name) {
+            Some(c) => lifecycle::activate(node_ref, c).await,
+            None => Err("no such node".to_string()),
+        };
+        Event::Activated(name, r)
+    });
 
     // Each child reads its own section of the node set's config.
     let args = ["--node-set".to_string(), cfg.node_set.display().to_string()];
@@ -155,6 +174,7 @@ pub fn run(
         Diag(Box<ros2_client::ReadResult<(Diagnostics, ros2_client::MessageInfo)>>),
         Tick,
         Stop,
+        Activated(&'static str, std::result::Result<(), String>),
     }
     let started = Instant::now();
     let mut monitor = Monitor::default();
@@ -169,8 +189,11 @@ pub fn run(
             diag_sub.async_stream().map(|r| Event::Diag(Box::new(r))),
         ),
         futures::stream::select(
-            runtime::ticker(Duration::from_millis(100)).map(|_| Event::Tick),
-            stop_rx.map(|_| Event::Stop),
+            futures::stream::select(
+                runtime::ticker(Duration::from_millis(100)).map(|_| Event::Tick),
+                stop_rx.map(|_| Event::Stop),
+            ),
+            activations,
         ),
     ));
     let mut sim_done_at: Option<Instant> = None;
@@ -180,6 +203,16 @@ pub fn run(
             // A message that completed an episode, or nothing.
             let completed = match ev {
                 Event::Stop => return Err(Error::Interrupted),
+                Event::Activated(name, Ok(())) => {
+                    tracing::info!("the {name} node is active");
+                    None
+                }
+                Event::Activated(name, Err(e)) => {
+                    return Err(Error::process(
+                        "run",
+                        format!("activating the {name} node: {e}"),
+                    ))
+                }
                 Event::State(r) => match *r {
                     Ok((s, _)) => monitor.on_state(&s),
                     Err(e) => {
@@ -251,6 +284,8 @@ pub fn run(
                                 cfg.respawn
                             );
                             nodes.respawn(name)?;
+                            // It starts unconfigured again.
+                            let _ = activate_tx.unbounded_send(name);
                         }
                         Some((name, s)) => {
                             let why = if name == "sim" {

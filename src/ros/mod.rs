@@ -7,6 +7,7 @@ pub mod floor;
 pub mod health;
 pub mod latency;
 pub mod launch;
+pub mod lifecycle;
 pub mod noise_node;
 pub mod noise_parameters;
 pub mod parameter_services;

@@ -22,6 +22,7 @@ use crate::fault::Fault;
 use crate::noise::NoiseModel;
 use crate::ros::context::{node, DdsOptions};
 use crate::ros::health::{self, NoiseHealth};
+use crate::ros::lifecycle::{self, Lifecycle};
 use crate::ros::noise_parameters::{self as parameters, Injection};
 use crate::ros::runtime;
 use crate::sim::{NoiseCore, SimState};
@@ -31,6 +32,8 @@ use crate::wire::topics;
 /// The noise injector's parameters.
 #[derive(Debug, Clone, PartialEq)]
 pub struct NoiseConfig {
+    /// Start unconfigured (a managed lifecycle node) instead of active.
+    pub managed: bool,
     pub dds: DdsOptions,
     pub model: NoiseModel,
     pub fault: Fault,
@@ -54,6 +57,8 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
         NodeOptions::new().start_parameter_services(false),
     )?;
     let _parameters = parameters::serve(&mut node, &shared)?;
+    let lifecycle = Lifecycle::new(cfg.managed);
+    let _lifecycle = lifecycle::serve(&mut node, lifecycle.clone())?;
     let obs_pub = runtime::publisher::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;
     let state_sub = runtime::subscription::<CartPoleState>(&ctx, &mut node, topics::STATE)?;
     let health: health::Shared<NoiseHealth> = Arc::new(Mutex::new(NoiseHealth {
@@ -89,6 +94,9 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
     ));
     futures::executor::block_on(async {
         while let Some(msg) = states.next().await {
+            if !lifecycle.is_active() {
+                continue; // not active: publishes nothing
+            }
             let count = |f: &dyn Fn(&mut NoiseHealth)| {
                 if let Ok(mut h) = health.lock() {
                     f(&mut h);

@@ -25,6 +25,7 @@ use crate::control::{KalmanFilter, KfSigma, ReferenceController};
 use crate::error::Result;
 use crate::ros::context::{node, DdsOptions};
 use crate::ros::health::{self, PolicyHealth};
+use crate::ros::lifecycle::{self, Lifecycle};
 use crate::ros::policy_parameters::{self as parameters, retuned, told, Settings};
 use crate::ros::runtime;
 use crate::wire::msgs::{CartPoleState, Command, Diagnostics};
@@ -33,6 +34,8 @@ use crate::wire::topics;
 /// The policy node's parameters.
 #[derive(Debug, Clone)]
 pub struct PolicyConfig {
+    /// Start unconfigured (a managed lifecycle node) instead of active.
+    pub managed: bool,
     pub dds: DdsOptions,
     pub ipiv: Policy,
     /// The vanilla network the backup modes act with.
@@ -86,6 +89,8 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
         NodeOptions::new().start_parameter_services(false),
     )?;
     let _parameters = parameters::serve(&mut node, &shared, cfg.backup.is_some(), &cfg.controller)?;
+    let lifecycle = Lifecycle::new(cfg.managed);
+    let _lifecycle = lifecycle::serve(&mut node, lifecycle.clone())?;
     let command_pub = runtime::publisher::<Command>(&ctx, &mut node, topics::COMMAND)?;
     let diag_pub = runtime::publisher::<Diagnostics>(&ctx, &mut node, topics::DIAGNOSTICS)?;
     let obs_sub = runtime::subscription::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;
@@ -129,6 +134,9 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
     ));
     futures::executor::block_on(async {
         while let Some(obs) = observations.next().await {
+            if !lifecycle.is_active() {
+                continue; // not active: publishes nothing
+            }
             let wanted = shared.lock().map(|s| *s).unwrap_or(settings);
             if wanted != settings {
                 match controller_for(wanted) {

@@ -25,6 +25,7 @@ use futures::StreamExt;
 use crate::error::{Error, Result};
 use crate::ros::context::{node, DdsOptions};
 use crate::ros::health::{self, SimHealth};
+use crate::ros::lifecycle::{self, Lifecycle};
 use crate::ros::parameter_services::{self, ParameterServices, Spec};
 use crate::ros::runtime;
 use crate::ros::sim_clock::{Clock, Flow, SimClock, SimSummary};
@@ -35,6 +36,8 @@ use crate::wire::topics;
 /// The simulator's parameters.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimConfig {
+    /// Start unconfigured (a managed lifecycle node) instead of active.
+    pub managed: bool,
     pub dds: DdsOptions,
     /// Episode k starts from the reset stream of seed `seed_base + k`.
     pub seed_base: u64,
@@ -97,6 +100,8 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
         ros2_client::NodeOptions::new().start_parameter_services(false),
     )?;
     let _parameters = serve_parameters(&mut node, cfg)?;
+    let lifecycle = Lifecycle::new(cfg.managed);
+    let _lifecycle = lifecycle::serve(&mut node, lifecycle.clone())?;
     let state_pub = runtime::publisher::<CartPoleState>(&ctx, &mut node, topics::STATE)?;
     let command_sub = runtime::subscription::<Command>(&ctx, &mut node, topics::COMMAND)?;
     let health: health::Shared<SimHealth> = Default::default();
@@ -139,7 +144,12 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
     let started = Instant::now();
     let probe = matches!(cfg.clock, Clock::RealTime { .. })
         .then(|| crate::ros::floor::Probe::start(period));
-    clock.publish(&mut out);
+    // Only an active node publishes: a managed one starts when activated, from the state it
+    // holds (a real-time clock counts no miss for the time it was inactive).
+    let mut active = lifecycle.is_active();
+    if active {
+        clock.publish(&mut out);
+    }
     let commands = command_sub
         .async_stream()
         .map(|r| Event::Command(Box::new(r)));
@@ -152,6 +162,18 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
     let mut latency_at = Instant::now();
     futures::executor::block_on(async {
         while let Some(ev) = events.next().await {
+            if matches!(ev, Event::Stop) {
+                break;
+            }
+            if !lifecycle.is_active() {
+                active = false;
+                continue;
+            }
+            if !active {
+                active = true;
+                clock.publish(&mut out);
+                continue;
+            }
             let flow = match ev {
                 Event::Stop => break,
                 Event::Command(r) => match *r {

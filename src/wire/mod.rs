@@ -2,5 +2,6 @@
 //! ([`crate::bag`]): the message types that mirror `msg/`, and every topic's name, type and QoS.
 
 pub mod diagnostic_msgs;
+pub mod lifecycle_msgs;
 pub mod msgs;
 pub mod topics;
