@@ -268,6 +268,42 @@ pub struct PolicyHealth {
     pub noise_std: Option<[f64; 4]>,
 }
 
+impl PolicyHealth {
+    /// The counters of a policy acting with `controller` and `selection`, before its first step.
+    pub fn new(controller: &str, selection: &crate::agent::selection::SelectionConfig) -> Self {
+        Self {
+            controller: controller.to_string(),
+            mode: Some(selection.mode),
+            ais: selection.ais,
+            ..Default::default()
+        }
+    }
+
+    /// One decision, taken with `selection` (`invalid`: on a non-finite observation).
+    pub fn decided(
+        &mut self,
+        d: &crate::agent::selection::Decision,
+        invalid: bool,
+        selection: &crate::agent::selection::SelectionConfig,
+    ) {
+        self.decisions += 1;
+        self.flagged += u64::from(d.flagged);
+        self.flagged_now = d.flagged;
+        self.invalid_inputs += u64::from(invalid);
+        self.estimator_resets += u64::from(d.estimator_reset);
+        self.noise_std = d.noise_std;
+        self.mode = Some(selection.mode);
+        self.ais = selection.ais;
+    }
+}
+
+/// Applies `f` to the counters (a poisoned lock loses the update, never the node).
+pub fn update<T>(counters: &Shared<T>, f: impl FnOnce(&mut T)) {
+    if let Ok(mut c) = counters.lock() {
+        f(&mut c);
+    }
+}
+
 /// The policy's status: ERROR when a non-finite observation came in during the last period,
 /// WARN while the sensor is flagged (the interval past the AIS: noise suspected), else OK.
 pub fn policy_report() -> impl FnMut(&PolicyHealth, Duration) -> Report {

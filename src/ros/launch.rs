@@ -148,10 +148,10 @@ pub fn run(
     for name in ["policy", "noise", "sim"] {
         let _ = activate_tx.unbounded_send(name);
     }
-    let (node_ref, clients_ref) = (&node, &lifecycle_clients);
+    let clients_ref = &lifecycle_clients;
     let activations = activate_rx.then(move |name| async move {
         let r = match clients_ref.get(name) {
-            Some(c) => lifecycle::activate(node_ref, c).await,
+            Some(c) => lifecycle::activate(c).await,
             None => Err("no such node".to_string()),
         };
         Event::Activated(name, r)

@@ -469,14 +469,14 @@ async fn answer(
 }
 
 /// Configures and activates the managed node behind `client`: what `ipiv run` does for each
-/// child it starts. A request that gets no answer within a second is sent again (a restarted
-/// node's service may match only after the request went out); a refusal to configure means it
-/// is configured already, a refusal of both that it is active already.
+/// child it starts. A request that gets no answer within a second is sent again: the service
+/// may not have matched yet (a node just started or restarted), and ros2-client's
+/// `wait_for_service` can miss the match event under discovery load, so it is not used. A
+/// refusal to configure means it is configured already, a refusal of both that it is active
+/// already.
 pub async fn activate(
-    node: &Node,
     client: &ros2_client::service::Client<ChangeStateRequest, ChangeStateResponse>,
 ) -> std::result::Result<(), String> {
-    client.wait_for_service(node).await;
     for _attempt in 0..60 {
         let mut answered = Vec::new();
         for id in [1u8, 3] {

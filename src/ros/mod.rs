@@ -19,3 +19,4 @@ pub mod recorder;
 pub mod runtime;
 pub mod sim_clock;
 pub mod sim_node;
+pub mod sim_parameters;

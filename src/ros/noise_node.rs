@@ -97,11 +97,7 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
             if !lifecycle.is_active() {
                 continue; // not active: publishes nothing
             }
-            let count = |f: &dyn Fn(&mut NoiseHealth)| {
-                if let Ok(mut h) = health.lock() {
-                    f(&mut h);
-                }
-            };
+            let count = |f: &dyn Fn(&mut NoiseHealth)| health::update(&health, f);
             count(&|h| h.states += 1);
             let s = match msg.to_sim() {
                 Ok(s) => s,

@@ -94,12 +94,10 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
     let command_pub = runtime::publisher::<Command>(&ctx, &mut node, topics::COMMAND)?;
     let diag_pub = runtime::publisher::<Diagnostics>(&ctx, &mut node, topics::DIAGNOSTICS)?;
     let obs_sub = runtime::subscription::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;
-    let health: health::Shared<PolicyHealth> = Arc::new(Mutex::new(PolicyHealth {
-        controller: cfg.controller.clone(),
-        mode: Some(cfg.selection.mode),
-        ais: cfg.selection.ais,
-        ..Default::default()
-    }));
+    let health: health::Shared<PolicyHealth> = Arc::new(Mutex::new(PolicyHealth::new(
+        &cfg.controller,
+        &cfg.selection,
+    )));
     let _reporter = health::start(
         &ctx,
         &mut node,
@@ -178,9 +176,7 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
                 }
                 Ok(Outcome::Ended) => continue, // the episode ended: nothing to decide
                 Ok(Outcome::Stale) => {
-                    if let Ok(mut h) = health.lock() {
-                        h.dropped_stale += 1;
-                    }
+                    health::update(&health, |h| h.dropped_stale += 1);
                     if core.stale() == 1 {
                         tracing::warn!(
                             "dropped observation for episode {} step {}: older than episode {:?} already decided (logged once)",
@@ -192,9 +188,7 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
                     continue;
                 }
                 Ok(Outcome::OutOfRange) => {
-                    if let Ok(mut h) = health.lock() {
-                        h.dropped_out_of_range += 1;
-                    }
+                    health::update(&health, |h| h.dropped_out_of_range += 1);
                     tracing::warn!(
                         "dropped observation: CartPoleState.step: {} at episode {} (CartPole-v1 episodes end by step {})",
                         obs.step,
@@ -230,16 +224,9 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
                 tracing::error!("publishing {}: {e:?}", topics::DIAGNOSTICS.name);
             }
             last_command = Some(cmd);
-            if let Ok(mut h) = health.lock() {
-                h.decisions += 1;
-                h.flagged += u64::from(decision.flagged);
-                h.flagged_now = decision.flagged;
-                h.invalid_inputs += u64::from(invalid);
-                h.estimator_resets += u64::from(decision.estimator_reset);
-                h.noise_std = decision.noise_std;
-                h.mode = Some(settings.selection.mode);
-                h.ais = settings.selection.ais;
-            }
+            health::update(&health, |h| {
+                h.decided(&decision, invalid, &settings.selection)
+            });
         }
     });
     if core.stale() > 0 {

@@ -26,7 +26,6 @@ use crate::error::{Error, Result};
 use crate::ros::context::{node, DdsOptions};
 use crate::ros::health::{self, SimHealth};
 use crate::ros::lifecycle::{self, Lifecycle};
-use crate::ros::parameter_services::{self, ParameterServices, Spec};
 use crate::ros::runtime;
 use crate::ros::sim_clock::{Clock, Flow, SimClock, SimSummary};
 use crate::sim::SimCore;
@@ -53,40 +52,6 @@ pub struct SimConfig {
     pub summary: Option<PathBuf>,
 }
 
-/// The simulator's parameters: what it was started with, read-only (`ros2 param get/describe`).
-fn serve_parameters(node: &mut ros2_client::Node, cfg: &SimConfig) -> Result<ParameterServices> {
-    use ros2_client::ParameterValue::{Integer, String as Text};
-    let (clock, period) = match cfg.clock {
-        Clock::Lockstep { resend } => ("lockstep", resend),
-        Clock::RealTime { period } => ("real-time", period),
-    };
-    let ms = i64::try_from(period.as_millis()).unwrap_or(i64::MAX);
-    let specs = vec![
-        Spec::new("clock", Text(clock.into()), "How the simulator advances").read_only(),
-        Spec::new(
-            "period_ms",
-            Integer(ms),
-            "Real time: the step period; lockstep: how often a state nobody answered is re-sent",
-        )
-        .read_only(),
-        Spec::new(
-            "physics",
-            Text(cfg.physics.spec()),
-            "The plant's constants over Gymnasium's (model mismatch when not empty)",
-        )
-        .read_only(),
-    ];
-    parameter_services::serve(
-        node,
-        specs,
-        Box::new(|name, _| {
-            Err(format!(
-                "unknown parameter {name:?} (this node has clock, period_ms and physics, all read-only)"
-            ))
-        }),
-    )
-}
-
 /// Runs the simulator node until its episodes are done or a stop is requested.
 pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
     if cfg.episodes == Some(0) {
@@ -99,7 +64,7 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
         "sim",
         ros2_client::NodeOptions::new().start_parameter_services(false),
     )?;
-    let _parameters = serve_parameters(&mut node, cfg)?;
+    let _parameters = crate::ros::sim_parameters::serve(&mut node, cfg.clock, cfg.physics)?;
     let lifecycle = Lifecycle::new(cfg.managed);
     let _lifecycle = lifecycle::serve(&mut node, lifecycle.clone())?;
     let state_pub = runtime::publisher::<CartPoleState>(&ctx, &mut node, topics::STATE)?;

@@ -1,0 +1,44 @@
+//! The simulator's ROS parameters: what it was started with — its clock, period and physics —
+//! declared read-only, so `ros2 param get/describe` shows them and a set is refused.
+
+use crate::error::Result;
+use crate::ros::parameter_services::{self, ParameterServices, Spec};
+use crate::ros::sim_clock::Clock;
+
+/// The simulator's parameters: what it was started with, read-only (`ros2 param get/describe`).
+pub fn serve(
+    node: &mut ros2_client::Node,
+    clock: Clock,
+    physics: crate::env::Params,
+) -> Result<ParameterServices> {
+    use ros2_client::ParameterValue::{Integer, String as Text};
+    let (clock, period) = match clock {
+        Clock::Lockstep { resend } => ("lockstep", resend),
+        Clock::RealTime { period } => ("real-time", period),
+    };
+    let ms = i64::try_from(period.as_millis()).unwrap_or(i64::MAX);
+    let specs = vec![
+        Spec::new("clock", Text(clock.into()), "How the simulator advances").read_only(),
+        Spec::new(
+            "period_ms",
+            Integer(ms),
+            "Real time: the step period; lockstep: how often a state nobody answered is re-sent",
+        )
+        .read_only(),
+        Spec::new(
+            "physics",
+            Text(physics.spec()),
+            "The plant's constants over Gymnasium's (model mismatch when not empty)",
+        )
+        .read_only(),
+    ];
+    parameter_services::serve(
+        node,
+        specs,
+        Box::new(|name, _| {
+            Err(format!(
+                "unknown parameter {name:?} (this node has clock, period_ms and physics, all read-only)"
+            ))
+        }),
+    )
+}
