@@ -134,7 +134,7 @@ pub struct SimArgs {
     #[arg(long, hide = true)]
     pub quiet: bool,
     /// Every other argument from the node set's config (its section for this node), as `ipiv
-    /// run` starts its children.
+    /// run` starts its children; the rest of the command line is then ignored.
     #[arg(long, hide = true)]
     #[serde(skip)]
     pub node_set: Option<PathBuf>,
@@ -160,7 +160,7 @@ pub struct NoiseArgs {
     #[arg(long, default_value_t = 1)]
     pub readers: usize,
     /// Every other argument from the node set's config (its section for this node), as `ipiv
-    /// run` starts its children.
+    /// run` starts its children; the rest of the command line is then ignored.
     #[arg(long, hide = true)]
     #[serde(skip)]
     pub node_set: Option<PathBuf>,
@@ -250,7 +250,7 @@ pub struct PolicyArgs {
     #[arg(long, default_value_t = 0)]
     pub diagnostics_readers: usize,
     /// Every other argument from the node set's config (its section for this node), as `ipiv
-    /// run` starts its children.
+    /// run` starts its children; the rest of the command line is then ignored.
     #[arg(long, hide = true)]
     #[serde(skip)]
     pub node_set: Option<PathBuf>,
@@ -270,7 +270,7 @@ pub struct RecordArgs {
     #[arg(long)]
     pub duration_s: Option<f64>,
     /// Every other argument from the node set's config (its section for this node), as `ipiv
-    /// run` starts its children.
+    /// run` starts its children; the rest of the command line is then ignored.
     #[arg(long, hide = true)]
     #[serde(skip)]
     pub node_set: Option<PathBuf>,
@@ -296,8 +296,28 @@ impl NodeSet {
     pub fn load(path: &Path) -> anyhow::Result<Self> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("reading the node set's config {}", path.display()))?;
-        serde_json::from_str(&text)
-            .with_context(|| format!("the node set's config {}", path.display()))
+        let set: Self = serde_json::from_str(&text)
+            .with_context(|| format!("the node set's config {}", path.display()))?;
+        set.validate()
+            .with_context(|| format!("the node set's config {}", path.display()))?;
+        Ok(set)
+    }
+
+    /// What clap checks on a command line, checked again for a file: the physics' bounds and
+    /// the scheduler priority's range.
+    fn validate(&self) -> anyhow::Result<()> {
+        crate::env::Params::parse(&self.sim.plant.physics.spec())
+            .map_err(|e| anyhow::anyhow!("sim.plant.physics: {e}"))?;
+        for (who, p) in [
+            ("sim", self.sim.sched.rt_priority),
+            ("noise", self.noise.sched.rt_priority),
+            ("policy", self.policy.sched.rt_priority),
+        ] {
+            if p > 99 {
+                anyhow::bail!("{who}.sched.rt_priority = {p} is outside 0–99");
+            }
+        }
+        Ok(())
     }
 }
 
@@ -337,6 +357,7 @@ mod tests {
             "--rt-priority",
             "5",
             "--localhost-only",
+            "--managed",
         ]) else {
             unreachable!()
         };
@@ -391,6 +412,9 @@ mod tests {
             "2",
             "--ipiv",
             "models/ipiv",
+            "--vanilla",
+            "models/vanilla",
+            "--managed",
         ]) else {
             unreachable!()
         };
@@ -416,9 +440,16 @@ mod tests {
         set.write(&path).unwrap();
         let back = NodeSet::load(&path).unwrap();
         assert_eq!(format!("{back:?}"), format!("{set:?}"));
+        assert!(back.sim.lifecycle.managed && back.policy.lifecycle.managed);
         // A damaged file is refused by name, not half read.
         std::fs::write(&path, r#"{"sim": {"seed_base": -1}}"#).unwrap();
         let e = format!("{:#}", NodeSet::load(&path).unwrap_err());
-        assert!(e.contains("node set's config"), "{e}");
+        assert!(e.contains("invalid value: integer `-1`"), "{e}");
+        // So is one clap would have refused: a priority past SCHED_FIFO's range.
+        let mut bad = set.clone();
+        bad.policy.sched.rt_priority = 120;
+        bad.write(&path).unwrap();
+        let e = format!("{:#}", NodeSet::load(&path).unwrap_err());
+        assert!(e.contains("policy.sched.rt_priority = 120"), "{e}");
     }
 }

@@ -554,6 +554,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
     let sim: Option<SimSummary> = summary_path
         .as_ref()
         .and_then(|p| std::fs::read_to_string(p).ok())
+        .filter(|t| !t.trim().is_empty()) // the temporary file, never written
         .map(|t| serde_json::from_str(&t))
         .transpose()
         .context("the simulator's summary")?;

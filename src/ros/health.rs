@@ -68,11 +68,13 @@ impl Drop for Reporter {
 }
 
 /// Starts publishing `name`'s status on `/diagnostics` every [`PERIOD`]: `report` gets the
-/// counters and the time since the last report (for per-second rates).
+/// counters and the time since the last report (for per-second rates); while the node is not
+/// active (its `lifecycle`), the level is OK and the message says so.
 pub fn start<T: Send + 'static>(
     ctx: &Context,
     node: &mut Node,
     name: &str,
+    lifecycle: crate::ros::lifecycle::Lifecycle,
     counters: Shared<T>,
     mut report: impl FnMut(&T, Duration) -> Report + Send + 'static,
 ) -> Result<Reporter> {
@@ -92,10 +94,17 @@ pub fn start<T: Send + 'static>(
                     continue;
                 }
                 next += PERIOD;
-                let r = match counters.lock() {
+                let mut r = match counters.lock() {
                     Ok(c) => report(&c, now - last),
                     Err(_) => Report::new(ERROR, "node state lost"),
                 };
+                if !lifecycle.is_active() {
+                    r.level = OK;
+                    r.message = format!(
+                        "{} (lifecycle): publishing nothing",
+                        crate::ros::lifecycle::label(lifecycle.current())
+                    );
+                }
                 last = now;
                 let msg = DiagnosticArray {
                     header: Header {

@@ -211,7 +211,12 @@ fn graph() -> Vec<TransitionDescription> {
             continue;
         }
         seen.push(s.through);
-        let back = s.from; // a failed transition returns where it started
+        // A failed transition returns where it started; a failed shutdown still finalizes.
+        let back = if s.through == SHUTTING_DOWN {
+            FINALIZED
+        } else {
+            s.from
+        };
         all.push(description(
             s.success,
             "transition_success",
@@ -499,7 +504,7 @@ pub async fn activate(
             _ => continue,
         }
     }
-    Err("no answer from its change_state service within a minute".into())
+    Err("no answer from its change_state service after 60 tries of a second each".into())
 }
 
 /// `fut`'s output, or None after `limit`.
@@ -559,6 +564,13 @@ mod tests {
         assert!(l.change(1, "").unwrap_err().contains("allowed: none"));
         assert!(l.change(0, "bogus").is_err());
         assert!(Lifecycle::new(false).is_active());
+        // Shut down from inactive and from active: each by its own transition.
+        let l = Lifecycle::new(true);
+        l.change(1, "").unwrap();
+        assert_eq!(l.change(0, "shutdown").unwrap().id, 6);
+        let l = Lifecycle::new(false);
+        assert_eq!(l.change(0, "shutdown").unwrap().id, 7);
+        assert_eq!(l.current(), FINALIZED);
     }
 
     #[test]
@@ -569,5 +581,16 @@ mod tests {
         for id in [1, 2, 3, 4, 5, 6, 7, 10, 11, 12, 20, 30, 40, 50, 60, 61, 62] {
             assert!(ids.contains(&id), "{id}");
         }
+        let goal = |id: u8| {
+            g.iter()
+                .find(|d| d.transition.id == id)
+                .map(|d| d.goal_state.label.clone())
+                .unwrap()
+        };
+        // Failures return where they started, except a shutdown's; errors go to processing.
+        assert_eq!(goal(11), "unconfigured");
+        assert_eq!(goal(41), "active");
+        assert_eq!(goal(51), "finalized");
+        assert_eq!(goal(32), "errorprocessing");
     }
 }

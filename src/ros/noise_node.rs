@@ -70,6 +70,7 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
         &ctx,
         &mut node,
         "noise: observation noise injector",
+        lifecycle.clone(),
         health.clone(),
         health::noise_report(),
     )?;

@@ -127,9 +127,13 @@ pub fn serve(node: &mut Node, shared: &Arc<Mutex<Injection>>) -> Result<Paramete
     parameter_services::serve(
         node,
         specs,
-        Box::new(move |name, value| {
+        Box::new(move |changes| {
             let mut m = apply.lock().map_err(|_| "poisoned".to_string())?;
-            *m = set_parameter(&m, name, value)?;
+            let mut next = *m;
+            for (name, value) in changes {
+                next = set_parameter(&next, name, value)?;
+            }
+            *m = next;
             tracing::info!(
                 "noise now {} sigma {} warmup {}, fault {}",
                 m.model.kind(),

@@ -157,8 +157,10 @@ impl Spec {
     }
 }
 
-/// The node's own check and application of a change (after the descriptor admitted it).
-pub type Setter = Box<dyn FnMut(&str, &ParameterValue) -> std::result::Result<(), String> + Send>;
+/// The node's own check and application of changes, after the descriptors admitted them: all
+/// of them or (with the reason) none.
+pub type Setter =
+    Box<dyn FnMut(&[(String, ParameterValue)]) -> std::result::Result<(), String> + Send>;
 
 /// The parameters of a node and what setting one does.
 struct Store {
@@ -168,24 +170,38 @@ struct Store {
 }
 
 impl Store {
-    /// One change: the descriptor's check, then the node's; stored when both take it.
-    fn set(
+    /// Changes, all or none: each admitted by its descriptor (an unknown name refused with
+    /// what the node has), then the node's check of them together; stored when it took them.
+    fn set_all(
         &mut self,
-        name: &str,
-        value: &ParameterValue,
-    ) -> std::result::Result<raw::Parameter, String> {
-        let Some(spec) = self.specs.get(name) else {
-            // the node's check names what it has
-            (self.set)(name, value)?;
-            return Err(format!("unknown parameter {name:?}"));
-        };
-        let value = spec.admit(value)?;
-        (self.set)(name, &value)?;
-        self.values.insert(spec.name, value.clone());
-        Ok(raw::Parameter {
-            name: spec.name.to_string(),
-            value: value.into(),
-        })
+        params: &[(String, ParameterValue)],
+    ) -> std::result::Result<Vec<raw::Parameter>, String> {
+        let mut admitted = Vec::with_capacity(params.len());
+        for (name, value) in params {
+            let spec = self.specs.get(name.as_str()).ok_or_else(|| {
+                let known: Vec<&str> = self.specs.keys().copied().collect();
+                format!(
+                    "unknown parameter {name:?} (this node has {})",
+                    known.join(", ")
+                )
+            })?;
+            admitted.push((spec.name, spec.admit(value)?));
+        }
+        let changes: Vec<(String, ParameterValue)> = admitted
+            .iter()
+            .map(|(n, v)| (n.to_string(), v.clone()))
+            .collect();
+        (self.set)(&changes)?;
+        Ok(admitted
+            .into_iter()
+            .map(|(name, value)| {
+                self.values.insert(name, value.clone());
+                raw::Parameter {
+                    name: name.to_string(),
+                    value: value.into(),
+                }
+            })
+            .collect())
     }
 
     fn get(&self, name: &str) -> ParameterValue {
@@ -390,15 +406,16 @@ async fn answer(
                 },
             ),
             Request::Set(id, q) => {
+                // Each parameter on its own, as rclcpp's set_parameters.
                 let mut changed = Vec::new();
                 let results = q
                     .parameter
                     .into_iter()
                     .map(|p| {
                         let p = ros2_client::parameters::Parameter::from(p);
-                        match s.set(&p.name, &p.value) {
+                        match s.set_all(&[(p.name, p.value)]) {
                             Ok(c) => {
-                                changed.push(c);
+                                changed.extend(c);
                                 ok()
                             }
                             Err(why) => refused(why),
@@ -409,36 +426,18 @@ async fn answer(
                 setp.send_response(id, rcl::SetParametersResponse { results })
             }
             Request::Atomic(id, q) => {
-                // All or nothing: every change is checked against the descriptors first.
-                let params: Vec<_> = q
+                let params: Vec<(String, ParameterValue)> = q
                     .parameter
                     .into_iter()
                     .map(ros2_client::parameters::Parameter::from)
+                    .map(|p| (p.name, p.value))
                     .collect();
-                let admitted: std::result::Result<Vec<_>, String> = params
-                    .iter()
-                    .map(|p| match s.specs.get(p.name.as_str()) {
-                        Some(spec) => spec.admit(&p.value).map(|_| ()),
-                        None => Err(format!("unknown parameter {:?}", p.name)),
-                    })
-                    .collect();
-                let result = match admitted {
-                    Err(why) => refused(why),
-                    Ok(_) => {
-                        let mut changed = Vec::new();
-                        let mut failed = None;
-                        for p in &params {
-                            match s.set(&p.name, &p.value) {
-                                Ok(c) => changed.push(c),
-                                Err(why) => {
-                                    failed = Some(why);
-                                    break;
-                                }
-                            }
-                        }
+                let result = match s.set_all(&params) {
+                    Ok(changed) => {
                         event(vec![], changed);
-                        failed.map_or_else(ok, refused)
+                        ok()
                     }
+                    Err(why) => refused(why),
                 };
                 atomic.send_response(id, rcl::SetParametersAtomicallyResponse { result })
             }
@@ -517,6 +516,73 @@ fn unknown(name: &str) -> raw::ParameterDescriptor {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A store over one double `a` and one string `b`, whose node refuses `b = "no"` and
+    /// records what it applied.
+    fn store(applied: Arc<Mutex<Vec<String>>>) -> Store {
+        let specs = vec![
+            Spec::new("a", ParameterValue::Double(1.0), "a")
+                .range(Range::Float { from: 0.0, to: 5.0 }),
+            Spec::new("b", ParameterValue::String("x".into()), "b"),
+        ];
+        Store {
+            values: specs.iter().map(|s| (s.name, s.value.clone())).collect(),
+            specs: specs.into_iter().map(|s| (s.name, s)).collect(),
+            set: Box::new(move |changes| {
+                if changes
+                    .iter()
+                    .any(|(_, v)| *v == ParameterValue::String("no".into()))
+                {
+                    return Err("b cannot be no".into());
+                }
+                applied
+                    .lock()
+                    .unwrap()
+                    .extend(changes.iter().map(|(n, _)| n.clone()));
+                Ok(())
+            }),
+        }
+    }
+
+    #[test]
+    fn an_atomic_set_applies_all_or_nothing() {
+        let applied = Arc::new(Mutex::new(Vec::new()));
+        let mut s = store(applied.clone());
+        let both = |a: f64, b: &str| {
+            vec![
+                ("a".to_string(), ParameterValue::Double(a)),
+                ("b".to_string(), ParameterValue::String(b.into())),
+            ]
+        };
+        // The node refuses the second: neither is stored or applied.
+        assert_eq!(s.set_all(&both(2.0, "no")).unwrap_err(), "b cannot be no");
+        // The descriptor refuses the first: neither either.
+        assert!(s
+            .set_all(&both(9.0, "y"))
+            .unwrap_err()
+            .contains("a = 9 is out of range"));
+        // An unknown name: refused with what the node has.
+        let e = s
+            .set_all(&[("c".into(), ParameterValue::Integer(1))])
+            .unwrap_err();
+        assert!(
+            e.contains("unknown parameter \"c\"") && e.contains("a, b"),
+            "{e}"
+        );
+        assert!(applied.lock().unwrap().is_empty());
+        assert_eq!(s.get("a"), ParameterValue::Double(1.0));
+        // Both fine: both stored, applied together.
+        let changed = s.set_all(&both(2.0, "y")).unwrap();
+        assert_eq!(changed.len(), 2);
+        assert_eq!(
+            (s.get("a"), s.get("b")),
+            (
+                ParameterValue::Double(2.0),
+                ParameterValue::String("y".into())
+            )
+        );
+        assert_eq!(*applied.lock().unwrap(), ["a", "b"]);
+    }
 
     #[test]
     fn the_descriptor_refuses_read_only_wrong_types_and_values_outside_its_range() {

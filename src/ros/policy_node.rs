@@ -102,6 +102,7 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
         &ctx,
         &mut node,
         "policy: IPIV-DQN",
+        lifecycle.clone(),
         health.clone(),
         health::policy_report(),
     )?;

@@ -167,9 +167,13 @@ pub fn serve(
     parameter_services::serve(
         node,
         specs,
-        Box::new(move |name, value| {
+        Box::new(move |changes| {
             let mut s = apply.lock().map_err(|_| "poisoned".to_string())?;
-            *s = set_parameter(&s, has_backup, name, value)?;
+            let mut next = *s;
+            for (name, value) in changes {
+                next = set_parameter(&next, has_backup, name, value)?;
+            }
+            *s = next;
             tracing::info!(
                 "selection now mode {} ais {}, filter σ {}",
                 s.selection.mode,

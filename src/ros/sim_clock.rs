@@ -68,6 +68,16 @@ pub enum Flow {
     Done,
 }
 
+impl Clock {
+    /// Its name, as `--clock` takes it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Clock::Lockstep { .. } => "lockstep",
+            Clock::RealTime { .. } => "real-time",
+        }
+    }
+}
+
 /// The simulator's state between events: the plant, the clock's bookkeeping and the counts.
 pub struct SimClock {
     pub sim: SimCore,
@@ -126,6 +136,18 @@ impl SimClock {
         out(&self.sim);
         self.summary.states_published += 1;
         self.published_at = Instant::now();
+    }
+
+    /// The node stops stepping (deactivated): an answer it held and a miss it was timing are
+    /// forgotten, so nothing from before carries over when it steps again.
+    pub fn pause(&mut self) {
+        self.pending = None;
+        self.missed = None;
+    }
+
+    /// The node (re)starts stepping now: the hold it reports counts from here.
+    pub fn resume(&mut self) {
+        self.last_step_at = Instant::now();
     }
 
     /// A sample on the command topic that could not be decoded.
@@ -263,10 +285,7 @@ impl SimClock {
     /// recomputed only when `with_latency` (it scans a histogram).
     pub fn health(&self, h: &mut SimHealth, with_latency: bool) {
         let s = &self.summary;
-        h.clock = match self.clock {
-            Clock::Lockstep { .. } => "lockstep",
-            Clock::RealTime { .. } => "real-time",
-        };
+        h.clock = self.clock.name();
         h.steps = s.steps;
         h.episodes = s.episodes.len() as u64;
         h.deadline_misses = s.deadline_misses;

@@ -74,6 +74,7 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
         &ctx,
         &mut node,
         "sim: CartPole simulator",
+        lifecycle.clone(),
         health.clone(),
         health::sim_report(),
     )?;
@@ -106,13 +107,15 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
         Stop,
     }
     let period = clock.period();
-    let started = Instant::now();
     let probe = matches!(cfg.clock, Clock::RealTime { .. })
         .then(|| crate::ros::floor::Probe::start(period));
     // Only an active node publishes: a managed one starts when activated, from the state it
-    // holds (a real-time clock counts no miss for the time it was inactive).
+    // holds (a real-time clock counts no miss for the time it was inactive). The run's time
+    // counts from its first activation.
     let mut active = lifecycle.is_active();
+    let mut started = active.then(Instant::now);
     if active {
+        clock.resume();
         clock.publish(&mut out);
     }
     let commands = command_sub
@@ -131,13 +134,22 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
                 break;
             }
             if !lifecycle.is_active() {
+                if active {
+                    clock.pause();
+                }
                 active = false;
                 continue;
             }
             if !active {
+                // Activated: the held state goes out; a tick now would cut its period short
+                // (an overrun), a command is handled as usual.
                 active = true;
+                started.get_or_insert_with(Instant::now);
+                clock.resume();
                 clock.publish(&mut out);
-                continue;
+                if matches!(ev, Event::Tick) {
+                    continue;
+                }
             }
             let flow = match ev {
                 Event::Stop => break,
@@ -164,7 +176,7 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
         }
     });
     let misses = std::mem::take(&mut clock.misses);
-    let mut summary = clock.finish(started.elapsed().as_secs_f64());
+    let mut summary = clock.finish(started.map_or(0.0, |t| t.elapsed().as_secs_f64()));
     if let Some(p) = probe {
         let floor = p.finish();
         summary.floor_ticks = floor.ticks;

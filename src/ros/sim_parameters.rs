@@ -12,13 +12,14 @@ pub fn serve(
     physics: crate::env::Params,
 ) -> Result<ParameterServices> {
     use ros2_client::ParameterValue::{Integer, String as Text};
-    let (clock, period) = match clock {
-        Clock::Lockstep { resend } => ("lockstep", resend),
-        Clock::RealTime { period } => ("real-time", period),
+    let period = match clock {
+        Clock::Lockstep { resend } => resend,
+        Clock::RealTime { period } => period,
     };
     let ms = i64::try_from(period.as_millis()).unwrap_or(i64::MAX);
-    let specs = vec![
-        Spec::new("clock", Text(clock.into()), "How the simulator advances").read_only(),
+    let specs =
+        vec![
+        Spec::new("clock", Text(clock.name().into()), "How the simulator advances").read_only(),
         Spec::new(
             "period_ms",
             Integer(ms),
@@ -35,10 +36,7 @@ pub fn serve(
     parameter_services::serve(
         node,
         specs,
-        Box::new(|name, _| {
-            Err(format!(
-                "unknown parameter {name:?} (this node has clock, period_ms and physics, all read-only)"
-            ))
-        }),
+        // Every parameter is read-only: the descriptors refuse each change first.
+        Box::new(|_| Err("the simulator's parameters are read-only".into())),
     )
 }
