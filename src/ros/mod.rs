@@ -12,6 +12,7 @@ pub mod noise_node;
 pub mod noise_parameters;
 pub mod parameter_services;
 pub mod player;
+pub mod policy_config;
 pub mod policy_node;
 pub mod policy_parameters;
 pub mod priority;

@@ -19,68 +19,25 @@ use std::sync::{Arc, Mutex};
 use futures::StreamExt;
 use ros2_client::NodeOptions;
 
-use crate::agent::selection::SelectionConfig;
-use crate::agent::{Outcome, PiController, Policy, PolicyCore};
-use crate::control::{KalmanFilter, KfSigma, ReferenceController};
+use crate::agent::{Outcome, PolicyCore};
 use crate::error::Result;
-use crate::ros::context::{node, DdsOptions};
+use crate::ros::context::node;
 use crate::ros::health::{self, PolicyHealth};
 use crate::ros::lifecycle::{self, Lifecycle};
-use crate::ros::policy_parameters::{self as parameters, retuned, told, Settings};
+use crate::ros::policy_config::{controller_for, PolicyConfig};
+use crate::ros::policy_parameters::{self as parameters, told, Settings};
 use crate::ros::runtime;
 use crate::wire::msgs::{CartPoleState, Command, Diagnostics};
 use crate::wire::topics;
 
-/// The policy node's parameters.
-#[derive(Debug, Clone)]
-pub struct PolicyConfig {
-    /// Start unconfigured (a managed lifecycle node) instead of active.
-    pub managed: bool,
-    pub dds: DdsOptions,
-    pub ipiv: Policy,
-    /// The vanilla network the backup modes act with.
-    pub backup: Option<Policy>,
-    /// The network that acts on the estimate (the checkpoint's companion; None: `ipiv`).
-    pub estimate: Option<Policy>,
-    pub selection: SelectionConfig,
-    /// The state estimator (with the noise model it assumes) the estimate modes act on; with
-    /// one, every diagnostics message carries the estimate.
-    pub filter: Option<KalmanFilter>,
-    /// A reference controller that acts instead of the IPIV selection (`--controller lqr…`);
-    /// the IPIV network still evaluates every step for the diagnostics.
-    pub reference: Option<ReferenceController>,
-    /// What acts, by name, for the diagnostics: ipiv, lqr, lqr+kf or lqr+ekf.
-    pub controller: String,
-    /// Matched readers to wait for on `/cartpole/command` and on `/ipiv/diagnostics` before
-    /// the first decision.
-    pub command_readers: usize,
-    pub diagnostics_readers: usize,
-}
-
 /// Runs the policy node until a stop is requested.
 pub fn run(cfg: &PolicyConfig) -> Result<()> {
     let mut stop_rx = runtime::stop_signal()?;
-    // The controller for some settings: the selection, and the filters (the IPIV controller's
-    // and the reference controller's) retuned to the σ they assume.
-    let controller_for = |s: Settings| -> Result<(PiController, Option<ReferenceController>)> {
-        let sigma = s.kf_sigma.unwrap_or(KfSigma::Told(0.0));
-        let filter = cfg.filter.as_ref().map(|f| retuned(f, sigma)).transpose()?;
-        let reference = match &cfg.reference {
-            Some(r) => Some(match r.filter() {
-                Some(f) => ReferenceController::new(Some(retuned(f, sigma)?)),
-                None => r.clone(),
-            }),
-            None => None,
-        };
-        let pi = PiController::new(cfg.ipiv.clone(), cfg.backup.clone(), s.selection, filter)?
-            .with_estimate_net(cfg.estimate.clone());
-        Ok((pi, reference))
-    };
     let initial = Settings {
         selection: cfg.selection,
         kf_sigma: cfg.filter.as_ref().map(told),
     };
-    let (controller, reference) = controller_for(initial)?;
+    let (controller, reference) = controller_for(cfg, initial)?;
     let ctx = cfg.dds.context()?;
     let shared = Arc::new(Mutex::new(initial));
     let mut node = node(
@@ -138,7 +95,7 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
             }
             let wanted = shared.lock().map(|s| *s).unwrap_or(settings);
             if wanted != settings {
-                match controller_for(wanted) {
+                match controller_for(cfg, wanted) {
                     Ok((c, r)) => {
                         core.replace(c, r);
                         settings = wanted;
