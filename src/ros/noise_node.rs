@@ -98,8 +98,13 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
             if !lifecycle.is_active() {
                 continue; // not active: publishes nothing
             }
-            let count = |f: &dyn Fn(&mut NoiseHealth)| health::update(&health, f);
-            count(&|h| h.states += 1);
+            // One update of the counters per state, whichever way it goes.
+            let count = |f: &dyn Fn(&mut NoiseHealth)| {
+                health::update(&health, |h| {
+                    h.states += 1;
+                    f(h)
+                })
+            };
             let s = match msg.to_sim() {
                 Ok(s) => s,
                 Err(e) => {

@@ -123,25 +123,17 @@ pub fn serve(node: &mut Node, shared: &Arc<Mutex<Injection>>) -> Result<Paramete
             "KIND[:KEY=VALUE,…] with KIND none, bursts, bias, stuck, dropout or spikes (the fault table in docs/RESULTS.md)",
         ),
     ];
-    let apply = shared.clone();
     parameter_services::serve(
         node,
         specs,
-        Box::new(move |changes| {
-            let mut m = apply.lock().map_err(|_| "poisoned".to_string())?;
-            let mut next = *m;
-            for (name, value) in changes {
-                next = set_parameter(&next, name, value)?;
-            }
-            *m = next;
+        parameter_services::folding(shared.clone(), set_parameter, |m: &Injection| {
             tracing::info!(
                 "noise now {} sigma {} warmup {}, fault {}",
                 m.model.kind(),
                 m.model.sigma(),
                 m.model.warmup(),
                 m.fault
-            );
-            Ok(())
+            )
         }),
     )
 }

@@ -162,6 +162,25 @@ impl Spec {
 pub type Setter =
     Box<dyn FnMut(&[(String, ParameterValue)]) -> std::result::Result<(), String> + Send>;
 
+/// A [`Setter`] over the node's state `shared`: the changes folded one by one by `step` onto a
+/// copy, stored only when every one of them took, then `announce`d.
+pub fn folding<T: Copy + Send + 'static>(
+    shared: Arc<Mutex<T>>,
+    step: impl Fn(&T, &str, &ParameterValue) -> std::result::Result<T, String> + Send + 'static,
+    announce: impl Fn(&T) + Send + 'static,
+) -> Setter {
+    Box::new(move |changes| {
+        let mut current = shared.lock().map_err(|_| "poisoned".to_string())?;
+        let mut next = *current;
+        for (name, value) in changes {
+            next = step(&next, name, value)?;
+        }
+        *current = next;
+        announce(&next);
+        Ok(())
+    })
+}
+
 /// The parameters of a node and what setting one does.
 struct Store {
     specs: BTreeMap<&'static str, Spec>,
@@ -225,7 +244,7 @@ pub fn serve(node: &mut Node, specs: Vec<Spec>, set: Setter) -> Result<Parameter
     let fq = node.fully_qualified_name();
     let qos = ros2_client::QosProfile::publisher_default()
         .history(ros2_client::qos::History::KeepLast { depth: 1 });
-    let server = |base: &str, _: &str| -> Result<Name> {
+    let server = |base: &str| -> Result<Name> {
         Name::new(&fq, base).map_err(|e| Error::dds(format!("{fq}/{base}"), format!("{e:?}")))
     };
     let ty = |t: &str| ServiceTypeName::new("rcl_interfaces", t);
@@ -235,7 +254,7 @@ pub fn serve(node: &mut Node, specs: Vec<Spec>, set: Setter) -> Result<Parameter
     let get: S<rcl::GetParametersRequest, rcl::GetParametersResponse> = node
         .create_server(
             m,
-            &server("get_parameters", "")?,
+            &server("get_parameters")?,
             &ty("GetParameters"),
             qos.clone(),
             qos.clone(),
@@ -244,7 +263,7 @@ pub fn serve(node: &mut Node, specs: Vec<Spec>, set: Setter) -> Result<Parameter
     let types: S<rcl::GetParameterTypesRequest, rcl::GetParameterTypesResponse> = node
         .create_server(
             m,
-            &server("get_parameter_types", "")?,
+            &server("get_parameter_types")?,
             &ty("GetParameterTypes"),
             qos.clone(),
             qos.clone(),
@@ -253,7 +272,7 @@ pub fn serve(node: &mut Node, specs: Vec<Spec>, set: Setter) -> Result<Parameter
     let setp: S<rcl::SetParametersRequest, rcl::SetParametersResponse> = node
         .create_server(
             m,
-            &server("set_parameters", "")?,
+            &server("set_parameters")?,
             &ty("SetParameters"),
             qos.clone(),
             qos.clone(),
@@ -262,7 +281,7 @@ pub fn serve(node: &mut Node, specs: Vec<Spec>, set: Setter) -> Result<Parameter
     let atomic: S<rcl::SetParametersRequest, rcl::SetParametersAtomicallyResponse> = node
         .create_server(
             m,
-            &server("set_parameters_atomically", "")?,
+            &server("set_parameters_atomically")?,
             &ty("SetParametersAtomically"),
             qos.clone(),
             qos.clone(),
@@ -271,7 +290,7 @@ pub fn serve(node: &mut Node, specs: Vec<Spec>, set: Setter) -> Result<Parameter
     let list: S<rcl::ListParametersRequest, rcl::ListParametersResponse> = node
         .create_server(
             m,
-            &server("list_parameters", "")?,
+            &server("list_parameters")?,
             &ty("ListParameters"),
             qos.clone(),
             qos.clone(),
@@ -280,7 +299,7 @@ pub fn serve(node: &mut Node, specs: Vec<Spec>, set: Setter) -> Result<Parameter
     let describe: S<rcl::DescribeParametersRequest, rcl::DescribeParametersResponse> = node
         .create_server(
             m,
-            &server("describe_parameters", "")?,
+            &server("describe_parameters")?,
             &ty("DescribeParameters"),
             qos.clone(),
             qos,

@@ -163,25 +163,23 @@ pub fn serve(
             )),
         );
     }
-    let apply = shared.clone();
     parameter_services::serve(
         node,
         specs,
-        Box::new(move |changes| {
-            let mut s = apply.lock().map_err(|_| "poisoned".to_string())?;
-            let mut next = *s;
-            for (name, value) in changes {
-                next = set_parameter(&next, has_backup, name, value)?;
-            }
-            *s = next;
-            tracing::info!(
-                "selection now mode {} ais {}, filter σ {}",
-                s.selection.mode,
-                s.selection.ais,
-                s.kf_sigma.map_or("none".into(), |k| k.to_string())
-            );
-            Ok(())
-        }),
+        parameter_services::folding(
+            shared.clone(),
+            move |s: &Settings, name: &str, value: &ParameterValue| {
+                set_parameter(s, has_backup, name, value)
+            },
+            |s: &Settings| {
+                tracing::info!(
+                    "selection now mode {} ais {}, filter σ {}",
+                    s.selection.mode,
+                    s.selection.ais,
+                    s.kf_sigma.map_or("none".into(), |k| k.to_string())
+                )
+            },
+        ),
     )
 }
 
