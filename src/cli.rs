@@ -38,6 +38,8 @@ pub enum Command {
     Policy(node_args::PolicyArgs),
     /// Record every topic of the node set into a rosbag2-compatible MCAP bag.
     Record(node_args::RecordArgs),
+    /// Serve the node set's topics live over the Foxglove WebSocket protocol.
+    View(node_args::ViewArgs),
     /// Inspect bags.
     #[command(subcommand)]
     Bag(bag::BagCommand),
@@ -65,6 +67,7 @@ pub fn run() -> anyhow::Result<()> {
         Command::Noise(a) => ros::noise(a),
         Command::Policy(a) => ros::policy(a),
         Command::Record(a) => ros::record(a),
+        Command::View(a) => ros::view(a),
         Command::Bag(c) => bag::bag(c),
         Command::Replay(a) => bag::replay(a),
     }

@@ -1,6 +1,7 @@
 //! `ros2msg` schemas as rosbag2 writes them: the type's .msg text, then every dependency once,
 //! depth first, each after a line of 80 `=` and `MSG: pkg/Type` (REFERENCE.md §5).
 
+use crate::wire::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
 use crate::wire::msgs::{CartPoleState, Command, Diagnostics, Header, RosMessage, Time};
 
 /// The schema encoding rosbag2 uses for .msg definitions.
@@ -18,11 +19,35 @@ pub fn known() -> [(&'static str, String); 3] {
 /// The schema text of a type whose only dependency is std_msgs/Header (and through it
 /// builtin_interfaces/Time), as every ipiv_msgs type is.
 pub fn text<M: RosMessage>() -> String {
-    let mut s = M::MSG_TEXT.to_string();
-    for (name, body) in [
-        ("std_msgs/Header", Header::MSG_TEXT),
-        ("builtin_interfaces/Time", Time::MSG_TEXT),
-    ] {
+    compose(M::MSG_TEXT, &HEADER_DEPENDENCIES)
+}
+
+/// The schema text of diagnostic_msgs/DiagnosticArray (`/diagnostics`, served by the live view).
+pub fn diagnostic_array() -> String {
+    let [header, time] = HEADER_DEPENDENCIES;
+    compose(
+        DiagnosticArray::MSG_TEXT,
+        &[
+            header,
+            time,
+            (
+                "diagnostic_msgs/DiagnosticStatus",
+                DiagnosticStatus::MSG_TEXT,
+            ),
+            ("diagnostic_msgs/KeyValue", KeyValue::MSG_TEXT),
+        ],
+    )
+}
+
+const HEADER_DEPENDENCIES: [(&str, &str); 2] = [
+    ("std_msgs/Header", Header::MSG_TEXT),
+    ("builtin_interfaces/Time", Time::MSG_TEXT),
+];
+
+/// A type's .msg text, then each dependency (its `pkg/Type` name and .msg text) in order.
+fn compose(msg: &str, dependencies: &[(&str, &str)]) -> String {
+    let mut s = msg.to_string();
+    for (name, body) in dependencies {
         s.push('\n');
         s.push_str(&"=".repeat(80));
         s.push_str("\nMSG: ");
@@ -44,5 +69,19 @@ mod tests {
         assert_eq!(s.matches("\nMSG: std_msgs/Header\n").count(), 1);
         assert_eq!(s.matches("\nMSG: builtin_interfaces/Time\n").count(), 1);
         assert!(s.contains(&format!("\n{}\nMSG: ", "=".repeat(80))));
+    }
+
+    #[test]
+    fn the_diagnostic_array_schema_names_each_nested_type_once() {
+        let s = diagnostic_array();
+        for t in [
+            "std_msgs/Header",
+            "builtin_interfaces/Time",
+            "diagnostic_msgs/DiagnosticStatus",
+            "diagnostic_msgs/KeyValue",
+        ] {
+            assert_eq!(s.matches(&format!("\nMSG: {t}\n")).count(), 1, "{t}");
+        }
+        assert!(s.contains("KeyValue[] values\n"));
     }
 }

@@ -1,4 +1,4 @@
-//! The node commands' arguments — `ipiv sim`, `noise`, `policy` and `record` — and the node
+//! The node commands' arguments — `ipiv sim`, `noise`, `policy`, `record` and `view` — and the node
 //! set's one typed config made of them ([`NodeSet`]): `ipiv run` writes it, and each child it
 //! starts (`ipiv sim --node-set FILE` …) reads its own section, so no argument list is rebuilt
 //! by hand.
@@ -276,13 +276,33 @@ pub struct RecordArgs {
     pub node_set: Option<PathBuf>,
 }
 
-/// The node set's config: every child's arguments, and the recorder's when there is one.
+#[derive(Debug, Clone, clap::Args, Serialize, Deserialize)]
+pub struct ViewArgs {
+    #[command(flatten)]
+    pub dds: DdsArgs,
+    /// The address to serve the Foxglove WebSocket protocol on (host:port; port 0 picks one).
+    #[arg(long, default_value = crate::ros::live_view::DEFAULT_ADDR)]
+    pub addr: String,
+    /// Stop after this many seconds (default: until Ctrl-C / SIGTERM).
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+    /// Every other argument from the node set's config (its section for this node), as `ipiv
+    /// run` starts its children; the rest of the command line is then ignored.
+    #[arg(long, hide = true)]
+    #[serde(skip)]
+    pub node_set: Option<PathBuf>,
+}
+
+/// The node set's config: every child's arguments, and the recorder's and the live view's when
+/// there are those.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct NodeSet {
     pub sim: SimArgs,
     pub noise: NoiseArgs,
     pub policy: PolicyArgs,
     pub record: Option<RecordArgs>,
+    #[serde(default)]
+    pub view: Option<ViewArgs>,
 }
 
 impl NodeSet {
@@ -303,11 +323,14 @@ impl NodeSet {
         Ok(set)
     }
 
-    /// What clap checks on a command line, checked again for a file: the physics' bounds and
-    /// the scheduler priority's range.
+    /// What clap checks on a command line, checked again for a file: the physics' bounds,
+    /// the scheduler priority's range and the live view's address.
     fn validate(&self) -> anyhow::Result<()> {
         crate::env::Params::parse(&self.sim.plant.physics.spec())
             .map_err(|e| anyhow::anyhow!("sim.plant.physics: {e}"))?;
+        if let Some(view) = &self.view {
+            parse_addr(&view.addr).map_err(|e| anyhow::anyhow!("view.addr: {e}"))?;
+        }
         for (who, p) in [
             ("sim", self.sim.sched.rt_priority),
             ("noise", self.noise.sched.rt_priority),
@@ -319,6 +342,21 @@ impl NodeSet {
         }
         Ok(())
     }
+}
+
+/// A live view's `host:port` (an IP address, `localhost`, or `[v6]:port`), or why not.
+pub fn parse_addr(s: &str) -> anyhow::Result<std::net::SocketAddr> {
+    let s = s.trim();
+    let with_ip = match s.strip_prefix("localhost:") {
+        Some(port) => format!("127.0.0.1:{port}"),
+        None => s.to_string(),
+    };
+    with_ip.parse().map_err(|_| {
+        anyhow::anyhow!(
+            "{s:?} is not an address to listen on (expected IP:PORT, e.g. {})",
+            crate::ros::live_view::DEFAULT_ADDR
+        )
+    })
 }
 
 #[cfg(test)]
@@ -429,11 +467,22 @@ mod tests {
         ]) else {
             unreachable!()
         };
+        let Command::View(view) = parse(&[
+            "ipiv",
+            "view",
+            "--addr",
+            "127.0.0.1:9001",
+            "--duration-s",
+            "4",
+        ]) else {
+            unreachable!()
+        };
         let set = NodeSet {
             sim,
             noise,
             policy,
             record: Some(record),
+            view: Some(view),
         };
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("node-set.json");
@@ -451,5 +500,30 @@ mod tests {
         bad.write(&path).unwrap();
         let e = format!("{:#}", NodeSet::load(&path).unwrap_err());
         assert!(e.contains("policy.sched.rt_priority = 120"), "{e}");
+        // And a live view's address that is not one.
+        let mut bad = set.clone();
+        if let Some(v) = &mut bad.view {
+            v.addr = "127.0.0.1:99999".into();
+        }
+        bad.write(&path).unwrap();
+        let e = format!("{:#}", NodeSet::load(&path).unwrap_err());
+        assert!(e.contains("view.addr") && e.contains("99999"), "{e}");
+    }
+
+    #[test]
+    fn a_live_view_address_is_an_ip_and_port_or_refused_by_name() {
+        assert_eq!(parse_addr("127.0.0.1:8765").unwrap().port(), 8765);
+        assert_eq!(
+            parse_addr("localhost:9000").unwrap(),
+            "127.0.0.1:9000".parse().unwrap()
+        );
+        assert!(parse_addr("[::1]:0").unwrap().is_ipv6());
+        for bad in ["8765", "127.0.0.1", "127.0.0.1:http", "host:1", ":8765", ""] {
+            let e = parse_addr(bad).unwrap_err().to_string();
+            assert!(
+                e.contains(&format!("{bad:?}")) && e.contains("IP:PORT"),
+                "{e}"
+            );
+        }
     }
 }

@@ -11,7 +11,7 @@ use crate::commands::args::{load_agent, load_policy_agent};
 use crate::commands::args::{EstimatorArgs, InjectionArgs, PhysicsArgs};
 use crate::commands::node_args::{
     value_name, ClockArg, ControllerArg, DdsArgs, LifecycleArgs, NodeSet, NoiseArgs, PolicyArgs,
-    PolicyModelArgs, RecordArgs, SchedArgs, SimArgs, DEFAULT_RESEND_MS,
+    PolicyModelArgs, RecordArgs, SchedArgs, SimArgs, ViewArgs, DEFAULT_RESEND_MS,
 };
 use crate::commands::reports::{self, EpisodeReport, RunReport};
 use crate::config::Algo;
@@ -77,6 +77,12 @@ pub struct RunArgs {
     /// Do not record a bag.
     #[arg(long, conflicts_with = "record")]
     pub no_record: bool,
+    /// Serve the topics live to Foxglove (its WebSocket protocol) on ADDR (default
+    /// 127.0.0.1:8765); open launch_scripts/ipiv.foxglove-layout.json there. Watch with
+    /// `--clock real-time`: lockstep runs an episode in a fraction of a second.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1,
+          default_missing_value = crate::ros::live_view::DEFAULT_ADDR)]
+    pub foxglove: Option<String>,
     /// Run on the host's network, visible to ROS 2 tools on this machine and LAN. By default
     /// the node set runs in a private loopback-only network namespace of its own.
     #[arg(long)]
@@ -97,7 +103,7 @@ const NETNS_MARKER_ENV: &str = "IPIV_NETNS_MARKER";
 
 /// Runs this command again inside a private network namespace; (its exit status, whether it
 /// got inside — false when the namespace could not be made).
-fn rerun_isolated() -> anyhow::Result<(std::process::ExitStatus, bool)> {
+fn rerun_isolated(env: &[(&str, String)]) -> anyhow::Result<(std::process::ExitStatus, bool)> {
     let exe = std::env::current_exe().context("finding the ipiv executable")?;
     let marker = tempfile::Builder::new()
         .prefix("ipiv-netns-")
@@ -110,6 +116,7 @@ fn rerun_isolated() -> anyhow::Result<(std::process::ExitStatus, bool)> {
         .arg(exe)
         .args(std::env::args_os().skip(1))
         .env(NETNS_MARKER_ENV, marker.path())
+        .envs(env.iter().map(|(k, v)| (*k, v)))
         .status()
         .context("starting bash to enter a private network namespace")?;
     let inside = std::fs::metadata(marker.path()).is_ok_and(|m| m.len() > 0);
@@ -141,6 +148,48 @@ pub fn default_bag_dir() -> PathBuf {
     ))
 }
 
+/// A `--duration-s` as a Duration, or why not.
+fn duration_arg(d: Option<f64>) -> anyhow::Result<Option<Duration>> {
+    d.map(|d| {
+        if !(d.is_finite() && d > 0.0) {
+            bail!("--duration-s {d:?} must be a number of seconds > 0");
+        }
+        Duration::try_from_secs_f64(d)
+            .with_context(|| format!("--duration-s {d:?} is longer than a duration can be"))
+    })
+    .transpose()
+}
+
+pub fn view(a: ViewArgs) -> anyhow::Result<()> {
+    let a = match &a.node_set {
+        Some(p) => NodeSet::load(p)?
+            .view
+            .context("the node set's config has no live view")?,
+        None => a,
+    };
+    let summary = crate::ros::live_view::run(&crate::ros::live_view::ViewConfig {
+        dds: a.dds.options()?,
+        addr: crate::commands::node_args::parse_addr(&a.addr).context("--addr")?,
+        duration: duration_arg(a.duration_s)?,
+    })?;
+    eprintln!(
+        "live view on ws://{} forwarded {}{}",
+        summary.addr,
+        summary
+            .forwarded
+            .iter()
+            .map(|(t, n)| format!("{t} {n}"))
+            .collect::<Vec<_>>()
+            .join(", "),
+        if summary.bad > 0 {
+            format!("; {} samples unreadable", summary.bad)
+        } else {
+            String::new()
+        }
+    );
+    Ok(())
+}
+
 pub fn record(a: RecordArgs) -> anyhow::Result<()> {
     let a = match &a.node_set {
         Some(p) => NodeSet::load(p)?
@@ -148,16 +197,7 @@ pub fn record(a: RecordArgs) -> anyhow::Result<()> {
             .context("the node set's config has no recorder")?,
         None => a,
     };
-    let duration = a
-        .duration_s
-        .map(|d| {
-            if !(d.is_finite() && d > 0.0) {
-                bail!("--duration-s {d:?} must be a number of seconds > 0");
-            }
-            Duration::try_from_secs_f64(d)
-                .with_context(|| format!("--duration-s {d:?} is longer than a duration can be"))
-        })
-        .transpose()?;
+    let duration = duration_arg(a.duration_s)?;
     let out = a.out.unwrap_or_else(default_bag_dir);
     let summary = crate::ros::recorder::run(&crate::ros::recorder::RecordConfig {
         dds: a.dds.options()?,
@@ -315,8 +355,27 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
     if a.model.controller == ControllerArg::LqrKf && kf_sigma == crate::control::KfSigma::Auto {
         bail!("--controller lqr+kf is the linear filter told σ (the model-based ceiling): give --kf-sigma told or a σ, or use lqr+ekf, which also runs told nothing");
     }
+    let foxglove = a
+        .foxglove
+        .as_deref()
+        .map(crate::commands::node_args::parse_addr)
+        .transpose()
+        .context("--foxglove")?;
     if !a.host_network && std::env::var("IPIV_IN_NETNS").as_deref() != Ok("1") {
-        let (status, inside) = rerun_isolated()?;
+        // The live view's port is the host's: bound here, handed to the view inside, which
+        // relays it (ros::host_port), so Foxglove on this machine can connect.
+        let host_listener = foxglove
+            .map(crate::ros::host_port::bind_inheritable)
+            .transpose()
+            .context("--foxglove")?;
+        let env: Vec<(&str, String)> = host_listener
+            .iter()
+            .map(|l| {
+                use std::os::fd::AsRawFd;
+                (crate::ros::host_port::FD_ENV, l.as_raw_fd().to_string())
+            })
+            .collect();
+        let (status, inside) = rerun_isolated(&env)?;
         if !status.success() {
             if inside && status.code() == Some(130) {
                 return Err(crate::error::Error::Interrupted.into()); // (the run inside said so too)
@@ -392,8 +451,8 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         rt_priority: granted.unwrap_or(0),
     };
     // Every node waits for the node set's readers of its outputs: the monitor, the nodes
-    // downstream, the recorder and any extra readers.
-    let extra = a.extra_readers + usize::from(!a.no_record);
+    // downstream, the recorder, the live view and any extra readers.
+    let extra = a.extra_readers + usize::from(!a.no_record) + usize::from(a.foxglove.is_some());
     let record = (!a.no_record).then(|| a.record.clone().unwrap_or_else(default_bag_dir));
     let node_set = NodeSet {
         sim: SimArgs {
@@ -448,6 +507,12 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
             duration_s: None,
             node_set: None,
         }),
+        view: a.foxglove.as_ref().map(|addr| ViewArgs {
+            dds: a.dds.clone(),
+            addr: addr.clone(),
+            duration_s: None,
+            node_set: None,
+        }),
     };
     let node_set_file = tempfile::Builder::new()
         .prefix("ipiv-node-set-")
@@ -460,6 +525,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         episodes: a.episodes,
         node_set: node_set_file.path().to_path_buf(),
         record,
+        view: a.foxglove.is_some(),
         timeout: Duration::from_secs(a.timeout_s),
         onset: crate::eval::onset(&NoiseModel::new(
             a.injection.noise,

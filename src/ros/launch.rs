@@ -31,6 +31,8 @@ pub struct LaunchConfig {
     pub node_set: PathBuf,
     /// The bag directory the recorder (started when there is one) creates.
     pub record: Option<PathBuf>,
+    /// Start the live view (`ipiv view`, its section of the node set's config).
+    pub view: bool,
     /// Give up (and stop the nodes) after this long.
     pub timeout: Duration,
     /// The step of the first noisy observation the noise node injects (None: no noise), so
@@ -159,9 +161,13 @@ pub fn run(
 
     // Each child reads its own section of the node set's config.
     let args = ["--node-set".to_string(), cfg.node_set.display().to_string()];
+    // The observers of the node set: the recorder and the live view.
     let mut recorder = Nodes(Vec::new());
     if cfg.record.is_some() {
         Nodes::spawn("record", &args, &mut recorder)?;
+    }
+    if cfg.view {
+        Nodes::spawn("view", &args, &mut recorder)?;
     }
     let mut nodes = Nodes(Vec::new());
     for name in ["policy", "noise", "sim"] {
@@ -306,6 +312,14 @@ pub fn run(
                         }
                         None => {}
                     }
+                    // An observer that died (a bag it cannot create, a live view's port in
+                    // use) would hold every node waiting for its reader: the run ends, naming it.
+                    if let Some((name, s)) = recorder.exited() {
+                        return Err(Error::process(
+                            "run",
+                            format!("the {name} node exited early ({s})"),
+                        ));
+                    }
                     None
                 }
             };
@@ -333,13 +347,14 @@ pub fn run(
         std::thread::sleep(Duration::from_millis(200));
     }
     nodes.stop();
-    // The recorder last, once every publisher is gone, so it has every message.
+    // The recorder and the live view last, once every publisher is gone, so they have every
+    // message.
     std::thread::sleep(Duration::from_millis(300));
     recorder.stop();
-    if let Some((_, _, c)) = recorder.0.first_mut() {
+    for (name, _, c) in &mut recorder.0 {
         if let Ok(status) = c.wait() {
             if !status.success() && outcome.is_ok() {
-                return Err(Error::process("recorder", format!("exited with {status}")));
+                return Err(Error::process(*name, format!("exited with {status}")));
             }
         }
     }

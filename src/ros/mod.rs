@@ -5,9 +5,11 @@
 pub mod context;
 pub mod floor;
 pub mod health;
+pub mod host_port;
 pub mod latency;
 pub mod launch;
 pub mod lifecycle;
+pub mod live_view;
 pub mod noise_node;
 pub mod noise_parameters;
 pub mod parameter_services;
@@ -21,3 +23,4 @@ pub mod runtime;
 pub mod sim_clock;
 pub mod sim_node;
 pub mod sim_parameters;
+pub mod tap;

@@ -8,14 +8,13 @@ use std::pin::pin;
 use std::time::Duration;
 
 use futures::StreamExt;
-use ros2_client::{MessageInfo, ROSTime, ReadResult};
+use ros2_client::ROSTime;
 
-use crate::bag::cdr;
 use crate::bag::writer::{BagSummary, BagWriter, FLUSH_EVERY};
 use crate::error::Result;
 use crate::ros::context::{node, DdsOptions};
 use crate::ros::runtime;
-use crate::wire::msgs::{CartPoleState, Command, Diagnostics, Header};
+use crate::ros::tap::{Tap, Tapped};
 use crate::wire::topics;
 
 /// The recorder's parameters.
@@ -33,10 +32,6 @@ fn ns(t: ROSTime) -> u64 {
     u64::try_from(t.to_nanos()).unwrap_or(0)
 }
 
-fn header_ns(h: &Header) -> u64 {
-    u64::try_from(runtime::stamp_ns(h)).unwrap_or(0)
-}
-
 /// Records until stopped; returns what the bag holds.
 pub fn run(cfg: &RecordConfig) -> Result<BagSummary> {
     let stop_rx = runtime::stop_signal()?;
@@ -46,57 +41,19 @@ pub fn run(cfg: &RecordConfig) -> Result<BagSummary> {
     }
     let ctx = cfg.dds.context()?;
     let mut node = node(&ctx, "recorder", ros2_client::NodeOptions::new())?;
-    let states = runtime::observer::<CartPoleState>(&ctx, &mut node, topics::STATE)?;
-    let observations = runtime::observer::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;
-    let commands = runtime::observer::<Command>(&ctx, &mut node, topics::COMMAND)?;
-    let diagnostics = runtime::observer::<Diagnostics>(&ctx, &mut node, topics::DIAGNOSTICS)?;
+    let tap = Tap::new(&ctx, &mut node, false)?;
     runtime::spawn_spinner(&mut node)?;
 
     enum Event {
-        Sample(&'static str, Result<(Vec<u8>, u64)>),
-        Undecodable(&'static str, String),
+        Tapped(Tapped),
         Flush,
         Stop,
     }
-    fn sample<M: serde::Serialize>(
-        topic: &'static str,
-        r: ReadResult<(M, MessageInfo)>,
-        stamp: impl Fn(&M) -> u64,
-    ) -> Event {
-        match r {
-            Ok((m, info)) => {
-                let publish = info.source_timestamp().map(ns).unwrap_or_else(|| stamp(&m));
-                Event::Sample(topic, cdr::encode(&m).map(|b| (b, publish)))
-            }
-            Err(e) => Event::Undecodable(topic, format!("{e:?}")),
-        }
-    }
-    let s = states.async_stream().map(|r| {
-        sample(topics::STATE.name, r, |m: &CartPoleState| {
-            header_ns(&m.header)
-        })
-    });
-    let o = observations.async_stream().map(|r| {
-        sample(topics::OBSERVATION.name, r, |m: &CartPoleState| {
-            header_ns(&m.header)
-        })
-    });
-    let c = commands
-        .async_stream()
-        .map(|r| sample(topics::COMMAND.name, r, |m: &Command| header_ns(&m.header)));
-    let d = diagnostics.async_stream().map(|r| {
-        sample(topics::DIAGNOSTICS.name, r, |m: &Diagnostics| {
-            header_ns(&m.header)
-        })
-    });
     let mut events = pin!(futures::stream::select(
-        futures::stream::select(s, o),
+        tap.stream().map(Event::Tapped),
         futures::stream::select(
-            futures::stream::select(c, d),
-            futures::stream::select(
-                runtime::ticker(FLUSH_EVERY).map(|_| Event::Flush),
-                stop_rx.map(|_| Event::Stop)
-            )
+            runtime::ticker(FLUSH_EVERY).map(|_| Event::Flush),
+            stop_rx.map(|_| Event::Stop)
         )
     ));
     let deadline = cfg.duration.map(|d| std::time::Instant::now() + d);
@@ -110,11 +67,14 @@ pub fn run(cfg: &RecordConfig) -> Result<BagSummary> {
                         break;
                     }
                 }
-                Event::Undecodable(topic, e) => tracing::warn!("{topic}: undecodable sample: {e}"),
-                Event::Sample(topic, Ok((bytes, publish))) => {
-                    bag.write(topic, ns(node.time_now_not_simulated()), publish, &bytes)?;
+                Event::Tapped(Tapped::Bad { topic, why }) => tracing::warn!("{topic}: {why}"),
+                Event::Tapped(Tapped::Sample {
+                    topic,
+                    cdr,
+                    publish_ns,
+                }) => {
+                    bag.write(topic, ns(node.time_now_not_simulated()), publish_ns, &cdr)?;
                 }
-                Event::Sample(topic, Err(e)) => tracing::error!("{topic}: {e}"),
             }
         }
         Ok(())

@@ -1,0 +1,122 @@
+//! A tap on the node set's topics: one observer of each, read as one stream of CDR samples with
+//! their publish times — what the recorder writes to a bag and the live view serves to Foxglove.
+
+use futures::{Stream, StreamExt};
+use ros2_client::{MessageInfo, Node, ROSTime, ReadResult, Subscription};
+
+use crate::bag::cdr;
+use crate::error::Result;
+use crate::ros::runtime;
+use crate::wire::diagnostic_msgs::DiagnosticArray;
+use crate::wire::msgs::{CartPoleState, Command, Diagnostics, Header};
+use crate::wire::topics;
+
+/// One sample a tap read.
+#[derive(Debug)]
+pub enum Tapped {
+    /// A sample of `topic`, re-encoded as CDR, and when its writer published it (its source
+    /// timestamp, or its header's stamp when DDS gives none), in ns since the epoch.
+    Sample {
+        topic: &'static str,
+        cdr: Vec<u8>,
+        publish_ns: u64,
+    },
+    /// A sample of `topic` that could not be read or encoded, and why.
+    Bad { topic: &'static str, why: String },
+}
+
+/// Observers of every topic in [`topics::ALL`], and of `/diagnostics` when asked for.
+pub struct Tap {
+    states: Subscription<CartPoleState>,
+    observations: Subscription<CartPoleState>,
+    commands: Subscription<Command>,
+    diagnostics: Subscription<Diagnostics>,
+    health: Option<Subscription<DiagnosticArray>>,
+}
+
+fn ns(t: ROSTime) -> u64 {
+    u64::try_from(t.to_nanos()).unwrap_or(0)
+}
+
+fn header_ns(h: &Header) -> u64 {
+    u64::try_from(runtime::stamp_ns(h)).unwrap_or(0)
+}
+
+fn tapped<M: serde::Serialize>(
+    topic: &'static str,
+    r: ReadResult<(M, MessageInfo)>,
+    stamp: impl Fn(&M) -> u64,
+) -> Tapped {
+    match r {
+        Ok((m, info)) => {
+            let publish_ns = info.source_timestamp().map(ns).unwrap_or_else(|| stamp(&m));
+            match cdr::encode(&m) {
+                Ok(cdr) => Tapped::Sample {
+                    topic,
+                    cdr,
+                    publish_ns,
+                },
+                Err(e) => Tapped::Bad {
+                    topic,
+                    why: e.to_string(),
+                },
+            }
+        }
+        Err(e) => Tapped::Bad {
+            topic,
+            why: format!("undecodable sample: {e:?}"),
+        },
+    }
+}
+
+impl Tap {
+    /// Observes the node set's topics on `node` (and `/diagnostics` if `health`), with the
+    /// observers' QoS ([`runtime::observer`]).
+    pub fn new(ctx: &ros2_client::Context, node: &mut Node, health: bool) -> Result<Self> {
+        Ok(Self {
+            states: runtime::observer(ctx, node, topics::STATE)?,
+            observations: runtime::observer(ctx, node, topics::OBSERVATION)?,
+            commands: runtime::observer(ctx, node, topics::COMMAND)?,
+            diagnostics: runtime::observer(ctx, node, topics::DIAGNOSTICS)?,
+            health: if health {
+                Some(runtime::observer(ctx, node, topics::ROS_DIAGNOSTICS)?)
+            } else {
+                None
+            },
+        })
+    }
+
+    /// Every sample the observers read, as they arrive.
+    pub fn stream(&self) -> impl Stream<Item = Tapped> + '_ {
+        let s = self.states.async_stream().map(|r| {
+            tapped(topics::STATE.name, r, |m: &CartPoleState| {
+                header_ns(&m.header)
+            })
+        });
+        let o = self.observations.async_stream().map(|r| {
+            tapped(topics::OBSERVATION.name, r, |m: &CartPoleState| {
+                header_ns(&m.header)
+            })
+        });
+        let c = self
+            .commands
+            .async_stream()
+            .map(|r| tapped(topics::COMMAND.name, r, |m: &Command| header_ns(&m.header)));
+        let d = self.diagnostics.async_stream().map(|r| {
+            tapped(topics::DIAGNOSTICS.name, r, |m: &Diagnostics| {
+                header_ns(&m.header)
+            })
+        });
+        let h = futures::stream::iter(self.health.as_ref())
+            .flat_map(|sub| sub.async_stream())
+            .map(|r| {
+                tapped(topics::ROS_DIAGNOSTICS.name, r, |m: &DiagnosticArray| {
+                    header_ns(&m.header)
+                })
+            });
+        futures::stream::select(
+            futures::stream::select(s, o),
+            futures::stream::select(futures::stream::select(c, d), h),
+        )
+    }
+}
