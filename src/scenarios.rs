@@ -79,7 +79,7 @@ pub const SCENARIOS: [Scenario; 8] = [
 /// The table's rows: the model-based ceilings told σ (and the EKF told nothing), always-filtered
 /// (told σ and told nothing), the PI-triggered modes (told σ and told nothing), always-raw,
 /// vanilla.
-pub const METHODS: [Method; 10] = [
+pub const METHODS: [Method; 11] = [
     Method::LqrKf,
     Method::LqrEkf,
     Method::LqrEkfAuto,
@@ -87,6 +87,7 @@ pub const METHODS: [Method; 10] = [
     Method::IpivAuto(Mode::Filtered),
     Method::Ipiv(Mode::Estimate),
     Method::IpivAuto(Mode::Estimate),
+    Method::IpivAuto(Mode::ModelBackup),
     Method::Ipiv(Mode::Rolling),
     Method::Ipiv(Mode::None),
     Method::Vanilla,
@@ -97,6 +98,10 @@ pub const METHODS: [Method; 10] = [
 pub const PI_TRIGGERED: Method = Method::IpivAuto(Mode::Estimate);
 pub const ALWAYS_RAW: Method = Method::Ipiv(Mode::None);
 pub const ALWAYS_FILTERED: Method = Method::IpivAuto(Mode::Filtered);
+/// The PI-triggered mode whose flagged steps the model-based controller (LQR on the same
+/// estimate, told nothing) takes: the intervals choose between the network on the raw
+/// observation and the model.
+pub const PI_TRIGGERED_MODEL: Method = Method::IpivAuto(Mode::ModelBackup);
 
 /// The main job's selection on `agent`: its calibrated default rule and threshold, flags held
 /// [`crate::agent::selection::MAIN_JOB_HOLD`] steps, the thesis's K, W and w.
@@ -161,24 +166,20 @@ pub fn returns_table(results: &[(Scenario, Vec<Record>)], methods: &[Method]) ->
     s
 }
 
-/// The PI-triggered mode told nothing against always-raw and always-filtered, paired by seed
+/// The PI-triggered modes told nothing against always-raw and always-filtered, paired by seed
 /// (mean difference ± its 95 % t half-width; *noise* where the interval covers 0).
 pub fn paired_table(results: &[(Scenario, Vec<Record>)]) -> String {
     let mut s = header("paired difference");
-    for (label, other) in [
-        ("ipiv-estimate-auto − always raw (ipiv-none)", ALWAYS_RAW),
-        (
-            "ipiv-estimate-auto − always filtered (ipiv-filtered-auto)",
-            ALWAYS_FILTERED,
-        ),
-        (
-            "ipiv-estimate-auto − ipiv-estimate (told σ)",
-            Method::Ipiv(Mode::Estimate),
-        ),
+    for (pi, other, what) in [
+        (PI_TRIGGERED, ALWAYS_RAW, "always raw"),
+        (PI_TRIGGERED, ALWAYS_FILTERED, "always filtered"),
+        (PI_TRIGGERED, Method::Ipiv(Mode::Estimate), "told σ"),
+        (PI_TRIGGERED_MODEL, ALWAYS_RAW, "always raw"),
+        (PI_TRIGGERED_MODEL, ALWAYS_FILTERED, "always filtered"),
     ] {
-        let _ = write!(s, "| {label} |");
+        let _ = write!(s, "| {} − {} ({what}) |", pi.name(), other.name());
         for (sc, records) in results {
-            let p = protocol::paired(records, PI_TRIGGERED, records, other, sc.sigma);
+            let p = protocol::paired(records, pi, records, other, sc.sigma);
             let _ = write!(s, " {} |", protocol::paired_cell(p));
         }
         s.push('\n');
@@ -444,8 +445,12 @@ pub fn markdown(
     s += "\n\n";
     s += &returns_table(results, &METHODS);
     s +=
-        "\nThe PI-triggered mode told nothing against acting on the raw observation always and on \
-          the estimate always (told nothing too), and against itself told σ:\n\n";
+        "\nThe PI-triggered modes told nothing against acting on the raw observation always and on \
+          the estimate always (told nothing too), and `estimate` against itself told σ. \
+          `estimate` gives flagged steps to the network on the estimate, `model-backup` to the \
+          LQR on the same estimate; in the corrupted steps of the stuck, dropout and spike \
+          scenarios both act on the one estimator that always-filtered acts on (the white noise \
+          beside the fault keeps them flagged), so there they can tie with it but not beat it:\n\n";
     s += &paired_table(results);
     s += "\n";
     s += &detection_table(results);
