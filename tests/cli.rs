@@ -743,3 +743,24 @@ mod numeric_arguments {
         }
     }
 }
+
+/// The live view's and the recorder's arguments: an address that is not one, and a duration no
+/// clock can count, are refused by name before anything listens or subscribes.
+#[test]
+fn live_view_and_recorder_bad_arguments_are_named() {
+    fails_naming(
+        &["view", "--addr", "localhost"],
+        &["--addr", "\"localhost\"", "IP:PORT"],
+    );
+    fails_naming(
+        &["run", "--episodes", "1", "--foxglove", "127.0.0.1:70000"],
+        &["--foxglove", "127.0.0.1:70000", "IP:PORT"],
+    );
+    for cmd in ["view", "record"] {
+        fails_naming(
+            &[cmd, "--duration-s", "1e19"],
+            &["--duration-s 1e19", "longer"],
+        );
+        fails_naming(&[cmd, "--duration-s=-2"], &["--duration-s -2.0", "> 0"]);
+    }
+}

@@ -13,13 +13,34 @@ use std::time::{Duration, Instant};
 use common::{in_netns, node, wait_exit};
 use ipiv::bag::cdr;
 use ipiv::wire::diagnostic_msgs::DiagnosticArray;
-use ipiv::wire::msgs::{CartPoleState, Diagnostics};
+use ipiv::wire::msgs::{CartPoleState, Command, Diagnostics};
 use serde_json::{json, Value};
 use tungstenite::client::IntoClientRequest;
 use tungstenite::stream::MaybeTlsStream;
 use tungstenite::{Message, WebSocket};
 
 type Ws = WebSocket<MaybeTlsStream<TcpStream>>;
+
+/// The processes whose parent is `pid`: (pid, command line).
+fn children(pid: u32) -> Vec<(u32, String)> {
+    std::fs::read_dir("/proc")
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().to_str()?.parse::<u32>().ok())
+        .filter_map(|p| {
+            let stat = std::fs::read_to_string(format!("/proc/{p}/stat")).ok()?;
+            // pid (comm) state ppid …: the fields after the last ')'.
+            let ppid: u32 = stat
+                .rsplit(')')
+                .next()?
+                .split_whitespace()
+                .nth(1)?
+                .parse()
+                .ok()?;
+            let cmdline = std::fs::read_to_string(format!("/proc/{p}/cmdline")).ok()?;
+            (ppid == pid).then(|| (p, cmdline.replace('\0', " ")))
+        })
+        .collect()
+}
 
 /// The next text message, parsed (binary frames before it are skipped), within `within`.
 fn next_json(ws: &mut Ws, within: Duration) -> Value {
@@ -209,8 +230,10 @@ fn watch_live(domain: u16, nested: bool) {
     let mut diagnostics: Vec<Diagnostics> = Vec::new();
     let mut states: Vec<CartPoleState> = Vec::new();
     let mut observations = 0;
+    let mut commands: BTreeMap<u32, Command> = BTreeMap::new();
     let mut health: Vec<DiagnosticArray> = Vec::new();
-    let mut last_log_time = 0;
+    // (log time, the message's own stamp) of every diagnostics frame, in ns.
+    let mut stamps: Vec<(u64, i64)> = Vec::new();
     let deadline = Instant::now() + Duration::from_secs(40);
     while (diagnostics.len() < 100 || states.len() < 100 || health.is_empty())
         && Instant::now() < deadline
@@ -225,11 +248,19 @@ fn watch_live(domain: u16, nested: bool) {
         assert_eq!(frame[0], 1, "binary opcode");
         let sub = u32::from_le_bytes(frame[1..5].try_into().unwrap()) as usize;
         let log_time = u64::from_le_bytes(frame[5..13].try_into().unwrap());
-        assert!(log_time > 1_600_000_000_000_000_000, "log time {log_time}");
-        last_log_time = last_log_time.max(log_time);
         let payload = &frame[13..];
         match topics[sub].as_str() {
-            "/ipiv/diagnostics" => diagnostics.push(cdr::decode(payload).unwrap()),
+            "/ipiv/diagnostics" => {
+                let d: Diagnostics = cdr::decode(payload).unwrap();
+                let stamp = i64::from(d.header.stamp.sec) * 1_000_000_000
+                    + i64::from(d.header.stamp.nanosec);
+                stamps.push((log_time, stamp));
+                diagnostics.push(d);
+            }
+            "/cartpole/command" => {
+                let c: Command = cdr::decode(payload).unwrap();
+                commands.insert(c.step, c);
+            }
             "/cartpole/state" => states.push(cdr::decode(payload).unwrap()),
             "/cartpole/observation" => {
                 let _: CartPoleState = cdr::decode(payload).unwrap();
@@ -255,6 +286,26 @@ fn watch_live(domain: u16, nested: bool) {
         assert_eq!(d.noise_std.len(), 4);
     }
     assert!(diagnostics.windows(2).all(|w| w[1].step > w[0].step));
+    // Each frame is stamped with its sample's publish time: the policy's own stamp, to within
+    // the DDS hop (not the time the view received or sent it).
+    for &(log_time, stamp) in &stamps {
+        let lag = log_time as i64 - stamp;
+        assert!(
+            (-1_000_000..50_000_000).contains(&lag),
+            "log time {log_time} vs stamp {stamp}"
+        );
+    }
+    // The channels agree with each other as the topics do: the command of every step is the
+    // action its diagnostics message says was taken.
+    let matched = diagnostics
+        .iter()
+        .filter_map(|d| commands.get(&d.step).map(|c| (d, c)))
+        .inspect(|(d, c)| assert_eq!(d.action, c.action, "step {}", d.step))
+        .count();
+    assert!(
+        matched >= 90,
+        "{matched} steps with both a command and diagnostics"
+    );
     assert!(states.windows(2).all(|w| w[1].step > w[0].step));
     assert!(
         health
@@ -264,11 +315,55 @@ fn watch_live(domain: u16, nested: bool) {
         "{health:?}"
     );
 
+    if !nested {
+        // A view that dies mid-run is reported; the run goes on without it.
+        let view = children(run.id())
+            .into_iter()
+            .find(|(_, cmdline)| cmdline.contains("view"))
+            .unwrap_or_else(|| panic!("no view child of {}", run.id()));
+        nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(view.0 as i32),
+            nix::sys::signal::Signal::SIGKILL,
+        )
+        .unwrap();
+    }
     let status = wait_exit(&mut run, Duration::from_secs(60));
     assert!(status.success(), "{}", log_text());
+    if !nested {
+        assert!(
+            log_text().contains("the live view exited (signal: 9"),
+            "{}",
+            log_text()
+        );
+    }
     let doc: Value = serde_json::from_str(&std::fs::read_to_string(&json_out).unwrap()).unwrap();
     assert_eq!(doc["episodes"].as_array().unwrap().len(), 1);
     assert!(log_text().contains(&format!("live view: Foxglove WebSocket on ws://{addr}")));
+}
+
+/// As a user runs it (the run makes its own namespace): a port in use is refused before any
+/// node starts, naming the address.
+#[test]
+fn an_isolated_run_whose_live_view_port_is_taken_is_refused_naming_the_address() {
+    if !in_netns("an_isolated_run_whose_live_view_port_is_taken_is_refused_naming_the_address") {
+        return;
+    }
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = taken.local_addr().unwrap().to_string();
+    let out = std::process::Command::new(common::ipiv())
+        .args(["run", "--episodes", "1", "--no-record", "--foxglove", &addr])
+        .env_remove("IPIV_IN_NETNS")
+        .env("ROS_DOMAIN_ID", "44")
+        .stdin(std::process::Stdio::null())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains(&format!("--foxglove: listening on {addr}")) && !err.contains("panicked"),
+        "{err}"
+    );
+    assert!(!err.contains("node set:"), "nodes started: {err}");
 }
 
 /// A live view that cannot listen ends the run at once, naming the address, instead of holding

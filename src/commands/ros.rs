@@ -154,8 +154,12 @@ fn duration_arg(d: Option<f64>) -> anyhow::Result<Option<Duration>> {
         if !(d.is_finite() && d > 0.0) {
             bail!("--duration-s {d:?} must be a number of seconds > 0");
         }
-        Duration::try_from_secs_f64(d)
-            .with_context(|| format!("--duration-s {d:?} is longer than a duration can be"))
+        let too_long = || format!("--duration-s {d:?} is longer than this clock can count");
+        let dur = Duration::try_from_secs_f64(d).with_context(too_long)?;
+        std::time::Instant::now()
+            .checked_add(dur)
+            .with_context(too_long)?;
+        Ok(dur)
     })
     .transpose()
 }
@@ -173,7 +177,7 @@ pub fn view(a: ViewArgs) -> anyhow::Result<()> {
         duration: duration_arg(a.duration_s)?,
     })?;
     eprintln!(
-        "live view on ws://{} forwarded {}{}",
+        "live view on ws://{} logged {}{}",
         summary.addr,
         summary
             .forwarded
@@ -526,6 +530,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         node_set: node_set_file.path().to_path_buf(),
         record,
         view: a.foxglove.is_some(),
+        host_listener: crate::ros::host_port::claim()?,
         timeout: Duration::from_secs(a.timeout_s),
         onset: crate::eval::onset(&NoiseModel::new(
             a.injection.noise,

@@ -5,12 +5,20 @@
 //! Foxglove on the host reaches a view whose DDS side never leaves the namespace.
 
 use std::net::{Shutdown, SocketAddr, TcpListener, TcpStream};
-use std::os::fd::{AsRawFd, FromRawFd, IntoRawFd};
+use std::os::fd::{AsRawFd, FromRawFd, IntoRawFd, RawFd};
+use std::os::unix::process::CommandExt;
+use std::process::Command;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
 
 use crate::error::{Error, Result};
 
 /// The environment variable naming the inherited listening socket's descriptor.
 pub const FD_ENV: &str = "IPIV_HOST_LISTENER_FD";
+
+/// Connections relayed at once; more are closed as they come (the port may face a network).
+pub const MAX_CONNECTIONS: usize = 32;
 
 /// A listener on `addr` that processes started from here inherit (close-on-exec cleared).
 pub fn bind_inheritable(addr: SocketAddr) -> Result<TcpListener> {
@@ -27,17 +35,67 @@ pub fn bind_inheritable(addr: SocketAddr) -> Result<TcpListener> {
     Ok(listener)
 }
 
-/// The listener handed down through [`FD_ENV`], if there is one; an error if the variable names
-/// something that is not a listening TCP socket.
-pub fn inherited() -> Result<Option<TcpListener>> {
-    match std::env::var(FD_ENV) {
-        Ok(text) => listener_at(&text).map(Some),
-        Err(_) => Ok(None),
+/// In `ipiv run` inside the namespace: the descriptor handed down through [`FD_ENV`], if any,
+/// checked to be a listening socket and made close-on-exec again, so that only the child it is
+/// handed to ([`hand_to`]) inherits it.
+pub fn claim() -> Result<Option<RawFd>> {
+    let Ok(text) = std::env::var(FD_ENV) else {
+        return Ok(None);
+    };
+    let fd = listening_fd(&text)?;
+    // SAFETY: fcntl on a descriptor checked to be open; no memory is involved.
+    if unsafe { libc::fcntl(fd, libc::F_SETFD, libc::FD_CLOEXEC) } != 0 {
+        return Err(Error::invalid(
+            FD_ENV,
+            format!("{text:?}: {}", std::io::Error::last_os_error()),
+        ));
+    }
+    Ok(Some(fd))
+}
+
+/// Prepares a child of the launcher: the live view (`listener` Some) inherits the claimed
+/// descriptor and learns its number; every other child neither.
+pub fn hand_to(cmd: &mut Command, listener: Option<RawFd>) {
+    match listener {
+        Some(fd) => {
+            cmd.env(FD_ENV, fd.to_string());
+            // SAFETY: the closure runs in the child between fork and exec and calls only
+            // fcntl, which is async-signal-safe; it touches no memory of the parent's.
+            unsafe {
+                cmd.pre_exec(move || {
+                    if libc::fcntl(fd, libc::F_SETFD, 0) == 0 {
+                        Ok(())
+                    } else {
+                        Err(std::io::Error::last_os_error())
+                    }
+                });
+            }
+        }
+        None => {
+            cmd.env_remove(FD_ENV);
+        }
     }
 }
 
-/// The listening TCP socket at descriptor `text` (a [`FD_ENV`] value), or why not.
-fn listener_at(text: &str) -> Result<TcpListener> {
+/// Whether [`inherited`] has taken the descriptor already.
+static TAKEN: AtomicBool = AtomicBool::new(false);
+
+/// In the live view: the listener handed down through [`FD_ENV`], if there is one (taken once;
+/// later calls give None); an error if the variable names something that is not a listening
+/// TCP socket. The launcher hands that descriptor to the view alone ([`claim`], [`hand_to`]),
+/// so nothing else in this process owns it.
+pub fn inherited() -> Result<Option<TcpListener>> {
+    let Ok(text) = std::env::var(FD_ENV) else {
+        return Ok(None);
+    };
+    if TAKEN.swap(true, Ordering::SeqCst) {
+        return Ok(None);
+    }
+    listener_at(&text).map(Some)
+}
+
+/// The descriptor `text` names, if it is a listening socket.
+fn listening_fd(text: &str) -> Result<RawFd> {
     let bad = |why: &str| Error::invalid(FD_ENV, format!("{text:?}: {why}"));
     let fd: i32 = text
         .trim()
@@ -62,19 +120,29 @@ fn listener_at(text: &str) -> Result<TcpListener> {
     if rc != 0 || listening == 0 {
         return Err(bad("not a listening socket"));
     }
+    Ok(fd)
+}
+
+/// The listening TCP socket at descriptor `text` (a [`FD_ENV`] value), or why not.
+fn listener_at(text: &str) -> Result<TcpListener> {
+    let fd = listening_fd(text)?;
     // SAFETY: `fd` is an open listening socket (checked above) that nothing else in this
-    // process uses: it was inherited for this listener alone.
+    // process uses (see [`inherited`]).
     let listener = unsafe { TcpListener::from_raw_fd(fd) };
     if listener.local_addr().is_err() {
         let _ = listener.into_raw_fd(); // not ours to close
-        return Err(bad("not a TCP socket"));
+        return Err(Error::invalid(
+            FD_ENV,
+            format!("{text:?}: not a TCP socket"),
+        ));
     }
     Ok(listener)
 }
 
 /// Relays every connection `listener` accepts to `to`, both ways, each on threads of its own,
-/// for as long as the process runs.
+/// for as long as the process runs; at most [`MAX_CONNECTIONS`] at once.
 pub fn relay(listener: TcpListener, to: SocketAddr) -> Result<()> {
+    let open = Arc::new(AtomicUsize::new(0));
     std::thread::Builder::new()
         .name("host-port-relay".into())
         .spawn(move || {
@@ -82,12 +150,20 @@ pub fn relay(listener: TcpListener, to: SocketAddr) -> Result<()> {
                 let client = match client {
                     Ok(c) => c,
                     Err(e) => {
+                        // Out of descriptors, say: wait instead of spinning on the error.
                         tracing::warn!("the live view's host port: {e}");
+                        std::thread::sleep(Duration::from_millis(100));
                         continue;
                     }
                 };
+                if open.load(Ordering::SeqCst) >= MAX_CONNECTIONS {
+                    tracing::warn!(
+                        "the live view's host port: {MAX_CONNECTIONS} connections open; closing a new one"
+                    );
+                    continue;
+                }
                 match TcpStream::connect(to) {
-                    Ok(server) => pipe(client, server),
+                    Ok(server) => pipe(client, server, &open),
                     Err(e) => tracing::warn!("relaying a connection to {to}: {e}"),
                 }
             }
@@ -96,18 +172,35 @@ pub fn relay(listener: TcpListener, to: SocketAddr) -> Result<()> {
     Ok(())
 }
 
-/// Copies `a` → `b` and `b` → `a` until either side closes.
-fn pipe(a: TcpStream, b: TcpStream) {
+/// Counts an open relayed connection while its copies run.
+struct Open(Arc<AtomicUsize>);
+
+impl Drop for Open {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
+/// Copies `a` → `b` and `b` → `a` until either side closes; when one direction ends, both
+/// sockets are shut down, so the other ends too.
+fn pipe(a: TcpStream, b: TcpStream, open: &Arc<AtomicUsize>) {
     let _ = a.set_nodelay(true);
     let _ = b.set_nodelay(true);
-    for (from, to) in [(&a, &b), (&b, &a)] {
-        let (Ok(mut from), Ok(mut to)) = (from.try_clone(), to.try_clone()) else {
-            return;
-        };
+    let clones = (a.try_clone(), b.try_clone());
+    let (Ok(a2), Ok(b2)) = clones else {
+        let _ = a.shutdown(Shutdown::Both);
+        let _ = b.shutdown(Shutdown::Both);
+        return;
+    };
+    open.fetch_add(1, Ordering::SeqCst);
+    let guard = Arc::new(Open(open.clone()));
+    for (mut from, mut to) in [(a, b2), (b, a2)] {
+        let guard = guard.clone();
         std::thread::spawn(move || {
             let _ = std::io::copy(&mut from, &mut to);
-            let _ = to.shutdown(Shutdown::Write);
-            let _ = from.shutdown(Shutdown::Read);
+            let _ = to.shutdown(Shutdown::Both);
+            let _ = from.shutdown(Shutdown::Both);
+            drop(guard);
         });
     }
 }
@@ -121,7 +214,7 @@ mod tests {
     fn a_relayed_connection_carries_bytes_both_ways() {
         let server = TcpListener::bind("127.0.0.1:0").unwrap();
         let to = server.local_addr().unwrap();
-        let outer = bind_inheritable("127.0.0.1:0".parse().unwrap()).unwrap();
+        let outer = TcpListener::bind("127.0.0.1:0").unwrap();
         let outer_addr = outer.local_addr().unwrap();
         relay(outer, to).unwrap();
         let echo = std::thread::spawn(move || {
@@ -136,6 +229,26 @@ mod tests {
         c.read_exact(&mut back).unwrap();
         assert_eq!(&back, b"HELLO");
         echo.join().unwrap();
+        // The server closed its side: the relay closes the client's.
+        assert_eq!(c.read(&mut back).unwrap(), 0);
+    }
+
+    fn cloexec(fd: RawFd) -> bool {
+        // SAFETY: fcntl F_GETFD on an open descriptor.
+        unsafe { libc::fcntl(fd, libc::F_GETFD) & libc::FD_CLOEXEC != 0 }
+    }
+
+    #[test]
+    fn the_host_listener_is_inherited_and_claimed_back_close_on_exec() {
+        let l = bind_inheritable("127.0.0.1:0".parse().unwrap()).unwrap();
+        assert!(
+            !cloexec(l.as_raw_fd()),
+            "bind_inheritable left close-on-exec set"
+        );
+        let fd = listening_fd(&l.as_raw_fd().to_string()).unwrap();
+        // SAFETY: as claim() does, on a descriptor this test owns.
+        unsafe { libc::fcntl(fd, libc::F_SETFD, libc::FD_CLOEXEC) };
+        assert!(cloexec(l.as_raw_fd()));
     }
 
     #[test]
@@ -145,13 +258,20 @@ mod tests {
         let fd = listening.into_raw_fd();
         let back = listener_at(&fd.to_string()).unwrap();
         assert!(back.local_addr().is_ok());
+        let unix_dir = tempfile::tempdir().unwrap();
+        let unix = std::os::unix::net::UnixListener::bind(unix_dir.path().join("s")).unwrap();
         for (value, why) in [
             ("x", "not a descriptor number"),
             ("1", "above stderr"),
             (&file.as_raw_fd().to_string()[..], "not a listening socket"),
+            (&unix.as_raw_fd().to_string()[..], "not a TCP socket"),
         ] {
             let e = listener_at(value).unwrap_err().to_string();
             assert!(e.contains(FD_ENV) && e.contains(why), "{e}");
         }
+        assert!(
+            unix.local_addr().is_ok(),
+            "the refused descriptor stays open"
+        );
     }
 }

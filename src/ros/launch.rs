@@ -16,8 +16,8 @@ use crate::error::{Error, Result};
 use crate::eval::EpisodeOutcome;
 use crate::monitor::Monitor;
 use crate::ros::context::{node, DdsOptions};
-use crate::ros::lifecycle;
 use crate::ros::runtime;
+use crate::ros::{host_port, lifecycle};
 use crate::wire::msgs::{CartPoleState, Diagnostics};
 use crate::wire::topics;
 
@@ -33,6 +33,9 @@ pub struct LaunchConfig {
     pub record: Option<PathBuf>,
     /// Start the live view (`ipiv view`, its section of the node set's config).
     pub view: bool,
+    /// The live view's host port, bound outside the namespace ([`host_port::claim`]): handed
+    /// to the view child alone.
+    pub host_listener: Option<std::os::fd::RawFd>,
     /// Give up (and stop the nodes) after this long.
     pub timeout: Duration,
     /// The step of the first noisy observation the noise node injects (None: no noise), so
@@ -60,19 +63,28 @@ pub struct LaunchReport {
 struct Nodes(Vec<(&'static str, Vec<String>, Child)>);
 
 impl Nodes {
-    fn start(name: &'static str, args: &[String]) -> Result<Child> {
+    /// Starts node `name`; `listener`: a descriptor it alone inherits ([`host_port::hand_to`]).
+    fn start(
+        name: &'static str,
+        args: &[String],
+        listener: Option<std::os::fd::RawFd>,
+    ) -> Result<Child> {
         let exe = std::env::current_exe()
             .map_err(|e| Error::process("ipiv executable", e.to_string()))?;
-        Process::new(exe)
-            .arg(name)
-            .args(args)
-            .stdin(Stdio::null())
-            .spawn()
+        let mut cmd = Process::new(exe);
+        cmd.arg(name).args(args).stdin(Stdio::null());
+        host_port::hand_to(&mut cmd, listener);
+        cmd.spawn()
             .map_err(|e| Error::process(format!("starting the {name} node"), e.to_string()))
     }
 
-    fn spawn(name: &'static str, args: &[String], list: &mut Nodes) -> Result<()> {
-        let child = Self::start(name, args)?;
+    fn spawn(
+        name: &'static str,
+        args: &[String],
+        listener: Option<std::os::fd::RawFd>,
+        list: &mut Nodes,
+    ) -> Result<()> {
+        let child = Self::start(name, args, listener)?;
         list.0.push((name, args.to_vec(), child));
         Ok(())
     }
@@ -80,7 +92,7 @@ impl Nodes {
     /// Starts node `name` again with its arguments (its old process has exited).
     fn respawn(&mut self, name: &str) -> Result<()> {
         if let Some((n, args, child)) = self.0.iter_mut().find(|(n, _, _)| *n == name) {
-            *child = Self::start(n, args)?;
+            *child = Self::start(n, args, None)?;
         }
         Ok(())
     }
@@ -164,14 +176,14 @@ pub fn run(
     // The observers of the node set: the recorder and the live view.
     let mut recorder = Nodes(Vec::new());
     if cfg.record.is_some() {
-        Nodes::spawn("record", &args, &mut recorder)?;
+        Nodes::spawn("record", &args, None, &mut recorder)?;
     }
     if cfg.view {
-        Nodes::spawn("view", &args, &mut recorder)?;
+        Nodes::spawn("view", &args, cfg.host_listener, &mut recorder)?;
     }
     let mut nodes = Nodes(Vec::new());
     for name in ["policy", "noise", "sim"] {
-        Nodes::spawn(name, &args, &mut nodes)?;
+        Nodes::spawn(name, &args, None, &mut nodes)?;
     }
 
     enum Event {
@@ -203,6 +215,8 @@ pub fn run(
         ),
     ));
     let mut sim_done_at: Option<Instant> = None;
+    // The live view exited after the run started (it goes on without it).
+    let mut view_gone = false;
     let mut restarts: std::collections::BTreeMap<&'static str, u32> = Default::default();
     let outcome: Result<()> = futures::executor::block_on(async {
         while let Some(ev) = events.next().await {
@@ -312,13 +326,25 @@ pub fn run(
                         }
                         None => {}
                     }
-                    // An observer that died (a bag it cannot create, a live view's port in
-                    // use) would hold every node waiting for its reader: the run ends, naming it.
-                    if let Some((name, s)) = recorder.exited() {
-                        return Err(Error::process(
-                            "run",
-                            format!("the {name} node exited early ({s})"),
-                        ));
+                    // A recorder that died loses the bag: the run ends. A live view that died
+                    // before the first state (its port in use, say) would hold every node
+                    // waiting for its reader: the run ends too; later the run goes on without
+                    // it.
+                    match recorder.exited() {
+                        Some(("view", s)) if monitor.states_received > 0 && !view_gone => {
+                            view_gone = true;
+                            eprintln!("the live view exited ({s}); the run goes on without it");
+                        }
+                        Some(("view", _)) if view_gone => {}
+                        Some((name, s)) => {
+                            return Err(Error::process(
+                                "run",
+                                format!(
+                                    "the {name} node exited early ({s}; its own message above says why)"
+                                ),
+                            ));
+                        }
+                        _ => {}
                     }
                     None
                 }
@@ -353,7 +379,7 @@ pub fn run(
     recorder.stop();
     for (name, _, c) in &mut recorder.0 {
         if let Ok(status) = c.wait() {
-            if !status.success() && outcome.is_ok() {
+            if !status.success() && outcome.is_ok() && !(*name == "view" && view_gone) {
                 return Err(Error::process(*name, format!("exited with {status}")));
             }
         }

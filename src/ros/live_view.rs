@@ -40,7 +40,8 @@ pub struct ViewConfig {
 pub struct ViewSummary {
     /// The address it listened on.
     pub addr: SocketAddr,
-    /// Messages forwarded per topic (to every subscribed client).
+    /// Samples logged per topic (each reached the clients subscribed to it at that moment;
+    /// none, when no client was).
     pub forwarded: BTreeMap<&'static str, u64>,
     /// Samples that could not be read or encoded.
     pub bad: u64,
@@ -98,7 +99,7 @@ pub fn run(cfg: &ViewConfig) -> Result<ViewSummary> {
         .start_blocking()
         .map_err(|e| {
             Error::process(
-                format!("the live view's WebSocket server on {}", cfg.addr),
+                format!("the live view's WebSocket server on {ip}:{port}"),
                 e.to_string(),
             )
         })?;
@@ -133,7 +134,7 @@ pub fn run(cfg: &ViewConfig) -> Result<ViewSummary> {
             stop_rx.map(|_| Event::Stop)
         )
     ));
-    let deadline = cfg.duration.map(|d| Instant::now() + d);
+    let deadline = cfg.duration.and_then(|d| Instant::now().checked_add(d));
     let mut summary = ViewSummary {
         addr,
         forwarded: channels.keys().map(|&t| (t, 0)).collect(),
@@ -170,7 +171,9 @@ pub fn run(cfg: &ViewConfig) -> Result<ViewSummary> {
             }
         }
     });
-    server.stop().wait_blocking();
+    // Stop at once: dropping the shutdown handle aborts the clients' tasks (waiting for them
+    // could outlast the launcher's grace period).
+    drop(server.stop());
     Ok(summary)
 }
 
@@ -239,7 +242,16 @@ mod tests {
             };
             assert_eq!(index.is_some(), *is_array, "{path}: indexing");
             if let Some(i) = index {
-                assert!(i.parse::<usize>().is_ok_and(|i| i < 4), "{path}: index {i}");
+                // Per-action arrays hold 2 values, the state-shaped ones 4.
+                let len = match name {
+                    "q" | "lower" | "upper" | "width" => 2,
+                    "estimate" | "noise_std" => 4,
+                    other => panic!("{path}: no known length for {other}"),
+                };
+                assert!(
+                    i.parse::<usize>().is_ok_and(|i| i < len),
+                    "{path}: index {i}"
+                );
             }
         }
         // The panels a user needs are all there: the intervals against the AIS, the flags, the

@@ -56,7 +56,9 @@ pub fn run(cfg: &RecordConfig) -> Result<BagSummary> {
             stop_rx.map(|_| Event::Stop)
         )
     ));
-    let deadline = cfg.duration.map(|d| std::time::Instant::now() + d);
+    let deadline = cfg
+        .duration
+        .and_then(|d| std::time::Instant::now().checked_add(d));
     let result: Result<()> = futures::executor::block_on(async {
         while let Some(ev) = events.next().await {
             match ev {
