@@ -51,8 +51,9 @@ pub enum Command {
 pub fn run() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "warn,rustdds=error,usvg=error".into()),
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+                "warn,rustdds=error,usvg=error,ros2_client::service::wrappers=error".into()
+            }),
         )
         .with_writer(std::io::stderr)
         .init();

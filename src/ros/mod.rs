@@ -10,6 +10,7 @@ pub mod latency;
 pub mod launch;
 pub mod lifecycle;
 pub mod live_view;
+pub mod log_throttle;
 pub mod noise_node;
 pub mod noise_parameters;
 pub mod parameter_services;

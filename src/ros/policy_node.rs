@@ -24,6 +24,7 @@ use crate::error::Result;
 use crate::ros::context::node;
 use crate::ros::health::{self, PolicyHealth};
 use crate::ros::lifecycle::{self, Lifecycle};
+use crate::ros::log_throttle::Throttle;
 use crate::ros::policy_config::{controller_for, PolicyConfig};
 use crate::ros::policy_parameters::{self as parameters, told, Settings};
 use crate::ros::runtime;
@@ -81,6 +82,7 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
     }
 
     let mut settings = initial;
+    let mut bad_input_log = Throttle::default();
     let mut core = PolicyCore::new(controller, reference);
     let mut last_command: Option<Command> = None;
     let mut observations = pin!(runtime::samples_until_stopped(
@@ -104,7 +106,13 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
                 }
             }
             if let Err(e) = obs.state() {
-                tracing::warn!("acting on a bad observation, non-finite parts read as 0: {e}");
+                // Every step under a dropout fault: throttled (the diagnostics flag each one).
+                if let Some(held) = bad_input_log.admit(std::time::Instant::now()) {
+                    tracing::warn!(
+                        "acting on a bad observation, non-finite parts read as 0: {e}{}",
+                        Throttle::suffix(held)
+                    );
+                }
             }
             let input = [obs.x, obs.x_dot, obs.theta, obs.theta_dot].map(|v| v as f32);
             let ended = obs.terminated || obs.truncated;

@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::ros::health::SimHealth;
 use crate::ros::latency::Histogram;
+use crate::ros::log_throttle::Throttle;
 use crate::sim::{SimCore, Verdict};
 use crate::wire::msgs::Command;
 
@@ -99,6 +100,8 @@ pub struct SimClock {
     held: usize,
     steps_at_last_tick: u64,
     finished: u32,
+    /// Late commands' warnings, throttled.
+    late_log: Throttle,
 }
 
 impl SimClock {
@@ -120,6 +123,7 @@ impl SimClock {
             held: 0,
             steps_at_last_tick: 0,
             finished: 0,
+            late_log: Throttle::default(),
         }
     }
 
@@ -192,11 +196,15 @@ impl SimClock {
             if let Some((ep, st, at)) = self.missed {
                 if (cmd.episode, cmd.step) == (ep, st) {
                     let late = at.elapsed().as_secs_f64() * 1e6;
-                    tracing::warn!(
-                        "command for episode {ep} step {st} came {:.1} ms after its state, past the {:.0} ms deadline",
-                        late / 1e3,
-                        self.period().as_secs_f64() * 1e3
-                    );
+                    // A loaded machine misses many: throttled (the summary counts them all).
+                    if let Some(held) = self.late_log.admit(Instant::now()) {
+                        tracing::warn!(
+                            "command for episode {ep} step {st} came {:.1} ms after its state, past the {:.0} ms deadline{}",
+                            late / 1e3,
+                            self.period().as_secs_f64() * 1e3,
+                            Throttle::suffix(held)
+                        );
+                    }
                     self.summary.late_us_max = self.summary.late_us_max.max(late);
                     self.missed = None;
                 }
