@@ -21,27 +21,6 @@ use tungstenite::{Message, WebSocket};
 
 type Ws = WebSocket<MaybeTlsStream<TcpStream>>;
 
-/// The processes whose parent is `pid`: (pid, command line).
-fn children(pid: u32) -> Vec<(u32, String)> {
-    std::fs::read_dir("/proc")
-        .unwrap()
-        .filter_map(|e| e.ok()?.file_name().to_str()?.parse::<u32>().ok())
-        .filter_map(|p| {
-            let stat = std::fs::read_to_string(format!("/proc/{p}/stat")).ok()?;
-            // pid (comm) state ppid …: the fields after the last ')'.
-            let ppid: u32 = stat
-                .rsplit(')')
-                .next()?
-                .split_whitespace()
-                .nth(1)?
-                .parse()
-                .ok()?;
-            let cmdline = std::fs::read_to_string(format!("/proc/{p}/cmdline")).ok()?;
-            (ppid == pid).then(|| (p, cmdline.replace('\0', " ")))
-        })
-        .collect()
-}
-
 /// The next text message, parsed (binary frames before it are skipped), within `within`.
 fn next_json(ws: &mut Ws, within: Duration) -> Value {
     let deadline = Instant::now() + within;
@@ -317,12 +296,10 @@ fn watch_live(domain: u16, nested: bool) {
 
     if !nested {
         // A view that dies mid-run is reported; the run goes on without it.
-        let view = children(run.id())
-            .into_iter()
-            .find(|(_, cmdline)| cmdline.contains("view"))
+        let view = common::child_named(run.id(), "view")
             .unwrap_or_else(|| panic!("no view child of {}", run.id()));
         nix::sys::signal::kill(
-            nix::unistd::Pid::from_raw(view.0 as i32),
+            nix::unistd::Pid::from_raw(view),
             nix::sys::signal::Signal::SIGKILL,
         )
         .unwrap();

@@ -217,25 +217,9 @@ fn ipiv_run_respawns_a_killed_node_and_the_run_resumes_exactly() {
         .stderr(std::fs::File::create(&err_path).unwrap())
         .spawn()
         .unwrap();
-    // The run's own policy child (only this test's: its parent is our run).
-    let child_named = |parent: u32, name: &str| -> Option<i32> {
-        std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
-            let pid: i32 = e.file_name().to_str()?.parse().ok()?;
-            let stat = std::fs::read_to_string(e.path().join("stat")).ok()?;
-            let ppid: u32 = stat
-                .rsplit(')')
-                .next()?
-                .split_whitespace()
-                .nth(1)?
-                .parse()
-                .ok()?;
-            let cmd = std::fs::read_to_string(e.path().join("cmdline")).ok()?;
-            (ppid == parent && cmd.split('\0').nth(1) == Some(name)).then_some(pid)
-        })
-    };
     let deadline = Instant::now() + Duration::from_secs(30);
     let policy = loop {
-        if let Some(p) = child_named(run.id(), "policy") {
+        if let Some(p) = common::child_named(run.id(), "policy") {
             break p;
         }
         assert!(Instant::now() < deadline, "no policy node started");

@@ -173,3 +173,22 @@ pub fn offline_with(
         })
         .collect()
 }
+
+/// The child of `parent` running `ipiv NAME` (only this test's: its parent is the test's own
+/// process), if there is one.
+pub fn child_named(parent: u32, name: &str) -> Option<i32> {
+    std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
+        let pid: i32 = e.file_name().to_str()?.parse().ok()?;
+        let stat = std::fs::read_to_string(e.path().join("stat")).ok()?;
+        // pid (comm) state ppid …: the fields after the last ')'.
+        let ppid: u32 = stat
+            .rsplit(')')
+            .next()?
+            .split_whitespace()
+            .nth(1)?
+            .parse()
+            .ok()?;
+        let cmd = std::fs::read_to_string(e.path().join("cmdline")).ok()?;
+        (ppid == parent && cmd.split('\0').nth(1) == Some(name)).then_some(pid)
+    })
+}
