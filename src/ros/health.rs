@@ -314,7 +314,8 @@ pub fn update<T>(counters: &Shared<T>, f: impl FnOnce(&mut T)) {
 }
 
 /// The policy's status: ERROR when a non-finite observation came in during the last period,
-/// WARN while the sensor is flagged (the interval past the AIS: noise suspected), else OK.
+/// WARN when no observation came in (after the first) or while the sensor is flagged (the
+/// interval past the AIS: noise suspected), else OK.
 pub fn policy_report() -> impl FnMut(&PolicyHealth, Duration) -> Report {
     let mut prev = PolicyHealth::default();
     move |h, dt| {
@@ -333,13 +334,22 @@ pub fn policy_report() -> impl FnMut(&PolicyHealth, Duration) -> Report {
                     dt.as_secs_f64()
                 ),
             )
+        } else if h.decisions == 0 {
+            (OK, "waiting for observations".to_string())
+        } else if period.0 == 0 {
+            // The input stopped: the last flag says nothing about the sensor now.
+            (
+                WARN,
+                format!(
+                    "no observation in the last {:.0} s (the last flag is stale)",
+                    dt.as_secs_f64()
+                ),
+            )
         } else if h.flagged_now {
             (
                 WARN,
                 format!("sensor flagged: an interval past the AIS (mode {mode})"),
             )
-        } else if h.decisions == 0 {
-            (OK, "waiting for observations".to_string())
         } else {
             (OK, format!("acting (mode {mode})"))
         };
@@ -408,6 +418,13 @@ mod tests {
         h.decisions = 200;
         h.flagged_now = false;
         assert_eq!(report(&h, dt).level, OK);
+        // Input that stops is a warning, whatever the last flag was.
+        h.flagged_now = true;
+        let r = report(&h, dt);
+        assert_eq!(r.level, WARN, "{r:?}");
+        assert!(r.message.contains("no observation"), "{}", r.message);
+        h.flagged_now = false;
+        assert!(report(&h, dt).message.contains("no observation"));
     }
 
     #[test]
