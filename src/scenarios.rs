@@ -447,10 +447,10 @@ pub fn markdown(
     s +=
         "\nThe PI-triggered modes told nothing against acting on the raw observation always and on \
           the estimate always (told nothing too), and `estimate` against itself told σ. \
-          `estimate` gives flagged steps to the network on the estimate, `model-backup` to the \
-          LQR on the same estimate; in the corrupted steps of the stuck, dropout and spike \
-          scenarios both act on the one estimator that always-filtered acts on (the white noise \
-          beside the fault keeps them flagged), so there they can tie with it but not beat it:\n\n";
+          `estimate` gives flagged steps to the network on the estimate — in the corrupted steps, \
+          which the white noise beside a fault keeps flagged, what always-filtered does — and \
+          `model-backup` to the LQR on the same estimate, which can differ from it only by \
+          the controller:\n\n";
     s += &paired_table(results);
     s += "\n";
     s += &detection_table(results);

@@ -294,25 +294,31 @@ fn watch_live(domain: u16, nested: bool) {
         "{health:?}"
     );
 
-    if !nested {
-        // A view that dies mid-run is reported; the run goes on without it.
-        let view = common::child_named(run.id(), "view")
-            .unwrap_or_else(|| panic!("no view child of {}", run.id()));
-        nix::sys::signal::kill(
-            nix::unistd::Pid::from_raw(view),
-            nix::sys::signal::Signal::SIGKILL,
-        )
-        .unwrap();
-    }
+    // A view that dies mid-run is reported; the run goes on without it, and nothing holds
+    // its port any more: a client is refused, not left waiting.
+    let launcher = if nested {
+        common::child_named(run.id(), "run")
+            .unwrap_or_else(|| panic!("no inner run below {}", run.id())) as u32
+    } else {
+        run.id()
+    };
+    let view = common::child_named(launcher, "view")
+        .unwrap_or_else(|| panic!("no view child of {launcher}"));
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(view),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let refused = TcpStream::connect(&addr).map(|_| ()).map_err(|e| e.kind());
+    assert_eq!(refused, Err(std::io::ErrorKind::ConnectionRefused));
     let status = wait_exit(&mut run, Duration::from_secs(60));
     assert!(status.success(), "{}", log_text());
-    if !nested {
-        assert!(
-            log_text().contains("the live view exited (signal: 9"),
-            "{}",
-            log_text()
-        );
-    }
+    assert!(
+        log_text().contains("the live view exited (signal: 9"),
+        "{}",
+        log_text()
+    );
     let doc: Value = serde_json::from_str(&std::fs::read_to_string(&json_out).unwrap()).unwrap();
     assert_eq!(doc["episodes"].as_array().unwrap().len(), 1);
     assert!(log_text().contains(&format!("live view: Foxglove WebSocket on ws://{addr}")));

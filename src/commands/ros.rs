@@ -102,23 +102,35 @@ const NETNS_SCRIPT: &str = include_str!("../../launch_scripts/netns");
 const NETNS_MARKER_ENV: &str = "IPIV_NETNS_MARKER";
 
 /// Runs this command again inside a private network namespace; (its exit status, whether it
-/// got inside — false when the namespace could not be made).
-fn rerun_isolated(env: &[(&str, String)]) -> anyhow::Result<(std::process::ExitStatus, bool)> {
+/// got inside — false when the namespace could not be made). `listener`: the live view's host
+/// port, inherited by the command and closed here once it has started.
+fn rerun_isolated(
+    listener: Option<std::net::TcpListener>,
+) -> anyhow::Result<(std::process::ExitStatus, bool)> {
     let exe = std::env::current_exe().context("finding the ipiv executable")?;
     let marker = tempfile::Builder::new()
         .prefix("ipiv-netns-")
         .tempfile()
         .context("creating a temporary file")?;
-    let status = std::process::Command::new("bash")
-        .arg("-c")
+    let mut cmd = std::process::Command::new("bash");
+    cmd.arg("-c")
         .arg(NETNS_SCRIPT)
         .arg("netns")
         .arg(exe)
         .args(std::env::args_os().skip(1))
-        .env(NETNS_MARKER_ENV, marker.path())
-        .envs(env.iter().map(|(k, v)| (*k, v)))
-        .status()
+        .env(NETNS_MARKER_ENV, marker.path());
+    if let Some(l) = &listener {
+        use std::os::fd::AsRawFd;
+        cmd.env(crate::ros::host_port::FD_ENV, l.as_raw_fd().to_string());
+    }
+    let mut child = cmd
+        .spawn()
         .context("starting bash to enter a private network namespace")?;
+    // The child has its copy: once the view inside is gone, nothing holds the port open.
+    drop(listener);
+    let status = child
+        .wait()
+        .context("waiting for the run in its private network namespace")?;
     let inside = std::fs::metadata(marker.path()).is_ok_and(|m| m.len() > 0);
     Ok((status, inside))
 }
@@ -372,14 +384,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
             .map(crate::ros::host_port::bind_inheritable)
             .transpose()
             .context("--foxglove")?;
-        let env: Vec<(&str, String)> = host_listener
-            .iter()
-            .map(|l| {
-                use std::os::fd::AsRawFd;
-                (crate::ros::host_port::FD_ENV, l.as_raw_fd().to_string())
-            })
-            .collect();
-        let (status, inside) = rerun_isolated(&env)?;
+        let (status, inside) = rerun_isolated(host_listener)?;
         if !status.success() {
             if inside && status.code() == Some(130) {
                 return Err(crate::error::Error::Interrupted.into()); // (the run inside said so too)
@@ -455,8 +460,9 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         rt_priority: granted.unwrap_or(0),
     };
     // Every node waits for the node set's readers of its outputs: the monitor, the nodes
-    // downstream, the recorder, the live view and any extra readers.
-    let extra = a.extra_readers + usize::from(!a.no_record) + usize::from(a.foxglove.is_some());
+    // downstream, the recorder and any extra readers. Not for the live view: it is best effort
+    // (a run goes on without it, and a respawned node must not wait for a view that died).
+    let extra = a.extra_readers + usize::from(!a.no_record);
     let record = (!a.no_record).then(|| a.record.clone().unwrap_or_else(default_bag_dir));
     let node_set = NodeSet {
         sim: SimArgs {
@@ -530,7 +536,10 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         node_set: node_set_file.path().to_path_buf(),
         record,
         view: a.foxglove.is_some(),
-        host_listener: crate::ros::host_port::claim()?,
+        host_listener: match a.foxglove {
+            Some(_) => crate::ros::host_port::claim()?,
+            None => None,
+        },
         timeout: Duration::from_secs(a.timeout_s),
         onset: crate::eval::onset(&NoiseModel::new(
             a.injection.noise,

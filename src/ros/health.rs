@@ -275,6 +275,9 @@ pub struct PolicyHealth {
     pub estimator_resets: u64,
     /// The noise the filter assumes per dimension (told or estimated).
     pub noise_std: Option<[f64; 4]>,
+    /// Observations received while active, whatever became of them (decided, repeated,
+    /// dropped).
+    pub inputs: u64,
 }
 
 impl PolicyHealth {
@@ -313,12 +316,19 @@ pub fn update<T>(counters: &Shared<T>, f: impl FnOnce(&mut T)) {
     }
 }
 
+/// Reports in a row without an observation after which the policy warns that its input
+/// stopped (two: a real-time simulator stepping slower than once a second does not trip it).
+pub const QUIET_REPORTS: u32 = 2;
+
 /// The policy's status: ERROR when a non-finite observation came in during the last period,
-/// WARN when no observation came in (after the first) or while the sensor is flagged (the
-/// interval past the AIS: noise suspected), else OK.
+/// WARN when no observation came in for [`QUIET_REPORTS`] reports (after the first) or while
+/// the sensor is flagged (the interval past the AIS: noise suspected), else OK.
 pub fn policy_report() -> impl FnMut(&PolicyHealth, Duration) -> Report {
     let mut prev = PolicyHealth::default();
+    // Reports in a row without an observation.
+    let mut quiet = 0u32;
     move |h, dt| {
+        quiet = if h.inputs > prev.inputs { 0 } else { quiet + 1 };
         let period = (
             h.decisions.saturating_sub(prev.decisions),
             h.flagged.saturating_sub(prev.flagged),
@@ -336,13 +346,13 @@ pub fn policy_report() -> impl FnMut(&PolicyHealth, Duration) -> Report {
             )
         } else if h.decisions == 0 {
             (OK, "waiting for observations".to_string())
-        } else if period.0 == 0 {
+        } else if quiet >= QUIET_REPORTS {
             // The input stopped: the last flag says nothing about the sensor now.
             (
                 WARN,
                 format!(
                     "no observation in the last {:.0} s (the last flag is stale)",
-                    dt.as_secs_f64()
+                    dt.as_secs_f64() * f64::from(quiet)
                 ),
             )
         } else if h.flagged_now {
@@ -400,31 +410,44 @@ mod tests {
         let dt = Duration::from_secs(1);
         let mut h = PolicyHealth::default();
         assert_eq!(report(&h, dt).level, OK);
-        h.decisions = 50;
+        (h.decisions, h.inputs) = (50, 50);
         let r = report(&h, dt);
         assert_eq!((r.level, value(&r, "decisions per second")), (OK, "50.0"));
-        h.decisions = 100;
+        (h.decisions, h.inputs) = (100, 100);
         h.flagged = 20;
         h.flagged_now = true;
         let r = report(&h, dt);
         assert_eq!(r.level, WARN, "{r:?}");
         assert_eq!(value(&r, "flagged fraction (last period)"), "0.400");
-        h.decisions = 150;
+        (h.decisions, h.inputs) = (150, 150);
         h.invalid_inputs = 1;
         let r = report(&h, dt);
         assert_eq!(r.level, ERROR, "{r:?}");
         assert!(r.message.contains("1 non-finite"), "{}", r.message);
         // The next period without a non-finite input is not an error any more.
-        h.decisions = 200;
+        (h.decisions, h.inputs) = (200, 200);
         h.flagged_now = false;
         assert_eq!(report(&h, dt).level, OK);
-        // Input that stops is a warning, whatever the last flag was.
+        // Input that stops is a warning, whatever the last flag was — from the second quiet
+        // report on; an observation that decides nothing new (a re-sent state) is input too.
+        h.inputs = 210;
         h.flagged_now = true;
+        assert!(report(&h, dt).message.contains("sensor flagged"));
+        assert!(
+            report(&h, dt).message.contains("sensor flagged"),
+            "one quiet report"
+        );
         let r = report(&h, dt);
         assert_eq!(r.level, WARN, "{r:?}");
-        assert!(r.message.contains("no observation"), "{}", r.message);
+        assert!(
+            r.message.contains("no observation in the last 2 s"),
+            "{}",
+            r.message
+        );
         h.flagged_now = false;
         assert!(report(&h, dt).message.contains("no observation"));
+        h.inputs = 211; // a repeat, no new decision
+        assert_eq!(report(&h, dt).level, OK);
     }
 
     #[test]

@@ -39,10 +39,15 @@ pub fn bind_inheritable(addr: SocketAddr) -> Result<TcpListener> {
 /// checked to be a listening socket and made close-on-exec again, so that only the child it is
 /// handed to ([`hand_to`]) inherits it.
 pub fn claim() -> Result<Option<RawFd>> {
-    let Ok(text) = std::env::var(FD_ENV) else {
-        return Ok(None);
-    };
-    let fd = listening_fd(&text)?;
+    match std::env::var(FD_ENV) {
+        Ok(text) => claim_fd(&text).map(Some),
+        Err(_) => Ok(None),
+    }
+}
+
+/// [`claim`] of the descriptor `text` names.
+fn claim_fd(text: &str) -> Result<RawFd> {
+    let fd = listening_fd(text)?;
     // SAFETY: fcntl on a descriptor checked to be open; no memory is involved.
     if unsafe { libc::fcntl(fd, libc::F_SETFD, libc::FD_CLOEXEC) } != 0 {
         return Err(Error::invalid(
@@ -50,7 +55,15 @@ pub fn claim() -> Result<Option<RawFd>> {
             format!("{text:?}: {}", std::io::Error::last_os_error()),
         ));
     }
-    Ok(Some(fd))
+    Ok(fd)
+}
+
+/// Closes a descriptor [`claim`] gave (once the child it was handed to has its copy).
+pub fn close(fd: RawFd) {
+    // SAFETY: the descriptor was claimed for this hand-over alone; nothing else here uses it.
+    unsafe {
+        libc::close(fd);
+    }
 }
 
 /// Prepares a child of the launcher: the live view (`listener` Some) inherits the claimed
@@ -245,10 +258,31 @@ mod tests {
             !cloexec(l.as_raw_fd()),
             "bind_inheritable left close-on-exec set"
         );
-        let fd = listening_fd(&l.as_raw_fd().to_string()).unwrap();
-        // SAFETY: as claim() does, on a descriptor this test owns.
-        unsafe { libc::fcntl(fd, libc::F_SETFD, libc::FD_CLOEXEC) };
-        assert!(cloexec(l.as_raw_fd()));
+        let fd = claim_fd(&l.as_raw_fd().to_string()).unwrap();
+        assert_eq!(fd, l.as_raw_fd());
+        assert!(cloexec(l.as_raw_fd()), "claim left it inheritable");
+        // hand_to: the view's command inherits it (close-on-exec cleared in the child only),
+        // every other command loses the variable.
+        let probe = format!(
+            "echo \"${{IPIV_HOST_LISTENER_FD:-unset}} $(readlink /proc/self/fd/{fd} | cut -c1-7)\""
+        );
+        let mut view = Command::new("sh");
+        view.args(["-c", &probe]);
+        hand_to(&mut view, Some(fd));
+        let out = view.output().unwrap();
+        assert_eq!(
+            String::from_utf8_lossy(&out.stdout).trim(),
+            format!("{fd} socket:")
+        );
+        let mut other = Command::new("sh");
+        other.args(["-c", &probe]).env(FD_ENV, "set by a parent");
+        hand_to(&mut other, None);
+        let out = other.output().unwrap();
+        assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "unset");
+        assert!(
+            cloexec(l.as_raw_fd()),
+            "the parent's copy stays close-on-exec"
+        );
     }
 
     #[test]

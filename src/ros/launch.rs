@@ -99,9 +99,15 @@ impl Nodes {
 
     /// The first node that exited, with its status.
     fn exited(&mut self) -> Option<(&'static str, std::process::ExitStatus)> {
+        self.all_exited().into_iter().next()
+    }
+
+    /// Every node that exited, with its status, in start order.
+    fn all_exited(&mut self) -> Vec<(&'static str, std::process::ExitStatus)> {
         self.0
             .iter_mut()
-            .find_map(|(n, _, c)| c.try_wait().ok().flatten().map(|s| (*n, s)))
+            .filter_map(|(n, _, c)| c.try_wait().ok().flatten().map(|s| (*n, s)))
+            .collect()
     }
 
     /// SIGINT to every node still running, then SIGKILL after a grace period.
@@ -179,7 +185,13 @@ pub fn run(
         Nodes::spawn("record", &args, None, &mut recorder)?;
     }
     if cfg.view {
-        Nodes::spawn("view", &args, cfg.host_listener, &mut recorder)?;
+        let spawned = Nodes::spawn("view", &args, cfg.host_listener, &mut recorder);
+        // The view has its copy of the host port (if any): ours closes, so once the view is
+        // gone a client is refused instead of left waiting.
+        if let Some(fd) = cfg.host_listener {
+            host_port::close(fd);
+        }
+        spawned?;
     }
     let mut nodes = Nodes(Vec::new());
     for name in ["policy", "noise", "sim"] {
@@ -330,21 +342,20 @@ pub fn run(
                     // before the first state (its port in use, say) would hold every node
                     // waiting for its reader: the run ends too; later the run goes on without
                     // it.
-                    match recorder.exited() {
-                        Some(("view", s)) if monitor.states_received > 0 && !view_gone => {
-                            view_gone = true;
-                            eprintln!("the live view exited ({s}); the run goes on without it");
+                    for (name, s) in recorder.all_exited() {
+                        if name == "view" && monitor.states_received > 0 {
+                            if !view_gone {
+                                view_gone = true;
+                                eprintln!("the live view exited ({s}); the run goes on without it");
+                            }
+                            continue;
                         }
-                        Some(("view", _)) if view_gone => {}
-                        Some((name, s)) => {
-                            return Err(Error::process(
-                                "run",
-                                format!(
-                                    "the {name} node exited early ({s}; its own message above says why)"
-                                ),
-                            ));
-                        }
-                        _ => {}
+                        return Err(Error::process(
+                            "run",
+                            format!(
+                                "the {name} node exited early ({s}; its own message above says why)"
+                            ),
+                        ));
                     }
                     None
                 }
@@ -379,7 +390,9 @@ pub fn run(
     recorder.stop();
     for (name, _, c) in &mut recorder.0 {
         if let Ok(status) = c.wait() {
-            if !status.success() && outcome.is_ok() && !(*name == "view" && view_gone) {
+            // (A live view that died once the run was under way does not fail it.)
+            let view_ran = *name == "view" && (view_gone || monitor.states_received > 0);
+            if !status.success() && outcome.is_ok() && !view_ran {
                 return Err(Error::process(*name, format!("exited with {status}")));
             }
         }

@@ -44,7 +44,7 @@ impl Throttle {
         }
     }
 
-    /// " (and N more like it in the last period)" for a held count, or "".
+    /// " (and N more like it since the last one logged)" for a held count, or "".
     pub fn suffix(held: u64) -> String {
         if held == 0 {
             String::new()

@@ -7,7 +7,8 @@
 //! `kf_sigma`. A bad value or unknown name is logged and refused; a change applies from the
 //! next step and restarts the selector's history.
 //!
-//! An observation with a non-finite component is logged; the policy acts on it with those
+//! An observation with a non-finite component is logged (at most one line a second, counting
+//! the rest: every one is flagged in the diagnostics); the policy acts on it with those
 //! components read as 0 (as offline) and says so in the diagnostics (`invalid_input`), so the
 //! loop never stalls. A re-sent observation (same episode and step) gets the same command
 //! again without a new decision; an ended episode's last observation gets none. A restarted
@@ -95,6 +96,7 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
             if !lifecycle.is_active() {
                 continue; // not active: publishes nothing
             }
+            health::update(&health, |h| h.inputs += 1);
             let wanted = shared.lock().map(|s| *s).unwrap_or(settings);
             if wanted != settings {
                 match controller_for(cfg, wanted) {
