@@ -564,3 +564,86 @@ fn an_interrupted_run_exits_130_and_says_interrupted() {
         "{err}"
     );
 }
+
+/// `ipiv run` killed outright (SIGKILL, no chance to stop anything) leaves no node running on
+/// its own: its children die with it (PR_SET_PDEATHSIG), and so does the run inside its own
+/// namespace when the launcher outside is the one killed.
+#[test]
+fn a_launcher_killed_outright_leaves_no_node_running() {
+    if !in_netns("a_launcher_killed_outright_leaves_no_node_running") {
+        return;
+    }
+    let gone_within = |pids: &[i32], within: Duration| {
+        let deadline = Instant::now() + within;
+        let alive = |p: &i32| {
+            std::fs::read_to_string(format!("/proc/{p}/stat")).is_ok_and(|s| {
+                s.rsplit(')')
+                    .next()
+                    .and_then(|r| r.split_whitespace().next())
+                    != Some("Z")
+            })
+        };
+        while pids.iter().any(alive) && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        pids.iter()
+            .filter(|p| alive(p))
+            .copied()
+            .collect::<Vec<_>>()
+    };
+    let args = [
+        "run",
+        "--episodes",
+        "100000",
+        "--no-record",
+        "--clock",
+        "real-time",
+    ];
+    for nested in [false, true] {
+        let mut cmd = std::process::Command::new(common::ipiv());
+        cmd.args(args)
+            .env("ROS_DOMAIN_ID", if nested { "27" } else { "26" })
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null());
+        if nested {
+            cmd.env_remove("IPIV_IN_NETNS");
+        }
+        let mut run: common::Node = cmd.spawn().unwrap().into();
+        // Wait until the nodes run (their launcher is the run itself, or the run inside).
+        let deadline = Instant::now() + Duration::from_secs(30);
+        let (launcher, nodes) = loop {
+            let launcher = if nested {
+                common::child_named(run.id(), "run")
+            } else {
+                Some(run.id() as i32)
+            };
+            let nodes: Vec<i32> = launcher
+                .into_iter()
+                .flat_map(|l| {
+                    ["sim", "noise", "policy"]
+                        .into_iter()
+                        .filter_map(move |n| common::child_named(l as u32, n))
+                })
+                .collect();
+            if let (Some(l), 3) = (launcher, nodes.len()) {
+                break (l, nodes);
+            }
+            assert!(
+                Instant::now() < deadline,
+                "nested {nested}: the nodes never started"
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        };
+        std::thread::sleep(Duration::from_secs(1));
+        run.kill().unwrap();
+        let _ = run.wait();
+        let mut watched = nodes.clone();
+        watched.push(launcher);
+        let left = gone_within(&watched, Duration::from_secs(10));
+        assert!(
+            left.is_empty(),
+            "nested {nested}: still running after their launcher was killed: {left:?} of {watched:?}"
+        );
+    }
+}

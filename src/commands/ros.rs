@@ -123,6 +123,9 @@ fn rerun_isolated(
         use std::os::fd::AsRawFd;
         cmd.env(crate::ros::host_port::FD_ENV, l.as_raw_fd().to_string());
     }
+    // Killed outright, this process takes the run inside down with it (SIGTERM: it stops its
+    // nodes as on Ctrl-C).
+    crate::ros::orphans::die_with_parent(&mut cmd);
     let mut child = cmd
         .spawn()
         .context("starting bash to enter a private network namespace")?;

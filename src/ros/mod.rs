@@ -13,6 +13,7 @@ pub mod live_view;
 pub mod log_throttle;
 pub mod noise_node;
 pub mod noise_parameters;
+pub mod orphans;
 pub mod parameter_services;
 pub mod player;
 pub mod policy_config;
