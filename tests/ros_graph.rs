@@ -503,16 +503,36 @@ fn bad_input_on_the_wire_is_rejected_and_every_node_keeps_running() {
         2,
         &mut never
     ));
-    obs_pub
-        .publish(CartPoleState {
-            header: now(),
-            episode: 9,
-            step: 3,
-            x_dot: f64::NAN,
-            ..CartPoleState::default()
-        })
-        .unwrap();
-    let c = next(&command_sub, |c: &Cmd| c.episode == 9);
+    // Sent again every 0.5 s until answered: our writer can count the policy's reader matched
+    // a moment before that reader knows our writer, and a volatile reader drops what came
+    // before (src/wire/topics.rs). A re-sent observation gets the same command again.
+    let bad = CartPoleState {
+        header: now(),
+        episode: 9,
+        step: 3,
+        x_dot: f64::NAN,
+        ..CartPoleState::default()
+    };
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let c = loop {
+        obs_pub.publish(bad.clone()).unwrap();
+        let until = Instant::now() + Duration::from_millis(500);
+        let mut got = None;
+        while got.is_none() && Instant::now() < until {
+            match command_sub.take() {
+                Ok(Some((c, _))) if c.episode == 9 => got = Some(c),
+                Ok(Some(_)) => {}
+                _ => std::thread::sleep(Duration::from_micros(200)),
+            }
+        }
+        if let Some(c) = got {
+            break c;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "no command for episode 9 within 20 s"
+        );
+    };
     assert_eq!((c.step, c.checked_action().is_ok()), (3, true));
     let diag = next(&diag_sub, |m: &Diagnostics| m.episode == 9);
     assert!(diag.invalid_input && diag.width.len() == 2, "{diag:?}");
