@@ -554,6 +554,16 @@ fn bad_input_on_the_wire_is_rejected_and_every_node_keeps_running() {
     }
 }
 
+/// An `ipiv run` that goes on until stopped: real time, no bag.
+const ENDLESS_REAL_TIME_RUN: [&str; 6] = [
+    "run",
+    "--episodes",
+    "100000",
+    "--no-record",
+    "--clock",
+    "real-time",
+];
+
 /// Ctrl-C on `ipiv run` stops the node set and says so: exit status 130 (as an interrupted shell
 /// command), the typed "interrupted" error, no panic.
 #[test]
@@ -563,18 +573,7 @@ fn an_interrupted_run_exits_130_and_says_interrupted() {
     }
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("run.log");
-    let mut run = node(
-        19,
-        &[
-            "run",
-            "--episodes",
-            "100000",
-            "--no-record",
-            "--clock",
-            "real-time",
-        ],
-        Some(&log),
-    );
+    let mut run = node(19, &ENDLESS_REAL_TIME_RUN, Some(&log));
     std::thread::sleep(Duration::from_secs(4));
     let status = interrupt(&mut run);
     let err = std::fs::read_to_string(&log).unwrap();
@@ -611,17 +610,9 @@ fn a_launcher_killed_outright_leaves_no_node_running() {
             .copied()
             .collect::<Vec<_>>()
     };
-    let args = [
-        "run",
-        "--episodes",
-        "100000",
-        "--no-record",
-        "--clock",
-        "real-time",
-    ];
     for nested in [false, true] {
         let mut cmd = std::process::Command::new(common::ipiv());
-        cmd.args(args)
+        cmd.args(ENDLESS_REAL_TIME_RUN)
             .env("ROS_DOMAIN_ID", if nested { "27" } else { "26" })
             .stdin(std::process::Stdio::null())
             .stdout(std::process::Stdio::null())

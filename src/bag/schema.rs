@@ -16,6 +16,14 @@ pub fn known() -> [(&'static str, String); 3] {
     ]
 }
 
+/// The schema text of `type_name`, if it is one of the types this product records.
+pub fn of(type_name: &str) -> Option<String> {
+    known()
+        .into_iter()
+        .find(|(n, _)| *n == type_name)
+        .map(|(_, t)| t)
+}
+
 /// The schema text of a type whose only dependency is std_msgs/Header (and through it
 /// builtin_interfaces/Time), as every ipiv_msgs type is.
 pub fn text<M: RosMessage>() -> String {

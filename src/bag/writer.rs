@@ -82,10 +82,7 @@ impl BagWriter {
 
     /// Declares `topic` of type `type_name` (one of [`schema::known`]).
     pub fn add_topic(&mut self, topic: &str, type_name: &str) -> Result<()> {
-        let text = schema::known()
-            .into_iter()
-            .find(|(n, _)| *n == type_name)
-            .map(|(_, t)| t)
+        let text = schema::of(type_name)
             .ok_or_else(|| Error::invalid(topic, format!("unknown message type {type_name}")))?;
         let schema_id = self
             .mcap

@@ -49,16 +49,14 @@ pub struct ViewSummary {
 
 /// Every channel the live view serves: (topic, type name, ros2msg schema text).
 pub fn served() -> Vec<(&'static str, &'static str, String)> {
-    let known = schema::known();
     let mut v: Vec<_> = topics::ALL
         .iter()
         .map(|t| {
-            let text = known
-                .iter()
-                .find(|(name, _)| *name == t.type_name)
-                .map(|(_, text)| text.clone())
-                .unwrap_or_default();
-            (t.name, t.type_name, text)
+            (
+                t.name,
+                t.type_name,
+                schema::of(t.type_name).unwrap_or_default(),
+            )
         })
         .collect();
     v.push((
