@@ -17,7 +17,7 @@ use crate::eval::EpisodeOutcome;
 use crate::monitor::Monitor;
 use crate::ros::context::{node, DdsOptions};
 use crate::ros::runtime;
-use crate::ros::{host_port, lifecycle, orphans};
+use crate::ros::{host_port, lifecycle};
 use crate::wire::msgs::{CartPoleState, Diagnostics};
 use crate::wire::topics;
 
@@ -74,7 +74,6 @@ impl Nodes {
         let mut cmd = Process::new(exe);
         cmd.arg(name).args(args).stdin(Stdio::null());
         host_port::hand_to(&mut cmd, listener);
-        orphans::die_with_parent(&mut cmd);
         cmd.spawn()
             .map_err(|e| Error::process(format!("starting the {name} node"), e.to_string()))
     }

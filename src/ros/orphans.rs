@@ -1,5 +1,5 @@
-//! No orphans: the launchers' children die with them (Linux `PR_SET_PDEATHSIG`), so an `ipiv
-//! run` killed outright (SIGKILL) leaves no node running on its own.
+//! No orphans: the `ipiv run` inside its private namespace dies with the one outside (Linux
+//! `PR_SET_PDEATHSIG`), so killing the run a user started (SIGKILL) leaves no node running.
 
 use std::os::unix::process::CommandExt;
 use std::process::Command;
