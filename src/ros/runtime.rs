@@ -206,16 +206,23 @@ pub fn wait_for_readers<M: serde::Serialize>(
         return true;
     }
     let started = Instant::now();
-    // The first match, without polling (ros2-client logs an error when a writer that has
-    // never matched is counted) ...
+    // The first match, without counting (ros2-client logs an error when a writer that has
+    // never matched is counted). A fresh wait checks the match map itself; after that it
+    // resolves only on a match event, and ros2-client drops those when its 8-event queue is
+    // full (a burst of discovery while this thread was not scheduled): a wait that missed its
+    // event would never end. So the wait is made afresh every 200 ms ...
     let first = futures::executor::block_on(async {
         let mut log = ticker(Duration::from_secs(5));
-        let mut matched = pin!(publisher.wait_for_subscription(node).fuse());
+        let mut recheck = ticker(Duration::from_millis(200));
         loop {
-            futures::select! {
-                _ = matched => return true,
-                _ = stop.next() => return false,
-                _ = log.next() => tracing::warn!("{topic}: waiting for {n} matched reader(s), have 0"),
+            let mut matched = pin!(publisher.wait_for_subscription(node).fuse());
+            loop {
+                futures::select! {
+                    _ = matched => return true,
+                    _ = stop.next() => return false,
+                    _ = recheck.next() => break,
+                    _ = log.next() => tracing::warn!("{topic}: waiting for {n} matched reader(s), have 0"),
+                }
             }
         }
     });
