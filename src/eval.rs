@@ -49,10 +49,15 @@ pub trait Actor {
     fn reset(&mut self);
     /// Acts on the observation of step `step` of the episode.
     fn act(&mut self, step: u32, obs: &[f32; OBS_DIM]) -> Result<Act>;
+    /// Step `step` passed without an observation (lost): no action is asked for (the plant
+    /// holds the last one); a filter predicts through it.
+    fn missed(&mut self, step: u32);
 }
 
 impl Actor for Policy {
     fn reset(&mut self) {}
+
+    fn missed(&mut self, _step: u32) {}
 
     fn act(&mut self, _step: u32, obs: &[f32; OBS_DIM]) -> Result<Act> {
         let d = Policy::act(self, obs)?;
@@ -63,6 +68,10 @@ impl Actor for Policy {
 impl Actor for PiController {
     fn reset(&mut self) {
         PiController::reset(self);
+    }
+
+    fn missed(&mut self, step: u32) {
+        PiController::missed(self, step);
     }
 
     fn act(&mut self, step: u32, obs: &[f32; OBS_DIM]) -> Result<Act> {
@@ -90,6 +99,10 @@ impl Actor for FilteredPolicy {
         self.filter.reset();
     }
 
+    fn missed(&mut self, step: u32) {
+        self.filter.missed(step);
+    }
+
     fn act(&mut self, step: u32, obs: &[f32; OBS_DIM]) -> Result<Act> {
         let e = self.filter.observe(step, obs);
         let d = self.policy.act(&e.state.map(|v| v as f32))?;
@@ -101,6 +114,10 @@ impl Actor for FilteredPolicy {
 impl Actor for ReferenceController {
     fn reset(&mut self) {
         ReferenceController::reset(self);
+    }
+
+    fn missed(&mut self, step: u32) {
+        ReferenceController::missed(self, step);
     }
 
     fn act(&mut self, step: u32, obs: &[f32; OBS_DIM]) -> Result<Act> {
@@ -260,14 +277,33 @@ pub fn run_episode_in(
         flags: FlagCounts::default(),
         nis: None,
     };
+    // The action the plant holds when an observation is lost (the simulator's real-time rule:
+    // the last command; 0 before any).
+    let mut held = 0;
     loop {
         let (seen, corrupted) = noise.perturb_marked(&sim.current());
         if corrupted && onset.is_none() {
             onset = Some(seen.step);
         }
+        if noise.lost() {
+            // Nobody sees this step: no decision and no flag to score; a filter predicts.
+            actor.missed(seen.step);
+            if let Some((m, _, _)) = nis.as_mut() {
+                m.observe(&[f32::NAN; 4]);
+                m.applied(crate::env::Physics::force(held));
+            }
+            let step = sim.apply(seen.episode, seen.step, held)?;
+            out.ret += f64::from(step.reward);
+            out.steps += 1;
+            if step.terminated || step.truncated {
+                return Ok(out);
+            }
+            continue;
+        }
         let since = onset.map(|o| seen.step - o);
         let obs = seen.state.map(|v| v as f32);
         let a = actor.act(seen.step, &obs)?;
+        held = a.action;
         out.flags.count_step(a.flagged, a.fired, corrupted, since);
         if let Some((m, threshold, counts)) = nis.as_mut() {
             let flagged = m.observe(&obs).is_some_and(|v| v > *threshold);

@@ -1,6 +1,7 @@
 //! Sensor faults beyond white noise, seeded per episode: noise bursts, a bias step, a stuck
-//! sensor, dropout and spikes, each on chosen state dimensions, from the noise onset (the end
-//! of the warm-up) on. One table documents them: [`FaultKind::TABLE`].
+//! sensor, dropout, spikes (each on chosen state dimensions) and lost observations (the
+//! whole observation not published), from the noise onset (the end of the warm-up) on. One
+//! table documents them: [`FaultKind::TABLE`].
 //!
 //! A fault is written `KIND[:KEY=VALUE[,KEY=VALUE…]]` (the command line's `--fault`, the noise
 //! node's `fault` parameter), e.g. `bursts:on=50,off=150` or `stuck:dims=theta+theta_dot`.
@@ -30,13 +31,16 @@ pub enum FaultKind {
     Dropout,
     /// A rare large outlier: ±`size` added with probability `p` per step and dimension.
     Spikes,
+    /// The whole observation not published, with probability `p` per step: the policy hears
+    /// nothing and sends nothing, the simulator holds the last command.
+    Lost,
 }
 
 crate::names::named_enum!(FaultKind, "fault", "fault model");
 
 impl FaultKind {
     /// The one table of the fault models: the kind, what it does, its keys with their defaults.
-    pub const TABLE: [(FaultKind, &'static str, &'static str); 6] = [
+    pub const TABLE: [(FaultKind, &'static str, &'static str); 7] = [
         (
             Self::None,
             "white noise (`--noise`, σ) on every dimension from the onset (thesis Eq. 5.1)",
@@ -67,6 +71,11 @@ impl FaultKind {
             "±size added with probability p per step and chosen dimension while active",
             "p=0.02, size=1, on, off, dims",
         ),
+        (
+            Self::Lost,
+            "the whole observation not published with probability p per step while active (the simulator holds the last command; not on a lockstep clock, which would wait for an answer)",
+            "p=0.1, on, off",
+        ),
     ];
 
     /// The keys this kind takes besides `on`, `off` and `dims`.
@@ -74,7 +83,7 @@ impl FaultKind {
         match self {
             Self::None | Self::Bursts | Self::Stuck => &[],
             Self::Bias => &["offset"],
-            Self::Dropout => &["p"],
+            Self::Dropout | Self::Lost => &["p"],
             Self::Spikes => &["p", "size"],
         }
     }
@@ -183,6 +192,11 @@ impl Fault {
             if kind == FaultKind::None {
                 return Err(bad(format!("fault none takes no parameters (got {key:?})")));
             }
+            if key == "dims" && kind == FaultKind::Lost {
+                return Err(bad(
+                    "lost takes no dims: the whole observation is lost".to_string()
+                ));
+            }
             if key == "dims" {
                 let mut dims = [false; 4];
                 for d in value.split('+') {
@@ -202,7 +216,10 @@ impl Fault {
             }
             let known = ["on", "off"].contains(&key) || kind.keys().contains(&key);
             if !known {
-                let mut keys = vec!["on", "off", "dims"];
+                let mut keys = vec!["on", "off"];
+                if kind != FaultKind::Lost {
+                    keys.push("dims");
+                }
                 keys.extend(kind.keys());
                 return Err(bad(format!(
                     "unknown parameter {key:?} for {} (it takes {})",
@@ -260,7 +277,7 @@ impl Fault {
         }
         match self.kind {
             FaultKind::Bias => parts.push(format!("offset={}", self.offset)),
-            FaultKind::Dropout => parts.push(format!("p={}", self.p)),
+            FaultKind::Dropout | FaultKind::Lost => parts.push(format!("p={}", self.p)),
             FaultKind::Spikes => parts.push(format!("p={},size={}", self.p, self.size)),
             _ => {}
         }
@@ -287,6 +304,8 @@ pub struct FaultState {
     frozen: Option<[f64; 4]>,
     /// The last observation produced (what a stuck sensor freezes at).
     last: Option<[f64; 4]>,
+    /// Whether this step's observation is lost (not published).
+    lost: bool,
 }
 
 impl FaultState {
@@ -297,7 +316,13 @@ impl FaultState {
             was_active: false,
             frozen: None,
             last: None,
+            lost: false,
         }
+    }
+
+    /// Whether the observation of the step last applied is lost: not to be published at all.
+    pub fn lost(&self) -> bool {
+        self.lost
     }
 
     /// Starts step `t`: draws from `rng` whether the fault is active (the first active period
@@ -327,6 +352,7 @@ impl FaultState {
     ) -> ([f64; 4], bool) {
         let mut out = obs;
         let dims = (0..4).filter(|&i| fault.dims[i]);
+        self.lost = false;
         if self.active {
             match fault.kind {
                 FaultKind::Bias => dims.for_each(|i| out[i] += fault.offset),
@@ -352,6 +378,13 @@ impl FaultState {
                                 -fault.size
                             };
                         }
+                    }
+                }
+                FaultKind::Lost => {
+                    // Nothing of it is seen; NaN for whoever looks anyway.
+                    self.lost = rng.random_bool(fault.p);
+                    if self.lost {
+                        out = [f64::NAN; 4];
                     }
                 }
                 FaultKind::None | FaultKind::Bursts => {}
@@ -410,6 +443,8 @@ mod tests {
             "dropout:p=0.3",
             "spikes:p=0.05,size=2",
             "dropout:on=5,off=10,p=1",
+            "lost:p=0.2",
+            "lost:on=30,off=60,p=0.5",
         ] {
             let f = Fault::parse(s).unwrap();
             assert_eq!(Fault::parse(&f.spec()).unwrap(), f, "{s} → {}", f.spec());
@@ -432,6 +467,12 @@ mod tests {
             ("bias:dims=y", "unknown dimension \"y\""),
             ("bias:offset", "not KEY=VALUE"),
             ("none:on=3", "takes no parameters"),
+            ("lost:dims=theta", "lost takes no dims"),
+            ("lost:p=2", "outside [0, 1]"),
+            (
+                "lost:size=1",
+                "unknown parameter \"size\" for lost (it takes on, off, p)",
+            ),
         ] {
             let e = Fault::parse(bad).unwrap_err().to_string();
             assert!(e.contains("fault") && e.contains(says), "{bad}: {e}");
@@ -479,6 +520,20 @@ mod tests {
         let lost = d.iter().filter(|x| x.0[1].is_nan()).count() as f64 / 50_000.0;
         assert!((lost - 0.2).abs() < 0.01, "lost {lost}");
         assert!(d.iter().all(|x| x.0[0].is_finite() && x.0[2].is_finite()));
+        let mut st = FaultState::new();
+        let mut rng = stream(3, Stream::Fault);
+        let f = Fault::parse("lost:p=0.3").unwrap();
+        let mut lost = 0;
+        for t in 0..50_000 {
+            st.begin_step(&f, t, 10, &mut rng);
+            let (o, changed) = st.apply(&f, [1.0; 4], &mut rng);
+            assert_eq!(st.lost(), t >= 10 && o[0].is_nan(), "t = {t}");
+            assert_eq!(changed, st.lost(), "t = {t}");
+            assert!(st.lost() || o == [1.0; 4], "t = {t}: {o:?}");
+            lost += u32::from(st.lost());
+        }
+        let share = f64::from(lost) / 49_990.0;
+        assert!((share - 0.3).abs() < 0.01, "lost {share}");
         let s = run("spikes:p=0.01,size=3", 50_000);
         let spikes = s.iter().filter(|x| x.1).count() as f64 / 50_000.0;
         // at least one of four dimensions spikes: 1 − 0.99⁴

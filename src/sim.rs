@@ -195,6 +195,12 @@ impl NoiseCore {
         self.perturb_marked(s).0
     }
 
+    /// Whether the observation last perturbed is lost (the `lost` fault): published to nobody,
+    /// seen by nobody.
+    pub fn lost(&self) -> bool {
+        self.fault_state.lost()
+    }
+
     /// [`NoiseCore::perturb`], and whether the observation differs from the truth by noise or
     /// a fault (the ground truth a detector is scored against).
     pub fn perturb_marked(&mut self, s: &SimState) -> (SimState, bool) {

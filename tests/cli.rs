@@ -507,6 +507,18 @@ fn run_isolates_itself_in_a_private_network_namespace() {
 fn the_ros_commands_refuse_bad_arguments_by_name() {
     fails_naming(&["run", "--episodes", "0", "--no-record"], &["episodes"]);
     fails_naming(&["run", "--sigma=-1", "--no-record"], &["sigma"]);
+    // A lost observation is never answered: the lockstep simulator would wait forever.
+    fails_naming(
+        &["run", "--fault", "lost:p=0.2", "--no-record"],
+        &[
+            "--fault lost:p=0.2 with --clock lockstep",
+            "--clock real-time",
+        ],
+    );
+    fails_naming(
+        &["run", "--fault", "lost:dims=theta", "--no-record"],
+        &["lost takes no dims"],
+    );
     fails_naming(&["noise", "--sigma", "11"], &["--sigma 11", "out of range"]);
     fails_naming(&["sim", "--period-ms", "0"], &["--period-ms"]);
     fails_naming(&["record", "--duration-s=-2"], &["--duration-s"]);

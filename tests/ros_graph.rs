@@ -190,6 +190,48 @@ fn the_main_jobs_default_run_flags_only_after_the_noise_starts() {
     );
 }
 
+/// The `lost` fault on the real-time clock: the injector publishes nothing for a lost step, the
+/// policy decides nothing for it, and the simulator holds the last command — and the run goes
+/// on to its last episode.
+#[test]
+fn lost_observations_are_held_through_on_the_real_time_clock() {
+    if !in_netns("lost_observations_are_held_through_on_the_real_time_clock") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let (stdout, doc) = run_node_set(
+        18,
+        &[
+            "--episodes",
+            "2",
+            "--clock",
+            "real-time",
+            "--period-ms",
+            "10",
+            "--fault",
+            "lost:p=0.25",
+            "--mode",
+            "estimate",
+        ],
+        dir.path(),
+    );
+    assert_eq!(doc["episodes"].as_array().unwrap().len(), 2, "{stdout}");
+    let steps = doc["sim"]["steps"].as_u64().unwrap();
+    let decided = doc["diagnostics_received"].as_u64().unwrap();
+    // One diagnostics message per decided step; the lost ones got none, and each was a step
+    // the simulator held (a deadline miss; a late command would be one more).
+    let lost = steps - decided;
+    let noisy = steps.saturating_sub(2 * 50);
+    assert!(
+        (noisy / 8..=noisy / 2).contains(&lost),
+        "{lost} of {noisy} steps after the warm-up lost, p = 0.25: {stdout}"
+    );
+    assert!(
+        doc["sim"]["deadline_misses"].as_u64().unwrap() >= lost,
+        "{doc}"
+    );
+}
+
 /// `ipiv run --respawn`: the launcher restarts a policy node killed mid-run, and the run ends
 /// with exactly the offline returns.
 #[test]

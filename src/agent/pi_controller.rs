@@ -116,6 +116,14 @@ impl PiController {
         Ok((decision, d.invalid_input))
     }
 
+    /// Step `step` passed without an observation (lost): nothing is decided (the plant holds
+    /// the last action); the filter predicts through it.
+    pub fn missed(&mut self, step: u32) {
+        if let Some(f) = self.filter.as_mut() {
+            f.missed(step);
+        }
+    }
+
     /// Starts a new episode.
     pub fn reset(&mut self) {
         self.selector.reset();

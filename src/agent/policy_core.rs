@@ -1,8 +1,9 @@
 //! The policy's per-step logic, shared by the policy node and `ipiv replay --redecide`: the
 //! order of its inputs (a re-sent observation gets the decision it got before, a stale one
 //! none), the episode boundaries (the controllers start afresh at an episode's first step),
-//! the reference controller acting instead of the IPIV selection, and controllers replaced at
-//! run time (new settings apply from the next step).
+//! the reference controller acting instead of the IPIV selection, controllers replaced at
+//! run time (new settings apply from the next step), and steps whose observation never came
+//! (a gap in an episode's steps: the filters predict through them).
 
 use crate::agent::selection::{Decision, Used};
 use crate::agent::PiController;
@@ -42,6 +43,8 @@ pub struct PolicyCore {
     episode: Option<u32>,
     /// The last decision, for the (episode, step) it answered.
     last: Option<((u32, u32), Decision, bool)>,
+    /// Steps skipped within an episode (no observation came for them), so far.
+    missed: u64,
 }
 
 impl PolicyCore {
@@ -54,6 +57,7 @@ impl PolicyCore {
             order: InputOrder::default(),
             episode: None,
             last: None,
+            missed: 0,
         }
     }
 
@@ -67,6 +71,12 @@ impl PolicyCore {
     /// Observations dropped as stale so far, and the newest (episode, step) decided.
     pub fn stale(&self) -> u64 {
         self.order.stale
+    }
+
+    /// Steps no observation came for, within episodes (a lost observation, or a lost sample),
+    /// so far.
+    pub fn missed(&self) -> u64 {
+        self.missed
     }
 
     /// The newest (episode, step) taken.
@@ -109,6 +119,18 @@ impl PolicyCore {
                 r.reset();
             }
             self.episode = Some(episode);
+        } else if let Some(((e, s), _, _)) = self.last {
+            // Steps between the last decided one and this: nothing came for them, and the
+            // plant held the last command meanwhile (what a filter predicts with).
+            if e == episode {
+                for k in s.saturating_add(1)..step {
+                    self.controller.missed(k);
+                    if let Some(r) = self.reference.as_mut() {
+                        r.missed(k);
+                    }
+                    self.missed += 1;
+                }
+            }
         }
         let (mut decision, invalid_input) = self.controller.decide(step, obs)?;
         if let Some(r) = self.reference.as_mut() {
@@ -194,6 +216,79 @@ mod tests {
             decided(c.observe(1, 1, false, &obs).unwrap()).consecutive,
             1
         );
+    }
+
+    /// An offline actor that logs what it was asked: (step, the state it acted on), None for
+    /// a step it was told passed unseen.
+    struct Logged(ReferenceController, Vec<(u32, Option<[f64; 4]>)>);
+
+    impl crate::eval::Actor for Logged {
+        fn reset(&mut self) {
+            self.0.reset();
+        }
+        fn act(
+            &mut self,
+            step: u32,
+            obs: &[f32; OBS_DIM],
+        ) -> crate::error::Result<crate::eval::Act> {
+            let (action, state) = self.0.act(step, obs);
+            self.1.push((step, Some(state)));
+            Ok(crate::eval::Act::plain(action, false))
+        }
+        fn missed(&mut self, step: u32) {
+            self.0.missed(step);
+            self.1.push((step, None));
+        }
+    }
+
+    /// The policy node's core, fed only the observations the `lost` fault publishes, decides on
+    /// the same estimates, step for step, as the offline evaluation that tells its actor which
+    /// steps were lost: a gap in an episode's steps is predicted through, with the command the
+    /// plant held.
+    #[test]
+    fn a_gap_in_the_steps_is_predicted_through_as_offline() {
+        use crate::control::{KalmanFilter, Model};
+        use crate::eval::{run_episode_in, Conditions};
+        use crate::sim::{NoiseCore, SimCore};
+        let filter = || Some(KalmanFilter::adaptive(Model::Nonlinear));
+        let conditions = Conditions {
+            noise: crate::noise::NoiseModel::new(crate::noise::NoiseKind::Uniform, 0.1, 50)
+                .unwrap(),
+            fault: crate::fault::Fault::parse("lost:p=0.3").unwrap(),
+            physics: crate::env::Params::GYMNASIUM,
+        };
+        let mut c = core(Some(ReferenceController::new(filter())));
+        for seed in 0..4u64 {
+            let mut offline = Logged(ReferenceController::new(filter()), vec![]);
+            let out = run_episode_in(&mut offline, &conditions, seed, None).unwrap();
+            // The node set: the injector publishes nothing for a lost step, the simulator holds.
+            let mut sim = SimCore::with_physics(seed, 0, conditions.physics);
+            let mut noise = NoiseCore::with_fault(conditions.noise, conditions.fault, seed);
+            let (mut held, mut node) = (0, vec![]);
+            loop {
+                let (seen, _) = noise.perturb_marked(&sim.current());
+                if noise.lost() {
+                    node.push((seen.step, None));
+                } else {
+                    let obs = seen.state.map(|v| v as f32);
+                    // Episode `seed` of the node's stream: one core across episodes.
+                    let d = decided(c.observe(seed as u32, seen.step, false, &obs).unwrap());
+                    held = d.action;
+                    node.push((seen.step, d.estimate));
+                }
+                let step = sim.apply(seen.episode, seen.step, held).unwrap();
+                if step.terminated || step.truncated {
+                    break;
+                }
+            }
+            assert_eq!(node.len() as u32, out.steps, "seed {seed}");
+            let lost = node.iter().filter(|(_, e)| e.is_none()).count();
+            assert!(lost > 0, "seed {seed}: no lost step in {} steps", out.steps);
+            assert_eq!(node, offline.1, "seed {seed}");
+        }
+        // Every lost step of the four episodes was predicted through, as a gap.
+        let lost = c.missed();
+        assert!(lost > 200, "{lost}");
     }
 
     #[test]

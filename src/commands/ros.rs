@@ -374,6 +374,17 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
     if a.model.controller == ControllerArg::LqrKf && kf_sigma == crate::control::KfSigma::Auto {
         bail!("--controller lqr+kf is the linear filter told σ (the model-based ceiling): give --kf-sigma told or a σ, or use lqr+ekf, which also runs told nothing");
     }
+    // Refused before entering the namespace, so it is said once.
+    if matches!(a.clock, ClockArg::Lockstep)
+        && a.injection.fault.kind() == crate::fault::FaultKind::Lost
+    {
+        bail!(
+            "--fault {} with --clock lockstep: a lockstep simulator waits for the answer to every \
+             state, and a lost observation gets none; use --clock real-time (the simulator holds \
+             the last command meanwhile)",
+            a.injection.fault
+        );
+    }
     let foxglove = a
         .foxglove
         .as_deref()

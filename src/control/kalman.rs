@@ -311,6 +311,22 @@ impl KalmanFilter {
         std::array::from_fn(|i| self.variance(t, i).sqrt())
     }
 
+    /// Step `t` passed without an observation (it was lost): the estimate is predicted through
+    /// it with the force last applied, which the plant held. Before an episode's first
+    /// observation there is nothing to predict.
+    pub fn missed(&mut self, t: u32) {
+        if self.x.is_none() {
+            return;
+        }
+        // A frozen sensor is told by its reading repeating: a step without one changes that
+        // comparison's reference for nobody.
+        let last = self.adaptive.as_ref().and_then(|a| a.last_z);
+        self.observe(t, &[f32::NAN; 4]);
+        if let Some(a) = self.adaptive.as_mut() {
+            a.last_z = last;
+        }
+    }
+
     /// Observation components skipped by the adaptive filter as outliers or frozen.
     pub fn rejected(&self) -> u64 {
         self.adaptive.as_ref().map_or(0, |a| a.rejected)

@@ -37,6 +37,13 @@ impl ReferenceController {
         }
     }
 
+    /// Step `step` passed without an observation (lost): its filter predicts through it.
+    pub fn missed(&mut self, step: u32) {
+        if let Some(f) = self.filter.as_mut() {
+            f.missed(step);
+        }
+    }
+
     /// The action for the observation of step `step` (non-finite components read as 0 without
     /// a filter; predicted with one), and the state it acted on.
     pub fn act(&mut self, step: u32, obs: &[f32; OBS_DIM]) -> (usize, [f64; 4]) {

@@ -214,6 +214,8 @@ pub struct NoiseHealth {
     pub observations: u64,
     pub dropped_stale: u64,
     pub dropped_non_finite: u64,
+    /// Observations the `lost` fault kept back (not published).
+    pub lost: u64,
     pub model: Option<crate::noise::NoiseModel>,
     pub fault: crate::fault::Fault,
 }
@@ -253,7 +255,8 @@ pub fn noise_report() -> impl FnMut(&NoiseHealth, Duration) -> Report {
             .kv("states in", h.states)
             .kv("observations out", h.observations)
             .kv("dropped stale", h.dropped_stale)
-            .kv("dropped non-finite", h.dropped_non_finite);
+            .kv("dropped non-finite", h.dropped_non_finite)
+            .kv("lost by the fault", h.lost);
         prev = *h;
         r
     }
@@ -273,6 +276,8 @@ pub struct PolicyHealth {
     pub dropped_stale: u64,
     pub dropped_out_of_range: u64,
     pub estimator_resets: u64,
+    /// Steps within an episode no observation came for (predicted through).
+    pub missed: u64,
     /// The noise the filter assumes per dimension (told or estimated).
     pub noise_std: Option<[f64; 4]>,
     /// Observations received while active, whatever became of them (decided, repeated,
@@ -384,7 +389,8 @@ pub fn policy_report() -> impl FnMut(&PolicyHealth, Duration) -> Report {
             .kv("invalid inputs", h.invalid_inputs)
             .kv("dropped stale", h.dropped_stale)
             .kv("dropped out of range", h.dropped_out_of_range)
-            .kv("estimator resets", h.estimator_resets);
+            .kv("estimator resets", h.estimator_resets)
+            .kv("steps without an observation", h.missed);
         if let Some(s) = h.noise_std {
             r = r.kv(
                 "filter noise std (x, x_dot, theta, theta_dot)",

@@ -9,7 +9,9 @@
 //! setter gets the reason); a change applies from the next state on.
 //!
 //! A state with a non-finite component is logged and dropped. A re-sent state (same episode
-//! and step as the last one) gets the same perturbed copy again, without drawing new noise.
+//! and step as the last one) gets the same perturbed copy again, without drawing new noise —
+//! and an observation the `lost` fault kept back stays lost (a lockstep simulator, which
+//! re-sends until answered, then waits: that is logged).
 
 use std::pin::pin;
 use std::sync::{Arc, Mutex};
@@ -87,7 +89,10 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
 
     let mut core = NoiseCore::with_fault(cfg.model, cfg.fault, cfg.seed_base);
     let mut order = crate::order::InputOrder::default();
-    let mut last: Option<SimState> = None; // the last perturbed state, for re-sent inputs
+    // The last perturbed state and whether it was lost, for re-sent inputs.
+    let mut last: Option<(SimState, bool)> = None;
+    let mut lost_resends =
+        crate::ros::log_throttle::Throttle::new(std::time::Duration::from_secs(5));
     let mut states = pin!(runtime::samples_until_stopped(
         &state_sub,
         topics::STATE.name,
@@ -113,7 +118,9 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
                     continue;
                 }
             };
-            let seen = match (order.classify(s.episode, s.step), last) {
+            let class = order.classify(s.episode, s.step);
+            let repeat = class == crate::order::Order::Repeat;
+            let seen = match (class, last) {
                 (crate::order::Order::Stale, _) => {
                     if order.stale == 1 {
                         tracing::warn!(
@@ -136,11 +143,30 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
                             core.set_fault(m.fault);
                         }
                     }
-                    core.perturb(&s)
+                    (core.perturb(&s), core.lost())
                 }
             };
             last = Some(seen);
+            let (seen, lost) = seen;
             let (model, fault) = (core.model(), core.fault());
+            if lost {
+                count(&|h| {
+                    h.lost += 1;
+                    h.model = Some(model);
+                    h.fault = fault;
+                });
+                if repeat {
+                    if let Some(held) = lost_resends.admit(std::time::Instant::now()) {
+                        tracing::warn!(
+                            "episode {} step {} re-sent, but the fault lost its observation: a lockstep simulator waits for an answer that never comes (run the lost fault on a real-time clock){}",
+                            s.episode,
+                            s.step,
+                            crate::ros::log_throttle::Throttle::suffix(held)
+                        );
+                    }
+                }
+                continue;
+            }
             count(&|h| {
                 h.observations += 1;
                 h.model = Some(model);

@@ -192,8 +192,10 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
                 tracing::error!("publishing {}: {e:?}", topics::DIAGNOSTICS.name);
             }
             last_command = Some(cmd);
+            let missed = core.missed();
             health::update(&health, |h| {
-                h.decided(&decision, invalid, &settings.selection)
+                h.decided(&decision, invalid, &settings.selection);
+                h.missed = missed;
             });
         }
     });
