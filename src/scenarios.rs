@@ -1,7 +1,8 @@
 //! Scenario evaluation: noise nobody announces — bursts, a bias step, a stuck sensor, dropout,
-//! spikes and a pole ±30 % unlike the filters' model — with the methods told σ, told nothing
-//! and not filtering at all, paired by seed (every method sees the same start, noise and fault
-//! for a seed), with confidence intervals and detection statistics per scenario.
+//! lost observations, spikes and a pole ±30 % unlike the filters' model — with the methods
+//! told σ, told nothing and not filtering at all, paired by seed (every method sees the same
+//! start, noise and fault for a seed), with confidence intervals and detection statistics per
+//! scenario.
 
 use std::fmt::Write as _;
 
@@ -25,7 +26,7 @@ pub struct Scenario {
 }
 
 /// The scenario table's columns.
-pub const SCENARIOS: [Scenario; 8] = [
+pub const SCENARIOS: [Scenario; 9] = [
     Scenario {
         name: "uniform σ=0.3",
         sigma: 0.3,
@@ -54,6 +55,12 @@ pub const SCENARIOS: [Scenario; 8] = [
         name: "dropout p=0.2, σ=0.1",
         sigma: 0.1,
         fault: "dropout:p=0.2",
+        physics: "",
+    },
+    Scenario {
+        name: "lost p=0.2, σ=0.1",
+        sigma: 0.1,
+        fault: "lost:p=0.2",
         physics: "",
     },
     Scenario {
@@ -229,7 +236,9 @@ pub fn note(seeds: u64, seed_base: u64) -> String {
          *-auto* methods are told nothing about the noise (`--kf-sigma auto`: the filter \
          estimates it from its innovations); the others' filters are told σ (and nothing about \
          the fault). Detection is scored against each step's ground truth: a flag on a clean \
-         step — between bursts too — is a false alarm.",
+         step — between bursts too — is a false alarm; a lost observation is no step to \
+         score (nothing was decided on it: the plant held the last action, the filters \
+         predicted through it).",
         seed_base + seeds - 1
     )
 }
