@@ -261,7 +261,7 @@ type S<Q, R> = Server<Q, R>;
 
 /// The lifecycle services' thread.
 pub struct LifecycleServices {
-    _thread: std::thread::JoinHandle<()>,
+    _serving: crate::ros::runtime::ServiceThread,
 }
 
 /// Offers the lifecycle services of `lifecycle` on `node`; finalizing the node raises SIGINT in
@@ -331,21 +331,19 @@ pub fn serve(node: &mut Node, lifecycle: Lifecycle) -> Result<LifecycleServices>
     let events = node
         .create_publisher::<TransitionEvent>(&topic, None)
         .map_err(|e| Error::dds(format!("{fq}/transition_event"), e.to_string()))?;
-    let thread = std::thread::Builder::new()
-        .name("lifecycle".into())
-        .spawn(move || {
-            futures::executor::block_on(answer(
-                lifecycle,
-                change,
-                get,
-                states,
-                transitions,
-                graph_server,
-                events,
-            ))
-        })
-        .map_err(|e| Error::process("the lifecycle thread", e.to_string()))?;
-    Ok(LifecycleServices { _thread: thread })
+    let serving = crate::ros::runtime::ServiceThread::spawn("lifecycle", move |stop| {
+        futures::executor::block_on(answer(
+            lifecycle,
+            change,
+            get,
+            states,
+            transitions,
+            graph_server,
+            events,
+            stop,
+        ))
+    })?;
+    Ok(LifecycleServices { _serving: serving })
 }
 
 enum Request {
@@ -364,6 +362,7 @@ async fn answer(
     transitions: S<Empty, GetAvailableTransitionsResponse>,
     graph_server: S<Empty, GetAvailableTransitionsResponse>,
     events: ros2_client::Publisher<TransitionEvent>,
+    stop: crate::ros::runtime::Stop,
 ) {
     let requests = futures::stream::select_all([
         change
@@ -385,7 +384,8 @@ async fn answer(
             .receive_request_stream()
             .filter_map(|r| async { r.ok().map(|(i, _)| Request::Graph(i)) })
             .boxed(),
-    ]);
+    ])
+    .take_until(stop);
     let mut requests = pin!(requests);
     let event = |id: u8, label_: &str, from: u8, to: u8| {
         let msg = TransitionEvent {

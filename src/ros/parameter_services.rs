@@ -235,7 +235,7 @@ type S<Q, R> = Server<Q, R>;
 
 /// The six services and the event writer; the thread serving them stops with the node.
 pub struct ParameterServices {
-    _thread: std::thread::JoinHandle<()>,
+    _serving: crate::ros::runtime::ServiceThread,
 }
 
 /// Offers `specs` on `node` (which must have been made with ros2-client's own parameter
@@ -350,15 +350,12 @@ pub fn serve(node: &mut Node, specs: Vec<Spec>, set: Setter) -> Result<Parameter
         })
         .unwrap_or_default();
     event(declared, vec![]);
-    let thread = std::thread::Builder::new()
-        .name("parameters".into())
-        .spawn(move || {
-            futures::executor::block_on(answer(
-                store, get, types, setp, atomic, list, describe, event,
-            ))
-        })
-        .map_err(|e| Error::process("the parameter services thread", e.to_string()))?;
-    Ok(ParameterServices { _thread: thread })
+    let serving = crate::ros::runtime::ServiceThread::spawn("parameters", move |stop| {
+        futures::executor::block_on(answer(
+            store, get, types, setp, atomic, list, describe, event, stop,
+        ))
+    })?;
+    Ok(ParameterServices { _serving: serving })
 }
 
 enum Request {
@@ -380,6 +377,7 @@ async fn answer(
     list: S<rcl::ListParametersRequest, rcl::ListParametersResponse>,
     describe: S<rcl::DescribeParametersRequest, rcl::DescribeParametersResponse>,
     event: impl Fn(Vec<raw::Parameter>, Vec<raw::Parameter>),
+    stop: crate::ros::runtime::Stop,
 ) {
     let requests = futures::stream::select_all([
         get.receive_request_stream()
@@ -403,7 +401,8 @@ async fn answer(
             .receive_request_stream()
             .filter_map(|r| async { r.ok().map(|(i, q)| Request::Describe(i, q)) })
             .boxed(),
-    ]);
+    ])
+    .take_until(stop);
     let mut requests = pin!(requests);
     while let Some(req) = requests.next().await {
         let Ok(mut s) = store.lock() else { return };

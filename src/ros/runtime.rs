@@ -93,6 +93,56 @@ pub fn spawn_spinner(node: &mut Node) -> Result<()> {
     Ok(())
 }
 
+/// What ends a [`ServiceThread`]'s work: resolves when the thread's owner is dropped.
+pub type Stop = futures::channel::oneshot::Receiver<()>;
+
+/// A thread serving a node's services, stopped and joined when dropped — while the node and
+/// its DDS participant still exist: entities removed after the participant's event loop has
+/// stopped make RustDDS log "Cannot remove Reader/Writer … Disconnected" at exit (3 of 8 runs
+/// of `ipiv run` did, before). A thread still busy after [`SERVICE_STOP`] is left to the
+/// process's exit.
+pub struct ServiceThread {
+    stop: Option<futures::channel::oneshot::Sender<()>>,
+    done: std::sync::mpsc::Receiver<()>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+/// How long dropping a [`ServiceThread`] waits for it.
+pub const SERVICE_STOP: Duration = Duration::from_secs(1);
+
+impl ServiceThread {
+    /// Runs `work` on a thread named `name`; `work` returns once its [`Stop`] resolves.
+    pub fn spawn(name: &str, work: impl FnOnce(Stop) + Send + 'static) -> Result<Self> {
+        let (tx, rx) = futures::channel::oneshot::channel();
+        let (done_tx, done) = std::sync::mpsc::channel::<()>();
+        let thread = std::thread::Builder::new()
+            .name(name.into())
+            .spawn(move || {
+                let _done = done_tx; // dropped when `work` ends, however it ends
+                work(rx)
+            })
+            .map_err(|e| Error::process(format!("the {name} thread"), e.to_string()))?;
+        Ok(Self {
+            stop: Some(tx),
+            done,
+            thread: Some(thread),
+        })
+    }
+}
+
+impl Drop for ServiceThread {
+    fn drop(&mut self) {
+        drop(self.stop.take()); // the receiver resolves (cancelled)
+        if let Err(std::sync::mpsc::RecvTimeoutError::Disconnected) =
+            self.done.recv_timeout(SERVICE_STOP)
+        {
+            if let Some(t) = self.thread.take() {
+                let _ = t.join();
+            }
+        }
+    }
+}
+
 /// Ctrl-C or SIGTERM as a stream that yields once per signal (installs the process's one
 /// signal handler).
 pub fn stop_signal() -> Result<UnboundedReceiver<()>> {
@@ -254,6 +304,39 @@ pub fn wait_for_readers<M: serde::Serialize>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Dropping a service thread ends its work and waits for it (what it owns is gone when
+    /// the drop returns); one that ignores its stop delays the drop by at most SERVICE_STOP.
+    #[test]
+    fn a_dropped_service_thread_has_finished_its_work() {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        use std::sync::Arc;
+        let finished = Arc::new(AtomicBool::new(false));
+        let f = finished.clone();
+        let t = ServiceThread::spawn("test", move |stop| {
+            futures::executor::block_on(stop).ok();
+            std::thread::sleep(Duration::from_millis(50)); // cleaning up
+            f.store(true, Ordering::SeqCst);
+        })
+        .unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+        assert!(!finished.load(Ordering::SeqCst), "it ran before its stop");
+        drop(t);
+        assert!(
+            finished.load(Ordering::SeqCst),
+            "the drop returned before the work ended"
+        );
+        let started = Instant::now();
+        drop(
+            ServiceThread::spawn("deaf", |_stop| std::thread::sleep(Duration::from_secs(5)))
+                .unwrap(),
+        );
+        let waited = started.elapsed();
+        assert!(
+            (SERVICE_STOP..SERVICE_STOP * 5).contains(&waited),
+            "{waited:?}"
+        );
+    }
 
     #[test]
     fn stamps_split_nanoseconds() {
