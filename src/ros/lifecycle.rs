@@ -354,6 +354,7 @@ enum Request {
     Graph(ros2_client::RmwRequestId),
 }
 
+#[allow(clippy::too_many_arguments)]
 async fn answer(
     lifecycle: Lifecycle,
     change: S<ChangeStateRequest, ChangeStateResponse>,
