@@ -7,7 +7,10 @@
 //!
 //! The two topics come from different writers, so DDS does not order them against each other:
 //! the terminal state can arrive before the diagnostics of the episode's last step. An episode
-//! is therefore complete once its terminal state and one diagnostics message per step are in.
+//! is therefore complete once its terminal state and one diagnostics message per step are in —
+//! except for a step whose observation was never published (the `lost` fault): the noise
+//! injector is one reliable writer, so once an observation of a later step has come, one that
+//! did not come never will, and nothing was decided on it.
 
 use std::collections::BTreeMap;
 
@@ -40,6 +43,8 @@ pub struct Monitor {
     /// Wait for every step's observation too before an episode is complete (set when the
     /// monitor is fed observations).
     pub track_observations: bool,
+    /// The newest (episode, step) of an observation that came in, terminal ones included.
+    observed_up_to: Option<(u32, u32)>,
     pub states_received: u64,
     pub diagnostics_received: u64,
     /// Diagnostics whose per-action arrays do not have one entry per action.
@@ -71,24 +76,49 @@ impl Monitor {
     /// Takes one observation (what the policy saw); returns its episode's outcome when that
     /// completed it.
     pub fn on_observation(&mut self, o: &CartPoleState) -> Option<(u32, EpisodeOutcome)> {
-        if self.finished.contains_key(&o.episode) || o.terminated || o.truncated {
-            return None;
+        let at = (o.episode, o.step);
+        let newer = self.observed_up_to.is_none_or(|u| at > u);
+        if newer {
+            self.observed_up_to = Some(at);
         }
-        self.observed
-            .entry(o.episode)
-            .or_default()
-            .insert(o.step, [o.x, o.x_dot, o.theta, o.theta_dot]);
-        self.complete(o.episode, false)
+        if !(self.finished.contains_key(&o.episode) || o.terminated || o.truncated) {
+            self.observed
+                .entry(o.episode)
+                .or_default()
+                .insert(o.step, [o.x, o.x_dot, o.theta, o.theta_dot]);
+        }
+        // An observation past an ended episode's missing ones says they were never published.
+        let ended: Vec<u32> = self
+            .ended
+            .keys()
+            .copied()
+            .filter(|&e| e <= o.episode)
+            .collect();
+        ended.into_iter().find_map(|e| self.complete(e, false))
+    }
+
+    /// Steps of `episode` (of `len`) still waiting for their diagnostics or observation; a
+    /// step known to have been lost (no observation, and a later one came) waits for nothing.
+    fn waiting(&self, episode: u32, len: u32) -> u32 {
+        let steps = self.steps.get(&episode);
+        let observed = self.observed.get(&episode);
+        let up_to = self.observed_up_to;
+        (0..len)
+            .filter(|t| {
+                let answered = steps.is_some_and(|m| m.contains_key(t));
+                let seen = !self.track_observations || observed.is_some_and(|m| m.contains_key(t));
+                let passed = self.track_observations && up_to.is_some_and(|u| u > (episode, *t));
+                // Its observation may still come, or it came and its decision may still come.
+                (!seen && !passed) || (seen && !answered)
+            })
+            .count() as u32
     }
 
     /// Finishes `episode` if it ended and (unless `anyway`) all its diagnostics (and, when
     /// tracked, observations) are in.
     fn complete(&mut self, episode: u32, anyway: bool) -> Option<(u32, EpisodeOutcome)> {
         let &len = self.ended.get(&episode)?;
-        let have = self.steps.get(&episode).map_or(0, |m| m.len());
-        let observed = self.observed.get(&episode).map_or(0, |m| m.len());
-        let waiting = have < len as usize || (self.track_observations && observed < len as usize);
-        if waiting && !anyway {
+        if !anyway && self.waiting(episode, len) > 0 {
             return None;
         }
         self.ended.remove(&episode);
@@ -130,9 +160,8 @@ impl Monitor {
         pending
             .into_iter()
             .filter_map(|(e, n)| {
-                let have = self.steps.get(&e).map_or(0, |m| m.len()) as u32;
-                self.complete(e, true)
-                    .map(|(e, o)| (e, o, n.saturating_sub(have)))
+                let waiting = self.waiting(e, n);
+                self.complete(e, true).map(|(e, o)| (e, o, waiting))
             })
             .collect()
     }
@@ -279,5 +308,58 @@ mod tests {
         m2.observed.get_mut(&0).unwrap().remove(&5);
         assert!(m2.on_state(&state(6, 6.0, true)).is_none());
         assert!(m2.on_observation(&state(5, 5.5, false)).is_some());
+    }
+
+    /// Steps whose observation was never published (the `lost` fault) get no decision: once
+    /// a later observation came the episode waits for them no longer, and they count as
+    /// neither flagged nor missing; one not yet passed is still waited for.
+    #[test]
+    fn lost_observations_are_not_waited_for_once_a_later_one_came() {
+        let mut m = Monitor {
+            track_observations: true,
+            ..Monitor::default()
+        };
+        let state = |episode, step, end| CartPoleState {
+            episode,
+            step,
+            terminated: end,
+            ..CartPoleState::default()
+        };
+        for t in 0..6u32 {
+            m.on_state(&state(0, t, false));
+            if [2, 4, 5].contains(&t) {
+                continue; // lost: no observation, no diagnostics
+            }
+            m.on_observation(&state(0, t, false));
+            m.on_diagnostics(&diag(t, t == 3, "ipiv"));
+        }
+        // Step 5's observation has not been passed yet: it may still come.
+        assert!(m.on_state(&state(0, 6, true)).is_none());
+        let mut m2 = m.clone();
+        // The terminal observation (published, not decided on) passes it.
+        let (e, o) = m.on_observation(&state(0, 6, true)).unwrap();
+        assert_eq!(e, 0);
+        assert_eq!((o.steps, o.flagged_steps, o.first_flag), (6, 1, Some(3)));
+        assert_eq!(
+            o.flags.clean_steps + o.flags.noisy_steps,
+            3,
+            "{:?}",
+            o.flags
+        );
+        // So does the next episode's first observation; and cut short, nothing is missing but
+        // the one step not yet passed.
+        assert!(m2.on_observation(&state(1, 0, false)).is_some());
+        let mut m3 = Monitor {
+            track_observations: true,
+            ..Monitor::default()
+        };
+        for t in [0u32, 1] {
+            m3.on_state(&state(0, t, false));
+        }
+        m3.on_observation(&state(0, 0, false));
+        m3.on_diagnostics(&diag(0, false, "ipiv"));
+        m3.on_state(&state(0, 2, true));
+        let done = m3.finish_incomplete();
+        assert_eq!(done[0].2, 1, "step 1: neither passed nor answered");
     }
 }

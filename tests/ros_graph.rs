@@ -199,28 +199,38 @@ fn lost_observations_are_held_through_on_the_real_time_clock() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
-    let (stdout, doc) = run_node_set(
-        18,
-        &[
-            "--episodes",
-            "2",
-            "--clock",
-            "real-time",
+    let json = dir.path().join("run.json");
+    let out = std::process::Command::new(common::ipiv())
+        .env("ROS_DOMAIN_ID", "18")
+        .args(["run", "--episodes", "2", "--clock", "real-time"])
+        .args([
             "--period-ms",
             "10",
             "--fault",
             "lost:p=0.25",
             "--mode",
             "estimate",
-        ],
-        dir.path(),
-    );
+        ])
+        .args(["--no-record", "--json"])
+        .arg(&json)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(doc["episodes"].as_array().unwrap().len(), 2, "{stdout}");
+    // The monitor knew the lost steps for lost: it finished each episode as it ended, not
+    // at the end with steps "without diagnostics".
+    assert!(!stderr.contains("without diagnostics"), "{stderr}");
     let steps = doc["sim"]["steps"].as_u64().unwrap();
     let decided = doc["diagnostics_received"].as_u64().unwrap();
     // One diagnostics message per decided step; the lost ones got none, and each was a step
     // the simulator held (a deadline miss; a late command would be one more).
-    let lost = steps - decided;
+    let lost = steps
+        .checked_sub(decided)
+        .unwrap_or_else(|| panic!("{decided} diagnostics for {steps} steps: {stdout}"));
     let noisy = steps.saturating_sub(2 * 50);
     assert!(
         (noisy / 8..=noisy / 2).contains(&lost),

@@ -43,6 +43,8 @@ pub struct PolicyCore {
     episode: Option<u32>,
     /// The last decision, for the (episode, step) it answered.
     last: Option<((u32, u32), Decision, bool)>,
+    /// The (episode, step) the controllers have been brought to, decided or predicted.
+    cursor: Option<(u32, u32)>,
     /// Steps skipped within an episode (no observation came for them), so far.
     missed: u64,
 }
@@ -57,6 +59,7 @@ impl PolicyCore {
             order: InputOrder::default(),
             episode: None,
             last: None,
+            cursor: None,
             missed: 0,
         }
     }
@@ -66,6 +69,7 @@ impl PolicyCore {
         self.controller = controller;
         self.reference = reference;
         self.episode = None;
+        self.cursor = None;
     }
 
     /// Observations dropped as stale so far, and the newest (episode, step) decided.
@@ -113,14 +117,17 @@ impl PolicyCore {
             }
             Order::New => {}
         }
-        if self.episode != Some(episode) || step == 0 {
+        // Back to an earlier step of the episode (the input order resynced after a sample
+        // from the future): the controllers' state is from later, so they start afresh.
+        let went_back = self.cursor.is_some_and(|(e, s)| e == episode && step < s);
+        if self.episode != Some(episode) || step == 0 || went_back {
             self.controller.reset();
             if let Some(r) = self.reference.as_mut() {
                 r.reset();
             }
             self.episode = Some(episode);
-        } else if let Some(((e, s), _, _)) = self.last {
-            // Steps between the last decided one and this: nothing came for them, and the
+        } else if let Some((e, s)) = self.cursor {
+            // Steps between the last one taken and this: nothing came for them, and the
             // plant held the last command meanwhile (what a filter predicts with).
             if e == episode {
                 for k in s.saturating_add(1)..step {
@@ -132,6 +139,7 @@ impl PolicyCore {
                 }
             }
         }
+        self.cursor = Some((episode, step));
         let (mut decision, invalid_input) = self.controller.decide(step, obs)?;
         if let Some(r) = self.reference.as_mut() {
             let (action, state) = r.act(step, obs);
@@ -289,6 +297,85 @@ mod tests {
         // Every lost step of the four episodes was predicted through, as a gap.
         let lost = c.missed();
         assert!(lost > 200, "{lost}");
+    }
+
+    /// The same through the IPIV controller's own filter (the main job's path: no reference
+    /// controller), from the first step on (no warm-up).
+    #[test]
+    fn a_gap_is_predicted_through_by_the_ipiv_controllers_filter() {
+        use crate::control::{KalmanFilter, Model};
+        use crate::sim::{NoiseCore, SimCore};
+        let pi = || {
+            let cfg = Config::for_algo(Algo::Ipiv);
+            let net = QNetwork::new(
+                &cfg,
+                &candle_nn::VarMap::new(),
+                &mut stream(1, Stream::Init),
+            )
+            .unwrap();
+            PiController::new(
+                Policy::new(net),
+                None,
+                SelectionConfig::thesis(Mode::Filtered, 1e9),
+                Some(KalmanFilter::adaptive(Model::Nonlinear)),
+            )
+            .unwrap()
+        };
+        let noise =
+            crate::noise::NoiseModel::new(crate::noise::NoiseKind::Uniform, 0.1, 0).unwrap();
+        let fault = crate::fault::Fault::parse("lost:p=0.3").unwrap();
+        let mut c = PolicyCore::new(pi(), None);
+        let mut lost = 0;
+        for seed in 0..10u64 {
+            // Offline: told which steps were lost.
+            let mut offline = pi();
+            let mut sim = SimCore::new(seed);
+            let mut n = NoiseCore::with_fault(noise, fault, seed);
+            let mut want = vec![];
+            let mut held = 0;
+            loop {
+                let (seen, _) = n.perturb_marked(&sim.current());
+                if n.lost() {
+                    offline.missed(seen.step);
+                } else {
+                    let (d, _) = offline
+                        .decide(seen.step, &seen.state.map(|v| v as f32))
+                        .unwrap();
+                    held = d.action;
+                    want.push((seen.step, d.estimate));
+                }
+                let st = sim.apply(seen.episode, seen.step, held).unwrap();
+                if st.terminated || st.truncated {
+                    break;
+                }
+            }
+            // The node's core: only what was published, one core across episodes.
+            let mut sim = SimCore::new(seed);
+            let mut n = NoiseCore::with_fault(noise, fault, seed);
+            let mut got = vec![];
+            let mut held = 0;
+            loop {
+                let (seen, _) = n.perturb_marked(&sim.current());
+                if n.lost() {
+                    lost += 1;
+                } else {
+                    let obs = seen.state.map(|v| v as f32);
+                    let d = decided(c.observe(seed as u32, seen.step, false, &obs).unwrap());
+                    held = d.action;
+                    got.push((seen.step, d.estimate));
+                }
+                let st = sim.apply(seen.episode, seen.step, held).unwrap();
+                if st.terminated || st.truncated {
+                    break;
+                }
+            }
+            assert_eq!(got, want, "seed {seed}");
+        }
+        assert!(
+            lost > 10 && c.missed() > 0,
+            "{lost} lost, {} missed",
+            c.missed()
+        );
     }
 
     #[test]

@@ -65,7 +65,7 @@ pub struct EvalArgs {
     #[command(flatten)]
     pub plant: PhysicsArgs,
     /// Scenario table instead of the σ table: every scenario of `ipiv report`'s "Noise nobody
-    /// announces" (bursts, bias, stuck, dropout, spikes, ±30 % pole length) with its own
+    /// announces" (bursts, bias, stuck, dropout, lost, spikes, ±30 % pole length) with its own
     /// methods, σ, faults and physics (only --seeds, --seed-base, the checkpoints, the detector
     /// flags and --csv apply; the default IPIV agent is the noise-aware one, hold 10).
     #[arg(long)]

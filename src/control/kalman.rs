@@ -321,7 +321,11 @@ impl KalmanFilter {
         // A frozen sensor is told by its reading repeating: a step without one changes that
         // comparison's reference for nobody.
         let last = self.adaptive.as_ref().and_then(|a| a.last_z);
-        self.observe(t, &[f32::NAN; 4]);
+        if self.observe(t, &[f32::NAN; 4]).reset {
+            // The prediction diverged, and there is no reading to restart from: the next
+            // observation starts the estimate afresh.
+            self.x = None;
+        }
         if let Some(a) = self.adaptive.as_mut() {
             a.last_z = last;
         }

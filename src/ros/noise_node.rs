@@ -151,7 +151,7 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
             let (model, fault) = (core.model(), core.fault());
             if lost {
                 count(&|h| {
-                    h.lost += 1;
+                    h.lost += u64::from(!repeat);
                     h.model = Some(model);
                     h.fault = fault;
                 });

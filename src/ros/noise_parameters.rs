@@ -120,7 +120,7 @@ pub fn serve(node: &mut Node, shared: &Arc<Mutex<Injection>>) -> Result<Paramete
             "A sensor fault besides the white noise, from the end of the warm-up",
         )
         .constraints(
-            "KIND[:KEY=VALUE,…] with KIND none, bursts, bias, stuck, dropout or spikes (the fault table in docs/RESULTS.md)",
+            "KIND[:KEY=VALUE,…] with KIND none, bursts, bias, stuck, dropout, spikes or lost (the fault table in docs/RESULTS.md)",
         ),
     ];
     parameter_services::serve(

@@ -233,7 +233,8 @@ impl Store {
 
 type S<Q, R> = Server<Q, R>;
 
-/// The six services and the event writer; the thread serving them stops with the node.
+/// The six services and the event writer; the thread serving them is stopped and joined
+/// when this is dropped (before the node: declare it after).
 pub struct ParameterServices {
     _serving: crate::ros::runtime::ServiceThread,
 }
