@@ -518,10 +518,20 @@ fn rclpy_sets_the_noise_sigma_at_run_time_and_the_observations_follow() {
         .map(|m| (key(m), m))
         .collect();
     let fields = ["x", "x_dot", "theta", "theta_dot"];
+    // A volatile reader can miss the first samples of a writer that already counts it matched
+    // (src/wire/topics.rs): the peer's state reader may start a few states later than its
+    // observation reader. From its first state on, every observation must have its state.
+    let first_state = *states.keys().next().expect("no state received");
     let deltas: Vec<f64> = topics["/cartpole/observation"]
         .iter()
+        .filter(|o| key(o) >= first_state)
         .map(|o| {
-            let s = states[&key(o)];
+            let s = states.get(&key(o)).unwrap_or_else(|| {
+                panic!(
+                    "observation {:?} without its state (from {first_state:?} on)",
+                    key(o)
+                )
+            });
             fields
                 .iter()
                 .map(|f| (o[f].as_f64().unwrap() - s[f].as_f64().unwrap()).abs())
@@ -665,21 +675,15 @@ fn rclpy_reads_each_nodes_diagnostics_at_1_hz_warn_while_flagged_error_on_nan() 
         None,
     );
     let mut policy = node(d, &["policy", "--mode", "estimate", "--hold", "10"], None);
-    // Real time at 10 ms a step: two episodes take about ten seconds.
+    // Real time at 10 ms a step, for 12 s whatever the episodes do (on a loaded machine late
+    // commands can end them early, and the statuses counted below are per second).
     let mut sim = node(
         d,
-        &[
-            "sim",
-            "--clock",
-            "real-time",
-            "--period-ms",
-            "10",
-            "--episodes",
-            "2",
-        ],
+        &["sim", "--clock", "real-time", "--period-ms", "10"],
         None,
     );
-    assert!(wait_exit(&mut sim, Duration::from_secs(60)).success());
+    std::thread::sleep(Duration::from_secs(12));
+    assert!(interrupt(&mut sim).success());
     assert!(interrupt(&mut noise).success());
     assert!(interrupt(&mut policy).success());
     finish(&mut client, &log);
@@ -763,10 +767,14 @@ fn rclpy_reads_each_nodes_diagnostics_at_1_hz_warn_while_flagged_error_on_nan() 
     let noise_status = by_name["noise: observation noise injector"].last().unwrap();
     assert_eq!(noise_status["values"]["sigma"], "0.3");
     assert_eq!(noise_status["values"]["fault"], "dropout:on=5,off=150,p=1");
-    // While it stepped, the simulator said so, at its 100 steps a second.
+    // While it stepped, the simulator said so — "stepping", or a WARN naming the deadline misses
+    // of the period, which a loaded machine (CI's) causes — at its 100 steps a second.
     let stepping: Vec<f64> = by_name["sim: CartPole simulator"]
         .iter()
-        .filter(|s| s["message"] == "stepping")
+        .filter(|s| {
+            let m = s["message"].as_str().unwrap_or("");
+            m == "stepping" || m.contains("deadline misses in the last")
+        })
         .map(|s| {
             s["values"]["steps per second"]
                 .as_str()
