@@ -165,7 +165,8 @@ mod tests {
     use crate::config::{Algo, Config};
     use crate::seeding::{stream, Stream};
 
-    fn core(reference: Option<ReferenceController>) -> PolicyCore {
+    /// An IPIV controller on an untrained network (the same weights every call).
+    fn controller(mode: Mode, filter: Option<crate::control::KalmanFilter>) -> PiController {
         let cfg = Config::for_algo(Algo::Ipiv);
         let net = QNetwork::new(
             &cfg,
@@ -173,15 +174,22 @@ mod tests {
             &mut stream(1, Stream::Init),
         )
         .unwrap();
-        let pi = PiController::new(
+        PiController::new(
             Policy::new(net),
             None,
-            SelectionConfig::thesis(Mode::Rolling, 1e9),
-            None,
+            SelectionConfig::thesis(mode, 1e9),
+            filter,
         )
-        .unwrap();
-        PolicyCore::new(pi, reference)
+        .unwrap()
     }
+
+    fn core(reference: Option<ReferenceController>) -> PolicyCore {
+        PolicyCore::new(controller(Mode::Rolling, None), reference)
+    }
+
+    /// What one step led to in the lost-step tests: the action and the estimate it acted on;
+    /// None for a step whose observation was lost.
+    type Acted = Option<(usize, Option<[f64; 4]>)>;
 
     fn decided(o: Outcome) -> Decision {
         match o {
@@ -249,6 +257,49 @@ mod tests {
         }
     }
 
+    /// One episode of seed `seed` under `noise` and `fault` (Gymnasium's physics), the plant
+    /// holding the last action through a lost step: `act` gets each step's observation (None:
+    /// lost) and returns the action and the estimate it acted on (None when lost). Returns
+    /// (step, estimate) per step, None for a lost one.
+    fn lost_episode(
+        seed: u64,
+        noise: crate::noise::NoiseModel,
+        fault: crate::fault::Fault,
+        mut act: impl FnMut(u32, Option<&[f32; OBS_DIM]>) -> Acted,
+    ) -> Vec<(u32, Option<[f64; 4]>)> {
+        let mut sim = crate::sim::SimCore::new(seed);
+        let mut n = crate::sim::NoiseCore::with_fault(noise, fault, seed);
+        let (mut held, mut log) = (0, vec![]);
+        loop {
+            let (seen, _) = n.perturb_marked(&sim.current());
+            let obs = seen.state.map(|v| v as f32);
+            let estimate = match act(seen.step, (!n.lost()).then_some(&obs)) {
+                Some((action, estimate)) => {
+                    held = action;
+                    estimate
+                }
+                None => None,
+            };
+            log.push((seen.step, estimate));
+            let st = sim.apply(seen.episode, seen.step, held).unwrap();
+            if st.terminated || st.truncated {
+                return log;
+            }
+        }
+    }
+
+    /// The policy node's core on episode `seed` (one core across episodes): it sees only the
+    /// observations that were published.
+    fn node_decides(
+        c: &mut PolicyCore,
+        seed: u64,
+    ) -> impl FnMut(u32, Option<&[f32; OBS_DIM]>) -> Acted + '_ {
+        move |step, obs| {
+            let d = decided(c.observe(seed as u32, step, false, obs?).unwrap());
+            Some((d.action, d.estimate))
+        }
+    }
+
     /// The policy node's core, fed only the observations the `lost` fault publishes, decides on
     /// the same estimates, step for step, as the offline evaluation that tells its actor which
     /// steps were lost: a gap in an episode's steps is predicted through, with the command the
@@ -257,7 +308,6 @@ mod tests {
     fn a_gap_in_the_steps_is_predicted_through_as_offline() {
         use crate::control::{KalmanFilter, Model};
         use crate::eval::{run_episode_in, Conditions};
-        use crate::sim::{NoiseCore, SimCore};
         let filter = || Some(KalmanFilter::adaptive(Model::Nonlinear));
         let conditions = Conditions {
             noise: crate::noise::NoiseModel::new(crate::noise::NoiseKind::Uniform, 0.1, 50)
@@ -269,26 +319,12 @@ mod tests {
         for seed in 0..4u64 {
             let mut offline = Logged(ReferenceController::new(filter()), vec![]);
             let out = run_episode_in(&mut offline, &conditions, seed, None).unwrap();
-            // The node set: the injector publishes nothing for a lost step, the simulator holds.
-            let mut sim = SimCore::with_physics(seed, 0, conditions.physics);
-            let mut noise = NoiseCore::with_fault(conditions.noise, conditions.fault, seed);
-            let (mut held, mut node) = (0, vec![]);
-            loop {
-                let (seen, _) = noise.perturb_marked(&sim.current());
-                if noise.lost() {
-                    node.push((seen.step, None));
-                } else {
-                    let obs = seen.state.map(|v| v as f32);
-                    // Episode `seed` of the node's stream: one core across episodes.
-                    let d = decided(c.observe(seed as u32, seen.step, false, &obs).unwrap());
-                    held = d.action;
-                    node.push((seen.step, d.estimate));
-                }
-                let step = sim.apply(seen.episode, seen.step, held).unwrap();
-                if step.terminated || step.truncated {
-                    break;
-                }
-            }
+            let node = lost_episode(
+                seed,
+                conditions.noise,
+                conditions.fault,
+                node_decides(&mut c, seed),
+            );
             assert_eq!(node.len() as u32, out.steps, "seed {seed}");
             let lost = node.iter().filter(|(_, e)| e.is_none()).count();
             assert!(lost > 0, "seed {seed}: no lost step in {} steps", out.steps);
@@ -304,22 +340,11 @@ mod tests {
     #[test]
     fn a_gap_is_predicted_through_by_the_ipiv_controllers_filter() {
         use crate::control::{KalmanFilter, Model};
-        use crate::sim::{NoiseCore, SimCore};
         let pi = || {
-            let cfg = Config::for_algo(Algo::Ipiv);
-            let net = QNetwork::new(
-                &cfg,
-                &candle_nn::VarMap::new(),
-                &mut stream(1, Stream::Init),
-            )
-            .unwrap();
-            PiController::new(
-                Policy::new(net),
-                None,
-                SelectionConfig::thesis(Mode::Filtered, 1e9),
+            controller(
+                Mode::Filtered,
                 Some(KalmanFilter::adaptive(Model::Nonlinear)),
             )
-            .unwrap()
         };
         let noise =
             crate::noise::NoiseModel::new(crate::noise::NoiseKind::Uniform, 0.1, 0).unwrap();
@@ -329,46 +354,18 @@ mod tests {
         for seed in 0..10u64 {
             // Offline: told which steps were lost.
             let mut offline = pi();
-            let mut sim = SimCore::new(seed);
-            let mut n = NoiseCore::with_fault(noise, fault, seed);
-            let mut want = vec![];
-            let mut held = 0;
-            loop {
-                let (seen, _) = n.perturb_marked(&sim.current());
-                if n.lost() {
-                    offline.missed(seen.step);
-                } else {
-                    let (d, _) = offline
-                        .decide(seen.step, &seen.state.map(|v| v as f32))
-                        .unwrap();
-                    held = d.action;
-                    want.push((seen.step, d.estimate));
+            let want = lost_episode(seed, noise, fault, |step, obs| match obs {
+                None => {
+                    offline.missed(step);
+                    None
                 }
-                let st = sim.apply(seen.episode, seen.step, held).unwrap();
-                if st.terminated || st.truncated {
-                    break;
+                Some(o) => {
+                    let (d, _) = offline.decide(step, o).unwrap();
+                    Some((d.action, d.estimate))
                 }
-            }
-            // The node's core: only what was published, one core across episodes.
-            let mut sim = SimCore::new(seed);
-            let mut n = NoiseCore::with_fault(noise, fault, seed);
-            let mut got = vec![];
-            let mut held = 0;
-            loop {
-                let (seen, _) = n.perturb_marked(&sim.current());
-                if n.lost() {
-                    lost += 1;
-                } else {
-                    let obs = seen.state.map(|v| v as f32);
-                    let d = decided(c.observe(seed as u32, seen.step, false, &obs).unwrap());
-                    held = d.action;
-                    got.push((seen.step, d.estimate));
-                }
-                let st = sim.apply(seen.episode, seen.step, held).unwrap();
-                if st.terminated || st.truncated {
-                    break;
-                }
-            }
+            });
+            let got = lost_episode(seed, noise, fault, node_decides(&mut c, seed));
+            lost += got.iter().filter(|(_, e)| e.is_none()).count();
             assert_eq!(got, want, "seed {seed}");
         }
         assert!(
