@@ -285,39 +285,35 @@ pub fn run_episode_in(
         if corrupted && onset.is_none() {
             onset = Some(seen.step);
         }
-        if noise.lost() {
+        let action = if noise.lost() {
             // Nobody sees this step: no decision and no flag to score; a filter predicts.
             actor.missed(seen.step);
             if let Some((m, _, _)) = nis.as_mut() {
                 m.observe(&[f32::NAN; 4]);
                 m.applied(crate::env::Physics::force(held));
             }
-            let step = sim.apply(seen.episode, seen.step, held)?;
-            out.ret += f64::from(step.reward);
-            out.steps += 1;
-            if step.terminated || step.truncated {
-                return Ok(out);
+            held
+        } else {
+            let since = onset.map(|o| seen.step - o);
+            let obs = seen.state.map(|v| v as f32);
+            let a = actor.act(seen.step, &obs)?;
+            out.flags.count_step(a.flagged, a.fired, corrupted, since);
+            if let Some((m, threshold, counts)) = nis.as_mut() {
+                let flagged = m.observe(&obs).is_some_and(|v| v > *threshold);
+                counts.count_step(flagged, flagged, corrupted, since);
+                m.applied(crate::env::Physics::force(a.action));
+                out.nis = Some(*counts);
             }
-            continue;
-        }
-        let since = onset.map(|o| seen.step - o);
-        let obs = seen.state.map(|v| v as f32);
-        let a = actor.act(seen.step, &obs)?;
-        held = a.action;
-        out.flags.count_step(a.flagged, a.fired, corrupted, since);
-        if let Some((m, threshold, counts)) = nis.as_mut() {
-            let flagged = m.observe(&obs).is_some_and(|v| v > *threshold);
-            counts.count_step(flagged, flagged, corrupted, since);
-            m.applied(crate::env::Physics::force(a.action));
-            out.nis = Some(*counts);
-        }
-        out.invalid_inputs += u32::from(a.invalid_input);
-        if a.flagged {
-            out.flagged_steps += 1;
-            out.first_flag.get_or_insert(seen.step);
-        }
-        out.alternative_steps += u32::from(a.alternative);
-        let step = sim.apply(seen.episode, seen.step, a.action)?;
+            out.invalid_inputs += u32::from(a.invalid_input);
+            if a.flagged {
+                out.flagged_steps += 1;
+                out.first_flag.get_or_insert(seen.step);
+            }
+            out.alternative_steps += u32::from(a.alternative);
+            a.action
+        };
+        held = action;
+        let step = sim.apply(seen.episode, seen.step, action)?;
         out.ret += f64::from(step.reward);
         out.steps += 1;
         if step.terminated || step.truncated {

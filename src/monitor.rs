@@ -76,11 +76,7 @@ impl Monitor {
     /// Takes one observation (what the policy saw); returns its episode's outcome when that
     /// completed it.
     pub fn on_observation(&mut self, o: &CartPoleState) -> Option<(u32, EpisodeOutcome)> {
-        let at = (o.episode, o.step);
-        let newer = self.observed_up_to.is_none_or(|u| at > u);
-        if newer {
-            self.observed_up_to = Some(at);
-        }
+        self.observed_up_to = self.observed_up_to.max(Some((o.episode, o.step)));
         if !(self.finished.contains_key(&o.episode) || o.terminated || o.truncated) {
             self.observed
                 .entry(o.episode)

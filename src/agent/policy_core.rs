@@ -40,10 +40,10 @@ pub struct PolicyCore {
     controller: PiController,
     reference: Option<ReferenceController>,
     order: InputOrder,
-    episode: Option<u32>,
     /// The last decision, for the (episode, step) it answered.
     last: Option<((u32, u32), Decision, bool)>,
-    /// The (episode, step) the controllers have been brought to, decided or predicted.
+    /// The (episode, step) the controllers have been brought to, decided or predicted; None:
+    /// they start afresh at the next observation.
     cursor: Option<(u32, u32)>,
     /// Steps skipped within an episode (no observation came for them), so far.
     missed: u64,
@@ -57,7 +57,6 @@ impl PolicyCore {
             controller,
             reference,
             order: InputOrder::default(),
-            episode: None,
             last: None,
             cursor: None,
             missed: 0,
@@ -68,7 +67,6 @@ impl PolicyCore {
     pub fn replace(&mut self, controller: PiController, reference: Option<ReferenceController>) {
         self.controller = controller;
         self.reference = reference;
-        self.episode = None;
         self.cursor = None;
     }
 
@@ -117,25 +115,26 @@ impl PolicyCore {
             }
             Order::New => {}
         }
-        // Back to an earlier step of the episode (the input order resynced after a sample
-        // from the future): the controllers' state is from later, so they start afresh.
-        let went_back = self.cursor.is_some_and(|(e, s)| e == episode && step < s);
-        if self.episode != Some(episode) || step == 0 || went_back {
-            self.controller.reset();
-            if let Some(r) = self.reference.as_mut() {
-                r.reset();
-            }
-            self.episode = Some(episode);
-        } else if let Some((e, s)) = self.cursor {
-            // Steps between the last one taken and this: nothing came for them, and the
-            // plant held the last command meanwhile (what a filter predicts with).
-            if e == episode {
+        match self.cursor {
+            // The same episode, at a later step: the steps between the last one taken and
+            // this got nothing, and the plant held the last command meanwhile (what a filter
+            // predicts with).
+            Some((e, s)) if e == episode && step > 0 && step >= s => {
                 for k in s.saturating_add(1)..step {
                     self.controller.missed(k);
                     if let Some(r) = self.reference.as_mut() {
                         r.missed(k);
                     }
                     self.missed += 1;
+                }
+            }
+            // A new episode, its start again, new controllers, or back to an earlier step
+            // (the input order resynced after a sample from the future: the controllers'
+            // state is from later): they start afresh.
+            _ => {
+                self.controller.reset();
+                if let Some(r) = self.reference.as_mut() {
+                    r.reset();
                 }
             }
         }

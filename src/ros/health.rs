@@ -3,7 +3,6 @@
 //! the node's loop keeps in a [`Shared`] and published by a thread of its own, so a node
 //! waiting for input still reports (a silent node is what monitors call stale).
 
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -52,19 +51,9 @@ impl Report {
     }
 }
 
-/// The reporter thread; it stops when this is dropped.
+/// The reporter thread; it stops (and is joined) when this is dropped.
 pub struct Reporter {
-    stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-impl Drop for Reporter {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
+    _thread: runtime::ServiceThread,
 }
 
 /// Starts publishing `name`'s status on `/diagnostics` every [`PERIOD`]: `report` gets the
@@ -79,56 +68,48 @@ pub fn start<T: Send + 'static>(
     mut report: impl FnMut(&T, Duration) -> Report + Send + 'static,
 ) -> Result<Reporter> {
     let publisher = runtime::publisher::<DiagnosticArray>(ctx, node, topics::ROS_DIAGNOSTICS)?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = stop.clone();
     let name = name.to_string();
-    let thread = std::thread::Builder::new()
-        .name("diagnostics".into())
-        .spawn(move || {
-            let mut last = Instant::now();
-            let mut next = last + PERIOD;
-            while !flag.load(Ordering::Relaxed) {
-                let now = Instant::now();
-                if now < next {
-                    std::thread::sleep((next - now).min(Duration::from_millis(50)));
-                    continue;
-                }
-                next += PERIOD;
-                let mut r = match counters.lock() {
-                    Ok(c) => report(&c, now - last),
-                    Err(_) => Report::new(ERROR, "node state lost"),
-                };
-                if !lifecycle.is_active() {
-                    r.level = OK;
-                    r.message = format!(
-                        "{} (lifecycle): publishing nothing",
-                        crate::ros::lifecycle::label(lifecycle.current())
-                    );
-                }
-                last = now;
-                let msg = DiagnosticArray {
-                    header: Header {
-                        stamp: runtime::stamp(ros2_client::ROSTime::from_nanos(runtime::now_ns())),
-                        frame_id: String::new(),
-                    },
-                    status: vec![DiagnosticStatus {
-                        level: r.level,
-                        name: name.clone(),
-                        message: r.message,
-                        hardware_id: HARDWARE_ID.to_string(),
-                        values: r.values,
-                    }],
-                };
-                if let Err(e) = publisher.publish(msg) {
-                    tracing::debug!("publishing {}: {e:?}", topics::ROS_DIAGNOSTICS.name);
-                }
+    let thread = runtime::ServiceThread::spawn("diagnostics", move |mut stop| {
+        let mut last = Instant::now();
+        let mut next = last + PERIOD;
+        while let Ok(None) = stop.try_recv() {
+            let now = Instant::now();
+            if now < next {
+                std::thread::sleep((next - now).min(Duration::from_millis(50)));
+                continue;
             }
-        })
-        .map_err(|e| crate::error::Error::process("the diagnostics thread", e.to_string()))?;
-    Ok(Reporter {
-        stop,
-        thread: Some(thread),
-    })
+            next += PERIOD;
+            let mut r = match counters.lock() {
+                Ok(c) => report(&c, now - last),
+                Err(_) => Report::new(ERROR, "node state lost"),
+            };
+            if !lifecycle.is_active() {
+                r.level = OK;
+                r.message = format!(
+                    "{} (lifecycle): publishing nothing",
+                    crate::ros::lifecycle::label(lifecycle.current())
+                );
+            }
+            last = now;
+            let msg = DiagnosticArray {
+                header: Header {
+                    stamp: runtime::stamp(ros2_client::ROSTime::from_nanos(runtime::now_ns())),
+                    frame_id: String::new(),
+                },
+                status: vec![DiagnosticStatus {
+                    level: r.level,
+                    name: name.clone(),
+                    message: r.message,
+                    hardware_id: HARDWARE_ID.to_string(),
+                    values: r.values,
+                }],
+            };
+            if let Err(e) = publisher.publish(msg) {
+                tracing::debug!("publishing {}: {e:?}", topics::ROS_DIAGNOSTICS.name);
+            }
+        }
+    })?;
+    Ok(Reporter { _thread: thread })
 }
 
 /// A per-second rate of a counter that went from `before` to `now` over `dt`.
