@@ -214,7 +214,7 @@ fn watch_live(domain: u16, nested: bool) {
     // (log time, the message's own stamp) of every diagnostics frame, in ns.
     let mut stamps: Vec<(u64, i64)> = Vec::new();
     let deadline = Instant::now() + Duration::from_secs(40);
-    while (diagnostics.len() < 100 || states.len() < 100 || health.is_empty())
+    while (diagnostics.len() < 100 || states.len() < 100 || observations < 100 || health.is_empty())
         && Instant::now() < deadline
     {
         let frame = match ws.read() {
