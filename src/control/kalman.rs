@@ -13,7 +13,8 @@
 //! - or nothing about the noise ([`KalmanFilter::adaptive`]): it estimates each dimension's
 //!   measurement variance from its own innovations over the last [`ADAPTIVE_WINDOW`] steps
 //!   (covariance matching on the white part of the innovations: R̂ = ½ mean (ν_t − ν_{t−1})²
-//!   − mean P⁻, at least the f32 rounding), inflates its prior when the innovations are
+//!   − mean P⁻, at least [`MIN_WHITE_SHARE`] of that white part — a prior error that changes
+//!   smoothly enters it less than P⁻ says — and the f32 rounding), inflates its prior when the innovations are
 //!   correlated in time (a fading memory for a plant unlike its model), skips a
 //!   component whose innovation is beyond [`GATE`] standard deviations (an outlier; learnt
 //!   from only when the next one is beyond it too, i.e. the noise changed) and a component
@@ -46,6 +47,11 @@ pub const ADAPTIVE_WINDOW: usize = 30;
 pub const FADING_CORRELATION: f64 = 0.7;
 /// The largest factor the adaptive filter inflates a prior variance by.
 const MAX_FADING: f64 = 1e6;
+/// The least share of the innovations' white part the adaptive filter leaves to the
+/// measurement, whatever its prior variance claims (without it the estimate could collapse
+/// and the filter reject every reading after: chosen among 0.25, 0.5, 0.75 and 0.9 on seeds
+/// 9000–9099).
+pub const MIN_WHITE_SHARE: f64 = 0.75;
 /// The adaptive filter's outlier gate, in standard deviations of the innovation.
 pub const GATE: f64 = 5.0;
 
@@ -79,7 +85,9 @@ impl Adaptive {
             .map(|(a, b)| (b - a).powi(2))
             .sum::<f64>()
             / n;
-        (d2 / 2.0 - self.prior_mean(i)).max(EXACT_VARIANCE)
+        (d2 / 2.0 - self.prior_mean(i))
+            .max(MIN_WHITE_SHARE * d2 / 2.0)
+            .max(EXACT_VARIANCE)
     }
 
     /// How much the prior variance of dimension `i` must grow to explain its innovations
@@ -584,6 +592,46 @@ mod tests {
         println!(
             "steps to follow σ 0 → 0.4: median {}, max {}; 0.4 → 0: median {}, max {}",
             rises[10], rises[19], falls[10], falls[19]
+        );
+    }
+
+    /// Under steady noise with readings dropped, the adaptive filter's noise estimate must not
+    /// collapse: a prior error that changes smoothly enters the innovations' white part less
+    /// than its variance, so subtracting all of it once drove R̂ to the floor, every later
+    /// reading beyond the gate, and the filter lost the pole (LQR on it, seeds 0–19).
+    #[test]
+    fn told_nothing_its_noise_estimate_does_not_collapse_under_steady_noise() {
+        use rand::Rng;
+        let noise = NoiseModel::new(NoiseKind::Uniform, 0.1, 50).unwrap();
+        let truth = 0.1 / 3f64.sqrt();
+        let lqr = Lqr::shipped();
+        let (mut fell, mut lowest) = (0, f64::MAX);
+        for seed in 0..20 {
+            let mut kf = KalmanFilter::adaptive(Model::Nonlinear);
+            let mut rng = stream(seed, Stream::Noise);
+            let mut drop = stream(seed, Stream::Fault);
+            let mut s = [0.02, 0.01, -0.03, 0.02];
+            for t in 0..500u32 {
+                let mut z = noise.apply(t, s, &mut rng).map(|v| v as f32);
+                if t >= 50 && drop.random_bool(0.2) {
+                    z = [f32::NAN; 4];
+                }
+                let e = kf.observe(t, &z);
+                if t >= 50 + ADAPTIVE_WINDOW as u32 {
+                    lowest = kf.noise_std(t).into_iter().fold(lowest, f64::min);
+                }
+                let f = Physics::force(lqr.action(&e.state));
+                kf.applied(f);
+                s = Physics::step(s, f);
+                if Physics::is_terminal(s) {
+                    fell += 1;
+                    break;
+                }
+            }
+        }
+        assert!(
+            fell == 0 && lowest > truth / 4.0,
+            "the pole fell in {fell} of 20; lowest noise std {lowest} (truth {truth})"
         );
     }
 
