@@ -221,6 +221,8 @@ pub struct EpisodeOutcome {
     /// The undiscounted return (= steps survived, at most 500).
     pub ret: f64,
     pub steps: u32,
+    /// Steps decided on an observation: all but the lost ones (the flag shares' denominator).
+    pub decided: u32,
     /// Steps the intervals flagged.
     pub flagged_steps: u32,
     /// Step index of the first flagged step, if any.
@@ -270,6 +272,7 @@ pub fn run_episode_in(
     let mut out = EpisodeOutcome {
         ret: 0.0,
         steps: 0,
+        decided: 0,
         flagged_steps: 0,
         first_flag: None,
         alternative_steps: 0,
@@ -304,6 +307,7 @@ pub fn run_episode_in(
                 m.applied(crate::env::Physics::force(a.action));
                 out.nis = Some(*counts);
             }
+            out.decided += 1;
             out.invalid_inputs += u32::from(a.invalid_input);
             if a.flagged {
                 out.flagged_steps += 1;

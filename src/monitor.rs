@@ -138,6 +138,7 @@ impl Monitor {
         let out = EpisodeOutcome {
             ret: f64::from(len),
             steps: len,
+            decided: steps.len() as u32,
             flagged_steps: steps.values().filter(|v| v.flagged).count() as u32,
             first_flag: steps.iter().find(|(_, v)| v.flagged).map(|(&t, _)| t),
             alternative_steps: steps.values().filter(|v| v.alternative).count() as u32,

@@ -314,9 +314,9 @@ pub struct Detection {
     pub first_flag: Option<f64>,
     /// Its standard deviation over those episodes.
     pub first_flag_std: Option<f64>,
-    /// Share of all steps that were flagged.
+    /// Share of the decided steps (all but lost observations) that were flagged.
     pub flagged_steps: f64,
-    /// Share of all steps acted by the rolling average or the backup network.
+    /// Share of the decided steps acted by the mode's alternative.
     pub alternative_steps: f64,
 }
 
@@ -375,7 +375,12 @@ pub fn paired_cell(p: Paired) -> String {
 pub fn detection(records: &[Record], method: Method, sigma: f64) -> Detection {
     let eps: Vec<&EpisodeOutcome> = cell(records, method, sigma).collect();
     let n = eps.len().max(1) as f64;
-    let steps = eps.iter().map(|o| f64::from(o.steps)).sum::<f64>().max(1.0);
+    // Shares of the decided steps: a lost observation is flagged by nobody.
+    let steps = eps
+        .iter()
+        .map(|o| f64::from(o.decided))
+        .sum::<f64>()
+        .max(1.0);
     let firsts: Vec<f64> = eps
         .iter()
         .filter_map(|o| o.first_flag.map(f64::from))
@@ -752,6 +757,7 @@ mod tests {
         let o = |steps, flagged, first: Option<u32>, alt| EpisodeOutcome {
             ret: f64::from(steps),
             steps,
+            decided: steps,
             flagged_steps: flagged,
             first_flag: first,
             alternative_steps: alt,
@@ -771,7 +777,11 @@ mod tests {
                 method: m,
                 sigma: 0.1,
                 seed: 1,
-                outcome: o(300, 30, Some(80), 15),
+                // 300 steps, 50 of them lost: nobody decided, so nobody flagged them.
+                outcome: EpisodeOutcome {
+                    decided: 250,
+                    ..o(300, 30, Some(80), 15)
+                },
             },
             Record {
                 method: m,
@@ -783,7 +793,7 @@ mod tests {
         let d = detection(&records, m, 0.1);
         assert!((d.episodes_flagged - 2.0 / 3.0).abs() < 1e-12);
         assert_eq!(d.first_flag, Some(70.0));
-        assert!((d.flagged_steps - 40.0 / 500.0).abs() < 1e-12);
-        assert!((d.alternative_steps - 20.0 / 500.0).abs() < 1e-12);
+        assert!((d.flagged_steps - 40.0 / 450.0).abs() < 1e-12);
+        assert!((d.alternative_steps - 20.0 / 450.0).abs() < 1e-12);
     }
 }

@@ -302,7 +302,8 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
     }
     let rets: Vec<f64> = m.episodes.iter().map(|(_, o)| o.ret).collect();
     let stats = crate::agent::ReturnStats::of(&rets);
-    let steps: u64 = m.episodes.iter().map(|(_, o)| u64::from(o.steps)).sum();
+    // Of the decided steps: a lost observation got no decision to flag.
+    let steps: u64 = m.episodes.iter().map(|(_, o)| u64::from(o.decided)).sum();
     let flagged: u64 = m
         .episodes
         .iter()

@@ -20,6 +20,9 @@ pub struct EpisodeReport {
     #[serde(rename = "return")]
     pub ret: f64,
     pub steps: u32,
+    /// Steps decided on an observation (`steps` less the lost ones).
+    #[serde(default)]
+    pub decided_steps: u32,
     pub flagged_steps: u32,
     pub first_flag: Option<u32>,
     pub alternative_steps: u32,
@@ -47,6 +50,7 @@ impl EpisodeReport {
             seed: None,
             ret: o.ret,
             steps: o.steps,
+            decided_steps: o.decided,
             flagged_steps: o.flagged_steps,
             first_flag: o.first_flag,
             alternative_steps: o.alternative_steps,

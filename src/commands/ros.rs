@@ -578,6 +578,10 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
             .first_flag
             .map_or("never".to_string(), |t| format!("step {t}"));
         let f = &o.flags;
+        let lost = match o.steps - o.decided.min(o.steps) {
+            0 => String::new(),
+            n => format!(", {n} steps lost"),
+        };
         let detected = match (cfg.onset, f.delay) {
             (None, _) => String::new(),
             (Some(_), Some(d)) => format!(", noise detected {d} steps after onset"),
@@ -585,12 +589,12 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
             (Some(_), None) => ", noise not detected".to_string(),
         };
         println!(
-            "episode {episode} (seed {}): return {:.0}, flagged {} of {} steps ({:.1} %), false alarms {} of {} clean steps{detected}, first flag {first}, alternative (rolling/backup/estimate) {} steps",
+            "episode {episode} (seed {}): return {:.0}, flagged {} of {} decided steps ({:.1} %){lost}, false alarms {} of {} clean steps{detected}, first flag {first}, alternative (rolling/backup/estimate) {} steps",
             a.seed_base.wrapping_add(u64::from(episode)),
             o.ret,
             o.flagged_steps,
-            o.steps,
-            100.0 * f64::from(o.flagged_steps) / f64::from(o.steps.max(1)),
+            o.decided,
+            100.0 * f64::from(o.flagged_steps) / f64::from(o.decided.max(1)),
             f.clean_flagged,
             f.clean_steps,
             o.alternative_steps
