@@ -96,7 +96,7 @@ pub struct SimClock {
     missed: Option<(u32, u32, Instant)>,
     /// Real-time: every miss, (state out, tick), for the platform floor.
     pub misses: Vec<(Instant, Instant)>,
-    /// The last applied action (held on a miss).
+    /// The last applied action in this episode (held on a miss; 0 at an episode's start).
     held: usize,
     steps_at_last_tick: u64,
     finished: u32,
@@ -284,6 +284,9 @@ impl SimClock {
                 return Flow::Done;
             }
             self.sim.next_episode();
+            // A new episode holds no command of the last one's: a miss on its first step
+            // holds action 0, as the offline evaluation's episodes do.
+            self.held = 0;
             self.publish(out);
         }
         Flow::Continue
@@ -396,6 +399,35 @@ mod tests {
         twice_right.apply(0, 0, 1).unwrap();
         twice_right.apply(0, 1, 1).unwrap();
         assert_eq!(c.sim.current(), twice_right.current());
+    }
+
+    #[test]
+    fn a_miss_on_an_episodes_first_step_holds_action_0_not_the_last_episodes_command() {
+        let real_time = Clock::RealTime {
+            period: Duration::from_nanos(1),
+        };
+        let (c, sent) = run(real_time, None, &mut |c, out| {
+            // Push right until the pole falls, each answer applied at its tick.
+            for step in 0..500 {
+                if c.sim.current().episode == 1 {
+                    break;
+                }
+                c.on_command(&command(0, step, 1), out);
+                std::thread::sleep(Duration::from_millis(1));
+                c.on_tick(out);
+            }
+            std::thread::sleep(Duration::from_millis(1));
+            c.on_tick(out); // no answer to episode 1's first state: a miss
+        });
+        assert_eq!(sent.last(), Some(&(1, 1)), "{sent:?}");
+        assert_eq!(c.summary.deadline_misses, 1);
+        let mut left = SimCore::starting_at(0, 1);
+        left.apply(1, 0, 0).unwrap();
+        assert_eq!(
+            c.sim.current(),
+            left.current(),
+            "episode 1's step 0 held action 0"
+        );
     }
 
     #[test]

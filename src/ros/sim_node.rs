@@ -6,7 +6,8 @@
 //!   arrives; while none arrives, the current state is re-sent every `resend` (so a restarted
 //!   noise injector or policy picks the episode up where it stood — the simulator holds);
 //! - **real-time**: one step every `period`; the command answering the current step is applied
-//!   at the tick, and when none came in time the last command is held (action 0 before any)
+//!   at the tick, and when none came in time the episode's last command is held (action 0
+//!   before any in the episode, as offline)
 //!   and a deadline miss is counted. A tick that comes less than half a period after the state
 //!   went out (the simulator's own loop ran late and the clock is catching up) is skipped and
 //!   counted as an overrun instead.
