@@ -221,7 +221,8 @@ pub struct EpisodeOutcome {
     /// The undiscounted return (= steps survived, at most 500).
     pub ret: f64,
     pub steps: u32,
-    /// Steps decided on an observation: all but the lost ones (the flag shares' denominator).
+    /// Steps decided on an observation: all but the lost ones (the flag shares' denominator;
+    /// in a monitored run, the steps whose decision came in).
     pub decided: u32,
     /// Steps the intervals flagged.
     pub flagged_steps: u32,

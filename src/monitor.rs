@@ -336,7 +336,10 @@ mod tests {
         // The terminal observation (published, not decided on) passes it.
         let (e, o) = m.on_observation(&state(0, 6, true)).unwrap();
         assert_eq!(e, 0);
-        assert_eq!((o.steps, o.flagged_steps, o.first_flag), (6, 1, Some(3)));
+        assert_eq!(
+            (o.steps, o.decided, o.flagged_steps, o.first_flag),
+            (6, 3, 1, Some(3))
+        );
         assert_eq!(
             o.flags.clean_steps + o.flags.noisy_steps,
             3,

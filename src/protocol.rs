@@ -630,18 +630,19 @@ pub fn detection_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
 
 /// Every episode as CSV.
 pub fn csv(records: &[Record]) -> String {
-    let mut s = String::from("method,sigma,seed,return,steps,flagged_steps,first_flag,alternative_steps,invalid_inputs\n");
+    let mut s = String::from("method,sigma,seed,return,steps,decided,flagged_steps,first_flag,alternative_steps,invalid_inputs\n");
     for r in records {
         let o = &r.outcome;
         let first = o.first_flag.map_or(String::new(), |f| f.to_string());
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{}",
             r.method.name(),
             r.sigma,
             r.seed,
             o.ret,
             o.steps,
+            o.decided,
             o.flagged_steps,
             first,
             o.alternative_steps,

@@ -407,8 +407,9 @@ pub fn markdown(
          the filter estimates each dimension's measurement variance from the white part of its \
          innovations over 30 steps, skips an outlying or frozen reading (and the modes that act \
          on the estimate flag it), and inflates its prior when its innovations correlate in \
-         time (a plant unlike its model). Its constants were chosen among 12 configurations on seeds \
-         9000–9099; the tables below use other seeds.\n\n### Told nothing, σ = 0 … 0.5\n\n",
+         time (a plant unlike its model). Its constants were chosen among 12 configurations, and \
+         the floor under its noise estimate (at least ¾ of the innovations' white part) among 4, \
+         on seeds 9000–9099; the tables below use other seeds.\n\n### Told nothing, σ = 0 … 0.5\n\n",
     );
     s += &protocol::returns_table(cfg, records);
     s += "\n";

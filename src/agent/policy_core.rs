@@ -327,6 +327,11 @@ mod tests {
             assert_eq!(node.len() as u32, out.steps, "seed {seed}");
             let lost = node.iter().filter(|(_, e)| e.is_none()).count();
             assert!(lost > 0, "seed {seed}: no lost step in {} steps", out.steps);
+            assert_eq!(
+                out.decided,
+                out.steps - lost as u32,
+                "seed {seed}: decided steps"
+            );
             assert_eq!(node, offline.1, "seed {seed}");
         }
         // Every lost step of the four episodes was predicted through, as a gap.

@@ -280,7 +280,7 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         "| episode | return | steps | flagged steps | first flag | alternative steps | invalid inputs |\n|---|---|---|---|---|---|---|\n",
     );
     let mut csv = String::from(
-        "episode,return,steps,flagged_steps,first_flag,alternative_steps,invalid_inputs\n",
+        "episode,return,steps,decided,flagged_steps,first_flag,alternative_steps,invalid_inputs\n",
     );
     for (k, o) in &m.episodes {
         let first = o.first_flag.map_or(String::new(), |f| f.to_string());
@@ -296,8 +296,8 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         );
         let _ = writeln!(
             csv,
-            "{k},{},{},{},{first},{},{}",
-            o.ret, o.steps, o.flagged_steps, o.alternative_steps, o.invalid_inputs
+            "{k},{},{},{},{},{first},{},{}",
+            o.ret, o.steps, o.decided, o.flagged_steps, o.alternative_steps, o.invalid_inputs
         );
     }
     let rets: Vec<f64> = m.episodes.iter().map(|(_, o)| o.ret).collect();

@@ -20,8 +20,8 @@ pub struct EpisodeReport {
     #[serde(rename = "return")]
     pub ret: f64,
     pub steps: u32,
-    /// Steps decided on an observation (`steps` less the lost ones).
-    #[serde(default)]
+    /// Steps with a decision received (`steps` less the lost observations, and less any whose
+    /// diagnostics never came).
     pub decided_steps: u32,
     pub flagged_steps: u32,
     pub first_flag: Option<u32>,

@@ -580,7 +580,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         let f = &o.flags;
         let lost = match o.steps - o.decided.min(o.steps) {
             0 => String::new(),
-            n => format!(", {n} steps lost"),
+            n => format!(", {n} steps without a decision"),
         };
         let detected = match (cfg.onset, f.delay) {
             (None, _) => String::new(),

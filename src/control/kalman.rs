@@ -72,7 +72,8 @@ struct Adaptive {
 impl Adaptive {
     /// The measurement variance of dimension `i`: the white part of its innovations — half
     /// the mean squared difference of consecutive ones, which a prediction error that changes
-    /// smoothly (a wrong model) hardly enters — less the prior variance.
+    /// smoothly (a wrong model) hardly enters — less the prior variance, but at least
+    /// [`MIN_WHITE_SHARE`] of that white part.
     fn variance(&self, i: usize) -> f64 {
         let nu = &self.nu[i];
         if nu.len() < 2 {

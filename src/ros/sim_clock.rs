@@ -1,7 +1,7 @@
 //! The simulator node's clock, without DDS: what each command and each tick does to the
 //! episode and to the counts of [`SimSummary`] — lockstep (the answer steps the plant; a tick
 //! with no step re-sends the state) or real-time (the answer waits for the tick; a tick without
-//! one holds the last command and counts a deadline miss, or an overrun when the simulator's
+//! one holds the episode's last command — action 0 before any — and counts a deadline miss, or an overrun when the simulator's
 //! own loop ran late). The node ([`crate::ros::sim_node`]) only wires it to the topics.
 
 use std::time::{Duration, Instant};
@@ -34,7 +34,8 @@ pub struct SimSummary {
     pub commands_rejected: u64,
     /// Commands for an earlier step than the current one (or while between steps).
     pub commands_stale: u64,
-    /// Lockstep: states re-sent while waiting. Real-time: steps that held the last command.
+    /// Lockstep: states re-sent while waiting. Real-time: steps that held the episode's last
+    /// command (action 0 before any).
     pub resends: u64,
     pub deadline_misses: u64,
     /// Real-time: ticks skipped because the simulator itself ran late (its state had gone out

@@ -160,15 +160,22 @@ pub fn offline_with(
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    std::fs::read_to_string(&csv)
-        .unwrap()
-        .lines()
-        .skip(1)
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let column = |name: &str| {
+        header
+            .iter()
+            .position(|&h| h == name)
+            .unwrap_or_else(|| panic!("no column {name} in {header:?}"))
+    };
+    let (seed, ret, flagged) = (column("seed"), column("return"), column("flagged_steps"));
+    lines
         .map(|l| {
             let f: Vec<&str> = l.split(',').collect();
             (
-                f[2].parse().unwrap(),
-                (f[3].parse().unwrap(), f[5].parse().unwrap()),
+                f[seed].parse().unwrap(),
+                (f[ret].parse().unwrap(), f[flagged].parse().unwrap()),
             )
         })
         .collect()
