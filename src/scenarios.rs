@@ -173,16 +173,19 @@ pub fn returns_table(results: &[(Scenario, Vec<Record>)], methods: &[Method]) ->
     s
 }
 
-/// The PI-triggered modes told nothing against always-raw and always-filtered, paired by seed
-/// (mean difference ± its 95 % t half-width; *noise* where the interval covers 0).
+/// The PI-triggered modes told nothing against always-raw and always-filtered (told nothing,
+/// the like-for-like ablation, and told σ, the `filtered` row), paired by seed (mean
+/// difference ± its 95 % t half-width; *noise* where the interval covers 0).
 pub fn paired_table(results: &[(Scenario, Vec<Record>)]) -> String {
     let mut s = header("paired difference");
     for (pi, other, what) in [
         (PI_TRIGGERED, ALWAYS_RAW, "always raw"),
         (PI_TRIGGERED, ALWAYS_FILTERED, "always filtered"),
+        (PI_TRIGGERED, Method::Ipiv(Mode::Filtered), "always filtered, told σ"),
         (PI_TRIGGERED, Method::Ipiv(Mode::Estimate), "told σ"),
         (PI_TRIGGERED_MODEL, ALWAYS_RAW, "always raw"),
         (PI_TRIGGERED_MODEL, ALWAYS_FILTERED, "always filtered"),
+        (PI_TRIGGERED_MODEL, Method::Ipiv(Mode::Filtered), "always filtered, told σ"),
     ] {
         let _ = write!(s, "| {} − {} ({what}) |", pi.name(), other.name());
         for (sc, records) in results {
@@ -456,8 +459,9 @@ pub fn markdown(
     s += &returns_table(results, &METHODS);
     s +=
         "\nThe PI-triggered modes told nothing against acting on the raw observation always and on \
-          the estimate always (told nothing too), and `estimate` against itself told σ. \
-          `estimate` gives flagged steps to the network on the estimate — in the corrupted steps, \
+          the estimate always — told nothing too (the like-for-like ablation: the same filter) \
+          and told σ (the `filtered` row, whose filter knows the noise but not the fault) — and \
+          `estimate` against itself told σ. `estimate` gives flagged steps to the network on the estimate — in the corrupted steps, \
           which the white noise beside a fault keeps flagged, what always-filtered does — and \
           `model-backup` to the LQR on the same estimate, which can differ from it only by \
           the controller:\n\n";
