@@ -327,9 +327,17 @@ fn told_nothing_the_policy_follows_sigma_stepped_by_rclpy_mid_episode() {
         .range(off..)
         .find(|(_, s)| ipiv::control::kalman::noise_gone(**s, uniform_std))
         .map(|(t, _)| t - off);
+    // Before the noise, the estimate stays "gone" by the criterion its fall is measured with
+    // (below a tenth of the noise to come), not at 0: a real-time deadline miss applies another
+    // command than the one the policy's filter assumed, and two in a row lift its θ estimate to
+    // ~2e-3 for a window (seen under load, with the white-share floor and without it).
+    let before: Vec<(&u64, &f64)> = diag
+        .range(..on)
+        .filter(|(_, s)| !ipiv::control::kalman::noise_gone(**s, uniform_std))
+        .collect();
     assert!(
-        diag.range(..on).all(|(_, s)| *s < 1e-3),
-        "a noise estimate before any noise"
+        before.is_empty(),
+        "a noise estimate before any noise (step, θ std): {before:?}"
     );
     assert!(
         rise.is_some_and(|r| r <= 30),
