@@ -181,11 +181,19 @@ pub fn paired_table(results: &[(Scenario, Vec<Record>)]) -> String {
     for (pi, other, what) in [
         (PI_TRIGGERED, ALWAYS_RAW, "always raw"),
         (PI_TRIGGERED, ALWAYS_FILTERED, "always filtered"),
-        (PI_TRIGGERED, Method::Ipiv(Mode::Filtered), "always filtered, told σ"),
+        (
+            PI_TRIGGERED,
+            Method::Ipiv(Mode::Filtered),
+            "always filtered, told σ",
+        ),
         (PI_TRIGGERED, Method::Ipiv(Mode::Estimate), "told σ"),
         (PI_TRIGGERED_MODEL, ALWAYS_RAW, "always raw"),
         (PI_TRIGGERED_MODEL, ALWAYS_FILTERED, "always filtered"),
-        (PI_TRIGGERED_MODEL, Method::Ipiv(Mode::Filtered), "always filtered, told σ"),
+        (
+            PI_TRIGGERED_MODEL,
+            Method::Ipiv(Mode::Filtered),
+            "always filtered, told σ",
+        ),
     ] {
         let _ = write!(s, "| {} − {} ({what}) |", pi.name(), other.name());
         for (sc, records) in results {
