@@ -578,7 +578,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
             .first_flag
             .map_or("never".to_string(), |t| format!("step {t}"));
         let f = &o.flags;
-        let lost = match o.steps - o.decided.min(o.steps) {
+        let undecided = match o.steps - o.decided.min(o.steps) {
             0 => String::new(),
             n => format!(", {n} steps without a decision"),
         };
@@ -589,7 +589,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
             (Some(_), None) => ", noise not detected".to_string(),
         };
         println!(
-            "episode {episode} (seed {}): return {:.0}, flagged {} of {} decided steps ({:.1} %){lost}, false alarms {} of {} clean steps{detected}, first flag {first}, alternative (rolling/backup/estimate) {} steps",
+            "episode {episode} (seed {}): return {:.0}, flagged {} of {} decided steps ({:.1} %){undecided}, false alarms {} of {} clean steps{detected}, first flag {first}, alternative (rolling/backup/estimate) {} steps",
             a.seed_base.wrapping_add(u64::from(episode)),
             o.ret,
             o.flagged_steps,
