@@ -14,8 +14,8 @@
 //!   measurement variance from its own innovations over the last [`ADAPTIVE_WINDOW`] steps
 //!   (covariance matching on the white part of the innovations: R̂ = ½ mean (ν_t − ν_{t−1})²
 //!   − mean P⁻, at least [`MIN_WHITE_SHARE`] of that white part — a prior error that changes
-//!   smoothly enters it less than P⁻ says — and the f32 rounding), inflates its prior when the innovations are
-//!   correlated in time (a fading memory for a plant unlike its model), skips a
+//!   smoothly enters it less than P⁻ says — and the f32 rounding), inflates its prior when the
+//!   innovations are correlated in time (a fading memory for a plant unlike its model), skips a
 //!   component whose innovation is beyond [`GATE`] standard deviations (an outlier; learnt
 //!   from only when the next one is beyond it too, i.e. the noise changed) and a component
 //!   bit-identical to its previous value (a frozen sensor: a moving cart-pole never repeats a

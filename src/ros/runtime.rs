@@ -97,10 +97,10 @@ pub fn spawn_spinner(node: &mut Node) -> Result<()> {
 pub type Stop = futures::channel::oneshot::Receiver<()>;
 
 /// A node's background thread (its services, its status reports) holding DDS entities,
-/// stopped and joined when dropped — while the node and its DDS participant still exist: entities removed after the participant's event loop has
-/// stopped make RustDDS log "Cannot remove Reader/Writer … Disconnected" at exit (3 of 8 runs
-/// of `ipiv run` did, before). A thread still busy after [`SERVICE_STOP`] is left to the
-/// process's exit.
+/// stopped and joined when dropped — while the node and its DDS participant still exist:
+/// entities removed after the participant's event loop has stopped make RustDDS log "Cannot
+/// remove Reader/Writer … Disconnected" at exit (3 of 8 runs of `ipiv run` did, before). A
+/// thread still busy after [`SERVICE_STOP`] is left to the process's exit.
 pub struct ServiceThread {
     stop: Option<futures::channel::oneshot::Sender<()>>,
     done: std::sync::mpsc::Receiver<()>,
