@@ -184,11 +184,16 @@ impl Fault {
             ..Self::none()
         };
         let (mut on, mut off) = (None, None);
+        let mut seen: Vec<&str> = Vec::new();
         for item in rest.split(',').map(str::trim).filter(|i| !i.is_empty()) {
             let (key, value) = item
                 .split_once('=')
                 .ok_or_else(|| bad(format!("{item:?} is not KEY=VALUE (in {spec:?})")))?;
             let (key, value) = (key.trim(), value.trim());
+            if seen.contains(&key) {
+                return Err(bad(format!("{key} is given twice (in {spec:?})")));
+            }
+            seen.push(key);
             if kind == FaultKind::None {
                 return Err(bad(format!("fault none takes no parameters (got {key:?})")));
             }
@@ -235,22 +240,22 @@ impl Fault {
             match key {
                 "on" | "off" if v < 1.0 => {
                     return Err(bad(format!(
-                        "{key} = {v}: a mean duration is at least 1 step"
+                        "{key} = {value}: a mean duration is at least 1 step"
                     )))
                 }
                 "on" => on = Some(v),
                 "off" => off = Some(v),
                 "p" if !(0.0..=1.0).contains(&v) => {
-                    return Err(bad(format!("p = {v} is a probability, outside [0, 1]")))
+                    return Err(bad(format!("p = {value} is a probability, outside [0, 1]")))
                 }
                 "p" => f.p = v,
                 "size" if !(0.0..=MAX_SIZE).contains(&v) => {
-                    return Err(bad(format!("size = {v} is outside [0, {MAX_SIZE}]")))
+                    return Err(bad(format!("size = {value} is outside [0, {MAX_SIZE}]")))
                 }
                 "size" => f.size = v,
                 _ if v.abs() > MAX_SIZE => {
                     return Err(bad(format!(
-                        "offset = {v} is outside [−{MAX_SIZE}, {MAX_SIZE}]"
+                        "offset = {value} is outside [−{MAX_SIZE}, {MAX_SIZE}]"
                     )))
                 }
                 _ => f.offset = v, // "offset", either sign
@@ -462,6 +467,10 @@ mod tests {
             ("spikes:size=NaN", "not a finite number"),
             ("spikes:size=1e300", "outside [0, 10]"),
             ("bias:offset=-11", "outside [−10, 10]"),
+            ("bias:offset=1e308", "offset = 1e308 is outside"),
+            ("dropout:p=0.2,p=0.3", "p is given twice"),
+            ("bursts:on=20,off=5,on=30", "on is given twice"),
+            ("stuck:dims=x,dims=theta", "dims is given twice"),
             ("bias:gain=2", "unknown parameter \"gain\" for bias"),
             ("stuck:p=0.1", "unknown parameter \"p\" for stuck"),
             ("bias:dims=y", "unknown dimension \"y\""),

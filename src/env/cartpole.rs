@@ -82,9 +82,21 @@ impl Params {
         };
         let (lo, hi) = (PARAM_RANGE.0 * nominal, PARAM_RANGE.1 * nominal);
         if !(lo..=hi).contains(&value) {
+            let show = |v: f64| {
+                if v.is_finite() && v != 0.0 && !(1e-4..1e6).contains(&v.abs()) {
+                    format!("{v:e}")
+                } else {
+                    format!("{}", (v * 1e9).round() / 1e9)
+                }
+            };
             return Err(crate::error::Error::invalid(
                 "physics",
-                format!("{name} = {value} is outside [{lo}, {hi}] (a tenth to ten times CartPole-v1's {nominal})"),
+                format!(
+                    "{name} = {} is outside [{}, {}] (a tenth to ten times CartPole-v1's {nominal})",
+                    show(value),
+                    show(lo),
+                    show(hi)
+                ),
             ));
         }
         *field = value;
@@ -95,6 +107,7 @@ impl Params {
     /// empty string is Gymnasium's.
     pub fn parse(spec: &str) -> crate::error::Result<Self> {
         let mut p = Self::GYMNASIUM;
+        let mut seen: Vec<&str> = Vec::new();
         for item in spec.split(',').map(str::trim).filter(|i| !i.is_empty()) {
             let (name, value) = item.split_once('=').ok_or_else(|| {
                 crate::error::Error::invalid(
@@ -102,6 +115,13 @@ impl Params {
                     format!("{item:?} is not NAME=VALUE (e.g. length=0.65)"),
                 )
             })?;
+            if seen.contains(&name.trim()) {
+                return Err(crate::error::Error::invalid(
+                    "physics",
+                    format!("{} is given twice (in {spec:?})", name.trim()),
+                ));
+            }
+            seen.push(name.trim());
             let v: f64 = value.trim().parse().map_err(|_| {
                 crate::error::Error::invalid(
                     "physics",
@@ -326,6 +346,10 @@ mod tests {
             ("length=-0.5", "outside"),
             ("length=NaN", "outside"),
             ("mass=1", "unknown parameter \"mass\""),
+            ("length=0.6,length=0.7", "length is given twice"),
+            ("length=1e308", "length = 1e308 is outside [0.05, 5]"),
+            ("gravity=-9.8", "gravity = -9.8 is outside [0.98, 98]"),
+            ("masspole=1e-300", "masspole = 1e-300 is outside [0.01, 1]"),
         ] {
             let e = Params::parse(bad).unwrap_err().to_string();
             assert!(e.contains(says) && e.contains("physics"), "{bad}: {e}");
