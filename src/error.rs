@@ -2,6 +2,19 @@
 
 use std::path::PathBuf;
 
+/// A number as an error message shows it: as written for everyday values (to nine decimals, so
+/// a bound computed as 0.1 × 9.8 reads 0.98), in exponent form when huge or tiny (`Display`
+/// writes 1e308 with 309 digits).
+pub fn shown(v: f64) -> String {
+    if v.is_finite() && v != 0.0 && !(1e-4..1e6).contains(&v.abs()) {
+        format!("{v:e}")
+    } else if v.is_finite() {
+        format!("{}", (v * 1e9).round() / 1e9)
+    } else {
+        format!("{v}")
+    }
+}
+
 /// Everything the offline core can fail with.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
@@ -145,5 +158,21 @@ mod tests {
             Error::process("recorder", "exited with 1").to_string(),
             "recorder: exited with 1"
         );
+    }
+
+    #[test]
+    fn numbers_in_messages_read_as_written() {
+        for (v, says) in [
+            (1e308, "1e308"),
+            (-2.5e-300, "-2.5e-300"),
+            (0.1 * 9.8, "0.98"),
+            (0.65, "0.65"),
+            (-1.0, "-1"),
+            (0.0, "0"),
+            (f64::NAN, "NaN"),
+            (f64::INFINITY, "inf"),
+        ] {
+            assert_eq!(shown(v), says);
+        }
     }
 }

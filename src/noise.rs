@@ -10,6 +10,10 @@ use crate::error::{Error, Result};
 /// The thesis's warm-up: the first 50 observations of an episode are noise-free.
 pub const DEFAULT_WARMUP: u32 = 50;
 
+/// The largest σ any noise model takes (the CLI, the noise node's parameter, a policy told σ):
+/// twenty times the thesis's largest, and far past where any controller balances.
+pub const MAX_SIGMA: f64 = 10.0;
+
 /// Which distribution perturbs each state dimension.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, strum::IntoStaticStr, strum::VariantArray)]
 #[strum(serialize_all = "kebab-case")]
@@ -37,12 +41,15 @@ pub struct NoiseModel {
 }
 
 impl NoiseModel {
-    /// Checks σ (finite, ≥ 0) and builds the model.
+    /// Checks σ (finite, in [0, [`MAX_SIGMA`]]) and builds the model.
     pub fn new(kind: NoiseKind, sigma: f64, warmup: u32) -> Result<Self> {
-        if !sigma.is_finite() || sigma < 0.0 {
+        if !(0.0..=MAX_SIGMA).contains(&sigma) {
             return Err(Error::invalid(
                 "sigma",
-                format!("{sigma} (the noise scale must be a finite number ≥ 0)"),
+                format!(
+                    "{} (the noise scale must be a number in [0, {MAX_SIGMA}])",
+                    crate::error::shown(sigma)
+                ),
             ));
         }
         Ok(Self {
@@ -153,10 +160,21 @@ mod tests {
     }
 
     #[test]
-    fn negative_or_nan_sigma_is_rejected_by_name() {
-        for bad in [-0.1, f64::NAN, f64::INFINITY] {
+    fn negative_nan_or_absurd_sigma_is_rejected_by_name() {
+        for bad in [-0.1, f64::NAN, f64::INFINITY, MAX_SIGMA * 1.01, 1e308] {
             let e = NoiseModel::new(NoiseKind::Uniform, bad, 50).unwrap_err();
             assert!(e.to_string().contains("sigma"), "{e}");
         }
+        assert!(NoiseModel::new(NoiseKind::Uniform, 1e308, 50)
+            .unwrap_err()
+            .to_string()
+            .contains("1e308"));
+        // the largest σ accepted still draws (a range of width 2σ is finite)
+        let m = NoiseModel::new(NoiseKind::Uniform, MAX_SIGMA, 0).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        assert!(m
+            .apply(0, [0.0; 4], &mut rng)
+            .iter()
+            .all(|v| v.abs() <= MAX_SIGMA));
     }
 }

@@ -520,6 +520,22 @@ fn the_ros_commands_refuse_bad_arguments_by_name() {
         &["lost takes no dims"],
     );
     fails_naming(&["noise", "--sigma", "11"], &["--sigma 11", "out of range"]);
+    fails_naming(
+        &["noise", "--sigma", "1e308"],
+        &["--sigma 1e308 is out of range"],
+    );
+    // checked before entering the namespace, so said once and by itself
+    let out = ipiv()
+        .args(["run", "--sigma", "11", "--no-record"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success()
+            && err.contains("--sigma: invalid sigma: 11")
+            && !err.contains("namespace"),
+        "{err}"
+    );
     fails_naming(&["sim", "--period-ms", "0"], &["--period-ms"]);
     fails_naming(&["record", "--duration-s=-2"], &["--duration-s"]);
     let out = ipiv()
@@ -612,6 +628,23 @@ fn a_bad_estimator_setting_is_refused_by_name() {
         &["fault", "unknown parameter \"p\" for stuck"],
     );
     fails_naming(&["sim", "--physics", "length"], &["physics", "NAME=VALUE"]);
+    // absurd numbers and a key given twice: refused, shown as typed
+    fails_naming(
+        &["eval", "--methods", "ipiv-none", "--sigma", "1e308"],
+        &["invalid sigma: 1e308", "[0, 10]"],
+    );
+    fails_naming(
+        &["policy", "--kf-sigma", "1e308"],
+        &["kf-sigma", "\"1e308\"", "[0, 10]"],
+    );
+    fails_naming(
+        &["eval", "--fault", "dropout:p=0.1,p=0.2"],
+        &["fault", "p is given twice"],
+    );
+    fails_naming(
+        &["eval", "--physics", "length=1e308"],
+        &["physics", "length = 1e308 is outside [0.05, 5]"],
+    );
     let fixture = concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/bags/fixtures/lockstep-sigma0.3"

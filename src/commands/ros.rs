@@ -307,7 +307,7 @@ pub fn noise(a: NoiseArgs) -> anyhow::Result<()> {
     if !(0.0..=crate::ros::noise_parameters::MAX_SIGMA).contains(&a.sigma) {
         bail!(
             "--sigma {} is out of range [0, {}]",
-            a.sigma,
+            crate::error::shown(a.sigma),
             crate::ros::noise_parameters::MAX_SIGMA
         );
     }
@@ -364,7 +364,10 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         .detector
         .hold
         .get_or_insert(crate::agent::selection::MAIN_JOB_HOLD);
-    // What the policy is told, checked before anything starts (or enters a namespace).
+    // What is injected and what the policy is told, checked before anything starts (or enters
+    // a namespace).
+    crate::noise::NoiseModel::new(a.injection.noise, a.sigma, a.injection.warmup)
+        .context("--sigma")?;
     let kf_sigma = match a.kf_sigma.as_str() {
         "told" => crate::control::KfSigma::Told(a.sigma),
         other => other

@@ -183,10 +183,13 @@ impl std::str::FromStr for KfSigma {
             return Ok(Self::Auto);
         }
         match s.parse::<f64>() {
-            Ok(v) if v.is_finite() && v >= 0.0 => Ok(Self::Told(v)),
+            Ok(v) if (0.0..=crate::noise::MAX_SIGMA).contains(&v) => Ok(Self::Told(v)),
             _ => Err(crate::error::Error::invalid(
                 "kf-sigma",
-                format!("{s:?} (expected auto, or a finite noise scale σ ≥ 0)"),
+                format!(
+                    "{s:?} (expected auto, or a noise scale σ in [0, {}])",
+                    crate::noise::MAX_SIGMA
+                ),
             )),
         }
     }
@@ -505,6 +508,20 @@ mod tests {
     use super::*;
     use crate::control::Lqr;
     use crate::seeding::{stream, Stream};
+
+    #[test]
+    fn kf_sigma_reads_auto_or_a_sigma_and_refuses_the_rest_by_name() {
+        assert_eq!("auto".parse::<KfSigma>().unwrap(), KfSigma::Auto);
+        assert_eq!("0.3".parse::<KfSigma>().unwrap(), KfSigma::Told(0.3));
+        assert_eq!("10".parse::<KfSigma>().unwrap(), KfSigma::Told(10.0));
+        for bad in ["-1", "NaN", "inf", "10.5", "1e308", "x", ""] {
+            let e = bad.parse::<KfSigma>().unwrap_err().to_string();
+            assert!(
+                e.contains("kf-sigma") && e.contains(&format!("{bad:?}")),
+                "{bad}: {e}"
+            );
+        }
+    }
 
     /// RMS error of the raw observation and of the estimate on θ over an LQR-driven episode.
     fn errors(model: Model, noise: NoiseModel, seed: u64) -> (f64, f64) {

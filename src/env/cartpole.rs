@@ -82,13 +82,7 @@ impl Params {
         };
         let (lo, hi) = (PARAM_RANGE.0 * nominal, PARAM_RANGE.1 * nominal);
         if !(lo..=hi).contains(&value) {
-            let show = |v: f64| {
-                if v.is_finite() && v != 0.0 && !(1e-4..1e6).contains(&v.abs()) {
-                    format!("{v:e}")
-                } else {
-                    format!("{}", (v * 1e9).round() / 1e9)
-                }
-            };
+            let show = crate::error::shown;
             return Err(crate::error::Error::invalid(
                 "physics",
                 format!(

@@ -12,8 +12,9 @@ use crate::ros::parameter_services::{self, ParameterServices, Range, Spec};
 use crate::fault::Fault;
 use crate::noise::{NoiseKind, NoiseModel};
 
-/// The largest σ the parameter accepts (raw state units; the pole falls long before).
-pub const MAX_SIGMA: f64 = 10.0;
+/// The largest σ the parameter accepts (raw state units; the pole falls long before): the
+/// offline core's bound.
+pub use crate::noise::MAX_SIGMA;
 
 /// What the noise injector's ROS parameters set.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -55,7 +56,10 @@ fn set_noise(
     match (name, value) {
         ("sigma", ParameterValue::Double(s)) => {
             if !(0.0..=MAX_SIGMA).contains(s) {
-                return Err(format!("sigma = {s} is out of range [0, {MAX_SIGMA}]"));
+                return Err(format!(
+                    "sigma = {} is out of range [0, {MAX_SIGMA}]",
+                    crate::error::shown(*s)
+                ));
             }
             rebuild(model.kind(), *s, model.warmup())
         }

@@ -140,8 +140,9 @@ impl Spec {
         match (self.range, &value) {
             (Range::Float { from, to }, ParameterValue::Double(v)) if !(from..=to).contains(v) => {
                 Err(format!(
-                    "{} = {v} is out of range [{from}, {to}]",
-                    self.name
+                    "{} = {} is out of range [{from}, {to}]",
+                    self.name,
+                    crate::error::shown(*v)
                 ))
             }
             (Range::Integer { from, to }, ParameterValue::Integer(v))
@@ -628,6 +629,10 @@ mod tests {
                 "sigma = NaN is out of range",
             ),
             (ParameterValue::Double(11.0), "out of range"),
+            (
+                ParameterValue::Double(1e308),
+                "sigma = 1e308 is out of range [0, 10]",
+            ),
             (ParameterValue::String("x".into()), "cannot take String"),
         ] {
             let e = sigma.admit(&v).unwrap_err();

@@ -68,7 +68,8 @@ pub fn set_parameter(
             if let KfSigma::Told(s) = told {
                 if !(0.0..=crate::ros::noise_parameters::MAX_SIGMA).contains(&s) {
                     return Err(format!(
-                        "kf_sigma = {s} is out of range [0, {}]",
+                        "kf_sigma = {} is out of range [0, {}]",
+                        crate::error::shown(s),
                         crate::ros::noise_parameters::MAX_SIGMA
                     ));
                 }
