@@ -478,3 +478,112 @@ pub fn markdown(
     s += &detection_table(results);
     s
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::{KalmanFilter, ReferenceController};
+    use crate::eval::{run_episode_in, Act, Actor, Conditions};
+    use crate::noise::NoiseModel;
+
+    /// An actor that notes, per decided step, whether the whole observation repeated the
+    /// previous one bit for bit (the whole sensor frozen).
+    struct FreezeWatch {
+        inner: ReferenceController,
+        last: Option<[f32; 4]>,
+        frozen: Vec<(u32, bool)>,
+    }
+
+    impl Actor for FreezeWatch {
+        fn reset(&mut self) {
+            self.inner.reset();
+            self.last = None;
+            self.frozen.clear();
+        }
+        fn missed(&mut self, step: u32) {
+            self.inner.missed(step);
+        }
+        fn act(&mut self, step: u32, obs: &[f32; 4]) -> Result<Act> {
+            let same = self
+                .last
+                .is_some_and(|l| l.map(f32::to_bits) == obs.map(f32::to_bits));
+            self.frozen.push((step, same));
+            self.last = Some(*obs);
+            let (action, _) = self.inner.act(step, obs);
+            Ok(Act::plain(action, false))
+        }
+    }
+
+    /// The README's claim that the stuck-sensor column is information-bound: every episode the
+    /// LQR on the told-nothing estimate loses there ends inside a whole-sensor freeze of 25 or
+    /// more steps without a new reading, or within 2 steps of one's end — where the error of
+    /// any prediction grows with the unstable pole, whichever controller acts — while most
+    /// freezes are shorter. (Seeds 0–99: 21 lost, in freezes of 29–74 steps; 123 of the 422
+    /// freezes last 25 or more.)
+    #[test]
+    fn told_nothing_the_stuck_episodes_lost_end_in_long_freezes() {
+        let sc = SCENARIOS
+            .iter()
+            .find(|s| s.fault.starts_with("stuck"))
+            .unwrap();
+        let conditions = Conditions {
+            noise: NoiseModel::new(NoiseKind::Uniform, sc.sigma, DEFAULT_WARMUP).unwrap(),
+            fault: Fault::parse(sc.fault).unwrap(),
+            physics: Params::parse(sc.physics).unwrap(),
+        };
+        let mut actor = FreezeWatch {
+            inner: ReferenceController::new(Some(KalmanFilter::adaptive(
+                crate::control::Model::Nonlinear,
+            ))),
+            last: None,
+            frozen: Vec::new(),
+        };
+        // Freezes are counted in decided steps without a new reading; the fault's mean active
+        // period is 20 steps (geometric), so "long" means at least 25.
+        const LONG: usize = 25;
+        let runs = |frozen: &[(u32, bool)]| -> Vec<usize> {
+            frozen
+                .split(|&(_, f)| !f)
+                .map(<[_]>::len)
+                .filter(|&n| n > 0)
+                .collect()
+        };
+        let (mut lost, mut all_freezes, mut fatal) = (0, Vec::new(), Vec::new());
+        for seed in 0..100 {
+            let out = run_episode_in(&mut actor, &conditions, seed, None).unwrap();
+            all_freezes.extend(runs(&actor.frozen));
+            if out.ret >= 500.0 {
+                continue;
+            }
+            lost += 1;
+            // the freeze the fall came in, or at most 2 decided steps after
+            let n = actor.frozen.len();
+            let tail = &actor.frozen[n.saturating_sub(3)..];
+            let end = tail
+                .iter()
+                .rposition(|&(_, f)| f)
+                .map(|i| n - tail.len() + i);
+            let len = end.map_or(0, |e| {
+                actor.frozen[..=e]
+                    .iter()
+                    .rev()
+                    .take_while(|&&(_, f)| f)
+                    .count()
+            });
+            assert!(
+                len >= LONG,
+                "seed {seed}: fell at step {} after a freeze of {len} steps",
+                out.steps
+            );
+            fatal.push(len);
+        }
+        let long = all_freezes.iter().filter(|&&n| n >= LONG).count();
+        assert!(
+            long * 2 < all_freezes.len(),
+            "{long} of {} freezes are long: most are, so falls in long ones say nothing",
+            all_freezes.len()
+        );
+        // the scenario loses episodes at all (the claim is about something)
+        assert!(lost >= 5, "only {lost} episodes lost: {fatal:?}");
+    }
+}
