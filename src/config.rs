@@ -249,6 +249,22 @@ fn check(ok: bool, field: &str, value: impl std::fmt::Display, rule: &str) -> Re
     }
 }
 
+/// [`check`] for a real number, which must also be finite (shown as written, 1e308 not 309
+/// digits).
+fn check_f(ok: bool, field: &str, value: f64, rule: &str) -> Result<()> {
+    check(
+        ok && value.is_finite(),
+        field,
+        crate::error::shown(value),
+        rule,
+    )
+}
+
+/// The widest hidden layer a config may ask for (a 4096 × 4096 layer is 64 MiB of f32).
+pub const MAX_HIDDEN: usize = 4096;
+/// The largest replay buffer (16 floats and a few ints per transition: ~1 GiB).
+pub const MAX_BUFFER: usize = 10_000_000;
+
 impl Config {
     /// The defaults for `algo`.
     pub fn for_algo(algo: Algo) -> Self {
@@ -293,19 +309,36 @@ impl Config {
     pub fn validate(&self) -> Result<()> {
         let t = &self.train;
         check(
-            !self.net.hidden.is_empty(),
+            !self.net.hidden.is_empty() && self.net.hidden.len() <= 16,
             "net.hidden",
-            "[]",
-            "need at least one hidden layer",
+            format!("{:?}", self.net.hidden),
+            "1 to 16 hidden layers",
         )?;
         for (i, &w) in self.net.hidden.iter().enumerate() {
-            check(w > 0, &format!("net.hidden[{i}]"), w, "widths must be ≥ 1")?;
+            check(
+                (1..=MAX_HIDDEN).contains(&w),
+                &format!("net.hidden[{i}]"),
+                w,
+                &format!("widths must be in [1, {MAX_HIDDEN}]"),
+            )?;
         }
-        check(
+        check_f(
             (0.0..=10.0).contains(&t.obs_noise_max),
             "train.obs_noise_max",
             t.obs_noise_max,
             "must be in [0, 10]",
+        )?;
+        check(
+            t.total_steps > 0,
+            "train.total_steps",
+            t.total_steps,
+            "must be ≥ 1",
+        )?;
+        check(
+            t.learning_starts < t.total_steps,
+            "train.learning_starts",
+            t.learning_starts,
+            "must be < train.total_steps, or no update runs",
         )?;
         check(
             t.batch_size > 0,
@@ -314,52 +347,58 @@ impl Config {
             "must be ≥ 1",
         )?;
         check(
-            t.buffer_size >= t.batch_size,
+            t.buffer_size >= t.batch_size && t.buffer_size <= MAX_BUFFER,
             "train.buffer_size",
             t.buffer_size,
-            "must be ≥ train.batch_size",
+            &format!("must be in [train.batch_size, {MAX_BUFFER}]"),
         )?;
-        check(
-            t.lr > 0.0 && t.lr.is_finite(),
+        check_f(
+            t.lr > 0.0 && t.lr <= 10.0,
             "train.lr",
             t.lr,
-            "must be > 0",
+            "must be in (0, 10]",
         )?;
-        check(
+        check_f(
             (0.0..1.0).contains(&t.gamma),
             "train.gamma",
             t.gamma,
             "must be in [0, 1)",
         )?;
         check(
-            t.train_freq > 0,
+            t.train_freq > 0 && t.train_freq <= t.total_steps,
             "train.train_freq",
             t.train_freq,
-            "must be ≥ 1",
+            "must be in [1, train.total_steps]",
         )?;
         check(
-            t.target_update_interval > 0,
+            (1..=100_000).contains(&t.gradient_steps),
+            "train.gradient_steps",
+            t.gradient_steps,
+            "must be in [1, 100000]",
+        )?;
+        check(
+            t.target_update_interval > 0 && t.target_update_interval <= t.total_steps,
             "train.target_update_interval",
             t.target_update_interval,
-            "must be ≥ 1",
+            "must be in [1, train.total_steps]",
         )?;
         for (name, v) in [
             ("train.eps_start", t.eps_start),
             ("train.eps_end", t.eps_end),
         ] {
-            check((0.0..=1.0).contains(&v), name, v, "must be in [0, 1]")?;
+            check_f((0.0..=1.0).contains(&v), name, v, "must be in [0, 1]")?;
         }
-        check(
+        check_f(
             t.eps_fraction > 0.0 && t.eps_fraction <= 1.0,
             "train.eps_fraction",
             t.eps_fraction,
             "must be in (0, 1]",
         )?;
-        check(
+        check_f(
             t.grad_clip_norm > 0.0,
             "train.grad_clip_norm",
             t.grad_clip_norm,
-            "must be > 0",
+            "must be a finite number > 0",
         )?;
         check(
             t.eval_interval > 0,
@@ -368,35 +407,74 @@ impl Config {
             "must be ≥ 1",
         )?;
         check(
-            t.eval_episodes > 0,
+            (1..=10_000).contains(&t.eval_episodes),
             "train.eval_episodes",
             t.eval_episodes,
-            "must be ≥ 1",
+            "must be in [1, 10000]",
+        )?;
+        check_f(
+            (0.0..=500.0).contains(&t.stop_return),
+            "train.stop_return",
+            t.stop_return,
+            "a return in [0, 500]; 0 disables",
         )?;
         let p = &self.ipiv;
-        check(
+        check_f(
             p.alpha > 0.0 && p.alpha < 1.0,
             "ipiv.alpha",
             p.alpha,
             "must be in (0, 1)",
         )?;
-        check(
+        check_f(
             (0.0..=1.0).contains(&p.beta),
             "ipiv.beta",
             p.beta,
             "must be in [0, 1]",
         )?;
-        check(p.lambda >= 0.0, "ipiv.lambda", p.lambda, "must be ≥ 0")?;
-        check(p.soften > 0.0, "ipiv.soften", p.soften, "must be > 0")?;
-        check(p.u0 > p.l0, "ipiv.u0", p.u0, "must be greater than ipiv.l0")?;
-        let s = &self.sa_dqn;
-        check(s.kappa >= 0.0, "sa_dqn.kappa", s.kappa, "must be ≥ 0")?;
-        check(s.epsilon >= 0.0, "sa_dqn.epsilon", s.epsilon, "must be ≥ 0")?;
+        check_f(
+            p.lambda >= 0.0,
+            "ipiv.lambda",
+            p.lambda,
+            "must be a finite number ≥ 0",
+        )?;
+        check_f(
+            p.soften > 0.0,
+            "ipiv.soften",
+            p.soften,
+            "must be a finite number > 0",
+        )?;
+        check_f(true, "ipiv.u0", p.u0, "must be a finite number")?;
+        check_f(true, "ipiv.l0", p.l0, "must be a finite number")?;
         check(
+            p.u0 > p.l0,
+            "ipiv.u0",
+            crate::error::shown(p.u0),
+            "must be greater than ipiv.l0",
+        )?;
+        let s = &self.sa_dqn;
+        check_f(
+            s.kappa >= 0.0,
+            "sa_dqn.kappa",
+            s.kappa,
+            "must be a finite number ≥ 0",
+        )?;
+        check_f(
+            (0.0..=10.0).contains(&s.epsilon),
+            "sa_dqn.epsilon",
+            s.epsilon,
+            "must be in [0, 10] (raw observation units)",
+        )?;
+        check(
+            s.pgd_steps <= 1000,
+            "sa_dqn.pgd_steps",
+            s.pgd_steps,
+            "must be ≤ 1000",
+        )?;
+        check_f(
             s.margin_c >= 0.0,
             "sa_dqn.margin_c",
             s.margin_c,
-            "must be ≥ 0",
+            "must be a finite number ≥ 0",
         )?;
         Ok(())
     }
@@ -419,6 +497,49 @@ mod tests {
     fn unknown_key_is_named() {
         let e = Config::from_toml("[train]\nlearning_rate = 0.1\n").unwrap_err();
         assert!(e.to_string().contains("learning_rate"), "{e}");
+    }
+
+    #[test]
+    fn absurd_sizes_counts_and_non_finite_weights_are_refused_by_name() {
+        for (toml, says) in [
+            (
+                "[train]\nbuffer_size = 18446744073709551615",
+                "train.buffer_size",
+            ),
+            ("[train]\nbuffer_size = 1000000000000", "train.buffer_size"),
+            ("[net]\nhidden = [100000, 100000]", "net.hidden[0]: 100000"),
+            (
+                "[train]\ngradient_steps = 18446744073709551615",
+                "train.gradient_steps",
+            ),
+            ("[train]\ngradient_steps = 0", "train.gradient_steps"),
+            ("[train]\neval_episodes = 4294967295", "train.eval_episodes"),
+            ("[train]\ntotal_steps = 0", "train.total_steps"),
+            ("[train]\ntotal_steps = 500", "train.learning_starts: 1000"),
+            (
+                "[train]\ntrain_freq = 18446744073709551615",
+                "train.train_freq",
+            ),
+            (
+                "[train]\ntarget_update_interval = 18446744073709551615",
+                "train.target_update_interval",
+            ),
+            ("[train]\nlr = 1e308", "train.lr: 1e308"),
+            ("[train]\ngrad_clip_norm = inf", "train.grad_clip_norm: inf"),
+            ("[train]\nstop_return = nan", "train.stop_return"),
+            ("[train]\nstop_return = -1e308", "train.stop_return: -1e308"),
+            ("[ipiv]\nu0 = inf", "ipiv.u0: inf"),
+            ("[ipiv]\nl0 = nan", "ipiv.l0: NaN"),
+            ("[ipiv]\nlambda = inf", "ipiv.lambda"),
+            ("[ipiv]\nsoften = inf", "ipiv.soften"),
+            ("[sa_dqn]\nkappa = inf", "sa_dqn.kappa"),
+            ("[sa_dqn]\nepsilon = inf", "sa_dqn.epsilon"),
+            ("[sa_dqn]\nepsilon = 1e308", "sa_dqn.epsilon: 1e308"),
+            ("[sa_dqn]\npgd_steps = 4294967295", "sa_dqn.pgd_steps"),
+        ] {
+            let e = Config::from_toml(toml).unwrap_err().to_string();
+            assert!(e.contains(says), "{toml}: {e}");
+        }
     }
 
     #[test]

@@ -249,6 +249,30 @@ pub fn train(
         interrupted,
     };
     metrics.flush().map_err(|e| Error::io(&metrics_path, e))?;
+    // A diverged training would save weights no load accepts (and a calibration of NaNs).
+    for (name, var) in learner
+        .online_vars()
+        .data()
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .iter()
+    {
+        let finite = var
+            .flatten_all()?
+            .to_vec1::<f32>()?
+            .iter()
+            .all(|x| x.is_finite());
+        if !finite {
+            return Err(Error::invalid(
+                "training",
+                format!(
+                    "diverged: {name} holds NaN or infinite weights after {step} steps, so nothing \
+                     was saved (metrics in {}; try a smaller train.lr, or other ipiv / sa_dqn settings)",
+                    metrics_path.display()
+                ),
+            ));
+        }
+    }
     Checkpoint::save(out_dir, cfg, learner.online_vars(), &summary)?;
     if cfg.algo == crate::config::Algo::Ipiv {
         let cal = calibrate(

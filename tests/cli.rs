@@ -318,6 +318,69 @@ fn protocol_bad_input_is_named() {
     }
 }
 
+/// Weights a diverged training wrote, and a calibration whose budget is no share, are refused
+/// naming the file and what is wrong — not run (NaN Q values never flag) or read back as null.
+#[test]
+fn nan_weights_and_an_absurd_calibration_are_refused_naming_the_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("i");
+    tiny_train("ipiv", &dir);
+    let cal_path = dir.join("calibration.json");
+    let good = std::fs::read_to_string(&cal_path).unwrap();
+    let mut cal: serde_json::Value = serde_json::from_str(&good).unwrap();
+    cal["budgeted"]["budget"] = serde_json::json!(5.0);
+    std::fs::write(&cal_path, cal.to_string()).unwrap();
+    let d = dir.to_str().unwrap();
+    eval_ipiv_fails_naming(d, &["calibration.json", "budgeted.budget: 5", "(0, 1)"]);
+    std::fs::write(&cal_path, good).unwrap();
+
+    let model = dir.join("model.safetensors");
+    let mut tensors = candle_core::safetensors::load(&model, &candle_core::Device::Cpu).unwrap();
+    let (name, t) = tensors
+        .iter()
+        .next()
+        .map(|(n, t)| (n.clone(), t.clone()))
+        .unwrap();
+    let nan = candle_core::Tensor::full(f32::NAN, t.dims(), &candle_core::Device::Cpu).unwrap();
+    tensors.insert(name.clone(), nan);
+    candle_core::safetensors::save(&tensors, &model).unwrap();
+    eval_ipiv_fails_naming(
+        d,
+        &[
+            "model.safetensors",
+            &format!("tensor {name:?} holds NaN or infinite weights"),
+        ],
+    );
+}
+
+/// A training that diverges says so and saves nothing a later load would refuse.
+#[test]
+fn a_diverging_training_fails_and_saves_no_checkpoint() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tmp.path().join("c.toml");
+    std::fs::write(
+        &cfg,
+        // bounds of ±1e38 overflow f32 in the interval width U − L
+        "algo = \"ipiv\"\nseed = 3\n[train]\ntotal_steps = 600\nlearning_starts = 200\n\
+         eval_interval = 300\neval_episodes = 2\n[ipiv]\nu0 = 1e38\nl0 = -1e38\n",
+    )
+    .unwrap();
+    let out = tmp.path().join("x");
+    let o = ipiv()
+        .args(["train", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("diverged") && err.contains("nothing was saved"),
+        "{err}"
+    );
+    assert!(!out.join("model.safetensors").exists());
+}
+
 #[test]
 fn an_ipiv_checkpoint_without_an_ais_says_how_to_get_one() {
     let tmp = tempfile::tempdir().unwrap();

@@ -124,6 +124,43 @@ pub struct Calibration {
 }
 
 impl Calibration {
+    /// Checks what a detector would use: every width and threshold finite and > 0, the budget
+    /// a share in (0, 1). A file edited or written by a diverged training fails here, by name.
+    pub fn validate(&self) -> Result<()> {
+        let positive = |field: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(Error::invalid(
+                    field,
+                    format!("{} (must be a finite number > 0)", crate::error::shown(v)),
+                ))
+            }
+        };
+        positive("mean_width", self.mean_width)?;
+        for (name, v) in [("p50", self.p50), ("p90", self.p90), ("p95", self.p95)] {
+            positive(name, v)?;
+        }
+        for (name, v) in [("p99", self.p99), ("max", self.max)] {
+            positive(name, v)?;
+        }
+        if let Some(b) = &self.budgeted {
+            if !(b.budget > 0.0 && b.budget < 1.0) {
+                return Err(Error::invalid(
+                    "budgeted.budget",
+                    format!(
+                        "{} (a share of clean steps, in (0, 1))",
+                        crate::error::shown(b.budget)
+                    ),
+                ));
+            }
+            positive("budgeted.quantile.ais", b.quantile.ais)?;
+            positive("budgeted.motion.ais", b.motion.ais)?;
+            positive("budgeted.nis_threshold", b.nis_threshold)?;
+        }
+        Ok(())
+    }
+
     /// The detector setting of `rule` (default: the calibration's own default, or `mean` in
     /// files from before budgets).
     pub fn setting(&self, rule: Option<AisRule>) -> Result<RuleSetting> {

@@ -119,10 +119,11 @@ impl Checkpoint {
         let calibration = if calibration_path.is_file() {
             let text = std::fs::read_to_string(&calibration_path)
                 .map_err(|e| Error::io(&calibration_path, e))?;
-            Some(
-                serde_json::from_str(&text)
-                    .map_err(|e| Error::checkpoint(&calibration_path, e.to_string()))?,
-            )
+            let cal: Calibration = serde_json::from_str(&text)
+                .map_err(|e| Error::checkpoint(&calibration_path, e.to_string()))?;
+            cal.validate()
+                .map_err(|e| Error::checkpoint(&calibration_path, e.to_string()))?;
+            Some(cal)
         } else {
             None
         };
@@ -255,7 +256,21 @@ fn set_vars(
                 ),
             ));
         }
-        var.set(&t.to_dtype(var.dtype())?)?;
+        let t = t.to_dtype(var.dtype())?;
+        let finite = t
+            .flatten_all()?
+            .to_vec1::<f32>()?
+            .iter()
+            .all(|x| x.is_finite());
+        if !finite {
+            return Err(Error::checkpoint(
+                path,
+                format!(
+                    "tensor {name:?} holds NaN or infinite weights: the training that wrote it diverged"
+                ),
+            ));
+        }
+        var.set(&t)?;
     }
     if let Some(extra) = tensors.keys().find(|k| !data.contains_key(*k)) {
         return Err(Error::checkpoint(
