@@ -85,6 +85,26 @@ mod tests {
         }
     }
 
+    /// Eight bytes of 0xFF inside a record of the fixture made the mcap crate index past a
+    /// slice (a panic in `bag info`, `replay`, `bag play`); now reading stops there, as at a
+    /// truncation, and says so.
+    #[test]
+    fn a_corrupt_record_stops_reading_with_a_message_not_a_panic() {
+        let path = std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/bags/fixtures/lockstep-sigma0.3/lockstep-sigma0.3_0.mcap"
+        ));
+        let mut bytes = std::fs::read(path).unwrap();
+        let whole = parse(path, &bytes).unwrap();
+        assert!(whole.truncated.is_none());
+        bytes[12882..12890].fill(0xFF);
+        let bag = parse(path, &bytes).unwrap();
+        let why = bag.truncated.as_deref().unwrap_or_default();
+        assert!(why.contains("a corrupt record"), "{why}");
+        assert!(!bag.records.is_empty() && bag.records.len() < whole.records.len());
+        assert_eq!(bag.records[..], whole.records[..bag.records.len()]);
+    }
+
     #[test]
     fn diagnostics_of_the_earlier_layout_still_decode_with_that_versions_settings() {
         let old = DiagnosticsV1 {
@@ -242,11 +262,15 @@ pub fn parse(file: &Path, bytes: &[u8]) -> Result<Bag> {
     }
     let profile = read_profile(bytes).unwrap_or_default();
     let known = schema::known();
-    let stream = mcap::MessageStream::new_with_options(
-        bytes,
-        enumset::enum_set!(mcap::read::Options::IgnoreEndMagic),
-    )
-    .map_err(|e| at(format!("unreadable at the start: {e}")))?;
+    let mut stream = match panic_free(|| {
+        mcap::MessageStream::new_with_options(
+            bytes,
+            enumset::enum_set!(mcap::read::Options::IgnoreEndMagic),
+        )
+    }) {
+        Some(s) => s.map_err(|e| at(format!("unreadable at the start: {e}")))?,
+        None => return Err(at("unreadable at the start: a corrupt record".into())),
+    };
     let mut bag = Bag {
         file: file.to_path_buf(),
         profile,
@@ -254,62 +278,75 @@ pub fn parse(file: &Path, bytes: &[u8]) -> Result<Bag> {
         records: Vec::new(),
         truncated: None,
     };
-    for m in stream {
-        let m = match m {
-            Ok(m) => m,
-            Err(e) => {
-                bag.truncated = Some(format!(
-                    "reading stopped after {} complete messages of the {}-byte file: {e}",
-                    bag.records.len(),
-                    bytes.len()
-                ));
-                break;
-            }
-        };
-        let ch = &m.channel;
-        if !bag.topics.contains_key(&ch.topic) {
-            let Some(s) = ch.schema.as_ref() else {
-                return Err(at(format!("topic {}: channel has no schema", ch.topic)));
+    let read = panic_free(|| -> Result<()> {
+        for m in stream.by_ref() {
+            let m = match m {
+                Ok(m) => m,
+                Err(e) => {
+                    bag.truncated = Some(format!(
+                        "reading stopped after {} complete messages of the {}-byte file: {e}",
+                        bag.records.len(),
+                        bytes.len()
+                    ));
+                    break;
+                }
             };
-            if s.encoding != schema::ENCODING {
-                return Err(at(format!(
-                    "topic {}: schema encoding {:?} (expected ros2msg)",
-                    ch.topic, s.encoding
-                )));
+            let ch = &m.channel;
+            if !bag.topics.contains_key(&ch.topic) {
+                let Some(s) = ch.schema.as_ref() else {
+                    return Err(at(format!("topic {}: channel has no schema", ch.topic)));
+                };
+                if s.encoding != schema::ENCODING {
+                    return Err(at(format!(
+                        "topic {}: schema encoding {:?} (expected ros2msg)",
+                        ch.topic, s.encoding
+                    )));
+                }
+                if !known.iter().any(|(n, _)| *n == s.name) {
+                    return Err(at(format!(
+                        "topic {}: unknown schema {:?} (this bag reader knows {})",
+                        ch.topic,
+                        s.name,
+                        known.iter().map(|k| k.0).collect::<Vec<_>>().join(", ")
+                    )));
+                }
+                if ch.message_encoding != "cdr" {
+                    return Err(at(format!(
+                        "topic {}: message encoding {:?} (expected cdr)",
+                        ch.topic, ch.message_encoding
+                    )));
+                }
+                bag.topics.insert(
+                    ch.topic.clone(),
+                    TopicInfo {
+                        type_name: s.name.clone(),
+                        count: 0,
+                        offered_qos: ch.metadata.get("offered_qos_profiles").cloned(),
+                    },
+                );
             }
-            if !known.iter().any(|(n, _)| *n == s.name) {
-                return Err(at(format!(
-                    "topic {}: unknown schema {:?} (this bag reader knows {})",
-                    ch.topic,
-                    s.name,
-                    known.iter().map(|k| k.0).collect::<Vec<_>>().join(", ")
-                )));
-            }
-            if ch.message_encoding != "cdr" {
-                return Err(at(format!(
-                    "topic {}: message encoding {:?} (expected cdr)",
-                    ch.topic, ch.message_encoding
-                )));
-            }
-            bag.topics.insert(
-                ch.topic.clone(),
-                TopicInfo {
-                    type_name: s.name.clone(),
-                    count: 0,
-                    offered_qos: ch.metadata.get("offered_qos_profiles").cloned(),
-                },
-            );
+            let info = bag.topics.get_mut(&ch.topic).expect("inserted above");
+            info.count += 1;
+            bag.records.push(Record {
+                topic: ch.topic.clone(),
+                type_name: info.type_name.clone(),
+                sequence: m.sequence,
+                log_time: m.log_time,
+                publish_time: m.publish_time,
+                data: m.data.into_owned(),
+            });
         }
-        let info = bag.topics.get_mut(&ch.topic).expect("inserted above");
-        info.count += 1;
-        bag.records.push(Record {
-            topic: ch.topic.clone(),
-            type_name: info.type_name.clone(),
-            sequence: m.sequence,
-            log_time: m.log_time,
-            publish_time: m.publish_time,
-            data: m.data.into_owned(),
-        });
+        Ok(())
+    });
+    match read {
+        Some(r) => r?,
+        None => {
+            bag.truncated = Some(format!(
+                "reading stopped after {} complete messages of the {}-byte file: a corrupt record",
+                bag.records.len(),
+                bytes.len()
+            ))
+        }
     }
     // A message-free truncation still has to say so: a complete file ends with the magic.
     if bag.truncated.is_none() && !bytes.ends_with(MAGIC) {
@@ -319,6 +356,27 @@ pub fn parse(file: &Path, bytes: &[u8]) -> Result<Bag> {
         ));
     }
     Ok(bag)
+}
+
+/// Runs `f`, turning a panic into `None` without printing it: the mcap crate (0.26) indexes past
+/// a slice on some corrupt records instead of returning an error. Only a panic on this thread
+/// is kept quiet; any other thread's still reaches the previous hook.
+fn panic_free<T>(f: impl FnOnce() -> T) -> Option<T> {
+    let me = std::thread::current().id();
+    let previous = std::sync::Arc::new(std::panic::take_hook());
+    let others = previous.clone();
+    std::panic::set_hook(Box::new(move |info| {
+        if std::thread::current().id() != me {
+            others(info);
+        }
+    }));
+    let out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
+    drop(std::panic::take_hook()); // ours, and with it the second handle on the previous one
+    match std::sync::Arc::try_unwrap(previous) {
+        Ok(hook) => std::panic::set_hook(hook),
+        Err(shared) => std::panic::set_hook(Box::new(move |info| shared(info))),
+    }
+    out.ok()
 }
 
 /// The header's profile (`ros2` for rosbag2 bags).

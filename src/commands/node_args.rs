@@ -118,15 +118,16 @@ pub struct SimArgs {
     pub clock: ClockArg,
     #[command(flatten)]
     pub plant: PhysicsArgs,
-    /// Real-time step period τ.
-    #[arg(long, default_value_t = 20)]
+    /// Real-time step period τ (1 ms to 60 s).
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=60_000))]
     pub period_ms: u64,
-    /// Lockstep: re-send the current state this often while no command answers it.
-    #[arg(long, default_value_t = DEFAULT_RESEND_MS)]
+    /// Lockstep: re-send the current state this often while no command answers it (1 ms to 60 s).
+    #[arg(long, default_value_t = DEFAULT_RESEND_MS,
+          value_parser = clap::value_parser!(u64).range(1..=60_000))]
     pub resend_ms: u64,
-    /// Matched /cartpole/state readers to wait for before the first step.
-    #[arg(long, default_value_t = 1)]
-    pub readers: usize,
+    /// Matched /cartpole/state readers to wait for before the first step (at most 64).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(0..=64))]
+    pub readers: u8,
     /// Write the run's summary (returns, steps/s, latency, misses) here as JSON.
     #[arg(long)]
     pub summary: Option<PathBuf>,
@@ -156,9 +157,9 @@ pub struct NoiseArgs {
     /// Episode k draws its noise from seed SEED_BASE + k.
     #[arg(long, default_value_t = 0)]
     pub seed_base: u64,
-    /// Matched /cartpole/observation readers to wait for before the first sample.
-    #[arg(long, default_value_t = 1)]
-    pub readers: usize,
+    /// Matched /cartpole/observation readers to wait for before the first sample (at most 64).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(0..=64))]
+    pub readers: u8,
     /// Every other argument from the node set's config (its section for this node), as `ipiv
     /// run` starts its children; the rest of the command line is then ignored.
     #[arg(long, hide = true)]
@@ -243,12 +244,12 @@ pub struct PolicyArgs {
     pub model: PolicyModelArgs,
     #[command(flatten)]
     pub estimator: crate::commands::args::EstimatorArgs,
-    /// Matched /cartpole/command readers to wait for before the first decision.
-    #[arg(long, default_value_t = 1)]
-    pub command_readers: usize,
-    /// Matched /ipiv/diagnostics readers to wait for before the first decision.
-    #[arg(long, default_value_t = 0)]
-    pub diagnostics_readers: usize,
+    /// Matched /cartpole/command readers to wait for before the first decision (at most 64).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(0..=64))]
+    pub command_readers: u8,
+    /// Matched /ipiv/diagnostics readers to wait for before the first decision (at most 64).
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..=64))]
+    pub diagnostics_readers: u8,
     /// Every other argument from the node set's config (its section for this node), as `ipiv
     /// run` starts its children; the rest of the command line is then ignored.
     #[arg(long, hide = true)]

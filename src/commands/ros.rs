@@ -52,8 +52,8 @@ pub struct RunArgs {
     pub model: PolicyModelArgs,
     #[arg(long, value_enum, default_value = "lockstep")]
     pub clock: ClockArg,
-    /// Real-time step period τ.
-    #[arg(long, default_value_t = 20)]
+    /// Real-time step period τ (1 ms to 60 s).
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=60_000))]
     pub period_ms: u64,
     /// With --clock real-time: run the node set under SCHED_FIFO at this priority (1–99; 0
     /// keeps the normal scheduler). Needs root or CAP_SYS_NICE; refused, the run goes on
@@ -62,9 +62,9 @@ pub struct RunArgs {
     #[arg(long, default_value_t = crate::ros::priority::DEFAULT_RT_PRIORITY,
           value_parser = clap::value_parser!(u8).range(0..=99))]
     pub rt_priority: u8,
-    /// Readers beyond the node set (e.g. an rclpy subscriber) every node waits for.
-    #[arg(long, default_value_t = 0)]
-    pub extra_readers: usize,
+    /// Readers beyond the node set (e.g. an rclpy subscriber) every node waits for (at most 64).
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..=64))]
+    pub extra_readers: u8,
     /// Stop everything after this many seconds.
     #[arg(long, default_value_t = 600)]
     pub timeout_s: u64,
@@ -244,9 +244,6 @@ pub fn sim(a: SimArgs) -> anyhow::Result<()> {
         None => a,
     };
     a.sched.apply();
-    if a.period_ms == 0 || a.resend_ms == 0 {
-        bail!("--period-ms and --resend-ms must be > 0");
-    }
     if a.start_episode
         .checked_add(a.episodes.unwrap_or(1))
         .is_none()
@@ -276,7 +273,7 @@ pub fn sim(a: SimArgs) -> anyhow::Result<()> {
             },
         },
         physics: a.plant.physics,
-        readers: a.readers,
+        readers: usize::from(a.readers),
         summary: a.summary,
     };
     let s = sim_node::run(&cfg)?;
@@ -317,7 +314,7 @@ pub fn noise(a: NoiseArgs) -> anyhow::Result<()> {
         model: NoiseModel::new(a.injection.noise, a.sigma, a.injection.warmup)?,
         fault: a.injection.fault,
         seed_base: a.seed_base,
-        readers: a.readers,
+        readers: usize::from(a.readers),
     })?;
     Ok(())
 }
@@ -350,8 +347,8 @@ pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
             ))),
         },
         controller: value_name(&a.model.controller),
-        command_readers: a.command_readers,
-        diagnostics_readers: a.diagnostics_readers,
+        command_readers: usize::from(a.command_readers),
+        diagnostics_readers: usize::from(a.diagnostics_readers),
     })?;
     Ok(())
 }
@@ -479,7 +476,8 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
     // Every node waits for the node set's readers of its outputs: the monitor, the nodes
     // downstream, the recorder and any extra readers. Not for the live view: it is best effort
     // (a run goes on without it, and a respawned node must not wait for a view that died).
-    let extra = a.extra_readers + usize::from(!a.no_record);
+    // At most 65 (--extra-readers ≤ 64 and the recorder): every count below fits a u8.
+    let extra = a.extra_readers.saturating_add(u8::from(!a.no_record));
     let record = (!a.no_record).then(|| a.record.clone().unwrap_or_else(default_bag_dir));
     let node_set = NodeSet {
         sim: SimArgs {
@@ -494,7 +492,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
             plant: a.plant.clone(),
             period_ms: a.period_ms,
             resend_ms: DEFAULT_RESEND_MS,
-            readers: 2 + extra,
+            readers: extra.saturating_add(2),
             summary: summary_path.clone(),
             quiet: true,
             node_set: None,
@@ -507,7 +505,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
             sigma: a.sigma,
             injection: a.injection.clone(),
             seed_base: a.seed_base,
-            readers: 2 + extra,
+            readers: extra.saturating_add(2),
             node_set: None,
         },
         policy: PolicyArgs {
@@ -523,8 +521,8 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
                 kf_model: crate::control::Model::default(),
                 kf_warmup: a.injection.warmup,
             },
-            command_readers: 2 + extra,
-            diagnostics_readers: 1 + extra,
+            command_readers: extra.saturating_add(2),
+            diagnostics_readers: extra.saturating_add(1),
             node_set: None,
         },
         record: record.as_ref().map(|dir| RecordArgs {
