@@ -542,7 +542,7 @@ pub fn detector_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
 pub fn header(cfg: &ProtocolConfig, first: &str) -> String {
     let mut s = format!("| {first} |");
     for sigma in &cfg.sigmas {
-        let _ = write!(s, " σ={sigma} |");
+        let _ = write!(s, " σ={} |", crate::error::shown(*sigma));
     }
     s += "\n|---|";
     s += &"---|".repeat(cfg.sigmas.len());

@@ -872,3 +872,87 @@ fn live_view_and_recorder_bad_arguments_are_named() {
         fails_naming(&[cmd, "--duration-s=-2"], &["--duration-s -2.0", "> 0"]);
     }
 }
+
+/// Duplicates, conflicting flags, absurd counts and unwritable outputs are refused before any
+/// work starts (a long run used to fail at its end, or run for ever), naming the flag.
+#[test]
+fn absurd_or_conflicting_arguments_are_refused_before_any_work() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().to_str().unwrap();
+    let fixture = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/bags/fixtures/lockstep-sigma0.3"
+    );
+    for (args, says) in [
+        (
+            vec!["eval", "--methods", "vanilla,vanilla"],
+            vec!["--methods: vanilla is given twice"],
+        ),
+        (
+            vec!["eval", "--sigma", "0.1,0.1"],
+            vec!["--sigma: 0.1 is given twice"],
+        ),
+        (
+            vec!["eval", "--scenarios", "--sigma", "0.7"],
+            vec!["--scenarios", "--sigma"],
+        ),
+        (
+            vec!["eval", "--scenarios", "--fault", "bias"],
+            vec!["--scenarios", "--fault"],
+        ),
+        (
+            vec!["eval", "--seeds", "4294967296"],
+            vec!["--seeds", "1..=1000000"],
+        ),
+        (
+            vec!["eval", "--blend", "1e308"],
+            vec!["invalid blend: 1e308"],
+        ),
+        (vec!["eval", "--csv", dir], vec!["--csv", "is a directory"]),
+        (
+            vec!["eval", "--csv", "/nonexistent-dir/x.csv"],
+            vec!["--csv", "does not exist"],
+        ),
+        (
+            vec!["report", "--out", dir],
+            vec!["--out", "is a directory"],
+        ),
+        (vec!["report", "--seeds", "4294967296"], vec!["--seeds"]),
+        (
+            vec!["run", "--json", dir, "--no-record"],
+            vec!["--json", "is a directory"],
+        ),
+        (
+            vec!["run", "--extra-readers", "65"],
+            vec!["--extra-readers"],
+        ),
+        (
+            vec!["run", "--period-ms", "18446744073709551615"],
+            vec!["--period-ms"],
+        ),
+        (
+            vec!["sim", "--period-ms", "100000"],
+            vec!["--period-ms", "1..=60000"],
+        ),
+        (vec!["noise", "--readers", "1000"], vec!["--readers"]),
+        (
+            vec!["replay", fixture, "--mode", "backup"],
+            vec!["--redecide"],
+        ),
+        (
+            vec!["replay", fixture, "--hold", "3"],
+            vec!["apply with --redecide only"],
+        ),
+        (
+            vec!["replay", fixture, "--json", dir],
+            vec!["--json", "is a directory"],
+        ),
+        (vec!["bag", "bench", "--messages", "0"], vec!["--messages"]),
+        (
+            vec!["calibrate", "--model", dir, "--episodes", "0"],
+            vec!["--episodes"],
+        ),
+    ] {
+        fails_naming(&args, &says);
+    }
+}

@@ -305,7 +305,10 @@ pub fn calibrate(
     if !(budget > 0.0 && budget < 1.0) {
         return Err(Error::invalid(
             "budget",
-            format!("{budget} (the false-alarm budget is a share of clean steps, in (0, 1))"),
+            format!(
+                "{} (the false-alarm budget is a share of clean steps, in (0, 1))",
+                crate::error::shown(budget)
+            ),
         ));
     }
     let clean: Vec<Rollout> = (0..episodes)

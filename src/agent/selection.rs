@@ -142,7 +142,10 @@ impl SelectionConfig {
         if !(self.ais.is_finite() && self.ais > 0.0) {
             return Err(Error::invalid(
                 "ais",
-                format!("{} (must be a finite number > 0)", self.ais),
+                format!(
+                    "{} (must be a finite number > 0)",
+                    crate::error::shown(self.ais)
+                ),
             ));
         }
         if self.window > crate::env::MAX_EPISODE_STEPS as usize {
@@ -164,7 +167,7 @@ impl SelectionConfig {
         if !(0.0..=1.0).contains(&self.blend) {
             return Err(Error::invalid(
                 "blend",
-                format!("{} (must be in [0, 1])", self.blend),
+                format!("{} (must be in [0, 1])", crate::error::shown(self.blend)),
             ));
         }
         Ok(())

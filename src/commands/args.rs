@@ -192,3 +192,34 @@ pub fn load_policy_agent(path: &Option<PathBuf>) -> anyhow::Result<Checkpoint> {
         None => Ok(shipped::noise_aware()?),
     }
 }
+
+/// Checks, before any work, that `path` (given as `flag`) can be written as a file: not a
+/// directory, in a directory that exists — so a long run does not fail at its end.
+pub fn check_output(flag: &str, path: &std::path::Path) -> anyhow::Result<()> {
+    if path.is_dir() {
+        anyhow::bail!(
+            "{flag} {}: is a directory (give a file name)",
+            path.display()
+        );
+    }
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(std::path::Path::new("."));
+    if !dir.is_dir() {
+        anyhow::bail!(
+            "{flag} {}: the directory {} does not exist",
+            path.display(),
+            dir.display()
+        );
+    }
+    tempfile::NamedTempFile::new_in(dir)
+        .map(drop)
+        .with_context(|| {
+            format!(
+                "{flag} {}: cannot write in {}",
+                path.display(),
+                dir.display()
+            )
+        })
+}

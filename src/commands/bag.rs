@@ -31,17 +31,22 @@ pub enum BagCommand {
         /// As fast as possible, ignoring the recorded timing.
         #[arg(long)]
         fast: bool,
-        /// Matched readers to wait for on each topic before the first message.
-        #[arg(long, default_value_t = 0)]
-        readers: usize,
+        /// Matched readers to wait for on each topic before the first message (at most 64).
+        #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..=64))]
+        readers: u8,
         /// Discovery and traffic on 127.0.0.1 only.
         #[arg(long)]
         localhost_only: bool,
+        /// Play the complete messages of a truncated bag (a recording that was killed).
+        #[arg(long)]
+        allow_truncated: bool,
     },
     /// Bag-writer throughput: messages/s to disk (the node set's four topics in turn, the
     /// encoding included), median of 5 runs, in a temporary directory.
     Bench {
-        #[arg(long, default_value_t = 200_000)]
+        /// Messages per run (1 to 10 million).
+        #[arg(long, default_value_t = 200_000,
+              value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
         messages: u64,
         #[arg(long)]
         zstd: bool,
@@ -65,13 +70,13 @@ pub struct ReplayArgs {
     #[arg(long)]
     pub redecide: bool,
     /// IPIV checkpoint for --redecide (default: the shipped noise-aware one, as `ipiv run`).
-    #[arg(long)]
+    #[arg(long, requires = "redecide")]
     pub ipiv: Option<PathBuf>,
     /// Vanilla checkpoint for the backup modes (default: the shipped one).
-    #[arg(long)]
+    #[arg(long, requires = "redecide")]
     pub vanilla: Option<PathBuf>,
     /// Selection mode for --redecide (default: the one the diagnostics recorded).
-    #[arg(long)]
+    #[arg(long, requires = "redecide")]
     pub mode: Option<Mode>,
     /// The detector rule and AIS for --redecide (see `ipiv eval --help`); default: what the
     /// diagnostics recorded (statistic and AIS), else the checkpoint's calibrated detector.
@@ -107,14 +112,15 @@ pub fn bag(c: BagCommand) -> anyhow::Result<()> {
             fast,
             readers,
             localhost_only,
+            allow_truncated,
         } => {
-            let bag = open(&path, false)?;
+            let bag = open(&path, allow_truncated)?;
             let n = crate::ros::player::play(
                 &bag,
                 &crate::ros::player::PlayConfig {
                     dds: crate::ros::context::DdsOptions::from_env(localhost_only)?,
                     rate: (!fast).then_some(rate),
-                    readers,
+                    readers: usize::from(readers),
                 },
             )?;
             eprintln!("played {n} messages from {}", bag.file.display());
@@ -267,6 +273,23 @@ fn info(path: PathBuf) -> anyhow::Result<()> {
 }
 
 pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
+    for (flag, p) in [("--csv", &a.csv), ("--json", &a.json)] {
+        if let Some(p) = p {
+            crate::commands::args::check_output(flag, p)?;
+        }
+    }
+    let d = &a.detector;
+    if !a.redecide
+        && (d.ais.is_some()
+            || d.ais_rule.is_some()
+            || d.hold.is_some()
+            || a.estimator.kf_sigma != crate::control::KfSigma::Auto)
+    {
+        bail!(
+            "--ais, --ais-rule, --hold and --kf-sigma apply with --redecide only (without it, replay \
+             reports what the bag recorded)"
+        );
+    }
     let bag = open(&a.path, a.allow_truncated)?;
     let m = replay::metrics(&bag)?;
     println!(

@@ -54,8 +54,8 @@ pub struct EvalArgs {
     /// Noise scales σ (raw state units), comma-separated.
     #[arg(long, value_delimiter = ',', default_value = "0,0.1,0.2,0.3,0.4,0.5")]
     pub sigma: Vec<f64>,
-    /// Episodes (seeds) per method and σ.
-    #[arg(long, default_value_t = 10)]
+    /// Episodes (seeds) per method and σ (1 to a million).
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     pub seeds: u64,
     /// First seed; episode k uses seed `seed_base + k` for its start state and its noise.
     #[arg(long, default_value_t = 0)]
@@ -68,7 +68,7 @@ pub struct EvalArgs {
     /// announces" (bursts, bias, stuck, dropout, lost, spikes, ±30 % pole length) with its own
     /// methods, σ, faults and physics (only --seeds, --seed-base, the checkpoints, the detector
     /// flags and --csv apply; the default IPIV agent is the noise-aware one, hold 10).
-    #[arg(long)]
+    #[arg(long, conflicts_with_all = ["methods", "sigma", "noise", "warmup", "fault", "physics", "kf_model"])]
     pub scenarios: bool,
     /// Vanilla checkpoint (also IPIV's backup network); default: the shipped one.
     #[arg(long)]
@@ -96,7 +96,8 @@ pub struct CalibrateArgs {
     pub model: PathBuf,
     /// Noiseless episodes to roll out (and half as many noisy ones per σ, for the recorded
     /// detection delays).
-    #[arg(long, default_value_t = DEFAULT_CALIBRATION_EPISODES)]
+    #[arg(long, default_value_t = DEFAULT_CALIBRATION_EPISODES,
+          value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     pub episodes: u64,
     /// False-alarm budget: the share of clean steps allowed to flag, in (0, 1).
     #[arg(long, default_value_t = DEFAULT_BUDGET)]
@@ -111,11 +112,11 @@ pub struct ReportArgs {
     /// Where to write the report.
     #[arg(long, default_value = "docs/RESULTS.md")]
     pub out: PathBuf,
-    /// Episodes (seeds) per method and σ.
-    #[arg(long, default_value_t = 10)]
+    /// Episodes (seeds) per method and σ (1 to 100000).
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=100_000))]
     pub seeds: u64,
-    /// Training seeds for the robustness section (0 skips it).
-    #[arg(long, default_value_t = 3)]
+    /// Training seeds for the robustness section (0 skips it; at most 100).
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(0..=100))]
     pub train_seeds: u64,
     /// IPIV selection mode for the robustness section.
     #[arg(long, default_value = "none")]
@@ -125,7 +126,7 @@ pub struct ReportArgs {
     pub runs: PathBuf,
     /// Seeds per method and σ of the section beyond the thesis (model-based ceiling, estimate
     /// modes, σ up to 1.0; 0 skips it).
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(0..=100_000))]
     pub beyond_seeds: u64,
 }
 
@@ -263,8 +264,27 @@ fn scenarios(mut a: EvalArgs) -> anyhow::Result<()> {
 }
 
 pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
+    if let Some(p) = &a.csv {
+        crate::commands::args::check_output("--csv", p)?;
+    }
     if a.scenarios {
         return scenarios(a);
+    }
+    if let Some((_, m)) = a
+        .methods
+        .iter()
+        .enumerate()
+        .find(|(i, m)| a.methods[..*i].contains(m))
+    {
+        bail!("--methods: {} is given twice", m.name());
+    }
+    if let Some((_, s)) = a
+        .sigma
+        .iter()
+        .enumerate()
+        .find(|(i, s)| a.sigma[..*i].contains(s))
+    {
+        bail!("--sigma: {} is given twice", crate::error::shown(*s));
     }
     let uses = |f: fn(&Method) -> bool| a.methods.iter().any(f);
     let vanilla_needed = uses(|m| m.needs_vanilla());
@@ -316,19 +336,36 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
             .map_or("–".into(), |c| c.source.display().to_string())
     };
     println!(
-        "CartPole-v1, {} noise after {} clean steps, seeds {}..{} per σ; vanilla {}, sa-dqn {}, ipiv {}; AIS {:.2} on the {} statistic, K {}, W {}, w {}; {} episodes in {:.1} s\n",
+        "CartPole-v1, {} noise after {} clean steps{}{}, seeds {}..{} per σ; vanilla {}, sa-dqn {}, ipiv {}; {}; {} episodes in {:.1} s\n",
         a.injection.noise.name(),
         a.injection.warmup,
+        if a.injection.fault == crate::fault::Fault::none() {
+            String::new()
+        } else {
+            format!(", fault {}", a.injection.fault)
+        },
+        if a.plant.physics == crate::env::Params::GYMNASIUM {
+            String::new()
+        } else {
+            format!(", physics {}", a.plant.physics.spec())
+        },
         a.seed_base,
         a.seed_base + a.seeds - 1,
         names(&vanilla),
         names(&sa_dqn),
         names(&ipiv),
-        ais,
-        selection.statistic,
-        a.selection.backup_after,
-        a.selection.window,
-        a.selection.blend,
+        if ipiv.is_some() {
+            format!(
+                "AIS {} on the {} statistic, K {}, W {}, w {}",
+                crate::error::shown((ais * 100.0).round() / 100.0),
+                selection.statistic,
+                a.selection.backup_after,
+                a.selection.window,
+                crate::error::shown(a.selection.blend)
+            )
+        } else {
+            "no IPIV method, no detector".into()
+        },
         records.len(),
         started.elapsed().as_secs_f64()
     );
@@ -410,6 +447,7 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
 }
 
 pub fn report(a: ReportArgs) -> anyhow::Result<()> {
+    crate::commands::args::check_output("--out", &a.out)?;
     report::generate::generate(&report::generate::Plan {
         out: a.out.clone(),
         seeds: a.seeds,

@@ -361,6 +361,9 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         .detector
         .hold
         .get_or_insert(crate::agent::selection::MAIN_JOB_HOLD);
+    if let Some(p) = &a.json {
+        crate::commands::args::check_output("--json", p)?;
+    }
     // What is injected and what the policy is told, checked before anything starts (or enters
     // a namespace).
     crate::noise::NoiseModel::new(a.injection.noise, a.sigma, a.injection.warmup)
@@ -568,7 +571,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
     println!(
         "node set: sim ({clock}{}), noise ({} σ={} after {} clean steps{}), policy ({}, IPIV mode {}, AIS {:.2}, filter told {}); {} episodes from seed {}",
         if a.plant.physics == crate::env::Params::GYMNASIUM { String::new() } else { format!(", physics {}", a.plant.physics.spec()) },
-        a.injection.noise, a.sigma, a.injection.warmup,
+        a.injection.noise, crate::error::shown(a.sigma), a.injection.warmup,
         if a.injection.fault.kind() == crate::fault::FaultKind::None { String::new() } else { format!(", fault {}", a.injection.fault) },
         value_name(&a.model.controller), a.model.mode(), ais,
         match kf_sigma { crate::control::KfSigma::Auto => "nothing (auto)".to_string(), k => format!("σ = {k}") },
