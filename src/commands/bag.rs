@@ -44,9 +44,9 @@ pub enum BagCommand {
     /// Bag-writer throughput: messages/s to disk (the node set's four topics in turn, the
     /// encoding included), median of 5 runs, in a temporary directory.
     Bench {
-        /// Messages per run (1 to 10 million).
+        /// Messages per run (1 to 2 million).
         #[arg(long, default_value_t = 200_000,
-              value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
+              value_parser = clap::value_parser!(u64).range(1..=2_000_000))]
         messages: u64,
         #[arg(long)]
         zstd: bool,
