@@ -257,12 +257,7 @@ pub fn train(
         .unwrap_or_else(|p| p.into_inner())
         .iter()
     {
-        let finite = var
-            .flatten_all()?
-            .to_vec1::<f32>()?
-            .iter()
-            .all(|x| x.is_finite());
-        if !finite {
+        if !crate::agent::checkpoint::all_finite(var.as_tensor())? {
             return Err(Error::invalid(
                 "training",
                 format!(

@@ -227,6 +227,14 @@ pub fn write_atomic(path: &Path, text: &str) -> Result<()> {
     std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
 }
 
+/// Whether every value of a network tensor (f32) is finite: a diverged training's are not.
+pub fn all_finite(t: &Tensor) -> Result<bool> {
+    Ok(t.flatten_all()?
+        .to_vec1::<f32>()?
+        .iter()
+        .all(|x| x.is_finite()))
+}
+
 /// Copies `tensors` into `vars`, requiring the same names and shapes.
 fn set_vars(
     vars: &VarMap,
@@ -257,12 +265,7 @@ fn set_vars(
             ));
         }
         let t = t.to_dtype(var.dtype())?;
-        let finite = t
-            .flatten_all()?
-            .to_vec1::<f32>()?
-            .iter()
-            .all(|x| x.is_finite());
-        if !finite {
+        if !all_finite(&t)? {
             return Err(Error::checkpoint(
                 path,
                 format!(
