@@ -338,7 +338,7 @@ impl Config {
             t.learning_starts < t.total_steps,
             "train.learning_starts",
             t.learning_starts,
-            "must be < train.total_steps, or no update runs",
+            "must be < train.total_steps (updates start after it)",
         )?;
         check(
             t.batch_size > 0,
@@ -431,20 +431,22 @@ impl Config {
             p.beta,
             "must be in [0, 1]",
         )?;
+        // CartPole's Q values lie in [0, 100]: 1e6 leaves any sensible setting room and keeps
+        // f32 far from overflow.
         check_f(
-            p.lambda >= 0.0,
+            (0.0..=1e6).contains(&p.lambda),
             "ipiv.lambda",
             p.lambda,
-            "must be a finite number ≥ 0",
+            "must be in [0, 1e6]",
         )?;
         check_f(
-            p.soften > 0.0,
+            p.soften > 0.0 && p.soften <= 1e6,
             "ipiv.soften",
             p.soften,
-            "must be a finite number > 0",
+            "must be in (0, 1e6]",
         )?;
-        check_f(true, "ipiv.u0", p.u0, "must be a finite number")?;
-        check_f(true, "ipiv.l0", p.l0, "must be a finite number")?;
+        check_f(p.u0.abs() <= 1e6, "ipiv.u0", p.u0, "must be in [−1e6, 1e6]")?;
+        check_f(p.l0.abs() <= 1e6, "ipiv.l0", p.l0, "must be in [−1e6, 1e6]")?;
         check(
             p.u0 > p.l0,
             "ipiv.u0",
@@ -453,10 +455,10 @@ impl Config {
         )?;
         let s = &self.sa_dqn;
         check_f(
-            s.kappa >= 0.0,
+            (0.0..=1e6).contains(&s.kappa),
             "sa_dqn.kappa",
             s.kappa,
-            "must be a finite number ≥ 0",
+            "must be in [0, 1e6]",
         )?;
         check_f(
             (0.0..=10.0).contains(&s.epsilon),
@@ -471,10 +473,10 @@ impl Config {
             "must be ≤ 1000",
         )?;
         check_f(
-            s.margin_c >= 0.0,
+            (0.0..=1e6).contains(&s.margin_c),
             "sa_dqn.margin_c",
             s.margin_c,
-            "must be a finite number ≥ 0",
+            "must be in [0, 1e6]",
         )?;
         Ok(())
     }
@@ -529,6 +531,7 @@ mod tests {
             ("[train]\nstop_return = nan", "train.stop_return"),
             ("[train]\nstop_return = -1e308", "train.stop_return: -1e308"),
             ("[ipiv]\nu0 = inf", "ipiv.u0: inf"),
+            ("[ipiv]\nu0 = 1e39", "ipiv.u0: 1e39"),
             ("[ipiv]\nl0 = nan", "ipiv.l0: NaN"),
             ("[ipiv]\nlambda = inf", "ipiv.lambda"),
             ("[ipiv]\nsoften = inf", "ipiv.soften"),

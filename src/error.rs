@@ -1,15 +1,13 @@
-//! The library's typed errors: each names the file, field or value that is wrong.
+//! The library's typed errors, each naming the file, field or value that is wrong, and how a
+//! number reads in them ([`shown`]).
 
 use std::path::PathBuf;
 
-/// A number as an error message shows it: as written for everyday values (to nine decimals, so
-/// a bound computed as 0.1 × 9.8 reads 0.98), in exponent form when huge or tiny (`Display`
-/// writes 1e308 with 309 digits).
+/// A number as an error message or a header shows it: exactly, as `Display` writes it, but in
+/// exponent form when huge or tiny (`Display` writes 1e308 with 309 digits).
 pub fn shown(v: f64) -> String {
     if v.is_finite() && v != 0.0 && !(1e-4..1e6).contains(&v.abs()) {
         format!("{v:e}")
-    } else if v.is_finite() {
-        format!("{}", (v * 1e9).round() / 1e9)
     } else {
         format!("{v}")
     }
@@ -165,7 +163,7 @@ mod tests {
         for (v, says) in [
             (1e308, "1e308"),
             (-2.5e-300, "-2.5e-300"),
-            (0.1 * 9.8, "0.98"),
+            (1.0000000001, "1.0000000001"),
             (0.65, "0.65"),
             (-1.0, "-1"),
             (0.0, "0"),

@@ -250,23 +250,15 @@ pub fn train(
     };
     metrics.flush().map_err(|e| Error::io(&metrics_path, e))?;
     // A diverged training would save weights no load accepts (and a calibration of NaNs).
-    for (name, var) in learner
-        .online_vars()
-        .data()
-        .lock()
-        .unwrap_or_else(|p| p.into_inner())
-        .iter()
-    {
-        if !crate::agent::checkpoint::all_finite(var.as_tensor())? {
-            return Err(Error::invalid(
-                "training",
-                format!(
-                    "diverged: {name} holds NaN or infinite weights after {step} steps, so nothing \
-                     was saved (metrics in {}; try a smaller train.lr, or other ipiv / sa_dqn settings)",
-                    metrics_path.display()
-                ),
-            ));
-        }
+    if let Some(name) = non_finite(learner.online_vars())? {
+        return Err(Error::invalid(
+            "training",
+            format!(
+                "diverged: {name} holds NaN or infinite weights after {step} steps, so nothing \
+                 was saved (metrics in {}; try a smaller train.lr, or other ipiv / sa_dqn settings)",
+                metrics_path.display()
+            ),
+        ));
     }
     Checkpoint::save(out_dir, cfg, learner.online_vars(), &summary)?;
     if cfg.algo == crate::config::Algo::Ipiv {
@@ -279,6 +271,19 @@ pub fn train(
         Checkpoint::save_calibration(out_dir, &cal)?;
     }
     Ok(summary)
+}
+
+/// The first variable (by name) holding a NaN or infinite weight, if any.
+fn non_finite(vars: &candle_nn::VarMap) -> Result<Option<String>> {
+    let data = vars.data().lock().unwrap_or_else(|p| p.into_inner());
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    for name in names {
+        if !crate::agent::checkpoint::all_finite(data[name].as_tensor())? {
+            return Ok(Some(name.clone()));
+        }
+    }
+    Ok(None)
 }
 
 /// The best periodic evaluation so far and the weights that gave it.
@@ -317,6 +322,38 @@ fn restore(vars: &candle_nn::VarMap, tensors: &[(String, Tensor)]) -> Result<()>
 mod tests {
     use super::*;
     use crate::config::Algo;
+
+    #[test]
+    fn a_nan_weight_is_found_by_name() {
+        let vars = candle_nn::VarMap::new();
+        let dev = candle_core::Device::Cpu;
+        vars.get(
+            (2, 2),
+            "a",
+            candle_nn::Init::Const(1.0),
+            candle_core::DType::F32,
+            &dev,
+        )
+        .unwrap();
+        assert_eq!(non_finite(&vars).unwrap(), None);
+        vars.get(
+            (3,),
+            "b",
+            candle_nn::Init::Const(f64::NAN),
+            candle_core::DType::F32,
+            &dev,
+        )
+        .unwrap();
+        vars.get(
+            (1,),
+            "c",
+            candle_nn::Init::Const(f64::INFINITY),
+            candle_core::DType::F32,
+            &dev,
+        )
+        .unwrap();
+        assert_eq!(non_finite(&vars).unwrap().as_deref(), Some("b"));
+    }
 
     #[test]
     fn epsilon_decays_linearly_then_holds() {

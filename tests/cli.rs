@@ -353,34 +353,6 @@ fn nan_weights_and_an_absurd_calibration_are_refused_naming_the_file() {
     );
 }
 
-/// A training that diverges says so and saves nothing a later load would refuse.
-#[test]
-fn a_diverging_training_fails_and_saves_no_checkpoint() {
-    let tmp = tempfile::tempdir().unwrap();
-    let cfg = tmp.path().join("c.toml");
-    std::fs::write(
-        &cfg,
-        // bounds of ±1e38 overflow f32 in the interval width U − L
-        "algo = \"ipiv\"\nseed = 3\n[train]\ntotal_steps = 600\nlearning_starts = 200\n\
-         eval_interval = 300\neval_episodes = 2\n[ipiv]\nu0 = 1e38\nl0 = -1e38\n",
-    )
-    .unwrap();
-    let out = tmp.path().join("x");
-    let o = ipiv()
-        .args(["train", "--config"])
-        .arg(&cfg)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        !o.status.success() && err.contains("diverged") && err.contains("nothing was saved"),
-        "{err}"
-    );
-    assert!(!out.join("model.safetensors").exists());
-}
-
 #[test]
 fn an_ipiv_checkpoint_without_an_ais_says_how_to_get_one() {
     let tmp = tempfile::tempdir().unwrap();

@@ -138,10 +138,13 @@ impl Calibration {
             }
         };
         positive("mean_width", self.mean_width)?;
-        for (name, v) in [("p50", self.p50), ("p90", self.p90), ("p95", self.p95)] {
-            positive(name, v)?;
-        }
-        for (name, v) in [("p99", self.p99), ("max", self.max)] {
+        for (name, v) in [
+            ("p50", self.p50),
+            ("p90", self.p90),
+            ("p95", self.p95),
+            ("p99", self.p99),
+            ("max", self.max),
+        ] {
             positive(name, v)?;
         }
         if let Some(b) = &self.budgeted {

@@ -262,15 +262,11 @@ pub fn parse(file: &Path, bytes: &[u8]) -> Result<Bag> {
     }
     let profile = read_profile(bytes).unwrap_or_default();
     let known = schema::known();
-    let mut stream = match panic_free(|| {
-        mcap::MessageStream::new_with_options(
-            bytes,
-            enumset::enum_set!(mcap::read::Options::IgnoreEndMagic),
-        )
-    }) {
-        Some(s) => s.map_err(|e| at(format!("unreadable at the start: {e}")))?,
-        None => return Err(at("unreadable at the start: a corrupt record".into())),
-    };
+    let mut stream = mcap::MessageStream::new_with_options(
+        bytes,
+        enumset::enum_set!(mcap::read::Options::IgnoreEndMagic),
+    )
+    .map_err(|e| at(format!("unreadable at the start: {e}")))?;
     let mut bag = Bag {
         file: file.to_path_buf(),
         profile,
@@ -278,75 +274,72 @@ pub fn parse(file: &Path, bytes: &[u8]) -> Result<Bag> {
         records: Vec::new(),
         truncated: None,
     };
-    let read = panic_free(|| -> Result<()> {
-        for m in stream.by_ref() {
-            let m = match m {
-                Ok(m) => m,
-                Err(e) => {
-                    bag.truncated = Some(format!(
-                        "reading stopped after {} complete messages of the {}-byte file: {e}",
-                        bag.records.len(),
-                        bytes.len()
-                    ));
-                    break;
-                }
-            };
-            let ch = &m.channel;
-            if !bag.topics.contains_key(&ch.topic) {
-                let Some(s) = ch.schema.as_ref() else {
-                    return Err(at(format!("topic {}: channel has no schema", ch.topic)));
-                };
-                if s.encoding != schema::ENCODING {
-                    return Err(at(format!(
-                        "topic {}: schema encoding {:?} (expected ros2msg)",
-                        ch.topic, s.encoding
-                    )));
-                }
-                if !known.iter().any(|(n, _)| *n == s.name) {
-                    return Err(at(format!(
-                        "topic {}: unknown schema {:?} (this bag reader knows {})",
-                        ch.topic,
-                        s.name,
-                        known.iter().map(|k| k.0).collect::<Vec<_>>().join(", ")
-                    )));
-                }
-                if ch.message_encoding != "cdr" {
-                    return Err(at(format!(
-                        "topic {}: message encoding {:?} (expected cdr)",
-                        ch.topic, ch.message_encoding
-                    )));
-                }
-                bag.topics.insert(
-                    ch.topic.clone(),
-                    TopicInfo {
-                        type_name: s.name.clone(),
-                        count: 0,
-                        offered_qos: ch.metadata.get("offered_qos_profiles").cloned(),
-                    },
-                );
-            }
-            let info = bag.topics.get_mut(&ch.topic).expect("inserted above");
-            info.count += 1;
-            bag.records.push(Record {
-                topic: ch.topic.clone(),
-                type_name: info.type_name.clone(),
-                sequence: m.sequence,
-                log_time: m.log_time,
-                publish_time: m.publish_time,
-                data: m.data.into_owned(),
-            });
-        }
-        Ok(())
-    });
-    match read {
-        Some(r) => r?,
-        None => {
+    loop {
+        // only the mcap crate's own step is guarded: a panic of ours stays a panic
+        let Some(next) = panic_free(|| stream.next()) else {
             bag.truncated = Some(format!(
                 "reading stopped after {} complete messages of the {}-byte file: a corrupt record",
                 bag.records.len(),
                 bytes.len()
-            ))
+            ));
+            break;
+        };
+        let Some(m) = next else { break };
+        let m = match m {
+            Ok(m) => m,
+            Err(e) => {
+                bag.truncated = Some(format!(
+                    "reading stopped after {} complete messages of the {}-byte file: {e}",
+                    bag.records.len(),
+                    bytes.len()
+                ));
+                break;
+            }
+        };
+        let ch = &m.channel;
+        if !bag.topics.contains_key(&ch.topic) {
+            let Some(s) = ch.schema.as_ref() else {
+                return Err(at(format!("topic {}: channel has no schema", ch.topic)));
+            };
+            if s.encoding != schema::ENCODING {
+                return Err(at(format!(
+                    "topic {}: schema encoding {:?} (expected ros2msg)",
+                    ch.topic, s.encoding
+                )));
+            }
+            if !known.iter().any(|(n, _)| *n == s.name) {
+                return Err(at(format!(
+                    "topic {}: unknown schema {:?} (this bag reader knows {})",
+                    ch.topic,
+                    s.name,
+                    known.iter().map(|k| k.0).collect::<Vec<_>>().join(", ")
+                )));
+            }
+            if ch.message_encoding != "cdr" {
+                return Err(at(format!(
+                    "topic {}: message encoding {:?} (expected cdr)",
+                    ch.topic, ch.message_encoding
+                )));
+            }
+            bag.topics.insert(
+                ch.topic.clone(),
+                TopicInfo {
+                    type_name: s.name.clone(),
+                    count: 0,
+                    offered_qos: ch.metadata.get("offered_qos_profiles").cloned(),
+                },
+            );
         }
+        let info = bag.topics.get_mut(&ch.topic).expect("inserted above");
+        info.count += 1;
+        bag.records.push(Record {
+            topic: ch.topic.clone(),
+            type_name: info.type_name.clone(),
+            sequence: m.sequence,
+            log_time: m.log_time,
+            publish_time: m.publish_time,
+            data: m.data.into_owned(),
+        });
     }
     // A message-free truncation still has to say so: a complete file ends with the magic.
     if bag.truncated.is_none() && !bytes.ends_with(MAGIC) {
@@ -358,25 +351,34 @@ pub fn parse(file: &Path, bytes: &[u8]) -> Result<Bag> {
     Ok(bag)
 }
 
+thread_local! {
+    /// How many [`panic_free`] calls this thread is inside.
+    static QUIET: std::cell::Cell<u32> = const { std::cell::Cell::new(0) };
+}
+
 /// Runs `f`, turning a panic into `None` without printing it: the mcap crate (0.26) indexes past
-/// a slice on some corrupt records instead of returning an error. Only a panic on this thread
-/// is kept quiet; any other thread's still reaches the previous hook.
+/// a slice on some corrupt records instead of returning an error. One hook, installed once,
+/// stays silent only for a thread inside such a call (nested or concurrent calls are fine);
+/// every other panic reaches the hook that was there before.
 fn panic_free<T>(f: impl FnOnce() -> T) -> Option<T> {
-    let me = std::thread::current().id();
-    let previous = std::sync::Arc::new(std::panic::take_hook());
-    let others = previous.clone();
-    std::panic::set_hook(Box::new(move |info| {
-        if std::thread::current().id() != me {
-            others(info);
+    static HOOK: std::sync::Once = std::sync::Once::new();
+    HOOK.call_once(|| {
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if QUIET.with(|q| q.get()) == 0 {
+                previous(info);
+            }
+        }));
+    });
+    struct Inside;
+    impl Drop for Inside {
+        fn drop(&mut self) {
+            QUIET.with(|q| q.set(q.get().saturating_sub(1)));
         }
-    }));
-    let out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
-    drop(std::panic::take_hook()); // ours, and with it the second handle on the previous one
-    match std::sync::Arc::try_unwrap(previous) {
-        Ok(hook) => std::panic::set_hook(hook),
-        Err(shared) => std::panic::set_hook(Box::new(move |info| shared(info))),
     }
-    out.ok()
+    QUIET.with(|q| q.set(q.get() + 1));
+    let _inside = Inside;
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).ok()
 }
 
 /// The header's profile (`ros2` for rosbag2 bags).

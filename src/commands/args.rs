@@ -1,5 +1,6 @@
 //! The arguments several commands share — the detector, the PI-triggered selection, what the
-//! policy's filter is told, the plant's physics — and the agents they load.
+//! policy's filter is told, the plant's physics — the agents they load, and the check that an
+//! output file can be written before the work starts.
 
 use std::path::PathBuf;
 
@@ -101,7 +102,8 @@ impl SelectionArgs {
 #[derive(Debug, Clone, clap::Args, serde::Serialize, serde::Deserialize)]
 pub struct EstimatorArgs {
     /// The state estimate's noise: auto (told nothing: it estimates the noise from its own
-    /// innovations and follows changes) or a σ it is told (with --kf-noise and --kf-warmup).
+    /// innovations and follows changes) or a σ in [0, 10] it is told (with --kf-noise and
+    /// --kf-warmup).
     /// The modes estimate, filtered and model-backup act on the estimate; every diagnostics
     /// message carries it and the noise the filter assumed.
     #[arg(long, default_value = "auto")]

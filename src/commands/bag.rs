@@ -1,4 +1,5 @@
-//! The bag subcommands — `ipiv bag info` and `ipiv replay` — their arguments and output.
+//! The bag subcommands — `ipiv bag info`, `bag play`, `bag bench` and `ipiv replay` — their
+//! arguments and output.
 
 use std::collections::BTreeSet;
 use std::fmt::Write as _;
@@ -283,11 +284,14 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         && (d.ais.is_some()
             || d.ais_rule.is_some()
             || d.hold.is_some()
-            || a.estimator.kf_sigma != crate::control::KfSigma::Auto)
+            || a.estimator.kf_sigma != crate::control::KfSigma::Auto
+            || a.estimator.kf_noise != crate::noise::NoiseKind::Uniform
+            || a.estimator.kf_model != crate::control::Model::Nonlinear
+            || a.estimator.kf_warmup != crate::noise::DEFAULT_WARMUP)
     {
         bail!(
-            "--ais, --ais-rule, --hold and --kf-sigma apply with --redecide only (without it, replay \
-             reports what the bag recorded)"
+            "--ais, --ais-rule, --hold and --kf-sigma/--kf-noise/--kf-model/--kf-warmup apply with \
+             --redecide only (without it, replay reports what the bag recorded)"
         );
     }
     let bag = open(&a.path, a.allow_truncated)?;

@@ -149,7 +149,7 @@ pub struct NoiseArgs {
     pub sched: SchedArgs,
     #[command(flatten)]
     pub lifecycle: LifecycleArgs,
-    /// Noise scale σ (raw state units); ROS parameter `sigma`.
+    /// Noise scale σ (raw state units, in [0, 10]); ROS parameter `sigma`.
     #[arg(long, default_value_t = 0.0)]
     pub sigma: f64,
     #[command(flatten)]
@@ -324,9 +324,17 @@ impl NodeSet {
         Ok(set)
     }
 
-    /// What clap checks on a command line, checked again for a file: the physics' bounds,
-    /// the scheduler priority's range and the live view's address.
+    /// What clap checks on a command line, checked again for a file: the simulator's periods,
+    /// the physics' bounds, the scheduler priority's range and the live view's address.
     fn validate(&self) -> anyhow::Result<()> {
+        for (name, ms) in [
+            ("sim.period_ms", self.sim.period_ms),
+            ("sim.resend_ms", self.sim.resend_ms),
+        ] {
+            if !(1..=60_000).contains(&ms) {
+                anyhow::bail!("{name} = {ms} is outside 1–60000 (ms)");
+            }
+        }
         crate::env::Params::parse(&self.sim.plant.physics.spec())
             .map_err(|e| anyhow::anyhow!("sim.plant.physics: {e}"))?;
         if let Some(view) = &self.view {

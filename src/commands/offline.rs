@@ -51,7 +51,7 @@ pub struct EvalArgs {
         default_value = "vanilla,sa-dqn,ipiv-none,ipiv-rolling,ipiv-backup,ipiv-rolling+backup"
     )]
     pub methods: Vec<Method>,
-    /// Noise scales σ (raw state units), comma-separated.
+    /// Noise scales σ (raw state units, each in [0, 10]), comma-separated.
     #[arg(long, value_delimiter = ',', default_value = "0,0.1,0.2,0.3,0.4,0.5")]
     pub sigma: Vec<f64>,
     /// Episodes (seeds) per method and σ (1 to a million).
@@ -68,7 +68,7 @@ pub struct EvalArgs {
     /// announces" (bursts, bias, stuck, dropout, lost, spikes, ±30 % pole length) with its own
     /// methods, σ, faults and physics (only --seeds, --seed-base, the checkpoints, the detector
     /// flags and --csv apply; the default IPIV agent is the noise-aware one, hold 10).
-    #[arg(long, conflicts_with_all = ["methods", "sigma", "noise", "warmup", "fault", "physics", "kf_model"])]
+    #[arg(long, conflicts_with_all = ["methods", "sigma", "noise", "warmup", "fault", "physics", "kf_model", "sa_dqn"])]
     pub scenarios: bool,
     /// Vanilla checkpoint (also IPIV's backup network); default: the shipped one.
     #[arg(long)]
@@ -447,7 +447,13 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
 }
 
 pub fn report(a: ReportArgs) -> anyhow::Result<()> {
-    crate::commands::args::check_output("--out", &a.out)?;
+    // the report creates its directory itself; a directory in place of the file is refused
+    if a.out.is_dir() {
+        bail!(
+            "--out {}: is a directory (give a file name)",
+            a.out.display()
+        );
+    }
     report::generate::generate(&report::generate::Plan {
         out: a.out.clone(),
         seeds: a.seeds,

@@ -33,7 +33,7 @@ pub struct RunArgs {
     /// Episodes to run.
     #[arg(long, default_value_t = 5)]
     pub episodes: u32,
-    /// Noise scale σ.
+    /// Noise scale σ (raw state units, in [0, 10]).
     #[arg(long, default_value_t = 0.1)]
     pub sigma: f64,
     #[command(flatten)]

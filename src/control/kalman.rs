@@ -171,9 +171,7 @@ impl std::fmt::Display for KfSigma {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Self::Auto => f.write_str("auto"),
-            // exponent form when extreme (1e-320, not 320 zeros), exact either way
-            Self::Told(s) if *s != 0.0 && !(1e-4..1e6).contains(&s.abs()) => write!(f, "{s:e}"),
-            Self::Told(s) => write!(f, "{s}"),
+            Self::Told(s) => f.write_str(&crate::error::shown(*s)),
         }
     }
 }

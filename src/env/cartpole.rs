@@ -82,14 +82,15 @@ impl Params {
         };
         let (lo, hi) = (PARAM_RANGE.0 * nominal, PARAM_RANGE.1 * nominal);
         if !(lo..=hi).contains(&value) {
-            let show = crate::error::shown;
+            // the bounds are computed (0.1 × 9.8 = 0.9800000000000001): shown to 9 decimals
+            let bound = |b: f64| crate::error::shown((b * 1e9).round() / 1e9);
             return Err(crate::error::Error::invalid(
                 "physics",
                 format!(
                     "{name} = {} is outside [{}, {}] (a tenth to ten times CartPole-v1's {nominal})",
-                    show(value),
-                    show(lo),
-                    show(hi)
+                    crate::error::shown(value),
+                    bound(lo),
+                    bound(hi)
                 ),
             ));
         }

@@ -56,7 +56,7 @@ pub fn set_parameter(
                 ParameterValue::String(a) if a == "auto" => KfSigma::Auto,
                 other => {
                     return Err(format!(
-                        "kf_sigma cannot take {other:?} (auto, or a double σ ≥ 0)"
+                        "kf_sigma cannot take {other:?} (auto, or a double σ in [0, 10])"
                     ))
                 }
             };
