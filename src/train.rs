@@ -326,32 +326,21 @@ mod tests {
     #[test]
     fn a_nan_weight_is_found_by_name() {
         let vars = candle_nn::VarMap::new();
-        let dev = candle_core::Device::Cpu;
-        vars.get(
-            (2, 2),
-            "a",
-            candle_nn::Init::Const(1.0),
-            candle_core::DType::F32,
-            &dev,
-        )
-        .unwrap();
+        let add = |name: &str, v: f64| {
+            let init = candle_nn::Init::Const(v);
+            vars.get(
+                (2,),
+                name,
+                init,
+                candle_core::DType::F32,
+                &candle_core::Device::Cpu,
+            )
+            .unwrap();
+        };
+        add("a", 1.0);
         assert_eq!(non_finite(&vars).unwrap(), None);
-        vars.get(
-            (3,),
-            "b",
-            candle_nn::Init::Const(f64::NAN),
-            candle_core::DType::F32,
-            &dev,
-        )
-        .unwrap();
-        vars.get(
-            (1,),
-            "c",
-            candle_nn::Init::Const(f64::INFINITY),
-            candle_core::DType::F32,
-            &dev,
-        )
-        .unwrap();
+        add("c", f64::INFINITY);
+        add("b", f64::NAN);
         assert_eq!(non_finite(&vars).unwrap().as_deref(), Some("b"));
     }
 
