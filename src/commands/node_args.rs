@@ -97,6 +97,9 @@ impl SchedArgs {
     }
 }
 
+/// The simulator's step and re-send periods a command line or node-set file may give (ms).
+pub const PERIOD_MS: std::ops::RangeInclusive<u64> = 1..=60_000;
+
 #[derive(Debug, Clone, clap::Args, Serialize, Deserialize)]
 pub struct SimArgs {
     #[command(flatten)]
@@ -119,11 +122,11 @@ pub struct SimArgs {
     #[command(flatten)]
     pub plant: PhysicsArgs,
     /// Real-time step period τ (1 ms to 60 s).
-    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=60_000))]
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(PERIOD_MS))]
     pub period_ms: u64,
     /// Lockstep: re-send the current state this often while no command answers it (1 ms to 60 s).
     #[arg(long, default_value_t = DEFAULT_RESEND_MS,
-          value_parser = clap::value_parser!(u64).range(1..=60_000))]
+          value_parser = clap::value_parser!(u64).range(PERIOD_MS))]
     pub resend_ms: u64,
     /// Matched /cartpole/state readers to wait for before the first step (at most 64).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(0..=64))]
@@ -331,8 +334,12 @@ impl NodeSet {
             ("sim.period_ms", self.sim.period_ms),
             ("sim.resend_ms", self.sim.resend_ms),
         ] {
-            if !(1..=60_000).contains(&ms) {
-                anyhow::bail!("{name} = {ms} is outside 1–60000 (ms)");
+            if !PERIOD_MS.contains(&ms) {
+                anyhow::bail!(
+                    "{name} = {ms} is outside {}–{} (ms)",
+                    PERIOD_MS.start(),
+                    PERIOD_MS.end()
+                );
             }
         }
         crate::env::Params::parse(&self.sim.plant.physics.spec())

@@ -270,20 +270,18 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     if a.scenarios {
         return scenarios(a);
     }
-    if let Some((_, m)) = a
-        .methods
-        .iter()
-        .enumerate()
-        .find(|(i, m)| a.methods[..*i].contains(m))
-    {
+    // the first item of a list that an earlier one repeats
+    fn repeated<T: PartialEq>(items: &[T]) -> Option<&T> {
+        items
+            .iter()
+            .enumerate()
+            .find(|(i, x)| items[..*i].contains(x))
+            .map(|(_, x)| x)
+    }
+    if let Some(m) = repeated(&a.methods) {
         bail!("--methods: {} is given twice", m.name());
     }
-    if let Some((_, s)) = a
-        .sigma
-        .iter()
-        .enumerate()
-        .find(|(i, s)| a.sigma[..*i].contains(s))
-    {
+    if let Some(s) = repeated(&a.sigma) {
         bail!("--sigma: {} is given twice", crate::error::shown(*s));
     }
     let uses = |f: fn(&Method) -> bool| a.methods.iter().any(f);

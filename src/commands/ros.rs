@@ -53,7 +53,7 @@ pub struct RunArgs {
     #[arg(long, value_enum, default_value = "lockstep")]
     pub clock: ClockArg,
     /// Real-time step period τ (1 ms to 60 s).
-    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=60_000))]
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(crate::commands::node_args::PERIOD_MS))]
     pub period_ms: u64,
     /// With --clock real-time: run the node set under SCHED_FIFO at this priority (1–99; 0
     /// keeps the normal scheduler). Needs root or CAP_SYS_NICE; refused, the run goes on
