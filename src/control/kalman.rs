@@ -91,13 +91,15 @@ impl Adaptive {
             .max(EXACT_VARIANCE)
     }
 
-    /// How much the prior variance of dimension `i` must grow to explain its innovations
-    /// beyond the measurement variance (≥ 1: a fading-memory factor). Only when the
-    /// innovations are correlated from step to step beyond [`FADING_CORRELATION`] — a wrong
-    /// model, whose prediction errors change smoothly; white noise that has just grown is the
-    /// measurement variance's to learn, not the model's. `r`: dimension `i`'s measurement
-    /// variance, [`Self::variance`].
-    fn fading(&self, i: usize, r: f64) -> f64 {
+    /// How much this step's prior variance `prior` of dimension `i` must grow to explain its
+    /// innovations beyond the measurement variance (≥ 1: a fading-memory factor). Only when
+    /// the innovations are correlated from step to step beyond [`FADING_CORRELATION`] — a
+    /// wrong model, whose prediction errors change smoothly; white noise that has just grown
+    /// is the measurement variance's to learn, not the model's. `r`: dimension `i`'s
+    /// measurement variance, [`Self::variance`]. Against this step's prior, not the window's:
+    /// a prior already inflated (and not shrunk since, the gate having skipped the reading) is
+    /// not inflated again.
+    fn fading(&self, i: usize, r: f64, prior: f64) -> f64 {
         let nu = &self.nu[i];
         let n = nu.len();
         if n < 2 {
@@ -110,7 +112,6 @@ impl Adaptive {
             .map(|(a, b)| a * b)
             .sum::<f64>()
             / (n - 1) as f64;
-        let prior = self.prior_mean(i);
         if c1 <= FADING_CORRELATION * c0 || c0 <= r + prior {
             return 1.0;
         }
@@ -443,7 +444,7 @@ impl KalmanFilter {
         let mut p = f * p * f.transpose() + self.q;
         let p_prior = p; // what the model alone says: the fading factor is learnt against it
         if let Some(a) = &self.adaptive {
-            let d = Vector4::from_fn(|i, _| a.fading(i, r[i]).sqrt());
+            let d = Vector4::from_fn(|i, _| a.fading(i, r[i], p[(i, i)]).sqrt());
             p = Matrix4::from_diagonal(&d) * p * Matrix4::from_diagonal(&d);
         }
         let mut skipped = 0u8;
@@ -610,6 +611,49 @@ mod tests {
         println!(
             "steps to follow σ 0 → 0.4: median {}, max {}; 0.4 → 0: median {}, max {}",
             rises[10], rises[19], falls[10], falls[19]
+        );
+    }
+
+    /// A noise onset is not a wrong model. The first readings after σ goes 0 → 0.4 are beyond
+    /// the gate and, in a window of clean innovations, look correlated; the fading factor was
+    /// learnt against the window's clean prior variances and applied to a prior it had already
+    /// inflated (the gate skipped the update that would have shrunk it), so it compounded step
+    /// after step until the filter took the next reading for the state: 0.39 rad off, and the
+    /// pole lost in 8 of 500 σ-step episodes (seeds 9000–9499; 2 of 500 since). Learnt against
+    /// this step's prior, the inflation stops at what the innovations explain. LQR on the
+    /// estimate, seeds 0–99, the 50 steps after the onset: θ estimate errors beyond 0.15 rad
+    /// were 59 before (19 now), the largest 0.39 rad (0.27 now).
+    #[test]
+    fn told_nothing_a_noise_onset_does_not_make_it_trust_the_next_reading() {
+        let noisy = NoiseModel::new(NoiseKind::Uniform, 0.4, 0).unwrap();
+        let lqr = Lqr::shipped();
+        let (mut worst, mut at, mut far) = (0.0f64, 0, 0);
+        for seed in 0..100 {
+            let mut kf = KalmanFilter::adaptive(Model::Nonlinear);
+            let mut rng = stream(seed, Stream::Noise);
+            let mut s = [0.02, 0.01, -0.03, 0.02];
+            for t in 0..100u32 {
+                let z = if t >= 50 {
+                    noisy.apply(t, s, &mut rng)
+                } else {
+                    s
+                }
+                .map(|v| v as f32);
+                let e = kf.observe(t, &z);
+                let err = (e.state[2] - s[2]).abs();
+                far += usize::from(err > 0.15);
+                if err > worst {
+                    (worst, at) = (err, seed);
+                }
+                let f = Physics::force(lqr.action(&e.state));
+                kf.applied(f);
+                s = Physics::step(s, f);
+            }
+        }
+        println!("θ errors beyond 0.15 rad: {far}; the largest {worst:.3} rad (seed {at})");
+        assert!(
+            far <= 30 && worst < 0.35,
+            "{far} θ errors beyond 0.15 rad; the largest {worst} rad (seed {at})"
         );
     }
 
