@@ -251,7 +251,10 @@ fn told_nothing_the_policy_follows_sigma_stepped_by_rclpy_mid_episode() {
         ],
         None,
     );
-    // Real time, so that a parameter set by a Python client lands mid-episode: 10 ms a step.
+    // Real time, so that a parameter set by a Python client lands mid-episode. 20 ms a step:
+    // at 10 ms a loaded CI machine's p99 command latency (10.3 ms) missed 4 deadlines in 225
+    // steps, each a step on which the plant held the previous action while the policy's filter
+    // predicted with the one it sent, and the episode ended 75 steps into σ = 0.4.
     let mut sim = node(
         d,
         &[
@@ -259,7 +262,7 @@ fn told_nothing_the_policy_follows_sigma_stepped_by_rclpy_mid_episode() {
             "--clock",
             "real-time",
             "--period-ms",
-            "10",
+            "20",
             "--episodes",
             "1",
             "--readers",
@@ -268,7 +271,7 @@ fn told_nothing_the_policy_follows_sigma_stepped_by_rclpy_mid_episode() {
         None,
     );
     finish(&mut client, &log);
-    assert!(wait_exit(&mut sim, Duration::from_secs(30)).success());
+    assert!(wait_exit(&mut sim, Duration::from_secs(40)).success());
     assert!(interrupt(&mut noise).success());
     assert!(interrupt(&mut policy).success());
 
