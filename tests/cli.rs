@@ -273,6 +273,49 @@ fn an_interrupted_run_saves_what_it_trained() {
         .success();
 }
 
+/// `ipiv bag bench` stopped by SIGTERM (as `timeout` stops it) says so and leaves no
+/// temporary directory behind (before, its bags of up to 2 million messages stayed in /tmp).
+#[test]
+fn a_terminated_bag_bench_removes_its_temporary_directory() {
+    let tmp = tempfile::tempdir().unwrap();
+    let child = std::process::Command::new(assert_cmd::cargo::cargo_bin("ipiv"))
+        .args(["bag", "bench", "--messages", "2000000"])
+        .env("TMPDIR", tmp.path())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Under way once its first bag has been created.
+    let start = std::time::Instant::now();
+    let writing = || {
+        std::fs::read_dir(tmp.path())
+            .unwrap()
+            .flatten()
+            .any(|e| e.path().join("run0").exists())
+    };
+    while !writing() && start.elapsed().as_secs() < 60 {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    assert!(
+        writing(),
+        "no bag bench directory in {}",
+        tmp.path().display()
+    );
+    let status = std::process::Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("interrupted in run"),
+        "{err}"
+    );
+    let left: Vec<_> = std::fs::read_dir(tmp.path()).unwrap().flatten().collect();
+    assert!(left.is_empty(), "left behind: {left:?}");
+}
+
 #[test]
 fn the_protocol_is_deterministic_and_fills_every_cell() {
     let run = || {

@@ -134,10 +134,20 @@ fn bench(messages: u64, zstd: bool) -> anyhow::Result<()> {
     use crate::bag::{cdr, writer::BagWriter};
     use crate::wire::msgs::{CartPoleState, Command, Diagnostics, Header};
     use crate::wire::topics;
-    let dir = std::env::temp_dir().join(format!("ipiv-bag-bench-{}", std::process::id()));
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+    // Removed when this returns, on an error or Ctrl-C/SIGTERM too (checked between batches).
+    let dir = tempfile::Builder::new()
+        .prefix("ipiv-bag-bench-")
+        .tempdir()
+        .context("creating the benchmark's temporary directory")?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&stop);
+    ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
+        .context("installing the Ctrl-C/SIGTERM handler")?;
     let mut rates = Vec::new();
     for run in 0..5 {
-        let out = dir.join(format!("run{run}"));
+        let out = dir.path().join(format!("run{run}"));
         let started = std::time::Instant::now();
         let mut w = BagWriter::create(&out, zstd)?;
         for t in topics::ALL {
@@ -148,6 +158,13 @@ fn bench(messages: u64, zstd: bool) -> anyhow::Result<()> {
             ..Header::default()
         };
         for i in 0..messages {
+            if i % 4096 == 0 && stop.load(Ordering::Relaxed) {
+                bail!(
+                    "interrupted in run {run} after {i} of {messages} messages (its temporary \
+                     directory {} is removed)",
+                    dir.path().display()
+                );
+            }
             let (ep, step) = ((i / 2000) as u32, (i % 2000 / 4) as u32);
             let (topic, bytes) = match i % 4 {
                 0 | 1 => (
@@ -202,7 +219,6 @@ fn bench(messages: u64, zstd: bool) -> anyhow::Result<()> {
             messages as f64 / secs
         );
     }
-    let _ = std::fs::remove_dir_all(&dir);
     rates.sort_by(f64::total_cmp);
     println!(
         "bag writer{}: median {:.0} messages/s over 5 runs of {messages} messages (min {:.0}, max {:.0})",
