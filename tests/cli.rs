@@ -296,11 +296,11 @@ fn a_terminated_bag_bench_removes_its_temporary_directory() {
     while !writing() && start.elapsed().as_secs() < 60 {
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
-    assert!(
-        writing(),
-        "no bag bench directory in {}",
-        tmp.path().display()
-    );
+    if !writing() {
+        let mut child = child;
+        let _ = child.kill();
+        panic!("no bag bench directory in {}", tmp.path().display());
+    }
     let status = std::process::Command::new("kill")
         .args(["-TERM", &child.id().to_string()])
         .status()
@@ -308,8 +308,9 @@ fn a_terminated_bag_bench_removes_its_temporary_directory() {
     assert!(status.success());
     let out = child.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(130), "{err}");
     assert!(
-        !out.status.success() && err.contains("interrupted in run"),
+        err.contains("stopped after") && err.contains("interrupted"),
         "{err}"
     );
     let left: Vec<_> = std::fs::read_dir(tmp.path()).unwrap().flatten().collect();

@@ -159,10 +159,13 @@ fn bench(messages: u64, zstd: bool) -> anyhow::Result<()> {
         };
         for i in 0..messages {
             if i % 4096 == 0 && stop.load(Ordering::Relaxed) {
-                bail!(
-                    "interrupted in run {run} after {i} of {messages} messages (its temporary \
-                     directory {} is removed)",
-                    dir.path().display()
+                // Exits 130, as an interrupted shell command does.
+                return Err(
+                    anyhow::Error::from(crate::Error::Interrupted).context(format!(
+                        "bag bench: run {run} stopped after {i} of {messages} messages (its \
+                     temporary directory {} is removed)",
+                        dir.path().display()
+                    )),
                 );
             }
             let (ep, step) = ((i / 2000) as u32, (i % 2000 / 4) as u32);

@@ -444,7 +444,7 @@ impl KalmanFilter {
         let mut p = f * p * f.transpose() + self.q;
         let p_prior = p; // what the model alone says: the fading factor is learnt against it
         if let Some(a) = &self.adaptive {
-            let d = Vector4::from_fn(|i, _| a.fading(i, r[i], p[(i, i)]).sqrt());
+            let d = Vector4::from_fn(|i, _| a.fading(i, r[i], p_prior[(i, i)]).sqrt());
             p = Matrix4::from_diagonal(&d) * p * Matrix4::from_diagonal(&d);
         }
         let mut skipped = 0u8;
@@ -621,8 +621,9 @@ mod tests {
     /// after step until the filter took the next reading for the state: 0.39 rad off, and the
     /// pole lost in 8 of 500 σ-step episodes (seeds 9000–9499; 2 of 500 since). Learnt against
     /// this step's prior, the inflation stops at what the innovations explain. LQR on the
-    /// estimate, seeds 0–99, the 50 steps after the onset: θ estimate errors beyond 0.15 rad
-    /// were 59 before (19 now), the largest 0.39 rad (0.27 now).
+    /// estimate, seeds 0–99, the 50 steps after the onset (or until the pole fell): θ estimate
+    /// errors beyond 0.15 rad were 27 before (19 now), the largest 0.39 rad (0.27 now). The
+    /// test is deterministic (seeded streams).
     #[test]
     fn told_nothing_a_noise_onset_does_not_make_it_trust_the_next_reading() {
         let noisy = NoiseModel::new(NoiseKind::Uniform, 0.4, 0).unwrap();
@@ -641,18 +642,23 @@ mod tests {
                 .map(|v| v as f32);
                 let e = kf.observe(t, &z);
                 let err = (e.state[2] - s[2]).abs();
-                far += usize::from(err > 0.15);
-                if err > worst {
-                    (worst, at) = (err, seed);
+                if t >= 50 {
+                    far += usize::from(err > 0.15);
+                    if err > worst {
+                        (worst, at) = (err, seed);
+                    }
                 }
                 let f = Physics::force(lqr.action(&e.state));
                 kf.applied(f);
                 s = Physics::step(s, f);
+                if Physics::is_terminal(s) {
+                    break;
+                }
             }
         }
         println!("θ errors beyond 0.15 rad: {far}; the largest {worst:.3} rad (seed {at})");
         assert!(
-            far <= 30 && worst < 0.35,
+            far <= 23 && worst < 0.35,
             "{far} θ errors beyond 0.15 rad; the largest {worst} rad (seed {at})"
         );
     }
