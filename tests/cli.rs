@@ -13,6 +13,15 @@ fn ipiv() -> Command {
     Command::cargo_bin("ipiv").expect("binary built")
 }
 
+/// Sends `child` the signal `sig` (as `kill` names it: -INT, -TERM).
+fn signal(child: &std::process::Child, sig: &str) {
+    let status = std::process::Command::new("kill")
+        .args([sig, &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success(), "kill {sig} {}", child.id());
+}
+
 /// Trains `algo` for a few hundred steps into `dir`.
 fn tiny_train(algo: &str, dir: &Path) {
     let cfg = dir.with_extension("toml");
@@ -250,11 +259,7 @@ fn an_interrupted_run_saves_what_it_trained() {
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
     std::thread::sleep(std::time::Duration::from_millis(1500));
-    let status = std::process::Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(status.success());
+    signal(&child, "-INT");
     let out = child.wait_with_output().unwrap();
     assert!(
         out.status.success(),
@@ -301,11 +306,7 @@ fn a_terminated_bag_bench_removes_its_temporary_directory() {
         let _ = child.kill();
         panic!("no bag bench directory in {}", tmp.path().display());
     }
-    let status = std::process::Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(status.success());
+    signal(&child, "-TERM");
     let out = child.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(130), "{err}");

@@ -1,6 +1,6 @@
 //! The arguments several commands share — the detector, the PI-triggered selection, what the
-//! policy's filter is told, the plant's physics — the agents they load, and the check that an
-//! output file can be written before the work starts.
+//! policy's filter is told, the plant's physics — the agents they load, the check that an
+//! output file can be written before the work starts, and the flag Ctrl-C/SIGTERM sets.
 
 use std::path::PathBuf;
 
@@ -224,4 +224,15 @@ pub fn check_output(flag: &str, path: &std::path::Path) -> anyhow::Result<()> {
                 dir.display()
             )
         })
+}
+
+/// A flag that Ctrl-C or SIGTERM sets, for an offline command that stops between steps (installs
+/// the process's one signal handler).
+pub fn stop_flag() -> anyhow::Result<std::sync::Arc<std::sync::atomic::AtomicBool>> {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let stop = std::sync::Arc::new(AtomicBool::new(false));
+    let flag = std::sync::Arc::clone(&stop);
+    ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
+        .context("installing the Ctrl-C/SIGTERM handler")?;
+    Ok(stop)
 }

@@ -134,17 +134,13 @@ fn bench(messages: u64, zstd: bool) -> anyhow::Result<()> {
     use crate::bag::{cdr, writer::BagWriter};
     use crate::wire::msgs::{CartPoleState, Command, Diagnostics, Header};
     use crate::wire::topics;
-    use std::sync::atomic::{AtomicBool, Ordering};
-    use std::sync::Arc;
+    use std::sync::atomic::Ordering;
     // Removed when this returns, on an error or Ctrl-C/SIGTERM too (checked between batches).
     let dir = tempfile::Builder::new()
         .prefix("ipiv-bag-bench-")
         .tempdir()
         .context("creating the benchmark's temporary directory")?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = Arc::clone(&stop);
-    ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
-        .context("installing the Ctrl-C/SIGTERM handler")?;
+    let stop = crate::commands::args::stop_flag()?;
     let mut rates = Vec::new();
     for run in 0..5 {
         let out = dir.path().join(format!("run{run}"));
