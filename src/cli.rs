@@ -49,13 +49,20 @@ pub enum Command {
 
 /// Parses the command line and runs it.
 pub fn run() -> anyhow::Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
-                "warn,rustdds=error,usvg=error,ros2_client::service::wrappers=error".into()
-            }),
+    use tracing_subscriber::prelude::*;
+    let stderr_filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+            "warn,rustdds=error,usvg=error,ros2_client::service::wrappers=error".into()
+        });
+    // Events go to stderr (RUST_LOG picks which) and, in a process with a ROS node, this
+    // crate's at INFO and above to /rosout too.
+    tracing_subscriber::registry()
+        .with(
+            tracing_subscriber::fmt::layer()
+                .with_writer(std::io::stderr)
+                .with_filter(stderr_filter),
         )
-        .with_writer(std::io::stderr)
+        .with(crate::ros::rosout::RosoutLayer.with_filter(crate::ros::rosout::filter()))
         .init();
     match Cli::parse().command {
         Command::Train(a) => offline::train(a),

@@ -24,12 +24,7 @@ fn json(path: &Path) -> serde_json::Value {
 }
 
 fn value_json(v: &Value) -> serde_json::Value {
-    match v {
-        Value::State(m) => serde_json::to_value(m),
-        Value::Command(m) => serde_json::to_value(m),
-        Value::Diagnostics(m) => serde_json::to_value(m),
-    }
-    .unwrap()
+    serde_json::to_value(v).unwrap()
 }
 
 fn fails_naming(args: &[&str], needles: &[&str]) {
@@ -113,6 +108,29 @@ fn a_recorded_run_replays_exactly_and_reads_the_same_in_python() {
     assert_eq!(count("/cartpole/observation"), states);
     assert_eq!(count("/cartpole/command"), steps);
     assert_eq!(count("/ipiv/diagnostics"), steps);
+    // And what `ros2 bag record -a` keeps besides: the nodes' health, their logs (each episode's
+    // end, logged by the simulator at INFO) and the parameter events.
+    for t in ["/diagnostics", "/rosout", "/parameter_events"] {
+        assert!(
+            b.topics.contains_key(t),
+            "{t} is not in the bag: {:?}",
+            b.topics.keys()
+        );
+    }
+    assert!(count("/diagnostics") > 0);
+    let logs: Vec<ipiv::wire::rcl_interfaces::Log> = b
+        .records
+        .iter()
+        .filter_map(|r| match r.decode().unwrap() {
+            Value::Log(l) => Some(l),
+            _ => None,
+        })
+        .collect();
+    assert!(
+        logs.iter()
+            .any(|l| l.name == "ipiv.sim" && l.level == 20 && l.msg.starts_with("episode ")),
+        "{logs:?}"
+    );
 
     // Two independent readers decode every message to what ours gives.
     let ours: Vec<(String, u64, serde_json::Value)> = b
@@ -209,7 +227,7 @@ fn the_fixture_meets_rosbag2s_metadata_rules_and_the_check_can_refuse() {
         bag
     };
     let as_string = copy("as-string", &|text| {
-        let qos = ipiv::bag::metadata::offered_qos_profiles();
+        let qos = ipiv::bag::metadata::offered_qos_profiles("/cartpole/state");
         let lines: Vec<&str> = text.lines().collect();
         let mut out = String::new();
         let mut i = 0;
@@ -489,15 +507,16 @@ fn play_republishes_every_message_in_order() {
         localhost_only: true,
     };
     let ctx = dds.context().unwrap();
+    let _spinner; // before the node: it drops after it (runtime::spawn_spinner)
     let mut me =
         ipiv::ros::context::node(&ctx, "listener", ros2_client::NodeOptions::new()).unwrap();
-    // Observers (transient-local), as `ros2 topic echo --qos-durability transient_local` would
-    // be: they also get what was sent before they knew the player's writers.
-    let states = runtime::observer::<CartPoleState>(&ctx, &mut me, topics::STATE).unwrap();
-    let _o = runtime::observer::<CartPoleState>(&ctx, &mut me, topics::OBSERVATION).unwrap();
-    let commands = runtime::observer::<Cmd>(&ctx, &mut me, topics::COMMAND).unwrap();
-    let diags = runtime::observer::<Diagnostics>(&ctx, &mut me, topics::DIAGNOSTICS).unwrap();
-    runtime::spawn_spinner(&mut me).unwrap();
+    // Volatile readers, as `ros2 topic echo`'s: the player waits for them (--readers 1) before
+    // its first message.
+    let states = runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::STATE).unwrap();
+    let _o = runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::OBSERVATION).unwrap();
+    let commands = runtime::subscription::<Cmd>(&ctx, &mut me, topics::COMMAND).unwrap();
+    let diags = runtime::subscription::<Diagnostics>(&ctx, &mut me, topics::DIAGNOSTICS).unwrap();
+    _spinner = runtime::spawn_spinner(&mut me).unwrap();
     let mut player = node(
         23,
         &["bag", "play", FIXTURE, "--rate", "20", "--readers", "1"],

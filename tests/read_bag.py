@@ -5,16 +5,25 @@ print them as JSON lines, for tests/bags.rs to compare with ipiv's own reader.
     read_bag.py mcap    BAG.mcap    # mcap + mcap-ros2-support
 """
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
 
 
 def plain(msg):
-    if hasattr(msg, "__dataclass_fields__"):
-        return {k: plain(getattr(msg, k)) for k in msg.__dataclass_fields__ if k != "__msgtype__"}
+    if dataclasses.is_dataclass(msg):
+        # Not the class variables: a .msg's constants (Log's DEBUG=10 …), which rosbags
+        # annotates as the string "ClassVar[…]" (so dataclasses lists them as fields).
+        return {
+            f.name: plain(getattr(msg, f.name))
+            for f in dataclasses.fields(msg)
+            if not str(f.type).startswith(("ClassVar", "typing.ClassVar"))
+        }
     if hasattr(msg, "__slots__"):
         return {k: plain(getattr(msg, k)) for k in msg.__slots__}
+    if isinstance(msg, (bytes, bytearray)):
+        return list(msg)
     if isinstance(msg, (list, tuple)):
         return [plain(v) for v in msg]
     if hasattr(msg, "tolist"):

@@ -397,6 +397,7 @@ fn bad_input_on_the_wire_is_rejected_and_every_node_keeps_running() {
         localhost_only: true,
     };
     let ctx = dds.context().unwrap();
+    let _spinner; // before the node: it drops after it (runtime::spawn_spinner)
     let mut me = ipiv::ros::context::node(&ctx, "tester", ros2_client::NodeOptions::new()).unwrap();
     let command_pub = runtime::publisher::<Cmd>(&ctx, &mut me, topics::COMMAND).unwrap();
     let state_pub = runtime::publisher::<CartPoleState>(&ctx, &mut me, topics::STATE).unwrap();
@@ -407,7 +408,7 @@ fn bad_input_on_the_wire_is_rejected_and_every_node_keeps_running() {
     let command_sub = runtime::subscription::<Cmd>(&ctx, &mut me, topics::COMMAND).unwrap();
     let diag_sub =
         runtime::subscription::<Diagnostics>(&ctx, &mut me, topics::DIAGNOSTICS).unwrap();
-    runtime::spawn_spinner(&mut me).unwrap();
+    _spinner = runtime::spawn_spinner(&mut me).unwrap();
     let (_tx, mut never) = unbounded::<()>();
 
     // The simulator: bad commands are rejected, stale ones ignored, good ones step it.
@@ -524,7 +525,9 @@ fn bad_input_on_the_wire_is_rejected_and_every_node_keeps_running() {
     let o = next(&obs_sub, |_: &CartPoleState| true);
     assert_eq!((o.step, o.theta), (1, 0.02));
     // A step no episode reaches, on a new episode: refused at once, and the next valid state
-    // is answered within 100 ms (it used to make the node draw noise up to that step).
+    // is answered within a second (it used to make the node draw noise up to that step: 2³²
+    // draws, minutes). Not a latency bound: one round trip on a loaded two-core machine can
+    // take a scheduling quantum or several.
     state_pub
         .publish(CartPoleState {
             episode: 8,
@@ -541,7 +544,7 @@ fn bad_input_on_the_wire_is_rejected_and_every_node_keeps_running() {
     let o = next(&obs_sub, |_: &CartPoleState| true);
     assert_eq!((o.episode, o.step, o.theta), (8, 0, 0.03));
     assert!(
-        sent.elapsed() < Duration::from_millis(100),
+        sent.elapsed() < Duration::from_secs(1),
         "answered after {:?}",
         sent.elapsed()
     );

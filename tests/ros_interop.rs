@@ -16,7 +16,7 @@ use std::time::Duration;
 mod common;
 
 use common::{in_netns, interrupt, node, run_node_set, wait_exit, Node};
-use ipiv::bag::reader::{self, Value};
+use ipiv::bag::reader;
 use ipiv::sim::SimCore;
 use serde_json::Value as Json;
 
@@ -114,13 +114,14 @@ fn rclpy_and_cyclone_receive_every_message_our_bag_recorded() {
 
     let b = reader::open(&bag).unwrap();
     let mut ours: BTreeMap<String, Vec<Json>> = BTreeMap::new();
-    for r in &b.records {
-        let v = match r.decode().unwrap() {
-            Value::State(m) => serde_json::to_value(m),
-            Value::Command(m) => serde_json::to_value(m),
-            Value::Diagnostics(m) => serde_json::to_value(m),
-        }
-        .unwrap();
+    // The node set's data topics, which the peers read (the bag also has /diagnostics, /rosout
+    // and /parameter_events).
+    for r in b
+        .records
+        .iter()
+        .filter(|r| ipiv::wire::topics::ALL.iter().any(|t| t.name == r.topic))
+    {
+        let v = serde_json::to_value(r.decode().unwrap()).unwrap();
         ours.entry(r.topic.clone()).or_default().push(v);
     }
     let steps = run["sim"]["steps"].as_u64().unwrap() as usize;
@@ -627,7 +628,7 @@ fn rclpy_sees_our_nodes_and_their_topics_in_the_ros_graph() {
 /// What a ROS user sends from the command line reaches a command: `ros2 topic pub` leaves the
 /// header stamp at 0 (our nodes used to drop it silently as "older than their start"), and a
 /// state with a step no episode reaches is refused with a log line while the next valid state
-/// is answered within 100 ms (it used to hang the noise injector).
+/// is answered within a second (it used to hang the noise injector).
 #[test]
 fn states_as_the_ros2_cli_sends_them_are_answered_and_a_huge_step_is_refused() {
     if !in_netns("states_as_the_ros2_cli_sends_them_are_answered_and_a_huge_step_is_refused") {
@@ -657,7 +658,9 @@ fn states_as_the_ros2_cli_sends_them_are_answered_and_a_huge_step_is_refused() {
         "no command for a zero-stamp state: {doc}"
     );
     let huge = after("after a huge step").expect("no command after the huge step");
-    assert!(huge < 0.1, "answered after {huge} s");
+    // Within a second, not minutes (the 2³² noise draws it once made); a loaded machine's
+    // scheduler, not the node, sets the rest of the round trip through rclpy.
+    assert!(huge < 1.0, "answered after {huge} s");
     let text = std::fs::read_to_string(&noise_log).unwrap();
     assert!(text.contains("CartPoleState.step: 4294967295"), "{text}");
     assert!(!text.contains("panicked"), "{text}");
@@ -701,8 +704,23 @@ fn rclpy_reads_each_nodes_diagnostics_at_1_hz_warn_while_flagged_error_on_nan() 
 
     let ls = lines(&out);
     assert_eq!(last(&ls)["stopped"], "idle", "{}", last(&ls));
+    // /rosout, as rqt_console reads it: the policy's warning for the dropout's NaN
+    // observations, with rclcpp's logger name for the node, its level and where it was logged.
+    let logs: Vec<&Json> = ls.iter().filter_map(|l| l.get("log")).collect();
+    assert!(
+        logs.iter().any(|l| l["name"] == "ipiv.policy"
+            && l["level"] == 30
+            && l["msg"]
+                .as_str()
+                .unwrap()
+                .contains("acting on a bad observation, non-finite parts read as 0")
+            && l["file"].as_str().unwrap().ends_with("policy_node.rs")
+            && l["line"].as_u64().unwrap() > 0
+            && l["stamp"].as_f64().unwrap() > 1e9),
+        "no WARN for the NaN observation from ipiv.policy on /rosout: {logs:?}"
+    );
     let mut by_name: BTreeMap<&str, Vec<&Json>> = BTreeMap::new();
-    for l in &ls[..ls.len() - 1] {
+    for l in ls[..ls.len() - 1].iter().filter(|l| l.get("log").is_none()) {
         by_name
             .entry(l["name"].as_str().unwrap())
             .or_default()
@@ -801,6 +819,58 @@ fn rclpy_reads_each_nodes_diagnostics_at_1_hz_warn_while_flagged_error_on_nan() 
     assert!(
         (80.0..=120.0).contains(&median),
         "steps per second {stepping:?}"
+    );
+}
+
+/// `ros2 topic echo --once /ipiv/diagnostics` during a run prints the present: a subscriber
+/// made 3 s into a real-time run, with the QoS the CLI picks for it, first receives a sample
+/// at least as new as the newest a subscriber that followed the run from its start had seen.
+/// With transient-local writers keeping 1000 samples, its first was step 0.
+#[test]
+fn a_new_subscriber_with_the_ros2_cli_s_qos_gets_the_current_step_not_the_past() {
+    if !in_netns("a_new_subscriber_with_the_ros2_cli_s_qos_gets_the_current_step_not_the_past") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = 61;
+    let (out, log) = (dir.path().join("once.jsonl"), dir.path().join("once.log"));
+    let mut client = peer(d, "echo-once", &out, &["3"], &log);
+    let mut noise = node(d, &["noise", "--sigma", "0"], None);
+    let mut policy = node(d, &["policy"], None);
+    let mut sim = node(
+        d,
+        &[
+            "sim",
+            "--clock",
+            "real-time",
+            "--period-ms",
+            "20",
+            "--episodes",
+            "2",
+        ],
+        None,
+    );
+    finish(&mut client, &log);
+    assert!(interrupt(&mut sim).success());
+    assert!(interrupt(&mut noise).success());
+    assert!(interrupt(&mut policy).success());
+    let ls = lines(&out);
+    let got = last(&ls);
+    assert_eq!(
+        (&got["reliability"], &got["durability"]),
+        (&"RELIABLE".into(), &"VOLATILE".into()),
+        "{got}"
+    );
+    let key = |v: &Json| -> (u64, u64) {
+        let a = v.as_array().unwrap_or_else(|| panic!("{got}"));
+        (a[0].as_u64().unwrap(), a[1].as_u64().unwrap())
+    };
+    let (before, first) = (key(&got["at_subscribe"]), key(&got["first"]));
+    assert!(before.1 >= 100, "the follower had seen only {before:?}");
+    assert!(
+        first >= before,
+        "the new subscriber's first sample {first:?} is older than the newest seen before it \
+         subscribed, {before:?}"
     );
 }
 

@@ -15,7 +15,11 @@ tests in tests/ros_interop.rs; run with target/rosenv/env.sh sourced (tests/ros-
                                 then a step no episode reaches and a valid state after it; record
                                 the commands that come back and how long each took
   ros_peer.py diagnostics OUT  rclpy with diagnostic_msgs: every DiagnosticStatus on /diagnostics,
-                                with the time it came in, until the nodes stop
+                                with the time it came in, and every rcl_interfaces/Log on /rosout
+                                (as {"log": ...}), until the nodes stop
+  ros_peer.py echo-once OUT S   rclpy: follow /ipiv/diagnostics for S seconds, then subscribe anew
+                                with the QoS `ros2 topic echo` picks for a new subscriber and
+                                write its first message beside the newest the follower had seen
   ros_peer.py lifecycle OUT     rclpy with lifecycle_msgs: walk /ipiv/noise (started --managed)
                                 through every transition, one refused; count the observations it
                                 publishes in each state; record its transition events
@@ -50,16 +54,15 @@ def to_dict(msg):
     return msg
 
 
-def rclpy_qos(history=False):
-    """Reliable, KeepLast(1000); transient-local with `history` (also the samples written while
-    discovery completed on this side), else volatile."""
+def rclpy_qos():
+    """Reliable, volatile, KeepLast(1000): what our writers offer."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     return QoSProfile(
         depth=1000,
         reliability=ReliabilityPolicy.RELIABLE,
         history=HistoryPolicy.KEEP_LAST,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if history else DurabilityPolicy.VOLATILE,
+        durability=DurabilityPolicy.VOLATILE,
     )
 
 
@@ -96,7 +99,7 @@ def echo(out):
         return cb
 
     for topic, ty in TOPICS.items():
-        node.create_subscription(getattr(m, ty), topic, on(topic), rclpy_qos(history=True))
+        node.create_subscription(getattr(m, ty), topic, on(topic), rclpy_qos())
     why = spin_until(node, lambda: False)
     write(out, lines + [{"stopped": why}])
     node.destroy_node()
@@ -175,12 +178,11 @@ def cyclone(out):
 
     types = {"CartPoleState": CartPoleState_, "Command": Command_, "Diagnostics": Diagnostics_}
     dp = DomainParticipant(int(os.environ.get("ROS_DOMAIN_ID", "0")))
-    # Transient-local, as our writers: a sample written while discovery completes on this side
-    # (our writer already counts this reader as matched) still arrives.
+    # Volatile, as our writers: they wait until this reader is matched before the first sample.
     qos = Qos(
         Policy.Reliability.Reliable(max_blocking_time=1_000_000_000),
         Policy.History.KeepLast(1000),
-        Policy.Durability.TransientLocal,
+        Policy.Durability.Volatile,
     )
     readers = {
         name: (DataReader(dp, Topic(dp, "rt" + name, types[ty]), qos=qos), types[ty])
@@ -545,6 +547,7 @@ def diagnostics(out):
     import rclpy
     from rclpy.node import Node
     from diagnostic_msgs.msg import DiagnosticArray
+    from rcl_interfaces.msg import Log
 
     rclpy.init()
     node = Node("rclpy_diagnostics")
@@ -567,9 +570,90 @@ def diagnostics(out):
                 }
             )
 
+    def on_log(msg):
+        lines.append(
+            {
+                "log": {
+                    "level": int.from_bytes(msg.level, "little") if isinstance(msg.level, bytes) else int(msg.level),
+                    "name": msg.name,
+                    "msg": msg.msg,
+                    "file": msg.file,
+                    "function": msg.function,
+                    "line": msg.line,
+                    "stamp": msg.stamp.sec + msg.stamp.nanosec * 1e-9,
+                }
+            }
+        )
+
     node.create_subscription(DiagnosticArray, "/diagnostics", cb, 10)
+    # rclpy's default QoS for a subscription (reliable, volatile, depth 10), as rqt_console's.
+    node.create_subscription(Log, "/rosout", on_log, 10)
     why = spin_until(node, lambda: False)
     write(out, lines + [{"stopped": why}])
+    node.destroy_node()
+    rclpy.shutdown()
+
+
+def cli_qos(node, topic):
+    """The QoS `ros2 topic echo` (Jazzy's ros2topic `choose_qos`) gives a new subscriber without
+    --qos-* flags: the sensor-data profile's depth, reliable if every publisher is, transient-local
+    if every publisher is (else best effort, volatile)."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+
+    infos = node.get_publishers_info_by_topic(topic)
+    qos = QoSProfile(depth=qos_profile_sensor_data.depth)
+    if infos and all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos):
+        qos.reliability = ReliabilityPolicy.RELIABLE
+    else:
+        qos.reliability = ReliabilityPolicy.BEST_EFFORT
+    if infos and all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos):
+        qos.durability = DurabilityPolicy.TRANSIENT_LOCAL
+    else:
+        qos.durability = DurabilityPolicy.VOLATILE
+    return qos
+
+
+def echo_once(out, after):
+    import rclpy
+    from rclpy.node import Node
+    import ipiv_msgs.msg as m
+
+    rclpy.init()
+    node = Node("rclpy_echo_once")
+    newest = {"key": None, "since": None}
+
+    def follow(msg):
+        newest["key"] = [msg.episode, msg.step]
+        newest["since"] = newest["since"] or time.time()
+
+    node.create_subscription(m.Diagnostics, "/ipiv/diagnostics", follow, rclpy_qos())
+    start = time.time()
+    while time.time() - start < DEADLINE:
+        rclpy.spin_once(node, timeout_sec=0.05)
+        if newest["since"] is not None and time.time() - newest["since"] > after:
+            break
+    qos = cli_qos(node, "/ipiv/diagnostics")
+    at_subscribe = newest["key"]
+    got = {}
+
+    def once(msg):
+        got.setdefault("first", [msg.episode, msg.step])
+
+    node.create_subscription(m.Diagnostics, "/ipiv/diagnostics", once, qos)
+    start = time.time()
+    while "first" not in got and time.time() - start < 30:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    write(
+        out,
+        [
+            {
+                "durability": qos.durability.name,
+                "reliability": qos.reliability.name,
+                "at_subscribe": at_subscribe,
+                "first": got.get("first"),
+            }
+        ],
+    )
     node.destroy_node()
     rclpy.shutdown()
 
@@ -661,6 +745,8 @@ if __name__ == "__main__":
         cli_pub(out)
     elif mode == "diagnostics":
         diagnostics(out)
+    elif mode == "echo-once":
+        echo_once(out, float(sys.argv[3]))
     elif mode == "lifecycle":
         lifecycle(out)
     elif mode == "serialize":

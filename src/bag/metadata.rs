@@ -29,11 +29,11 @@ pub struct TopicEntry {
     pub count: u64,
 }
 
-/// The offered QoS of every topic of the node set ([`topics::qos`]) as a YAML block sequence
-/// with v9 policy names (`keep_last`, `reliable`, …) — the channel metadata's string, and,
-/// indented, the `offered_qos_profiles` list of metadata.yaml.
-pub fn offered_qos_profiles() -> String {
-    qos_yaml(&topics::qos())
+/// The offered QoS of `topic` ([`topics::offered_qos`]) as a YAML block sequence with v9
+/// policy names (`keep_last`, `reliable`, …) — the channel metadata's string, and, indented,
+/// the `offered_qos_profiles` list of metadata.yaml.
+pub fn offered_qos_profiles(topic: &str) -> String {
+    qos_yaml(&topics::offered_qos(topic))
 }
 
 /// One QoS profile as rosbag2 Jazzy writes it (rosbag2_storage qos.cpp: the policy names of
@@ -79,13 +79,13 @@ fn indented(text: &str, n: usize) -> String {
 pub fn bag_metadata(file: &str, start_ns: u64, end_ns: u64, topics: &[TopicEntry]) -> String {
     let total: u64 = topics.iter().map(|t| t.count).sum();
     let duration = end_ns.saturating_sub(start_ns);
-    let qos = indented(&offered_qos_profiles(), 8);
     let mut s = format!("version: {VERSION}\nstorage_identifier: mcap\n");
     let _ = write!(
         s,
         "duration:\n  nanoseconds: {duration}\nstarting_time:\n  nanoseconds_since_epoch: {start_ns}\nmessage_count: {total}\ntopics_with_message_count:\n"
     );
     for t in topics {
+        let qos = indented(&offered_qos_profiles(&t.name), 8);
         let _ = write!(
             s,
             "  - topic_metadata:\n      name: {}\n      type: {}\n      serialization_format: cdr\n      offered_qos_profiles:\n{qos}      type_description_hash: \"\"\n    message_count: {}\n",
@@ -126,14 +126,23 @@ mod tests {
         // v9: a block sequence under the key, not a quoted string
         assert!(m.contains("        offered_qos_profiles:\n          - history: keep_last\n"));
         // The text follows the writers' QoS, not a copy of it.
-        let volatile = qos_yaml(&topics::qos().durability(ros2_client::qos::Durability::Volatile));
-        assert!(volatile.contains("durability: volatile") && !volatile.contains("transient"));
+        let streams = offered_qos_profiles(topics::DIAGNOSTICS.name);
+        assert!(streams.contains("durability: volatile") && !streams.contains("transient"));
+        let tl = qos_yaml(&topics::qos().durability(ros2_client::qos::Durability::TransientLocal));
+        assert!(tl.contains("durability: transient_local"), "{tl}");
+        let rosout = offered_qos_profiles(topics::ROSOUT.name);
+        assert!(
+            rosout.contains("depth: 1\n")
+                && rosout.contains("durability: transient_local")
+                && rosout.contains("lifespan:\n    sec: 10\n    nsec: 0\n"),
+            "{rosout}"
+        );
         let finite = qos_yaml(&topics::qos().deadline(Some(std::time::Duration::new(2, 5))));
         assert!(
             finite.contains("deadline:\n    sec: 2\n    nsec: 5\n"),
             "{finite}"
         );
-        assert!(m.contains(&indented(&offered_qos_profiles(), 10)));
+        assert!(m.contains(&indented(&offered_qos_profiles(topics::STATE.name), 10)));
         assert!(!m.contains("offered_qos_profiles: \""));
     }
 }

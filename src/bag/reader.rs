@@ -1,7 +1,7 @@
 //! Reading a bag: a rosbag2 directory (which must have its metadata.yaml) or one `.mcap` file.
 //! Reading is linear, so a file cut short — a recorder killed with SIGKILL — yields every
 //! message up to its last complete chunk, and says where it stopped. Channels must carry one
-//! of the node set's `ros2msg` schemas and `cdr` messages; anything else is an error naming
+//! of the recorded types' `ros2msg` schemas and `cdr` messages; anything else is an error naming
 //! the file and topic.
 
 use std::collections::BTreeMap;
@@ -9,7 +9,9 @@ use std::path::{Path, PathBuf};
 
 use crate::bag::{cdr, schema};
 use crate::error::{Error, Result};
+use crate::wire::diagnostic_msgs::DiagnosticArray;
 use crate::wire::msgs::{CartPoleState, Command, Diagnostics, RosMessage};
+use crate::wire::rcl_interfaces::{Log, ParameterEvent};
 
 /// The MCAP magic bytes.
 const MAGIC: &[u8] = b"\x89MCAP0\r\n";
@@ -25,14 +27,22 @@ pub struct Record {
     pub data: Vec<u8>,
 }
 
-/// A decoded message of one of the node set's types.
+/// A decoded message of one of the recorded types ([`schema::known`]); serialises as the
+/// message itself.
 // Diagnostics is the large variant; values are short-lived, one per message being read.
 #[allow(clippy::large_enum_variant)]
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[serde(untagged)]
 pub enum Value {
     State(CartPoleState),
     Command(Command),
     Diagnostics(Diagnostics),
+    /// `/diagnostics`: the nodes' health.
+    Health(DiagnosticArray),
+    /// `/rosout`.
+    Log(Log),
+    /// `/parameter_events`.
+    ParameterEvent(ParameterEvent),
 }
 
 impl Record {
@@ -64,6 +74,11 @@ impl Record {
                     })
                     .map_err(named)?,
             ),
+            DiagnosticArray::TYPE_NAME => Value::Health(cdr::decode(&self.data).map_err(named)?),
+            Log::TYPE_NAME => Value::Log(cdr::decode(&self.data).map_err(named)?),
+            ParameterEvent::TYPE_NAME => {
+                Value::ParameterEvent(cdr::decode(&self.data).map_err(named)?)
+            }
             other => return Err(named(Error::invalid("type", other.to_string()))),
         })
     }
@@ -83,6 +98,66 @@ mod tests {
             publish_time: 0,
             data,
         }
+    }
+
+    /// Every recorded topic reads back, by its type, and one without a message is listed all
+    /// the same (with count 0), as `ros2 bag info` lists it.
+    #[test]
+    fn every_recorded_topic_reads_back_and_an_empty_one_is_listed() {
+        use crate::bag::{cdr, writer::BagWriter};
+        use crate::wire::rcl_interfaces::{Log, Parameter, ParameterEvent};
+        use crate::wire::topics;
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("bag");
+        let mut w = BagWriter::create(&out, false).unwrap();
+        for t in topics::RECORDED {
+            w.add_topic(t.name, t.type_name).unwrap();
+        }
+        let log = Log {
+            level: Log::WARN,
+            name: "ipiv.policy".into(),
+            msg: "m".into(),
+            ..Log::default()
+        };
+        let event = ParameterEvent {
+            node: "/ipiv/noise".into(),
+            changed_parameters: vec![Parameter {
+                name: "sigma".into(),
+                ..Parameter::default()
+            }],
+            ..ParameterEvent::default()
+        };
+        let health = DiagnosticArray::default();
+        w.write(topics::ROSOUT.name, 1, 1, &cdr::encode(&log).unwrap())
+            .unwrap();
+        w.write(
+            topics::PARAMETER_EVENTS.name,
+            2,
+            2,
+            &cdr::encode(&event).unwrap(),
+        )
+        .unwrap();
+        w.write(
+            topics::ROS_DIAGNOSTICS.name,
+            3,
+            3,
+            &cdr::encode(&health).unwrap(),
+        )
+        .unwrap();
+        w.finish().unwrap();
+        let bag = open(&out).unwrap();
+        assert_eq!(bag.topics.len(), topics::RECORDED.len());
+        assert_eq!(bag.topics[topics::STATE.name].count, 0);
+        assert_eq!(bag.topics[topics::ROSOUT.name].count, 1);
+        let values: Vec<Value> = bag.records.iter().map(|r| r.decode().unwrap()).collect();
+        assert_eq!(
+            values,
+            [
+                Value::Log(log),
+                Value::ParameterEvent(event),
+                Value::Health(health)
+            ]
+        );
     }
 
     /// Eight bytes of 0xFF inside a record of the fixture made the mcap crate index past a
@@ -298,37 +373,8 @@ pub fn parse(file: &Path, bytes: &[u8]) -> Result<Bag> {
         };
         let ch = &m.channel;
         if !bag.topics.contains_key(&ch.topic) {
-            let Some(s) = ch.schema.as_ref() else {
-                return Err(at(format!("topic {}: channel has no schema", ch.topic)));
-            };
-            if s.encoding != schema::ENCODING {
-                return Err(at(format!(
-                    "topic {}: schema encoding {:?} (expected ros2msg)",
-                    ch.topic, s.encoding
-                )));
-            }
-            if !known.iter().any(|(n, _)| *n == s.name) {
-                return Err(at(format!(
-                    "topic {}: unknown schema {:?} (this bag reader knows {})",
-                    ch.topic,
-                    s.name,
-                    known.iter().map(|k| k.0).collect::<Vec<_>>().join(", ")
-                )));
-            }
-            if ch.message_encoding != "cdr" {
-                return Err(at(format!(
-                    "topic {}: message encoding {:?} (expected cdr)",
-                    ch.topic, ch.message_encoding
-                )));
-            }
-            bag.topics.insert(
-                ch.topic.clone(),
-                TopicInfo {
-                    type_name: s.name.clone(),
-                    count: 0,
-                    offered_qos: ch.metadata.get("offered_qos_profiles").cloned(),
-                },
-            );
+            let info = topic_info(ch, &known).map_err(at)?;
+            bag.topics.insert(ch.topic.clone(), info);
         }
         let info = bag.topics.get_mut(&ch.topic).expect("inserted above");
         info.count += 1;
@@ -341,6 +387,18 @@ pub fn parse(file: &Path, bytes: &[u8]) -> Result<Bag> {
             data: m.data.into_owned(),
         });
     }
+    // Topics without a message, as `ros2 bag info` lists them (rosbag2 writes a channel for
+    // every topic it subscribed to): from the summary section, which a complete file has.
+    if let Some(Ok(Some(summary))) = panic_free(|| mcap::Summary::read(bytes)) {
+        let mut channels: Vec<_> = summary.channels.values().collect();
+        channels.sort_by_key(|c| c.id);
+        for ch in channels {
+            if !bag.topics.contains_key(&ch.topic) {
+                let info = topic_info(ch, &known).map_err(at)?;
+                bag.topics.insert(ch.topic.clone(), info);
+            }
+        }
+    }
     // A message-free truncation still has to say so: a complete file ends with the magic.
     if bag.truncated.is_none() && !bytes.ends_with(MAGIC) {
         bag.truncated = Some(format!(
@@ -349,6 +407,41 @@ pub fn parse(file: &Path, bytes: &[u8]) -> Result<Bag> {
         ));
     }
     Ok(bag)
+}
+
+/// A channel's topic, if it carries one of the `known` schemas as CDR; else what is wrong.
+fn topic_info(
+    ch: &mcap::Channel<'_>,
+    known: &[(&'static str, String)],
+) -> std::result::Result<TopicInfo, String> {
+    let Some(s) = ch.schema.as_ref() else {
+        return Err(format!("topic {}: channel has no schema", ch.topic));
+    };
+    if s.encoding != schema::ENCODING {
+        return Err(format!(
+            "topic {}: schema encoding {:?} (expected ros2msg)",
+            ch.topic, s.encoding
+        ));
+    }
+    if !known.iter().any(|(n, _)| *n == s.name) {
+        return Err(format!(
+            "topic {}: unknown schema {:?} (this bag reader knows {})",
+            ch.topic,
+            s.name,
+            known.iter().map(|k| k.0).collect::<Vec<_>>().join(", ")
+        ));
+    }
+    if ch.message_encoding != "cdr" {
+        return Err(format!(
+            "topic {}: message encoding {:?} (expected cdr)",
+            ch.topic, ch.message_encoding
+        ));
+    }
+    Ok(TopicInfo {
+        type_name: s.name.clone(),
+        count: 0,
+        offered_qos: ch.metadata.get("offered_qos_profiles").cloned(),
+    })
 }
 
 thread_local! {

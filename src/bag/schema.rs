@@ -3,16 +3,21 @@
 
 use crate::wire::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
 use crate::wire::msgs::{CartPoleState, Command, Diagnostics, Header, RosMessage, Time};
+use crate::wire::rcl_interfaces::{Log, Parameter, ParameterEvent, ParameterValue};
 
 /// The schema encoding rosbag2 uses for .msg definitions.
 pub const ENCODING: &str = "ros2msg";
 
-/// The type names this product records, with their full schema text.
-pub fn known() -> [(&'static str, String); 3] {
+/// The type names this product records ([`crate::wire::topics::RECORDED`]), with their full
+/// schema text.
+pub fn known() -> [(&'static str, String); 6] {
     [
         (CartPoleState::TYPE_NAME, text::<CartPoleState>()),
         (Command::TYPE_NAME, text::<Command>()),
         (Diagnostics::TYPE_NAME, text::<Diagnostics>()),
+        (DiagnosticArray::TYPE_NAME, diagnostic_array()),
+        (Log::TYPE_NAME, log()),
+        (ParameterEvent::TYPE_NAME, parameter_event()),
     ]
 }
 
@@ -30,7 +35,7 @@ pub fn text<M: RosMessage>() -> String {
     compose(M::MSG_TEXT, &HEADER_DEPENDENCIES)
 }
 
-/// The schema text of diagnostic_msgs/DiagnosticArray (`/diagnostics`, served by the live view).
+/// The schema text of diagnostic_msgs/DiagnosticArray (`/diagnostics`).
 pub fn diagnostic_array() -> String {
     let [header, time] = HEADER_DEPENDENCIES;
     compose(
@@ -43,6 +48,23 @@ pub fn diagnostic_array() -> String {
                 DiagnosticStatus::MSG_TEXT,
             ),
             ("diagnostic_msgs/KeyValue", KeyValue::MSG_TEXT),
+        ],
+    )
+}
+
+/// The schema text of rcl_interfaces/Log (`/rosout`).
+pub fn log() -> String {
+    compose(Log::MSG_TEXT, &[HEADER_DEPENDENCIES[1]])
+}
+
+/// The schema text of rcl_interfaces/ParameterEvent (`/parameter_events`).
+pub fn parameter_event() -> String {
+    compose(
+        ParameterEvent::MSG_TEXT,
+        &[
+            HEADER_DEPENDENCIES[1],
+            ("rcl_interfaces/Parameter", Parameter::MSG_TEXT),
+            ("rcl_interfaces/ParameterValue", ParameterValue::MSG_TEXT),
         ],
     )
 }
@@ -91,5 +113,21 @@ mod tests {
             assert_eq!(s.matches(&format!("\nMSG: {t}\n")).count(), 1, "{t}");
         }
         assert!(s.contains("KeyValue[] values\n"));
+    }
+
+    #[test]
+    fn the_rcl_interfaces_schemas_name_each_nested_type_once() {
+        let s = parameter_event();
+        for t in [
+            "builtin_interfaces/Time",
+            "rcl_interfaces/Parameter",
+            "rcl_interfaces/ParameterValue",
+        ] {
+            assert_eq!(s.matches(&format!("\nMSG: {t}\n")).count(), 1, "{t}");
+        }
+        let l = log();
+        assert!(l.starts_with("byte DEBUG=10\n"));
+        assert_eq!(l.matches("\nMSG: ").count(), 1);
+        assert_eq!(known().len(), crate::wire::topics::RECORDED.len() - 1); // two share a type
     }
 }

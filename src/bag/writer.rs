@@ -91,7 +91,7 @@ impl BagWriter {
         let meta = BTreeMap::from([
             (
                 "offered_qos_profiles".to_string(),
-                metadata::offered_qos_profiles(),
+                metadata::offered_qos_profiles(topic),
             ),
             ("topic_type_hash".to_string(), String::new()),
         ]);

@@ -32,7 +32,8 @@ pub enum BagCommand {
         /// As fast as possible, ignoring the recorded timing.
         #[arg(long)]
         fast: bool,
-        /// Matched readers to wait for on each topic before the first message (at most 64).
+        /// Matched readers to wait for on each data topic (/cartpole/*, /ipiv/diagnostics) before the
+        /// first message (at most 64).
         #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..=64))]
         readers: u8,
         /// Discovery and traffic on 127.0.0.1 only.

@@ -148,22 +148,25 @@ pub fn run(
     }
     let stop_rx = runtime::stop_signal()?;
     let ctx = cfg.dds.context()?;
+    // Declared before the node, so the node drops first (which tells its spinner to stop) and
+    // the spinner then ends while the participant still runs ([`runtime::spawn_spinner`]).
+    let _spinner;
     let mut node = node(&ctx, "monitor", ros2_client::NodeOptions::new())?;
-    let state_sub = runtime::observer::<CartPoleState>(&ctx, &mut node, topics::STATE)?;
-    let diag_sub = runtime::observer::<Diagnostics>(&ctx, &mut node, topics::DIAGNOSTICS)?;
-    let obs_sub = runtime::observer::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;
+    let state_sub = runtime::subscription::<CartPoleState>(&ctx, &mut node, topics::STATE)?;
+    let diag_sub = runtime::subscription::<Diagnostics>(&ctx, &mut node, topics::DIAGNOSTICS)?;
+    let obs_sub = runtime::subscription::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;
     // Also a reader of the other two topics, as the nodes count it (their samples are kept by
     // no one here; the recorder reads every topic).
-    let _obs_sub = runtime::observer::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;
+    let _obs_sub = runtime::subscription::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;
     let _command_sub =
-        runtime::observer::<crate::wire::msgs::Command>(&ctx, &mut node, topics::COMMAND)?;
+        runtime::subscription::<crate::wire::msgs::Command>(&ctx, &mut node, topics::COMMAND)?;
     // The children start unconfigured (managed); each is configured and activated as soon as
     // its lifecycle services answer: downstream first, so the simulator starts last.
     let mut lifecycle_clients = std::collections::BTreeMap::new();
     for name in ["policy", "noise", "sim"] {
         lifecycle_clients.insert(name, lifecycle::change_state_client(&mut node, name)?);
     }
-    runtime::spawn_spinner(&mut node)?;
+    _spinner = runtime::spawn_spinner(&mut node)?;
     let (activate_tx, activate_rx) = futures::channel::mpsc::unbounded::<&'static str>();
     for name in ["policy", "noise", "sim"] {
         let _ = activate_tx.unbounded_send(name);

@@ -49,7 +49,7 @@ pub struct ViewSummary {
 
 /// Every channel the live view serves: (topic, type name, ros2msg schema text).
 pub fn served() -> Vec<(&'static str, &'static str, String)> {
-    let mut v: Vec<_> = topics::ALL
+    topics::RECORDED
         .iter()
         .map(|t| {
             (
@@ -58,13 +58,7 @@ pub fn served() -> Vec<(&'static str, &'static str, String)> {
                 schema::of(t.type_name).unwrap_or_default(),
             )
         })
-        .collect();
-    v.push((
-        topics::ROS_DIAGNOSTICS.name,
-        topics::ROS_DIAGNOSTICS.type_name,
-        schema::diagnostic_array(),
-    ));
-    v
+        .collect()
 }
 
 /// Serves until stopped (Ctrl-C, SIGTERM, or `duration`); returns what it forwarded.
@@ -116,9 +110,15 @@ pub fn run(cfg: &ViewConfig) -> Result<ViewSummary> {
     );
 
     let ctx = cfg.dds.context()?;
+
+    // Declared before the node, so the node drops first (which tells its spinner to stop) and
+
+    // the spinner then ends while the participant still runs ([`runtime::spawn_spinner`]).
+
+    let _spinner;
     let mut node = node(&ctx, "live_view", ros2_client::NodeOptions::new())?;
-    let tap = Tap::new(&ctx, &mut node, true)?;
-    runtime::spawn_spinner(&mut node)?;
+    let tap = Tap::new(&ctx, &mut node)?;
+    _spinner = runtime::spawn_spinner(&mut node)?;
 
     enum Event {
         Tapped(Tapped),
@@ -267,10 +267,10 @@ mod tests {
     #[test]
     fn every_channel_has_its_full_schema() {
         let served = served();
-        assert_eq!(served.len(), topics::ALL.len() + 1);
+        assert_eq!(served.len(), topics::RECORDED.len());
         for (topic, type_name, text) in &served {
             assert!(
-                text.contains("\nMSG: std_msgs/Header\n"),
+                text.contains("\nMSG: builtin_interfaces/Time\n"),
                 "{topic} ({type_name})"
             );
         }

@@ -21,6 +21,7 @@ pub mod policy_node;
 pub mod policy_parameters;
 pub mod priority;
 pub mod recorder;
+pub mod rosout;
 pub mod runtime;
 pub mod sim_clock;
 pub mod sim_node;

@@ -49,6 +49,9 @@ pub struct NoiseConfig {
 pub fn run(cfg: &NoiseConfig) -> Result<()> {
     let mut stop_rx = runtime::stop_signal()?;
     let ctx = cfg.dds.context()?;
+    // Declared before the node, so the node drops first (which tells its spinner to stop) and
+    // the spinner then ends while the participant still runs ([`runtime::spawn_spinner`]).
+    let _spinner;
     let shared = Arc::new(Mutex::new(Injection {
         model: cfg.model,
         fault: cfg.fault,
@@ -76,7 +79,7 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
         health.clone(),
         health::noise_report(),
     )?;
-    runtime::spawn_spinner(&mut node)?;
+    _spinner = runtime::spawn_spinner(&mut node)?;
     if !runtime::wait_for_readers(
         &node,
         &obs_pub,

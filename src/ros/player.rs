@@ -1,14 +1,19 @@
 //! The bag player (`ipiv bag play`): republishes a bag's messages on their topics, in log-time
 //! order, at the recorded timing scaled by `rate` (or as fast as possible), as `ros2 bag play`
-//! does — the node set's own topics with their own types and QoS.
+//! does — every recorded topic with its own type and the node set's QoS.
 
 use std::time::{Duration, Instant};
+
+use futures::channel::mpsc::UnboundedReceiver;
+use ros2_client::{Node, Publisher};
 
 use crate::bag::reader::{Bag, Value};
 use crate::error::{Error, Result};
 use crate::ros::context::{node, DdsOptions};
 use crate::ros::runtime;
+use crate::wire::diagnostic_msgs::DiagnosticArray;
 use crate::wire::msgs::{CartPoleState, Command, Diagnostics};
+use crate::wire::rcl_interfaces::{Log, ParameterEvent};
 use crate::wire::topics;
 
 /// The player's parameters.
@@ -17,7 +22,7 @@ pub struct PlayConfig {
     pub dds: DdsOptions,
     /// Speed factor on the recorded timing; None: as fast as possible.
     pub rate: Option<f64>,
-    /// Matched readers to wait for on each topic before the first message.
+    /// Matched readers to wait for on each data topic ([`topics::ALL`]) before the first message.
     pub readers: usize,
 }
 
@@ -44,35 +49,24 @@ pub fn play(bag: &Bag, cfg: &PlayConfig) -> Result<u64> {
         .collect::<Result<_>>()?;
     let mut stop = runtime::stop_signal()?;
     let ctx = cfg.dds.context()?;
+    // Declared before the node, so the node drops first (which tells its spinner to stop) and
+    // the spinner then ends while the participant still runs ([`runtime::spawn_spinner`]).
+    let _spinner;
     let mut n = node(&ctx, "player", ros2_client::NodeOptions::new())?;
-    let state = runtime::publisher::<CartPoleState>(&ctx, &mut n, topics::STATE)?;
-    let obs = runtime::publisher::<CartPoleState>(&ctx, &mut n, topics::OBSERVATION)?;
-    let command = runtime::publisher::<Command>(&ctx, &mut n, topics::COMMAND)?;
-    let diag = runtime::publisher::<Diagnostics>(&ctx, &mut n, topics::DIAGNOSTICS)?;
-    runtime::spawn_spinner(&mut n)?;
-    let present = |t: &str| bag.topics.contains_key(t);
-    for (ok, t) in [
-        (present(topics::STATE.name), topics::STATE.name),
-        (present(topics::OBSERVATION.name), topics::OBSERVATION.name),
-        (present(topics::COMMAND.name), topics::COMMAND.name),
-        (present(topics::DIAGNOSTICS.name), topics::DIAGNOSTICS.name),
-    ] {
-        if !ok {
-            continue;
-        }
-        let waited = match t {
-            _ if t == topics::STATE.name => {
-                runtime::wait_for_readers(&n, &state, t, cfg.readers, &mut stop)
-            }
-            _ if t == topics::OBSERVATION.name => {
-                runtime::wait_for_readers(&n, &obs, t, cfg.readers, &mut stop)
-            }
-            _ if t == topics::COMMAND.name => {
-                runtime::wait_for_readers(&n, &command, t, cfg.readers, &mut stop)
-            }
-            _ => runtime::wait_for_readers(&n, &diag, t, cfg.readers, &mut stop),
-        };
-        if !waited {
+    let publishers = Publishers {
+        state: runtime::publisher(&ctx, &mut n, topics::STATE)?,
+        observation: runtime::publisher(&ctx, &mut n, topics::OBSERVATION)?,
+        command: runtime::publisher(&ctx, &mut n, topics::COMMAND)?,
+        diagnostics: runtime::publisher(&ctx, &mut n, topics::DIAGNOSTICS)?,
+        health: runtime::publisher(&ctx, &mut n, topics::ROS_DIAGNOSTICS)?,
+        log: runtime::publisher(&ctx, &mut n, topics::ROSOUT)?,
+        parameter_events: runtime::publisher(&ctx, &mut n, topics::PARAMETER_EVENTS)?,
+    };
+    _spinner = runtime::spawn_spinner(&mut n)?;
+    // Readers are waited for on the node set's data topics only: a ROS 2 tool that reads the
+    // stream has no reader of /rosout or /parameter_events (it writes both).
+    for t in topics::ALL {
+        if bag.topics.contains_key(t.name) && !publishers.wait(&n, t.name, cfg.readers, &mut stop) {
             return Ok(0);
         }
     }
@@ -93,14 +87,7 @@ pub fn play(bag: &Bag, cfg: &PlayConfig) -> Result<u64> {
                 std::thread::sleep(d);
             }
         }
-        let r = match (topic, v) {
-            (t, Value::State(m)) if t == topics::OBSERVATION.name => {
-                obs.publish(m).map_err(|e| format!("{e:?}"))
-            }
-            (_, Value::State(m)) => state.publish(m).map_err(|e| format!("{e:?}")),
-            (_, Value::Command(m)) => command.publish(m).map_err(|e| format!("{e:?}")),
-            (_, Value::Diagnostics(m)) => diag.publish(m).map_err(|e| format!("{e:?}")),
-        };
+        let r = publishers.publish(topic, v);
         match r {
             Ok(()) => published += 1,
             Err(e) => tracing::error!("publishing on {topic}: {e}"),
@@ -109,4 +96,60 @@ pub fn play(bag: &Bag, cfg: &PlayConfig) -> Result<u64> {
     // Let reliable delivery finish before the participant goes away.
     std::thread::sleep(Duration::from_millis(300));
     Ok(published)
+}
+
+/// A publisher on each recorded topic.
+struct Publishers {
+    state: Publisher<CartPoleState>,
+    observation: Publisher<CartPoleState>,
+    command: Publisher<Command>,
+    diagnostics: Publisher<Diagnostics>,
+    health: Publisher<DiagnosticArray>,
+    log: Publisher<Log>,
+    parameter_events: Publisher<ParameterEvent>,
+}
+
+impl Publishers {
+    /// Waits for `readers` matched readers on `topic`, one of [`topics::ALL`] (false: a stop
+    /// came first).
+    fn wait(
+        &self,
+        n: &Node,
+        topic: &str,
+        readers: usize,
+        stop: &mut UnboundedReceiver<()>,
+    ) -> bool {
+        let t = topic;
+        match topic {
+            _ if t == topics::STATE.name => {
+                runtime::wait_for_readers(n, &self.state, t, readers, stop)
+            }
+            _ if t == topics::OBSERVATION.name => {
+                runtime::wait_for_readers(n, &self.observation, t, readers, stop)
+            }
+            _ if t == topics::COMMAND.name => {
+                runtime::wait_for_readers(n, &self.command, t, readers, stop)
+            }
+            _ => runtime::wait_for_readers(n, &self.diagnostics, t, readers, stop),
+        }
+    }
+
+    /// Publishes `v` on `topic` (a state on the state or the observation topic, by name).
+    fn publish(&self, topic: &str, v: Value) -> std::result::Result<(), String> {
+        match v {
+            Value::State(m) if topic == topics::OBSERVATION.name => {
+                self.observation.publish(m).map_err(shown)
+            }
+            Value::State(m) => self.state.publish(m).map_err(shown),
+            Value::Command(m) => self.command.publish(m).map_err(shown),
+            Value::Diagnostics(m) => self.diagnostics.publish(m).map_err(shown),
+            Value::Health(m) => self.health.publish(m).map_err(shown),
+            Value::Log(m) => self.log.publish(m).map_err(shown),
+            Value::ParameterEvent(m) => self.parameter_events.publish(m).map_err(shown),
+        }
+    }
+}
+
+fn shown<E: std::fmt::Debug>(e: E) -> String {
+    format!("{e:?}")
 }

@@ -41,6 +41,9 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
     };
     let (controller, reference) = controller_for(cfg, initial)?;
     let ctx = cfg.dds.context()?;
+    // Declared before the node, so the node drops first (which tells its spinner to stop) and
+    // the spinner then ends while the participant still runs ([`runtime::spawn_spinner`]).
+    let _spinner;
     let shared = Arc::new(Mutex::new(initial));
     let mut node = node(
         &ctx,
@@ -65,7 +68,7 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
         health.clone(),
         health::policy_report(),
     )?;
-    runtime::spawn_spinner(&mut node)?;
+    _spinner = runtime::spawn_spinner(&mut node)?;
     if !runtime::wait_for_readers(
         &node,
         &command_pub,

@@ -1,4 +1,5 @@
-//! The recorder node (`ipiv record`): subscribes to every topic of the node set and writes a
+//! The recorder node (`ipiv record`): subscribes to every topic of the node set — its data and
+//! `/diagnostics`, `/rosout`, `/parameter_events` ([`topics::RECORDED`]) — and writes a
 //! rosbag2 bag (see [`BagWriter`]): log time = when the sample arrived, publish time = the
 //! writer's source timestamp (the header stamp when DDS gives none). Ctrl-C or SIGTERM
 //! finishes the bag; a SIGKILL leaves everything up to the last flush (≤ 1 s old) readable.
@@ -36,13 +37,16 @@ fn ns(t: ROSTime) -> u64 {
 pub fn run(cfg: &RecordConfig) -> Result<BagSummary> {
     let stop_rx = runtime::stop_signal()?;
     let mut bag = BagWriter::create(&cfg.out, cfg.zstd)?;
-    for t in topics::ALL {
+    for t in topics::RECORDED {
         bag.add_topic(t.name, t.type_name)?;
     }
     let ctx = cfg.dds.context()?;
+    // Declared before the node, so the node drops first (which tells its spinner to stop) and
+    // the spinner then ends while the participant still runs ([`runtime::spawn_spinner`]).
+    let _spinner;
     let mut node = node(&ctx, "recorder", ros2_client::NodeOptions::new())?;
-    let tap = Tap::new(&ctx, &mut node, false)?;
-    runtime::spawn_spinner(&mut node)?;
+    let tap = Tap::new(&ctx, &mut node)?;
+    _spinner = runtime::spawn_spinner(&mut node)?;
 
     enum Event {
         Tapped(Tapped),

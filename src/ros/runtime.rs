@@ -53,44 +53,43 @@ pub fn publisher<M: serde::Serialize>(
         .map_err(|e| Error::dds(t.name, format!("creating a publisher: {e:?}")))
 }
 
-/// A node's subscription to `t` (volatile: no old samples for a restarted node).
+/// A subscription to `t` with the node set's QoS (volatile: no old samples, for a restarted
+/// node and for an observer alike; see [`topics`]).
 pub fn subscription<M: 'static>(
     ctx: &Context,
     node: &mut Node,
     t: Topic<M>,
 ) -> Result<Subscription<M>> {
     let topic = dds_topic(ctx, t.any, topics::READER_LIMIT)?;
-    node.create_subscription(&topic, Some(topics::node_reader_qos()))
+    node.create_subscription(&topic, Some(topics::qos()))
         .map_err(|e| Error::dds(t.name, format!("creating a subscription: {e:?}")))
 }
 
-/// An observer's subscription to `t` (transient-local: it also gets what discovery made it
-/// miss — the monitor and the recorder).
-pub fn observer<M: 'static>(
-    ctx: &Context,
-    node: &mut Node,
-    t: Topic<M>,
-) -> Result<Subscription<M>> {
-    let topic = dds_topic(ctx, t.any, topics::READER_LIMIT)?;
-    node.create_subscription(&topic, None)
-        .map_err(|e| Error::dds(t.name, format!("creating a subscription: {e:?}")))
-}
-
-/// Runs the node's background tasks (discovery, parameters, graph) on their own thread until
-/// the node is dropped.
-pub fn spawn_spinner(node: &mut Node) -> Result<()> {
+/// Runs the node's background tasks (discovery, parameters, graph, and the parameter services
+/// ros2-client starts itself for a node with `start_parameter_services`) on their own thread;
+/// the returned guard joins it. The spinner owns those services' DDS entities, so it must end
+/// while the node's participant still runs: declare the guard after the context and before the
+/// node (`let _spinner; let mut node = …; _spinner = spawn_spinner(&mut node)?;`). Then the
+/// node drops first, which tells the spinner to stop, and the guard's drop waits for it. (A
+/// spinner left running past the participant removed its six services' twelve readers and
+/// writers from a stopped event loop and logged "Cannot remove Reader/Writer … Disconnected"
+/// at exit; a guard dropped before its node stops the spinner itself, and the node's drop
+/// then logs "Cannot notify spin task to stop".)
+pub fn spawn_spinner(node: &mut Node) -> Result<ServiceThread> {
+    use futures::FutureExt;
     let spinner = node
         .spinner()
         .map_err(|e| Error::dds("node spinner", format!("{e:?}")))?;
-    std::thread::Builder::new()
-        .name("ros-spinner".into())
-        .spawn(move || {
-            if let Err(e) = futures::executor::block_on(spinner.spin()) {
-                tracing::error!("spinner stopped: {e:?}");
+    ServiceThread::spawn("ros-spinner", move |stop| {
+        futures::executor::block_on(async {
+            futures::select! {
+                r = spinner.spin().fuse() => if let Err(e) = r {
+                    tracing::error!("spinner stopped: {e:?}");
+                },
+                _ = stop.fuse() => {}
             }
         })
-        .map_err(|e| Error::process("spinner thread", e.to_string()))?;
-    Ok(())
+    })
 }
 
 /// What ends a [`ServiceThread`]'s work: resolves when the thread's owner is dropped.

@@ -60,6 +60,9 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
     }
     let mut stop_rx = runtime::stop_signal()?;
     let ctx = cfg.dds.context()?;
+    // Declared before the node, so the node drops first (which tells its spinner to stop) and
+    // the spinner then ends while the participant still runs ([`runtime::spawn_spinner`]).
+    let _spinner;
     let mut node = node(
         &ctx,
         "sim",
@@ -79,7 +82,7 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
         health.clone(),
         health::sim_report(),
     )?;
-    runtime::spawn_spinner(&mut node)?;
+    _spinner = runtime::spawn_spinner(&mut node)?;
 
     let sim = SimCore::with_physics(cfg.seed_base, cfg.start_episode, cfg.physics);
     let mut clock = SimClock::new(sim, cfg.clock, cfg.episodes);

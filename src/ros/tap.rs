@@ -1,4 +1,4 @@
-//! A tap on the node set's topics: one observer of each, read as one stream of CDR samples with
+//! A tap on every topic a bag records: one observer of each, read as one stream of CDR samples with
 //! their publish times — what the recorder writes to a bag and the live view serves to Foxglove.
 
 use futures::{Stream, StreamExt};
@@ -8,7 +8,8 @@ use crate::bag::cdr;
 use crate::error::Result;
 use crate::ros::runtime;
 use crate::wire::diagnostic_msgs::DiagnosticArray;
-use crate::wire::msgs::{CartPoleState, Command, Diagnostics, Header};
+use crate::wire::msgs::{CartPoleState, Command, Diagnostics, Header, Time};
+use crate::wire::rcl_interfaces::{Log, ParameterEvent};
 use crate::wire::topics;
 
 /// One sample a tap read.
@@ -25,13 +26,15 @@ pub enum Tapped {
     Bad { topic: &'static str, why: String },
 }
 
-/// Observers of every topic in [`topics::ALL`], and of `/diagnostics` when asked for.
+/// Observers of every topic in [`topics::RECORDED`].
 pub struct Tap {
     states: Subscription<CartPoleState>,
     observations: Subscription<CartPoleState>,
     commands: Subscription<Command>,
     diagnostics: Subscription<Diagnostics>,
-    health: Option<Subscription<DiagnosticArray>>,
+    health: Subscription<DiagnosticArray>,
+    logs: Subscription<Log>,
+    parameter_events: Subscription<ParameterEvent>,
 }
 
 fn ns(t: ROSTime) -> u64 {
@@ -69,20 +72,23 @@ fn tapped<M: serde::Serialize>(
     }
 }
 
+/// The time of a stamp, in ns since the epoch.
+fn time_ns(t: &Time) -> u64 {
+    u64::try_from(i64::from(t.sec) * 1_000_000_000 + i64::from(t.nanosec)).unwrap_or(0)
+}
+
 impl Tap {
-    /// Observes the node set's topics on `node` (and `/diagnostics` if `health`), with the
-    /// observers' QoS ([`runtime::observer`]).
-    pub fn new(ctx: &ros2_client::Context, node: &mut Node, health: bool) -> Result<Self> {
+    /// Observes every recorded topic on `node`, with the node set's QoS
+    /// ([`runtime::subscription`]).
+    pub fn new(ctx: &ros2_client::Context, node: &mut Node) -> Result<Self> {
         Ok(Self {
-            states: runtime::observer(ctx, node, topics::STATE)?,
-            observations: runtime::observer(ctx, node, topics::OBSERVATION)?,
-            commands: runtime::observer(ctx, node, topics::COMMAND)?,
-            diagnostics: runtime::observer(ctx, node, topics::DIAGNOSTICS)?,
-            health: if health {
-                Some(runtime::observer(ctx, node, topics::ROS_DIAGNOSTICS)?)
-            } else {
-                None
-            },
+            states: runtime::subscription(ctx, node, topics::STATE)?,
+            observations: runtime::subscription(ctx, node, topics::OBSERVATION)?,
+            commands: runtime::subscription(ctx, node, topics::COMMAND)?,
+            diagnostics: runtime::subscription(ctx, node, topics::DIAGNOSTICS)?,
+            health: runtime::subscription(ctx, node, topics::ROS_DIAGNOSTICS)?,
+            logs: runtime::subscription(ctx, node, topics::ROSOUT)?,
+            parameter_events: runtime::subscription(ctx, node, topics::PARAMETER_EVENTS)?,
         })
     }
 
@@ -107,16 +113,28 @@ impl Tap {
                 header_ns(&m.header)
             })
         });
-        let h = futures::stream::iter(self.health.as_ref())
-            .flat_map(|sub| sub.async_stream())
-            .map(|r| {
-                tapped(topics::ROS_DIAGNOSTICS.name, r, |m: &DiagnosticArray| {
-                    header_ns(&m.header)
-                })
-            });
-        futures::stream::select(
-            futures::stream::select(s, o),
-            futures::stream::select(futures::stream::select(c, d), h),
-        )
+        let h = self.health.async_stream().map(|r| {
+            tapped(topics::ROS_DIAGNOSTICS.name, r, |m: &DiagnosticArray| {
+                header_ns(&m.header)
+            })
+        });
+        let l = self
+            .logs
+            .async_stream()
+            .map(|r| tapped(topics::ROSOUT.name, r, |m: &Log| time_ns(&m.stamp)));
+        let p = self.parameter_events.async_stream().map(|r| {
+            tapped(topics::PARAMETER_EVENTS.name, r, |m: &ParameterEvent| {
+                time_ns(&m.stamp)
+            })
+        });
+        futures::stream::select_all([
+            s.boxed_local(),
+            o.boxed_local(),
+            c.boxed_local(),
+            d.boxed_local(),
+            h.boxed_local(),
+            l.boxed_local(),
+            p.boxed_local(),
+        ])
     }
 }

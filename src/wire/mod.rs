@@ -4,4 +4,5 @@
 pub mod diagnostic_msgs;
 pub mod lifecycle_msgs;
 pub mod msgs;
+pub mod rcl_interfaces;
 pub mod topics;

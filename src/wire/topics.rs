@@ -1,15 +1,19 @@
 //! Every topic of the node set in one place: its ROS name, its message type and its QoS.
 //!
 //! Names follow ROS conventions (lower-case, `/`-separated, a namespace per subsystem); types
-//! are the `ipiv_msgs` package's (`msg/`). Every writer is Reliable, TransientLocal,
-//! KeepLast(DEPTH): reliable so that lockstep never loses a step; KeepLast because RustDDS
-//! drops bursts under KeepAll (REFERENCE.md §4); transient-local so that an observer — the
-//! monitor, the recorder, your `ros2 topic echo --qos-durability transient_local` — gets the
-//! samples a reader can miss while discovery completes on its side (the writer counts it as
-//! matched a little earlier than the reader knows the writer). The nodes' own readers are
-//! volatile ([`Durability::Volatile`] in [`node_reader_qos`]): a restarted node must not act on
-//! old samples; it gets the current one from the simulator's re-send. Before their first
-//! sample, nodes also wait until their outputs have the matched readers they expect.
+//! are the `ipiv_msgs` package's (`msg/`). Every writer is Reliable, Volatile, KeepLast(DEPTH):
+//! reliable so that lockstep never loses a step; KeepLast because RustDDS drops bursts under
+//! KeepAll; volatile because these are streams, as ROS 2 streams are: an observer that joins a
+//! running graph — `ros2 topic echo`, whose QoS follows the publishers' — gets the samples
+//! from now on, not the writers' last thousand (with transient-local writers, `ros2 topic echo
+//! --once` printed a sample 20 s old). The node set's own readers — the monitor, the recorder,
+//! the nodes downstream — lose nothing from the first step all the same: every node waits until
+//! its outputs have the readers it expects before its first sample, and a reliable volatile
+//! writer keeps every sample written after it matched a reader for that reader, so a reader
+//! that learns of the writer a moment later (discovery completes on each side on its own)
+//! still gets them, acknowledged through the writer's heartbeats. Readers are volatile too: a
+//! restarted node must not act on old samples; it gets the current one from the simulator's
+//! re-send.
 //!
 //! The reliable send window ([`WINDOW`], a resource limit) is large on purpose: RustDDS blocks
 //! a reliable writer once that many samples are unacknowledged by any matched reader, and a
@@ -30,6 +34,7 @@ use ros2_client::QosProfile;
 
 use crate::wire::diagnostic_msgs::DiagnosticArray;
 use crate::wire::msgs::{CartPoleState, Command, Diagnostics, RosMessage};
+use crate::wire::rcl_interfaces::{Log, ParameterEvent};
 
 /// A topic of any message type: its name and type name (lists of topics, the recorder).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -121,11 +126,30 @@ pub const DIAGNOSTICS: Topic<Diagnostics> = Topic::of("/ipiv/diagnostics");
 
 /// Each node's health at 1 Hz, in diagnostic_updater's conventions ([`crate::ros::health`]):
 /// what robot-monitoring tools (diagnostic_aggregator, rqt_robot_monitor, Foxglove) read. Not
-/// one of the node set's data topics ([`ALL`]): bags do not record it.
+/// one of the node set's data topics ([`ALL`]).
 pub const ROS_DIAGNOSTICS: Topic<DiagnosticArray> = Topic::of("/diagnostics");
+/// Every node's log events at INFO and above, as rclcpp publishes them ([`crate::ros::rosout`]);
+/// the writer is ros2-client's own, with rcl's QoS for it (transient-local, KeepLast(1), a
+/// lifespan of 10 s).
+pub const ROSOUT: Topic<Log> = Topic::of("/rosout");
+/// The parameters each node declared and every change accepted at run time
+/// ([`crate::ros::parameter_services`]).
+pub const PARAMETER_EVENTS: Topic<ParameterEvent> = Topic::of("/parameter_events");
 
-/// Every topic, in pipeline order.
+/// Every topic of the node set's data, in pipeline order.
 pub const ALL: [AnyTopic; 4] = [STATE.any, OBSERVATION.any, COMMAND.any, DIAGNOSTICS.any];
+
+/// What a bag records: the data topics and the three every ROS 2 node set has besides them —
+/// what `ros2 bag record -a` would keep of the node set.
+pub const RECORDED: [AnyTopic; 7] = [
+    STATE.any,
+    OBSERVATION.any,
+    COMMAND.any,
+    DIAGNOSTICS.any,
+    ROS_DIAGNOSTICS.any,
+    ROSOUT.any,
+    PARAMETER_EVENTS.any,
+];
 
 /// History depth of every topic.
 pub const DEPTH: usize = 1000;
@@ -136,17 +160,26 @@ pub const WINDOW: usize = 262_144;
 /// Samples a reader's cache may hold: its history depth, with room for a burst.
 pub const READER_LIMIT: usize = 4 * DEPTH;
 
-/// The QoS every writer offers (and observers request).
+/// What the writers of `topic` offer: [`qos`], but for `/rosout`, whose writers are ros2-client's
+/// own with rcl's QoS (what a bag's `offered_qos_profiles` says and `ros2 bag play` offers again).
+pub fn offered_qos(topic: &str) -> QosProfile {
+    if topic == ROSOUT.name {
+        QosProfile::publisher_default()
+            .reliability_reliable(WhenFull::Wait(Duration::ZERO))
+            .durability(Durability::TransientLocal)
+            .history(History::KeepLast { depth: 1 })
+            .lifespan(Some(Duration::from_secs(10)))
+    } else {
+        qos()
+    }
+}
+
+/// The QoS every writer of the node set offers and every reader requests.
 pub fn qos() -> QosProfile {
     QosProfile::publisher_default()
         .reliability_reliable(WhenFull::Wait(Duration::from_millis(100)))
-        .durability(Durability::TransientLocal)
+        .durability(Durability::Volatile)
         .history(History::KeepLast { depth: DEPTH })
-}
-
-/// The QoS of a node's own inputs: as [`qos`], but volatile.
-pub fn node_reader_qos() -> QosProfile {
-    qos().durability(Durability::Volatile)
 }
 
 #[cfg(test)]
@@ -166,8 +199,9 @@ mod tests {
 
     #[test]
     fn topic_names_are_unique() {
-        for (i, a) in ALL.iter().enumerate() {
-            assert!(ALL[i + 1..].iter().all(|b| b.name != a.name));
+        for (i, a) in RECORDED.iter().enumerate() {
+            assert!(RECORDED[i + 1..].iter().all(|b| b.name != a.name));
         }
+        assert_eq!(RECORDED[..ALL.len()], ALL);
     }
 }
