@@ -273,7 +273,24 @@ fn a_recorder_killed_with_sigkill_leaves_a_readable_prefix() {
     let mut policy = node(d, &["policy", "--command-readers", "2"], None);
     let mut noise = node(d, &["noise", "--sigma", "0", "--readers", "2"], None);
     let mut sim = node(d, &["sim", "--readers", "2"], None);
-    std::thread::sleep(Duration::from_secs(4));
+    // Killed once more than 1000 states are flushed (the recorder flushes every second), not
+    // after a fixed time: a busy machine steps lockstep at a few hundred steps a second.
+    let file = bag.join("killed_0.mcap");
+    let flushed_states = || {
+        std::fs::read(&file)
+            .ok()
+            .and_then(|bytes| reader::parse(&file, &bytes).ok())
+            .map_or(0, |b| {
+                b.records
+                    .iter()
+                    .filter(|r| r.topic == "/cartpole/state")
+                    .count()
+            })
+    };
+    let deadline = std::time::Instant::now() + Duration::from_secs(120);
+    while flushed_states() <= 1000 && std::time::Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(250));
+    }
     rec.kill().unwrap(); // SIGKILL: no chance to finish the file
     rec.wait().unwrap();
     for c in [&mut sim, &mut noise, &mut policy] {
@@ -282,7 +299,6 @@ fn a_recorder_killed_with_sigkill_leaves_a_readable_prefix() {
 
     let e = reader::open(&bag).unwrap_err().to_string();
     assert!(e.contains("without metadata.yaml"), "{e}");
-    let file = bag.join("killed_0.mcap");
     let b = reader::open(&file).unwrap();
     assert!(b.truncated.is_some(), "an unfinished file must say so");
     // At least the flushed seconds are there, every message decodes, and the states form an

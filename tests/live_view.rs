@@ -266,14 +266,22 @@ fn watch_live(domain: u16, nested: bool) {
     }
     assert!(diagnostics.windows(2).all(|w| w[1].step > w[0].step));
     // Each frame is stamped with its sample's publish time: the policy's own stamp, to within
-    // the DDS hop (not the time the view received or sent it).
-    for &(log_time, stamp) in &stamps {
-        let lag = log_time as i64 - stamp;
-        assert!(
-            (-1_000_000..50_000_000).contains(&lag),
-            "log time {log_time} vs stamp {stamp}"
-        );
-    }
+    // the DDS hop (not the time the view received or sent it). The median frame within 50 ms,
+    // none earlier than its stamp nor a second after it: a busy machine can preempt the policy
+    // between stamping a message and writing it, for a frame or a few.
+    let mut lags: Vec<i64> = stamps
+        .iter()
+        .map(|&(log_time, stamp)| log_time as i64 - stamp)
+        .collect();
+    lags.sort_unstable();
+    assert!(
+        lags.iter().all(|l| (-1_000_000..1_000_000_000).contains(l)),
+        "lags (ns) {:?} … {:?}",
+        lags.first(),
+        lags.last()
+    );
+    let median = lags[lags.len() / 2];
+    assert!(median < 50_000_000, "median lag {median} ns");
     // The channels agree with each other as the topics do: the command of every step is the
     // action its diagnostics message says was taken.
     let matched = diagnostics

@@ -675,7 +675,7 @@ fn rclpy_reads_each_nodes_diagnostics_at_1_hz_warn_while_flagged_error_on_nan() 
     let dir = tempfile::tempdir().unwrap();
     let d = 59;
     let (out, log) = (dir.path().join("diag.jsonl"), dir.path().join("diag.log"));
-    let mut client = peer(d, "diagnostics", &out, &[], &log);
+    let mut client = peer(d, "diagnostics", &out, &["10"], &log);
     // Noise σ = 0.3 after the warm-up (flagged: WARN), with dropout bursts (NaN: ERROR).
     let mut noise = node(
         d,
@@ -689,21 +689,20 @@ fn rclpy_reads_each_nodes_diagnostics_at_1_hz_warn_while_flagged_error_on_nan() 
         None,
     );
     let mut policy = node(d, &["policy", "--mode", "estimate", "--hold", "10"], None);
-    // Real time at 10 ms a step, for 12 s whatever the episodes do (on a loaded machine late
-    // commands can end them early, and the statuses counted below are per second).
+    // Real time at 10 ms a step, until the peer has 10 statuses of each node (about 10 s once
+    // rclpy is up; no node waits for it, and on a loaded machine it comes up late).
     let mut sim = node(
         d,
         &["sim", "--clock", "real-time", "--period-ms", "10"],
         None,
     );
-    std::thread::sleep(Duration::from_secs(12));
+    finish(&mut client, &log);
     assert!(interrupt(&mut sim).success());
     assert!(interrupt(&mut noise).success());
     assert!(interrupt(&mut policy).success());
-    finish(&mut client, &log);
 
     let ls = lines(&out);
-    assert_eq!(last(&ls)["stopped"], "idle", "{}", last(&ls));
+    assert_eq!(last(&ls)["stopped"], "done", "{}", last(&ls));
     // /rosout, as rqt_console reads it: the policy's warning for the dropout's NaN
     // observations, with rclcpp's logger name for the node, its level and where it was logged.
     let logs: Vec<&Json> = ls.iter().filter_map(|l| l.get("log")).collect();
@@ -836,18 +835,11 @@ fn a_new_subscriber_with_the_ros2_cli_s_qos_gets_the_current_step_not_the_past()
     let (out, log) = (dir.path().join("once.jsonl"), dir.path().join("once.log"));
     let mut client = peer(d, "echo-once", &out, &["3"], &log);
     let mut noise = node(d, &["noise", "--sigma", "0"], None);
-    let mut policy = node(d, &["policy"], None);
+    // The policy waits for the peer's follower, so the run starts when the peer is up.
+    let mut policy = node(d, &["policy", "--diagnostics-readers", "1"], None);
     let mut sim = node(
         d,
-        &[
-            "sim",
-            "--clock",
-            "real-time",
-            "--period-ms",
-            "20",
-            "--episodes",
-            "2",
-        ],
+        &["sim", "--clock", "real-time", "--period-ms", "20"],
         None,
     );
     finish(&mut client, &log);
@@ -866,7 +858,8 @@ fn a_new_subscriber_with_the_ros2_cli_s_qos_gets_the_current_step_not_the_past()
         (a[0].as_u64().unwrap(), a[1].as_u64().unwrap())
     };
     let (before, first) = (key(&got["at_subscribe"]), key(&got["first"]));
-    assert!(before.1 >= 100, "the follower had seen only {before:?}");
+    let seen = got["seen"].as_u64().unwrap();
+    assert!(seen >= 100, "the follower had seen only {seen} samples");
     assert!(
         first >= before,
         "the new subscriber's first sample {first:?} is older than the newest seen before it \

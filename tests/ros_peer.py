@@ -14,9 +14,10 @@ tests in tests/ros_interop.rs; run with target/rosenv/env.sh sourced (tests/ros-
   ros_peer.py cli-pub OUT       rclpy: publish states as `ros2 topic pub` does (zero header stamp),
                                 then a step no episode reaches and a valid state after it; record
                                 the commands that come back and how long each took
-  ros_peer.py diagnostics OUT  rclpy with diagnostic_msgs: every DiagnosticStatus on /diagnostics,
+  ros_peer.py diagnostics OUT N  rclpy with diagnostic_msgs: every DiagnosticStatus on /diagnostics,
                                 with the time it came in, and every rcl_interfaces/Log on /rosout
-                                (as {"log": ...}), until the nodes stop
+                                (as {"log": ...}), until N statuses of each of our three nodes and
+                                the policy's WARN on /rosout came in
   ros_peer.py echo-once OUT S   rclpy: follow /ipiv/diagnostics for S seconds, then subscribe anew
                                 with the QoS `ros2 topic echo` picks for a new subscriber and
                                 write its first message beside the newest the follower had seen
@@ -100,7 +101,16 @@ def echo(out):
 
     for topic, ty in TOPICS.items():
         node.create_subscription(getattr(m, ty), topic, on(topic), rclpy_qos())
-    why = spin_until(node, lambda: False)
+    def done():
+        # WANT statuses from each of the three nodes, and the policy's WARN on /rosout.
+        counts = {}
+        for l in lines:
+            if "name" in l:
+                counts[l["name"]] = counts.get(l["name"], 0) + 1
+        warned = any(l.get("log", {}).get("name") == "ipiv.policy" and l["log"]["level"] == 30 for l in lines)
+        return len(counts) >= 3 and min(counts.values()) >= want and warned
+
+    why = spin_until(node, done)
     write(out, lines + [{"stopped": why}])
     node.destroy_node()
     rclpy.shutdown()
@@ -434,7 +444,17 @@ def graph(out):
     start = time.time()
     while time.time() - start < 30 and not want <= names():
         rclpy.spin_once(node, timeout_sec=0.1)
-    # The topic list settles a little after the node list.
+    # The endpoints come in after the node list (later still on a busy machine): wait until
+    # every topic has its publisher and the three read by a node their subscriber, then a
+    # second more, so an endpoint that should not be there would have shown up too.
+    def complete():
+        return all(node.get_publishers_info_by_topic(t) for t in TOPICS) and all(
+            node.get_subscriptions_info_by_topic(t) for t in TOPICS if t != "/ipiv/diagnostics"
+        )
+
+    start = time.time()
+    while time.time() - start < 30 and not complete():
+        rclpy.spin_once(node, timeout_sec=0.1)
     t = time.time()
     while time.time() - t < 1.0:
         rclpy.spin_once(node, timeout_sec=0.1)
@@ -543,7 +563,7 @@ def serialize(out, ours_path):
     write(out, lines)
 
 
-def diagnostics(out):
+def diagnostics(out, want):
     import rclpy
     from rclpy.node import Node
     from diagnostic_msgs.msg import DiagnosticArray
@@ -588,7 +608,16 @@ def diagnostics(out):
     node.create_subscription(DiagnosticArray, "/diagnostics", cb, 10)
     # rclpy's default QoS for a subscription (reliable, volatile, depth 10), as rqt_console's.
     node.create_subscription(Log, "/rosout", on_log, 10)
-    why = spin_until(node, lambda: False)
+    def done():
+        # WANT statuses from each of the three nodes, and the policy's WARN on /rosout.
+        counts = {}
+        for l in lines:
+            if "name" in l:
+                counts[l["name"]] = counts.get(l["name"], 0) + 1
+        warned = any(l.get("log", {}).get("name") == "ipiv.policy" and l["log"]["level"] == 30 for l in lines)
+        return len(counts) >= 3 and min(counts.values()) >= want and warned
+
+    why = spin_until(node, done)
     write(out, lines + [{"stopped": why}])
     node.destroy_node()
     rclpy.shutdown()
@@ -620,11 +649,12 @@ def echo_once(out, after):
 
     rclpy.init()
     node = Node("rclpy_echo_once")
-    newest = {"key": None, "since": None}
+    newest = {"key": None, "since": None, "seen": 0}
 
     def follow(msg):
         newest["key"] = [msg.episode, msg.step]
         newest["since"] = newest["since"] or time.time()
+        newest["seen"] += 1
 
     node.create_subscription(m.Diagnostics, "/ipiv/diagnostics", follow, rclpy_qos())
     start = time.time()
@@ -633,7 +663,7 @@ def echo_once(out, after):
         if newest["since"] is not None and time.time() - newest["since"] > after:
             break
     qos = cli_qos(node, "/ipiv/diagnostics")
-    at_subscribe = newest["key"]
+    at_subscribe, seen = newest["key"], newest["seen"]
     got = {}
 
     def once(msg):
@@ -650,6 +680,7 @@ def echo_once(out, after):
                 "durability": qos.durability.name,
                 "reliability": qos.reliability.name,
                 "at_subscribe": at_subscribe,
+                "seen": seen,
                 "first": got.get("first"),
             }
         ],
@@ -744,7 +775,7 @@ if __name__ == "__main__":
     elif mode == "cli-pub":
         cli_pub(out)
     elif mode == "diagnostics":
-        diagnostics(out)
+        diagnostics(out, int(sys.argv[3]))
     elif mode == "echo-once":
         echo_once(out, float(sys.argv[3]))
     elif mode == "lifecycle":
