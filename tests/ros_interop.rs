@@ -843,9 +843,9 @@ fn a_new_subscriber_with_the_ros2_cli_s_qos_gets_the_current_step_not_the_past()
         None,
     );
     finish(&mut client, &log);
-    assert!(interrupt(&mut sim).success());
-    assert!(interrupt(&mut noise).success());
-    assert!(interrupt(&mut policy).success());
+    for n in [&mut sim, &mut noise, &mut policy] {
+        assert!(interrupt(n).success());
+    }
     let ls = lines(&out);
     let got = last(&ls);
     assert_eq!(

@@ -101,16 +101,7 @@ def echo(out):
 
     for topic, ty in TOPICS.items():
         node.create_subscription(getattr(m, ty), topic, on(topic), rclpy_qos())
-    def done():
-        # WANT statuses from each of the three nodes, and the policy's WARN on /rosout.
-        counts = {}
-        for l in lines:
-            if "name" in l:
-                counts[l["name"]] = counts.get(l["name"], 0) + 1
-        warned = any(l.get("log", {}).get("name") == "ipiv.policy" and l["log"]["level"] == 30 for l in lines)
-        return len(counts) >= 3 and min(counts.values()) >= want and warned
-
-    why = spin_until(node, done)
+    why = spin_until(node, lambda: False)
     write(out, lines + [{"stopped": why}])
     node.destroy_node()
     rclpy.shutdown()
@@ -608,6 +599,7 @@ def diagnostics(out, want):
     node.create_subscription(DiagnosticArray, "/diagnostics", cb, 10)
     # rclpy's default QoS for a subscription (reliable, volatile, depth 10), as rqt_console's.
     node.create_subscription(Log, "/rosout", on_log, 10)
+
     def done():
         # WANT statuses from each of the three nodes, and the policy's WARN on /rosout.
         counts = {}
