@@ -109,15 +109,24 @@ fn a_recorded_run_replays_exactly_and_reads_the_same_in_python() {
     assert_eq!(count("/cartpole/command"), steps);
     assert_eq!(count("/ipiv/diagnostics"), steps);
     // And what `ros2 bag record -a` keeps besides: the nodes' health, their logs (each episode's
-    // end, logged by the simulator at INFO) and the parameter events.
-    for t in ["/diagnostics", "/rosout", "/parameter_events"] {
-        assert!(
-            b.topics.contains_key(t),
-            "{t} is not in the bag: {:?}",
-            b.topics.keys()
-        );
-    }
+    // end, logged by the simulator at INFO) and the parameter events (the noise injector's
+    // declarations as it started, before the recorder had matched its writer).
     assert!(count("/diagnostics") > 0);
+    let events: Vec<ipiv::wire::rcl_interfaces::ParameterEvent> = b
+        .records
+        .iter()
+        .filter_map(|r| match r.decode().unwrap() {
+            Value::ParameterEvent(e) => Some(e),
+            _ => None,
+        })
+        .collect();
+    assert!(
+        events.iter().any(|e| e.node == "/ipiv/noise"
+            && e.new_parameters
+                .iter()
+                .any(|p| p.name == "sigma" && p.value.double_value == 0.2)),
+        "{events:?}"
+    );
     let logs: Vec<ipiv::wire::rcl_interfaces::Log> = b
         .records
         .iter()
@@ -291,6 +300,7 @@ fn a_recorder_killed_with_sigkill_leaves_a_readable_prefix() {
     while flushed_states() <= 1000 && std::time::Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(250));
     }
+    let killed_at = ipiv::ros::runtime::now_ns();
     rec.kill().unwrap(); // SIGKILL: no chance to finish the file
     rec.wait().unwrap();
     for c in [&mut sim, &mut noise, &mut policy] {
@@ -316,6 +326,14 @@ fn a_recorder_killed_with_sigkill_leaves_a_readable_prefix() {
         states.len() > 1000,
         "only {} states recovered",
         states.len()
+    );
+    // What is lost is the last unflushed second (the recorder flushes every second; 2 s of
+    // slack for a busy machine's late flush), not more.
+    let newest = b.records.iter().map(|r| r.log_time).max().unwrap_or(0);
+    let lost_s = (killed_at - newest as i64) as f64 / 1e9;
+    assert!(
+        lost_s < 3.0,
+        "the newest message recovered is {lost_s} s older than the kill"
     );
     for w in states.windows(2) {
         let ok = w[1] == (w[0].0, w[0].1 + 1) || w[1] == (w[0].0 + 1, 0) || w[1] == w[0];

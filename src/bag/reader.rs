@@ -388,14 +388,17 @@ pub fn parse(file: &Path, bytes: &[u8]) -> Result<Bag> {
         });
     }
     // Topics without a message, as `ros2 bag info` lists them (rosbag2 writes a channel for
-    // every topic it subscribed to): from the summary section, which a complete file has.
+    // every topic it subscribed to): from the summary section, which a complete file has. An
+    // empty channel of a type this reader does not know is left out, as it always was: it has
+    // nothing to misread.
     if let Some(Ok(Some(summary))) = panic_free(|| mcap::Summary::read(bytes)) {
         let mut channels: Vec<_> = summary.channels.values().collect();
         channels.sort_by_key(|c| c.id);
         for ch in channels {
             if !bag.topics.contains_key(&ch.topic) {
-                let info = topic_info(ch, &known).map_err(at)?;
-                bag.topics.insert(ch.topic.clone(), info);
+                if let Ok(info) = topic_info(ch, &known) {
+                    bag.topics.insert(ch.topic.clone(), info);
+                }
             }
         }
     }

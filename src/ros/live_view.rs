@@ -112,9 +112,7 @@ pub fn run(cfg: &ViewConfig) -> Result<ViewSummary> {
     let ctx = cfg.dds.context()?;
 
     // Declared before the node, so the node drops first (which tells its spinner to stop) and
-
     // the spinner then ends while the participant still runs ([`runtime::spawn_spinner`]).
-
     let _spinner;
     let mut node = node(&ctx, "live_view", ros2_client::NodeOptions::new())?;
     let tap = Tap::new(&ctx, &mut node)?;

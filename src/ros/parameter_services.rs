@@ -15,6 +15,7 @@ use ros2_client::service::Server;
 use ros2_client::{Name, Node, ParameterValue, ServiceMapping, ServiceTypeName};
 
 use crate::error::{Error, Result};
+use crate::wire::topics;
 
 /// A numeric parameter's range (inclusive).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -307,17 +308,20 @@ pub fn serve(node: &mut Node, specs: Vec<Spec>, set: Setter) -> Result<Parameter
             qos,
         )
         .map_err(dds)?;
+    let t = topics::PARAMETER_EVENTS;
+    let (ns, base) = t.namespace_and_base();
+    let events_qos = topics::offered_qos(t.name);
     let events_topic = node
         .create_topic(
-            &Name::new("/", "parameter_events")
-                .map_err(|e| Error::dds("/parameter_events", format!("{e:?}")))?,
-            ros2_client::MessageTypeName::new("rcl_interfaces", "ParameterEvent"),
-            &ros2_client::QosProfile::publisher_default(),
+            &Name::new(ns, base).map_err(|e| Error::dds(t.name, format!("{e:?}")))?,
+            ros2_client::MessageTypeName::new(t.package(), t.type_short()),
+            &events_qos,
         )
-        .map_err(|e| Error::dds("/parameter_events", e.to_string()))?;
+        .map_err(|e| Error::dds(t.name, e.to_string()))?;
+    // ros2-client's own type: the same wire layout as crate::wire::rcl_interfaces's mirror.
     let events = node
-        .create_publisher::<raw::ParameterEvent>(&events_topic, None)
-        .map_err(|e| Error::dds("/parameter_events", e.to_string()))?;
+        .create_publisher::<raw::ParameterEvent>(&events_topic, Some(events_qos))
+        .map_err(|e| Error::dds(t.name, e.to_string()))?;
     let store = Arc::new(Mutex::new(Store {
         values: specs.iter().map(|s| (s.name, s.value.clone())).collect(),
         specs: specs.into_iter().map(|s| (s.name, s)).collect(),

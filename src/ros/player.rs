@@ -63,10 +63,12 @@ pub fn play(bag: &Bag, cfg: &PlayConfig) -> Result<u64> {
         parameter_events: runtime::publisher(&ctx, &mut n, topics::PARAMETER_EVENTS)?,
     };
     _spinner = runtime::spawn_spinner(&mut n)?;
-    // Readers are waited for on the node set's data topics only: a ROS 2 tool that reads the
-    // stream has no reader of /rosout or /parameter_events (it writes both).
+    // Readers are waited for on the node set's data topics only (a ROS 2 tool that reads the
+    // stream has no reader of /rosout or /parameter_events: it writes both), and only on those
+    // with a message to play (a bag lists every topic its recorder subscribed to).
     for t in topics::ALL {
-        if bag.topics.contains_key(t.name) && !publishers.wait(&n, t.name, cfg.readers, &mut stop) {
+        let has_messages = bag.topics.get(t.name).is_some_and(|i| i.count > 0);
+        if has_messages && !publishers.wait(&n, t.name, cfg.readers, &mut stop) {
             return Ok(0);
         }
     }

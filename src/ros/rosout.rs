@@ -112,9 +112,17 @@ impl<S: Subscriber> Layer<S> for RosoutLayer {
         let Some(level) = level(*meta.level()) else {
             return;
         };
-        if PUBLISHING.with(|p| p.replace(true)) {
+        // Not while this thread publishes already, nor while its thread-locals are torn down.
+        if PUBLISHING.try_with(|p| p.replace(true)).unwrap_or(true) {
             return;
         }
+        struct Done;
+        impl Drop for Done {
+            fn drop(&mut self) {
+                let _ = PUBLISHING.try_with(|p| p.set(false));
+            }
+        }
+        let _done = Done; // reset however this returns
         let target = {
             let slot = attached().lock().unwrap_or_else(|e| e.into_inner());
             slot.as_ref()
@@ -136,7 +144,6 @@ impl<S: Subscriber> Layer<S> for RosoutLayer {
                 });
             }
         }
-        PUBLISHING.with(|p| p.set(false));
     }
 }
 

@@ -42,14 +42,14 @@ fn dds_topic(ctx: &Context, t: AnyTopic, limit: usize) -> Result<ros2_client::dd
         .map_err(|e| Error::dds(t.name, format!("creating the topic: {e:?}")))
 }
 
-/// A publisher on `t` with the node set's QoS.
+/// A publisher on `t` with the QoS its writers offer ([`topics::offered_qos`]).
 pub fn publisher<M: serde::Serialize>(
     ctx: &Context,
     node: &mut Node,
     t: Topic<M>,
 ) -> Result<Publisher<M>> {
     let topic = dds_topic(ctx, t.any, topics::WINDOW)?;
-    node.create_publisher(&topic, None)
+    node.create_publisher(&topic, Some(topics::offered_qos(t.name)))
         .map_err(|e| Error::dds(t.name, format!("creating a publisher: {e:?}")))
 }
 

@@ -129,11 +129,13 @@ pub const DIAGNOSTICS: Topic<Diagnostics> = Topic::of("/ipiv/diagnostics");
 /// one of the node set's data topics ([`ALL`]).
 pub const ROS_DIAGNOSTICS: Topic<DiagnosticArray> = Topic::of("/diagnostics");
 /// Every node's log events at INFO and above, as rclcpp publishes them ([`crate::ros::rosout`]);
-/// the writer is ros2-client's own, with rcl's QoS for it (transient-local, KeepLast(1), a
-/// lifespan of 10 s).
+/// the writer is ros2-client's own, with its QoS (transient-local, KeepLast(1), a lifespan of
+/// 10 s; rcl's keeps 1000).
 pub const ROSOUT: Topic<Log> = Topic::of("/rosout");
 /// The parameters each node declared and every change accepted at run time
-/// ([`crate::ros::parameter_services`]).
+/// ([`crate::ros::parameter_services`]). Our writers are transient-local (rcl's are volatile):
+/// a node declares its parameters as it starts, before any reader can have matched, and a
+/// recorder that joins a moment later still gets the declarations.
 pub const PARAMETER_EVENTS: Topic<ParameterEvent> = Topic::of("/parameter_events");
 
 /// Every topic of the node set's data, in pipeline order.
@@ -160,8 +162,9 @@ pub const WINDOW: usize = 262_144;
 /// Samples a reader's cache may hold: its history depth, with room for a burst.
 pub const READER_LIMIT: usize = 4 * DEPTH;
 
-/// What the writers of `topic` offer: [`qos`], but for `/rosout`, whose writers are ros2-client's
-/// own with rcl's QoS (what a bag's `offered_qos_profiles` says and `ros2 bag play` offers again).
+/// What the writers of `topic` offer (what a bag's `offered_qos_profiles` says and `ipiv bag
+/// play` offers again): [`qos`], but `/rosout`'s writers are ros2-client's own, with its QoS,
+/// and `/parameter_events`'s are transient-local ([`PARAMETER_EVENTS`]).
 pub fn offered_qos(topic: &str) -> QosProfile {
     if topic == ROSOUT.name {
         QosProfile::publisher_default()
@@ -169,6 +172,8 @@ pub fn offered_qos(topic: &str) -> QosProfile {
             .durability(Durability::TransientLocal)
             .history(History::KeepLast { depth: 1 })
             .lifespan(Some(Duration::from_secs(10)))
+    } else if topic == PARAMETER_EVENTS.name {
+        qos().durability(Durability::TransientLocal)
     } else {
         qos()
     }
