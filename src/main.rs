@@ -4,7 +4,8 @@ use std::process::ExitCode;
 
 fn main() -> ExitCode {
     // candle's CPU kernels read RAYON_NUM_THREADS on every call; for these tiny networks one
-    // thread is several times faster than a pool (REFERENCE.md §3). Set before any thread starts.
+    // thread is several times faster than a pool (a pool's per-operation overhead dominates tensors
+    // this small; `ipiv bench` measures the policy latency). Set before any thread starts.
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         std::env::set_var("RAYON_NUM_THREADS", "1");
     }

@@ -6,7 +6,7 @@
 //! topic's `offered_qos_profiles` as a YAML *sequence* of QoS maps and refuses a string; v4–8
 //! stored the same list as a YAML string. The MCAP channel metadata stays a string (mcap_storage
 //! decodes it with `to_rclcpp_qos_vector`), and must describe the same QoS, or `rosbags`
-//! returns no messages for the topic (REFERENCE.md §5).
+//! returns no messages for the topic (rosbag2_storage_mcap, mcap_storage.cpp).
 
 use std::fmt::Write as _;
 

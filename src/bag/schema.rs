@@ -1,5 +1,6 @@
 //! `ros2msg` schemas as rosbag2 writes them: the type's .msg text, then every dependency once,
-//! depth first, each after a line of 80 `=` and `MSG: pkg/Type` (REFERENCE.md §5).
+//! depth first, each after a line of 80 `=` and `MSG: pkg/Type` (rosbag2_storage_mcap,
+//! mcap_storage.cpp).
 
 use crate::wire::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
 use crate::wire::msgs::{CartPoleState, Command, Diagnostics, Header, RosMessage, Time};
