@@ -112,10 +112,10 @@ fn a_recorded_run_replays_exactly_and_reads_the_same_in_python() {
     // end, logged by the simulator at INFO) and the parameter events (the noise injector's
     // declarations as it started, before the recorder had matched its writer).
     assert!(count("/diagnostics") > 0);
-    let events: Vec<ipiv::wire::rcl_interfaces::ParameterEvent> = b
-        .records
+    let decoded: Vec<Value> = b.records.iter().map(|r| r.decode().unwrap()).collect();
+    let events: Vec<_> = decoded
         .iter()
-        .filter_map(|r| match r.decode().unwrap() {
+        .filter_map(|v| match v {
             Value::ParameterEvent(e) => Some(e),
             _ => None,
         })
@@ -127,10 +127,9 @@ fn a_recorded_run_replays_exactly_and_reads_the_same_in_python() {
                 .any(|p| p.name == "sigma" && p.value.double_value == 0.2)),
         "{events:?}"
     );
-    let logs: Vec<ipiv::wire::rcl_interfaces::Log> = b
-        .records
+    let logs: Vec<_> = decoded
         .iter()
-        .filter_map(|r| match r.decode().unwrap() {
+        .filter_map(|v| match v {
             Value::Log(l) => Some(l),
             _ => None,
         })

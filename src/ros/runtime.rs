@@ -229,7 +229,12 @@ pub fn now_ns() -> i64 {
 
 /// Nanoseconds since the epoch of a header's stamp.
 pub fn stamp_ns(h: &Header) -> i64 {
-    i64::from(h.stamp.sec) * 1_000_000_000 + i64::from(h.stamp.nanosec)
+    time_ns(&h.stamp)
+}
+
+/// Nanoseconds since the epoch of a builtin_interfaces/Time.
+pub fn time_ns(t: &Time) -> i64 {
+    i64::from(t.sec) * 1_000_000_000 + i64::from(t.nanosec)
 }
 
 /// builtin_interfaces/Time of a ROS time.

@@ -41,8 +41,13 @@ fn ns(t: ROSTime) -> u64 {
     u64::try_from(t.to_nanos()).unwrap_or(0)
 }
 
+/// A stamp in ns since the epoch (0 before it).
+fn time_ns(t: &Time) -> u64 {
+    u64::try_from(runtime::time_ns(t)).unwrap_or(0)
+}
+
 fn header_ns(h: &Header) -> u64 {
-    u64::try_from(runtime::stamp_ns(h)).unwrap_or(0)
+    time_ns(&h.stamp)
 }
 
 fn tapped<M: serde::Serialize>(
@@ -70,11 +75,6 @@ fn tapped<M: serde::Serialize>(
             why: format!("undecodable sample: {e:?}"),
         },
     }
-}
-
-/// The time of a stamp, in ns since the epoch.
-fn time_ns(t: &Time) -> u64 {
-    u64::try_from(i64::from(t.sec) * 1_000_000_000 + i64::from(t.nanosec)).unwrap_or(0)
 }
 
 impl Tap {
