@@ -45,6 +45,8 @@ pub enum Command {
     Bag(bag::BagCommand),
     /// Evaluate from a bag: returns, detection and width statistics; --redecide re-runs a policy.
     Replay(bag::ReplayArgs),
+    /// The seed register: every range of seeds, its one use, and whether it has been looked at.
+    Seeds,
 }
 
 /// Parses the command line and runs it.
@@ -78,5 +80,9 @@ pub fn run() -> anyhow::Result<()> {
         Command::View(a) => ros::view(a),
         Command::Bag(c) => bag::bag(c),
         Command::Replay(a) => bag::replay(a),
+        Command::Seeds => {
+            print!("{}", crate::seed_register::markdown());
+            Ok(())
+        }
     }
 }

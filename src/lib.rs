@@ -3,7 +3,8 @@
 //! Crate map (dependencies point inward):
 //! - [`env`]: Gymnasium-exact CartPole-v1; [`noise`]: seeded observation noise; [`fault`]:
 //!   sensor faults beyond it;
-//!   [`seeding`]: independent random streams from one master seed.
+//!   [`seeding`]: independent random streams from one master seed; [`seed_register`]: every
+//!   range of seeds and its one use.
 //! - [`agent`]: the candle networks, losses, replay buffer, learner, acting and checkpoints.
 //! - [`config`]: the one validated config tree saved with every model.
 //! - [`control`]: model-based control — LQR and a Kalman filter on CartPole's known dynamics.
@@ -41,6 +42,7 @@ pub mod protocol;
 pub mod report;
 pub mod ros;
 pub mod scenarios;
+pub mod seed_register;
 pub mod seeding;
 pub mod shipped;
 pub mod sim;

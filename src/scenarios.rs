@@ -518,8 +518,9 @@ mod tests {
     /// LQR on the told-nothing estimate loses there ends inside a whole-sensor freeze of 25 or
     /// more steps without a new reading, or within 2 steps of one's end — where the error of
     /// any prediction grows with the unstable pole, whichever controller acts — while most
-    /// freezes are shorter. (Seeds 0–99: 21 lost, in freezes of 29–74 steps; 123 of the 422
-    /// freezes last 25 or more.)
+    /// freezes are shorter. (Tuning seeds 9000–9099: 17 lost, in freezes of 29–64 steps; 117
+    /// of the 424 freezes last 25 or more. On the reporting seeds 0–99, where the claim was
+    /// first made: 21 lost, in freezes of 29–74 steps; 123 of 422.)
     #[test]
     fn told_nothing_the_stuck_episodes_lost_end_in_long_freezes() {
         let sc = SCENARIOS
@@ -549,7 +550,7 @@ mod tests {
                 .collect()
         };
         let (mut lost, mut all_freezes, mut fatal) = (0, Vec::new(), Vec::new());
-        for seed in 0..100 {
+        for seed in crate::seed_register::FILTER_TUNING.first(100) {
             let out = run_episode_in(&mut actor, &conditions, seed, None).unwrap();
             all_freezes.extend(runs(&actor.frozen));
             if out.ret >= 500.0 {
@@ -578,6 +579,10 @@ mod tests {
             fatal.push(len);
         }
         let long = all_freezes.iter().filter(|&&n| n >= LONG).count();
+        println!(
+            "{lost} lost, in freezes of {fatal:?} steps; {long} of the {} freezes are long",
+            all_freezes.len()
+        );
         assert!(
             long * 2 < all_freezes.len(),
             "{long} of {} freezes are long: most are, so falls in long ones say nothing",

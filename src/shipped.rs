@@ -96,7 +96,7 @@ mod tests {
                 } else {
                     None
                 });
-            let seeds = 30_000..30_030;
+            let seeds = crate::seed_register::SCENARIO_CHECKS_A.first(30);
             let n = seeds.end - seeds.start;
             seeds
                 .map(|s| crate::eval::run_episode(&mut c, &noise, s).unwrap().ret)
@@ -136,7 +136,7 @@ mod tests {
     /// binomial's; below, the test only asks for a quarter of the budget, so a detector that
     /// has gone dead fails too.
     #[test]
-    fn the_default_detector_keeps_its_false_alarm_budget_on_fresh_seeds() {
+    fn the_default_detector_keeps_its_false_alarm_budget_on_seeds_it_was_not_calibrated_on() {
         use crate::agent::selection::{Mode, SelectionConfig};
         let ckpt = noise_aware().unwrap();
         let setting = ckpt.setting(None).unwrap();
@@ -155,7 +155,7 @@ mod tests {
         let mut c = crate::agent::PiController::new(ckpt.policy(), None, cfg, None).unwrap();
         let noise = crate::noise::NoiseModel::none();
         let (mut steps, mut flagged) = (0u64, 0u64);
-        for seed in 10_000..10_060 {
+        for seed in crate::seed_register::UNIT_TEST_CHECKS.first(60) {
             let o = crate::eval::run_episode(&mut c, &noise, seed).unwrap();
             steps += u64::from(o.steps);
             flagged += u64::from(o.flagged_steps);

@@ -31,9 +31,9 @@ use crate::seeding::{stream, Stream};
 
 /// The metrics file in a run directory.
 pub const METRICS_FILE: &str = "metrics.jsonl";
-/// Periodic evaluations during training use seeds from here on (the reporting seeds 0, 1, … are
-/// never seen during training).
-pub const TRAIN_EVAL_SEED_BASE: u64 = 1_000_000;
+/// Periodic evaluations during training use seeds from here on (the register's
+/// `periodic-evaluation` range: no reporting seed is seen during training).
+pub const TRAIN_EVAL_SEED_BASE: u64 = crate::seed_register::PERIODIC_EVALUATION.start;
 
 /// A snapshot for a progress display.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -25,12 +25,12 @@ use crate::error::{Error, Result};
 use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
 use crate::seeding::{stream, Stream};
 
-/// Calibration rollouts use seeds from here on (disjoint from training's evaluation seeds and
-/// from the reporting seeds 0, 1, …).
-pub const CALIBRATION_SEED_BASE: u64 = 2_000_000;
+/// Calibration rollouts use seeds from here on (the register's `calibration` range).
+pub const CALIBRATION_SEED_BASE: u64 = crate::seed_register::CALIBRATION.start;
 
-/// Noisy calibration rollouts (the recorded detection delays) use seeds from here on.
-pub const DETECTION_SEED_BASE: u64 = 2_500_000;
+/// Noisy calibration rollouts (the recorded detection delays) use seeds from here on (the
+/// register's `detection-calibration` range).
+pub const DETECTION_SEED_BASE: u64 = crate::seed_register::DETECTION_CALIBRATION.start;
 
 /// Clean episodes a calibration rolls out unless told otherwise (training calibrates with
 /// this many).

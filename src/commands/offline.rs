@@ -55,8 +55,9 @@ pub struct EvalArgs {
     /// Episodes (seeds) per method and σ (1 to a million).
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     pub seeds: u64,
-    /// First seed; episode k uses seed `seed_base + k` for its start state and its noise.
-    #[arg(long, default_value_t = 0)]
+    /// First seed; episode k uses seed `seed_base + k` for its start state and its noise (the
+    /// default is the seed register's reporting range; `ipiv seeds` lists every range).
+    #[arg(long, default_value_t = crate::seed_register::REPORTING.start)]
     pub seed_base: u64,
     #[command(flatten)]
     pub injection: InjectionArgs,
@@ -232,11 +233,12 @@ fn scenarios(mut a: EvalArgs) -> anyhow::Result<()> {
     )?;
     bar.finish_and_clear();
     println!(
-        "Noise nobody announces: ipiv {} (hold {}), in {:.1} s. {}\n\n{}\n{}\n{}",
+        "Noise nobody announces: ipiv {} (hold {}), in {:.1} s. {}\n\n{}\n\n{}\n{}\n{}",
         ipiv.source.display(),
         selection.hold,
         started.elapsed().as_secs_f64(),
         crate::scenarios::note(a.seeds, a.seed_base),
+        crate::seed_register::describe(a.seed_base..a.seed_base + a.seeds),
         crate::scenarios::returns_table(&results, &methods),
         crate::scenarios::paired_table(&results),
         crate::scenarios::detection_table(&results)
@@ -361,6 +363,10 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         },
         records.len(),
         started.elapsed().as_secs_f64()
+    );
+    println!(
+        "{}\n",
+        crate::seed_register::describe(a.seed_base..a.seed_base + a.seeds)
     );
     println!(
         "Episode return, mean ± std (Table 5.2)\n\n{}",

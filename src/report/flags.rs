@@ -110,7 +110,7 @@ pub fn run(
         methods: vec![],
         sigmas: SIGMAS.to_vec(),
         seeds,
-        seed_base: 0,
+        seed_base: crate::seed_register::REPORTING.start,
         noise: NoiseKind::Uniform,
         warmup: DEFAULT_WARMUP,
         selection: SelectionConfig {

@@ -39,7 +39,7 @@ fn thesis_protocol(methods: Vec<Method>, seeds: u64, ais: f64) -> ProtocolConfig
         methods,
         sigmas: vec![0.0, 0.1, 0.2, 0.3, 0.4, 0.5],
         seeds,
-        seed_base: 0,
+        seed_base: crate::seed_register::REPORTING.start,
         noise: NoiseKind::Uniform,
         warmup: DEFAULT_WARMUP,
         selection: SelectionConfig::thesis(Mode::None, ais),

@@ -1,0 +1,592 @@
+//! The seed register: every range of seeds the project draws, its one use, and whether anyone
+//! has looked at what it gives. The code that draws seeds takes its ranges from here.
+//!
+//! An *episode seed* fixes an evaluation episode: its start state, its noise and its fault
+//! (the [`crate::seeding`] streams `Reset`, `Noise`, `Fault` of that seed). Rules:
+//!
+//! - A range has one use. Figures on a [`Use::Reporting`] range are reported, not "fresh": the
+//!   report is regenerated on it after every change.
+//! - A claim called "fresh", "unseen" or "held out" is made once, on a [`Use::HeldOut`] range
+//!   declared here (in a commit) before its one run, and the entry then records the run.
+//! - A range whose results steered a choice (a constant, a pass mark, a selection) is
+//!   [`Use::Tuning`] or [`Use::Selection`] from then on, whatever it was declared as; unit tests
+//!   that steer a design draw from a tuning range.
+//!
+//! `ipiv seeds` prints this register; `ipiv eval` names the range its seeds fall in.
+
+use std::fmt;
+use std::ops::Range;
+
+/// What a range of seeds is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Use {
+    /// Training runs' own draws (a training run's master seed).
+    Training,
+    /// Training's periodic evaluations (which keep the best weights).
+    PeriodicEvaluation,
+    /// Detector calibration rollouts (thresholds, delays in `calibration.json`).
+    Calibration,
+    /// Choosing among candidates (a network, a hold): looked at.
+    Selection,
+    /// Design and tuning, and unit tests that steer a design: looked at.
+    Tuning,
+    /// docs/RESULTS.md's tables and `ipiv eval`'s default: looked at, regenerated on every
+    /// change; never "fresh".
+    Reporting,
+    /// Declared for one claim, before its one run.
+    HeldOut,
+}
+
+impl Use {
+    /// Whether results on this range have been seen (so none of them is "fresh" any more).
+    pub fn looked_at(self, run: Option<&str>) -> bool {
+        !matches!(self, Use::HeldOut) || run.is_some()
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Use::Training => "training",
+            Use::PeriodicEvaluation => "periodic evaluation",
+            Use::Calibration => "calibration",
+            Use::Selection => "selection",
+            Use::Tuning => "tuning",
+            Use::Reporting => "reporting",
+            Use::HeldOut => "held out",
+        }
+    }
+}
+
+/// Which numbers a range counts: episode seeds, or training runs' master seeds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Space {
+    Episode,
+    TrainingRun,
+}
+
+/// One entry of the register.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SeedRange {
+    pub name: &'static str,
+    pub space: Space,
+    /// First seed and one past the last.
+    pub start: u64,
+    pub end: u64,
+    pub use_: Use,
+    /// What it is used for, and what looked at it.
+    pub what: &'static str,
+    /// For a held-out range: the commit (or date) of its one run, once made.
+    pub run: Option<&'static str>,
+}
+
+impl SeedRange {
+    pub const fn range(&self) -> Range<u64> {
+        self.start..self.end
+    }
+
+    pub const fn len(&self) -> u64 {
+        self.end - self.start
+    }
+
+    pub const fn is_empty(&self) -> bool {
+        self.end <= self.start
+    }
+
+    /// The first `n` seeds of the range (all of it if shorter).
+    pub fn first(&self, n: u64) -> Range<u64> {
+        self.start..self.start + n.min(self.len())
+    }
+
+    pub fn contains(&self, seed: u64) -> bool {
+        self.range().contains(&seed)
+    }
+
+    pub fn looked_at(&self) -> bool {
+        self.use_.looked_at(self.run)
+    }
+}
+
+impl fmt::Display for SeedRange {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{}–{} `{}` ({}{}): {}",
+            self.start,
+            self.end - 1,
+            self.name,
+            self.use_.name(),
+            match (self.use_, self.run) {
+                (Use::HeldOut, Some(r)) => format!(", run once: {r}"),
+                (Use::HeldOut, None) => ", not yet run".into(),
+                _ => String::new(),
+            },
+            self.what
+        )
+    }
+}
+
+const fn episode(
+    name: &'static str,
+    start: u64,
+    end: u64,
+    use_: Use,
+    what: &'static str,
+) -> SeedRange {
+    SeedRange {
+        name,
+        space: Space::Episode,
+        start,
+        end,
+        use_,
+        what,
+        run: None,
+    }
+}
+
+/// The reporting range: docs/RESULTS.md (the thesis's protocol on its first 10, every other
+/// table on all 100) and `ipiv eval`'s default `--seed-base`.
+pub const REPORTING: SeedRange = episode(
+    "reporting",
+    0,
+    100,
+    Use::Reporting,
+    "docs/RESULTS.md (the thesis's protocol on 0–9, every other table on 0–99) and `ipiv eval`'s \
+     default. Looked at during design too: a failure on seed 9 prompted the told-nothing \
+     filter's white-share floor, and until this register the fading fix's unit test ran on \
+     these seeds' noise.",
+);
+
+/// Choosing the companion network and the main job's hold.
+pub const SELECTION: SeedRange = episode(
+    "selection",
+    5000,
+    5200,
+    Use::Selection,
+    "the companion network `models/ipiv-noisy/estimate` among 12 training seeds (5000–5199); \
+     the main job's hold among 0, 3, 5, 10, 20, 50 (5000–5099).",
+);
+
+/// The told-nothing filter's design.
+pub const FILTER_TUNING: SeedRange = episode(
+    "filter-tuning",
+    9000,
+    9500,
+    Use::Tuning,
+    "the told-nothing filter's constants (12 configurations) and its white-share floor (4) on \
+     9000–9099, the fading fix judged on σ-step episodes 9000–9499; once reported as \"seeds no \
+     choice saw\" (9000–9199). The filter's unit tests draw their noise here.",
+);
+
+/// Scenario checks beside the reporting range, first called fresh.
+pub const SCENARIO_CHECKS_A: SeedRange = episode(
+    "scenario-checks-a",
+    30000,
+    30200,
+    Use::Tuning,
+    "scenario figures reported under three filter versions (once called fresh); the shipped \
+     companion's unit test (30000–30029).",
+);
+
+/// The second set of scenario checks.
+pub const SCENARIO_CHECKS_B: SeedRange = episode(
+    "scenario-checks-b",
+    70000,
+    70200,
+    Use::Tuning,
+    "scenario figures reported under two filter versions (once called fresh).",
+);
+
+/// Unit tests that check a shipped artifact (not steering a design).
+pub const UNIT_TEST_CHECKS: SeedRange = episode(
+    "unit-test-checks",
+    10_000,
+    10_100,
+    Use::Tuning,
+    "unit tests that check the shipped agents: the default detector's false-alarm budget \
+     (10000–10059). Run on every test run, so looked at.",
+);
+
+/// Training's periodic evaluations: evaluation k of a run uses 20 seeds from
+/// `start + 20 k`.
+pub const PERIODIC_EVALUATION: SeedRange = episode(
+    "periodic-evaluation",
+    1_000_000,
+    2_000_000,
+    Use::PeriodicEvaluation,
+    "training's periodic evaluations (20 seeds each, evaluation k from 1 000 000 + 20 k), \
+     which keep the best weights and stop a run at a perfect mean.",
+);
+
+/// Noiseless calibration rollouts.
+pub const CALIBRATION: SeedRange = episode(
+    "calibration",
+    2_000_000,
+    2_500_000,
+    Use::Calibration,
+    "`ipiv calibrate`'s noiseless rollouts (the first --episodes of them): the AIS, the \
+     false-alarm thresholds.",
+);
+
+/// Noisy calibration rollouts (the delays written to calibration.json).
+pub const DETECTION_CALIBRATION: SeedRange = episode(
+    "detection-calibration",
+    2_500_000,
+    3_000_000,
+    Use::Calibration,
+    "`ipiv calibrate`'s noisy rollouts: the detection delays in calibration.json, and the \
+     exploration that chose the width-motion statistic (its seeds were not recorded; it is \
+     believed to have used calibration rollouts).",
+);
+
+/// Issue 27's first claim: noise from the first reading, the default mode told nothing.
+pub const HELD_OUT_WARMUP_0: SeedRange = episode(
+    "held-out-warmup-0",
+    100_000,
+    100_100,
+    Use::HeldOut,
+    "noise from the first reading (--warmup 0), the default mode told nothing, σ = 0 … 0.5.",
+);
+
+/// Issue 27: the pole 30 % shorter and longer than the filters' model.
+pub const HELD_OUT_POLE_LENGTH: SeedRange = episode(
+    "held-out-pole-length",
+    101_000,
+    101_100,
+    Use::HeldOut,
+    "the pole's half-length 0.35 and 0.65 m at σ = 0.3, the default mode told nothing.",
+);
+
+/// Issue 27: physics drawn per episode.
+pub const HELD_OUT_DRAWN_PHYSICS: SeedRange = episode(
+    "held-out-drawn-physics",
+    102_000,
+    102_100,
+    Use::HeldOut,
+    "physics drawn per episode from ranges, σ = 0.1 and 0.3, beside the oracle.",
+);
+
+/// Issue 27: a plant that changes mid-episode, quantized and late sensors.
+pub const HELD_OUT_SENSORS: SeedRange = episode(
+    "held-out-plant-change-and-sensors",
+    103_000,
+    103_100,
+    Use::HeldOut,
+    "a plant that changes at step 250 (σ = 0.2), a quantized sensor, a one-step-late sensor.",
+);
+
+/// Issue 29: adversarial observations.
+pub const HELD_OUT_ATTACKS: SeedRange = episode(
+    "held-out-attacks",
+    110_000,
+    110_100,
+    Use::HeldOut,
+    "adversarial observations (PGD, transfer, detector-aware, pipeline), ε ∈ {0.02 … 0.5}.",
+);
+
+/// Training runs' master seeds. These overlap one another by design (seed 0 is both the
+/// shipped agents' and the first of the spread): a master seed is a run's identity, not a
+/// draw anyone looks at.
+pub const TRAINING_RUNS: [SeedRange; 3] = [
+    SeedRange {
+        name: "shipped-agents",
+        space: Space::TrainingRun,
+        start: 0,
+        end: 1,
+        use_: Use::Training,
+        what: "`models/vanilla`, `models/sa-dqn`, `models/ipiv`, `models/ipiv-noisy`.",
+        run: None,
+    },
+    SeedRange {
+        name: "training-spread",
+        space: Space::TrainingRun,
+        start: 0,
+        end: 3,
+        use_: Use::Training,
+        what: "docs/RESULTS.md's training-seed robustness (`ipiv report --train-seeds 3`).",
+        run: None,
+    },
+    SeedRange {
+        name: "companion-candidates",
+        space: Space::TrainingRun,
+        start: 0,
+        end: 12,
+        use_: Use::Selection,
+        what: "the companion network's candidates; seed 10 was chosen on `selection`.",
+        run: None,
+    },
+];
+
+/// Every episode range, in the order `ipiv seeds` prints them.
+pub const EPISODE_RANGES: [SeedRange; 14] = [
+    REPORTING,
+    SELECTION,
+    FILTER_TUNING,
+    SCENARIO_CHECKS_A,
+    SCENARIO_CHECKS_B,
+    UNIT_TEST_CHECKS,
+    HELD_OUT_WARMUP_0,
+    HELD_OUT_POLE_LENGTH,
+    HELD_OUT_DRAWN_PHYSICS,
+    HELD_OUT_SENSORS,
+    HELD_OUT_ATTACKS,
+    PERIODIC_EVALUATION,
+    CALIBRATION,
+    DETECTION_CALIBRATION,
+];
+
+/// Where episode seeds `seeds` lie: each registered range they touch, and how many of them
+/// lie in none.
+pub fn locate(seeds: Range<u64>) -> (Vec<&'static SeedRange>, u64) {
+    let touched: Vec<&SeedRange> = EPISODE_RANGES
+        .iter()
+        .filter(|r| r.start < seeds.end && seeds.start < r.end)
+        .collect();
+    let covered: u64 = touched
+        .iter()
+        .map(|r| seeds.end.min(r.end) - seeds.start.max(r.start))
+        .sum();
+    (touched, (seeds.end - seeds.start).saturating_sub(covered))
+}
+
+/// A line (or a few) saying which registered ranges episode seeds `seeds` lie in, for a
+/// command's output: a figure is only as fresh as its range.
+pub fn describe(seeds: Range<u64>) -> String {
+    let (touched, outside) = locate(seeds.clone());
+    let mut s = format!("Seeds {}–{}", seeds.start, seeds.end.saturating_sub(1));
+    match touched.as_slice() {
+        [] => s.push_str(" lie in no registered range"),
+        [r] if outside == 0 => {
+            s.push_str(&format!(" lie in {r}"));
+        }
+        rs => {
+            s.push_str(" touch:");
+            for r in rs {
+                s.push_str(&format!("\n  {r}"));
+            }
+            if outside > 0 {
+                s.push_str(&format!("\n  and {outside} seeds in no registered range"));
+            }
+        }
+    }
+    if outside > 0 {
+        s.push_str(" (declare a range in src/seed_register.rs before reporting from it)");
+    }
+    s
+}
+
+/// The register as Markdown (`ipiv seeds`).
+pub fn markdown() -> String {
+    let mut s = String::from("| seeds | name | use | what |\n|---|---|---|---|\n");
+    for r in EPISODE_RANGES.iter() {
+        let use_ = match (r.use_, r.run) {
+            (Use::HeldOut, Some(run)) => format!("held out, run once ({run})"),
+            (Use::HeldOut, None) => "held out, not yet run".into(),
+            (u, _) => u.name().into(),
+        };
+        s.push_str(&format!(
+            "| {}–{} | `{}` | {use_} | {} |\n",
+            r.start,
+            r.end - 1,
+            r.name,
+            r.what
+        ));
+    }
+    s.push_str(
+        "\nTraining runs' master seeds:\n\n| seeds | name | use | what |\n|---|---|---|---|\n",
+    );
+    for r in TRAINING_RUNS.iter() {
+        s.push_str(&format!(
+            "| {}–{} | `{}` | {} | {} |\n",
+            r.start,
+            r.end - 1,
+            r.name,
+            r.use_.name(),
+            r.what
+        ));
+    }
+    s
+}
+
+/// Words that call a result fresh; a sentence with one must not name a looked-at range.
+pub const FRESH_WORDS: [&str; 6] = [
+    "fresh",
+    "unseen",
+    "no choice saw",
+    "nobody had used",
+    "never looked at",
+    "held-out",
+];
+
+/// The seeds a piece of prose names: numbers (with `_`, `,` or a thin/normal space as
+/// thousands separators) after the word "seed"/"seeds", and both ends of a range `a–b`.
+pub fn named_seeds(text: &str) -> Vec<u64> {
+    let lower = text.to_lowercase();
+    let mut out = Vec::new();
+    let mut rest = lower.as_str();
+    while let Some(i) = rest.find("seed") {
+        rest = &rest[i + 4..];
+        let after = rest.trim_start_matches('s');
+        // the numbers right after: "seeds 9000–9199", "seed 9", "seeds 30000–30199 and 70000"
+        let mut t = after;
+        loop {
+            t = t.trim_start_matches([' ', '(', '`', ':', '=']);
+            let (n, used) = number(t);
+            let Some(n) = n else { break };
+            out.push(n);
+            t = &t[used..];
+            let next = t.trim_start_matches([' ']);
+            if let Some(r) = next
+                .strip_prefix('–')
+                .or_else(|| next.strip_prefix('-'))
+                .or_else(|| next.strip_prefix("..="))
+                .or_else(|| next.strip_prefix(".."))
+                .or_else(|| next.strip_prefix("and "))
+                .or_else(|| next.strip_prefix(", "))
+            {
+                t = r;
+            } else {
+                break;
+            }
+        }
+    }
+    out
+}
+
+/// A number at the start of `t` and the bytes it took.
+fn number(t: &str) -> (Option<u64>, usize) {
+    let mut digits = String::new();
+    let mut used = 0;
+    let mut chars = t.char_indices().peekable();
+    while let Some(&(i, c)) = chars.peek() {
+        if c.is_ascii_digit() {
+            digits.push(c);
+            used = i + c.len_utf8();
+        } else if matches!(c, '_' | '\u{2009}' | '\u{202f}' | ' ')
+            && !digits.is_empty()
+            && t[i + c.len_utf8()..]
+                .chars()
+                .take(3)
+                .filter(char::is_ascii_digit)
+                .count()
+                == 3
+            && !t[i + c.len_utf8()..]
+                .chars()
+                .nth(3)
+                .is_some_and(|d| d.is_ascii_digit())
+        {
+            // a thousands separator: exactly three digits follow
+        } else {
+            break;
+        }
+        chars.next();
+    }
+    (digits.parse().ok(), used)
+}
+
+/// The sentences of `text` that call a looked-at range fresh: (the sentence, the range).
+pub fn stale_fresh_claims(text: &str) -> Vec<(String, &'static SeedRange)> {
+    let mut out = Vec::new();
+    let sentences = text
+        .split("\n\n")
+        .flat_map(|paragraph| paragraph.split(". "))
+        .flat_map(|s| s.split("; "));
+    for sentence in sentences {
+        let lower = sentence.to_lowercase();
+        if !FRESH_WORDS.iter().any(|w| lower.contains(w)) {
+            continue;
+        }
+        for seed in named_seeds(sentence) {
+            if let Some(r) = EPISODE_RANGES
+                .iter()
+                .find(|r| r.contains(seed) && r.looked_at())
+            {
+                out.push((sentence.trim().to_string(), r));
+                break;
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn episode_ranges_are_non_empty_and_disjoint() {
+        for (i, a) in EPISODE_RANGES.iter().enumerate() {
+            assert!(!a.is_empty(), "{a}");
+            assert_eq!(a.space, Space::Episode, "{a}");
+            for b in &EPISODE_RANGES[i + 1..] {
+                assert!(
+                    a.end <= b.start || b.end <= a.start,
+                    "{} and {} overlap",
+                    a.name,
+                    b.name
+                );
+            }
+        }
+        let mut names: Vec<&str> = EPISODE_RANGES.iter().map(|r| r.name).collect();
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), EPISODE_RANGES.len(), "a name is used twice");
+    }
+
+    #[test]
+    fn a_held_out_range_is_unlooked_at_until_its_run() {
+        assert!(!HELD_OUT_WARMUP_0.looked_at());
+        let run = SeedRange {
+            run: Some("abc1234"),
+            ..HELD_OUT_WARMUP_0
+        };
+        assert!(run.looked_at());
+        assert!(REPORTING.looked_at() && FILTER_TUNING.looked_at());
+    }
+
+    #[test]
+    fn it_locates_seeds_and_names_what_is_unregistered() {
+        assert_eq!(locate(0..100), (vec![&EPISODE_RANGES[0]], 0));
+        let (touched, outside) = locate(9000..9200);
+        assert_eq!(touched, vec![&FILTER_TUNING]);
+        assert_eq!(outside, 0);
+        let (touched, outside) = locate(50..250);
+        assert_eq!(touched, vec![&REPORTING]);
+        assert_eq!(outside, 150);
+        assert!(describe(50..250).contains("declare a range"));
+        assert!(describe(0..100).contains("`reporting`"));
+        assert!(describe(40_000..40_100).contains("no registered range"));
+    }
+
+    #[test]
+    fn it_reads_the_seeds_prose_names() {
+        assert_eq!(named_seeds("on seeds 9000–9199, and"), vec![9000, 9199]);
+        assert_eq!(named_seeds("seed 9 of the range"), vec![9]);
+        assert_eq!(
+            named_seeds("seeds 30000–30199 and 70000–70199 (200)"),
+            vec![30000, 30199, 70000, 70199]
+        );
+        assert_eq!(named_seeds("seeds from 1 000 000"), Vec::<u64>::new());
+        assert_eq!(named_seeds("seeds: 1 000 000 on"), vec![1_000_000]);
+        assert_eq!(
+            named_seeds("seeds 2_000_000..2_000_100"),
+            vec![2_000_000, 2_000_100]
+        );
+        assert_eq!(named_seeds("σ = 0.1 at 500 steps"), Vec::<u64>::new());
+    }
+
+    #[test]
+    fn a_fresh_claim_on_a_looked_at_range_is_found_and_one_on_a_held_out_range_is_not() {
+        let stale = "On seeds no choice saw the pair holds: 500 on seeds 9000–9199. Next.";
+        let found = stale_fresh_claims(stale);
+        assert_eq!(found.len(), 1, "{found:?}");
+        assert_eq!(found[0].1.name, "filter-tuning");
+        assert_eq!(
+            stale_fresh_claims("On fresh seeds 30000–30199 (200): +92.5").len(),
+            1
+        );
+        assert!(stale_fresh_claims("On fresh seeds 100000–100099 it holds.").is_empty());
+        assert!(stale_fresh_claims("On tuning seeds 9000–9199 it holds.").is_empty());
+        assert!(
+            stale_fresh_claims("Fresh seeds are declared first. Seeds 0–99 report.").is_empty()
+        );
+    }
+}
