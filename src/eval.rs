@@ -334,15 +334,57 @@ pub fn trace_episode(
     noise: &NoiseModel,
     seed: u64,
 ) -> Result<Vec<crate::agent::selection::Decision>> {
-    let mut sim = SimCore::new(seed);
-    let mut noise = NoiseCore::new(*noise, seed);
+    Ok(
+        trace_episode_in(controller, &Conditions::from(*noise), seed)?
+            .into_iter()
+            .map(|t| t.decision)
+            .collect(),
+    )
+}
+
+/// One decided step of a traced episode.
+#[derive(Debug, Clone, Copy)]
+pub struct TracedStep {
+    pub step: u32,
+    pub decision: crate::agent::selection::Decision,
+    /// Whether the observation differed from the true state (noise or a fault).
+    pub corrupted: bool,
+    /// Steps since the episode's first corrupted observation, if there was one.
+    pub since_onset: Option<u32>,
+}
+
+/// [`trace_episode`] under a fault and other physics: every decided step with its ground
+/// truth, as [`run_episode_in`] scores it (a lost observation is no decided step; the plant
+/// holds the last command).
+pub fn trace_episode_in(
+    controller: &mut PiController,
+    conditions: &Conditions,
+    seed: u64,
+) -> Result<Vec<TracedStep>> {
+    let mut sim = SimCore::with_physics(seed, 0, conditions.physics);
+    let mut noise = NoiseCore::with_fault(conditions.noise, conditions.fault, seed);
     controller.reset();
-    let mut out = Vec::new();
+    let (mut out, mut onset, mut held) = (Vec::new(), None::<u32>, 0);
     loop {
-        let seen = noise.perturb(&sim.current());
-        let (d, _) = controller.decide(seen.step, &seen.state.map(|v| v as f32))?;
-        out.push(d);
-        let step = sim.apply(seen.episode, seen.step, d.action)?;
+        let (seen, corrupted) = noise.perturb_marked(&sim.current());
+        if corrupted && onset.is_none() {
+            onset = Some(seen.step);
+        }
+        let action = if noise.lost() {
+            controller.missed(seen.step);
+            held
+        } else {
+            let (d, _) = controller.decide(seen.step, &seen.state.map(|v| v as f32))?;
+            out.push(TracedStep {
+                step: seen.step,
+                decision: d,
+                corrupted,
+                since_onset: onset.map(|o| seen.step - o),
+            });
+            d.action
+        };
+        held = action;
+        let step = sim.apply(seen.episode, seen.step, action)?;
         if step.terminated || step.truncated {
             return Ok(out);
         }

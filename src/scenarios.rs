@@ -514,7 +514,7 @@ mod tests {
         }
     }
 
-    /// The README's claim that the stuck-sensor column is information-bound: every episode the
+    /// docs/LIMITS.md's claim that the stuck-sensor column is information-bound: every episode the
     /// LQR on the told-nothing estimate loses there ends inside a whole-sensor freeze of 25 or
     /// more steps without a new reading, or within 2 steps of one's end — where the error of
     /// any prediction grows with the unstable pole, whichever controller acts — while most

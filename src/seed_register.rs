@@ -370,6 +370,19 @@ pub fn describe(seeds: Range<u64>) -> String {
     if outside > 0 {
         s.push_str(" (declare a range in src/seed_register.rs before reporting from it)");
     }
+    for r in touched.iter().filter(|r| r.use_ == Use::HeldOut) {
+        match r.run {
+            None => s.push_str(&format!(
+                "\n`{}` is held out for one claim: this is its one run — record it (`run`) in \
+                 src/seed_register.rs with what it showed",
+                r.name
+            )),
+            Some(run) => s.push_str(&format!(
+                "\n`{}` was run once already ({run}): its figures are no longer fresh",
+                r.name
+            )),
+        }
+    }
     s
 }
 
@@ -482,8 +495,13 @@ fn number(t: &str) -> (Option<u64>, usize) {
     (digits.parse().ok(), used)
 }
 
-/// The sentences of `text` that call a looked-at range fresh: (the sentence, the range).
-pub fn stale_fresh_claims(text: &str) -> Vec<(String, &'static SeedRange)> {
+/// Words that make a claim of freshness; such a claim must name the held-out range it is on.
+const CLAIM_WORDS: [&str; 4] = ["fresh", "unseen", "no choice saw", "nobody had used"];
+
+/// The sentences of `text` that call seeds fresh wrongly: (the sentence, why). A sentence that
+/// calls seeds fresh (a word of [`FRESH_WORDS`] and the word "seed") must name a range, and
+/// every range it names must be held out and not yet run.
+pub fn stale_fresh_claims(text: &str) -> Vec<(String, String)> {
     let mut out = Vec::new();
     let sentences = text
         .split("\n\n")
@@ -491,17 +509,33 @@ pub fn stale_fresh_claims(text: &str) -> Vec<(String, &'static SeedRange)> {
         .flat_map(|s| s.split("; "));
     for sentence in sentences {
         let lower = sentence.to_lowercase();
-        if !FRESH_WORDS.iter().any(|w| lower.contains(w)) {
+        if !FRESH_WORDS.iter().any(|w| lower.contains(w)) || !lower.contains("seed") {
             continue;
         }
-        for seed in named_seeds(sentence) {
-            if let Some(r) = EPISODE_RANGES
+        let named = named_seeds(sentence);
+        if named.is_empty() {
+            if CLAIM_WORDS.iter().any(|w| lower.contains(w)) {
+                out.push((
+                    sentence.trim().to_string(),
+                    "calls seeds fresh without naming their held-out range".to_string(),
+                ));
+            }
+            continue;
+        }
+        if let Some(r) = named.iter().find_map(|&seed| {
+            EPISODE_RANGES
                 .iter()
                 .find(|r| r.contains(seed) && r.looked_at())
-            {
-                out.push((sentence.trim().to_string(), r));
-                break;
-            }
+        }) {
+            out.push((
+                sentence.trim().to_string(),
+                format!(
+                    "names `{}` ({}–{}), which has been looked at",
+                    r.name,
+                    r.start,
+                    r.end - 1
+                ),
+            ));
         }
     }
     out
@@ -554,6 +588,7 @@ mod tests {
         assert!(describe(50..250).contains("declare a range"));
         assert!(describe(0..100).contains("`reporting`"));
         assert!(describe(40_000..40_100).contains("no registered range"));
+        assert!(describe(100_000..100_100).contains("its one run"));
     }
 
     #[test]
@@ -578,7 +613,13 @@ mod tests {
         let stale = "On seeds no choice saw the pair holds: 500 on seeds 9000–9199. Next.";
         let found = stale_fresh_claims(stale);
         assert_eq!(found.len(), 1, "{found:?}");
-        assert_eq!(found[0].1.name, "filter-tuning");
+        assert!(found[0].1.contains("`filter-tuning`"), "{found:?}");
+        // a fresh claim that names no range at all
+        assert_eq!(
+            stale_fresh_claims("Measured on 100 fresh seeds per σ.").len(),
+            1
+        );
+        assert!(stale_fresh_claims("From a fresh clone it builds.").is_empty());
         assert_eq!(
             stale_fresh_claims("On fresh seeds 30000–30199 (200): +92.5").len(),
             1
@@ -586,7 +627,7 @@ mod tests {
         assert!(stale_fresh_claims("On fresh seeds 100000–100099 it holds.").is_empty());
         assert!(stale_fresh_claims("On tuning seeds 9000–9199 it holds.").is_empty());
         assert!(
-            stale_fresh_claims("Fresh seeds are declared first. Seeds 0–99 report.").is_empty()
+            stale_fresh_claims("It is fresh. Seeds 0–99 report; seeds 9000–9099 tune.").is_empty()
         );
     }
 }

@@ -173,9 +173,97 @@ pub fn iqm_over_runs(runs: &[Vec<f64>], seed: u64) -> Option<(f64, (f64, f64))> 
     ))
 }
 
+/// A detector's ROC curve from its scores on positives (steps it should flag) and negatives
+/// (steps it should not), a step firing when its score exceeds the threshold: (false-positive
+/// rate, true-positive rate) from (0, 0) to (1, 1), one point per distinct score. Scores
+/// compare by [`f64::total_cmp`]; give a step that can never fire −∞. Empty when either side
+/// is.
+pub fn roc(positives: &[f64], negatives: &[f64]) -> Vec<(f64, f64)> {
+    if positives.is_empty() || negatives.is_empty() {
+        return Vec::new();
+    }
+    let mut all: Vec<(f64, bool)> = positives
+        .iter()
+        .map(|&v| (v, true))
+        .chain(negatives.iter().map(|&v| (v, false)))
+        .collect();
+    all.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let (np, nn) = (positives.len() as f64, negatives.len() as f64);
+    let (mut tp, mut fp) = (0usize, 0usize);
+    let mut out = vec![(0.0, 0.0)];
+    let mut i = 0;
+    while i < all.len() {
+        let v = all[i].0;
+        while i < all.len() && all[i].0.total_cmp(&v).is_eq() {
+            if all[i].1 {
+                tp += 1;
+            } else {
+                fp += 1;
+            }
+            i += 1;
+        }
+        out.push((fp as f64 / nn, tp as f64 / np));
+    }
+    out
+}
+
+/// The area under the ROC curve: the probability that a positive outscores a negative, a tie
+/// counting half (the Mann–Whitney U over the product of the counts). `None` when either side
+/// is empty.
+pub fn roc_area(positives: &[f64], negatives: &[f64]) -> Option<f64> {
+    if positives.is_empty() || negatives.is_empty() {
+        return None;
+    }
+    let mut all: Vec<(f64, bool)> = positives
+        .iter()
+        .map(|&v| (v, true))
+        .chain(negatives.iter().map(|&v| (v, false)))
+        .collect();
+    all.sort_by(|a, b| a.0.total_cmp(&b.0));
+    // ranks from 1, ties sharing their mean rank
+    let mut rank_sum = 0.0;
+    let mut i = 0;
+    while i < all.len() {
+        let mut j = i;
+        while j < all.len() && all[j].0.total_cmp(&all[i].0).is_eq() {
+            j += 1;
+        }
+        let mean_rank = (i + 1 + j) as f64 / 2.0;
+        rank_sum += mean_rank * all[i..j].iter().filter(|e| e.1).count() as f64;
+        i = j;
+    }
+    let (np, nn) = (positives.len() as f64, negatives.len() as f64);
+    Some((rank_sum - np * (np + 1.0) / 2.0) / (np * nn))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    #[test]
+    fn roc_area_is_one_for_separated_scores_a_half_for_chance_and_counts_ties_half() {
+        assert_eq!(roc_area(&[3.0, 4.0], &[1.0, 2.0]), Some(1.0));
+        assert_eq!(roc_area(&[1.0, 2.0], &[3.0, 4.0]), Some(0.0));
+        assert_eq!(roc_area(&[1.0], &[1.0]), Some(0.5));
+        // one of the four pairs is won, one tied: (1 + 0.5) / 4
+        assert_eq!(roc_area(&[2.0, 0.0], &[2.0, 1.0]), Some(0.375));
+        assert_eq!(roc_area(&[], &[1.0]), None);
+        // a never-firing step (−∞) loses to every finite score
+        assert_eq!(roc_area(&[f64::NEG_INFINITY], &[0.0]), Some(0.0));
+    }
+
+    #[test]
+    fn the_roc_curve_runs_from_the_origin_to_one_one_and_its_trapezoids_give_the_area() {
+        let (p, n) = ([0.9, 0.8, 0.4, 0.4, 0.1], [0.7, 0.4, 0.3, 0.2]);
+        let c = roc(&p, &n);
+        assert_eq!(c.first(), Some(&(0.0, 0.0)));
+        assert_eq!(c.last(), Some(&(1.0, 1.0)));
+        assert!(c.windows(2).all(|w| w[1].0 >= w[0].0 && w[1].1 >= w[0].1));
+        let trapezoids: f64 = c
+            .windows(2)
+            .map(|w| (w[1].0 - w[0].0) * (w[1].1 + w[0].1) / 2.0)
+            .sum();
+        assert!((trapezoids - roc_area(&p, &n).unwrap()).abs() < 1e-12);
+    }
 
     #[test]
     fn return_stats_and_their_t_interval() {

@@ -472,6 +472,10 @@ fn the_report_renders_every_section() {
         "## Beyond the thesis",
         "| lqr+kf |",
         "breaks at σ",
+        "## In brief",
+        "- **Against chance**",
+        "### Detection against chance",
+        "| pole +30 %, σ=0.3 |",
     ] {
         assert!(text.contains(section), "{section} missing");
     }
@@ -935,6 +939,10 @@ fn absurd_or_conflicting_arguments_are_refused_before_any_work() {
             vec!["--out", "is a directory"],
         ),
         (vec!["report", "--seeds", "4294967296"], vec!["--seeds"]),
+        (
+            vec!["report", "--readme", "Cargo.toml"],
+            vec!["Cargo.toml", "results:begin", "marker"],
+        ),
         (
             vec!["run", "--json", dir, "--no-record"],
             vec!["--json", "is a directory"],

@@ -42,7 +42,7 @@ pub struct Learner {
 }
 
 impl Learner {
-    /// Fresh networks initialised from the config's seed; the target starts as a copy.
+    /// New networks initialised from the config's seed; the target starts as a copy.
     pub fn new(cfg: &Config) -> Result<Self> {
         let mut init = stream(cfg.seed, Stream::Init);
         let online_vars = VarMap::new();

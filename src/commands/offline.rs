@@ -127,6 +127,10 @@ pub struct ReportArgs {
     /// modes, σ up to 1.0; 0 skips it).
     #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(0..=100_000))]
     pub beyond_seeds: u64,
+    /// A README whose copy of the report's "In brief" section to rewrite (between its
+    /// `results:begin` / `results:end` markers), e.g. `--readme README.md`.
+    #[arg(long)]
+    pub readme: Option<PathBuf>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -453,6 +457,9 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
             a.out.display()
         );
     }
+    if let Some(r) = &a.readme {
+        report::brief::check_readme(r)?;
+    }
     report::generate::generate(&report::generate::Plan {
         out: a.out.clone(),
         seeds: a.seeds,
@@ -460,6 +467,7 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
         seed_mode: a.seed_mode,
         runs: a.runs,
         beyond_seeds: a.beyond_seeds,
+        readme: a.readme,
     })?;
     println!("wrote {}", a.out.display());
     Ok(())

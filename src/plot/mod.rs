@@ -59,6 +59,7 @@ fn write_png(svg: &str, path: &Path) -> Result<()> {
 pub enum Legend {
     UpperRight,
     LowerLeft,
+    LowerRight,
 }
 
 /// Draws the legend box and finishes the canvas.
@@ -76,6 +77,7 @@ fn legend_and_present<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
         .position(match legend {
             Legend::UpperRight => SeriesLabelPosition::UpperRight,
             Legend::LowerLeft => SeriesLabelPosition::LowerLeft,
+            Legend::LowerRight => SeriesLabelPosition::LowerRight,
         })
         .draw()
         .map_err(|e| drawing(path, e))?;

@@ -44,7 +44,8 @@ fn statistics(policy: &Policy, sigma: f64, seeds: u64) -> Result<Vec<Vec<(f64, f
         SelectionConfig::thesis(Mode::None, f64::MAX),
         None,
     )?;
-    (0..seeds)
+    let first = crate::seed_register::REPORTING.start;
+    (first..first + seeds)
         .map(|seed| {
             let mut motion = Detector::new(Statistic::Motion, f64::MAX);
             let mut widest = Detector::new(Statistic::Widest, f64::MAX);
@@ -92,8 +93,8 @@ fn sweep(
         .collect()
 }
 
-/// Runs the section on `agent` (with `vanilla` as the backup network) over `seeds` fresh seeds
-/// per σ; figures go to `dir`, named `prefix/…`.
+/// Runs the section on `agent` (with `vanilla` as the backup network) over the first `seeds`
+/// of the register's reporting range per σ; figures go to `dir`, named `prefix/…`.
 pub fn run(
     agent: &Checkpoint,
     vanilla: &Policy,
@@ -191,9 +192,10 @@ pub fn run(
          calibrated detector: rule `{}` — the {} statistic above **{:.3}**, the threshold at which \
          {} of the calibration's clean steps flag (budget {}; {} noiseless calibration episodes, \
          seeds from {}). The thesis's rule on the same agent (AIS = mean width {:.3}, tested \
-         against the widest interval) flags {} of clean steps on the seeds below. Seeds 0–{} per \
-         σ, disjoint from training, calibration and the rollouts that chose the statistic. \
-         Reproduction tables above keep the thesis's rule on the thesis-protocol agent.\n\n",
+         against the widest interval) flags {} of clean steps on the seeds below. Seeds {}–{} per \
+         σ (the seed register's reporting range: disjoint from training's and calibration's \
+         seeds, looked at during design). Reproduction tables above keep the thesis's rule on \
+         the thesis-protocol agent.\n\n",
         b.default_rule,
         setting.statistic,
         setting.ais,
@@ -203,7 +205,8 @@ pub fn run(
         cal.seed_base,
         cal.mean_width,
         pct(mean_rule.false_alarm_rate),
-        seeds - 1
+        base.seed_base,
+        base.seed_base + seeds - 1
     );
     s += "### Detection, measured as detection\n\nFalse alarms: flagged clean steps (σ = 0 \
           episodes and warm-up steps). Detected: episodes that reached the onset and were \
@@ -346,9 +349,10 @@ pub fn run(
     )?;
     let caption = format!(
         "Median detection delay against the false-alarm rate, over thresholds, for the widths' \
-         motion and the widest interval (default agent, seeds 0–{}; an episode never flagged \
+         motion and the widest interval (default agent, seeds {}–{}; an episode never flagged \
          counts as its noisy length)",
-        seeds - 1
+        base.seed_base,
+        base.seed_base + seeds - 1
     );
     Ok(FlagsSection {
         markdown: s,

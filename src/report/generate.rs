@@ -31,6 +31,8 @@ pub struct Plan {
     pub runs: PathBuf,
     /// Seeds per method and σ of the sections beyond the thesis (0 skips them).
     pub beyond_seeds: u64,
+    /// The README whose copy of the "In brief" section to rewrite (None: leave it).
+    pub readme: Option<PathBuf>,
 }
 
 /// The protocol with the thesis's σ list and selection parameters.
@@ -243,8 +245,14 @@ pub fn generate(a: &Plan) -> anyhow::Result<()> {
         }
     }
     let command = format!(
-        "ipiv report --seeds {} --train-seeds {} --seed-mode {} --beyond-seeds {}",
-        a.seeds, a.train_seeds, a.seed_mode, a.beyond_seeds
+        "ipiv report --seeds {} --train-seeds {} --seed-mode {} --beyond-seeds {}{}",
+        a.seeds,
+        a.train_seeds,
+        a.seed_mode,
+        a.beyond_seeds,
+        a.readme
+            .as_ref()
+            .map_or(String::new(), |r| format!(" --readme {}", r.display()))
     );
     let beyond = (a.beyond_seeds > 0).then(|| report::Beyond {
         cfg: &beyond_cfg,
@@ -315,9 +323,25 @@ pub fn generate(a: &Plan) -> anyhow::Result<()> {
     if let Some(f) = &flags {
         figures.extend(f.figures.iter().cloned());
     }
+    // The detector against chance, per σ and per scenario.
+    let reporting = crate::seed_register::REPORTING.start
+        ..crate::seed_register::REPORTING.start + a.beyond_seeds;
+    let chance = (a.beyond_seeds > 0)
+        .then(|| {
+            crate::report::chance::run(
+                &shipped::noise_aware()?,
+                reporting.clone(),
+                &fig_dir,
+                "figures",
+            )
+        })
+        .transpose()?;
+    if let Some(c) = &chance {
+        figures.extend(c.figures.iter().cloned());
+    }
     // Noise nobody announces: told nothing, faults and model mismatch, on the default agent.
     let scenarios = (a.beyond_seeds > 0)
-        .then(|| -> anyhow::Result<String> {
+        .then(|| -> anyhow::Result<_> {
             let agent = shipped::noise_aware()?;
             let sel = crate::scenarios::main_job_selection(&agent)?;
             let models = Models {
@@ -326,27 +350,42 @@ pub fn generate(a: &Plan) -> anyhow::Result<()> {
                 ipiv: Some(agent.policy()),
                 ipiv_estimate: agent.estimate_policy(),
             };
-            let sweep_cfg = crate::scenarios::sweep_config(sel, a.beyond_seeds, 0);
+            let sweep_cfg = crate::scenarios::sweep_config(sel, a.beyond_seeds, reporting.start);
             let sweep = protocol::run(&sweep_cfg, &models, &mut || {})?;
             let results = crate::scenarios::run(
                 &crate::scenarios::METHODS,
                 &models,
                 sel,
                 a.beyond_seeds,
-                0,
+                reporting.start,
                 &mut || {},
             )?;
             let step =
-                crate::scenarios::sigma_step(&models, sel, Mode::Estimate, 0..a.beyond_seeds)?;
-            Ok(crate::scenarios::markdown(
+                crate::scenarios::sigma_step(&models, sel, Mode::Estimate, reporting.clone())?;
+            let markdown = crate::scenarios::markdown(
                 (&sweep_cfg, &sweep),
                 &results,
                 &step,
                 a.beyond_seeds,
-                0,
-            ))
+                reporting.start,
+            );
+            Ok((markdown, sweep_cfg, sweep, results))
         })
         .transpose()?;
+    let brief = match (&scenarios, &chance) {
+        (Some((_, sweep_cfg, sweep, results)), Some(chance)) => Some(crate::report::brief::body(
+            &crate::report::brief::BriefInput {
+                sweep: (sweep_cfg, sweep),
+                scenarios: results,
+                chance,
+                seeds: reporting.clone(),
+            },
+        )),
+        _ => None,
+    };
+    let flags_text = flags
+        .as_ref()
+        .map(|f| f.markdown.clone() + chance.as_ref().map_or("", |c| c.markdown.as_str()));
     let text = report::markdown(&report::ReportInput {
         command: &command,
         cfg: &cfg,
@@ -356,8 +395,9 @@ pub fn generate(a: &Plan) -> anyhow::Result<()> {
         seed_mode: a.seed_mode,
         window30: Some((&window30_cfg, &window30)),
         beyond,
-        flags: flags.as_ref().map(|f| f.markdown.as_str()),
-        scenarios: scenarios.as_deref(),
+        brief: brief.as_deref(),
+        flags: flags_text.as_deref(),
+        scenarios: scenarios.as_ref().map(|s| s.0.as_str()),
         figures: &figures,
     });
     if let Some(parent) = a.out.parent() {
@@ -365,5 +405,8 @@ pub fn generate(a: &Plan) -> anyhow::Result<()> {
             .with_context(|| format!("creating {}", parent.display()))?;
     }
     std::fs::write(&a.out, text).with_context(|| format!("writing {}", a.out.display()))?;
+    if let (Some(readme), Some(body)) = (&a.readme, &brief) {
+        crate::report::brief::update_readme(readme, body)?;
+    }
     Ok(())
 }

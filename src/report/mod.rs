@@ -9,6 +9,8 @@ use crate::agent::{Calibration, ReturnStats};
 use crate::protocol::{self, Method, ProtocolConfig, Record};
 use crate::stats;
 
+pub mod brief;
+pub mod chance;
 pub mod flags;
 pub mod generate;
 
@@ -124,6 +126,8 @@ pub struct ReportInput<'a> {
     /// The rolling modes re-run with the thesis's PastAvgWindow (W = 30): config and records.
     pub window30: Option<(&'a ProtocolConfig, &'a [Record])>,
     pub beyond: Option<Beyond<'a>>,
+    /// The "In brief" section's body ([`crate::report::brief`]), Markdown.
+    pub brief: Option<&'a str>,
     /// The section on the calibrated detector ([`crate::report::flags`]), Markdown.
     pub flags: Option<&'a str>,
     /// The section on noise nobody announces ([`crate::scenarios`]), Markdown.
@@ -309,6 +313,9 @@ pub fn markdown(r: &ReportInput) -> String {
             crate::agent::calibration::THESIS_CALIBRATION_EPISODES.min(c.episodes as usize),
             c.episodes, c.mean_width, c.episodes, c.steps, c.p50, c.p90, c.p95, c.p99, c.max
         );
+    }
+    if let Some(b) = r.brief {
+        let _ = writeln!(s, "{}\n\n{}\n\n{b}", brief::HEADING, brief::INTRO);
     }
     s += "## Table 5.2 — episode return, mean ± std\n\nOurs:\n\n";
     s += &protocol::returns_table(cfg, r.records);

@@ -1,0 +1,194 @@
+//! The repository's prose checked against its results and its seed register: the README quotes
+//! docs/RESULTS.md's "In brief" verbatim and types no result figure of its own; its top says
+//! what the product is and gives the two commands; nothing calls a looked-at seed range fresh.
+
+use std::path::{Path, PathBuf};
+
+use ipiv::report::brief;
+use ipiv::seed_register;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn read(rel: &str) -> String {
+    std::fs::read_to_string(root().join(rel)).unwrap_or_else(|e| panic!("{rel}: {e}"))
+}
+
+/// `text` without fenced code blocks, inline code and HTML comments.
+fn prose(text: &str) -> String {
+    let mut out = String::new();
+    let mut fenced = false;
+    for line in text.lines() {
+        if line.trim_start().starts_with("```") {
+            fenced = !fenced;
+            continue;
+        }
+        if fenced {
+            continue;
+        }
+        // inline code: the odd parts between backticks
+        for (i, part) in line.split('`').enumerate() {
+            if i % 2 == 0 {
+                out.push_str(part);
+            }
+        }
+        out.push('\n');
+    }
+    // HTML comments (the markers)
+    let mut s = out;
+    while let Some(i) = s.find("<!--") {
+        match s[i..].find("-->") {
+            Some(j) => s.replace_range(i..i + j + 3, ""),
+            None => break,
+        }
+    }
+    s
+}
+
+/// Result figures in prose: a ±, a percentage, or a decimal that is not a σ.
+fn figures(prose: &str) -> Vec<String> {
+    let mut found = Vec::new();
+    for line in prose.lines() {
+        if line.contains('±') {
+            found.push(line.to_string());
+            continue;
+        }
+        let chars: Vec<char> = line.chars().collect();
+        for i in 0..chars.len() {
+            let c = chars[i];
+            if !c.is_ascii_digit()
+                || (i > 0 && (chars[i - 1].is_ascii_digit() || chars[i - 1] == '.'))
+            {
+                continue;
+            }
+            let mut j = i;
+            while j < chars.len() && (chars[j].is_ascii_digit() || chars[j] == '.') {
+                j += 1;
+            }
+            let number: String = chars[i..j].iter().collect();
+            let number = number.trim_end_matches('.');
+            let rest: String = chars[j..].iter().take(2).collect();
+            let before: String = chars[i.saturating_sub(4)..i].iter().collect();
+            let is_sigma = before.contains('σ');
+            let percent = rest.starts_with('%') || rest.starts_with(" %");
+            if percent || (number.contains('.') && !is_sigma) {
+                found.push(format!(
+                    "{number}{}: {line}",
+                    if percent { " %" } else { "" }
+                ));
+            }
+        }
+    }
+    found
+}
+
+#[test]
+fn readme_quotes_the_results() {
+    let readme = read("README.md");
+    let results = read("docs/RESULTS.md");
+    let quoted = brief::from_readme(&readme).expect("README.md: no results markers");
+    let generated =
+        brief::from_results(&results).expect("docs/RESULTS.md: no \"In brief\" section");
+    assert!(
+        generated.len() > 200,
+        "docs/RESULTS.md's \"In brief\" is nearly empty: {generated:?}"
+    );
+    if quoted != generated {
+        let first = quoted
+            .lines()
+            .zip(generated.lines())
+            .find(|(a, b)| a != b)
+            .map_or_else(
+                || "one has more lines".to_string(),
+                |(a, b)| format!("README: {a}\nRESULTS: {b}"),
+            );
+        panic!(
+            "README.md's results disagree with docs/RESULTS.md's \"In brief\" (regenerate with \
+             `cargo run -- report --readme README.md`); first difference:\n{first}"
+        );
+    }
+    // Outside its copy, the README types no result figure of its own.
+    let start = readme.find(brief::BEGIN).unwrap();
+    let end = readme.find(brief::END).unwrap() + brief::END.len();
+    let outside = format!("{}{}", &readme[..start], &readme[end..]);
+    let typed = figures(&prose(&outside));
+    assert!(
+        typed.is_empty(),
+        "README.md quotes figures outside its generated results (put them in docs/RESULTS.md, \
+         or in docs/ with their command): {typed:#?}"
+    );
+}
+
+#[test]
+fn the_readme_s_top_says_what_it_is_and_gives_the_two_commands_within_25_lines() {
+    let readme = read("README.md");
+    let top: Vec<&str> = readme
+        .lines()
+        .take_while(|l| !l.starts_with("## "))
+        .collect();
+    assert!(top.len() <= 25, "the README's top is {} lines", top.len());
+    let code: Vec<&str> = top
+        .iter()
+        .skip_while(|l| !l.starts_with("```"))
+        .skip(1)
+        .take_while(|l| !l.starts_with("```"))
+        .copied()
+        .collect();
+    let commands: Vec<&str> = code
+        .iter()
+        .map(|l| l.split('#').next().unwrap().trim())
+        .collect();
+    assert_eq!(commands, ["cargo run -- run", "tests/run"], "{code:?}");
+    // .ci/run calls exactly the README's test command
+    let ci = read(".ci/run");
+    assert_eq!(ci.lines().last().map(str::trim), Some("tests/run"), "{ci}");
+}
+
+fn files(dir: &Path, ext: &str, out: &mut Vec<PathBuf>) {
+    for e in std::fs::read_dir(dir).unwrap().flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            files(&p, ext, out);
+        } else if p.extension().is_some_and(|x| x == ext) {
+            out.push(p);
+        }
+    }
+}
+
+#[test]
+fn no_fresh_claim_names_a_seed_range_the_register_lists_as_looked_at() {
+    let mut paths = vec![root().join("README.md")];
+    files(&root().join("docs"), "md", &mut paths);
+    files(&root().join("src"), "rs", &mut paths);
+    files(&root().join("tests"), "rs", &mut paths);
+    files(&root().join("launch_scripts"), "py", &mut paths);
+    let register = root().join("src/seed_register.rs");
+    let me = root().join("tests/docs.rs");
+    let mut stale = Vec::new();
+    for p in paths.iter().filter(|p| **p != register && **p != me) {
+        let text = std::fs::read_to_string(p).unwrap();
+        for (sentence, why) in seed_register::stale_fresh_claims(&text) {
+            stale.push(format!(
+                "{}: \"{sentence}\" {why}",
+                p.strip_prefix(root()).unwrap().display()
+            ));
+        }
+    }
+    assert!(paths.len() > 50, "only {} files scanned", paths.len());
+    assert!(stale.is_empty(), "{stale:#?}");
+}
+
+#[test]
+fn the_checks_find_what_they_are_for() {
+    // a figure typed outside the results is found; σ values and code are not figures
+    let p = prose("Scores 491.3 at σ = 0.5, with 3.6 % flagged.\n`0.25` and\n```\n12.5 %\n```\n");
+    let f = figures(&p);
+    assert_eq!(f.len(), 2, "{f:?}");
+    assert!(
+        f[0].starts_with("491.3") && f[1].starts_with("3.6 %"),
+        "{f:?}"
+    );
+    assert!(figures(&prose("σ = 0.1 and σ ≤ 0.5, 50 clean steps")).is_empty());
+    assert_eq!(figures("−8.9 ± 12.1").len(), 1);
+}
