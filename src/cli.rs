@@ -27,6 +27,9 @@ pub enum Command {
     Report(offline::ReportArgs),
     /// Measure environment steps/s, updates/s and policy latency.
     Bench(offline::BenchArgs),
+    /// Score the told-nothing filter's adaptation constants on the tuning seeds (the shipped
+    /// ones, and each varied alone), by the LQR on its estimate in every scenario.
+    TuneFilter(offline::TuneFilterArgs),
     /// The node set over DDS: simulator, noise injector and IPIV policy as three processes,
     /// for a few episodes; prints each episode's return and detection statistics.
     Run(ros::RunArgs),
@@ -72,6 +75,7 @@ pub fn run() -> anyhow::Result<()> {
         Command::Calibrate(a) => offline::calibrate(a),
         Command::Report(a) => offline::report(a),
         Command::Bench(a) => offline::bench(a),
+        Command::TuneFilter(a) => offline::tune_filter(a),
         Command::Run(a) => ros::run(a),
         Command::Sim(a) => ros::sim(a),
         Command::Noise(a) => ros::noise(a),

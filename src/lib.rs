@@ -8,7 +8,8 @@
 //! - [`agent`]: the candle networks, losses, replay buffer, learner, acting and checkpoints.
 //! - [`config`]: the one validated config tree saved with every model.
 //! - [`control`]: model-based control — LQR and a Kalman filter on CartPole's known dynamics.
-//! - [`train`], [`eval`]: the training loop and evaluation rollouts; [`bench`]: speed figures.
+//! - [`train`], [`eval`]: the training loop and evaluation rollouts; [`bench`]: speed figures;
+//!   [`tuning`]: the told-nothing filter's constants scored on the tuning seeds.
 //! - [`shipped`]: the trained agents embedded in the binary.
 //! - [`protocol`], [`report`]: the thesis's evaluation protocol, its tables and docs/RESULTS.md;
 //!   its section on the calibrated detector, and how it is generated; [`scenarios`]: noise nobody
@@ -48,6 +49,7 @@ pub mod shipped;
 pub mod sim;
 pub mod stats;
 pub mod train;
+pub mod tuning;
 pub mod wire;
 
 pub use error::{Error, Result};

@@ -444,6 +444,63 @@ fn an_ipiv_checkpoint_without_an_ais_says_how_to_get_one() {
 }
 
 #[test]
+fn seeds_prints_the_register_and_eval_and_tune_filter_name_their_range() {
+    let out = ipiv()
+        .arg("seeds")
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let text = String::from_utf8(out).unwrap();
+    for row in [
+        "| 0–99 | `reporting` |",
+        "| 9000–9499 | `filter-tuning` | tuning |",
+        "held out, not yet run",
+    ] {
+        assert!(text.contains(row), "{row} missing:\n{text}");
+    }
+    let out = ipiv()
+        .args([
+            "eval",
+            "--methods",
+            "lqr",
+            "--sigma",
+            "0",
+            "--seeds",
+            "2",
+            "--seed-base",
+            "5000",
+        ])
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let text = String::from_utf8(out).unwrap();
+    assert!(
+        text.contains("Seeds 5000–5001 lie in 5000–5199 `selection` (selection)"),
+        "{text}"
+    );
+    let out = ipiv()
+        .args(["tune-filter", "--seeds", "1"])
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let text = String::from_utf8(out).unwrap();
+    assert!(
+        text.contains("| shipped |") && text.contains("| no gate |"),
+        "{text}"
+    );
+    assert!(
+        text.contains("Seeds 9000–9000 lie in 9000–9499 `filter-tuning`"),
+        "{text}"
+    );
+}
+
+#[test]
 fn the_report_renders_every_section() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("RESULTS.md");
@@ -939,6 +996,8 @@ fn absurd_or_conflicting_arguments_are_refused_before_any_work() {
             vec!["--out", "is a directory"],
         ),
         (vec!["report", "--seeds", "4294967296"], vec!["--seeds"]),
+        (vec!["tune-filter", "--seeds", "0"], vec!["--seeds"]),
+        (vec!["tune-filter", "--seeds", "501"], vec!["--seeds"]),
         (
             vec!["report", "--readme", "Cargo.toml"],
             vec!["Cargo.toml", "results:begin", "marker"],

@@ -134,6 +134,14 @@ pub struct ReportArgs {
 }
 
 #[derive(Debug, clap::Args)]
+pub struct TuneFilterArgs {
+    /// Episodes per scenario and configuration, from the seed register's `filter-tuning`
+    /// range (9000 on; 1 to 500).
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..=500))]
+    pub seeds: u64,
+}
+
+#[derive(Debug, clap::Args)]
 pub struct BenchArgs {
     /// A few seconds instead of the full measurement.
     #[arg(long)]
@@ -470,6 +478,24 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
         readme: a.readme,
     })?;
     println!("wrote {}", a.out.display());
+    Ok(())
+}
+
+pub fn tune_filter(a: TuneFilterArgs) -> anyhow::Result<()> {
+    let seeds = crate::seed_register::FILTER_TUNING.first(a.seeds);
+    let candidates = crate::tuning::candidates();
+    let bar = ProgressBar::new(candidates.len() as u64);
+    let started = std::time::Instant::now();
+    let table = crate::tuning::table(&candidates, seeds.clone(), &mut || bar.inc(1))?;
+    bar.finish_and_clear();
+    println!(
+        "The told-nothing filter's adaptation constants, each varied alone around the shipped \
+         ones: mean return of the LQR on its estimate per scenario (the scenario table's), {} \
+         episodes each, in {:.1} s.\n{}\n\n{table}",
+        a.seeds,
+        started.elapsed().as_secs_f64(),
+        crate::seed_register::describe(seeds)
+    );
     Ok(())
 }
 

@@ -43,22 +43,53 @@ const EXACT_VARIANCE: f64 = 1e-12;
 /// Steps of innovations the adaptive filter estimates its measurement variance from.
 pub const ADAPTIVE_WINDOW: usize = 30;
 /// The lag-1 autocorrelation of its innovations above which the adaptive filter takes them
-/// for a wrong model and inflates its prior (chosen on seeds 9000–9099 among 12 configurations tried).
+/// for a wrong model and inflates its prior (chosen on seeds 9000–9099 among 12 configurations
+/// tried; `ipiv tune-filter` scores it and its neighbours there).
 pub const FADING_CORRELATION: f64 = 0.7;
 /// The largest factor the adaptive filter inflates a prior variance by.
 const MAX_FADING: f64 = 1e6;
 /// The least share of the innovations' white part the adaptive filter leaves to the
 /// measurement, whatever its prior variance claims (without it the estimate could collapse
 /// and the filter reject every reading after: chosen among 0.25, 0.5, 0.75 and 0.9 on seeds
-/// 9000–9099).
+/// 9000–9099; `ipiv tune-filter` scores them there).
 pub const MIN_WHITE_SHARE: f64 = 0.75;
 /// The adaptive filter's outlier gate, in standard deviations of the innovation.
 pub const GATE: f64 = 5.0;
 
-/// The adaptive filter's noise estimate: per dimension, the last [`ADAPTIVE_WINDOW`]
+/// The told-nothing filter's adaptation constants (the shipped ones: [`Adaptation::SHIPPED`];
+/// `ipiv tune-filter` scores others on the tuning seeds).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Adaptation {
+    /// Steps of innovations the noise variance is estimated from.
+    pub window: usize,
+    /// The innovations' lag-1 autocorrelation above which the prior is inflated.
+    pub fading_correlation: f64,
+    /// The least share of the innovations' white part left to the measurement.
+    pub min_white_share: f64,
+    /// The outlier gate, in standard deviations of the innovation.
+    pub gate: f64,
+}
+
+impl Adaptation {
+    pub const SHIPPED: Self = Self {
+        window: ADAPTIVE_WINDOW,
+        fading_correlation: FADING_CORRELATION,
+        min_white_share: MIN_WHITE_SHARE,
+        gate: GATE,
+    };
+}
+
+impl Default for Adaptation {
+    fn default() -> Self {
+        Self::SHIPPED
+    }
+}
+
+/// The adaptive filter's noise estimate: per dimension, the last [`Adaptation::window`]
 /// innovations and prior variances.
 #[derive(Debug, Clone, Default)]
 struct Adaptive {
+    constants: Adaptation,
     nu: [VecDeque<f64>; 4],
     prior: [VecDeque<f64>; 4],
     /// The previous observation, to see a frozen component.
@@ -87,7 +118,7 @@ impl Adaptive {
             .sum::<f64>()
             / n;
         (d2 / 2.0 - self.prior_mean(i))
-            .max(MIN_WHITE_SHARE * d2 / 2.0)
+            .max(self.constants.min_white_share * d2 / 2.0)
             .max(EXACT_VARIANCE)
     }
 
@@ -112,7 +143,7 @@ impl Adaptive {
             .map(|(a, b)| a * b)
             .sum::<f64>()
             / (n - 1) as f64;
-        if c1 <= FADING_CORRELATION * c0 || c0 <= r + prior {
+        if c1 <= self.constants.fading_correlation * c0 || c0 <= r + prior {
             return 1.0;
         }
         ((c0 - r) / prior.max(EXACT_VARIANCE)).clamp(1.0, MAX_FADING)
@@ -122,6 +153,7 @@ impl Adaptive {
     fn restart(&mut self) {
         *self = Self {
             rejected: self.rejected,
+            constants: self.constants,
             ..Self::default()
         };
     }
@@ -130,7 +162,7 @@ impl Adaptive {
         if !(nu.is_finite() && prior.is_finite()) {
             return; // an absurd reading teaches nothing
         }
-        if self.nu[i].len() == ADAPTIVE_WINDOW {
+        while self.nu[i].len() >= self.constants.window.max(2) {
             self.nu[i].pop_front();
             self.prior[i].pop_front();
         }
@@ -306,6 +338,14 @@ impl KalmanFilter {
         }
     }
 
+    /// The filter told nothing with other adaptation constants (a filter told σ ignores them).
+    pub fn with_adaptation(mut self, constants: Adaptation) -> Self {
+        if let Some(a) = self.adaptive.as_mut() {
+            a.constants = constants;
+        }
+        self
+    }
+
     /// Whether it estimates the noise itself.
     pub fn is_adaptive(&self) -> bool {
         self.adaptive.is_some()
@@ -461,7 +501,8 @@ impl KalmanFilter {
                     skipped += 1;
                     continue;
                 }
-                let outlier = nu * nu > GATE * GATE * s;
+                let gate = a.constants.gate;
+                let outlier = nu * nu > gate * gate * s;
                 // One innovation beyond the gate is an outlier, skipped and not learnt from;
                 // a second in a row is the noise having changed, which the estimate learns.
                 if !outlier || a.gated[i] {

@@ -1,0 +1,167 @@
+//! `ipiv tune-filter`: the told-nothing filter's adaptation constants scored on the tuning
+//! seeds — the shipped ones, and each constant varied alone around them — by the LQR acting on
+//! the filter's estimate (`lqr+ekf-auto`: the filter's quality, no network) in every scenario
+//! of the scenario table. The table a choice of constants rests on.
+
+use std::fmt::Write as _;
+use std::ops::Range;
+
+use crate::control::kalman::Adaptation;
+use crate::control::{KalmanFilter, Model, ReferenceController};
+use crate::env::Params;
+use crate::error::Result;
+use crate::eval::{run_episode_in, Conditions};
+use crate::fault::Fault;
+use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
+use crate::scenarios::SCENARIOS;
+
+/// One configuration tried: a label and its constants.
+pub type Candidate = (String, Adaptation);
+
+/// The shipped constants, then each varied alone over a few values.
+pub fn candidates() -> Vec<Candidate> {
+    let s = Adaptation::SHIPPED;
+    let mut out = vec![("shipped".to_string(), s)];
+    for window in [15, 20, 50] {
+        out.push((format!("window {window}"), Adaptation { window, ..s }));
+    }
+    for fading_correlation in [0.5, 0.6, 0.8, 0.9, f64::INFINITY] {
+        let label = if fading_correlation.is_finite() {
+            format!("fading above {fading_correlation}")
+        } else {
+            "no fading".to_string()
+        };
+        out.push((
+            label,
+            Adaptation {
+                fading_correlation,
+                ..s
+            },
+        ));
+    }
+    for min_white_share in [0.0, 0.25, 0.5, 0.9] {
+        out.push((
+            format!("white share ≥ {min_white_share}"),
+            Adaptation {
+                min_white_share,
+                ..s
+            },
+        ));
+    }
+    for gate in [3.0, 4.0, 6.0, f64::INFINITY] {
+        let label = if gate.is_finite() {
+            format!("gate {gate} σ")
+        } else {
+            "no gate".to_string()
+        };
+        out.push((label, Adaptation { gate, ..s }));
+    }
+    out
+}
+
+/// Mean returns of the LQR on the told-nothing filter with `constants`, per scenario of
+/// [`SCENARIOS`], over `seeds`.
+pub fn score(constants: Adaptation, seeds: Range<u64>) -> Result<Vec<f64>> {
+    let n = seeds.end.saturating_sub(seeds.start).max(1) as f64;
+    SCENARIOS
+        .iter()
+        .map(|sc| {
+            let conditions = Conditions {
+                noise: NoiseModel::new(NoiseKind::Uniform, sc.sigma, DEFAULT_WARMUP)?,
+                fault: Fault::parse(sc.fault)?,
+                physics: Params::parse(sc.physics)?,
+            };
+            let mut actor = ReferenceController::new(Some(
+                KalmanFilter::adaptive(Model::Nonlinear).with_adaptation(constants),
+            ));
+            let mut sum = 0.0;
+            for seed in seeds.clone() {
+                sum += run_episode_in(&mut actor, &conditions, seed, None)?.ret;
+            }
+            Ok(sum / n)
+        })
+        .collect()
+}
+
+/// The table: a row per candidate, a column per scenario, then the mean and the worst column.
+pub fn table(
+    candidates: &[Candidate],
+    seeds: Range<u64>,
+    on_row: &mut dyn FnMut(),
+) -> Result<String> {
+    let mut s = String::from("| constants |");
+    for sc in SCENARIOS {
+        let _ = write!(s, " {} |", sc.name);
+    }
+    s.push_str(" mean | worst |\n|---|");
+    s.push_str(&"---|".repeat(SCENARIOS.len() + 2));
+    s.push('\n');
+    for (label, c) in candidates {
+        let r = score(*c, seeds.clone())?;
+        let mean = r.iter().sum::<f64>() / r.len() as f64;
+        let worst = r.iter().copied().fold(f64::INFINITY, f64::min);
+        let _ = write!(s, "| {label} |");
+        for v in &r {
+            let _ = write!(s, " {v:.1} |");
+        }
+        let _ = writeln!(s, " {mean:.1} | {worst:.1} |");
+        on_row();
+    }
+    Ok(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::protocol::{self, Method, Models, ProtocolConfig};
+
+    #[test]
+    fn the_shipped_constants_score_what_lqr_ekf_auto_scores_in_the_protocol() {
+        let seeds = crate::seed_register::FILTER_TUNING.first(3);
+        let ours = score(Adaptation::SHIPPED, seeds.clone()).unwrap();
+        for (sc, mine) in SCENARIOS.iter().zip(&ours) {
+            let cfg = ProtocolConfig {
+                methods: vec![Method::LqrEkfAuto],
+                sigmas: vec![sc.sigma],
+                seeds: 3,
+                seed_base: seeds.start,
+                noise: NoiseKind::Uniform,
+                warmup: DEFAULT_WARMUP,
+                selection: crate::agent::selection::SelectionConfig::thesis(
+                    crate::agent::selection::Mode::None,
+                    1.0,
+                ),
+                filter: Model::Nonlinear,
+                fault: Fault::parse(sc.fault).unwrap(),
+                physics: Params::parse(sc.physics).unwrap(),
+                nis_threshold: None,
+            };
+            let models = Models {
+                vanilla: None,
+                sa_dqn: None,
+                ipiv: None,
+                ipiv_estimate: None,
+            };
+            let r = protocol::run(&cfg, &models, &mut || {}).unwrap();
+            let mean = protocol::returns(&r, Method::LqrEkfAuto, sc.sigma).mean;
+            assert_eq!(mean, *mine, "{}", sc.name);
+        }
+    }
+
+    #[test]
+    fn other_constants_change_the_filter() {
+        // no gate and no fading: a spike or a wrong model is taken at its word
+        let seeds = crate::seed_register::FILTER_TUNING.first(5);
+        let loose = Adaptation {
+            gate: f64::INFINITY,
+            fading_correlation: f64::INFINITY,
+            ..Adaptation::SHIPPED
+        };
+        assert_ne!(
+            score(loose, seeds.clone()).unwrap(),
+            score(Adaptation::SHIPPED, seeds).unwrap()
+        );
+        assert!(candidates().len() > 10);
+        assert_eq!(candidates()[0].1, Adaptation::SHIPPED);
+    }
+}
