@@ -351,6 +351,9 @@ pub struct TracedStep {
     pub corrupted: bool,
     /// Steps since the episode's first corrupted observation, if there was one.
     pub since_onset: Option<u32>,
+    /// The observation had a non-finite component (the policy flags such a step whatever its
+    /// statistic).
+    pub invalid_input: bool,
 }
 
 /// [`trace_episode`] under a fault and other physics: every decided step with its ground
@@ -374,12 +377,13 @@ pub fn trace_episode_in(
             controller.missed(seen.step);
             held
         } else {
-            let (d, _) = controller.decide(seen.step, &seen.state.map(|v| v as f32))?;
+            let (d, invalid_input) = controller.decide(seen.step, &seen.state.map(|v| v as f32))?;
             out.push(TracedStep {
                 step: seen.step,
                 decision: d,
                 corrupted,
                 since_onset: onset.map(|o| seen.step - o),
+                invalid_input,
             });
             d.action
         };

@@ -245,8 +245,8 @@ pub fn note(seeds: u64, seed_base: u64) -> String {
          steps, faults from then on (`--fault`, the table above), the pole's half-length \
          0.35 or 0.65 m in the plant while every filter keeps Gymnasium's 0.5 (`--physics`). \
          *-auto* methods are told nothing about the noise (`--kf-sigma auto`: the filter \
-         estimates it from its innovations); the others' filters are told σ (and nothing about \
-         the fault). Detection is scored against each step's ground truth: a flag on a clean \
+         estimates it from its innovations; it still gets the clean warm-up and the nominal \
+         physics); the others' filters are told σ (and nothing about the fault). Detection is scored against each step's ground truth: a flag on a clean \
          step — between bursts too — is a false alarm; a lost observation is no step to \
          score (nothing was decided on it: the plant held the last action, the filters \
          predicted through it).",
@@ -418,9 +418,13 @@ pub fn markdown(
          the filter estimates each dimension's measurement variance from the white part of its \
          innovations over 30 steps, skips an outlying or frozen reading (and the modes that act \
          on the estimate flag it), and inflates its prior when its innovations correlate in \
-         time (a plant unlike its model). Its constants were chosen among 12 configurations, and \
-         the floor under its noise estimate (at least ¾ of the innovations' white part) among 4, \
-         on seeds 9000–9099; the tables below use other seeds.\n\n### Told nothing, σ = 0 … 0.5\n\n",
+         time (a plant unlike its model). Told nothing about the noise is not told nothing: \
+         every method here still gets the thesis's 50 clean steps before the noise, a filter \
+         whose model is the simulator's own physics, and a sensor that is ideal apart from the \
+         noise and the fault. Its constants were chosen among 12 configurations, and the floor \
+         under its noise estimate (at least ¾ of the innovations' white part) among 4, on the \
+         tuning seeds 9000–9099 (`ipiv tune-filter` scores them and their neighbours there); \
+         the tables below use the reporting seeds.\n\n### Told nothing, σ = 0 … 0.5\n\n",
     );
     s += &protocol::returns_table(cfg, records);
     s += "\n";

@@ -336,6 +336,9 @@ pub const EPISODE_RANGES: [SeedRange; 14] = [
 /// Where episode seeds `seeds` lie: each registered range they touch, and how many of them
 /// lie in none.
 pub fn locate(seeds: Range<u64>) -> (Vec<&'static SeedRange>, u64) {
+    if seeds.is_empty() {
+        return (Vec::new(), 0);
+    }
     let touched: Vec<&SeedRange> = EPISODE_RANGES
         .iter()
         .filter(|r| r.start < seeds.end && seeds.start < r.end)
@@ -344,14 +347,23 @@ pub fn locate(seeds: Range<u64>) -> (Vec<&'static SeedRange>, u64) {
         .iter()
         .map(|r| seeds.end.min(r.end) - seeds.start.max(r.start))
         .sum();
-    (touched, (seeds.end - seeds.start).saturating_sub(covered))
+    (
+        touched,
+        seeds
+            .end
+            .saturating_sub(seeds.start)
+            .saturating_sub(covered),
+    )
 }
 
 /// A line (or a few) saying which registered ranges episode seeds `seeds` lie in, for a
 /// command's output: a figure is only as fresh as its range.
 pub fn describe(seeds: Range<u64>) -> String {
+    if seeds.is_empty() {
+        return "No seeds".to_string();
+    }
     let (touched, outside) = locate(seeds.clone());
-    let mut s = format!("Seeds {}–{}", seeds.start, seeds.end.saturating_sub(1));
+    let mut s = format!("Seeds {}–{}", seeds.start, seeds.end - 1);
     match touched.as_slice() {
         [] => s.push_str(" lie in no registered range"),
         [r] if outside == 0 => {
@@ -420,17 +432,19 @@ pub fn markdown() -> String {
 }
 
 /// Words that call a result fresh; a sentence with one must not name a looked-at range.
-pub const FRESH_WORDS: [&str; 6] = [
+pub const FRESH_WORDS: [&str; 7] = [
     "fresh",
     "unseen",
     "no choice saw",
     "nobody had used",
     "never looked at",
     "held-out",
+    "held out",
 ];
 
-/// The seeds a piece of prose names: numbers (with `_`, `,` or a thin/normal space as
-/// thousands separators) after the word "seed"/"seeds", and both ends of a range `a–b`.
+/// The seeds a piece of prose names: the numbers after the word "seed"/"seeds" (a list of
+/// them, or ranges `a–b`, `a..b`), and both ends of every range `a–b` anywhere in it. `_` and
+/// a thin space may separate thousands; a plain space, a comma or a line break ends a number.
 pub fn named_seeds(text: &str) -> Vec<u64> {
     let lower = text.to_lowercase();
     let mut out = Vec::new();
@@ -441,7 +455,7 @@ pub fn named_seeds(text: &str) -> Vec<u64> {
         // the numbers right after: "seeds 9000–9199", "seed 9", "seeds 30000–30199 and 70000"
         let mut t = after;
         loop {
-            t = t.trim_start_matches([' ', '(', '`', ':', '=']);
+            t = t.trim_start_matches([' ', '(', '`', ':', '=', '\n', '/', '*', '#', '>']);
             let (n, used) = number(t);
             let Some(n) = n else { break };
             out.push(n);
@@ -461,6 +475,28 @@ pub fn named_seeds(text: &str) -> Vec<u64> {
             }
         }
     }
+    // every range a–b (en dash) anywhere: "on 30000–30199 (fresh)"
+    let mut t = lower.as_str();
+    while let Some(i) = t.find('–') {
+        let before = &t[..i];
+        let digits_before: String = before
+            .chars()
+            .rev()
+            .take_while(|c| c.is_ascii_digit() || *c == '_')
+            .collect::<Vec<_>>()
+            .into_iter()
+            .rev()
+            .collect();
+        let after = &t[i + '–'.len_utf8()..];
+        let (b, _) = number(after);
+        if let (Ok(a), Some(b)) = (digits_before.replace('_', "").parse::<u64>(), b) {
+            out.push(a);
+            out.push(b);
+        }
+        t = after;
+    }
+    out.sort_unstable();
+    out.dedup();
     out
 }
 
@@ -473,7 +509,7 @@ fn number(t: &str) -> (Option<u64>, usize) {
         if c.is_ascii_digit() {
             digits.push(c);
             used = i + c.len_utf8();
-        } else if matches!(c, '_' | '\u{2009}' | '\u{202f}' | ' ')
+        } else if matches!(c, '_' | '\u{2009}' | '\u{202f}')
             && !digits.is_empty()
             && t[i + c.len_utf8()..]
                 .chars()
@@ -481,12 +517,8 @@ fn number(t: &str) -> (Option<u64>, usize) {
                 .filter(char::is_ascii_digit)
                 .count()
                 == 3
-            && !t[i + c.len_utf8()..]
-                .chars()
-                .nth(3)
-                .is_some_and(|d| d.is_ascii_digit())
         {
-            // a thousands separator: exactly three digits follow
+            // a thousands separator: three digits follow
         } else {
             break;
         }
@@ -500,7 +532,7 @@ const CLAIM_WORDS: [&str; 4] = ["fresh", "unseen", "no choice saw", "nobody had 
 
 /// The sentences of `text` that call seeds fresh wrongly: (the sentence, why). A sentence that
 /// calls seeds fresh (a word of [`FRESH_WORDS`] and the word "seed") must name a range, and
-/// every range it names must be held out and not yet run.
+/// every seed it names must lie in a held-out range not yet run.
 pub fn stale_fresh_claims(text: &str) -> Vec<(String, String)> {
     let mut out = Vec::new();
     let sentences = text
@@ -522,20 +554,21 @@ pub fn stale_fresh_claims(text: &str) -> Vec<(String, String)> {
             }
             continue;
         }
-        if let Some(r) = named.iter().find_map(|&seed| {
-            EPISODE_RANGES
-                .iter()
-                .find(|r| r.contains(seed) && r.looked_at())
-        }) {
-            out.push((
-                sentence.trim().to_string(),
-                format!(
+        for &seed in &named {
+            let why = match EPISODE_RANGES.iter().find(|r| r.contains(seed)) {
+                Some(r) if r.looked_at() => format!(
                     "names `{}` ({}–{}), which has been looked at",
                     r.name,
                     r.start,
                     r.end - 1
                 ),
-            ));
+                Some(_) => continue,
+                None => format!(
+                    "names seed {seed}, which lies in no registered range (declare it first)"
+                ),
+            };
+            out.push((sentence.trim().to_string(), why));
+            break;
         }
     }
     out
@@ -589,6 +622,10 @@ mod tests {
         assert!(describe(0..100).contains("`reporting`"));
         assert!(describe(40_000..40_100).contains("no registered range"));
         assert!(describe(100_000..100_100).contains("its one run"));
+        assert_eq!(describe(5..5), "No seeds");
+        #[allow(clippy::reversed_empty_ranges)]
+        let inverted = 9..3;
+        assert_eq!(locate(inverted).1, 0);
     }
 
     #[test]
@@ -600,7 +637,18 @@ mod tests {
             vec![30000, 30199, 70000, 70199]
         );
         assert_eq!(named_seeds("seeds from 1 000 000"), Vec::<u64>::new());
-        assert_eq!(named_seeds("seeds: 1 000 000 on"), vec![1_000_000]);
+        assert_eq!(
+            named_seeds("seeds: 1\u{2009}000\u{2009}000 on"),
+            vec![1_000_000]
+        );
+        // a plain space ends a number: a count after a range is not part of it
+        assert_eq!(named_seeds("seeds 0–99 100 episodes"), vec![0, 99]);
+        // a range anywhere, and seeds named across a line break of a doc comment
+        assert_eq!(
+            named_seeds("on fresh seeds (200): 30000–30199"),
+            vec![200, 30000, 30199]
+        );
+        assert_eq!(named_seeds("the seeds\n/// 9000–9099"), vec![9000, 9099]);
         assert_eq!(
             named_seeds("seeds 2_000_000..2_000_100"),
             vec![2_000_000, 2_000_100]
@@ -625,6 +673,19 @@ mod tests {
             1
         );
         assert!(stale_fresh_claims("On fresh seeds 100000–100099 it holds.").is_empty());
+        // unregistered seeds are no held-out range; a count before the range hides nothing
+        assert_eq!(
+            stale_fresh_claims("On fresh seeds 40000–40099 it holds.").len(),
+            1
+        );
+        assert_eq!(
+            stale_fresh_claims("On fresh seeds (200): 30000–30199.").len(),
+            1
+        );
+        assert_eq!(
+            stale_fresh_claims("Held out seeds 9000–9099 say so.").len(),
+            1
+        );
         assert!(stale_fresh_claims("On tuning seeds 9000–9199 it holds.").is_empty());
         assert!(
             stale_fresh_claims("It is fresh. Seeds 0–99 report; seeds 9000–9099 tune.").is_empty()

@@ -148,6 +148,38 @@ mod tests {
         }
     }
 
+    /// The white-share floor earns its keep on the tuning seeds: without it the stuck sensor
+    /// and the shorter pole lose more (473.0 against 467.9 and 417.9 against 383.2, 100 episodes
+    /// each; `ipiv tune-filter`).
+    #[test]
+    fn without_the_white_share_floor_the_stuck_sensor_and_the_shorter_pole_lose_more() {
+        let seeds = crate::seed_register::FILTER_TUNING.first(100);
+        let column = |name: &str| {
+            SCENARIOS
+                .iter()
+                .position(|s| s.name.starts_with(name))
+                .unwrap()
+        };
+        let shipped = score(Adaptation::SHIPPED, seeds.clone()).unwrap();
+        let floorless = score(
+            Adaptation {
+                min_white_share: 0.0,
+                ..Adaptation::SHIPPED
+            },
+            seeds,
+        )
+        .unwrap();
+        for name in ["stuck", "pole −30"] {
+            let k = column(name);
+            assert!(
+                shipped[k] > floorless[k],
+                "{name}: {} with the floor, {} without",
+                shipped[k],
+                floorless[k]
+            );
+        }
+    }
+
     #[test]
     fn other_constants_change_the_filter() {
         // no gate and no fading: a spike or a wrong model is taken at its word

@@ -996,6 +996,14 @@ fn absurd_or_conflicting_arguments_are_refused_before_any_work() {
             vec!["--out", "is a directory"],
         ),
         (vec!["report", "--seeds", "4294967296"], vec!["--seeds"]),
+        (
+            vec!["report", "--beyond-seeds", "101"],
+            vec!["--beyond-seeds 101", "reporting range, 0–99"],
+        ),
+        (
+            vec!["report", "--beyond-seeds", "0", "--readme", "README.md"],
+            vec!["--readme", "--beyond-seeds 0"],
+        ),
         (vec!["tune-filter", "--seeds", "0"], vec!["--seeds"]),
         (vec!["tune-filter", "--seeds", "501"], vec!["--seeds"]),
         (

@@ -145,29 +145,70 @@ fn the_readme_s_top_says_what_it_is_and_gives_the_two_commands_within_25_lines()
     assert_eq!(ci.lines().last().map(str::trim), Some("tests/run"), "{ci}");
 }
 
-fn files(dir: &Path, ext: &str, out: &mut Vec<PathBuf>) {
+/// Every text file under `dir` (`ext`: only those ending so; None: every file), skipping build
+/// output, training runs, recorded bags and binary fixtures.
+fn files(dir: &Path, ext: Option<&str>, out: &mut Vec<PathBuf>) {
     for e in std::fs::read_dir(dir).unwrap().flatten() {
         let p = e.path();
+        let name = e.file_name();
+        if matches!(name.to_str(), Some("target" | "runs" | ".git")) {
+            continue;
+        }
         if p.is_dir() {
             files(&p, ext, out);
-        } else if p.extension().is_some_and(|x| x == ext) {
+        } else if ext.is_none_or(|x| p.extension().is_some_and(|e| e == x)) {
             out.push(p);
         }
     }
 }
 
+/// The comments of Rust source, a paragraph per block of comment lines.
+fn comments(source: &str) -> String {
+    let mut out = String::new();
+    let mut in_block = false;
+    for line in source.lines() {
+        match line.trim_start().strip_prefix("//") {
+            Some(c) => {
+                out.push_str(c.trim_start_matches(['/', '!']).trim());
+                out.push('\n');
+                in_block = true;
+            }
+            None if in_block => {
+                out.push('\n');
+                in_block = false;
+            }
+            None => {}
+        }
+    }
+    out
+}
+
 #[test]
 fn no_fresh_claim_names_a_seed_range_the_register_lists_as_looked_at() {
-    let mut paths = vec![root().join("README.md")];
-    files(&root().join("docs"), "md", &mut paths);
-    files(&root().join("src"), "rs", &mut paths);
-    files(&root().join("tests"), "rs", &mut paths);
-    files(&root().join("launch_scripts"), "py", &mut paths);
+    // the prose: every Markdown file, the sources and tests, the scripts
+    let mut paths = vec![root().join(".ci/run")];
+    files(&root(), Some("md"), &mut paths);
+    files(&root().join("src"), Some("rs"), &mut paths);
+    files(&root().join("tests"), Some("rs"), &mut paths);
+    files(&root().join("tests"), Some("py"), &mut paths);
+    paths.push(root().join("tests/run"));
+    paths.push(root().join("tests/ros-env"));
+    files(&root().join("launch_scripts"), None, &mut paths);
+    paths.sort();
+    paths.dedup();
     let register = root().join("src/seed_register.rs");
     let me = root().join("tests/docs.rs");
     let mut stale = Vec::new();
     for p in paths.iter().filter(|p| **p != register && **p != me) {
-        let text = std::fs::read_to_string(p).unwrap();
+        let Ok(text) = std::fs::read_to_string(p) else {
+            continue; // not text (a font, a figure)
+        };
+        // Rust: the comments are the prose (what the code prints lands in docs/, scanned too)
+        let text = if p.extension().is_some_and(|e| e == "rs") {
+            comments(&text)
+        } else {
+            text
+        };
         for (sentence, why) in seed_register::stale_fresh_claims(&text) {
             stale.push(format!(
                 "{}: \"{sentence}\" {why}",
@@ -191,4 +232,54 @@ fn the_checks_find_what_they_are_for() {
     );
     assert!(figures(&prose("σ = 0.1 and σ ≤ 0.5, 50 clean steps")).is_empty());
     assert_eq!(figures("−8.9 ± 12.1").len(), 1);
+    assert_eq!(figures("scores 8.9 of it")[0], "8.9: scores 8.9 of it");
+}
+
+/// The README's transcript of `ipiv run --episodes 2`: the lockstep graph reproduces the
+/// offline evaluation, so its episode lines are what the main job's method scores offline.
+#[test]
+fn the_readme_s_transcript_is_what_the_main_job_scores() {
+    use ipiv::agent::selection::Mode;
+    use ipiv::protocol::{self, Method, Models};
+    let readme = read("README.md");
+    let agent = ipiv::shipped::noise_aware().unwrap();
+    let selection = ipiv::scenarios::main_job_selection(&agent).unwrap();
+    let cfg = protocol::ProtocolConfig {
+        methods: vec![Method::IpivAuto(Mode::Estimate)],
+        sigmas: vec![0.1],
+        ..ipiv::scenarios::sweep_config(selection, 2, 0)
+    };
+    let models = Models {
+        vanilla: Some(
+            ipiv::shipped::load(ipiv::config::Algo::Vanilla)
+                .unwrap()
+                .policy(),
+        ),
+        sa_dqn: None,
+        ipiv: Some(agent.policy()),
+        ipiv_estimate: agent.estimate_policy(),
+    };
+    let records = protocol::run(&cfg, &models, &mut || {}).unwrap();
+    assert_eq!(records.len(), 2);
+    let ais = format!("AIS {:.2}", agent.setting(None).unwrap().ais);
+    assert!(
+        readme.contains(&ais),
+        "README's transcript does not show {ais}"
+    );
+    for r in &records {
+        let o = &r.outcome;
+        let line = format!(
+            "episode {} (seed {}): return {}, flagged {} of {} decided steps ({:.1} %), false \
+             alarms {} of {} clean steps",
+            r.seed,
+            r.seed,
+            o.ret,
+            o.flagged_steps,
+            o.decided,
+            100.0 * f64::from(o.flagged_steps) / f64::from(o.decided),
+            o.flags.clean_flagged,
+            o.flags.clean_steps
+        );
+        assert!(readme.contains(&line), "README's transcript lacks: {line}");
+    }
 }

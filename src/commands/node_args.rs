@@ -108,8 +108,9 @@ pub struct SimArgs {
     pub sched: SchedArgs,
     #[command(flatten)]
     pub lifecycle: LifecycleArgs,
-    /// Episode k starts from the reset stream of seed SEED_BASE + k.
-    #[arg(long, default_value_t = 0)]
+    /// Episode k starts from the reset stream of seed SEED_BASE + k (default: the seed
+    /// register's reporting range).
+    #[arg(long, default_value_t = crate::seed_register::REPORTING.start)]
     pub seed_base: u64,
     /// First episode index (to resume a run).
     #[arg(long, default_value_t = 0)]
@@ -157,8 +158,9 @@ pub struct NoiseArgs {
     pub sigma: f64,
     #[command(flatten)]
     pub injection: InjectionArgs,
-    /// Episode k draws its noise from seed SEED_BASE + k.
-    #[arg(long, default_value_t = 0)]
+    /// Episode k draws its noise from seed SEED_BASE + k (default: the seed register's
+    /// reporting range).
+    #[arg(long, default_value_t = crate::seed_register::REPORTING.start)]
     pub seed_base: u64,
     /// Matched /cartpole/observation readers to wait for before the first sample (at most 64).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(0..=64))]

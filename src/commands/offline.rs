@@ -111,7 +111,7 @@ pub struct ReportArgs {
     /// Where to write the report.
     #[arg(long, default_value = "docs/RESULTS.md")]
     pub out: PathBuf,
-    /// Episodes (seeds) per method and σ (1 to 100000).
+    /// Episodes (seeds) per method and σ (1 to 100: the seed register's reporting range).
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=100_000))]
     pub seeds: u64,
     /// Training seeds for the robustness section (0 skips it; at most 100).
@@ -124,7 +124,7 @@ pub struct ReportArgs {
     #[arg(long, default_value = "runs/report")]
     pub runs: PathBuf,
     /// Seeds per method and σ of the section beyond the thesis (model-based ceiling, estimate
-    /// modes, σ up to 1.0; 0 skips it).
+    /// modes, σ up to 1.0; 0 skips it; at most the reporting range's 100).
     #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(0..=100_000))]
     pub beyond_seeds: u64,
     /// A README whose copy of the report's "In brief" section to rewrite (between its
@@ -465,7 +465,27 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
             a.out.display()
         );
     }
+    // Every section runs on the seed register's reporting range: no more seeds than it has.
+    let reporting = crate::seed_register::REPORTING;
+    for (flag, n) in [("--seeds", a.seeds), ("--beyond-seeds", a.beyond_seeds)] {
+        if n > reporting.len() {
+            bail!(
+                "{flag} {n}: the report runs on the seed register's reporting range, {}–{} ({} \
+                 seeds); declare a larger range in src/seed_register.rs first",
+                reporting.start,
+                reporting.end - 1,
+                reporting.len()
+            );
+        }
+    }
     if let Some(r) = &a.readme {
+        if a.beyond_seeds == 0 {
+            bail!(
+                "--readme {}: the README quotes the sections beyond the thesis, which \
+                 --beyond-seeds 0 skips",
+                r.display()
+            );
+        }
         report::brief::check_readme(r)?;
     }
     report::generate::generate(&report::generate::Plan {

@@ -45,8 +45,9 @@ pub struct RunArgs {
     /// σ and warm-up, as `ipiv eval`'s told-σ methods), or a σ.
     #[arg(long, default_value = "auto")]
     pub kf_sigma: String,
-    /// Episode k uses seed SEED_BASE + k for its start state and its noise (as `ipiv eval`).
-    #[arg(long, default_value_t = 0)]
+    /// Episode k uses seed SEED_BASE + k for its start state and its noise (as `ipiv eval`;
+    /// default: the seed register's reporting range).
+    #[arg(long, default_value_t = crate::seed_register::REPORTING.start)]
     pub seed_base: u64,
     #[command(flatten)]
     pub model: PolicyModelArgs,

@@ -714,7 +714,7 @@ mod tests {
     /// floor (tried with [`MIN_WHITE_SHARE`] = 0); the floor's effect left is small (stuck
     /// sensor, LQR told nothing, tuning seeds 9000–9099: 20 episodes lost without it, 17 with).
     #[test]
-    fn told_nothing_its_noise_estimate_does_not_collapse_under_steady_noise() {
+    fn told_nothing_its_noise_estimate_stays_above_an_eighth_of_the_truth_under_steady_noise() {
         use rand::Rng;
         let noise = NoiseModel::new(NoiseKind::Uniform, 0.1, 50).unwrap();
         let truth = 0.1 / 3f64.sqrt();

@@ -112,20 +112,15 @@ pub fn body(b: &BriefInput) -> String {
         );
     }
     let by_area = |a: &&(Scenario, crate::report::chance::Scored)| a.1.roc_area.unwrap_or(f64::NAN);
-    let lowest = c
-        .by_scenario
-        .iter()
-        .min_by(|a, b| by_area(a).total_cmp(&by_area(b)));
-    let highest = c
-        .by_scenario
-        .iter()
-        .max_by(|a, b| by_area(a).total_cmp(&by_area(b)));
+    let with_area = || c.by_scenario.iter().filter(|a| !by_area(a).is_nan());
+    let lowest = with_area().min_by(|a, b| by_area(a).total_cmp(&by_area(b)));
+    let highest = with_area().max_by(|a, b| by_area(a).total_cmp(&by_area(b)));
     if let (Some(lo), Some(hi)) = (lowest, highest) {
         let _ = writeln!(
             s,
             "- **Per scenario** its ROC area runs from {:.3} ({}) to {:.3} ({}); against the bias \
-             step, which moves no interval, it detects {} of the episodes where chance would \
-             detect {}.",
+             step, which barely moves its statistic, it detects {} of the episodes where chance \
+             would detect {}.",
             by_area(&lo),
             lo.0.name,
             by_area(&hi),
@@ -150,9 +145,9 @@ pub fn body(b: &BriefInput) -> String {
         s,
         "- **Not only noise**: the main job flags {} of the clean steps between noise bursts, \
          and {} / {} of clean steps with the pole 30 % shorter / longer than its model (the \
-         detector alone: {} / {}; the rest are readings its filter rejects, which flag a step in \
-         mode `estimate`) — the flag cannot yet tell a noisy sensor from a plant unlike its \
-         model.",
+         detector alone, on the rollouts of the table above: {} / {}; the main job's flag also \
+         holds each firing 10 steps and flags the readings its filter rejects) — the flag \
+         cannot yet tell a noisy sensor from a plant unlike its model.",
         clean_flagged("bursts"),
         clean_flagged("pole −30"),
         clean_flagged("pole +30"),

@@ -46,11 +46,15 @@ pub struct Scored {
     pub chance_median_delay: Option<f64>,
 }
 
-/// A step's score: the detector's statistic, or −∞ where it cannot fire (a non-finite
-/// statistic never flags; the policy flags a non-finite input by itself).
+/// A step's score: +∞ for an observation with a non-finite component (the policy flags it
+/// whatever the statistic, at every threshold), else the detector's statistic, or −∞ where
+/// that is not finite (a non-finite statistic never fires). So the curve passes through the
+/// calibrated threshold's (false alarms, hits).
 fn score(t: &TracedStep) -> f64 {
     let s = t.decision.statistic;
-    if s.is_finite() {
+    if t.invalid_input {
+        f64::INFINITY
+    } else if s.is_finite() {
         s
     } else {
         f64::NEG_INFINITY
@@ -236,14 +240,26 @@ pub fn run(
         by_sigma.push((sigma, scored(&e, &clean, rate)));
     }
     let mut by_scenario = Vec::new();
+    // the clean episodes under each plant: the negatives beside every scenario's own clean steps
+    let mut clean_under: Vec<(Params, Vec<TracedStep>)> = vec![(Params::GYMNASIUM, clean)];
     for sc in SCENARIOS {
+        let physics = Params::parse(sc.physics)?;
+        if !clean_under.iter().any(|(p, _)| *p == physics) {
+            let c = Conditions {
+                physics,
+                ..uniform(0.0)?
+            };
+            let steps = traces(&mut controller, &c, seeds.clone())?;
+            clean_under.push((physics, steps.into_iter().flatten().collect()));
+        }
         let conditions = Conditions {
             noise: NoiseModel::new(NoiseKind::Uniform, sc.sigma, DEFAULT_WARMUP)?,
             fault: Fault::parse(sc.fault)?,
-            physics: Params::parse(sc.physics)?,
+            physics,
         };
         let e = traces(&mut controller, &conditions, seeds.clone())?;
-        by_scenario.push((sc, scored(&e, &[], rate)));
+        let extra = &clean_under.iter().find(|(p, _)| *p == physics).unwrap().1;
+        by_scenario.push((sc, scored(&e, extra, rate)));
     }
 
     let mut s = String::from("\n### Detection against chance\n\n");
@@ -258,10 +274,13 @@ pub fn run(
          outscores a clean one (0.5 is chance, 1 a perfect separation). Beside them, a detector \
          that fires at random on each step with the calibration's false-alarm rate p = {}: its \
          hit rate is p and its ROC area 0.5 by construction; on the same episodes it detects an \
-         episode with n corrupted steps with probability 1 − (1 − p)ⁿ, and its median delay (of \
-         the episodes it detects) is computed exactly from the same episodes, without draws. \
-         Delay: steps from the first corrupted observation to the first firing on a corrupted \
-         step. No hold here: the main job holds a flag 10 steps, which flags more clean steps \
+         episode with n corrupted steps with probability 1 − (1 − p)ⁿ, and its median delay is \
+         the (lower) median of its delay distribution pooled over the episodes it detects, \
+         computed from the same episodes without draws (the detector's own median delay is the \
+         median over its detected episodes). Delay: steps from the first corrupted observation \
+         to the first firing on a corrupted step. A step whose observation has a non-finite \
+         component is flagged whatever the statistic (it counts as above every threshold). No \
+         hold here: the main job holds a flag 10 steps, which flags more clean steps \
          (\"Returns with the calibrated detector\"). Seeds {}–{}.\n\n",
         setting.statistic,
         setting.ais,
@@ -276,7 +295,8 @@ pub fn run(
         s += &row(&crate::error::shown(*sigma), r);
     }
     s += "\nPer scenario (\"Scenarios\" below; clean steps: those whose observation was the true \
-          state — the warm-up, and between bursts and fault periods):\n\n| scenario";
+          state — the warm-up, between bursts and fault periods, and the σ = 0 episodes under the \
+          scenario's plant):\n\n| scenario";
     s += HEADER;
     for (sc, r) in &by_scenario {
         s += &row(sc.name, r);
@@ -390,6 +410,7 @@ mod tests {
             decision,
             corrupted,
             since_onset: (step >= onset).then(|| step - onset),
+            invalid_input: false,
         }
     }
 
@@ -406,8 +427,9 @@ mod tests {
 
     #[test]
     fn a_random_detector_detects_one_minus_q_to_the_n_and_its_median_delay_is_geometric() {
-        // one long corrupted stretch: the median of a geometric first success, conditioned on
-        // one within 10 000 steps, is ln 2 / −ln(1 − p) − 1 ≈ 68.6 at p = 1 %
+        // one long corrupted stretch: the first firing at delay d has P(D ≤ d) = 1 − 0.99^(d+1)
+        // (conditioning on one within 10 000 steps changes nothing visible), which reaches ½ at
+        // d + 1 ≥ ln 2 / −ln 0.99 ≈ 68.97: d = 68
         let e = vec![episode(50, 10_000, &[])];
         let s = scored(&e, &[], 0.01);
         assert!((s.chance_detected - (1.0 - 0.99f64.powi(10_000))).abs() < 1e-12);
@@ -446,5 +468,94 @@ mod tests {
             step(0, 0.1, false, false, 50),
         ]];
         assert_eq!(scored(&nan, &[], 0.01).roc_area, Some(0.0));
+        // a non-finite input is flagged at every threshold: it outscores everything
+        let mut invalid = step(60, 0.0, true, true, 50);
+        invalid.invalid_input = true;
+        let e = vec![vec![invalid, step(0, 5.0, false, false, 50)]];
+        assert_eq!(scored(&e, &[], 0.01).roc_area, Some(1.0));
+    }
+
+    #[test]
+    fn the_random_detector_s_median_delay_pools_episodes_of_different_lengths_and_gaps() {
+        // p = 0.1. Episode A: corrupted steps 0–9 after its onset; B: 0–2, then a burst at
+        // 100–104. The k-th corrupted step of an episode is the first firing with probability
+        // 0.1 · 0.9^k; detected: A 1 − 0.9^10, B 1 − 0.9^8 (1.2208 in all, 0.6104 each). Pooled
+        // by delay: 0.2 at 0, 0.38 by 1, 0.542 by 2, then only A's 0.0729 at 3: 0.6149 ≥ half
+        // of 1.2208, so the median is 3 (not 100, where B's burst is).
+        let a = episode(50, 10, &[]);
+        let mut b: Vec<TracedStep> = (0..50).map(|t| step(t, 0.5, false, false, 50)).collect();
+        for since in [0, 1, 2, 100, 101, 102, 103, 104] {
+            b.push(step(50 + since, 0.5, false, true, 50));
+        }
+        let s = scored(&[a, b], &[], 0.1);
+        let expected = ((1.0 - 0.9f64.powi(10)) + (1.0 - 0.9f64.powi(8))) / 2.0;
+        assert!(
+            (s.chance_detected - expected).abs() < 1e-12,
+            "{}",
+            s.chance_detected
+        );
+        assert_eq!(s.chance_median_delay, Some(3.0));
+    }
+
+    #[test]
+    fn a_traced_episode_scores_as_the_evaluation_scores_it() {
+        // bursts (clean steps between corrupted ones), lost observations (no decided step),
+        // dropout (non-finite components, flagged whatever the statistic)
+        let agent = crate::shipped::noise_aware().unwrap();
+        let setting = agent.setting(None).unwrap();
+        let mut c = PiController::new(
+            agent.policy(),
+            None,
+            SelectionConfig {
+                statistic: setting.statistic,
+                ..SelectionConfig::thesis(Mode::None, setting.ais)
+            },
+            None,
+        )
+        .unwrap();
+        for fault in ["bursts", "lost", "dropout"] {
+            let sc = SCENARIOS
+                .iter()
+                .find(|s| s.fault.starts_with(fault))
+                .unwrap();
+            let conditions = Conditions {
+                noise: NoiseModel::new(NoiseKind::Uniform, sc.sigma, DEFAULT_WARMUP).unwrap(),
+                fault: Fault::parse(sc.fault).unwrap(),
+                physics: Params::parse(sc.physics).unwrap(),
+            };
+            for seed in crate::seed_register::FILTER_TUNING.first(4) {
+                let o = crate::eval::run_episode_in(&mut c, &conditions, seed, None).unwrap();
+                let t = trace_episode_in(&mut c, &conditions, seed).unwrap();
+                let count = |corrupted: bool, fired: bool| {
+                    t.iter()
+                        .filter(|s| s.corrupted == corrupted && (!fired || s.decision.fired))
+                        .count() as u32
+                };
+                let delay = t
+                    .iter()
+                    .find(|s| s.corrupted && s.decision.fired)
+                    .and_then(|s| s.since_onset);
+                let f = o.flags;
+                assert_eq!(
+                    (
+                        f.clean_steps,
+                        f.clean_flagged,
+                        f.noisy_steps,
+                        f.noisy_flagged,
+                        f.delay
+                    ),
+                    (
+                        count(false, false),
+                        count(false, true),
+                        count(true, false),
+                        count(true, true),
+                        delay
+                    ),
+                    "{fault}, seed {seed}"
+                );
+                assert_eq!(o.decided as usize, t.len(), "{fault}, seed {seed}");
+                assert!(t.iter().any(|s| s.corrupted) && t.iter().any(|s| !s.corrupted));
+            }
+        }
     }
 }
