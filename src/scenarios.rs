@@ -406,6 +406,7 @@ fn base_config(selection: SelectionConfig, seeds: u64, seed_base: u64) -> Protoc
 /// The report's section "Noise nobody announces".
 pub fn markdown(
     sweep: (&ProtocolConfig, &[Record]),
+    warmup0: (&ProtocolConfig, &[Record]),
     results: &[(Scenario, Vec<Record>)],
     step: &SigmaStep,
     seeds: u64,
@@ -459,6 +460,33 @@ pub fn markdown(
     }
     s += "\n";
     s += &sigma_step_text(step, Mode::Estimate);
+    let (cfg0, records0) = warmup0;
+    let _ = write!(
+        s,
+        "\n### Told nothing, noise from the first reading\n\nThe same sweep with no warm-up \
+         (`--warmup {}`): the noise starts at the reset observation, as a real sensor's does \
+         from power-on. The filters told σ are told that too; those told nothing take their \
+         first reading for the state.\n\n",
+        cfg0.warmup
+    );
+    s += &protocol::returns_table(cfg0, records0);
+    s += "\n";
+    s += &protocol::ci_table(cfg0, records0);
+    let _ = write!(s, "\n| with the warm-up − without (paired by seed) |");
+    for &sg in &cfg0.sigmas {
+        let _ = write!(s, " σ={sg} |");
+    }
+    s.push_str("\n|---|");
+    s.push_str(&"---|".repeat(cfg0.sigmas.len()));
+    s.push('\n');
+    for &m in &cfg0.methods {
+        let _ = write!(s, "| {} |", m.name());
+        for &sg in &cfg0.sigmas {
+            let p = protocol::paired(records, m, records0, m, sg);
+            let _ = write!(s, " {} |", protocol::paired_cell(p));
+        }
+        s.push('\n');
+    }
     s += "\n### Scenarios\n\nThe fault models (`--fault KIND[:KEY=VALUE,…]`, the noise node's `fault` \
           parameter; `on`/`off` are mean period lengths in steps, `dims` a `+`-joined subset of \
           x, x_dot, theta, theta_dot, all by default):\n\n| fault | what it does while active | keys (defaults) |\n|---|---|---|\n";

@@ -24,6 +24,8 @@ pub const INTRO: &str = "The figures the README quotes (it carries a copy of thi
 pub struct BriefInput<'a> {
     /// The told-nothing sweep (the main job's setting) and its records.
     pub sweep: (&'a ProtocolConfig, &'a [Record]),
+    /// The same sweep with noise from the first reading (no warm-up).
+    pub warmup0: (&'a ProtocolConfig, &'a [Record]),
     pub scenarios: &'a [(Scenario, Vec<Record>)],
     pub chance: &'a ChanceSection,
     pub seeds: Range<u64>,
@@ -86,6 +88,22 @@ pub fn body(b: &BriefInput) -> String {
         "- **Returns** at σ = {sigmas}: {} told nothing; {} told σ.",
         returns(told_nothing),
         returns(told)
+    );
+    let (cfg0, records0) = b.warmup0;
+    let returns0 = |m: Method| {
+        joined(
+            cfg0.sigmas
+                .iter()
+                .map(|&x| format!("{:.1}", protocol::returns(records0, m, x).mean)),
+        )
+    };
+    let _ = writeln!(
+        s,
+        "- **Without the 50 clean steps** (noise from the first reading, as from a real sensor \
+         at power-on): {} told nothing; {} told σ — the laboratory's warm-up carries much of \
+         the told-nothing result.",
+        returns0(told_nothing),
+        returns0(told)
     );
     let _ = writeln!(
         s,

@@ -362,25 +362,32 @@ pub fn generate(a: &Plan) -> anyhow::Result<()> {
             )?;
             let step =
                 crate::scenarios::sigma_step(&models, sel, Mode::Estimate, reporting.clone())?;
+            let warmup0_cfg = ProtocolConfig {
+                warmup: 0,
+                ..sweep_cfg.clone()
+            };
+            let warmup0 = protocol::run(&warmup0_cfg, &models, &mut || {})?;
             let markdown = crate::scenarios::markdown(
                 (&sweep_cfg, &sweep),
+                (&warmup0_cfg, &warmup0),
                 &results,
                 &step,
                 a.beyond_seeds,
                 reporting.start,
             );
-            Ok((markdown, sweep_cfg, sweep, results))
+            Ok((markdown, sweep_cfg, sweep, results, warmup0_cfg, warmup0))
         })
         .transpose()?;
     let brief = match (&scenarios, &chance) {
-        (Some((_, sweep_cfg, sweep, results)), Some(chance)) => Some(crate::report::brief::body(
-            &crate::report::brief::BriefInput {
+        (Some((_, sweep_cfg, sweep, results, warmup0_cfg, warmup0)), Some(chance)) => Some(
+            crate::report::brief::body(&crate::report::brief::BriefInput {
                 sweep: (sweep_cfg, sweep),
+                warmup0: (warmup0_cfg, warmup0),
                 scenarios: results,
                 chance,
                 seeds: reporting.clone(),
-            },
-        )),
+            }),
+        ),
         _ => None,
     };
     let flags_text = flags
