@@ -465,8 +465,8 @@ pub fn markdown(
         s,
         "\n### Told nothing, noise from the first reading\n\nThe same sweep with no warm-up \
          (`--warmup {}`): the noise starts at the reset observation, as a real sensor's does \
-         from power-on. The filters told σ are told that too; those told nothing take their \
-         first reading for the state.\n\n",
+         from power-on. The filters told σ are told that too; those told nothing doubt their \
+         first readings (a wide measurement variance they forget as their window fills).\n\n",
         cfg0.warmup
     );
     s += &protocol::returns_table(cfg0, records0);
@@ -550,9 +550,10 @@ mod tests {
     /// LQR on the told-nothing estimate loses there ends inside a whole-sensor freeze of 25 or
     /// more steps without a new reading, or within 2 steps of one's end — where the error of
     /// any prediction grows with the unstable pole, whichever controller acts — while most
-    /// freezes are shorter. (Tuning seeds 9000–9099: 17 lost, in freezes of 29–64 steps; 117
-    /// of the 424 freezes last 25 or more. On the reporting seeds 0–99, where the claim was
-    /// first made: 21 lost, in freezes of 29–74 steps; 123 of 422.)
+    /// freezes are shorter. (Tuning seeds 9000–9099: 16 lost, in freezes of 37–64 steps; 117
+    /// of the 426 freezes last 25 or more. On the reporting seeds 0–99, where the claim was
+    /// first made, before the first-reading doubt: 21 lost, in freezes of 29–74 steps; 123 of
+    /// 422.)
     #[test]
     fn told_nothing_the_stuck_episodes_lost_end_in_long_freezes() {
         let sc = SCENARIOS

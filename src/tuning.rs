@@ -56,55 +56,95 @@ pub fn candidates() -> Vec<Candidate> {
         };
         out.push((label, Adaptation { gate, ..s }));
     }
+    for first_reading_variance in [0.0, 0.01, 0.03, 0.1, 1.0, 3.0] {
+        out.push((
+            format!("first-reading variance {first_reading_variance}"),
+            Adaptation {
+                first_reading_variance,
+                ..s
+            },
+        ));
+    }
     out
 }
 
-/// Mean returns of the LQR on the told-nothing filter with `constants`, per scenario of
-/// [`SCENARIOS`], over `seeds`.
-pub fn score(constants: Adaptation, seeds: Range<u64>) -> Result<Vec<f64>> {
-    let n = seeds.end.saturating_sub(seeds.start).max(1) as f64;
-    SCENARIOS
-        .iter()
-        .map(|sc| {
-            let conditions = Conditions {
+/// The σ of the columns with noise from the first reading (no warm-up).
+pub const NO_WARMUP_SIGMAS: [f64; 4] = [0.0, 0.2, 0.3, 0.5];
+
+/// The table's columns: every scenario of [`SCENARIOS`] (after the thesis's warm-up), then
+/// uniform noise from the first reading at [`NO_WARMUP_SIGMAS`].
+pub fn columns() -> Result<Vec<(String, Conditions)>> {
+    let mut out = Vec::new();
+    for sc in SCENARIOS {
+        out.push((
+            sc.name.to_string(),
+            Conditions {
                 noise: NoiseModel::new(NoiseKind::Uniform, sc.sigma, DEFAULT_WARMUP)?,
                 fault: Fault::parse(sc.fault)?,
                 physics: Params::parse(sc.physics)?,
-            };
+            },
+        ));
+    }
+    for sigma in NO_WARMUP_SIGMAS {
+        out.push((
+            format!("uniform σ={sigma}, no warm-up"),
+            Conditions::from(NoiseModel::new(NoiseKind::Uniform, sigma, 0)?),
+        ));
+    }
+    Ok(out)
+}
+
+/// Mean returns of the LQR on the told-nothing filter with `constants`, per column of
+/// [`columns`], over `seeds`.
+pub fn score(constants: Adaptation, seeds: Range<u64>) -> Result<Vec<f64>> {
+    let n = seeds.end.saturating_sub(seeds.start).max(1) as f64;
+    columns()?
+        .iter()
+        .map(|(_, conditions)| {
             let mut actor = ReferenceController::new(Some(
                 KalmanFilter::adaptive(Model::Nonlinear).with_adaptation(constants),
             ));
             let mut sum = 0.0;
             for seed in seeds.clone() {
-                sum += run_episode_in(&mut actor, &conditions, seed, None)?.ret;
+                sum += run_episode_in(&mut actor, conditions, seed, None)?.ret;
             }
             Ok(sum / n)
         })
         .collect()
 }
 
-/// The table: a row per candidate, a column per scenario, then the mean and the worst column.
+/// The table: a row per candidate, a column per [`columns`] entry, then the mean and the worst
+/// of the scenario columns (after the warm-up) and of those without a warm-up.
 pub fn table(
     candidates: &[Candidate],
     seeds: Range<u64>,
     on_row: &mut dyn FnMut(),
 ) -> Result<String> {
+    let cols = columns()?;
     let mut s = String::from("| constants |");
-    for sc in SCENARIOS {
-        let _ = write!(s, " {} |", sc.name);
+    for (name, _) in &cols {
+        let _ = write!(s, " {name} |");
     }
-    s.push_str(" mean | worst |\n|---|");
-    s.push_str(&"---|".repeat(SCENARIOS.len() + 2));
+    s.push_str(
+        " mean (warm-up) | worst (warm-up) | mean (no warm-up) | worst (no warm-up) |\n|---|",
+    );
+    s.push_str(&"---|".repeat(cols.len() + 4));
     s.push('\n');
+    let summary = |v: &[f64]| {
+        (
+            v.iter().sum::<f64>() / v.len().max(1) as f64,
+            v.iter().copied().fold(f64::INFINITY, f64::min),
+        )
+    };
     for (label, c) in candidates {
         let r = score(*c, seeds.clone())?;
-        let mean = r.iter().sum::<f64>() / r.len() as f64;
-        let worst = r.iter().copied().fold(f64::INFINITY, f64::min);
+        let (warm, cold) = r.split_at(SCENARIOS.len());
         let _ = write!(s, "| {label} |");
         for v in &r {
             let _ = write!(s, " {v:.1} |");
         }
-        let _ = writeln!(s, " {mean:.1} | {worst:.1} |");
+        let ((mw, ww), (mc, wc)) = (summary(warm), summary(cold));
+        let _ = writeln!(s, " {mw:.1} | {ww:.1} | {mc:.1} | {wc:.1} |");
         on_row();
     }
     Ok(s)
@@ -149,8 +189,8 @@ mod tests {
     }
 
     /// The white-share floor earns its keep on the tuning seeds: without it the stuck sensor
-    /// and the shorter pole lose more (473.0 against 467.9 and 417.9 against 383.2, 100 episodes
-    /// each; `ipiv tune-filter`).
+    /// and the shorter pole lose more (474.6 against 463.6 and 500.0 against 416.3, 100
+    /// episodes each; `ipiv tune-filter`).
     #[test]
     fn without_the_white_share_floor_the_stuck_sensor_and_the_shorter_pole_lose_more() {
         let seeds = crate::seed_register::FILTER_TUNING.first(100);

@@ -19,7 +19,10 @@
 //!   component whose innovation is beyond [`GATE`] standard deviations (an outlier; learnt
 //!   from only when the next one is beyond it too, i.e. the noise changed) and a component
 //!   bit-identical to its previous value (a frozen sensor: a moving cart-pole never repeats a
-//!   reading), so it follows a σ changed at run time within the window.
+//!   reading), so it follows a σ changed at run time within the window. It doubts its first
+//!   readings: it starts from a wide measurement variance ([`FIRST_READING_VARIANCE`]) that it
+//!   forgets as the window fills, so a noise present from the first reading is not taken for
+//!   the state.
 //!
 //! Process noise covers the linearisation error only. A non-finite observation component is not
 //! measured that step (the prediction stands in for it); an estimate that turns non-finite is
@@ -55,6 +58,12 @@ const MAX_FADING: f64 = 1e6;
 pub const MIN_WHITE_SHARE: f64 = 0.75;
 /// The adaptive filter's outlier gate, in standard deviations of the innovation.
 pub const GATE: f64 = 5.0;
+/// How much the adaptive filter doubts its first readings: the measurement variance it starts
+/// from (per dimension), forgotten linearly as its window of innovations fills. Without it the
+/// first reading was taken for the state and a noise present from power-on was learnt too late
+/// (the LQR on it, σ = 0.5 from the first reading: 146 on the tuning seeds 9000–9199, 492 with
+/// it). Chosen on those seeds among 0.001 … 3 (`ipiv tune-filter`: 0.1 to 3 score alike).
+pub const FIRST_READING_VARIANCE: f64 = 0.3;
 
 /// The told-nothing filter's adaptation constants (the shipped ones: [`Adaptation::SHIPPED`];
 /// `ipiv tune-filter` scores others on the tuning seeds).
@@ -68,6 +77,9 @@ pub struct Adaptation {
     pub min_white_share: f64,
     /// The outlier gate, in standard deviations of the innovation.
     pub gate: f64,
+    /// How much the first readings are doubted: a measurement variance the estimate starts
+    /// from and forgets over the first window (0: the first reading is taken for the state).
+    pub first_reading_variance: f64,
 }
 
 impl Adaptation {
@@ -76,6 +88,7 @@ impl Adaptation {
         fading_correlation: FADING_CORRELATION,
         min_white_share: MIN_WHITE_SHARE,
         gate: GATE,
+        first_reading_variance: FIRST_READING_VARIANCE,
     };
 }
 
@@ -107,8 +120,11 @@ impl Adaptive {
     /// [`MIN_WHITE_SHARE`] of that white part.
     fn variance(&self, i: usize) -> f64 {
         let nu = &self.nu[i];
+        // the first readings' doubt, forgotten as the window fills
+        let doubt = self.constants.first_reading_variance
+            * (1.0 - nu.len() as f64 / self.constants.window.max(1) as f64).max(0.0);
         if nu.len() < 2 {
-            return EXACT_VARIANCE;
+            return doubt.max(EXACT_VARIANCE);
         }
         let n = (nu.len() - 1) as f64;
         let d2: f64 = nu
@@ -119,6 +135,7 @@ impl Adaptive {
             / n;
         (d2 / 2.0 - self.prior_mean(i))
             .max(self.constants.min_white_share * d2 / 2.0)
+            .max(doubt)
             .max(EXACT_VARIANCE)
     }
 
@@ -660,12 +677,40 @@ mod tests {
     /// learnt against the window's clean prior variances and applied to a prior it had already
     /// inflated (the gate skipped the update that would have shrunk it), so it compounded step
     /// after step until the filter took the next reading for the state (0.39 rad off on a
-    /// σ-step episode of the tuning range). Learnt against this step's prior, the inflation
-    /// stops at what the innovations explain. LQR on the estimate, the noise of tuning seeds
-    /// 9000–9099 (the register's `filter-tuning`), the 50 steps after the onset (or until the
-    /// pole fell): θ estimate errors beyond 0.15 rad are 19 learnt against the window's prior,
-    /// the largest 0.338 rad, and 9 now, the largest 0.295 rad; the pass mark sits between.
+    /// σ-step episode of the tuning range). The fix itself is checked directly by
+    /// `the_fading_factor_does_not_inflate_a_prior_it_already_inflated`; this is the episode-level
+    /// bound: LQR on the estimate, the noise of tuning seeds 9000–9099 (the register's
+    /// `filter-tuning`), the 50 steps after the onset (or until the pole fell), θ estimate
+    /// errors beyond 0.15 rad. Before the first-reading doubt they were 19 learnt against the
+    /// window's prior (the largest 0.338 rad) and 9 after the fix (0.295); with the doubt, 9
+    /// (0.296) now, and 5 (0.232) learnt against the window's prior — so on these seeds the
+    /// bound no longer tells the two apart, and the test is a regression bound only.
     /// Deterministic (seeded streams).
+    /// The fading fix, directly: against this step's prior, a prior the factor has already
+    /// inflated (and the gate left un-updated) is not inflated again; against the window's
+    /// mean prior, as before the fix, the same factor would be applied once more — step after
+    /// step, compounding.
+    #[test]
+    fn the_fading_factor_does_not_inflate_a_prior_it_already_inflated() {
+        let mut a = Adaptive::default();
+        let clean_prior = 1e-6;
+        // a window of smoothly drifting innovations: a wrong model's, correlated in time
+        for k in 0..30 {
+            a.record(0, 0.05 + 0.001 * f64::from(k), clean_prior);
+        }
+        let r = a.variance(0);
+        let first = a.fading(0, r, clean_prior);
+        assert!(first > 10.0, "a wrong model inflates the prior ({first})");
+        let inflated = clean_prior * first;
+        assert_eq!(a.fading(0, r, inflated), 1.0, "inflated twice");
+        // the form before the fix: the window's mean prior, which the inflation never reaches
+        let again = a.fading(0, r, a.prior_mean(0));
+        assert!(
+            (again - first).abs() < 1e-9 * first,
+            "{again} against {first}"
+        );
+    }
+
     #[test]
     fn told_nothing_a_noise_onset_does_not_make_it_trust_the_next_reading() {
         let noisy = NoiseModel::new(NoiseKind::Uniform, 0.4, 0).unwrap();
@@ -709,10 +754,10 @@ mod tests {
     /// collapse: a prior error that changes smoothly enters the innovations' white part less
     /// than its variance, so subtracting all of it once drove R̂ to the floor, every later
     /// reading beyond the gate, and the filter lost the pole (LQR on it). A regression bound,
-    /// not a proof of the white-share floor: on these tuning seeds (9000–9019), as on 0–19
-    /// since the fading fix, the lowest estimate is 0.19 of the truth with or without the
-    /// floor (tried with [`MIN_WHITE_SHARE`] = 0); the floor's effect left is small (stuck
-    /// sensor, LQR told nothing, tuning seeds 9000–9099: 20 episodes lost without it, 17 with).
+    /// not a proof of the white-share floor: on these tuning seeds (9000–9019) the lowest
+    /// estimate is 0.19 of the truth with the floor and 0.34 without it (tried with
+    /// [`MIN_WHITE_SHARE`] = 0), and the pole stays up either way; what the floor does is shown
+    /// by `tuning::tests::without_the_white_share_floor_the_stuck_sensor_and_the_shorter_pole_lose_more`.
     #[test]
     fn told_nothing_its_noise_estimate_stays_above_an_eighth_of_the_truth_under_steady_noise() {
         use rand::Rng;
@@ -743,6 +788,7 @@ mod tests {
                 }
             }
         }
+        println!("the pole fell in {fell} of 20; lowest noise std {lowest} (truth {truth})");
         assert!(
             fell == 0 && lowest > truth / 8.0,
             "the pole fell in {fell} of 20; lowest noise std {lowest} (truth {truth})"

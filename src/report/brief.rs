@@ -100,8 +100,8 @@ pub fn body(b: &BriefInput) -> String {
     let _ = writeln!(
         s,
         "- **Without the 50 clean steps** (noise from the first reading, as from a real sensor \
-         at power-on): {} told nothing; {} told σ — the laboratory's warm-up carries much of \
-         the told-nothing result.",
+         at power-on; the filter told nothing doubts its first readings): {} told nothing; {} \
+         told σ.",
         returns0(told_nothing),
         returns0(told)
     );
@@ -159,13 +159,19 @@ pub fn body(b: &BriefInput) -> String {
             .find(|(sc, _)| sc.name.starts_with(name))
             .map_or("–".into(), |(_, r)| pct(r.false_alarms))
     };
+    let pole = |name: &str| detection(name).map_or(f64::NAN, |d| d.false_alarm_rate);
+    let worst_pole = pole("pole −30").max(pole("pole +30"));
+    let verdict = if worst_pole > 0.05 {
+        "the flag cannot yet tell a noisy sensor from a plant unlike its model"
+    } else {
+        "the noise flag does not take this plant mismatch for noise, and no flag yet says that \
+         the plant is not the model"
+    };
     let _ = writeln!(
         s,
         "- **Not only noise**: the main job flags {} of the clean steps between noise bursts, \
          and {} / {} of clean steps with the pole 30 % shorter / longer than its model (the \
-         detector alone, on the rollouts of the table above: {} / {}; the main job's flag also \
-         holds each firing 10 steps and flags the readings its filter rejects) — the flag \
-         cannot yet tell a noisy sensor from a plant unlike its model.",
+         detector alone, on the raw-reading rollouts of the table above: {} / {}): {verdict}.",
         clean_flagged("bursts"),
         clean_flagged("pole −30"),
         clean_flagged("pole +30"),
