@@ -445,14 +445,17 @@ fn an_ipiv_checkpoint_without_an_ais_says_how_to_get_one() {
 
 #[test]
 fn seeds_prints_the_register_and_eval_and_tune_filter_name_their_range() {
-    let out = ipiv()
-        .arg("seeds")
-        .assert()
-        .success()
-        .get_output()
-        .stdout
-        .clone();
-    let text = String::from_utf8(out).unwrap();
+    let stdout = |args: &[&str]| {
+        let out = ipiv()
+            .args(args)
+            .assert()
+            .success()
+            .get_output()
+            .stdout
+            .clone();
+        String::from_utf8(out).unwrap()
+    };
+    let text = stdout(&["seeds"]);
     for row in [
         "| 0–99 | `reporting` |",
         "| 9000–9499 | `filter-tuning` | tuning |",
@@ -460,36 +463,22 @@ fn seeds_prints_the_register_and_eval_and_tune_filter_name_their_range() {
     ] {
         assert!(text.contains(row), "{row} missing:\n{text}");
     }
-    let out = ipiv()
-        .args([
-            "eval",
-            "--methods",
-            "lqr",
-            "--sigma",
-            "0",
-            "--seeds",
-            "2",
-            "--seed-base",
-            "5000",
-        ])
-        .assert()
-        .success()
-        .get_output()
-        .stdout
-        .clone();
-    let text = String::from_utf8(out).unwrap();
+    let text = stdout(&[
+        "eval",
+        "--methods",
+        "lqr",
+        "--sigma",
+        "0",
+        "--seeds",
+        "2",
+        "--seed-base",
+        "5000",
+    ]);
     assert!(
         text.contains("Seeds 5000–5001 lie in 5000–5199 `selection` (selection)"),
         "{text}"
     );
-    let out = ipiv()
-        .args(["tune-filter", "--seeds", "1"])
-        .assert()
-        .success()
-        .get_output()
-        .stdout
-        .clone();
-    let text = String::from_utf8(out).unwrap();
+    let text = stdout(&["tune-filter", "--seeds", "1"]);
     assert!(
         text.contains("| shipped |") && text.contains("| no gate |"),
         "{text}"

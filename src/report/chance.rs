@@ -198,6 +198,33 @@ fn thinned(c: &[(f64, f64)]) -> Vec<(f64, f64)> {
     out
 }
 
+/// Draws ROC curves `series` into `dir/name`; returns the figure's (path, caption), the
+/// caption's middle `what` ("per σ, … (seeds a–b").
+fn roc_figure(
+    dir: &Path,
+    prefix: &str,
+    name: &str,
+    title: &str,
+    series: &[(String, Vec<(f64, f64)>)],
+    what: &str,
+) -> Result<(String, String)> {
+    crate::plot::lines(
+        &dir.join(name),
+        title,
+        (
+            "clean steps flagged (false-positive rate)",
+            "corrupted steps flagged (true-positive rate)",
+        ),
+        series,
+        &[],
+        crate::plot::Legend::LowerRight,
+    )?;
+    Ok((
+        format!("{prefix}/{name}"),
+        format!("ROC of the default detector's statistic {what}; the diagonal is chance)"),
+    ))
+}
+
 /// Runs the section on the default agent over episode seeds `seeds`; figures go to `dir`,
 /// named `prefix/…`.
 pub fn run(
@@ -304,10 +331,6 @@ pub fn run(
 
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let chance = ("chance".to_string(), vec![(0.0, 0.0), (1.0, 1.0)]);
-    let axes = (
-        "clean steps flagged (false-positive rate)",
-        "corrupted steps flagged (true-positive rate)",
-    );
     let mut figures = Vec::new();
     let sigma_series: Vec<(String, Vec<(f64, f64)>)> = by_sigma
         .iter()
@@ -323,24 +346,18 @@ pub fn run(
         })
         .chain(std::iter::once(chance.clone()))
         .collect();
-    let name = "roc_sigma.png";
-    crate::plot::lines(
-        &dir.join(name),
+    figures.push(roc_figure(
+        dir,
+        prefix,
+        "roc_sigma.png",
         "The detector's ROC per σ (default agent, mode none)",
-        axes,
         &sigma_series,
-        &[],
-        crate::plot::Legend::LowerRight,
-    )?;
-    figures.push((
-        format!("{prefix}/{name}"),
-        format!(
-            "ROC of the default detector's statistic per σ, clean steps against noisy ones \
-             (seeds {}–{}; the diagonal is chance)",
+        &format!(
+            "per σ, clean steps against noisy ones (seeds {}–{}",
             seeds.start,
             seeds.end - 1
         ),
-    ));
+    )?);
     let scenario_series: Vec<(String, Vec<(f64, f64)>)> = by_scenario
         .iter()
         .filter(|(_, r)| !r.roc.is_empty())
@@ -352,24 +369,18 @@ pub fn run(
         })
         .chain(std::iter::once(chance))
         .collect();
-    let name = "roc_scenarios.png";
-    crate::plot::lines(
-        &dir.join(name),
+    figures.push(roc_figure(
+        dir,
+        prefix,
+        "roc_scenarios.png",
         "The detector's ROC per scenario (default agent, mode none)",
-        axes,
         &scenario_series,
-        &[],
-        crate::plot::Legend::LowerRight,
-    )?;
-    figures.push((
-        format!("{prefix}/{name}"),
-        format!(
-            "ROC of the default detector's statistic per scenario, clean steps against \
-             corrupted ones (seeds {}–{}; the diagonal is chance)",
+        &format!(
+            "per scenario, clean steps against corrupted ones (seeds {}–{}",
             seeds.start,
             seeds.end - 1
         ),
-    ));
+    )?);
     Ok(ChanceSection {
         markdown: s,
         figures,
