@@ -1,7 +1,8 @@
 //! Sensor faults beyond white noise, seeded per episode: noise bursts, a bias step, a stuck
-//! sensor, dropout, spikes (each on chosen state dimensions) and lost observations (the
-//! whole observation not published), from the noise onset (the end of the warm-up) on. One
-//! table documents them: [`FaultKind::TABLE`].
+//! sensor, dropout, spikes, a quantizing sensor (each on chosen state dimensions), lost
+//! observations (the whole observation not published) and a late sensor (the whole
+//! observation of some steps ago), from the noise onset (the end of the warm-up) on. One table
+//! documents them: [`FaultKind::TABLE`].
 //!
 //! A fault is written `KIND[:KEY=VALUE[,KEY=VALUE…]]` (the command line's `--fault`, the noise
 //! node's `fault` parameter), e.g. `bursts:on=50,off=150` or `stuck:dims=theta+theta_dot`.
@@ -34,13 +35,18 @@ pub enum FaultKind {
     /// The whole observation not published, with probability `p` per step: the policy hears
     /// nothing and sends nothing, the simulator holds the last command.
     Lost,
+    /// A quantizing sensor: each chosen dimension rounded to a multiple of its resolution
+    /// `res` (an encoder's step).
+    Quantized,
+    /// A late sensor: the observation of `steps` steps ago (1 to [`MAX_LATE`]).
+    Late,
 }
 
 crate::names::named_enum!(FaultKind, "fault", "fault model");
 
 impl FaultKind {
     /// The one table of the fault models: the kind, what it does, its keys with their defaults.
-    pub const TABLE: [(FaultKind, &'static str, &'static str); 7] = [
+    pub const TABLE: [(FaultKind, &'static str, &'static str); 9] = [
         (
             Self::None,
             "white noise (`--noise`, σ) on every dimension from the onset (thesis Eq. 5.1)",
@@ -76,6 +82,16 @@ impl FaultKind {
             "the whole observation not published with probability p per step while active (the simulator holds the last command; not on a lockstep clock, which would wait for an answer)",
             "p=0.1, on, off",
         ),
+        (
+            Self::Quantized,
+            "the chosen dimensions rounded to a multiple of `res` (one value, or four joined by +, one per dimension); from the onset, so `--warmup 0` for a sensor that quantizes from power-on",
+            "res=0.001, on, off, dims",
+        ),
+        (
+            Self::Late,
+            "the observation of `steps` steps ago, noise included (at an episode's start, the oldest there is)",
+            "steps=1 (1 to 10), on, off",
+        ),
     ];
 
     /// The keys this kind takes besides `on`, `off` and `dims`.
@@ -85,12 +101,18 @@ impl FaultKind {
             Self::Bias => &["offset"],
             Self::Dropout | Self::Lost => &["p"],
             Self::Spikes => &["p", "size"],
+            Self::Quantized => &["res"],
+            Self::Late => &["steps"],
         }
     }
 }
 
-/// The largest spike size and bias offset (raw state units, as the noise's σ).
+/// The largest spike size and bias offset (raw state units, as the noise's σ), and the largest
+/// resolution of a quantized sensor.
 pub const MAX_SIZE: f64 = 10.0;
+
+/// The most steps a late sensor lags.
+pub const MAX_LATE: u32 = 10;
 
 /// The state dimensions, as `dims=` names them.
 pub const DIM_NAMES: [&str; 4] = ["x", "x_dot", "theta", "theta_dot"];
@@ -107,6 +129,10 @@ pub struct Fault {
     offset: f64,
     p: f64,
     size: f64,
+    /// A quantized sensor's resolution per dimension.
+    res: [f64; 4],
+    /// A late sensor's lag in steps.
+    steps: u32,
 }
 
 impl Default for Fault {
@@ -152,6 +178,8 @@ impl Fault {
             offset: 0.1,
             p: 0.1,
             size: 1.0,
+            res: [0.001; 4],
+            steps: 1,
         }
     }
 
@@ -202,6 +230,49 @@ impl Fault {
                     "lost takes no dims: the whole observation is lost".to_string()
                 ));
             }
+            if key == "res" && kind == FaultKind::Quantized {
+                let parts: Vec<&str> = value.split('+').map(str::trim).collect();
+                if parts.len() != 1 && parts.len() != 4 {
+                    return Err(bad(format!(
+                        "res = {value:?}: one resolution, or four joined by + (one per \
+                         dimension: {})",
+                        DIM_NAMES.join(", ")
+                    )));
+                }
+                let mut res = [0.0; 4];
+                for (i, part) in parts.iter().enumerate() {
+                    let v: f64 = part
+                        .parse()
+                        .ok()
+                        .filter(|v: &f64| v.is_finite() && *v > 0.0 && *v <= MAX_SIZE)
+                        .ok_or_else(|| {
+                            bad(format!(
+                                "res = {part:?} is not a resolution in (0, {MAX_SIZE}]"
+                            ))
+                        })?;
+                    res[i] = v;
+                }
+                f.res = if parts.len() == 1 { [res[0]; 4] } else { res };
+                continue;
+            }
+            if key == "steps" && kind == FaultKind::Late {
+                f.steps = value
+                    .parse::<u32>()
+                    .ok()
+                    .filter(|s| (1..=MAX_LATE).contains(s))
+                    .ok_or_else(|| {
+                        bad(format!(
+                            "steps = {value:?}: a late sensor lags a whole number of steps, 1 \
+                             to {MAX_LATE}"
+                        ))
+                    })?;
+                continue;
+            }
+            if key == "dims" && kind == FaultKind::Late {
+                return Err(bad(
+                    "late takes no dims: the whole observation is late".to_string()
+                ));
+            }
             if key == "dims" {
                 let mut dims = [false; 4];
                 for d in value.split('+') {
@@ -222,7 +293,7 @@ impl Fault {
             let known = ["on", "off"].contains(&key) || kind.keys().contains(&key);
             if !known {
                 let mut keys = vec!["on", "off"];
-                if kind != FaultKind::Lost {
+                if !matches!(kind, FaultKind::Lost | FaultKind::Late) {
                     keys.push("dims");
                 }
                 keys.extend(kind.keys());
@@ -284,6 +355,13 @@ impl Fault {
             FaultKind::Bias => parts.push(format!("offset={}", self.offset)),
             FaultKind::Dropout | FaultKind::Lost => parts.push(format!("p={}", self.p)),
             FaultKind::Spikes => parts.push(format!("p={},size={}", self.p, self.size)),
+            FaultKind::Quantized if self.res.iter().all(|&r| r == self.res[0]) => {
+                parts.push(format!("res={}", self.res[0]))
+            }
+            FaultKind::Quantized => {
+                parts.push(format!("res={}", self.res.map(|r| r.to_string()).join("+")))
+            }
+            FaultKind::Late => parts.push(format!("steps={}", self.steps)),
             _ => {}
         }
         if self.dims != [true; 4] {
@@ -311,6 +389,9 @@ pub struct FaultState {
     last: Option<[f64; 4]>,
     /// Whether this step's observation is lost (not published).
     lost: bool,
+    /// The observations before the fault, newest last, [`MAX_LATE`] of them at most (what a
+    /// late sensor reports).
+    history: std::collections::VecDeque<[f64; 4]>,
 }
 
 impl FaultState {
@@ -322,6 +403,7 @@ impl FaultState {
             frozen: None,
             last: None,
             lost: false,
+            history: std::collections::VecDeque::new(),
         }
     }
 
@@ -358,6 +440,13 @@ impl FaultState {
         let mut out = obs;
         let dims = (0..4).filter(|&i| fault.dims[i]);
         self.lost = false;
+        // this step's observation, before any fault, joins what a late sensor can report
+        if fault.kind == FaultKind::Late {
+            self.history.push_back(obs);
+            while self.history.len() > fault.steps as usize + 1 {
+                self.history.pop_front();
+            }
+        }
         if self.active {
             match fault.kind {
                 FaultKind::Bias => dims.for_each(|i| out[i] += fault.offset),
@@ -390,6 +479,15 @@ impl FaultState {
                     self.lost = rng.random_bool(fault.p);
                     if self.lost {
                         out = [f64::NAN; 4];
+                    }
+                }
+                FaultKind::Quantized => {
+                    dims.for_each(|i| out[i] = (obs[i] / fault.res[i]).round() * fault.res[i])
+                }
+                FaultKind::Late => {
+                    // the observation `steps` steps ago, or the oldest kept since the onset
+                    if let Some(old) = self.history.front() {
+                        out = *old;
                     }
                 }
                 FaultKind::None | FaultKind::Bursts => {}
@@ -450,6 +548,11 @@ mod tests {
             "dropout:on=5,off=10,p=1",
             "lost:p=0.2",
             "lost:on=30,off=60,p=0.5",
+            "quantized:res=0.001",
+            "quantized:res=0.001+0.01+0.0015+0.01",
+            "quantized:res=0.5,dims=theta",
+            "late:steps=3",
+            "late:on=10,off=20,steps=2",
         ] {
             let f = Fault::parse(s).unwrap();
             assert_eq!(Fault::parse(&f.spec()).unwrap(), f, "{s} → {}", f.spec());
@@ -482,10 +585,59 @@ mod tests {
                 "lost:size=1",
                 "unknown parameter \"size\" for lost (it takes on, off, p)",
             ),
+            ("quantized:res=0", "not a resolution in (0, 10]"),
+            ("quantized:res=-0.1", "not a resolution in (0, 10]"),
+            ("quantized:res=NaN", "not a resolution"),
+            ("quantized:res=1e9", "not a resolution"),
+            (
+                "quantized:res=0.1+0.2",
+                "one resolution, or four joined by +",
+            ),
+            ("quantized:p=0.1", "unknown parameter \"p\" for quantized"),
+            ("late:steps=0", "1 to 10"),
+            ("late:steps=11", "1 to 10"),
+            ("late:steps=1.5", "whole number of steps"),
+            ("late:steps=-1", "whole number of steps"),
+            ("late:dims=x", "late takes no dims"),
+            (
+                "late:res=1",
+                "unknown parameter \"res\" for late (it takes on, off, steps)",
+            ),
         ] {
             let e = Fault::parse(bad).unwrap_err().to_string();
             assert!(e.contains("fault") && e.contains(says), "{bad}: {e}");
         }
+    }
+
+    #[test]
+    fn a_quantized_sensor_rounds_to_its_resolution_and_a_late_one_reports_the_past() {
+        let f = Fault::parse("quantized:res=0.25+1+0.5+2").unwrap();
+        let mut st = FaultState::new();
+        let mut rng = stream(3, Stream::Fault);
+        st.begin_step(&f, 0, 0, &mut rng);
+        let (o, changed) = st.apply(&f, [0.3, 1.6, -0.74, 5.0], &mut rng);
+        assert_eq!(o, [0.25, 2.0, -0.5, 6.0]);
+        assert!(changed);
+        // a reading on the grid is not corrupted
+        st.begin_step(&f, 1, 0, &mut rng);
+        assert_eq!(
+            st.apply(&f, [0.5, 1.0, 0.5, 2.0], &mut rng),
+            ([0.5, 1.0, 0.5, 2.0], false)
+        );
+        // late by 3 from the onset at step 10: the observation of step t − 3 (all of it)
+        let r = run("late:steps=3", 20);
+        for (t, (o, c, _)) in r.iter().enumerate() {
+            let expected = if t >= 10 { t - 3 } else { t };
+            assert_eq!(*o, [expected as f64; 4], "step {t}");
+            assert_eq!(*c, t >= 10, "step {t}");
+        }
+        // at an episode's start, the oldest there is
+        let f = Fault::parse("late:steps=3").unwrap();
+        let mut st = FaultState::new();
+        st.begin_step(&f, 0, 0, &mut rng);
+        assert_eq!(st.apply(&f, [7.0; 4], &mut rng).0, [7.0; 4]);
+        st.begin_step(&f, 1, 0, &mut rng);
+        assert_eq!(st.apply(&f, [8.0; 4], &mut rng).0, [7.0; 4]);
     }
 
     #[test]

@@ -24,7 +24,8 @@ pub enum Stream {
     EvalReset = 7,
     /// Noise-aware training: each episode's σ and its observation noise.
     TrainNoise = 8,
-    /// Sensor faults (bursts, bias, stuck, dropout, spikes, lost: [`crate::fault`]).
+    /// Sensor faults (bursts, bias, stuck, dropout, spikes, lost, quantized, late:
+    /// [`crate::fault`]).
     Fault = 9,
 }
 

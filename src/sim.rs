@@ -189,7 +189,8 @@ impl NoiseCore {
     /// of an episode in order; joining an episode at step t > 0 (a restarted noise injector)
     /// first draws what steps `0..t` would have drawn, so the noise equals an uninterrupted
     /// run's as long as the model did not change during the episode (a stuck sensor's frozen
-    /// value is the one exception: the catch-up does not know the states it missed). The
+    /// value and a late sensor's past readings are the exceptions: the catch-up does not know
+    /// the states it missed). The
     /// catch-up is bounded by the episode length (the wire boundary refuses larger steps).
     pub fn perturb(&mut self, s: &SimState) -> SimState {
         self.perturb_marked(s).0

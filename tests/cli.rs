@@ -994,6 +994,14 @@ fn absurd_or_conflicting_arguments_are_refused_before_any_work() {
             vec!["--readme", "--beyond-seeds 0"],
         ),
         (vec!["tune-filter", "--seeds", "0"], vec!["--seeds"]),
+        (
+            vec!["eval", "--fault", "late:steps=11"],
+            vec!["--fault", "1 to 10"],
+        ),
+        (
+            vec!["run", "--fault", "quantized:res=0"],
+            vec!["--fault", "not a resolution"],
+        ),
         (vec!["tune-filter", "--seeds", "501"], vec!["--seeds"]),
         (
             vec!["report", "--readme", "Cargo.toml"],
