@@ -114,6 +114,9 @@ pub const MAX_SIZE: f64 = 10.0;
 /// The most steps a late sensor lags.
 pub const MAX_LATE: u32 = 10;
 
+/// The finest resolution of a quantized sensor (finer would overflow the rounding).
+pub const MIN_RES: f64 = 1e-9;
+
 /// The state dimensions, as `dims=` names them.
 pub const DIM_NAMES: [&str; 4] = ["x", "x_dot", "theta", "theta_dot"];
 
@@ -244,10 +247,10 @@ impl Fault {
                     let v: f64 = part
                         .parse()
                         .ok()
-                        .filter(|v: &f64| v.is_finite() && *v > 0.0 && *v <= MAX_SIZE)
+                        .filter(|v: &f64| (MIN_RES..=MAX_SIZE).contains(v))
                         .ok_or_else(|| {
                             bad(format!(
-                                "res = {part:?} is not a resolution in (0, {MAX_SIZE}]"
+                                "res = {part:?} is not a resolution in [{MIN_RES:e}, {MAX_SIZE}]"
                             ))
                         })?;
                     res[i] = v;
@@ -389,8 +392,8 @@ pub struct FaultState {
     last: Option<[f64; 4]>,
     /// Whether this step's observation is lost (not published).
     lost: bool,
-    /// The observations before the fault, newest last, [`MAX_LATE`] of them at most (what a
-    /// late sensor reports).
+    /// A late sensor's recent observations as they reach the fault (noise included), newest
+    /// last, `steps + 1` of them at most: what it reports. Kept only while the fault is `late`.
     history: std::collections::VecDeque<[f64; 4]>,
 }
 
@@ -440,12 +443,14 @@ impl FaultState {
         let mut out = obs;
         let dims = (0..4).filter(|&i| fault.dims[i]);
         self.lost = false;
-        // this step's observation, before any fault, joins what a late sensor can report
+        // this step's observation, as it reaches the fault, joins what a late sensor can report
         if fault.kind == FaultKind::Late {
             self.history.push_back(obs);
             while self.history.len() > fault.steps as usize + 1 {
                 self.history.pop_front();
             }
+        } else {
+            self.history.clear(); // another fault now: a late one later starts afresh
         }
         if self.active {
             match fault.kind {
@@ -485,7 +490,7 @@ impl FaultState {
                     dims.for_each(|i| out[i] = (obs[i] / fault.res[i]).round() * fault.res[i])
                 }
                 FaultKind::Late => {
-                    // the observation `steps` steps ago, or the oldest kept since the onset
+                    // the observation `steps` steps ago, or the oldest kept (an episode's start)
                     if let Some(old) = self.history.front() {
                         out = *old;
                     }
@@ -503,6 +508,12 @@ impl FaultState {
             .zip(&obs)
             .any(|(a, b)| a.to_bits() != b.to_bits());
         (out, changed)
+    }
+
+    /// Forgets the readings a late sensor would report (after a restarted injector's catch-up,
+    /// which drew them from no real states): it reports the present until it has a past again.
+    pub fn forget_past(&mut self) {
+        self.history.clear();
     }
 
     /// Whether the white noise applies at this step: always, except outside a burst.
@@ -585,8 +596,9 @@ mod tests {
                 "lost:size=1",
                 "unknown parameter \"size\" for lost (it takes on, off, p)",
             ),
-            ("quantized:res=0", "not a resolution in (0, 10]"),
-            ("quantized:res=-0.1", "not a resolution in (0, 10]"),
+            ("quantized:res=0", "not a resolution in [1e-9, 10]"),
+            ("quantized:res=-0.1", "not a resolution in [1e-9, 10]"),
+            ("quantized:res=1e-310", "not a resolution"),
             ("quantized:res=NaN", "not a resolution"),
             ("quantized:res=1e9", "not a resolution"),
             (
@@ -630,6 +642,19 @@ mod tests {
             let expected = if t >= 10 { t - 3 } else { t };
             assert_eq!(*o, [expected as f64; 4], "step {t}");
             assert_eq!(*c, t >= 10, "step {t}");
+        }
+        // switched to another fault and back: nothing stale from before the switch
+        let (late, none) = (Fault::parse("late:steps=2").unwrap(), Fault::none());
+        let mut st = FaultState::new();
+        for (t, f) in [(0, &late), (1, &late), (2, &late), (3, &none), (4, &late)] {
+            st.begin_step(f, t, 0, &mut rng);
+            let (o, _) = st.apply(f, [f64::from(t); 4], &mut rng);
+            if t == 4 {
+                assert_eq!(
+                    o, [4.0; 4],
+                    "a late sensor switched on again reports the present"
+                );
+            }
         }
         // at an episode's start, the oldest there is
         let f = Fault::parse("late:steps=3").unwrap();

@@ -216,6 +216,7 @@ impl NoiseCore {
             for t in 0..s.step.min(crate::env::MAX_EPISODE_STEPS) {
                 self.draw(t, [0.0; 4]);
             }
+            self.fault_state.forget_past();
         }
         let (state, corrupted) = self.draw(s.step, s.state);
         (SimState { state, ..*s }, corrupted)
@@ -305,6 +306,26 @@ mod tests {
         assert_eq!(sim.current().state, SimCore::new(10).current().state);
         sim.next_episode();
         assert_eq!(sim.current().episode, 2);
+    }
+
+    #[test]
+    fn a_restarted_late_sensor_reports_the_present_not_the_catch_up_s_zero_states() {
+        use crate::fault::Fault;
+        let model = NoiseModel::new(crate::noise::NoiseKind::Uniform, 0.0, 0).unwrap();
+        let late = Fault::parse("late:steps=2").unwrap();
+        let at = |step: u32| SimState {
+            episode: 0,
+            step,
+            state: [0.25 + f64::from(step), -0.5, 0.01, 0.125],
+            terminated: false,
+            truncated: false,
+        };
+        // joined at step 100 (a restarted injector): the present, then the past again
+        let mut core = NoiseCore::with_fault(model, late, 4);
+        assert_eq!(core.perturb(&at(100)).state, at(100).state);
+        assert_eq!(core.perturb(&at(101)).state, at(100).state);
+        assert_eq!(core.perturb(&at(102)).state, at(100).state);
+        assert_eq!(core.perturb(&at(103)).state, at(101).state);
     }
 
     #[test]

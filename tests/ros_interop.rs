@@ -332,26 +332,27 @@ fn told_nothing_the_policy_follows_sigma_stepped_by_rclpy_mid_episode() {
         .find(|(_, s)| ipiv::control::kalman::noise_gone(**s, uniform_std))
         .map(|(t, _)| t - off);
     // The filter doubts its first readings: it starts from a wide noise (the first-reading
-    // variance) and forgets it while its window fills, so the noise it assumes falls step by
-    // step over the first window. After that, before the noise, the estimate stays "gone" by
-    // the criterion its fall is measured with (below a tenth of the noise to come), not at 0:
-    // a real-time deadline miss applies another command than the one the policy's filter
-    // assumed, and two in a row lift its θ estimate to ~2e-3 for a window (seen under load).
+    // variance) and forgets it as its window of innovations fills (a reading skipped or missed
+    // in the first window delays that, and a filter restart brings the doubt back). After two
+    // windows, before the noise, the estimate stays "gone" by the criterion its fall is
+    // measured with (below a tenth of the noise to come), not at 0: a real-time deadline miss
+    // applies another command than the one the policy's filter assumed, and two in a row lift
+    // its θ estimate to ~2e-3 for a window (seen under load).
     let window = ipiv::control::kalman::ADAPTIVE_WINDOW as u64;
     let first = ipiv::control::kalman::FIRST_READING_VARIANCE.sqrt();
     let doubt: Vec<f64> = diag.range(..window).map(|(_, s)| *s).collect();
     assert!(
         doubt.first().is_some_and(|s| (s - first).abs() < 1e-9)
-            && doubt.windows(2).all(|w| w[1] <= w[0]),
-        "the first window's assumed noise (θ std) should fall from {first}: {doubt:?}"
+            && doubt.iter().all(|s| *s <= first + 1e-9),
+        "the first window's assumed noise (θ std) should start at {first}: {doubt:?}"
     );
     let before: Vec<(&u64, &f64)> = diag
-        .range(window..on)
+        .range(2 * window..on)
         .filter(|(_, s)| !ipiv::control::kalman::noise_gone(**s, uniform_std))
         .collect();
     assert!(
         before.is_empty(),
-        "a noise estimate before any noise, after the first window (step, θ std): {before:?}"
+        "a noise estimate before any noise, after two windows (step, θ std): {before:?}"
     );
     assert!(
         rise.is_some_and(|r| r <= 30),

@@ -147,8 +147,8 @@ pub struct InjectionArgs {
     #[arg(long, default_value_t = DEFAULT_WARMUP)]
     pub warmup: u32,
     /// A sensor fault besides the noise, from the end of the warm-up: none, bursts, bias,
-    /// stuck, dropout, spikes or lost, as KIND[:KEY=VALUE,…] (e.g. bursts:on=50,off=150; the fault
-    /// table in docs/RESULTS.md; ROS parameter `fault`).
+    /// stuck, dropout, spikes, lost, quantized or late, as KIND[:KEY=VALUE,…] (e.g.
+    /// bursts:on=50,off=150; the fault table in docs/RESULTS.md; ROS parameter `fault`).
     #[arg(long, default_value = "none")]
     pub fault: crate::fault::Fault,
 }

@@ -61,8 +61,10 @@ pub const GATE: f64 = 5.0;
 /// How much the adaptive filter doubts its first readings: the measurement variance it starts
 /// from (per dimension), forgotten linearly as its window of innovations fills. Without it the
 /// first reading was taken for the state and a noise present from power-on was learnt too late
-/// (the LQR on it, σ = 0.5 from the first reading: 146 on the tuning seeds 9000–9199, 492 with
-/// it). Chosen on those seeds among 0.001 … 3 (`ipiv tune-filter`: 0.1 to 3 score alike).
+/// (the LQR on it, σ = 0.5 from the first reading: 144.7 on the tuning seeds 9000–9099, 499.7
+/// with it). Chosen on those seeds among 0, 0.01, 0.03, 0.1, 0.3, 1 and 3 (`ipiv tune-filter`:
+/// 0.1 to 3 score alike). It fades with the innovations recorded per dimension, so a component
+/// that is missing or skipped keeps it longer.
 pub const FIRST_READING_VARIANCE: f64 = 0.3;
 
 /// The told-nothing filter's adaptation constants (the shipped ones: [`Adaptation::SHIPPED`];
@@ -549,10 +551,18 @@ impl KalmanFilter {
             };
         }
         self.divergences += 1;
-        if let Some(a) = self.adaptive.as_mut() {
-            a.restart(); // what it learnt led here: start learning afresh too
-        }
-        let (x, p) = start(z);
+        let (x, p) = match self.adaptive.as_mut() {
+            Some(a) => {
+                a.restart(); // what it learnt led here: start learning afresh too
+                             // and from the variance a fresh start assumes (the first readings' doubt)
+                let r0 = Vector4::from_fn(|i, _| a.variance(i));
+                (
+                    z.map(|v| if v.is_finite() { v } else { 0.0 }),
+                    Matrix4::from_diagonal(&r0),
+                )
+            }
+            None => start(z),
+        };
         self.x = Some((x, p));
         Estimate {
             state: x.into(),
@@ -672,20 +682,6 @@ mod tests {
         );
     }
 
-    /// A noise onset is not a wrong model. The first readings after σ goes 0 → 0.4 are beyond
-    /// the gate and, in a window of clean innovations, look correlated; the fading factor was
-    /// learnt against the window's clean prior variances and applied to a prior it had already
-    /// inflated (the gate skipped the update that would have shrunk it), so it compounded step
-    /// after step until the filter took the next reading for the state (0.39 rad off on a
-    /// σ-step episode of the tuning range). The fix itself is checked directly by
-    /// `the_fading_factor_does_not_inflate_a_prior_it_already_inflated`; this is the episode-level
-    /// bound: LQR on the estimate, the noise of tuning seeds 9000–9099 (the register's
-    /// `filter-tuning`), the 50 steps after the onset (or until the pole fell), θ estimate
-    /// errors beyond 0.15 rad. Before the first-reading doubt they were 19 learnt against the
-    /// window's prior (the largest 0.338 rad) and 9 after the fix (0.295); with the doubt, 9
-    /// (0.296) now, and 5 (0.232) learnt against the window's prior — so on these seeds the
-    /// bound no longer tells the two apart, and the test is a regression bound only.
-    /// Deterministic (seeded streams).
     /// The fading fix, directly: against this step's prior, a prior the factor has already
     /// inflated (and the gate left un-updated) is not inflated again; against the window's
     /// mean prior, as before the fix, the same factor would be applied once more — step after
@@ -703,7 +699,8 @@ mod tests {
         assert!(first > 10.0, "a wrong model inflates the prior ({first})");
         let inflated = clean_prior * first;
         assert_eq!(a.fading(0, r, inflated), 1.0, "inflated twice");
-        // the form before the fix: the window's mean prior, which the inflation never reaches
+        // the form before the fix: the window's mean prior — the model's priors recorded step
+        // by step, which the inflation never enters — gives the same factor once more
         let again = a.fading(0, r, a.prior_mean(0));
         assert!(
             (again - first).abs() < 1e-9 * first,
@@ -711,6 +708,20 @@ mod tests {
         );
     }
 
+    /// A noise onset is not a wrong model. The first readings after σ goes 0 → 0.4 are beyond
+    /// the gate and, in a window of clean innovations, look correlated; the fading factor was
+    /// learnt against the window's clean prior variances and applied to a prior it had already
+    /// inflated (the gate skipped the update that would have shrunk it), so it compounded step
+    /// after step until the filter took the next reading for the state (0.39 rad off on a
+    /// σ-step episode of the tuning range). The fix itself is checked directly by
+    /// `the_fading_factor_does_not_inflate_a_prior_it_already_inflated`; this is the episode-level
+    /// bound: LQR on the estimate, the noise of tuning seeds 9000–9099 (the register's
+    /// `filter-tuning`), the 50 steps after the onset (or until the pole fell), θ estimate
+    /// errors beyond 0.15 rad. Before the first-reading doubt they were 19 learnt against the
+    /// window's prior (the largest 0.338 rad) and 9 after the fix (0.295); with the doubt, 9
+    /// (0.296) now, and 5 (0.232) learnt against the window's prior — so on these seeds the
+    /// bound no longer tells the two apart, and the test is a regression bound only.
+    /// Deterministic (seeded streams).
     #[test]
     fn told_nothing_a_noise_onset_does_not_make_it_trust_the_next_reading() {
         let noisy = NoiseModel::new(NoiseKind::Uniform, 0.4, 0).unwrap();

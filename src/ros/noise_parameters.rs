@@ -124,7 +124,7 @@ pub fn serve(node: &mut Node, shared: &Arc<Mutex<Injection>>) -> Result<Paramete
             "A sensor fault besides the white noise, from the end of the warm-up",
         )
         .constraints(
-            "KIND[:KEY=VALUE,…] with KIND none, bursts, bias, stuck, dropout, spikes or lost (the fault table in docs/RESULTS.md)",
+            "KIND[:KEY=VALUE,…] with KIND none, bursts, bias, stuck, dropout, spikes, lost, quantized or late (the fault table in docs/RESULTS.md)",
         ),
     ];
     parameter_services::serve(
