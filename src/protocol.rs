@@ -450,13 +450,7 @@ impl DetectorStats {
         }
         let (delay_mean, delay_std) = mean_std(&delays);
         let delay_median = stats::median(&delays);
-        let share = |a: u64, b: u64| {
-            if b == 0 {
-                f64::NAN
-            } else {
-                a as f64 / b as f64
-            }
-        };
+        let share = stats::share;
         Self {
             false_alarm_rate: share(clean_flagged, clean),
             clean_steps: clean,

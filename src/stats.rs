@@ -173,6 +173,15 @@ pub fn iqm_over_runs(runs: &[Vec<f64>], seed: u64) -> Option<(f64, (f64, f64))> 
     ))
 }
 
+/// `n` of `of` as a share (NaN when there is nothing to share).
+pub fn share(n: u64, of: u64) -> f64 {
+    if of == 0 {
+        f64::NAN
+    } else {
+        n as f64 / of as f64
+    }
+}
+
 /// A detector's ROC curve from its scores on positives (steps it should flag) and negatives
 /// (steps it should not), a step firing when its score exceeds the threshold: (false-positive
 /// rate, true-positive rate) from (0, 0) to (1, 1), one point per distinct score. Scores

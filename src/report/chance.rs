@@ -111,13 +111,7 @@ pub fn scored(episodes: &[Vec<TracedStep>], extra_clean: &[TracedStep], rate: f6
             })
         })
         .flatten();
-    let share = |n: u64, of: usize| {
-        if of == 0 {
-            f64::NAN
-        } else {
-            n as f64 / of as f64
-        }
-    };
+    let share = |n: u64, of: usize| crate::stats::share(n, of as u64);
     Scored {
         clean_steps: neg.len() as u64,
         false_alarms: share(false_alarms, neg.len()),
@@ -225,6 +219,21 @@ fn roc_figure(
     ))
 }
 
+/// The detector alone: `agent`'s IPIV network acting on the raw reading (mode none), its
+/// calibrated rule and threshold watching.
+fn detector_alone(agent: &Checkpoint) -> Result<PiController> {
+    let setting = agent.setting(None)?;
+    PiController::new(
+        agent.policy(),
+        None,
+        SelectionConfig {
+            statistic: setting.statistic,
+            ..SelectionConfig::thesis(Mode::None, setting.ais)
+        },
+        None,
+    )
+}
+
 /// Runs the section on the default agent over episode seeds `seeds`; figures go to `dir`,
 /// named `prefix/…`.
 pub fn run(
@@ -241,15 +250,7 @@ pub fn run(
             format!("the default rule has no false-alarm rate to compare with ({rate})"),
         ));
     }
-    let mut controller = PiController::new(
-        agent.policy(),
-        None,
-        SelectionConfig {
-            statistic: setting.statistic,
-            ..SelectionConfig::thesis(Mode::None, setting.ais)
-        },
-        None,
-    )?;
+    let mut controller = detector_alone(agent)?;
     let uniform = |sigma: f64| -> Result<Conditions> {
         Ok(Conditions::from(NoiseModel::new(
             NoiseKind::Uniform,
@@ -512,18 +513,7 @@ mod tests {
     fn a_traced_episode_scores_as_the_evaluation_scores_it() {
         // bursts (clean steps between corrupted ones), lost observations (no decided step),
         // dropout (non-finite components, flagged whatever the statistic)
-        let agent = crate::shipped::noise_aware().unwrap();
-        let setting = agent.setting(None).unwrap();
-        let mut c = PiController::new(
-            agent.policy(),
-            None,
-            SelectionConfig {
-                statistic: setting.statistic,
-                ..SelectionConfig::thesis(Mode::None, setting.ais)
-            },
-            None,
-        )
-        .unwrap();
+        let mut c = detector_alone(&crate::shipped::noise_aware().unwrap()).unwrap();
         for fault in ["bursts", "lost", "dropout"] {
             let sc = SCENARIOS
                 .iter()
