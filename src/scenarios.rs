@@ -25,6 +25,18 @@ pub struct Scenario {
     pub physics: &'static str,
 }
 
+impl Scenario {
+    /// What an episode of it runs under: uniform white noise σ after the thesis's warm-up,
+    /// its fault and its plant.
+    pub fn conditions(&self) -> Result<crate::eval::Conditions> {
+        Ok(crate::eval::Conditions {
+            noise: crate::noise::NoiseModel::new(NoiseKind::Uniform, self.sigma, DEFAULT_WARMUP)?,
+            fault: Fault::parse(self.fault)?,
+            physics: Params::parse(self.physics)?,
+        })
+    }
+}
+
 /// The scenario table's columns.
 pub const SCENARIOS: [Scenario; 9] = [
     Scenario {
@@ -430,13 +442,8 @@ pub fn markdown(
     s += &protocol::returns_table(cfg, records);
     s += "\n";
     s += &protocol::ci_table(cfg, records);
-    let _ = write!(s, "\n| paired by seed |");
-    for &sg in &cfg.sigmas {
-        let _ = write!(s, " σ={sg} |");
-    }
-    s.push_str("\n|---|");
-    s.push_str(&"---|".repeat(cfg.sigmas.len()));
-    s.push('\n');
+    s += "\n";
+    s += &protocol::header(cfg, "paired by seed");
     for (a, b) in [
         (
             Method::IpivAuto(Mode::Estimate),
@@ -472,13 +479,8 @@ pub fn markdown(
     s += &protocol::returns_table(cfg0, records0);
     s += "\n";
     s += &protocol::ci_table(cfg0, records0);
-    let _ = write!(s, "\n| with the warm-up − without (paired by seed) |");
-    for &sg in &cfg0.sigmas {
-        let _ = write!(s, " σ={sg} |");
-    }
-    s.push_str("\n|---|");
-    s.push_str(&"---|".repeat(cfg0.sigmas.len()));
-    s.push('\n');
+    s += "\n";
+    s += &protocol::header(cfg0, "with the warm-up − without (paired by seed)");
     for &m in &cfg0.methods {
         let _ = write!(s, "| {} |", m.name());
         for &sg in &cfg0.sigmas {
@@ -515,8 +517,7 @@ pub fn markdown(
 mod tests {
     use super::*;
     use crate::control::{KalmanFilter, ReferenceController};
-    use crate::eval::{run_episode_in, Act, Actor, Conditions};
-    use crate::noise::NoiseModel;
+    use crate::eval::{run_episode_in, Act, Actor};
 
     /// An actor that notes, per decided step, whether the whole observation repeated the
     /// previous one bit for bit (the whole sensor frozen).
@@ -560,11 +561,7 @@ mod tests {
             .iter()
             .find(|s| s.fault.starts_with("stuck"))
             .unwrap();
-        let conditions = Conditions {
-            noise: NoiseModel::new(NoiseKind::Uniform, sc.sigma, DEFAULT_WARMUP).unwrap(),
-            fault: Fault::parse(sc.fault).unwrap(),
-            physics: Params::parse(sc.physics).unwrap(),
-        };
+        let conditions = sc.conditions().unwrap();
         let mut actor = FreezeWatch {
             inner: ReferenceController::new(Some(KalmanFilter::adaptive(
                 crate::control::Model::Nonlinear,

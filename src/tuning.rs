@@ -8,11 +8,9 @@ use std::ops::Range;
 
 use crate::control::kalman::Adaptation;
 use crate::control::{KalmanFilter, Model, ReferenceController};
-use crate::env::Params;
 use crate::error::Result;
 use crate::eval::{run_episode_in, Conditions};
-use crate::fault::Fault;
-use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
+use crate::noise::{NoiseKind, NoiseModel};
 use crate::scenarios::SCENARIOS;
 
 /// One configuration tried: a label and its constants.
@@ -76,14 +74,7 @@ pub const NO_WARMUP_SIGMAS: [f64; 4] = [0.0, 0.2, 0.3, 0.5];
 pub fn columns() -> Result<Vec<(String, Conditions)>> {
     let mut out = Vec::new();
     for sc in SCENARIOS {
-        out.push((
-            sc.name.to_string(),
-            Conditions {
-                noise: NoiseModel::new(NoiseKind::Uniform, sc.sigma, DEFAULT_WARMUP)?,
-                fault: Fault::parse(sc.fault)?,
-                physics: Params::parse(sc.physics)?,
-            },
-        ));
+        out.push((sc.name.to_string(), sc.conditions()?));
     }
     for sigma in NO_WARMUP_SIGMAS {
         out.push((
@@ -160,20 +151,21 @@ mod tests {
         let seeds = crate::seed_register::FILTER_TUNING.first(3);
         let ours = score(Adaptation::SHIPPED, seeds.clone()).unwrap();
         for (sc, mine) in SCENARIOS.iter().zip(&ours) {
+            let conditions = sc.conditions().unwrap();
             let cfg = ProtocolConfig {
                 methods: vec![Method::LqrEkfAuto],
                 sigmas: vec![sc.sigma],
                 seeds: 3,
                 seed_base: seeds.start,
                 noise: NoiseKind::Uniform,
-                warmup: DEFAULT_WARMUP,
+                warmup: conditions.noise.warmup(),
                 selection: crate::agent::selection::SelectionConfig::thesis(
                     crate::agent::selection::Mode::None,
                     1.0,
                 ),
                 filter: Model::Nonlinear,
-                fault: Fault::parse(sc.fault).unwrap(),
-                physics: Params::parse(sc.physics).unwrap(),
+                fault: conditions.fault,
+                physics: conditions.physics,
                 nis_threshold: None,
             };
             let models = Models {

@@ -8,7 +8,7 @@ use std::path::Path;
 use crate::agent::selection::Mode;
 use crate::error::{Error, Result};
 use crate::protocol::{self, Method, ProtocolConfig, Record};
-use crate::report::chance::ChanceSection;
+use crate::report::chance::{pct, ChanceSection};
 use crate::scenarios::{Scenario, PI_TRIGGERED};
 
 /// The README's markers around its copy of the section.
@@ -29,10 +29,6 @@ pub struct BriefInput<'a> {
     pub scenarios: &'a [(Scenario, Vec<Record>)],
     pub chance: &'a ChanceSection,
     pub seeds: Range<u64>,
-}
-
-fn pct(x: f64) -> String {
-    format!("{:.1} %", 100.0 * x)
 }
 
 fn joined(v: impl IntoIterator<Item = String>) -> String {

@@ -13,7 +13,6 @@ use crate::agent::{Checkpoint, PiController};
 use crate::env::Params;
 use crate::error::{Error, Result};
 use crate::eval::{trace_episode_in, Conditions, TracedStep};
-use crate::fault::Fault;
 use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
 use crate::scenarios::{Scenario, SCENARIOS};
 
@@ -153,7 +152,8 @@ fn traces(
         .collect()
 }
 
-fn pct(x: f64) -> String {
+/// A share as a percentage with one decimal (– where there is none).
+pub(crate) fn pct(x: f64) -> String {
     if x.is_nan() {
         "–".into()
     } else {
@@ -280,12 +280,7 @@ pub fn run(
             let steps = traces(&mut controller, &c, seeds.clone())?;
             clean_under.push((physics, steps.into_iter().flatten().collect()));
         }
-        let conditions = Conditions {
-            noise: NoiseModel::new(NoiseKind::Uniform, sc.sigma, DEFAULT_WARMUP)?,
-            fault: Fault::parse(sc.fault)?,
-            physics,
-        };
-        let e = traces(&mut controller, &conditions, seeds.clone())?;
+        let e = traces(&mut controller, &sc.conditions()?, seeds.clone())?;
         let extra = &clean_under.iter().find(|(p, _)| *p == physics).unwrap().1;
         by_scenario.push((sc, scored(&e, extra, rate)));
     }
@@ -519,11 +514,7 @@ mod tests {
                 .iter()
                 .find(|s| s.fault.starts_with(fault))
                 .unwrap();
-            let conditions = Conditions {
-                noise: NoiseModel::new(NoiseKind::Uniform, sc.sigma, DEFAULT_WARMUP).unwrap(),
-                fault: Fault::parse(sc.fault).unwrap(),
-                physics: Params::parse(sc.physics).unwrap(),
-            };
+            let conditions = sc.conditions().unwrap();
             for seed in crate::seed_register::FILTER_TUNING.first(4) {
                 let o = crate::eval::run_episode_in(&mut c, &conditions, seed, None).unwrap();
                 let t = trace_episode_in(&mut c, &conditions, seed).unwrap();
