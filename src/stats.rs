@@ -182,6 +182,15 @@ pub fn share(n: u64, of: u64) -> f64 {
     }
 }
 
+/// Positives' and negatives' scores in one list, each marked (true: a positive).
+fn labelled(positives: &[f64], negatives: &[f64]) -> Vec<(f64, bool)> {
+    positives
+        .iter()
+        .map(|&v| (v, true))
+        .chain(negatives.iter().map(|&v| (v, false)))
+        .collect()
+}
+
 /// A detector's ROC curve from its scores on positives (steps it should flag) and negatives
 /// (steps it should not), a step firing when its score exceeds the threshold: (false-positive
 /// rate, true-positive rate) from (0, 0) to (1, 1), one point per distinct score. Scores
@@ -191,11 +200,7 @@ pub fn roc(positives: &[f64], negatives: &[f64]) -> Vec<(f64, f64)> {
     if positives.is_empty() || negatives.is_empty() {
         return Vec::new();
     }
-    let mut all: Vec<(f64, bool)> = positives
-        .iter()
-        .map(|&v| (v, true))
-        .chain(negatives.iter().map(|&v| (v, false)))
-        .collect();
+    let mut all = labelled(positives, negatives);
     all.sort_by(|a, b| b.0.total_cmp(&a.0));
     let (np, nn) = (positives.len() as f64, negatives.len() as f64);
     let (mut tp, mut fp) = (0usize, 0usize);
@@ -223,11 +228,7 @@ pub fn roc_area(positives: &[f64], negatives: &[f64]) -> Option<f64> {
     if positives.is_empty() || negatives.is_empty() {
         return None;
     }
-    let mut all: Vec<(f64, bool)> = positives
-        .iter()
-        .map(|&v| (v, true))
-        .chain(negatives.iter().map(|&v| (v, false)))
-        .collect();
+    let mut all = labelled(positives, negatives);
     all.sort_by(|a, b| a.0.total_cmp(&b.0));
     // ranks from 1, ties sharing their mean rank
     let mut rank_sum = 0.0;
