@@ -5,7 +5,7 @@
 use crate::agent::selection::Used;
 use crate::agent::{PiController, Policy};
 use crate::control::{NisMonitor, ReferenceController};
-use crate::env::Params;
+use crate::env::Plant;
 use crate::env::OBS_DIM;
 use crate::error::Result;
 use crate::fault::Fault;
@@ -26,6 +26,9 @@ pub struct Act {
     /// Which mechanism chose the action (None for plain networks and the reference controllers).
     pub used: Option<Used>,
     pub invalid_input: bool,
+    /// The plant flag ("the plant is not the model": the learned filter's coefficients have
+    /// moved), for actors whose filter learns its model.
+    pub plant_flagged: Option<bool>,
 }
 
 impl Act {
@@ -39,7 +42,14 @@ impl Act {
             alternative: false,
             used: None,
             invalid_input,
+            plant_flagged: None,
         }
+    }
+
+    /// With the plant flag of `filter`'s belief.
+    fn with_plant(mut self, filter: Option<&crate::control::KalmanFilter>) -> Self {
+        self.plant_flagged = filter.and_then(|f| f.plant_belief()).map(|b| b.departs());
+        self
     }
 }
 
@@ -52,6 +62,8 @@ pub trait Actor {
     /// Step `step` passed without an observation (lost): no action is asked for (the plant
     /// holds the last one); a filter predicts through it.
     fn missed(&mut self, step: u32);
+    /// The plant's physics this step: told only to the oracle (every other actor ignores it).
+    fn told_plant(&mut self, _params: &crate::env::Params) {}
 }
 
 impl Actor for Policy {
@@ -83,6 +95,7 @@ impl Actor for PiController {
             alternative: d.alternative(),
             used: Some(d.used),
             invalid_input,
+            plant_flagged: d.plant.map(|b| b.departs()),
         })
     }
 }
@@ -107,7 +120,7 @@ impl Actor for FilteredPolicy {
         let e = self.filter.observe(step, obs);
         let d = self.policy.act(&e.state.map(|v| v as f32))?;
         self.filter.applied(crate::env::Physics::force(d.action));
-        Ok(Act::plain(d.action, obs.iter().any(|v| !v.is_finite())))
+        Ok(Act::plain(d.action, obs.iter().any(|v| !v.is_finite())).with_plant(Some(&self.filter)))
     }
 }
 
@@ -120,9 +133,13 @@ impl Actor for ReferenceController {
         ReferenceController::missed(self, step);
     }
 
+    fn told_plant(&mut self, params: &crate::env::Params) {
+        ReferenceController::told_plant(self, params);
+    }
+
     fn act(&mut self, step: u32, obs: &[f32; OBS_DIM]) -> Result<Act> {
         let (action, _) = ReferenceController::act(self, step, obs);
-        Ok(Act::plain(action, obs.iter().any(|v| !v.is_finite())))
+        Ok(Act::plain(action, obs.iter().any(|v| !v.is_finite())).with_plant(self.filter()))
     }
 }
 
@@ -196,13 +213,14 @@ pub fn onset(noise: &NoiseModel) -> Option<u32> {
     (noise.sigma() > 0.0).then(|| noise.warmup())
 }
 
-/// What an episode runs under: the observation noise, a sensor fault and the plant's physics
-/// (which the controllers' filters do not know: they keep the nominal model).
+/// What an episode runs under: the observation noise, a sensor fault and the plant (fixed,
+/// drawn per episode, changed at a step; which the controllers and their filters are not
+/// told).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Conditions {
     pub noise: NoiseModel,
     pub fault: Fault,
-    pub physics: Params,
+    pub physics: Plant,
 }
 
 impl From<NoiseModel> for Conditions {
@@ -210,7 +228,7 @@ impl From<NoiseModel> for Conditions {
         Self {
             noise,
             fault: Fault::none(),
-            physics: Params::GYMNASIUM,
+            physics: Plant::default(),
         }
     }
 }
@@ -237,6 +255,10 @@ pub struct EpisodeOutcome {
     pub flags: FlagCounts,
     /// The model-based reference detector's flags on the same observations, when run.
     pub nis: Option<FlagCounts>,
+    /// The plant flag against its ground truth (the plant differs from the training one by
+    /// more than [`crate::control::kalman::PLANT_TOLERANCE`] in a linearised coefficient),
+    /// the delay from the first step it differs; for actors whose filter learns its model.
+    pub plant: Option<FlagCounts>,
 }
 
 /// Runs one episode of `actor` under `noise`; the seed fixes the start state and the noise.
@@ -280,7 +302,9 @@ pub fn run_episode_in(
         invalid_inputs: 0,
         flags: FlagCounts::default(),
         nis: None,
+        plant: None,
     };
+    let mut plant_onset: Option<u32> = None;
     // The action the plant holds when an observation is lost (the simulator's real-time rule:
     // the last command; 0 before any).
     let mut held = 0;
@@ -289,6 +313,7 @@ pub fn run_episode_in(
         if corrupted && onset.is_none() {
             onset = Some(seen.step);
         }
+        actor.told_plant(&sim.params());
         let action = if noise.lost() {
             // Nobody sees this step: no decision and no flag to score; a filter predicts.
             actor.missed(seen.step);
@@ -302,6 +327,19 @@ pub fn run_episode_in(
             let obs = seen.state.map(|v| v as f32);
             let a = actor.act(seen.step, &obs)?;
             out.flags.count_step(a.flagged, a.fired, corrupted, since);
+            if let Some(flag) = a.plant_flagged {
+                let differs = crate::env::plant::differs(
+                    &sim.params(),
+                    crate::control::kalman::PLANT_TOLERANCE,
+                );
+                if differs && plant_onset.is_none() {
+                    plant_onset = Some(seen.step);
+                }
+                let since = plant_onset.map(|o| seen.step - o);
+                out.plant
+                    .get_or_insert_with(FlagCounts::default)
+                    .count_step(flag, flag, differs, since);
+            }
             if let Some((m, threshold, counts)) = nis.as_mut() {
                 let flagged = m.observe(&obs).is_some_and(|v| v > *threshold);
                 counts.count_step(flagged, flagged, corrupted, since);

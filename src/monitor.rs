@@ -145,6 +145,8 @@ impl Monitor {
             invalid_inputs: steps.values().filter(|v| v.invalid_input).count() as u32,
             flags,
             nis: None,
+            // the plant flag is not on the wire yet: scored offline only (`ipiv eval`)
+            plant: None,
         };
         self.finished.insert(episode, out);
         Some((episode, out))

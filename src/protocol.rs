@@ -27,8 +27,13 @@ pub enum Method {
     Lqr,
     LqrKf,
     LqrEkf,
-    /// The LQR on an extended Kalman filter told nothing about the noise.
+    /// The LQR on the learned-model filter told nothing about the noise (no physics, no σ).
     LqrEkfAuto,
+    /// The LQR on the extended Kalman filter told the physics (Gymnasium's) and nothing about
+    /// the noise: the reference the learned model replaced.
+    LqrEkfPhysicsAuto,
+    /// The oracle: the LQR designed on the true plant, on an EKF told the true plant and σ.
+    Oracle,
 }
 
 impl Method {
@@ -55,7 +60,7 @@ impl Method {
 
     /// Every method: the thesis's six, our IPIV modes, the reference controllers, and those
     /// told nothing about the noise.
-    pub const EVERY: [Method; 17] = [
+    pub const EVERY: [Method; 19] = [
         Method::Vanilla,
         Method::SaDqn,
         Method::Ipiv(Mode::None),
@@ -73,6 +78,8 @@ impl Method {
         Method::IpivAuto(Mode::Filtered),
         Method::IpivAuto(Mode::ModelBackup),
         Method::LqrEkfAuto,
+        Method::LqrEkfPhysicsAuto,
+        Method::Oracle,
     ];
 
     /// The name used on the command line and in files.
@@ -86,6 +93,8 @@ impl Method {
             Self::LqrKf => "lqr+kf".into(),
             Self::LqrEkf => "lqr+ekf".into(),
             Self::LqrEkfAuto => "lqr+ekf-auto".into(),
+            Self::LqrEkfPhysicsAuto => "lqr+ekf-auto-told-physics".into(),
+            Self::Oracle => "oracle".into(),
         }
     }
 
@@ -99,7 +108,10 @@ impl Method {
 
     /// Whether its filter estimates the noise itself (told nothing).
     pub fn adaptive(self) -> bool {
-        matches!(self, Self::IpivAuto(_) | Self::LqrEkfAuto)
+        matches!(
+            self,
+            Self::IpivAuto(_) | Self::LqrEkfAuto | Self::LqrEkfPhysicsAuto
+        )
     }
 
     /// Whether the method needs the vanilla network.
@@ -115,7 +127,11 @@ impl Method {
     /// `-auto` methods, nothing).
     pub fn needs_filter(self) -> bool {
         match self {
-            Self::LqrKf | Self::LqrEkf | Self::LqrEkfAuto => true,
+            Self::LqrKf
+            | Self::LqrEkf
+            | Self::LqrEkfAuto
+            | Self::LqrEkfPhysicsAuto
+            | Self::Oracle => true,
             Self::Ipiv(m) | Self::IpivAuto(m) => m.needs_estimate(),
             _ => false,
         }
@@ -160,7 +176,7 @@ pub struct ProtocolConfig {
     pub fault: crate::fault::Fault,
     /// The plant's physics (Gymnasium's unless model mismatch is studied; the filters keep the
     /// nominal model).
-    pub physics: crate::env::Params,
+    pub physics: crate::env::Plant,
     /// Run the model-based reference detector (NIS above this threshold) beside every IPIV
     /// method, on the same observations.
     pub nis_threshold: Option<f64>,
@@ -247,7 +263,11 @@ pub fn run(
             // A filter is told the cell's noise model (kind, σ, warm-up).
             let model = match method {
                 Method::LqrKf => FilterModel::Linear,
-                Method::LqrEkf | Method::LqrEkfAuto => FilterModel::Nonlinear,
+                Method::LqrEkf | Method::LqrEkfPhysicsAuto | Method::Oracle => {
+                    FilterModel::Nonlinear
+                }
+                // told nothing: no σ, no physics
+                Method::LqrEkfAuto | Method::IpivAuto(_) => FilterModel::Learned,
                 _ => cfg.filter,
             };
             let filter = method.needs_filter().then(|| {
@@ -280,9 +300,15 @@ pub fn run(
                         .with_estimate_net(models.ipiv_estimate.clone()),
                     )
                 }
-                Method::Lqr | Method::LqrKf | Method::LqrEkf | Method::LqrEkfAuto => {
-                    Box::new(ReferenceController::new(filter))
-                }
+                Method::Oracle => Box::new(ReferenceController::oracle(KalmanFilter::new(
+                    FilterModel::Nonlinear,
+                    noise,
+                ))),
+                Method::Lqr
+                | Method::LqrKf
+                | Method::LqrEkf
+                | Method::LqrEkfAuto
+                | Method::LqrEkfPhysicsAuto => Box::new(ReferenceController::new(filter)),
             };
             let nis = cfg.nis_threshold.filter(|_| method.ipiv_mode().is_some());
             for seed in cfg.seed_base..cfg.seed_base + cfg.seeds {
@@ -673,7 +699,7 @@ mod tests {
             selection: SelectionConfig::thesis(Mode::None, 40.0),
             filter: crate::control::Model::default(),
             fault: crate::fault::Fault::none(),
-            physics: crate::env::Params::GYMNASIUM,
+            physics: crate::env::Plant::default(),
             nis_threshold: None,
         }
     }
@@ -759,6 +785,7 @@ mod tests {
             invalid_inputs: 0,
             flags: Default::default(),
             nis: None,
+            plant: None,
         };
         let m = Method::Ipiv(Mode::Backup);
         let records = vec![

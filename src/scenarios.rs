@@ -23,84 +23,166 @@ pub struct Scenario {
     pub fault: &'static str,
     /// A [`Params::parse`] spec (empty: Gymnasium's).
     pub physics: &'static str,
+    /// A [`crate::env::plant::Draw::parse`] spec (empty: not drawn).
+    pub draw: &'static str,
+    /// A [`crate::env::plant::Change::parse`] spec (empty: no change).
+    pub change: &'static str,
 }
 
 impl Scenario {
+    /// Its plant.
+    pub fn plant(&self) -> Result<crate::env::Plant> {
+        use crate::env::plant::{Change, Draw};
+        Ok(crate::env::Plant {
+            base: Params::parse(self.physics)?,
+            draw: (!self.draw.is_empty())
+                .then(|| Draw::parse(self.draw))
+                .transpose()?,
+            change: (!self.change.is_empty())
+                .then(|| Change::parse(self.change))
+                .transpose()?,
+        })
+    }
+
     /// What an episode of it runs under: uniform white noise σ after the thesis's warm-up,
     /// its fault and its plant.
     pub fn conditions(&self) -> Result<crate::eval::Conditions> {
         Ok(crate::eval::Conditions {
             noise: crate::noise::NoiseModel::new(NoiseKind::Uniform, self.sigma, DEFAULT_WARMUP)?,
             fault: Fault::parse(self.fault)?,
-            physics: Params::parse(self.physics)?,
+            physics: self.plant()?,
         })
     }
 }
 
 /// The scenario table's columns.
-pub const SCENARIOS: [Scenario; 9] = [
+pub const SCENARIOS: [Scenario; 14] = [
     Scenario {
         name: "uniform σ=0.3",
         sigma: 0.3,
         fault: "none",
         physics: "",
+        draw: "",
+        change: "",
     },
     Scenario {
         name: "bursts σ=0.4 (≈50 on / 150 off)",
         sigma: 0.4,
         fault: "bursts:on=50,off=150",
         physics: "",
+        draw: "",
+        change: "",
     },
     Scenario {
         name: "bias +0.1 rad on θ",
         sigma: 0.0,
         fault: "bias:offset=0.1,dims=theta",
         physics: "",
+        draw: "",
+        change: "",
     },
     Scenario {
         name: "stuck (≈20 / 100), σ=0.1",
         sigma: 0.1,
         fault: "stuck:on=20,off=100",
         physics: "",
+        draw: "",
+        change: "",
     },
     Scenario {
         name: "dropout p=0.2, σ=0.1",
         sigma: 0.1,
         fault: "dropout:p=0.2",
         physics: "",
+        draw: "",
+        change: "",
     },
     Scenario {
         name: "lost p=0.2, σ=0.1",
         sigma: 0.1,
         fault: "lost:p=0.2",
         physics: "",
+        draw: "",
+        change: "",
     },
     Scenario {
         name: "spikes p=0.02 ±1, σ=0.1",
         sigma: 0.1,
         fault: "spikes:p=0.02,size=1",
         physics: "",
+        draw: "",
+        change: "",
     },
     Scenario {
         name: "pole −30 %, σ=0.3",
         sigma: 0.3,
         fault: "none",
         physics: "length=0.35",
+        draw: "",
+        change: "",
     },
     Scenario {
         name: "pole +30 %, σ=0.3",
         sigma: 0.3,
         fault: "none",
         physics: "length=0.65",
+        draw: "",
+        change: "",
+    },
+    Scenario {
+        name: "physics drawn, σ=0.1",
+        sigma: 0.1,
+        fault: "none",
+        physics: "",
+        draw: "standard",
+        change: "",
+    },
+    Scenario {
+        name: "physics drawn, σ=0.3",
+        sigma: 0.3,
+        fault: "none",
+        physics: "",
+        draw: "standard",
+        change: "",
+    },
+    Scenario {
+        name: "pole +50 % at step 250, σ=0.2",
+        sigma: 0.2,
+        fault: "none",
+        physics: "",
+        draw: "",
+        change: "step=250,length=0.75",
+    },
+    Scenario {
+        name: "quantized (1 mm, 2π/4096 rad, and per s)",
+        sigma: 0.0,
+        fault: QUANTIZED,
+        physics: "",
+        draw: "",
+        change: "",
+    },
+    Scenario {
+        name: "one step late, σ=0.1",
+        sigma: 0.1,
+        fault: "late:steps=1",
+        physics: "",
+        draw: "",
+        change: "",
     },
 ];
+
+/// A quantized sensor: 1 mm and 1 mm/s on the cart, 2π/4096 rad and rad/s (a 12-bit encoder)
+/// on the pole.
+pub const QUANTIZED: &str = "quantized:res=0.001+0.001+0.0015339808+0.0015339808";
 
 /// The table's rows: the model-based ceilings told σ (and the EKF told nothing), always-filtered
 /// (told σ and told nothing), the PI-triggered modes (told σ and told nothing), always-raw,
 /// vanilla.
-pub const METHODS: [Method; 11] = [
+pub const METHODS: [Method; 13] = [
+    Method::Oracle,
     Method::LqrKf,
     Method::LqrEkf,
+    Method::LqrEkfPhysicsAuto,
     Method::LqrEkfAuto,
     Method::Ipiv(Mode::Filtered),
     Method::IpivAuto(Mode::Filtered),
@@ -149,7 +231,7 @@ pub fn run(
                 methods: methods.to_vec(),
                 sigmas: vec![sc.sigma],
                 fault: Fault::parse(sc.fault)?,
-                physics: Params::parse(sc.physics)?,
+                physics: sc.plant()?,
                 ..base_config(selection, seeds, seed_base)
             };
             Ok((*sc, protocol::run(&cfg, models, on_episode)?))
@@ -246,6 +328,50 @@ pub fn detection_table(results: &[(Scenario, Vec<Record>)]) -> String {
         }
         s.push('\n');
     }
+    // The second flag, against its own ground truth: the plant differs from the training one
+    // by more than the flag's tolerance in a linearised coefficient.
+    type PlantCell = fn(&[crate::eval::FlagCounts], &dyn Fn(f64) -> String) -> String;
+    let plant_rows: [(&str, PlantCell); 3] = [
+        (
+            "plant flag: steps on the training plant flagged",
+            |c, pct| {
+                let (n, d) = c
+                    .iter()
+                    .fold((0, 0), |(n, d), f| (n + f.clean_flagged, d + f.clean_steps));
+                pct(if d == 0 {
+                    f64::NAN
+                } else {
+                    f64::from(n) / f64::from(d)
+                })
+            },
+        ),
+        ("plant flag: steps on another plant flagged", |c, pct| {
+            let (n, d) = c
+                .iter()
+                .fold((0, 0), |(n, d), f| (n + f.noisy_flagged, d + f.noisy_steps));
+            pct(if d == 0 {
+                f64::NAN
+            } else {
+                f64::from(n) / f64::from(d)
+            })
+        }),
+        ("plant flag: median delay (steps)", |c, _| {
+            let v: Vec<f64> = c.iter().filter_map(|f| f.delay.map(f64::from)).collect();
+            crate::stats::median(&v).map_or("–".into(), |m| format!("{m:.0}"))
+        }),
+    ];
+    for (label, cell) in plant_rows {
+        let _ = write!(s, "| {label} |");
+        for (sc, records) in results {
+            let counts: Vec<crate::eval::FlagCounts> = records
+                .iter()
+                .filter(|r| r.method == PI_TRIGGERED && r.sigma == sc.sigma)
+                .filter_map(|r| r.outcome.plant)
+                .collect();
+            let _ = write!(s, " {} |", cell(&counts, &pct));
+        }
+        s.push('\n');
+    }
     s
 }
 
@@ -254,11 +380,15 @@ pub fn note(seeds: u64, seed_base: u64) -> String {
     format!(
         "{seeds} episodes per scenario and method, seeds {seed_base}–{}, paired by seed (the same \
          start, noise and fault for every method); uniform white noise after the thesis's 50 clean \
-         steps, faults from then on (`--fault`, the table above), the pole's half-length \
-         0.35 or 0.65 m in the plant while every filter keeps Gymnasium's 0.5 (`--physics`). \
-         *-auto* methods are told nothing about the noise (`--kf-sigma auto`: the filter \
-         estimates it from its innovations; it still gets the clean warm-up and the nominal \
-         physics); the others' filters are told σ (and nothing about the fault). Detection is scored against each step's ground truth: a flag on a clean \
+         steps, faults from then on (`--fault`, the table above); plants unlike the training \
+         one: the pole's half-length 0.35 or 0.65 m (`--physics`), physics drawn per episode \
+         from half-length 0.3–0.8 m, cart 0.5–2 kg, pole 0.05–0.2 kg, force 8–12 N \
+         (`--physics-draw standard`), the pole lengthened by half at step 250 \
+         (`--plant-change`), which no controller is told but the oracle. *-auto* methods are \
+         told nothing about the noise or the physics (`--kf-sigma auto`, `--kf-model learned`: \
+         the filter estimates the noise from its innovations and learns its model; it still \
+         gets the clean warm-up); the others' filters are told σ and the training plant's \
+         physics (and nothing about the fault). Detection is scored against each step's ground truth: a flag on a clean \
          step — between bursts too — is a false alarm; a lost observation is no step to \
          score (nothing was decided on it: the plant held the last action, the filters \
          predicted through it).",
@@ -382,10 +512,18 @@ pub fn sigma_step_text(s: &SigmaStep, mode: Mode) -> String {
     )
 }
 
-/// The told-nothing σ sweep: each filter told σ beside the same filter told nothing (the
-/// scenario table's rows from lqr+ekf to ipiv-estimate-auto).
+/// The told-nothing σ sweep: each filter told σ (and the physics) beside the same controller
+/// told nothing (the learned filter), and the LQR on the filter told the physics only.
 pub fn sweep_methods() -> &'static [Method] {
-    &METHODS[1..7]
+    &[
+        Method::LqrEkf,
+        Method::LqrEkfPhysicsAuto,
+        Method::LqrEkfAuto,
+        Method::Ipiv(Mode::Filtered),
+        Method::IpivAuto(Mode::Filtered),
+        Method::Ipiv(Mode::Estimate),
+        Method::IpivAuto(Mode::Estimate),
+    ]
 }
 
 /// The sweep's protocol: the thesis's σ grid and warm-up, uniform noise.
@@ -410,7 +548,7 @@ fn base_config(selection: SelectionConfig, seeds: u64, seed_base: u64) -> Protoc
         selection,
         filter: crate::control::Model::Nonlinear,
         fault: Fault::none(),
-        physics: Params::GYMNASIUM,
+        physics: crate::env::Plant::default(),
         nis_threshold: None,
     }
 }
@@ -431,10 +569,13 @@ pub fn markdown(
          the filter estimates each dimension's measurement variance from the white part of its \
          innovations over 30 steps, skips an outlying or frozen reading (and the modes that act \
          on the estimate flag it), and inflates its prior when its innovations correlate in \
-         time (a plant unlike its model). Told nothing about the noise is not told nothing: \
-         every method here still gets the thesis's 50 clean steps before the noise, a filter \
-         whose model is the simulator's own physics, and a sensor that is ideal apart from the \
-         noise and the fault. Its constants were chosen among 12 configurations, and the floor \
+         time (a plant unlike its model). Told nothing means no physics either: its model is a \
+         linear model of the accelerations identified on the training plant's transitions and \
+         learnt online in an augmented state (`--kf-model learned`; `lqr+ekf-auto-told-physics` \
+         is the same filter on the simulator's own step, the `oracle` the LQR and EKF told the \
+         true plant and σ). When its coefficients move beyond 15 % of the training plant's the \
+         plant flag rises, and the modes that act on the estimate hand the action to the LQR \
+         on it (the networks learnt on another plant). Its constants were chosen among 12 configurations, and the floor \
          under its noise estimate (at least ¾ of the innovations' white part) among 4, on the \
          tuning seeds 9000–9099 (`ipiv tune-filter` scores them and their neighbours there); \
          the tables below use the reporting seeds.\n\n### Told nothing, σ = 0 … 0.5\n\n",

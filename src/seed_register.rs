@@ -237,6 +237,16 @@ pub const DETECTION_CALIBRATION: SeedRange = episode(
      believed to have used calibration rollouts).",
 );
 
+/// The learned filter's prior: the training plant's transitions it is identified from.
+pub const IDENTIFICATION: SeedRange = episode(
+    "identification",
+    3_000_000,
+    3_000_100,
+    Use::Calibration,
+    "the learned filter's prior model: least squares on the transitions of 100 episodes of \
+     the training plant under random actions (`control::identify::nominal`).",
+);
+
 /// Issue 27's first claim: noise from the first reading, the default mode told nothing.
 pub const HELD_OUT_WARMUP_0: SeedRange = episode(
     "held-out-warmup-0",
@@ -316,7 +326,7 @@ pub const TRAINING_RUNS: [SeedRange; 3] = [
 ];
 
 /// Every episode range, in the order `ipiv seeds` prints them.
-pub const EPISODE_RANGES: [SeedRange; 14] = [
+pub const EPISODE_RANGES: [SeedRange; 15] = [
     REPORTING,
     SELECTION,
     FILTER_TUNING,
@@ -331,6 +341,7 @@ pub const EPISODE_RANGES: [SeedRange; 14] = [
     PERIODIC_EVALUATION,
     CALIBRATION,
     DETECTION_CALIBRATION,
+    IDENTIFICATION,
 ];
 
 /// Where episode seeds `seeds` lie: each registered range they touch, and how many of them

@@ -27,6 +27,8 @@ pub enum Stream {
     /// Sensor faults (bursts, bias, stuck, dropout, spikes, lost, quantized, late:
     /// [`crate::fault`]).
     Fault = 9,
+    /// Physics drawn per episode ([`crate::env::Plant`]).
+    Plant = 10,
 }
 
 /// The generator for `purpose` under `seed`.

@@ -5,7 +5,7 @@
 
 use rand_chacha::ChaCha8Rng;
 
-use crate::env::{CartPole, Params, Step};
+use crate::env::{CartPole, Params, Plant, Step};
 use crate::error::{Error, Result};
 use crate::fault::{Fault, FaultState};
 use crate::noise::NoiseModel;
@@ -37,13 +37,17 @@ pub struct SimState {
 
 /// Episodes `0, 1, …` of CartPole; episode k starts from the reset stream of seed `seed_base + k`
 /// (wrapping past `u64::MAX`). The plant's physics are Gymnasium's unless set otherwise
-/// ([`SimCore::with_physics`]: model mismatch).
+/// ([`SimCore::with_physics`]: model mismatch; drawn per episode from that seed's plant
+/// stream, changed at a step).
 #[derive(Debug, Clone)]
 pub struct SimCore {
     seed_base: u64,
     episode: u32,
     env: CartPole,
     last: Option<Step>,
+    plant: Plant,
+    /// The episode's physics at its start.
+    start_params: Params,
 }
 
 impl SimCore {
@@ -57,13 +61,16 @@ impl SimCore {
         Self::with_physics(seed_base, episode, Params::GYMNASIUM)
     }
 
-    /// Starts at `episode` with the plant's physics `params` (the same start states).
-    pub fn with_physics(seed_base: u64, episode: u32, params: Params) -> Self {
+    /// Starts at `episode` with the plant `plant` (the same start states whatever it is).
+    pub fn with_physics(seed_base: u64, episode: u32, plant: impl Into<Plant>) -> Self {
+        let plant = plant.into();
         let mut sim = Self {
             seed_base,
             episode,
-            env: CartPole::with_params(params),
+            env: CartPole::with_params(plant.base),
             last: None,
+            plant,
+            start_params: plant.base,
         };
         sim.start(episode);
         sim
@@ -71,11 +78,16 @@ impl SimCore {
 
     fn start(&mut self, episode: u32) {
         self.episode = episode;
-        self.env.reset(&mut stream(
-            self.seed_base.wrapping_add(u64::from(episode)),
-            Stream::Reset,
-        ));
+        let seed = self.seed_base.wrapping_add(u64::from(episode));
+        self.start_params = self.plant.episode(seed);
+        self.env.set_params(self.plant.at(self.start_params, 0));
+        self.env.reset(&mut stream(seed, Stream::Reset));
         self.last = None;
+    }
+
+    /// The plant's physics at the current step (what the next command moves).
+    pub fn params(&self) -> Params {
+        self.plant.at(self.start_params, self.env.steps())
     }
 
     /// The current state.
@@ -121,6 +133,7 @@ impl SimCore {
                 ),
             ));
         }
+        self.env.set_params(self.params());
         let s = self.env.step(action);
         self.last = Some(s);
         Ok(s)

@@ -54,6 +54,21 @@ pub fn candidates() -> Vec<Candidate> {
         };
         out.push((label, Adaptation { gate, ..s }));
     }
+    for param_prior_share in [0.1, 0.25, 1.0] {
+        out.push((
+            format!("coefficients' prior ±{param_prior_share}"),
+            Adaptation {
+                param_prior_share,
+                ..s
+            },
+        ));
+    }
+    for param_drift in [0.0, 3e-4, 3e-3, 1e-2] {
+        out.push((
+            format!("coefficients' drift {param_drift}/step"),
+            Adaptation { param_drift, ..s },
+        ));
+    }
     for first_reading_variance in [0.0, 0.01, 0.03, 0.1, 1.0, 3.0] {
         out.push((
             format!("first-reading variance {first_reading_variance}"),
@@ -85,15 +100,15 @@ pub fn columns() -> Result<Vec<(String, Conditions)>> {
     Ok(out)
 }
 
-/// Mean returns of the LQR on the told-nothing filter with `constants`, per column of
-/// [`columns`], over `seeds`.
-pub fn score(constants: Adaptation, seeds: Range<u64>) -> Result<Vec<f64>> {
+/// Mean returns of the LQR on the told-nothing filter with process model `model` and
+/// `constants`, per column of [`columns`], over `seeds`.
+pub fn score(model: Model, constants: Adaptation, seeds: Range<u64>) -> Result<Vec<f64>> {
     let n = seeds.end.saturating_sub(seeds.start).max(1) as f64;
     columns()?
         .iter()
         .map(|(_, conditions)| {
             let mut actor = ReferenceController::new(Some(
-                KalmanFilter::adaptive(Model::Nonlinear).with_adaptation(constants),
+                KalmanFilter::adaptive(model).with_adaptation(constants),
             ));
             let mut sum = 0.0;
             for seed in seeds.clone() {
@@ -107,6 +122,7 @@ pub fn score(constants: Adaptation, seeds: Range<u64>) -> Result<Vec<f64>> {
 /// The table: a row per candidate, a column per [`columns`] entry, then the mean and the worst
 /// of the scenario columns (after the warm-up) and of those without a warm-up.
 pub fn table(
+    model: Model,
     candidates: &[Candidate],
     seeds: Range<u64>,
     on_row: &mut dyn FnMut(),
@@ -128,7 +144,7 @@ pub fn table(
         )
     };
     for (label, c) in candidates {
-        let r = score(*c, seeds.clone())?;
+        let r = score(model, *c, seeds.clone())?;
         let (warm, cold) = r.split_at(SCENARIOS.len());
         let _ = write!(s, "| {label} |");
         for v in &r {
@@ -147,13 +163,13 @@ mod tests {
     use crate::protocol::{self, Method, Models, ProtocolConfig};
 
     #[test]
-    fn the_shipped_constants_score_what_lqr_ekf_auto_scores_in_the_protocol() {
+    fn told_the_physics_the_shipped_constants_score_what_the_protocol_scores() {
         let seeds = crate::seed_register::FILTER_TUNING.first(3);
-        let ours = score(Adaptation::SHIPPED, seeds.clone()).unwrap();
+        let ours = score(Model::Nonlinear, Adaptation::SHIPPED, seeds.clone()).unwrap();
         for (sc, mine) in SCENARIOS.iter().zip(&ours) {
             let conditions = sc.conditions().unwrap();
             let cfg = ProtocolConfig {
-                methods: vec![Method::LqrEkfAuto],
+                methods: vec![Method::LqrEkfPhysicsAuto],
                 sigmas: vec![sc.sigma],
                 seeds: 3,
                 seed_base: seeds.start,
@@ -175,7 +191,7 @@ mod tests {
                 ipiv_estimate: None,
             };
             let r = protocol::run(&cfg, &models, &mut || {}).unwrap();
-            let mean = protocol::returns(&r, Method::LqrEkfAuto, sc.sigma).mean;
+            let mean = protocol::returns(&r, Method::LqrEkfPhysicsAuto, sc.sigma).mean;
             assert_eq!(mean, *mine, "{}", sc.name);
         }
     }
@@ -192,8 +208,9 @@ mod tests {
                 .position(|s| s.name.starts_with(name))
                 .unwrap()
         };
-        let shipped = score(Adaptation::SHIPPED, seeds.clone()).unwrap();
+        let shipped = score(Model::Nonlinear, Adaptation::SHIPPED, seeds.clone()).unwrap();
         let floorless = score(
+            Model::Nonlinear,
             Adaptation {
                 min_white_share: 0.0,
                 ..Adaptation::SHIPPED
@@ -222,8 +239,8 @@ mod tests {
             ..Adaptation::SHIPPED
         };
         assert_ne!(
-            score(loose, seeds.clone()).unwrap(),
-            score(Adaptation::SHIPPED, seeds).unwrap()
+            score(Model::Nonlinear, loose, seeds.clone()).unwrap(),
+            score(Model::Nonlinear, Adaptation::SHIPPED, seeds).unwrap()
         );
         assert!(candidates().len() > 10);
         assert_eq!(candidates()[0].1, Adaptation::SHIPPED);

@@ -1035,6 +1035,8 @@ fn golden_messages() -> Vec<(&'static str, Vec<u8>)> {
         action: 1,
         noise_std: vec![0.5, 0.25, 0.125, 1e-6],
         skipped: 2,
+        plant_flagged: true,
+        plant_model: vec![-0.7, 0.98, 22.5, -2.09],
     };
     let empty = Diagnostics {
         header: header(0, 0, ""),

@@ -48,3 +48,11 @@ float64[] noise_std
 # or beyond its outlier gate. A non-finite one flags the step in every mode, the others in
 # the modes that act on the estimate (estimate, filtered, model-backup).
 uint8 skipped
+# The second flag: `flagged` says the sensor is noisy (the intervals); plant_flagged says the
+# plant is not the model (the filter's learned coefficients have moved beyond 15 % of those
+# identified on the training plant, by 3 of their standard deviations). False without a
+# learned model (--kf-model learned, the default).
+bool plant_flagged
+# The learned model's coefficients [a_x, b_x, a_theta, b_theta]: x_acc = a_x*theta + b_x*F and
+# theta_acc = a_theta*theta + b_theta*F, F the commanded force (N); empty without one.
+float64[] plant_model

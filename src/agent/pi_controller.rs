@@ -3,7 +3,9 @@
 //! on it, the LQR of `model-backup`, and a PI-triggered selector
 //! — what the evaluation protocol and the policy node both call.
 
-use crate::agent::selection::{ActionSelector, Alternative, Decision, SelectionConfig, Selector};
+use crate::agent::selection::{
+    ActionSelector, Alternative, Decision, SelectionConfig, Selector, Used,
+};
 use crate::agent::Policy;
 use crate::control::{KalmanFilter, Lqr};
 use crate::env::{Physics, OBS_DIM};
@@ -107,11 +109,22 @@ impl PiController {
             },
         })?;
         if let (Some(f), Some(e)) = (self.filter.as_mut(), estimate) {
+            // The plant flag: the filter's learned model says the plant is not the one the
+            // networks trained on, so in the modes that act on the estimate the model-based
+            // controller (the LQR on the learned filter's estimate) acts — the networks'
+            // actions were learnt on another plant.
+            if self.selector.mode().needs_estimate()
+                && f.plant_belief().is_some_and(|b| b.departs())
+            {
+                decision.action = lqr.action(&e.state);
+                decision.used = Used::Lqr;
+            }
             f.applied(Physics::force(decision.action));
             decision.estimate = Some(e.state);
             decision.estimator_reset = e.reset;
             decision.skipped = e.skipped;
             decision.noise_std = Some(f.noise_std(step));
+            decision.plant = f.plant_belief();
         }
         Ok((decision, d.invalid_input))
     }

@@ -312,7 +312,7 @@ mod tests {
             noise: crate::noise::NoiseModel::new(crate::noise::NoiseKind::Uniform, 0.1, 50)
                 .unwrap(),
             fault: crate::fault::Fault::parse("lost:p=0.3").unwrap(),
-            physics: crate::env::Params::GYMNASIUM,
+            physics: crate::env::Plant::default(),
         };
         let mut c = core(Some(ReferenceController::new(filter())));
         for seed in 0..4u64 {

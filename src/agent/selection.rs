@@ -89,11 +89,13 @@ crate::names::named_enum!(Used, "used", "action source");
 
 /// Whether a step acted by `used` in `mode` took the alternative to the mode's normal choice
 /// (Table 5.3's "alternative steps", the thesis's "steps using backup/rolling"): the rolling average, the backup, the estimate, or —
-/// in the hybrid — IPIV-DQN. By name, as the diagnostics carry them.
+/// in the hybrid — IPIV-DQN, and the model-based controller in the modes that act on the
+/// estimate (model-backup's flagged steps; any such mode's under the plant flag). By name, as
+/// the diagnostics carry them.
 pub fn is_alternative(mode: &str, used: &str) -> bool {
     matches!(used, "rolling" | "backup" | "estimate")
         || (mode == "hybrid" && used == "ipiv")
-        || (mode == "model-backup" && used == "lqr")
+        || (matches!(mode, "model-backup" | "estimate" | "filtered") && used == "lqr")
 }
 
 /// The hold of the main job (`ipiv run`): a flag stays on 10 steps (0.2 s) after the detector
@@ -212,6 +214,8 @@ pub struct Decision {
     /// The measurement noise's standard deviation per dimension the filter assumed: told, or
     /// estimated online.
     pub noise_std: Option<[f64; 4]>,
+    /// What the filter believes of the plant, when it learns its model.
+    pub plant: Option<crate::control::PlantBelief>,
 }
 
 impl Decision {
@@ -361,6 +365,7 @@ impl ActionSelector for Selector {
             estimator_reset: false,
             skipped: 0,
             noise_std: None,
+            plant: None,
         })
     }
 

@@ -1,12 +1,78 @@
 //! Messages as earlier versions of `ipiv_msgs` laid them out, so bags recorded by them still
 //! read: `Diagnostics` before the detector statistic and the selection's parameters were added
 //! (V1: the widest-interval test, K = 3, W = 1, w = 0.5, no hold), and before the filter's noise
-//! estimate and skipped components were (V2: none reported). A payload that does not decode as
-//! today's type is tried as these, newest first, and the missing fields are filled so.
+//! estimate and skipped components were (V2: none reported), and before the plant flag and the
+//! learned model were (V3: no flag, no model). A payload that does not decode as today's type
+//! is tried as these, newest first, and the missing fields are filled so.
 
 use serde::Deserialize;
 
 use crate::wire::msgs::{Diagnostics, Header};
+
+/// `ipiv_msgs/msg/Diagnostics` up to the learned model: today's layout without its two last
+/// fields.
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
+pub struct DiagnosticsV3 {
+    pub header: Header,
+    pub episode: u32,
+    pub step: u32,
+    pub q: Vec<f64>,
+    pub lower: Vec<f64>,
+    pub upper: Vec<f64>,
+    pub width: Vec<f64>,
+    pub ais: f64,
+    pub detector: String,
+    pub statistic: f64,
+    pub flagged: bool,
+    pub consecutive: u32,
+    pub mode: String,
+    pub backup_after: u32,
+    pub window: u32,
+    pub blend: f64,
+    pub hold: u32,
+    pub controller: String,
+    pub used: String,
+    pub estimate: Vec<f64>,
+    pub estimator_reset: bool,
+    pub invalid_input: bool,
+    pub action: u8,
+    pub noise_std: Vec<f64>,
+    pub skipped: u8,
+}
+
+impl From<DiagnosticsV3> for Diagnostics {
+    fn from(d: DiagnosticsV3) -> Self {
+        Self {
+            header: d.header,
+            episode: d.episode,
+            step: d.step,
+            q: d.q,
+            lower: d.lower,
+            upper: d.upper,
+            width: d.width,
+            ais: d.ais,
+            detector: d.detector,
+            statistic: d.statistic,
+            flagged: d.flagged,
+            consecutive: d.consecutive,
+            mode: d.mode,
+            backup_after: d.backup_after,
+            window: d.window,
+            blend: d.blend,
+            hold: d.hold,
+            controller: d.controller,
+            used: d.used,
+            estimate: d.estimate,
+            estimator_reset: d.estimator_reset,
+            invalid_input: d.invalid_input,
+            action: d.action,
+            noise_std: d.noise_std,
+            skipped: d.skipped,
+            plant_flagged: false,
+            plant_model: Vec::new(),
+        }
+    }
+}
 
 /// `ipiv_msgs/msg/Diagnostics` up to the noise-nobody-announces change: today's layout without
 /// its two last fields.
@@ -65,6 +131,8 @@ impl From<DiagnosticsV2> for Diagnostics {
             action: d.action,
             noise_std: Vec::new(),
             skipped: 0,
+            plant_flagged: false,
+            plant_model: Vec::new(),
         }
     }
 }

@@ -64,8 +64,12 @@ impl Record {
                 cdr::decode(&self.data)
                     .or_else(|e| {
                         // a bag from an earlier ipiv_msgs (see crate::bag::legacy)
-                        cdr::decode::<crate::bag::legacy::DiagnosticsV2>(&self.data)
+                        cdr::decode::<crate::bag::legacy::DiagnosticsV3>(&self.data)
                             .map(Into::into)
+                            .or_else(|_| {
+                                cdr::decode::<crate::bag::legacy::DiagnosticsV2>(&self.data)
+                                    .map(Into::into)
+                            })
                             .or_else(|_| {
                                 cdr::decode::<crate::bag::legacy::DiagnosticsV1>(&self.data)
                                     .map(Into::into)
@@ -241,11 +245,53 @@ mod tests {
             (d2.estimate.len(), d2.noise_std.len(), d2.skipped),
             (4, 0, 0)
         );
+        // the layout before the plant flag: V3, its noise estimate kept
+        let v3 = crate::bag::legacy::DiagnosticsV3 {
+            header: v2.header.clone(),
+            episode: v2.episode,
+            step: v2.step,
+            q: v2.q.clone(),
+            lower: v2.lower.clone(),
+            upper: v2.upper.clone(),
+            width: v2.width.clone(),
+            ais: v2.ais,
+            detector: v2.detector.clone(),
+            statistic: v2.statistic,
+            flagged: v2.flagged,
+            consecutive: v2.consecutive,
+            mode: v2.mode.clone(),
+            backup_after: v2.backup_after,
+            window: v2.window,
+            blend: v2.blend,
+            hold: v2.hold,
+            controller: v2.controller.clone(),
+            used: v2.used.clone(),
+            estimate: v2.estimate.clone(),
+            estimator_reset: v2.estimator_reset,
+            invalid_input: v2.invalid_input,
+            action: v2.action,
+            noise_std: vec![0.2; 4],
+            skipped: 3,
+        };
+        let Value::Diagnostics(d3) = record(cdr::encode(&v3).unwrap()).decode().unwrap() else {
+            panic!("not diagnostics")
+        };
+        assert_eq!(
+            (
+                d3.noise_std.len(),
+                d3.skipped,
+                d3.plant_flagged,
+                d3.plant_model.len()
+            ),
+            (4, 3, false, 0)
+        );
         // today's layout decodes as itself, and garbage is still an error naming the message
         let new = Diagnostics {
             hold: 7,
             noise_std: vec![0.1; 4],
             skipped: 1,
+            plant_flagged: true,
+            plant_model: vec![1.0, 2.0, 3.0, 4.0],
             ..d.clone()
         };
         let Value::Diagnostics(back) = record(cdr::encode(&new).unwrap()).decode().unwrap() else {

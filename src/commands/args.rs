@@ -111,8 +111,10 @@ pub struct EstimatorArgs {
     /// The noise kind the filter assumes when told σ.
     #[arg(long, default_value = "uniform")]
     pub kf_noise: NoiseKind,
-    /// The filter's process model: nonlinear (an EKF on CartPole's own step) or linear.
-    #[arg(long, default_value = "nonlinear")]
+    /// The filter's process model: learned (no physics: a linear model of the accelerations
+    /// identified on the training plant and learnt online; it raises the plant flag), nonlinear
+    /// (an EKF told the physics: CartPole's own step) or linear.
+    #[arg(long, default_value = "learned")]
     pub kf_model: crate::control::Model,
     /// Noise-free observations at the start of each episode the filter assumes when told σ.
     #[arg(long, default_value_t = DEFAULT_WARMUP)]
@@ -161,6 +163,38 @@ pub struct PhysicsArgs {
     /// the policy are not told.
     #[arg(long, default_value = "", value_parser = parse_physics)]
     pub physics: crate::env::Params,
+    /// Physics drawn per episode, each parameter uniformly from a range, as NAME=MIN..MAX,…
+    /// (e.g. length=0.3..0.8), or `standard` (half-length 0.3–0.8 m, cart 0.5–2 kg, pole
+    /// 0.05–0.2 kg, force 8–12 N); seeded by the episode's seed, hidden from the policy (ROS
+    /// parameter `physics_draw`).
+    #[arg(long, value_parser = parse_draw)]
+    pub physics_draw: Option<crate::env::plant::Draw>,
+    /// A plant that changes during the episode: from step N on, the parameters given, as
+    /// step=N,NAME=VALUE,… (e.g. step=250,length=0.75: a payload picked up; ROS parameter
+    /// `plant_change`).
+    #[arg(long, value_parser = parse_change)]
+    pub plant_change: Option<crate::env::plant::Change>,
+}
+
+impl PhysicsArgs {
+    /// The plant these say.
+    pub fn plant(&self) -> crate::env::Plant {
+        crate::env::Plant {
+            base: self.physics,
+            draw: self.physics_draw,
+            change: self.plant_change,
+        }
+    }
+}
+
+/// `--physics-draw`: NAME=MIN..MAX,… or `standard`.
+pub fn parse_draw(s: &str) -> Result<crate::env::plant::Draw, String> {
+    crate::env::plant::Draw::parse(s).map_err(|e| e.to_string())
+}
+
+/// `--plant-change`: step=N,NAME=VALUE,….
+pub fn parse_change(s: &str) -> Result<crate::env::plant::Change, String> {
+    crate::env::plant::Change::parse(s).map_err(|e| e.to_string())
 }
 
 /// `--physics`: Gymnasium's constants changed by NAME=VALUE,….

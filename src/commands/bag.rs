@@ -302,7 +302,7 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
             || d.hold.is_some()
             || a.estimator.kf_sigma != crate::control::KfSigma::Auto
             || a.estimator.kf_noise != crate::noise::NoiseKind::Uniform
-            || a.estimator.kf_model != crate::control::Model::Nonlinear
+            || a.estimator.kf_model != crate::control::Model::Learned
             || a.estimator.kf_warmup != crate::noise::DEFAULT_WARMUP)
     {
         bail!(

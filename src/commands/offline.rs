@@ -67,7 +67,7 @@ pub struct EvalArgs {
     /// announces" (bursts, bias, stuck, dropout, lost, spikes, ±30 % pole length) with its own
     /// methods, σ, faults and physics (only --seeds, --seed-base, the checkpoints, the detector
     /// flags and --csv apply; the default IPIV agent is the noise-aware one, hold 10).
-    #[arg(long, conflicts_with_all = ["methods", "sigma", "noise", "warmup", "fault", "physics", "kf_model", "sa_dqn"])]
+    #[arg(long, conflicts_with_all = ["methods", "sigma", "noise", "warmup", "fault", "physics", "physics_draw", "plant_change", "kf_model", "sa_dqn"])]
     pub scenarios: bool,
     /// Vanilla checkpoint (also IPIV's backup network); default: the shipped one.
     #[arg(long)]
@@ -80,7 +80,9 @@ pub struct EvalArgs {
     pub ipiv: Option<PathBuf>,
     #[command(flatten)]
     pub selection: SelectionArgs,
-    /// Process model of the filter of ipiv-estimate and ipiv-filtered: nonlinear or linear.
+    /// Process model of the filter of the IPIV modes told σ: nonlinear (told the physics),
+    /// learned (a linear model identified on the training plant and learnt online) or linear.
+    /// The `-auto` methods are told nothing: their filter is always the learned one.
     #[arg(long, default_value = "nonlinear")]
     pub kf_model: crate::control::Model,
     /// Also write every episode as CSV here.
@@ -139,6 +141,13 @@ pub struct TuneFilterArgs {
     /// range (9000 on; 1 to 500).
     #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..=500))]
     pub seeds: u64,
+    /// The filter's process model: learned (the default's: no physics), nonlinear (told the
+    /// physics) or linear.
+    #[arg(long, default_value = "learned")]
+    pub kf_model: crate::control::Model,
+    /// Only the first N configurations (the shipped constants first).
+    #[arg(long)]
+    pub only: Option<usize>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -319,7 +328,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         selection,
         filter: a.kf_model,
         fault: a.injection.fault,
-        physics: a.plant.physics,
+        physics: a.plant.plant(),
         nis_threshold: ipiv
             .as_ref()
             .and_then(|c| c.calibration.as_ref())
@@ -351,10 +360,10 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         } else {
             format!(", fault {}", a.injection.fault)
         },
-        if a.plant.physics == crate::env::Params::GYMNASIUM {
+        if a.plant.plant().is_gymnasium() {
             String::new()
         } else {
-            format!(", physics {}", a.plant.physics.spec())
+            format!(", {}", a.plant.plant().describe())
         },
         a.seed_base,
         a.seed_base + a.seeds - 1,
@@ -503,10 +512,11 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
 
 pub fn tune_filter(a: TuneFilterArgs) -> anyhow::Result<()> {
     let seeds = crate::seed_register::FILTER_TUNING.first(a.seeds);
-    let candidates = crate::tuning::candidates();
+    let mut candidates = crate::tuning::candidates();
+    candidates.truncate(a.only.unwrap_or(usize::MAX));
     let bar = ProgressBar::new(candidates.len() as u64);
     let started = std::time::Instant::now();
-    let table = crate::tuning::table(&candidates, seeds.clone(), &mut || bar.inc(1))?;
+    let table = crate::tuning::table(a.kf_model, &candidates, seeds.clone(), &mut || bar.inc(1))?;
     bar.finish_and_clear();
     println!(
         "The told-nothing filter's adaptation constants, each varied alone around the shipped \

@@ -273,7 +273,7 @@ pub fn sim(a: SimArgs) -> anyhow::Result<()> {
                 period: Duration::from_millis(a.period_ms),
             },
         },
-        physics: a.plant.physics,
+        physics: a.plant.plant(),
         readers: usize::from(a.readers),
         summary: a.summary,
     };
@@ -571,7 +571,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
     };
     println!(
         "node set: sim ({clock}{}), noise ({} σ={} after {} clean steps{}), policy ({}, IPIV mode {}, AIS {:.2}, filter told {}); {} episodes from seed {}",
-        if a.plant.physics == crate::env::Params::GYMNASIUM { String::new() } else { format!(", physics {}", a.plant.physics.spec()) },
+        if a.plant.plant().is_gymnasium() { String::new() } else { format!(", {}", a.plant.plant().describe()) },
         a.injection.noise, crate::error::shown(a.sigma), a.injection.warmup,
         if a.injection.fault.kind() == crate::fault::FaultKind::None { String::new() } else { format!(", fault {}", a.injection.fault) },
         value_name(&a.model.controller), a.model.mode(), ais,
@@ -638,7 +638,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         selection,
         filter: crate::control::Model::default(),
         fault: a.injection.fault,
-        physics: a.plant.physics,
+        physics: a.plant.plant(),
         nis_threshold: None,
     };
     let steps: u64 = report

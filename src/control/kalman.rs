@@ -4,9 +4,17 @@
 //!   discretised ([`Physics::linearised_upright`]) — what `lqr+kf`, the model-based ceiling,
 //!   uses;
 //! - [`Model::Nonlinear`]: an extended Kalman filter — the prediction is CartPole's own step
-//!   ([`Physics::step`]), the covariance propagates through its Jacobian at the estimate.
+//!   ([`Physics::step`]), the covariance propagates through its Jacobian at the estimate: the
+//!   filter told the physics;
+//! - [`Model::Learned`] (the default): no physics — an extended Kalman filter on the state
+//!   augmented with the four coefficients of a linear model of the accelerations
+//!   ([`crate::control::identify`]), which start from the model identified on the training
+//!   plant's transitions and are learnt online from the innovations (a plant unlike the
+//!   training one is followed within the episode). Its process noise is what that model left
+//!   unexplained in the identification, and the coefficients may drift
+//!   ([`PARAM_DRIFT`] of their prior per step) so that a plant that changes is followed too.
 //!
-//! What it assumes to know: the cart-pole's physics (Gymnasium's constants), the force applied
+//! What the first two assume to know: the cart-pole's physics (Gymnasium's constants), the force applied
 //! after every observation (its own commands), and either
 //! - the observation noise model ([`KalmanFilter::new`]) — its kind (uniform U(−σ, σ):
 //!   variance σ²/3; Gaussian: σ²), σ and the warm-up, during which the observation is exact;
@@ -30,8 +38,9 @@
 
 use std::collections::VecDeque;
 
-use nalgebra::{Matrix4, Vector4};
+use nalgebra::{Matrix4, SMatrix, SVector, Vector4};
 
+use crate::control::identify::{self, LinearModel};
 use crate::env::Physics;
 use crate::noise::{NoiseKind, NoiseModel};
 
@@ -58,6 +67,17 @@ const MAX_FADING: f64 = 1e6;
 pub const MIN_WHITE_SHARE: f64 = 0.75;
 /// The adaptive filter's outlier gate, in standard deviations of the innovation.
 pub const GATE: f64 = 5.0;
+/// The learned model's prior uncertainty: the standard deviation of each coefficient at an
+/// episode's start, as a share of its identified value (a plant may differ from the training
+/// one by this much and more).
+pub const PARAM_PRIOR_SHARE: f64 = 0.5;
+/// How far the learned coefficients may drift per step (a standard deviation, as a share of
+/// their prior value): a plant that changes during an episode.
+pub const PARAM_DRIFT: f64 = 1e-3;
+/// Process noise variance per step of the learned model's positions (their integration is
+/// exact up to rounding).
+const LEARNED_POSITION_VARIANCE: f64 = 1e-10;
+
 /// How much the adaptive filter doubts its first readings: the measurement variance it starts
 /// from (per dimension), forgotten linearly as its window of innovations fills. Without it the
 /// first reading was taken for the state and a noise present from power-on was learnt too late
@@ -82,6 +102,11 @@ pub struct Adaptation {
     /// How much the first readings are doubted: a measurement variance the estimate starts
     /// from and forgets over the first window (0: the first reading is taken for the state).
     pub first_reading_variance: f64,
+    /// The learned model's coefficients' standard deviation at the start, as a share of
+    /// their prior ([`PARAM_PRIOR_SHARE`]).
+    pub param_prior_share: f64,
+    /// How far they may drift per step, as a share of their prior ([`PARAM_DRIFT`]).
+    pub param_drift: f64,
 }
 
 impl Adaptation {
@@ -91,6 +116,8 @@ impl Adaptation {
         min_white_share: MIN_WHITE_SHARE,
         gate: GATE,
         first_reading_variance: FIRST_READING_VARIANCE,
+        param_prior_share: PARAM_PRIOR_SHARE,
+        param_drift: PARAM_DRIFT,
     };
 }
 
@@ -109,6 +136,9 @@ struct Adaptive {
     prior: [VecDeque<f64>; 4],
     /// The previous observation, to see a frozen component.
     last_z: Option<[f32; 4]>,
+    /// The smallest change of each component between consecutive readings so far: a
+    /// quantized sensor's resolution, or (a continuous one) near 0.
+    min_step: [f64; 4],
     /// Whether each component's previous innovation was beyond the gate.
     gated: [bool; 4],
     /// Components skipped as outliers or frozen, over the filter's life.
@@ -175,6 +205,24 @@ impl Adaptive {
             constants: self.constants,
             ..Self::default()
         };
+        self.min_step = [f64::INFINITY; 4];
+    }
+
+    /// Whether each component of `z` repeats the previous reading bit for bit (and learns
+    /// the sensor's smallest step from those that do not).
+    fn repeats(&mut self, z: &[f32; 4]) -> [bool; 4] {
+        let last = self.last_z.replace(*z);
+        std::array::from_fn(|i| match last {
+            Some(l) if l[i].to_bits() == z[i].to_bits() => true,
+            Some(l) => {
+                let d = (f64::from(z[i]) - f64::from(l[i])).abs();
+                if d.is_finite() && d > 0.0 {
+                    self.min_step[i] = self.min_step[i].min(d);
+                }
+                false
+            }
+            None => false,
+        })
     }
 
     fn record(&mut self, i: usize, nu: f64, prior: f64) {
@@ -285,9 +333,12 @@ impl KfSigma {
 pub enum Model {
     /// Linearised at upright (the classic KF).
     Linear,
-    /// CartPole's nonlinear step (an EKF).
-    #[default]
+    /// CartPole's nonlinear step (an EKF told the physics).
     Nonlinear,
+    /// A linear model of the accelerations learnt online from the training plant's (an EKF on
+    /// the state and the model's coefficients; no physics).
+    #[default]
+    Learned,
 }
 
 crate::names::named_enum!(Model, "filter model", "filter model");
@@ -321,6 +372,51 @@ pub struct KalmanFilter {
     pub divergences: u64,
     /// Told nothing about the noise: the online estimate of it (None: told `noise`).
     adaptive: Option<Adaptive>,
+    /// [`Model::Nonlinear`]'s physics (Gymnasium's; the oracle is told the true plant's).
+    physics: crate::env::Params,
+    /// [`Model::Learned`]: the model it starts from, and its estimate of the state augmented
+    /// with the model's coefficients, with their joint covariance (instead of `x`).
+    prior: LinearModel,
+    augmented: Option<(SVector<f64, 8>, SMatrix<f64, 8, 8>)>,
+}
+
+/// What the learned filter believes of the plant: the coefficients `[a_x, b_x, a_θ, b_θ]`
+/// (see [`LinearModel`]), their standard deviations, and those it started from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantBelief {
+    pub coef: [f64; 4],
+    pub std: [f64; 4],
+    pub prior: [f64; 4],
+}
+
+/// How far (a share of the prior) a learned coefficient must have moved for the plant flag:
+/// beyond it the plant is not the model it trained on. Also the ground truth's tolerance
+/// ([`crate::env::plant::differs`]).
+pub const PLANT_TOLERANCE: f64 = 0.15;
+/// How sure the learned filter must be of the move: beyond the tolerance by this many of the
+/// coefficient's standard deviations (a coefficient the episode does not excite stays
+/// uncertain and raises nothing).
+pub const PLANT_SIGNIFICANCE: f64 = 3.0;
+
+impl PlantBelief {
+    /// The plant flag: a coefficient has moved beyond [`PLANT_TOLERANCE`] of its prior, by
+    /// [`PLANT_SIGNIFICANCE`] standard deviations.
+    pub fn departs(&self) -> bool {
+        (0..4).any(|j| {
+            let p = self.prior[j].abs();
+            (self.coef[j] - self.prior[j]).abs()
+                > PLANT_TOLERANCE * p + PLANT_SIGNIFICANCE * self.std[j]
+        })
+    }
+
+    /// The largest distance of a coefficient from its prior, in shares of the prior.
+    pub fn drift(&self) -> f64 {
+        self.coef
+            .iter()
+            .zip(self.prior)
+            .map(|(c, p)| ((c - p) / p).abs())
+            .fold(0.0, f64::max)
+    }
 }
 
 impl KalmanFilter {
@@ -331,7 +427,8 @@ impl KalmanFilter {
             a: Matrix4::from_fn(|i, j| a[i][j]),
             b: Vector4::from(b),
             q: Matrix4::from_diagonal(&Vector4::from(match model {
-                Model::Linear => LINEAR_PROCESS_VARIANCE,
+                // the learned model keeps its own ([`Self::learned_process`])
+                Model::Linear | Model::Learned => LINEAR_PROCESS_VARIANCE,
                 Model::Nonlinear => NONLINEAR_PROCESS_VARIANCE,
             })),
             model,
@@ -340,7 +437,15 @@ impl KalmanFilter {
             force: 0.0,
             divergences: 0,
             adaptive: None,
+            prior: *identify::nominal(),
+            augmented: None,
+            physics: crate::env::Params::GYMNASIUM,
         }
+    }
+
+    /// Tells [`Model::Nonlinear`] the plant's physics (the oracle; others ignore it).
+    pub fn set_physics(&mut self, physics: crate::env::Params) {
+        self.physics = physics;
     }
 
     /// A filter with process model `model` told nothing about the noise: it estimates the
@@ -352,7 +457,11 @@ impl KalmanFilter {
     /// [`Self::adaptive`], keeping `noise`'s kind and warm-up for a σ told later.
     fn adaptive_keeping(model: Model, noise: NoiseModel) -> Self {
         Self {
-            adaptive: Some(Adaptive::default()),
+            adaptive: Some({
+                let mut a = Adaptive::default();
+                a.restart();
+                a
+            }),
             ..Self::new(model, noise)
         }
     }
@@ -387,7 +496,7 @@ impl KalmanFilter {
     /// it with the force last applied, which the plant held. Before an episode's first
     /// observation there is nothing to predict.
     pub fn missed(&mut self, t: u32) {
-        if self.x.is_none() {
+        if self.x.is_none() && self.augmented.is_none() {
             return;
         }
         // A frozen sensor is told by its reading repeating: a step without one changes that
@@ -397,6 +506,7 @@ impl KalmanFilter {
             // The prediction diverged, and there is no reading to restart from: the next
             // observation starts the estimate afresh.
             self.x = None;
+            self.augmented = None;
         }
         if let Some(a) = self.adaptive.as_mut() {
             a.last_z = last;
@@ -416,27 +526,108 @@ impl KalmanFilter {
     /// The predicted state after `force` from `x`, and the Jacobian of that step.
     fn predict(&self, x: &Vector4<f64>, force: f64) -> (Vector4<f64>, Matrix4<f64>) {
         match self.model {
-            Model::Linear => (self.a * x + self.b * force, self.a),
+            // the learned model predicts the augmented state ([`Self::predict_learned`])
+            Model::Linear | Model::Learned => (self.a * x + self.b * force, self.a),
             Model::Nonlinear => {
                 let s: [f64; 4] = (*x).into();
-                let next = Vector4::from(Physics::step(s, force));
+                let next = Vector4::from(self.physics.step(s, force));
                 // Central differences: the step is smooth and cheap.
                 let h = 1e-6;
                 let jac = Matrix4::from_fn(|i, j| {
                     let (mut plus, mut minus) = (s, s);
                     plus[j] += h;
                     minus[j] -= h;
-                    (Physics::step(plus, force)[i] - Physics::step(minus, force)[i]) / (2.0 * h)
+                    (self.physics.step(plus, force)[i] - self.physics.step(minus, force)[i])
+                        / (2.0 * h)
                 });
                 (next, jac)
             }
         }
     }
 
+    /// The learned model's prediction of the augmented state after `force`, and its Jacobian.
+    fn predict_learned(x: &SVector<f64, 8>, force: f64) -> (SVector<f64, 8>, SMatrix<f64, 8, 8>) {
+        use crate::env::TAU;
+        let (th, c) = (x[2], [x[4], x[5], x[6], x[7]]);
+        let mut next = *x;
+        next[0] = x[0] + TAU * x[1];
+        next[1] = x[1] + TAU * (c[0] * th + c[1] * force);
+        next[2] = x[2] + TAU * x[3];
+        next[3] = x[3] + TAU * (c[2] * th + c[3] * force);
+        let mut jac = SMatrix::<f64, 8, 8>::identity();
+        jac[(0, 1)] = TAU;
+        jac[(1, 2)] = TAU * c[0];
+        jac[(1, 4)] = TAU * th;
+        jac[(1, 5)] = TAU * force;
+        jac[(2, 3)] = TAU;
+        jac[(3, 2)] = TAU * c[2];
+        jac[(3, 6)] = TAU * th;
+        jac[(3, 7)] = TAU * force;
+        (next, jac)
+    }
+
+    /// The learned model's process noise: the identification's residuals on the velocities,
+    /// the coefficients' drift.
+    fn learned_process(&self) -> SMatrix<f64, 8, 8> {
+        let m = &self.prior;
+        let drift = self.constants().param_drift;
+        let mut q = [LEARNED_POSITION_VARIANCE; 8];
+        q[1] = m.residual[0].max(LEARNED_POSITION_VARIANCE);
+        q[3] = m.residual[1].max(LEARNED_POSITION_VARIANCE);
+        for j in 0..4 {
+            q[4 + j] = (drift * m.coef[j]).powi(2);
+        }
+        SMatrix::from_diagonal(&SVector::from(q))
+    }
+
+    /// The learned filter's start at observation `z` with measurement variances `r`: the
+    /// coefficients (and their covariance) `coef`, or the prior's.
+    fn start_learned(
+        &self,
+        z: &Vector4<f64>,
+        r: &[f64; 4],
+        coef: Option<(SVector<f64, 4>, SMatrix<f64, 4, 4>)>,
+    ) -> (SVector<f64, 8>, SMatrix<f64, 8, 8>) {
+        let share = self.constants().param_prior_share;
+        let (c, pc) = coef.unwrap_or_else(|| {
+            let c = SVector::from(self.prior.coef);
+            let pc = SMatrix::from_diagonal(&c.map(|v| (share * v).powi(2)));
+            (c, pc)
+        });
+        let mut x = SVector::<f64, 8>::zeros();
+        let mut p = SMatrix::<f64, 8, 8>::zeros();
+        for i in 0..4 {
+            x[i] = if z[i].is_finite() { z[i] } else { 0.0 };
+            p[(i, i)] = r[i];
+            x[4 + i] = c[i];
+        }
+        p.fixed_view_mut::<4, 4>(4, 4).copy_from(&pc);
+        (x, p)
+    }
+
+    /// Its adaptation constants (the shipped ones for a filter told σ).
+    fn constants(&self) -> Adaptation {
+        self.adaptive
+            .as_ref()
+            .map_or(Adaptation::SHIPPED, |a| a.constants)
+    }
+
+    /// What the learned filter believes of the plant (None: another model, or no
+    /// observation yet this episode).
+    pub fn plant_belief(&self) -> Option<PlantBelief> {
+        let (x, p) = self.augmented.as_ref()?;
+        Some(PlantBelief {
+            coef: std::array::from_fn(|j| x[4 + j]),
+            std: std::array::from_fn(|j| p[(4 + j, 4 + j)].max(0.0).sqrt()),
+            prior: self.prior.coef,
+        })
+    }
+
     /// Forgets the episode (an adaptive filter also its noise estimate, so that an episode
     /// does not depend on the one before).
     pub fn reset(&mut self) {
         self.x = None;
+        self.augmented = None;
         self.force = 0.0;
         if let Some(a) = self.adaptive.as_mut() {
             a.restart();
@@ -469,20 +660,21 @@ impl KalmanFilter {
     pub fn observe(&mut self, t: u32, z32: &[f32; 4]) -> Estimate {
         let z = Vector4::from(z32.map(f64::from));
         let r: [f64; 4] = std::array::from_fn(|i| self.variance(t, i));
-        let start = |z: Vector4<f64>| {
-            let z = z.map(|v| if v.is_finite() { v } else { 0.0 });
-            (z, Matrix4::from_diagonal(&Vector4::from(r)))
-        };
         let frozen: [bool; 4] = match self.adaptive.as_mut() {
-            Some(a) => {
-                let last = a.last_z.replace(*z32);
-                std::array::from_fn(|i| last.is_some_and(|l| l[i].to_bits() == z32[i].to_bits()))
-            }
+            Some(a) => a.repeats(z32),
             None => [false; 4],
         };
         let exact = self.adaptive.is_none()
             && !self.noise.is_noisy_step(t)
             && z.iter().all(|v| v.is_finite());
+        let nonfinite = z.iter().filter(|v| !v.is_finite()).count() as u8;
+        if self.model == Model::Learned {
+            return self.observe_learned(&z, &r, &frozen, exact, nonfinite);
+        }
+        let start = |z: Vector4<f64>| {
+            let z = z.map(|v| if v.is_finite() { v } else { 0.0 });
+            (z, Matrix4::from_diagonal(&Vector4::from(r)))
+        };
         let (x, p) = match self.x {
             Some(xp) if !exact => xp,
             // The episode's first observation, or an exact one (warm-up, σ = 0): the estimate
@@ -493,55 +685,14 @@ impl KalmanFilter {
                 return Estimate {
                     state: x.into(),
                     reset: previous.is_none(),
-                    skipped: z.iter().filter(|v| !v.is_finite()).count() as u8,
+                    skipped: nonfinite,
                 };
             }
         };
         // Predict with the force applied, then update on the finite components only.
         let (x_prior, f) = self.predict(&x, self.force);
-        let mut x = x_prior;
-        let mut p = f * p * f.transpose() + self.q;
-        let p_prior = p; // what the model alone says: the fading factor is learnt against it
-        if let Some(a) = &self.adaptive {
-            let d = Vector4::from_fn(|i, _| a.fading(i, r[i], p_prior[(i, i)]).sqrt());
-            p = Matrix4::from_diagonal(&d) * p * Matrix4::from_diagonal(&d);
-        }
-        let mut skipped = 0u8;
-        for i in 0..4 {
-            if !z[i].is_finite() {
-                skipped += 1;
-                continue;
-            }
-            if let Some(a) = self.adaptive.as_mut() {
-                let nu = z[i] - x_prior[i];
-                let s = p[(i, i)] + r[i];
-                if frozen[i] {
-                    a.rejected += 1;
-                    skipped += 1;
-                    continue;
-                }
-                let gate = a.constants.gate;
-                let outlier = nu * nu > gate * gate * s;
-                // One innovation beyond the gate is an outlier, skipped and not learnt from;
-                // a second in a row is the noise having changed, which the estimate learns.
-                if !outlier || a.gated[i] {
-                    a.record(i, nu, p_prior[(i, i)]);
-                }
-                a.gated[i] = outlier;
-                if outlier {
-                    a.rejected += 1;
-                    skipped += 1;
-                    continue;
-                }
-            }
-            // Sequential scalar updates (H = e_iᵀ, diagonal R) — the same as one joint update.
-            let s = p[(i, i)] + r[i];
-            let k = p.column(i) / s;
-            let dx = k * (z[i] - x[i]);
-            let dp = k * p.row(i);
-            x += dx;
-            p -= dp;
-        }
+        let p = f * p * f.transpose() + self.q;
+        let (x, p, skipped) = update(self.adaptive.as_mut(), x_prior, p, &z, &r, &frozen);
         if x.iter().all(|v| v.is_finite()) && p.iter().all(|v| v.is_finite()) {
             self.x = Some((x, p));
             return Estimate {
@@ -570,6 +721,139 @@ impl KalmanFilter {
             skipped,
         }
     }
+
+    /// [`Self::observe`] for the learned model: the same predict-and-update on the state
+    /// augmented with the model's coefficients.
+    fn observe_learned(
+        &mut self,
+        z: &Vector4<f64>,
+        r: &[f64; 4],
+        frozen: &[bool; 4],
+        exact: bool,
+        nonfinite: u8,
+    ) -> Estimate {
+        let head = |x: &SVector<f64, 8>| -> [f64; 4] { std::array::from_fn(|i| x[i]) };
+        let (x, p) = match self.augmented {
+            Some(xp) if !exact => xp,
+            // The episode's first observation, or an exact one (warm-up, σ = 0): the state is
+            // the observation itself; what was learnt of the model so far is kept.
+            previous => {
+                let coef = previous.map(|(x, p)| {
+                    (
+                        x.fixed_rows::<4>(4).into_owned(),
+                        p.fixed_view::<4, 4>(4, 4).into_owned(),
+                    )
+                });
+                let xp = self.start_learned(z, r, coef);
+                self.augmented = Some(xp);
+                return Estimate {
+                    state: head(&xp.0),
+                    reset: previous.is_none(),
+                    skipped: nonfinite,
+                };
+            }
+        };
+        let (x_prior, f) = Self::predict_learned(&x, self.force);
+        let p = f * p * f.transpose() + self.learned_process();
+        let (x, p, skipped) = update(self.adaptive.as_mut(), x_prior, p, z, r, frozen);
+        if x.iter().all(|v| v.is_finite()) && p.iter().all(|v| v.is_finite()) {
+            self.augmented = Some((x, p));
+            return Estimate {
+                state: head(&x),
+                reset: false,
+                skipped,
+            };
+        }
+        self.divergences += 1;
+        let r0: [f64; 4] = match self.adaptive.as_mut() {
+            Some(a) => {
+                a.restart();
+                std::array::from_fn(|i| a.variance(i))
+            }
+            None => *r,
+        };
+        // what it learnt led here: the model starts from its prior again
+        let xp = self.start_learned(z, &r0, None);
+        self.augmented = Some(xp);
+        Estimate {
+            state: head(&xp.0),
+            reset: true,
+            skipped,
+        }
+    }
+}
+
+/// One measurement update of a state of `N` ≥ 4 dimensions whose first four are observed:
+/// the prior `x_prior` with covariance `p` (after the process noise), the observation `z`
+/// with measurement variances `r`; an adaptive filter's estimate (`adaptive`) inflates the
+/// observed dimensions' prior when its innovations say the model is wrong, learns from the
+/// innovations and skips outlying components and those that `repeat` their previous reading;
+/// a repeat counts as frozen (skipped, a faulty sensor) when the prediction is further from
+/// it than the smallest step the sensor has shown (a quantized sensor repeats while the state
+/// stays within its resolution of the reading; a frozen one while the state moves away).
+/// Returns the posterior and the components counted as not measured.
+fn update<const N: usize>(
+    mut adaptive: Option<&mut Adaptive>,
+    x_prior: SVector<f64, N>,
+    mut p: SMatrix<f64, N, N>,
+    z: &Vector4<f64>,
+    r: &[f64; 4],
+    repeats: &[bool; 4],
+) -> (SVector<f64, N>, SMatrix<f64, N, N>, u8) {
+    let mut x = x_prior;
+    let p_prior = p; // what the model alone says: the fading factor is learnt against it
+    if let Some(a) = adaptive.as_deref() {
+        let d = SVector::<f64, N>::from_fn(|i, _| {
+            if i < 4 {
+                a.fading(i, r[i], p_prior[(i, i)]).sqrt()
+            } else {
+                1.0
+            }
+        });
+        p = SMatrix::<f64, N, N>::from_diagonal(&d) * p * SMatrix::<f64, N, N>::from_diagonal(&d);
+    }
+    let mut skipped = 0u8;
+    for i in 0..4 {
+        if !z[i].is_finite() {
+            skipped += 1;
+            continue;
+        }
+        if let Some(a) = adaptive.as_deref_mut() {
+            let nu = z[i] - x_prior[i];
+            let s = p[(i, i)] + r[i];
+            if repeats[i] {
+                // never measured (a repeat adds nothing a quantized sensor would not have
+                // shown before), but reported as skipped — a faulty sensor — only when the
+                // state is predicted further from it than the sensor's smallest step
+                if nu.abs() > a.min_step[i] {
+                    a.rejected += 1;
+                    skipped += 1;
+                }
+                continue;
+            }
+            let gate = a.constants.gate;
+            let outlier = nu * nu > gate * gate * s;
+            // One innovation beyond the gate is an outlier, skipped and not learnt from;
+            // a second in a row is the noise having changed, which the estimate learns.
+            if !outlier || a.gated[i] {
+                a.record(i, nu, p_prior[(i, i)]);
+            }
+            a.gated[i] = outlier;
+            if outlier {
+                a.rejected += 1;
+                skipped += 1;
+                continue;
+            }
+        }
+        // Sequential scalar updates (H = e_iᵀ, diagonal R) — the same as one joint update.
+        let s = p[(i, i)] + r[i];
+        let k = p.column(i) / s;
+        let dx = k * (z[i] - x[i]);
+        let dp = k * p.row(i);
+        x += dx;
+        p -= dp;
+    }
+    (x, p, skipped)
 }
 
 #[cfg(test)]

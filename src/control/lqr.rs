@@ -4,7 +4,6 @@
 
 use nalgebra::{Matrix4, RowVector4, Vector4};
 
-use crate::env::Physics;
 use crate::error::{Error, Result};
 
 /// State cost of the shipped gain: [x, ẋ, θ, θ̇]; the pole angle matters most.
@@ -21,13 +20,23 @@ pub struct Lqr {
 impl Lqr {
     /// The gain for state cost diag(`q`) and force cost `r`.
     pub fn new(q: [f64; 4], r: f64) -> Result<Self> {
+        Self::for_plant(&crate::env::Params::GYMNASIUM, q, r)
+    }
+
+    /// The shipped costs' gain designed on `params`' plant (the oracle: told the true plant).
+    pub fn shipped_for(params: &crate::env::Params) -> Result<Self> {
+        Self::for_plant(params, STATE_COST, FORCE_COST)
+    }
+
+    /// The gain for state cost diag(`q`) and force cost `r` on `params`' plant.
+    pub fn for_plant(params: &crate::env::Params, q: [f64; 4], r: f64) -> Result<Self> {
         if !(r.is_finite() && r > 0.0) || q.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
             return Err(Error::invalid(
                 "lqr costs",
                 format!("state cost {q:?} must be ≥ 0 and force cost {r} > 0, all finite"),
             ));
         }
-        let (a, b) = Physics::linearised_upright();
+        let (a, b) = params.linearised_upright();
         let a = Matrix4::from_fn(|i, j| a[i][j]);
         let b = Vector4::from(b);
         let q = Matrix4::from_diagonal(&Vector4::from(q));
@@ -84,6 +93,7 @@ impl Lqr {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::env::Physics;
 
     #[test]
     fn the_gain_stabilises_the_linear_model() {

@@ -3,12 +3,13 @@
 //! reference ceiling of the evaluation, and the estimator of PI-triggered estimation. Free of
 //! ROS, MCAP and CLI crates.
 
+pub mod identify;
 pub mod kalman;
 pub mod lqr;
 pub mod nis;
 pub mod reference;
 
-pub use kalman::{Estimate, KalmanFilter, KfSigma, Model};
+pub use kalman::{Estimate, KalmanFilter, KfSigma, Model, PlantBelief};
 pub use lqr::Lqr;
 pub use nis::NisMonitor;
 pub use reference::ReferenceController;

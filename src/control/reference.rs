@@ -9,6 +9,8 @@ use crate::env::{Physics, OBS_DIM};
 pub struct ReferenceController {
     lqr: Lqr,
     filter: Option<KalmanFilter>,
+    /// The oracle: told the true plant at every step (its gain and filter follow it).
+    oracle: Option<crate::env::Params>,
 }
 
 impl ReferenceController {
@@ -17,7 +19,33 @@ impl ReferenceController {
         Self {
             lqr: Lqr::shipped(),
             filter,
+            oracle: None,
         }
+    }
+
+    /// The oracle: the LQR designed on the true plant, on `filter`'s estimate with the true
+    /// plant's physics (both told the plant at every step: [`Self::told_plant`]).
+    pub fn oracle(filter: KalmanFilter) -> Self {
+        Self {
+            oracle: Some(crate::env::Params::GYMNASIUM),
+            ..Self::new(Some(filter))
+        }
+    }
+
+    /// Tells the oracle the plant of this step (others ignore it): a plant it has not been
+    /// told before gets its own gain.
+    pub fn told_plant(&mut self, params: &crate::env::Params) {
+        if self.oracle.is_none_or(|p| p == *params) {
+            return;
+        }
+        // a plant inside Params' bounds is controllable: keep the last gain if it were not
+        if let Ok(lqr) = Lqr::shipped_for(params) {
+            self.lqr = lqr;
+        }
+        if let Some(f) = self.filter.as_mut() {
+            f.set_physics(*params);
+        }
+        self.oracle = Some(*params);
     }
 
     /// Whether it acts on a filtered state.
@@ -52,8 +80,12 @@ impl ReferenceController {
             None => obs.map(|v| if v.is_finite() { f64::from(v) } else { 0.0 }),
         };
         let action = self.lqr.action(&state);
+        let force = match self.oracle {
+            Some(p) => p.force(action),
+            None => Physics::force(action),
+        };
         if let Some(f) = self.filter.as_mut() {
-            f.applied(Physics::force(action));
+            f.applied(force);
         }
         (action, state)
     }

@@ -15,10 +15,8 @@ pub const N_ACTIONS: usize = 2;
 const GRAVITY: f64 = 9.8;
 const MASS_CART: f64 = 1.0;
 const MASS_POLE: f64 = 0.1;
-const TOTAL_MASS: f64 = MASS_POLE + MASS_CART;
 /// Half the pole's length, as Gymnasium names it `length`.
 const LENGTH: f64 = 0.5;
-const POLE_MASS_LENGTH: f64 = MASS_POLE * LENGTH;
 const FORCE_MAG: f64 = 10.0;
 /// The range each physical parameter accepts (a tenth to ten times Gymnasium's value).
 const PARAM_RANGE: (f64, f64) = (0.1, 10.0);
@@ -175,6 +173,30 @@ impl Params {
     }
 }
 
+impl Params {
+    /// This plant's dynamics linearised at the upright equilibrium (state 0, force 0) and
+    /// discretised as Gymnasium integrates them (explicit Euler, τ = 0.02): `s' ≈ A s + B F`,
+    /// exactly the Jacobian of [`Params::step`] there.
+    pub fn linearised_upright(&self) -> ([[f64; 4]; 4], [f64; 4]) {
+        let total_mass = self.masspole + self.masscart;
+        let polemass_length = self.masspole * self.length;
+        // At θ = 0: temp = F/M, θ̈ = (gθ − F/M)/d with d = l(4/3 − m_p/M), ẍ = F/M − (m_p l/M) θ̈.
+        let d = self.length * (4.0 / 3.0 - self.masspole / total_mass);
+        let theta_acc_theta = self.gravity / d;
+        let theta_acc_force = -1.0 / (total_mass * d);
+        let x_acc_theta = -polemass_length * theta_acc_theta / total_mass;
+        let x_acc_force = 1.0 / total_mass - polemass_length * theta_acc_force / total_mass;
+        let a = [
+            [1.0, TAU, 0.0, 0.0],
+            [0.0, 1.0, TAU * x_acc_theta, 0.0],
+            [0.0, 0.0, 1.0, TAU],
+            [0.0, 0.0, TAU * theta_acc_theta, 1.0],
+        ];
+        let b = [0.0, TAU * x_acc_force, 0.0, TAU * theta_acc_force];
+        (a, b)
+    }
+}
+
 /// The nominal dynamics (CartPole-v1's [`Params::GYMNASIUM`]): one Euler step of the cart-pole
 /// ODE — what the controllers and their filters assume.
 #[derive(Debug, Clone, Copy, Default)]
@@ -195,20 +217,7 @@ impl Physics {
     /// Gymnasium integrates them (explicit Euler, τ = 0.02): `s' ≈ A s + B F`, exactly the
     /// Jacobian of [`Physics::step`] there.
     pub fn linearised_upright() -> ([[f64; 4]; 4], [f64; 4]) {
-        // At θ = 0: temp = F/M, θ̈ = (gθ − F/M)/d with d = l(4/3 − m_p/M), ẍ = F/M − (m_p l/M) θ̈.
-        let d = LENGTH * (4.0 / 3.0 - MASS_POLE / TOTAL_MASS);
-        let theta_acc_theta = GRAVITY / d;
-        let theta_acc_force = -1.0 / (TOTAL_MASS * d);
-        let x_acc_theta = -POLE_MASS_LENGTH * theta_acc_theta / TOTAL_MASS;
-        let x_acc_force = 1.0 / TOTAL_MASS - POLE_MASS_LENGTH * theta_acc_force / TOTAL_MASS;
-        let a = [
-            [1.0, TAU, 0.0, 0.0],
-            [0.0, 1.0, TAU * x_acc_theta, 0.0],
-            [0.0, 0.0, 1.0, TAU],
-            [0.0, 0.0, TAU * theta_acc_theta, 1.0],
-        ];
-        let b = [0.0, TAU * x_acc_force, 0.0, TAU * theta_acc_force];
-        (a, b)
+        Params::GYMNASIUM.linearised_upright()
     }
 
     /// Gymnasium's termination test (strict inequalities).
@@ -267,6 +276,11 @@ impl CartPole {
     /// Its physical parameters.
     pub fn params(&self) -> Params {
         self.params
+    }
+
+    /// Changes its physical parameters from the next step on (the state stays).
+    pub fn set_params(&mut self, params: Params) {
+        self.params = params;
     }
 
     /// Starts an episode from U(−0.05, 0.05)^4 drawn from `rng`; returns the observation.

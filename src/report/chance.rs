@@ -269,9 +269,10 @@ pub fn run(
     }
     let mut by_scenario = Vec::new();
     // the clean episodes under each plant: the negatives beside every scenario's own clean steps
-    let mut clean_under: Vec<(Params, Vec<TracedStep>)> = vec![(Params::GYMNASIUM, clean)];
+    let mut clean_under: Vec<(crate::env::Plant, Vec<TracedStep>)> =
+        vec![(Params::GYMNASIUM.into(), clean)];
     for sc in SCENARIOS {
-        let physics = Params::parse(sc.physics)?;
+        let physics = sc.plant()?;
         if !clean_under.iter().any(|(p, _)| *p == physics) {
             let c = Conditions {
                 physics,
@@ -411,6 +412,7 @@ mod tests {
             estimator_reset: false,
             skipped: 0,
             noise_std: None,
+            plant: None,
         };
         TracedStep {
             step,

@@ -120,7 +120,7 @@ pub fn run(
         },
         filter: crate::control::Model::default(),
         fault: crate::fault::Fault::none(),
-        physics: crate::env::Params::GYMNASIUM,
+        physics: crate::env::Plant::default(),
         nis_threshold: Some(b.nis_threshold),
     };
     let models = Models {

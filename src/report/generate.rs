@@ -47,7 +47,7 @@ fn thesis_protocol(methods: Vec<Method>, seeds: u64, ais: f64) -> ProtocolConfig
         selection: SelectionConfig::thesis(Mode::None, ais),
         filter: crate::control::Model::default(),
         fault: crate::fault::Fault::none(),
-        physics: crate::env::Params::GYMNASIUM,
+        physics: crate::env::Plant::default(),
         nis_threshold: None,
     }
 }

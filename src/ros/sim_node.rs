@@ -46,7 +46,7 @@ pub struct SimConfig {
     pub episodes: Option<u32>,
     pub clock: Clock,
     /// The plant's physics (Gymnasium's unless a run studies model mismatch).
-    pub physics: crate::env::Params,
+    pub physics: crate::env::Plant,
     /// Matched `/cartpole/state` readers to wait for before the first step.
     pub readers: usize,
     /// Write the run's [`SimSummary`] here as JSON when the node stops.

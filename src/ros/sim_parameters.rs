@@ -9,7 +9,7 @@ use crate::ros::sim_clock::Clock;
 pub fn serve(
     node: &mut ros2_client::Node,
     clock: Clock,
-    physics: crate::env::Params,
+    physics: crate::env::Plant,
 ) -> Result<ParameterServices> {
     use ros2_client::ParameterValue::{Integer, String as Text};
     let period = match clock {
@@ -28,8 +28,20 @@ pub fn serve(
         .read_only(),
         Spec::new(
             "physics",
-            Text(physics.spec()),
+            Text(physics.base.spec()),
             "The plant's constants over Gymnasium's (model mismatch when not empty)",
+        )
+        .read_only(),
+        Spec::new(
+            "physics_draw",
+            Text(physics.draw.map(|d| d.spec()).unwrap_or_default()),
+            "Physics drawn per episode, NAME=MIN..MAX,... (empty: not drawn)",
+        )
+        .read_only(),
+        Spec::new(
+            "plant_change",
+            Text(physics.change.map(|c| c.spec()).unwrap_or_default()),
+            "The plant's change during an episode, step=N,NAME=VALUE,... (empty: none)",
         )
         .read_only(),
     ];

@@ -102,6 +102,8 @@ pub struct Diagnostics {
     pub action: u8,
     pub noise_std: Vec<f64>,
     pub skipped: u8,
+    pub plant_flagged: bool,
+    pub plant_model: Vec<f64>,
 }
 
 impl RosMessage for Diagnostics {
@@ -245,6 +247,8 @@ impl Diagnostics {
             action: d.action as u8,
             noise_std: d.noise_std.map(|e| e.to_vec()).unwrap_or_default(),
             skipped: d.skipped,
+            plant_flagged: d.plant.is_some_and(|b| b.departs()),
+            plant_model: d.plant.map(|b| b.coef.to_vec()).unwrap_or_default(),
         }
     }
 }
@@ -327,6 +331,11 @@ mod tests {
             estimator_reset: true,
             skipped: 2,
             noise_std: Some([0.01, 0.02, 0.03, 0.04]),
+            plant: Some(crate::control::PlantBelief {
+                coef: [-0.7, 1.0, 20.0, -2.0],
+                std: [0.1; 4],
+                prior: [-0.7, 1.0, 15.8, -1.46],
+            }),
         };
         let mut sel = crate::agent::selection::SelectionConfig::thesis(Mode::RollingBackup, 1.5);
         sel.hold = 7;
@@ -336,6 +345,8 @@ mod tests {
         assert_eq!(w.estimate, vec![0.1, 0.2, 0.3, 0.4]);
         assert_eq!(w.noise_std, vec![0.01, 0.02, 0.03, 0.04]);
         assert_eq!(w.skipped, 2);
+        assert!(w.plant_flagged, "θ̈'s coefficients moved by a third");
+        assert_eq!(w.plant_model, vec![-0.7, 1.0, 20.0, -2.0]);
         assert!(w.estimator_reset);
         let none = Decision {
             estimate: None,
