@@ -248,40 +248,56 @@ pub const IDENTIFICATION: SeedRange = episode(
 );
 
 /// Issue 27's first claim: noise from the first reading, the default mode told nothing.
-pub const HELD_OUT_WARMUP_0: SeedRange = episode(
-    "held-out-warmup-0",
-    100_000,
-    100_100,
-    Use::HeldOut,
-    "noise from the first reading (--warmup 0), the default mode told nothing, σ = 0 … 0.5.",
-);
+pub const HELD_OUT_WARMUP_0: SeedRange = SeedRange {
+    // its one run: `ipiv eval` at 6a161ad (issue 27's closing note has the figures)
+    run: Some("6a161ad"),
+    ..episode(
+        "held-out-warmup-0",
+        100_000,
+        100_100,
+        Use::HeldOut,
+        "noise from the first reading (--warmup 0), the default mode told nothing, σ = 0 … 0.5.",
+    )
+};
 
 /// Issue 27: the pole 30 % shorter and longer than the filters' model.
-pub const HELD_OUT_POLE_LENGTH: SeedRange = episode(
-    "held-out-pole-length",
-    101_000,
-    101_100,
-    Use::HeldOut,
-    "the pole's half-length 0.35 and 0.65 m at σ = 0.3, the default mode told nothing.",
-);
+pub const HELD_OUT_POLE_LENGTH: SeedRange = SeedRange {
+    // its one run: `ipiv eval` at 6a161ad (issue 27's closing note has the figures)
+    run: Some("6a161ad"),
+    ..episode(
+        "held-out-pole-length",
+        101_000,
+        101_100,
+        Use::HeldOut,
+        "the pole's half-length 0.35 and 0.65 m at σ = 0.3, the default mode told nothing.",
+    )
+};
 
 /// Issue 27: physics drawn per episode.
-pub const HELD_OUT_DRAWN_PHYSICS: SeedRange = episode(
-    "held-out-drawn-physics",
-    102_000,
-    102_100,
-    Use::HeldOut,
-    "physics drawn per episode from ranges, σ = 0.1 and 0.3, beside the oracle.",
-);
+pub const HELD_OUT_DRAWN_PHYSICS: SeedRange = SeedRange {
+    // its one run: `ipiv eval` at 6a161ad (issue 27's closing note has the figures)
+    run: Some("6a161ad"),
+    ..episode(
+        "held-out-drawn-physics",
+        102_000,
+        102_100,
+        Use::HeldOut,
+        "physics drawn per episode from ranges, σ = 0.1 and 0.3, beside the oracle.",
+    )
+};
 
 /// Issue 27: a plant that changes mid-episode, quantized and late sensors.
-pub const HELD_OUT_SENSORS: SeedRange = episode(
-    "held-out-plant-change-and-sensors",
-    103_000,
-    103_100,
-    Use::HeldOut,
-    "a plant that changes at step 250 (σ = 0.2), a quantized sensor, a one-step-late sensor.",
-);
+pub const HELD_OUT_SENSORS: SeedRange = SeedRange {
+    // its one run: `ipiv eval` at 6a161ad (issue 27's closing note has the figures)
+    run: Some("6a161ad"),
+    ..episode(
+        "held-out-plant-change-and-sensors",
+        103_000,
+        103_100,
+        Use::HeldOut,
+        "a plant that changes at step 250 (σ = 0.2), a quantized sensor, a one-step-late sensor.",
+    )
+};
 
 /// Issue 29: adversarial observations.
 pub const HELD_OUT_ATTACKS: SeedRange = episode(
@@ -611,10 +627,11 @@ mod tests {
 
     #[test]
     fn a_held_out_range_is_unlooked_at_until_its_run() {
-        assert!(!HELD_OUT_WARMUP_0.looked_at());
+        assert!(!HELD_OUT_ATTACKS.looked_at());
+        assert!(HELD_OUT_WARMUP_0.looked_at(), "run once, for issue 27");
         let run = SeedRange {
             run: Some("abc1234"),
-            ..HELD_OUT_WARMUP_0
+            ..HELD_OUT_ATTACKS
         };
         assert!(run.looked_at());
         assert!(REPORTING.looked_at() && FILTER_TUNING.looked_at());
@@ -632,7 +649,7 @@ mod tests {
         assert!(describe(50..250).contains("declare a range"));
         assert!(describe(0..100).contains("`reporting`"));
         assert!(describe(40_000..40_100).contains("no registered range"));
-        assert!(describe(100_000..100_100).contains("its one run"));
+        assert!(describe(110_000..110_100).contains("its one run"));
         assert_eq!(describe(5..5), "No seeds");
         #[allow(clippy::reversed_empty_ranges)]
         let inverted = 9..3;
@@ -683,7 +700,12 @@ mod tests {
             stale_fresh_claims("On fresh seeds 30000–30199 (200): +92.5").len(),
             1
         );
-        assert!(stale_fresh_claims("On fresh seeds 100000–100099 it holds.").is_empty());
+        assert!(stale_fresh_claims("On fresh seeds 110000–110099 it holds.").is_empty());
+        // a held-out range once run is looked at
+        assert_eq!(
+            stale_fresh_claims("On fresh seeds 100000–100099 it holds.").len(),
+            1
+        );
         // unregistered seeds are no held-out range; a count before the range hides nothing
         assert_eq!(
             stale_fresh_claims("On fresh seeds 40000–40099 it holds.").len(),
