@@ -328,7 +328,7 @@ pub fn run_episode_in(
             let a = actor.act(seen.step, &obs)?;
             out.flags.count_step(a.flagged, a.fired, corrupted, since);
             if let Some(flag) = a.plant_flagged {
-                let differs = crate::env::plant::differs(
+                let differs = crate::control::identify::differs(
                     &sim.params(),
                     crate::control::kalman::PLANT_TOLERANCE,
                 );

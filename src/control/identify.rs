@@ -116,6 +116,17 @@ impl LinearModel {
     }
 }
 
+/// Whether `params`' plant differs from the training plant by more than `tolerance` in one of
+/// its linearised coefficients (as a share of the training plant's): the ground truth of "the
+/// plant is not the model".
+pub fn differs(params: &Params, tolerance: f64) -> bool {
+    let nominal = LinearModel::of_plant(&Params::GYMNASIUM);
+    LinearModel::of_plant(params)
+        .iter()
+        .zip(nominal)
+        .any(|(c, n)| ((c - n) / n).abs() > tolerance)
+}
+
 /// The learned filter's prior: the model identified from the training plant's experience
 /// (CartPole-v1, the plant every shipped agent trained on; 100 episodes of random actions
 /// from the seed register's `identification` range).
@@ -166,6 +177,7 @@ mod tests {
             "{m:?}"
         );
         assert!((m.coef[3] - nominal().coef[3]).abs() > 0.2 * truth[3].abs());
+        assert!(differs(&long, 0.15) && !differs(&Params::GYMNASIUM, 0.0));
     }
 
     #[test]

@@ -391,7 +391,7 @@ pub struct PlantBelief {
 
 /// How far (a share of the prior) a learned coefficient must have moved for the plant flag:
 /// beyond it the plant is not the model it trained on. Also the ground truth's tolerance
-/// ([`crate::env::plant::differs`]).
+/// ([`crate::control::identify::differs`]).
 pub const PLANT_TOLERANCE: f64 = 0.15;
 /// How sure the learned filter must be of the move: beyond the tolerance by this many of the
 /// coefficient's standard deviations (a coefficient the episode does not excite stays

@@ -286,17 +286,6 @@ impl Plant {
     }
 }
 
-/// Whether `params`' plant differs from the training plant by more than `tolerance` in one of
-/// its linearised coefficients (as a share of the training plant's): the ground truth of "the
-/// plant is not the model".
-pub fn differs(params: &Params, tolerance: f64) -> bool {
-    let nominal = crate::control::identify::LinearModel::of_plant(&Params::GYMNASIUM);
-    crate::control::identify::LinearModel::of_plant(params)
-        .iter()
-        .zip(nominal)
-        .any(|(c, n)| ((c - n) / n).abs() > tolerance)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -334,8 +323,6 @@ mod tests {
         assert_eq!(plant.at(start, 249), Params::GYMNASIUM);
         assert_eq!(plant.at(start, 250).length, 0.75);
         assert_eq!(c.spec(), "step=250,length=0.75");
-        assert!(differs(&plant.at(start, 250), 0.1));
-        assert!(!differs(&start, 0.1));
     }
 
     #[test]
