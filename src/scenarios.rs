@@ -335,25 +335,19 @@ pub fn detection_table(results: &[(Scenario, Vec<Record>)]) -> String {
         (
             "plant flag: steps on the training plant flagged",
             |c, pct| {
-                let (n, d) = c
-                    .iter()
-                    .fold((0, 0), |(n, d), f| (n + f.clean_flagged, d + f.clean_steps));
-                pct(if d == 0 {
-                    f64::NAN
-                } else {
-                    f64::from(n) / f64::from(d)
-                })
+                let n = c.iter().map(|f| u64::from(f.clean_flagged)).sum();
+                pct(crate::stats::share(
+                    n,
+                    c.iter().map(|f| u64::from(f.clean_steps)).sum(),
+                ))
             },
         ),
         ("plant flag: steps on another plant flagged", |c, pct| {
-            let (n, d) = c
-                .iter()
-                .fold((0, 0), |(n, d), f| (n + f.noisy_flagged, d + f.noisy_steps));
-            pct(if d == 0 {
-                f64::NAN
-            } else {
-                f64::from(n) / f64::from(d)
-            })
+            let n = c.iter().map(|f| u64::from(f.noisy_flagged)).sum();
+            pct(crate::stats::share(
+                n,
+                c.iter().map(|f| u64::from(f.noisy_steps)).sum(),
+            ))
         }),
         ("plant flag: median delay (steps)", |c, _| {
             let v: Vec<f64> = c.iter().filter_map(|f| f.delay.map(f64::from)).collect();
