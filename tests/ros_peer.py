@@ -176,6 +176,8 @@ def cyclone(out):
         action: uint8
         noise_std: sequence[float64]
         skipped: uint8
+        plant_flagged: bool
+        plant_model: sequence[float64]
 
     types = {"CartPoleState": CartPoleState_, "Command": Command_, "Diagnostics": Diagnostics_}
     dp = DomainParticipant(int(os.environ.get("ROS_DOMAIN_ID", "0")))
@@ -540,6 +542,7 @@ def serialize(out, ours_path):
     d.controller, d.used, d.estimate = "ipiv", "estimate", [0.1, -0.2, 0.003, 4.0]
     d.estimator_reset, d.invalid_input, d.action = False, True, 1
     d.noise_std, d.skipped = [0.5, 0.25, 0.125, 1e-6], 2
+    d.plant_flagged, d.plant_model = True, [-0.7, 0.98, 22.5, -2.09]
     e = header(m.Diagnostics(), 0, 0, "")
     e.detector = e.mode = e.controller = e.used = ""
     ours = [bytes.fromhex(l.strip()) for l in open(ours_path) if l.strip()]
