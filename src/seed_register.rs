@@ -299,6 +299,17 @@ pub const HELD_OUT_SENSORS: SeedRange = SeedRange {
     )
 };
 
+/// Issue 27: the quantized sensor's noise flag once the filter floors its noise estimate at
+/// the sensor's rounding (declared after the first sensor range was spent).
+pub const HELD_OUT_QUANTIZED: SeedRange = episode(
+    "held-out-quantized",
+    104_000,
+    104_100,
+    Use::HeldOut,
+    "a quantized sensor (1 mm and 1 mm/s, 2π/4096 rad and rad/s) after the warm-up: the \
+     default mode's return and its share of steps flagged as noise.",
+);
+
 /// Issue 29: adversarial observations.
 pub const HELD_OUT_ATTACKS: SeedRange = episode(
     "held-out-attacks",
@@ -342,7 +353,7 @@ pub const TRAINING_RUNS: [SeedRange; 3] = [
 ];
 
 /// Every episode range, in the order `ipiv seeds` prints them.
-pub const EPISODE_RANGES: [SeedRange; 15] = [
+pub const EPISODE_RANGES: [SeedRange; 16] = [
     REPORTING,
     SELECTION,
     FILTER_TUNING,
@@ -353,6 +364,7 @@ pub const EPISODE_RANGES: [SeedRange; 15] = [
     HELD_OUT_POLE_LENGTH,
     HELD_OUT_DRAWN_PHYSICS,
     HELD_OUT_SENSORS,
+    HELD_OUT_QUANTIZED,
     HELD_OUT_ATTACKS,
     PERIODIC_EVALUATION,
     CALIBRATION,

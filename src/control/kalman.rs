@@ -136,9 +136,10 @@ struct Adaptive {
     prior: [VecDeque<f64>; 4],
     /// The previous observation, to see a frozen component.
     last_z: Option<[f32; 4]>,
-    /// The smallest change of each component between consecutive readings so far: a
-    /// quantized sensor's resolution, or (a continuous one) near 0.
-    min_step: [f64; 4],
+    /// The last [`Adaptation::window`] changes of each component between consecutive readings
+    /// (those that changed): their smallest is a quantized sensor's resolution, or (a
+    /// continuous one) near 0.
+    steps: [VecDeque<f64>; 4],
     /// Whether each component's previous innovation was beyond the gate.
     gated: [bool; 4],
     /// Components skipped as outliers or frozen, over the filter's life.
@@ -168,6 +169,7 @@ impl Adaptive {
         (d2 / 2.0 - self.prior_mean(i))
             .max(self.constants.min_white_share * d2 / 2.0)
             .max(doubt)
+            .max(self.rounding(i))
             .max(EXACT_VARIANCE)
     }
 
@@ -205,7 +207,24 @@ impl Adaptive {
             constants: self.constants,
             ..Self::default()
         };
-        self.min_step = [f64::INFINITY; 4];
+    }
+
+    /// The smallest step component `i` has shown over the last window of changes (∞ before
+    /// it changed).
+    fn min_step(&self, i: usize) -> f64 {
+        self.steps[i].iter().copied().fold(f64::INFINITY, f64::min)
+    }
+
+    /// The variance of a rounding to the sensor's smallest step, s²/12: what a quantized
+    /// sensor's readings are at least off by, however still the state (0 before it changed;
+    /// negligible for a continuous sensor, whose smallest step is near 0).
+    fn rounding(&self, i: usize) -> f64 {
+        let s = self.min_step(i);
+        if s.is_finite() {
+            s * s / 12.0
+        } else {
+            0.0
+        }
     }
 
     /// Whether each component of `z` repeats the previous reading bit for bit (and learns
@@ -217,7 +236,11 @@ impl Adaptive {
             Some(l) => {
                 let d = (f64::from(z[i]) - f64::from(l[i])).abs();
                 if d.is_finite() && d > 0.0 {
-                    self.min_step[i] = self.min_step[i].min(d);
+                    let steps = &mut self.steps[i];
+                    while steps.len() >= self.constants.window.max(2) {
+                        steps.pop_front();
+                    }
+                    steps.push_back(d);
                 }
                 false
             }
@@ -825,7 +848,7 @@ fn update<const N: usize>(
                 // never measured (a repeat adds nothing a quantized sensor would not have
                 // shown before), but reported as skipped — a faulty sensor — only when the
                 // state is predicted further from it than the sensor's smallest step
-                if nu.abs() > a.min_step[i] {
+                if nu.abs() > a.min_step(i) {
                     a.rejected += 1;
                     skipped += 1;
                 }
@@ -1130,6 +1153,37 @@ mod tests {
             );
         }
         assert_eq!(a.nu[0].len(), ADAPTIVE_WINDOW, "120 steps fill the window");
+    }
+
+    /// A quantized sensor from power-on, σ = 0: its rounding is no outlier and no frozen
+    /// reading (the learned filter, under an LQR): its noise estimate stays at least at the
+    /// rounding's variance, s²/12, of its smallest step.
+    #[test]
+    fn a_quantized_sensor_is_neither_an_outlier_nor_frozen() {
+        let res = [0.001, 0.001, 2.0 * std::f64::consts::PI / 4096.0, 0.0015];
+        let mut kf = KalmanFilter::adaptive(Model::Learned);
+        let lqr = Lqr::shipped();
+        let mut s = [0.02, 0.01, -0.03, 0.02];
+        let mut repeats = 0;
+        let mut last = [f32::NAN; 4];
+        for t in 0..500u32 {
+            let z: [f32; 4] = std::array::from_fn(|i| ((s[i] / res[i]).round() * res[i]) as f32);
+            repeats += (0..4).filter(|&i| z[i] == last[i]).count();
+            last = z;
+            let e = kf.observe(t, &z);
+            assert_eq!(e.skipped, 0, "t = {t}");
+            if t > 100 {
+                let std = kf.noise_std(t);
+                for i in [0, 2] {
+                    assert!(std[i] >= 0.9 * res[i] / 12f64.sqrt(), "t = {t}: {std:?}");
+                }
+            }
+            let f = Physics::force(lqr.action(&e.state));
+            kf.applied(f);
+            s = Physics::step(s, f);
+            assert!(!Physics::is_terminal(s), "fell at {t}");
+        }
+        assert!(repeats > 50, "the sensor repeated only {repeats} readings");
     }
 
     #[test]
