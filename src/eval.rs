@@ -251,6 +251,9 @@ pub struct EpisodeOutcome {
     pub alternative_steps: u32,
     /// Steps at which the observation had a non-finite component.
     pub invalid_inputs: u32,
+    /// Steps the plant flag was up ("the plant is not the model"; 0 for actors whose filter
+    /// does not learn its model).
+    pub plant_flagged_steps: u32,
     /// The intervals' flags against the noise onset.
     pub flags: FlagCounts,
     /// The model-based reference detector's flags on the same observations, when run.
@@ -300,6 +303,7 @@ pub fn run_episode_in(
         first_flag: None,
         alternative_steps: 0,
         invalid_inputs: 0,
+        plant_flagged_steps: 0,
         flags: FlagCounts::default(),
         nis: None,
         plant: None,
@@ -328,6 +332,7 @@ pub fn run_episode_in(
             let a = actor.act(seen.step, &obs)?;
             out.flags.count_step(a.flagged, a.fired, corrupted, since);
             if let Some(flag) = a.plant_flagged {
+                out.plant_flagged_steps += u32::from(flag);
                 let differs = crate::control::identify::differs(
                     &sim.params(),
                     crate::control::kalman::PLANT_TOLERANCE,

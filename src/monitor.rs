@@ -23,6 +23,7 @@ struct Seen {
     flagged: bool,
     alternative: bool,
     invalid_input: bool,
+    plant_flagged: bool,
     /// The detector fired (its statistic above the AIS, or a reading the policy found faulty:
     /// [`crate::agent::selection::forces_flag`]), not only a held flag.
     fired: bool,
@@ -143,6 +144,7 @@ impl Monitor {
             first_flag: steps.iter().find(|(_, v)| v.flagged).map(|(&t, _)| t),
             alternative_steps: steps.values().filter(|v| v.alternative).count() as u32,
             invalid_inputs: steps.values().filter(|v| v.invalid_input).count() as u32,
+            plant_flagged_steps: steps.values().filter(|v| v.plant_flagged).count() as u32,
             flags,
             nis: None,
             // the plant flag is not on the wire yet: scored offline only (`ipiv eval`)
@@ -188,6 +190,7 @@ impl Monitor {
                 flagged: d.flagged,
                 alternative,
                 invalid_input: d.invalid_input,
+                plant_flagged: d.plant_flagged,
                 fired: (d.statistic.is_finite() && d.statistic > d.ais)
                     || crate::agent::selection::forces_flag(
                         d.mode.parse().ok(),

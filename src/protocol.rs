@@ -650,13 +650,13 @@ pub fn detection_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
 
 /// Every episode as CSV.
 pub fn csv(records: &[Record]) -> String {
-    let mut s = String::from("method,sigma,seed,return,steps,decided,flagged_steps,first_flag,alternative_steps,invalid_inputs\n");
+    let mut s = String::from("method,sigma,seed,return,steps,decided,flagged_steps,first_flag,alternative_steps,invalid_inputs,plant_flagged_steps\n");
     for r in records {
         let o = &r.outcome;
         let first = o.first_flag.map_or(String::new(), |f| f.to_string());
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{}",
             r.method.name(),
             r.sigma,
             r.seed,
@@ -666,7 +666,8 @@ pub fn csv(records: &[Record]) -> String {
             o.flagged_steps,
             first,
             o.alternative_steps,
-            o.invalid_inputs
+            o.invalid_inputs,
+            o.plant_flagged_steps
         );
     }
     s
@@ -783,6 +784,7 @@ mod tests {
             first_flag: first,
             alternative_steps: alt,
             invalid_inputs: 0,
+            plant_flagged_steps: 0,
             flags: Default::default(),
             nis: None,
             plant: None,

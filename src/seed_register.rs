@@ -301,14 +301,18 @@ pub const HELD_OUT_SENSORS: SeedRange = SeedRange {
 
 /// Issue 27: the quantized sensor's noise flag once the filter floors its noise estimate at
 /// the sensor's rounding (declared after the first sensor range was spent).
-pub const HELD_OUT_QUANTIZED: SeedRange = episode(
-    "held-out-quantized",
-    104_000,
-    104_100,
-    Use::HeldOut,
-    "a quantized sensor (1 mm and 1 mm/s, 2π/4096 rad and rad/s) after the warm-up: the \
+pub const HELD_OUT_QUANTIZED: SeedRange = SeedRange {
+    // its one run: `ipiv eval --scenarios` at 8b29a73
+    run: Some("8b29a73"),
+    ..episode(
+        "held-out-quantized",
+        104_000,
+        104_100,
+        Use::HeldOut,
+        "a quantized sensor (1 mm and 1 mm/s, 2π/4096 rad and rad/s) after the warm-up: the \
      default mode's return and its share of steps flagged as noise.",
-);
+    )
+};
 
 /// Issue 29: adversarial observations.
 pub const HELD_OUT_ATTACKS: SeedRange = episode(

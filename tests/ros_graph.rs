@@ -12,7 +12,8 @@ use std::time::{Duration, Instant};
 mod common;
 
 use common::{
-    in_netns, interrupt, node, offline, offline_with, returns_by_seed, run_node_set, wait_exit,
+    in_netns, interrupt, node, offline, offline_plant_flags, offline_with, returns_by_seed,
+    run_node_set, wait_exit,
 };
 use futures::channel::mpsc::unbounded;
 use ipiv::ros::context::DdsOptions;
@@ -47,6 +48,32 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
         ),
         // ... and the model-based controller taking over flagged steps.
         (0.4, "model-backup", &["--ipiv", noisy, "--hold", "10"][..]),
+        // The default (the learned filter) on physics drawn per episode and on a plant that
+        // changes at step 250: the simulator draws and changes them as offline does.
+        (
+            0.3,
+            "estimate",
+            &[
+                "--ipiv",
+                noisy,
+                "--hold",
+                "10",
+                "--physics-draw",
+                "standard",
+            ][..],
+        ),
+        (
+            0.2,
+            "estimate",
+            &[
+                "--ipiv",
+                noisy,
+                "--hold",
+                "10",
+                "--plant-change",
+                "step=250,length=0.75",
+            ][..],
+        ),
     ] {
         let sigma_arg = sigma.to_string();
         let args = [
@@ -84,6 +111,30 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
             .collect();
         let want = offline_with(&method, sigma, 6, dir.path(), &eval_args);
         assert_eq!(graph, want, "σ={sigma} mode {mode}");
+        // ... and the plant flag, step for step as offline: the learned filter followed the
+        // same plant
+        let plant: BTreeMap<u64, u64> = doc["episodes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|e| {
+                (
+                    e["seed"].as_u64().unwrap(),
+                    e["plant_flagged_steps"].as_u64().unwrap(),
+                )
+            })
+            .collect();
+        assert_eq!(
+            plant,
+            offline_plant_flags(&method, sigma, dir.path()),
+            "σ={sigma} mode {mode}: plant-flagged steps"
+        );
+        if model.contains(&"--physics-draw") {
+            assert!(
+                plant.values().any(|&n| n > 0),
+                "no drawn plant raised the plant flag: {plant:?}"
+            );
+        }
         // Nothing lost: one diagnostics message per decided step, every state seen once.
         let steps: u64 = want.values().map(|v| v.0 as u64).sum();
         assert_eq!(doc["diagnostics_received"].as_u64().unwrap(), steps);
@@ -114,7 +165,8 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
         .map(|(k, v)| (k, v.0))
         .collect();
     assert_eq!(graph, want, "lqr+kf σ=0.75");
-    // ... and the LQR on an EKF told nothing, with a fault and a longer pole than its model.
+    // ... and the LQR on an EKF told the physics and nothing about the noise, with a fault
+    // and a longer pole than its model.
     let (_, doc) = run_node_set(
         11,
         &[
@@ -132,7 +184,7 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
         dir.path(),
     );
     let want: BTreeMap<u64, f64> = offline_with(
-        "lqr+ekf-auto",
+        "lqr+ekf-auto-told-physics",
         0.2,
         4,
         dir.path(),
@@ -144,7 +196,7 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
     assert_eq!(
         returns_by_seed(&doc),
         want,
-        "lqr+ekf-auto with a fault and a longer pole"
+        "lqr+ekf-auto-told-physics with a fault and a longer pole"
     );
 }
 

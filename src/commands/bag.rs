@@ -320,27 +320,34 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         m.mode.as_deref().unwrap_or("–")
     );
     let mut table = String::from(
-        "| episode | return | steps | flagged steps | first flag | alternative steps | invalid inputs |\n|---|---|---|---|---|---|---|\n",
+        "| episode | return | steps | flagged steps | first flag | alternative steps | invalid inputs | plant-flagged steps |\n|---|---|---|---|---|---|---|---|\n",
     );
     let mut csv = String::from(
-        "episode,return,steps,decided,flagged_steps,first_flag,alternative_steps,invalid_inputs\n",
+        "episode,return,steps,decided,flagged_steps,first_flag,alternative_steps,invalid_inputs,plant_flagged_steps\n",
     );
     for (k, o) in &m.episodes {
         let first = o.first_flag.map_or(String::new(), |f| f.to_string());
         let _ = writeln!(
             table,
-            "| {k} | {} | {} | {} | {} | {} | {} |",
+            "| {k} | {} | {} | {} | {} | {} | {} | {} |",
             o.ret,
             o.steps,
             o.flagged_steps,
             if first.is_empty() { "–" } else { &first },
             o.alternative_steps,
-            o.invalid_inputs
+            o.invalid_inputs,
+            o.plant_flagged_steps
         );
         let _ = writeln!(
             csv,
-            "{k},{},{},{},{},{first},{},{}",
-            o.ret, o.steps, o.decided, o.flagged_steps, o.alternative_steps, o.invalid_inputs
+            "{k},{},{},{},{},{first},{},{},{}",
+            o.ret,
+            o.steps,
+            o.decided,
+            o.flagged_steps,
+            o.alternative_steps,
+            o.invalid_inputs,
+            o.plant_flagged_steps
         );
     }
     let rets: Vec<f64> = m.episodes.iter().map(|(_, o)| o.ret).collect();

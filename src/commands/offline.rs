@@ -80,10 +80,11 @@ pub struct EvalArgs {
     pub ipiv: Option<PathBuf>,
     #[command(flatten)]
     pub selection: SelectionArgs,
-    /// Process model of the filter of the IPIV modes told σ: nonlinear (told the physics),
-    /// learned (a linear model identified on the training plant and learnt online) or linear.
-    /// The `-auto` methods are told nothing: their filter is always the learned one.
-    #[arg(long, default_value = "nonlinear")]
+    /// Process model of the filter of the IPIV modes told σ: learned (a linear model
+    /// identified on the training plant and learnt online, as the policy node's default),
+    /// nonlinear (told the physics) or linear. The `-auto` methods are told nothing: their
+    /// filter is always the learned one.
+    #[arg(long, default_value = "learned")]
     pub kf_model: crate::control::Model,
     /// Also write every episode as CSV here.
     #[arg(long)]

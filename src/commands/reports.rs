@@ -27,6 +27,9 @@ pub struct EpisodeReport {
     pub first_flag: Option<u32>,
     pub alternative_steps: u32,
     pub invalid_inputs: u32,
+    /// Steps the plant flag was up (the diagnostics' `plant_flagged`).
+    #[serde(default)]
+    pub plant_flagged_steps: u32,
     /// Clean (uncorrupted) steps, and how many of them were flagged (`ipiv run`, which knows
     /// what it injected).
     #[serde(skip_serializing_if = "Option::is_none", default)]
@@ -55,6 +58,7 @@ impl EpisodeReport {
             first_flag: o.first_flag,
             alternative_steps: o.alternative_steps,
             invalid_inputs: o.invalid_inputs,
+            plant_flagged_steps: o.plant_flagged_steps,
             clean_steps: None,
             false_alarms: None,
             noisy_steps: None,

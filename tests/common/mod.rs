@@ -181,6 +181,21 @@ pub fn offline_with(
         .collect()
 }
 
+/// The plant-flagged steps per seed of the CSV [`offline_with`] wrote for `method` at `sigma`.
+pub fn offline_plant_flags(method: &str, sigma: f64, dir: &Path) -> BTreeMap<u64, u64> {
+    let text = std::fs::read_to_string(dir.join(format!("{method}-{sigma}.csv"))).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let at = |name: &str| header.iter().position(|&h| h == name).unwrap();
+    let (seed, plant) = (at("seed"), at("plant_flagged_steps"));
+    lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[seed].parse().unwrap(), f[plant].parse().unwrap())
+        })
+        .collect()
+}
+
 /// The child of `parent` running `ipiv NAME` (only this test's: its parent is the test's own
 /// process), if there is one.
 pub fn child_named(parent: u32, name: &str) -> Option<i32> {
