@@ -261,6 +261,11 @@ pub struct PolicyHealth {
     pub missed: u64,
     /// The noise the filter assumes per dimension (told or estimated).
     pub noise_std: Option<[f64; 4]>,
+    /// Decisions under the plant flag, and whether the latest was (the learned filter).
+    pub plant_flagged: u64,
+    pub plant_flagged_now: bool,
+    /// The learned model's coefficients `[a_x, b_x, a_θ, b_θ]`, when the filter learns one.
+    pub plant_model: Option<[f64; 4]>,
     /// Observations received while active, whatever became of them (decided, repeated,
     /// dropped).
     pub inputs: u64,
@@ -290,6 +295,10 @@ impl PolicyHealth {
         self.invalid_inputs += u64::from(invalid);
         self.estimator_resets += u64::from(d.estimator_reset);
         self.noise_std = d.noise_std;
+        let plant = d.plant.is_some_and(|b| b.departs());
+        self.plant_flagged += u64::from(plant);
+        self.plant_flagged_now = plant;
+        self.plant_model = d.plant.map(|b| b.coef);
         self.mode = Some(selection.mode);
         self.ais = selection.ais;
     }
@@ -308,7 +317,8 @@ pub const QUIET_REPORTS: u32 = 2;
 
 /// The policy's status: ERROR when a non-finite observation came in during the last period,
 /// WARN when no observation came in for [`QUIET_REPORTS`] reports (after the first) or while
-/// the sensor is flagged (the interval past the AIS: noise suspected), else OK.
+/// the sensor is flagged (the interval past the AIS: noise suspected) or the plant is (the
+/// learned model moved away from the training plant's), else OK. Both flags are named apart.
 pub fn policy_report() -> impl FnMut(&PolicyHealth, Duration) -> Report {
     let mut prev = PolicyHealth::default();
     // Reports in a row without an observation.
@@ -341,11 +351,15 @@ pub fn policy_report() -> impl FnMut(&PolicyHealth, Duration) -> Report {
                     dt.as_secs_f64() * f64::from(quiet)
                 ),
             )
-        } else if h.flagged_now {
-            (
-                WARN,
-                format!("sensor flagged: an interval past the AIS (mode {mode})"),
-            )
+        } else if h.flagged_now || h.plant_flagged_now {
+            let mut what = Vec::new();
+            if h.flagged_now {
+                what.push("sensor flagged: an interval past the AIS".to_string());
+            }
+            if h.plant_flagged_now {
+                what.push("plant flagged: the learned model is not the training plant's".into());
+            }
+            (WARN, format!("{} (mode {mode})", what.join("; ")))
         } else {
             (OK, format!("acting (mode {mode})"))
         };
@@ -367,11 +381,22 @@ pub fn policy_report() -> impl FnMut(&PolicyHealth, Duration) -> Report {
             .kv("decisions", h.decisions)
             .kv("flagged fraction (last period)", share(period.1, period.0))
             .kv("flagged fraction", share(h.flagged, h.decisions))
+            .kv("plant flagged", h.plant_flagged_now)
+            .kv(
+                "plant flagged fraction",
+                share(h.plant_flagged, h.decisions),
+            )
             .kv("invalid inputs", h.invalid_inputs)
             .kv("dropped stale", h.dropped_stale)
             .kv("dropped out of range", h.dropped_out_of_range)
             .kv("estimator resets", h.estimator_resets)
             .kv("steps without an observation", h.missed);
+        if let Some(c) = h.plant_model {
+            r = r.kv(
+                "learned model (a_x, b_x, a_theta, b_theta)",
+                c.map(|v| format!("{v:.4}")).join(", "),
+            );
+        }
         if let Some(s) = h.noise_std {
             r = r.kv(
                 "filter noise std (x, x_dot, theta, theta_dot)",
@@ -389,6 +414,41 @@ mod tests {
 
     fn value<'a>(r: &'a Report, key: &str) -> &'a str {
         &r.values.iter().find(|kv| kv.key == key).unwrap().value
+    }
+
+    #[test]
+    fn the_plant_flag_warns_apart_from_the_sensor_flag() {
+        let mut report = policy_report();
+        let dt = Duration::from_secs(1);
+        let mut h = PolicyHealth {
+            decisions: 100,
+            inputs: 100,
+            plant_flagged: 25,
+            plant_flagged_now: true,
+            plant_model: Some([-0.7, 0.98, 22.5, -2.09]),
+            ..PolicyHealth::default()
+        };
+        let r = report(&h, dt);
+        assert_eq!(r.level, WARN, "{r:?}");
+        assert!(
+            r.message.contains("plant flagged") && !r.message.contains("sensor flagged"),
+            "{}",
+            r.message
+        );
+        assert_eq!(value(&r, "plant flagged"), "true");
+        assert_eq!(value(&r, "plant flagged fraction"), "0.250");
+        assert_eq!(
+            value(&r, "learned model (a_x, b_x, a_theta, b_theta)"),
+            "-0.7000, 0.9800, 22.5000, -2.0900"
+        );
+        (h.decisions, h.inputs, h.flagged_now) = (200, 200, true);
+        let both = report(&h, dt).message;
+        assert!(
+            both.contains("sensor flagged") && both.contains("plant flagged"),
+            "{both}"
+        );
+        (h.decisions, h.inputs, h.flagged_now, h.plant_flagged_now) = (300, 300, false, false);
+        assert_eq!(report(&h, dt).level, OK);
     }
 
     #[test]
