@@ -72,10 +72,10 @@ pub fn body(b: &BriefInput) -> String {
         s,
         "What the main job is told: nothing about the noise. `ipiv run`'s policy (the noise-aware \
          agent in mode `estimate`, flags held 10 steps, its filter estimating the noise from its \
-         own innovations) is given what the thesis's laboratory gives — 50 clean steps before the \
-         noise starts, a filter that runs the simulator's own physics, an ideal sensor apart from \
-         the noise. Seeds {}–{}: the register's reporting range, looked at during design (`ipiv \
-         seeds`).\n\n",
+         own innovations and learning its model of the cart-pole online, from one identified on \
+         the training plant: it is told no physics) is given what the thesis's laboratory gives \
+         — 50 clean steps before the noise starts, an ideal sensor apart from the noise. Seeds \
+         {}–{}: the register's reporting range, looked at during design (`ipiv seeds`).\n\n",
         b.seeds.start,
         b.seeds.end - 1
     );
