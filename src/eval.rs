@@ -309,6 +309,9 @@ pub fn run_episode_in(
         plant: None,
     };
     let mut plant_onset: Option<u32> = None;
+    // The oracle is told the plant that moves the state next (so it predicts each transition
+    // with the physics that made it; its gain follows one step after a change).
+    actor.told_plant(&sim.params());
     // The action the plant holds when an observation is lost (the simulator's real-time rule:
     // the last command; 0 before any).
     let mut held = 0;
@@ -317,7 +320,6 @@ pub fn run_episode_in(
         if corrupted && onset.is_none() {
             onset = Some(seen.step);
         }
-        actor.told_plant(&sim.params());
         let action = if noise.lost() {
             // Nobody sees this step: no decision and no flag to score; a filter predicts.
             actor.missed(seen.step);
@@ -361,6 +363,7 @@ pub fn run_episode_in(
             a.action
         };
         held = action;
+        actor.told_plant(&sim.params());
         let step = sim.apply(seen.episode, seen.step, action)?;
         out.ret += f64::from(step.reward);
         out.steps += 1;

@@ -147,7 +147,8 @@ impl Monitor {
             plant_flagged_steps: steps.values().filter(|v| v.plant_flagged).count() as u32,
             flags,
             nis: None,
-            // the plant flag is not on the wire yet: scored offline only (`ipiv eval`)
+            // the plant flag's ground truth (the simulator's physics) is not on the wire: it is
+            // counted (plant_flagged_steps) but scored offline only (`ipiv eval --scenarios`)
             plant: None,
         };
         self.finished.insert(episode, out);

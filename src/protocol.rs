@@ -174,8 +174,8 @@ pub struct ProtocolConfig {
     pub filter: FilterModel,
     /// A sensor fault besides the noise (`none`: the thesis's setting).
     pub fault: crate::fault::Fault,
-    /// The plant's physics (Gymnasium's unless model mismatch is studied; the filters keep the
-    /// nominal model).
+    /// The plant (Gymnasium's unless model mismatch is studied: fixed, drawn per episode or
+    /// changed at a step); no method is told it but the oracle.
     pub physics: crate::env::Plant,
     /// Run the model-based reference detector (NIS above this threshold) beside every IPIV
     /// method, on the same observations.

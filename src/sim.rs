@@ -390,6 +390,29 @@ mod tests {
     }
 
     #[test]
+    fn a_plant_change_moves_the_state_otherwise_from_its_step_on() {
+        let change = crate::env::plant::Change::parse("step=250,length=0.75").unwrap();
+        let plant = Plant {
+            change: Some(change),
+            ..Plant::default()
+        };
+        let (mut a, mut b) = (SimCore::new(3), SimCore::with_physics(3, 0, plant));
+        for step in 0..252u32 {
+            assert_eq!(a.current().state, b.current().state, "step {step}");
+            assert_eq!(b.params().length, if step < 250 { 0.5 } else { 0.75 });
+            // a fixed pattern of pushes keeps both apart from the policy
+            let action = usize::from(step % 3 == 0);
+            if a.apply(0, step, action).unwrap().terminated {
+                return; // fell before the change: a fixed pattern may; nothing to compare
+            }
+            b.apply(0, step, action).unwrap();
+            if step == 250 {
+                assert_ne!(a.current().state, b.current().state, "after the change");
+            }
+        }
+    }
+
+    #[test]
     fn a_plant_with_other_physics_starts_alike_and_moves_otherwise() {
         let long = Params::parse("length=0.65").unwrap();
         let (mut a, mut b) = (SimCore::new(3), SimCore::with_physics(3, 0, long));

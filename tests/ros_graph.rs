@@ -111,8 +111,8 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
             .collect();
         let want = offline_with(&method, sigma, 6, dir.path(), &eval_args);
         assert_eq!(graph, want, "σ={sigma} mode {mode}");
-        // ... and the plant flag, step for step as offline: the learned filter followed the
-        // same plant
+        // ... and the plant flag, episode by episode as offline (its count of flagged steps):
+        // the learned filter followed the same plant
         let plant: BTreeMap<u64, u64> = doc["episodes"]
             .as_array()
             .unwrap()
@@ -129,10 +129,16 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
             offline_plant_flags(&method, sigma, dir.path()),
             "σ={sigma} mode {mode}: plant-flagged steps"
         );
-        if model.contains(&"--physics-draw") {
+        if model.contains(&"--physics-draw") || model.contains(&"--plant-change") {
             assert!(
                 plant.values().any(|&n| n > 0),
-                "no drawn plant raised the plant flag: {plant:?}"
+                "no changed or drawn plant raised the plant flag: {plant:?}"
+            );
+        }
+        if model.contains(&"--plant-change") {
+            assert!(
+                graph.values().all(|(ret, _)| *ret > 250.0),
+                "an episode ended before the change: {graph:?}"
             );
         }
         // Nothing lost: one diagnostics message per decided step, every state seen once.

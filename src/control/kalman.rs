@@ -78,6 +78,9 @@ pub const PARAM_DRIFT: f64 = 1e-3;
 /// exact up to rounding).
 const LEARNED_POSITION_VARIANCE: f64 = 1e-10;
 
+/// Readings in a row a component that never changed may repeat before it counts as frozen.
+const FROZEN_RUN: u32 = 10;
+
 /// How much the adaptive filter doubts its first readings: the measurement variance it starts
 /// from (per dimension), forgotten linearly as its window of innovations fills. Without it the
 /// first reading was taken for the state and a noise present from power-on was learnt too late
@@ -140,6 +143,8 @@ struct Adaptive {
     /// (those that changed): their smallest is a quantized sensor's resolution, or (a
     /// continuous one) near 0.
     steps: [VecDeque<f64>; 4],
+    /// Readings in a row each component has repeated.
+    run: [u32; 4],
     /// Whether each component's previous innovation was beyond the gate.
     gated: [bool; 4],
     /// Components skipped as outliers or frozen, over the filter's life.
@@ -231,7 +236,7 @@ impl Adaptive {
     /// the sensor's smallest step from those that do not).
     fn repeats(&mut self, z: &[f32; 4]) -> [bool; 4] {
         let last = self.last_z.replace(*z);
-        std::array::from_fn(|i| match last {
+        let repeats: [bool; 4] = std::array::from_fn(|i| match last {
             Some(l) if l[i].to_bits() == z[i].to_bits() => true,
             Some(l) => {
                 let d = (f64::from(z[i]) - f64::from(l[i])).abs();
@@ -245,7 +250,11 @@ impl Adaptive {
                 false
             }
             None => false,
-        })
+        });
+        for (run, repeated) in self.run.iter_mut().zip(repeats) {
+            *run = if repeated { *run + 1 } else { 0 };
+        }
+        repeats
     }
 
     fn record(&mut self, i: usize, nu: f64, prior: f64) {
@@ -430,15 +439,6 @@ impl PlantBelief {
             (self.coef[j] - self.prior[j]).abs()
                 > PLANT_TOLERANCE * p + PLANT_SIGNIFICANCE * self.std[j]
         })
-    }
-
-    /// The largest distance of a coefficient from its prior, in shares of the prior.
-    pub fn drift(&self) -> f64 {
-        self.coef
-            .iter()
-            .zip(self.prior)
-            .map(|(c, p)| ((c - p) / p).abs())
-            .fold(0.0, f64::max)
     }
 }
 
@@ -692,7 +692,7 @@ impl KalmanFilter {
             && z.iter().all(|v| v.is_finite());
         let nonfinite = z.iter().filter(|v| !v.is_finite()).count() as u8;
         if self.model == Model::Learned {
-            return self.observe_learned(&z, &r, &frozen, exact, nonfinite);
+            return self.observe_learned(&z, &r, &frozen, nonfinite);
         }
         let start = |z: Vector4<f64>| {
             let z = z.map(|v| if v.is_finite() { v } else { 0.0 });
@@ -752,14 +752,14 @@ impl KalmanFilter {
         z: &Vector4<f64>,
         r: &[f64; 4],
         frozen: &[bool; 4],
-        exact: bool,
         nonfinite: u8,
     ) -> Estimate {
         let head = |x: &SVector<f64, 8>| -> [f64; 4] { std::array::from_fn(|i| x[i]) };
         let (x, p) = match self.augmented {
-            Some(xp) if !exact => xp,
-            // The episode's first observation, or an exact one (warm-up, σ = 0): the state is
-            // the observation itself; what was learnt of the model so far is kept.
+            // An exact observation (warm-up, σ = 0) is measured with the exact variance, so
+            // the model still learns from it.
+            Some(xp) => xp,
+            // The episode's first observation: the state is the observation itself.
             previous => {
                 let coef = previous.map(|(x, p)| {
                     (
@@ -844,17 +844,25 @@ fn update<const N: usize>(
         if let Some(a) = adaptive.as_deref_mut() {
             let nu = z[i] - x_prior[i];
             let s = p[(i, i)] + r[i];
+            let gate = a.constants.gate;
             if repeats[i] {
                 // never measured (a repeat adds nothing a quantized sensor would not have
                 // shown before), but reported as skipped — a faulty sensor — only when the
-                // state is predicted further from it than the sensor's smallest step
-                if nu.abs() > a.min_step(i) {
+                // state is predicted further from it than the sensor's smallest step (before
+                // the component ever changed, once it repeated FROZEN_RUN readings in a row:
+                // a quantized sensor changes within a few steps of a moving cart-pole)
+                let step = a.min_step(i);
+                let frozen = if step.is_finite() {
+                    nu.abs() > step
+                } else {
+                    a.run[i] >= FROZEN_RUN
+                };
+                if frozen {
                     a.rejected += 1;
                     skipped += 1;
                 }
                 continue;
             }
-            let gate = a.constants.gate;
             let outlier = nu * nu > gate * gate * s;
             // One innovation beyond the gate is an outlier, skipped and not learnt from;
             // a second in a row is the noise having changed, which the estimate learns.
@@ -1184,6 +1192,56 @@ mod tests {
             assert!(!Physics::is_terminal(s), "fell at {t}");
         }
         assert!(repeats > 50, "the sensor repeated only {repeats} readings");
+    }
+
+    /// The same quantized sensor stuck for 30 steps, and one component frozen from the first
+    /// reading: both are caught as frozen (skipped), where the quantized readings were not.
+    #[test]
+    fn a_quantized_sensor_that_sticks_and_one_frozen_from_the_start_are_caught() {
+        let res = [0.001, 0.001, 2.0 * std::f64::consts::PI / 4096.0, 0.0015];
+        let quantize = |s: &[f64; 4]| -> [f32; 4] {
+            std::array::from_fn(|i| ((s[i] / res[i]).round() * res[i]) as f32)
+        };
+        let lqr = Lqr::shipped();
+        // stuck from step 200 to 229
+        let mut kf = KalmanFilter::adaptive(Model::Learned);
+        let mut s = [0.02, 0.01, -0.03, 0.02];
+        let (mut held, mut caught) = (None, 0);
+        for t in 0..260u32 {
+            let z = if (200..230).contains(&t) {
+                *held.get_or_insert(quantize(&s))
+            } else {
+                quantize(&s)
+            };
+            let e = kf.observe(t, &z);
+            if (200..230).contains(&t) {
+                caught += u32::from(e.skipped > 0);
+            } else {
+                assert_eq!(e.skipped, 0, "t = {t}");
+            }
+            let f = Physics::force(lqr.action(&e.state));
+            kf.applied(f);
+            s = Physics::step(s, f);
+        }
+        assert!(caught >= 20, "{caught} of 30 stuck steps caught");
+        // θ frozen at its first reading, the others live: once the prediction leaves the gate
+        let mut kf = KalmanFilter::adaptive(Model::Learned);
+        let mut s = [0.02, 0.01, -0.03, 0.02];
+        let first = quantize(&s)[2];
+        let mut caught = 0;
+        for t in 0..100u32 {
+            let mut z = quantize(&s);
+            z[2] = first;
+            let e = kf.observe(t, &z);
+            caught += u32::from(e.skipped > 0);
+            let f = Physics::force(lqr.action(&e.state));
+            kf.applied(f);
+            s = Physics::step(s, f);
+        }
+        assert!(
+            caught > 0,
+            "θ frozen from the first reading was never caught"
+        );
     }
 
     #[test]

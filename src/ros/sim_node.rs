@@ -45,7 +45,8 @@ pub struct SimConfig {
     /// Stop after this many episodes (None: run until stopped).
     pub episodes: Option<u32>,
     pub clock: Clock,
-    /// The plant's physics (Gymnasium's unless a run studies model mismatch).
+    /// The plant (Gymnasium's unless a run studies model mismatch: other constants, drawn per
+    /// episode, changed at a step).
     pub physics: crate::env::Plant,
     /// Matched `/cartpole/state` readers to wait for before the first step.
     pub readers: usize,
