@@ -152,7 +152,8 @@ pub const REPORTING: SeedRange = episode(
     "docs/RESULTS.md (the thesis's protocol on 0–9, every other table on 0–99) and `ipiv eval`'s \
      default. Looked at during design too: a failure on seed 9 prompted the told-nothing \
      filter's white-share floor, and until this register the fading fix's unit test ran on \
-     these seeds' noise.",
+     these seeds' noise; the learned filter's losses here after the warm-up (σ ≥ 0.2) \
+     prompted relearning the noise on a change (judged on filter-tuning 9000–9499).",
 );
 
 /// Choosing the companion network and the main job's hold.

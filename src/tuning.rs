@@ -69,6 +69,13 @@ pub fn candidates() -> Vec<Candidate> {
             Adaptation { param_drift, ..s },
         ));
     }
+    out.push((
+        "no relearning on a noise change".to_string(),
+        Adaptation {
+            relearn_on_change: false,
+            ..s
+        },
+    ));
     for first_reading_variance in [0.0, 0.01, 0.03, 0.1, 1.0, 3.0] {
         out.push((
             format!("first-reading variance {first_reading_variance}"),
