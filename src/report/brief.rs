@@ -157,11 +157,32 @@ pub fn body(b: &BriefInput) -> String {
     };
     let pole = |name: &str| detection(name).map_or(f64::NAN, |d| d.false_alarm_rate);
     let worst_pole = pole("pole −30").max(pole("pole +30"));
+    // the second flag on the same episodes: the share of their steps it flags
+    let plant = |name: &str| {
+        let (n, d) = b
+            .scenarios
+            .iter()
+            .filter(|(sc, _)| sc.name.starts_with(name))
+            .flat_map(|(sc, r)| {
+                r.iter()
+                    .filter(move |r| r.method == PI_TRIGGERED && r.sigma == sc.sigma)
+            })
+            .filter_map(|r| r.outcome.plant)
+            .fold((0u64, 0u64), |(n, d), f| {
+                (n + u64::from(f.noisy_flagged), d + u64::from(f.noisy_steps))
+            });
+        pct(crate::stats::share(n, d))
+    };
     let verdict = if worst_pole > 0.05 {
-        "the flag cannot yet tell a noisy sensor from a plant unlike its model"
+        "the noise flag cannot yet tell a noisy sensor from a plant unlike its model".to_string()
     } else {
-        "the noise flag does not take this plant mismatch for noise, and no flag yet says that \
-         the plant is not the model"
+        format!(
+            "the noise flag does not take this plant mismatch for noise, and the plant flag \
+             (the learned model moved away from the training plant's) flags {} / {} of those \
+             steps",
+            plant("pole −30"),
+            plant("pole +30")
+        )
     };
     let _ = writeln!(
         s,
