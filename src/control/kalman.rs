@@ -111,7 +111,7 @@ pub struct Adaptation {
     /// How far they may drift per step, as a share of their prior ([`PARAM_DRIFT`]).
     pub param_drift: f64,
     /// When two readings in a row are beyond the gate (the noise changed), the learned
-    /// filter's noise estimate starts afresh from the first-reading doubt (chosen on the
+    /// filter's noise estimate starts over from the first-reading doubt (chosen on the
     /// filter-tuning seeds 9000–9499: the main job after the warm-up at σ = 0.2 … 0.5 scored
     /// 500 / 500 / 498.4 / 497.5 with it, 499.2 / 497.5 / 491.7 / 485.4 without).
     pub relearn_on_change: bool,
@@ -872,7 +872,7 @@ fn update<const N: usize>(
             let outlier = nu * nu > gate * gate * s;
             // One innovation beyond the gate is an outlier, skipped and not learnt from;
             // a second in a row is the noise having changed, which the estimate learns —
-            // afresh: what it knew of the old noise goes, and the readings are doubted as at
+            // anew: what it knew of the old noise goes, and the readings are doubted as at
             // power-on (the first-reading doubt applies again as the window refills). The
             // learned model only (N > 4): through the skipped readings its prediction drifts,
             // where a filter told the physics predicts exactly and keeps its estimate.
