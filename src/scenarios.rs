@@ -509,15 +509,8 @@ pub fn sigma_step_text(s: &SigmaStep, mode: Mode) -> String {
 /// The told-nothing σ sweep: each filter told σ (and the physics) beside the same controller
 /// told nothing (the learned filter), and the LQR on the filter told the physics only.
 pub fn sweep_methods() -> &'static [Method] {
-    &[
-        Method::LqrEkf,
-        Method::LqrEkfPhysicsAuto,
-        Method::LqrEkfAuto,
-        Method::Ipiv(Mode::Filtered),
-        Method::IpivAuto(Mode::Filtered),
-        Method::Ipiv(Mode::Estimate),
-        Method::IpivAuto(Mode::Estimate),
-    ]
+    // the table's rows from lqr+ekf to ipiv-estimate-auto (a test pins the ends)
+    &METHODS[2..9]
 }
 
 /// The sweep's protocol: the thesis's σ grid and warm-up, uniform noise.
@@ -680,6 +673,14 @@ mod tests {
             let (action, _) = self.inner.act(step, obs);
             Ok(Act::plain(action, false))
         }
+    }
+
+    #[test]
+    fn the_sweep_runs_from_the_ekf_told_the_physics_to_the_default() {
+        let m = sweep_methods();
+        assert_eq!(m.first(), Some(&Method::LqrEkf));
+        assert!(m.contains(&Method::LqrEkfPhysicsAuto) && m.contains(&Method::LqrEkfAuto));
+        assert_eq!(m.last(), Some(&PI_TRIGGERED));
     }
 
     /// docs/LIMITS.md's claim that the stuck-sensor column is information-bound: every episode the
