@@ -526,6 +526,35 @@ mod tests {
         bad.write(&path).unwrap();
         let e = format!("{:#}", NodeSet::load(&path).unwrap_err());
         assert!(e.contains("view.addr") && e.contains("99999"), "{e}");
+        // A drawn plant's range and a plant change out of bounds, named as on the command line.
+        for (field, value, says) in [
+            (
+                "physics_draw",
+                "length=0.8..0.3",
+                "minimum 0.8 is above its maximum 0.3",
+            ),
+            ("physics_draw", "masscart=0..2", "masscart = 0 is outside"),
+            (
+                "plant_change",
+                "step=900,length=0.7",
+                "step = 900 is outside 1..499",
+            ),
+            (
+                "plant_change",
+                "step=250,length=-1",
+                "length = -1 is outside",
+            ),
+        ] {
+            let mut json = serde_json::to_value(&set).unwrap();
+            json["sim"]["plant"][field] = serde_json::Value::String(value.into());
+            std::fs::write(&path, json.to_string()).unwrap();
+            let e = format!("{:#}", NodeSet::load(&path).unwrap_err());
+            let named = field.replace('_', "-");
+            assert!(
+                e.contains(&named) && e.contains(says),
+                "{field} = {value}: {e}"
+            );
+        }
     }
 
     #[test]
