@@ -83,8 +83,12 @@ fn index(name: &str, what: &str) -> Result<usize> {
 /// `value` as parameter `name`, refused by name outside [`Params::set`]'s bounds.
 fn checked(name: &str, value: f64, what: &str) -> Result<f64> {
     let mut p = Params::GYMNASIUM;
-    p.set(name, value)
-        .map_err(|e| Error::invalid(what, e.to_string()))?;
+    p.set(name, value).map_err(|e| {
+        // the bound as Params::set says it, under this option's name
+        let text = e.to_string();
+        let bound = text.strip_prefix("invalid physics: ").unwrap_or(&text);
+        Error::invalid(what, bound.to_string())
+    })?;
     Ok(value)
 }
 
@@ -339,6 +343,7 @@ mod tests {
         ] {
             let e = Draw::parse(bad).unwrap_err().to_string();
             assert!(e.contains("physics-draw") && e.contains(says), "{bad}: {e}");
+            assert!(!e.contains("invalid physics:"), "named once: {e}");
         }
         for (bad, says) in [
             ("length=0.75", "no step="),
