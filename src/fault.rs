@@ -215,16 +215,13 @@ impl Fault {
             ..Self::none()
         };
         let (mut on, mut off) = (None, None);
-        let mut seen: Vec<&str> = Vec::new();
-        for item in rest.split(',').map(str::trim).filter(|i| !i.is_empty()) {
-            let (key, value) = item
-                .split_once('=')
-                .ok_or_else(|| bad(format!("{item:?} is not KEY=VALUE (in {spec:?})")))?;
-            let (key, value) = (key.trim(), value.trim());
-            if seen.contains(&key) {
-                return Err(bad(format!("{key} is given twice (in {spec:?})")));
-            }
-            seen.push(key);
+        for pair in crate::spec::pairs(rest) {
+            let (key, value) = pair.map_err(|b| match b {
+                crate::spec::Bad::NotPair(item) => {
+                    bad(format!("{item:?} is not KEY=VALUE (in {spec:?})"))
+                }
+                crate::spec::Bad::Twice(key) => bad(format!("{key} is given twice (in {spec:?})")),
+            })?;
             if kind == FaultKind::None {
                 return Err(bad(format!("fault none takes no parameters (got {key:?})")));
             }

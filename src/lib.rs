@@ -4,7 +4,7 @@
 //! - [`env`]: Gymnasium-exact CartPole-v1; [`noise`]: seeded observation noise; [`fault`]:
 //!   sensor faults beyond it;
 //!   [`seeding`]: independent random streams from one master seed; [`seed_register`]: every
-//!   range of seeds and its one use.
+//!   range of seeds and its one use; [`spec`]: the `KEY=VALUE,…` lists options take.
 //! - [`agent`]: the candle networks, losses, replay buffer, learner, acting and checkpoints.
 //! - [`config`]: the one validated config tree saved with every model.
 //! - [`control`]: model-based control — LQR and a Kalman filter on CartPole's known dynamics.
@@ -47,6 +47,7 @@ pub mod seed_register;
 pub mod seeding;
 pub mod shipped;
 pub mod sim;
+pub mod spec;
 pub mod stats;
 pub mod train;
 pub mod tuning;

@@ -99,29 +99,20 @@ impl Params {
     /// Gymnasium's constants changed by `NAME=VALUE[,NAME=VALUE…]` (e.g. `length=0.65`); the
     /// empty string is Gymnasium's.
     pub fn parse(spec: &str) -> crate::error::Result<Self> {
+        use crate::spec::Bad;
+        let invalid = |why: String| crate::error::Error::invalid("physics", why);
         let mut p = Self::GYMNASIUM;
-        let mut seen: Vec<&str> = Vec::new();
-        for item in spec.split(',').map(str::trim).filter(|i| !i.is_empty()) {
-            let (name, value) = item.split_once('=').ok_or_else(|| {
-                crate::error::Error::invalid(
-                    "physics",
-                    format!("{item:?} is not NAME=VALUE (e.g. length=0.65)"),
-                )
+        for pair in crate::spec::pairs(spec) {
+            let (name, value) = pair.map_err(|bad| match bad {
+                Bad::NotPair(item) => {
+                    invalid(format!("{item:?} is not NAME=VALUE (e.g. length=0.65)"))
+                }
+                Bad::Twice(name) => invalid(format!("{name} is given twice (in {spec:?})")),
             })?;
-            if seen.contains(&name.trim()) {
-                return Err(crate::error::Error::invalid(
-                    "physics",
-                    format!("{} is given twice (in {spec:?})", name.trim()),
-                ));
-            }
-            seen.push(name.trim());
-            let v: f64 = value.trim().parse().map_err(|_| {
-                crate::error::Error::invalid(
-                    "physics",
-                    format!("{name} = {value:?} is not a number"),
-                )
-            })?;
-            p.set(name.trim(), v)?;
+            let v: f64 = value
+                .parse()
+                .map_err(|_| invalid(format!("{name} = {value:?} is not a number")))?;
+            p.set(name, v)?;
         }
         Ok(p)
     }

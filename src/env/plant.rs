@@ -98,23 +98,20 @@ fn number(name: &str, v: &str, what: &str) -> Result<f64> {
         .map_err(|_| Error::invalid(what, format!("{name} = {v:?} is not a number")))
 }
 
-/// The items of `NAME=VALUE,…`, each name once.
+/// The items of `NAME=VALUE,…`, each name once (`example`: a list `what` takes).
 fn items<'a>(spec: &'a str, what: &str, example: &str) -> Result<Vec<(&'a str, &'a str)>> {
-    let mut out: Vec<(&str, &str)> = Vec::new();
-    for item in spec.split(',').map(str::trim).filter(|i| !i.is_empty()) {
-        let (k, v) = item.split_once('=').ok_or_else(|| {
-            Error::invalid(what, format!("{item:?} is not NAME=VALUE (e.g. {example})"))
-        })?;
-        let k = k.trim();
-        if out.iter().any(|(seen, _)| *seen == k) {
-            return Err(Error::invalid(
-                what,
-                format!("{k} is given twice (in {spec:?})"),
-            ));
-        }
-        out.push((k, v.trim()));
-    }
-    Ok(out)
+    crate::spec::pairs(spec)
+        .map(|pair| {
+            pair.map_err(|bad| match bad {
+                crate::spec::Bad::NotPair(item) => {
+                    Error::invalid(what, format!("{item:?} is not NAME=VALUE (e.g. {example})"))
+                }
+                crate::spec::Bad::Twice(k) => {
+                    Error::invalid(what, format!("{k} is given twice (in {spec:?})"))
+                }
+            })
+        })
+        .collect()
 }
 
 impl Draw {
