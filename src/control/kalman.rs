@@ -730,24 +730,28 @@ impl KalmanFilter {
                 skipped,
             };
         }
-        self.divergences += 1;
-        let (x, p) = match self.adaptive.as_mut() {
-            Some(a) => {
-                a.restart(); // what it learnt led here: start learning afresh too
-                             // and from the variance a fresh start assumes (the first readings' doubt)
-                let r0 = Vector4::from_fn(|i, _| a.variance(i));
-                (
-                    z.map(|v| if v.is_finite() { v } else { 0.0 }),
-                    Matrix4::from_diagonal(&r0),
-                )
-            }
-            None => start(z),
-        };
+        let r0 = self.diverged(&r);
+        let x = z.map(|v| if v.is_finite() { v } else { 0.0 });
+        let p = Matrix4::from_diagonal(&Vector4::from(r0));
         self.x = Some((x, p));
         Estimate {
             state: x.into(),
             reset: true,
             skipped,
+        }
+    }
+
+    /// The estimate turned non-finite: counts it, and returns the measurement variances to
+    /// restart from — `r` (told), or (told nothing) those of a noise estimate started anew:
+    /// what it learnt led here, so it learns again from the first readings' doubt.
+    fn diverged(&mut self, r: &[f64; 4]) -> [f64; 4] {
+        self.divergences += 1;
+        match self.adaptive.as_mut() {
+            Some(a) => {
+                a.restart();
+                std::array::from_fn(|i| a.variance(i))
+            }
+            None => *r,
         }
     }
 
@@ -793,14 +797,7 @@ impl KalmanFilter {
                 skipped,
             };
         }
-        self.divergences += 1;
-        let r0: [f64; 4] = match self.adaptive.as_mut() {
-            Some(a) => {
-                a.restart();
-                std::array::from_fn(|i| a.variance(i))
-            }
-            None => *r,
-        };
+        let r0 = self.diverged(r);
         // what it learnt led here: the model starts from its prior again
         let xp = self.start_learned(z, &r0, None);
         self.augmented = Some(xp);
