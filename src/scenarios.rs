@@ -334,20 +334,10 @@ pub fn detection_table(results: &[(Scenario, Vec<Record>)]) -> String {
     let plant_rows: [(&str, PlantCell); 3] = [
         (
             "plant flag: steps on the training plant flagged",
-            |c, pct| {
-                let n = c.iter().map(|f| u64::from(f.clean_flagged)).sum();
-                pct(crate::stats::share(
-                    n,
-                    c.iter().map(|f| u64::from(f.clean_steps)).sum(),
-                ))
-            },
+            |c, pct| pct(plant_share(c, false)),
         ),
         ("plant flag: steps on another plant flagged", |c, pct| {
-            let n = c.iter().map(|f| u64::from(f.noisy_flagged)).sum();
-            pct(crate::stats::share(
-                n,
-                c.iter().map(|f| u64::from(f.noisy_steps)).sum(),
-            ))
+            pct(plant_share(c, true))
         }),
         ("plant flag: median delay (steps)", |c, _| {
             let v: Vec<f64> = c.iter().filter_map(|f| f.delay.map(f64::from)).collect();
@@ -357,16 +347,39 @@ pub fn detection_table(results: &[(Scenario, Vec<Record>)]) -> String {
     for (label, cell) in plant_rows {
         let _ = write!(s, "| {label} |");
         for (sc, records) in results {
-            let counts: Vec<crate::eval::FlagCounts> = records
-                .iter()
-                .filter(|r| r.method == PI_TRIGGERED && r.sigma == sc.sigma)
-                .filter_map(|r| r.outcome.plant)
-                .collect();
-            let _ = write!(s, " {} |", cell(&counts, &pct));
+            let _ = write!(s, " {} |", cell(&plant_counts(records, sc.sigma), &pct));
         }
         s.push('\n');
     }
     s
+}
+
+/// The plant flag's counts per episode of the PI-triggered mode in one scenario's `records`.
+pub fn plant_counts(records: &[Record], sigma: f64) -> Vec<crate::eval::FlagCounts> {
+    records
+        .iter()
+        .filter(|r| r.method == PI_TRIGGERED && r.sigma == sigma)
+        .filter_map(|r| r.outcome.plant)
+        .collect()
+}
+
+/// The share of steps the plant flag flagged among those on another plant (`other`) or on
+/// the training plant (NaN without such steps).
+pub fn plant_share(counts: &[crate::eval::FlagCounts], other: bool) -> f64 {
+    let pick = |f: &crate::eval::FlagCounts| {
+        if other {
+            (f.noisy_flagged, f.noisy_steps)
+        } else {
+            (f.clean_flagged, f.clean_steps)
+        }
+    };
+    let (n, d) = counts
+        .iter()
+        .map(pick)
+        .fold((0u64, 0u64), |(n, d), (a, b)| {
+            (n + u64::from(a), d + u64::from(b))
+        });
+    crate::stats::share(n, d)
 }
 
 /// What the scenario tables assume, in words.

@@ -159,19 +159,15 @@ pub fn body(b: &BriefInput) -> String {
     let worst_pole = pole("pole −30").max(pole("pole +30"));
     // the second flag on the same episodes: the share of their steps it flags
     let plant = |name: &str| {
-        let (n, d) = b
-            .scenarios
+        b.scenarios
             .iter()
-            .filter(|(sc, _)| sc.name.starts_with(name))
-            .flat_map(|(sc, r)| {
-                r.iter()
-                    .filter(move |r| r.method == PI_TRIGGERED && r.sigma == sc.sigma)
+            .find(|(sc, _)| sc.name.starts_with(name))
+            .map_or("–".into(), |(sc, r)| {
+                pct(crate::scenarios::plant_share(
+                    &crate::scenarios::plant_counts(r, sc.sigma),
+                    true,
+                ))
             })
-            .filter_map(|r| r.outcome.plant)
-            .fold((0u64, 0u64), |(n, d), f| {
-                (n + u64::from(f.noisy_flagged), d + u64::from(f.noisy_steps))
-            });
-        pct(crate::stats::share(n, d))
     };
     let verdict = if worst_pole > 0.05 {
         "the noise flag cannot yet tell a noisy sensor from a plant unlike its model".to_string()
