@@ -27,6 +27,8 @@ pub struct Scenario {
     pub draw: &'static str,
     /// A [`crate::env::plant::Change::parse`] spec (empty: no change).
     pub change: &'static str,
+    /// Noise-free observations before the noise and the fault (the thesis's 50, or 0).
+    pub warmup: u32,
 }
 
 impl Scenario {
@@ -44,11 +46,11 @@ impl Scenario {
         })
     }
 
-    /// What an episode of it runs under: uniform white noise σ after the thesis's warm-up,
-    /// its fault and its plant.
+    /// What an episode of it runs under: uniform white noise σ after its warm-up, its fault
+    /// (from the end of the warm-up) and its plant.
     pub fn conditions(&self) -> Result<crate::eval::Conditions> {
         Ok(crate::eval::Conditions {
-            noise: crate::noise::NoiseModel::new(NoiseKind::Uniform, self.sigma, DEFAULT_WARMUP)?,
+            noise: crate::noise::NoiseModel::new(NoiseKind::Uniform, self.sigma, self.warmup)?,
             fault: Fault::parse(self.fault)?,
             physics: self.plant()?,
         })
@@ -64,6 +66,7 @@ pub const SCENARIOS: [Scenario; 14] = [
         physics: "",
         draw: "",
         change: "",
+        warmup: DEFAULT_WARMUP,
     },
     Scenario {
         name: "bursts σ=0.4 (≈50 on / 150 off)",
@@ -72,6 +75,7 @@ pub const SCENARIOS: [Scenario; 14] = [
         physics: "",
         draw: "",
         change: "",
+        warmup: DEFAULT_WARMUP,
     },
     Scenario {
         name: "bias +0.1 rad on θ",
@@ -80,6 +84,7 @@ pub const SCENARIOS: [Scenario; 14] = [
         physics: "",
         draw: "",
         change: "",
+        warmup: DEFAULT_WARMUP,
     },
     Scenario {
         name: "stuck (≈20 / 100), σ=0.1",
@@ -88,6 +93,7 @@ pub const SCENARIOS: [Scenario; 14] = [
         physics: "",
         draw: "",
         change: "",
+        warmup: DEFAULT_WARMUP,
     },
     Scenario {
         name: "dropout p=0.2, σ=0.1",
@@ -96,6 +102,7 @@ pub const SCENARIOS: [Scenario; 14] = [
         physics: "",
         draw: "",
         change: "",
+        warmup: DEFAULT_WARMUP,
     },
     Scenario {
         name: "lost p=0.2, σ=0.1",
@@ -104,6 +111,7 @@ pub const SCENARIOS: [Scenario; 14] = [
         physics: "",
         draw: "",
         change: "",
+        warmup: DEFAULT_WARMUP,
     },
     Scenario {
         name: "spikes p=0.02 ±1, σ=0.1",
@@ -112,6 +120,7 @@ pub const SCENARIOS: [Scenario; 14] = [
         physics: "",
         draw: "",
         change: "",
+        warmup: DEFAULT_WARMUP,
     },
     Scenario {
         name: "pole −30 %, σ=0.3",
@@ -120,6 +129,7 @@ pub const SCENARIOS: [Scenario; 14] = [
         physics: "length=0.35",
         draw: "",
         change: "",
+        warmup: DEFAULT_WARMUP,
     },
     Scenario {
         name: "pole +30 %, σ=0.3",
@@ -128,6 +138,7 @@ pub const SCENARIOS: [Scenario; 14] = [
         physics: "length=0.65",
         draw: "",
         change: "",
+        warmup: DEFAULT_WARMUP,
     },
     Scenario {
         name: "physics drawn, σ=0.1",
@@ -136,6 +147,7 @@ pub const SCENARIOS: [Scenario; 14] = [
         physics: "",
         draw: "standard",
         change: "",
+        warmup: DEFAULT_WARMUP,
     },
     Scenario {
         name: "physics drawn, σ=0.3",
@@ -144,6 +156,7 @@ pub const SCENARIOS: [Scenario; 14] = [
         physics: "",
         draw: "standard",
         change: "",
+        warmup: DEFAULT_WARMUP,
     },
     Scenario {
         name: "pole +50 % at step 250, σ=0.2",
@@ -152,14 +165,17 @@ pub const SCENARIOS: [Scenario; 14] = [
         physics: "",
         draw: "",
         change: "step=250,length=0.75",
+        warmup: DEFAULT_WARMUP,
     },
     Scenario {
-        name: "quantized (1 mm, 2π/4096 rad, and per s)",
+        name: "quantized from power-on (1 mm, 2π/4096 rad, and per s)",
         sigma: 0.0,
         fault: QUANTIZED,
         physics: "",
         draw: "",
         change: "",
+        // a quantized encoder is quantized from its first reading, not after a clean warm-up
+        warmup: 0,
     },
     Scenario {
         name: "one step late, σ=0.1",
@@ -168,6 +184,7 @@ pub const SCENARIOS: [Scenario; 14] = [
         physics: "",
         draw: "",
         change: "",
+        warmup: DEFAULT_WARMUP,
     },
 ];
 
@@ -232,6 +249,7 @@ pub fn run(
                 sigmas: vec![sc.sigma],
                 fault: Fault::parse(sc.fault)?,
                 physics: sc.plant()?,
+                warmup: sc.warmup,
                 ..base_config(selection, seeds, seed_base)
             };
             Ok((*sc, protocol::run(&cfg, models, on_episode)?))

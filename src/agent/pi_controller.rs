@@ -89,6 +89,15 @@ impl PiController {
         ) {
             self.selector.force_flag();
         }
+        // And no firing is a noise flag where, in those modes, the told-nothing filter takes
+        // the sensor for clean: the network doubts the state or the gate a reading within a
+        // clean sensor's noise, but the reading is good (a clean or finely quantized sensor:
+        // the flag's false alarms). The action is chosen as without it.
+        if self.selector.mode().needs_estimate()
+            && self.filter.as_ref().is_some_and(|f| f.sensor_clean())
+        {
+            self.selector.veto();
+        }
         let (ipiv, backup, lqr) = (&self.ipiv, &self.backup, &self.lqr);
         let on_estimate = self.estimate_net.as_ref().unwrap_or(ipiv);
         let mut decision = self.selector.select(&d.eval, &mut |alt| match alt {

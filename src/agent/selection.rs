@@ -22,6 +22,10 @@
 //!   flagged;
 //! - `model-backup`: IPIV-DQN while unflagged, the model-based controller (the LQR on the
 //!   filter's estimate) while flagged — a safety controller the intervals hand over to.
+//!
+//! In those modes, with a filter told nothing, *flagged* (the published noise flag) is the
+//! sensor's verdict: a firing while the filter takes the sensor for clean is the network
+//! doubting a good reading, acted on as above but not flagged ([`Selector::veto`]).
 
 use std::collections::VecDeque;
 
@@ -196,10 +200,14 @@ pub struct Decision {
     /// The statistic the detector tests against the AIS, and its value this step.
     pub detector: Statistic,
     pub statistic: f64,
-    /// The detector fired this step; `flagged` also covers the steps a firing is held.
+    /// The detector fired this step (or the input was faulty).
     pub fired: bool,
+    /// The noise flag: a firing within the hold that the state estimator did not take for a
+    /// clean sensor's ([`Selector::veto`]; the modes that act on the estimate may act on it
+    /// unflagged, where the network doubts a clean reading).
     pub flagged: bool,
-    /// Consecutive flagged steps up to and including this one.
+    /// Consecutive steps the network doubted (a firing within the hold, vetoed or not), up to
+    /// and including this one.
     pub consecutive: u32,
     pub mode: Mode,
     pub used: Used,
@@ -258,11 +266,15 @@ pub struct Selector {
     detector: Detector,
     /// Steps since the detector last fired (None: not yet this episode).
     since_fired: Option<u32>,
+    /// Steps since it last fired unvetoed: the noise flag's (None: not yet this episode).
+    since_noise: Option<u32>,
     consecutive: u32,
     /// PI midpoints of previous steps, newest last (at most `window`).
     history: VecDeque<[f32; N_ACTIONS]>,
     /// The next step fires whatever the intervals say (its input was found faulty).
     forced: bool,
+    /// The next step does not fire on the intervals (the sensor was found clean).
+    vetoed: bool,
 }
 
 impl Selector {
@@ -273,9 +285,11 @@ impl Selector {
             cfg,
             detector: Detector::new(cfg.statistic, cfg.ais),
             since_fired: None,
+            since_noise: None,
             consecutive: 0,
             history: VecDeque::with_capacity(cfg.window),
             forced: false,
+            vetoed: false,
         })
     }
 
@@ -288,6 +302,16 @@ impl Selector {
     /// be faulty — a component missing, frozen or an outlier, as the state estimator found.
     pub fn force_flag(&mut self) {
         self.forced = true;
+    }
+
+    /// Makes the next step's firing (the intervals' or a forced one) no noise flag: the state
+    /// estimator takes the sensor for clean, so wide intervals are the network's doubt and a
+    /// reading past the gate within a clean sensor's noise, not noise. The action is chosen
+    /// as without it (acting on the estimate where the network doubts costs nothing on a
+    /// clean sensor, and the companion network may do better there); only the flag is not
+    /// raised ([`Decision::flagged`]).
+    pub fn veto(&mut self) {
+        self.vetoed = true;
     }
 
     fn rolling_q(&self, q: &[f32; N_ACTIONS]) -> [f32; N_ACTIONS] {
@@ -318,16 +342,24 @@ impl ActionSelector for Selector {
         let width: [f32; N_ACTIONS] = std::array::from_fn(|i| upper[i] - lower[i]);
         let (statistic, fired) = self.detector.update(&width);
         let fired = fired || std::mem::take(&mut self.forced);
-        self.since_fired = if fired {
-            Some(0)
-        } else {
-            self.since_fired.map(|n| n.saturating_add(1))
+        let noise_fired = fired && !std::mem::take(&mut self.vetoed);
+        let since = |n: Option<u32>, now: bool| {
+            if now {
+                Some(0)
+            } else {
+                n.map(|n| n.saturating_add(1))
+            }
         };
-        let flagged = self.since_fired.is_some_and(|n| n <= self.cfg.hold);
-        self.consecutive = if flagged { self.consecutive + 1 } else { 0 };
+        self.since_fired = since(self.since_fired, fired);
+        self.since_noise = since(self.since_noise, noise_fired);
+        let held = |n: Option<u32>| n.is_some_and(|n| n <= self.cfg.hold);
+        // `acting`: the network doubts (its detector fired within the hold) — what the
+        // action follows; `flagged`: the same, less what the estimator took for a clean sensor
+        let (acting, flagged) = (held(self.since_fired), held(self.since_noise));
+        self.consecutive = if acting { self.consecutive + 1 } else { 0 };
         let backup_due = self.consecutive > self.cfg.backup_after;
         let mode = self.cfg.mode;
-        let (action, used) = match (flagged, mode) {
+        let (action, used) = match (acting, mode) {
             (_, Mode::Filtered) | (true, Mode::Estimate) => {
                 (argmax(&other(Alternative::Estimate)?), Used::Estimate)
             }
@@ -372,7 +404,9 @@ impl ActionSelector for Selector {
     fn reset(&mut self) {
         self.detector.reset();
         self.forced = false;
+        self.vetoed = false;
         self.since_fired = None;
+        self.since_noise = None;
         self.consecutive = 0;
         self.history.clear();
     }
@@ -484,6 +518,40 @@ mod tests {
             .collect();
         use Used::*;
         assert_eq!(used, vec![Rolling, Rolling, Rolling, Backup, Backup]);
+    }
+
+    /// A vetoed firing (the estimator took the sensor for clean) is acted on as any other,
+    /// but raises no noise flag, neither that step nor through the hold; a firing after it,
+    /// unvetoed, flags again; a forced one vetoed does not flag either.
+    #[test]
+    fn a_vetoed_firing_is_acted_on_but_not_flagged() {
+        let (wide, narrow) = (
+            ev([1.0, 0.0], [1.0, 0.0], 20.0),
+            ev([1.0, 0.0], [1.0, 0.0], 5.0),
+        );
+        let mut cfg = SelectionConfig::thesis(Mode::Estimate, 10.0);
+        cfg.hold = 2;
+        let mut s = Selector::new(cfg).unwrap();
+        let mut step = |e: &Evaluation, veto: bool, force: bool| {
+            if veto {
+                s.veto();
+            }
+            if force {
+                s.force_flag();
+            }
+            let d = s.select(e, &mut |_| Ok([0.0, 1.0])).unwrap();
+            (d.fired, d.flagged, d.used)
+        };
+        use Used::*;
+        assert_eq!(step(&wide, true, false), (true, false, Estimate));
+        assert_eq!(step(&narrow, false, false), (false, false, Estimate)); // held, unflagged
+        assert_eq!(step(&wide, false, false), (true, true, Estimate));
+        assert_eq!(step(&narrow, true, false), (false, true, Estimate)); // the hold stands
+        assert_eq!(step(&narrow, false, false), (false, true, Estimate));
+        assert_eq!(step(&narrow, false, false), (false, false, Ipiv));
+        assert_eq!(step(&narrow, true, true), (true, false, Estimate));
+        // a veto is for one step: the next firing flags
+        assert_eq!(step(&narrow, false, true), (true, true, Estimate));
     }
 
     #[test]

@@ -81,6 +81,15 @@ const LEARNED_POSITION_VARIANCE: f64 = 1e-10;
 /// Readings in a row a component that never changed may repeat before it counts as frozen.
 const FROZEN_RUN: u32 = 10;
 
+/// The measurement noise's standard deviation (raw state units, each dimension) at or below
+/// which the told-nothing filter takes its sensor for clean ([`KalmanFilter::sensor_clean`]):
+/// while every dimension's estimate is at or below it and the reading is within the gate of
+/// it of the prediction, a firing of the intervals' detector or of the outlier gate is no
+/// noise flag (the modes that act on the estimate; [`crate::agent::selection::Selector::veto`]).
+/// 1 cm and 0.01 rad: a sixth of the thesis's smallest noise (σ = 0.1, uniform: standard
+/// deviation 0.058), twenty times a 1 mm or 12-bit sensor's rounding (0.0003, 0.0004).
+pub const CLEAN_STD: f64 = 0.01;
+
 /// How much the adaptive filter doubts its first readings: the measurement variance it starts
 /// from (per dimension), forgotten linearly as its window of innovations fills. Without it the
 /// first reading was taken for the state and a noise present from power-on was learnt too late
@@ -115,6 +124,9 @@ pub struct Adaptation {
     /// filter-tuning seeds 9000–9499: the main job after the warm-up at σ = 0.2 … 0.5 scored
     /// 500 / 500 / 498.4 / 497.5 with it, 499.2 / 497.5 / 491.7 / 485.4 without).
     pub relearn_on_change: bool,
+    /// The noise's standard deviation at or below which the sensor counts as clean
+    /// ([`CLEAN_STD`]; 0: never).
+    pub clean_std: f64,
 }
 
 impl Adaptation {
@@ -127,6 +139,7 @@ impl Adaptation {
         param_prior_share: PARAM_PRIOR_SHARE,
         param_drift: PARAM_DRIFT,
         relearn_on_change: true,
+        clean_std: CLEAN_STD,
     };
 }
 
@@ -145,14 +158,21 @@ struct Adaptive {
     prior: [VecDeque<f64>; 4],
     /// The previous observation, to see a frozen component.
     last_z: Option<[f32; 4]>,
+    /// The last [`Adaptation::window`] readings of each component that differed from the one
+    /// before: the smallest gap between any two of them is a quantized sensor's resolution (all
+    /// its readings lie on one grid), or (a continuous one) near 0.
+    readings: [VecDeque<f64>; 4],
     /// The last [`Adaptation::window`] changes of each component between consecutive readings
-    /// (those that changed): their smallest is a quantized sensor's resolution, or (a
-    /// continuous one) near 0.
-    steps: [VecDeque<f64>; 4],
+    /// (those that changed): their smallest is a quantized sensor's resolution, but for a
+    /// velocity under CartPole's bang-bang force the change one step's force makes (~0.2).
+    changes: [VecDeque<f64>; 4],
     /// Readings in a row each component has repeated.
     run: [u32; 4],
     /// Whether each component's previous innovation was beyond the gate.
     gated: [bool; 4],
+    /// Whether the last reading was within the gate of a clean sensor's noise
+    /// ([`Adaptation::clean_std`]) of the prediction in every component.
+    quiet: bool,
     /// Components skipped as outliers or frozen, over the filter's life.
     rejected: u64,
 }
@@ -161,14 +181,26 @@ impl Adaptive {
     /// The measurement variance of dimension `i`: the white part of its innovations — half
     /// the mean squared difference of consecutive ones, which a prediction error that changes
     /// smoothly (a wrong model) hardly enters — less the prior variance, but at least
-    /// [`MIN_WHITE_SHARE`] of that white part.
+    /// [`MIN_WHITE_SHARE`] of that white part, and at least [`Self::change_floor`].
     fn variance(&self, i: usize) -> f64 {
+        self.white(i).max(self.change_floor(i)).max(EXACT_VARIANCE)
+    }
+
+    /// What the innovations say of the sensor alone: the white part, at least the rounding
+    /// to the sensor's resolution ([`Self::rounding`]) but without [`Self::change_floor`].
+    fn sensor_variance(&self, i: usize) -> f64 {
+        self.white(i).max(self.rounding(i)).max(EXACT_VARIANCE)
+    }
+
+    /// The white part of dimension `i`'s innovations (see [`Self::variance`]), at least the
+    /// first readings' doubt.
+    fn white(&self, i: usize) -> f64 {
         let nu = &self.nu[i];
         // the first readings' doubt, forgotten as the window fills
         let doubt = self.constants.first_reading_variance
             * (1.0 - nu.len() as f64 / self.constants.window.max(1) as f64).max(0.0);
         if nu.len() < 2 {
-            return doubt.max(EXACT_VARIANCE);
+            return doubt;
         }
         let n = (nu.len() - 1) as f64;
         let d2: f64 = nu
@@ -180,8 +212,6 @@ impl Adaptive {
         (d2 / 2.0 - self.prior_mean(i))
             .max(self.constants.min_white_share * d2 / 2.0)
             .max(doubt)
-            .max(self.rounding(i))
-            .max(EXACT_VARIANCE)
     }
 
     /// How much this step's prior variance `prior` of dimension `i` must grow to explain its
@@ -220,16 +250,47 @@ impl Adaptive {
         };
     }
 
-    /// The smallest step component `i` has shown over the last window of changes (∞ before
-    /// it changed).
-    fn min_step(&self, i: usize) -> f64 {
-        self.steps[i].iter().copied().fold(f64::INFINITY, f64::min)
+    /// The smallest gap between the last window of distinct readings of component `i`: the
+    /// sensor's resolution (∞ before it changed).
+    fn resolution(&self, i: usize) -> f64 {
+        let mut v: Vec<f64> = self.readings[i].iter().copied().collect();
+        v.sort_by(f64::total_cmp);
+        v.windows(2)
+            .map(|w| w[1] - w[0])
+            .filter(|&d| d > 0.0)
+            .fold(f64::INFINITY, f64::min)
     }
 
-    /// The variance of a rounding to the sensor's smallest step, s²/12: what a quantized
+    /// The smallest change between consecutive readings component `i` has shown over the
+    /// last window of changes (∞ before it changed).
+    fn min_step(&self, i: usize) -> f64 {
+        self.changes[i]
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// The variance of a rounding to the sensor's resolution s, s²/12: what a quantized
     /// sensor's readings are at least off by, however still the state (0 before it changed;
-    /// negligible for a continuous sensor, whose smallest step is near 0).
+    /// negligible for a continuous sensor).
     fn rounding(&self, i: usize) -> f64 {
+        let s = self.resolution(i);
+        if s.is_finite() {
+            s * s / 12.0
+        } else {
+            0.0
+        }
+    }
+
+    /// The measurement variance's floor: a rounding to the smallest change between
+    /// consecutive readings, s²/12. For a quantized sensor that is its resolution; for a
+    /// velocity under the bang-bang force it is the change of one step's force, so the learned
+    /// filter never takes a velocity reading for closer than that. The floor was meant as the
+    /// rounding alone; measured without it (the resolution instead) on the tuning seeds
+    /// 9000–9029, σ = 0.3, the learned coefficients grow confident enough on the clean warm-up's
+    /// velocities that the plant flag fires on the training plant (188 of 500 steps an
+    /// episode, return 421.3 against 500), so it stays.
+    fn change_floor(&self, i: usize) -> f64 {
         let s = self.min_step(i);
         if s.is_finite() {
             s * s / 12.0
@@ -238,20 +299,32 @@ impl Adaptive {
         }
     }
 
-    /// Whether each component of `z` repeats the previous reading bit for bit (and learns
-    /// the sensor's smallest step from those that do not).
+    /// Whether each component of `z` repeats the previous reading bit for bit (and keeps
+    /// those that do not, and their changes, to learn the sensor's resolution).
     fn repeats(&mut self, z: &[f32; 4]) -> [bool; 4] {
         let last = self.last_z.replace(*z);
         let repeats: [bool; 4] = std::array::from_fn(|i| match last {
             Some(l) if l[i].to_bits() == z[i].to_bits() => true,
             Some(l) => {
-                let d = (f64::from(z[i]) - f64::from(l[i])).abs();
+                let (z, l) = (f64::from(z[i]), f64::from(l[i]));
+                let window = self.constants.window.max(2);
+                let d = (z - l).abs();
                 if d.is_finite() && d > 0.0 {
-                    let steps = &mut self.steps[i];
-                    while steps.len() >= self.constants.window.max(2) {
-                        steps.pop_front();
+                    let changes = &mut self.changes[i];
+                    while changes.len() >= window {
+                        changes.pop_front();
                     }
-                    steps.push_back(d);
+                    changes.push_back(d);
+                }
+                if z.is_finite() {
+                    let readings = &mut self.readings[i];
+                    if readings.is_empty() && l.is_finite() {
+                        readings.push_back(l);
+                    }
+                    while readings.len() >= window {
+                        readings.pop_front();
+                    }
+                    readings.push_back(z);
                 }
                 false
             }
@@ -519,6 +592,18 @@ impl KalmanFilter {
     /// observation: including that observation's).
     pub fn noise_std(&self, t: u32) -> [f64; 4] {
         std::array::from_fn(|i| self.variance(t, i).sqrt())
+    }
+
+    /// Whether a told-nothing filter takes its sensor for clean after its last reading: every dimension's
+    /// estimated noise at or below [`Adaptation::clean_std`] (the first readings' doubt
+    /// counts: not before the window has seen enough), and this step's reading within the
+    /// gate of that noise of the prediction in every component (a noise that has just begun
+    /// shows there first). Always false when told the noise.
+    pub fn sensor_clean(&self) -> bool {
+        self.adaptive.as_ref().is_some_and(|a| {
+            let c = a.constants.clean_std;
+            a.quiet && (0..4).all(|i| a.sensor_variance(i) <= c * c)
+        })
     }
 
     /// Step `t` passed without an observation (it was lost): the estimate is predicted through
@@ -815,8 +900,8 @@ impl KalmanFilter {
 /// observed dimensions' prior when its innovations say the model is wrong, learns from the
 /// innovations and skips outlying components and those that `repeat` their previous reading;
 /// a repeat counts as frozen (skipped, a faulty sensor) when the prediction is further from
-/// it than the smallest step the sensor has shown (a quantized sensor repeats while the state
-/// stays within its resolution of the reading; a frozen one while the state moves away).
+/// it than the smallest change the sensor has shown (a quantized sensor repeats while the
+/// state stays within its resolution of the reading; a frozen one while the state moves away).
 /// Returns the posterior and the components counted as not measured.
 fn update<const N: usize>(
     mut adaptive: Option<&mut Adaptive>,
@@ -839,6 +924,9 @@ fn update<const N: usize>(
         p = SMatrix::<f64, N, N>::from_diagonal(&d) * p * SMatrix::<f64, N, N>::from_diagonal(&d);
     }
     let mut skipped = 0u8;
+    if let Some(a) = adaptive.as_deref_mut() {
+        a.quiet = z.iter().all(|v| v.is_finite());
+    }
     for i in 0..4 {
         if !z[i].is_finite() {
             skipped += 1;
@@ -848,10 +936,11 @@ fn update<const N: usize>(
             let nu = z[i] - x_prior[i];
             let s = p[(i, i)] + r[i];
             let gate = a.constants.gate;
+            a.quiet &= nu.abs() <= gate * a.constants.clean_std;
             if repeats[i] {
                 // never measured (a repeat adds nothing a quantized sensor would not have
                 // shown before), but reported as skipped — a faulty sensor — only when the
-                // state is predicted further from it than the sensor's smallest step (before
+                // state is predicted further from it than the sensor's smallest change (before
                 // the component ever changed, once it repeated FROZEN_RUN readings in a row:
                 // a quantized sensor changes within a few steps of a moving cart-pole)
                 let step = a.min_step(i);
@@ -866,6 +955,7 @@ fn update<const N: usize>(
                 }
                 continue;
             }
+            // within the gate of a clean sensor's noise is no outlier, whatever the estimate
             let outlier = nu * nu > gate * gate * s;
             // One innovation beyond the gate is an outlier, skipped and not learnt from;
             // a second in a row is the noise having changed, which the estimate learns —
@@ -1176,7 +1266,7 @@ mod tests {
 
     /// A quantized sensor from power-on, σ = 0: its rounding is no outlier and no frozen
     /// reading (the learned filter, under an LQR): its noise estimate stays at least at the
-    /// rounding's variance, s²/12, of its smallest step.
+    /// rounding's variance, s²/12, of its resolution.
     #[test]
     fn a_quantized_sensor_is_neither_an_outlier_nor_frozen() {
         let res = [0.001, 0.001, 2.0 * std::f64::consts::PI / 4096.0, 0.0015];
@@ -1203,6 +1293,40 @@ mod tests {
             assert!(!Physics::is_terminal(s), "fell at {t}");
         }
         assert!(repeats > 50, "the sensor repeated only {repeats} readings");
+        assert!(
+            kf.sensor_clean(),
+            "a 12-bit sensor's rounding taken for noise"
+        );
+    }
+
+    /// The sensor is taken for clean once its window has shown no noise — on a clean sensor,
+    /// not during the first readings' doubt — and not from the first reading of a noise that
+    /// begins (σ = 0.1 at step 100), nor at any step after.
+    #[test]
+    fn the_sensor_is_clean_when_its_innovations_say_so_and_not_once_noise_begins() {
+        let mut kf = KalmanFilter::adaptive(Model::Learned);
+        let lqr = Lqr::shipped();
+        let mut rng = stream(7, Stream::Noise);
+        let noise = NoiseModel::new(NoiseKind::Uniform, 0.1, 100).unwrap();
+        let mut s = [0.02, 0.01, -0.03, 0.02];
+        let mut clean = Vec::new();
+        for t in 0..300u32 {
+            let z = noise.apply(t, s, &mut rng).map(|v| v as f32);
+            let e = kf.observe(t, &z);
+            clean.push(kf.sensor_clean());
+            let f = Physics::force(lqr.action(&e.state));
+            kf.applied(f);
+            s = Physics::step(s, f);
+        }
+        assert!(
+            !clean[0],
+            "clean from the first reading, before any evidence"
+        );
+        assert!(clean[60..100].iter().all(|&c| c), "{:?}", &clean[60..100]);
+        assert!(clean[100..].iter().all(|&c| !c), "clean under noise");
+        // told the noise, it never says so
+        let told = NoiseModel::new(NoiseKind::Uniform, 0.0, 0).unwrap();
+        assert!(!KalmanFilter::new(Model::Learned, told).sensor_clean());
     }
 
     /// The same quantized sensor stuck for 30 steps, and one component frozen from the first
