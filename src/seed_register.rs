@@ -318,15 +318,19 @@ pub const HELD_OUT_QUANTIZED: SeedRange = SeedRange {
 /// Issue 27: the noise flag as the sensor's verdict — a firing is no noise flag while the
 /// told-nothing filter takes the sensor for clean — and the quantized sensor from power-on
 /// (declared before its one run, after the two sensor ranges above were spent).
-pub const HELD_OUT_SENSOR_VERDICT: SeedRange = episode(
-    "held-out-sensor-verdict",
-    105_000,
-    105_100,
-    Use::HeldOut,
-    "the scenario table with the noise flag as the sensor's verdict: the quantized sensor from \
-     power-on (the default mode's return, ≥ 495, and its steps flagged as noise, ≤ 1 %), the \
-     noise flag on the clean steps of a ±30 % pole (≤ 5 %), every scenario's detection.",
-);
+pub const HELD_OUT_SENSOR_VERDICT: SeedRange = SeedRange {
+    // its one run: `ipiv eval --scenarios --seeds 100 --seed-base 105000` at 9426830
+    run: Some("9426830"),
+    ..episode(
+        "held-out-sensor-verdict",
+        105_000,
+        105_100,
+        Use::HeldOut,
+        "the scenario table with the noise flag as the sensor's verdict: the quantized sensor \
+     from power-on (the default mode's return, ≥ 495, and its steps flagged as noise, ≤ 1 %), \
+     the noise flag on the clean steps of a ±30 % pole (≤ 5 %), every scenario's detection.",
+    )
+};
 
 /// Issue 29: adversarial observations.
 pub const HELD_OUT_ATTACKS: SeedRange = episode(
