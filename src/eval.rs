@@ -91,7 +91,9 @@ impl Actor for PiController {
         Ok(Act {
             action: d.action,
             flagged: d.flagged,
-            fired: d.fired,
+            // a firing that flags: one vetoed as a clean sensor's detects nothing (the
+            // monitor reads the same from the diagnostics)
+            fired: d.fired && d.flagged,
             alternative: d.alternative(),
             used: Some(d.used),
             invalid_input,

@@ -24,6 +24,9 @@ struct Seen {
     alternative: bool,
     invalid_input: bool,
     plant_flagged: bool,
+    /// The policy's filter learns the plant (it published its model): its plant flag means
+    /// something.
+    plant_known: bool,
     /// The detector fired (its statistic above the AIS, or a reading the policy found faulty:
     /// [`crate::agent::selection::forces_flag`]), not only a held flag.
     fired: bool,
@@ -54,6 +57,10 @@ pub struct Monitor {
     /// (`ipiv run` knows what it injects): flags are then split into false alarms and
     /// detections.
     pub onset: Option<u32>,
+    /// The plant the simulator ran and its seed base, when known (`ipiv run` knows what it
+    /// simulates; a bag says it in the simulator's parameters): the plant flag is then scored
+    /// against its ground truth, as offline.
+    pub plant: Option<(crate::env::Plant, u64)>,
 }
 
 impl Monitor {
@@ -136,6 +143,24 @@ impl Monitor {
             }
             flags.count_step(v.flagged, v.fired, c, first.map(|f| t - f));
         }
+        // The plant flag against the plant's own ground truth: its coefficients beyond the
+        // tolerance from the training plant's (as `ipiv eval` scores it).
+        let plant = self.plant.as_ref().and_then(|(p, seed_base)| {
+            let mut counts = crate::eval::FlagCounts::default();
+            let mut onset = None;
+            for (&t, v) in steps.iter().filter(|(_, v)| v.plant_known) {
+                let differs = crate::control::identify::differs(
+                    &p.of(*seed_base, episode, t),
+                    crate::control::kalman::PLANT_TOLERANCE,
+                );
+                if differs && onset.is_none() {
+                    onset = Some(t);
+                }
+                let since = onset.map(|o| t - o);
+                counts.count_step(v.plant_flagged, v.plant_flagged, differs, since);
+            }
+            (counts.clean_steps + counts.noisy_steps > 0).then_some(counts)
+        });
         let out = EpisodeOutcome {
             ret: f64::from(len),
             steps: len,
@@ -147,9 +172,7 @@ impl Monitor {
             plant_flagged_steps: steps.values().filter(|v| v.plant_flagged).count() as u32,
             flags,
             nis: None,
-            // the plant flag's ground truth (the simulator's physics) is not on the wire: it is
-            // counted (plant_flagged_steps) but scored offline only (`ipiv eval --scenarios`)
-            plant: None,
+            plant,
         };
         self.finished.insert(episode, out);
         Some((episode, out))
@@ -192,12 +215,15 @@ impl Monitor {
                 alternative,
                 invalid_input: d.invalid_input,
                 plant_flagged: d.plant_flagged,
-                fired: (d.statistic.is_finite() && d.statistic > d.ais)
-                    || crate::agent::selection::forces_flag(
-                        d.mode.parse().ok(),
-                        d.invalid_input,
-                        d.skipped,
-                    ),
+                plant_known: !d.plant_model.is_empty(),
+                // a firing that flags (one the filter vetoed as a clean sensor's does not)
+                fired: d.flagged
+                    && ((d.statistic.is_finite() && d.statistic > d.ais)
+                        || crate::agent::selection::forces_flag(
+                            d.mode.parse().ok(),
+                            d.invalid_input,
+                            d.skipped,
+                        )),
             },
         );
     }
@@ -266,6 +292,49 @@ mod tests {
         assert!(lost.on_state(&end).is_none());
         let done = lost.finish_incomplete();
         assert_eq!((done[0].1.flagged_steps, done[0].2), (1, 3));
+    }
+
+    /// With the plant known, the plant flag is scored against it: steps before the plant's
+    /// change on the training plant (a flag there a false alarm), from the change on another
+    /// plant (the delay from the change to the first flag); without a published model (the
+    /// filter does not learn one) nothing is scored, and without the plant known neither.
+    #[test]
+    fn the_plant_flag_is_scored_against_the_plant_the_simulator_ran() {
+        let change = crate::env::plant::Change::parse("step=3,length=0.75").unwrap();
+        let plant = crate::env::Plant {
+            change: Some(change),
+            ..crate::env::Plant::default()
+        };
+        let run = |known: Option<(crate::env::Plant, u64)>, model: bool| {
+            let mut m = Monitor {
+                plant: known,
+                ..Monitor::default()
+            };
+            for t in 0..8u32 {
+                m.on_diagnostics(&Diagnostics {
+                    plant_flagged: [1, 5, 6, 7].contains(&t),
+                    plant_model: if model { vec![1.0; 4] } else { vec![] },
+                    ..diag(t, false, "ipiv")
+                });
+            }
+            let end = CartPoleState {
+                step: 8,
+                terminated: true,
+                ..CartPoleState::default()
+            };
+            m.on_state(&end).unwrap().1
+        };
+        let o = run(Some((plant, 0)), true);
+        let p = o.plant.expect("scored");
+        assert_eq!((p.clean_steps, p.clean_flagged), (3, 1), "{p:?}");
+        assert_eq!(
+            (p.noisy_steps, p.noisy_flagged, p.delay),
+            (5, 3, Some(2)),
+            "{p:?}"
+        );
+        assert_eq!(o.plant_flagged_steps, 4);
+        assert_eq!(run(Some((plant, 0)), false).plant, None);
+        assert_eq!(run(None, true).plant, None);
     }
 
     /// Observations that differ from the state are the ground truth: a flag on a step whose

@@ -650,13 +650,24 @@ pub fn detection_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
 
 /// Every episode as CSV.
 pub fn csv(records: &[Record]) -> String {
-    let mut s = String::from("method,sigma,seed,return,steps,decided,flagged_steps,first_flag,alternative_steps,invalid_inputs,plant_flagged_steps\n");
+    // the plant flag against its ground truth, where the filter learns the plant (else empty)
+    let mut s = String::from("method,sigma,seed,return,steps,decided,flagged_steps,first_flag,alternative_steps,invalid_inputs,plant_flagged_steps,plant_training_steps,plant_false_alarms,plant_other_steps,plant_other_flagged,plant_delay\n");
     for r in records {
         let o = &r.outcome;
         let first = o.first_flag.map_or(String::new(), |f| f.to_string());
+        let plant = o.plant.map_or(",,,,".to_string(), |p| {
+            format!(
+                "{},{},{},{},{}",
+                p.clean_steps,
+                p.clean_flagged,
+                p.noisy_steps,
+                p.noisy_flagged,
+                p.delay.map_or(String::new(), |d| d.to_string())
+            )
+        });
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{plant}",
             r.method.name(),
             r.sigma,
             r.seed,

@@ -46,6 +46,8 @@ pub struct SimCore {
     env: CartPole,
     last: Option<Step>,
     plant: Plant,
+    /// The plant the next episode runs ([`Self::set_plant`]), if it changes.
+    plant_next: Option<Plant>,
     /// The episode's physics at its start.
     start_params: Params,
 }
@@ -70,6 +72,7 @@ impl SimCore {
             env: CartPole::with_params(plant.base),
             last: None,
             plant,
+            plant_next: None,
             start_params: plant.base,
         };
         sim.start(episode);
@@ -78,11 +81,24 @@ impl SimCore {
 
     fn start(&mut self, episode: u32) {
         self.episode = episode;
+        if let Some(p) = self.plant_next.take() {
+            self.plant = p;
+        }
         let seed = self.seed_base.wrapping_add(u64::from(episode));
         self.start_params = self.plant.episode(seed);
         self.env.set_params(self.plant.at(self.start_params, 0));
         self.env.reset(&mut stream(seed, Stream::Reset));
         self.last = None;
+    }
+
+    /// The plant the next episode runs.
+    pub fn plant(&self) -> Plant {
+        self.plant_next.unwrap_or(self.plant)
+    }
+
+    /// Runs `plant` from the next episode on (the current one keeps its own).
+    pub fn set_plant(&mut self, plant: Plant) {
+        self.plant_next = Some(plant);
     }
 
     /// The plant's physics at the current step (what the next command moves).
@@ -261,6 +277,18 @@ impl NoiseCore {
 mod tests {
     use super::*;
     use crate::seeding::{stream, Stream};
+
+    /// A plant set during an episode runs from the next one on; the current keeps its own.
+    #[test]
+    fn a_plant_set_runs_from_the_next_episode() {
+        let mut sim = SimCore::new(3);
+        let short = Plant::from(Params::parse("length=0.3").unwrap());
+        sim.set_plant(short);
+        assert_eq!(sim.params(), Params::GYMNASIUM);
+        assert_eq!(sim.plant(), short);
+        sim.next_episode();
+        assert_eq!(sim.params(), short.base);
+    }
 
     #[test]
     fn stale_and_future_commands_change_nothing() {

@@ -29,6 +29,7 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
     let dir = tempfile::tempdir().unwrap();
     let noisy = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv-noisy");
     let thesis = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv");
+    let mut plant_scored = 0;
     for (sigma, mode, model) in [
         // The thesis-protocol agent (its calibration's default: the mean rule), per-step flags.
         (0.1, "none", &["--ipiv", thesis, "--hold", "0"][..]),
@@ -129,6 +130,40 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
             offline_plant_flags(&method, sigma, dir.path()),
             "σ={sigma} mode {mode}: plant-flagged steps"
         );
+        // ... and scored against the plant the monitor knows `ipiv run` simulates, as offline
+        // (where the offline method learns the plant: the node's filter of a mode that does
+        // not act on the estimate runs for the diagnostics alone, which offline has not)
+        let learns = !common::offline_column(&method, sigma, dir.path(), "plant_training_steps")
+            .values()
+            .all(String::is_empty);
+        plant_scored += usize::from(learns);
+        for (ours, theirs) in [
+            ("training_plant_steps", "plant_training_steps"),
+            ("false_alarms", "plant_false_alarms"),
+            ("other_plant_steps", "plant_other_steps"),
+            ("other_plant_flagged", "plant_other_flagged"),
+            ("detection_delay", "plant_delay"),
+        ] {
+            let scored: BTreeMap<u64, String> = doc["episodes"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|e| {
+                    let v = &e["plant_flag"][ours];
+                    (
+                        e["seed"].as_u64().unwrap(),
+                        v.as_u64().map_or(String::new(), |n| n.to_string()),
+                    )
+                })
+                .collect();
+            if learns {
+                assert_eq!(
+                    scored,
+                    common::offline_column(&method, sigma, dir.path(), theirs),
+                    "σ={sigma} mode {mode}: the plant flag's {ours}"
+                );
+            }
+        }
         if model.contains(&"--physics-draw") || model.contains(&"--plant-change") {
             assert!(
                 plant.values().any(|&n| n > 0),
@@ -150,6 +185,10 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
             doc["sim"]["states_published"].as_u64().unwrap()
         );
     }
+    assert!(
+        plant_scored >= 2,
+        "the plant flag was compared in {plant_scored} cases"
+    );
     // The reference controller as the policy node's controller: the same returns as offline.
     let (_, doc) = run_node_set(
         11,

@@ -100,6 +100,9 @@ fn rclpy_and_cyclone_receive_every_message_our_bag_recorded() {
             "0.2",
             "--mode",
             "rolling+backup",
+            // a pole shorter than the training one: the plant flag too has something to say
+            "--physics-draw",
+            "length=0.3..0.35",
             "--extra-readers",
             "2",
             "--timeout-s",
@@ -149,6 +152,15 @@ fn rclpy_and_cyclone_receive_every_message_our_bag_recorded() {
             for (i, (a, b)) in theirs[topic].iter().zip(msgs).enumerate() {
                 assert_eq!(a, b, "{who} {topic} message {i}: every field as recorded");
             }
+        }
+        // Both flags reached the peer: the noise flag and the plant flag each raised.
+        let diags = &theirs["/ipiv/diagnostics"];
+        for flag in ["flagged", "plant_flagged"] {
+            assert!(
+                diags.iter().any(|m| m[flag] == true),
+                "{who}: no {flag} in {} messages",
+                diags.len()
+            );
         }
         // Nothing published before the peer matched was lost: it saw the very first step.
         let first = &theirs["/ipiv/diagnostics"][0];
@@ -488,8 +500,14 @@ fn rclpy_sets_the_noise_sigma_at_run_time_and_the_observations_follow() {
         .as_str()
         .unwrap()
         .contains("rolling+backup"));
+    // The simulator's clock, period and seeds are read-only; its plant is settable.
     let sim_d = described["sim"].as_array().unwrap();
-    assert!(sim_d.iter().all(|d| d["read_only"] == true), "{sim_d:?}");
+    let read_only: Vec<bool> = sim_d.iter().map(|d| d["read_only"] == true).collect();
+    assert_eq!(
+        read_only,
+        [true, true, true, false, false, false],
+        "{sim_d:?}"
+    );
     // Refused by the descriptor, with the reason; the nodes kept running (the observations
     // below went on).
     let refused: Vec<(&str, bool)> = end["refused"]
@@ -514,6 +532,19 @@ fn rclpy_sets_the_noise_sigma_at_run_time_and_the_observations_follow() {
         refused[3].0.contains("sigma = 11 is out of range [0, 10]"),
         "{refused:?}"
     );
+    // A bad plant or sensor is refused naming the parameter and what is wrong.
+    for (i, says) in [
+        (4, &["physics_draw", "length", "0.8"][..]),
+        (5, &["physics", "masscart"][..]),
+        (6, &["plant_change", "step"][..]),
+        (7, &["fault", "not a resolution"][..]),
+        (8, &["fault", "1 to 10"][..]),
+    ] {
+        assert!(
+            says.iter().all(|s| refused[i].0.contains(s)),
+            "{i}: {says:?} in {refused:?}"
+        );
+    }
     assert_eq!(
         end["listed"],
         serde_json::json!(["fault", "model", "sigma", "warmup"])

@@ -342,7 +342,8 @@ def params(out):
     described = {}
     for n, names in [("noise", ["sigma", "model", "warmup", "fault", "gain"]),
                      ("policy", ["mode", "ais", "controller", "kf_sigma"]),
-                     ("sim", ["clock", "period_ms", "physics"])]:
+                     ("sim", ["clock", "period_ms", "seed_base", "physics", "physics_draw",
+                              "plant_change"])]:
         req = DescribeParameters.Request()
         req.names = names
         cli = node.create_client(DescribeParameters, f"/ipiv/{n}/describe_parameters")
@@ -355,7 +356,13 @@ def params(out):
         } for d in call(node, cli, req).descriptors]
     refused = []
     for n, name, value in [("policy", "controller", "lqr"), ("sim", "clock", "real-time"),
-                           ("noise", "warmup", -1), ("noise", "sigma", 11.0)]:
+                           ("noise", "warmup", -1), ("noise", "sigma", 11.0),
+                           # bad plants and sensors, as a ROS user may send them
+                           ("sim", "physics_draw", "length=0.8..0.3"),
+                           ("sim", "physics", "masscart=0"),
+                           ("sim", "plant_change", "step=600,length=0.75"),
+                           ("noise", "fault", "quantized:res=0"),
+                           ("noise", "fault", "late:steps=11")]:
         req = SetParameters.Request()
         req.parameters = [Parameter(name, value=value).to_parameter_msg()]
         cli = node.create_client(SetParameters, f"/ipiv/{n}/set_parameters")

@@ -46,13 +46,72 @@ pub fn decoded(bag: &Bag) -> Result<Vec<(&str, Value)>> {
         .collect()
 }
 
-/// Returns, detection and width statistics from the bag's states and diagnostics.
+/// The plant the simulator ran, from its parameters' declaration on `/parameter_events`
+/// (`physics`, `physics_draw`, `plant_change`, `seed_base`): None when the bag has none (a
+/// bag of another recorder, or of a version that did not declare `seed_base`).
+pub fn recorded_plant(
+    event: &crate::wire::rcl_interfaces::ParameterEvent,
+) -> Option<Result<(crate::env::Plant, u64)>> {
+    use crate::env::plant::{Change, Draw};
+    if !event.node.ends_with("/sim") {
+        return None;
+    }
+    let get = |name: &str| event.new_parameters.iter().find(|p| p.name == name);
+    // a parameter's text, None when empty or not declared
+    let text = |name: &str| {
+        get(name)
+            .map(|p| p.value.string_value.as_str())
+            .filter(|s| !s.is_empty())
+    };
+    let seed_base = get("seed_base")?.value.integer_value as u64; // as declared (i64)
+    let parsed = (|| {
+        Ok(crate::env::Plant {
+            base: crate::env::Params::parse(text("physics").unwrap_or_default())?,
+            draw: text("physics_draw").map(Draw::parse).transpose()?,
+            change: text("plant_change").map(Change::parse).transpose()?,
+        })
+    })();
+    Some(
+        parsed.map(|p| (p, seed_base)).map_err(|e: Error| {
+            Error::invalid("the simulator's recorded parameters", e.to_string())
+        }),
+    )
+}
+
+/// Whether `event` is the simulator's setting its plant at run time (from its next episode
+/// on: which one a bag does not say).
+fn sets_plant(event: &crate::wire::rcl_interfaces::ParameterEvent) -> bool {
+    event.node.ends_with("/sim")
+        && event
+            .changed_parameters
+            .iter()
+            .any(|p| ["physics", "physics_draw", "plant_change"].contains(&p.name.as_str()))
+}
+
+/// Returns, detection and width statistics from the bag's states and diagnostics; the plant
+/// flag scored against the plant the simulator declared (not when it was set during the run).
 pub fn metrics(bag: &Bag) -> Result<Metrics> {
     let mut monitor = Monitor::default();
     let mut widths = Vec::new();
     let mut seen = HashSet::new();
     let (mut ais, mut mode, mut detector, mut last) = (f64::NAN, None, None, None);
-    for (topic, v) in decoded(bag)? {
+    let messages = decoded(bag)?;
+    let events = messages.iter().filter_map(|(_, v)| match v {
+        Value::ParameterEvent(e) => Some(e),
+        _ => None,
+    });
+    if events.clone().any(sets_plant) {
+        tracing::warn!(
+            "the simulator's plant was set during the run: the plant flag is not scored"
+        );
+    } else {
+        match events.filter_map(recorded_plant).next() {
+            Some(Ok(p)) => monitor.plant = Some(p),
+            Some(Err(e)) => tracing::warn!("{e}: the plant flag is not scored"),
+            None => {}
+        }
+    }
+    for (topic, v) in messages {
         match v {
             Value::State(s) if topic == topics::STATE.name => {
                 monitor.on_state(&s);
@@ -154,4 +213,71 @@ pub fn redecide(bag: &Bag, controller: PiController) -> Result<(u64, Vec<Differe
         }
     }
     Ok((decided, diffs))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::wire::rcl_interfaces::{Parameter, ParameterEvent, ParameterValue};
+
+    fn event(node: &str, params: &[(&str, ParameterValue)]) -> ParameterEvent {
+        ParameterEvent {
+            node: node.into(),
+            new_parameters: params
+                .iter()
+                .map(|(n, v)| Parameter {
+                    name: n.to_string(),
+                    value: v.clone(),
+                })
+                .collect(),
+            ..ParameterEvent::default()
+        }
+    }
+
+    fn text(s: &str) -> ParameterValue {
+        ParameterValue {
+            kind: 4,
+            string_value: s.into(),
+            ..ParameterValue::default()
+        }
+    }
+
+    /// The simulator's declared parameters say the plant and the seeds; another node's, or a
+    /// declaration without `seed_base` (an older bag), say nothing; a spec that does not parse
+    /// is an error naming what is wrong.
+    #[test]
+    fn the_recorded_plant_comes_from_the_simulators_declared_parameters() {
+        let seed = ParameterValue {
+            kind: 2,
+            integer_value: 7,
+            ..ParameterValue::default()
+        };
+        let sim = event(
+            "/ipiv/sim",
+            &[
+                ("physics", text("")),
+                ("physics_draw", text("length=0.3..0.8")),
+                ("plant_change", text("step=250,length=0.75")),
+                ("seed_base", seed.clone()),
+            ],
+        );
+        let (plant, base) = recorded_plant(&sim).unwrap().unwrap();
+        assert_eq!(base, 7);
+        assert_eq!(plant.draw.unwrap().spec(), "length=0.3..0.8");
+        assert_eq!(plant.change.unwrap().step, 250);
+        assert!(recorded_plant(&event("/ipiv/noise", &[("seed_base", seed.clone())])).is_none());
+        assert!(recorded_plant(&event("/ipiv/sim", &[("physics", text(""))])).is_none());
+        let bad = event(
+            "/ipiv/sim",
+            &[
+                ("physics_draw", text("length=0.8..0.3")),
+                ("seed_base", seed),
+            ],
+        );
+        let e = recorded_plant(&bad).unwrap().unwrap_err().to_string();
+        assert!(
+            e.contains("recorded parameters") && e.contains("length"),
+            "{e}"
+        );
+    }
 }

@@ -379,6 +379,31 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         m.widths.max,
         m.widths.ais
     );
+    let scored: Vec<&crate::eval::FlagCounts> = m
+        .episodes
+        .iter()
+        .filter_map(|(_, o)| o.plant.as_ref())
+        .collect();
+    if !scored.is_empty() {
+        let sum = |f: fn(&crate::eval::FlagCounts) -> u32| -> u64 {
+            scored.iter().map(|c| u64::from(f(c))).sum()
+        };
+        let (other, other_flagged) = (sum(|c| c.noisy_steps), sum(|c| c.noisy_flagged));
+        let (training, alarms) = (sum(|c| c.clean_steps), sum(|c| c.clean_flagged));
+        let mut delays: Vec<u32> = scored.iter().filter_map(|c| c.delay).collect();
+        delays.sort_unstable();
+        let changed = scored.iter().filter(|c| c.noisy_steps > 0).count();
+        let pct = |n: u64, of: u64| 100.0 * n as f64 / of.max(1) as f64;
+        println!(
+            "plant flag (against the plant the simulator's recorded parameters say): {other_flagged} of {other} steps on another plant ({:.1} %), detected in {} of {changed} episodes{}; {alarms} of {training} steps on the training plant ({:.1} %)",
+            pct(other_flagged, other),
+            delays.len(),
+            delays
+                .get(delays.len() / 2)
+                .map_or(String::new(), |d| format!(" (median delay {d} steps)")),
+            pct(alarms, training),
+        );
+    }
     let mut redecided = None;
     if a.redecide {
         let ipiv = crate::commands::args::load_policy_agent(&a.ipiv)?;

@@ -43,10 +43,62 @@ pub struct EpisodeReport {
     /// Steps from the noise's onset to the first flag on a corrupted step (None: never).
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub detection_delay: Option<u32>,
+    /// The plant flag against its ground truth (the simulator's plant known: `ipiv run`, or a
+    /// bag with the simulator's parameters): steps on the training plant and how many of them
+    /// it flagged (false alarms), steps on another plant and how many it flagged, and the steps
+    /// from the first on another plant to its first flag.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub plant_flag: Option<PlantFlagReport>,
+}
+
+/// The plant flag of one episode against its ground truth.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PlantFlagReport {
+    pub training_plant_steps: u32,
+    pub false_alarms: u32,
+    pub other_plant_steps: u32,
+    pub other_plant_flagged: u32,
+    pub detection_delay: Option<u32>,
+}
+
+impl From<&crate::eval::FlagCounts> for PlantFlagReport {
+    fn from(f: &crate::eval::FlagCounts) -> Self {
+        Self {
+            training_plant_steps: f.clean_steps,
+            false_alarms: f.clean_flagged,
+            other_plant_steps: f.noisy_steps,
+            other_plant_flagged: f.noisy_flagged,
+            detection_delay: f.delay,
+        }
+    }
+}
+
+/// The plant flag of one episode in words, for a per-episode line (", plant flag: …").
+pub fn plant_flag_summary(f: &crate::eval::FlagCounts) -> String {
+    let mut parts = Vec::new();
+    if f.noisy_steps > 0 {
+        let detected = match f.delay {
+            Some(d) => format!("detected after {d} steps on it"),
+            None => "not detected".to_string(),
+        };
+        parts.push(format!(
+            "{} of {} steps on another plant ({detected})",
+            f.noisy_flagged, f.noisy_steps
+        ));
+    }
+    if f.clean_steps > 0 {
+        parts.push(format!(
+            "{} of {} on the training plant",
+            f.clean_flagged, f.clean_steps
+        ));
+    }
+    format!(", plant flag: {}", parts.join(", "))
 }
 
 impl EpisodeReport {
-    /// Episode `episode` of a replay (no seed, no ground truth).
+    /// Episode `episode` of a replay (no seed; the noise flag's ground truth, which the
+    /// monitor may have had from the recorded observations, is not reported; the plant flag's
+    /// when the bag says the plant).
     pub fn replayed(episode: u32, o: &EpisodeOutcome) -> Self {
         Self {
             episode,
@@ -64,6 +116,7 @@ impl EpisodeReport {
             noisy_steps: None,
             noisy_flagged: None,
             detection_delay: None,
+            plant_flag: o.plant.as_ref().map(PlantFlagReport::from),
         }
     }
 

@@ -567,6 +567,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         )?)
         .or((a.injection.fault.kind() != crate::fault::FaultKind::None)
             .then_some(a.injection.warmup)),
+        plant: Some((a.plant.plant(), a.seed_base)),
         respawn: a.respawn,
     };
     println!(
@@ -593,8 +594,15 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
             (Some(_), None) if f.noisy_steps == 0 => ", ended before the noise".to_string(),
             (Some(_), None) => ", noise not detected".to_string(),
         };
+        // the plant flag against its ground truth, where there is something to say
+        let plant = match &o.plant {
+            Some(p) if !a.plant.plant().is_gymnasium() || o.plant_flagged_steps > 0 => {
+                crate::commands::reports::plant_flag_summary(p)
+            }
+            _ => String::new(),
+        };
         println!(
-            "episode {episode} (seed {}): return {:.0}, flagged {} of {} decided steps ({:.1} %){undecided}, false alarms {} of {} clean steps{detected}, first flag {first}, alternative (rolling/backup/estimate) {} steps",
+            "episode {episode} (seed {}): return {:.0}, flagged {} of {} decided steps ({:.1} %){undecided}, false alarms {} of {} clean steps{detected}, first flag {first}, alternative (rolling/backup/estimate) {} steps{plant}",
             a.seed_base.wrapping_add(u64::from(episode)),
             o.ret,
             o.flagged_steps,

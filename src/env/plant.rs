@@ -266,6 +266,15 @@ impl Plant {
         }
     }
 
+    /// The physics at step `step` of episode `episode` of a run whose episode k has seed
+    /// `seed_base + k` (what [`crate::sim::SimCore`] runs there).
+    pub fn of(&self, seed_base: u64, episode: u32, step: u32) -> Params {
+        self.at(
+            self.episode(seed_base.wrapping_add(u64::from(episode))),
+            step,
+        )
+    }
+
     /// Whether every episode runs on CartPole-v1's own physics.
     pub fn is_gymnasium(&self) -> bool {
         self.draw.is_none() && self.change.is_none() && self.base == Params::GYMNASIUM

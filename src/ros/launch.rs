@@ -41,6 +41,9 @@ pub struct LaunchConfig {
     /// The step of the first noisy observation the noise node injects (None: no noise), so
     /// the monitor can tell false alarms from detections.
     pub onset: Option<u32>,
+    /// The plant the simulator runs and its seed base, so the monitor scores the plant flag
+    /// against its ground truth.
+    pub plant: Option<(crate::env::Plant, u64)>,
     /// Restart a noise or policy node that died (exited unsuccessfully), up to this many times
     /// each (as ROS 2 launch's `respawn`); the simulator holds meanwhile. 0: a dead node ends
     /// the run.
@@ -212,6 +215,7 @@ pub fn run(
     let started = Instant::now();
     let mut monitor = Monitor::default();
     monitor.onset = cfg.onset;
+    monitor.plant = cfg.plant;
     monitor.track_observations = true;
     let mut events = pin!(futures::stream::select(
         futures::stream::select(

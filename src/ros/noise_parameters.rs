@@ -199,6 +199,21 @@ mod tests {
             ),
             (
                 "fault",
+                ParameterValue::String("quantized:res=0".into()),
+                "not a resolution",
+            ),
+            (
+                "fault",
+                ParameterValue::String("quantized:res=0.001+-1+0.001+0.001".into()),
+                "not a resolution",
+            ),
+            (
+                "fault",
+                ParameterValue::String("late:steps=11".into()),
+                "1 to 10",
+            ),
+            (
+                "fault",
                 ParameterValue::String("spikes:amp=2".into()),
                 "unknown parameter \"amp\"",
             ),

@@ -64,12 +64,15 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
     // Declared before the node, so the node drops first (which tells its spinner to stop) and
     // the spinner then ends while the participant still runs ([`runtime::spawn_spinner`]).
     let _spinner;
+    // the plant its parameters set, run from the next episode on
+    let plant = std::sync::Arc::new(std::sync::Mutex::new(cfg.physics));
     let mut node = node(
         &ctx,
         "sim",
         ros2_client::NodeOptions::new().start_parameter_services(false),
     )?;
-    let _parameters = crate::ros::sim_parameters::serve(&mut node, cfg.clock, cfg.physics)?;
+    let _parameters =
+        crate::ros::sim_parameters::serve(&mut node, cfg.clock, plant.clone(), cfg.seed_base)?;
     let lifecycle = Lifecycle::new(cfg.managed);
     let _lifecycle = lifecycle::serve(&mut node, lifecycle.clone())?;
     let state_pub = runtime::publisher::<CartPoleState>(&ctx, &mut node, topics::STATE)?;
@@ -154,6 +157,11 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
                 clock.publish(&mut out);
                 if matches!(ev, Event::Tick) {
                     continue;
+                }
+            }
+            if let Ok(p) = plant.lock() {
+                if *p != clock.sim.plant() {
+                    clock.sim.set_plant(*p);
                 }
             }
             let flow = match ev {

@@ -1,16 +1,64 @@
-//! The simulator's ROS parameters: what it was started with — its clock, period and physics —
-//! declared read-only, so `ros2 param get/describe` shows them and a set is refused.
+//! The simulator's ROS parameters: its clock, period and seeds, read-only (`ros2 param
+//! get/describe` shows them, a set is refused), and its plant — `physics`, `physics_draw`,
+//! `plant_change` — settable, from the next episode on (`ros2 param set /ipiv/sim
+//! physics_draw length=0.3..0.8`), each refused with what is wrong. A bag records their
+//! declaration and changes on `/parameter_events`, so it says what plant ran.
 
+use std::sync::{Arc, Mutex};
+
+use crate::env::Plant;
 use crate::error::Result;
 use crate::ros::parameter_services::{self, ParameterServices, Spec};
 use crate::ros::sim_clock::Clock;
 
-/// The simulator's parameters: what it was started with, read-only (`ros2 param get/describe`).
+/// Applies one change of the plant's parameters to `cur`, or says why it is refused.
+pub fn set_plant(
+    cur: &Plant,
+    name: &str,
+    value: &ros2_client::ParameterValue,
+) -> std::result::Result<Plant, String> {
+    use crate::env::plant::{Change, Draw};
+    let ros2_client::ParameterValue::String(spec) = value else {
+        return Err(format!("parameter {name} cannot take {value:?} (a string)"));
+    };
+    let refused = |e: crate::error::Error| format!("parameter {name}: {e}");
+    let spec = spec.trim();
+    Ok(match name {
+        "physics" => Plant {
+            base: crate::env::Params::parse(spec).map_err(refused)?,
+            ..*cur
+        },
+        "physics_draw" => Plant {
+            draw: (!spec.is_empty())
+                .then(|| Draw::parse(spec))
+                .transpose()
+                .map_err(refused)?,
+            ..*cur
+        },
+        "plant_change" => Plant {
+            change: (!spec.is_empty())
+                .then(|| Change::parse(spec))
+                .transpose()
+                .map_err(refused)?,
+            ..*cur
+        },
+        _ => {
+            return Err(format!(
+                "parameter {name} is read-only (set it on the command line)"
+            ))
+        }
+    })
+}
+
+/// The simulator's parameters; the plant's, when set, go into `plant` (the node runs them
+/// from its next episode on).
 pub fn serve(
     node: &mut ros2_client::Node,
     clock: Clock,
-    physics: crate::env::Plant,
+    plant: Arc<Mutex<Plant>>,
+    seed_base: u64,
 ) -> Result<ParameterServices> {
+    let physics = plant.lock().map(|p| *p).unwrap_or_else(|p| *p.into_inner());
     use ros2_client::ParameterValue::{Integer, String as Text};
     let period = match clock {
         Clock::Lockstep { resend } => resend,
@@ -29,26 +77,72 @@ pub fn serve(
         Spec::new(
             "physics",
             Text(physics.base.spec()),
-            "The plant's constants over Gymnasium's (model mismatch when not empty)",
+            "The plant's constants over Gymnasium's (model mismatch when not empty), from the next episode on",
+        )
+        .constraints("NAME=VALUE,... over gravity, masscart, masspole, length, force_mag"),
+        Spec::new(
+            "seed_base",
+            // a seed past i64's range shows as its two's complement (ROS integers are i64)
+            Integer(seed_base as i64),
+            "Episode k starts from seed seed_base + k (its start state, noise and drawn physics)",
         )
         .read_only(),
         Spec::new(
             "physics_draw",
             Text(physics.draw.map(|d| d.spec()).unwrap_or_default()),
-            "Physics drawn per episode, NAME=MIN..MAX,... (empty: not drawn)",
+            "Physics drawn per episode, NAME=MIN..MAX,... or standard (empty: not drawn), from the next episode on",
         )
-        .read_only(),
+        .constraints("NAME=MIN..MAX,... with min <= max, each within a tenth to ten times Gymnasium's value"),
         Spec::new(
             "plant_change",
             Text(physics.change.map(|c| c.spec()).unwrap_or_default()),
-            "The plant's change during an episode, step=N,NAME=VALUE,... (empty: none)",
+            "The plant's change during an episode, step=N,NAME=VALUE,... (empty: none), from the next episode on",
         )
-        .read_only(),
+        .constraints("step=N (1 to 499),NAME=VALUE,..."),
     ];
     parameter_services::serve(
         node,
         specs,
-        // Every parameter is read-only: the descriptors refuse each change first.
-        Box::new(|_| Err("the simulator's parameters are read-only".into())),
+        parameter_services::folding(plant, set_plant, |p: &Plant| {
+            tracing::info!("plant from the next episode on: {}", p.describe())
+        }),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ros2_client::ParameterValue::{Integer, String as Text};
+
+    /// Each plant parameter takes its spec and changes only itself; a bad one is refused with
+    /// the parameter's name and what is wrong, as on the command line; the others are
+    /// read-only.
+    #[test]
+    fn the_plant_parameters_are_checked_and_named() {
+        let p = Plant::default();
+        let drawn = set_plant(&p, "physics_draw", &Text("length=0.3..0.8".into())).unwrap();
+        assert_eq!(drawn.draw.unwrap().spec(), "length=0.3..0.8");
+        assert_eq!((drawn.base, drawn.change), (p.base, None));
+        let changed = set_plant(&drawn, "plant_change", &Text("step=250,length=0.75".into()));
+        assert_eq!(changed.unwrap().draw, drawn.draw);
+        let cleared = set_plant(&drawn, "physics_draw", &Text(String::new())).unwrap();
+        assert_eq!(cleared.draw, None);
+        for (name, spec, says) in [
+            ("physics_draw", "length=0.8..0.3", "length"),
+            ("physics_draw", "masspole=-0.1..0.1", "masspole"),
+            ("physics", "masscart=0", "masscart"),
+            ("physics", "length=-1", "length"),
+            ("plant_change", "step=500,length=0.75", "step"),
+            ("plant_change", "step=250,mass=1", "mass"),
+        ] {
+            let e = set_plant(&p, name, &Text(spec.into())).unwrap_err();
+            assert!(e.contains(name) && e.contains(says), "{name}={spec}: {e}");
+        }
+        assert!(set_plant(&p, "physics", &Integer(1))
+            .unwrap_err()
+            .contains("a string"));
+        assert!(set_plant(&p, "seed_base", &Text("1".into()))
+            .unwrap_err()
+            .contains("read-only"));
+    }
 }

@@ -183,15 +183,24 @@ pub fn offline_with(
 
 /// The plant-flagged steps per seed of the CSV [`offline_with`] wrote for `method` at `sigma`.
 pub fn offline_plant_flags(method: &str, sigma: f64, dir: &Path) -> BTreeMap<u64, u64> {
+    offline_column(method, sigma, dir, "plant_flagged_steps")
+        .into_iter()
+        .map(|(k, v)| (k, v.parse().unwrap()))
+        .collect()
+}
+
+/// Column `name` of the offline CSV [`offline_with`] wrote, by seed (as text: empty where the
+/// episode has none).
+pub fn offline_column(method: &str, sigma: f64, dir: &Path, name: &str) -> BTreeMap<u64, String> {
     let text = std::fs::read_to_string(dir.join(format!("{method}-{sigma}.csv"))).unwrap();
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
     let at = |name: &str| header.iter().position(|&h| h == name).unwrap();
-    let (seed, plant) = (at("seed"), at("plant_flagged_steps"));
+    let (seed, col) = (at("seed"), at(name));
     lines
         .map(|l| {
             let f: Vec<&str> = l.split(',').collect();
-            (f[seed].parse().unwrap(), f[plant].parse().unwrap())
+            (f[seed].parse().unwrap(), f[col].to_string())
         })
         .collect()
 }
