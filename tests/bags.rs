@@ -54,13 +54,18 @@ fn a_recorded_run_replays_exactly_and_reads_the_same_in_python() {
             "0.2",
             "--mode",
             "rolling+backup",
+            // a drawn pole: the bag says the plant, and replay scores the plant flag
+            "--physics-draw",
+            "length=0.3..0.35",
             "--record",
             &bag_arg,
         ],
         dir.path(),
     );
 
-    // Replay from the bag alone: the same returns and flags, and nothing differs on re-decide
+    // Replay from the bag alone: the same returns and flags, the plant flag scored as `ipiv
+    // run` scored it (against the plant the simulator's recorded parameters say), and
+    // nothing differs on re-decide
     // (the bag records the detector, K, W, w and the hold `ipiv run` used: 10 steps).
     let replay_json = dir.path().join("replay.json");
     let out = Command::new(ipiv())
@@ -91,6 +96,22 @@ fn a_recorded_run_replays_exactly_and_reads_the_same_in_python() {
             .collect()
     };
     assert_eq!(pick(&replay), pick(&run));
+    let plant = |v: &serde_json::Value| -> Vec<serde_json::Value> {
+        v["episodes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|e| e["plant_flag"].clone())
+            .collect()
+    };
+    assert_eq!(plant(&replay), plant(&run));
+    assert!(
+        plant(&run)
+            .iter()
+            .all(|p| p["other_plant_steps"].as_u64() > Some(0)),
+        "{:?}",
+        plant(&run)
+    );
     assert_eq!(
         replay["redecide"]["differences"].as_array().unwrap().len(),
         0
