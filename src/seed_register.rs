@@ -319,7 +319,10 @@ pub const HELD_OUT_QUANTIZED: SeedRange = SeedRange {
 /// told-nothing filter takes the sensor for clean — and the quantized sensor from power-on
 /// (declared before its one run, after the two sensor ranges above were spent).
 pub const HELD_OUT_SENSOR_VERDICT: SeedRange = SeedRange {
-    // its one run: `ipiv eval --scenarios --seeds 100 --seed-base 105000` at 9426830
+    // its one run: `ipiv eval --scenarios --seeds 100 --seed-base 105000` at 9426830, where a
+    // veto on a step the detector did not fire carried over to the next step's firing (the
+    // returns are untouched, the flags were too few); its flags are superseded by
+    // held-out-main-job-at-close
     run: Some("9426830"),
     ..episode(
         "held-out-sensor-verdict",
@@ -331,6 +334,23 @@ pub const HELD_OUT_SENSOR_VERDICT: SeedRange = SeedRange {
      the noise flag on the clean steps of a ±30 % pole (≤ 5 %), every scenario's detection.",
     )
 };
+
+/// Issue 27: the main job's σ sweep, with the thesis's warm-up and with noise from the first
+/// reading, and the scenario table, at the code issue 27 closes with (the first held-out sweep,
+/// 100000–100099, ran before the rounding floor, the frozen rule and the relearning; the
+/// sensor-verdict run, 105000–105099, with a veto that carried over to the next step;
+/// declared before its one run).
+pub const HELD_OUT_MAIN_JOB_AT_CLOSE: SeedRange = episode(
+    "held-out-main-job-at-close",
+    106_000,
+    106_100,
+    Use::HeldOut,
+    "the main job (ipiv-estimate-auto, hold 10) at σ = 0 … 0.5, after the warm-up (≥ 495 at σ ≤ \
+     0.3, ≥ 480 at 0.4 and 0.5) and from the first reading (≥ 495 at σ ≤ 0.3, ≥ 470 at 0.4 and \
+     0.5), beside lqr+ekf-auto; and the scenario table (pole ±30 % ≥ 480, drawn physics ≥ 490 / \
+     ≥ 470, the change ≥ 470, the quantized sensor ≥ 495 with ≤ 1 % of its steps flagged as \
+     noise, clean steps of a ±30 % pole ≤ 5 % flagged, every scenario's detection).",
+);
 
 /// Issue 29: adversarial observations.
 pub const HELD_OUT_ATTACKS: SeedRange = episode(
@@ -375,7 +395,7 @@ pub const TRAINING_RUNS: [SeedRange; 3] = [
 ];
 
 /// Every episode range, in the order `ipiv seeds` prints them.
-pub const EPISODE_RANGES: [SeedRange; 17] = [
+pub const EPISODE_RANGES: [SeedRange; 18] = [
     REPORTING,
     SELECTION,
     FILTER_TUNING,
@@ -388,6 +408,7 @@ pub const EPISODE_RANGES: [SeedRange; 17] = [
     HELD_OUT_SENSORS,
     HELD_OUT_QUANTIZED,
     HELD_OUT_SENSOR_VERDICT,
+    HELD_OUT_MAIN_JOB_AT_CLOSE,
     HELD_OUT_ATTACKS,
     PERIODIC_EVALUATION,
     CALIBRATION,

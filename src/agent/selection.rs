@@ -341,8 +341,13 @@ impl ActionSelector for Selector {
         })?;
         let width: [f32; N_ACTIONS] = std::array::from_fn(|i| upper[i] - lower[i]);
         let (statistic, fired) = self.detector.update(&width);
-        let fired = fired || std::mem::take(&mut self.forced);
-        let noise_fired = fired && !std::mem::take(&mut self.vetoed);
+        // both taken every step (a veto or a force is for this step only)
+        let (forced, vetoed) = (
+            std::mem::take(&mut self.forced),
+            std::mem::take(&mut self.vetoed),
+        );
+        let fired = fired || forced;
+        let noise_fired = fired && !vetoed;
         let since = |n: Option<u32>, now: bool| {
             if now {
                 Some(0)
@@ -550,7 +555,11 @@ mod tests {
         assert_eq!(step(&narrow, false, false), (false, true, Estimate));
         assert_eq!(step(&narrow, false, false), (false, false, Ipiv));
         assert_eq!(step(&narrow, true, true), (true, false, Estimate));
-        // a veto is for one step: the next firing flags
+        // a veto is for one step, fired or not: the next firing flags
+        for _ in 0..3 {
+            step(&narrow, false, false);
+        }
+        assert_eq!(step(&narrow, true, false), (false, false, Ipiv));
         assert_eq!(step(&narrow, false, true), (true, true, Estimate));
     }
 
