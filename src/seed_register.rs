@@ -340,7 +340,12 @@ pub const HELD_OUT_SENSOR_VERDICT: SeedRange = SeedRange {
 /// 100000–100099, ran before the rounding floor, the frozen rule and the relearning; the
 /// sensor-verdict run, 105000–105099, with a veto that carried over to the next step;
 /// declared before its one run).
-pub const HELD_OUT_MAIN_JOB_AT_CLOSE: SeedRange = episode(
+pub const HELD_OUT_MAIN_JOB_AT_CLOSE: SeedRange = SeedRange {
+    // its one run at ff9d841: `ipiv eval --ipiv models/ipiv-noisy --methods
+    // ipiv-estimate-auto,lqr+ekf-auto --hold 10 --seeds 100 --seed-base 106000`, the same with
+    // `--warmup 0`, and `ipiv eval --scenarios --seeds 100 --seed-base 106000`
+    run: Some("ff9d841"),
+    ..episode(
     "held-out-main-job-at-close",
     106_000,
     106_100,
@@ -350,7 +355,8 @@ pub const HELD_OUT_MAIN_JOB_AT_CLOSE: SeedRange = episode(
      0.5), beside lqr+ekf-auto; and the scenario table (pole ±30 % ≥ 480, drawn physics ≥ 490 / \
      ≥ 470, the change ≥ 470, the quantized sensor ≥ 495 with ≤ 1 % of its steps flagged as \
      noise, clean steps of a ±30 % pole ≤ 5 % flagged, every scenario's detection).",
-);
+    )
+};
 
 /// Issue 29: adversarial observations.
 pub const HELD_OUT_ATTACKS: SeedRange = episode(
