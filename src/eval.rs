@@ -91,8 +91,9 @@ impl Actor for PiController {
         Ok(Act {
             action: d.action,
             flagged: d.flagged,
-            // a firing that flags: one vetoed as a clean sensor's detects nothing (the
-            // monitor reads the same from the diagnostics)
+            // a firing that flags: one vetoed as a clean sensor's detects nothing, unless it
+            // falls within the hold of an earlier unvetoed one (the diagnostics carry no veto:
+            // the monitor reads the same from them)
             fired: d.fired && d.flagged,
             alternative: d.alternative(),
             used: Some(d.used),

@@ -191,6 +191,18 @@ impl Monitor {
             .collect()
     }
 
+    /// Takes one parameter event: once the simulator's plant is set during the run (it runs
+    /// from the next episode, which one the event does not say), the plant flag is no longer
+    /// scored.
+    pub fn on_parameter_event(&mut self, e: &crate::wire::rcl_interfaces::ParameterEvent) {
+        if self.plant.is_some() && sets_plant(e) {
+            tracing::warn!(
+                "the simulator's plant was set during the run: the plant flag is no longer scored"
+            );
+            self.plant = None;
+        }
+    }
+
     /// Takes one diagnostics message.
     pub fn on_diagnostics(&mut self, d: &Diagnostics) {
         self.diagnostics_received += 1;
@@ -216,7 +228,8 @@ impl Monitor {
                 invalid_input: d.invalid_input,
                 plant_flagged: d.plant_flagged,
                 plant_known: !d.plant_model.is_empty(),
-                // a firing that flags (one the filter vetoed as a clean sensor's does not)
+                // a firing that flags (one the filter vetoed as a clean sensor's does not,
+                // unless within the hold of an earlier one: as offline)
                 fired: d.flagged
                     && ((d.statistic.is_finite() && d.statistic > d.ais)
                         || crate::agent::selection::forces_flag(
@@ -236,6 +249,16 @@ impl Monitor {
         }
         self.complete(d.episode, false)
     }
+}
+
+/// Whether `event` is the simulator's setting its plant at run time (from its next episode
+/// on).
+pub fn sets_plant(event: &crate::wire::rcl_interfaces::ParameterEvent) -> bool {
+    event.node.ends_with("/sim")
+        && event
+            .changed_parameters
+            .iter()
+            .any(|p| ["physics", "physics_draw", "plant_change"].contains(&p.name.as_str()))
 }
 
 #[cfg(test)]
@@ -335,6 +358,39 @@ mod tests {
         assert_eq!(o.plant_flagged_steps, 4);
         assert_eq!(run(Some((plant, 0)), false).plant, None);
         assert_eq!(run(None, true).plant, None);
+    }
+
+    /// The simulator's plant set during the run stops the scoring; another node's change, or
+    /// the simulator's declaring its parameters, does not.
+    #[test]
+    fn a_plant_set_during_the_run_stops_the_plant_flags_scoring() {
+        use crate::wire::rcl_interfaces::{Parameter, ParameterEvent};
+        let event = |node: &str, name: &str, changed: bool| {
+            let p = vec![Parameter {
+                name: name.into(),
+                ..Parameter::default()
+            }];
+            ParameterEvent {
+                node: node.into(),
+                changed_parameters: if changed { p.clone() } else { vec![] },
+                new_parameters: if changed { vec![] } else { p },
+                ..ParameterEvent::default()
+            }
+        };
+        let mut m = Monitor {
+            plant: Some((crate::env::Plant::default(), 0)),
+            ..Monitor::default()
+        };
+        for e in [
+            event("/ipiv/noise", "physics_draw", true),
+            event("/ipiv/sim", "physics_draw", false),
+            event("/ipiv/sim", "clock", true),
+        ] {
+            m.on_parameter_event(&e);
+            assert!(m.plant.is_some(), "{e:?}");
+        }
+        m.on_parameter_event(&event("/ipiv/sim", "physics_draw", true));
+        assert!(m.plant.is_none());
     }
 
     /// Observations that differ from the state are the ground truth: a flag on a step whose

@@ -648,6 +648,21 @@ pub fn detection_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
     s
 }
 
+/// The plant flag's five CSV columns (training-plant steps, its false alarms, other-plant
+/// steps, those flagged, the delay): empty where it was not scored.
+pub fn plant_csv(p: Option<&crate::eval::FlagCounts>) -> String {
+    p.map_or(",,,,".to_string(), |p| {
+        format!(
+            "{},{},{},{},{}",
+            p.clean_steps,
+            p.clean_flagged,
+            p.noisy_steps,
+            p.noisy_flagged,
+            p.delay.map_or(String::new(), |d| d.to_string())
+        )
+    })
+}
+
 /// Every episode as CSV.
 pub fn csv(records: &[Record]) -> String {
     // the plant flag against its ground truth, where the filter learns the plant (else empty)
@@ -655,16 +670,7 @@ pub fn csv(records: &[Record]) -> String {
     for r in records {
         let o = &r.outcome;
         let first = o.first_flag.map_or(String::new(), |f| f.to_string());
-        let plant = o.plant.map_or(",,,,".to_string(), |p| {
-            format!(
-                "{},{},{},{},{}",
-                p.clean_steps,
-                p.clean_flagged,
-                p.noisy_steps,
-                p.noisy_flagged,
-                p.delay.map_or(String::new(), |d| d.to_string())
-            )
-        });
+        let plant = plant_csv(o.plant.as_ref());
         let _ = writeln!(
             s,
             "{},{},{},{},{},{},{},{},{},{},{},{plant}",

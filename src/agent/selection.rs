@@ -563,6 +563,22 @@ mod tests {
         assert_eq!(step(&narrow, false, true), (true, true, Estimate));
     }
 
+    /// A forced flag is for its own step: one on a step the detector also fired does not carry
+    /// over to the next (hold 0, so the next step stands on its own).
+    #[test]
+    fn a_force_on_a_firing_step_is_for_that_step_only() {
+        let (wide, narrow) = (
+            ev([1.0, 0.0], [1.0, 0.0], 20.0),
+            ev([1.0, 0.0], [1.0, 0.0], 5.0),
+        );
+        let mut s = Selector::new(SelectionConfig::thesis(Mode::Estimate, 10.0)).unwrap();
+        s.force_flag();
+        let d = s.select(&wide, &mut |_| Ok([0.0, 1.0])).unwrap();
+        assert!(d.fired && d.flagged);
+        let d = s.select(&narrow, &mut |_| Ok([0.0, 1.0])).unwrap();
+        assert!(!d.fired && !d.flagged, "{d:?}");
+    }
+
     #[test]
     fn estimate_acts_on_the_estimate_exactly_while_flagged_and_filtered_always() {
         let (wide, narrow) = (

@@ -63,7 +63,11 @@ pub fn recorded_plant(
             .map(|p| p.value.string_value.as_str())
             .filter(|s| !s.is_empty())
     };
-    let seed_base = get("seed_base")?.value.integer_value as u64; // as declared (i64)
+    // as declared (an i64; 2: rcl_interfaces' PARAMETER_INTEGER)
+    let seed_base = get("seed_base")
+        .filter(|p| p.value.kind == 2)?
+        .value
+        .integer_value as u64;
     let parsed = (|| {
         Ok(crate::env::Plant {
             base: crate::env::Params::parse(text("physics").unwrap_or_default())?,
@@ -78,16 +82,6 @@ pub fn recorded_plant(
     )
 }
 
-/// Whether `event` is the simulator's setting its plant at run time (from its next episode
-/// on: which one a bag does not say).
-fn sets_plant(event: &crate::wire::rcl_interfaces::ParameterEvent) -> bool {
-    event.node.ends_with("/sim")
-        && event
-            .changed_parameters
-            .iter()
-            .any(|p| ["physics", "physics_draw", "plant_change"].contains(&p.name.as_str()))
-}
-
 /// Returns, detection and width statistics from the bag's states and diagnostics; the plant
 /// flag scored against the plant the simulator declared (not when it was set during the run).
 pub fn metrics(bag: &Bag) -> Result<Metrics> {
@@ -100,7 +94,8 @@ pub fn metrics(bag: &Bag) -> Result<Metrics> {
         Value::ParameterEvent(e) => Some(e),
         _ => None,
     });
-    if events.clone().any(sets_plant) {
+    // a plant set during the run: which episode took it, a bag does not say
+    if events.clone().any(crate::monitor::sets_plant) {
         tracing::warn!(
             "the simulator's plant was set during the run: the plant flag is not scored"
         );

@@ -323,7 +323,7 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         "| episode | return | steps | flagged steps | first flag | alternative steps | invalid inputs | plant-flagged steps |\n|---|---|---|---|---|---|---|---|\n",
     );
     let mut csv = String::from(
-        "episode,return,steps,decided,flagged_steps,first_flag,alternative_steps,invalid_inputs,plant_flagged_steps\n",
+        "episode,return,steps,decided,flagged_steps,first_flag,alternative_steps,invalid_inputs,plant_flagged_steps,plant_training_steps,plant_false_alarms,plant_other_steps,plant_other_flagged,plant_delay\n",
     );
     for (k, o) in &m.episodes {
         let first = o.first_flag.map_or(String::new(), |f| f.to_string());
@@ -340,14 +340,15 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         );
         let _ = writeln!(
             csv,
-            "{k},{},{},{},{},{first},{},{},{}",
+            "{k},{},{},{},{},{first},{},{},{},{}",
             o.ret,
             o.steps,
             o.decided,
             o.flagged_steps,
             o.alternative_steps,
             o.invalid_inputs,
-            o.plant_flagged_steps
+            o.plant_flagged_steps,
+            crate::protocol::plant_csv(o.plant.as_ref())
         );
     }
     let rets: Vec<f64> = m.episodes.iter().map(|(_, o)| o.ret).collect();

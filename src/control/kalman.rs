@@ -22,15 +22,18 @@
 //!   measurement variance from its own innovations over the last [`ADAPTIVE_WINDOW`] steps
 //!   (covariance matching on the white part of the innovations: R̂ = ½ mean (ν_t − ν_{t−1})²
 //!   − mean P⁻, at least [`MIN_WHITE_SHARE`] of that white part — a prior error that changes
-//!   smoothly enters it less than P⁻ says — and the f32 rounding), inflates its prior when the
-//!   innovations are correlated in time (a fading memory for a plant unlike its model), skips a
-//!   component whose innovation is beyond [`GATE`] standard deviations (an outlier; learnt
-//!   from only when the next one is beyond it too, i.e. the noise changed) and a component
-//!   bit-identical to its previous value (a frozen sensor: a moving cart-pole never repeats a
-//!   reading), so it follows a σ changed at run time within the window. It doubts its first
-//!   readings: it starts from a wide measurement variance ([`FIRST_READING_VARIANCE`]) that it
-//!   forgets as the window fills, so a noise present from the first reading is not taken for
-//!   the state.
+//!   smoothly enters it less than P⁻ says — and at least a rounding to the smallest change
+//!   between consecutive readings, s²/12), inflates its prior when the innovations are
+//!   correlated in time (a fading memory for a plant unlike its model), skips a component whose
+//!   innovation is beyond [`GATE`] standard deviations (an outlier; learnt from only when the
+//!   next one is beyond it too, i.e. the noise changed), never measures a component that
+//!   repeats its previous reading bit for bit and counts it frozen (a faulty sensor) once the
+//!   prediction has left it by more than that smallest change (a quantized sensor repeats while
+//!   the state stays within its resolution), so it follows a σ changed at run time within the
+//!   window. It doubts its first readings: it starts from a wide measurement variance
+//!   ([`FIRST_READING_VARIANCE`]) that it forgets as the window fills, so a noise present from
+//!   the first reading is not taken for the state. It says when it takes the sensor for clean
+//!   ([`KalmanFilter::sensor_clean`], [`CLEAN_STD`]).
 //!
 //! Process noise covers the linearisation error only. A non-finite observation component is not
 //! measured that step (the prediction stands in for it); an estimate that turns non-finite is
@@ -87,7 +90,7 @@ const FROZEN_RUN: u32 = 10;
 /// it of the prediction, a firing of the intervals' detector or of the outlier gate is no
 /// noise flag (the modes that act on the estimate; [`crate::agent::selection::Selector::veto`]).
 /// 1 cm and 0.01 rad: a sixth of the thesis's smallest noise (σ = 0.1, uniform: standard
-/// deviation 0.058), twenty times a 1 mm or 12-bit sensor's rounding (0.0003, 0.0004).
+/// deviation 0.058), over twenty times a 1 mm or 12-bit sensor's rounding (0.0003, 0.0004).
 pub const CLEAN_STD: f64 = 0.01;
 
 /// How much the adaptive filter doubts its first readings: the measurement variance it starts
@@ -594,11 +597,14 @@ impl KalmanFilter {
         std::array::from_fn(|i| self.variance(t, i).sqrt())
     }
 
-    /// Whether a told-nothing filter takes its sensor for clean after its last reading: every dimension's
+    /// Whether a told-nothing filter takes its sensor for clean after its last reading: every
+    /// dimension's
     /// estimated noise at or below [`Adaptation::clean_std`] (the first readings' doubt
     /// counts: not before the window has seen enough), and this step's reading within the
-    /// gate of that noise of the prediction in every component (a noise that has just begun
-    /// shows there first). Always false when told the noise.
+    /// gate of that noise of the prediction in every component (where a noise that has just
+    /// begun shows first, but not always: at σ = 0.1 a first noisy reading is that close
+    /// about one step in sixteen). A reading the filter skipped (past the gate, frozen) within
+    /// that distance is no sign of a faulty sensor either. Always false when told the noise.
     pub fn sensor_clean(&self) -> bool {
         self.adaptive.as_ref().is_some_and(|a| {
             let c = a.constants.clean_std;
@@ -955,7 +961,6 @@ fn update<const N: usize>(
                 }
                 continue;
             }
-            // within the gate of a clean sensor's noise is no outlier, whatever the estimate
             let outlier = nu * nu > gate * gate * s;
             // One innovation beyond the gate is an outlier, skipped and not learnt from;
             // a second in a row is the noise having changed, which the estimate learns —

@@ -163,6 +163,13 @@ pub fn run(
     let _obs_sub = runtime::subscription::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;
     let _command_sub =
         runtime::subscription::<crate::wire::msgs::Command>(&ctx, &mut node, topics::COMMAND)?;
+    // The simulator's parameter changes: a plant set during the run is no longer the one the
+    // monitor scores the plant flag against.
+    let param_sub = runtime::subscription::<crate::wire::rcl_interfaces::ParameterEvent>(
+        &ctx,
+        &mut node,
+        topics::PARAMETER_EVENTS,
+    )?;
     // The children start unconfigured (managed); each is configured and activated as soon as
     // its lifecycle services answer: downstream first, so the simulator starts last.
     let mut lifecycle_clients = std::collections::BTreeMap::new();
@@ -208,6 +215,7 @@ pub fn run(
         State(Box<ros2_client::ReadResult<(CartPoleState, ros2_client::MessageInfo)>>),
         Obs(Box<ros2_client::ReadResult<(CartPoleState, ros2_client::MessageInfo)>>),
         Diag(Box<ros2_client::ReadResult<(Diagnostics, ros2_client::MessageInfo)>>),
+        Param(Option<crate::wire::rcl_interfaces::ParameterEvent>),
         Tick,
         Stop,
         Activated(&'static str, std::result::Result<(), String>),
@@ -223,7 +231,12 @@ pub fn run(
                 state_sub.async_stream().map(|r| Event::State(Box::new(r))),
                 obs_sub.async_stream().map(|r| Event::Obs(Box::new(r))),
             ),
-            diag_sub.async_stream().map(|r| Event::Diag(Box::new(r))),
+            futures::stream::select(
+                diag_sub.async_stream().map(|r| Event::Diag(Box::new(r))),
+                param_sub
+                    .async_stream()
+                    .map(|r| Event::Param(r.ok().map(|(e, _)| e))),
+            ),
         ),
         futures::stream::select(
             futures::stream::select(
@@ -273,6 +286,12 @@ pub fn run(
                         None
                     }
                 },
+                Event::Param(e) => {
+                    if let Some(e) = e {
+                        monitor.on_parameter_event(&e);
+                    }
+                    None
+                }
                 Event::Tick => {
                     if started.elapsed() > cfg.timeout {
                         return Err(Error::Timeout(format!(
