@@ -67,7 +67,10 @@ pub fn run() -> anyhow::Result<()> {
                 .with_writer(std::io::stderr)
                 .with_filter(stderr_filter),
         )
-        .with(crate::ros::rosout::RosoutLayer.with_filter(crate::ros::rosout::filter()))
+        .with(
+            crate::ros::framework::rosout::RosoutLayer
+                .with_filter(crate::ros::framework::rosout::filter()),
+        )
         .init();
     match Cli::parse().command {
         Command::Train(a) => offline::train(a),

@@ -25,32 +25,22 @@
 
 pub mod agent;
 pub mod bag;
-pub mod bench;
 pub mod cli;
 pub mod commands;
 pub mod config;
 pub mod control;
 pub mod env;
 pub mod error;
-pub mod eval;
-pub mod fault;
+pub mod experiments;
 pub mod monitor;
 pub mod names;
-pub mod noise;
-pub mod order;
 pub mod plot;
-pub mod protocol;
 pub mod report;
 pub mod ros;
-pub mod scenarios;
 pub mod seed_register;
 pub mod seeding;
-pub mod shipped;
-pub mod sim;
 pub mod spec;
 pub mod stats;
-pub mod train;
-pub mod tuning;
 pub mod wire;
 
 pub use error::{Error, Result};

@@ -14,7 +14,7 @@
 
 use std::collections::BTreeMap;
 
-use crate::eval::EpisodeOutcome;
+use crate::experiments::eval::EpisodeOutcome;
 use crate::wire::msgs::{CartPoleState, Diagnostics};
 
 /// What one step's diagnostics said.
@@ -134,7 +134,7 @@ impl Monitor {
             (Some(s), Some(o)) => s.iter().zip(o).any(|(a, b)| a.to_bits() != b.to_bits()),
             _ => self.onset.is_some_and(|on| t >= on),
         };
-        let mut flags = crate::eval::FlagCounts::default();
+        let mut flags = crate::experiments::eval::FlagCounts::default();
         let mut first: Option<u32> = None;
         for (&t, v) in &steps {
             let c = corrupted(t);
@@ -146,7 +146,7 @@ impl Monitor {
         // The plant flag against the plant's own ground truth: its coefficients beyond the
         // tolerance from the training plant's (as `ipiv eval` scores it).
         let plant = self.plant.as_ref().and_then(|(p, seed_base)| {
-            let mut counts = crate::eval::FlagCounts::default();
+            let mut counts = crate::experiments::eval::FlagCounts::default();
             let mut onset = None;
             for (&t, v) in steps.iter().filter(|(_, v)| v.plant_known) {
                 let differs = crate::control::identify::differs(

@@ -25,7 +25,7 @@ pub enum Stream {
     /// Noise-aware training: each episode's σ and its observation noise.
     TrainNoise = 8,
     /// Sensor faults (bursts, bias, stuck, dropout, spikes, lost, quantized, late:
-    /// [`crate::fault`]).
+    /// [`crate::env::fault`]).
     Fault = 9,
     /// Physics drawn per episode ([`crate::env::Plant`]).
     Plant = 10,

@@ -320,7 +320,7 @@ fn a_recorder_killed_with_sigkill_leaves_a_readable_prefix() {
     while flushed_states() <= 1000 && std::time::Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(250));
     }
-    let killed_at = ipiv::ros::runtime::now_ns();
+    let killed_at = ipiv::ros::framework::runtime::now_ns();
     rec.kill().unwrap(); // SIGKILL: no chance to finish the file
     rec.wait().unwrap();
     for c in [&mut sim, &mut noise, &mut policy] {
@@ -549,8 +549,8 @@ proptest! {
 
 #[test]
 fn play_republishes_every_message_in_order() {
-    use ipiv::ros::context::DdsOptions;
-    use ipiv::ros::runtime;
+    use ipiv::ros::framework::context::DdsOptions;
+    use ipiv::ros::framework::runtime;
     use ipiv::wire::msgs::{CartPoleState, Command as Cmd, Diagnostics};
     use ipiv::wire::topics;
     if !in_netns("play_republishes_every_message_in_order") {
@@ -563,7 +563,8 @@ fn play_republishes_every_message_in_order() {
     let ctx = dds.context().unwrap();
     let _spinner; // before the node: it drops after it (runtime::spawn_spinner)
     let mut me =
-        ipiv::ros::context::node(&ctx, "listener", ros2_client::NodeOptions::new()).unwrap();
+        ipiv::ros::framework::context::node(&ctx, "listener", ros2_client::NodeOptions::new())
+            .unwrap();
     // Volatile readers, as `ros2 topic echo`'s: the player waits for them (--readers 1) before
     // its first message.
     let states = runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::STATE).unwrap();

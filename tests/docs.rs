@@ -240,18 +240,18 @@ fn the_checks_find_what_they_are_for() {
 #[test]
 fn the_readme_s_transcript_is_what_the_main_job_scores() {
     use ipiv::agent::selection::Mode;
-    use ipiv::protocol::{self, Method, Models};
+    use ipiv::experiments::protocol::{self, Method, Models};
     let readme = read("README.md");
-    let agent = ipiv::shipped::noise_aware().unwrap();
-    let selection = ipiv::scenarios::main_job_selection(&agent).unwrap();
+    let agent = ipiv::experiments::shipped::noise_aware().unwrap();
+    let selection = ipiv::experiments::scenarios::main_job_selection(&agent).unwrap();
     let cfg = protocol::ProtocolConfig {
         methods: vec![Method::IpivAuto(Mode::Estimate)],
         sigmas: vec![0.1],
-        ..ipiv::scenarios::sweep_config(selection, 2, 0)
+        ..ipiv::experiments::scenarios::sweep_config(selection, 2, 0)
     };
     let models = Models {
         vanilla: Some(
-            ipiv::shipped::load(ipiv::config::Algo::Vanilla)
+            ipiv::experiments::shipped::load(ipiv::config::Algo::Vanilla)
                 .unwrap()
                 .policy(),
         ),
@@ -281,5 +281,46 @@ fn the_readme_s_transcript_is_what_the_main_job_scores() {
             o.flags.clean_steps
         );
         assert!(readme.contains(&line), "README's transcript lacks: {line}");
+    }
+}
+
+/// USAGE.md's "What is where" and the layout agree: every `src/…` path it names exists, and
+/// every module folder and top-level file under `src/` (and every folder of `src/ros/`) is
+/// named there.
+#[test]
+fn what_is_where_names_the_layout() {
+    let usage = std::fs::read_to_string(root().join("docs/USAGE.md")).unwrap();
+    let start = usage.find("## What is where").expect("no What is where");
+    let block = &usage[start..];
+    let block = &block[..block[4..].find("\n## ").map_or(block.len(), |i| i + 4)];
+    let named: std::collections::BTreeSet<String> = block
+        .split(|c: char| c.is_whitespace() || "(),;:`".contains(c))
+        .filter(|w| w.starts_with("src/"))
+        .map(|w| w.trim_end_matches('.').to_string())
+        .collect();
+    for w in &named {
+        assert!(
+            root().join(w).exists(),
+            "What is where names {w}, which does not exist"
+        );
+    }
+    let mut wanted = Vec::new();
+    for dir in ["src", "src/ros"] {
+        for e in std::fs::read_dir(root().join(dir)).unwrap() {
+            let e = e.unwrap();
+            let name = e.file_name().to_string_lossy().to_string();
+            let path = format!("{dir}/{name}");
+            if e.path().is_dir() {
+                wanted.push(format!("{path}/"));
+            } else if dir == "src"
+                && name.ends_with(".rs")
+                && !["lib.rs", "main.rs"].contains(&name.as_str())
+            {
+                wanted.push(path);
+            }
+        }
+    }
+    for w in wanted {
+        assert!(named.contains(&w), "What is where does not name {w}");
     }
 }

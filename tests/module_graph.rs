@@ -1,7 +1,8 @@
-//! The crate's module graph has no import cycle: every `crate::…` path in `src/` (comments and
-//! `#[cfg(test)] mod tests` left out) is an edge from the file's module to the module it names,
-//! and the graph of top-level modules, and of files, must be acyclic. A cycle is reported with
-//! the modules on it.
+//! The crate's module graph has no import cycle, and points one way: every `crate::…` path in
+//! `src/` (comments and `#[cfg(test)] mod tests` left out) is an edge from the file's module to
+//! the module it names; the graph of top-level modules, and of files, must be acyclic (a cycle
+//! is reported with the modules on it), and no module of the offline core may import an
+//! adapter (ROS, bags, the wire types, the monitor, the command layer).
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -160,4 +161,72 @@ fn the_cycle_check_finds_a_cycle() {
             .iter()
             .collect()
     );
+}
+
+/// The offline core: free of ROS, MCAP and the command line.
+const CORE: [&str; 13] = [
+    "agent",
+    "config",
+    "control",
+    "env",
+    "error",
+    "experiments",
+    "names",
+    "plot",
+    "report",
+    "seed_register",
+    "seeding",
+    "spec",
+    "stats",
+];
+/// The adapters over it.
+const ADAPTERS: [&str; 6] = ["bag", "cli", "commands", "monitor", "ros", "wire"];
+
+/// The imports from the core into an adapter in a top-level `graph`, as "core → adapter".
+fn core_imports_of_adapters(graph: &BTreeMap<String, BTreeSet<String>>) -> Vec<String> {
+    CORE.iter()
+        .flat_map(|c| {
+            graph
+                .get(*c)
+                .into_iter()
+                .flatten()
+                .filter(|t| ADAPTERS.contains(&t.as_str()))
+                .map(move |t| format!("{c} → {t}"))
+        })
+        .collect()
+}
+
+#[test]
+fn the_core_never_imports_an_adapter() {
+    let graph = edges(1);
+    let top: BTreeSet<&str> = graph
+        .iter()
+        .flat_map(|(a, ts)| std::iter::once(a.as_str()).chain(ts.iter().map(String::as_str)))
+        .collect();
+    // every top-level module is either core or adapter, so a new one is placed on purpose
+    for m in &top {
+        assert!(
+            CORE.contains(m) || ADAPTERS.contains(m),
+            "module {m} is neither core nor adapter: add it to one list"
+        );
+    }
+    assert!(
+        graph.get("experiments").is_some_and(|t| t.contains("env")),
+        "the scan found no core edges (experiments → env): it would pass on anything"
+    );
+    let wrong = core_imports_of_adapters(&graph);
+    assert!(wrong.is_empty(), "the core imports an adapter: {wrong:?}");
+}
+
+#[test]
+fn the_direction_check_finds_a_core_import_of_an_adapter() {
+    let mut g: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+    for (a, b) in [
+        ("ros", "env"),
+        ("experiments", "env"),
+        ("experiments", "bag"),
+    ] {
+        g.entry(a.into()).or_default().insert(b.into());
+    }
+    assert_eq!(core_imports_of_adapters(&g), ["experiments → bag"]);
 }

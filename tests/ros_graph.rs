@@ -16,8 +16,8 @@ use common::{
     run_node_set, wait_exit,
 };
 use futures::channel::mpsc::unbounded;
-use ipiv::ros::context::DdsOptions;
-use ipiv::ros::runtime;
+use ipiv::ros::framework::context::DdsOptions;
+use ipiv::ros::framework::runtime;
 use ipiv::wire::msgs::{CartPoleState, Command as Cmd, Diagnostics, Header};
 use ipiv::wire::topics;
 
@@ -495,7 +495,9 @@ fn bad_input_on_the_wire_is_rejected_and_every_node_keeps_running() {
     };
     let ctx = dds.context().unwrap();
     let _spinner; // before the node: it drops after it (runtime::spawn_spinner)
-    let mut me = ipiv::ros::context::node(&ctx, "tester", ros2_client::NodeOptions::new()).unwrap();
+    let mut me =
+        ipiv::ros::framework::context::node(&ctx, "tester", ros2_client::NodeOptions::new())
+            .unwrap();
     let command_pub = runtime::publisher::<Cmd>(&ctx, &mut me, topics::COMMAND).unwrap();
     let state_pub = runtime::publisher::<CartPoleState>(&ctx, &mut me, topics::STATE).unwrap();
     let obs_pub = runtime::publisher::<CartPoleState>(&ctx, &mut me, topics::OBSERVATION).unwrap();

@@ -17,7 +17,7 @@ mod common;
 
 use common::{in_netns, interrupt, node, run_node_set, wait_exit, Node};
 use ipiv::bag::reader;
-use ipiv::sim::SimCore;
+use ipiv::env::sim::SimCore;
 use serde_json::Value as Json;
 
 /// Starts `tests/ros_peer.py MODE OUT ARGS…` with rclpy's environment (target/rosenv/env.sh).

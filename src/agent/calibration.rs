@@ -20,9 +20,9 @@ use serde::{Deserialize, Serialize};
 use crate::agent::detector::{Detector, Statistic};
 use crate::agent::Policy;
 use crate::control::NisMonitor;
+use crate::env::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
 use crate::env::{CartPole, Physics, N_ACTIONS};
 use crate::error::{Error, Result};
-use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
 use crate::seeding::{stream, Stream};
 
 /// Calibration rollouts use seeds from here on (the register's `calibration` range).

@@ -166,7 +166,7 @@ mod tests {
     use crate::agent::selection::{Mode, Used};
     use crate::agent::QNetwork;
     use crate::config::{Algo, Config};
-    use crate::noise::{NoiseKind, NoiseModel};
+    use crate::env::noise::{NoiseKind, NoiseModel};
     use crate::seeding::{stream, Stream};
 
     fn net(algo: Algo, seed: u64) -> Policy {

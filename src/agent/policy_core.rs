@@ -8,9 +8,9 @@
 use crate::agent::selection::{Decision, Used};
 use crate::agent::PiController;
 use crate::control::ReferenceController;
+use crate::env::order::{InputOrder, Order};
 use crate::env::{MAX_EPISODE_STEPS, OBS_DIM};
 use crate::error::Result;
-use crate::order::{InputOrder, Order};
 
 /// What one observation led to.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -237,7 +237,7 @@ mod tests {
     /// a step it was told passed unseen.
     struct Logged(ReferenceController, Vec<(u32, Option<[f64; 4]>)>);
 
-    impl crate::eval::Actor for Logged {
+    impl crate::experiments::eval::Actor for Logged {
         fn reset(&mut self) {
             self.0.reset();
         }
@@ -245,10 +245,10 @@ mod tests {
             &mut self,
             step: u32,
             obs: &[f32; OBS_DIM],
-        ) -> crate::error::Result<crate::eval::Act> {
+        ) -> crate::error::Result<crate::experiments::eval::Act> {
             let (action, state) = self.0.act(step, obs);
             self.1.push((step, Some(state)));
-            Ok(crate::eval::Act::plain(action, false))
+            Ok(crate::experiments::eval::Act::plain(action, false))
         }
         fn missed(&mut self, step: u32) {
             self.0.missed(step);
@@ -262,12 +262,12 @@ mod tests {
     /// (step, estimate) per step, None for a lost one.
     fn lost_episode(
         seed: u64,
-        noise: crate::noise::NoiseModel,
-        fault: crate::fault::Fault,
+        noise: crate::env::noise::NoiseModel,
+        fault: crate::env::fault::Fault,
         mut act: impl FnMut(u32, Option<&[f32; OBS_DIM]>) -> Acted,
     ) -> Vec<(u32, Option<[f64; 4]>)> {
-        let mut sim = crate::sim::SimCore::new(seed);
-        let mut n = crate::sim::NoiseCore::with_fault(noise, fault, seed);
+        let mut sim = crate::env::sim::SimCore::new(seed);
+        let mut n = crate::env::sim::NoiseCore::with_fault(noise, fault, seed);
         let (mut held, mut log) = (0, vec![]);
         loop {
             let (seen, _) = n.perturb_marked(&sim.current());
@@ -306,12 +306,16 @@ mod tests {
     #[test]
     fn a_gap_in_the_steps_is_predicted_through_as_offline() {
         use crate::control::{KalmanFilter, Model};
-        use crate::eval::{run_episode_in, Conditions};
+        use crate::experiments::eval::{run_episode_in, Conditions};
         let filter = || Some(KalmanFilter::adaptive(Model::Nonlinear));
         let conditions = Conditions {
-            noise: crate::noise::NoiseModel::new(crate::noise::NoiseKind::Uniform, 0.1, 50)
-                .unwrap(),
-            fault: crate::fault::Fault::parse("lost:p=0.3").unwrap(),
+            noise: crate::env::noise::NoiseModel::new(
+                crate::env::noise::NoiseKind::Uniform,
+                0.1,
+                50,
+            )
+            .unwrap(),
+            fault: crate::env::fault::Fault::parse("lost:p=0.3").unwrap(),
             physics: crate::env::Plant::default(),
         };
         let mut c = core(Some(ReferenceController::new(filter())));
@@ -351,8 +355,9 @@ mod tests {
             )
         };
         let noise =
-            crate::noise::NoiseModel::new(crate::noise::NoiseKind::Uniform, 0.1, 0).unwrap();
-        let fault = crate::fault::Fault::parse("lost:p=0.3").unwrap();
+            crate::env::noise::NoiseModel::new(crate::env::noise::NoiseKind::Uniform, 0.1, 0)
+                .unwrap();
+        let fault = crate::env::fault::Fault::parse("lost:p=0.3").unwrap();
         let mut c = PolicyCore::new(pi(), None);
         let mut lost = 0;
         for seed in 0..10u64 {

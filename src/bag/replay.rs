@@ -8,7 +8,7 @@ use std::collections::{BTreeMap, HashSet};
 use crate::agent::{Outcome, PiController, PolicyCore};
 use crate::bag::reader::{Bag, Value};
 use crate::error::{Error, Result};
-use crate::eval::EpisodeOutcome;
+use crate::experiments::eval::EpisodeOutcome;
 use crate::monitor::Monitor;
 use crate::wire::topics;
 

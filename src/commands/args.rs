@@ -11,8 +11,8 @@ use crate::agent::detector::Statistic;
 use crate::agent::selection::{Mode, SelectionConfig};
 use crate::agent::Checkpoint;
 use crate::config::Algo;
-use crate::noise::{NoiseKind, DEFAULT_WARMUP};
-use crate::shipped;
+use crate::env::noise::{NoiseKind, DEFAULT_WARMUP};
+use crate::experiments::shipped;
 
 /// The detector's rule and threshold (shared by `eval`, `run`, `policy` and `replay`).
 #[derive(Debug, Clone, clap::Args, serde::Serialize, serde::Deserialize)]
@@ -152,7 +152,7 @@ pub struct InjectionArgs {
     /// stuck, dropout, spikes, lost, quantized or late, as KIND[:KEY=VALUE,…] (e.g.
     /// bursts:on=50,off=150; the fault table in docs/RESULTS.md; ROS parameter `fault`).
     #[arg(long, default_value = "none")]
-    pub fault: crate::fault::Fault,
+    pub fault: crate::env::fault::Fault,
 }
 
 /// The plant's physics (shared by `eval`, `sim` and `run`).

@@ -117,10 +117,10 @@ pub fn bag(c: BagCommand) -> anyhow::Result<()> {
             allow_truncated,
         } => {
             let bag = open(&path, allow_truncated)?;
-            let n = crate::ros::player::play(
+            let n = crate::ros::tools::player::play(
                 &bag,
-                &crate::ros::player::PlayConfig {
-                    dds: crate::ros::context::DdsOptions::from_env(localhost_only)?,
+                &crate::ros::tools::player::PlayConfig {
+                    dds: crate::ros::framework::context::DdsOptions::from_env(localhost_only)?,
                     rate: (!fast).then_some(rate),
                     readers: usize::from(readers),
                 },
@@ -301,9 +301,9 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
             || d.ais_rule.is_some()
             || d.hold.is_some()
             || a.estimator.kf_sigma != crate::control::KfSigma::Auto
-            || a.estimator.kf_noise != crate::noise::NoiseKind::Uniform
+            || a.estimator.kf_noise != crate::env::noise::NoiseKind::Uniform
             || a.estimator.kf_model != crate::control::Model::Learned
-            || a.estimator.kf_warmup != crate::noise::DEFAULT_WARMUP)
+            || a.estimator.kf_warmup != crate::env::noise::DEFAULT_WARMUP)
     {
         bail!(
             "--ais, --ais-rule, --hold and --kf-sigma/--kf-noise/--kf-model/--kf-warmup apply with \
@@ -348,7 +348,7 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
             o.alternative_steps,
             o.invalid_inputs,
             o.plant_flagged_steps,
-            crate::protocol::plant_csv(o.plant.as_ref())
+            crate::experiments::protocol::plant_csv(o.plant.as_ref())
         );
     }
     let rets: Vec<f64> = m.episodes.iter().map(|(_, o)| o.ret).collect();
@@ -380,13 +380,13 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         m.widths.max,
         m.widths.ais
     );
-    let scored: Vec<&crate::eval::FlagCounts> = m
+    let scored: Vec<&crate::experiments::eval::FlagCounts> = m
         .episodes
         .iter()
         .filter_map(|(_, o)| o.plant.as_ref())
         .collect();
     if !scored.is_empty() {
-        let sum = |f: fn(&crate::eval::FlagCounts) -> u32| -> u64 {
+        let sum = |f: fn(&crate::experiments::eval::FlagCounts) -> u32| -> u64 {
             scored.iter().map(|c| u64::from(f(c))).sum()
         };
         let (other, other_flagged) = (sum(|c| c.noisy_steps), sum(|c| c.noisy_flagged));

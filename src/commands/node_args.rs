@@ -10,8 +10,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::agent::selection::Mode;
 use crate::commands::args::{InjectionArgs, PhysicsArgs};
-use crate::protocol::Method;
-use crate::ros::context::DdsOptions;
+use crate::experiments::protocol::Method;
+use crate::ros::framework::context::DdsOptions;
 
 /// The simulator's lockstep re-send interval unless told otherwise (ms).
 pub const DEFAULT_RESEND_MS: u64 = 250;
@@ -90,7 +90,7 @@ impl SchedArgs {
     /// it); a refusal is a warning, not an error.
     pub fn apply(&self) {
         if self.rt_priority > 0 {
-            if let Err(e) = crate::ros::priority::set_fifo(self.rt_priority) {
+            if let Err(e) = crate::ros::framework::priority::set_fifo(self.rt_priority) {
                 eprintln!("warning: {e}");
             }
         }
@@ -287,7 +287,7 @@ pub struct ViewArgs {
     #[command(flatten)]
     pub dds: DdsArgs,
     /// The address to serve the Foxglove WebSocket protocol on (host:port; port 0 picks one).
-    #[arg(long, default_value = crate::ros::live_view::DEFAULT_ADDR)]
+    #[arg(long, default_value = crate::ros::tools::live_view::DEFAULT_ADDR)]
     pub addr: String,
     /// Stop after this many seconds (default: until Ctrl-C / SIGTERM).
     #[arg(long)]
@@ -372,7 +372,7 @@ pub fn parse_addr(s: &str) -> anyhow::Result<std::net::SocketAddr> {
     with_ip.parse().map_err(|_| {
         anyhow::anyhow!(
             "{s:?} is not an address to listen on (expected IP:PORT, e.g. {})",
-            crate::ros::live_view::DEFAULT_ADDR
+            crate::ros::tools::live_view::DEFAULT_ADDR
         )
     })
 }

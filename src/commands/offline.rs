@@ -16,8 +16,8 @@ use crate::commands::args::{
     load_agent, load_policy_agent, InjectionArgs, PhysicsArgs, SelectionArgs,
 };
 use crate::config::{Algo, Config};
-use crate::protocol::{self, Method, Models, ProtocolConfig};
-use crate::{bench, report, train};
+use crate::experiments::protocol::{self, Method, Models, ProtocolConfig};
+use crate::{experiments::bench, experiments::train, report};
 
 #[derive(Debug, clap::Args)]
 pub struct TrainArgs {
@@ -241,11 +241,12 @@ fn scenarios(mut a: EvalArgs) -> anyhow::Result<()> {
     if a.seeds == 0 || a.seed_base.checked_add(a.seeds).is_none() {
         bail!("--seeds {} from --seed-base {}: need at least one seed, and the seeds must not pass {}", a.seeds, a.seed_base, u64::MAX);
     }
-    let methods = crate::scenarios::METHODS;
-    let bar =
-        ProgressBar::new((crate::scenarios::SCENARIOS.len() * methods.len()) as u64 * a.seeds);
+    let methods = crate::experiments::scenarios::METHODS;
+    let bar = ProgressBar::new(
+        (crate::experiments::scenarios::SCENARIOS.len() * methods.len()) as u64 * a.seeds,
+    );
     let started = std::time::Instant::now();
-    let results = crate::scenarios::run(
+    let results = crate::experiments::scenarios::run(
         &methods,
         &models,
         selection,
@@ -259,11 +260,11 @@ fn scenarios(mut a: EvalArgs) -> anyhow::Result<()> {
         ipiv.source.display(),
         selection.hold,
         started.elapsed().as_secs_f64(),
-        crate::scenarios::note(a.seeds, a.seed_base),
+        crate::experiments::scenarios::note(a.seeds, a.seed_base),
         crate::seed_register::describe(a.seed_base..a.seed_base + a.seeds),
-        crate::scenarios::returns_table(&results, &methods),
-        crate::scenarios::paired_table(&results),
-        crate::scenarios::detection_table(&results)
+        crate::experiments::scenarios::returns_table(&results, &methods),
+        crate::experiments::scenarios::paired_table(&results),
+        crate::experiments::scenarios::detection_table(&results)
     );
     if let Some(p) = &a.csv {
         // one CSV with the scenario as its first column
@@ -356,7 +357,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         "CartPole-v1, {} noise after {} clean steps{}{}, seeds {}..{} per σ; vanilla {}, sa-dqn {}, ipiv {}; {}; {} episodes in {:.1} s\n",
         a.injection.noise.name(),
         a.injection.warmup,
-        if a.injection.fault == crate::fault::Fault::none() {
+        if a.injection.fault == crate::env::fault::Fault::none() {
             String::new()
         } else {
             format!(", fault {}", a.injection.fault)
@@ -513,11 +514,14 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
 
 pub fn tune_filter(a: TuneFilterArgs) -> anyhow::Result<()> {
     let seeds = crate::seed_register::FILTER_TUNING.first(a.seeds);
-    let mut candidates = crate::tuning::candidates();
+    let mut candidates = crate::experiments::tuning::candidates();
     candidates.truncate(a.only.unwrap_or(usize::MAX));
     let bar = ProgressBar::new(candidates.len() as u64);
     let started = std::time::Instant::now();
-    let table = crate::tuning::table(a.kf_model, &candidates, seeds.clone(), &mut || bar.inc(1))?;
+    let table =
+        crate::experiments::tuning::table(a.kf_model, &candidates, seeds.clone(), &mut || {
+            bar.inc(1)
+        })?;
     bar.finish_and_clear();
     println!(
         "The told-nothing filter's adaptation constants, each varied alone around the shipped \

@@ -7,8 +7,8 @@ use anyhow::Context as _;
 use serde::{Deserialize, Serialize};
 
 use crate::bag::replay::{Difference, WidthStats};
-use crate::eval::EpisodeOutcome;
-use crate::ros::sim_clock::SimSummary;
+use crate::experiments::eval::EpisodeOutcome;
+use crate::ros::nodes::sim_clock::SimSummary;
 
 /// One episode as a report lists it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -61,8 +61,8 @@ pub struct PlantFlagReport {
     pub detection_delay: Option<u32>,
 }
 
-impl From<&crate::eval::FlagCounts> for PlantFlagReport {
-    fn from(f: &crate::eval::FlagCounts) -> Self {
+impl From<&crate::experiments::eval::FlagCounts> for PlantFlagReport {
+    fn from(f: &crate::experiments::eval::FlagCounts) -> Self {
         Self {
             training_plant_steps: f.clean_steps,
             false_alarms: f.clean_flagged,
@@ -74,7 +74,7 @@ impl From<&crate::eval::FlagCounts> for PlantFlagReport {
 }
 
 /// The plant flag of one episode in words, for a per-episode line (", plant flag: …").
-pub fn plant_flag_summary(f: &crate::eval::FlagCounts) -> String {
+pub fn plant_flag_summary(f: &crate::experiments::eval::FlagCounts) -> String {
     let mut parts = Vec::new();
     if f.noisy_steps > 0 {
         let detected = match f.delay {

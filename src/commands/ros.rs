@@ -16,15 +16,15 @@ use crate::commands::node_args::{
 use crate::commands::reports::{self, EpisodeReport, RunReport};
 use crate::config::Algo;
 use crate::control::{Model as FilterModel, ReferenceController};
-use crate::noise::NoiseModel;
-use crate::protocol::{self, ProtocolConfig, Record};
+use crate::env::noise::NoiseModel;
+use crate::experiments::protocol::{self, ProtocolConfig, Record};
 use crate::ros::launch::{self, LaunchConfig};
-use crate::ros::noise_node::{self, NoiseConfig};
-use crate::ros::policy_config::PolicyConfig;
-use crate::ros::policy_node;
-use crate::ros::sim_clock::Clock;
-use crate::ros::sim_clock::SimSummary;
-use crate::ros::sim_node::{self, SimConfig};
+use crate::ros::nodes::noise_node::{self, NoiseConfig};
+use crate::ros::nodes::policy_config::PolicyConfig;
+use crate::ros::nodes::policy_node;
+use crate::ros::nodes::sim_clock::Clock;
+use crate::ros::nodes::sim_clock::SimSummary;
+use crate::ros::nodes::sim_node::{self, SimConfig};
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunArgs {
@@ -60,7 +60,7 @@ pub struct RunArgs {
     /// keeps the normal scheduler). Needs root or CAP_SYS_NICE; refused, the run goes on
     /// under the normal scheduler with a warning. Lockstep always runs normally (it keeps
     /// the CPUs busy, which SCHED_FIFO would let starve the machine).
-    #[arg(long, default_value_t = crate::ros::priority::DEFAULT_RT_PRIORITY,
+    #[arg(long, default_value_t = crate::ros::framework::priority::DEFAULT_RT_PRIORITY,
           value_parser = clap::value_parser!(u8).range(0..=99))]
     pub rt_priority: u8,
     /// Readers beyond the node set (e.g. an rclpy subscriber) every node waits for (at most 64).
@@ -82,7 +82,7 @@ pub struct RunArgs {
     /// 127.0.0.1:8765); open launch_scripts/ipiv.foxglove-layout.json there. Watch with
     /// `--clock real-time`: lockstep runs an episode in a fraction of a second.
     #[arg(long, value_name = "ADDR", num_args = 0..=1,
-          default_missing_value = crate::ros::live_view::DEFAULT_ADDR)]
+          default_missing_value = crate::ros::tools::live_view::DEFAULT_ADDR)]
     pub foxglove: Option<String>,
     /// Run on the host's network, visible to ROS 2 tools on this machine and LAN. By default
     /// the node set runs in a private loopback-only network namespace of its own.
@@ -122,11 +122,14 @@ fn rerun_isolated(
         .env(NETNS_MARKER_ENV, marker.path());
     if let Some(l) = &listener {
         use std::os::fd::AsRawFd;
-        cmd.env(crate::ros::host_port::FD_ENV, l.as_raw_fd().to_string());
+        cmd.env(
+            crate::ros::tools::host_port::FD_ENV,
+            l.as_raw_fd().to_string(),
+        );
     }
     // Killed outright, this process takes the run inside down with it (SIGTERM: it stops its
     // nodes as on Ctrl-C).
-    crate::ros::orphans::die_with_parent(&mut cmd);
+    crate::ros::launch::orphans::die_with_parent(&mut cmd);
     let mut child = cmd
         .spawn()
         .context("starting bash to enter a private network namespace")?;
@@ -187,7 +190,7 @@ pub fn view(a: ViewArgs) -> anyhow::Result<()> {
             .context("the node set's config has no live view")?,
         None => a,
     };
-    let summary = crate::ros::live_view::run(&crate::ros::live_view::ViewConfig {
+    let summary = crate::ros::tools::live_view::run(&crate::ros::tools::live_view::ViewConfig {
         dds: a.dds.options()?,
         addr: crate::commands::node_args::parse_addr(&a.addr).context("--addr")?,
         duration: duration_arg(a.duration_s)?,
@@ -219,7 +222,7 @@ pub fn record(a: RecordArgs) -> anyhow::Result<()> {
     };
     let duration = duration_arg(a.duration_s)?;
     let out = a.out.unwrap_or_else(default_bag_dir);
-    let summary = crate::ros::recorder::run(&crate::ros::recorder::RecordConfig {
+    let summary = crate::ros::tools::recorder::run(&crate::ros::tools::recorder::RecordConfig {
         dds: a.dds.options()?,
         out,
         zstd: a.zstd,
@@ -302,11 +305,11 @@ pub fn noise(a: NoiseArgs) -> anyhow::Result<()> {
         None => a,
     };
     a.sched.apply();
-    if !(0.0..=crate::ros::noise_parameters::MAX_SIGMA).contains(&a.sigma) {
+    if !(0.0..=crate::ros::nodes::noise_parameters::MAX_SIGMA).contains(&a.sigma) {
         bail!(
             "--sigma {} is out of range [0, {}]",
             crate::error::shown(a.sigma),
-            crate::ros::noise_parameters::MAX_SIGMA
+            crate::ros::nodes::noise_parameters::MAX_SIGMA
         );
     }
     noise_node::run(&NoiseConfig {
@@ -367,7 +370,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
     }
     // What is injected and what the policy is told, checked before anything starts (or enters
     // a namespace).
-    crate::noise::NoiseModel::new(a.injection.noise, a.sigma, a.injection.warmup)
+    crate::env::noise::NoiseModel::new(a.injection.noise, a.sigma, a.injection.warmup)
         .context("--sigma")?;
     let kf_sigma = match a.kf_sigma.as_str() {
         "told" => crate::control::KfSigma::Told(a.sigma),
@@ -380,7 +383,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
     }
     // Refused before entering the namespace, so it is said once.
     if matches!(a.clock, ClockArg::Lockstep)
-        && a.injection.fault.kind() == crate::fault::FaultKind::Lost
+        && a.injection.fault.kind() == crate::env::fault::FaultKind::Lost
     {
         bail!(
             "--fault {} with --clock lockstep: a lockstep simulator waits for the answer to every \
@@ -399,7 +402,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         // The live view's port is the host's: bound here, handed to the view inside, which
         // relays it (ros::host_port), so Foxglove on this machine can connect.
         let host_listener = foxglove
-            .map(crate::ros::host_port::bind_inheritable)
+            .map(crate::ros::tools::host_port::bind_inheritable)
             .transpose()
             .context("--foxglove")?;
         let (status, inside) = rerun_isolated(host_listener)?;
@@ -459,7 +462,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         _ => None,
     };
     let granted = rt_priority.filter(|&p| {
-        match std::thread::spawn(move || crate::ros::priority::set_fifo(p)).join() {
+        match std::thread::spawn(move || crate::ros::framework::priority::set_fifo(p)).join() {
             Ok(Ok(())) => true,
             Ok(Err(e)) => {
                 eprintln!("warning: {e}");
@@ -556,17 +559,19 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         record,
         view: a.foxglove.is_some(),
         host_listener: match a.foxglove {
-            Some(_) => crate::ros::host_port::claim()?,
+            Some(_) => crate::ros::tools::host_port::claim()?,
             None => None,
         },
         timeout: Duration::from_secs(a.timeout_s),
-        onset: crate::eval::onset(&NoiseModel::new(
+        onset: crate::experiments::eval::onset(&NoiseModel::new(
             a.injection.noise,
             a.sigma,
             a.injection.warmup,
         )?)
-        .or((a.injection.fault.kind() != crate::fault::FaultKind::None)
-            .then_some(a.injection.warmup)),
+        .or(
+            (a.injection.fault.kind() != crate::env::fault::FaultKind::None)
+                .then_some(a.injection.warmup),
+        ),
         plant: Some((a.plant.plant(), a.seed_base)),
         respawn: a.respawn,
     };
@@ -574,7 +579,7 @@ pub fn run(mut a: RunArgs) -> anyhow::Result<()> {
         "node set: sim ({clock}{}), noise ({} σ={} after {} clean steps{}), policy ({}, IPIV mode {}, AIS {:.2}, filter told {}); {} episodes from seed {}",
         if a.plant.plant().is_gymnasium() { String::new() } else { format!(", {}", a.plant.plant().describe()) },
         a.injection.noise, crate::error::shown(a.sigma), a.injection.warmup,
-        if a.injection.fault.kind() == crate::fault::FaultKind::None { String::new() } else { format!(", fault {}", a.injection.fault) },
+        if a.injection.fault.kind() == crate::env::fault::FaultKind::None { String::new() } else { format!(", fault {}", a.injection.fault) },
         value_name(&a.model.controller), a.model.mode(), ais,
         match kf_sigma { crate::control::KfSigma::Auto => "nothing (auto)".to_string(), k => format!("σ = {k}") },
         a.episodes, a.seed_base

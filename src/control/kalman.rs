@@ -44,8 +44,8 @@ use std::collections::VecDeque;
 use nalgebra::{Matrix4, SMatrix, SVector, Vector4};
 
 use crate::control::identify::{self, LinearModel};
+use crate::env::noise::{NoiseKind, NoiseModel};
 use crate::env::Physics;
-use crate::noise::{NoiseKind, NoiseModel};
 
 /// Process noise variances [x, ẋ, θ, θ̇] per step of the linear model: its linearisation error
 /// at the angles CartPole allows (|θ| ≤ 0.21 rad), ~1e-4 m/s and rad/s on the velocities.
@@ -397,12 +397,12 @@ impl std::str::FromStr for KfSigma {
             return Ok(Self::Auto);
         }
         match s.parse::<f64>() {
-            Ok(v) if (0.0..=crate::noise::MAX_SIGMA).contains(&v) => Ok(Self::Told(v)),
+            Ok(v) if (0.0..=crate::env::noise::MAX_SIGMA).contains(&v) => Ok(Self::Told(v)),
             _ => Err(crate::error::Error::invalid(
                 "kf-sigma",
                 format!(
                     "{s:?} (expected auto, or a noise scale σ in [0, {}])",
-                    crate::noise::MAX_SIGMA
+                    crate::env::noise::MAX_SIGMA
                 ),
             )),
         }

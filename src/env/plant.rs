@@ -267,7 +267,7 @@ impl Plant {
     }
 
     /// The physics at step `step` of episode `episode` of a run whose episode k has seed
-    /// `seed_base + k` (what [`crate::sim::SimCore`] runs there).
+    /// `seed_base + k` (what [`crate::env::sim::SimCore`] runs there).
     pub fn of(&self, seed_base: u64, episode: u32, step: u32) -> Params {
         self.at(
             self.episode(seed_base.wrapping_add(u64::from(episode))),

@@ -10,11 +10,11 @@ use std::path::Path;
 
 use crate::agent::selection::{Mode, SelectionConfig};
 use crate::agent::{Checkpoint, PiController};
+use crate::env::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
 use crate::env::Params;
 use crate::error::{Error, Result};
-use crate::eval::{trace_episode_in, Conditions, TracedStep};
-use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
-use crate::scenarios::{Scenario, SCENARIOS};
+use crate::experiments::eval::{trace_episode_in, Conditions, TracedStep};
+use crate::experiments::scenarios::{Scenario, SCENARIOS};
 
 /// The σ rows (the thesis's noisy σ).
 pub const SIGMAS: [f64; 5] = [0.1, 0.2, 0.3, 0.4, 0.5];
@@ -510,7 +510,7 @@ mod tests {
     fn a_traced_episode_scores_as_the_evaluation_scores_it() {
         // bursts (clean steps between corrupted ones), lost observations (no decided step),
         // dropout (non-finite components, flagged whatever the statistic)
-        let mut c = detector_alone(&crate::shipped::noise_aware().unwrap()).unwrap();
+        let mut c = detector_alone(&crate::experiments::shipped::noise_aware().unwrap()).unwrap();
         for fault in ["bursts", "lost", "dropout"] {
             let sc = SCENARIOS
                 .iter()
@@ -518,7 +518,8 @@ mod tests {
                 .unwrap();
             let conditions = sc.conditions().unwrap();
             for seed in crate::seed_register::FILTER_TUNING.first(4) {
-                let o = crate::eval::run_episode_in(&mut c, &conditions, seed, None).unwrap();
+                let o = crate::experiments::eval::run_episode_in(&mut c, &conditions, seed, None)
+                    .unwrap();
                 let t = trace_episode_in(&mut c, &conditions, seed).unwrap();
                 let count = |corrupted: bool, fired: bool| {
                     t.iter()

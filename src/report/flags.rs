@@ -10,9 +10,9 @@ use std::path::Path;
 use crate::agent::detector::{Detector, Statistic};
 use crate::agent::selection::{Mode, SelectionConfig};
 use crate::agent::{Checkpoint, PiController, Policy};
+use crate::env::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
 use crate::error::{Error, Result};
-use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
-use crate::protocol::{self, Method, Models, ProtocolConfig, Record};
+use crate::experiments::protocol::{self, Method, Models, ProtocolConfig, Record};
 
 /// The σ list of the section (the thesis's).
 const SIGMAS: [f64; 6] = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5];
@@ -49,10 +49,12 @@ fn statistics(policy: &Policy, sigma: f64, seeds: u64) -> Result<Vec<Vec<(f64, f
         .map(|seed| {
             let mut motion = Detector::new(Statistic::Motion, f64::MAX);
             let mut widest = Detector::new(Statistic::Widest, f64::MAX);
-            Ok(crate::eval::trace_episode(&mut c, &noise, seed)?
-                .iter()
-                .map(|d| (widest.statistic(&d.width), motion.statistic(&d.width)))
-                .collect())
+            Ok(
+                crate::experiments::eval::trace_episode(&mut c, &noise, seed)?
+                    .iter()
+                    .map(|d| (widest.statistic(&d.width), motion.statistic(&d.width)))
+                    .collect(),
+            )
         })
         .collect()
 }
@@ -119,7 +121,7 @@ pub fn run(
             ..SelectionConfig::thesis(Mode::None, setting.ais)
         },
         filter: crate::control::Model::default(),
-        fault: crate::fault::Fault::none(),
+        fault: crate::env::fault::Fault::none(),
         physics: crate::env::Plant::default(),
         nis_threshold: Some(b.nis_threshold),
     };

@@ -11,10 +11,10 @@ use anyhow::Context;
 use crate::agent::selection::{Mode, SelectionConfig};
 use crate::agent::{Checkpoint, PiController};
 use crate::config::{Algo, Config};
-use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
-use crate::protocol::{self, Method, Models, ProtocolConfig};
+use crate::env::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
+use crate::experiments::protocol::{self, Method, Models, ProtocolConfig};
 use crate::report;
-use crate::{shipped, train};
+use crate::{experiments::shipped, experiments::train};
 
 /// What to report: `ipiv report`'s arguments.
 #[derive(Debug, Clone)]
@@ -46,7 +46,7 @@ fn thesis_protocol(methods: Vec<Method>, seeds: u64, ais: f64) -> ProtocolConfig
         warmup: DEFAULT_WARMUP,
         selection: SelectionConfig::thesis(Mode::None, ais),
         filter: crate::control::Model::default(),
-        fault: crate::fault::Fault::none(),
+        fault: crate::env::fault::Fault::none(),
         physics: crate::env::Plant::default(),
         nis_threshold: None,
     }
@@ -277,7 +277,7 @@ pub fn generate(a: &Plan) -> anyhow::Result<()> {
                 let noise = NoiseModel::new(NoiseKind::Uniform, sigma, DEFAULT_WARMUP)?;
                 traces.push(report::Trace {
                     label: format!("σ = {sigma}"),
-                    decisions: crate::eval::trace_episode(&mut c, &noise, 0)?,
+                    decisions: crate::experiments::eval::trace_episode(&mut c, &noise, 0)?,
                 });
             }
             Ok((
@@ -343,31 +343,36 @@ pub fn generate(a: &Plan) -> anyhow::Result<()> {
     let scenarios = (a.beyond_seeds > 0)
         .then(|| -> anyhow::Result<_> {
             let agent = shipped::noise_aware()?;
-            let sel = crate::scenarios::main_job_selection(&agent)?;
+            let sel = crate::experiments::scenarios::main_job_selection(&agent)?;
             let models = Models {
                 vanilla: Some(vanilla.policy()),
                 sa_dqn: None,
                 ipiv: Some(agent.policy()),
                 ipiv_estimate: agent.estimate_policy(),
             };
-            let sweep_cfg = crate::scenarios::sweep_config(sel, a.beyond_seeds, reporting.start);
+            let sweep_cfg =
+                crate::experiments::scenarios::sweep_config(sel, a.beyond_seeds, reporting.start);
             let sweep = protocol::run(&sweep_cfg, &models, &mut || {})?;
-            let results = crate::scenarios::run(
-                &crate::scenarios::METHODS,
+            let results = crate::experiments::scenarios::run(
+                &crate::experiments::scenarios::METHODS,
                 &models,
                 sel,
                 a.beyond_seeds,
                 reporting.start,
                 &mut || {},
             )?;
-            let step =
-                crate::scenarios::sigma_step(&models, sel, Mode::Estimate, reporting.clone())?;
+            let step = crate::experiments::scenarios::sigma_step(
+                &models,
+                sel,
+                Mode::Estimate,
+                reporting.clone(),
+            )?;
             let warmup0_cfg = ProtocolConfig {
                 warmup: 0,
                 ..sweep_cfg.clone()
             };
             let warmup0 = protocol::run(&warmup0_cfg, &models, &mut || {})?;
-            let markdown = crate::scenarios::markdown(
+            let markdown = crate::experiments::scenarios::markdown(
                 (&sweep_cfg, &sweep),
                 (&warmup0_cfg, &warmup0),
                 &results,

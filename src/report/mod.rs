@@ -6,7 +6,7 @@ use std::fmt::Write as _;
 
 use crate::agent::selection::Mode;
 use crate::agent::{Calibration, ReturnStats};
-use crate::protocol::{self, Method, ProtocolConfig, Record};
+use crate::experiments::protocol::{self, Method, ProtocolConfig, Record};
 use crate::stats;
 
 pub mod brief;
@@ -130,7 +130,7 @@ pub struct ReportInput<'a> {
     pub brief: Option<&'a str>,
     /// The section on the calibrated detector ([`crate::report::flags`]), Markdown.
     pub flags: Option<&'a str>,
-    /// The section on noise nobody announces ([`crate::scenarios`]), Markdown.
+    /// The section on noise nobody announces ([`crate::experiments::scenarios`]), Markdown.
     pub scenarios: Option<&'a str>,
     /// Figures drawn next to the report: (path relative to it, caption).
     pub figures: &'a [(String, String)],

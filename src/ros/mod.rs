@@ -1,29 +1,14 @@
-//! ROS 2 adapters over the offline core: the DDS context, the three nodes, the recorder, the
-//! player and the launcher (the wire types and topics they speak are in [`crate::wire`]).
-//! Nothing in the offline core imports this module.
+//! ROS 2 adapters over the offline core (the wire types and topics they speak are in
+//! [`crate::wire`]); nothing in the offline core imports this module. Four kinds:
+//! - [`framework`]: a small ROS 2 node framework over ros2-client — the DDS context, the
+//!   runtime (publishers, subscriptions, spinner, stop signal), parameter services, lifecycle,
+//!   `/diagnostics` health, `/rosout`, real-time priority and timing probes;
+//! - [`nodes`]: the simulator, the noise injector and the policy, each a thin adapter over its
+//!   core, with its parameters;
+//! - [`tools`]: the recorder, the player, the live view (Foxglove) and what they share;
+//! - [`launch`]: `ipiv run`'s launcher and monitor loop.
 
-pub mod context;
-pub mod floor;
-pub mod health;
-pub mod host_port;
-pub mod latency;
+pub mod framework;
 pub mod launch;
-pub mod lifecycle;
-pub mod live_view;
-pub mod log_throttle;
-pub mod noise_node;
-pub mod noise_parameters;
-pub mod orphans;
-pub mod parameter_services;
-pub mod player;
-pub mod policy_config;
-pub mod policy_node;
-pub mod policy_parameters;
-pub mod priority;
-pub mod recorder;
-pub mod rosout;
-pub mod runtime;
-pub mod sim_clock;
-pub mod sim_node;
-pub mod sim_parameters;
-pub mod tap;
+pub mod nodes;
+pub mod tools;

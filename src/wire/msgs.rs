@@ -113,7 +113,7 @@ impl RosMessage for Diagnostics {
 
 impl CartPoleState {
     /// The wire form of a simulator (or noise-injector) state.
-    pub fn from_sim(header: Header, s: &crate::sim::SimState) -> Self {
+    pub fn from_sim(header: Header, s: &crate::env::sim::SimState) -> Self {
         let [x, x_dot, theta, theta_dot] = s.state;
         Self {
             header,
@@ -129,7 +129,7 @@ impl CartPoleState {
     }
 
     /// The core form, checked (see [`Self::state`]).
-    pub fn to_sim(&self) -> Result<crate::sim::SimState> {
+    pub fn to_sim(&self) -> Result<crate::env::sim::SimState> {
         // CartPole-v1 truncates at step 500: a larger step is no state of any episode (and
         // would make a joining noise injector replay billions of draws).
         if self.step > crate::env::MAX_EPISODE_STEPS {
@@ -143,7 +143,7 @@ impl CartPoleState {
                 ),
             ));
         }
-        Ok(crate::sim::SimState {
+        Ok(crate::env::sim::SimState {
             episode: self.episode,
             step: self.step,
             state: self.state()?,

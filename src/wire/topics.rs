@@ -71,7 +71,7 @@ impl AnyTopic {
 ///
 /// ```compile_fail
 /// fn wrong(ctx: &ros2_client::Context, node: &mut ros2_client::Node) {
-///     use ipiv::ros::runtime;
+///     use ipiv::ros::framework::runtime;
 ///     use ipiv::wire::{msgs::Command, topics};
 ///     let _ = runtime::subscription::<Command>(ctx, node, topics::STATE);
 /// }
@@ -124,16 +124,16 @@ pub const COMMAND: Topic<Command> = Topic::of("/cartpole/command");
 /// What IPIV-DQN saw and decided, every step.
 pub const DIAGNOSTICS: Topic<Diagnostics> = Topic::of("/ipiv/diagnostics");
 
-/// Each node's health at 1 Hz, in diagnostic_updater's conventions ([`crate::ros::health`]):
+/// Each node's health at 1 Hz, in diagnostic_updater's conventions ([`crate::ros::framework::health`]):
 /// what robot-monitoring tools (diagnostic_aggregator, rqt_robot_monitor, Foxglove) read. Not
 /// one of the node set's data topics ([`ALL`]).
 pub const ROS_DIAGNOSTICS: Topic<DiagnosticArray> = Topic::of("/diagnostics");
-/// Every node's log events at INFO and above, as rclcpp publishes them ([`crate::ros::rosout`]);
+/// Every node's log events at INFO and above, as rclcpp publishes them ([`crate::ros::framework::rosout`]);
 /// the writer is ros2-client's own, with its QoS (transient-local, KeepLast(1), a lifespan of
 /// 10 s; rcl's keeps 1000).
 pub const ROSOUT: Topic<Log> = Topic::of("/rosout");
 /// The parameters each node declared and every change accepted at run time
-/// ([`crate::ros::parameter_services`]). Our writers are transient-local (rcl's are volatile):
+/// ([`crate::ros::framework::parameter_services`]). Our writers are transient-local (rcl's are volatile):
 /// a node declares its parameters as it starts, before any reader can have matched, and a
 /// recorder that joins a moment later still gets the declarations.
 pub const PARAMETER_EVENTS: Topic<ParameterEvent> = Topic::of("/parameter_events");

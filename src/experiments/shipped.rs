@@ -7,9 +7,9 @@ use crate::error::Result;
 macro_rules! embedded {
     ($dir:literal) => {
         (
-            include_str!(concat!("../models/", $dir, "/config.toml")),
-            include_bytes!(concat!("../models/", $dir, "/model.safetensors")).as_slice(),
-            include_str!(concat!("../models/", $dir, "/summary.json")),
+            include_str!(concat!("../../models/", $dir, "/config.toml")),
+            include_bytes!(concat!("../../models/", $dir, "/model.safetensors")).as_slice(),
+            include_str!(concat!("../../models/", $dir, "/summary.json")),
         )
     };
 }
@@ -24,7 +24,7 @@ pub fn noise_aware() -> Result<Checkpoint> {
     let (config, model, summary) = embedded!("ipiv-noisy/estimate");
     ckpt.estimate =
         Some(Checkpoint::from_bytes("ipiv-noisy/estimate", config, model, summary)?.net);
-    let text = include_str!("../models/ipiv-noisy/calibration.json");
+    let text = include_str!("../../models/ipiv-noisy/calibration.json");
     ckpt.calibration = Some(serde_json::from_str(text).map_err(|e| {
         crate::error::Error::checkpoint("<embedded:ipiv-noisy>/calibration.json", e.to_string())
     })?);
@@ -40,7 +40,7 @@ pub fn load(algo: Algo) -> Result<Checkpoint> {
     };
     let mut ckpt = Checkpoint::from_bytes(algo.name(), config, model, summary)?;
     if algo == Algo::Ipiv {
-        let text = include_str!("../models/ipiv/calibration.json");
+        let text = include_str!("../../models/ipiv/calibration.json");
         ckpt.calibration = Some(serde_json::from_str(text).map_err(|e| {
             crate::error::Error::checkpoint("<embedded:ipiv>/calibration.json", e.to_string())
         })?);
@@ -78,7 +78,7 @@ mod tests {
     fn the_default_agent_balances_on_the_estimate_with_its_companion() {
         use crate::agent::selection::{Mode, SelectionConfig, MAIN_JOB_HOLD};
         use crate::control::{KalmanFilter, Model};
-        use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
+        use crate::env::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
         let ckpt = noise_aware().unwrap();
         let setting = ckpt.setting(None).unwrap();
         let cfg = SelectionConfig {
@@ -99,7 +99,11 @@ mod tests {
             let seeds = crate::seed_register::SCENARIO_CHECKS_A.first(30);
             let n = seeds.end - seeds.start;
             seeds
-                .map(|s| crate::eval::run_episode(&mut c, &noise, s).unwrap().ret)
+                .map(|s| {
+                    crate::experiments::eval::run_episode(&mut c, &noise, s)
+                        .unwrap()
+                        .ret
+                })
                 .sum::<f64>()
                 / n as f64
         };
@@ -117,13 +121,14 @@ mod tests {
     #[test]
     fn shipped_agents_meet_their_noiseless_targets_on_held_out_seeds() {
         // Seeds 0..20 are never used during training (its evaluations start at 1 000 000).
-        let noise = crate::noise::NoiseModel::none();
+        let noise = crate::env::noise::NoiseModel::none();
         for (algo, target) in [
             (Algo::Vanilla, 495.0),
             (Algo::Ipiv, 475.0),
             (Algo::SaDqn, 475.0),
         ] {
-            let r = crate::eval::returns(&load(algo).unwrap().policy(), &noise, 0..20).unwrap();
+            let r = crate::experiments::eval::returns(&load(algo).unwrap().policy(), &noise, 0..20)
+                .unwrap();
             let mean = r.iter().sum::<f64>() / r.len() as f64;
             assert!(mean >= target, "{algo}: mean {mean} < {target}");
         }
@@ -153,10 +158,10 @@ mod tests {
             ..SelectionConfig::thesis(Mode::None, setting.ais)
         };
         let mut c = crate::agent::PiController::new(ckpt.policy(), None, cfg, None).unwrap();
-        let noise = crate::noise::NoiseModel::none();
+        let noise = crate::env::noise::NoiseModel::none();
         let (mut steps, mut flagged) = (0u64, 0u64);
         for seed in crate::seed_register::UNIT_TEST_CHECKS.first(60) {
-            let o = crate::eval::run_episode(&mut c, &noise, seed).unwrap();
+            let o = crate::experiments::eval::run_episode(&mut c, &noise, seed).unwrap();
             steps += u64::from(o.steps);
             flagged += u64::from(o.flagged_steps);
         }

@@ -2,16 +2,16 @@
 //! episode and to the counts of [`SimSummary`] — lockstep (the answer steps the plant; a tick
 //! with no step re-sends the state) or real-time (the answer waits for the tick; a tick without
 //! one holds the episode's last command — action 0 before any — and counts a deadline miss, or an overrun when the simulator's
-//! own loop ran late). The node ([`crate::ros::sim_node`]) only wires it to the topics.
+//! own loop ran late). The node ([`crate::ros::nodes::sim_node`]) only wires it to the topics.
 
 use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
 
-use crate::ros::health::SimHealth;
-use crate::ros::latency::Histogram;
-use crate::ros::log_throttle::Throttle;
-use crate::sim::{SimCore, Verdict};
+use crate::env::sim::{SimCore, Verdict};
+use crate::ros::framework::health::SimHealth;
+use crate::ros::framework::latency::Histogram;
+use crate::ros::framework::log_throttle::Throttle;
 use crate::wire::msgs::Command;
 
 /// How the simulator advances.
@@ -50,7 +50,7 @@ pub struct SimSummary {
     /// The longest the simulator went without a step (a stalled or restarting graph), seconds.
     pub max_hold_s: f64,
     /// Real-time: the platform's floor, a bare timer beside the simulator at its period
-    /// ([`crate::ros::floor`]): ticks, how many woke more than 10 ms late, the 99th percentile
+    /// ([`crate::ros::framework::floor`]): ticks, how many woke more than 10 ms late, the 99th percentile
     /// and maximum lateness (µs).
     pub floor_ticks: u64,
     pub floor_stalls: u64,
@@ -293,7 +293,7 @@ impl SimClock {
         Flow::Continue
     }
 
-    /// The counters `/diagnostics` reports ([`crate::ros::health`]), the latency quantile
+    /// The counters `/diagnostics` reports ([`crate::ros::framework::health`]), the latency quantile
     /// recomputed only when `with_latency` (it scans a histogram).
     pub fn health(&self, h: &mut SimHealth, with_latency: bool) {
         let s = &self.summary;

@@ -8,8 +8,8 @@ use std::sync::{Arc, Mutex};
 
 use crate::env::Plant;
 use crate::error::Result;
-use crate::ros::parameter_services::{self, ParameterServices, Spec};
-use crate::ros::sim_clock::Clock;
+use crate::ros::framework::parameter_services::{self, ParameterServices, Spec};
+use crate::ros::nodes::sim_clock::Clock;
 
 /// Applies one change of the plant's parameters to `cur`, or says why it is refused.
 pub fn set_plant(

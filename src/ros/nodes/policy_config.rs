@@ -5,8 +5,8 @@ use crate::agent::selection::SelectionConfig;
 use crate::agent::{PiController, Policy};
 use crate::control::{KalmanFilter, KfSigma, ReferenceController};
 use crate::error::Result;
-use crate::ros::context::DdsOptions;
-use crate::ros::policy_parameters::{retuned, Settings};
+use crate::ros::framework::context::DdsOptions;
+use crate::ros::nodes::policy_parameters::{retuned, Settings};
 
 /// The policy node's parameters.
 #[derive(Debug, Clone)]

@@ -9,8 +9,8 @@ use ros2_client::{Node, Publisher};
 
 use crate::bag::reader::{Bag, Value};
 use crate::error::{Error, Result};
-use crate::ros::context::{node, DdsOptions};
-use crate::ros::runtime;
+use crate::ros::framework::context::{node, DdsOptions};
+use crate::ros::framework::runtime;
 use crate::wire::diagnostic_msgs::DiagnosticArray;
 use crate::wire::msgs::{CartPoleState, Command, Diagnostics};
 use crate::wire::rcl_interfaces::{Log, ParameterEvent};

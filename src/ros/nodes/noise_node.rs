@@ -3,8 +3,8 @@
 //! warm-up; see [`NoiseCore`]).
 //!
 //! ROS parameters, settable at run time (`ros2 param set /ipiv/noise sigma 0.2`): `sigma`
-//! (double, 0 ≤ σ ≤ [`MAX_SIGMA`](crate::ros::noise_parameters::MAX_SIGMA)), `model` (`uniform` or `gaussian`), `warmup` (integer ≥ 0),
-//! `fault` (a sensor fault, `KIND[:KEY=VALUE,…]` as `--fault`: [`crate::fault`]).
+//! (double, 0 ≤ σ ≤ [`MAX_SIGMA`](crate::ros::nodes::noise_parameters::MAX_SIGMA)), `model` (`uniform` or `gaussian`), `warmup` (integer ≥ 0),
+//! `fault` (a sensor fault, `KIND[:KEY=VALUE,…]` as `--fault`: [`crate::env::fault`]).
 //! An out-of-range value, a wrong type or an unknown name is logged and rejected (the
 //! setter gets the reason); a change applies from the next state on.
 //!
@@ -19,15 +19,15 @@ use std::sync::{Arc, Mutex};
 use futures::StreamExt;
 use ros2_client::NodeOptions;
 
+use crate::env::fault::Fault;
+use crate::env::noise::NoiseModel;
+use crate::env::sim::{NoiseCore, SimState};
 use crate::error::Result;
-use crate::fault::Fault;
-use crate::noise::NoiseModel;
-use crate::ros::context::{node, DdsOptions};
-use crate::ros::health::{self, NoiseHealth};
-use crate::ros::lifecycle::{self, Lifecycle};
-use crate::ros::noise_parameters::{self as parameters, Injection};
-use crate::ros::runtime;
-use crate::sim::{NoiseCore, SimState};
+use crate::ros::framework::context::{node, DdsOptions};
+use crate::ros::framework::health::{self, NoiseHealth};
+use crate::ros::framework::lifecycle::{self, Lifecycle};
+use crate::ros::framework::runtime;
+use crate::ros::nodes::noise_parameters::{self as parameters, Injection};
 use crate::wire::msgs::CartPoleState;
 use crate::wire::topics;
 
@@ -91,11 +91,11 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
     }
 
     let mut core = NoiseCore::with_fault(cfg.model, cfg.fault, cfg.seed_base);
-    let mut order = crate::order::InputOrder::default();
+    let mut order = crate::env::order::InputOrder::default();
     // The last perturbed state and whether it was lost, for re-sent inputs.
     let mut last: Option<(SimState, bool)> = None;
     let mut lost_resends =
-        crate::ros::log_throttle::Throttle::new(std::time::Duration::from_secs(5));
+        crate::ros::framework::log_throttle::Throttle::new(std::time::Duration::from_secs(5));
     let mut states = pin!(runtime::samples_until_stopped(
         &state_sub,
         topics::STATE.name,
@@ -122,9 +122,9 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
                 }
             };
             let class = order.classify(s.episode, s.step);
-            let repeat = class == crate::order::Order::Repeat;
+            let repeat = class == crate::env::order::Order::Repeat;
             let seen = match (class, last) {
-                (crate::order::Order::Stale, _) => {
+                (crate::env::order::Order::Stale, _) => {
                     if order.stale == 1 {
                         tracing::warn!(
                             "dropped state for episode {} step {}: older than episode {:?} already perturbed (logged once; `ipiv noise` counts them)",
@@ -136,7 +136,7 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
                     count(&|h| h.dropped_stale += 1);
                     continue;
                 }
-                (crate::order::Order::Repeat, Some(l)) => l,
+                (crate::env::order::Order::Repeat, Some(l)) => l,
                 _ => {
                     if let Ok(m) = shared.lock() {
                         if m.model != core.model() {
@@ -164,7 +164,7 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
                             "episode {} step {} re-sent, but the fault lost its observation: a lockstep simulator waits for an answer that never comes (run the lost fault on a real-time clock){}",
                             s.episode,
                             s.step,
-                            crate::ros::log_throttle::Throttle::suffix(held)
+                            crate::ros::framework::log_throttle::Throttle::suffix(held)
                         );
                     }
                 }

@@ -6,7 +6,7 @@ use std::sync::{Arc, Mutex};
 
 use ros2_client::{Node, ParameterValue};
 
-use crate::ros::parameter_services::{self, ParameterServices, Spec};
+use crate::ros::framework::parameter_services::{self, ParameterServices, Spec};
 
 use crate::agent::selection::{Mode, SelectionConfig};
 use crate::control::{KalmanFilter, KfSigma};
@@ -66,11 +66,11 @@ pub fn set_parameter(
                 );
             }
             if let KfSigma::Told(s) = told {
-                if !(0.0..=crate::ros::noise_parameters::MAX_SIGMA).contains(&s) {
+                if !(0.0..=crate::ros::nodes::noise_parameters::MAX_SIGMA).contains(&s) {
                     return Err(format!(
                         "kf_sigma = {} is out of range [0, {}]",
                         crate::error::shown(s),
-                        crate::ros::noise_parameters::MAX_SIGMA
+                        crate::ros::nodes::noise_parameters::MAX_SIGMA
                     ));
                 }
             }
@@ -160,7 +160,7 @@ pub fn serve(
             .dynamic()
             .constraints(format!(
                 "auto, or a double σ in [0, {}]",
-                crate::ros::noise_parameters::MAX_SIGMA
+                crate::ros::nodes::noise_parameters::MAX_SIGMA
             )),
         );
     }
@@ -194,8 +194,8 @@ mod tests {
     #[test]
     fn a_retuned_filter_assumes_the_new_sigma_and_keeps_the_rest() {
         use crate::control::Model;
-        use crate::noise::NoiseKind;
-        use crate::noise::NoiseModel;
+        use crate::env::noise::NoiseKind;
+        use crate::env::noise::NoiseModel;
         let f = KalmanFilter::new(
             Model::Linear,
             NoiseModel::new(NoiseKind::Gaussian, 0.05, 7).unwrap(),

@@ -5,10 +5,10 @@
 
 use rand_chacha::ChaCha8Rng;
 
+use crate::env::fault::{Fault, FaultState};
+use crate::env::noise::NoiseModel;
 use crate::env::{CartPole, Params, Plant, Step};
 use crate::error::{Error, Result};
-use crate::fault::{Fault, FaultState};
-use crate::noise::NoiseModel;
 use crate::seeding::{stream, Stream};
 
 /// What a command's (episode, step) means to the simulator.
@@ -330,7 +330,7 @@ mod tests {
 
     #[test]
     fn a_noise_injector_joining_mid_episode_draws_what_an_uninterrupted_one_would() {
-        let model = NoiseModel::new(crate::noise::NoiseKind::Gaussian, 0.2, 3).unwrap();
+        let model = NoiseModel::new(crate::env::noise::NoiseKind::Gaussian, 0.2, 3).unwrap();
         let at = |step| SimState {
             episode: 1,
             step,
@@ -351,8 +351,8 @@ mod tests {
 
     #[test]
     fn a_restarted_late_sensor_reports_the_present_not_the_catch_up_s_zero_states() {
-        use crate::fault::Fault;
-        let model = NoiseModel::new(crate::noise::NoiseKind::Uniform, 0.0, 0).unwrap();
+        use crate::env::fault::Fault;
+        let model = NoiseModel::new(crate::env::noise::NoiseKind::Uniform, 0.0, 0).unwrap();
         let late = Fault::parse("late:steps=2").unwrap();
         let at = |step: u32| SimState {
             episode: 0,
@@ -371,8 +371,8 @@ mod tests {
 
     #[test]
     fn faults_leave_the_white_noise_stream_alone_and_mark_what_they_corrupt() {
-        use crate::fault::Fault;
-        let model = NoiseModel::new(crate::noise::NoiseKind::Uniform, 0.3, 5).unwrap();
+        use crate::env::fault::Fault;
+        let model = NoiseModel::new(crate::env::noise::NoiseKind::Uniform, 0.3, 5).unwrap();
         let at = |step| SimState {
             episode: 0,
             step,
@@ -409,7 +409,7 @@ mod tests {
             "{on} noisy, {off} clean after the warm-up"
         );
         // a fault at σ = 0 still corrupts from the warm-up on
-        let clean = NoiseModel::new(crate::noise::NoiseKind::Uniform, 0.0, 5).unwrap();
+        let clean = NoiseModel::new(crate::env::noise::NoiseKind::Uniform, 0.0, 5).unwrap();
         let mut bias =
             NoiseCore::with_fault(clean, Fault::parse("bias:offset=0.5,dims=x").unwrap(), 4);
         let (seen, corrupted) = bias.perturb_marked(&at(7));
@@ -456,7 +456,7 @@ mod tests {
 
     #[test]
     fn noise_restarts_per_episode_and_is_reproducible() {
-        let model = NoiseModel::new(crate::noise::NoiseKind::Uniform, 0.3, 0).unwrap();
+        let model = NoiseModel::new(crate::env::noise::NoiseKind::Uniform, 0.3, 0).unwrap();
         let s = SimState {
             episode: 2,
             step: 5,

@@ -8,7 +8,7 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use crate::ros::latency::Histogram;
+use crate::ros::framework::latency::Histogram;
 
 /// A timer woken later than this past its tick counts as stalled.
 pub const STALL: Duration = Duration::from_millis(10);

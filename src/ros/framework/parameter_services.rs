@@ -238,7 +238,7 @@ type S<Q, R> = Server<Q, R>;
 /// The six services and the event writer; the thread serving them is stopped and joined
 /// when this is dropped (before the node: declare it after).
 pub struct ParameterServices {
-    _serving: crate::ros::runtime::ServiceThread,
+    _serving: crate::ros::framework::runtime::ServiceThread,
 }
 
 /// Offers `specs` on `node` (which must have been made with ros2-client's own parameter
@@ -331,7 +331,7 @@ pub fn serve(node: &mut Node, specs: Vec<Spec>, set: Setter) -> Result<Parameter
         if new.is_empty() && changed.is_empty() {
             return;
         }
-        let ns = crate::ros::runtime::now_ns();
+        let ns = crate::ros::framework::runtime::now_ns();
         let msg = raw::ParameterEvent {
             stamp: ros2_client::ROSTime::from_nanos(ns).into(),
             node: fq.clone(),
@@ -356,11 +356,12 @@ pub fn serve(node: &mut Node, specs: Vec<Spec>, set: Setter) -> Result<Parameter
         })
         .unwrap_or_default();
     event(declared, vec![]);
-    let serving = crate::ros::runtime::ServiceThread::spawn("parameters", move |stop| {
-        futures::executor::block_on(answer(
-            store, get, types, setp, atomic, list, describe, event, stop,
-        ))
-    })?;
+    let serving =
+        crate::ros::framework::runtime::ServiceThread::spawn("parameters", move |stop| {
+            futures::executor::block_on(answer(
+                store, get, types, setp, atomic, list, describe, event, stop,
+            ))
+        })?;
     Ok(ParameterServices { _serving: serving })
 }
 
@@ -383,7 +384,7 @@ async fn answer(
     list: S<rcl::ListParametersRequest, rcl::ListParametersResponse>,
     describe: S<rcl::DescribeParametersRequest, rcl::DescribeParametersResponse>,
     event: impl Fn(Vec<raw::Parameter>, Vec<raw::Parameter>),
-    stop: crate::ros::runtime::Stop,
+    stop: crate::ros::framework::runtime::Stop,
 ) {
     let requests = futures::stream::select_all([
         get.receive_request_stream()

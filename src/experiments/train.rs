@@ -23,10 +23,10 @@ use crate::agent::checkpoint::{Checkpoint, ReturnStats, Summary};
 use crate::agent::{Batch, Learner, Policy, ReplayBuffer, Transition};
 use crate::config::Config;
 use crate::control::{KalmanFilter, Model as FilterModel};
+use crate::env::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
 use crate::env::{CartPole, N_ACTIONS};
 use crate::error::{Error, Result};
-use crate::eval;
-use crate::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
+use crate::experiments::eval;
 use crate::seeding::{stream, Stream};
 
 /// The metrics file in a run directory.

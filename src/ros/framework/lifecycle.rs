@@ -261,7 +261,7 @@ type S<Q, R> = Server<Q, R>;
 
 /// The lifecycle services' thread.
 pub struct LifecycleServices {
-    _serving: crate::ros::runtime::ServiceThread,
+    _serving: crate::ros::framework::runtime::ServiceThread,
 }
 
 /// Offers the lifecycle services of `lifecycle` on `node`; finalizing the node raises SIGINT in
@@ -331,7 +331,7 @@ pub fn serve(node: &mut Node, lifecycle: Lifecycle) -> Result<LifecycleServices>
     let events = node
         .create_publisher::<TransitionEvent>(&topic, None)
         .map_err(|e| Error::dds(format!("{fq}/transition_event"), e.to_string()))?;
-    let serving = crate::ros::runtime::ServiceThread::spawn("lifecycle", move |stop| {
+    let serving = crate::ros::framework::runtime::ServiceThread::spawn("lifecycle", move |stop| {
         futures::executor::block_on(answer(
             lifecycle,
             change,
@@ -363,7 +363,7 @@ async fn answer(
     transitions: S<Empty, GetAvailableTransitionsResponse>,
     graph_server: S<Empty, GetAvailableTransitionsResponse>,
     events: ros2_client::Publisher<TransitionEvent>,
-    stop: crate::ros::runtime::Stop,
+    stop: crate::ros::framework::runtime::Stop,
 ) {
     let requests = futures::stream::select_all([
         change
@@ -390,7 +390,7 @@ async fn answer(
     let mut requests = pin!(requests);
     let event = |id: u8, label_: &str, from: u8, to: u8| {
         let msg = TransitionEvent {
-            timestamp: u64::try_from(crate::ros::runtime::now_ns()).unwrap_or(0),
+            timestamp: u64::try_from(crate::ros::framework::runtime::now_ns()).unwrap_or(0),
             transition: Transition {
                 id,
                 label: label_.into(),

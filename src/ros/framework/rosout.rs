@@ -132,7 +132,7 @@ impl<S: Subscriber> Layer<S> for RosoutLayer {
             if let Some(w) = writer.as_ref() {
                 let mut text = Text::default();
                 event.record(&mut text);
-                let ns = crate::ros::runtime::now_ns();
+                let ns = crate::ros::framework::runtime::now_ns();
                 let _ = w.publish(ClientLog {
                     stamp: ros2_client::ROSTime::from_nanos(ns).into(),
                     level,

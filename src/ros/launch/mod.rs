@@ -3,6 +3,8 @@
 //! statistics. Separate processes, as a ROS user runs them: a node that crashes or is killed
 //! takes nothing else down, and each can be restarted alone. Ctrl-C stops all of them.
 
+pub mod orphans;
+
 use std::path::PathBuf;
 use std::pin::pin;
 use std::process::{Child, Command as Process, Stdio};
@@ -13,11 +15,11 @@ use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 
 use crate::error::{Error, Result};
-use crate::eval::EpisodeOutcome;
+use crate::experiments::eval::EpisodeOutcome;
 use crate::monitor::Monitor;
-use crate::ros::context::{node, DdsOptions};
-use crate::ros::runtime;
-use crate::ros::{host_port, lifecycle};
+use crate::ros::framework::context::{node, DdsOptions};
+use crate::ros::framework::runtime;
+use crate::ros::{framework::lifecycle, tools::host_port};
 use crate::wire::msgs::{CartPoleState, Diagnostics};
 use crate::wire::topics;
 

@@ -23,13 +23,13 @@ use std::time::{Duration, Instant};
 
 use futures::StreamExt;
 
+use crate::env::sim::SimCore;
 use crate::error::{Error, Result};
-use crate::ros::context::{node, DdsOptions};
-use crate::ros::health::{self, SimHealth};
-use crate::ros::lifecycle::{self, Lifecycle};
-use crate::ros::runtime;
-use crate::ros::sim_clock::{Clock, Flow, SimClock, SimSummary};
-use crate::sim::SimCore;
+use crate::ros::framework::context::{node, DdsOptions};
+use crate::ros::framework::health::{self, SimHealth};
+use crate::ros::framework::lifecycle::{self, Lifecycle};
+use crate::ros::framework::runtime;
+use crate::ros::nodes::sim_clock::{Clock, Flow, SimClock, SimSummary};
 use crate::wire::msgs::{CartPoleState, Command};
 use crate::wire::topics;
 
@@ -71,8 +71,12 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
         "sim",
         ros2_client::NodeOptions::new().start_parameter_services(false),
     )?;
-    let _parameters =
-        crate::ros::sim_parameters::serve(&mut node, cfg.clock, plant.clone(), cfg.seed_base)?;
+    let _parameters = crate::ros::nodes::sim_parameters::serve(
+        &mut node,
+        cfg.clock,
+        plant.clone(),
+        cfg.seed_base,
+    )?;
     let lifecycle = Lifecycle::new(cfg.managed);
     let _lifecycle = lifecycle::serve(&mut node, lifecycle.clone())?;
     let state_pub = runtime::publisher::<CartPoleState>(&ctx, &mut node, topics::STATE)?;
@@ -116,7 +120,7 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
     }
     let period = clock.period();
     let probe = matches!(cfg.clock, Clock::RealTime { .. })
-        .then(|| crate::ros::floor::Probe::start(period));
+        .then(|| crate::ros::framework::floor::Probe::start(period));
     // Only an active node publishes: a managed one starts when activated, from the state it
     // holds (a real-time clock counts no miss for the time it was inactive). The run's time
     // counts from its first activation.

@@ -13,9 +13,9 @@ use ros2_client::ROSTime;
 
 use crate::bag::writer::{BagSummary, BagWriter, FLUSH_EVERY};
 use crate::error::Result;
-use crate::ros::context::{node, DdsOptions};
-use crate::ros::runtime;
-use crate::ros::tap::{Tap, Tapped};
+use crate::ros::framework::context::{node, DdsOptions};
+use crate::ros::framework::runtime;
+use crate::ros::tools::tap::{Tap, Tapped};
 use crate::wire::topics;
 
 /// The recorder's parameters.

@@ -7,14 +7,14 @@ use std::sync::{Arc, Mutex};
 use ros2_client::{Node, ParameterValue};
 
 use crate::error::Result;
-use crate::ros::parameter_services::{self, ParameterServices, Range, Spec};
+use crate::ros::framework::parameter_services::{self, ParameterServices, Range, Spec};
 
-use crate::fault::Fault;
-use crate::noise::{NoiseKind, NoiseModel};
+use crate::env::fault::Fault;
+use crate::env::noise::{NoiseKind, NoiseModel};
 
 /// The largest σ the parameter accepts (raw state units; the pole falls long before): the
 /// offline core's bound.
-pub use crate::noise::MAX_SIGMA;
+pub use crate::env::noise::MAX_SIGMA;
 
 /// What the noise injector's ROS parameters set.
 #[derive(Debug, Clone, Copy, PartialEq)]

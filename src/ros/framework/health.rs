@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use ros2_client::{Context, Node};
 
 use crate::error::Result;
-use crate::ros::runtime;
+use crate::ros::framework::runtime;
 use crate::wire::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue, ERROR, OK, WARN};
 use crate::wire::msgs::Header;
 use crate::wire::topics;
@@ -63,7 +63,7 @@ pub fn start<T: Send + 'static>(
     ctx: &Context,
     node: &mut Node,
     name: &str,
-    lifecycle: crate::ros::lifecycle::Lifecycle,
+    lifecycle: crate::ros::framework::lifecycle::Lifecycle,
     counters: Shared<T>,
     mut report: impl FnMut(&T, Duration) -> Report + Send + 'static,
 ) -> Result<Reporter> {
@@ -87,7 +87,7 @@ pub fn start<T: Send + 'static>(
                 r.level = OK;
                 r.message = format!(
                     "{} (lifecycle): publishing nothing",
-                    crate::ros::lifecycle::label(lifecycle.current())
+                    crate::ros::framework::lifecycle::label(lifecycle.current())
                 );
             }
             last = now;
@@ -197,8 +197,8 @@ pub struct NoiseHealth {
     pub dropped_non_finite: u64,
     /// Observations the `lost` fault kept back (not published).
     pub lost: u64,
-    pub model: Option<crate::noise::NoiseModel>,
-    pub fault: crate::fault::Fault,
+    pub model: Option<crate::env::noise::NoiseModel>,
+    pub fault: crate::env::fault::Fault,
 }
 
 /// The noise injector's status: WARN when it dropped input in the last period.

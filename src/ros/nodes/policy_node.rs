@@ -3,7 +3,7 @@
 //! and decided (`/ipiv/diagnostics`) for every step — the same [`PiController`] the offline
 //! evaluation runs.
 //!
-//! ROS parameters, settable at run time ([`crate::ros::policy_parameters`]): `mode`, `ais` and
+//! ROS parameters, settable at run time ([`crate::ros::nodes::policy_parameters`]): `mode`, `ais` and
 //! `kf_sigma`. A bad value or unknown name is logged and refused; a change applies from the
 //! next step and restarts the selector's history.
 //!
@@ -22,13 +22,13 @@ use ros2_client::NodeOptions;
 
 use crate::agent::{Outcome, PolicyCore};
 use crate::error::Result;
-use crate::ros::context::node;
-use crate::ros::health::{self, PolicyHealth};
-use crate::ros::lifecycle::{self, Lifecycle};
-use crate::ros::log_throttle::Throttle;
-use crate::ros::policy_config::{controller_for, PolicyConfig};
-use crate::ros::policy_parameters::{self as parameters, told, Settings};
-use crate::ros::runtime;
+use crate::ros::framework::context::node;
+use crate::ros::framework::health::{self, PolicyHealth};
+use crate::ros::framework::lifecycle::{self, Lifecycle};
+use crate::ros::framework::log_throttle::Throttle;
+use crate::ros::framework::runtime;
+use crate::ros::nodes::policy_config::{controller_for, PolicyConfig};
+use crate::ros::nodes::policy_parameters::{self as parameters, told, Settings};
 use crate::wire::msgs::{CartPoleState, Command, Diagnostics};
 use crate::wire::topics;
 

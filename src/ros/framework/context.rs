@@ -91,14 +91,14 @@ impl DdsOptions {
 }
 
 /// A node named `name` in namespace `/ipiv`, with ROS parameter services; the process's log
-/// events go to its `/rosout` writer ([`crate::ros::rosout`]).
+/// events go to its `/rosout` writer ([`crate::ros::framework::rosout`]).
 pub fn node(ctx: &Context, name: &str, options: NodeOptions) -> Result<Node> {
     let node_name =
         NodeName::new("/ipiv", name).map_err(|e| Error::dds("node name", format!("{e:?}")))?;
     let node = ctx
         .new_node(node_name, options.enable_rosout(true))
         .map_err(|e| Error::dds(format!("node {name}"), format!("{e}")))?;
-    crate::ros::rosout::attach(&node);
+    crate::ros::framework::rosout::attach(&node);
     Ok(node)
 }
 

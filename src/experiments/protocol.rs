@@ -9,9 +9,9 @@ use std::collections::BTreeMap;
 
 use crate::agent::{PiController, Policy, ReturnStats};
 use crate::control::{KalmanFilter, Model as FilterModel, ReferenceController};
+use crate::env::noise::{NoiseKind, NoiseModel};
 use crate::error::{Error, Result};
-use crate::eval::{run_episode_in, Conditions, EpisodeOutcome, FlagCounts};
-use crate::noise::{NoiseKind, NoiseModel};
+use crate::experiments::eval::{run_episode_in, Conditions, EpisodeOutcome, FlagCounts};
 use crate::stats::{self, Paired};
 
 /// An evaluated method: a plain network, IPIV-DQN with one selection mode, or a reference
@@ -173,7 +173,7 @@ pub struct ProtocolConfig {
     /// nonlinear, whatever this says).
     pub filter: FilterModel,
     /// A sensor fault besides the noise (`none`: the thesis's setting).
-    pub fault: crate::fault::Fault,
+    pub fault: crate::env::fault::Fault,
     /// The plant (Gymnasium's unless model mismatch is studied: fixed, drawn per episode or
     /// changed at a step); no method is told it but the oracle.
     pub physics: crate::env::Plant,
@@ -277,7 +277,7 @@ pub fn run(
                     KalmanFilter::new(model, noise)
                 }
             });
-            let mut actor: Box<dyn crate::eval::Actor> = match method {
+            let mut actor: Box<dyn crate::experiments::eval::Actor> = match method {
                 Method::Vanilla => Box::new(need(&models.vanilla, "vanilla", method)?.clone()),
                 Method::SaDqn => Box::new(need(&models.sa_dqn, "sa-dqn", method)?.clone()),
                 Method::Ipiv(mode) | Method::IpivAuto(mode) => {
@@ -650,7 +650,7 @@ pub fn detection_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
 
 /// The plant flag's five CSV columns (training-plant steps, its false alarms, other-plant
 /// steps, those flagged, the delay): empty where it was not scored.
-pub fn plant_csv(p: Option<&crate::eval::FlagCounts>) -> String {
+pub fn plant_csv(p: Option<&crate::experiments::eval::FlagCounts>) -> String {
     p.map_or(",,,,".to_string(), |p| {
         format!(
             "{},{},{},{},{}",
@@ -716,7 +716,7 @@ mod tests {
             warmup: 50,
             selection: SelectionConfig::thesis(Mode::None, 40.0),
             filter: crate::control::Model::default(),
-            fault: crate::fault::Fault::none(),
+            fault: crate::env::fault::Fault::none(),
             physics: crate::env::Plant::default(),
             nis_threshold: None,
         }
@@ -748,7 +748,7 @@ mod tests {
 
     #[test]
     fn detector_statistics_split_false_alarms_from_detections() {
-        use crate::eval::FlagCounts;
+        use crate::experiments::eval::FlagCounts;
         // onset 2: steps 0, 1 clean; flags at 1 (false alarm), 3 and 4
         let a = FlagCounts::of(
             (0..6).map(|t| (t, [1, 3, 4].contains(&t), [1, 3, 4].contains(&t))),

@@ -14,9 +14,9 @@ use futures::StreamExt;
 
 use crate::bag::schema;
 use crate::error::{Error, Result};
-use crate::ros::context::{node, DdsOptions};
-use crate::ros::tap::{Tap, Tapped};
-use crate::ros::{host_port, runtime};
+use crate::ros::framework::context::{node, DdsOptions};
+use crate::ros::tools::tap::{Tap, Tapped};
+use crate::ros::{framework::runtime, tools::host_port};
 use crate::wire::topics;
 
 /// Where the live view listens by default (Foxglove's own default port, on loopback only).
@@ -178,7 +178,7 @@ mod tests {
     use super::*;
 
     /// The layout shipped for Foxglove, as a user imports it.
-    const LAYOUT: &str = include_str!("../../launch_scripts/ipiv.foxglove-layout.json");
+    const LAYOUT: &str = include_str!("../../../launch_scripts/ipiv.foxglove-layout.json");
 
     /// Every message path in a layout: the strings under `value`, `topicPath` and
     /// `topicToRender`.

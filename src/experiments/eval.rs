@@ -5,12 +5,12 @@
 use crate::agent::selection::Used;
 use crate::agent::{PiController, Policy};
 use crate::control::{NisMonitor, ReferenceController};
+use crate::env::fault::Fault;
+use crate::env::noise::NoiseModel;
+use crate::env::sim::{NoiseCore, SimCore};
 use crate::env::Plant;
 use crate::env::OBS_DIM;
 use crate::error::Result;
-use crate::fault::Fault;
-use crate::noise::NoiseModel;
-use crate::sim::{NoiseCore, SimCore};
 
 /// What an actor did in one step.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -482,7 +482,7 @@ mod tests {
         let cfg = Config::for_algo(Algo::Vanilla);
         let net = QNetwork::new(&cfg, &VarMap::new(), &mut stream(1, Stream::Init)).unwrap();
         let p = Policy::new(net);
-        let noise = NoiseModel::new(crate::noise::NoiseKind::Uniform, 0.2, 0).unwrap();
+        let noise = NoiseModel::new(crate::env::noise::NoiseKind::Uniform, 0.2, 0).unwrap();
         let a = returns(&p, &noise, 0..5).unwrap();
         assert_eq!(a, returns(&p, &noise, 0..5).unwrap());
         assert!(a.iter().all(|r| (1.0..=500.0).contains(r)));

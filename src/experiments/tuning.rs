@@ -8,10 +8,10 @@ use std::ops::Range;
 
 use crate::control::kalman::Adaptation;
 use crate::control::{KalmanFilter, Model, ReferenceController};
+use crate::env::noise::{NoiseKind, NoiseModel};
 use crate::error::Result;
-use crate::eval::{run_episode_in, Conditions};
-use crate::noise::{NoiseKind, NoiseModel};
-use crate::scenarios::SCENARIOS;
+use crate::experiments::eval::{run_episode_in, Conditions};
+use crate::experiments::scenarios::SCENARIOS;
 
 /// One configuration tried: a label and its constants.
 pub type Candidate = (String, Adaptation);
@@ -167,7 +167,7 @@ pub fn table(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::protocol::{self, Method, Models, ProtocolConfig};
+    use crate::experiments::protocol::{self, Method, Models, ProtocolConfig};
 
     #[test]
     fn told_the_physics_the_shipped_constants_score_what_the_protocol_scores() {

@@ -6,7 +6,7 @@ use ros2_client::{MessageInfo, Node, ROSTime, ReadResult, Subscription};
 
 use crate::bag::cdr;
 use crate::error::Result;
-use crate::ros::runtime;
+use crate::ros::framework::runtime;
 use crate::wire::diagnostic_msgs::DiagnosticArray;
 use crate::wire::msgs::{CartPoleState, Command, Diagnostics, Header, Time};
 use crate::wire::rcl_interfaces::{Log, ParameterEvent};

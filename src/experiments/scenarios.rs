@@ -7,11 +7,11 @@
 use std::fmt::Write as _;
 
 use crate::agent::selection::{Mode, SelectionConfig};
+use crate::env::fault::Fault;
+use crate::env::noise::{NoiseKind, DEFAULT_WARMUP};
 use crate::env::Params;
 use crate::error::Result;
-use crate::fault::Fault;
-use crate::noise::{NoiseKind, DEFAULT_WARMUP};
-use crate::protocol::{self, Method, Models, ProtocolConfig, Record};
+use crate::experiments::protocol::{self, Method, Models, ProtocolConfig, Record};
 use crate::stats::{self, ReturnStats};
 
 /// One scenario: white noise σ (uniform, after the thesis's warm-up), a fault, the physics.
@@ -48,9 +48,9 @@ impl Scenario {
 
     /// What an episode of it runs under: uniform white noise σ after its warm-up, its fault
     /// (from the end of the warm-up) and its plant.
-    pub fn conditions(&self) -> Result<crate::eval::Conditions> {
-        Ok(crate::eval::Conditions {
-            noise: crate::noise::NoiseModel::new(NoiseKind::Uniform, self.sigma, self.warmup)?,
+    pub fn conditions(&self) -> Result<crate::experiments::eval::Conditions> {
+        Ok(crate::experiments::eval::Conditions {
+            noise: crate::env::noise::NoiseModel::new(NoiseKind::Uniform, self.sigma, self.warmup)?,
             fault: Fault::parse(self.fault)?,
             physics: self.plant()?,
         })
@@ -348,7 +348,7 @@ pub fn detection_table(results: &[(Scenario, Vec<Record>)]) -> String {
     }
     // The second flag, against its own ground truth: the plant differs from the training one
     // by more than the flag's tolerance in a linearised coefficient.
-    type PlantCell = fn(&[crate::eval::FlagCounts], &dyn Fn(f64) -> String) -> String;
+    type PlantCell = fn(&[crate::experiments::eval::FlagCounts], &dyn Fn(f64) -> String) -> String;
     let plant_rows: [(&str, PlantCell); 3] = [
         (
             "plant flag: steps on the training plant flagged",
@@ -373,7 +373,7 @@ pub fn detection_table(results: &[(Scenario, Vec<Record>)]) -> String {
 }
 
 /// The plant flag's counts per episode of the PI-triggered mode in one scenario's `records`.
-pub fn plant_counts(records: &[Record], sigma: f64) -> Vec<crate::eval::FlagCounts> {
+pub fn plant_counts(records: &[Record], sigma: f64) -> Vec<crate::experiments::eval::FlagCounts> {
     records
         .iter()
         .filter(|r| r.method == PI_TRIGGERED && r.sigma == sigma)
@@ -383,8 +383,8 @@ pub fn plant_counts(records: &[Record], sigma: f64) -> Vec<crate::eval::FlagCoun
 
 /// The share of steps the plant flag flagged among those on another plant (`other`) or on
 /// the training plant (NaN without such steps).
-pub fn plant_share(counts: &[crate::eval::FlagCounts], other: bool) -> f64 {
-    let pick = |f: &crate::eval::FlagCounts| {
+pub fn plant_share(counts: &[crate::experiments::eval::FlagCounts], other: bool) -> f64 {
+    let pick = |f: &crate::experiments::eval::FlagCounts| {
         if other {
             (f.noisy_flagged, f.noisy_steps)
         } else {
@@ -446,8 +446,8 @@ pub fn sigma_step(
     mode: Mode,
     seeds: impl IntoIterator<Item = u64>,
 ) -> Result<SigmaStep> {
-    use crate::noise::NoiseModel;
-    use crate::sim::{NoiseCore, SimCore};
+    use crate::env::noise::NoiseModel;
+    use crate::env::sim::{NoiseCore, SimCore};
     let need = |p: &Option<crate::agent::Policy>, what: &str| {
         p.clone()
             .ok_or_else(|| crate::error::Error::invalid(what, "the σ-step run needs it"))
@@ -651,7 +651,7 @@ pub fn markdown(
     s += "\n### Scenarios\n\nThe fault models (`--fault KIND[:KEY=VALUE,…]`, the noise node's `fault` \
           parameter; `on`/`off` are mean period lengths in steps, `dims` a `+`-joined subset of \
           x, x_dot, theta, theta_dot, all by default):\n\n| fault | what it does while active | keys (defaults) |\n|---|---|---|\n";
-    for (name, what, keys) in crate::fault::FaultKind::TABLE {
+    for (name, what, keys) in crate::env::fault::FaultKind::TABLE {
         let _ = writeln!(s, "| `{name}` | {what} | {keys} |");
     }
     s += "\n";
@@ -676,7 +676,7 @@ pub fn markdown(
 mod tests {
     use super::*;
     use crate::control::{KalmanFilter, ReferenceController};
-    use crate::eval::{run_episode_in, Act, Actor};
+    use crate::experiments::eval::{run_episode_in, Act, Actor};
 
     /// An actor that notes, per decided step, whether the whole observation repeated the
     /// previous one bit for bit (the whole sensor frozen).
