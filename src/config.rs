@@ -323,10 +323,13 @@ impl Config {
             )?;
         }
         check_f(
-            (0.0..=10.0).contains(&t.obs_noise_max),
+            crate::env::noise::is_sigma(t.obs_noise_max),
             "train.obs_noise_max",
             t.obs_noise_max,
-            "must be in [0, 10]",
+            &format!(
+                "must be a noise scale in {}",
+                crate::env::noise::sigma_range()
+            ),
         )?;
         check(
             t.total_steps > 0,

@@ -649,10 +649,10 @@ fn the_ros_commands_refuse_bad_arguments_by_name() {
         &["run", "--fault", "lost:dims=theta", "--no-record"],
         &["lost takes no dims"],
     );
-    fails_naming(&["noise", "--sigma", "11"], &["--sigma 11", "out of range"]);
+    fails_naming(&["noise", "--sigma", "11"], &["--sigma", "11", "[0, 10]"]);
     fails_naming(
         &["noise", "--sigma", "1e308"],
-        &["--sigma 1e308 is out of range"],
+        &["--sigma", "1e308", "[0, 10]"],
     );
     // checked before entering the namespace, so said once and by itself
     let out = ipiv()

@@ -102,8 +102,7 @@ impl SelectionArgs {
 #[derive(Debug, Clone, clap::Args, serde::Serialize, serde::Deserialize)]
 pub struct EstimatorArgs {
     /// The state estimate's noise: auto (told nothing: it estimates the noise from its own
-    /// innovations and follows changes) or a σ in [0, 10] it is told (with --kf-noise and
-    /// --kf-warmup).
+    /// innovations and follows changes) or a σ it is told (with --kf-noise and --kf-warmup).
     /// The modes estimate, filtered and model-backup act on the estimate; every diagnostics
     /// message carries it and the noise the filter assumed.
     #[arg(long, default_value = "auto")]

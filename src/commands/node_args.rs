@@ -153,7 +153,8 @@ pub struct NoiseArgs {
     pub sched: SchedArgs,
     #[command(flatten)]
     pub lifecycle: LifecycleArgs,
-    /// Noise scale σ (raw state units, in [0, 10]); ROS parameter `sigma`.
+    /// Noise scale σ (raw state units; one outside its range is refused, naming it); ROS
+    /// parameter `sigma`.
     #[arg(long, default_value_t = 0.0)]
     pub sigma: f64,
     #[command(flatten)]

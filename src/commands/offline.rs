@@ -49,7 +49,8 @@ pub struct EvalArgs {
         default_value = "vanilla,sa-dqn,ipiv-none,ipiv-rolling,ipiv-backup,ipiv-rolling+backup"
     )]
     pub methods: Vec<Method>,
-    /// Noise scales σ (raw state units, each in [0, 10]), comma-separated.
+    /// Noise scales σ (raw state units; one outside the range is refused, naming it),
+    /// comma-separated.
     #[arg(long, value_delimiter = ',', default_value = "0,0.1,0.2,0.3,0.4,0.5")]
     pub sigma: Vec<f64>,
     /// Episodes (seeds) per method and σ (1 to a million).

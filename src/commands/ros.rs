@@ -33,7 +33,7 @@ pub struct RunArgs {
     /// Episodes to run.
     #[arg(long, default_value_t = 5)]
     pub episodes: u32,
-    /// Noise scale σ (raw state units, in [0, 10]).
+    /// Noise scale σ (raw state units; one outside its range is refused, naming it).
     #[arg(long, default_value_t = 0.1)]
     pub sigma: f64,
     #[command(flatten)]
@@ -305,17 +305,11 @@ pub fn noise(a: NoiseArgs) -> anyhow::Result<()> {
         None => a,
     };
     a.sched.apply();
-    if !(0.0..=crate::ros::nodes::noise_parameters::MAX_SIGMA).contains(&a.sigma) {
-        bail!(
-            "--sigma {} is out of range [0, {}]",
-            crate::error::shown(a.sigma),
-            crate::ros::nodes::noise_parameters::MAX_SIGMA
-        );
-    }
     noise_node::run(&NoiseConfig {
         managed: a.lifecycle.managed,
         dds: a.dds.options()?,
-        model: NoiseModel::new(a.injection.noise, a.sigma, a.injection.warmup)?,
+        model: NoiseModel::new(a.injection.noise, a.sigma, a.injection.warmup)
+            .context("--sigma")?,
         fault: a.injection.fault,
         seed_base: a.seed_base,
         readers: usize::from(a.readers),

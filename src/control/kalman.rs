@@ -397,12 +397,12 @@ impl std::str::FromStr for KfSigma {
             return Ok(Self::Auto);
         }
         match s.parse::<f64>() {
-            Ok(v) if (0.0..=crate::env::noise::MAX_SIGMA).contains(&v) => Ok(Self::Told(v)),
+            Ok(v) if crate::env::noise::is_sigma(v) => Ok(Self::Told(v)),
             _ => Err(crate::error::Error::invalid(
                 "kf-sigma",
                 format!(
-                    "{s:?} (expected auto, or a noise scale σ in [0, {}])",
-                    crate::env::noise::MAX_SIGMA
+                    "{s:?} (expected auto, or a noise scale σ in {})",
+                    crate::env::noise::sigma_range()
                 ),
             )),
         }

@@ -14,6 +14,30 @@ pub const DEFAULT_WARMUP: u32 = 50;
 /// twenty times the thesis's largest, and far past where any controller balances.
 pub const MAX_SIGMA: f64 = 10.0;
 
+/// Whether `sigma` is a noise scale: a number in [0, [`MAX_SIGMA`]] (NaN is not). Every σ —
+/// the noise's, a filter's told one, a training noise's maximum, the ROS parameters' — is
+/// checked here.
+pub fn is_sigma(sigma: f64) -> bool {
+    (0.0..=MAX_SIGMA).contains(&sigma)
+}
+
+/// Why `name` = `sigma` is refused as a noise scale ("sigma = -1 is out of range [0, 10]"),
+/// or None if it is one.
+pub fn sigma_refusal(name: &str, sigma: f64) -> Option<String> {
+    (!is_sigma(sigma)).then(|| {
+        format!(
+            "{name} = {} is out of range {}",
+            crate::error::shown(sigma),
+            sigma_range()
+        )
+    })
+}
+
+/// The noise scale's range as the messages and help texts write it: "[0, 10]".
+pub fn sigma_range() -> String {
+    format!("[0, {}]", crate::error::shown(MAX_SIGMA))
+}
+
 /// Which distribution perturbs each state dimension.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, strum::IntoStaticStr, strum::VariantArray)]
 #[strum(serialize_all = "kebab-case")]
@@ -43,12 +67,13 @@ pub struct NoiseModel {
 impl NoiseModel {
     /// Checks σ (finite, in [0, [`MAX_SIGMA`]]) and builds the model.
     pub fn new(kind: NoiseKind, sigma: f64, warmup: u32) -> Result<Self> {
-        if !(0.0..=MAX_SIGMA).contains(&sigma) {
+        if !is_sigma(sigma) {
             return Err(Error::invalid(
                 "sigma",
                 format!(
-                    "{} (the noise scale must be a number in [0, {MAX_SIGMA}])",
-                    crate::error::shown(sigma)
+                    "{} (the noise scale must be a number in {})",
+                    crate::error::shown(sigma),
+                    sigma_range()
                 ),
             ));
         }

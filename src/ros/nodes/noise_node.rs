@@ -3,7 +3,7 @@
 //! warm-up; see [`NoiseCore`]).
 //!
 //! ROS parameters, settable at run time (`ros2 param set /ipiv/noise sigma 0.2`): `sigma`
-//! (double, 0 ≤ σ ≤ [`MAX_SIGMA`](crate::ros::nodes::noise_parameters::MAX_SIGMA)), `model` (`uniform` or `gaussian`), `warmup` (integer ≥ 0),
+//! (double, 0 ≤ σ ≤ [`MAX_SIGMA`](crate::env::noise::MAX_SIGMA)), `model` (`uniform` or `gaussian`), `warmup` (integer ≥ 0),
 //! `fault` (a sensor fault, `KIND[:KEY=VALUE,…]` as `--fault`: [`crate::env::fault`]).
 //! An out-of-range value, a wrong type or an unknown name is logged and rejected (the
 //! setter gets the reason); a change applies from the next state on.

@@ -12,9 +12,7 @@ use crate::ros::framework::parameter_services::{self, ParameterServices, Range, 
 use crate::env::fault::Fault;
 use crate::env::noise::{NoiseKind, NoiseModel};
 
-/// The largest σ the parameter accepts (raw state units; the pole falls long before): the
-/// offline core's bound.
-pub use crate::env::noise::MAX_SIGMA;
+use crate::env::noise::MAX_SIGMA;
 
 /// What the noise injector's ROS parameters set.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -55,11 +53,8 @@ fn set_noise(
     };
     match (name, value) {
         ("sigma", ParameterValue::Double(s)) => {
-            if !(0.0..=MAX_SIGMA).contains(s) {
-                return Err(format!(
-                    "sigma = {} is out of range [0, {MAX_SIGMA}]",
-                    crate::error::shown(*s)
-                ));
+            if let Some(why) = crate::env::noise::sigma_refusal("sigma", *s) {
+                return Err(why);
             }
             rebuild(model.kind(), *s, model.warmup())
         }

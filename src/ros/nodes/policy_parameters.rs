@@ -56,7 +56,8 @@ pub fn set_parameter(
                 ParameterValue::String(a) if a == "auto" => KfSigma::Auto,
                 other => {
                     return Err(format!(
-                        "kf_sigma cannot take {other:?} (auto, or a double σ in [0, 10])"
+                        "kf_sigma cannot take {other:?} (auto, or a double σ in {})",
+                        crate::env::noise::sigma_range()
                     ))
                 }
             };
@@ -66,12 +67,8 @@ pub fn set_parameter(
                 );
             }
             if let KfSigma::Told(s) = told {
-                if !(0.0..=crate::ros::nodes::noise_parameters::MAX_SIGMA).contains(&s) {
-                    return Err(format!(
-                        "kf_sigma = {} is out of range [0, {}]",
-                        crate::error::shown(s),
-                        crate::ros::nodes::noise_parameters::MAX_SIGMA
-                    ));
+                if let Some(why) = crate::env::noise::sigma_refusal("kf_sigma", s) {
+                    return Err(why);
                 }
             }
             return Ok(Settings {
@@ -159,8 +156,8 @@ pub fn serve(
             )
             .dynamic()
             .constraints(format!(
-                "auto, or a double σ in [0, {}]",
-                crate::ros::nodes::noise_parameters::MAX_SIGMA
+                "auto, or a double σ in {}",
+                crate::env::noise::sigma_range()
             )),
         );
     }
