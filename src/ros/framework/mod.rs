@@ -1,5 +1,6 @@
 //! A small ROS 2 node framework over ros2-client, shared by every node and tool: the DDS
-//! context, the runtime, parameter services with descriptors, managed-node lifecycle,
+//! context, the runtime, one node's skeleton (`node`), parameter services with descriptors,
+//! managed-node lifecycle,
 //! `/diagnostics` health reporting, `/rosout` logging, per-step log throttling, real-time
 //! priority, the platform-floor probe and latency histograms.
 
@@ -9,6 +10,7 @@ pub mod health;
 pub mod latency;
 pub mod lifecycle;
 pub mod log_throttle;
+pub mod node;
 pub mod parameter_services;
 pub mod priority;
 pub mod rosout;

@@ -17,15 +17,14 @@ use std::pin::pin;
 use std::sync::{Arc, Mutex};
 
 use futures::StreamExt;
-use ros2_client::NodeOptions;
 
 use crate::env::fault::Fault;
 use crate::env::noise::NoiseModel;
 use crate::env::sim::{NoiseCore, SimState};
 use crate::error::Result;
-use crate::ros::framework::context::{node, DdsOptions};
+use crate::ros::framework::context::DdsOptions;
 use crate::ros::framework::health::{self, NoiseHealth};
-use crate::ros::framework::lifecycle::{self, Lifecycle};
+use crate::ros::framework::node::{Identity, NodeSkeleton};
 use crate::ros::framework::runtime;
 use crate::ros::nodes::noise_parameters::{self as parameters, Injection};
 use crate::wire::msgs::CartPoleState;
@@ -47,48 +46,31 @@ pub struct NoiseConfig {
 
 /// Runs the noise injector until a stop is requested.
 pub fn run(cfg: &NoiseConfig) -> Result<()> {
-    let mut stop_rx = runtime::stop_signal()?;
-    let ctx = cfg.dds.context()?;
-    // Declared before the node, so the node drops first (which tells its spinner to stop) and
-    // the spinner then ends while the participant still runs ([`runtime::spawn_spinner`]).
-    let _spinner;
     let shared = Arc::new(Mutex::new(Injection {
         model: cfg.model,
         fault: cfg.fault,
     }));
-    let mut node = node(
-        &ctx,
-        "noise",
-        NodeOptions::new().start_parameter_services(false),
+    let mut sk = NodeSkeleton::new(
+        Identity {
+            name: "noise",
+            description: "noise: observation noise injector",
+        },
+        &cfg.dds,
+        cfg.managed,
+        NoiseHealth {
+            model: Some(cfg.model),
+            fault: cfg.fault,
+            ..Default::default()
+        },
+        |node| parameters::serve(node, &shared),
     )?;
-    let _parameters = parameters::serve(&mut node, &shared)?;
-    let lifecycle = Lifecycle::new(cfg.managed);
-    let _lifecycle = lifecycle::serve(&mut node, lifecycle.clone())?;
-    let obs_pub = runtime::publisher::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;
-    let state_sub = runtime::subscription::<CartPoleState>(&ctx, &mut node, topics::STATE)?;
-    let health: health::Shared<NoiseHealth> = Arc::new(Mutex::new(NoiseHealth {
-        model: Some(cfg.model),
-        fault: cfg.fault,
-        ..Default::default()
-    }));
-    let _reporter = health::start(
-        &ctx,
-        &mut node,
-        "noise: observation noise injector",
-        lifecycle.clone(),
-        health.clone(),
-        health::noise_report(),
-    )?;
-    _spinner = runtime::spawn_spinner(&mut node)?;
-    if !runtime::wait_for_readers(
-        &node,
-        &obs_pub,
-        topics::OBSERVATION.name,
-        cfg.readers,
-        &mut stop_rx,
-    ) {
+    let obs_pub = sk.publisher::<CartPoleState>(topics::OBSERVATION)?;
+    let state_sub = sk.subscription::<CartPoleState>(topics::STATE)?;
+    sk.start(health::noise_report())?;
+    if !sk.wait_for_readers(&obs_pub, topics::OBSERVATION.name, cfg.readers) {
         return Ok(());
     }
+    let (lifecycle, health, stop_rx) = (sk.lifecycle.clone(), sk.health.clone(), sk.take_stop());
 
     let mut core = NoiseCore::with_fault(cfg.model, cfg.fault, cfg.seed_base);
     let mut order = crate::env::order::InputOrder::default();

@@ -18,14 +18,12 @@ use std::pin::pin;
 use std::sync::{Arc, Mutex};
 
 use futures::StreamExt;
-use ros2_client::NodeOptions;
 
 use crate::agent::{Outcome, PolicyCore};
 use crate::error::Result;
-use crate::ros::framework::context::node;
 use crate::ros::framework::health::{self, PolicyHealth};
-use crate::ros::framework::lifecycle::{self, Lifecycle};
 use crate::ros::framework::log_throttle::Throttle;
+use crate::ros::framework::node::{Identity, NodeSkeleton};
 use crate::ros::framework::runtime;
 use crate::ros::nodes::policy_config::{controller_for, PolicyConfig};
 use crate::ros::nodes::policy_parameters::{self as parameters, told, Settings};
@@ -34,56 +32,33 @@ use crate::wire::topics;
 
 /// Runs the policy node until a stop is requested.
 pub fn run(cfg: &PolicyConfig) -> Result<()> {
-    let mut stop_rx = runtime::stop_signal()?;
     let initial = Settings {
         selection: cfg.selection,
         kf_sigma: cfg.filter.as_ref().map(told),
     };
     let (controller, reference) = controller_for(cfg, initial)?;
-    let ctx = cfg.dds.context()?;
-    // Declared before the node, so the node drops first (which tells its spinner to stop) and
-    // the spinner then ends while the participant still runs ([`runtime::spawn_spinner`]).
-    let _spinner;
     let shared = Arc::new(Mutex::new(initial));
-    let mut node = node(
-        &ctx,
-        "policy",
-        NodeOptions::new().start_parameter_services(false),
+    let mut sk = NodeSkeleton::new(
+        Identity {
+            name: "policy",
+            description: "policy: IPIV-DQN",
+        },
+        &cfg.dds,
+        cfg.managed,
+        PolicyHealth::new(&cfg.controller, &cfg.selection),
+        |node| parameters::serve(node, &shared, cfg.backup.is_some(), &cfg.controller),
     )?;
-    let _parameters = parameters::serve(&mut node, &shared, cfg.backup.is_some(), &cfg.controller)?;
-    let lifecycle = Lifecycle::new(cfg.managed);
-    let _lifecycle = lifecycle::serve(&mut node, lifecycle.clone())?;
-    let command_pub = runtime::publisher::<Command>(&ctx, &mut node, topics::COMMAND)?;
-    let diag_pub = runtime::publisher::<Diagnostics>(&ctx, &mut node, topics::DIAGNOSTICS)?;
-    let obs_sub = runtime::subscription::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;
-    let health: health::Shared<PolicyHealth> = Arc::new(Mutex::new(PolicyHealth::new(
-        &cfg.controller,
-        &cfg.selection,
-    )));
-    let _reporter = health::start(
-        &ctx,
-        &mut node,
-        "policy: IPIV-DQN",
-        lifecycle.clone(),
-        health.clone(),
-        health::policy_report(),
-    )?;
-    _spinner = runtime::spawn_spinner(&mut node)?;
-    if !runtime::wait_for_readers(
-        &node,
-        &command_pub,
-        topics::COMMAND.name,
-        cfg.command_readers,
-        &mut stop_rx,
-    ) || !runtime::wait_for_readers(
-        &node,
-        &diag_pub,
-        topics::DIAGNOSTICS.name,
-        cfg.diagnostics_readers,
-        &mut stop_rx,
-    ) {
+    let command_pub = sk.publisher::<Command>(topics::COMMAND)?;
+    let diag_pub = sk.publisher::<Diagnostics>(topics::DIAGNOSTICS)?;
+    let obs_sub = sk.subscription::<CartPoleState>(topics::OBSERVATION)?;
+    sk.start(health::policy_report())?;
+    if !sk.wait_for_readers(&command_pub, topics::COMMAND.name, cfg.command_readers)
+        || !sk.wait_for_readers(&diag_pub, topics::DIAGNOSTICS.name, cfg.diagnostics_readers)
+    {
         return Ok(());
     }
+    let (lifecycle, health, stop_rx) = (sk.lifecycle.clone(), sk.health.clone(), sk.take_stop());
+    let node = sk.node();
 
     let mut settings = initial;
     let mut bad_input_log = Throttle::default();
@@ -134,7 +109,7 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
                     {
                         Some(c) => c.clone(),
                         None => Command::new(
-                            runtime::header(&node, "cartpole"),
+                            runtime::header(node, "cartpole"),
                             obs.episode,
                             obs.step,
                             decision.action,
@@ -177,7 +152,7 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
                     continue;
                 }
             };
-            let header = runtime::header(&node, "cartpole");
+            let header = runtime::header(node, "cartpole");
             let cmd = Command::new(header.clone(), obs.episode, obs.step, decision.action);
             if let Err(e) = command_pub.publish(cmd.clone()) {
                 tracing::error!("publishing {}: {e:?}", topics::COMMAND.name);

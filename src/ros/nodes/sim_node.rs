@@ -25,9 +25,9 @@ use futures::StreamExt;
 
 use crate::env::sim::SimCore;
 use crate::error::{Error, Result};
-use crate::ros::framework::context::{node, DdsOptions};
+use crate::ros::framework::context::DdsOptions;
 use crate::ros::framework::health::{self, SimHealth};
-use crate::ros::framework::lifecycle::{self, Lifecycle};
+use crate::ros::framework::node::{Identity, NodeSkeleton};
 use crate::ros::framework::runtime;
 use crate::ros::nodes::sim_clock::{Clock, Flow, SimClock, SimSummary};
 use crate::wire::msgs::{CartPoleState, Command};
@@ -59,55 +59,37 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
     if cfg.episodes == Some(0) {
         return Err(Error::invalid("episodes", "0 (run at least one episode)"));
     }
-    let mut stop_rx = runtime::stop_signal()?;
-    let ctx = cfg.dds.context()?;
-    // Declared before the node, so the node drops first (which tells its spinner to stop) and
-    // the spinner then ends while the participant still runs ([`runtime::spawn_spinner`]).
-    let _spinner;
     // the plant its parameters set, run from the next episode on
     let plant = std::sync::Arc::new(std::sync::Mutex::new(cfg.physics));
-    let mut node = node(
-        &ctx,
-        "sim",
-        ros2_client::NodeOptions::new().start_parameter_services(false),
+    let mut sk = NodeSkeleton::new(
+        Identity {
+            name: "sim",
+            description: "sim: CartPole simulator",
+        },
+        &cfg.dds,
+        cfg.managed,
+        SimHealth::default(),
+        |node| {
+            crate::ros::nodes::sim_parameters::serve(node, cfg.clock, plant.clone(), cfg.seed_base)
+        },
     )?;
-    let _parameters = crate::ros::nodes::sim_parameters::serve(
-        &mut node,
-        cfg.clock,
-        plant.clone(),
-        cfg.seed_base,
-    )?;
-    let lifecycle = Lifecycle::new(cfg.managed);
-    let _lifecycle = lifecycle::serve(&mut node, lifecycle.clone())?;
-    let state_pub = runtime::publisher::<CartPoleState>(&ctx, &mut node, topics::STATE)?;
-    let command_sub = runtime::subscription::<Command>(&ctx, &mut node, topics::COMMAND)?;
-    let health: health::Shared<SimHealth> = Default::default();
-    let _reporter = health::start(
-        &ctx,
-        &mut node,
-        "sim: CartPole simulator",
-        lifecycle.clone(),
-        health.clone(),
-        health::sim_report(),
-    )?;
-    _spinner = runtime::spawn_spinner(&mut node)?;
+    let state_pub = sk.publisher::<CartPoleState>(topics::STATE)?;
+    let command_sub = sk.subscription::<Command>(topics::COMMAND)?;
+    sk.start(health::sim_report())?;
+    let (lifecycle, health) = (sk.lifecycle.clone(), sk.health.clone());
 
     let sim = SimCore::with_physics(cfg.seed_base, cfg.start_episode, cfg.physics);
     let mut clock = SimClock::new(sim, cfg.clock, cfg.episodes);
     if let Ok(mut h) = health.lock() {
         clock.health(&mut h, false);
     }
-    if !runtime::wait_for_readers(
-        &node,
-        &state_pub,
-        topics::STATE.name,
-        cfg.readers,
-        &mut stop_rx,
-    ) {
+    if !sk.wait_for_readers(&state_pub, topics::STATE.name, cfg.readers) {
         return Ok(clock.summary);
     }
+    let stop_rx = sk.take_stop();
+    let node = sk.node();
     let mut out = |sim: &SimCore| {
-        let msg = CartPoleState::from_sim(runtime::header(&node, "cartpole"), &sim.current());
+        let msg = CartPoleState::from_sim(runtime::header(node, "cartpole"), &sim.current());
         if let Err(e) = state_pub.publish(msg) {
             tracing::error!("publishing {}: {e:?}", topics::STATE.name);
         }
