@@ -1,11 +1,15 @@
 //! The node set: the simulator (with its lockstep and real-time clock), the noise injector and
-//! the policy, each wiring its core to its topics, with its ROS parameters.
+//! the policy, each wiring its core to its topics, with its ROS parameters and its
+//! `/diagnostics` health.
 
+pub mod noise_health;
 pub mod noise_node;
 pub mod noise_parameters;
 pub mod policy_config;
+pub mod policy_health;
 pub mod policy_node;
 pub mod policy_parameters;
 pub mod sim_clock;
+pub mod sim_health;
 pub mod sim_node;
 pub mod sim_parameters;

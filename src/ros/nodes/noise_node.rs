@@ -23,9 +23,10 @@ use crate::env::noise::NoiseModel;
 use crate::env::sim::{NoiseCore, SimState};
 use crate::error::Result;
 use crate::ros::framework::context::DdsOptions;
-use crate::ros::framework::health::{self, NoiseHealth};
+use crate::ros::framework::health;
 use crate::ros::framework::node::{Identity, NodeSkeleton};
 use crate::ros::framework::runtime;
+use crate::ros::nodes::noise_health::{noise_report, NoiseHealth};
 use crate::ros::nodes::noise_parameters::{self as parameters, Injection};
 use crate::wire::msgs::CartPoleState;
 use crate::wire::topics;
@@ -66,7 +67,7 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
     )?;
     let obs_pub = sk.publisher::<CartPoleState>(topics::OBSERVATION)?;
     let state_sub = sk.subscription::<CartPoleState>(topics::STATE)?;
-    sk.start(health::noise_report())?;
+    sk.start(noise_report())?;
     if !sk.wait_for_readers(&obs_pub, topics::OBSERVATION.name, cfg.readers) {
         return Ok(());
     }

@@ -21,11 +21,12 @@ use futures::StreamExt;
 
 use crate::agent::{Outcome, PolicyCore};
 use crate::error::Result;
-use crate::ros::framework::health::{self, PolicyHealth};
+use crate::ros::framework::health;
 use crate::ros::framework::log_throttle::Throttle;
 use crate::ros::framework::node::{Identity, NodeSkeleton};
 use crate::ros::framework::runtime;
 use crate::ros::nodes::policy_config::{controller_for, PolicyConfig};
+use crate::ros::nodes::policy_health::{policy_report, PolicyHealth};
 use crate::ros::nodes::policy_parameters::{self as parameters, told, Settings};
 use crate::wire::msgs::{CartPoleState, Command, Diagnostics};
 use crate::wire::topics;
@@ -51,7 +52,7 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
     let command_pub = sk.publisher::<Command>(topics::COMMAND)?;
     let diag_pub = sk.publisher::<Diagnostics>(topics::DIAGNOSTICS)?;
     let obs_sub = sk.subscription::<CartPoleState>(topics::OBSERVATION)?;
-    sk.start(health::policy_report())?;
+    sk.start(policy_report())?;
     if !sk.wait_for_readers(&command_pub, topics::COMMAND.name, cfg.command_readers)
         || !sk.wait_for_readers(&diag_pub, topics::DIAGNOSTICS.name, cfg.diagnostics_readers)
     {

@@ -9,9 +9,9 @@ use std::time::{Duration, Instant};
 use serde::{Deserialize, Serialize};
 
 use crate::env::sim::{SimCore, Verdict};
-use crate::ros::framework::health::SimHealth;
 use crate::ros::framework::latency::Histogram;
 use crate::ros::framework::log_throttle::Throttle;
+use crate::ros::nodes::sim_health::SimHealth;
 use crate::wire::msgs::Command;
 
 /// How the simulator advances.

@@ -26,10 +26,11 @@ use futures::StreamExt;
 use crate::env::sim::SimCore;
 use crate::error::{Error, Result};
 use crate::ros::framework::context::DdsOptions;
-use crate::ros::framework::health::{self, SimHealth};
+use crate::ros::framework::health;
 use crate::ros::framework::node::{Identity, NodeSkeleton};
 use crate::ros::framework::runtime;
 use crate::ros::nodes::sim_clock::{Clock, Flow, SimClock, SimSummary};
+use crate::ros::nodes::sim_health::{sim_report, SimHealth};
 use crate::wire::msgs::{CartPoleState, Command};
 use crate::wire::topics;
 
@@ -75,7 +76,7 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
     )?;
     let state_pub = sk.publisher::<CartPoleState>(topics::STATE)?;
     let command_sub = sk.subscription::<Command>(topics::COMMAND)?;
-    sk.start(health::sim_report())?;
+    sk.start(sim_report())?;
     let (lifecycle, health) = (sk.lifecycle.clone(), sk.health.clone());
 
     let sim = SimCore::with_physics(cfg.seed_base, cfg.start_episode, cfg.physics);
