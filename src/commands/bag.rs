@@ -380,6 +380,36 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         m.widths.max,
         m.widths.ais
     );
+    print_plant_flag(&m);
+    let redecided = if a.redecide {
+        Some(redecide(&a, &bag, &m)?)
+    } else {
+        None
+    };
+    if let Some(p) = &a.csv {
+        std::fs::write(p, &csv).with_context(|| format!("writing {}", p.display()))?;
+    }
+    if let Some(p) = &a.json {
+        reports::write(
+            p,
+            &ReplayReport {
+                episodes: m
+                    .episodes
+                    .iter()
+                    .map(|(k, o)| EpisodeReport::replayed(*k, o))
+                    .collect(),
+                widths: m.widths,
+                mode: m.mode.clone(),
+                redecide: redecided,
+            },
+        )?;
+    }
+    Ok(())
+}
+
+/// The plant flag against the plant the bag's simulator parameters say, over every episode it
+/// was scored in (nothing when none was).
+fn print_plant_flag(m: &replay::Metrics) {
     let scored: Vec<&crate::experiments::eval::FlagCounts> = m
         .episodes
         .iter()
@@ -405,84 +435,67 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
             pct(alarms, training),
         );
     }
-    let mut redecided = None;
-    if a.redecide {
-        let ipiv = crate::commands::args::load_policy_agent(&a.ipiv)?;
-        let vanilla = load_agent(&a.vanilla, Algo::Vanilla)?;
-        if let Some(c) = m.last.as_ref().map(|d| d.controller.as_str()) {
-            if !c.is_empty() && c != "ipiv" {
-                bail!(
-                    "{}: recorded with --controller {c}; --redecide re-runs the IPIV selection only",
-                    bag.file.display()
-                );
-            }
-        }
-        let recorded_mode = m.mode.as_deref().map(str::parse::<Mode>).transpose()?;
-        let mode = a.mode.or(recorded_mode).unwrap_or(Mode::None);
-        let (statistic, ais) = match (&m.detector, a.detector.ais, a.detector.ais_rule) {
-            (Some(recorded), None, None) if m.widths.ais.is_finite() => {
-                (recorded.parse()?, m.widths.ais)
-            }
-            _ => a.detector.detector(Some(&ipiv))?,
-        };
-        let controller = PiController::new(
-            ipiv.policy(),
-            Some(vanilla.policy()),
-            {
-                // K, W, w and the hold as recorded (unless --hold is given).
-                let mut sel = SelectionConfig {
-                    statistic,
-                    ..SelectionConfig::thesis(mode, ais)
-                };
-                if let Some(d) = &m.last {
-                    sel.backup_after = d.backup_after;
-                    sel.window = d.window as usize;
-                    sel.blend = d.blend;
-                    sel.hold = d.hold;
-                }
-                if let Some(h) = a.detector.hold {
-                    sel.hold = h;
-                }
-                sel.validate()?;
-                sel
-            },
-            Some(a.estimator.filter()?),
-        )?
-        .with_estimate_net(ipiv.estimate_policy());
-        let (decided, diffs) = replay::redecide(&bag, controller)?;
-        println!(
-            "\nre-decided {decided} steps with {} (mode {mode}, AIS {ais:.3} on the {statistic} statistic): {} differ from the recorded commands",
-            ipiv.source.display(),
-            diffs.len()
-        );
-        for d in diffs.iter().take(10) {
-            println!(
-                "  episode {} step {}: recorded {}, now {}",
-                d.episode, d.step, d.recorded, d.redecided
+}
+
+/// `--redecide`: the policy run again on the recorded observations, with the recorded mode,
+/// detector, K, W, w and hold unless given; the steps where it acts differently.
+fn redecide(a: &ReplayArgs, bag: &Bag, m: &replay::Metrics) -> anyhow::Result<Redecided> {
+    let ipiv = crate::commands::args::load_policy_agent(&a.ipiv)?;
+    let vanilla = load_agent(&a.vanilla, Algo::Vanilla)?;
+    if let Some(c) = m.last.as_ref().map(|d| d.controller.as_str()) {
+        if !c.is_empty() && c != "ipiv" {
+            bail!(
+                "{}: recorded with --controller {c}; --redecide re-runs the IPIV selection only",
+                bag.file.display()
             );
         }
-        redecided = Some(Redecided {
-            decided,
-            differences: diffs,
-        });
     }
-    if let Some(p) = &a.csv {
-        std::fs::write(p, &csv).with_context(|| format!("writing {}", p.display()))?;
+    let recorded_mode = m.mode.as_deref().map(str::parse::<Mode>).transpose()?;
+    let mode = a.mode.or(recorded_mode).unwrap_or(Mode::None);
+    let (statistic, ais) = match (&m.detector, a.detector.ais, a.detector.ais_rule) {
+        (Some(recorded), None, None) if m.widths.ais.is_finite() => {
+            (recorded.parse()?, m.widths.ais)
+        }
+        _ => a.detector.detector(Some(&ipiv))?,
+    };
+    let controller = PiController::new(
+        ipiv.policy(),
+        Some(vanilla.policy()),
+        {
+            // K, W, w and the hold as recorded (unless --hold is given).
+            let mut sel = SelectionConfig {
+                statistic,
+                ..SelectionConfig::thesis(mode, ais)
+            };
+            if let Some(d) = &m.last {
+                sel.backup_after = d.backup_after;
+                sel.window = d.window as usize;
+                sel.blend = d.blend;
+                sel.hold = d.hold;
+            }
+            if let Some(h) = a.detector.hold {
+                sel.hold = h;
+            }
+            sel.validate()?;
+            sel
+        },
+        Some(a.estimator.filter()?),
+    )?
+    .with_estimate_net(ipiv.estimate_policy());
+    let (decided, diffs) = replay::redecide(bag, controller)?;
+    println!(
+        "\nre-decided {decided} steps with {} (mode {mode}, AIS {ais:.3} on the {statistic} statistic): {} differ from the recorded commands",
+        ipiv.source.display(),
+        diffs.len()
+    );
+    for d in diffs.iter().take(10) {
+        println!(
+            "  episode {} step {}: recorded {}, now {}",
+            d.episode, d.step, d.recorded, d.redecided
+        );
     }
-    if let Some(p) = &a.json {
-        reports::write(
-            p,
-            &ReplayReport {
-                episodes: m
-                    .episodes
-                    .iter()
-                    .map(|(k, o)| EpisodeReport::replayed(*k, o))
-                    .collect(),
-                widths: m.widths,
-                mode: m.mode.clone(),
-                redecide: redecided,
-            },
-        )?;
-    }
-    Ok(())
+    Ok(Redecided {
+        decided,
+        differences: diffs,
+    })
 }

@@ -320,7 +320,6 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         Some(c) => a.selection.resolve(Mode::None, Some(c))?,
         None => a.selection.config(Mode::None, f64::NAN), // unused: no IPIV method
     };
-    let ais = selection.ais;
     let cfg = ProtocolConfig {
         methods: a.methods.clone(),
         sigmas: a.sigma.clone(),
@@ -350,43 +349,15 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let started = std::time::Instant::now();
     let records = protocol::run(&cfg, &models, &mut || bar.inc(1))?;
     bar.finish_and_clear();
-    let names = |c: &Option<Checkpoint>| {
-        c.as_ref()
-            .map_or("–".into(), |c| c.source.display().to_string())
-    };
     println!(
-        "CartPole-v1, {} noise after {} clean steps{}{}, seeds {}..{} per σ; vanilla {}, sa-dqn {}, ipiv {}; {}; {} episodes in {:.1} s\n",
-        a.injection.noise.name(),
-        a.injection.warmup,
-        if a.injection.fault == crate::env::fault::Fault::none() {
-            String::new()
-        } else {
-            format!(", fault {}", a.injection.fault)
-        },
-        if a.plant.plant().is_gymnasium() {
-            String::new()
-        } else {
-            format!(", {}", a.plant.plant().describe())
-        },
-        a.seed_base,
-        a.seed_base + a.seeds - 1,
-        names(&vanilla),
-        names(&sa_dqn),
-        names(&ipiv),
-        if ipiv.is_some() {
-            format!(
-                "AIS {} on the {} statistic, K {}, W {}, w {}",
-                crate::error::shown((ais * 100.0).round() / 100.0),
-                selection.statistic,
-                a.selection.backup_after,
-                a.selection.window,
-                crate::error::shown(a.selection.blend)
-            )
-        } else {
-            "no IPIV method, no detector".into()
-        },
-        records.len(),
-        started.elapsed().as_secs_f64()
+        "{}",
+        eval_heading(
+            &a,
+            [&vanilla, &sa_dqn, &ipiv],
+            selection,
+            records.len(),
+            started.elapsed().as_secs_f64()
+        )
     );
     println!(
         "{}\n",
@@ -418,6 +389,56 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         println!("episodes: {}", path.display());
     }
     Ok(())
+}
+
+/// The heading `ipiv eval` prints above its tables: the conditions, the seeds, the agents, the
+/// detector and how long it took.
+fn eval_heading(
+    a: &EvalArgs,
+    [vanilla, sa_dqn, ipiv]: [&Option<Checkpoint>; 3],
+    selection: crate::agent::selection::SelectionConfig,
+    episodes: usize,
+    elapsed_s: f64,
+) -> String {
+    let ais = selection.ais;
+    let names = |c: &Option<Checkpoint>| {
+        c.as_ref()
+            .map_or("–".into(), |c| c.source.display().to_string())
+    };
+    format!(
+        "CartPole-v1, {} noise after {} clean steps{}{}, seeds {}..{} per σ; vanilla {}, sa-dqn {}, ipiv {}; {}; {} episodes in {:.1} s\n",
+        a.injection.noise.name(),
+        a.injection.warmup,
+        if a.injection.fault == crate::env::fault::Fault::none() {
+            String::new()
+        } else {
+            format!(", fault {}", a.injection.fault)
+        },
+        if a.plant.plant().is_gymnasium() {
+            String::new()
+        } else {
+            format!(", {}", a.plant.plant().describe())
+        },
+        a.seed_base,
+        a.seed_base + a.seeds - 1,
+        names(vanilla),
+        names(sa_dqn),
+        names(ipiv),
+        if ipiv.is_some() {
+            format!(
+                "AIS {} on the {} statistic, K {}, W {}, w {}",
+                crate::error::shown((ais * 100.0).round() / 100.0),
+                selection.statistic,
+                a.selection.backup_after,
+                a.selection.window,
+                crate::error::shown(a.selection.blend)
+            )
+        } else {
+            "no IPIV method, no detector".into()
+        },
+        episodes,
+        elapsed_s
+    )
 }
 
 pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
