@@ -117,12 +117,10 @@ impl Spec {
 
     /// `value` as this parameter stores it (an integer given for a double is the double), or
     /// why the descriptor refuses it: read-only, the wrong type, or outside the range.
-    pub fn admit(&self, value: &ParameterValue) -> std::result::Result<ParameterValue, String> {
+    pub fn admit(&self, value: &ParameterValue) -> std::result::Result<ParameterValue, Refusal> {
+        let name = self.name.to_string();
         if self.read_only {
-            return Err(format!(
-                "parameter {} is read-only (set it on the command line)",
-                self.name
-            ));
+            return Err(Refusal::ReadOnly { name });
         }
         let value = match (&self.value, value) {
             (ParameterValue::Double(_), ParameterValue::Integer(i)) => {
@@ -132,30 +130,66 @@ impl Spec {
         };
         let same_type = std::mem::discriminant(&value) == std::mem::discriminant(&self.value);
         if !same_type && !self.dynamic_typing {
-            return Err(format!(
-                "parameter {} cannot take {value:?} (it is {:?})",
-                self.name,
-                ParameterValue::to_parameter_type(&self.value)
-            ));
+            return Err(Refusal::WrongType {
+                name,
+                given: format!("{value:?}"),
+                expected: format!("{:?}", ParameterValue::to_parameter_type(&self.value)),
+            });
         }
         match (self.range, &value) {
             (Range::Float { from, to }, ParameterValue::Double(v)) if !(from..=to).contains(v) => {
-                Err(format!(
-                    "{} = {} is out of range [{from}, {to}]",
-                    self.name,
-                    crate::error::shown(*v)
-                ))
+                Err(Refusal::OutOfRange {
+                    name,
+                    value: crate::error::shown(*v),
+                    range: format!("[{from}, {to}]"),
+                })
             }
             (Range::Integer { from, to }, ParameterValue::Integer(v))
                 if !(from..=to).contains(v) =>
             {
-                Err(format!(
-                    "{} = {v} is out of range [{from}, {to}]",
-                    self.name
-                ))
+                Err(Refusal::OutOfRange {
+                    name,
+                    value: v.to_string(),
+                    range: format!("[{from}, {to}]"),
+                })
             }
             _ => Ok(value),
         }
+    }
+}
+
+/// Why a change of a node's parameters is refused — what `set_parameters` answers as its
+/// reason (the `Display`) and the node logs.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum Refusal {
+    /// The descriptor is read-only.
+    #[error("parameter {name} is read-only (set it on the command line)")]
+    ReadOnly { name: String },
+    /// The value's type is not the parameter's (and it is not dynamically typed).
+    #[error("parameter {name} cannot take {given} (it is {expected})")]
+    WrongType {
+        name: String,
+        given: String,
+        expected: String,
+    },
+    /// A number outside the descriptor's range.
+    #[error("{name} = {value} is out of range {range}")]
+    OutOfRange {
+        name: String,
+        value: String,
+        range: String,
+    },
+    /// The node has no parameter of that name.
+    #[error("unknown parameter {name:?} (this node has {known})")]
+    Unknown { name: String, known: String },
+    /// The node's own check refused the value (the reason in its words).
+    #[error("{0}")]
+    Invalid(String),
+}
+
+impl From<String> for Refusal {
+    fn from(reason: String) -> Self {
+        Self::Invalid(reason)
     }
 }
 
@@ -196,23 +230,23 @@ impl Store {
     fn set_all(
         &mut self,
         params: &[(String, ParameterValue)],
-    ) -> std::result::Result<Vec<raw::Parameter>, String> {
+    ) -> std::result::Result<Vec<raw::Parameter>, Refusal> {
         let mut admitted = Vec::with_capacity(params.len());
         for (name, value) in params {
-            let spec = self.specs.get(name.as_str()).ok_or_else(|| {
-                let known: Vec<&str> = self.specs.keys().copied().collect();
-                format!(
-                    "unknown parameter {name:?} (this node has {})",
-                    known.join(", ")
-                )
-            })?;
+            let spec = self
+                .specs
+                .get(name.as_str())
+                .ok_or_else(|| Refusal::Unknown {
+                    name: name.clone(),
+                    known: self.specs.keys().copied().collect::<Vec<_>>().join(", "),
+                })?;
             admitted.push((spec.name, spec.admit(value)?));
         }
         let changes: Vec<(String, ParameterValue)> = admitted
             .iter()
             .map(|(n, v)| (n.to_string(), v.clone()))
             .collect();
-        (self.set)(&changes)?;
+        (self.set)(&changes).map_err(Refusal::Invalid)?;
         Ok(admitted
             .into_iter()
             .map(|(name, value)| {
@@ -516,11 +550,11 @@ fn ok() -> raw::SetParametersResult {
     }
 }
 
-fn refused(why: String) -> raw::SetParametersResult {
+fn refused(why: Refusal) -> raw::SetParametersResult {
     tracing::warn!("rejected parameter change: {why}");
     raw::SetParametersResult {
         successful: false,
-        reason: why,
+        reason: why.to_string(),
     }
 }
 
@@ -580,20 +614,29 @@ mod tests {
             ]
         };
         // The node refuses the second: neither is stored or applied.
-        assert_eq!(s.set_all(&both(2.0, "no")).unwrap_err(), "b cannot be no");
+        assert_eq!(
+            s.set_all(&both(2.0, "no")).unwrap_err(),
+            Refusal::Invalid("b cannot be no".into())
+        );
         // The descriptor refuses the first: neither either.
-        assert!(s
-            .set_all(&both(9.0, "y"))
-            .unwrap_err()
-            .contains("a = 9 is out of range"));
+        let e = s.set_all(&both(9.0, "y")).unwrap_err();
+        assert!(
+            matches!(&e, Refusal::OutOfRange { name, .. } if name == "a"),
+            "{e:?}"
+        );
+        assert!(e.to_string().contains("a = 9 is out of range"), "{e}");
         // An unknown name: refused with what the node has.
         let e = s
             .set_all(&[("c".into(), ParameterValue::Integer(1))])
             .unwrap_err();
-        assert!(
-            e.contains("unknown parameter \"c\"") && e.contains("a, b"),
-            "{e}"
+        assert_eq!(
+            e,
+            Refusal::Unknown {
+                name: "c".into(),
+                known: "a, b".into()
+            }
         );
+        assert!(e.to_string().contains("unknown parameter \"c\""), "{e}");
         assert!(applied.lock().unwrap().is_empty());
         assert_eq!(s.get("a"), ParameterValue::Double(1.0));
         // Both fine: both stored, applied together.
@@ -640,7 +683,7 @@ mod tests {
             ),
             (ParameterValue::String("x".into()), "cannot take String"),
         ] {
-            let e = sigma.admit(&v).unwrap_err();
+            let e = sigma.admit(&v).unwrap_err().to_string();
             assert!(e.contains(says), "{v:?}: {e}");
         }
         let warmup = Spec::new("warmup", ParameterValue::Integer(50), "clean steps")
@@ -648,6 +691,7 @@ mod tests {
         assert!(warmup
             .admit(&ParameterValue::Integer(-1))
             .unwrap_err()
+            .to_string()
             .contains("out of range [0, 500]"));
         let clock = Spec::new(
             "clock",
@@ -655,10 +699,12 @@ mod tests {
             "the clock",
         )
         .read_only();
-        assert!(clock
-            .admit(&ParameterValue::String("real-time".into()))
-            .unwrap_err()
-            .contains("read-only"));
+        assert_eq!(
+            clock.admit(&ParameterValue::String("real-time".into())),
+            Err(Refusal::ReadOnly {
+                name: "clock".into()
+            })
+        );
         let kf = Spec::new("kf_sigma", ParameterValue::String("auto".into()), "σ").dynamic();
         assert_eq!(
             kf.admit(&ParameterValue::Double(0.2)),
