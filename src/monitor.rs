@@ -146,18 +146,11 @@ impl Monitor {
         // The plant flag against the plant's own ground truth: its coefficients beyond the
         // tolerance from the training plant's (as `ipiv eval` scores it).
         let plant = self.plant.as_ref().and_then(|(p, seed_base)| {
+            let start = p.episode(seed_base.wrapping_add(u64::from(episode)));
             let mut counts = crate::experiments::eval::FlagCounts::default();
             let mut onset = None;
             for (&t, v) in steps.iter().filter(|(_, v)| v.plant_known) {
-                let differs = crate::control::identify::differs(
-                    &p.of(*seed_base, episode, t),
-                    crate::control::kalman::PLANT_TOLERANCE,
-                );
-                if differs && onset.is_none() {
-                    onset = Some(t);
-                }
-                let since = onset.map(|o| t - o);
-                counts.count_step(v.plant_flagged, v.plant_flagged, differs, since);
+                counts.count_plant_step(&mut onset, t, v.plant_flagged, &p.at(start, t));
             }
             (counts.clean_steps + counts.noisy_steps > 0).then_some(counts)
         });
@@ -254,11 +247,16 @@ impl Monitor {
 /// Whether `event` is the simulator's setting its plant at run time (from its next episode
 /// on).
 pub fn sets_plant(event: &crate::wire::rcl_interfaces::ParameterEvent) -> bool {
-    event.node.ends_with("/sim")
+    is_simulator(&event.node)
         && event
             .changed_parameters
             .iter()
-            .any(|p| ["physics", "physics_draw", "plant_change"].contains(&p.name.as_str()))
+            .any(|p| crate::env::plant::PARAMETERS.contains(&p.name.as_str()))
+}
+
+/// Whether the fully qualified node name `node` is the simulator's (`/ipiv/sim`).
+pub fn is_simulator(node: &str) -> bool {
+    node.ends_with("/sim")
 }
 
 #[cfg(test)]

@@ -52,33 +52,22 @@ pub fn decoded(bag: &Bag) -> Result<Vec<(&str, Value)>> {
 pub fn recorded_plant(
     event: &crate::wire::rcl_interfaces::ParameterEvent,
 ) -> Option<Result<(crate::env::Plant, u64)>> {
-    use crate::env::plant::{Change, Draw};
-    if !event.node.ends_with("/sim") {
+    if !crate::monitor::is_simulator(&event.node) {
         return None;
     }
     let get = |name: &str| event.new_parameters.iter().find(|p| p.name == name);
-    // a parameter's text, None when empty or not declared
-    let text = |name: &str| {
-        get(name)
-            .map(|p| p.value.string_value.as_str())
-            .filter(|s| !s.is_empty())
-    };
     // as declared (an i64; 2: rcl_interfaces' PARAMETER_INTEGER)
     let seed_base = get("seed_base")
         .filter(|p| p.value.kind == 2)?
         .value
         .integer_value as u64;
-    let parsed = (|| {
-        Ok(crate::env::Plant {
-            base: crate::env::Params::parse(text("physics").unwrap_or_default())?,
-            draw: text("physics_draw").map(Draw::parse).transpose()?,
-            change: text("plant_change").map(Change::parse).transpose()?,
-        })
-    })();
+    // each spec's text (empty when not declared)
+    let [physics, draw, change] = crate::env::plant::PARAMETERS
+        .map(|name| get(name).map_or("", |p| p.value.string_value.as_str()));
     Some(
-        parsed.map(|p| (p, seed_base)).map_err(|e: Error| {
-            Error::invalid("the simulator's recorded parameters", e.to_string())
-        }),
+        crate::env::Plant::from_specs(physics, draw, change)
+            .map(|p| (p, seed_base))
+            .map_err(|e| Error::invalid("the simulator's recorded parameters", e.to_string())),
     )
 }
 

@@ -322,8 +322,9 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
     let mut table = String::from(
         "| episode | return | steps | flagged steps | first flag | alternative steps | invalid inputs | plant-flagged steps |\n|---|---|---|---|---|---|---|---|\n",
     );
-    let mut csv = String::from(
-        "episode,return,steps,decided,flagged_steps,first_flag,alternative_steps,invalid_inputs,plant_flagged_steps,plant_training_steps,plant_false_alarms,plant_other_steps,plant_other_flagged,plant_delay\n",
+    let mut csv = format!(
+        "episode,return,steps,decided,flagged_steps,first_flag,alternative_steps,invalid_inputs,plant_flagged_steps,{}\n",
+        crate::experiments::protocol::PLANT_CSV_COLUMNS
     );
     for (k, o) in &m.episodes {
         let first = o.first_flag.map_or(String::new(), |f| f.to_string());

@@ -180,6 +180,15 @@ struct Adaptive {
     rejected: u64,
 }
 
+/// The variance of a rounding to a grid of step `s`, s²/12 (0 for no grid: `s` infinite).
+fn rounding_variance(s: f64) -> f64 {
+    if s.is_finite() {
+        s * s / 12.0
+    } else {
+        0.0
+    }
+}
+
 impl Adaptive {
     /// The measurement variance of dimension `i`: the white part of its innovations — half
     /// the mean squared difference of consecutive ones, which a prediction error that changes
@@ -277,12 +286,7 @@ impl Adaptive {
     /// sensor's readings are at least off by, however still the state (0 before it changed;
     /// negligible for a continuous sensor).
     fn rounding(&self, i: usize) -> f64 {
-        let s = self.resolution(i);
-        if s.is_finite() {
-            s * s / 12.0
-        } else {
-            0.0
-        }
+        rounding_variance(self.resolution(i))
     }
 
     /// The measurement variance's floor: a rounding to the smallest change between
@@ -294,12 +298,7 @@ impl Adaptive {
     /// velocities that the plant flag fires on the training plant (188 of 500 steps an
     /// episode, return 421.3 against 500), so it stays.
     fn change_floor(&self, i: usize) -> f64 {
-        let s = self.min_step(i);
-        if s.is_finite() {
-            s * s / 12.0
-        } else {
-            0.0
-        }
+        rounding_variance(self.min_step(i))
     }
 
     /// Whether each component of `z` repeats the previous reading bit for bit (and keeps
@@ -812,7 +811,7 @@ impl KalmanFilter {
         // Predict with the force applied, then update on the finite components only.
         let (x_prior, f) = self.predict(&x, self.force);
         let p = f * p * f.transpose() + self.q;
-        let (x, p, skipped) = update(self.adaptive.as_mut(), x_prior, p, &z, &r, &frozen);
+        let (x, p, skipped) = update(self.adaptive.as_mut(), x_prior, p, &z, &r, &frozen, false);
         if x.iter().all(|v| v.is_finite()) && p.iter().all(|v| v.is_finite()) {
             self.x = Some((x, p));
             return Estimate {
@@ -879,7 +878,7 @@ impl KalmanFilter {
         };
         let (x_prior, f) = Self::predict_learned(&x, self.force);
         let p = f * p * f.transpose() + self.learned_process();
-        let (x, p, skipped) = update(self.adaptive.as_mut(), x_prior, p, z, r, frozen);
+        let (x, p, skipped) = update(self.adaptive.as_mut(), x_prior, p, z, r, frozen, true);
         if x.iter().all(|v| v.is_finite()) && p.iter().all(|v| v.is_finite()) {
             self.augmented = Some((x, p));
             return Estimate {
@@ -908,7 +907,9 @@ impl KalmanFilter {
 /// a repeat counts as frozen (skipped, a faulty sensor) when the prediction is further from
 /// it than the smallest change the sensor has shown (a quantized sensor repeats while the
 /// state stays within its resolution of the reading; a frozen one while the state moves away).
-/// Returns the posterior and the components counted as not measured.
+/// `learned`: the model is learnt online (it relearns the noise when it changes). Returns the
+/// posterior and the components counted as not measured.
+#[allow(clippy::too_many_arguments)]
 fn update<const N: usize>(
     mut adaptive: Option<&mut Adaptive>,
     x_prior: SVector<f64, N>,
@@ -916,6 +917,7 @@ fn update<const N: usize>(
     z: &Vector4<f64>,
     r: &[f64; 4],
     repeats: &[bool; 4],
+    learned: bool,
 ) -> (SVector<f64, N>, SMatrix<f64, N, N>, u8) {
     let mut x = x_prior;
     let p_prior = p; // what the model alone says: the fading factor is learnt against it
@@ -966,9 +968,9 @@ fn update<const N: usize>(
             // a second in a row is the noise having changed, which the estimate learns —
             // anew: what it knew of the old noise goes, and the readings are doubted as at
             // power-on (the first-reading doubt applies again as the window refills). The
-            // learned model only (N > 4): through the skipped readings its prediction drifts,
+            // learned model only (`learned`): through the skipped readings its prediction drifts,
             // where a filter told the physics predicts exactly and keeps its estimate.
-            if outlier && a.gated[i] && a.constants.relearn_on_change && N > 4 {
+            if outlier && a.gated[i] && a.constants.relearn_on_change && learned {
                 a.nu[i].clear();
                 a.prior[i].clear();
             }

@@ -8,6 +8,10 @@ use crate::env::Params;
 use crate::error::{shown, Error, Result};
 use crate::seeding::{stream, Stream};
 
+/// The names the plant's three specs go by as the simulator's ROS parameters (and in a bag's
+/// record of them): the physics, the draw, the change.
+pub const PARAMETERS: [&str; 3] = ["physics", "physics_draw", "plant_change"];
+
 /// The ranges for physics drawn per episode: half-length 0.3–0.8 m, cart 0.5–2 kg,
 /// pole 0.05–0.2 kg, force 8–12 N (what `--physics-draw standard` means).
 pub const STANDARD_DRAW: &str =
@@ -266,13 +270,18 @@ impl Plant {
         }
     }
 
-    /// The physics at step `step` of episode `episode` of a run whose episode k has seed
-    /// `seed_base + k` (what [`crate::env::sim::SimCore`] runs there).
-    pub fn of(&self, seed_base: u64, episode: u32, step: u32) -> Params {
-        self.at(
-            self.episode(seed_base.wrapping_add(u64::from(episode))),
-            step,
-        )
+    /// The plant of three specs as the command line, the simulator's parameters and a bag
+    /// write them: the physics over Gymnasium's ([`Params::parse`]), the draw and the change
+    /// (each empty: none).
+    pub fn from_specs(physics: &str, draw: &str, change: &str) -> Result<Self> {
+        let (draw, change) = (draw.trim(), change.trim());
+        Ok(Self {
+            base: Params::parse(physics)?,
+            draw: (!draw.is_empty()).then(|| Draw::parse(draw)).transpose()?,
+            change: (!change.is_empty())
+                .then(|| Change::parse(change))
+                .transpose()?,
+        })
     }
 
     /// Whether every episode runs on CartPole-v1's own physics.

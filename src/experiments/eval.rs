@@ -163,6 +163,25 @@ pub struct FlagCounts {
 }
 
 impl FlagCounts {
+    /// Counts step `t`'s plant flag against its ground truth: whether the plant `params` that
+    /// ran then differs from the training plant (its linearised coefficients beyond
+    /// [`crate::control::kalman::PLANT_TOLERANCE`]); `onset` is the first step on another plant
+    /// so far, updated here (the delay runs from it). Offline and the monitor both score so.
+    pub fn count_plant_step(
+        &mut self,
+        onset: &mut Option<u32>,
+        t: u32,
+        flagged: bool,
+        params: &crate::env::Params,
+    ) {
+        let differs =
+            crate::control::identify::differs(params, crate::control::kalman::PLANT_TOLERANCE);
+        if differs && onset.is_none() {
+            *onset = Some(t);
+        }
+        self.count_step(flagged, flagged, differs, onset.map(|o| t - o));
+    }
+
     /// Counts step `t`'s flag against `onset` (None: no noise in the episode), where the flag
     /// is the detector's own firing (no hold).
     pub fn count(&mut self, t: u32, flagged: bool, onset: Option<u32>) {
@@ -338,17 +357,9 @@ pub fn run_episode_in(
             out.flags.count_step(a.flagged, a.fired, corrupted, since);
             if let Some(flag) = a.plant_flagged {
                 out.plant_flagged_steps += u32::from(flag);
-                let differs = crate::control::identify::differs(
-                    &sim.params(),
-                    crate::control::kalman::PLANT_TOLERANCE,
-                );
-                if differs && plant_onset.is_none() {
-                    plant_onset = Some(seen.step);
-                }
-                let since = plant_onset.map(|o| seen.step - o);
                 out.plant
                     .get_or_insert_with(FlagCounts::default)
-                    .count_step(flag, flag, differs, since);
+                    .count_plant_step(&mut plant_onset, seen.step, flag, &sim.params());
             }
             if let Some((m, threshold, counts)) = nis.as_mut() {
                 let flagged = m.observe(&obs).is_some_and(|v| v > *threshold);

@@ -648,6 +648,10 @@ pub fn detection_table(cfg: &ProtocolConfig, records: &[Record]) -> String {
     s
 }
 
+/// The header of [`plant_csv`]'s five columns.
+pub const PLANT_CSV_COLUMNS: &str =
+    "plant_training_steps,plant_false_alarms,plant_other_steps,plant_other_flagged,plant_delay";
+
 /// The plant flag's five CSV columns (training-plant steps, its false alarms, other-plant
 /// steps, those flagged, the delay): empty where it was not scored.
 pub fn plant_csv(p: Option<&crate::experiments::eval::FlagCounts>) -> String {
@@ -666,7 +670,7 @@ pub fn plant_csv(p: Option<&crate::experiments::eval::FlagCounts>) -> String {
 /// Every episode as CSV.
 pub fn csv(records: &[Record]) -> String {
     // the plant flag against its ground truth, where the filter learns the plant (else empty)
-    let mut s = String::from("method,sigma,seed,return,steps,decided,flagged_steps,first_flag,alternative_steps,invalid_inputs,plant_flagged_steps,plant_training_steps,plant_false_alarms,plant_other_steps,plant_other_flagged,plant_delay\n");
+    let mut s = format!("method,sigma,seed,return,steps,decided,flagged_steps,first_flag,alternative_steps,invalid_inputs,plant_flagged_steps,{PLANT_CSV_COLUMNS}\n");
     for r in records {
         let o = &r.outcome;
         let first = o.first_flag.map_or(String::new(), |f| f.to_string());

@@ -9,7 +9,6 @@ use std::fmt::Write as _;
 use crate::agent::selection::{Mode, SelectionConfig};
 use crate::env::fault::Fault;
 use crate::env::noise::{NoiseKind, DEFAULT_WARMUP};
-use crate::env::Params;
 use crate::error::Result;
 use crate::experiments::protocol::{self, Method, Models, ProtocolConfig, Record};
 use crate::stats::{self, ReturnStats};
@@ -34,16 +33,7 @@ pub struct Scenario {
 impl Scenario {
     /// Its plant.
     pub fn plant(&self) -> Result<crate::env::Plant> {
-        use crate::env::plant::{Change, Draw};
-        Ok(crate::env::Plant {
-            base: Params::parse(self.physics)?,
-            draw: (!self.draw.is_empty())
-                .then(|| Draw::parse(self.draw))
-                .transpose()?,
-            change: (!self.change.is_empty())
-                .then(|| Change::parse(self.change))
-                .transpose()?,
-        })
+        crate::env::Plant::from_specs(self.physics, self.draw, self.change)
     }
 
     /// What an episode of it runs under: uniform white noise σ after its warm-up, its fault

@@ -43,7 +43,7 @@ pub struct NodeSkeleton<H> {
     pub lifecycle: Lifecycle,
     /// The counters its `/diagnostics` report reads.
     pub health: Shared<H>,
-    stop: Option<UnboundedReceiver<()>>,
+    stop: UnboundedReceiver<()>,
 }
 
 impl<H: Send + 'static> NodeSkeleton<H> {
@@ -77,7 +77,7 @@ impl<H: Send + 'static> NodeSkeleton<H> {
             identity,
             lifecycle,
             health: std::sync::Arc::new(std::sync::Mutex::new(health)),
-            stop: Some(stop),
+            stop,
         })
     }
 
@@ -110,25 +110,20 @@ impl<H: Send + 'static> NodeSkeleton<H> {
     }
 
     /// Waits until `n` readers of `publisher` (on `topic`) are matched; false if stopped
-    /// first (or after the stop signal was handed to the loop).
+    /// first.
     pub fn wait_for_readers<M: serde::Serialize>(
         &mut self,
         publisher: &Publisher<M>,
         topic: &str,
         n: usize,
     ) -> bool {
-        match self.stop.as_mut() {
-            Some(stop) => runtime::wait_for_readers(&self.node, publisher, topic, n, stop),
-            None => false,
-        }
+        runtime::wait_for_readers(&self.node, publisher, topic, n, &mut self.stop)
     }
 
-    /// The stop signal, for the node's loop (once).
+    /// The stop signal, handed to the node's loop after its reader waits (the skeleton keeps
+    /// a closed one).
     pub fn take_stop(&mut self) -> UnboundedReceiver<()> {
-        self.stop.take().unwrap_or_else(|| {
-            // a second call: a signal that never fires (the first holder has the real one)
-            futures::channel::mpsc::unbounded().1
-        })
+        std::mem::replace(&mut self.stop, futures::channel::mpsc::unbounded().1)
     }
 
     /// The node, for what needs it beyond publishers and subscriptions (header stamps).

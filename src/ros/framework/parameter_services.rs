@@ -187,12 +187,6 @@ pub enum Refusal {
     Invalid(String),
 }
 
-impl From<String> for Refusal {
-    fn from(reason: String) -> Self {
-        Self::Invalid(reason)
-    }
-}
-
 /// The node's own check and application of changes, after the descriptors admitted them: all
 /// of them or (with the reason) none.
 pub type Setter =
