@@ -3,7 +3,7 @@
 
 use clap::{Parser, Subcommand};
 
-use crate::commands::{bag, node_args, offline, ros};
+use crate::commands::{bag, node_args, offline, ros, run};
 
 /// IPIV-DQN: a Double DQN whose prediction intervals say when to distrust the sensors.
 #[derive(Debug, Parser)]
@@ -32,7 +32,7 @@ pub enum Command {
     TuneFilter(offline::TuneFilterArgs),
     /// The node set over DDS: simulator, noise injector and IPIV policy as three processes,
     /// for a few episodes; prints each episode's return and detection statistics.
-    Run(ros::RunArgs),
+    Run(run::RunArgs),
     /// The simulator node (publishes /cartpole/state, applies /cartpole/command).
     Sim(node_args::SimArgs),
     /// The noise-injector node (/cartpole/state → /cartpole/observation).
@@ -79,7 +79,7 @@ pub fn run() -> anyhow::Result<()> {
         Command::Report(a) => offline::report(a),
         Command::Bench(a) => offline::bench(a),
         Command::TuneFilter(a) => offline::tune_filter(a),
-        Command::Run(a) => ros::run(a),
+        Command::Run(a) => run::run(a),
         Command::Sim(a) => ros::sim(a),
         Command::Noise(a) => ros::noise(a),
         Command::Policy(a) => ros::policy(a),

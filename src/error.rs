@@ -13,6 +13,29 @@ pub fn shown(v: f64) -> String {
     }
 }
 
+/// What caused an error, kept as its source.
+pub type Cause = Box<dyn std::error::Error + Send + Sync + 'static>;
+
+/// A cause whose type has only `Debug` (some of ros2-client's name errors), kept as a source
+/// by its `Debug` text.
+#[derive(Debug)]
+pub struct Debugged(pub String);
+
+impl Debugged {
+    /// `e` as a source.
+    pub fn of(e: &impl std::fmt::Debug) -> Self {
+        Self(format!("{e:?}"))
+    }
+}
+
+impl std::fmt::Display for Debugged {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for Debugged {}
+
 /// Everything the offline core can fail with.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
@@ -34,9 +57,15 @@ pub enum Error {
         cause: std::io::Error,
     },
     /// The DDS layer (RustDDS, ros2-client) refused a participant, node, topic, publisher or
-    /// subscription.
-    #[error("DDS {what}: {message}")]
-    Dds { what: String, message: String },
+    /// subscription: what (a topic, a node), what was being done, and its own error as the
+    /// source (an error chain, `{:#}`, prints it after them).
+    #[error("DDS {what}: {doing}")]
+    Dds {
+        what: String,
+        doing: String,
+        #[source]
+        cause: Cause,
+    },
     /// A bag (directory or .mcap file) is malformed, or cannot be written.
     #[error("bag {}: {message}", path.display())]
     Bag { path: PathBuf, message: String },
@@ -92,11 +121,16 @@ impl Error {
         }
     }
 
-    /// An [`Error::Dds`] for `what`.
-    pub fn dds(what: impl Into<String>, message: impl Into<String>) -> Self {
+    /// An [`Error::Dds`] for `what`, failing at `doing` with `cause`.
+    pub fn dds(
+        what: impl Into<String>,
+        doing: impl Into<String>,
+        cause: impl std::error::Error + Send + Sync + 'static,
+    ) -> Self {
         Self::Dds {
             what: what.into(),
-            message: message.into(),
+            doing: doing.into(),
+            cause: Box::new(cause),
         }
     }
 
@@ -136,9 +170,18 @@ mod tests {
     /// (not "invalid run: interrupted").
     #[test]
     fn typed_errors_say_what_kind_of_failure_they_are() {
+        let e = Error::dds(
+            "/cartpole/state",
+            "creating a publisher",
+            Debugged::of(&"NoDomain"),
+        );
+        assert_eq!(e.to_string(), "DDS /cartpole/state: creating a publisher");
+        // the DDS layer's own error is the source, which an error chain prints
+        let source = std::error::Error::source(&e).map(|c| c.to_string());
+        assert_eq!(source.as_deref(), Some("\"NoDomain\""));
         assert_eq!(
-            Error::dds("/cartpole/state", "creating a publisher: NoDomain").to_string(),
-            "DDS /cartpole/state: creating a publisher: NoDomain"
+            format!("{:#}", anyhow::Error::from(e)),
+            "DDS /cartpole/state: creating a publisher: \"NoDomain\""
         );
         assert_eq!(
             Error::bag("bags/x", "has metadata.yaml but no .mcap file").to_string(),

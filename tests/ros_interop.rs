@@ -755,7 +755,7 @@ fn rclpy_reads_each_nodes_diagnostics_at_1_hz_warn_while_flagged_error_on_nan() 
                 .as_str()
                 .unwrap()
                 .contains("acting on a bad observation, non-finite parts read as 0")
-            && l["file"].as_str().unwrap().ends_with("policy_node.rs")
+            && l["file"].as_str().unwrap().ends_with("policy_loop.rs")
             && l["line"].as_u64().unwrap() > 0
             && l["stamp"].as_f64().unwrap() > 1e9),
         "no WARN for the NaN observation from ipiv.policy on /rosout: {logs:?}"

@@ -121,13 +121,23 @@ pub struct EstimatorArgs {
 }
 
 impl EstimatorArgs {
+    /// What these say the filter is.
+    pub fn spec(&self) -> crate::control::FilterSpec {
+        crate::control::FilterSpec {
+            sigma: self.kf_sigma,
+            noise: self.kf_noise,
+            model: self.kf_model,
+            warmup: self.kf_warmup,
+        }
+    }
+
     /// The filter with process model `model` (σ checked as the noise injector checks it).
     pub fn filter_with(
         &self,
         model: crate::control::Model,
     ) -> anyhow::Result<crate::control::KalmanFilter> {
-        self.kf_sigma
-            .filter(model, self.kf_noise, self.kf_warmup)
+        self.spec()
+            .filter_with(model)
             .with_context(|| format!("--kf-sigma {}", self.kf_sigma))
     }
 

@@ -8,3 +8,4 @@ pub mod node_args;
 pub mod offline;
 pub mod reports;
 pub mod ros;
+pub mod run;

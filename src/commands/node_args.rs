@@ -1,38 +1,15 @@
-//! The node commands' arguments — `ipiv sim`, `noise`, `policy`, `record` and `view` — and the node
-//! set's one typed config made of them ([`NodeSet`]): `ipiv run` writes it, and each child it
-//! starts (`ipiv sim --node-set FILE` …) reads its own section, so no argument list is rebuilt
-//! by hand.
+//! The node commands' arguments — `ipiv sim`, `noise`, `policy`, `record` and `view` — as a
+//! user types them. A child of `ipiv run` is given its run plan instead (`--plan FILE`,
+//! [`crate::ros::launch::plan::RunPlan`]) and reads its own part of it.
 
-use std::path::{Path, PathBuf};
-
-use anyhow::Context as _;
-use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
 
 use crate::agent::selection::Mode;
 use crate::commands::args::{InjectionArgs, PhysicsArgs};
-use crate::experiments::protocol::Method;
 use crate::ros::framework::context::DdsOptions;
+use crate::ros::nodes::sim_clock::Clock;
 
-/// The simulator's lockstep re-send interval unless told otherwise (ms).
-pub const DEFAULT_RESEND_MS: u64 = 250;
-
-/// Serde for a clap `ValueEnum` through its command-line names (the one table: clap's).
-macro_rules! value_enum_serde {
-    ($t:ty) => {
-        impl Serialize for $t {
-            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-                s.serialize_str(&value_name(self))
-            }
-        }
-
-        impl<'de> Deserialize<'de> for $t {
-            fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-                let s = String::deserialize(d)?;
-                <$t as clap::ValueEnum>::from_str(&s, false).map_err(serde::de::Error::custom)
-            }
-        }
-    };
-}
+pub use crate::ros::nodes::policy_config::Controller as ControllerArg;
 
 /// A clap `ValueEnum`'s name on the command line.
 pub fn value_name(v: &impl clap::ValueEnum) -> String {
@@ -42,7 +19,7 @@ pub fn value_name(v: &impl clap::ValueEnum) -> String {
 }
 
 /// How the DDS context is chosen (besides ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE).
-#[derive(Debug, Clone, clap::Args, Serialize, Deserialize)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct DdsArgs {
     /// Discovery and traffic on 127.0.0.1 only (as ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST).
     #[arg(long)]
@@ -65,7 +42,7 @@ pub enum ClockArg {
 }
 
 /// Whether a node is managed (REP-2006 lifecycle).
-#[derive(Debug, Clone, Default, clap::Args, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, clap::Args)]
 pub struct LifecycleArgs {
     /// Start unconfigured, as a managed lifecycle node: publish nothing until configured and
     /// activated through `~/change_state` (`ros2 lifecycle set /ipiv/sim configure`, then
@@ -76,31 +53,23 @@ pub struct LifecycleArgs {
 }
 
 /// How a node process is scheduled.
-#[derive(Debug, Clone, clap::Args, Serialize, Deserialize)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct SchedArgs {
     /// Run this node under SCHED_FIFO at this priority (1–99; 0: the normal scheduler) — what
-    /// `ipiv run --clock real-time` passes its nodes. Without root or CAP_SYS_NICE it is
+    /// `ipiv run --clock real-time` gives its nodes. Without root or CAP_SYS_NICE it is
     /// refused with a warning and the node runs under the normal scheduler.
-    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..=99))]
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..=i64::from(*crate::ros::framework::priority::FIFO.end())))]
     pub rt_priority: u8,
 }
 
 impl SchedArgs {
-    /// Applies the priority to the calling thread (so to the threads the node starts after
-    /// it); a refusal is a warning, not an error.
-    pub fn apply(&self) {
-        if self.rt_priority > 0 {
-            if let Err(e) = crate::ros::framework::priority::set_fifo(self.rt_priority) {
-                eprintln!("warning: {e}");
-            }
-        }
+    /// The SCHED_FIFO priority asked for (None: the normal scheduler).
+    pub fn priority(&self) -> Option<crate::ros::framework::priority::Priority> {
+        crate::ros::framework::priority::Priority::new(self.rt_priority).ok()
     }
 }
 
-/// The simulator's step and re-send periods a command line or node-set file may give (ms).
-pub const PERIOD_MS: std::ops::RangeInclusive<u64> = 1..=60_000;
-
-#[derive(Debug, Clone, clap::Args, Serialize, Deserialize)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct SimArgs {
     #[command(flatten)]
     pub dds: DdsArgs,
@@ -123,11 +92,11 @@ pub struct SimArgs {
     #[command(flatten)]
     pub plant: PhysicsArgs,
     /// Real-time step period τ (1 ms to 60 s).
-    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(PERIOD_MS))]
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(Clock::PERIOD_MS))]
     pub period_ms: u64,
     /// Lockstep: re-send the current state this often while no command answers it (1 ms to 60 s).
-    #[arg(long, default_value_t = DEFAULT_RESEND_MS,
-          value_parser = clap::value_parser!(u64).range(PERIOD_MS))]
+    #[arg(long, default_value_t = Clock::DEFAULT_RESEND_MS,
+          value_parser = clap::value_parser!(u64).range(Clock::PERIOD_MS))]
     pub resend_ms: u64,
     /// Matched /cartpole/state readers to wait for before the first step (at most 64).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(0..=64))]
@@ -138,14 +107,13 @@ pub struct SimArgs {
     /// Do not print the summary line at the end (`ipiv run` prints its own).
     #[arg(long, hide = true)]
     pub quiet: bool,
-    /// Every other argument from the node set's config (its section for this node), as `ipiv
-    /// run` starts its children; the rest of the command line is then ignored.
+    /// This node's part of a run plan, as `ipiv run` starts its children; the rest of the
+    /// command line is then ignored.
     #[arg(long, hide = true)]
-    #[serde(skip)]
-    pub node_set: Option<PathBuf>,
+    pub plan: Option<PathBuf>,
 }
 
-#[derive(Debug, Clone, clap::Args, Serialize, Deserialize)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct NoiseArgs {
     #[command(flatten)]
     pub dds: DdsArgs,
@@ -166,50 +134,14 @@ pub struct NoiseArgs {
     /// Matched /cartpole/observation readers to wait for before the first sample (at most 64).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(0..=64))]
     pub readers: u8,
-    /// Every other argument from the node set's config (its section for this node), as `ipiv
-    /// run` starts its children; the rest of the command line is then ignored.
+    /// This node's part of a run plan, as `ipiv run` starts its children; the rest of the
+    /// command line is then ignored.
     #[arg(long, hide = true)]
-    #[serde(skip)]
-    pub node_set: Option<PathBuf>,
-}
-
-/// What acts in the policy node.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum ControllerArg {
-    /// IPIV-DQN with the selection mode.
-    Ipiv,
-    /// The reference LQR on the observation.
-    Lqr,
-    /// The LQR on a (linear) Kalman filter's estimate (what --kf-sigma says: told σ, or
-    /// nothing).
-    #[value(name = "lqr+kf")]
-    LqrKf,
-    /// The LQR on an extended Kalman filter's estimate (what --kf-sigma says).
-    #[value(name = "lqr+ekf")]
-    LqrEkf,
-}
-
-value_enum_serde!(ClockArg);
-value_enum_serde!(ControllerArg);
-
-impl ControllerArg {
-    /// The evaluation method it is, with IPIV's `mode` and a filter told nothing (`auto`) or
-    /// the noise. (The LQR on a linear filter told nothing has no method of its own.)
-    pub fn method(self, mode: Mode, auto: bool) -> Method {
-        match (self, auto) {
-            (Self::Ipiv, false) => Method::Ipiv(mode),
-            (Self::Ipiv, true) if mode.needs_estimate() => Method::IpivAuto(mode),
-            (Self::Ipiv, true) => Method::Ipiv(mode),
-            (Self::Lqr, _) => Method::Lqr,
-            (Self::LqrKf, _) => Method::LqrKf, // `ipiv run` refuses it told nothing
-            (Self::LqrEkf, false) => Method::LqrEkf,
-            (Self::LqrEkf, true) => Method::LqrEkfAuto,
-        }
-    }
+    pub plan: Option<PathBuf>,
 }
 
 /// The policy's model and selection arguments (shared by `ipiv policy` and `ipiv run`).
-#[derive(Debug, Clone, clap::Args, Serialize, Deserialize)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct PolicyModelArgs {
     /// IPIV checkpoint; default: the shipped one.
     #[arg(long)]
@@ -238,7 +170,7 @@ impl PolicyModelArgs {
     }
 }
 
-#[derive(Debug, Clone, clap::Args, Serialize, Deserialize)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct PolicyArgs {
     #[command(flatten)]
     pub dds: DdsArgs,
@@ -256,14 +188,13 @@ pub struct PolicyArgs {
     /// Matched /ipiv/diagnostics readers to wait for before the first decision (at most 64).
     #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..=64))]
     pub diagnostics_readers: u8,
-    /// Every other argument from the node set's config (its section for this node), as `ipiv
-    /// run` starts its children; the rest of the command line is then ignored.
+    /// This node's part of a run plan, as `ipiv run` starts its children; the rest of the
+    /// command line is then ignored.
     #[arg(long, hide = true)]
-    #[serde(skip)]
-    pub node_set: Option<PathBuf>,
+    pub plan: Option<PathBuf>,
 }
 
-#[derive(Debug, Clone, clap::Args, Serialize, Deserialize)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct RecordArgs {
     #[command(flatten)]
     pub dds: DdsArgs,
@@ -276,14 +207,13 @@ pub struct RecordArgs {
     /// Stop after this many seconds (default: until Ctrl-C / SIGTERM).
     #[arg(long)]
     pub duration_s: Option<f64>,
-    /// Every other argument from the node set's config (its section for this node), as `ipiv
-    /// run` starts its children; the rest of the command line is then ignored.
+    /// This node's part of a run plan, as `ipiv run` starts its children; the rest of the
+    /// command line is then ignored.
     #[arg(long, hide = true)]
-    #[serde(skip)]
-    pub node_set: Option<PathBuf>,
+    pub plan: Option<PathBuf>,
 }
 
-#[derive(Debug, Clone, clap::Args, Serialize, Deserialize)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct ViewArgs {
     #[command(flatten)]
     pub dds: DdsArgs,
@@ -293,74 +223,10 @@ pub struct ViewArgs {
     /// Stop after this many seconds (default: until Ctrl-C / SIGTERM).
     #[arg(long)]
     pub duration_s: Option<f64>,
-    /// Every other argument from the node set's config (its section for this node), as `ipiv
-    /// run` starts its children; the rest of the command line is then ignored.
+    /// This node's part of a run plan, as `ipiv run` starts its children; the rest of the
+    /// command line is then ignored.
     #[arg(long, hide = true)]
-    #[serde(skip)]
-    pub node_set: Option<PathBuf>,
-}
-
-/// The node set's config: every child's arguments, and the recorder's and the live view's when
-/// there are those.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct NodeSet {
-    pub sim: SimArgs,
-    pub noise: NoiseArgs,
-    pub policy: PolicyArgs,
-    pub record: Option<RecordArgs>,
-    #[serde(default)]
-    pub view: Option<ViewArgs>,
-}
-
-impl NodeSet {
-    /// Writes the config as JSON to `path`.
-    pub fn write(&self, path: &Path) -> anyhow::Result<()> {
-        let text = serde_json::to_string_pretty(self)?;
-        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
-    }
-
-    /// Reads the config `ipiv run` wrote.
-    pub fn load(path: &Path) -> anyhow::Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("reading the node set's config {}", path.display()))?;
-        let set: Self = serde_json::from_str(&text)
-            .with_context(|| format!("the node set's config {}", path.display()))?;
-        set.validate()
-            .with_context(|| format!("the node set's config {}", path.display()))?;
-        Ok(set)
-    }
-
-    /// What clap checks on a command line, checked again for a file: the simulator's periods,
-    /// the physics' bounds, the scheduler priority's range and the live view's address.
-    fn validate(&self) -> anyhow::Result<()> {
-        for (name, ms) in [
-            ("sim.period_ms", self.sim.period_ms),
-            ("sim.resend_ms", self.sim.resend_ms),
-        ] {
-            if !PERIOD_MS.contains(&ms) {
-                anyhow::bail!(
-                    "{name} = {ms} is outside {}–{} (ms)",
-                    PERIOD_MS.start(),
-                    PERIOD_MS.end()
-                );
-            }
-        }
-        crate::env::Params::parse(&self.sim.plant.physics.spec())
-            .map_err(|e| anyhow::anyhow!("sim.plant.physics: {e}"))?;
-        if let Some(view) = &self.view {
-            parse_addr(&view.addr).map_err(|e| anyhow::anyhow!("view.addr: {e}"))?;
-        }
-        for (who, p) in [
-            ("sim", self.sim.sched.rt_priority),
-            ("noise", self.noise.sched.rt_priority),
-            ("policy", self.policy.sched.rt_priority),
-        ] {
-            if p > 99 {
-                anyhow::bail!("{who}.sched.rt_priority = {p} is outside 0–99");
-            }
-        }
-        Ok(())
-    }
+    pub plan: Option<PathBuf>,
 }
 
 /// A live view's `host:port` (an IP address, `localhost`, or `[v6]:port`), or why not.
@@ -381,182 +247,6 @@ pub fn parse_addr(s: &str) -> anyhow::Result<std::net::SocketAddr> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use clap::Parser;
-
-    /// The children read exactly what the launcher meant: each section, parsed from a command
-    /// line with every setting away from its default, survives the file unchanged.
-    #[test]
-    fn a_node_set_reads_back_what_was_written() {
-        let parse = |args: &[&str]| crate::cli::Cli::try_parse_from(args).unwrap().command;
-        use crate::cli::Command;
-        let Command::Sim(sim) = parse(&[
-            "ipiv",
-            "sim",
-            "--seed-base",
-            "7",
-            "--start-episode",
-            "3",
-            "--episodes",
-            "2",
-            "--clock",
-            "real-time",
-            "--physics",
-            "length=0.65",
-            "--period-ms",
-            "30",
-            "--resend-ms",
-            "100",
-            "--readers",
-            "4",
-            "--summary",
-            "/tmp/s.json",
-            "--quiet",
-            "--rt-priority",
-            "5",
-            "--localhost-only",
-            "--managed",
-        ]) else {
-            unreachable!()
-        };
-        let Command::Noise(noise) = parse(&[
-            "ipiv",
-            "noise",
-            "--sigma",
-            "0.3",
-            "--noise",
-            "gaussian",
-            "--warmup",
-            "20",
-            "--fault",
-            "bursts:on=50,off=150,dims=theta",
-            "--seed-base",
-            "9",
-            "--readers",
-            "3",
-        ]) else {
-            unreachable!()
-        };
-        let Command::Policy(policy) = parse(&[
-            "ipiv",
-            "policy",
-            "--mode",
-            "rolling+backup",
-            "--controller",
-            "lqr+ekf",
-            "--ais-rule",
-            "quantile",
-            "--ais",
-            "2.5",
-            "--hold",
-            "4",
-            "--backup-after",
-            "2",
-            "--window",
-            "30",
-            "--blend",
-            "0.25",
-            "--kf-sigma",
-            "0.2",
-            "--kf-noise",
-            "gaussian",
-            "--kf-model",
-            "linear",
-            "--kf-warmup",
-            "10",
-            "--command-readers",
-            "3",
-            "--diagnostics-readers",
-            "2",
-            "--ipiv",
-            "models/ipiv",
-            "--vanilla",
-            "models/vanilla",
-            "--managed",
-        ]) else {
-            unreachable!()
-        };
-        let Command::Record(record) = parse(&[
-            "ipiv",
-            "record",
-            "--out",
-            "/tmp/bag",
-            "--zstd",
-            "--duration-s",
-            "2.5",
-        ]) else {
-            unreachable!()
-        };
-        let Command::View(view) = parse(&[
-            "ipiv",
-            "view",
-            "--addr",
-            "127.0.0.1:9001",
-            "--duration-s",
-            "4",
-        ]) else {
-            unreachable!()
-        };
-        let set = NodeSet {
-            sim,
-            noise,
-            policy,
-            record: Some(record),
-            view: Some(view),
-        };
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("node-set.json");
-        set.write(&path).unwrap();
-        let back = NodeSet::load(&path).unwrap();
-        assert_eq!(format!("{back:?}"), format!("{set:?}"));
-        assert!(back.sim.lifecycle.managed && back.policy.lifecycle.managed);
-        // A damaged file is refused by name, not half read.
-        std::fs::write(&path, r#"{"sim": {"seed_base": -1}}"#).unwrap();
-        let e = format!("{:#}", NodeSet::load(&path).unwrap_err());
-        assert!(e.contains("invalid value: integer `-1`"), "{e}");
-        // So is one clap would have refused: a priority past SCHED_FIFO's range.
-        let mut bad = set.clone();
-        bad.policy.sched.rt_priority = 120;
-        bad.write(&path).unwrap();
-        let e = format!("{:#}", NodeSet::load(&path).unwrap_err());
-        assert!(e.contains("policy.sched.rt_priority = 120"), "{e}");
-        // And a live view's address that is not one.
-        let mut bad = set.clone();
-        if let Some(v) = &mut bad.view {
-            v.addr = "127.0.0.1:99999".into();
-        }
-        bad.write(&path).unwrap();
-        let e = format!("{:#}", NodeSet::load(&path).unwrap_err());
-        assert!(e.contains("view.addr") && e.contains("99999"), "{e}");
-        // A drawn plant's range and a plant change out of bounds, named as on the command line.
-        for (field, value, says) in [
-            (
-                "physics_draw",
-                "length=0.8..0.3",
-                "minimum 0.8 is above its maximum 0.3",
-            ),
-            ("physics_draw", "masscart=0..2", "masscart = 0 is outside"),
-            (
-                "plant_change",
-                "step=900,length=0.7",
-                "step = 900 is outside 1..499",
-            ),
-            (
-                "plant_change",
-                "step=250,length=-1",
-                "length = -1 is outside",
-            ),
-        ] {
-            let mut json = serde_json::to_value(&set).unwrap();
-            json["sim"]["plant"][field] = serde_json::Value::String(value.into());
-            std::fs::write(&path, json.to_string()).unwrap();
-            let e = format!("{:#}", NodeSet::load(&path).unwrap_err());
-            let named = field.replace('_', "-");
-            assert!(
-                e.contains(&named) && e.contains(says),
-                "{field} = {value}: {e}"
-            );
-        }
-    }
 
     #[test]
     fn a_live_view_address_is_an_ip_and_port_or_refused_by_name() {

@@ -440,6 +440,32 @@ impl KfSigma {
     }
 }
 
+/// What a filter is told and the process model it runs: enough to build it, as a run plan
+/// carries it to the policy node.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FilterSpec {
+    /// Told nothing (auto) or σ.
+    pub sigma: KfSigma,
+    /// The noise kind it assumes when told σ.
+    pub noise: NoiseKind,
+    pub model: Model,
+    /// The clean steps at an episode's start it assumes when told σ.
+    pub warmup: u32,
+}
+
+impl FilterSpec {
+    /// The filter, with process model `model` instead of its own.
+    pub fn filter_with(&self, model: Model) -> crate::error::Result<KalmanFilter> {
+        self.sigma.filter(model, self.noise, self.warmup)
+    }
+
+    /// The filter.
+    pub fn filter(&self) -> crate::error::Result<KalmanFilter> {
+        self.filter_with(self.model)
+    }
+}
+
 /// The process model of a filter.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, strum::IntoStaticStr, strum::VariantArray)]
 #[strum(serialize_all = "kebab-case")]

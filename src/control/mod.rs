@@ -9,7 +9,7 @@ pub mod lqr;
 pub mod nis;
 pub mod reference;
 
-pub use kalman::{Estimate, KalmanFilter, KfSigma, Model, PlantBelief};
+pub use kalman::{Estimate, FilterSpec, KalmanFilter, KfSigma, Model, PlantBelief};
 pub use lqr::Lqr;
 pub use nis::NisMonitor;
 pub use reference::ReferenceController;

@@ -52,8 +52,10 @@ pub enum NoiseKind {
 crate::names::named_enum!(NoiseKind, "noise", "noise model");
 
 /// A validated noise model: kind, scale σ (raw state units) and warm-up length. The fields are
-/// private so that every model went through [`NoiseModel::new`].
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// private so that every model went through [`NoiseModel::new`] (a file's too: it deserialises
+/// through it).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(into = "NoiseSpec", try_from = "NoiseSpec")]
 pub struct NoiseModel {
     kind: NoiseKind,
     sigma: f64,
@@ -62,6 +64,32 @@ pub struct NoiseModel {
     /// episode before it (the reset observation has t = 0), so with the default of 50 the agent's
     /// first 50 decisions see the true state.
     warmup: u32,
+}
+
+/// A [`NoiseModel`] as a file writes it.
+#[derive(serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct NoiseSpec {
+    kind: NoiseKind,
+    sigma: f64,
+    warmup: u32,
+}
+
+impl From<NoiseModel> for NoiseSpec {
+    fn from(m: NoiseModel) -> Self {
+        Self {
+            kind: m.kind,
+            sigma: m.sigma,
+            warmup: m.warmup,
+        }
+    }
+}
+
+impl TryFrom<NoiseSpec> for NoiseModel {
+    type Error = Error;
+    fn try_from(s: NoiseSpec) -> Result<Self> {
+        Self::new(s.kind, s.sigma, s.warmup)
+    }
 }
 
 impl NoiseModel {

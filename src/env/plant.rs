@@ -32,12 +32,41 @@ pub struct Change {
     set: [Option<f64>; 5],
 }
 
-/// The plant: base physics, optionally drawn per episode, optionally changed at a step.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+/// The plant: base physics, optionally drawn per episode, optionally changed at a step. In a
+/// file it is its three specs, read back through [`Plant::from_specs`] (so checked as on the
+/// command line).
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(into = "PlantSpec", try_from = "PlantSpec")]
 pub struct Plant {
     pub base: Params,
     pub draw: Option<Draw>,
     pub change: Option<Change>,
+}
+
+/// A [`Plant`] as a file writes it (an empty spec: none).
+#[derive(serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PlantSpec {
+    physics: String,
+    physics_draw: String,
+    plant_change: String,
+}
+
+impl From<Plant> for PlantSpec {
+    fn from(p: Plant) -> Self {
+        Self {
+            physics: p.base.spec(),
+            physics_draw: p.draw.map(|d| d.spec()).unwrap_or_default(),
+            plant_change: p.change.map(|c| c.spec()).unwrap_or_default(),
+        }
+    }
+}
+
+impl TryFrom<PlantSpec> for Plant {
+    type Error = Error;
+    fn try_from(s: PlantSpec) -> Result<Self> {
+        Self::from_specs(&s.physics, &s.physics_draw, &s.plant_change)
+    }
 }
 
 impl From<Params> for Plant {

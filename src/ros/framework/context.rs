@@ -9,17 +9,43 @@ use std::net::{IpAddr, Ipv4Addr};
 use ros2_client::dds::rustdds::DomainParticipantBuilder;
 use ros2_client::{Context, Node, NodeName, NodeOptions};
 
-use crate::error::{Error, Result};
+use crate::error::{Debugged, Error, Result};
 
 /// The highest domain id ROS 2 accepts on Linux (ports must stay below 65 535).
 pub const MAX_DOMAIN_ID: u16 = 232;
 
-/// Which DDS domain to join and over which interfaces.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Which DDS domain to join and over which interfaces (a run plan's deserialise through the
+/// same domain check as the environment's).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(try_from = "DdsSpec")]
 pub struct DdsOptions {
     pub domain_id: u16,
     /// Discovery and traffic on loopback only.
     pub localhost_only: bool,
+}
+
+/// [`DdsOptions`] as a file writes them, checked on the way in.
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct DdsSpec {
+    domain_id: u16,
+    localhost_only: bool,
+}
+
+impl TryFrom<DdsSpec> for DdsOptions {
+    type Error = Error;
+    fn try_from(s: DdsSpec) -> Result<Self> {
+        if s.domain_id > MAX_DOMAIN_ID {
+            return Err(Error::invalid(
+                "dds.domain_id",
+                format!("{} (must be from 0 to {MAX_DOMAIN_ID})", s.domain_id),
+            ));
+        }
+        Ok(Self {
+            domain_id: s.domain_id,
+            localhost_only: s.localhost_only,
+        })
+    }
 }
 
 impl DdsOptions {
@@ -84,20 +110,20 @@ impl DdsOptions {
         }
         let participant = builder
             .build()
-            .map_err(|e| Error::dds("participant", format!("{e:?}")))?;
+            .map_err(|e| Error::dds("participant", "creating it", Debugged::of(&e)))?;
         Context::from_domain_participant(participant)
-            .map_err(|e| Error::dds("ROS context", format!("{e:?}")))
+            .map_err(|e| Error::dds("ROS context", "creating it", Debugged::of(&e)))
     }
 }
 
 /// A node named `name` in namespace `/ipiv`, with ROS parameter services; the process's log
 /// events go to its `/rosout` writer ([`crate::ros::framework::rosout`]).
 pub fn node(ctx: &Context, name: &str, options: NodeOptions) -> Result<Node> {
-    let node_name =
-        NodeName::new("/ipiv", name).map_err(|e| Error::dds("node name", format!("{e:?}")))?;
+    let node_name = NodeName::new("/ipiv", name)
+        .map_err(|e| Error::dds(format!("node {name}"), "naming it", Debugged::of(&e)))?;
     let node = ctx
         .new_node(node_name, options.enable_rosout(true))
-        .map_err(|e| Error::dds(format!("node {name}"), format!("{e}")))?;
+        .map_err(|e| Error::dds(format!("node {name}"), "creating it", e))?;
     crate::ros::framework::rosout::attach(&node);
     Ok(node)
 }

@@ -12,7 +12,7 @@ use futures::StreamExt;
 use ros2_client::service::Server;
 use ros2_client::{Name, Node, ServiceMapping, ServiceTypeName};
 
-use crate::error::{Error, Result};
+use crate::error::{Debugged, Error, Result};
 use crate::wire::lifecycle_msgs::{
     ChangeStateRequest, ChangeStateResponse, Empty, GetAvailableStatesResponse,
     GetAvailableTransitionsResponse, GetStateResponse, State, Transition, TransitionDescription,
@@ -271,10 +271,12 @@ pub fn serve(node: &mut Node, lifecycle: Lifecycle) -> Result<LifecycleServices>
     let qos = ros2_client::QosProfile::publisher_default()
         .history(ros2_client::qos::History::KeepLast { depth: 1 });
     let name = |base: &str| {
-        Name::new(&fq, base).map_err(|e| Error::dds(format!("{fq}/{base}"), format!("{e:?}")))
+        Name::new(&fq, base)
+            .map_err(|e| Error::dds(format!("{fq}/{base}"), "naming it", Debugged::of(&e)))
     };
     let ty = |t: &str| ServiceTypeName::new("lifecycle_msgs", t);
-    let dds = |e: ros2_client::CreateError| Error::dds(format!("{fq} lifecycle"), e.to_string());
+    let dds =
+        |e: ros2_client::CreateError| Error::dds(fq.clone(), "creating its lifecycle services", e);
     let m = ServiceMapping::Enhanced;
     let change: S<ChangeStateRequest, ChangeStateResponse> = node
         .create_server(
@@ -327,10 +329,10 @@ pub fn serve(node: &mut Node, lifecycle: Lifecycle) -> Result<LifecycleServices>
             ros2_client::MessageTypeName::new("lifecycle_msgs", "TransitionEvent"),
             &ros2_client::QosProfile::publisher_default(),
         )
-        .map_err(|e| Error::dds(format!("{fq}/transition_event"), e.to_string()))?;
+        .map_err(|e| Error::dds(format!("{fq}/transition_event"), "creating it", e))?;
     let events = node
         .create_publisher::<TransitionEvent>(&topic, None)
-        .map_err(|e| Error::dds(format!("{fq}/transition_event"), e.to_string()))?;
+        .map_err(|e| Error::dds(format!("{fq}/transition_event"), "creating it", e))?;
     let serving = crate::ros::framework::runtime::ServiceThread::spawn("lifecycle", move |stop| {
         futures::executor::block_on(answer(
             lifecycle,
@@ -521,15 +523,20 @@ async fn within<F: std::future::Future>(fut: F, limit: std::time::Duration) -> O
     }
 }
 
+/// A client of a node's `~/change_state`.
+pub type ChangeStateClient = ros2_client::service::Client<ChangeStateRequest, ChangeStateResponse>;
+
 /// A `~/change_state` client for node `/ipiv/NAME`.
-pub fn change_state_client(
-    node: &mut Node,
-    name: &str,
-) -> Result<ros2_client::service::Client<ChangeStateRequest, ChangeStateResponse>> {
+pub fn change_state_client(node: &mut Node, name: &str) -> Result<ChangeStateClient> {
     let qos = ros2_client::QosProfile::publisher_default()
         .history(ros2_client::qos::History::KeepLast { depth: 1 });
-    let service = Name::new(&format!("/ipiv/{name}"), "change_state")
-        .map_err(|e| Error::dds(format!("/ipiv/{name}/change_state"), format!("{e:?}")))?;
+    let service = Name::new(&format!("/ipiv/{name}"), "change_state").map_err(|e| {
+        Error::dds(
+            format!("/ipiv/{name}/change_state"),
+            "naming it",
+            Debugged::of(&e),
+        )
+    })?;
     node.create_client(
         ServiceMapping::Enhanced,
         &service,
@@ -537,7 +544,7 @@ pub fn change_state_client(
         qos.clone(),
         qos,
     )
-    .map_err(|e| Error::dds(format!("/ipiv/{name}/change_state"), e.to_string()))
+    .map_err(|e| Error::dds(format!("/ipiv/{name}/change_state"), "creating a client", e))
 }
 
 #[cfg(test)]

@@ -2,9 +2,10 @@
 //! signal, the DDS context, the node with its parameter and lifecycle services, its
 //! `/diagnostics` reporter and its spinner — set up in that order, torn down in the order that
 //! stops every background task while the participant still runs — and the wait for matched
-//! readers before the first sample. A node supplies its name, its parameter services, its
-//! health counters and their report; between [`NodeSkeleton::new`] and [`NodeSkeleton::start`]
-//! it creates its publishers and subscriptions; then it runs its own loop.
+//! readers before the first sample, and the node's loop ([`NodeSkeleton::run_loop`]). A node
+//! supplies its name, its parameter services, its health counters and their report; between
+//! [`NodeSkeleton::new`] and [`NodeSkeleton::start`] it creates its publishers and
+//! subscriptions; what it does with each input and tick is a [`NodeLoop`].
 
 use std::time::Duration;
 
@@ -18,6 +19,35 @@ use crate::ros::framework::lifecycle::{self, Lifecycle, LifecycleServices};
 use crate::ros::framework::parameter_services::ParameterServices;
 use crate::ros::framework::runtime::{self, ServiceThread};
 use crate::wire::topics::Topic;
+
+/// Whether a node goes on after an event.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Flow {
+    Continue,
+    /// Its work is done (the simulator's episodes): the loop ends.
+    Done,
+}
+
+/// What a node does; the skeleton's loop calls it while the node is active (an inactive
+/// node publishes nothing) and tells it when that changes.
+pub trait NodeLoop {
+    /// The message of the node's one input topic.
+    type Input;
+    /// One sample of the input.
+    fn on_input(&mut self, input: Self::Input) -> Flow;
+    /// A sample of the input that could not be decoded (the skeleton has logged it).
+    fn on_undecodable(&mut self) -> Flow {
+        Flow::Continue
+    }
+    /// A tick of the node's period (a node run with one).
+    fn on_tick(&mut self) -> Flow {
+        Flow::Continue
+    }
+    /// The node became active: started active, or activated through its lifecycle.
+    fn on_activate(&mut self) {}
+    /// The node was deactivated.
+    fn on_deactivate(&mut self) {}
+}
 
 /// What names a node: its name under `/ipiv` and its `/diagnostics` status line.
 #[derive(Debug, Clone, Copy)]
@@ -129,5 +159,76 @@ impl<H: Send + 'static> NodeSkeleton<H> {
     /// The node, for what needs it beyond publishers and subscriptions (header stamps).
     pub fn node(&self) -> &Node {
         &self.node
+    }
+
+    /// Runs `logic` on the samples of `input` (on `topic`) and, given a `tick` period, on its
+    /// ticks, until `stop` ([`NodeSkeleton::take_stop`]) or it is done. A tick that comes with
+    /// an activation is skipped: the activation restarts the node's period.
+    pub fn run_loop<L: NodeLoop>(
+        &self,
+        stop: UnboundedReceiver<()>,
+        input: &Subscription<L::Input>,
+        topic: &str,
+        tick: Option<Duration>,
+        logic: &mut L,
+    ) where
+        L::Input: serde::de::DeserializeOwned + 'static,
+    {
+        use futures::StreamExt;
+        enum Event<M> {
+            Input(Option<M>),
+            Tick,
+            Stop,
+        }
+        let inputs = input.async_stream().map(|r| {
+            Event::Input(
+                r.map(|(m, _)| m)
+                    .map_err(|e| tracing::warn!("{topic}: undecodable sample: {e:?}"))
+                    .ok(),
+            )
+        });
+        let ticks = match tick {
+            Some(period) => runtime::ticker(period).map(|_| Event::Tick).left_stream(),
+            None => futures::stream::pending().right_stream(),
+        };
+        let stops = stop.map(|_| Event::Stop);
+        let mut events = std::pin::pin!(futures::stream::select(
+            inputs,
+            futures::stream::select(ticks, stops)
+        ));
+        let mut active = self.lifecycle.is_active();
+        if active {
+            logic.on_activate();
+        }
+        futures::executor::block_on(async {
+            while let Some(ev) = events.next().await {
+                if matches!(ev, Event::Stop) {
+                    break;
+                }
+                if !self.lifecycle.is_active() {
+                    if active {
+                        logic.on_deactivate();
+                    }
+                    active = false;
+                    continue;
+                }
+                if !active {
+                    active = true;
+                    logic.on_activate();
+                    if matches!(ev, Event::Tick) {
+                        continue;
+                    }
+                }
+                let flow = match ev {
+                    Event::Input(Some(m)) => logic.on_input(m),
+                    Event::Input(None) => logic.on_undecodable(),
+                    Event::Tick => logic.on_tick(),
+                    Event::Stop => break,
+                };
+                if flow == Flow::Done {
+                    break;
+                }
+            }
+        });
     }
 }

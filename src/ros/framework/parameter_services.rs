@@ -14,7 +14,7 @@ use ros2_client::rcl_interfaces as rcl;
 use ros2_client::service::Server;
 use ros2_client::{Name, Node, ParameterValue, ServiceMapping, ServiceTypeName};
 
-use crate::error::{Error, Result};
+use crate::error::{Debugged, Error, Result};
 use crate::wire::topics;
 
 /// A numeric parameter's range (inclusive).
@@ -160,7 +160,7 @@ impl Spec {
 
 /// Why a change of a node's parameters is refused — what `set_parameters` answers as its
 /// reason (the `Display`) and the node logs.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, Clone, thiserror::Error)]
 pub enum Refusal {
     /// The descriptor is read-only.
     #[error("parameter {name} is read-only (set it on the command line)")]
@@ -182,25 +182,52 @@ pub enum Refusal {
     /// The node has no parameter of that name.
     #[error("unknown parameter {name:?} (this node has {known})")]
     Unknown { name: String, known: String },
-    /// The node's own check refused the value (the reason in its words).
+    /// A core type's constructor refused the value (σ out of range, a fault spec that is not
+    /// one, …): its error, kept.
+    #[error(transparent)]
+    Rejected(Arc<crate::error::Error>),
+    /// The plant's parameter `name` is not a plant spec.
+    #[error("parameter {name}: {cause}")]
+    NotASpec {
+        name: String,
+        cause: Arc<crate::error::Error>,
+    },
+    /// The node's own check refused the value (the reason in its words: what the value needs
+    /// that this node lacks).
     #[error("{0}")]
     Invalid(String),
+}
+
+impl From<crate::error::Error> for Refusal {
+    fn from(e: crate::error::Error) -> Self {
+        Self::Rejected(Arc::new(e))
+    }
+}
+
+/// Two refusals are the same when they are of one kind and say the same.
+impl PartialEq for Refusal {
+    fn eq(&self, other: &Self) -> bool {
+        std::mem::discriminant(self) == std::mem::discriminant(other)
+            && self.to_string() == other.to_string()
+    }
 }
 
 /// The node's own check and application of changes, after the descriptors admitted them: all
 /// of them or (with the reason) none.
 pub type Setter =
-    Box<dyn FnMut(&[(String, ParameterValue)]) -> std::result::Result<(), String> + Send>;
+    Box<dyn FnMut(&[(String, ParameterValue)]) -> std::result::Result<(), Refusal> + Send>;
 
 /// A [`Setter`] over the node's state `shared`: the changes folded one by one by `step` onto a
 /// copy, stored only when every one of them took, then `announce`d.
 pub fn folding<T: Copy + Send + 'static>(
     shared: Arc<Mutex<T>>,
-    step: impl Fn(&T, &str, &ParameterValue) -> std::result::Result<T, String> + Send + 'static,
+    step: impl Fn(&T, &str, &ParameterValue) -> std::result::Result<T, Refusal> + Send + 'static,
     announce: impl Fn(&T) + Send + 'static,
 ) -> Setter {
     Box::new(move |changes| {
-        let mut current = shared.lock().map_err(|_| "poisoned".to_string())?;
+        let mut current = (shared.lock()).map_err(|_| {
+            Refusal::Invalid("the node's state is poisoned (a thread panicked)".into())
+        })?;
         let mut next = *current;
         for (name, value) in changes {
             next = step(&next, name, value)?;
@@ -240,7 +267,7 @@ impl Store {
             .iter()
             .map(|(n, v)| (n.to_string(), v.clone()))
             .collect();
-        (self.set)(&changes).map_err(Refusal::Invalid)?;
+        (self.set)(&changes)?;
         Ok(admitted
             .into_iter()
             .map(|(name, value)| {
@@ -276,11 +303,12 @@ pub fn serve(node: &mut Node, specs: Vec<Spec>, set: Setter) -> Result<Parameter
     let qos = ros2_client::QosProfile::publisher_default()
         .history(ros2_client::qos::History::KeepLast { depth: 1 });
     let server = |base: &str| -> Result<Name> {
-        Name::new(&fq, base).map_err(|e| Error::dds(format!("{fq}/{base}"), format!("{e:?}")))
+        Name::new(&fq, base)
+            .map_err(|e| Error::dds(format!("{fq}/{base}"), "naming it", Debugged::of(&e)))
     };
     let ty = |t: &str| ServiceTypeName::new("rcl_interfaces", t);
     let dds =
-        |e: ros2_client::CreateError| Error::dds(format!("{fq} parameter services"), e.to_string());
+        |e: ros2_client::CreateError| Error::dds(fq.clone(), "creating its parameter services", e);
     let m = ServiceMapping::Enhanced;
     let get: S<rcl::GetParametersRequest, rcl::GetParametersResponse> = node
         .create_server(
@@ -341,15 +369,16 @@ pub fn serve(node: &mut Node, specs: Vec<Spec>, set: Setter) -> Result<Parameter
     let events_qos = topics::offered_qos(t.name);
     let events_topic = node
         .create_topic(
-            &Name::new(ns, base).map_err(|e| Error::dds(t.name, format!("{e:?}")))?,
+            &Name::new(ns, base)
+                .map_err(|e| Error::dds(t.name, "naming the topic", Debugged::of(&e)))?,
             ros2_client::MessageTypeName::new(t.package(), t.type_short()),
             &events_qos,
         )
-        .map_err(|e| Error::dds(t.name, e.to_string()))?;
+        .map_err(|e| Error::dds(t.name, "creating it", e))?;
     // ros2-client's own type: the same wire layout as crate::wire::rcl_interfaces's mirror.
     let events = node
         .create_publisher::<raw::ParameterEvent>(&events_topic, Some(events_qos))
-        .map_err(|e| Error::dds(t.name, e.to_string()))?;
+        .map_err(|e| Error::dds(t.name, "creating it", e))?;
     let store = Arc::new(Mutex::new(Store {
         values: specs.iter().map(|s| (s.name, s.value.clone())).collect(),
         specs: specs.into_iter().map(|s| (s.name, s)).collect(),
@@ -586,7 +615,7 @@ mod tests {
                     .iter()
                     .any(|(_, v)| *v == ParameterValue::String("no".into()))
                 {
-                    return Err("b cannot be no".into());
+                    return Err(Refusal::Invalid("b cannot be no".into()));
                 }
                 applied
                     .lock()

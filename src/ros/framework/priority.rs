@@ -9,9 +9,53 @@ use crate::error::{Error, Result};
 /// below the kernel's own real-time threads (50 for IRQ threads on PREEMPT_RT).
 pub const DEFAULT_RT_PRIORITY: u8 = 10;
 
+/// The SCHED_FIFO priorities (0 on a command line keeps the normal scheduler).
+pub const FIFO: std::ops::RangeInclusive<u8> = 1..=99;
+
+/// A SCHED_FIFO priority, within [`FIFO`]: a run plan's nodes are given one (the priority
+/// granted to the launcher) and deserialise it through [`Priority::new`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(into = "u8", try_from = "u8")]
+pub struct Priority(u8);
+
+impl Priority {
+    /// `p` if it is a SCHED_FIFO priority.
+    pub fn new(p: u8) -> Result<Self> {
+        if FIFO.contains(&p) {
+            Ok(Self(p))
+        } else {
+            Err(Error::invalid(
+                "--rt-priority",
+                format!("{p} (SCHED_FIFO priorities are 1–99; 0 keeps the normal scheduler)"),
+            ))
+        }
+    }
+
+    /// Applies it to the calling thread (so to the threads started after it); a refusal is a
+    /// warning, and the node runs under the normal scheduler.
+    pub fn apply(self) {
+        if let Err(e) = set_fifo(self.0) {
+            eprintln!("warning: {e}");
+        }
+    }
+}
+
+impl From<Priority> for u8 {
+    fn from(p: Priority) -> u8 {
+        p.0
+    }
+}
+
+impl TryFrom<u8> for Priority {
+    type Error = Error;
+    fn try_from(p: u8) -> Result<Self> {
+        Self::new(p)
+    }
+}
+
 /// Switches the calling thread to SCHED_FIFO at `priority` (1–99).
 pub fn set_fifo(priority: u8) -> Result<()> {
-    if !(1..=99).contains(&priority) {
+    if !FIFO.contains(&priority) {
         return Err(Error::invalid(
             "--rt-priority",
             format!("{priority} (SCHED_FIFO priorities are 1–99; 0 keeps the normal scheduler)"),

@@ -10,7 +10,7 @@ use ros2_client::{
     Context, MessageTypeName, Name, Node, NodeName, Publisher, ROSTime, Subscription,
 };
 
-use crate::error::{Error, Result};
+use crate::error::{Debugged, Error, Result};
 use crate::wire::msgs::{Header, Time};
 use crate::wire::topics::{self, AnyTopic, Topic};
 
@@ -20,8 +20,10 @@ use crate::wire::topics::{self, AnyTopic, Topic};
 fn dds_topic(ctx: &Context, t: AnyTopic, limit: usize) -> Result<ros2_client::dds::rustdds::Topic> {
     use ros2_client::dds::rustdds::{policy, QosPolicies, QosPolicyBuilder, TopicKind};
     let (ns, base) = t.namespace_and_base();
-    let name = Name::new(ns, base).map_err(|e| Error::dds(t.name, format!("{e:?}")))?;
-    let anchor = NodeName::new("/", "ipiv").map_err(|e| Error::dds(t.name, format!("{e:?}")))?;
+    let name = Name::new(ns, base)
+        .map_err(|e| Error::dds(t.name, "naming the topic", Debugged::of(&e)))?;
+    let anchor = NodeName::new("/", "ipiv")
+        .map_err(|e| Error::dds(t.name, "naming the topic", Debugged::of(&e)))?;
     let window = i32::try_from(limit).unwrap_or(i32::MAX);
     let qos = QosPolicies::from(&topics::qos()).modify_by(
         &QosPolicyBuilder::new()
@@ -39,7 +41,7 @@ fn dds_topic(ctx: &Context, t: AnyTopic, limit: usize) -> Result<ros2_client::dd
             &qos,
             TopicKind::NoKey,
         )
-        .map_err(|e| Error::dds(t.name, format!("creating the topic: {e:?}")))
+        .map_err(|e| Error::dds(t.name, "creating the topic", Debugged::of(&e)))
 }
 
 /// A publisher on `t` with the QoS its writers offer ([`topics::offered_qos`]).
@@ -50,7 +52,7 @@ pub fn publisher<M: serde::Serialize>(
 ) -> Result<Publisher<M>> {
     let topic = dds_topic(ctx, t.any, topics::WINDOW)?;
     node.create_publisher(&topic, Some(topics::offered_qos(t.name)))
-        .map_err(|e| Error::dds(t.name, format!("creating a publisher: {e:?}")))
+        .map_err(|e| Error::dds(t.name, "creating a publisher", Debugged::of(&e)))
 }
 
 /// A subscription to `t` with the node set's QoS (volatile: no old samples, for a restarted
@@ -62,7 +64,7 @@ pub fn subscription<M: 'static>(
 ) -> Result<Subscription<M>> {
     let topic = dds_topic(ctx, t.any, topics::READER_LIMIT)?;
     node.create_subscription(&topic, Some(topics::qos()))
-        .map_err(|e| Error::dds(t.name, format!("creating a subscription: {e:?}")))
+        .map_err(|e| Error::dds(t.name, "creating a subscription", Debugged::of(&e)))
 }
 
 /// Runs the node's background tasks (discovery, parameters, graph, and the parameter services
@@ -79,7 +81,7 @@ pub fn spawn_spinner(node: &mut Node) -> Result<ServiceThread> {
     use futures::FutureExt;
     let spinner = node
         .spinner()
-        .map_err(|e| Error::dds("node spinner", format!("{e:?}")))?;
+        .map_err(|e| Error::dds("node", "starting its spinner", Debugged::of(&e)))?;
     ServiceThread::spawn("ros-spinner", move |stop| {
         futures::executor::block_on(async {
             futures::select! {

@@ -4,8 +4,9 @@
 //! takes nothing else down, and each can be restarted alone. Ctrl-C stops all of them.
 
 pub mod orphans;
+pub mod plan;
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::pin::pin;
 use std::process::{Child, Command as Process, Stdio};
 use std::time::{Duration, Instant};
@@ -17,40 +18,12 @@ use nix::unistd::Pid;
 use crate::error::{Error, Result};
 use crate::experiments::eval::EpisodeOutcome;
 use crate::monitor::Monitor;
-use crate::ros::framework::context::{node, DdsOptions};
+use crate::ros::framework::context::node;
 use crate::ros::framework::runtime;
+use crate::ros::launch::plan::RunPlan;
 use crate::ros::{framework::lifecycle, tools::host_port};
 use crate::wire::msgs::{CartPoleState, Diagnostics};
 use crate::wire::topics;
-
-/// One `ipiv run`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct LaunchConfig {
-    pub dds: DdsOptions,
-    pub episodes: u32,
-    /// The node set's config every child reads its section of (`ipiv sim --node-set FILE`
-    /// …): what each node runs with, how many readers it waits for, and the recorder's.
-    pub node_set: PathBuf,
-    /// The bag directory the recorder (started when there is one) creates.
-    pub record: Option<PathBuf>,
-    /// Start the live view (`ipiv view`, its section of the node set's config).
-    pub view: bool,
-    /// The live view's host port, bound outside the namespace ([`host_port::claim`]): handed
-    /// to the view child alone.
-    pub host_listener: Option<std::os::fd::RawFd>,
-    /// Give up (and stop the nodes) after this long.
-    pub timeout: Duration,
-    /// The step of the first noisy observation the noise node injects (None: no noise), so
-    /// the monitor can tell false alarms from detections.
-    pub onset: Option<u32>,
-    /// The plant the simulator runs and its seed base, so the monitor scores the plant flag
-    /// against its ground truth.
-    pub plant: Option<(crate::env::Plant, u64)>,
-    /// Restart a noise or policy node that died (exited unsuccessfully), up to this many times
-    /// each (as ROS 2 launch's `respawn`); the simulator holds meanwhile. 0: a dead node ends
-    /// the run.
-    pub respawn: u32,
-}
 
 /// What the monitor saw.
 #[derive(Debug, Clone)]
@@ -142,119 +115,330 @@ impl Drop for Nodes {
     }
 }
 
-/// Starts the node set, prints each episode as it ends (through `on_episode`), and stops
-/// everything after `episodes` episodes, on Ctrl-C, on timeout, or when a node dies.
+/// What the launcher's loop reacts to.
+enum Event {
+    State(Box<ros2_client::ReadResult<(CartPoleState, ros2_client::MessageInfo)>>),
+    Obs(Box<ros2_client::ReadResult<(CartPoleState, ros2_client::MessageInfo)>>),
+    Diag(Box<ros2_client::ReadResult<(Diagnostics, ros2_client::MessageInfo)>>),
+    Param(Option<crate::wire::rcl_interfaces::ParameterEvent>),
+    Tick,
+    Stop,
+    Activated(&'static str, std::result::Result<(), String>),
+}
+
+/// The monitor node in this process: a reader of every topic (as the nodes count readers), of
+/// the simulator's parameter changes (a plant set during the run is no longer the one the
+/// plant flag is scored against) and a lifecycle client of each node.
+struct MonitorNode {
+    // Fields drop in this order: the readers and clients, then the node (which tells the
+    // spinner to stop), then the spinner's guard (which waits for it while the participant
+    // still runs: [`runtime::spawn_spinner`]), then the context.
+    state: ros2_client::Subscription<CartPoleState>,
+    obs: ros2_client::Subscription<CartPoleState>,
+    diag: ros2_client::Subscription<Diagnostics>,
+    params: ros2_client::Subscription<crate::wire::rcl_interfaces::ParameterEvent>,
+    // Readers of the other two topics too; their samples are kept by no one here.
+    _readers: (
+        ros2_client::Subscription<CartPoleState>,
+        ros2_client::Subscription<crate::wire::msgs::Command>,
+    ),
+    lifecycle: std::collections::BTreeMap<&'static str, lifecycle::ChangeStateClient>,
+    _node: ros2_client::Node,
+    _spinner: runtime::ServiceThread,
+    _ctx: ros2_client::Context,
+}
+
+/// The nodes, downstream first: each is configured and activated as soon as its lifecycle
+/// services answer, so the simulator starts last.
+const NODES: [&str; 3] = ["policy", "noise", "sim"];
+
+impl MonitorNode {
+    fn new(dds: &crate::ros::framework::context::DdsOptions) -> Result<Self> {
+        let ctx = dds.context()?;
+        let mut node = node(&ctx, "monitor", ros2_client::NodeOptions::new())?;
+        let sub =
+            |node: &mut ros2_client::Node, t| runtime::subscription::<CartPoleState>(&ctx, node, t);
+        let state = sub(&mut node, topics::STATE)?;
+        let obs = sub(&mut node, topics::OBSERVATION)?;
+        let readers = (
+            sub(&mut node, topics::OBSERVATION)?,
+            runtime::subscription(&ctx, &mut node, topics::COMMAND)?,
+        );
+        let diag = runtime::subscription(&ctx, &mut node, topics::DIAGNOSTICS)?;
+        let params = runtime::subscription(&ctx, &mut node, topics::PARAMETER_EVENTS)?;
+        let mut clients = std::collections::BTreeMap::new();
+        for name in NODES {
+            clients.insert(name, lifecycle::change_state_client(&mut node, name)?);
+        }
+        Ok(Self {
+            _spinner: runtime::spawn_spinner(&mut node)?,
+            state,
+            obs,
+            diag,
+            params,
+            _readers: readers,
+            lifecycle: clients,
+            _node: node,
+            _ctx: ctx,
+        })
+    }
+}
+
+/// What the supervisor decides after a tick.
+enum Verdict {
+    GoOn,
+    /// Every episode is in.
+    Done,
+}
+
+/// The child processes and what became of them: restarts made, the simulator's end, a live
+/// view gone.
+struct Supervisor<'a> {
+    plan: &'a RunPlan,
+    nodes: Nodes,
+    /// The recorder and the live view.
+    observers: Nodes,
+    started: Instant,
+    sim_done_at: Option<Instant>,
+    /// The live view exited after the run started (it goes on without it).
+    view_gone: bool,
+    restarts: std::collections::BTreeMap<&'static str, u32>,
+}
+
+impl<'a> Supervisor<'a> {
+    /// Starts the observers (so they miss nothing), then the nodes; each child reads its own
+    /// part of the plan in `plan_file`.
+    fn start(
+        plan: &'a RunPlan,
+        plan_file: &Path,
+        host_listener: Option<std::os::fd::RawFd>,
+    ) -> Result<Self> {
+        let args = ["--plan".to_string(), plan_file.display().to_string()];
+        let mut observers = Nodes(Vec::new());
+        if plan.parts().record.is_some() {
+            Nodes::spawn("record", &args, None, &mut observers)?;
+        }
+        if plan.parts().view.is_some() {
+            let spawned = Nodes::spawn("view", &args, host_listener, &mut observers);
+            // The view has its copy of the host port (if any): ours closes, so once the view
+            // is gone a client is refused instead of left waiting.
+            if let Some(fd) = host_listener {
+                host_port::close(fd);
+            }
+            spawned?;
+        }
+        let mut nodes = Nodes(Vec::new());
+        for name in NODES {
+            Nodes::spawn(name, &args, None, &mut nodes)?;
+        }
+        Ok(Self {
+            plan,
+            nodes,
+            observers,
+            started: Instant::now(),
+            sim_done_at: None,
+            view_gone: false,
+            restarts: Default::default(),
+        })
+    }
+
+    /// Every 100 ms: the time limit, a node that exited (the simulator done, or one to
+    /// restart, or the end of the run), an observer that died.
+    fn on_tick(
+        &mut self,
+        monitor: &mut Monitor,
+        on_episode: &mut dyn FnMut(u32, &EpisodeOutcome),
+        activate: &futures::channel::mpsc::UnboundedSender<&'static str>,
+    ) -> Result<Verdict> {
+        let (episodes, respawn) = (self.plan.episodes(), self.plan.parts().respawn);
+        let timeout = self.plan.parts().timeout;
+        if self.started.elapsed() > timeout {
+            return Err(Error::Timeout(format!(
+                "after {:.0} s with {} of {episodes} episodes",
+                timeout.as_secs_f64(),
+                monitor.finished.len(),
+            )));
+        }
+        match self.nodes.exited() {
+            Some(("sim", s)) if s.success() => {
+                // Its last states may still be in flight: allow a moment.
+                let at = *self.sim_done_at.get_or_insert_with(Instant::now);
+                if at.elapsed() > Duration::from_secs(2) {
+                    for (e, o, missing) in monitor.finish_incomplete() {
+                        tracing::warn!("episode {e}: {missing} step(s) without diagnostics");
+                        on_episode(e, &o);
+                    }
+                    if monitor.finished.len() >= episodes as usize {
+                        return Ok(Verdict::Done);
+                    }
+                    return Err(Error::process(
+                        "run",
+                        format!(
+                            "the simulator finished, but the monitor saw only {} of {episodes} episodes",
+                            monitor.finished.len(),
+                        ),
+                    ));
+                }
+            }
+            Some((name, s))
+                if name != "sim"
+                    && !s.success()
+                    && self.restarts.get(name).copied().unwrap_or(0) < respawn =>
+            {
+                let k = self.restarts.entry(name).or_insert(0);
+                *k += 1;
+                tracing::warn!("the {name} node exited ({s}); restarting it ({k} of {respawn})");
+                eprintln!("the {name} node exited ({s}); restarting it ({k} of {respawn})");
+                self.nodes.respawn(name)?;
+                // It starts unconfigured again.
+                let _ = activate.unbounded_send(name);
+            }
+            Some((name, s)) => {
+                let why = if name == "sim" {
+                    "the simulator is not respawned: its episodes would start over".to_string()
+                } else if respawn > 0 {
+                    format!("restarted {respawn} times already (--respawn {respawn})")
+                } else {
+                    "--respawn N restarts a dead noise or policy node".to_string()
+                };
+                return Err(Error::process(
+                    "run",
+                    format!("the {name} node exited early ({s}); {why}"),
+                ));
+            }
+            None => {}
+        }
+        // A recorder that died loses the bag: the run ends. A live view that died before the
+        // first state (its port in use, say) would hold every node waiting for its reader:
+        // the run ends too; later the run goes on without it.
+        for (name, s) in self.observers.all_exited() {
+            if name == "view" && monitor.states_received > 0 {
+                if !self.view_gone {
+                    self.view_gone = true;
+                    eprintln!("the live view exited ({s}); the run goes on without it");
+                }
+                continue;
+            }
+            return Err(Error::process(
+                "run",
+                format!("the {name} node exited early ({s}; its own message above says why)"),
+            ));
+        }
+        Ok(Verdict::GoOn)
+    }
+
+    /// Stops the nodes, then the observers once every publisher is gone (so they have every
+    /// message); a finished run lets the nodes send their last samples first.
+    fn finish(mut self, outcome: Result<()>, monitor: &Monitor) -> Result<()> {
+        if outcome.is_ok() {
+            // The simulator ends by itself after its last episode; the noise injector and the
+            // policy may still be sending that episode's last samples. Give them a moment.
+            let deadline = Instant::now() + Duration::from_secs(3);
+            while Instant::now() < deadline
+                && self
+                    .nodes
+                    .0
+                    .iter_mut()
+                    .any(|(n, _, c)| *n == "sim" && c.try_wait().ok().flatten().is_none())
+            {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        }
+        self.nodes.stop();
+        std::thread::sleep(Duration::from_millis(300));
+        self.observers.stop();
+        for (name, _, c) in &mut self.observers.0 {
+            if let Ok(status) = c.wait() {
+                // (A live view that died once the run was under way does not fail it.)
+                let view_ran = *name == "view" && (self.view_gone || monitor.states_received > 0);
+                if !status.success() && outcome.is_ok() && !view_ran {
+                    return Err(Error::process(*name, format!("exited with {status}")));
+                }
+            }
+        }
+        outcome
+    }
+}
+
+/// A sample the monitor reads, or a warning for one it cannot; the episode it completed.
+fn on_sample(monitor: &mut Monitor, ev: Event) -> Option<(u32, EpisodeOutcome)> {
+    fn read<M>(
+        r: ros2_client::ReadResult<(M, ros2_client::MessageInfo)>,
+        topic: &str,
+    ) -> Option<M> {
+        r.map(|(m, _)| m)
+            .map_err(|e| tracing::warn!("{topic}: undecodable sample: {e:?}"))
+            .ok()
+    }
+    match ev {
+        Event::State(r) => read(*r, topics::STATE.name).and_then(|s| monitor.on_state(&s)),
+        Event::Obs(r) => {
+            read(*r, topics::OBSERVATION.name).and_then(|o| monitor.on_observation(&o))
+        }
+        Event::Diag(r) => {
+            read(*r, topics::DIAGNOSTICS.name).and_then(|d| monitor.on_diagnostics_completing(&d))
+        }
+        Event::Param(Some(e)) => {
+            monitor.on_parameter_event(&e);
+            None
+        }
+        _ => None,
+    }
+}
+
+/// Runs `plan` (written to `plan_file`, which each child reads): starts the node set, prints
+/// each episode as it ends (through `on_episode`), and stops everything after its episodes, on
+/// Ctrl-C, on timeout, or when a node dies. `host_listener`: the live view's host port, bound
+/// outside the namespace ([`host_port::claim`]), handed to the view alone.
 pub fn run(
-    cfg: &LaunchConfig,
+    plan: &RunPlan,
+    plan_file: &Path,
+    host_listener: Option<std::os::fd::RawFd>,
     on_episode: &mut dyn FnMut(u32, &EpisodeOutcome),
 ) -> Result<LaunchReport> {
-    if cfg.episodes == 0 {
-        return Err(Error::invalid("episodes", "0 (run at least one episode)"));
-    }
     let stop_rx = runtime::stop_signal()?;
-    let ctx = cfg.dds.context()?;
-    // Declared before the node, so the node drops first (which tells its spinner to stop) and
-    // the spinner then ends while the participant still runs ([`runtime::spawn_spinner`]).
-    let _spinner;
-    let mut node = node(&ctx, "monitor", ros2_client::NodeOptions::new())?;
-    let state_sub = runtime::subscription::<CartPoleState>(&ctx, &mut node, topics::STATE)?;
-    let diag_sub = runtime::subscription::<Diagnostics>(&ctx, &mut node, topics::DIAGNOSTICS)?;
-    let obs_sub = runtime::subscription::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;
-    // Also a reader of the other two topics, as the nodes count it (their samples are kept by
-    // no one here; the recorder reads every topic).
-    let _obs_sub = runtime::subscription::<CartPoleState>(&ctx, &mut node, topics::OBSERVATION)?;
-    let _command_sub =
-        runtime::subscription::<crate::wire::msgs::Command>(&ctx, &mut node, topics::COMMAND)?;
-    // The simulator's parameter changes: a plant set during the run is no longer the one the
-    // monitor scores the plant flag against.
-    let param_sub = runtime::subscription::<crate::wire::rcl_interfaces::ParameterEvent>(
-        &ctx,
-        &mut node,
-        topics::PARAMETER_EVENTS,
-    )?;
-    // The children start unconfigured (managed); each is configured and activated as soon as
-    // its lifecycle services answer: downstream first, so the simulator starts last.
-    let mut lifecycle_clients = std::collections::BTreeMap::new();
-    for name in ["policy", "noise", "sim"] {
-        lifecycle_clients.insert(name, lifecycle::change_state_client(&mut node, name)?);
-    }
-    _spinner = runtime::spawn_spinner(&mut node)?;
+    let mon = MonitorNode::new(&plan.parts().sim.dds)?;
+    // The children start unconfigured (managed); each is activated as its services answer.
     let (activate_tx, activate_rx) = futures::channel::mpsc::unbounded::<&'static str>();
-    for name in ["policy", "noise", "sim"] {
+    for name in NODES {
         let _ = activate_tx.unbounded_send(name);
     }
-    let clients_ref = &lifecycle_clients;
+    let clients = &mon.lifecycle;
     let activations = activate_rx.then(move |name| async move {
-        let r = match clients_ref.get(name) {
+        let r = match clients.get(name) {
             Some(c) => lifecycle::activate(c).await,
             None => Err("no such node".to_string()),
         };
         Event::Activated(name, r)
     });
-
-    // Each child reads its own section of the node set's config.
-    let args = ["--node-set".to_string(), cfg.node_set.display().to_string()];
-    // The observers of the node set: the recorder and the live view.
-    let mut recorder = Nodes(Vec::new());
-    if cfg.record.is_some() {
-        Nodes::spawn("record", &args, None, &mut recorder)?;
-    }
-    if cfg.view {
-        let spawned = Nodes::spawn("view", &args, cfg.host_listener, &mut recorder);
-        // The view has its copy of the host port (if any): ours closes, so once the view is
-        // gone a client is refused instead of left waiting.
-        if let Some(fd) = cfg.host_listener {
-            host_port::close(fd);
-        }
-        spawned?;
-    }
-    let mut nodes = Nodes(Vec::new());
-    for name in ["policy", "noise", "sim"] {
-        Nodes::spawn(name, &args, None, &mut nodes)?;
-    }
-
-    enum Event {
-        State(Box<ros2_client::ReadResult<(CartPoleState, ros2_client::MessageInfo)>>),
-        Obs(Box<ros2_client::ReadResult<(CartPoleState, ros2_client::MessageInfo)>>),
-        Diag(Box<ros2_client::ReadResult<(Diagnostics, ros2_client::MessageInfo)>>),
-        Param(Option<crate::wire::rcl_interfaces::ParameterEvent>),
-        Tick,
-        Stop,
-        Activated(&'static str, std::result::Result<(), String>),
-    }
-    let started = Instant::now();
+    let mut sup = Supervisor::start(plan, plan_file, host_listener)?;
     let mut monitor = Monitor::default();
-    monitor.onset = cfg.onset;
-    monitor.plant = cfg.plant;
+    monitor.onset = plan.onset();
+    monitor.plant = Some((plan.parts().sim.physics, plan.parts().sim.seed_base));
     monitor.track_observations = true;
-    let mut events = pin!(futures::stream::select(
+    let samples = futures::stream::select(
         futures::stream::select(
-            futures::stream::select(
-                state_sub.async_stream().map(|r| Event::State(Box::new(r))),
-                obs_sub.async_stream().map(|r| Event::Obs(Box::new(r))),
-            ),
-            futures::stream::select(
-                diag_sub.async_stream().map(|r| Event::Diag(Box::new(r))),
-                param_sub
-                    .async_stream()
-                    .map(|r| Event::Param(r.ok().map(|(e, _)| e))),
-            ),
+            mon.state.async_stream().map(|r| Event::State(Box::new(r))),
+            mon.obs.async_stream().map(|r| Event::Obs(Box::new(r))),
         ),
         futures::stream::select(
-            futures::stream::select(
-                runtime::ticker(Duration::from_millis(100)).map(|_| Event::Tick),
-                stop_rx.map(|_| Event::Stop),
-            ),
-            activations,
+            mon.diag.async_stream().map(|r| Event::Diag(Box::new(r))),
+            mon.params
+                .async_stream()
+                .map(|r| Event::Param(r.ok().map(|(e, _)| e))),
         ),
-    ));
-    let mut sim_done_at: Option<Instant> = None;
-    // The live view exited after the run started (it goes on without it).
-    let mut view_gone = false;
-    let mut restarts: std::collections::BTreeMap<&'static str, u32> = Default::default();
+    );
+    let control = futures::stream::select(
+        futures::stream::select(
+            runtime::ticker(Duration::from_millis(100)).map(|_| Event::Tick),
+            stop_rx.map(|_| Event::Stop),
+        ),
+        activations,
+    );
+    let mut events = pin!(futures::stream::select(samples, control));
     let outcome: Result<()> = futures::executor::block_on(async {
         while let Some(ev) = events.next().await {
-            // A message that completed an episode, or nothing.
             let completed = match ev {
                 Event::Stop => return Err(Error::Interrupted),
                 Event::Activated(name, Ok(())) => {
@@ -262,175 +446,32 @@ pub fn run(
                     None
                 }
                 Event::Activated(name, Err(e)) => {
-                    return Err(Error::process(
-                        "run",
-                        format!("activating the {name} node: {e}"),
-                    ))
+                    let why = format!("activating the {name} node: {e}");
+                    return Err(Error::process("run", why));
                 }
-                Event::State(r) => match *r {
-                    Ok((s, _)) => monitor.on_state(&s),
-                    Err(e) => {
-                        tracing::warn!("{}: undecodable sample: {e:?}", topics::STATE.name);
-                        None
-                    }
+                Event::Tick => match sup.on_tick(&mut monitor, on_episode, &activate_tx)? {
+                    Verdict::Done => return Ok(()),
+                    Verdict::GoOn => None,
                 },
-                Event::Obs(r) => match *r {
-                    Ok((o, _)) => monitor.on_observation(&o),
-                    Err(e) => {
-                        tracing::warn!("{}: undecodable sample: {e:?}", topics::OBSERVATION.name);
-                        None
-                    }
-                },
-                Event::Diag(r) => match *r {
-                    Ok((d, _)) => monitor.on_diagnostics_completing(&d),
-                    Err(e) => {
-                        tracing::warn!("{}: undecodable sample: {e:?}", topics::DIAGNOSTICS.name);
-                        None
-                    }
-                },
-                Event::Param(e) => {
-                    if let Some(e) = e {
-                        monitor.on_parameter_event(&e);
-                    }
-                    None
-                }
-                Event::Tick => {
-                    if started.elapsed() > cfg.timeout {
-                        return Err(Error::Timeout(format!(
-                            "after {:.0} s with {} of {} episodes",
-                            cfg.timeout.as_secs_f64(),
-                            monitor.finished.len(),
-                            cfg.episodes
-                        )));
-                    }
-                    match nodes.exited() {
-                        Some(("sim", s)) if s.success() => {
-                            // Its last states may still be in flight: allow a moment.
-                            let at = *sim_done_at.get_or_insert_with(Instant::now);
-                            if at.elapsed() > Duration::from_secs(2) {
-                                for (e, o, missing) in monitor.finish_incomplete() {
-                                    tracing::warn!(
-                                        "episode {e}: {missing} step(s) without diagnostics"
-                                    );
-                                    on_episode(e, &o);
-                                }
-                                if monitor.finished.len() >= cfg.episodes as usize {
-                                    return Ok(());
-                                }
-                                return Err(Error::process(
-                                    "run",
-                                    format!(
-                                        "the simulator finished, but the monitor saw only {} of {} episodes",
-                                        monitor.finished.len(),
-                                        cfg.episodes
-                                    ),
-                                ));
-                            }
-                        }
-                        Some((name, s))
-                            if name != "sim"
-                                && !s.success()
-                                && restarts.get(name).copied().unwrap_or(0) < cfg.respawn =>
-                        {
-                            let k = restarts.entry(name).or_insert(0);
-                            *k += 1;
-                            tracing::warn!(
-                                "the {name} node exited ({s}); restarting it ({} of {})",
-                                k,
-                                cfg.respawn
-                            );
-                            eprintln!(
-                                "the {name} node exited ({s}); restarting it ({k} of {})",
-                                cfg.respawn
-                            );
-                            nodes.respawn(name)?;
-                            // It starts unconfigured again.
-                            let _ = activate_tx.unbounded_send(name);
-                        }
-                        Some((name, s)) => {
-                            let why = if name == "sim" {
-                                "the simulator is not respawned: its episodes would start over"
-                                    .to_string()
-                            } else if cfg.respawn > 0 {
-                                format!(
-                                    "restarted {} times already (--respawn {})",
-                                    cfg.respawn, cfg.respawn
-                                )
-                            } else {
-                                "--respawn N restarts a dead noise or policy node".to_string()
-                            };
-                            return Err(Error::process(
-                                "run",
-                                format!("the {name} node exited early ({s}); {why}"),
-                            ));
-                        }
-                        None => {}
-                    }
-                    // A recorder that died loses the bag: the run ends. A live view that died
-                    // before the first state (its port in use, say) would hold every node
-                    // waiting for its reader: the run ends too; later the run goes on without
-                    // it.
-                    for (name, s) in recorder.all_exited() {
-                        if name == "view" && monitor.states_received > 0 {
-                            if !view_gone {
-                                view_gone = true;
-                                eprintln!("the live view exited ({s}); the run goes on without it");
-                            }
-                            continue;
-                        }
-                        return Err(Error::process(
-                            "run",
-                            format!(
-                                "the {name} node exited early ({s}; its own message above says why)"
-                            ),
-                        ));
-                    }
-                    None
-                }
+                ev => on_sample(&mut monitor, ev),
             };
             if let Some((e, o)) = completed {
                 on_episode(e, &o);
-                if monitor.finished.len() >= cfg.episodes as usize {
+                if monitor.finished.len() >= plan.episodes() as usize {
                     return Ok(());
                 }
             }
         }
         Ok(())
     });
-    if outcome.is_ok() {
-        // The simulator ends by itself after its last episode; the noise injector and the
-        // policy may still be sending that episode's last samples. Give them a moment.
-        let deadline = Instant::now() + Duration::from_secs(3);
-        while Instant::now() < deadline
-            && nodes
-                .0
-                .iter_mut()
-                .any(|(n, _, c)| *n == "sim" && c.try_wait().ok().flatten().is_none())
-        {
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        std::thread::sleep(Duration::from_millis(200));
-    }
-    nodes.stop();
-    // The recorder and the live view last, once every publisher is gone, so they have every
-    // message.
-    std::thread::sleep(Duration::from_millis(300));
-    recorder.stop();
-    for (name, _, c) in &mut recorder.0 {
-        if let Ok(status) = c.wait() {
-            // (A live view that died once the run was under way does not fail it.)
-            let view_ran = *name == "view" && (view_gone || monitor.states_received > 0);
-            if !status.success() && outcome.is_ok() && !view_ran {
-                return Err(Error::process(*name, format!("exited with {status}")));
-            }
-        }
-    }
-    outcome?;
+    let started = sup.started;
+    sup.finish(outcome, &monitor)?;
+    let wall_s = started.elapsed().as_secs_f64();
     Ok(LaunchReport {
         episodes: monitor.finished.iter().map(|(&k, &o)| (k, o)).collect(),
-        wall_s: started.elapsed().as_secs_f64(),
+        wall_s,
         states_received: monitor.states_received,
         diagnostics_received: monitor.diagnostics_received,
-        bag: cfg.record.clone(),
+        bag: plan.parts().record.as_ref().map(|r| r.out.clone()),
     })
 }

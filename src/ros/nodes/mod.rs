@@ -3,13 +3,16 @@
 //! `/diagnostics` health.
 
 pub mod noise_health;
+pub mod noise_loop;
 pub mod noise_node;
 pub mod noise_parameters;
 pub mod policy_config;
 pub mod policy_health;
+pub mod policy_loop;
 pub mod policy_node;
 pub mod policy_parameters;
 pub mod sim_clock;
 pub mod sim_health;
+pub mod sim_loop;
 pub mod sim_node;
 pub mod sim_parameters;

@@ -7,7 +7,7 @@ use std::sync::{Arc, Mutex};
 use ros2_client::{Node, ParameterValue};
 
 use crate::error::Result;
-use crate::ros::framework::parameter_services::{self, ParameterServices, Range, Spec};
+use crate::ros::framework::parameter_services::{self, ParameterServices, Range, Refusal, Spec};
 
 use crate::env::fault::Fault;
 use crate::env::noise::{NoiseKind, NoiseModel};
@@ -26,15 +26,17 @@ pub fn set_parameter(
     cur: &Injection,
     name: &str,
     value: &ParameterValue,
-) -> std::result::Result<Injection, String> {
+) -> std::result::Result<Injection, Refusal> {
     match (name, value) {
         ("fault", ParameterValue::String(spec)) => {
-            let fault = spec.parse::<Fault>().map_err(|e| e.to_string())?;
+            let fault = spec.parse::<Fault>()?;
             Ok(Injection { fault, ..*cur })
         }
-        ("fault", other) => Err(format!(
-            "parameter fault cannot take {other:?} (a string KIND[:KEY=VALUE,…], e.g. bursts:on=50,off=150)"
-        )),
+        ("fault", other) => Err(Refusal::WrongType {
+            name: name.into(),
+            given: format!("{other:?}"),
+            expected: "a string KIND[:KEY=VALUE,…], e.g. bursts:on=50,off=150".into(),
+        }),
         _ => Ok(Injection {
             model: set_noise(&cur.model, name, value)?,
             ..*cur
@@ -47,14 +49,14 @@ fn set_noise(
     model: &NoiseModel,
     name: &str,
     value: &ParameterValue,
-) -> std::result::Result<NoiseModel, String> {
+) -> std::result::Result<NoiseModel, Refusal> {
     let rebuild = |kind: NoiseKind, sigma: f64, warmup: u32| {
-        NoiseModel::new(kind, sigma, warmup).map_err(|e| e.to_string())
+        NoiseModel::new(kind, sigma, warmup).map_err(Refusal::from)
     };
     match (name, value) {
         ("sigma", ParameterValue::Double(s)) => {
             if let Some(why) = crate::env::noise::sigma_refusal("sigma", *s) {
-                return Err(why);
+                return Err(Refusal::Invalid(why));
             }
             rebuild(model.kind(), *s, model.warmup())
         }
@@ -64,19 +66,26 @@ fn set_noise(
             &ParameterValue::Double(*s as f64), // `ros2 param set … sigma 0` sends an integer
         ),
         ("model", ParameterValue::String(k)) => {
-            let kind = k.parse::<NoiseKind>().map_err(|e| e.to_string())?;
+            let kind = k.parse::<NoiseKind>()?;
             rebuild(kind, model.sigma(), model.warmup())
         }
         ("warmup", ParameterValue::Integer(w)) => {
-            let w = u32::try_from(*w).map_err(|_| format!("warmup = {w} must be ≥ 0"))?;
+            let w = u32::try_from(*w).map_err(|_| Refusal::OutOfRange {
+                name: "warmup".into(),
+                value: w.to_string(),
+                range: "≥ 0".into(),
+            })?;
             rebuild(model.kind(), model.sigma(), w)
         }
-        ("sigma" | "model" | "warmup", other) => Err(format!(
-            "parameter {name} cannot take {other:?} (sigma: double, model: string, warmup: integer)"
-        )),
-        _ => Err(format!(
-            "unknown parameter {name:?} (this node has sigma, model, warmup and fault)"
-        )),
+        ("sigma" | "model" | "warmup", other) => Err(Refusal::WrongType {
+            name: name.into(),
+            given: format!("{other:?}"),
+            expected: "sigma: double, model: string, warmup: integer".into(),
+        }),
+        _ => Err(Refusal::Unknown {
+            name: name.into(),
+            known: "sigma, model, warmup and fault".into(),
+        }),
     }
 }
 
@@ -220,7 +229,7 @@ mod tests {
             ),
         ] {
             let e = set_parameter(&m, name, &v).unwrap_err();
-            assert!(e.contains(says), "{name}: {e}");
+            assert!(e.to_string().contains(says), "{name}: {e}");
         }
     }
 }

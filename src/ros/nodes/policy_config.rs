@@ -1,12 +1,129 @@
 //! What the policy node is given — networks, selection, filter, reference controller, readers
-//! — and the controller it builds from that for the settings its ROS parameters choose.
+//! — as a run plan carries it ([`PolicySpec`]: checkpoints by path) and as it runs
+//! ([`PolicyConfig`]: networks loaded), and the controller it builds from that for the settings
+//! its ROS parameters choose.
 
-use crate::agent::selection::SelectionConfig;
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+use crate::agent::selection::{Mode, SelectionConfig};
 use crate::agent::{PiController, Policy};
-use crate::control::{KalmanFilter, KfSigma, ReferenceController};
+use crate::control::{FilterSpec, KalmanFilter, KfSigma, Model, ReferenceController};
 use crate::error::Result;
+use crate::experiments::protocol::Method;
 use crate::ros::framework::context::DdsOptions;
 use crate::ros::nodes::policy_parameters::{retuned, Settings};
+
+/// What acts in the policy node.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
+pub enum Controller {
+    /// IPIV-DQN with the selection mode.
+    #[serde(rename = "ipiv")]
+    Ipiv,
+    /// The reference LQR on the observation.
+    #[serde(rename = "lqr")]
+    Lqr,
+    /// The LQR on a (linear) Kalman filter's estimate (what --kf-sigma says: told σ, or
+    /// nothing).
+    #[value(name = "lqr+kf")]
+    #[serde(rename = "lqr+kf")]
+    LqrKf,
+    /// The LQR on an extended Kalman filter's estimate (what --kf-sigma says).
+    #[value(name = "lqr+ekf")]
+    #[serde(rename = "lqr+ekf")]
+    LqrEkf,
+}
+
+impl Controller {
+    /// Its name, as `--controller` takes it and the diagnostics report it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Ipiv => "ipiv",
+            Self::Lqr => "lqr",
+            Self::LqrKf => "lqr+kf",
+            Self::LqrEkf => "lqr+ekf",
+        }
+    }
+
+    /// The evaluation method it is, with IPIV's `mode` and a filter told nothing (`auto`) or
+    /// the noise. (The LQR on a linear filter told nothing has no method of its own.)
+    pub fn method(self, mode: Mode, auto: bool) -> Method {
+        match (self, auto) {
+            (Self::Ipiv, false) => Method::Ipiv(mode),
+            (Self::Ipiv, true) if mode.needs_estimate() => Method::IpivAuto(mode),
+            (Self::Ipiv, true) => Method::Ipiv(mode),
+            (Self::Lqr, _) => Method::Lqr,
+            (Self::LqrKf, _) => Method::LqrKf, // `ipiv run` refuses it told nothing
+            (Self::LqrEkf, false) => Method::LqrEkf,
+            (Self::LqrEkf, true) => Method::LqrEkfAuto,
+        }
+    }
+
+    /// The reference controller it is (None: IPIV acts), its filter from `filter`.
+    pub fn reference(self, filter: &FilterSpec) -> Result<Option<ReferenceController>> {
+        Ok(match self {
+            Self::Ipiv => None,
+            Self::Lqr => Some(ReferenceController::new(None)),
+            Self::LqrKf => Some(ReferenceController::new(Some(
+                filter.filter_with(Model::Linear)?,
+            ))),
+            Self::LqrEkf => Some(ReferenceController::new(Some(
+                filter.filter_with(Model::Nonlinear)?,
+            ))),
+        })
+    }
+}
+
+/// The policy node as a run plan carries it: its checkpoints by path (None: the shipped
+/// ones), the selection already resolved (its AIS from the checkpoint), the filter and what
+/// acts. Deserialising checks the selection as [`SelectionConfig::validate`] does.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicySpec {
+    /// Start unconfigured (a managed lifecycle node) instead of active.
+    pub managed: bool,
+    pub dds: DdsOptions,
+    pub ipiv: Option<PathBuf>,
+    /// The vanilla network the backup modes act with.
+    pub vanilla: Option<PathBuf>,
+    #[serde(deserialize_with = "valid_selection")]
+    pub selection: SelectionConfig,
+    pub filter: FilterSpec,
+    pub controller: Controller,
+    pub command_readers: usize,
+    pub diagnostics_readers: usize,
+}
+
+fn valid_selection<'de, D: serde::Deserializer<'de>>(d: D) -> Result<SelectionConfig, D::Error> {
+    let s = SelectionConfig::deserialize(d)?;
+    s.validate().map_err(serde::de::Error::custom)?;
+    Ok(s)
+}
+
+impl PolicySpec {
+    /// The node's config with the networks loaded from its checkpoints.
+    pub fn config(
+        &self,
+        ipiv: Policy,
+        backup: Option<Policy>,
+        estimate: Option<Policy>,
+    ) -> Result<PolicyConfig> {
+        Ok(PolicyConfig {
+            managed: self.managed,
+            dds: self.dds,
+            ipiv,
+            backup,
+            estimate,
+            selection: self.selection,
+            filter: Some(self.filter.filter()?),
+            reference: self.controller.reference(&self.filter)?,
+            controller: self.controller.name().to_string(),
+            command_readers: self.command_readers,
+            diagnostics_readers: self.diagnostics_readers,
+        })
+    }
+}
 
 /// The policy node's parameters.
 #[derive(Debug, Clone)]

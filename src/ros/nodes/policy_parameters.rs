@@ -6,7 +6,7 @@ use std::sync::{Arc, Mutex};
 
 use ros2_client::{Node, ParameterValue};
 
-use crate::ros::framework::parameter_services::{self, ParameterServices, Spec};
+use crate::ros::framework::parameter_services::{self, ParameterServices, Refusal, Spec};
 
 use crate::agent::selection::{Mode, SelectionConfig};
 use crate::control::{KalmanFilter, KfSigma};
@@ -27,20 +27,20 @@ pub fn set_parameter(
     has_backup: bool,
     name: &str,
     value: &ParameterValue,
-) -> std::result::Result<Settings, String> {
+) -> std::result::Result<Settings, Refusal> {
     let sel = &cur.selection;
     let selection = match (name, value) {
         ("mode", ParameterValue::String(m)) => {
-            let mode = m.parse::<Mode>().map_err(|e| e.to_string())?;
+            let mode = m.parse::<Mode>()?;
             if mode.needs_backup() && !has_backup {
-                return Err(format!(
+                return Err(Refusal::Invalid(format!(
                     "mode {mode} needs the vanilla backup network, which this node was not given"
-                ));
+                )));
             }
             if mode.needs_estimate() && cur.kf_sigma.is_none() {
-                return Err(format!(
+                return Err(Refusal::Invalid(format!(
                     "mode {mode} acts on a state estimate, but this node runs no Kalman filter (start it with --kf-sigma)"
-                ));
+                )));
             }
             SelectionConfig { mode, ..*sel }
         }
@@ -49,26 +49,33 @@ pub fn set_parameter(
             ais: *a as f64,
             ..*sel
         },
-        ("kf_sigma", ParameterValue::Double(_) | ParameterValue::Integer(_) | ParameterValue::String(_)) => {
+        (
+            "kf_sigma",
+            ParameterValue::Double(_) | ParameterValue::Integer(_) | ParameterValue::String(_),
+        ) => {
             let told = match value {
                 ParameterValue::Double(d) => KfSigma::Told(*d),
                 ParameterValue::Integer(i) => KfSigma::Told(*i as f64),
                 ParameterValue::String(a) if a == "auto" => KfSigma::Auto,
                 other => {
-                    return Err(format!(
-                        "kf_sigma cannot take {other:?} (auto, or a double σ in {})",
-                        crate::env::noise::sigma_range()
-                    ))
+                    return Err(Refusal::WrongType {
+                        name: name.into(),
+                        given: format!("{other:?}"),
+                        expected: format!(
+                            "auto, or a double σ in {}",
+                            crate::env::noise::sigma_range()
+                        ),
+                    })
                 }
             };
             if cur.kf_sigma.is_none() {
-                return Err(
+                return Err(Refusal::Invalid(
                     "kf_sigma: this node runs no Kalman filter (start it with --kf-sigma)".into(),
-                );
+                ));
             }
             if let KfSigma::Told(s) = told {
                 if let Some(why) = crate::env::noise::sigma_refusal("kf_sigma", s) {
-                    return Err(why);
+                    return Err(Refusal::Invalid(why));
                 }
             }
             return Ok(Settings {
@@ -77,17 +84,20 @@ pub fn set_parameter(
             });
         }
         ("mode" | "ais" | "kf_sigma", other) => {
-            return Err(format!(
-            "parameter {name} cannot take {other:?} (mode: string, ais: double, kf_sigma: auto or a double)"
-        ))
+            return Err(Refusal::WrongType {
+                name: name.into(),
+                given: format!("{other:?}"),
+                expected: "mode: string, ais: double, kf_sigma: auto or a double".into(),
+            })
         }
         _ => {
-            return Err(format!(
-                "unknown parameter {name:?} (this node has mode, ais and kf_sigma)"
-            ))
+            return Err(Refusal::Unknown {
+                name: name.into(),
+                known: "mode, ais and kf_sigma".into(),
+            })
         }
     };
-    selection.validate().map_err(|e| e.to_string())?;
+    selection.validate()?;
     Ok(Settings { selection, ..*cur })
 }
 
@@ -349,7 +359,7 @@ mod tests {
             ),
         ] {
             let e = set(&s, backup, name, v).unwrap_err();
-            assert!(e.contains(says), "{name}: {e}");
+            assert!(e.to_string().contains(says), "{name}: {e}");
         }
     }
 }

@@ -14,11 +14,73 @@ use crate::ros::framework::log_throttle::Throttle;
 use crate::ros::nodes::sim_health::SimHealth;
 use crate::wire::msgs::Command;
 
-/// How the simulator advances.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// How the simulator advances. Its period (the real-time step, or lockstep's re-send
+/// interval) is within [`Clock::PERIOD_MS`]: [`Clock::new`] checks it, and a run plan's clock
+/// deserialises through it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(into = "ClockSpec", try_from = "ClockSpec")]
 pub enum Clock {
     Lockstep { resend: Duration },
     RealTime { period: Duration },
+}
+
+/// A clock as a file writes it: its kind and its period in ms.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ClockSpec {
+    real_time: bool,
+    period_ms: u64,
+}
+
+impl Clock {
+    /// The periods a clock may have (ms): 1 ms to 60 s.
+    pub const PERIOD_MS: std::ops::RangeInclusive<u64> = 1..=60_000;
+    /// Lockstep's re-send interval unless told otherwise (ms).
+    pub const DEFAULT_RESEND_MS: u64 = 250;
+
+    /// A real-time clock stepping every `period_ms`, or lockstep re-sending every
+    /// `period_ms`; a period outside [`Clock::PERIOD_MS`] is refused, naming `field`.
+    pub fn new(real_time: bool, period_ms: u64, field: &str) -> crate::error::Result<Self> {
+        if !Self::PERIOD_MS.contains(&period_ms) {
+            return Err(crate::error::Error::invalid(
+                field,
+                format!(
+                    "{period_ms} ms is outside {}–{} ms",
+                    Self::PERIOD_MS.start(),
+                    Self::PERIOD_MS.end()
+                ),
+            ));
+        }
+        let ms = Duration::from_millis(period_ms);
+        Ok(match real_time {
+            true => Self::RealTime { period: ms },
+            false => Self::Lockstep { resend: ms },
+        })
+    }
+
+    /// Its period: the real-time step, or lockstep's re-send interval.
+    pub fn period(self) -> Duration {
+        match self {
+            Self::Lockstep { resend } => resend,
+            Self::RealTime { period } => period,
+        }
+    }
+}
+
+impl From<Clock> for ClockSpec {
+    fn from(c: Clock) -> Self {
+        Self {
+            real_time: matches!(c, Clock::RealTime { .. }),
+            period_ms: u64::try_from(c.period().as_millis()).unwrap_or(u64::MAX),
+        }
+    }
+}
+
+impl TryFrom<ClockSpec> for Clock {
+    type Error = crate::error::Error;
+    fn try_from(s: ClockSpec) -> crate::error::Result<Self> {
+        Self::new(s.real_time, s.period_ms, "clock.period_ms")
+    }
 }
 
 /// What the simulator saw, written when it stops.
@@ -62,13 +124,31 @@ pub struct SimSummary {
     pub misses_node_set: u64,
 }
 
-/// Whether the node goes on after an event.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Flow {
-    Continue,
-    /// The episodes asked for are done.
-    Done,
+impl SimSummary {
+    /// The platform's floor beside a real-time run, and which of its deadline `misses` (each
+    /// from the deadline to the command) coincide with a stall of the bare timer.
+    pub fn add_floor(
+        &mut self,
+        floor: &crate::ros::framework::floor::Floor,
+        misses: &[(Instant, Instant)],
+    ) {
+        self.floor_ticks = floor.ticks;
+        self.floor_stalls = floor.stalls.len() as u64;
+        self.floor_late_us_p99 = floor.late_quantile_us(0.99);
+        self.floor_late_us_max = floor.late_quantile_us(1.0);
+        self.misses_platform = floor.platform_misses(misses) as u64;
+        self.misses_node_set = self.deadline_misses - self.misses_platform;
+    }
+
+    /// Writes it as JSON to `path` (atomically: a reader never sees half of it).
+    pub fn write(&self, path: &std::path::Path) -> crate::error::Result<()> {
+        let text = serde_json::to_string_pretty(self)
+            .map_err(|e| crate::error::Error::invalid("summary", e.to_string()))?;
+        crate::agent::checkpoint::write_atomic(path, &text)
+    }
 }
+
+pub use crate::ros::framework::node::Flow;
 
 impl Clock {
     /// Its name, as `--clock` takes it.
@@ -130,10 +210,7 @@ impl SimClock {
 
     /// The clock's period: the re-send interval in lockstep, the step period in real time.
     pub fn period(&self) -> Duration {
-        match self.clock {
-            Clock::Lockstep { resend } => resend,
-            Clock::RealTime { period } => period,
-        }
+        self.clock.period()
     }
 
     /// Sends the current state through `out` and notes when.

@@ -8,7 +8,7 @@ use std::sync::{Arc, Mutex};
 
 use crate::env::Plant;
 use crate::error::Result;
-use crate::ros::framework::parameter_services::{self, ParameterServices, Spec};
+use crate::ros::framework::parameter_services::{self, ParameterServices, Refusal, Spec};
 use crate::ros::nodes::sim_clock::Clock;
 
 /// Applies one change of the plant's parameters to `cur`, or says why it is refused.
@@ -16,12 +16,19 @@ pub fn set_plant(
     cur: &Plant,
     name: &str,
     value: &ros2_client::ParameterValue,
-) -> std::result::Result<Plant, String> {
+) -> std::result::Result<Plant, Refusal> {
     use crate::env::plant::{Change, Draw};
     let ros2_client::ParameterValue::String(spec) = value else {
-        return Err(format!("parameter {name} cannot take {value:?} (a string)"));
+        return Err(Refusal::WrongType {
+            name: name.into(),
+            given: format!("{value:?}"),
+            expected: "a string".into(),
+        });
     };
-    let refused = |e: crate::error::Error| format!("parameter {name}: {e}");
+    let refused = |e: crate::error::Error| Refusal::NotASpec {
+        name: name.into(),
+        cause: std::sync::Arc::new(e),
+    };
     let spec = spec.trim();
     Ok(match name {
         "physics" => Plant {
@@ -42,11 +49,7 @@ pub fn set_plant(
                 .map_err(refused)?,
             ..*cur
         },
-        _ => {
-            return Err(format!(
-                "parameter {name} is read-only (set it on the command line)"
-            ))
-        }
+        _ => return Err(Refusal::ReadOnly { name: name.into() }),
     })
 }
 
@@ -60,11 +63,7 @@ pub fn serve(
 ) -> Result<ParameterServices> {
     let physics = plant.lock().map(|p| *p).unwrap_or_else(|p| *p.into_inner());
     use ros2_client::ParameterValue::{Integer, String as Text};
-    let period = match clock {
-        Clock::Lockstep { resend } => resend,
-        Clock::RealTime { period } => period,
-    };
-    let ms = i64::try_from(period.as_millis()).unwrap_or(i64::MAX);
+    let ms = i64::try_from(clock.period().as_millis()).unwrap_or(i64::MAX);
     let specs =
         vec![
         Spec::new("clock", Text(clock.name().into()), "How the simulator advances").read_only(),
@@ -136,13 +135,27 @@ mod tests {
             ("plant_change", "step=250,mass=1", "mass"),
         ] {
             let e = set_plant(&p, name, &Text(spec.into())).unwrap_err();
-            assert!(e.contains(name) && e.contains(says), "{name}={spec}: {e}");
+            // the spec's own error, kept, under the parameter's name
+            assert!(
+                matches!(&e, Refusal::NotASpec { name: n, cause } if n == name && cause.to_string().contains(says)),
+                "{name}={spec}: {e:?}"
+            );
+            assert!(
+                e.to_string().starts_with(&format!("parameter {name}: ")),
+                "{e}"
+            );
         }
-        assert!(set_plant(&p, "physics", &Integer(1))
-            .unwrap_err()
-            .contains("a string"));
-        assert!(set_plant(&p, "seed_base", &Text("1".into()))
-            .unwrap_err()
-            .contains("read-only"));
+        let e = set_plant(&p, "physics", &Integer(1)).unwrap_err();
+        assert!(
+            matches!(&e, Refusal::WrongType { expected, .. } if expected == "a string"),
+            "{e:?}"
+        );
+        let e = set_plant(&p, "seed_base", &Text("1".into())).unwrap_err();
+        assert_eq!(
+            e,
+            Refusal::ReadOnly {
+                name: "seed_base".into()
+            }
+        );
     }
 }

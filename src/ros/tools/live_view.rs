@@ -26,7 +26,8 @@ pub const DEFAULT_ADDR: &str = "127.0.0.1:8765";
 pub const MESSAGE_ENCODING: &str = "cdr";
 
 /// The live view's parameters.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ViewConfig {
     pub dds: DdsOptions,
     /// The address the WebSocket server listens on.

@@ -19,7 +19,8 @@ use crate::ros::tools::tap::{Tap, Tapped};
 use crate::wire::topics;
 
 /// The recorder's parameters.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct RecordConfig {
     pub dds: DdsOptions,
     /// The bag directory to create.
