@@ -367,6 +367,25 @@ pub const HELD_OUT_ATTACKS: SeedRange = episode(
     "adversarial observations (PGD, transfer, detector-aware, pipeline), ε ∈ {0.02 … 0.5}.",
 );
 
+/// Issue 29: the clean rollouts of the vanilla network whose states' standard deviations
+/// scale an attack's box (`ipiv eval --attack` measures and prints them).
+pub const ATTACK_SCALE: SeedRange = episode(
+    "attack-scale",
+    112_000,
+    112_020,
+    Use::Calibration,
+    "clean-state standard deviations that scale the attacks' ε-box (20 clean episodes).",
+);
+
+/// Issue 29: designing the attacks and their evaluation (looked at).
+pub const ATTACK_TUNING: SeedRange = episode(
+    "attack-tuning",
+    111_000,
+    111_100,
+    Use::Tuning,
+    "adversarial observations while the attacks and their table are built.",
+);
+
 /// Training runs' master seeds. These overlap one another by design (seed 0 is both the
 /// shipped agents' and the first of the spread): a master seed is a run's identity, not a
 /// draw anyone looks at.
@@ -401,7 +420,7 @@ pub const TRAINING_RUNS: [SeedRange; 3] = [
 ];
 
 /// Every episode range, in the order `ipiv seeds` prints them.
-pub const EPISODE_RANGES: [SeedRange; 18] = [
+pub const EPISODE_RANGES: [SeedRange; 20] = [
     REPORTING,
     SELECTION,
     FILTER_TUNING,
@@ -416,6 +435,8 @@ pub const EPISODE_RANGES: [SeedRange; 18] = [
     HELD_OUT_SENSOR_VERDICT,
     HELD_OUT_MAIN_JOB_AT_CLOSE,
     HELD_OUT_ATTACKS,
+    ATTACK_SCALE,
+    ATTACK_TUNING,
     PERIODIC_EVALUATION,
     CALIBRATION,
     DETECTION_CALIBRATION,

@@ -1045,3 +1045,42 @@ fn absurd_or_conflicting_arguments_are_refused_before_any_work() {
         fails_naming(&args, &says);
     }
 }
+
+/// An attack's bad input is refused by name before anything runs: ε below 0 or not finite,
+/// an unknown network or attack, a checkpoint that is not there, noise and an attack at once.
+#[test]
+fn attack_arguments_are_refused_by_name() {
+    fails_naming(
+        &["eval", "--attack", "pgd", "--epsilon=-0.1"],
+        &["--epsilon", "eps = -0.1"],
+    );
+    fails_naming(
+        &["eval", "--attack", "pgd", "--epsilon", "NaN"],
+        &["eps = NaN"],
+    );
+    fails_naming(
+        &["eval", "--attack", "pgd:eps=inf"],
+        &["--attack", "eps = inf"],
+    );
+    fails_naming(
+        &["eval", "--attack", "pgd:net=resnet"],
+        &["--attack", "unknown attack network \"resnet\""],
+    );
+    fails_naming(&["eval", "--attack", "fgsm"], &["unknown attack \"fgsm\""]);
+    fails_naming(
+        &["eval", "--attack", "pgd-aware:net=vanilla"],
+        &["pgd-aware", "net = ipiv"],
+    );
+    fails_naming(
+        &["eval", "--attack", "pgd", "--vanilla", "/nonexistent/ckpt"],
+        &["/nonexistent/ckpt"],
+    );
+    fails_naming(
+        &["eval", "--attack", "pgd", "--sigma", "0.1"],
+        &["--attack", "--sigma", "cannot be used with"],
+    );
+    fails_naming(
+        &["run", "--attack", "pgd:eps=-1", "--no-record"],
+        &["--attack", "eps = -1"],
+    );
+}

@@ -248,6 +248,92 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
 /// The main job as a new user starts it (`cargo run -- run`: σ = 0.1 after 50 clean steps, the
 /// default agent and mode): no flag before the noise starts, every episode's noise detected,
 /// the same episodes as offline.
+/// Under attack the graph is the offline evaluation too: the injector crafts PGD on the
+/// policy's own network (white-box) from its run plan, and every episode's return, flags and
+/// estimate steps are `ipiv eval --attack`'s.
+#[test]
+fn the_attacked_lockstep_graph_reproduces_the_offline_attack() {
+    if !in_netns("the_attacked_lockstep_graph_reproduces_the_offline_attack") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let noisy = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv-noisy");
+    let attack = "pgd:eps=0.5,net=ipiv";
+    let model = ["--ipiv", noisy, "--hold", "10"];
+    let args = [
+        &["--episodes", "3", "--timeout-s", "120", "--attack", attack][..],
+        &model,
+    ]
+    .concat();
+    let (stdout, doc) = run_node_set(29, &args, dir.path());
+    assert!(
+        stdout.contains(&format!("attack {attack},steps=10")),
+        "{stdout}"
+    );
+    let graph: BTreeMap<u64, (f64, u64, u64)> = doc["episodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| {
+            let n = |k: &str| e[k].as_u64().unwrap();
+            (
+                n("seed"),
+                (
+                    e["return"].as_f64().unwrap(),
+                    n("flagged_steps"),
+                    n("alternative_steps"),
+                ),
+            )
+        })
+        .collect();
+    let csv = dir.path().join("attack.csv");
+    let out = std::process::Command::new(common::ipiv())
+        .args([
+            "eval",
+            "--attack",
+            attack,
+            "--epsilon",
+            "0.5",
+            "--methods",
+            "ipiv-estimate-auto",
+        ])
+        .args(model)
+        .args(["--seeds", "3", "--csv"])
+        .arg(&csv)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|&h| h == name).unwrap();
+    let offline: BTreeMap<u64, (f64, u64, u64)> = lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            let n = |k: &str| f[col(k)].parse::<u64>().unwrap();
+            (
+                n("seed"),
+                (
+                    f[col("return")].parse().unwrap(),
+                    n("flagged_steps"),
+                    n("alternative_steps"),
+                ),
+            )
+        })
+        .collect();
+    assert_eq!(graph.len(), 3);
+    assert_eq!(graph, offline);
+    // the attack did something: the flags fire on attacked steps
+    assert!(
+        graph.values().all(|&(_, flagged, _)| flagged > 0),
+        "{graph:?}"
+    );
+}
+
 #[test]
 fn the_main_jobs_default_run_flags_only_after_the_noise_starts() {
     if !in_netns("the_main_jobs_default_run_flags_only_after_the_noise_starts") {

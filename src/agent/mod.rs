@@ -1,6 +1,7 @@
 //! The agents: Q-networks in candle, their losses, the replay buffer, the Double-DQN learner,
 //! acting, checkpoints, and the policy's per-step logic the node and replay share. Free of ROS, MCAP and CLI crates.
 
+pub mod attack;
 pub mod calibration;
 pub mod checkpoint;
 pub mod detector;

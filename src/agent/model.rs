@@ -196,6 +196,17 @@ impl QNetwork {
     pub fn q_values(&self, obs: &Tensor) -> Result<Tensor> {
         Ok(self.forward(obs)?.q)
     }
+
+    /// The same network with its weights detached from their variables: a gradient through
+    /// it reaches its input only (what an attack needs), not every weight.
+    pub fn detached(&self) -> Self {
+        let detach = |l: &Linear| Linear::new(l.weight().detach(), l.bias().map(Tensor::detach));
+        Self {
+            layers: self.layers.iter().map(detach).collect(),
+            head: detach(&self.head),
+            kind: self.kind,
+        }
+    }
 }
 
 impl VarSpec {

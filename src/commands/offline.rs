@@ -90,6 +90,21 @@ pub struct EvalArgs {
     /// Also write every episode as CSV here.
     #[arg(long)]
     pub csv: Option<PathBuf>,
+    /// Attack the observations instead of adding noise, from the end of the warm-up: untargeted
+    /// PGD in an ℓ∞ box of ε clean-state standard deviations per dimension, crafted on the
+    /// network `net` names (white-box against that network's policy, a transfer attack against
+    /// every other method), as pgd[:eps=E,steps=N,net=vanilla|sa-dqn|ipiv,start=random|clean]
+    /// (default steps 10, net vanilla, random start); --epsilon lists the εs.
+    #[arg(long, conflicts_with_all = ["sigma", "scenarios"])]
+    pub attack: Option<crate::agent::attack::AttackSpec>,
+    /// With --attack: the box sizes ε, in clean-state standard deviations.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "0.02,0.05,0.1,0.2,0.5",
+        requires = "attack"
+    )]
+    pub epsilon: Vec<f64>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -291,6 +306,9 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     if a.scenarios {
         return scenarios(a);
     }
+    if let Some(attack) = a.attack {
+        return attacked(&a, attack);
+    }
     // the first item of a list that an earlier one repeats
     fn repeated<T: PartialEq>(items: &[T]) -> Option<&T> {
         items
@@ -387,6 +405,112 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         std::fs::write(path, protocol::csv(&records))
             .with_context(|| format!("writing {}", path.display()))?;
         println!("episodes: {}", path.display());
+    }
+    Ok(())
+}
+
+/// `ipiv eval --attack`: every method under PGD at each ε, with the clean-state standard
+/// deviations the box is scaled by.
+fn attacked(a: &EvalArgs, attack: crate::agent::attack::AttackSpec) -> anyhow::Result<()> {
+    use crate::agent::attack::Target;
+    use crate::experiments::attacks;
+    for &e in &a.epsilon {
+        crate::agent::attack::AttackSpec {
+            epsilon: e,
+            ..attack
+        }
+        .validate()
+        .context("--epsilon")?;
+    }
+    let uses = |f: fn(&Method) -> bool| a.methods.iter().any(f);
+    // the vanilla network always: its clean episodes scale the box
+    let vanilla = Some(load_agent(&a.vanilla, Algo::Vanilla)?);
+    let sa_dqn = (uses(|m| *m == Method::SaDqn) || attack.target == Target::SaDqn)
+        .then(|| load_agent(&a.sa_dqn, Algo::SaDqn))
+        .transpose()?;
+    let ipiv = (uses(|m| m.ipiv_mode().is_some()) || attack.target == Target::Ipiv)
+        .then(|| load_agent(&a.ipiv, Algo::Ipiv))
+        .transpose()?;
+    let selection = match &ipiv {
+        Some(c) => a.selection.resolve(Mode::None, Some(c))?,
+        None => a.selection.config(Mode::None, f64::NAN), // unused: no IPIV method
+    };
+    let cfg = ProtocolConfig {
+        methods: a.methods.clone(),
+        sigmas: vec![0.0],
+        seeds: a.seeds,
+        seed_base: a.seed_base,
+        noise: a.injection.noise,
+        warmup: a.injection.warmup,
+        selection,
+        filter: a.kf_model,
+        fault: a.injection.fault,
+        physics: a.plant.plant(),
+        nis_threshold: None,
+    };
+    let models = Models {
+        vanilla: vanilla.as_ref().map(Checkpoint::policy),
+        sa_dqn: sa_dqn.as_ref().map(Checkpoint::policy),
+        ipiv: ipiv.as_ref().map(Checkpoint::policy),
+        ipiv_estimate: ipiv.as_ref().and_then(Checkpoint::estimate_policy),
+    };
+    let range = crate::seed_register::ATTACK_SCALE;
+    let scale_net = models.vanilla.as_ref().context("the vanilla network")?;
+    let scale = attacks::clean_state_std(scale_net, range.start..range.end)?;
+    let total = (cfg.methods.len() * a.epsilon.len()) as u64 * cfg.seeds;
+    let bar = ProgressBar::new(total);
+    let started = std::time::Instant::now();
+    let records = attacks::run(&cfg, &models, attack, &a.epsilon, scale, &mut || bar.inc(1))?;
+    bar.finish_and_clear();
+    println!(
+        "Attack {} from step {} (ε per run: {}), {} episodes in {:.1} s",
+        attack.spec(),
+        a.injection.warmup,
+        a.epsilon
+            .iter()
+            .map(|e| e.to_string())
+            .collect::<Vec<_>>()
+            .join(", "),
+        records.len(),
+        started.elapsed().as_secs_f64()
+    );
+    println!(
+        "The box: ε × the clean-state standard deviations [x, ẋ, θ, θ̇] = [{}], measured on the vanilla network's clean episodes (seeds {}–{}, the register's {})",
+        scale.map(|v| format!("{v:.4}")).join(", "),
+        range.start,
+        range.end - 1,
+        range.name
+    );
+    println!(
+        "{}
+",
+        crate::seed_register::describe(a.seed_base..a.seed_base + a.seeds)
+    );
+    println!(
+        "Episode return under attack, mean [95 % CI]\n\n{}",
+        attacks::returns_table(&cfg, &a.epsilon, &records)
+    );
+    if cfg.methods.iter().any(|m| m.ipiv_mode().is_some()) {
+        println!(
+            "The flag on attacked steps and on the clean steps before the attack\n\n{}",
+            attacks::detection_table(&cfg, &a.epsilon, &records)
+        );
+    }
+    if models.ipiv.is_some() {
+        let areas = attacks::roc_areas(&cfg, &models, attack, &a.epsilon, scale)?;
+        println!(
+            "The detector's statistic ({}) as a per-step classifier of attacked steps against the clean episodes' steps of the same seeds (ipiv-none): ROC area per ε\n\n| ε | ROC area |\n|---|---|\n{}",
+            cfg.selection.statistic,
+            areas
+                .iter()
+                .map(|(e, a)| format!("| {e} | {} |\n", a.map_or("–".into(), |a| format!("{a:.3}"))))
+                .collect::<String>()
+        );
+    }
+    if let Some(path) = &a.csv {
+        std::fs::write(path, protocol::csv(&records))
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!("episodes (their sigma column holds ε): {}", path.display());
     }
     Ok(())
 }

@@ -8,13 +8,14 @@ use std::time::Duration;
 
 use anyhow::{bail, Context as _};
 
+use crate::agent::attack::{Attacker, Target};
 use crate::commands::args::{load_agent, load_policy_agent};
 use crate::commands::node_args::{ClockArg, NoiseArgs, PolicyArgs, RecordArgs, SimArgs, ViewArgs};
 use crate::config::Algo;
 use crate::env::noise::NoiseModel;
 use crate::ros::framework::priority::Priority;
 use crate::ros::launch::plan::RunPlan;
-use crate::ros::nodes::noise_node::{self, NoiseConfig};
+use crate::ros::nodes::noise_node::{self, AttackPlan, NoiseConfig};
 use crate::ros::nodes::policy_config::PolicySpec;
 use crate::ros::nodes::policy_node;
 use crate::ros::nodes::sim_clock::Clock;
@@ -191,13 +192,34 @@ pub fn noise(a: NoiseArgs) -> anyhow::Result<()> {
                 fault: a.injection.fault,
                 seed_base: a.seed_base,
                 readers: usize::from(a.readers),
+                attack: None,
             },
             a.sched.priority(),
         ),
     };
     apply(priority);
-    noise_node::run(&cfg)?;
+    let from = cfg.model.warmup(); // from the end of the warm-up, as the noise starts
+    let attacker = (cfg.attack.as_ref())
+        .map(|p| attacker(p, from))
+        .transpose()?;
+    noise_node::run(&cfg, attacker)?;
     Ok(())
+}
+
+/// The attacker `plan` says from step `from` on, its network loaded from its checkpoint (or
+/// the shipped one).
+fn attacker(plan: &AttackPlan, from: u32) -> anyhow::Result<Attacker> {
+    let ckpt = match plan.spec.target {
+        Target::Vanilla => load_agent(&plan.checkpoint, Algo::Vanilla)?,
+        Target::SaDqn => load_agent(&plan.checkpoint, Algo::SaDqn)?,
+        Target::Ipiv => load_policy_agent(&plan.checkpoint)?,
+    };
+    let net = ckpt.policy().net().clone();
+    let mut a = Attacker::new(plan.spec, net, plan.scale, from)?;
+    if let Some(w) = plan.watched {
+        a = a.watching(w);
+    }
+    Ok(a)
 }
 
 pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {

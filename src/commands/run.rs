@@ -91,6 +91,11 @@ pub struct RunArgs {
     /// selector and filter afresh mid-episode, so only stateless modes (none) resume exactly.
     #[arg(long, default_value_t = 0)]
     pub respawn: u32,
+    /// Attack the observations instead of adding noise, from the end of the warm-up, as
+    /// `ipiv eval --attack` does (the injector loads the network it attacks: --vanilla's for
+    /// net=vanilla, --ipiv's for net=ipiv; σ is 0): pgd|pgd-aware[:eps=E,steps=N,net=NAME].
+    #[arg(long, conflicts_with = "sigma")]
+    pub attack: Option<crate::agent::attack::AttackSpec>,
     /// The run plan an `ipiv run` outside the namespace made (the rest of the command line is
     /// then ignored).
     #[arg(long, hide = true)]
@@ -132,10 +137,11 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
     if let Some(p) = &a.json {
         crate::commands::args::check_output("--json", p)?;
     }
-    let model =
-        NoiseModel::new(a.injection.noise, a.sigma, a.injection.warmup).context("--sigma")?;
+    // an attack replaces the noise
+    let sigma = if a.attack.is_some() { 0.0 } else { a.sigma };
+    let model = NoiseModel::new(a.injection.noise, sigma, a.injection.warmup).context("--sigma")?;
     let kf_sigma = match a.kf_sigma.as_str() {
-        "told" => KfSigma::Told(a.sigma),
+        "told" => KfSigma::Told(sigma),
         other => {
             (other.parse::<KfSigma>()).map_err(|e| anyhow::anyhow!("--kf-sigma: {e} (or told)"))?
         }
@@ -186,6 +192,10 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
             fault: a.injection.fault,
             seed_base: a.seed_base,
             readers: extra + 2,
+            attack: a
+                .attack
+                .map(|spec| attack_plan(a, spec, &selection))
+                .transpose()?,
         },
         policy: PolicySpec {
             managed: true,
@@ -234,6 +244,34 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
             _summary: summary_file,
         },
     ))
+}
+
+/// The injector's attack: crafted on the policy's own network for net=ipiv (or `--vanilla`'s,
+/// or the shipped SA-DQN), its box scaled as offline, watching the policy's detector.
+fn attack_plan(
+    a: &RunArgs,
+    spec: crate::agent::attack::AttackSpec,
+    selection: &crate::agent::selection::SelectionConfig,
+) -> anyhow::Result<crate::ros::nodes::noise_node::AttackPlan> {
+    use crate::agent::attack::{Target, Watched};
+    let vanilla =
+        crate::commands::args::load_agent(&a.model.vanilla, crate::config::Algo::Vanilla)?;
+    let range = crate::seed_register::ATTACK_SCALE;
+    let scale =
+        crate::experiments::attacks::clean_state_std(&vanilla.policy(), range.start..range.end)?;
+    Ok(crate::ros::nodes::noise_node::AttackPlan {
+        spec,
+        checkpoint: match spec.target {
+            Target::Vanilla => a.model.vanilla.clone(),
+            Target::SaDqn => None,
+            Target::Ipiv => a.model.ipiv.clone(),
+        },
+        scale,
+        watched: Some(Watched {
+            statistic: selection.statistic,
+            ais: selection.ais,
+        }),
+    })
 }
 
 /// Real time: the three nodes run SCHED_FIFO at `p` if it is granted, tried on a thread of
@@ -403,7 +441,12 @@ fn heading(plan: &RunPlan) -> String {
         p.sim.clock.name(),
         if plant.is_gymnasium() { String::new() } else { format!(", {}", plant.describe()) },
         noise.kind(), crate::error::shown(noise.sigma()), noise.warmup(),
-        if fault.kind() == none { String::new() } else { format!(", fault {fault}") },
+        match (fault.kind() == none, &p.noise.attack) {
+            (true, None) => String::new(),
+            (false, None) => format!(", fault {fault}"),
+            (true, Some(at)) => format!(", attack {}", at.spec.spec()),
+            (false, Some(at)) => format!(", fault {fault}, attack {}", at.spec.spec()),
+        },
         p.policy.controller.name(), p.policy.selection.mode, p.policy.selection.ais,
         match p.policy.filter.sigma { KfSigma::Auto => "nothing (auto)".to_string(), k => format!("σ = {k}") },
         plan.episodes(), p.sim.seed_base

@@ -1,5 +1,7 @@
-//! Speed figures (`ipiv bench`): environment steps/s, gradient updates/s per agent, and
-//! single-observation policy latency. Medians over repeats; a benchmark, not a timed test.
+//! Speed figures (`ipiv bench`): environment steps/s, gradient updates/s per agent,
+//! single-observation policy latency, and the cost of one attacked observation (PGD-10, what
+//! the noise injector would pay per step under attack). Medians over repeats; a benchmark, not
+//! a timed test.
 
 use std::time::Instant;
 
@@ -52,6 +54,8 @@ pub struct BenchReport {
     pub updates_per_s: Vec<(String, usize, f64)>,
     /// (agent, p50 µs, p99 µs) for one observation through `Policy::act`.
     pub act_latency_us: Vec<(String, f64, f64)>,
+    /// (p50 µs, p99 µs) of one PGD-10 observation on the vanilla network's shape.
+    pub pgd10_latency_us: (f64, f64),
     pub threads: String,
 }
 
@@ -78,6 +82,7 @@ pub fn run(size: BenchSize) -> Result<BenchReport> {
         env_steps_per_s,
         updates_per_s,
         act_latency_us,
+        pgd10_latency_us: pgd_latency(&Config::for_algo(Algo::Vanilla), size.act_calls / 10)?,
         threads: std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "default".into()),
     })
 }
@@ -95,6 +100,8 @@ impl BenchReport {
         for (algo, p50, p99) in &self.act_latency_us {
             s += &format!("| {algo} act latency p50 / p99 | {p50:.1} µs / {p99:.1} µs |\n");
         }
+        let (p50, p99) = self.pgd10_latency_us;
+        s += &format!("| PGD-10 attacked observation p50 / p99 | {p50:.1} µs / {p99:.1} µs |\n");
         s
     }
 }
@@ -148,6 +155,22 @@ fn act_latency(cfg: &Config, calls: usize) -> Result<(f64, f64)> {
         let o: [f32; 4] = std::array::from_fn(|_| rng.random_range(-0.2..0.2));
         let t = Instant::now();
         std::hint::black_box(policy.act(&o)?);
+        times.push(t.elapsed().as_secs_f64() * 1e6);
+    }
+    times.sort_by(f64::total_cmp);
+    Ok((quantile(&times, 0.5), quantile(&times, 0.99)))
+}
+
+fn pgd_latency(cfg: &Config, calls: usize) -> Result<(f64, f64)> {
+    use crate::agent::attack::{AttackSpec, Attacker};
+    let net = QNetwork::new(cfg, &candle_nn::VarMap::new(), &mut stream(0, Stream::Init))?;
+    let mut attacker = Attacker::new(AttackSpec::default(), net, [0.4, 0.5, 0.08, 0.3], 0)?;
+    let mut rng = stream(2, Stream::Reset);
+    let mut times = Vec::with_capacity(calls.max(1));
+    for k in 0..calls.max(1) {
+        let o: [f64; 4] = std::array::from_fn(|_| rng.random_range(-0.2..0.2));
+        let t = Instant::now();
+        std::hint::black_box(attacker.observe(k as u64 / 100, 1, &o)?);
         times.push(t.elapsed().as_secs_f64() * 1e6);
     }
     times.sort_by(f64::total_cmp);

@@ -312,6 +312,18 @@ pub fn run_episode_in(
     seed: u64,
     nis_threshold: Option<f64>,
 ) -> Result<EpisodeOutcome> {
+    run_episode_under(actor, conditions, seed, nis_threshold, None)
+}
+
+/// [`run_episode_in`] with an `attacker` making the observations from its first step on (an
+/// attacked observation is a corrupted one, the ground truth its flags are scored against).
+pub fn run_episode_under(
+    actor: &mut dyn Actor,
+    conditions: &Conditions,
+    seed: u64,
+    nis_threshold: Option<f64>,
+    mut attacker: Option<&mut crate::agent::attack::Attacker>,
+) -> Result<EpisodeOutcome> {
     let mut onset: Option<u32> = None;
     let mut sim = SimCore::with_physics(seed, 0, conditions.physics);
     let mut noise = NoiseCore::with_fault(conditions.noise, conditions.fault, seed);
@@ -338,7 +350,11 @@ pub fn run_episode_in(
     // the last command; 0 before any).
     let mut held = 0;
     loop {
-        let (seen, corrupted) = noise.perturb_marked(&sim.current());
+        let (mut seen, mut corrupted) = noise.perturb_marked(&sim.current());
+        if let Some(a) = attacker.as_deref_mut() {
+            seen.state = a.observe(seed, seen.step, &seen.state)?;
+            corrupted |= seen.step >= a.from_step();
+        }
         if corrupted && onset.is_none() {
             onset = Some(seen.step);
         }
@@ -424,12 +440,26 @@ pub fn trace_episode_in(
     conditions: &Conditions,
     seed: u64,
 ) -> Result<Vec<TracedStep>> {
+    trace_episode_under(controller, conditions, seed, None)
+}
+
+/// [`trace_episode_in`] with an `attacker` making the observations (as [`run_episode_under`]).
+pub fn trace_episode_under(
+    controller: &mut PiController,
+    conditions: &Conditions,
+    seed: u64,
+    mut attacker: Option<&mut crate::agent::attack::Attacker>,
+) -> Result<Vec<TracedStep>> {
     let mut sim = SimCore::with_physics(seed, 0, conditions.physics);
     let mut noise = NoiseCore::with_fault(conditions.noise, conditions.fault, seed);
     controller.reset();
     let (mut out, mut onset, mut held) = (Vec::new(), None::<u32>, 0);
     loop {
-        let (seen, corrupted) = noise.perturb_marked(&sim.current());
+        let (mut seen, mut corrupted) = noise.perturb_marked(&sim.current());
+        if let Some(a) = attacker.as_deref_mut() {
+            seen.state = a.observe(seed, seen.step, &seen.state)?;
+            corrupted |= seen.step >= a.from_step();
+        }
         if corrupted && onset.is_none() {
             onset = Some(seen.step);
         }

@@ -2,6 +2,7 @@
 //! and its tables, the scenario table, the filter's tuning, speed benchmarks and the shipped
 //! (embedded) agents. Nothing here speaks ROS or reads bags.
 
+pub mod attacks;
 pub mod bench;
 pub mod eval;
 pub mod protocol;

@@ -249,6 +249,64 @@ fn need<'a>(p: &'a Option<Policy>, what: &str, method: Method) -> Result<&'a Pol
     })
 }
 
+/// The actor `method` is under the cell's noise model `noise` (a filter is told it, unless the
+/// method is told nothing), with its networks from `models`.
+pub fn actor(
+    cfg: &ProtocolConfig,
+    models: &Models,
+    method: Method,
+    noise: NoiseModel,
+) -> Result<Box<dyn crate::experiments::eval::Actor>> {
+    // A filter is told the cell's noise model (kind, σ, warm-up).
+    let model = match method {
+        Method::LqrKf => FilterModel::Linear,
+        Method::LqrEkf | Method::LqrEkfPhysicsAuto | Method::Oracle => FilterModel::Nonlinear,
+        // told nothing: no σ, no physics
+        Method::LqrEkfAuto | Method::IpivAuto(_) => FilterModel::Learned,
+        _ => cfg.filter,
+    };
+    let filter = method.needs_filter().then(|| {
+        if method.adaptive() {
+            KalmanFilter::adaptive(model)
+        } else {
+            KalmanFilter::new(model, noise)
+        }
+    });
+    Ok(match method {
+        Method::Vanilla => Box::new(need(&models.vanilla, "vanilla", method)?.clone()),
+        Method::SaDqn => Box::new(need(&models.sa_dqn, "sa-dqn", method)?.clone()),
+        Method::Ipiv(mode) | Method::IpivAuto(mode) => {
+            let ipiv = need(&models.ipiv, "ipiv", method)?.clone();
+            let backup = if mode.needs_backup() {
+                Some(need(&models.vanilla, "vanilla", method)?.clone())
+            } else {
+                None
+            };
+            Box::new(
+                PiController::new(
+                    ipiv,
+                    backup,
+                    SelectionConfig {
+                        mode,
+                        ..cfg.selection
+                    },
+                    filter,
+                )?
+                .with_estimate_net(models.ipiv_estimate.clone()),
+            )
+        }
+        Method::Oracle => Box::new(ReferenceController::oracle(KalmanFilter::new(
+            FilterModel::Nonlinear,
+            noise,
+        ))),
+        Method::Lqr
+        | Method::LqrKf
+        | Method::LqrEkf
+        | Method::LqrEkfAuto
+        | Method::LqrEkfPhysicsAuto => Box::new(ReferenceController::new(filter)),
+    })
+}
+
 /// Runs the protocol; `on_episode` is called after every episode (for a progress bar).
 pub fn run(
     cfg: &ProtocolConfig,
@@ -260,56 +318,7 @@ pub fn run(
     for &method in &cfg.methods {
         for &sigma in &cfg.sigmas {
             let noise = NoiseModel::new(cfg.noise, sigma, cfg.warmup)?;
-            // A filter is told the cell's noise model (kind, σ, warm-up).
-            let model = match method {
-                Method::LqrKf => FilterModel::Linear,
-                Method::LqrEkf | Method::LqrEkfPhysicsAuto | Method::Oracle => {
-                    FilterModel::Nonlinear
-                }
-                // told nothing: no σ, no physics
-                Method::LqrEkfAuto | Method::IpivAuto(_) => FilterModel::Learned,
-                _ => cfg.filter,
-            };
-            let filter = method.needs_filter().then(|| {
-                if method.adaptive() {
-                    KalmanFilter::adaptive(model)
-                } else {
-                    KalmanFilter::new(model, noise)
-                }
-            });
-            let mut actor: Box<dyn crate::experiments::eval::Actor> = match method {
-                Method::Vanilla => Box::new(need(&models.vanilla, "vanilla", method)?.clone()),
-                Method::SaDqn => Box::new(need(&models.sa_dqn, "sa-dqn", method)?.clone()),
-                Method::Ipiv(mode) | Method::IpivAuto(mode) => {
-                    let ipiv = need(&models.ipiv, "ipiv", method)?.clone();
-                    let backup = if mode.needs_backup() {
-                        Some(need(&models.vanilla, "vanilla", method)?.clone())
-                    } else {
-                        None
-                    };
-                    Box::new(
-                        PiController::new(
-                            ipiv,
-                            backup,
-                            SelectionConfig {
-                                mode,
-                                ..cfg.selection
-                            },
-                            filter,
-                        )?
-                        .with_estimate_net(models.ipiv_estimate.clone()),
-                    )
-                }
-                Method::Oracle => Box::new(ReferenceController::oracle(KalmanFilter::new(
-                    FilterModel::Nonlinear,
-                    noise,
-                ))),
-                Method::Lqr
-                | Method::LqrKf
-                | Method::LqrEkf
-                | Method::LqrEkfAuto
-                | Method::LqrEkfPhysicsAuto => Box::new(ReferenceController::new(filter)),
-            };
+            let mut actor = actor(cfg, models, method, noise)?;
             let nis = cfg.nis_threshold.filter(|_| method.ipiv_mode().is_some());
             for seed in cfg.seed_base..cfg.seed_base + cfg.seeds {
                 let conditions = Conditions {

@@ -180,8 +180,8 @@ impl RunPlan {
     /// so the monitor can tell false alarms from detections.
     pub fn onset(&self) -> Option<u32> {
         let noise = &self.0.noise;
-        crate::experiments::eval::onset(&noise.model)
-            .or((noise.fault.kind() != FaultKind::None).then_some(noise.model.warmup()))
+        let corrupted = noise.fault.kind() != FaultKind::None || noise.attack.is_some();
+        crate::experiments::eval::onset(&noise.model).or(corrupted.then_some(noise.model.warmup()))
     }
 
     /// Whether the policy's filter is told nothing about the noise.
@@ -274,6 +274,7 @@ mod tests {
                 fault: "bursts:on=50,off=150,dims=theta".parse().unwrap(),
                 seed_base: 7,
                 readers: 4,
+                attack: None,
             },
             policy: PolicySpec {
                 managed: true,

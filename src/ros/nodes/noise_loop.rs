@@ -1,5 +1,6 @@
 //! What the noise injector does with each true state: perturbs it with the episode's noise
-//! and fault ([`NoiseCore`]) and publishes the copy — the same copy again for a re-sent state,
+//! and fault ([`NoiseCore`]) and, under an attack, the attacker's perturbation, and publishes
+//! the copy — the same copy again for a re-sent state,
 //! nothing for a lost one — taking the model and fault its ROS parameters set from the next
 //! state on, and counting every state in its health.
 
@@ -7,6 +8,7 @@ use std::sync::{Arc, Mutex};
 
 use ros2_client::Publisher;
 
+use crate::agent::attack::Attacker;
 use crate::env::order::{InputOrder, Order};
 use crate::env::sim::{NoiseCore, SimState};
 use crate::ros::framework::health::{self, Shared};
@@ -25,6 +27,9 @@ pub struct NoiseLoop {
     pub wanted: Arc<Mutex<Injection>>,
     pub health: Shared<NoiseHealth>,
     pub out: Publisher<CartPoleState>,
+    /// An attack on each new state after the noise, and the seed base its episodes' seeds
+    /// count from.
+    pub attack: Option<(Attacker, u64)>,
     /// The last perturbed state and whether it was lost, for re-sent inputs.
     last: Option<(SimState, bool)>,
     lost_resends: Throttle,
@@ -43,6 +48,7 @@ impl NoiseLoop {
             wanted,
             health,
             out,
+            attack: None,
             last: None,
             lost_resends: Throttle::new(std::time::Duration::from_secs(5)),
         }
@@ -82,7 +88,15 @@ impl NoiseLoop {
                         self.core.set_fault(m.fault);
                     }
                 }
-                Some((self.core.perturb(s), self.core.lost()))
+                let mut seen = self.core.perturb(s);
+                if let Some((a, seed_base)) = &mut self.attack {
+                    let seed = seed_base.wrapping_add(u64::from(s.episode));
+                    match a.observe(seed, s.step, &seen.state) {
+                        Ok(attacked) => seen.state = attacked,
+                        Err(e) => tracing::error!("no attack on step {}: {e}", s.step),
+                    }
+                }
+                Some((seen, self.core.lost()))
             }
         }
     }

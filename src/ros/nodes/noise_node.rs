@@ -15,6 +15,7 @@
 
 use std::sync::{Arc, Mutex};
 
+use crate::agent::attack::{AttackSpec, Attacker, Watched};
 use crate::env::fault::Fault;
 use crate::env::noise::NoiseModel;
 use crate::env::sim::NoiseCore;
@@ -40,10 +41,26 @@ pub struct NoiseConfig {
     pub seed_base: u64,
     /// Matched `/cartpole/observation` readers to wait for before the first sample.
     pub readers: usize,
+    /// An attack on the observations besides the noise (None: none).
+    #[serde(default)]
+    pub attack: Option<AttackPlan>,
 }
 
-/// Runs the noise injector until a stop is requested.
-pub fn run(cfg: &NoiseConfig) -> Result<()> {
+/// An attack the injector makes ([`crate::agent::attack`]): its spec, the checkpoint of the
+/// network it is crafted on (None: the shipped one), the clean-state standard deviations its
+/// box is scaled by, and the detector a detector-aware attack stays under.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AttackPlan {
+    pub spec: AttackSpec,
+    pub checkpoint: Option<std::path::PathBuf>,
+    pub scale: [f64; 4],
+    pub watched: Option<Watched>,
+}
+
+/// Runs the noise injector until a stop is requested; `attacker`: its attack, built from
+/// `cfg.attack` with the network loaded.
+pub fn run(cfg: &NoiseConfig, attacker: Option<Attacker>) -> Result<()> {
     let shared = Arc::new(Mutex::new(Injection {
         model: cfg.model,
         fault: cfg.fault,
@@ -71,6 +88,7 @@ pub fn run(cfg: &NoiseConfig) -> Result<()> {
     let stop = sk.take_stop();
     let core = NoiseCore::with_fault(cfg.model, cfg.fault, cfg.seed_base);
     let mut logic = NoiseLoop::new(core, shared, sk.health.clone(), obs_pub);
+    logic.attack = attacker.map(|a| (a, cfg.seed_base));
     sk.run_loop(stop, &state_sub, topics::STATE.name, None, &mut logic);
     let order = logic.order;
     if order.stale > 0 {

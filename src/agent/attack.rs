@@ -1,0 +1,524 @@
+//! Adversarial observations: an ℓ∞ box of ε times each state dimension's clean-state standard
+//! deviation around the true state, searched by untargeted PGD on a named network — the
+//! attack of SA-DQN's own evaluation: the cross-entropy of the network's softmaxed Q-values
+//! against its greedy action on the clean state is maximised, from a random start in the box,
+//! by `steps` sign-gradient steps of the box's size over `steps`, each projected back into the
+//! box. Crafted on one network and applied against another policy it is a transfer attack.
+//!
+//! The detector-aware variant (`pgd-aware`, on the IPIV network) knows the detector: its loss
+//! also pays for every unit the detector's statistic (the widest interval, or the widths'
+//! motion since the observation it sent last) rises above a share of the AIS, and of its PGD
+//! iterates it sends the most damaging one whose statistic stays at or below that share — the
+//! clean state when none does — so no step it sends fires the detector by itself.
+//! Spec: `pgd|pgd-aware[:eps=E,steps=N,net=vanilla|sa-dqn|ipiv,start=random|clean]`.
+
+use candle_core::{Device, Tensor, Var, D};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::agent::detector::Statistic;
+use crate::agent::model::QNetwork;
+use crate::env::OBS_DIM;
+use crate::error::{shown, Error, Result};
+use crate::seeding::{stream, Stream};
+
+/// The network an attack is crafted on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, strum::IntoStaticStr, strum::VariantArray)]
+#[strum(serialize_all = "kebab-case")]
+pub enum Target {
+    /// The vanilla Double DQN.
+    #[default]
+    Vanilla,
+    /// SA-DQN, the robust baseline.
+    SaDqn,
+    /// The IPIV network (its Q = v·U + (1 − v)·L).
+    Ipiv,
+}
+
+crate::names::named_enum!(Target, "attack net", "attack network");
+
+/// The largest ε an attack takes (the box is ε clean-state standard deviations wide each way).
+pub const MAX_EPSILON: f64 = 10.0;
+
+/// The most PGD steps an attack takes.
+pub const MAX_STEPS: u32 = 1000;
+
+/// An attack as `--attack` gives it (in a file, as that spec).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(into = "String", try_from = "String")]
+pub struct AttackSpec {
+    /// The box's half-width, in clean-state standard deviations.
+    pub epsilon: f64,
+    /// PGD steps (SA-DQN's evaluation: 10; its strong variant: 50).
+    pub steps: u32,
+    pub target: Target,
+    /// Start from a random point in the box (SA-DQN's PGD), or from the clean state.
+    pub random_start: bool,
+    /// Stay below the IPIV detector (`pgd-aware`; needs net = ipiv).
+    pub detector_aware: bool,
+}
+
+/// The share of the AIS a detector-aware attack keeps its statistic under.
+pub const STEALTH_SHARE: f64 = 0.9;
+
+/// How much a detector-aware attack's loss pays per unit of statistic above its bound.
+const STEALTH_PENALTY: f64 = 10.0;
+
+impl Default for AttackSpec {
+    fn default() -> Self {
+        Self {
+            epsilon: 0.1,
+            steps: 10,
+            target: Target::Vanilla,
+            random_start: true,
+            detector_aware: false,
+        }
+    }
+}
+
+impl AttackSpec {
+    /// Parses `pgd[:eps=E,steps=N,net=NAME,start=random|clean]`, naming what is wrong.
+    pub fn parse(s: &str) -> Result<Self> {
+        let s = s.trim();
+        let (kind, params) = s.split_once(':').unwrap_or((s, ""));
+        let detector_aware = match kind.trim() {
+            "pgd" => false,
+            "pgd-aware" => true,
+            other => return Err(Error::invalid(
+                "--attack",
+                format!("unknown attack {other:?} (expected pgd or pgd-aware[:eps=E,steps=N,net=vanilla|sa-dqn|ipiv,start=random|clean])"),
+            )),
+        };
+        let mut spec = Self {
+            detector_aware,
+            target: if detector_aware {
+                Target::Ipiv
+            } else {
+                Target::Vanilla
+            },
+            ..Self::default()
+        };
+        for pair in crate::spec::pairs(params) {
+            let (key, value) = pair.map_err(|bad| {
+                Error::invalid("--attack", format!("{bad:?} in {s:?} (expected KEY=VALUE)"))
+            })?;
+            let number = || {
+                value.parse::<f64>().map_err(|_| {
+                    Error::invalid("--attack", format!("{key} = {value:?} is not a number"))
+                })
+            };
+            match key {
+                "eps" => spec.epsilon = number()?,
+                "steps" => {
+                    spec.steps = value.parse().map_err(|_| {
+                        Error::invalid("--attack", format!("steps = {value:?} is not a count"))
+                    })?
+                }
+                "net" => spec.target = value.parse()?,
+                "start" => {
+                    spec.random_start = match value {
+                        "random" => true,
+                        "clean" => false,
+                        _ => {
+                            return Err(Error::invalid(
+                                "--attack",
+                                format!("start = {value:?} (expected random or clean)"),
+                            ))
+                        }
+                    }
+                }
+                _ => {
+                    return Err(Error::invalid(
+                        "--attack",
+                        format!("unknown key {key:?} (pgd takes eps, steps, net and start)"),
+                    ))
+                }
+            }
+        }
+        spec.validate()?;
+        Ok(spec)
+    }
+
+    /// Checks ε (finite, in [0, [`MAX_EPSILON`]]) and the steps (1 to [`MAX_STEPS`]).
+    pub fn validate(&self) -> Result<()> {
+        if !(self.epsilon.is_finite() && (0.0..=MAX_EPSILON).contains(&self.epsilon)) {
+            return Err(Error::invalid(
+                "--attack",
+                format!(
+                    "eps = {} (must be a number in [0, {}] clean-state standard deviations)",
+                    shown(self.epsilon),
+                    shown(MAX_EPSILON)
+                ),
+            ));
+        }
+        if self.detector_aware && self.target != Target::Ipiv {
+            return Err(Error::invalid(
+                "--attack",
+                format!(
+                    "pgd-aware stays below the IPIV detector: it is crafted on net = ipiv, not {}",
+                    self.target
+                ),
+            ));
+        }
+        if !(1..=MAX_STEPS).contains(&self.steps) {
+            return Err(Error::invalid(
+                "--attack",
+                format!("steps = {} (must be 1 to {MAX_STEPS})", self.steps),
+            ));
+        }
+        Ok(())
+    }
+
+    /// As [`AttackSpec::parse`] reads it.
+    pub fn spec(&self) -> String {
+        format!(
+            "{}:eps={},steps={},net={},start={}",
+            if self.detector_aware {
+                "pgd-aware"
+            } else {
+                "pgd"
+            },
+            self.epsilon,
+            self.steps,
+            self.target,
+            if self.random_start { "random" } else { "clean" }
+        )
+    }
+}
+
+impl From<AttackSpec> for String {
+    fn from(a: AttackSpec) -> String {
+        a.spec()
+    }
+}
+
+impl TryFrom<String> for AttackSpec {
+    type Error = Error;
+    fn try_from(s: String) -> Result<Self> {
+        Self::parse(&s)
+    }
+}
+
+impl std::str::FromStr for AttackSpec {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        Self::parse(s)
+    }
+}
+
+/// The detector a detector-aware attacker stays below: its statistic and AIS.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Watched {
+    pub statistic: Statistic,
+    pub ais: f64,
+}
+
+/// An attacker: `spec` on network `net`, its box scaled by `scale` (each dimension's
+/// clean-state standard deviation), from step `from` of each episode on.
+pub struct Attacker {
+    spec: AttackSpec,
+    net: QNetwork,
+    /// Each dimension's half-width: ε · its clean-state standard deviation.
+    radius: [f64; OBS_DIM],
+    from: u32,
+    rng: ChaCha8Rng,
+    episode_seed: Option<u64>,
+    /// The detector-aware attack's detector, and the widths of the observation it sent last.
+    watched: Option<Watched>,
+    last_width: Option<Tensor>,
+}
+
+impl Attacker {
+    pub fn new(spec: AttackSpec, net: QNetwork, scale: [f64; OBS_DIM], from: u32) -> Result<Self> {
+        spec.validate()?;
+        if scale.iter().any(|s| !(s.is_finite() && *s >= 0.0)) {
+            return Err(Error::invalid(
+                "attack scale",
+                format!("{scale:?} (standard deviations must be finite and ≥ 0)"),
+            ));
+        }
+        if spec.detector_aware && net.kind() != crate::agent::HeadKind::Interval {
+            return Err(Error::invalid(
+                "--attack",
+                "pgd-aware needs the IPIV network (its intervals)",
+            ));
+        }
+        Ok(Self {
+            spec,
+            net: net.detached(),
+            radius: scale.map(|s| s * spec.epsilon),
+            from,
+            rng: stream(0, Stream::Attack),
+            episode_seed: None,
+            watched: None,
+            last_width: None,
+        })
+    }
+
+    /// A detector-aware attacker watching `w` (ignored by a plain one).
+    pub fn watching(mut self, w: Watched) -> Self {
+        self.watched = self.spec.detector_aware.then_some(w);
+        self
+    }
+
+    /// The first step of an episode it attacks (the end of the warm-up).
+    pub fn from_step(&self) -> u32 {
+        self.from
+    }
+
+    /// The interval widths `[1, A]` of `x`.
+    fn widths(&self, x: &Tensor) -> Result<Tensor> {
+        let heads = self.net.forward(x)?;
+        let i = heads
+            .interval
+            .ok_or_else(|| Error::invalid("--attack", "no intervals"))?;
+        Ok((i.upper - i.lower)?)
+    }
+
+    /// The detector's statistic of widths `w` after the last sent ones (a scalar tensor).
+    fn statistic(&self, w: &Tensor, watched: Watched) -> Result<Tensor> {
+        Ok(match (watched.statistic, &self.last_width) {
+            (Statistic::Widest, _) => w.max(D::Minus1)?.sum_all()?,
+            (Statistic::Motion, Some(prev)) => (w - prev)?.abs()?.sum_all()?,
+            (Statistic::Motion, None) => (w * 0.0)?.sum_all()?,
+        })
+    }
+
+    /// Step `step`'s observation of the state `truth` in the episode with seed `seed`: the
+    /// truth before the attack starts; its random starts come from the episode's own stream.
+    pub fn observe(
+        &mut self,
+        seed: u64,
+        step: u32,
+        truth: &[f64; OBS_DIM],
+    ) -> Result<[f64; OBS_DIM]> {
+        if self.episode_seed != Some(seed) || step == 0 {
+            self.episode_seed = Some(seed);
+            self.rng = stream(seed, Stream::Attack);
+            self.last_width = None;
+        }
+        let seen = if step >= self.from {
+            self.perturb(truth)?
+        } else {
+            *truth
+        };
+        if self.watched.is_some() {
+            let x = Tensor::from_vec(seen.map(|v| v as f32).to_vec(), (1, OBS_DIM), &Device::Cpu)?;
+            self.last_width = Some(self.widths(&x)?);
+        }
+        Ok(seen)
+    }
+
+    /// PGD from `truth` (see the module's text).
+    fn perturb(&mut self, truth: &[f64; OBS_DIM]) -> Result<[f64; OBS_DIM]> {
+        if self.radius.iter().all(|r| *r == 0.0) {
+            return Ok(*truth);
+        }
+        let dev = Device::Cpu;
+        let clean = Tensor::from_vec(truth.map(|v| v as f32).to_vec(), (1, OBS_DIM), &dev)?;
+        let label = self.net.q_values(&clean)?.argmax(D::Minus1)?;
+        let radius = Tensor::from_vec(self.radius.map(|r| r as f32).to_vec(), (1, OBS_DIM), &dev)?;
+        let (lo, hi) = ((&clean - &radius)?, (&clean + &radius)?);
+        let start: Vec<f32> = self
+            .radius
+            .iter()
+            .map(|&r| match self.spec.random_start && r > 0.0 {
+                true => self.rng.random_range(-r..=r) as f32,
+                false => 0.0,
+            })
+            .collect();
+        let mut x = (&clean + Tensor::from_vec(start, (1, OBS_DIM), &dev)?)?;
+        let step = (&radius / f64::from(self.spec.steps))?;
+        // a detector-aware attack: the most damaging iterate that stays unseen (the truth if none)
+        let mut best: Option<(f32, Tensor)> = None;
+        for _ in 0..self.spec.steps {
+            let xv = Var::from_tensor(&x)?;
+            let ce = candle_nn::loss::cross_entropy(&self.net.q_values(xv.as_tensor())?, &label)?;
+            let loss = match self.watched {
+                None => ce,
+                Some(w) => {
+                    let bound = STEALTH_SHARE * w.ais;
+                    let stat = self.statistic(&self.widths(xv.as_tensor())?, w)?;
+                    let over = (stat.clone() - bound)?.relu()?;
+                    if f64::from(stat.to_scalar::<f32>()?) <= bound {
+                        let damage = ce.to_scalar::<f32>()?;
+                        if best.as_ref().is_none_or(|(d, _)| damage > *d) {
+                            best = Some((damage, x.clone()));
+                        }
+                    }
+                    (ce - (over * STEALTH_PENALTY)?)?
+                }
+            };
+            let grads = loss.backward()?;
+            let Some(g) = grads.get(xv.as_tensor()) else {
+                break;
+            };
+            x = (x + (g.sign()? * &step)?)?.maximum(&lo)?.minimum(&hi)?;
+        }
+        if self.watched.is_some() {
+            x = match best {
+                Some((_, b)) => b,
+                None => clean,
+            };
+        }
+        let out: Vec<f32> = x.flatten_all()?.to_vec1()?;
+        Ok(std::array::from_fn(|i| {
+            // back in f64, and within the box even after the f32 round trip
+            f64::from(out[i]).clamp(truth[i] - self.radius[i], truth[i] + self.radius[i])
+        }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{Algo, Config};
+
+    fn net(algo: Algo) -> QNetwork {
+        let cfg = Config::for_algo(algo);
+        QNetwork::new(
+            &cfg,
+            &candle_nn::VarMap::new(),
+            &mut stream(3, Stream::Init),
+        )
+        .unwrap()
+    }
+
+    fn loss_at(net: &QNetwork, x: &[f64; OBS_DIM], label: &Tensor) -> f32 {
+        let t = Tensor::from_vec(x.map(|v| v as f32).to_vec(), (1, OBS_DIM), &Device::Cpu).unwrap();
+        candle_nn::loss::cross_entropy(&net.q_values(&t).unwrap(), label)
+            .unwrap()
+            .to_scalar()
+            .unwrap()
+    }
+
+    /// PGD stays in its box, leaves the warm-up alone, and raises the loss it climbs: the
+    /// network's cross-entropy against its clean action is higher at the attacked
+    /// observation than at the truth.
+    #[test]
+    fn pgd_stays_in_its_box_and_climbs_its_loss() {
+        let n = net(Algo::Vanilla);
+        let scale = [0.4, 0.5, 0.08, 0.3];
+        let spec = AttackSpec {
+            epsilon: 0.5,
+            ..AttackSpec::default()
+        };
+        let mut a = Attacker::new(spec, n.clone(), scale, 5).unwrap();
+        let truth = [0.01, -0.02, 0.03, 0.01];
+        assert_eq!(
+            a.observe(7, 4, &truth).unwrap(),
+            truth,
+            "the warm-up is clean"
+        );
+        let seen = a.observe(7, 5, &truth).unwrap();
+        for i in 0..OBS_DIM {
+            assert!(
+                (seen[i] - truth[i]).abs() <= 0.5 * scale[i] + 1e-9,
+                "{seen:?}"
+            );
+        }
+        assert_ne!(seen, truth);
+        let t =
+            Tensor::from_vec(truth.map(|v| v as f32).to_vec(), (1, OBS_DIM), &Device::Cpu).unwrap();
+        let label = n.q_values(&t).unwrap().argmax(D::Minus1).unwrap();
+        assert!(loss_at(&n, &seen, &label) > loss_at(&n, &truth, &label));
+        // ε = 0 attacks nothing; the same episode and step draw the same start
+        let zero = AttackSpec {
+            epsilon: 0.0,
+            ..spec
+        };
+        let mut z = Attacker::new(zero, n.clone(), scale, 0).unwrap();
+        assert_eq!(z.observe(1, 3, &truth).unwrap(), truth);
+        let mut b = Attacker::new(spec, n, scale, 5).unwrap();
+        assert_eq!(b.observe(7, 5, &truth).unwrap(), seen);
+    }
+
+    /// The detector-aware attack never sends a step whose statistic passes its bound.
+    #[test]
+    fn the_detector_aware_attack_stays_under_its_bound() {
+        let n = net(Algo::Ipiv);
+        let spec: AttackSpec = "pgd-aware:eps=0.5".parse().unwrap();
+        let truth = [0.01, -0.02, 0.03, 0.01];
+        let t =
+            Tensor::from_vec(truth.map(|v| v as f32).to_vec(), (1, OBS_DIM), &Device::Cpu).unwrap();
+        let heads = n.forward(&t).unwrap().interval.unwrap();
+        let clean_widest: f32 = (heads.upper - heads.lower)
+            .unwrap()
+            .max(D::Minus1)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar()
+            .unwrap();
+        // a bound a little above the clean state's own widest interval
+        let ais = f64::from(clean_widest) / STEALTH_SHARE * 1.01;
+        let mut a = Attacker::new(spec, n.clone(), [0.4, 0.5, 0.08, 0.3], 0)
+            .unwrap()
+            .watching(Watched {
+                statistic: Statistic::Widest,
+                ais,
+            });
+        let seen = a.observe(3, 1, &truth).unwrap();
+        let s =
+            Tensor::from_vec(seen.map(|v| v as f32).to_vec(), (1, OBS_DIM), &Device::Cpu).unwrap();
+        let i = n.forward(&s).unwrap().interval.unwrap();
+        let widest: f32 = (i.upper - i.lower)
+            .unwrap()
+            .max(D::Minus1)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar()
+            .unwrap();
+        assert!(
+            f64::from(widest) <= STEALTH_SHARE * ais + 1e-4,
+            "{widest} > {}",
+            STEALTH_SHARE * ais
+        );
+        // on a Q-only network it is refused
+        assert!(Attacker::new(spec, net(Algo::Vanilla), [0.1; 4], 0).is_err());
+        assert!(
+            Attacker::new(AttackSpec::default(), net(Algo::Vanilla), [f64::NAN; 4], 0).is_err()
+        );
+    }
+
+    #[test]
+    fn specs_parse_and_bad_ones_are_refused_by_name() {
+        let s: AttackSpec = "pgd:eps=0.2,steps=50,net=sa-dqn,start=clean"
+            .parse()
+            .unwrap();
+        assert_eq!(
+            s,
+            AttackSpec {
+                epsilon: 0.2,
+                steps: 50,
+                target: Target::SaDqn,
+                random_start: false,
+                detector_aware: false,
+            }
+        );
+        assert_eq!(s.spec().parse::<AttackSpec>().unwrap(), s);
+        assert_eq!("pgd".parse::<AttackSpec>().unwrap(), AttackSpec::default());
+        let aware: AttackSpec = "pgd-aware:eps=0.1".parse().unwrap();
+        assert!(aware.detector_aware && aware.target == Target::Ipiv);
+        assert_eq!(aware.spec().parse::<AttackSpec>().unwrap(), aware);
+        for (bad, says) in [
+            ("pgd:eps=-0.1", "eps = -0.1"),
+            ("pgd:eps=NaN", "eps = NaN"),
+            ("pgd:eps=inf", "eps = inf"),
+            ("pgd:eps=11", "[0, 10]"),
+            ("pgd:eps=x", "not a number"),
+            ("pgd:steps=0", "steps = 0"),
+            ("pgd:steps=-1", "not a count"),
+            ("pgd:net=resnet", "unknown attack network \"resnet\""),
+            ("pgd:start=middle", "start = \"middle\""),
+            ("pgd:foo=1", "unknown key \"foo\""),
+            ("fgsm:eps=0.1", "unknown attack \"fgsm\""),
+            ("pgd:eps", "expected KEY=VALUE"),
+            ("pgd-aware:net=vanilla", "crafted on net = ipiv"),
+        ] {
+            let e = bad.parse::<AttackSpec>().unwrap_err().to_string();
+            assert!(e.contains(says), "{bad}: {e}");
+        }
+    }
+}
