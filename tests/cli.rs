@@ -1083,4 +1083,12 @@ fn attack_arguments_are_refused_by_name() {
         &["run", "--attack", "pgd:eps=-1", "--no-record"],
         &["--attack", "eps = -1"],
     );
+    fails_naming(
+        &["eval", "--attack", "pgd:eps=0.1", "--epsilon", "0.2"],
+        &["give them once"],
+    );
+    fails_naming(
+        &["eval", "--attack", "pgd", "--epsilon", "0.1,0.1"],
+        &["--epsilon: 0.1 is given twice"],
+    );
 }

@@ -245,9 +245,6 @@ fn the_lockstep_graph_reproduces_the_offline_evaluation() {
     );
 }
 
-/// The main job as a new user starts it (`cargo run -- run`: σ = 0.1 after 50 clean steps, the
-/// default agent and mode): no flag before the noise starts, every episode's noise detected,
-/// the same episodes as offline.
 /// Under attack the graph is the offline evaluation too: the injector crafts PGD on the
 /// policy's own network (white-box) from its run plan, and every episode's return, flags and
 /// estimate steps are `ipiv eval --attack`'s.
@@ -266,8 +263,9 @@ fn the_attacked_lockstep_graph_reproduces_the_offline_attack() {
     ]
     .concat();
     let (stdout, doc) = run_node_set(29, &args, dir.path());
+    let spec: ipiv::agent::attack::AttackSpec = attack.parse().unwrap();
     assert!(
-        stdout.contains(&format!("attack {attack},steps=10")),
+        stdout.contains(&format!("attack {}", spec.spec())),
         "{stdout}"
     );
     let graph: BTreeMap<u64, (f64, u64, u64)> = doc["episodes"]
@@ -292,8 +290,6 @@ fn the_attacked_lockstep_graph_reproduces_the_offline_attack() {
             "eval",
             "--attack",
             attack,
-            "--epsilon",
-            "0.5",
             "--methods",
             "ipiv-estimate-auto",
         ])
@@ -334,6 +330,9 @@ fn the_attacked_lockstep_graph_reproduces_the_offline_attack() {
     );
 }
 
+/// The main job as a new user starts it (`cargo run -- run`: σ = 0.1 after 50 clean steps, the
+/// default agent and mode): no flag before the noise starts, every episode's noise detected,
+/// the same episodes as offline.
 #[test]
 fn the_main_jobs_default_run_flags_only_after_the_noise_starts() {
     if !in_netns("the_main_jobs_default_run_flags_only_after_the_noise_starts") {

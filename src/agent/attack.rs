@@ -9,7 +9,10 @@
 //! also pays for every unit the detector's statistic (the widest interval, or the widths'
 //! motion since the observation it sent last) rises above a share of the AIS, and of its PGD
 //! iterates it sends the most damaging one whose statistic stays at or below that share — the
-//! clean state when none does — so no step it sends fires the detector by itself.
+//! clean state when none does (which may itself pass the AIS: that step is then no different
+//! from the sensor's own) — so no step it perturbs fires the detector by itself. A state with a
+//! non-finite component (a dropout) passes unattacked, and is not what the victim's detector
+//! compares the next step with.
 //! Spec: `pgd|pgd-aware[:eps=E,steps=N,net=vanilla|sa-dqn|ipiv,start=random|clean]`.
 
 use candle_core::{Device, Tensor, Var, D};
@@ -39,6 +42,9 @@ crate::names::named_enum!(Target, "attack net", "attack network");
 
 /// The largest ε an attack takes (the box is ε clean-state standard deviations wide each way).
 pub const MAX_EPSILON: f64 = 10.0;
+
+/// The εs `ipiv eval --attack` runs unless told (the issue's).
+pub const DEFAULT_EPSILONS: [f64; 5] = [0.02, 0.05, 0.1, 0.2, 0.5];
 
 /// The most PGD steps an attack takes.
 pub const MAX_STEPS: u32 = 1000;
@@ -169,6 +175,21 @@ impl AttackSpec {
         Ok(())
     }
 
+    /// Everything but its ε: the kind and the search (for a table over εs).
+    pub fn search(&self) -> String {
+        format!(
+            "{} (steps={}, net={}, start={})",
+            if self.detector_aware {
+                "pgd-aware"
+            } else {
+                "pgd"
+            },
+            self.steps,
+            self.target,
+            if self.random_start { "random" } else { "clean" }
+        )
+    }
+
     /// As [`AttackSpec::parse`] reads it.
     pub fn spec(&self) -> String {
         format!(
@@ -196,6 +217,27 @@ impl TryFrom<String> for AttackSpec {
     type Error = Error;
     fn try_from(s: String) -> Result<Self> {
         Self::parse(&s)
+    }
+}
+
+/// An attack as `ipiv eval --attack` takes it: the spec, and whether it gave its ε (which
+/// `--epsilon` must then not give again).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AttackArg {
+    pub spec: AttackSpec,
+    pub eps_given: bool,
+}
+
+impl std::str::FromStr for AttackArg {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        let eps_given = s
+            .split_once(':')
+            .is_some_and(|(_, p)| crate::spec::pairs(p).flatten().any(|(k, _)| k == "eps"));
+        Ok(Self {
+            spec: AttackSpec::parse(s)?,
+            eps_given,
+        })
     }
 }
 
@@ -231,10 +273,12 @@ pub struct Attacker {
 impl Attacker {
     pub fn new(spec: AttackSpec, net: QNetwork, scale: [f64; OBS_DIM], from: u32) -> Result<Self> {
         spec.validate()?;
-        if scale.iter().any(|s| !(s.is_finite() && *s >= 0.0)) {
+        // (the box is searched in f32)
+        let radius_ok = |s: &f64| *s >= 0.0 && s * spec.epsilon < f64::from(f32::MAX);
+        if !scale.iter().all(radius_ok) {
             return Err(Error::invalid(
                 "attack scale",
-                format!("{scale:?} (standard deviations must be finite and ≥ 0)"),
+                format!("{scale:?} (standard deviations must be ≥ 0, and ε times them within f32)"),
             ));
         }
         if spec.detector_aware && net.kind() != crate::agent::HeadKind::Interval {
@@ -264,6 +308,11 @@ impl Attacker {
     /// The first step of an episode it attacks (the end of the warm-up).
     pub fn from_step(&self) -> u32 {
         self.from
+    }
+
+    /// Attacks from step `from` on (a warm-up changed at run time).
+    pub fn set_from(&mut self, from: u32) {
+        self.from = from;
     }
 
     /// The interval widths `[1, A]` of `x`.
@@ -296,6 +345,9 @@ impl Attacker {
             self.episode_seed = Some(seed);
             self.rng = stream(seed, Stream::Attack);
             self.last_width = None;
+        }
+        if truth.iter().any(|v| !v.is_finite()) {
+            return Ok(*truth); // a dropout: nothing to attack, nothing the detector compares
         }
         let seen = if step >= self.from {
             self.perturb(truth)?
@@ -354,6 +406,17 @@ impl Attacker {
                 break;
             };
             x = (x + (g.sign()? * &step)?)?.maximum(&lo)?.minimum(&hi)?;
+        }
+        if let Some(w) = self.watched {
+            // the last iterate is a candidate too
+            let ce = candle_nn::loss::cross_entropy(&self.net.q_values(&x)?, &label)?;
+            let stat = self.statistic(&self.widths(&x)?, w)?;
+            if f64::from(stat.to_scalar::<f32>()?) <= STEALTH_SHARE * w.ais {
+                let damage = ce.to_scalar::<f32>()?;
+                if best.as_ref().is_none_or(|(d, _)| damage > *d) {
+                    best = Some((damage, x.clone()));
+                }
+            }
         }
         if self.watched.is_some() {
             x = match best {
@@ -471,15 +534,58 @@ mod tests {
             .to_scalar()
             .unwrap();
         assert!(
-            f64::from(widest) <= STEALTH_SHARE * ais + 1e-4,
+            f64::from(widest) <= STEALTH_SHARE * ais + 1e-4 && seen != truth,
             "{widest} > {}",
             STEALTH_SHARE * ais
         );
+        // the widths' motion: each step stays within its bound of the step sent before
+        let motion_ais = 0.05;
+        let mut m = Attacker::new(spec, n.clone(), [0.4, 0.5, 0.08, 0.3], 1)
+            .unwrap()
+            .watching(Watched {
+                statistic: Statistic::Motion,
+                ais: motion_ais,
+            });
+        let widths = |x: &[f64; OBS_DIM]| -> Vec<f32> {
+            let t =
+                Tensor::from_vec(x.map(|v| v as f32).to_vec(), (1, OBS_DIM), &Device::Cpu).unwrap();
+            let i = n.forward(&t).unwrap().interval.unwrap();
+            (i.upper - i.lower)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap()
+        };
+        let mut prev = widths(&m.observe(4, 0, &truth).unwrap());
+        let mut moved = false;
+        for step in 1..6 {
+            let s = [0.01 * f64::from(step), -0.02, 0.03, 0.01];
+            let seen = m.observe(4, step, &s).unwrap();
+            moved |= seen != s;
+            let w = widths(&seen);
+            let motion: f32 = w.iter().zip(&prev).map(|(a, b)| (a - b).abs()).sum();
+            assert!(
+                f64::from(motion) <= STEALTH_SHARE * motion_ais + 1e-4 || seen == s,
+                "step {step}: {motion}"
+            );
+            prev = w;
+        }
+        assert!(moved, "it attacked no step");
+        // a dropout's NaN passes unattacked
+        let nan = [f64::NAN, 0.0, 0.0, 0.0];
+        assert!(m.observe(4, 7, &nan).unwrap()[0].is_nan());
         // on a Q-only network it is refused
         assert!(Attacker::new(spec, net(Algo::Vanilla), [0.1; 4], 0).is_err());
         assert!(
             Attacker::new(AttackSpec::default(), net(Algo::Vanilla), [f64::NAN; 4], 0).is_err()
         );
+        assert!(Attacker::new(AttackSpec::default(), net(Algo::Vanilla), [1e30; 4], 0).is_ok());
+        let big = AttackSpec {
+            epsilon: 10.0,
+            ..AttackSpec::default()
+        };
+        assert!(Attacker::new(big, net(Algo::Vanilla), [1e308; 4], 0).is_err());
     }
 
     #[test]

@@ -94,17 +94,15 @@ pub struct EvalArgs {
     /// PGD in an ℓ∞ box of ε clean-state standard deviations per dimension, crafted on the
     /// network `net` names (white-box against that network's policy, a transfer attack against
     /// every other method), as pgd[:eps=E,steps=N,net=vanilla|sa-dqn|ipiv,start=random|clean]
-    /// (default steps 10, net vanilla, random start); --epsilon lists the εs.
+    /// (default steps 10, net vanilla, random start); --epsilon lists the εs. Without --ipiv
+    /// the IPIV network is the thesis agent, as for every `ipiv eval` (`ipiv run`'s is the
+    /// noise-aware one).
     #[arg(long, conflicts_with_all = ["sigma", "scenarios"])]
-    pub attack: Option<crate::agent::attack::AttackSpec>,
-    /// With --attack: the box sizes ε, in clean-state standard deviations.
-    #[arg(
-        long,
-        value_delimiter = ',',
-        default_value = "0.02,0.05,0.1,0.2,0.5",
-        requires = "attack"
-    )]
-    pub epsilon: Vec<f64>,
+    pub attack: Option<crate::agent::attack::AttackArg>,
+    /// With --attack: the box sizes ε, in clean-state standard deviations (default: the
+    /// spec's eps if it gives one, else 0.02, 0.05, 0.1, 0.2, 0.5).
+    #[arg(long, value_delimiter = ',', requires = "attack")]
+    pub epsilon: Option<Vec<f64>>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -299,6 +297,15 @@ fn scenarios(mut a: EvalArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The first item of a list that an earlier one repeats.
+fn repeated<T: PartialEq>(items: &[T]) -> Option<&T> {
+    items
+        .iter()
+        .enumerate()
+        .find(|(i, x)| items[..*i].contains(x))
+        .map(|(_, x)| x)
+}
+
 pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     if let Some(p) = &a.csv {
         crate::commands::args::check_output("--csv", p)?;
@@ -307,15 +314,18 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         return scenarios(a);
     }
     if let Some(attack) = a.attack {
-        return attacked(&a, attack);
-    }
-    // the first item of a list that an earlier one repeats
-    fn repeated<T: PartialEq>(items: &[T]) -> Option<&T> {
-        items
-            .iter()
-            .enumerate()
-            .find(|(i, x)| items[..*i].contains(x))
-            .map(|(_, x)| x)
+        let epsilons = match (&a.epsilon, attack.eps_given) {
+            (Some(_), true) => {
+                bail!("--attack gives eps and --epsilon gives the εs: give them once")
+            }
+            (Some(e), false) => e.clone(),
+            (None, true) => vec![attack.spec.epsilon],
+            (None, false) => crate::agent::attack::DEFAULT_EPSILONS.to_vec(),
+        };
+        if let Some(e) = repeated(&epsilons) {
+            bail!("--epsilon: {} is given twice", crate::error::shown(*e));
+        }
+        return attacked(&a, attack.spec, &epsilons);
     }
     if let Some(m) = repeated(&a.methods) {
         bail!("--methods: {} is given twice", m.name());
@@ -411,10 +421,14 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
 
 /// `ipiv eval --attack`: every method under PGD at each ε, with the clean-state standard
 /// deviations the box is scaled by.
-fn attacked(a: &EvalArgs, attack: crate::agent::attack::AttackSpec) -> anyhow::Result<()> {
+fn attacked(
+    a: &EvalArgs,
+    attack: crate::agent::attack::AttackSpec,
+    epsilons: &[f64],
+) -> anyhow::Result<()> {
     use crate::agent::attack::Target;
     use crate::experiments::attacks;
-    for &e in &a.epsilon {
+    for &e in epsilons {
         crate::agent::attack::AttackSpec {
             epsilon: e,
             ..attack
@@ -457,16 +471,16 @@ fn attacked(a: &EvalArgs, attack: crate::agent::attack::AttackSpec) -> anyhow::R
     let range = crate::seed_register::ATTACK_SCALE;
     let scale_net = models.vanilla.as_ref().context("the vanilla network")?;
     let scale = attacks::clean_state_std(scale_net, range.start..range.end)?;
-    let total = (cfg.methods.len() * a.epsilon.len()) as u64 * cfg.seeds;
+    let total = (cfg.methods.len() * epsilons.len()) as u64 * cfg.seeds;
     let bar = ProgressBar::new(total);
     let started = std::time::Instant::now();
-    let records = attacks::run(&cfg, &models, attack, &a.epsilon, scale, &mut || bar.inc(1))?;
+    let records = attacks::run(&cfg, &models, attack, epsilons, scale, &mut || bar.inc(1))?;
     bar.finish_and_clear();
     println!(
-        "Attack {} from step {} (ε per run: {}), {} episodes in {:.1} s",
-        attack.spec(),
+        "Attack {} from step {} at ε = {}, {} episodes in {:.1} s",
+        attack.search(),
         a.injection.warmup,
-        a.epsilon
+        epsilons
             .iter()
             .map(|e| e.to_string())
             .collect::<Vec<_>>()
@@ -488,16 +502,16 @@ fn attacked(a: &EvalArgs, attack: crate::agent::attack::AttackSpec) -> anyhow::R
     );
     println!(
         "Episode return under attack, mean [95 % CI]\n\n{}",
-        attacks::returns_table(&cfg, &a.epsilon, &records)
+        attacks::returns_table(&cfg, epsilons, &records)
     );
     if cfg.methods.iter().any(|m| m.ipiv_mode().is_some()) {
         println!(
             "The flag on attacked steps and on the clean steps before the attack\n\n{}",
-            attacks::detection_table(&cfg, &a.epsilon, &records)
+            attacks::detection_table(&cfg, epsilons, &records)
         );
     }
     if models.ipiv.is_some() {
-        let areas = attacks::roc_areas(&cfg, &models, attack, &a.epsilon, scale)?;
+        let areas = attacks::roc_areas(&cfg, &models, attack, epsilons, scale)?;
         println!(
             "The detector's statistic ({}) as a per-step classifier of attacked steps against the clean episodes' steps of the same seeds (ipiv-none): ROC area per ε\n\n| ε | ROC area |\n|---|---|\n{}",
             cfg.selection.statistic,

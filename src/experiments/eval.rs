@@ -351,7 +351,8 @@ pub fn run_episode_under(
     let mut held = 0;
     loop {
         let (mut seen, mut corrupted) = noise.perturb_marked(&sim.current());
-        if let Some(a) = attacker.as_deref_mut() {
+        // (a lost observation reaches nobody: nothing to attack)
+        if let Some(a) = attacker.as_deref_mut().filter(|_| !noise.lost()) {
             seen.state = a.observe(seed, seen.step, &seen.state)?;
             corrupted |= seen.step >= a.from_step();
         }
@@ -456,7 +457,8 @@ pub fn trace_episode_under(
     let (mut out, mut onset, mut held) = (Vec::new(), None::<u32>, 0);
     loop {
         let (mut seen, mut corrupted) = noise.perturb_marked(&sim.current());
-        if let Some(a) = attacker.as_deref_mut() {
+        // (a lost observation reaches nobody: nothing to attack)
+        if let Some(a) = attacker.as_deref_mut().filter(|_| !noise.lost()) {
             seen.state = a.observe(seed, seen.step, &seen.state)?;
             corrupted |= seen.step >= a.from_step();
         }

@@ -89,10 +89,13 @@ impl NoiseLoop {
                     }
                 }
                 let mut seen = self.core.perturb(s);
-                if let Some((a, seed_base)) = &mut self.attack {
+                let lost = self.core.lost(); // reaches nobody: nothing to attack
+                if let Some((a, seed_base)) = self.attack.as_mut().filter(|_| !lost) {
+                    a.set_from(self.core.model().warmup()); // follows the `warmup` parameter
                     let seed = seed_base.wrapping_add(u64::from(s.episode));
                     match a.observe(seed, s.step, &seen.state) {
                         Ok(attacked) => seen.state = attacked,
+                        // (offline such an error ends the evaluation; the node keeps running)
                         Err(e) => tracing::error!("no attack on step {}: {e}", s.step),
                     }
                 }
