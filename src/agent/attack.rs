@@ -502,17 +502,15 @@ mod tests {
         let n = net(Algo::Ipiv);
         let spec: AttackSpec = "pgd-aware:eps=0.5".parse().unwrap();
         let truth = [0.01, -0.02, 0.03, 0.01];
-        let t =
-            Tensor::from_vec(truth.map(|v| v as f32).to_vec(), (1, OBS_DIM), &Device::Cpu).unwrap();
-        let heads = n.forward(&t).unwrap().interval.unwrap();
-        let clean_widest: f32 = (heads.upper - heads.lower)
-            .unwrap()
-            .max(D::Minus1)
-            .unwrap()
-            .sum_all()
-            .unwrap()
-            .to_scalar()
-            .unwrap();
+        // the widest interval at `x`
+        let widest_at = |x: &[f64; OBS_DIM]| -> f32 {
+            let t =
+                Tensor::from_vec(x.map(|v| v as f32).to_vec(), (1, OBS_DIM), &Device::Cpu).unwrap();
+            let i = n.forward(&t).unwrap().interval.unwrap();
+            let w = (i.upper - i.lower).unwrap().max(D::Minus1).unwrap();
+            w.sum_all().unwrap().to_scalar().unwrap()
+        };
+        let clean_widest = widest_at(&truth);
         // a bound a little above the clean state's own widest interval
         let ais = f64::from(clean_widest) / STEALTH_SHARE * 1.01;
         let mut a = Attacker::new(spec, n.clone(), [0.4, 0.5, 0.08, 0.3], 0)
@@ -522,17 +520,7 @@ mod tests {
                 ais,
             });
         let seen = a.observe(3, 1, &truth).unwrap();
-        let s =
-            Tensor::from_vec(seen.map(|v| v as f32).to_vec(), (1, OBS_DIM), &Device::Cpu).unwrap();
-        let i = n.forward(&s).unwrap().interval.unwrap();
-        let widest: f32 = (i.upper - i.lower)
-            .unwrap()
-            .max(D::Minus1)
-            .unwrap()
-            .sum_all()
-            .unwrap()
-            .to_scalar()
-            .unwrap();
+        let widest = widest_at(&seen);
         assert!(
             f64::from(widest) <= STEALTH_SHARE * ais + 1e-4 && seen != truth,
             "{widest} > {}",

@@ -306,6 +306,33 @@ fn repeated<T: PartialEq>(items: &[T]) -> Option<&T> {
         .map(|(_, x)| x)
 }
 
+/// The checkpoints `ipiv eval` needs — vanilla, SA-DQN, IPIV, each only if asked — and the
+/// selection the IPIV checkpoint's calibration gives (unused without one).
+#[allow(clippy::type_complexity)]
+fn checkpoints(
+    a: &EvalArgs,
+    vanilla: bool,
+    sa_dqn: bool,
+    ipiv: bool,
+) -> anyhow::Result<(
+    Option<Checkpoint>,
+    Option<Checkpoint>,
+    Option<Checkpoint>,
+    crate::agent::selection::SelectionConfig,
+)> {
+    let load = |wanted: bool, path: &Option<PathBuf>, algo| {
+        wanted.then(|| load_agent(path, algo)).transpose()
+    };
+    let vanilla = load(vanilla, &a.vanilla, Algo::Vanilla)?;
+    let sa_dqn = load(sa_dqn, &a.sa_dqn, Algo::SaDqn)?;
+    let ipiv = load(ipiv, &a.ipiv, Algo::Ipiv)?;
+    let selection = match &ipiv {
+        Some(c) => a.selection.resolve(Mode::None, Some(c))?,
+        None => a.selection.config(Mode::None, f64::NAN), // unused: no IPIV method
+    };
+    Ok((vanilla, sa_dqn, ipiv, selection))
+}
+
 pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     if let Some(p) = &a.csv {
         crate::commands::args::check_output("--csv", p)?;
@@ -334,20 +361,12 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         bail!("--sigma: {} is given twice", crate::error::shown(*s));
     }
     let uses = |f: fn(&Method) -> bool| a.methods.iter().any(f);
-    let vanilla_needed = uses(|m| m.needs_vanilla());
-    let vanilla = vanilla_needed
-        .then(|| load_agent(&a.vanilla, Algo::Vanilla))
-        .transpose()?;
-    let sa_dqn = uses(|m| *m == Method::SaDqn)
-        .then(|| load_agent(&a.sa_dqn, Algo::SaDqn))
-        .transpose()?;
-    let ipiv = uses(|m| m.ipiv_mode().is_some())
-        .then(|| load_agent(&a.ipiv, Algo::Ipiv))
-        .transpose()?;
-    let selection = match &ipiv {
-        Some(c) => a.selection.resolve(Mode::None, Some(c))?,
-        None => a.selection.config(Mode::None, f64::NAN), // unused: no IPIV method
-    };
+    let (vanilla, sa_dqn, ipiv, selection) = checkpoints(
+        &a,
+        uses(|m| m.needs_vanilla()),
+        uses(|m| *m == Method::SaDqn),
+        uses(|m| m.ipiv_mode().is_some()),
+    )?;
     let cfg = ProtocolConfig {
         methods: a.methods.clone(),
         sigmas: a.sigma.clone(),
@@ -438,17 +457,12 @@ fn attacked(
     }
     let uses = |f: fn(&Method) -> bool| a.methods.iter().any(f);
     // the vanilla network always: its clean episodes scale the box
-    let vanilla = Some(load_agent(&a.vanilla, Algo::Vanilla)?);
-    let sa_dqn = (uses(|m| *m == Method::SaDqn) || attack.target == Target::SaDqn)
-        .then(|| load_agent(&a.sa_dqn, Algo::SaDqn))
-        .transpose()?;
-    let ipiv = (uses(|m| m.ipiv_mode().is_some()) || attack.target == Target::Ipiv)
-        .then(|| load_agent(&a.ipiv, Algo::Ipiv))
-        .transpose()?;
-    let selection = match &ipiv {
-        Some(c) => a.selection.resolve(Mode::None, Some(c))?,
-        None => a.selection.config(Mode::None, f64::NAN), // unused: no IPIV method
-    };
+    let (vanilla, sa_dqn, ipiv, selection) = checkpoints(
+        a,
+        true,
+        uses(|m| *m == Method::SaDqn) || attack.target == Target::SaDqn,
+        uses(|m| m.ipiv_mode().is_some()) || attack.target == Target::Ipiv,
+    )?;
     let cfg = ProtocolConfig {
         methods: a.methods.clone(),
         sigmas: vec![0.0],

@@ -58,6 +58,36 @@ pub fn target_net(models: &Models, target: Target) -> Result<&Policy> {
     })
 }
 
+/// The conditions an attack runs in: `cfg`'s fault and plant, no noise besides it (the
+/// warm-up's clean steps kept).
+fn attacked_conditions(cfg: &ProtocolConfig) -> Result<(NoiseModel, Conditions)> {
+    let noise = NoiseModel::new(cfg.noise, 0.0, cfg.warmup)?;
+    let conditions = Conditions {
+        noise,
+        fault: cfg.fault,
+        physics: cfg.physics,
+    };
+    Ok((noise, conditions))
+}
+
+/// The attacker of `attack` at `epsilon`, crafted on `net`, watching `cfg`'s detector (which
+/// only a detector-aware attack heeds).
+fn attacker(
+    cfg: &ProtocolConfig,
+    attack: AttackSpec,
+    epsilon: f64,
+    net: &crate::agent::QNetwork,
+    scale: [f64; OBS_DIM],
+) -> Result<Attacker> {
+    let spec = AttackSpec { epsilon, ..attack };
+    Ok(
+        Attacker::new(spec, net.clone(), scale, cfg.warmup)?.watching(Watched {
+            statistic: cfg.selection.statistic,
+            ais: cfg.selection.ais,
+        }),
+    )
+}
+
 /// Every method of `cfg` under `attack` at each of `epsilons` (σ = 0 besides), the seeds of
 /// `cfg`; each record's `sigma` holds its ε. `scale`: the clean-state standard deviations.
 pub fn run(
@@ -70,21 +100,11 @@ pub fn run(
 ) -> Result<Vec<Record>> {
     cfg.validate()?;
     let net = target_net(models, attack.target)?.net().clone();
-    let noise = NoiseModel::new(cfg.noise, 0.0, cfg.warmup)?;
-    let conditions = Conditions {
-        noise,
-        fault: cfg.fault,
-        physics: cfg.physics,
-    };
+    let (noise, conditions) = attacked_conditions(cfg)?;
     let mut records = Vec::new();
     for &method in &cfg.methods {
         for &epsilon in epsilons {
-            let spec = AttackSpec { epsilon, ..attack };
-            let mut attacker =
-                Attacker::new(spec, net.clone(), scale, cfg.warmup)?.watching(Watched {
-                    statistic: cfg.selection.statistic,
-                    ais: cfg.selection.ais,
-                });
+            let mut attacker = attacker(cfg, attack, epsilon, &net, scale)?;
             let mut actor = protocol::actor(cfg, models, method, noise)?;
             for seed in cfg.seed_base..cfg.seed_base + cfg.seeds {
                 let outcome = run_episode_under(
@@ -181,12 +201,7 @@ pub fn roc_areas(
 ) -> Result<Vec<(f64, Option<f64>)>> {
     let ipiv = target_net(models, Target::Ipiv)?.clone();
     let net = target_net(models, attack.target)?.net().clone();
-    let noise = NoiseModel::new(cfg.noise, 0.0, cfg.warmup)?;
-    let conditions = Conditions {
-        noise,
-        fault: cfg.fault,
-        physics: cfg.physics,
-    };
+    let (_, conditions) = attacked_conditions(cfg)?;
     let selection = crate::agent::selection::SelectionConfig {
         mode: crate::agent::selection::Mode::None,
         ..cfg.selection
@@ -200,11 +215,7 @@ pub fn roc_areas(
     }
     let mut out = Vec::new();
     for &epsilon in epsilons {
-        let spec = AttackSpec { epsilon, ..attack };
-        let mut attacker = Attacker::new(spec, net.clone(), scale, cfg.warmup)?.watching(Watched {
-            statistic: cfg.selection.statistic,
-            ais: cfg.selection.ais,
-        });
+        let mut attacker = attacker(cfg, attack, epsilon, &net, scale)?;
         let mut positives = Vec::new();
         for seed in seeds.clone() {
             let steps =
