@@ -285,42 +285,26 @@ fn the_attacked_lockstep_graph_reproduces_the_offline_attack() {
         })
         .collect();
     let csv = dir.path().join("attack.csv");
-    let out = std::process::Command::new(common::ipiv())
-        .args([
-            "eval",
-            "--attack",
-            attack,
-            "--methods",
-            "ipiv-estimate-auto",
-        ])
-        .args(model)
-        .args(["--seeds", "3", "--csv"])
-        .arg(&csv)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let text = std::fs::read_to_string(&csv).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let col = |name: &str| header.iter().position(|&h| h == name).unwrap();
-    let offline: BTreeMap<u64, (f64, u64, u64)> = lines
-        .map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            let n = |k: &str| f[col(k)].parse::<u64>().unwrap();
-            (
-                n("seed"),
+    let eval = [
+        &["--attack", attack, "--methods", "ipiv-estimate-auto"][..],
+        &model,
+        &["--seeds", "3"],
+    ];
+    common::eval_to_csv(&eval.concat(), &csv);
+    let offline: BTreeMap<u64, (f64, u64, u64)> =
+        common::csv_columns(&csv, &["return", "flagged_steps", "alternative_steps"])
+            .into_iter()
+            .map(|(seed, f)| {
                 (
-                    f[col("return")].parse().unwrap(),
-                    n("flagged_steps"),
-                    n("alternative_steps"),
-                ),
-            )
-        })
-        .collect();
+                    seed,
+                    (
+                        f[0].parse().unwrap(),
+                        f[1].parse().unwrap(),
+                        f[2].parse().unwrap(),
+                    ),
+                )
+            })
+            .collect();
     assert_eq!(graph.len(), 3);
     assert_eq!(graph, offline);
     // the attack did something: the flags fire on attacked steps

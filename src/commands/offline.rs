@@ -333,6 +333,28 @@ fn checkpoints(
     Ok((vanilla, sa_dqn, ipiv, selection))
 }
 
+/// The protocol `a` asks for at `sigmas`, with `selection` and the NIS reference's threshold.
+fn protocol_config(
+    a: &EvalArgs,
+    sigmas: Vec<f64>,
+    selection: crate::agent::selection::SelectionConfig,
+    nis_threshold: Option<f64>,
+) -> ProtocolConfig {
+    ProtocolConfig {
+        methods: a.methods.clone(),
+        sigmas,
+        seeds: a.seeds,
+        seed_base: a.seed_base,
+        noise: a.injection.noise,
+        warmup: a.injection.warmup,
+        selection,
+        filter: a.kf_model,
+        fault: a.injection.fault,
+        physics: a.plant.plant(),
+        nis_threshold,
+    }
+}
+
 pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     if let Some(p) = &a.csv {
         crate::commands::args::check_output("--csv", p)?;
@@ -367,23 +389,11 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         uses(|m| *m == Method::SaDqn),
         uses(|m| m.ipiv_mode().is_some()),
     )?;
-    let cfg = ProtocolConfig {
-        methods: a.methods.clone(),
-        sigmas: a.sigma.clone(),
-        seeds: a.seeds,
-        seed_base: a.seed_base,
-        noise: a.injection.noise,
-        warmup: a.injection.warmup,
-        selection,
-        filter: a.kf_model,
-        fault: a.injection.fault,
-        physics: a.plant.plant(),
-        nis_threshold: ipiv
-            .as_ref()
-            .and_then(|c| c.calibration.as_ref())
-            .and_then(|c| c.budgeted.as_ref())
-            .map(|b| b.nis_threshold),
-    };
+    let nis = (ipiv.as_ref())
+        .and_then(|c| c.calibration.as_ref())
+        .and_then(|c| c.budgeted.as_ref())
+        .map(|b| b.nis_threshold);
+    let cfg = protocol_config(&a, a.sigma.clone(), selection, nis);
     cfg.validate()?;
     let models = Models {
         vanilla: vanilla.as_ref().map(Checkpoint::policy),
@@ -463,19 +473,7 @@ fn attacked(
         uses(|m| *m == Method::SaDqn) || attack.target == Target::SaDqn,
         uses(|m| m.ipiv_mode().is_some()) || attack.target == Target::Ipiv,
     )?;
-    let cfg = ProtocolConfig {
-        methods: a.methods.clone(),
-        sigmas: vec![0.0],
-        seeds: a.seeds,
-        seed_base: a.seed_base,
-        noise: a.injection.noise,
-        warmup: a.injection.warmup,
-        selection,
-        filter: a.kf_model,
-        fault: a.injection.fault,
-        physics: a.plant.plant(),
-        nis_threshold: None,
-    };
+    let cfg = protocol_config(a, vec![0.0], selection, None);
     let models = Models {
         vanilla: vanilla.as_ref().map(Checkpoint::policy),
         sa_dqn: sa_dqn.as_ref().map(Checkpoint::policy),

@@ -148,34 +148,54 @@ pub fn offline_with(
     extra: &[&str],
 ) -> BTreeMap<u64, (f64, u32)> {
     let csv = dir.join(format!("{method}-{sigma}.csv"));
+    let seeds = seeds.to_string();
+    let sigma = sigma.to_string();
+    let args = [
+        &["--methods", method, "--seeds", &seeds][..],
+        extra,
+        &["--sigma", &sigma],
+    ];
+    eval_to_csv(&args.concat(), &csv);
+    csv_columns(&csv, &["return", "flagged_steps"])
+        .into_iter()
+        .map(|(seed, f)| (seed, (f[0].parse().unwrap(), f[1].parse().unwrap())))
+        .collect()
+}
+
+/// Runs `ipiv eval ARGS --csv CSV`, which must succeed.
+pub fn eval_to_csv(args: &[&str], csv: &Path) {
     let out = Command::new(ipiv())
-        .args(["eval", "--methods", method, "--seeds", &seeds.to_string()])
-        .args(extra)
-        .args(["--sigma", &sigma.to_string(), "--csv"])
-        .arg(&csv)
+        .arg("eval")
+        .args(args)
+        .arg("--csv")
+        .arg(csv)
         .output()
         .unwrap();
     assert!(
         out.status.success(),
-        "{}",
+        "ipiv eval {args:?}: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let text = std::fs::read_to_string(&csv).unwrap();
+}
+
+/// The columns `names` of an `ipiv eval --csv` file, per seed.
+pub fn csv_columns(csv: &Path, names: &[&str]) -> BTreeMap<u64, Vec<String>> {
+    let text = std::fs::read_to_string(csv).unwrap();
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let column = |name: &str| {
+    let at = |name: &str| {
         header
             .iter()
             .position(|&h| h == name)
             .unwrap_or_else(|| panic!("no column {name} in {header:?}"))
     };
-    let (seed, ret, flagged) = (column("seed"), column("return"), column("flagged_steps"));
+    let (seed, cols): (usize, Vec<usize>) = (at("seed"), names.iter().map(|n| at(n)).collect());
     lines
         .map(|l| {
             let f: Vec<&str> = l.split(',').collect();
             (
                 f[seed].parse().unwrap(),
-                (f[ret].parse().unwrap(), f[flagged].parse().unwrap()),
+                cols.iter().map(|&c| f[c].to_string()).collect(),
             )
         })
         .collect()
@@ -192,16 +212,9 @@ pub fn offline_plant_flags(method: &str, sigma: f64, dir: &Path) -> BTreeMap<u64
 /// Column `name` of the offline CSV [`offline_with`] wrote, by seed (as text: empty where the
 /// episode has none).
 pub fn offline_column(method: &str, sigma: f64, dir: &Path, name: &str) -> BTreeMap<u64, String> {
-    let text = std::fs::read_to_string(dir.join(format!("{method}-{sigma}.csv"))).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let at = |name: &str| header.iter().position(|&h| h == name).unwrap();
-    let (seed, col) = (at("seed"), at(name));
-    lines
-        .map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            (f[seed].parse().unwrap(), f[col].to_string())
-        })
+    csv_columns(&dir.join(format!("{method}-{sigma}.csv")), &[name])
+        .into_iter()
+        .map(|(seed, mut f)| (seed, f.remove(0)))
         .collect()
 }
 
