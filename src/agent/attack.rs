@@ -15,12 +15,12 @@
 //! compares the next step with.
 //! Spec: `pgd|pgd-aware[:eps=E,steps=N,net=vanilla|sa-dqn|ipiv,start=random|clean]`.
 
-use candle_core::{Device, Tensor, Var, D};
+use candle_core::{Tensor, Var, D};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::agent::detector::Statistic;
-use crate::agent::model::QNetwork;
+use crate::agent::model::{obs_tensor, QNetwork};
 use crate::env::OBS_DIM;
 use crate::error::{shown, Error, Result};
 use crate::seeding::{stream, Stream};
@@ -355,8 +355,7 @@ impl Attacker {
             *truth
         };
         if self.watched.is_some() {
-            let x = Tensor::from_vec(seen.map(|v| v as f32).to_vec(), (1, OBS_DIM), &Device::Cpu)?;
-            self.last_width = Some(self.widths(&x)?);
+            self.last_width = Some(self.widths(&obs_tensor(&seen.map(|v| v as f32))?)?);
         }
         Ok(seen)
     }
@@ -366,10 +365,9 @@ impl Attacker {
         if self.radius.iter().all(|r| *r == 0.0) {
             return Ok(*truth);
         }
-        let dev = Device::Cpu;
-        let clean = Tensor::from_vec(truth.map(|v| v as f32).to_vec(), (1, OBS_DIM), &dev)?;
+        let clean = obs_tensor(&truth.map(|v| v as f32))?;
         let label = self.net.q_values(&clean)?.argmax(D::Minus1)?;
-        let radius = Tensor::from_vec(self.radius.map(|r| r as f32).to_vec(), (1, OBS_DIM), &dev)?;
+        let radius = obs_tensor(&self.radius.map(|r| r as f32))?;
         let (lo, hi) = ((&clean - &radius)?, (&clean + &radius)?);
         let start: Vec<f32> = self
             .radius
@@ -379,7 +377,7 @@ impl Attacker {
                 false => 0.0,
             })
             .collect();
-        let mut x = (&clean + Tensor::from_vec(start, (1, OBS_DIM), &dev)?)?;
+        let mut x = (&clean + obs_tensor(&start)?)?;
         let step = (&radius / f64::from(self.spec.steps))?;
         // a detector-aware attack: the most damaging iterate that stays unseen (the truth if none)
         let mut best: Option<(f32, Tensor)> = None;
@@ -389,15 +387,9 @@ impl Attacker {
             let loss = match self.watched {
                 None => ce,
                 Some(w) => {
-                    let bound = STEALTH_SHARE * w.ais;
                     let stat = self.statistic(&self.widths(xv.as_tensor())?, w)?;
-                    let over = (stat.clone() - bound)?.relu()?;
-                    if f64::from(stat.to_scalar::<f32>()?) <= bound {
-                        let damage = ce.to_scalar::<f32>()?;
-                        if best.as_ref().is_none_or(|(d, _)| damage > *d) {
-                            best = Some((damage, x.clone()));
-                        }
-                    }
+                    consider(&mut best, &x, &ce, &stat, STEALTH_SHARE * w.ais)?;
+                    let over = (stat - STEALTH_SHARE * w.ais)?.relu()?;
                     (ce - (over * STEALTH_PENALTY)?)?
                 }
             };
@@ -411,12 +403,7 @@ impl Attacker {
             // the last iterate is a candidate too
             let ce = candle_nn::loss::cross_entropy(&self.net.q_values(&x)?, &label)?;
             let stat = self.statistic(&self.widths(&x)?, w)?;
-            if f64::from(stat.to_scalar::<f32>()?) <= STEALTH_SHARE * w.ais {
-                let damage = ce.to_scalar::<f32>()?;
-                if best.as_ref().is_none_or(|(d, _)| damage > *d) {
-                    best = Some((damage, x.clone()));
-                }
-            }
+            consider(&mut best, &x, &ce, &stat, STEALTH_SHARE * w.ais)?;
         }
         if self.watched.is_some() {
             x = match best {
@@ -430,6 +417,24 @@ impl Attacker {
             f64::from(out[i]).clamp(truth[i] - self.radius[i], truth[i] + self.radius[i])
         }))
     }
+}
+
+/// Keeps iterate `x` (its cross-entropy `ce`, its detector statistic `stat`) in `best` if it
+/// stays at or under `bound` and does more damage than the best so far.
+fn consider(
+    best: &mut Option<(f32, Tensor)>,
+    x: &Tensor,
+    ce: &Tensor,
+    stat: &Tensor,
+    bound: f64,
+) -> Result<()> {
+    if f64::from(stat.to_scalar::<f32>()?) <= bound {
+        let damage = ce.to_scalar::<f32>()?;
+        if best.as_ref().is_none_or(|(d, _)| damage > *d) {
+            *best = Some((damage, x.clone()));
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -448,7 +453,7 @@ mod tests {
     }
 
     fn loss_at(net: &QNetwork, x: &[f64; OBS_DIM], label: &Tensor) -> f32 {
-        let t = Tensor::from_vec(x.map(|v| v as f32).to_vec(), (1, OBS_DIM), &Device::Cpu).unwrap();
+        let t = obs_tensor(&x.map(|v| v as f32)).unwrap();
         candle_nn::loss::cross_entropy(&net.q_values(&t).unwrap(), label)
             .unwrap()
             .to_scalar()
@@ -481,8 +486,7 @@ mod tests {
             );
         }
         assert_ne!(seen, truth);
-        let t =
-            Tensor::from_vec(truth.map(|v| v as f32).to_vec(), (1, OBS_DIM), &Device::Cpu).unwrap();
+        let t = obs_tensor(&truth.map(|v| v as f32)).unwrap();
         let label = n.q_values(&t).unwrap().argmax(D::Minus1).unwrap();
         assert!(loss_at(&n, &seen, &label) > loss_at(&n, &truth, &label));
         // ε = 0 attacks nothing; the same episode and step draw the same start
@@ -504,8 +508,7 @@ mod tests {
         let truth = [0.01, -0.02, 0.03, 0.01];
         // the widest interval at `x`
         let widest_at = |x: &[f64; OBS_DIM]| -> f32 {
-            let t =
-                Tensor::from_vec(x.map(|v| v as f32).to_vec(), (1, OBS_DIM), &Device::Cpu).unwrap();
+            let t = obs_tensor(&x.map(|v| v as f32)).unwrap();
             let i = n.forward(&t).unwrap().interval.unwrap();
             let w = (i.upper - i.lower).unwrap().max(D::Minus1).unwrap();
             w.sum_all().unwrap().to_scalar().unwrap()
@@ -535,8 +538,7 @@ mod tests {
                 ais: motion_ais,
             });
         let widths = |x: &[f64; OBS_DIM]| -> Vec<f32> {
-            let t =
-                Tensor::from_vec(x.map(|v| v as f32).to_vec(), (1, OBS_DIM), &Device::Cpu).unwrap();
+            let t = obs_tensor(&x.map(|v| v as f32)).unwrap();
             let i = n.forward(&t).unwrap().interval.unwrap();
             (i.upper - i.lower)
                 .unwrap()

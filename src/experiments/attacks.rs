@@ -139,7 +139,7 @@ pub fn returns_table(cfg: &ProtocolConfig, epsilons: &[f64], records: &[Record])
     for &m in &cfg.methods {
         let _ = write!(s, "| {} |", m.name());
         for &e in epsilons {
-            let v: Vec<f64> = cell(records, m, e).map(|r| r.outcome.ret).collect();
+            let v = protocol::episode_returns(records, m, e);
             let mean = v.iter().sum::<f64>() / v.len().max(1) as f64;
             match stats::bootstrap_ci95(&v, protocol::CI_SEED) {
                 Some((lo, hi)) => {
@@ -162,8 +162,8 @@ pub fn detection_table(cfg: &ProtocolConfig, epsilons: &[f64], records: &[Record
     for &m in cfg.methods.iter().filter(|m| m.ipiv_mode().is_some()) {
         for &e in epsilons {
             let (mut tp, mut p, mut fp, mut n) = (0u64, 0u64, 0u64, 0u64);
-            for r in cell(records, m, e) {
-                let f = &r.outcome.flags;
+            for o in protocol::cell(records, m, e) {
+                let f = &o.flags;
                 tp += u64::from(f.noisy_flagged);
                 p += u64::from(f.noisy_steps);
                 fp += u64::from(f.clean_flagged);
@@ -180,12 +180,6 @@ pub fn detection_table(cfg: &ProtocolConfig, epsilons: &[f64], records: &[Record
         }
     }
     s
-}
-
-fn cell(records: &[Record], m: protocol::Method, e: f64) -> impl Iterator<Item = &Record> {
-    records
-        .iter()
-        .filter(move |r| r.method == m && r.sigma == e)
 }
 
 /// The IPIV detector as a per-step classifier of attacked steps: the area under the ROC of its

@@ -365,7 +365,12 @@ impl Detection {
     }
 }
 
-fn cell(records: &[Record], method: Method, sigma: f64) -> impl Iterator<Item = &EpisodeOutcome> {
+/// The outcomes of one cell (`sigma` holds ε in an attacked evaluation's records).
+pub fn cell(
+    records: &[Record],
+    method: Method,
+    sigma: f64,
+) -> impl Iterator<Item = &EpisodeOutcome> {
     records
         .iter()
         .filter(move |r| r.method == method && r.sigma == sigma)
