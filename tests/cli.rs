@@ -1084,6 +1084,14 @@ fn attack_arguments_are_refused_by_name() {
         &["--attack", "eps = -1"],
     );
     fails_naming(
+        &["run", "--attack", "pgd-pipeline", "--no-record"],
+        &["--attack pgd-pipeline", "offline only"],
+    );
+    fails_naming(
+        &["eval", "--attack", "pgd-pipeline:net=vanilla"],
+        &["pgd-pipeline copies the IPIV controller", "net = ipiv"],
+    );
+    fails_naming(
         &["eval", "--attack", "pgd:eps=0.1", "--epsilon", "0.2"],
         &["give them once"],
     );

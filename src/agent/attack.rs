@@ -13,7 +13,22 @@
 //! from the sensor's own) — so no step it perturbs fires the detector by itself. A state with a
 //! non-finite component (a dropout) passes unattacked, and is not what the victim's detector
 //! compares the next step with.
-//! Spec: `pgd|pgd-aware[:eps=E,steps=N,net=vanilla|sa-dqn|ipiv,start=random|clean]`.
+//!
+//! The pipeline attack (`pgd-pipeline`) attacks a policy that filters: it keeps a white-box
+//! copy of the victim's whole pipeline — the IPIV controller acting on the told-nothing
+//! filter's estimate (`ipiv-estimate-auto`), fed every observation it sent, so it decides as
+//! the victim does — and perturbs within the box to drive what the pipeline acts on, not only
+//! the network's input. Its PGD climbs the IPIV network's cross-entropy at the observation plus
+//! the estimate network's at the filter's estimate of it, against the action the pipeline
+//! takes on the true state; the estimate's gradient reaches the observation through the
+//! filter's gain, measured as secants of PGD's step on a copy of the filter (the told-nothing
+//! filter's gain moves with its noise estimate). Every iterate goes through the copied pipeline
+//! itself, and it sends the most damaging one that changes the pipeline's action (if none
+//! does, the most damaging). It starts from the clean state unless told (`start=random`): a
+//! random start beyond the filter's outlier gate would be skipped by it. Crafted on that
+//! pipeline and applied to another policy it is a transfer attack: the copy then acts, and
+//! tells its filter the force, as the pipeline would, not as the victim does.
+//! Spec: `pgd|pgd-aware|pgd-pipeline[:eps=E,steps=N,net=vanilla|sa-dqn|ipiv,start=random|clean]`.
 
 use candle_core::{Tensor, Var, D};
 use rand::Rng;
@@ -21,6 +36,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::agent::detector::Statistic;
 use crate::agent::model::{obs_tensor, QNetwork};
+use crate::agent::PiController;
 use crate::env::OBS_DIM;
 use crate::error::{shown, Error, Result};
 use crate::seeding::{stream, Stream};
@@ -39,6 +55,29 @@ pub enum Target {
 }
 
 crate::names::named_enum!(Target, "attack net", "attack network");
+
+/// What an attack searches for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Kind {
+    /// Untargeted PGD on a network (white-box on it, transfer to any other policy).
+    #[default]
+    Pgd,
+    /// PGD that keeps the IPIV detector's statistic under a share of its AIS.
+    Aware,
+    /// PGD through a copy of the filtering pipeline (`ipiv-estimate-auto`).
+    Pipeline,
+}
+
+impl Kind {
+    /// As a spec names it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Pgd => "pgd",
+            Self::Aware => "pgd-aware",
+            Self::Pipeline => "pgd-pipeline",
+        }
+    }
+}
 
 /// The largest ε an attack takes (the box is ε clean-state standard deviations wide each way).
 pub const MAX_EPSILON: f64 = 10.0;
@@ -60,8 +99,8 @@ pub struct AttackSpec {
     pub target: Target,
     /// Start from a random point in the box (SA-DQN's PGD), or from the clean state.
     pub random_start: bool,
-    /// Stay below the IPIV detector (`pgd-aware`; needs net = ipiv).
-    pub detector_aware: bool,
+    /// Plain, detector-aware (needs net = ipiv) or through the pipeline (net = ipiv).
+    pub kind: Kind,
 }
 
 /// The share of the AIS a detector-aware attack keeps its statistic under.
@@ -77,31 +116,34 @@ impl Default for AttackSpec {
             steps: 10,
             target: Target::Vanilla,
             random_start: true,
-            detector_aware: false,
+            kind: Kind::Pgd,
         }
     }
 }
 
 impl AttackSpec {
-    /// Parses `pgd[:eps=E,steps=N,net=NAME,start=random|clean]`, naming what is wrong.
+    /// Parses `pgd|pgd-aware|pgd-pipeline[:eps=E,steps=N,net=NAME,start=random|clean]`,
+    /// naming what is wrong.
     pub fn parse(s: &str) -> Result<Self> {
         let s = s.trim();
         let (kind, params) = s.split_once(':').unwrap_or((s, ""));
-        let detector_aware = match kind.trim() {
-            "pgd" => false,
-            "pgd-aware" => true,
+        let kind = match kind.trim() {
+            "pgd" => Kind::Pgd,
+            "pgd-aware" => Kind::Aware,
+            "pgd-pipeline" => Kind::Pipeline,
             other => return Err(Error::invalid(
                 "--attack",
-                format!("unknown attack {other:?} (expected pgd or pgd-aware[:eps=E,steps=N,net=vanilla|sa-dqn|ipiv,start=random|clean])"),
+                format!("unknown attack {other:?} (expected pgd, pgd-aware or pgd-pipeline[:eps=E,steps=N,net=vanilla|sa-dqn|ipiv,start=random|clean])"),
             )),
         };
         let mut spec = Self {
-            detector_aware,
-            target: if detector_aware {
-                Target::Ipiv
-            } else {
-                Target::Vanilla
+            kind,
+            target: match kind {
+                Kind::Pgd => Target::Vanilla,
+                Kind::Aware | Kind::Pipeline => Target::Ipiv,
             },
+            // (a random start beyond the filter's gate would be skipped by it)
+            random_start: kind != Kind::Pipeline,
             ..Self::default()
         };
         for pair in crate::spec::pairs(params) {
@@ -157,11 +199,16 @@ impl AttackSpec {
                 ),
             ));
         }
-        if self.detector_aware && self.target != Target::Ipiv {
+        if self.kind != Kind::Pgd && self.target != Target::Ipiv {
+            let why = match self.kind {
+                Kind::Aware => "stays below the IPIV detector",
+                _ => "copies the IPIV controller and its filter",
+            };
             return Err(Error::invalid(
                 "--attack",
                 format!(
-                    "pgd-aware stays below the IPIV detector: it is crafted on net = ipiv, not {}",
+                    "{} {why}: it is crafted on net = ipiv, not {}",
+                    self.kind.name(),
                     self.target
                 ),
             ));
@@ -179,11 +226,7 @@ impl AttackSpec {
     pub fn search(&self) -> String {
         format!(
             "{} (steps={}, net={}, start={})",
-            if self.detector_aware {
-                "pgd-aware"
-            } else {
-                "pgd"
-            },
+            self.kind.name(),
             self.steps,
             self.target,
             if self.random_start { "random" } else { "clean" }
@@ -194,11 +237,7 @@ impl AttackSpec {
     pub fn spec(&self) -> String {
         format!(
             "{}:eps={},steps={},net={},start={}",
-            if self.detector_aware {
-                "pgd-aware"
-            } else {
-                "pgd"
-            },
+            self.kind.name(),
             self.epsilon,
             self.steps,
             self.target,
@@ -268,6 +307,18 @@ pub struct Attacker {
     /// The detector-aware attack's detector, and the widths of the observation it sent last.
     watched: Option<Watched>,
     last_width: Option<Tensor>,
+    /// The pipeline attack's copy of its victim.
+    mirror: Option<Mirror>,
+}
+
+/// The pipeline attack's copy of the pipeline it attacks, and that pipeline's two networks
+/// (detached): the IPIV network on the observation, and the network on the estimate.
+struct Mirror {
+    victim: PiController,
+    raw: QNetwork,
+    on_estimate: QNetwork,
+    /// The action the copy took on the last observation sent.
+    last_action: Option<usize>,
 }
 
 impl Attacker {
@@ -281,7 +332,7 @@ impl Attacker {
                 format!("{scale:?} (standard deviations must be ≥ 0, and ε times them within f32)"),
             ));
         }
-        if spec.detector_aware && net.kind() != crate::agent::HeadKind::Interval {
+        if spec.kind == Kind::Aware && net.kind() != crate::agent::HeadKind::Interval {
             return Err(Error::invalid(
                 "--attack",
                 "pgd-aware needs the IPIV network (its intervals)",
@@ -296,13 +347,72 @@ impl Attacker {
             episode_seed: None,
             watched: None,
             last_width: None,
+            mirror: None,
         })
     }
 
-    /// A detector-aware attacker watching `w` (ignored by a plain one).
+    /// A detector-aware attacker watching `w` (ignored by the others).
     pub fn watching(mut self, w: Watched) -> Self {
-        self.watched = self.spec.detector_aware.then_some(w);
+        self.watched = (self.spec.kind == Kind::Aware).then_some(w);
         self
+    }
+
+    /// A pipeline attacker attacking through `victim`, a copy of the pipeline it attacks (an
+    /// IPIV controller acting on a filter's estimate), which it keeps in step with the
+    /// observations it sends.
+    pub fn through(mut self, victim: PiController) -> Result<Self> {
+        if self.spec.kind != Kind::Pipeline {
+            return Err(Error::invalid(
+                "--attack",
+                format!(
+                    "{} attacks a network, not a pipeline",
+                    self.spec.kind.name()
+                ),
+            ));
+        }
+        if victim.filter().is_none() || !victim.mode().needs_estimate() {
+            return Err(Error::invalid(
+                "--attack",
+                "pgd-pipeline needs a pipeline that acts on a filter's estimate",
+            ));
+        }
+        let (raw, on_estimate) = victim.networks();
+        let (raw, on_estimate) = (raw.net().detached(), on_estimate.net().detached());
+        self.mirror = Some(Mirror {
+            victim,
+            raw,
+            on_estimate,
+            last_action: None,
+        });
+        Ok(self)
+    }
+
+    /// The action the pipeline attack's copy took on the last observation sent (None before
+    /// one, and for the other attacks).
+    pub fn mirrored_action(&self) -> Option<usize> {
+        self.mirror.as_ref().and_then(|m| m.last_action)
+    }
+
+    /// Starts episode `seed` if step `step` of it is not the one it is in.
+    fn begin(&mut self, seed: u64, step: u32) {
+        if self.episode_seed != Some(seed) || step == 0 {
+            self.episode_seed = Some(seed);
+            self.rng = stream(seed, Stream::Attack);
+            self.last_width = None;
+            if let Some(m) = self.mirror.as_mut() {
+                m.victim.reset();
+                m.last_action = None;
+            }
+        }
+    }
+
+    /// Step `step` of episode `seed` was lost (nobody sees it): the pipeline's copy predicts
+    /// through it, as the victim does.
+    pub fn missed(&mut self, seed: u64, step: u32) {
+        self.begin(seed, step);
+        if let Some(m) = self.mirror.as_mut() {
+            m.victim.missed(step);
+        }
     }
 
     /// The first step of an episode it attacks (the end of the warm-up).
@@ -341,23 +451,101 @@ impl Attacker {
         step: u32,
         truth: &[f64; OBS_DIM],
     ) -> Result<[f64; OBS_DIM]> {
-        if self.episode_seed != Some(seed) || step == 0 {
-            self.episode_seed = Some(seed);
-            self.rng = stream(seed, Stream::Attack);
-            self.last_width = None;
-        }
-        if truth.iter().any(|v| !v.is_finite()) {
-            return Ok(*truth); // a dropout: nothing to attack, nothing the detector compares
-        }
-        let seen = if step >= self.from {
-            self.perturb(truth)?
-        } else {
-            *truth
+        self.begin(seed, step);
+        // a dropout: nothing to attack, nothing the detector compares
+        let finite = truth.iter().all(|v| v.is_finite());
+        let seen = match (finite && step >= self.from, self.spec.kind) {
+            (false, _) => *truth,
+            (true, Kind::Pipeline) => self.perturb_pipeline(step, truth)?,
+            (true, _) => self.perturb(truth)?,
         };
-        if self.watched.is_some() {
+        if let Some(m) = self.mirror.as_mut() {
+            m.last_action = Some(m.victim.decide(step, &seen.map(|v| v as f32))?.0.action);
+        }
+        if finite && self.watched.is_some() {
             self.last_width = Some(self.widths(&obs_tensor(&seen.map(|v| v as f32))?)?);
         }
         Ok(seen)
+    }
+
+    /// The pipeline attack from `truth` at step `step` (see the module's text).
+    fn perturb_pipeline(&mut self, step: u32, truth: &[f64; OBS_DIM]) -> Result<[f64; OBS_DIM]> {
+        let mut z: [f64; OBS_DIM] = *truth;
+        if self.spec.random_start {
+            for (zi, r) in z.iter_mut().zip(self.radius) {
+                if r > 0.0 {
+                    *zi += self.rng.random_range(-r..=r);
+                }
+            }
+        }
+        let m = self
+            .mirror
+            .as_ref()
+            .ok_or_else(|| Error::invalid("--attack", "pgd-pipeline has no pipeline to copy"))?;
+        if self.radius.iter().all(|r| *r == 0.0) {
+            return Ok(*truth);
+        }
+        let f32s = |z: &[f64; OBS_DIM]| z.map(|v| v as f32);
+        // what the pipeline does on `z`: its action and the estimate it makes of `z`
+        let through = |z: &[f64; OBS_DIM]| -> Result<(usize, [f64; OBS_DIM])> {
+            let (d, _) = m.victim.clone().decide(step, &f32s(z))?;
+            Ok((d.action, d.estimate.unwrap_or(*z)))
+        };
+        let (clean_action, _) = through(truth)?;
+        let label = Tensor::new(&[clean_action as u32], &candle_core::Device::Cpu)?;
+        let filter = m
+            .victim
+            .filter()
+            .ok_or_else(|| Error::invalid("--attack", "no filter"))?;
+        let h = self.radius.map(|r| r / f64::from(self.spec.steps));
+        // (does it change the pipeline's action, its loss, the iterate)
+        let mut best: Option<(bool, f32, [f64; OBS_DIM])> = None;
+        for k in 0..=self.spec.steps {
+            let (action, estimate) = through(&z)?;
+            let zv = Var::from_tensor(&obs_tensor(&f32s(&z))?)?;
+            let xv = Var::from_tensor(&obs_tensor(&f32s(&estimate))?)?;
+            let ce = |net: &QNetwork, x: &Tensor| -> Result<Tensor> {
+                Ok(candle_nn::loss::cross_entropy(&net.q_values(x)?, &label)?)
+            };
+            let loss = (ce(&m.raw, zv.as_tensor())? + ce(&m.on_estimate, xv.as_tensor())?)?;
+            let score = (action != clean_action, loss.to_scalar::<f32>()?, z);
+            if best
+                .as_ref()
+                .is_none_or(|b| (score.0, score.1) > (b.0, b.1))
+            {
+                best = Some(score);
+            }
+            if k == self.spec.steps {
+                break;
+            }
+            let grads = loss.backward()?;
+            let grad = |v: &Var| -> Result<Vec<f32>> {
+                Ok(match grads.get(v.as_tensor()) {
+                    Some(g) => g.flatten_all()?.to_vec1()?,
+                    None => vec![0.0; OBS_DIM],
+                })
+            };
+            let (gz, gx) = (grad(&zv)?, grad(&xv)?);
+            let mut g: [f64; OBS_DIM] = std::array::from_fn(|j| f64::from(gz[j]));
+            for j in 0..OBS_DIM {
+                if h[j] == 0.0 {
+                    continue;
+                }
+                // the filter's gain from observation component j to the estimate: a secant
+                let mut zj = z;
+                zj[j] += h[j];
+                let moved = filter.clone().observe(step, &f32s(&zj)).state;
+                for i in 0..OBS_DIM {
+                    g[j] += f64::from(gx[i]) * (moved[i] - estimate[i]) / h[j];
+                }
+            }
+            for j in 0..OBS_DIM {
+                let (lo, hi) = (truth[j] - self.radius[j], truth[j] + self.radius[j]);
+                z[j] =
+                    (z[j] + g[j].signum() * h[j] * f64::from(u8::from(g[j] != 0.0))).clamp(lo, hi);
+            }
+        }
+        Ok(best.map_or(*truth, |b| b.2))
     }
 
     /// PGD from `truth` (see the module's text).
@@ -578,6 +766,108 @@ mod tests {
         assert!(Attacker::new(big, net(Algo::Vanilla), [1e308; 4], 0).is_err());
     }
 
+    /// The IPIV controller on the told-nothing filter's estimate, with random networks.
+    fn pipeline() -> PiController {
+        use crate::agent::selection::{Mode, SelectionConfig};
+        use crate::agent::Policy;
+        use crate::control::{KalmanFilter, Model};
+        PiController::new(
+            Policy::new(net(Algo::Ipiv)),
+            None,
+            SelectionConfig::thesis(Mode::Estimate, 1e-6),
+            Some(KalmanFilter::adaptive(Model::Learned)),
+        )
+        .unwrap()
+    }
+
+    /// The pipeline attack stays in its box, and its copy of the pipeline stays in step with
+    /// the victim fed what it sends — through a lost step and into the next episode — so the
+    /// copy's action is the victim's at every step; it raises its loss: the pipeline's
+    /// cross-entropy against its clean action is higher at what it sends than at the truth on
+    /// most attacked steps.
+    #[test]
+    fn the_pipeline_attack_keeps_its_copy_in_step_and_stays_in_its_box() {
+        let scale = [0.4, 0.5, 0.08, 0.3];
+        let spec: AttackSpec = "pgd-pipeline:eps=0.5".parse().unwrap();
+        let mut a = Attacker::new(spec, net(Algo::Ipiv), scale, 3)
+            .unwrap()
+            .through(pipeline())
+            .unwrap();
+        let mut victim = pipeline();
+        let (mut attacked, mut changed) = (0, 0);
+        let mut truth = [0.01, -0.02, 0.03, 0.01];
+        for (seed, steps) in [(5u64, 40u32), (6, 12)] {
+            victim.reset();
+            for step in 0..steps {
+                truth =
+                    crate::env::Physics::step(truth, crate::env::Physics::force(step as usize % 2));
+                if step == 20 {
+                    a.missed(seed, step);
+                    victim.missed(step);
+                    continue;
+                }
+                let seen = a.observe(seed, step, &truth).unwrap();
+                for i in 0..OBS_DIM {
+                    assert!(
+                        (seen[i] - truth[i]).abs() <= 0.5 * scale[i] + 1e-9,
+                        "{seen:?}"
+                    );
+                }
+                if step < 3 {
+                    assert_eq!(seen, truth, "the warm-up is clean");
+                } else {
+                    attacked += 1;
+                    // what the victim would have done on the truth
+                    let clean = victim
+                        .clone()
+                        .decide(step, &truth.map(|v| v as f32))
+                        .unwrap()
+                        .0
+                        .action;
+                    let (d, _) = victim.decide(step, &seen.map(|v| v as f32)).unwrap();
+                    changed += usize::from(d.action != clean);
+                    assert_eq!(
+                        a.mirrored_action(),
+                        Some(d.action),
+                        "seed {seed} step {step}"
+                    );
+                    continue;
+                }
+                let (d, _) = victim.decide(step, &seen.map(|v| v as f32)).unwrap();
+                assert_eq!(
+                    a.mirrored_action(),
+                    Some(d.action),
+                    "seed {seed} step {step}"
+                );
+            }
+        }
+        assert!(
+            changed > 0 && attacked > 40,
+            "{changed} of {attacked} steps changed"
+        );
+        // only a pipeline attack goes through a pipeline, and only one that acts on an estimate
+        let plain = Attacker::new(AttackSpec::default(), net(Algo::Ipiv), scale, 0).unwrap();
+        assert!(plain.through(pipeline()).is_err());
+        let none = PiController::new(
+            crate::agent::Policy::new(net(Algo::Ipiv)),
+            None,
+            crate::agent::selection::SelectionConfig::thesis(
+                crate::agent::selection::Mode::None,
+                1e-6,
+            ),
+            None,
+        )
+        .unwrap();
+        let p = Attacker::new(spec, net(Algo::Ipiv), scale, 0).unwrap();
+        let Err(e) = p.through(none) else {
+            panic!("a pipeline without an estimate was taken")
+        };
+        assert!(e.to_string().contains("filter's estimate"), "{e}");
+        // without its copy it refuses to attack rather than send the truth
+        let mut bare = Attacker::new(spec, net(Algo::Ipiv), scale, 0).unwrap();
+        assert!(bare.observe(1, 0, &truth).is_err());
+    }
+
     #[test]
     fn specs_parse_and_bad_ones_are_refused_by_name() {
         let s: AttackSpec = "pgd:eps=0.2,steps=50,net=sa-dqn,start=clean"
@@ -590,13 +880,16 @@ mod tests {
                 steps: 50,
                 target: Target::SaDqn,
                 random_start: false,
-                detector_aware: false,
+                kind: Kind::Pgd,
             }
         );
         assert_eq!(s.spec().parse::<AttackSpec>().unwrap(), s);
         assert_eq!("pgd".parse::<AttackSpec>().unwrap(), AttackSpec::default());
         let aware: AttackSpec = "pgd-aware:eps=0.1".parse().unwrap();
-        assert!(aware.detector_aware && aware.target == Target::Ipiv);
+        assert!(aware.kind == Kind::Aware && aware.target == Target::Ipiv);
+        let pipeline: AttackSpec = "pgd-pipeline:eps=0.1".parse().unwrap();
+        assert!(pipeline.kind == Kind::Pipeline && !pipeline.random_start);
+        assert_eq!(pipeline.spec().parse::<AttackSpec>().unwrap(), pipeline);
         assert_eq!(aware.spec().parse::<AttackSpec>().unwrap(), aware);
         for (bad, says) in [
             ("pgd:eps=-0.1", "eps = -0.1"),
@@ -612,6 +905,7 @@ mod tests {
             ("fgsm:eps=0.1", "unknown attack \"fgsm\""),
             ("pgd:eps", "expected KEY=VALUE"),
             ("pgd-aware:net=vanilla", "crafted on net = ipiv"),
+            ("pgd-pipeline:net=sa-dqn", "copies the IPIV controller"),
         ] {
             let e = bad.parse::<AttackSpec>().unwrap_err().to_string();
             assert!(e.contains(says), "{bad}: {e}");

@@ -158,6 +158,16 @@ impl PiController {
     pub fn filter(&self) -> Option<&KalmanFilter> {
         self.filter.as_ref()
     }
+
+    /// The IPIV network (on the observation) and the network that acts on the estimate.
+    pub fn networks(&self) -> (&Policy, &Policy) {
+        (&self.ipiv, self.estimate_net.as_ref().unwrap_or(&self.ipiv))
+    }
+
+    /// Its selection mode.
+    pub fn mode(&self) -> crate::agent::selection::Mode {
+        self.selector.mode()
+    }
 }
 
 #[cfg(test)]

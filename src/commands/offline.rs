@@ -94,7 +94,9 @@ pub struct EvalArgs {
     /// PGD in an ℓ∞ box of ε clean-state standard deviations per dimension, crafted on the
     /// network `net` names (white-box against that network's policy, a transfer attack against
     /// every other method), as pgd[:eps=E,steps=N,net=vanilla|sa-dqn|ipiv,start=random|clean]
-    /// (default steps 10, net vanilla, random start); --epsilon lists the εs. Without --ipiv
+    /// (default steps 10, net vanilla, random start); pgd-aware stays under the IPIV detector;
+    /// pgd-pipeline drives the told-nothing filter's estimate through a copy of
+    /// ipiv-estimate-auto (default start clean); --epsilon lists the εs. Without --ipiv
     /// the IPIV network is the thesis agent, as for every `ipiv eval` (`ipiv run`'s is the
     /// noise-aware one).
     #[arg(long, conflicts_with_all = ["sigma", "scenarios"])]
@@ -486,7 +488,7 @@ fn attacked(
     let total = (cfg.methods.len() * epsilons.len()) as u64 * cfg.seeds;
     let bar = ProgressBar::new(total);
     let started = std::time::Instant::now();
-    let records = attacks::run(&cfg, &models, attack, epsilons, scale, &mut || bar.inc(1))?;
+    let records = attacks::run(&cfg, &models, attack, epsilons, scale, &|| bar.inc(1))?;
     bar.finish_and_clear();
     println!(
         "Attack {} from step {} at ε = {}, {} episodes in {:.1} s",
@@ -525,12 +527,10 @@ fn attacked(
     if models.ipiv.is_some() {
         let areas = attacks::roc_areas(&cfg, &models, attack, epsilons, scale)?;
         println!(
-            "The detector's statistic ({}) as a per-step classifier of attacked steps against the clean episodes' steps of the same seeds (ipiv-none): ROC area per ε\n\n| ε | ROC area |\n|---|---|\n{}",
+            "Per-step detection of the attacked steps against the same steps of the same seeds' clean episodes, on {}'s episodes: ROC area per ε (the intervals' statistic is {})\n\n{}",
+            attacks::PIPELINE.name(),
             cfg.selection.statistic,
-            areas
-                .iter()
-                .map(|(e, a)| format!("| {e} | {} |\n", a.map_or("–".into(), |a| format!("{a:.3}"))))
-                .collect::<String>()
+            attacks::roc_table(&areas)
         );
     }
     if let Some(path) = &a.csv {

@@ -209,6 +209,12 @@ pub fn noise(a: NoiseArgs) -> anyhow::Result<()> {
 /// The attacker `plan` says from step `from` on, its network loaded from its checkpoint (or
 /// the shipped one).
 fn attacker(plan: &AttackPlan, from: u32) -> anyhow::Result<Attacker> {
+    if plan.spec.kind == crate::agent::attack::Kind::Pipeline {
+        anyhow::bail!(
+            "attack {}: the injector does not copy the policy node's pipeline (the pipeline attack runs in ipiv eval --attack only)",
+            plan.spec.spec()
+        );
+    }
     let ckpt = match plan.spec.target {
         Target::Vanilla => load_agent(&plan.checkpoint, Algo::Vanilla)?,
         Target::SaDqn => load_agent(&plan.checkpoint, Algo::SaDqn)?,

@@ -253,7 +253,13 @@ fn attack_plan(
     spec: crate::agent::attack::AttackSpec,
     selection: &crate::agent::selection::SelectionConfig,
 ) -> anyhow::Result<crate::ros::nodes::noise_node::AttackPlan> {
-    use crate::agent::attack::{Target, Watched};
+    use crate::agent::attack::{Kind, Target, Watched};
+    if spec.kind == Kind::Pipeline {
+        anyhow::bail!(
+            "--attack {}: the pipeline attack runs offline only (ipiv eval --attack): the injector does not copy the policy node's pipeline yet",
+            spec.spec()
+        );
+    }
     let vanilla =
         crate::commands::args::load_agent(&a.model.vanilla, crate::config::Algo::Vanilla)?;
     let range = crate::seed_register::ATTACK_SCALE;

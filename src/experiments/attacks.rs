@@ -5,14 +5,14 @@
 
 use std::fmt::Write as _;
 
-use crate::agent::attack::{AttackSpec, Attacker, Target, Watched};
+use crate::agent::attack::{AttackSpec, Attacker, Kind, Target, Watched};
 use crate::agent::Policy;
 use crate::env::noise::NoiseModel;
 use crate::env::sim::SimCore;
 use crate::env::OBS_DIM;
 use crate::error::{Error, Result};
 use crate::experiments::eval::{run_episode_under, trace_episode_under, Conditions};
-use crate::experiments::protocol::{self, Models, ProtocolConfig, Record};
+use crate::experiments::protocol::{self, Method, Models, ProtocolConfig, Record};
 use crate::stats;
 
 /// Each state dimension's standard deviation over the true states of `policy`'s clean
@@ -70,43 +70,59 @@ fn attacked_conditions(cfg: &ProtocolConfig) -> Result<(NoiseModel, Conditions)>
     Ok((noise, conditions))
 }
 
-/// The attacker of `attack` at `epsilon`, crafted on `net`, watching `cfg`'s detector (which
-/// only a detector-aware attack heeds).
+/// The pipeline a pipeline attack copies: the IPIV controller on the told-nothing filter's
+/// estimate.
+pub const PIPELINE: Method = Method::IpivAuto(crate::agent::selection::Mode::Estimate);
+
+/// The attacker of `attack` at `epsilon`, crafted on `net` (a pipeline attack: through a copy
+/// of [`PIPELINE`] built as the protocol builds it), watching `cfg`'s detector (which only a
+/// detector-aware attack heeds).
 fn attacker(
     cfg: &ProtocolConfig,
+    models: &Models,
     attack: AttackSpec,
     epsilon: f64,
-    net: &crate::agent::QNetwork,
     scale: [f64; OBS_DIM],
 ) -> Result<Attacker> {
     let spec = AttackSpec { epsilon, ..attack };
-    Ok(
-        Attacker::new(spec, net.clone(), scale, cfg.warmup)?.watching(Watched {
-            statistic: cfg.selection.statistic,
-            ais: cfg.selection.ais,
-        }),
-    )
+    let net = target_net(models, attack.target)?.net().clone();
+    let a = Attacker::new(spec, net, scale, cfg.warmup)?.watching(Watched {
+        statistic: cfg.selection.statistic,
+        ais: cfg.selection.ais,
+    });
+    match attack.kind {
+        Kind::Pipeline => {
+            let (noise, _) = attacked_conditions(cfg)?;
+            a.through(protocol::controller(cfg, models, PIPELINE, noise)?)
+        }
+        Kind::Pgd | Kind::Aware => Ok(a),
+    }
 }
 
 /// Every method of `cfg` under `attack` at each of `epsilons` (σ = 0 besides), the seeds of
 /// `cfg`; each record's `sigma` holds its ε. `scale`: the clean-state standard deviations.
+/// The cells (a method at an ε) run on as many threads as the machine has; the records come
+/// in the same order whatever their number.
 pub fn run(
     cfg: &ProtocolConfig,
     models: &Models,
     attack: AttackSpec,
     epsilons: &[f64],
     scale: [f64; OBS_DIM],
-    on_episode: &mut dyn FnMut(),
+    on_episode: &(dyn Fn() + Sync),
 ) -> Result<Vec<Record>> {
     cfg.validate()?;
-    let net = target_net(models, attack.target)?.net().clone();
     let (noise, conditions) = attacked_conditions(cfg)?;
-    let mut records = Vec::new();
-    for &method in &cfg.methods {
-        for &epsilon in epsilons {
-            let mut attacker = attacker(cfg, attack, epsilon, &net, scale)?;
-            let mut actor = protocol::actor(cfg, models, method, noise)?;
-            for seed in cfg.seed_base..cfg.seed_base + cfg.seeds {
+    let cells: Vec<(Method, f64)> = cfg
+        .methods
+        .iter()
+        .flat_map(|&m| epsilons.iter().map(move |&e| (m, e)))
+        .collect();
+    let cell = |&(method, epsilon): &(Method, f64)| -> Result<Vec<Record>> {
+        let mut attacker = attacker(cfg, models, attack, epsilon, scale)?;
+        let mut actor = protocol::actor(cfg, models, method, noise)?;
+        (cfg.seed_base..cfg.seed_base + cfg.seeds)
+            .map(|seed| {
                 let outcome = run_episode_under(
                     actor.as_mut(),
                     &conditions,
@@ -114,17 +130,27 @@ pub fn run(
                     None,
                     Some(&mut attacker),
                 )?;
-                records.push(Record {
+                on_episode();
+                Ok(Record {
                     method,
                     sigma: epsilon,
                     seed,
                     outcome,
-                });
-                on_episode();
-            }
-        }
-    }
-    Ok(records)
+                })
+            })
+            .collect()
+    };
+    // (rayon's global pool is candle's, pinned to one thread: the cells get a pool of their own)
+    let threads = std::thread::available_parallelism().map_or(1, usize::from);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.min(cells.len()).max(1))
+        .build()
+        .map_err(|e| Error::invalid("threads", e.to_string()))?;
+    let done: Vec<Vec<Record>> = pool.install(|| {
+        use rayon::prelude::*;
+        cells.par_iter().map(cell).collect::<Result<_>>()
+    })?;
+    Ok(done.into_iter().flatten().collect())
 }
 
 /// The returns under attack: mean [95 % bootstrap CI] per method and ε.
@@ -182,46 +208,105 @@ pub fn detection_table(cfg: &ProtocolConfig, epsilons: &[f64], records: &[Record
     s
 }
 
-/// The IPIV detector as a per-step classifier of attacked steps: the area under the ROC of its
-/// statistic on the attacked steps (positives) against every step of the same seeds' clean
-/// episodes (negatives), per ε, for the IPIV network acting alone (ipiv-none) — the
-/// statistic the flags threshold, under `attack`.
+/// Three detectors as per-step classifiers of attacked steps, on [`PIPELINE`]'s episodes: the
+/// area under the ROC of each one's score on the attacked steps (positives) against the same
+/// steps (from the warm-up's end on) of the same seeds' clean episodes (negatives), at one ε.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RocAreas {
+    pub epsilon: f64,
+    /// The IPIV detector's statistic (what its flag thresholds at the AIS).
+    pub intervals: Option<f64>,
+    /// The told-nothing filter's noise estimate (its largest dimension): what the estimate
+    /// modes' clean-sensor veto reads.
+    pub noise_estimate: Option<f64>,
+    /// The model-based reference ([`crate::control::NisMonitor`]): the NIS of each observation
+    /// against CartPole's known dynamics from the one before.
+    pub nis: Option<f64>,
+}
+
+/// Each decided step's three scores (see [`RocAreas`]) from step `from` on, those of the
+/// attacked steps only if `attacked`; the NIS needs the step before to have been decided (a
+/// lost step leaves the next one out of it).
+fn scores(
+    steps: &[crate::experiments::eval::TracedStep],
+    from: u32,
+    attacked: bool,
+) -> Vec<[Option<f64>; 3]> {
+    let mut nis = crate::control::NisMonitor::new();
+    let mut last: Option<u32> = None;
+    let mut out = Vec::new();
+    for t in steps {
+        if last.is_none_or(|l| l + 1 != t.step) {
+            nis.reset();
+        }
+        let n = nis.observe(&t.observed);
+        nis.applied(crate::env::Physics::force(t.decision.action));
+        last = Some(t.step);
+        if t.step >= from && (t.corrupted || !attacked) {
+            let noise = t
+                .decision
+                .noise_std
+                .map(|s| s.iter().cloned().fold(0.0, f64::max));
+            out.push([Some(t.decision.statistic), noise, n]);
+        }
+    }
+    out
+}
+
+/// [`RocAreas`] under `attack` at each of `epsilons`, on `cfg`'s seeds.
 pub fn roc_areas(
     cfg: &ProtocolConfig,
     models: &Models,
     attack: AttackSpec,
     epsilons: &[f64],
     scale: [f64; OBS_DIM],
-) -> Result<Vec<(f64, Option<f64>)>> {
-    let ipiv = target_net(models, Target::Ipiv)?.clone();
-    let net = target_net(models, attack.target)?.net().clone();
-    let (_, conditions) = attacked_conditions(cfg)?;
-    let selection = crate::agent::selection::SelectionConfig {
-        mode: crate::agent::selection::Mode::None,
-        ..cfg.selection
-    };
-    let mut controller = crate::agent::PiController::new(ipiv, None, selection, None)?;
+) -> Result<Vec<RocAreas>> {
+    let (noise, conditions) = attacked_conditions(cfg)?;
+    let mut controller = protocol::controller(cfg, models, PIPELINE, noise)?;
     let seeds = cfg.seed_base..cfg.seed_base + cfg.seeds;
+    let column = |all: &[[Option<f64>; 3]], k: usize| -> Vec<f64> {
+        all.iter().filter_map(|s| s[k]).collect()
+    };
     let mut negatives = Vec::new();
     for seed in seeds.clone() {
         let steps = trace_episode_under(&mut controller, &conditions, seed, None)?;
-        negatives.extend(steps.iter().map(|t| t.decision.statistic));
+        negatives.extend(scores(&steps, cfg.warmup, false));
     }
     let mut out = Vec::new();
     for &epsilon in epsilons {
-        let mut attacker = attacker(cfg, attack, epsilon, &net, scale)?;
+        let mut attacker = attacker(cfg, models, attack, epsilon, scale)?;
         let mut positives = Vec::new();
         for seed in seeds.clone() {
             let steps =
                 trace_episode_under(&mut controller, &conditions, seed, Some(&mut attacker))?;
-            positives.extend(
-                steps
-                    .iter()
-                    .filter(|t| t.corrupted)
-                    .map(|t| t.decision.statistic),
-            );
+            positives.extend(scores(&steps, cfg.warmup, true));
         }
-        out.push((epsilon, stats::roc_area(&positives, &negatives)));
+        let area = |k| stats::roc_area(&column(&positives, k), &column(&negatives, k));
+        out.push(RocAreas {
+            epsilon,
+            intervals: area(0),
+            noise_estimate: area(1),
+            nis: area(2),
+        });
     }
     Ok(out)
+}
+
+/// [`roc_areas`] as a table.
+pub fn roc_table(areas: &[RocAreas]) -> String {
+    let cell = |a: Option<f64>| a.map_or("–".into(), |a| format!("{a:.3}"));
+    let mut s = String::from(
+        "| ε | the intervals' statistic | the filter's noise estimate | NIS (physics known) |\n|---|---|---|---|\n",
+    );
+    for a in areas {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} |",
+            a.epsilon,
+            cell(a.intervals),
+            cell(a.noise_estimate),
+            cell(a.nis)
+        );
+    }
+    s
 }

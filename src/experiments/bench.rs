@@ -1,6 +1,6 @@
 //! Speed figures (`ipiv bench`): environment steps/s, gradient updates/s per agent,
 //! single-observation policy latency, and the cost of one attacked observation (PGD-10, what
-//! the noise injector would pay per step under attack). Medians over repeats; a benchmark, not
+//! the noise injector pays per step under attack, and the pipeline attack's). Medians over repeats; a benchmark, not
 //! a timed test.
 
 use std::time::Instant;
@@ -56,6 +56,9 @@ pub struct BenchReport {
     pub act_latency_us: Vec<(String, f64, f64)>,
     /// (p50 µs, p99 µs) of one PGD-10 observation on the vanilla network's shape.
     pub pgd10_latency_us: (f64, f64),
+    /// (p50 µs, p99 µs) of one pipeline-attacked observation (pgd-pipeline, 10 steps, through
+    /// a copy of the IPIV controller on the told-nothing filter).
+    pub pipeline10_latency_us: (f64, f64),
     pub threads: String,
 }
 
@@ -83,6 +86,7 @@ pub fn run(size: BenchSize) -> Result<BenchReport> {
         updates_per_s,
         act_latency_us,
         pgd10_latency_us: pgd_latency(&Config::for_algo(Algo::Vanilla), size.act_calls / 10)?,
+        pipeline10_latency_us: pipeline_latency(size.act_calls / 10)?,
         threads: std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "default".into()),
     })
 }
@@ -102,6 +106,10 @@ impl BenchReport {
         }
         let (p50, p99) = self.pgd10_latency_us;
         s += &format!("| PGD-10 attacked observation p50 / p99 | {p50:.1} µs / {p99:.1} µs |\n");
+        let (p50, p99) = self.pipeline10_latency_us;
+        s += &format!(
+            "| pipeline-attacked observation (10 steps) p50 / p99 | {p50:.1} µs / {p99:.1} µs |\n"
+        );
         s
     }
 }
@@ -172,6 +180,43 @@ fn pgd_latency(cfg: &Config, calls: usize) -> Result<(f64, f64)> {
         let t = Instant::now();
         std::hint::black_box(attacker.observe(k as u64 / 100, 1, &o)?);
         times.push(t.elapsed().as_secs_f64() * 1e6);
+    }
+    times.sort_by(f64::total_cmp);
+    Ok((quantile(&times, 0.5), quantile(&times, 0.99)))
+}
+
+/// The pipeline attack's cost per observation along CartPole trajectories of 100 steps (a
+/// new episode each), on the IPIV network's shape and the told-nothing learned filter.
+fn pipeline_latency(calls: usize) -> Result<(f64, f64)> {
+    use crate::agent::attack::{AttackSpec, Attacker};
+    use crate::agent::selection::{Mode, SelectionConfig};
+    let cfg = Config::for_algo(Algo::Ipiv);
+    let net = QNetwork::new(
+        &cfg,
+        &candle_nn::VarMap::new(),
+        &mut stream(0, Stream::Init),
+    )?;
+    let victim = crate::agent::PiController::new(
+        Policy::new(net.clone()),
+        None,
+        SelectionConfig::thesis(Mode::Estimate, 1.0),
+        Some(crate::control::KalmanFilter::adaptive(
+            crate::control::Model::Learned,
+        )),
+    )?;
+    let spec = AttackSpec::parse("pgd-pipeline")?;
+    let mut attacker = Attacker::new(spec, net, [0.4, 0.5, 0.08, 0.3], 0)?.through(victim)?;
+    let mut times = Vec::with_capacity(calls.max(1));
+    let mut state = [0.01, 0.0, 0.02, 0.0];
+    for k in 0..calls.max(1) {
+        let (episode, step) = (k as u64 / 100, (k % 100) as u32);
+        if step == 0 {
+            state = [0.01, 0.0, 0.02, 0.0];
+        }
+        let t = Instant::now();
+        std::hint::black_box(attacker.observe(episode, step, &state)?);
+        times.push(t.elapsed().as_secs_f64() * 1e6);
+        state = crate::env::Physics::step(state, crate::env::Physics::force(k % 2));
     }
     times.sort_by(f64::total_cmp);
     Ok((quantile(&times, 0.5), quantile(&times, 0.99)))

@@ -351,10 +351,14 @@ pub fn run_episode_under(
     let mut held = 0;
     loop {
         let (mut seen, mut corrupted) = noise.perturb_marked(&sim.current());
-        // (a lost observation reaches nobody: nothing to attack)
-        if let Some(a) = attacker.as_deref_mut().filter(|_| !noise.lost()) {
-            seen.state = a.observe(seed, seen.step, &seen.state)?;
-            corrupted |= seen.step >= a.from_step();
+        // (a lost observation reaches nobody: nothing to attack; a pipeline's copy predicts)
+        if let Some(a) = attacker.as_deref_mut() {
+            if noise.lost() {
+                a.missed(seed, seen.step);
+            } else {
+                seen.state = a.observe(seed, seen.step, &seen.state)?;
+                corrupted |= seen.step >= a.from_step();
+            }
         }
         if corrupted && onset.is_none() {
             onset = Some(seen.step);
@@ -424,6 +428,8 @@ pub fn trace_episode(
 pub struct TracedStep {
     pub step: u32,
     pub decision: crate::agent::selection::Decision,
+    /// The observation the controller decided on.
+    pub observed: [f32; OBS_DIM],
     /// Whether the observation differed from the true state (noise or a fault).
     pub corrupted: bool,
     /// Steps since the episode's first corrupted observation, if there was one.
@@ -457,10 +463,14 @@ pub fn trace_episode_under(
     let (mut out, mut onset, mut held) = (Vec::new(), None::<u32>, 0);
     loop {
         let (mut seen, mut corrupted) = noise.perturb_marked(&sim.current());
-        // (a lost observation reaches nobody: nothing to attack)
-        if let Some(a) = attacker.as_deref_mut().filter(|_| !noise.lost()) {
-            seen.state = a.observe(seed, seen.step, &seen.state)?;
-            corrupted |= seen.step >= a.from_step();
+        // (a lost observation reaches nobody: nothing to attack; a pipeline's copy predicts)
+        if let Some(a) = attacker.as_deref_mut() {
+            if noise.lost() {
+                a.missed(seed, seen.step);
+            } else {
+                seen.state = a.observe(seed, seen.step, &seen.state)?;
+                corrupted |= seen.step >= a.from_step();
+            }
         }
         if corrupted && onset.is_none() {
             onset = Some(seen.step);
@@ -469,10 +479,12 @@ pub fn trace_episode_under(
             controller.missed(seen.step);
             held
         } else {
-            let (d, invalid_input) = controller.decide(seen.step, &seen.state.map(|v| v as f32))?;
+            let observed = seen.state.map(|v| v as f32);
+            let (d, invalid_input) = controller.decide(seen.step, &observed)?;
             out.push(TracedStep {
                 step: seen.step,
                 decision: d,
+                observed,
                 corrupted,
                 since_onset: onset.map(|o| seen.step - o),
                 invalid_input,

@@ -249,6 +249,57 @@ fn need<'a>(p: &'a Option<Policy>, what: &str, method: Method) -> Result<&'a Pol
     })
 }
 
+/// The filter `method` runs under the cell's noise model `noise` (told it, unless the method
+/// is told nothing), if it runs one.
+fn filter_for(cfg: &ProtocolConfig, method: Method, noise: NoiseModel) -> Option<KalmanFilter> {
+    let model = match method {
+        Method::LqrKf => FilterModel::Linear,
+        Method::LqrEkf | Method::LqrEkfPhysicsAuto | Method::Oracle => FilterModel::Nonlinear,
+        // told nothing: no σ, no physics
+        Method::LqrEkfAuto | Method::IpivAuto(_) => FilterModel::Learned,
+        _ => cfg.filter,
+    };
+    method.needs_filter().then(|| {
+        if method.adaptive() {
+            KalmanFilter::adaptive(model)
+        } else {
+            KalmanFilter::new(model, noise)
+        }
+    })
+}
+
+/// The IPIV controller of an IPIV method (`ipiv-MODE`, `ipiv-MODE-auto`) under the cell's
+/// noise model `noise`, with its networks from `models`.
+pub fn controller(
+    cfg: &ProtocolConfig,
+    models: &Models,
+    method: Method,
+    noise: NoiseModel,
+) -> Result<PiController> {
+    let Some(mode) = method.ipiv_mode() else {
+        return Err(Error::invalid(
+            "method",
+            format!("{} is no IPIV method", method.name()),
+        ));
+    };
+    let ipiv = need(&models.ipiv, "ipiv", method)?.clone();
+    let backup = if mode.needs_backup() {
+        Some(need(&models.vanilla, "vanilla", method)?.clone())
+    } else {
+        None
+    };
+    Ok(PiController::new(
+        ipiv,
+        backup,
+        SelectionConfig {
+            mode,
+            ..cfg.selection
+        },
+        filter_for(cfg, method, noise),
+    )?
+    .with_estimate_net(models.ipiv_estimate.clone()))
+}
+
 /// The actor `method` is under the cell's noise model `noise` (a filter is told it, unless the
 /// method is told nothing), with its networks from `models`.
 pub fn actor(
@@ -257,44 +308,10 @@ pub fn actor(
     method: Method,
     noise: NoiseModel,
 ) -> Result<Box<dyn crate::experiments::eval::Actor>> {
-    // A filter is told the cell's noise model (kind, σ, warm-up).
-    let model = match method {
-        Method::LqrKf => FilterModel::Linear,
-        Method::LqrEkf | Method::LqrEkfPhysicsAuto | Method::Oracle => FilterModel::Nonlinear,
-        // told nothing: no σ, no physics
-        Method::LqrEkfAuto | Method::IpivAuto(_) => FilterModel::Learned,
-        _ => cfg.filter,
-    };
-    let filter = method.needs_filter().then(|| {
-        if method.adaptive() {
-            KalmanFilter::adaptive(model)
-        } else {
-            KalmanFilter::new(model, noise)
-        }
-    });
     Ok(match method {
         Method::Vanilla => Box::new(need(&models.vanilla, "vanilla", method)?.clone()),
         Method::SaDqn => Box::new(need(&models.sa_dqn, "sa-dqn", method)?.clone()),
-        Method::Ipiv(mode) | Method::IpivAuto(mode) => {
-            let ipiv = need(&models.ipiv, "ipiv", method)?.clone();
-            let backup = if mode.needs_backup() {
-                Some(need(&models.vanilla, "vanilla", method)?.clone())
-            } else {
-                None
-            };
-            Box::new(
-                PiController::new(
-                    ipiv,
-                    backup,
-                    SelectionConfig {
-                        mode,
-                        ..cfg.selection
-                    },
-                    filter,
-                )?
-                .with_estimate_net(models.ipiv_estimate.clone()),
-            )
-        }
+        Method::Ipiv(_) | Method::IpivAuto(_) => Box::new(controller(cfg, models, method, noise)?),
         Method::Oracle => Box::new(ReferenceController::oracle(KalmanFilter::new(
             FilterModel::Nonlinear,
             noise,
@@ -303,7 +320,9 @@ pub fn actor(
         | Method::LqrKf
         | Method::LqrEkf
         | Method::LqrEkfAuto
-        | Method::LqrEkfPhysicsAuto => Box::new(ReferenceController::new(filter)),
+        | Method::LqrEkfPhysicsAuto => {
+            Box::new(ReferenceController::new(filter_for(cfg, method, noise)))
+        }
     })
 }
 

@@ -417,6 +417,7 @@ mod tests {
         TracedStep {
             step,
             decision,
+            observed: [0.0; 4],
             corrupted,
             since_onset: (step >= onset).then(|| step - onset),
             invalid_input: false,
