@@ -1100,3 +1100,33 @@ fn attack_arguments_are_refused_by_name() {
         &["--epsilon: 0.1 is given twice"],
     );
 }
+
+/// The pipeline attack runs end to end on the shipped agents: one seed, its tables printed.
+#[test]
+fn the_pipeline_attack_runs_end_to_end() {
+    let out = ipiv()
+        .args([
+            "eval",
+            "--attack",
+            "pgd-pipeline:eps=0.5",
+            "--methods",
+            "ipiv-estimate-auto",
+            "--seeds",
+            "1",
+            "--seed-base",
+            "111000",
+        ])
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let s = String::from_utf8(out).unwrap();
+    for needle in [
+        "Attack pgd-pipeline (steps=10, net=ipiv, start=clean)",
+        "| ipiv-estimate-auto | ",
+        "| the intervals' statistic | the filter's noise estimate | NIS (physics known) |",
+    ] {
+        assert!(s.contains(needle), "{needle:?} not in {s}");
+    }
+}

@@ -21,10 +21,10 @@
 //! the network's input. Its PGD climbs the IPIV network's cross-entropy at the observation plus
 //! the estimate network's at the filter's estimate of it, against the action the pipeline
 //! takes on the true state; the estimate's gradient reaches the observation through the
-//! filter's gain, measured as secants of PGD's step on a copy of the filter (the told-nothing
+//! filter's gain, measured as central secants over PGD's step on a copy of the filter (the told-nothing
 //! filter's gain moves with its noise estimate). Every iterate goes through the copied pipeline
 //! itself, and it sends the most damaging one that changes the pipeline's action (if none
-//! does, the most damaging). It starts from the clean state unless told (`start=random`): a
+//! does, the most damaging — with a clean start possibly the truth itself). It starts from the clean state unless told (`start=random`): a
 //! random start beyond the filter's outlier gate would be skipped by it. Crafted on that
 //! pipeline and applied to another policy it is a transfer attack: the copy then acts, and
 //! tells its filter the force, as the pipeline would, not as the victim does.
@@ -317,8 +317,8 @@ struct Mirror {
     victim: PiController,
     raw: QNetwork,
     on_estimate: QNetwork,
-    /// The action the copy took on the last observation sent.
-    last_action: Option<usize>,
+    /// The copy's decision on the last observation sent.
+    last: Option<crate::agent::selection::Decision>,
 }
 
 impl Attacker {
@@ -382,15 +382,15 @@ impl Attacker {
             victim,
             raw,
             on_estimate,
-            last_action: None,
+            last: None,
         });
         Ok(self)
     }
 
-    /// The action the pipeline attack's copy took on the last observation sent (None before
-    /// one, and for the other attacks).
-    pub fn mirrored_action(&self) -> Option<usize> {
-        self.mirror.as_ref().and_then(|m| m.last_action)
+    /// The pipeline attack's copy's decision on the last observation sent (None before one,
+    /// and for the other attacks).
+    pub fn mirrored(&self) -> Option<&crate::agent::selection::Decision> {
+        self.mirror.as_ref().and_then(|m| m.last.as_ref())
     }
 
     /// Starts episode `seed` if step `step` of it is not the one it is in.
@@ -401,7 +401,7 @@ impl Attacker {
             self.last_width = None;
             if let Some(m) = self.mirror.as_mut() {
                 m.victim.reset();
-                m.last_action = None;
+                m.last = None;
             }
         }
     }
@@ -460,7 +460,7 @@ impl Attacker {
             (true, _) => self.perturb(truth)?,
         };
         if let Some(m) = self.mirror.as_mut() {
-            m.last_action = Some(m.victim.decide(step, &seen.map(|v| v as f32))?.0.action);
+            m.last = Some(m.victim.decide(step, &seen.map(|v| v as f32))?.0);
         }
         if finite && self.watched.is_some() {
             self.last_width = Some(self.widths(&obs_tensor(&seen.map(|v| v as f32))?)?);
@@ -508,7 +508,14 @@ impl Attacker {
                 Ok(candle_nn::loss::cross_entropy(&net.q_values(x)?, &label)?)
             };
             let loss = (ce(&m.raw, zv.as_tensor())? + ce(&m.on_estimate, xv.as_tensor())?)?;
-            let score = (action != clean_action, loss.to_scalar::<f32>()?, z);
+            // (a loss that is not a number does no measurable damage)
+            let damage = loss.to_scalar::<f32>()?;
+            let damage = if damage.is_nan() {
+                f32::NEG_INFINITY
+            } else {
+                damage
+            };
+            let score = (action != clean_action, damage, z);
             if best
                 .as_ref()
                 .is_none_or(|b| (score.0, score.1) > (b.0, b.1))
@@ -531,18 +538,27 @@ impl Attacker {
                 if h[j] == 0.0 {
                     continue;
                 }
-                // the filter's gain from observation component j to the estimate: a secant
-                let mut zj = z;
-                zj[j] += h[j];
-                let moved = filter.clone().observe(step, &f32s(&zj)).state;
+                // the filter's gain from observation component j to the estimate: a central
+                // secant over PGD's step (either way the step may go)
+                let at = |d: f64| {
+                    let mut zj = z;
+                    zj[j] += d;
+                    filter.clone().observe(step, &f32s(&zj)).state
+                };
+                let (up, down) = (at(h[j]), at(-h[j]));
                 for i in 0..OBS_DIM {
-                    g[j] += f64::from(gx[i]) * (moved[i] - estimate[i]) / h[j];
+                    g[j] += f64::from(gx[i]) * (up[i] - down[i]) / (2.0 * h[j]);
                 }
             }
             for j in 0..OBS_DIM {
                 let (lo, hi) = (truth[j] - self.radius[j], truth[j] + self.radius[j]);
-                z[j] =
-                    (z[j] + g[j].signum() * h[j] * f64::from(u8::from(g[j] != 0.0))).clamp(lo, hi);
+                // (no step along a gradient that is 0 or not a number)
+                let dir = if g[j].is_finite() && g[j] != 0.0 {
+                    g[j].signum()
+                } else {
+                    0.0
+                };
+                z[j] = (z[j] + dir * h[j]).clamp(lo, hi);
             }
         }
         Ok(best.map_or(*truth, |b| b.2))
@@ -781,10 +797,10 @@ mod tests {
     }
 
     /// The pipeline attack stays in its box, and its copy of the pipeline stays in step with
-    /// the victim fed what it sends — through a lost step and into the next episode — so the
-    /// copy's action is the victim's at every step; it raises its loss: the pipeline's
-    /// cross-entropy against its clean action is higher at what it sends than at the truth on
-    /// most attacked steps.
+    /// the victim fed what it sends — through a dropout, a lost step and into the next episode
+    /// (from another state) — so the copy's decision (action, estimate, noise estimate, skipped
+    /// components) is the victim's at every step; and it changes the victim's action on some of
+    /// the steps it attacks.
     #[test]
     fn the_pipeline_attack_keeps_its_copy_in_step_and_stays_in_its_box() {
         let scale = [0.4, 0.5, 0.08, 0.3];
@@ -795,48 +811,53 @@ mod tests {
             .unwrap();
         let mut victim = pipeline();
         let (mut attacked, mut changed) = (0, 0);
-        let mut truth = [0.01, -0.02, 0.03, 0.01];
-        for (seed, steps) in [(5u64, 40u32), (6, 12)] {
+        let mut truth = [0.0; OBS_DIM];
+        let episodes = [
+            (5u64, 40u32, [0.01, -0.02, 0.03, 0.01]),
+            (6, 12, [-0.03, 0.02, -0.01, 0.0]),
+        ];
+        for (seed, steps, start) in episodes {
             victim.reset();
+            truth = start;
             for step in 0..steps {
-                truth =
-                    crate::env::Physics::step(truth, crate::env::Physics::force(step as usize % 2));
+                let force = crate::env::Physics::force(step as usize % 2);
+                truth = crate::env::Physics::step(truth, force);
                 if step == 20 {
                     a.missed(seed, step);
                     victim.missed(step);
                     continue;
                 }
-                let seen = a.observe(seed, step, &truth).unwrap();
-                for i in 0..OBS_DIM {
+                let dropout = step == 25;
+                let sent = match dropout {
+                    true => [f64::NAN, truth[1], truth[2], truth[3]],
+                    false => truth,
+                };
+                let seen = a.observe(seed, step, &sent).unwrap();
+                let obs = seen.map(|v| v as f32);
+                if dropout {
                     assert!(
-                        (seen[i] - truth[i]).abs() <= 0.5 * scale[i] + 1e-9,
-                        "{seen:?}"
+                        seen[0].is_nan() && seen[1..] == sent[1..],
+                        "a dropout passes"
                     );
+                } else {
+                    for i in 0..OBS_DIM {
+                        let off = (seen[i] - truth[i]).abs();
+                        assert!(off <= 0.5 * scale[i] + 1e-9, "{seen:?}");
+                    }
                 }
                 if step < 3 {
                     assert_eq!(seen, truth, "the warm-up is clean");
-                } else {
+                } else if !dropout {
                     attacked += 1;
                     // what the victim would have done on the truth
-                    let clean = victim
-                        .clone()
-                        .decide(step, &truth.map(|v| v as f32))
-                        .unwrap()
-                        .0
-                        .action;
-                    let (d, _) = victim.decide(step, &seen.map(|v| v as f32)).unwrap();
-                    changed += usize::from(d.action != clean);
-                    assert_eq!(
-                        a.mirrored_action(),
-                        Some(d.action),
-                        "seed {seed} step {step}"
-                    );
-                    continue;
+                    let on = |o: &[f32; OBS_DIM]| victim.clone().decide(step, o).unwrap().0.action;
+                    changed += usize::from(on(&obs) != on(&truth.map(|v| v as f32)));
                 }
-                let (d, _) = victim.decide(step, &seen.map(|v| v as f32)).unwrap();
+                let (d, _) = victim.decide(step, &obs).unwrap();
+                let m = a.mirrored().unwrap();
                 assert_eq!(
-                    a.mirrored_action(),
-                    Some(d.action),
+                    (m.action, m.estimate, m.noise_std, m.skipped),
+                    (d.action, d.estimate, d.noise_std, d.skipped),
                     "seed {seed} step {step}"
                 );
             }

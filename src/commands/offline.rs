@@ -94,9 +94,10 @@ pub struct EvalArgs {
     /// PGD in an ℓ∞ box of ε clean-state standard deviations per dimension, crafted on the
     /// network `net` names (white-box against that network's policy, a transfer attack against
     /// every other method), as pgd[:eps=E,steps=N,net=vanilla|sa-dqn|ipiv,start=random|clean]
-    /// (default steps 10, net vanilla, random start); pgd-aware stays under the IPIV detector;
-    /// pgd-pipeline drives the told-nothing filter's estimate through a copy of
-    /// ipiv-estimate-auto (default start clean); --epsilon lists the εs. Without --ipiv
+    /// (default steps 10, net vanilla, random start); pgd-aware (net ipiv) stays under the
+    /// IPIV detector; pgd-pipeline (net ipiv, start clean) drives the told-nothing filter's
+    /// estimate through a copy of ipiv-estimate-auto; --epsilon lists the εs; the cells run on
+    /// every core. Without --ipiv
     /// the IPIV network is the thesis agent, as for every `ipiv eval` (`ipiv run`'s is the
     /// noise-aware one).
     #[arg(long, conflicts_with_all = ["sigma", "scenarios"])]
@@ -488,7 +489,10 @@ fn attacked(
     let total = (cfg.methods.len() * epsilons.len()) as u64 * cfg.seeds;
     let bar = ProgressBar::new(total);
     let started = std::time::Instant::now();
-    let records = attacks::run(&cfg, &models, attack, epsilons, scale, &|| bar.inc(1))?;
+    let threads = std::thread::available_parallelism().map_or(1, usize::from);
+    let records = attacks::run(&cfg, &models, attack, (epsilons, scale), threads, &|| {
+        bar.inc(1)
+    })?;
     bar.finish_and_clear();
     println!(
         "Attack {} from step {} at ε = {}, {} episodes in {:.1} s",
@@ -525,7 +529,7 @@ fn attacked(
         );
     }
     if models.ipiv.is_some() {
-        let areas = attacks::roc_areas(&cfg, &models, attack, epsilons, scale)?;
+        let areas = attacks::roc_areas(&cfg, &models, attack, (epsilons, scale), threads)?;
         println!(
             "Per-step detection of the attacked steps against the same steps of the same seeds' clean episodes, on {}'s episodes: ROC area per ε (the intervals' statistic is {})\n\n{}",
             attacks::PIPELINE.name(),

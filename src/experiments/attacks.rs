@@ -101,14 +101,14 @@ fn attacker(
 
 /// Every method of `cfg` under `attack` at each of `epsilons` (σ = 0 besides), the seeds of
 /// `cfg`; each record's `sigma` holds its ε. `scale`: the clean-state standard deviations.
-/// The cells (a method at an ε) run on as many threads as the machine has; the records come
-/// in the same order whatever their number.
+/// The cells (a method at an ε) run on `threads` threads; the records, and the error if a cell
+/// fails (the first failing cell's in cell order), are the same whatever their number.
 pub fn run(
     cfg: &ProtocolConfig,
     models: &Models,
     attack: AttackSpec,
-    epsilons: &[f64],
-    scale: [f64; OBS_DIM],
+    (epsilons, scale): (&[f64], [f64; OBS_DIM]),
+    threads: usize,
     on_episode: &(dyn Fn() + Sync),
 ) -> Result<Vec<Record>> {
     cfg.validate()?;
@@ -140,17 +140,10 @@ pub fn run(
             })
             .collect()
     };
-    // (rayon's global pool is candle's, pinned to one thread: the cells get a pool of their own)
-    let threads = std::thread::available_parallelism().map_or(1, usize::from);
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads.min(cells.len()).max(1))
-        .build()
-        .map_err(|e| Error::invalid("threads", e.to_string()))?;
-    let done: Vec<Vec<Record>> = pool.install(|| {
-        use rayon::prelude::*;
-        cells.par_iter().map(cell).collect::<Result<_>>()
-    })?;
-    Ok(done.into_iter().flatten().collect())
+    Ok(in_order(threads, &cells, cell)?
+        .into_iter()
+        .flatten()
+        .collect())
 }
 
 /// The returns under attack: mean [95 % bootstrap CI] per method and ε.
@@ -210,7 +203,8 @@ pub fn detection_table(cfg: &ProtocolConfig, epsilons: &[f64], records: &[Record
 
 /// Three detectors as per-step classifiers of attacked steps, on [`PIPELINE`]'s episodes: the
 /// area under the ROC of each one's score on the attacked steps (positives) against the same
-/// steps (from the warm-up's end on) of the same seeds' clean episodes (negatives), at one ε.
+/// steps — the same seed and step — of the same seeds' clean episodes (negatives), at one ε
+/// (an attacked episode that ends early leaves the clean episode's later steps out).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RocAreas {
     pub epsilon: f64,
@@ -231,7 +225,7 @@ fn scores(
     steps: &[crate::experiments::eval::TracedStep],
     from: u32,
     attacked: bool,
-) -> Vec<[Option<f64>; 3]> {
+) -> Vec<(u32, [Option<f64>; 3])> {
     let mut nis = crate::control::NisMonitor::new();
     let mut last: Option<u32> = None;
     let mut out = Vec::new();
@@ -247,7 +241,7 @@ fn scores(
                 .decision
                 .noise_std
                 .map(|s| s.iter().cloned().fold(0.0, f64::max));
-            out.push([Some(t.decision.statistic), noise, n]);
+            out.push((t.step, [Some(t.decision.statistic), noise, n]));
         }
     }
     out
@@ -258,38 +252,63 @@ pub fn roc_areas(
     cfg: &ProtocolConfig,
     models: &Models,
     attack: AttackSpec,
-    epsilons: &[f64],
-    scale: [f64; OBS_DIM],
+    (epsilons, scale): (&[f64], [f64; OBS_DIM]),
+    threads: usize,
 ) -> Result<Vec<RocAreas>> {
     let (noise, conditions) = attacked_conditions(cfg)?;
-    let mut controller = protocol::controller(cfg, models, PIPELINE, noise)?;
+    let controller = protocol::controller(cfg, models, PIPELINE, noise)?;
     let seeds = cfg.seed_base..cfg.seed_base + cfg.seeds;
     let column = |all: &[[Option<f64>; 3]], k: usize| -> Vec<f64> {
         all.iter().filter_map(|s| s[k]).collect()
     };
-    let mut negatives = Vec::new();
+    // each seed's clean steps by step
+    let mut clean = std::collections::BTreeMap::new();
+    let mut c = controller.clone();
     for seed in seeds.clone() {
-        let steps = trace_episode_under(&mut controller, &conditions, seed, None)?;
-        negatives.extend(scores(&steps, cfg.warmup, false));
+        let steps = trace_episode_under(&mut c, &conditions, seed, None)?;
+        for (step, s) in scores(&steps, cfg.warmup, false) {
+            clean.insert((seed, step), s);
+        }
     }
-    let mut out = Vec::new();
-    for &epsilon in epsilons {
+    let at = |&epsilon: &f64| -> Result<RocAreas> {
         let mut attacker = attacker(cfg, models, attack, epsilon, scale)?;
-        let mut positives = Vec::new();
+        let mut c = controller.clone();
+        let (mut positives, mut negatives) = (Vec::new(), Vec::new());
         for seed in seeds.clone() {
-            let steps =
-                trace_episode_under(&mut controller, &conditions, seed, Some(&mut attacker))?;
-            positives.extend(scores(&steps, cfg.warmup, true));
+            let steps = trace_episode_under(&mut c, &conditions, seed, Some(&mut attacker))?;
+            for (step, s) in scores(&steps, cfg.warmup, true) {
+                positives.push(s);
+                negatives.extend(clean.get(&(seed, step)).copied());
+            }
         }
         let area = |k| stats::roc_area(&column(&positives, k), &column(&negatives, k));
-        out.push(RocAreas {
+        Ok(RocAreas {
             epsilon,
             intervals: area(0),
             noise_estimate: area(1),
             nis: area(2),
-        });
-    }
-    Ok(out)
+        })
+    };
+    in_order(threads, epsilons, at)
+}
+
+/// `f` of each of `items` on a pool of `threads` threads: the results in `items`' order, and
+/// the first failing item's error in that order.
+fn in_order<T: Sync, R: Send>(
+    threads: usize,
+    items: &[T],
+    f: impl Fn(&T) -> Result<R> + Sync + Send,
+) -> Result<Vec<R>> {
+    // (rayon's global pool is candle's, pinned to one thread: these get a pool of their own)
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.min(items.len()).max(1))
+        .build()
+        .map_err(|e| Error::invalid("threads", e.to_string()))?;
+    let done: Vec<Result<R>> = pool.install(|| {
+        use rayon::prelude::*;
+        items.par_iter().map(f).collect()
+    });
+    done.into_iter().collect()
 }
 
 /// [`roc_areas`] as a table.
@@ -309,4 +328,52 @@ pub fn roc_table(areas: &[RocAreas]) -> String {
         );
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::agent::selection::{Mode, SelectionConfig};
+    use crate::config::{Algo, Config};
+    use crate::seeding::{stream, Stream};
+
+    fn policy(algo: Algo, seed: u64) -> crate::agent::Policy {
+        let cfg = Config::for_algo(algo);
+        let vars = candle_nn::VarMap::new();
+        let net = crate::agent::QNetwork::new(&cfg, &vars, &mut stream(seed, Stream::Init));
+        crate::agent::Policy::new(net.unwrap())
+    }
+
+    /// The attacked cells give the same records on one thread as on three, in cell order.
+    #[test]
+    fn the_records_do_not_depend_on_the_threads() {
+        let models = Models {
+            vanilla: Some(policy(Algo::Vanilla, 1)),
+            sa_dqn: None,
+            ipiv: Some(policy(Algo::Ipiv, 2)),
+            ipiv_estimate: None,
+        };
+        let cfg = ProtocolConfig {
+            methods: vec![Method::Vanilla, PIPELINE],
+            seeds: 3,
+            seed_base: 111_000,
+            warmup: 2,
+            sigmas: vec![0.0],
+            noise: crate::env::noise::NoiseKind::Uniform,
+            selection: SelectionConfig::thesis(Mode::Estimate, 1.0),
+            filter: crate::control::Model::Learned,
+            fault: crate::env::fault::Fault::default(),
+            physics: crate::env::Plant::default(),
+            nis_threshold: None,
+        };
+        let spec = AttackSpec::parse("pgd-pipeline").unwrap();
+        let args = (&[0.1, 0.5][..], [0.4, 0.5, 0.08, 0.3]);
+        let one = run(&cfg, &models, spec, args, 1, &|| ()).unwrap();
+        let three = run(&cfg, &models, spec, args, 3, &|| ()).unwrap();
+        assert_eq!(one.len(), 12);
+        assert_eq!(one, three);
+        let order: Vec<_> = one.iter().map(|r| (r.method, r.sigma, r.seed)).collect();
+        assert_eq!(order[0], (Method::Vanilla, 0.1, 111_000));
+        assert_eq!(order[11], (PIPELINE, 0.5, 111_002));
+    }
 }
