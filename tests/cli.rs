@@ -1084,8 +1084,15 @@ fn attack_arguments_are_refused_by_name() {
         &["--attack", "eps = -1"],
     );
     fails_naming(
-        &["run", "--attack", "pgd-pipeline", "--no-record"],
-        &["--attack pgd-pipeline", "offline only"],
+        &[
+            "run",
+            "--attack",
+            "pgd-pipeline",
+            "--mode",
+            "none",
+            "--no-record",
+        ],
+        &["--attack pgd-pipeline", "mode none does not"],
     );
     fails_naming(
         &["eval", "--attack", "pgd-pipeline:net=vanilla"],
@@ -1125,7 +1132,7 @@ fn the_pipeline_attack_runs_end_to_end() {
     for needle in [
         "Attack pgd-pipeline (steps=10, net=ipiv, start=clean)",
         "| ipiv-estimate-auto | ",
-        "| the intervals' statistic | the filter's noise estimate | NIS (physics known) |",
+        "| the intervals' statistic | the filter's innovation | NIS (physics known) |",
     ] {
         assert!(s.contains(needle), "{needle:?} not in {s}");
     }

@@ -253,16 +253,31 @@ fn the_attacked_lockstep_graph_reproduces_the_offline_attack() {
     if !in_netns("the_attacked_lockstep_graph_reproduces_the_offline_attack") {
         return;
     }
+    lockstep_attack_equals_offline("pgd:eps=0.5,net=ipiv", 29);
+}
+
+/// So is the pipeline attack: the injector copies the policy node's pipeline from its part of
+/// the run plan and keeps the copy in step with what it sends.
+#[test]
+fn the_pipeline_attacked_lockstep_graph_reproduces_the_offline_attack() {
+    if !in_netns("the_pipeline_attacked_lockstep_graph_reproduces_the_offline_attack") {
+        return;
+    }
+    lockstep_attack_equals_offline("pgd-pipeline:eps=0.5", 77);
+}
+
+/// `ipiv run --attack ATTACK` in lockstep on `domain`, 3 episodes, against `ipiv eval
+/// --attack ATTACK` on ipiv-estimate-auto: the same return, flags and estimate steps per seed.
+fn lockstep_attack_equals_offline(attack: &str, domain: u16) {
     let dir = tempfile::tempdir().unwrap();
     let noisy = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv-noisy");
-    let attack = "pgd:eps=0.5,net=ipiv";
     let model = ["--ipiv", noisy, "--hold", "10"];
     let args = [
         &["--episodes", "3", "--timeout-s", "120", "--attack", attack][..],
         &model,
     ]
     .concat();
-    let (stdout, doc) = run_node_set(29, &args, dir.path());
+    let (stdout, doc) = run_node_set(domain, &args, dir.path());
     let spec: ipiv::agent::attack::AttackSpec = attack.parse().unwrap();
     assert!(
         stdout.contains(&format!("attack {}", spec.spec())),
@@ -306,11 +321,11 @@ fn the_attacked_lockstep_graph_reproduces_the_offline_attack() {
             })
             .collect();
     assert_eq!(graph.len(), 3);
-    assert_eq!(graph, offline);
+    assert_eq!(graph, offline, "{attack}");
     // the attack did something: the flags fire on attacked steps
     assert!(
         graph.values().all(|&(_, flagged, _)| flagged > 0),
-        "{graph:?}"
+        "{attack}: {graph:?}"
     );
 }
 

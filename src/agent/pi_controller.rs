@@ -133,6 +133,7 @@ impl PiController {
             decision.estimator_reset = e.reset;
             decision.skipped = e.skipped;
             decision.noise_std = Some(f.noise_std(step));
+            decision.innovation = e.innovation;
             decision.plant = f.plant_belief();
         }
         Ok((decision, d.invalid_input))

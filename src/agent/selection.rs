@@ -222,6 +222,9 @@ pub struct Decision {
     /// The measurement noise's standard deviation per dimension the filter assumed: told, or
     /// estimated online.
     pub noise_std: Option<[f64; 4]>,
+    /// The filter's largest innovation this step, in its expected standard deviations
+    /// ([`crate::control::Estimate::innovation`]).
+    pub innovation: Option<f64>,
     /// What the filter believes of the plant, when it learns its model.
     pub plant: Option<crate::control::PlantBelief>,
 }
@@ -402,6 +405,7 @@ impl ActionSelector for Selector {
             estimator_reset: false,
             skipped: 0,
             noise_std: None,
+            innovation: None,
             plant: None,
         })
     }

@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use anyhow::{bail, Context as _};
 
-use crate::agent::attack::{Attacker, Target};
+use crate::agent::attack::{Attacker, Kind, Target};
 use crate::commands::args::{load_agent, load_policy_agent};
 use crate::commands::node_args::{ClockArg, NoiseArgs, PolicyArgs, RecordArgs, SimArgs, ViewArgs};
 use crate::config::Algo;
@@ -16,7 +16,7 @@ use crate::env::noise::NoiseModel;
 use crate::ros::framework::priority::Priority;
 use crate::ros::launch::plan::RunPlan;
 use crate::ros::nodes::noise_node::{self, AttackPlan, NoiseConfig};
-use crate::ros::nodes::policy_config::PolicySpec;
+use crate::ros::nodes::policy_config::{self, PolicySpec};
 use crate::ros::nodes::policy_node;
 use crate::ros::nodes::sim_clock::Clock;
 use crate::ros::nodes::sim_node::{self, SimConfig};
@@ -209,12 +209,6 @@ pub fn noise(a: NoiseArgs) -> anyhow::Result<()> {
 /// The attacker `plan` says from step `from` on, its network loaded from its checkpoint (or
 /// the shipped one).
 fn attacker(plan: &AttackPlan, from: u32) -> anyhow::Result<Attacker> {
-    if plan.spec.kind == crate::agent::attack::Kind::Pipeline {
-        anyhow::bail!(
-            "attack {}: the injector does not copy the policy node's pipeline (the pipeline attack runs in ipiv eval --attack only)",
-            plan.spec.spec()
-        );
-    }
     let ckpt = match plan.spec.target {
         Target::Vanilla => load_agent(&plan.checkpoint, Algo::Vanilla)?,
         Target::SaDqn => load_agent(&plan.checkpoint, Algo::SaDqn)?,
@@ -225,7 +219,29 @@ fn attacker(plan: &AttackPlan, from: u32) -> anyhow::Result<Attacker> {
     if let Some(w) = plan.watched {
         a = a.watching(w);
     }
-    Ok(a)
+    match (plan.spec.kind, &plan.pipeline) {
+        (Kind::Pipeline, Some(spec)) => {
+            let (_, copy, _) = policy_config::initial(&policy_config(spec)?)?;
+            Ok(a.through(copy)?)
+        }
+        (Kind::Pipeline, None) => bail!(
+            "attack {}: the plan names no pipeline to copy (the policy's part)",
+            plan.spec.spec()
+        ),
+        _ => Ok(a),
+    }
+}
+
+/// The policy node's config from its spec, its networks loaded from their checkpoints.
+fn policy_config(spec: &PolicySpec) -> anyhow::Result<policy_config::PolicyConfig> {
+    let ipiv = load_policy_agent(&spec.ipiv)?;
+    let vanilla =
+        load_agent(&spec.vanilla, Algo::Vanilla).with_context(|| "loading the backup network")?;
+    Ok(spec.config(
+        ipiv.policy(),
+        Some(vanilla.policy()),
+        ipiv.estimate_policy(),
+    )?)
 }
 
 pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
@@ -256,13 +272,7 @@ pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
             (spec, ipiv)
         }
     };
-    let vanilla =
-        load_agent(&spec.vanilla, Algo::Vanilla).with_context(|| "loading the backup network")?;
-    let cfg = spec.config(
-        ipiv.policy(),
-        Some(vanilla.policy()),
-        ipiv.estimate_policy(),
-    )?;
-    policy_node::run(&cfg)?;
+    let _ = ipiv; // (loaded first: a missing checkpoint is named before the priority matters)
+    policy_node::run(&policy_config(&spec)?)?;
     Ok(())
 }

@@ -165,6 +165,24 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
     // (a run goes on without it, and a respawned node must not wait for a view that died).
     let extra = usize::from(a.extra_readers) + usize::from(!a.no_record);
     let real_time = a.clock == ClockArg::RealTime;
+    let policy = PolicySpec {
+        managed: true,
+        dds,
+        ipiv: a.model.ipiv.clone(),
+        vanilla: a.model.vanilla.clone(),
+        selection,
+        // told nothing (auto), or the noise the injector adds
+        filter: FilterSpec {
+            sigma: kf_sigma,
+            noise: a.injection.noise,
+            model: crate::control::Model::default(),
+            warmup: a.injection.warmup,
+        },
+        controller: a.model.controller,
+        command_readers: extra + 2,
+        diagnostics_readers: extra + 1,
+    };
+    let attack = (a.attack.map(|spec| attack_plan(a, spec, &policy))).transpose()?;
     let parts = Parts {
         // Each node starts unconfigured (managed); the launcher configures and activates it.
         sim: SimConfig {
@@ -192,28 +210,9 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
             fault: a.injection.fault,
             seed_base: a.seed_base,
             readers: extra + 2,
-            attack: a
-                .attack
-                .map(|spec| attack_plan(a, spec, &selection))
-                .transpose()?,
+            attack,
         },
-        policy: PolicySpec {
-            managed: true,
-            dds,
-            ipiv: a.model.ipiv.clone(),
-            vanilla: a.model.vanilla.clone(),
-            selection,
-            // told nothing (auto), or the noise the injector adds
-            filter: FilterSpec {
-                sigma: kf_sigma,
-                noise: a.injection.noise,
-                model: crate::control::Model::default(),
-                warmup: a.injection.warmup,
-            },
-            controller: a.model.controller,
-            command_readers: extra + 2,
-            diagnostics_readers: extra + 1,
-        },
+        policy,
         record: (!a.no_record).then(|| RecordConfig {
             dds,
             out: a
@@ -247,17 +246,20 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
 }
 
 /// The injector's attack: crafted on the policy's own network for net=ipiv (or `--vanilla`'s,
-/// or the shipped SA-DQN), its box scaled as offline, watching the policy's detector.
+/// or the shipped SA-DQN), its box scaled as offline, watching the policy's detector; a
+/// pipeline attack copies the policy as launched.
 fn attack_plan(
     a: &RunArgs,
     spec: crate::agent::attack::AttackSpec,
-    selection: &crate::agent::selection::SelectionConfig,
+    policy: &PolicySpec,
 ) -> anyhow::Result<crate::ros::nodes::noise_node::AttackPlan> {
     use crate::agent::attack::{Kind, Target, Watched};
-    if spec.kind == Kind::Pipeline {
+    let selection = &policy.selection;
+    if spec.kind == Kind::Pipeline && !selection.mode.needs_estimate() {
         anyhow::bail!(
-            "--attack {}: the pipeline attack runs offline only (ipiv eval --attack): the injector does not copy the policy node's pipeline yet",
-            spec.spec()
+            "--attack {}: the pipeline attack copies a policy that acts on its filter's estimate, and mode {} does not (use an estimate mode, such as the default)",
+            spec.spec(),
+            selection.mode
         );
     }
     let vanilla =
@@ -277,6 +279,7 @@ fn attack_plan(
             statistic: selection.statistic,
             ais: selection.ais,
         }),
+        pipeline: (spec.kind == Kind::Pipeline).then(|| policy.clone()),
     })
 }
 

@@ -493,6 +493,11 @@ pub struct Estimate {
     /// Observation components it did not measure: non-finite, or (adaptive filter) frozen or
     /// beyond the outlier gate.
     pub skipped: u8,
+    /// The largest innovation among the finite components it tested (a repeat is not tested),
+    /// in standard deviations of the innovation it expected (prior and measurement variance):
+    /// what the outlier gate compares with [`Adaptation::gate`]. None when it predicted nothing
+    /// (a start or a reset) or no component was tested.
+    pub innovation: Option<f64>,
 }
 
 /// The filter; one per controller, [`KalmanFilter::reset`] at every episode start.
@@ -831,19 +836,22 @@ impl KalmanFilter {
                     state: x.into(),
                     reset: previous.is_none(),
                     skipped: nonfinite,
+                    innovation: None,
                 };
             }
         };
         // Predict with the force applied, then update on the finite components only.
         let (x_prior, f) = self.predict(&x, self.force);
         let p = f * p * f.transpose() + self.q;
-        let (x, p, skipped) = update(self.adaptive.as_mut(), x_prior, p, &z, &r, &frozen, false);
+        let (x, p, skipped, innovation) =
+            update(self.adaptive.as_mut(), x_prior, p, &z, &r, &frozen, false);
         if x.iter().all(|v| v.is_finite()) && p.iter().all(|v| v.is_finite()) {
             self.x = Some((x, p));
             return Estimate {
                 state: x.into(),
                 reset: false,
                 skipped,
+                innovation,
             };
         }
         let r0 = self.diverged(&r);
@@ -854,6 +862,7 @@ impl KalmanFilter {
             state: x.into(),
             reset: true,
             skipped,
+            innovation,
         }
     }
 
@@ -899,18 +908,21 @@ impl KalmanFilter {
                     state: head(&xp.0),
                     reset: previous.is_none(),
                     skipped: nonfinite,
+                    innovation: None,
                 };
             }
         };
         let (x_prior, f) = Self::predict_learned(&x, self.force);
         let p = f * p * f.transpose() + self.learned_process();
-        let (x, p, skipped) = update(self.adaptive.as_mut(), x_prior, p, z, r, frozen, true);
+        let (x, p, skipped, innovation) =
+            update(self.adaptive.as_mut(), x_prior, p, z, r, frozen, true);
         if x.iter().all(|v| v.is_finite()) && p.iter().all(|v| v.is_finite()) {
             self.augmented = Some((x, p));
             return Estimate {
                 state: head(&x),
                 reset: false,
                 skipped,
+                innovation,
             };
         }
         let r0 = self.diverged(r);
@@ -921,6 +933,7 @@ impl KalmanFilter {
             state: head(&xp.0),
             reset: true,
             skipped,
+            innovation,
         }
     }
 }
@@ -934,7 +947,8 @@ impl KalmanFilter {
 /// it than the smallest change the sensor has shown (a quantized sensor repeats while the
 /// state stays within its resolution of the reading; a frozen one while the state moves away).
 /// `learned`: the model is learnt online (it relearns the noise when it changes). Returns the
-/// posterior and the components counted as not measured.
+/// posterior, the components counted as not measured and the largest tested innovation in its
+/// standard deviations ([`Estimate::innovation`]).
 #[allow(clippy::too_many_arguments)]
 fn update<const N: usize>(
     mut adaptive: Option<&mut Adaptive>,
@@ -944,7 +958,7 @@ fn update<const N: usize>(
     r: &[f64; 4],
     repeats: &[bool; 4],
     learned: bool,
-) -> (SVector<f64, N>, SMatrix<f64, N, N>, u8) {
+) -> (SVector<f64, N>, SMatrix<f64, N, N>, u8, Option<f64>) {
     let mut x = x_prior;
     let p_prior = p; // what the model alone says: the fading factor is learnt against it
     if let Some(a) = adaptive.as_deref() {
@@ -958,6 +972,7 @@ fn update<const N: usize>(
         p = SMatrix::<f64, N, N>::from_diagonal(&d) * p * SMatrix::<f64, N, N>::from_diagonal(&d);
     }
     let mut skipped = 0u8;
+    let mut innovation: Option<f64> = None;
     if let Some(a) = adaptive.as_deref_mut() {
         a.quiet = z.iter().all(|v| v.is_finite());
     }
@@ -965,6 +980,10 @@ fn update<const N: usize>(
         if !z[i].is_finite() {
             skipped += 1;
             continue;
+        }
+        if !repeats[i] {
+            let sd = (z[i] - x_prior[i]).abs() / (p[(i, i)] + r[i]).sqrt();
+            innovation = Some(innovation.map_or(sd, |m: f64| m.max(sd)));
         }
         if let Some(a) = adaptive.as_deref_mut() {
             let nu = z[i] - x_prior[i];
@@ -1018,7 +1037,7 @@ fn update<const N: usize>(
         x += dx;
         p -= dp;
     }
-    (x, p, skipped)
+    (x, p, skipped, innovation)
 }
 
 #[cfg(test)]
@@ -1039,6 +1058,36 @@ mod tests {
                 "{bad}: {e}"
             );
         }
+    }
+
+    /// The innovation the gate tests: none on the first reading, small on clean ones, large on
+    /// one that lies by 1 cm / 0.01 rad (a clean sensor's noise bound, CLEAN_STD), in the
+    /// expected standard deviations; a filter told σ = 0 predicts nothing (each reading is
+    /// the state), so it has none.
+    #[test]
+    fn the_innovation_is_small_on_clean_readings_and_large_on_one_that_lies() {
+        let exact = NoiseModel::new(NoiseKind::Uniform, 0.0, 0).unwrap();
+        let mut told = KalmanFilter::new(Model::Nonlinear, exact);
+        let mut kf = KalmanFilter::adaptive(Model::Learned);
+        let lqr = Lqr::shipped();
+        let mut s = [0.02, 0.01, -0.03, 0.02];
+        let mut clean: f64 = 0.0;
+        for t in 0..100 {
+            let z = s.map(|v| v as f32);
+            assert_eq!(told.observe(t, &z).innovation, None);
+            let e = kf.observe(t, &z);
+            match t {
+                0 => assert_eq!(e.innovation, None),
+                _ => clean = clean.max(e.innovation.unwrap()),
+            }
+            let f = Physics::force(lqr.action(&e.state));
+            kf.applied(f);
+            s = Physics::step(s, f);
+        }
+        let mut z = s.map(|v| v as f32);
+        z[2] += CLEAN_STD as f32;
+        let lying = kf.observe(100, &z).innovation.unwrap();
+        assert!(lying > 5.0 * clean, "clean ≤ {clean}, lying {lying}");
     }
 
     /// RMS error of the raw observation and of the estimate on θ over an LQR-driven episode.

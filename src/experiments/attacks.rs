@@ -210,9 +210,10 @@ pub struct RocAreas {
     pub epsilon: f64,
     /// The IPIV detector's statistic (what its flag thresholds at the AIS).
     pub intervals: Option<f64>,
-    /// The told-nothing filter's noise estimate (its largest dimension): what the estimate
-    /// modes' clean-sensor veto reads.
-    pub noise_estimate: Option<f64>,
+    /// The told-nothing filter's largest innovation in its expected standard deviations: what
+    /// its outlier gate tests (a reading skipped by the gate flags the step in the estimate
+    /// modes).
+    pub innovation: Option<f64>,
     /// The model-based reference ([`crate::control::NisMonitor`]): the NIS of each observation
     /// against CartPole's known dynamics from the one before.
     pub nis: Option<f64>,
@@ -237,11 +238,8 @@ fn scores(
         nis.applied(crate::env::Physics::force(t.decision.action));
         last = Some(t.step);
         if t.step >= from && (t.corrupted || !attacked) {
-            let noise = t
-                .decision
-                .noise_std
-                .map(|s| s.iter().cloned().fold(0.0, f64::max));
-            out.push((t.step, [Some(t.decision.statistic), noise, n]));
+            let d = &t.decision;
+            out.push((t.step, [Some(d.statistic), d.innovation, n]));
         }
     }
     out
@@ -285,7 +283,7 @@ pub fn roc_areas(
         Ok(RocAreas {
             epsilon,
             intervals: area(0),
-            noise_estimate: area(1),
+            innovation: area(1),
             nis: area(2),
         })
     };
@@ -315,7 +313,7 @@ fn in_order<T: Sync, R: Send>(
 pub fn roc_table(areas: &[RocAreas]) -> String {
     let cell = |a: Option<f64>| a.map_or("–".into(), |a| format!("{a:.3}"));
     let mut s = String::from(
-        "| ε | the intervals' statistic | the filter's noise estimate | NIS (physics known) |\n|---|---|---|---|\n",
+        "| ε | the intervals' statistic | the filter's innovation | NIS (physics known) |\n|---|---|---|---|\n",
     );
     for a in areas {
         let _ = writeln!(
@@ -323,7 +321,7 @@ pub fn roc_table(areas: &[RocAreas]) -> String {
             "| {} | {} | {} | {} |",
             a.epsilon,
             cell(a.intervals),
-            cell(a.noise_estimate),
+            cell(a.innovation),
             cell(a.nis)
         );
     }

@@ -412,6 +412,7 @@ mod tests {
             estimator_reset: false,
             skipped: 0,
             noise_std: None,
+            innovation: None,
             plant: None,
         };
         TracedStep {

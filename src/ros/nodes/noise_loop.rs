@@ -89,10 +89,15 @@ impl NoiseLoop {
                     }
                 }
                 let mut seen = self.core.perturb(s);
-                let lost = self.core.lost(); // reaches nobody: nothing to attack
-                if let Some((a, seed_base)) = self.attack.as_mut().filter(|_| !lost) {
+                // a lost one reaches nobody: nothing to attack (a pipeline's copy predicts)
+                let lost = self.core.lost();
+                if let Some((a, seed_base)) = self.attack.as_mut() {
                     a.set_from(self.core.model().warmup()); // follows the `warmup` parameter
                     let seed = seed_base.wrapping_add(u64::from(s.episode));
+                    if lost {
+                        a.missed(seed, s.step);
+                        return Some((seen, true));
+                    }
                     match a.observe(seed, s.step, &seen.state) {
                         Ok(attacked) => seen.state = attacked,
                         // (offline such an error ends the evaluation; the node keeps running)

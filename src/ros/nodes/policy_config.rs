@@ -151,6 +151,22 @@ pub struct PolicyConfig {
     pub diagnostics_readers: usize,
 }
 
+/// The settings the node starts with (its configured selection, its filter's told σ), and
+/// the controllers for them.
+pub fn initial(
+    cfg: &PolicyConfig,
+) -> Result<(Settings, PiController, Option<ReferenceController>)> {
+    let settings = Settings {
+        selection: cfg.selection,
+        kf_sigma: cfg
+            .filter
+            .as_ref()
+            .map(crate::ros::nodes::policy_parameters::told),
+    };
+    let (pi, reference) = controller_for(cfg, settings)?;
+    Ok((settings, pi, reference))
+}
+
 /// The controller for `s`: the selection, and the filters (the IPIV controller's and the
 /// reference controller's) retuned to the σ they assume.
 pub fn controller_for(

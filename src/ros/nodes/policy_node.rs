@@ -19,20 +19,16 @@ use std::sync::{Arc, Mutex};
 use crate::agent::PolicyCore;
 use crate::error::Result;
 use crate::ros::framework::node::{Identity, NodeSkeleton};
-use crate::ros::nodes::policy_config::{controller_for, PolicyConfig};
+use crate::ros::nodes::policy_config::{self, PolicyConfig};
 use crate::ros::nodes::policy_health::{policy_report, PolicyHealth};
 use crate::ros::nodes::policy_loop::PolicyLoop;
-use crate::ros::nodes::policy_parameters::{self as parameters, told, Settings};
+use crate::ros::nodes::policy_parameters as parameters;
 use crate::wire::msgs::{CartPoleState, Command, Diagnostics};
 use crate::wire::topics;
 
 /// Runs the policy node until a stop is requested.
 pub fn run(cfg: &PolicyConfig) -> Result<()> {
-    let initial = Settings {
-        selection: cfg.selection,
-        kf_sigma: cfg.filter.as_ref().map(told),
-    };
-    let (controller, reference) = controller_for(cfg, initial)?;
+    let (initial, controller, reference) = policy_config::initial(cfg)?;
     let shared = Arc::new(Mutex::new(initial));
     let mut sk = NodeSkeleton::new(
         Identity {
