@@ -1095,6 +1095,17 @@ fn attack_arguments_are_refused_by_name() {
         &["--attack pgd-pipeline", "mode none does not"],
     );
     fails_naming(
+        &[
+            "run",
+            "--attack",
+            "pgd-pipeline",
+            "--controller",
+            "lqr",
+            "--no-record",
+        ],
+        &["--attack pgd-pipeline", "--controller lqr acts instead"],
+    );
+    fails_naming(
         &["eval", "--attack", "pgd-pipeline:net=vanilla"],
         &["pgd-pipeline copies the IPIV controller", "net = ipiv"],
     );

@@ -445,6 +445,7 @@ impl Attacker {
 
     /// Step `step`'s observation of the state `truth` in the episode with seed `seed`: the
     /// truth before the attack starts; its random starts come from the episode's own stream.
+    /// On an error the truth is what goes out (the pipeline attack's copy decides on it).
     pub fn observe(
         &mut self,
         seed: u64,
@@ -454,14 +455,17 @@ impl Attacker {
         self.begin(seed, step);
         // a dropout: nothing to attack, nothing the detector compares
         let finite = truth.iter().all(|v| v.is_finite());
-        let seen = match (finite && step >= self.from, self.spec.kind) {
-            (false, _) => *truth,
-            (true, Kind::Pipeline) => self.perturb_pipeline(step, truth)?,
-            (true, _) => self.perturb(truth)?,
+        let attacked = match (finite && step >= self.from, self.spec.kind) {
+            (false, _) => Ok(*truth),
+            (true, Kind::Pipeline) => self.perturb_pipeline(step, truth),
+            (true, _) => self.perturb(truth),
         };
+        // (a failed attack sends the truth: the pipeline's copy decides on what is sent)
+        let seen = *attacked.as_ref().unwrap_or(truth);
         if let Some(m) = self.mirror.as_mut() {
             m.last = Some(m.victim.decide(step, &seen.map(|v| v as f32))?.0);
         }
+        let seen = attacked?;
         if finite && self.watched.is_some() {
             self.last_width = Some(self.widths(&obs_tensor(&seen.map(|v| v as f32))?)?);
         }

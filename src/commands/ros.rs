@@ -181,8 +181,14 @@ pub fn sim(a: SimArgs) -> anyhow::Result<()> {
 }
 
 pub fn noise(a: NoiseArgs) -> anyhow::Result<()> {
-    let (cfg, priority) = match &a.plan {
-        Some(p) => part(p, |plan| Some(plan.parts().noise.clone()), "noise injector")?,
+    // (a pipeline attack copies the policy as the plan launches it)
+    let (cfg, policy, priority) = match &a.plan {
+        Some(p) => {
+            let pick =
+                |plan: &RunPlan| Some((plan.parts().noise.clone(), plan.parts().policy.clone()));
+            let ((cfg, policy), priority) = part(p, pick, "noise injector")?;
+            (cfg, Some(policy), priority)
+        }
         None => (
             NoiseConfig {
                 managed: a.lifecycle.managed,
@@ -194,21 +200,22 @@ pub fn noise(a: NoiseArgs) -> anyhow::Result<()> {
                 readers: usize::from(a.readers),
                 attack: None,
             },
+            None,
             a.sched.priority(),
         ),
     };
     apply(priority);
     let from = cfg.model.warmup(); // from the end of the warm-up, as the noise starts
     let attacker = (cfg.attack.as_ref())
-        .map(|p| attacker(p, from))
+        .map(|p| attacker(p, from, policy.as_ref()))
         .transpose()?;
     noise_node::run(&cfg, attacker)?;
     Ok(())
 }
 
 /// The attacker `plan` says from step `from` on, its network loaded from its checkpoint (or
-/// the shipped one).
-fn attacker(plan: &AttackPlan, from: u32) -> anyhow::Result<Attacker> {
+/// the shipped one); a pipeline attack copies `policy`, the policy node as launched.
+fn attacker(plan: &AttackPlan, from: u32, policy: Option<&PolicySpec>) -> anyhow::Result<Attacker> {
     let ckpt = match plan.spec.target {
         Target::Vanilla => load_agent(&plan.checkpoint, Algo::Vanilla)?,
         Target::SaDqn => load_agent(&plan.checkpoint, Algo::SaDqn)?,
@@ -219,22 +226,27 @@ fn attacker(plan: &AttackPlan, from: u32) -> anyhow::Result<Attacker> {
     if let Some(w) = plan.watched {
         a = a.watching(w);
     }
-    match (plan.spec.kind, &plan.pipeline) {
+    match (plan.spec.kind, policy) {
         (Kind::Pipeline, Some(spec)) => {
-            let (_, copy, _) = policy_config::initial(&policy_config(spec)?)?;
+            let copy = (policy_config(spec, load_policy_agent(&spec.ipiv)?))
+                .and_then(|cfg| Ok(policy_config::initial(&cfg)?.1))
+                .context("the pipeline attack's copy of the policy")?;
             Ok(a.through(copy)?)
         }
         (Kind::Pipeline, None) => bail!(
-            "attack {}: the plan names no pipeline to copy (the policy's part)",
+            "attack {}: a pipeline attack needs the run plan's policy to copy (ipiv run starts it)",
             plan.spec.spec()
         ),
         _ => Ok(a),
     }
 }
 
-/// The policy node's config from its spec, its networks loaded from their checkpoints.
-fn policy_config(spec: &PolicySpec) -> anyhow::Result<policy_config::PolicyConfig> {
-    let ipiv = load_policy_agent(&spec.ipiv)?;
+/// The policy node's config from its spec and its IPIV checkpoint, the backup network loaded
+/// from its checkpoint.
+fn policy_config(
+    spec: &PolicySpec,
+    ipiv: crate::agent::Checkpoint,
+) -> anyhow::Result<policy_config::PolicyConfig> {
     let vanilla =
         load_agent(&spec.vanilla, Algo::Vanilla).with_context(|| "loading the backup network")?;
     Ok(spec.config(
@@ -272,7 +284,6 @@ pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
             (spec, ipiv)
         }
     };
-    let _ = ipiv; // (loaded first: a missing checkpoint is named before the priority matters)
-    policy_node::run(&policy_config(&spec)?)?;
+    policy_node::run(&policy_config(&spec, ipiv)?)?;
     Ok(())
 }

@@ -93,7 +93,9 @@ pub struct RunArgs {
     pub respawn: u32,
     /// Attack the observations instead of adding noise, from the end of the warm-up, as
     /// `ipiv eval --attack` does (the injector loads the network it attacks: --vanilla's for
-    /// net=vanilla, --ipiv's for net=ipiv; σ is 0): pgd|pgd-aware[:eps=E,steps=N,net=NAME].
+    /// net=vanilla, --ipiv's for net=ipiv; σ is 0): pgd|pgd-aware|pgd-pipeline[:eps=E,steps=N,
+    /// net=NAME] (pgd-pipeline copies the policy as launched: the IPIV controller, a mode that
+    /// acts on the estimate).
     #[arg(long, conflicts_with = "sigma")]
     pub attack: Option<crate::agent::attack::AttackSpec>,
     /// The run plan an `ipiv run` outside the namespace made (the rest of the command line is
@@ -246,8 +248,9 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
 }
 
 /// The injector's attack: crafted on the policy's own network for net=ipiv (or `--vanilla`'s,
-/// or the shipped SA-DQN), its box scaled as offline, watching the policy's detector; a
-/// pipeline attack copies the policy as launched.
+/// or the shipped SA-DQN), its box scaled as offline, watching the policy's detector (a
+/// pipeline attack copies the policy as the plan launches it: the IPIV controller in a mode
+/// that acts on the estimate).
 fn attack_plan(
     a: &RunArgs,
     spec: crate::agent::attack::AttackSpec,
@@ -255,6 +258,15 @@ fn attack_plan(
 ) -> anyhow::Result<crate::ros::nodes::noise_node::AttackPlan> {
     use crate::agent::attack::{Kind, Target, Watched};
     let selection = &policy.selection;
+    if spec.kind == Kind::Pipeline
+        && policy.controller != crate::ros::nodes::policy_config::Controller::Ipiv
+    {
+        anyhow::bail!(
+            "--attack {}: the pipeline attack copies the IPIV controller, and --controller {} acts instead of it",
+            spec.spec(),
+            policy.controller.name()
+        );
+    }
     if spec.kind == Kind::Pipeline && !selection.mode.needs_estimate() {
         anyhow::bail!(
             "--attack {}: the pipeline attack copies a policy that acts on its filter's estimate, and mode {} does not (use an estimate mode, such as the default)",
@@ -279,7 +291,6 @@ fn attack_plan(
             statistic: selection.statistic,
             ais: selection.ais,
         }),
-        pipeline: (spec.kind == Kind::Pipeline).then(|| policy.clone()),
     })
 }
 

@@ -496,7 +496,8 @@ pub struct Estimate {
     /// The largest innovation among the finite components it tested (a repeat is not tested),
     /// in standard deviations of the innovation it expected (prior and measurement variance):
     /// what the outlier gate compares with [`Adaptation::gate`]. None when it predicted nothing
-    /// (a start or a reset) or no component was tested.
+    /// (an episode's start, an exact reading) or no component was tested; after a divergence
+    /// it is the innovation that led there (possibly not finite).
     pub innovation: Option<f64>,
 }
 

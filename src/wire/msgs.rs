@@ -331,7 +331,7 @@ mod tests {
             estimator_reset: true,
             skipped: 2,
             noise_std: Some([0.01, 0.02, 0.03, 0.04]),
-            innovation: Some(2.5),
+            innovation: None, // (not on the wire: an offline detector's score)
             plant: Some(crate::control::PlantBelief {
                 coef: [-0.7, 1.0, 20.0, -2.0],
                 std: [0.1; 4],

@@ -48,8 +48,8 @@ pub struct NoiseConfig {
 
 /// An attack the injector makes ([`crate::agent::attack`]): its spec, the checkpoint of the
 /// network it is crafted on (None: the shipped one), the clean-state standard deviations its
-/// box is scaled by, the detector a detector-aware attack stays under, and the pipeline a
-/// pipeline attack copies.
+/// box is scaled by, and the detector a detector-aware attack stays under (a pipeline attack
+/// copies the plan's policy part).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AttackPlan {
@@ -57,10 +57,6 @@ pub struct AttackPlan {
     pub checkpoint: Option<std::path::PathBuf>,
     pub scale: [f64; 4],
     pub watched: Option<Watched>,
-    /// The pipeline attack's victim as launched: the policy node's part of the plan, which the
-    /// injector builds its copy from (parameters the policy is set at run time are not followed).
-    #[serde(default)]
-    pub pipeline: Option<crate::ros::nodes::policy_config::PolicySpec>,
 }
 
 /// Runs the noise injector until a stop is requested; `attacker`: its attack, built from
