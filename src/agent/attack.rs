@@ -299,7 +299,8 @@ pub struct Watched {
 pub struct Attacker {
     spec: AttackSpec,
     net: QNetwork,
-    /// Each dimension's half-width: ε · its clean-state standard deviation.
+    /// Each dimension's clean-state standard deviation, and its half-width: ε times it.
+    scale: [f64; OBS_DIM],
     radius: [f64; OBS_DIM],
     from: u32,
     rng: ChaCha8Rng,
@@ -341,6 +342,7 @@ impl Attacker {
         Ok(Self {
             spec,
             net: net.detached(),
+            scale,
             radius: scale.map(|s| s * spec.epsilon),
             from,
             rng: stream(0, Stream::Attack),
@@ -413,6 +415,30 @@ impl Attacker {
         if let Some(m) = self.mirror.as_mut() {
             m.victim.missed(step);
         }
+    }
+
+    /// The box's half-width, in clean-state standard deviations.
+    pub fn epsilon(&self) -> f64 {
+        self.spec.epsilon
+    }
+
+    /// Attacks in a box of `epsilon` from the next step on (a change at run time), checked as
+    /// a spec's ε is.
+    pub fn set_epsilon(&mut self, epsilon: f64) -> Result<()> {
+        let spec = AttackSpec {
+            epsilon,
+            ..self.spec
+        };
+        spec.validate()?;
+        if !self.scale.iter().all(|s| s * epsilon < f64::from(f32::MAX)) {
+            return Err(Error::invalid(
+                "attack_epsilon",
+                format!("{} times the box's scale passes f32", shown(epsilon)),
+            ));
+        }
+        self.spec = spec;
+        self.radius = self.scale.map(|s| s * epsilon);
+        Ok(())
     }
 
     /// The first step of an episode it attacks (the end of the warm-up).
@@ -891,6 +917,32 @@ mod tests {
         // without its copy it refuses to attack rather than send the truth
         let mut bare = Attacker::new(spec, net(Algo::Ipiv), scale, 0).unwrap();
         assert!(bare.observe(1, 0, &truth).is_err());
+    }
+
+    /// ε changed at run time takes effect at the next step, as a spec with that ε would; a bad
+    /// one is refused and changes nothing.
+    #[test]
+    fn epsilon_changes_at_run_time_as_a_spec_would_give_it() {
+        let scale = [0.4, 0.5, 0.08, 0.3];
+        let truth = [0.01, -0.02, 0.03, 0.01];
+        let mut a = Attacker::new(AttackSpec::default(), net(Algo::Vanilla), scale, 0).unwrap();
+        a.set_epsilon(0.5).unwrap();
+        assert_eq!(a.epsilon(), 0.5);
+        let spec = AttackSpec {
+            epsilon: 0.5,
+            ..AttackSpec::default()
+        };
+        let mut b = Attacker::new(spec, net(Algo::Vanilla), scale, 0).unwrap();
+        assert_eq!(
+            a.observe(2, 1, &truth).unwrap(),
+            b.observe(2, 1, &truth).unwrap()
+        );
+        for bad in [-0.1, f64::NAN, f64::INFINITY, 11.0] {
+            assert!(a.set_epsilon(bad).is_err(), "{bad}");
+        }
+        assert_eq!(a.epsilon(), 0.5);
+        a.set_epsilon(0.0).unwrap();
+        assert_eq!(a.observe(2, 2, &truth).unwrap(), truth);
     }
 
     #[test]

@@ -87,6 +87,14 @@ impl NoiseLoop {
                     if m.fault != self.core.fault() {
                         self.core.set_fault(m.fault);
                     }
+                    if let (Some(e), Some((a, _))) = (m.epsilon, self.attack.as_mut()) {
+                        if e != a.epsilon() {
+                            match a.set_epsilon(e) {
+                                Ok(()) => tracing::info!("attack now ε = {e}"),
+                                Err(err) => tracing::error!("attack_epsilon {e}: {err}"),
+                            }
+                        }
+                    }
                 }
                 let mut seen = self.core.perturb(s);
                 // a lost one reaches nobody: nothing to attack (a pipeline's copy predicts)

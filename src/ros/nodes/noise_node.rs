@@ -65,6 +65,7 @@ pub fn run(cfg: &NoiseConfig, attacker: Option<Attacker>) -> Result<()> {
     let shared = Arc::new(Mutex::new(Injection {
         model: cfg.model,
         fault: cfg.fault,
+        epsilon: attacker.as_ref().map(Attacker::epsilon),
     }));
     let mut sk = NodeSkeleton::new(
         Identity {

@@ -1,6 +1,6 @@
-//! The noise injector's ROS parameters — `sigma`, `model`, `warmup` and `fault` — what they
-//! set and how each change is checked (an out-of-range value, a wrong type or an unknown name
-//! is refused with the reason).
+//! The noise injector's ROS parameters — `sigma`, `model`, `warmup`, `fault` and, when it
+//! attacks, `attack_epsilon` — what they set and how each change is checked (an out-of-range
+//! value, a wrong type or an unknown name is refused with the reason).
 
 use std::sync::{Arc, Mutex};
 
@@ -12,6 +12,7 @@ use crate::ros::framework::parameter_services::{self, ParameterServices, Range, 
 use crate::env::fault::Fault;
 use crate::env::noise::{NoiseKind, NoiseModel};
 
+use crate::agent::attack::MAX_EPSILON;
 use crate::env::noise::MAX_SIGMA;
 
 /// What the noise injector's ROS parameters set.
@@ -19,6 +20,8 @@ use crate::env::noise::MAX_SIGMA;
 pub struct Injection {
     pub model: NoiseModel,
     pub fault: Fault,
+    /// The attack's box, in clean-state standard deviations (None: it makes no attack).
+    pub epsilon: Option<f64>,
 }
 
 /// Applies one parameter change, or says why it is refused.
@@ -37,6 +40,36 @@ pub fn set_parameter(
             given: format!("{other:?}"),
             expected: "a string KIND[:KEY=VALUE,…], e.g. bursts:on=50,off=150".into(),
         }),
+        ("attack_epsilon", v) => {
+            let e = match v {
+                ParameterValue::Double(e) => *e,
+                // `ros2 param set … attack_epsilon 0` sends an integer
+                ParameterValue::Integer(e) => *e as f64,
+                other => {
+                    return Err(Refusal::WrongType {
+                        name: name.into(),
+                        given: format!("{other:?}"),
+                        expected: "a double (clean-state standard deviations)".into(),
+                    })
+                }
+            };
+            if cur.epsilon.is_none() {
+                return Err(Refusal::Invalid(
+                    "this injector makes no attack (`ipiv run --attack SPEC` starts one)".into(),
+                ));
+            }
+            if !(e.is_finite() && (0.0..=MAX_EPSILON).contains(&e)) {
+                return Err(Refusal::OutOfRange {
+                    name: name.into(),
+                    value: crate::error::shown(e),
+                    range: format!("[0, {MAX_EPSILON}] clean-state standard deviations"),
+                });
+            }
+            Ok(Injection {
+                epsilon: Some(e),
+                ..*cur
+            })
+        }
         _ => Ok(Injection {
             model: set_noise(&cur.model, name, value)?,
             ..*cur
@@ -84,7 +117,7 @@ fn set_noise(
         }),
         _ => Err(Refusal::Unknown {
             name: name.into(),
-            known: "sigma, model, warmup and fault".into(),
+            known: "sigma, model, warmup, fault and (attacking) attack_epsilon".into(),
         }),
     }
 }
@@ -97,7 +130,7 @@ pub fn serve(node: &mut Node, shared: &Arc<Mutex<Injection>>) -> Result<Paramete
         .lock()
         .map(|s| *s)
         .unwrap_or_else(|p| *p.into_inner());
-    let specs = vec![
+    let mut specs = vec![
         Spec::new(
             "sigma",
             ParameterValue::Double(initial.model.sigma()),
@@ -131,6 +164,19 @@ pub fn serve(node: &mut Node, shared: &Arc<Mutex<Injection>>) -> Result<Paramete
             "KIND[:KEY=VALUE,…] with KIND none, bursts, bias, stuck, dropout, spikes, lost, quantized or late (the fault table in docs/RESULTS.md)",
         ),
     ];
+    if let Some(e) = initial.epsilon {
+        specs.push(
+            Spec::new(
+                "attack_epsilon",
+                ParameterValue::Double(e),
+                "The attack's ℓ∞ box, ε clean-state standard deviations each way, from the next step",
+            )
+            .range(Range::Float {
+                from: 0.0,
+                to: MAX_EPSILON,
+            }),
+        );
+    }
     parameter_services::serve(
         node,
         specs,
@@ -155,7 +201,27 @@ mod tests {
         let m = Injection {
             model: NoiseModel::new(NoiseKind::Uniform, 0.1, 50).unwrap(),
             fault: Fault::none(),
+            epsilon: None,
         };
+        let attacking = Injection {
+            epsilon: Some(0.1),
+            ..m
+        };
+        let e = set_parameter(&attacking, "attack_epsilon", &ParameterValue::Double(0.5));
+        assert_eq!(e.unwrap().epsilon, Some(0.5));
+        let z = set_parameter(&attacking, "attack_epsilon", &ParameterValue::Integer(0));
+        assert_eq!(z.unwrap().epsilon, Some(0.0));
+        for (v, says) in [
+            (ParameterValue::Double(-0.1), "out of range"),
+            (ParameterValue::Double(f64::NAN), "out of range"),
+            (ParameterValue::Double(10.5), "out of range"),
+            (ParameterValue::String("x".into()), "cannot take"),
+        ] {
+            let e = set_parameter(&attacking, "attack_epsilon", &v).unwrap_err();
+            assert!(e.to_string().contains(says), "{v:?}: {e}");
+        }
+        let none = set_parameter(&m, "attack_epsilon", &ParameterValue::Double(0.1));
+        assert!(none.unwrap_err().to_string().contains("makes no attack"));
         let s = set_parameter(&m, "sigma", &ParameterValue::Double(0.3)).unwrap();
         assert_eq!((s.model.sigma(), s.model.warmup()), (0.3, 50));
         assert_eq!(
