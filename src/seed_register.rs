@@ -359,12 +359,27 @@ pub const HELD_OUT_MAIN_JOB_AT_CLOSE: SeedRange = SeedRange {
 };
 
 /// Issue 29: adversarial observations.
-pub const HELD_OUT_ATTACKS: SeedRange = episode(
-    "held-out-attacks",
-    110_000,
-    110_100,
+pub const HELD_OUT_ATTACKS: SeedRange = SeedRange {
+    // its one run: the five `ipiv eval --attack` runs of docs/ATTACKS.md at a38a21a
+    run: Some("a38a21a"),
+    ..episode(
+        "held-out-attacks",
+        110_000,
+        110_100,
+        Use::HeldOut,
+        "adversarial observations (PGD, transfer, detector-aware, pipeline), ε ∈ {0.02 … 0.5}.",
+    )
+};
+
+/// After issue 29: a noise flag on the told-nothing filter's innovation (which separated
+/// attacked steps from clean ones where the intervals' statistic did not), declared before it
+/// is built: its noise and attack detection, and the returns under it.
+pub const HELD_OUT_INNOVATION_FLAG: SeedRange = episode(
+    "held-out-innovation-flag",
+    113_000,
+    113_100,
     Use::HeldOut,
-    "adversarial observations (PGD, transfer, detector-aware, pipeline), ε ∈ {0.02 … 0.5}.",
+    "a noise flag on the filter's innovation: false alarms, detection of noise and attacks, returns.",
 );
 
 /// Issue 29: the clean rollouts of the vanilla network whose states' standard deviations
@@ -420,7 +435,7 @@ pub const TRAINING_RUNS: [SeedRange; 3] = [
 ];
 
 /// Every episode range, in the order `ipiv seeds` prints them.
-pub const EPISODE_RANGES: [SeedRange; 20] = [
+pub const EPISODE_RANGES: [SeedRange; 21] = [
     REPORTING,
     SELECTION,
     FILTER_TUNING,
@@ -435,6 +450,7 @@ pub const EPISODE_RANGES: [SeedRange; 20] = [
     HELD_OUT_SENSOR_VERDICT,
     HELD_OUT_MAIN_JOB_AT_CLOSE,
     HELD_OUT_ATTACKS,
+    HELD_OUT_INNOVATION_FLAG,
     ATTACK_SCALE,
     ATTACK_TUNING,
     PERIODIC_EVALUATION,
@@ -710,11 +726,12 @@ mod tests {
 
     #[test]
     fn a_held_out_range_is_unlooked_at_until_its_run() {
-        assert!(!HELD_OUT_ATTACKS.looked_at());
+        assert!(!HELD_OUT_INNOVATION_FLAG.looked_at());
+        assert!(HELD_OUT_ATTACKS.looked_at(), "run once, for issue 29");
         assert!(HELD_OUT_WARMUP_0.looked_at(), "run once, for issue 27");
         let run = SeedRange {
             run: Some("abc1234"),
-            ..HELD_OUT_ATTACKS
+            ..HELD_OUT_INNOVATION_FLAG
         };
         assert!(run.looked_at());
         assert!(REPORTING.looked_at() && FILTER_TUNING.looked_at());
@@ -732,7 +749,7 @@ mod tests {
         assert!(describe(50..250).contains("declare a range"));
         assert!(describe(0..100).contains("`reporting`"));
         assert!(describe(40_000..40_100).contains("no registered range"));
-        assert!(describe(110_000..110_100).contains("its one run"));
+        assert!(describe(113_000..113_100).contains("its one run"));
         assert_eq!(describe(5..5), "No seeds");
         #[allow(clippy::reversed_empty_ranges)]
         let inverted = 9..3;
@@ -783,7 +800,7 @@ mod tests {
             stale_fresh_claims("On fresh seeds 30000–30199 (200): +92.5").len(),
             1
         );
-        assert!(stale_fresh_claims("On fresh seeds 110000–110099 it holds.").is_empty());
+        assert!(stale_fresh_claims("On fresh seeds 113000–113099 it holds.").is_empty());
         // a held-out range once run is looked at
         assert_eq!(
             stale_fresh_claims("On fresh seeds 100000–100099 it holds.").len(),
