@@ -57,7 +57,7 @@ pub enum Target {
 crate::names::named_enum!(Target, "attack net", "attack network");
 
 /// What an attack searches for.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, strum::VariantArray)]
 pub enum Kind {
     /// Untargeted PGD on a network (white-box on it, transfer to any other policy).
     #[default]
@@ -69,6 +69,26 @@ pub enum Kind {
 }
 
 impl Kind {
+    /// Every kind, what it sends and its keys with their defaults: the report's fault table
+    /// lists them beside the faults.
+    pub const TABLE: [(Kind, &'static str, &'static str); 3] = [
+        (
+            Self::Pgd,
+            "instead of noise, from the end of the warm-up: untargeted PGD (SA-DQN's evaluation attack) in an ℓ∞ box of `eps` clean-state standard deviations per dimension, crafted on the network `net` (white-box against its policy, a transfer attack against any other)",
+            "eps=0.1, steps=10, net=vanilla, start=random",
+        ),
+        (
+            Self::Aware,
+            "PGD on the IPIV network that keeps the detector's statistic under 0.9 × AIS: the most damaging iterate that stays unseen, else the true state",
+            "eps=0.1, steps=10, net=ipiv, start=random",
+        ),
+        (
+            Self::Pipeline,
+            "PGD through a white-box copy of `ipiv-estimate-auto` (the filter's gain by secants): the most damaging iterate that changes the copy's action",
+            "eps=0.1, steps=10, net=ipiv, start=clean",
+        ),
+    ];
+
     /// As a spec names it.
     pub fn name(self) -> &'static str {
         match self {
@@ -325,12 +345,15 @@ struct Mirror {
 impl Attacker {
     pub fn new(spec: AttackSpec, net: QNetwork, scale: [f64; OBS_DIM], from: u32) -> Result<Self> {
         spec.validate()?;
-        // (the box is searched in f32)
-        let radius_ok = |s: &f64| *s >= 0.0 && s * spec.epsilon < f64::from(f32::MAX);
+        // (the box is searched in f32, at any ε a run-time change may set)
+        let radius_ok = |s: &f64| *s >= 0.0 && s * MAX_EPSILON < f64::from(f32::MAX);
         if !scale.iter().all(radius_ok) {
             return Err(Error::invalid(
                 "attack scale",
-                format!("{scale:?} (standard deviations must be ≥ 0, and ε times them within f32)"),
+                format!(
+                    "{scale:?} (standard deviations must be ≥ 0, and {} times them within f32)",
+                    shown(MAX_EPSILON)
+                ),
             ));
         }
         if spec.kind == Kind::Aware && net.kind() != crate::agent::HeadKind::Interval {
@@ -423,19 +446,14 @@ impl Attacker {
     }
 
     /// Attacks in a box of `epsilon` from the next step on (a change at run time), checked as
-    /// a spec's ε is.
+    /// a spec's ε is: one the ROS parameter's range admits is never refused here (the scale was
+    /// checked at [`MAX_EPSILON`]).
     pub fn set_epsilon(&mut self, epsilon: f64) -> Result<()> {
         let spec = AttackSpec {
             epsilon,
             ..self.spec
         };
         spec.validate()?;
-        if !self.scale.iter().all(|s| s * epsilon < f64::from(f32::MAX)) {
-            return Err(Error::invalid(
-                "attack_epsilon",
-                format!("{} times the box's scale passes f32", shown(epsilon)),
-            ));
-        }
         self.spec = spec;
         self.radius = self.scale.map(|s| s * epsilon);
         Ok(())
@@ -675,6 +693,27 @@ fn consider(
 mod tests {
     use super::*;
     use crate::config::{Algo, Config};
+
+    /// The fault table's attack rows: every kind once, with the defaults its spec parses to.
+    #[test]
+    fn the_table_lists_every_kind_with_its_defaults() {
+        use strum::VariantArray;
+        let kinds: Vec<Kind> = Kind::TABLE.iter().map(|(k, _, _)| *k).collect();
+        assert_eq!(kinds, Kind::VARIANTS);
+        let aware = Kind::TABLE[1].1;
+        assert!(aware.contains(&format!("{STEALTH_SHARE} × AIS")), "{aware}");
+        for (kind, _, keys) in Kind::TABLE {
+            let spec = AttackSpec::parse(kind.name()).unwrap();
+            let start = if spec.random_start { "random" } else { "clean" };
+            let parsed = format!(
+                "eps={}, steps={}, net={}, start={start}",
+                spec.epsilon,
+                spec.steps,
+                spec.target.name()
+            );
+            assert_eq!(keys, parsed, "{}", kind.name());
+        }
+    }
 
     fn net(algo: Algo) -> QNetwork {
         let cfg = Config::for_algo(algo);
@@ -943,6 +982,18 @@ mod tests {
         assert_eq!(a.epsilon(), 0.5);
         a.set_epsilon(0.0).unwrap();
         assert_eq!(a.observe(2, 2, &truth).unwrap(), truth);
+        // every ε the parameter admits is taken: a scale that would pass f32 at the largest
+        // one is refused when the attacker is built, not when ε changes
+        a.set_epsilon(MAX_EPSILON).unwrap();
+        let huge = [0.4, 1e300, 0.08, 0.3];
+        let spec = AttackSpec {
+            epsilon: 0.0,
+            ..AttackSpec::default()
+        };
+        let refused = Attacker::new(spec, net(Algo::Vanilla), huge, 0)
+            .err()
+            .unwrap();
+        assert!(refused.to_string().contains("attack scale"), "{refused}");
     }
 
     #[test]

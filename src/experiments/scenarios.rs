@@ -644,6 +644,17 @@ pub fn markdown(
     for (name, what, keys) in crate::env::fault::FaultKind::TABLE {
         let _ = writeln!(s, "| `{name}` | {what} | {keys} |");
     }
+    let epsilons = crate::agent::attack::DEFAULT_EPSILONS.map(|e| e.to_string());
+    let _ = write!(
+        s,
+        "\nThe attacks (`--attack KIND[:KEY=VALUE,…]`, `ipiv run --attack`; the noise node's \
+          `attack_epsilon` parameter; `ipiv eval --attack` without eps runs ε = {}; measured \
+          in `docs/ATTACKS.md`):\n\n| attack | what it sends | keys (defaults) |\n|---|---|---|\n",
+        epsilons.join(", ")
+    );
+    for (kind, what, keys) in crate::agent::attack::Kind::TABLE {
+        let _ = writeln!(s, "| `{}` | {what} | {keys} |", kind.name());
+    }
     s += "\n";
     s += &note(seeds, seed_base);
     s += "\n\n";

@@ -4,7 +4,10 @@
 //!
 //! ROS parameters, settable at run time (`ros2 param set /ipiv/noise sigma 0.2`): `sigma`
 //! (double, 0 ≤ σ ≤ [`MAX_SIGMA`](crate::env::noise::MAX_SIGMA)), `model` (`uniform` or `gaussian`), `warmup` (integer ≥ 0),
-//! `fault` (a sensor fault, `KIND[:KEY=VALUE,…]` as `--fault`: [`crate::env::fault`]).
+//! `fault` (a sensor fault, `KIND[:KEY=VALUE,…]` as `--fault`: [`crate::env::fault`]), and
+//! while it attacks `attack_epsilon` (double, 0 ≤ ε ≤
+//! [`MAX_EPSILON`](crate::agent::attack::MAX_EPSILON); a restarted injector starts again from
+//! the plan's ε).
 //! An out-of-range value, a wrong type or an unknown name is logged and rejected (the
 //! setter gets the reason); a change applies from the next state on.
 //!
