@@ -3,7 +3,7 @@
 
 use clap::{Parser, Subcommand};
 
-use crate::commands::{bag, node_args, offline, ros, run};
+use crate::commands::{bag, keystore, node_args, offline, ros, run};
 
 /// IPIV-DQN: a Double DQN whose prediction intervals say when to distrust the sensors.
 #[derive(Debug, Parser)]
@@ -48,6 +48,9 @@ pub enum Command {
     Bag(bag::BagCommand),
     /// Evaluate from a bag: returns, detection and width statistics; --redecide re-runs a policy.
     Replay(bag::ReplayArgs),
+    /// DDS Security: make an SROS2 keystore for the node set, check an enclave.
+    #[command(subcommand)]
+    Keystore(keystore::KeystoreCommand),
     /// The seed register: every range of seeds, its one use, and whether it has been looked at.
     Seeds,
 }
@@ -87,6 +90,7 @@ pub fn run() -> anyhow::Result<()> {
         Command::View(a) => ros::view(a),
         Command::Bag(c) => bag::bag(c),
         Command::Replay(a) => bag::replay(a),
+        Command::Keystore(c) => keystore::keystore(c),
         Command::Seeds => {
             print!("{}", crate::seed_register::markdown());
             Ok(())

@@ -1,9 +1,10 @@
 //! What each `ipiv` subcommand does, below the clap front end ([`crate::cli`]): the offline
-//! commands, the node set's, the bags', and the arguments they share. The only code besides
+//! commands, the node set's, the bags', the keystore's, and the arguments they share. The only code besides
 //! `cli` that uses clap and indicatif.
 
 pub mod args;
 pub mod bag;
+pub mod keystore;
 pub mod node_args;
 pub mod offline;
 pub mod reports;

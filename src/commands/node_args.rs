@@ -24,10 +24,18 @@ pub struct DdsArgs {
     /// Discovery and traffic on 127.0.0.1 only (as ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST).
     #[arg(long)]
     pub localhost_only: bool,
+    /// The DDS Security enclave to run in, with ROS_SECURITY_ENABLE=true (as a ROS 2 node's
+    /// `--ros-args --enclave`; ROS_SECURITY_ENCLAVE_OVERRIDE wins; default `/`): its files
+    /// are ROS_SECURITY_KEYSTORE/enclaves/ENCLAVE.
+    #[arg(long, value_name = "ENCLAVE")]
+    pub enclave: Option<String>,
 }
 
 impl DdsArgs {
     pub fn options(&self) -> anyhow::Result<DdsOptions> {
+        if let Some(e) = &self.enclave {
+            crate::ros::framework::security::set_enclave_arg(e);
+        }
         Ok(DdsOptions::from_env(self.localhost_only)?)
     }
 }

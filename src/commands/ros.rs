@@ -21,7 +21,8 @@ use crate::ros::nodes::policy_node;
 use crate::ros::nodes::sim_clock::Clock;
 use crate::ros::nodes::sim_node::{self, SimConfig};
 
-/// A child's part of the run plan in `path`, and the priority the plan gives the nodes.
+/// A child's part of the run plan in `path`, and the priority the plan gives the nodes; in a
+/// secured plan the child runs in its node's enclave.
 fn part<T>(
     path: &Path,
     pick: impl FnOnce(&RunPlan) -> Option<T>,
@@ -30,6 +31,19 @@ fn part<T>(
     let plan = RunPlan::load(path)?;
     let part =
         pick(&plan).with_context(|| format!("the run plan {} has no {what}", path.display()))?;
+    if let Some(keystore) = &plan.parts().security {
+        let node = match what {
+            "simulator" => "sim",
+            "noise injector" => "noise",
+            "live view" => "live_view",
+            other => other,
+        };
+        crate::ros::framework::security::configure(crate::ros::framework::security::Settings {
+            keystore: keystore.clone(),
+            enclave: crate::ros::framework::keystore::enclave_of(node),
+            strategy: crate::ros::framework::security::Strategy::Enforce,
+        });
+    }
     Ok((part, plan.parts().scheduler.priority()))
 }
 

@@ -86,6 +86,15 @@ pub struct RunArgs {
     /// the node set runs in a private loopback-only network namespace of its own.
     #[arg(long)]
     pub host_network: bool,
+    /// DDS Security (SROS2): every process in its own enclave of this keystore (`/ipiv/sim`,
+    /// `/ipiv/noise`, `/ipiv/policy`, `/ipiv/monitor`, `/ipiv/recorder`, `/ipiv/live_view`),
+    /// each allowed only its own topics, discovery and data encrypted, enforced. Enclaves
+    /// missing from it are made (the whole keystore on first use: `ipiv keystore create`);
+    /// an sros2 keystore is used as it is. Default: ROS_SECURITY_KEYSTORE, else ./keystore.
+    /// ROS_SECURITY_ENABLE=true without --secure secures the run with ROS_SECURITY_KEYSTORE
+    /// as it is.
+    #[arg(long, value_name = "KEYSTORE", num_args = 0..=1, default_missing_value = "")]
+    pub secure: Option<PathBuf>,
     /// Restart a noise or policy node that dies, up to N times each (ROS 2 launch's
     /// `respawn`); the simulator holds its episode meanwhile. A restarted policy starts its
     /// selector and filter afresh mid-episode, so only stateless modes (none) resume exactly.
@@ -161,7 +170,11 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
             (f.path().to_path_buf(), Some(f))
         }
     };
+    if a.dds.enclave.is_some() {
+        bail!("--enclave: ipiv run gives each of its processes its own enclave (--secure)");
+    }
     let dds = a.dds.options()?;
+    let security = secured(a.secure.as_deref(), !a.no_record, a.foxglove.is_some())?;
     // Every node waits for the node set's readers of its outputs: the monitor, the nodes
     // downstream, the recorder and any extra readers. Not for the live view: it is best effort
     // (a run goes on without it, and a respawned node must not wait for a view that died).
@@ -234,6 +247,7 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
         respawn: a.respawn,
         host_network: a.host_network,
         json: a.json.clone(),
+        security,
     };
     let plan = RunPlan::new(parts)?.scheduled(scheduler(real_time, a.rt_priority));
     let file = temp("ipiv-plan-", ".json", "the run plan")?;
@@ -245,6 +259,63 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
             _summary: summary_file,
         },
     ))
+}
+
+/// The keystore a run is secured with: `--secure`'s (its missing enclaves made; an empty
+/// value: ROS_SECURITY_KEYSTORE, else ./keystore), else ROS_SECURITY_KEYSTORE as it is when
+/// ROS_SECURITY_ENABLE=true; absolute, for the children. Every enclave the run uses (the
+/// recorder's if `recording`, the live view's if `viewing`) is checked here, before any
+/// process starts.
+fn secured(
+    secure: Option<&std::path::Path>,
+    recording: bool,
+    viewing: bool,
+) -> anyhow::Result<Option<PathBuf>> {
+    let Some(keystore) = secured_keystore(secure)? else {
+        return Ok(None);
+    };
+    use crate::ros::framework::{keystore::enclave_of, security};
+    let optional = [("recorder", recording), ("live_view", viewing)];
+    let used = ["sim", "noise", "policy", "monitor"]
+        .into_iter()
+        .chain(optional.into_iter().filter(|o| o.1).map(|o| o.0));
+    for node in used {
+        security::locate(&security::Settings {
+            keystore: keystore.clone(),
+            enclave: enclave_of(node),
+            strategy: security::Strategy::Enforce,
+        })
+        .with_context(|| format!("--secure {}", keystore.display()))?;
+    }
+    Ok(Some(keystore))
+}
+
+/// [`secured`]'s keystore, its missing enclaves made if `--secure` named it.
+fn secured_keystore(secure: Option<&std::path::Path>) -> anyhow::Result<Option<PathBuf>> {
+    use crate::ros::framework::keystore;
+    let env_keystore = std::env::var("ROS_SECURITY_KEYSTORE")
+        .ok()
+        .filter(|k| !k.is_empty());
+    let path = match secure {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        Some(_) => PathBuf::from(env_keystore.unwrap_or_else(|| "keystore".into())),
+        None if std::env::var("ROS_SECURITY_ENABLE").as_deref() == Ok("true") => {
+            let k = env_keystore.context(
+                "ROS_SECURITY_ENABLE=true: ROS_SECURITY_KEYSTORE is not set (or run with --secure KEYSTORE)",
+            )?;
+            return Ok(Some(std::path::absolute(k)?));
+        }
+        None => return Ok(None),
+    };
+    let made = keystore::create(&path, &keystore::node_set_grants())?;
+    if !made.is_empty() {
+        eprintln!(
+            "keystore {}: made enclaves {}",
+            path.display(),
+            made.join(", ")
+        );
+    }
+    Ok(Some(std::path::absolute(&path)?))
 }
 
 /// The injector's attack: crafted on the policy's own network for net=ipiv (or `--vanilla`'s,
@@ -399,6 +470,14 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
 
 /// Launches `plan` (in `plan_file`) and prints its heading, its episodes and its tables.
 fn launch_and_print(plan: &RunPlan, plan_file: &std::path::Path) -> anyhow::Result<()> {
+    // the launcher's own participant (the monitor) runs in its enclave too
+    if let Some(keystore) = &plan.parts().security {
+        crate::ros::framework::security::configure(crate::ros::framework::security::Settings {
+            keystore: keystore.clone(),
+            enclave: crate::ros::framework::keystore::enclave_of("monitor"),
+            strategy: crate::ros::framework::security::Strategy::Enforce,
+        });
+    }
     let host_listener = match plan.parts().view {
         Some(_) => crate::ros::tools::host_port::claim()?,
         None => None,

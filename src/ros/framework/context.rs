@@ -2,7 +2,8 @@
 //! `ROS_AUTOMATIC_DISCOVERY_RANGE` (`LOCALHOST` keeps discovery and traffic on 127.0.0.1;
 //! `SUBNET`, `SYSTEM_DEFAULT` or unset use every interface; `OFF` is refused, since this node
 //! set has no static peers to fall back on), the deprecated `ROS_LOCALHOST_ONLY=1`, and the
-//! `--localhost-only` flag, which wins over the environment.
+//! `--localhost-only` flag, which wins over the environment; DDS Security as the `ROS_SECURITY_*`
+//! variables and `--enclave` ask ([`crate::ros::framework::security`]).
 
 use std::net::{IpAddr, Ipv4Addr};
 
@@ -102,11 +103,25 @@ impl DdsOptions {
         })
     }
 
-    /// Opens a DDS participant and the ROS context over it.
+    /// Opens a DDS participant and the ROS context over it, secured if this process runs in
+    /// an enclave ([`crate::ros::framework::security`]: its files checked before any traffic).
     pub fn context(&self) -> Result<Context> {
         let mut builder = DomainParticipantBuilder::new(self.domain_id);
         if self.localhost_only {
             builder = builder.with_only_networks([IpAddr::V4(Ipv4Addr::LOCALHOST)]);
+        }
+        if let Some(enclave) = crate::ros::framework::security::enclave()? {
+            tracing::info!(
+                "DDS Security: enclave {} ({})",
+                enclave.name,
+                enclave.dir.display()
+            );
+            builder = builder.builtin_security(
+                rustdds::DomainParticipantSecurityConfigFiles::with_ros_default_names(
+                    &enclave.dir,
+                    String::new(),
+                ),
+            );
         }
         let participant = builder
             .build()

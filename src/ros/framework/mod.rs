@@ -1,5 +1,6 @@
 //! A small ROS 2 node framework over ros2-client, shared by every node and tool: the DDS
-//! context, the runtime, one node's skeleton (`node`), parameter services with descriptors,
+//! context (and its DDS Security: the enclave a process runs in, the SROS2 keystore it comes
+//! from), the runtime, one node's skeleton (`node`), parameter services with descriptors,
 //! managed-node lifecycle,
 //! `/diagnostics` health reporting, `/rosout` logging, per-step log throttling, real-time
 //! priority, the platform-floor probe and latency histograms.
@@ -7,6 +8,7 @@
 pub mod context;
 pub mod floor;
 pub mod health;
+pub mod keystore;
 pub mod latency;
 pub mod lifecycle;
 pub mod log_throttle;
@@ -15,3 +17,4 @@ pub mod parameter_services;
 pub mod priority;
 pub mod rosout;
 pub mod runtime;
+pub mod security;

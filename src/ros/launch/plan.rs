@@ -85,6 +85,10 @@ pub struct Parts {
     pub host_network: bool,
     /// Also write the episodes as JSON here.
     pub json: Option<PathBuf>,
+    /// DDS Security: the SROS2 keystore in which every process runs in its own enclave
+    /// (`/ipiv/sim`, `/ipiv/noise`, `/ipiv/policy`, `/ipiv/monitor`, `/ipiv/recorder`,
+    /// `/ipiv/live_view`), enforced; None: plain DDS.
+    pub security: Option<PathBuf>,
 }
 
 /// What in a run plan's parts does not go together (each part is checked by its own type).
@@ -307,6 +311,7 @@ mod tests {
             timeout: Duration::from_secs(60),
             respawn: 2,
             host_network: false,
+            security: None,
             json: Some("/tmp/run.json".into()),
         }
     }

@@ -1,0 +1,442 @@
+//! DDS Security chosen as ROS 2 chooses it (rcl's `rcl_get_security_options_from_environment`):
+//! `ROS_SECURITY_ENABLE=true` turns it on; the enclave is `ROS_SECURITY_ENCLAVE_OVERRIDE`, else
+//! the process's `--enclave`, else `/`; its files are `ROS_SECURITY_KEYSTORE/enclaves/<enclave>`;
+//! `ROS_SECURITY_STRATEGY=Enforce` refuses to start without them (any other value: a process
+//! whose enclave directory is missing runs without security, with a warning — ROS 2's
+//! permissive strategy). An enclave directory that exists is checked before any DDS traffic,
+//! under either strategy: the six files RustDDS reads, parsed, the identity signed by the
+//! identity CA and inside its validity (RustDDS checks neither date), the key the
+//! certificate's, unencrypted (RustDDS reads no password) and EC P-256 (the identities RustDDS
+//! verifies), and both documents signed by the permissions CA; the first problem is named
+//! with its file. `ipiv run --secure` gives each of its processes its enclave
+//! ([`configure`]).
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use openssl::pkcs7::{Pkcs7, Pkcs7Flags};
+use openssl::pkey::{Id, PKey};
+use openssl::stack::Stack;
+use openssl::x509::store::X509StoreBuilder;
+use openssl::x509::X509;
+
+use crate::error::{Error, Result};
+
+/// What happens when the enclave's files are missing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Strategy {
+    /// No valid files, no start.
+    Enforce,
+    /// Missing files: run without security (with a warning).
+    Permissive,
+}
+
+/// The security a process asks for: its keystore, enclave name and strategy.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Settings {
+    pub keystore: PathBuf,
+    pub enclave: String,
+    pub strategy: Strategy,
+}
+
+/// An enclave whose files were found and checked.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Enclave {
+    pub name: String,
+    pub dir: PathBuf,
+}
+
+/// The files of an enclave directory, as RustDDS reads them.
+pub const FILES: [&str; 6] = [
+    "identity_ca.cert.pem",
+    "cert.pem",
+    "key.pem",
+    "permissions_ca.cert.pem",
+    "governance.p7s",
+    "permissions.p7s",
+];
+
+/// This process's `--enclave`, and security set by the process itself (`ipiv run`'s).
+static ENCLAVE_ARG: OnceLock<String> = OnceLock::new();
+static CONFIGURED: OnceLock<Settings> = OnceLock::new();
+
+/// Records this process's `--enclave` (the first one given wins).
+pub fn set_enclave_arg(name: &str) {
+    let _ = ENCLAVE_ARG.set(name.to_string());
+}
+
+/// Makes this process use `settings` whatever its environment says (`ipiv run --secure` for
+/// its children and its own monitor); the first call wins.
+pub fn configure(settings: Settings) {
+    let _ = CONFIGURED.set(settings);
+}
+
+/// The enclave this process runs in, checked: from [`configure`], else the environment and
+/// `--enclave`; None without security.
+pub fn enclave() -> Result<Option<Enclave>> {
+    let settings = match CONFIGURED.get() {
+        Some(s) => Some(s.clone()),
+        None => {
+            let var = |k: &str| std::env::var(k).ok();
+            from_vars(
+                var("ROS_SECURITY_ENABLE").as_deref(),
+                var("ROS_SECURITY_STRATEGY").as_deref(),
+                var("ROS_SECURITY_KEYSTORE").as_deref(),
+                var("ROS_SECURITY_ENCLAVE_OVERRIDE").as_deref(),
+                ENCLAVE_ARG.get().map(String::as_str),
+            )?
+        }
+    };
+    settings.map_or(Ok(None), |s| locate(&s))
+}
+
+/// The settings the variables ask for (unset = None) with the process's `--enclave`, or why
+/// they cannot be followed.
+pub fn from_vars(
+    enable: Option<&str>,
+    strategy: Option<&str>,
+    keystore: Option<&str>,
+    enclave_override: Option<&str>,
+    enclave_arg: Option<&str>,
+) -> Result<Option<Settings>> {
+    if enable != Some("true") {
+        if let Some(e) = enable.filter(|e| !e.is_empty() && e.eq_ignore_ascii_case("true")) {
+            tracing::warn!(
+                "ROS_SECURITY_ENABLE={e:?}: security is off (ROS 2 turns it on only for \"true\")"
+            );
+        }
+        return Ok(None);
+    }
+    let strategy = match strategy {
+        Some("Enforce") => Strategy::Enforce,
+        None | Some("") | Some("Permissive") => Strategy::Permissive,
+        Some(other) => {
+            tracing::warn!(
+                "ROS_SECURITY_STRATEGY={other:?} is not Enforce: permissive, as ROS 2 takes it"
+            );
+            Strategy::Permissive
+        }
+    };
+    let enclave = enclave_override
+        .filter(|e| !e.is_empty())
+        .or(enclave_arg)
+        .unwrap_or("/")
+        .to_string();
+    let Some(keystore) = keystore.filter(|k| !k.is_empty()) else {
+        return match strategy {
+            Strategy::Enforce => Err(Error::invalid(
+                "ROS_SECURITY_KEYSTORE",
+                "not set, with ROS_SECURITY_ENABLE=true and ROS_SECURITY_STRATEGY=Enforce",
+            )),
+            Strategy::Permissive => {
+                tracing::warn!("ROS_SECURITY_ENABLE=true without ROS_SECURITY_KEYSTORE: running WITHOUT security (permissive)");
+                Ok(None)
+            }
+        };
+    };
+    Ok(Some(Settings {
+        keystore: PathBuf::from(keystore),
+        enclave,
+        strategy,
+    }))
+}
+
+/// The enclave `settings` name, its files checked (None: missing under the permissive
+/// strategy).
+pub fn locate(settings: &Settings) -> Result<Option<Enclave>> {
+    let dir = enclave_dir(&settings.keystore, &settings.enclave)?;
+    if !dir.is_dir() {
+        let why = format!(
+            "enclave {} has no directory {} in keystore {}",
+            settings.enclave,
+            dir.display(),
+            settings.keystore.display()
+        );
+        return match settings.strategy {
+            Strategy::Enforce => Err(Error::invalid("security", why)),
+            Strategy::Permissive => {
+                tracing::warn!("{why}: running WITHOUT security (permissive)");
+                Ok(None)
+            }
+        };
+    }
+    check(&dir)?;
+    Ok(Some(Enclave {
+        name: settings.enclave.clone(),
+        dir,
+    }))
+}
+
+/// The directory of enclave `name` in `keystore` (`/ipiv/sim` → `enclaves/ipiv/sim`), or
+/// why the name is not one: it must be absolute, without empty, `.` or `..` parts.
+pub fn enclave_dir(keystore: &Path, name: &str) -> Result<PathBuf> {
+    let bad = |why: &str| Error::invalid("enclave", format!("{name:?} ({why})"));
+    let rest = name
+        .strip_prefix('/')
+        .ok_or_else(|| bad("an enclave name starts with /"))?;
+    let mut dir = keystore.join("enclaves");
+    if rest.is_empty() {
+        return Ok(dir);
+    }
+    for part in rest.split('/') {
+        if part.is_empty() || part == "." || part == ".." {
+            return Err(bad("empty, . or .. parts are not allowed"));
+        }
+        dir.push(part);
+    }
+    Ok(dir)
+}
+
+/// What is wrong with file `name` in `dir`.
+fn bad(dir: &Path, name: &str, why: impl std::fmt::Display) -> Error {
+    Error::invalid(dir.join(name).display().to_string(), why.to_string())
+}
+
+/// Checks enclave directory `dir` as described at the top, naming the first bad file.
+pub fn check(dir: &Path) -> Result<()> {
+    let read = |name: &str| std::fs::read(dir.join(name)).map_err(|e| bad(dir, name, e));
+    let mut bytes = std::collections::BTreeMap::new();
+    for name in FILES {
+        bytes.insert(name, read(name)?);
+    }
+    let cert = |name: &'static str| {
+        X509::from_pem(&bytes[name])
+            .map_err(|e| bad(dir, name, format!("not a PEM certificate ({e})")))
+    };
+    let identity_ca = cert("identity_ca.cert.pem")?;
+    let permissions_ca = cert("permissions_ca.cert.pem")?;
+    let own = cert("cert.pem")?;
+    let now = openssl::asn1::Asn1Time::days_from_now(0)
+        .map_err(|e| Error::invalid("security", e.to_string()))?;
+    for (name, c) in [
+        ("identity_ca.cert.pem", &identity_ca),
+        ("permissions_ca.cert.pem", &permissions_ca),
+        ("cert.pem", &own),
+    ] {
+        if c.not_after() < now {
+            return Err(bad(dir, name, format!("expired on {}", c.not_after())));
+        }
+        if c.not_before() > now {
+            return Err(bad(
+                dir,
+                name,
+                format!("not valid before {}", c.not_before()),
+            ));
+        }
+    }
+    let key = PKey::private_key_from_pem(&bytes["key.pem"]).map_err(|e| {
+        bad(
+            dir,
+            "key.pem",
+            format!("not an unencrypted PEM private key (RustDDS reads no password; {e})"),
+        )
+    })?;
+    let ec_p256 = key.id() == Id::EC
+        && key.ec_key().ok().and_then(|k| k.group().curve_name())
+            == Some(openssl::nid::Nid::X9_62_PRIME256V1);
+    if !ec_p256 {
+        return Err(bad(
+            dir,
+            "key.pem",
+            "not an EC P-256 key (the identities RustDDS verifies)",
+        ));
+    }
+    let own_key = own.public_key().map_err(|e| bad(dir, "cert.pem", e))?;
+    if !own_key.public_eq(&key) {
+        return Err(bad(dir, "key.pem", "not the key of cert.pem"));
+    }
+    let ca_key = identity_ca
+        .public_key()
+        .map_err(|e| bad(dir, "identity_ca.cert.pem", e))?;
+    if !own.verify(&ca_key).unwrap_or(false) {
+        return Err(bad(dir, "cert.pem", "not signed by identity_ca.cert.pem"));
+    }
+    for doc in ["governance.p7s", "permissions.p7s"] {
+        verify_signed(&bytes[doc], &permissions_ca).map_err(|why| bad(dir, doc, why))?;
+    }
+    Ok(())
+}
+
+/// Checks that S/MIME document `smime` is signed by `ca`; the reason if not.
+fn verify_signed(smime: &[u8], ca: &X509) -> std::result::Result<(), String> {
+    let (p7, content) =
+        Pkcs7::from_smime(smime).map_err(|e| format!("not an S/MIME signed document ({e})"))?;
+    let content =
+        content.ok_or("no signed content (expected a detached multipart/signed document)")?;
+    let mut store = X509StoreBuilder::new().map_err(|e| e.to_string())?;
+    store.add_cert(ca.clone()).map_err(|e| e.to_string())?;
+    let store = store.build();
+    let mut certs = Stack::new().map_err(|e| e.to_string())?;
+    certs.push(ca.clone()).map_err(|e| e.to_string())?;
+    // the signature is checked against its signer's certificate (not that certificate's
+    // S/MIME purpose: sros2's CA carries none) ...
+    p7.verify(&certs, &store, Some(&content), None, Pkcs7Flags::NOVERIFY)
+        .map_err(|e| format!("its signature does not verify ({e})"))?;
+    // ... and the signer must be the CA, or hold a certificate the CA signed
+    let signers = p7
+        .signers(&certs, Pkcs7Flags::empty())
+        .map_err(|e| format!("no signer ({e})"))?;
+    let ca_key = ca.public_key().map_err(|e| e.to_string())?;
+    let by_ca = |s: &openssl::x509::X509Ref| {
+        s.public_key().is_ok_and(|k| k.public_eq(&ca_key)) || s.verify(&ca_key).unwrap_or(false)
+    };
+    if signers.is_empty() || !signers.iter().all(by_ca) {
+        return Err("not signed by permissions_ca.cert.pem".to_string());
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ros::framework::keystore::{self, Authority};
+
+    fn vars(
+        enable: Option<&str>,
+        strategy: Option<&str>,
+        keystore: Option<&str>,
+        over: Option<&str>,
+        arg: Option<&str>,
+    ) -> Result<Option<Settings>> {
+        from_vars(enable, strategy, keystore, over, arg)
+    }
+
+    #[test]
+    fn enclave_names_map_to_directories_and_bad_ones_are_refused() {
+        let k = Path::new("/k");
+        assert_eq!(
+            enclave_dir(k, "/ipiv/sim").unwrap(),
+            Path::new("/k/enclaves/ipiv/sim")
+        );
+        assert_eq!(enclave_dir(k, "/").unwrap(), Path::new("/k/enclaves"));
+        for bad in ["ipiv/sim", "/ipiv/../x", "/ipiv//sim", "/."] {
+            let e = enclave_dir(k, bad).unwrap_err().to_string();
+            assert!(e.contains("enclave") && e.contains(bad), "{e}");
+        }
+    }
+
+    #[test]
+    fn the_variables_are_read_as_rcl_reads_them() {
+        assert_eq!(
+            vars(None, Some("Enforce"), Some("/k"), None, None).unwrap(),
+            None
+        );
+        assert_eq!(
+            vars(Some("True"), None, Some("/k"), None, None).unwrap(),
+            None
+        );
+        let s = vars(
+            Some("true"),
+            Some("Enforce"),
+            Some("/k"),
+            None,
+            Some("/ipiv/sim"),
+        )
+        .unwrap()
+        .unwrap();
+        assert_eq!(
+            s,
+            Settings {
+                keystore: "/k".into(),
+                enclave: "/ipiv/sim".into(),
+                strategy: Strategy::Enforce
+            }
+        );
+        let s = vars(
+            Some("true"),
+            None,
+            Some("/k"),
+            Some("/x"),
+            Some("/ipiv/sim"),
+        )
+        .unwrap()
+        .unwrap();
+        assert_eq!(
+            (s.enclave.as_str(), s.strategy),
+            ("/x", Strategy::Permissive)
+        );
+        let s = vars(Some("true"), Some("enforce"), Some("/k"), None, None)
+            .unwrap()
+            .unwrap();
+        assert_eq!(
+            (s.enclave.as_str(), s.strategy),
+            ("/", Strategy::Permissive)
+        );
+        let e = vars(Some("true"), Some("Enforce"), None, None, None).unwrap_err();
+        assert!(e.to_string().contains("ROS_SECURITY_KEYSTORE"), "{e}");
+        assert_eq!(vars(Some("true"), None, None, None, None).unwrap(), None);
+    }
+
+    fn store() -> (tempfile::TempDir, keystore::Grant) {
+        let dir = tempfile::tempdir().unwrap();
+        let grant = keystore::node_set_grants().remove(0);
+        keystore::create(dir.path(), std::slice::from_ref(&grant)).unwrap();
+        (dir, grant)
+    }
+
+    #[test]
+    fn a_made_enclave_passes_and_a_missing_one_is_refused_under_enforce() {
+        let (dir, grant) = store();
+        let settings = |enclave: &str, strategy| Settings {
+            keystore: dir.path().into(),
+            enclave: enclave.into(),
+            strategy,
+        };
+        let found = locate(&settings(&grant.enclave, Strategy::Enforce))
+            .unwrap()
+            .unwrap();
+        assert_eq!(found.dir, dir.path().join("enclaves/ipiv/sim"));
+        let e = locate(&settings("/ipiv/nobody", Strategy::Enforce)).unwrap_err();
+        assert!(e.to_string().contains("/ipiv/nobody"), "{e}");
+        assert_eq!(
+            locate(&settings("/ipiv/nobody", Strategy::Permissive)).unwrap(),
+            None
+        );
+        // making it again keeps what is there
+        let made = keystore::create(dir.path(), &keystore::node_set_grants()).unwrap();
+        assert!(!made.contains(&grant.enclave) && made.contains(&"/ipiv/policy".to_string()));
+        check(&found.dir).unwrap();
+    }
+
+    /// Every file is named when it is missing, truncated or from another CA; an expired
+    /// identity and a foreign signature too.
+    #[test]
+    fn bad_files_are_refused_by_name() {
+        let (dir, grant) = store();
+        let enclave = dir.path().join("enclaves/ipiv/sim");
+        let refused = |needle: &str| {
+            let e = check(&enclave).unwrap_err().to_string();
+            assert!(e.contains(needle), "{needle}: {e}");
+        };
+        for name in FILES {
+            let path = enclave.join(name);
+            let original = std::fs::read(&path).unwrap();
+            std::fs::remove_file(&path).unwrap();
+            refused(name);
+            std::fs::write(&path, &original[..original.len() / 2]).unwrap();
+            refused(name);
+            std::fs::remove_file(&path).unwrap();
+            std::fs::write(&path, &original).unwrap();
+            check(&enclave).unwrap();
+        }
+        // an identity from another CA
+        let other = Authority::new("otherCA").unwrap();
+        let (_, cert) = other.identity(&grant.enclave, (0, 10)).unwrap();
+        let own = std::fs::read(enclave.join("cert.pem")).unwrap();
+        std::fs::write(enclave.join("cert.pem"), cert.to_pem().unwrap()).unwrap();
+        let e = check(&enclave).unwrap_err().to_string();
+        assert!(e.contains("cert.pem"), "{e}");
+        std::fs::write(enclave.join("cert.pem"), own).unwrap();
+        // permissions signed by another CA
+        let xml = std::fs::read(enclave.join("permissions.xml")).unwrap();
+        std::fs::write(enclave.join("permissions.p7s"), other.sign(&xml).unwrap()).unwrap();
+        refused("permissions.p7s");
+        // an expired identity, signed by the right CA
+        let ca = Authority::load(dir.path()).unwrap();
+        keystore::write_enclave(dir.path(), &ca, &grant, (-20, 10)).unwrap();
+        refused("expired");
+        keystore::write_enclave(dir.path(), &ca, &grant, (0, 10)).unwrap();
+        check(&enclave).unwrap();
+    }
+}

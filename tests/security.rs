@@ -1,0 +1,277 @@
+//! DDS Security over the real node set: a secured lockstep run (`ipiv run --secure`, its
+//! keystore made on first use) reproduces the plain run seed for seed while participants that
+//! do not belong try to join it — this test's own plain participant publishing commands and
+//! reading every topic, a plain recorder and a recorder whose identity comes from another CA
+//! — and none of them receives a sample of the node set's topics.
+//!
+//! Runs inside a private loopback-only network namespace (`tests/netns`), on domains of its
+//! own.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+mod common;
+
+use common::{in_netns, ipiv, run_node_set};
+use ipiv::ros::framework::context::DdsOptions;
+use ipiv::ros::framework::runtime;
+use ipiv::wire::msgs::{CartPoleState, Command as Cmd, Diagnostics, Header};
+use ipiv::wire::topics;
+
+/// Per seed: the return, the flagged steps and the alternative steps.
+fn episodes(doc: &serde_json::Value) -> BTreeMap<u64, (f64, u64, u64)> {
+    doc["episodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| {
+            let n = |k: &str| e[k].as_u64().unwrap();
+            (
+                n("seed"),
+                (
+                    e["return"].as_f64().unwrap(),
+                    n("flagged_steps"),
+                    n("alternative_steps"),
+                ),
+            )
+        })
+        .collect()
+}
+
+/// `ipiv record` on `domain` for `seconds`, with `env`; its stdout (the per-topic counts).
+fn recorder(domain: u16, out: &Path, seconds: u32, env: &[(&str, String)]) -> std::process::Child {
+    let mut c = Command::new(ipiv());
+    c.env("ROS_DOMAIN_ID", domain.to_string())
+        .env("RUST_LOG", "error,rustdds=off")
+        .args(["record", "--out"])
+        .arg(out)
+        .args(["--duration-s", &seconds.to_string()])
+        .envs(env.iter().map(|(k, v)| (*k, v.as_str())))
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    c.spawn().unwrap()
+}
+
+/// The counts a recorder printed for the node set's data topics.
+fn recorded(child: std::process::Child) -> (BTreeMap<String, u64>, String) {
+    let out = child.wait_with_output().unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mut counts = BTreeMap::new();
+    for t in topics::ALL {
+        let key = format!("{} ", t.name);
+        if let Some(i) = text.find(&key) {
+            let n: String = text[i + key.len()..]
+                .chars()
+                .take_while(char::is_ascii_digit)
+                .collect();
+            counts.insert(t.name.to_string(), n.parse().unwrap());
+        }
+    }
+    (counts, text)
+}
+
+#[test]
+fn a_secured_run_reproduces_the_plain_run_and_outsiders_get_nothing() {
+    if !in_netns("a_secured_run_reproduces_the_plain_run_and_outsiders_get_nothing") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let keystore = dir.path().join("keystore");
+    let noisy = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv-noisy");
+    let args = [
+        "--episodes",
+        "3",
+        "--sigma",
+        "0.3",
+        "--ipiv",
+        noisy,
+        "--hold",
+        "10",
+        "--timeout-s",
+        "180",
+    ];
+    let (_, plain) = run_node_set(91, &args, dir.path());
+    let plain = episodes(&plain);
+    assert_eq!(plain.len(), 3);
+
+    // The outsiders, on the secured run's domain: a plain recorder, one whose identity and
+    // permissions come from another CA (a keystore of its own), and this test's participant.
+    let d = 92;
+    let foreign = dir.path().join("foreign");
+    let made = Command::new(ipiv())
+        .args(["keystore", "create"])
+        .arg(&foreign)
+        .output()
+        .unwrap();
+    assert!(made.status.success(), "{made:?}");
+    let secured_env = |ks: &Path| {
+        vec![
+            ("ROS_SECURITY_ENABLE", "true".to_string()),
+            ("ROS_SECURITY_STRATEGY", "Enforce".to_string()),
+            ("ROS_SECURITY_KEYSTORE", ks.display().to_string()),
+            (
+                "ROS_SECURITY_ENCLAVE_OVERRIDE",
+                "/ipiv/recorder".to_string(),
+            ),
+        ]
+    };
+    let plain_rec = recorder(d, &dir.path().join("plain_bag"), 40, &[]);
+    let foreign_rec = recorder(
+        d,
+        &dir.path().join("foreign_bag"),
+        40,
+        &secured_env(&foreign),
+    );
+
+    let dds = DdsOptions {
+        domain_id: d,
+        localhost_only: true,
+    };
+    let ctx = dds.context().unwrap();
+    let _spinner;
+    let mut me =
+        ipiv::ros::framework::context::node(&ctx, "intruder", ros2_client::NodeOptions::new())
+            .unwrap();
+    let command_pub = runtime::publisher::<Cmd>(&ctx, &mut me, topics::COMMAND).unwrap();
+    let state_sub = runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::STATE).unwrap();
+    let obs_sub =
+        runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::OBSERVATION).unwrap();
+    // (no reader of the commands here: it would read this participant's own)
+    let diag_sub =
+        runtime::subscription::<Diagnostics>(&ctx, &mut me, topics::DIAGNOSTICS).unwrap();
+    _spinner = runtime::spawn_spinner(&mut me).unwrap();
+    // it pushes the cart right at every step of every episode, all the while
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let pusher = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            let mut sent = 0u64;
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                for episode in 0..3 {
+                    for step in 0..500 {
+                        let _ = command_pub.publish(Cmd::new(Header::default(), episode, step, 1));
+                        sent += 1;
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            sent
+        })
+    };
+
+    // The secured run, its keystore made on first use.
+    let secure = [&args[..], &["--secure", keystore.to_str().unwrap()]].concat();
+    let started = Instant::now();
+    let (stdout, secured) = run_node_set(d, &secure, dir.path());
+    assert!(stdout.contains("node set:"), "{stdout}");
+    for enclave in ["sim", "noise", "policy", "monitor"] {
+        assert!(
+            keystore
+                .join("enclaves/ipiv")
+                .join(enclave)
+                .join("cert.pem")
+                .exists(),
+            "{enclave}"
+        );
+    }
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let sent = pusher.join().unwrap();
+    assert!(sent > 3_000, "the intruder sent only {sent} commands");
+    assert_eq!(
+        episodes(&secured),
+        plain,
+        "the secured run (with the intruders) differs from the plain one ({:.0} s)",
+        started.elapsed().as_secs_f64()
+    );
+    let mut heard = 0;
+    while state_sub.take().ok().flatten().is_some() {
+        heard += 1;
+    }
+    while obs_sub.take().ok().flatten().is_some() {
+        heard += 1;
+    }
+    while diag_sub.take().ok().flatten().is_some() {
+        heard += 1;
+    }
+    assert_eq!(
+        heard, 0,
+        "the plain participant received samples of the secured run"
+    );
+    for (name, child) in [("plain", plain_rec), ("another CA's", foreign_rec)] {
+        let (mut counts, text) = recorded(child);
+        assert_eq!(counts.len(), topics::ALL.len(), "{name} recorder: {text}");
+        if name == "plain" {
+            // the plain recorder hears the plain intruder's commands, and only those
+            counts.remove(topics::COMMAND.name);
+        }
+        assert!(
+            counts.values().all(|&n| n == 0),
+            "{name} recorder: {counts:?}\n{text}"
+        );
+    }
+}
+
+/// A secured run whose keystore lacks a node's enclave, or holds a bad file, refuses to start
+/// and names what is wrong.
+#[test]
+fn a_bad_keystore_is_refused_by_name() {
+    // (a node that wrongly passed its checks would open DDS sockets: in the namespace)
+    if !in_netns("a_bad_keystore_is_refused_by_name") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let ks = dir.path().join("ks");
+    let run = |env: &[(&str, &str)]| {
+        let out = Command::new(ipiv())
+            .args(["run", "--episodes", "1", "--no-record", "--timeout-s", "30"])
+            .envs(env.iter().copied())
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let made = Command::new(ipiv())
+        .args(["keystore", "create"])
+        .arg(&ks)
+        .output()
+        .unwrap();
+    assert!(made.status.success(), "{made:?}");
+    let k = ks.display().to_string();
+    let env = [
+        ("ROS_SECURITY_ENABLE", "true"),
+        ("ROS_SECURITY_STRATEGY", "Enforce"),
+        ("ROS_SECURITY_KEYSTORE", k.as_str()),
+    ];
+    // the policy's key truncated: the run names the file before any node starts
+    let key = ks.join("enclaves/ipiv/policy/key.pem");
+    let original = std::fs::read(&key).unwrap();
+    std::fs::write(&key, &original[..40]).unwrap();
+    let e = run(&env);
+    assert!(e.contains("enclaves/ipiv/policy/key.pem"), "{e}");
+    std::fs::write(&key, &original).unwrap();
+    // an enclave missing
+    std::fs::remove_dir_all(ks.join("enclaves/ipiv/noise")).unwrap();
+    let e = run(&env);
+    assert!(e.contains("/ipiv/noise"), "{e}");
+    // ROS_SECURITY_ENABLE without a keystore, enforced
+    let e = run(&[
+        ("ROS_SECURITY_ENABLE", "true"),
+        ("ROS_SECURITY_STRATEGY", "Enforce"),
+    ]);
+    assert!(e.contains("ROS_SECURITY_KEYSTORE"), "{e}");
+    // a node given a wrong enclave name
+    let out = Command::new(ipiv())
+        .args(["sim", "--episodes", "1", "--enclave", "/ipiv/nobody"])
+        .envs(env.iter().copied())
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && e.contains("/ipiv/nobody"), "{e}");
+}
