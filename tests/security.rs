@@ -275,3 +275,134 @@ fn a_bad_keystore_is_refused_by_name() {
     let e = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && e.contains("/ipiv/nobody"), "{e}");
 }
+
+/// A participant with a valid identity (the recorder's) that presents permissions of its own
+/// making — signed by another CA, granting it every topic — is refused by the node set: it
+/// pushes the cart at every step and reads the state, and the secured run is the plain one
+/// while it hears nothing. With its real permissions it cannot even be the simulator (a
+/// simulator started in the recorder's enclave fails at its first endpoint, naming it).
+#[test]
+fn a_valid_identity_with_forged_permissions_cannot_drive_the_cart() {
+    if !in_netns("a_valid_identity_with_forged_permissions_cannot_drive_the_cart") {
+        return;
+    }
+    use ipiv::ros::framework::{keystore, security};
+    let dir = tempfile::tempdir().unwrap();
+    let ks = dir.path().join("keystore");
+    keystore::create(&ks, &keystore::node_set_grants()).unwrap();
+    let env = |enclave: &str| {
+        vec![
+            ("ROS_SECURITY_ENABLE", "true".to_string()),
+            ("ROS_SECURITY_STRATEGY", "Enforce".to_string()),
+            ("ROS_SECURITY_KEYSTORE", ks.display().to_string()),
+            ("ROS_SECURITY_ENCLAVE_OVERRIDE", enclave.to_string()),
+        ]
+    };
+    // the recorder's identity with its real permissions: no simulator
+    let out = Command::new(ipiv())
+        .env("ROS_DOMAIN_ID", "95")
+        .env("RUST_LOG", "error,rustdds=off")
+        .args(["sim", "--episodes", "1"])
+        .envs(env("/ipiv/recorder").iter().map(|(k, v)| (*k, v.as_str())))
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && e.contains("not allowed by security") && e.contains("/ipiv/sim"),
+        "{e}"
+    );
+
+    // the same identity, with permissions and governance its own CA signed
+    let real = ks.join("enclaves/ipiv/recorder");
+    let forged = dir.path().join("forged");
+    let enclave = forged.join("enclaves/ipiv/recorder");
+    std::fs::create_dir_all(&enclave).unwrap();
+    for f in ["cert.pem", "key.pem", "identity_ca.cert.pem"] {
+        std::fs::copy(real.join(f), enclave.join(f)).unwrap();
+    }
+    let evil = keystore::Authority::new(keystore::CA_NAME).unwrap();
+    std::fs::write(
+        enclave.join("permissions_ca.cert.pem"),
+        evil.cert.to_pem().unwrap(),
+    )
+    .unwrap();
+    let everything = keystore::Grant {
+        enclave: "/ipiv/recorder".into(),
+        publish: vec!["*".into()],
+        subscribe: vec!["*".into()],
+    };
+    let permissions = keystore::permissions_xml(&everything, 0, 10);
+    std::fs::write(
+        enclave.join("permissions.p7s"),
+        evil.sign(permissions.as_bytes()).unwrap(),
+    )
+    .unwrap();
+    std::fs::write(
+        enclave.join("governance.p7s"),
+        evil.sign(keystore::governance_xml().as_bytes()).unwrap(),
+    )
+    .unwrap();
+    security::check(&enclave).unwrap(); // valid, as far as its own files go
+    security::configure(security::Settings {
+        keystore: forged.clone(),
+        enclave: "/ipiv/recorder".into(),
+        strategy: security::Strategy::Enforce,
+    });
+
+    let noisy = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv-noisy");
+    let args = [
+        "--episodes",
+        "2",
+        "--sigma",
+        "0.2",
+        "--ipiv",
+        noisy,
+        "--timeout-s",
+        "180",
+    ];
+    let d = 93;
+    let ctx = DdsOptions {
+        domain_id: d,
+        localhost_only: true,
+    }
+    .context()
+    .unwrap();
+    let _spinner;
+    let mut me =
+        ipiv::ros::framework::context::node(&ctx, "intruder", ros2_client::NodeOptions::new())
+            .unwrap();
+    let command_pub = runtime::publisher::<Cmd>(&ctx, &mut me, topics::COMMAND).unwrap();
+    let state_sub = runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::STATE).unwrap();
+    _spinner = runtime::spawn_spinner(&mut me).unwrap();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let pusher = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            let mut sent = 0u64;
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                for episode in 0..2 {
+                    for step in 0..500 {
+                        let _ = command_pub.publish(Cmd::new(Header::default(), episode, step, 0));
+                        sent += 1;
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            sent
+        })
+    };
+    let secure = [&args[..], &["--secure", ks.to_str().unwrap()]].concat();
+    let (_, secured) = run_node_set(d, &secure, dir.path());
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    assert!(pusher.join().unwrap() > 2_000);
+    let mut heard = 0;
+    while state_sub.take().ok().flatten().is_some() {
+        heard += 1;
+    }
+    assert_eq!(
+        heard, 0,
+        "the forged participant read the simulator's states"
+    );
+    let (_, plain) = run_node_set(94, &args, dir.path());
+    assert_eq!(episodes(&secured), episodes(&plain));
+}
