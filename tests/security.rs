@@ -406,3 +406,101 @@ fn a_valid_identity_with_forged_permissions_cannot_drive_the_cart() {
     let (_, plain) = run_node_set(94, &args, dir.path());
     assert_eq!(episodes(&secured), episodes(&plain));
 }
+
+/// Counts, while it runs, the loopback packets holding any of `needles` (a raw socket on `lo`:
+/// this process is root in its private namespace).
+struct Sniffer {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: std::thread::JoinHandle<(u64, Vec<u64>)>,
+}
+
+impl Sniffer {
+    fn start(needles: &'static [&'static [u8]]) -> Self {
+        let fd = unsafe {
+            libc::socket(
+                libc::AF_PACKET,
+                libc::SOCK_RAW,
+                i32::from((libc::ETH_P_ALL as u16).to_be()),
+            )
+        };
+        assert!(fd >= 0, "raw socket: {}", std::io::Error::last_os_error());
+        let timeout = libc::timeval {
+            tv_sec: 0,
+            tv_usec: 100_000,
+        };
+        let set = unsafe {
+            libc::setsockopt(
+                fd,
+                libc::SOL_SOCKET,
+                libc::SO_RCVTIMEO,
+                std::ptr::addr_of!(timeout).cast(),
+                std::mem::size_of::<libc::timeval>() as u32,
+            )
+        };
+        assert_eq!(set, 0);
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let s = stop.clone();
+        let thread = std::thread::spawn(move || {
+            let (mut packets, mut hits) = (0u64, vec![0u64; needles.len()]);
+            let mut buf = vec![0u8; 70_000];
+            while !s.load(std::sync::atomic::Ordering::Relaxed) {
+                let n = unsafe { libc::recv(fd, buf.as_mut_ptr().cast(), buf.len(), 0) };
+                if n <= 0 {
+                    continue;
+                }
+                let p = &buf[..n as usize];
+                packets += 1;
+                for (k, w) in needles.iter().enumerate() {
+                    if p.windows(w.len()).any(|x| x == *w) {
+                        hits[k] += 1;
+                        if std::env::var_os("IPIV_SNIFF_DUMP").is_some() && hits[k] == 1 {
+                            let _ = std::fs::write(format!("/tmp/sniff-{k}-{packets}.bin"), p);
+                        }
+                    }
+                }
+            }
+            unsafe { libc::close(fd) };
+            (packets, hits)
+        });
+        Self { stop, thread }
+    }
+
+    /// (packets seen, packets holding each needle).
+    fn stop(self) -> (u64, Vec<u64>) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        self.thread.join().unwrap()
+    }
+}
+
+/// A capture of a secured run's loopback traffic holds none of what its diagnostics say in
+/// plain text (the policy's mode and detector, as CDR strings); the same capture of the plain
+/// run holds them. (Topic names do cross in plain text: in the permissions documents the
+/// authentication handshake exchanges, as DDS Security specifies, and in RustDDS's topic
+/// announcements, which it does not protect.)
+#[test]
+fn a_capture_of_a_secured_run_holds_no_plaintext() {
+    if !in_netns("a_capture_of_a_secured_run_holds_no_plaintext") {
+        return;
+    }
+    // CDR strings: a 4-byte length (the terminating NUL counted), the text, a NUL
+    const NEEDLES: &[&[u8]] = &[b"\x09\0\0\0estimate\0", b"\x07\0\0\0motion\0"];
+    let dir = tempfile::tempdir().unwrap();
+    let ks = dir.path().join("keystore");
+    let args = ["--episodes", "2", "--timeout-s", "180"];
+    let sniff = Sniffer::start(NEEDLES);
+    run_node_set(96, &args, dir.path());
+    let (plain_packets, plain_hits) = sniff.stop();
+    assert!(
+        plain_hits.iter().all(|&h| h > 10),
+        "plain run: {plain_hits:?} of {plain_packets} packets"
+    );
+    let secure = [&args[..], &["--secure", ks.to_str().unwrap()]].concat();
+    let sniff = Sniffer::start(NEEDLES);
+    run_node_set(97, &secure, dir.path());
+    let (packets, hits) = sniff.stop();
+    assert!(packets > 1000, "{packets} packets");
+    assert!(
+        hits.iter().all(|&h| h == 0),
+        "secured run: {hits:?} of {packets} packets hold plaintext"
+    );
+}
