@@ -2,7 +2,8 @@
 //! keystore made on first use) reproduces the plain run seed for seed while participants that
 //! do not belong try to join it — this test's own plain participant publishing commands and
 //! reading every topic, a plain recorder and a recorder whose identity comes from another CA
-//! — and none of them receives a sample of the node set's topics.
+//! — and none of them receives a sample of the node set's topics; a capture of its traffic
+//! holds no plain text of its diagnostics; bad keystores are refused by name.
 //!
 //! Runs inside a private loopback-only network namespace (`tests/netns`), on domains of its
 //! own.
@@ -266,8 +267,11 @@ fn a_bad_keystore_is_refused_by_name() {
         ("ROS_SECURITY_STRATEGY", "Enforce"),
     ]);
     assert!(e.contains("ROS_SECURITY_KEYSTORE"), "{e}");
-    // a node given a wrong enclave name
-    let out = Command::new(ipiv())
+    // a node given a wrong enclave name (a node that wrongly started would wait for its
+    // readers: bounded)
+    let out = Command::new("timeout")
+        .arg("60")
+        .arg(ipiv())
         .args(["sim", "--episodes", "1", "--enclave", "/ipiv/nobody"])
         .envs(env.iter().copied())
         .output()
@@ -277,10 +281,12 @@ fn a_bad_keystore_is_refused_by_name() {
 }
 
 /// A participant with a valid identity (the recorder's) that presents permissions of its own
-/// making — signed by another CA, granting it every topic — is refused by the node set: it
-/// pushes the cart at every step and reads the state, and the secured run is the plain one
-/// while it hears nothing. With its real permissions it cannot even be the simulator (a
-/// simulator started in the recorder's enclave fails at its first endpoint, naming it).
+/// making — signed by another CA, granting it every topic — pushes the cart at every step and
+/// reads the state, and the secured run is the plain one while it hears nothing. (It trusts
+/// another permissions CA, so it refuses the node set's permissions as they refuse its: this
+/// shows it gets nothing through, not which side refused; a participant that skipped its own
+/// checks would need another DDS stack.) With its real permissions it cannot even be the
+/// simulator (a simulator started in the recorder's enclave fails at its first endpoint).
 #[test]
 fn a_valid_identity_with_forged_permissions_cannot_drive_the_cart() {
     if !in_netns("a_valid_identity_with_forged_permissions_cannot_drive_the_cart") {
@@ -299,7 +305,9 @@ fn a_valid_identity_with_forged_permissions_cannot_drive_the_cart() {
         ]
     };
     // the recorder's identity with its real permissions: no simulator
-    let out = Command::new(ipiv())
+    let out = Command::new("timeout")
+        .arg("60")
+        .arg(ipiv())
         .env("ROS_DOMAIN_ID", "95")
         .env("RUST_LOG", "error,rustdds=off")
         .args(["sim", "--episodes", "1"])
@@ -488,7 +496,7 @@ fn a_capture_of_a_secured_run_holds_no_plaintext() {
     let ks = dir.path().join("keystore");
     let args = ["--episodes", "2", "--timeout-s", "180"];
     let sniff = Sniffer::start(NEEDLES);
-    run_node_set(96, &args, dir.path());
+    let (_, plain) = run_node_set(96, &args, dir.path());
     let (plain_packets, plain_hits) = sniff.stop();
     assert!(
         plain_hits.iter().all(|&h| h > 10),
@@ -496,8 +504,13 @@ fn a_capture_of_a_secured_run_holds_no_plaintext() {
     );
     let secure = [&args[..], &["--secure", ks.to_str().unwrap()]].concat();
     let sniff = Sniffer::start(NEEDLES);
-    run_node_set(97, &secure, dir.path());
+    let (_, secured) = run_node_set(97, &secure, dir.path());
     let (packets, hits) = sniff.stop();
+    // the diagnostics did cross, encrypted: the monitor got every one the plain run's did
+    let received = |doc: &serde_json::Value| doc["diagnostics_received"].as_u64().unwrap();
+    assert!(received(&plain) > 500);
+    assert_eq!(received(&secured), received(&plain));
+    assert_eq!(episodes(&secured), episodes(&plain));
     assert!(packets > 1000, "{packets} packets");
     assert!(
         hits.iter().all(|&h| h == 0),

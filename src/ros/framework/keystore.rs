@@ -287,12 +287,13 @@ impl Authority {
         let read = |p: &Path| std::fs::read(p).map_err(|e| failed(p, "reading it", e));
         let cert = X509::from_pem(&read(&cert_path)?)
             .map_err(|e| failed(&cert_path, "not a PEM certificate", e))?;
-        let key = PKey::private_key_from_pem(&read(&key_path)?)
+        let key = PKey::private_key_from_pem_callback(&read(&key_path)?, |_: &mut [u8]| Ok(0))
             .map_err(|e| failed(&key_path, "not an unencrypted PEM private key", e))?;
         Ok(Self { key, cert })
     }
 
-    /// `document` signed as detached S/MIME (SHA-256, text), as RustDDS and sros2 read it.
+    /// `document` signed as detached S/MIME (text; SHA-256, OpenSSL's digest for an EC P-256
+    /// key), as RustDDS and sros2 read it.
     pub fn sign(&self, document: &[u8]) -> Result<Vec<u8>> {
         let flags = Pkcs7Flags::DETACHED | Pkcs7Flags::TEXT;
         let sign = || {
@@ -306,12 +307,17 @@ impl Authority {
     /// An identity for enclave `cn`: a new key and its certificate, valid from `from_days`
     /// for `days` days.
     pub fn identity(&self, cn: &str, validity: (i64, i64)) -> Result<(PKey<Private>, X509)> {
-        let make = || {
-            let key = new_key()?;
-            let cert = certificate(cn, &key, Some(self), validity)?;
-            Ok::<_, openssl::error::ErrorStack>((key, cert))
-        };
-        make().map_err(|e| Error::invalid("keystore", format!("the identity of {cn}: {e}")))
+        let key = new_key()
+            .map_err(|e| Error::invalid("keystore", format!("the key of {cn}: {e}")))?;
+        let cert = self.certify(cn, &key, validity)?;
+        Ok((key, cert))
+    }
+
+    /// A certificate for `cn` on `key`, signed by this CA, valid from `from_days` for `days`
+    /// days.
+    pub fn certify(&self, cn: &str, key: &PKey<Private>, validity: (i64, i64)) -> Result<X509> {
+        certificate(cn, key, Some(self), validity)
+            .map_err(|e| Error::invalid("keystore", format!("the identity of {cn}: {e}")))
     }
 }
 
@@ -328,7 +334,14 @@ fn write(path: &Path, bytes: &[u8], private: bool) -> Result<()> {
     }
     use std::io::Write as _;
     o.open(path)
-        .and_then(|mut f| f.write_all(bytes))
+        .and_then(|mut f| {
+            if private {
+                // (an existing file keeps its mode on open: set it)
+                use std::os::unix::fs::PermissionsExt;
+                f.set_permissions(std::fs::Permissions::from_mode(0o600))?;
+            }
+            f.write_all(bytes)
+        })
         .map_err(|e| failed(path, "writing it", e))
 }
 
@@ -356,6 +369,15 @@ fn link(target: &Path, link: &Path) -> Result<()> {
 /// (sros2's too) keeps its CA, governance and enclaves.
 pub fn create(keystore: &Path, grants: &[Grant]) -> Result<Vec<String>> {
     let ca_cert = keystore.join("public/ca.cert.pem");
+    let mut missing = Vec::new();
+    for g in grants {
+        if !enclave_dir(keystore, &g.enclave)?.join("cert.pem").exists() {
+            missing.push(g);
+        }
+    }
+    if ca_cert.exists() && missing.is_empty() {
+        return Ok(Vec::new()); // (the CA's key, perhaps kept elsewhere, is not needed)
+    }
     let ca = if ca_cert.exists() {
         Authority::load(keystore)?
     } else {
@@ -390,11 +412,7 @@ pub fn create(keystore: &Path, grants: &[Grant]) -> Result<Vec<String>> {
         ca
     };
     let mut made = Vec::new();
-    for g in grants {
-        let dir = enclave_dir(keystore, &g.enclave)?;
-        if dir.join("cert.pem").exists() {
-            continue;
-        }
+    for g in missing {
         write_enclave(keystore, &ca, g, (0, i64::from(VALID_DAYS)))?;
         made.push(g.enclave.clone());
     }

@@ -101,7 +101,7 @@ pub fn from_vars(
     enclave_arg: Option<&str>,
 ) -> Result<Option<Settings>> {
     if enable != Some("true") {
-        if let Some(e) = enable.filter(|e| !e.is_empty() && e.eq_ignore_ascii_case("true")) {
+        if let Some(e) = enable.filter(|e| !e.is_empty() && !e.eq_ignore_ascii_case("false")) {
             tracing::warn!(
                 "ROS_SECURITY_ENABLE={e:?}: security is off (ROS 2 turns it on only for \"true\")"
             );
@@ -225,7 +225,9 @@ pub fn check(dir: &Path) -> Result<()> {
             ));
         }
     }
-    let key = PKey::private_key_from_pem(&bytes["key.pem"]).map_err(|e| {
+    // (no password: an encrypted key fails here instead of prompting for one)
+    let no_password = |_: &mut [u8]| Ok(0);
+    let key = PKey::private_key_from_pem_callback(&bytes["key.pem"], no_password).map_err(|e| {
         bad(
             dir,
             "key.pem",
@@ -273,14 +275,14 @@ fn verify_signed(smime: &[u8], ca: &X509) -> std::result::Result<(), String> {
     // S/MIME purpose: sros2's CA carries none) ...
     p7.verify(&certs, &store, Some(&content), None, Pkcs7Flags::NOVERIFY)
         .map_err(|e| format!("its signature does not verify ({e})"))?;
-    // ... and the signer must be the CA, or hold a certificate the CA signed
+    // ... and the signer must be the CA itself (as RustDDS checks it: a certificate the CA
+    // signed, an enclave's own, does not sign documents)
     let signers = p7
         .signers(&certs, Pkcs7Flags::empty())
         .map_err(|e| format!("no signer ({e})"))?;
     let ca_key = ca.public_key().map_err(|e| e.to_string())?;
-    let by_ca = |s: &openssl::x509::X509Ref| {
-        s.public_key().is_ok_and(|k| k.public_eq(&ca_key)) || s.verify(&ca_key).unwrap_or(false)
-    };
+    let by_ca =
+        |s: &openssl::x509::X509Ref| s.public_key().is_ok_and(|k| k.public_eq(&ca_key));
     if signers.is_empty() || !signers.iter().all(by_ca) {
         return Err("not signed by permissions_ca.cert.pem".to_string());
     }
@@ -420,20 +422,37 @@ mod tests {
             std::fs::write(&path, &original).unwrap();
             check(&enclave).unwrap();
         }
-        // an identity from another CA
+        // the enclave's own key certified by another CA
         let other = Authority::new("otherCA").unwrap();
-        let (_, cert) = other.identity(&grant.enclave, (0, 10)).unwrap();
+        let key_pem = std::fs::read(enclave.join("key.pem")).unwrap();
+        let key = openssl::pkey::PKey::private_key_from_pem(&key_pem).unwrap();
+        let cert = other.certify(&grant.enclave, &key, (0, 10)).unwrap();
         let own = std::fs::read(enclave.join("cert.pem")).unwrap();
         std::fs::write(enclave.join("cert.pem"), cert.to_pem().unwrap()).unwrap();
-        let e = check(&enclave).unwrap_err().to_string();
-        assert!(e.contains("cert.pem"), "{e}");
+        refused("not signed by identity_ca.cert.pem");
         std::fs::write(enclave.join("cert.pem"), own).unwrap();
+        // the key encrypted: refused, not a password prompt
+        let cipher = openssl::symm::Cipher::aes_256_cbc();
+        let locked = key.private_key_to_pem_pkcs8_passphrase(cipher, b"pw").unwrap();
+        std::fs::write(enclave.join("key.pem"), locked).unwrap();
+        refused("unencrypted");
+        std::fs::write(enclave.join("key.pem"), &key_pem).unwrap();
+        // permissions signed by the enclave's own key, which the CA certified
+        let xml = std::fs::read(enclave.join("permissions.xml")).unwrap();
+        let ca = Authority::load(dir.path()).unwrap();
+        let by_enclave = Authority {
+            key,
+            cert: X509::from_pem(&std::fs::read(enclave.join("cert.pem")).unwrap()).unwrap(),
+        };
+        std::fs::write(enclave.join("permissions.p7s"), by_enclave.sign(&xml).unwrap()).unwrap();
+        refused("permissions.p7s");
+        std::fs::write(enclave.join("permissions.p7s"), ca.sign(&xml).unwrap()).unwrap();
+        check(&enclave).unwrap();
         // permissions signed by another CA
         let xml = std::fs::read(enclave.join("permissions.xml")).unwrap();
         std::fs::write(enclave.join("permissions.p7s"), other.sign(&xml).unwrap()).unwrap();
         refused("permissions.p7s");
         // an expired identity, signed by the right CA
-        let ca = Authority::load(dir.path()).unwrap();
         keystore::write_enclave(dir.path(), &ca, &grant, (-20, 10)).unwrap();
         refused("expired");
         keystore::write_enclave(dir.path(), &ca, &grant, (0, 10)).unwrap();
