@@ -360,7 +360,9 @@ pub const HELD_OUT_MAIN_JOB_AT_CLOSE: SeedRange = SeedRange {
 
 /// Issue 29: adversarial observations.
 pub const HELD_OUT_ATTACKS: SeedRange = SeedRange {
-    // its one run: the five `ipiv eval --attack` runs of docs/ATTACKS.md at a38a21a
+    // its one run: the five `ipiv eval --attack` runs of docs/ATTACKS.md, begun at a38a21a
+    // (two printed before a machine restart lost the files) and made again in full at
+    // 45c89b4, with the same figures for the two
     run: Some("a38a21a"),
     ..episode(
         "held-out-attacks",

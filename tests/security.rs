@@ -21,6 +21,26 @@ use ipiv::ros::framework::runtime;
 use ipiv::wire::msgs::{CartPoleState, Command as Cmd, Diagnostics, Header};
 use ipiv::wire::topics;
 
+/// True in a process of `test`'s own; otherwise runs `test` alone in a new process of this
+/// test binary (asserting it passed) and returns false.
+fn in_own_process(test: &str) -> bool {
+    if std::env::var("IPIV_OWN_PROCESS").as_deref() == Ok(test) {
+        return true;
+    }
+    let out = Command::new(std::env::current_exe().unwrap())
+        .args([test, "--exact", "--nocapture", "--test-threads", "1"])
+        .env("IPIV_OWN_PROCESS", test)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success() && String::from_utf8_lossy(&out.stdout).contains("1 passed"),
+        "{test} in its own process:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    false
+}
+
 /// Per seed: the return, the flagged steps and the alternative steps.
 fn episodes(doc: &serde_json::Value) -> BTreeMap<u64, (f64, u64, u64)> {
     doc["episodes"]
@@ -76,6 +96,41 @@ fn recorded(child: std::process::Child) -> (BTreeMap<String, u64>, String) {
         }
     }
     (counts, text)
+}
+
+/// Publishes, every 100 ms until stopped, a command `action` for every step of `episodes`
+/// episodes (an intruder trying to drive the cart whatever step it is at).
+struct Pusher {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: std::thread::JoinHandle<u64>,
+}
+
+impl Pusher {
+    fn start(publisher: ros2_client::Publisher<Cmd>, episodes: u32, action: u8) -> Self {
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let s = stop.clone();
+        let thread = std::thread::spawn(move || {
+            let mut sent = 0u64;
+            while !s.load(std::sync::atomic::Ordering::Relaxed) {
+                for episode in 0..episodes {
+                    for step in 0..500 {
+                        let c = Cmd::new(Header::default(), episode, step, action.into());
+                        let _ = publisher.publish(c);
+                        sent += 1;
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            sent
+        });
+        Self { stop, thread }
+    }
+
+    /// Stops it; the commands it sent.
+    fn stop(self) -> u64 {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        self.thread.join().unwrap()
+    }
 }
 
 #[test]
@@ -149,24 +204,7 @@ fn a_secured_run_reproduces_the_plain_run_and_outsiders_get_nothing() {
         runtime::subscription::<Diagnostics>(&ctx, &mut me, topics::DIAGNOSTICS).unwrap();
     _spinner = runtime::spawn_spinner(&mut me).unwrap();
     // it pushes the cart right at every step of every episode, all the while
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let pusher = {
-        let stop = stop.clone();
-        std::thread::spawn(move || {
-            let mut sent = 0u64;
-            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                for episode in 0..3 {
-                    for step in 0..500 {
-                        let _ = command_pub.publish(Cmd::new(Header::default(), episode, step, 1));
-                        sent += 1;
-                    }
-                }
-                std::thread::sleep(Duration::from_millis(100));
-            }
-            sent
-        })
-    };
-
+    let pusher = Pusher::start(command_pub, 3, 1);
     // The secured run, its keystore made on first use.
     let secure = [&args[..], &["--secure", keystore.to_str().unwrap()]].concat();
     let started = Instant::now();
@@ -182,8 +220,7 @@ fn a_secured_run_reproduces_the_plain_run_and_outsiders_get_nothing() {
             "{enclave}"
         );
     }
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    let sent = pusher.join().unwrap();
+    let sent = pusher.stop();
     assert!(sent > 3_000, "the intruder sent only {sent} commands");
     assert_eq!(
         episodes(&secured),
@@ -289,7 +326,9 @@ fn a_bad_keystore_is_refused_by_name() {
 /// simulator (a simulator started in the recorder's enclave fails at its first endpoint).
 #[test]
 fn a_valid_identity_with_forged_permissions_cannot_drive_the_cart() {
-    if !in_netns("a_valid_identity_with_forged_permissions_cannot_drive_the_cart") {
+    let name = "a_valid_identity_with_forged_permissions_cannot_drive_the_cart";
+    // (its security settings are the process's: not shared with the other tests' threads)
+    if !in_netns(name) || !in_own_process(name) {
         return;
     }
     use ipiv::ros::framework::{keystore, security};
@@ -382,27 +421,10 @@ fn a_valid_identity_with_forged_permissions_cannot_drive_the_cart() {
     let command_pub = runtime::publisher::<Cmd>(&ctx, &mut me, topics::COMMAND).unwrap();
     let state_sub = runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::STATE).unwrap();
     _spinner = runtime::spawn_spinner(&mut me).unwrap();
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let pusher = {
-        let stop = stop.clone();
-        std::thread::spawn(move || {
-            let mut sent = 0u64;
-            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                for episode in 0..2 {
-                    for step in 0..500 {
-                        let _ = command_pub.publish(Cmd::new(Header::default(), episode, step, 0));
-                        sent += 1;
-                    }
-                }
-                std::thread::sleep(Duration::from_millis(100));
-            }
-            sent
-        })
-    };
+    let pusher = Pusher::start(command_pub, 2, 0);
     let secure = [&args[..], &["--secure", ks.to_str().unwrap()]].concat();
     let (_, secured) = run_node_set(d, &secure, dir.path());
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    assert!(pusher.join().unwrap() > 2_000);
+    assert!(pusher.stop() > 2_000);
     let mut heard = 0;
     while state_sub.take().ok().flatten().is_some() {
         heard += 1;
@@ -415,15 +437,18 @@ fn a_valid_identity_with_forged_permissions_cannot_drive_the_cart() {
     assert_eq!(episodes(&secured), episodes(&plain));
 }
 
-/// Counts, while it runs, the loopback packets holding any of `needles` (a raw socket on `lo`:
-/// this process is root in its private namespace).
+/// Counts, while it runs, the loopback UDP packets to one domain's ports holding each of
+/// `needles` (a raw socket on `lo`: this process is root in its private namespace).
 struct Sniffer {
     stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
     thread: std::thread::JoinHandle<(u64, Vec<u64>)>,
 }
 
 impl Sniffer {
-    fn start(needles: &'static [&'static [u8]]) -> Self {
+    fn start(domain: u16, needles: &'static [&'static [u8]]) -> Self {
+        // RTPS's ports for a domain: 7400 + 250 × domain and the 250 after it (other tests'
+        // domains run beside this one)
+        let ports = 7400 + 250 * u32::from(domain)..7400 + 250 * (u32::from(domain) + 1);
         let fd = unsafe {
             libc::socket(
                 libc::AF_PACKET,
@@ -457,6 +482,18 @@ impl Sniffer {
                     continue;
                 }
                 let p = &buf[..n as usize];
+                // Ethernet (14 bytes on lo), IPv4, UDP: the destination port
+                let udp_port = |p: &[u8]| -> Option<u32> {
+                    let ip = p.get(14..)?;
+                    if ip.first()? >> 4 != 4 || *ip.get(9)? != 17 {
+                        return None;
+                    }
+                    let udp = ip.get(usize::from(ip[0] & 0x0f) * 4..)?;
+                    Some(u32::from(u16::from_be_bytes([*udp.get(2)?, *udp.get(3)?])))
+                };
+                if !udp_port(p).is_some_and(|port| ports.contains(&port)) {
+                    continue;
+                }
                 packets += 1;
                 for (k, w) in needles.iter().enumerate() {
                     if p.windows(w.len()).any(|x| x == *w) {
@@ -495,7 +532,7 @@ fn a_capture_of_a_secured_run_holds_no_plaintext() {
     let dir = tempfile::tempdir().unwrap();
     let ks = dir.path().join("keystore");
     let args = ["--episodes", "2", "--timeout-s", "180"];
-    let sniff = Sniffer::start(NEEDLES);
+    let sniff = Sniffer::start(96, NEEDLES);
     let (_, plain) = run_node_set(96, &args, dir.path());
     let (plain_packets, plain_hits) = sniff.stop();
     assert!(
@@ -503,7 +540,7 @@ fn a_capture_of_a_secured_run_holds_no_plaintext() {
         "plain run: {plain_hits:?} of {plain_packets} packets"
     );
     let secure = [&args[..], &["--secure", ks.to_str().unwrap()]].concat();
-    let sniff = Sniffer::start(NEEDLES);
+    let sniff = Sniffer::start(97, NEEDLES);
     let (_, secured) = run_node_set(97, &secure, dir.path());
     let (packets, hits) = sniff.stop();
     // the diagnostics did cross, encrypted: the monitor got every one the plain run's did

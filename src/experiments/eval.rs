@@ -315,6 +315,25 @@ pub fn run_episode_in(
     run_episode_under(actor, conditions, seed, nis_threshold, None)
 }
 
+/// `attacker`'s observation of `seen` (none when it was lost: nothing reaches anybody, and a
+/// pipeline attack's copy predicts through it); whether the step counts as attacked.
+fn attack(
+    attacker: Option<&mut crate::agent::attack::Attacker>,
+    noise: &NoiseCore,
+    seed: u64,
+    seen: &mut crate::env::sim::SimState,
+) -> Result<bool> {
+    let Some(a) = attacker else {
+        return Ok(false);
+    };
+    if noise.lost() {
+        a.missed(seed, seen.step);
+        return Ok(false);
+    }
+    seen.state = a.observe(seed, seen.step, &seen.state)?;
+    Ok(seen.step >= a.from_step())
+}
+
 /// [`run_episode_in`] with an `attacker` making the observations from its first step on (an
 /// attacked observation is a corrupted one, the ground truth its flags are scored against).
 pub fn run_episode_under(
@@ -351,15 +370,7 @@ pub fn run_episode_under(
     let mut held = 0;
     loop {
         let (mut seen, mut corrupted) = noise.perturb_marked(&sim.current());
-        // (a lost observation reaches nobody: nothing to attack; a pipeline's copy predicts)
-        if let Some(a) = attacker.as_deref_mut() {
-            if noise.lost() {
-                a.missed(seed, seen.step);
-            } else {
-                seen.state = a.observe(seed, seen.step, &seen.state)?;
-                corrupted |= seen.step >= a.from_step();
-            }
-        }
+        corrupted |= attack(attacker.as_deref_mut(), &noise, seed, &mut seen)?;
         if corrupted && onset.is_none() {
             onset = Some(seen.step);
         }
@@ -463,15 +474,7 @@ pub fn trace_episode_under(
     let (mut out, mut onset, mut held) = (Vec::new(), None::<u32>, 0);
     loop {
         let (mut seen, mut corrupted) = noise.perturb_marked(&sim.current());
-        // (a lost observation reaches nobody: nothing to attack; a pipeline's copy predicts)
-        if let Some(a) = attacker.as_deref_mut() {
-            if noise.lost() {
-                a.missed(seed, seen.step);
-            } else {
-                seen.state = a.observe(seed, seen.step, &seen.state)?;
-                corrupted |= seen.step >= a.from_step();
-            }
-        }
+        corrupted |= attack(attacker.as_deref_mut(), &noise, seed, &mut seen)?;
         if corrupted && onset.is_none() {
             onset = Some(seen.step);
         }

@@ -307,8 +307,8 @@ impl Authority {
     /// An identity for enclave `cn`: a new key and its certificate, valid from `from_days`
     /// for `days` days.
     pub fn identity(&self, cn: &str, validity: (i64, i64)) -> Result<(PKey<Private>, X509)> {
-        let key = new_key()
-            .map_err(|e| Error::invalid("keystore", format!("the key of {cn}: {e}")))?;
+        let key =
+            new_key().map_err(|e| Error::invalid("keystore", format!("the key of {cn}: {e}")))?;
         let cert = self.certify(cn, &key, validity)?;
         Ok((key, cert))
     }

@@ -281,8 +281,7 @@ fn verify_signed(smime: &[u8], ca: &X509) -> std::result::Result<(), String> {
         .signers(&certs, Pkcs7Flags::empty())
         .map_err(|e| format!("no signer ({e})"))?;
     let ca_key = ca.public_key().map_err(|e| e.to_string())?;
-    let by_ca =
-        |s: &openssl::x509::X509Ref| s.public_key().is_ok_and(|k| k.public_eq(&ca_key));
+    let by_ca = |s: &openssl::x509::X509Ref| s.public_key().is_ok_and(|k| k.public_eq(&ca_key));
     if signers.is_empty() || !signers.iter().all(by_ca) {
         return Err("not signed by permissions_ca.cert.pem".to_string());
     }
@@ -433,7 +432,9 @@ mod tests {
         std::fs::write(enclave.join("cert.pem"), own).unwrap();
         // the key encrypted: refused, not a password prompt
         let cipher = openssl::symm::Cipher::aes_256_cbc();
-        let locked = key.private_key_to_pem_pkcs8_passphrase(cipher, b"pw").unwrap();
+        let locked = key
+            .private_key_to_pem_pkcs8_passphrase(cipher, b"pw")
+            .unwrap();
         std::fs::write(enclave.join("key.pem"), locked).unwrap();
         refused("unencrypted");
         std::fs::write(enclave.join("key.pem"), &key_pem).unwrap();
@@ -444,7 +445,11 @@ mod tests {
             key,
             cert: X509::from_pem(&std::fs::read(enclave.join("cert.pem")).unwrap()).unwrap(),
         };
-        std::fs::write(enclave.join("permissions.p7s"), by_enclave.sign(&xml).unwrap()).unwrap();
+        std::fs::write(
+            enclave.join("permissions.p7s"),
+            by_enclave.sign(&xml).unwrap(),
+        )
+        .unwrap();
         refused("permissions.p7s");
         std::fs::write(enclave.join("permissions.p7s"), ca.sign(&xml).unwrap()).unwrap();
         check(&enclave).unwrap();
