@@ -21,28 +21,19 @@ use crate::ros::nodes::policy_node;
 use crate::ros::nodes::sim_clock::Clock;
 use crate::ros::nodes::sim_node::{self, SimConfig};
 
-/// A child's part of the run plan in `path`, and the priority the plan gives the nodes; in a
-/// secured plan the child runs in its node's enclave.
+/// A child's part of the run plan in `path` (`what`: its name in an error), and the priority
+/// the plan gives the nodes; in a secured plan the child runs in `node`'s enclave.
 fn part<T>(
     path: &Path,
     pick: impl FnOnce(&RunPlan) -> Option<T>,
-    what: &str,
+    (node, what): (&str, &str),
 ) -> anyhow::Result<(T, Option<Priority>)> {
     let plan = RunPlan::load(path)?;
     let part =
         pick(&plan).with_context(|| format!("the run plan {} has no {what}", path.display()))?;
     if let Some(keystore) = &plan.parts().security {
-        let node = match what {
-            "simulator" => "sim",
-            "noise injector" => "noise",
-            "live view" => "live_view",
-            other => other,
-        };
-        crate::ros::framework::security::configure(crate::ros::framework::security::Settings {
-            keystore: keystore.clone(),
-            enclave: crate::ros::framework::keystore::enclave_of(node),
-            strategy: crate::ros::framework::security::Strategy::Enforce,
-        });
+        use crate::ros::framework::security;
+        security::configure(security::Settings::node_set(keystore, node));
     }
     Ok((part, plan.parts().scheduler.priority()))
 }
@@ -97,7 +88,14 @@ fn duration_arg(d: Option<f64>) -> anyhow::Result<Option<Duration>> {
 
 pub fn view(a: ViewArgs) -> anyhow::Result<()> {
     let cfg = match &a.plan {
-        Some(p) => part(p, |plan| plan.parts().view.clone(), "live view")?.0,
+        Some(p) => {
+            part(
+                p,
+                |plan| plan.parts().view.clone(),
+                ("live_view", "live view"),
+            )?
+            .0
+        }
         None => crate::ros::tools::live_view::ViewConfig {
             dds: a.dds.options()?,
             addr: crate::commands::node_args::parse_addr(&a.addr).context("--addr")?,
@@ -125,7 +123,14 @@ pub fn view(a: ViewArgs) -> anyhow::Result<()> {
 
 pub fn record(a: RecordArgs) -> anyhow::Result<()> {
     let cfg = match &a.plan {
-        Some(p) => part(p, |plan| plan.parts().record.clone(), "recorder")?.0,
+        Some(p) => {
+            part(
+                p,
+                |plan| plan.parts().record.clone(),
+                ("recorder", "recorder"),
+            )?
+            .0
+        }
         None => crate::ros::tools::recorder::RecordConfig {
             dds: a.dds.options()?,
             duration: duration_arg(a.duration_s)?,
@@ -151,7 +156,11 @@ pub fn record(a: RecordArgs) -> anyhow::Result<()> {
 pub fn sim(a: SimArgs) -> anyhow::Result<()> {
     let (cfg, priority, quiet) = match &a.plan {
         Some(p) => {
-            let (cfg, priority) = part(p, |plan| Some(plan.parts().sim.clone()), "simulator")?;
+            let (cfg, priority) = part(
+                p,
+                |plan| Some(plan.parts().sim.clone()),
+                ("sim", "simulator"),
+            )?;
             (cfg, priority, true) // `ipiv run` prints its own summary
         }
         None => {
@@ -200,7 +209,7 @@ pub fn noise(a: NoiseArgs) -> anyhow::Result<()> {
         Some(p) => {
             let pick =
                 |plan: &RunPlan| Some((plan.parts().noise.clone(), plan.parts().policy.clone()));
-            let ((cfg, policy), priority) = part(p, pick, "noise injector")?;
+            let ((cfg, policy), priority) = part(p, pick, ("noise", "noise injector"))?;
             (cfg, Some(policy), priority)
         }
         None => (
@@ -274,7 +283,11 @@ pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
     // The priority first: the threads a checkpoint's load starts run under it too.
     let (spec, ipiv) = match &a.plan {
         Some(p) => {
-            let (spec, priority) = part(p, |plan| Some(plan.parts().policy.clone()), "policy")?;
+            let (spec, priority) = part(
+                p,
+                |plan| Some(plan.parts().policy.clone()),
+                ("policy", "policy"),
+            )?;
             apply(priority);
             let ipiv = load_policy_agent(&spec.ipiv)?;
             (spec, ipiv)

@@ -274,18 +274,14 @@ fn secured(
     let Some(keystore) = secured_keystore(secure)? else {
         return Ok(None);
     };
-    use crate::ros::framework::{keystore::enclave_of, security};
+    use crate::ros::framework::security;
     let optional = [("recorder", recording), ("live_view", viewing)];
     let used = ["sim", "noise", "policy", "monitor"]
         .into_iter()
         .chain(optional.into_iter().filter(|o| o.1).map(|o| o.0));
     for node in used {
-        security::locate(&security::Settings {
-            keystore: keystore.clone(),
-            enclave: enclave_of(node),
-            strategy: security::Strategy::Enforce,
-        })
-        .with_context(|| format!("--secure {}", keystore.display()))?;
+        security::locate(&security::Settings::node_set(&keystore, node))
+            .with_context(|| format!("--secure {}", keystore.display()))?;
     }
     Ok(Some(keystore))
 }
@@ -472,11 +468,8 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
 fn launch_and_print(plan: &RunPlan, plan_file: &std::path::Path) -> anyhow::Result<()> {
     // the launcher's own participant (the monitor) runs in its enclave too
     if let Some(keystore) = &plan.parts().security {
-        crate::ros::framework::security::configure(crate::ros::framework::security::Settings {
-            keystore: keystore.clone(),
-            enclave: crate::ros::framework::keystore::enclave_of("monitor"),
-            strategy: crate::ros::framework::security::Strategy::Enforce,
-        });
+        use crate::ros::framework::security;
+        security::configure(security::Settings::node_set(keystore, "monitor"));
     }
     let host_listener = match plan.parts().view {
         Some(_) => crate::ros::tools::host_port::claim()?,

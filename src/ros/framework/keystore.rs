@@ -22,7 +22,7 @@ use openssl::x509::extension::{BasicConstraints, KeyUsage};
 use openssl::x509::{X509Builder, X509NameBuilder, X509};
 
 use crate::error::{Error, Result};
-use crate::ros::framework::security::enclave_dir;
+use crate::ros::framework::security::{enclave_dir, enclave_of};
 use crate::wire::topics;
 
 /// How long a certificate and a grant made here stay valid (sros2's ten years).
@@ -90,7 +90,7 @@ pub fn node_set_grants() -> Vec<Grant> {
             lifecycle_client(&mut p, &mut s);
         }
         Grant {
-            enclave: format!("/ipiv/{node}"),
+            enclave: enclave_of(node),
             publish: p,
             subscribe: s,
         }
@@ -113,11 +113,6 @@ pub fn node_set_grants() -> Vec<Grant> {
         grant("recorder", &[], &recorded),
         grant("live_view", &[], &recorded),
     ]
-}
-
-/// The enclave a node of the node set runs in (`sim` → `/ipiv/sim`).
-pub fn enclave_of(node: &str) -> String {
-    format!("/ipiv/{node}")
 }
 
 /// What went wrong making a keystore, naming the file.

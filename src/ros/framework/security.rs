@@ -40,6 +40,23 @@ pub struct Settings {
     pub strategy: Strategy,
 }
 
+impl Settings {
+    /// The node set's enclave of `node` in `keystore`, enforced (what `ipiv run --secure`
+    /// gives each of its processes).
+    pub fn node_set(keystore: &Path, node: &str) -> Self {
+        Self {
+            keystore: keystore.to_path_buf(),
+            enclave: enclave_of(node),
+            strategy: Strategy::Enforce,
+        }
+    }
+}
+
+/// The enclave a process of the node set runs in (`sim` → `/ipiv/sim`).
+pub fn enclave_of(node: &str) -> String {
+    format!("/ipiv/{node}")
+}
+
 /// An enclave whose files were found and checked.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Enclave {
