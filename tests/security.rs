@@ -98,39 +98,55 @@ fn recorded(child: std::process::Child) -> (BTreeMap<String, u64>, String) {
     (counts, text)
 }
 
-/// Publishes, every 100 ms until stopped, a command `action` for every step of `episodes`
-/// episodes (an intruder trying to drive the cart whatever step it is at).
-struct Pusher {
+/// A thread that runs until stopped, and what it returns then.
+struct Background<T> {
     stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
-    thread: std::thread::JoinHandle<u64>,
+    thread: std::thread::JoinHandle<T>,
 }
 
-impl Pusher {
-    fn start(publisher: ros2_client::Publisher<Cmd>, episodes: u32, action: u8) -> Self {
+impl<T: Send + 'static> Background<T> {
+    /// Runs `work`, which should return once the flag it is given is set.
+    fn spawn(work: impl FnOnce(&std::sync::atomic::AtomicBool) -> T + Send + 'static) -> Self {
         let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
         let s = stop.clone();
-        let thread = std::thread::spawn(move || {
-            let mut sent = 0u64;
-            while !s.load(std::sync::atomic::Ordering::Relaxed) {
-                for episode in 0..episodes {
-                    for step in 0..500 {
-                        let c = Cmd::new(Header::default(), episode, step, action.into());
-                        let _ = publisher.publish(c);
-                        sent += 1;
-                    }
-                }
-                std::thread::sleep(Duration::from_millis(100));
-            }
-            sent
-        });
+        let thread = std::thread::spawn(move || work(&s));
         Self { stop, thread }
     }
 
-    /// Stops it; the commands it sent.
-    fn stop(self) -> u64 {
+    /// Stops it; what it returned.
+    fn stop(self) -> T {
         self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
         self.thread.join().unwrap()
     }
+}
+
+/// The environment that runs a process in `enclave` of `keystore`, enforced.
+fn secured_env(keystore: &Path, enclave: &str) -> Vec<(&'static str, String)> {
+    vec![
+        ("ROS_SECURITY_ENABLE", "true".to_string()),
+        ("ROS_SECURITY_STRATEGY", "Enforce".to_string()),
+        ("ROS_SECURITY_KEYSTORE", keystore.display().to_string()),
+        ("ROS_SECURITY_ENCLAVE_OVERRIDE", enclave.to_string()),
+    ]
+}
+
+/// Publishes, every 100 ms until stopped, a command `action` for every step of `episodes`
+/// episodes (an intruder trying to drive the cart whatever step it is at); the commands sent.
+fn pusher(publisher: ros2_client::Publisher<Cmd>, episodes: u32, action: u8) -> Background<u64> {
+    Background::spawn(move |stop| {
+        let mut sent = 0u64;
+        while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+            for episode in 0..episodes {
+                for step in 0..500 {
+                    let c = Cmd::new(Header::default(), episode, step, action.into());
+                    let _ = publisher.publish(c);
+                    sent += 1;
+                }
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        sent
+    })
 }
 
 #[test]
@@ -167,23 +183,12 @@ fn a_secured_run_reproduces_the_plain_run_and_outsiders_get_nothing() {
         .output()
         .unwrap();
     assert!(made.status.success(), "{made:?}");
-    let secured_env = |ks: &Path| {
-        vec![
-            ("ROS_SECURITY_ENABLE", "true".to_string()),
-            ("ROS_SECURITY_STRATEGY", "Enforce".to_string()),
-            ("ROS_SECURITY_KEYSTORE", ks.display().to_string()),
-            (
-                "ROS_SECURITY_ENCLAVE_OVERRIDE",
-                "/ipiv/recorder".to_string(),
-            ),
-        ]
-    };
     let plain_rec = recorder(d, &dir.path().join("plain_bag"), 40, &[]);
     let foreign_rec = recorder(
         d,
         &dir.path().join("foreign_bag"),
         40,
-        &secured_env(&foreign),
+        &secured_env(&foreign, "/ipiv/recorder"),
     );
 
     let dds = DdsOptions {
@@ -204,7 +209,7 @@ fn a_secured_run_reproduces_the_plain_run_and_outsiders_get_nothing() {
         runtime::subscription::<Diagnostics>(&ctx, &mut me, topics::DIAGNOSTICS).unwrap();
     _spinner = runtime::spawn_spinner(&mut me).unwrap();
     // it pushes the cart right at every step of every episode, all the while
-    let pusher = Pusher::start(command_pub, 3, 1);
+    let pusher = pusher(command_pub, 3, 1);
     // The secured run, its keystore made on first use.
     let secure = [&args[..], &["--secure", keystore.to_str().unwrap()]].concat();
     let started = Instant::now();
@@ -335,14 +340,6 @@ fn a_valid_identity_with_forged_permissions_cannot_drive_the_cart() {
     let dir = tempfile::tempdir().unwrap();
     let ks = dir.path().join("keystore");
     keystore::create(&ks, &keystore::node_set_grants()).unwrap();
-    let env = |enclave: &str| {
-        vec![
-            ("ROS_SECURITY_ENABLE", "true".to_string()),
-            ("ROS_SECURITY_STRATEGY", "Enforce".to_string()),
-            ("ROS_SECURITY_KEYSTORE", ks.display().to_string()),
-            ("ROS_SECURITY_ENCLAVE_OVERRIDE", enclave.to_string()),
-        ]
-    };
     // the recorder's identity with its real permissions: no simulator
     let out = Command::new("timeout")
         .arg("60")
@@ -350,7 +347,7 @@ fn a_valid_identity_with_forged_permissions_cannot_drive_the_cart() {
         .env("ROS_DOMAIN_ID", "95")
         .env("RUST_LOG", "error,rustdds=off")
         .args(["sim", "--episodes", "1"])
-        .envs(env("/ipiv/recorder").iter().map(|(k, v)| (*k, v.as_str())))
+        .envs(secured_env(&ks, "/ipiv/recorder"))
         .output()
         .unwrap();
     let e = String::from_utf8_lossy(&out.stderr);
@@ -421,7 +418,7 @@ fn a_valid_identity_with_forged_permissions_cannot_drive_the_cart() {
     let command_pub = runtime::publisher::<Cmd>(&ctx, &mut me, topics::COMMAND).unwrap();
     let state_sub = runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::STATE).unwrap();
     _spinner = runtime::spawn_spinner(&mut me).unwrap();
-    let pusher = Pusher::start(command_pub, 2, 0);
+    let pusher = pusher(command_pub, 2, 0);
     let secure = [&args[..], &["--secure", ks.to_str().unwrap()]].concat();
     let (_, secured) = run_node_set(d, &secure, dir.path());
     assert!(pusher.stop() > 2_000);
@@ -437,15 +434,10 @@ fn a_valid_identity_with_forged_permissions_cannot_drive_the_cart() {
     assert_eq!(episodes(&secured), episodes(&plain));
 }
 
-/// Counts, while it runs, the loopback UDP packets to one domain's ports holding each of
-/// `needles` (a raw socket on `lo`: this process is root in its private namespace).
-struct Sniffer {
-    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
-    thread: std::thread::JoinHandle<(u64, Vec<u64>)>,
-}
-
-impl Sniffer {
-    fn start(domain: u16, needles: &'static [&'static [u8]]) -> Self {
+/// Counts, until stopped, the loopback UDP packets to one domain's ports, and those holding
+/// each of `needles` (a raw socket on `lo`: this process is root in its private namespace).
+fn sniffer(domain: u16, needles: &'static [&'static [u8]]) -> Background<(u64, Vec<u64>)> {
+    {
         // RTPS's ports for a domain: 7400 + 250 × domain and the 250 after it (other tests'
         // domains run beside this one)
         let ports = 7400 + 250 * u32::from(domain)..7400 + 250 * (u32::from(domain) + 1);
@@ -471,12 +463,10 @@ impl Sniffer {
             )
         };
         assert_eq!(set, 0);
-        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-        let s = stop.clone();
-        let thread = std::thread::spawn(move || {
+        Background::spawn(move |stop| {
             let (mut packets, mut hits) = (0u64, vec![0u64; needles.len()]);
             let mut buf = vec![0u8; 70_000];
-            while !s.load(std::sync::atomic::Ordering::Relaxed) {
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
                 let n = unsafe { libc::recv(fd, buf.as_mut_ptr().cast(), buf.len(), 0) };
                 if n <= 0 {
                     continue;
@@ -498,22 +488,12 @@ impl Sniffer {
                 for (k, w) in needles.iter().enumerate() {
                     if p.windows(w.len()).any(|x| x == *w) {
                         hits[k] += 1;
-                        if std::env::var_os("IPIV_SNIFF_DUMP").is_some() && hits[k] == 1 {
-                            let _ = std::fs::write(format!("/tmp/sniff-{k}-{packets}.bin"), p);
-                        }
                     }
                 }
             }
             unsafe { libc::close(fd) };
             (packets, hits)
-        });
-        Self { stop, thread }
-    }
-
-    /// (packets seen, packets holding each needle).
-    fn stop(self) -> (u64, Vec<u64>) {
-        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
-        self.thread.join().unwrap()
+        })
     }
 }
 
@@ -532,7 +512,7 @@ fn a_capture_of_a_secured_run_holds_no_plaintext() {
     let dir = tempfile::tempdir().unwrap();
     let ks = dir.path().join("keystore");
     let args = ["--episodes", "2", "--timeout-s", "180"];
-    let sniff = Sniffer::start(96, NEEDLES);
+    let sniff = sniffer(96, NEEDLES);
     let (_, plain) = run_node_set(96, &args, dir.path());
     let (plain_packets, plain_hits) = sniff.stop();
     assert!(
@@ -540,7 +520,7 @@ fn a_capture_of_a_secured_run_holds_no_plaintext() {
         "plain run: {plain_hits:?} of {plain_packets} packets"
     );
     let secure = [&args[..], &["--secure", ks.to_str().unwrap()]].concat();
-    let sniff = Sniffer::start(97, NEEDLES);
+    let sniff = sniffer(97, NEEDLES);
     let (_, secured) = run_node_set(97, &secure, dir.path());
     let (packets, hits) = sniff.stop();
     // the diagnostics did cross, encrypted: the monitor got every one the plain run's did
