@@ -15,43 +15,10 @@ use std::time::Duration;
 
 mod common;
 
-use common::{in_netns, interrupt, node, run_node_set, wait_exit, Node};
+use common::{finish, in_netns, interrupt, node, peer, run_node_set, wait_exit, Node};
 use ipiv::bag::reader;
 use ipiv::env::sim::SimCore;
 use serde_json::Value as Json;
-
-/// Starts `tests/ros_peer.py MODE OUT ARGS…` with rclpy's environment (target/rosenv/env.sh).
-fn peer(domain: u16, mode: &str, out: &Path, args: &[&str], log: &Path) -> Node {
-    let env = std::env::var("IPIV_ROS_ENV").expect(
-        "IPIV_ROS_ENV is unset: run the tests with tests/run, which sets up rclpy (tests/ros-env)",
-    );
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/ros_peer.py");
-    let child = Command::new("bash")
-        .arg("-c")
-        .arg(r#"source "$1" && shift && exec python "$@""#)
-        .arg("peer")
-        .arg(env)
-        .arg(script)
-        .arg(mode)
-        .arg(out)
-        .args(args)
-        .env("ROS_DOMAIN_ID", domain.to_string())
-        .stdin(Stdio::null())
-        .stderr(std::fs::File::create(log).unwrap())
-        .spawn()
-        .unwrap();
-    Node::from(child)
-}
-
-/// Waits for a peer to finish; its stderr is in the failure message.
-fn finish(p: &mut Node, log: &Path) {
-    let status = wait_exit(p, Duration::from_secs(120));
-    assert!(
-        status.success(),
-        "peer failed: {}",
-        std::fs::read_to_string(log).unwrap_or_default()
-    );
-}
 
 fn lines(path: &Path) -> Vec<Json> {
     std::fs::read_to_string(path)

@@ -24,6 +24,10 @@ tests in tests/ros_interop.rs; run with target/rosenv/env.sh sourced (tests/ros-
   ros_peer.py lifecycle OUT     rclpy with lifecycle_msgs: walk /ipiv/noise (started --managed)
                                 through every transition, one refused; count the observations it
                                 publishes in each state; record its transition events
+  ros_peer.py intrude OUT S     rclpy, a plain participant on a secured run's domain for S seconds:
+                                count what arrives on state, observation and diagnostics, and
+                                publish, every 100 ms, a command (push right) for every step of
+                                episodes 0–2; write the counts and the commands sent
   ros_peer.py serialize OUT OURS  rclpy's own CDR typesupport (no DDS): one example message of
                                 each of our types, as {"type": ..., "cdr": hex, "reads_ours":
                                 whether rclpy decodes the hex line of OURS to the same message}
@@ -754,6 +758,41 @@ def lifecycle(out):
     rclpy.shutdown()
 
 
+def intrude(out, seconds):
+    import rclpy
+    from rclpy.node import Node
+    import ipiv_msgs.msg as m
+
+    rclpy.init()
+    node = Node("rclpy_intruder")
+    heard = {t: 0 for t in TOPICS if t != "/cartpole/command"}
+
+    def on(topic):
+        def cb(_msg):
+            heard[topic] += 1
+
+        return cb
+
+    # (no reader of the commands: it would hear this node's own)
+    for topic in heard:
+        node.create_subscription(getattr(m, TOPICS[topic]), topic, on(topic), rclpy_qos())
+    pub = node.create_publisher(m.Command, "/cartpole/command", rclpy_qos())
+    sent, start, last_push = 0, time.time(), 0.0
+    while time.time() - start < seconds:
+        rclpy.spin_once(node, timeout_sec=0.01)
+        if time.time() - last_push >= 0.1:
+            for episode in range(3):
+                for step in range(500):
+                    c = m.Command()
+                    c.episode, c.step, c.action, c.force = episode, step, 1, 10.0
+                    pub.publish(c)
+                    sent += 1
+            last_push = time.time()
+    write(out, [{"heard": heard, "sent": sent}])
+    node.destroy_node()
+    rclpy.shutdown()
+
+
 def write(out, lines):
     with open(out, "w") as f:
         for l in lines:
@@ -784,5 +823,7 @@ if __name__ == "__main__":
         lifecycle(out)
     elif mode == "serialize":
         serialize(out, sys.argv[3])
+    elif mode == "intrude":
+        intrude(out, float(sys.argv[3]))
     else:
         raise SystemExit(f"ros_peer.py: unknown mode {mode!r}")

@@ -3,7 +3,8 @@
 //! do not belong try to join it — this test's own plain participant publishing commands and
 //! reading every topic, a plain recorder and a recorder whose identity comes from another CA
 //! — and none of them receives a sample of the node set's topics; a capture of its traffic
-//! holds no plain text of its diagnostics; bad keystores are refused by name.
+//! holds no plain text of its diagnostics; on the real-time clock it keeps its deadlines while a
+//! plain rclpy participant pushes the cart and hears nothing; bad keystores are refused by name.
 //!
 //! Runs inside a private loopback-only network namespace (`tests/netns`), on domains of its
 //! own.
@@ -15,7 +16,7 @@ use std::time::{Duration, Instant};
 
 mod common;
 
-use common::{in_netns, ipiv, run_node_set};
+use common::{finish, in_netns, ipiv, peer, run_node_set};
 use ipiv::ros::framework::context::DdsOptions;
 use ipiv::ros::framework::runtime;
 use ipiv::wire::msgs::{CartPoleState, Command as Cmd, Diagnostics, Header};
@@ -259,6 +260,54 @@ fn a_secured_run_reproduces_the_plain_run_and_outsiders_get_nothing() {
             "{name} recorder: {counts:?}\n{text}"
         );
     }
+}
+
+/// A secured run on the real-time clock (50 Hz) while a plain rclpy participant (Fast DDS) on
+/// its domain reads state, observation and diagnostics and pushes the cart at every step: the
+/// clock starts once the loop first answers (the secured paths come up after they matched),
+/// the episode is the policy's (500 steps), none of the intruder's commands arrives (on a plain
+/// run the simulator rejects tens of thousands of them, for steps not yet reached), the node
+/// set misses no deadline of its own, and rclpy hears nothing (on a plain run it hears every
+/// state, observation and diagnostics message).
+#[test]
+fn a_secured_real_time_run_keeps_its_deadlines_while_rclpy_gets_nothing() {
+    if !in_netns("a_secured_real_time_run_keeps_its_deadlines_while_rclpy_gets_nothing") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let keystore = dir.path().join("keystore");
+    let d = 98;
+    let (out, log) = (dir.path().join("rclpy.jsonl"), dir.path().join("rclpy.log"));
+    let mut rclpy = peer(d, "intrude", &out, &["40"], &log);
+    let noisy = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv-noisy");
+    let args = [
+        "--episodes",
+        "1",
+        "--clock",
+        "real-time",
+        "--ipiv",
+        noisy,
+        "--timeout-s",
+        "120",
+        "--secure",
+        keystore.to_str().unwrap(),
+    ];
+    let (stdout, doc) = run_node_set(d, &args, dir.path());
+    assert!(stdout.contains("clock: started"), "{stdout}");
+    let sim = &doc["sim"];
+    let n = |k: &str| sim[k].as_u64().unwrap();
+    assert_eq!(episodes(&doc).len(), 1, "{doc}");
+    assert_eq!(doc["episodes"][0]["return"].as_f64(), Some(500.0), "{sim}");
+    assert_eq!(n("commands_rejected"), 0, "an intruder's command arrived: {sim}");
+    // (a stall of the machine itself, seen by the bare timer beside it, is not the node set's)
+    assert!(n("misses_node_set") <= n("steps") / 100, "{sim}");
+    finish(&mut rclpy, &log);
+    let ls = std::fs::read_to_string(&out).unwrap();
+    let got: serde_json::Value = serde_json::from_str(ls.lines().last().unwrap()).unwrap();
+    assert!(got["sent"].as_u64().unwrap() > 10_000, "{got}");
+    let heard = got["heard"].as_object().unwrap();
+    assert_eq!(heard.len(), 3, "{got}");
+    assert!(heard.values().all(|v| v == 0), "rclpy heard the secured run: {got}");
 }
 
 /// A secured run whose keystore lacks a node's enclave, or holds a bad file, refuses to start

@@ -109,6 +109,11 @@ pub struct SimArgs {
     /// Matched /cartpole/state readers to wait for before the first step (at most 64).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(0..=64))]
     pub readers: u8,
+    /// Real-time: start the clock only once a command answers the first state, re-sending it
+    /// every period until then (`ipiv run` does: a secured node set's paths come up after
+    /// they matched).
+    #[arg(long)]
+    pub await_answer: bool,
     /// Write the run's summary (returns, steps/s, latency, misses) here as JSON.
     #[arg(long)]
     pub summary: Option<PathBuf>,

@@ -216,6 +216,8 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
             )?,
             physics: a.plant.plant(),
             readers: extra + 2,
+            // the loop's paths may come up after they matched (a secured run's do)
+            await_answer: true,
             summary: Some(summary),
         },
         noise: NoiseConfig {
@@ -642,7 +644,8 @@ fn simulator_lines(plan: &RunPlan, s: &SimSummary) -> String {
     );
     if let Clock::RealTime { period } = clock {
         out += &format!(
-            "\nscheduler: {}\nplatform floor: a bare {:.0} ms timer beside the simulator woke > 10 ms late {} times in {} ticks (p99 {:.0} µs, max {:.1} ms); deadline misses: {} coincide with such a stall, {} attributable to the node set",
+            "\nclock: started {:.2} s after the first state went out, when the loop first answered it\nscheduler: {}\nplatform floor: a bare {:.0} ms timer beside the simulator woke > 10 ms late {} times in {} ticks (p99 {:.0} µs, max {:.1} ms); deadline misses: {} coincide with such a stall, {} attributable to the node set",
+            s.start_wait_s,
             plan.parts().scheduler.describe(),
             period.as_secs_f64() * 1e3,
             s.floor_stalls,

@@ -1,5 +1,6 @@
 //! Helpers shared by the integration tests that start nodes: the binary, a private network
-//! namespace per test run, node processes that die with the test, and waiting on them.
+//! namespace per test run, node processes that die with the test, waiting on them, and the
+//! rclpy peer (tests/ros_peer.py).
 #![allow(dead_code)] // each test file uses a different subset
 
 use std::collections::BTreeMap;
@@ -95,6 +96,39 @@ pub fn wait_exit(c: &mut Child, within: Duration) -> std::process::ExitStatus {
         }
         std::thread::sleep(Duration::from_millis(10));
     }
+}
+
+/// Starts `tests/ros_peer.py MODE OUT ARGS…` with rclpy's environment (target/rosenv/env.sh).
+pub fn peer(domain: u16, mode: &str, out: &Path, args: &[&str], log: &Path) -> Node {
+    let env = std::env::var("IPIV_ROS_ENV").expect(
+        "IPIV_ROS_ENV is unset: run the tests with tests/run, which sets up rclpy (tests/ros-env)",
+    );
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/ros_peer.py");
+    let child = Command::new("bash")
+        .arg("-c")
+        .arg(r#"source "$1" && shift && exec python "$@""#)
+        .arg("peer")
+        .arg(env)
+        .arg(script)
+        .arg(mode)
+        .arg(out)
+        .args(args)
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .stdin(Stdio::null())
+        .stderr(std::fs::File::create(log).unwrap())
+        .spawn()
+        .unwrap();
+    Node::from(child)
+}
+
+/// Waits for a peer to finish; its stderr is in the failure message.
+pub fn finish(p: &mut Node, log: &Path) {
+    let status = wait_exit(p, Duration::from_secs(120));
+    assert!(
+        status.success(),
+        "peer failed: {}",
+        std::fs::read_to_string(log).unwrap_or_default()
+    );
 }
 
 pub fn interrupt(c: &mut Child) -> std::process::ExitStatus {

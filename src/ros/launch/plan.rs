@@ -269,6 +269,7 @@ mod tests {
                 )
                 .unwrap(),
                 readers: 4,
+                await_answer: true,
                 summary: Some("/tmp/s.json".into()),
             },
             noise: NoiseConfig {

@@ -2,7 +2,7 @@
 //! episode and to the counts of [`SimSummary`] — lockstep (the answer steps the plant; a tick
 //! with no step re-sends the state) or real-time (the answer waits for the tick; a tick without
 //! one holds the episode's last command — action 0 before any — and counts a deadline miss, or an overrun when the simulator's
-//! own loop ran late). The node ([`crate::ros::nodes::sim_node`]) only wires it to the topics.
+//! own loop ran late; told to, it starts only once the loop first answers). The node ([`crate::ros::nodes::sim_node`]) only wires it to the topics.
 
 use std::time::{Duration, Instant};
 
@@ -109,6 +109,9 @@ pub struct SimSummary {
     pub latency_us_max: f64,
     /// Real-time: how late the latest-arriving missed command was (0: none arrived late).
     pub late_us_max: f64,
+    /// Real-time, told to await the loop: how long its first state waited for an answer
+    /// (re-sent every period meanwhile) before the clock started, seconds.
+    pub start_wait_s: f64,
     /// The longest the simulator went without a step (a stalled or restarting graph), seconds.
     pub max_hold_s: f64,
     /// Real-time: the platform's floor, a bare timer beside the simulator at its period
@@ -183,6 +186,11 @@ pub struct SimClock {
     finished: u32,
     /// Late commands' warnings, throttled.
     late_log: Throttle,
+    /// Rejected commands' warnings, throttled (ten a second: a few bad ones are each logged).
+    rejected_log: Throttle,
+    /// Real-time: the clock has not started yet — it waits for the first answer (re-sending
+    /// the first state every period), since when.
+    awaiting: Option<Instant>,
 }
 
 impl SimClock {
@@ -205,7 +213,20 @@ impl SimClock {
             steps_at_last_tick: 0,
             finished: 0,
             late_log: Throttle::default(),
+            rejected_log: Throttle::with_burst(Throttle::PERIOD, 10),
+            awaiting: None,
         }
+    }
+
+    /// A real-time clock that starts only once a command answers its first state, re-sending
+    /// that state every period until then: a node set whose paths come up at different times
+    /// (a secured one, whose endpoints get their keys after they matched) loses no step to
+    /// its start. Lockstep waits for every answer anyway.
+    pub fn awaiting_first_answer(mut self) -> Self {
+        if let Clock::RealTime { .. } = self.clock {
+            self.awaiting = Some(Instant::now());
+        }
+        self
     }
 
     /// The clock's period: the re-send interval in lockstep, the step period in real time.
@@ -230,6 +251,9 @@ impl SimClock {
     /// The node (re)starts stepping now: the hold it reports counts from here.
     pub fn resume(&mut self) {
         self.last_step_at = Instant::now();
+        if self.awaiting.is_some() {
+            self.awaiting = Some(self.last_step_at); // the wait counts from the first state
+        }
     }
 
     /// A sample on the command topic that could not be decoded.
@@ -244,7 +268,10 @@ impl SimClock {
         let a = match cmd.checked_action() {
             Ok(a) => a,
             Err(e) => {
-                tracing::warn!("rejected command: {e}");
+                // A peer can send thousands a second: throttled (the summary counts them all).
+                if let Some(held) = self.rejected_log.admit(Instant::now()) {
+                    tracing::warn!("rejected command: {e}{}", Throttle::suffix(held));
+                }
                 self.summary.commands_rejected += 1;
                 return Flow::Continue;
             }
@@ -252,13 +279,16 @@ impl SimClock {
         let now = self.sim.current();
         let verdict = self.sim.classify(cmd.episode, cmd.step);
         if verdict == Verdict::Future {
-            tracing::warn!(
-                "rejected command: Command.step {} of episode {} answers no state yet published (at episode {} step {})",
-                cmd.step,
-                cmd.episode,
-                now.episode,
-                now.step
-            );
+            if let Some(held) = self.rejected_log.admit(Instant::now()) {
+                tracing::warn!(
+                    "rejected command: Command.step {} of episode {} answers no state yet published (at episode {} step {}){}",
+                    cmd.step,
+                    cmd.episode,
+                    now.episode,
+                    now.step,
+                    Throttle::suffix(held)
+                );
+            }
             self.summary.commands_rejected += 1;
             return Flow::Continue;
         }
@@ -294,6 +324,14 @@ impl SimClock {
         match self.clock {
             Clock::Lockstep { .. } => self.step(a, out),
             Clock::RealTime { .. } => {
+                if let Some(since) = self.awaiting.take() {
+                    self.summary.start_wait_s = since.elapsed().as_secs_f64();
+                    tracing::info!(
+                        "the loop answered {:.2} s after the first state: the real-time clock starts",
+                        self.summary.start_wait_s
+                    );
+                    self.last_step_at = Instant::now(); // a start, not a stall
+                }
                 self.pending = Some(a);
                 Flow::Continue
             }
@@ -309,6 +347,11 @@ impl SimClock {
                     self.publish(out);
                 }
                 self.steps_at_last_tick = self.summary.steps;
+                Flow::Continue
+            }
+            // Not started: the first state again, for a path that was not up yet.
+            Clock::RealTime { .. } if self.awaiting.is_some() => {
+                self.publish(out);
                 Flow::Continue
             }
             Clock::RealTime { period } => match self.pending.take() {
@@ -506,6 +549,36 @@ mod tests {
             left.current(),
             "episode 1's step 0 held action 0"
         );
+    }
+
+    #[test]
+    fn a_clock_awaiting_the_loop_resends_its_first_state_and_counts_no_miss_until_answered() {
+        let real_time = Clock::RealTime {
+            period: Duration::from_nanos(1),
+        };
+        let mut sent = Vec::new();
+        let mut out = |s: &SimCore| sent.push((s.current().episode, s.current().step));
+        let mut c = SimClock::new(SimCore::new(0), real_time, None).awaiting_first_answer();
+        c.publish(&mut out);
+        for _ in 0..3 {
+            std::thread::sleep(Duration::from_millis(1));
+            c.on_tick(&mut out); // no answer yet: the first state again, no miss
+        }
+        c.on_command(&command(0, 0, 1), &mut out);
+        std::thread::sleep(Duration::from_millis(1));
+        c.on_tick(&mut out); // steps with it
+        std::thread::sleep(Duration::from_millis(1));
+        c.on_tick(&mut out); // started: no answer is a miss now
+        assert_eq!(sent, vec![(0, 0), (0, 0), (0, 0), (0, 0), (0, 1), (0, 2)]);
+        let s = &c.summary;
+        assert_eq!((s.steps, s.deadline_misses), (2, 1));
+        assert!(s.start_wait_s > 0.0, "the wait is measured");
+        // A lockstep clock is not changed by it.
+        let lockstep = Clock::Lockstep {
+            resend: Duration::from_secs(1),
+        };
+        let c = SimClock::new(SimCore::new(0), lockstep, None).awaiting_first_answer();
+        assert!(c.awaiting.is_none());
     }
 
     #[test]
