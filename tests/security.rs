@@ -298,7 +298,11 @@ fn a_secured_real_time_run_keeps_its_deadlines_while_rclpy_gets_nothing() {
     let n = |k: &str| sim[k].as_u64().unwrap();
     assert_eq!(episodes(&doc).len(), 1, "{doc}");
     assert_eq!(doc["episodes"][0]["return"].as_f64(), Some(500.0), "{sim}");
-    assert_eq!(n("commands_rejected"), 0, "an intruder's command arrived: {sim}");
+    assert_eq!(
+        n("commands_rejected"),
+        0,
+        "an intruder's command arrived: {sim}"
+    );
     // (a stall of the machine itself, seen by the bare timer beside it, is not the node set's)
     assert!(n("misses_node_set") <= n("steps") / 100, "{sim}");
     finish(&mut rclpy, &log);
@@ -307,7 +311,10 @@ fn a_secured_real_time_run_keeps_its_deadlines_while_rclpy_gets_nothing() {
     assert!(got["sent"].as_u64().unwrap() > 10_000, "{got}");
     let heard = got["heard"].as_object().unwrap();
     assert_eq!(heard.len(), 3, "{got}");
-    assert!(heard.values().all(|v| v == 0), "rclpy heard the secured run: {got}");
+    assert!(
+        heard.values().all(|v| v == 0),
+        "rclpy heard the secured run: {got}"
+    );
 }
 
 /// A secured run whose keystore lacks a node's enclave, or holds a bad file, refuses to start

@@ -1,5 +1,5 @@
-//! `ipiv keystore`: make an SROS2 keystore with the node set's enclaves, and check an enclave
-//! as a node would before it starts ([`crate::ros::framework::keystore`],
+//! `ipiv keystore`: make an SROS2 keystore with the node set's enclaves, sign the node set's
+//! governance into one (sros2's), and check an enclave as a node would before it starts ([`crate::ros::framework::keystore`],
 //! [`crate::ros::framework::security`]).
 
 use std::path::PathBuf;
@@ -15,6 +15,11 @@ pub enum KeystoreCommand {
         /// The keystore directory (ROS_SECURITY_KEYSTORE's value).
         keystore: PathBuf,
     },
+    /// Sign the node set's governance (authenticated participants only, discovery, liveliness
+    /// and every RTPS message encrypted) into KEYSTORE with its permissions CA, replacing what
+    /// is there — for a keystore made by sros2, whose default asks for per-topic protection,
+    /// under which RustDDS delivers nothing. Needs private/permissions_ca.key.pem.
+    Governance { keystore: PathBuf },
     /// Check ENCLAVE's files in KEYSTORE as a node checks them before it starts (their
     /// presence, parsing, signatures, validity), naming the first bad one.
     Check {
@@ -33,6 +38,15 @@ pub fn keystore(c: KeystoreCommand) -> anyhow::Result<()> {
             } else {
                 println!("{}: made {}", dir.display(), made.join(", "));
             }
+            Ok(())
+        }
+        KeystoreCommand::Governance { keystore: dir } => {
+            let signed = keystore::set_governance(&dir)?;
+            println!(
+                "{}: the node set's governance, signed by {}",
+                signed.display(),
+                dir.join("public/permissions_ca.cert.pem").display()
+            );
             Ok(())
         }
         KeystoreCommand::Check { keystore, enclave } => {

@@ -174,7 +174,12 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
         bail!("--enclave: ipiv run gives each of its processes its own enclave (--secure)");
     }
     let dds = a.dds.options()?;
-    let security = secured(a.secure.as_deref(), !a.no_record, a.foxglove.is_some())?;
+    let security = secured(
+        a.secure.as_deref(),
+        dds.domain_id,
+        !a.no_record,
+        a.foxglove.is_some(),
+    )?;
     // Every node waits for the node set's readers of its outputs: the monitor, the nodes
     // downstream, the recorder and any extra readers. Not for the live view: it is best effort
     // (a run goes on without it, and a respawned node must not wait for a view that died).
@@ -266,10 +271,11 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
 /// The keystore a run is secured with: `--secure`'s (its missing enclaves made; an empty
 /// value: ROS_SECURITY_KEYSTORE, else ./keystore), else ROS_SECURITY_KEYSTORE as it is when
 /// ROS_SECURITY_ENABLE=true; absolute, for the children. Every enclave the run uses (the
-/// recorder's if `recording`, the live view's if `viewing`) is checked here, before any
-/// process starts.
+/// recorder's if `recording`, the live view's if `viewing`) is checked here, for `domain` too,
+/// before any process starts.
 fn secured(
     secure: Option<&std::path::Path>,
+    domain: u16,
     recording: bool,
     viewing: bool,
 ) -> anyhow::Result<Option<PathBuf>> {
@@ -282,8 +288,9 @@ fn secured(
         .into_iter()
         .chain(optional.into_iter().filter(|o| o.1).map(|o| o.0));
     for node in used {
-        security::locate(&security::Settings::node_set(&keystore, node))
-            .with_context(|| format!("--secure {}", keystore.display()))?;
+        let checked = security::locate(&security::Settings::node_set(&keystore, node))
+            .and_then(|e| e.map_or(Ok(()), |e| security::check_domain(&e.dir, domain)));
+        checked.with_context(|| format!("--secure {}", keystore.display()))?;
     }
     Ok(Some(keystore))
 }

@@ -111,6 +111,7 @@ impl DdsOptions {
             builder = builder.with_only_networks([IpAddr::V4(Ipv4Addr::LOCALHOST)]);
         }
         if let Some(enclave) = crate::ros::framework::security::enclave()? {
+            crate::ros::framework::security::check_domain(&enclave.dir, self.domain_id)?;
             tracing::info!(
                 "DDS Security: enclave {} ({})",
                 enclave.name,

@@ -31,8 +31,8 @@ pub const VALID_DAYS: u32 = 3650;
 /// The CA's common name (sros2's).
 pub const CA_NAME: &str = "sros2CA";
 
-/// The domain ids the governance and every grant cover: all that ROS 2 allows.
-const DOMAINS: (u16, u16) = (0, crate::ros::framework::context::MAX_DOMAIN_ID);
+/// The domains the node set's governance and grants cover: every one ROS 2 allows.
+pub const DOMAINS: (u16, u16) = (0, crate::ros::framework::context::MAX_DOMAIN_ID);
 
 /// What one enclave may do: the DDS topics it may publish and subscribe to (`rt/` topics,
 /// `rq/`/`rr/` service topics, glob patterns allowed).
@@ -277,8 +277,14 @@ impl Authority {
     /// The CA of an existing keystore (sros2's or ours): `public/ca.cert.pem` and
     /// `private/ca.key.pem`.
     pub fn load(keystore: &Path) -> Result<Self> {
-        let cert_path = keystore.join("public/ca.cert.pem");
-        let key_path = keystore.join("private/ca.key.pem");
+        Self::load_role(keystore, "ca")
+    }
+
+    /// One CA of an existing keystore by its role's file names (`ca`, `identity_ca`,
+    /// `permissions_ca`): `public/<role>.cert.pem` and `private/<role>.key.pem`.
+    pub fn load_role(keystore: &Path, role: &str) -> Result<Self> {
+        let cert_path = keystore.join(format!("public/{role}.cert.pem"));
+        let key_path = keystore.join(format!("private/{role}.key.pem"));
         let read = |p: &Path| std::fs::read(p).map_err(|e| failed(p, "reading it", e));
         let cert = X509::from_pem(&read(&cert_path)?)
             .map_err(|e| failed(&cert_path, "not a PEM certificate", e))?;
@@ -412,6 +418,23 @@ pub fn create(keystore: &Path, grants: &[Grant]) -> Result<Vec<String>> {
         made.push(g.enclave.clone());
     }
     Ok(made)
+}
+
+/// Replaces `keystore`'s governance (`enclaves/governance.xml` and the `governance.p7s` its
+/// enclaves link to) with the node set's ([`governance_xml`]), signed by the keystore's
+/// permissions CA — for a keystore made by sros2, whose default asks for the per-topic
+/// protection RustDDS cannot deliver under. Returns the signed file.
+pub fn set_governance(keystore: &Path) -> Result<std::path::PathBuf> {
+    let ca = Authority::load_role(keystore, "permissions_ca")?;
+    let governance = governance_xml();
+    write(
+        &keystore.join("enclaves/governance.xml"),
+        governance.as_bytes(),
+        false,
+    )?;
+    let signed = keystore.join("enclaves/governance.p7s");
+    write(&signed, &ca.sign(governance.as_bytes())?, false)?;
+    Ok(signed)
 }
 
 /// Writes enclave `grant` into `keystore`, signed by `ca`: its identity valid for

@@ -7,8 +7,9 @@
 //! under either strategy: the six files RustDDS reads, parsed, the identity signed by the
 //! identity CA and inside its validity (RustDDS checks neither date), the key the
 //! certificate's, unencrypted (RustDDS reads no password) and EC P-256 (the identities RustDDS
-//! verifies), and both documents signed by the permissions CA; the first problem is named
-//! with its file. `ipiv run --secure` gives each of its processes its enclave
+//! verifies), both documents signed by the permissions CA, and the governance free of the
+//! per-topic protection RustDDS cannot deliver under; the first problem is named with its
+//! file. `ipiv run --secure` gives each of its processes its enclave
 //! ([`configure`]).
 
 use std::path::{Path, PathBuf};
@@ -272,13 +273,109 @@ pub fn check(dir: &Path) -> Result<()> {
         return Err(bad(dir, "cert.pem", "not signed by identity_ca.cert.pem"));
     }
     for doc in ["governance.p7s", "permissions.p7s"] {
-        verify_signed(&bytes[doc], &permissions_ca).map_err(|why| bad(dir, doc, why))?;
+        let content =
+            verify_signed(&bytes[doc], &permissions_ca).map_err(|why| bad(dir, doc, why))?;
+        if doc == "governance.p7s" {
+            if let Some(why) = unsupported_protection(&String::from_utf8_lossy(&content)) {
+                return Err(bad(dir, doc, why));
+            }
+        }
     }
     Ok(())
 }
 
-/// Checks that S/MIME document `smime` is signed by `ca`; the reason if not.
-fn verify_signed(smime: &[u8], ca: &X509) -> std::result::Result<(), String> {
+/// Checks that enclave `dir` (already [`check`]ed) may join `domain`: its governance has a
+/// rule and its permissions a grant for it (sros2 writes only the `ROS_DOMAIN_ID` it was run
+/// with) — else RustDDS refuses the participant without saying why.
+pub fn check_domain(dir: &Path, domain: u16) -> Result<()> {
+    for doc in ["governance.p7s", "permissions.p7s"] {
+        let bytes = std::fs::read(dir.join(doc)).map_err(|e| bad(dir, doc, e))?;
+        let content = Pkcs7::from_smime(&bytes)
+            .ok()
+            .and_then(|(_, c)| c)
+            .ok_or_else(|| bad(dir, doc, "not an S/MIME signed document"))?;
+        let ranges = domain_ranges(&String::from_utf8_lossy(&content));
+        if !ranges.iter().any(|r| r.contains(&domain)) {
+            let mut named: Vec<String> = ranges
+                .iter()
+                .map(|r| match r.start() == r.end() {
+                    true => r.start().to_string(),
+                    false => format!("{}–{}", r.start(), r.end()),
+                })
+                .collect();
+            named.dedup();
+            let what = if doc == "governance.p7s" {
+                "rules"
+            } else {
+                "grants"
+            };
+            return Err(bad(
+                dir,
+                doc,
+                format!(
+                    "its {what} name domains {} only, not ROS_DOMAIN_ID {domain}",
+                    if named.is_empty() {
+                        "none".to_string()
+                    } else {
+                        named.join(", ")
+                    }
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Every domain a DDS Security document's `<domains>` elements name: `<id>` and `<id_range>`
+/// (a range without `<max>` runs to the last domain).
+fn domain_ranges(xml: &str) -> Vec<std::ops::RangeInclusive<u16>> {
+    let inner = |s: &str, tag: &str| -> Option<u16> {
+        let from = s.find(&format!("<{tag}>"))? + tag.len() + 2;
+        let to = s[from..].find('<')? + from;
+        s[from..to].trim().parse().ok()
+    };
+    let mut out = Vec::new();
+    for block in xml.split("<domains>").skip(1) {
+        let block = block.split("</domains>").next().unwrap_or("");
+        for id in block.split("<id>").skip(1) {
+            if let Some(n) = inner(&format!("<id>{id}"), "id") {
+                out.push(n..=n);
+            }
+        }
+        for r in block.split("<id_range>").skip(1) {
+            if let Some(lo) = inner(r, "min") {
+                out.push(lo..=inner(r, "max").unwrap_or(u16::MAX));
+            }
+        }
+    }
+    out
+}
+
+/// Why the governance document `xml` cannot carry the node set, if it cannot: a topic rule
+/// asking for per-topic metadata or data protection (sros2's default encrypts both), under
+/// which RustDDS 0.15.1 delivers no sample between two of its participants (its decoder finds
+/// no key material for the endpoints). Whole-message protection (`rtps_protection_kind`)
+/// works.
+pub fn unsupported_protection(xml: &str) -> Option<String> {
+    for tag in ["metadata_protection_kind", "data_protection_kind"] {
+        let open = format!("<{tag}>");
+        for part in xml.split(open.as_str()).skip(1) {
+            let value = part.split('<').next().unwrap_or("").trim();
+            if value != "NONE" {
+                return Some(format!(
+                    "its topic rule asks for {tag} {value}: RustDDS 0.15.1 delivers no sample \
+                     under per-topic protection (sros2's default); `ipiv keystore governance \
+                     KEYSTORE` signs the node set's instead (every RTPS message encrypted)"
+                ));
+            }
+        }
+    }
+    None
+}
+
+/// Checks that S/MIME document `smime` is signed by `ca`: its signed content, or the reason
+/// it is not.
+fn verify_signed(smime: &[u8], ca: &X509) -> std::result::Result<Vec<u8>, String> {
     let (p7, content) =
         Pkcs7::from_smime(smime).map_err(|e| format!("not an S/MIME signed document ({e})"))?;
     let content =
@@ -302,7 +399,7 @@ fn verify_signed(smime: &[u8], ca: &X509) -> std::result::Result<(), String> {
     if signers.is_empty() || !signers.iter().all(by_ca) {
         return Err("not signed by permissions_ca.cert.pem".to_string());
     }
-    Ok(())
+    Ok(content)
 }
 
 #[cfg(test)]
@@ -419,6 +516,67 @@ mod tests {
 
     /// Every file is named when it is missing, truncated or from another CA; an expired
     /// identity and a foreign signature too.
+    #[test]
+    fn a_governance_with_per_topic_protection_is_refused_and_set_governance_mends_it() {
+        let (dir, _) = store();
+        let enclave = dir.path().join("enclaves/ipiv/sim");
+        // sros2's default: each topic's metadata and data encrypted, signed by the right CA
+        let sros2_like = keystore::governance_xml()
+            .replace(
+                "<metadata_protection_kind>NONE",
+                "<metadata_protection_kind>ENCRYPT",
+            )
+            .replace(
+                "<data_protection_kind>NONE",
+                "<data_protection_kind>ENCRYPT",
+            );
+        let ca = Authority::load(dir.path()).unwrap();
+        let signed = dir.path().join("enclaves/governance.p7s");
+        std::fs::write(&signed, ca.sign(sros2_like.as_bytes()).unwrap()).unwrap();
+        let e = check(&enclave).unwrap_err().to_string();
+        assert!(e.contains("governance.p7s"), "{e}");
+        assert!(e.contains("metadata_protection_kind ENCRYPT"), "{e}");
+        assert!(e.contains("ipiv keystore governance"), "{e}");
+        assert_eq!(keystore::set_governance(dir.path()).unwrap(), signed);
+        check(&enclave).unwrap();
+        assert_eq!(unsupported_protection(&keystore::governance_xml()), None);
+        let only_data = keystore::governance_xml()
+            .replace("<data_protection_kind>NONE", "<data_protection_kind>SIGN");
+        assert!(unsupported_protection(&only_data).is_some_and(|w| w.contains("SIGN")));
+    }
+
+    #[test]
+    fn an_enclave_for_another_domain_is_refused_naming_its_domains() {
+        let (dir, grant) = store();
+        let enclave = dir.path().join("enclaves/ipiv/sim");
+        check_domain(&enclave, 17).unwrap();
+        // permissions for domain 0 only, as sros2 writes them when ROS_DOMAIN_ID was unset
+        let (lo, hi) = keystore::DOMAINS;
+        let xml = keystore::permissions_xml(&grant, 0, 10).replace(
+            &format!("<id_range><min>{lo}</min><max>{hi}</max></id_range>"),
+            "<id>0</id>",
+        );
+        assert!(xml.contains("<id>0</id>"), "{xml}");
+        let ca = Authority::load(dir.path()).unwrap();
+        std::fs::write(
+            enclave.join("permissions.p7s"),
+            ca.sign(xml.as_bytes()).unwrap(),
+        )
+        .unwrap();
+        check(&enclave).unwrap();
+        check_domain(&enclave, 0).unwrap();
+        let e = check_domain(&enclave, 17).unwrap_err().to_string();
+        assert!(
+            e.contains("permissions.p7s") && e.contains("domains 0 only"),
+            "{e}"
+        );
+        assert_eq!(
+            domain_ranges("<domains><id_range><min>5</min></id_range></domains>"),
+            [5..=u16::MAX]
+        );
+        assert_eq!(domain_ranges("<x/>"), []);
+    }
+
     #[test]
     fn bad_files_are_refused_by_name() {
         let (dir, grant) = store();
