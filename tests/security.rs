@@ -131,6 +131,47 @@ fn secured_env(keystore: &Path, enclave: &str) -> Vec<(&'static str, String)> {
     ]
 }
 
+/// `ipiv run ARGS --no-record` on `domain` with RustDDS's access-control decisions logged (its
+/// secure discovery's INFO: whom each node set participant rejected, and why): the run
+/// document and the node set's stderr.
+fn run_logging_access(domain: u16, args: &[&str], dir: &Path) -> (serde_json::Value, String) {
+    let json = dir.join("run.json");
+    let out = Command::new(ipiv())
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .env(
+            "RUST_LOG",
+            "warn,rustdds=error,rustdds::discovery::secure_discovery=info",
+        )
+        .arg("run")
+        .args(args)
+        .args(["--no-record", "--json"])
+        .arg(&json)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "ipiv run {args:?}: {stderr}");
+    let doc = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    (doc, stderr)
+}
+
+/// Counts, until stopped, the samples `sub` receives. (Taken as they come: a reader's samples
+/// are gone once their writer's participant has left, so counting after a run finds none
+/// even where the run reached it.)
+fn listener<M: serde::de::DeserializeOwned + Send + 'static>(
+    sub: ros2_client::Subscription<M>,
+) -> Background<u64> {
+    Background::spawn(move |stop| {
+        let mut n = 0u64;
+        while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+            match sub.take() {
+                Ok(Some(_)) => n += 1,
+                _ => std::thread::sleep(Duration::from_millis(1)),
+            }
+        }
+        n
+    })
+}
+
 /// Publishes, every 100 ms until stopped, a command `action` for every step of `episodes`
 /// episodes (an intruder trying to drive the cart whatever step it is at); the commands sent.
 fn pusher(publisher: ros2_client::Publisher<Cmd>, episodes: u32, action: u8) -> Background<u64> {
@@ -202,12 +243,14 @@ fn a_secured_run_reproduces_the_plain_run_and_outsiders_get_nothing() {
         ipiv::ros::framework::context::node(&ctx, "intruder", ros2_client::NodeOptions::new())
             .unwrap();
     let command_pub = runtime::publisher::<Cmd>(&ctx, &mut me, topics::COMMAND).unwrap();
-    let state_sub = runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::STATE).unwrap();
-    let obs_sub =
-        runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::OBSERVATION).unwrap();
+    let states =
+        listener(runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::STATE).unwrap());
+    let observations = listener(
+        runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::OBSERVATION).unwrap(),
+    );
     // (no reader of the commands here: it would read this participant's own)
-    let diag_sub =
-        runtime::subscription::<Diagnostics>(&ctx, &mut me, topics::DIAGNOSTICS).unwrap();
+    let diagnostics =
+        listener(runtime::subscription::<Diagnostics>(&ctx, &mut me, topics::DIAGNOSTICS).unwrap());
     _spinner = runtime::spawn_spinner(&mut me).unwrap();
     // it pushes the cart right at every step of every episode, all the while
     let pusher = pusher(command_pub, 3, 1);
@@ -234,18 +277,10 @@ fn a_secured_run_reproduces_the_plain_run_and_outsiders_get_nothing() {
         "the secured run (with the intruders) differs from the plain one ({:.0} s)",
         started.elapsed().as_secs_f64()
     );
-    let mut heard = 0;
-    while state_sub.take().ok().flatten().is_some() {
-        heard += 1;
-    }
-    while obs_sub.take().ok().flatten().is_some() {
-        heard += 1;
-    }
-    while diag_sub.take().ok().flatten().is_some() {
-        heard += 1;
-    }
+    let heard = [states.stop(), observations.stop(), diagnostics.stop()];
     assert_eq!(
-        heard, 0,
+        heard,
+        [0, 0, 0],
         "the plain participant received samples of the secured run"
     );
     for (name, child) in [("plain", plain_rec), ("another CA's", foreign_rec)] {
@@ -380,11 +415,11 @@ fn a_bad_keystore_is_refused_by_name() {
 
 /// A participant with a valid identity (the recorder's) that presents permissions of its own
 /// making — signed by another CA, granting it every topic — pushes the cart at every step and
-/// reads the state, and the secured run is the plain one while it hears nothing. (It trusts
-/// another permissions CA, so it refuses the node set's permissions as they refuse its: this
-/// shows it gets nothing through, not which side refused; a participant that skipped its own
-/// checks would need another DDS stack.) With its real permissions it cannot even be the
-/// simulator (a simulator started in the recorder's enclave fails at its first endpoint).
+/// reads the state, and the secured run is the plain one while it hears nothing; the node
+/// set's own log says it rejected those permissions (the forger, trusting another CA, also
+/// refuses the node set's). With its real permissions it cannot even be the simulator (a
+/// simulator started in the recorder's enclave fails at its first endpoint: its own stack
+/// refuses first).
 #[test]
 fn a_valid_identity_with_forged_permissions_cannot_drive_the_cart() {
     let name = "a_valid_identity_with_forged_permissions_cannot_drive_the_cart";
@@ -472,22 +507,202 @@ fn a_valid_identity_with_forged_permissions_cannot_drive_the_cart() {
         ipiv::ros::framework::context::node(&ctx, "intruder", ros2_client::NodeOptions::new())
             .unwrap();
     let command_pub = runtime::publisher::<Cmd>(&ctx, &mut me, topics::COMMAND).unwrap();
-    let state_sub = runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::STATE).unwrap();
+    let states =
+        listener(runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::STATE).unwrap());
     _spinner = runtime::spawn_spinner(&mut me).unwrap();
     let pusher = pusher(command_pub, 2, 0);
     let secure = [&args[..], &["--secure", ks.to_str().unwrap()]].concat();
-    let (_, secured) = run_node_set(d, &secure, dir.path());
+    let (secured, log) = run_logging_access(d, &secure, dir.path());
     assert!(pusher.stop() > 2_000);
-    let mut heard = 0;
-    while state_sub.take().ok().flatten().is_some() {
-        heard += 1;
-    }
+    let heard = states.stop();
+    // the node set itself refused it (not only the forger's stack the node set)
+    assert!(
+        log.contains("Could not verify signature on remote permissions document")
+            && log.contains("Rejecting the remote"),
+        "the node set's log names no rejection of the forged permissions:\n{log}"
+    );
     assert_eq!(
         heard, 0,
         "the forged participant read the simulator's states"
     );
     let (_, plain) = run_node_set(94, &args, dir.path());
     assert_eq!(episodes(&secured), episodes(&plain));
+}
+
+/// An enclave under `root` for `cn`, signed by `ca` of the node set's `keystore`: an identity
+/// valid until `until` (since yesterday) and the permissions document `xml`; it passes the
+/// checks a node makes before it starts.
+fn enclave_until(
+    keystore: &Path,
+    ca: &ipiv::ros::framework::keystore::Authority,
+    root: &Path,
+    cn: &str,
+    until: chrono::DateTime<chrono::Utc>,
+    xml: &str,
+) {
+    let dir = root.join("enclaves").join(cn.trim_start_matches('/'));
+    std::fs::create_dir_all(&dir).unwrap();
+    let shared = keystore.join("enclaves/ipiv/recorder");
+    for f in [
+        "identity_ca.cert.pem",
+        "permissions_ca.cert.pem",
+        "governance.p7s",
+    ] {
+        std::fs::copy(shared.join(f), dir.join(f)).unwrap(); // (the links' contents)
+    }
+    let group = openssl::ec::EcGroup::from_curve_name(openssl::nid::Nid::X9_62_PRIME256V1).unwrap();
+    let key =
+        openssl::pkey::PKey::from_ec_key(openssl::ec::EcKey::generate(&group).unwrap()).unwrap();
+    let yesterday = chrono::Utc::now() - chrono::Duration::days(1);
+    let cert = ca.certify_between(cn, &key, yesterday, until).unwrap();
+    std::fs::write(dir.join("key.pem"), key.private_key_to_pem_pkcs8().unwrap()).unwrap();
+    std::fs::write(dir.join("cert.pem"), cert.to_pem().unwrap()).unwrap();
+    std::fs::write(
+        dir.join("permissions.p7s"),
+        ca.sign(xml.as_bytes()).unwrap(),
+    )
+    .unwrap();
+    ipiv::ros::framework::security::check(&dir).unwrap();
+}
+
+/// Two participants that started while their papers were good, and whose papers have run out
+/// when the secured run begins, each refused by the node set itself (its log says so; each
+/// outsider's own stack still holds it valid):
+/// - a recorder whose identity and permissions (valid together, as sros2 and `ipiv keystore`
+///   make them) expired: it records nothing, while the node set's own recorder identity,
+///   started beside it, records the run;
+/// - a participant whose grant to publish every topic ran out, leaving it a valid identity and
+///   a grant to read the state only: it reads the state, and none of the commands it pushes
+///   for every step arrives (the run equals the plain one, no command rejected).
+#[test]
+fn the_node_set_itself_refuses_an_expired_identity_and_a_writer_its_grant_no_longer_allows() {
+    let name =
+        "the_node_set_itself_refuses_an_expired_identity_and_a_writer_its_grant_no_longer_allows";
+    // (its security settings are the process's: not shared with the other tests' threads)
+    if !in_netns(name) || !in_own_process(name) {
+        return;
+    }
+    use ipiv::ros::framework::{keystore, security};
+    let dir = tempfile::tempdir().unwrap();
+    let ks = dir.path().join("keystore");
+    keystore::create(&ks, &keystore::node_set_grants()).unwrap();
+    let ca = keystore::Authority::load(&ks).unwrap();
+    let now = chrono::Utc::now();
+    let (yesterday, lapse) = (
+        now - chrono::Duration::days(1),
+        now + chrono::Duration::seconds(10),
+    );
+    let in_ten_days = now + chrono::Duration::days(10);
+    let d = 101;
+
+    // the recorder's grant for another subject, it and its identity running out at `lapse`
+    let recorders = keystore::node_set_grants()
+        .into_iter()
+        .find(|g| g.enclave == "/ipiv/recorder")
+        .unwrap();
+    let lapsing = keystore::Grant {
+        enclave: "/ipiv/lapsed".into(),
+        ..recorders
+    };
+    let root = dir.path().join("lapsed");
+    let xml = keystore::permissions_xml_of(&[(&lapsing, yesterday, lapse)]);
+    enclave_until(&ks, &ca, &root, "/ipiv/lapsed", lapse, &xml);
+    let lapsed_rec = recorder(
+        d,
+        &dir.path().join("lapsed_bag"),
+        50,
+        &secured_env(&root, "/ipiv/lapsed"),
+    );
+
+    // every topic until `lapse`, then only the state to read, with an identity still valid
+    let everything = keystore::Grant {
+        enclave: "/ipiv/turncoat".into(),
+        publish: vec!["*".into()],
+        subscribe: vec!["*".into()],
+    };
+    let reader = keystore::Grant {
+        enclave: "/ipiv/turncoat".into(),
+        publish: vec!["rt/nothing".into()],
+        subscribe: vec![format!("rt{}", topics::STATE.name)],
+    };
+    let root = dir.path().join("turncoat");
+    let xml = keystore::permissions_xml_of(&[
+        (&everything, yesterday, lapse),
+        (&reader, lapse, in_ten_days),
+    ]);
+    enclave_until(&ks, &ca, &root, "/ipiv/turncoat", in_ten_days, &xml);
+    security::configure(security::Settings {
+        keystore: root,
+        enclave: "/ipiv/turncoat".into(),
+        strategy: security::Strategy::Enforce,
+    });
+    let ctx = DdsOptions {
+        domain_id: d,
+        localhost_only: true,
+    }
+    .context()
+    .unwrap();
+    let _spinner;
+    let mut me =
+        ipiv::ros::framework::context::node(&ctx, "turncoat", ros2_client::NodeOptions::new())
+            .unwrap();
+    let command_pub = runtime::publisher::<Cmd>(&ctx, &mut me, topics::COMMAND).unwrap();
+    let states =
+        listener(runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::STATE).unwrap());
+    _spinner = runtime::spawn_spinner(&mut me).unwrap();
+    let pusher = pusher(command_pub, 2, 0);
+
+    // The papers run out; then the node set starts, and a recorder of its own beside it.
+    let wait = (lapse - chrono::Utc::now()).num_milliseconds() + 2_000;
+    std::thread::sleep(Duration::from_millis(wait.max(0) as u64));
+    let own_rec = recorder(
+        d,
+        &dir.path().join("own_bag"),
+        40,
+        &secured_env(&ks, "/ipiv/recorder"),
+    );
+    let noisy = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv-noisy");
+    let args = [
+        "--episodes",
+        "2",
+        "--sigma",
+        "0.2",
+        "--ipiv",
+        noisy,
+        "--timeout-s",
+        "120",
+    ];
+    let secure = [&args[..], &["--secure", ks.to_str().unwrap()]].concat();
+    let (secured, log) = run_logging_access(d, &secure, dir.path());
+    assert!(pusher.stop() > 2_000);
+    let heard = states.stop();
+    let (_, plain) = run_node_set(102, &args, dir.path());
+    assert_eq!(episodes(&secured), episodes(&plain));
+    assert_eq!(secured["sim"]["commands_rejected"], 0, "{}", secured["sim"]);
+    let rejected = |why: &str| log.lines().any(|l| l.contains(why));
+    assert!(
+        rejected("to publish to topic rt/cartpole/command. Rejecting."),
+        "the node set's log names no rejected command writer:\n{log}"
+    );
+    assert!(
+        rejected("No valid grants with the subject name") && rejected("Rejecting the remote"),
+        "the node set's log names no rejected expired participant:\n{log}"
+    );
+    let (mut counts, text) = recorded(lapsed_rec);
+    assert_eq!(counts.len(), topics::ALL.len(), "{text}");
+    // (the turncoat's commands reach it: the two met while both were valid)
+    counts.remove(topics::COMMAND.name);
+    assert!(
+        counts.values().all(|&n| n == 0),
+        "expired recorder: {counts:?}"
+    );
+    let (counts, text) = recorded(own_rec);
+    assert!(
+        counts[topics::STATE.name] > 0,
+        "the node set's recorder: {text}"
+    );
+    // it is still a participant of the run, reading what its grant allows
+    assert!(heard > 0, "the turncoat read no state");
 }
 
 /// Counts, until stopped, the loopback UDP packets to one domain's ports, and those holding

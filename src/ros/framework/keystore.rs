@@ -120,12 +120,6 @@ fn failed(path: &Path, what: &str, e: impl std::fmt::Display) -> Error {
     Error::invalid(path.display().to_string(), format!("{what}: {e}"))
 }
 
-/// The current time as DDS Security's XML writes it (UTC).
-fn xml_time(from_now_days: i64) -> String {
-    let t = chrono::Utc::now() + chrono::Duration::days(from_now_days);
-    t.format("%Y-%m-%dT%H:%M:%S").to_string()
-}
-
 /// The governance document: authenticated participants only, join access control, and
 /// discovery, liveliness and every RTPS message encrypted (AES-GCM; data included). Unlike
 /// sros2's default (messages signed, each topic's metadata and data encrypted), the topic
@@ -168,17 +162,30 @@ pub fn governance_xml() -> String {
 /// The permissions document of one grant, valid from now for `days` days (negative: a grant
 /// that has already run out, for tests).
 pub fn permissions_xml(grant: &Grant, from_days: i64, days: i64) -> String {
+    let at = |d: i64| chrono::Utc::now() + chrono::Duration::days(d);
+    permissions_xml_of(&[(grant, at(from_days), at(from_days + days))])
+}
+
+/// A permissions document of several grants, each valid between its two times (RustDDS uses
+/// the first grant for the subject that is valid now).
+pub fn permissions_xml_of(
+    grants: &[(
+        &Grant,
+        chrono::DateTime<chrono::Utc>,
+        chrono::DateTime<chrono::Utc>,
+    )],
+) -> String {
     let (lo, hi) = DOMAINS;
     let topics = |ts: &[String]| {
         ts.iter()
             .map(|t| format!("            <topic>{t}</topic>\n"))
             .collect::<String>()
     };
-    format!(
-        r#"<?xml version="1.0" encoding="UTF-8"?>
-<dds xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance" xsi:noNamespaceSchemaLocation="http://www.omg.org/spec/DDS-SECURITY/20170901/omg_shared_ca_permissions.xsd">
-  <permissions>
-    <grant name="{name}">
+    let xml_time = |t: &chrono::DateTime<chrono::Utc>| t.format("%Y-%m-%dT%H:%M:%S").to_string();
+    let mut body = String::new();
+    for (grant, before, after) in grants {
+        body += &format!(
+            r#"    <grant name="{name}">
       <subject_name>CN={name}</subject_name>
       <validity>
         <not_before>{before}</not_before>
@@ -199,14 +206,21 @@ pub fn permissions_xml(grant: &Grant, from_days: i64, days: i64) -> String {
       </allow_rule>
       <default>DENY</default>
     </grant>
-  </permissions>
-</dds>
 "#,
-        name = grant.enclave,
-        before = xml_time(from_days),
-        after = xml_time(from_days + days),
-        publish = topics(&grant.publish),
-        subscribe = topics(&grant.subscribe),
+            name = grant.enclave,
+            before = xml_time(before),
+            after = xml_time(after),
+            publish = topics(&grant.publish),
+            subscribe = topics(&grant.subscribe),
+        );
+    }
+    format!(
+        r#"<?xml version="1.0" encoding="UTF-8"?>
+<dds xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance" xsi:noNamespaceSchemaLocation="http://www.omg.org/spec/DDS-SECURITY/20170901/omg_shared_ca_permissions.xsd">
+  <permissions>
+{body}  </permissions>
+</dds>
+"#
     )
 }
 
@@ -230,6 +244,18 @@ fn certificate(
     issuer: Option<&Authority>,
     (from_days, days): (i64, i64),
 ) -> std::result::Result<X509, openssl::error::ErrorStack> {
+    let now = chrono::Utc::now().timestamp();
+    let window = (now + from_days * 86_400, now + (from_days + days) * 86_400);
+    certificate_between(cn, key, issuer, window)
+}
+
+/// [`certificate`] valid between two Unix times (seconds).
+fn certificate_between(
+    cn: &str,
+    key: &PKey<Private>,
+    issuer: Option<&Authority>,
+    (not_before, not_after): (i64, i64),
+) -> std::result::Result<X509, openssl::error::ErrorStack> {
     let mut name = X509NameBuilder::new()?;
     name.append_entry_by_nid(Nid::COMMONNAME, cn)?;
     let name = name.build();
@@ -242,9 +268,8 @@ fn certificate(
     b.set_subject_name(&name)?;
     b.set_issuer_name(issuer.map_or(&name, |i| i.cert.subject_name()))?;
     b.set_pubkey(key)?;
-    let now = chrono::Utc::now().timestamp();
-    let at = |d: i64| openssl::asn1::Asn1Time::from_unix((now + d * 86_400) as libc::time_t);
-    let (before, after) = (at(from_days)?, at(from_days + days)?);
+    let at = |t: i64| openssl::asn1::Asn1Time::from_unix(t as libc::time_t);
+    let (before, after) = (at(not_before)?, at(not_after)?);
     b.set_not_before(&before)?;
     b.set_not_after(&after)?;
     if issuer.is_none() {
@@ -312,6 +337,20 @@ impl Authority {
             new_key().map_err(|e| Error::invalid("keystore", format!("the key of {cn}: {e}")))?;
         let cert = self.certify(cn, &key, validity)?;
         Ok((key, cert))
+    }
+
+    /// [`Authority::certify`] between two times (to the second): an identity that runs out
+    /// while a test runs.
+    pub fn certify_between(
+        &self,
+        cn: &str,
+        key: &PKey<Private>,
+        not_before: chrono::DateTime<chrono::Utc>,
+        not_after: chrono::DateTime<chrono::Utc>,
+    ) -> Result<X509> {
+        let window = (not_before.timestamp(), not_after.timestamp());
+        certificate_between(cn, key, Some(self), window)
+            .map_err(|e| Error::invalid("keystore", format!("the identity of {cn}: {e}")))
     }
 
     /// A certificate for `cn` on `key`, signed by this CA, valid from `from_days` for `days`
