@@ -10,12 +10,11 @@
 
 use std::collections::BTreeMap;
 use std::path::Path;
-use std::process::{Command, Stdio};
 use std::time::Duration;
 
 mod common;
 
-use common::{finish, in_netns, interrupt, node, peer, run_node_set, wait_exit, Node};
+use common::{finish, in_netns, interrupt, node, peer, run_node_set, wait_exit};
 use ipiv::bag::reader;
 use ipiv::env::sim::SimCore;
 use serde_json::Value as Json;

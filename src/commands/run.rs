@@ -170,16 +170,8 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
             (f.path().to_path_buf(), Some(f))
         }
     };
-    if a.dds.enclave.is_some() {
-        bail!("--enclave: ipiv run gives each of its processes its own enclave (--secure)");
-    }
     let dds = a.dds.options()?;
-    let security = secured(
-        a.secure.as_deref(),
-        dds.domain_id,
-        !a.no_record,
-        a.foxglove.is_some(),
-    )?;
+    let security = secured(a, dds.domain_id)?;
     // Every node waits for the node set's readers of its outputs: the monitor, the nodes
     // downstream, the recorder and any extra readers. Not for the live view: it is best effort
     // (a run goes on without it, and a respawned node must not wait for a view that died).
@@ -221,8 +213,7 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
             )?,
             physics: a.plant.plant(),
             readers: extra + 2,
-            // the loop's paths may come up after they matched (a secured run's do)
-            await_answer: true,
+            await_answer: true, // (a secured run's paths come up after they matched)
             summary: Some(summary),
         },
         noise: NoiseConfig {
@@ -271,17 +262,16 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
 /// The keystore a run is secured with: `--secure`'s (its missing enclaves made; an empty
 /// value: ROS_SECURITY_KEYSTORE, else ./keystore), else ROS_SECURITY_KEYSTORE as it is when
 /// ROS_SECURITY_ENABLE=true; absolute, for the children. Every enclave the run uses (the
-/// recorder's if `recording`, the live view's if `viewing`) is checked here, for `domain` too,
-/// before any process starts.
-fn secured(
-    secure: Option<&std::path::Path>,
-    domain: u16,
-    recording: bool,
-    viewing: bool,
-) -> anyhow::Result<Option<PathBuf>> {
-    let Some(keystore) = secured_keystore(secure)? else {
+/// recorder's unless `--no-record`, the live view's with `--foxglove`) is checked here, for
+/// `domain` too, before any process starts. (`--enclave` is refused: each process has its own.)
+fn secured(a: &RunArgs, domain: u16) -> anyhow::Result<Option<PathBuf>> {
+    if a.dds.enclave.is_some() {
+        bail!("--enclave: ipiv run gives each of its processes its own enclave (--secure)");
+    }
+    let Some(keystore) = secured_keystore(a.secure.as_deref())? else {
         return Ok(None);
     };
+    let (recording, viewing) = (!a.no_record, a.foxglove.is_some());
     use crate::ros::framework::security;
     let optional = [("recorder", recording), ("live_view", viewing)];
     let used = ["sim", "noise", "policy", "monitor"]

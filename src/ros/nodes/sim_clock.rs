@@ -218,12 +218,12 @@ impl SimClock {
         }
     }
 
-    /// A real-time clock that starts only once a command answers its first state, re-sending
-    /// that state every period until then: a node set whose paths come up at different times
-    /// (a secured one, whose endpoints get their keys after they matched) loses no step to
-    /// its start. Lockstep waits for every answer anyway.
-    pub fn awaiting_first_answer(mut self) -> Self {
-        if let Clock::RealTime { .. } = self.clock {
+    /// If `yes`, a real-time clock that starts only once a command answers its first state,
+    /// re-sending that state every period until then: a node set whose paths come up at
+    /// different times (a secured one, whose endpoints get their keys after they matched)
+    /// loses no step to its start. Lockstep waits for every answer anyway.
+    pub fn awaiting_first_answer(mut self, yes: bool) -> Self {
+        if let (true, Clock::RealTime { .. }) = (yes, self.clock) {
             self.awaiting = Some(Instant::now());
         }
         self
@@ -558,7 +558,7 @@ mod tests {
         };
         let mut sent = Vec::new();
         let mut out = |s: &SimCore| sent.push((s.current().episode, s.current().step));
-        let mut c = SimClock::new(SimCore::new(0), real_time, None).awaiting_first_answer();
+        let mut c = SimClock::new(SimCore::new(0), real_time, None).awaiting_first_answer(true);
         c.publish(&mut out);
         for _ in 0..3 {
             std::thread::sleep(Duration::from_millis(1));
@@ -577,7 +577,7 @@ mod tests {
         let lockstep = Clock::Lockstep {
             resend: Duration::from_secs(1),
         };
-        let c = SimClock::new(SimCore::new(0), lockstep, None).awaiting_first_answer();
+        let c = SimClock::new(SimCore::new(0), lockstep, None).awaiting_first_answer(true);
         assert!(c.awaiting.is_none());
     }
 

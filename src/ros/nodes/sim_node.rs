@@ -39,7 +39,6 @@ pub struct SimConfig {
     pub readers: usize,
     /// Real-time: start the clock only once a command answers the first state (re-sent every
     /// period until then).
-    #[serde(default)]
     pub await_answer: bool,
     /// Write the run's [`SimSummary`] here as JSON when the node stops.
     pub summary: Option<PathBuf>,
@@ -84,10 +83,7 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
     let health = sk.health.clone();
 
     let sim = SimCore::with_physics(cfg.seed_base, cfg.start_episode, cfg.physics);
-    let mut clock = SimClock::new(sim, cfg.clock, cfg.episodes);
-    if cfg.await_answer {
-        clock = clock.awaiting_first_answer();
-    }
+    let clock = SimClock::new(sim, cfg.clock, cfg.episodes).awaiting_first_answer(cfg.await_answer);
     if let Ok(mut h) = health.lock() {
         clock.health(&mut h, false);
     }
