@@ -24,10 +24,10 @@ tests in tests/ros_interop.rs; run with target/rosenv/env.sh sourced (tests/ros-
   ros_peer.py lifecycle OUT     rclpy with lifecycle_msgs: walk /ipiv/noise (started --managed)
                                 through every transition, one refused; count the observations it
                                 publishes in each state; record its transition events
-  ros_peer.py intrude OUT S     rclpy, a plain participant on a secured run's domain for S seconds:
-                                count what arrives on state, observation and diagnostics, and
-                                publish, every 100 ms, a command (push right) for every step of
-                                episodes 0–2; write the counts and the commands sent
+  ros_peer.py intrude OUT S     rclpy, a plain participant on a run's domain until OUT.stop exists
+                                (at most S seconds): count what arrives on state, observation and
+                                diagnostics, and publish, every 100 ms, a command (push right) for
+                                every step of episodes 0–2; write the counts and the commands sent
   ros_peer.py serialize OUT OURS  rclpy's own CDR typesupport (no DDS): one example message of
                                 each of our types, as {"type": ..., "cdr": hex, "reads_ours":
                                 whether rclpy decodes the hex line of OURS to the same message}
@@ -777,8 +777,10 @@ def intrude(out, seconds):
     for topic in heard:
         node.create_subscription(getattr(m, TOPICS[topic]), topic, on(topic), rclpy_qos())
     pub = node.create_publisher(m.Command, "/cartpole/command", rclpy_qos())
+    import os
+
     sent, start, last_push = 0, time.time(), 0.0
-    while time.time() - start < seconds:
+    while time.time() - start < seconds and not os.path.exists(out + ".stop"):
         rclpy.spin_once(node, timeout_sec=0.01)
         if time.time() - last_push >= 0.1:
             for episode in range(3):

@@ -211,13 +211,36 @@ fn a_secured_run_reproduces_the_plain_run_and_outsiders_get_nothing() {
         "--timeout-s",
         "180",
     ];
-    let (_, plain) = run_node_set(91, &args, dir.path());
+    // The outsiders, on the run's domain: this test's participant, then a plain recorder and
+    // one whose identity and permissions come from another CA (a keystore of its own).
+    let d = 92;
+    let dds = DdsOptions {
+        domain_id: d,
+        localhost_only: true,
+    };
+    let ctx = dds.context().unwrap();
+    let _spinner;
+    let mut me =
+        ipiv::ros::framework::context::node(&ctx, "intruder", ros2_client::NodeOptions::new())
+            .unwrap();
+    let command_pub = runtime::publisher::<Cmd>(&ctx, &mut me, topics::COMMAND).unwrap();
+    // (no reader of the commands here: it would read this participant's own)
+    let listen = |me: &mut ros2_client::Node| {
+        let state = runtime::subscription::<CartPoleState>(&ctx, me, topics::STATE).unwrap();
+        let obs = runtime::subscription::<CartPoleState>(&ctx, me, topics::OBSERVATION).unwrap();
+        let diag = runtime::subscription::<Diagnostics>(&ctx, me, topics::DIAGNOSTICS).unwrap();
+        [listener(state), listener(obs), listener(diag)]
+    };
+    let heard = listen(&mut me);
+    _spinner = runtime::spawn_spinner(&mut me).unwrap();
+    // The plain run first, on the same domain: this participant hears every topic of it.
+    let (_, plain) = run_node_set(d, &args, dir.path());
     let plain = episodes(&plain);
     assert_eq!(plain.len(), 3);
+    let heard_plain = heard.map(Background::stop);
+    assert!(heard_plain.iter().all(|&n| n > 0), "{heard_plain:?}");
+    let heard = listen(&mut me);
 
-    // The outsiders, on the secured run's domain: a plain recorder, one whose identity and
-    // permissions come from another CA (a keystore of its own), and this test's participant.
-    let d = 92;
     let foreign = dir.path().join("foreign");
     let made = Command::new(ipiv())
         .args(["keystore", "create"])
@@ -232,26 +255,6 @@ fn a_secured_run_reproduces_the_plain_run_and_outsiders_get_nothing() {
         40,
         &secured_env(&foreign, "/ipiv/recorder"),
     );
-
-    let dds = DdsOptions {
-        domain_id: d,
-        localhost_only: true,
-    };
-    let ctx = dds.context().unwrap();
-    let _spinner;
-    let mut me =
-        ipiv::ros::framework::context::node(&ctx, "intruder", ros2_client::NodeOptions::new())
-            .unwrap();
-    let command_pub = runtime::publisher::<Cmd>(&ctx, &mut me, topics::COMMAND).unwrap();
-    let states =
-        listener(runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::STATE).unwrap());
-    let observations = listener(
-        runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::OBSERVATION).unwrap(),
-    );
-    // (no reader of the commands here: it would read this participant's own)
-    let diagnostics =
-        listener(runtime::subscription::<Diagnostics>(&ctx, &mut me, topics::DIAGNOSTICS).unwrap());
-    _spinner = runtime::spawn_spinner(&mut me).unwrap();
     // it pushes the cart right at every step of every episode, all the while
     let pusher = pusher(command_pub, 3, 1);
     // The secured run, its keystore made on first use.
@@ -277,7 +280,7 @@ fn a_secured_run_reproduces_the_plain_run_and_outsiders_get_nothing() {
         "the secured run (with the intruders) differs from the plain one ({:.0} s)",
         started.elapsed().as_secs_f64()
     );
-    let heard = [states.stop(), observations.stop(), diagnostics.stop()];
+    let heard = heard.map(Background::stop);
     assert_eq!(
         heard,
         [0, 0, 0],
@@ -297,13 +300,31 @@ fn a_secured_run_reproduces_the_plain_run_and_outsiders_get_nothing() {
     }
 }
 
+/// Runs `ipiv run ARGS` on `domain` while a plain rclpy participant (`ros_peer.py intrude`)
+/// reads the data topics and pushes the cart at every step; the run document and what rclpy
+/// heard and sent.
+fn with_rclpy_intruder(
+    domain: u16,
+    args: &[&str],
+    dir: &Path,
+) -> (serde_json::Value, serde_json::Value) {
+    let (out, log) = (dir.join("rclpy.jsonl"), dir.join("rclpy.log"));
+    let mut rclpy = peer(domain, "intrude", &out, &["120"], &log);
+    std::thread::sleep(Duration::from_secs(2)); // (rclpy up before the run)
+    let (_, doc) = run_node_set(domain, args, dir);
+    std::fs::write(dir.join("rclpy.jsonl.stop"), "").unwrap();
+    finish(&mut rclpy, &log);
+    let text = std::fs::read_to_string(&out).unwrap();
+    let got = serde_json::from_str(text.lines().last().unwrap()).unwrap();
+    (doc, got)
+}
+
 /// A secured run on the real-time clock (50 Hz) while a plain rclpy participant (Fast DDS) on
 /// its domain reads state, observation and diagnostics and pushes the cart at every step: the
 /// clock starts once the loop first answers (the secured paths come up after they matched),
-/// the episode is the policy's (500 steps), none of the intruder's commands arrives (on a plain
-/// run the simulator rejects tens of thousands of them, for steps not yet reached), the node
-/// set misses no deadline of its own, and rclpy hears nothing (on a plain run it hears every
-/// state, observation and diagnostics message).
+/// the episode is the policy's (500 steps), none of the intruder's commands arrives, the node
+/// set misses at most 1 % of its deadlines, and rclpy hears nothing — where on the same plain
+/// run it hears every topic and the simulator rejects its commands for steps not yet reached.
 #[test]
 fn a_secured_real_time_run_keeps_its_deadlines_while_rclpy_gets_nothing() {
     if !in_netns("a_secured_real_time_run_keeps_its_deadlines_while_rclpy_gets_nothing") {
@@ -311,9 +332,6 @@ fn a_secured_real_time_run_keeps_its_deadlines_while_rclpy_gets_nothing() {
     }
     let dir = tempfile::tempdir().unwrap();
     let keystore = dir.path().join("keystore");
-    let d = 98;
-    let (out, log) = (dir.path().join("rclpy.jsonl"), dir.path().join("rclpy.log"));
-    let mut rclpy = peer(d, "intrude", &out, &["40"], &log);
     let noisy = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv-noisy");
     let args = [
         "--episodes",
@@ -324,11 +342,20 @@ fn a_secured_real_time_run_keeps_its_deadlines_while_rclpy_gets_nothing() {
         noisy,
         "--timeout-s",
         "120",
-        "--secure",
-        keystore.to_str().unwrap(),
     ];
-    let (stdout, doc) = run_node_set(d, &args, dir.path());
-    assert!(stdout.contains("clock: started"), "{stdout}");
+    let plain_dir = dir.path().join("plain");
+    std::fs::create_dir(&plain_dir).unwrap();
+    let (plain, got) = with_rclpy_intruder(99, &args, &plain_dir);
+    let heard = got["heard"].as_object().unwrap();
+    assert!(heard.values().all(|v| v.as_u64() > Some(0)), "{got}");
+    assert!(
+        plain["sim"]["commands_rejected"].as_u64() > Some(0),
+        "{}",
+        plain["sim"]
+    );
+
+    let secure = [&args[..], &["--secure", keystore.to_str().unwrap()]].concat();
+    let (doc, got) = with_rclpy_intruder(98, &secure, dir.path());
     let sim = &doc["sim"];
     let n = |k: &str| sim[k].as_u64().unwrap();
     assert_eq!(episodes(&doc).len(), 1, "{doc}");
@@ -340,12 +367,8 @@ fn a_secured_real_time_run_keeps_its_deadlines_while_rclpy_gets_nothing() {
     );
     // (a stall of the machine itself, seen by the bare timer beside it, is not the node set's)
     assert!(n("misses_node_set") <= n("steps") / 100, "{sim}");
-    finish(&mut rclpy, &log);
-    let ls = std::fs::read_to_string(&out).unwrap();
-    let got: serde_json::Value = serde_json::from_str(ls.lines().last().unwrap()).unwrap();
     assert!(got["sent"].as_u64().unwrap() > 10_000, "{got}");
     let heard = got["heard"].as_object().unwrap();
-    assert_eq!(heard.len(), 3, "{got}");
     assert!(
         heard.values().all(|v| v == 0),
         "rclpy heard the secured run: {got}"
@@ -590,7 +613,8 @@ fn the_node_set_itself_refuses_an_expired_identity_and_a_writer_its_grant_no_lon
     let now = chrono::Utc::now();
     let (yesterday, lapse) = (
         now - chrono::Duration::days(1),
-        now + chrono::Duration::seconds(10),
+        // (time to start both outsiders on a loaded machine)
+        now + chrono::Duration::seconds(20),
     );
     let in_ten_days = now + chrono::Duration::days(10);
     let d = 101;

@@ -315,6 +315,10 @@ impl Authority {
             .map_err(|e| failed(&cert_path, "not a PEM certificate", e))?;
         let key = PKey::private_key_from_pem_callback(&read(&key_path)?, |_: &mut [u8]| Ok(0))
             .map_err(|e| failed(&key_path, "not an unencrypted PEM private key", e))?;
+        let matches = cert.public_key().is_ok_and(|k| k.public_eq(&key));
+        if !matches {
+            return Err(failed(&key_path, "not the key of", cert_path.display()));
+        }
         Ok(Self { key, cert })
     }
 
@@ -466,14 +470,40 @@ pub fn create(keystore: &Path, grants: &[Grant]) -> Result<Vec<String>> {
 pub fn set_governance(keystore: &Path) -> Result<std::path::PathBuf> {
     let ca = Authority::load_role(keystore, "permissions_ca")?;
     let governance = governance_xml();
+    let signed_bytes = ca.sign(governance.as_bytes())?; // (signed before anything is written)
+    let signed = keystore.join("enclaves/governance.p7s");
+    write(&signed, &signed_bytes, false)?;
     write(
         &keystore.join("enclaves/governance.xml"),
         governance.as_bytes(),
         false,
     )?;
-    let signed = keystore.join("enclaves/governance.p7s");
-    write(&signed, &ca.sign(governance.as_bytes())?, false)?;
+    // an enclave holding a copy instead of the link gets the new one too
+    for copy in governance_copies(&keystore.join("enclaves"))? {
+        write(&copy, &signed_bytes, false)?;
+    }
     Ok(signed)
+}
+
+/// The `governance.p7s` files below `dir`'s enclave directories that are files of their own,
+/// not links.
+fn governance_copies(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut found = Vec::new();
+    let mut todo = vec![dir.to_path_buf()];
+    while let Some(d) = todo.pop() {
+        let entries = std::fs::read_dir(&d).map_err(|e| failed(&d, "reading it", e))?;
+        for entry in entries {
+            let entry = entry.map_err(|e| failed(&d, "reading it", e))?;
+            let (path, kind) = (entry.path(), entry.file_type());
+            let kind = kind.map_err(|e| failed(&path, "reading it", e))?;
+            if kind.is_dir() {
+                todo.push(path);
+            } else if kind.is_file() && d != dir && entry.file_name() == "governance.p7s" {
+                found.push(path);
+            }
+        }
+    }
+    Ok(found)
 }
 
 /// Writes enclave `grant` into `keystore`, signed by `ca`: its identity valid for

@@ -326,16 +326,26 @@ pub fn check_domain(dir: &Path, domain: u16) -> Result<()> {
     Ok(())
 }
 
-/// Every domain a DDS Security document's `<domains>` elements name: `<id>` and `<id_range>`
-/// (a range without `<max>` runs to the last domain).
+/// Every domain a DDS Security document's `<domains>` elements name outside its deny rules:
+/// `<id>` and `<id_range>` (a range without `<min>` starts at 0, one without `<max>` runs to
+/// the last domain).
 fn domain_ranges(xml: &str) -> Vec<std::ops::RangeInclusive<u16>> {
     let inner = |s: &str, tag: &str| -> Option<u16> {
         let from = s.find(&format!("<{tag}>"))? + tag.len() + 2;
         let to = s[from..].find('<')? + from;
         s[from..to].trim().parse().ok()
     };
+    let mut allowed = String::new();
+    let mut rest = xml;
+    while let Some(i) = rest.find("<deny_rule>") {
+        allowed += &rest[..i];
+        rest = rest[i..]
+            .split_once("</deny_rule>")
+            .map_or("", |(_, after)| after);
+    }
+    allowed += rest;
     let mut out = Vec::new();
-    for block in xml.split("<domains>").skip(1) {
+    for block in allowed.split("<domains>").skip(1) {
         let block = block.split("</domains>").next().unwrap_or("");
         for id in block.split("<id>").skip(1) {
             if let Some(n) = inner(&format!("<id>{id}"), "id") {
@@ -343,8 +353,10 @@ fn domain_ranges(xml: &str) -> Vec<std::ops::RangeInclusive<u16>> {
             }
         }
         for r in block.split("<id_range>").skip(1) {
-            if let Some(lo) = inner(r, "min") {
-                out.push(lo..=inner(r, "max").unwrap_or(u16::MAX));
+            let r = r.split("</id_range>").next().unwrap_or("");
+            let (lo, hi) = (inner(r, "min"), inner(r, "max"));
+            if lo.is_some() || hi.is_some() {
+                out.push(lo.unwrap_or(0)..=hi.unwrap_or(u16::MAX));
             }
         }
     }
@@ -533,6 +545,10 @@ mod tests {
         let ca = Authority::load(dir.path()).unwrap();
         let signed = dir.path().join("enclaves/governance.p7s");
         std::fs::write(&signed, ca.sign(sros2_like.as_bytes()).unwrap()).unwrap();
+        // this enclave holds a copy instead of the link
+        let own = enclave.join("governance.p7s");
+        std::fs::remove_file(&own).unwrap();
+        std::fs::copy(&signed, &own).unwrap();
         let e = check(&enclave).unwrap_err().to_string();
         assert!(e.contains("governance.p7s"), "{e}");
         assert!(e.contains("metadata_protection_kind ENCRYPT"), "{e}");
@@ -574,7 +590,29 @@ mod tests {
             domain_ranges("<domains><id_range><min>5</min></id_range></domains>"),
             [5..=u16::MAX]
         );
+        assert_eq!(
+            domain_ranges("<domains><id_range><max>9</max></id_range></domains>"),
+            [0..=9]
+        );
+        let denied =
+            "<deny_rule><domains><id>7</id></domains></deny_rule><domains><id>3</id></domains>";
+        assert_eq!(domain_ranges(denied), [3..=3]);
         assert_eq!(domain_ranges("<x/>"), []);
+        // a governance without a rule for the domain
+        let governance = keystore::governance_xml().replace(
+            &format!("<id_range><min>{lo}</min><max>{hi}</max></id_range>"),
+            "<id>0</id>",
+        );
+        std::fs::write(
+            dir.path().join("enclaves/governance.p7s"),
+            ca.sign(governance.as_bytes()).unwrap(),
+        )
+        .unwrap();
+        let e = check_domain(&enclave, 17).unwrap_err().to_string();
+        assert!(
+            e.contains("governance.p7s") && e.contains("rules name domains 0 only"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -111,6 +111,7 @@ pub struct SimSummary {
     pub late_us_max: f64,
     /// Real-time, told to await the loop: how long its first state waited for an answer
     /// (re-sent every period meanwhile) before the clock started, seconds.
+    #[serde(default)]
     pub start_wait_s: f64,
     /// The longest the simulator went without a step (a stalled or restarting graph), seconds.
     pub max_hold_s: f64,
