@@ -172,6 +172,48 @@ fn listener<M: serde::de::DeserializeOwned + Send + 'static>(
     })
 }
 
+/// A participant of this process (secured as `security::configure` set it, if at all) on
+/// `domain`, pushing the cart with `action` at every step of two episodes and counting the
+/// states it receives, until stopped. (Fields drop in order: the node before its spinner,
+/// the spinner before the context.)
+struct Intruder {
+    pusher: Background<u64>,
+    states: Background<u64>,
+    _node: ros2_client::Node,
+    _spinner: runtime::ServiceThread,
+    _ctx: ros2_client::Context,
+}
+
+impl Intruder {
+    fn start(domain: u16, name: &str, action: u8) -> Self {
+        let ctx = DdsOptions {
+            domain_id: domain,
+            localhost_only: true,
+        }
+        .context()
+        .unwrap();
+        let mut node =
+            ipiv::ros::framework::context::node(&ctx, name, ros2_client::NodeOptions::new())
+                .unwrap();
+        let command_pub = runtime::publisher::<Cmd>(&ctx, &mut node, topics::COMMAND).unwrap();
+        let state_sub =
+            runtime::subscription::<CartPoleState>(&ctx, &mut node, topics::STATE).unwrap();
+        let spinner = runtime::spawn_spinner(&mut node).unwrap();
+        Self {
+            pusher: pusher(command_pub, 2, action),
+            states: listener(state_sub),
+            _node: node,
+            _spinner: spinner,
+            _ctx: ctx,
+        }
+    }
+
+    /// The commands it sent and the states it heard.
+    fn stop(self) -> (u64, u64) {
+        (self.pusher.stop(), self.states.stop())
+    }
+}
+
 /// Publishes, every 100 ms until stopped, a command `action` for every step of `episodes`
 /// episodes (an intruder trying to drive the cart whatever step it is at); the commands sent.
 fn pusher(publisher: ros2_client::Publisher<Cmd>, episodes: u32, action: u8) -> Background<u64> {
@@ -519,25 +561,11 @@ fn a_valid_identity_with_forged_permissions_cannot_drive_the_cart() {
         "180",
     ];
     let d = 93;
-    let ctx = DdsOptions {
-        domain_id: d,
-        localhost_only: true,
-    }
-    .context()
-    .unwrap();
-    let _spinner;
-    let mut me =
-        ipiv::ros::framework::context::node(&ctx, "intruder", ros2_client::NodeOptions::new())
-            .unwrap();
-    let command_pub = runtime::publisher::<Cmd>(&ctx, &mut me, topics::COMMAND).unwrap();
-    let states =
-        listener(runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::STATE).unwrap());
-    _spinner = runtime::spawn_spinner(&mut me).unwrap();
-    let pusher = pusher(command_pub, 2, 0);
+    let intruder = Intruder::start(d, "intruder", 0);
     let secure = [&args[..], &["--secure", ks.to_str().unwrap()]].concat();
     let (secured, log) = run_logging_access(d, &secure, dir.path());
-    assert!(pusher.stop() > 2_000);
-    let heard = states.stop();
+    let (sent, heard) = intruder.stop();
+    assert!(sent > 2_000);
     // the node set itself refused it (not only the forger's stack the node set)
     assert!(
         log.contains("Could not verify signature on remote permissions document")
@@ -660,21 +688,7 @@ fn the_node_set_itself_refuses_an_expired_identity_and_a_writer_its_grant_no_lon
         enclave: "/ipiv/turncoat".into(),
         strategy: security::Strategy::Enforce,
     });
-    let ctx = DdsOptions {
-        domain_id: d,
-        localhost_only: true,
-    }
-    .context()
-    .unwrap();
-    let _spinner;
-    let mut me =
-        ipiv::ros::framework::context::node(&ctx, "turncoat", ros2_client::NodeOptions::new())
-            .unwrap();
-    let command_pub = runtime::publisher::<Cmd>(&ctx, &mut me, topics::COMMAND).unwrap();
-    let states =
-        listener(runtime::subscription::<CartPoleState>(&ctx, &mut me, topics::STATE).unwrap());
-    _spinner = runtime::spawn_spinner(&mut me).unwrap();
-    let pusher = pusher(command_pub, 2, 0);
+    let turncoat = Intruder::start(d, "turncoat", 0);
 
     // The papers run out; then the node set starts, and a recorder of its own beside it.
     let wait = (lapse - chrono::Utc::now()).num_milliseconds() + 2_000;
@@ -698,8 +712,8 @@ fn the_node_set_itself_refuses_an_expired_identity_and_a_writer_its_grant_no_lon
     ];
     let secure = [&args[..], &["--secure", ks.to_str().unwrap()]].concat();
     let (secured, log) = run_logging_access(d, &secure, dir.path());
-    assert!(pusher.stop() > 2_000);
-    let heard = states.stop();
+    let (sent, heard) = turncoat.stop();
+    assert!(sent > 2_000);
     let (_, plain) = run_node_set(102, &args, dir.path());
     assert_eq!(episodes(&secured), episodes(&plain));
     assert_eq!(secured["sim"]["commands_rejected"], 0, "{}", secured["sim"]);
