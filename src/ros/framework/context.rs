@@ -117,6 +117,7 @@ impl DdsOptions {
                 enclave.name,
                 enclave.dir.display()
             );
+            crate::ros::framework::key_exchange_log::started();
             builder = builder.builtin_security(
                 rustdds::DomainParticipantSecurityConfigFiles::with_ros_default_names(
                     &enclave.dir,

@@ -2,12 +2,14 @@
 //! context (and its DDS Security: the enclave a process runs in, the SROS2 keystore it comes
 //! from), the runtime, one node's skeleton (`node`), parameter services with descriptors,
 //! managed-node lifecycle,
-//! `/diagnostics` health reporting, `/rosout` logging, per-step log throttling, real-time
+//! `/diagnostics` health reporting, `/rosout` logging, per-step log throttling, RustDDS's
+//! errors of a secured start held back (`key_exchange_log`), real-time
 //! priority, the platform-floor probe and latency histograms.
 
 pub mod context;
 pub mod floor;
 pub mod health;
+pub mod key_exchange_log;
 pub mod keystore;
 pub mod latency;
 pub mod lifecycle;
