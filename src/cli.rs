@@ -60,9 +60,9 @@ pub fn run() -> anyhow::Result<()> {
     use tracing_subscriber::filter::FilterExt;
     use tracing_subscriber::prelude::*;
     // (unless RUST_LOG says otherwise, RustDDS's errors of a secured start are held back)
-    let quiet = crate::ros::framework::key_exchange_log::KeyExchangeQuiet {
-        active: std::env::var_os("RUST_LOG").is_none(),
-    };
+    let quiet = crate::ros::framework::key_exchange_log::KeyExchangeQuiet::new(
+        std::env::var_os("RUST_LOG").is_none(),
+    );
     let stderr_filter =
         tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
             "warn,rustdds=error,usvg=error,ros2_client::service::wrappers=error".into()

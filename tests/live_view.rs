@@ -95,10 +95,12 @@ fn watch_live(domain: u16, nested: bool, secure: bool) {
     let json_out = dir.path().join("run.json");
     let keystore = dir.path().join("keystore");
     // Real time at 20 ms per step: an episode lasts ~10 s, time to connect and watch.
+    // (a secured run's keys take a few seconds of its episodes: two, not one)
+    let episodes = if secure { "2" } else { "1" };
     let mut args = vec![
         "run",
         "--episodes",
-        "1",
+        episodes,
         "--sigma",
         "0.1",
         "--clock",
@@ -342,7 +344,15 @@ fn watch_live(domain: u16, nested: bool, secure: bool) {
         log_text()
     );
     let doc: Value = serde_json::from_str(&std::fs::read_to_string(&json_out).unwrap()).unwrap();
-    assert_eq!(doc["episodes"].as_array().unwrap().len(), 1);
+    assert_eq!(
+        doc["episodes"].as_array().unwrap().len().to_string(),
+        episodes
+    );
+    // (and it was secured: its keystore was made, the view's enclave in it)
+    assert_eq!(
+        secure,
+        keystore.join("enclaves/ipiv/live_view/cert.pem").exists()
+    );
     assert!(log_text().contains(&format!("live view: Foxglove WebSocket on ws://{addr}")));
 }
 

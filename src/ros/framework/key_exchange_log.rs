@@ -1,35 +1,55 @@
 //! RustDDS's errors while a secured participant exchanges keys: for the first
 //! [`KeyExchangeQuiet::WINDOW`] after a secured participant starts, RustDDS's ERROR events (its
 //! receiver cannot yet decode what peers already encrypt, endpoints register twice) are held
-//! back from stderr, with one WARN saying so; later ones, and all of them under `RUST_LOG`, are
-//! shown. Measured: 60–140 such lines a secured run, all in its first ~4 s, data flowing after.
+//! back from stderr, with one WARN saying so when the participant starts; later ones, and all
+//! of them under `RUST_LOG`, are shown. Measured: 60–140 such lines a secured run, all in its
+//! first ~4 s, data flowing after.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
+use tracing::level_filters::LevelFilter;
 use tracing::subscriber::Interest;
 use tracing::{Level, Metadata};
 use tracing_subscriber::layer::{Context, Filter};
 
 /// When this process's secured participant started.
 static STARTED: OnceLock<Instant> = OnceLock::new();
-/// Whether the notice went out.
-static NOTICED: AtomicBool = AtomicBool::new(false);
+/// Whether this process's stderr filter holds them back (no `RUST_LOG`).
+static ACTIVE: AtomicBool = AtomicBool::new(false);
 
-/// A secured participant of this process starts now (its first one counts).
+/// A secured participant of this process starts now (its first one counts); says so once when
+/// its errors are held back. (Not from inside the filter: an event emitted during a filter pass
+/// would skip the other layers, `/rosout` among them.)
 pub fn started() {
-    STARTED.get_or_init(Instant::now);
+    let mut first = false;
+    STARTED.get_or_init(|| {
+        first = true;
+        Instant::now()
+    });
+    if first && ACTIVE.load(Ordering::Relaxed) {
+        tracing::warn!(
+            "DDS Security: RustDDS's errors in the first {} s of the key exchange are not shown (RUST_LOG=warn,rustdds=error shows them)",
+            KeyExchangeQuiet::WINDOW.as_secs()
+        );
+    }
 }
 
-/// The stderr filter that holds them back (its notice goes out through the same subscriber);
-/// `active`: false passes everything (a user's `RUST_LOG` decides alone).
+/// The stderr filter that holds them back; inactive, it passes everything (a user's `RUST_LOG`
+/// decides alone).
 #[derive(Debug, Clone, Copy)]
 pub struct KeyExchangeQuiet {
-    pub active: bool,
+    active: bool,
 }
 
 impl KeyExchangeQuiet {
+    /// The process's filter (one a process: it tells [`started`] whether to say so).
+    pub fn new(active: bool) -> Self {
+        ACTIVE.store(active, Ordering::Relaxed);
+        Self { active }
+    }
+
     /// How long after the start RustDDS's errors are held back.
     pub const WINDOW: Duration = Duration::from_secs(10);
 
@@ -45,16 +65,12 @@ impl KeyExchangeQuiet {
 
 impl<S> Filter<S> for KeyExchangeQuiet {
     fn enabled(&self, meta: &Metadata<'_>, _: &Context<'_, S>) -> bool {
-        if !self.holds(meta, Instant::now()) {
-            return true;
-        }
-        if !NOTICED.swap(true, Ordering::Relaxed) {
-            tracing::warn!(
-                "DDS Security: RustDDS's errors in the first {} s of the key exchange are not shown (RUST_LOG=warn,rustdds=error shows them)",
-                Self::WINDOW.as_secs()
-            );
-        }
-        false
+        !self.holds(meta, Instant::now())
+    }
+
+    // (no level of its own: combined with `and`, the other filter's hint stands)
+    fn max_level_hint(&self) -> Option<LevelFilter> {
+        Some(LevelFilter::TRACE)
     }
 
     // (time decides, so every RustDDS event is asked)
@@ -96,7 +112,7 @@ mod tests {
         let t0 = Instant::now();
         let _ = STARTED.set(t0);
         let t0 = *STARTED.get().unwrap();
-        let quiet = KeyExchangeQuiet { active: true };
+        let quiet = KeyExchangeQuiet::new(true);
         let error = meta("rustdds::rtps::message_receiver", Level::ERROR);
         assert!(quiet.holds(&error, t0 + Duration::from_secs(1)));
         assert!(!quiet.holds(
