@@ -95,12 +95,11 @@ fn watch_live(domain: u16, nested: bool, secure: bool) {
     let json_out = dir.path().join("run.json");
     let keystore = dir.path().join("keystore");
     // Real time at 20 ms per step: an episode lasts ~10 s, time to connect and watch.
-    // (a secured run's keys take a few seconds of its episodes: two, not one)
-    let episodes = if secure { "2" } else { "1" };
+    // (one episode, secured too: its clock starts once the loop's keys are in place)
     let mut args = vec![
         "run",
         "--episodes",
-        episodes,
+        "1",
         "--sigma",
         "0.1",
         "--clock",
@@ -344,10 +343,7 @@ fn watch_live(domain: u16, nested: bool, secure: bool) {
         log_text()
     );
     let doc: Value = serde_json::from_str(&std::fs::read_to_string(&json_out).unwrap()).unwrap();
-    assert_eq!(
-        doc["episodes"].as_array().unwrap().len().to_string(),
-        episodes
-    );
+    assert_eq!(doc["episodes"].as_array().unwrap().len(), 1);
     // (and it was secured: its keystore was made, the view's enclave in it)
     assert_eq!(
         secure,
