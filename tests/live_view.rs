@@ -94,8 +94,10 @@ fn watch_live(domain: u16, nested: bool, secure: bool) {
     let log = dir.path().join("run.log");
     let json_out = dir.path().join("run.json");
     let keystore = dir.path().join("keystore");
-    // Real time at 20 ms per step: an episode lasts ~10 s, time to connect and watch.
-    // (one episode, secured too: its clock starts once the loop's keys are in place)
+    // Real time at 20 ms per step: an episode lasts ~10 s, time to connect and watch. A
+    // secured view starts later (its keystore made, its keys exchanged; on a loaded machine
+    // its port opened 5 s before the episode ended): 40 ms, 20 s.
+    let period = if secure { "40" } else { "20" };
     let mut args = vec![
         "run",
         "--episodes",
@@ -105,7 +107,7 @@ fn watch_live(domain: u16, nested: bool, secure: bool) {
         "--clock",
         "real-time",
         "--period-ms",
-        "20",
+        period,
         "--no-record",
         "--foxglove",
         &addr,
