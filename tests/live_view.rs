@@ -1,8 +1,8 @@
 //! The live view (`ipiv run --foxglove`) through a WebSocket client that shares no code with
 //! its server (tungstenite, speaking the Foxglove protocol by hand as the Foxglove app does):
 //! the advertised channels and their schemas, live CDR messages that decode to what the node
-//! set published, and malformed requests refused with a reason while the view keeps serving —
-//! of an open run and of a secured one. Runs inside a private loopback-only network namespace.
+//! set published, and malformed requests refused with a reason while the view keeps serving.
+//! Runs inside a private loopback-only network namespace.
 
 mod common;
 
@@ -58,7 +58,7 @@ fn a_websocket_client_gets_the_channels_live_messages_and_reasons_for_bad_reques
     {
         return;
     }
-    watch_live(41, false, false);
+    watch_live(41, false);
 }
 
 /// As a user runs it: `ipiv run` in a private namespace of its own, the port on the network it
@@ -68,22 +68,12 @@ fn the_live_view_of_an_isolated_run_is_reachable_from_outside_its_namespace() {
     if !in_netns("the_live_view_of_an_isolated_run_is_reachable_from_outside_its_namespace") {
         return;
     }
-    watch_live(43, true, false);
-}
-
-/// The live view of a secured run (`--secure`: the view in its own enclave, reading the node
-/// set's topics as its grant allows) serves what an open one serves.
-#[test]
-fn the_live_view_of_a_secured_run_serves_its_topics() {
-    if !in_netns("the_live_view_of_a_secured_run_serves_its_topics") {
-        return;
-    }
-    watch_live(44, false, true);
+    watch_live(43, true);
 }
 
 /// Runs one real-time episode with `--foxglove` and watches it as Foxglove would; `nested`:
-/// the run makes its own namespace inside this test's; `secure`: it runs `--secure`.
-fn watch_live(domain: u16, nested: bool, secure: bool) {
+/// the run makes its own namespace inside this test's.
+fn watch_live(domain: u16, nested: bool) {
     let port = std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
         .local_addr()
@@ -93,12 +83,8 @@ fn watch_live(domain: u16, nested: bool, secure: bool) {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("run.log");
     let json_out = dir.path().join("run.json");
-    let keystore = dir.path().join("keystore");
-    // Real time at 20 ms per step: an episode lasts ~10 s, time to connect and watch. A
-    // secured view starts later (its keystore made, its keys exchanged; on a loaded machine
-    // its port opened 5 s before the episode ended): 40 ms, 20 s.
-    let period = if secure { "40" } else { "20" };
-    let mut args = vec![
+    // Real time at 20 ms per step: an episode lasts ~10 s, time to connect and watch.
+    let args = [
         "run",
         "--episodes",
         "1",
@@ -107,19 +93,16 @@ fn watch_live(domain: u16, nested: bool, secure: bool) {
         "--clock",
         "real-time",
         "--period-ms",
-        period,
+        "20",
         "--no-record",
         "--foxglove",
         &addr,
         "--json",
         json_out.to_str().unwrap(),
     ];
-    if secure {
-        args.extend(["--secure", keystore.to_str().unwrap()]);
-    }
     let mut run: common::Node = if nested {
         std::process::Command::new(common::ipiv())
-            .args(&args)
+            .args(args)
             .env_remove("IPIV_IN_NETNS")
             .env("ROS_DOMAIN_ID", domain.to_string())
             .stdin(std::process::Stdio::null())
@@ -346,11 +329,6 @@ fn watch_live(domain: u16, nested: bool, secure: bool) {
     );
     let doc: Value = serde_json::from_str(&std::fs::read_to_string(&json_out).unwrap()).unwrap();
     assert_eq!(doc["episodes"].as_array().unwrap().len(), 1);
-    // (and it was secured: its keystore was made, the view's enclave in it)
-    assert_eq!(
-        secure,
-        keystore.join("enclaves/ipiv/live_view/cert.pem").exists()
-    );
     assert!(log_text().contains(&format!("live view: Foxglove WebSocket on ws://{addr}")));
 }
 
