@@ -5,8 +5,12 @@
 The nodes are the `ipiv` binary's subcommands (pure Rust, not an ament package), so they are
 started as processes; they join the ROS graph as /ipiv/sim, /ipiv/noise and /ipiv/policy and
 honour ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE. `ipiv` must be on PATH (or pass
-ipiv:=/path/to/ipiv). Ctrl-C stops all three.
+ipiv:=/path/to/ipiv). Ctrl-C stops all three; killed outright (SIGKILL), `ros2 launch` takes them
+with it too: each is told this process's id (IPIV_DIE_WITH_PARENT) and asks the kernel for
+SIGTERM when its parent dies.
 """
+
+import os
 
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, ExecuteProcess
@@ -27,6 +31,8 @@ def generate_launch_description():
     }
     declared = [DeclareLaunchArgument(k, default_value=v, description=d) for k, (v, d) in args.items()]
     c = {k: LaunchConfiguration(k) for k in args}
+    # ros2 launch starts its processes itself: they die with it (src/ros/launch/orphans.rs).
+    die_with_launch = {"IPIV_DIE_WITH_PARENT": str(os.getpid())}
     return LaunchDescription(
         declared
         + [
@@ -38,18 +44,21 @@ def generate_launch_description():
                 ],
                 name="ipiv_policy",
                 output="screen",
+                additional_env=die_with_launch,
             ),
             ExecuteProcess(
                 cmd=[c["ipiv"], "noise", "--sigma", c["sigma"], "--noise", c["noise"],
                      "--fault", c["fault"]],
                 name="ipiv_noise",
                 output="screen",
+                additional_env=die_with_launch,
             ),
             ExecuteProcess(
                 cmd=[c["ipiv"], "sim", "--clock", c["clock"], "--period-ms", c["period_ms"],
                      "--physics", c["physics"]],
                 name="ipiv_sim",
                 output="screen",
+                additional_env=die_with_launch,
             ),
         ]
     )

@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # launch_scripts/ipiv_nodes.sh: start the simulator, noise injector and IPIV policy as three
-# processes with one set of arguments; Ctrl-C (or SIGTERM) stops all three.
+# processes with one set of arguments; Ctrl-C (or SIGTERM) stops all three, and so does killing
+# this script outright (SIGKILL): the nodes die with it (IPIV_DIE_WITH_PARENT, see
+# src/ros/launch/orphans.rs).
 #   launch_scripts/ipiv_nodes.sh [--sigma S] [--mode M] [--episodes N] [--clock lockstep|real-time]
 #                                [--kf-sigma auto|S] [--fault SPEC] [--physics NAME=V,...]
 # IPIV names the binary (default: target/debug/ipiv, else `ipiv` on PATH). ROS_DOMAIN_ID and
@@ -22,11 +24,12 @@ while [ "$#" -gt 0 ]; do
     --kf-sigma) kf_sigma="$2"; shift 2 ;;
     --fault) fault="$2"; shift 2 ;;
     --physics) physics="$2"; shift 2 ;;
-    -h|--help) sed -n '2,9p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,11p' "$0"; exit 0 ;;
     *) echo "unknown argument: $1 (see --help)" >&2; exit 2 ;;
   esac
 done
 pids=()
+export IPIV_DIE_WITH_PARENT=$$
 stop() { kill -INT "${pids[@]}" 2>/dev/null || true; wait; }
 trap stop INT TERM
 # The policy's state estimator (modes estimate, filtered) is told nothing unless --kf-sigma S.

@@ -3,6 +3,12 @@
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
+    // A process a launcher started dies with it (before any thread starts: it edits the
+    // environment).
+    if let Err(e) = ipiv::ros::launch::orphans::follow_parent() {
+        eprintln!("error: {e}");
+        return ExitCode::FAILURE;
+    }
     // candle's CPU kernels read RAYON_NUM_THREADS on every call; for these tiny networks one
     // thread is several times faster than a pool (a pool's per-operation overhead dominates tensors
     // this small; `ipiv bench` measures the policy latency). Set before any thread starts.

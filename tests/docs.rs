@@ -193,6 +193,7 @@ fn no_fresh_claim_names_a_seed_range_the_register_lists_as_looked_at() {
     files(&root().join("tests"), Some("py"), &mut paths);
     paths.push(root().join("tests/run"));
     paths.push(root().join("tests/ros-env"));
+    paths.push(root().join("tests/test-times"));
     files(&root().join("launch_scripts"), None, &mut paths);
     paths.sort();
     paths.dedup();

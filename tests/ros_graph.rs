@@ -822,78 +822,199 @@ fn an_interrupted_run_exits_130_and_says_interrupted() {
     );
 }
 
-/// `ipiv run` killed outright (SIGKILL, no chance to stop anything) leaves no node running on
-/// its own: the run inside its own namespace gets SIGTERM when the launcher outside dies
-/// (PR_SET_PDEATHSIG) and stops its nodes.
+/// A launcher killed outright (SIGKILL, no chance to stop anything: an OOM killer, a CI
+/// timeout, `kill -9`) leaves nothing running: every process it started gets SIGTERM when it
+/// dies (`src/ros/launch/orphans.rs`) and stops. `ipiv run` in its own private namespace and on
+/// the network it is in (`--host-network`, here the test's namespace), lockstep and real time,
+/// with its recorder and live view, secured, and the shell launcher. Each case is tried
+/// `IPIV_ORPHAN_TRIES` times (default 1; the counts were made with 20).
 #[test]
-#[allow(clippy::single_element_loop)]
-fn a_launcher_killed_outright_leaves_no_node_running() {
-    if !in_netns("a_launcher_killed_outright_leaves_no_node_running") {
+fn a_launcher_killed_outright_leaves_no_process_running() {
+    if !in_netns("a_launcher_killed_outright_leaves_no_process_running") {
         return;
     }
-    let gone_within = |pids: &[i32], within: Duration| {
-        let deadline = Instant::now() + within;
-        let alive = |p: &i32| {
-            std::fs::read_to_string(format!("/proc/{p}/stat")).is_ok_and(|s| {
-                s.rsplit(')')
-                    .next()
-                    .and_then(|r| r.split_whitespace().next())
-                    != Some("Z")
-            })
-        };
-        while pids.iter().any(alive) && Instant::now() < deadline {
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        pids.iter()
-            .filter(|p| alive(p))
-            .copied()
-            .collect::<Vec<_>>()
-    };
-    for nested in [true] {
-        let mut cmd = std::process::Command::new(common::ipiv());
-        cmd.args(ENDLESS_REAL_TIME_RUN)
-            .env("ROS_DOMAIN_ID", if nested { "27" } else { "26" })
-            .stdin(std::process::Stdio::null())
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::null());
-        if nested {
-            cmd.env_remove("IPIV_IN_NETNS");
-        }
-        let mut run: common::Node = cmd.spawn().unwrap().into();
-        // Wait until the nodes run (their launcher is the run itself, or the run inside).
-        let deadline = Instant::now() + Duration::from_secs(30);
-        let (launcher, nodes) = loop {
-            let launcher = if nested {
-                common::child_named(run.id(), "run")
-            } else {
-                Some(run.id() as i32)
-            };
-            let nodes: Vec<i32> = launcher
-                .into_iter()
-                .flat_map(|l| {
-                    ["sim", "noise", "policy"]
-                        .into_iter()
-                        .filter_map(move |n| common::child_named(l as u32, n))
+    let tries: u32 = std::env::var("IPIV_ORPHAN_TRIES")
+        .ok()
+        .and_then(|t| t.parse().ok())
+        .unwrap_or(1);
+    let dir = tempfile::tempdir().unwrap();
+    let keystore = dir.path().join("keystore");
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let view = format!("127.0.0.1:{port}");
+    // (a bag directory of its own for each try: BAGS is replaced)
+    let record = ["--record", "BAGS"];
+    let lockstep = ["run", "--episodes", "100000", "--no-record"];
+    let secure = ["--secure", keystore.to_str().unwrap()];
+    let shell = concat!(env!("CARGO_MANIFEST_DIR"), "/launch_scripts/ipiv_nodes.sh");
+    let nodes = ["sim", "noise", "policy"];
+    // (case, launcher command, whether it re-runs itself in a namespace, the children to see)
+    let cases: Vec<(&str, Vec<&str>, bool, Vec<&str>)> = vec![
+        (
+            "private namespace, lockstep",
+            lockstep.to_vec(),
+            true,
+            nodes.to_vec(),
+        ),
+        (
+            "private namespace, real time",
+            ENDLESS_REAL_TIME_RUN.to_vec(),
+            true,
+            nodes.to_vec(),
+        ),
+        (
+            "--host-network, lockstep",
+            [&lockstep[..], &["--host-network"]].concat(),
+            false,
+            nodes.to_vec(),
+        ),
+        (
+            "--host-network, real time, recorder and live view",
+            [
+                &ENDLESS_REAL_TIME_RUN[..2],
+                &[
+                    "100000",
+                    "--clock",
+                    "real-time",
+                    "--host-network",
+                    "--foxglove",
+                    &view,
+                ],
+                &record[..],
+            ]
+            .concat(),
+            false,
+            [&nodes[..], &["record", "view"]].concat(),
+        ),
+        (
+            "private namespace, secured, real time",
+            [&ENDLESS_REAL_TIME_RUN[..], &secure[..]].concat(),
+            true,
+            nodes.to_vec(),
+        ),
+        (
+            "launch_scripts/ipiv_nodes.sh",
+            vec![shell],
+            false,
+            nodes.to_vec(),
+        ),
+    ];
+    let mut report = Vec::new();
+    for (case, args, nested, children) in &cases {
+        let mut slowest = Duration::ZERO;
+        for t in 0..tries {
+            let bags = dir.path().join(format!("bags-{}-{t}", report.len()));
+            let args: Vec<&str> = (args.iter())
+                .map(|a| {
+                    if *a == "BAGS" {
+                        bags.to_str().unwrap()
+                    } else {
+                        a
+                    }
                 })
                 .collect();
-            if let (Some(l), 3) = (launcher, nodes.len()) {
-                break (l, nodes);
-            }
-            assert!(
-                Instant::now() < deadline,
-                "nested {nested}: the nodes never started"
-            );
-            std::thread::sleep(Duration::from_millis(100));
+            // (a run in a namespace of its own cannot meet the others)
+            let domain = if *nested { 27 } else { 26 };
+            let took = kill_launcher_and_watch(case, &args, *nested, children, domain);
+            slowest = slowest.max(took);
+        }
+        report.push(format!(
+            "{case}: {tries} of {tries} left nothing, the slowest gone after {:.2} s",
+            slowest.as_secs_f64()
+        ));
+    }
+    eprintln!("{}", report.join("\n"));
+}
+
+/// Starts `args` (an `ipiv` command, or a script), waits until `children` run under the
+/// launcher (the process itself, or the run it starts inside a namespace when `nested`), kills
+/// the process started with SIGKILL and asserts that the launcher and every child are gone
+/// within 3 s; how long they took.
+fn kill_launcher_and_watch(
+    case: &str,
+    args: &[&str],
+    nested: bool,
+    children: &[&str],
+    domain: u16,
+) -> Duration {
+    let alive = |p: &i32| {
+        std::fs::read_to_string(format!("/proc/{p}/stat")).is_ok_and(|s| {
+            s.rsplit(')')
+                .next()
+                .and_then(|r| r.split_whitespace().next())
+                != Some("Z")
+        })
+    };
+    let mut cmd = if args[0].ends_with(".sh") {
+        let mut c = std::process::Command::new(args[0]);
+        c.env("IPIV", common::ipiv());
+        c
+    } else {
+        let mut c = std::process::Command::new(common::ipiv());
+        c.args(args);
+        c
+    };
+    cmd.env("ROS_DOMAIN_ID", domain.to_string())
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null());
+    if nested {
+        cmd.env_remove("IPIV_IN_NETNS");
+    }
+    let mut run: common::Node = cmd.spawn().unwrap().into();
+    // Wait until every child runs (a secured run makes its keystore first).
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let (launcher, pids) = loop {
+        let launcher = if nested {
+            common::child_named(run.id(), "run")
+        } else {
+            Some(run.id() as i32)
         };
-        std::thread::sleep(Duration::from_secs(1));
-        run.kill().unwrap();
-        let _ = run.wait();
-        let mut watched = nodes.clone();
-        watched.push(launcher);
-        let left = gone_within(&watched, Duration::from_secs(10));
+        let pids: Vec<i32> = launcher
+            .into_iter()
+            .flat_map(|l| {
+                children
+                    .iter()
+                    .filter_map(move |n| common::child_named(l as u32, n))
+            })
+            .collect();
+        if let (Some(l), true) = (launcher, pids.len() == children.len()) {
+            break (l, pids);
+        }
         assert!(
-            left.is_empty(),
-            "nested {nested}: still running after their launcher was killed: {left:?} of {watched:?}"
+            run.try_wait().unwrap().is_none(),
+            "{case}: the launcher exited before its children started"
+        );
+        assert!(
+            Instant::now() < deadline,
+            "{case}: the children never started"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    std::thread::sleep(Duration::from_secs(1));
+    run.kill().unwrap();
+    let _ = run.wait();
+    let killed = Instant::now();
+    let mut watched = pids.clone();
+    watched.push(launcher);
+    while watched.iter().any(alive) && killed.elapsed() < Duration::from_secs(3) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let took = killed.elapsed();
+    let left: Vec<i32> = watched.iter().filter(|p| alive(p)).copied().collect();
+    for p in &left {
+        // (not to leave them to the next case)
+        let _ = nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(*p),
+            nix::sys::signal::Signal::SIGKILL,
         );
     }
+    assert!(
+        left.is_empty(),
+        "{case}: still running 3 s after their launcher was killed: {left:?} of {watched:?} ({children:?} and the launcher)"
+    );
+    took
 }

@@ -17,9 +17,11 @@ pub fn ipiv() -> PathBuf {
 }
 
 /// True inside a private network namespace; otherwise re-runs `test` in one (and returns
-/// false, so the caller returns: the re-run's result is asserted here).
+/// false, so the caller returns: the re-run's result is asserted here). Inside, the test's
+/// time is written to `IPIV_TEST_TIMES` when it ends, pass or fail ([`TestClock`]).
 pub fn in_netns(test: &str) -> bool {
     if std::env::var("IPIV_IN_NETNS").as_deref() == Ok("1") {
+        TestClock::start(test);
         return true;
     }
     let out = Command::new(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/netns"))
@@ -39,6 +41,59 @@ pub fn in_netns(test: &str) -> bool {
         "{test} did not run inside its network namespace (no such test?):\n{text}"
     );
     false
+}
+
+/// The time of the test running on this thread (libtest runs each test on a thread of its
+/// own), appended as `SECONDS<TAB>BINARY<TAB>TEST` to the file `IPIV_TEST_TIMES`
+/// names when the thread ends (`tests/run` sets it and prints the slowest after the run). A
+/// file, not stderr: libtest's output capture may be gone by the time a thread-local drops.
+pub struct TestClock {
+    test: String,
+    started: Instant,
+}
+
+thread_local! {
+    static CLOCK: std::cell::RefCell<Option<TestClock>> = const { std::cell::RefCell::new(None) };
+}
+
+impl TestClock {
+    fn start(test: &str) {
+        if std::env::var_os("IPIV_TEST_TIMES").is_none() {
+            return;
+        }
+        let clock = TestClock {
+            test: test.to_string(),
+            started: Instant::now(),
+        };
+        CLOCK.with(|c| *c.borrow_mut() = Some(clock));
+    }
+}
+
+impl Drop for TestClock {
+    fn drop(&mut self) {
+        use std::io::Write;
+        let Some(path) = std::env::var_os("IPIV_TEST_TIMES") else {
+            return;
+        };
+        let binary = std::env::current_exe()
+            .ok()
+            .and_then(|p| p.file_stem().map(|s| s.to_string_lossy().into_owned()))
+            .map(|s| s.rsplit_once('-').map_or(s.clone(), |(b, _)| b.to_string()))
+            .unwrap_or_default();
+        let line = format!(
+            "{:.1}\t{binary}\t{}\n",
+            self.started.elapsed().as_secs_f64(),
+            self.test
+        );
+        // (one write of one short line: lines of tests ending together do not interleave)
+        if let Ok(mut f) = std::fs::OpenOptions::new()
+            .append(true)
+            .create(true)
+            .open(path)
+        {
+            let _ = f.write_all(line.as_bytes());
+        }
+    }
 }
 
 /// A node process that is killed when the test ends, pass or fail.

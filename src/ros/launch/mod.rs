@@ -52,6 +52,8 @@ impl Nodes {
         let mut cmd = Process::new(exe);
         cmd.arg(name).args(args).stdin(Stdio::null());
         host_port::hand_to(&mut cmd, listener);
+        // Killed outright, the launcher takes its children with it.
+        orphans::die_with_parent(&mut cmd);
         cmd.spawn()
             .map_err(|e| Error::process(format!("starting the {name} node"), e.to_string()))
     }
