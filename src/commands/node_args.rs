@@ -109,11 +109,12 @@ pub struct SimArgs {
     /// Matched /cartpole/state readers to wait for before the first step (at most 64).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(0..=64))]
     pub readers: u8,
-    /// Real-time: start the clock only once a command answers the first state, re-sending it
-    /// every period until then (`ipiv run` does: a secured node set's paths come up after
+    /// Real-time: start the clock only once N periods in a row have each seen a command answer
+    /// the first state, re-sending it every period until then (0: at once; `ipiv run` asks for
+    /// 1, and for a second's worth when secured: a secured node set's paths come up after
     /// they matched).
-    #[arg(long)]
-    pub await_answer: bool,
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub await_answers: u32,
     /// Write the run's summary (returns, steps/s, latency, misses) here as JSON.
     #[arg(long)]
     pub summary: Option<PathBuf>,

@@ -178,7 +178,7 @@ pub fn sim(a: SimArgs) -> anyhow::Result<()> {
                 clock: Clock::new(real_time, ms, flag)?,
                 physics: a.plant.plant(),
                 readers: usize::from(a.readers),
-                await_answer: a.await_answer,
+                await_answers: a.await_answers,
                 summary: a.summary.clone(),
             };
             (cfg, a.sched.priority(), a.quiet)

@@ -212,8 +212,10 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
                 "--period-ms",
             )?,
             physics: a.plant.plant(),
-            readers: extra + 2,
-            await_answer: true, // (a secured run's paths come up after they matched)
+            // (and the live view: the simulator is never respawned, and a view that died before
+            // the first state ends the run)
+            readers: extra + 2 + usize::from(view.is_some()),
+            await_answers: steady_start(real_time, a.period_ms, security.is_some()),
             summary: Some(summary),
         },
         noise: NoiseConfig {
@@ -358,6 +360,26 @@ fn attack_plan(
             ais: selection.ais,
         }),
     })
+}
+
+/// How long a secured real-time node set's loop must answer, period after period, before its
+/// clock starts: its endpoints get their keys after they matched, its recorder's and live
+/// view's too, and a second covers those exchanges (measured: see docs/USAGE.md, "Security").
+pub const SECURED_STEADY_START: Duration = Duration::from_secs(1);
+
+/// The periods in a row the simulator's loop must answer before a real-time clock starts: one
+/// (the paths are up), a second's worth when `secured` ([`SECURED_STEADY_START`]).
+fn steady_start(real_time: bool, period_ms: u64, secured: bool) -> u32 {
+    match (real_time, secured) {
+        (false, _) => 0,
+        (true, false) => 1,
+        (true, true) => {
+            let ms = SECURED_STEADY_START.as_millis() as u64;
+            u32::try_from(ms.div_ceil(period_ms.max(1)))
+                .unwrap_or(u32::MAX)
+                .max(1)
+        }
+    }
 }
 
 /// Real time: the three nodes run SCHED_FIFO at `p` if it is granted, tried on a thread of

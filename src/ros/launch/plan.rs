@@ -269,7 +269,7 @@ mod tests {
                 )
                 .unwrap(),
                 readers: 4,
-                await_answer: true,
+                await_answers: 50,
                 summary: Some("/tmp/s.json".into()),
             },
             noise: NoiseConfig {

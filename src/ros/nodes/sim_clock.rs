@@ -189,9 +189,15 @@ pub struct SimClock {
     late_log: Throttle,
     /// Rejected commands' warnings, throttled (ten a second: a few bad ones are each logged).
     rejected_log: Throttle,
-    /// Real-time: the clock has not started yet — it waits for the first answer (re-sending
-    /// the first state every period), since when.
+    /// Real-time: the clock has not started yet — it waits for a steady loop (re-sending the
+    /// first state every period), since when.
     awaiting: Option<Instant>,
+    /// Consecutive periods whose re-sent first state must be answered before the clock starts.
+    steady_needed: u32,
+    /// Consecutive periods answered so far.
+    steady: u32,
+    /// The action of an answer to the first state that came since the last tick.
+    answered: Option<usize>,
 }
 
 impl SimClock {
@@ -216,16 +222,22 @@ impl SimClock {
             late_log: Throttle::default(),
             rejected_log: Throttle::with_burst(Throttle::PERIOD, 10),
             awaiting: None,
+            steady_needed: 0,
+            steady: 0,
+            answered: None,
         }
     }
 
-    /// If `yes`, a real-time clock that starts only once a command answers its first state,
-    /// re-sending that state every period until then: a node set whose paths come up at
-    /// different times (a secured one, whose endpoints get their keys after they matched)
-    /// loses no step to its start. Lockstep waits for every answer anyway.
-    pub fn awaiting_first_answer(mut self, yes: bool) -> Self {
-        if let (true, Clock::RealTime { .. }) = (yes, self.clock) {
+    /// A real-time clock that starts only once `periods` consecutive periods have each seen
+    /// a command answer its first state, re-sending that state every period until then (0:
+    /// it starts at once). One answer proves the loop's paths are up; a secured node set asks
+    /// for a second of them, so that the key exchanges still under way after its endpoints
+    /// matched (its recorder's and live view's too) are over before a step can be missed.
+    /// Lockstep waits for every answer anyway.
+    pub fn awaiting_steady_answers(mut self, periods: u32) -> Self {
+        if let (true, Clock::RealTime { .. }) = (periods > 0, self.clock) {
             self.awaiting = Some(Instant::now());
+            self.steady_needed = periods;
         }
         self
     }
@@ -254,6 +266,7 @@ impl SimClock {
         self.last_step_at = Instant::now();
         if self.awaiting.is_some() {
             self.awaiting = Some(self.last_step_at); // the wait counts from the first state
+            (self.steady, self.answered) = (0, None);
         }
     }
 
@@ -324,15 +337,12 @@ impl SimClock {
             .record(self.published_at.elapsed().as_secs_f64() * 1e6);
         match self.clock {
             Clock::Lockstep { .. } => self.step(a, out),
+            // Not started: counted at the next tick.
+            Clock::RealTime { .. } if self.awaiting.is_some() => {
+                self.answered = Some(a);
+                Flow::Continue
+            }
             Clock::RealTime { .. } => {
-                if let Some(since) = self.awaiting.take() {
-                    self.summary.start_wait_s = since.elapsed().as_secs_f64();
-                    tracing::info!(
-                        "the loop answered {:.2} s after the first state: the real-time clock starts",
-                        self.summary.start_wait_s
-                    );
-                    self.last_step_at = Instant::now(); // a start, not a stall
-                }
                 self.pending = Some(a);
                 Flow::Continue
             }
@@ -350,10 +360,21 @@ impl SimClock {
                 self.steps_at_last_tick = self.summary.steps;
                 Flow::Continue
             }
-            // Not started: the first state again, for a path that was not up yet.
+            // Not started: the clock starts with the answer once enough periods in a row were
+            // answered, or sends the first state again, for a path that was not up yet.
             Clock::RealTime { .. } if self.awaiting.is_some() => {
-                self.publish(out);
-                Flow::Continue
+                let answer = self.answered.take();
+                self.steady = if answer.is_some() { self.steady + 1 } else { 0 };
+                match answer {
+                    Some(a) if self.steady >= self.steady_needed => {
+                        self.start_clock();
+                        self.step(a, out)
+                    }
+                    _ => {
+                        self.publish(out);
+                        Flow::Continue
+                    }
+                }
             }
             Clock::RealTime { period } => match self.pending.take() {
                 Some(a) => self.step(a, out),
@@ -374,6 +395,19 @@ impl SimClock {
                 }
             },
         }
+    }
+
+    /// The real-time clock starts now: the wait is over (a start, not a stall).
+    fn start_clock(&mut self) {
+        if let Some(since) = self.awaiting.take() {
+            self.summary.start_wait_s = since.elapsed().as_secs_f64();
+            tracing::info!(
+                "the loop answered {} period(s) in a row {:.2} s after the first state: the real-time clock starts",
+                self.steady,
+                self.summary.start_wait_s
+            );
+        }
+        self.last_step_at = Instant::now();
     }
 
     /// Steps the plant with `action` and publishes the new state (and, when the episode ended,
@@ -559,7 +593,7 @@ mod tests {
         };
         let mut sent = Vec::new();
         let mut out = |s: &SimCore| sent.push((s.current().episode, s.current().step));
-        let mut c = SimClock::new(SimCore::new(0), real_time, None).awaiting_first_answer(true);
+        let mut c = SimClock::new(SimCore::new(0), real_time, None).awaiting_steady_answers(1);
         c.publish(&mut out);
         for _ in 0..3 {
             std::thread::sleep(Duration::from_millis(1));
@@ -578,7 +612,52 @@ mod tests {
         let lockstep = Clock::Lockstep {
             resend: Duration::from_secs(1),
         };
-        let c = SimClock::new(SimCore::new(0), lockstep, None).awaiting_first_answer(true);
+        let c = SimClock::new(SimCore::new(0), lockstep, None).awaiting_steady_answers(1);
+        assert!(c.awaiting.is_none());
+    }
+
+    #[test]
+    fn a_clock_awaiting_a_steady_loop_starts_only_after_that_many_answered_periods_in_a_row() {
+        let real_time = Clock::RealTime {
+            period: Duration::from_nanos(1),
+        };
+        let sent = std::cell::RefCell::new(Vec::new());
+        let mut out = |s: &SimCore| {
+            sent.borrow_mut()
+                .push((s.current().episode, s.current().step))
+        };
+        let mut c = SimClock::new(SimCore::new(0), real_time, None).awaiting_steady_answers(3);
+        c.publish(&mut out);
+        // answered, answered, not answered: the count starts again
+        for answered in [true, true, false, true, true] {
+            if answered {
+                c.on_command(&command(0, 0, 1), &mut out);
+            }
+            std::thread::sleep(Duration::from_millis(1));
+            c.on_tick(&mut out);
+        }
+        assert_eq!(
+            *sent.borrow(),
+            vec![(0, 0); 6],
+            "not started: the first state again"
+        );
+        assert_eq!((c.summary.steps, c.summary.deadline_misses), (0, 0));
+        // the third period in a row answered: it steps with the answer
+        c.on_command(&command(0, 0, 1), &mut out);
+        std::thread::sleep(Duration::from_millis(1));
+        c.on_tick(&mut out);
+        assert_eq!(sent.borrow().last(), Some(&(0, 1)));
+        assert_eq!(c.summary.steps, 1);
+        let mut want = SimCore::new(0);
+        want.apply(0, 0, 1).unwrap();
+        assert_eq!(
+            c.sim.current(),
+            want.current(),
+            "stepped with the answer's action"
+        );
+        assert!(c.summary.start_wait_s > 0.0);
+        // 0 periods: no wait at all
+        let c = SimClock::new(SimCore::new(0), real_time, None).awaiting_steady_answers(0);
         assert!(c.awaiting.is_none());
     }
 

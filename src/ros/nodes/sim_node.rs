@@ -37,9 +37,9 @@ pub struct SimConfig {
     pub physics: crate::env::Plant,
     /// Matched `/cartpole/state` readers to wait for before the first step.
     pub readers: usize,
-    /// Real-time: start the clock only once a command answers the first state (re-sent every
-    /// period until then).
-    pub await_answer: bool,
+    /// Real-time: start the clock only once this many periods in a row have each seen a
+    /// command answer the first state (re-sent every period until then); 0: at once.
+    pub await_answers: u32,
     /// Write the run's [`SimSummary`] here as JSON when the node stops.
     pub summary: Option<PathBuf>,
 }
@@ -83,7 +83,8 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
     let health = sk.health.clone();
 
     let sim = SimCore::with_physics(cfg.seed_base, cfg.start_episode, cfg.physics);
-    let clock = SimClock::new(sim, cfg.clock, cfg.episodes).awaiting_first_answer(cfg.await_answer);
+    let clock =
+        SimClock::new(sim, cfg.clock, cfg.episodes).awaiting_steady_answers(cfg.await_answers);
     if let Ok(mut h) = health.lock() {
         clock.health(&mut h, false);
     }
