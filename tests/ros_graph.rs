@@ -826,7 +826,7 @@ fn an_interrupted_run_exits_130_and_says_interrupted() {
 /// timeout, `kill -9`) leaves nothing running: every process it started gets SIGTERM when it
 /// dies (`src/ros/launch/orphans.rs`) and stops. `ipiv run` in its own private namespace and on
 /// the network it is in (`--host-network`, here the test's namespace), lockstep and real time,
-/// with its recorder and live view, secured, and the shell launcher. Each case is tried
+/// with its recorder and live view, secured (in both), and the shell launcher. Each case is tried
 /// `IPIV_ORPHAN_TRIES` times (default 1; the counts were made with 20).
 #[test]
 fn a_launcher_killed_outright_leaves_no_process_running() {
@@ -849,6 +849,9 @@ fn a_launcher_killed_outright_leaves_no_process_running() {
     let record = ["--record", "BAGS"];
     let lockstep = ["run", "--episodes", "100000", "--no-record"];
     let secure = ["--secure", keystore.to_str().unwrap()];
+    // (a keystore names its domain: one for the runs on the test's network)
+    let keystore_here = dir.path().join("keystore-here");
+    let secure_here = ["--secure", keystore_here.to_str().unwrap()];
     let shell = concat!(env!("CARGO_MANIFEST_DIR"), "/launch_scripts/ipiv_nodes.sh");
     let nodes = ["sim", "noise", "policy"];
     // (case, launcher command, whether it re-runs itself in a namespace, the children to see)
@@ -893,6 +896,12 @@ fn a_launcher_killed_outright_leaves_no_process_running() {
             "private namespace, secured, real time",
             [&ENDLESS_REAL_TIME_RUN[..], &secure[..]].concat(),
             true,
+            nodes.to_vec(),
+        ),
+        (
+            "--host-network, secured, lockstep",
+            [&lockstep[..], &["--host-network"], &secure_here[..]].concat(),
+            false,
             nodes.to_vec(),
         ),
         (
