@@ -1,7 +1,8 @@
 //! What the simulator does with each command and each tick of its clock ([`SimClock`]): the
 //! plant its ROS parameters set taken from the next episode on, the state published when the
-//! clock says, the clock paused while the node is inactive, and its health updated after each
-//! event (the latency at most twice a reporting period).
+//! clock says (a re-sent state with the stamp it was first sent with: the same reading), the
+//! clock paused while the node is inactive, and its health updated after each event (the
+//! latency at most twice a reporting period).
 
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
@@ -15,7 +16,7 @@ use crate::ros::framework::node::{Flow, NodeLoop};
 use crate::ros::framework::runtime;
 use crate::ros::nodes::sim_clock::SimClock;
 use crate::ros::nodes::sim_health::SimHealth;
-use crate::wire::msgs::{CartPoleState, Command};
+use crate::wire::msgs::{CartPoleState, Command, Header};
 use crate::wire::topics;
 
 /// The simulator node's state between events.
@@ -28,6 +29,8 @@ pub struct SimLoop<'a> {
     pub started: Option<Instant>,
     node: &'a Node,
     states: Publisher<CartPoleState>,
+    /// The (episode, step) last published and the header it went out with.
+    stamped: Option<((u32, u32), Header)>,
     latency_at: Instant,
 }
 
@@ -46,6 +49,7 @@ impl<'a> SimLoop<'a> {
             started: None,
             node,
             states,
+            stamped: None,
             latency_at: Instant::now(),
         }
     }
@@ -58,9 +62,9 @@ impl<'a> SimLoop<'a> {
                 self.clock.sim.set_plant(*p);
             }
         }
-        let (node, states) = (self.node, &self.states);
+        let (node, states, stamped) = (self.node, &self.states, &mut self.stamped);
         let flow = f(&mut self.clock, &mut |sim: &SimCore| {
-            publish(node, states, sim)
+            publish(node, states, stamped, sim)
         });
         if let Ok(mut h) = self.health.lock() {
             let with_latency = self.latency_at.elapsed() > health::PERIOD / 2;
@@ -73,9 +77,25 @@ impl<'a> SimLoop<'a> {
     }
 }
 
-/// Publishes the simulator's current state.
-fn publish(node: &Node, states: &Publisher<CartPoleState>, sim: &SimCore) {
-    let msg = CartPoleState::from_sim(runtime::header(node, "cartpole"), &sim.current());
+/// Publishes the simulator's current state: stamped now, or, sent again, with the stamp it was
+/// first sent with (`stamped`: the last state's (episode, step) and header).
+fn publish(
+    node: &Node,
+    states: &Publisher<CartPoleState>,
+    stamped: &mut Option<((u32, u32), Header)>,
+    sim: &SimCore,
+) {
+    let now = sim.current();
+    let key = (now.episode, now.step);
+    let header = match stamped {
+        Some((k, h)) if *k == key => h.clone(),
+        _ => {
+            let h = runtime::header(node, "cartpole");
+            *stamped = Some((key, h.clone()));
+            h
+        }
+    };
+    let msg = CartPoleState::from_sim(header, &now);
     if let Err(e) = states.publish(msg) {
         tracing::error!("publishing {}: {e:?}", topics::STATE.name);
     }
@@ -104,8 +124,9 @@ impl NodeLoop for SimLoop<'_> {
     fn on_activate(&mut self) {
         self.started.get_or_insert_with(Instant::now);
         self.clock.resume();
-        let (node, states) = (self.node, &self.states);
-        self.clock.publish(&mut |sim| publish(node, states, sim));
+        let (node, states, stamped) = (self.node, &self.states, &mut self.stamped);
+        self.clock
+            .publish(&mut |sim| publish(node, states, stamped, sim));
     }
 
     fn on_deactivate(&mut self) {
