@@ -74,11 +74,7 @@ fn the_live_view_of_an_isolated_run_is_reachable_from_outside_its_namespace() {
 /// Runs one real-time episode with `--foxglove` and watches it as Foxglove would; `nested`:
 /// the run makes its own namespace inside this test's.
 fn watch_live(domain: u16, nested: bool) {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    let port = common::free_port();
     let addr = format!("127.0.0.1:{port}");
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("run.log");

@@ -839,11 +839,7 @@ fn a_launcher_killed_outright_leaves_no_process_running() {
         .unwrap_or(1);
     let dir = tempfile::tempdir().unwrap();
     let keystore = dir.path().join("keystore");
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    let port = common::free_port();
     let view = format!("127.0.0.1:{port}");
     // (a bag directory of its own for each try: BAGS is replaced)
     let record = ["--record", "BAGS"];

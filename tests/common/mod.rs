@@ -96,6 +96,15 @@ impl Drop for TestClock {
     }
 }
 
+/// A loopback TCP port free a moment ago (for a live view's address).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
 /// A node process that is killed when the test ends, pass or fail.
 pub struct Node(Child);
 
