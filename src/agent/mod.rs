@@ -12,6 +12,7 @@ pub mod pi_controller;
 pub mod policy;
 pub mod policy_core;
 pub mod replay;
+pub mod robot_core;
 pub mod selection;
 
 pub use calibration::Calibration;

@@ -47,6 +47,8 @@ pub struct PolicyCore {
     cursor: Option<(u32, u32)>,
     /// Steps skipped within an episode (no observation came for them), so far.
     missed: u64,
+    /// The last step an episode may have: CartPole-v1's, or none on a robot.
+    max_step: u32,
 }
 
 impl PolicyCore {
@@ -60,7 +62,15 @@ impl PolicyCore {
             last: None,
             cursor: None,
             missed: 0,
+            max_step: MAX_EPISODE_STEPS,
         }
+    }
+
+    /// The same core without an episode length (a robot's continuous run, counted in
+    /// controller periods since its last reset).
+    pub fn continuous(mut self) -> Self {
+        self.max_step = u32::MAX;
+        self
     }
 
     /// Replaces the controllers (new settings); they start afresh at the next step.
@@ -97,7 +107,7 @@ impl PolicyCore {
         if ended {
             return Ok(Outcome::Ended);
         }
-        if step > MAX_EPISODE_STEPS {
+        if step > self.max_step {
             return Ok(Outcome::OutOfRange);
         }
         match self.order.classify(episode, step) {

@@ -8,5 +8,6 @@ pub mod keystore;
 pub mod node_args;
 pub mod offline;
 pub mod reports;
+pub mod robot_run;
 pub mod ros;
 pub mod run;

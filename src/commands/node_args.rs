@@ -148,10 +148,45 @@ pub struct NoiseArgs {
     /// Matched /cartpole/observation readers to wait for before the first sample (at most 64).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(0..=64))]
     pub readers: u8,
+    #[command(flatten)]
+    pub robot: NoiseRobotArgs,
     /// This node's part of a run plan, as `ipiv run` starts its children; the rest of the
     /// command line is then ignored.
     #[arg(long, hide = true)]
     pub plan: Option<PathBuf>,
+}
+
+/// The noise injector's robot contract ([`crate::ros::nodes::robot_noise`]).
+#[derive(Debug, Clone, clap::Args)]
+pub struct NoiseRobotArgs {
+    /// Perturb a robot's sensor_msgs/JointState instead of the lab's states: the cart's and
+    /// the pole's positions and velocities, from power-on (no episodes).
+    #[arg(long = "robot")]
+    pub robot: bool,
+    /// The true joint states to read (with --robot).
+    #[arg(long = "joint-states", default_value = crate::wire::topics::JOINT_STATES)]
+    pub input: String,
+    /// The perturbed copy to publish (with --robot).
+    #[arg(long = "noisy-joint-states", default_value = crate::wire::topics::NOISY_JOINT_STATES)]
+    pub output: String,
+    #[command(flatten)]
+    pub joints: JointArgs,
+}
+
+impl NoiseRobotArgs {
+    /// The contract asked for (None without --robot), checked.
+    pub fn contract(&self) -> anyhow::Result<Option<crate::ros::nodes::robot_noise::RobotNoise>> {
+        if !self.robot {
+            return Ok(None);
+        }
+        let c = crate::ros::nodes::robot_noise::RobotNoise {
+            input: self.input.clone(),
+            output: self.output.clone(),
+            joints: self.joints.joints(),
+        };
+        c.validate()?;
+        Ok(Some(c))
+    }
 }
 
 /// The policy's model and selection arguments (shared by `ipiv policy` and `ipiv run`).
@@ -184,6 +219,75 @@ impl PolicyModelArgs {
     }
 }
 
+/// The names of a cart-pole's two joints in a robot's JointState.
+#[derive(Debug, Clone, clap::Args)]
+pub struct JointArgs {
+    /// The cart's prismatic joint in the JointState (dm_control's cart-pole: `slider`).
+    #[arg(long, default_value = "slider")]
+    pub cart_joint: String,
+    /// The pole's revolute joint, 0 rad upright (dm_control's cart-pole: `hinge_1`).
+    #[arg(long, default_value = "hinge_1")]
+    pub pole_joint: String,
+}
+
+impl JointArgs {
+    pub fn joints(&self) -> crate::wire::robot_msgs::CartPoleJoints {
+        crate::wire::robot_msgs::CartPoleJoints {
+            cart: self.cart_joint.clone(),
+            pole: self.pole_joint.clone(),
+        }
+    }
+}
+
+/// The policy's robot contract ([`crate::ros::nodes::robot_contract`]).
+#[derive(Debug, Clone, clap::Args)]
+pub struct PolicyRobotArgs {
+    /// Speak the robot contract instead of the lab's: sensor_msgs/JointState in, a ros2_control
+    /// effort controller's std_msgs/Float64MultiArray out, no episodes; a decision per 20-ms
+    /// period from the readings' stamps.
+    #[arg(long)]
+    pub robot: bool,
+    /// The JointState topic to read (with --robot).
+    #[arg(long, default_value = crate::wire::topics::JOINT_STATES)]
+    pub joint_states: String,
+    #[command(flatten)]
+    pub joints: JointArgs,
+    /// The effort controller's commands topic (with --robot).
+    #[arg(long, default_value = crate::wire::topics::EFFORT_COMMANDS)]
+    pub commands: String,
+    /// The joints the effort controller owns, in its order, comma-separated; the cart's gets
+    /// the force, the others 0.
+    #[arg(long, value_delimiter = ',', default_value = "slider")]
+    pub controller_joints: Vec<String>,
+    /// An action's force on the cart, newtons.
+    #[arg(long, default_value_t = crate::env::Params::default().force_mag)]
+    pub force: f64,
+    /// Also publish the cart's force as std_msgs/Float64 on this topic.
+    #[arg(long, value_name = "TOPIC")]
+    pub effort_topic: Option<String>,
+}
+
+impl PolicyRobotArgs {
+    /// The contract asked for (None without --robot), checked.
+    pub fn contract(
+        &self,
+    ) -> anyhow::Result<Option<crate::ros::nodes::robot_contract::RobotContract>> {
+        if !self.robot {
+            return Ok(None);
+        }
+        let c = crate::ros::nodes::robot_contract::RobotContract {
+            joint_states: self.joint_states.clone(),
+            joints: self.joints.joints(),
+            commands: self.commands.clone(),
+            controller_joints: self.controller_joints.clone(),
+            force: self.force,
+            effort: self.effort_topic.clone(),
+        };
+        c.validate()?;
+        Ok(Some(c))
+    }
+}
+
 #[derive(Debug, Clone, clap::Args)]
 pub struct PolicyArgs {
     #[command(flatten)]
@@ -202,6 +306,8 @@ pub struct PolicyArgs {
     /// Matched /ipiv/diagnostics readers to wait for before the first decision (at most 64).
     #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..=64))]
     pub diagnostics_readers: u8,
+    #[command(flatten)]
+    pub robot: PolicyRobotArgs,
     /// This node's part of a run plan, as `ipiv run` starts its children; the rest of the
     /// command line is then ignored.
     #[arg(long, hide = true)]

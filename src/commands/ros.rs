@@ -223,6 +223,7 @@ pub fn noise(a: NoiseArgs) -> anyhow::Result<()> {
                 seed_base: a.seed_base,
                 readers: usize::from(a.readers),
                 attack: None,
+                robot: a.robot.contract()?,
             },
             None,
             a.sched.priority(),
@@ -308,6 +309,7 @@ pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
                 controller: a.model.controller,
                 command_readers: usize::from(a.command_readers),
                 diagnostics_readers: usize::from(a.diagnostics_readers),
+                robot: a.robot.contract()?,
             };
             (spec, ipiv)
         }

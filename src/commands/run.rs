@@ -107,6 +107,15 @@ pub struct RunArgs {
     /// acts on the estimate).
     #[arg(long, conflicts_with = "sigma")]
     pub attack: Option<crate::agent::attack::AttackSpec>,
+    /// Run on the robot contract with a MuJoCo plant in place of the simulator:
+    /// mujoco[:MODEL], MODEL one of cartpole (dm_control's, the default), long-heavy, damped,
+    /// weak-motor, short-weak, or an MJCF file. The plant publishes /joint_states and takes an
+    /// effort controller's commands; the noise injector and the policy speak the same topics;
+    /// --clock lockstep runs it in sim time (as fast as the loop answers), real-time on the
+    /// wall clock. Needs the ROS env (tests/ros-env). --warmup defaults to 0 (noise from
+    /// power-on).
+    #[arg(long = "plant", value_name = "mujoco[:MODEL]")]
+    pub mujoco: Option<crate::commands::robot_run::PlantSpec>,
     /// The run plan an `ipiv run` outside the namespace made (the rest of the command line is
     /// then ignored).
     #[arg(long, hide = true)]
@@ -151,12 +160,7 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
     // an attack replaces the noise
     let sigma = if a.attack.is_some() { 0.0 } else { a.sigma };
     let model = NoiseModel::new(a.injection.noise, sigma, a.injection.warmup).context("--sigma")?;
-    let kf_sigma = match a.kf_sigma.as_str() {
-        "told" => KfSigma::Told(sigma),
-        other => {
-            (other.parse::<KfSigma>()).map_err(|e| anyhow::anyhow!("--kf-sigma: {e} (or told)"))?
-        }
-    };
+    let kf_sigma = kf_sigma(&a.kf_sigma, sigma)?;
     let view = (a.foxglove.as_deref())
         .map(crate::commands::node_args::parse_addr)
         .transpose()
@@ -193,6 +197,7 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
         controller: a.model.controller,
         command_readers: extra + 2,
         diagnostics_readers: extra + 1,
+        robot: None,
     };
     let attack = (a.attack.map(|spec| attack_plan(a, spec, &policy))).transpose()?;
     let parts = Parts {
@@ -226,6 +231,7 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
             seed_base: a.seed_base,
             readers: extra + 2,
             attack,
+            robot: None,
         },
         policy,
         record: (!a.no_record).then(|| RecordConfig {
@@ -259,6 +265,16 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
             _summary: summary_file,
         },
     ))
+}
+
+/// What `--kf-sigma` tells the policy's filter: auto, a σ, or `told` (the injected `sigma`).
+fn kf_sigma(arg: &str, sigma: f64) -> anyhow::Result<KfSigma> {
+    match arg {
+        "told" => Ok(KfSigma::Told(sigma)),
+        other => {
+            (other.parse::<KfSigma>()).map_err(|e| anyhow::anyhow!("--kf-sigma: {e} (or told)"))
+        }
+    }
 }
 
 /// The keystore a run is secured with: `--secure`'s (its missing enclaves made; an empty
@@ -405,6 +421,15 @@ fn rerun_isolated(
     plan: &std::path::Path,
     listener: Option<std::net::TcpListener>,
 ) -> anyhow::Result<(std::process::ExitStatus, bool)> {
+    let args = ["run".into(), "--plan".into(), plan.as_os_str().to_owned()];
+    rerun_isolated_with(&args, listener)
+}
+
+/// Runs `ipiv ARGS` inside a private network namespace ([`rerun_isolated`]).
+fn rerun_isolated_with(
+    args: &[std::ffi::OsString],
+    listener: Option<std::net::TcpListener>,
+) -> anyhow::Result<(std::process::ExitStatus, bool)> {
     let exe = std::env::current_exe().context("finding the ipiv executable")?;
     let marker = temp("ipiv-netns-", "", "the namespace's marker")?;
     let mut cmd = std::process::Command::new("bash");
@@ -412,8 +437,7 @@ fn rerun_isolated(
         .arg(NETNS_SCRIPT)
         .arg("netns")
         .arg(exe)
-        .args(["run", "--plan"])
-        .arg(plan)
+        .args(args)
         .env(NETNS_MARKER_ENV, marker.path());
     if let Some(l) = &listener {
         use std::os::fd::AsRawFd;
@@ -463,6 +487,19 @@ fn run_isolated(plan: &RunPlan, files: &RunFiles) -> anyhow::Result<()> {
 
 /// `ipiv run`: parse → plan → launch (in a private namespace unless --host-network) → print.
 pub fn run(a: RunArgs) -> anyhow::Result<()> {
+    if let Some(plant) = &a.mujoco {
+        if !a.host_network && !in_netns() {
+            // the same command again, inside a namespace
+            let args: Vec<_> = std::env::args_os().skip(1).collect();
+            let (status, inside) = rerun_isolated_with(&args, None)?;
+            return match (status.success(), inside) {
+                (true, _) => Ok(()),
+                (false, true) => bail!("the robot run failed in its private network namespace ({status}; see above)"),
+                (false, false) => bail!("could not enter a private network namespace ({status}); run with --host-network to join the host's network instead"),
+            };
+        }
+        return crate::commands::robot_run::run(&a, plant);
+    }
     let Some(plan_file) = &a.plan else {
         let (plan, files) = plan(&a)?;
         if !a.host_network && !in_netns() {

@@ -5,4 +5,5 @@ pub mod diagnostic_msgs;
 pub mod lifecycle_msgs;
 pub mod msgs;
 pub mod rcl_interfaces;
+pub mod robot_msgs;
 pub mod topics;

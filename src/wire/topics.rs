@@ -113,6 +113,43 @@ impl<M: RosMessage> Topic<M> {
             message: std::marker::PhantomData,
         }
     }
+
+    /// A topic named at run time (the robot contract's, which a user renames), checked as a
+    /// fully-qualified ROS name. A node names its few topics once as it starts: the name is
+    /// kept for the process's life.
+    pub fn named(name: &str) -> crate::error::Result<Self> {
+        check_name(name)?;
+        Ok(Self::of(Box::leak(name.to_string().into_boxed_str())))
+    }
+}
+
+/// Whether `name` is a fully-qualified ROS topic name (`/` then `/`-separated tokens of
+/// letters, digits and `_`, none starting with a digit, no `//`, no trailing `/`).
+pub fn check_name(name: &str) -> crate::error::Result<()> {
+    let bad = |why: &str| {
+        Err(crate::error::Error::invalid(
+            "topic name",
+            format!("{name:?}: {why}"),
+        ))
+    };
+    let Some(rest) = name.strip_prefix('/') else {
+        return bad("must start with '/' (a fully-qualified name)");
+    };
+    if rest.is_empty() {
+        return bad("names no topic");
+    }
+    for token in rest.split('/') {
+        if token.is_empty() {
+            return bad("has an empty token ('//' or a trailing '/')");
+        }
+        if token.starts_with(|c: char| c.is_ascii_digit()) {
+            return bad("has a token that starts with a digit");
+        }
+        if !token.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
+            return bad("may hold only letters, digits, '_' and '/'");
+        }
+    }
+    Ok(())
 }
 
 /// The true CartPole state, published by the simulator.
@@ -123,6 +160,14 @@ pub const OBSERVATION: Topic<CartPoleState> = Topic::of("/cartpole/observation")
 pub const COMMAND: Topic<Command> = Topic::of("/cartpole/command");
 /// What IPIV-DQN saw and decided, every step.
 pub const DIAGNOSTICS: Topic<Diagnostics> = Topic::of("/ipiv/diagnostics");
+
+/// The robot contract's defaults ([`crate::ros::nodes::robot_contract`]), each renamed by
+/// its node's flags: the joint states a joint_state_broadcaster publishes, the noise
+/// injector's perturbed copy of them, and the commands of a ros2_control effort controller
+/// named `effort_controller` (a JointGroupEffortController's `~/commands`).
+pub const JOINT_STATES: &str = "/joint_states";
+pub const NOISY_JOINT_STATES: &str = "/joint_states/noisy";
+pub const EFFORT_COMMANDS: &str = "/effort_controller/commands";
 
 /// Each node's health at 1 Hz, in diagnostic_updater's conventions ([`crate::ros::framework::health`]):
 /// what robot-monitoring tools (diagnostic_aggregator, rqt_robot_monitor, Foxglove) read. Not
@@ -179,6 +224,16 @@ pub fn offered_qos(topic: &str) -> QosProfile {
     }
 }
 
+/// What a reader of a robot's sensor stream requests: best effort, so that it matches a
+/// driver's sensor-data writer (best effort) as well as a reliable joint_state_broadcaster,
+/// and a short history, since only the newest reading counts.
+pub fn sensor_qos() -> QosProfile {
+    QosProfile::publisher_default()
+        .reliability_best_effort()
+        .durability(Durability::Volatile)
+        .history(History::KeepLast { depth: 10 })
+}
+
 /// The QoS every writer of the node set offers and every reader requests.
 pub fn qos() -> QosProfile {
     QosProfile::publisher_default()
@@ -200,6 +255,20 @@ mod tests {
             (DIAGNOSTICS.package(), DIAGNOSTICS.type_short()),
             ("ipiv_msgs", "Diagnostics")
         );
+    }
+
+    #[test]
+    fn run_time_names_are_checked_as_ros_names() {
+        assert_eq!(
+            Topic::<CartPoleState>::named("/robot_1/joint_states")
+                .unwrap()
+                .name,
+            "/robot_1/joint_states"
+        );
+        for bad in ["joint_states", "/", "/a//b", "/a/", "/1a", "/a-b", "/a b"] {
+            let e = check_name(bad).unwrap_err().to_string();
+            assert!(e.contains(&format!("{bad:?}")), "{e}");
+        }
     }
 
     #[test]

@@ -4,7 +4,7 @@
 //! managed-node lifecycle,
 //! `/diagnostics` health reporting, `/rosout` logging, per-step log throttling, RustDDS's
 //! errors of a secured start held back (`key_exchange_log`), real-time
-//! priority, the platform-floor probe and latency histograms.
+//! priority, the platform-floor probe, latency histograms and a flag-raising Trigger service.
 
 pub mod context;
 pub mod floor;
@@ -20,3 +20,4 @@ pub mod priority;
 pub mod rosout;
 pub mod runtime;
 pub mod security;
+pub mod trigger;

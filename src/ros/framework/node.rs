@@ -121,6 +121,15 @@ impl<H: Send + 'static> NodeSkeleton<H> {
         runtime::subscription(&self.ctx, &mut self.node, t)
     }
 
+    /// A subscription to `t` requesting `qos` ([`runtime::subscription_with`]).
+    pub fn subscription_with<M: 'static>(
+        &mut self,
+        t: Topic<M>,
+        qos: ros2_client::QosProfile,
+    ) -> Result<Subscription<M>> {
+        runtime::subscription_with(&self.ctx, &mut self.node, t, qos)
+    }
+
     /// Starts the `/diagnostics` reporter (`report` reads the counters once a second) and the
     /// spinner: the node is on the graph.
     pub fn start(

@@ -62,8 +62,18 @@ pub fn subscription<M: 'static>(
     node: &mut Node,
     t: Topic<M>,
 ) -> Result<Subscription<M>> {
+    subscription_with(ctx, node, t, topics::qos())
+}
+
+/// A subscription to `t` requesting `qos` (a robot's sensor stream: [`topics::sensor_qos`]).
+pub fn subscription_with<M: 'static>(
+    ctx: &Context,
+    node: &mut Node,
+    t: Topic<M>,
+    qos: ros2_client::QosProfile,
+) -> Result<Subscription<M>> {
     let topic = dds_topic(ctx, t.any, topics::READER_LIMIT)?;
-    node.create_subscription(&topic, Some(topics::qos()))
+    node.create_subscription(&topic, Some(qos))
         .map_err(|e| Error::dds(t.name, "creating a subscription", Debugged::of(&e)))
 }
 

@@ -280,6 +280,11 @@ mod tests {
                 seed_base: 7,
                 readers: 4,
                 attack: None,
+                robot: Some(crate::ros::nodes::robot_noise::RobotNoise {
+                    input: "/joint_states".into(),
+                    output: "/joint_states/noisy".into(),
+                    joints: crate::ros::nodes::robot_contract::RobotContract::defaults().joints,
+                }),
             },
             policy: PolicySpec {
                 managed: true,
@@ -296,6 +301,7 @@ mod tests {
                 controller: Controller::LqrEkf,
                 command_readers: 3,
                 diagnostics_readers: 2,
+                robot: Some(crate::ros::nodes::robot_contract::RobotContract::defaults()),
             },
             record: Some(RecordConfig {
                 dds,

@@ -47,6 +47,9 @@ pub struct NoiseConfig {
     /// An attack on the observations besides the noise (None: none).
     #[serde(default)]
     pub attack: Option<AttackPlan>,
+    /// The robot contract instead of the lab's (None: ipiv_msgs states).
+    #[serde(default)]
+    pub robot: Option<crate::ros::nodes::robot_noise::RobotNoise>,
 }
 
 /// An attack the injector makes ([`crate::agent::attack`]): its spec, the checkpoint of the
@@ -65,6 +68,9 @@ pub struct AttackPlan {
 /// Runs the noise injector until a stop is requested; `attacker`: its attack, built from
 /// `cfg.attack` with the network loaded.
 pub fn run(cfg: &NoiseConfig, attacker: Option<Attacker>) -> Result<()> {
+    if let Some(robot) = &cfg.robot {
+        return crate::ros::nodes::robot_noise::run(cfg, robot);
+    }
     let shared = Arc::new(Mutex::new(Injection {
         model: cfg.model,
         fault: cfg.fault,

@@ -14,6 +14,7 @@ use crate::error::Result;
 use crate::experiments::protocol::Method;
 use crate::ros::framework::context::DdsOptions;
 use crate::ros::nodes::policy_parameters::{retuned, Settings};
+use crate::ros::nodes::robot_contract::RobotContract;
 
 /// What acts in the policy node.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
@@ -93,6 +94,9 @@ pub struct PolicySpec {
     pub controller: Controller,
     pub command_readers: usize,
     pub diagnostics_readers: usize,
+    /// The robot contract instead of the lab's (None: ipiv_msgs, episodes, lockstep).
+    #[serde(default)]
+    pub robot: Option<RobotContract>,
 }
 
 fn valid_selection<'de, D: serde::Deserializer<'de>>(d: D) -> Result<SelectionConfig, D::Error> {
@@ -121,6 +125,7 @@ impl PolicySpec {
             controller: self.controller.name().to_string(),
             command_readers: self.command_readers,
             diagnostics_readers: self.diagnostics_readers,
+            robot: self.robot.clone(),
         })
     }
 }
@@ -149,6 +154,8 @@ pub struct PolicyConfig {
     /// the first decision.
     pub command_readers: usize,
     pub diagnostics_readers: usize,
+    /// The robot contract instead of the lab's.
+    pub robot: Option<RobotContract>,
 }
 
 /// The settings the node starts with (its configured selection, its filter's told σ), and
@@ -185,4 +192,28 @@ pub fn controller_for(
     let pi = PiController::new(cfg.ipiv.clone(), cfg.backup.clone(), s.selection, filter)?
         .with_estimate_net(cfg.estimate.clone());
     Ok((pi, reference))
+}
+
+/// The settings the parameters want, if they changed from `current` and the controllers for
+/// them could be built (then in `core` from its next step); the old ones are kept otherwise.
+pub fn follow_parameters(
+    cfg: &PolicyConfig,
+    current: Settings,
+    wanted: &std::sync::Mutex<Settings>,
+    core: &mut crate::agent::PolicyCore,
+) -> Option<Settings> {
+    let wanted = wanted.lock().map(|s| *s).unwrap_or(current);
+    if wanted == current {
+        return None;
+    }
+    match controller_for(cfg, wanted) {
+        Ok((c, r)) => {
+            core.replace(c, r);
+            Some(wanted)
+        }
+        Err(e) => {
+            tracing::error!("keeping the old settings: {e}");
+            None
+        }
+    }
 }

@@ -30,6 +30,10 @@ pub struct PolicyHealth {
     pub plant_flagged_now: bool,
     /// The learned model's coefficients `[a_x, b_x, a_θ, b_θ]`, when the filter learns one.
     pub plant_model: Option<[f64; 4]>,
+    /// Readings refused on the robot contract (no such joint, unequal arrays, non-finite).
+    pub refused_readings: u64,
+    /// Restarts of the controllers on the robot contract (power-on, resets of the plant).
+    pub plant_resets: u64,
     /// Observations received while active, whatever became of them (decided, repeated,
     /// dropped).
     pub inputs: u64,
@@ -87,6 +91,7 @@ pub fn policy_report() -> impl FnMut(&PolicyHealth, Duration) -> Report {
             h.flagged.saturating_sub(prev.flagged),
             h.invalid_inputs.saturating_sub(prev.invalid_inputs),
         );
+        let refused = h.refused_readings.saturating_sub(prev.refused_readings);
         let mode = h.mode.map_or("–".to_string(), |m| m.to_string());
         let (level, message) = if period.2 > 0 {
             (
@@ -94,6 +99,14 @@ pub fn policy_report() -> impl FnMut(&PolicyHealth, Duration) -> Report {
                 format!(
                     "{} non-finite observations in the last {:.0} s",
                     period.2,
+                    dt.as_secs_f64()
+                ),
+            )
+        } else if refused > 0 {
+            (
+                WARN,
+                format!(
+                    "{refused} readings refused in the last {:.0} s (see the log)",
                     dt.as_secs_f64()
                 ),
             )
@@ -147,7 +160,9 @@ pub fn policy_report() -> impl FnMut(&PolicyHealth, Duration) -> Report {
             .kv("dropped stale", h.dropped_stale)
             .kv("dropped out of range", h.dropped_out_of_range)
             .kv("estimator resets", h.estimator_resets)
-            .kv("steps without an observation", h.missed);
+            .kv("steps without an observation", h.missed)
+            .kv("refused readings", h.refused_readings)
+            .kv("plant resets", h.plant_resets);
         if let Some(c) = h.plant_model {
             r = r.kv(
                 "learned model (a_x, b_x, a_theta, b_theta)",

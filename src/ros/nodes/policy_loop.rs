@@ -13,7 +13,7 @@ use crate::ros::framework::health::{self, Shared};
 use crate::ros::framework::log_throttle::Throttle;
 use crate::ros::framework::node::{Flow, NodeLoop};
 use crate::ros::framework::runtime;
-use crate::ros::nodes::policy_config::{controller_for, PolicyConfig};
+use crate::ros::nodes::policy_config::{self, PolicyConfig};
 use crate::ros::nodes::policy_health::PolicyHealth;
 use crate::ros::nodes::policy_parameters::Settings;
 use crate::wire::msgs::{CartPoleState, Command, Diagnostics};
@@ -63,15 +63,10 @@ impl<'a> PolicyLoop<'a> {
     /// The settings the parameters want, from this step on (the old ones kept if the
     /// controller cannot be built for them).
     fn follow_parameters(&mut self) {
-        let wanted = self.wanted.lock().map(|s| *s).unwrap_or(self.settings);
-        if wanted != self.settings {
-            match controller_for(self.cfg, wanted) {
-                Ok((c, r)) => {
-                    self.core.replace(c, r);
-                    self.settings = wanted;
-                }
-                Err(e) => tracing::error!("keeping the old settings: {e}"),
-            }
+        if let Some(s) =
+            policy_config::follow_parameters(self.cfg, self.settings, &self.wanted, &mut self.core)
+        {
+            self.settings = s;
         }
     }
 

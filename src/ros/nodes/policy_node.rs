@@ -28,6 +28,9 @@ use crate::wire::topics;
 
 /// Runs the policy node until a stop is requested.
 pub fn run(cfg: &PolicyConfig) -> Result<()> {
+    if let Some(robot) = &cfg.robot {
+        return crate::ros::nodes::robot_policy::run(cfg, robot);
+    }
     let (initial, controller, reference) = policy_config::initial(cfg)?;
     let shared = Arc::new(Mutex::new(initial));
     let mut sk = NodeSkeleton::new(

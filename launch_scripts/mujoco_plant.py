@@ -1,0 +1,441 @@
+#!/usr/bin/env python3
+"""launch_scripts/mujoco_plant.py: a MuJoCo cart-pole plant node speaking ros2_control's topics.
+
+Loads an MJCF model (default: dm_control's cart-pole, launch_scripts/models/dm_control/, Apache-2.0;
+variants beside it), steps its physics at 1 kHz, publishes sensor_msgs/JointState on /joint_states
+as joint_state_broadcaster does (name, position, velocity, effort of every joint) at the controller's
+50 Hz, and applies the efforts of a JointGroupEffortController's std_msgs/Float64MultiArray commands
+(/effort_controller/commands, one per joint the controller owns, here the slider) through the
+model's motor, clipped to its control range, holding the last effort when none comes.
+
+Clocks:
+  --clock sim        sim time: publishes /clock (rosgraph_msgs/Clock) and stamps readings with it; a
+                     control period is stepped once the effort answering its reading has come (the
+                     reading is sent again every 50 ms meanwhile), so a run is as fast as the loop
+                     answers and deterministic for evaluation.
+  --clock real-time  wall time: the physics follows the wall clock in 1-ms steps, whatever the
+                     controller does; a period whose effort has not come before the next reading is
+                     a deadline miss, and each reading's latency to the first effort after it is
+                     recorded.
+
+Episodes (evaluation): each starts from Gymnasium's CartPole-v1 start (every state component uniform
+in [-0.05, 0.05], from seed SEED_BASE + k) and ends, as CartPole-v1's do, when |theta| > 12 degrees,
+the cart leaves the rail (|x| > the slider's range) or after 500 steps; before each, the policy's
+~/reset (std_srvs/Trigger) is called. --continuous instead runs one episode for --duration-s with
+no ending but a fall, pushing the cart every --push-every-s by --push-dv m/s (alternating sides).
+
+--summary FILE writes a JSON summary (returns, steps, deadline misses, latencies, falls, the
+ground truth of every step when --truth FILE is given). Needs rclpy, std_msgs, sensor_msgs,
+rosgraph_msgs, std_srvs and mujoco (tests/ros-env installs them from PyPI).
+"""
+import argparse
+import json
+import math
+import os
+import pathlib
+import sys
+import threading
+import time
+
+import mujoco
+import numpy as np
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy, DurabilityPolicy, HistoryPolicy
+from builtin_interfaces.msg import Time
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+
+HERE = pathlib.Path(__file__).resolve().parent
+MODELS = HERE / "models"
+MODEL_NAMES = {
+    "cartpole": MODELS / "dm_control" / "cartpole.xml",
+    "long-heavy": MODELS / "cartpole_long_heavy.xml",
+    "damped": MODELS / "cartpole_damped.xml",
+    "weak-motor": MODELS / "cartpole_weak_motor.xml",
+    "short-weak": MODELS / "cartpole_short_weak.xml",
+}
+PERIOD_S = 0.02
+PHYSICS_DT = 0.001
+THETA_LIMIT = 12 * 2 * math.pi / 360  # CartPole-v1's
+MAX_STEPS = 500
+
+
+def model_path(spec):
+    if spec in MODEL_NAMES:
+        return MODEL_NAMES[spec]
+    p = pathlib.Path(spec)
+    if not p.is_file():
+        sys.exit(f"mujoco_plant: model {spec!r}: no such file, nor one of {sorted(MODEL_NAMES)}")
+    return p
+
+
+def stamp(t_s):
+    ns = int(round(t_s * 1e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+class Plant:
+    """The physics: the model at 1 kHz, its cart joint, pole joint and motor."""
+
+    def __init__(self, path, cart, pole):
+        self.model = mujoco.MjModel.from_xml_path(str(path))
+        self.model.opt.timestep = PHYSICS_DT
+        self.data = mujoco.MjData(self.model)
+        self.names = [self.model.joint(i).name for i in range(self.model.njnt)]
+        for j in (cart, pole):
+            if j not in self.names:
+                sys.exit(f"mujoco_plant: the model {path} has no joint {j!r} (it has {self.names})")
+        self.cart = self.model.joint(cart)
+        self.pole = self.model.joint(pole)
+        motors = [a for a in range(self.model.nu) if self.model.actuator_trnid[a][0] == self.cart.id]
+        if not motors:
+            sys.exit(f"mujoco_plant: the model {path} has no actuator on joint {cart!r}")
+        self.motor = motors[0]
+        self.gear = float(self.model.actuator_gear[self.motor][0])
+        self.ctrl_range = tuple(self.model.actuator_ctrlrange[self.motor])
+        rng = self.model.jnt_range[self.cart.id]
+        self.rail = float(rng[1]) if self.model.jnt_limited[self.cart.id] else 2.4
+        self.effort = 0.0
+
+    def reset(self, rng):
+        mujoco.mj_resetData(self.model, self.data)
+        x, x_dot, th, th_dot = rng.uniform(-0.05, 0.05, size=4)
+        self.data.qpos[self.cart.qposadr[0]] = x
+        self.data.qvel[self.cart.dofadr[0]] = x_dot
+        self.data.qpos[self.pole.qposadr[0]] = th
+        self.data.qvel[self.pole.dofadr[0]] = th_dot
+        mujoco.mj_forward(self.model, self.data)
+        self.effort = 0.0
+
+    def state(self):
+        d = self.data
+        return [
+            float(d.qpos[self.cart.qposadr[0]]),
+            float(d.qvel[self.cart.dofadr[0]]),
+            float(d.qpos[self.pole.qposadr[0]]),
+            float(d.qvel[self.pole.dofadr[0]]),
+        ]
+
+    def push(self, dv):
+        self.data.qvel[self.cart.dofadr[0]] += dv
+
+    def apply(self, effort):
+        self.effort = effort
+        lo, hi = self.ctrl_range
+        self.data.ctrl[self.motor] = min(max(effort / self.gear, lo), hi)
+
+    def step(self, n):
+        for _ in range(n):
+            mujoco.mj_step(self.model, self.data)
+
+    def fallen(self):
+        x, _, th, _ = self.state()
+        return abs(th) > THETA_LIMIT or abs(x) > self.rail
+
+    def joint_state(self, t_s):
+        d = self.data
+        m = JointState()
+        m.header.stamp = stamp(t_s)
+        m.name = list(self.names)
+        m.position = [float(d.qpos[self.model.joint(i).qposadr[0]]) for i in range(self.model.njnt)]
+        m.velocity = [float(d.qvel[self.model.joint(i).dofadr[0]]) for i in range(self.model.njnt)]
+        m.effort = [self.effort if i == self.cart.id else 0.0 for i in range(self.model.njnt)]
+        return m
+
+
+class PlantNode(Node):
+    def __init__(self, a, plant):
+        super().__init__("mujoco_plant", namespace="/ipiv")
+        self.a, self.plant = a, plant
+        reliable = QoSProfile(
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.VOLATILE,
+            history=HistoryPolicy.KEEP_LAST,
+            depth=10,
+        )
+        self.states = self.create_publisher(JointState, a.joint_states, reliable)
+        self.clock = self.create_publisher(Clock, "/clock", reliable) if a.clock == "sim" else None
+        self.create_subscription(Float64MultiArray, a.commands, self.on_command, reliable)
+        self.reset_client = self.create_client(Trigger, a.policy_reset) if a.policy_reset else None
+        self.decisions = {}  # reading stamp (ns) -> (flagged, plant_flagged, estimate)
+        self.truth = {}  # reading stamp (ns) -> (episode, step, true state)
+        if a.diagnostics:
+            from ipiv_msgs.msg import Diagnostics  # built by tests/ros-env from msg/
+
+            self.create_subscription(Diagnostics, "/ipiv/diagnostics", self.on_diagnostics, reliable)
+        self.lock = threading.Lock()
+        self.answered = threading.Event()
+        self.efforts = 0
+        self.bad_commands = 0
+        self.sent_at = None  # wall time the newest reading was published
+        self.latencies_us = []
+
+    def on_command(self, msg):
+        arrived = time.monotonic()
+        n = len(self.a.controller_joints)
+        if len(msg.data) != n or not all(math.isfinite(v) for v in msg.data):
+            with self.lock:
+                self.bad_commands += 1
+            return
+        effort = float(msg.data[self.a.controller_joints.index(self.a.cart_joint)])
+        with self.lock:
+            self.plant_effort = effort
+            self.efforts += 1
+            if self.sent_at is not None:
+                self.latencies_us.append((arrived - self.sent_at) * 1e6)
+                self.sent_at = None
+        self.answered.set()
+
+    def on_diagnostics(self, msg):
+        ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        with self.lock:
+            self.decisions[ns] = (bool(msg.flagged), bool(msg.plant_flagged), list(msg.estimate))
+
+    def record_truth(self, t_s, episode, step):
+        st = stamp(t_s)
+        self.truth[st.sec * 1_000_000_000 + st.nanosec] = (episode, step, self.plant.state())
+
+    def flag_summary(self):
+        """The decisions' flags and the estimate's error against the true state of each reading."""
+        with self.lock:
+            decisions = dict(self.decisions)
+        matched = [(self.truth[ns], d) for ns, d in decisions.items() if ns in self.truth]
+        if not matched:
+            return None
+        n = len(matched)
+        err_by_step = {}
+        for (ep, step, true), (_, _, est) in matched:
+            if len(est) == 4:
+                err_by_step.setdefault(step, []).append(abs(est[2] - true[2]))
+        mean_err = {k: sum(v) / len(v) for k, v in err_by_step.items()}
+        steady = [e for k, v in err_by_step.items() if k >= 100 for e in v]
+        out = {
+            "decisions": n,
+            "readings": len(self.truth),
+            "flagged_fraction": sum(d[0] for _, d in matched) / n,
+            "plant_flagged_fraction": sum(d[1] for _, d in matched) / n,
+        }
+        if steady:
+            level = sum(steady) / len(steady)
+            out["theta_error_steady_rad"] = level
+            # the first decision after a reset from which the mean error stays within 2x steady
+            early = [mean_err.get(k) for k in range(0, 100)]
+            within = [e is not None and e <= 2 * level for e in early]
+            k = next((i for i in range(len(within)) if all(within[i:])), None)
+            out["reacquire_decisions"] = k
+            out["theta_error_first_decisions_rad"] = [round(e, 5) for e in early[:10] if e is not None]
+        return out
+
+    def publish(self, t_s):
+        if self.clock is not None:
+            self.clock.publish(Clock(clock=stamp(t_s)))
+        with self.lock:
+            self.sent_at = time.monotonic()
+        self.answered.clear()
+        self.states.publish(self.plant.joint_state(t_s))
+
+    def latest_effort(self):
+        with self.lock:
+            return getattr(self, "plant_effort", 0.0)
+
+    def reset_policy(self):
+        if self.reset_client is None:
+            return True
+        if not self.reset_client.wait_for_service(timeout_sec=self.a.answer_timeout_s):
+            return False
+        fut = self.reset_client.call_async(Trigger.Request())
+        deadline = time.monotonic() + self.a.answer_timeout_s
+        while not fut.done() and time.monotonic() < deadline:
+            time.sleep(0.001)
+        return fut.done()
+
+
+def wait_for_loop(node, a):
+    """Until the controller's commands have a writer and the readings a reader."""
+    deadline = time.monotonic() + a.start_timeout_s
+    while time.monotonic() < deadline:
+        if node.count_publishers(a.commands) > 0 and node.count_subscribers(a.joint_states) > 0:
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def run_sim(node, plant, a, summary, truth):
+    """Sim time: a period is stepped once its reading is answered."""
+    t = 0.0
+    substeps = int(round(PERIOD_S / PHYSICS_DT))
+    episodes = 1 if a.continuous else a.episodes
+    for k in range(episodes):
+        rng = np.random.default_rng(a.seed_base + k)
+        plant.reset(rng)
+        if not node.reset_policy():
+            summary["errors"].append(f"episode {k}: the policy's reset {a.policy_reset} did not answer")
+        steps, pushes, fell = 0, 0, False
+        max_steps = int(round(a.duration_s / PERIOD_S)) if a.continuous else MAX_STEPS
+        while steps < max_steps:
+            if a.continuous and a.push_every_s > 0 and steps > 0 and steps % int(round(a.push_every_s / PERIOD_S)) == 0:
+                plant.push(a.push_dv if pushes % 2 == 0 else -a.push_dv)
+                pushes += 1
+            node.record_truth(t, k, steps)
+            node.publish(t)
+            if truth is not None:
+                truth.append([k, steps, t] + plant.state())
+            waited = 0.0
+            while not node.answered.wait(0.05):
+                waited += 0.05
+                if waited >= a.answer_timeout_s:
+                    summary["no_answer"] += 1
+                    break
+                node.states.publish(plant.joint_state(t))  # the same reading again
+            plant.apply(node.latest_effort())
+            plant.step(substeps)
+            t += PERIOD_S
+            steps += 1
+            if plant.fallen():
+                fell = True
+                break
+        summary["returns"].append(steps)
+        summary["falls"] += int(fell)
+        summary["pushes"] += pushes
+        summary["steps"] += steps
+    node.publish(t)  # the last state, so its observers see where it ended
+
+
+def run_real_time(node, plant, a, summary, truth):
+    """Wall time: the physics follows the clock at 1 kHz; readings every period."""
+    substeps = int(round(PERIOD_S / PHYSICS_DT))
+    episodes = 1 if a.continuous else a.episodes
+    late_ms = 0
+    for k in range(episodes):
+        rng = np.random.default_rng(a.seed_base + k)
+        plant.reset(rng)
+        if not node.reset_policy():
+            summary["errors"].append(f"episode {k}: the policy's reset {a.policy_reset} did not answer")
+        max_steps = int(round(a.duration_s / PERIOD_S)) if a.continuous else MAX_STEPS
+        start = time.monotonic()
+        wall0 = time.time()
+        steps, pushes, fell, tick = 0, 0, False, 0
+        node.record_truth(wall0, k, 0)
+        node.publish(wall0)
+        pending = True
+        while steps < max_steps:
+            tick += 1
+            deadline = start + tick * PHYSICS_DT
+            now = time.monotonic()
+            if now < deadline:
+                time.sleep(deadline - now)
+            elif now - deadline > PHYSICS_DT:
+                late_ms += 1
+            plant.apply(node.latest_effort())
+            plant.step(1)
+            if tick % substeps == 0:
+                steps += 1
+                if pending and not node.answered.is_set():
+                    summary["deadline_misses"] += 1
+                if plant.fallen():
+                    fell = True
+                    break
+                if a.continuous and a.push_every_s > 0 and steps % int(round(a.push_every_s / PERIOD_S)) == 0:
+                    plant.push(a.push_dv if pushes % 2 == 0 else -a.push_dv)
+                    pushes += 1
+                t = wall0 + tick * PHYSICS_DT
+                node.record_truth(t, k, steps)
+                if truth is not None:
+                    truth.append([k, steps, t] + plant.state())
+                node.publish(t)
+                pending = True
+        summary["returns"].append(steps)
+        summary["falls"] += int(fell)
+        summary["pushes"] += pushes
+        summary["steps"] += steps
+    summary["physics_steps_late"] = late_ms
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[1])
+    p.add_argument("--model", default="cartpole", help=f"an MJCF file or one of {sorted(MODEL_NAMES)}")
+    p.add_argument("--clock", choices=["sim", "real-time"], default="sim")
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--seed-base", type=int, default=0)
+    p.add_argument("--continuous", action="store_true")
+    p.add_argument("--duration-s", type=float, default=600.0)
+    p.add_argument("--push-every-s", type=float, default=0.0)
+    p.add_argument("--push-dv", type=float, default=0.5)
+    p.add_argument("--joint-states", default="/joint_states")
+    p.add_argument("--commands", default="/effort_controller/commands")
+    p.add_argument("--controller-joints", default="slider", type=lambda s: s.split(","))
+    p.add_argument("--cart-joint", default="slider")
+    p.add_argument("--pole-joint", default="hinge_1")
+    p.add_argument("--policy-reset", default="/ipiv/policy/reset", help="'' for none")
+    p.add_argument("--answer-timeout-s", type=float, default=5.0)
+    p.add_argument("--start-timeout-s", type=float, default=60.0)
+    p.add_argument("--diagnostics", action="store_true", help="score /ipiv/diagnostics against the truth (needs ipiv_msgs)")
+    p.add_argument("--summary")
+    p.add_argument("--truth", help="a JSON file for every reading's true state")
+    a = p.parse_args()
+    if a.cart_joint not in a.controller_joints:
+        sys.exit(f"mujoco_plant: --controller-joints {a.controller_joints} lacks the cart's {a.cart_joint!r}")
+    plant = Plant(model_path(a.model), a.cart_joint, a.pole_joint)
+    rclpy.init()
+    node = PlantNode(a, plant)
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    spinner = threading.Thread(target=ex.spin, daemon=True)
+    spinner.start()
+    summary = {
+        "model": str(model_path(a.model)),
+        "clock": a.clock,
+        "returns": [],
+        "steps": 0,
+        "falls": 0,
+        "pushes": 0,
+        "no_answer": 0,
+        "deadline_misses": 0,
+        "errors": [],
+    }
+    truth = [] if a.truth else None
+    code = 0
+    try:
+        if not wait_for_loop(node, a):
+            summary["errors"].append(f"no controller on {a.commands} and {a.joint_states} within {a.start_timeout_s} s")
+            code = 1
+        elif a.clock == "sim":
+            run_sim(node, plant, a, summary, truth)
+        else:
+            run_real_time(node, plant, a, summary, truth)
+    except KeyboardInterrupt:
+        code = 130
+    lat = sorted(node.latencies_us)
+    if lat:
+        summary["latency_us"] = {
+            "n": len(lat),
+            "p50": lat[len(lat) // 2],
+            "p99": lat[min(len(lat) - 1, int(len(lat) * 0.99))],
+            "max": lat[-1],
+        }
+    if a.diagnostics:
+        summary["flags"] = node.flag_summary()
+    summary["efforts"] = node.efforts
+    summary["bad_commands"] = node.bad_commands
+    r = summary["returns"]
+    if r:
+        summary["mean_return"] = sum(r) / len(r)
+    if a.summary:
+        pathlib.Path(a.summary).write_text(json.dumps(summary, indent=1))
+    if truth is not None:
+        pathlib.Path(a.truth).write_text(json.dumps(truth))
+    print(json.dumps({k: v for k, v in summary.items() if k != "returns"}), file=sys.stderr)
+    time.sleep(0.2)
+    ex.shutdown(timeout_sec=2)
+    spinner.join(timeout=2)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    sys.exit(code)
+
+
+if __name__ == "__main__":
+    main()

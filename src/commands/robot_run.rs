@@ -1,0 +1,343 @@
+//! `ipiv run --plant mujoco[:MODEL]`: the node set on the robot contract — the MuJoCo plant node
+//! (`launch_scripts/mujoco_plant.py`, in the ROS env `tests/ros-env` installs) in place of the
+//! simulator, the noise injector and the policy on `/joint_states` and an effort controller's
+//! commands — in a private network namespace unless `--host-network`; the plant scores the
+//! episodes (Gymnasium's rule on the model), and they are printed, and written with `--json`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+
+use crate::commands::node_args::{value_name, ClockArg};
+use crate::commands::run::RunArgs;
+use crate::wire::topics;
+
+/// The plant `--plant` names: MuJoCo with a model (a shipped name or an MJCF file).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PlantSpec {
+    pub model: String,
+}
+
+/// The models shipped in `launch_scripts/models` (their names as `mujoco_plant.py` takes them).
+pub const MODELS: [&str; 5] = [
+    "cartpole",
+    "long-heavy",
+    "damped",
+    "weak-motor",
+    "short-weak",
+];
+
+impl std::str::FromStr for PlantSpec {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (kind, model) = s.split_once(':').unwrap_or((s, "cartpole"));
+        if kind != "mujoco" {
+            return Err(format!(
+                "{s:?}: the plant is mujoco[:MODEL] (MODEL: {} or an MJCF file)",
+                MODELS.join(", ")
+            ));
+        }
+        if model.is_empty() {
+            return Err(format!("{s:?}: no model after ':'"));
+        }
+        if !MODELS.contains(&model) && !Path::new(model).is_file() {
+            return Err(format!(
+                "{s:?}: {model:?} is neither a shipped model ({}) nor an MJCF file",
+                MODELS.join(", ")
+            ));
+        }
+        Ok(Self {
+            model: model.to_string(),
+        })
+    }
+}
+
+/// The plant's summary (what `mujoco_plant.py --summary` writes), the parts printed.
+#[derive(Debug, Clone, serde::Deserialize, serde::Serialize)]
+pub struct PlantSummary {
+    pub model: String,
+    pub clock: String,
+    pub returns: Vec<u32>,
+    pub steps: u64,
+    pub falls: u32,
+    pub no_answer: u64,
+    pub deadline_misses: u64,
+    pub errors: Vec<String>,
+    #[serde(default)]
+    pub latency_us: Option<Latency>,
+    #[serde(default)]
+    pub flags: Option<serde_json::Value>,
+}
+
+#[derive(Debug, Clone, Copy, serde::Deserialize, serde::Serialize)]
+pub struct Latency {
+    pub n: u64,
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+}
+
+/// What `--plant` does not combine with yet, named.
+fn refuse_unsupported(a: &RunArgs) -> anyhow::Result<()> {
+    let refused = [
+        (a.attack.is_some(), "--attack"),
+        (a.secure.is_some(), "--secure"),
+        (a.foxglove.is_some(), "--foxglove"),
+        (a.record.is_some(), "--record"),
+        (a.respawn > 0, "--respawn"),
+        (
+            a.injection.fault != crate::env::fault::Fault::default(),
+            "--fault",
+        ),
+        (
+            a.plant.physics != crate::env::Params::default(),
+            "--physics",
+        ),
+        (a.plant.physics_draw.is_some(), "--physics-draw"),
+        (a.plant.plant_change.is_some(), "--plant-change"),
+    ];
+    if let Some((_, flag)) = refused.iter().find(|(on, _)| *on) {
+        bail!("{flag} is not offered with --plant yet (the robot contract's run is noise, policy and plant only)");
+    }
+    Ok(())
+}
+
+/// The ROS env's `env.sh` the plant runs in: IPIV_ROS_ENV, else `target/rosenv/env.sh` beside
+/// this executable's target directory or under the current directory.
+fn ros_env() -> anyhow::Result<PathBuf> {
+    if let Some(p) = std::env::var_os("IPIV_ROS_ENV") {
+        return Ok(PathBuf::from(p));
+    }
+    let exe = std::env::current_exe().context("finding the ipiv executable")?;
+    let candidates = (exe.parent().and_then(Path::parent))
+        .map(|target| target.join("rosenv/env.sh"))
+        .into_iter()
+        .chain(std::iter::once(PathBuf::from("target/rosenv/env.sh")));
+    for c in candidates {
+        if c.is_file() {
+            return Ok(c.canonicalize().unwrap_or(c));
+        }
+    }
+    bail!(
+        "the MuJoCo plant runs in the ROS env (rclpy and mujoco from PyPI), and none was found: \
+         run tests/ros-env once (it prints the env.sh to give as IPIV_ROS_ENV)"
+    )
+}
+
+/// `launch_scripts/mujoco_plant.py`, from the source tree this executable was built in or the
+/// current directory.
+fn plant_script() -> anyhow::Result<PathBuf> {
+    let built = Path::new(env!("CARGO_MANIFEST_DIR")).join("launch_scripts/mujoco_plant.py");
+    let here = PathBuf::from("launch_scripts/mujoco_plant.py");
+    [built, here]
+        .into_iter()
+        .find(|p| p.is_file())
+        .context("launch_scripts/mujoco_plant.py not found (run from the repository)")
+}
+
+/// Runs `a` with the MuJoCo plant `plant` (inside a private namespace unless --host-network:
+/// the caller re-ran this command there).
+pub fn run(a: &RunArgs, plant: &PlantSpec) -> anyhow::Result<()> {
+    refuse_unsupported(a)?;
+    let env = ros_env()?;
+    let script = plant_script()?;
+    let exe = std::env::current_exe().context("finding the ipiv executable")?;
+    let summary_file = match &a.json {
+        Some(p) => p.with_extension("plant.json"),
+        None => tempfile::Builder::new()
+            .prefix("ipiv-plant-")
+            .suffix(".json")
+            .tempfile()
+            .context("a temporary file for the plant's summary")?
+            .into_temp_path()
+            .keep()
+            .context("keeping the plant's summary file")?,
+    };
+    let mut nodes = vec![
+        spawn(&mut noise_command(&exe, a), "the noise injector")?,
+        spawn(&mut policy_command(&exe, a), "the policy")?,
+    ];
+    let mut plant_cmd = plant_command(&env, &script, a, plant, &summary_file);
+    println!(
+        "ipiv run: MuJoCo plant {} ({} clock), σ = {}, {} episode(s), mode {}",
+        plant.model,
+        if a.clock == ClockArg::RealTime {
+            "real-time"
+        } else {
+            "sim"
+        },
+        a.sigma,
+        a.episodes,
+        a.model
+            .mode
+            .map_or("estimate".to_string(), |m| m.name().to_string())
+    );
+    let plant_child = spawn(&mut plant_cmd, "the MuJoCo plant");
+    let status = plant_child.and_then(|c| wait_for(c, Duration::from_secs(a.timeout_s)));
+    for n in &mut nodes {
+        stop(n);
+    }
+    let status = status?;
+    let text = std::fs::read_to_string(&summary_file)
+        .with_context(|| format!("the plant's summary {}", summary_file.display()))?;
+    let s: PlantSummary = serde_json::from_str(&text).context("the plant's summary")?;
+    print_summary(a, &s);
+    if a.json.is_none() {
+        let _ = std::fs::remove_file(&summary_file);
+    }
+    if !status.success() || !s.errors.is_empty() {
+        bail!(
+            "the MuJoCo plant's run failed ({status}): {}",
+            s.errors.join("; ")
+        );
+    }
+    Ok(())
+}
+
+fn noise_command(exe: &Path, a: &RunArgs) -> Command {
+    let mut c = Command::new(exe);
+    // noise from power-on unless a warm-up is asked for
+    let warmup = if a.injection.warmup == crate::env::noise::DEFAULT_WARMUP {
+        0
+    } else {
+        a.injection.warmup
+    };
+    c.args(["noise", "--robot", "--readers", "0"])
+        .args(["--sigma", &a.sigma.to_string()])
+        .args(["--noise", &value_name_of(a.injection.noise)])
+        .args(["--warmup", &warmup.to_string()])
+        .args(["--seed-base", &a.seed_base.to_string()]);
+    c
+}
+
+fn value_name_of(k: crate::env::noise::NoiseKind) -> String {
+    <&'static str>::from(k).to_string()
+}
+
+fn policy_command(exe: &Path, a: &RunArgs) -> Command {
+    let mut c = Command::new(exe);
+    let mode = a
+        .model
+        .mode
+        .unwrap_or(crate::agent::selection::Mode::Estimate);
+    let hold = (a.model.selection.detector.hold).unwrap_or(crate::agent::selection::MAIN_JOB_HOLD);
+    let kf = match a.kf_sigma.as_str() {
+        "told" => a.sigma.to_string(),
+        other => other.to_string(),
+    };
+    c.args(["policy", "--robot", "--command-readers", "0"])
+        .args(["--joint-states", topics::NOISY_JOINT_STATES])
+        .args(["--mode", mode.name()])
+        .args(["--hold", &hold.to_string()])
+        .args(["--kf-sigma", &kf])
+        .args(["--controller", &value_name(&a.model.controller)]);
+    let d = &a.model.selection.detector;
+    if let Some(r) = d.ais_rule {
+        c.args(["--ais-rule", <&'static str>::from(r)]);
+    }
+    if let Some(v) = d.ais {
+        c.args(["--ais", &v.to_string()]);
+    }
+    for (flag, p) in [("--ipiv", &a.model.ipiv), ("--vanilla", &a.model.vanilla)] {
+        if let Some(p) = p {
+            c.arg(flag).arg(p);
+        }
+    }
+    c
+}
+
+fn plant_command(
+    env: &Path,
+    script: &Path,
+    a: &RunArgs,
+    plant: &PlantSpec,
+    summary: &Path,
+) -> Command {
+    let clock = if a.clock == ClockArg::RealTime {
+        "real-time"
+    } else {
+        "sim"
+    };
+    let mut c = Command::new("bash");
+    c.arg("-c")
+        .arg(r#"source "$0" && exec python "$@""#)
+        .arg(env)
+        .arg(script)
+        .args(["--model", &plant.model, "--clock", clock])
+        .args(["--episodes", &a.episodes.to_string()])
+        .args(["--seed-base", &a.seed_base.to_string()])
+        .args(["--start-timeout-s", "120", "--diagnostics"])
+        .arg("--summary")
+        .arg(summary);
+    c
+}
+
+fn spawn(cmd: &mut Command, what: &str) -> anyhow::Result<Child> {
+    crate::ros::launch::orphans::die_with_parent(cmd);
+    cmd.spawn().with_context(|| format!("starting {what}"))
+}
+
+/// Waits for the plant to end, or stops it after `timeout`.
+fn wait_for(mut child: Child, timeout: Duration) -> anyhow::Result<std::process::ExitStatus> {
+    let started = Instant::now();
+    loop {
+        if let Some(s) = child.try_wait().context("waiting for the MuJoCo plant")? {
+            return Ok(s);
+        }
+        if started.elapsed() > timeout {
+            stop(&mut child);
+            bail!(
+                "the MuJoCo plant ran past --timeout-s {}",
+                timeout.as_secs()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// SIGTERM (the node stops as on Ctrl-C), then SIGKILL after 5 s.
+fn stop(child: &mut Child) {
+    use nix::sys::signal::{kill, Signal};
+    use nix::unistd::Pid;
+    let pid = Pid::from_raw(child.id() as i32);
+    let _ = kill(pid, Signal::SIGTERM);
+    let started = Instant::now();
+    while started.elapsed() < Duration::from_secs(5) {
+        if matches!(child.try_wait(), Ok(Some(_))) {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+}
+
+fn print_summary(a: &RunArgs, s: &PlantSummary) {
+    for (k, r) in s.returns.iter().enumerate() {
+        println!("episode {k} (seed {}): return {r}", a.seed_base + k as u64);
+    }
+    let values: Vec<f64> = s.returns.iter().map(|&r| f64::from(r)).collect();
+    if !values.is_empty() {
+        let st = crate::stats::ReturnStats::of(&values);
+        println!(
+            "return {:.1} (std {:.1}, 95% CI ± {:.1}, min {}) over {} episode(s); {} fell",
+            st.mean,
+            st.std,
+            st.ci95(),
+            st.min,
+            st.episodes,
+            s.falls
+        );
+    }
+    if let Some(l) = s.latency_us {
+        println!(
+            "reading → effort latency at the plant: p50 {:.0} µs, p99 {:.0} µs (n {}); deadline misses {}, readings unanswered {}",
+            l.p50, l.p99, l.n, s.deadline_misses, s.no_answer
+        );
+    }
+    if let Some(f) = &s.flags {
+        println!("flags: {f}");
+    }
+}
