@@ -28,6 +28,11 @@ tests in tests/ros_interop.rs; run with target/rosenv/env.sh sourced (tests/ros-
                                 (at most S seconds): count what arrives on state, observation and
                                 diagnostics, and publish, every 100 ms, a command (push right) for
                                 every step of episodes 0–2; write the counts and the commands sent
+  ros_peer.py robot-pub OUT     rclpy with sensor_msgs: publish JointStates to the robot policy as
+                                `ros2 topic pub` does (zero stamp), then bad ones (a joint missing,
+                                arrays of unequal length, NaN, a stamp from the past), absurd ones,
+                                and a good one; call its ~/reset (std_srvs/Trigger); record the
+                                efforts each brought back and the policy's /diagnostics counts
   ros_peer.py serialize OUT OURS  rclpy's own CDR typesupport (no DDS): one example message of
                                 each of our types, as {"type": ..., "cdr": hex, "reads_ours":
                                 whether rclpy decodes the hex line of OURS to the same message}
@@ -530,6 +535,81 @@ def cli_pub(out):
     rclpy.shutdown()
 
 
+def robot_pub(out):
+    import math
+    import rclpy
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    from std_srvs.srv import Trigger
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    rclpy.init()
+    node = Node("rclpy_robot_pub")
+    efforts, statuses = [], []
+    node.create_subscription(
+        Float64MultiArray, "/effort_controller/commands", lambda m: efforts.append(list(m.data)), 10
+    )
+
+    def on_diag(msg):
+        for st in msg.status:
+            if st.name.startswith("policy:"):
+                statuses.append({kv.key: kv.value for kv in st.values})
+
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
+    pub = node.create_publisher(JointState, "/joint_states", 10)  # `ros2 topic pub`'s QoS
+    reset = node.create_client(Trigger, "/ipiv/policy/reset")
+    start = time.time()
+    while time.time() - start < 30 and (
+        pub.get_subscription_count() < 1 or node.count_publishers("/effort_controller/commands") < 1
+    ):
+        rclpy.spin_once(node, timeout_sec=0.05)
+    time.sleep(1.0)  # let discovery settle both ways, as the CLI's own wait does
+
+    def send(names, pos, vel, sec=0, nanosec=0):
+        m = JointState()
+        m.header.stamp.sec, m.header.stamp.nanosec = sec, nanosec
+        m.name, m.position, m.velocity = names, pos, vel
+        before = len(efforts)
+        pub.publish(m)
+        t0 = time.time()
+        while time.time() - t0 < 1.5:
+            rclpy.spin_once(node, timeout_sec=0.01)
+        return efforts[before:]
+
+    J = ["slider", "hinge_1"]
+    cases = [
+        ("zero stamp", send(J, [0.0, 0.05], [0.0, 0.0])),
+        ("joints in another order, with a wheel", send(["wheel", "hinge_1", "slider"], [1.0, -0.05, 0.0], [0.0, 0.0, 0.0], 100, 0)),
+        ("a joint missing", send(["slider"], [0.0], [0.0], 100, 40_000_000)),
+        ("arrays of unequal length", send(J, [0.0], [0.0, 0.0], 100, 60_000_000)),
+        ("NaN position", send(J, [0.0, math.nan], [0.0, 0.0], 100, 80_000_000)),
+        ("a stamp from the past", send(J, [0.0, 0.01], [0.0, 0.0], 99, 990_000_000)),
+        ("absurd values", send(J, [1e300, -1e300], [1e308, 0.0], 100, 100_000_000)),
+        ("a stamp from the far future", send(J, [0.0, 0.01], [0.0, 0.0], 2_000_000_000, 0)),
+        ("good again", send(J, [0.0, -0.05], [0.0, 0.0], 2_000_000_000, 20_000_000)),
+    ]
+    answer = None
+    if reset.wait_for_service(timeout_sec=10):
+        fut = reset.call_async(Trigger.Request())
+        t0 = time.time()
+        while not fut.done() and time.time() - t0 < 10:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        if fut.done():
+            answer = {"success": fut.result().success, "message": fut.result().message}
+    after_reset = send(J, [0.0, 0.05], [0.0, 0.0], 2_000_000_000, 40_000_000)
+    t0 = time.time()
+    while time.time() - t0 < 2.5:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    write(
+        out,
+        [{"case": c, "efforts": e} for c, e in cases]
+        + [{"reset": answer, "after_reset": after_reset}, {"policy_status": statuses[-1] if statuses else None}],
+    )
+    node.destroy_node()
+    rclpy.shutdown()
+
+
 def serialize(out, ours_path):
     # The same values as tests/ros_interop.rs's golden_messages(), field by field.
     from rclpy.serialization import deserialize_message, serialize_message
@@ -825,6 +905,8 @@ if __name__ == "__main__":
         lifecycle(out)
     elif mode == "serialize":
         serialize(out, sys.argv[3])
+    elif mode == "robot-pub":
+        robot_pub(out)
     elif mode == "intrude":
         intrude(out, float(sys.argv[3]))
     else:

@@ -82,6 +82,11 @@ pub struct TriggerResponse {
 
 impl ros2_client::Message for TriggerResponse {}
 
+/// The largest magnitude of a position (m, rad) or velocity (m/s, rad/s) taken for a cart-pole's
+/// reading: beyond it a value is no reading of a cart on a rail (and beyond f32's range the
+/// networks could not take it).
+pub const PLAUSIBLE: f64 = 1e4;
+
 /// The two joints of a cart-pole in a JointState, by name.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct CartPoleJoints {
@@ -140,6 +145,15 @@ impl JointState {
             return Err(Error::invalid(
                 format!("JointState.{}", what[i].0),
                 format!("{} for joint {:?} (must be finite)", state[i], what[i].1),
+            ));
+        }
+        if let Some(i) = state.iter().position(|v| v.abs() > PLAUSIBLE) {
+            return Err(Error::invalid(
+                format!("JointState.{}", what[i].0),
+                format!(
+                    "{:e} for joint {:?} (beyond ±{PLAUSIBLE:e}: no cart-pole's reading)",
+                    state[i], what[i].1
+                ),
             ));
         }
         Ok(state)
@@ -229,6 +243,10 @@ mod tests {
             (
                 msg(&["slider", "hinge_1"], &[0.0, f64::NAN], &[0.0, 0.0]),
                 "for joint \"hinge_1\" (must be finite)",
+            ),
+            (
+                msg(&["slider", "hinge_1"], &[0.0, 0.0], &[1e300, 0.0]),
+                "JointState.velocity: 1e300 for joint \"slider\" (beyond",
             ),
         ];
         for (m, want) in cases {

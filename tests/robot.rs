@@ -1,0 +1,155 @@
+//! The robot contract end to end: the policy on `sensor_msgs/JointState` and an effort
+//! controller's `std_msgs/Float64MultiArray`, driven by a real ROS 2 peer (rclpy) as a ROS user
+//! drives it, bad readings included, and the MuJoCo plant closing the loop through the noise
+//! injector and the policy (`ipiv run --plant mujoco`). Each test runs inside a private
+//! loopback-only network namespace on its own ROS_DOMAIN_ID; both need the ROS env
+//! (`IPIV_ROS_ENV`, set by tests/run).
+
+mod common;
+
+use common::{finish, in_netns, interrupt, ipiv, node, peer};
+
+fn lines(path: &std::path::Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+/// What `ros2 topic pub` sends (a zero stamp) gets one effort back, joints in any order too;
+/// a reading without the named joints, with arrays of unequal length, with a NaN or an absurd
+/// value gets none and is counted, one from before the newest decided is dropped as stale,
+/// one from the far future restarts the controllers (a gap), and `~/reset` answers and
+/// restarts them; the policy keeps running and warns in its log, never panics.
+#[test]
+fn joint_states_as_a_ros_user_sends_them_get_one_effort_each_and_bad_ones_none() {
+    if !in_netns("joint_states_as_a_ros_user_sends_them_get_one_effort_each_and_bad_ones_none") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = 62;
+    let policy_log = dir.path().join("policy.log");
+    let mut policy = node(
+        d,
+        &[
+            "policy",
+            "--robot",
+            "--mode",
+            "estimate",
+            "--command-readers",
+            "0",
+        ],
+        Some(&policy_log),
+    );
+    let (out, log) = (dir.path().join("pub.jsonl"), dir.path().join("pub.log"));
+    let mut p = peer(d, "robot-pub", &out, &[], &log);
+    finish(&mut p, &log);
+    assert!(
+        policy.try_wait().unwrap().is_none(),
+        "the policy stopped: {}",
+        std::fs::read_to_string(&policy_log).unwrap_or_default()
+    );
+    assert!(interrupt(&mut policy).success());
+    let doc = lines(&out);
+    let efforts = |case: &str| -> Vec<Vec<f64>> {
+        let l = doc
+            .iter()
+            .find(|l| l["case"] == case)
+            .unwrap_or_else(|| panic!("no {case}"));
+        serde_json::from_value(l["efforts"].clone()).unwrap()
+    };
+    for case in [
+        "zero stamp",
+        "joints in another order, with a wheel",
+        "a stamp from the far future",
+        "good again",
+    ] {
+        let e = efforts(case);
+        assert_eq!(e.len(), 1, "{case}: {e:?}");
+        assert!(e[0].len() == 1 && e[0][0].abs() == 10.0, "{case}: {e:?}");
+    }
+    for case in [
+        "a joint missing",
+        "arrays of unequal length",
+        "NaN position",
+        "a stamp from the past",
+        "absurd values",
+    ] {
+        assert_eq!(efforts(case), Vec::<Vec<f64>>::new(), "{case}");
+    }
+    let reset = doc.iter().find(|l| l.get("reset").is_some()).unwrap();
+    assert_eq!(reset["reset"]["success"], true, "{reset}");
+    assert_eq!(reset["after_reset"].as_array().unwrap().len(), 1, "{reset}");
+    let status = &doc
+        .iter()
+        .find(|l| l.get("policy_status").is_some())
+        .unwrap()["policy_status"];
+    assert_eq!(status["refused readings"], "4", "{status}");
+    assert_eq!(status["dropped stale"], "1", "{status}");
+    // power-on, the plant's time going back to 100 s, the far future, the reset
+    assert_eq!(status["plant resets"], "4", "{status}");
+    let text = std::fs::read_to_string(&policy_log).unwrap();
+    for said in [
+        "no joint \"hinge_1\"",
+        "JointState.position",
+        "must be finite",
+    ] {
+        assert!(text.contains(said), "{said:?} not in the log:\n{text}");
+    }
+    assert!(!text.contains("panicked"), "{text}");
+}
+
+/// dm_control's cart-pole in MuJoCo, through `/joint_states` and the effort controller's
+/// commands in sim time, noise from power-on, the filter told nothing: a few episodes at
+/// σ = 0.2 stay up, every reading is answered, and the noise flag is up on most decisions.
+#[test]
+fn the_mujoco_plant_closes_the_loop_through_joint_states_and_effort_commands() {
+    if !in_netns("the_mujoco_plant_closes_the_loop_through_joint_states_and_effort_commands") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("run.json");
+    let out = std::process::Command::new(ipiv())
+        .args([
+            "run",
+            "--plant",
+            "mujoco",
+            "--host-network",
+            "--sigma",
+            "0.2",
+        ])
+        .args([
+            "--episodes",
+            "3",
+            "--seed-base",
+            "40",
+            "--timeout-s",
+            "240",
+            "--json",
+        ])
+        .arg(&json)
+        .env("ROS_DOMAIN_ID", "63")
+        .env("RUST_LOG", "warn,rustdds=error")
+        .output()
+        .unwrap();
+    let text =
+        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{text}");
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(json.with_extension("plant.json")).unwrap())
+            .unwrap();
+    let returns: Vec<u64> = serde_json::from_value(s["returns"].clone()).unwrap();
+    assert_eq!(returns.len(), 3, "{s}");
+    let mean = returns.iter().sum::<u64>() as f64 / 3.0;
+    assert!(mean >= 490.0, "returns {returns:?}:\n{text}");
+    assert_eq!(s["no_answer"], 0, "{s}");
+    assert!(
+        s["efforts"].as_u64() >= s["steps"].as_u64(),
+        "an effort for every reading: {s}"
+    );
+    let flags = &s["flags"];
+    assert!(flags["decisions"].as_u64().unwrap() >= 1490, "{flags}");
+    assert!(flags["flagged_fraction"].as_f64().unwrap() > 0.5, "{flags}");
+    assert!(text.contains("episode 2 (seed 42): return"), "{text}");
+}
