@@ -21,7 +21,8 @@ Clocks:
 Episodes (evaluation): each starts from Gymnasium's CartPole-v1 start (every state component uniform
 in [-0.05, 0.05], from seed SEED_BASE + k) and ends, as CartPole-v1's do, when |theta| > 12 degrees,
 the cart leaves the rail (|x| > the slider's range) or after 500 steps; before each, the policy's
-~/reset (std_srvs/Trigger) is called. --continuous instead runs one episode for --duration-s with
+~/reset (std_srvs/Trigger) is called. --oracle SIGMA acts instead of the policy: an LQR on the
+model's own linearisation with a Kalman filter told SIGMA, reading the noise injector's copy. --continuous instead runs one episode for --duration-s with
 no ending but a fall, pushing the cart every --push-every-s by --push-dv m/s (alternating sides).
 
 --summary FILE writes a JSON summary (returns, steps, deadline misses, latencies, falls, the
@@ -147,6 +148,78 @@ class Plant:
         return m
 
 
+class Oracle:
+    """The oracle beside the policy: an LQR designed on this MuJoCo model's own linearisation at
+    upright (central finite differences of one 20-ms period of its physics: mjd_transitionFD does
+    not take dm_control's RK4 integrator), the state cost and force cost of the project's shipped
+    LQR (diag(1, 1, 10, 1), 0.1), bang-bang at +-FORCE like the policy's actions, on a linear Kalman
+    filter told the noise (uniform: variance sigma^2/3 per component) and the episodes' start."""
+
+    STATE_COST = np.diag([1.0, 1.0, 10.0, 1.0])
+    START = np.eye(4) * (0.05**2 / 3.0)
+    FORCE_COST = 0.1
+
+    def __init__(self, path, cart, pole, sigma, force=10.0):
+        p = Plant(path, cart, pole)
+        self.force = force
+        substeps = int(round(PERIOD_S / PHYSICS_DT))
+
+        def period(s, effort):
+            mujoco.mj_resetData(p.model, p.data)
+            d = p.data
+            d.qpos[p.cart.qposadr[0]], d.qvel[p.cart.dofadr[0]] = s[0], s[1]
+            d.qpos[p.pole.qposadr[0]], d.qvel[p.pole.dofadr[0]] = s[2], s[3]
+            p.apply(effort)
+            p.step(substeps)
+            return np.array(p.state())
+
+        h = 1e-5
+        self.A = np.column_stack([(period(h * e, 0.0) - period(-h * e, 0.0)) / (2 * h) for e in np.eye(4)])
+        self.B = ((period(np.zeros(4), h) - period(np.zeros(4), -h)) / (2 * h)).reshape(4, 1)
+        self.lo, self.hi = p.ctrl_range[0] * p.gear, p.ctrl_range[1] * p.gear
+        self.K = dlqr(self.A, self.B, self.STATE_COST, self.FORCE_COST)
+        r = max(sigma, 1e-6) ** 2 / 3.0
+        self.R = np.eye(4) * r
+        self.Q = np.eye(4) * 1e-6
+        self.reset()
+
+    def reset(self):
+        self.x = None
+        self.P = None
+        self.u = 0.0
+
+    def act(self, z):
+        z = np.array(z)
+        if self.x is None:
+            # the episode's start is known as the policy knows it: CartPole-v1's (+-0.05
+            # uniform around rest), fused with the first reading
+            x0, P0 = np.zeros(4), self.START
+            G = P0 @ np.linalg.inv(P0 + self.R)
+            self.x, self.P = x0 + G @ (z - x0), (np.eye(4) - G) @ P0
+        else:
+            x = self.A @ self.x + (self.B * self.u).ravel()
+            P = self.A @ self.P @ self.A.T + self.Q
+            G = P @ np.linalg.inv(P + self.R)
+            self.x, self.P = x + G @ (z - x), (np.eye(4) - G) @ P
+        u = -(self.K @ self.x).item()
+        effort = self.force if u > 0 else -self.force
+        self.u = min(max(effort, self.lo), self.hi)  # what the motor gives
+        return effort
+
+
+def dlqr(A, B, Q, r):
+    """The discrete LQR gain by the structured doubling algorithm (as the project's own LQR)."""
+    ak, g, h = A.copy(), (B @ B.T) / r, Q.copy()
+    for _ in range(100):
+        w = np.linalg.inv(np.eye(4) + g @ h)
+        na, ng, nh = ak @ w @ ak, g + ak @ w @ g @ ak.T, h + ak.T @ h @ w @ ak
+        done = np.abs(nh - h).max() <= 1e-12 * np.abs(nh).max()
+        ak, g, h = na, ng, nh
+        if done:
+            break
+    return (B.T @ h @ A) / (r + (B.T @ h @ B).item())
+
+
 class PlantNode(Node):
     def __init__(self, a, plant):
         super().__init__("mujoco_plant", namespace="/ipiv")
@@ -160,7 +233,12 @@ class PlantNode(Node):
         self.states = self.create_publisher(JointState, a.joint_states, reliable)
         self.clock = self.create_publisher(Clock, "/clock", reliable) if a.clock == "sim" else None
         self.create_subscription(Float64MultiArray, a.commands, self.on_command, reliable)
-        self.reset_client = self.create_client(Trigger, a.policy_reset) if a.policy_reset else None
+        self.reset_client = self.create_client(Trigger, a.policy_reset) if a.policy_reset and a.oracle is None else None
+        self.oracle = None
+        if a.oracle is not None:
+            self.oracle = Oracle(model_path(a.model), a.cart_joint, a.pole_joint, a.oracle)
+            self.oracle_stamp = None
+            self.create_subscription(JointState, a.oracle_readings, self.on_oracle_reading, reliable)
         self.decisions = {}  # reading stamp (ns) -> (flagged, plant_flagged, estimate)
         self.truth = {}  # reading stamp (ns) -> (episode, step, true state)
         if a.diagnostics:
@@ -187,6 +265,22 @@ class PlantNode(Node):
             self.efforts += 1
             if self.sent_at is not None:
                 self.latencies_us.append((arrived - self.sent_at) * 1e6)
+                self.sent_at = None
+        self.answered.set()
+
+    def on_oracle_reading(self, msg):
+        """The oracle acts on the noise injector's copy of a reading, once per stamp."""
+        st = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        if st != self.oracle_stamp:
+            i, j = msg.name.index(self.a.cart_joint), msg.name.index(self.a.pole_joint)
+            z = [msg.position[i], msg.velocity[i], msg.position[j], msg.velocity[j]]
+            self.oracle_effort = self.oracle.act(z)
+            self.oracle_stamp = st
+        with self.lock:
+            self.plant_effort = self.oracle_effort
+            self.efforts += 1
+            if self.sent_at is not None:
+                self.latencies_us.append((time.monotonic() - self.sent_at) * 1e6)
                 self.sent_at = None
         self.answered.set()
 
@@ -243,6 +337,9 @@ class PlantNode(Node):
             return getattr(self, "plant_effort", 0.0)
 
     def reset_policy(self):
+        if self.oracle is not None:
+            self.oracle.reset()
+            return True
         if self.reset_client is None:
             return True
         if not self.reset_client.wait_for_service(timeout_sec=self.a.answer_timeout_s):
@@ -258,7 +355,8 @@ def wait_for_loop(node, a):
     """Until the controller's commands have a writer and the readings a reader."""
     deadline = time.monotonic() + a.start_timeout_s
     while time.monotonic() < deadline:
-        if node.count_publishers(a.commands) > 0 and node.count_subscribers(a.joint_states) > 0:
+        controller = a.oracle_readings if a.oracle is not None else a.commands
+        if node.count_publishers(controller) > 0 and node.count_subscribers(a.joint_states) > 0:
             return True
         time.sleep(0.05)
     return False
@@ -373,6 +471,8 @@ def main():
     p.add_argument("--policy-reset", default="/ipiv/policy/reset", help="'' for none")
     p.add_argument("--answer-timeout-s", type=float, default=5.0)
     p.add_argument("--start-timeout-s", type=float, default=60.0)
+    p.add_argument("--oracle", type=float, metavar="SIGMA", help="act with the oracle told SIGMA instead of taking commands")
+    p.add_argument("--oracle-readings", default="/joint_states/noisy", help="what the oracle reads")
     p.add_argument("--diagnostics", action="store_true", help="score /ipiv/diagnostics against the truth (needs ipiv_msgs)")
     p.add_argument("--summary")
     p.add_argument("--truth", help="a JSON file for every reading's true state")

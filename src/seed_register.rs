@@ -436,8 +436,19 @@ pub const TRAINING_RUNS: [SeedRange; 3] = [
     },
 ];
 
+/// The robot contract's design: MuJoCo plant episodes (its start states from seed k, the
+/// injector's noise stream from the run's seed base).
+pub const ROBOT_TUNING: SeedRange = episode(
+    "robot-tuning",
+    120_000,
+    120_100,
+    Use::Tuning,
+    "the robot contract's design on the MuJoCo plant (`tests/bench-robot`): the first sweeps \
+     over σ and the variants, the start of an episode after a reset.",
+);
+
 /// Every episode range, in the order `ipiv seeds` prints them.
-pub const EPISODE_RANGES: [SeedRange; 21] = [
+pub const EPISODE_RANGES: [SeedRange; 22] = [
     REPORTING,
     SELECTION,
     FILTER_TUNING,
@@ -455,6 +466,7 @@ pub const EPISODE_RANGES: [SeedRange; 21] = [
     HELD_OUT_INNOVATION_FLAG,
     ATTACK_SCALE,
     ATTACK_TUNING,
+    ROBOT_TUNING,
     PERIODIC_EVALUATION,
     CALIBRATION,
     DETECTION_CALIBRATION,

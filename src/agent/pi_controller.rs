@@ -147,6 +147,13 @@ impl PiController {
         }
     }
 
+    /// Its filter's next start is near rest ([`crate::control::KalmanFilter::expect_start`]).
+    pub fn expect_start(&mut self, std: [f64; 4]) {
+        if let Some(f) = self.filter.as_mut() {
+            f.expect_start(std);
+        }
+    }
+
     /// Starts a new episode.
     pub fn reset(&mut self) {
         self.selector.reset();

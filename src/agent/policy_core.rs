@@ -80,6 +80,14 @@ impl PolicyCore {
         self.cursor = None;
     }
 
+    /// The filters' next start is near rest ([`crate::control::KalmanFilter::expect_start`]).
+    pub fn expect_start(&mut self, std: [f64; 4]) {
+        self.controller.expect_start(std);
+        if let Some(r) = self.reference.as_mut() {
+            r.expect_start(std);
+        }
+    }
+
     /// Observations dropped as stale so far, and the newest (episode, step) decided.
     pub fn stale(&self) -> u64 {
         self.order.stale

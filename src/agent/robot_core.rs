@@ -31,7 +31,15 @@ pub struct Timing {
     pub jump_sigmas: f64,
     /// Metres for the cart, radians for the pole.
     pub jump_floor: [f64; 2],
+    /// What the plant starts from after a power-on or a reset asked for (standard deviations
+    /// around rest, upright at the origin; None: nothing known, the first reading is taken as
+    /// it is). A jump or a gap says nothing of where the plant is, so it starts from the
+    /// reading.
+    pub start: Option<[f64; 4]>,
 }
+
+/// CartPole-v1's start: every component uniform in ±0.05, standard deviation 0.05/√3.
+pub const GYMNASIUM_START: [f64; 4] = [0.05 / 1.732_050_807_568_877_2; 4];
 
 impl Default for Timing {
     fn default() -> Self {
@@ -41,6 +49,7 @@ impl Default for Timing {
             jump_periods: 3,
             jump_sigmas: 8.0,
             jump_floor: [0.1, 0.1],
+            start: Some(GYMNASIUM_START),
         }
     }
 }
@@ -243,6 +252,9 @@ impl RobotCore {
         self.far = None;
         self.origin = Some(stamp_s);
         self.newest = Some((0, stamp_s));
+        if let (Some(std), ResetCause::PowerOn | ResetCause::Asked) = (self.timing.start, cause) {
+            self.core.expect_start(std);
+        }
         let obs = state.map(|v| v as f32);
         match self.core.observe(self.resets, 0, false, &obs)? {
             Outcome::Decided { decision, .. } => Ok(Reading::Decided {

@@ -523,6 +523,9 @@ pub struct KalmanFilter {
     /// with the model's coefficients, with their joint covariance (instead of `x`).
     prior: LinearModel,
     augmented: Option<(SVector<f64, 8>, SMatrix<f64, 8, 8>)>,
+    /// What the state is known to start from at the next start (standard deviations around
+    /// rest, upright at the origin: [`Self::expect_start`]); taken by that start.
+    start_prior: Option<[f64; 4]>,
 }
 
 /// What the learned filter believes of the plant: the coefficients `[a_x, b_x, a_θ, b_θ]`
@@ -576,6 +579,30 @@ impl KalmanFilter {
             prior: *identify::nominal(),
             augmented: None,
             physics: crate::env::Params::GYMNASIUM,
+            start_prior: None,
+        }
+    }
+
+    /// The next start of the estimate (the next observation with no estimate before it) is
+    /// known to be near rest, upright at the origin: each component within `std` of 0 (a
+    /// plant reset to CartPole-v1's start, whose uniform ±0.05 has std 0.05/√3). That start
+    /// fuses the reading with this prior instead of taking the reading as it is, so a first
+    /// reading far off under heavy noise does not start the estimate there. Kept over
+    /// [`Self::reset`]; used once.
+    pub fn expect_start(&mut self, std: [f64; 4]) {
+        self.start_prior = Some(std);
+    }
+
+    /// The start from reading `z` with variances `r`: the reading, or its fusion with the
+    /// start prior if one is expected (taken), per component; (estimate, variance).
+    fn start_from(&mut self, z: f64, r: f64, i: usize) -> (f64, f64) {
+        let z = if z.is_finite() { z } else { 0.0 };
+        match self.start_prior {
+            Some(std) => {
+                let s2 = std[i] * std[i];
+                (z * s2 / (s2 + r), s2 * r / (s2 + r))
+            }
+            None => (z, r),
         }
     }
 
@@ -822,16 +849,24 @@ impl KalmanFilter {
         if self.model == Model::Learned {
             return self.observe_learned(&z, &r, &frozen, nonfinite);
         }
-        let start = |z: Vector4<f64>| {
-            let z = z.map(|v| if v.is_finite() { v } else { 0.0 });
-            (z, Matrix4::from_diagonal(&Vector4::from(r)))
-        };
         let (x, p) = match self.x {
             Some(xp) if !exact => xp,
             // The episode's first observation, or an exact one (warm-up, σ = 0): the estimate
-            // is the observation itself.
+            // is the observation itself (fused with the start prior, if one is expected, at a
+            // start).
             previous => {
-                let (x, p) = start(z);
+                let (mut x, mut v) = (Vector4::zeros(), Vector4::zeros());
+                for i in 0..4 {
+                    (x[i], v[i]) = if previous.is_none() {
+                        self.start_from(z[i], r[i], i)
+                    } else {
+                        (if z[i].is_finite() { z[i] } else { 0.0 }, r[i])
+                    };
+                }
+                if previous.is_none() {
+                    self.start_prior = None;
+                }
+                let p = Matrix4::from_diagonal(&v);
                 self.x = Some((x, p));
                 return Estimate {
                     state: x.into(),
@@ -903,7 +938,13 @@ impl KalmanFilter {
                         p.fixed_view::<4, 4>(4, 4).into_owned(),
                     )
                 });
-                let xp = self.start_learned(z, r, coef);
+                let mut xp = self.start_learned(z, r, coef);
+                if previous.is_none() && self.start_prior.is_some() {
+                    for i in 0..4 {
+                        (xp.0[i], xp.1[(i, i)]) = self.start_from(z[i], r[i], i);
+                    }
+                    self.start_prior = None;
+                }
                 self.augmented = Some(xp);
                 return Estimate {
                     state: head(&xp.0),
@@ -1489,5 +1530,26 @@ mod tests {
         let e = kf.observe(2, &[0.0, 0.0, 0.02, 0.0]);
         assert!(e.reset && kf.divergences == 1);
         assert_eq!(e.state, [0.0, 0.0, f64::from(0.02f32), 0.0]);
+    }
+
+    #[test]
+    fn an_expected_start_fuses_the_first_reading_with_the_prior_once() {
+        for model in [Model::Linear, Model::Learned] {
+            let mut kf = KalmanFilter::adaptive(model);
+            kf.expect_start([0.01; 4]);
+            kf.reset(); // an episode's reset keeps it
+            let far = [0.3f32, -0.3, 0.3, -0.3];
+            let e = kf.observe(0, &far);
+            assert!(e.reset, "{model:?}");
+            assert!(
+                e.state.iter().all(|v| v.abs() < 0.01),
+                "{model:?}: a noisy first reading pulled the start to {:?}",
+                e.state
+            );
+            // used once: the next start takes the reading as it is
+            kf.reset();
+            let e = kf.observe(0, &far);
+            assert_eq!(e.state, far.map(f64::from), "{model:?}");
+        }
     }
 }

@@ -65,6 +65,13 @@ impl ReferenceController {
         }
     }
 
+    /// Its filter's next start is near rest ([`KalmanFilter::expect_start`]).
+    pub fn expect_start(&mut self, std: [f64; 4]) {
+        if let Some(f) = self.filter.as_mut() {
+            f.expect_start(std);
+        }
+    }
+
     /// Step `step` passed without an observation (lost): its filter predicts through it.
     pub fn missed(&mut self, step: u32) {
         if let Some(f) = self.filter.as_mut() {
