@@ -23,7 +23,8 @@ in [-0.05, 0.05], from seed SEED_BASE + k) and ends, as CartPole-v1's do, when |
 the cart leaves the rail (|x| > the slider's range) or after 500 steps; before each, the policy's
 ~/reset (std_srvs/Trigger) is called. --oracle SIGMA acts instead of the policy: an LQR on the
 model's own linearisation with a Kalman filter told SIGMA, reading the noise injector's copy. --continuous instead runs one episode for --duration-s with
-no ending but a fall, pushing the cart every --push-every-s by --push-dv m/s (alternating sides).
+no ending but a fall, pushing the cart every --push-every-s by --push-dv m/s (alternating sides); --set-sigma T:S,...
+sets the noise injector's sigma at sim times as `ros2 param set /ipiv/noise sigma S` does.
 
 --summary FILE writes a JSON summary (returns, steps, deadline misses, latencies, falls, the
 ground truth of every step when --truth FILE is given). Needs rclpy, std_msgs, sensor_msgs,
@@ -239,6 +240,13 @@ class PlantNode(Node):
             self.oracle = Oracle(model_path(a.model), a.cart_joint, a.pole_joint, a.oracle)
             self.oracle_stamp = None
             self.create_subscription(JointState, a.oracle_readings, self.on_oracle_reading, reliable)
+        self.sigma_client = None
+        if a.set_sigma:
+            from rcl_interfaces.srv import SetParameters
+
+            self.sigma_client = self.create_client(SetParameters, "/ipiv/noise/set_parameters")
+        self.sigma_changes = []  # (step, sigma, accepted)
+        self.push_steps = []
         self.decisions = {}  # reading stamp (ns) -> (flagged, plant_flagged, estimate)
         self.truth = {}  # reading stamp (ns) -> (episode, step, true state)
         if a.diagnostics:
@@ -267,6 +275,22 @@ class PlantNode(Node):
                 self.latencies_us.append((arrived - self.sent_at) * 1e6)
                 self.sent_at = None
         self.answered.set()
+
+    def set_sigma(self, step, sigma):
+        """What `ros2 param set /ipiv/noise sigma S` does: the injector's set_parameters."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        ok = False
+        if self.sigma_client.wait_for_service(timeout_sec=5):
+            req = SetParameters.Request()
+            req.parameters = [Parameter("sigma", value=float(sigma)).to_parameter_msg()]
+            fut = self.sigma_client.call_async(req)
+            deadline = time.monotonic() + 5
+            while not fut.done() and time.monotonic() < deadline:
+                time.sleep(0.001)
+            ok = fut.done() and fut.result().results[0].successful
+        self.sigma_changes.append({"step": step, "sigma": sigma, "accepted": ok})
 
     def on_oracle_reading(self, msg):
         """The oracle acts on the noise injector's copy of a reading, once per stamp."""
@@ -322,6 +346,31 @@ class PlantNode(Node):
             k = next((i for i in range(len(within)) if all(within[i:])), None)
             out["reacquire_decisions"] = k
             out["theta_error_first_decisions_rad"] = [round(e, 5) for e in early[:10] if e is not None]
+        if self.push_steps:
+            out["push_recovery"] = self.push_recovery(matched)
+        return out
+
+    def push_recovery(self, matched):
+        """Per push: the estimate's theta error over the 25 decisions before it, and the decisions
+        after it until a 5-decision mean of the error is back under that level."""
+        err = {}
+        for (ep, step, true), (_, _, est) in matched:
+            if len(est) == 4:
+                err[step] = abs(est[2] - true[2])
+        out = []
+        for p in self.push_steps:
+            before = [err[k] for k in range(p - 25, p) if k in err]
+            if not before:
+                continue
+            level = sum(before) / len(before)
+            back = None
+            for k in range(p, p + 500):
+                window = [err[j] for j in range(k, k + 5) if j in err]
+                if len(window) == 5 and sum(window) / 5 <= level:
+                    back = k - p
+                    break
+            peak = max((err[k] for k in range(p, p + 50) if k in err), default=None)
+            out.append({"step": p, "pre_level_rad": level, "peak_rad": peak, "back_after": back})
         return out
 
     def publish(self, t_s):
@@ -377,7 +426,11 @@ def run_sim(node, plant, a, summary, truth):
         while steps < max_steps:
             if a.continuous and a.push_every_s > 0 and steps > 0 and steps % int(round(a.push_every_s / PERIOD_S)) == 0:
                 plant.push(a.push_dv if pushes % 2 == 0 else -a.push_dv)
+                node.push_steps.append(steps)
                 pushes += 1
+            for at_s, sigma in a.set_sigma:
+                if steps == int(round(at_s / PERIOD_S)):
+                    node.set_sigma(steps, sigma)
             node.record_truth(t, k, steps)
             node.publish(t)
             if truth is not None:
@@ -434,6 +487,7 @@ def run_real_time(node, plant, a, summary, truth):
                 steps += 1
                 if pending and not node.answered.is_set():
                     summary["deadline_misses"] += 1
+                    summary.setdefault("missed_at", []).append([k, steps])
                 if plant.fallen():
                     fell = True
                     break
@@ -463,6 +517,9 @@ def main():
     p.add_argument("--duration-s", type=float, default=600.0)
     p.add_argument("--push-every-s", type=float, default=0.0)
     p.add_argument("--push-dv", type=float, default=0.5)
+    p.add_argument("--set-sigma", default=[], metavar="T:S,...",
+                   type=lambda v: [tuple(map(float, x.split(":"))) for x in v.split(",") if x],
+                   help="set the noise injector's sigma to S at sim time T s, as `ros2 param set` does")
     p.add_argument("--joint-states", default="/joint_states")
     p.add_argument("--commands", default="/effort_controller/commands")
     p.add_argument("--controller-joints", default="slider", type=lambda s: s.split(","))
@@ -519,6 +576,7 @@ def main():
         }
     if a.diagnostics:
         summary["flags"] = node.flag_summary()
+    summary["sigma_changes"] = node.sigma_changes
     summary["efforts"] = node.efforts
     summary["bad_commands"] = node.bad_commands
     r = summary["returns"]

@@ -447,8 +447,19 @@ pub const ROBOT_TUNING: SeedRange = episode(
      over σ and the variants, the start of an episode after a reset.",
 );
 
+/// Issue 40's claim: the robot contract on a MuJoCo plant nobody here wrote.
+pub const HELD_OUT_ROBOT: SeedRange = episode(
+    "held-out-robot",
+    121_000,
+    121_100,
+    Use::HeldOut,
+    "dm_control's cart-pole through /joint_states and effort commands in sim time, noise from \
+     power-on, the main job's policy told nothing, σ = 0 … 0.5 beside the oracle, and the four \
+     shipped variants at σ = 0 and 0.2 (`tests/bench-robot`).",
+);
+
 /// Every episode range, in the order `ipiv seeds` prints them.
-pub const EPISODE_RANGES: [SeedRange; 22] = [
+pub const EPISODE_RANGES: [SeedRange; 23] = [
     REPORTING,
     SELECTION,
     FILTER_TUNING,
@@ -467,6 +478,7 @@ pub const EPISODE_RANGES: [SeedRange; 22] = [
     ATTACK_SCALE,
     ATTACK_TUNING,
     ROBOT_TUNING,
+    HELD_OUT_ROBOT,
     PERIODIC_EVALUATION,
     CALIBRATION,
     DETECTION_CALIBRATION,
