@@ -57,6 +57,22 @@ pub enum Command {
 
 /// Parses the command line and runs it.
 pub fn run() -> anyhow::Result<()> {
+    use clap::CommandFactory;
+    // A node command's `--ros-args`, as ipiv's own flags (before logging starts: --log-level).
+    let args: Vec<std::ffi::OsString> = std::env::args_os().collect();
+    let sub = args
+        .get(1)
+        .and_then(|a| a.to_str())
+        .unwrap_or_default()
+        .to_string();
+    let known: Vec<String> = (Cli::command().find_subcommand(&sub))
+        .map(|c| {
+            c.get_arguments()
+                .filter_map(|a| a.get_long().map(str::to_string))
+                .collect()
+        })
+        .unwrap_or_default();
+    let args = crate::commands::ros_args::translate(args, &known)?;
     use tracing_subscriber::filter::FilterExt;
     use tracing_subscriber::prelude::*;
     // (unless RUST_LOG says otherwise, RustDDS's errors of a secured start are held back)
@@ -80,7 +96,7 @@ pub fn run() -> anyhow::Result<()> {
                 .with_filter(crate::ros::framework::rosout::filter()),
         )
         .init();
-    match Cli::parse().command {
+    match Cli::parse_from(args).command {
         Command::Train(a) => offline::train(a),
         Command::Eval(a) => offline::eval(a),
         Command::Calibrate(a) => offline::calibrate(a),

@@ -153,3 +153,66 @@ fn the_mujoco_plant_closes_the_loop_through_joint_states_and_effort_commands() {
     assert!(flags["flagged_fraction"].as_f64().unwrap() > 0.5, "{flags}");
     assert!(text.contains("episode 2 (seed 42): return"), "{text}");
 }
+
+/// Two robots, two policies side by side, configured as ROS users configure nodes: one by
+/// `--ros-args -r __ns:=/robot_1 --params-file`, the other by `-r __ns:=/robot_2 -p force:=7.0`;
+/// each answers its own robot's joint states on its own commands topic, with its own force,
+/// and offers its own `~/reset`.
+#[test]
+fn two_policies_in_two_namespaces_drive_their_own_robots() {
+    if !in_netns("two_policies_in_two_namespaces_drive_their_own_robots") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = 64;
+    let params = dir.path().join("robot_1.yaml");
+    std::fs::write(
+        &params,
+        "/**:\n  ros__parameters:\n    robot: true\n    mode: estimate\n    command_readers: 0\n",
+    )
+    .unwrap();
+    let p1 = params.to_str().unwrap();
+    let mut one = node(
+        d,
+        &[
+            "policy",
+            "--ros-args",
+            "-r",
+            "__ns:=/robot_1",
+            "--params-file",
+            p1,
+        ],
+        None,
+    );
+    let mut two = node(
+        d,
+        &[
+            "policy",
+            "--robot",
+            "--command-readers",
+            "0",
+            "--ros-args",
+            "-r",
+            "__ns:=/robot_2",
+            "-p",
+            "force:=7.0",
+        ],
+        None,
+    );
+    for (ns, force) in [("/robot_1", 10.0), ("/robot_2", 7.0)] {
+        let (out, log) = (dir.path().join("ping.jsonl"), dir.path().join("ping.log"));
+        let mut p = peer(d, "robot-ping", &out, &[ns], &log);
+        finish(&mut p, &log);
+        let doc = &lines(&out)[0];
+        let efforts: Vec<Vec<f64>> = serde_json::from_value(doc["efforts"].clone()).unwrap();
+        assert_eq!(efforts.len(), 3, "{ns}: {doc}");
+        assert!(
+            efforts.iter().all(|e| e.len() == 1 && e[0].abs() == force),
+            "{ns}: {doc}"
+        );
+        assert_eq!(doc["reset_service"], true, "{ns}: no {ns}/policy/reset");
+    }
+    for n in [&mut one, &mut two] {
+        assert!(interrupt(n).success());
+    }
+}

@@ -33,6 +33,8 @@ tests in tests/ros_interop.rs; run with target/rosenv/env.sh sourced (tests/ros-
                                 arrays of unequal length, NaN, a stamp from the past), absurd ones,
                                 and a good one; call its ~/reset (std_srvs/Trigger); record the
                                 efforts each brought back and the policy's /diagnostics counts
+  ros_peer.py robot-ping OUT NS  rclpy: three JointStates on NS/joint_states, record the efforts on
+                                NS/effort_controller/commands and whether NS/policy/reset answers
   ros_peer.py serialize OUT OURS  rclpy's own CDR typesupport (no DDS): one example message of
                                 each of our types, as {"type": ..., "cdr": hex, "reads_ours":
                                 whether rclpy decodes the hex line of OURS to the same message}
@@ -610,6 +612,38 @@ def robot_pub(out):
     rclpy.shutdown()
 
 
+def robot_ping(out, ns):
+    import rclpy
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    from std_srvs.srv import Trigger
+
+    rclpy.init()
+    node = Node("rclpy_robot_ping")
+    efforts = []
+    commands = f"{ns}/effort_controller/commands"
+    node.create_subscription(Float64MultiArray, commands, lambda m: efforts.append(list(m.data)), 10)
+    pub = node.create_publisher(JointState, f"{ns}/joint_states", 10)
+    reset = node.create_client(Trigger, f"{ns}/policy/reset")
+    start = time.time()
+    while time.time() - start < 30 and (pub.get_subscription_count() < 1 or node.count_publishers(commands) < 1):
+        rclpy.spin_once(node, timeout_sec=0.05)
+    time.sleep(1.0)
+    for k in range(3):
+        m = JointState()
+        m.header.stamp.sec, m.header.stamp.nanosec = 50, 20_000_000 * k
+        m.name, m.position, m.velocity = ["slider", "hinge_1"], [0.0, 0.02], [0.0, 0.0]
+        pub.publish(m)
+        t0 = time.time()
+        while time.time() - t0 < 0.5:
+            rclpy.spin_once(node, timeout_sec=0.01)
+    answered = reset.wait_for_service(timeout_sec=5)
+    write(out, [{"efforts": efforts, "reset_service": answered}])
+    node.destroy_node()
+    rclpy.shutdown()
+
+
 def serialize(out, ours_path):
     # The same values as tests/ros_interop.rs's golden_messages(), field by field.
     from rclpy.serialization import deserialize_message, serialize_message
@@ -907,6 +941,8 @@ if __name__ == "__main__":
         serialize(out, sys.argv[3])
     elif mode == "robot-pub":
         robot_pub(out)
+    elif mode == "robot-ping":
+        robot_ping(out, sys.argv[3])
     elif mode == "intrude":
         intrude(out, float(sys.argv[3]))
     else:

@@ -10,4 +10,5 @@ pub mod offline;
 pub mod reports;
 pub mod robot_run;
 pub mod ros;
+pub mod ros_args;
 pub mod run;

@@ -265,6 +265,9 @@ pub struct PolicyRobotArgs {
     /// Also publish the cart's force as std_msgs/Float64 on this topic.
     #[arg(long, value_name = "TOPIC")]
     pub effort_topic: Option<String>,
+    /// Where the diagnostics go (with --robot; a second robot's policy: its own).
+    #[arg(long, value_name = "TOPIC", default_value = "/ipiv/diagnostics")]
+    pub diagnostics_topic: String,
 }
 
 impl PolicyRobotArgs {
@@ -282,6 +285,7 @@ impl PolicyRobotArgs {
             controller_joints: self.controller_joints.clone(),
             force: self.force,
             effort: self.effort_topic.clone(),
+            diagnostics: self.diagnostics_topic.clone(),
         };
         c.validate()?;
         Ok(Some(c))

@@ -135,8 +135,19 @@ impl DdsOptions {
 
 /// A node named `name` in namespace `/ipiv`, with ROS parameter services; the process's log
 /// events go to its `/rosout` writer ([`crate::ros::framework::rosout`]).
+/// The namespace and name `--ros-args -r __ns:=… -r __node:=…` gave this process's node.
+static NAMING: std::sync::OnceLock<(Option<String>, Option<String>)> = std::sync::OnceLock::new();
+
+/// Names this process's node as `--ros-args` asked: in namespace `ns` (instead of `/ipiv`)
+/// and as `name` (instead of its own); the first call wins.
+pub fn set_naming(ns: Option<&str>, name: Option<&str>) {
+    let _ = NAMING.set((ns.map(str::to_string), name.map(str::to_string)));
+}
+
 pub fn node(ctx: &Context, name: &str, options: NodeOptions) -> Result<Node> {
-    let node_name = NodeName::new("/ipiv", name)
+    let (ns, renamed) = NAMING.get().cloned().unwrap_or_default();
+    let name = renamed.as_deref().unwrap_or(name);
+    let node_name = NodeName::new(ns.as_deref().unwrap_or("/ipiv"), name)
         .map_err(|e| Error::dds(format!("node {name}"), "naming it", Debugged::of(&e)))?;
     let node = ctx
         .new_node(node_name, options.enable_rosout(true))

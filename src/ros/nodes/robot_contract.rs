@@ -26,6 +26,13 @@ pub struct RobotContract {
     pub force: f64,
     /// A `std_msgs/Float64` topic for the cart's force alone, besides the commands.
     pub effort: Option<String>,
+    /// Where its diagnostics go (two robots' policies side by side: one each).
+    #[serde(default = "default_diagnostics")]
+    pub diagnostics: String,
+}
+
+fn default_diagnostics() -> String {
+    topics::DIAGNOSTICS.any.name.to_string()
 }
 
 impl RobotContract {
@@ -43,12 +50,13 @@ impl RobotContract {
             controller_joints: vec!["slider".into()],
             force: crate::env::Params::default().force_mag,
             effort: None,
+            diagnostics: default_diagnostics(),
         }
     }
 
     /// Checks the names and the force, naming what is wrong.
     pub fn validate(&self) -> Result<()> {
-        for t in [&self.joint_states, &self.commands]
+        for t in [&self.joint_states, &self.commands, &self.diagnostics]
             .into_iter()
             .chain(self.effort.as_ref())
         {

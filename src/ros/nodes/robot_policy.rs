@@ -65,7 +65,8 @@ pub fn run(cfg: &PolicyConfig, robot: &RobotContract) -> Result<()> {
         Some(t) => Some(sk.publisher(Topic::<Float64>::named(t)?)?),
         None => None,
     };
-    let diagnostics = sk.publisher::<Diagnostics>(topics::DIAGNOSTICS)?;
+    let diagnostics_topic = Topic::<Diagnostics>::named(&robot.diagnostics)?;
+    let diagnostics = sk.publisher(diagnostics_topic)?;
     let input = Topic::<JointState>::named(&robot.joint_states)?;
     let readings = sk.subscription_with(input, topics::sensor_qos())?;
     sk.start(policy_report())?;
@@ -151,7 +152,7 @@ impl RobotPolicyLoop<'_> {
             &self.cfg.controller,
         );
         if let Err(e) = self.diagnostics.publish(diag) {
-            tracing::error!("publishing {}: {e:?}", topics::DIAGNOSTICS.name);
+            tracing::error!("publishing {}: {e:?}", self.robot.diagnostics);
         }
         self.last = Some((stamp, decision.action));
         let selection = self.settings.selection;
