@@ -155,9 +155,10 @@ fn the_mujoco_plant_closes_the_loop_through_joint_states_and_effort_commands() {
 }
 
 /// Two robots, two policies side by side, configured as ROS users configure nodes: one by
-/// `--ros-args -r __ns:=/robot_1 --params-file`, the other by `-r __ns:=/robot_2 -p force:=7.0`;
+/// `--ros-args -r __ns:=/robot_1 --params-file`, the other by `-r __ns:=/robot_2 -p force:=7.0
+/// -p use_sim_time:=true`;
 /// each answers its own robot's joint states on its own commands topic, with its own force,
-/// and offers its own `~/reset`.
+/// and offers its own `~/reset`; the one run with `use_sim_time` stamps by `/clock`.
 #[test]
 fn two_policies_in_two_namespaces_drive_their_own_robots() {
     if !in_netns("two_policies_in_two_namespaces_drive_their_own_robots") {
@@ -196,6 +197,8 @@ fn two_policies_in_two_namespaces_drive_their_own_robots() {
             "__ns:=/robot_2",
             "-p",
             "force:=7.0",
+            "-p",
+            "use_sim_time:=true",
         ],
         None,
     );
@@ -211,6 +214,13 @@ fn two_policies_in_two_namespaces_drive_their_own_robots() {
             "{ns}: {doc}"
         );
         assert_eq!(doc["reset_service"], true, "{ns}: no {ns}/policy/reset");
+        // zero-stamp readings are stamped on arrival: from /clock under use_sim_time, from
+        // the wall otherwise
+        let stamps: Vec<f64> = serde_json::from_value(doc["diagnostics_stamps"].clone()).unwrap();
+        assert_eq!(stamps.len(), 3, "{ns}: {doc}");
+        let sim =
+            (stamps.iter().enumerate()).all(|(k, &s)| (s - 777.0 - 0.02 * k as f64).abs() < 1e-6);
+        assert_eq!(sim, ns == "/robot_2", "{ns}: {stamps:?}");
     }
     for n in [&mut one, &mut two] {
         assert!(interrupt(n).success());

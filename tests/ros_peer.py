@@ -33,8 +33,9 @@ tests in tests/ros_interop.rs; run with target/rosenv/env.sh sourced (tests/ros-
                                 arrays of unequal length, NaN, a stamp from the past), absurd ones,
                                 and a good one; call its ~/reset (std_srvs/Trigger); record the
                                 efforts each brought back and the policy's /diagnostics counts
-  ros_peer.py robot-ping OUT NS  rclpy: three JointStates on NS/joint_states, record the efforts on
-                                NS/effort_controller/commands and whether NS/policy/reset answers
+  ros_peer.py robot-ping OUT NS  rclpy: /clock at 777 s (+20 ms before each), three zero-stamp JointStates on
+                                NS/joint_states; record the efforts on NS/effort_controller/commands,
+                                the stamps on NS/ipiv/diagnostics and whether NS/policy/reset answers
   ros_peer.py serialize OUT OURS  rclpy's own CDR typesupport (no DDS): one example message of
                                 each of our types, as {"type": ..., "cdr": hex, "reads_ours":
                                 whether rclpy decodes the hex line of OURS to the same message}
@@ -614,6 +615,7 @@ def robot_pub(out):
 
 def robot_ping(out, ns):
     import rclpy
+    from builtin_interfaces.msg import Time
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
@@ -626,20 +628,34 @@ def robot_ping(out, ns):
     node.create_subscription(Float64MultiArray, commands, lambda m: efforts.append(list(m.data)), 10)
     pub = node.create_publisher(JointState, f"{ns}/joint_states", 10)
     reset = node.create_client(Trigger, f"{ns}/policy/reset")
+    from rosgraph_msgs.msg import Clock
+    from ipiv_msgs.msg import Diagnostics
+
+    clock = node.create_publisher(Clock, "/clock", 10)
+    stamps = []
+    node.create_subscription(
+        Diagnostics, f"{ns}/ipiv/diagnostics",
+        lambda d: stamps.append(d.header.stamp.sec + d.header.stamp.nanosec * 1e-9), rclpy_qos(),
+    )
     start = time.time()
     while time.time() - start < 30 and (pub.get_subscription_count() < 1 or node.count_publishers(commands) < 1):
         rclpy.spin_once(node, timeout_sec=0.05)
+        clock.publish(Clock(clock=Time(sec=777)))
     time.sleep(1.0)
+    clock.publish(Clock(clock=Time(sec=777)))
     for k in range(3):
-        m = JointState()
-        m.header.stamp.sec, m.header.stamp.nanosec = 50, 20_000_000 * k
+        clock.publish(Clock(clock=Time(sec=777, nanosec=20_000_000 * k)))
+        t0 = time.time()
+        while time.time() - t0 < 0.2:
+            rclpy.spin_once(node, timeout_sec=0.01)
+        m = JointState()  # a zero stamp, as `ros2 topic pub` leaves it: stamped on arrival
         m.name, m.position, m.velocity = ["slider", "hinge_1"], [0.0, 0.02], [0.0, 0.0]
         pub.publish(m)
         t0 = time.time()
         while time.time() - t0 < 0.5:
             rclpy.spin_once(node, timeout_sec=0.01)
     answered = reset.wait_for_service(timeout_sec=5)
-    write(out, [{"efforts": efforts, "reset_service": answered}])
+    write(out, [{"efforts": efforts, "reset_service": answered, "diagnostics_stamps": stamps}])
     node.destroy_node()
     rclpy.shutdown()
 

@@ -4,7 +4,7 @@
 //! `/**`, the node's name or its full name; a `-p` wins over the file) for any flag of the
 //! command, NAME in snake_case; `-r`/`--remap FROM:=TO` for the robot contract's topics;
 //! `-r __ns:=NS` and `-r __node:=NAME` (the node's namespace, instead of `/ipiv`, and name);
-//! `-e`/`--enclave`; `--log-level LEVEL`. `--` ends them, as in rcl. Under a namespace the robot
+//! `-p use_sim_time:=true` (the node's time from `/clock`); `-e`/`--enclave`; `--log-level LEVEL`. `--` ends them, as in rcl. Under a namespace the robot
 //! contract's topics resolve relative to it, as rclcpp resolves a node's relative names.
 
 use std::collections::BTreeMap;
@@ -65,6 +65,12 @@ pub fn translate(args: Vec<OsString>, known: &[String]) -> anyhow::Result<Vec<Os
         params.extend(params_file(file, ns.as_deref().unwrap_or("/ipiv"), &node)?);
     }
     params.extend(r.params.iter().cloned());
+    if let Some(v) = params.remove("use_sim_time") {
+        match v.as_str() {
+            "true" | "false" => crate::ros::framework::context::set_use_sim_time(v == "true"),
+            _ => bail!("--ros-args: parameter use_sim_time: {v:?} (true or false)"),
+        }
+    }
     for (name, value) in params {
         let flag = name.replace('_', "-");
         if !known.contains(&flag) {

@@ -1,7 +1,7 @@
 //! The standard ROS 2 interfaces of the robot contract — `sensor_msgs/JointState` in (what
 //! ros2_control's joint_state_broadcaster publishes), `std_msgs/Float64MultiArray` and
 //! `std_msgs/Float64` out (what a JointGroupEffortController and a single-effort topic take) —
-//! and `std_srvs/Trigger`'s answer (the policy's `~/reset`), mirrored field for field for CDR, with their .msg texts as the ROS 2 Jazzy packages define
+//! `rosgraph_msgs/Clock` (a simulator's `/clock`) and `std_srvs/Trigger`'s answer (the policy's `~/reset`), mirrored field for field for CDR, with their .msg texts as the ROS 2 Jazzy packages define
 //! them, and the checked reading of a cart-pole's two joints out of a JointState.
 
 use serde::{Deserialize, Serialize};
@@ -71,6 +71,17 @@ pub struct Float64 {
 impl RosMessage for Float64 {
     const TYPE_NAME: &'static str = "std_msgs/msg/Float64";
     const MSG_TEXT: &'static str = "float64 data\n";
+}
+
+/// rosgraph_msgs/Clock: a simulator's time on `/clock`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct Clock {
+    pub clock: crate::wire::msgs::Time,
+}
+
+impl RosMessage for Clock {
+    const TYPE_NAME: &'static str = "rosgraph_msgs/msg/Clock";
+    const MSG_TEXT: &'static str = "builtin_interfaces/Time clock\n";
 }
 
 /// std_srvs/srv/Trigger response (its request is empty: [`crate::wire::lifecycle_msgs::Empty`]).

@@ -144,6 +144,20 @@ pub fn set_naming(ns: Option<&str>, name: Option<&str>) {
     let _ = NAMING.set((ns.map(str::to_string), name.map(str::to_string)));
 }
 
+/// Whether this process's node keeps ROS time from `/clock` (`use_sim_time`).
+static SIM_TIME: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Makes this process's node take its time from `/clock`, as rclcpp's `use_sim_time` does
+/// ([`crate::ros::framework::ros_time`]).
+pub fn set_use_sim_time(on: bool) {
+    SIM_TIME.store(on, std::sync::atomic::Ordering::SeqCst);
+}
+
+/// Whether this process's node takes its time from `/clock`.
+pub fn use_sim_time() -> bool {
+    SIM_TIME.load(std::sync::atomic::Ordering::SeqCst)
+}
+
 pub fn node(ctx: &Context, name: &str, options: NodeOptions) -> Result<Node> {
     let (ns, renamed) = NAMING.get().cloned().unwrap_or_default();
     let name = renamed.as_deref().unwrap_or(name);
@@ -152,6 +166,10 @@ pub fn node(ctx: &Context, name: &str, options: NodeOptions) -> Result<Node> {
     let node = ctx
         .new_node(node_name, options.enable_rosout(true))
         .map_err(|e| Error::dds(format!("node {name}"), "creating it", e))?;
+    if SIM_TIME.load(std::sync::atomic::Ordering::SeqCst) {
+        node.set_parameter("use_sim_time", ros2_client::ParameterValue::Boolean(true))
+            .map_err(|e| Error::invalid("use_sim_time", e))?;
+    }
     crate::ros::framework::rosout::attach(&node);
     Ok(node)
 }

@@ -4,7 +4,7 @@
 //! managed-node lifecycle,
 //! `/diagnostics` health reporting, `/rosout` logging, per-step log throttling, RustDDS's
 //! errors of a secured start held back (`key_exchange_log`), real-time
-//! priority, the platform-floor probe, latency histograms and a flag-raising Trigger service.
+//! priority, the platform-floor probe, latency histograms, a flag-raising Trigger service and ROS time (`/clock` under use_sim_time).
 
 pub mod context;
 pub mod floor;
@@ -17,6 +17,7 @@ pub mod log_throttle;
 pub mod node;
 pub mod parameter_services;
 pub mod priority;
+pub mod ros_time;
 pub mod rosout;
 pub mod runtime;
 pub mod security;

@@ -63,6 +63,7 @@ pub struct NodeSkeleton<H> {
     // participant still runs: [`runtime::spawn_spinner`]), then the context. A node's own
     // publishers and subscriptions, created after the skeleton, drop before all of them.
     reporter: Option<Reporter>,
+    _clock: Option<crate::ros::framework::ros_time::ClockFollower>,
     _lifecycle_services: LifecycleServices,
     _parameters: ParameterServices,
     node: Node,
@@ -95,10 +96,12 @@ impl<H: Send + 'static> NodeSkeleton<H> {
             NodeOptions::new().start_parameter_services(false),
         )?;
         let parameters = parameters(&mut node)?;
+        let clock = crate::ros::framework::ros_time::follow(&ctx, &mut node)?;
         let lifecycle = Lifecycle::new(managed);
         let lifecycle_services = lifecycle::serve(&mut node, lifecycle.clone())?;
         Ok(Self {
             reporter: None,
+            _clock: clock,
             _lifecycle_services: lifecycle_services,
             _parameters: parameters,
             node,

@@ -227,7 +227,7 @@ fn tick_loop(
 /// A header stamped with the node's clock.
 pub fn header(node: &Node, frame_id: &str) -> Header {
     Header {
-        stamp: stamp(node.time_now()),
+        stamp: crate::ros::framework::ros_time::now(node),
         frame_id: frame_id.to_string(),
     }
 }

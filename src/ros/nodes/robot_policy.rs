@@ -11,7 +11,8 @@
 //!
 //! Bad readings — no such joint, arrays of unequal length, a non-finite value, a stamp from
 //! before the newest decided — are dropped with a warning at most once a second and counted in
-//! `/diagnostics`; a reading with a zero stamp (`ros2 topic pub`'s) is stamped on arrival.
+//! `/diagnostics`; a reading with a zero stamp (`ros2 topic pub`'s) is stamped on arrival, by
+//! `/clock` under `use_sim_time`.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -25,7 +26,7 @@ use crate::error::Result;
 use crate::ros::framework::health::{self, Shared};
 use crate::ros::framework::log_throttle::Throttle;
 use crate::ros::framework::node::{Flow, Identity, NodeLoop, NodeSkeleton};
-use crate::ros::framework::{runtime, trigger};
+use crate::ros::framework::{ros_time, runtime, trigger};
 use crate::ros::nodes::policy_config::{self, PolicyConfig};
 use crate::ros::nodes::policy_health::{policy_report, PolicyHealth};
 use crate::ros::nodes::policy_parameters::{self as parameters, Settings};
@@ -204,7 +205,7 @@ impl NodeLoop for RobotPolicyLoop<'_> {
             }
         };
         let stamp = if msg.header.stamp == Time::default() {
-            runtime::stamp(self.node.time_now())
+            ros_time::now(self.node)
         } else {
             msg.header.stamp
         };
