@@ -448,15 +448,20 @@ pub const ROBOT_TUNING: SeedRange = episode(
 );
 
 /// Issue 40's claim: the robot contract on a MuJoCo plant nobody here wrote.
-pub const HELD_OUT_ROBOT: SeedRange = episode(
-    "held-out-robot",
-    121_000,
-    121_100,
-    Use::HeldOut,
-    "dm_control's cart-pole through /joint_states and effort commands in sim time, noise from \
-     power-on, the main job's policy told nothing, σ = 0 … 0.5 beside the oracle, and the four \
-     shipped variants at σ = 0 and 0.2 (`tests/bench-robot`).",
-);
+pub const HELD_OUT_ROBOT: SeedRange = SeedRange {
+    // its one run: `tests/bench-robot --episodes 100 --seed-base 121000` at ba7bd87 (issue 40's
+    // note has the figures)
+    run: Some("ba7bd87"),
+    ..episode(
+        "held-out-robot",
+        121_000,
+        121_100,
+        Use::HeldOut,
+        "dm_control's cart-pole through /joint_states and effort commands in sim time, noise \
+         from power-on, the main job's policy told nothing, σ = 0 … 0.5 beside the oracle, and \
+         the four shipped variants at σ = 0 and 0.2 (`tests/bench-robot`).",
+    )
+};
 
 /// Every episode range, in the order `ipiv seeds` prints them.
 pub const EPISODE_RANGES: [SeedRange; 23] = [

@@ -245,6 +245,10 @@ fn policy_command(exe: &Path, a: &RunArgs) -> Command {
             c.arg(flag).arg(p);
         }
     }
+    if a.clock != ClockArg::RealTime {
+        // the plant's sim time, as a ROS user runs a node beside a simulator
+        c.args(["--ros-args", "-p", "use_sim_time:=true"]);
+    }
     c
 }
 
