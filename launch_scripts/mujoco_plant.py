@@ -20,7 +20,7 @@ Clocks:
 
 Episodes (evaluation): each starts from Gymnasium's CartPole-v1 start (every state component uniform
 in [-0.05, 0.05], from seed SEED_BASE + k) and ends, as CartPole-v1's do, when |theta| > 12 degrees,
-the cart leaves the rail (|x| > the slider's range) or after 500 steps; before each, the policy's
+the cart reaches the rail's end (within 1 cm of the slider's range) or after 500 steps; before each, the policy's
 ~/reset (std_srvs/Trigger) is called. --oracle SIGMA acts instead of the policy: an LQR on the
 model's own linearisation with a Kalman filter told SIGMA, reading the noise injector's copy. --continuous instead runs one episode for --duration-s with
 no ending but a fall, pushing the cart every --push-every-s by --push-dv m/s (alternating sides); --set-sigma T:S,...
@@ -99,8 +99,10 @@ class Plant:
         self.motor = motors[0]
         self.gear = float(self.model.actuator_gear[self.motor][0])
         self.ctrl_range = tuple(self.model.actuator_ctrlrange[self.motor])
+        # CartPole-v1 ends an episode when the cart leaves its track (|x| > 2.4); on the model
+        # the cart cannot leave the rail, so reaching its end stop (within 1 cm) ends it
         rng = self.model.jnt_range[self.cart.id]
-        self.rail = float(rng[1]) if self.model.jnt_limited[self.cart.id] else 2.4
+        self.rail = float(rng[1]) - 0.01 if self.model.jnt_limited[self.cart.id] else 2.4
         self.effort = 0.0
 
     def reset(self, rng):
@@ -261,20 +263,25 @@ class PlantNode(Node):
         self.latencies_us = []
 
     def on_command(self, msg):
-        arrived = time.monotonic()
         n = len(self.a.controller_joints)
         if len(msg.data) != n or not all(math.isfinite(v) for v in msg.data):
             with self.lock:
                 self.bad_commands += 1
             return
-        effort = float(msg.data[self.a.controller_joints.index(self.a.cart_joint)])
+        self.take_effort(float(msg.data[self.a.controller_joints.index(self.a.cart_joint)]))
+
+    def take_effort(self, effort):
+        """An effort came: held from now on; the first after a reading answers it (an effort
+        carries no reading's id: one that answers a reading sent again may come after the next
+        reading, and is taken for its answer)."""
         with self.lock:
+            arrived = time.monotonic()
             self.plant_effort = effort
             self.efforts += 1
             if self.sent_at is not None:
                 self.latencies_us.append((arrived - self.sent_at) * 1e6)
                 self.sent_at = None
-        self.answered.set()
+                self.answered.set()
 
     def set_sigma(self, step, sigma):
         """What `ros2 param set /ipiv/noise sigma S` does: the injector's set_parameters."""
@@ -296,17 +303,16 @@ class PlantNode(Node):
         """The oracle acts on the noise injector's copy of a reading, once per stamp."""
         st = (msg.header.stamp.sec, msg.header.stamp.nanosec)
         if st != self.oracle_stamp:
-            i, j = msg.name.index(self.a.cart_joint), msg.name.index(self.a.pole_joint)
-            z = [msg.position[i], msg.velocity[i], msg.position[j], msg.velocity[j]]
+            try:
+                i, j = msg.name.index(self.a.cart_joint), msg.name.index(self.a.pole_joint)
+                z = [msg.position[i], msg.velocity[i], msg.position[j], msg.velocity[j]]
+            except (ValueError, IndexError):
+                with self.lock:
+                    self.bad_commands += 1  # a reading the oracle cannot read: no answer
+                return
             self.oracle_effort = self.oracle.act(z)
             self.oracle_stamp = st
-        with self.lock:
-            self.plant_effort = self.oracle_effort
-            self.efforts += 1
-            if self.sent_at is not None:
-                self.latencies_us.append((time.monotonic() - self.sent_at) * 1e6)
-                self.sent_at = None
-        self.answered.set()
+        self.take_effort(self.oracle_effort)
 
     def on_diagnostics(self, msg):
         ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
@@ -378,7 +384,7 @@ class PlantNode(Node):
             self.clock.publish(Clock(clock=stamp(t_s)))
         with self.lock:
             self.sent_at = time.monotonic()
-        self.answered.clear()
+            self.answered.clear()
         self.states.publish(self.plant.joint_state(t_s))
 
     def latest_effort(self):
@@ -472,7 +478,6 @@ def run_real_time(node, plant, a, summary, truth):
         steps, pushes, fell, tick = 0, 0, False, 0
         node.record_truth(wall0, k, 0)
         node.publish(wall0)
-        pending = True
         while steps < max_steps:
             tick += 1
             deadline = start + tick * PHYSICS_DT
@@ -485,7 +490,7 @@ def run_real_time(node, plant, a, summary, truth):
             plant.step(1)
             if tick % substeps == 0:
                 steps += 1
-                if pending and not node.answered.is_set():
+                if not node.answered.is_set():
                     summary["deadline_misses"] += 1
                     summary.setdefault("missed_at", []).append([k, steps])
                 if plant.fallen():
@@ -499,7 +504,6 @@ def run_real_time(node, plant, a, summary, truth):
                 if truth is not None:
                     truth.append([k, steps, t] + plant.state())
                 node.publish(t)
-                pending = True
         summary["returns"].append(steps)
         summary["falls"] += int(fell)
         summary["pushes"] += pushes

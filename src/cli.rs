@@ -72,7 +72,9 @@ pub fn run() -> anyhow::Result<()> {
                 .collect()
         })
         .unwrap_or_default();
-    let args = crate::commands::ros_args::translate(args, &known)?;
+    let translated = crate::commands::ros_args::translate(args, &known)?;
+    translated.apply();
+    let args = translated.args;
     use tracing_subscriber::filter::FilterExt;
     use tracing_subscriber::prelude::*;
     // (unless RUST_LOG says otherwise, RustDDS's errors of a secured start are held back)
@@ -103,6 +105,7 @@ pub fn run() -> anyhow::Result<()> {
         Command::Report(a) => offline::report(a),
         Command::Bench(a) => offline::bench(a),
         Command::TuneFilter(a) => offline::tune_filter(a),
+        Command::Run(a) if a.mujoco.is_some() => crate::commands::robot_run::command(a),
         Command::Run(a) => run::run(a),
         Command::Sim(a) => ros::sim(a),
         Command::Noise(a) => ros::noise(a),

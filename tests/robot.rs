@@ -137,8 +137,7 @@ fn the_mujoco_plant_closes_the_loop_through_joint_states_and_effort_commands() {
         String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{text}");
     let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(json.with_extension("plant.json")).unwrap())
-            .unwrap();
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let returns: Vec<u64> = serde_json::from_value(s["returns"].clone()).unwrap();
     assert_eq!(returns.len(), 3, "{s}");
     let mean = returns.iter().sum::<u64>() as f64 / 3.0;

@@ -654,7 +654,13 @@ def robot_ping(out, ns):
         t0 = time.time()
         while time.time() - t0 < 0.5:
             rclpy.spin_once(node, timeout_sec=0.01)
-    answered = reset.wait_for_service(timeout_sec=5)
+    answered = False
+    if reset.wait_for_service(timeout_sec=5):
+        fut = reset.call_async(Trigger.Request())
+        t0 = time.time()
+        while not fut.done() and time.time() - t0 < 5:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        answered = fut.done() and fut.result().success
     write(out, [{"efforts": efforts, "reset_service": answered, "diagnostics_stamps": stamps}])
     node.destroy_node()
     rclpy.shutdown()

@@ -59,8 +59,10 @@ impl Default for Timing {
 pub enum ResetCause {
     /// The first reading.
     PowerOn,
-    /// A reset was asked for (the node's `~/reset`, a parameter change).
+    /// A reset of the plant was announced (the node's `~/reset`: put back at its start).
     Asked,
+    /// New settings (a parameter change): the controllers start afresh where the plant is.
+    Settings,
     /// The stamps went back further than the longest gap: the plant's clock restarted.
     TimeBack,
     /// No reading for longer than the longest gap.
@@ -74,6 +76,7 @@ impl ResetCause {
         match self {
             Self::PowerOn => "power-on",
             Self::Asked => "asked",
+            Self::Settings => "new settings",
             Self::TimeBack => "time went back",
             Self::Gap => "gap",
             Self::Jump => "jump",
@@ -109,7 +112,8 @@ pub struct RobotCore {
     /// The newest period decided and its reading's stamp.
     newest: Option<(u32, f64)>,
     resets: u32,
-    asked: bool,
+    /// A restart asked for, at the next reading.
+    asked: Option<ResetCause>,
     /// Decisions running whose reading the filter could not explain.
     far: Option<Far>,
 }
@@ -132,7 +136,7 @@ impl RobotCore {
             origin: None,
             newest: None,
             resets: 0,
-            asked: false,
+            asked: None,
             far: None,
         }
     }
@@ -142,19 +146,20 @@ impl RobotCore {
         &mut self.core
     }
 
-    /// Resets so far (the power-on included).
+    /// Restarts since the power-on (the diagnostics' `episode`).
     pub fn resets(&self) -> u32 {
         self.resets
     }
 
-    /// Seconds from the last reset to the newest reading decided.
-    pub fn since_reset_s(&self) -> Option<f64> {
-        Some(self.newest?.1 - self.origin?)
+    /// The plant was put back at its start: the controllers start afresh at the next
+    /// reading, from the start prior ([`Timing::start`]).
+    pub fn reset(&mut self) {
+        self.asked = Some(ResetCause::Asked);
     }
 
-    /// The controllers start afresh at the next reading.
-    pub fn reset(&mut self) {
-        self.asked = true;
+    /// New settings: the controllers start afresh at the next reading, from that reading.
+    pub fn restart_controllers(&mut self) {
+        self.asked.get_or_insert(ResetCause::Settings);
     }
 
     /// Takes the reading `state` (`[x, x_dot, theta, theta_dot]`) stamped `stamp_s`
@@ -168,7 +173,7 @@ impl RobotCore {
         }
         let t = self.timing;
         let cause = match (self.origin, self.newest) {
-            _ if self.asked => Some(ResetCause::Asked),
+            _ if self.asked.is_some() => self.asked,
             (None, _) | (_, None) => Some(ResetCause::PowerOn),
             (Some(_), Some((_, last))) if stamp_s < last - t.max_gap_s => {
                 Some(ResetCause::TimeBack)
@@ -248,7 +253,7 @@ impl RobotCore {
         if self.origin.is_some() {
             self.resets = self.resets.wrapping_add(1);
         }
-        self.asked = false;
+        self.asked = None;
         self.far = None;
         self.origin = Some(stamp_s);
         self.newest = Some((0, stamp_s));
@@ -363,7 +368,6 @@ mod tests {
         assert_eq!(decided(r.reading(100.08, &S).unwrap()), (4, None, 2));
         // a late reading from before the newest is dropped
         assert_eq!(r.reading(100.05, &S).unwrap(), Reading::Stale);
-        assert_eq!(r.since_reset_s(), Some(100.08 - 100.0));
         assert!(r
             .reading(f64::NAN, &S)
             .unwrap_err()
@@ -387,11 +391,17 @@ mod tests {
             (0, Some(ResetCause::Gap), 0)
         );
         r.reset();
+        r.restart_controllers(); // an announced reset is not taken back by new settings
         assert_eq!(
             decided(r.reading(2.52, &S).unwrap()),
             (0, Some(ResetCause::Asked), 0)
         );
-        assert_eq!(r.resets(), 3);
+        r.restart_controllers();
+        assert_eq!(
+            decided(r.reading(2.54, &S).unwrap()),
+            (0, Some(ResetCause::Settings), 0)
+        );
+        assert_eq!(r.resets(), 4);
         // four seconds balancing a CartPole (the LQR acting; the filter learns the sensor is
         // clean), then the cart put down half a metre away: a jump within a few periods
         let mut r = robot_with_lqr();

@@ -279,3 +279,43 @@ pub fn stop_flag() -> anyhow::Result<std::sync::Arc<std::sync::atomic::AtomicBoo
         .context("installing the Ctrl-C/SIGTERM handler")?;
     Ok(stop)
 }
+
+/// The plant `ipiv run --plant` names ([`crate::commands::robot_run`]): MuJoCo with a model (a shipped name or an MJCF file).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PlantSpec {
+    pub model: String,
+}
+
+/// The models shipped in `launch_scripts/models` (their names as `mujoco_plant.py` takes them).
+pub const MODELS: [&str; 5] = [
+    "cartpole",
+    "long-heavy",
+    "damped",
+    "weak-motor",
+    "short-weak",
+];
+
+impl std::str::FromStr for PlantSpec {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (kind, model) = s.split_once(':').unwrap_or((s, "cartpole"));
+        if kind != "mujoco" {
+            return Err(format!(
+                "{s:?}: the plant is mujoco[:MODEL] (MODEL: {} or an MJCF file)",
+                MODELS.join(", ")
+            ));
+        }
+        if model.is_empty() {
+            return Err(format!("{s:?}: no model after ':'"));
+        }
+        if !MODELS.contains(&model) && !std::path::Path::new(model).is_file() {
+            return Err(format!(
+                "{s:?}: {model:?} is neither a shipped model ({}) nor an MJCF file",
+                MODELS.join(", ")
+            ));
+        }
+        Ok(Self {
+            model: model.to_string(),
+        })
+    }
+}

@@ -163,7 +163,8 @@ pub struct NoiseRobotArgs {
     /// the pole's positions and velocities, from power-on (no episodes).
     #[arg(long = "robot")]
     pub robot: bool,
-    /// The true joint states to read (with --robot).
+    /// The true joint states to read (with --robot; its --warmup counts readings from
+    /// power-on: 0 for noise from the first).
     #[arg(long = "joint-states", default_value = crate::wire::topics::JOINT_STATES)]
     pub input: String,
     /// The perturbed copy to publish (with --robot).
@@ -256,8 +257,8 @@ pub struct PolicyRobotArgs {
     #[arg(long, default_value = crate::wire::topics::EFFORT_COMMANDS)]
     pub commands: String,
     /// The joints the effort controller owns, in its order, comma-separated; the cart's gets
-    /// the force, the others 0.
-    #[arg(long, value_delimiter = ',', default_value = "slider")]
+    /// the force, the others 0 (default: the cart's joint alone).
+    #[arg(long, value_delimiter = ',')]
     pub controller_joints: Vec<String>,
     /// An action's force on the cart, newtons.
     #[arg(long, default_value_t = crate::env::Params::default().force_mag)]
@@ -282,7 +283,11 @@ impl PolicyRobotArgs {
             joint_states: self.joint_states.clone(),
             joints: self.joints.joints(),
             commands: self.commands.clone(),
-            controller_joints: self.controller_joints.clone(),
+            controller_joints: if self.controller_joints.is_empty() {
+                vec![self.joints.cart_joint.clone()]
+            } else {
+                self.controller_joints.clone()
+            },
             force: self.force,
             effort: self.effort_topic.clone(),
             diagnostics: self.diagnostics_topic.clone(),

@@ -10,49 +10,10 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 
+use crate::commands::args::PlantSpec;
 use crate::commands::node_args::{value_name, ClockArg};
 use crate::commands::run::RunArgs;
 use crate::wire::topics;
-
-/// The plant `--plant` names: MuJoCo with a model (a shipped name or an MJCF file).
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct PlantSpec {
-    pub model: String,
-}
-
-/// The models shipped in `launch_scripts/models` (their names as `mujoco_plant.py` takes them).
-pub const MODELS: [&str; 5] = [
-    "cartpole",
-    "long-heavy",
-    "damped",
-    "weak-motor",
-    "short-weak",
-];
-
-impl std::str::FromStr for PlantSpec {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        let (kind, model) = s.split_once(':').unwrap_or((s, "cartpole"));
-        if kind != "mujoco" {
-            return Err(format!(
-                "{s:?}: the plant is mujoco[:MODEL] (MODEL: {} or an MJCF file)",
-                MODELS.join(", ")
-            ));
-        }
-        if model.is_empty() {
-            return Err(format!("{s:?}: no model after ':'"));
-        }
-        if !MODELS.contains(&model) && !Path::new(model).is_file() {
-            return Err(format!(
-                "{s:?}: {model:?} is neither a shipped model ({}) nor an MJCF file",
-                MODELS.join(", ")
-            ));
-        }
-        Ok(Self {
-            model: model.to_string(),
-        })
-    }
-}
 
 /// The plant's summary (what `mujoco_plant.py --summary` writes), the parts printed.
 #[derive(Debug, Clone, serde::Deserialize, serde::Serialize)]
@@ -137,15 +98,38 @@ fn plant_script() -> anyhow::Result<PathBuf> {
         .context("launch_scripts/mujoco_plant.py not found (run from the repository)")
 }
 
-/// Runs `a` with the MuJoCo plant `plant` (inside a private namespace unless --host-network:
-/// the caller re-ran this command there).
+/// `ipiv run --plant …`: this command again inside a private network namespace unless
+/// `--host-network` (or already inside one), where [`run`] runs it.
+pub fn command(a: RunArgs) -> anyhow::Result<()> {
+    let Some(plant) = a.mujoco.clone() else {
+        bail!("ipiv run without --plant is the lab's run (crate::commands::run)");
+    };
+    if !a.host_network && !crate::commands::run::in_netns() {
+        let args: Vec<_> = std::env::args_os().skip(1).collect();
+        let (status, inside) = crate::commands::run::rerun_isolated_with(&args, None)?;
+        return match (status.success(), inside) {
+            (true, _) => Ok(()),
+            (false, true) => {
+                bail!("the robot run failed in its private network namespace ({status}; see above)")
+            }
+            (false, false) => bail!(
+                "could not enter a private network namespace ({status}); run with \
+                 --host-network to join the host's network instead"
+            ),
+        };
+    }
+    run(&a, &plant)
+}
+
+/// Runs `a` with the MuJoCo plant `plant` here.
 pub fn run(a: &RunArgs, plant: &PlantSpec) -> anyhow::Result<()> {
     refuse_unsupported(a)?;
     let env = ros_env()?;
     let script = plant_script()?;
     let exe = std::env::current_exe().context("finding the ipiv executable")?;
+    // --json FILE: the plant's summary (its returns, latencies and the flags scored)
     let summary_file = match &a.json {
-        Some(p) => p.with_extension("plant.json"),
+        Some(p) => p.clone(),
         None => tempfile::Builder::new()
             .prefix("ipiv-plant-")
             .suffix(".json")
@@ -223,10 +207,9 @@ fn policy_command(exe: &Path, a: &RunArgs) -> Command {
         .mode
         .unwrap_or(crate::agent::selection::Mode::Estimate);
     let hold = (a.model.selection.detector.hold).unwrap_or(crate::agent::selection::MAIN_JOB_HOLD);
-    let kf = match a.kf_sigma.as_str() {
-        "told" => a.sigma.to_string(),
-        other => other.to_string(),
-    };
+    // (checked by `ipiv policy` as it starts)
+    let kf = crate::commands::run::kf_sigma(&a.kf_sigma, a.sigma)
+        .map_or_else(|_| a.kf_sigma.clone(), |k| k.to_string());
     c.args(["policy", "--robot", "--command-readers", "0"])
         .args(["--joint-states", topics::NOISY_JOINT_STATES])
         .args(["--mode", mode.name()])

@@ -32,11 +32,41 @@ fn topic_flags(sub: &str) -> &'static [(&'static str, Option<&'static str>)] {
     }
 }
 
+/// A command line with its `--ros-args` translated: the arguments for the parser, and what
+/// the process applies itself before its node starts.
+#[derive(Debug, Default)]
+pub struct Translated {
+    pub args: Vec<OsString>,
+    /// `__ns` and `__node` ([`crate::ros::framework::context::set_naming`]).
+    pub namespace: Option<String>,
+    pub node: Option<String>,
+    /// `use_sim_time` ([`crate::ros::framework::ros_time::set_use_sim_time`]).
+    pub use_sim_time: bool,
+    /// `--log-level`, as a RUST_LOG filter.
+    pub log_level: Option<String>,
+}
+
+impl Translated {
+    /// Applies the naming, sim time and log level to this process (RUST_LOG wins if set).
+    pub fn apply(&self) {
+        if let Some(level) = &self.log_level {
+            if std::env::var_os("RUST_LOG").is_none() {
+                std::env::set_var("RUST_LOG", format!("{level},rustdds=error"));
+            }
+        }
+        crate::ros::framework::context::set_naming(self.namespace.as_deref(), self.node.as_deref());
+        crate::ros::framework::ros_time::set_use_sim_time(self.use_sim_time);
+    }
+}
+
 /// The command line `args` (the binary first) with its `--ros-args` turned into ipiv's flags;
 /// `known`: the long flags the subcommand takes. Without `--ros-args`, `args` unchanged.
-pub fn translate(args: Vec<OsString>, known: &[String]) -> anyhow::Result<Vec<OsString>> {
+pub fn translate(args: Vec<OsString>, known: &[String]) -> anyhow::Result<Translated> {
     let Some(at) = args.iter().position(|a| a == "--ros-args") else {
-        return Ok(args);
+        return Ok(Translated {
+            args,
+            ..Translated::default()
+        });
     };
     let text: Vec<String> = args
         .iter()
@@ -52,25 +82,25 @@ pub fn translate(args: Vec<OsString>, known: &[String]) -> anyhow::Result<Vec<Os
     let mut out: Vec<String> = text[..at].to_vec();
     out.extend(end.map_or(&[][..], |e| &text[e + 1..]).iter().cloned());
     let r = RosArgs::parse(ros)?;
-    if let Some(level) = &r.log_level {
-        if std::env::var_os("RUST_LOG").is_none() {
-            std::env::set_var("RUST_LOG", format!("{level},rustdds=error"));
-        }
-    }
     let node = r.node.clone().unwrap_or_else(|| sub.clone());
     let ns = r.namespace.clone();
-    crate::ros::framework::context::set_naming(ns.as_deref(), r.node.as_deref());
     let mut params = BTreeMap::new();
     for file in &r.params_files {
         params.extend(params_file(file, ns.as_deref().unwrap_or("/ipiv"), &node)?);
     }
-    params.extend(r.params.iter().cloned());
-    if let Some(v) = params.remove("use_sim_time") {
-        match v.as_str() {
-            "true" | "false" => crate::ros::framework::context::set_use_sim_time(v == "true"),
-            _ => bail!("--ros-args: parameter use_sim_time: {v:?} (true or false)"),
-        }
+    for (name, value) in &r.params {
+        // a value is YAML, as rcl reads it (True, [a, b])
+        let v = serde_yaml::from_str::<serde_yaml::Value>(value)
+            .ok()
+            .and_then(|v| scalar(&v).ok())
+            .unwrap_or_else(|| value.clone());
+        params.insert(name.clone(), v);
     }
+    let use_sim_time = match params.remove("use_sim_time").as_deref() {
+        None | Some("false") => false,
+        Some("true") => true,
+        Some(v) => bail!("--ros-args: parameter use_sim_time: {v:?} (true or false)"),
+    };
     for (name, value) in params {
         let flag = name.replace('_', "-");
         if !known.contains(&flag) {
@@ -88,7 +118,13 @@ pub fn translate(args: Vec<OsString>, known: &[String]) -> anyhow::Result<Vec<Os
         out.extend(["--enclave".to_string(), e.clone()]);
     }
     apply_topics(&mut out, &sub, ns.as_deref(), &r.remaps)?;
-    Ok(out.into_iter().map(OsString::from).collect())
+    Ok(Translated {
+        args: out.into_iter().map(OsString::from).collect(),
+        namespace: r.namespace,
+        node: r.node,
+        use_sim_time,
+        log_level: r.log_level,
+    })
 }
 
 /// What `--ros-args` said.
@@ -144,6 +180,9 @@ fn assignment(flag: &str, s: &str) -> anyhow::Result<(String, String)> {
 }
 
 fn namespace(ns: &str) -> anyhow::Result<String> {
+    if ns.trim_end_matches('/').is_empty() {
+        return Ok("/".to_string()); // the root namespace
+    }
     let ns = ns.trim_end_matches('/');
     let ns = if ns.starts_with('/') {
         ns.to_string()
@@ -202,7 +241,7 @@ fn resolve(name: &str, ns: Option<&str>) -> String {
     if name.starts_with('/') {
         return name.to_string();
     }
-    format!("{}/{name}", ns.unwrap_or(""))
+    format!("{}/{name}", ns.unwrap_or("").trim_end_matches('/'))
 }
 
 /// Every topic flag given its resolved value: a given relative one under the namespace; under
@@ -252,7 +291,8 @@ fn apply_topics(
 }
 
 /// The parameters `file` (rcl's YAML) gives node `name` in namespace `ns`: its `/**` section,
-/// then its `name` and `ns/name` sections (the later win), each under `ros__parameters`.
+/// then `/**/name`, `name` and `ns/name` (the later, more exact, win), each under
+/// `ros__parameters`.
 fn params_file(file: &str, ns: &str, name: &str) -> anyhow::Result<BTreeMap<String, String>> {
     let text = std::fs::read_to_string(file).with_context(|| format!("--params-file {file}"))?;
     let doc: serde_yaml::Value =
@@ -260,13 +300,13 @@ fn params_file(file: &str, ns: &str, name: &str) -> anyhow::Result<BTreeMap<Stri
     let Some(map) = doc.as_mapping() else {
         bail!("--params-file {file}: expected a map of node names to ros__parameters");
     };
-    let full = format!("{ns}/{name}");
+    let full = format!("{}/{name}", ns.trim_end_matches('/'));
     let mut out = BTreeMap::new();
     for key in [
         "/**".to_string(),
+        format!("/**/{name}"),
         name.to_string(),
         full.clone(),
-        format!("/**/{name}"),
     ] {
         let Some(section) = map.get(key.as_str()) else {
             continue;
@@ -330,6 +370,7 @@ mod tests {
     fn run(args: &[&str]) -> anyhow::Result<Vec<String>> {
         let args = args.iter().map(OsString::from).collect();
         Ok(translate(args, &known())?
+            .args
             .into_iter()
             .map(|a| a.into_string().unwrap())
             .collect())
@@ -436,7 +477,7 @@ mod tests {
         let f = dir.path().join("p.yaml");
         std::fs::write(
             &f,
-            "/**:\n  ros__parameters:\n    force: 9.0\n    mode: estimate\npolicy:\n  ros__parameters:\n    force: 8.0\n    robot: true\n    controller_joints: [slider, wheel]\nother:\n  ros__parameters:\n    force: 1.0\n",
+            "/ipiv/policy:\n  ros__parameters:\n    force: 8.0\n/**:\n  ros__parameters:\n    force: 9.0\n    mode: estimate\n/**/policy:\n  ros__parameters:\n    force: 7.0\n    robot: true\n    controller_joints: [slider, wheel]\nother:\n  ros__parameters:\n    force: 1.0\n",
         )
         .unwrap();
         let out = run(&[

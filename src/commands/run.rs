@@ -107,7 +107,8 @@ pub struct RunArgs {
     /// acts on the estimate).
     #[arg(long, conflicts_with = "sigma")]
     pub attack: Option<crate::agent::attack::AttackSpec>,
-    /// Run on the robot contract with a MuJoCo plant in place of the simulator:
+    /// Run on the robot contract with a MuJoCo plant in place of the simulator (--json FILE:
+    /// the plant's summary):
     /// mujoco[:MODEL], MODEL one of cartpole (dm_control's, the default), long-heavy, damped,
     /// weak-motor, short-weak, or an MJCF file. The plant publishes /joint_states and takes an
     /// effort controller's commands; the noise injector and the policy speak the same topics;
@@ -115,7 +116,7 @@ pub struct RunArgs {
     /// wall clock. Needs the ROS env (tests/ros-env). --warmup defaults to 0 (noise from
     /// power-on).
     #[arg(long = "plant", value_name = "mujoco[:MODEL]")]
-    pub mujoco: Option<crate::commands::robot_run::PlantSpec>,
+    pub mujoco: Option<crate::commands::args::PlantSpec>,
     /// The run plan an `ipiv run` outside the namespace made (the rest of the command line is
     /// then ignored).
     #[arg(long, hide = true)]
@@ -129,7 +130,7 @@ const NETNS_SCRIPT: &str = include_str!("../../launch_scripts/netns");
 const NETNS_MARKER_ENV: &str = "IPIV_NETNS_MARKER";
 
 /// Whether this process is in the private namespace launch_scripts/netns made.
-fn in_netns() -> bool {
+pub(crate) fn in_netns() -> bool {
     std::env::var("IPIV_IN_NETNS").as_deref() == Ok("1")
 }
 
@@ -268,7 +269,7 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
 }
 
 /// What `--kf-sigma` tells the policy's filter: auto, a σ, or `told` (the injected `sigma`).
-fn kf_sigma(arg: &str, sigma: f64) -> anyhow::Result<KfSigma> {
+pub(crate) fn kf_sigma(arg: &str, sigma: f64) -> anyhow::Result<KfSigma> {
     match arg {
         "told" => Ok(KfSigma::Told(sigma)),
         other => {
@@ -426,7 +427,7 @@ fn rerun_isolated(
 }
 
 /// Runs `ipiv ARGS` inside a private network namespace ([`rerun_isolated`]).
-fn rerun_isolated_with(
+pub(crate) fn rerun_isolated_with(
     args: &[std::ffi::OsString],
     listener: Option<std::net::TcpListener>,
 ) -> anyhow::Result<(std::process::ExitStatus, bool)> {
@@ -485,21 +486,9 @@ fn run_isolated(plan: &RunPlan, files: &RunFiles) -> anyhow::Result<()> {
     )
 }
 
-/// `ipiv run`: parse → plan → launch (in a private namespace unless --host-network) → print.
+/// `ipiv run`: parse → plan → launch (in a private namespace unless --host-network) → print
+/// (`--plant`: [`crate::commands::robot_run`], which the command line dispatches to).
 pub fn run(a: RunArgs) -> anyhow::Result<()> {
-    if let Some(plant) = &a.mujoco {
-        if !a.host_network && !in_netns() {
-            // the same command again, inside a namespace
-            let args: Vec<_> = std::env::args_os().skip(1).collect();
-            let (status, inside) = rerun_isolated_with(&args, None)?;
-            return match (status.success(), inside) {
-                (true, _) => Ok(()),
-                (false, true) => bail!("the robot run failed in its private network namespace ({status}; see above)"),
-                (false, false) => bail!("could not enter a private network namespace ({status}); run with --host-network to join the host's network instead"),
-            };
-        }
-        return crate::commands::robot_run::run(&a, plant);
-    }
     let Some(plan_file) = &a.plan else {
         let (plan, files) = plan(&a)?;
         if !a.host_network && !in_netns() {

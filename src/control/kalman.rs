@@ -1551,5 +1551,11 @@ mod tests {
             let e = kf.observe(0, &far);
             assert_eq!(e.state, far.map(f64::from), "{model:?}");
         }
+        // told σ: the same (after a warm-up, a told filter's warm-up readings are exact)
+        let told = NoiseModel::new(crate::env::noise::NoiseKind::Uniform, 0.3, 0).unwrap();
+        let mut kf = KalmanFilter::new(Model::Linear, told);
+        kf.expect_start([0.01; 4]);
+        let e = kf.observe(0, &[0.3f32, -0.3, 0.3, -0.3]);
+        assert!(e.state.iter().all(|v| v.abs() < 0.01), "{:?}", e.state);
     }
 }

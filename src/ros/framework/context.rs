@@ -133,8 +133,6 @@ impl DdsOptions {
     }
 }
 
-/// A node named `name` in namespace `/ipiv`, with ROS parameter services; the process's log
-/// events go to its `/rosout` writer ([`crate::ros::framework::rosout`]).
 /// The namespace and name `--ros-args -r __ns:=… -r __node:=…` gave this process's node.
 static NAMING: std::sync::OnceLock<(Option<String>, Option<String>)> = std::sync::OnceLock::new();
 
@@ -144,20 +142,9 @@ pub fn set_naming(ns: Option<&str>, name: Option<&str>) {
     let _ = NAMING.set((ns.map(str::to_string), name.map(str::to_string)));
 }
 
-/// Whether this process's node keeps ROS time from `/clock` (`use_sim_time`).
-static SIM_TIME: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
-
-/// Makes this process's node take its time from `/clock`, as rclcpp's `use_sim_time` does
-/// ([`crate::ros::framework::ros_time`]).
-pub fn set_use_sim_time(on: bool) {
-    SIM_TIME.store(on, std::sync::atomic::Ordering::SeqCst);
-}
-
-/// Whether this process's node takes its time from `/clock`.
-pub fn use_sim_time() -> bool {
-    SIM_TIME.load(std::sync::atomic::Ordering::SeqCst)
-}
-
+/// A node named `name` in namespace `/ipiv` (or as `--ros-args` renamed it: [`set_naming`]),
+/// with ROS parameter services; the process's log events go to its `/rosout` writer
+/// ([`crate::ros::framework::rosout`]).
 pub fn node(ctx: &Context, name: &str, options: NodeOptions) -> Result<Node> {
     let (ns, renamed) = NAMING.get().cloned().unwrap_or_default();
     let name = renamed.as_deref().unwrap_or(name);
@@ -166,10 +153,6 @@ pub fn node(ctx: &Context, name: &str, options: NodeOptions) -> Result<Node> {
     let node = ctx
         .new_node(node_name, options.enable_rosout(true))
         .map_err(|e| Error::dds(format!("node {name}"), "creating it", e))?;
-    if SIM_TIME.load(std::sync::atomic::Ordering::SeqCst) {
-        node.set_parameter("use_sim_time", ros2_client::ParameterValue::Boolean(true))
-            .map_err(|e| Error::invalid("use_sim_time", e))?;
-    }
     crate::ros::framework::rosout::attach(&node);
     Ok(node)
 }

@@ -20,6 +20,28 @@ use crate::ros::framework::parameter_services::ParameterServices;
 use crate::ros::framework::runtime::{self, ServiceThread};
 use crate::wire::topics::Topic;
 
+/// Under `use_sim_time`, a thread following `/clock` on `node` for
+/// [`crate::ros::framework::ros_time`] (dropping it stops it); None otherwise.
+fn follow_clock(ctx: &Context, node: &mut Node) -> Result<Option<ServiceThread>> {
+    use futures::StreamExt;
+    if !crate::ros::framework::ros_time::use_sim_time() {
+        return Ok(None);
+    }
+    let topic = Topic::<crate::wire::robot_msgs::Clock>::named("/clock")?;
+    let clock = runtime::subscription_with(ctx, node, topic, crate::wire::topics::sensor_qos())?;
+    let thread = ServiceThread::spawn("clock", move |stop| {
+        futures::executor::block_on(async {
+            let mut ticks = std::pin::pin!(clock.async_stream().take_until(stop));
+            while let Some(t) = ticks.next().await {
+                if let Ok((c, _)) = t {
+                    crate::ros::framework::ros_time::set(c.clock);
+                }
+            }
+        })
+    })?;
+    Ok(Some(thread))
+}
+
 /// Whether a node goes on after an event.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Flow {
@@ -63,7 +85,7 @@ pub struct NodeSkeleton<H> {
     // participant still runs: [`runtime::spawn_spinner`]), then the context. A node's own
     // publishers and subscriptions, created after the skeleton, drop before all of them.
     reporter: Option<Reporter>,
-    _clock: Option<crate::ros::framework::ros_time::ClockFollower>,
+    _clock: Option<ServiceThread>,
     _lifecycle_services: LifecycleServices,
     _parameters: ParameterServices,
     node: Node,
@@ -96,7 +118,7 @@ impl<H: Send + 'static> NodeSkeleton<H> {
             NodeOptions::new().start_parameter_services(false),
         )?;
         let parameters = parameters(&mut node)?;
-        let clock = crate::ros::framework::ros_time::follow(&ctx, &mut node)?;
+        let clock = follow_clock(&ctx, &mut node)?;
         let lifecycle = Lifecycle::new(managed);
         let lifecycle_services = lifecycle::serve(&mut node, lifecycle.clone())?;
         Ok(Self {

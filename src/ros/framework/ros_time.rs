@@ -1,57 +1,49 @@
-//! A node's ROS time, as rclcpp keeps it: the wall clock, or under `use_sim_time` the newest
-//! `/clock` (`rosgraph_msgs/Clock`; zero until one came). ros2-client 0.12's own simulated time
-//! subscribes to `/clock` as `builtin_interfaces/Time`, a type no ROS 2 clock publisher offers
-//! (its reader never matches rclpy's or Gazebo's), so the process follows `/clock` itself.
+//! A node's ROS time for the stamps the node set makes (its headers: diagnostics, health, a
+//! zero-stamp reading's): the wall clock, or under `use_sim_time` the newest `/clock`
+//! (`rosgraph_msgs/Clock`), as rclcpp's is; `/rosout` keeps the wall's. ros2-client 0.12's own
+//! simulated time subscribes to `/clock` as `builtin_interfaces/Time`, a type no ROS 2 clock
+//! publisher offers (its reader never matches rclpy's or Gazebo's), so the node follows
+//! `/clock` itself ([`crate::ros::framework::node`]) and keeps the time here.
 
-use std::pin::pin;
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Mutex;
 
-use futures::StreamExt;
-use ros2_client::{Context, Node};
+use ros2_client::Node;
 
-use crate::error::Result;
-use crate::ros::framework::runtime::{self, ServiceThread};
 use crate::wire::msgs::Time;
-use crate::wire::robot_msgs::Clock;
-use crate::wire::topics::Topic;
 
-/// The newest `/clock`, once this process follows it.
-static SIM_NOW: OnceLock<Arc<Mutex<Time>>> = OnceLock::new();
+/// Whether this process's node keeps ROS time from `/clock`.
+static SIM_TIME: AtomicBool = AtomicBool::new(false);
 
-/// The thread following `/clock`: dropping it stops following.
-pub struct ClockFollower {
-    _thread: ServiceThread,
+/// The newest `/clock` (None: none yet).
+static SIM_NOW: Mutex<Option<Time>> = Mutex::new(None);
+
+/// Makes this process's node take its time from `/clock` (`use_sim_time`).
+pub fn set_use_sim_time(on: bool) {
+    SIM_TIME.store(on, Ordering::SeqCst);
 }
 
-/// Under `use_sim_time` ([`crate::ros::framework::context::use_sim_time`]), follows `/clock`
-/// on `node`; None otherwise.
-pub fn follow(ctx: &Context, node: &mut Node) -> Result<Option<ClockFollower>> {
-    if !crate::ros::framework::context::use_sim_time() {
-        return Ok(None);
-    }
-    let now = SIM_NOW
-        .get_or_init(|| Arc::new(Mutex::new(Time::default())))
-        .clone();
-    let topic = Topic::<Clock>::named("/clock")?;
-    let qos = crate::wire::topics::sensor_qos();
-    let clock = runtime::subscription_with(ctx, node, topic, qos)?;
-    let thread = ServiceThread::spawn("clock", move |stop| {
-        futures::executor::block_on(async {
-            let mut ticks = pin!(clock.async_stream().take_until(stop));
-            while let Some(t) = ticks.next().await {
-                if let (Ok((c, _)), Ok(mut n)) = (t, now.lock()) {
-                    *n = c.clock;
-                }
-            }
-        })
-    })?;
-    Ok(Some(ClockFollower { _thread: thread }))
+/// Whether this process's node takes its time from `/clock`.
+pub fn use_sim_time() -> bool {
+    SIM_TIME.load(Ordering::SeqCst)
 }
 
-/// The node's time now: the newest `/clock` under `use_sim_time`, else the wall's.
-pub fn now(node: &Node) -> Time {
-    match SIM_NOW.get() {
-        Some(t) => t.lock().map(|t| *t).unwrap_or_default(),
-        None => runtime::stamp(node.time_now()),
+/// A `/clock` sample came.
+pub fn set(t: Time) {
+    if let Ok(mut now) = SIM_NOW.lock() {
+        *now = Some(t);
     }
+}
+
+/// The node's time now: under `use_sim_time` the newest `/clock` (None before the first),
+/// else the wall's.
+pub fn now(node: &Node) -> Option<Time> {
+    if use_sim_time() {
+        return SIM_NOW.lock().ok().and_then(|t| *t);
+    }
+    let ns = node.time_now().to_nanos();
+    Some(Time {
+        sec: ns.div_euclid(1_000_000_000) as i32,
+        nanosec: ns.rem_euclid(1_000_000_000) as u32,
+    })
 }

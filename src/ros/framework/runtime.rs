@@ -227,7 +227,7 @@ fn tick_loop(
 /// A header stamped with the node's clock.
 pub fn header(node: &Node, frame_id: &str) -> Header {
     Header {
-        stamp: crate::ros::framework::ros_time::now(node),
+        stamp: crate::ros::framework::ros_time::now(node).unwrap_or_default(),
         frame_id: frame_id.to_string(),
     }
 }

@@ -69,7 +69,13 @@ pub struct AttackPlan {
 /// `cfg.attack` with the network loaded.
 pub fn run(cfg: &NoiseConfig, attacker: Option<Attacker>) -> Result<()> {
     if let Some(robot) = &cfg.robot {
-        return crate::ros::nodes::robot_noise::run(cfg, robot);
+        let settings = crate::ros::nodes::robot_noise::RobotNoiseSettings {
+            managed: cfg.managed,
+            dds: cfg.dds,
+            model: cfg.model,
+            seed_base: cfg.seed_base,
+        };
+        return crate::ros::nodes::robot_noise::run(&settings, robot);
     }
     let shared = Arc::new(Mutex::new(Injection {
         model: cfg.model,

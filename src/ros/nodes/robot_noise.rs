@@ -19,7 +19,6 @@ use crate::ros::framework::health::{self, Shared};
 use crate::ros::framework::log_throttle::Throttle;
 use crate::ros::framework::node::{Flow, Identity, NodeLoop, NodeSkeleton};
 use crate::ros::nodes::noise_health::{noise_report, NoiseHealth};
-use crate::ros::nodes::noise_node::NoiseConfig;
 use crate::ros::nodes::noise_parameters::{self as parameters, Injection};
 use crate::seeding::{stream, Stream};
 use crate::wire::robot_msgs::{CartPoleJoints, JointState};
@@ -50,12 +49,22 @@ impl RobotNoise {
     }
 }
 
+/// The injector's settings beside its contract (the noise node's config, as it passes them).
+#[derive(Debug, Clone, Copy)]
+pub struct RobotNoiseSettings {
+    pub managed: bool,
+    pub dds: crate::ros::framework::context::DdsOptions,
+    pub model: crate::env::noise::NoiseModel,
+    /// The stream of draws from power-on.
+    pub seed_base: u64,
+}
+
 /// Runs the noise injector on the robot contract until a stop is requested.
-pub fn run(cfg: &NoiseConfig, robot: &RobotNoise) -> Result<()> {
+pub fn run(cfg: &RobotNoiseSettings, robot: &RobotNoise) -> Result<()> {
     robot.validate()?;
     let shared = Arc::new(Mutex::new(Injection {
         model: cfg.model,
-        fault: cfg.fault,
+        fault: crate::env::fault::Fault::default(),
         epsilon: None,
     }));
     let mut sk = NodeSkeleton::new(
@@ -67,7 +76,6 @@ pub fn run(cfg: &NoiseConfig, robot: &RobotNoise) -> Result<()> {
         cfg.managed,
         NoiseHealth {
             model: Some(cfg.model),
-            fault: cfg.fault,
             ..Default::default()
         },
         |node| parameters::serve(node, &shared),

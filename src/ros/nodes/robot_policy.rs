@@ -192,7 +192,7 @@ impl NodeLoop for RobotPolicyLoop<'_> {
             self.core.core_mut(),
         ) {
             self.settings = s;
-            self.core.reset();
+            self.core.restart_controllers();
         }
         if self.reset_asked.swap(false, Ordering::SeqCst) {
             self.core.reset();
@@ -204,12 +204,21 @@ impl NodeLoop for RobotPolicyLoop<'_> {
                 return Flow::Continue;
             }
         };
-        let stamp = if msg.header.stamp == Time::default() {
-            ros_time::now(self.node)
-        } else {
-            msg.header.stamp
+        // A zero stamp is `ros2 topic pub`'s, or under use_sim_time a simulator's first instant.
+        let unstamped = msg.header.stamp == Time::default();
+        let stamp = match (unstamped, ros_time::now(self.node)) {
+            (false, _) => msg.header.stamp,
+            (true, Some(now)) => now,
+            (true, None) => {
+                self.dropped(
+                    "a zero stamp, and no /clock yet to stamp it by (use_sim_time)",
+                    false,
+                );
+                return Flow::Continue;
+            }
         };
-        if let Some((_, action)) = self.last.filter(|(t, _)| *t == msg.header.stamp) {
+        let sent_again = !unstamped || ros_time::use_sim_time();
+        if let Some((_, action)) = (self.last).filter(|(t, _)| sent_again && *t == stamp) {
             // the plant sent the same reading again: the same answer
             self.publish_efforts(action);
             return Flow::Continue;
