@@ -592,14 +592,8 @@ def robot_pub(out):
         ("a stamp from the far future", send(J, [0.0, 0.01], [0.0, 0.0], 2_000_000_000, 0)),
         ("good again", send(J, [0.0, -0.05], [0.0, 0.0], 2_000_000_000, 20_000_000)),
     ]
-    answer = None
-    if reset.wait_for_service(timeout_sec=10):
-        fut = reset.call_async(Trigger.Request())
-        t0 = time.time()
-        while not fut.done() and time.time() - t0 < 10:
-            rclpy.spin_once(node, timeout_sec=0.05)
-        if fut.done():
-            answer = {"success": fut.result().success, "message": fut.result().message}
+    r = call(node, reset, Trigger.Request())
+    answer = {"success": r.success, "message": r.message}
     after_reset = send(J, [0.0, 0.05], [0.0, 0.0], 2_000_000_000, 40_000_000)
     t0 = time.time()
     while time.time() - t0 < 2.5:
@@ -654,13 +648,7 @@ def robot_ping(out, ns):
         t0 = time.time()
         while time.time() - t0 < 0.5:
             rclpy.spin_once(node, timeout_sec=0.01)
-    answered = False
-    if reset.wait_for_service(timeout_sec=5):
-        fut = reset.call_async(Trigger.Request())
-        t0 = time.time()
-        while not fut.done() and time.time() - t0 < 5:
-            rclpy.spin_once(node, timeout_sec=0.05)
-        answered = fut.done() and fut.result().success
+    answered = call(node, reset, Trigger.Request()).success
     write(out, [{"efforts": efforts, "reset_service": answered, "diagnostics_stamps": stamps}])
     node.destroy_node()
     rclpy.shutdown()

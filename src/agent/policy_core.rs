@@ -175,7 +175,7 @@ impl PolicyCore {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::agent::selection::{Mode, SelectionConfig};
     use crate::agent::{Policy, QNetwork};
@@ -183,7 +183,10 @@ mod tests {
     use crate::seeding::{stream, Stream};
 
     /// An IPIV controller on an untrained network (the same weights every call).
-    fn controller(mode: Mode, filter: Option<crate::control::KalmanFilter>) -> PiController {
+    pub(crate) fn controller(
+        mode: Mode,
+        filter: Option<crate::control::KalmanFilter>,
+    ) -> PiController {
         let cfg = Config::for_algo(Algo::Ipiv);
         let net = QNetwork::new(
             &cfg,

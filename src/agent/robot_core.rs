@@ -292,12 +292,10 @@ fn period_of(elapsed_s: f64, tolerance_s: f64) -> u32 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::agent::selection::{Mode, SelectionConfig};
-    use crate::agent::{PiController, Policy, QNetwork};
-    use crate::config::{Algo, Config};
+    use crate::agent::selection::Mode;
+    use crate::agent::PiController;
     use crate::control::KfSigma;
     use crate::env::Physics;
-    use crate::seeding::{stream, Stream};
 
     fn robot() -> RobotCore {
         RobotCore::new(PolicyCore::new(controller(), None), Timing::default())
@@ -311,13 +309,6 @@ mod tests {
 
     /// The IPIV controller on an untrained network, with the told-nothing learning filter.
     fn controller() -> PiController {
-        let cfg = Config::for_algo(Algo::Ipiv);
-        let net = QNetwork::new(
-            &cfg,
-            &candle_nn::VarMap::new(),
-            &mut stream(1, Stream::Init),
-        )
-        .unwrap();
         let filter = KfSigma::Auto
             .filter(
                 crate::control::Model::Learned,
@@ -325,13 +316,7 @@ mod tests {
                 0,
             )
             .unwrap();
-        PiController::new(
-            Policy::new(net),
-            None,
-            SelectionConfig::thesis(Mode::Estimate, 1e9),
-            Some(filter),
-        )
-        .unwrap()
+        crate::agent::policy_core::tests::controller(Mode::Estimate, Some(filter))
     }
 
     fn decided(r: Reading) -> (u32, Option<ResetCause>, u32) {
