@@ -174,33 +174,36 @@ impl PolicyCore {
     }
 }
 
+/// An IPIV controller on an untrained network (the same weights every call), for the tests of
+/// the cores over it.
 #[cfg(test)]
-pub(crate) mod tests {
-    use super::*;
-    use crate::agent::selection::{Mode, SelectionConfig};
-    use crate::agent::{Policy, QNetwork};
-    use crate::config::{Algo, Config};
-    use crate::seeding::{stream, Stream};
+pub(crate) fn untrained_controller(
+    mode: crate::agent::selection::Mode,
+    filter: Option<crate::control::KalmanFilter>,
+) -> PiController {
+    let cfg = crate::config::Config::for_algo(crate::config::Algo::Ipiv);
+    let net = crate::agent::QNetwork::new(
+        &cfg,
+        &candle_nn::VarMap::new(),
+        &mut crate::seeding::stream(1, crate::seeding::Stream::Init),
+    )
+    .unwrap();
+    PiController::new(
+        crate::agent::Policy::new(net),
+        None,
+        crate::agent::selection::SelectionConfig::thesis(mode, 1e9),
+        filter,
+    )
+    .unwrap()
+}
 
-    /// An IPIV controller on an untrained network (the same weights every call).
-    pub(crate) fn controller(
-        mode: Mode,
-        filter: Option<crate::control::KalmanFilter>,
-    ) -> PiController {
-        let cfg = Config::for_algo(Algo::Ipiv);
-        let net = QNetwork::new(
-            &cfg,
-            &candle_nn::VarMap::new(),
-            &mut stream(1, Stream::Init),
-        )
-        .unwrap();
-        PiController::new(
-            Policy::new(net),
-            None,
-            SelectionConfig::thesis(mode, 1e9),
-            filter,
-        )
-        .unwrap()
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::agent::selection::Mode;
+
+    fn controller(mode: Mode, filter: Option<crate::control::KalmanFilter>) -> PiController {
+        super::untrained_controller(mode, filter)
     }
 
     fn core(reference: Option<ReferenceController>) -> PolicyCore {

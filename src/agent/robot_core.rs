@@ -316,7 +316,7 @@ mod tests {
                 0,
             )
             .unwrap();
-        crate::agent::policy_core::tests::controller(Mode::Estimate, Some(filter))
+        crate::agent::policy_core::untrained_controller(Mode::Estimate, Some(filter))
     }
 
     fn decided(r: Reading) -> (u32, Option<ResetCause>, u32) {
