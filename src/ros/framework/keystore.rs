@@ -244,10 +244,17 @@ fn certificate(
     issuer: Option<&Authority>,
     (from_days, days): (i64, i64),
 ) -> std::result::Result<X509, openssl::error::ErrorStack> {
-    let now = chrono::Utc::now().timestamp();
+    // Valid from a minute ago: a check made at once by a reader of the coarse clock (glibc's
+    // time(), OpenSSL's "now") can be a few ms behind this clock, across a second's boundary —
+    // a fresh-clone test run once refused a just-made certificate as "not valid before" its
+    // own second.
+    let now = chrono::Utc::now().timestamp() - CLOCK_SLACK_S;
     let window = (now + from_days * 86_400, now + (from_days + days) * 86_400);
     certificate_between(cn, key, issuer, window)
 }
+
+/// How far back a new certificate's validity starts (seconds).
+const CLOCK_SLACK_S: i64 = 60;
 
 /// [`certificate`] valid between two Unix times (seconds).
 fn certificate_between(
