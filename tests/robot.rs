@@ -19,9 +19,10 @@ fn lines(path: &std::path::Path) -> Vec<serde_json::Value> {
 
 /// What `ros2 topic pub` sends (a zero stamp) gets one effort back, joints in any order too;
 /// a reading without the named joints, with arrays of unequal length, with a NaN or an absurd
-/// value gets none and is counted, one from before the newest decided is dropped as stale,
-/// one from the far future restarts the controllers (a gap), and `~/reset` answers and
-/// restarts them; the policy keeps running and warns in its log, never panics.
+/// value or a stamp from the far future gets none and is counted, one from before the newest
+/// decided is dropped as stale, `~/reset` answers and restarts the controllers, and an effort
+/// no controller reads is counted and warned of; the policy keeps running and warns in its
+/// log, never panics.
 #[test]
 fn joint_states_as_a_ros_user_sends_them_get_one_effort_each_and_bad_ones_none() {
     if !in_netns("joint_states_as_a_ros_user_sends_them_get_one_effort_each_and_bad_ones_none") {
@@ -62,7 +63,6 @@ fn joint_states_as_a_ros_user_sends_them_get_one_effort_each_and_bad_ones_none()
     for case in [
         "zero stamp",
         "joints in another order, with a wheel",
-        "a stamp from the far future",
         "good again",
     ] {
         let e = efforts(case);
@@ -75,6 +75,7 @@ fn joint_states_as_a_ros_user_sends_them_get_one_effort_each_and_bad_ones_none()
         "NaN position",
         "a stamp from the past",
         "absurd values",
+        "a stamp from the far future",
     ] {
         assert_eq!(efforts(case), Vec::<Vec<f64>>::new(), "{case}");
     }
@@ -85,15 +86,18 @@ fn joint_states_as_a_ros_user_sends_them_get_one_effort_each_and_bad_ones_none()
         .iter()
         .find(|l| l.get("policy_status").is_some())
         .unwrap()["policy_status"];
-    assert_eq!(status["refused readings"], "4", "{status}");
+    assert_eq!(status["refused readings"], "5", "{status}");
     assert_eq!(status["dropped stale"], "1", "{status}");
-    // power-on, the plant's time going back to 100 s, the far future, the reset
-    assert_eq!(status["plant resets"], "4", "{status}");
+    // power-on, the plant's time going back to 100 s, the reset
+    assert_eq!(status["plant resets"], "3", "{status}");
+    assert_eq!(status["efforts unheard"], "1", "{status}");
     let text = std::fs::read_to_string(&policy_log).unwrap();
     for said in [
         "no joint \"hinge_1\"",
         "JointState.position",
         "must be finite",
+        "ahead of this node's clock",
+        "nobody reads /effort_controller/commands",
     ] {
         assert!(text.contains(said), "{said:?} not in the log:\n{text}");
     }
@@ -207,7 +211,7 @@ fn two_policies_in_two_namespaces_drive_their_own_robots() {
         finish(&mut p, &log);
         let doc = &lines(&out)[0];
         let efforts: Vec<Vec<f64>> = serde_json::from_value(doc["efforts"].clone()).unwrap();
-        assert_eq!(efforts.len(), 3, "{ns}: {doc}");
+        assert_eq!(efforts.len(), 4, "{ns}: {doc}");
         assert!(
             efforts.iter().all(|e| e.len() == 1 && e[0].abs() == force),
             "{ns}: {doc}"
@@ -216,10 +220,18 @@ fn two_policies_in_two_namespaces_drive_their_own_robots() {
         // zero-stamp readings are stamped on arrival: from /clock under use_sim_time, from
         // the wall otherwise
         let stamps: Vec<f64> = serde_json::from_value(doc["diagnostics_stamps"].clone()).unwrap();
-        assert_eq!(stamps.len(), 3, "{ns}: {doc}");
-        let sim =
-            (stamps.iter().enumerate()).all(|(k, &s)| (s - 777.0 - 0.02 * k as f64).abs() < 1e-6);
+        assert_eq!(stamps.len(), 4, "{ns}: {doc}");
+        let sim = (stamps[..3].iter().enumerate())
+            .all(|(k, &s)| (s - 777.0 - 0.02 * k as f64).abs() < 1e-6);
         assert_eq!(sim, ns == "/robot_2", "{ns}: {stamps:?}");
+        // /clock went back to 700 s: under use_sim_time the controllers restarted there
+        let episodes: Vec<u32> = serde_json::from_value(doc["episodes"].clone()).unwrap();
+        if sim {
+            assert!((stamps[3] - 700.0).abs() < 1e-6, "{ns}: {stamps:?}");
+            assert_eq!(episodes, [0, 0, 0, 1], "{ns}: {doc}");
+        } else {
+            assert_eq!(episodes, [0; 4], "{ns}: {doc}");
+        }
     }
     for n in [&mut one, &mut two] {
         assert!(interrupt(n).success());

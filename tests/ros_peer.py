@@ -30,12 +30,15 @@ tests in tests/ros_interop.rs; run with target/rosenv/env.sh sourced (tests/ros-
                                 every step of episodes 0–2; write the counts and the commands sent
   ros_peer.py robot-pub OUT     rclpy with sensor_msgs: publish JointStates to the robot policy as
                                 `ros2 topic pub` does (zero stamp), then bad ones (a joint missing,
-                                arrays of unequal length, NaN, a stamp from the past), absurd ones,
-                                and a good one; call its ~/reset (std_srvs/Trigger); record the
-                                efforts each brought back and the policy's /diagnostics counts
+                                arrays of unequal length, NaN, a stamp from the past or the far
+                                future), absurd ones, and a good one; call its ~/reset
+                                (std_srvs/Trigger); stop reading the efforts and send one more;
+                                record the efforts each brought back and the policy's /diagnostics
+                                counts
   ros_peer.py robot-ping OUT NS  rclpy: /clock at 777 s (+20 ms before each), three zero-stamp JointStates on
-                                NS/joint_states; record the efforts on NS/effort_controller/commands,
-                                the stamps on NS/ipiv/diagnostics and whether NS/policy/reset answers
+                                NS/joint_states, then /clock back at 700 s and a fourth; record the
+                                efforts on NS/effort_controller/commands, the stamps and episodes on
+                                NS/ipiv/diagnostics and whether NS/policy/reset answers
   ros_peer.py serialize OUT OURS  rclpy's own CDR typesupport (no DDS): one example message of
                                 each of our types, as {"type": ..., "cdr": hex, "reads_ours":
                                 whether rclpy decodes the hex line of OURS to the same message}
@@ -550,7 +553,7 @@ def robot_pub(out):
     rclpy.init()
     node = Node("rclpy_robot_pub")
     efforts, statuses = [], []
-    node.create_subscription(
+    commands = node.create_subscription(
         Float64MultiArray, "/effort_controller/commands", lambda m: efforts.append(list(m.data)), 10
     )
 
@@ -589,12 +592,18 @@ def robot_pub(out):
         ("NaN position", send(J, [0.0, math.nan], [0.0, 0.0], 100, 80_000_000)),
         ("a stamp from the past", send(J, [0.0, 0.01], [0.0, 0.0], 99, 990_000_000)),
         ("absurd values", send(J, [1e300, -1e300], [1e308, 0.0], 100, 100_000_000)),
-        ("a stamp from the far future", send(J, [0.0, 0.01], [0.0, 0.0], 2_000_000_000, 0)),
-        ("good again", send(J, [0.0, -0.05], [0.0, 0.0], 2_000_000_000, 20_000_000)),
+        ("a stamp from the far future", send(J, [0.0, 0.01], [0.0, 0.0], 2_100_000_000, 0)),
+        ("good again", send(J, [0.0, -0.05], [0.0, 0.0], 100, 120_000_000)),
     ]
     r = call(node, reset, Trigger.Request())
     answer = {"success": r.success, "message": r.message}
-    after_reset = send(J, [0.0, 0.05], [0.0, 0.0], 2_000_000_000, 40_000_000)
+    after_reset = send(J, [0.0, 0.05], [0.0, 0.0], 100, 140_000_000)
+    # the controller goes away: the next effort has no reader
+    node.destroy_subscription(commands)
+    t0 = time.time()
+    while time.time() - t0 < 1.5:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    send(J, [0.0, 0.05], [0.0, 0.0], 100, 160_000_000)
     t0 = time.time()
     while time.time() - t0 < 2.5:
         rclpy.spin_once(node, timeout_sec=0.05)
@@ -626,10 +635,11 @@ def robot_ping(out, ns):
     from ipiv_msgs.msg import Diagnostics
 
     clock = node.create_publisher(Clock, "/clock", 10)
-    stamps = []
+    stamps, episodes = [], []
     node.create_subscription(
         Diagnostics, f"{ns}/ipiv/diagnostics",
-        lambda d: stamps.append(d.header.stamp.sec + d.header.stamp.nanosec * 1e-9), rclpy_qos(),
+        lambda d: (stamps.append(d.header.stamp.sec + d.header.stamp.nanosec * 1e-9), episodes.append(d.episode)),
+        rclpy_qos(),
     )
     start = time.time()
     while time.time() - start < 30 and (pub.get_subscription_count() < 1 or node.count_publishers(commands) < 1):
@@ -648,8 +658,20 @@ def robot_ping(out, ns):
         t0 = time.time()
         while time.time() - t0 < 0.5:
             rclpy.spin_once(node, timeout_sec=0.01)
+    # the simulator resets its clock: under use_sim_time the controllers restart, and the
+    # reading stamped by the earlier /clock is not stale
+    clock.publish(Clock(clock=Time(sec=700)))
+    t0 = time.time()
+    while time.time() - t0 < 0.2:
+        rclpy.spin_once(node, timeout_sec=0.01)
+    m = JointState()
+    m.name, m.position, m.velocity = ["slider", "hinge_1"], [0.0, 0.02], [0.0, 0.0]
+    pub.publish(m)
+    t0 = time.time()
+    while time.time() - t0 < 0.5:
+        rclpy.spin_once(node, timeout_sec=0.01)
     answered = call(node, reset, Trigger.Request()).success
-    write(out, [{"efforts": efforts, "reset_service": answered, "diagnostics_stamps": stamps}])
+    write(out, [{"efforts": efforts, "reset_service": answered, "diagnostics_stamps": stamps, "episodes": episodes}])
     node.destroy_node()
     rclpy.shutdown()
 

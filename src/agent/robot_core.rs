@@ -162,6 +162,30 @@ impl RobotCore {
         self.asked.get_or_insert(ResetCause::Settings);
     }
 
+    /// The node's clock went back (`/clock` under `use_sim_time`: the simulator reset): the
+    /// controllers start afresh at the next reading, whatever its stamp.
+    pub fn clock_went_back(&mut self) {
+        self.asked.get_or_insert(ResetCause::TimeBack);
+    }
+
+    /// Refuses a stamp further ahead of the node's clock `now_s` than the longest gap (a
+    /// sensor whose clock is out of step with the node's): taken, it would be the newest, and
+    /// every right one after it would read as time going back.
+    pub fn check_not_ahead(&self, stamp_s: f64, now_s: f64) -> Result<()> {
+        let ahead = stamp_s - now_s;
+        if ahead > self.timing.max_gap_s {
+            return Err(Error::invalid(
+                "stamp",
+                format!(
+                    "{stamp_s:.3} s is {ahead:.3} s ahead of this node's clock ({now_s:.3} s): \
+                     the sensor's clock is out of step with the node's (sync the machines' \
+                     clocks; under use_sim_time, the node follows the plant's /clock)"
+                ),
+            ));
+        }
+        Ok(())
+    }
+
     /// Takes the reading `state` (`[x, x_dot, theta, theta_dot]`) stamped `stamp_s`
     /// seconds.
     pub fn reading(&mut self, stamp_s: f64, state: &[f64; 4]) -> Result<Reading> {
@@ -173,8 +197,9 @@ impl RobotCore {
         }
         let t = self.timing;
         let cause = match (self.origin, self.newest) {
-            _ if self.asked.is_some() => self.asked,
+            // whatever was asked before the first reading, this is the power-on
             (None, _) | (_, None) => Some(ResetCause::PowerOn),
+            _ if self.asked.is_some() => self.asked,
             (Some(_), Some((_, last))) if stamp_s < last - t.max_gap_s => {
                 Some(ResetCause::TimeBack)
             }
@@ -363,7 +388,11 @@ mod tests {
     #[test]
     fn a_plant_reset_restarts_the_controllers() {
         let mut r = robot();
-        decided(r.reading(5.0, &S).unwrap());
+        r.clock_went_back(); // before the first reading: that is still the power-on
+        assert_eq!(
+            decided(r.reading(5.0, &S).unwrap()),
+            (0, Some(ResetCause::PowerOn), 0)
+        );
         decided(r.reading(5.02, &S).unwrap());
         // a simulator reset its clock
         assert_eq!(
@@ -387,6 +416,17 @@ mod tests {
             (0, Some(ResetCause::Settings), 0)
         );
         assert_eq!(r.resets(), 4);
+        // the node's /clock went back by less than the longest gap: not stale, a restart
+        r.clock_went_back();
+        assert_eq!(
+            decided(r.reading(2.3, &S).unwrap()),
+            (0, Some(ResetCause::TimeBack), 0)
+        );
+        assert_eq!(r.resets(), 5);
+        // a stamp more than the longest gap ahead of the node's clock is refused by name
+        r.check_not_ahead(3.3, 2.5).unwrap();
+        let e = r.check_not_ahead(1e9, 2.5).unwrap_err().to_string();
+        assert!(e.contains("ahead of this node's clock"), "{e}");
         // four seconds balancing a CartPole (the LQR acting; the filter learns the sensor is
         // clean), then the cart put down half a metre away: a jump within a few periods
         let mut r = robot_with_lqr();

@@ -5,11 +5,13 @@
 //! publisher offers (its reader never matches rclpy's or Gazebo's), so the node follows
 //! `/clock` itself ([`crate::ros::framework::node`]) and keeps the time here.
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Mutex;
+use std::time::Instant;
 
 use ros2_client::Node;
 
+use crate::ros::framework::log_throttle::Throttle;
 use crate::wire::msgs::Time;
 
 /// Whether this process's node keeps ROS time from `/clock`.
@@ -28,11 +30,41 @@ pub fn use_sim_time() -> bool {
     SIM_TIME.load(Ordering::SeqCst)
 }
 
-/// A `/clock` sample came.
+/// How many times `/clock` went back (a simulator reset or restarted).
+static CLOCK_BACK: AtomicU64 = AtomicU64::new(0);
+
+/// A `/clock` sample came. One earlier than the newest (a simulator reset or restarted:
+/// rclcpp takes it as it comes, and so does this) is counted ([`clock_went_back`]) and said at
+/// most once a second.
 pub fn set(t: Time) {
-    if let Ok(mut now) = SIM_NOW.lock() {
-        *now = Some(t);
+    static LOG: Mutex<Option<Throttle>> = Mutex::new(None);
+    let Ok(mut now) = SIM_NOW.lock() else {
+        return;
+    };
+    if let Some(prev) = now.filter(|p| (p.sec, p.nanosec) > (t.sec, t.nanosec)) {
+        CLOCK_BACK.fetch_add(1, Ordering::SeqCst);
+        let mut log = LOG.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(held) = log
+            .get_or_insert_with(Throttle::default)
+            .admit(Instant::now())
+        {
+            tracing::warn!(
+                "/clock went back from {}.{:09} s to {}.{:09} s (the simulator reset?): the \
+                 robot policy restarts its controllers{}",
+                prev.sec,
+                prev.nanosec,
+                t.sec,
+                t.nanosec,
+                Throttle::suffix(held)
+            );
+        }
     }
+    *now = Some(t);
+}
+
+/// How many times `/clock` has gone back since the process started.
+pub fn clock_went_back() -> u64 {
+    CLOCK_BACK.load(Ordering::SeqCst)
 }
 
 /// The node's time now: under `use_sim_time` the newest `/clock` (None before the first),

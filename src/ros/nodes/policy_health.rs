@@ -34,6 +34,11 @@ pub struct PolicyHealth {
     pub refused_readings: u64,
     /// Restarts of the controllers on the robot contract (power-on, resets of the plant).
     pub plant_resets: u64,
+    /// Decisions on the robot contract whose efforts no reader was matched to (the
+    /// controller not loaded, or its topic named otherwise).
+    pub unheard_efforts: u64,
+    /// Times `/clock` went back (under `use_sim_time`).
+    pub clock_back: u64,
     /// Observations received while active, whatever became of them (decided, repeated,
     /// dropped).
     pub inputs: u64,
@@ -92,6 +97,7 @@ pub fn policy_report() -> impl FnMut(&PolicyHealth, Duration) -> Report {
             h.invalid_inputs.saturating_sub(prev.invalid_inputs),
         );
         let refused = h.refused_readings.saturating_sub(prev.refused_readings);
+        let unheard = h.unheard_efforts.saturating_sub(prev.unheard_efforts);
         let mode = h.mode.map_or("–".to_string(), |m| m.to_string());
         let (level, message) = if period.2 > 0 {
             (
@@ -107,6 +113,15 @@ pub fn policy_report() -> impl FnMut(&PolicyHealth, Duration) -> Report {
                 WARN,
                 format!(
                     "{refused} readings refused in the last {:.0} s (see the log)",
+                    dt.as_secs_f64()
+                ),
+            )
+        } else if unheard > 0 {
+            (
+                WARN,
+                format!(
+                    "{unheard} decisions' efforts had no reader in the last {:.0} s (is the \
+                     effort controller running?)",
                     dt.as_secs_f64()
                 ),
             )
@@ -162,7 +177,9 @@ pub fn policy_report() -> impl FnMut(&PolicyHealth, Duration) -> Report {
             .kv("estimator resets", h.estimator_resets)
             .kv("steps without an observation", h.missed)
             .kv("refused readings", h.refused_readings)
-            .kv("plant resets", h.plant_resets);
+            .kv("plant resets", h.plant_resets)
+            .kv("efforts unheard", h.unheard_efforts)
+            .kv("clock went back", h.clock_back);
         if let Some(c) = h.plant_model {
             r = r.kv(
                 "learned model (a_x, b_x, a_theta, b_theta)",

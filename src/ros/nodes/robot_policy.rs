@@ -10,9 +10,11 @@
 //! stamp: a simulator in sim time waiting for its answer) gets the same efforts again.
 //!
 //! Bad readings — no such joint, arrays of unequal length, a non-finite value, a stamp from
-//! before the newest decided — are dropped with a warning at most once a second and counted in
-//! `/diagnostics`; a reading with a zero stamp (`ros2 topic pub`'s) is stamped on arrival, by
-//! `/clock` under `use_sim_time`.
+//! before the newest decided or more than a second ahead of the node's clock — are dropped
+//! with a warning at most once a second and counted in `/diagnostics`; a reading with a zero
+//! stamp (`ros2 topic pub`'s) is stamped on arrival, by `/clock` under `use_sim_time`. `/clock`
+//! going back restarts the controllers; decisions whose commands topic has no reader are
+//! counted and warned of (at most once a second).
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -95,6 +97,8 @@ pub fn run(cfg: &PolicyConfig, robot: &RobotContract) -> Result<()> {
         last: None,
         bad_input_log: Throttle::default(),
         reset_log: Throttle::default(),
+        clock_back: ros_time::clock_went_back(),
+        heard: Heard::default(),
     };
     sk.run_loop(stop, &readings, input.name, None, &mut logic);
     std::thread::sleep(std::time::Duration::from_millis(100));
@@ -120,10 +124,49 @@ struct RobotPolicyLoop<'a> {
     last: Option<(Time, usize)>,
     bad_input_log: Throttle,
     reset_log: Throttle,
+    /// `/clock`'s count of going back ([`ros_time::clock_went_back`]) the controllers follow.
+    clock_back: u64,
+    heard: Heard,
+}
+
+/// Whether the effort commands have a reader, looked up at most once a
+/// [`Heard::EVERY`] (the lookup walks the participant's discovered readers).
+#[derive(Default)]
+struct Heard {
+    checked: Option<(std::time::Instant, bool)>,
+    log: Throttle,
+}
+
+impl Heard {
+    const EVERY: std::time::Duration = std::time::Duration::from_secs(1);
+
+    /// Whether `topic` had a reader at the latest look, looking again if that is old.
+    fn now(&mut self, node: &Node, topic: &str) -> bool {
+        let t = std::time::Instant::now();
+        match self.checked {
+            Some((at, heard)) if t.duration_since(at) < Self::EVERY => heard,
+            _ => {
+                let heard = node.subscription_count(topic) > 0;
+                self.checked = Some((t, heard));
+                heard
+            }
+        }
+    }
 }
 
 impl RobotPolicyLoop<'_> {
-    fn publish_efforts(&self, action: usize) {
+    fn publish_efforts(&mut self, action: usize) {
+        if !self.heard.now(self.node, &self.robot.commands) {
+            health::update(&self.health, |h| h.unheard_efforts += 1);
+            if let Some(held) = self.heard.log.admit(std::time::Instant::now()) {
+                tracing::warn!(
+                    "nobody reads {}: the efforts go nowhere (is the effort controller \
+                     loaded and active, on that topic?){}",
+                    self.robot.commands,
+                    Throttle::suffix(held)
+                );
+            }
+        }
         let msg = Float64MultiArray::flat(self.robot.efforts(action));
         if let Err(e) = self.commands.publish(msg) {
             tracing::error!("publishing {}: {e:?}", self.robot.commands);
@@ -197,6 +240,14 @@ impl NodeLoop for RobotPolicyLoop<'_> {
         if self.reset_asked.swap(false, Ordering::SeqCst) {
             self.core.reset();
         }
+        let clock_back = ros_time::clock_went_back();
+        if clock_back != self.clock_back {
+            health::update(&self.health, |h| {
+                h.clock_back += clock_back - self.clock_back
+            });
+            self.clock_back = clock_back;
+            self.core.clock_went_back();
+        }
         let state = match msg.cart_pole(&self.robot.joints) {
             Ok(s) => s,
             Err(e) => {
@@ -224,6 +275,11 @@ impl NodeLoop for RobotPolicyLoop<'_> {
             return Flow::Continue;
         }
         let seconds = runtime::time_ns(&stamp) as f64 * 1e-9;
+        let now = ros_time::now(self.node).map(|t| runtime::time_ns(&t) as f64 * 1e-9);
+        if let Some(Err(e)) = now.map(|now| self.core.check_not_ahead(seconds, now)) {
+            self.dropped(&e.to_string(), false);
+            return Flow::Continue;
+        }
         match self.core.reading(seconds, &state) {
             Ok(Reading::Decided {
                 decision,
