@@ -411,7 +411,7 @@ def wait_for_loop(node, a):
     deadline = time.monotonic() + a.start_timeout_s
     while time.monotonic() < deadline:
         controller = a.oracle_readings if a.oracle is not None else a.commands
-        if node.count_publishers(controller) > 0 and node.count_subscribers(a.joint_states) > 0:
+        if node.count_publishers(controller) > 0 and node.count_subscribers(a.joint_states) >= a.joint_states_readers:
             return True
         time.sleep(0.05)
     return False
@@ -525,6 +525,8 @@ def main():
                    type=lambda v: [tuple(map(float, x.split(":"))) for x in v.split(",") if x],
                    help="set the noise injector's sigma to S at sim time T s, as `ros2 param set` does")
     p.add_argument("--joint-states", default="/joint_states")
+    p.add_argument("--joint-states-readers", type=int, default=1,
+                   help="readers of the joint states to wait for before the first reading (a recorder too: 2)")
     p.add_argument("--commands", default="/effort_controller/commands")
     p.add_argument("--controller-joints", default="slider", type=lambda s: s.split(","))
     p.add_argument("--cart-joint", default="slider")

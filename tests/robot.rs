@@ -106,7 +106,8 @@ fn joint_states_as_a_ros_user_sends_them_get_one_effort_each_and_bad_ones_none()
 
 /// dm_control's cart-pole in MuJoCo, through `/joint_states` and the effort controller's
 /// commands in sim time, noise from power-on, the filter told nothing: a few episodes at
-/// σ = 0.2 stay up, every reading is answered, and the noise flag is up on most decisions.
+/// σ = 0.2 stay up, every reading is answered, and the noise flag is up on most decisions; the
+/// run's bag meets rosbag2's rules and `ipiv replay` gets the plant's returns back from it.
 #[test]
 fn the_mujoco_plant_closes_the_loop_through_joint_states_and_effort_commands() {
     if !in_netns("the_mujoco_plant_closes_the_loop_through_joint_states_and_effort_commands") {
@@ -114,6 +115,7 @@ fn the_mujoco_plant_closes_the_loop_through_joint_states_and_effort_commands() {
     }
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("run.json");
+    let bag = dir.path().join("bag");
     let out = std::process::Command::new(ipiv())
         .args([
             "run",
@@ -123,6 +125,8 @@ fn the_mujoco_plant_closes_the_loop_through_joint_states_and_effort_commands() {
             "--sigma",
             "0.2",
         ])
+        .arg("--record")
+        .arg(&bag)
         .args([
             "--episodes",
             "3",
@@ -155,6 +159,43 @@ fn the_mujoco_plant_closes_the_loop_through_joint_states_and_effort_commands() {
     assert!(flags["decisions"].as_u64().unwrap() >= 1490, "{flags}");
     assert!(flags["flagged_fraction"].as_f64().unwrap() > 0.5, "{flags}");
     assert!(text.contains("episode 2 (seed 42): return"), "{text}");
+    // the run's bag: rosbag2's rules accept it, and `ipiv replay` scores it from the joint
+    // states and the diagnostics: the plant's own returns, and the noise flag on what the
+    // noise changed
+    let check = std::process::Command::new(std::env::var("IPIV_PYTHON").unwrap())
+        .arg(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/tests/check_rosbag2_metadata.py"
+        ))
+        .arg(&bag)
+        .output()
+        .unwrap();
+    assert!(check.status.success(), "{check:?}");
+    let replayed = dir.path().join("replay.json");
+    let r = std::process::Command::new(ipiv())
+        .arg("replay")
+        .arg(&bag)
+        .arg("--json")
+        .arg(&replayed)
+        .output()
+        .unwrap();
+    assert!(r.status.success(), "{r:?}");
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&replayed).unwrap()).unwrap();
+    let segments = doc["segments"].as_array().unwrap();
+    let scored: Vec<u64> = segments
+        .iter()
+        .map(|g| g["ret"].as_u64().unwrap())
+        .collect();
+    assert_eq!(scored, returns, "{doc}");
+    for g in segments {
+        assert_eq!(
+            g["with_truth"], g["decisions"],
+            "every decision's truth: {g}"
+        );
+        assert_eq!(g["clean"], 0, "σ = 0.2 from power-on: {g}");
+        assert!(g["theta_error_rms"].as_f64().unwrap() < 0.05, "{g}");
+    }
 }
 
 /// Two robots, two policies side by side, configured as ROS users configure nodes: one by

@@ -12,6 +12,7 @@ use crate::error::{Error, Result};
 use crate::wire::diagnostic_msgs::DiagnosticArray;
 use crate::wire::msgs::{CartPoleState, Command, Diagnostics, RosMessage};
 use crate::wire::rcl_interfaces::{Log, ParameterEvent};
+use crate::wire::robot_msgs::{Float64MultiArray, JointState};
 
 /// The MCAP magic bytes.
 const MAGIC: &[u8] = b"\x89MCAP0\r\n";
@@ -43,6 +44,10 @@ pub enum Value {
     Log(Log),
     /// `/parameter_events`.
     ParameterEvent(ParameterEvent),
+    /// A robot's joint states (true or perturbed).
+    JointState(JointState),
+    /// An effort controller's commands.
+    Efforts(Float64MultiArray),
 }
 
 impl Record {
@@ -83,6 +88,8 @@ impl Record {
             ParameterEvent::TYPE_NAME => {
                 Value::ParameterEvent(cdr::decode(&self.data).map_err(named)?)
             }
+            JointState::TYPE_NAME => Value::JointState(cdr::decode(&self.data).map_err(named)?),
+            Float64MultiArray::TYPE_NAME => Value::Efforts(cdr::decode(&self.data).map_err(named)?),
             other => return Err(named(Error::invalid("type", other.to_string()))),
         })
     }

@@ -5,13 +5,16 @@
 use crate::wire::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
 use crate::wire::msgs::{CartPoleState, Command, Diagnostics, Header, RosMessage, Time};
 use crate::wire::rcl_interfaces::{Log, Parameter, ParameterEvent, ParameterValue};
+use crate::wire::robot_msgs::{
+    Float64MultiArray, JointState, MultiArrayDimension, MultiArrayLayout,
+};
 
 /// The schema encoding rosbag2 uses for .msg definitions.
 pub const ENCODING: &str = "ros2msg";
 
-/// The type names this product records ([`crate::wire::topics::RECORDED`]), with their full
-/// schema text.
-pub fn known() -> [(&'static str, String); 6] {
+/// The type names this product records ([`crate::wire::topics::RECORDED`], and a robot's
+/// joint states and effort commands), with their full schema text.
+pub fn known() -> [(&'static str, String); 8] {
     [
         (CartPoleState::TYPE_NAME, text::<CartPoleState>()),
         (Command::TYPE_NAME, text::<Command>()),
@@ -19,7 +22,24 @@ pub fn known() -> [(&'static str, String); 6] {
         (DiagnosticArray::TYPE_NAME, diagnostic_array()),
         (Log::TYPE_NAME, log()),
         (ParameterEvent::TYPE_NAME, parameter_event()),
+        // the robot contract's (a robot run's bag: `ipiv record --robot`)
+        (JointState::TYPE_NAME, text::<JointState>()),
+        (Float64MultiArray::TYPE_NAME, float64_multi_array()),
     ]
+}
+
+/// The schema text of std_msgs/Float64MultiArray (an effort controller's commands).
+pub fn float64_multi_array() -> String {
+    compose(
+        Float64MultiArray::MSG_TEXT,
+        &[
+            ("std_msgs/MultiArrayLayout", MultiArrayLayout::MSG_TEXT),
+            (
+                "std_msgs/MultiArrayDimension",
+                MultiArrayDimension::MSG_TEXT,
+            ),
+        ],
+    )
 }
 
 /// The schema text of `type_name`, if it is one of the types this product records.

@@ -87,6 +87,14 @@ pub struct ReplayArgs {
     /// The state estimator for --redecide (the modes estimate and filtered need one).
     #[command(flatten)]
     pub estimator: crate::commands::args::EstimatorArgs,
+    /// A robot run's bag: the plant's own JointState topic (the truth).
+    #[arg(long, default_value = crate::wire::topics::JOINT_STATES, value_name = "TOPIC")]
+    pub truth: String,
+    /// A robot run's bag: the JointState topic the policy read (the noise injector's copy).
+    #[arg(long, default_value = crate::wire::topics::NOISY_JOINT_STATES, value_name = "TOPIC")]
+    pub read: String,
+    #[command(flatten)]
+    pub joints: crate::commands::node_args::JointArgs,
 }
 
 fn open(path: &std::path::Path, allow_truncated: bool) -> anyhow::Result<Bag> {
@@ -290,27 +298,14 @@ fn info(path: PathBuf) -> anyhow::Result<()> {
 }
 
 pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
-    for (flag, p) in [("--csv", &a.csv), ("--json", &a.json)] {
-        if let Some(p) = p {
-            crate::commands::args::check_output(flag, p)?;
-        }
-    }
-    let d = &a.detector;
-    if !a.redecide
-        && (d.ais.is_some()
-            || d.ais_rule.is_some()
-            || d.hold.is_some()
-            || a.estimator.kf_sigma != crate::control::KfSigma::Auto
-            || a.estimator.kf_noise != crate::env::noise::NoiseKind::Uniform
-            || a.estimator.kf_model != crate::control::Model::Learned
-            || a.estimator.kf_warmup != crate::env::noise::DEFAULT_WARMUP)
-    {
-        bail!(
-            "--ais, --ais-rule, --hold and --kf-sigma/--kf-noise/--kf-model/--kf-warmup apply with \
-             --redecide only (without it, replay reports what the bag recorded)"
-        );
-    }
+    check_replay_flags(&a)?;
     let bag = open(&a.path, a.allow_truncated)?;
+    if crate::bag::robot_replay::is_robot_bag(&bag) {
+        if a.redecide {
+            bail!("--redecide re-runs the lab contract's observations; a robot run's bag is replayed without it");
+        }
+        return replay_robot(&a, &bag);
+    }
     let m = replay::metrics(&bag)?;
     println!(
         "{}: {} episodes, {} decisions (mode {})\n",
@@ -404,6 +399,115 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
                 redecide: redecided,
             },
         )?;
+    }
+    Ok(())
+}
+
+/// Refuses the flags that do not go together in `ipiv replay`.
+fn check_replay_flags(a: &ReplayArgs) -> anyhow::Result<()> {
+    for (flag, p) in [("--csv", &a.csv), ("--json", &a.json)] {
+        if let Some(p) = p {
+            crate::commands::args::check_output(flag, p)?;
+        }
+    }
+    let d = &a.detector;
+    if !a.redecide
+        && (d.ais.is_some()
+            || d.ais_rule.is_some()
+            || d.hold.is_some()
+            || a.estimator.kf_sigma != crate::control::KfSigma::Auto
+            || a.estimator.kf_noise != crate::env::noise::NoiseKind::Uniform
+            || a.estimator.kf_model != crate::control::Model::Learned
+            || a.estimator.kf_warmup != crate::env::noise::DEFAULT_WARMUP)
+    {
+        bail!(
+            "--ais, --ais-rule, --hold and --kf-sigma/--kf-noise/--kf-model/--kf-warmup apply with \
+             --redecide only (without it, replay reports what the bag recorded)"
+        );
+    }
+    Ok(())
+}
+
+/// `ipiv replay` of a robot run's bag: its segments' returns, the noise flag against the noise
+/// the bag shows, and the filter's error against the truth.
+fn replay_robot(a: &ReplayArgs, bag: &Bag) -> anyhow::Result<()> {
+    use crate::bag::robot_replay::{segments, RobotTopicsRead};
+    let segs = segments(
+        bag,
+        &RobotTopicsRead {
+            truth: a.truth.clone(),
+            read: a.read.clone(),
+            joints: a.joints.joints(),
+        },
+    )?;
+    println!(
+        "{}: a robot run, {} segment(s) between the policy's restarts (a return: the segment's decisions, at most CartPole-v1's 500)\n",
+        bag.file.display(),
+        segs.len()
+    );
+    let mut table = String::from(
+        "| segment | return | decisions | with truth | noisy | flagged | clean | false alarms | plant-flagged | max abs θ | θ error rms | fell |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    let mut csv = String::from("segment,return,decisions,with_truth,noisy,noisy_flagged,clean,clean_flagged,plant_flagged,max_abs_theta,theta_error_rms,fell\n");
+    for g in &segs {
+        let _ = writeln!(
+            table,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.4} | {:.4} | {} |",
+            g.episode,
+            g.ret,
+            g.decisions,
+            g.with_truth,
+            g.noisy,
+            g.noisy_flagged,
+            g.clean,
+            g.clean_flagged,
+            g.plant_flagged,
+            g.max_abs_theta,
+            g.theta_error_rms,
+            g.fell
+        );
+        let _ = writeln!(
+            csv,
+            "{},{},{},{},{},{},{},{},{},{},{},{}",
+            g.episode,
+            g.ret,
+            g.decisions,
+            g.with_truth,
+            g.noisy,
+            g.noisy_flagged,
+            g.clean,
+            g.clean_flagged,
+            g.plant_flagged,
+            g.max_abs_theta,
+            g.theta_error_rms,
+            g.fell
+        );
+    }
+    println!("{table}");
+    let rets: Vec<f64> = segs.iter().map(|g| f64::from(g.ret)).collect();
+    let st = crate::agent::ReturnStats::of(&rets);
+    let sum = |f: fn(&crate::bag::robot_replay::Segment) -> u32| -> u64 {
+        segs.iter().map(|g| u64::from(f(g))).sum()
+    };
+    let pct = |n: u64, of: u64| 100.0 * n as f64 / of.max(1) as f64;
+    let (noisy, hits) = (sum(|g| g.noisy), sum(|g| g.noisy_flagged));
+    let (clean, alarms) = (sum(|g| g.clean), sum(|g| g.clean_flagged));
+    println!(
+        "return {:.2} ± {:.2} (95 % CI ± {:.2}, min {}) over {} segment(s); {} fell\nnoise flag: {hits} of {noisy} decisions on a perturbed reading ({:.1} %); {alarms} of {clean} on a clean one ({:.1} %)",
+        st.mean,
+        st.std,
+        st.ci95(),
+        st.min,
+        segs.len(),
+        segs.iter().filter(|g| g.fell).count(),
+        pct(hits, noisy),
+        pct(alarms, clean)
+    );
+    if let Some(p) = &a.csv {
+        std::fs::write(p, &csv).with_context(|| format!("writing {}", p.display()))?;
+    }
+    if let Some(p) = &a.json {
+        reports::write(p, &serde_json::json!({ "segments": segs }))?;
     }
     Ok(())
 }

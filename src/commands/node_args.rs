@@ -336,10 +336,43 @@ pub struct RecordArgs {
     /// Stop after this many seconds (default: until Ctrl-C / SIGTERM).
     #[arg(long)]
     pub duration_s: Option<f64>,
+    /// Record a robot's topics too (the robot contract's): its joint states, true and
+    /// perturbed, and its effort controller's commands.
+    #[arg(long)]
+    pub robot: bool,
+    /// A sensor_msgs/JointState topic to record with --robot (repeatable; default
+    /// /joint_states and /joint_states/noisy).
+    #[arg(long = "joint-states", requires = "robot", value_name = "TOPIC")]
+    pub joint_states: Vec<String>,
+    /// An effort controller's std_msgs/Float64MultiArray commands topic to record with
+    /// --robot (repeatable; default /effort_controller/commands).
+    #[arg(long = "commands", requires = "robot", value_name = "TOPIC")]
+    pub commands: Vec<String>,
     /// This node's part of a run plan, as `ipiv run` starts its children; the rest of the
     /// command line is then ignored.
     #[arg(long, hide = true)]
     pub plan: Option<PathBuf>,
+}
+
+impl RecordArgs {
+    /// The robot's topics to record (none without --robot), checked as it starts.
+    pub fn robot_topics(&self) -> crate::ros::tools::tap::RobotTopics {
+        if !self.robot {
+            return Default::default();
+        }
+        let or = |given: &[String], default: &[&str]| -> Vec<String> {
+            if given.is_empty() {
+                default.iter().map(|s| s.to_string()).collect()
+            } else {
+                given.to_vec()
+            }
+        };
+        use crate::wire::topics::{EFFORT_COMMANDS, JOINT_STATES, NOISY_JOINT_STATES};
+        crate::ros::tools::tap::RobotTopics {
+            joint_states: or(&self.joint_states, &[JOINT_STATES, NOISY_JOINT_STATES]),
+            commands: or(&self.commands, &[EFFORT_COMMANDS]),
+        }
+    }
 }
 
 #[derive(Debug, Clone, clap::Args)]

@@ -3,6 +3,8 @@
 //! simulator, the noise injector and the policy on `/joint_states` and an effort controller's
 //! commands — in a private network namespace unless `--host-network`; the plant scores the
 //! episodes (Gymnasium's rule on the model), and they are printed, and written with `--json`.
+//! The run is recorded (unless `--no-record`): the joint states, true and perturbed, the
+//! commands and the diagnostics, which `ipiv replay` scores.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
@@ -46,7 +48,6 @@ fn refuse_unsupported(a: &RunArgs) -> anyhow::Result<()> {
         (a.attack.is_some(), "--attack"),
         (a.secure.is_some(), "--secure"),
         (a.foxglove.is_some(), "--foxglove"),
-        (a.record.is_some(), "--record"),
         (a.respawn > 0, "--respawn"),
         (
             a.injection.fault != crate::env::fault::Fault::default(),
@@ -139,11 +140,25 @@ pub fn run(a: &RunArgs, plant: &PlantSpec) -> anyhow::Result<()> {
             .keep()
             .context("keeping the plant's summary file")?,
     };
+    // the recorder first, so that it hears the first reading (the plant waits for it)
+    let bag = (!a.no_record).then(|| {
+        a.record
+            .clone()
+            .unwrap_or_else(crate::commands::ros::default_bag_dir)
+    });
+    let mut recorder = match &bag {
+        Some(dir) => Some(spawn(&mut record_command(&exe, dir), "the recorder")?),
+        None => None,
+    };
     let mut nodes = vec![
         spawn(&mut noise_command(&exe, a), "the noise injector")?,
         spawn(&mut policy_command(&exe, a), "the policy")?,
     ];
     let mut plant_cmd = plant_command(&env, &script, a, plant, &summary_file);
+    plant_cmd.args([
+        "--joint-states-readers",
+        if bag.is_some() { "2" } else { "1" },
+    ]);
     println!(
         "ipiv run: MuJoCo plant {} ({} clock), σ = {}, {} episode(s), mode {}",
         plant.model,
@@ -162,6 +177,10 @@ pub fn run(a: &RunArgs, plant: &PlantSpec) -> anyhow::Result<()> {
     let status = plant_child.and_then(|c| wait_for(c, Duration::from_secs(a.timeout_s)));
     for n in &mut nodes {
         stop(n);
+    }
+    if let (Some(r), Some(dir)) = (&mut recorder, &bag) {
+        stop(r); // it finishes the bag
+        println!("recorded into {} (ipiv replay scores it)", dir.display());
     }
     let status = status?;
     let text = std::fs::read_to_string(&summary_file)
@@ -193,6 +212,14 @@ fn noise_command(exe: &Path, a: &RunArgs) -> Command {
         .args(["--noise", &value_name_of(a.injection.noise)])
         .args(["--warmup", &warmup.to_string()])
         .args(["--seed-base", &a.seed_base.to_string()]);
+    c
+}
+
+/// The recorder of the robot run's topics: the true and the perturbed joint states, the
+/// commands, and the node set's diagnostics, logs and parameters.
+fn record_command(exe: &Path, dir: &Path) -> Command {
+    let mut c = Command::new(exe);
+    c.args(["record", "--robot", "--out"]).arg(dir);
     c
 }
 

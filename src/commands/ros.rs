@@ -134,6 +134,7 @@ pub fn record(a: RecordArgs) -> anyhow::Result<()> {
         None => crate::ros::tools::recorder::RecordConfig {
             dds: a.dds.options()?,
             duration: duration_arg(a.duration_s)?,
+            robot: a.robot_topics(),
             out: a.out.unwrap_or_else(default_bag_dir),
             zstd: a.zstd,
         },

@@ -243,6 +243,7 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
                 .unwrap_or_else(crate::commands::ros::default_bag_dir),
             zstd: false,
             duration: None,
+            robot: Default::default(),
         }),
         view: view.map(|addr| ViewConfig {
             dds,

@@ -22,7 +22,8 @@ const FORCE_MAG: f64 = 10.0;
 const PARAM_RANGE: (f64, f64) = (0.1, 10.0);
 /// Seconds between state updates.
 pub const TAU: f64 = 0.02;
-const THETA_THRESHOLD_RADIANS: f64 = 12.0 * 2.0 * std::f64::consts::PI / 360.0;
+/// CartPole-v1 ends an episode when the pole leans further than this from upright (12°).
+pub const THETA_THRESHOLD_RADIANS: f64 = 12.0 * 2.0 * std::f64::consts::PI / 360.0;
 const X_THRESHOLD: f64 = 2.4;
 /// Gymnasium's `TimeLimit` for CartPole-v1.
 pub const MAX_EPISODE_STEPS: u32 = 500;

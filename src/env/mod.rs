@@ -10,5 +10,8 @@ pub mod order;
 pub mod plant;
 pub mod sim;
 
-pub use cartpole::{CartPole, Params, Physics, Step, MAX_EPISODE_STEPS, N_ACTIONS, OBS_DIM, TAU};
+pub use cartpole::{
+    CartPole, Params, Physics, Step, MAX_EPISODE_STEPS, N_ACTIONS, OBS_DIM, TAU,
+    THETA_THRESHOLD_RADIANS,
+};
 pub use plant::Plant;

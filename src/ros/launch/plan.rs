@@ -308,6 +308,7 @@ mod tests {
                 out: "/tmp/bag".into(),
                 zstd: true,
                 duration: Some(Duration::from_millis(2500)),
+                robot: Default::default(),
             }),
             view: Some(ViewConfig {
                 dds,

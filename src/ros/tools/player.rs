@@ -2,6 +2,7 @@
 //! order, at the recorded timing scaled by `rate` (or as fast as possible), as `ros2 bag play`
 //! does — every recorded topic with its own type and the node set's QoS.
 
+use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
 use futures::channel::mpsc::UnboundedReceiver;
@@ -12,9 +13,10 @@ use crate::error::{Error, Result};
 use crate::ros::framework::context::{node, DdsOptions};
 use crate::ros::framework::runtime;
 use crate::wire::diagnostic_msgs::DiagnosticArray;
-use crate::wire::msgs::{CartPoleState, Command, Diagnostics};
+use crate::wire::msgs::{CartPoleState, Command, Diagnostics, RosMessage};
 use crate::wire::rcl_interfaces::{Log, ParameterEvent};
-use crate::wire::topics;
+use crate::wire::robot_msgs::{Float64MultiArray, JointState};
+use crate::wire::topics::{self, Topic};
 
 /// The player's parameters.
 #[derive(Debug, Clone, PartialEq)]
@@ -61,6 +63,8 @@ pub fn play(bag: &Bag, cfg: &PlayConfig) -> Result<u64> {
         health: runtime::publisher(&ctx, &mut n, topics::ROS_DIAGNOSTICS)?,
         log: runtime::publisher(&ctx, &mut n, topics::ROSOUT)?,
         parameter_events: runtime::publisher(&ctx, &mut n, topics::PARAMETER_EVENTS)?,
+        joint_states: robot_publishers::<JointState>(&ctx, &mut n, bag)?,
+        efforts: robot_publishers::<Float64MultiArray>(&ctx, &mut n, bag)?,
     };
     _spinner = runtime::spawn_spinner(&mut n)?;
     // Readers are waited for on the node set's data topics only (a ROS 2 tool that reads the
@@ -109,6 +113,26 @@ struct Publishers {
     health: Publisher<DiagnosticArray>,
     log: Publisher<Log>,
     parameter_events: Publisher<ParameterEvent>,
+    /// A robot run's joint states and effort commands, by the names the bag has.
+    joint_states: HashMap<String, Publisher<JointState>>,
+    efforts: HashMap<String, Publisher<Float64MultiArray>>,
+}
+
+/// A publisher of `M` on each of `bag`'s topics of that type (the robot contract's, whose
+/// names are the user's).
+fn robot_publishers<M: RosMessage + serde::Serialize>(
+    ctx: &ros2_client::Context,
+    n: &mut Node,
+    bag: &Bag,
+) -> Result<HashMap<String, Publisher<M>>> {
+    let mut out = HashMap::new();
+    for (name, info) in &bag.topics {
+        if info.type_name == M::TYPE_NAME {
+            let t = Topic::<M>::named(name)?;
+            out.insert(name.clone(), runtime::publisher(ctx, n, t)?);
+        }
+    }
+    Ok(out)
 }
 
 impl Publishers {
@@ -148,6 +172,14 @@ impl Publishers {
             Value::Health(m) => self.health.publish(m).map_err(shown),
             Value::Log(m) => self.log.publish(m).map_err(shown),
             Value::ParameterEvent(m) => self.parameter_events.publish(m).map_err(shown),
+            Value::JointState(m) => (self.joint_states.get(topic))
+                .ok_or_else(|| format!("no publisher for {topic}"))?
+                .publish(m)
+                .map_err(shown),
+            Value::Efforts(m) => (self.efforts.get(topic))
+                .ok_or_else(|| format!("no publisher for {topic}"))?
+                .publish(m)
+                .map_err(shown),
         }
     }
 }

@@ -1,5 +1,6 @@
 //! The recorder node (`ipiv record`): subscribes to every topic of the node set — its data and
-//! `/diagnostics`, `/rosout`, `/parameter_events` ([`topics::RECORDED`]) — and writes a
+//! `/diagnostics`, `/rosout`, `/parameter_events` ([`topics::RECORDED`]), and on a robot run
+//! its joint states and effort commands ([`RobotTopics`]) — and writes a
 //! rosbag2 bag (see [`BagWriter`]): log time = when the sample arrived, publish time = the
 //! writer's source timestamp (the header stamp when DDS gives none). Ctrl-C or SIGTERM
 //! finishes the bag; a SIGKILL leaves everything up to the last flush (≤ 1 s old) readable.
@@ -15,7 +16,9 @@ use crate::bag::writer::{BagSummary, BagWriter, FLUSH_EVERY};
 use crate::error::Result;
 use crate::ros::framework::context::{node, DdsOptions};
 use crate::ros::framework::runtime;
-use crate::ros::tools::tap::{Tap, Tapped};
+use crate::ros::tools::tap::{RobotTopics, Tap, Tapped};
+use crate::wire::msgs::RosMessage;
+use crate::wire::robot_msgs::{Float64MultiArray, JointState};
 use crate::wire::topics;
 
 /// The recorder's parameters.
@@ -28,6 +31,9 @@ pub struct RecordConfig {
     pub zstd: bool,
     /// Stop after this long (None: until stopped).
     pub duration: Option<Duration>,
+    /// A robot's topics too (a robot run's: `--robot`).
+    #[serde(default)]
+    pub robot: RobotTopics,
 }
 
 fn ns(t: ROSTime) -> u64 {
@@ -41,12 +47,18 @@ pub fn run(cfg: &RecordConfig) -> Result<BagSummary> {
     for t in topics::RECORDED {
         bag.add_topic(t.name, t.type_name)?;
     }
+    for name in &cfg.robot.joint_states {
+        bag.add_topic(name, <JointState as RosMessage>::TYPE_NAME)?;
+    }
+    for name in &cfg.robot.commands {
+        bag.add_topic(name, <Float64MultiArray as RosMessage>::TYPE_NAME)?;
+    }
     let ctx = cfg.dds.context()?;
     // Declared before the node, so the node drops first (which tells its spinner to stop) and
     // the spinner then ends while the participant still runs ([`runtime::spawn_spinner`]).
     let _spinner;
     let mut node = node(&ctx, "recorder", ros2_client::NodeOptions::new())?;
-    let tap = Tap::new(&ctx, &mut node)?;
+    let tap = Tap::with_robot(&ctx, &mut node, &cfg.robot)?;
     _spinner = runtime::spawn_spinner(&mut node)?;
 
     enum Event {

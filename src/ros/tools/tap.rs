@@ -10,7 +10,8 @@ use crate::ros::framework::runtime;
 use crate::wire::diagnostic_msgs::DiagnosticArray;
 use crate::wire::msgs::{CartPoleState, Command, Diagnostics, Header, Time};
 use crate::wire::rcl_interfaces::{Log, ParameterEvent};
-use crate::wire::topics;
+use crate::wire::robot_msgs::{Float64MultiArray, JointState};
+use crate::wire::topics::{self, Topic};
 
 /// One sample a tap read.
 #[derive(Debug)]
@@ -35,6 +36,18 @@ pub struct Tap {
     health: Subscription<DiagnosticArray>,
     logs: Subscription<Log>,
     parameter_events: Subscription<ParameterEvent>,
+    /// A robot's joint states and effort commands, by their run-time names.
+    joint_states: Vec<(&'static str, Subscription<JointState>)>,
+    efforts: Vec<(&'static str, Subscription<Float64MultiArray>)>,
+}
+
+/// The robot contract's topics a tap observes besides [`topics::RECORDED`] (their names are
+/// the user's): joint states, true and perturbed, and effort controllers' commands.
+#[derive(Debug, Clone, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotTopics {
+    pub joint_states: Vec<String>,
+    pub commands: Vec<String>,
 }
 
 fn ns(t: ROSTime) -> u64 {
@@ -81,7 +94,31 @@ impl Tap {
     /// Observes every recorded topic on `node`, with the node set's QoS
     /// ([`runtime::subscription`]).
     pub fn new(ctx: &ros2_client::Context, node: &mut Node) -> Result<Self> {
+        Self::with_robot(ctx, node, &RobotTopics::default())
+    }
+
+    /// Observes every recorded topic and `robot`'s, these best effort (so that a sensor
+    /// driver's best-effort writer matches as well as a reliable one).
+    pub fn with_robot(
+        ctx: &ros2_client::Context,
+        node: &mut Node,
+        robot: &RobotTopics,
+    ) -> Result<Self> {
+        let mut joint_states = Vec::new();
+        for name in &robot.joint_states {
+            let t = Topic::<JointState>::named(name)?;
+            let sub = runtime::subscription_with(ctx, node, t, topics::sensor_qos())?;
+            joint_states.push((t.name, sub));
+        }
+        let mut efforts = Vec::new();
+        for name in &robot.commands {
+            let t = Topic::<Float64MultiArray>::named(name)?;
+            let sub = runtime::subscription_with(ctx, node, t, topics::sensor_qos())?;
+            efforts.push((t.name, sub));
+        }
         Ok(Self {
+            joint_states,
+            efforts,
             states: runtime::subscription(ctx, node, topics::STATE)?,
             observations: runtime::subscription(ctx, node, topics::OBSERVATION)?,
             commands: runtime::subscription(ctx, node, topics::COMMAND)?,
@@ -127,14 +164,32 @@ impl Tap {
                 time_ns(&m.stamp)
             })
         });
-        futures::stream::select_all([
-            s.boxed_local(),
-            o.boxed_local(),
-            c.boxed_local(),
-            d.boxed_local(),
-            h.boxed_local(),
-            l.boxed_local(),
-            p.boxed_local(),
-        ])
+        let joints = self.joint_states.iter().map(|(name, sub)| {
+            let name = *name;
+            (sub.async_stream())
+                .map(move |r| tapped(name, r, |m: &JointState| header_ns(&m.header)))
+                .boxed_local()
+        });
+        // the commands have no header: no publish time but DDS's
+        let efforts = self.efforts.iter().map(|(name, sub)| {
+            let name = *name;
+            (sub.async_stream())
+                .map(move |r| tapped(name, r, |_: &Float64MultiArray| 0))
+                .boxed_local()
+        });
+        futures::stream::select_all(
+            [
+                s.boxed_local(),
+                o.boxed_local(),
+                c.boxed_local(),
+                d.boxed_local(),
+                h.boxed_local(),
+                l.boxed_local(),
+                p.boxed_local(),
+            ]
+            .into_iter()
+            .chain(joints)
+            .chain(efforts),
+        )
     }
 }
