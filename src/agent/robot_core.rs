@@ -112,8 +112,9 @@ pub struct RobotCore {
     /// The newest period decided and its reading's stamp.
     newest: Option<(u32, f64)>,
     resets: u32,
-    /// A restart asked for, at the next reading.
+    /// A restart asked for, at the next reading (stamped after `asked_after`, when given).
     asked: Option<ResetCause>,
+    asked_after: Option<f64>,
     /// Decisions running whose reading the filter could not explain.
     far: Option<Far>,
 }
@@ -137,6 +138,7 @@ impl RobotCore {
             newest: None,
             resets: 0,
             asked: None,
+            asked_after: None,
             far: None,
         }
     }
@@ -151,10 +153,17 @@ impl RobotCore {
         self.resets
     }
 
-    /// The plant was put back at its start: the controllers start afresh at the next
-    /// reading, from the start prior ([`Timing::start`]).
-    pub fn reset(&mut self) {
+    /// The plant was put back at its start at `instant` (the node's time, seconds; None: now):
+    /// the controllers start afresh, from the start prior ([`Timing::start`]), at the first
+    /// reading stamped after it — not at a reading of the plant before it, still on its way.
+    pub fn reset(&mut self, instant: Option<f64>) {
         self.asked = Some(ResetCause::Asked);
+        self.asked_after = instant;
+    }
+
+    /// Whether a reset asked for waits for a reading stamped after its instant.
+    pub fn reset_pending(&self) -> bool {
+        self.asked == Some(ResetCause::Asked)
     }
 
     /// New settings: the controllers start afresh at the next reading, from that reading.
@@ -166,6 +175,7 @@ impl RobotCore {
     /// controllers start afresh at the next reading, whatever its stamp.
     pub fn clock_went_back(&mut self) {
         self.asked.get_or_insert(ResetCause::TimeBack);
+        self.asked_after = None; // an instant on the clock before it went back says nothing
     }
 
     /// Refuses a stamp further ahead of the node's clock `now_s` than the longest gap (a
@@ -199,7 +209,7 @@ impl RobotCore {
         let cause = match (self.origin, self.newest) {
             // whatever was asked before the first reading, this is the power-on
             (None, _) | (_, None) => Some(ResetCause::PowerOn),
-            _ if self.asked.is_some() => self.asked,
+            _ if self.asked.is_some() && self.asked_after.is_none_or(|t| stamp_s > t) => self.asked,
             (Some(_), Some((_, last))) if stamp_s < last - t.max_gap_s => {
                 Some(ResetCause::TimeBack)
             }
@@ -279,6 +289,7 @@ impl RobotCore {
             self.resets = self.resets.wrapping_add(1);
         }
         self.asked = None;
+        self.asked_after = None;
         self.far = None;
         self.origin = Some(stamp_s);
         self.newest = Some((0, stamp_s));
@@ -404,8 +415,11 @@ mod tests {
             decided(r.reading(2.5, &S).unwrap()),
             (0, Some(ResetCause::Gap), 0)
         );
-        r.reset();
+        r.reset(Some(2.51));
         r.restart_controllers(); // an announced reset is not taken back by new settings
+                                 // a reading from before the reset, still on its way, is the old plant's
+        assert_eq!(r.reading(2.505, &S).unwrap(), Reading::SamePeriod);
+        assert!(r.reset_pending());
         assert_eq!(
             decided(r.reading(2.52, &S).unwrap()),
             (0, Some(ResetCause::Asked), 0)

@@ -9,8 +9,6 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Mutex;
 use std::time::Instant;
 
-use ros2_client::Node;
-
 use crate::ros::framework::log_throttle::Throttle;
 use crate::wire::msgs::Time;
 
@@ -68,14 +66,16 @@ pub fn clock_went_back() -> u64 {
 }
 
 /// The node's time now: under `use_sim_time` the newest `/clock` (None before the first),
-/// else the wall's.
-pub fn now(node: &Node) -> Option<Time> {
+/// else the wall's (the system clock, as rclcpp's and ros2-client's `ROSTime::now`).
+pub fn now() -> Option<Time> {
     if use_sim_time() {
         return SIM_NOW.lock().ok().and_then(|t| *t);
     }
-    let ns = node.time_now().to_nanos();
+    let d = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .ok()?;
     Some(Time {
-        sec: ns.div_euclid(1_000_000_000) as i32,
-        nanosec: ns.rem_euclid(1_000_000_000) as u32,
+        sec: i32::try_from(d.as_secs()).ok()?,
+        nanosec: d.subsec_nanos(),
     })
 }

@@ -224,10 +224,10 @@ fn tick_loop(
     }
 }
 
-/// A header stamped with the node's clock.
-pub fn header(node: &Node, frame_id: &str) -> Header {
+/// A header stamped with the node's clock ([`crate::ros::framework::ros_time::now`]).
+pub fn header(frame_id: &str) -> Header {
     Header {
-        stamp: crate::ros::framework::ros_time::now(node).unwrap_or_default(),
+        stamp: crate::ros::framework::ros_time::now().unwrap_or_default(),
         frame_id: frame_id.to_string(),
     }
 }

@@ -1,9 +1,7 @@
-//! A `std_srvs/Trigger` service that raises a flag for a node's loop to act on (the robot
-//! policy's `~/reset`), answered at once with what the loop will do.
+//! A `std_srvs/Trigger` service that tells a node's loop to act (the robot policy's
+//! `~/reset`), answered at once with what the loop will do.
 
 use std::pin::pin;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 
 use futures::StreamExt;
 use ros2_client::service::Server;
@@ -19,12 +17,12 @@ pub struct TriggerService {
     _serving: ServiceThread,
 }
 
-/// Offers `~/<base>` on `node`: each call sets `flag` and is answered `success` with
-/// `message`.
+/// Offers `~/<base>` on `node`: each call runs `on_call` (on the service's thread, before the
+/// answer) and is answered `success` with `message`.
 pub fn serve(
     node: &mut Node,
     base: &str,
-    flag: Arc<AtomicBool>,
+    on_call: impl Fn() + Send + 'static,
     message: &str,
 ) -> Result<TriggerService> {
     let fq = node.fully_qualified_name();
@@ -48,7 +46,7 @@ pub fn serve(
             let mut requests = pin!(server.receive_request_stream().take_until(stop));
             while let Some(r) = requests.next().await {
                 let Ok((id, _)) = r else { continue };
-                flag.store(true, Ordering::SeqCst);
+                on_call();
                 let answer = TriggerResponse {
                     success: true,
                     message: message.clone(),

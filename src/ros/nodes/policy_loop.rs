@@ -83,7 +83,7 @@ impl<'a> PolicyLoop<'a> {
         {
             Some(c) => c.clone(),
             None => Command::new(
-                runtime::header(self.node, "cartpole"),
+                runtime::header("cartpole"),
                 obs.episode,
                 obs.step,
                 decision.action,
@@ -94,7 +94,7 @@ impl<'a> PolicyLoop<'a> {
 
     /// A new decision: its command, its diagnostics, its counts.
     fn decided(&mut self, obs: &CartPoleState, decision: &Decision, invalid: bool) {
-        let header = runtime::header(self.node, "cartpole");
+        let header = runtime::header("cartpole");
         let cmd = Command::new(header.clone(), obs.episode, obs.step, decision.action);
         self.publish_command(cmd.clone());
         let diag = Diagnostics::from_decision(

@@ -16,7 +16,6 @@
 //! going back restarts the controllers; decisions whose commands topic has no reader are
 //! counted and warned of (at most once a second).
 
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
 use ros2_client::{Node, Publisher};
@@ -42,7 +41,7 @@ pub fn run(cfg: &PolicyConfig, robot: &RobotContract) -> Result<()> {
     robot.validate()?;
     let (initial, controller, reference) = policy_config::initial(cfg)?;
     let shared = Arc::new(Mutex::new(initial));
-    let reset_asked = Arc::new(AtomicBool::new(false));
+    let reset_asked: Arc<Mutex<Option<ResetAsked>>> = Arc::default();
     let mut reset_service = None;
     let mut sk = NodeSkeleton::new(
         Identity {
@@ -54,11 +53,18 @@ pub fn run(cfg: &PolicyConfig, robot: &RobotContract) -> Result<()> {
         PolicyHealth::new(&cfg.controller, &cfg.selection),
         |node| {
             let p = parameters::serve(node, &shared, cfg.backup.is_some(), &cfg.controller)?;
+            let asked = reset_asked.clone();
             reset_service = Some(trigger::serve(
                 node,
                 "reset",
-                reset_asked.clone(),
-                "the filter and the selector restart at the next reading",
+                move || {
+                    let at = ResetAsked {
+                        instant: ros_time::now(),
+                        received: std::time::Instant::now(),
+                    };
+                    *asked.lock().unwrap_or_else(|e| e.into_inner()) = Some(at);
+                },
+                "the filter and the selector restart at the next reading stamped after this call",
             )?);
             Ok(p)
         },
@@ -89,6 +95,7 @@ pub fn run(cfg: &PolicyConfig, robot: &RobotContract) -> Result<()> {
         settings: initial,
         wanted: shared,
         reset_asked,
+        reset_since: None,
         health: sk.health.clone(),
         node: sk.node(),
         commands,
@@ -113,8 +120,11 @@ struct RobotPolicyLoop<'a> {
     core: RobotCore,
     settings: Settings,
     wanted: Arc<Mutex<Settings>>,
-    /// `~/reset` was called.
-    reset_asked: Arc<AtomicBool>,
+    /// `~/reset` was called (the newest call).
+    reset_asked: Arc<Mutex<Option<ResetAsked>>>,
+    /// When the reset being waited for was asked (its readings are stamped by a clock behind
+    /// this node's if it waits long).
+    reset_since: Option<std::time::Instant>,
     health: Shared<PolicyHealth>,
     node: &'a Node,
     commands: Publisher<Float64MultiArray>,
@@ -128,6 +138,17 @@ struct RobotPolicyLoop<'a> {
     clock_back: u64,
     heard: Heard,
 }
+
+/// A `~/reset` call: the node's time and the wall's monotonic clock when it came.
+#[derive(Debug, Clone, Copy)]
+struct ResetAsked {
+    instant: Option<Time>,
+    received: std::time::Instant,
+}
+
+/// How long a reset waits for a reading stamped after its call before it takes the next
+/// reading whatever its stamp (a sensor whose clock is behind the node's).
+const RESET_WAIT: std::time::Duration = std::time::Duration::from_millis(100);
 
 /// Whether the effort commands have a reader, looked up at most once a
 /// [`Heard::EVERY`] (the lookup walks the participant's discovered readers).
@@ -203,6 +224,27 @@ impl RobotPolicyLoop<'_> {
         health::update(&self.health, |h| h.decided(decision, false, &selection));
     }
 
+    /// Takes a `~/reset` call to the core: the controllers restart at the first reading
+    /// stamped after the call, or after [`RESET_WAIT`] at the next one.
+    fn follow_reset(&mut self) {
+        let asked = (self.reset_asked.lock())
+            .map(|mut a| a.take())
+            .unwrap_or_else(|mut e| e.get_mut().take());
+        if let Some(a) = asked {
+            let instant = a.instant.map(|t| runtime::time_ns(&t) as f64 * 1e-9);
+            self.core.reset(instant);
+            self.reset_since = Some(a.received);
+        }
+        match self.reset_since {
+            Some(_) if !self.core.reset_pending() => self.reset_since = None,
+            Some(at) if at.elapsed() > RESET_WAIT => {
+                self.core.reset(None);
+                self.reset_since = None;
+            }
+            _ => {}
+        }
+    }
+
     /// A dropped reading: counted (`stale`: as such, else as refused), and said at most once
     /// a second.
     fn dropped(&mut self, why: &str, stale: bool) {
@@ -237,9 +279,7 @@ impl NodeLoop for RobotPolicyLoop<'_> {
             self.settings = s;
             self.core.restart_controllers();
         }
-        if self.reset_asked.swap(false, Ordering::SeqCst) {
-            self.core.reset();
-        }
+        self.follow_reset();
         let clock_back = ros_time::clock_went_back();
         if clock_back != self.clock_back {
             health::update(&self.health, |h| {
@@ -257,7 +297,7 @@ impl NodeLoop for RobotPolicyLoop<'_> {
         };
         // A zero stamp is `ros2 topic pub`'s, or under use_sim_time a simulator's first instant.
         let unstamped = msg.header.stamp == Time::default();
-        let stamp = match (unstamped, ros_time::now(self.node)) {
+        let stamp = match (unstamped, ros_time::now()) {
             (false, _) => msg.header.stamp,
             (true, Some(now)) => now,
             (true, None) => {
@@ -275,7 +315,7 @@ impl NodeLoop for RobotPolicyLoop<'_> {
             return Flow::Continue;
         }
         let seconds = runtime::time_ns(&stamp) as f64 * 1e-9;
-        let now = ros_time::now(self.node).map(|t| runtime::time_ns(&t) as f64 * 1e-9);
+        let now = ros_time::now().map(|t| runtime::time_ns(&t) as f64 * 1e-9);
         if let Some(Err(e)) = now.map(|now| self.core.check_not_ahead(seconds, now)) {
             self.dropped(&e.to_string(), false);
             return Flow::Continue;

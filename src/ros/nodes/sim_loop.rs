@@ -7,7 +7,7 @@
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use ros2_client::{Node, Publisher};
+use ros2_client::Publisher;
 
 use crate::env::sim::SimCore;
 use crate::env::Plant;
@@ -20,26 +20,24 @@ use crate::wire::msgs::{CartPoleState, Command, Header};
 use crate::wire::topics;
 
 /// The simulator node's state between events.
-pub struct SimLoop<'a> {
+pub struct SimLoop {
     pub clock: SimClock,
     /// What its parameters set.
     pub plant: Arc<Mutex<Plant>>,
     pub health: Shared<SimHealth>,
     /// When it was first active: the run's time counts from there.
     pub started: Option<Instant>,
-    node: &'a Node,
     states: Publisher<CartPoleState>,
     /// The (episode, step) last published and the header it went out with.
     stamped: Option<((u32, u32), Header)>,
     latency_at: Instant,
 }
 
-impl<'a> SimLoop<'a> {
+impl SimLoop {
     pub fn new(
         clock: SimClock,
         plant: Arc<Mutex<Plant>>,
         health: Shared<SimHealth>,
-        node: &'a Node,
         states: Publisher<CartPoleState>,
     ) -> Self {
         Self {
@@ -47,7 +45,6 @@ impl<'a> SimLoop<'a> {
             plant,
             health,
             started: None,
-            node,
             states,
             stamped: None,
             latency_at: Instant::now(),
@@ -62,9 +59,9 @@ impl<'a> SimLoop<'a> {
                 self.clock.sim.set_plant(*p);
             }
         }
-        let (node, states, stamped) = (self.node, &self.states, &mut self.stamped);
+        let (states, stamped) = (&self.states, &mut self.stamped);
         let flow = f(&mut self.clock, &mut |sim: &SimCore| {
-            publish(node, states, stamped, sim)
+            publish(states, stamped, sim)
         });
         if let Ok(mut h) = self.health.lock() {
             let with_latency = self.latency_at.elapsed() > health::PERIOD / 2;
@@ -80,7 +77,6 @@ impl<'a> SimLoop<'a> {
 /// Publishes the simulator's current state: stamped now, or, sent again, with the stamp it was
 /// first sent with (`stamped`: the last state's (episode, step) and header).
 fn publish(
-    node: &Node,
     states: &Publisher<CartPoleState>,
     stamped: &mut Option<((u32, u32), Header)>,
     sim: &SimCore,
@@ -90,7 +86,7 @@ fn publish(
     let header = match stamped {
         Some((k, h)) if *k == key => h.clone(),
         _ => {
-            let h = runtime::header(node, "cartpole");
+            let h = runtime::header("cartpole");
             *stamped = Some((key, h.clone()));
             h
         }
@@ -101,7 +97,7 @@ fn publish(
     }
 }
 
-impl NodeLoop for SimLoop<'_> {
+impl NodeLoop for SimLoop {
     type Input = Command;
 
     fn on_input(&mut self, cmd: Command) -> Flow {
@@ -124,9 +120,8 @@ impl NodeLoop for SimLoop<'_> {
     fn on_activate(&mut self) {
         self.started.get_or_insert_with(Instant::now);
         self.clock.resume();
-        let (node, states, stamped) = (self.node, &self.states, &mut self.stamped);
-        self.clock
-            .publish(&mut |sim| publish(node, states, stamped, sim));
+        let (states, stamped) = (&self.states, &mut self.stamped);
+        self.clock.publish(&mut |sim| publish(states, stamped, sim));
     }
 
     fn on_deactivate(&mut self) {

@@ -95,7 +95,7 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
     let probe = matches!(cfg.clock, Clock::RealTime { .. })
         .then(|| crate::ros::framework::floor::Probe::start(clock.period()));
     let period = clock.period();
-    let mut logic = SimLoop::new(clock, plant, health, sk.node(), state_pub);
+    let mut logic = SimLoop::new(clock, plant, health, state_pub);
     sk.run_loop(
         stop,
         &command_sub,
