@@ -224,7 +224,7 @@ impl Monitor {
                 // a firing that flags (one the filter vetoed as a clean sensor's does not,
                 // unless within the hold of an earlier one: as offline)
                 fired: d.flagged
-                    && ((d.statistic.is_finite() && d.statistic > d.ais)
+                    && (crate::agent::detector::fires(d.statistic, d.ais)
                         || crate::agent::selection::forces_flag(
                             d.mode.parse().ok(),
                             d.invalid_input,

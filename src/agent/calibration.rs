@@ -127,16 +127,8 @@ impl Calibration {
     /// Checks what a detector would use: every width and threshold finite and > 0, the budget
     /// a share in (0, 1). A file edited or written by a diverged training fails here, by name.
     pub fn validate(&self) -> Result<()> {
-        let positive = |field: &str, v: f64| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(Error::invalid(
-                    field,
-                    format!("{} (must be a finite number > 0)", crate::error::shown(v)),
-                ))
-            }
-        };
+        // each is a threshold some AIS rule tests against
+        let positive = crate::agent::detector::check_ais;
         positive("mean_width", self.mean_width)?;
         for (name, v) in [
             ("p50", self.p50),

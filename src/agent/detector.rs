@@ -29,6 +29,25 @@ pub fn widest(width: &[f32; N_ACTIONS]) -> f64 {
     width.iter().map(|&w| f64::from(w)).fold(f64::MIN, f64::max)
 }
 
+/// The AIS's rule, for every threshold a detector may test (a selection's AIS, a calibration's
+/// widths and budgeted thresholds): a finite number > 0, refused naming `field`.
+pub fn check_ais(field: &str, ais: f64) -> Result<()> {
+    if ais.is_finite() && ais > 0.0 {
+        return Ok(());
+    }
+    Err(crate::error::Error::invalid(
+        field,
+        format!("{} (must be a finite number > 0)", crate::error::shown(ais)),
+    ))
+}
+
+/// Whether a step whose statistic is `statistic` is flagged against `ais`: the flag's rule,
+/// which the offline detector and the monitor of a recorded run both apply. A non-finite
+/// statistic never flags.
+pub fn fires(statistic: f64, ais: f64) -> bool {
+    statistic.is_finite() && statistic > ais
+}
+
 /// A per-episode detector; [`Detector::reset`] at every episode start.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Detector {
@@ -67,7 +86,7 @@ impl Detector {
     /// statistic never flags.
     pub fn update(&mut self, width: &[f32; N_ACTIONS]) -> (f64, bool) {
         let s = self.statistic(width);
-        (s, s.is_finite() && s > self.ais)
+        (s, fires(s, self.ais))
     }
 
     /// Forgets the episode.

@@ -145,15 +145,7 @@ impl SelectionConfig {
 
     /// Checks every field, naming the first bad one.
     pub fn validate(&self) -> Result<()> {
-        if !(self.ais.is_finite() && self.ais > 0.0) {
-            return Err(Error::invalid(
-                "ais",
-                format!(
-                    "{} (must be a finite number > 0)",
-                    crate::error::shown(self.ais)
-                ),
-            ));
-        }
+        crate::agent::detector::check_ais("ais", self.ais)?;
         if self.window > crate::env::MAX_EPISODE_STEPS as usize {
             return Err(Error::invalid(
                 "window",
