@@ -2,7 +2,7 @@
 //!
 //! Crate map (dependencies point inward; tests/module_graph.rs checks that every module named
 //! here exists and that every top-level module is named):
-//! - [`env`]: Gymnasium-exact CartPole-v1; [`env::noise`]: seeded observation noise;
+//! - [`env`](mod@env): Gymnasium-exact CartPole-v1; [`env::noise`]: seeded observation noise;
 //!   [`env::fault`]: sensor faults beyond it; [`env::plant`]: the plant's physics, drawn or
 //!   changed; [`env::sim`]: the simulator and noise-injector cores the nodes and the evaluation
 //!   share; [`env::order`]: how their inputs are ordered.

@@ -109,7 +109,7 @@ pub struct RunArgs {
     pub attack: Option<crate::agent::attack::AttackSpec>,
     /// Run on the robot contract with a MuJoCo plant in place of the simulator (--json FILE:
     /// the plant's summary):
-    /// mujoco[:MODEL], MODEL one of cartpole (dm_control's, the default), long-heavy, damped,
+    /// `mujoco[:MODEL]`, MODEL one of cartpole (dm_control's, the default), long-heavy, damped,
     /// weak-motor, short-weak, or an MJCF file. The plant publishes /joint_states and takes an
     /// effort controller's commands; the noise injector and the policy speak the same topics;
     /// --clock lockstep runs it in sim time (as fast as the loop answers), real-time on the

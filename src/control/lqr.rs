@@ -1,5 +1,5 @@
 //! The LQR controller: the discrete algebraic Riccati equation solved by doubling on CartPole's
-//! linearised dynamics ([`Physics::linearised_upright`]); CartPole's action is the sign of the
+//! linearised dynamics ([`crate::env::Physics::linearised_upright`]); CartPole's action is the sign of the
 //! LQR force (push right when u = −K s > 0), so any stabilising gain is bang-bang here.
 
 use nalgebra::{Matrix4, RowVector4, Vector4};

@@ -20,7 +20,7 @@ pub struct Scenario {
     pub sigma: f64,
     /// A [`Fault`] spec.
     pub fault: &'static str,
-    /// A [`Params::parse`] spec (empty: Gymnasium's).
+    /// A [`crate::env::Params::parse`] spec (empty: Gymnasium's).
     pub physics: &'static str,
     /// A [`crate::env::plant::Draw::parse`] spec (empty: not drawn).
     pub draw: &'static str,

@@ -1,6 +1,6 @@
 //! The policy node: IPIV-DQN with a PI-triggered selection mode. Subscribes to the perturbed
 //! state (`/cartpole/observation`), publishes the command (`/cartpole/command`) and what it saw
-//! and decided (`/ipiv/diagnostics`) for every step — the same [`PiController`] the offline
+//! and decided (`/ipiv/diagnostics`) for every step — the same [`crate::agent::PiController`] the offline
 //! evaluation runs.
 //!
 //! ROS parameters, settable at run time ([`crate::ros::nodes::policy_parameters`]): `mode`, `ais` and

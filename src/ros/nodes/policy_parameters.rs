@@ -13,7 +13,7 @@ use crate::control::{KalmanFilter, KfSigma};
 use crate::error::Result;
 
 /// What the policy's ROS parameters set: the selection, and what its filter is told about the
-/// noise (None: the node runs no filter — only a [`PolicyConfig`] built without one; the
+/// noise (None: the node runs no filter — only a [`crate::ros::nodes::policy_config::PolicyConfig`] built without one; the
 /// command line always gives it one).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Settings {
