@@ -307,182 +307,198 @@ impl Config {
 
     /// Checks every field's domain; the error names the first offending field.
     pub fn validate(&self) -> Result<()> {
-        let t = &self.train;
-        check(
-            !self.net.hidden.is_empty() && self.net.hidden.len() <= 16,
-            "net.hidden",
-            format!("{:?}", self.net.hidden),
-            "1 to 16 hidden layers",
-        )?;
-        for (i, &w) in self.net.hidden.iter().enumerate() {
-            check(
-                (1..=MAX_HIDDEN).contains(&w),
-                &format!("net.hidden[{i}]"),
-                w,
-                &format!("widths must be in [1, {MAX_HIDDEN}]"),
-            )?;
-        }
-        check_f(
-            crate::env::noise::is_sigma(t.obs_noise_max),
-            "train.obs_noise_max",
-            t.obs_noise_max,
-            &format!(
-                "must be a noise scale in {}",
-                crate::env::noise::sigma_range()
-            ),
-        )?;
-        check(
-            t.total_steps > 0,
-            "train.total_steps",
-            t.total_steps,
-            "must be ≥ 1",
-        )?;
-        check(
-            t.learning_starts < t.total_steps,
-            "train.learning_starts",
-            t.learning_starts,
-            "must be < train.total_steps (updates start after it)",
-        )?;
-        check(
-            t.batch_size > 0,
-            "train.batch_size",
-            t.batch_size,
-            "must be ≥ 1",
-        )?;
-        check(
-            t.buffer_size >= t.batch_size && t.buffer_size <= MAX_BUFFER,
-            "train.buffer_size",
-            t.buffer_size,
-            &format!("must be in [train.batch_size, {MAX_BUFFER}]"),
-        )?;
-        check_f(
-            t.lr > 0.0 && t.lr <= 10.0,
-            "train.lr",
-            t.lr,
-            "must be in (0, 10]",
-        )?;
-        check_f(
-            (0.0..1.0).contains(&t.gamma),
-            "train.gamma",
-            t.gamma,
-            "must be in [0, 1)",
-        )?;
-        check(
-            t.train_freq > 0 && t.train_freq <= t.total_steps,
-            "train.train_freq",
-            t.train_freq,
-            "must be in [1, train.total_steps]",
-        )?;
-        check(
-            (1..=100_000).contains(&t.gradient_steps),
-            "train.gradient_steps",
-            t.gradient_steps,
-            "must be in [1, 100000]",
-        )?;
-        check(
-            t.target_update_interval > 0 && t.target_update_interval <= t.total_steps,
-            "train.target_update_interval",
-            t.target_update_interval,
-            "must be in [1, train.total_steps]",
-        )?;
-        for (name, v) in [
-            ("train.eps_start", t.eps_start),
-            ("train.eps_end", t.eps_end),
-        ] {
-            check_f((0.0..=1.0).contains(&v), name, v, "must be in [0, 1]")?;
-        }
-        check_f(
-            t.eps_fraction > 0.0 && t.eps_fraction <= 1.0,
-            "train.eps_fraction",
-            t.eps_fraction,
-            "must be in (0, 1]",
-        )?;
-        check_f(
-            t.grad_clip_norm > 0.0,
-            "train.grad_clip_norm",
-            t.grad_clip_norm,
-            "must be a finite number > 0",
-        )?;
-        check(
-            t.eval_interval > 0,
-            "train.eval_interval",
-            t.eval_interval,
-            "must be ≥ 1",
-        )?;
-        check(
-            (1..=10_000).contains(&t.eval_episodes),
-            "train.eval_episodes",
-            t.eval_episodes,
-            "must be in [1, 10000]",
-        )?;
-        check_f(
-            (0.0..=500.0).contains(&t.stop_return),
-            "train.stop_return",
-            t.stop_return,
-            "a return in [0, 500]; 0 disables",
-        )?;
-        let p = &self.ipiv;
-        check_f(
-            p.alpha > 0.0 && p.alpha < 1.0,
-            "ipiv.alpha",
-            p.alpha,
-            "must be in (0, 1)",
-        )?;
-        check_f(
-            (0.0..=1.0).contains(&p.beta),
-            "ipiv.beta",
-            p.beta,
-            "must be in [0, 1]",
-        )?;
-        // CartPole's Q values lie in [0, 100]: 1e6 leaves any sensible setting room and keeps
-        // f32 far from overflow.
-        check_f(
-            (0.0..=1e6).contains(&p.lambda),
-            "ipiv.lambda",
-            p.lambda,
-            "must be in [0, 1e6]",
-        )?;
-        check_f(
-            p.soften > 0.0 && p.soften <= 1e6,
-            "ipiv.soften",
-            p.soften,
-            "must be in (0, 1e6]",
-        )?;
-        check_f(p.u0.abs() <= 1e6, "ipiv.u0", p.u0, "must be in [−1e6, 1e6]")?;
-        check_f(p.l0.abs() <= 1e6, "ipiv.l0", p.l0, "must be in [−1e6, 1e6]")?;
-        check(
-            p.u0 > p.l0,
-            "ipiv.u0",
-            crate::error::shown(p.u0),
-            "must be greater than ipiv.l0",
-        )?;
-        let s = &self.sa_dqn;
-        check_f(
-            (0.0..=1e6).contains(&s.kappa),
-            "sa_dqn.kappa",
-            s.kappa,
-            "must be in [0, 1e6]",
-        )?;
-        check_f(
-            (0.0..=10.0).contains(&s.epsilon),
-            "sa_dqn.epsilon",
-            s.epsilon,
-            "must be in [0, 10] (raw observation units)",
-        )?;
-        check(
-            s.pgd_steps <= 1000,
-            "sa_dqn.pgd_steps",
-            s.pgd_steps,
-            "must be ≤ 1000",
-        )?;
-        check_f(
-            (0.0..=1e6).contains(&s.margin_c),
-            "sa_dqn.margin_c",
-            s.margin_c,
-            "must be in [0, 1e6]",
-        )?;
-        Ok(())
+        check_net(&self.net)?;
+        check_train(&self.train)?;
+        check_ipiv(&self.ipiv)?;
+        check_sa_dqn(&self.sa_dqn)
     }
+}
+
+fn check_net(net: &NetConfig) -> Result<()> {
+    check(
+        !net.hidden.is_empty() && net.hidden.len() <= 16,
+        "net.hidden",
+        format!("{:?}", net.hidden),
+        "1 to 16 hidden layers",
+    )?;
+    for (i, &w) in net.hidden.iter().enumerate() {
+        check(
+            (1..=MAX_HIDDEN).contains(&w),
+            &format!("net.hidden[{i}]"),
+            w,
+            &format!("widths must be in [1, {MAX_HIDDEN}]"),
+        )?;
+    }
+    Ok(())
+}
+
+fn check_train(t: &TrainConfig) -> Result<()> {
+    check_f(
+        crate::env::noise::is_sigma(t.obs_noise_max),
+        "train.obs_noise_max",
+        t.obs_noise_max,
+        &format!(
+            "must be a noise scale in {}",
+            crate::env::noise::sigma_range()
+        ),
+    )?;
+    check(
+        t.total_steps > 0,
+        "train.total_steps",
+        t.total_steps,
+        "must be ≥ 1",
+    )?;
+    check(
+        t.learning_starts < t.total_steps,
+        "train.learning_starts",
+        t.learning_starts,
+        "must be < train.total_steps (updates start after it)",
+    )?;
+    check(
+        t.batch_size > 0,
+        "train.batch_size",
+        t.batch_size,
+        "must be ≥ 1",
+    )?;
+    check(
+        t.buffer_size >= t.batch_size && t.buffer_size <= MAX_BUFFER,
+        "train.buffer_size",
+        t.buffer_size,
+        &format!("must be in [train.batch_size, {MAX_BUFFER}]"),
+    )?;
+    check_f(
+        t.lr > 0.0 && t.lr <= 10.0,
+        "train.lr",
+        t.lr,
+        "must be in (0, 10]",
+    )?;
+    check_f(
+        (0.0..1.0).contains(&t.gamma),
+        "train.gamma",
+        t.gamma,
+        "must be in [0, 1)",
+    )?;
+    check(
+        t.train_freq > 0 && t.train_freq <= t.total_steps,
+        "train.train_freq",
+        t.train_freq,
+        "must be in [1, train.total_steps]",
+    )?;
+    check(
+        (1..=100_000).contains(&t.gradient_steps),
+        "train.gradient_steps",
+        t.gradient_steps,
+        "must be in [1, 100000]",
+    )?;
+    check(
+        t.target_update_interval > 0 && t.target_update_interval <= t.total_steps,
+        "train.target_update_interval",
+        t.target_update_interval,
+        "must be in [1, train.total_steps]",
+    )?;
+    for (name, v) in [
+        ("train.eps_start", t.eps_start),
+        ("train.eps_end", t.eps_end),
+    ] {
+        check_f((0.0..=1.0).contains(&v), name, v, "must be in [0, 1]")?;
+    }
+    check_f(
+        t.eps_fraction > 0.0 && t.eps_fraction <= 1.0,
+        "train.eps_fraction",
+        t.eps_fraction,
+        "must be in (0, 1]",
+    )?;
+    check_f(
+        t.grad_clip_norm > 0.0,
+        "train.grad_clip_norm",
+        t.grad_clip_norm,
+        "must be a finite number > 0",
+    )?;
+    check(
+        t.eval_interval > 0,
+        "train.eval_interval",
+        t.eval_interval,
+        "must be ≥ 1",
+    )?;
+    check(
+        (1..=10_000).contains(&t.eval_episodes),
+        "train.eval_episodes",
+        t.eval_episodes,
+        "must be in [1, 10000]",
+    )?;
+    check_f(
+        (0.0..=500.0).contains(&t.stop_return),
+        "train.stop_return",
+        t.stop_return,
+        "a return in [0, 500]; 0 disables",
+    )?;
+    Ok(())
+}
+
+fn check_ipiv(p: &IpivConfig) -> Result<()> {
+    check_f(
+        p.alpha > 0.0 && p.alpha < 1.0,
+        "ipiv.alpha",
+        p.alpha,
+        "must be in (0, 1)",
+    )?;
+    check_f(
+        (0.0..=1.0).contains(&p.beta),
+        "ipiv.beta",
+        p.beta,
+        "must be in [0, 1]",
+    )?;
+    // CartPole's Q values lie in [0, 100]: 1e6 leaves any sensible setting room and keeps
+    // f32 far from overflow.
+    check_f(
+        (0.0..=1e6).contains(&p.lambda),
+        "ipiv.lambda",
+        p.lambda,
+        "must be in [0, 1e6]",
+    )?;
+    check_f(
+        p.soften > 0.0 && p.soften <= 1e6,
+        "ipiv.soften",
+        p.soften,
+        "must be in (0, 1e6]",
+    )?;
+    check_f(p.u0.abs() <= 1e6, "ipiv.u0", p.u0, "must be in [−1e6, 1e6]")?;
+    check_f(p.l0.abs() <= 1e6, "ipiv.l0", p.l0, "must be in [−1e6, 1e6]")?;
+    check(
+        p.u0 > p.l0,
+        "ipiv.u0",
+        crate::error::shown(p.u0),
+        "must be greater than ipiv.l0",
+    )?;
+    Ok(())
+}
+
+fn check_sa_dqn(s: &SaDqnConfig) -> Result<()> {
+    check_f(
+        (0.0..=1e6).contains(&s.kappa),
+        "sa_dqn.kappa",
+        s.kappa,
+        "must be in [0, 1e6]",
+    )?;
+    check_f(
+        (0.0..=10.0).contains(&s.epsilon),
+        "sa_dqn.epsilon",
+        s.epsilon,
+        "must be in [0, 10] (raw observation units)",
+    )?;
+    check(
+        s.pgd_steps <= 1000,
+        "sa_dqn.pgd_steps",
+        s.pgd_steps,
+        "must be ≤ 1000",
+    )?;
+    check_f(
+        (0.0..=1e6).contains(&s.margin_c),
+        "sa_dqn.margin_c",
+        s.margin_c,
+        "must be in [0, 1e6]",
+    )?;
+    Ok(())
 }
 
 #[cfg(test)]

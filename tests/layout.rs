@@ -1,7 +1,7 @@
-//! The layout's size limits, which keep the node set readable: each node's file (`*_node.rs`:
-//! its config and its wiring on the skeleton) stays within 120 lines, and no function of the
-//! command layer (`src/commands/`) or the launcher (`src/ros/launch/`) grows past 120 lines —
-//! what does not fit goes to a function or a file of its own.
+//! The layout's size limits, which keep the code readable: each node's file (`*_node.rs`: its
+//! config and its wiring on the skeleton) stays within 120 lines, and no function anywhere in
+//! `src/` grows past 120 lines outside its unit tests — what does not fit goes to a function or
+//! a file of its own.
 
 use std::path::{Path, PathBuf};
 
@@ -91,12 +91,67 @@ fn functions(text: &str) -> Vec<(String, usize)> {
     out
 }
 
-/// The functions of the files in `dirs` longer than [`LIMIT`], as "file: fn (lines)".
+/// `text` without its `#[cfg(test)]` modules (each cut out by its braces; what follows one
+/// is kept).
+fn without_tests(text: &str) -> String {
+    let lines: Vec<&str> = text.lines().collect();
+    let mut out = Vec::new();
+    let mut k = 0;
+    while k < lines.len() {
+        let is_test_mod = lines[k].trim() == "#[cfg(test)]"
+            && lines
+                .get(k + 1)
+                .is_some_and(|l| l.trim_start().starts_with("mod ") && l.contains('{'));
+        if !is_test_mod {
+            out.push(lines[k]);
+            k += 1;
+            continue;
+        }
+        let mut depth = 0usize;
+        k += 1;
+        while k < lines.len() {
+            let (open, close) = braces_of(lines[k]);
+            depth = (depth + open).saturating_sub(close);
+            k += 1;
+            if depth == 0 {
+                break;
+            }
+        }
+    }
+    out.join("\n")
+}
+
+/// Every directory under `src/`.
+fn source_dirs() -> Vec<String> {
+    fn walk(d: &Path, out: &mut Vec<String>) {
+        out.push(
+            d.strip_prefix(root())
+                .unwrap()
+                .to_string_lossy()
+                .to_string(),
+        );
+        let mut subs: Vec<PathBuf> = std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.is_dir())
+            .collect();
+        subs.sort();
+        for p in subs {
+            walk(&p, out);
+        }
+    }
+    let mut dirs = Vec::new();
+    walk(&root().join("src"), &mut dirs);
+    dirs
+}
+
+/// The functions of the files in `dirs` longer than [`LIMIT`] outside their unit tests, as
+/// "file: fn (lines)".
 fn long_functions(dirs: &[&str]) -> Vec<String> {
     let mut long = Vec::new();
     for dir in dirs {
         for path in rust_files(&root().join(dir)) {
-            let text = std::fs::read_to_string(&path).unwrap();
+            let text = without_tests(&std::fs::read_to_string(&path).unwrap());
             for (name, n) in functions(&text) {
                 if n > LIMIT {
                     long.push(format!("{}: {name} ({n} lines)", path.display()));
@@ -108,8 +163,11 @@ fn long_functions(dirs: &[&str]) -> Vec<String> {
 }
 
 #[test]
-fn no_command_or_launcher_function_is_over_120_lines() {
-    let long = long_functions(&["src/commands", "src/ros/launch"]);
+fn no_function_in_src_is_over_120_lines() {
+    let dirs = source_dirs();
+    assert!(dirs.len() > 10, "the walk found few directories: {dirs:?}");
+    let dirs: Vec<&str> = dirs.iter().map(String::as_str).collect();
+    let long = long_functions(&dirs);
     assert!(long.is_empty(), "over {LIMIT} lines: {long:?}");
 }
 
@@ -148,5 +206,21 @@ fn the_length_scan_finds_a_long_function() {
     assert_eq!(
         got,
         vec![("short".to_string(), 1), ("long".to_string(), LIMIT + 1)]
+    );
+}
+
+/// A unit-test module is left out, and the code after it is still measured.
+#[test]
+fn the_scan_skips_test_modules_but_not_what_follows_them() {
+    let body: String = (0..LIMIT)
+        .map(|k| format!("    let x{k} = {k};\n"))
+        .collect();
+    let text = format!(
+        "fn a() {{}}\n#[cfg(test)]\nmod tests {{\n    fn long_test() {{\n{body}    }}\n}}\nfn after() {{\n{body}}}\n"
+    );
+    let names: Vec<(String, usize)> = functions(&without_tests(&text));
+    assert_eq!(
+        names,
+        vec![("a".to_string(), 1), ("after".to_string(), LIMIT + 2)]
     );
 }

@@ -137,7 +137,7 @@ pub fn segments(bag: &Bag, t: &RobotTopicsRead) -> Result<Vec<Segment>> {
         }
     }
     for seg in by_episode.values_mut() {
-        seg.ret = seg.decisions.min(crate::env::MAX_EPISODE_STEPS as u32);
+        seg.ret = seg.decisions.min(crate::env::MAX_EPISODE_STEPS);
     }
     for (episode, (sum, n)) in sq_err {
         if let Some(seg) = by_episode.get_mut(&episode) {

@@ -149,6 +149,23 @@ mod tests {
         let l = log();
         assert!(l.starts_with("byte DEBUG=10\n"));
         assert_eq!(l.matches("\nMSG: ").count(), 1);
-        assert_eq!(known().len(), crate::wire::topics::RECORDED.len() - 1); // two share a type
+        // two of the recorded topics share a type; a robot run adds JointState and the commands
+        assert_eq!(known().len(), crate::wire::topics::RECORDED.len() - 1 + 2);
+    }
+
+    #[test]
+    fn the_robot_schemas_carry_their_dependencies() {
+        let j = of(JointState::TYPE_NAME).unwrap();
+        for t in ["std_msgs/Header", "builtin_interfaces/Time"] {
+            assert_eq!(j.matches(&format!("\nMSG: {t}\n")).count(), 1, "{t}");
+        }
+        let f = float64_multi_array();
+        assert!(
+            f.starts_with("std_msgs/MultiArrayLayout layout\nfloat64[] data\n"),
+            "{f}"
+        );
+        for t in ["std_msgs/MultiArrayLayout", "std_msgs/MultiArrayDimension"] {
+            assert_eq!(f.matches(&format!("\nMSG: {t}\n")).count(), 1, "{t}");
+        }
     }
 }

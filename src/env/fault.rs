@@ -201,7 +201,6 @@ impl Fault {
     /// take, a duration below one step, a probability outside [0, 1] and non-finite numbers,
     /// each by name.
     pub fn parse(spec: &str) -> Result<Self> {
-        let bad = |m: String| Error::invalid("fault", m);
         let (name, rest) = spec.trim().split_once(':').unwrap_or((spec.trim(), ""));
         let kind = name.parse::<FaultKind>()?;
         let mut f = Self {
@@ -225,111 +224,21 @@ impl Fault {
             if kind == FaultKind::None {
                 return Err(bad(format!("fault none takes no parameters (got {key:?})")));
             }
-            if key == "dims" && kind == FaultKind::Lost {
-                return Err(bad(
-                    "lost takes no dims: the whole observation is lost".to_string()
-                ));
-            }
-            if key == "res" && kind == FaultKind::Quantized {
-                let parts: Vec<&str> = value.split('+').map(str::trim).collect();
-                if parts.len() != 1 && parts.len() != 4 {
-                    return Err(bad(format!(
-                        "res = {value:?}: one resolution, or four joined by + (one per \
-                         dimension: {})",
-                        DIM_NAMES.join(", ")
-                    )));
+            match (key, kind) {
+                ("dims", FaultKind::Lost) => {
+                    return Err(bad(
+                        "lost takes no dims: the whole observation is lost".to_string()
+                    ))
                 }
-                let mut res = [0.0; 4];
-                for (i, part) in parts.iter().enumerate() {
-                    let v: f64 = part
-                        .parse()
-                        .ok()
-                        .filter(|v: &f64| (MIN_RES..=MAX_SIZE).contains(v))
-                        .ok_or_else(|| {
-                            bad(format!(
-                                "res = {part:?} is not a resolution in [{MIN_RES:e}, {MAX_SIZE}]"
-                            ))
-                        })?;
-                    res[i] = v;
+                ("dims", FaultKind::Late) => {
+                    return Err(bad(
+                        "late takes no dims: the whole observation is late".to_string()
+                    ))
                 }
-                f.res = if parts.len() == 1 { [res[0]; 4] } else { res };
-                continue;
-            }
-            if key == "steps" && kind == FaultKind::Late {
-                f.steps = value
-                    .parse::<u32>()
-                    .ok()
-                    .filter(|s| (1..=MAX_LATE).contains(s))
-                    .ok_or_else(|| {
-                        bad(format!(
-                            "steps = {value:?}: a late sensor lags a whole number of steps, 1 \
-                             to {MAX_LATE}"
-                        ))
-                    })?;
-                continue;
-            }
-            if key == "dims" && kind == FaultKind::Late {
-                return Err(bad(
-                    "late takes no dims: the whole observation is late".to_string()
-                ));
-            }
-            if key == "dims" {
-                let mut dims = [false; 4];
-                for d in value.split('+') {
-                    let i = DIM_NAMES
-                        .iter()
-                        .position(|n| *n == d.trim())
-                        .ok_or_else(|| {
-                            bad(format!(
-                                "unknown dimension {d:?} in dims (expected {} joined by +)",
-                                DIM_NAMES.join(", ")
-                            ))
-                        })?;
-                    dims[i] = true;
-                }
-                f.dims = dims;
-                continue;
-            }
-            let known = ["on", "off"].contains(&key) || kind.keys().contains(&key);
-            if !known {
-                let mut keys = vec!["on", "off"];
-                if !matches!(kind, FaultKind::Lost | FaultKind::Late) {
-                    keys.push("dims");
-                }
-                keys.extend(kind.keys());
-                return Err(bad(format!(
-                    "unknown parameter {key:?} for {} (it takes {})",
-                    kind.name(),
-                    keys.join(", ")
-                )));
-            }
-            let v: f64 = value
-                .parse()
-                .ok()
-                .filter(|v: &f64| v.is_finite())
-                .ok_or_else(|| bad(format!("{key} = {value:?} is not a finite number")))?;
-            match key {
-                "on" | "off" if v < 1.0 => {
-                    return Err(bad(format!(
-                        "{key} = {value}: a mean duration is at least 1 step"
-                    )))
-                }
-                "on" => on = Some(v),
-                "off" => off = Some(v),
-                "p" if !(0.0..=1.0).contains(&v) => {
-                    return Err(bad(format!("p = {value} is a probability, outside [0, 1]")))
-                }
-                "p" => f.p = v,
-                "size" if !(0.0..=MAX_SIZE).contains(&v) => {
-                    return Err(bad(format!("size = {value} is outside [0, {MAX_SIZE}]")))
-                }
-                "size" => f.size = v,
-                _ if v.abs() > MAX_SIZE => {
-                    return Err(bad(format!(
-                        "offset = {value} is outside [−{MAX_SIZE}, {MAX_SIZE}]"
-                    )))
-                }
-                _ => f.offset = v, // "offset", either sign
+                ("res", FaultKind::Quantized) => f.res = parse_res(value)?,
+                ("steps", FaultKind::Late) => f.steps = parse_steps(value)?,
+                ("dims", _) => f.dims = parse_dims(value)?,
+                _ => f.set_number(key, value, &mut on, &mut off)?,
             }
         }
         f.schedule = match (on, off, f.schedule) {
@@ -340,6 +249,60 @@ impl Fault {
             }
         };
         Ok(f)
+    }
+
+    /// A numeric parameter of the fault's kind: `on`, `off` (its schedule's mean durations),
+    /// `p`, `size` or `offset`; any other key is refused, naming the ones the kind takes.
+    fn set_number(
+        &mut self,
+        key: &str,
+        value: &str,
+        on: &mut Option<f64>,
+        off: &mut Option<f64>,
+    ) -> Result<()> {
+        let (kind, f) = (self.kind, self);
+        let known = ["on", "off"].contains(&key) || kind.keys().contains(&key);
+        if !known {
+            let mut keys = vec!["on", "off"];
+            if !matches!(kind, FaultKind::Lost | FaultKind::Late) {
+                keys.push("dims");
+            }
+            keys.extend(kind.keys());
+            return Err(bad(format!(
+                "unknown parameter {key:?} for {} (it takes {})",
+                kind.name(),
+                keys.join(", ")
+            )));
+        }
+        let v: f64 = value
+            .parse()
+            .ok()
+            .filter(|v: &f64| v.is_finite())
+            .ok_or_else(|| bad(format!("{key} = {value:?} is not a finite number")))?;
+        match key {
+            "on" | "off" if v < 1.0 => {
+                return Err(bad(format!(
+                    "{key} = {value}: a mean duration is at least 1 step"
+                )))
+            }
+            "on" => *on = Some(v),
+            "off" => *off = Some(v),
+            "p" if !(0.0..=1.0).contains(&v) => {
+                return Err(bad(format!("p = {value} is a probability, outside [0, 1]")))
+            }
+            "p" => f.p = v,
+            "size" if !(0.0..=MAX_SIZE).contains(&v) => {
+                return Err(bad(format!("size = {value} is outside [0, {MAX_SIZE}]")))
+            }
+            "size" => f.size = v,
+            _ if v.abs() > MAX_SIZE => {
+                return Err(bad(format!(
+                    "offset = {value} is outside [−{MAX_SIZE}, {MAX_SIZE}]"
+                )))
+            }
+            _ => f.offset = v, // "offset", either sign
+        }
+        Ok(())
     }
 
     /// The canonical spec (every value spelled out), which [`Fault::parse`] reads back.
@@ -523,6 +486,68 @@ impl Default for FaultState {
     fn default() -> Self {
         Self::new()
     }
+}
+
+/// A refused fault spec.
+fn bad(m: String) -> Error {
+    Error::invalid("fault", m)
+}
+
+/// `res = R` (every dimension) or `R+R+R+R` (one per dimension).
+fn parse_res(value: &str) -> Result<[f64; 4]> {
+    let parts: Vec<&str> = value.split('+').map(str::trim).collect();
+    if parts.len() != 1 && parts.len() != 4 {
+        return Err(bad(format!(
+            "res = {value:?}: one resolution, or four joined by + (one per \
+             dimension: {})",
+            DIM_NAMES.join(", ")
+        )));
+    }
+    let mut res = [0.0; 4];
+    for (i, part) in parts.iter().enumerate() {
+        let v: f64 = part
+            .parse()
+            .ok()
+            .filter(|v: &f64| (MIN_RES..=MAX_SIZE).contains(v))
+            .ok_or_else(|| {
+                bad(format!(
+                    "res = {part:?} is not a resolution in [{MIN_RES:e}, {MAX_SIZE}]"
+                ))
+            })?;
+        res[i] = v;
+    }
+    Ok(if parts.len() == 1 { [res[0]; 4] } else { res })
+}
+
+/// `steps = N`: a late sensor's lag.
+fn parse_steps(value: &str) -> Result<u32> {
+    value
+        .parse::<u32>()
+        .ok()
+        .filter(|s| (1..=MAX_LATE).contains(s))
+        .ok_or_else(|| {
+            bad(format!(
+                "steps = {value:?}: a late sensor lags a whole number of steps, 1 to {MAX_LATE}"
+            ))
+        })
+}
+
+/// `dims = x+theta…`: the dimensions a fault acts on.
+fn parse_dims(value: &str) -> Result<[bool; 4]> {
+    let mut dims = [false; 4];
+    for d in value.split('+') {
+        let i = DIM_NAMES
+            .iter()
+            .position(|n| *n == d.trim())
+            .ok_or_else(|| {
+                bad(format!(
+                    "unknown dimension {d:?} in dims (expected {} joined by +)",
+                    DIM_NAMES.join(", ")
+                ))
+            })?;
+        dims[i] = true;
+    }
+    Ok(dims)
 }
 
 #[cfg(test)]

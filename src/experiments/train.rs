@@ -45,6 +45,133 @@ pub struct Progress {
     pub best_eval: f64,
 }
 
+/// The periodic evaluation's returns, acting as training does: on the filter's estimate with
+/// train.obs_filter.
+fn eval_returns(
+    t: &crate::config::TrainConfig,
+    policy: &Policy,
+    noise: &NoiseModel,
+    seeds: std::ops::Range<u64>,
+) -> Result<Vec<f64>> {
+    if t.obs_filter {
+        let mut actor = eval::FilteredPolicy {
+            policy: policy.clone(),
+            filter: KalmanFilter::new(FilterModel::Nonlinear, *noise),
+        };
+        eval::actor_returns(&mut actor, noise, seeds)
+    } else {
+        eval::returns(policy, noise, seeds)
+    }
+}
+
+/// The environment as the agent sees it in training: CartPole through each episode's noise —
+/// with train.obs_noise_max > 0 each episode draws its σ (with 0 nothing is drawn and the
+/// agent sees the environment's own observation) — and, with train.obs_filter, through that
+/// episode's filter estimate.
+struct Seen<'a> {
+    t: &'a crate::config::TrainConfig,
+    env: CartPole,
+    reset_rng: rand_chacha::ChaCha8Rng,
+    noise_rng: rand_chacha::ChaCha8Rng,
+    noise: NoiseModel,
+    filter: Option<KalmanFilter>,
+}
+
+impl<'a> Seen<'a> {
+    /// The first episode and its first observation.
+    fn new(cfg: &'a Config) -> Result<(Self, [f32; 4])> {
+        let mut seen = Self {
+            t: &cfg.train,
+            env: CartPole::new(),
+            reset_rng: stream(cfg.seed, Stream::Reset),
+            noise_rng: stream(cfg.seed, Stream::TrainNoise),
+            noise: NoiseModel::none(),
+            filter: None,
+        };
+        let obs = seen.new_episode()?;
+        Ok((seen, obs))
+    }
+
+    /// Draws the next episode's noise (and filter), resets the environment and reads it.
+    fn new_episode(&mut self) -> Result<[f32; 4]> {
+        self.noise = if self.t.obs_noise_max > 0.0 {
+            let sigma = self.noise_rng.random_range(0.0..=self.t.obs_noise_max);
+            NoiseModel::new(NoiseKind::Uniform, sigma, DEFAULT_WARMUP)?
+        } else {
+            NoiseModel::none()
+        };
+        self.filter =
+            (self.t.obs_filter).then(|| KalmanFilter::new(FilterModel::Nonlinear, self.noise));
+        self.env.reset(&mut self.reset_rng);
+        Ok(self.reading())
+    }
+
+    /// What the agent sees of the environment's state now.
+    fn reading(&mut self) -> [f32; 4] {
+        let step = self.env.steps();
+        let raw = (self.noise)
+            .apply(step, self.env.state(), &mut self.noise_rng)
+            .map(|v| v as f32);
+        match &mut self.filter {
+            Some(f) => f.observe(step, &raw).state.map(|v| v as f32),
+            None => raw,
+        }
+    }
+
+    /// Steps the environment with `action`; the step and what the agent sees after it.
+    fn step(&mut self, action: usize) -> (crate::env::Step, [f32; 4]) {
+        if let Some(f) = self.filter.as_mut() {
+            f.applied(crate::env::Physics::force(action));
+        }
+        let s = self.env.step(action);
+        (s, self.reading())
+    }
+}
+
+/// The training loop's counters, and the best evaluation so far.
+#[derive(Default)]
+struct Counters {
+    step: u64,
+    episodes: u64,
+    updates: u64,
+    last_return: f64,
+    interrupted: bool,
+    best: Option<Best>,
+}
+
+/// The periodic evaluation at `c.step`: logged, kept if the best; true when it reaches
+/// train.stop_return.
+fn evaluate(
+    t: &crate::config::TrainConfig,
+    learner: &Learner,
+    policy: &Policy,
+    eval_noise: &NoiseModel,
+    c: &mut Counters,
+    started: Instant,
+    log: &mut dyn FnMut(serde_json::Value) -> Result<()>,
+) -> Result<bool> {
+    let k = c.step / t.eval_interval;
+    let first = TRAIN_EVAL_SEED_BASE + k * u64::from(t.eval_episodes);
+    let stats = ReturnStats::of(&eval_returns(
+        t,
+        policy,
+        eval_noise,
+        first..first + u64::from(t.eval_episodes),
+    )?);
+    log(
+        json!({"kind": "eval", "step": c.step, "mean_return": stats.mean, "std_return": stats.std,
+        "min_return": stats.min, "wall_s": started.elapsed().as_secs_f64()}),
+    )?;
+    if c.best.as_ref().is_none_or(|b| stats.mean > b.stats.mean) {
+        c.best = Some(Best {
+            step: c.step,
+            stats,
+            weights: snapshot(learner.online_vars())?,
+        });
+    }
+    Ok(t.stop_return > 0.0 && stats.mean >= t.stop_return)
+}
+
 /// Trains `cfg` and writes the checkpoint to `out_dir`; stops early (saving) when `stop` is set.
 pub fn train(
     cfg: &Config,
@@ -70,87 +197,29 @@ pub fn train(
     let policy = Policy::new(learner.online().clone());
     let mut buffer = ReplayBuffer::new(t.buffer_size);
     let mut batch = Batch::default();
-    let mut reset_rng = stream(cfg.seed, Stream::Reset);
     let mut explore_rng = stream(cfg.seed, Stream::Explore);
     let mut sample_rng = stream(cfg.seed, Stream::Sample);
-    let eval_seeds = |k: u64| TRAIN_EVAL_SEED_BASE + k * u64::from(t.eval_episodes);
-    // The periodic evaluation acts as training does: on the filter's estimate with obs_filter.
-    let eval_returns = |noise: &NoiseModel, seeds: std::ops::Range<u64>| -> Result<Vec<f64>> {
-        if t.obs_filter {
-            let mut actor = eval::FilteredPolicy {
-                policy: policy.clone(),
-                filter: KalmanFilter::new(FilterModel::Nonlinear, *noise),
-            };
-            eval::actor_returns(&mut actor, noise, seeds)
-        } else {
-            eval::returns(&policy, noise, seeds)
-        }
-    };
-
-    // Noise-aware training (train.obs_noise_max > 0): each episode draws its σ, and the agent
-    // sees the state through that episode's noise. With 0 nothing is drawn and `obs` is the
-    // environment's own observation, so noiseless training is unchanged.
-    let mut noise_rng = stream(cfg.seed, Stream::TrainNoise);
-    let draw_noise = |rng: &mut rand_chacha::ChaCha8Rng| -> Result<NoiseModel> {
-        if t.obs_noise_max > 0.0 {
-            let sigma = rng.random_range(0.0..=t.obs_noise_max);
-            NoiseModel::new(NoiseKind::Uniform, sigma, DEFAULT_WARMUP)
-        } else {
-            Ok(NoiseModel::none())
-        }
-    };
-    // With train.obs_filter the agent sees the episode's filter estimate of that observation.
-    let filter_for = |noise: NoiseModel| {
-        t.obs_filter
-            .then(|| KalmanFilter::new(FilterModel::Nonlinear, noise))
-    };
-    let seen = |filter: &mut Option<KalmanFilter>, step: u32, raw: [f64; 4]| -> [f32; 4] {
-        let raw = raw.map(|v| v as f32);
-        match filter {
-            Some(f) => f.observe(step, &raw).state.map(|v| v as f32),
-            None => raw,
-        }
-    };
-    let mut episode_noise = draw_noise(&mut noise_rng)?;
-    let mut filter = filter_for(episode_noise);
-    let mut env = CartPole::new();
-    env.reset(&mut reset_rng);
-    let mut obs = seen(
-        &mut filter,
-        0,
-        episode_noise.apply(0, env.state(), &mut noise_rng),
-    );
-    let (mut episodes, mut ep_return, mut last_return) = (0u64, 0.0, 0.0);
-    let mut updates = 0u64;
-    let mut best: Option<Best> = None;
-    let mut interrupted = false;
-    let mut step = 0u64;
+    let (mut seen, mut obs) = Seen::new(cfg)?;
+    let mut ep_return = 0.0;
+    let mut c = Counters::default();
     let eval_noise = if t.obs_noise_max > 0.0 {
         NoiseModel::new(NoiseKind::Uniform, t.obs_noise_max / 2.0, DEFAULT_WARMUP)?
     } else {
         NoiseModel::none()
     };
 
-    while step < t.total_steps {
+    while c.step < t.total_steps {
         if stop.load(Ordering::Relaxed) {
-            interrupted = true;
+            c.interrupted = true;
             break;
         }
-        let eps = epsilon(cfg, step);
+        let eps = epsilon(cfg, c.step);
         let action = if explore_rng.random::<f64>() < eps {
             explore_rng.random_range(0..N_ACTIONS)
         } else {
             policy.act(&obs)?.action
         };
-        if let Some(f) = filter.as_mut() {
-            f.applied(crate::env::Physics::force(action));
-        }
-        let s = env.step(action);
-        let next_obs = seen(
-            &mut filter,
-            env.steps(),
-            episode_noise.apply(env.steps(), env.state(), &mut noise_rng),
-        );
+        let (s, next_obs) = seen.step(action);
         buffer.push(&Transition {
             obs,
             action: action as u32,
@@ -160,29 +229,23 @@ pub fn train(
         });
         obs = next_obs;
         ep_return += f64::from(s.reward);
-        step += 1;
+        c.step += 1;
+        let step = c.step;
         if s.terminated || s.truncated {
-            episodes += 1;
-            last_return = ep_return;
+            c.episodes += 1;
+            c.last_return = ep_return;
             log(
-                json!({"kind": "episode", "step": step, "episode": episodes, "return": ep_return, "eps": eps}),
+                json!({"kind": "episode", "step": step, "episode": c.episodes, "return": ep_return, "eps": eps}),
             )?;
             ep_return = 0.0;
-            episode_noise = draw_noise(&mut noise_rng)?;
-            filter = filter_for(episode_noise);
-            env.reset(&mut reset_rng);
-            obs = seen(
-                &mut filter,
-                0,
-                episode_noise.apply(0, env.state(), &mut noise_rng),
-            );
+            obs = seen.new_episode()?;
         }
 
         if step >= t.learning_starts && step % t.train_freq == 0 {
             for _ in 0..t.gradient_steps {
                 buffer.sample_into(t.batch_size, &mut sample_rng, &mut batch);
-                updates += 1;
-                let log_now = updates % 1000 == 0;
+                c.updates += 1;
+                let log_now = c.updates % 1000 == 0;
                 let st = learner.update(&batch, step, log_now)?;
                 if log_now {
                     log(
@@ -195,67 +258,84 @@ pub fn train(
         if step % t.target_update_interval == 0 {
             learner.sync_target()?;
         }
-        if step % t.eval_interval == 0 && step >= t.learning_starts {
-            let k = step / t.eval_interval;
-            let seeds = eval_seeds(k)..eval_seeds(k) + u64::from(t.eval_episodes);
-            let stats = ReturnStats::of(&eval_returns(&eval_noise, seeds)?);
-            log(
-                json!({"kind": "eval", "step": step, "mean_return": stats.mean, "std_return": stats.std,
-                "min_return": stats.min, "wall_s": started.elapsed().as_secs_f64()}),
-            )?;
-            if best.as_ref().is_none_or(|b| stats.mean > b.stats.mean) {
-                best = Some(Best {
-                    step,
-                    stats,
-                    weights: snapshot(learner.online_vars())?,
-                });
-            }
-            if t.stop_return > 0.0 && stats.mean >= t.stop_return {
-                break;
-            }
+        if step % t.eval_interval == 0
+            && step >= t.learning_starts
+            && evaluate(t, &learner, &policy, &eval_noise, &mut c, started, &mut log)?
+        {
+            break;
         }
         if step % 500 == 0 {
             on_progress(&Progress {
                 step,
                 total: t.total_steps,
-                episodes,
-                last_return,
-                best_eval: best.as_ref().map_or(f64::NAN, |b| b.stats.mean),
+                episodes: c.episodes,
+                last_return: c.last_return,
+                best_eval: c.best.as_ref().map_or(f64::NAN, |b| b.stats.mean),
             });
         }
     }
+    metrics.flush().map_err(|e| Error::io(&metrics_path, e))?;
+    save(
+        cfg,
+        out_dir,
+        &learner,
+        &policy,
+        &eval_noise,
+        c,
+        started,
+        &metrics_path,
+    )
+}
 
-    let (saved_step, saved_eval) = match (&best, t.keep_best) {
+/// Saves the trained agent — the best evaluation's weights with train.keep_best — with its
+/// summary and, for IPIV, its calibration; refuses a diverged one.
+#[allow(clippy::too_many_arguments)]
+fn save(
+    cfg: &Config,
+    out_dir: &Path,
+    learner: &Learner,
+    policy: &Policy,
+    eval_noise: &NoiseModel,
+    c: Counters,
+    started: Instant,
+    metrics_path: &Path,
+) -> Result<Summary> {
+    let t = &cfg.train;
+    let (saved_step, saved_eval) = match (&c.best, t.keep_best) {
         (Some(b), true) => {
             restore(learner.online_vars(), &b.weights)?;
             (b.step, b.stats)
         }
         _ => {
-            let seeds = eval_seeds(0)..eval_seeds(0) + u64::from(t.eval_episodes);
-            (step, ReturnStats::of(&eval_returns(&eval_noise, seeds)?))
+            let first = TRAIN_EVAL_SEED_BASE;
+            let seeds = first..first + u64::from(t.eval_episodes);
+            (
+                c.step,
+                ReturnStats::of(&eval_returns(t, policy, eval_noise, seeds)?),
+            )
         }
     };
     let wall = started.elapsed().as_secs_f64();
     let summary = Summary {
         algo: cfg.algo,
         crate_version: env!("CARGO_PKG_VERSION").to_string(),
-        env_steps: step,
-        episodes,
-        updates,
+        env_steps: c.step,
+        episodes: c.episodes,
+        updates: c.updates,
         wall_time_s: wall,
-        updates_per_s: updates as f64 / wall.max(1e-9),
+        updates_per_s: c.updates as f64 / wall.max(1e-9),
         saved_step,
         saved_eval,
-        interrupted,
+        interrupted: c.interrupted,
     };
-    metrics.flush().map_err(|e| Error::io(&metrics_path, e))?;
     // A diverged training would save weights no load accepts (and a calibration of NaNs).
     if let Some(name) = non_finite(learner.online_vars())? {
         return Err(Error::invalid(
             "training",
             format!(
-                "diverged: {name} holds NaN or infinite weights after {step} steps, so nothing \
+                "diverged: {name} holds NaN or infinite weights after {} steps, so nothing \
                  was saved (metrics in {}; try a smaller train.lr, or other ipiv / sa_dqn settings)",
+                c.step,
                 metrics_path.display()
             ),
         ));
@@ -263,7 +343,7 @@ pub fn train(
     Checkpoint::save(out_dir, cfg, learner.online_vars(), &summary)?;
     if cfg.algo == crate::config::Algo::Ipiv {
         let cal = calibrate(
-            &policy,
+            policy,
             DEFAULT_CALIBRATION_EPISODES,
             DEFAULT_BUDGET,
             AisRule::Motion,

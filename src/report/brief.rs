@@ -37,6 +37,15 @@ fn joined(v: impl IntoIterator<Item = String>) -> String {
 
 /// The section's body (without its heading): what the README shows between its markers.
 pub fn body(b: &BriefInput) -> String {
+    let mut s = String::new();
+    returns(b, &mut s);
+    detector(b, &mut s);
+    mismatch(b, &mut s);
+    s
+}
+
+/// What the main job is told, and its returns with the warm-up and without.
+fn returns(b: &BriefInput, s: &mut String) {
     let (cfg, records) = b.sweep;
     let told_nothing = Method::IpivAuto(Mode::Estimate);
     let told = Method::Ipiv(Mode::Estimate);
@@ -48,28 +57,8 @@ pub fn body(b: &BriefInput) -> String {
         )
     };
     let sigmas = joined(cfg.sigmas.iter().map(|&s| crate::error::shown(s)));
-    let c = b.chance;
-    let noisy = joined(c.by_sigma.iter().map(|(_, r)| pct(r.hits)));
-    let areas = joined(
-        c.by_sigma
-            .iter()
-            .map(|(_, r)| r.roc_area.map_or("–".into(), |a| format!("{a:.3}"))),
-    );
-    let chance_sigmas = joined(c.by_sigma.iter().map(|(s, _)| crate::error::shown(*s)));
-    let first = c.by_sigma.first().map(|(s, r)| (*s, r));
-    let clean = c.by_sigma.first().map_or(f64::NAN, |(_, r)| r.false_alarms);
-    let detection = |name: &str| {
-        b.scenarios
-            .iter()
-            .find(|(sc, _)| sc.name.starts_with(name))
-            .map(|(sc, r)| protocol::detector_stats(r, PI_TRIGGERED, sc.sigma))
-    };
-    let clean_flagged =
-        |name: &str| detection(name).map_or("–".into(), |d| pct(d.false_alarm_rate));
-    let delay = |d: Option<f64>| d.map_or("–".into(), |d| format!("{d:.0}"));
-    let mut s = String::new();
     let _ = write!(
-        s,
+        *s,
         "What the main job is told: nothing about the noise. `ipiv run`'s policy (the noise-aware \
          agent in mode `estimate`, flags held 10 steps, its filter estimating the noise from its \
          own innovations and learning its model of the cart-pole online, from one identified on \
@@ -80,7 +69,7 @@ pub fn body(b: &BriefInput) -> String {
         b.seeds.end - 1
     );
     let _ = writeln!(
-        s,
+        *s,
         "- **Returns** at σ = {sigmas}: {} told nothing; {} told σ.",
         returns(told_nothing),
         returns(told)
@@ -94,15 +83,32 @@ pub fn body(b: &BriefInput) -> String {
         )
     };
     let _ = writeln!(
-        s,
+        *s,
         "- **Without the 50 clean steps** (noise from the first reading, as from a real sensor \
          at power-on; the filter told nothing doubts its first readings): {} told nothing; {} \
          told σ.",
         returns0(told_nothing),
         returns0(told)
     );
+}
+
+/// The detector per step, against chance, and per scenario.
+fn detector(b: &BriefInput, s: &mut String) {
+    let (_, records) = b.sweep;
+    let told_nothing = Method::IpivAuto(Mode::Estimate);
+    let c = b.chance;
+    let noisy = joined(c.by_sigma.iter().map(|(_, r)| pct(r.hits)));
+    let areas = joined(
+        c.by_sigma
+            .iter()
+            .map(|(_, r)| r.roc_area.map_or("–".into(), |a| format!("{a:.3}"))),
+    );
+    let chance_sigmas = joined(c.by_sigma.iter().map(|(s, _)| crate::error::shown(*s)));
+    let first = c.by_sigma.first().map(|(s, r)| (*s, r));
+    let clean = c.by_sigma.first().map_or(f64::NAN, |(_, r)| r.false_alarms);
+    let delay = |d: Option<f64>| d.map_or("–".into(), |d| format!("{d:.0}"));
     let _ = writeln!(
-        s,
+        *s,
         "- **Per step**, the detector alone (no hold) flags {} of clean steps and {noisy} of \
          noisy steps at σ = {chance_sigmas}; its ROC area (a corrupted step outscoring a clean \
          one) is {areas}. The main job (its hold, and readings its filter rejects, flag steps \
@@ -112,7 +118,7 @@ pub fn body(b: &BriefInput) -> String {
     );
     if let Some((sigma, r)) = first {
         let _ = writeln!(
-            s,
+            *s,
             "- **Against chance**, σ = {}: it detects {} of the noisy episodes, median delay {} \
              steps after the onset; a detector firing at random at the calibrated {} would detect \
              {} of the same episodes, median delay {} steps. \"Every episode detected\" alone says \
@@ -131,7 +137,7 @@ pub fn body(b: &BriefInput) -> String {
     let highest = with_area().max_by(|a, b| by_area(a).total_cmp(&by_area(b)));
     if let (Some(lo), Some(hi)) = (lowest, highest) {
         let _ = writeln!(
-            s,
+            *s,
             "- **Per scenario** its ROC area runs from {:.3} ({}) to {:.3} ({}); against the bias \
              step, which barely moves its statistic, it detects {} of the episodes where chance \
              would detect {}.",
@@ -149,6 +155,19 @@ pub fn body(b: &BriefInput) -> String {
                 .map_or("–".into(), |(_, r)| pct(r.chance_detected)),
         );
     }
+}
+
+/// Not only noise: the flags between bursts and under a plant unlike the model.
+fn mismatch(b: &BriefInput, s: &mut String) {
+    let c = b.chance;
+    let detection = |name: &str| {
+        b.scenarios
+            .iter()
+            .find(|(sc, _)| sc.name.starts_with(name))
+            .map(|(sc, r)| protocol::detector_stats(r, PI_TRIGGERED, sc.sigma))
+    };
+    let clean_flagged =
+        |name: &str| detection(name).map_or("–".into(), |d| pct(d.false_alarm_rate));
     let alone = |name: &str| {
         c.by_scenario
             .iter()
@@ -181,7 +200,7 @@ pub fn body(b: &BriefInput) -> String {
         )
     };
     let _ = writeln!(
-        s,
+        *s,
         "- **Not only noise**: the main job flags {} of the clean steps between noise bursts, \
          and {} / {} of clean steps with the pole 30 % shorter / longer than its model (the \
          detector alone, on the raw-reading rollouts of the table above: {} / {}): {verdict}.",
@@ -191,7 +210,6 @@ pub fn body(b: &BriefInput) -> String {
         alone("pole −30"),
         alone("pole +30")
     );
-    s
 }
 
 /// The body of the "In brief" section of a docs/RESULTS.md text.

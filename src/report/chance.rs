@@ -234,22 +234,11 @@ fn detector_alone(agent: &Checkpoint) -> Result<PiController> {
     )
 }
 
-/// Runs the section on the default agent over episode seeds `seeds`; figures go to `dir`,
-/// named `prefix/…`.
-pub fn run(
-    agent: &Checkpoint,
-    seeds: Range<u64>,
-    dir: &Path,
-    prefix: &str,
-) -> Result<ChanceSection> {
-    let setting = agent.setting(None)?;
-    let rate = setting.false_alarm_rate;
-    if !(rate > 0.0 && rate < 1.0) {
-        return Err(Error::invalid(
-            "calibration",
-            format!("the default rule has no false-alarm rate to compare with ({rate})"),
-        ));
-    }
+/// The detector's statistic on every step, scored per σ and per scenario against the clean
+/// steps (under each scenario's plant too).
+type ScoredRuns = (Vec<(f64, Scored)>, Vec<(Scenario, Scored)>);
+
+fn scored_runs(agent: &Checkpoint, seeds: &Range<u64>, rate: f64) -> Result<ScoredRuns> {
     let mut controller = detector_alone(agent)?;
     let uniform = |sigma: f64| -> Result<Conditions> {
         Ok(Conditions::from(NoiseModel::new(
@@ -282,10 +271,20 @@ pub fn run(
             clean_under.push((physics, steps.into_iter().flatten().collect()));
         }
         let e = traces(&mut controller, &sc.conditions()?, seeds.clone())?;
-        let extra = &clean_under.iter().find(|(p, _)| *p == physics).unwrap().1;
+        let extra = (clean_under.iter().find(|(p, _)| *p == physics))
+            .map_or(&[][..], |(_, steps)| steps.as_slice());
         by_scenario.push((sc, scored(&e, extra, rate)));
     }
+    Ok((by_sigma, by_scenario))
+}
 
+/// The section's text: what is measured, then the tables per σ and per scenario.
+fn markdown(
+    setting: &crate::agent::calibration::RuleSetting,
+    rate: f64,
+    seeds: &Range<u64>,
+    (by_sigma, by_scenario): &ScoredRuns,
+) -> String {
     let mut s = String::from("\n### Detection against chance\n\n");
     let _ = write!(
         s,
@@ -315,17 +314,26 @@ pub fn run(
     s += "Per σ (uniform noise after the 50 clean steps of the warm-up; clean steps: the σ = 0 \
           episodes and the warm-up):\n\n| σ";
     s += HEADER;
-    for (sigma, r) in &by_sigma {
+    for (sigma, r) in by_sigma {
         s += &row(&crate::error::shown(*sigma), r);
     }
     s += "\nPer scenario (\"Scenarios\" below; clean steps: those whose observation was the true \
           state — the warm-up, between bursts and fault periods, and the σ = 0 episodes under the \
           scenario's plant):\n\n| scenario";
     s += HEADER;
-    for (sc, r) in &by_scenario {
+    for (sc, r) in by_scenario {
         s += &row(sc.name, r);
     }
+    s
+}
 
+/// The ROC figures per σ and per scenario.
+fn figures(
+    dir: &Path,
+    prefix: &str,
+    seeds: &Range<u64>,
+    (by_sigma, by_scenario): &ScoredRuns,
+) -> Result<Vec<(String, String)>> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let chance = ("chance".to_string(), vec![(0.0, 0.0), (1.0, 1.0)]);
     let mut figures = Vec::new();
@@ -378,8 +386,31 @@ pub fn run(
             seeds.end - 1
         ),
     )?);
+    Ok(figures)
+}
+
+/// Runs the section on the default agent over episode seeds `seeds`; figures go to `dir`,
+/// named `prefix/…`.
+pub fn run(
+    agent: &Checkpoint,
+    seeds: Range<u64>,
+    dir: &Path,
+    prefix: &str,
+) -> Result<ChanceSection> {
+    let setting = agent.setting(None)?;
+    let rate = setting.false_alarm_rate;
+    if !(rate > 0.0 && rate < 1.0) {
+        return Err(Error::invalid(
+            "calibration",
+            format!("the default rule has no false-alarm rate to compare with ({rate})"),
+        ));
+    }
+    let runs = scored_runs(agent, &seeds, rate)?;
+    let markdown = markdown(&setting, rate, &seeds, &runs);
+    let figures = figures(dir, prefix, &seeds, &runs)?;
+    let (by_sigma, by_scenario) = runs;
     Ok(ChanceSection {
-        markdown: s,
+        markdown,
         figures,
         rate,
         threshold: setting.ais,

@@ -95,15 +95,24 @@ fn sweep(
         .collect()
 }
 
-/// Runs the section on `agent` (with `vanilla` as the backup network) over the first `seeds`
-/// of the register's reporting range per σ; figures go to `dir`, named `prefix/…`.
-pub fn run(
-    agent: &Checkpoint,
-    vanilla: &Policy,
-    seeds: u64,
-    dir: &Path,
-    prefix: &str,
-) -> Result<FlagsSection> {
+/// The section's runs on the agent: every PI mode with the calibrated detector, the main
+/// job's modes with the hold, the network alone on the estimate, always rolling and the
+/// thesis's rule.
+struct Runs<'a> {
+    cal: &'a crate::agent::calibration::Calibration,
+    /// Its false-alarm budget (the default agent has one).
+    b: &'a crate::agent::calibration::Budgeted,
+    setting: crate::agent::calibration::RuleSetting,
+    base: ProtocolConfig,
+    cfg: ProtocolConfig,
+    records: Vec<Record>,
+    held: Vec<Record>,
+    alone: Vec<Record>,
+    always: Vec<Record>,
+    mean_rule: protocol::DetectorStats,
+}
+
+fn runs<'a>(agent: &'a Checkpoint, vanilla: &Policy, seeds: u64) -> Result<Runs<'a>> {
     let cal = agent.calibration()?;
     let b = cal.budgeted.as_ref().ok_or_else(|| {
         Error::invalid("calibration", "the default agent has no false-alarm budget")
@@ -185,8 +194,28 @@ pub fn run(
         Method::Ipiv(Mode::None),
         0.0,
     );
+    Ok(Runs {
+        cal,
+        b,
+        setting,
+        base,
+        cfg,
+        records,
+        held,
+        alone,
+        always,
+        mean_rule,
+    })
+}
 
-    let pct = |x: f64| format!("{:.1} %", 100.0 * x);
+fn pct(x: f64) -> String {
+    format!("{:.1} %", 100.0 * x)
+}
+
+/// The section's opening: the detector and the thesis's rule on the same agent.
+fn intro(r: &Runs, seeds: u64) -> String {
+    let (cal, setting, base, b) = (r.cal, &r.setting, &r.base, r.b);
+    let mean_rule = &r.mean_rule;
     let mut s = String::from("\n## Flags that mean noise: the calibrated detector\n\n");
     let _ = write!(
         s,
@@ -210,19 +239,25 @@ pub fn run(
         base.seed_base,
         base.seed_base + seeds - 1
     );
-    s += "### Detection, measured as detection\n\nFalse alarms: flagged clean steps (σ = 0 \
+    s
+}
+
+/// Detection measured as detection, and the thesis's Table 5.3.
+fn detection(r: &Runs, s: &mut String) {
+    let (cfg, records) = (&r.cfg, &r.records);
+    *s += "### Detection, measured as detection\n\nFalse alarms: flagged clean steps (σ = 0 \
           episodes and warm-up steps). Detected: episodes that reached the onset and were \
           flagged at or after it. Delay: steps from the onset (step 50) to the first flag at or \
           after it. The NIS reference is a Kalman filter on the known physics that assumes clean \
           sensors, its normalized innovation squared thresholded at the same budget, run on the \
           same observations.\n\n";
-    s += &protocol::detector_table(&cfg, &records);
-    s += "\nAs the thesis's Table 5.3 (steps from the episode's start, ± std over the episodes; \
+    *s += &protocol::detector_table(cfg, records);
+    *s += "\nAs the thesis's Table 5.3 (steps from the episode's start, ± std over the episodes; \
           the thesis's in parentheses):\n\n| method | σ | episodes flagged | steps until first \
           flag | alternative steps |\n|---|---|---|---|---|\n";
     for &m in &cfg.methods {
         for &sigma in cfg.sigmas.iter().filter(|&&x| x > 0.0) {
-            let d = protocol::detection(&records, m, sigma);
+            let d = protocol::detection(records, m, sigma);
             let thesis = crate::report::THESIS_TABLE_5_3
                 .iter()
                 .find(|t| t.0 == sigma)
@@ -231,7 +266,7 @@ pub fn run(
                 });
             let first = d.first_flag_cell();
             let _ = writeln!(
-                s,
+                *s,
                 "| {} | {sigma} | {:.0} % | {first} | {:.1} %{thesis} |",
                 m.name(),
                 100.0 * d.episodes_flagged,
@@ -239,14 +274,19 @@ pub fn run(
             );
         }
     }
-    s += "\n### Returns with the calibrated detector\n\nMean ± std over the seeds; \
+}
+
+/// The returns with the calibrated detector, the main job's with the hold.
+fn returns(r: &Runs, s: &mut String) {
+    let (cfg, records, held) = (&r.cfg, &r.records, &r.held);
+    *s += "\n### Returns with the calibrated detector\n\nMean ± std over the seeds; \
           `estimate (hold …)` is the main job's default (flags held that many steps after the \
           detector last fired). `estimate` and `filtered` act on the filter's estimate with the \
           agent's companion network (`models/ipiv-noisy/estimate`, trained on such estimates: \
           `train.obs_filter`); the IPIV network acts on the raw observation and its intervals \
           flag.\n\n";
-    s += &protocol::returns_table(&cfg, &records);
-    let held_fa = protocol::detector_stats(&held, Method::Ipiv(Mode::Estimate), 0.0);
+    *s += &protocol::returns_table(cfg, records);
+    let held_fa = protocol::detector_stats(held, Method::Ipiv(Mode::Estimate), 0.0);
     for (i, m) in [
         Method::Ipiv(Mode::Estimate),
         Method::Ipiv(Mode::ModelBackup),
@@ -260,28 +300,33 @@ pub fn run(
         } else {
             format!("{} (hold {HOLD})", m.name())
         };
-        let _ = write!(s, "{}| {label} |", if i == 0 { "" } else { "\n" });
+        let _ = write!(*s, "{}| {label} |", if i == 0 { "" } else { "\n" });
         for &sigma in &SIGMAS {
-            let r = protocol::returns(&held, m, sigma);
-            let _ = write!(s, " {:.2} ± {:.2} |", r.mean, r.std);
+            let r = protocol::returns(held, m, sigma);
+            let _ = write!(*s, " {:.2} ± {:.2} |", r.mean, r.std);
         }
     }
     let _ = write!(
-        s,
+        *s,
         "\n\n`model-backup` hands flagged steps to the model-based controller (the LQR on the \
          Kalman estimate, `lqr+kf` — told the physics and the noise): its returns are that \
          controller's, the intervals only decide when it takes over. Held {HOLD} steps, a false \
          alarm flags the steps after it too: {} of clean steps are flagged with the hold \
          (σ = 0), {} without.\n\n{}\n\n",
         pct(held_fa.false_alarm_rate),
-        pct(protocol::detector_stats(&records, Method::Ipiv(Mode::Estimate), 0.0).false_alarm_rate),
+        pct(protocol::detector_stats(records, Method::Ipiv(Mode::Estimate), 0.0).false_alarm_rate),
         protocol::ci_note()
     );
-    s += &protocol::ci_table(&cfg, &records);
-    s += "\n### What the intervals add (paired by seed)\n\nDifferences of returns on the same \
+    *s += &protocol::ci_table(cfg, records);
+}
+
+/// What the intervals add, paired by seed.
+fn paired(r: &Runs, s: &mut String) {
+    let (cfg, records, held, always, alone) = (&r.cfg, &r.records, &r.held, &r.always, &r.alone);
+    *s += "\n### What the intervals add (paired by seed)\n\nDifferences of returns on the same \
           seeds (same start states, same noise), mean with its 95 % CI (Student t over the \
           seeds); *noise* marks an interval containing 0. Positive cells credit the intervals.\n\n";
-    s += &protocol::header(&cfg, "difference");
+    *s += &protocol::header(cfg, "difference");
     let (est, filt, roll) = (
         Method::Ipiv(Mode::Estimate),
         Method::Ipiv(Mode::Filtered),
@@ -293,26 +338,34 @@ pub fn run(
     let companion = format!("estimate (hold {HOLD}): companion − the IPIV network on the estimate");
     let model = Method::Ipiv(Mode::ModelBackup);
     let rows: [PairedRow; 6] = [
-        ("estimate − filtered", &records, est, &records, filt),
-        (&held_est, &held, est, &records, filt),
-        ("rolling − always rolling", &records, roll, &always, roll),
-        (&held_roll, &held, roll, &always, roll),
-        (&held_model, &held, model, &held, Method::LqrKf),
-        (&companion, &held, est, &alone, est),
+        ("estimate − filtered", records, est, records, filt),
+        (&held_est, held, est, records, filt),
+        ("rolling − always rolling", records, roll, always, roll),
+        (&held_roll, held, roll, always, roll),
+        (&held_model, held, model, held, Method::LqrKf),
+        (&companion, held, est, alone, est),
     ];
     for (name, ra, ma, rb, mb) in rows {
-        let _ = write!(s, "| {name} |");
+        let _ = write!(*s, "| {name} |");
         for &sigma in &SIGMAS {
             let _ = write!(
-                s,
+                *s,
                 " {} |",
                 protocol::paired_cell(protocol::paired(ra, ma, rb, mb, sigma))
             );
         }
-        s += "\n";
+        *s += "\n";
     }
+}
 
-    // Delay against false alarms over thresholds, both statistics.
+/// Delay against false alarms over thresholds, both statistics: the figure and its caption.
+fn delay_figure(
+    agent: &Checkpoint,
+    base: &ProtocolConfig,
+    seeds: u64,
+    dir: &Path,
+    prefix: &str,
+) -> Result<(String, String)> {
     let policy = agent.policy();
     let clean = statistics(&policy, 0.0, seeds)?;
     let noisy_sigmas = [0.1, 0.2];
@@ -356,8 +409,26 @@ pub fn run(
         base.seed_base,
         base.seed_base + seeds - 1
     );
+    Ok((format!("{prefix}/{name}"), caption))
+}
+
+/// Runs the section on `agent` (with `vanilla` as the backup network) over the first `seeds`
+/// of the register's reporting range per σ; figures go to `dir`, named `prefix/…`.
+pub fn run(
+    agent: &Checkpoint,
+    vanilla: &Policy,
+    seeds: u64,
+    dir: &Path,
+    prefix: &str,
+) -> Result<FlagsSection> {
+    let r = runs(agent, vanilla, seeds)?;
+    let mut s = intro(&r, seeds);
+    detection(&r, &mut s);
+    returns(&r, &mut s);
+    paired(&r, &mut s);
+    let figure = delay_figure(agent, &r.base, seeds, dir, prefix)?;
     Ok(FlagsSection {
         markdown: s,
-        figures: vec![(format!("{prefix}/{name}"), caption)],
+        figures: vec![figure],
     })
 }

@@ -97,35 +97,10 @@ fn trained(
     Ok(Checkpoint::load(dir)?)
 }
 
-/// Runs every section and writes the report to `a.out`.
-pub fn generate(a: &Plan) -> anyhow::Result<()> {
-    let (vanilla, sa_dqn, ipiv) = (
-        shipped::load(Algo::Vanilla)?,
-        shipped::load(Algo::SaDqn)?,
-        shipped::load(Algo::Ipiv)?,
-    );
-    let cfg = thesis_protocol(Method::ALL.to_vec(), a.seeds, ipiv.thesis_ais()?);
-    let models = Models {
-        vanilla: Some(vanilla.policy()),
-        sa_dqn: Some(sa_dqn.policy()),
-        ipiv: Some(ipiv.policy()),
-        ipiv_estimate: ipiv.estimate_policy(),
-    };
-    let records = protocol::run(&cfg, &models, &mut || {})?;
-    // The rolling modes with the thesis's PastAvgWindow = 30.
-    let window30_cfg = ProtocolConfig {
-        methods: vec![
-            Method::Ipiv(Mode::Rolling),
-            Method::Ipiv(Mode::RollingBackup),
-        ],
-        selection: SelectionConfig {
-            window: 30,
-            ..cfg.selection
-        },
-        ..cfg.clone()
-    };
-    let window30 = protocol::run(&window30_cfg, &models, &mut || {})?;
-    let mut seed_rows = Vec::new();
+/// The robustness section's rows: vanilla and IPIV (mode `a.seed_mode`) trained at each
+/// training seed, on the thesis's protocol.
+fn seed_rows(a: &Plan) -> anyhow::Result<Vec<report::SeedRow>> {
+    let mut rows = Vec::new();
     for seed in 0..a.train_seeds {
         let v = trained(
             Algo::Vanilla,
@@ -148,7 +123,7 @@ pub fn generate(a: &Plan) -> anyhow::Result<()> {
             ipiv_estimate: i.estimate_policy(),
         };
         let r = protocol::run(&c, &m, &mut || {})?;
-        seed_rows.push(report::SeedRow {
+        rows.push(report::SeedRow {
             train_seed: seed,
             first: c
                 .sigmas
@@ -162,9 +137,226 @@ pub fn generate(a: &Plan) -> anyhow::Result<()> {
                 .collect(),
         });
     }
-    // Beyond the thesis: the ceiling and the estimate modes, σ up to 1.0.
-    let sigmas = vec![0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.75, 1.0];
-    let beyond_methods = vec![
+    Ok(rows)
+}
+
+/// The σ list beyond the thesis.
+const BEYOND_SIGMAS: [f64; 8] = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.75, 1.0];
+
+/// Noise-aware training (with the robustness runs): seed 0, σ ~ U(0, 0.5) per episode — its
+/// protocol, records and IPIV agent.
+fn noise_trained(
+    a: &Plan,
+) -> anyhow::Result<Option<(ProtocolConfig, Vec<protocol::Record>, Checkpoint)>> {
+    if a.beyond_seeds == 0 || a.train_seeds == 0 {
+        return Ok(None);
+    }
+    let v = trained(
+        Algo::Vanilla,
+        0,
+        Some(NOISY),
+        &a.runs.join("vanilla-noisy-seed0"),
+    )?;
+    let i = trained(Algo::Ipiv, 0, Some(NOISY), &a.runs.join("ipiv-noisy-seed0"))?;
+    let c = ProtocolConfig {
+        sigmas: BEYOND_SIGMAS.to_vec(),
+        ..thesis_protocol(
+            std::iter::once(Method::Vanilla)
+                .chain(Method::IPIV_MODES)
+                .collect(),
+            a.beyond_seeds,
+            i.thesis_ais()?,
+        )
+    };
+    let m = Models {
+        vanilla: Some(v.policy()),
+        sa_dqn: None,
+        ipiv: Some(i.policy()),
+        ipiv_estimate: i.estimate_policy(),
+    };
+    let r = protocol::run(&c, &m, &mut || {})?;
+    Ok(Some((c, r, i)))
+}
+
+/// The noise-trained IPIV agent over the training seeds: rolling and filtered.
+fn noisy_seed_rows(a: &Plan) -> anyhow::Result<Vec<report::SeedRow>> {
+    let mut rows = Vec::new();
+    if a.beyond_seeds == 0 {
+        return Ok(rows);
+    }
+    for seed in 0..a.train_seeds {
+        let dir = a.runs.join(format!("ipiv-noisy-seed{seed}"));
+        let i = trained(Algo::Ipiv, seed, Some(NOISY), &dir)?;
+        let (rolling, filtered) = (Method::Ipiv(Mode::Rolling), Method::Ipiv(Mode::Filtered));
+        let c = ProtocolConfig {
+            sigmas: BEYOND_SIGMAS.to_vec(),
+            ..thesis_protocol(vec![rolling, filtered], a.beyond_seeds, i.thesis_ais()?)
+        };
+        let m = Models {
+            vanilla: None,
+            sa_dqn: None,
+            ipiv: Some(i.policy()),
+            ipiv_estimate: i.estimate_policy(),
+        };
+        let r = protocol::run(&c, &m, &mut || {})?;
+        let per = |method| {
+            c.sigmas
+                .iter()
+                .map(|&s| protocol::episode_returns(&r, method, s))
+                .collect()
+        };
+        rows.push(report::SeedRow {
+            train_seed: seed,
+            first: per(rolling),
+            second: per(filtered),
+        });
+    }
+    Ok(rows)
+}
+
+/// The command that regenerates the report.
+fn command_line(a: &Plan) -> String {
+    format!(
+        "ipiv report --seeds {} --train-seeds {} --seed-mode {} --beyond-seeds {}{}",
+        a.seeds,
+        a.train_seeds,
+        a.seed_mode,
+        a.beyond_seeds,
+        a.readme
+            .as_ref()
+            .map_or(String::new(), |r| format!(" --readme {}", r.display()))
+    )
+}
+
+/// Fig. 5.3/5.4: the widest interval over one episode (seed 0), noiseless and at σ = 0.3, of
+/// `agent` (Fig. 5.`figure`).
+fn width_trace(
+    agent: &Checkpoint,
+    label: &str,
+    figure: u32,
+) -> anyhow::Result<(String, Vec<report::Trace>, f64)> {
+    let ais = agent.thesis_ais()?;
+    let mut traces = Vec::new();
+    for sigma in [0.0, 0.3] {
+        let mut c = PiController::new(
+            agent.policy(),
+            None,
+            SelectionConfig::thesis(Mode::None, ais),
+            None,
+        )?;
+        let noise = NoiseModel::new(NoiseKind::Uniform, sigma, DEFAULT_WARMUP)?;
+        traces.push(report::Trace {
+            label: format!("σ = {sigma}"),
+            decisions: crate::experiments::eval::trace_episode(&mut c, &noise, 0)?,
+        });
+    }
+    Ok((
+        format!("Fig. 5.{figure} — interval width and AIS over one episode, {label}"),
+        traces,
+        ais,
+    ))
+}
+
+/// The scenario section's runs: the told-nothing sweep (with the warm-up and without), the
+/// scenario table and the σ step, on the default agent.
+struct Scenarios {
+    markdown: String,
+    sweep_cfg: ProtocolConfig,
+    sweep: Vec<protocol::Record>,
+    results: Vec<(
+        crate::experiments::scenarios::Scenario,
+        Vec<protocol::Record>,
+    )>,
+    warmup0_cfg: ProtocolConfig,
+    warmup0: Vec<protocol::Record>,
+}
+
+/// Noise nobody announces: told nothing, faults and model mismatch, on the default agent.
+fn scenarios(
+    a: &Plan,
+    vanilla: &Checkpoint,
+    reporting: std::ops::Range<u64>,
+) -> anyhow::Result<Scenarios> {
+    use crate::experiments::scenarios as sc;
+    let agent = shipped::noise_aware()?;
+    let sel = sc::main_job_selection(&agent)?;
+    let models = Models {
+        vanilla: Some(vanilla.policy()),
+        sa_dqn: None,
+        ipiv: Some(agent.policy()),
+        ipiv_estimate: agent.estimate_policy(),
+    };
+    let sweep_cfg = sc::sweep_config(sel, a.beyond_seeds, reporting.start);
+    let sweep = protocol::run(&sweep_cfg, &models, &mut || {})?;
+    let results = sc::run(
+        &sc::METHODS,
+        &models,
+        sel,
+        a.beyond_seeds,
+        reporting.start,
+        &mut || {},
+    )?;
+    let step = sc::sigma_step(&models, sel, Mode::Estimate, reporting.clone())?;
+    let warmup0_cfg = ProtocolConfig {
+        warmup: 0,
+        ..sweep_cfg.clone()
+    };
+    let warmup0 = protocol::run(&warmup0_cfg, &models, &mut || {})?;
+    let markdown = sc::markdown(
+        (&sweep_cfg, &sweep),
+        (&warmup0_cfg, &warmup0),
+        &results,
+        &step,
+        a.beyond_seeds,
+        reporting.start,
+    );
+    Ok(Scenarios {
+        markdown,
+        sweep_cfg,
+        sweep,
+        results,
+        warmup0_cfg,
+        warmup0,
+    })
+}
+
+/// The thesis's protocol on the shipped agents, and its rolling modes with PastAvgWindow = 30:
+/// (protocol, records, window-30 protocol, its records).
+fn thesis_tables(
+    a: &Plan,
+    ipiv: &Checkpoint,
+    models: &Models,
+) -> anyhow::Result<(
+    ProtocolConfig,
+    Vec<protocol::Record>,
+    ProtocolConfig,
+    Vec<protocol::Record>,
+)> {
+    let cfg = thesis_protocol(Method::ALL.to_vec(), a.seeds, ipiv.thesis_ais()?);
+    let records = protocol::run(&cfg, models, &mut || {})?;
+    let window30_cfg = ProtocolConfig {
+        methods: vec![
+            Method::Ipiv(Mode::Rolling),
+            Method::Ipiv(Mode::RollingBackup),
+        ],
+        selection: SelectionConfig {
+            window: 30,
+            ..cfg.selection
+        },
+        ..cfg.clone()
+    };
+    let window30 = protocol::run(&window30_cfg, models, &mut || {})?;
+    Ok((cfg, records, window30_cfg, window30))
+}
+
+/// Beyond the thesis: the ceiling and the estimate modes, σ up to 1.0 (no runs without
+/// beyond seeds).
+fn beyond_runs(
+    a: &Plan,
+    ipiv: &Checkpoint,
+    models: &Models,
+) -> anyhow::Result<(ProtocolConfig, Vec<protocol::Record>)> {
+    let methods = vec![
         Method::Vanilla,
         Method::Ipiv(Mode::None),
         Method::Ipiv(Mode::Estimate),
@@ -174,86 +366,37 @@ pub fn generate(a: &Plan) -> anyhow::Result<()> {
         Method::LqrKf,
         Method::LqrEkf,
     ];
-    let beyond_cfg = ProtocolConfig {
-        sigmas: sigmas.clone(),
-        ..thesis_protocol(beyond_methods, a.beyond_seeds, ipiv.thesis_ais()?)
+    let cfg = ProtocolConfig {
+        sigmas: BEYOND_SIGMAS.to_vec(),
+        ..thesis_protocol(methods, a.beyond_seeds, ipiv.thesis_ais()?)
     };
-    let beyond_records = if a.beyond_seeds > 0 {
-        protocol::run(&beyond_cfg, &models, &mut || {})?
+    let records = if a.beyond_seeds > 0 {
+        protocol::run(&cfg, models, &mut || {})?
     } else {
         Vec::new()
     };
-    // Noise-aware training (with the robustness runs): seed 0, σ ~ U(0, 0.5) per episode.
-    let noisy = if a.beyond_seeds > 0 && a.train_seeds > 0 {
-        let v = trained(
-            Algo::Vanilla,
-            0,
-            Some(NOISY),
-            &a.runs.join("vanilla-noisy-seed0"),
-        )?;
-        let i = trained(Algo::Ipiv, 0, Some(NOISY), &a.runs.join("ipiv-noisy-seed0"))?;
-        let c = ProtocolConfig {
-            sigmas: sigmas.clone(),
-            ..thesis_protocol(
-                std::iter::once(Method::Vanilla)
-                    .chain(Method::IPIV_MODES)
-                    .collect(),
-                a.beyond_seeds,
-                i.thesis_ais()?,
-            )
-        };
-        let m = Models {
-            vanilla: Some(v.policy()),
-            sa_dqn: None,
-            ipiv: Some(i.policy()),
-            ipiv_estimate: i.estimate_policy(),
-        };
-        let r = protocol::run(&c, &m, &mut || {})?;
-        Some((c, r, i))
-    } else {
-        None
-    };
-    // The noise-trained IPIV agent over the training seeds: rolling and filtered.
-    let mut noisy_seed_rows = Vec::new();
-    if a.beyond_seeds > 0 {
-        for seed in 0..a.train_seeds {
-            let dir = a.runs.join(format!("ipiv-noisy-seed{seed}"));
-            let i = trained(Algo::Ipiv, seed, Some(NOISY), &dir)?;
-            let (rolling, filtered) = (Method::Ipiv(Mode::Rolling), Method::Ipiv(Mode::Filtered));
-            let c = ProtocolConfig {
-                sigmas: sigmas.clone(),
-                ..thesis_protocol(vec![rolling, filtered], a.beyond_seeds, i.thesis_ais()?)
-            };
-            let m = Models {
-                vanilla: None,
-                sa_dqn: None,
-                ipiv: Some(i.policy()),
-                ipiv_estimate: i.estimate_policy(),
-            };
-            let r = protocol::run(&c, &m, &mut || {})?;
-            let per = |method| {
-                c.sigmas
-                    .iter()
-                    .map(|&s| protocol::episode_returns(&r, method, s))
-                    .collect()
-            };
-            noisy_seed_rows.push(report::SeedRow {
-                train_seed: seed,
-                first: per(rolling),
-                second: per(filtered),
-            });
-        }
-    }
-    let command = format!(
-        "ipiv report --seeds {} --train-seeds {} --seed-mode {} --beyond-seeds {}{}",
-        a.seeds,
-        a.train_seeds,
-        a.seed_mode,
-        a.beyond_seeds,
-        a.readme
-            .as_ref()
-            .map_or(String::new(), |r| format!(" --readme {}", r.display()))
+    Ok((cfg, records))
+}
+
+/// Runs every section and writes the report to `a.out`.
+pub fn generate(a: &Plan) -> anyhow::Result<()> {
+    let (vanilla, sa_dqn, ipiv) = (
+        shipped::load(Algo::Vanilla)?,
+        shipped::load(Algo::SaDqn)?,
+        shipped::load(Algo::Ipiv)?,
     );
+    let models = Models {
+        vanilla: Some(vanilla.policy()),
+        sa_dqn: Some(sa_dqn.policy()),
+        ipiv: Some(ipiv.policy()),
+        ipiv_estimate: ipiv.estimate_policy(),
+    };
+    let (cfg, records, window30_cfg, window30) = thesis_tables(a, &ipiv, &models)?;
+    let seed_rows = seed_rows(a)?;
+    let (beyond_cfg, beyond_records) = beyond_runs(a, &ipiv, &models)?;
+    let noisy = noise_trained(a)?;
+    let noisy_seed_rows = noisy_seed_rows(a)?;
+    let command = command_line(a);
     let beyond = (a.beyond_seeds > 0).then(|| report::Beyond {
         cfg: &beyond_cfg,
         records: &beyond_records,
@@ -262,38 +405,9 @@ pub fn generate(a: &Plan) -> anyhow::Result<()> {
             .map(|(c, r, _)| (c, r.as_slice(), NOISY.obs_noise_max)),
         noisy_seed_rows: &noisy_seed_rows,
     });
-    // Fig. 5.3/5.4: the widest interval over one episode (seed 0), noiseless and at σ = 0.3.
-    let trace =
-        |agent: &Checkpoint, label: &str| -> anyhow::Result<(String, Vec<report::Trace>, f64)> {
-            let ais = agent.thesis_ais()?;
-            let mut traces = Vec::new();
-            for sigma in [0.0, 0.3] {
-                let mut c = PiController::new(
-                    agent.policy(),
-                    None,
-                    SelectionConfig::thesis(Mode::None, ais),
-                    None,
-                )?;
-                let noise = NoiseModel::new(NoiseKind::Uniform, sigma, DEFAULT_WARMUP)?;
-                traces.push(report::Trace {
-                    label: format!("σ = {sigma}"),
-                    decisions: crate::experiments::eval::trace_episode(&mut c, &noise, 0)?,
-                });
-            }
-            Ok((
-                format!(
-                    "Fig. 5.{} — interval width and AIS over one episode, {label}",
-                    3
-                ),
-                traces,
-                ais,
-            ))
-        };
-    let mut widths = vec![trace(&ipiv, "shipped IPIV agent")?];
+    let mut widths = vec![width_trace(&ipiv, "shipped IPIV agent", 3)?];
     if let Some((_, _, i)) = &noisy {
-        let (mut title, t, ais) = trace(i, "noise-trained IPIV agent")?;
-        title = title.replacen("5.3", "5.4", 1);
-        widths.push((title, t, ais));
+        widths.push(width_trace(i, "noise-trained IPIV agent", 4)?);
     }
     let fig_dir = a
         .out
@@ -339,60 +453,19 @@ pub fn generate(a: &Plan) -> anyhow::Result<()> {
     if let Some(c) = &chance {
         figures.extend(c.figures.iter().cloned());
     }
-    // Noise nobody announces: told nothing, faults and model mismatch, on the default agent.
     let scenarios = (a.beyond_seeds > 0)
-        .then(|| -> anyhow::Result<_> {
-            let agent = shipped::noise_aware()?;
-            let sel = crate::experiments::scenarios::main_job_selection(&agent)?;
-            let models = Models {
-                vanilla: Some(vanilla.policy()),
-                sa_dqn: None,
-                ipiv: Some(agent.policy()),
-                ipiv_estimate: agent.estimate_policy(),
-            };
-            let sweep_cfg =
-                crate::experiments::scenarios::sweep_config(sel, a.beyond_seeds, reporting.start);
-            let sweep = protocol::run(&sweep_cfg, &models, &mut || {})?;
-            let results = crate::experiments::scenarios::run(
-                &crate::experiments::scenarios::METHODS,
-                &models,
-                sel,
-                a.beyond_seeds,
-                reporting.start,
-                &mut || {},
-            )?;
-            let step = crate::experiments::scenarios::sigma_step(
-                &models,
-                sel,
-                Mode::Estimate,
-                reporting.clone(),
-            )?;
-            let warmup0_cfg = ProtocolConfig {
-                warmup: 0,
-                ..sweep_cfg.clone()
-            };
-            let warmup0 = protocol::run(&warmup0_cfg, &models, &mut || {})?;
-            let markdown = crate::experiments::scenarios::markdown(
-                (&sweep_cfg, &sweep),
-                (&warmup0_cfg, &warmup0),
-                &results,
-                &step,
-                a.beyond_seeds,
-                reporting.start,
-            );
-            Ok((markdown, sweep_cfg, sweep, results, warmup0_cfg, warmup0))
-        })
+        .then(|| scenarios(a, &vanilla, reporting.clone()))
         .transpose()?;
     let brief = match (&scenarios, &chance) {
-        (Some((_, sweep_cfg, sweep, results, warmup0_cfg, warmup0)), Some(chance)) => Some(
-            crate::report::brief::body(&crate::report::brief::BriefInput {
-                sweep: (sweep_cfg, sweep),
-                warmup0: (warmup0_cfg, warmup0),
-                scenarios: results,
+        (Some(s), Some(chance)) => Some(crate::report::brief::body(
+            &crate::report::brief::BriefInput {
+                sweep: (&s.sweep_cfg, &s.sweep),
+                warmup0: (&s.warmup0_cfg, &s.warmup0),
+                scenarios: &s.results,
                 chance,
                 seeds: reporting.clone(),
-            }),
-        ),
+            },
+        )),
         _ => None,
     };
     let flags_text = flags
@@ -409,7 +482,7 @@ pub fn generate(a: &Plan) -> anyhow::Result<()> {
         beyond,
         brief: brief.as_deref(),
         flags: flags_text.as_deref(),
-        scenarios: scenarios.as_ref().map(|s| s.0.as_str()),
+        scenarios: scenarios.as_ref().map(|s| s.markdown.as_str()),
         figures: &figures,
     });
     if let Some(parent) = a.out.parent() {

@@ -153,11 +153,31 @@ pub fn draw_figures(
     beyond: Option<&Beyond>,
     widths: &[(String, Vec<Trace>, f64)],
 ) -> crate::error::Result<Vec<(String, String)>> {
-    use crate::plot;
     std::fs::create_dir_all(dir).map_err(|e| crate::error::Error::io(dir, e))?;
     let mut figs = Vec::new();
+    return_figures(dir, prefix, cfg, records, &mut figs)?;
+    width_figures(dir, prefix, widths, &mut figs)?;
+    if let Some(b) = beyond {
+        figs.push(beyond_figure(dir, prefix, b)?);
+    }
+    Ok(figs)
+}
+
+fn mean_return(recs: &[Record], m: Method, s: f64) -> f64 {
+    protocol::returns(recs, m, s).mean
+}
+
+/// Fig. 5.1 (return per method and σ) and, with vanilla among the methods, Fig. 5.2.
+fn return_figures(
+    dir: &std::path::Path,
+    prefix: &str,
+    cfg: &ProtocolConfig,
+    records: &[Record],
+    figs: &mut Vec<(String, String)>,
+) -> crate::error::Result<()> {
+    use crate::plot;
     let groups: Vec<String> = cfg.sigmas.iter().map(|s| format!("σ = {s}")).collect();
-    let mean = |recs: &[Record], m: Method, s: f64| protocol::returns(recs, m, s).mean;
+    let mean = mean_return;
     let series: Vec<(String, Vec<f64>)> = cfg
         .methods
         .iter()
@@ -210,6 +230,17 @@ pub fn draw_figures(
             "Fig. 5.2 — percent versus vanilla".into(),
         ));
     }
+    Ok(())
+}
+
+/// Fig. 5.3/5.4: the widest interval over one episode.
+fn width_figures(
+    dir: &std::path::Path,
+    prefix: &str,
+    widths: &[(String, Vec<Trace>, f64)],
+    figs: &mut Vec<(String, String)>,
+) -> crate::error::Result<()> {
+    use crate::plot;
     for (k, (title, traces, ais)) in widths.iter().enumerate() {
         let series: Vec<(String, Vec<(f64, f64)>)> = traces
             .iter()
@@ -239,46 +270,54 @@ pub fn draw_figures(
         )?;
         figs.push((format!("{prefix}/{name}"), title.clone()));
     }
-    if let Some(b) = beyond {
-        let mut series: Vec<(String, Vec<(f64, f64)>)> = b
-            .cfg
+    Ok(())
+}
+
+/// Beyond the thesis: mean return versus σ.
+fn beyond_figure(
+    dir: &std::path::Path,
+    prefix: &str,
+    b: &Beyond,
+) -> crate::error::Result<(String, String)> {
+    use crate::plot;
+    let mean = mean_return;
+    let mut series: Vec<(String, Vec<(f64, f64)>)> = b
+        .cfg
+        .methods
+        .iter()
+        .map(|&m| {
+            let pts = b
+                .cfg
+                .sigmas
+                .iter()
+                .map(|&s| (s, mean(b.records, m, s)))
+                .collect();
+            (m.name(), pts)
+        })
+        .collect();
+    if let Some((ncfg, nrec, _)) = b.noise_trained {
+        for &m in ncfg
             .methods
             .iter()
-            .map(|&m| {
-                let pts = b
-                    .cfg
-                    .sigmas
-                    .iter()
-                    .map(|&s| (s, mean(b.records, m, s)))
-                    .collect();
-                (m.name(), pts)
-            })
-            .collect();
-        if let Some((ncfg, nrec, _)) = b.noise_trained {
-            for &m in ncfg
-                .methods
-                .iter()
-                .filter(|m| **m == Method::Ipiv(Mode::Filtered))
-            {
-                let pts = ncfg.sigmas.iter().map(|&s| (s, mean(nrec, m, s))).collect();
-                series.push((format!("{} (noise-trained)", m.name()), pts));
-            }
+            .filter(|m| **m == Method::Ipiv(Mode::Filtered))
+        {
+            let pts = ncfg.sigmas.iter().map(|&s| (s, mean(nrec, m, s))).collect();
+            series.push((format!("{} (noise-trained)", m.name()), pts));
         }
-        let name = "beyond_returns.png";
-        plot::lines(
-            &dir.join(name),
-            "Beyond the thesis — mean return versus σ",
-            ("σ", "return"),
-            &series,
-            &[],
-            plot::Legend::LowerLeft,
-        )?;
-        figs.push((
-            format!("{prefix}/{name}"),
-            "Beyond the thesis — mean return versus σ".into(),
-        ));
     }
-    Ok(figs)
+    let name = "beyond_returns.png";
+    plot::lines(
+        &dir.join(name),
+        "Beyond the thesis — mean return versus σ",
+        ("σ", "return"),
+        &series,
+        &[],
+        plot::Legend::LowerLeft,
+    )?;
+    Ok((
+        format!("{prefix}/{name}"),
+        "Beyond the thesis — mean return versus σ".into(),
+    ))
 }
 
 /// Renders `docs/RESULTS.md`.

@@ -296,74 +296,54 @@ pub struct ParameterServices {
     _serving: crate::ros::framework::runtime::ServiceThread,
 }
 
-/// Offers `specs` on `node` (which must have been made with ros2-client's own parameter
-/// services off) and publishes their declaration on `/parameter_events`.
-pub fn serve(node: &mut Node, specs: Vec<Spec>, set: Setter) -> Result<ParameterServices> {
+/// The six rcl_interfaces services of a node's parameters.
+struct Servers {
+    get: S<rcl::GetParametersRequest, rcl::GetParametersResponse>,
+    types: S<rcl::GetParameterTypesRequest, rcl::GetParameterTypesResponse>,
+    setp: S<rcl::SetParametersRequest, rcl::SetParametersResponse>,
+    atomic: S<rcl::SetParametersRequest, rcl::SetParametersAtomicallyResponse>,
+    list: S<rcl::ListParametersRequest, rcl::ListParametersResponse>,
+    describe: S<rcl::DescribeParametersRequest, rcl::DescribeParametersResponse>,
+}
+
+impl Servers {
+    /// The services `~/get_parameters` … `~/describe_parameters` on `node`.
+    fn create(node: &mut Node) -> Result<Self> {
+        Ok(Self {
+            get: server(node, "get_parameters", "GetParameters")?,
+            types: server(node, "get_parameter_types", "GetParameterTypes")?,
+            setp: server(node, "set_parameters", "SetParameters")?,
+            atomic: server(node, "set_parameters_atomically", "SetParametersAtomically")?,
+            list: server(node, "list_parameters", "ListParameters")?,
+            describe: server(node, "describe_parameters", "DescribeParameters")?,
+        })
+    }
+}
+
+/// The service `~/<base>` of rcl_interfaces' type `ty` on `node`.
+fn server<Q, R>(node: &mut Node, base: &str, ty: &str) -> Result<S<Q, R>>
+where
+    Q: ros2_client::Message + Clone + 'static,
+    R: ros2_client::Message + 'static,
+{
     let fq = node.fully_qualified_name();
     let qos = ros2_client::QosProfile::publisher_default()
         .history(ros2_client::qos::History::KeepLast { depth: 1 });
-    let server = |base: &str| -> Result<Name> {
-        Name::new(&fq, base)
-            .map_err(|e| Error::dds(format!("{fq}/{base}"), "naming it", Debugged::of(&e)))
-    };
-    let ty = |t: &str| ServiceTypeName::new("rcl_interfaces", t);
-    let dds =
-        |e: ros2_client::CreateError| Error::dds(fq.clone(), "creating its parameter services", e);
-    let m = ServiceMapping::Enhanced;
-    let get: S<rcl::GetParametersRequest, rcl::GetParametersResponse> = node
-        .create_server(
-            m,
-            &server("get_parameters")?,
-            &ty("GetParameters"),
-            qos.clone(),
-            qos.clone(),
-        )
-        .map_err(dds)?;
-    let types: S<rcl::GetParameterTypesRequest, rcl::GetParameterTypesResponse> = node
-        .create_server(
-            m,
-            &server("get_parameter_types")?,
-            &ty("GetParameterTypes"),
-            qos.clone(),
-            qos.clone(),
-        )
-        .map_err(dds)?;
-    let setp: S<rcl::SetParametersRequest, rcl::SetParametersResponse> = node
-        .create_server(
-            m,
-            &server("set_parameters")?,
-            &ty("SetParameters"),
-            qos.clone(),
-            qos.clone(),
-        )
-        .map_err(dds)?;
-    let atomic: S<rcl::SetParametersRequest, rcl::SetParametersAtomicallyResponse> = node
-        .create_server(
-            m,
-            &server("set_parameters_atomically")?,
-            &ty("SetParametersAtomically"),
-            qos.clone(),
-            qos.clone(),
-        )
-        .map_err(dds)?;
-    let list: S<rcl::ListParametersRequest, rcl::ListParametersResponse> = node
-        .create_server(
-            m,
-            &server("list_parameters")?,
-            &ty("ListParameters"),
-            qos.clone(),
-            qos.clone(),
-        )
-        .map_err(dds)?;
-    let describe: S<rcl::DescribeParametersRequest, rcl::DescribeParametersResponse> = node
-        .create_server(
-            m,
-            &server("describe_parameters")?,
-            &ty("DescribeParameters"),
-            qos.clone(),
-            qos,
-        )
-        .map_err(dds)?;
+    let name = Name::new(&fq, base)
+        .map_err(|e| Error::dds(format!("{fq}/{base}"), "naming it", Debugged::of(&e)))?;
+    node.create_server(
+        ServiceMapping::Enhanced,
+        &name,
+        &ServiceTypeName::new("rcl_interfaces", ty),
+        qos.clone(),
+        qos,
+    )
+    .map_err(|e| Error::dds(fq.clone(), "creating its parameter services", e))
+}
+
+/// The node's `/parameter_events` writer (ros2-client's own type: the same wire layout as
+/// crate::wire::rcl_interfaces's mirror).
+fn events_writer(node: &mut Node) -> Result<ros2_client::Publisher<raw::ParameterEvent>> {
     let t = topics::PARAMETER_EVENTS;
     let (ns, base) = t.namespace_and_base();
     let events_qos = topics::offered_qos(t.name);
@@ -375,10 +355,16 @@ pub fn serve(node: &mut Node, specs: Vec<Spec>, set: Setter) -> Result<Parameter
             &events_qos,
         )
         .map_err(|e| Error::dds(t.name, "creating it", e))?;
-    // ros2-client's own type: the same wire layout as crate::wire::rcl_interfaces's mirror.
-    let events = node
-        .create_publisher::<raw::ParameterEvent>(&events_topic, Some(events_qos))
-        .map_err(|e| Error::dds(t.name, "creating it", e))?;
+    node.create_publisher::<raw::ParameterEvent>(&events_topic, Some(events_qos))
+        .map_err(|e| Error::dds(t.name, "creating it", e))
+}
+
+/// Offers `specs` on `node` (which must have been made with ros2-client's own parameter
+/// services off) and publishes their declaration on `/parameter_events`.
+pub fn serve(node: &mut Node, specs: Vec<Spec>, set: Setter) -> Result<ParameterServices> {
+    let fq = node.fully_qualified_name();
+    let servers = Servers::create(node)?;
+    let events = events_writer(node)?;
     let store = Arc::new(Mutex::new(Store {
         values: specs.iter().map(|s| (s.name, s.value.clone())).collect(),
         specs: specs.into_iter().map(|s| (s.name, s)).collect(),
@@ -415,9 +401,7 @@ pub fn serve(node: &mut Node, specs: Vec<Spec>, set: Setter) -> Result<Parameter
     event(declared, vec![]);
     let serving =
         crate::ros::framework::runtime::ServiceThread::spawn("parameters", move |stop| {
-            futures::executor::block_on(answer(
-                store, get, types, setp, atomic, list, describe, event, stop,
-            ))
+            futures::executor::block_on(answer(store, servers, event, stop))
         })?;
     Ok(ParameterServices { _serving: serving })
 }
@@ -431,38 +415,99 @@ enum Request {
     Describe(ros2_client::RmwRequestId, rcl::DescribeParametersRequest),
 }
 
-#[allow(clippy::too_many_arguments)]
+/// `set_parameters`: each parameter on its own, as rclcpp's; the changes that took are
+/// announced.
+fn set_each(
+    s: &mut Store,
+    q: rcl::SetParametersRequest,
+    event: &impl Fn(Vec<raw::Parameter>, Vec<raw::Parameter>),
+) -> rcl::SetParametersResponse {
+    let mut changed = Vec::new();
+    let results = q
+        .parameter
+        .into_iter()
+        .map(|p| {
+            let p = ros2_client::parameters::Parameter::from(p);
+            match s.set_all(&[(p.name, p.value)]) {
+                Ok(c) => {
+                    changed.extend(c);
+                    ok()
+                }
+                Err(why) => refused(why),
+            }
+        })
+        .collect();
+    event(vec![], changed);
+    rcl::SetParametersResponse { results }
+}
+
+/// `set_parameters_atomically`: all or none.
+fn set_together(
+    s: &mut Store,
+    q: rcl::SetParametersRequest,
+    event: &impl Fn(Vec<raw::Parameter>, Vec<raw::Parameter>),
+) -> rcl::SetParametersAtomicallyResponse {
+    let params: Vec<(String, ParameterValue)> = q
+        .parameter
+        .into_iter()
+        .map(ros2_client::parameters::Parameter::from)
+        .map(|p| (p.name, p.value))
+        .collect();
+    let result = match s.set_all(&params) {
+        Ok(changed) => {
+            event(vec![], changed);
+            ok()
+        }
+        Err(why) => refused(why),
+    };
+    rcl::SetParametersAtomicallyResponse { result }
+}
+
+/// `list_parameters`: the names under the request's prefixes (all without one).
+fn listed(s: &Store, q: &rcl::ListParametersRequest) -> rcl::ListParametersResponse {
+    let names: Vec<String> = s
+        .specs
+        .keys()
+        .filter(|n| {
+            q.prefixes.is_empty()
+                || q.prefixes
+                    .iter()
+                    .any(|p| *n == p || n.starts_with(&format!("{p}.")))
+        })
+        .map(|n| n.to_string())
+        .collect();
+    rcl::ListParametersResponse {
+        result: rcl::ListParametersResult {
+            names,
+            prefixes: vec![],
+        },
+    }
+}
+
+/// Answers the services' requests until `stop`.
 async fn answer(
     store: Arc<Mutex<Store>>,
-    get: S<rcl::GetParametersRequest, rcl::GetParametersResponse>,
-    types: S<rcl::GetParameterTypesRequest, rcl::GetParameterTypesResponse>,
-    setp: S<rcl::SetParametersRequest, rcl::SetParametersResponse>,
-    atomic: S<rcl::SetParametersRequest, rcl::SetParametersAtomicallyResponse>,
-    list: S<rcl::ListParametersRequest, rcl::ListParametersResponse>,
-    describe: S<rcl::DescribeParametersRequest, rcl::DescribeParametersResponse>,
+    sv: Servers,
     event: impl Fn(Vec<raw::Parameter>, Vec<raw::Parameter>),
     stop: crate::ros::framework::runtime::Stop,
 ) {
     let requests = futures::stream::select_all([
-        get.receive_request_stream()
+        (sv.get.receive_request_stream())
             .filter_map(|r| async { r.ok().map(|(i, q)| Request::Get(i, q)) })
             .boxed(),
-        types
-            .receive_request_stream()
+        (sv.types.receive_request_stream())
             .filter_map(|r| async { r.ok().map(|(i, q)| Request::Types(i, q)) })
             .boxed(),
-        setp.receive_request_stream()
+        (sv.setp.receive_request_stream())
             .filter_map(|r| async { r.ok().map(|(i, q)| Request::Set(i, q)) })
             .boxed(),
-        atomic
-            .receive_request_stream()
+        (sv.atomic.receive_request_stream())
             .filter_map(|r| async { r.ok().map(|(i, q)| Request::Atomic(i, q)) })
             .boxed(),
-        list.receive_request_stream()
+        (sv.list.receive_request_stream())
             .filter_map(|r| async { r.ok().map(|(i, q)| Request::List(i, q)) })
             .boxed(),
-        describe
-            .receive_request_stream()
+        (sv.describe.receive_request_stream())
             .filter_map(|r| async { r.ok().map(|(i, q)| Request::Describe(i, q)) })
             .boxed(),
     ])
@@ -471,86 +516,27 @@ async fn answer(
     while let Some(req) = requests.next().await {
         let Ok(mut s) = store.lock() else { return };
         let sent = match req {
-            Request::Get(id, q) => get.send_response(
+            Request::Get(id, q) => sv.get.send_response(
                 id,
                 rcl::GetParametersResponse {
                     values: q.names.iter().map(|n| s.get(n).into()).collect(),
                 },
             ),
-            Request::Types(id, q) => types.send_response(
+            Request::Types(id, q) => sv.types.send_response(
                 id,
                 rcl::GetParameterTypesResponse {
-                    values: q
-                        .names
-                        .iter()
+                    values: (q.names.iter())
                         .map(|n| ParameterValue::to_parameter_type_raw(&s.get(n)))
                         .collect(),
                 },
             ),
-            Request::Set(id, q) => {
-                // Each parameter on its own, as rclcpp's set_parameters.
-                let mut changed = Vec::new();
-                let results = q
-                    .parameter
-                    .into_iter()
-                    .map(|p| {
-                        let p = ros2_client::parameters::Parameter::from(p);
-                        match s.set_all(&[(p.name, p.value)]) {
-                            Ok(c) => {
-                                changed.extend(c);
-                                ok()
-                            }
-                            Err(why) => refused(why),
-                        }
-                    })
-                    .collect();
-                event(vec![], changed);
-                setp.send_response(id, rcl::SetParametersResponse { results })
-            }
-            Request::Atomic(id, q) => {
-                let params: Vec<(String, ParameterValue)> = q
-                    .parameter
-                    .into_iter()
-                    .map(ros2_client::parameters::Parameter::from)
-                    .map(|p| (p.name, p.value))
-                    .collect();
-                let result = match s.set_all(&params) {
-                    Ok(changed) => {
-                        event(vec![], changed);
-                        ok()
-                    }
-                    Err(why) => refused(why),
-                };
-                atomic.send_response(id, rcl::SetParametersAtomicallyResponse { result })
-            }
-            Request::List(id, q) => {
-                let names: Vec<String> = s
-                    .specs
-                    .keys()
-                    .filter(|n| {
-                        q.prefixes.is_empty()
-                            || q.prefixes
-                                .iter()
-                                .any(|p| *n == p || n.starts_with(&format!("{p}.")))
-                    })
-                    .map(|n| n.to_string())
-                    .collect();
-                list.send_response(
-                    id,
-                    rcl::ListParametersResponse {
-                        result: rcl::ListParametersResult {
-                            names,
-                            prefixes: vec![],
-                        },
-                    },
-                )
-            }
-            Request::Describe(id, q) => describe.send_response(
+            Request::Set(id, q) => sv.setp.send_response(id, set_each(&mut s, q, &event)),
+            Request::Atomic(id, q) => sv.atomic.send_response(id, set_together(&mut s, q, &event)),
+            Request::List(id, q) => sv.list.send_response(id, listed(&s, &q)),
+            Request::Describe(id, q) => sv.describe.send_response(
                 id,
                 rcl::DescribeParametersResponse {
-                    values: q
-                        .names
-                        .iter()
+                    values: (q.names.iter())
                         .map(|n| match s.specs.get(n.as_str()) {
                             Some(spec) => spec.descriptor(),
                             None => unknown(n),
