@@ -233,6 +233,13 @@ fn bad_command_line_values_are_named() {
         &["sigma", "-0.1"],
     );
     fails_naming(&["train", "--algo", "ppo"], &["ppo"]);
+    // the sensor's own noise σ₀
+    for bad in ["-0.01", "NaN", "inf"] {
+        fails_naming(
+            &["eval", "--seeds", "1", &format!("--baseline-sigma={bad}")],
+            &["baseline_sigma"],
+        );
+    }
 }
 
 #[test]
@@ -650,6 +657,11 @@ fn the_ros_commands_refuse_bad_arguments_by_name() {
         &["lost takes no dims"],
     );
     fails_naming(&["noise", "--sigma", "11"], &["--sigma", "11", "[0, 10]"]);
+    fails_naming(&["noise", "--baseline-sigma=-1"], &["baseline_sigma", "-1"]);
+    fails_naming(
+        &["run", "--baseline-sigma=NaN", "--no-record"],
+        &["baseline_sigma", "NaN"],
+    );
     fails_naming(
         &["noise", "--sigma", "1e308"],
         &["--sigma", "1e308", "[0, 10]"],

@@ -157,6 +157,12 @@ pub struct InjectionArgs {
     /// Noise-free observations at the start of each episode (ROS parameter `warmup`).
     #[arg(long, default_value_t = DEFAULT_WARMUP)]
     pub warmup: u32,
+    /// The sensor's own noise σ₀ from power-on, of the same distribution, on every reading the
+    /// noise does not take (the warm-up, σ = 0 episodes); σ counts as noise only above it (ROS
+    /// parameter `baseline_sigma`; 0: the thesis's ideal sensor).
+    #[arg(long, default_value_t = 0.0)]
+    #[serde(default)]
+    pub baseline_sigma: f64,
     /// A sensor fault besides the noise, from the end of the warm-up: none, bursts, bias,
     /// stuck, dropout, spikes, lost, quantized or late, as KIND[:KEY=VALUE,…] (e.g.
     /// bursts:on=50,off=150; the fault table in docs/RESULTS.md; ROS parameter `fault`).
@@ -183,6 +189,17 @@ pub struct PhysicsArgs {
     /// `plant_change`).
     #[arg(long, value_parser = parse_change)]
     pub plant_change: Option<crate::env::plant::Change>,
+}
+
+impl InjectionArgs {
+    /// The injected noise at `sigma`, on this sensor (its σ₀), checked.
+    pub fn model(&self, sigma: f64) -> anyhow::Result<crate::env::noise::NoiseModel> {
+        use anyhow::Context;
+        crate::env::noise::NoiseModel::new(self.noise, sigma, self.warmup)
+            .context("--sigma")?
+            .with_baseline(self.baseline_sigma)
+            .context("--baseline-sigma")
+    }
 }
 
 impl PhysicsArgs {

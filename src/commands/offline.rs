@@ -350,6 +350,7 @@ fn protocol_config(
         seed_base: a.seed_base,
         noise: a.injection.noise,
         warmup: a.injection.warmup,
+        baseline: a.injection.baseline_sigma,
         selection,
         filter: a.kf_model,
         fault: a.injection.fault,

@@ -211,6 +211,7 @@ fn noise_command(exe: &Path, a: &RunArgs) -> Command {
         .args(["--sigma", &a.sigma.to_string()])
         .args(["--noise", &value_name_of(a.injection.noise)])
         .args(["--warmup", &warmup.to_string()])
+        .args(["--baseline-sigma", &a.injection.baseline_sigma.to_string()])
         .args(["--seed-base", &a.seed_base.to_string()]);
     c
 }

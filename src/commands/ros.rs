@@ -12,7 +12,6 @@ use crate::agent::attack::{Attacker, Kind, Target};
 use crate::commands::args::{load_agent, load_policy_agent};
 use crate::commands::node_args::{ClockArg, NoiseArgs, PolicyArgs, RecordArgs, SimArgs, ViewArgs};
 use crate::config::Algo;
-use crate::env::noise::NoiseModel;
 use crate::ros::framework::priority::Priority;
 use crate::ros::launch::plan::RunPlan;
 use crate::ros::nodes::noise_node::{self, AttackPlan, NoiseConfig};
@@ -218,8 +217,7 @@ pub fn noise(a: NoiseArgs) -> anyhow::Result<()> {
             NoiseConfig {
                 managed: a.lifecycle.managed,
                 dds: a.dds.options()?,
-                model: NoiseModel::new(a.injection.noise, a.sigma, a.injection.warmup)
-                    .context("--sigma")?,
+                model: a.injection.model(a.sigma)?,
                 fault: a.injection.fault,
                 seed_base: a.seed_base,
                 readers: usize::from(a.readers),

@@ -11,7 +11,6 @@ use crate::commands::args::{load_policy_agent, InjectionArgs, PhysicsArgs};
 use crate::commands::node_args::{ClockArg, DdsArgs, PolicyModelArgs};
 use crate::commands::reports::{self, EpisodeReport, RunReport};
 use crate::control::{FilterSpec, KfSigma};
-use crate::env::noise::NoiseModel;
 use crate::experiments::eval::EpisodeOutcome;
 use crate::experiments::protocol::{self, ProtocolConfig, Record};
 use crate::ros::framework::priority::{self, Priority};
@@ -160,7 +159,7 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
     }
     // an attack replaces the noise
     let sigma = if a.attack.is_some() { 0.0 } else { a.sigma };
-    let model = NoiseModel::new(a.injection.noise, sigma, a.injection.warmup).context("--sigma")?;
+    let model = a.injection.model(sigma)?;
     let kf_sigma = kf_sigma(&a.kf_sigma, sigma)?;
     let view = (a.foxglove.as_deref())
         .map(crate::commands::node_args::parse_addr)
@@ -649,6 +648,7 @@ fn tables(plan: &RunPlan, report: &LaunchReport) -> String {
         seed_base: p.sim.seed_base,
         noise: p.noise.model.kind(),
         warmup: p.noise.model.warmup(),
+        baseline: p.noise.model.baseline(),
         selection: p.policy.selection,
         filter: p.policy.filter.model,
         fault: p.noise.fault,

@@ -64,6 +64,10 @@ pub struct NoiseModel {
     /// episode before it (the reset observation has t = 0), so with the default of 50 the agent's
     /// first 50 decisions see the true state.
     warmup: u32,
+    /// The sensor's own noise σ₀, from power-on: every reading that is not one of the noise
+    /// event's (the warm-up, an episode at σ = 0) has noise of the same kind at this scale —
+    /// a real encoder or IMU is never noiseless. 0: the thesis's ideal sensor.
+    baseline: f64,
 }
 
 /// A [`NoiseModel`] as a file writes it.
@@ -73,6 +77,12 @@ struct NoiseSpec {
     kind: NoiseKind,
     sigma: f64,
     warmup: u32,
+    #[serde(default, skip_serializing_if = "is_zero")]
+    baseline: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 impl From<NoiseModel> for NoiseSpec {
@@ -81,6 +91,7 @@ impl From<NoiseModel> for NoiseSpec {
             kind: m.kind,
             sigma: m.sigma,
             warmup: m.warmup,
+            baseline: m.baseline,
         }
     }
 }
@@ -88,7 +99,7 @@ impl From<NoiseModel> for NoiseSpec {
 impl TryFrom<NoiseSpec> for NoiseModel {
     type Error = Error;
     fn try_from(s: NoiseSpec) -> Result<Self> {
-        Self::new(s.kind, s.sigma, s.warmup)
+        Self::new(s.kind, s.sigma, s.warmup)?.with_baseline(s.baseline)
     }
 }
 
@@ -109,7 +120,23 @@ impl NoiseModel {
             kind,
             sigma,
             warmup,
+            baseline: 0.0,
         })
+    }
+
+    /// The model on a sensor whose own noise is σ₀ = `baseline` from power-on (checked as σ
+    /// is, and refused by the name `baseline_sigma`). The noise event σ then counts only where
+    /// it exceeds σ₀: at σ ≤ σ₀ the sensor stays at its normal.
+    pub fn with_baseline(self, baseline: f64) -> Result<Self> {
+        if let Some(why) = sigma_refusal("baseline_sigma", baseline) {
+            return Err(Error::invalid("baseline_sigma", why));
+        }
+        Ok(Self { baseline, ..self })
+    }
+
+    /// The sensor's own noise σ₀.
+    pub fn baseline(&self) -> f64 {
+        self.baseline
     }
 
     /// The identity model (σ = 0).
@@ -118,6 +145,7 @@ impl NoiseModel {
             kind: NoiseKind::Uniform,
             sigma: 0.0,
             warmup: DEFAULT_WARMUP,
+            baseline: 0.0,
         }
     }
 
@@ -136,9 +164,31 @@ impl NoiseModel {
         self.warmup
     }
 
-    /// Whether the observation with step index `t` is perturbed.
+    /// Whether the observation with step index `t` is one of the noise event's (the ground
+    /// truth a detector is scored against: worse than the sensor's normal).
     pub fn is_noisy_step(&self, t: u32) -> bool {
-        self.sigma > 0.0 && t >= self.warmup
+        self.sigma > self.baseline && t >= self.warmup
+    }
+
+    /// The first noisy step of an episode, if it has any.
+    pub fn onset(&self) -> Option<u32> {
+        (self.sigma > self.baseline).then_some(self.warmup)
+    }
+
+    /// The sensor's normal reading of `state`: its own noise σ₀ (drawing from `rng` only when
+    /// σ₀ > 0).
+    pub fn baseline_reading(&self, state: [f64; 4], rng: &mut ChaCha8Rng) -> [f64; 4] {
+        draw(self.kind, self.baseline, state, rng)
+    }
+
+    /// What the sensor reads at step `t`: the noise event's reading on its steps, the
+    /// sensor's normal one on the others.
+    pub fn reading(&self, t: u32, state: [f64; 4], rng: &mut ChaCha8Rng) -> [f64; 4] {
+        if self.is_noisy_step(t) {
+            self.apply(t, state, rng)
+        } else {
+            self.baseline_reading(state, rng)
+        }
     }
 
     /// Perturbs the true `state` observed at step index `t`, drawing from `rng` only when the
@@ -147,13 +197,21 @@ impl NoiseModel {
         if !self.is_noisy_step(t) {
             return state;
         }
-        match self.kind {
-            NoiseKind::Uniform => state.map(|s| s + rng.random_range(-self.sigma..=self.sigma)),
-            NoiseKind::Gaussian => match Normal::new(0.0, self.sigma) {
-                Ok(normal) => state.map(|s| s + normal.sample(rng)),
-                Err(_) => state, // unreachable: σ > 0 and finite was checked in `new`
-            },
-        }
+        draw(self.kind, self.sigma, state, rng)
+    }
+}
+
+/// `state` with noise of `kind` at scale `sigma` on every component (nothing drawn at 0).
+fn draw(kind: NoiseKind, sigma: f64, state: [f64; 4], rng: &mut ChaCha8Rng) -> [f64; 4] {
+    if sigma <= 0.0 {
+        return state;
+    }
+    match kind {
+        NoiseKind::Uniform => state.map(|s| s + rng.random_range(-sigma..=sigma)),
+        NoiseKind::Gaussian => match Normal::new(0.0, sigma) {
+            Ok(normal) => state.map(|s| s + normal.sample(rng)),
+            Err(_) => state, // unreachable: σ > 0 and finite was checked in `new`
+        },
     }
 }
 
@@ -210,6 +268,57 @@ mod tests {
         let mean = xs.iter().sum::<f64>() / xs.len() as f64;
         let sd = (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / xs.len() as f64).sqrt();
         assert!(mean.abs() < 0.01 && (sd - 0.2).abs() < 0.01, "{mean} {sd}");
+    }
+
+    /// A sensor with its own noise σ₀: its normal readings (the warm-up, a σ = 0 episode) are
+    /// within σ₀ and never exact, the event's steps at σ; with σ₀ = 0 the draws are the ideal
+    /// sensor's, bit for bit; a bad σ₀ is refused by name; σ ≤ σ₀ is no event.
+    #[test]
+    fn a_baseline_perturbs_every_normal_reading_and_leaves_the_ideal_sensor_alone() {
+        let m = NoiseModel::new(NoiseKind::Uniform, 0.3, 50)
+            .unwrap()
+            .with_baseline(0.02)
+            .unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for t in 0..50 {
+            let r = m.reading(t, [1.0; 4], &mut rng);
+            assert!(
+                r.iter().all(|v| (v - 1.0).abs() <= 0.02 && *v != 1.0),
+                "t = {t}: {r:?}"
+            );
+        }
+        let far = (0..100)
+            .map(|t| m.reading(50 + t, [1.0; 4], &mut rng))
+            .any(|r| r.iter().any(|v| (v - 1.0).abs() > 0.02));
+        assert!(far, "the event's noise reaches past σ₀");
+        assert_eq!(
+            (m.onset(), m.is_noisy_step(49), m.is_noisy_step(50)),
+            (Some(50), false, true)
+        );
+        // σ₀ = 0: the same draws as a model without one
+        let plain = NoiseModel::new(NoiseKind::Gaussian, 0.2, 3).unwrap();
+        let zero = plain.with_baseline(0.0).unwrap();
+        let (mut a, mut b) = (ChaCha8Rng::seed_from_u64(6), ChaCha8Rng::seed_from_u64(6));
+        for t in 0..20 {
+            assert_eq!(
+                plain.apply(t, [0.5; 4], &mut a),
+                zero.reading(t, [0.5; 4], &mut b)
+            );
+        }
+        assert_eq!(a, b);
+        for bad in [-0.01, f64::NAN, f64::INFINITY] {
+            let e = plain.with_baseline(bad).unwrap_err().to_string();
+            assert!(e.contains("baseline_sigma"), "{e}");
+        }
+        let quiet = NoiseModel::new(NoiseKind::Uniform, 0.01, 0)
+            .unwrap()
+            .with_baseline(0.02)
+            .unwrap();
+        assert_eq!(quiet.onset(), None);
+        // a file keeps σ₀, and one without it reads as the ideal sensor
+        let text = serde_json::to_string(&m).unwrap();
+        assert_eq!(serde_json::from_str::<NoiseModel>(&text).unwrap(), m);
+        assert!(!serde_json::to_string(&plain).unwrap().contains("baseline"));
     }
 
     #[test]

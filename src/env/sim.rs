@@ -251,10 +251,12 @@ impl NoiseCore {
         (SimState { state, ..*s }, corrupted)
     }
 
-    /// Step `t`'s observation of `truth` and whether it is corrupted. The white noise is
-    /// drawn whatever the fault does, so its stream does not depend on the fault.
+    /// Step `t`'s observation of `truth` and whether it is corrupted (beyond the sensor's own
+    /// noise σ₀, which every other reading carries). The white noise is drawn whatever the
+    /// fault does, so its stream does not depend on the fault.
     fn draw(&mut self, t: u32, truth: [f64; 4]) -> ([f64; 4], bool) {
         let noisy = self.model.apply(t, truth, &mut self.rng);
+        let normal = self.model.baseline_reading(truth, &mut self.rng);
         let onset = self.model.warmup();
         self.fault_state
             .begin_step(&self.fault, t, onset, &mut self.fault_rng);
@@ -263,7 +265,7 @@ impl NoiseCore {
             if noise_on && self.fault.noise_reaches(i) {
                 noisy[i]
             } else {
-                truth[i]
+                normal[i]
             }
         });
         let (out, changed) = self

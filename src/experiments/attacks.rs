@@ -61,7 +61,7 @@ pub fn target_net(models: &Models, target: Target) -> Result<&Policy> {
 /// The conditions an attack runs in: `cfg`'s fault and plant, no noise besides it (the
 /// warm-up's clean steps kept).
 fn attacked_conditions(cfg: &ProtocolConfig) -> Result<(NoiseModel, Conditions)> {
-    let noise = NoiseModel::new(cfg.noise, 0.0, cfg.warmup)?;
+    let noise = cfg.noise_at(0.0)?;
     let conditions = Conditions {
         noise,
         fault: cfg.fault,
@@ -356,6 +356,7 @@ mod tests {
             seeds: 3,
             seed_base: 111_000,
             warmup: 2,
+            baseline: 0.0,
             sigmas: vec![0.0],
             noise: crate::env::noise::NoiseKind::Uniform,
             selection: SelectionConfig::thesis(Mode::Estimate, 1.0),

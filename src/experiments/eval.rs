@@ -232,7 +232,7 @@ impl FlagCounts {
 
 /// The step of the first noisy observation under `noise`, if it has noise.
 pub fn onset(noise: &NoiseModel) -> Option<u32> {
-    (noise.sigma() > 0.0).then(|| noise.warmup())
+    noise.onset()
 }
 
 /// What an episode runs under: the observation noise, a sensor fault and the plant (fixed,

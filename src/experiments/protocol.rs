@@ -167,6 +167,8 @@ pub struct ProtocolConfig {
     pub seed_base: u64,
     pub noise: NoiseKind,
     pub warmup: u32,
+    /// The sensor's own noise σ₀ from power-on (0: the thesis's ideal sensor).
+    pub baseline: f64,
     /// Selection parameters; `mode` is set per method.
     pub selection: SelectionConfig,
     /// The process model of the IPIV estimate modes' filter (`lqr+kf` is linear, `lqr+ekf`
@@ -183,6 +185,11 @@ pub struct ProtocolConfig {
 }
 
 impl ProtocolConfig {
+    /// The noise of the cells at `sigma`, on this sensor (its σ₀).
+    pub fn noise_at(&self, sigma: f64) -> Result<NoiseModel> {
+        NoiseModel::new(self.noise, sigma, self.warmup)?.with_baseline(self.baseline)
+    }
+
     /// Checks the lists and values, naming what is wrong.
     pub fn validate(&self) -> Result<()> {
         if self.methods.is_empty() {
@@ -198,7 +205,7 @@ impl ProtocolConfig {
             ));
         }
         for &s in &self.sigmas {
-            NoiseModel::new(self.noise, s, self.warmup)?;
+            self.noise_at(s)?;
         }
         if self.seeds == 0 {
             return Err(Error::invalid("seeds", "0 (need at least one seed per σ)"));
@@ -336,7 +343,7 @@ pub fn run(
     let mut records = Vec::new();
     for &method in &cfg.methods {
         for &sigma in &cfg.sigmas {
-            let noise = NoiseModel::new(cfg.noise, sigma, cfg.warmup)?;
+            let noise = cfg.noise_at(sigma)?;
             let mut actor = actor(cfg, models, method, noise)?;
             let nis = cfg.nis_threshold.filter(|_| method.ipiv_mode().is_some());
             for seed in cfg.seed_base..cfg.seed_base + cfg.seeds {
@@ -751,6 +758,7 @@ mod tests {
             seed_base: 0,
             noise: NoiseKind::Uniform,
             warmup: 50,
+            baseline: 0.0,
             selection: SelectionConfig::thesis(Mode::None, 40.0),
             filter: crate::control::Model::default(),
             fault: crate::env::fault::Fault::none(),

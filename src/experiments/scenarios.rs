@@ -553,6 +553,7 @@ fn base_config(selection: SelectionConfig, seeds: u64, seed_base: u64) -> Protoc
         seed_base,
         noise: NoiseKind::Uniform,
         warmup: DEFAULT_WARMUP,
+        baseline: 0.0,
         selection,
         filter: crate::control::Model::Nonlinear,
         fault: Fault::none(),

@@ -182,6 +182,7 @@ mod tests {
                 seed_base: seeds.start,
                 noise: NoiseKind::Uniform,
                 warmup: conditions.noise.warmup(),
+                baseline: 0.0,
                 selection: crate::agent::selection::SelectionConfig::thesis(
                     crate::agent::selection::Mode::None,
                     1.0,

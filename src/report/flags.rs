@@ -125,6 +125,7 @@ fn runs<'a>(agent: &'a Checkpoint, vanilla: &Policy, seeds: u64) -> Result<Runs<
         seed_base: crate::seed_register::REPORTING.start,
         noise: NoiseKind::Uniform,
         warmup: DEFAULT_WARMUP,
+        baseline: 0.0,
         selection: SelectionConfig {
             statistic: setting.statistic,
             ..SelectionConfig::thesis(Mode::None, setting.ais)

@@ -44,6 +44,7 @@ fn thesis_protocol(methods: Vec<Method>, seeds: u64, ais: f64) -> ProtocolConfig
         seed_base: crate::seed_register::REPORTING.start,
         noise: NoiseKind::Uniform,
         warmup: DEFAULT_WARMUP,
+        baseline: 0.0,
         selection: SelectionConfig::thesis(Mode::None, ais),
         filter: crate::control::Model::default(),
         fault: crate::env::fault::Fault::none(),

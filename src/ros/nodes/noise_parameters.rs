@@ -84,7 +84,9 @@ fn set_noise(
     value: &ParameterValue,
 ) -> std::result::Result<NoiseModel, Refusal> {
     let rebuild = |kind: NoiseKind, sigma: f64, warmup: u32| {
-        NoiseModel::new(kind, sigma, warmup).map_err(Refusal::from)
+        (NoiseModel::new(kind, sigma, warmup))
+            .and_then(|m| m.with_baseline(model.baseline()))
+            .map_err(Refusal::from)
     };
     match (name, value) {
         ("sigma", ParameterValue::Double(s)) => {
@@ -110,14 +112,25 @@ fn set_noise(
             })?;
             rebuild(model.kind(), model.sigma(), w)
         }
-        ("sigma" | "model" | "warmup", other) => Err(Refusal::WrongType {
+        ("baseline_sigma", ParameterValue::Double(b)) => {
+            if let Some(why) = crate::env::noise::sigma_refusal("baseline_sigma", *b) {
+                return Err(Refusal::Invalid(why));
+            }
+            model.with_baseline(*b).map_err(Refusal::from)
+        }
+        ("baseline_sigma", ParameterValue::Integer(b)) => {
+            set_noise(model, name, &ParameterValue::Double(*b as f64))
+        }
+        ("sigma" | "model" | "warmup" | "baseline_sigma", other) => Err(Refusal::WrongType {
             name: name.into(),
             given: format!("{other:?}"),
-            expected: "sigma: double, model: string, warmup: integer".into(),
+            expected: "sigma: double, model: string, warmup: integer, baseline_sigma: double"
+                .into(),
         }),
         _ => Err(Refusal::Unknown {
             name: name.into(),
-            known: "sigma, model, warmup, fault and (attacking) attack_epsilon".into(),
+            known: "sigma, model, warmup, baseline_sigma, fault and (attacking) attack_epsilon"
+                .into(),
         }),
     }
 }
@@ -156,6 +169,16 @@ pub fn serve(node: &mut Node, shared: &Arc<Mutex<Injection>>) -> Result<Paramete
             to: i64::from(u32::MAX),
         }),
         Spec::new(
+            "baseline_sigma",
+            ParameterValue::Double(initial.model.baseline()),
+            "The sensor's own noise σ₀, of the same distribution, on every reading the noise \
+             event does not take (the warm-up, σ = 0; 0: an ideal sensor)",
+        )
+        .range(Range::Float {
+            from: 0.0,
+            to: MAX_SIGMA,
+        }),
+        Spec::new(
             "fault",
             ParameterValue::String(initial.fault.spec()),
             "A sensor fault besides the white noise, from the end of the warm-up",
@@ -182,10 +205,11 @@ pub fn serve(node: &mut Node, shared: &Arc<Mutex<Injection>>) -> Result<Paramete
         specs,
         parameter_services::folding(shared.clone(), set_parameter, |m: &Injection| {
             tracing::info!(
-                "noise now {} sigma {} warmup {}, fault {}",
+                "noise now {} sigma {} warmup {} baseline {}, fault {}",
                 m.model.kind(),
                 m.model.sigma(),
                 m.model.warmup(),
+                m.model.baseline(),
                 m.fault
             )
         }),
@@ -245,6 +269,15 @@ mod tests {
             (f.fault.spec(), f.model),
             ("stuck:on=5,off=100".into(), m.model)
         );
+        // the sensor's own noise: set, kept through other changes, refused by name
+        let b = set_parameter(&m, "baseline_sigma", &ParameterValue::Double(0.02)).unwrap();
+        assert_eq!(b.model.baseline(), 0.02);
+        let kept = set_parameter(&b, "sigma", &ParameterValue::Double(0.3)).unwrap();
+        assert_eq!((kept.model.sigma(), kept.model.baseline()), (0.3, 0.02));
+        for v in [-0.01, f64::NAN, f64::INFINITY] {
+            let e = set_parameter(&m, "baseline_sigma", &ParameterValue::Double(v)).unwrap_err();
+            assert!(e.to_string().contains("baseline_sigma"), "{v}: {e}");
+        }
         for (name, v, says) in [
             ("sigma", ParameterValue::Double(-0.1), "out of range"),
             ("sigma", ParameterValue::Double(f64::NAN), "out of range"),

@@ -131,7 +131,7 @@ impl NodeLoop for RobotNoiseLoop<'_> {
                     if let Ok(m) = self.wanted.lock() {
                         self.model = m.model;
                     }
-                    let seen = self.model.apply(self.readings, state, &mut self.rng);
+                    let seen = self.model.reading(self.readings, state, &mut self.rng);
                     self.readings = self.readings.saturating_add(1);
                     msg.with_cart_pole(&self.robot.joints, seen)
                 }
