@@ -24,8 +24,7 @@ pub enum Stream {
     EvalReset = 7,
     /// Noise-aware training: each episode's σ and its observation noise.
     TrainNoise = 8,
-    /// Sensor faults (bursts, bias, stuck, dropout, spikes, lost, quantized, late:
-    /// [`crate::env::fault`]).
+    /// Sensor faults (every kind of [`crate::env::fault::FaultKind::TABLE`]).
     Fault = 9,
     /// Physics drawn per episode ([`crate::env::Plant`]).
     Plant = 10,

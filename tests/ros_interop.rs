@@ -513,7 +513,7 @@ fn rclpy_sets_the_noise_sigma_at_run_time_and_the_observations_follow() {
     }
     assert_eq!(
         end["listed"],
-        serde_json::json!(["fault", "model", "sigma", "warmup"])
+        serde_json::json!(["baseline_sigma", "fault", "model", "sigma", "warmup"])
     );
     // /parameter_events: each accepted change, once, from the node that took it.
     let events = end["events"].as_array().unwrap();

@@ -163,10 +163,9 @@ pub struct InjectionArgs {
     #[arg(long, default_value_t = 0.0)]
     #[serde(default)]
     pub baseline_sigma: f64,
-    /// A sensor fault besides the noise, from the end of the warm-up: none, bursts, bias,
-    /// stuck, dropout, spikes, lost, quantized or late, as KIND[:KEY=VALUE,…] (e.g.
-    /// bursts:on=50,off=150; the fault table in docs/RESULTS.md; ROS parameter `fault`).
-    #[arg(long, default_value = "none")]
+    /// A sensor fault besides the noise, from the end of the warm-up (its kinds: the fault
+    /// table, [`crate::env::fault::FaultKind::TABLE`]).
+    #[arg(long, default_value = "none", help = fault_help())]
     pub fault: crate::env::fault::Fault,
 }
 
@@ -189,6 +188,16 @@ pub struct PhysicsArgs {
     /// `plant_change`).
     #[arg(long, value_parser = parse_change)]
     pub plant_change: Option<crate::env::plant::Change>,
+}
+
+/// `--fault`'s help, with the kinds from the fault table.
+fn fault_help() -> String {
+    format!(
+        "A sensor fault besides the noise, from the end of the warm-up: {}, as \
+         KIND[:KEY=VALUE,…] (e.g. bursts:on=50,off=150; the fault table in docs/RESULTS.md; ROS \
+         parameter `fault`)",
+        crate::env::fault::FaultKind::list()
+    )
 }
 
 impl InjectionArgs {

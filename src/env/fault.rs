@@ -40,13 +40,16 @@ pub enum FaultKind {
     Quantized,
     /// A late sensor: the observation of `steps` steps ago (1 to [`MAX_LATE`]).
     Late,
+    /// A slow bias ramp: `rate` added per active step, so the offset after n steps of the
+    /// active period is n·rate (a drifting sensor, which no single step shows).
+    Drift,
 }
 
 crate::names::named_enum!(FaultKind, "fault", "fault model");
 
 impl FaultKind {
     /// The one table of the fault models: the kind, what it does, its keys with their defaults.
-    pub const TABLE: [(FaultKind, &'static str, &'static str); 9] = [
+    pub const TABLE: [(FaultKind, &'static str, &'static str); 10] = [
         (
             Self::None,
             "white noise (`--noise`, σ) on every dimension from the onset (thesis Eq. 5.1)",
@@ -92,7 +95,22 @@ impl FaultKind {
             "the observation of `steps` steps ago, noise included (at an episode's start, the oldest there is)",
             "steps=1 (1 to 10), on, off",
         ),
+        (
+            Self::Drift,
+            "+n·rate on the chosen dimensions at the n-th step of an active period (a bias ramp from the onset: 0.0005 drifts 0.1 in 200 steps)",
+            "rate=0.0005 (|rate| ≤ 0.1 per step), on, off, dims",
+        ),
     ];
+
+    /// Every kind's name, in the table's order, as help texts list them: "none, bursts, …
+    /// or drift".
+    pub fn list() -> String {
+        let names: Vec<&str> = Self::TABLE.iter().map(|(k, _, _)| k.name()).collect();
+        match names.split_last() {
+            Some((last, rest)) => format!("{} or {last}", rest.join(", ")),
+            None => String::new(),
+        }
+    }
 
     /// The keys this kind takes besides `on`, `off` and `dims`.
     fn keys(self) -> &'static [&'static str] {
@@ -103,6 +121,7 @@ impl FaultKind {
             Self::Spikes => &["p", "size"],
             Self::Quantized => &["res"],
             Self::Late => &["steps"],
+            Self::Drift => &["rate"],
         }
     }
 }
@@ -110,6 +129,9 @@ impl FaultKind {
 /// The largest spike size and bias offset (raw state units, as the noise's σ), and the largest
 /// resolution of a quantized sensor.
 pub const MAX_SIZE: f64 = 10.0;
+
+/// The fastest drift, per step (raw state units).
+pub const MAX_RATE: f64 = 0.1;
 
 /// The most steps a late sensor lags.
 pub const MAX_LATE: u32 = 10;
@@ -136,6 +158,8 @@ pub struct Fault {
     res: [f64; 4],
     /// A late sensor's lag in steps.
     steps: u32,
+    /// A drift's rate per step.
+    rate: f64,
 }
 
 impl Default for Fault {
@@ -183,6 +207,7 @@ impl Fault {
             size: 1.0,
             res: [0.001; 4],
             steps: 1,
+            rate: 0.0005,
         }
     }
 
@@ -295,6 +320,12 @@ impl Fault {
                 return Err(bad(format!("size = {value} is outside [0, {MAX_SIZE}]")))
             }
             "size" => f.size = v,
+            "rate" if v.abs() > MAX_RATE => {
+                return Err(bad(format!(
+                    "rate = {value} is outside [−{MAX_RATE}, {MAX_RATE}] per step"
+                )))
+            }
+            "rate" => f.rate = v,
             _ if v.abs() > MAX_SIZE => {
                 return Err(bad(format!(
                     "offset = {value} is outside [−{MAX_SIZE}, {MAX_SIZE}]"
@@ -325,6 +356,7 @@ impl Fault {
                 parts.push(format!("res={}", self.res.map(|r| r.to_string()).join("+")))
             }
             FaultKind::Late => parts.push(format!("steps={}", self.steps)),
+            FaultKind::Drift => parts.push(format!("rate={}", self.rate)),
             _ => {}
         }
         if self.dims != [true; 4] {
@@ -355,6 +387,8 @@ pub struct FaultState {
     /// A late sensor's recent observations as they reach the fault (noise included), newest
     /// last, `steps + 1` of them at most: what it reports. Kept only while the fault is `late`.
     history: std::collections::VecDeque<[f64; 4]>,
+    /// A drift's steps into its active period.
+    drifted: u32,
 }
 
 impl FaultState {
@@ -367,6 +401,7 @@ impl FaultState {
             last: None,
             lost: false,
             history: std::collections::VecDeque::new(),
+            drifted: 0,
         }
     }
 
@@ -415,6 +450,11 @@ impl FaultState {
         if self.active {
             match fault.kind {
                 FaultKind::Bias => dims.for_each(|i| out[i] += fault.offset),
+                FaultKind::Drift => {
+                    self.drifted = if self.was_active { self.drifted + 1 } else { 1 };
+                    let offset = fault.rate * f64::from(self.drifted);
+                    dims.for_each(|i| out[i] += offset)
+                }
                 FaultKind::Stuck => {
                     if !self.was_active || self.frozen.is_none() {
                         self.frozen = Some(self.last.unwrap_or(obs));
@@ -697,6 +737,28 @@ mod tests {
         for (t, (o, c, _)) in r.iter().enumerate().skip(10) {
             assert!(*c && o[2] == t as f64 + 0.5 && o[0] == t as f64, "{t}");
         }
+    }
+
+    /// A drift ramps from the onset, n·rate at its n-th step, on its dimensions only; its spec
+    /// reads back, and a rate beyond the limit is refused by name.
+    #[test]
+    fn a_drift_ramps_from_the_onset_and_a_bad_rate_is_refused() {
+        let r = run("drift:rate=0.01,dims=theta", 30);
+        assert!(r[..10].iter().all(|(_, c, _)| !c));
+        for (t, (o, c, _)) in r.iter().enumerate().skip(10) {
+            let want = t as f64 + 0.01 * (t as f64 - 9.0);
+            assert!(
+                *c && (o[2] - want).abs() < 1e-12 && o[0] == t as f64,
+                "{t}: {o:?}"
+            );
+        }
+        let f = Fault::parse("drift:rate=-0.0005").unwrap();
+        assert_eq!(Fault::parse(&f.spec()).unwrap(), f);
+        for bad in ["drift:rate=0.5", "drift:rate=nan", "drift:offset=1"] {
+            let e = Fault::parse(bad).unwrap_err().to_string();
+            assert!(e.contains("rate") || e.contains("offset"), "{bad}: {e}");
+        }
+        assert!(FaultKind::list().ends_with("late or drift"));
     }
 
     #[test]

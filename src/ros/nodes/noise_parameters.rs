@@ -183,9 +183,10 @@ pub fn serve(node: &mut Node, shared: &Arc<Mutex<Injection>>) -> Result<Paramete
             ParameterValue::String(initial.fault.spec()),
             "A sensor fault besides the white noise, from the end of the warm-up",
         )
-        .constraints(
-            "KIND[:KEY=VALUE,…] with KIND none, bursts, bias, stuck, dropout, spikes, lost, quantized or late (the fault table in docs/RESULTS.md)",
-        ),
+        .constraints(format!(
+            "KIND[:KEY=VALUE,…] with KIND {} (the fault table in docs/RESULTS.md)",
+            crate::env::fault::FaultKind::list()
+        )),
     ];
     if let Some(e) = initial.epsilon {
         specs.push(
