@@ -98,7 +98,7 @@ impl FaultKind {
         (
             Self::Drift,
             "+n·rate on the chosen dimensions at the n-th step of an active period (a bias ramp from the onset: 0.0005 drifts 0.1 in 200 steps)",
-            "rate=0.0005 (|rate| ≤ 0.1 per step), on, off, dims",
+            "rate=0.0005 (at most 0.1 per step, either sign), on, off, dims",
         ),
     ];
 

@@ -48,7 +48,7 @@ impl Scenario {
 }
 
 /// The scenario table's columns.
-pub const SCENARIOS: [Scenario; 14] = [
+pub const SCENARIOS: [Scenario; 15] = [
     Scenario {
         name: "uniform σ=0.3",
         sigma: 0.3,
@@ -71,6 +71,15 @@ pub const SCENARIOS: [Scenario; 14] = [
         name: "bias +0.1 rad on θ",
         sigma: 0.0,
         fault: "bias:offset=0.1,dims=theta",
+        physics: "",
+        draw: "",
+        change: "",
+        warmup: DEFAULT_WARMUP,
+    },
+    Scenario {
+        name: "drift 0.1 rad per 200 steps on θ",
+        sigma: 0.0,
+        fault: "drift:rate=0.0005,dims=theta",
         physics: "",
         draw: "",
         change: "",
