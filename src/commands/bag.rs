@@ -450,38 +450,26 @@ fn replay_robot(a: &ReplayArgs, bag: &Bag) -> anyhow::Result<()> {
     );
     let mut csv = String::from("segment,return,decisions,with_truth,noisy,noisy_flagged,clean,clean_flagged,plant_flagged,max_abs_theta,theta_error_rms,fell\n");
     for g in &segs {
+        // the CSV keeps full precision, the table four places
+        let cells = [
+            g.episode.to_string(),
+            g.ret.to_string(),
+            g.decisions.to_string(),
+            g.with_truth.to_string(),
+            g.noisy.to_string(),
+            g.noisy_flagged.to_string(),
+            g.clean.to_string(),
+            g.clean_flagged.to_string(),
+            g.plant_flagged.to_string(),
+        ];
+        let (theta, err) = (g.max_abs_theta, g.theta_error_rms);
         let _ = writeln!(
             table,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.4} | {:.4} | {} |",
-            g.episode,
-            g.ret,
-            g.decisions,
-            g.with_truth,
-            g.noisy,
-            g.noisy_flagged,
-            g.clean,
-            g.clean_flagged,
-            g.plant_flagged,
-            g.max_abs_theta,
-            g.theta_error_rms,
+            "| {} | {theta:.4} | {err:.4} | {} |",
+            cells.join(" | "),
             g.fell
         );
-        let _ = writeln!(
-            csv,
-            "{},{},{},{},{},{},{},{},{},{},{},{}",
-            g.episode,
-            g.ret,
-            g.decisions,
-            g.with_truth,
-            g.noisy,
-            g.noisy_flagged,
-            g.clean,
-            g.clean_flagged,
-            g.plant_flagged,
-            g.max_abs_theta,
-            g.theta_error_rms,
-            g.fell
-        );
+        let _ = writeln!(csv, "{},{theta},{err},{}", cells.join(","), g.fell);
     }
     println!("{table}");
     let rets: Vec<f64> = segs.iter().map(|g| f64::from(g.ret)).collect();

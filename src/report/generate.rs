@@ -98,6 +98,16 @@ fn trained(
     Ok(Checkpoint::load(dir)?)
 }
 
+/// The models of a trained pair: `vanilla` (if any) and the IPIV agent `ipiv`, no SA-DQN.
+fn trained_models(vanilla: Option<&Checkpoint>, ipiv: &Checkpoint) -> Models {
+    Models {
+        vanilla: vanilla.map(Checkpoint::policy),
+        sa_dqn: None,
+        ipiv: Some(ipiv.policy()),
+        ipiv_estimate: ipiv.estimate_policy(),
+    }
+}
+
 /// The robustness section's rows: vanilla and IPIV (mode `a.seed_mode`) trained at each
 /// training seed, on the thesis's protocol.
 fn seed_rows(a: &Plan) -> anyhow::Result<Vec<report::SeedRow>> {
@@ -117,13 +127,7 @@ fn seed_rows(a: &Plan) -> anyhow::Result<Vec<report::SeedRow>> {
         )?;
         let method = Method::Ipiv(a.seed_mode);
         let c = thesis_protocol(vec![Method::Vanilla, method], a.seeds, i.thesis_ais()?);
-        let m = Models {
-            vanilla: Some(v.policy()),
-            sa_dqn: None,
-            ipiv: Some(i.policy()),
-            ipiv_estimate: i.estimate_policy(),
-        };
-        let r = protocol::run(&c, &m, &mut || {})?;
+        let r = protocol::run(&c, &trained_models(Some(&v), &i), &mut || {})?;
         rows.push(report::SeedRow {
             train_seed: seed,
             first: c
@@ -169,13 +173,7 @@ fn noise_trained(
             i.thesis_ais()?,
         )
     };
-    let m = Models {
-        vanilla: Some(v.policy()),
-        sa_dqn: None,
-        ipiv: Some(i.policy()),
-        ipiv_estimate: i.estimate_policy(),
-    };
-    let r = protocol::run(&c, &m, &mut || {})?;
+    let r = protocol::run(&c, &trained_models(Some(&v), &i), &mut || {})?;
     Ok(Some((c, r, i)))
 }
 
@@ -193,13 +191,7 @@ fn noisy_seed_rows(a: &Plan) -> anyhow::Result<Vec<report::SeedRow>> {
             sigmas: BEYOND_SIGMAS.to_vec(),
             ..thesis_protocol(vec![rolling, filtered], a.beyond_seeds, i.thesis_ais()?)
         };
-        let m = Models {
-            vanilla: None,
-            sa_dqn: None,
-            ipiv: Some(i.policy()),
-            ipiv_estimate: i.estimate_policy(),
-        };
-        let r = protocol::run(&c, &m, &mut || {})?;
+        let r = protocol::run(&c, &trained_models(None, &i), &mut || {})?;
         let per = |method| {
             c.sigmas
                 .iter()
