@@ -278,3 +278,130 @@ fn two_policies_in_two_namespaces_drive_their_own_robots() {
         assert!(interrupt(n).success());
     }
 }
+
+/// The robot run's live view, as a user opens it (`ipiv run --plant mujoco --foxglove`, the run
+/// in its own namespace, the port relayed to this one): Foxglove's protocol advertises the
+/// joint states, true and perturbed, and the commands with their ros2msg schemas, and a
+/// subscription to `/joint_states` gets live JointState messages in CDR.
+#[test]
+fn the_robot_runs_live_view_serves_its_joint_states_and_commands() {
+    if !in_netns("the_robot_runs_live_view_serves_its_joint_states_and_commands") {
+        return;
+    }
+    use tungstenite::client::IntoClientRequest;
+    use tungstenite::stream::MaybeTlsStream;
+    use tungstenite::Message;
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("run.log");
+    let addr = format!("127.0.0.1:{}", common::free_port());
+    let mut run = std::process::Command::new(ipiv())
+        .args([
+            "run",
+            "--plant",
+            "mujoco",
+            "--clock",
+            "real-time",
+            "--sigma",
+            "0.2",
+        ])
+        .args([
+            "--episodes",
+            "2",
+            "--seed-base",
+            "40",
+            "--no-record",
+            "--foxglove",
+            &addr,
+        ])
+        .env_remove("IPIV_IN_NETNS")
+        .env("ROS_DOMAIN_ID", "65")
+        .env("RUST_LOG", "warn,rustdds=error")
+        .stdout(std::fs::File::create(dir.path().join("run.out")).unwrap())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    let log_text = || std::fs::read_to_string(&log).unwrap_or_default();
+    let mut request = format!("ws://{addr}").into_client_request().unwrap();
+    request
+        .headers_mut()
+        .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(90);
+    let mut ws = loop {
+        match tungstenite::connect(request.clone()) {
+            Ok((ws, _)) => break ws,
+            Err(e) if std::time::Instant::now() > deadline => {
+                let _ = run.kill();
+                panic!("no live view on {addr}: {e}\n{}", log_text())
+            }
+            Err(_) => std::thread::sleep(std::time::Duration::from_millis(100)),
+        }
+    };
+    if let MaybeTlsStream::Plain(s) = ws.get_mut() {
+        s.set_read_timeout(Some(std::time::Duration::from_millis(200)))
+            .unwrap();
+    }
+    let wanted = [
+        ("/joint_states", "sensor_msgs/msg/JointState"),
+        ("/joint_states/noisy", "sensor_msgs/msg/JointState"),
+        (
+            "/effort_controller/commands",
+            "std_msgs/msg/Float64MultiArray",
+        ),
+    ];
+    let mut channels: std::collections::BTreeMap<String, serde_json::Value> = Default::default();
+    let mut joint_states = Vec::new();
+    let mut subscribed = false;
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while joint_states.len() < 20 && std::time::Instant::now() < deadline {
+        let frame = match ws.read() {
+            Ok(Message::Text(t)) => {
+                let m: serde_json::Value = serde_json::from_str(&t).unwrap();
+                if m["op"] == "advertise" {
+                    for c in m["channels"].as_array().unwrap() {
+                        channels.insert(c["topic"].as_str().unwrap().into(), c.clone());
+                    }
+                }
+                if !subscribed && channels.contains_key("/joint_states") {
+                    let id = channels["/joint_states"]["id"].clone();
+                    let sub = serde_json::json!({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": id}]});
+                    ws.send(Message::text(sub.to_string())).unwrap();
+                    subscribed = true;
+                }
+                continue;
+            }
+            Ok(Message::Binary(b)) => b,
+            Ok(_) | Err(tungstenite::Error::Io(_)) => continue,
+            Err(e) => panic!("reading from the live view: {e}\n{}", log_text()),
+        };
+        // messageData: opcode 1, subscription id (u32 LE), log time (u64 LE), payload
+        assert_eq!((frame[0], &frame[1..5]), (1, &1u32.to_le_bytes()[..]));
+        let m: ipiv::wire::robot_msgs::JointState = ipiv::bag::cdr::decode(&frame[13..]).unwrap();
+        joint_states.push(m);
+    }
+    for (topic, type_name) in wanted {
+        let c = channels
+            .get(topic)
+            .unwrap_or_else(|| panic!("{topic} not advertised: {:?}", channels.keys()));
+        assert_eq!(
+            (c["schemaName"].as_str(), c["encoding"].as_str()),
+            (Some(type_name), Some("cdr"))
+        );
+        assert!(
+            c["schema"].as_str().unwrap().contains("\nMSG: std_msgs/"),
+            "{topic}: {c}"
+        );
+    }
+    assert!(
+        joint_states.len() >= 20,
+        "{} joint states\n{}",
+        joint_states.len(),
+        log_text()
+    );
+    let joints = ipiv::wire::robot_msgs::CartPoleJoints {
+        cart: "slider".into(),
+        pole: "hinge_1".into(),
+    };
+    assert!(joint_states.iter().all(|m| m.cart_pole(&joints).is_ok()));
+    let status = common::wait_exit(&mut run, std::time::Duration::from_secs(120));
+    assert!(status.success(), "{}", log_text());
+}

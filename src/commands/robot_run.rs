@@ -4,7 +4,7 @@
 //! commands — in a private network namespace unless `--host-network`; the plant scores the
 //! episodes (Gymnasium's rule on the model), and they are printed, and written with `--json`.
 //! The run is recorded (unless `--no-record`): the joint states, true and perturbed, the
-//! commands and the diagnostics, which `ipiv replay` scores.
+//! commands and the diagnostics, which `ipiv replay` scores; `--foxglove` serves them live.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
@@ -47,7 +47,6 @@ fn refuse_unsupported(a: &RunArgs) -> anyhow::Result<()> {
     let refused = [
         (a.attack.is_some(), "--attack"),
         (a.secure.is_some(), "--secure"),
-        (a.foxglove.is_some(), "--foxglove"),
         (a.respawn > 0, "--respawn"),
         (
             a.injection.fault != crate::env::fault::Fault::default(),
@@ -107,7 +106,12 @@ pub fn command(a: RunArgs) -> anyhow::Result<()> {
     };
     if !a.host_network && !crate::commands::run::in_netns() {
         let args: Vec<_> = std::env::args_os().skip(1).collect();
-        let (status, inside) = crate::commands::run::rerun_isolated_with(&args, None)?;
+        // the live view's port bound here, on the host, and relayed inside (as `ipiv run`'s)
+        let listener = view_addr(&a)?
+            .map(crate::ros::tools::host_port::bind_inheritable)
+            .transpose()
+            .context("--foxglove")?;
+        let (status, inside) = crate::commands::run::rerun_isolated_with(&args, listener)?;
         return match (status.success(), inside) {
             (true, _) => Ok(()),
             (false, true) => {
@@ -150,6 +154,16 @@ pub fn run(a: &RunArgs, plant: &PlantSpec) -> anyhow::Result<()> {
         Some(dir) => Some(spawn(&mut record_command(&exe, dir), "the recorder")?),
         None => None,
     };
+    // the live view: best effort, as `ipiv run`'s (the run goes on without it)
+    let mut view = match view_addr(a)? {
+        Some(addr) => {
+            let mut cmd = Command::new(&exe);
+            cmd.args(["view", "--robot", "--addr", &addr.to_string()]);
+            crate::ros::tools::host_port::hand_to(&mut cmd, crate::ros::tools::host_port::claim()?);
+            Some(spawn(&mut cmd, "the live view")?)
+        }
+        None => None,
+    };
     let mut nodes = vec![
         spawn(&mut noise_command(&exe, a), "the noise injector")?,
         spawn(&mut policy_command(&exe, a), "the policy")?,
@@ -177,6 +191,9 @@ pub fn run(a: &RunArgs, plant: &PlantSpec) -> anyhow::Result<()> {
     let status = plant_child.and_then(|c| wait_for(c, Duration::from_secs(a.timeout_s)));
     for n in &mut nodes {
         stop(n);
+    }
+    if let Some(v) = &mut view {
+        stop(v);
     }
     if let (Some(r), Some(dir)) = (&mut recorder, &bag) {
         stop(r); // it finishes the bag
@@ -214,6 +231,14 @@ fn noise_command(exe: &Path, a: &RunArgs) -> Command {
         .args(["--baseline-sigma", &a.injection.baseline_sigma.to_string()])
         .args(["--seed-base", &a.seed_base.to_string()]);
     c
+}
+
+/// Where `--foxglove` serves the live view, if asked.
+fn view_addr(a: &RunArgs) -> anyhow::Result<Option<std::net::SocketAddr>> {
+    (a.foxglove.as_deref())
+        .map(crate::commands::node_args::parse_addr)
+        .transpose()
+        .context("--foxglove")
 }
 
 /// The recorder of the robot run's topics: the true and the perturbed joint states, the

@@ -99,6 +99,7 @@ pub fn view(a: ViewArgs) -> anyhow::Result<()> {
             dds: a.dds.options()?,
             addr: crate::commands::node_args::parse_addr(&a.addr).context("--addr")?,
             duration: duration_arg(a.duration_s)?,
+            robot: crate::commands::node_args::robot_topics(a.robot, &a.joint_states, &a.commands),
         },
     };
     let summary = crate::ros::tools::live_view::run(&cfg)?;

@@ -248,6 +248,7 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
             dds,
             addr,
             duration: None,
+            robot: Default::default(),
         }),
         scheduler: Scheduler::Normal, // probed once the rest is known to be right
         timeout: Duration::from_secs(a.timeout_s),

@@ -70,12 +70,14 @@ mod tests {
         assert!(on_disk.estimate.is_some(), "{dir}/estimate is read too");
     }
 
-    /// The main job's mode (`estimate`, flags held as in `ipiv run`) on the default agent at the
-    /// σ the targets name, on seeds no selection, tuning or training saw; and the same agent
-    /// without its companion (the IPIV network acting on the estimate itself) for contrast, so
-    /// the test fails if the companion is not the one acting.
+    /// The default agent in mode `estimate` (flags held as in `ipiv run`) with its companion,
+    /// on the estimate of a filter *told the physics and σ* — the companion's training setting,
+    /// not the main job's told-nothing filter (tests/docs.rs's README transcript runs that) — at
+    /// the σ the targets name, on the tuning range `scenario-checks-a` (30000–30029, looked at);
+    /// and the same agent without its companion (the IPIV network acting on the estimate
+    /// itself) for contrast, so the test fails if the companion is not the one acting.
     #[test]
-    fn the_default_agent_balances_on_the_estimate_with_its_companion() {
+    fn the_default_agent_balances_on_a_told_filters_estimate_with_its_companion() {
         use crate::agent::selection::{Mode, SelectionConfig, MAIN_JOB_HOLD};
         use crate::control::{KalmanFilter, Model};
         use crate::env::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
@@ -118,14 +120,16 @@ mod tests {
         );
     }
 
+    /// Noiseless returns of the shipped agents on the reporting range's seeds 0–19 (looked at
+    /// during design; training never sees them: its evaluations use the periodic-evaluation
+    /// range), at the 500 RESULTS.md reports for them.
     #[test]
-    fn shipped_agents_meet_their_noiseless_targets_on_held_out_seeds() {
-        // Seeds 0..20 are never used during training (its evaluations start at 1 000 000).
+    fn shipped_agents_meet_their_noiseless_targets_on_reporting_seeds_0_to_19() {
         let noise = crate::env::noise::NoiseModel::none();
         for (algo, target) in [
-            (Algo::Vanilla, 495.0),
-            (Algo::Ipiv, 475.0),
-            (Algo::SaDqn, 475.0),
+            (Algo::Vanilla, 500.0),
+            (Algo::Ipiv, 500.0),
+            (Algo::SaDqn, 500.0),
         ] {
             let r = crate::experiments::eval::returns(&load(algo).unwrap().policy(), &noise, 0..20)
                 .unwrap();

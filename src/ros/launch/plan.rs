@@ -314,6 +314,7 @@ mod tests {
                 dds,
                 addr: "127.0.0.1:9001".parse().unwrap(),
                 duration: None,
+                robot: Default::default(),
             }),
             scheduler: Scheduler::Fifo(Priority::new(5).unwrap()),
             timeout: Duration::from_secs(60),

@@ -15,7 +15,7 @@ use futures::StreamExt;
 use crate::bag::schema;
 use crate::error::{Error, Result};
 use crate::ros::framework::context::{node, DdsOptions};
-use crate::ros::tools::tap::{Tap, Tapped};
+use crate::ros::tools::tap::{RobotTopics, Tap, Tapped};
 use crate::ros::{framework::runtime, tools::host_port};
 use crate::wire::topics;
 
@@ -34,6 +34,9 @@ pub struct ViewConfig {
     pub addr: SocketAddr,
     /// Stop after this long (None: until stopped).
     pub duration: Option<Duration>,
+    /// A robot's topics too (a robot run's: `--robot`).
+    #[serde(default)]
+    pub robot: RobotTopics,
 }
 
 /// What a live view served.
@@ -48,17 +51,23 @@ pub struct ViewSummary {
     pub bad: u64,
 }
 
-/// Every channel the live view serves: (topic, type name, ros2msg schema text).
-pub fn served() -> Vec<(&'static str, &'static str, String)> {
+/// Every channel the live view serves: (topic, type name, ros2msg schema text) — the node
+/// set's, and `robot`'s.
+pub fn served(robot: &RobotTopics) -> Vec<(&'static str, &'static str, String)> {
+    use crate::wire::msgs::RosMessage;
+    use crate::wire::robot_msgs::{Float64MultiArray, JointState};
+    let named = |name: &String, type_name: &'static str| -> (&'static str, &'static str) {
+        // named once, as a node names its topics (kept for the process's life)
+        (Box::leak(name.clone().into_boxed_str()), type_name)
+    };
+    let robot_topics = (robot.joint_states.iter())
+        .map(|n| named(n, JointState::TYPE_NAME))
+        .chain((robot.commands.iter()).map(|n| named(n, Float64MultiArray::TYPE_NAME)));
     topics::RECORDED
         .iter()
-        .map(|t| {
-            (
-                t.name,
-                t.type_name,
-                schema::of(t.type_name).unwrap_or_default(),
-            )
-        })
+        .map(|t| (t.name, t.type_name))
+        .chain(robot_topics)
+        .map(|(name, type_name)| (name, type_name, schema::of(type_name).unwrap_or_default()))
         .collect()
 }
 
@@ -67,7 +76,10 @@ pub fn run(cfg: &ViewConfig) -> Result<ViewSummary> {
     let stop_rx = runtime::stop_signal()?;
     let fox = foxglove::Context::new();
     let mut channels: BTreeMap<&'static str, Arc<RawChannel>> = BTreeMap::new();
-    for (topic, type_name, text) in served() {
+    for robot_topic in cfg.robot.joint_states.iter().chain(&cfg.robot.commands) {
+        topics::check_name(robot_topic)?;
+    }
+    for (topic, type_name, text) in served(&cfg.robot) {
         let channel = ChannelBuilder::new(topic)
             .message_encoding(MESSAGE_ENCODING)
             .schema(Schema::new(type_name, schema::ENCODING, text.into_bytes()))
@@ -116,7 +128,7 @@ pub fn run(cfg: &ViewConfig) -> Result<ViewSummary> {
     // the spinner then ends while the participant still runs ([`runtime::spawn_spinner`]).
     let _spinner;
     let mut node = node(&ctx, "live_view", ros2_client::NodeOptions::new())?;
-    let tap = Tap::new(&ctx, &mut node)?;
+    let tap = Tap::with_robot(&ctx, &mut node, &cfg.robot)?;
     _spinner = runtime::spawn_spinner(&mut node)?;
 
     enum Event {
@@ -219,7 +231,7 @@ mod tests {
         let mut all = Vec::new();
         paths(&layout, &mut all);
         assert!(all.len() >= 10, "{all:?}");
-        let served = served();
+        let served = served(&RobotTopics::default());
         for path in &all {
             let (topic, field) = path.split_once('.').unwrap_or((path, ""));
             let Some((_, _, schema)) = served.iter().find(|(t, _, _)| *t == topic) else {
@@ -265,8 +277,17 @@ mod tests {
 
     #[test]
     fn every_channel_has_its_full_schema() {
-        let served = served();
+        let served = served(&RobotTopics::default());
         assert_eq!(served.len(), topics::RECORDED.len());
+        let robot = RobotTopics {
+            joint_states: vec!["/joint_states".into(), "/joint_states/noisy".into()],
+            commands: vec!["/effort_controller/commands".into()],
+        };
+        let with_robot = super::served(&robot);
+        assert_eq!(with_robot.len(), topics::RECORDED.len() + 3);
+        assert!(with_robot.iter().any(|(t, ty, text)| *t == "/joint_states"
+            && *ty == "sensor_msgs/msg/JointState"
+            && text.contains("\nMSG: std_msgs/Header\n")));
         for (topic, type_name, text) in &served {
             assert!(
                 text.contains("\nMSG: builtin_interfaces/Time\n"),
