@@ -49,7 +49,10 @@ fn code(text: &str, with_tests: bool) -> String {
         let after = &rest[i + "#[cfg(test)]".len()..];
         let item = after.trim_start();
         let is_mod = item.split_whitespace().take(2).any(|w| w == "mod");
-        match (is_mod, item.find('{')) {
+        // a module with a body (`mod tests;` has none: its file is scanned as a module of
+        // its own)
+        let open = (item.find('{')).filter(|&o| item.find(';').is_none_or(|semi| o < semi));
+        match (is_mod, open) {
             (true, Some(open)) => {
                 // skip to the matching brace
                 let body = &item[open..];
@@ -392,6 +395,8 @@ fn the_scan_finds_grouped_imports_late_imports_and_adapter_crates_in_the_core() 
         ),
         ("agent::c", "use ros2_client::Node;\n"),
         ("agent::d", "use crate::env::{self, *};\n// use crate::ros::y;\n"),
+        // a test module without a body: the code after it is still read
+        ("agent::e", "#[cfg(test)]\nmod tests;\n\nfn f() {\n    crate::bag::reader::x();\n}\n"),
         ("bag::reader", ""),
         ("bag::writer", ""),
         ("env", ""),
@@ -420,6 +425,10 @@ fn the_scan_finds_grouped_imports_late_imports_and_adapter_crates_in_the_core() 
             .into()
     );
     assert_eq!(targets("agent::d"), ["env"].map(String::from).into());
+    assert_eq!(
+        targets("agent::e"),
+        ["bag::reader"].map(String::from).into()
+    );
     assert_eq!(
         core_imports_of_adapters(&edges_of(&files, 1, false)),
         ["agent → bag", "agent → wire"]

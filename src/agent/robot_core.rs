@@ -178,6 +178,12 @@ impl RobotCore {
         self.asked_after = None; // an instant on the clock before it went back says nothing
     }
 
+    /// The stamp of the newest reading decided since the last restart (None before the
+    /// first).
+    pub fn newest_stamp(&self) -> Option<f64> {
+        self.newest.map(|(_, stamp)| stamp)
+    }
+
     /// Refuses a stamp further ahead of the node's clock `now_s` than the longest gap (a
     /// sensor whose clock is out of step with the node's): taken, it would be the newest, and
     /// every right one after it would read as time going back.

@@ -32,19 +32,24 @@ pub struct Segment {
     pub episode: u32,
     /// Decisions in the segment.
     pub decisions: u32,
-    /// Its return: the decisions, at most CartPole-v1's 500 steps (an evaluation plant shows
-    /// the policy the state its episode ended in, and the policy decides on it too).
+    /// Its return: the decisions, at most CartPole-v1's 500 steps. (The MuJoCo plant shows the
+    /// policy the state a run ended in once, at its very end, and the policy decides on it too:
+    /// a last episode that fell scores one step more than the plant says.)
     pub ret: u32,
     /// Decisions whose true reading is in the bag.
     pub with_truth: u32,
-    /// Decisions on a reading the noise changed, and of them flagged; and on clean ones.
+    /// Decisions on a reading the noise changed, and of them flagged; and on clean ones (a
+    /// reading the policy read exactly as the plant published it; on a sensor with its own
+    /// noise σ₀ every reading differs, so there are none).
     pub noisy: u32,
     pub noisy_flagged: u32,
     pub clean: u32,
     pub clean_flagged: u32,
     pub plant_flagged: u32,
-    /// The largest |θ| of the true readings (radians), and whether it passed CartPole-v1's
-    /// 12°.
+    /// The largest |θ| of the true readings decided on (radians), and whether it passed
+    /// CartPole-v1's 12°. Only what was published is seen: the MuJoCo plant ends an episode
+    /// at a fall without publishing the fallen state (but for the run's last), so there a fall
+    /// shows as a segment shorter than 500, not as `fell`.
     pub max_abs_theta: f64,
     pub fell: bool,
     /// The filter's estimate against the truth: root mean square of the pole's angle error

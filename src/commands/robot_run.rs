@@ -159,8 +159,15 @@ pub fn run(a: &RunArgs, plant: &PlantSpec) -> anyhow::Result<()> {
         Some(addr) => {
             let mut cmd = Command::new(&exe);
             cmd.args(["view", "--robot", "--addr", &addr.to_string()]);
-            crate::ros::tools::host_port::hand_to(&mut cmd, crate::ros::tools::host_port::claim()?);
-            Some(spawn(&mut cmd, "the live view")?)
+            let listener = crate::ros::tools::host_port::claim()?;
+            crate::ros::tools::host_port::hand_to(&mut cmd, listener);
+            let spawned = spawn(&mut cmd, "the live view");
+            // the view has its copy of the host port (if any): ours closes, so once the view
+            // is gone a client is refused instead of left waiting
+            if let Some(fd) = listener {
+                crate::ros::tools::host_port::close(fd);
+            }
+            Some(spawned?)
         }
         None => None,
     };
@@ -169,10 +176,10 @@ pub fn run(a: &RunArgs, plant: &PlantSpec) -> anyhow::Result<()> {
         spawn(&mut policy_command(&exe, a), "the policy")?,
     ];
     let mut plant_cmd = plant_command(&env, &script, a, plant, &summary_file);
-    plant_cmd.args([
-        "--joint-states-readers",
-        if bag.is_some() { "2" } else { "1" },
-    ]);
+    // every reader of the true joint states before the first reading: the noise injector, and
+    // the recorder and the live view when they run (each counts as one)
+    let readers = 1 + usize::from(bag.is_some()) + usize::from(view.is_some());
+    plant_cmd.args(["--joint-states-readers", &readers.to_string()]);
     println!(
         "ipiv run: MuJoCo plant {} ({} clock), σ = {}, {} episode(s), mode {}",
         plant.model,
