@@ -63,10 +63,6 @@ pub fn is_robot_bag(bag: &Bag) -> bool {
     (bag.topics.values()).any(|t| t.type_name == crate::wire::robot_msgs::JointState::TYPE_NAME)
 }
 
-fn stamp_ns(t: &crate::wire::msgs::Time) -> i64 {
-    i64::from(t.sec) * 1_000_000_000 + i64::from(t.nanosec)
-}
-
 /// The cart-pole states of `topic` by stamp; a message without the joints is an error naming
 /// it.
 fn states(bag: &Bag, topic: &str, joints: &CartPoleJoints) -> Result<HashMap<i64, [f64; 4]>> {
@@ -76,7 +72,7 @@ fn states(bag: &Bag, topic: &str, joints: &CartPoleJoints) -> Result<HashMap<i64
             let s = m.cart_pole(joints).map_err(|e| {
                 Error::bag(&bag.file, format!("message {} on {topic}: {e}", r.sequence))
             })?;
-            out.insert(stamp_ns(&m.header.stamp), s);
+            out.insert(m.header.stamp.nanos(), s);
         }
     }
     Ok(out)
@@ -118,7 +114,7 @@ pub fn segments(bag: &Bag, t: &RobotTopicsRead) -> Result<Vec<Segment>> {
         });
         seg.decisions += 1;
         seg.plant_flagged += u32::from(d.plant_flagged);
-        let at = stamp_ns(&d.header.stamp);
+        let at = d.header.stamp.nanos();
         let Some(true_state) = truth.get(&at) else {
             continue;
         };

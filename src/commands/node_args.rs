@@ -336,53 +336,49 @@ pub struct RecordArgs {
     /// Stop after this many seconds (default: until Ctrl-C / SIGTERM).
     #[arg(long)]
     pub duration_s: Option<f64>,
-    /// Record a robot's topics too (the robot contract's): its joint states, true and
-    /// perturbed, and its effort controller's commands.
-    #[arg(long)]
-    pub robot: bool,
-    /// A sensor_msgs/JointState topic to record with --robot (repeatable; default
-    /// /joint_states and /joint_states/noisy).
-    #[arg(long = "joint-states", requires = "robot", value_name = "TOPIC")]
-    pub joint_states: Vec<String>,
-    /// An effort controller's std_msgs/Float64MultiArray commands topic to record with
-    /// --robot (repeatable; default /effort_controller/commands).
-    #[arg(long = "commands", requires = "robot", value_name = "TOPIC")]
-    pub commands: Vec<String>,
+    #[command(flatten)]
+    pub robot: RobotTopicArgs,
     /// This node's part of a run plan, as `ipiv run` starts its children; the rest of the
     /// command line is then ignored.
     #[arg(long, hide = true)]
     pub plan: Option<PathBuf>,
 }
 
-impl RecordArgs {
-    /// The robot's topics to record (none without --robot), checked as it starts.
-    pub fn robot_topics(&self) -> crate::ros::tools::tap::RobotTopics {
-        robot_topics(self.robot, &self.joint_states, &self.commands)
-    }
+/// A robot's topics a recorder or the live view takes besides the node set's.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RobotTopicArgs {
+    /// A robot's topics too (the robot contract's): its joint states, true and perturbed,
+    /// and its effort controller's commands.
+    #[arg(long)]
+    pub robot: bool,
+    /// A sensor_msgs/JointState topic, with --robot (repeatable; default /joint_states and
+    /// /joint_states/noisy).
+    #[arg(long = "joint-states", requires = "robot", value_name = "TOPIC")]
+    pub joint_states: Vec<String>,
+    /// An effort controller's std_msgs/Float64MultiArray commands topic, with --robot
+    /// (repeatable; default /effort_controller/commands).
+    #[arg(long = "commands", requires = "robot", value_name = "TOPIC")]
+    pub commands: Vec<String>,
 }
 
-/// A robot's topics to record or view: none unless `robot`; else the JointState topics and
-/// the commands topics given, or the robot contract's defaults (`/joint_states`,
-/// `/joint_states/noisy`, `/effort_controller/commands`).
-pub fn robot_topics(
-    robot: bool,
-    joint_states: &[String],
-    commands: &[String],
-) -> crate::ros::tools::tap::RobotTopics {
-    if !robot {
-        return Default::default();
-    }
-    let or = |given: &[String], default: &[&str]| -> Vec<String> {
-        if given.is_empty() {
-            default.iter().map(|s| s.to_string()).collect()
-        } else {
-            given.to_vec()
+impl RobotTopicArgs {
+    /// The topics: none without --robot; else those given, or the robot contract's defaults.
+    pub fn topics(&self) -> crate::ros::tools::tap::RobotTopics {
+        if !self.robot {
+            return Default::default();
         }
-    };
-    use crate::wire::topics::{EFFORT_COMMANDS, JOINT_STATES, NOISY_JOINT_STATES};
-    crate::ros::tools::tap::RobotTopics {
-        joint_states: or(joint_states, &[JOINT_STATES, NOISY_JOINT_STATES]),
-        commands: or(commands, &[EFFORT_COMMANDS]),
+        let or = |given: &[String], default: &[&str]| -> Vec<String> {
+            if given.is_empty() {
+                default.iter().map(|s| s.to_string()).collect()
+            } else {
+                given.to_vec()
+            }
+        };
+        use crate::wire::topics::{EFFORT_COMMANDS, JOINT_STATES, NOISY_JOINT_STATES};
+        crate::ros::tools::tap::RobotTopics {
+            joint_states: or(&self.joint_states, &[JOINT_STATES, NOISY_JOINT_STATES]),
+            commands: or(&self.commands, &[EFFORT_COMMANDS]),
+        }
     }
 }
 
@@ -390,18 +386,8 @@ pub fn robot_topics(
 pub struct ViewArgs {
     #[command(flatten)]
     pub dds: DdsArgs,
-    /// Serve a robot's topics too (the robot contract's): its joint states, true and
-    /// perturbed, and its effort controller's commands.
-    #[arg(long)]
-    pub robot: bool,
-    /// A sensor_msgs/JointState topic to serve with --robot (repeatable; default
-    /// /joint_states and /joint_states/noisy).
-    #[arg(long = "joint-states", requires = "robot", value_name = "TOPIC")]
-    pub joint_states: Vec<String>,
-    /// An effort controller's commands topic to serve with --robot (repeatable; default
-    /// /effort_controller/commands).
-    #[arg(long = "commands", requires = "robot", value_name = "TOPIC")]
-    pub commands: Vec<String>,
+    #[command(flatten)]
+    pub robot: RobotTopicArgs,
     /// The address to serve the Foxglove WebSocket protocol on (host:port; port 0 picks one).
     #[arg(long, default_value = crate::ros::tools::live_view::DEFAULT_ADDR)]
     pub addr: String,

@@ -99,7 +99,7 @@ pub fn view(a: ViewArgs) -> anyhow::Result<()> {
             dds: a.dds.options()?,
             addr: crate::commands::node_args::parse_addr(&a.addr).context("--addr")?,
             duration: duration_arg(a.duration_s)?,
-            robot: crate::commands::node_args::robot_topics(a.robot, &a.joint_states, &a.commands),
+            robot: a.robot.topics(),
         },
     };
     let summary = crate::ros::tools::live_view::run(&cfg)?;
@@ -134,7 +134,7 @@ pub fn record(a: RecordArgs) -> anyhow::Result<()> {
         None => crate::ros::tools::recorder::RecordConfig {
             dds: a.dds.options()?,
             duration: duration_arg(a.duration_s)?,
-            robot: a.robot_topics(),
+            robot: a.robot.topics(),
             out: a.out.unwrap_or_else(default_bag_dir),
             zstd: a.zstd,
         },

@@ -23,6 +23,13 @@ pub struct Time {
     pub nanosec: u32,
 }
 
+impl Time {
+    /// Nanoseconds since the epoch (negative before it).
+    pub fn nanos(&self) -> i64 {
+        i64::from(self.sec) * 1_000_000_000 + i64::from(self.nanosec)
+    }
+}
+
 impl RosMessage for Time {
     const TYPE_NAME: &'static str = "builtin_interfaces/msg/Time";
     const MSG_TEXT: &'static str = "int32 sec\nuint32 nanosec\n";

@@ -246,7 +246,7 @@ pub fn stamp_ns(h: &Header) -> i64 {
 
 /// Nanoseconds since the epoch of a builtin_interfaces/Time.
 pub fn time_ns(t: &Time) -> i64 {
-    i64::from(t.sec) * 1_000_000_000 + i64::from(t.nanosec)
+    t.nanos()
 }
 
 /// builtin_interfaces/Time of a ROS time.
