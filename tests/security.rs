@@ -417,6 +417,72 @@ fn a_secured_real_time_run_keeps_its_deadlines_while_rclpy_gets_nothing() {
     );
 }
 
+/// A secured real-time run whose policy node is killed (SIGKILL) mid-episode and restarted by
+/// the launcher (`--respawn`): the simulator is paused while the node is restarted and resumes
+/// only once the new node, its secured paths new, answers steadily — so the run misses at most
+/// 2 deadlines in all (the steps between the death and the pause), where it would otherwise
+/// miss every step of the restart and the key exchange.
+#[test]
+fn a_secured_policy_killed_mid_run_is_readmitted_before_the_clock_counts_on_it() {
+    if !in_netns("a_secured_policy_killed_mid_run_is_readmitted_before_the_clock_counts_on_it") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let keystore = dir.path().join("keystore");
+    let json = dir.path().join("run.json");
+    let err_path = dir.path().join("run.err");
+    let noisy = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv-noisy");
+    let run = Command::new(ipiv())
+        .env("ROS_DOMAIN_ID", "96")
+        .args([
+            "run",
+            "--episodes",
+            "3",
+            "--clock",
+            "real-time",
+            "--ipiv",
+            noisy,
+        ])
+        .args(["--secure", keystore.to_str().unwrap(), "--respawn", "1"])
+        .args(["--timeout-s", "150", "--no-record", "--json"])
+        .arg(&json)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&err_path).unwrap())
+        .spawn()
+        .unwrap();
+    let mut run = common::Node::from(run);
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let policy = loop {
+        if let Some(p) = common::child_named(run.id(), "policy") {
+            break p;
+        }
+        assert!(Instant::now() < deadline, "no policy node started");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    // The clock started (the secured start waits a few seconds) and an episode is under way.
+    std::thread::sleep(Duration::from_secs(9));
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(policy),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .unwrap();
+    let status = common::wait_exit(&mut run, Duration::from_secs(180));
+    let err = std::fs::read_to_string(&err_path).unwrap();
+    assert!(status.success(), "{err}");
+    assert!(err.contains("restarting it (1 of 1)"), "{err}");
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let sim = &doc["sim"];
+    let n = |k: &str| sim[k].as_u64().unwrap();
+    assert_eq!(
+        n("readmissions"),
+        1,
+        "killed before the clock started? {sim}"
+    );
+    assert!(n("deadline_misses") <= 2, "{sim}\n{err}");
+    assert_eq!(episodes(&doc).len(), 3, "{doc}");
+}
+
 /// A secured run whose keystore lacks a node's enclave, or holds a bad file, refuses to start
 /// and names what is wrong.
 #[test]

@@ -691,8 +691,15 @@ fn simulator_lines(plan: &RunPlan, s: &SimSummary) -> String {
     );
     if let Clock::RealTime { period } = clock {
         out += &format!(
-            "\nclock: started {:.2} s after the first state went out, when the loop first answered it\nscheduler: {}\nplatform floor: a bare {:.0} ms timer beside the simulator woke > 10 ms late {} times in {} ticks (p99 {:.0} µs, max {:.1} ms); deadline misses: {} coincide with such a stall, {} attributable to the node set",
+            "\nclock: started {:.2} s after the first state went out, when the loop first answered it{}\nscheduler: {}\nplatform floor: a bare {:.0} ms timer beside the simulator woke > 10 ms late {} times in {} ticks (p99 {:.0} µs, max {:.1} ms); deadline misses: {} coincide with such a stall, {} attributable to the node set",
             s.start_wait_s,
+            match s.readmissions {
+                0 => String::new(),
+                n => format!(
+                    "; paused {n} time(s) while a node restarted, it resumed once the new node answered (longest wait {:.2} s)",
+                    s.readmit_wait_s_max
+                ),
+            },
             plan.parts().scheduler.describe(),
             period.as_secs_f64() * 1e3,
             s.floor_stalls,

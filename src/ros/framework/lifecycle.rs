@@ -510,6 +510,29 @@ pub async fn activate(
     Err("no answer from its change_state service after 60 tries of a second each".into())
 }
 
+/// Deactivates the managed node behind `client`: its loop stops until it is activated again
+/// (`ipiv run` pauses the simulator while a dead node is restarted). A refusal means it
+/// was not active (not configured yet, or inactive already): nothing to pause. A request that
+/// gets no answer within a second is sent again, as [`activate`]'s are.
+pub async fn deactivate(
+    client: &ros2_client::service::Client<ChangeStateRequest, ChangeStateResponse>,
+) -> std::result::Result<(), String> {
+    for _attempt in 0..10 {
+        let call = client.async_call_service(ChangeStateRequest {
+            transition: Transition {
+                id: 4,
+                label: String::new(),
+            },
+        });
+        match within(call, std::time::Duration::from_secs(1)).await {
+            Some(Ok(_)) => return Ok(()),
+            Some(Err(e)) => return Err(format!("transition 4: {e:?}")),
+            None => continue,
+        }
+    }
+    Err("no answer from its change_state service after 10 tries of a second each".into())
+}
+
 /// `fut`'s output, or None after `limit`.
 async fn within<F: std::future::Future>(fut: F, limit: std::time::Duration) -> Option<F::Output> {
     let (tx, rx) = futures::channel::oneshot::channel::<()>();

@@ -125,8 +125,23 @@ enum Event {
     Param(Option<crate::wire::rcl_interfaces::ParameterEvent>),
     Tick,
     Stop,
-    Activated(&'static str, std::result::Result<(), String>),
+    Changed(&'static str, Change, std::result::Result<(), String>),
 }
+
+/// A lifecycle change the launcher asks of a node.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Change {
+    /// Configure and activate it (it starts, or was restarted, unconfigured).
+    Activate,
+    /// Pause it: the simulator, while a dead node is restarted, so that no step goes by
+    /// unanswered; activated again, it waits for a steady loop before it steps on.
+    Deactivate,
+}
+
+/// How often the launcher looks for a node that exited: within a fraction of the real-time
+/// clock's 20 ms period, so that the simulator is paused before it misses more than a step or
+/// two of a node that died.
+const WATCH_PERIOD: Duration = Duration::from_millis(5);
 
 /// The monitor node in this process: a reader of every topic (as the nodes count readers), of
 /// the simulator's parameter changes (a plant set during the run is no longer the one the
@@ -244,13 +259,13 @@ impl<'a> Supervisor<'a> {
         })
     }
 
-    /// Every 100 ms: the time limit, a node that exited (the simulator done, or one to
-    /// restart, or the end of the run), an observer that died.
+    /// Every [`WATCH_PERIOD`]: the time limit, a node that exited (the simulator done, or one
+    /// to restart, or the end of the run), an observer that died.
     fn on_tick(
         &mut self,
         monitor: &mut Monitor,
         on_episode: &mut dyn FnMut(u32, &EpisodeOutcome),
-        activate: &futures::channel::mpsc::UnboundedSender<&'static str>,
+        change: &futures::channel::mpsc::UnboundedSender<(&'static str, Change)>,
     ) -> Result<Verdict> {
         let (episodes, respawn) = (self.plan.episodes(), self.plan.parts().respawn);
         let timeout = self.plan.parts().timeout;
@@ -291,9 +306,13 @@ impl<'a> Supervisor<'a> {
                 *k += 1;
                 tracing::warn!("the {name} node exited ({s}); restarting it ({k} of {respawn})");
                 eprintln!("the {name} node exited ({s}); restarting it ({k} of {respawn})");
+                // In order: the simulator pauses (no step goes by unanswered), the node starts
+                // again unconfigured and is activated, and then the simulator, which steps on
+                // once the new node answers it steadily (its secured paths up).
+                let _ = change.unbounded_send(("sim", Change::Deactivate));
                 self.nodes.respawn(name)?;
-                // It starts unconfigured again.
-                let _ = activate.unbounded_send(name);
+                let _ = change.unbounded_send((name, Change::Activate));
+                let _ = change.unbounded_send(("sim", Change::Activate));
             }
             Some((name, s)) => {
                 let why = if name == "sim" {
@@ -402,17 +421,19 @@ pub fn run(
     let stop_rx = runtime::stop_signal()?;
     let mon = MonitorNode::new(&plan.parts().sim.dds)?;
     // The children start unconfigured (managed); each is activated as its services answer.
-    let (activate_tx, activate_rx) = futures::channel::mpsc::unbounded::<&'static str>();
+    // The changes are made one at a time, in the order asked.
+    let (change_tx, change_rx) = futures::channel::mpsc::unbounded::<(&'static str, Change)>();
     for name in NODES {
-        let _ = activate_tx.unbounded_send(name);
+        let _ = change_tx.unbounded_send((name, Change::Activate));
     }
     let clients = &mon.lifecycle;
-    let activations = activate_rx.then(move |name| async move {
-        let r = match clients.get(name) {
-            Some(c) => lifecycle::activate(c).await,
-            None => Err("no such node".to_string()),
+    let changes = change_rx.then(move |(name, change)| async move {
+        let r = match (clients.get(name), change) {
+            (Some(c), Change::Activate) => lifecycle::activate(c).await,
+            (Some(c), Change::Deactivate) => lifecycle::deactivate(c).await,
+            (None, _) => Err("no such node".to_string()),
         };
-        Event::Activated(name, r)
+        Event::Changed(name, change, r)
     });
     let mut sup = Supervisor::start(plan, plan_file, host_listener)?;
     let mut monitor = Monitor::default();
@@ -433,25 +454,33 @@ pub fn run(
     );
     let control = futures::stream::select(
         futures::stream::select(
-            runtime::ticker(Duration::from_millis(100)).map(|_| Event::Tick),
+            runtime::ticker(WATCH_PERIOD).map(|_| Event::Tick),
             stop_rx.map(|_| Event::Stop),
         ),
-        activations,
+        changes,
     );
     let mut events = pin!(futures::stream::select(samples, control));
     let outcome: Result<()> = futures::executor::block_on(async {
         while let Some(ev) = events.next().await {
             let completed = match ev {
                 Event::Stop => return Err(Error::Interrupted),
-                Event::Activated(name, Ok(())) => {
-                    tracing::info!("the {name} node is active");
+                Event::Changed(name, change, Ok(())) => {
+                    let now = match change {
+                        Change::Activate => "active",
+                        Change::Deactivate => "paused",
+                    };
+                    tracing::info!("the {name} node is {now}");
                     None
                 }
-                Event::Activated(name, Err(e)) => {
-                    let why = format!("activating the {name} node: {e}");
+                Event::Changed(name, change, Err(e)) => {
+                    let doing = match change {
+                        Change::Activate => "activating",
+                        Change::Deactivate => "pausing",
+                    };
+                    let why = format!("{doing} the {name} node: {e}");
                     return Err(Error::process("run", why));
                 }
-                Event::Tick => match sup.on_tick(&mut monitor, on_episode, &activate_tx)? {
+                Event::Tick => match sup.on_tick(&mut monitor, on_episode, &change_tx)? {
                     Verdict::Done => return Ok(()),
                     Verdict::GoOn => None,
                 },

@@ -113,6 +113,13 @@ pub struct SimSummary {
     /// (re-sent every period meanwhile) before the clock started, seconds.
     #[serde(default)]
     pub start_wait_s: f64,
+    /// Real-time, told to await the loop: how often it waited again after a pause (the
+    /// launcher deactivates it while a dead node is restarted), and the longest such wait,
+    /// seconds — the time a respawned node took to be re-admitted.
+    #[serde(default)]
+    pub readmissions: u64,
+    #[serde(default)]
+    pub readmit_wait_s_max: f64,
     /// The longest the simulator went without a step (a stalled or restarting graph), seconds.
     pub max_hold_s: f64,
     /// Real-time: the platform's floor, a bare timer beside the simulator at its period
@@ -198,6 +205,8 @@ pub struct SimClock {
     steady: u32,
     /// The action of an answer to the first state that came since the last tick.
     answered: Option<usize>,
+    /// The clock has started once: a later wait (after a pause) is a re-admission.
+    started_once: bool,
 }
 
 impl SimClock {
@@ -225,6 +234,7 @@ impl SimClock {
             steady_needed: 0,
             steady: 0,
             answered: None,
+            started_once: false,
         }
     }
 
@@ -233,7 +243,8 @@ impl SimClock {
     /// it starts at once). One answer proves the loop's paths are up; a secured node set asks
     /// for a second of them, so that the key exchanges still under way after its endpoints
     /// matched (its recorder's and live view's too) are over before a step can be missed.
-    /// Lockstep waits for every answer anyway.
+    /// Lockstep waits for every answer anyway. It waits the same way each time it resumes
+    /// after a pause ([`SimClock::resume`]), with the state it holds.
     pub fn awaiting_steady_answers(mut self, periods: u32) -> Self {
         if let (true, Clock::RealTime { .. }) = (periods > 0, self.clock) {
             self.awaiting = Some(Instant::now());
@@ -261,11 +272,13 @@ impl SimClock {
         self.missed = None;
     }
 
-    /// The node (re)starts stepping now: the hold it reports counts from here.
+    /// The node (re)starts stepping now: the hold it reports counts from here. A clock told
+    /// to await a steady loop waits for it again, re-sending the state it holds: a node that
+    /// was restarted meanwhile (its secured paths new) is counted on only once it answers.
     pub fn resume(&mut self) {
         self.last_step_at = Instant::now();
-        if self.awaiting.is_some() {
-            self.awaiting = Some(self.last_step_at); // the wait counts from the first state
+        if self.steady_needed > 0 {
+            self.awaiting = Some(self.last_step_at); // the wait counts from the held state
             (self.steady, self.answered) = (0, None);
         }
     }
@@ -400,11 +413,19 @@ impl SimClock {
     /// The real-time clock starts now: the wait is over (a start, not a stall).
     fn start_clock(&mut self) {
         if let Some(since) = self.awaiting.take() {
-            self.summary.start_wait_s = since.elapsed().as_secs_f64();
+            let waited = since.elapsed().as_secs_f64();
+            let (what, whence) = if self.started_once {
+                self.summary.readmissions += 1;
+                self.summary.readmit_wait_s_max = self.summary.readmit_wait_s_max.max(waited);
+                ("resumes", "it was resumed")
+            } else {
+                self.summary.start_wait_s = waited;
+                ("starts", "the first state")
+            };
+            self.started_once = true;
             tracing::info!(
-                "the loop answered {} period(s) in a row {:.2} s after the first state: the real-time clock starts",
+                "the loop answered {} period(s) in a row {waited:.2} s after {whence}: the real-time clock {what}",
                 self.steady,
-                self.summary.start_wait_s
             );
         }
         self.last_step_at = Instant::now();
@@ -656,6 +677,29 @@ mod tests {
             "stepped with the answer's action"
         );
         assert!(c.summary.start_wait_s > 0.0);
+        // Paused mid-episode (a node restarted) and resumed: it waits again with the state it
+        // holds, counting no miss, and steps on once the loop is steady again.
+        c.pause();
+        c.resume();
+        for answered in [true, false, true, true] {
+            if answered {
+                c.on_command(&command(0, 1, 0), &mut out);
+            }
+            std::thread::sleep(Duration::from_millis(1));
+            c.on_tick(&mut out);
+        }
+        assert_eq!(
+            sent.borrow()[7..],
+            vec![(0, 1); 4],
+            "the held state again, not resumed"
+        );
+        c.on_command(&command(0, 1, 0), &mut out);
+        std::thread::sleep(Duration::from_millis(1));
+        c.on_tick(&mut out);
+        assert_eq!(sent.borrow().last(), Some(&(0, 2)));
+        let s = &c.summary;
+        assert_eq!((s.steps, s.deadline_misses, s.readmissions), (2, 0, 1));
+        assert!(s.readmit_wait_s_max > 0.0);
         // 0 periods: no wait at all
         let c = SimClock::new(SimCore::new(0), real_time, None).awaiting_steady_answers(0);
         assert!(c.awaiting.is_none());
