@@ -434,6 +434,7 @@ fn a_secured_policy_killed_mid_run_is_readmitted_before_the_clock_counts_on_it()
     let noisy = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv-noisy");
     let run = Command::new(ipiv())
         .env("ROS_DOMAIN_ID", "96")
+        .env("RUST_LOG", "warn,ipiv::ros::nodes::sim_clock=info")
         .args([
             "run",
             "--episodes",
@@ -451,16 +452,18 @@ fn a_secured_policy_killed_mid_run_is_readmitted_before_the_clock_counts_on_it()
         .spawn()
         .unwrap();
     let mut run = common::Node::from(run);
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let policy = loop {
-        if let Some(p) = common::child_named(run.id(), "policy") {
-            break p;
-        }
-        assert!(Instant::now() < deadline, "no policy node started");
+    // Once the real-time clock has started (the secured start waits a second or more), a few
+    // seconds into the first episode.
+    let deadline = Instant::now() + Duration::from_secs(90);
+    while !std::fs::read_to_string(&err_path)
+        .unwrap()
+        .contains("the real-time clock starts")
+    {
+        assert!(Instant::now() < deadline, "the clock never started");
         std::thread::sleep(Duration::from_millis(50));
-    };
-    // The clock started (the secured start waits a few seconds) and an episode is under way.
-    std::thread::sleep(Duration::from_secs(9));
+    }
+    std::thread::sleep(Duration::from_secs(3));
+    let policy = common::child_named(run.id(), "policy").expect("the policy node");
     nix::sys::signal::kill(
         nix::unistd::Pid::from_raw(policy),
         nix::sys::signal::Signal::SIGKILL,
@@ -474,11 +477,7 @@ fn a_secured_policy_killed_mid_run_is_readmitted_before_the_clock_counts_on_it()
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let sim = &doc["sim"];
     let n = |k: &str| sim[k].as_u64().unwrap();
-    assert_eq!(
-        n("readmissions"),
-        1,
-        "killed before the clock started? {sim}"
-    );
+    assert_eq!((n("pauses"), n("readmissions")), (1, 1), "{sim}");
     assert!(n("deadline_misses") <= 2, "{sim}\n{err}");
     assert_eq!(episodes(&doc).len(), 3, "{doc}");
 }

@@ -18,7 +18,7 @@ use crate::ros::launch::plan::{Parts, RunPlan, Scheduler};
 use crate::ros::launch::{self, LaunchReport};
 use crate::ros::nodes::noise_node::NoiseConfig;
 use crate::ros::nodes::policy_config::PolicySpec;
-use crate::ros::nodes::sim_clock::{Clock, SimSummary};
+use crate::ros::nodes::sim_clock::{Clock, SimSummary, READMIT_LIMIT};
 use crate::ros::nodes::sim_node::SimConfig;
 use crate::ros::tools::live_view::ViewConfig;
 use crate::ros::tools::recorder::RecordConfig;
@@ -95,8 +95,10 @@ pub struct RunArgs {
     #[arg(long, value_name = "KEYSTORE", num_args = 0..=1, default_missing_value = "")]
     pub secure: Option<PathBuf>,
     /// Restart a noise or policy node that dies, up to N times each (ROS 2 launch's
-    /// `respawn`); the simulator holds its episode meanwhile. A restarted policy starts its
-    /// selector and filter afresh mid-episode, so only stateless modes (none) resume exactly.
+    /// `respawn`); the simulator is paused meanwhile, and steps on once the new node answers
+    /// it (on the real-time clock, steadily: a second of periods when secured). A restarted
+    /// policy starts its selector and filter afresh mid-episode, so only stateless modes
+    /// (none) resume exactly.
     #[arg(long, default_value_t = 0)]
     pub respawn: u32,
     /// Attack the observations instead of adding noise, from the end of the warm-up, as
@@ -693,11 +695,14 @@ fn simulator_lines(plan: &RunPlan, s: &SimSummary) -> String {
         out += &format!(
             "\nclock: started {:.2} s after the first state went out, when the loop first answered it{}\nscheduler: {}\nplatform floor: a bare {:.0} ms timer beside the simulator woke > 10 ms late {} times in {} ticks (p99 {:.0} µs, max {:.1} ms); deadline misses: {} coincide with such a stall, {} attributable to the node set",
             s.start_wait_s,
-            match s.readmissions {
+            match s.pauses {
                 0 => String::new(),
                 n => format!(
-                    "; paused {n} time(s) while a node restarted, it resumed once the new node answered (longest wait {:.2} s)",
-                    s.readmit_wait_s_max
+                    "; paused {n} time(s) (a node restarted), for up to {:.2} s until its next step; re-admitted {} time(s) once the loop answered steadily, {} time(s) stepped on without it after {} s",
+                    s.pause_s_max,
+                    s.readmissions,
+                    s.readmit_gave_up,
+                    READMIT_LIMIT.as_secs()
                 ),
             },
             plan.parts().scheduler.describe(),

@@ -5,7 +5,7 @@
 //! stops it. [`activate`] is what `ipiv run` calls on each child it starts managed.
 
 use std::pin::pin;
-use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicU8, Ordering};
 use std::sync::Arc;
 
 use futures::StreamExt;
@@ -155,23 +155,27 @@ pub fn step(current: u8, id: u8, label_: &str) -> std::result::Result<Step, Stri
     })
 }
 
-/// A node's lifecycle state, shared by its loop and its lifecycle services.
+/// A node's lifecycle state, shared by its loop and its lifecycle services, and how often it
+/// was activated (so that a loop that saw no event between a deactivation and the next
+/// activation still pauses and resumes).
 #[derive(Debug, Clone)]
-pub struct Lifecycle(Arc<AtomicU8>);
+pub struct Lifecycle(Arc<AtomicU8>, Arc<AtomicU64>);
 
 impl Lifecycle {
     /// Managed: unconfigured until told otherwise; unmanaged: active from the start (it still
     /// offers the services, so it can be deactivated).
     pub fn new(managed: bool) -> Self {
-        Self(Arc::new(AtomicU8::new(if managed {
-            UNCONFIGURED
-        } else {
-            ACTIVE
-        })))
+        let state = if managed { UNCONFIGURED } else { ACTIVE };
+        Self(Arc::new(AtomicU8::new(state)), Arc::new(AtomicU64::new(0)))
     }
 
     pub fn current(&self) -> u8 {
         self.0.load(Ordering::Acquire)
+    }
+
+    /// How many activations it has taken (an unmanaged node's start is none).
+    pub fn activations(&self) -> u64 {
+        self.1.load(Ordering::Acquire)
     }
 
     /// Whether the node may publish.
@@ -182,6 +186,9 @@ impl Lifecycle {
     /// Takes the transition, or says why not.
     pub fn change(&self, id: u8, label_: &str) -> std::result::Result<Step, String> {
         let s = step(self.current(), id, label_)?;
+        if s.to == ACTIVE {
+            self.1.fetch_add(1, Ordering::AcqRel);
+        }
         self.0.store(s.to, Ordering::Release);
         Ok(s)
     }

@@ -231,6 +231,7 @@ impl<H: Send + 'static> NodeSkeleton<H> {
             futures::stream::select(ticks, stops)
         ));
         let mut active = self.lifecycle.is_active();
+        let mut activations = self.lifecycle.activations();
         if active {
             logic.on_activate();
         }
@@ -238,6 +239,12 @@ impl<H: Send + 'static> NodeSkeleton<H> {
             while let Some(ev) = events.next().await {
                 if matches!(ev, Event::Stop) {
                     break;
+                }
+                // Deactivated and activated again since the last event (a long period): it
+                // pauses and resumes all the same.
+                if active && self.lifecycle.activations() != activations {
+                    logic.on_deactivate();
+                    active = false;
                 }
                 if !self.lifecycle.is_active() {
                     if active {
@@ -248,6 +255,7 @@ impl<H: Send + 'static> NodeSkeleton<H> {
                 }
                 if !active {
                     active = true;
+                    activations = self.lifecycle.activations();
                     logic.on_activate();
                     if matches!(ev, Event::Tick) {
                         continue;

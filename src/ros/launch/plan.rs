@@ -78,7 +78,7 @@ pub struct Parts {
     /// Stop everything after this long.
     pub timeout: Duration,
     /// Restart a noise or policy node that died, up to this many times each (ROS 2 launch's
-    /// `respawn`); the simulator holds meanwhile.
+    /// `respawn`); the simulator is paused meanwhile and re-admits the new node before it steps on.
     pub respawn: u32,
     /// Run on the host's network; otherwise the plan runs only inside a private network
     /// namespace.

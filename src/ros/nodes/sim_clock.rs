@@ -113,13 +113,21 @@ pub struct SimSummary {
     /// (re-sent every period meanwhile) before the clock started, seconds.
     #[serde(default)]
     pub start_wait_s: f64,
-    /// Real-time, told to await the loop: how often it waited again after a pause (the
-    /// launcher deactivates it while a dead node is restarted), and the longest such wait,
-    /// seconds — the time a respawned node took to be re-admitted.
+    /// How often it was paused (deactivated: the launcher pauses it while a dead node is
+    /// restarted), and the longest time from a pause to its next step, seconds — for a
+    /// respawn, the restart and the re-admission together.
+    #[serde(default)]
+    pub pauses: u64,
+    #[serde(default)]
+    pub pause_s_max: f64,
+    /// Real-time, told to await the loop: how often, resumed after a pause, it stepped on
+    /// once the loop answered steadily again (a restarted node re-admitted), and how often it
+    /// gave up waiting after [`READMIT_LIMIT`] and stepped on with the held action, counted as
+    /// a miss (the held state's reading is one the noise injector drops, say).
     #[serde(default)]
     pub readmissions: u64,
     #[serde(default)]
-    pub readmit_wait_s_max: f64,
+    pub readmit_gave_up: u64,
     /// The longest the simulator went without a step (a stalled or restarting graph), seconds.
     pub max_hold_s: f64,
     /// Real-time: the platform's floor, a bare timer beside the simulator at its period
@@ -207,7 +215,16 @@ pub struct SimClock {
     answered: Option<usize>,
     /// The clock has started once: a later wait (after a pause) is a re-admission.
     started_once: bool,
+    /// When it was paused, until its next step.
+    paused_at: Option<Instant>,
+    /// [`READMIT_LIMIT`] (shorter in the tests).
+    readmit_limit: Duration,
 }
+
+/// How long a real-time clock resumed after a pause waits for a steady loop before it steps
+/// on with the held action: a state whose reading never gets through (the noise injector's
+/// lost-observation fault drops every copy of it) is not answered however often it is sent.
+pub const READMIT_LIMIT: Duration = Duration::from_secs(5);
 
 impl SimClock {
     /// `sim` on `clock`, for `episodes` episodes; the node publishes the first state with
@@ -235,6 +252,8 @@ impl SimClock {
             steady: 0,
             answered: None,
             started_once: false,
+            paused_at: None,
+            readmit_limit: READMIT_LIMIT,
         }
     }
 
@@ -270,15 +289,22 @@ impl SimClock {
     pub fn pause(&mut self) {
         self.pending = None;
         self.missed = None;
+        self.summary.pauses += 1;
+        self.paused_at.get_or_insert_with(Instant::now);
     }
 
-    /// The node (re)starts stepping now: the hold it reports counts from here. A clock told
-    /// to await a steady loop waits for it again, re-sending the state it holds: a node that
-    /// was restarted meanwhile (its secured paths new) is counted on only once it answers.
+    /// The node (re)starts stepping now: the hold it reports counts from here (the pause has
+    /// its own figure). A clock told to await a steady loop waits for it again, re-sending the
+    /// state it holds: a node that was restarted meanwhile (its secured paths new) is counted
+    /// on only once it answers. Before the clock first started, a pause does not restart the
+    /// start's wait, which counts from the first state.
     pub fn resume(&mut self) {
-        self.last_step_at = Instant::now();
+        let now = Instant::now();
+        self.last_step_at = now;
         if self.steady_needed > 0 {
-            self.awaiting = Some(self.last_step_at); // the wait counts from the held state
+            if self.started_once || self.paused_at.is_none() {
+                self.awaiting = Some(now);
+            }
             (self.steady, self.answered) = (0, None);
         }
     }
@@ -383,6 +409,13 @@ impl SimClock {
                         self.start_clock();
                         self.step(a, out)
                     }
+                    _ if self.started_once
+                        && self
+                            .awaiting
+                            .is_some_and(|t| t.elapsed() >= self.readmit_limit) =>
+                    {
+                        self.give_up_readmission(out)
+                    }
                     _ => {
                         self.publish(out);
                         Flow::Continue
@@ -410,13 +443,29 @@ impl SimClock {
         }
     }
 
+    /// Resumed after a pause, the loop did not answer steadily within [`READMIT_LIMIT`]: the
+    /// clock steps on with the held action, as at a missed deadline.
+    fn give_up_readmission(&mut self, out: &mut dyn FnMut(&SimCore)) -> Flow {
+        tracing::warn!(
+            "the loop did not answer the held state {} period(s) in a row within {} s of resuming (is its reading one the noise injector drops?): the real-time clock steps on with the held action",
+            self.steady_needed,
+            self.readmit_limit.as_secs_f64()
+        );
+        self.awaiting = None;
+        self.summary.readmit_gave_up += 1;
+        self.summary.deadline_misses += 1;
+        self.summary.resends += 1;
+        self.misses.push((self.published_at, Instant::now()));
+        self.last_step_at = Instant::now();
+        self.step(self.held, out)
+    }
+
     /// The real-time clock starts now: the wait is over (a start, not a stall).
     fn start_clock(&mut self) {
         if let Some(since) = self.awaiting.take() {
             let waited = since.elapsed().as_secs_f64();
             let (what, whence) = if self.started_once {
                 self.summary.readmissions += 1;
-                self.summary.readmit_wait_s_max = self.summary.readmit_wait_s_max.max(waited);
                 ("resumes", "it was resumed")
             } else {
                 self.summary.start_wait_s = waited;
@@ -434,6 +483,10 @@ impl SimClock {
     /// Steps the plant with `action` and publishes the new state (and, when the episode ended,
     /// the next episode's first).
     fn step(&mut self, action: usize, out: &mut dyn FnMut(&SimCore)) -> Flow {
+        if let Some(at) = self.paused_at.take() {
+            let paused = at.elapsed().as_secs_f64();
+            self.summary.pause_s_max = self.summary.pause_s_max.max(paused);
+        }
         self.held = action;
         let now = self.sim.current();
         let step = match self.sim.apply(now.episode, now.step, action) {
@@ -699,7 +752,21 @@ mod tests {
         assert_eq!(sent.borrow().last(), Some(&(0, 2)));
         let s = &c.summary;
         assert_eq!((s.steps, s.deadline_misses, s.readmissions), (2, 0, 1));
-        assert!(s.readmit_wait_s_max > 0.0);
+        assert_eq!((s.pauses, s.readmit_gave_up), (1, 0));
+        assert!(s.pause_s_max > 0.0);
+        // Paused again, and the held state is never answered (its reading dropped): past the
+        // limit the clock steps on with the held action, counting one miss.
+        c.readmit_limit = Duration::from_millis(20);
+        c.pause();
+        c.resume();
+        c.on_tick(&mut out);
+        assert_eq!(sent.borrow().last(), Some(&(0, 2)), "re-sent while waiting");
+        std::thread::sleep(Duration::from_millis(25));
+        c.on_tick(&mut out);
+        assert_eq!(sent.borrow().last(), Some(&(0, 3)), "stepped on");
+        let s = &c.summary;
+        assert_eq!((s.steps, s.deadline_misses, s.readmissions), (3, 1, 1));
+        assert_eq!((s.pauses, s.readmit_gave_up), (2, 1));
         // 0 periods: no wait at all
         let c = SimClock::new(SimCore::new(0), real_time, None).awaiting_steady_answers(0);
         assert!(c.awaiting.is_none());
