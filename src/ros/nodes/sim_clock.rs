@@ -432,12 +432,9 @@ impl SimClock {
                     Flow::Continue
                 }
                 None => {
-                    self.summary.deadline_misses += 1;
-                    self.misses.push((self.published_at, Instant::now()));
-                    self.summary.resends += 1;
                     let now = self.sim.current();
                     self.missed = Some((now.episode, now.step, self.published_at));
-                    self.step(self.held, out)
+                    self.miss(out)
                 }
             },
         }
@@ -453,10 +450,16 @@ impl SimClock {
         );
         self.awaiting = None;
         self.summary.readmit_gave_up += 1;
-        self.summary.deadline_misses += 1;
-        self.summary.resends += 1;
-        self.misses.push((self.published_at, Instant::now()));
         self.last_step_at = Instant::now();
+        self.miss(out)
+    }
+
+    /// The current state went unanswered past its deadline: counted as a miss, and the plant
+    /// steps with the held action.
+    fn miss(&mut self, out: &mut dyn FnMut(&SimCore)) -> Flow {
+        self.summary.deadline_misses += 1;
+        self.misses.push((self.published_at, Instant::now()));
+        self.summary.resends += 1;
         self.step(self.held, out)
     }
 
