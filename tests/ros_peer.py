@@ -70,12 +70,13 @@ def to_dict(msg):
     return msg
 
 
-def rclpy_qos():
-    """Reliable, volatile, KeepLast(1000): what our writers offer."""
+def rclpy_qos(depth=1000):
+    """Reliable, volatile, KeepLast(1000): what our writers offer (a deeper history for a reader
+    that must record every sample of a stream while it also calls services)."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     return QoSProfile(
-        depth=1000,
+        depth=depth,
         reliability=ReliabilityPolicy.RELIABLE,
         history=HistoryPolicy.KEEP_LAST,
         durability=DurabilityPolicy.VOLATILE,
@@ -278,8 +279,13 @@ def drive(out, episodes, bad_at):
 def call(node, client, request):
     import rclpy
 
-    if not client.wait_for_service(timeout_sec=15.0):
-        raise SystemExit(f"service {client.srv_name} not available")
+    # Spin while the service is discovered: `wait_for_service` does not, and a peer that
+    # records a 500 Hz stream would let its readers' history overflow meanwhile.
+    deadline = time.time() + 15.0
+    while not client.service_is_ready():
+        if time.time() > deadline:
+            raise SystemExit(f"service {client.srv_name} not available")
+        rclpy.spin_once(node, timeout_sec=0.01)
     fut = client.call_async(request)
     rclpy.spin_until_future_complete(node, fut, timeout_sec=15.0)
     if fut.result() is None:
@@ -325,10 +331,9 @@ def params(out):
 
         return cb
 
-    node.create_subscription(CartPoleState, "/cartpole/state", on("/cartpole/state"), rclpy_qos())
-    node.create_subscription(
-        CartPoleState, "/cartpole/observation", on("/cartpole/observation"), rclpy_qos()
-    )
+    deep = rclpy_qos(depth=100_000)  # the whole run: a peer slower than the stream falls behind
+    node.create_subscription(CartPoleState, "/cartpole/state", on("/cartpole/state"), deep)
+    node.create_subscription(CartPoleState, "/cartpole/observation", on("/cartpole/observation"), deep)
     obs = lambda: sum(1 for l in lines if l["topic"] == "/cartpole/observation")
     spin_until(node, lambda: obs() >= 200)
     results = []
