@@ -907,6 +907,9 @@ fn a_launcher_killed_outright_leaves_no_process_running() {
             nodes.to_vec(),
         ),
     ];
+    // the launchers' temporary directory, to find what a killed one leaves
+    let tmp = dir.path().join("tmp");
+    std::fs::create_dir(&tmp).unwrap();
     let mut report = Vec::new();
     for (case, args, nested, children) in &cases {
         let mut slowest = Duration::ZERO;
@@ -923,27 +926,56 @@ fn a_launcher_killed_outright_leaves_no_process_running() {
                 .collect();
             // (a run in a namespace of its own cannot meet the others)
             let domain = if *nested { 27 } else { 26 };
-            let took = kill_launcher_and_watch(case, &args, *nested, children, domain);
+            let took = kill_launcher_and_watch(case, &args, *nested, children, domain, &tmp);
             slowest = slowest.max(took);
+            // Each launcher sweeps the scratch directories of those killed before it
+            // (src/commands/scratch.rs): at most the last one's is left.
+            let left = scratch_dirs(&tmp);
+            assert!(
+                left.len() <= 1,
+                "{case}: scratch directories left: {left:?}"
+            );
         }
         report.push(format!(
             "{case}: {tries} of {tries} left nothing, the slowest gone after {:.2} s",
             slowest.as_secs_f64()
         ));
     }
+    // The next run removes the last killed launcher's files and, ending, its own.
+    let next = std::process::Command::new(common::ipiv())
+        .args(["run", "--episodes", "1", "--no-record", "--host-network"])
+        .env("ROS_DOMAIN_ID", "26")
+        .env("TMPDIR", &tmp)
+        .output()
+        .unwrap();
+    assert!(next.status.success(), "{next:?}");
+    let left = scratch_dirs(&tmp);
+    assert!(left.is_empty(), "scratch directories left: {left:?}");
     eprintln!("{}", report.join("\n"));
+}
+
+/// The launchers' scratch directories in `tmp`.
+fn scratch_dirs(tmp: &std::path::Path) -> Vec<std::path::PathBuf> {
+    (std::fs::read_dir(tmp).unwrap().flatten())
+        .map(|e| e.path())
+        .filter(|p| {
+            (p.file_name().and_then(|n| n.to_str()))
+                .is_some_and(|n| n.starts_with(ipiv::commands::scratch::PREFIX))
+        })
+        .collect()
 }
 
 /// Starts `args` (an `ipiv` command, or a script), waits until `children` run under the
 /// launcher (the process itself, or the run it starts inside a namespace when `nested`), kills
 /// the process started with SIGKILL and asserts that the launcher and every child are gone
-/// within 3 s; how long they took.
+/// within 3 s; how long they took. `tmp`: the launcher's temporary directory.
 fn kill_launcher_and_watch(
     case: &str,
     args: &[&str],
     nested: bool,
     children: &[&str],
     domain: u16,
+    tmp: &std::path::Path,
 ) -> Duration {
     let alive = |p: &i32| {
         std::fs::read_to_string(format!("/proc/{p}/stat")).is_ok_and(|s| {
@@ -963,6 +995,7 @@ fn kill_launcher_and_watch(
         c
     };
     cmd.env("ROS_DOMAIN_ID", domain.to_string())
+        .env("TMPDIR", tmp)
         .stdin(std::process::Stdio::null())
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null());

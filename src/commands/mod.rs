@@ -12,3 +12,4 @@ pub mod robot_run;
 pub mod ros;
 pub mod ros_args;
 pub mod run;
+pub mod scratch;

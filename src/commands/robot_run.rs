@@ -111,7 +111,9 @@ pub fn command(a: RunArgs) -> anyhow::Result<()> {
             .map(crate::ros::tools::host_port::bind_inheritable)
             .transpose()
             .context("--foxglove")?;
-        let (status, inside) = crate::commands::run::rerun_isolated_with(&args, listener)?;
+        let scratch = crate::commands::scratch::Scratch::new()?;
+        let (status, inside) =
+            crate::commands::run::rerun_isolated_with(&args, listener, &scratch)?;
         return match (status.success(), inside) {
             (true, _) => Ok(()),
             (false, true) => {
@@ -133,16 +135,10 @@ pub fn run(a: &RunArgs, plant: &PlantSpec) -> anyhow::Result<()> {
     let script = plant_script()?;
     let exe = std::env::current_exe().context("finding the ipiv executable")?;
     // --json FILE: the plant's summary (its returns, latencies and the flags scored)
+    let scratch = crate::commands::scratch::Scratch::new()?;
     let summary_file = match &a.json {
         Some(p) => p.clone(),
-        None => tempfile::Builder::new()
-            .prefix("ipiv-plant-")
-            .suffix(".json")
-            .tempfile()
-            .context("a temporary file for the plant's summary")?
-            .into_temp_path()
-            .keep()
-            .context("keeping the plant's summary file")?,
+        None => scratch.file("plant.json"),
     };
     // the recorder first, so that it hears the first reading (the plant waits for it)
     let bag = (!a.no_record).then(|| {
@@ -211,9 +207,6 @@ pub fn run(a: &RunArgs, plant: &PlantSpec) -> anyhow::Result<()> {
         .with_context(|| format!("the plant's summary {}", summary_file.display()))?;
     let s: PlantSummary = serde_json::from_str(&text).context("the plant's summary")?;
     print_summary(a, &s);
-    if a.json.is_none() {
-        let _ = std::fs::remove_file(&summary_file);
-    }
     if !status.success() || !s.errors.is_empty() {
         bail!(
             "the MuJoCo plant's run failed ({status}): {}",

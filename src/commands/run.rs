@@ -10,6 +10,7 @@ use crate::agent::selection::Mode;
 use crate::commands::args::{load_policy_agent, InjectionArgs, PhysicsArgs};
 use crate::commands::node_args::{ClockArg, DdsArgs, PolicyModelArgs};
 use crate::commands::reports::{self, EpisodeReport, RunReport};
+use crate::commands::scratch::Scratch;
 use crate::control::{FilterSpec, KfSigma};
 use crate::experiments::eval::EpisodeOutcome;
 use crate::experiments::protocol::{self, ProtocolConfig, Record};
@@ -135,19 +136,12 @@ pub(crate) fn in_netns() -> bool {
     std::env::var("IPIV_IN_NETNS").as_deref() == Ok("1")
 }
 
-/// The files a run's processes share, removed when the run ends: the plan, and the summary
-/// the simulator writes when it is not written next to `--json`.
+/// The files a run's processes share, in the launcher's scratch directory (removed when the
+/// run ends, swept by the next launcher if this one is killed): the plan, the namespace's
+/// marker, and the summary the simulator writes when it is not written next to `--json`.
 pub struct RunFiles {
-    pub plan: tempfile::NamedTempFile,
-    _summary: Option<tempfile::NamedTempFile>,
-}
-
-fn temp(prefix: &str, suffix: &str, what: &str) -> anyhow::Result<tempfile::NamedTempFile> {
-    tempfile::Builder::new()
-        .prefix(prefix)
-        .suffix(suffix)
-        .tempfile()
-        .with_context(|| format!("creating a temporary file for {what}"))
+    pub scratch: Scratch,
+    pub plan: PathBuf,
 }
 
 /// The run plan of `a`: every check a child would make, made here, once.
@@ -169,13 +163,11 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
         .context("--foxglove")?;
     let ipiv = load_policy_agent(&a.model.ipiv)?;
     let selection = selection.resolve(mode, Some(&ipiv))?;
-    let (summary, summary_file) = match &a.json {
-        Some(p) => (p.with_extension("sim.json"), None),
-        None => {
-            let f = temp("ipiv-run-", ".sim.json", "the simulator's summary")?;
-            (f.path().to_path_buf(), Some(f))
-        }
-    };
+    let scratch = Scratch::new()?;
+    let summary = (a.json.as_ref()).map_or_else(
+        || scratch.file("sim.json"),
+        |p| p.with_extension("sim.json"),
+    );
     let dds = a.dds.options()?;
     let security = secured(a, dds.domain_id)?;
     // Every node waits for the node set's readers of its outputs: the monitor, the nodes
@@ -260,13 +252,13 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
         security,
     };
     let plan = RunPlan::new(parts)?.scheduled(scheduler(real_time, a.rt_priority));
-    let file = temp("ipiv-plan-", ".json", "the run plan")?;
-    plan.write(file.path())?;
+    let file = scratch.file("plan.json");
+    plan.write(&file)?;
     Ok((
         plan,
         RunFiles {
+            scratch,
             plan: file,
-            _summary: summary_file,
         },
     ))
 }
@@ -422,27 +414,32 @@ fn scheduler(real_time: bool, p: u8) -> Scheduler {
 /// status, whether it got inside — false when the namespace could not be made). `listener`:
 /// the live view's host port, inherited by the command and closed here once it has started.
 fn rerun_isolated(
-    plan: &std::path::Path,
+    files: &RunFiles,
     listener: Option<std::net::TcpListener>,
 ) -> anyhow::Result<(std::process::ExitStatus, bool)> {
-    let args = ["run".into(), "--plan".into(), plan.as_os_str().to_owned()];
-    rerun_isolated_with(&args, listener)
+    let args = [
+        "run".into(),
+        "--plan".into(),
+        files.plan.as_os_str().to_owned(),
+    ];
+    rerun_isolated_with(&args, listener, &files.scratch)
 }
 
 /// Runs `ipiv ARGS` inside a private network namespace ([`rerun_isolated`]).
 pub(crate) fn rerun_isolated_with(
     args: &[std::ffi::OsString],
     listener: Option<std::net::TcpListener>,
+    scratch: &Scratch,
 ) -> anyhow::Result<(std::process::ExitStatus, bool)> {
     let exe = std::env::current_exe().context("finding the ipiv executable")?;
-    let marker = temp("ipiv-netns-", "", "the namespace's marker")?;
+    let marker = scratch.file("netns-marker");
     let mut cmd = std::process::Command::new("bash");
     cmd.arg("-c")
         .arg(NETNS_SCRIPT)
         .arg("netns")
         .arg(exe)
         .args(args)
-        .env(NETNS_MARKER_ENV, marker.path());
+        .env(NETNS_MARKER_ENV, &marker);
     if let Some(l) = &listener {
         use std::os::fd::AsRawFd;
         cmd.env(
@@ -461,7 +458,7 @@ pub(crate) fn rerun_isolated_with(
     let status = child
         .wait()
         .context("waiting for the run in its private network namespace")?;
-    let inside = std::fs::metadata(marker.path()).is_ok_and(|m| m.len() > 0);
+    let inside = std::fs::metadata(&marker).is_ok_and(|m| m.len() > 0);
     Ok((status, inside))
 }
 
@@ -472,7 +469,7 @@ fn run_isolated(plan: &RunPlan, files: &RunFiles) -> anyhow::Result<()> {
         .map(|v| crate::ros::tools::host_port::bind_inheritable(v.addr))
         .transpose()
         .context("--foxglove")?;
-    let (status, inside) = rerun_isolated(files.plan.path(), host_listener)?;
+    let (status, inside) = rerun_isolated(files, host_listener)?;
     if status.success() {
         return Ok(());
     }
@@ -497,7 +494,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         if !a.host_network && !in_netns() {
             return run_isolated(&plan, &files);
         }
-        return launch_and_print(&plan, files.plan.path());
+        return launch_and_print(&plan, &files.plan);
     };
     if let Some(marker) = std::env::var_os(NETNS_MARKER_ENV) {
         // Tell the launcher outside that the namespace worked (before anything else can fail).
