@@ -511,7 +511,26 @@ def run_real_time(node, plant, a, summary, truth):
     summary["physics_steps_late"] = late_ms
 
 
+def follow_launcher():
+    """Dies (SIGTERM) with the launcher that named itself in IPIV_DIE_WITH_PARENT, as every
+    process an ipiv launcher starts does (src/ros/launch/orphans.rs): prctl(PR_SET_PDEATHSIG),
+    and no start at all when that launcher is gone already."""
+    value = os.environ.pop("IPIV_DIE_WITH_PARENT", None)
+    if value is None:
+        return
+    import ctypes
+    import signal
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    PR_SET_PDEATHSIG = 1
+    if libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) != 0:
+        raise SystemExit(f"asking to die with its launcher (prctl): {os.strerror(ctypes.get_errno())}")
+    if os.getppid() != int(value):
+        raise SystemExit(f"its launcher (process {value}) is gone already: not starting on its own")
+
+
 def main():
+    follow_launcher()
     p = argparse.ArgumentParser(description=__doc__.split("\n")[1])
     p.add_argument("--model", default="cartpole", help=f"an MJCF file or one of {sorted(MODEL_NAMES)}")
     p.add_argument("--clock", choices=["sim", "real-time"], default="sim")

@@ -826,7 +826,8 @@ fn an_interrupted_run_exits_130_and_says_interrupted() {
 /// timeout, `kill -9`) leaves nothing running: every process it started gets SIGTERM when it
 /// dies (`src/ros/launch/orphans.rs`) and stops. `ipiv run` in its own private namespace and on
 /// the network it is in (`--host-network`, here the test's namespace), lockstep and real time,
-/// with its recorder and live view, secured (in both), and the shell launcher. Each case is tried
+/// with its recorder and live view, secured (in both), the robot run with its MuJoCo plant (in
+/// both), and the shell launcher. Each case is tried
 /// `IPIV_ORPHAN_TRIES` times (default 1; the counts were made with 20).
 #[test]
 fn a_launcher_killed_outright_leaves_no_process_running() {
@@ -850,6 +851,20 @@ fn a_launcher_killed_outright_leaves_no_process_running() {
     let secure_here = ["--secure", keystore_here.to_str().unwrap()];
     let shell = concat!(env!("CARGO_MANIFEST_DIR"), "/launch_scripts/ipiv_nodes.sh");
     let nodes = ["sim", "noise", "policy"];
+    // the robot run: the MuJoCo plant (Python, its script its first argument) and two nodes
+    let plant = [
+        "run",
+        "--plant",
+        "mujoco",
+        "--episodes",
+        "100000",
+        "--no-record",
+    ];
+    let plant_script = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/launch_scripts/mujoco_plant.py"
+    );
+    let plant_children = ["noise", "policy", plant_script];
     // (case, launcher command, whether it re-runs itself in a namespace, the children to see)
     let cases: Vec<(&str, Vec<&str>, bool, Vec<&str>)> = vec![
         (
@@ -901,6 +916,18 @@ fn a_launcher_killed_outright_leaves_no_process_running() {
             nodes.to_vec(),
         ),
         (
+            "--plant mujoco, --host-network",
+            [&plant[..], &["--host-network"]].concat(),
+            false,
+            plant_children.to_vec(),
+        ),
+        (
+            "--plant mujoco, private namespace",
+            plant.to_vec(),
+            true,
+            plant_children.to_vec(),
+        ),
+        (
             "launch_scripts/ipiv_nodes.sh",
             vec![shell],
             false,
@@ -929,12 +956,10 @@ fn a_launcher_killed_outright_leaves_no_process_running() {
             let took = kill_launcher_and_watch(case, &args, *nested, children, domain, &tmp);
             slowest = slowest.max(took);
             // Each launcher sweeps the scratch directories of those killed before it
-            // (src/commands/scratch.rs): at most the last one's is left.
+            // (src/commands/scratch.rs): only the last killed one's is left (the shell
+            // launcher makes none).
             let left = scratch_dirs(&tmp);
-            assert!(
-                left.len() <= 1,
-                "{case}: scratch directories left: {left:?}"
-            );
+            assert_eq!(left.len(), 1, "{case}: scratch directories left: {left:?}");
         }
         report.push(format!(
             "{case}: {tries} of {tries} left nothing, the slowest gone after {:.2} s",
@@ -944,6 +969,7 @@ fn a_launcher_killed_outright_leaves_no_process_running() {
     // The next run removes the last killed launcher's files and, ending, its own.
     let next = std::process::Command::new(common::ipiv())
         .args(["run", "--episodes", "1", "--no-record", "--host-network"])
+        .args(["--timeout-s", "60"])
         .env("ROS_DOMAIN_ID", "26")
         .env("TMPDIR", &tmp)
         .output()

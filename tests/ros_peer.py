@@ -71,7 +71,7 @@ def to_dict(msg):
 
 
 def rclpy_qos(depth=1000):
-    """Reliable, volatile, KeepLast(1000): what our writers offer (a deeper history for a reader
+    """Reliable, volatile, KeepLast(depth): what our writers offer, with depth 1000 (deeper for a reader
     that must record every sample of a stream while it also calls services)."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 

@@ -127,7 +127,7 @@ mod tests {
             action: k % 2,
             reward: f,
             next_obs: [-f; 4],
-            terminal: k % 3 == 0,
+            terminal: k.is_multiple_of(3),
         }
     }
 

@@ -125,6 +125,7 @@ pub fn command(a: RunArgs) -> anyhow::Result<()> {
             ),
         };
     }
+    crate::commands::run::mark_inside();
     run(&a, &plant)
 }
 
@@ -135,6 +136,8 @@ pub fn run(a: &RunArgs, plant: &PlantSpec) -> anyhow::Result<()> {
     let script = plant_script()?;
     let exe = std::env::current_exe().context("finding the ipiv executable")?;
     // --json FILE: the plant's summary (its returns, latencies and the flags scored)
+    // Ctrl-C or SIGTERM (a launcher outside that died, too): everything stops as at the end
+    let stopped = crate::commands::args::stop_flag()?;
     let scratch = crate::commands::scratch::Scratch::new()?;
     let summary_file = match &a.json {
         Some(p) => p.clone(),
@@ -191,7 +194,7 @@ pub fn run(a: &RunArgs, plant: &PlantSpec) -> anyhow::Result<()> {
             .map_or("estimate".to_string(), |m| m.name().to_string())
     );
     let plant_child = spawn(&mut plant_cmd, "the MuJoCo plant");
-    let status = plant_child.and_then(|c| wait_for(c, Duration::from_secs(a.timeout_s)));
+    let status = plant_child.and_then(|c| wait_for(c, Duration::from_secs(a.timeout_s), &stopped));
     for n in &mut nodes {
         stop(n);
     }
@@ -319,12 +322,20 @@ fn spawn(cmd: &mut Command, what: &str) -> anyhow::Result<Child> {
     cmd.spawn().with_context(|| format!("starting {what}"))
 }
 
-/// Waits for the plant to end, or stops it after `timeout`.
-fn wait_for(mut child: Child, timeout: Duration) -> anyhow::Result<std::process::ExitStatus> {
+/// Waits for the plant to end, or stops it after `timeout` or on Ctrl-C/SIGTERM (`stopped`).
+fn wait_for(
+    mut child: Child,
+    timeout: Duration,
+    stopped: &std::sync::atomic::AtomicBool,
+) -> anyhow::Result<std::process::ExitStatus> {
     let started = Instant::now();
     loop {
         if let Some(s) = child.try_wait().context("waiting for the MuJoCo plant")? {
             return Ok(s);
+        }
+        if stopped.load(std::sync::atomic::Ordering::Relaxed) {
+            stop(&mut child);
+            return Err(crate::error::Error::Interrupted.into());
         }
         if started.elapsed() > timeout {
             stop(&mut child);

@@ -131,6 +131,14 @@ const NETNS_SCRIPT: &str = include_str!("../../launch_scripts/netns");
 /// Names the file the isolated `ipiv run` writes to once it is inside its namespace.
 const NETNS_MARKER_ENV: &str = "IPIV_NETNS_MARKER";
 
+/// Tells the launcher outside that the namespace worked (call it first, before anything else
+/// can fail, in a process [`rerun_isolated_with`] started).
+pub(crate) fn mark_inside() {
+    if let Some(marker) = std::env::var_os(NETNS_MARKER_ENV) {
+        let _ = std::fs::write(marker, "inside\n");
+    }
+}
+
 /// Whether this process is in the private namespace launch_scripts/netns made.
 pub(crate) fn in_netns() -> bool {
     std::env::var("IPIV_IN_NETNS").as_deref() == Ok("1")
@@ -455,6 +463,15 @@ pub(crate) fn rerun_isolated_with(
         .context("starting bash to enter a private network namespace")?;
     // The child has its copy: once the view inside is gone, nothing holds the port open.
     drop(listener);
+    // Ctrl-C or SIGTERM here is passed on to the run inside (a terminal's Ctrl-C reaches it
+    // too), which stops as on Ctrl-C while this process waits for it; then this process ends
+    // as usual, removing its scratch directory.
+    let inside_pid = nix::unistd::Pid::from_raw(child.id() as i32);
+    if let Err(e) = ctrlc::set_handler(move || {
+        let _ = nix::sys::signal::kill(inside_pid, nix::sys::signal::Signal::SIGTERM);
+    }) {
+        tracing::warn!("a stop here will not reach the run inside its namespace: {e}");
+    }
     let status = child
         .wait()
         .context("waiting for the run in its private network namespace")?;
@@ -496,10 +513,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         }
         return launch_and_print(&plan, &files.plan);
     };
-    if let Some(marker) = std::env::var_os(NETNS_MARKER_ENV) {
-        // Tell the launcher outside that the namespace worked (before anything else can fail).
-        let _ = std::fs::write(marker, "inside\n");
-    }
+    mark_inside();
     let plan = RunPlan::load(plan_file)?;
     if !plan.parts().host_network && !in_netns() {
         bail!(
@@ -537,7 +551,7 @@ fn launch_and_print(plan: &RunPlan, plan_file: &std::path::Path) -> anyhow::Resu
     // The simulator's summary, typed (none when it was stopped before it wrote one).
     let sim: Option<SimSummary> = (p.sim.summary.as_ref())
         .and_then(|p| std::fs::read_to_string(p).ok())
-        .filter(|t| !t.trim().is_empty()) // the temporary file, never written
+        .filter(|t| !t.trim().is_empty()) // (an empty one: cut short while it was written)
         .map(|t| serde_json::from_str(&t))
         .transpose()
         .context("the simulator's summary")?;

@@ -35,6 +35,12 @@ impl Scratch {
     /// Sweeps the directories that killed launchers left, then makes this launcher's own.
     pub fn new() -> anyhow::Result<Self> {
         let tmp = std::env::temp_dir();
+        // (TMPDIR="": the current directory, as tempfile takes it)
+        let tmp = if tmp.as_os_str().is_empty() {
+            PathBuf::from(".")
+        } else {
+            tmp
+        };
         let swept = sweep(&tmp, UNLOCKED_GRACE);
         if swept > 0 {
             tracing::info!(
@@ -70,36 +76,46 @@ impl Scratch {
     }
 }
 
-/// Removes every scratch directory in `tmp` that no live launcher holds (its lock free, or no
-/// lock file and older than `grace`); how many it removed. What it cannot read or remove it
-/// leaves (another user's, one being removed by another sweep).
+/// Removes every scratch directory in `tmp` that this user owns and no live launcher holds
+/// (its lock free, or no lock file and older than `grace`); how many it removed. Another user's
+/// directories, and anything that is not a directory with a plain lock file in it (a link, a
+/// FIFO someone planted), are left alone, as is what cannot be removed.
 pub fn sweep(tmp: &Path, grace: Duration) -> usize {
+    use std::os::unix::fs::{MetadataExt, OpenOptionsExt};
     let Ok(entries) = std::fs::read_dir(tmp) else {
         return 0;
     };
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    let me = unsafe { libc::geteuid() };
     let mut removed = 0;
     for entry in entries.flatten() {
         let name = entry.file_name();
-        let is_scratch = name.to_str().is_some_and(|n| n.starts_with(PREFIX));
-        if !is_scratch || !entry.file_type().is_ok_and(|t| t.is_dir()) {
+        if !name.to_str().is_some_and(|n| n.starts_with(PREFIX)) {
+            continue;
+        }
+        // (the entry itself, not what a link points to)
+        let Ok(meta) = entry.metadata() else { continue };
+        if !meta.is_dir() || meta.uid() != me {
             continue;
         }
         let dir = entry.path();
-        let abandoned = match File::open(dir.join(LOCK)) {
-            // held while it is removed, so that no other sweep counts it twice
-            Ok(lock) => lock.try_lock().is_ok().then_some(lock),
-            Err(_) => None,
+        // never blocks (a FIFO) and never follows a link
+        let lock = std::fs::OpenOptions::new()
+            .read(true)
+            .custom_flags(libc::O_NOFOLLOW | libc::O_NONBLOCK)
+            .open(dir.join(LOCK));
+        let orphaned = match &lock {
+            // held while the directory is removed, so that no other sweep counts it twice
+            Ok(f) => f.metadata().is_ok_and(|m| m.is_file()) && f.try_lock().is_ok(),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                (meta.modified()).is_ok_and(|t| t.elapsed().is_ok_and(|age| age >= grace))
+            }
+            Err(_) => false,
         };
-        let orphaned = abandoned.is_some()
-            || (!dir.join(LOCK).exists()
-                && entry
-                    .metadata()
-                    .and_then(|m| m.modified())
-                    .is_ok_and(|t| t.elapsed().is_ok_and(|age| age >= grace)));
         if orphaned && std::fs::remove_dir_all(&dir).is_ok() {
             removed += 1;
         }
-        drop(abandoned);
+        drop(lock);
     }
     removed
 }
@@ -144,6 +160,14 @@ mod tests {
             "a live launcher's files were swept"
         );
         assert!(other.exists() && tmp.path().join("ipiv-something-else").exists());
+        // a lock that is not a plain file (a FIFO would block an open without O_NONBLOCK)
+        let odd = tmp.path().join(format!("{PREFIX}fifo"));
+        std::fs::create_dir(&odd).unwrap();
+        let fifo = std::ffi::CString::new(odd.join(LOCK).to_str().unwrap()).unwrap();
+        // SAFETY: a valid, NUL-terminated path.
+        assert_eq!(unsafe { libc::mkfifo(fifo.as_ptr(), 0o600) }, 0);
+        assert_eq!(sweep(tmp.path(), Duration::ZERO), 0);
+        assert!(odd.exists());
         assert_eq!(sweep(tmp.path(), UNLOCKED_GRACE), 0);
         let live_path = live.path().to_path_buf();
         drop(live);
