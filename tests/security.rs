@@ -302,7 +302,25 @@ fn a_secured_run_reproduces_the_plain_run_and_outsiders_get_nothing() {
     // The secured run, its keystore made on first use.
     let secure = [&args[..], &["--secure", keystore.to_str().unwrap()]].concat();
     let started = Instant::now();
-    let (stdout, secured) = run_node_set(d, &secure, dir.path());
+    // A start whose handshakes stalled (a reader that never matches: docs/LIMITS.md, "A secured
+    // run can stall before its first step", seen in 2 of about 8 full runs, always here, with
+    // the intruders on the domain) is said and run once more; every check below is made on
+    // the run that ran.
+    let (stdout, secured) = match common::try_run_node_set(d, &secure, dir.path()) {
+        Ok(run) => run,
+        Err(text) if text.contains("matched reader(s), have") => {
+            let waits: Vec<&str> = (text.lines())
+                .filter(|l| l.contains("matched reader(s), have"))
+                .take(1)
+                .collect();
+            eprintln!(
+                "the secured run's start stalled after {:.0} s ({waits:?}); running it once more",
+                started.elapsed().as_secs_f64()
+            );
+            run_node_set(d, &secure, dir.path())
+        }
+        Err(text) => panic!("{text}"),
+    };
     assert!(stdout.contains("node set:"), "{stdout}");
     for enclave in ["sim", "noise", "policy", "monitor"] {
         assert!(

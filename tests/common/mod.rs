@@ -203,6 +203,15 @@ pub fn interrupt(c: &mut Child) -> std::process::ExitStatus {
 /// Runs `ipiv run ARGS --json DIR/run.json` on `domain` (no bag unless ARGS has --record);
 /// asserts it succeeded; returns its stdout and the JSON document.
 pub fn run_node_set(domain: u16, args: &[&str], dir: &Path) -> (String, serde_json::Value) {
+    try_run_node_set(domain, args, dir).unwrap_or_else(|text| panic!("{text}"))
+}
+
+/// [`run_node_set`], its failure returned: the command, its stdout and its stderr.
+pub fn try_run_node_set(
+    domain: u16,
+    args: &[&str],
+    dir: &Path,
+) -> Result<(String, serde_json::Value), String> {
     let json = dir.join("run.json");
     let mut c = Command::new(ipiv());
     c.env("ROS_DOMAIN_ID", domain.to_string())
@@ -213,13 +222,14 @@ pub fn run_node_set(domain: u16, args: &[&str], dir: &Path) -> (String, serde_js
     }
     let out = c.arg("--json").arg(&json).output().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
-    assert!(
-        out.status.success(),
-        "ipiv run {args:?}: {stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    if !out.status.success() {
+        return Err(format!(
+            "ipiv run {args:?}: {stdout}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        ));
+    }
     let doc = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    (stdout, doc)
+    Ok((stdout, doc))
 }
 
 /// A run document's per-seed returns.
