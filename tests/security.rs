@@ -290,13 +290,18 @@ fn a_secured_run_reproduces_the_plain_run_and_outsiders_get_nothing() {
         .output()
         .unwrap();
     assert!(made.status.success(), "{made:?}");
-    let plain_rec = recorder(d, &dir.path().join("plain_bag"), 40, &[]);
-    let foreign_rec = recorder(
-        d,
-        &dir.path().join("foreign_bag"),
-        40,
-        &secured_env(&foreign, "/ipiv/recorder"),
-    );
+    // (the recorders of the secured run: made again if it has to run once more)
+    let recorders = |attempt: u32| {
+        let plain = recorder(d, &dir.path().join(format!("plain_bag{attempt}")), 40, &[]);
+        let other_ca = recorder(
+            d,
+            &dir.path().join(format!("foreign_bag{attempt}")),
+            40,
+            &secured_env(&foreign, "/ipiv/recorder"),
+        );
+        (plain, other_ca)
+    };
+    let (mut plain_rec, mut foreign_rec) = recorders(0);
     // it pushes the cart right at every step of every episode, all the while
     let pusher = pusher(command_pub, 3, 1);
     // The secured run, its keystore made on first use.
@@ -308,15 +313,28 @@ fn a_secured_run_reproduces_the_plain_run_and_outsiders_get_nothing() {
     // the run that ran.
     let (stdout, secured) = match common::try_run_node_set(d, &secure, dir.path()) {
         Ok(run) => run,
-        Err(text) if text.contains("matched reader(s), have") => {
+        Err(text)
+            if text.contains("matched reader(s), have")
+                && text.contains("timed out: after")
+                && text.contains("with 0 of 3 episodes") =>
+        {
             let waits: Vec<&str> = (text.lines())
                 .filter(|l| l.contains("matched reader(s), have"))
                 .take(1)
                 .collect();
-            eprintln!(
-                "the secured run's start stalled after {:.0} s ({waits:?}); running it once more",
+            // (straight to stderr: libtest does not capture it, so a passing run says so too)
+            use std::io::Write as _;
+            let _ = writeln!(
+                std::io::stderr(),
+                "a_secured_run_reproduces_the_plain_run_and_outsiders_get_nothing: the secured \
+                 run's start stalled ({waits:?}, {:.0} s); running it once more",
                 started.elapsed().as_secs_f64()
             );
+            for r in [&mut plain_rec, &mut foreign_rec] {
+                let _ = r.kill();
+                let _ = r.wait();
+            }
+            (plain_rec, foreign_rec) = recorders(1);
             run_node_set(d, &secure, dir.path())
         }
         Err(text) => panic!("{text}"),
