@@ -41,7 +41,12 @@ impl Scratch {
         } else {
             tmp
         };
-        let swept = sweep(&tmp, UNLOCKED_GRACE);
+        Self::new_in(&tmp)
+    }
+
+    /// [`Scratch::new`] in the directory `tmp`.
+    fn new_in(tmp: &Path) -> anyhow::Result<Self> {
+        let swept = sweep(tmp, UNLOCKED_GRACE);
         if swept > 0 {
             tracing::info!(
                 "removed {swept} scratch director{} left in {} by launchers killed outright",
@@ -51,7 +56,7 @@ impl Scratch {
         }
         let dir = tempfile::Builder::new()
             .prefix(PREFIX)
-            .tempdir_in(&tmp)
+            .tempdir_in(tmp)
             .with_context(|| {
                 format!("creating the run's scratch directory in {}", tmp.display())
             })?;
@@ -125,14 +130,7 @@ mod tests {
     use super::*;
 
     fn scratch_in(tmp: &Path) -> Scratch {
-        // (Scratch::new uses the process's temporary directory; the tests use their own)
-        let dir = tempfile::Builder::new()
-            .prefix(PREFIX)
-            .tempdir_in(tmp)
-            .unwrap();
-        let lock = File::create(dir.path().join(LOCK)).unwrap();
-        lock.try_lock().unwrap();
-        Scratch { dir, _lock: lock }
+        Scratch::new_in(tmp).unwrap()
     }
 
     /// A live launcher's directory survives a sweep; once its launcher is gone (its lock
