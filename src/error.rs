@@ -36,6 +36,10 @@ impl std::fmt::Display for Debugged {
 
 impl std::error::Error for Debugged {}
 
+/// The exit status of a node that gave up on discovery ([`Error::DiscoveryStalled`]):
+/// EX_TEMPFAIL, "try again", which `ipiv run` answers by starting the node afresh.
+pub const DISCOVERY_STALLED_EXIT: u8 = 75;
+
 /// Everything the offline core can fail with.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
@@ -75,6 +79,16 @@ pub enum Error {
     /// A run did not finish within its time limit.
     #[error("timed out: {0}")]
     Timeout(String),
+    /// A writer met only `have` of the `want` readers it waits for in `after_s` seconds (a
+    /// discovery or key exchange that never completed): the node exits with
+    /// [`DISCOVERY_STALLED_EXIT`] so that its launcher starts it on a fresh participant.
+    #[error("{topic}: {have} of {want} reader(s) matched after {after_s} s (discovery stalled; a fresh participant starts discovery again)")]
+    DiscoveryStalled {
+        topic: String,
+        have: usize,
+        want: usize,
+        after_s: u32,
+    },
     /// A process or thread of the node set could not start, or ended wrongly.
     #[error("{what}: {message}")]
     Process { what: String, message: String },

@@ -27,6 +27,9 @@ fn main() -> ExitCode {
             // a run stopped by Ctrl-C exits as an interrupted shell command does (128 + SIGINT)
             match e.downcast_ref::<ipiv::Error>() {
                 Some(ipiv::Error::Interrupted) => ExitCode::from(130),
+                Some(ipiv::Error::DiscoveryStalled { .. }) => {
+                    ExitCode::from(ipiv::error::DISCOVERY_STALLED_EXIT)
+                }
                 _ => ExitCode::FAILURE,
             }
         }

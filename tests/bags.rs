@@ -559,6 +559,7 @@ fn play_republishes_every_message_in_order() {
     let dds = DdsOptions {
         domain_id: 23,
         localhost_only: true,
+        discovery_timeout_s: None,
     };
     let ctx = dds.context().unwrap();
     let _spinner; // before the node: it drops after it (runtime::spawn_spinner)

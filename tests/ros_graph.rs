@@ -482,6 +482,78 @@ fn ipiv_run_respawns_a_killed_node_and_the_run_resumes_exactly() {
     assert_eq!(returns_by_seed(&doc), want);
 }
 
+/// A node whose outputs do not meet every reader they wait for within --discovery-timeout-s
+/// gives up (exit 75, naming the topic and the count) and `ipiv run` starts it afresh on a new
+/// participant, as often as it takes (the mend for a discovery or key exchange that never
+/// completes; here a reader that comes late): once the reader is there, the run completes with
+/// the offline evaluation's returns, nothing lost.
+#[test]
+fn a_node_whose_readers_never_match_is_started_afresh_and_the_run_completes() {
+    if !in_netns("a_node_whose_readers_never_match_is_started_afresh_and_the_run_completes") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("run.json");
+    let err_path = dir.path().join("run.err");
+    let run = std::process::Command::new(common::ipiv())
+        .env("ROS_DOMAIN_ID", "27")
+        .args(["run", "--episodes", "3", "--sigma", "0.1", "--mode", "none"])
+        .args(["--extra-readers", "1", "--discovery-timeout-s", "5"])
+        .args(["--timeout-s", "150", "--no-record", "--json"])
+        .arg(&json)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::fs::File::create(&err_path).unwrap())
+        .spawn()
+        .unwrap();
+    let mut run = common::Node::from(run);
+    // No extra reader yet: every node gives up and is started afresh, the simulator twice.
+    let deadline = Instant::now() + Duration::from_secs(90);
+    let err = |p: &std::path::Path| std::fs::read_to_string(p).unwrap_or_default();
+    while !err(&err_path).contains("the sim node gave up waiting for its readers")
+        || !err(&err_path).contains("(fresh start 2)")
+    {
+        assert!(run.try_wait().unwrap().is_none(), "{}", err(&err_path));
+        assert!(
+            Instant::now() < deadline,
+            "no second fresh start: {}",
+            err(&err_path)
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    // The late reader: a recorder of every topic.
+    let bag = dir.path().join("bag");
+    let mut late = node(27, &["record", "--out", bag.to_str().unwrap()], None);
+    let status = wait_exit(&mut run, Duration::from_secs(150));
+    let text = err(&err_path);
+    assert!(status.success(), "{text}");
+    interrupt(&mut late);
+    for (name, topic) in [
+        ("sim", "/cartpole/state"),
+        ("noise", "/cartpole/observation"),
+        ("policy", "/cartpole/command"),
+    ] {
+        let want = 3; // the monitor, the node downstream (the policy: the simulator) and the extra reader
+        assert!(
+            text.contains(&format!("the {name} node gave up waiting for its readers")),
+            "{name}: {text}"
+        );
+        let said = format!(" of {want} reader(s) matched after 5 s (discovery stalled");
+        assert!(
+            text.lines().any(|l| l.contains(topic) && l.contains(&said)),
+            "{topic}: {text}"
+        );
+    }
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let noisy = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv-noisy");
+    let want: BTreeMap<u64, f64> =
+        offline_with("ipiv-none", 0.1, 3, dir.path(), &["--ipiv", noisy])
+            .into_iter()
+            .map(|(k, v)| (k, v.0))
+            .collect();
+    assert_eq!(returns_by_seed(&doc), want);
+}
+
 #[test]
 fn a_killed_node_restarts_and_the_run_resumes_exactly() {
     if !in_netns("a_killed_node_restarts_and_the_run_resumes_exactly") {
@@ -576,6 +648,7 @@ fn bad_input_on_the_wire_is_rejected_and_every_node_keeps_running() {
     let dds = DdsOptions {
         domain_id: d,
         localhost_only: true,
+        discovery_timeout_s: None,
     };
     let ctx = dds.context().unwrap();
     let _spinner; // before the node: it drops after it (runtime::spawn_spinner)
@@ -609,8 +682,10 @@ fn bad_input_on_the_wire_is_rejected_and_every_node_keeps_running() {
         &command_pub,
         topics::COMMAND.name,
         2,
+        None,
         &mut never
-    ));
+    )
+    .unwrap());
     let good = Cmd::new(Header::default(), 0, 0, 1);
     for bad in [
         Cmd {
@@ -676,13 +751,10 @@ fn bad_input_on_the_wire_is_rejected_and_every_node_keeps_running() {
         Some(&policy_log),
     );
     // Two readers: this test's own subscription to the topic and the node's.
-    assert!(runtime::wait_for_readers(
-        &me,
-        &state_pub,
-        topics::STATE.name,
-        2,
-        &mut never
-    ));
+    assert!(
+        runtime::wait_for_readers(&me, &state_pub, topics::STATE.name, 2, None, &mut never)
+            .unwrap()
+    );
     let now = || Header {
         stamp: runtime::stamp(ros2_client::ROSTime::from_nanos(runtime::now_ns())),
         frame_id: String::new(),
@@ -739,8 +811,10 @@ fn bad_input_on_the_wire_is_rejected_and_every_node_keeps_running() {
         &obs_pub,
         topics::OBSERVATION.name,
         2,
+        None,
         &mut never
-    ));
+    )
+    .unwrap());
     // Sent again every 0.5 s until answered: our writer can count the policy's reader matched
     // a moment before that reader knows our writer, and a volatile reader drops what came
     // before (src/wire/topics.rs). A re-sent observation gets the same command again.

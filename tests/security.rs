@@ -189,6 +189,7 @@ impl Intruder {
         let ctx = DdsOptions {
             domain_id: domain,
             localhost_only: true,
+            discovery_timeout_s: None,
         }
         .context()
         .unwrap();
@@ -259,6 +260,7 @@ fn a_secured_run_reproduces_the_plain_run_and_outsiders_get_nothing() {
     let dds = DdsOptions {
         domain_id: d,
         localhost_only: true,
+        discovery_timeout_s: None,
     };
     let ctx = dds.context().unwrap();
     let _spinner;

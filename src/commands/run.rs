@@ -14,6 +14,7 @@ use crate::commands::scratch::Scratch;
 use crate::control::{FilterSpec, KfSigma};
 use crate::experiments::eval::EpisodeOutcome;
 use crate::experiments::protocol::{self, ProtocolConfig, Record};
+use crate::ros::framework::context::DdsOptions;
 use crate::ros::framework::priority::{self, Priority};
 use crate::ros::launch::plan::{Parts, RunPlan, Scheduler};
 use crate::ros::launch::{self, LaunchReport};
@@ -102,6 +103,12 @@ pub struct RunArgs {
     /// (none) resume exactly.
     #[arg(long, default_value_t = 0)]
     pub respawn: u32,
+    /// A node whose outputs have not met every reader they wait for (the node set's, the
+    /// recorder's, --extra-readers') after this many seconds is started afresh on a new DDS
+    /// participant, so discovery (and, secured, the key exchange) starts over with every peer;
+    /// again each time, until --timeout-s. 0: wait on.
+    #[arg(long, default_value_t = 30)]
+    pub discovery_timeout_s: u32,
     /// Attack the observations instead of adding noise, from the end of the warm-up, as
     /// `ipiv eval --attack` does (the injector loads the network it attacks: --vanilla's for
     /// net=vanilla, --ipiv's for net=ipiv; σ is 0): pgd|pgd-aware|pgd-pipeline[:eps=E,steps=N,
@@ -176,7 +183,10 @@ pub fn plan(a: &RunArgs) -> anyhow::Result<(RunPlan, RunFiles)> {
         || scratch.file("sim.json"),
         |p| p.with_extension("sim.json"),
     );
-    let dds = a.dds.options()?;
+    let dds = DdsOptions {
+        discovery_timeout_s: Some(a.discovery_timeout_s).filter(|t| *t > 0),
+        ..a.dds.options()?
+    };
     let security = secured(a, dds.domain_id)?;
     // Every node waits for the node set's readers of its outputs: the monitor, the nodes
     // downstream, the recorder and any extra readers. Not for the live view: it is best effort

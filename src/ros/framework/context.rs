@@ -23,6 +23,11 @@ pub struct DdsOptions {
     pub domain_id: u16,
     /// Discovery and traffic on loopback only.
     pub localhost_only: bool,
+    /// A node whose writers have not met all the readers they wait for after this many
+    /// seconds gives up with [`Error::DiscoveryStalled`] (exit status
+    /// [`crate::error::DISCOVERY_STALLED_EXIT`]), for its launcher to start it afresh; None
+    /// (a node run alone): it waits, warning every 5 s.
+    pub discovery_timeout_s: Option<u32>,
 }
 
 /// [`DdsOptions`] as a file writes them, checked on the way in.
@@ -31,6 +36,8 @@ pub struct DdsOptions {
 struct DdsSpec {
     domain_id: u16,
     localhost_only: bool,
+    #[serde(default)]
+    discovery_timeout_s: Option<u32>,
 }
 
 impl TryFrom<DdsSpec> for DdsOptions {
@@ -45,6 +52,7 @@ impl TryFrom<DdsSpec> for DdsOptions {
         Ok(Self {
             domain_id: s.domain_id,
             localhost_only: s.localhost_only,
+            discovery_timeout_s: s.discovery_timeout_s.filter(|t| *t > 0),
         })
     }
 }
@@ -100,6 +108,7 @@ impl DdsOptions {
         Ok(Self {
             domain_id,
             localhost_only: localhost_flag || by_range || legacy,
+            discovery_timeout_s: None,
         })
     }
 

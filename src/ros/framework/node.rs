@@ -92,6 +92,8 @@ pub struct NodeSkeleton<H> {
     spinner: Option<ServiceThread>,
     ctx: Context,
     identity: Identity,
+    /// How long its writers wait for their readers ([`DdsOptions::discovery_timeout_s`]).
+    give_up: Option<Duration>,
     /// Whether the node is active (a managed node starts unconfigured).
     pub lifecycle: Lifecycle,
     /// The counters its `/diagnostics` report reads.
@@ -130,6 +132,9 @@ impl<H: Send + 'static> NodeSkeleton<H> {
             spinner: None,
             ctx,
             identity,
+            give_up: dds
+                .discovery_timeout_s
+                .map(|s| Duration::from_secs(s.into())),
             lifecycle,
             health: std::sync::Arc::new(std::sync::Mutex::new(health)),
             stop,
@@ -173,15 +178,16 @@ impl<H: Send + 'static> NodeSkeleton<H> {
         Ok(())
     }
 
-    /// Waits until `n` readers of `publisher` (on `topic`) are matched; false if stopped
-    /// first.
+    /// Waits until `n` readers of `publisher` (on `topic`) are matched; Ok(false) if stopped
+    /// first, [`crate::Error::DiscoveryStalled`] past the DDS options' discovery timeout.
     pub fn wait_for_readers<M: serde::Serialize>(
         &mut self,
         publisher: &Publisher<M>,
         topic: &str,
         n: usize,
-    ) -> bool {
-        runtime::wait_for_readers(&self.node, publisher, topic, n, &mut self.stop)
+    ) -> Result<bool> {
+        let give_up = self.give_up;
+        runtime::wait_for_readers(&self.node, publisher, topic, n, give_up, &mut self.stop)
     }
 
     /// The stop signal, handed to the node's loop after its reader waits (the skeleton keeps

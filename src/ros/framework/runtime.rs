@@ -259,19 +259,30 @@ pub fn stamp(t: ROSTime) -> Time {
 }
 
 /// Blocks until `publisher` has at least `n` matched subscriptions (so no sample is lost to
-/// discovery), logging every few seconds while it waits; false if a stop came first.
+/// discovery), logging every few seconds while it waits: Ok(false) if a stop came first, and
+/// [`Error::DiscoveryStalled`] once `give_up` has passed with fewer (None: it waits on).
 pub fn wait_for_readers<M: serde::Serialize>(
     node: &Node,
     publisher: &Publisher<M>,
     topic: &str,
     n: usize,
+    give_up: Option<Duration>,
     stop: &mut UnboundedReceiver<()>,
-) -> bool {
+) -> Result<bool> {
     use futures::FutureExt;
     if n == 0 {
-        return true;
+        return Ok(true);
     }
     let started = Instant::now();
+    let stalled = |have: usize| {
+        let after = give_up.filter(|g| started.elapsed() >= *g)?;
+        Some(Error::DiscoveryStalled {
+            topic: topic.to_string(),
+            have,
+            want: n,
+            after_s: after.as_secs() as u32,
+        })
+    };
     // The first match, without counting (ros2-client logs an error when a writer that has
     // never matched is counted). A fresh wait checks the match map itself; after that it
     // resolves only on a match event, and ros2-client drops those when its 8-event queue is
@@ -284,16 +295,19 @@ pub fn wait_for_readers<M: serde::Serialize>(
             let mut matched = pin!(publisher.wait_for_subscription(node).fuse());
             loop {
                 futures::select! {
-                    _ = matched => return true,
-                    _ = stop.next() => return false,
+                    _ = matched => return Ok(true),
+                    _ = stop.next() => return Ok(false),
                     _ = recheck.next() => break,
                     _ = log.next() => tracing::warn!("{topic}: waiting for {n} matched reader(s), have 0"),
                 }
             }
+            if let Some(e) = stalled(0) {
+                return Err(e);
+            }
         }
     });
-    if !first {
-        return false;
+    if !first? {
+        return Ok(false);
     }
     // ... then the rest, by count.
     let mut next_log = Instant::now() + Duration::from_secs(5);
@@ -304,10 +318,13 @@ pub fn wait_for_readers<M: serde::Serialize>(
                 "{topic}: {have} reader(s) matched after {:.2} s",
                 started.elapsed().as_secs_f64()
             );
-            return true;
+            return Ok(true);
         }
         if let Ok(()) = stop.try_recv() {
-            return false;
+            return Ok(false);
+        }
+        if let Some(e) = stalled(have) {
+            return Err(e);
         }
         if Instant::now() >= next_log {
             tracing::warn!("{topic}: waiting for {n} matched reader(s), have {have}");

@@ -15,7 +15,7 @@ use futures::StreamExt;
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, DISCOVERY_STALLED_EXIT};
 use crate::experiments::eval::EpisodeOutcome;
 use crate::monitor::Monitor;
 use crate::ros::framework::context::node;
@@ -154,11 +154,9 @@ struct MonitorNode {
     obs: ros2_client::Subscription<CartPoleState>,
     diag: ros2_client::Subscription<Diagnostics>,
     params: ros2_client::Subscription<crate::wire::rcl_interfaces::ParameterEvent>,
-    // Readers of the other two topics too; their samples are kept by no one here.
-    _readers: (
-        ros2_client::Subscription<CartPoleState>,
-        ros2_client::Subscription<crate::wire::msgs::Command>,
-    ),
+    // A reader of the fourth topic too (the nodes count one monitor reader per topic); its
+    // samples are kept by no one here.
+    _command: ros2_client::Subscription<crate::wire::msgs::Command>,
     lifecycle: std::collections::BTreeMap<&'static str, lifecycle::ChangeStateClient>,
     _node: ros2_client::Node,
     _spinner: runtime::ServiceThread,
@@ -177,10 +175,7 @@ impl MonitorNode {
             |node: &mut ros2_client::Node, t| runtime::subscription::<CartPoleState>(&ctx, node, t);
         let state = sub(&mut node, topics::STATE)?;
         let obs = sub(&mut node, topics::OBSERVATION)?;
-        let readers = (
-            sub(&mut node, topics::OBSERVATION)?,
-            runtime::subscription(&ctx, &mut node, topics::COMMAND)?,
-        );
+        let command = runtime::subscription(&ctx, &mut node, topics::COMMAND)?;
         let diag = runtime::subscription(&ctx, &mut node, topics::DIAGNOSTICS)?;
         let params = runtime::subscription(&ctx, &mut node, topics::PARAMETER_EVENTS)?;
         let mut clients = std::collections::BTreeMap::new();
@@ -193,7 +188,7 @@ impl MonitorNode {
             obs,
             diag,
             params,
-            _readers: readers,
+            _command: command,
             lifecycle: clients,
             _node: node,
             _ctx: ctx,
@@ -220,6 +215,8 @@ struct Supervisor<'a> {
     /// The live view exited after the run started (it goes on without it).
     view_gone: bool,
     restarts: std::collections::BTreeMap<&'static str, u32>,
+    /// Fresh starts after a discovery stall, per node ([`Supervisor::start_afresh`]).
+    fresh_starts: std::collections::BTreeMap<&'static str, u32>,
 }
 
 impl<'a> Supervisor<'a> {
@@ -256,6 +253,7 @@ impl<'a> Supervisor<'a> {
             sim_done_at: None,
             view_gone: false,
             restarts: Default::default(),
+            fresh_starts: Default::default(),
         })
     }
 
@@ -296,6 +294,9 @@ impl<'a> Supervisor<'a> {
                         ),
                     ));
                 }
+            }
+            Some((name, s)) if s.code() == Some(i32::from(DISCOVERY_STALLED_EXIT)) => {
+                self.start_afresh(name, change)?;
             }
             Some((name, s))
                 if name != "sim"
@@ -346,6 +347,34 @@ impl<'a> Supervisor<'a> {
             ));
         }
         Ok(Verdict::GoOn)
+    }
+
+    /// Starts node `name` again after it gave up on discovery ([`DISCOVERY_STALLED_EXIT`]:
+    /// before its first sample, so nothing is lost, and not counted against `--respawn`): a
+    /// new participant starts discovery and, secured, the key exchange over with every peer.
+    /// The simulator is paused meanwhile, as for a respawn. Bounded by the run's time limit.
+    fn start_afresh(
+        &mut self,
+        name: &'static str,
+        change: &futures::channel::mpsc::UnboundedSender<(&'static str, Change)>,
+    ) -> Result<()> {
+        let k = self.fresh_starts.entry(name).or_insert(0);
+        *k += 1;
+        let why = format!(
+            "the {name} node gave up waiting for its readers (its message above says which); \
+             starting it afresh on a new participant (fresh start {k})"
+        );
+        tracing::warn!("{why}");
+        eprintln!("{why}");
+        if name != "sim" {
+            let _ = change.unbounded_send(("sim", Change::Deactivate));
+        }
+        self.nodes.respawn(name)?;
+        let _ = change.unbounded_send((name, Change::Activate));
+        if name != "sim" {
+            let _ = change.unbounded_send(("sim", Change::Activate));
+        }
+        Ok(())
     }
 
     /// Stops the nodes, then the observers once every publisher is gone (so they have every

@@ -253,6 +253,7 @@ mod tests {
         let dds = DdsOptions {
             domain_id: 17,
             localhost_only: true,
+            discovery_timeout_s: Some(30),
         };
         Parts {
             sim: SimConfig {

@@ -99,7 +99,7 @@ pub fn run(cfg: &NoiseConfig, attacker: Option<Attacker>) -> Result<()> {
     let obs_pub = sk.publisher::<CartPoleState>(topics::OBSERVATION)?;
     let state_sub = sk.subscription::<CartPoleState>(topics::STATE)?;
     sk.start(noise_report())?;
-    if !sk.wait_for_readers(&obs_pub, topics::OBSERVATION.name, cfg.readers) {
+    if !sk.wait_for_readers(&obs_pub, topics::OBSERVATION.name, cfg.readers)? {
         return Ok(());
     }
     let stop = sk.take_stop();

@@ -47,8 +47,8 @@ pub fn run(cfg: &PolicyConfig) -> Result<()> {
     let diag_pub = sk.publisher::<Diagnostics>(topics::DIAGNOSTICS)?;
     let obs_sub = sk.subscription::<CartPoleState>(topics::OBSERVATION)?;
     sk.start(policy_report())?;
-    if !sk.wait_for_readers(&command_pub, topics::COMMAND.name, cfg.command_readers)
-        || !sk.wait_for_readers(&diag_pub, topics::DIAGNOSTICS.name, cfg.diagnostics_readers)
+    if !sk.wait_for_readers(&command_pub, topics::COMMAND.name, cfg.command_readers)?
+        || !sk.wait_for_readers(&diag_pub, topics::DIAGNOSTICS.name, cfg.diagnostics_readers)?
     {
         return Ok(());
     }

@@ -83,7 +83,7 @@ pub fn run(cfg: &PolicyConfig, robot: &RobotContract) -> Result<()> {
         &diagnostics,
         topics::DIAGNOSTICS.name,
         cfg.diagnostics_readers,
-    ) {
+    )? {
         return Ok(());
     }
     let stop = sk.take_stop();

@@ -88,7 +88,7 @@ pub fn run(cfg: &SimConfig) -> Result<SimSummary> {
     if let Ok(mut h) = health.lock() {
         clock.health(&mut h, false);
     }
-    if !sk.wait_for_readers(&state_pub, topics::STATE.name, cfg.readers) {
+    if !sk.wait_for_readers(&state_pub, topics::STATE.name, cfg.readers)? {
         return Ok(clock.summary);
     }
     let stop = sk.take_stop();

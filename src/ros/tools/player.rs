@@ -72,7 +72,7 @@ pub fn play(bag: &Bag, cfg: &PlayConfig) -> Result<u64> {
     // with a message to play (a bag lists every topic its recorder subscribed to).
     for t in topics::ALL {
         let has_messages = bag.topics.get(t.name).is_some_and(|i| i.count > 0);
-        if has_messages && !publishers.wait(&n, t.name, cfg.readers, &mut stop) {
+        if has_messages && !publishers.wait(&n, t.name, cfg.readers, &mut stop)? {
             return Ok(0);
         }
     }
@@ -136,27 +136,27 @@ fn robot_publishers<M: RosMessage + serde::Serialize>(
 }
 
 impl Publishers {
-    /// Waits for `readers` matched readers on `topic`, one of [`topics::ALL`] (false: a stop
-    /// came first).
+    /// Waits for `readers` matched readers on `topic`, one of [`topics::ALL`] (Ok(false): a
+    /// stop came first).
     fn wait(
         &self,
         n: &Node,
         topic: &str,
         readers: usize,
         stop: &mut UnboundedReceiver<()>,
-    ) -> bool {
+    ) -> Result<bool> {
         let t = topic;
         match topic {
             _ if t == topics::STATE.name => {
-                runtime::wait_for_readers(n, &self.state, t, readers, stop)
+                runtime::wait_for_readers(n, &self.state, t, readers, None, stop)
             }
             _ if t == topics::OBSERVATION.name => {
-                runtime::wait_for_readers(n, &self.observation, t, readers, stop)
+                runtime::wait_for_readers(n, &self.observation, t, readers, None, stop)
             }
             _ if t == topics::COMMAND.name => {
-                runtime::wait_for_readers(n, &self.command, t, readers, stop)
+                runtime::wait_for_readers(n, &self.command, t, readers, None, stop)
             }
-            _ => runtime::wait_for_readers(n, &self.diagnostics, t, readers, stop),
+            _ => runtime::wait_for_readers(n, &self.diagnostics, t, readers, None, stop),
         }
     }
 
