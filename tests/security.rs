@@ -803,9 +803,12 @@ fn the_node_set_itself_refuses_an_expired_identity_and_a_writer_its_grant_no_lon
         &secured_env(&ks, "/ipiv/recorder"),
     );
     let noisy = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv-noisy");
+    // Eight episodes (a few seconds): the turncoat, which the node set does not wait for, has
+    // its key exchange with the simulator done well within the run even on a loaded machine
+    // (with two, about a second, it once was not).
     let args = [
         "--episodes",
-        "2",
+        "8",
         "--sigma",
         "0.2",
         "--ipiv",
