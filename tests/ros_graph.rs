@@ -509,9 +509,9 @@ fn a_node_whose_readers_never_match_is_started_afresh_and_the_run_completes() {
     // No extra reader yet: every node gives up and is started afresh, the simulator twice.
     let deadline = Instant::now() + Duration::from_secs(90);
     let err = |p: &std::path::Path| std::fs::read_to_string(p).unwrap_or_default();
-    while !err(&err_path).contains("the sim node gave up waiting for its readers")
-        || !err(&err_path).contains("(fresh start 2)")
-    {
+    let twice = "the sim node gave up waiting for its readers (its message above says which); \
+                 starting it afresh on a new participant (fresh start 2)";
+    while !err(&err_path).contains(twice) {
         assert!(run.try_wait().unwrap().is_none(), "{}", err(&err_path));
         assert!(
             Instant::now() < deadline,

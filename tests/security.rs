@@ -181,7 +181,7 @@ struct Intruder {
     states: Background<u64>,
     _node: ros2_client::Node,
     _spinner: runtime::ServiceThread,
-    _ctx: ros2_client::Context,
+    _ctx: ipiv::ros::framework::context::Participant,
 }
 
 impl Intruder {
@@ -309,10 +309,10 @@ fn a_secured_run_reproduces_the_plain_run_and_outsiders_get_nothing() {
     // The secured run, its keystore made on first use.
     let secure = [&args[..], &["--secure", keystore.to_str().unwrap()]].concat();
     let started = Instant::now();
-    // A start whose handshakes stalled (a reader that never matches: docs/LIMITS.md, "A secured
-    // run can stall before its first step", seen in 2 of about 8 full runs, always here, with
-    // the intruders on the domain) is said and run once more; every check below is made on
-    // the run that ran.
+    // A start whose handshakes stalled (a reader that never matches: docs/LIMITS.md, "A reader
+    // that never matches", seen in 2 of about 8 full runs here, with the intruders on the
+    // domain, before `ipiv run` started such a node afresh) is said and run once more if it
+    // still times out; every check below is made on the run that ran.
     let (stdout, secured) = match common::try_run_node_set(d, &secure, dir.path()) {
         Ok(run) => run,
         Err(text)

@@ -220,13 +220,44 @@ pub fn try_run_node_set(
     if !args.contains(&"--record") {
         c.arg("--no-record");
     }
-    let out = c.arg("--json").arg(&json).output().unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
-    if !out.status.success() {
-        return Err(format!(
-            "ipiv run {args:?}: {stdout}\n{}",
-            String::from_utf8_lossy(&out.stderr)
-        ));
+    // (a launcher that does not end within its own --timeout-s and a minute fails the test
+    // instead of holding the test run)
+    let limit = args
+        .iter()
+        .position(|a| *a == "--timeout-s")
+        .and_then(|i| args.get(i + 1)?.parse::<u64>().ok())
+        .unwrap_or(600)
+        + 60;
+    let (out_path, err_path) = (dir.join("run.stdout"), dir.join("run.stderr"));
+    let mut child = c
+        .arg("--json")
+        .arg(&json)
+        .stdout(std::fs::File::create(&out_path).unwrap())
+        .stderr(std::fs::File::create(&err_path).unwrap())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(limit);
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break Some(s);
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let stdout = std::fs::read_to_string(&out_path).unwrap_or_default();
+    let stderr = std::fs::read_to_string(&err_path).unwrap_or_default();
+    match status {
+        Some(s) if s.success() => {}
+        Some(_) => return Err(format!("ipiv run {args:?}: {stdout}\n{stderr}")),
+        None => {
+            return Err(format!(
+                "ipiv run {args:?} did not exit within {limit} s (killed): {stdout}\n{stderr}"
+            ))
+        }
     }
     let doc = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     Ok((stdout, doc))

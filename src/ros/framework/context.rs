@@ -114,7 +114,7 @@ impl DdsOptions {
 
     /// Opens a DDS participant and the ROS context over it, secured if this process runs in
     /// an enclave ([`crate::ros::framework::security`]: its files checked before any traffic).
-    pub fn context(&self) -> Result<Context> {
+    pub fn context(&self) -> Result<Participant> {
         let mut builder = DomainParticipantBuilder::new(self.domain_id);
         if self.localhost_only {
             builder = builder.with_only_networks([IpAddr::V4(Ipv4Addr::LOCALHOST)]);
@@ -138,8 +138,59 @@ impl DdsOptions {
             .build()
             .map_err(|e| Error::dds("participant", "creating it", Debugged::of(&e)))?;
         Context::from_domain_participant(participant)
+            .map(|c| Participant(Some(c)))
             .map_err(|e| Error::dds("ROS context", "creating it", Debugged::of(&e)))
     }
+}
+
+/// How long a participant may take to close before its process goes on without it.
+pub const CLOSE_WITHIN: std::time::Duration = std::time::Duration::from_secs(3);
+
+/// The ROS context over one DDS participant, which never holds up its process when dropped:
+/// the drop runs on a thread of its own, and after [`CLOSE_WITHIN`] the process goes on (and
+/// can exit) without it, with a warning. Seen in a test run (a secured launcher after a
+/// finished run, hanging until killed): RustDDS 0.15.1's discovery thread, holding its
+/// discovery database, blocked sending to a full channel of the participant's event loop,
+/// which was blocked waiting for that database; the participant's drop joins the discovery
+/// thread, so it would wait forever.
+pub struct Participant(Option<Context>);
+
+impl std::ops::Deref for Participant {
+    type Target = Context;
+    fn deref(&self) -> &Context {
+        // (Some until the drop)
+        self.0
+            .as_ref()
+            .expect("a participant is used only before its drop")
+    }
+}
+
+impl Drop for Participant {
+    fn drop(&mut self) {
+        if let Some(ctx) = self.0.take() {
+            if !drop_within(ctx, CLOSE_WITHIN) {
+                tracing::warn!(
+                    "the DDS participant did not close within {} s (RustDDS's discovery thread \
+                     is stuck); going on without it",
+                    CLOSE_WITHIN.as_secs()
+                );
+            }
+        }
+    }
+}
+
+/// Drops `value` on a thread of its own and waits for it at most `within`: false if the drop
+/// was still running then (it goes on, and ends with the process). A thread that cannot
+/// start drops it here.
+fn drop_within<T: Send + 'static>(value: T, within: std::time::Duration) -> bool {
+    let (done, dropped) = std::sync::mpsc::channel();
+    let closing = std::thread::Builder::new()
+        .name("closing DDS".into())
+        .spawn(move || {
+            drop(value);
+            let _ = done.send(());
+        });
+    closing.is_err() || dropped.recv_timeout(within).is_ok()
 }
 
 /// The namespace and name `--ros-args -r __ns:=… -r __node:=…` gave this process's node.
@@ -169,6 +220,36 @@ pub fn node(ctx: &Context, name: &str, options: NodeOptions) -> Result<Node> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A drop that never ends holds its caller for the limit only; a quick one is waited for.
+    #[test]
+    fn a_stuck_drop_is_left_behind_after_its_limit() {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        use std::sync::Arc;
+        use std::time::{Duration, Instant};
+        struct Stuck(Arc<AtomicBool>, Duration);
+        impl Drop for Stuck {
+            fn drop(&mut self) {
+                std::thread::sleep(self.1);
+                self.0.store(true, Ordering::SeqCst);
+            }
+        }
+        let flag = Arc::new(AtomicBool::new(false));
+        let t = Instant::now();
+        let stuck = Stuck(flag.clone(), Duration::from_secs(30));
+        assert!(!drop_within(stuck, Duration::from_millis(200)));
+        assert!(t.elapsed() < Duration::from_secs(5), "{:?}", t.elapsed());
+        assert!(!flag.load(Ordering::SeqCst));
+        let quick = Arc::new(AtomicBool::new(false));
+        assert!(drop_within(
+            Stuck(quick.clone(), Duration::from_millis(10)),
+            Duration::from_secs(5)
+        ));
+        assert!(
+            quick.load(Ordering::SeqCst),
+            "waited for, done when it returns"
+        );
+    }
 
     #[test]
     fn defaults_are_domain_0_on_every_interface() {

@@ -488,11 +488,15 @@ async fn answer(
 /// may not have matched yet (a node just started or restarted), and ros2-client's
 /// `wait_for_service` can miss the match event under discovery load, so it is not used. A
 /// refusal to configure means it is configured already, a refusal of both that it is active
-/// already.
+/// already; configured but refused activation is a process that was replaced between the two
+/// requests (a node started afresh): tried again. At most `tries` tries (`ipiv run` allows its
+/// whole time limit: a node whose service never answers has writers that never meet the
+/// monitor's readers, and is started afresh until it does).
 pub async fn activate(
     client: &ros2_client::service::Client<ChangeStateRequest, ChangeStateResponse>,
+    tries: u32,
 ) -> std::result::Result<(), String> {
-    for _attempt in 0..60 {
+    for _attempt in 0..tries {
         let mut answered = Vec::new();
         for id in [1u8, 3] {
             let call = client.async_call_service(ChangeStateRequest {
@@ -510,11 +514,12 @@ pub async fn activate(
         match answered.as_slice() {
             [_, true] => return Ok(()),
             [false, false] => return Ok(()), // neither unconfigured nor inactive: active
-            [true, false] => return Err("configured, but activate was refused".into()),
             _ => continue,
         }
     }
-    Err("no answer from its change_state service after 60 tries of a second each".into())
+    Err(format!(
+        "no answer from its change_state service, or no activation, after {tries} tries"
+    ))
 }
 
 /// Deactivates the managed node behind `client`: its loop stops until it is activated again

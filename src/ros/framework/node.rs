@@ -7,13 +7,13 @@
 //! [`NodeSkeleton::new`] and [`NodeSkeleton::start`] it creates its publishers and
 //! subscriptions; what it does with each input and tick is a [`NodeLoop`].
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use futures::channel::mpsc::UnboundedReceiver;
 use ros2_client::{Context, Node, NodeOptions, Publisher, Subscription};
 
 use crate::error::Result;
-use crate::ros::framework::context::{node, DdsOptions};
+use crate::ros::framework::context::{node, DdsOptions, Participant};
 use crate::ros::framework::health::{self, Report, Reporter, Shared};
 use crate::ros::framework::lifecycle::{self, Lifecycle, LifecycleServices};
 use crate::ros::framework::parameter_services::ParameterServices;
@@ -90,10 +90,12 @@ pub struct NodeSkeleton<H> {
     _parameters: ParameterServices,
     node: Node,
     spinner: Option<ServiceThread>,
-    ctx: Context,
+    ctx: Participant,
     identity: Identity,
     /// How long its writers wait for their readers ([`DdsOptions::discovery_timeout_s`]).
     give_up: Option<Duration>,
+    /// When its first wait for readers began.
+    waiting_since: Option<Instant>,
     /// Whether the node is active (a managed node starts unconfigured).
     pub lifecycle: Lifecycle,
     /// The counters its `/diagnostics` report reads.
@@ -135,6 +137,7 @@ impl<H: Send + 'static> NodeSkeleton<H> {
             give_up: dds
                 .discovery_timeout_s
                 .map(|s| Duration::from_secs(s.into())),
+            waiting_since: None,
             lifecycle,
             health: std::sync::Arc::new(std::sync::Mutex::new(health)),
             stop,
@@ -186,7 +189,9 @@ impl<H: Send + 'static> NodeSkeleton<H> {
         topic: &str,
         n: usize,
     ) -> Result<bool> {
-        let give_up = self.give_up;
+        // (one limit for all the node's waits, from the first)
+        let give_up = (self.give_up)
+            .map(|limit| (*self.waiting_since.get_or_insert_with(Instant::now), limit));
         runtime::wait_for_readers(&self.node, publisher, topic, n, give_up, &mut self.stop)
     }
 

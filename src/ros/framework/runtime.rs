@@ -260,13 +260,14 @@ pub fn stamp(t: ROSTime) -> Time {
 
 /// Blocks until `publisher` has at least `n` matched subscriptions (so no sample is lost to
 /// discovery), logging every few seconds while it waits: Ok(false) if a stop came first, and
-/// [`Error::DiscoveryStalled`] once `give_up` has passed with fewer (None: it waits on).
+/// [`Error::DiscoveryStalled`] once `give_up`'s limit has passed since its instant (the node's
+/// first wait) with fewer (None: it waits on).
 pub fn wait_for_readers<M: serde::Serialize>(
     node: &Node,
     publisher: &Publisher<M>,
     topic: &str,
     n: usize,
-    give_up: Option<Duration>,
+    give_up: Option<(Instant, Duration)>,
     stop: &mut UnboundedReceiver<()>,
 ) -> Result<bool> {
     use futures::FutureExt;
@@ -275,12 +276,12 @@ pub fn wait_for_readers<M: serde::Serialize>(
     }
     let started = Instant::now();
     let stalled = |have: usize| {
-        let after = give_up.filter(|g| started.elapsed() >= *g)?;
+        let (_, limit) = give_up.filter(|(since, limit)| since.elapsed() >= *limit)?;
         Some(Error::DiscoveryStalled {
             topic: topic.to_string(),
             have,
             want: n,
-            after_s: after.as_secs() as u32,
+            after_s: limit.as_secs() as u32,
         })
     };
     // The first match, without counting (ros2-client logs an error when a writer that has

@@ -160,7 +160,7 @@ struct MonitorNode {
     lifecycle: std::collections::BTreeMap<&'static str, lifecycle::ChangeStateClient>,
     _node: ros2_client::Node,
     _spinner: runtime::ServiceThread,
-    _ctx: ros2_client::Context,
+    _ctx: crate::ros::framework::context::Participant,
 }
 
 /// The nodes, downstream first: each is configured and activated as soon as its lifecycle
@@ -350,9 +350,12 @@ impl<'a> Supervisor<'a> {
     }
 
     /// Starts node `name` again after it gave up on discovery ([`DISCOVERY_STALLED_EXIT`]:
-    /// before its first sample, so nothing is lost, and not counted against `--respawn`): a
-    /// new participant starts discovery and, secured, the key exchange over with every peer.
-    /// The simulator is paused meanwhile, as for a respawn. Bounded by the run's time limit.
+    /// before its first sample on the node set's topics, so nothing is lost, and not counted
+    /// against `--respawn`): a new participant starts discovery and, secured, the key exchange
+    /// over with every peer. The simulator is not paused (a request to a simulator being
+    /// started afresh itself could fail the run): it cannot step past a node that never
+    /// answered, since its clock starts only on answers (lockstep: each step's; real time: the
+    /// first period's, and a steady loop's after a respawn). Bounded by the run's time limit.
     fn start_afresh(
         &mut self,
         name: &'static str,
@@ -366,14 +369,8 @@ impl<'a> Supervisor<'a> {
         );
         tracing::warn!("{why}");
         eprintln!("{why}");
-        if name != "sim" {
-            let _ = change.unbounded_send(("sim", Change::Deactivate));
-        }
         self.nodes.respawn(name)?;
         let _ = change.unbounded_send((name, Change::Activate));
-        if name != "sim" {
-            let _ = change.unbounded_send(("sim", Change::Activate));
-        }
         Ok(())
     }
 
@@ -456,9 +453,11 @@ pub fn run(
         let _ = change_tx.unbounded_send((name, Change::Activate));
     }
     let clients = &mon.lifecycle;
+    // (a try takes a second or more: activation may take the whole time limit)
+    let tries = u32::try_from(plan.parts().timeout.as_secs().max(60)).unwrap_or(u32::MAX);
     let changes = change_rx.then(move |(name, change)| async move {
         let r = match (clients.get(name), change) {
-            (Some(c), Change::Activate) => lifecycle::activate(c).await,
+            (Some(c), Change::Activate) => lifecycle::activate(c, tries).await,
             (Some(c), Change::Deactivate) => lifecycle::deactivate(c).await,
             (None, _) => Err("no such node".to_string()),
         };
