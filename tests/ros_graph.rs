@@ -471,11 +471,17 @@ fn ipiv_run_respawns_a_killed_node_and_the_run_resumes_exactly() {
         err.contains("the policy node exited") && err.contains("restarting it (1 of 2)"),
         "{err}"
     );
+    returns_are_the_offline_ones(&json, 30, dir.path());
+}
+
+/// The run document at `json` holds the offline evaluation's returns of mode none at σ 0.1
+/// on the noise-aware agent (what `ipiv run` loads), seed by seed, for `episodes` episodes.
+fn returns_are_the_offline_ones(json: &std::path::Path, episodes: u32, dir: &std::path::Path) {
     let doc: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap();
     let noisy = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv-noisy");
     let want: BTreeMap<u64, f64> =
-        offline_with("ipiv-none", 0.1, 30, dir.path(), &["--ipiv", noisy])
+        offline_with("ipiv-none", 0.1, episodes, dir, &["--ipiv", noisy])
             .into_iter()
             .map(|(k, v)| (k, v.0))
             .collect();
@@ -543,15 +549,7 @@ fn a_node_whose_readers_never_match_is_started_afresh_and_the_run_completes() {
             "{topic}: {text}"
         );
     }
-    let doc: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    let noisy = concat!(env!("CARGO_MANIFEST_DIR"), "/models/ipiv-noisy");
-    let want: BTreeMap<u64, f64> =
-        offline_with("ipiv-none", 0.1, 3, dir.path(), &["--ipiv", noisy])
-            .into_iter()
-            .map(|(k, v)| (k, v.0))
-            .collect();
-    assert_eq!(returns_by_seed(&doc), want);
+    returns_are_the_offline_ones(&json, 3, dir.path());
 }
 
 #[test]
