@@ -232,6 +232,7 @@ pub fn try_run_node_set(
     let mut child = c
         .arg("--json")
         .arg(&json)
+        .stdin(Stdio::null())
         .stdout(std::fs::File::create(&out_path).unwrap())
         .stderr(std::fs::File::create(&err_path).unwrap())
         .spawn()

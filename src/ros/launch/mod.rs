@@ -18,7 +18,7 @@ use nix::unistd::Pid;
 use crate::error::{Error, Result, DISCOVERY_STALLED_EXIT};
 use crate::experiments::eval::EpisodeOutcome;
 use crate::monitor::Monitor;
-use crate::ros::framework::context::node;
+use crate::ros::framework::context::{node, CLOSE_WITHIN};
 use crate::ros::framework::runtime;
 use crate::ros::launch::plan::RunPlan;
 use crate::ros::{framework::lifecycle, tools::host_port};
@@ -97,7 +97,8 @@ impl Nodes {
                 let _ = kill(Pid::from_raw(c.id() as i32), Signal::SIGINT);
             }
         }
-        let deadline = Instant::now() + Duration::from_secs(3);
+        // (longer than a participant may take to close: a stuck one is left behind after it)
+        let deadline = Instant::now() + CLOSE_WITHIN + Duration::from_secs(4);
         for (name, _, c) in &mut self.0 {
             while c.try_wait().ok().flatten().is_none() && Instant::now() < deadline {
                 std::thread::sleep(Duration::from_millis(10));
@@ -217,6 +218,9 @@ struct Supervisor<'a> {
     restarts: std::collections::BTreeMap<&'static str, u32>,
     /// Fresh starts after a discovery stall, per node ([`Supervisor::start_afresh`]).
     fresh_starts: std::collections::BTreeMap<&'static str, u32>,
+    /// The nodes asked to activate whose activation has not answered yet (named if the run
+    /// times out).
+    inactive: std::collections::BTreeSet<&'static str>,
 }
 
 impl<'a> Supervisor<'a> {
@@ -254,6 +258,7 @@ impl<'a> Supervisor<'a> {
             view_gone: false,
             restarts: Default::default(),
             fresh_starts: Default::default(),
+            inactive: NODES.into_iter().collect(),
         })
     }
 
@@ -268,8 +273,15 @@ impl<'a> Supervisor<'a> {
         let (episodes, respawn) = (self.plan.episodes(), self.plan.parts().respawn);
         let timeout = self.plan.parts().timeout;
         if self.started.elapsed() > timeout {
+            let inactive = match self.inactive.is_empty() {
+                true => String::new(),
+                false => format!(
+                    "; not active yet: {} (its change_state service never answered)",
+                    self.inactive.iter().copied().collect::<Vec<_>>().join(", ")
+                ),
+            };
             return Err(Error::Timeout(format!(
-                "after {:.0} s with {} of {episodes} episodes",
+                "after {:.0} s with {} of {episodes} episodes{inactive}",
                 timeout.as_secs_f64(),
                 monitor.finished.len(),
             )));
@@ -312,6 +324,7 @@ impl<'a> Supervisor<'a> {
                 // once the new node answers it steadily (its secured paths up).
                 let _ = change.unbounded_send(("sim", Change::Deactivate));
                 self.nodes.respawn(name)?;
+                self.inactive.extend([name, "sim"]);
                 let _ = change.unbounded_send((name, Change::Activate));
                 let _ = change.unbounded_send(("sim", Change::Activate));
             }
@@ -370,6 +383,7 @@ impl<'a> Supervisor<'a> {
         tracing::warn!("{why}");
         eprintln!("{why}");
         self.nodes.respawn(name)?;
+        self.inactive.insert(name);
         let _ = change.unbounded_send((name, Change::Activate));
         Ok(())
     }
@@ -493,6 +507,9 @@ pub fn run(
             let completed = match ev {
                 Event::Stop => return Err(Error::Interrupted),
                 Event::Changed(name, change, Ok(())) => {
+                    if matches!(change, Change::Activate) {
+                        sup.inactive.remove(name);
+                    }
                     let now = match change {
                         Change::Activate => "active",
                         Change::Deactivate => "paused",
