@@ -181,10 +181,13 @@ class Oracle:
         self.B = ((period(np.zeros(4), h) - period(np.zeros(4), -h)) / (2 * h)).reshape(4, 1)
         self.lo, self.hi = p.ctrl_range[0] * p.gear, p.ctrl_range[1] * p.gear
         self.K = dlqr(self.A, self.B, self.STATE_COST, self.FORCE_COST)
-        r = max(sigma, 1e-6) ** 2 / 3.0
-        self.R = np.eye(4) * r
+        self.told(sigma)
         self.Q = np.eye(4) * 1e-6
         self.reset()
+
+    def told(self, sigma):
+        """The noise's sigma (uniform: variance sigma^2 / 3), from now on."""
+        self.R = np.eye(4) * (max(sigma, 1e-6) ** 2 / 3.0)
 
     def reset(self):
         self.x = None
@@ -298,6 +301,8 @@ class PlantNode(Node):
                 time.sleep(0.001)
             ok = fut.done() and fut.result().results[0].successful
         self.sigma_changes.append({"step": step, "sigma": sigma, "accepted": ok})
+        if ok and self.oracle is not None:
+            self.oracle.told(sigma)  # the oracle is told every change
 
     def on_oracle_reading(self, msg):
         """The oracle acts on the noise injector's copy of a reading, once per stamp."""
@@ -450,6 +455,7 @@ def run_sim(node, plant, a, summary, truth):
                 node.states.publish(plant.joint_state(t))  # the same reading again
             plant.apply(node.latest_effort())
             plant.step(substeps)
+            summary["max_abs_x_m"] = max(summary["max_abs_x_m"], abs(plant.state()[0]))
             t += PERIOD_S
             steps += 1
             if plant.fallen():
@@ -488,6 +494,7 @@ def run_real_time(node, plant, a, summary, truth):
                 late_ms += 1
             plant.apply(node.latest_effort())
             plant.step(1)
+            summary["max_abs_x_m"] = max(summary["max_abs_x_m"], abs(plant.state()[0]))
             if tick % substeps == 0:
                 steps += 1
                 if not node.answered.is_set():
@@ -498,7 +505,12 @@ def run_real_time(node, plant, a, summary, truth):
                     break
                 if a.continuous and a.push_every_s > 0 and steps % int(round(a.push_every_s / PERIOD_S)) == 0:
                     plant.push(a.push_dv if pushes % 2 == 0 else -a.push_dv)
+                    node.push_steps.append(steps)
                     pushes += 1
+                for at_s, sigma in a.set_sigma:
+                    if steps == int(round(at_s / PERIOD_S)):
+                        # a service call may take a while: never in the physics' way
+                        threading.Thread(target=node.set_sigma, args=(steps, sigma), daemon=True).start()
                 t = wall0 + tick * PHYSICS_DT
                 node.record_truth(t, k, steps)
                 if truth is not None:
@@ -575,6 +587,7 @@ def main():
         "steps": 0,
         "falls": 0,
         "pushes": 0,
+        "max_abs_x_m": 0.0,
         "no_answer": 0,
         "deadline_misses": 0,
         "errors": [],

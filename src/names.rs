@@ -85,7 +85,7 @@ mod tests {
             .collect();
         assert_eq!(
             used,
-            ["ipiv", "rolling", "backup", "vanilla", "estimate", "lqr"]
+            ["ipiv", "rolling", "backup", "vanilla", "estimate", "lqr", "rail"]
         );
         let e = "argmax".parse::<Mode>().unwrap_err().to_string();
         assert!(e.contains("mode") && e.contains("rolling+backup"), "{e}");

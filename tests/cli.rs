@@ -1160,3 +1160,57 @@ fn the_pipeline_attack_runs_end_to_end() {
         assert!(s.contains(needle), "{needle:?} not in {s}");
     }
 }
+
+#[test]
+fn the_robot_runs_rail_continuous_run_and_sigma_changes_are_refused_by_name() {
+    // the lab's run has no rail and no continuous run: refused, not ignored
+    fails_naming(
+        &["run", "--continuous-s", "60", "--no-record"],
+        &["--continuous-s", "--plant"],
+    );
+    fails_naming(
+        &["run", "--set-sigma", "10:0.3", "--no-record"],
+        &["--set-sigma", "--plant"],
+    );
+    fails_naming(
+        &["run", "--plant", "mujoco", "--push-every-s", "5"],
+        &["--push-every-s", "--continuous-s"],
+    );
+    for (args, needles) in [
+        (
+            &["--set-sigma", "10:-0.3"][..],
+            &["--set-sigma", "\"10:-0.3\"", "out of range"][..],
+        ),
+        (
+            &["--set-sigma", "soon:0.3"],
+            &["--set-sigma", "the time \"soon\""],
+        ),
+        (&["--rail=-1"], &["--rail", "rail", "-1 m"]),
+        (&["--rail=NaN"], &["--rail", "NaN m"]),
+        (
+            &["--continuous-s", "0"],
+            &["--continuous-s", "0 s is not in"],
+        ),
+        (
+            &["--continuous-s", "60", "--push-every-s", "1e9"],
+            &["--push-every-s", "[0.02, 86400]"],
+        ),
+        (
+            &[
+                "--continuous-s",
+                "60",
+                "--push-every-s",
+                "5",
+                "--push-dv",
+                "50",
+            ],
+            &["--push-dv", "50 m/s"],
+        ),
+    ] {
+        let mut all = vec!["run", "--plant", "mujoco", "--no-record"];
+        all.extend_from_slice(args);
+        fails_naming(&all, needles);
+    }
+    // the policy's own rail, as a flag (and so as `-p rail:=…`)
+    fails_naming(&["policy", "--robot", "--rail=-2"], &["rail", "-2 m"]);
+}

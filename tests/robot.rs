@@ -198,6 +198,79 @@ fn the_mujoco_plant_closes_the_loop_through_joint_states_and_effort_commands() {
     }
 }
 
+/// A continuous run as on a robot: one run of 20 s of sim time, never reset, the cart pushed
+/// every 5 s and σ raised by the noise injector's set_parameters (what `ros2 param set` calls)
+/// mid-run; it holds, the plant took the pushes and the injector the change, and the account
+/// says so, with the θ estimate's recovery after each push.
+#[test]
+fn a_continuous_run_holds_through_pushes_and_a_sigma_change_at_run_time() {
+    if !in_netns("a_continuous_run_holds_through_pushes_and_a_sigma_change_at_run_time") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("run.json");
+    let out = std::process::Command::new(ipiv())
+        .args(["run", "--plant", "mujoco", "--host-network", "--no-record"])
+        .args([
+            "--sigma",
+            "0.1",
+            "--continuous-s",
+            "20",
+            "--push-every-s",
+            "5",
+        ])
+        .args([
+            "--push-dv",
+            "0.6",
+            "--set-sigma",
+            "10:0.2",
+            "--seed-base",
+            "130010",
+        ])
+        .args(["--timeout-s", "240", "--json"])
+        .arg(&json)
+        .env("ROS_DOMAIN_ID", "66")
+        .env("RUST_LOG", "warn,rustdds=error")
+        .output()
+        .unwrap();
+    let text =
+        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{text}");
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(
+        s["returns"],
+        serde_json::json!([1000]),
+        "one run of 1000 periods: {s}"
+    );
+    assert_eq!(
+        (s["falls"].as_u64(), s["pushes"].as_u64()),
+        (Some(0), Some(3)),
+        "{s}"
+    );
+    assert_eq!(
+        s["sigma_changes"],
+        serde_json::json!([{"step": 500, "sigma": 0.2, "accepted": true}]),
+        "{s}"
+    );
+    let recovery = s["flags"]["push_recovery"].as_array().unwrap();
+    assert_eq!(recovery.len(), 3, "{s}");
+    assert!(recovery.iter().all(|p| p["back_after"].is_u64()), "{s}");
+    assert!(s["max_abs_x_m"].as_f64().unwrap() < 1.8, "{s}");
+    for want in [
+        "one continuous run of 20 s",
+        "continuous: 20.0 of 20 s, 3 push(es) of 0.6 m/s every 5 s: no fall",
+        "σ set to 0.2 at 10.0 s: accepted",
+        "after a push the θ estimate's error was back under its level before it within",
+    ] {
+        assert!(text.contains(want), "{want:?} not in:\n{text}");
+    }
+    assert!(
+        !text.contains("episode 0 (seed"),
+        "a continuous run has no episodes:\n{text}"
+    );
+}
+
 /// Two robots, two policies side by side, configured as ROS users configure nodes: one by
 /// `--ros-args -r __ns:=/robot_1 --params-file`, the other by `-r __ns:=/robot_2 -p force:=7.0
 /// -p use_sim_time:=true`;

@@ -11,6 +11,7 @@ pub mod model;
 pub mod pi_controller;
 pub mod policy;
 pub mod policy_core;
+pub mod rail_guard;
 pub mod replay;
 pub mod robot_core;
 pub mod selection;

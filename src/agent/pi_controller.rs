@@ -3,6 +3,7 @@
 //! on it, the LQR of `model-backup`, and a PI-triggered selector
 //! — what the evaluation protocol and the policy node both call.
 
+use crate::agent::rail_guard::RailGuard;
 use crate::agent::selection::{
     ActionSelector, Alternative, Decision, SelectionConfig, Selector, Used,
 };
@@ -22,6 +23,8 @@ pub struct PiController {
     /// The model-based controller of `model-backup`.
     lqr: Lqr,
     selector: Selector,
+    /// On a robot's continuous run: the LQR keeps the cart off its rail's end.
+    rail: Option<RailGuard>,
 }
 
 impl PiController {
@@ -62,6 +65,7 @@ impl PiController {
             estimate_net: None,
             lqr: Lqr::shipped(),
             selector: Selector::new(cfg)?,
+            rail: None,
         })
     }
 
@@ -70,6 +74,12 @@ impl PiController {
     pub fn with_estimate_net(mut self, net: Option<Policy>) -> Self {
         self.estimate_net = net;
         self
+    }
+
+    /// Guards the rail's end with `rail` ([`RailGuard`]; None: no guard, as in the lab's
+    /// episodes).
+    pub fn set_rail(&mut self, rail: Option<RailGuard>) {
+        self.rail = rail;
     }
 
     /// Decides step `step` of the episode on observation `obs`; the flag says whether `obs`
@@ -128,6 +138,10 @@ impl PiController {
                 decision.action = lqr.action(&e.state);
                 decision.used = Used::Lqr;
             }
+            if self.rail.as_mut().is_some_and(|g| g.acts(&e.state)) {
+                decision.action = lqr.action(&e.state);
+                decision.used = Used::Rail;
+            }
             f.applied(Physics::force(decision.action));
             decision.estimate = Some(e.state);
             decision.estimator_reset = e.reset;
@@ -157,6 +171,9 @@ impl PiController {
     /// Starts a new episode.
     pub fn reset(&mut self) {
         self.selector.reset();
+        if let Some(g) = self.rail.as_mut() {
+            g.reset();
+        }
         if let Some(f) = self.filter.as_mut() {
             f.reset();
         }

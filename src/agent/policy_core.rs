@@ -49,6 +49,8 @@ pub struct PolicyCore {
     missed: u64,
     /// The last step an episode may have: CartPole-v1's, or none on a robot.
     max_step: u32,
+    /// The rail guard every controller gets (a robot's continuous run), if any.
+    rail: Option<crate::agent::rail_guard::RailGuard>,
 }
 
 impl PolicyCore {
@@ -63,6 +65,7 @@ impl PolicyCore {
             cursor: None,
             missed: 0,
             max_step: MAX_EPISODE_STEPS,
+            rail: None,
         }
     }
 
@@ -73,8 +76,22 @@ impl PolicyCore {
         self
     }
 
+    /// Guards the rail's end with `rail` from now on, in this controller and every one that
+    /// replaces it ([`crate::agent::rail_guard`]); a reference controller acting instead keeps
+    /// the cart centred itself.
+    pub fn on_rail(mut self, rail: Option<crate::agent::rail_guard::RailGuard>) -> Self {
+        self.rail = rail;
+        self.controller.set_rail(rail);
+        self
+    }
+
     /// Replaces the controllers (new settings); they start afresh at the next step.
-    pub fn replace(&mut self, controller: PiController, reference: Option<ReferenceController>) {
+    pub fn replace(
+        &mut self,
+        mut controller: PiController,
+        reference: Option<ReferenceController>,
+    ) {
+        controller.set_rail(self.rail);
         self.controller = controller;
         self.reference = reference;
         self.cursor = None;
@@ -406,6 +423,51 @@ mod tests {
             "{lost} lost, {} missed",
             c.missed()
         );
+    }
+
+    #[test]
+    fn the_rail_guard_acts_near_the_rails_end_in_every_controller_and_starts_afresh_with_the_plant()
+    {
+        let noise =
+            crate::env::noise::NoiseModel::new(crate::env::noise::NoiseKind::Uniform, 0.1, 0)
+                .unwrap();
+        let filtered = || {
+            controller(
+                Mode::Estimate,
+                Some(crate::control::KalmanFilter::new(
+                    crate::control::Model::Nonlinear,
+                    noise,
+                )),
+            )
+        };
+        let guard = crate::agent::rail_guard::RailGuard::new(1.0).unwrap();
+        let mut c = PolicyCore::new(filtered(), None)
+            .continuous()
+            .on_rail(Some(guard));
+        let near_the_end = [0.9f32, 0.0, 0.0, 0.0];
+        let used = |c: &mut PolicyCore, episode, steps: std::ops::Range<u32>, obs: &[f32; 4]| {
+            steps
+                .map(|k| decided(c.observe(episode, k, false, obs).unwrap()).used)
+                .collect::<Vec<_>>()
+        };
+        let first = used(&mut c, 0, 0..20, &near_the_end);
+        assert!(first[15..].iter().all(|u| *u == Used::Rail), "{first:?}");
+        // new settings: a new controller, still guarded
+        c.replace(filtered(), None);
+        let replaced = used(&mut c, 0, 20..40, &near_the_end);
+        assert!(
+            replaced[10..].iter().all(|u| *u == Used::Rail),
+            "{replaced:?}"
+        );
+        // a reset of the plant (a new episode), the cart 0.3 m out: within the guard's
+        // hysteresis (it hands back within 0.15 m), so only a guard started afresh lets the
+        // networks act
+        let restarted = used(&mut c, 1, 0..5, &[0.3, 0.0, 0.0, 0.0]);
+        assert!(restarted.iter().all(|u| *u != Used::Rail), "{restarted:?}");
+        // and without a guard, never
+        let mut unguarded = PolicyCore::new(filtered(), None).continuous();
+        let free = used(&mut unguarded, 0, 0..20, &near_the_end);
+        assert!(free.iter().all(|u| *u != Used::Rail), "{free:?}");
     }
 
     #[test]

@@ -87,6 +87,9 @@ pub enum Used {
     /// A reference LQR controller (the policy node's `--controller lqr…`); the intervals are
     /// still evaluated and reported.
     Lqr,
+    /// The LQR on the estimate keeping the cart off its rail's end (a robot's continuous run:
+    /// [`crate::agent::rail_guard`]).
+    Rail,
 }
 
 crate::names::named_enum!(Used, "used", "action source");

@@ -269,6 +269,12 @@ pub struct PolicyRobotArgs {
     /// Where the diagnostics go (with --robot; a second robot's policy: its own).
     #[arg(long, value_name = "TOPIC", default_value = "/ipiv/diagnostics")]
     pub diagnostics_topic: String,
+    /// The cart's travel either side of its 0 on the rail, metres (with --robot): when the
+    /// estimate heads past half of it, the LQR on the estimate brings the cart back to the
+    /// middle before the networks act again (used = rail); 0: no guard. Default: CartPole-v1's
+    /// 2.4 m; dm_control's cart-pole: 1.8.
+    #[arg(long, value_name = "M", default_value_t = crate::agent::rail_guard::CARTPOLE_HALF_TRAVEL_M)]
+    pub rail: f64,
 }
 
 impl PolicyRobotArgs {
@@ -291,6 +297,7 @@ impl PolicyRobotArgs {
             force: self.force,
             effort: self.effort_topic.clone(),
             diagnostics: self.diagnostics_topic.clone(),
+            rail: self.rail,
         };
         c.validate()?;
         Ok(Some(c))

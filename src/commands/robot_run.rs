@@ -17,6 +17,108 @@ use crate::commands::node_args::{value_name, ClockArg};
 use crate::commands::run::RunArgs;
 use crate::wire::topics;
 
+/// dm_control's cart-pole's rail (and the shipped variants'): the slider's range, ±1.8 m.
+pub const DM_CONTROL_HALF_TRAVEL_M: f64 = 1.8;
+
+/// The robot run's own flags (with `--plant`): the rail, and a continuous run with pushes and σ
+/// changed while it runs.
+#[derive(Debug, Clone, clap::Args)]
+pub struct PlantRunArgs {
+    /// With --plant: the cart's travel either side of its 0, metres, which the policy's rail
+    /// guard keeps it inside (`ipiv policy --rail`); 0: no guard. Default: the rail of
+    /// dm_control's cart-pole and of the shipped variants.
+    #[arg(long, value_name = "M", default_value_t = DM_CONTROL_HALF_TRAVEL_M, requires = "mujoco")]
+    pub rail: f64,
+    /// With --plant: one continuous run of this many seconds (sim or wall time, as --clock)
+    /// instead of --episodes: started once, never reset, ended only by a fall.
+    #[arg(long, value_name = "S", requires = "mujoco")]
+    pub continuous_s: Option<f64>,
+    /// With --continuous-s: push the cart every S seconds, alternating sides.
+    #[arg(long, value_name = "S", requires = "continuous_s")]
+    pub push_every_s: Option<f64>,
+    /// The push: a change of the cart's velocity, m/s.
+    #[arg(
+        long,
+        value_name = "V",
+        default_value_t = 0.5,
+        requires = "push_every_s"
+    )]
+    pub push_dv: f64,
+    /// With --plant: set the noise injector's σ at run times, T:S[,T:S…] (seconds:σ), as
+    /// `ros2 param set /ipiv/noise sigma S` does (the plant calls its set_parameters).
+    #[arg(long, value_name = "T:S,...", requires = "mujoco")]
+    pub set_sigma: Option<SigmaSchedule>,
+}
+
+/// σ changes at run times (`--set-sigma`), in time order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SigmaSchedule(pub Vec<(f64, f64)>);
+
+impl std::str::FromStr for SigmaSchedule {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let mut out = Vec::new();
+        for part in s.split(',').filter(|p| !p.trim().is_empty()) {
+            let (t, sigma) = part
+                .split_once(':')
+                .ok_or_else(|| format!("{part:?}: each change is T:S (seconds:σ)"))?;
+            let num = |v: &str, what: &str| {
+                (v.trim().parse::<f64>())
+                    .map_err(|_| format!("{part:?}: {what} {v:?} is not a number"))
+            };
+            let (t, sigma) = (num(t, "the time")?, num(sigma, "σ")?);
+            if !(t.is_finite() && t >= 0.0) {
+                return Err(format!("{part:?}: the time must be ≥ 0 s"));
+            }
+            if let Some(why) = crate::env::noise::sigma_refusal("σ", sigma) {
+                return Err(format!("{part:?}: {why}"));
+            }
+            out.push((t, sigma));
+        }
+        if out.is_empty() {
+            return Err("no change given (T:S[,T:S…])".into());
+        }
+        out.sort_by(|a, b| a.0.total_cmp(&b.0));
+        Ok(Self(out))
+    }
+}
+
+impl PlantRunArgs {
+    /// Checks the numbers, naming the flag.
+    fn check(&self) -> anyhow::Result<()> {
+        crate::agent::rail_guard::RailGuard::optional(self.rail).context("--rail")?;
+        for (flag, v) in [
+            ("--continuous-s", self.continuous_s),
+            ("--push-every-s", self.push_every_s),
+        ] {
+            if let Some(v) = v.filter(|v| !(0.02..=86_400.0).contains(v)) {
+                bail!("{flag}: {v} s is not in [0.02, 86400]");
+            }
+        }
+        if !(self.push_dv.is_finite() && self.push_dv.abs() <= 10.0) {
+            bail!("--push-dv: {} m/s is not in [-10, 10]", self.push_dv);
+        }
+        Ok(())
+    }
+
+    /// The plant's flags for these.
+    fn plant_flags(&self) -> Vec<String> {
+        let mut f = Vec::new();
+        if let Some(s) = self.continuous_s {
+            f.extend(["--continuous".into(), "--duration-s".into(), s.to_string()]);
+        }
+        if let Some(p) = self.push_every_s {
+            f.extend(["--push-every-s".into(), p.to_string()]);
+            f.extend(["--push-dv".into(), self.push_dv.to_string()]);
+        }
+        if let Some(SigmaSchedule(changes)) = &self.set_sigma {
+            let v: Vec<String> = changes.iter().map(|(t, s)| format!("{t}:{s}")).collect();
+            f.extend(["--set-sigma".into(), v.join(",")]);
+        }
+        f
+    }
+}
+
 /// The plant's summary (what `mujoco_plant.py --summary` writes), the parts printed.
 #[derive(Debug, Clone, serde::Deserialize, serde::Serialize)]
 pub struct PlantSummary {
@@ -32,6 +134,21 @@ pub struct PlantSummary {
     pub latency_us: Option<Latency>,
     #[serde(default)]
     pub flags: Option<serde_json::Value>,
+    #[serde(default)]
+    pub pushes: u64,
+    /// The cart's largest distance from the rail's middle, metres.
+    #[serde(default)]
+    pub max_abs_x_m: f64,
+    #[serde(default)]
+    pub sigma_changes: Vec<SigmaChange>,
+}
+
+/// A σ change the plant asked the noise injector for, and its answer.
+#[derive(Debug, Clone, Copy, serde::Deserialize, serde::Serialize)]
+pub struct SigmaChange {
+    pub step: u64,
+    pub sigma: f64,
+    pub accepted: bool,
 }
 
 #[derive(Debug, Clone, Copy, serde::Deserialize, serde::Serialize)]
@@ -104,6 +221,7 @@ pub fn command(a: RunArgs) -> anyhow::Result<()> {
     let Some(plant) = a.mujoco.clone() else {
         bail!("ipiv run without --plant is the lab's run (crate::commands::run)");
     };
+    a.robot.check()?; // here, before a namespace is made for the run
     if !a.host_network && !crate::commands::run::in_netns() {
         let args: Vec<_> = std::env::args_os().skip(1).collect();
         // the live view's port bound here, on the host, and relayed inside (as `ipiv run`'s)
@@ -132,6 +250,7 @@ pub fn command(a: RunArgs) -> anyhow::Result<()> {
 /// Runs `a` with the MuJoCo plant `plant` here.
 pub fn run(a: &RunArgs, plant: &PlantSpec) -> anyhow::Result<()> {
     refuse_unsupported(a)?;
+    a.robot.check()?;
     let env = ros_env()?;
     let script = plant_script()?;
     let exe = std::env::current_exe().context("finding the ipiv executable")?;
@@ -179,8 +298,12 @@ pub fn run(a: &RunArgs, plant: &PlantSpec) -> anyhow::Result<()> {
     // the recorder and the live view when they run (each counts as one)
     let readers = 1 + usize::from(bag.is_some()) + usize::from(view.is_some());
     plant_cmd.args(["--joint-states-readers", &readers.to_string()]);
+    let length = match a.robot.continuous_s {
+        Some(secs) => format!("one continuous run of {secs} s"),
+        None => format!("{} episode(s)", a.episodes),
+    };
     println!(
-        "ipiv run: MuJoCo plant {} ({} clock), σ = {}, {} episode(s), mode {}",
+        "ipiv run: MuJoCo plant {} ({} clock), σ = {}, {length}, mode {}",
         plant.model,
         if a.clock == ClockArg::RealTime {
             "real-time"
@@ -188,7 +311,6 @@ pub fn run(a: &RunArgs, plant: &PlantSpec) -> anyhow::Result<()> {
             "sim"
         },
         a.sigma,
-        a.episodes,
         a.model
             .mode
             .map_or("estimate".to_string(), |m| m.name().to_string())
@@ -271,7 +393,8 @@ fn policy_command(exe: &Path, a: &RunArgs) -> Command {
         .args(["--mode", mode.name()])
         .args(["--hold", &hold.to_string()])
         .args(["--kf-sigma", &kf])
-        .args(["--controller", &value_name(&a.model.controller)]);
+        .args(["--controller", &value_name(&a.model.controller)])
+        .args(["--rail", &a.robot.rail.to_string()]);
     let d = &a.model.selection.detector;
     if let Some(r) = d.ais_rule {
         c.args(["--ais-rule", <&'static str>::from(r)]);
@@ -312,6 +435,7 @@ fn plant_command(
         .args(["--episodes", &a.episodes.to_string()])
         .args(["--seed-base", &a.seed_base.to_string()])
         .args(["--start-timeout-s", "120", "--diagnostics"])
+        .args(a.robot.plant_flags())
         .arg("--summary")
         .arg(summary);
     c
@@ -366,10 +490,15 @@ fn stop(child: &mut Child) {
 }
 
 fn print_summary(a: &RunArgs, s: &PlantSummary) {
-    for (k, r) in s.returns.iter().enumerate() {
+    let episodes = if a.robot.continuous_s.is_some() {
+        &[][..] // one run with no episode: its account is below
+    } else {
+        &s.returns[..]
+    };
+    for (k, r) in episodes.iter().enumerate() {
         println!("episode {k} (seed {}): return {r}", a.seed_base + k as u64);
     }
-    let values: Vec<f64> = s.returns.iter().map(|&r| f64::from(r)).collect();
+    let values: Vec<f64> = episodes.iter().map(|&r| f64::from(r)).collect();
     if !values.is_empty() {
         let st = crate::stats::ReturnStats::of(&values);
         println!(
@@ -388,7 +517,80 @@ fn print_summary(a: &RunArgs, s: &PlantSummary) {
             l.p50, l.p99, l.n, s.deadline_misses, s.no_answer
         );
     }
-    if let Some(f) = &s.flags {
+    if let Some(secs) = a.robot.continuous_s {
+        print_continuous(a, s, secs);
+    }
+    if let Some(mut f) = s.flags.clone() {
+        if let Some(m) = f.as_object_mut() {
+            m.remove("push_recovery"); // summed up above; --json keeps it
+        }
         println!("flags: {f}");
+    }
+}
+
+/// A continuous run's account: how long it held, its pushes, its σ changes, and how soon after
+/// each push the θ estimate's error was back under its level before the push.
+fn print_continuous(a: &RunArgs, s: &PlantSummary, secs: f64) {
+    let held = s.steps as f64 * crate::env::TAU;
+    let pushes = match a.robot.push_every_s {
+        Some(every) => format!(
+            ", {} push(es) of {} m/s every {every} s",
+            s.pushes, a.robot.push_dv
+        ),
+        None => String::new(),
+    };
+    let fell = if s.falls > 0 { "fell" } else { "no fall" };
+    println!(
+        "continuous: {held:.1} of {secs} s{pushes}: {fell}; the cart at most {:.2} m from the rail's middle",
+        s.max_abs_x_m
+    );
+    for c in &s.sigma_changes {
+        let t = c.step as f64 * crate::env::TAU;
+        let answer = if c.accepted {
+            "accepted"
+        } else {
+            "REFUSED or unanswered"
+        };
+        println!("  σ set to {} at {t:.1} s: {answer}", c.sigma);
+    }
+    let back: Option<Vec<Option<u64>>> = (s.flags.as_ref())
+        .and_then(|f| f.get("push_recovery")?.as_array().cloned())
+        .map(|v| {
+            v.iter()
+                .map(|p| p.get("back_after").and_then(|b| b.as_u64()))
+                .collect()
+        });
+    if let Some(back) = back.filter(|b| !b.is_empty()) {
+        let mut got: Vec<u64> = back.iter().flatten().copied().collect();
+        got.sort_unstable();
+        let never = back.len() - got.len();
+        if let (Some(med), Some(max)) = (got.get(got.len() / 2), got.last()) {
+            println!(
+                "  after a push the θ estimate's error was back under its level before it within {med} decision(s) (median), {max} at most; {never} of {} never within 500",
+                back.len()
+            );
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_sigma_schedule_reads_in_time_order_and_bad_ones_are_named() {
+        let s: SigmaSchedule = "400:0.1, 200:0.3".parse().unwrap();
+        assert_eq!(s.0, [(200.0, 0.3), (400.0, 0.1)]);
+        for (bad, want) in [
+            ("200", "T:S"),
+            ("x:0.1", "the time \"x\""),
+            ("-1:0.1", "≥ 0 s"),
+            ("10:-0.1", "out of range"),
+            ("10:nan", "out of range"),
+            ("", "no change"),
+        ] {
+            let e = bad.parse::<SigmaSchedule>().unwrap_err();
+            assert!(e.contains(want), "{bad:?}: {e}");
+        }
     }
 }

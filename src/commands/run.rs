@@ -126,6 +126,8 @@ pub struct RunArgs {
     /// power-on).
     #[arg(long = "plant", value_name = "mujoco[:MODEL]")]
     pub mujoco: Option<crate::commands::args::PlantSpec>,
+    #[command(flatten)]
+    pub robot: crate::commands::robot_run::PlantRunArgs,
     /// The run plan an `ipiv run` outside the namespace made (the rest of the command line is
     /// then ignored).
     #[arg(long, hide = true)]

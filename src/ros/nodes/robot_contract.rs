@@ -2,8 +2,9 @@
 //! `sensor_msgs/JointState` topic and the names of the cart's and the pole's joints in it — and
 //! what it writes — a ros2_control effort controller's `std_msgs/Float64MultiArray` commands,
 //! one effort per joint the controller owns, the cart's force on its joint and 0 on the others,
-//! and optionally the cart's force alone as a `std_msgs/Float64`. Checked as a run plan is
-//! read and as a user gives it.
+//! and optionally the cart's force alone as a `std_msgs/Float64` — and the cart's rail, whose end
+//! the policy keeps it off ([`crate::agent::rail_guard`]). Checked as a run plan is read and as
+//! a user gives it.
 
 use serde::{Deserialize, Serialize};
 
@@ -29,6 +30,13 @@ pub struct RobotContract {
     /// Where its diagnostics go (two robots' policies side by side: one each).
     #[serde(default = "default_diagnostics")]
     pub diagnostics: String,
+    /// The cart's travel either side of its 0, metres (0: no rail guard).
+    #[serde(default = "default_rail")]
+    pub rail: f64,
+}
+
+fn default_rail() -> f64 {
+    crate::agent::rail_guard::CARTPOLE_HALF_TRAVEL_M
 }
 
 fn default_diagnostics() -> String {
@@ -51,6 +59,7 @@ impl RobotContract {
             force: crate::env::Params::default().force_mag,
             effort: None,
             diagnostics: default_diagnostics(),
+            rail: default_rail(),
         }
     }
 
@@ -86,7 +95,13 @@ impl RobotContract {
                 format!("{} N (must be in (0, 10000])", self.force),
             ));
         }
+        self.rail_guard()?;
         Ok(())
+    }
+
+    /// The rail guard this robot's rail asks for (none for a rail of 0).
+    pub fn rail_guard(&self) -> Result<Option<crate::agent::rail_guard::RailGuard>> {
+        crate::agent::rail_guard::RailGuard::optional(self.rail)
     }
 
     /// The efforts for `action` (0 pushes left, 1 right), one per controller joint.
@@ -119,7 +134,8 @@ mod tests {
         assert_eq!(c.efforts(1), [0.0, 10.0]);
         assert_eq!(c.efforts(0), [0.0, -10.0]);
         type Breaks = fn(&mut RobotContract);
-        let cases: [(Breaks, &str); 5] = [
+        let cases: [(Breaks, &str); 6] = [
+            (|c| c.rail = -1.0, "rail"),
             (
                 |c| c.controller_joints = vec!["wheel".into()],
                 "does not hold",

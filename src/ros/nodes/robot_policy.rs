@@ -87,7 +87,8 @@ pub fn run(cfg: &PolicyConfig, robot: &RobotContract) -> Result<()> {
         return Ok(());
     }
     let stop = sk.take_stop();
-    let core = RobotCore::new(PolicyCore::new(controller, reference), Timing::default());
+    let core = PolicyCore::new(controller, reference).on_rail(robot.rail_guard()?);
+    let core = RobotCore::new(core, Timing::default());
     let mut logic = RobotPolicyLoop {
         cfg,
         robot,
