@@ -463,8 +463,33 @@ pub const HELD_OUT_ROBOT: SeedRange = SeedRange {
     )
 };
 
+/// The robot contract's continuous runs, designed on these: MuJoCo plant seed bases (the start
+/// state from the base, the injector's noise stream from it), one run each.
+pub const ROBOT_PUSH_TUNING: SeedRange = episode(
+    "robot-push-tuning",
+    130_000,
+    130_100,
+    Use::Tuning,
+    "the rail guard and the continuous pushed run (`tests/bench-robot --continuous-s`): the \
+     cart running off the rail without the guard, the oracle's largest push (0.6 m/s with σ \
+     0.1 → 0.3 → 0.1, on bases 130000–130002), the policy's falls, the continuous test's run.",
+);
+
+/// Issue 40's continuous run: 10 minutes of sim time, pushed every 5 s by the oracle's largest
+/// push on the tuning bases (0.6 m/s), σ 0.1, set to 0.3 at 200 s and to 0.1 at 400 s by the
+/// injector's set_parameters; the pass mark, the issue's: no fall in any of the five runs.
+pub const HELD_OUT_ROBOT_PUSH: SeedRange = episode(
+    "held-out-robot-push",
+    131_000,
+    131_005,
+    Use::HeldOut,
+    "issue 40's continuous run, one run per base 131000–131004: `tests/bench-robot \
+     --continuous-s 600 --push-every-s 5 --push-dv 0.6 --set-sigma 200:0.3,400:0.1 --sigmas \
+     0.1 --runs 5 --seed-base 131000`, the oracle beside it; pass: no fall in any run.",
+);
+
 /// Every episode range, in the order `ipiv seeds` prints them.
-pub const EPISODE_RANGES: [SeedRange; 23] = [
+pub const EPISODE_RANGES: [SeedRange; 25] = [
     REPORTING,
     SELECTION,
     FILTER_TUNING,
@@ -484,6 +509,8 @@ pub const EPISODE_RANGES: [SeedRange; 23] = [
     ATTACK_TUNING,
     ROBOT_TUNING,
     HELD_OUT_ROBOT,
+    ROBOT_PUSH_TUNING,
+    HELD_OUT_ROBOT_PUSH,
     PERIODIC_EVALUATION,
     CALIBRATION,
     DETECTION_CALIBRATION,
