@@ -271,6 +271,60 @@ fn a_continuous_run_holds_through_pushes_and_a_sigma_change_at_run_time() {
     );
 }
 
+/// The lab's sensor faults on the robot contract: a bias on the pole's angle reaches every
+/// reading the policy reads (σ = 0, so the noise changes none), as the bag of the run shows
+/// through `ipiv replay` (no decision on a clean reading); a lost reading on the plant's sim
+/// clock (which would wait for its answer) is refused by name.
+#[test]
+fn the_injectors_faults_reach_the_joint_states_the_policy_reads() {
+    if !in_netns("the_injectors_faults_reach_the_joint_states_the_policy_reads") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let bag = dir.path().join("bag");
+    let out = std::process::Command::new(ipiv())
+        .args(["run", "--plant", "mujoco", "--host-network", "--sigma", "0"])
+        .args(["--fault", "bias:offset=0.02,dims=theta", "--episodes", "2"])
+        .args(["--seed-base", "130030", "--timeout-s", "240", "--record"])
+        .arg(&bag)
+        .env("ROS_DOMAIN_ID", "67")
+        .env("RUST_LOG", "warn,rustdds=error")
+        .output()
+        .unwrap();
+    let text =
+        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{text}");
+    let replayed = dir.path().join("replay.json");
+    let r = std::process::Command::new(ipiv())
+        .arg("replay")
+        .arg(&bag)
+        .arg("--json")
+        .arg(&replayed)
+        .output()
+        .unwrap();
+    assert!(r.status.success(), "{r:?}");
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&replayed).unwrap()).unwrap();
+    let segments = doc["segments"].as_array().unwrap();
+    assert!(!segments.is_empty(), "{doc}");
+    for g in segments {
+        assert!(g["decisions"].as_u64().unwrap() > 0, "{g}");
+        assert_eq!(g["with_truth"], g["decisions"], "{g}");
+        assert_eq!(g["clean"], 0, "every reading carries the bias: {g}");
+    }
+    let lost = std::process::Command::new(ipiv())
+        .args(["run", "--plant", "mujoco", "--host-network", "--no-record"])
+        .args(["--fault", "lost:p=0.1"])
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&lost.stderr);
+    assert!(!lost.status.success(), "{said}");
+    assert!(
+        said.contains("--fault lost") && said.contains("--clock real-time"),
+        "{said}"
+    );
+}
+
 /// Two robots, two policies side by side, configured as ROS users configure nodes: one by
 /// `--ros-args -r __ns:=/robot_1 --params-file`, the other by `-r __ns:=/robot_2 -p force:=7.0
 /// -p use_sim_time:=true`;

@@ -166,10 +166,6 @@ fn refuse_unsupported(a: &RunArgs) -> anyhow::Result<()> {
         (a.secure.is_some(), "--secure"),
         (a.respawn > 0, "--respawn"),
         (
-            a.injection.fault != crate::env::fault::Fault::default(),
-            "--fault",
-        ),
-        (
             a.plant.physics != crate::env::Params::default(),
             "--physics",
         ),
@@ -178,6 +174,14 @@ fn refuse_unsupported(a: &RunArgs) -> anyhow::Result<()> {
     ];
     if let Some((_, flag)) = refused.iter().find(|(on, _)| *on) {
         bail!("{flag} is not offered with --plant yet (the robot contract's run is noise, policy and plant only)");
+    }
+    let fault = a.injection.fault;
+    if fault.kind() == crate::env::fault::FaultKind::Lost && a.clock != ClockArg::RealTime {
+        bail!(
+            "--fault {fault} with --plant's sim clock: the plant steps a period once its reading \
+             is answered, and a lost reading gets no answer; use --clock real-time (the plant \
+             holds the last effort meanwhile)"
+        );
     }
     Ok(())
 }
@@ -354,6 +358,7 @@ fn noise_command(exe: &Path, a: &RunArgs) -> Command {
         .args(["--noise", &value_name_of(a.injection.noise)])
         .args(["--warmup", &warmup.to_string()])
         .args(["--baseline-sigma", &a.injection.baseline_sigma.to_string()])
+        .args(["--fault", &a.injection.fault.spec()])
         .args(["--seed-base", &a.seed_base.to_string()]);
     c
 }

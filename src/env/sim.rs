@@ -251,6 +251,14 @@ impl NoiseCore {
         (SimState { state, ..*s }, corrupted)
     }
 
+    /// Reading `t` of one continuous run from power-on (a robot's: no episodes, `t` counted in
+    /// readings, the warm-up and the fault's onset from the first), and whether it is
+    /// corrupted; [`Self::lost`] says whether the fault lost it. The streams are the seed
+    /// base's, and nothing restarts them.
+    pub fn continuous_reading(&mut self, t: u32, truth: [f64; 4]) -> ([f64; 4], bool) {
+        self.draw(t, truth)
+    }
+
     /// Step `t`'s observation of `truth` and whether it is corrupted (beyond the sensor's own
     /// noise σ₀, which every other reading carries). The white noise is drawn whatever the
     /// fault does, so its stream does not depend on the fault.
@@ -279,6 +287,40 @@ impl NoiseCore {
 mod tests {
     use super::*;
     use crate::seeding::{stream, Stream};
+
+    /// A robot's reading stream: the warm-up clean, then the fault on top of the noise from its
+    /// onset, the white noise the same stream whatever the fault, and a lost reading said so.
+    #[test]
+    fn a_continuous_stream_carries_the_fault_from_its_onset_and_says_what_it_lost() {
+        let model = NoiseModel::new(crate::env::noise::NoiseKind::Uniform, 0.1, 5).unwrap();
+        let bias: Fault = "bias:offset=0.5,dims=theta".parse().unwrap();
+        let (mut plain, mut biased) = (
+            NoiseCore::new(model, 7),
+            NoiseCore::with_fault(model, bias, 7),
+        );
+        for t in 0..40u32 {
+            let truth = [0.1, 0.2, 0.3, 0.4];
+            let (a, noisy) = plain.continuous_reading(t, truth);
+            let (b, corrupted) = biased.continuous_reading(t, truth);
+            assert_eq!(noisy, t >= 5, "t {t}");
+            assert_eq!(corrupted, t >= 5, "t {t}");
+            let want = if t >= 5 { a[2] + 0.5 } else { a[2] };
+            assert_eq!((b[0], b[1], b[3]), (a[0], a[1], a[3]), "t {t}");
+            assert!(
+                (b[2] - want).abs() < 1e-12,
+                "t {t}: {} against {want}",
+                b[2]
+            );
+        }
+        let lost: Fault = "lost:p=1".parse().unwrap();
+        let mut core = NoiseCore::with_fault(model, lost, 7);
+        core.continuous_reading(0, [0.0; 4]);
+        assert!(!core.lost(), "before the onset nothing is lost");
+        for t in 5..10 {
+            core.continuous_reading(t, [0.0; 4]);
+            assert!(core.lost(), "t {t}");
+        }
+    }
 
     /// A plant set during an episode runs from the next one on; the current keeps its own.
     #[test]

@@ -1,16 +1,18 @@
 //! The noise injector on the robot contract: reads a robot's `sensor_msgs/JointState`, adds
 //! the noise model's draw to the cart's and the pole's positions and velocities (the other
 //! joints and the efforts pass unchanged) and publishes the copy on another JointState topic,
-//! which the policy reads. Draws come from one seeded stream from power-on (a robot has no
-//! episodes), counted in readings for the warm-up; the `sigma`, `model` and `warmup`
-//! parameters apply from the next reading. A reading the plant sends again (the same stamp)
-//! gets the same copy again; a bad one (no such joint, unequal arrays, non-finite) is dropped
-//! with a warning at most once a second and counted. The lab's sensor faults and attacks are
-//! not offered here.
+//! which the policy reads. The lab's sensor faults (`--fault`, the `fault` parameter: bursts,
+//! bias, drift, stuck, spikes, dropout, quantized, late, lost) come on top, as in the lab. Draws
+//! come from the seed base's streams from power-on (a robot has no episodes), counted in
+//! readings for the warm-up and the fault's onset; the `sigma`, `model`, `warmup` and `fault`
+//! parameters apply from the next reading. A reading the fault loses is not published (the
+//! policy hears nothing; a plant stepping on answers waits for one that never comes). A reading
+//! the plant sends again (the same stamp) gets the same copy again, or nothing again; a bad one
+//! (no such joint, unequal arrays, non-finite) is dropped with a warning at most once a second
+//! and counted. The lab's attacks are not offered here.
 
 use std::sync::{Arc, Mutex};
 
-use rand_chacha::ChaCha8Rng;
 use ros2_client::Publisher;
 use serde::{Deserialize, Serialize};
 
@@ -20,7 +22,6 @@ use crate::ros::framework::log_throttle::Throttle;
 use crate::ros::framework::node::{Flow, Identity, NodeLoop, NodeSkeleton};
 use crate::ros::nodes::noise_health::{noise_report, NoiseHealth};
 use crate::ros::nodes::noise_parameters::{self as parameters, Injection};
-use crate::seeding::{stream, Stream};
 use crate::wire::robot_msgs::{CartPoleJoints, JointState};
 use crate::wire::topics::{self, Topic};
 
@@ -55,7 +56,9 @@ pub struct RobotNoiseSettings {
     pub managed: bool,
     pub dds: crate::ros::framework::context::DdsOptions,
     pub model: crate::env::noise::NoiseModel,
-    /// The stream of draws from power-on.
+    /// The sensor fault on top of the noise.
+    pub fault: crate::env::fault::Fault,
+    /// The streams of draws from power-on.
     pub seed_base: u64,
 }
 
@@ -64,7 +67,7 @@ pub fn run(cfg: &RobotNoiseSettings, robot: &RobotNoise) -> Result<()> {
     robot.validate()?;
     let shared = Arc::new(Mutex::new(Injection {
         model: cfg.model,
-        fault: crate::env::fault::Fault::default(),
+        fault: cfg.fault,
         epsilon: None,
     }));
     let mut sk = NodeSkeleton::new(
@@ -76,6 +79,7 @@ pub fn run(cfg: &RobotNoiseSettings, robot: &RobotNoise) -> Result<()> {
         cfg.managed,
         NoiseHealth {
             model: Some(cfg.model),
+            fault: cfg.fault,
             ..Default::default()
         },
         |node| parameters::serve(node, &shared),
@@ -88,8 +92,7 @@ pub fn run(cfg: &RobotNoiseSettings, robot: &RobotNoise) -> Result<()> {
     let mut logic = RobotNoiseLoop {
         robot,
         wanted: shared,
-        model: cfg.model,
-        rng: stream(cfg.seed_base, Stream::Noise),
+        core: crate::env::sim::NoiseCore::with_fault(cfg.model, cfg.fault, cfg.seed_base),
         readings: 0,
         health: sk.health.clone(),
         out,
@@ -104,14 +107,15 @@ pub fn run(cfg: &RobotNoiseSettings, robot: &RobotNoise) -> Result<()> {
 struct RobotNoiseLoop<'a> {
     robot: &'a RobotNoise,
     wanted: Arc<Mutex<Injection>>,
-    model: crate::env::noise::NoiseModel,
-    rng: ChaCha8Rng,
-    /// Readings perturbed since power-on (the warm-up counts them).
+    /// The noise and the fault, from power-on.
+    core: crate::env::sim::NoiseCore,
+    /// Readings perturbed since power-on (the warm-up and the fault's onset count them).
     readings: u32,
     health: Shared<NoiseHealth>,
     out: Publisher<JointState>,
-    /// The last copy published, for a reading sent again.
-    last: Option<JointState>,
+    /// The last reading's stamp and its copy (None: the fault lost it), for a reading sent
+    /// again.
+    last: Option<(crate::wire::msgs::Time, Option<JointState>)>,
     bad_input_log: Throttle,
 }
 
@@ -119,21 +123,25 @@ impl NodeLoop for RobotNoiseLoop<'_> {
     type Input = JointState;
 
     fn on_input(&mut self, msg: JointState) -> Flow {
+        let stamp = msg.header.stamp;
         let again = (self.last.as_ref())
-            .filter(|l| {
-                l.header.stamp == msg.header.stamp && msg.header.stamp != Default::default()
-            })
-            .cloned();
-        let copy = match again {
-            Some(copy) => copy,
+            .filter(|(t, _)| *t == stamp && stamp != Default::default())
+            .map(|(_, copy)| copy.clone());
+        let (copy, repeat) = match again {
+            Some(copy) => (copy, true),
             None => match msg.cart_pole(&self.robot.joints) {
                 Ok(state) => {
                     if let Ok(m) = self.wanted.lock() {
-                        self.model = m.model;
+                        self.core.set_model(m.model);
+                        self.core.set_fault(m.fault);
                     }
-                    let seen = self.model.reading(self.readings, state, &mut self.rng);
+                    let (seen, _) = self.core.continuous_reading(self.readings, state);
                     self.readings = self.readings.saturating_add(1);
-                    msg.with_cart_pole(&self.robot.joints, seen)
+                    let lost = self.core.lost();
+                    (
+                        (!lost).then(|| msg.with_cart_pole(&self.robot.joints, seen)),
+                        false,
+                    )
                 }
                 Err(e) => {
                     health::update(&self.health, |h| {
@@ -151,16 +159,20 @@ impl NodeLoop for RobotNoiseLoop<'_> {
                 }
             },
         };
-        let model = self.model;
+        let (model, fault) = (self.core.model(), self.core.fault());
         health::update(&self.health, |h| {
             h.states += 1;
-            h.observations += 1;
+            h.observations += u64::from(copy.is_some());
+            h.lost += u64::from(copy.is_none() && !repeat);
             h.model = Some(model);
+            h.fault = fault;
         });
-        if let Err(e) = self.out.publish(copy.clone()) {
-            tracing::error!("publishing {}: {e:?}", self.robot.output);
+        if let Some(c) = &copy {
+            if let Err(e) = self.out.publish(c.clone()) {
+                tracing::error!("publishing {}: {e:?}", self.robot.output);
+            }
         }
-        self.last = Some(copy);
+        self.last = Some((stamp, copy));
         Flow::Continue
     }
 }
