@@ -478,15 +478,21 @@ pub const ROBOT_PUSH_TUNING: SeedRange = episode(
 /// Issue 40's continuous run: 10 minutes of sim time, pushed every 5 s by the oracle's largest
 /// push on the tuning bases (0.6 m/s), σ 0.1, set to 0.3 at 200 s and to 0.1 at 400 s by the
 /// injector's set_parameters; the pass mark, the issue's: no fall in any of the five runs.
-pub const HELD_OUT_ROBOT_PUSH: SeedRange = episode(
-    "held-out-robot-push",
-    131_000,
-    131_005,
-    Use::HeldOut,
-    "issue 40's continuous run, one run per base 131000–131004: `tests/bench-robot \
-     --continuous-s 600 --push-every-s 5 --push-dv 0.6 --set-sigma 200:0.3,400:0.1 --sigmas \
-     0.1 --runs 5 --seed-base 131000`, the oracle beside it; pass: no fall in any run.",
-);
+pub const HELD_OUT_ROBOT_PUSH: SeedRange = SeedRange {
+    // its one run at 49cf158: the policy held all five runs for the whole 600 s (the oracle fell
+    // in one, 131004, at 202 s); docs/LIMITS.md and issue 40's note have the table
+    run: Some("49cf158"),
+    ..episode(
+        "held-out-robot-push",
+        131_000,
+        131_005,
+        Use::HeldOut,
+        "issue 40's continuous run, one run per base 131000–131004: `tests/bench-robot \
+         --continuous-s 600 --push-every-s 5 --push-dv 0.6 --set-sigma 200:0.3,400:0.1 \
+         --sigmas 0.1 --runs 5 --seed-base 131000`, the oracle beside it; pass: no fall in any \
+         run.",
+    )
+};
 
 /// Every episode range, in the order `ipiv seeds` prints them.
 pub const EPISODE_RANGES: [SeedRange; 25] = [

@@ -47,81 +47,199 @@ pub enum FaultKind {
 
 crate::names::named_enum!(FaultKind, "fault", "fault model");
 
+/// A number a fault kind takes (`KEY=VALUE`): its key, its default and its rule, written once.
+#[derive(Debug, Clone, Copy)]
+pub struct Param {
+    pub key: &'static str,
+    pub default: f64,
+    /// Why `KEY = value` (read as `v`, finite) is refused, or None.
+    refuse: fn(value: &str, v: f64) -> Option<String>,
+    /// One value, or four joined by `+` (one per dimension), as a quantizing sensor's
+    /// resolution.
+    per_dim: bool,
+}
+
+/// One kind of fault: what it does, the numbers it takes, its schedule and its dimensions.
+#[derive(Debug, Clone, Copy)]
+pub struct KindRow {
+    pub kind: FaultKind,
+    /// What it does while active.
+    pub what: &'static str,
+    /// Its keys with their defaults, as the fault table prints them.
+    pub keys: &'static str,
+    /// The numbers it takes besides `on` and `off`, in the order its spec writes them.
+    pub params: &'static [Param],
+    /// Its default schedule (mean active and inactive steps); None: active from the onset.
+    pub schedule: Option<(f64, f64)>,
+    /// Whether it acts on chosen dimensions (`dims=`) rather than the whole observation.
+    pub dims: bool,
+}
+
+/// The most numbers a kind takes.
+const MAX_PARAMS: usize = 2;
+
+/// A probability per step, `p`, with its default.
+const fn probability(default: f64) -> Param {
+    Param {
+        key: "p",
+        default,
+        refuse: |value, v| {
+            (!(0.0..=1.0).contains(&v))
+                .then(|| format!("p = {value} is a probability, outside [0, 1]"))
+        },
+        per_dim: false,
+    }
+}
+
 impl FaultKind {
-    /// The one table of the fault models: the kind, what it does, its keys with their defaults.
-    pub const TABLE: [(FaultKind, &'static str, &'static str); 10] = [
-        (
-            Self::None,
-            "white noise (`--noise`, σ) on every dimension from the onset (thesis Eq. 5.1)",
-            "–",
-        ),
-        (
-            Self::Bursts,
-            "the white noise only while a burst is active",
-            "on=50, off=100, dims",
-        ),
-        (
-            Self::Bias,
-            "+offset on the chosen dimensions while active (a step at the onset)",
-            "offset=0.1, on, off, dims",
-        ),
-        (
-            Self::Stuck,
-            "the chosen dimensions frozen at their last value before each active period",
-            "on=20, off=100, dims",
-        ),
-        (
-            Self::Dropout,
-            "the chosen dimensions NaN with probability p per step while active",
-            "p=0.1, on, off, dims",
-        ),
-        (
-            Self::Spikes,
-            "±size added with probability p per step and chosen dimension while active",
-            "p=0.02, size=1, on, off, dims",
-        ),
-        (
-            Self::Lost,
-            "the whole observation not published with probability p per step while active (the simulator holds the last command; not on a lockstep clock, which would wait for an answer)",
-            "p=0.1, on, off",
-        ),
-        (
-            Self::Quantized,
-            "the chosen dimensions rounded to a multiple of `res` (one value, or four joined by +, one per dimension); from the onset, so `--warmup 0` for a sensor that quantizes from power-on",
-            "res=0.001, on, off, dims",
-        ),
-        (
-            Self::Late,
-            "the observation of `steps` steps ago, noise included (at an episode's start, the oldest there is)",
-            "steps=1 (1 to 10), on, off",
-        ),
-        (
-            Self::Drift,
-            "+n·rate on the chosen dimensions at the n-th step of an active period (a bias ramp from the onset: 0.0005 drifts 0.1 in 200 steps)",
-            "rate=0.0005 (at most 0.1 per step, either sign), on, off, dims",
-        ),
+    /// The one table of the fault models: a kind's row is all there is to say of it but what it
+    /// does to a reading ([`FaultState::apply`]).
+    pub const TABLE: [KindRow; 10] = [
+        KindRow {
+            kind: Self::None,
+            what: "white noise (`--noise`, σ) on every dimension from the onset (thesis Eq. 5.1)",
+            keys: "–",
+            params: &[],
+            schedule: None,
+            dims: false,
+        },
+        KindRow {
+            kind: Self::Bursts,
+            what: "the white noise only while a burst is active",
+            keys: "on=50, off=100, dims",
+            params: &[],
+            schedule: Some((50.0, 100.0)),
+            dims: true,
+        },
+        KindRow {
+            kind: Self::Bias,
+            what: "+offset on the chosen dimensions while active (a step at the onset)",
+            keys: "offset=0.1, on, off, dims",
+            params: &[Param {
+                key: "offset",
+                default: 0.1,
+                refuse: |value, v| {
+                    (v.abs() > MAX_SIZE)
+                        .then(|| format!("offset = {value} is outside [−{MAX_SIZE}, {MAX_SIZE}]"))
+                },
+                per_dim: false,
+            }],
+            schedule: None,
+            dims: true,
+        },
+        KindRow {
+            kind: Self::Stuck,
+            what: "the chosen dimensions frozen at their last value before each active period",
+            keys: "on=20, off=100, dims",
+            params: &[],
+            schedule: Some((20.0, 100.0)),
+            dims: true,
+        },
+        KindRow {
+            kind: Self::Dropout,
+            what: "the chosen dimensions NaN with probability p per step while active",
+            keys: "p=0.1, on, off, dims",
+            params: &[probability(0.1)],
+            schedule: None,
+            dims: true,
+        },
+        KindRow {
+            kind: Self::Spikes,
+            what: "±size added with probability p per step and chosen dimension while active",
+            keys: "p=0.02, size=1, on, off, dims",
+            params: &[
+                probability(0.02),
+                Param {
+                    key: "size",
+                    default: 1.0,
+                    refuse: |value, v| {
+                        (!(0.0..=MAX_SIZE).contains(&v))
+                            .then(|| format!("size = {value} is outside [0, {MAX_SIZE}]"))
+                    },
+                    per_dim: false,
+                },
+            ],
+            schedule: None,
+            dims: true,
+        },
+        KindRow {
+            kind: Self::Lost,
+            what: "the whole observation not published with probability p per step while active (the simulator holds the last command; not on a lockstep clock, which would wait for an answer)",
+            keys: "p=0.1, on, off",
+            params: &[probability(0.1)],
+            schedule: None,
+            dims: false,
+        },
+        KindRow {
+            kind: Self::Quantized,
+            what: "the chosen dimensions rounded to a multiple of `res` (one value, or four joined by +, one per dimension); from the onset, so `--warmup 0` for a sensor that quantizes from power-on",
+            keys: "res=0.001, on, off, dims",
+            params: &[Param {
+                key: "res",
+                default: 0.001,
+                refuse: |value, v| {
+                    (!(MIN_RES..=MAX_SIZE).contains(&v)).then(|| {
+                        format!("res = {value:?} is not a resolution in [{MIN_RES:e}, {MAX_SIZE}]")
+                    })
+                },
+                per_dim: true,
+            }],
+            schedule: None,
+            dims: true,
+        },
+        KindRow {
+            kind: Self::Late,
+            what: "the observation of `steps` steps ago, noise included (at an episode's start, the oldest there is)",
+            keys: "steps=1 (1 to 10), on, off",
+            params: &[Param {
+                key: "steps",
+                default: 1.0,
+                refuse: |value, v| {
+                    (v.fract() != 0.0 || !(1.0..=f64::from(MAX_LATE)).contains(&v)).then(|| {
+                        format!(
+                            "steps = {value:?}: a late sensor lags a whole number of steps, 1 to {MAX_LATE}"
+                        )
+                    })
+                },
+                per_dim: false,
+            }],
+            schedule: None,
+            dims: false,
+        },
+        KindRow {
+            kind: Self::Drift,
+            what: "+n·rate on the chosen dimensions at the n-th step of an active period (a bias ramp from the onset: 0.0005 drifts 0.1 in 200 steps)",
+            keys: "rate=0.0005 (at most 0.1 per step, either sign), on, off, dims",
+            params: &[Param {
+                key: "rate",
+                default: 0.0005,
+                refuse: |value, v| {
+                    (v.abs() > MAX_RATE).then(|| {
+                        format!("rate = {value} is outside [−{MAX_RATE}, {MAX_RATE}] per step")
+                    })
+                },
+                per_dim: false,
+            }],
+            schedule: None,
+            dims: true,
+        },
     ];
+
+    /// Its row of [`Self::TABLE`].
+    pub fn row(self) -> &'static KindRow {
+        // every kind has its row (checked by a test); the first is none's
+        (Self::TABLE.iter())
+            .find(|r| r.kind == self)
+            .unwrap_or(&Self::TABLE[0])
+    }
 
     /// Every kind's name, in the table's order, as help texts list them: "none, bursts, …
     /// or drift".
     pub fn list() -> String {
-        let names: Vec<&str> = Self::TABLE.iter().map(|(k, _, _)| k.name()).collect();
+        let names: Vec<&str> = Self::TABLE.iter().map(|r| r.kind.name()).collect();
         match names.split_last() {
             Some((last, rest)) => format!("{} or {last}", rest.join(", ")),
             None => String::new(),
-        }
-    }
-
-    /// The keys this kind takes besides `on`, `off` and `dims`.
-    fn keys(self) -> &'static [&'static str] {
-        match self {
-            Self::None | Self::Bursts | Self::Stuck => &[],
-            Self::Bias => &["offset"],
-            Self::Dropout | Self::Lost => &["p"],
-            Self::Spikes => &["p", "size"],
-            Self::Quantized => &["res"],
-            Self::Late => &["steps"],
-            Self::Drift => &["rate"],
         }
     }
 }
@@ -151,15 +269,8 @@ pub struct Fault {
     dims: [bool; 4],
     /// Mean active / inactive period lengths in steps; None: always active from the onset.
     schedule: Option<(f64, f64)>,
-    offset: f64,
-    p: f64,
-    size: f64,
-    /// A quantized sensor's resolution per dimension.
-    res: [f64; 4],
-    /// A late sensor's lag in steps.
-    steps: u32,
-    /// A drift's rate per step.
-    rate: f64,
+    /// The kind's numbers, in its row's order, each per dimension.
+    values: [[f64; 4]; MAX_PARAMS],
 }
 
 impl Default for Fault {
@@ -198,22 +309,39 @@ impl TryFrom<String> for Fault {
 impl Fault {
     /// No fault: the white noise alone.
     pub fn none() -> Self {
+        Self::of(FaultKind::None)
+    }
+
+    /// A fault of `kind` with its row's defaults.
+    fn of(kind: FaultKind) -> Self {
+        let row = kind.row();
+        let mut values = [[0.0; 4]; MAX_PARAMS];
+        for (slot, p) in values.iter_mut().zip(row.params) {
+            *slot = [p.default; 4];
+        }
         Self {
-            kind: FaultKind::None,
+            kind,
             dims: [true; 4],
-            schedule: None,
-            offset: 0.1,
-            p: 0.1,
-            size: 1.0,
-            res: [0.001; 4],
-            steps: 1,
-            rate: 0.0005,
+            schedule: row.schedule,
+            values,
         }
     }
 
     /// The kind.
     pub fn kind(&self) -> FaultKind {
         self.kind
+    }
+
+    /// The value of its number `key` on every dimension (0 for a key its kind does not take).
+    fn per_dim(&self, key: &str) -> [f64; 4] {
+        let slot = self.kind.row().params.iter().position(|p| p.key == key);
+        debug_assert!(slot.is_some(), "{} takes no {key}", self.kind.name());
+        slot.map_or([0.0; 4], |j| self.values[j])
+    }
+
+    /// The value of its number `key`.
+    fn value(&self, key: &str) -> f64 {
+        self.per_dim(key)[0]
     }
 
     /// Whether the white noise reaches dimension `i` at a step where it is on: always,
@@ -223,21 +351,13 @@ impl Fault {
     }
 
     /// Parses `KIND[:KEY=VALUE,…]`, refusing an unknown kind or key, a key the kind does not
-    /// take, a duration below one step, a probability outside [0, 1] and non-finite numbers,
+    /// take, a duration below one step, a number outside its rule and non-finite numbers,
     /// each by name.
     pub fn parse(spec: &str) -> Result<Self> {
         let (name, rest) = spec.trim().split_once(':').unwrap_or((spec.trim(), ""));
         let kind = name.parse::<FaultKind>()?;
-        let mut f = Self {
-            kind,
-            schedule: match kind {
-                FaultKind::Bursts => Some((50.0, 100.0)),
-                FaultKind::Stuck => Some((20.0, 100.0)),
-                _ => None,
-            },
-            p: if kind == FaultKind::Spikes { 0.02 } else { 0.1 },
-            ..Self::none()
-        };
+        let row = kind.row();
+        let mut f = Self::of(kind);
         let (mut on, mut off) = (None, None);
         for pair in crate::spec::pairs(rest) {
             let (key, value) = pair.map_err(|b| match b {
@@ -249,21 +369,30 @@ impl Fault {
             if kind == FaultKind::None {
                 return Err(bad(format!("fault none takes no parameters (got {key:?})")));
             }
-            match (key, kind) {
-                ("dims", FaultKind::Lost) => {
-                    return Err(bad(
-                        "lost takes no dims: the whole observation is lost".to_string()
-                    ))
+            match key {
+                "dims" if !row.dims => {
+                    return Err(bad(format!(
+                        "{} takes no dims: the whole observation is {}",
+                        kind.name(),
+                        kind.name()
+                    )))
                 }
-                ("dims", FaultKind::Late) => {
-                    return Err(bad(
-                        "late takes no dims: the whole observation is late".to_string()
-                    ))
+                "dims" => f.dims = parse_dims(value)?,
+                "on" | "off" => {
+                    let v = finite(key, value)?;
+                    if v < 1.0 {
+                        return Err(bad(format!(
+                            "{key} = {value}: a mean duration is at least 1 step"
+                        )));
+                    }
+                    *if key == "on" { &mut on } else { &mut off } = Some(v);
                 }
-                ("res", FaultKind::Quantized) => f.res = parse_res(value)?,
-                ("steps", FaultKind::Late) => f.steps = parse_steps(value)?,
-                ("dims", _) => f.dims = parse_dims(value)?,
-                _ => f.set_number(key, value, &mut on, &mut off)?,
+                _ => {
+                    let Some(j) = row.params.iter().position(|p| p.key == key) else {
+                        return Err(unknown(row, key));
+                    };
+                    f.values[j] = read(&row.params[j], value)?;
+                }
             }
         }
         f.schedule = match (on, off, f.schedule) {
@@ -276,88 +405,22 @@ impl Fault {
         Ok(f)
     }
 
-    /// A numeric parameter of the fault's kind: `on`, `off` (its schedule's mean durations),
-    /// `p`, `size` or `offset`; any other key is refused, naming the ones the kind takes.
-    fn set_number(
-        &mut self,
-        key: &str,
-        value: &str,
-        on: &mut Option<f64>,
-        off: &mut Option<f64>,
-    ) -> Result<()> {
-        let (kind, f) = (self.kind, self);
-        let known = ["on", "off"].contains(&key) || kind.keys().contains(&key);
-        if !known {
-            let mut keys = vec!["on", "off"];
-            if !matches!(kind, FaultKind::Lost | FaultKind::Late) {
-                keys.push("dims");
-            }
-            keys.extend(kind.keys());
-            return Err(bad(format!(
-                "unknown parameter {key:?} for {} (it takes {})",
-                kind.name(),
-                keys.join(", ")
-            )));
-        }
-        let v: f64 = value
-            .parse()
-            .ok()
-            .filter(|v: &f64| v.is_finite())
-            .ok_or_else(|| bad(format!("{key} = {value:?} is not a finite number")))?;
-        match key {
-            "on" | "off" if v < 1.0 => {
-                return Err(bad(format!(
-                    "{key} = {value}: a mean duration is at least 1 step"
-                )))
-            }
-            "on" => *on = Some(v),
-            "off" => *off = Some(v),
-            "p" if !(0.0..=1.0).contains(&v) => {
-                return Err(bad(format!("p = {value} is a probability, outside [0, 1]")))
-            }
-            "p" => f.p = v,
-            "size" if !(0.0..=MAX_SIZE).contains(&v) => {
-                return Err(bad(format!("size = {value} is outside [0, {MAX_SIZE}]")))
-            }
-            "size" => f.size = v,
-            "rate" if v.abs() > MAX_RATE => {
-                return Err(bad(format!(
-                    "rate = {value} is outside [−{MAX_RATE}, {MAX_RATE}] per step"
-                )))
-            }
-            "rate" => f.rate = v,
-            _ if v.abs() > MAX_SIZE => {
-                return Err(bad(format!(
-                    "offset = {value} is outside [−{MAX_SIZE}, {MAX_SIZE}]"
-                )))
-            }
-            _ => f.offset = v, // "offset", either sign
-        }
-        Ok(())
-    }
-
     /// The canonical spec (every value spelled out), which [`Fault::parse`] reads back.
     pub fn spec(&self) -> String {
-        let mut parts = Vec::new();
         if self.kind == FaultKind::None {
             return "none".into();
         }
+        let row = self.kind.row();
+        let mut parts = Vec::new();
         if let Some((on, off)) = self.schedule {
             parts.push(format!("on={on},off={off}"));
         }
-        match self.kind {
-            FaultKind::Bias => parts.push(format!("offset={}", self.offset)),
-            FaultKind::Dropout | FaultKind::Lost => parts.push(format!("p={}", self.p)),
-            FaultKind::Spikes => parts.push(format!("p={},size={}", self.p, self.size)),
-            FaultKind::Quantized if self.res.iter().all(|&r| r == self.res[0]) => {
-                parts.push(format!("res={}", self.res[0]))
+        for (p, v) in row.params.iter().zip(&self.values) {
+            if p.per_dim && v.iter().any(|&r| r != v[0]) {
+                parts.push(format!("{}={}", p.key, v.map(|r| r.to_string()).join("+")));
+            } else {
+                parts.push(format!("{}={}", p.key, v[0]));
             }
-            FaultKind::Quantized => {
-                parts.push(format!("res={}", self.res.map(|r| r.to_string()).join("+")))
-            }
-            FaultKind::Late => parts.push(format!("steps={}", self.steps)),
-            FaultKind::Drift => parts.push(format!("rate={}", self.rate)),
-            _ => {}
         }
         if self.dims != [true; 4] {
             let names: Vec<&str> = (0..4)
@@ -441,7 +504,7 @@ impl FaultState {
         // this step's observation, as it reaches the fault, joins what a late sensor can report
         if fault.kind == FaultKind::Late {
             self.history.push_back(obs);
-            while self.history.len() > fault.steps as usize + 1 {
+            while self.history.len() > fault.value("steps") as usize + 1 {
                 self.history.pop_front();
             }
         } else {
@@ -449,10 +512,13 @@ impl FaultState {
         }
         if self.active {
             match fault.kind {
-                FaultKind::Bias => dims.for_each(|i| out[i] += fault.offset),
+                FaultKind::Bias => {
+                    let offset = fault.value("offset");
+                    dims.for_each(|i| out[i] += offset)
+                }
                 FaultKind::Drift => {
                     self.drifted = if self.was_active { self.drifted + 1 } else { 1 };
-                    let offset = fault.rate * f64::from(self.drifted);
+                    let offset = fault.value("rate") * f64::from(self.drifted);
                     dims.for_each(|i| out[i] += offset)
                 }
                 FaultKind::Stuck => {
@@ -464,30 +530,28 @@ impl FaultState {
                     }
                 }
                 FaultKind::Dropout => {
-                    if rng.random_bool(fault.p) {
+                    if rng.random_bool(fault.value("p")) {
                         dims.for_each(|i| out[i] = f64::NAN);
                     }
                 }
                 FaultKind::Spikes => {
+                    let (p, size) = (fault.value("p"), fault.value("size"));
                     for i in dims {
-                        if rng.random_bool(fault.p) {
-                            out[i] += if rng.random_bool(0.5) {
-                                fault.size
-                            } else {
-                                -fault.size
-                            };
+                        if rng.random_bool(p) {
+                            out[i] += if rng.random_bool(0.5) { size } else { -size };
                         }
                     }
                 }
                 FaultKind::Lost => {
                     // Nothing of it is seen; NaN for whoever looks anyway.
-                    self.lost = rng.random_bool(fault.p);
+                    self.lost = rng.random_bool(fault.value("p"));
                     if self.lost {
                         out = [f64::NAN; 4];
                     }
                 }
                 FaultKind::Quantized => {
-                    dims.for_each(|i| out[i] = (obs[i] / fault.res[i]).round() * fault.res[i])
+                    let res = fault.per_dim("res");
+                    dims.for_each(|i| out[i] = (obs[i] / res[i]).round() * res[i])
                 }
                 FaultKind::Late => {
                     // the observation `steps` steps ago, or the oldest kept (an episode's start)
@@ -533,43 +597,50 @@ fn bad(m: String) -> Error {
     Error::invalid("fault", m)
 }
 
-/// `res = R` (every dimension) or `R+R+R+R` (one per dimension).
-fn parse_res(value: &str) -> Result<[f64; 4]> {
-    let parts: Vec<&str> = value.split('+').map(str::trim).collect();
+/// A key `row`'s kind does not take, refused naming the ones it takes.
+fn unknown(row: &KindRow, key: &str) -> Error {
+    let mut keys = vec!["on", "off"];
+    if row.dims {
+        keys.push("dims");
+    }
+    keys.extend(row.params.iter().map(|p| p.key));
+    bad(format!(
+        "unknown parameter {key:?} for {} (it takes {})",
+        row.kind.name(),
+        keys.join(", ")
+    ))
+}
+
+/// `key = value` as a finite number.
+fn finite(key: &str, value: &str) -> Result<f64> {
+    (value.trim().parse::<f64>().ok())
+        .filter(|v| v.is_finite())
+        .ok_or_else(|| bad(format!("{key} = {value:?} is not a finite number")))
+}
+
+/// `p`'s value(s), each kept to its rule: one, or four joined by + for a per-dimension number.
+fn read(p: &Param, value: &str) -> Result<[f64; 4]> {
+    let parts: Vec<&str> = if p.per_dim {
+        value.split('+').map(str::trim).collect()
+    } else {
+        vec![value]
+    };
     if parts.len() != 1 && parts.len() != 4 {
         return Err(bad(format!(
-            "res = {value:?}: one resolution, or four joined by + (one per \
-             dimension: {})",
+            "{} = {value:?}: one value, or four joined by + (one per dimension: {})",
+            p.key,
             DIM_NAMES.join(", ")
         )));
     }
-    let mut res = [0.0; 4];
+    let mut out = [0.0; 4];
     for (i, part) in parts.iter().enumerate() {
-        let v: f64 = part
-            .parse()
-            .ok()
-            .filter(|v: &f64| (MIN_RES..=MAX_SIZE).contains(v))
-            .ok_or_else(|| {
-                bad(format!(
-                    "res = {part:?} is not a resolution in [{MIN_RES:e}, {MAX_SIZE}]"
-                ))
-            })?;
-        res[i] = v;
+        let v = finite(p.key, part)?;
+        if let Some(why) = (p.refuse)(part, v) {
+            return Err(bad(why));
+        }
+        out[i] = v;
     }
-    Ok(if parts.len() == 1 { [res[0]; 4] } else { res })
-}
-
-/// `steps = N`: a late sensor's lag.
-fn parse_steps(value: &str) -> Result<u32> {
-    value
-        .parse::<u32>()
-        .ok()
-        .filter(|s| (1..=MAX_LATE).contains(s))
-        .ok_or_else(|| {
-            bad(format!(
-                "steps = {value:?}: a late sensor lags a whole number of steps, 1 to {MAX_LATE}"
-            ))
-        })
+    Ok(if parts.len() == 1 { [out[0]; 4] } else { out })
 }
 
 /// `dims = x+theta…`: the dimensions a fault acts on.
@@ -607,6 +678,33 @@ mod tests {
                 (o, changed, st.active)
             })
             .collect()
+    }
+
+    #[test]
+    fn every_kind_has_one_row_whose_keys_name_its_numbers_and_defaults() {
+        for k in <FaultKind as strum::VariantArray>::VARIANTS {
+            let rows: Vec<_> = FaultKind::TABLE.iter().filter(|r| r.kind == *k).collect();
+            assert_eq!(rows.len(), 1, "{k}");
+            let row = rows[0];
+            assert!(row.params.len() <= MAX_PARAMS, "{k}");
+            for p in row.params {
+                let shown = format!("{}={}", p.key, p.default);
+                assert!(
+                    row.keys.contains(&shown),
+                    "{k}: {shown} not in {:?}",
+                    row.keys
+                );
+                assert!(
+                    (p.refuse)("default", p.default).is_none(),
+                    "{k}: {} refused",
+                    p.key
+                );
+            }
+            assert_eq!(row.keys.contains("dims"), row.dims, "{k}: {:?}", row.keys);
+            // its defaults read back from its own spec
+            let f = Fault::parse(k.name()).unwrap();
+            assert_eq!(Fault::parse(&f.spec()).unwrap(), f, "{k}");
+        }
     }
 
     #[test]
@@ -661,12 +759,9 @@ mod tests {
             ("quantized:res=0", "not a resolution in [1e-9, 10]"),
             ("quantized:res=-0.1", "not a resolution in [1e-9, 10]"),
             ("quantized:res=1e-310", "not a resolution"),
-            ("quantized:res=NaN", "not a resolution"),
+            ("quantized:res=NaN", "res = \"NaN\" is not a finite number"),
             ("quantized:res=1e9", "not a resolution"),
-            (
-                "quantized:res=0.1+0.2",
-                "one resolution, or four joined by +",
-            ),
+            ("quantized:res=0.1+0.2", "one value, or four joined by +"),
             ("quantized:p=0.1", "unknown parameter \"p\" for quantized"),
             ("late:steps=0", "1 to 10"),
             ("late:steps=11", "1 to 10"),

@@ -651,8 +651,8 @@ pub fn markdown(
     s += "\n### Scenarios\n\nThe fault models (`--fault KIND[:KEY=VALUE,…]`, the noise node's `fault` \
           parameter; `on`/`off` are mean period lengths in steps, `dims` a `+`-joined subset of \
           x, x_dot, theta, theta_dot, all by default):\n\n| fault | what it does while active | keys (defaults) |\n|---|---|---|\n";
-    for (name, what, keys) in crate::env::fault::FaultKind::TABLE {
-        let _ = writeln!(s, "| `{name}` | {what} | {keys} |");
+    for row in crate::env::fault::FaultKind::TABLE {
+        let _ = writeln!(s, "| `{}` | {} | {} |", row.kind, row.what, row.keys);
     }
     let epsilons = crate::agent::attack::DEFAULT_EPSILONS.map(|e| e.to_string());
     let _ = write!(
