@@ -325,3 +325,43 @@ fn what_is_where_names_the_layout() {
         assert!(named.contains(&w), "What is where does not name {w}");
     }
 }
+
+/// The kinds a prose list names, from just after `opening` to the first `closing`: words
+/// separated by commas, whitespace and "or".
+fn listed<'a>(text: &'a str, opening: &str, closing: char) -> Vec<&'a str> {
+    let start = text
+        .find(opening)
+        .unwrap_or_else(|| panic!("{opening:?} not found"))
+        + opening.len();
+    let end = start + text[start..].find(closing).unwrap();
+    let mut names: Vec<&str> = text[start..end]
+        .split([',', ' ', '\n'])
+        .map(str::trim)
+        .filter(|w| !w.is_empty() && *w != "or")
+        .collect();
+    names.sort_unstable();
+    names
+}
+
+/// USAGE's lists of the sensor faults name exactly the kinds of the fault table (the CLI's
+/// help and the ROS parameter's description are generated from it).
+#[test]
+fn usage_lists_every_fault_kind_of_the_table_and_no_other() {
+    use ipiv::env::fault::FaultKind;
+    let mut kinds: Vec<&str> = (FaultKind::TABLE.iter())
+        .map(|r| r.kind.name())
+        .filter(|k| *k != "none")
+        .collect();
+    kinds.sort_unstable();
+    let usage = read("docs/USAGE.md");
+    for (opening, closing) in [
+        ("`--fault` adds a sensor fault (", ':'),
+        ("fault.rs (sensor faults beyond it: ", ')'),
+    ] {
+        assert_eq!(
+            listed(&usage, opening, closing),
+            kinds,
+            "docs/USAGE.md after {opening:?}"
+        );
+    }
+}
