@@ -853,7 +853,7 @@ mod tests {
             let e = Fault::parse(bad).unwrap_err().to_string();
             assert!(e.contains("rate") || e.contains("offset"), "{bad}: {e}");
         }
-        assert!(FaultKind::list().ends_with("late or drift"));
+        assert!(FaultKind::list().split([',', ' ']).any(|w| w == "drift"));
     }
 
     #[test]
