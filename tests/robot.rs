@@ -325,6 +325,69 @@ fn the_injectors_faults_reach_the_joint_states_the_policy_reads() {
     );
 }
 
+/// `--respawn` on the robot run: the policy killed outright mid-run is started afresh and the
+/// plant's episodes all end (in sim time the plant waits for the new policy's answer); without
+/// a fresh start left, the run fails naming the node that exited.
+#[test]
+fn a_policy_killed_mid_run_is_started_afresh_with_respawn_and_named_without() {
+    if !in_netns("a_policy_killed_mid_run_is_started_afresh_with_respawn_and_named_without") {
+        return;
+    }
+    for respawn in ["1", "0"] {
+        let run = std::process::Command::new(ipiv())
+            .args(["run", "--plant", "mujoco", "--host-network", "--no-record"])
+            .args([
+                "--sigma",
+                "0.1",
+                "--episodes",
+                "20",
+                "--seed-base",
+                "130040",
+            ])
+            .args(["--timeout-s", "240", "--respawn", respawn])
+            .env("ROS_DOMAIN_ID", "68")
+            .env("RUST_LOG", "warn,rustdds=error")
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let started = std::time::Instant::now();
+        let policy = loop {
+            if let Some(p) = common::child_named(run.id(), "policy") {
+                break p;
+            }
+            assert!(started.elapsed().as_secs() < 60, "no policy started");
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        };
+        // well into the first episodes (the plant waits for the loop to answer first)
+        std::thread::sleep(std::time::Duration::from_secs(4));
+        nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(policy),
+            nix::sys::signal::Signal::SIGKILL,
+        )
+        .unwrap();
+        let out = run.wait_with_output().unwrap();
+        let text = String::from_utf8_lossy(&out.stdout).into_owned()
+            + &String::from_utf8_lossy(&out.stderr);
+        if respawn == "1" {
+            assert!(out.status.success(), "{text}");
+            assert!(
+                text.contains("the policy exited (signal: 9 (SIGKILL)"),
+                "{text}"
+            );
+            assert!(text.contains("started afresh (1 of --respawn 1)"), "{text}");
+            assert!(text.contains("over 20 episode(s)"), "{text}");
+        } else {
+            assert!(!out.status.success(), "{text}");
+            assert!(
+                text.contains("the policy exited during the run")
+                    && text.contains("--respawn N starts it afresh"),
+                "{text}"
+            );
+        }
+    }
+}
+
 /// Two robots, two policies side by side, configured as ROS users configure nodes: one by
 /// `--ros-args -r __ns:=/robot_1 --params-file`, the other by `-r __ns:=/robot_2 -p force:=7.0
 /// -p use_sim_time:=true`;

@@ -345,3 +345,127 @@ impl std::str::FromStr for PlantSpec {
         })
     }
 }
+
+/// dm_control's cart-pole's rail (and the shipped variants'): the slider's range, ±1.8 m.
+pub const DM_CONTROL_HALF_TRAVEL_M: f64 = 1.8;
+
+/// The robot run's own flags (with `--plant`): the rail, and a continuous run with pushes and σ
+/// changed while it runs.
+#[derive(Debug, Clone, clap::Args)]
+pub struct PlantRunArgs {
+    /// With --plant: the cart's travel either side of its 0, metres, which the policy's rail
+    /// guard keeps it inside (`ipiv policy --rail`); 0: no guard. Default: the rail of
+    /// dm_control's cart-pole and of the shipped variants.
+    #[arg(long, value_name = "M", default_value_t = DM_CONTROL_HALF_TRAVEL_M, requires = "mujoco")]
+    pub rail: f64,
+    /// With --plant: one continuous run of this many seconds (sim or wall time, as --clock)
+    /// instead of --episodes: started once, never reset, ended only by a fall.
+    #[arg(long, value_name = "S", requires = "mujoco")]
+    pub continuous_s: Option<f64>,
+    /// With --continuous-s: push the cart every S seconds, alternating sides.
+    #[arg(long, value_name = "S", requires = "continuous_s")]
+    pub push_every_s: Option<f64>,
+    /// The push: a change of the cart's velocity, m/s.
+    #[arg(
+        long,
+        value_name = "V",
+        default_value_t = 0.5,
+        requires = "push_every_s"
+    )]
+    pub push_dv: f64,
+    /// With --plant: set the noise injector's σ at run times, T:S[,T:S…] (seconds:σ), as
+    /// `ros2 param set /ipiv/noise sigma S` does (the plant calls its set_parameters).
+    #[arg(long, value_name = "T:S,...", requires = "mujoco")]
+    pub set_sigma: Option<SigmaSchedule>,
+}
+
+/// σ changes at run times (`--set-sigma`), in time order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SigmaSchedule(pub Vec<(f64, f64)>);
+
+impl std::str::FromStr for SigmaSchedule {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let mut out = Vec::new();
+        for part in s.split(',').filter(|p| !p.trim().is_empty()) {
+            let (t, sigma) = part
+                .split_once(':')
+                .ok_or_else(|| format!("{part:?}: each change is T:S (seconds:σ)"))?;
+            let num = |v: &str, what: &str| {
+                (v.trim().parse::<f64>())
+                    .map_err(|_| format!("{part:?}: {what} {v:?} is not a number"))
+            };
+            let (t, sigma) = (num(t, "the time")?, num(sigma, "σ")?);
+            if !(t.is_finite() && t >= 0.0) {
+                return Err(format!("{part:?}: the time must be ≥ 0 s"));
+            }
+            if let Some(why) = crate::env::noise::sigma_refusal("σ", sigma) {
+                return Err(format!("{part:?}: {why}"));
+            }
+            out.push((t, sigma));
+        }
+        if out.is_empty() {
+            return Err("no change given (T:S[,T:S…])".into());
+        }
+        out.sort_by(|a, b| a.0.total_cmp(&b.0));
+        Ok(Self(out))
+    }
+}
+
+impl PlantRunArgs {
+    /// Checks the numbers, naming the flag.
+    pub fn check(&self) -> anyhow::Result<()> {
+        crate::agent::rail_guard::RailGuard::optional(self.rail).context("--rail")?;
+        for (flag, v) in [
+            ("--continuous-s", self.continuous_s),
+            ("--push-every-s", self.push_every_s),
+        ] {
+            if let Some(v) = v.filter(|v| !(0.02..=86_400.0).contains(v)) {
+                bail!("{flag}: {v} s is not in [0.02, 86400]");
+            }
+        }
+        if !(self.push_dv.is_finite() && self.push_dv.abs() <= 10.0) {
+            bail!("--push-dv: {} m/s is not in [-10, 10]", self.push_dv);
+        }
+        Ok(())
+    }
+
+    /// The plant's flags for these.
+    pub fn plant_flags(&self) -> Vec<String> {
+        let mut f = Vec::new();
+        if let Some(s) = self.continuous_s {
+            f.extend(["--continuous".into(), "--duration-s".into(), s.to_string()]);
+        }
+        if let Some(p) = self.push_every_s {
+            f.extend(["--push-every-s".into(), p.to_string()]);
+            f.extend(["--push-dv".into(), self.push_dv.to_string()]);
+        }
+        if let Some(SigmaSchedule(changes)) = &self.set_sigma {
+            let v: Vec<String> = changes.iter().map(|(t, s)| format!("{t}:{s}")).collect();
+            f.extend(["--set-sigma".into(), v.join(",")]);
+        }
+        f
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_sigma_schedule_reads_in_time_order_and_bad_ones_are_named() {
+        let s: SigmaSchedule = "400:0.1, 200:0.3".parse().unwrap();
+        assert_eq!(s.0, [(200.0, 0.3), (400.0, 0.1)]);
+        for (bad, want) in [
+            ("200", "T:S"),
+            ("x:0.1", "the time \"x\""),
+            ("-1:0.1", "≥ 0 s"),
+            ("10:-0.1", "out of range"),
+            ("10:nan", "out of range"),
+            ("", "no change"),
+        ] {
+            let e = bad.parse::<SigmaSchedule>().unwrap_err();
+            assert!(e.contains(want), "{bad:?}: {e}");
+        }
+    }
+}

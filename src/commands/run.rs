@@ -127,7 +127,7 @@ pub struct RunArgs {
     #[arg(long = "plant", value_name = "mujoco[:MODEL]")]
     pub mujoco: Option<crate::commands::args::PlantSpec>,
     #[command(flatten)]
-    pub robot: crate::commands::robot_run::PlantRunArgs,
+    pub robot: crate::commands::args::PlantRunArgs,
     /// The run plan an `ipiv run` outside the namespace made (the rest of the command line is
     /// then ignored).
     #[arg(long, hide = true)]

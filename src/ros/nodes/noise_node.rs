@@ -69,13 +69,8 @@ pub struct AttackPlan {
 /// `cfg.attack` with the network loaded.
 pub fn run(cfg: &NoiseConfig, attacker: Option<Attacker>) -> Result<()> {
     if let Some(robot) = &cfg.robot {
-        if cfg.attack.is_some() || attacker.is_some() {
-            return Err(crate::error::Error::invalid(
-                "attack",
-                "the robot contract's injector makes no attacks yet (noise and faults only)",
-            ));
-        }
         let settings = crate::ros::nodes::robot_noise::RobotNoiseSettings {
+            attack: cfg.attack.is_some() || attacker.is_some(),
             managed: cfg.managed,
             dds: cfg.dds,
             model: cfg.model,

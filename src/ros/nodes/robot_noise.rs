@@ -53,6 +53,8 @@ impl RobotNoise {
 /// The injector's settings beside its contract (the noise node's config, as it passes them).
 #[derive(Debug, Clone, Copy)]
 pub struct RobotNoiseSettings {
+    /// An attack was asked for (refused: none is offered here yet).
+    pub attack: bool,
     pub managed: bool,
     pub dds: crate::ros::framework::context::DdsOptions,
     pub model: crate::env::noise::NoiseModel,
@@ -65,6 +67,12 @@ pub struct RobotNoiseSettings {
 /// Runs the noise injector on the robot contract until a stop is requested.
 pub fn run(cfg: &RobotNoiseSettings, robot: &RobotNoise) -> Result<()> {
     robot.validate()?;
+    if cfg.attack {
+        return Err(Error::invalid(
+            "attack",
+            "the robot contract's injector makes no attacks yet (noise and faults only)",
+        ));
+    }
     let shared = Arc::new(Mutex::new(Injection {
         model: cfg.model,
         fault: cfg.fault,
