@@ -1169,8 +1169,15 @@ fn the_robot_runs_rail_continuous_run_and_sigma_changes_are_refused_by_name() {
         &["--continuous-s", "--plant"],
     );
     fails_naming(
-        &["run", "--set-sigma", "10:0.3", "--no-record"],
-        &["--set-sigma", "--plant"],
+        &[
+            "run",
+            "--plant",
+            "mujoco",
+            "--set-sigma",
+            "10:0.3",
+            "--no-record",
+        ],
+        &["--set-sigma", "--continuous-s"],
     );
     fails_naming(
         &["run", "--plant", "mujoco", "--push-every-s", "5"],
@@ -1178,12 +1185,24 @@ fn the_robot_runs_rail_continuous_run_and_sigma_changes_are_refused_by_name() {
     );
     for (args, needles) in [
         (
-            &["--set-sigma", "10:-0.3"][..],
+            &["--continuous-s", "60", "--set-sigma", "10:-0.3"][..],
             &["--set-sigma", "\"10:-0.3\"", "out of range"][..],
         ),
         (
-            &["--set-sigma", "soon:0.3"],
+            &["--continuous-s", "60", "--set-sigma", "soon:0.3"],
             &["--set-sigma", "the time \"soon\""],
+        ),
+        (
+            &["--continuous-s", "60", "--set-sigma", "60:0.3"],
+            &["--set-sigma", "at 60 s is not within the run's (60 s"],
+        ),
+        (
+            &["--continuous-s", "600", "--clock", "real-time"],
+            &["--timeout-s 600", "give --timeout-s 780"],
+        ),
+        (
+            &["--fault", "dropout:p=0.1"],
+            &["--fault dropout", "--clock real-time"],
         ),
         (&["--rail=-1"], &["--rail", "rail", "-1 m"]),
         (&["--rail=NaN"], &["--rail", "NaN m"]),

@@ -97,12 +97,13 @@ crate::names::named_enum!(Used, "used", "action source");
 /// Whether a step acted by `used` in `mode` took the alternative to the mode's normal choice
 /// (Table 5.3's "alternative steps", the thesis's "steps using backup/rolling"): the rolling average, the backup, the estimate, or —
 /// in the hybrid — IPIV-DQN, and the model-based controller in the modes that act on the
-/// estimate (model-backup's flagged steps; any such mode's under the plant flag). By name, as
+/// estimate (model-backup's flagged steps; any such mode's under the plant flag or its rail guard). By name, as
 /// the diagnostics carry them.
 pub fn is_alternative(mode: &str, used: &str) -> bool {
     matches!(used, "rolling" | "backup" | "estimate")
         || (mode == "hybrid" && used == "ipiv")
-        || (matches!(mode, "model-backup" | "estimate" | "filtered") && used == "lqr")
+        || (matches!(mode, "model-backup" | "estimate" | "filtered")
+            && matches!(used, "lqr" | "rail"))
 }
 
 /// The hold of the main job (`ipiv run`): a flag stays on 10 steps (0.2 s) after the detector

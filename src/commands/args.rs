@@ -373,9 +373,10 @@ pub struct PlantRunArgs {
         requires = "push_every_s"
     )]
     pub push_dv: f64,
-    /// With --plant: set the noise injector's σ at run times, T:S[,T:S…] (seconds:σ), as
-    /// `ros2 param set /ipiv/noise sigma S` does (the plant calls its set_parameters).
-    #[arg(long, value_name = "T:S,...", requires = "mujoco")]
+    /// With --continuous-s: set the noise injector's σ at run times, T:S[,T:S…] (seconds
+    /// into the run, within it: σ), as `ros2 param set /ipiv/noise sigma S` does (the plant
+    /// calls its set_parameters).
+    #[arg(long, value_name = "T:S,...", requires = "continuous_s")]
     pub set_sigma: Option<SigmaSchedule>,
 }
 
@@ -413,8 +414,9 @@ impl std::str::FromStr for SigmaSchedule {
 }
 
 impl PlantRunArgs {
-    /// Checks the numbers, naming the flag.
-    pub fn check(&self) -> anyhow::Result<()> {
+    /// Checks the numbers, naming the flag; a continuous run on the wall clock (`real_time`)
+    /// must fit in `timeout_s` with the start's 120 s.
+    pub fn check(&self, real_time: bool, timeout_s: u64) -> anyhow::Result<()> {
         crate::agent::rail_guard::RailGuard::optional(self.rail).context("--rail")?;
         for (flag, v) in [
             ("--continuous-s", self.continuous_s),
@@ -426,6 +428,15 @@ impl PlantRunArgs {
         }
         if !(self.push_dv.is_finite() && self.push_dv.abs() <= 10.0) {
             bail!("--push-dv: {} m/s is not in [-10, 10]", self.push_dv);
+        }
+        let length = self.continuous_s.unwrap_or(0.0);
+        if let Some(SigmaSchedule(changes)) = &self.set_sigma {
+            if let Some((t, _)) = changes.iter().find(|(t, _)| !(0.02..length).contains(t)) {
+                bail!("--set-sigma: a change at {t} s is not within the run's ({length} s, from its first period at 0.02 s)");
+            }
+        }
+        if real_time && length + 120.0 > timeout_s as f64 {
+            bail!("--continuous-s {length} on the wall clock does not fit in --timeout-s {timeout_s} with the start's 120 s: give --timeout-s {}", (length + 180.0).ceil());
         }
         Ok(())
     }

@@ -73,10 +73,13 @@ fn refuse_unsupported(a: &RunArgs) -> anyhow::Result<()> {
         bail!("{flag} is not offered with --plant yet (the robot contract's run is noise, policy and plant only)");
     }
     let fault = a.injection.fault;
-    if fault.kind() == crate::env::fault::FaultKind::Lost && a.clock != ClockArg::RealTime {
+    use crate::env::fault::FaultKind;
+    if matches!(fault.kind(), FaultKind::Lost | FaultKind::Dropout) && a.clock != ClockArg::RealTime
+    {
         bail!(
             "--fault {fault} with --plant's sim clock: the plant steps a period once its reading \
-             is answered, and a lost reading gets no answer; use --clock real-time (the plant \
+             is answered, and a lost reading (a dropout's NaN too: the robot contract's policy \
+             drops a reading it cannot read) gets no answer; use --clock real-time (the plant \
              holds the last effort meanwhile)"
         );
     }
@@ -122,7 +125,8 @@ pub fn command(a: RunArgs) -> anyhow::Result<()> {
     let Some(plant) = a.mujoco.clone() else {
         bail!("ipiv run without --plant is the lab's run (crate::commands::run)");
     };
-    a.robot.check()?; // here, before a namespace is made for the run
+    // here, before a namespace is made for the run
+    a.robot.check(a.clock == ClockArg::RealTime, a.timeout_s)?;
     if !a.host_network && !crate::commands::run::in_netns() {
         let args: Vec<_> = std::env::args_os().skip(1).collect();
         // the live view's port bound here, on the host, and relayed inside (as `ipiv run`'s)
@@ -151,7 +155,7 @@ pub fn command(a: RunArgs) -> anyhow::Result<()> {
 /// Runs `a` with the MuJoCo plant `plant` here.
 pub fn run(a: &RunArgs, plant: &PlantSpec) -> anyhow::Result<()> {
     refuse_unsupported(a)?;
-    a.robot.check()?;
+    a.robot.check(a.clock == ClockArg::RealTime, a.timeout_s)?;
     let env = ros_env()?;
     let script = plant_script()?;
     let exe = std::env::current_exe().context("finding the ipiv executable")?;
@@ -217,13 +221,9 @@ pub fn run(a: &RunArgs, plant: &PlantSpec) -> anyhow::Result<()> {
             .map_or("estimate".to_string(), |m| m.name().to_string())
     );
     let plant_child = spawn(&mut plant_cmd, "the MuJoCo plant");
-    let mut respawns = Respawns {
-        left: a.respawn,
-        of: a.respawn,
-    };
     let status = plant_child.and_then(|c| {
         let limit = Duration::from_secs(a.timeout_s);
-        wait_for(c, limit, &stopped, &mut nodes, &mut respawns)
+        wait_for(c, limit, &stopped, &mut nodes, a.respawn)
     });
     for n in &mut nodes {
         stop(&mut n.child);
@@ -360,6 +360,8 @@ struct Supervised<'a> {
     name: &'static str,
     command: Box<dyn Fn() -> Command + 'a>,
     child: Child,
+    /// Its fresh starts so far.
+    respawned: u32,
 }
 
 impl<'a> Supervised<'a> {
@@ -369,20 +371,16 @@ impl<'a> Supervised<'a> {
             name,
             command,
             child,
+            respawned: 0,
         })
     }
 }
 
-/// The fresh starts `--respawn` still allows, of how many.
-struct Respawns {
-    left: u32,
-    of: u32,
-}
-
-/// A node that exited during the run: started afresh while `respawns` allow (its filter and
-/// selector start from power-on; the plant, stepping on answers, waits for it in sim time and
-/// holds the last effort meanwhile on the wall clock), else the run fails naming it.
-fn supervise(nodes: &mut [Supervised], respawns: &mut Respawns) -> anyhow::Result<()> {
+/// A node that exited during the run: started afresh up to `respawn` times each (its filter
+/// and selector start from power-on; a noise injector's streams from the seed base, with the σ
+/// and fault of its command line; the plant holds the last effort meanwhile, and in sim time
+/// sends its reading again for up to 5 s), else the run fails naming it.
+fn supervise(nodes: &mut [Supervised], respawn: u32) -> anyhow::Result<()> {
     for n in nodes {
         let Some(status) = n
             .child
@@ -391,23 +389,21 @@ fn supervise(nodes: &mut [Supervised], respawns: &mut Respawns) -> anyhow::Resul
         else {
             continue;
         };
-        if respawns.left == 0 {
+        if n.respawned >= respawn {
             bail!(
                 "{} exited during the run ({status}){}",
                 n.name,
-                if respawns.of == 0 {
+                if respawn == 0 {
                     "; --respawn N starts it afresh"
                 } else {
                     ", and --respawn's fresh starts are spent"
                 }
             );
         }
-        respawns.left -= 1;
+        n.respawned += 1;
         eprintln!(
-            "ipiv run: {} exited ({status}); started afresh ({} of --respawn {})",
-            n.name,
-            respawns.of - respawns.left,
-            respawns.of
+            "ipiv run: {} exited ({status}); started afresh ({} of --respawn {respawn})",
+            n.name, n.respawned
         );
         n.child = spawn(&mut (n.command)(), n.name)?;
     }
@@ -421,14 +417,14 @@ fn wait_for(
     timeout: Duration,
     stopped: &std::sync::atomic::AtomicBool,
     nodes: &mut [Supervised],
-    respawns: &mut Respawns,
+    respawn: u32,
 ) -> anyhow::Result<std::process::ExitStatus> {
     let started = Instant::now();
     loop {
         if let Some(s) = child.try_wait().context("waiting for the MuJoCo plant")? {
             return Ok(s);
         }
-        if let Err(e) = supervise(nodes, respawns) {
+        if let Err(e) = supervise(nodes, respawn) {
             stop(&mut child);
             return Err(e);
         }
@@ -447,10 +443,14 @@ fn wait_for(
     }
 }
 
-/// SIGTERM (the node stops as on Ctrl-C), then SIGKILL after 5 s.
+/// SIGTERM (the node stops as on Ctrl-C), then SIGKILL after 5 s; nothing for a child already
+/// waited for (its pid may be another process's by now).
 fn stop(child: &mut Child) {
     use nix::sys::signal::{kill, Signal};
     use nix::unistd::Pid;
+    if matches!(child.try_wait(), Ok(Some(_))) {
+        return;
+    }
     let pid = Pid::from_raw(child.id() as i32);
     let _ = kill(pid, Signal::SIGTERM);
     let started = Instant::now();
@@ -539,11 +539,15 @@ fn print_continuous(a: &RunArgs, s: &PlantSummary, secs: f64) {
         let mut got: Vec<u64> = back.iter().flatten().copied().collect();
         got.sort_unstable();
         let never = back.len() - got.len();
-        if let (Some(med), Some(max)) = (got.get(got.len() / 2), got.last()) {
-            println!(
+        match (got.get(got.len() / 2), got.last()) {
+            (Some(med), Some(max)) => println!(
                 "  after a push the θ estimate's error was back under its level before it within {med} decision(s) (median), {max} at most; {never} of {} never within 500",
                 back.len()
-            );
+            ),
+            _ => println!(
+                "  after none of the {} push(es) was the θ estimate's error back under its level before it within 500 decisions",
+                back.len()
+            ),
         }
     }
 }
