@@ -9,6 +9,40 @@ mod common;
 
 use common::{finish, in_netns, interrupt, ipiv, node, peer};
 
+/// `ipiv run --plant mujoco --host-network ARGS` on ROS domain `domain`: its output, and its
+/// stdout and stderr as one text.
+fn robot_run<S: AsRef<std::ffi::OsStr>>(
+    domain: &str,
+    args: impl IntoIterator<Item = S>,
+) -> (std::process::Output, String) {
+    let out = std::process::Command::new(ipiv())
+        .args(["run", "--plant", "mujoco", "--host-network"])
+        .args(args)
+        .env("ROS_DOMAIN_ID", domain)
+        .env("RUST_LOG", "warn,rustdds=error")
+        .output()
+        .unwrap();
+    let text =
+        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+    (out, text)
+}
+
+/// What `ipiv replay BAG --json` scores, segment by segment (its JSON file in `dir`).
+fn replayed_segments(bag: &std::path::Path, dir: &std::path::Path) -> Vec<serde_json::Value> {
+    let replayed = dir.join("replay.json");
+    let r = std::process::Command::new(ipiv())
+        .arg("replay")
+        .arg(bag)
+        .arg("--json")
+        .arg(&replayed)
+        .output()
+        .unwrap();
+    assert!(r.status.success(), "{r:?}");
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&replayed).unwrap()).unwrap();
+    doc["segments"].as_array().unwrap().clone()
+}
+
 fn lines(path: &std::path::Path) -> Vec<serde_json::Value> {
     std::fs::read_to_string(path)
         .unwrap()
@@ -171,24 +205,13 @@ fn the_mujoco_plant_closes_the_loop_through_joint_states_and_effort_commands() {
         .output()
         .unwrap();
     assert!(check.status.success(), "{check:?}");
-    let replayed = dir.path().join("replay.json");
-    let r = std::process::Command::new(ipiv())
-        .arg("replay")
-        .arg(&bag)
-        .arg("--json")
-        .arg(&replayed)
-        .output()
-        .unwrap();
-    assert!(r.status.success(), "{r:?}");
-    let doc: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&replayed).unwrap()).unwrap();
-    let segments = doc["segments"].as_array().unwrap();
+    let segments = replayed_segments(&bag, dir.path());
     let scored: Vec<u64> = segments
         .iter()
         .map(|g| g["ret"].as_u64().unwrap())
         .collect();
-    assert_eq!(scored, returns, "{doc}");
-    for g in segments {
+    assert_eq!(scored, returns, "{segments:?}");
+    for g in &segments {
         assert_eq!(
             g["with_truth"], g["decisions"],
             "every decision's truth: {g}"
@@ -209,32 +232,28 @@ fn a_continuous_run_holds_through_pushes_and_a_sigma_change_at_run_time() {
     }
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("run.json");
-    let out = std::process::Command::new(ipiv())
-        .args(["run", "--plant", "mujoco", "--host-network", "--no-record"])
-        .args([
+    let (out, text) = robot_run(
+        "66",
+        [
+            "--no-record",
             "--sigma",
             "0.1",
             "--continuous-s",
             "20",
             "--push-every-s",
             "5",
-        ])
-        .args([
             "--push-dv",
             "0.6",
             "--set-sigma",
             "10:0.2",
             "--seed-base",
             "130010",
-        ])
-        .args(["--timeout-s", "240", "--json"])
-        .arg(&json)
-        .env("ROS_DOMAIN_ID", "66")
-        .env("RUST_LOG", "warn,rustdds=error")
-        .output()
-        .unwrap();
-    let text =
-        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+            "--timeout-s",
+            "240",
+            "--json",
+            json.to_str().unwrap(),
+        ],
+    );
     assert!(out.status.success(), "{text}");
     let s: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
@@ -282,42 +301,33 @@ fn the_injectors_faults_reach_the_joint_states_the_policy_reads() {
     }
     let dir = tempfile::tempdir().unwrap();
     let bag = dir.path().join("bag");
-    let out = std::process::Command::new(ipiv())
-        .args(["run", "--plant", "mujoco", "--host-network", "--sigma", "0"])
-        .args(["--fault", "bias:offset=0.02,dims=theta", "--episodes", "2"])
-        .args(["--seed-base", "130030", "--timeout-s", "240", "--record"])
-        .arg(&bag)
-        .env("ROS_DOMAIN_ID", "67")
-        .env("RUST_LOG", "warn,rustdds=error")
-        .output()
-        .unwrap();
-    let text =
-        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+    let bag_dir = bag.to_str().unwrap();
+    let (out, text) = robot_run(
+        "67",
+        [
+            "--sigma",
+            "0",
+            "--fault",
+            "bias:offset=0.02,dims=theta",
+            "--episodes",
+            "2",
+            "--seed-base",
+            "130030",
+            "--timeout-s",
+            "240",
+            "--record",
+            bag_dir,
+        ],
+    );
     assert!(out.status.success(), "{text}");
-    let replayed = dir.path().join("replay.json");
-    let r = std::process::Command::new(ipiv())
-        .arg("replay")
-        .arg(&bag)
-        .arg("--json")
-        .arg(&replayed)
-        .output()
-        .unwrap();
-    assert!(r.status.success(), "{r:?}");
-    let doc: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&replayed).unwrap()).unwrap();
-    let segments = doc["segments"].as_array().unwrap();
-    assert!(!segments.is_empty(), "{doc}");
-    for g in segments {
+    let segments = replayed_segments(&bag, dir.path());
+    assert!(!segments.is_empty(), "no segment replayed");
+    for g in &segments {
         assert!(g["decisions"].as_u64().unwrap() > 0, "{g}");
         assert_eq!(g["with_truth"], g["decisions"], "{g}");
         assert_eq!(g["clean"], 0, "every reading carries the bias: {g}");
     }
-    let lost = std::process::Command::new(ipiv())
-        .args(["run", "--plant", "mujoco", "--host-network", "--no-record"])
-        .args(["--fault", "lost:p=0.1"])
-        .output()
-        .unwrap();
-    let said = String::from_utf8_lossy(&lost.stderr);
+    let (lost, said) = robot_run("67", ["--no-record", "--fault", "lost:p=0.1"]);
     assert!(!lost.status.success(), "{said}");
     assert!(
         said.contains("--fault lost") && said.contains("--clock real-time"),
