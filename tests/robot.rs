@@ -398,6 +398,49 @@ fn a_policy_killed_mid_run_is_started_afresh_with_respawn_and_named_without() {
     }
 }
 
+/// `launch_scripts/ipiv_robot.launch.py`'s processes, as `ros2 launch` would start them (ROS 2's
+/// `launch` package is not on PyPI, so `tests/launch_standin.py` stands in for it, running the
+/// command lines the file describes): the plant's two episodes are balanced and every reading
+/// answered, and the launch ends with the plant.
+#[test]
+fn the_robot_launch_files_processes_close_the_loop() {
+    if !in_netns("the_robot_launch_files_processes_close_the_loop") {
+        return;
+    }
+    let env = std::env::var("IPIV_ROS_ENV").unwrap();
+    let root = env!("CARGO_MANIFEST_DIR");
+    let out = std::process::Command::new("bash")
+        .arg("-c")
+        .arg(r#"source "$0" && exec python "$@""#)
+        .arg(&env)
+        .arg(format!("{root}/tests/launch_standin.py"))
+        .arg(format!("{root}/launch_scripts/ipiv_robot.launch.py"))
+        .arg(format!("ipiv:={}", ipiv().display()))
+        .args(["python:=python", "episodes:=2", "seed_base:=130050"])
+        .env("ROS_DOMAIN_ID", "69")
+        .env("RUST_LOG", "warn,rustdds=error")
+        .output()
+        .unwrap();
+    let text =
+        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{text}");
+    assert!(
+        text.contains("launch_standin: mujoco_plant exited with 0"),
+        "{text}"
+    );
+    let summary: serde_json::Value = text
+        .lines()
+        .find(|l| l.starts_with("{\"model\""))
+        .map(|l| serde_json::from_str(l).unwrap())
+        .unwrap_or_else(|| panic!("no plant summary in:\n{text}"));
+    assert_eq!(
+        (summary["steps"].as_u64(), summary["falls"].as_u64()),
+        (Some(1000), Some(0)),
+        "{summary}"
+    );
+    assert_eq!(summary["no_answer"], 0, "{summary}");
+}
+
 /// Two robots, two policies side by side, configured as ROS users configure nodes: one by
 /// `--ros-args -r __ns:=/robot_1 --params-file`, the other by `-r __ns:=/robot_2 -p force:=7.0
 /// -p use_sim_time:=true`;
