@@ -859,7 +859,7 @@ mod tests {
         PiController::new(
             Policy::new(net(Algo::Ipiv)),
             None,
-            SelectionConfig::thesis(Mode::Estimate, 1e-6),
+            SelectionConfig::thesis(Mode::Estimate, 1e-6).unwrap(),
             Some(KalmanFilter::adaptive(Model::Learned)),
         )
         .unwrap()
@@ -944,7 +944,8 @@ mod tests {
             crate::agent::selection::SelectionConfig::thesis(
                 crate::agent::selection::Mode::None,
                 1e-6,
-            ),
+            )
+            .unwrap(),
             None,
         )
         .unwrap();

@@ -368,7 +368,7 @@ pub fn calibrate(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::agent::selection::{ActionSelector, Mode, SelectionConfig, Selector};
+    use crate::agent::selection::{ActionSelector, Mode, SelectionParts, Selector};
     use crate::agent::QNetwork;
     use crate::config::{Algo, Config};
     use candle_nn::VarMap;
@@ -414,9 +414,9 @@ mod tests {
         for setting in [b.quantile, b.motion] {
             assert!(setting.false_alarm_rate <= 0.05, "{setting:?}");
             assert!(setting.false_alarm_rate > 0.0, "{setting:?}");
-            let mut cfg = SelectionConfig::thesis(Mode::None, setting.ais);
+            let mut cfg = SelectionParts::thesis(Mode::None, setting.ais);
             cfg.statistic = setting.statistic;
-            let mut sel = Selector::new(cfg).unwrap();
+            let mut sel = Selector::new(cfg.build().unwrap()).unwrap();
             let (mut flagged, mut steps) = (0usize, 0usize);
             for k in 0..c.episodes {
                 sel.reset();

@@ -43,18 +43,18 @@ impl PiController {
                 "not an IPIV network (it has no interval head)",
             ));
         }
-        if cfg.mode.needs_backup() && backup.is_none() {
+        if cfg.mode().needs_backup() && backup.is_none() {
             return Err(Error::invalid(
                 "backup model",
-                format!("mode {} needs a vanilla network", cfg.mode),
+                format!("mode {} needs a vanilla network", cfg.mode()),
             ));
         }
-        if cfg.mode.needs_estimate() && filter.is_none() {
+        if cfg.mode().needs_estimate() && filter.is_none() {
             return Err(Error::invalid(
                 "estimator",
                 format!(
                     "mode {} acts on a state estimate, which needs the observation noise model the Kalman filter assumes (kind, σ, warm-up)",
-                    cfg.mode
+                    cfg.mode()
                 ),
             ));
         }
@@ -216,7 +216,7 @@ mod tests {
         let noise = NoiseModel::new(NoiseKind::Uniform, 0.3, 0).unwrap();
         let mut obs_rng = stream(7, Stream::Noise);
         let filter = || Some(KalmanFilter::new(crate::control::Model::Nonlinear, noise));
-        let cfg = |mode| SelectionConfig::thesis(mode, f64::MAX);
+        let cfg = |mode| SelectionConfig::thesis(mode, f64::MAX).unwrap();
         // `filtered` always acts on the estimate; `none` never does.
         let mut filtered = PiController::new(ipiv.clone(), None, cfg(Mode::Filtered), filter())
             .unwrap()

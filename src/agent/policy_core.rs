@@ -208,7 +208,7 @@ pub(crate) fn untrained_controller(
     PiController::new(
         crate::agent::Policy::new(net),
         None,
-        crate::agent::selection::SelectionConfig::thesis(mode, 1e9),
+        crate::agent::selection::SelectionConfig::thesis(mode, 1e9).unwrap(),
         filter,
     )
     .unwrap()

@@ -111,10 +111,12 @@ pub fn is_alternative(mode: &str, used: &str) -> bool {
 /// 3, 5, 10, 20 and 50 on seeds 5000–5099, which no reported figure uses).
 pub const MAIN_JOB_HOLD: u32 = 10;
 
-/// The parameters of a selector.
+/// The parameters of a selector as they are written (a file, a run plan, the command line, a
+/// ROS parameter): checked into a [`SelectionConfig`] by [`SelectionParts::build`], the one
+/// place their rules are written.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct SelectionConfig {
+pub struct SelectionParts {
     pub mode: Mode,
     /// Acceptable interval size, raw Q units: the threshold of `statistic`.
     pub ais: f64,
@@ -133,8 +135,8 @@ pub struct SelectionConfig {
     pub blend: f64,
 }
 
-impl SelectionConfig {
-    /// The thesis's parameters for `mode` at `ais`.
+impl SelectionParts {
+    /// The thesis's parameters for `mode` at `ais`, unchecked.
     pub fn thesis(mode: Mode, ais: f64) -> Self {
         Self {
             mode,
@@ -147,8 +149,8 @@ impl SelectionConfig {
         }
     }
 
-    /// Checks every field, naming the first bad one.
-    pub fn validate(&self) -> Result<()> {
+    /// The selector's parameters, each checked, the first bad one named.
+    pub fn build(self) -> Result<SelectionConfig> {
         crate::agent::detector::check_ais("ais", self.ais)?;
         if self.window > crate::env::MAX_EPISODE_STEPS as usize {
             return Err(Error::invalid(
@@ -172,7 +174,82 @@ impl SelectionConfig {
                 format!("{} (must be in [0, 1])", crate::error::shown(self.blend)),
             ));
         }
-        Ok(())
+        Ok(SelectionConfig { parts: self })
+    }
+}
+
+/// The parameters of a selector, valid by construction: built by [`SelectionParts::build`]
+/// (or [`SelectionConfig::thesis`]) and read back from text through it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "SelectionParts", into = "SelectionParts")]
+pub struct SelectionConfig {
+    parts: SelectionParts,
+}
+
+impl TryFrom<SelectionParts> for SelectionConfig {
+    type Error = Error;
+    fn try_from(p: SelectionParts) -> Result<Self> {
+        p.build()
+    }
+}
+
+impl From<SelectionConfig> for SelectionParts {
+    fn from(c: SelectionConfig) -> Self {
+        c.parts
+    }
+}
+
+impl SelectionConfig {
+    /// The thesis's parameters for `mode` at `ais` (refused unless `ais` is one).
+    pub fn thesis(mode: Mode, ais: f64) -> Result<Self> {
+        SelectionParts::thesis(mode, ais).build()
+    }
+
+    /// Its parameters, to change some and build again.
+    pub fn parts(&self) -> SelectionParts {
+        self.parts
+    }
+
+    /// The same in mode `mode` (every mode takes every valid setting).
+    pub fn with_mode(self, mode: Mode) -> Self {
+        Self {
+            parts: SelectionParts { mode, ..self.parts },
+        }
+    }
+
+    /// The same with hold `hold` (every hold is valid).
+    pub fn with_hold(self, hold: u32) -> Self {
+        Self {
+            parts: SelectionParts { hold, ..self.parts },
+        }
+    }
+
+    pub fn mode(&self) -> Mode {
+        self.parts.mode
+    }
+
+    pub fn ais(&self) -> f64 {
+        self.parts.ais
+    }
+
+    pub fn statistic(&self) -> Statistic {
+        self.parts.statistic
+    }
+
+    pub fn hold(&self) -> u32 {
+        self.parts.hold
+    }
+
+    pub fn backup_after(&self) -> u32 {
+        self.parts.backup_after
+    }
+
+    pub fn window(&self) -> usize {
+        self.parts.window
+    }
+
+    pub fn blend(&self) -> f64 {
+        self.parts.blend
     }
 }
 
@@ -277,16 +354,15 @@ pub struct Selector {
 }
 
 impl Selector {
-    /// A validated selector.
+    /// A selector on `cfg` (valid by construction).
     pub fn new(cfg: SelectionConfig) -> Result<Self> {
-        cfg.validate()?;
         Ok(Self {
             cfg,
-            detector: Detector::new(cfg.statistic, cfg.ais),
+            detector: Detector::new(cfg.statistic(), cfg.ais()),
             since_fired: None,
             since_noise: None,
             consecutive: 0,
-            history: VecDeque::with_capacity(cfg.window),
+            history: VecDeque::with_capacity(cfg.window()),
             forced: false,
             vetoed: false,
         })
@@ -294,7 +370,7 @@ impl Selector {
 
     /// The selection mode.
     pub fn mode(&self) -> Mode {
-        self.cfg.mode
+        self.cfg.mode()
     }
 
     /// Makes the next step fire (and the flag hold from there): its observation is known to
@@ -318,7 +394,7 @@ impl Selector {
             return *q;
         }
         let n = self.history.len() as f32;
-        let w = self.cfg.blend as f32;
+        let w = self.cfg.blend() as f32;
         std::array::from_fn(|i| {
             let avg = self.history.iter().map(|m| m[i]).sum::<f32>() / n;
             w * avg + (1.0 - w) * q[i]
@@ -356,13 +432,13 @@ impl ActionSelector for Selector {
         };
         self.since_fired = since(self.since_fired, fired);
         self.since_noise = since(self.since_noise, noise_fired);
-        let held = |n: Option<u32>| n.is_some_and(|n| n <= self.cfg.hold);
+        let held = |n: Option<u32>| n.is_some_and(|n| n <= self.cfg.hold());
         // `acting`: the network doubts (its detector fired within the hold) — what the
         // action follows; `flagged`: the same, less what the estimator took for a clean sensor
         let (acting, flagged) = (held(self.since_fired), held(self.since_noise));
         self.consecutive = if acting { self.consecutive + 1 } else { 0 };
-        let backup_due = self.consecutive > self.cfg.backup_after;
-        let mode = self.cfg.mode;
+        let backup_due = self.consecutive > self.cfg.backup_after();
+        let mode = self.cfg.mode();
         let (action, used) = match (acting, mode) {
             (_, Mode::Filtered) | (true, Mode::Estimate) => {
                 (argmax(&other(Alternative::Estimate)?), Used::Estimate)
@@ -378,7 +454,7 @@ impl ActionSelector for Selector {
                 (argmax(&self.rolling_q(&eval.q)), Used::Rolling)
             }
         };
-        if self.history.len() == self.cfg.window {
+        if self.history.len() == self.cfg.window() {
             self.history.pop_front();
         }
         self.history
@@ -389,8 +465,8 @@ impl ActionSelector for Selector {
             lower,
             upper,
             width,
-            ais: self.cfg.ais,
-            detector: self.cfg.statistic,
+            ais: self.cfg.ais(),
+            detector: self.cfg.statistic(),
             statistic,
             fired,
             flagged,
@@ -430,7 +506,7 @@ mod tests {
     }
 
     fn run(mode: Mode, steps: &[Evaluation]) -> Vec<Decision> {
-        let mut s = Selector::new(SelectionConfig::thesis(mode, 10.0)).unwrap();
+        let mut s = Selector::new(SelectionConfig::thesis(mode, 10.0).unwrap()).unwrap();
         steps
             .iter()
             .map(|e| s.select(e, &mut |_| Ok([0.0, 1.0])).unwrap()) // backup always says 1
@@ -464,7 +540,7 @@ mod tests {
 
     #[test]
     fn the_flag_is_strictly_wider_than_the_ais_on_any_action() {
-        let mut s = Selector::new(SelectionConfig::thesis(Mode::None, 10.0)).unwrap();
+        let mut s = Selector::new(SelectionConfig::thesis(Mode::None, 10.0).unwrap()).unwrap();
         let at = Evaluation {
             q: [0.0; 2],
             interval: Some(([0.0, 0.0], [10.0, 3.0])),
@@ -490,7 +566,7 @@ mod tests {
         );
         assert_eq!((d[1].used, d[1].action), (Used::Rolling, 0));
         // and the backup network is never consulted in rolling mode
-        let mut s = Selector::new(SelectionConfig::thesis(Mode::Rolling, 10.0)).unwrap();
+        let mut s = Selector::new(SelectionConfig::thesis(Mode::Rolling, 10.0).unwrap()).unwrap();
         for _ in 0..10 {
             s.select(&ev([0.0, 1.0], [0.0, 1.0], 50.0), &mut |_| unreachable!())
                 .unwrap();
@@ -499,10 +575,10 @@ mod tests {
 
     #[test]
     fn rolling_window_averages_w_previous_steps() {
-        let mut cfg = SelectionConfig::thesis(Mode::Rolling, 10.0);
+        let mut cfg = SelectionParts::thesis(Mode::Rolling, 10.0);
         cfg.window = 2;
         cfg.blend = 1.0;
-        let mut s = Selector::new(cfg).unwrap();
+        let mut s = Selector::new(cfg.build().unwrap()).unwrap();
         for mid in [[0.0, 0.0], [4.0, 0.0], [0.0, 2.0]] {
             s.select(&ev(mid, mid, 1.0), &mut |_| unreachable!())
                 .unwrap();
@@ -534,9 +610,9 @@ mod tests {
             ev([1.0, 0.0], [1.0, 0.0], 20.0),
             ev([1.0, 0.0], [1.0, 0.0], 5.0),
         );
-        let mut cfg = SelectionConfig::thesis(Mode::Estimate, 10.0);
+        let mut cfg = SelectionParts::thesis(Mode::Estimate, 10.0);
         cfg.hold = 2;
-        let mut s = Selector::new(cfg).unwrap();
+        let mut s = Selector::new(cfg.build().unwrap()).unwrap();
         let mut step = |e: &Evaluation, veto: bool, force: bool| {
             if veto {
                 s.veto();
@@ -571,7 +647,7 @@ mod tests {
             ev([1.0, 0.0], [1.0, 0.0], 20.0),
             ev([1.0, 0.0], [1.0, 0.0], 5.0),
         );
-        let mut s = Selector::new(SelectionConfig::thesis(Mode::Estimate, 10.0)).unwrap();
+        let mut s = Selector::new(SelectionConfig::thesis(Mode::Estimate, 10.0).unwrap()).unwrap();
         s.force_flag();
         let d = s.select(&wide, &mut |_| Ok([0.0, 1.0])).unwrap();
         assert!(d.fired && d.flagged);
@@ -593,7 +669,7 @@ mod tests {
             ),
             (Mode::Filtered, [Used::Estimate; 4]),
         ] {
-            let mut s = Selector::new(SelectionConfig::thesis(mode, 10.0)).unwrap();
+            let mut s = Selector::new(SelectionConfig::thesis(mode, 10.0).unwrap()).unwrap();
             let d: Vec<Decision> = steps
                 .iter()
                 .map(|e| {
@@ -618,7 +694,7 @@ mod tests {
             ev([1.0, 0.0], [1.0, 0.0], 20.0),
             ev([1.0, 0.0], [1.0, 0.0], 5.0),
         );
-        let mut s = Selector::new(SelectionConfig::thesis(Mode::Hybrid, 10.0)).unwrap();
+        let mut s = Selector::new(SelectionConfig::thesis(Mode::Hybrid, 10.0).unwrap()).unwrap();
         let d: Vec<Decision> = [narrow, wide, narrow]
             .iter()
             .map(|e| {
@@ -649,9 +725,9 @@ mod tests {
             ev([1.0, 0.0], [1.0, 0.0], 20.0),
             ev([1.0, 0.0], [1.0, 0.0], 5.0),
         );
-        let mut cfg = SelectionConfig::thesis(Mode::None, 10.0);
+        let mut cfg = SelectionParts::thesis(Mode::None, 10.0);
         cfg.hold = 2;
-        let mut s = Selector::new(cfg).unwrap();
+        let mut s = Selector::new(cfg.build().unwrap()).unwrap();
         let flags: Vec<bool> = [narrow, wide, narrow, narrow, narrow, wide, narrow]
             .iter()
             .map(|e| s.select(e, &mut |_| unreachable!()).unwrap().flagged)
@@ -667,7 +743,8 @@ mod tests {
             ev([1.0, 0.0], [1.0, 0.0], 20.0),
             ev([1.0, 0.0], [1.0, 0.0], 5.0),
         );
-        let mut s = Selector::new(SelectionConfig::thesis(Mode::ModelBackup, 10.0)).unwrap();
+        let mut s =
+            Selector::new(SelectionConfig::thesis(Mode::ModelBackup, 10.0).unwrap()).unwrap();
         let got: Vec<(Used, usize, bool)> = [narrow, wide, narrow]
             .iter()
             .map(|e| {
@@ -692,7 +769,7 @@ mod tests {
 
     #[test]
     fn reset_forgets_count_and_history() {
-        let mut s = Selector::new(SelectionConfig::thesis(Mode::Backup, 10.0)).unwrap();
+        let mut s = Selector::new(SelectionConfig::thesis(Mode::Backup, 10.0).unwrap()).unwrap();
         for _ in 0..3 {
             s.select(&ev([1.0, 0.0], [1.0, 0.0], 20.0), &mut |_| Ok([0.0, 1.0]))
                 .unwrap();
@@ -706,11 +783,24 @@ mod tests {
 
     #[test]
     fn bad_parameters_and_names_are_rejected_by_name() {
-        let mut c = SelectionConfig::thesis(Mode::None, 0.0);
-        assert!(Selector::new(c).unwrap_err().to_string().contains("ais"));
+        let mut c = SelectionParts::thesis(Mode::None, 0.0);
+        assert!(c.build().unwrap_err().to_string().contains("ais"));
         c.ais = 40.0;
         c.window = 0;
-        assert!(Selector::new(c).unwrap_err().to_string().contains("window"));
+        assert!(c.build().unwrap_err().to_string().contains("window"));
+        c.window = 1;
+        c.blend = 1.5;
+        assert!(c.build().unwrap_err().to_string().contains("blend"));
+        // read from text through the same rules
+        let text = r#"{"mode":"none","ais":-1,"backup_after":3,"window":1,"blend":0.5}"#;
+        let e = serde_json::from_str::<SelectionConfig>(text)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("ais"), "{e}");
+        let good = SelectionConfig::thesis(Mode::Rolling, 2.5).unwrap();
+        let back: SelectionConfig =
+            serde_json::from_str(&serde_json::to_string(&good).unwrap()).unwrap();
+        assert_eq!(back, good);
         assert!("rolling-avg"
             .parse::<Mode>()
             .unwrap_err()
@@ -724,7 +814,7 @@ mod tests {
 
     #[test]
     fn a_network_without_intervals_is_an_error_not_a_panic() {
-        let mut s = Selector::new(SelectionConfig::thesis(Mode::None, 10.0)).unwrap();
+        let mut s = Selector::new(SelectionConfig::thesis(Mode::None, 10.0).unwrap()).unwrap();
         let e = Evaluation {
             q: [0.0; 2],
             interval: None,

@@ -8,7 +8,7 @@ use anyhow::{bail, Context};
 
 use crate::agent::calibration::AisRule;
 use crate::agent::detector::Statistic;
-use crate::agent::selection::{Mode, SelectionConfig};
+use crate::agent::selection::{Mode, SelectionConfig, SelectionParts};
 use crate::agent::Checkpoint;
 use crate::config::Algo;
 use crate::env::noise::{NoiseKind, DEFAULT_WARMUP};
@@ -74,18 +74,18 @@ impl SelectionArgs {
         ckpt: Option<&Checkpoint>,
     ) -> anyhow::Result<SelectionConfig> {
         let (statistic, ais) = self.detector.detector(ckpt)?;
-        let cfg = SelectionConfig {
+        Ok(SelectionParts {
             statistic,
             hold: self.detector.hold.unwrap_or(0),
             ..self.config(mode, ais)
-        };
-        cfg.validate()?;
-        Ok(cfg)
+        }
+        .build()?)
     }
 
-    /// The selection for `mode` at single-step threshold `ais`.
-    pub fn config(&self, mode: Mode, ais: f64) -> SelectionConfig {
-        SelectionConfig {
+    /// The selection's parts for `mode` at single-step threshold `ais` (checked as they are
+    /// built).
+    pub fn config(&self, mode: Mode, ais: f64) -> SelectionParts {
+        SelectionParts {
             mode,
             ais,
             statistic: Statistic::Widest,

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context as _};
 
-use crate::agent::selection::{Mode, SelectionConfig};
+use crate::agent::selection::{Mode, SelectionParts};
 use crate::agent::PiController;
 use crate::bag::reader::{self, Bag, Value};
 use crate::bag::replay;
@@ -556,9 +556,9 @@ fn redecide(a: &ReplayArgs, bag: &Bag, m: &replay::Metrics) -> anyhow::Result<Re
         Some(vanilla.policy()),
         {
             // K, W, w and the hold as recorded (unless --hold is given).
-            let mut sel = SelectionConfig {
+            let mut sel = SelectionParts {
                 statistic,
-                ..SelectionConfig::thesis(mode, ais)
+                ..SelectionParts::thesis(mode, ais)
             };
             if let Some(d) = &m.last {
                 sel.backup_after = d.backup_after;
@@ -569,8 +569,7 @@ fn redecide(a: &ReplayArgs, bag: &Bag, m: &replay::Metrics) -> anyhow::Result<Re
             if let Some(h) = a.detector.hold {
                 sel.hold = h;
             }
-            sel.validate()?;
-            sel
+            sel.build()?
         },
         Some(a.estimator.filter()?),
     )?

@@ -275,7 +275,7 @@ fn scenarios(mut a: EvalArgs) -> anyhow::Result<()> {
     println!(
         "Noise nobody announces: ipiv {} (hold {}), in {:.1} s. {}\n\n{}\n\n{}\n{}\n{}",
         ipiv.source.display(),
-        selection.hold,
+        selection.hold(),
         started.elapsed().as_secs_f64(),
         crate::experiments::scenarios::note(a.seeds, a.seed_base),
         crate::seed_register::describe(a.seed_base..a.seed_base + a.seeds),
@@ -331,7 +331,8 @@ fn checkpoints(
     let ipiv = load(ipiv, &a.ipiv, Algo::Ipiv)?;
     let selection = match &ipiv {
         Some(c) => a.selection.resolve(Mode::None, Some(c))?,
-        None => a.selection.config(Mode::None, f64::NAN), // unused: no IPIV method
+        // unused (no IPIV method), but a valid one all the same
+        None => a.selection.config(Mode::None, f64::MAX).build()?,
     };
     Ok((vanilla, sa_dqn, ipiv, selection))
 }
@@ -534,7 +535,7 @@ fn attacked(
         println!(
             "Per-step detection of the attacked steps against the same steps of the same seeds' clean episodes, on {}'s episodes: ROC area per ε (the intervals' statistic is {})\n\n{}",
             attacks::PIPELINE.name(),
-            cfg.selection.statistic,
+            cfg.selection.statistic(),
             attacks::roc_table(&areas)
         );
     }
@@ -555,7 +556,7 @@ fn eval_heading(
     episodes: usize,
     elapsed_s: f64,
 ) -> String {
-    let ais = selection.ais;
+    let ais = selection.ais();
     let names = |c: &Option<Checkpoint>| {
         c.as_ref()
             .map_or("–".into(), |c| c.source.display().to_string())
@@ -583,7 +584,7 @@ fn eval_heading(
             format!(
                 "AIS {} on the {} statistic, K {}, W {}, w {}",
                 crate::error::shown((ais * 100.0).round() / 100.0),
-                selection.statistic,
+                selection.statistic(),
                 a.selection.backup_after,
                 a.selection.window,
                 crate::error::shown(a.selection.blend)

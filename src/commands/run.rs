@@ -367,11 +367,11 @@ fn attack_plan(
             policy.controller.name()
         );
     }
-    if spec.kind == Kind::Pipeline && !selection.mode.needs_estimate() {
+    if spec.kind == Kind::Pipeline && !selection.mode().needs_estimate() {
         anyhow::bail!(
             "--attack {}: the pipeline attack copies a policy that acts on its filter's estimate, and mode {} does not (use an estimate mode, such as the default)",
             spec.spec(),
-            selection.mode
+            selection.mode()
         );
     }
     let vanilla =
@@ -388,8 +388,8 @@ fn attack_plan(
         },
         scale,
         watched: Some(Watched {
-            statistic: selection.statistic,
-            ais: selection.ais,
+            statistic: selection.statistic(),
+            ais: selection.ais(),
         }),
     })
 }
@@ -581,7 +581,7 @@ fn launch_and_print(plan: &RunPlan, plan_file: &std::path::Path) -> anyhow::Resu
             path,
             &RunReport {
                 sigma: p.noise.model.sigma(),
-                mode: p.policy.selection.mode.name().to_string(),
+                mode: p.policy.selection.mode().name().to_string(),
                 episodes: episodes
                     .map(|(k, o)| EpisodeReport::run(*k, seed(*k), o))
                     .collect(),
@@ -612,7 +612,7 @@ fn heading(plan: &RunPlan) -> String {
             (true, Some(at)) => format!(", attack {}", at.spec.spec()),
             (false, Some(at)) => format!(", fault {fault}, attack {}", at.spec.spec()),
         },
-        p.policy.controller.name(), p.policy.selection.mode, p.policy.selection.ais,
+        p.policy.controller.name(), p.policy.selection.mode(), p.policy.selection.ais(),
         match p.policy.filter.sigma { KfSigma::Auto => "nothing (auto)".to_string(), k => format!("σ = {k}") },
         plan.episodes(), p.sim.seed_base
     )

@@ -87,8 +87,8 @@ fn attacker(
     let spec = AttackSpec { epsilon, ..attack };
     let net = target_net(models, attack.target)?.net().clone();
     let a = Attacker::new(spec, net, scale, cfg.warmup)?.watching(Watched {
-        statistic: cfg.selection.statistic,
-        ais: cfg.selection.ais,
+        statistic: cfg.selection.statistic(),
+        ais: cfg.selection.ais(),
     });
     match attack.kind {
         Kind::Pipeline => {
@@ -359,7 +359,7 @@ mod tests {
             baseline: 0.0,
             sigmas: vec![0.0],
             noise: crate::env::noise::NoiseKind::Uniform,
-            selection: SelectionConfig::thesis(Mode::Estimate, 1.0),
+            selection: SelectionConfig::thesis(Mode::Estimate, 1.0).unwrap(),
             filter: crate::control::Model::Learned,
             fault: crate::env::fault::Fault::default(),
             physics: crate::env::Plant::default(),

@@ -199,7 +199,7 @@ fn pipeline_latency(calls: usize) -> Result<(f64, f64)> {
     let victim = crate::agent::PiController::new(
         Policy::new(net.clone()),
         None,
-        SelectionConfig::thesis(Mode::Estimate, 1.0),
+        SelectionConfig::thesis(Mode::Estimate, 1.0)?,
         Some(crate::control::KalmanFilter::adaptive(
             crate::control::Model::Learned,
         )),

@@ -221,9 +221,6 @@ impl ProtocolConfig {
                 ),
             ));
         }
-        if self.methods.iter().any(|m| m.ipiv_mode().is_some()) {
-            self.selection.validate()?;
-        }
         Ok(())
     }
 }
@@ -298,10 +295,7 @@ pub fn controller(
     Ok(PiController::new(
         ipiv,
         backup,
-        SelectionConfig {
-            mode,
-            ..cfg.selection
-        },
+        cfg.selection.with_mode(mode),
         filter_for(cfg, method, noise),
     )?
     .with_estimate_net(models.ipiv_estimate.clone()))
@@ -759,7 +753,7 @@ mod tests {
             noise: NoiseKind::Uniform,
             warmup: 50,
             baseline: 0.0,
-            selection: SelectionConfig::thesis(Mode::None, 40.0),
+            selection: SelectionConfig::thesis(Mode::None, 40.0).unwrap(),
             filter: crate::control::Model::default(),
             fault: crate::env::fault::Fault::none(),
             physics: crate::env::Plant::default(),

@@ -224,11 +224,12 @@ pub const PI_TRIGGERED_MODEL: Method = Method::IpivAuto(Mode::ModelBackup);
 /// [`crate::agent::selection::MAIN_JOB_HOLD`] steps, the thesis's K, W and w.
 pub fn main_job_selection(agent: &crate::agent::Checkpoint) -> Result<SelectionConfig> {
     let setting = agent.setting(None)?;
-    Ok(SelectionConfig {
+    crate::agent::selection::SelectionParts {
         statistic: setting.statistic,
         hold: crate::agent::selection::MAIN_JOB_HOLD,
-        ..SelectionConfig::thesis(Mode::None, setting.ais)
-    })
+        ..crate::agent::selection::SelectionParts::thesis(Mode::None, setting.ais)
+    }
+    .build()
 }
 
 /// The records of every scenario, in [`SCENARIOS`]' order.
@@ -454,7 +455,7 @@ pub fn sigma_step(
     let mut controller = crate::agent::PiController::new(
         need(&models.ipiv, "ipiv model")?,
         models.vanilla.clone(),
-        SelectionConfig { mode, ..selection },
+        selection.with_mode(mode),
         Some(crate::control::KalmanFilter::adaptive(
             crate::control::Model::Nonlinear,
         )),

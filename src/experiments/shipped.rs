@@ -78,16 +78,18 @@ mod tests {
     /// itself) for contrast, so the test fails if the companion is not the one acting.
     #[test]
     fn the_default_agent_balances_on_a_told_filters_estimate_with_its_companion() {
-        use crate::agent::selection::{Mode, SelectionConfig, MAIN_JOB_HOLD};
+        use crate::agent::selection::{Mode, SelectionParts, MAIN_JOB_HOLD};
         use crate::control::{KalmanFilter, Model};
         use crate::env::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
         let ckpt = noise_aware().unwrap();
         let setting = ckpt.setting(None).unwrap();
-        let cfg = SelectionConfig {
+        let cfg = SelectionParts {
             statistic: setting.statistic,
             hold: MAIN_JOB_HOLD,
-            ..SelectionConfig::thesis(Mode::Estimate, setting.ais)
-        };
+            ..SelectionParts::thesis(Mode::Estimate, setting.ais)
+        }
+        .build()
+        .unwrap();
         let mean = |sigma: f64, companion: bool| -> f64 {
             let noise = NoiseModel::new(NoiseKind::Uniform, sigma, DEFAULT_WARMUP).unwrap();
             let filter = KalmanFilter::new(Model::Nonlinear, noise);
@@ -146,7 +148,7 @@ mod tests {
     /// has gone dead fails too.
     #[test]
     fn the_default_detector_keeps_its_false_alarm_budget_on_seeds_it_was_not_calibrated_on() {
-        use crate::agent::selection::{Mode, SelectionConfig};
+        use crate::agent::selection::{Mode, SelectionParts};
         let ckpt = noise_aware().unwrap();
         let setting = ckpt.setting(None).unwrap();
         let budget = ckpt
@@ -157,10 +159,12 @@ mod tests {
             .as_ref()
             .unwrap()
             .budget;
-        let cfg = SelectionConfig {
+        let cfg = SelectionParts {
             statistic: setting.statistic,
-            ..SelectionConfig::thesis(Mode::None, setting.ais)
-        };
+            ..SelectionParts::thesis(Mode::None, setting.ais)
+        }
+        .build()
+        .unwrap();
         let mut c = crate::agent::PiController::new(ckpt.policy(), None, cfg, None).unwrap();
         let noise = crate::env::noise::NoiseModel::none();
         let (mut steps, mut flagged) = (0u64, 0u64);

@@ -186,7 +186,8 @@ mod tests {
                 selection: crate::agent::selection::SelectionConfig::thesis(
                     crate::agent::selection::Mode::None,
                     1.0,
-                ),
+                )
+                .unwrap(),
                 filter: Model::Nonlinear,
                 fault: conditions.fault,
                 physics: conditions.physics,

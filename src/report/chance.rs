@@ -8,7 +8,7 @@ use std::fmt::Write as _;
 use std::ops::Range;
 use std::path::Path;
 
-use crate::agent::selection::{Mode, SelectionConfig};
+use crate::agent::selection::{Mode, SelectionParts};
 use crate::agent::{Checkpoint, PiController};
 use crate::env::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
 use crate::env::Params;
@@ -226,10 +226,11 @@ fn detector_alone(agent: &Checkpoint) -> Result<PiController> {
     PiController::new(
         agent.policy(),
         None,
-        SelectionConfig {
+        SelectionParts {
             statistic: setting.statistic,
-            ..SelectionConfig::thesis(Mode::None, setting.ais)
-        },
+            ..SelectionParts::thesis(Mode::None, setting.ais)
+        }
+        .build()?,
         None,
     )
 }

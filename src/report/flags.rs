@@ -8,7 +8,7 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use crate::agent::detector::{Detector, Statistic};
-use crate::agent::selection::{Mode, SelectionConfig};
+use crate::agent::selection::{Mode, SelectionConfig, SelectionParts};
 use crate::agent::{Checkpoint, PiController, Policy};
 use crate::env::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
 use crate::error::{Error, Result};
@@ -41,7 +41,7 @@ fn statistics(policy: &Policy, sigma: f64, seeds: u64) -> Result<Vec<Vec<(f64, f
     let mut c = PiController::new(
         policy.clone(),
         None,
-        SelectionConfig::thesis(Mode::None, f64::MAX),
+        SelectionConfig::thesis(Mode::None, f64::MAX)?,
         None,
     )?;
     let first = crate::seed_register::REPORTING.start;
@@ -126,10 +126,11 @@ fn runs<'a>(agent: &'a Checkpoint, vanilla: &Policy, seeds: u64) -> Result<Runs<
         noise: NoiseKind::Uniform,
         warmup: DEFAULT_WARMUP,
         baseline: 0.0,
-        selection: SelectionConfig {
+        selection: SelectionParts {
             statistic: setting.statistic,
-            ..SelectionConfig::thesis(Mode::None, setting.ais)
-        },
+            ..SelectionParts::thesis(Mode::None, setting.ais)
+        }
+        .build()?,
         filter: crate::control::Model::default(),
         fault: crate::env::fault::Fault::none(),
         physics: crate::env::Plant::default(),
@@ -154,10 +155,7 @@ fn runs<'a>(agent: &'a Checkpoint, vanilla: &Policy, seeds: u64) -> Result<Runs<
             Method::Ipiv(Mode::ModelBackup),
             Method::LqrKf,
         ],
-        selection: SelectionConfig {
-            hold: HOLD,
-            ..cfg.selection
-        },
+        selection: cfg.selection.with_hold(HOLD),
         ..base.clone()
     };
     let held = protocol::run(&held_cfg, &models, &mut || {})?;
@@ -177,7 +175,7 @@ fn runs<'a>(agent: &'a Checkpoint, vanilla: &Policy, seeds: u64) -> Result<Runs<
     // Always rolling: every step flagged (any width exceeds a zero-width AIS).
     let always_cfg = ProtocolConfig {
         methods: vec![Method::Ipiv(Mode::Rolling)],
-        selection: SelectionConfig::thesis(Mode::None, f64::MIN_POSITIVE),
+        selection: SelectionConfig::thesis(Mode::None, f64::MIN_POSITIVE)?,
         nis_threshold: None,
         ..base.clone()
     };
@@ -186,7 +184,7 @@ fn runs<'a>(agent: &'a Checkpoint, vanilla: &Policy, seeds: u64) -> Result<Runs<
     let mean_cfg = ProtocolConfig {
         methods: vec![Method::Ipiv(Mode::None)],
         sigmas: vec![0.0],
-        selection: SelectionConfig::thesis(Mode::None, cal.mean_width),
+        selection: SelectionConfig::thesis(Mode::None, cal.mean_width)?,
         nis_threshold: None,
         ..base.clone()
     };

@@ -8,7 +8,7 @@ use std::sync::atomic::AtomicBool;
 
 use anyhow::Context;
 
-use crate::agent::selection::{Mode, SelectionConfig};
+use crate::agent::selection::{Mode, SelectionConfig, SelectionParts};
 use crate::agent::{Checkpoint, PiController};
 use crate::config::{Algo, Config};
 use crate::env::noise::{NoiseKind, NoiseModel, DEFAULT_WARMUP};
@@ -36,8 +36,12 @@ pub struct Plan {
 }
 
 /// The protocol with the thesis's σ list and selection parameters.
-fn thesis_protocol(methods: Vec<Method>, seeds: u64, ais: f64) -> ProtocolConfig {
-    ProtocolConfig {
+fn thesis_protocol(
+    methods: Vec<Method>,
+    seeds: u64,
+    ais: f64,
+) -> crate::error::Result<ProtocolConfig> {
+    Ok(ProtocolConfig {
         methods,
         sigmas: vec![0.0, 0.1, 0.2, 0.3, 0.4, 0.5],
         seeds,
@@ -45,12 +49,12 @@ fn thesis_protocol(methods: Vec<Method>, seeds: u64, ais: f64) -> ProtocolConfig
         noise: NoiseKind::Uniform,
         warmup: DEFAULT_WARMUP,
         baseline: 0.0,
-        selection: SelectionConfig::thesis(Mode::None, ais),
+        selection: SelectionConfig::thesis(Mode::None, ais)?,
         filter: crate::control::Model::default(),
         fault: crate::env::fault::Fault::none(),
         physics: crate::env::Plant::default(),
         nis_threshold: None,
-    }
+    })
 }
 
 /// Noise-aware training's departures from the defaults.
@@ -126,7 +130,7 @@ fn seed_rows(a: &Plan) -> anyhow::Result<Vec<report::SeedRow>> {
             &a.runs.join(format!("ipiv-seed{seed}")),
         )?;
         let method = Method::Ipiv(a.seed_mode);
-        let c = thesis_protocol(vec![Method::Vanilla, method], a.seeds, i.thesis_ais()?);
+        let c = thesis_protocol(vec![Method::Vanilla, method], a.seeds, i.thesis_ais()?)?;
         let r = protocol::run(&c, &trained_models(Some(&v), &i), &mut || {})?;
         rows.push(report::SeedRow {
             train_seed: seed,
@@ -171,7 +175,7 @@ fn noise_trained(
                 .collect(),
             a.beyond_seeds,
             i.thesis_ais()?,
-        )
+        )?
     };
     let r = protocol::run(&c, &trained_models(Some(&v), &i), &mut || {})?;
     Ok(Some((c, r, i)))
@@ -189,7 +193,7 @@ fn noisy_seed_rows(a: &Plan) -> anyhow::Result<Vec<report::SeedRow>> {
         let (rolling, filtered) = (Method::Ipiv(Mode::Rolling), Method::Ipiv(Mode::Filtered));
         let c = ProtocolConfig {
             sigmas: BEYOND_SIGMAS.to_vec(),
-            ..thesis_protocol(vec![rolling, filtered], a.beyond_seeds, i.thesis_ais()?)
+            ..thesis_protocol(vec![rolling, filtered], a.beyond_seeds, i.thesis_ais()?)?
         };
         let r = protocol::run(&c, &trained_models(None, &i), &mut || {})?;
         let per = |method| {
@@ -234,7 +238,7 @@ fn width_trace(
         let mut c = PiController::new(
             agent.policy(),
             None,
-            SelectionConfig::thesis(Mode::None, ais),
+            SelectionConfig::thesis(Mode::None, ais)?,
             None,
         )?;
         let noise = NoiseModel::new(NoiseKind::Uniform, sigma, DEFAULT_WARMUP)?;
@@ -325,17 +329,18 @@ fn thesis_tables(
     ProtocolConfig,
     Vec<protocol::Record>,
 )> {
-    let cfg = thesis_protocol(Method::ALL.to_vec(), a.seeds, ipiv.thesis_ais()?);
+    let cfg = thesis_protocol(Method::ALL.to_vec(), a.seeds, ipiv.thesis_ais()?)?;
     let records = protocol::run(&cfg, models, &mut || {})?;
     let window30_cfg = ProtocolConfig {
         methods: vec![
             Method::Ipiv(Mode::Rolling),
             Method::Ipiv(Mode::RollingBackup),
         ],
-        selection: SelectionConfig {
+        selection: SelectionParts {
             window: 30,
-            ..cfg.selection
-        },
+            ..cfg.selection.parts()
+        }
+        .build()?,
         ..cfg.clone()
     };
     let window30 = protocol::run(&window30_cfg, models, &mut || {})?;
@@ -361,7 +366,7 @@ fn beyond_runs(
     ];
     let cfg = ProtocolConfig {
         sigmas: BEYOND_SIGMAS.to_vec(),
-        ..thesis_protocol(methods, a.beyond_seeds, ipiv.thesis_ais()?)
+        ..thesis_protocol(methods, a.beyond_seeds, ipiv.thesis_ais()?)?
     };
     let records = if a.beyond_seeds > 0 {
         protocol::run(&cfg, models, &mut || {})?

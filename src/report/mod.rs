@@ -336,10 +336,10 @@ pub fn markdown(r: &ReportInput) -> String {
         cfg.seed_base,
         cfg.seed_base + cfg.seeds - 1,
         cfg.warmup,
-        cfg.selection.ais,
-        cfg.selection.backup_after,
-        cfg.selection.window,
-        cfg.selection.blend
+        cfg.selection.ais(),
+        cfg.selection.backup_after(),
+        cfg.selection.window(),
+        cfg.selection.blend()
     );
     if let Some(c) = r.calibration {
         let _ = writeln!(

@@ -242,10 +242,10 @@ impl Diagnostics {
             flagged: d.flagged,
             consecutive: d.consecutive,
             mode: d.mode.name().to_string(),
-            backup_after: selection.backup_after,
-            window: u32::try_from(selection.window).unwrap_or(u32::MAX),
-            blend: selection.blend,
-            hold: selection.hold,
+            backup_after: selection.backup_after(),
+            window: u32::try_from(selection.window()).unwrap_or(u32::MAX),
+            blend: selection.blend(),
+            hold: selection.hold(),
             controller: controller.to_string(),
             used: d.used.name().to_string(),
             estimate: d.estimate.map(|e| e.to_vec()).unwrap_or_default(),
@@ -345,8 +345,9 @@ mod tests {
                 prior: [-0.7, 1.0, 15.8, -1.46],
             }),
         };
-        let mut sel = crate::agent::selection::SelectionConfig::thesis(Mode::RollingBackup, 1.5);
-        sel.hold = 7;
+        let sel = crate::agent::selection::SelectionConfig::thesis(Mode::RollingBackup, 1.5)
+            .unwrap()
+            .with_hold(7);
         let w = Diagnostics::from_decision(Header::default(), 2, 9, &d, false, &sel, "ipiv");
         assert_eq!((w.backup_after, w.window, w.blend, w.hold), (3, 1, 0.5, 7));
         assert_eq!(w.controller, "ipiv");

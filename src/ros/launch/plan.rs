@@ -197,7 +197,7 @@ impl RunPlan {
     /// counterpart; [`RunPlan::told_other`] says when it is another).
     pub fn method(&self) -> Method {
         let p = &self.0.policy;
-        p.controller.method(p.selection.mode, self.told_nothing())
+        p.controller.method(p.selection.mode(), self.told_nothing())
     }
 
     /// The σ the filter is told when it is not the injected one.
@@ -292,7 +292,7 @@ mod tests {
                 dds,
                 ipiv: Some("models/ipiv".into()),
                 vanilla: None,
-                selection: SelectionConfig::thesis(Mode::RollingBackup, 2.5),
+                selection: SelectionConfig::thesis(Mode::RollingBackup, 2.5).unwrap(),
                 filter: FilterSpec {
                     sigma: KfSigma::Told(0.2),
                     noise: NoiseKind::Gaussian,

@@ -78,7 +78,7 @@ impl Controller {
 
 /// The policy node as a run plan carries it: its checkpoints by path (None: the shipped
 /// ones), the selection already resolved (its AIS from the checkpoint), the filter and what
-/// acts. Deserialising checks the selection as [`SelectionConfig::validate`] does.
+/// acts. Deserialising checks the selection through [`crate::agent::selection::SelectionParts::build`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PolicySpec {
@@ -100,9 +100,8 @@ pub struct PolicySpec {
 }
 
 fn valid_selection<'de, D: serde::Deserializer<'de>>(d: D) -> Result<SelectionConfig, D::Error> {
-    let s = SelectionConfig::deserialize(d)?;
-    s.validate().map_err(serde::de::Error::custom)?;
-    Ok(s)
+    // read through SelectionParts::build, as every SelectionConfig is
+    SelectionConfig::deserialize(d)
 }
 
 impl PolicySpec {

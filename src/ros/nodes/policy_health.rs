@@ -49,8 +49,8 @@ impl PolicyHealth {
     pub fn new(controller: &str, selection: &crate::agent::selection::SelectionConfig) -> Self {
         Self {
             controller: controller.to_string(),
-            mode: Some(selection.mode),
-            ais: selection.ais,
+            mode: Some(selection.mode()),
+            ais: selection.ais(),
             ..Default::default()
         }
     }
@@ -72,8 +72,8 @@ impl PolicyHealth {
         self.plant_flagged += u64::from(plant);
         self.plant_flagged_now = plant;
         self.plant_model = d.plant.map(|b| b.coef);
-        self.mode = Some(selection.mode);
-        self.ais = selection.ais;
+        self.mode = Some(selection.mode());
+        self.ais = selection.ais();
     }
 }
 

@@ -8,7 +8,7 @@ use ros2_client::{Node, ParameterValue};
 
 use crate::ros::framework::parameter_services::{self, ParameterServices, Refusal, Spec};
 
-use crate::agent::selection::{Mode, SelectionConfig};
+use crate::agent::selection::{Mode, SelectionConfig, SelectionParts};
 use crate::control::{KalmanFilter, KfSigma};
 use crate::error::Result;
 
@@ -28,7 +28,7 @@ pub fn set_parameter(
     name: &str,
     value: &ParameterValue,
 ) -> std::result::Result<Settings, Refusal> {
-    let sel = &cur.selection;
+    let sel = cur.selection.parts();
     let selection = match (name, value) {
         ("mode", ParameterValue::String(m)) => {
             let mode = m.parse::<Mode>()?;
@@ -42,12 +42,12 @@ pub fn set_parameter(
                     "mode {mode} acts on a state estimate, but this node runs no Kalman filter (start it with --kf-sigma)"
                 )));
             }
-            SelectionConfig { mode, ..*sel }
+            SelectionParts { mode, ..sel }
         }
-        ("ais", ParameterValue::Double(a)) => SelectionConfig { ais: *a, ..*sel },
-        ("ais", ParameterValue::Integer(a)) => SelectionConfig {
+        ("ais", ParameterValue::Double(a)) => SelectionParts { ais: *a, ..sel },
+        ("ais", ParameterValue::Integer(a)) => SelectionParts {
             ais: *a as f64,
-            ..*sel
+            ..sel
         },
         (
             "kf_sigma",
@@ -97,7 +97,7 @@ pub fn set_parameter(
             })
         }
     };
-    selection.validate()?;
+    let selection = selection.build()?;
     Ok(Settings { selection, ..*cur })
 }
 
@@ -133,7 +133,7 @@ pub fn serve(
     let mut specs = vec![
         Spec::new(
             "mode",
-            ParameterValue::String(initial.selection.mode.name().into()),
+            ParameterValue::String(initial.selection.mode().name().into()),
             "The PI-triggered selection mode: what acts on a flagged step",
         )
         .constraints(format!(
@@ -142,7 +142,7 @@ pub fn serve(
         )),
         Spec::new(
             "ais",
-            ParameterValue::Double(initial.selection.ais),
+            ParameterValue::Double(initial.selection.ais()),
             "Acceptable interval size: the detector flags a step whose statistic exceeds it",
         )
         .constraints("finite and > 0 (raw Q units)"),
@@ -182,8 +182,8 @@ pub fn serve(
             |s: &Settings| {
                 tracing::info!(
                     "selection now mode {} ais {}, filter σ {}",
-                    s.selection.mode,
-                    s.selection.ais,
+                    s.selection.mode(),
+                    s.selection.ais(),
                     s.kf_sigma.map_or("none".into(), |k| k.to_string())
                 )
             },
@@ -241,7 +241,7 @@ mod tests {
     #[test]
     fn parameters_are_checked_and_named() {
         let plain = Settings {
-            selection: SelectionConfig::thesis(Mode::None, 5.0),
+            selection: SelectionConfig::thesis(Mode::None, 5.0).unwrap(),
             kf_sigma: None,
         };
         let filtered = Settings {
@@ -257,16 +257,16 @@ mod tests {
             "mode",
             ParameterValue::String("rolling".into()),
         );
-        assert_eq!(r.unwrap().selection.mode, Mode::Rolling);
+        assert_eq!(r.unwrap().selection.mode(), Mode::Rolling);
         let r = set(
             &filtered,
             false,
             "mode",
             ParameterValue::String("estimate".into()),
         );
-        assert_eq!(r.unwrap().selection.mode, Mode::Estimate);
+        assert_eq!(r.unwrap().selection.mode(), Mode::Estimate);
         let r = set(&plain, false, "ais", ParameterValue::Double(2.5));
-        assert_eq!(r.unwrap().selection.ais, 2.5);
+        assert_eq!(r.unwrap().selection.ais(), 2.5);
         let r = set(&filtered, false, "kf_sigma", ParameterValue::Double(0.4));
         assert_eq!(r.unwrap().kf_sigma, Some(KfSigma::Told(0.4)));
         let r = set(&filtered, false, "kf_sigma", ParameterValue::Integer(1));
