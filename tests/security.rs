@@ -22,6 +22,20 @@ use ipiv::ros::framework::runtime;
 use ipiv::wire::msgs::{CartPoleState, Command as Cmd, Diagnostics, Header};
 use ipiv::wire::topics;
 
+/// The timing tests (deadline misses on the real-time clock) run alone in this binary: beside
+/// the other secured runs on a 2-core machine a respawn's misses rose from ≤ 2 to 3 once.
+static TIMING: std::sync::RwLock<()> = std::sync::RwLock::new(());
+
+/// Held by a test that measures deadlines: no other test of this binary runs meanwhile.
+fn alone() -> std::sync::RwLockWriteGuard<'static, ()> {
+    TIMING.write().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Held by every other test: they run side by side, but not beside a timing test.
+fn beside_others() -> std::sync::RwLockReadGuard<'static, ()> {
+    TIMING.read().unwrap_or_else(|e| e.into_inner())
+}
+
 /// True in a process of `test`'s own; otherwise runs `test` alone in a new process of this
 /// test binary (asserting it passed) and returns false.
 fn in_own_process(test: &str) -> bool {
@@ -236,6 +250,7 @@ fn pusher(publisher: ros2_client::Publisher<Cmd>, episodes: u32, action: u8) -> 
 
 #[test]
 fn a_secured_run_reproduces_the_plain_run_and_outsiders_get_nothing() {
+    let _timing = beside_others();
     if !in_netns("a_secured_run_reproduces_the_plain_run_and_outsiders_get_nothing") {
         return;
     }
@@ -407,6 +422,7 @@ fn with_rclpy_intruder(
 /// run it hears every topic and the simulator rejects its commands for steps not yet reached.
 #[test]
 fn a_secured_real_time_run_keeps_its_deadlines_while_rclpy_gets_nothing() {
+    let _timing = alone();
     if !in_netns("a_secured_real_time_run_keeps_its_deadlines_while_rclpy_gets_nothing") {
         return;
     }
@@ -462,6 +478,7 @@ fn a_secured_real_time_run_keeps_its_deadlines_while_rclpy_gets_nothing() {
 /// miss every step of the restart and the key exchange.
 #[test]
 fn a_secured_policy_killed_mid_run_is_readmitted_before_the_clock_counts_on_it() {
+    let _timing = alone();
     if !in_netns("a_secured_policy_killed_mid_run_is_readmitted_before_the_clock_counts_on_it") {
         return;
     }
@@ -524,6 +541,7 @@ fn a_secured_policy_killed_mid_run_is_readmitted_before_the_clock_counts_on_it()
 /// and names what is wrong.
 #[test]
 fn a_bad_keystore_is_refused_by_name() {
+    let _timing = beside_others();
     // (a node that wrongly passed its checks would open DDS sockets: in the namespace)
     if !in_netns("a_bad_keystore_is_refused_by_name") {
         return;
@@ -590,6 +608,7 @@ fn a_bad_keystore_is_refused_by_name() {
 /// refuses first).
 #[test]
 fn a_valid_identity_with_forged_permissions_cannot_drive_the_cart() {
+    let _timing = beside_others();
     let name = "a_valid_identity_with_forged_permissions_cannot_drive_the_cart";
     // (its security settings are the process's: not shared with the other tests' threads)
     if !in_netns(name) || !in_own_process(name) {
@@ -730,6 +749,7 @@ fn enclave_until(
 ///   for every step arrives (the run equals the plain one, no command rejected).
 #[test]
 fn the_node_set_itself_refuses_an_expired_identity_and_a_writer_its_grant_no_longer_allows() {
+    let _timing = beside_others();
     let name =
         "the_node_set_itself_refuses_an_expired_identity_and_a_writer_its_grant_no_longer_allows";
     // (its security settings are the process's: not shared with the other tests' threads)
@@ -919,6 +939,7 @@ fn sniffer(domain: u16, needles: &'static [&'static [u8]]) -> Background<(u64, V
 /// announcements, which it does not protect.)
 #[test]
 fn a_capture_of_a_secured_run_holds_no_plaintext() {
+    let _timing = beside_others();
     if !in_netns("a_capture_of_a_secured_run_holds_no_plaintext") {
         return;
     }
