@@ -27,6 +27,22 @@ fn robot_run<S: AsRef<std::ffi::OsStr>>(
     (out, text)
 }
 
+/// [`robot_run`] with `--timeout-s 240 --json` a file in `dir`, which must succeed: the
+/// plant's summary, and the run's text.
+fn robot_summary(
+    domain: &str,
+    args: &[&str],
+    dir: &std::path::Path,
+) -> (serde_json::Value, String) {
+    let json = dir.join("run.json");
+    let mut all: Vec<&str> = args.to_vec();
+    all.extend(["--timeout-s", "240", "--json", json.to_str().unwrap()]);
+    let (out, text) = robot_run(domain, all);
+    assert!(out.status.success(), "{text}");
+    let s = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    (s, text)
+}
+
 /// What `ipiv replay BAG --json` scores, segment by segment (its JSON file in `dir`).
 fn replayed_segments(bag: &std::path::Path, dir: &std::path::Path) -> Vec<serde_json::Value> {
     let replayed = dir.join("replay.json");
@@ -148,38 +164,21 @@ fn the_mujoco_plant_closes_the_loop_through_joint_states_and_effort_commands() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
-    let json = dir.path().join("run.json");
     let bag = dir.path().join("bag");
-    let out = std::process::Command::new(ipiv())
-        .args([
-            "run",
-            "--plant",
-            "mujoco",
-            "--host-network",
+    let (s, text) = robot_summary(
+        "63",
+        &[
             "--sigma",
             "0.2",
-        ])
-        .arg("--record")
-        .arg(&bag)
-        .args([
+            "--record",
+            bag.to_str().unwrap(),
             "--episodes",
             "3",
             "--seed-base",
             "40",
-            "--timeout-s",
-            "240",
-            "--json",
-        ])
-        .arg(&json)
-        .env("ROS_DOMAIN_ID", "63")
-        .env("RUST_LOG", "warn,rustdds=error")
-        .output()
-        .unwrap();
-    let text =
-        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{text}");
-    let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        ],
+        dir.path(),
+    );
     let returns: Vec<u64> = serde_json::from_value(s["returns"].clone()).unwrap();
     assert_eq!(returns.len(), 3, "{s}");
     let mean = returns.iter().sum::<u64>() as f64 / 3.0;
@@ -231,10 +230,9 @@ fn a_continuous_run_holds_through_pushes_and_a_sigma_change_at_run_time() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
-    let json = dir.path().join("run.json");
-    let (out, text) = robot_run(
+    let (s, text) = robot_summary(
         "66",
-        [
+        &[
             "--no-record",
             "--sigma",
             "0.1",
@@ -248,15 +246,9 @@ fn a_continuous_run_holds_through_pushes_and_a_sigma_change_at_run_time() {
             "10:0.2",
             "--seed-base",
             "130010",
-            "--timeout-s",
-            "240",
-            "--json",
-            json.to_str().unwrap(),
         ],
+        dir.path(),
     );
-    assert!(out.status.success(), "{text}");
-    let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(
         s["returns"],
         serde_json::json!([1000]),
