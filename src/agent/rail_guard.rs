@@ -64,11 +64,6 @@ impl RailGuard {
     pub fn reset(&mut self) {
         self.acting = false;
     }
-
-    /// The rail's half-travel, metres.
-    pub fn half_travel_m(&self) -> f64 {
-        self.half_travel_m
-    }
 }
 
 #[cfg(test)]

@@ -227,9 +227,10 @@ impl FaultKind {
 
     /// Its row of [`Self::TABLE`].
     pub fn row(self) -> &'static KindRow {
-        // every kind has its row (checked by a test); the first is none's
-        (Self::TABLE.iter())
-            .find(|r| r.kind == self)
+        // the table is in the enum's order (checked by a test), so a kind's row is at its
+        // index: no search on the per-step path (`FaultState::apply` reads its numbers)
+        (Self::TABLE.get(self as usize))
+            .filter(|r| r.kind == self)
             .unwrap_or(&Self::TABLE[0])
     }
 
@@ -682,9 +683,18 @@ mod tests {
 
     #[test]
     fn every_kind_has_one_row_whose_keys_name_its_numbers_and_defaults() {
-        for k in <FaultKind as strum::VariantArray>::VARIANTS {
+        for (i, k) in <FaultKind as strum::VariantArray>::VARIANTS
+            .iter()
+            .enumerate()
+        {
             let rows: Vec<_> = FaultKind::TABLE.iter().filter(|r| r.kind == *k).collect();
             assert_eq!(rows.len(), 1, "{k}");
+            assert_eq!(
+                FaultKind::TABLE[i].kind,
+                *k,
+                "the table is in the enum's order"
+            );
+            assert_eq!(k.row().kind, *k);
             let row = rows[0];
             assert!(row.params.len() <= MAX_PARAMS, "{k}");
             for p in row.params {
