@@ -494,8 +494,27 @@ pub const HELD_OUT_ROBOT_PUSH: SeedRange = SeedRange {
     )
 };
 
+/// Issue 41: the sensor monitor's thresholds (`ipiv eval --sensor-evidence`): episodes of the
+/// main job on a sensor at its own normal σ₀ and nothing else.
+pub const SENSOR_CALIBRATION: SeedRange = episode(
+    "sensor-calibration",
+    3_100_000,
+    3_101_000,
+    Use::Calibration,
+    "the sensor monitor's thresholds: the first --calibration-episodes episodes of the main job      on a sensor at its normal σ₀ (`ipiv eval --sensor-evidence`).",
+);
+
+/// Issue 41: the sensor monitor's design, looked at.
+pub const SENSOR_MONITOR_TUNING: SeedRange = episode(
+    "sensor-monitor-tuning",
+    132_000,
+    132_100,
+    Use::Tuning,
+    "the sensor monitor's design (`ipiv eval --sensor-evidence`): its constants, its parts and      their combination, on σ₀ = 0.02.",
+);
+
 /// Every episode range, in the order `ipiv seeds` prints them.
-pub const EPISODE_RANGES: [SeedRange; 25] = [
+pub const EPISODE_RANGES: [SeedRange; 27] = [
     REPORTING,
     SELECTION,
     FILTER_TUNING,
@@ -517,10 +536,12 @@ pub const EPISODE_RANGES: [SeedRange; 25] = [
     HELD_OUT_ROBOT,
     ROBOT_PUSH_TUNING,
     HELD_OUT_ROBOT_PUSH,
+    SENSOR_MONITOR_TUNING,
     PERIODIC_EVALUATION,
     CALIBRATION,
     DETECTION_CALIBRATION,
     IDENTIFICATION,
+    SENSOR_CALIBRATION,
 ];
 
 /// Where episode seeds `seeds` lie: each registered range they touch, and how many of them

@@ -121,6 +121,10 @@ pub struct Calibration {
     /// The rules calibrated to a false-alarm budget.
     #[serde(default)]
     pub budgeted: Option<Budgeted>,
+    /// The sensor monitor's thresholds (`ipiv calibrate --sensor`), on a sensor with its own
+    /// noise σ₀.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sensor: Option<crate::agent::sensor_monitor::SensorThresholds>,
 }
 
 impl Calibration {
@@ -152,6 +156,9 @@ impl Calibration {
             positive("budgeted.quantile.ais", b.quantile.ais)?;
             positive("budgeted.motion.ais", b.motion.ais)?;
             positive("budgeted.nis_threshold", b.nis_threshold)?;
+        }
+        if let Some(s) = &self.sensor {
+            s.validate()?;
         }
         Ok(())
     }
@@ -362,6 +369,9 @@ pub fn calibrate(
             nis_threshold,
             nis_false_alarm_rate,
         }),
+        // the monitor's thresholds follow from these (the main job acts on them): calibrated
+        // anew after them, by `ipiv calibrate --sensor`
+        sensor: None,
     })
 }
 

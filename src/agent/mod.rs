@@ -15,6 +15,7 @@ pub mod rail_guard;
 pub mod replay;
 pub mod robot_core;
 pub mod selection;
+pub mod sensor_monitor;
 
 pub use calibration::Calibration;
 pub use checkpoint::{Checkpoint, ReturnStats, Summary};

@@ -7,6 +7,7 @@ use crate::agent::rail_guard::RailGuard;
 use crate::agent::selection::{
     ActionSelector, Alternative, Decision, SelectionConfig, Selector, Used,
 };
+use crate::agent::sensor_monitor::{SensorMonitor, SensorThresholds};
 use crate::agent::Policy;
 use crate::control::{KalmanFilter, Lqr};
 use crate::env::{Physics, OBS_DIM};
@@ -25,6 +26,8 @@ pub struct PiController {
     selector: Selector,
     /// On a robot's continuous run: the LQR keeps the cart off its rail's end.
     rail: Option<RailGuard>,
+    /// The sensor's word on each reading against its own normal (on the filter's innovations).
+    monitor: Option<SensorMonitor>,
 }
 
 impl PiController {
@@ -66,6 +69,7 @@ impl PiController {
             lqr: Lqr::shipped(),
             selector: Selector::new(cfg)?,
             rail: None,
+            monitor: None,
         })
     }
 
@@ -73,6 +77,13 @@ impl PiController {
     /// [`crate::agent::Checkpoint::estimate`]); None keeps the IPIV network.
     pub fn with_estimate_net(mut self, net: Option<Policy>) -> Self {
         self.estimate_net = net;
+        self
+    }
+
+    /// Monitors the sensor against its own normal with `thresholds` (it needs the filter's
+    /// innovations: without a filter it says nothing).
+    pub fn with_sensor_monitor(mut self, thresholds: SensorThresholds) -> Self {
+        self.monitor = Some(SensorMonitor::new(thresholds));
         self
     }
 
@@ -148,6 +159,12 @@ impl PiController {
             decision.skipped = e.skipped;
             decision.noise_std = Some(f.noise_std(step));
             decision.innovation = e.innovation;
+            decision.residual = Some(e.residual);
+            if let Some(m) = self.monitor.as_mut() {
+                let unusable = d.invalid_input || e.skipped > 0;
+                let plant = f.plant_belief().is_some_and(|b| b.departs());
+                decision.sensor = Some(m.update(&e.residual, decision.statistic, unusable, plant));
+            }
             decision.plant = f.plant_belief();
         }
         Ok((decision, d.invalid_input))
@@ -173,6 +190,9 @@ impl PiController {
         self.selector.reset();
         if let Some(g) = self.rail.as_mut() {
             g.reset();
+        }
+        if let Some(m) = self.monitor.as_mut() {
+            m.reset();
         }
         if let Some(f) = self.filter.as_mut() {
             f.reset();

@@ -300,6 +300,10 @@ pub struct Decision {
     pub innovation: Option<f64>,
     /// What the filter believes of the plant, when it learns its model.
     pub plant: Option<crate::control::PlantBelief>,
+    /// The filter's innovation per component ([`crate::control::Estimate::residual`]).
+    pub residual: Option<[f64; 4]>,
+    /// The sensor monitor's word on the reading, when the controller runs one.
+    pub sensor: Option<crate::agent::sensor_monitor::SensorReading>,
 }
 
 impl Decision {
@@ -479,6 +483,8 @@ impl ActionSelector for Selector {
             noise_std: None,
             innovation: None,
             plant: None,
+            residual: None,
+            sensor: None,
         })
     }
 

@@ -70,6 +70,22 @@ pub struct EvalArgs {
     /// flags and --csv apply; the default IPIV agent is the noise-aware one, hold 10).
     #[arg(long, conflicts_with_all = ["methods", "sigma", "noise", "warmup", "fault", "physics", "physics_draw", "plant_change", "kf_model", "sa_dqn"])]
     pub scenarios: bool,
+    /// The sensor monitor's evidence on a sensor whose own noise is --baseline-sigma from
+    /// power-on: its thresholds calibrated at --false-alarm-budget on the sensor at its normal,
+    /// then each part alone and the combination per σ and per scenario (the main job deciding;
+    /// only --seeds, --seed-base, --baseline-sigma, --ipiv and the detector flags apply).
+    #[arg(long, conflicts_with_all = ["methods", "sigma", "scenarios", "attack", "noise", "warmup", "fault", "physics", "physics_draw", "plant_change", "kf_model", "sa_dqn", "csv"])]
+    pub sensor_evidence: bool,
+    /// The sensor monitor's false-alarm budget when it is calibrated anew (--recalibrate): a
+    /// share of the readings at the sensor's normal, in (0, 0.5).
+    #[arg(long, default_value_t = 0.01, requires = "recalibrate")]
+    pub false_alarm_budget: f64,
+    /// Calibrate the monitor anew on this run's --baseline-sigma, at --false-alarm-budget, on
+    /// this many episodes (from the register's sensor-calibration range); without it, the
+    /// checkpoint's own thresholds (`ipiv calibrate --sensor`).
+    #[arg(long, requires = "sensor_evidence",
+          value_parser = clap::value_parser!(u64).range(1..=1000))]
+    pub recalibrate: Option<u64>,
     /// Vanilla checkpoint (also IPIV's backup network); default: the shipped one.
     #[arg(long)]
     pub vanilla: Option<PathBuf>,
@@ -124,6 +140,20 @@ pub struct CalibrateArgs {
     /// The rule the checkpoint uses by default: motion, quantile or mean.
     #[arg(long, default_value = "motion")]
     pub rule: AisRule,
+    /// Calibrate the sensor monitor only (its thresholds at --budget, on the main job's
+    /// episodes of a sensor at its own noise --baseline-sigma), keeping the rest of the
+    /// checkpoint's calibration.
+    #[arg(long)]
+    pub sensor: bool,
+    /// The range of the sensor's own noise σ₀ the monitor is calibrated over, LO,HI (or one
+    /// σ₀): uniform, from power-on; each threshold the most cautious of the calibrations at
+    /// LO, the middle and HI.
+    #[arg(long, value_delimiter = ',', num_args = 1..=2, default_value = "0.01,0.03", requires = "sensor")]
+    pub baseline_sigma: Vec<f64>,
+    /// Episodes the monitor is calibrated on (the register's sensor-calibration range).
+    #[arg(long, default_value_t = 300, requires = "sensor",
+          value_parser = clap::value_parser!(u64).range(1..=1000))]
+    pub sensor_episodes: u64,
 }
 
 #[derive(Debug, clap::Args)]
@@ -236,6 +266,55 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         if summary.interrupted { " (interrupted)" } else { "" }
     );
     println!("checkpoint: {}", out.display());
+    Ok(())
+}
+
+/// `ipiv eval --sensor-evidence`: the sensor monitor calibrated, then scored per σ and per
+/// scenario on the default agent's main job.
+fn sensor_evidence(a: EvalArgs) -> anyhow::Result<()> {
+    crate::agent::sensor_monitor::check_budget("--false-alarm-budget", a.false_alarm_budget)?;
+    if a.seeds == 0 || a.seed_base.checked_add(a.seeds).is_none() {
+        bail!("--seeds {} from --seed-base {}: need at least one seed, and the seeds must not pass {}", a.seeds, a.seed_base, u64::MAX);
+    }
+    let ipiv = load_policy_agent(&a.ipiv)?;
+    let baseline = a.injection.baseline_sigma;
+    crate::env::noise::NoiseModel::none().with_baseline(baseline)?;
+    let started = std::time::Instant::now();
+    let (thresholds, whose) = match a.recalibrate {
+        Some(n) => {
+            let cal = crate::seed_register::SENSOR_CALIBRATION.first(n);
+            let t = crate::report::sensor::calibrate(&ipiv, [baseline; 2], a.false_alarm_budget, cal.clone())?;
+            (t, format!("calibrated anew on seeds {}–{}", cal.start, cal.end - 1))
+        }
+        None => (
+            ipiv.calibration()?.sensor.with_context(|| format!("checkpoint {}: its calibration has no sensor monitor; run `ipiv calibrate --sensor --model DIR`, or give --recalibrate N", ipiv.source.display()))?,
+            "the checkpoint's own".to_string(),
+        ),
+    };
+    let bar = ProgressBar::new(
+        (crate::report::chance::SIGMAS.len() + crate::experiments::scenarios::SCENARIOS.len())
+            as u64,
+    );
+    let rows = crate::report::sensor::evidence(
+        &ipiv,
+        thresholds,
+        baseline,
+        a.seed_base..a.seed_base + a.seeds,
+        &mut |what| {
+            bar.set_message(what.to_string());
+            bar.inc(1);
+        },
+    )?;
+    bar.finish_and_clear();
+    println!(
+        "The sensor monitor on ipiv {} (the main job), σ₀ = {baseline} from power-on; thresholds {whose}; scored on {} seeds from {} in {:.1} s.\n{}\n\n{}",
+        ipiv.source.display(),
+        a.seeds,
+        a.seed_base,
+        started.elapsed().as_secs_f64(),
+        crate::seed_register::describe(a.seed_base..a.seed_base + a.seeds),
+        crate::report::sensor::markdown(&thresholds, &rows)
+    );
     Ok(())
 }
 
@@ -366,6 +445,9 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     }
     if a.scenarios {
         return scenarios(a);
+    }
+    if a.sensor_evidence {
+        return sensor_evidence(a);
     }
     if let Some(attack) = a.attack {
         let epsilons = match (&a.epsilon, attack.eps_given) {
@@ -606,6 +688,9 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
             ckpt.config.algo
         );
     }
+    if a.sensor {
+        return calibrate_sensor(&a, ckpt);
+    }
     let cal = calibration::calibrate(&ckpt.policy(), a.episodes, a.budget, a.rule)?;
     Checkpoint::save_calibration(&a.model, &cal)?;
     let b = cal
@@ -636,11 +721,41 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
         );
     }
     println!(
-        "NIS reference: threshold {:.4e}, clean steps flagged {}\nbudget {}, default rule {}\nwrote {}",
+        "NIS reference: threshold {:.4e}, clean steps flagged {}\nbudget {}, default rule {}\nwrote {} (the sensor monitor's thresholds follow from these: `ipiv calibrate --sensor --model DIR` calibrates them anew)",
         b.nis_threshold,
         rate(b.nis_false_alarm_rate),
         rate(b.budget),
         b.default_rule,
+        a.model.join(CALIBRATION_FILE).display()
+    );
+    Ok(())
+}
+
+/// `ipiv calibrate --sensor`: the sensor monitor's thresholds, written into the checkpoint's
+/// calibration beside what it has.
+fn calibrate_sensor(a: &CalibrateArgs, mut ckpt: Checkpoint) -> anyhow::Result<()> {
+    crate::agent::sensor_monitor::check_budget("--budget", a.budget)?;
+    for &b in &a.baseline_sigma {
+        crate::env::noise::NoiseModel::none().with_baseline(b)?;
+    }
+    let range = [
+        a.baseline_sigma[0],
+        *a.baseline_sigma.last().context("--baseline-sigma")?,
+    ];
+    let seeds = crate::seed_register::SENSOR_CALIBRATION.first(a.sensor_episodes);
+    let t = crate::report::sensor::calibrate(&ckpt, range, a.budget, seeds.clone())?;
+    let mut cal = ckpt.calibration()?.clone();
+    cal.sensor = Some(t);
+    Checkpoint::save_calibration(&a.model, &cal)?;
+    ckpt.calibration = Some(cal);
+    println!(
+        "sensor monitor on {} episodes (seeds {}–{}) at σ₀ = {} … {}: {}\nwrote {}",
+        seeds.end - seeds.start,
+        seeds.start,
+        seeds.end - 1,
+        range[0],
+        range[1],
+        crate::report::sensor::thresholds_line(&t),
         a.model.join(CALIBRATION_FILE).display()
     );
     Ok(())

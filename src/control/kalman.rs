@@ -499,6 +499,10 @@ pub struct Estimate {
     /// (an episode's start, an exact reading) or no component was tested; after a divergence
     /// it is the innovation that led there (possibly not finite).
     pub innovation: Option<f64>,
+    /// Each component's innovation z − x̂⁻ in the observation's own units (NaN where it was not
+    /// tested: not finite, a repeat, or nothing predicted): what a monitor of the sensor
+    /// compares with the sensor's own normal ([`crate::agent::sensor_monitor`]).
+    pub residual: [f64; 4],
 }
 
 /// The filter; one per controller, [`KalmanFilter::reset`] at every episode start.
@@ -873,13 +877,14 @@ impl KalmanFilter {
                     reset: previous.is_none(),
                     skipped: nonfinite,
                     innovation: None,
+                    residual: [f64::NAN; 4],
                 };
             }
         };
         // Predict with the force applied, then update on the finite components only.
         let (x_prior, f) = self.predict(&x, self.force);
         let p = f * p * f.transpose() + self.q;
-        let (x, p, skipped, innovation) =
+        let (x, p, skipped, innovation, residual) =
             update(self.adaptive.as_mut(), x_prior, p, &z, &r, &frozen, false);
         if x.iter().all(|v| v.is_finite()) && p.iter().all(|v| v.is_finite()) {
             self.x = Some((x, p));
@@ -888,6 +893,7 @@ impl KalmanFilter {
                 reset: false,
                 skipped,
                 innovation,
+                residual,
             };
         }
         let r0 = self.diverged(&r);
@@ -899,6 +905,7 @@ impl KalmanFilter {
             reset: true,
             skipped,
             innovation,
+            residual,
         }
     }
 
@@ -951,12 +958,13 @@ impl KalmanFilter {
                     reset: previous.is_none(),
                     skipped: nonfinite,
                     innovation: None,
+                    residual: [f64::NAN; 4],
                 };
             }
         };
         let (x_prior, f) = Self::predict_learned(&x, self.force);
         let p = f * p * f.transpose() + self.learned_process();
-        let (x, p, skipped, innovation) =
+        let (x, p, skipped, innovation, residual) =
             update(self.adaptive.as_mut(), x_prior, p, z, r, frozen, true);
         if x.iter().all(|v| v.is_finite()) && p.iter().all(|v| v.is_finite()) {
             self.augmented = Some((x, p));
@@ -965,6 +973,7 @@ impl KalmanFilter {
                 reset: false,
                 skipped,
                 innovation,
+                residual,
             };
         }
         let r0 = self.diverged(r);
@@ -976,6 +985,7 @@ impl KalmanFilter {
             reset: true,
             skipped,
             innovation,
+            residual,
         }
     }
 }
@@ -989,9 +999,10 @@ impl KalmanFilter {
 /// it than the smallest change the sensor has shown (a quantized sensor repeats while the
 /// state stays within its resolution of the reading; a frozen one while the state moves away).
 /// `learned`: the model is learnt online (it relearns the noise when it changes). Returns the
-/// posterior, the components counted as not measured and the largest tested innovation in its
-/// standard deviations ([`Estimate::innovation`]).
-#[allow(clippy::too_many_arguments)]
+/// posterior, the components counted as not measured, the largest tested innovation in its
+/// standard deviations ([`Estimate::innovation`]) and each tested component's innovation
+/// ([`Estimate::residual`]).
+#[allow(clippy::too_many_arguments, clippy::type_complexity)]
 fn update<const N: usize>(
     mut adaptive: Option<&mut Adaptive>,
     x_prior: SVector<f64, N>,
@@ -1000,7 +1011,13 @@ fn update<const N: usize>(
     r: &[f64; 4],
     repeats: &[bool; 4],
     learned: bool,
-) -> (SVector<f64, N>, SMatrix<f64, N, N>, u8, Option<f64>) {
+) -> (
+    SVector<f64, N>,
+    SMatrix<f64, N, N>,
+    u8,
+    Option<f64>,
+    [f64; 4],
+) {
     let mut x = x_prior;
     let p_prior = p; // what the model alone says: the fading factor is learnt against it
     if let Some(a) = adaptive.as_deref() {
@@ -1015,6 +1032,7 @@ fn update<const N: usize>(
     }
     let mut skipped = 0u8;
     let mut innovation: Option<f64> = None;
+    let mut residual = [f64::NAN; 4];
     if let Some(a) = adaptive.as_deref_mut() {
         a.quiet = z.iter().all(|v| v.is_finite());
     }
@@ -1026,6 +1044,7 @@ fn update<const N: usize>(
         if !repeats[i] {
             let sd = (z[i] - x_prior[i]).abs() / (p[(i, i)] + r[i]).sqrt();
             innovation = Some(innovation.map_or(sd, |m: f64| m.max(sd)));
+            residual[i] = z[i] - x_prior[i];
         }
         if let Some(a) = adaptive.as_deref_mut() {
             let nu = z[i] - x_prior[i];
@@ -1079,7 +1098,7 @@ fn update<const N: usize>(
         x += dx;
         p -= dp;
     }
-    (x, p, skipped, innovation)
+    (x, p, skipped, innovation, residual)
 }
 
 #[cfg(test)]

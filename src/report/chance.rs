@@ -446,6 +446,8 @@ mod tests {
             noise_std: None,
             innovation: None,
             plant: None,
+            residual: None,
+            sensor: None,
         };
         TracedStep {
             step,

@@ -13,6 +13,7 @@ pub mod brief;
 pub mod chance;
 pub mod flags;
 pub mod generate;
+pub mod sensor;
 
 /// Thesis Table 5.2 (mean, std) for σ = 0, 0.1, …, 0.5.
 pub const THESIS_TABLE_5_2: [(Method, [(f64, f64); 6]); 6] = [

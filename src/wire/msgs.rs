@@ -339,6 +339,8 @@ mod tests {
             skipped: 2,
             noise_std: Some([0.01, 0.02, 0.03, 0.04]),
             innovation: None, // (not on the wire: an offline detector's score)
+            residual: None,
+            sensor: None,
             plant: Some(crate::control::PlantBelief {
                 coef: [-0.7, 1.0, 20.0, -2.0],
                 std: [0.1; 4],
