@@ -501,7 +501,8 @@ pub const SENSOR_CALIBRATION: SeedRange = episode(
     3_100_000,
     3_101_000,
     Use::Calibration,
-    "the sensor monitor's thresholds: the first --calibration-episodes episodes of the main job      on a sensor at its normal σ₀ (`ipiv eval --sensor-evidence`).",
+    "the sensor monitor's thresholds: the first --calibration-episodes episodes of the main job \
+     on a sensor at its normal σ₀ (`ipiv eval --sensor-evidence`).",
 );
 
 /// Issue 41: the sensor monitor's design, looked at.
@@ -510,11 +511,29 @@ pub const SENSOR_MONITOR_TUNING: SeedRange = episode(
     132_000,
     132_100,
     Use::Tuning,
-    "the sensor monitor's design (`ipiv eval --sensor-evidence`): its constants, its parts and      their combination, on σ₀ = 0.02.",
+    "the sensor monitor's design (`ipiv eval --sensor-evidence`): its constants, its parts and \
+     their combination, on σ₀ = 0.02.",
+);
+
+/// Issue 41's claim for the sensor monitor, declared before its one run at the shipped
+/// thresholds: `ipiv eval --sensor-evidence --seeds 100 --seed-base 133000` at
+/// `--baseline-sigma` 0.01, 0.02 and 0.03.
+pub const HELD_OUT_SENSOR_MONITOR: SeedRange = episode(
+    "held-out-sensor-monitor",
+    133_000,
+    133_100,
+    Use::HeldOut,
+    "the sensor monitor at σ₀ = 0.01, 0.02 and 0.03 with the shipped thresholds; pass, at each: \
+     the flag's false alarms ≤ 1 % in every row on Gymnasium's plant; its ROC area ≥ 0.95 when \
+     σ rises to 0.1 and ≥ 0.99 at σ ≥ 0.2, median delay ≤ 3; the θ bias detected (flag or \
+     verdict) in ≥ 99 % of episodes, median delay ≤ 10, ROC of flag or verdict ≥ 0.9, the \
+     plant flag not left to the sensor on ≤ 10 % of its steps; stuck, spikes and dropout ROC \
+     ≥ 0.9; the flag on the clean steps of the ±30 % poles and of drawn physics ≤ 2 %; the \
+     drift's detection and delay reported.",
 );
 
 /// Every episode range, in the order `ipiv seeds` prints them.
-pub const EPISODE_RANGES: [SeedRange; 27] = [
+pub const EPISODE_RANGES: [SeedRange; 28] = [
     REPORTING,
     SELECTION,
     FILTER_TUNING,
@@ -537,6 +556,7 @@ pub const EPISODE_RANGES: [SeedRange; 27] = [
     ROBOT_PUSH_TUNING,
     HELD_OUT_ROBOT_PUSH,
     SENSOR_MONITOR_TUNING,
+    HELD_OUT_SENSOR_MONITOR,
     PERIODIC_EVALUATION,
     CALIBRATION,
     DETECTION_CALIBRATION,

@@ -306,14 +306,14 @@ fn sensor_evidence(a: EvalArgs) -> anyhow::Result<()> {
         },
     )?;
     bar.finish_and_clear();
-    println!(
-        "The sensor monitor on ipiv {} (the main job), σ₀ = {baseline} from power-on; thresholds {whose}; scored on {} seeds from {} in {:.1} s.\n{}\n\n{}",
-        ipiv.source.display(),
-        a.seeds,
-        a.seed_base,
-        started.elapsed().as_secs_f64(),
-        crate::seed_register::describe(a.seed_base..a.seed_base + a.seeds),
-        crate::report::sensor::markdown(&thresholds, &rows)
+    let seeds = a.seed_base..a.seed_base + a.seeds;
+    print!(
+        "{}",
+        crate::report::sensor::document(&ipiv, &thresholds, &whose, baseline, seeds, &rows)
+    );
+    eprintln!(
+        "ipiv eval --sensor-evidence: {:.1} s",
+        started.elapsed().as_secs_f64()
     );
     Ok(())
 }
