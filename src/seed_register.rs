@@ -518,7 +518,13 @@ pub const SENSOR_MONITOR_TUNING: SeedRange = episode(
 /// Issue 41's claim for the sensor monitor, declared before its one run at the shipped
 /// thresholds: `ipiv eval --sensor-evidence --seeds 100 --seed-base 133000` at
 /// `--baseline-sigma` 0.01, 0.02 and 0.03.
-pub const HELD_OUT_SENSOR_MONITOR: SeedRange = episode(
+pub const HELD_OUT_SENSOR_MONITOR: SeedRange = SeedRange {
+    // its one run at f2d94db, the three σ₀ (issue 41's note and docs/LIMITS.md have the
+    // figures): every pass mark met but one — the flag's false alarms in the bursts row, 16.4 %
+    // (σ₀ 0.03) to 23.1 % (0.01) of the steps between bursts, which the ground truth counts
+    // clean (every other row on Gymnasium's plant ≤ 0.4 %)
+    run: Some("f2d94db"),
+    ..episode(
     "held-out-sensor-monitor",
     133_000,
     133_100,
@@ -530,7 +536,8 @@ pub const HELD_OUT_SENSOR_MONITOR: SeedRange = episode(
      plant flag not left to the sensor on ≤ 10 % of its steps; stuck, spikes and dropout ROC \
      ≥ 0.9; the flag on the clean steps of the ±30 % poles and of drawn physics ≤ 2 %; the \
      drift's detection and delay reported.",
-);
+    )
+};
 
 /// Every episode range, in the order `ipiv seeds` prints them.
 pub const EPISODE_RANGES: [SeedRange; 28] = [
