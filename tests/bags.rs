@@ -134,6 +134,39 @@ fn a_recorded_run_replays_exactly_and_reads_the_same_in_python() {
     // declarations as it started, before the recorder had matched its writer).
     assert!(count("/diagnostics") > 0);
     let decoded: Vec<Value> = b.records.iter().map(|r| r.decode().unwrap()).collect();
+    // The sensor monitor rides on every decision: the default agent's shipped thresholds, its
+    // normal learnt by reading 40 of each episode (a clean sensor until step 50), and the noise
+    // from step 50 on far worse than that normal.
+    let shipped = ipiv::experiments::shipped::noise_aware()
+        .unwrap()
+        .calibration()
+        .unwrap()
+        .sensor
+        .unwrap();
+    let diags: Vec<_> = decoded
+        .iter()
+        .filter_map(|v| match v {
+            Value::Diagnostics(d) => Some(d),
+            _ => None,
+        })
+        .collect();
+    assert!(diags.iter().all(
+        |d| d.sensor_innovation_threshold == shipped.thresholds.innovation
+            && d.sensor_cusum_threshold == shipped.thresholds.cusum
+    ));
+    let learning = diags.iter().filter(|d| d.step < 40);
+    assert!(learning.clone().count() > 0 && learning.clone().all(|d| d.sensor_innovation.is_nan()));
+    let noisy: Vec<_> = diags.iter().filter(|d| d.step >= 60).collect();
+    assert!(!noisy.is_empty() && noisy.iter().all(|d| d.sensor_innovation.is_finite()));
+    let flagged = noisy.iter().filter(|d| d.sensor_flagged).count();
+    assert!(
+        flagged * 10 > noisy.len() * 9,
+        "the monitor flagged {flagged} of {} noisy decisions",
+        noisy.len()
+    );
+    assert!(noisy
+        .iter()
+        .any(|d| d.sensor_fired.iter().any(|p| p == "innovation")));
     let events: Vec<_> = decoded
         .iter()
         .filter_map(|v| match v {

@@ -7,11 +7,15 @@ print them as JSON lines, for tests/bags.rs to compare with ipiv's own reader.
 
 import dataclasses
 import json
+import math
 import sys
 from pathlib import Path
 
 
 def plain(msg):
+    # NaN (a statistic that cannot test yet) as null, which is how serde_json writes it
+    if isinstance(msg, float) and math.isnan(msg):
+        return None
     if dataclasses.is_dataclass(msg):
         # Not the class variables: a .msg's constants (Log's DEBUG=10 …), which rosbags
         # annotates as the string "ClassVar[…]" (so dataclasses lists them as fields).
@@ -27,7 +31,7 @@ def plain(msg):
     if isinstance(msg, (list, tuple)):
         return [plain(v) for v in msg]
     if hasattr(msg, "tolist"):
-        return msg.tolist()
+        return plain(msg.tolist())
     return msg
 
 

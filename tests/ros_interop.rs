@@ -1034,6 +1034,16 @@ fn golden_messages() -> Vec<(&'static str, Vec<u8>)> {
         skipped: 2,
         plant_flagged: true,
         plant_model: vec![-0.7, 0.98, 22.5, -2.09],
+        sensor_innovation: 7.25,
+        sensor_innovation_threshold: 6.47,
+        sensor_cusum: 1.75,
+        sensor_cusum_threshold: 2.16,
+        sensor_intervals: 0.5,
+        sensor_intervals_threshold: 2.29,
+        sensor_fired: vec!["innovation".into(), "intervals".into()],
+        sensor_flagged: true,
+        sensor_degraded: true,
+        plant_left_to_sensor: true,
     };
     let empty = Diagnostics {
         header: header(0, 0, ""),

@@ -48,6 +48,7 @@ OUT gets one JSON document per line; messages as {"topic": ..., "msg": {field: v
 after IDLE seconds without a message once it has seen one, or at its deadline.
 """
 import json
+import math
 import sys
 import time
 
@@ -194,6 +195,16 @@ def cyclone(out):
         skipped: uint8
         plant_flagged: bool
         plant_model: sequence[float64]
+        sensor_innovation: float64
+        sensor_innovation_threshold: float64
+        sensor_cusum: float64
+        sensor_cusum_threshold: float64
+        sensor_intervals: float64
+        sensor_intervals_threshold: float64
+        sensor_fired: sequence[str]
+        sensor_flagged: bool
+        sensor_degraded: bool
+        plant_left_to_sensor: bool
 
     types = {"CartPoleState": CartPoleState_, "Command": Command_, "Diagnostics": Diagnostics_}
     dp = DomainParticipant(int(os.environ.get("ROS_DOMAIN_ID", "0")))
@@ -705,6 +716,11 @@ def serialize(out, ours_path):
     d.estimator_reset, d.invalid_input, d.action = False, True, 1
     d.noise_std, d.skipped = [0.5, 0.25, 0.125, 1e-6], 2
     d.plant_flagged, d.plant_model = True, [-0.7, 0.98, 22.5, -2.09]
+    d.sensor_innovation, d.sensor_innovation_threshold = 7.25, 6.47
+    d.sensor_cusum, d.sensor_cusum_threshold = 1.75, 2.16
+    d.sensor_intervals, d.sensor_intervals_threshold = 0.5, 2.29
+    d.sensor_fired = ["innovation", "intervals"]
+    d.sensor_flagged, d.sensor_degraded, d.plant_left_to_sensor = True, True, True
     e = header(m.Diagnostics(), 0, 0, "")
     e.detector = e.mode = e.controller = e.used = ""
     ours = [bytes.fromhex(l.strip()) for l in open(ours_path) if l.strip()]
@@ -946,10 +962,21 @@ def intrude(out, seconds):
     rclpy.shutdown()
 
 
+def json_safe(v):
+    """NaN (a statistic that cannot test yet) as null, as serde_json writes it."""
+    if isinstance(v, float) and math.isnan(v):
+        return None
+    if isinstance(v, dict):
+        return {k: json_safe(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [json_safe(x) for x in v]
+    return v
+
+
 def write(out, lines):
     with open(out, "w") as f:
         for l in lines:
-            f.write(json.dumps(l, allow_nan=True) + "\n")
+            f.write(json.dumps(json_safe(l)) + "\n")
 
 
 if __name__ == "__main__":

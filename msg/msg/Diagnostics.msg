@@ -56,3 +56,24 @@ bool plant_flagged
 # The learned model's coefficients [a_x, b_x, a_theta, b_theta]: x_acc = a_x*theta + b_x*F and
 # theta_acc = a_theta*theta + b_theta*F, F the commanded force (N); empty without one.
 float64[] plant_model
+# The sensor monitor (the default agent's; USAGE.md, "The sensor monitor"): the sensor against
+# its own normal, which it learns from the readings 11-40 after power-on or a reset of the
+# plant. Each part's statistic and threshold: the reading's largest innovation in units of the
+# normal, the largest CUSUM in units of its calibrated scale, the intervals' statistic (the
+# first two NaN while the normal is learnt; all NaN without a monitor: no filter, or a
+# checkpoint without its thresholds). sensor_fired names the parts above their thresholds
+# (innovation, cusum, intervals). sensor_flagged: a part fired or the reading could not be used
+# (missing, frozen, past the filter's gate); it changes no action (`flagged` above is what the
+# selection acts on). sensor_degraded: worse than its normal since power-on (latched).
+# plant_left_to_sensor: plant_flagged came after sensor_degraded since power-on (a sensor
+# fault whose onset the monitor saw first, not a plant change).
+float64 sensor_innovation
+float64 sensor_innovation_threshold
+float64 sensor_cusum
+float64 sensor_cusum_threshold
+float64 sensor_intervals
+float64 sensor_intervals_threshold
+string[] sensor_fired
+bool sensor_flagged
+bool sensor_degraded
+bool plant_left_to_sensor

@@ -69,8 +69,12 @@ impl Record {
                 cdr::decode(&self.data)
                     .or_else(|e| {
                         // a bag from an earlier ipiv_msgs (see crate::bag::legacy)
-                        cdr::decode::<crate::bag::legacy::DiagnosticsV3>(&self.data)
+                        cdr::decode::<crate::bag::legacy::DiagnosticsV4>(&self.data)
                             .map(Into::into)
+                            .or_else(|_| {
+                                cdr::decode::<crate::bag::legacy::DiagnosticsV3>(&self.data)
+                                    .map(Into::into)
+                            })
                             .or_else(|_| {
                                 cdr::decode::<crate::bag::legacy::DiagnosticsV2>(&self.data)
                                     .map(Into::into)
@@ -292,6 +296,42 @@ mod tests {
             ),
             (4, 3, false, 0)
         );
+        // the layout before the sensor monitor: V4, its plant flag kept, no monitor
+        let v4 = crate::bag::legacy::DiagnosticsV4 {
+            header: v3.header.clone(),
+            episode: v3.episode,
+            step: v3.step,
+            q: v3.q.clone(),
+            lower: v3.lower.clone(),
+            upper: v3.upper.clone(),
+            width: v3.width.clone(),
+            ais: v3.ais,
+            detector: v3.detector.clone(),
+            statistic: v3.statistic,
+            flagged: v3.flagged,
+            consecutive: v3.consecutive,
+            mode: v3.mode.clone(),
+            backup_after: v3.backup_after,
+            window: v3.window,
+            blend: v3.blend,
+            hold: v3.hold,
+            controller: v3.controller.clone(),
+            used: v3.used.clone(),
+            estimate: v3.estimate.clone(),
+            estimator_reset: v3.estimator_reset,
+            invalid_input: v3.invalid_input,
+            action: v3.action,
+            noise_std: v3.noise_std.clone(),
+            skipped: v3.skipped,
+            plant_flagged: true,
+            plant_model: vec![1.0, 2.0, 3.0, 4.0],
+        };
+        let Value::Diagnostics(d4) = record(cdr::encode(&v4).unwrap()).decode().unwrap() else {
+            panic!("not diagnostics")
+        };
+        assert_eq!((d4.plant_flagged, d4.plant_model.len()), (true, 4));
+        assert!(d4.sensor_innovation.is_nan() && d4.sensor_cusum_threshold.is_nan());
+        assert!(d4.sensor_fired.is_empty() && !d4.sensor_flagged && !d4.sensor_degraded);
         // today's layout decodes as itself, and garbage is still an error naming the message
         let new = Diagnostics {
             hold: 7,
@@ -299,6 +339,16 @@ mod tests {
             skipped: 1,
             plant_flagged: true,
             plant_model: vec![1.0, 2.0, 3.0, 4.0],
+            sensor_innovation: 7.0,
+            sensor_innovation_threshold: 6.5,
+            sensor_cusum: 1.0,
+            sensor_cusum_threshold: 2.0,
+            sensor_intervals: 0.5,
+            sensor_intervals_threshold: 2.5,
+            sensor_fired: vec!["innovation".into()],
+            sensor_flagged: true,
+            sensor_degraded: false,
+            plant_left_to_sensor: false,
             ..d.clone()
         };
         let Value::Diagnostics(back) = record(cdr::encode(&new).unwrap()).decode().unwrap() else {

@@ -278,6 +278,7 @@ fn policy_config(
         ipiv.policy(),
         Some(vanilla.policy()),
         ipiv.estimate_policy(),
+        ipiv.calibration.as_ref().and_then(|c| c.sensor),
     )?)
 }
 

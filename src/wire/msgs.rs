@@ -111,6 +111,16 @@ pub struct Diagnostics {
     pub skipped: u8,
     pub plant_flagged: bool,
     pub plant_model: Vec<f64>,
+    pub sensor_innovation: f64,
+    pub sensor_innovation_threshold: f64,
+    pub sensor_cusum: f64,
+    pub sensor_cusum_threshold: f64,
+    pub sensor_intervals: f64,
+    pub sensor_intervals_threshold: f64,
+    pub sensor_fired: Vec<String>,
+    pub sensor_flagged: bool,
+    pub sensor_degraded: bool,
+    pub plant_left_to_sensor: bool,
 }
 
 impl RosMessage for Diagnostics {
@@ -217,6 +227,20 @@ impl Command {
 }
 
 impl Diagnostics {
+    /// A message whose sensor monitor fields say there is none (NaN statistics and thresholds,
+    /// nothing fired), the rest default: what a bag of an earlier layout reads as.
+    pub fn without_monitor() -> Self {
+        Self {
+            sensor_innovation: f64::NAN,
+            sensor_innovation_threshold: f64::NAN,
+            sensor_cusum: f64::NAN,
+            sensor_cusum_threshold: f64::NAN,
+            sensor_intervals: f64::NAN,
+            sensor_intervals_threshold: f64::NAN,
+            ..Self::default()
+        }
+    }
+
     /// The wire form of one selection decision.
     pub fn from_decision(
         header: Header,
@@ -228,6 +252,21 @@ impl Diagnostics {
         controller: &str,
     ) -> Self {
         let wide = |v: &[f32; N_ACTIONS]| v.iter().map(|&x| f64::from(x)).collect();
+        let nan = crate::agent::sensor_monitor::Parts {
+            innovation: f64::NAN,
+            cusum: f64::NAN,
+            intervals: f64::NAN,
+        };
+        let (st, th) = d
+            .sensor
+            .map_or((nan, nan), |s| (s.statistics, s.thresholds));
+        let fired = d.sensor.map_or(Vec::new(), |s| {
+            (crate::agent::sensor_monitor::PART_NAMES.iter())
+                .zip(s.fired.each())
+                .filter(|(_, f)| *f)
+                .map(|(n, _)| n.to_string())
+                .collect()
+        });
         Self {
             header,
             episode,
@@ -256,6 +295,16 @@ impl Diagnostics {
             skipped: d.skipped,
             plant_flagged: d.plant.is_some_and(|b| b.departs()),
             plant_model: d.plant.map(|b| b.coef.to_vec()).unwrap_or_default(),
+            sensor_innovation: st.innovation,
+            sensor_innovation_threshold: th.innovation,
+            sensor_cusum: st.cusum,
+            sensor_cusum_threshold: th.cusum,
+            sensor_intervals: st.intervals,
+            sensor_intervals_threshold: th.intervals,
+            sensor_fired: fired,
+            sensor_flagged: d.sensor.is_some_and(|s| s.flagged),
+            sensor_degraded: d.sensor.is_some_and(|s| s.degraded),
+            plant_left_to_sensor: d.sensor.is_some_and(|s| s.plant_left_to_sensor),
         }
     }
 }

@@ -3,6 +3,7 @@
 //! ([`PolicyConfig`]: networks loaded), and the controller it builds from that for the settings
 //! its ROS parameters choose.
 
+use crate::agent::sensor_monitor::SensorThresholds;
 use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
@@ -111,6 +112,7 @@ impl PolicySpec {
         ipiv: Policy,
         backup: Option<Policy>,
         estimate: Option<Policy>,
+        sensor: Option<SensorThresholds>,
     ) -> Result<PolicyConfig> {
         Ok(PolicyConfig {
             managed: self.managed,
@@ -125,6 +127,7 @@ impl PolicySpec {
             command_readers: self.command_readers,
             diagnostics_readers: self.diagnostics_readers,
             robot: self.robot.clone(),
+            sensor,
         })
     }
 }
@@ -155,6 +158,8 @@ pub struct PolicyConfig {
     pub diagnostics_readers: usize,
     /// The robot contract instead of the lab's.
     pub robot: Option<RobotContract>,
+    /// The sensor monitor's thresholds (the IPIV checkpoint's calibration; None: no monitor).
+    pub sensor: Option<SensorThresholds>,
 }
 
 /// The settings the node starts with (its configured selection, its filter's told σ), and
@@ -188,8 +193,11 @@ pub fn controller_for(
         }),
         None => None,
     };
-    let pi = PiController::new(cfg.ipiv.clone(), cfg.backup.clone(), s.selection, filter)?
+    let mut pi = PiController::new(cfg.ipiv.clone(), cfg.backup.clone(), s.selection, filter)?
         .with_estimate_net(cfg.estimate.clone());
+    if let Some(t) = cfg.sensor {
+        pi = pi.with_sensor_monitor(t);
+    }
     Ok((pi, reference))
 }
 
