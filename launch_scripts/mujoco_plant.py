@@ -252,7 +252,7 @@ class PlantNode(Node):
             self.sigma_client = self.create_client(SetParameters, "/ipiv/noise/set_parameters")
         self.sigma_changes = []  # (step, sigma, accepted)
         self.push_steps = []
-        self.decisions = {}  # reading stamp (ns) -> (flagged, plant_flagged, estimate)
+        self.decisions = {}  # reading stamp (ns) -> (flagged, plant_flagged, estimate, sensor_flagged, sensor_degraded)
         self.truth = {}  # reading stamp (ns) -> (episode, step, true state)
         if a.diagnostics:
             from ipiv_msgs.msg import Diagnostics  # built by tests/ros-env from msg/
@@ -322,7 +322,8 @@ class PlantNode(Node):
     def on_diagnostics(self, msg):
         ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         with self.lock:
-            self.decisions[ns] = (bool(msg.flagged), bool(msg.plant_flagged), list(msg.estimate))
+            self.decisions[ns] = (bool(msg.flagged), bool(msg.plant_flagged), list(msg.estimate),
+                                  bool(msg.sensor_flagged), bool(msg.sensor_degraded))
 
     def record_truth(self, t_s, episode, step):
         st = stamp(t_s)
@@ -337,7 +338,7 @@ class PlantNode(Node):
             return None
         n = len(matched)
         err_by_step = {}
-        for (ep, step, true), (_, _, est) in matched:
+        for (ep, step, true), (_, _, est, *_) in matched:
             if len(est) == 4:
                 err_by_step.setdefault(step, []).append(abs(est[2] - true[2]))
         mean_err = {k: sum(v) / len(v) for k, v in err_by_step.items()}
@@ -347,6 +348,9 @@ class PlantNode(Node):
             "readings": len(self.truth),
             "flagged_fraction": sum(d[0] for _, d in matched) / n,
             "plant_flagged_fraction": sum(d[1] for _, d in matched) / n,
+            # the sensor monitor's flag and verdict (against the sensor's own normal)
+            "sensor_flagged_fraction": sum(d[3] for _, d in matched) / n,
+            "sensor_degraded_fraction": sum(d[4] for _, d in matched) / n,
         }
         if steady:
             level = sum(steady) / len(steady)
@@ -365,7 +369,7 @@ class PlantNode(Node):
         """Per push: the estimate's theta error over the 25 decisions before it, and the decisions
         after it until a 5-decision mean of the error is back under that level."""
         err = {}
-        for (ep, step, true), (_, _, est) in matched:
+        for (ep, step, true), (_, _, est, *_) in matched:
             if len(est) == 4:
                 err[step] = abs(est[2] - true[2])
         out = []
