@@ -539,8 +539,22 @@ pub const HELD_OUT_SENSOR_MONITOR: SeedRange = SeedRange {
     )
 };
 
+/// Issue 41's claim for the sensor monitor under attack on a sensor with its own noise,
+/// declared before its one run: `ipiv eval --attack pgd` and `--attack pgd-pipeline`, each with
+/// `--ipiv models/ipiv-noisy --methods vanilla,ipiv-estimate-auto --baseline-sigma 0.02 --hold
+/// 10 --seeds 100 --seed-base 134000`.
+pub const HELD_OUT_ATTACKS_ON_BASELINE: SeedRange = episode(
+    "held-out-attacks-on-baseline",
+    134_000,
+    134_100,
+    Use::HeldOut,
+    "PGD and the pipeline attack on a sensor at σ₀ = 0.02, ε ∈ {0.02 … 0.5}; pass: the sensor \
+     monitor's per-step ROC area ≥ 0.95 at every ε where the attack costs vanilla ≥ 10 % of its \
+     return (its mean ≤ 450).",
+);
+
 /// Every episode range, in the order `ipiv seeds` prints them.
-pub const EPISODE_RANGES: [SeedRange; 28] = [
+pub const EPISODE_RANGES: [SeedRange; 29] = [
     REPORTING,
     SELECTION,
     FILTER_TUNING,
@@ -564,6 +578,7 @@ pub const EPISODE_RANGES: [SeedRange; 28] = [
     HELD_OUT_ROBOT_PUSH,
     SENSOR_MONITOR_TUNING,
     HELD_OUT_SENSOR_MONITOR,
+    HELD_OUT_ATTACKS_ON_BASELINE,
     PERIODIC_EVALUATION,
     CALIBRATION,
     DETECTION_CALIBRATION,

@@ -266,6 +266,22 @@ pub struct SensorReading {
     pub plant_left_to_sensor: bool,
 }
 
+impl SensorReading {
+    /// The reading's score as one detector: +∞ for an unusable reading (flagged whatever the
+    /// statistics), else the largest part's statistic over its threshold (above 1: a part
+    /// fired), −∞ where no part can test. A ROC curve over it passes through the flag.
+    pub fn score(&self) -> f64 {
+        if self.unusable {
+            return f64::INFINITY;
+        }
+        let (s, t) = (self.statistics.each(), self.thresholds.each());
+        (0..3)
+            .map(|i| s[i] / t[i])
+            .filter(|r| r.is_finite())
+            .fold(f64::NEG_INFINITY, f64::max)
+    }
+}
+
 /// One monitor per sensor; [`SensorMonitor::reset`] at power-on and at a reset of the plant.
 #[derive(Debug, Clone)]
 pub struct SensorMonitor {

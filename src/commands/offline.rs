@@ -613,7 +613,11 @@ fn attacked(
         );
     }
     if models.ipiv.is_some() {
-        let areas = attacks::roc_areas(&cfg, &models, attack, (epsilons, scale), threads)?;
+        let sensor = ipiv
+            .as_ref()
+            .and_then(|c| c.calibration.as_ref())
+            .and_then(|c| c.sensor);
+        let areas = attacks::roc_areas(&cfg, &models, attack, (epsilons, scale), threads, sensor)?;
         println!(
             "Per-step detection of the attacked steps against the same steps of the same seeds' clean episodes, on {}'s episodes: ROC area per ε (the intervals' statistic is {})\n\n{}",
             attacks::PIPELINE.name(),

@@ -217,16 +217,19 @@ pub struct RocAreas {
     /// The model-based reference ([`crate::control::NisMonitor`]): the NIS of each observation
     /// against CartPole's known dynamics from the one before.
     pub nis: Option<f64>,
+    /// The sensor monitor's flag ([`crate::agent::sensor_monitor::SensorReading::score`]), when
+    /// the agent has its thresholds.
+    pub monitor: Option<f64>,
 }
 
-/// Each decided step's three scores (see [`RocAreas`]) from step `from` on, those of the
+/// Each decided step's four scores (see [`RocAreas`]) from step `from` on, those of the
 /// attacked steps only if `attacked`; the NIS needs the step before to have been decided (a
 /// lost step leaves the next one out of it).
 fn scores(
     steps: &[crate::experiments::eval::TracedStep],
     from: u32,
     attacked: bool,
-) -> Vec<(u32, [Option<f64>; 3])> {
+) -> Vec<(u32, [Option<f64>; 4])> {
     let mut nis = crate::control::NisMonitor::new();
     let mut last: Option<u32> = None;
     let mut out = Vec::new();
@@ -239,24 +242,30 @@ fn scores(
         last = Some(t.step);
         if t.step >= from && (t.corrupted || !attacked) {
             let d = &t.decision;
-            out.push((t.step, [Some(d.statistic), d.innovation, n]));
+            let monitor = d.sensor.map(|s| s.score());
+            out.push((t.step, [Some(d.statistic), d.innovation, n, monitor]));
         }
     }
     out
 }
 
-/// [`RocAreas`] under `attack` at each of `epsilons`, on `cfg`'s seeds.
+/// [`RocAreas`] under `attack` at each of `epsilons`, on `cfg`'s seeds; the pipeline's
+/// controller runs the sensor monitor at `sensor` if given.
 pub fn roc_areas(
     cfg: &ProtocolConfig,
     models: &Models,
     attack: AttackSpec,
     (epsilons, scale): (&[f64], [f64; OBS_DIM]),
     threads: usize,
+    sensor: Option<crate::agent::sensor_monitor::SensorThresholds>,
 ) -> Result<Vec<RocAreas>> {
     let (noise, conditions) = attacked_conditions(cfg)?;
-    let controller = protocol::controller(cfg, models, PIPELINE, noise)?;
+    let mut controller = protocol::controller(cfg, models, PIPELINE, noise)?;
+    if let Some(t) = sensor {
+        controller = controller.with_sensor_monitor(t);
+    }
     let seeds = cfg.seed_base..cfg.seed_base + cfg.seeds;
-    let column = |all: &[[Option<f64>; 3]], k: usize| -> Vec<f64> {
+    let column = |all: &[[Option<f64>; 4]], k: usize| -> Vec<f64> {
         all.iter().filter_map(|s| s[k]).collect()
     };
     // each seed's clean steps by step
@@ -285,6 +294,7 @@ pub fn roc_areas(
             intervals: area(0),
             innovation: area(1),
             nis: area(2),
+            monitor: area(3),
         })
     };
     in_order(threads, epsilons, at)
@@ -313,16 +323,17 @@ fn in_order<T: Sync, R: Send>(
 pub fn roc_table(areas: &[RocAreas]) -> String {
     let cell = |a: Option<f64>| a.map_or("–".into(), |a| format!("{a:.3}"));
     let mut s = String::from(
-        "| ε | the intervals' statistic | the filter's innovation | NIS (physics known) |\n|---|---|---|---|\n",
+        "| ε | the intervals' statistic | the filter's innovation | NIS (physics known) | the sensor monitor |\n|---|---|---|---|---|\n",
     );
     for a in areas {
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} |",
             a.epsilon,
             cell(a.intervals),
             cell(a.innovation),
-            cell(a.nis)
+            cell(a.nis),
+            cell(a.monitor)
         );
     }
     s
