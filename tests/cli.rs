@@ -240,6 +240,36 @@ fn bad_command_line_values_are_named() {
             &["baseline_sigma"],
         );
     }
+    // the sensor monitor's false-alarm budget, its σ₀ and its checkpoint's calibration
+    for bad in ["0", "0.5", "-0.1", "NaN"] {
+        fails_naming(
+            &[
+                "eval",
+                "--sensor-evidence",
+                "--recalibrate",
+                "2",
+                &format!("--false-alarm-budget={bad}"),
+            ],
+            &["--false-alarm-budget", "(0, 0.5)"],
+        );
+    }
+    fails_naming(
+        &["eval", "--sensor-evidence", "--baseline-sigma=-1"],
+        &["baseline_sigma"],
+    );
+    let tmp = tempfile::tempdir().unwrap();
+    let model = tmp.path().display().to_string();
+    fails_naming(
+        &[
+            "calibrate",
+            "--sensor",
+            "--model",
+            &model,
+            "--budget",
+            "0.6",
+        ],
+        &["--budget", "(0, 0.5)"],
+    );
 }
 
 #[test]

@@ -684,6 +684,9 @@ fn eval_heading(
 }
 
 pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
+    if a.sensor {
+        crate::agent::sensor_monitor::check_budget("--budget", a.budget)?;
+    }
     let ckpt = Checkpoint::load(&a.model)?;
     if ckpt.config.algo != Algo::Ipiv {
         bail!(
@@ -738,7 +741,6 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
 /// `ipiv calibrate --sensor`: the sensor monitor's thresholds, written into the checkpoint's
 /// calibration beside what it has.
 fn calibrate_sensor(a: &CalibrateArgs, mut ckpt: Checkpoint) -> anyhow::Result<()> {
-    crate::agent::sensor_monitor::check_budget("--budget", a.budget)?;
     for &b in &a.baseline_sigma {
         crate::env::noise::NoiseModel::none().with_baseline(b)?;
     }
