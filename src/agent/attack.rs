@@ -66,12 +66,14 @@ pub enum Kind {
     Aware,
     /// PGD through a copy of the filtering pipeline (`ipiv-estimate-auto`).
     Pipeline,
+    /// The pipeline attack kept under the whole sensor monitor (the stealthy attack).
+    Stealthy,
 }
 
 impl Kind {
     /// Every kind, what it sends and its keys with their defaults: the report's fault table
     /// lists them beside the faults.
-    pub const TABLE: [(Kind, &'static str, &'static str); 3] = [
+    pub const TABLE: [(Kind, &'static str, &'static str); 4] = [
         (
             Self::Pgd,
             "instead of noise, from the end of the warm-up: untargeted PGD (SA-DQN's evaluation attack) in an ℓ∞ box of `eps` clean-state standard deviations per dimension, crafted on the network `net` (white-box against its policy, a transfer attack against any other)",
@@ -87,7 +89,17 @@ impl Kind {
             "PGD through a white-box copy of `ipiv-estimate-auto` (the filter's gain by secants): the most damaging iterate that changes the copy's action",
             "eps=0.1, steps=10, net=ipiv, start=clean",
         ),
+        (
+            Self::Stealthy,
+            "the pipeline attack kept under the whole sensor monitor (its copy runs the monitor at the victim's thresholds: the innovation, the CUSUMs and the intervals): the most damaging iterate the copy does not flag, else the true state",
+            "eps=0.1, steps=10, net=ipiv, start=clean",
+        ),
     ];
+
+    /// Whether it attacks through a copy of the victim's pipeline.
+    pub fn through_pipeline(self) -> bool {
+        matches!(self, Self::Pipeline | Self::Stealthy)
+    }
 
     /// As a spec names it.
     pub fn name(self) -> &'static str {
@@ -95,6 +107,7 @@ impl Kind {
             Self::Pgd => "pgd",
             Self::Aware => "pgd-aware",
             Self::Pipeline => "pgd-pipeline",
+            Self::Stealthy => "pgd-stealthy",
         }
     }
 }
@@ -151,19 +164,20 @@ impl AttackSpec {
             "pgd" => Kind::Pgd,
             "pgd-aware" => Kind::Aware,
             "pgd-pipeline" => Kind::Pipeline,
+            "pgd-stealthy" => Kind::Stealthy,
             other => return Err(Error::invalid(
                 "--attack",
-                format!("unknown attack {other:?} (expected pgd, pgd-aware or pgd-pipeline[:eps=E,steps=N,net=vanilla|sa-dqn|ipiv,start=random|clean])"),
+                format!("unknown attack {other:?} (expected pgd, pgd-aware, pgd-pipeline or pgd-stealthy[:eps=E,steps=N,net=vanilla|sa-dqn|ipiv,start=random|clean])"),
             )),
         };
         let mut spec = Self {
             kind,
             target: match kind {
                 Kind::Pgd => Target::Vanilla,
-                Kind::Aware | Kind::Pipeline => Target::Ipiv,
+                Kind::Aware | Kind::Pipeline | Kind::Stealthy => Target::Ipiv,
             },
             // (a random start beyond the filter's gate would be skipped by it)
-            random_start: kind != Kind::Pipeline,
+            random_start: !kind.through_pipeline(),
             ..Self::default()
         };
         for pair in crate::spec::pairs(params) {
@@ -386,7 +400,7 @@ impl Attacker {
     /// IPIV controller acting on a filter's estimate), which it keeps in step with the
     /// observations it sends.
     pub fn through(mut self, victim: PiController) -> Result<Self> {
-        if self.spec.kind != Kind::Pipeline {
+        if !self.spec.kind.through_pipeline() {
             return Err(Error::invalid(
                 "--attack",
                 format!(
@@ -399,6 +413,12 @@ impl Attacker {
             return Err(Error::invalid(
                 "--attack",
                 "pgd-pipeline needs a pipeline that acts on a filter's estimate",
+            ));
+        }
+        if self.spec.kind == Kind::Stealthy && !victim.has_sensor_monitor() {
+            return Err(Error::invalid(
+                "--attack",
+                "pgd-stealthy hides from the sensor monitor, and the pipeline it copies runs none (its IPIV checkpoint's calibration has no sensor thresholds: --ipiv models/ipiv-noisy has them)",
             ));
         }
         let (raw, on_estimate) = victim.networks();
@@ -501,7 +521,7 @@ impl Attacker {
         let finite = truth.iter().all(|v| v.is_finite());
         let attacked = match (finite && step >= self.from, self.spec.kind) {
             (false, _) => Ok(*truth),
-            (true, Kind::Pipeline) => self.perturb_pipeline(step, truth),
+            (true, Kind::Pipeline | Kind::Stealthy) => self.perturb_pipeline(step, truth),
             (true, _) => self.perturb(truth),
         };
         // (a failed attack sends the truth: the pipeline's copy decides on what is sent)
@@ -534,22 +554,25 @@ impl Attacker {
             return Ok(*truth);
         }
         let f32s = |z: &[f64; OBS_DIM]| z.map(|v| v as f32);
-        // what the pipeline does on `z`: its action and the estimate it makes of `z`
-        let through = |z: &[f64; OBS_DIM]| -> Result<(usize, [f64; OBS_DIM])> {
+        // what the pipeline does on `z`: its action, the estimate it makes of `z`, and whether
+        // its sensor monitor leaves `z` unflagged (the stealthy attack sends only such a one)
+        let stealthy = self.spec.kind == Kind::Stealthy;
+        let through = |z: &[f64; OBS_DIM]| -> Result<(usize, [f64; OBS_DIM], bool)> {
             let (d, _) = m.victim.clone().decide(step, &f32s(z))?;
-            Ok((d.action, d.estimate.unwrap_or(*z)))
+            let hidden = !stealthy || d.sensor.is_none_or(|s| !s.flagged);
+            Ok((d.action, d.estimate.unwrap_or(*z), hidden))
         };
-        let (clean_action, _) = through(truth)?;
+        let (clean_action, _, _) = through(truth)?;
         let label = Tensor::new(&[clean_action as u32], &candle_core::Device::Cpu)?;
         let filter = m
             .victim
             .filter()
             .ok_or_else(|| Error::invalid("--attack", "no filter"))?;
         let h = self.radius.map(|r| r / f64::from(self.spec.steps));
-        // (does it change the pipeline's action, its loss, the iterate)
-        let mut best: Option<(bool, f32, [f64; OBS_DIM])> = None;
+        // (is it unflagged, does it change the pipeline's action, its loss, the iterate)
+        let mut best: Option<(bool, bool, f32, [f64; OBS_DIM])> = None;
         for k in 0..=self.spec.steps {
-            let (action, estimate) = through(&z)?;
+            let (action, estimate, hidden) = through(&z)?;
             let zv = Var::from_tensor(&obs_tensor(&f32s(&z))?)?;
             let xv = Var::from_tensor(&obs_tensor(&f32s(&estimate))?)?;
             let ce = |net: &QNetwork, x: &Tensor| -> Result<Tensor> {
@@ -563,10 +586,10 @@ impl Attacker {
             } else {
                 damage
             };
-            let score = (action != clean_action, damage, z);
+            let score = (hidden, action != clean_action, damage, z);
             if best
                 .as_ref()
-                .is_none_or(|b| (score.0, score.1) > (b.0, b.1))
+                .is_none_or(|b| (score.0, score.1, score.2) > (b.0, b.1, b.2))
             {
                 best = Some(score);
             }
@@ -609,7 +632,8 @@ impl Attacker {
                 z[j] = (z[j] + dir * h[j]).clamp(lo, hi);
             }
         }
-        Ok(best.map_or(*truth, |b| b.2))
+        // (the stealthy attack sends the truth when every iterate would be flagged)
+        Ok(best.filter(|b| b.0).map_or(*truth, |b| b.3))
     }
 
     /// PGD from `truth` (see the module's text).
@@ -863,6 +887,67 @@ mod tests {
             Some(KalmanFilter::adaptive(Model::Learned)),
         )
         .unwrap()
+    }
+
+    /// The stealthy attack never sends what its copy's sensor monitor flags (it sends the truth
+    /// instead), attacks some steps all the same, and refuses a pipeline without a monitor.
+    #[test]
+    fn the_stealthy_attack_sends_nothing_the_monitor_flags() {
+        use crate::agent::sensor_monitor::{Parts, SensorThresholds};
+        let scale = [0.4, 0.5, 0.08, 0.3];
+        let spec: AttackSpec = "pgd-stealthy:eps=0.5".parse().unwrap();
+        assert_eq!(
+            (spec.kind, spec.target, spec.random_start),
+            (Kind::Stealthy, Target::Ipiv, false)
+        );
+        let thresholds = SensorThresholds {
+            thresholds: Parts {
+                innovation: 6.0,
+                cusum: 2.0,
+                intervals: f64::INFINITY,
+            },
+            // (the shipped calibration's orders of magnitude)
+            cusum_scale: [[30.0; 3]; 4],
+            latch: 2.5,
+            ..SensorThresholds::never()
+        };
+        let watched = || pipeline().with_sensor_monitor(thresholds);
+        let mut a = Attacker::new(spec, net(Algo::Ipiv), scale, 45)
+            .unwrap()
+            .through(watched())
+            .unwrap();
+        let mut victim = watched();
+        let mut rng = crate::seeding::stream(
+            crate::seed_register::SENSOR_MONITOR_TUNING.start,
+            crate::seeding::Stream::Noise,
+        );
+        let mut truth = [0.01, -0.02, 0.03, 0.01];
+        let (mut changed, mut flagged) = (0, 0);
+        for step in 0..120u32 {
+            truth = crate::env::Physics::step(truth, crate::env::Physics::force(step as usize % 2));
+            // a sensor with its own noise, which the monitor learns as its normal
+            let noisy: [f64; OBS_DIM] =
+                std::array::from_fn(|i| truth[i] + rand::Rng::random_range(&mut rng, -0.02..0.02));
+            let seen = a.observe(5, step, &noisy).unwrap();
+            changed += usize::from(seen != noisy);
+            let (d, _) = victim.decide(step, &seen.map(|v| v as f32)).unwrap();
+            let s = d.sensor.unwrap();
+            if seen != noisy {
+                assert!(
+                    !s.flagged,
+                    "step {step}: the attack sent a flagged reading {s:?}"
+                );
+            }
+            flagged += usize::from(s.flagged);
+        }
+        assert!(changed > 10, "it attacked {changed} steps only ({flagged} flagged)");
+        let Err(e) = Attacker::new(spec, net(Algo::Ipiv), scale, 0)
+            .unwrap()
+            .through(pipeline())
+        else {
+            panic!("a pipeline without a monitor was taken")
+        };
+        assert!(e.to_string().contains("sensor monitor"), "{e}");
     }
 
     /// The pipeline attack stays in its box, and its copy of the pipeline stays in step with

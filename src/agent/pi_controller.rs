@@ -87,6 +87,11 @@ impl PiController {
         self
     }
 
+    /// Whether it runs a sensor monitor.
+    pub fn has_sensor_monitor(&self) -> bool {
+        self.monitor.is_some()
+    }
+
     /// Guards the rail's end with `rail` ([`RailGuard`]; None: no guard, as in the lab's
     /// episodes).
     pub fn set_rail(&mut self, rail: Option<RailGuard>) {

@@ -574,9 +574,19 @@ fn attacked(
     let bar = ProgressBar::new(total);
     let started = std::time::Instant::now();
     let threads = std::thread::available_parallelism().map_or(1, usize::from);
-    let records = attacks::run(&cfg, &models, attack, (epsilons, scale), threads, &|| {
-        bar.inc(1)
-    })?;
+    let sensor = ipiv
+        .as_ref()
+        .and_then(|c| c.calibration.as_ref())
+        .and_then(|c| c.sensor);
+    let records = attacks::run(
+        &cfg,
+        &models,
+        attack,
+        (epsilons, scale),
+        threads,
+        &|| bar.inc(1),
+        sensor,
+    )?;
     bar.finish_and_clear();
     println!(
         "Attack {} from step {} at ε = {}, {} episodes in {:.1} s",
@@ -613,10 +623,6 @@ fn attacked(
         );
     }
     if models.ipiv.is_some() {
-        let sensor = ipiv
-            .as_ref()
-            .and_then(|c| c.calibration.as_ref())
-            .and_then(|c| c.sensor);
         let areas = attacks::roc_areas(&cfg, &models, attack, (epsilons, scale), threads, sensor)?;
         println!(
             "Per-step detection of the attacked steps against the same steps of the same seeds' clean episodes, on {}'s episodes: ROC area per ε (the intervals' statistic is {})\n\n{}",

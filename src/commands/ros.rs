@@ -252,13 +252,13 @@ fn attacker(plan: &AttackPlan, from: u32, policy: Option<&PolicySpec>) -> anyhow
         a = a.watching(w);
     }
     match (plan.spec.kind, policy) {
-        (Kind::Pipeline, Some(spec)) => {
+        (Kind::Pipeline | Kind::Stealthy, Some(spec)) => {
             let copy = (policy_config(spec, load_policy_agent(&spec.ipiv)?))
                 .and_then(|cfg| Ok(policy_config::initial(&cfg)?.1))
                 .context("the pipeline attack's copy of the policy")?;
             Ok(a.through(copy)?)
         }
-        (Kind::Pipeline, None) => bail!(
+        (Kind::Pipeline | Kind::Stealthy, None) => bail!(
             "attack {}: a pipeline attack needs the run plan's policy to copy (ipiv run starts it)",
             plan.spec.spec()
         ),

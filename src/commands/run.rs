@@ -356,9 +356,9 @@ fn attack_plan(
     spec: crate::agent::attack::AttackSpec,
     policy: &PolicySpec,
 ) -> anyhow::Result<crate::ros::nodes::noise_node::AttackPlan> {
-    use crate::agent::attack::{Kind, Target, Watched};
+    use crate::agent::attack::{Target, Watched};
     let selection = &policy.selection;
-    if spec.kind == Kind::Pipeline
+    if spec.kind.through_pipeline()
         && policy.controller != crate::ros::nodes::policy_config::Controller::Ipiv
     {
         anyhow::bail!(
@@ -367,7 +367,7 @@ fn attack_plan(
             policy.controller.name()
         );
     }
-    if spec.kind == Kind::Pipeline && !selection.mode().needs_estimate() {
+    if spec.kind.through_pipeline() && !selection.mode().needs_estimate() {
         anyhow::bail!(
             "--attack {}: the pipeline attack copies a policy that acts on its filter's estimate, and mode {} does not (use an estimate mode, such as the default)",
             spec.spec(),

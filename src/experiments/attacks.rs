@@ -82,7 +82,10 @@ fn attacker(
     models: &Models,
     attack: AttackSpec,
     epsilon: f64,
-    scale: [f64; OBS_DIM],
+    (scale, sensor): (
+        [f64; OBS_DIM],
+        Option<crate::agent::sensor_monitor::SensorThresholds>,
+    ),
 ) -> Result<Attacker> {
     let spec = AttackSpec { epsilon, ..attack };
     let net = target_net(models, attack.target)?.net().clone();
@@ -91,16 +94,22 @@ fn attacker(
         ais: cfg.selection.ais(),
     });
     match attack.kind {
-        Kind::Pipeline => {
+        Kind::Pipeline | Kind::Stealthy => {
             let (noise, _) = attacked_conditions(cfg)?;
-            a.through(protocol::controller(cfg, models, PIPELINE, noise)?)
+            let mut copy = protocol::controller(cfg, models, PIPELINE, noise)?;
+            if let Some(t) = sensor {
+                copy = copy.with_sensor_monitor(t);
+            }
+            a.through(copy)
         }
         Kind::Pgd | Kind::Aware => Ok(a),
     }
 }
 
 /// Every method of `cfg` under `attack` at each of `epsilons` (σ = 0 besides), the seeds of
-/// `cfg`; each record's `sigma` holds its ε. `scale`: the clean-state standard deviations.
+/// `cfg`; each record's `sigma` holds its ε. `scale`: the clean-state standard deviations;
+/// `sensor`: the sensor monitor's thresholds a pipeline attack's copy runs (the stealthy one
+/// hides from it).
 /// The cells (a method at an ε) run on `threads` threads; the records, and the error if a cell
 /// fails (the first failing cell's in cell order), are the same whatever their number.
 pub fn run(
@@ -110,6 +119,7 @@ pub fn run(
     (epsilons, scale): (&[f64], [f64; OBS_DIM]),
     threads: usize,
     on_episode: &(dyn Fn() + Sync),
+    sensor: Option<crate::agent::sensor_monitor::SensorThresholds>,
 ) -> Result<Vec<Record>> {
     cfg.validate()?;
     let (noise, conditions) = attacked_conditions(cfg)?;
@@ -119,7 +129,7 @@ pub fn run(
         .flat_map(|&m| epsilons.iter().map(move |&e| (m, e)))
         .collect();
     let cell = |&(method, epsilon): &(Method, f64)| -> Result<Vec<Record>> {
-        let mut attacker = attacker(cfg, models, attack, epsilon, scale)?;
+        let mut attacker = attacker(cfg, models, attack, epsilon, (scale, sensor))?;
         let mut actor = protocol::actor(cfg, models, method, noise)?;
         (cfg.seed_base..cfg.seed_base + cfg.seeds)
             .map(|seed| {
@@ -218,8 +228,9 @@ pub struct RocAreas {
     /// against CartPole's known dynamics from the one before.
     pub nis: Option<f64>,
     /// The sensor monitor's flag ([`crate::agent::sensor_monitor::SensorReading::score`]), when
-    /// the agent has its thresholds.
+    /// the agent has its thresholds; and the share of the attacked steps it flags.
     pub monitor: Option<f64>,
+    pub monitor_flagged: Option<f64>,
 }
 
 /// Each decided step's four scores (see [`RocAreas`]) from step `from` on, those of the
@@ -278,11 +289,18 @@ pub fn roc_areas(
         }
     }
     let at = |&epsilon: &f64| -> Result<RocAreas> {
-        let mut attacker = attacker(cfg, models, attack, epsilon, scale)?;
+        let mut attacker = attacker(cfg, models, attack, epsilon, (scale, sensor))?;
         let mut c = controller.clone();
         let (mut positives, mut negatives) = (Vec::new(), Vec::new());
+        let (mut attacked, mut flagged) = (0u64, 0u64);
         for seed in seeds.clone() {
             let steps = trace_episode_under(&mut c, &conditions, seed, Some(&mut attacker))?;
+            for t in steps.iter().filter(|t| t.corrupted && t.step >= cfg.warmup) {
+                if let Some(s) = t.decision.sensor {
+                    attacked += 1;
+                    flagged += u64::from(s.flagged);
+                }
+            }
             for (step, s) in scores(&steps, cfg.warmup, true) {
                 positives.push(s);
                 negatives.extend(clean.get(&(seed, step)).copied());
@@ -295,6 +313,7 @@ pub fn roc_areas(
             innovation: area(1),
             nis: area(2),
             monitor: area(3),
+            monitor_flagged: (attacked > 0).then(|| stats::share(flagged, attacked)),
         })
     };
     in_order(threads, epsilons, at)
@@ -323,17 +342,19 @@ fn in_order<T: Sync, R: Send>(
 pub fn roc_table(areas: &[RocAreas]) -> String {
     let cell = |a: Option<f64>| a.map_or("–".into(), |a| format!("{a:.3}"));
     let mut s = String::from(
-        "| ε | the intervals' statistic | the filter's innovation | NIS (physics known) | the sensor monitor |\n|---|---|---|---|---|\n",
+        "| ε | the intervals' statistic | the filter's innovation | NIS (physics known) | the sensor monitor | attacked steps the monitor flags |\n|---|---|---|---|---|---|\n",
     );
     for a in areas {
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} |",
             a.epsilon,
             cell(a.intervals),
             cell(a.innovation),
             cell(a.nis),
-            cell(a.monitor)
+            cell(a.monitor),
+            a.monitor_flagged
+                .map_or("–".into(), |f| format!("{:.1} %", 100.0 * f))
         );
     }
     s
@@ -378,8 +399,8 @@ mod tests {
         };
         let spec = AttackSpec::parse("pgd-pipeline").unwrap();
         let args = (&[0.1, 0.5][..], [0.4, 0.5, 0.08, 0.3]);
-        let one = run(&cfg, &models, spec, args, 1, &|| ()).unwrap();
-        let three = run(&cfg, &models, spec, args, 3, &|| ()).unwrap();
+        let one = run(&cfg, &models, spec, args, 1, &|| (), None).unwrap();
+        let three = run(&cfg, &models, spec, args, 3, &|| (), None).unwrap();
         assert_eq!(one.len(), 12);
         assert_eq!(one, three);
         let order: Vec<_> = one.iter().map(|r| (r.method, r.sigma, r.seed)).collect();
