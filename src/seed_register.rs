@@ -543,18 +543,40 @@ pub const HELD_OUT_SENSOR_MONITOR: SeedRange = SeedRange {
 /// declared before its one run: `ipiv eval --attack pgd` and `--attack pgd-pipeline`, each with
 /// `--ipiv models/ipiv-noisy --methods vanilla,ipiv-estimate-auto --baseline-sigma 0.02 --hold
 /// 10 --seeds 100 --seed-base 134000`.
-pub const HELD_OUT_ATTACKS_ON_BASELINE: SeedRange = episode(
-    "held-out-attacks-on-baseline",
-    134_000,
-    134_100,
+pub const HELD_OUT_ATTACKS_ON_BASELINE: SeedRange = SeedRange {
+    // its one run: PGD at 9b4e995, the pipeline attack right after (the binary rebuilt at
+    // e717705 meanwhile, which changed only `ipiv calibrate --sensor`'s refusal order); passed:
+    // vanilla ≤ 450 under PGD at ε 0.2 and 0.5 (317.5, 79.3), the monitor's ROC 0.999, 1.000;
+    // under the pipeline attack at ε 0.1, 0.2, 0.5 (414.1, 215.6, 64.3), the monitor's ROC
+    // 0.996, 0.999, 1.000 (issue 41's note and docs/LIMITS.md have the tables)
+    run: Some("9b4e995"),
+    ..episode(
+        "held-out-attacks-on-baseline",
+        134_000,
+        134_100,
+        Use::HeldOut,
+        "PGD and the pipeline attack on a sensor at σ₀ = 0.02, ε ∈ {0.02 … 0.5}; pass: the \
+         sensor monitor's per-step ROC area ≥ 0.95 at every ε where the attack costs vanilla \
+         ≥ 10 % of its return (its mean ≤ 450).",
+    )
+};
+
+/// Issue 41's stealthy attack, declared before its one run (not run yet): `ipiv eval --attack
+/// pgd-stealthy --ipiv models/ipiv-noisy --methods vanilla,sa-dqn,ipiv-estimate-auto
+/// --baseline-sigma 0.02 --hold 10 --seeds 100 --seed-base 135000`.
+pub const HELD_OUT_STEALTHY: SeedRange = episode(
+    "held-out-stealthy",
+    135_000,
+    135_100,
     Use::HeldOut,
-    "PGD and the pipeline attack on a sensor at σ₀ = 0.02, ε ∈ {0.02 … 0.5}; pass: the sensor \
-     monitor's per-step ROC area ≥ 0.95 at every ε where the attack costs vanilla ≥ 10 % of its \
-     return (its mean ≤ 450).",
+    "the stealthy attack (the pipeline attack kept under the whole sensor monitor) on a sensor \
+     at σ₀ = 0.02, ε ∈ {0.02 … 0.5}; pass: the main job's mean return ≥ SA-DQN's at every ε; \
+     reported: what staying hidden costs (its returns against the pipeline attack's) and the \
+     share of its attacked steps the monitor flags.",
 );
 
 /// Every episode range, in the order `ipiv seeds` prints them.
-pub const EPISODE_RANGES: [SeedRange; 29] = [
+pub const EPISODE_RANGES: [SeedRange; 30] = [
     REPORTING,
     SELECTION,
     FILTER_TUNING,
@@ -579,6 +601,7 @@ pub const EPISODE_RANGES: [SeedRange; 29] = [
     SENSOR_MONITOR_TUNING,
     HELD_OUT_SENSOR_MONITOR,
     HELD_OUT_ATTACKS_ON_BASELINE,
+    HELD_OUT_STEALTHY,
     PERIODIC_EVALUATION,
     CALIBRATION,
     DETECTION_CALIBRATION,
