@@ -501,7 +501,7 @@ pub const SENSOR_CALIBRATION: SeedRange = episode(
     3_100_000,
     3_101_000,
     Use::Calibration,
-    "the sensor monitor's thresholds: the first --calibration-episodes episodes of the main job \
+    "the sensor monitor's thresholds: the first --sensor-episodes episodes of the main job \
      on a sensor at its normal σ₀ (`ipiv eval --sensor-evidence`).",
 );
 

@@ -412,7 +412,10 @@ impl Attacker {
         if victim.filter().is_none() || !victim.mode().needs_estimate() {
             return Err(Error::invalid(
                 "--attack",
-                "pgd-pipeline needs a pipeline that acts on a filter's estimate",
+                format!(
+                    "{} needs a pipeline that acts on a filter's estimate",
+                    self.spec.kind.name()
+                ),
             ));
         }
         if self.spec.kind == Kind::Stealthy && !victim.has_sensor_monitor() {
@@ -940,7 +943,10 @@ mod tests {
             }
             flagged += usize::from(s.flagged);
         }
-        assert!(changed > 10, "it attacked {changed} steps only ({flagged} flagged)");
+        assert!(
+            changed > 10,
+            "it attacked {changed} steps only ({flagged} flagged)"
+        );
         let Err(e) = Attacker::new(spec, net(Algo::Ipiv), scale, 0)
             .unwrap()
             .through(pipeline())

@@ -92,6 +92,24 @@ impl PiController {
         self.monitor.is_some()
     }
 
+    /// Its sensor monitor, taken out (to go on in the controller that replaces it).
+    pub fn take_sensor_monitor(&mut self) -> Option<SensorMonitor> {
+        self.monitor.take()
+    }
+
+    /// Goes on with `monitor` (what the sensor's normal and verdict were under the controller
+    /// it replaces), where it runs a monitor itself.
+    pub fn continue_sensor_monitor(&mut self, monitor: Option<SensorMonitor>) {
+        if let (Some(m), Some(old)) = (self.monitor.as_mut(), monitor) {
+            *m = old;
+        }
+    }
+
+    /// The normal its sensor monitor learnt, if it runs one and has learnt it.
+    pub fn sensor_normal(&self) -> Option<[f64; 4]> {
+        self.monitor.as_ref().and_then(SensorMonitor::normal)
+    }
+
     /// Guards the rail's end with `rail` ([`RailGuard`]; None: no guard, as in the lab's
     /// episodes).
     pub fn set_rail(&mut self, rail: Option<RailGuard>) {
@@ -187,6 +205,21 @@ impl PiController {
     pub fn expect_start(&mut self, std: [f64; 4]) {
         if let Some(f) = self.filter.as_mut() {
             f.expect_start(std);
+        }
+    }
+
+    /// Starts a new episode: the filter, the selector and the guard afresh, the sensor monitor
+    /// too unless `keep_sensor` (a restart that is not the plant's: the sensor is the same one,
+    /// and what it has shown since power-on stands).
+    pub fn restart(&mut self, keep_sensor: bool) {
+        let kept = if keep_sensor {
+            self.monitor.take()
+        } else {
+            None
+        };
+        self.reset();
+        if kept.is_some() {
+            self.monitor = kept;
         }
     }
 

@@ -51,6 +51,8 @@ pub struct PolicyCore {
     max_step: u32,
     /// The rail guard every controller gets (a robot's continuous run), if any.
     rail: Option<crate::agent::rail_guard::RailGuard>,
+    /// The controllers' next restart is not the plant's: the sensor monitor goes on.
+    keep_sensor: bool,
 }
 
 impl PolicyCore {
@@ -66,6 +68,7 @@ impl PolicyCore {
             missed: 0,
             max_step: MAX_EPISODE_STEPS,
             rail: None,
+            keep_sensor: false,
         }
     }
 
@@ -85,16 +88,30 @@ impl PolicyCore {
         self
     }
 
-    /// Replaces the controllers (new settings); they start afresh at the next step.
+    /// Replaces the controllers (new settings); they start afresh at the next step, but for
+    /// the sensor monitor, which goes on (the sensor did not change with the settings).
     pub fn replace(
         &mut self,
         mut controller: PiController,
         reference: Option<ReferenceController>,
     ) {
         controller.set_rail(self.rail);
+        controller.continue_sensor_monitor(self.controller.take_sensor_monitor());
         self.controller = controller;
         self.reference = reference;
         self.cursor = None;
+        self.keep_sensor = true;
+    }
+
+    /// The controllers' next restart is not the plant's (a gap in a robot's readings, a jump
+    /// its filter cannot explain, the clock going back): the sensor monitor goes on.
+    pub fn keep_sensor_at_restart(&mut self) {
+        self.keep_sensor = true;
+    }
+
+    /// The controller deciding now.
+    pub fn controller(&self) -> &PiController {
+        &self.controller
     }
 
     /// The filters' next start is near rest ([`crate::control::KalmanFilter::expect_start`]).
@@ -167,7 +184,8 @@ impl PolicyCore {
             // (the input order resynced after a sample from the future: the controllers'
             // state is from later): they start afresh.
             _ => {
-                self.controller.reset();
+                self.controller
+                    .restart(std::mem::take(&mut self.keep_sensor));
                 if let Some(r) = self.reference.as_mut() {
                     r.reset();
                 }
@@ -423,6 +441,45 @@ mod tests {
             "{lost} lost, {} missed",
             c.missed()
         );
+    }
+
+    /// The sensor monitor's normal goes on when new settings replace the controllers and
+    /// through a restart that is not the plant's; a new episode (the plant's) starts it afresh.
+    #[test]
+    fn the_sensor_monitor_outlives_new_settings_and_starts_afresh_with_the_plant() {
+        let monitored = || {
+            controller(
+                Mode::Estimate,
+                Some(crate::control::KalmanFilter::adaptive(
+                    crate::control::Model::Learned,
+                )),
+            )
+            .with_sensor_monitor(crate::agent::sensor_monitor::SensorThresholds::never())
+        };
+        let mut c = PolicyCore::new(monitored(), None).continuous();
+        let obs = |k: u32| {
+            let v = |m: u32, a: f32| a * (k % m) as f32;
+            [v(7, 0.001), v(3, 0.003), v(5, 0.002), v(11, 0.004)]
+        };
+        for k in 0..45 {
+            c.observe(0, k, false, &obs(k)).unwrap();
+        }
+        let learnt = c
+            .controller()
+            .sensor_normal()
+            .expect("learnt by reading 40");
+        c.replace(monitored(), None);
+        c.observe(0, 45, false, &obs(45)).unwrap();
+        assert_eq!(c.controller().sensor_normal(), Some(learnt), "new settings");
+        c.keep_sensor_at_restart();
+        c.observe(1, 0, false, &obs(0)).unwrap();
+        assert_eq!(
+            c.controller().sensor_normal(),
+            Some(learnt),
+            "a restart not the plant's"
+        );
+        c.observe(2, 0, false, &obs(0)).unwrap();
+        assert_eq!(c.controller().sensor_normal(), None, "the plant's restart");
     }
 
     #[test]

@@ -302,6 +302,11 @@ impl RobotCore {
         if let (Some(std), ResetCause::PowerOn | ResetCause::Asked) = (self.timing.start, cause) {
             self.core.expect_start(std);
         }
+        // the plant's restarts (power-on, `~/reset`) start the sensor monitor afresh; the others
+        // (a gap, a jump, the clock back, new settings) are no new sensor
+        if !matches!(cause, ResetCause::PowerOn | ResetCause::Asked) {
+            self.core.keep_sensor_at_restart();
+        }
         let obs = state.map(|v| v as f32);
         match self.core.observe(self.resets, 0, false, &obs)? {
             Outcome::Decided { decision, .. } => Ok(Reading::Decided {

@@ -18,15 +18,18 @@
 //!   innovations are not), and the part's statistic their maximum. A bias that grows slowly,
 //!   which no single reading shows; the clip keeps a burst or a spike, zero-mean, from
 //!   charging the mean's CUSUMs, and none climbs past [`CUSUM_CEILING`] times the latch level
-//!   (so each forgets a burst within a few dozen readings of its end);
+//!   (so most forget a burst within a few dozen readings of its end; the shipped θ̇ spread
+//!   CUSUM, whose scale is the largest, takes a few hundred);
 //! - `intervals`: the intervals' own statistic (the thesis's detector, or width motion), from
 //!   the first reading.
 //!
 //! Each part fires above its own threshold; the thresholds ([`SensorThresholds::calibrate`])
 //! split one false-alarm budget α among the three (each at the 1 − α/3 quantile of its
-//! statistic on calibration readings of a sensor at its normal: Bonferroni, so the union's
-//! false-alarm share is at most α there). The flag is any part firing, or a reading the filter
-//! could not use (missing, frozen, past its gate). The verdict "degraded since power-on"
+//! statistic on calibration readings of a sensor at its normal: Bonferroni, so the parts'
+//! union fires on at most α of those readings). The flag is any part firing, or a reading the
+//! filter could not use (missing, frozen, past its gate), which the budget does not count.
+//! A component the filter tested on none of the normal's readings (missing or frozen from
+//! power-on) has no normal and is never tested. The verdict "degraded since power-on"
 //! latches when the CUSUM statistic passes its latch level, the 1 − α quantile of its largest
 //! value over a calibration episode (so at most α of the episodes at the normal ever latch),
 //! and holds until the monitor is reset (power-on, a reset of the plant).
@@ -402,7 +405,7 @@ impl SensorMonitor {
             g[1] = (g[1] - c - CUSUM_SLACK).max(0.0);
             g[2] = (g[2] + z.abs().min(2.0 * CLIP) - 1.0 - CUSUM_SLACK).max(0.0);
             // none climbs past the latch's reach: once there, the verdict holds what it found,
-            // and a CUSUM that forgets within a few dozen readings frees the flag after a burst
+            // and a CUSUM capped there frees the flag sooner after a burst
             for (gj, scale) in g.iter_mut().zip(&self.thresholds.cusum_scale[i]) {
                 *gj = gj.min(CUSUM_CEILING * self.thresholds.latch * scale);
             }

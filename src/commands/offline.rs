@@ -72,8 +72,9 @@ pub struct EvalArgs {
     pub scenarios: bool,
     /// The sensor monitor's evidence on a sensor whose own noise is --baseline-sigma from
     /// power-on: its thresholds calibrated at --false-alarm-budget on the sensor at its normal,
-    /// then each part alone and the combination per σ and per scenario (the main job deciding;
-    /// only --seeds, --seed-base, --baseline-sigma, --ipiv and the detector flags apply).
+    /// then each part alone and the combination per σ and per scenario (the main job deciding,
+    /// with its own calibrated selection: only --seeds, --seed-base, --baseline-sigma, --ipiv
+    /// and --recalibrate apply).
     #[arg(long, conflicts_with_all = ["methods", "sigma", "scenarios", "attack", "noise", "warmup", "fault", "physics", "physics_draw", "plant_change", "kf_model", "sa_dqn", "csv"])]
     pub sensor_evidence: bool,
     /// The sensor monitor's false-alarm budget when it is calibrated anew (--recalibrate): a
@@ -747,6 +748,12 @@ pub fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
 /// `ipiv calibrate --sensor`: the sensor monitor's thresholds, written into the checkpoint's
 /// calibration beside what it has.
 fn calibrate_sensor(a: &CalibrateArgs, mut ckpt: Checkpoint) -> anyhow::Result<()> {
+    if a.baseline_sigma.len() > 2 {
+        bail!(
+            "--baseline-sigma: {} values (give one σ₀, or the range LO,HI)",
+            a.baseline_sigma.len()
+        );
+    }
     for &b in &a.baseline_sigma {
         crate::env::noise::NoiseModel::none().with_baseline(b)?;
     }

@@ -195,7 +195,12 @@ pub fn controller_for(
     };
     let mut pi = PiController::new(cfg.ipiv.clone(), cfg.backup.clone(), s.selection, filter)?
         .with_estimate_net(cfg.estimate.clone());
-    if let Some(t) = cfg.sensor {
+    // the thresholds are for the told-nothing learned filter's innovations (what they were
+    // calibrated on): a filter told σ or the physics gets no monitor
+    let told_nothing = pi
+        .filter()
+        .is_some_and(|f| f.is_adaptive() && f.model() == crate::control::Model::Learned);
+    if let (Some(t), true) = (cfg.sensor, told_nothing) {
         pi = pi.with_sensor_monitor(t);
     }
     Ok((pi, reference))
