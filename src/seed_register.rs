@@ -564,7 +564,13 @@ pub const HELD_OUT_ATTACKS_ON_BASELINE: SeedRange = SeedRange {
 /// Issue 41's stealthy attack, declared before its one run (not run yet): `ipiv eval --attack
 /// pgd-stealthy --ipiv models/ipiv-noisy --methods vanilla,sa-dqn,ipiv-estimate-auto
 /// --baseline-sigma 0.02 --hold 10 --seeds 100 --seed-base 135000`.
-pub const HELD_OUT_STEALTHY: SeedRange = episode(
+pub const HELD_OUT_STEALTHY: SeedRange = SeedRange {
+    // its one run at d70e189: the mark missed at ε 0.02 and 0.1 (the main job 498.8 and 496.1
+    // against SA-DQN's 500.0 and 496.4, within each other's intervals), met at 0.05, 0.2, 0.5
+    // (500.0, 486.1, 491.6 against 498.5, 468.0, 343.1); the monitor's ROC 0.589 … 0.993, and it
+    // flags 1.8–41.6 % of the attack's steps (issue 41's note and docs/LIMITS.md)
+    run: Some("d70e189"),
+    ..episode(
     "held-out-stealthy",
     135_000,
     135_100,
@@ -573,7 +579,8 @@ pub const HELD_OUT_STEALTHY: SeedRange = episode(
      at σ₀ = 0.02, ε ∈ {0.02 … 0.5}; pass: the main job's mean return ≥ SA-DQN's at every ε; \
      reported: what staying hidden costs (its returns against the pipeline attack's) and the \
      share of its attacked steps the monitor flags.",
-);
+    )
+};
 
 /// Every episode range, in the order `ipiv seeds` prints them.
 pub const EPISODE_RANGES: [SeedRange; 30] = [
