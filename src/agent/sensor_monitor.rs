@@ -277,8 +277,15 @@ impl SensorReading {
         if self.unusable {
             return f64::INFINITY;
         }
+        self.largest_ratio(3)
+    }
+
+    /// The largest statistic over its threshold among the first `parts` parts in
+    /// [`Parts::each`]'s order (2: the innovation's two, without the intervals); −∞ where none
+    /// can test.
+    pub fn largest_ratio(&self, parts: usize) -> f64 {
         let (s, t) = (self.statistics.each(), self.thresholds.each());
-        (0..3)
+        (0..parts.min(3))
             .map(|i| s[i] / t[i])
             .filter(|r| r.is_finite())
             .fold(f64::NEG_INFINITY, f64::max)

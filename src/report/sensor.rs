@@ -136,17 +136,11 @@ fn as_detector(t: &TracedStep, k: usize) -> TracedStep {
         out.decision.fired = false;
         return out;
     };
-    let (st, th, fi) = (s.statistics.each(), s.thresholds.each(), s.fired.each());
-    let ratio = |parts: usize| {
-        (0..parts)
-            .map(|i| st[i] / th[i])
-            .filter(|r| r.is_finite())
-            .fold(f64::NEG_INFINITY, f64::max)
-    };
+    let (st, fi) = (s.statistics.each(), s.fired.each());
     let (statistic, fired) = match k {
         0..=2 => (st[(k + 2) % 3], fi[(k + 2) % 3]),
-        3 => (ratio(2), fi[0] || fi[1]),
-        _ => (ratio(3), s.flagged),
+        3 => (s.largest_ratio(2), fi[0] || fi[1]),
+        _ => (s.largest_ratio(3), s.flagged),
     };
     // what flags whatever the statistics say: an unusable reading, and (the last detector)
     // the latched verdict
